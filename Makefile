@@ -1,0 +1,26 @@
+# Two commands for users: `make fly` and `make test`. Both create .venv on first use and
+# re-use it afterwards; the install step re-runs only when pyproject.toml changes.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.kitetrack-installed
+
+.PHONY: fly test bench clean-venv
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	@touch $(STAMP)
+
+fly: $(STAMP)
+	$(BIN)/kite-fly --duration 60
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/plant.py
+
+clean-venv:
+	rm -rf $(VENV)
