@@ -1,0 +1,200 @@
+"""Typed, validated configuration shared by every kitetrack component.
+
+Each component (kite, tether, wind, sensors, controller, ...) declares one frozen
+dataclass whose defaults are the thesis' values. Fields carry their allowed range in
+their metadata (see :func:`param`), and every instance is validated when it is made,
+whether from Python, a YAML file or ROS parameters, so a bad value is refused with a
+one-line message naming the field and its allowed range::
+
+    ConfigError: kite.mass = -1.0 is out of range: must be > 0 [kg]
+
+The machinery is deliberately small (no pydantic): a ROS node maps its declared
+parameters onto the same dataclass, so the node and the in-process runner validate
+with one code path.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, TypeVar
+
+__all__ = ["ConfigError", "param", "Config", "load_yaml"]
+
+T = TypeVar("T", bound="Config")
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown, of the wrong type or out of range."""
+
+
+def param(
+    default: Any = dataclasses.MISSING,
+    *,
+    gt: float | None = None,
+    ge: float | None = None,
+    lt: float | None = None,
+    le: float | None = None,
+    choices: tuple | None = None,
+    unit: str = "",
+    doc: str = "",
+    default_factory: Any = dataclasses.MISSING,
+) -> Any:
+    """A dataclass field with its allowed range, unit and description.
+
+    ``gt``/``ge``/``lt``/``le`` bound numeric values (applied elementwise to tuples),
+    ``choices`` restricts a value to a fixed set.
+    """
+    meta = {"gt": gt, "ge": ge, "lt": lt, "le": le, "choices": choices, "unit": unit, "doc": doc}
+    if default_factory is not dataclasses.MISSING:
+        return dataclasses.field(default_factory=default_factory, metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def _range_text(meta: Mapping[str, Any]) -> str:
+    parts = []
+    if meta.get("gt") is not None:
+        parts.append(f"> {meta['gt']}")
+    if meta.get("ge") is not None:
+        parts.append(f">= {meta['ge']}")
+    if meta.get("lt") is not None:
+        parts.append(f"< {meta['lt']}")
+    if meta.get("le") is not None:
+        parts.append(f"<= {meta['le']}")
+    text = " and ".join(parts) if parts else "finite"
+    if meta.get("unit"):
+        text += f" [{meta['unit']}]"
+    return text
+
+
+def _check_number(name: str, value: float, meta: Mapping[str, Any]) -> None:
+    shown = value
+    value = float(value)
+    bad = not math.isfinite(value)
+    if meta.get("gt") is not None and not value > meta["gt"]:
+        bad = True
+    if meta.get("ge") is not None and not value >= meta["ge"]:
+        bad = True
+    if meta.get("lt") is not None and not value < meta["lt"]:
+        bad = True
+    if meta.get("le") is not None and not value <= meta["le"]:
+        bad = True
+    if bad:
+        raise ConfigError(f"{name} = {shown!r} is out of range: must be {_range_text(meta)}")
+
+
+class Config:
+    """Mixin for frozen dataclass configs: validation, dict/YAML loading, dumping.
+
+    Subclasses are ``@dataclasses.dataclass(frozen=True)`` and may override
+    :meth:`check` for cross-field rules (raise :class:`ConfigError`).
+    Nested configs are fields whose type is another :class:`Config`.
+    """
+
+    #: prefix used in error messages ("kite", "tether", ...); defaults to the class name
+    section: typing.ClassVar[str] = ""
+
+    def __post_init__(self) -> None:
+        hints = typing.get_type_hints(type(self))
+        prefix = self.section or type(self).__name__
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            name = f"{prefix}.{f.name}"
+            meta = f.metadata
+            hint = hints.get(f.name)
+            if isinstance(value, Config):
+                continue
+            if hint in (float, int) or (isinstance(value, (int, float)) and not isinstance(value, bool)):
+                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                    raise ConfigError(f"{name} = {value!r} has the wrong type: expected a number")
+                if hint is int and not float(value).is_integer():
+                    raise ConfigError(f"{name} = {value!r} has the wrong type: expected an integer")
+                if hint is int:
+                    object.__setattr__(self, f.name, int(value))
+                elif hint is float:
+                    object.__setattr__(self, f.name, float(value))
+                _check_number(name, value, meta)
+            elif hint is bool and not isinstance(value, bool):
+                raise ConfigError(f"{name} = {value!r} has the wrong type: expected true or false")
+            elif isinstance(value, (tuple, list)) and value and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
+            ):
+                object.__setattr__(self, f.name, tuple(float(v) for v in value))
+                for i, v in enumerate(value):
+                    _check_number(f"{name}[{i}]", v, meta)
+            choices = meta.get("choices")
+            if choices is not None and value not in choices:
+                allowed = ", ".join(repr(c) for c in choices)
+                raise ConfigError(f"{name} = {value!r} is not allowed: must be one of {allowed}")
+        self.check()
+
+    def check(self) -> None:
+        """Cross-field validation; override in subclasses."""
+
+    # ------------------------------------------------------------------ loading
+    @classmethod
+    def from_dict(cls: type[T], data: Mapping[str, Any] | None) -> T:
+        """Build from a mapping; unknown keys and nested sections are validated."""
+        data = dict(data or {})
+        prefix = cls.section or cls.__name__
+        hints = typing.get_type_hints(cls)
+        known = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+        unknown = sorted(set(data) - set(known))
+        if unknown:
+            raise ConfigError(
+                f"{prefix}: unknown key {unknown[0]!r}; allowed keys are {', '.join(sorted(known))}"
+            )
+        kwargs = {}
+        for key, value in data.items():
+            hint = hints.get(key)
+            if isinstance(hint, type) and issubclass(hint, Config) and isinstance(value, Mapping):
+                value = hint.from_dict(value)
+            kwargs[key] = value
+        return cls(**kwargs)
+
+    @classmethod
+    def from_yaml(cls: type[T], path: str | Path, key: str | None = None) -> T:
+        """Load from a YAML file, optionally from one top-level ``key`` of it."""
+        data = load_yaml(path)
+        if key is not None:
+            data = data.get(key, {}) or {}
+        return cls.from_dict(data)
+
+    def replace(self: T, **changes: Any) -> T:
+        """A validated copy with some fields changed."""
+        return dataclasses.replace(self, **changes)  # type: ignore[type-var]
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            out[f.name] = value.to_dict() if isinstance(value, Config) else (
+                list(value) if isinstance(value, tuple) else value
+            )
+        return out
+
+    @classmethod
+    def describe(cls) -> list[dict[str, Any]]:
+        """Field name, default, unit, range and doc: for docs and ROS parameter descriptors."""
+        rows = []
+        for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+            default = f.default if f.default is not dataclasses.MISSING else None
+            rows.append({"name": f.name, "default": default, **dict(f.metadata)})
+        return rows
+
+
+def load_yaml(path: str | Path) -> dict[str, Any]:
+    """Read a YAML mapping; a non-mapping document is an error."""
+    import yaml
+
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except FileNotFoundError:
+        raise ConfigError(f"config file {str(path)!r} does not exist") from None
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"config file {str(path)!r} must hold a mapping, not {type(data).__name__}")
+    return dict(data)
