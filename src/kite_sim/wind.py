@@ -118,8 +118,18 @@ class WindModel(Protocol):
 
     config: WindConfig
 
-    def segment(self, t0: float, t1: float) -> WindSegment:
-        """Wind over [t0, t1] (t1 > t0); called once per control interval, in time order."""
+    def segment(
+        self,
+        t0: float,
+        t1: float,
+        kite_position: np.ndarray | None = None,
+        airspeed: float | None = None,
+    ) -> WindSegment:
+        """Wind over [t0, t1] (t1 > t0); called once per control interval, in time order.
+
+        ``kite_position`` [m] and ``airspeed`` [m/s] at t0 are hints for models whose gust
+        statistics depend on altitude and airspeed (full Dryden); others ignore them.
+        """
         ...
 
 
@@ -130,7 +140,7 @@ class MeanWind:
         self.config = config or WindConfig()
         self._zero = np.zeros((1, 3))
 
-    def segment(self, t0: float, t1: float) -> WindSegment:
+    def segment(self, t0, t1, kite_position=None, airspeed=None) -> WindSegment:
         return WindSegment.make(self.config, t0, max(t1 - t0, 1e-9), self._zero)
 
 
@@ -153,7 +163,7 @@ class CallableWind:
         self.gust = gust
         self.sample_period = sample_period
 
-    def segment(self, t0: float, t1: float) -> WindSegment:
+    def segment(self, t0, t1, kite_position=None, airspeed=None) -> WindSegment:
         h = self.sample_period
         j0 = math.floor(t0 / h + 1e-9)
         j1 = math.ceil(t1 / h - 1e-9)
