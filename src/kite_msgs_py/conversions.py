@@ -1,0 +1,262 @@
+"""NumPy ↔ ROS message conversions of the interface contract.
+
+All conversions are exact: stamps are integer nanoseconds mapped to
+``builtin_interfaces/Time`` (sec, nanosec) without floating point, and vectors are
+copied as float64 values (bit-exact both ways). Every stamped message uses the frame id
+``ground`` unless told otherwise.
+
+This module imports the message classes (not rclpy itself); it needs no ``rclpy.init``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Header
+
+from . import topics
+from .measurement import MeasurementSet
+
+__all__ = [
+    "time_from_ns",
+    "ns_from_time",
+    "make_header",
+    "stamp_ns",
+    "point_stamped",
+    "vector3_stamped",
+    "quaternion_stamped",
+    "vector_from_msg",
+    "quaternion_from_msg",
+    "measurement_to_msgs",
+    "measurement_from_msgs",
+    "float64_msg",
+    "value_from_float64",
+    "reference_to_msg",
+    "reference_from_msg",
+    "wind_to_msg",
+    "wind_from_msg",
+    "scalars_to_msg",
+    "scalars_from_msg",
+    "tracking_to_msg",
+    "weights_to_msg",
+    "weights_from_msg",
+    "clock_msg",
+    "ns_from_clock",
+    "msg_to_dict",
+]
+
+_NS_PER_S = 1_000_000_000
+
+
+# ------------------------------------------------------------------ stamps
+def time_from_ns(ns: int) -> Time:
+    """``builtin_interfaces/Time`` of an integer time [ns]; exact, also for negative ns
+    (sec rounds down, nanosec stays in [0, 1e9) as ROS requires)."""
+    sec, nanosec = divmod(int(ns), _NS_PER_S)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def ns_from_time(stamp: Time) -> int:
+    """Integer nanoseconds of a ``builtin_interfaces/Time``; exact."""
+    return int(stamp.sec) * _NS_PER_S + int(stamp.nanosec)
+
+
+def make_header(stamp: int, frame_id: str = topics.FRAME_GROUND) -> Header:
+    """``std_msgs/Header`` with ``stamp`` [ns] and ``frame_id``."""
+    return Header(stamp=time_from_ns(stamp), frame_id=frame_id)
+
+
+def stamp_ns(msg) -> int:
+    """``header.stamp`` of any stamped message [ns]."""
+    return ns_from_time(msg.header.stamp)
+
+
+# ------------------------------------------------------------------ geometry
+def _xyz(values, what: str) -> tuple[float, float, float]:
+    v = np.asarray(values, dtype=np.float64)
+    if v.shape != (3,):
+        raise ValueError(f"{what} must have shape (3,), not {v.shape}")
+    return float(v[0]), float(v[1]), float(v[2])
+
+
+def point_stamped(stamp: int, xyz, frame_id: str = topics.FRAME_GROUND) -> PointStamped:
+    """``geometry_msgs/PointStamped`` of a (3,) position [m] at ``stamp`` [ns]."""
+    msg = PointStamped(header=make_header(stamp, frame_id))
+    msg.point.x, msg.point.y, msg.point.z = _xyz(xyz, "point")
+    return msg
+
+
+def vector3_stamped(stamp: int, xyz, frame_id: str = topics.FRAME_GROUND) -> Vector3Stamped:
+    """``geometry_msgs/Vector3Stamped`` of a (3,) vector at ``stamp`` [ns]."""
+    msg = Vector3Stamped(header=make_header(stamp, frame_id))
+    msg.vector.x, msg.vector.y, msg.vector.z = _xyz(xyz, "vector")
+    return msg
+
+
+def quaternion_stamped(stamp: int, xyzw, frame_id: str = topics.FRAME_GROUND) -> QuaternionStamped:
+    """``geometry_msgs/QuaternionStamped`` of a (4,) quaternion (x, y, z, w), body → ground.
+
+    The quaternion is not normalised here: a non-unit one must reach the controller as
+    measured so that it can be rejected and counted.
+    """
+    q = np.asarray(xyzw, dtype=np.float64)
+    if q.shape != (4,):
+        raise ValueError(f"quaternion must have shape (4,), not {q.shape}")
+    msg = QuaternionStamped(header=make_header(stamp, frame_id))
+    o = msg.quaternion
+    o.x, o.y, o.z, o.w = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    return msg
+
+
+def vector_from_msg(msg) -> np.ndarray:
+    """(3,) float64 array of a PointStamped, Vector3Stamped, Point or Vector3."""
+    v = msg.point if hasattr(msg, "point") else msg.vector if hasattr(msg, "vector") else msg
+    return np.array([v.x, v.y, v.z], dtype=np.float64)
+
+
+def quaternion_from_msg(msg) -> np.ndarray:
+    """(4,) float64 array (x, y, z, w) of a QuaternionStamped or Quaternion."""
+    q = getattr(msg, "quaternion", msg)
+    return np.array([q.x, q.y, q.z, q.w], dtype=np.float64)
+
+
+# ------------------------------------------------------------------ measurement set
+def measurement_to_msgs(m: MeasurementSet, frame_id: str = topics.FRAME_GROUND) -> dict[str, object]:
+    """The five messages of a measurement set, keyed by topic in MEASUREMENT_TOPICS order,
+    all with ``header.stamp`` = ``m.stamp_ns`` (the sample time)."""
+    t = m.stamp_ns
+    return {
+        topics.POSITION: point_stamped(t, m.position, frame_id),
+        topics.VELOCITY: vector3_stamped(t, m.velocity, frame_id),
+        topics.ACCELERATION: vector3_stamped(t, m.acceleration, frame_id),
+        topics.APPARENT_WIND: vector3_stamped(t, m.apparent_wind, frame_id),
+        topics.ATTITUDE: quaternion_stamped(t, m.attitude, frame_id),
+    }
+
+
+def measurement_from_msgs(msgs: Mapping[str, object]) -> MeasurementSet:
+    """MeasurementSet from the five messages keyed by (relative) topic.
+
+    Raises ValueError if a topic is missing or the stamps differ: a set is one sample.
+    """
+    missing = [t for t in topics.MEASUREMENT_TOPICS if t not in msgs]
+    if missing:
+        raise ValueError(f"measurement set is missing {', '.join(missing)}")
+    stamps = {stamp_ns(msgs[t]) for t in topics.MEASUREMENT_TOPICS}
+    if len(stamps) != 1:
+        raise ValueError(f"measurement set has differing stamps {sorted(stamps)} [ns]")
+    return MeasurementSet(
+        stamp_ns=stamps.pop(),
+        position=vector_from_msg(msgs[topics.POSITION]),
+        velocity=vector_from_msg(msgs[topics.VELOCITY]),
+        acceleration=vector_from_msg(msgs[topics.ACCELERATION]),
+        apparent_wind=vector_from_msg(msgs[topics.APPARENT_WIND]),
+        attitude=quaternion_from_msg(msgs[topics.ATTITUDE]),
+    )
+
+
+# ------------------------------------------------------------------ commands
+def float64_msg(value: float) -> Float64:
+    """``std_msgs/Float64`` (steering u [rad], power setting θ_p [rad], reel speed [m/s])."""
+    return Float64(data=float(value))
+
+
+def value_from_float64(msg: Float64) -> float:
+    return float(msg.data)
+
+
+# ------------------------------------------------------------------ reference, wind
+def reference_to_msg(stamp: int, gamma_t) -> PointStamped:
+    """Reference γ_t (unit sphere, ground frame) stamped with the stamp [ns] of the
+    measurement set it answers."""
+    return point_stamped(stamp, gamma_t)
+
+
+def reference_from_msg(msg: PointStamped) -> tuple[int, np.ndarray]:
+    """(stamp [ns], γ_t (3,))."""
+    return stamp_ns(msg), vector_from_msg(msg)
+
+
+def wind_to_msg(stamp: int, wind) -> Vector3Stamped:
+    """Wind velocity at the kite [m/s], ground frame, at sim time ``stamp`` [ns]."""
+    return vector3_stamped(stamp, wind)
+
+
+def wind_from_msg(msg: Vector3Stamped) -> tuple[int, np.ndarray]:
+    """(stamp [ns], wind (3,) [m/s])."""
+    return stamp_ns(msg), vector_from_msg(msg)
+
+
+# ------------------------------------------------------------------ named scalars (JointState)
+def scalars_to_msg(stamp: int, names: Sequence[str], values, frame_id: str = topics.FRAME_GROUND) -> JointState:
+    """``sensor_msgs/JointState`` used as a stamped vector of named scalars: ``name[i]``
+    labels ``position[i]``; ``velocity`` and ``effort`` stay empty."""
+    v = np.asarray(values, dtype=np.float64).reshape(-1)
+    if len(names) != v.size:
+        raise ValueError(f"{len(names)} names for {v.size} values")
+    return JointState(header=make_header(stamp, frame_id), name=list(names), position=v.tolist())
+
+
+def scalars_from_msg(msg: JointState) -> tuple[int, dict[str, float]]:
+    """(stamp [ns], {name: value}) of a named-scalar JointState."""
+    return stamp_ns(msg), {n: float(p) for n, p in zip(msg.name, msg.position, strict=True)}
+
+
+def tracking_to_msg(stamp: int, values: Mapping[str, float]) -> JointState:
+    """Tracking telemetry (names from ``topics.TRACKING_NAMES``, in that order, then any
+    extra names in the mapping's order) stamped with the measurement stamp [ns]."""
+    names = [n for n in topics.TRACKING_NAMES if n in values]
+    names += [n for n in values if n not in topics.TRACKING_NAMES]
+    return scalars_to_msg(stamp, names, [values[n] for n in names])
+
+
+def weights_to_msg(stamp: int, cx, cy, cz) -> JointState:
+    """Estimator weights of the C_x, C_y, C_z networks (equal lengths n), named
+    ``cx_0 … cz_{n-1}`` (``topics.weight_names(n)``)."""
+    arrays = [np.asarray(a, dtype=np.float64).reshape(-1) for a in (cx, cy, cz)]
+    n = arrays[0].size
+    if any(a.size != n for a in arrays):
+        raise ValueError("cx, cy and cz must have the same length")
+    return scalars_to_msg(stamp, topics.weight_names(n), np.concatenate(arrays))
+
+
+def weights_from_msg(msg: JointState) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """(stamp [ns], cx, cy, cz) from a weights JointState."""
+    _, values = scalars_from_msg(msg)
+    n = len(msg.name) // len(topics.WEIGHT_AXES)
+    names = topics.weight_names(n)
+    arr = np.array([values[k] for k in names], dtype=np.float64).reshape(len(topics.WEIGHT_AXES), n)
+    return stamp_ns(msg), arr[0], arr[1], arr[2]
+
+
+# ------------------------------------------------------------------ clock
+def clock_msg(ns: int) -> Clock:
+    """``rosgraph_msgs/Clock`` of sim time [ns]."""
+    return Clock(clock=time_from_ns(ns))
+
+
+def ns_from_clock(msg: Clock) -> int:
+    return ns_from_time(msg.clock)
+
+
+# ------------------------------------------------------------------ generic
+def msg_to_dict(msg) -> dict:
+    """Plain dict of any ROS message (nested messages → dicts, arrays → lists, a
+    ``builtin_interfaces/Time`` → int ns), convenient for NumPy and JSON."""
+    if isinstance(msg, Time):
+        return ns_from_time(msg)  # type: ignore[return-value]
+    out = {}
+    for name in msg.get_fields_and_field_types():
+        value = getattr(msg, name)
+        if hasattr(value, "get_fields_and_field_types"):
+            value = msg_to_dict(value)
+        elif isinstance(value, (list, tuple)) or hasattr(value, "tolist"):
+            value = [msg_to_dict(v) if hasattr(v, "get_fields_and_field_types") else v for v in
+                     (value.tolist() if hasattr(value, "tolist") else value)]
+        out[name] = value
+    return out

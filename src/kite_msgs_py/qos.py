@@ -1,0 +1,94 @@
+"""QoS of every contract topic.
+
+Why these choices:
+
+* Measurement, command, reference and telemetry topics are **reliable, keep-last 10,
+  volatile**. The sim graph runs in lockstep: the plant takes no step before the
+  controller has answered the previous measurement set, so a single lost message would
+  stall the loop until the timeout, and a lost command would break ROS ↔ in-process
+  equivalence. At most one message per topic is in flight per step, so a depth of 10
+  never overflows in lockstep and bounds the queue in real-time (HIL) mode, where a late
+  subscriber should get fresh data rather than a backlog. Volatile: a node that starts
+  late must not act on stale history.
+* ``/clock``: reliable, keep-last 1, volatile. Only the newest time matters; reliable on
+  the publisher side is compatible with rclpy's own TimeSource subscription, which is
+  best effort with depth 1.
+* ``/diagnostics``: reliable, keep-last 10, volatile, like ROS' diagnostic tools.
+
+The table is plain data (:class:`QosSpec`) so that the bag writer can store the offered
+QoS without importing rclpy; :func:`qos_profile` builds the ``rclpy.qos.QoSProfile``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from . import topics
+
+__all__ = ["QosSpec", "RELIABLE_10", "CLOCK_QOS", "DIAGNOSTICS_QOS", "QOS", "qos_spec", "qos_profile"]
+
+
+@dataclasses.dataclass(frozen=True)
+class QosSpec:
+    """A QoS profile as plain data.
+
+    reliability : "reliable" | "best_effort"
+    durability : "volatile" | "transient_local"
+    depth : keep-last history depth [messages]
+    """
+
+    reliability: str = "reliable"
+    durability: str = "volatile"
+    depth: int = 10
+
+    def to_rosbag2(self) -> dict:
+        """The profile as rosbag2 metadata version 9 (Jazzy) stores it in
+        ``offered_qos_profiles``: policy names in lower case; zero durations mean
+        "unspecified", i.e. the rmw default (infinite)."""
+        zero = {"sec": 0, "nsec": 0}
+        return {
+            "history": "keep_last",
+            "depth": self.depth,
+            "reliability": self.reliability,
+            "durability": self.durability,
+            "deadline": dict(zero),
+            "lifespan": dict(zero),
+            "liveliness": "automatic",
+            "liveliness_lease_duration": dict(zero),
+            "avoid_ros_namespace_conventions": False,
+        }
+
+
+RELIABLE_10 = QosSpec("reliable", "volatile", 10)
+CLOCK_QOS = QosSpec("reliable", "volatile", 1)
+DIAGNOSTICS_QOS = QosSpec("reliable", "volatile", 10)
+
+#: QoS of every contract topic (relative names, as in :mod:`kite_msgs_py.topics`).
+QOS: dict[str, QosSpec] = {
+    **{t: RELIABLE_10 for t in topics.ALL_TOPICS},
+    topics.CLOCK: CLOCK_QOS,
+    topics.DIAGNOSTICS: DIAGNOSTICS_QOS,
+}
+
+
+def qos_spec(topic: str) -> QosSpec:
+    """QoS spec of a contract topic (relative or absolute without namespace)."""
+    key = topic if topic in QOS else topics.relative(topic)
+    try:
+        return QOS[key]
+    except KeyError:
+        raise KeyError(f"{topic!r} is not a contract topic") from None
+
+
+def qos_profile(topic: str):
+    """``rclpy.qos.QoSProfile`` for a contract topic; pass it to create_publisher /
+    create_subscription so both ends agree."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    spec = qos_spec(topic)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=spec.depth,
+        reliability=ReliabilityPolicy.RELIABLE if spec.reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.VOLATILE if spec.durability == "volatile" else DurabilityPolicy.TRANSIENT_LOCAL,
+    )

@@ -1,0 +1,150 @@
+"""Exact-stamp synchroniser for the measurement set (pure Python, no rclpy).
+
+The five measurement topics of one sample carry the same ``header.stamp``. The
+controller must answer every *complete* set exactly once, promptly from the callback
+that completes it, so this is exact matching (not message_filters' approximate policy):
+
+* :meth:`StampSynchronizer.add` returns the complete set the moment its last part
+  arrives, and never again for that stamp;
+* when a set completes, every pending partial set with an older stamp is dropped (it
+  can no longer be answered in order) and counted;
+* a pending set older than ``horizon_ns`` behind the newest stamp seen is dropped and
+  counted, and at most ``max_pending`` stamps are held (oldest dropped first), so memory
+  stays bounded when a topic goes silent;
+* a repeated (topic, stamp) is counted as a duplicate and ignored (the first value wins),
+  and a part arriving for a stamp at or before the last completed one is counted as late
+  and ignored.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterable
+from typing import Any
+
+from .topics import MEASUREMENT_TOPICS
+
+__all__ = ["CompleteSet", "SyncCounters", "StampSynchronizer"]
+
+
+@dataclasses.dataclass(frozen=True)
+class CompleteSet:
+    """One complete sample: ``values[topic]`` for every synchronised topic, in topic order."""
+
+    stamp_ns: int
+    values: dict[str, Any]
+
+
+@dataclasses.dataclass
+class SyncCounters:
+    """Counters for diagnostics [messages or sets, as named]."""
+
+    received: int = 0  #: messages offered to add()
+    completed: int = 0  #: complete sets returned
+    dropped_sets: int = 0  #: partial sets discarded (overtaken, beyond horizon, over capacity)
+    dropped_messages: int = 0  #: messages inside those discarded sets
+    duplicates: int = 0  #: repeated (topic, stamp), ignored
+    late: int = 0  #: parts for stamps at or before the last completed one, ignored
+
+
+class StampSynchronizer:
+    """Match messages of several topics by identical integer stamp.
+
+    Parameters
+    ----------
+    topics : iterable of str
+        Topics that make up one set (default: the five measurement topics).
+    horizon_ns : int or None
+        Drop a partial set whose stamp is more than this behind the newest stamp seen
+        [ns]; None keeps partial sets until overtaken or over capacity.
+    max_pending : int
+        Most partial sets held at once; the oldest is dropped beyond it.
+    """
+
+    def __init__(
+        self,
+        topics: Iterable[str] = MEASUREMENT_TOPICS,
+        horizon_ns: int | None = None,
+        max_pending: int = 64,
+    ) -> None:
+        self.topics: tuple[str, ...] = tuple(topics)
+        if len(set(self.topics)) != len(self.topics) or not self.topics:
+            raise ValueError("topics must be non-empty and unique")
+        if max_pending < 1:
+            raise ValueError("max_pending must be >= 1")
+        self.horizon_ns = horizon_ns
+        self.max_pending = max_pending
+        self.counters = SyncCounters()
+        self._topic_set = frozenset(self.topics)
+        # stamp -> {topic: value}; dicts keep insertion order, but stamps may arrive out
+        # of order, so the oldest is found with min() (max_pending is small).
+        self._pending: dict[int, dict[str, Any]] = {}
+        self._last_completed: int | None = None
+        self._newest: int | None = None
+
+    # ---------------------------------------------------------------- queries
+    @property
+    def last_completed_ns(self) -> int | None:
+        """Stamp of the last complete set returned [ns], or None."""
+        return self._last_completed
+
+    @property
+    def pending(self) -> int:
+        """Number of partial sets held."""
+        return len(self._pending)
+
+    # ---------------------------------------------------------------- core
+    def add(self, topic: str, stamp_ns: int, value: Any) -> CompleteSet | None:
+        """Offer one message; return the set it completes, else None.
+
+        Raises ValueError for a topic that is not part of the set (a wiring error, not
+        data to count).
+        """
+        if topic not in self._topic_set:
+            raise ValueError(f"{topic!r} is not one of the synchronised topics {self.topics}")
+        stamp_ns = int(stamp_ns)
+        c = self.counters
+        c.received += 1
+        if self._last_completed is not None and stamp_ns <= self._last_completed:
+            if stamp_ns == self._last_completed:
+                c.duplicates += 1
+            else:
+                c.late += 1
+            return None
+        if self._newest is None or stamp_ns > self._newest:
+            self._newest = stamp_ns
+        parts = self._pending.get(stamp_ns)
+        if parts is None:
+            parts = self._pending[stamp_ns] = {}
+        if topic in parts:
+            c.duplicates += 1
+            return None
+        parts[topic] = value
+        if len(parts) == len(self.topics):
+            del self._pending[stamp_ns]
+            self._last_completed = stamp_ns
+            self._drop(lambda s: s < stamp_ns)
+            c.completed += 1
+            return CompleteSet(stamp_ns, {t: parts[t] for t in self.topics})
+        self._expire()
+        return None
+
+    def _expire(self) -> None:
+        if self.horizon_ns is not None and self._newest is not None:
+            limit = self._newest - self.horizon_ns
+            self._drop(lambda s: s < limit)
+        while len(self._pending) > self.max_pending:
+            oldest = min(self._pending)
+            self._drop(lambda s: s == oldest)
+
+    def _drop(self, predicate) -> None:
+        for s in [s for s in self._pending if predicate(s)]:
+            self.counters.dropped_sets += 1
+            self.counters.dropped_messages += len(self._pending.pop(s))
+
+    def reset(self) -> None:
+        """Forget all pending parts and the last completed stamp (e.g. after the sim
+        clock jumps back on a replay restart); counters are kept."""
+        self._pending.clear()
+        self._last_completed = None
+        self._newest = None

@@ -1,0 +1,116 @@
+"""NumPy ↔ message conversions are exact (stamps to the ns, floats bit for bit)."""
+
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+
+from kite_msgs_py import conversions as c
+from kite_msgs_py import diagnostics, topics
+from kite_msgs_py.measurement import MeasurementSet
+
+# Values chosen to catch any float round trip: subnormal, signed zero, huge, not-so-round.
+AWKWARD = np.array([5e-324, -0.0, 1.7976931348623157e308, 0.1, -1 / 3, np.nextafter(1.0, 2.0)])
+STAMPS = [0, 1, 999_999_999, 1_000_000_000, 123_456_789_012_345, -1, -1_500_000_001, 2**31 * 10**9 - 1]
+
+
+def bits(a):
+    return np.asarray(a, dtype=np.float64).view(np.uint64).tolist()
+
+
+def roundtrip(msg):
+    return deserialize_message(serialize_message(msg), type(msg))
+
+
+@pytest.mark.parametrize("ns", STAMPS)
+def test_stamp_exact(ns):
+    t = c.time_from_ns(ns)
+    assert 0 <= t.nanosec < 1_000_000_000
+    assert c.ns_from_time(t) == ns
+    assert c.ns_from_time(roundtrip(c.clock_msg(ns)).clock) == ns
+
+
+def make_set(rng, stamp):
+    return MeasurementSet(
+        stamp_ns=stamp,
+        position=rng.normal(size=3) * 100,
+        velocity=AWKWARD[:3].copy(),
+        acceleration=AWKWARD[3:].copy(),
+        apparent_wind=rng.normal(size=3),
+        attitude=np.array([0.1, -0.2, 0.3, np.nan]),  # non-unit/NaN must pass unchanged
+    )
+
+
+@pytest.mark.parametrize("stamp", STAMPS)
+def test_measurement_set_roundtrip_bit_exact(stamp):
+    m = make_set(np.random.default_rng(stamp & 0xFFFF), stamp)
+    msgs = c.measurement_to_msgs(m)
+    assert tuple(msgs) == topics.MEASUREMENT_TOPICS
+    for t, msg in msgs.items():
+        assert type(msg).__name__ == topics.TYPES[t].split("/")[-1]
+        assert msg.header.frame_id == "ground"
+        assert c.stamp_ns(msg) == stamp
+    back = c.measurement_from_msgs({t: roundtrip(msg) for t, msg in msgs.items()})
+    assert back.stamp_ns == stamp
+    for field in ("position", "velocity", "acceleration", "apparent_wind", "attitude"):
+        assert bits(getattr(back, field)) == bits(getattr(m, field)), field
+
+
+def test_measurement_set_rejects_mixed_stamps_and_missing_parts():
+    m = make_set(np.random.default_rng(0), 10)
+    msgs = c.measurement_to_msgs(m)
+    msgs[topics.ATTITUDE] = c.quaternion_stamped(11, [0, 0, 0, 1])
+    with pytest.raises(ValueError, match="differing stamps"):
+        c.measurement_from_msgs(msgs)
+    del msgs[topics.VELOCITY]
+    with pytest.raises(ValueError, match="missing kite/velocity"):
+        c.measurement_from_msgs(msgs)
+    with pytest.raises(ValueError):
+        c.point_stamped(0, [1.0, 2.0])
+
+
+def test_commands_reference_wind_clock():
+    for v in AWKWARD:
+        assert bits(c.value_from_float64(roundtrip(c.float64_msg(v)))) == bits(v)
+    g = np.array([0.8, -0.1, 0.5]) / np.linalg.norm([0.8, -0.1, 0.5])
+    stamp, back = c.reference_from_msg(roundtrip(c.reference_to_msg(700_000_001, g)))
+    assert stamp == 700_000_001 and bits(back) == bits(g)
+    stamp, w = c.wind_from_msg(roundtrip(c.wind_to_msg(5, AWKWARD[:3])))
+    assert stamp == 5 and bits(w) == bits(AWKWARD[:3])
+    assert c.ns_from_clock(c.clock_msg(42)) == 42
+
+
+def test_tracking_and_weights():
+    values = {name: float(i) / 7 for i, name in enumerate(reversed(topics.TRACKING_NAMES))}
+    values["extra"] = -0.0
+    msg = roundtrip(c.tracking_to_msg(3, values))
+    assert list(msg.name) == [*topics.TRACKING_NAMES, "extra"]
+    stamp, back = c.scalars_from_msg(msg)
+    assert stamp == 3 and back == values and bits(back["extra"]) == bits(-0.0)
+
+    rng = np.random.default_rng(1)
+    cx, cy, cz = rng.normal(size=(3, topics.WEIGHT_COUNT))
+    msg = roundtrip(c.weights_to_msg(9, cx, cy, cz))
+    assert list(msg.name) == list(topics.weight_names())
+    stamp, bx, by, bz = c.weights_from_msg(msg)
+    assert stamp == 9 and bits(bx) == bits(cx) and bits(by) == bits(cy) and bits(bz) == bits(cz)
+    with pytest.raises(ValueError):
+        c.weights_to_msg(0, cx, cy, cz[:-1])
+
+
+def test_msg_to_dict():
+    d = c.msg_to_dict(c.scalars_to_msg(1_000_000_005, ["a"], [2.5]))
+    assert d == {"header": {"stamp": 1_000_000_005, "frame_id": "ground"}, "name": ["a"],
+                 "position": [2.5], "velocity": [], "effort": []}
+
+
+def test_diagnostics():
+    s = diagnostics.status("controller", "ERROR", "stale input", {"rejected_sets": 3, "age_s": 0.62})
+    a = roundtrip(diagnostics.array(1_500_000_000, [s, diagnostics.status("plant", diagnostics.OK, "")]))
+    assert diagnostics.array_stamp_ns(a) == 1_500_000_000
+    d = diagnostics.status_to_dict(a.status[0])
+    assert d == {"level": "ERROR", "name": "kitetrack/controller", "message": "stale input",
+                 "values": {"rejected_sets": "3", "age_s": "0.62"}}
+    assert diagnostics.status_to_dict(a.status[1])["level"] == "OK"
+    assert diagnostics.status("x", 3, "").level == diagnostics.STALE
+    with pytest.raises(ValueError):
+        diagnostics.status("x", "BAD", "")

@@ -1,0 +1,129 @@
+"""Exact-stamp synchroniser: exact counts under shuffled arrival, drops and duplicates."""
+
+import random
+
+import pytest
+
+from kite_msgs_py.sync import StampSynchronizer
+from kite_msgs_py.topics import MEASUREMENT_TOPICS
+
+DT = 100_000_000  # 10 Hz [ns]
+
+
+def parts(stamp):
+    return [(t, stamp, (t, stamp)) for t in MEASUREMENT_TOPICS]
+
+
+def test_in_order_every_set_once_when_last_part_arrives():
+    s = StampSynchronizer()
+    for k in range(50):
+        got = [s.add(*p) for p in parts(k * DT)]
+        assert got[:-1] == [None] * 4  # nothing before the last part
+        assert got[-1].stamp_ns == k * DT
+        assert list(got[-1].values) == list(MEASUREMENT_TOPICS)
+        assert got[-1].values["kite/attitude"] == ("kite/attitude", k * DT)
+    c = s.counters
+    assert (c.received, c.completed, c.dropped_sets, c.duplicates, c.late) == (250, 50, 0, 0, 0)
+    assert s.pending == 0
+
+
+def test_shuffled_within_a_window_of_sets():
+    # Parts of sets k and k+1 interleave arbitrarily, but set k completes before k+1's
+    # last part: nothing may be lost.
+    rng = random.Random(7)
+    s = StampSynchronizer()
+    out = []
+    n = 200
+    for k in range(0, n, 2):
+        a, b = parts(k * DT), parts((k + 1) * DT)
+        last_b = b.pop()
+        mixed = a + b
+        rng.shuffle(mixed)
+        # ensure set k is complete before set k+1 can complete
+        for p in mixed + [last_b]:
+            r = s.add(*p)
+            if r:
+                out.append(r.stamp_ns)
+    assert out == [k * DT for k in range(n)]
+    assert s.counters.completed == n and s.counters.dropped_sets == 0
+
+
+def test_fully_shuffled_counts_are_exact():
+    # Arbitrary order: a set is returned iff it completes before any newer set completes.
+    rng = random.Random(3)
+    msgs = [p for k in range(100) for p in parts(k * DT)]
+    rng.shuffle(msgs)
+    s = StampSynchronizer(max_pending=1000)
+    got = [r.stamp_ns for r in (s.add(*p) for p in msgs) if r]
+    # reference model
+    seen, done, last = {}, [], -1
+    for t, st, _ in msgs:
+        if st <= last:
+            continue
+        seen.setdefault(st, set()).add(t)
+        if len(seen[st]) == 5:
+            done.append(st)
+            last = st
+            seen = {k: v for k, v in seen.items() if k > st}
+    assert got == done and got == sorted(got)
+    c = s.counters
+    assert c.completed == len(done)
+    assert c.received == 500
+    assert c.completed * 5 + c.dropped_messages + c.late + c.duplicates + sum(
+        len(v) for v in seen.values()) == 500
+    assert c.duplicates == 0
+
+
+def test_overtaken_partial_sets_are_dropped_and_late_parts_counted():
+    s = StampSynchronizer()
+    for t, st, v in parts(0)[:3]:  # set 0 incomplete (3 of 5)
+        s.add(t, st, v)
+    for t, st, v in parts(DT)[:2]:  # set 1 incomplete (2 of 5)
+        s.add(t, st, v)
+    results = [s.add(*p) for p in parts(2 * DT)]
+    assert results[-1].stamp_ns == 2 * DT
+    assert s.counters.dropped_sets == 2 and s.counters.dropped_messages == 5
+    assert s.pending == 0
+    # the missing parts of set 0 arrive late: ignored, counted, never completed
+    for p in parts(0)[3:]:
+        assert s.add(*p) is None
+    assert s.counters.late == 2 and s.counters.completed == 1
+
+
+def test_duplicates():
+    s = StampSynchronizer()
+    first = parts(DT)
+    s.add(*first[0])
+    assert s.add(first[0][0], DT, "again") is None  # same topic, same stamp, pending
+    for p in first[1:]:
+        r = s.add(*p)
+    assert r.values[first[0][0]] == first[0][2]  # first value wins
+    assert s.add(*first[2]) is None  # after completion
+    assert s.counters.duplicates == 2 and s.counters.completed == 1
+
+
+def test_horizon_and_capacity_bound_memory():
+    s = StampSynchronizer(horizon_ns=3 * DT)
+    for k in range(10):  # attitude never arrives
+        for p in parts(k * DT)[:4]:
+            s.add(*p)
+    # sets older than newest - horizon are gone: stamps 6..9 remain (9 - 3 = 6)
+    assert s.pending == 4
+    assert s.counters.dropped_sets == 6 and s.counters.dropped_messages == 24
+    s = StampSynchronizer(max_pending=5)
+    for k in range(1000):
+        s.add(MEASUREMENT_TOPICS[0], k * DT, None)
+    assert s.pending == 5 and s.counters.dropped_sets == 995
+
+
+def test_unknown_topic_and_reset():
+    s = StampSynchronizer()
+    with pytest.raises(ValueError):
+        s.add("kite/steering", 0, 0.0)
+    for p in parts(5 * DT):
+        s.add(*p)
+    s.reset()
+    assert s.last_completed_ns is None
+    assert [s.add(*p) for p in parts(0)][-1].stamp_ns == 0  # replay restart from t = 0
+    with pytest.raises(ValueError):
+        StampSynchronizer(topics=("a", "a"))

@@ -1,0 +1,106 @@
+"""The contract's topic table: names, types, QoS, and that the pure modules stay ROS-free."""
+
+import importlib
+import subprocess
+import sys
+
+import pytest
+
+from kite_msgs_py import qos, topics
+
+
+def test_names_are_relative_except_ros_wide_ones():
+    for t in topics.ALL_TOPICS:
+        if t in (topics.DIAGNOSTICS, topics.CLOCK):
+            assert t.startswith("/")
+        else:
+            assert not t.startswith("/") and not t.endswith("/"), t
+
+
+def test_names_unique_and_typed():
+    assert len(set(topics.ALL_TOPICS)) == len(topics.ALL_TOPICS) == 15
+    for t in topics.ALL_TOPICS:
+        pkg, ns, name = topics.message_type(t).split("/")
+        assert ns == "msg"
+        # every type is importable from the installed interfaces
+        assert hasattr(importlib.import_module(f"{pkg}.msg"), name)
+
+
+def test_measurement_topics_match_the_contract_table():
+    assert topics.MEASUREMENT_TOPICS == (
+        "kite/position",
+        "kite/velocity",
+        "kite/acceleration",
+        "kite/apparent_wind",
+        "kite/attitude",
+    )
+    assert [topics.TYPES[t] for t in topics.MEASUREMENT_TOPICS] == [
+        "geometry_msgs/msg/PointStamped",
+        "geometry_msgs/msg/Vector3Stamped",
+        "geometry_msgs/msg/Vector3Stamped",
+        "geometry_msgs/msg/Vector3Stamped",
+        "geometry_msgs/msg/QuaternionStamped",
+    ]
+    assert topics.TYPES["kite/steering"] == "std_msgs/msg/Float64"
+    assert topics.TYPES["kite/controller/reference"] == "geometry_msgs/msg/PointStamped"
+    assert topics.FRAME_GROUND == "ground"
+
+
+def test_absolute_and_relative():
+    assert topics.absolute(topics.POSITION) == "/kite/position"
+    assert topics.absolute(topics.POSITION, "/kite1/") == "/kite1/kite/position"
+    assert topics.absolute(topics.CLOCK, "kite1") == "/clock"
+    for t in topics.ALL_TOPICS:
+        assert topics.relative(topics.absolute(t, "ns")[len("/ns"):] if not t.startswith("/") else t) == t
+        assert topics.relative(topics.absolute(t, "a/b"), "a/b") == t
+    assert topics.message_type("/wind") == "geometry_msgs/msg/Vector3Stamped"
+    with pytest.raises(KeyError):
+        topics.message_type("kite/nope")
+    with pytest.raises(ValueError):
+        topics.relative("/other/kite/position", "kite1")
+
+
+def test_bag_topic_lists():
+    # issue 4's bag list, absolute
+    assert [topics.absolute(t) for t in topics.BAG_TOPICS[:8]] == [
+        "/kite/position",
+        "/kite/velocity",
+        "/kite/acceleration",
+        "/kite/apparent_wind",
+        "/kite/attitude",
+        "/kite/steering",
+        "/kite/controller/reference",
+        "/wind",
+    ]
+    assert set(topics.BAG_TOPICS) <= set(topics.RECORDED_TOPICS) <= set(topics.ALL_TOPICS)
+    assert topics.CLOCK not in topics.RECORDED_TOPICS
+
+
+def test_named_scalars():
+    names = topics.weight_names()
+    assert len(names) == 63 and names[0] == "cx_0" and names[21] == "cy_0" and names[-1] == "cz_20"
+    assert len(set(topics.TRACKING_NAMES)) == len(topics.TRACKING_NAMES)
+    assert topics.TRACKING_NAMES[:2] == ("tracking_error", "modified_tracking_error")
+
+
+def test_qos_for_every_topic():
+    for t in topics.ALL_TOPICS:
+        spec = qos.qos_spec(t)
+        assert spec.reliability == "reliable" and spec.durability == "volatile"
+    for t in (*topics.MEASUREMENT_TOPICS, *topics.COMMAND_TOPICS):
+        assert qos.qos_spec(t).depth == 10
+    assert qos.qos_spec(topics.CLOCK).depth == 1
+    profile = qos.qos_profile(topics.POSITION)
+    from rclpy.qos import ReliabilityPolicy
+
+    assert profile.depth == 10 and profile.reliability == ReliabilityPolicy.RELIABLE
+
+
+def test_pure_modules_do_not_import_rclpy():
+    code = (
+        "import sys, kite_msgs_py, kite_msgs_py.topics, kite_msgs_py.sync, kite_msgs_py.qos, "
+        "kite_msgs_py.bag\n"
+        "bad = [m for m in ('rclpy', 'geometry_msgs', 'std_msgs') if m in sys.modules]\n"
+        "assert not bad, bad\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
