@@ -60,14 +60,23 @@ def autocorrelation(x: np.ndarray, lag: int) -> float:
     return float(np.dot(x[:-lag], x[lag:]) / (len(x) - lag) / np.dot(x, x) * len(x))
 
 
-def band_errors(f, measured, expected, f_min, f_max, bands=16):
-    """Max relative error of band-averaged spectra over log-spaced bands in [f_min, f_max]."""
-    edges = np.geomspace(f_min, f_max, bands + 1)
+def band_errors(f, measured, expected, f_max, first_bin=5, min_bins=10):
+    """Max relative error of band-averaged spectra, skipping the lowest `first_bin` bins.
+
+    Bands are runs of Welch bins, each max(min_bins, 20 % of its first index) wide: narrow
+    enough to follow the spectrum's shape, wide enough that one band's average has a few
+    per cent of sampling error (adjacent Hann-windowed bins are correlated).
+    """
     errors = []
-    for lo, hi in zip(edges[:-1], edges[1:]):
-        sel = (f >= lo) & (f < hi)
-        assert sel.sum() >= 3, "each band must average several Welch bins"
+    start = first_bin
+    while True:
+        stop = start + max(min_bins, start // 5)
+        if stop > len(f) or f[stop - 1] > f_max:
+            break
+        sel = slice(start, stop)
         errors.append(abs(measured[sel].mean() / expected[sel].mean() - 1.0))
+        start = stop
+    assert len(errors) >= 10
     return max(errors)
 
 
@@ -87,10 +96,11 @@ def test_simplified_autocorrelation_is_exponential(ou_series, tau):
 def test_simplified_welch_psd_matches_exact_ar1_spectrum(ou_series):
     fs = 1.0 / STEP
     for c in range(3):
-        f, p = welch(ou_series[:, c], fs=fs, nperseg=2**14)
-        expected = ar1_psd(f[1:], SIGMAS[c], RATE, STEP)
-        # above the lowest bins (f ≥ 5 Δf) and below Nyquist
-        assert band_errors(f[1:], p[1:], expected, 5 * f[1], 0.49 * fs) < 0.10
+        f, p = welch(ou_series[:, c], fs=fs, nperseg=2**12)  # Δf = 0.024 Hz, ~1000 segments
+        expected = ar1_psd(f, SIGMAS[c], RATE, STEP)
+        # above the lowest bins (f ≥ 5 Δf = 0.12 Hz, below the knee δ/2π = 0.16 Hz) to near Nyquist
+        # (scipy does not double the Nyquist bin)
+        assert band_errors(f, p, expected, 0.49 * fs) < 0.10
 
 
 def test_ar1_spectrum_tends_to_the_continuous_ou_spectrum():
@@ -271,10 +281,10 @@ def test_dryden_autocorrelation(dryden_series, lag_lengths):
 def test_dryden_welch_psd_matches_mil_spectra(dryden_series):
     x, scales, sigmas = dryden_series
     for c, order in enumerate((1, 2, 2)):
-        f, p = welch(x[:, c], fs=1.0 / STEP, nperseg=2**15)
-        expected = dryden_psd(f[1:], sigmas[c], scales[c], DRYDEN_AIRSPEED, order)
-        # below 5 Hz (fs/20) aliasing of the sampled spectrum is < 1 %
-        assert band_errors(f[1:], p[1:], expected, 5 * f[1], 5.0, bands=12) < 0.10
+        f, p = welch(x[:, c], fs=1.0 / STEP, nperseg=2**12)
+        expected = dryden_psd(f, sigmas[c], scales[c], DRYDEN_AIRSPEED, order)
+        # from 5 Δf = 0.12 Hz (knee of u: 0.12 Hz) to 5 Hz = fs/20, where aliasing is < 1 %
+        assert band_errors(f, p, expected, 5.0) < 0.10
 
 
 def test_dryden_state_stays_stationary_when_airspeed_changes():
