@@ -1,0 +1,653 @@
+"""rosbag2-compatible MCAP bags: writer, crash-tolerant reader and repair.
+
+Layout on disk (as rosbag2 writes it, so that ``rosbags.highlevel.AnyReader`` opens it)::
+
+    <bag>/                      a directory, e.g. run-42/bag
+        <bag-name>_0.mcap       MCAP, profile "ros2", schemas "ros2msg", messages "cdr"
+        metadata.yaml           rosbag2 metadata version 9, written by close()
+
+The MCAP file holds one Schema per message type (the complete .msg text with every
+dependency, concatenated exactly as rosbag2's LocalMessageDefinitionSource does), one
+Channel per topic (absolute name; metadata ``offered_qos_profiles`` and
+``topic_type_hash`` as rosbag2 Jazzy writes them), messages as the raw CDR bytes that
+``rclpy.serialization.serialize_message`` produced (never re-encoded), and at close a
+``rosbag2`` Metadata record, the summary section and the footer.
+
+Crash tolerance: messages go into chunks, and a chunk is closed and handed to the kernel
+(``write`` + ``flush``; no fsync is needed to survive the *process* dying) at least every
+``flush_interval_s`` of wall time (default 0.5 s, by a background thread even when no
+message arrives) or every ``flush_every`` messages. A writer killed with SIGKILL thus
+leaves a file without summary and footer in which every message written more than
+``flush_interval_s`` (plus scheduling slack) before the kill sits in a complete chunk.
+:func:`read_messages` reads such a file by a linear scan, and :func:`recover` rewrites
+it as a complete, indexed bag with a metadata.yaml.
+
+Needs no ``rclpy.init``; rclpy is imported only by :meth:`BagWriter.write_message` and
+when decoding messages.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import importlib
+import io
+import json
+import os
+import re
+import sys
+import threading
+import time
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import Any
+
+import yaml
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import CompressionType
+from mcap.writer import Writer as McapWriter
+
+from . import topics as _topics
+from .qos import QosSpec, qos_spec
+
+__all__ = [
+    "DEFAULT_FLUSH_INTERVAL_S",
+    "RawMessage",
+    "BagWriter",
+    "BagReader",
+    "read_messages",
+    "is_complete",
+    "recover",
+    "mcap_files",
+    "message_definition",
+    "type_hash",
+    "serialize",
+    "cdr_length",
+]
+
+#: Wall-time bound between chunk flushes [s]; 0.5 s leaves margin for the 1 s promise.
+DEFAULT_FLUSH_INTERVAL_S = 0.5
+#: rosbag2 metadata.yaml version written (Jazzy).
+METADATA_VERSION = 9
+ROS_DISTRO = "jazzy"
+_MAGIC = b"\x89MCAP0\r\n"
+_DELIMITER = "=" * 80 + "\n"
+_LIBRARY = "kitetrack kite_msgs_py.bag (mcap-python)"
+
+
+# ====================================================================== message definitions
+_FIELD_TYPE = re.compile(r"(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+")
+_PRIMITIVES = frozenset(
+    "bool byte char float32 float64 int8 uint8 int16 uint16 int32 uint32 int64 uint64 string".split()
+)
+_definition_cache: dict[str, str] = {}
+
+
+def _share_dirs() -> list[Path]:
+    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    prefixes.append(sys.prefix)
+    return [Path(p) / "share" for p in prefixes]
+
+
+def _interface_file(msgtype: str, suffix: str) -> Path | None:
+    parts = msgtype.split("/")
+    pkg, ns, name = (parts[0], "msg", parts[1]) if len(parts) == 2 else parts
+    for share in _share_dirs():
+        path = share / pkg / ns / f"{name}{suffix}"
+        if path.is_file():
+            return path
+    return None
+
+
+def message_definition(msgtype: str) -> str:
+    """Complete ``ros2msg`` definition of ``msgtype`` ("pkg/msg/Type") as rosbag2 stores
+    it: the type's .msg text, then for each dependency (sorted, each once, depth first) a
+    line of 80 ``=``, a line ``MSG: <dep as spelled in the field>`` and that .msg text.
+
+    Reads the installed .msg files (AMENT_PREFIX_PATH, then the Python prefix); falls back
+    to rosbags' typestore (same types, comments stripped) if they are not installed.
+    """
+    if msgtype in _definition_cache:
+        return _definition_cache[msgtype]
+    seen: set[str] = set()
+
+    def text_of(name: str, depth: int) -> str:
+        if depth <= 0:
+            raise RuntimeError(f"recursion too deep resolving {msgtype}")
+        path = _interface_file(name, ".msg")
+        if path is None:
+            raise FileNotFoundError(name)
+        text = path.read_text()
+        package = name.split("/")[0]
+        deps = set()
+        for match in _FIELD_TYPE.finditer(text):
+            t = match.group(1)
+            if t in _PRIMITIVES:
+                continue
+            deps.add(t if "/" in t else f"{package}/{t}")
+        out = text
+        for dep in sorted(deps):
+            if dep not in seen:
+                seen.add(dep)
+                out += "\n" + _DELIMITER + f"MSG: {dep}\n" + text_of(dep, depth - 1)
+        return out
+
+    try:
+        definition = text_of(msgtype, 50)
+    except FileNotFoundError:
+        definition, _ = _typestore().generate_msgdef(msgtype, ros_version=2)
+    _definition_cache[msgtype] = definition
+    return definition
+
+
+def type_hash(msgtype: str) -> str:
+    """RIHS01 type description hash of ``msgtype`` (from the installed .json type
+    description, else computed by rosbags), as rosbag2 stores it."""
+    path = _interface_file(msgtype, ".json")
+    if path is not None:
+        for entry in json.loads(path.read_text()).get("type_hashes", []):
+            if entry.get("type_name") == msgtype:
+                return entry["hash_string"]
+    return _typestore().hash_rihs01(msgtype)
+
+
+@functools.lru_cache(maxsize=1)
+def _typestore():
+    """rosbags' Jazzy type store (loaded on first use: it takes ~0.1 s)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+# ====================================================================== serialization
+# rclpy.serialization.serialize_message (rmw_fastrtps' rmw_serialize) returns a buffer of
+# Fast-CDR's *estimated* size, which is 4 bytes too long for every empty float64 sequence
+# (a JointState with empty velocity and effort gains 8 bytes of junk). The bytes a ROS
+# subscription receives are exact, and rosbags refuses a message with > 3 trailing
+# bytes. serialize() trims to the exact CDR length, so the in-process runner and the ROS
+# recorder store the same bytes for the same message.
+_EXACT_TYPES = frozenset(
+    {
+        "geometry_msgs/msg/PointStamped",
+        "geometry_msgs/msg/Vector3Stamped",
+        "geometry_msgs/msg/QuaternionStamped",
+        "std_msgs/msg/Float64",
+        "rosgraph_msgs/msg/Clock",
+    }
+)
+
+
+def _align(offset: int, n: int) -> int:
+    return (offset + n - 1) // n * n
+
+
+def _joint_state_length(msg) -> int:
+    # CDR offsets count from the end of the 4-byte encapsulation header.
+    o = 8  # stamp: int32 sec, uint32 nanosec
+    o = _align(o, 4) + 4 + len(msg.header.frame_id.encode()) + 1
+    o = _align(o, 4) + 4
+    for name in msg.name:
+        o = _align(o, 4) + 4 + len(name.encode()) + 1
+    for seq in (msg.position, msg.velocity, msg.effort):
+        o = _align(o, 4) + 4
+        if len(seq):
+            o = _align(o, 8) + 8 * len(seq)
+    return 4 + o
+
+
+def _msgtype_of(msg) -> str:
+    cls = type(msg)
+    return f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}"
+
+
+def cdr_length(data: bytes, msgtype: str) -> int:
+    """Exact length [bytes] of the CDR message at the start of ``data`` (rosbags' parser)."""
+    store = _typestore()
+    md = store.get_msgdef(msgtype)
+    func = md.deserialize_cdr_le if data[1] else md.deserialize_cdr_be
+    _, pos = func(memoryview(data)[4:], 0, md.cls, store)
+    return 4 + pos
+
+
+def serialize(msg) -> bytes:
+    """CDR bytes of an rclpy message, exactly as a ROS subscription receives them in
+    length (``serialize_message`` trimmed of its over-allocation; no rclpy.init needed)."""
+    from rclpy.serialization import serialize_message
+
+    data = serialize_message(msg)
+    msgtype = _msgtype_of(msg)
+    if msgtype in _EXACT_TYPES:
+        return data
+    if msgtype == "sensor_msgs/msg/JointState":
+        return data[: _joint_state_length(msg)]
+    return data[: cdr_length(data, msgtype)]
+
+
+# ====================================================================== writer
+def _bag_paths(path: Path) -> tuple[Path, Path]:
+    return path / f"{path.name}_0.mcap", path / "metadata.yaml"
+
+
+@dataclasses.dataclass
+class _TopicInfo:
+    channel_id: int
+    msgtype: str
+    qos: QosSpec
+    type_hash: str
+    count: int = 0
+
+
+class BagWriter:
+    """Write a rosbag2-compatible MCAP bag directory.
+
+    Parameters
+    ----------
+    path : str or Path
+        Bag directory to create (must not exist, or be empty); the MCAP file inside is
+        ``<name>_0.mcap`` with ``name`` the directory's name.
+    namespace : str
+        Namespace pushed onto relative contract topic names (bags store absolute names).
+    flush_interval_s : float or None
+        Close the open chunk at least this often [s of wall time]; None disables the
+        time-based flush (then only ``flush_every``/``chunk_size`` close chunks).
+    flush_every : int or None
+        Also close the chunk after this many messages.
+    chunk_size : int
+        Also close the chunk when it exceeds this size [bytes] (rosbag2 uses ~768 KiB).
+    compression : "zstd" | "lz4" | "none"
+        Chunk compression (readable by mcap, mcap_ros2 and rosbags).
+
+    The writer is thread-safe: a background thread closes chunks on time, so a recorder
+    that stops receiving still gets its last messages onto disk.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        namespace: str = "",
+        flush_interval_s: float | None = DEFAULT_FLUSH_INTERVAL_S,
+        flush_every: int | None = None,
+        chunk_size: int = 768 * 1024,
+        compression: str = "zstd",
+    ) -> None:
+        self.path = Path(path)
+        if self.path.exists() and any(self.path.iterdir()):
+            raise FileExistsError(f"bag directory {str(self.path)!r} exists and is not empty")
+        self.path.mkdir(parents=True, exist_ok=True)
+        self.mcap_path, self.metadata_path = _bag_paths(self.path)
+        self.namespace = namespace
+        self.flush_interval_s = flush_interval_s
+        self.flush_every = flush_every
+        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+        if compression not in comp:
+            raise ValueError(f"compression must be one of {sorted(comp)}, not {compression!r}")
+        self._file = open(self.mcap_path, "xb")
+        self._mcap = McapWriter(self._file, chunk_size=chunk_size, compression=comp[compression])
+        self._mcap.start(profile="ros2", library=_LIBRARY)
+        # Push the header to the kernel at once: even an instantly killed writer leaves a
+        # file that is recognisably MCAP.
+        self._file.flush()
+        self._schemas: dict[str, int] = {}
+        self._topics: dict[str, _TopicInfo] = {}
+        self._lock = threading.Lock()
+        self._unflushed = 0
+        self._last_flush = time.monotonic()
+        self._min_time: int | None = None
+        self._max_time: int | None = None
+        self._closed = False
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        if flush_interval_s is not None:
+            if not flush_interval_s > 0:
+                raise ValueError("flush_interval_s must be > 0 or None")
+            self._thread = threading.Thread(target=self._flush_loop, name="bag-flush", daemon=True)
+            self._thread.start()
+
+    # ---------------------------------------------------------------- topics
+    def _name(self, topic: str) -> str:
+        return _topics.absolute(topic, self.namespace)
+
+    def add_topic(self, topic: str, msgtype: str | None = None, qos: QosSpec | None = None) -> str:
+        """Register a topic (done implicitly by the first write); returns its bag name.
+
+        ``msgtype`` and ``qos`` default to the contract's for contract topics.
+        """
+        name = self._name(topic)
+        with self._lock:
+            self._add_topic_locked(name, topic, msgtype, qos)
+        return name
+
+    def _add_topic_locked(self, name: str, topic: str, msgtype: str | None, qos: QosSpec | None) -> _TopicInfo:
+        info = self._topics.get(name)
+        if info is not None:
+            if msgtype is not None and msgtype != info.msgtype:
+                raise ValueError(f"{name} was registered as {info.msgtype}, not {msgtype}")
+            return info
+        if msgtype is None:
+            msgtype = _topics.message_type(topic)
+        if qos is None:
+            try:
+                qos = qos_spec(topic)
+            except (KeyError, ValueError):
+                qos = QosSpec()
+        schema_id = self._schemas.get(msgtype)
+        if schema_id is None:
+            schema_id = self._mcap.register_schema(msgtype, "ros2msg", message_definition(msgtype).encode())
+            self._schemas[msgtype] = schema_id
+        digest = type_hash(msgtype)
+        metadata = {
+            "offered_qos_profiles": yaml.safe_dump([qos.to_rosbag2()], sort_keys=False).strip(),
+            "topic_type_hash": digest,
+        }
+        channel_id = self._mcap.register_channel(name, "cdr", schema_id, metadata)
+        info = self._topics[name] = _TopicInfo(channel_id, msgtype, qos, digest)
+        return info
+
+    # ---------------------------------------------------------------- writing
+    def write(
+        self,
+        topic: str,
+        data: bytes,
+        log_time_ns: int,
+        publish_time_ns: int | None = None,
+        msgtype: str | None = None,
+    ) -> None:
+        """Append one message given as serialized CDR bytes (stored as is).
+
+        topic : relative contract name (namespace is pushed) or absolute name.
+        log_time_ns : receive / sample time [ns] (sim time in sim runs).
+        publish_time_ns : send time [ns]; defaults to ``log_time_ns``.
+        msgtype : "pkg/msg/Type"; defaults to the contract type of ``topic``.
+        """
+        name = self._name(topic)
+        log_time_ns = int(log_time_ns)
+        publish = log_time_ns if publish_time_ns is None else int(publish_time_ns)
+        with self._lock:
+            if self._closed:
+                raise ValueError("bag is closed")
+            info = self._topics.get(name) or self._add_topic_locked(name, topic, msgtype, None)
+            if msgtype is not None and msgtype != info.msgtype:
+                raise ValueError(f"{name} was registered as {info.msgtype}, not {msgtype}")
+            self._mcap.add_message(
+                channel_id=info.channel_id,
+                log_time=log_time_ns,
+                data=bytes(data),
+                publish_time=publish,
+                sequence=info.count,
+            )
+            info.count += 1
+            self._min_time = log_time_ns if self._min_time is None else min(self._min_time, log_time_ns)
+            self._max_time = log_time_ns if self._max_time is None else max(self._max_time, log_time_ns)
+            self._unflushed += 1
+            if (self.flush_every is not None and self._unflushed >= self.flush_every) or (
+                self.flush_interval_s is not None
+                and time.monotonic() - self._last_flush >= self.flush_interval_s
+            ):
+                self._flush_locked()
+
+    def write_message(self, topic: str, msg: Any, stamp_ns: int, publish_time_ns: int | None = None) -> None:
+        """Serialize ``msg`` with rclpy (:func:`serialize`; no rclpy.init needed) and
+        :meth:`write` it with log time ``stamp_ns``; the type is taken from the message."""
+        self.write(topic, serialize(msg), stamp_ns, publish_time_ns, _msgtype_of(msg))
+
+    def flush(self) -> None:
+        """Close the open chunk and hand everything to the kernel."""
+        with self._lock:
+            if not self._closed:
+                self._flush_locked()
+
+    def _flush_locked(self) -> None:
+        self._mcap.flush()
+        self._unflushed = 0
+        self._last_flush = time.monotonic()
+
+    def _flush_loop(self) -> None:
+        assert self.flush_interval_s is not None
+        # Wake at half the interval so a chunk is never older than the interval on disk
+        # even when the wake-up is late by up to half of it.
+        while not self._stop.wait(self.flush_interval_s / 2):
+            with self._lock:
+                if (
+                    not self._closed
+                    and self._unflushed
+                    and time.monotonic() - self._last_flush >= self.flush_interval_s / 2
+                ):
+                    self._flush_locked()
+
+    # ---------------------------------------------------------------- closing
+    @property
+    def message_count(self) -> int:
+        return sum(i.count for i in self._topics.values())
+
+    def close(self) -> None:
+        """Finish the MCAP (rosbag2 metadata record, summary, footer) and write
+        metadata.yaml. Idempotent."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            info = self._metadata()
+            self._mcap.add_metadata(
+                "rosbag2",
+                {"serialized_metadata": yaml.safe_dump(info, sort_keys=False), "ROS_DISTRO": ROS_DISTRO},
+            )
+            self._mcap.finish()
+            self._file.close()
+            tmp = self.metadata_path.with_suffix(".yaml.tmp")
+            tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False))
+            tmp.replace(self.metadata_path)
+
+    def _metadata(self) -> dict:
+        start = self._min_time or 0
+        duration = (self._max_time or 0) - start
+        return _metadata_dict(
+            self.mcap_path.name,
+            start,
+            duration,
+            [(name, i.msgtype, i.qos, i.type_hash, i.count) for name, i in self._topics.items()],
+        )
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+def _metadata_dict(file_name: str, start: int, duration: int, rows: list[tuple]) -> dict:
+    """rosbag2 ``rosbag2_bagfile_information`` (version 9)."""
+    count = sum(r[4] for r in rows)
+    return {
+        "version": METADATA_VERSION,
+        "storage_identifier": "mcap",
+        "duration": {"nanoseconds": int(duration)},
+        "starting_time": {"nanoseconds_since_epoch": int(start)},
+        "message_count": count,
+        "topics_with_message_count": [
+            {
+                "topic_metadata": {
+                    "name": name,
+                    "type": msgtype,
+                    "serialization_format": "cdr",
+                    "offered_qos_profiles": [qos.to_rosbag2()],
+                    "type_description_hash": digest,
+                },
+                "message_count": n,
+            }
+            for name, msgtype, qos, digest, n in rows
+        ],
+        "compression_format": "",
+        "compression_mode": "",
+        "relative_file_paths": [file_name],
+        "files": [
+            {
+                "path": file_name,
+                "starting_time": {"nanoseconds_since_epoch": int(start)},
+                "duration": {"nanoseconds": int(duration)},
+                "message_count": count,
+            }
+        ],
+        "custom_data": {},
+        "ros_distro": ROS_DISTRO,
+    }
+
+
+# ====================================================================== reading
+@dataclasses.dataclass(frozen=True)
+class RawMessage:
+    """One stored message: absolute topic, type, times [ns] and the CDR bytes."""
+
+    topic: str
+    msgtype: str
+    log_time_ns: int
+    publish_time_ns: int
+    data: bytes
+    sequence: int = 0
+
+
+def mcap_files(path: str | os.PathLike) -> list[Path]:
+    """The MCAP file(s) of a bag directory (or ``[path]`` for a file), in split order."""
+    p = Path(path)
+    if p.is_file():
+        return [p]
+    meta = p / "metadata.yaml"
+    if meta.is_file():
+        info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+        return [p / Path(f).name for f in info["relative_file_paths"]]
+    return sorted(p.glob("*.mcap"), key=lambda f: (len(f.name), f.name))
+
+
+def is_complete(path: str | os.PathLike) -> bool:
+    """True when every MCAP file of the bag ends with a footer and magic (closed cleanly)."""
+    for f in mcap_files(path):
+        with open(f, "rb") as fh:
+            fh.seek(0, io.SEEK_END)
+            if fh.tell() < 2 * len(_MAGIC) + 37:
+                return False
+            fh.seek(-len(_MAGIC), io.SEEK_END)
+            if fh.read() != _MAGIC:
+                return False
+    return True
+
+
+def _scan(fh) -> Iterator[tuple[Schema | None, Channel, Message]]:
+    """Linear scan of a possibly truncated MCAP: yields messages of every complete
+    record (in file order) and stops quietly at the first incomplete or corrupt one."""
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    reader = StreamReader(fh, emit_chunks=True, validate_crcs=False)
+    records = reader.records
+    while True:
+        try:
+            record = next(records)
+            inner = breakup_chunk(record, validate_crc=True) if isinstance(record, Chunk) else [record]
+        except StopIteration:
+            return
+        except Exception:  # McapError/EndOfFile, bad CRC or garbage: the truncated tail
+            return
+        for rec in inner:
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec
+            elif isinstance(rec, Message):
+                channel = channels.get(rec.channel_id)
+                if channel is not None:
+                    yield schemas.get(channel.schema_id), channel, rec
+
+
+def read_messages(
+    path: str | os.PathLike, topics: Iterable[str] | None = None
+) -> Iterator[RawMessage]:
+    """Every message of a bag directory or MCAP file, raw.
+
+    A complete file is read through its index, in log-time order. A truncated one (writer
+    killed) is scanned linearly in file order up to its last complete chunk; sort by
+    ``log_time_ns`` if order matters. ``topics``: absolute names to keep (default all).
+    """
+    wanted = None if topics is None else set(topics)
+    for f in mcap_files(path):
+        complete = is_complete(f)
+        with open(f, "rb") as fh:
+            if complete:
+                source = make_reader(fh).iter_messages(topics=wanted, log_time_order=True)
+            else:
+                source = _scan(fh)
+            for schema, channel, message in source:
+                if wanted is not None and channel.topic not in wanted:
+                    continue
+                yield RawMessage(
+                    topic=channel.topic,
+                    msgtype=schema.name if schema is not None else "",
+                    log_time_ns=message.log_time,
+                    publish_time_ns=message.publish_time,
+                    data=message.data,
+                    sequence=message.sequence,
+                )
+
+
+def _message_class(msgtype: str):
+    pkg, ns, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{ns}"), name)
+
+
+class BagReader:
+    """Iterate a bag as ``(topic, stamp_ns, value)``.
+
+    ``stamp_ns`` is the log time [ns] (the sample time for contract topics). ``decode``:
+    ``"message"`` (rclpy message objects; no rclpy.init needed), ``"dict"`` (plain dicts
+    via :func:`kite_msgs_py.conversions.msg_to_dict`, stamps as int ns) or ``"raw"``
+    (CDR bytes). Truncated bags are read as far as they are complete.
+    """
+
+    def __init__(self, path: str | os.PathLike, topics: Iterable[str] | None = None, decode: str = "message"):
+        if decode not in ("message", "dict", "raw"):
+            raise ValueError("decode must be 'message', 'dict' or 'raw'")
+        self.path = Path(path)
+        self.topics = None if topics is None else [_topics.absolute(t) for t in topics]
+        self.decode = decode
+
+    @property
+    def complete(self) -> bool:
+        return is_complete(self.path)
+
+    def __iter__(self) -> Iterator[tuple[str, int, Any]]:
+        if self.decode == "raw":
+            for m in read_messages(self.path, self.topics):
+                yield m.topic, m.log_time_ns, m.data
+            return
+        from rclpy.serialization import deserialize_message
+
+        to_dict = None
+        if self.decode == "dict":
+            from .conversions import msg_to_dict as to_dict
+        classes: dict[str, Any] = {}
+        for m in read_messages(self.path, self.topics):
+            cls = classes.get(m.msgtype) or classes.setdefault(m.msgtype, _message_class(m.msgtype))
+            msg = deserialize_message(m.data, cls)
+            yield m.topic, m.log_time_ns, (to_dict(msg) if to_dict else msg)
+
+
+# ====================================================================== repair
+def recover(path: str | os.PathLike, out: str | os.PathLike | None = None) -> int:
+    """Rewrite a bag whose writer died into a complete, indexed bag; returns the number of
+    messages kept.
+
+    ``path`` is the damaged bag directory (or its .mcap file). The readable messages are
+    written, unchanged (same bytes, times and QoS metadata defaults), to ``out`` (default:
+    ``<path>-recovered`` beside it); the damaged bag is left untouched.
+    """
+    src = Path(path)
+    bag_dir = src.parent if src.is_file() else src
+    dst = Path(out) if out is not None else bag_dir.with_name(bag_dir.name + "-recovered")
+    messages = sorted(read_messages(src), key=lambda m: m.log_time_ns)
+    with BagWriter(dst, flush_interval_s=None) as writer:
+        for m in messages:
+            writer.write(m.topic, m.data, m.log_time_ns, m.publish_time_ns, m.msgtype)
+    return len(messages)

@@ -1,0 +1,278 @@
+"""rosbag2-compatible MCAP bags: identical bytes back through our reader, rosbags'
+AnyReader and mcap_ros2; truncated and SIGKILLed writers still yield their old messages."""
+
+import array
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from kite_msgs_py import bag, diagnostics, topics
+from kite_msgs_py import conversions as c
+
+N = 20
+DT = 100_000_000  # [ns]
+
+
+def sample_message(topic, k):
+    """A representative message of each contract topic for sample k."""
+    t = k * DT
+    x = np.array([k + 0.1, -k / 3, 5e-324 * k])
+    kind = topics.TYPES[topic]
+    if topic == topics.ATTITUDE:
+        return c.quaternion_stamped(t, [0.0, 0.0, np.sin(k), np.cos(k)])
+    if kind.endswith("PointStamped"):
+        return c.point_stamped(t, x)
+    if kind.endswith("Vector3Stamped"):
+        return c.vector3_stamped(t, x)
+    if kind.endswith("Float64"):
+        return c.float64_msg(k * 1e-3)
+    if topic == topics.WEIGHTS:
+        return c.weights_to_msg(t, x[0] * np.ones(21), np.arange(21.0), -np.arange(21.0))
+    if topic == topics.TRACKING:
+        return c.tracking_to_msg(t, {n: k + i / 7 for i, n in enumerate(topics.TRACKING_NAMES)})
+    if topic == topics.SIM_TRUTH:
+        return c.scalars_to_msg(t, topics.SIM_TRUTH_NAMES, [100.0 + k, 3e3, 20])
+    if topic == topics.DIAGNOSTICS:
+        return diagnostics.array(t, [diagnostics.status("controller", k % 4, f"k={k}", {"sets": k})])
+    if topic == topics.CLOCK:
+        return c.clock_msg(t)
+    raise AssertionError(topic)
+
+
+@pytest.fixture(scope="module")
+def full_bag(tmp_path_factory):
+    """A closed bag with N messages on every contract topic; returns (path, {topic: [bytes]})."""
+    path = tmp_path_factory.mktemp("bags") / "full"
+    written = {topics.absolute(t): [] for t in topics.ALL_TOPICS}
+    in_order = []
+    with bag.BagWriter(path, flush_every=37) as w:
+        for k in range(N):
+            for t in topics.ALL_TOPICS:
+                data = bag.serialize(sample_message(t, k))
+                w.write(t, data, k * DT, publish_time_ns=k * DT + 1)
+                written[topics.absolute(t)].append(data)
+                in_order.append(data)
+    return path, written, in_order
+
+
+@pytest.mark.parametrize(
+    "names,pos,vel,eff",
+    [([], [], [], []), (["a"], [1.0], [], []), (["abc", "de"], [1.0, 2.0], [3.0, 4.0], []),
+     (["a"], [], [], [5.0]), (list(topics.weight_names()), list(range(63)), [], [])],
+)
+def test_serialize_is_exact_cdr(names, pos, vel, eff):
+    """serialize() drops serialize_message's over-allocation: the result is the exact CDR
+    length (what a subscription receives) and still decodes to the same message."""
+    from sensor_msgs.msg import JointState
+
+    msg = JointState(name=names, position=[float(p) for p in pos], velocity=vel, effort=eff)
+    msg.header.frame_id = "ground"
+    data = bag.serialize(msg)
+    assert len(data) == bag.cdr_length(serialize_message(msg), "sensor_msgs/msg/JointState")
+    assert len(serialize_message(msg)) - len(data) == 4 * ((not vel) + (not eff) + (not pos))
+    assert deserialize_message(data, JointState) == msg
+    store = get_typestore(Stores.ROS2_JAZZY)
+    # rosbags (strict about trailing bytes) decodes it and re-encodes to the same length
+    assert len(store.serialize_cdr(store.deserialize_cdr(data, "sensor_msgs/msg/JointState"),
+                                   "sensor_msgs/msg/JointState")) == len(data)
+    for t in topics.ALL_TOPICS:  # every contract sample: exact length
+        m = sample_message(t, 3)
+        d = bag.serialize(m)
+        assert len(d) == bag.cdr_length(d, topics.TYPES[t])
+        assert deserialize_message(d, type(m)) == m
+
+
+def test_layout_and_metadata(full_bag):
+    path, written, in_order = full_bag
+    assert sorted(os.listdir(path)) == ["full_0.mcap", "metadata.yaml"]
+    assert bag.is_complete(path)
+    with open(path / "full_0.mcap", "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_header().profile == "ros2"
+        summary = reader.get_summary()
+        assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
+        assert {ch.message_encoding for ch in summary.channels.values()} == {"cdr"}
+        assert len(summary.chunk_indexes) >= len(topics.ALL_TOPICS) * N // 37
+        ch = next(ch for ch in summary.channels.values() if ch.topic == "/kite/position")
+        assert ch.metadata["topic_type_hash"].startswith("RIHS01_")
+        assert "reliability: reliable" in ch.metadata["offered_qos_profiles"]
+        assert [m.name for m in reader.iter_metadata()] == ["rosbag2"]
+    schema = bag.message_definition("geometry_msgs/msg/PointStamped")
+    assert schema.count("=" * 80 + "\nMSG: ") == 3  # Point, Header, Time
+
+
+def test_own_reader_identical_bytes(full_bag):
+    path, written, in_order = full_bag
+    got = {}
+    for m in bag.read_messages(path):
+        got.setdefault(m.topic, []).append(m.data)
+        assert m.publish_time_ns == m.log_time_ns + 1
+        assert m.msgtype == topics.message_type(m.topic)
+    assert got == written
+    # decoded iteration (rclpy classes, then dicts) with the sample stamp
+    rows = list(bag.BagReader(path, topics=[topics.POSITION]))
+    assert [s for _, s, _ in rows] == [k * DT for k in range(N)]
+    assert c.vector_from_msg(rows[3][2]).tolist() == [3.1, -1.0, 5e-324 * 3]
+    d = list(bag.BagReader(path, topics=[topics.TRACKING], decode="dict"))[2][2]
+    assert d["header"]["stamp"] == 2 * DT and d["name"][0] == "tracking_error"
+
+
+def test_rosbags_anyreader_identical_bytes(full_bag):
+    path, written, in_order = full_bag
+    got = {}
+    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        assert {x.topic: x.msgtype for x in reader.connections} == {
+            topics.absolute(t): ty for t, ty in topics.TYPES.items()}
+        assert all(x.msgcount == N for x in reader.connections)
+        for conn, stamp, raw in reader.messages():
+            got.setdefault(conn.topic, []).append(bytes(raw))
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == "/kite/attitude":
+                k = stamp // DT
+                assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == stamp
+                assert msg.quaternion.w == np.cos(k)
+    assert got == written
+
+
+def _same(ros, dyn):
+    """Field-by-field equality of an rclpy message and an mcap_ros2 decoded one."""
+    if hasattr(ros, "get_fields_and_field_types"):
+        return all(_same(getattr(ros, f), getattr(dyn, f)) for f in ros.get_fields_and_field_types())
+    if isinstance(ros, (list, array.array)):
+        return len(ros) == len(dyn) and all(_same(a, b) for a, b in zip(ros, dyn))
+    if isinstance(ros, bytes):
+        return ros == bytes([dyn])
+    return ros == dyn and type(ros) is type(dyn)
+
+
+def test_mcap_ros2_decodes_every_message(full_bag):
+    path, written, in_order = full_bag
+    counts = {}
+    with open(path / "full_0.mcap", "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for schema, channel, message, decoded in reader.iter_decoded_messages():
+            i = counts.get(channel.topic, 0)
+            data = written[channel.topic][i]
+            assert message.data == data
+            ros = deserialize_message(data, bag._message_class(schema.name))
+            assert _same(ros, decoded), channel.topic
+            counts[channel.topic] = i + 1
+    assert counts == {t: N for t in written}
+
+
+def test_truncated_file_yields_every_complete_chunk(full_bag, tmp_path):
+    path, written, in_order = full_bag
+    src = path / "full_0.mcap"
+    with open(src, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    size = src.stat().st_size
+    total = sum(len(v) for v in written.values())
+    for cut in (size // 3, size // 2, size - 40):
+        damaged = tmp_path / f"cut{cut}"
+        damaged.mkdir()
+        (damaged / f"cut{cut}_0.mcap").write_bytes(src.read_bytes()[:cut])
+        assert not bag.is_complete(damaged)
+        got = list(bag.read_messages(damaged))
+        # exactly the messages of chunks that lie wholly before the cut
+        expect = sum(_chunk_count(src, ci) for ci in chunks if ci.chunk_start_offset + ci.chunk_length <= cut)
+        assert len(got) == expect
+        assert 0 < len(got) < total or (cut == size - 40 and len(got) == total)
+        # a truncated file is read in file order = write order: a prefix of what was written
+        assert [m.data for m in got] == in_order[: len(got)]
+        # repair: a complete bag that AnyReader opens, same messages
+        out = tmp_path / f"fixed{cut}"
+        assert bag.recover(damaged, out) == expect
+        assert bag.is_complete(out)
+        with AnyReader([out], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+            assert sorted(bytes(r) for _, _, r in reader.messages()) == sorted(m.data for m in got)
+
+
+def _chunk_count(path, chunk_index):
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import breakup_chunk
+    from mcap.data_stream import ReadDataStream
+
+    with open(path, "rb") as f:
+        f.seek(chunk_index.chunk_start_offset + 1 + 8)
+        chunk = Chunk.read(ReadDataStream(f))
+    return sum(isinstance(r, Message) for r in breakup_chunk(chunk))
+
+
+CHILD = textwrap.dedent(
+    """
+    import sys, time
+    from kite_msgs_py import bag, topics, conversions as c
+    path, active_s = sys.argv[1], float(sys.argv[2])
+    w = bag.BagWriter(path)  # defaults: time-based flush every 0.5 s, no message count
+    print("started", flush=True)
+    t0 = time.monotonic()
+    k = 0
+    while time.monotonic() - t0 < active_s:
+        now = time.time_ns()  # log time = wall time, so the parent can judge age
+        w.write_message(topics.POSITION, c.point_stamped(k, [k, 0.0, 0.0]), now)
+        w.write_message(topics.STEERING, c.float64_msg(k), now)
+        k += 1
+        time.sleep(0.002)
+    print("idle", k, flush=True)
+    time.sleep(60)
+    """
+)
+
+
+@pytest.mark.parametrize("active_s", [10.0, 1.2], ids=["writing-when-killed", "idle-when-killed"])
+def test_sigkill_leaves_messages_older_than_1s_readable(tmp_path, active_s):
+    """Kill -9 a writer 1.8 s into writing (still writing), or 0.8 s after its last write
+    (idle: only the background flush can have saved the last messages)."""
+    path = tmp_path / "killed"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(path), str(active_s)],
+                            stdout=subprocess.PIPE, env=env)
+    try:
+        assert proc.stdout.readline().strip() == b"started"
+        written = None
+        if active_s < 1.8:
+            line = proc.stdout.readline().split()
+            assert line[0] == b"idle"
+            written = int(line[1])
+            time.sleep(0.8)
+        else:
+            time.sleep(1.8)
+    finally:
+        kill_ns = time.time_ns()
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    assert proc.returncode == -signal.SIGKILL
+    assert not bag.is_complete(path)
+    got = list(bag.read_messages(path))
+    by_topic = {}
+    for m in got:
+        by_topic.setdefault(m.topic, []).append(m)
+    pos = by_topic["/kite/position"]
+    ks = [c.vector_from_msg(deserialize_message(m.data, bag._message_class(m.msgtype)))[0] for m in pos]
+    assert ks == list(range(len(ks)))  # a gap-free prefix
+    assert len(by_topic["/kite/steering"]) == len(pos)
+    newest_lost_allowed = kill_ns - 1_000_000_000
+    # every message older than 1 s is there: the first missing one (if any) is younger
+    assert sum(m.log_time_ns < newest_lost_allowed for m in pos) > 50
+    if written is None:  # still writing: what is missing is younger than 1 s
+        assert pos[-1].log_time_ns >= newest_lost_allowed
+    else:  # idle for 0.8 s: every message written reached the disk
+        assert len(pos) == written
+    fixed = tmp_path / "fixed"
+    assert bag.recover(path, fixed) == len(got)
+    with AnyReader([fixed], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        assert sum(1 for _ in reader.messages()) == len(got)
+    shutil.rmtree(path)
