@@ -639,13 +639,13 @@ def recover(path: str | os.PathLike, out: str | os.PathLike | None = None) -> in
     """Rewrite a bag whose writer died into a complete, indexed bag; returns the number of
     messages kept.
 
-    ``path`` is the damaged bag directory (or its .mcap file). The readable messages are
-    written, unchanged (same bytes, times and QoS metadata defaults), to ``out`` (default:
-    ``<path>-recovered`` beside it); the damaged bag is left untouched.
+    ``path`` is the damaged bag directory (or an .mcap file). The readable messages are
+    written, unchanged (same bytes and times; contract QoS), to the bag directory ``out``
+    (default: ``<bag or file stem>-recovered`` beside it); the source is left untouched.
     """
     src = Path(path)
-    bag_dir = src.parent if src.is_file() else src
-    dst = Path(out) if out is not None else bag_dir.with_name(bag_dir.name + "-recovered")
+    stem = src.stem if src.is_file() else src.name
+    dst = Path(out) if out is not None else src.with_name(stem + "-recovered")
     messages = sorted(read_messages(src), key=lambda m: m.log_time_ns)
     with BagWriter(dst, flush_interval_s=None) as writer:
         for m in messages:

@@ -112,13 +112,17 @@ RECORDED_TOPICS: tuple[str, ...] = (*BAG_TOPICS, POWER_SETTING, REEL_SPEED, SIM_
 #: Names of the scalars in TRACKING's ``JointState.position`` (units in docs/interface.md).
 #: Consumers look values up by name, so appending a name later breaks nobody.
 TRACKING_NAMES: tuple[str, ...] = (
-    "tracking_error",  # e = θ_t − θ [rad]
-    "modified_tracking_error",  # e_m of (4.15) [rad]
-    "turning_angle",  # θ [rad]
-    "reference_turning_angle",  # θ_t [rad]
+    "tracking_error",  # e = P(θ − θ_t) + Iμ of (4.9) [-]
+    "modified_tracking_error",  # e_m = e − ζ of (4.15) [-]
+    "turning_angle",  # θ, cumulative [rad]
+    "reference_turning_angle",  # θ_t(s_c) [rad]
     "signed_tracking_error",  # μ, signed linear tracking error on the unit sphere [-]
     "signed_tracking_error_rate",  # dμ/dt [1/s]
-    "corrected_path_length",  # s_c on the unit sphere [-]
+    "corrected_path_length",  # s_c on the unit sphere, cumulative over laps [-]
+    "turning_angle_rate",  # dθ/dt at u* [rad/s]
+    "reference_turning_angle_rate",  # dθ_t/dt [rad/s]
+    "steering_unlimited",  # u* + ũ before the limits [rad]
+    "control_effectiveness",  # B̂ = Σ λ_i ŵ_i·b [rad/s per rad]
 )
 
 #: Names of the scalars in SIM_TRUTH's ``JointState.position``.
