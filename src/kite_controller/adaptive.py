@@ -1,0 +1,330 @@
+"""The adaptive turning-angle tracking law of thesis §4.2.2 with the estimator of (4.15)–(4.16)
+and the drift remedies of §5.5.
+
+Law (4.10) on the increment ũ = u − u* (u* the current command):
+
+    ũ0 = −[P (f − dθ_t/dt) + I dμ/dt + K e] / (P B̂),   B̂ = Σ_i λ_i ŵ_i·b(u*)   (4.8)
+
+with f = dθ/dt at u* measured from r, ṙ, r̈ (see :mod:`.geometry`), e = P(θ − θ_t) + Iμ,
+dθ_t/dt = θ_t'(s_c) ds_c/dt. The sensitivities (4.5) are the tangential components of
+∂γ̈/∂u = (ρ v_a² S / (2 m r)) R C, with C = (C_x, C_y, C_z) the body-frame control derivatives
+and R the attitude (body → ground); inserted in (4.7),
+
+    λ_i = ρ v_a² S / (2 m r |γ̇|²) · (γ × γ̇) · R e_i        (γ × γ̇ = ẋ e2 − ẏ e1).
+
+Estimator (4.15), (4.16): e_m = e − ζ, dζ/dt = −Kζ + P B̂ (ũ − ũ0), dŵ_i/dt = Γ e_m P λ_i ũ b,
+integrated between two measurements with e and λ_i interpolated linearly and ũ, ũ0, b(u*)
+held (they are decided at the earlier measurement). Only the ``order`` weights with
+b_j(u*) ≠ 0 move, and every update of the active block is along b, so
+ŵ_i(t) = φ(t) ŵ_i(t0) + b G_i(t) with three scalars G_i and a common leakage factor φ: the
+implicit trapezoidal rule then needs no Newton iteration (the system is linear in
+(G, ζ) for a frozen remedy state) and each substep costs ~40 floating-point operations.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from kite_msgs_py.config import ConfigError, param
+
+from .bspline import UniformBSpline
+from .controller import OK, Sample, TrackingConfig, TrackingController
+
+__all__ = [
+    "REMEDIES",
+    "AdaptiveControllerConfig",
+    "AdaptiveController",
+    "WeightEstimator",
+    "control_increment",
+    "sensitivities",
+]
+
+#: Drift remedies of §5.5 (``modified_dead_zone`` is the thesis' choice).
+REMEDIES = ("none", "dead_zone", "projection", "sigma_modification", "e_modification", "modified_dead_zone")
+
+#: dC_S/du of the default plant: the NACA 0018 lift slope 0.11 per degree [1/rad].
+DEFAULT_CY = 0.11 * 180.0 / math.pi
+
+
+@dataclasses.dataclass(frozen=True)
+class AdaptiveControllerConfig(TrackingConfig):
+    """The adaptive law (4.10) with estimator (4.16); defaults are the thesis' §5.3 values."""
+
+    K: float = param(3.0, gt=0.0, unit="1/s", doc="decay rate of e, (4.10)")
+    P: float = param(0.1, gt=0.0, unit="-", doc="weight of the turning-angle error in e, (4.9)")
+    I: float = param(0.1, ge=0.0, unit="-", doc="weight of μ in e, (4.9)")
+    Gamma: float = param(1e5, ge=0.0, unit="-", doc="adaptation gain Γ of (4.16); 0 freezes the weights")
+    kite_mass: float = param(20.0, gt=0.0, unit="kg", doc="kite plus pod mass m of (4.5)")
+    kite_area: float = param(11.0, gt=0.0, unit="m^2", doc="projected area S of (4.5)")
+    air_density: float = param(1.225, gt=0.0, unit="kg/m^3", doc="ρ of (4.5)")
+    initial_cx: float = param(0.0, unit="1/rad", doc="initial C_x (body x) control derivative")
+    initial_cy: float = param(DEFAULT_CY, unit="1/rad", doc="initial C_y (body y, side force) control derivative")
+    initial_cz: float = param(0.0, unit="1/rad", doc="initial C_z (body z) control derivative")
+    initial_weight_scale: float = param(1.0, gt=0.0, unit="-", doc="factor on all initial weights (0.5x / 2x runs)")
+    spline_order: int = param(3, ge=1, le=6, unit="-", doc="de Boor order of the B-splines (3: quadratic)")
+    spline_knots: int = param(21, ge=2, le=1001, unit="-", doc="uniform knots over [−steering_limit, steering_limit]")
+    remedy: str = param("modified_dead_zone", choices=REMEDIES, doc="parameter-drift remedy of §5.5")
+    dead_zone_width: float = param(1e-3, ge=0.0, unit="-", doc="D: no adaptation while |e_m| ≤ D (dead zones)")
+    dead_zone_rate_threshold: float = param(0.01, ge=0.0, unit="rad/s",
+                                            doc="modified dead zone: adapt regardless of D while |du/dt| exceeds this")
+    projection_bound: float = param(2.0 * DEFAULT_CY, gt=0.0, unit="1/rad", doc="M: projection keeps |w| ≤ M")
+    sigma_leakage: float = param(1e-7, ge=0.0, unit="-", doc="L of the σ-modification: leak −Γ L ŵ")
+    e_leakage: float = param(1e-4, ge=0.0, unit="-", doc="L of the e-modification: leak −Γ L |e_m| ŵ")
+    adaptation_delay: float = param(10.0, ge=0.0, unit="s", doc="no adaptation for this long after the first sample")
+    estimator_substeps: int = param(8, ge=1, le=4096, unit="-", doc="implicit trapezoidal substeps per interval")
+    min_control_effectiveness: float = param(1e-3, gt=0.0, unit="rad/s/rad", doc="hold when |B̂| is below this")
+    min_tangential_ratio: float = param(1e-3, ge=0.0, lt=1.0, unit="-",
+                                        doc="hold when the tangential part of ∂γ̈/∂u is below this fraction of it (Thm 4.2.1)")
+
+    def check(self) -> None:
+        super().check()
+        if self.remedy == "projection":
+            worst = max(abs(self.initial_cx), abs(self.initial_cy), abs(self.initial_cz)) * self.initial_weight_scale
+            if worst > self.projection_bound:
+                raise ConfigError(
+                    f"{self.section}.projection_bound = {self.projection_bound!r} is out of range: must be >= "
+                    f"the largest initial weight {worst:g} [1/rad]")
+
+
+def control_increment(P: float, I: float, K: float, theta_rate: float, theta_ref_rate: float,
+                      mu_rate: float, e: float, b_hat: float) -> float:
+    """ũ0 of (4.10) [rad]: the increment that makes de/dt = −K e if B̂ is exact."""
+    return -(P * (theta_rate - theta_ref_rate) + I * mu_rate + K * e) / (P * b_hat)
+
+
+def sensitivities(kin, quaternion, airspeed: float, mass: float, area: float, density: float):
+    """(λ_x, λ_y, λ_z) of (4.8) [rad/s per rad per unit control derivative] and the body axes.
+
+    λ_i = ρ v_a² S / (2 m r |γ̇|²) (γ × γ̇)·R e_i, from the sample kinematics ``kin``
+    (:class:`.geometry.SampleKinematics`), the unit attitude quaternion (x, y, z, w)
+    body → ground and the airspeed |v_a| [m/s].
+    """
+    x, y, z, w = quaternion
+    bx = (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + z * w), 2.0 * (x * z - y * w))
+    by = (2.0 * (x * y - z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + x * w))
+    bz = (2.0 * (x * z + y * w), 2.0 * (y * z - x * w), 1.0 - 2.0 * (x * x + y * y))
+    gx, gy, gz = kin.gamma
+    hx, hy, hz = kin.gamma_dot
+    nx, ny, nz = gy * hz - gz * hy, gz * hx - gx * hz, gx * hy - gy * hx
+    k = density * airspeed * airspeed * area / (2.0 * mass * kin.rho * kin.speed * kin.speed)
+    lam = (k * (nx * bx[0] + ny * bx[1] + nz * bx[2]),
+           k * (nx * by[0] + ny * by[1] + nz * by[2]),
+           k * (nx * bz[0] + ny * bz[1] + nz * bz[2]))
+    return lam, (bx, by, bz)
+
+
+class WeightEstimator:
+    """B-spline weights ŵ_x, ŵ_y, ŵ_z and the filter state ζ of (4.15)–(4.16).
+
+    ``weights`` has shape (3, spline.size); rows are the C_x, C_y, C_z networks.
+    """
+
+    def __init__(self, spline: UniformBSpline, initial: tuple[float, float, float], *, Gamma: float, P: float,
+                 K: float, remedy: str = "modified_dead_zone", dead_zone_width: float = 0.0,
+                 dead_zone_rate_threshold: float = 0.01, projection_bound: float = math.inf,
+                 sigma_leakage: float = 0.0, e_leakage: float = 0.0, substeps: int = 8):
+        if remedy not in REMEDIES:
+            raise ValueError(f"unknown remedy {remedy!r}; choose one of {', '.join(REMEDIES)}")
+        self.spline = spline
+        self.initial = tuple(float(c) for c in initial)
+        self.Gamma, self.P, self.K = float(Gamma), float(P), float(K)
+        self.remedy = remedy
+        self.dead_zone_width = float(dead_zone_width)
+        self.dead_zone_rate_threshold = float(dead_zone_rate_threshold)
+        self.projection_bound = float(projection_bound)
+        self.sigma_leakage = float(sigma_leakage)
+        self.e_leakage = float(e_leakage)
+        self.substeps = int(substeps)
+        self.reset()
+
+    def reset(self) -> None:
+        self.weights = np.array([[c] * self.spline.size for c in self.initial], dtype=float)
+        self.zeta = 0.0
+        #: substeps used in the last interval (grows when the implicit step would be unsafe)
+        self.last_substeps = 0
+
+    def derivatives(self, u_star: float) -> tuple[int, list[float], tuple[float, float, float]]:
+        """(j, b values, (Ĉ_x, Ĉ_y, Ĉ_z)) at u*: active basis and estimated control derivatives."""
+        j, c = self.spline.active(u_star)
+        k = len(c)
+        rows = self.weights[:, j:j + k].tolist()
+        est = tuple(sum(wm * cm for wm, cm in zip(row, c)) for row in rows)
+        return j, c, est  # type: ignore[return-value]
+
+    def integrate(self, dt: float, e0: float, e1: float, lam0, lam1, du: float, du0: float, j: int,
+                  c: list[float], adapt: bool = True) -> None:
+        """Advance (ŵ, ζ) over one interval of length dt [s].
+
+        e0, e1: tracking error at the start and end; lam0, lam1: (λ_x, λ_y, λ_z) at the start
+        and end (both linearly interpolated); du = ũ, du0 = ũ0 decided at the start and held;
+        (j, c) the active basis at that u*. ``adapt`` False (hold-off) integrates ζ only.
+        """
+        if not dt > 0.0:
+            return
+        kappa = self.Gamma * self.P * du if adapt else 0.0
+        n = self.substeps
+        while True:
+            result = self._trapezoid(dt, n, e0, e1, lam0, lam1, du, du0, j, c, kappa)
+            if result is not None or n >= 4096:
+                break
+            n *= 2
+        if result is None:  # pathological data: keep the weights, let ζ decay
+            self.zeta *= math.exp(-self.K * dt)
+            self.last_substeps = n
+            return
+        phi, G, zeta = result
+        self.last_substeps = n
+        self.zeta = zeta
+        w = self.weights
+        if phi != 1.0:
+            w *= phi
+        k = len(c)
+        for i in range(3):
+            if G[i] != 0.0:
+                w[i, j:j + k] += np.multiply(c, G[i])
+        if self.remedy == "projection":
+            m = self.projection_bound
+            np.clip(w, -m, m, out=w)
+
+    def _trapezoid(self, dt, n, e0, e1, lam0, lam1, du, du0, j, c, kappa):
+        """n implicit trapezoidal substeps in the reduced variables (φ, G, ζ); None if unsafe."""
+        h = dt / n
+        half = 0.5 * h
+        K = self.K
+        dU = self.P * (du - du0)
+        cc = sum(ci * ci for ci in c)
+        rows = self.weights[:, j:j + len(c)].tolist()
+        a = [sum(wm * cm for wm, cm in zip(row, c)) for row in rows]  # ŵ_i(t0)·b
+        remedy = self.remedy
+        D = self.dead_zone_width
+        fast = abs(du) / dt > self.dead_zone_rate_threshold
+        sigma_fixed = self.Gamma * self.sigma_leakage if remedy == "sigma_modification" else 0.0
+        e_leak = self.Gamma * self.e_leakage if remedy == "e_modification" else 0.0
+        l0x, l0y, l0z = lam0
+        dlx, dly, dlz = lam1[0] - l0x, lam1[1] - l0y, lam1[2] - l0z
+        de = e1 - e0
+        phi = 1.0
+        gx = gy = gz = 0.0
+        zeta = self.zeta
+        lx, ly, lz, e_n = l0x, l0y, l0z, e0
+        b_n = lx * a[0] + ly * a[1] + lz * a[2]
+        for step in range(n):
+            tau = (step + 1) / n
+            mx, my, mz = l0x + dlx * tau, l0y + dly * tau, l0z + dlz * tau
+            e_np = e0 + de * tau
+            em = e_n - zeta
+            # Remedy state frozen over the substep at its start value (lagged switching).
+            if remedy == "dead_zone":
+                gain = kappa if abs(em) > D else 0.0
+            elif remedy == "modified_dead_zone":
+                gain = kappa if (abs(em) > D or fast) else 0.0
+            else:
+                gain = kappa
+            sigma = sigma_fixed + e_leak * abs(em)
+            q = 1.0 / (1.0 + half * sigma)
+            p = 1.0 - half * sigma
+            phi_np = phi * p * q
+            g_n = gain * em
+            hx = q * (gx * p + half * g_n * lx)
+            hy = q * (gy * p + half * g_n * ly)
+            hz = q * (gz * p + half * g_n * lz)
+            beta = q * half * gain
+            b_pred = mx * (phi_np * a[0] + cc * hx) + my * (phi_np * a[1] + cc * hy) + mz * (phi_np * a[2] + cc * hz)
+            s = cc * beta * (mx * mx + my * my + mz * mz)
+            den = 1.0 + half * K + half * dU * s
+            if den < 0.5:  # the unstable (G, ζ) mode is too fast for this step
+                return None
+            zeta_np = (zeta * (1.0 - half * K) + half * dU * (b_n + b_pred + s * e_np)) / den
+            r = beta * (e_np - zeta_np)
+            gx, gy, gz = hx + r * mx, hy + r * my, hz + r * mz
+            b_n = b_pred + s * (e_np - zeta_np)
+            phi, zeta = phi_np, zeta_np
+            lx, ly, lz, e_n = mx, my, mz, e_np
+        return phi, (gx, gy, gz), zeta
+
+
+class AdaptiveController(TrackingController):
+    """Adaptive tracking controller of §4.2.2 (law (4.10), estimator (4.16), remedies §5.5)."""
+
+    name = "adaptive"
+    config: AdaptiveControllerConfig
+
+    def __init__(self, config: AdaptiveControllerConfig | None = None):
+        config = config or AdaptiveControllerConfig()
+        lim = config.steering_limit
+        self.spline = UniformBSpline(-lim, lim, config.spline_knots, config.spline_order)
+        scale = config.initial_weight_scale
+        self.estimator = WeightEstimator(
+            self.spline, (config.initial_cx * scale, config.initial_cy * scale, config.initial_cz * scale),
+            Gamma=config.Gamma, P=config.P, K=config.K, remedy=config.remedy,
+            dead_zone_width=config.dead_zone_width, dead_zone_rate_threshold=config.dead_zone_rate_threshold,
+            projection_bound=config.projection_bound, sigma_leakage=config.sigma_leakage,
+            e_leakage=config.e_leakage, substeps=config.estimator_substeps)
+        super().__init__(config)
+
+    # ------------------------------------------------------------------ hooks
+    def _reset_law(self) -> None:
+        self.estimator.reset()
+        self._prev = None  # (stamp, e, λ, ũ, ũ0, j, c) of the last decided sample
+        self._e = self._b_hat = math.nan
+
+    def _restart_law(self) -> None:
+        self._prev = None
+        self.estimator.zeta = 0.0
+
+    def _hold_law(self, sample: Sample | None) -> None:
+        # No increment is applied, so the next interval carries no adaptation; ζ decays.
+        if sample is not None:
+            self._e = self.config.P * (sample.theta - sample.theta_ref) + self.config.I * sample.mu
+        self._prev = None
+
+    def _law(self, smp: Sample, dt: float) -> tuple[float, str | None]:
+        cfg = self.config
+        est = self.estimator
+        e = cfg.P * (smp.theta - smp.theta_ref) + cfg.I * smp.mu
+        self._e = e
+        lam, axes = sensitivities(smp.kin, smp.quaternion, smp.airspeed, cfg.kite_mass, cfg.kite_area,
+                                  cfg.air_density)
+        prev = self._prev
+        if prev is not None and prev[0] < smp.stamp_ns:
+            interval = (smp.stamp_ns - prev[0]) * 1e-9
+            adapt = cfg.Gamma > 0.0 and (prev[0] - self._start_ns) * 1e-9 >= cfg.adaptation_delay
+            est.integrate(interval, prev[1], e, prev[2], lam, prev[3], prev[4], prev[5], prev[6], adapt)
+        elif est.zeta != 0.0 and math.isfinite(smp.dt):
+            est.zeta *= math.exp(-cfg.K * smp.dt)
+        self._prev = None
+        u_star = self._u
+        j, c, (cx, cy, cz) = est.derivatives(u_star)
+        b_hat = lam[0] * cx + lam[1] * cy + lam[2] * cz
+        self._b_hat = b_hat
+        # Geometric condition of Thm 4.2.1: ∂γ̈/∂u ∝ R Ĉ must not be parallel to r.
+        bx, by, bz = axes
+        g0 = cx * bx[0] + cy * by[0] + cz * bz[0]
+        g1 = cx * bx[1] + cy * by[1] + cz * bz[1]
+        g2 = cx * bx[2] + cy * by[2] + cz * bz[2]
+        gam = smp.kin.gamma
+        radial = g0 * gam[0] + g1 * gam[1] + g2 * gam[2]
+        total2 = g0 * g0 + g1 * g1 + g2 * g2
+        tangential2 = total2 - radial * radial
+        if not total2 > 0.0 or tangential2 <= (cfg.min_tangential_ratio ** 2) * total2:
+            return math.nan, "geometric_condition"
+        if not abs(b_hat) >= cfg.min_control_effectiveness:
+            return math.nan, "control_effectiveness_zero"
+        du0 = control_increment(cfg.P, cfg.I, cfg.K, smp.theta_rate, smp.theta_ref_rate, smp.mu_rate, e, b_hat)
+        if not math.isfinite(du0):
+            return math.nan, "non_finite_law"
+        self._pending = (smp.stamp_ns, e, lam, du0, j, c)
+        return u_star + du0, None
+
+    def _commit(self, smp: Sample, u: float, u_wanted: float, dt: float) -> None:
+        stamp, e, lam, du0, j, c = self._pending
+        self._prev = (stamp, e, lam, u - self._u, du0, j, c)
+
+    def _errors(self, smp: Sample) -> tuple[float, float, float]:
+        return self._e, self._e - self.estimator.zeta, self._b_hat
+
+    def _weights(self) -> np.ndarray:
+        return self.estimator.weights.copy()

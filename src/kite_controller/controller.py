@@ -1,0 +1,383 @@
+"""Common controller API, shared turning-angle tracking pipeline, limits and guards.
+
+Both laws (:mod:`.adaptive`, :mod:`.pi`) share everything but the law itself:
+
+1. validate the measurement (monotonic stamp, finite values, unit quaternion);
+2. project onto the unit sphere (:func:`.geometry.sample_kinematics`), guard |γ̇| ≈ 0;
+3. advance the corrected path length s_c (Def. 4.2.1, Heun's rule over the actual stamp
+   interval) or, at the first sample and after a gap longer than ``measurement_timeout``,
+   acquire it as the table point closest to the measured γ (heading breaks the tie where
+   the figure eight crosses itself);
+4. measure θ as the unwrapped angle of γ̇ in (e1, e2), on the 2π branch with |θ − θ_t| ≤ π
+   at acquisition, continuously afterwards; μ, dμ/dt and e = P(θ − θ_t) + Iμ (4.9);
+5. the law proposes a command; magnitude limit and rate limit (per actual interval) apply;
+   a law that is ill-defined holds the current command u* and reports why.
+
+The steering command is always finite and within ±steering_limit, and it never moves by
+more than steering_rate_limit × dt from the previous command.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import ClassVar
+
+import numpy as np
+
+from kite_msgs_py.config import Config, ConfigError, param
+from kite_msgs_py.measurement import MeasurementSet
+
+from .geometry import SampleKinematics, sample_kinematics
+from .reference import FigureEight
+
+__all__ = ["OK", "ControllerOutput", "TrackingConfig", "TrackingController", "Sample"]
+
+OK = "ok"
+_TWO_PI = 2.0 * math.pi
+_NAN = math.nan
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerOutput:
+    """The controller's answer to one measurement set (or to a watchdog call).
+
+    ``steering`` [rad] and ``reference`` (γ_t, unit 3-vector) are always finite. ``status``
+    is ``"ok"`` or the reason the command was held. Telemetry is nan where undefined
+    (e.g. when the measurement itself was unusable).
+    """
+
+    stamp_ns: int  #: stamp of the measurement this answers [ns]
+    steering: float  #: u [rad], positive turns counter-clockwise about r/|r|
+    reference: np.ndarray  #: γ_t for this measurement, unit 3-vector [-]
+    status: str  #: "ok" or why the command is held
+    tracking_error: float = _NAN  #: e = P(θ − θ_t) + Iμ of (4.9) [-]
+    modified_tracking_error: float = _NAN  #: e_m = e − ζ of (4.15) [-]
+    turning_angle: float = _NAN  #: θ, cumulative [rad]
+    reference_turning_angle: float = _NAN  #: θ_t(s_c) [rad]
+    signed_tracking_error: float = _NAN  #: μ [-]
+    signed_tracking_error_rate: float = _NAN  #: dμ/dt [1/s]
+    corrected_path_length: float = _NAN  #: s_c, cumulative over laps [-]
+    turning_angle_rate: float = _NAN  #: f = dθ/dt at u* [rad/s]
+    reference_turning_angle_rate: float = _NAN  #: dθ_t/dt [rad/s]
+    steering_unlimited: float = _NAN  #: u* + ũ0 before the limits [rad]
+    control_effectiveness: float = _NAN  #: B̂ = Σ λ_i ŵ_i·b [rad/s per rad]
+    weights: np.ndarray | None = None  #: estimator weights (3, n): C_x, C_y, C_z networks
+
+    @property
+    def ok(self) -> bool:
+        return self.status == OK
+
+    def tracking_values(self) -> dict[str, float]:
+        """Telemetry scalars keyed by the names of ``kite_msgs_py.topics.TRACKING_NAMES``
+        (plus extras), for the tracking JointState."""
+        return {
+            "tracking_error": self.tracking_error,
+            "modified_tracking_error": self.modified_tracking_error,
+            "turning_angle": self.turning_angle,
+            "reference_turning_angle": self.reference_turning_angle,
+            "signed_tracking_error": self.signed_tracking_error,
+            "signed_tracking_error_rate": self.signed_tracking_error_rate,
+            "corrected_path_length": self.corrected_path_length,
+            "turning_angle_rate": self.turning_angle_rate,
+            "reference_turning_angle_rate": self.reference_turning_angle_rate,
+            "steering_unlimited": self.steering_unlimited,
+            "control_effectiveness": self.control_effectiveness,
+        }
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackingConfig(Config):
+    """Settings shared by every turning-angle tracking law (section ``controller``)."""
+
+    section: ClassVar[str] = "controller"
+
+    reference_azimuth: float = param(0.0, ge=-math.pi, le=math.pi, unit="rad",
+                                     doc="azimuth of the reference's start point γ_t(0), from +x (downwind)")
+    reference_elevation: float = param(math.radians(30.0), gt=0.0, lt=1.3, unit="rad",
+                                       doc="elevation of the reference's start point γ_t(0)")
+    steering_limit: float = param(0.015, gt=0.0, unit="rad", doc="magnitude limit on u")
+    steering_rate_limit: float = param(0.05, gt=0.0, unit="rad/s", doc="rate limit on u")
+    rate: float = param(10.0, gt=0.0, unit="Hz",
+                        doc="nominal update rate (the law itself uses the measurement stamps)")
+    measurement_timeout: float = param(0.5, gt=0.0, unit="s",
+                                       doc="a longer gap between measurements is stale: re-acquire the reference")
+    on_stale: str = param("hold", choices=("hold", "neutral"),
+                          doc="command while measurements are stale: keep u, or ramp it to 0 at the rate limit")
+    mu_definition: str = param("thesis", choices=("thesis", "lateral"),
+                               doc="μ as |γ − γ_t| with the side's sign (thesis), or the lateral offset (J T_t)·(γ − γ_t)")
+    sphere_term: str = param("exact", choices=("exact", "thesis"),
+                             doc="Liouville term of dθ/dt: tan w · ẋ (exact) or sin w · ẋ as printed in (4.4)")
+    acquire_heading_weight: float = param(0.05, ge=0.0, unit="rad",
+                                          doc="weight of heading mismatch when acquiring s_c (0: nearest point only)")
+    path_length_gain: float = param(1.0, ge=0.0, unit="1/s",
+                                    doc="k_s: ds_c/dt = γ̇·T_t + k_s (γ − γ_t)·T_t pulls γ_t to the kite's projection "
+                                        "(0: Definition 4.2.1 exactly)")
+    reference_lead: float = param(0.5, ge=0.0, le=10.0, unit="periods",
+                                  doc="evaluate dθ_t/ds this many nominal periods (1/rate) ahead along the reference, "
+                                      "so the held command matches the interval's mean reference rate (0: as in (4.10))")
+    min_path_speed: float = param(1e-3, gt=0.0, unit="rad/s", doc="hold below this |γ̇| (θ undefined)")
+
+    def check(self) -> None:
+        if not self.measurement_timeout > 1.0 / self.rate:
+            raise ConfigError(
+                f"{self.section}.measurement_timeout = {self.measurement_timeout!r} is out of range: "
+                f"must be > 1/rate = {1.0 / self.rate:g} [s]")
+        if not self.path_length_gain < self.rate:
+            raise ConfigError(
+                f"{self.section}.path_length_gain = {self.path_length_gain!r} is out of range: "
+                f"must be < rate = {self.rate:g} [1/s] (explicit correction step)")
+
+
+class Sample:
+    """One validated measurement with the quantities every law needs (Python floats)."""
+
+    __slots__ = ("stamp_ns", "kin", "quaternion", "airspeed", "dt", "gamma_ref", "tangent_ref",
+                 "theta", "theta_ref", "theta_ref_rate", "mu", "mu_rate", "s_c", "theta_rate")
+
+    def __init__(self, stamp_ns: int, kin: SampleKinematics, quaternion: tuple, airspeed: float):
+        self.stamp_ns = stamp_ns
+        self.kin = kin
+        self.quaternion = quaternion
+        self.airspeed = airspeed
+        self.dt = _NAN  # interval since the previous sample used by the tracker [s] (nan: acquisition)
+
+
+class TrackingController:
+    """Base class: the tracking pipeline of the module docstring around a law.
+
+    Subclasses implement :meth:`_law` (and :meth:`_reset_law`, :meth:`_restart_law`,
+    :meth:`_commit`, :meth:`_errors`).
+    """
+
+    #: name used by :func:`kite_controller.make_controller`
+    name: ClassVar[str] = ""
+    config: TrackingConfig
+
+    def __init__(self, config: TrackingConfig):
+        self.config = config
+        self.reference = FigureEight(config.reference_azimuth, config.reference_elevation)
+        self._limit = config.steering_limit
+        self._rate_limit = config.steering_rate_limit
+        self._timeout_ns = int(round(config.measurement_timeout * 1e9))
+        self._path_gain = config.path_length_gain
+        self._lead = config.reference_lead / config.rate
+        self.reset()
+
+    # ------------------------------------------------------------------ public API
+    def reset(self) -> None:
+        """Forget all state: command back to 0, reference re-acquired at the next sample,
+        estimator back to its initial weights."""
+        self._u = 0.0
+        self._last_stamp: int | None = None  # last measurement answered (any status)
+        self._last_command_ns: int | None = None  # time of the last command change/decision
+        self._start_ns: int | None = None  # first usable measurement (adaptation hold-off)
+        self._restart_tracker()
+        self._reset_law()
+
+    @property
+    def steering(self) -> float:
+        """The current command u* [rad]."""
+        return self._u
+
+    def update(self, m: MeasurementSet) -> ControllerOutput:
+        """Answer one measurement set: the new steering command and telemetry."""
+        stamp = int(m.stamp_ns)
+        if self._last_stamp is not None and stamp <= self._last_stamp:
+            return self._held_output(stamp, "non_monotonic_stamp", None)
+        dt_cmd = (stamp - self._last_command_ns) * 1e-9 if self._last_command_ns is not None else 1.0 / self.config.rate
+        self._last_stamp = stamp
+        try:
+            r = m.position.tolist()
+            v = m.velocity.tolist()
+            a = m.acceleration.tolist()
+            aw = m.apparent_wind.tolist()
+            q = m.attitude.tolist()
+            if not (len(r) == len(v) == len(a) == len(aw) == 3 and len(q) == 4):
+                raise ValueError
+            finite = math.isfinite(math.fsum(r + v + a + aw + q))
+        except (AttributeError, TypeError, ValueError, OverflowError):
+            finite = False
+        if not finite:
+            return self._hold(stamp, dt_cmd, "non_finite_input", None)
+        qn = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        if abs(qn - 1.0) > 1e-3:
+            return self._hold(stamp, dt_cmd, "bad_attitude", None)
+        kin = sample_kinematics(r, v, a)
+        if isinstance(kin, str):
+            return self._hold(stamp, dt_cmd, kin, None)
+        if kin.speed < self.config.min_path_speed:
+            return self._hold(stamp, dt_cmd, "path_speed_zero", None)
+        sample = Sample(stamp, kin, (q[0] / qn, q[1] / qn, q[2] / qn, q[3] / qn),
+                        math.sqrt(aw[0] * aw[0] + aw[1] * aw[1] + aw[2] * aw[2]))
+        self._track(sample)
+        if self._start_ns is None:
+            self._start_ns = stamp
+        u_wanted, reason = self._law(sample, dt_cmd)
+        if reason is not None:
+            return self._hold(stamp, dt_cmd, reason, sample)
+        u = self._apply_limits(u_wanted, dt_cmd)
+        self._commit(sample, u, u_wanted, dt_cmd)
+        self._u = u
+        self._last_command_ns = stamp
+        return self._output(stamp, OK, sample, u_wanted)
+
+    def stale(self, now_ns: int) -> ControllerOutput:
+        """Watchdog answer when no measurement has arrived for a while.
+
+        If the last measurement is older than ``measurement_timeout`` the command is held
+        (``on_stale = "hold"``) or ramped towards 0 at the rate limit (``"neutral"``), with
+        status ``"stale"``; otherwise the current command is returned with status ``"ok"``.
+        The tracker re-acquires the reference at the next measurement.
+        """
+        now_ns = int(now_ns)
+        fresh = self._last_stamp is not None and now_ns - self._last_stamp <= self._timeout_ns
+        if fresh:
+            return ControllerOutput(now_ns, self._u, self._reference_point(), OK)
+        if self.config.on_stale == "neutral":
+            dt = (now_ns - self._last_command_ns) * 1e-9 if self._last_command_ns is not None else 0.0
+            step = self._rate_limit * max(0.0, min(dt, self.config.measurement_timeout))
+            self._u -= max(-step, min(step, self._u))  # towards 0 by at most one rate-limited step
+            self._last_command_ns = now_ns
+        return ControllerOutput(now_ns, self._u, self._reference_point(), "stale")
+
+    # ------------------------------------------------------------------ tracker
+    def _restart_tracker(self) -> None:
+        self._s: float | None = None  # corrected path length, cumulative
+        self._q = 0.0  # ds_c/dt at the last tracked sample
+        self._theta: float | None = None
+        self._last_tracked_ns: int | None = None
+        self._ref = self.reference.evaluate(0.0)
+
+    def _reference_point(self) -> np.ndarray:
+        return np.array(self._ref[0])
+
+    def _path_rate(self, kin: SampleKinematics, ref_point) -> float:
+        """ds_c/dt at a sample for the reference point ``ref_point`` = evaluate(s_c)."""
+        gt, tt = ref_point[0], ref_point[1]
+        gd = kin.gamma_dot
+        g = kin.gamma
+        rate = gd[0] * tt[0] + gd[1] * tt[1] + gd[2] * tt[2]
+        if self._path_gain:
+            rate += self._path_gain * ((g[0] - gt[0]) * tt[0] + (g[1] - gt[1]) * tt[1] + (g[2] - gt[2]) * tt[2])
+        return rate
+
+    def _track(self, smp: Sample) -> None:
+        """Steps 3–4 of the module docstring; fills the tracking fields of ``smp``."""
+        kin = smp.kin
+        gdx, gdy, gdz = kin.gamma_dot
+        ref = self.reference
+        stale = (self._last_tracked_ns is None
+                 or smp.stamp_ns - self._last_tracked_ns > self._timeout_ns)
+        if stale:
+            if self._last_tracked_ns is not None:
+                self._restart_law()
+            heading = (gdx / kin.speed, gdy / kin.speed, gdz / kin.speed)
+            s = ref.closest(kin.gamma, heading, self.config.acquire_heading_weight)
+            if self._s is not None:  # keep s_c cumulative across a re-acquisition
+                s += ref.length * math.floor(self._s / ref.length)
+            self._ref = ref.evaluate(s)
+            self._theta = None
+        else:
+            dt = (smp.stamp_ns - self._last_tracked_ns) * 1e-9
+            smp.dt = dt
+            # Heun's rule for ds_c/dt = γ̇·T_t(s_c) + k_s (γ − γ_t(s_c))·T_t(s_c), γ̇ and γ linear
+            # between the samples (k_s = path_length_gain; 0 is Definition 4.2.1 exactly).
+            s_pred = self._s + dt * self._q
+            s = self._s + 0.5 * dt * (self._q + self._path_rate(kin, ref.evaluate(s_pred)))
+            self._ref = ref.evaluate(s)
+        gt, tt, th_t, dth_t = self._ref
+        q = self._path_rate(kin, self._ref)
+        self._s, self._q, self._last_tracked_ns = s, q, smp.stamp_ns
+        # θ: unwrapped angle of γ̇ in (e1, e2); branch chosen against θ_t at acquisition.
+        heading = kin.heading
+        if self._theta is None:
+            theta = heading + _TWO_PI * round((th_t - heading) / _TWO_PI)
+        else:
+            theta = self._theta + ((heading - self._theta + math.pi) % _TWO_PI - math.pi)
+        self._theta = theta
+        # μ and dμ/dt (§4.2.2) with J x = γ_t × x and γ̇_t = T_t ds_c/dt.
+        gx, gy, gz = kin.gamma
+        dx, dy, dz = gx - gt[0], gy - gt[1], gz - gt[2]
+        nx = gt[1] * tt[2] - gt[2] * tt[1]
+        ny = gt[2] * tt[0] - gt[0] * tt[2]
+        nz = gt[0] * tt[1] - gt[1] * tt[0]
+        ddx, ddy, ddz = gdx - q * tt[0], gdy - q * tt[1], gdz - q * tt[2]
+        side = nx * dx + ny * dy + nz * dz
+        if self.config.mu_definition == "lateral":
+            # μ = n·d, dμ/dt = ṅ·d + n·ḋ with ṅ = −(ds_c/dt) κ_g T_t (κ_g of the reference).
+            kappa = ref.geodesic_curvature(s)
+            mu = side
+            mu_rate = -q * kappa * (tt[0] * dx + tt[1] * dy + tt[2] * dz) + nx * ddx + ny * ddy + nz * ddz
+        else:
+            dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+            sign = 1.0 if side > 0.0 else (-1.0 if side < 0.0 else 0.0)
+            mu = sign * dist
+            if dist > 0.0:
+                mu_rate = sign * (dx * ddx + dy * ddy + dz * ddz) / dist
+            else:
+                mu_rate = nx * gdx + ny * gdy + nz * gdz
+        smp.gamma_ref, smp.tangent_ref = gt, tt
+        smp.theta, smp.theta_ref = theta, th_t
+        lead = self._lead
+        smp.theta_ref_rate = (ref.dtheta_ds(s + q * lead) if lead else dth_t) * q
+        smp.mu, smp.mu_rate, smp.s_c = mu, mu_rate, s
+        rate = kin.theta_rate
+        if self.config.sphere_term == "thesis":  # (4.4) as printed: sin w instead of tan w
+            rate += (kin.tan_w - kin.gamma[2]) * kin.x_dot
+        smp.theta_rate = rate
+
+    # ------------------------------------------------------------------ limits and outputs
+    def _apply_limits(self, u_wanted: float, dt: float) -> float:
+        """Magnitude and rate limits; non-finite wishes keep the current command."""
+        if not math.isfinite(u_wanted):
+            return self._u
+        step = self._rate_limit * max(0.0, min(dt, self.config.measurement_timeout))
+        u = min(max(u_wanted, self._u - step), self._u + step)
+        return min(max(u, -self._limit), self._limit)
+
+    def _hold(self, stamp: int, dt: float, reason: str, sample: Sample | None) -> ControllerOutput:
+        """Keep u* (already within the limits) and let the law drop its interval data."""
+        self._hold_law(sample)
+        self._last_command_ns = stamp
+        return self._held_output(stamp, reason, sample)
+
+    def _held_output(self, stamp: int, reason: str, sample: Sample | None) -> ControllerOutput:
+        if sample is None:
+            return ControllerOutput(stamp, self._u, self._reference_point(), reason, weights=self._weights())
+        return self._output(stamp, reason, sample, _NAN)
+
+    def _output(self, stamp: int, status: str, smp: Sample, u_wanted: float) -> ControllerOutput:
+        e, e_m, b_hat = self._errors(smp)
+        return ControllerOutput(
+            stamp_ns=stamp, steering=self._u, reference=np.array(smp.gamma_ref), status=status,
+            tracking_error=e, modified_tracking_error=e_m, turning_angle=smp.theta,
+            reference_turning_angle=smp.theta_ref, signed_tracking_error=smp.mu,
+            signed_tracking_error_rate=smp.mu_rate, corrected_path_length=smp.s_c,
+            turning_angle_rate=smp.theta_rate, reference_turning_angle_rate=smp.theta_ref_rate,
+            steering_unlimited=u_wanted, control_effectiveness=b_hat, weights=self._weights())
+
+    # ------------------------------------------------------------------ law hooks
+    def _reset_law(self) -> None:
+        """Full reset of the law's state."""
+
+    def _restart_law(self) -> None:
+        """The tracker re-acquired after a gap: drop interval data (keep learned state)."""
+
+    def _hold_law(self, sample: Sample | None) -> None:
+        """The command is being held this step."""
+
+    def _law(self, smp: Sample, dt: float) -> tuple[float, str | None]:
+        """The wanted command u [rad] (before limits), or (nan, reason) to hold."""
+        raise NotImplementedError
+
+    def _commit(self, smp: Sample, u: float, u_wanted: float, dt: float) -> None:
+        """The limited command u has been decided."""
+
+    def _errors(self, smp: Sample) -> tuple[float, float, float]:
+        """(e, e_m, B̂) for the telemetry of this sample."""
+        raise NotImplementedError
+
+    def _weights(self) -> np.ndarray | None:
+        return None
+

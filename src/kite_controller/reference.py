@@ -1,0 +1,204 @@
+"""Figure-eight reference trajectory of §5.2 on the unit sphere.
+
+The reference turning angle (5.1) is θ_t(s) = A[cos(2π s/L) − 1] + θ0 with A the first zero
+of J0 and L = 4/3 the length of the projected trajectory. The curve follows from the
+definition of the turning angle w.r.t. e1 (Def. 6.2.1) with s the arc length on the sphere:
+
+    cos w dv/ds = cos θ_t(s),   dw/ds = sin θ_t(s),
+
+started at azimuth v(0) = ``azimuth`` and elevation w(0) = ``elevation``.
+
+Closure. w(L) = w(0) holds for *every* θ0 because ∫_0^L sin θ_t ds = L sin(θ0 − A) J0(A) = 0
+(dw/ds does not depend on w). v(L) = v(0) is a single equation for θ0, solved here by
+root finding. Its root is θ0 = A − π/2 = 0.8340292309… for *every* start elevation (and
+start azimuth): with θ0 − A = −π/2 the turning angle is symmetric about "straight down",
+θ_t(s + L/2) = π − θ_t(s) (mod 2π), so the second half of the curve is the mirror image of
+the first in a meridian and the curve closes. This is the thesis' 0.834029 to all six digits
+it gives; the other root, A + π/2 − 2π, is the same figure eight flown the other way up.
+With the default start (0, 30°) the figure eight spans w ∈ [24.706°, 35.294°], its lobes
+reach v = +17.24° and −15.97°, and its mirror meridian is at v = 0.633°.
+
+The curve is tabulated once on a uniform s grid (DOP853, rtol 1e-12) together with its exact
+derivatives, and looked up with cubic Hermite interpolation (error ~1e-14 with the default
+4096 intervals); a lookup costs a few microseconds. Everything is periodic in s with period L.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
+from scipy.special import jn_zeros
+
+__all__ = ["BESSEL_ZERO", "REFERENCE_LENGTH", "closing_theta0", "FigureEight"]
+
+#: A of (5.1): the first zero of the Bessel function J0 [rad].
+BESSEL_ZERO: float = float(jn_zeros(0, 1)[0])
+#: L of (5.1): length of the projected reference trajectory on the unit sphere [-].
+REFERENCE_LENGTH: float = 4.0 / 3.0
+
+_RTOL = 1e-12
+_ATOL = 1e-13
+
+
+def _theta(s, amplitude, length, theta0):
+    return amplitude * (np.cos(2.0 * np.pi * s / length) - 1.0) + theta0
+
+
+def _integrate(theta0: float, elevation: float, amplitude: float, length: float, s_eval=None):
+    """(v − v0, w) along the curve from v = 0, w = elevation (solve_ivp result)."""
+
+    def rhs(s, y):
+        th = amplitude * (math.cos(2.0 * math.pi * s / length) - 1.0) + theta0
+        return (math.cos(th) / math.cos(y[1]), math.sin(th))
+
+    return solve_ivp(rhs, (0.0, length), (0.0, elevation), method="DOP853", rtol=_RTOL, atol=_ATOL,
+                     t_eval=s_eval)
+
+
+@functools.lru_cache(maxsize=32)
+def closing_theta0(elevation: float, amplitude: float = BESSEL_ZERO, length: float = REFERENCE_LENGTH) -> float:
+    """θ0 of (5.1) that closes the curve started at ``elevation`` [rad] (root of v(L) − v(0)).
+
+    Bracketed within ±0.5 rad of the symmetric value A − π/2, which is where the root lies
+    (see the module docstring); the azimuth of the start does not matter.
+    """
+    guess = amplitude - 0.5 * math.pi
+
+    def gap(theta0: float) -> float:
+        return float(_integrate(theta0, elevation, amplitude, length).y[0, -1])
+
+    return float(brentq(gap, guess - 0.5, guess + 0.5, xtol=1e-14, rtol=1e-15))
+
+
+class FigureEight:
+    """The reference γ_t(s), T_t(s), θ_t(s), dθ_t/ds of §5.2, periodic in s with period L.
+
+    Parameters
+    ----------
+    azimuth, elevation : float
+        Start point γ_t(0) = p(azimuth, elevation) [rad].
+    theta0 : float or None
+        θ0 of (5.1) [rad]; None (default) finds the closing value by root finding.
+    amplitude, length : float
+        A [rad] and L [-] of (5.1).
+    intervals : int
+        Number of table intervals over one period.
+    """
+
+    def __init__(self, azimuth: float = 0.0, elevation: float = math.radians(30.0), theta0: float | None = None,
+                 amplitude: float = BESSEL_ZERO, length: float = REFERENCE_LENGTH, intervals: int = 4096):
+        if not -0.5 * math.pi < elevation < 0.5 * math.pi:
+            raise ValueError(f"reference elevation {elevation!r} must lie strictly between −π/2 and π/2")
+        self.azimuth = float(azimuth)
+        self.elevation = float(elevation)
+        self.amplitude = float(amplitude)
+        self.length = float(length)
+        self.theta0 = closing_theta0(self.elevation, self.amplitude, self.length) if theta0 is None else float(theta0)
+        self.intervals = int(intervals)
+        self.step = self.length / self.intervals
+        self._k = 2.0 * math.pi / self.length
+        s = np.linspace(0.0, self.length, self.intervals + 1)
+        sol = _integrate(self.theta0, self.elevation, self.amplitude, self.length, s_eval=s)
+        if not sol.success or sol.y.shape[1] != s.size:
+            raise RuntimeError(f"reference integration failed: {sol.message}")
+        v = sol.y[0] + self.azimuth
+        w = sol.y[1]
+        th = _theta(s, self.amplitude, self.length, self.theta0)
+        #: closure error of the integrated curve on the sphere, |γ(L) − γ(0)| [-]
+        self.closure_error = float(np.linalg.norm(
+            np.array([math.cos(w[-1]) * math.cos(v[-1]), math.cos(w[-1]) * math.sin(v[-1]), math.sin(w[-1])])
+            - np.array([math.cos(w[0]) * math.cos(v[0]), math.cos(w[0]) * math.sin(v[0]), math.sin(w[0])])))
+        # Force exact periodicity of the table (the closure error is ~1e-14).
+        v[-1], w[-1] = v[0], w[0]
+        self._s = s
+        self._v = v.tolist()
+        self._w = w.tolist()
+        # Exact slopes from the ODE, scaled by the step for the Hermite form.
+        self._dv = (np.cos(th) / np.cos(w) * self.step).tolist()
+        self._dw = (np.sin(th) * self.step).tolist()
+        g = np.stack((np.cos(w) * np.cos(v), np.cos(w) * np.sin(v), np.sin(w)), axis=-1)
+        self._gamma_table = g[:-1]  # one period, for closest-point search
+        self._tangent_table = np.array([self.tangent(si) for si in s[:-1]])
+
+    # ------------------------------------------------------------------ scalar lookups
+    def theta(self, s: float) -> float:
+        """θ_t(s) of (5.1) [rad]."""
+        return self.amplitude * (math.cos(self._k * s) - 1.0) + self.theta0
+
+    def dtheta_ds(self, s: float) -> float:
+        """dθ_t/ds [rad per unit arc length]."""
+        return -self.amplitude * self._k * math.sin(self._k * s)
+
+    def coordinates(self, s: float) -> tuple[float, float]:
+        """Patch coordinates (v, w) of γ_t(s) [rad] (cubic Hermite interpolation)."""
+        x = (s % self.length) / self.step
+        j = int(x)
+        if j >= self.intervals:
+            j = self.intervals - 1
+        t = x - j
+        t2 = t * t
+        t3 = t2 * t
+        h00 = 2.0 * t3 - 3.0 * t2 + 1.0
+        h10 = t3 - 2.0 * t2 + t
+        h01 = -2.0 * t3 + 3.0 * t2
+        h11 = t3 - t2
+        v = h00 * self._v[j] + h10 * self._dv[j] + h01 * self._v[j + 1] + h11 * self._dv[j + 1]
+        w = h00 * self._w[j] + h10 * self._dw[j] + h01 * self._w[j + 1] + h11 * self._dw[j + 1]
+        return v, w
+
+    def evaluate(self, s: float) -> tuple[tuple[float, float, float], tuple[float, float, float], float, float]:
+        """(γ_t, T_t, θ_t, dθ_t/ds) at s as Python floats (the controller's fast path).
+
+        T_t = cos θ_t e1 + sin θ_t e2 at γ_t, the unit tangent of Definition 4.2.1.
+        """
+        v, w = self.coordinates(s)
+        sv, cv, sw, cw = math.sin(v), math.cos(v), math.sin(w), math.cos(w)
+        th = self.theta(s)
+        ct, st = math.cos(th), math.sin(th)
+        gamma = (cw * cv, cw * sv, sw)
+        tangent = (-ct * sv - st * cv * sw, ct * cv - st * sv * sw, st * cw)
+        return gamma, tangent, th, self.dtheta_ds(s)
+
+    def gamma(self, s: float) -> np.ndarray:
+        """γ_t(s), unit 3-vector [-]."""
+        return np.array(self.evaluate(s)[0])
+
+    def tangent(self, s: float) -> np.ndarray:
+        """T_t(s), unit 3-vector tangent to the reference [-]."""
+        return np.array(self.evaluate(s)[1])
+
+    def geodesic_curvature(self, s: float) -> float:
+        """κ_g of the reference at s: dθ_t/ds + tan w cos θ_t (Liouville, (κ_g)_1 = tan w)."""
+        _, w = self.coordinates(s)
+        return self.dtheta_ds(s) + math.tan(w) * math.cos(self.theta(s))
+
+    # ------------------------------------------------------------------ search
+    def closest(self, gamma, heading=None, heading_weight: float = 0.0) -> float:
+        """s in [0, L) whose γ_t(s) is closest to the point ``gamma`` (unit 3-vector).
+
+        1-D search over the table followed by Gauss–Newton refinement. Where the figure eight
+        crosses itself two values are equally close; with a unit tangent ``heading`` and
+        ``heading_weight`` > 0 [rad] the cost |γ − γ_t|² + heading_weight² |heading − T_t|²
+        picks the branch flown in the same direction.
+        """
+        g = np.asarray(gamma, dtype=float)
+        cost = np.sum((self._gamma_table - g) ** 2, axis=1)
+        if heading is not None and heading_weight > 0.0:
+            cost = cost + heading_weight**2 * np.sum((self._tangent_table - np.asarray(heading, float)) ** 2, axis=1)
+        s = float(np.argmin(cost)) * self.step
+        gx, gy, gz = (float(c) for c in g)
+        for _ in range(3):
+            # d/ds |γ − γ_t(s)|² = −2 (γ − γ_t)·T_t and |dγ_t/ds| = 1: Gauss–Newton step.
+            (tx, ty, tz), (ux, uy, uz), _, _ = self.evaluate(s)
+            ds = (gx - tx) * ux + (gy - ty) * uy + (gz - tz) * uz
+            ds = max(-self.step, min(self.step, ds))
+            s += ds
+        return s % self.length
+
+    def sample(self, count: int = 1000) -> np.ndarray:
+        """γ_t at ``count`` points evenly spaced over one period, (count, 3) (for plots)."""
+        return np.array([self.evaluate(s)[0] for s in np.linspace(0.0, self.length, count, endpoint=False)])
