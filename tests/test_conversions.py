@@ -114,3 +114,33 @@ def test_diagnostics():
     assert diagnostics.status("x", 3, "").level == diagnostics.STALE
     with pytest.raises(ValueError):
         diagnostics.status("x", "BAD", "")
+
+
+def test_direct_cdr_encoders_match_the_message_path():
+    """cdr_* give the canonical bytes (zero padding, exact length) of the same message:
+    rclpy decodes them to an equal message, rosbags re-encodes them unchanged."""
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    rng = np.random.default_rng(5)
+    m = make_set(rng, 1_234_567_891)
+    w = rng.normal(size=(3, topics.WEIGHT_COUNT))
+    values = {n: float(i) for i, n in enumerate(topics.TRACKING_NAMES)}
+    cases = [
+        *zip(c.cdr_measurement(m).values(), c.measurement_to_msgs(m).values()),
+        (c.cdr_float64(AWKWARD[1]), c.float64_msg(AWKWARD[1])),
+        (c.cdr_clock(-3), c.clock_msg(-3)),
+        (c.cdr_point_stamped(7, AWKWARD[:3], "ab"), c.point_stamped(7, AWKWARD[:3], "ab")),
+        (c.cdr_vector3_stamped(7, AWKWARD[3:], ""), c.vector3_stamped(7, AWKWARD[3:], "")),
+        (c.cdr_tracking(8, values), c.tracking_to_msg(8, values)),
+        (c.cdr_weights(9, *w), c.weights_to_msg(9, *w)),
+        (c.cdr_scalars(10, [], []), c.scalars_to_msg(10, [], [])),
+        (c.cdr_scalars(11, ["abc"], [1.0], "xyz12"), c.scalars_to_msg(11, ["abc"], [1.0], "xyz12")),
+    ]
+    for data, msg in cases:
+        cls = type(msg)
+        msgtype = f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}"
+        back = deserialize_message(data, cls)
+        # repr: exact floats, and NaN (the test set's attitude) compares equal to itself
+        assert repr(c.msg_to_dict(back)) == repr(c.msg_to_dict(msg)), msgtype
+        assert store.serialize_cdr(store.deserialize_cdr(data, msgtype), msgtype) == data, msgtype

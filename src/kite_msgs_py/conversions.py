@@ -10,6 +10,8 @@ This module imports the message classes (not rclpy itself); it needs no ``rclpy.
 
 from __future__ import annotations
 
+import functools
+import struct as _struct
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -48,6 +50,15 @@ __all__ = [
     "clock_msg",
     "ns_from_clock",
     "msg_to_dict",
+    "cdr_point_stamped",
+    "cdr_vector3_stamped",
+    "cdr_quaternion_stamped",
+    "cdr_float64",
+    "cdr_clock",
+    "cdr_scalars",
+    "cdr_measurement",
+    "cdr_tracking",
+    "cdr_weights",
 ]
 
 _NS_PER_S = 1_000_000_000
@@ -126,17 +137,22 @@ def quaternion_from_msg(msg) -> np.ndarray:
 
 
 # ------------------------------------------------------------------ measurement set
+def _measurement_parts(m: MeasurementSet, frame_id: str, point, vector, quaternion) -> dict:
+    # one place that maps MeasurementSet fields to topics, for messages and for CDR bytes
+    t = m.stamp_ns
+    return {
+        topics.POSITION: point(t, m.position, frame_id),
+        topics.VELOCITY: vector(t, m.velocity, frame_id),
+        topics.ACCELERATION: vector(t, m.acceleration, frame_id),
+        topics.APPARENT_WIND: vector(t, m.apparent_wind, frame_id),
+        topics.ATTITUDE: quaternion(t, m.attitude, frame_id),
+    }
+
+
 def measurement_to_msgs(m: MeasurementSet, frame_id: str = topics.FRAME_GROUND) -> dict[str, object]:
     """The five messages of a measurement set, keyed by topic in MEASUREMENT_TOPICS order,
     all with ``header.stamp`` = ``m.stamp_ns`` (the sample time)."""
-    t = m.stamp_ns
-    return {
-        topics.POSITION: point_stamped(t, m.position, frame_id),
-        topics.VELOCITY: vector3_stamped(t, m.velocity, frame_id),
-        topics.ACCELERATION: vector3_stamped(t, m.acceleration, frame_id),
-        topics.APPARENT_WIND: vector3_stamped(t, m.apparent_wind, frame_id),
-        topics.ATTITUDE: quaternion_stamped(t, m.attitude, frame_id),
-    }
+    return _measurement_parts(m, frame_id, point_stamped, vector3_stamped, quaternion_stamped)
 
 
 def measurement_from_msgs(msgs: Mapping[str, object]) -> MeasurementSet:
@@ -210,19 +226,28 @@ def scalars_from_msg(msg: JointState) -> tuple[int, dict[str, float]]:
 def tracking_to_msg(stamp: int, values: Mapping[str, float]) -> JointState:
     """Tracking telemetry (names from ``topics.TRACKING_NAMES``, in that order, then any
     extra names in the mapping's order) stamped with the measurement stamp [ns]."""
-    names = [n for n in topics.TRACKING_NAMES if n in values]
-    names += [n for n in values if n not in topics.TRACKING_NAMES]
+    names = _tracking_names(values)
     return scalars_to_msg(stamp, names, [values[n] for n in names])
+
+
+def _tracking_names(values: Mapping[str, float]) -> list[str]:
+    names = [n for n in topics.TRACKING_NAMES if n in values]
+    return names + [n for n in values if n not in topics.TRACKING_NAMES]
 
 
 def weights_to_msg(stamp: int, cx, cy, cz) -> JointState:
     """Estimator weights of the C_x, C_y, C_z networks (equal lengths n), named
     ``cx_0 … cz_{n-1}`` (``topics.weight_names(n)``)."""
+    n, flat = _weight_vector(cx, cy, cz)
+    return scalars_to_msg(stamp, topics.weight_names(n), flat)
+
+
+def _weight_vector(cx, cy, cz) -> tuple[int, np.ndarray]:
     arrays = [np.asarray(a, dtype=np.float64).reshape(-1) for a in (cx, cy, cz)]
     n = arrays[0].size
     if any(a.size != n for a in arrays):
         raise ValueError("cx, cy and cz must have the same length")
-    return scalars_to_msg(stamp, topics.weight_names(n), np.concatenate(arrays))
+    return n, np.concatenate(arrays)
 
 
 def weights_from_msg(msg: JointState) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
@@ -260,3 +285,107 @@ def msg_to_dict(msg) -> dict:
                      (value.tolist() if hasattr(value, "tolist") else value)]
         out[name] = value
     return out
+
+
+# ------------------------------------------------------------------ direct CDR encoding
+# The in-process runner records the contract topics without building rclpy messages:
+# building one and calling serialize_message costs ~30 µs, these ~2 µs. The bytes are
+# the canonical little-endian CDR (zero padding, exact length) that a ROS subscription
+# receives for the same message, so in-process and ROS bags hold the same bytes.
+_ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR little endian, no options
+
+
+def _pad(buf: bytearray, n: int) -> None:
+    # CDR aligns relative to the end of the 4-byte encapsulation header
+    buf.extend(b"\x00" * (-(len(buf) - 4) % n))
+
+
+def _cdr_string(buf: bytearray, text: str) -> None:
+    raw = text.encode()
+    _pad(buf, 4)
+    buf.extend(_struct.pack("<I", len(raw) + 1))
+    buf.extend(raw)
+    buf.append(0)
+
+
+_STAMP = _struct.Struct("<iI")
+_VEC3 = _struct.Struct("<3d")
+_QUAT = _struct.Struct("<4d")
+
+
+@functools.lru_cache(maxsize=64)
+def _after_stamp(frame_id: str, names: tuple[str, ...] | None, align: int) -> bytes:
+    """The constant bytes between the stamp and the payload: frame id (and, for a
+    JointState, the name sequence), padded so the payload starts ``align``-aligned.
+    Cached because frame ids and telemetry names never change in a run."""
+    buf = bytearray(_ENCAPSULATION + b"\x00" * 8)
+    _cdr_string(buf, frame_id)
+    if names is not None:
+        _pad(buf, 4)
+        buf.extend(_struct.pack("<I", len(names)))
+        for name in names:
+            _cdr_string(buf, name)
+    _pad(buf, align)
+    return bytes(buf[12:])
+
+
+def _stamp(stamp: int) -> bytes:
+    sec, nanosec = divmod(int(stamp), _NS_PER_S)
+    return _ENCAPSULATION + _STAMP.pack(sec, nanosec)
+
+
+def cdr_point_stamped(stamp: int, xyz, frame_id: str = topics.FRAME_GROUND) -> bytes:
+    """CDR of ``point_stamped(stamp, xyz, frame_id)``."""
+    return _stamp(stamp) + _after_stamp(frame_id, None, 8) + _VEC3.pack(*_xyz(xyz, "point"))
+
+
+def cdr_vector3_stamped(stamp: int, xyz, frame_id: str = topics.FRAME_GROUND) -> bytes:
+    """CDR of ``vector3_stamped(stamp, xyz, frame_id)``."""
+    return _stamp(stamp) + _after_stamp(frame_id, None, 8) + _VEC3.pack(*_xyz(xyz, "vector"))
+
+
+def cdr_quaternion_stamped(stamp: int, xyzw, frame_id: str = topics.FRAME_GROUND) -> bytes:
+    """CDR of ``quaternion_stamped(stamp, xyzw, frame_id)``."""
+    q = np.asarray(xyzw, dtype=np.float64)
+    if q.shape != (4,):
+        raise ValueError(f"quaternion must have shape (4,), not {q.shape}")
+    return _stamp(stamp) + _after_stamp(frame_id, None, 8) + _QUAT.pack(*q.tolist())
+
+
+def cdr_float64(value: float) -> bytes:
+    """CDR of ``float64_msg(value)``."""
+    return _ENCAPSULATION + _struct.pack("<d", float(value))
+
+
+def cdr_clock(ns: int) -> bytes:
+    """CDR of ``clock_msg(ns)``."""
+    return _stamp(ns)
+
+
+def cdr_scalars(stamp: int, names: Sequence[str], values, frame_id: str = topics.FRAME_GROUND) -> bytes:
+    """CDR of ``scalars_to_msg(stamp, names, values, frame_id)`` (a JointState)."""
+    v = np.asarray(values, dtype=np.float64).reshape(-1)
+    if len(names) != v.size:
+        raise ValueError(f"{len(names)} names for {v.size} values")
+    head = _stamp(stamp) + _after_stamp(frame_id, tuple(names), 4) + _struct.pack("<I", v.size)
+    if v.size:
+        head += b"\x00" * (-(len(head) - 4) % 8)
+    tail = b"\x00" * (-(len(head) + 8 * v.size - 4) % 4) + b"\x00" * 8  # empty velocity, effort
+    return head + v.astype("<f8").tobytes() + tail
+
+
+def cdr_measurement(m: MeasurementSet, frame_id: str = topics.FRAME_GROUND) -> dict[str, bytes]:
+    """CDR of ``measurement_to_msgs(m)``, keyed by topic in MEASUREMENT_TOPICS order."""
+    return _measurement_parts(m, frame_id, cdr_point_stamped, cdr_vector3_stamped, cdr_quaternion_stamped)
+
+
+def cdr_tracking(stamp: int, values: Mapping[str, float]) -> bytes:
+    """CDR of ``tracking_to_msg(stamp, values)``."""
+    names = _tracking_names(values)
+    return cdr_scalars(stamp, names, [values[n] for n in names])
+
+
+def cdr_weights(stamp: int, cx, cy, cz) -> bytes:
+    """CDR of ``weights_to_msg(stamp, cx, cy, cz)``."""
+    n, flat = _weight_vector(cx, cy, cz)
+    return cdr_scalars(stamp, topics.weight_names(n), flat)

@@ -12,6 +12,8 @@ Pure Python; importing this module does not import rclpy.
 
 from __future__ import annotations
 
+import functools
+
 __all__ = [
     "FRAME_GROUND",
     "POSITION",
@@ -138,6 +140,7 @@ WEIGHT_AXES: tuple[str, ...] = ("cx", "cy", "cz")
 WEIGHT_COUNT = 21
 
 
+@functools.lru_cache(maxsize=8)
 def weight_names(count: int = WEIGHT_COUNT) -> tuple[str, ...]:
     """Names ``cx_0 … cx_{n-1}, cy_0 …, cz_0 …`` of WEIGHTS' ``JointState.position``."""
     return tuple(f"{axis}_{i}" for axis in WEIGHT_AXES for i in range(count))
