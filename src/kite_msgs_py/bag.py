@@ -603,14 +603,21 @@ class BagReader:
     ``stamp_ns`` is the log time [ns] (the sample time for contract topics). ``decode``:
     ``"message"`` (rclpy message objects; no rclpy.init needed), ``"dict"`` (plain dicts
     via :func:`kite_msgs_py.conversions.msg_to_dict`, stamps as int ns) or ``"raw"``
-    (CDR bytes). Truncated bags are read as far as they are complete.
+    (CDR bytes). ``topics`` may be relative contract names (``namespace`` is pushed) or
+    absolute. Truncated bags are read as far as they are complete.
     """
 
-    def __init__(self, path: str | os.PathLike, topics: Iterable[str] | None = None, decode: str = "message"):
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        topics: Iterable[str] | None = None,
+        decode: str = "message",
+        namespace: str = "",
+    ):
         if decode not in ("message", "dict", "raw"):
             raise ValueError("decode must be 'message', 'dict' or 'raw'")
         self.path = Path(path)
-        self.topics = None if topics is None else [_topics.absolute(t) for t in topics]
+        self.topics = None if topics is None else [_topics.absolute(t, namespace) for t in topics]
         self.decode = decode
 
     @property
