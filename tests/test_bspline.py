@@ -1,0 +1,52 @@
+"""B-spline networks of the control derivatives (§4.2.1, §5.3)."""
+
+import numpy as np
+import pytest
+from scipy.interpolate import BSpline
+
+from kite_controller.bspline import UniformBSpline
+
+LIM = 0.015
+
+
+def test_default_network_shape():
+    s = UniformBSpline(-LIM, LIM)  # order 3 (quadratic), 21 knots
+    assert (s.order, s.knots, s.size) == (3, 21, 22)
+    assert s.spacing == pytest.approx(0.0015)
+    j, values = s.active(0.0)
+    assert len(values) == 3
+
+
+@pytest.mark.parametrize("order", [2, 3, 4])
+def test_partition_of_unity_and_reproduction(order):
+    s = UniformBSpline(-LIM, LIM, 21, order)
+    u = np.linspace(-LIM, LIM, 2001)
+    B = np.array([s.basis(x) for x in u])
+    assert np.all(B >= -1e-15)
+    assert np.max(np.abs(B.sum(axis=1) - 1.0)) < 1e-14
+    assert np.max(np.abs(B @ s.fit(lambda x: 6.3) - 6.3)) < 1e-13
+    assert np.max(np.abs(B @ s.fit(lambda x: 2.0 - 300.0 * x) - (2.0 - 300.0 * u))) < 1e-13
+    assert np.count_nonzero(B[1000]) <= order
+
+
+@pytest.mark.parametrize("order", [1, 2, 3, 4])
+def test_matches_scipy(order):
+    s = UniformBSpline(-LIM, LIM, 21, order)
+    rng = np.random.default_rng(order)
+    w = rng.normal(size=s.size)
+    ref = BSpline(s.knot_vector, w, order - 1, extrapolate=False)
+    for x in rng.uniform(-LIM, LIM * 0.999, 50):
+        assert s.evaluate(w, x) == pytest.approx(float(ref(x)), abs=1e-12)
+
+
+def test_inputs_outside_the_range_are_clamped():
+    s = UniformBSpline(-LIM, LIM)
+    assert np.allclose(s.basis(0.02), s.basis(LIM))
+    assert np.allclose(s.basis(-1.0), s.basis(-LIM))
+
+
+def test_invalid_arguments():
+    with pytest.raises(ValueError):
+        UniformBSpline(1.0, 1.0)
+    with pytest.raises(ValueError):
+        UniformBSpline(-1.0, 1.0, knots=1)

@@ -1,0 +1,112 @@
+"""Figure-eight reference of §5.2 (5.1): θ0, closure, interpolation, search."""
+
+import math
+import timeit
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.special import j0
+
+from kite_controller import geometry as geo
+from kite_controller.reference import BESSEL_ZERO, REFERENCE_LENGTH, FigureEight, closing_theta0
+
+
+@pytest.fixture(scope="module")
+def ref():
+    return FigureEight()
+
+
+def test_constants():
+    assert BESSEL_ZERO == pytest.approx(2.404825557695773, abs=1e-14)
+    assert abs(j0(BESSEL_ZERO)) < 1e-15
+    assert REFERENCE_LENGTH == pytest.approx(4.0 / 3.0)
+
+
+def test_theta0_is_the_thesis_value_and_A_minus_half_pi(ref):
+    assert round(ref.theta0, 6) == 0.834029  # thesis §5.2
+    assert ref.theta0 == pytest.approx(BESSEL_ZERO - math.pi / 2, abs=1e-10)
+
+
+@pytest.mark.parametrize("elevation_deg", [0.0, 10.0, 45.0])
+def test_theta0_does_not_depend_on_the_start_elevation(elevation_deg):
+    assert closing_theta0(math.radians(elevation_deg)) == pytest.approx(BESSEL_ZERO - math.pi / 2, abs=1e-10)
+
+
+def test_closure_to_1e8(ref):
+    assert ref.closure_error < 1e-8
+    # independent integration from the start point, at the root found
+    def rhs(s, y):
+        th = BESSEL_ZERO * (math.cos(2 * math.pi * s / REFERENCE_LENGTH) - 1) + ref.theta0
+        return [math.cos(th) / math.cos(y[1]), math.sin(th)]
+
+    sol = solve_ivp(rhs, (0, REFERENCE_LENGTH), [0.0, math.radians(30)], method="Radau", rtol=1e-12, atol=1e-14)
+    end = geo.patch(sol.y[0, -1], sol.y[1, -1])
+    assert np.linalg.norm(end - geo.patch(0.0, math.radians(30))) < 1e-8
+    # a different θ0 does not close
+    bad = FigureEight(theta0=ref.theta0 + 0.05)
+    assert bad.closure_error > 1e-4
+
+
+def test_start_point_and_shape(ref):
+    assert np.allclose(ref.gamma(0.0), geo.patch(0.0, math.radians(30)), atol=1e-15)
+    w = np.array([ref.coordinates(s)[1] for s in np.linspace(0, ref.length, 2000)])
+    assert math.degrees(w.min()) == pytest.approx(24.706, abs=1e-3)
+    assert math.degrees(w.max()) == pytest.approx(35.294, abs=1e-3)
+    shifted = FigureEight(azimuth=0.3)
+    assert np.allclose(geo.azimuth_elevation(shifted.gamma(0.5))[0], geo.azimuth_elevation(ref.gamma(0.5))[0] + 0.3)
+
+
+def test_periodic_and_interpolation_accuracy(ref):
+    rhs = lambda s, y: [math.cos(ref.theta(s)) / math.cos(y[1]), math.sin(ref.theta(s))]  # noqa: E731
+    dense = solve_ivp(rhs, (0, ref.length), [0.0, ref.elevation], method="DOP853", rtol=1e-13, atol=1e-14,
+                      dense_output=True)
+    rng = np.random.default_rng(1)
+    for s in rng.uniform(0, ref.length, 50):
+        v, w = dense.sol(s)
+        assert np.linalg.norm(ref.gamma(s) - geo.patch(v, w)) < 1e-10
+        g0, t0, th0, d0 = ref.evaluate(s)
+        g1, t1, th1, d1 = ref.evaluate(s + 3 * ref.length)
+        assert np.allclose(g0, g1, atol=1e-12) and th0 == pytest.approx(th1) and d0 == pytest.approx(d1, abs=1e-9)
+
+
+def test_tangent_and_turning_angle_are_consistent(ref):
+    for s in np.linspace(0, ref.length, 13):
+        g, t, th, dth = ref.evaluate(s)
+        g, t = np.array(g), np.array(t)
+        assert np.linalg.norm(t) == pytest.approx(1.0) and abs(g @ t) < 1e-14
+        h = 1e-6
+        assert np.allclose((ref.gamma(s + h) - ref.gamma(s - h)) / (2 * h), t, atol=1e-8)
+        xd, yd = geo.tangent_components(g, t)
+        assert math.atan2(yd, xd) == pytest.approx(float(geo.wrap_angle(th)), abs=1e-12)
+        assert dth == pytest.approx((ref.theta(s + h) - ref.theta(s - h)) / (2 * h), abs=1e-6)
+    # θ_t(s) of (5.1)
+    assert ref.theta(0.0) == pytest.approx(ref.theta0)
+    assert ref.theta(ref.length / 2) == pytest.approx(ref.theta0 - 2 * BESSEL_ZERO)
+
+
+def test_closest_point_search(ref):
+    for s in (0.1, 0.5, 0.9, 1.3):
+        assert ref.closest(ref.gamma(s)) == pytest.approx(s, abs=1e-9)
+        g, t, _, _ = ref.evaluate(s)
+        n = np.cross(g, t)
+        p = np.array(g) + 0.01 * n
+        p /= np.linalg.norm(p)
+        assert ref.closest(p) == pytest.approx(s, abs=5e-4)
+    # the self-crossing: two branches, the heading picks the right one
+    gam = ref.sample(4000)
+    d = np.linalg.norm(gam[:, None, :] - gam[None, :, :], axis=-1)
+    idx = np.arange(4000)
+    d[np.abs(idx[:, None] - idx[None, :]) < 400] = 9.0
+    i, j = np.unravel_index(np.argmin(d), d.shape)
+    si, sj = i * ref.length / 4000, j * ref.length / 4000
+    cross = 0.5 * (gam[i] + gam[j])
+    cross /= np.linalg.norm(cross)
+    for s in (si, sj):
+        found = ref.closest(cross, ref.tangent(s), heading_weight=0.05)
+        assert abs((found - s + ref.length / 2) % ref.length - ref.length / 2) < 0.01
+
+
+def test_lookup_is_fast(ref):
+    per_call = timeit.timeit(lambda: ref.evaluate(0.77), number=2000) / 2000
+    assert per_call < 20e-6
