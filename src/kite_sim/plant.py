@@ -1,0 +1,442 @@
+"""The kite-and-tether plant: point-mass kite (thesis §3.1.2) on one of three tethers (§3.2).
+
+Usage::
+
+    plant = KitePlant(PlantConfig(), MeanWind())
+    plant.set_controls(steering=0.0)
+    while plant.time < 60.0 and plant.status == "running":
+        plant.step(0.1)
+    print(plant.sample())
+
+Controls (steering u [rad], power setting θ_p [rad], reel speed [m/s]) are held over each
+:meth:`KitePlant.step`, as a zero-order hold between control updates. The wind model is
+asked once per step for a :class:`~kite_sim.wind.WindSegment`.
+
+Ground contact of the kite ends the run with status ``crashed``; a non-finite or runaway
+state, or an integrator that cannot make progress, with ``diverged``. Both record the time
+and never raise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from kite_msgs_py.frames import body_axes, quaternion_from_matrix
+from kite_sim import dynamics as dyn
+from kite_sim.aero import induced_drag_factor, lift_curve
+from kite_sim.config import PlantConfig
+from kite_sim.sample import PlantSample
+from kite_sim.wind import MeanWind, WindModel, WindSegment
+
+__all__ = ["KitePlant", "PlantStats"]
+
+_STATUS_NAMES = {
+    dyn.STATUS_OK: "running",
+    dyn.STATUS_CRASHED: "crashed",
+    dyn.STATUS_DIVERGED: "diverged",
+    dyn.STATUS_STEP_FAILED: "diverged",
+}
+
+#: longest interval integrated with fixed ground-element bookkeeping while reeling [s]
+REEL_CHECK_INTERVAL = 0.1
+
+
+@dataclasses.dataclass
+class PlantStats:
+    """Integrator work counters since construction."""
+
+    steps: int = 0
+    rejected_steps: int = 0
+    force_evaluations: int = 0
+    newton_failures: int = 0
+    splits: int = 0
+    merges: int = 0
+
+
+class KitePlant:
+    """Point-mass kite on a constraint, spring-damper or point-mass-chain tether.
+
+    Parameters
+    ----------
+    config : PlantConfig
+        Kite, tether, initial state and integrator settings (thesis defaults).
+    wind : WindModel, optional
+        Wind model; :class:`~kite_sim.wind.MeanWind` (6 m/s along +x) by default.
+    """
+
+    def __init__(self, config: PlantConfig | None = None, wind: WindModel | None = None) -> None:
+        self.config = config or PlantConfig()
+        self.wind: WindModel = wind if wind is not None else MeanWind()
+        self._curve = lift_curve()
+        self.stats = PlantStats()
+        #: accumulated change of paid-out length made by merges to keep the tension [m]
+        self.merge_length_correction = 0.0
+        self._build()
+
+    # ------------------------------------------------------------------ construction
+    def _build(self) -> None:
+        cfg = self.config
+        kite, tether = cfg.kite, cfg.tether
+        self._model = dyn.MODEL_CONSTRAINT if tether.model == "constraint" else dyn.MODEL_CHAIN
+        n = tether.n_elements
+        self._element_length = tether.element_length
+        p = np.zeros(dyn.N_PARAMS)
+        p[dyn.P_GRAVITY] = cfg.gravity
+        p[dyn.P_RHO] = cfg.air_density
+        p[dyn.P_AREA] = kite.area
+        p[dyn.P_CD0] = kite.zero_lift_drag
+        p[dyn.P_K_INDUCED] = induced_drag_factor(kite.span, kite.area, kite.oswald)
+        p[dyn.P_POWER] = kite.power_setting
+        p[dyn.P_CS_MODE] = 0.0 if kite.steering_curve == "lift" else 1.0
+        p[dyn.P_K0] = tether.unit_stiffness
+        p[dyn.P_C0] = tether.unit_damping
+        p[dyn.P_DIAMETER] = 2.0 * tether.radius
+        p[dyn.P_CDT] = tether.drag_coefficient
+        p[dyn.P_MODEL] = self._model
+        p[dyn.P_AERO_ON] = 1.0 if kite.aerodynamics else 0.0
+        p[dyn.P_DRAG_ON] = 1.0 if tether.drag and self._model == dyn.MODEL_CHAIN else 0.0
+        p[dyn.P_MIN_REST] = 1e-3 * self._element_length
+        p[dyn.P_GROUND_ON] = 1.0 if cfg.ground_contact else 0.0
+        self._p = p
+        self._capacity = max(n, 1)
+        self._n = n
+        self._rest = np.full(self._capacity, self._element_length)
+        self._X = np.zeros((self._capacity, 3))
+        self._V = np.zeros((self._capacity, 3))
+        self._A = np.zeros((self._capacity, 3))
+        self._mass = np.zeros(self._capacity)
+        self._aux = np.zeros(7)
+        self._stats = np.zeros(4, dtype=np.int64)
+        self._tol = np.array(
+            [cfg.integrator.rtol, cfg.integrator.atol_position, cfg.integrator.atol_velocity, cfg.integrator.max_step]
+        )
+        self._h = cfg.integrator.initial_step
+        self.time = 0.0
+        self.status = "running"
+        self.status_time: float | None = None
+        self.status_reason = ""
+        self._set_initial_state()
+        self._update_masses()
+        self._p[dyn.P_T_START] = 0.0
+        self._p[dyn.P_REST0] = self._rest[0]
+        self._last_segment = self.wind.segment(0.0, 1e-3, self._X[n - 1].copy(), 0.0)
+        self._refresh_readout()
+
+    def _set_initial_state(self) -> None:
+        ini = self.config.initial
+        n = self._n
+        el, az = ini.elevation, ini.azimuth
+        radial = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+        e1 = np.array([-math.sin(az), math.cos(az), 0.0])
+        e2 = np.array([-math.cos(az) * math.sin(el), -math.sin(az) * math.sin(el), math.cos(el)])
+        tangent = math.cos(ini.heading) * e1 + math.sin(ini.heading) * e2
+        length = self.config.tether.length
+        for i in range(n):
+            frac = (i + 1) / n
+            self._X[i] = frac * length * radial
+            # rigid rotation about the anchor: speed grows linearly along the tether
+            self._V[i] = frac * ini.speed * tangent
+
+    def _update_masses(self) -> None:
+        """Node masses from element rest lengths (half of each adjacent element), kite, pod."""
+        tether = self.config.tether
+        n = self._n
+        mu = tether.mass_per_length
+        rest = self._rest[:n]
+        m = np.zeros(n)
+        if self._model == dyn.MODEL_CONSTRAINT:
+            # the constraint tether is massless: the kite carries kite and pod
+            m[0] = self.config.kite.mass + tether.pod_mass
+        else:
+            m += 0.5 * mu * rest
+            m[:-1] += 0.5 * mu * rest[1:]
+            m[-1] += self.config.kite.mass
+            m[max(n - 2, 0)] += tether.pod_mass
+        self._mass[:n] = m
+
+    # ------------------------------------------------------------------ controls
+    @property
+    def steering(self) -> float:
+        return float(self._p[dyn.P_STEERING])
+
+    @property
+    def power_setting(self) -> float:
+        return float(self._p[dyn.P_POWER])
+
+    @property
+    def reel_speed(self) -> float:
+        return float(self._p[dyn.P_REEL])
+
+    def set_controls(
+        self, steering: float | None = None, power_setting: float | None = None, reel_speed: float | None = None
+    ) -> None:
+        """Set the inputs held over the next steps; ``None`` keeps a value.
+
+        Non-finite inputs are refused (ValueError) so that a bad command cannot poison
+        the state.
+        """
+        for name, value, index in (
+            ("steering", steering, dyn.P_STEERING),
+            ("power_setting", power_setting, dyn.P_POWER),
+            ("reel_speed", reel_speed, dyn.P_REEL),
+        ):
+            if value is None:
+                continue
+            value = float(value)
+            if not math.isfinite(value):
+                raise ValueError(f"{name} = {value} is not finite")
+            self._p[index] = value
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, dt: float) -> str:
+        """Integrate over [t, t + dt] with the current controls; return the status."""
+        if not dt > 0.0:
+            raise ValueError(f"dt = {dt} is out of range: must be > 0 s")
+        if self.status != "running":
+            return self.status
+        t_end = self.time + dt
+        n = self._n
+        kite = self._X[n - 1].copy()
+        airspeed = float(np.linalg.norm(self._V[n - 1] - self._last_segment.at(kite, self.time)))
+        seg = self.wind.segment(self.time, t_end, kite, airspeed)
+        self._last_segment = seg
+        while self.time < t_end - 1e-12 and self.status == "running":
+            t_stop = t_end
+            if self._p[dyn.P_REEL] != 0.0 and self._model == dyn.MODEL_CHAIN:
+                t_stop = min(t_end, self.time + REEL_CHECK_INTERVAL)
+            self._advance(t_stop, seg)
+            if self._p[dyn.P_REEL] != 0.0 and self.status == "running":
+                self._reel_bookkeeping()
+        self._refresh_readout()
+        return self.status
+
+    def _advance(self, t_stop: float, seg: WindSegment) -> None:
+        n = self._n
+        X, V, A = self._X[:n], self._V[:n], self._A[:n]
+        self._p[dyn.P_T_START] = self.time
+        if self._model == dyn.MODEL_CONSTRAINT:
+            self._p[dyn.P_REST0] = float(np.linalg.norm(X[0]))
+        else:
+            self._p[dyn.P_REST0] = self._rest[0]
+        t, h, code = dyn.advance(
+            self.time, t_stop, self._h, X, V, A, n, self._rest[:n], self._mass[:n], self._p,
+            self._curve.breaks, self._curve.coefficients, seg.params, seg.gust, self._tol, self._aux, self._stats,
+        )
+        if self._model == dyn.MODEL_CHAIN:
+            self._rest[0] = dyn.ground_rest_length(t, self._p)
+        self.time = float(t)
+        self._h = float(h)
+        self.stats.steps, self.stats.rejected_steps, self.stats.force_evaluations, self.stats.newton_failures = (
+            int(v) for v in self._stats
+        )
+        if code != dyn.STATUS_OK:
+            self.status = _STATUS_NAMES[code]
+            self.status_time = self.time
+            self.status_reason = {
+                dyn.STATUS_CRASHED: "kite reached the ground",
+                dyn.STATUS_DIVERGED: "state became non-finite or ran away",
+                dyn.STATUS_STEP_FAILED: "integrator step size underflow",
+            }[code]
+
+    # ------------------------------------------------------------------ reel-out / reel-in
+    def _reel_bookkeeping(self) -> None:
+        """Split or merge the ground element when its rest length crosses a threshold."""
+        tether = self.config.tether
+        if self._model != dyn.MODEL_CHAIN:
+            return
+        self._update_masses()
+        nominal = self._element_length
+        if self._rest[0] > tether.split_factor * nominal and self._n < tether.max_elements:
+            self.split_ground_element()
+        elif self._rest[0] < tether.merge_factor * nominal and self._n > 2:
+            self.merge_ground_element()
+
+    def split_ground_element(self) -> None:
+        """Insert a node into the ground element, keeping the force at its upper end (§3.2.3).
+
+        The upper part gets the nominal rest length l0' and C = l0'/l0; its stretched length
+        is l' = C(l − l0) + l0' (so its strain force is unchanged) and the new node sits at
+        distance l' from the old lowest node along the original element, with velocity
+        interpolated so that the upper part's extension rate is C times the old one (so the
+        damping force is unchanged too). The lower part carries the same tension.
+        """
+        n = self._n
+        self._ensure_capacity(n + 1)
+        l0 = self._rest[0]
+        l0_up = self._element_length
+        c = l0_up / l0
+        top_x = self._X[0].copy()
+        top_v = self._V[0].copy()
+        length = float(np.linalg.norm(top_x))
+        l_up = c * (length - l0) + l0_up
+        new_x = top_x * (1.0 - l_up / length)
+        # upper part's extension rate = C × the old strain rate (paid-out line excluded)
+        paid_out_rate = dyn.ground_strain_rate_offset(self.time, length, l0, self._p)
+        new_v = top_v * (1.0 - c) + c * paid_out_rate * top_x / length
+        self._X[1 : n + 1] = self._X[0:n].copy()
+        self._V[1 : n + 1] = self._V[0:n].copy()
+        self._A[1 : n + 1] = self._A[0:n].copy()
+        self._rest[1 : n + 1] = self._rest[0:n].copy()
+        self._X[0] = new_x
+        self._V[0] = new_v
+        self._rest[1] = l0_up
+        self._rest[0] = l0 - l0_up
+        self._n = n + 1
+        self._update_masses()
+        self.stats.splits += 1
+
+    def merge_ground_element(self) -> None:
+        """Remove the lowest node and join the two lowest elements (§3.2.3).
+
+        The merged rest length is chosen so that the tension at the element's upper end
+        (spring and damping) is unchanged: l0' = (k0 L + c0 v·d)/(T + k0) when not reeling
+        (a quadratic in l0' while reeling, through the strain-rate term). It differs from
+        the sum of the two rest lengths by the strain difference of the removed node's
+        elements; the difference is accumulated in :attr:`merge_length_correction`.
+        """
+        n = self._n
+        tether = self.config.tether
+        k0, c0 = tether.unit_stiffness, tether.unit_damping
+        old_sum = self._rest[0] + self._rest[1]
+        tension = self.element_tension(1)
+        x2, v2 = self._X[1].copy(), self._V[1].copy()
+        length = float(np.linalg.norm(x2))
+        d = x2 / length
+        reel = self.reel_speed
+        if tension > 0.0:
+            # T = (k0 (L − l0') + c0 (v·d − (L/l0') ṙ_reel)) / l0'  ⇒  quadratic in l0'
+            a, b, cc = tension + k0, -(k0 * length + c0 * float(np.dot(v2, d))), c0 * length * reel
+            roots = np.roots([a, b, cc]) if cc != 0.0 else np.array([-b / a])
+            roots = roots[np.isreal(roots)].real
+            new_rest = float(roots[np.argmin(np.abs(roots - old_sum))]) if roots.size else old_sum
+        else:
+            new_rest = old_sum
+        self._X[0 : n - 1] = self._X[1:n].copy()
+        self._V[0 : n - 1] = self._V[1:n].copy()
+        self._A[0 : n - 1] = self._A[1:n].copy()
+        self._rest[1 : n - 1] = self._rest[2:n].copy()
+        self._rest[0] = new_rest
+        self._n = n - 1
+        self.merge_length_correction += new_rest - old_sum
+        self._update_masses()
+        self.stats.merges += 1
+
+    def _ensure_capacity(self, n: int) -> None:
+        if n <= self._capacity:
+            return
+        cap = max(n, 2 * self._capacity)
+        for name, shape in (("_X", (cap, 3)), ("_V", (cap, 3)), ("_A", (cap, 3))):
+            new = np.zeros(shape)
+            new[: self._capacity] = getattr(self, name)
+            setattr(self, name, new)
+        for name in ("_rest", "_mass"):
+            new = np.zeros(cap)
+            new[: self._capacity] = getattr(self, name)
+            setattr(self, name, new)
+        self._capacity = cap
+
+    # ------------------------------------------------------------------ readout
+    def element_tension(self, element: int) -> float:
+        """Tension of an element [N] (spring plus damping; 0 when slack), at the current time."""
+        n = self._n
+        lower_x = self._X[element - 1] if element > 0 else np.zeros(3)
+        lower_v = self._V[element - 1] if element > 0 else np.zeros(3)
+        dx = self._X[element] - lower_x
+        length = float(np.linalg.norm(dx))
+        l0 = self._rest[element]
+        if element >= n or length < l0:
+            return 0.0
+        d = dx / length
+        tether = self.config.tether
+        rate = float(np.dot(self._V[element] - lower_v, d))
+        if element == 0 and self._model == dyn.MODEL_CHAIN:
+            rate -= dyn.ground_strain_rate_offset(self.time, length, l0, self._p)
+        return float((tether.unit_stiffness * (length - l0) + tether.unit_damping * rate) / l0)
+
+    def _refresh_readout(self) -> None:
+        n = self._n
+        F = np.empty((n, 3))
+        W = np.empty((n, 3))
+        self._p[dyn.P_T_START] = self.time
+        self._p[dyn.P_REST0] = self._rest[0] if self._model == dyn.MODEL_CHAIN else float(np.linalg.norm(self._X[0]))
+        seg = self._last_segment
+        dyn.accelerations(
+            self.time, self._X[:n], self._V[:n], n, self._rest[:n], self._mass[:n], self._p,
+            self._curve.breaks, self._curve.coefficients, seg.params, seg.gust, F, W, self._aux, self._A[:n],
+        )
+        self._wind_at_kite = W[n - 1].copy()
+
+    @property
+    def node_count(self) -> int:
+        """Moving point masses, the kite included."""
+        return self._n
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Node positions (n, 3) [m], ground to kite (a copy)."""
+        return self._X[: self._n].copy()
+
+    @property
+    def velocities(self) -> np.ndarray:
+        return self._V[: self._n].copy()
+
+    @property
+    def rest_lengths(self) -> np.ndarray:
+        """Element rest lengths (n,) [m], ground element first (a copy)."""
+        return self._rest[: self._n].copy()
+
+    @property
+    def masses(self) -> np.ndarray:
+        return self._mass[: self._n].copy()
+
+    @property
+    def tether_length(self) -> float:
+        """Unstretched (paid-out) tether length [m]."""
+        if self._model == dyn.MODEL_CONSTRAINT:
+            return float(np.linalg.norm(self._X[0]))
+        return float(np.sum(self._rest[: self._n]))
+
+    def set_state(self, positions: np.ndarray, velocities: np.ndarray, rest_lengths: np.ndarray | None = None) -> None:
+        """Replace the node states (for tests and restarts); shapes must match the chain."""
+        positions = np.asarray(positions, dtype=float)
+        velocities = np.asarray(velocities, dtype=float)
+        n = positions.shape[0]
+        if positions.shape != (n, 3) or velocities.shape != (n, 3):
+            raise ValueError("positions and velocities must both be (n, 3) arrays")
+        self._ensure_capacity(n)
+        self._n = n
+        self._X[:n] = positions
+        self._V[:n] = velocities
+        if rest_lengths is not None:
+            self._rest[:n] = np.asarray(rest_lengths, dtype=float)
+        self._update_masses()
+        self._refresh_readout()
+
+    def sample(self) -> PlantSample:
+        """The readout at the current time."""
+        n = self._n
+        x = self._X[n - 1].copy()
+        v = self._V[n - 1].copy()
+        wind = self._wind_at_kite.copy()
+        pod = self._aux[4:7].copy()
+        try:
+            attitude = quaternion_from_matrix(body_axes(v - wind, pod))
+        except ValueError:
+            attitude = np.array([0.0, 0.0, 0.0, 1.0])
+        return PlantSample(
+            time=self.time,
+            position=x,
+            velocity=v,
+            acceleration=self._A[n - 1].copy(),
+            wind=wind,
+            apparent_wind=wind - v,
+            pod_vector=pod,
+            attitude=attitude,
+            angle_of_attack=float(self._aux[3]),
+            tether_length=self.tether_length,
+            ground_force=self._aux[0:3].copy(),
+            node_count=n,
+        )

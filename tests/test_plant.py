@@ -1,0 +1,370 @@
+"""Plant physics (thesis §3.1.2, §3.2): each test checks a number the physics fixes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from kite_msgs_py.config import ConfigError
+from kite_sim import dynamics as dyn
+from kite_sim.aero import lift_curve, naca0018_table
+from kite_sim.config import (
+    InitialStateConfig,
+    IntegratorConfig,
+    KiteConfig,
+    PlantConfig,
+    TetherConfig,
+)
+from kite_sim.plant import KitePlant
+
+G = 9.81
+
+
+def bare_chain(**tether) -> PlantConfig:
+    """Chain with the kite's aerodynamics and the cable drag off, hanging allowed."""
+    return PlantConfig(
+        kite=KiteConfig(aerodynamics=False),
+        tether=TetherConfig(drag=False, **tether),
+        ground_contact=False,
+    )
+
+
+def hanging_equilibrium(plant: KitePlant) -> tuple[np.ndarray, np.ndarray]:
+    """Analytic static shape of a chain hanging straight down from the anchor.
+
+    Element e carries the weight of every node at and below it, T_e = g Σ_{j≥e} m_j, and
+    is stretched by T_e l0_e / k0.
+    """
+    m = plant.masses
+    rest = plant.rest_lengths
+    k0 = plant.config.tether.unit_stiffness
+    tension = G * np.cumsum(m[::-1])[::-1]
+    lengths = rest * (1.0 + tension / k0)
+    z = -np.cumsum(lengths)
+    return np.column_stack((np.zeros_like(z), np.zeros_like(z), z)), tension
+
+
+def forces(plant: KitePlant) -> tuple[np.ndarray, np.ndarray]:
+    n = plant.node_count
+    F = np.empty((n, 3))
+    W = np.empty((n, 3))
+    aux = np.zeros(7)
+    A = np.empty((n, 3))
+    seg = plant._last_segment
+    plant._p[dyn.P_REST0] = plant.rest_lengths[0]
+    plant._p[dyn.P_T_START] = plant.time
+    dyn.accelerations(
+        plant.time, plant.positions, plant.velocities, n, plant.rest_lengths, plant.masses, plant._p,
+        plant._curve.breaks, plant._curve.coefficients, seg.params, seg.gust, F, W, aux, A,
+    )
+    return F, aux
+
+
+# ---------------------------------------------------------------------------- tether
+def test_hanging_tether_static_equilibrium():
+    plant = KitePlant(bare_chain())
+    x, tension = hanging_equilibrium(plant)
+    plant.set_state(x, np.zeros_like(x))
+    F, aux = forces(plant)
+    total_weight = G * plant.masses.sum()
+    # every node in equilibrium, the anchor carries the whole weight
+    assert np.max(np.abs(F)) < 1e-9 * total_weight
+    assert aux[2] == pytest.approx(-total_weight, rel=1e-12)
+    assert tension[0] == pytest.approx(total_weight, rel=1e-12)
+    # total stretch = Σ T_e l0_e / k0
+    stretch = -x[-1, 2] - plant.rest_lengths.sum()
+    expected = np.sum(tension * plant.rest_lengths) / plant.config.tether.unit_stiffness
+    assert stretch == pytest.approx(expected, rel=1e-12)
+
+
+def test_hanging_tether_settles_to_analytic_stretch():
+    plant = KitePlant(bare_chain())
+    x_eq, _ = hanging_equilibrium(plant)
+    rest = plant.rest_lengths
+    x0 = np.column_stack((np.zeros(len(rest)), np.zeros(len(rest)), -np.cumsum(rest)))
+    plant.set_state(x0, np.zeros_like(x0))
+    for _ in range(100):
+        plant.step(0.1)
+    assert plant.status == "running"
+    assert np.max(np.abs(plant.positions - x_eq)) < 1e-6
+    top_tension = -plant.sample().ground_force[2]
+    assert top_tension == pytest.approx(G * plant.masses.sum(), rel=1e-6)
+
+
+def test_series_stiffness_is_unit_stiffness_over_length():
+    """Elements of unequal rest length in series: k_σ = k0 / L (§3.2.3)."""
+    cfg = PlantConfig(kite=KiteConfig(aerodynamics=False), tether=TetherConfig(drag=False), gravity=0.0)
+    plant = KitePlant(cfg)
+    rng = np.random.default_rng(1)
+    rest = rng.uniform(4.0, 20.0, 25)
+    rest *= 300.0 / rest.sum()
+    tension = 1234.5
+    k0 = cfg.tether.unit_stiffness
+    lengths = rest * (1.0 + tension / k0)
+    direction = np.array([0.6, 0.0, 0.8])
+    x = np.cumsum(lengths)[:, None] * direction
+    plant.set_state(x, np.zeros_like(x), rest)
+    F, aux = forces(plant)
+    assert np.max(np.abs(F[:-1])) < 1e-9 * tension  # interior nodes in equilibrium
+    stretch = lengths.sum() - rest.sum()
+    k_series = np.linalg.norm(aux[:3]) / stretch
+    assert k_series == pytest.approx(k0 / 300.0, rel=1e-12)
+    assert np.linalg.norm(F[-1]) == pytest.approx(tension, rel=1e-12)
+
+
+def mechanical_energy(plant: KitePlant) -> float:
+    x, v, m, rest = plant.positions, plant.velocities, plant.masses, plant.rest_lengths
+    k0 = plant.config.tether.unit_stiffness
+    lengths = np.linalg.norm(np.diff(np.vstack((np.zeros(3), x)), axis=0), axis=1)
+    strain = np.clip(lengths - rest, 0.0, None)
+    return float(0.5 * np.sum(m * np.sum(v * v, axis=1)) + G * np.sum(m * x[:, 2]) + 0.5 * np.sum(k0 / rest * strain**2))
+
+
+def test_energy_conserved_without_damping_drag_and_aero():
+    cfg = PlantConfig(
+        kite=KiteConfig(aerodynamics=False),
+        tether=TetherConfig(drag=False, unit_damping=0.0),
+        integrator=IntegratorConfig(rtol=1e-10, atol_position=1e-10, atol_velocity=1e-10, max_step=0.01),
+        ground_contact=False,
+    )
+    plant = KitePlant(cfg)
+    x_eq, _ = hanging_equilibrium(plant)
+    # swing as a pendulum: rigid rotation about the anchor at 0.2 rad/s
+    v = 0.2 * np.column_stack((-x_eq[:, 2], np.zeros(len(x_eq)), np.zeros(len(x_eq))))
+    plant.set_state(x_eq, v)
+    e0 = mechanical_energy(plant)
+    kinetic0 = 0.5 * np.sum(plant.masses * np.sum(v * v, axis=1))
+    for _ in range(100):
+        plant.step(0.1)
+    assert plant.status == "running"
+    drift = abs(mechanical_energy(plant) - e0)
+    # relative to the total mechanical energy, and far below the energy that sloshes
+    assert drift / abs(e0) < 1e-5
+    assert drift / kinetic0 < 1e-3
+
+
+# ---------------------------------------------------------------------------- reel-out
+def flying_plant(reel_speed: float = 0.0) -> KitePlant:
+    plant = KitePlant(PlantConfig(initial=InitialStateConfig(speed=20.0)))
+    plant.set_controls(steering=0.01, reel_speed=reel_speed)
+    for _ in range(20):
+        plant.step(0.1)
+    assert plant.status == "running"
+    return plant
+
+
+def upper_end_force(plant: KitePlant, element: int) -> np.ndarray:
+    """Force the element exerts on its upper node [N]."""
+    x = plant.positions
+    lower = x[element - 1] if element > 0 else np.zeros(3)
+    d = x[element] - lower
+    return -plant.element_tension(element) * d / np.linalg.norm(d)
+
+
+def test_split_keeps_upper_end_force_and_bookkeeping():
+    plant = flying_plant()
+    plant._rest[0] = 1.6 * plant.config.tether.element_length  # as if reeled out
+    force_before = upper_end_force(plant, 0)
+    n, total = plant.node_count, plant.rest_lengths.sum()
+    plant.split_ground_element()
+    assert plant.node_count == n + 1
+    np.testing.assert_allclose(upper_end_force(plant, 1), force_before, rtol=1e-12, atol=0)
+    # the lower part carries the same tension (uniform strain)
+    assert plant.element_tension(0) == pytest.approx(np.linalg.norm(force_before), rel=1e-10)
+    assert plant.rest_lengths.sum() == pytest.approx(total, rel=1e-15)
+    mu = plant.config.tether.mass_per_length
+    cfg = plant.config
+    expected_mass = cfg.kite.mass + cfg.tether.pod_mass + mu * plant.rest_lengths.sum()
+    assert plant.masses.sum() + 0.5 * mu * plant.rest_lengths[0] == pytest.approx(expected_mass, rel=1e-14)
+
+
+def test_merge_keeps_upper_end_tension_and_bookkeeping():
+    plant = flying_plant(reel_speed=-3.0)
+    nominal = plant.config.tether.element_length
+    while plant.rest_lengths[0] > 0.3 * nominal:  # reel in until just above the merge threshold
+        plant.step(0.1)
+    assert plant.stats.merges == 0 and plant.status == "running"
+    tension_before = plant.element_tension(1)
+    n, total = plant.node_count, plant.rest_lengths.sum()
+    plant.merge_ground_element()
+    assert plant.node_count == n - 1
+    assert plant.element_tension(0) == pytest.approx(tension_before, rel=1e-12)
+    assert plant.rest_lengths.sum() == pytest.approx(total + plant.merge_length_correction, rel=1e-15)
+    assert abs(plant.merge_length_correction) < 1e-3  # the strain difference only
+    mu = plant.config.tether.mass_per_length
+    expected_mass = plant.config.kite.mass + plant.config.tether.pod_mass + mu * plant.rest_lengths.sum()
+    assert plant.masses.sum() + 0.5 * mu * plant.rest_lengths[0] == pytest.approx(expected_mass, rel=1e-14)
+
+
+def test_reel_out_pays_out_length_and_adds_nodes():
+    plant = flying_plant(reel_speed=2.0)
+    start_length, start_nodes, t0 = plant.tether_length, plant.node_count, plant.time
+    for _ in range(100):
+        plant.step(0.1)
+    assert plant.status == "running"
+    assert plant.tether_length == pytest.approx(start_length + 2.0 * (plant.time - t0), rel=1e-12)
+    # 20 m paid out at 12 m nominal elements: at least one split
+    assert plant.node_count > start_nodes
+    assert plant.stats.splits == plant.node_count - start_nodes
+
+
+def test_constraint_tether_keeps_kite_on_the_sphere():
+    cfg = PlantConfig(tether=TetherConfig(model="constraint"), initial=InitialStateConfig(speed=20.0))
+    plant = KitePlant(cfg)
+    plant.set_controls(steering=0.01, reel_speed=1.0)
+    for _ in range(30):
+        plant.step(0.1)
+    s = plant.sample()
+    assert plant.status == "running"
+    assert np.linalg.norm(s.position) == pytest.approx(300.0 + 1.0 * plant.time, rel=1e-12)
+    assert np.dot(s.velocity, s.position) / np.linalg.norm(s.position) == pytest.approx(1.0, rel=1e-9)
+
+
+def test_spring_damper_tether_is_one_element_with_the_pod_on_the_kite():
+    cfg = PlantConfig(tether=TetherConfig(model="spring_damper"))
+    plant = KitePlant(cfg)
+    assert plant.node_count == 1
+    mu = cfg.tether.mass_per_length
+    assert plant.masses[0] == pytest.approx(cfg.kite.mass + cfg.tether.pod_mass + 0.5 * mu * 300.0)
+
+
+# ---------------------------------------------------------------------------- aerodynamics
+def test_lift_fit_passes_through_the_table_and_is_odd():
+    curve = lift_curve()
+    deg, cl = naca0018_table()
+    alpha = np.radians(deg)
+    np.testing.assert_allclose(curve(alpha), cl, atol=1e-12)
+    np.testing.assert_allclose(curve(-alpha), -cl, atol=1e-12)
+    a = np.linspace(-math.pi, math.pi, 2001)
+    np.testing.assert_allclose(curve(a), -curve(-a), atol=1e-12)
+    # periodic: α and α + 2π give the same coefficient
+    np.testing.assert_allclose(curve(a[:-1] + 2 * math.pi), curve(a[:-1]), atol=1e-12)
+    # linear part of the table: slope 0.11 per degree
+    # (the interpolating cubic is not exactly linear there: the stall points bend it by ~0.3%)
+    assert curve.slope(math.radians(3.0)) == pytest.approx(0.11 * 180 / math.pi, rel=5e-3)
+
+
+def aero(position, velocity, wind, pod, steering=0.0, power=0.01, curve_mode=0.0):
+    curve = lift_curve()
+    p = np.zeros(dyn.N_PARAMS)
+    p[dyn.P_RHO] = 1.225
+    p[dyn.P_AREA] = 11.0
+    p[dyn.P_CD0] = 0.075
+    p[dyn.P_K_INDUCED] = 1.0 / (math.pi * 36.0 / 11.0 * 0.7)
+    p[dyn.P_POWER] = power
+    p[dyn.P_STEERING] = steering
+    p[dyn.P_CS_MODE] = curve_mode
+    out = np.zeros(3)
+    alpha = dyn.kite_aero_force(
+        np.asarray(position, float), np.asarray(velocity, float), np.asarray(wind, float),
+        np.asarray(pod, float), p, curve.breaks, curve.coefficients, out,
+    )
+    return alpha, out, p
+
+
+def test_angle_of_attack_and_force_directions_on_hand_built_states():
+    # kite flying +y in still air, pod straight below: e_x = +y, e_y ∥ p × e_x = +x, e_z = −z
+    alpha, force, p = aero([0, 0, 100], [0, 20, 0], [0, 0, 0], [0, 0, -1], steering=0.01)
+    assert alpha == pytest.approx(0.01, abs=1e-15)
+    q = 0.5 * 1.225 * 400 * 11
+    cl = lift_curve()(0.01)
+    cs = lift_curve()(0.01)
+    cd = 0.075 + p[dyn.P_K_INDUCED] * cl**2
+    # lift up (−e_z), drag back (−e_x), side force to the kite's left (−e_y = −x)
+    np.testing.assert_allclose(force, [-q * cs, -q * cd, q * cl], rtol=1e-12)
+    # pod tilted back by β about the flight direction gives α = β + θ_p
+    beta = math.radians(8.0)
+    alpha, force, _ = aero([0, 0, 100], [0, 20, 0], [0, 0, 0], [0, -math.sin(beta), -math.cos(beta)])
+    assert alpha == pytest.approx(beta + 0.01, rel=1e-12)
+    # thin-airfoil steering curve C_S = 2πu
+    _, force, _ = aero([0, 0, 100], [0, 20, 0], [0, 0, 0], [0, 0, -1], steering=0.01, curve_mode=1.0)
+    assert force[0] == pytest.approx(-q * 2 * math.pi * 0.01, rel=1e-12)
+
+
+def test_aero_frame_is_orthonormal_and_right_handed():
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        v = rng.normal(size=3) * 20
+        pod = rng.normal(size=3)
+        pod /= np.linalg.norm(pod)
+        ex = v / np.linalg.norm(v)
+        ey = np.cross(pod, ex)
+        ey /= np.linalg.norm(ey)
+        ez = np.cross(ex, ey)
+        frame = np.column_stack((ex, ey, ez))
+        np.testing.assert_allclose(frame.T @ frame, np.eye(3), atol=1e-12)
+        alpha, force, p = aero([0, 0, 100], v, [0, 0, 0], pod, steering=0.0, power=0.0)
+        assert alpha == pytest.approx(math.acos(np.clip(pod @ ez, -1, 1)), abs=1e-12)
+        # zero steering: no side force, the force lies in the (e_x, e_z) plane
+        assert abs(force @ ey) < 1e-9 * np.linalg.norm(force)
+
+
+# ---------------------------------------------------------------------------- flight and events
+def test_kite_in_6_m_s_wind_with_zero_steering_stays_aloft_and_bounded():
+    plant = KitePlant()
+    speeds, heights = [], []
+    for _ in range(1200):
+        plant.step(0.1)
+        s = plant.sample()
+        speeds.append(np.linalg.norm(s.velocity))
+        heights.append(s.position[2])
+    assert plant.status == "running"
+    assert min(heights) > 100.0
+    assert max(speeds[200:]) < 3.0  # after 20 s the stalled kite drifts slowly
+    assert np.all(np.isfinite(plant.positions))
+    # symmetric: with zero steering the kite stays in the x–z plane
+    assert abs(plant.sample().position[1]) < 1e-6
+
+
+def test_ground_contact_ends_the_run_as_crashed():
+    plant = KitePlant(PlantConfig(tether=TetherConfig(model="spring_damper")))
+    for _ in range(300):
+        if plant.step(0.1) != "running":
+            break
+    assert plant.status == "crashed"
+    assert 0.0 < plant.status_time < 30.0
+    assert plant.step(0.1) == "crashed"  # stays ended, never raises
+
+
+def test_non_finite_state_ends_the_run_as_diverged():
+    plant = KitePlant()
+    x = plant.positions
+    x[3, 0] = np.nan
+    plant.set_state(x, plant.velocities)
+    assert plant.step(0.1) == "diverged"
+    assert plant.status_reason
+
+
+def test_non_finite_control_is_refused():
+    plant = KitePlant()
+    with pytest.raises(ValueError, match="steering"):
+        plant.set_controls(steering=float("nan"))
+
+
+# ---------------------------------------------------------------------------- configuration
+@pytest.mark.parametrize(
+    "data, field",
+    [
+        ({"kite": {"mass": -1.0}}, "kite.mass"),
+        ({"tether": {"elements": 0}}, "tether.elements"),
+        ({"tether": {"length": 5.0}}, "tether.length"),
+        ({"tether": {"radius": 0.0}}, "tether.radius"),
+        ({"kite": {"steering_curve": "banking"}}, "kite.steering_curve"),
+        ({"wings": 2}, "unknown key 'wings'"),
+        ({"tether": {"colour": "red"}}, "unknown key 'colour'"),
+        ({"integrator": {"rtol": 0.0}}, "integrator.rtol"),
+    ],
+)
+def test_invalid_config_is_refused_naming_the_field(data, field):
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")) as info:
+        PlantConfig.from_dict(data)
+    assert "\n" not in str(info.value)
+
+
+def test_config_loads_from_yaml(tmp_path):
+    path = tmp_path / "plant.yaml"
+    path.write_text("kite:\n  mass: 15.0\ntether:\n  elements: 10\n")
+    cfg = PlantConfig.from_yaml(path)
+    assert cfg.kite.mass == 15.0 and cfg.tether.elements == 10 and cfg.tether.length == 300.0
