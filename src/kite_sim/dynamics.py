@@ -61,6 +61,9 @@ N_PARAMS = 20
 MODEL_CHAIN = 0
 MODEL_CONSTRAINT = 1
 
+#: smallest step [s]; below it the error test is waived (force discontinuities)
+H_MIN = 1e-8
+
 STATUS_OK = 0
 STATUS_CRASHED = 1
 STATUS_DIVERGED = 2
@@ -594,8 +597,11 @@ def advance(
             # avoid a tiny final step: stretch or split evenly
             if t + 1.5 * h_try > t1:
                 h_try = 0.5 * (t1 - t)
-        if h_try < 1e-10:
-            return t, h, STATUS_STEP_FAILED
+        if h_try < H_MIN:
+            if last:
+                h_try = max(h_try, 1e-15)
+            else:
+                h_try = H_MIN
         hd = _D * h_try
         element_jacobians(t, X0, V0, n, rest, p, Ke, Ce)
         factor_iteration_matrix(n, mass, Ke, Ce, hd, Dinv, Lb, Ob)
@@ -621,6 +627,8 @@ def advance(
         if it3 < 0:
             stats[3] += 1
             stats[1] += 1
+            if h_try <= H_MIN:
+                return t, h, STATUS_STEP_FAILED
             h = 0.25 * h_try
             continue
         stats[2] += it3
@@ -650,9 +658,13 @@ def advance(
         err = _wrms(Ex, dV, X0, X3, V0, V3, n, rtol, atol_x, atol_v)
         if not math.isfinite(err):
             stats[1] += 1
+            if h_try <= H_MIN:
+                return t, h, STATUS_DIVERGED
             h = 0.25 * h_try
             continue
-        if err > 1.0:
+        # at the smallest step an element switching between slack and taut (a jump in the
+        # force) cannot be resolved any further: accept it rather than stall
+        if err > 1.0 and h_try > H_MIN:
             stats[1] += 1
             h = h_try * max(0.2, 0.9 * err ** (-1.0 / 3.0))
             continue
