@@ -1,0 +1,463 @@
+"""Adaptive law (4.10), estimator (4.15)/(4.16), remedies (§5.5), guards and the common API.
+
+No plant is needed: the Lyapunov tests script the system (4.6) directly, and the short
+closed-loop tests fly a kinematic "kite" on the unit sphere whose turning responds to u
+exactly as the controller's model says (side force along body y).
+"""
+
+import math
+import time
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from kite_controller import (AdaptiveController, AdaptiveControllerConfig, ControllerOutput, PIControllerConfig,
+                             make_controller)
+from kite_controller import geometry as geo
+from kite_controller.adaptive import DEFAULT_CY, WeightEstimator, control_increment, sensitivities
+from kite_controller.bspline import UniformBSpline
+from kite_msgs_py.config import ConfigError
+from kite_msgs_py.frames import quaternion_from_matrix
+from kite_msgs_py.measurement import MeasurementSet
+
+LIM = 0.015
+
+
+# ----------------------------------------------------------------------------- helpers
+def sphere_measurement(stamp_ns, v, w, theta, speed, u=0.0, radius=300.0, cy=DEFAULT_CY, mass=20.0,
+                       area=11.0, density=1.225):
+    """A consistent measurement set for a kite at p(v, w) heading θ at |γ̇| = speed with
+    the side-force response of the point-mass model (no wind, airspeed = |ṙ|)."""
+    g = geo.patch(v, w)
+    e1, e2 = geo.tangent_basis(v, w)
+    t = math.cos(theta) * e1 + math.sin(theta) * e2
+    jt = np.cross(g, t)
+    kappa = toy_curvature(u, radius, cy, mass, area, density)
+    r = radius * g
+    rd = radius * speed * t
+    rdd = radius * speed**2 * (kappa * jt - g)
+    q = quaternion_from_matrix(np.column_stack((t, jt, g)))
+    return MeasurementSet(int(stamp_ns), r, rd, rdd, -rd, q)
+
+
+def toy_curvature(u, radius, cy, mass, area, density):
+    """κ_g of the toy kite: side acceleration ρ v_a² S C_y u/(2m) with v_a = r|γ̇|, per r|γ̇|²."""
+    return density * radius * area * cy * u / (2.0 * mass)
+
+
+def fly_toy(controller, duration=60.0, start=None, rate=10.0, cy=DEFAULT_CY, mass=10.0, speed=0.1, radius=300.0):
+    """Fly the kinematic kite; returns (t, |γ − γ_t|, u, outputs)."""
+    v, w, th = start if start is not None else (0.02, math.radians(28.0), 0.5)
+    x = np.array([v, w, th])
+    u = 0.0
+
+    def rhs(x, u):
+        v, w, th = x
+        kappa = toy_curvature(u, radius, cy, mass, 11.0, 1.225)
+        return np.array([speed * math.cos(th) / math.cos(w), speed * math.sin(th),
+                         speed * (kappa - math.tan(w) * math.cos(th))])
+
+    dt = 1.0 / rate
+    ts, errs, us, outs = [], [], [], []
+    for k in range(int(round(duration * rate))):
+        m = sphere_measurement(round(k * dt * 1e9), *x, speed, u, radius, cy, mass)
+        out = controller.update(m)
+        outs.append(out)
+        u = out.steering
+        ts.append(k * dt)
+        errs.append(np.linalg.norm(geo.patch(x[0], x[1]) - out.reference))
+        us.append(u)
+        h = dt / 10
+        for _ in range(10):  # RK4 with the command held (zero-order hold)
+            k1 = rhs(x, u)
+            k2 = rhs(x + h / 2 * k1, u)
+            k3 = rhs(x + h / 2 * k2, u)
+            k4 = rhs(x + h * k3, u)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return np.array(ts), np.array(errs), np.array(us), outs
+
+
+# ----------------------------------------------------------------------------- config / API
+def test_config_defaults_are_the_thesis_values():
+    c = AdaptiveControllerConfig()
+    assert (c.K, c.P, c.I, c.Gamma) == (3.0, 0.1, 0.1, 1e5)
+    assert (c.kite_mass, c.kite_area, c.air_density) == (20.0, 11.0, 1.225)
+    assert (c.steering_limit, c.steering_rate_limit, c.rate) == (0.015, 0.05, 10.0)
+    assert (c.reference_azimuth, c.reference_elevation) == (0.0, pytest.approx(math.radians(30)))
+    assert (c.spline_order, c.spline_knots, c.remedy, c.adaptation_delay) == (3, 21, "modified_dead_zone", 10.0)
+    assert c.initial_cy == pytest.approx(6.3025, abs=1e-4) and c.initial_cx == c.initial_cz == 0.0
+    assert (c.measurement_timeout, c.on_stale) == (0.5, "hold")
+    assert AdaptiveControllerConfig.section == PIControllerConfig.section == "controller"
+
+
+def test_config_errors_name_the_field():
+    with pytest.raises(ConfigError, match=r"controller\.K = -1"):
+        AdaptiveControllerConfig(K=-1.0)
+    with pytest.raises(ConfigError, match=r"controller\.remedy"):
+        AdaptiveControllerConfig(remedy="magic")
+    with pytest.raises(ConfigError, match="unknown key 'gain'"):
+        make_controller("adaptive", {"gain": 1.0})
+    with pytest.raises(ConfigError, match="measurement_timeout"):
+        AdaptiveControllerConfig(measurement_timeout=0.05)
+    with pytest.raises(ConfigError, match="projection_bound"):
+        AdaptiveControllerConfig(remedy="projection", projection_bound=1.0)
+    with pytest.raises(ValueError, match="unknown controller"):
+        make_controller("mpc", {})
+
+
+def test_factory_and_reset():
+    c = make_controller("adaptive", {"Gamma": 1e3, "initial_weight_scale": 0.5})
+    assert isinstance(c, AdaptiveController)
+    assert c.estimator.weights[1, 0] == pytest.approx(0.5 * DEFAULT_CY)
+    assert make_controller("pi", None).name == "pi"
+    _, _, _, outs = fly_toy(c, duration=2.0)
+    assert c.steering != 0.0
+    c.reset()
+    assert c.steering == 0.0 and np.all(c.estimator.weights[1] == 0.5 * DEFAULT_CY)
+    out = outs[-1]
+    assert isinstance(out, ControllerOutput) and out.ok
+    assert set(out.tracking_values()) >= {"tracking_error", "modified_tracking_error", "turning_angle",
+                                         "reference_turning_angle", "signed_tracking_error",
+                                         "corrected_path_length"}
+    assert out.weights.shape == (3, 22)
+
+
+# ----------------------------------------------------------------------------- λ_i, ũ0
+def test_sensitivities_of_the_point_mass_model():
+    m = sphere_measurement(0, 0.1, 0.5, 0.3, 0.1)
+    k = geo.sample_kinematics(m.position.tolist(), m.velocity.tolist(), m.acceleration.tolist())
+    va = float(np.linalg.norm(m.apparent_wind))
+    lam, axes = sensitivities(k, tuple(m.attitude.tolist()), va, 20.0, 11.0, 1.225)
+    # body y = J T (left), so only λ_y is non-zero: ρ v_a² S / (2 m r |γ̇|)
+    assert lam[1] == pytest.approx(1.225 * va**2 * 11.0 / (2 * 20.0 * 300.0 * 0.1), rel=1e-9)
+    assert abs(lam[0]) < 1e-9 and abs(lam[2]) < 1e-9
+    # B u equals the model's extra turning rate κ_g |γ̇|
+    assert lam[1] * DEFAULT_CY * 0.01 == pytest.approx(toy_curvature(0.01, 300.0, DEFAULT_CY, 20.0, 11.0, 1.225) * 0.1)
+
+
+def test_control_increment_makes_de_dt_minus_K_e():
+    P, I, K, f, thr, mur, e, B = 0.1, 0.1, 3.0, 0.4, -0.2, 0.01, 0.02, 60.0
+    du = control_increment(P, I, K, f, thr, mur, e, B)
+    de_dt = P * (f + B * du - thr) + I * mur
+    assert de_dt == pytest.approx(-K * e)
+
+
+# ----------------------------------------------------------------------------- Lyapunov (scripted (4.6))
+def scripted_closed_loop(limit=None, Gamma=1e5, duration=4.0, dt=1e-3):
+    """Integrate dθ/dt = f(t) + B(t) ũ with B = Σ λ_i(t) w_i·b(u*) and unknown constant w_i."""
+    P, I, K = 0.1, 0.1, 3.0
+    spline = UniformBSpline(-LIM, LIM)
+    u_star = 0.0023
+    j, c = spline.active(u_star)
+    b = spline.basis(u_star)
+    w_true = np.array([spline.fit(lambda x: 0.5 + 10 * x), spline.fit(lambda x: 6.3 - 50 * x),
+                       spline.fit(lambda x: 0.2)])
+    est = WeightEstimator(spline, (0.0, 4.0, 0.0), Gamma=Gamma, P=P, K=K, remedy="none", substeps=4)
+    lam = lambda t: np.array([2 + math.sin(t), 10 + 2 * math.cos(0.7 * t), 1 + 0.5 * math.sin(1.3 * t)])  # noqa
+    f = lambda t: 0.5 * math.sin(0.9 * t)  # noqa: E731
+    th_t = lambda t: 0.3 * math.sin(0.5 * t)  # noqa: E731
+    th_t_rate = lambda t: 0.15 * math.cos(0.5 * t)  # noqa: E731
+    mu = lambda t: 0.01 * math.sin(0.3 * t)  # noqa: E731
+    mu_rate = lambda t: 0.003 * math.cos(0.3 * t)  # noqa: E731
+    B_true = lambda t: float(lam(t) @ (w_true @ b))  # noqa: E731
+    theta = 0.2
+    err = lambda t, th: P * (th - th_t(t)) + I * mu(t)  # noqa: E731
+    V, dissipation, ts = [], [], []
+    for k in range(int(round(duration / dt))):
+        t = k * dt
+        e = err(t, theta)
+        b_hat = float(lam(t) @ (est.weights @ b))
+        du0 = control_increment(P, I, K, f(t), th_t_rate(t), mu_rate(t), e, b_hat)
+        du = du0 if limit is None else max(-limit, min(limit, du0))
+        em = e - est.zeta
+        V.append(0.5 * em**2 + 0.5 / Gamma * np.sum((est.weights - w_true) ** 2))
+        dissipation.append(K * em**2)
+        ts.append(t)
+        # plant over the step (Simpson), command held
+        rate = lambda tt: f(tt) + B_true(tt) * du  # noqa: E731
+        theta += dt / 6 * (rate(t) + 4 * rate(t + dt / 2) + rate(t + dt))
+        est.integrate(dt, e, err(t + dt, theta), tuple(lam(t)), tuple(lam(t + dt)), du, du0, j, c)
+    return np.array(ts), np.array(V), np.array(dissipation)
+
+
+def test_lyapunov_decrease_rate_is_minus_K_e_squared():
+    t, V, diss = scripted_closed_loop()
+    dt = t[1] - t[0]
+    assert np.all(np.diff(V) < 1e-12)  # decreasing up to round-off once e ≈ 0
+    expected = np.cumsum(diss[:-1]) * dt
+    drop = V[0] - V[1:]
+    assert drop[-1] > 0.5 * 0.02**2  # more than ½e(0)²: the weight errors shrink too
+    assert np.max(np.abs(drop - expected)) < 0.01 * drop[-1]
+    # and pointwise: (V_{k+1} − V_k)/dt ≈ −K e_k²
+    rate = np.diff(V) / dt
+    assert np.max(np.abs(rate + diss[:-1])) < 0.02 * np.max(diss)
+
+
+def test_modified_lyapunov_decreases_with_actuator_limits():
+    t, V, diss = scripted_closed_loop(limit=0.004)
+    dt = t[1] - t[0]
+    assert np.all(np.diff(V) < 1e-12)
+    expected = np.cumsum(diss[:-1]) * dt
+    drop = V[0] - V[1:]
+    assert drop[-1] > 0.5 * 0.02**2
+    assert np.max(np.abs(drop - expected)) < 0.01 * drop[-1]
+
+
+# ----------------------------------------------------------------------------- estimator integration
+def full_estimator_ode(est, dt, e0, e1, lam0, lam1, du, du0, u_star):
+    """Reference solution of (4.15)/(4.16) with all weights, Radau, tight tolerances."""
+    b = est.spline.basis(u_star)
+    P, K, G = est.P, est.K, est.Gamma
+
+    def rhs(t, y):
+        tau = t / dt
+        lam = np.asarray(lam0) + (np.asarray(lam1) - np.asarray(lam0)) * tau
+        e = e0 + (e1 - e0) * tau
+        w = y[:-1].reshape(3, -1)
+        zeta = y[-1]
+        b_hat = lam @ (w @ b)
+        dw = G * (e - zeta) * P * du * np.outer(lam, b)
+        return np.concatenate((dw.ravel(), [-K * zeta + P * b_hat * (du - du0)]))
+
+    y0 = np.concatenate((est.weights.ravel(), [est.zeta]))
+    sol = solve_ivp(rhs, (0, dt), y0, method="Radau", rtol=1e-11, atol=1e-13)
+    return sol.y[:-1, -1].reshape(3, -1), sol.y[-1, -1]
+
+
+@pytest.mark.parametrize("du,du0,e0,e1", [(0.004, 0.004, 0.03, 0.01), (0.005, 0.02, 0.05, 0.04),
+                                          (-0.005, 0.01, -0.02, 0.03)])
+@pytest.mark.parametrize("substeps,tolerance", [(8, 1e-2), (64, 2e-4)])
+def test_implicit_estimator_step_matches_a_stiff_solver(du, du0, e0, e1, substeps, tolerance):
+    """Trapezoidal rule in the reduced variables: second order, exact structure."""
+    spline = UniformBSpline(-LIM, LIM)
+    est = WeightEstimator(spline, (0.3, 5.0, -0.2), Gamma=1e5, P=0.1, K=3.0, remedy="none", substeps=substeps)
+    est.zeta = 0.002
+    u_star = -0.0041
+    j, c = spline.active(u_star)
+    lam0, lam1 = (1.0, 12.0, -0.5), (1.5, 9.0, 0.5)
+    w_ref, z_ref = full_estimator_ode(est, 0.1, e0, e1, lam0, lam1, du, du0, u_star)
+    est.integrate(0.1, e0, e1, lam0, lam1, du, du0, j, c)
+    change = np.max(np.abs(w_ref - np.array([[0.3], [5.0], [-0.2]])))
+    assert change > 1e-3
+    assert np.max(np.abs(est.weights - w_ref)) < tolerance * change
+    assert est.zeta == pytest.approx(z_ref, rel=tolerance, abs=1e-9)
+    # only the active block moved
+    moved = np.flatnonzero(np.any(est.weights != np.array([[0.3], [5.0], [-0.2]]), axis=0))
+    assert set(moved) <= set(range(j, j + 3))
+
+
+def test_estimator_is_fast():
+    spline = UniformBSpline(-LIM, LIM)
+    est = WeightEstimator(spline, (0.0, 6.3, 0.0), Gamma=1e5, P=0.1, K=3.0)
+    j, c = spline.active(0.001)
+    t0 = time.perf_counter()
+    for _ in range(200):
+        est.integrate(0.1, 0.01, 0.012, (0.0, 10.0, 0.0), (0.0, 10.5, 0.0), 0.001, 0.0012, j, c)
+    assert (time.perf_counter() - t0) / 200 < 200e-6
+
+
+# ----------------------------------------------------------------------------- remedies (§5.5)
+def estimator(remedy, **kw):
+    spline = UniformBSpline(-LIM, LIM)
+    return WeightEstimator(spline, (0.0, 6.3, 0.0), Gamma=1e5, P=0.1, K=3.0, remedy=remedy, **kw)
+
+
+def drive(est, e, du, n=10, dt=0.1, lam=(0.0, 10.0, 0.0), du0=None):
+    """n intervals with constant data; returns the weights of the C_y network."""
+    j, c = est.spline.active(0.0)
+    for _ in range(n):
+        est.integrate(dt, e, e, lam, lam, du, du if du0 is None else du0, j, c)
+    assert np.all(est.weights[0] == 0.0) and np.all(est.weights[2] == 0.0)  # λ_x = λ_z = 0
+    return est.weights[1]
+
+
+def test_dead_zone_freezes_weights_inside_and_adapts_outside():
+    est = estimator("dead_zone", dead_zone_width=0.01)
+    assert np.all(drive(est, 0.005, 0.003) == 6.3)
+    assert np.any(drive(est, 0.02, 0.003) != 6.3)
+
+
+def test_modified_dead_zone_adapts_while_the_command_moves_fast():
+    est = estimator("modified_dead_zone", dead_zone_width=0.01, dead_zone_rate_threshold=0.01)
+    assert np.all(drive(est, 0.005, 0.0005) == 6.3)  # |du/dt| = 0.005 rad/s: dead zone active
+    w = drive(est, 0.005, 0.002)  # |du/dt| = 0.02 rad/s: adapts although |e_m| < D
+    assert np.any(w != 6.3)
+    assert np.all(w >= 6.3)  # e λ ũ b > 0: the estimate grows
+
+
+def test_projection_keeps_weights_within_the_bound():
+    est = estimator("projection", projection_bound=6.5)
+    w = drive(est, 0.05, 0.005, n=50)
+    assert np.max(np.abs(w)) <= 6.5
+    assert np.max(w) == pytest.approx(6.5)
+    free = drive(estimator("none"), 0.05, 0.005, n=50)
+    assert np.max(free) > 6.5
+
+
+def test_sigma_modification_leaks_towards_zero():
+    est = estimator("sigma_modification", sigma_leakage=1e-6)  # Γ L = 0.1 /s
+    w = drive(est, 0.0, 0.0, n=100)  # 10 s with no excitation
+    assert np.allclose(w, 6.3 * math.exp(-1.0), rtol=1e-3)
+
+
+def test_e_modification_leaks_in_proportion_to_the_error():
+    est = estimator("e_modification", e_leakage=1e-4)  # Γ L |e_m| = 0.1 /s at |e_m| = 0.01
+    w = drive(est, 0.01, 0.0, n=100)
+    assert np.allclose(w, 6.3 * math.exp(-1.0), rtol=1e-3)
+    assert np.all(drive(estimator("e_modification", e_leakage=1e-4), 0.0, 0.0, n=10) == 6.3)
+
+
+def test_hold_off_integrates_zeta_only():
+    est = estimator("none")
+    j, c = est.spline.active(0.0)
+    est.integrate(0.1, 0.02, 0.02, (0, 10, 0), (0, 10, 0), 0.002, 0.01, j, c, adapt=False)
+    assert np.all(est.weights[1] == 6.3) and est.zeta != 0.0
+
+
+def test_adaptation_starts_after_the_delay():
+    c = make_controller("adaptive", {"adaptation_delay": 5.0, "remedy": "none", "kite_mass": 10.0})
+    _, _, _, outs = fly_toy(c, duration=8.0, mass=10.0, cy=0.7 * DEFAULT_CY)
+    before = [o.weights[1] for o in outs if o.stamp_ns <= 5.0e9]
+    assert all(np.all(w == DEFAULT_CY) for w in before)
+    assert np.any(outs[-1].weights[1] != DEFAULT_CY)
+
+
+# ----------------------------------------------------------------------------- guards
+def controller(**kw):
+    return make_controller("adaptive", kw)
+
+
+def assert_safe(out, c):
+    assert math.isfinite(out.steering) and abs(out.steering) <= c.config.steering_limit
+    assert np.all(np.isfinite(out.reference)) and np.linalg.norm(out.reference) == pytest.approx(1.0)
+
+
+def test_guards_hold_a_finite_command_and_say_why():
+    c = controller()
+    good = sphere_measurement(0, 0.0, 0.5, 0.5, 0.1)
+    assert c.update(good).ok
+    cases = {
+        "non_finite_input": MeasurementSet(int(1e8), good.position * np.nan, good.velocity, good.acceleration,
+                                           good.apparent_wind, good.attitude),
+        "bad_attitude": MeasurementSet(int(2e8), good.position, good.velocity, good.acceleration,
+                                       good.apparent_wind, 2 * good.attitude),
+        "path_speed_zero": MeasurementSet(int(3e8), good.position, good.position * 1e-9, good.acceleration,
+                                          good.apparent_wind, good.attitude),
+        "at_pole": MeasurementSet(int(4e8), np.array([0.0, 0.0, 300.0]), good.velocity, good.acceleration,
+                                  good.apparent_wind, good.attitude),
+        "zero_radius": MeasurementSet(int(5e8), np.zeros(3), good.velocity, good.acceleration,
+                                      good.apparent_wind, good.attitude),
+    }
+    for reason, m in cases.items():
+        u_before = c.steering
+        out = c.update(m)
+        assert out.status == reason
+        assert out.steering == u_before
+        assert_safe(out, c)
+    out = c.update(MeasurementSet(int(5e8), *[getattr(good, f) for f in
+                                              ("position", "velocity", "acceleration", "apparent_wind", "attitude")]))
+    assert out.status == "non_monotonic_stamp"
+
+
+def test_zero_control_derivatives_fail_the_geometric_condition():
+    c = controller(initial_cy=0.0)
+    out = c.update(sphere_measurement(0, 0.0, 0.5, 0.5, 0.1))
+    assert out.status == "geometric_condition" and out.steering == 0.0
+    # a control derivative along body z (= the radial direction here) is parallel to r
+    c = controller(initial_cy=0.0, initial_cz=5.0)
+    assert c.update(sphere_measurement(0, 0.0, 0.5, 0.5, 0.1)).status == "geometric_condition"
+    # along body x (the direction of flight) it is tangential but does not turn: B̂ = 0
+    c = controller(initial_cy=0.0, initial_cx=5.0)
+    assert c.update(sphere_measurement(0, 0.0, 0.5, 0.5, 0.1)).status == "control_effectiveness_zero"
+
+
+def test_stale_measurements_hold_or_go_neutral():
+    for mode, expect_zero in (("hold", False), ("neutral", True)):
+        c = controller(on_stale=mode)
+        _, _, us, _ = fly_toy(c, duration=3.0)
+        u = c.steering
+        assert u != 0.0
+        last = 29 * 10**8
+        assert c.stale(last + 10**8).ok  # not stale yet
+        out = c.stale(last + 10**9)
+        assert out.status == "stale"
+        assert abs(out.steering) <= abs(u)
+        for k in range(2, 20):
+            out = c.stale(last + k * 10**9)
+        assert (out.steering == 0.0) == expect_zero
+        # measurements resume after the gap: the reference is re-acquired
+        assert c.update(sphere_measurement(last + 30 * 10**9, 0.05, 0.55, 0.3, 0.1)).ok
+
+
+def test_random_inputs_never_break_the_limits():
+    rng = np.random.default_rng(7)
+    c = controller(remedy="none")
+    u_prev, t_prev = 0.0, None
+    for k in range(3000):
+        stamp = k * 10**8 + int(rng.integers(-3 * 10**7, 3 * 10**7))
+        choice = rng.random()
+        r = rng.normal(size=3) * 300
+        r[2] = abs(r[2])
+        vals = [r, rng.normal(size=3) * 30, rng.normal(size=3) * 50, rng.normal(size=3) * 30, rng.normal(size=4)]
+        vals[4] /= np.linalg.norm(vals[4])
+        if choice < 0.05:
+            vals[int(rng.integers(0, 5))][0] = rng.choice([np.nan, np.inf, 1e308])
+        elif choice < 0.08:
+            vals[4] = vals[4] * 3
+        out = c.update(MeasurementSet(stamp, *vals))
+        assert math.isfinite(out.steering) and abs(out.steering) <= LIM + 1e-15
+        if t_prev is not None and out.stamp_ns > t_prev:
+            assert abs(out.steering - u_prev) <= 0.05 * min((out.stamp_ns - t_prev) * 1e-9, 0.5) + 1e-12
+        assert np.all(np.isfinite(out.reference))
+        if out.status != "non_monotonic_stamp":
+            u_prev, t_prev = out.steering, out.stamp_ns
+
+
+# ----------------------------------------------------------------------------- closed loop (toy kite)
+def test_tracks_the_figure_eight_with_exact_estimates():
+    c = make_controller("adaptive", {"kite_mass": 10.0})
+    t, err, u, outs = fly_toy(c, duration=60.0)
+    late = t >= 20.0
+    assert all(o.ok for o in outs)
+    assert err[late].mean() < 3e-4 and err[late].max() < 1e-3
+    assert np.max(np.abs(u)) <= LIM
+    assert np.max(np.abs(np.diff(u))) <= 0.005 + 1e-15
+    assert outs[-1].corrected_path_length > 4.5  # more than three figure eights
+
+
+def test_thesis_as_printed_tracks_worse():
+    """path_length_gain = 0 and reference_lead = 0 reproduce (4.10)/Def. 4.2.1 literally."""
+    c = make_controller("adaptive", {"kite_mass": 10.0, "path_length_gain": 0.0, "reference_lead": 0.0})
+    t, err, _, _ = fly_toy(c, duration=60.0)
+    assert 2e-3 < err[t >= 20.0].mean() < 0.01
+
+
+@pytest.mark.parametrize("scale", [0.5, 2.0])
+def test_tracks_with_wrong_estimates(scale):
+    c = make_controller("adaptive", {"kite_mass": 10.0, "initial_weight_scale": scale})
+    t, err, u, outs = fly_toy(c, duration=60.0)
+    assert err[t >= 20.0].mean() < 5e-3
+    assert np.max(np.abs(u)) <= LIM
+
+
+def test_acquires_the_reference_anywhere_near_the_figure_eight():
+    for start in ((-0.2, math.radians(33), 2.0), (0.25, math.radians(27), -1.5)):
+        c = make_controller("adaptive", {"kite_mass": 10.0})
+        t, err, _, outs = fly_toy(c, duration=40.0, start=start)
+        first = outs[0]
+        assert abs(first.turning_angle - first.reference_turning_angle) <= math.pi
+        assert err[0] < 0.05
+        assert err[t >= 20.0].mean() < 1e-3
+
+
+def test_median_update_time():
+    c = make_controller("adaptive", {"kite_mass": 10.0})
+    ms = [sphere_measurement(k * 10**8, 0.01 * math.sin(0.1 * k), 0.5, 0.3 + 0.05 * k, 0.1, 0.002)
+          for k in range(400)]
+    times = []
+    for m in ms:
+        t0 = time.perf_counter()
+        c.update(m)
+        times.append(time.perf_counter() - t0)
+    assert np.median(times) < 500e-6
