@@ -6,7 +6,7 @@ import timeit
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
-from scipy.special import j0
+from scipy.special import j0, jn_zeros
 
 from kite_controller import geometry as geo
 from kite_controller.reference import BESSEL_ZERO, REFERENCE_LENGTH, FigureEight, closing_theta0
@@ -18,6 +18,7 @@ def ref():
 
 
 def test_constants():
+    assert BESSEL_ZERO == float(jn_zeros(0, 1)[0])
     assert BESSEL_ZERO == pytest.approx(2.404825557695773, abs=1e-14)
     assert abs(j0(BESSEL_ZERO)) < 1e-15
     assert REFERENCE_LENGTH == pytest.approx(4.0 / 3.0)

@@ -29,14 +29,12 @@ import functools
 import math
 
 import numpy as np
-from scipy.integrate import solve_ivp
-from scipy.optimize import brentq
-from scipy.special import jn_zeros
 
 __all__ = ["BESSEL_ZERO", "REFERENCE_LENGTH", "closing_theta0", "FigureEight"]
 
-#: A of (5.1): the first zero of the Bessel function J0 [rad].
-BESSEL_ZERO: float = float(jn_zeros(0, 1)[0])
+#: A of (5.1): the first zero of the Bessel function J0 [rad] (scipy.special.jn_zeros(0, 1);
+#: written out so that importing this module does not import SciPy).
+BESSEL_ZERO: float = 2.404825557695773
 #: L of (5.1): length of the projected reference trajectory on the unit sphere [-].
 REFERENCE_LENGTH: float = 4.0 / 3.0
 
@@ -50,6 +48,7 @@ def _theta(s, amplitude, length, theta0):
 
 def _integrate(theta0: float, elevation: float, amplitude: float, length: float, s_eval=None):
     """(v − v0, w) along the curve from v = 0, w = elevation (solve_ivp result)."""
+    from scipy.integrate import solve_ivp  # lazy: keeps `import kite_controller` light
 
     def rhs(s, y):
         th = amplitude * (math.cos(2.0 * math.pi * s / length) - 1.0) + theta0
@@ -66,6 +65,8 @@ def closing_theta0(elevation: float, amplitude: float = BESSEL_ZERO, length: flo
     Bracketed within ±0.5 rad of the symmetric value A − π/2, which is where the root lies
     (see the module docstring); the azimuth of the start does not matter.
     """
+    from scipy.optimize import brentq
+
     guess = amplitude - 0.5 * math.pi
 
     def gap(theta0: float) -> float:
