@@ -34,7 +34,7 @@ __all__ = ["BESSEL_ZERO", "REFERENCE_LENGTH", "closing_theta0", "FigureEight"]
 
 #: A of (5.1): the first zero of the Bessel function J0 [rad] (scipy.special.jn_zeros(0, 1);
 #: written out so that importing this module does not import SciPy).
-BESSEL_ZERO: float = 2.404825557695773
+BESSEL_ZERO: float = 2.4048255576957724
 #: L of (5.1): length of the projected reference trajectory on the unit sphere [-].
 REFERENCE_LENGTH: float = 4.0 / 3.0
 
