@@ -24,11 +24,11 @@ import math
 
 import numpy as np
 
-from kite_msgs_py.frames import body_axes, quaternion_from_matrix
 from kite_sim import dynamics as dyn
 from kite_sim.aero import induced_drag_factor, lift_curve
 from kite_sim.config import PlantConfig
 from kite_sim.sample import PlantSample
+from kite_sim.sensors import attitude_from_state
 from kite_sim.wind import MeanWind, WindModel, WindSegment
 
 __all__ = ["KitePlant", "PlantStats"]
@@ -423,7 +423,7 @@ class KitePlant:
         wind = self._wind_at_kite.copy()
         pod = self._aux[4:7].copy()
         try:
-            attitude = quaternion_from_matrix(body_axes(v - wind, pod))
+            attitude = attitude_from_state(v, wind, pod)
         except ValueError:
             attitude = np.array([0.0, 0.0, 0.0, 1.0])
         return PlantSample(

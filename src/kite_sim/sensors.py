@@ -169,6 +169,11 @@ class SensorSuite:
         return out
 
     @property
+    def next_release_ns(self) -> int | None:
+        """When the oldest pending set is due [ns], or None when the FIFO is empty."""
+        return self._fifo[0].stamp_ns + self.latency_ns if self._fifo else None
+
+    @property
     def pending(self) -> int:
         """Sets taken but not yet released."""
         return len(self._fifo)

@@ -1,0 +1,85 @@
+"""Tracking figures of a run, from its measurement/reference pairs alone.
+
+Used by the in-process runner, the ROS runner and ``kite-analyze`` (which rebuilds the
+pairs from a bag), so a flight recorded on hardware gets the same numbers as a simulation.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+__all__ = ["tracking_summary", "tracking_errors"]
+
+
+def tracking_errors(gamma: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Linear tracking error ‖γ − γ_t‖ on the unit sphere for each pair (thesis (5.2))."""
+    return np.linalg.norm(np.asarray(gamma) - np.asarray(reference), axis=1)
+
+
+def tracking_summary(
+    times: np.ndarray,
+    gamma: np.ndarray,
+    reference: np.ndarray,
+    corrected_path_length: np.ndarray,
+    steering: np.ndarray,
+    reference_length: float,
+) -> dict[str, Any]:
+    """J of (5.2) after the first full figure eight, and companions.
+
+    Parameters
+    ----------
+    times : (N,) sample times [s]
+    gamma : (N, 3) measured projected positions r/|r|
+    reference : (N, 3) the reference γ_t computed for each measurement
+    corrected_path_length : (N,) s_c of each answer (nan when undefined)
+    steering : (N,) commands [rad]
+    reference_length : L of (5.1)
+
+    Returns a dict with ``settle_s`` (time the controller completed its first figure eight,
+    i.e. s_c advanced by L; None if it never did), ``mean_tracking_error`` J =
+    (1/T) ∫ ‖γ − γ_t‖ dt over [settle_s, end] by the trapezoidal rule on the actual stamps,
+    ``max_tracking_error`` over the same window, ``cycles`` (figure eights completed after
+    settling), and steering statistics over the window.
+    """
+    times = np.asarray(times, dtype=float)
+    out: dict[str, Any] = {
+        "settle_s": None,
+        "mean_tracking_error": None,
+        "max_tracking_error": None,
+        "cycles": 0.0,
+        "steering_rms": None,
+        "steering_max_abs": None,
+        "steering_rate_max_abs": None,
+    }
+    if times.size == 0:
+        return out
+    err = tracking_errors(gamma, reference)
+    s_c = np.asarray(corrected_path_length, dtype=float)
+    finite = np.isfinite(s_c)
+    if not finite.any():
+        return out
+    s0 = s_c[finite][0]
+    done = np.nonzero(finite & (s_c - s0 >= reference_length))[0]
+    if done.size == 0:
+        return out
+    i0 = int(done[0])
+    window = slice(i0, None)
+    t = times[window]
+    e = err[window]
+    u = np.asarray(steering, dtype=float)[window]
+    out["settle_s"] = float(times[i0])
+    if t.size >= 2 and t[-1] > t[0]:
+        out["mean_tracking_error"] = float(np.trapezoid(e, t) / (t[-1] - t[0]))
+    else:
+        out["mean_tracking_error"] = float(e.mean())
+    out["max_tracking_error"] = float(e.max())
+    s_end = s_c[finite][-1]
+    out["cycles"] = float(max(0.0, (s_end - s0) / reference_length - 1.0))
+    out["steering_rms"] = float(math.sqrt(np.mean(u * u)))
+    out["steering_max_abs"] = float(np.max(np.abs(u)))
+    if u.size >= 2:
+        out["steering_rate_max_abs"] = float(np.max(np.abs(np.diff(u) / np.diff(t))))
+    return out

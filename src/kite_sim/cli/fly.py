@@ -1,0 +1,139 @@
+"""``kite-fly``: fly the kite and write a run directory (summary, bag, plots).
+
+Examples::
+
+    kite-fly --duration 60                       # ROS stack (default transport)
+    kite-fly --transport inprocess --turbulence 1.2 --seed 3 --out runs/gusty
+    kite-fly --transport inprocess --controller pi --latency 0.1
+    kite-fly --config my_run.yaml --out runs/custom
+
+Exit status 0 only when the run completed (not crashed or diverged); 2 for bad options.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from kite_msgs_py.config import ConfigError
+
+__all__ = ["main", "build_config", "make_parser"]
+
+
+def make_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="kite-fly", description="Fly the kite along the figure eight and record the run.")
+    p.add_argument("--transport", choices=("ros", "inprocess"), default="ros",
+                   help="ros: three ROS 2 node processes in sim-time lockstep; inprocess: same objects, no ROS")
+    p.add_argument("--config", type=Path, help="YAML run configuration (sections simulation, plant, wind, "
+                   "turbulence, sensors, controller); options below override it")
+    p.add_argument("--duration", type=float, help="simulated time [s] (default 60)")
+    p.add_argument("--controller", choices=("adaptive", "pi", "none"), help="steering law (default adaptive)")
+    p.add_argument("--turbulence", type=float, metavar="SIGMA",
+                   help="simplified Dryden intensity on all three axes [m/s] (default 0)")
+    p.add_argument("--correlation-rate", type=float, metavar="DELTA", help="turbulence correlation rate δ [1/s] (default 1.0)")
+    p.add_argument("--latency", type=float, metavar="S", help="measurement latency [s] (default 0)")
+    p.add_argument("--actuation-latency", type=float, metavar="S", help="command latency [s] (default 0)")
+    p.add_argument("--reel-speed", type=float, metavar="M_S", help="reel speed, reel-out positive [m/s] (default 0)")
+    p.add_argument("--tether", choices=("chain", "spring_damper", "constraint"), help="tether model (default chain)")
+    p.add_argument("--seed", type=int, help="seed of turbulence and sensor noise (default 0)")
+    p.add_argument("--cycles", type=float, help="stop after this many figure eights past settling")
+    p.add_argument("--out", type=Path, help="run directory (default runs/<timestamp>)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--realtime", action="store_true", help="ros transport: run against the wall clock at 10 Hz (HIL rehearsal)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON only")
+    return p
+
+
+def build_config(args: argparse.Namespace):
+    """The run configuration from ``--config`` and the command-line overrides."""
+    from kite_sim.runner import SimulationConfig, load_simulation_config
+
+    cfg = load_simulation_config(args.config) if args.config else SimulationConfig()
+    settings = {}
+    for opt, field in (("duration", "duration"), ("controller", "controller"), ("actuation_latency", "actuation_latency"),
+                       ("reel_speed", "reel_speed"), ("seed", "seed"), ("cycles", "cycles")):
+        value = getattr(args, opt)
+        if value is not None:
+            settings[field] = value
+    if settings:
+        cfg = cfg.replace(settings=cfg.settings.replace(**settings))
+    turb = {}
+    if args.turbulence is not None:
+        turb.update(sigma_longitudinal=args.turbulence, sigma_lateral=args.turbulence, sigma_vertical=args.turbulence)
+        turb["model"] = "simplified_dryden" if args.turbulence > 0 else cfg.turbulence.model
+    if args.correlation_rate is not None:
+        turb["correlation_rate"] = args.correlation_rate
+    if turb:
+        cfg = cfg.replace(turbulence=cfg.turbulence.replace(**turb))
+    if args.latency is not None:
+        cfg = cfg.replace(sensors=cfg.sensors.replace(latency=args.latency))
+    if args.tether is not None:
+        cfg = cfg.replace(plant=cfg.plant.replace(tether=cfg.plant.tether.replace(model=args.tether)))
+    return cfg
+
+
+def _print_summary(summary: dict, out: Path | None) -> None:
+    keys = ("status", "controller", "duration_s", "settle_s", "mean_tracking_error", "max_tracking_error", "cycles",
+            "turbulence", "correlation_rate", "latency", "steering_max_abs", "realtime_factor")
+    print("kite-fly summary")
+    for k in keys:
+        v = summary.get(k)
+        if isinstance(v, float):
+            v = f"{v:.6g}"
+        print(f"  {k:22s} {v}")
+    if out is not None:
+        print(f"  {'run directory':22s} {out}")
+        print(f"  {'bag':22s} {out / summary.get('bag', 'bag')}")
+        for name in summary.get("plots", []):
+            print(f"  {'plot':22s} {out / name}")
+
+
+def _point_latest(out: Path) -> None:
+    """Keep ``runs/latest`` pointing at the newest default run directory."""
+    link = out.parent / "latest"
+    try:
+        if link.is_symlink() or link.exists():
+            link.unlink()
+        link.symlink_to(out.name)
+    except OSError:
+        pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = make_parser().parse_args(argv)
+    try:
+        cfg = build_config(args)
+    except (ConfigError, ValueError) as exc:
+        print(f"kite-fly: {exc}", file=sys.stderr)
+        return 2
+    out = args.out or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+    if (out / "bag").exists():
+        print(f"kite-fly: run directory {out} already holds a bag; choose another --out", file=sys.stderr)
+        return 2
+    if args.transport == "ros":
+        try:
+            from kite_sim.ros_fly import run_ros  # the ROS stack (issue 5)
+        except ImportError:
+            print("kite-fly: the ROS transport is not available in this build; use --transport inprocess",
+                  file=sys.stderr)
+            return 2
+        summary = run_ros(cfg, out, realtime=args.realtime, plots=not args.no_plots)
+    else:
+        from kite_sim.rundir import run_to_directory
+
+        summary = run_to_directory(cfg, out, progress=True, plots=not args.no_plots)
+    summary.pop("_loop", None)
+    if args.out is None:
+        _point_latest(out)
+    if args.json:
+        print(json.dumps(summary, sort_keys=True))
+    else:
+        _print_summary(summary, out)
+    return 0 if summary.get("status") == "completed" else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,157 @@
+"""Run directories: ``summary.json``, an MCAP bag of the contract topics, and PNG plots.
+
+Layout (the same for ``--transport inprocess`` and ``--transport ros``)::
+
+    RUN/
+      summary.json        figures of the run (status, J, cycles, ...) and its settings
+      config.yaml         the full configuration the run used
+      bag/                rosbag2-compatible MCAP bag (bag_0.mcap + metadata.yaml)
+      trajectory.png      azimuth–elevation of the kite over the reference
+      steering.png        steering input u(t)
+      tracking_error.png  ‖γ − γ_t‖(t), settling time marked
+      weights.png         estimator weights (adaptive law)
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kite_sim.runner import ClosedLoop, SimulationConfig
+
+__all__ = ["run_to_directory", "write_plots"]
+
+
+def run_to_directory(
+    config: SimulationConfig, out_dir: str | Path | None, progress: bool = False, plots: bool = True
+) -> dict[str, Any]:
+    """Run ``config`` in-process; write the run directory when ``out_dir`` is given."""
+    bag = None
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        from kite_msgs_py.bag import BagWriter
+
+        bag = BagWriter(out / "bag")
+    loop = ClosedLoop(config, recorder=(bag.write if bag is not None else None))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=round(config.settings.duration), unit="sim s", file=sys.stderr, leave=False,
+                   disable=not sys.stderr.isatty())
+    wall0 = time.perf_counter()
+    try:
+        def tick(t: float) -> None:
+            if bar is not None:
+                bar.n = min(round(t), bar.total)
+                bar.refresh()
+
+        loop.run(progress=tick)
+    finally:
+        if bar is not None:
+            bar.close()
+        if bag is not None:
+            bag.close()
+    wall = time.perf_counter() - wall0
+    summary = loop.summary()
+    summary["wall_s"] = wall
+    summary["realtime_factor"] = summary["duration_s"] / wall if wall > 0 else None
+    if out_dir is not None:
+        out = Path(out_dir)
+        summary["bag"] = "bag"
+        if plots:
+            summary["plots"] = write_plots(loop, out)
+        _write_yaml(out / "config.yaml", loop.config.to_dict())
+        (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    summary["_loop"] = loop
+    return summary
+
+
+def _write_yaml(path: Path, data: dict) -> None:
+    import yaml
+
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+
+
+def write_plots(loop: ClosedLoop, out: Path) -> list[str]:
+    """The four PNG plots of a run; returns their file names."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rec = loop.record
+    names: list[str] = []
+    if not rec.stamp_ns:
+        return names
+    t = np.array(rec.stamp_ns) * 1e-9
+    gamma = np.array(rec.gamma)
+    ref = np.array(rec.reference)
+    settle = loop.settle_ns * 1e-9 if loop.settle_ns is not None else None
+
+    def azel(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return np.degrees(np.arctan2(g[:, 1], g[:, 0])), np.degrees(np.arcsin(np.clip(g[:, 2], -1, 1)))
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    if loop.controller is not None:
+        curve = loop.controller.reference.sample(1000)
+        a, e = azel(np.asarray(curve))
+        ax.plot(a, e, "k--", lw=1, label="reference γ_t")
+    a, e = azel(gamma)
+    ax.plot(a, e, lw=1, label="kite γ")
+    ax.set_xlabel("azimuth [deg]")
+    ax.set_ylabel("elevation [deg]")
+    ax.set_title("Projected trajectory")
+    ax.invert_xaxis()  # as seen from the ground station looking downwind
+    ax.legend(loc="best")
+    ax.set_aspect("equal", adjustable="datalim")
+    fig.tight_layout()
+    fig.savefig(out / "trajectory.png", dpi=110)
+    plt.close(fig)
+    names.append("trajectory.png")
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(t, np.array(rec.steering), lw=1)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("steering u [rad]")
+    ax.set_title("Steering input")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "steering.png", dpi=110)
+    plt.close(fig)
+    names.append("steering.png")
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.semilogy(t, np.maximum(np.linalg.norm(gamma - ref, axis=1), 1e-6), lw=1)
+    if settle is not None:
+        ax.axvline(settle, color="k", ls=":", label="settled (first full figure eight)")
+        ax.legend(loc="best")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("‖γ − γ_t‖ [-]")
+    ax.set_title("Linear tracking error")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "tracking_error.png", dpi=110)
+    plt.close(fig)
+    names.append("tracking_error.png")
+
+    if rec.weights:
+        w = np.array(rec.weights)  # (N, 3, n)
+        fig, axes = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
+        for i, label in enumerate(("C_x", "C_y", "C_z")):
+            axes[i].plot(t[: len(w)], w[:, i, :], lw=0.8)
+            axes[i].set_ylabel(f"{label} weights")
+            axes[i].grid(alpha=0.3)
+        axes[-1].set_xlabel("time [s]")
+        axes[0].set_title("Control-derivative estimator weights")
+        fig.tight_layout()
+        fig.savefig(out / "weights.png", dpi=110)
+        plt.close(fig)
+        names.append("weights.png")
+    return names

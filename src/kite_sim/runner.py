@@ -1,0 +1,405 @@
+"""The in-process closed loop: plant + wind + sensors + controller in sim-time lockstep, no ROS.
+
+One run is fully described by a :class:`SimulationConfig` (YAML sections ``simulation``,
+``plant``, ``wind``, ``turbulence``, ``sensors``, ``controller``) and is deterministic: the
+same config and seed give the same numbers and the same bag.
+
+Event order
+-----------
+Time is kept in integer nanoseconds. Samples are taken on the sensor grid t_k = k/rate;
+each measurement set is released ``sensors.latency`` after its stamp, answered by the
+controller at once, and its command reaches the plant ``actuation_latency`` later. The
+plant integrates between consecutive events with its inputs held. At one instant the order
+is: apply due commands, take the sample, release due sets to the controller, apply commands
+that are due at once (zero actuation latency). The ROS stack (``kite-fly --transport ros``)
+follows the same schedule, which :class:`LockstepSchedule` encodes for both.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kite_msgs_py import topics
+from kite_msgs_py.config import Config, ConfigError, load_yaml, param
+from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
+from kite_sim.config import InitialStateConfig, PlantConfig
+from kite_sim.plant import KitePlant
+from kite_sim.sensors import SensorConfig, SensorSuite
+from kite_sim.turbulence import TurbulenceConfig, make_wind
+from kite_sim.wind import WindConfig
+
+__all__ = [
+    "RunSettings",
+    "SimulationConfig",
+    "LockstepSchedule",
+    "RunRecord",
+    "ClosedLoop",
+    "run_simulation",
+    "load_simulation_config",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSettings(Config):
+    """Run-level settings (YAML section ``simulation``)."""
+
+    section = "simulation"
+    duration: float = param(60.0, gt=0.0, le=1e6, unit="s", doc="simulated time")
+    controller: str = param("adaptive", choices=("adaptive", "pi", "none"), doc="steering law (none: open loop)")
+    actuation_latency: float = param(0.0, ge=0.0, le=10.0, unit="s", doc="delay from command to actuator")
+    reel_speed: float = param(0.0, ge=-20.0, le=20.0, unit="m/s", doc="winch reel speed, reel-out positive")
+    seed: int = param(0, ge=0, doc="seeds turbulence (seed) and sensor noise (seed + 1)")
+    cycles: float = param(0.0, ge=0.0, doc="stop after this many figure eights past settling (0: run `duration`)")
+    initial_speed: float = param(20.0, ge=0.0, le=100.0, unit="m/s",
+                                 doc="closed loop: the kite starts on the reference at this speed and heading")
+
+
+@dataclasses.dataclass(frozen=True)
+class SimulationConfig:
+    """Everything one run needs; each part validated by its own typed config."""
+
+    settings: RunSettings = dataclasses.field(default_factory=RunSettings)
+    plant: PlantConfig = dataclasses.field(default_factory=PlantConfig)
+    wind: WindConfig = dataclasses.field(default_factory=WindConfig)
+    turbulence: TurbulenceConfig = dataclasses.field(default_factory=TurbulenceConfig)
+    sensors: SensorConfig = dataclasses.field(default_factory=SensorConfig)
+    controller: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+    SECTIONS = ("simulation", "plant", "wind", "turbulence", "sensors", "controller")
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any] | None) -> "SimulationConfig":
+        data = dict(data or {})
+        unknown = sorted(set(data) - set(cls.SECTIONS))
+        if unknown:
+            raise ConfigError(f"config: unknown section {unknown[0]!r}; allowed sections are {', '.join(cls.SECTIONS)}")
+        cfg = cls(
+            settings=RunSettings.from_dict(data.get("simulation")),
+            plant=PlantConfig.from_dict(data.get("plant")),
+            wind=WindConfig.from_dict(data.get("wind")),
+            turbulence=TurbulenceConfig.from_dict(data.get("turbulence")),
+            sensors=SensorConfig.from_dict(data.get("sensors")),
+            controller=dict(data.get("controller") or {}),
+        )
+        cfg.make_controller()  # validate the controller section now
+        return cfg
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "simulation": self.settings.to_dict(),
+            "plant": self.plant.to_dict(),
+            "wind": self.wind.to_dict(),
+            "turbulence": self.turbulence.to_dict(),
+            "sensors": self.sensors.to_dict(),
+            "controller": dict(self.controller),
+        }
+
+    def replace(self, **changes: Any) -> "SimulationConfig":
+        return dataclasses.replace(self, **changes)
+
+    def make_controller(self):
+        """The configured controller (None for an open-loop run)."""
+        if self.settings.controller == "none":
+            return None
+        from kite_controller import make_controller
+
+        return make_controller(self.settings.controller, dict(self.controller))
+
+    def seeded(self) -> "SimulationConfig":
+        """Turbulence and sensor seeds derived from the run seed."""
+        seed = self.settings.seed
+        return self.replace(
+            turbulence=self.turbulence.replace(seed=seed),
+            sensors=self.sensors.replace(seed=seed + 1),
+        )
+
+
+def load_simulation_config(path: str | Path) -> SimulationConfig:
+    """Read a run configuration from YAML (sections as in :class:`SimulationConfig`)."""
+    return SimulationConfig.from_dict(load_yaml(path))
+
+
+class LockstepSchedule:
+    """Event times of one run in integer ns: samples, releases and command applications."""
+
+    def __init__(self, sensors: SensorSuite, actuation_latency_s: float, end_ns: int) -> None:
+        self.sensors = sensors
+        self.actuation_ns = ns_from_seconds(actuation_latency_s)
+        self.end_ns = end_ns
+        self.commands: collections.deque[tuple[int, float]] = collections.deque()
+
+    def schedule_command(self, now_ns: int, steering: float) -> None:
+        self.commands.append((now_ns + self.actuation_ns, steering))
+
+    def due_commands(self, now_ns: int) -> list[float]:
+        out = []
+        while self.commands and self.commands[0][0] <= now_ns:
+            out.append(self.commands.popleft()[1])
+        return out
+
+    def next_event_ns(self, now_ns: int) -> int:
+        """The next instant after ``now_ns`` at which something happens (≤ end)."""
+        candidates = [self.end_ns, self.sensors.next_sample_ns]
+        release = self.sensors.next_release_ns
+        if release is not None:
+            candidates.append(release)
+        if self.commands:
+            candidates.append(self.commands[0][0])
+        return min(c for c in candidates if c > now_ns) if any(c > now_ns for c in candidates) else self.end_ns
+
+
+@dataclasses.dataclass
+class RunRecord:
+    """Per-measurement history of a run (what summaries and plots are made of)."""
+
+    stamp_ns: list[int] = dataclasses.field(default_factory=list)
+    release_ns: list[int] = dataclasses.field(default_factory=list)
+    gamma: list[np.ndarray] = dataclasses.field(default_factory=list)
+    reference: list[np.ndarray] = dataclasses.field(default_factory=list)
+    steering: list[float] = dataclasses.field(default_factory=list)
+    status: list[str] = dataclasses.field(default_factory=list)
+    tracking: list[dict[str, float]] = dataclasses.field(default_factory=list)
+    weights: list[np.ndarray] = dataclasses.field(default_factory=list)
+    tether_length: list[float] = dataclasses.field(default_factory=list)
+    truth_time: list[float] = dataclasses.field(default_factory=list)
+    truth_position: list[np.ndarray] = dataclasses.field(default_factory=list)
+
+
+class ClosedLoop:
+    """Plant, wind, sensors and controller of one run, stepped in lockstep sim time.
+
+    ``recorder`` (optional) is called as ``recorder(topic, cdr_bytes, log_time_ns)`` for
+    every message of the contract the run produces, so a bag of an in-process run holds
+    the same topics, stamps and bytes as one recorded from the ROS graph.
+    """
+
+    def __init__(self, config: SimulationConfig, recorder: Callable[[str, bytes, int], None] | None = None) -> None:
+        self.config = config.seeded()
+        cfg = self.config
+        self.controller = cfg.make_controller()
+        plant_cfg = cfg.plant
+        if self.controller is not None:
+            ref = self.controller.reference
+            plant_cfg = plant_cfg.replace(
+                initial=InitialStateConfig(
+                    elevation=ref.elevation, azimuth=ref.azimuth, speed=cfg.settings.initial_speed,
+                    heading=float(ref.theta(0.0)),
+                )
+            )
+        self.wind = make_wind(cfg.wind, cfg.turbulence)
+        self.plant = KitePlant(plant_cfg, self.wind)
+        self.plant.set_controls(steering=0.0, reel_speed=cfg.settings.reel_speed)
+        self.sensors = SensorSuite(cfg.sensors)
+        self.end_ns = ns_from_seconds(cfg.settings.duration)
+        self.schedule = LockstepSchedule(self.sensors, cfg.settings.actuation_latency, self.end_ns)
+        self.record = RunRecord()
+        self.recorder = recorder
+        self.now_ns = 0
+        self.last_release_ns: int | None = None
+        self.controller_wall_s: list[float] = []
+        self.stale_events = 0
+        self._settle_s_c: float | None = None
+        self.settle_ns: int | None = None
+        self._emit_static()
+
+    # ---------------------------------------------------------------- recording
+    def _emit(self, topic: str, data: bytes, log_ns: int) -> None:
+        if self.recorder is not None:
+            self.recorder(topic, data, log_ns)
+
+    def _emit_static(self) -> None:
+        if self.recorder is None:
+            return
+        from kite_msgs_py import conversions as cv
+
+        self._emit(topics.POWER_SETTING, cv.cdr_float64(self.plant.power_setting), 0)
+        self._emit(topics.REEL_SPEED, cv.cdr_float64(self.plant.reel_speed), 0)
+
+    def _emit_measurement(self, m: MeasurementSet, log_ns: int) -> None:
+        if self.recorder is None:
+            return
+        from kite_msgs_py import conversions as cv
+
+        for topic, data in cv.cdr_measurement(m).items():
+            self._emit(topic, data, log_ns)
+
+    def _emit_truth(self, stamp_ns: int, sample) -> None:
+        if self.recorder is None:
+            return
+        from kite_msgs_py import conversions as cv
+
+        self._emit(topics.WIND, cv.cdr_vector3_stamped(stamp_ns, sample.wind), stamp_ns)
+        self._emit(
+            topics.SIM_TRUTH,
+            cv.cdr_scalars(stamp_ns, topics.SIM_TRUTH_NAMES,
+                           [sample.tether_length, float(np.linalg.norm(sample.ground_force)), float(sample.node_count)]),
+            stamp_ns,
+        )
+
+    def _emit_steering(self, steering: float, log_ns: int) -> None:
+        if self.recorder is None:
+            return
+        from kite_msgs_py import conversions as cv
+
+        self._emit(topics.STEERING, cv.cdr_float64(steering), log_ns)
+
+    def _emit_output(self, out, log_ns: int) -> None:
+        if self.recorder is None:
+            return
+        from kite_msgs_py import conversions as cv
+
+        self._emit_steering(out.steering, log_ns)
+        self._emit(topics.REFERENCE, cv.cdr_point_stamped(out.stamp_ns, out.reference), log_ns)
+        self._emit(topics.TRACKING, cv.cdr_tracking(out.stamp_ns, out.tracking_values()), log_ns)
+        if out.weights is not None:
+            w = out.weights
+            self._emit(topics.WEIGHTS, cv.cdr_weights(out.stamp_ns, w[0], w[1], w[2]), log_ns)
+
+    # ---------------------------------------------------------------- stepping
+    @property
+    def running(self) -> bool:
+        return self.plant.status == "running" and self.now_ns < self.end_ns
+
+    def _apply(self, steering: float) -> None:
+        self.plant.set_controls(steering=steering)
+
+    def _handle_instant(self) -> None:
+        now = self.now_ns
+        for u in self.schedule.due_commands(now):
+            self._apply(u)
+        sampled = now == self.sensors.next_sample_ns
+        if sampled:
+            sample = self.plant.sample()
+            self.sensors.take(sample, stamp_ns=now)
+            self.record.truth_time.append(now * 1e-9)
+            self.record.truth_position.append(sample.position)
+            self.record.tether_length.append(sample.tether_length)
+            self._emit_truth(now, sample)
+        for m in self.sensors.release(now):
+            self._emit_measurement(m, now)
+            self.last_release_ns = now
+            if self.controller is None:
+                continue
+            t0 = time.perf_counter()
+            out = self.controller.update(m)
+            self.controller_wall_s.append(time.perf_counter() - t0)
+            self._record_output(m, out, now)
+            self.schedule.schedule_command(now, out.steering)
+        if sampled and self.controller is not None and self.last_release_ns is not None:
+            # watchdog, checked on the sample grid: no set for measurement_timeout → on_stale
+            timeout_ns = ns_from_seconds(self.controller.config.measurement_timeout)
+            if now - self.last_release_ns > timeout_ns:
+                out = self.controller.stale(now)
+                self.stale_events += 1
+                self._emit_steering(out.steering, now)
+                self.schedule.schedule_command(now, out.steering)
+        for u in self.schedule.due_commands(now):
+            self._apply(u)
+
+    def _record_output(self, m: MeasurementSet, out, release_ns: int) -> None:
+        rec = self.record
+        rec.stamp_ns.append(m.stamp_ns)
+        rec.release_ns.append(release_ns)
+        rec.gamma.append(m.position / np.linalg.norm(m.position))
+        rec.reference.append(np.asarray(out.reference, dtype=float))
+        rec.steering.append(out.steering)
+        rec.status.append(out.status)
+        rec.tracking.append(out.tracking_values())
+        if out.weights is not None:
+            rec.weights.append(np.array(out.weights, dtype=float))
+        s_c = out.corrected_path_length
+        if math.isfinite(s_c):
+            if self._settle_s_c is None:
+                self._settle_s_c = s_c
+            elif self.settle_ns is None and s_c - self._settle_s_c >= self.controller.reference.length:
+                self.settle_ns = m.stamp_ns
+        self._emit_output(out, release_ns)
+
+    def advance_to(self, target_ns: int) -> None:
+        """Run events and plant steps up to ``target_ns`` (or until the run ends)."""
+        target_ns = min(target_ns, self.end_ns)
+        if self.now_ns == 0 and not self.record.truth_time:
+            self._handle_instant()
+        while self.plant.status == "running" and self.now_ns < target_ns:
+            nxt = min(self.schedule.next_event_ns(self.now_ns), target_ns)
+            self.plant.step((nxt - self.now_ns) * 1e-9)
+            self.now_ns = nxt
+            if self.plant.status != "running":
+                break
+            self._handle_instant()
+            if self._cycles_done():
+                self.end_ns = self.now_ns
+                break
+
+    def _cycles_done(self) -> bool:
+        cycles = self.config.settings.cycles
+        if cycles <= 0 or self.settle_ns is None or not self.record.tracking:
+            return False
+        s_c = self.record.tracking[-1]["corrected_path_length"]
+        return s_c - self._settle_s_c >= (1.0 + cycles) * self.controller.reference.length
+
+    def run(self, progress: Callable[[float], None] | None = None) -> "ClosedLoop":
+        step_ns = ns_from_seconds(1.0)
+        while self.running:
+            self.advance_to(self.now_ns + step_ns)
+            if progress is not None:
+                progress(self.now_ns * 1e-9)
+        return self
+
+    # ---------------------------------------------------------------- results
+    def summary(self) -> dict[str, Any]:
+        """The run's figures: status, J of (5.2) after settling, cycles, timing."""
+        from kite_sim.analysis import tracking_summary
+
+        cfg = self.config
+        status = "completed" if self.plant.status == "running" else self.plant.status
+        result: dict[str, Any] = {
+            "status": status,
+            "status_reason": self.plant.status_reason,
+            "duration_s": self.now_ns * 1e-9,
+            "controller": cfg.settings.controller,
+            "seed": cfg.settings.seed,
+            "turbulence": max(cfg.turbulence.sigma_longitudinal, cfg.turbulence.sigma_lateral,
+                              cfg.turbulence.sigma_vertical) if cfg.turbulence.model != "none" else 0.0,
+            "turbulence_model": cfg.turbulence.model,
+            "correlation_rate": cfg.turbulence.correlation_rate,
+            "latency": cfg.sensors.latency,
+            "actuation_latency": cfg.settings.actuation_latency,
+            "reel_speed": cfg.settings.reel_speed,
+            "tether_length_start_m": self.record.tether_length[0] if self.record.tether_length else None,
+            "tether_length_end_m": self.plant.tether_length,
+            "measurements": len(self.record.stamp_ns),
+            "held_commands": sum(1 for s in self.record.status if s != "ok"),
+            "stale_events": self.stale_events,
+            "plant_steps": self.plant.stats.steps,
+        }
+        if self.controller is not None:
+            result.update(
+                tracking_summary(
+                    np.array(self.record.stamp_ns, dtype=np.int64) * 1e-9,
+                    np.array(self.record.gamma),
+                    np.array(self.record.reference),
+                    np.array([t["corrected_path_length"] for t in self.record.tracking]),
+                    np.array(self.record.steering),
+                    self.controller.reference.length,
+                )
+            )
+        if self.controller_wall_s:
+            result["controller_step_us_median"] = float(np.median(self.controller_wall_s) * 1e6)
+        return result
+
+
+def run_simulation(config: SimulationConfig, out_dir: str | Path | None = None, progress: bool = False,
+                   plots: bool = True) -> dict[str, Any]:
+    """Run one simulation; with ``out_dir`` write the run directory (summary, bag, plots)."""
+    from kite_sim import rundir
+
+    return rundir.run_to_directory(config, out_dir, progress=progress, plots=plots)
