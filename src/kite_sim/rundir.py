@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from kite_sim.runner import ClosedLoop, SimulationConfig
+from kite_sim.runner import ClosedLoop, RunRecord, SimulationConfig
 
 __all__ = ["run_to_directory", "write_plots"]
 
@@ -66,7 +66,9 @@ def run_to_directory(
         out = Path(out_dir)
         summary["bag"] = "bag"
         if plots:
-            summary["plots"] = write_plots(loop, out)
+            curve = loop.controller.reference.sample(1000) if loop.controller is not None else None
+            settle = loop.settle_ns * 1e-9 if loop.settle_ns is not None else None
+            summary["plots"] = write_plots(loop.record, curve, settle, out)
         _write_yaml(out / "config.yaml", loop.config.to_dict())
         (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
     summary["_loop"] = loop
@@ -79,29 +81,32 @@ def _write_yaml(path: Path, data: dict) -> None:
     path.write_text(yaml.safe_dump(data, sort_keys=False))
 
 
-def write_plots(loop: ClosedLoop, out: Path) -> list[str]:
-    """The four PNG plots of a run; returns their file names."""
+def write_plots(record: RunRecord, reference_curve: np.ndarray | None, settle: float | None, out: Path) -> list[str]:
+    """The four PNG plots of a run; returns their file names.
+
+    ``record`` needs ``stamp_ns``, ``gamma``, ``reference``, ``steering`` and optionally
+    ``weights``; ``reference_curve`` is (N, 3) points of γ_t over one lap; ``settle`` [s].
+    Used for in-process runs and for runs rebuilt from a bag alike.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rec = loop.record
+    rec = record
     names: list[str] = []
     if not rec.stamp_ns:
         return names
     t = np.array(rec.stamp_ns) * 1e-9
     gamma = np.array(rec.gamma)
     ref = np.array(rec.reference)
-    settle = loop.settle_ns * 1e-9 if loop.settle_ns is not None else None
 
     def azel(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return np.degrees(np.arctan2(g[:, 1], g[:, 0])), np.degrees(np.arcsin(np.clip(g[:, 2], -1, 1)))
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    if loop.controller is not None:
-        curve = loop.controller.reference.sample(1000)
-        a, e = azel(np.asarray(curve))
+    if reference_curve is not None:
+        a, e = azel(np.asarray(reference_curve))
         ax.plot(a, e, "k--", lw=1, label="reference γ_t")
     a, e = azel(gamma)
     ax.plot(a, e, lw=1, label="kite γ")

@@ -1,0 +1,98 @@
+"""The in-process closed loop: schedule, determinism, tracking, run directory and bag."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from kite_msgs_py import topics
+from kite_msgs_py.bag import read_messages
+from kite_msgs_py.config import ConfigError
+from kite_sim.runner import ClosedLoop, RunSettings, SimulationConfig, load_simulation_config
+from kite_sim.rundir import run_to_directory
+from kite_sim.sensors import SensorConfig
+from kite_sim.turbulence import TurbulenceConfig
+
+
+def config(**settings) -> SimulationConfig:
+    return SimulationConfig(settings=RunSettings(**settings))
+
+
+def test_adaptive_law_tracks_the_figure_eight_without_turbulence():
+    loop = ClosedLoop(config(duration=60.0)).run()
+    s = loop.summary()
+    assert s["status"] == "completed"
+    assert s["settle_s"] is not None and s["settle_s"] < 30.0
+    assert s["cycles"] > 1.0
+    # tracking, not just flying: mean chord error after settling below 2 % of the radius
+    assert s["mean_tracking_error"] < 0.02
+    u = np.array(loop.record.steering)
+    assert np.max(np.abs(u)) <= 0.015 + 1e-15
+    assert np.max(np.abs(np.diff(u))) <= 0.05 * 0.1 + 1e-12
+
+
+def test_same_seed_gives_identical_runs_and_another_seed_does_not():
+    turbulent = TurbulenceConfig(model="simplified_dryden", sigma_longitudinal=1.2, sigma_lateral=1.2, sigma_vertical=1.2)
+    a = ClosedLoop(config(duration=15.0, seed=4).replace(turbulence=turbulent)).run()
+    b = ClosedLoop(config(duration=15.0, seed=4).replace(turbulence=turbulent)).run()
+    c = ClosedLoop(config(duration=15.0, seed=5).replace(turbulence=turbulent)).run()
+    assert a.record.steering == b.record.steering
+    assert np.array_equal(np.array(a.record.truth_position), np.array(b.record.truth_position))
+    assert a.record.steering != c.record.steering
+
+
+def test_measurement_latency_delays_release_by_exactly_its_value():
+    cfg = config(duration=3.0).replace(sensors=SensorConfig(latency=0.13))
+    loop = ClosedLoop(cfg).run()
+    stamps = np.array(loop.record.stamp_ns)
+    releases = np.array(loop.record.release_ns)
+    assert stamps[0] == 0
+    assert np.all(releases - stamps == 130_000_000)
+    assert np.all(np.diff(stamps) == 100_000_000)
+
+
+def test_turbulent_wind_from_yaml_reaches_the_plant(tmp_path):
+    path = tmp_path / "run.yaml"
+    path.write_text(
+        "simulation:\n  duration: 5.0\n  controller: adaptive\n  seed: 2\n"
+        "turbulence:\n  model: simplified_dryden\n  sigma_longitudinal: 1.2\n  sigma_lateral: 0.6\n"
+        "  sigma_vertical: 0.3\n  correlation_rate: 0.5\n"
+    )
+    cfg = load_simulation_config(path)
+    loop = ClosedLoop(cfg).run()
+    assert loop.plant.status == "running"
+    # the wind the plant flew in is the mean plus the turbulence grid value at the sample time
+    sample = loop.plant.sample()
+    seg = loop.wind.segment(sample.time, sample.time + 0.1)
+    expected = seg.at(sample.position, sample.time)
+    np.testing.assert_allclose(sample.wind, expected, rtol=0, atol=1e-12)
+    assert abs(sample.wind[0] - 6.0) > 1e-3  # gusts are really there
+
+
+def test_unknown_section_and_bad_controller_key_are_refused(tmp_path):
+    with pytest.raises(ConfigError, match="unknown section 'wheels'"):
+        SimulationConfig.from_dict({"wheels": {}})
+    with pytest.raises(ConfigError, match="controller"):
+        SimulationConfig.from_dict({"controller": {"no_such_gain": 1.0}})
+
+
+def test_run_directory_has_summary_plots_and_a_bag_with_exact_counts(tmp_path):
+    summary = run_to_directory(config(duration=4.0), tmp_path / "run", plots=True)
+    loop = summary.pop("_loop")
+    on_disk = json.loads((tmp_path / "run" / "summary.json").read_text())
+    for key in ("status", "duration_s", "settle_s", "mean_tracking_error", "max_tracking_error", "cycles",
+                "controller", "seed", "turbulence", "correlation_rate", "latency", "bag"):
+        assert key in on_disk
+    assert on_disk["status"] == "completed" and on_disk["bag"] == "bag"
+    for name in ("trajectory.png", "steering.png", "tracking_error.png", "weights.png"):
+        assert (tmp_path / "run" / name).stat().st_size > 1000
+    counts: dict[str, int] = {}
+    for msg in read_messages(tmp_path / "run" / "bag"):
+        counts[msg.topic] = counts.get(msg.topic, 0) + 1
+    n = len(loop.record.stamp_ns)
+    assert n == 41  # samples at 0, 0.1, ..., 4.0 s
+    for topic in topics.MEASUREMENT_TOPICS + (topics.STEERING, topics.REFERENCE, topics.TRACKING, topics.WEIGHTS,
+                                              topics.WIND):
+        assert counts[topics.absolute(topic)] == n, topic
