@@ -179,6 +179,17 @@ def pod_vector(X: np.ndarray, n: int, out: np.ndarray) -> None:
 
 
 @numba.njit(cache=True)
+def add_kite_aero(X, V, W, n, p, brk, cof, F, aux) -> None:
+    """Add the kite's aerodynamic force to F[n − 1]; aux[3] = α, aux[4:7] = pod vector."""
+    pod = np.empty(3)
+    pod_vector(X, n, pod)
+    aux[4], aux[5], aux[6] = pod[0], pod[1], pod[2]
+    aux[3] = p[P_POWER]
+    if p[P_AERO_ON] != 0.0:
+        aux[3] = kite_aero_force(X[n - 1], V[n - 1], W[n - 1], pod, p, brk, cof, F[n - 1])
+
+
+@numba.njit(cache=True)
 def chain_forces(
     t: float,
     X: np.ndarray,
@@ -278,12 +289,7 @@ def chain_forces(
                 aux[0] += s * px
                 aux[1] += s * py
                 aux[2] += s * pz
-    pod = np.empty(3)
-    pod_vector(X, n, pod)
-    aux[4], aux[5], aux[6] = pod[0], pod[1], pod[2]
-    aux[3] = p[P_POWER]
-    if p[P_AERO_ON] != 0.0:
-        aux[3] = kite_aero_force(X[n - 1], V[n - 1], W[n - 1], pod, p, brk, cof, F[n - 1])
+    add_kite_aero(X, V, W, n, p, brk, cof, F, aux)
 
 
 @numba.njit(cache=True)
@@ -316,12 +322,7 @@ def accelerations(
         F[0, 0] = 0.0
         F[0, 1] = 0.0
         F[0, 2] = -mass[0] * g
-        pod = np.empty(3)
-        pod_vector(X, 1, pod)
-        aux[4], aux[5], aux[6] = pod[0], pod[1], pod[2]
-        aux[3] = p[P_POWER]
-        if p[P_AERO_ON] != 0.0:
-            aux[3] = kite_aero_force(X[0], V[0], W[0], pod, p, brk, cof, F[0])
+        add_kite_aero(X, V, W, 1, p, brk, cof, F, aux)
         r = math.sqrt(X[0, 0] ** 2 + X[0, 1] ** 2 + X[0, 2] ** 2)
         rh0, rh1, rh2 = X[0, 0] / r, X[0, 1] / r, X[0, 2] / r
         m = mass[0]

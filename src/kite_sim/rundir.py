@@ -81,6 +81,15 @@ def _write_yaml(path: Path, data: dict) -> None:
     path.write_text(yaml.safe_dump(data, sort_keys=False))
 
 
+def _save(fig, out: Path, name: str) -> str:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return name
+
+
 def write_plots(record: RunRecord, reference_curve: np.ndarray | None, settle: float | None, out: Path) -> list[str]:
     """The four PNG plots of a run; returns their file names.
 
@@ -116,10 +125,7 @@ def write_plots(record: RunRecord, reference_curve: np.ndarray | None, settle: f
     ax.invert_xaxis()  # as seen from the ground station looking downwind
     ax.legend(loc="best")
     ax.set_aspect("equal", adjustable="datalim")
-    fig.tight_layout()
-    fig.savefig(out / "trajectory.png", dpi=110)
-    plt.close(fig)
-    names.append("trajectory.png")
+    names.append(_save(fig, out, "trajectory.png"))
 
     fig, ax = plt.subplots(figsize=(7, 3.5))
     ax.plot(t, np.array(rec.steering), lw=1)
@@ -127,10 +133,7 @@ def write_plots(record: RunRecord, reference_curve: np.ndarray | None, settle: f
     ax.set_ylabel("steering u [rad]")
     ax.set_title("Steering input")
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out / "steering.png", dpi=110)
-    plt.close(fig)
-    names.append("steering.png")
+    names.append(_save(fig, out, "steering.png"))
 
     fig, ax = plt.subplots(figsize=(7, 3.5))
     ax.semilogy(t, np.maximum(np.linalg.norm(gamma - ref, axis=1), 1e-6), lw=1)
@@ -141,10 +144,7 @@ def write_plots(record: RunRecord, reference_curve: np.ndarray | None, settle: f
     ax.set_ylabel("‖γ − γ_t‖ [-]")
     ax.set_title("Linear tracking error")
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out / "tracking_error.png", dpi=110)
-    plt.close(fig)
-    names.append("tracking_error.png")
+    names.append(_save(fig, out, "tracking_error.png"))
 
     if rec.weights:
         w = np.array(rec.weights)  # (N, 3, n)
@@ -155,8 +155,5 @@ def write_plots(record: RunRecord, reference_curve: np.ndarray | None, settle: f
             axes[i].grid(alpha=0.3)
         axes[-1].set_xlabel("time [s]")
         axes[0].set_title("Control-derivative estimator weights")
-        fig.tight_layout()
-        fig.savefig(out / "weights.png", dpi=110)
-        plt.close(fig)
-        names.append("weights.png")
+        names.append(_save(fig, out, "weights.png"))
     return names
