@@ -1,0 +1,81 @@
+"""``kite-sweep``: Monte Carlo sweeps of the closed loop on Dask.
+
+Examples::
+
+    kite-sweep --dry-run                                   # the full chapter-5 grid, planned only
+    kite-sweep --sigma 0 1.2 --delta 1 --runs 10 --out runs/sweep-small
+    kite-sweep --controller adaptive pi --workers 2 --out runs/sweep-full
+    kite-sweep --scheduler tcp://10.0.0.5:8786 --out /shared/sweep   # an existing cluster
+
+Started again with the same options and ``--out``, a sweep runs only the missing rows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+FULL_SIGMA = (0.0, 0.3, 0.6, 0.9, 1.2, 1.5, 1.8)
+FULL_DELTA = (0.25, 0.5, 1.0, 2.0)
+
+
+def make_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="kite-sweep", description="Sweep turbulence × correlation rate × seeds × controller.")
+    p.add_argument("--sigma", type=float, nargs="+", default=list(FULL_SIGMA), help="turbulence intensities σ [m/s]")
+    p.add_argument("--delta", type=float, nargs="+", default=list(FULL_DELTA), help="correlation rates δ [1/s]")
+    p.add_argument("--runs", type=int, default=100, help="seeds per grid point (default 100, as Fig. 5.5)")
+    p.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
+    p.add_argument("--controller", nargs="+", default=["adaptive", "pi"], help="adaptive and/or pi")
+    p.add_argument("--latency", type=float, nargs="+", default=[0.0], help="measurement latencies [s]")
+    p.add_argument("--cycles", type=float, default=1.0, help="figure eights flown after settling (default 1)")
+    p.add_argument("--max-duration", type=float, default=150.0, help="cap on simulated time per run [s]")
+    p.add_argument("--out", type=Path, default=Path("runs/sweep"), help="output directory (resumable)")
+    p.add_argument("--workers", type=int, help="LocalCluster worker processes (default: the cores of this machine)")
+    p.add_argument("--scheduler", help="address of an existing Dask scheduler (instead of a LocalCluster)")
+    p.add_argument("--dry-run", action="store_true", help="print the plan and exit")
+    p.add_argument("--no-plots", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = make_parser().parse_args(argv)
+    from kite_sim import sweep
+
+    try:
+        plan = sweep.plan(args.sigma, args.delta, args.runs, args.controller, args.latency, args.first_seed,
+                          args.max_duration, args.cycles)
+    except ValueError as exc:
+        print(f"kite-sweep: {exc}", file=sys.stderr)
+        return 2
+    if args.workers is not None and args.workers < 1:
+        print(f"kite-sweep: --workers = {args.workers} is out of range: must be >= 1", file=sys.stderr)
+        return 2
+    rows = plan.rows()
+    done = sweep.load_rows(args.out / sweep.RESULTS)
+    missing = sum(r["run_id"] not in done for r in rows)
+    if args.dry_run:
+        print(f"sweep plan: {len(plan.controllers)} controller(s) {list(plan.controllers)} × "
+              f"{len(plan.latencies)} latency × {len(plan.sigmas)} σ {list(plan.sigmas)} × "
+              f"{len(plan.deltas)} δ {list(plan.deltas)} × {plan.runs} seeds = {len(rows)} runs")
+        print(f"already in {args.out}: {len(rows) - missing}; to run: {missing}")
+        print(f"workers: {args.scheduler or (args.workers or sweep.default_workers())}")
+        print(json.dumps({"runs": len(rows), "to_run": missing}))
+        return 0
+    result = sweep.run_sweep(plan, args.out, workers=args.workers, scheduler=args.scheduler)
+    table = result.pop("rows")
+    if not args.no_plots:
+        result["plots"] = sweep.write_plots(table, args.out)
+    counts: dict[str, int] = {}
+    for r in table:
+        counts[r["status"]] = counts.get(r["status"], 0) + 1
+    result["status_counts"] = counts
+    print(f"kite-sweep: {result['runs']} rows in {result['table']} ({result['ran']} run now, "
+          f"{result['reused']} reused) in {result['wall_s']:.1f} s; statuses {counts}")
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,335 @@
+"""Monte Carlo sweeps on Dask: turbulence intensity × correlation rate × seeds × controller.
+
+Each run flies the in-process closed loop (:class:`kite_sim.runner.ClosedLoop`) until one
+figure eight after settling (thesis Fig. 5.5: J of (5.2) "for a single cycle"), and becomes
+one row of a tidy table. The plan is a pure function of the options, every run is seeded,
+and rows are written as they finish, so
+
+* the same options give the same rows whatever the number of workers (only ``wall_s``
+  differs);
+* an interrupted sweep, started again with the same options and ``--out``, runs only the
+  missing rows;
+* a run that crashes, diverges or raises is a row with that status, not a failed sweep.
+
+The engine is Dask distributed: a :class:`~dask.distributed.LocalCluster` sized to this
+machine by default, or an existing cluster by address (``--scheduler tcp://host:8786``).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import itertools
+import math
+import os
+import time
+import traceback
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["SweepPlan", "plan", "run_row", "load_rows", "run_sweep", "COLUMNS", "write_plots", "aggregate"]
+
+#: columns of the table, in order
+COLUMNS = (
+    "run_id", "controller", "sigma", "delta", "latency", "seed", "status", "mean_tracking_error",
+    "max_tracking_error", "settle_s", "cycles", "duration_s", "steering_rms", "wall_s", "error",
+)
+RESULTS = "results.csv"
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepPlan:
+    sigmas: tuple[float, ...]
+    deltas: tuple[float, ...]
+    runs: int
+    controllers: tuple[str, ...]
+    latencies: tuple[float, ...]
+    first_seed: int = 0
+    max_duration: float = 150.0
+    cycles: float = 1.0
+
+    def rows(self) -> list[dict[str, Any]]:
+        """Every run of the sweep, in a fixed order, each with a stable ``run_id``."""
+        out = []
+        for controller, latency, sigma, delta, k in itertools.product(
+            self.controllers, self.latencies, self.sigmas, self.deltas, range(self.runs)
+        ):
+            seed = self.first_seed + k
+            out.append({
+                "run_id": f"{controller}_l{latency:g}_s{sigma:g}_d{delta:g}_r{seed}",
+                "controller": controller,
+                "sigma": float(sigma),
+                "delta": float(delta),
+                "latency": float(latency),
+                "seed": int(seed),
+                "max_duration": self.max_duration,
+                "cycles": self.cycles,
+            })
+        return out
+
+
+def plan(sigmas: Sequence[float], deltas: Sequence[float], runs: int, controllers: Sequence[str],
+         latencies: Sequence[float] = (0.0,), first_seed: int = 0, max_duration: float = 150.0,
+         cycles: float = 1.0) -> SweepPlan:
+    """Validated sweep plan (one-line ValueError naming the bad option)."""
+    if runs < 1:
+        raise ValueError(f"--runs = {runs} is out of range: must be >= 1")
+    for s in sigmas:
+        if not (s >= 0 and math.isfinite(s)):
+            raise ValueError(f"--sigma {s} is out of range: must be >= 0 m/s")
+    for d in deltas:
+        if not (d > 0 and math.isfinite(d)):
+            raise ValueError(f"--delta {d} is out of range: must be > 0 1/s")
+    for lat in latencies:
+        if not (0 <= lat <= 10):
+            raise ValueError(f"--latency {lat} is out of range: must be in [0, 10] s")
+    for c in controllers:
+        if c not in ("adaptive", "pi"):
+            raise ValueError(f"--controller {c!r} is not allowed: must be adaptive or pi")
+    if not sigmas or not deltas or not controllers:
+        raise ValueError("a sweep needs at least one --sigma, --delta and --controller")
+    return SweepPlan(tuple(map(float, sigmas)), tuple(map(float, deltas)), int(runs), tuple(controllers),
+                     tuple(map(float, latencies)), int(first_seed), float(max_duration), float(cycles))
+
+
+def _config_for(row: dict[str, Any]):
+    from kite_sim.runner import RunSettings, SimulationConfig
+    from kite_sim.sensors import SensorConfig
+    from kite_sim.turbulence import TurbulenceConfig
+
+    sigma = row["sigma"]
+    turbulence = TurbulenceConfig(
+        model="simplified_dryden" if sigma > 0 else "none",
+        sigma_longitudinal=sigma, sigma_lateral=sigma, sigma_vertical=sigma,
+        correlation_rate=row["delta"],
+    )
+    return SimulationConfig(
+        settings=RunSettings(duration=row["max_duration"], controller=row["controller"], seed=row["seed"],
+                             cycles=row["cycles"]),
+        turbulence=turbulence,
+        sensors=SensorConfig(latency=row["latency"]),
+    )
+
+
+def run_row(row: dict[str, Any]) -> dict[str, Any]:
+    """Fly one run of the plan and return its table row (never raises)."""
+    t0 = time.perf_counter()
+    out = {k: row[k] for k in ("run_id", "controller", "sigma", "delta", "latency", "seed")}
+    try:
+        from kite_sim.runner import ClosedLoop
+
+        loop = ClosedLoop(_config_for(row)).run()
+        s = loop.summary()
+        status = s["status"]
+        if status == "completed" and (s.get("cycles") or 0.0) < row["cycles"] - 1e-9:
+            status = "incomplete"  # flew but never finished the cycle within max_duration
+        out.update(
+            status=status,
+            mean_tracking_error=s.get("mean_tracking_error"),
+            max_tracking_error=s.get("max_tracking_error"),
+            settle_s=s.get("settle_s"),
+            cycles=s.get("cycles"),
+            duration_s=s.get("duration_s"),
+            steering_rms=s.get("steering_rms"),
+            error="",
+        )
+    except Exception as exc:  # a failed run is a row, not a failed sweep
+        out.update(status="error", error=f"{type(exc).__name__}: {exc}".replace("\n", " ")[:300])
+        traceback.print_exc()
+    out["wall_s"] = time.perf_counter() - t0
+    return out
+
+
+def _format(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def load_rows(path: Path) -> dict[str, dict[str, Any]]:
+    """Rows already in a results file (by run_id); a torn last line is ignored."""
+    rows: dict[str, dict[str, Any]] = {}
+    if not path.exists():
+        return rows
+    with path.open(newline="") as fh:
+        for rec in csv.DictReader(fh):
+            if rec.get("run_id") and rec.get("status") and len(rec) == len(COLUMNS) and None not in rec.values():
+                rows[rec["run_id"]] = rec
+    return rows
+
+
+class _Appender:
+    """Append rows to the results CSV, fsynced, so a killed sweep loses at most the row in flight."""
+
+    def __init__(self, path: Path) -> None:
+        new = not path.exists() or path.stat().st_size == 0
+        if not new:
+            # drop a torn last line left by a kill
+            data = path.read_bytes()
+            if not data.endswith(b"\n"):
+                path.write_bytes(data[: data.rfind(b"\n") + 1])
+        self.fh = path.open("a", newline="")
+        self.writer = csv.writer(self.fh)
+        if new:
+            self.writer.writerow(COLUMNS)
+            self.fh.flush()
+
+    def add(self, row: dict[str, Any]) -> None:
+        self.writer.writerow([_format(row.get(c)) for c in COLUMNS])
+        self.fh.flush()
+        os.fsync(self.fh.fileno())
+
+    def close(self) -> None:
+        self.fh.close()
+
+
+def default_workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:
+        return max(1, os.cpu_count() or 1)
+
+
+def run_sweep(sweep: SweepPlan, out: Path, workers: int | None = None, scheduler: str | None = None,
+              progress: bool = True) -> dict[str, Any]:
+    """Run the missing rows of ``sweep`` into ``out/results.csv``; write the tidy table and plots."""
+    out.mkdir(parents=True, exist_ok=True)
+    results = out / RESULTS
+    rows = sweep.rows()
+    done = load_rows(results)
+    todo = [r for r in rows if r["run_id"] not in done]
+    t0 = time.perf_counter()
+    if todo:
+        _run_on_dask(todo, results, workers, scheduler, progress)
+    wall = time.perf_counter() - t0
+    table = finalize(sweep, out)
+    return {"runs": len(rows), "ran": len(todo), "reused": len(rows) - len(todo), "wall_s": wall,
+            "table": str(out / "sweep.csv"), "rows": table}
+
+
+def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None, scheduler: str | None,
+                 progress: bool) -> None:
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if scheduler:
+        client = Client(scheduler)
+    else:
+        n = workers or default_workers()
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=40)
+        client = Client(cluster)
+    appender = _Appender(results)
+    bar = None
+    if progress:
+        import sys
+
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(todo), unit="run", file=sys.stderr, disable=not sys.stderr.isatty())
+    try:
+        futures = client.map(run_row, todo, key=[f"run-{r['run_id']}" for r in todo], pure=False)
+        for future in as_completed(futures):
+            appender.add(future.result())
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+        appender.close()
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def finalize(sweep: SweepPlan, out: Path) -> list[dict[str, Any]]:
+    """Write ``sweep.csv``: this plan's rows in plan order (the tidy table)."""
+    done = load_rows(out / RESULTS)
+    table = [done[r["run_id"]] for r in sweep.rows() if r["run_id"] in done]
+    with (out / "sweep.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=COLUMNS)
+        w.writeheader()
+        w.writerows(table)
+    return table
+
+
+def aggregate(table: Iterable[dict[str, Any]]) -> dict[tuple, dict[str, float]]:
+    """Per (controller, latency, σ, δ): mean, std, quartiles of J over completed runs, counts."""
+    import numpy as np
+
+    groups: dict[tuple, list] = {}
+    status: dict[tuple, list] = {}
+    for r in table:
+        key = (r["controller"], float(r["latency"]), float(r["sigma"]), float(r["delta"]))
+        status.setdefault(key, []).append(r["status"])
+        if r["status"] == "completed" and r["mean_tracking_error"] not in ("", None):
+            groups.setdefault(key, []).append(float(r["mean_tracking_error"]))
+    out = {}
+    for key, st in status.items():
+        j = np.array(groups.get(key, []))
+        out[key] = {
+            "runs": len(st),
+            "completed": int(sum(s == "completed" for s in st)),
+            "crashed": int(sum(s in ("crashed", "diverged") for s in st)),
+            "J_mean": float(j.mean()) if j.size else float("nan"),
+            "J_std": float(j.std()) if j.size else float("nan"),
+            "J_q25": float(np.percentile(j, 25)) if j.size else float("nan"),
+            "J_q75": float(np.percentile(j, 75)) if j.size else float("nan"),
+        }
+    return out
+
+
+def write_plots(table: list[dict[str, Any]], out: Path) -> list[str]:
+    """J against σ per δ with the interquartile spread, one panel per controller, and a
+    direct adaptive-vs-PI comparison when both are present."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    agg = aggregate(table)
+    names = []
+    controllers = sorted({k[0] for k in agg})
+    latencies = sorted({k[1] for k in agg})
+    for lat in latencies:
+        fig, axes = plt.subplots(1, len(controllers), figsize=(5.5 * len(controllers), 4), squeeze=False, sharey=True)
+        for ax, ctrl in zip(axes[0], controllers):
+            for delta in sorted({k[3] for k in agg if k[0] == ctrl and k[1] == lat}):
+                keys = sorted(k for k in agg if k[0] == ctrl and k[1] == lat and k[3] == delta)
+                s = [k[2] for k in keys]
+                m = [agg[k]["J_mean"] for k in keys]
+                lo = [agg[k]["J_q25"] for k in keys]
+                hi = [agg[k]["J_q75"] for k in keys]
+                ax.plot(s, m, marker="o", label=f"δ = {delta:g} 1/s")
+                ax.fill_between(s, lo, hi, alpha=0.2)
+            ax.set_title(f"{ctrl} (latency {lat:g} s)")
+            ax.set_xlabel("turbulence intensity σ [m/s]")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=8)
+        axes[0][0].set_ylabel("mean tracking error J [-]")
+        fig.tight_layout()
+        name = f"J_vs_sigma_latency{lat:g}.png"
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+        names.append(name)
+    if {"adaptive", "pi"} <= set(controllers):
+        fig, ax = plt.subplots(figsize=(5, 5))
+        pairs = [(agg[("adaptive",) + k[1:]]["J_mean"], agg[k]["J_mean"]) for k in agg
+                 if k[0] == "pi" and ("adaptive",) + k[1:] in agg]
+        if pairs:
+            a, p = zip(*pairs)
+            ax.scatter(a, p)
+            top = max(max(a), max(p)) * 1.1
+            ax.plot([0, top], [0, top], "k--", lw=1)
+            ax.set_xlabel("J adaptive")
+            ax.set_ylabel("J PI")
+            ax.set_title("PI vs adaptive, each grid point")
+            ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(out / "adaptive_vs_pi.png", dpi=110)
+        plt.close(fig)
+        names.append("adaptive_vs_pi.png")
+    return names

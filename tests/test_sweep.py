@@ -1,0 +1,95 @@
+"""kite-sweep: planning, Dask execution, resumption after a kill, worker-count independence."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from kite_sim import sweep
+
+TINY = dict(sigmas=[0.0, 1.2], deltas=[1.0], runs=3, controllers=["adaptive"])
+
+
+def table(path: Path) -> list[dict]:
+    with (path / "sweep.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    for r in rows:
+        r.pop("wall_s")
+    return rows
+
+
+def test_plan_has_every_combination_once_with_stable_ids():
+    p = sweep.plan([0, 0.3, 0.6, 0.9, 1.2, 1.5, 1.8], [0.25, 0.5, 1, 2], 100, ["adaptive", "pi"])
+    rows = p.rows()
+    assert len(rows) == 7 * 4 * 100 * 2
+    assert len({r["run_id"] for r in rows}) == len(rows)
+    assert rows == p.rows()  # deterministic order
+    assert sum(r["controller"] == "pi" and r["sigma"] == 1.2 and r["delta"] == 0.5 for r in rows) == 100
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(TINY, runs=0), "--runs"),
+    (dict(TINY, sigmas=[-1.0]), "--sigma"),
+    (dict(TINY, deltas=[0.0]), "--delta"),
+    (dict(TINY, controllers=["lqr"]), "--controller"),
+])
+def test_bad_plan_is_refused_with_the_option_named(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        sweep.plan(kwargs["sigmas"], kwargs["deltas"], kwargs["runs"], kwargs["controllers"])
+
+
+def test_rows_are_identical_with_one_and_two_workers(tmp_path):
+    p = sweep.plan(**TINY)
+    sweep.run_sweep(p, tmp_path / "one", workers=1, progress=False)
+    sweep.run_sweep(p, tmp_path / "two", workers=2, progress=False)
+    one, two = table(tmp_path / "one"), table(tmp_path / "two")
+    assert len(one) == 6
+    assert one == two
+    assert all(r["status"] == "completed" for r in one)
+    # and a direct serial call gives the same figures
+    direct = sweep.run_row(p.rows()[4])
+    assert repr(direct["mean_tracking_error"]) == one[4]["mean_tracking_error"]
+
+
+def test_interrupted_sweep_resumes_and_runs_only_missing_rows(tmp_path):
+    out = tmp_path / "sweep"
+    args = [sys.executable, "-m", "kite_sim.cli.sweep", "--sigma", "0", "0.6", "1.2", "--delta", "1", "--runs", "3",
+            "--controller", "adaptive", "--workers", "1", "--no-plots", "--out", str(out)]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    results = out / "results.csv"
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            if results.exists() and len(results.read_text().splitlines()) >= 1 + 3:
+                break
+            if proc.poll() is not None:
+                break
+            time.sleep(0.05)
+        killed_early = proc.poll() is None
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    partial = len(sweep.load_rows(results))
+    assert killed_early and 3 <= partial < 9
+    done = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert f"({9 - partial} run now, {partial} reused)" in done.stdout
+    reference = tmp_path / "reference"
+    sweep.run_sweep(sweep.plan([0, 0.6, 1.2], [1.0], 3, ["adaptive"]), reference, workers=1, progress=False)
+    assert table(out) == table(reference)
+
+
+def test_a_failing_run_is_a_row_not_a_failed_sweep(monkeypatch):
+    def boom(row):
+        raise RuntimeError("plant exploded")
+
+    monkeypatch.setattr(sweep, "_config_for", boom)
+    row = sweep.run_row(sweep.plan(**TINY).rows()[0])
+    assert row["status"] == "error" and "plant exploded" in row["error"]
