@@ -333,3 +333,31 @@ def write_plots(table: list[dict[str, Any]], out: Path) -> list[str]:
         plt.close(fig)
         names.append("adaptive_vs_pi.png")
     return names
+
+
+def grid_figure(table: list[dict[str, Any]], controller: str, path: Path, title: str,
+                latency: float = 0.0) -> dict[str, Any]:
+    """One thesis-style panel: J against σ, a line per δ, interquartile band; returns the
+    aggregated numbers (for docs/results) keyed "sigma,delta"."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    agg = {k: v for k, v in aggregate(table).items() if k[0] == controller and k[1] == latency}
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for delta in sorted({k[3] for k in agg}):
+        keys = sorted(k for k in agg if k[3] == delta)
+        ax.plot([k[2] for k in keys], [agg[k]["J_mean"] for k in keys], marker="o", label=f"δ = {delta:g} 1/s")
+        ax.fill_between([k[2] for k in keys], [agg[k]["J_q25"] for k in keys], [agg[k]["J_q75"] for k in keys],
+                        alpha=0.15)
+    ax.set_xlabel("turbulence intensity σ_lo = σ_la = σ_ve = σ [m/s]")
+    ax.set_ylabel("mean linear tracking error J [-]")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return {f"{k[2]:g},{k[3]:g}": v for k, v in sorted(agg.items())}
