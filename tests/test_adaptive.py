@@ -5,6 +5,7 @@ closed-loop tests fly a kinematic "kite" on the unit sphere whose turning respon
 exactly as the controller's model says (side force along body y).
 """
 
+import dataclasses
 import math
 import time
 
@@ -15,7 +16,7 @@ from scipy.integrate import solve_ivp
 from kite_controller import (AdaptiveController, AdaptiveControllerConfig, ControllerOutput, PIControllerConfig,
                              make_controller)
 from kite_controller import geometry as geo
-from kite_controller.adaptive import DEFAULT_CY, WeightEstimator, control_increment, sensitivities
+from kite_controller.adaptive import DEFAULT_CY, THESIS_VALUES, WeightEstimator, control_increment, sensitivities
 from kite_controller.bspline import UniformBSpline
 from kite_msgs_py.config import ConfigError
 from kite_msgs_py.frames import quaternion_from_matrix
@@ -80,9 +81,14 @@ def fly_toy(controller, duration=60.0, start=None, rate=10.0, cy=DEFAULT_CY, mas
 
 # ----------------------------------------------------------------------------- config / API
 def test_config_defaults_are_the_thesis_values():
-    c = AdaptiveControllerConfig()
+    """Defaults are the thesis' values except the documented deviations (THESIS_VALUES)."""
+    assert THESIS_VALUES == {"I": 0.1, "kite_mass": 20.0, "estimator_error": "interpolated"}
+    d = AdaptiveControllerConfig()
+    assert (d.I, d.kite_mass, d.estimator_error) == (2.0, 13.0, "end")  # docs/controller.md, deviations 10-12
+    c = AdaptiveControllerConfig(**THESIS_VALUES)
     assert (c.K, c.P, c.I, c.Gamma) == (3.0, 0.1, 0.1, 1e5)
     assert (c.kite_mass, c.kite_area, c.air_density) == (20.0, 11.0, 1.225)
+    assert dataclasses.replace(d, **THESIS_VALUES) == c
     assert (c.steering_limit, c.steering_rate_limit, c.rate) == (0.015, 0.05, 10.0)
     assert (c.reference_azimuth, c.reference_elevation) == (0.0, pytest.approx(math.radians(30)))
     assert (c.spline_order, c.spline_knots, c.remedy, c.adaptation_delay) == (3, 21, "modified_dead_zone", 10.0)
@@ -428,7 +434,7 @@ def test_tracks_the_figure_eight_with_exact_estimates():
 
 def test_thesis_as_printed_tracks_worse():
     """path_length_gain = 0 and reference_lead = 0 reproduce (4.10)/Def. 4.2.1 literally."""
-    c = make_controller("adaptive", {"kite_mass": 10.0, "path_length_gain": 0.0, "reference_lead": 0.0})
+    c = make_controller("adaptive", {"kite_mass": 10.0, "I": 0.1, "path_length_gain": 0.0, "reference_lead": 0.0})
     t, err, _, _ = fly_toy(c, duration=60.0)
     assert 2e-3 < err[t >= 20.0].mean() < 0.01
 

@@ -45,6 +45,11 @@ __all__ = [
 #: Drift remedies of §5.5 (``modified_dead_zone`` is the thesis' choice).
 REMEDIES = ("none", "dead_zone", "projection", "sigma_modification", "e_modification", "modified_dead_zone")
 
+#: The fields whose defaults deviate from the thesis (§4.2, §5.3), with the thesis' values:
+#: ``AdaptiveControllerConfig(**THESIS_VALUES)`` is the controller exactly as printed. Why the
+#: defaults differ: docs/controller.md, "Deviations" 10 to 12.
+THESIS_VALUES = {"I": 0.1, "kite_mass": 20.0, "estimator_error": "interpolated"}
+
 #: dC_S/du of the default plant: the NACA 0018 lift slope 0.11 per degree [1/rad].
 DEFAULT_CY = 0.11 * 180.0 / math.pi
 
@@ -55,9 +60,9 @@ class AdaptiveControllerConfig(TrackingConfig):
 
     K: float = param(3.0, gt=0.0, unit="1/s", doc="decay rate of e, (4.10)")
     P: float = param(0.1, gt=0.0, unit="-", doc="weight of the turning-angle error in e, (4.9)")
-    I: float = param(0.1, ge=0.0, unit="-", doc="weight of μ in e, (4.9)")
+    I: float = param(2.0, ge=0.0, unit="-", doc="weight of μ in e, (4.9); the thesis uses 0.1 (see docs/controller.md)")
     Gamma: float = param(1e5, ge=0.0, unit="-", doc="adaptation gain Γ of (4.16); 0 freezes the weights")
-    kite_mass: float = param(20.0, gt=0.0, unit="kg", doc="kite plus pod mass m of (4.5)")
+    kite_mass: float = param(13.0, gt=0.0, unit="kg", doc="m of (4.5): the mass the side force accelerates (the kite node; the thesis says kite plus pod, 20 kg, see docs/controller.md)")
     kite_area: float = param(11.0, gt=0.0, unit="m^2", doc="projected area S of (4.5)")
     air_density: float = param(1.225, gt=0.0, unit="kg/m^3", doc="ρ of (4.5)")
     initial_cx: float = param(0.0, unit="1/rad", doc="initial C_x (body x) control derivative")
@@ -73,6 +78,12 @@ class AdaptiveControllerConfig(TrackingConfig):
     projection_bound: float = param(2.0 * DEFAULT_CY, gt=0.0, unit="1/rad", doc="M: projection keeps |w| ≤ M")
     sigma_leakage: float = param(1e-7, ge=0.0, unit="-", doc="L of the σ-modification: leak −Γ L ŵ")
     e_leakage: float = param(1e-4, ge=0.0, unit="-", doc="L of the e-modification: leak −Γ L |e_m| ŵ")
+    mu_saturation: float = param(0.0, ge=0.0, unit="-",
+                                 doc="shape the μ term of (4.9) as I·m tanh(μ/m) with this m (0: linear Iμ as in the thesis); "
+                                     "bounds the heading correction to I·m/P far from the track")
+    estimator_error: str = param("end", choices=("interpolated", "end"),
+                                 doc="e over an estimator interval: linear between the two measurements (thesis §5.1), "
+                                     "or held at its end value, where the effect of the held increment ũ first shows")
     adaptation_delay: float = param(10.0, ge=0.0, unit="s", doc="no adaptation for this long after the first sample")
     estimator_substeps: int = param(8, ge=1, le=4096, unit="-", doc="implicit trapezoidal substeps per interval")
     min_control_effectiveness: float = param(1e-3, gt=0.0, unit="rad/s/rad", doc="hold when |B̂| is below this")
@@ -278,13 +289,23 @@ class AdaptiveController(TrackingController):
     def _hold_law(self, sample: Sample | None) -> None:
         # No increment is applied, so the next interval carries no adaptation; ζ decays.
         if sample is not None:
-            self._e = self.config.P * (sample.theta - sample.theta_ref) + self.config.I * sample.mu
+            self._e, _ = self._error(sample)
         self._prev = None
+
+    def _error(self, smp: Sample) -> tuple[float, float]:
+        """(e, de/dt contribution of μ): e = P(θ − θ_t) + I φ(μ) (4.9) and I φ'(μ) dμ/dt,
+        φ(μ) = μ (thesis) or m tanh(μ/m) with m = ``mu_saturation``."""
+        cfg = self.config
+        m = cfg.mu_saturation
+        if m > 0.0:
+            t = math.tanh(smp.mu / m)
+            return cfg.P * (smp.theta - smp.theta_ref) + cfg.I * m * t, cfg.I * (1.0 - t * t) * smp.mu_rate
+        return cfg.P * (smp.theta - smp.theta_ref) + cfg.I * smp.mu, cfg.I * smp.mu_rate
 
     def _law(self, smp: Sample, dt: float) -> tuple[float, str | None]:
         cfg = self.config
         est = self.estimator
-        e = cfg.P * (smp.theta - smp.theta_ref) + cfg.I * smp.mu
+        e, mu_term = self._error(smp)
         self._e = e
         lam, axes = sensitivities(smp.kin, smp.quaternion, smp.airspeed, cfg.kite_mass, cfg.kite_area,
                                   cfg.air_density)
@@ -292,7 +313,8 @@ class AdaptiveController(TrackingController):
         if prev is not None and prev[0] < smp.stamp_ns:
             interval = (smp.stamp_ns - prev[0]) * 1e-9
             adapt = cfg.Gamma > 0.0 and (prev[0] - self._start_ns) * 1e-9 >= cfg.adaptation_delay
-            est.integrate(interval, prev[1], e, prev[2], lam, prev[3], prev[4], prev[5], prev[6], adapt)
+            e0 = e if cfg.estimator_error == "end" else prev[1]
+            est.integrate(interval, e0, e, prev[2], lam, prev[3], prev[4], prev[5], prev[6], adapt)
         elif est.zeta != 0.0 and math.isfinite(smp.dt):
             est.zeta *= math.exp(-cfg.K * smp.dt)
         self._prev = None
@@ -313,7 +335,7 @@ class AdaptiveController(TrackingController):
             return math.nan, "geometric_condition"
         if not abs(b_hat) >= cfg.min_control_effectiveness:
             return math.nan, "control_effectiveness_zero"
-        du0 = control_increment(cfg.P, cfg.I, cfg.K, smp.theta_rate, smp.theta_ref_rate, smp.mu_rate, e, b_hat)
+        du0 = control_increment(cfg.P, 1.0, cfg.K, smp.theta_rate, smp.theta_ref_rate, mu_term, e, b_hat)
         if not math.isfinite(du0):
             return math.nan, "non_finite_law"
         self._pending = (smp.stamp_ns, e, lam, du0, j, c)
