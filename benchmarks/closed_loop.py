@@ -1,0 +1,79 @@
+"""Closed-loop benchmark (issue 4): thesis defaults, adaptive law, 120 s simulated, in-process.
+
+Plant (25-element chain), 6 m/s wind, ideal 10 Hz sensors and the adaptive controller with
+its defaults, stepped by ``kite_sim.runner.ClosedLoop`` (no recorder, no plots). A short
+warm-up run compiles the JIT code and builds the cached reference table first; then one
+120 s run is timed per repeat (the best is reported).
+
+* ``realtime_factor`` = simulated seconds / wall seconds of the whole loop (target ≥ 200 on
+  one core);
+* ``controller_step_us`` = median wall time of one ``controller.update()`` [µs] over all
+  repeats (target ≤ 500 µs); ``controller_step_us_p99`` its 99th percentile.
+
+Run:  .venv/bin/python benchmarks/closed_loop.py [--repeats N]
+The last line of output is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from kite_sim.runner import ClosedLoop, SimulationConfig  # noqa: E402
+
+SIMULATED_S = 120.0
+
+
+def run(duration: float) -> tuple[ClosedLoop, float]:
+    cfg = SimulationConfig.from_dict({"simulation": {"duration": duration, "controller": "adaptive"}})
+    start = time.perf_counter()
+    loop = ClosedLoop(cfg)
+    loop.run()
+    wall = time.perf_counter() - start
+    return loop, wall
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3, help="timed repetitions (best is reported)")
+    args = parser.parse_args()
+    run(5.0)  # warm-up: JIT compilation, reference table cache
+    walls, steps = [], []
+    summary = None
+    for _ in range(max(1, args.repeats)):
+        loop, wall = run(SIMULATED_S)
+        summary = loop.summary()
+        if summary["status"] != "completed":
+            raise SystemExit(f"benchmark run ended early: {summary['status']} at {summary['duration_s']} s")
+        walls.append(wall)
+        steps.extend(loop.controller_wall_s)
+        print(f"run: {wall:.3f} s wall for {SIMULATED_S:g} s simulated, J = {summary['mean_tracking_error']:.5f}",
+              flush=True)
+    best = min(walls)
+    result = {
+        "benchmark": "closed_loop",
+        "simulated_s": SIMULATED_S,
+        "wall_s": best,
+        "realtime_factor": SIMULATED_S / best,
+        "controller_step_us": float(np.median(steps) * 1e6),
+        "controller_step_us_p99": float(np.percentile(steps, 99) * 1e6),
+        "controller_updates": len(steps) // max(1, args.repeats),
+        "plant_steps": summary["plant_steps"],
+        "mean_tracking_error": summary["mean_tracking_error"],
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "cpus": os.cpu_count(),
+    }
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

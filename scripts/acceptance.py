@@ -1,0 +1,280 @@
+#!/usr/bin/env python
+"""Acceptance experiments of issue 4 (thesis §5.3, §5.5, §5.6), in-process closed loop.
+
+    .venv/bin/python scripts/acceptance.py all            # everything (~1 min on 2 cores)
+    .venv/bin/python scripts/acceptance.py calm           # Fig 5.2, 5.4: no turbulence
+    .venv/bin/python scripts/acceptance.py turbulence     # σ = 1.2, δ = 1.0, 10 seeds; adaptive, thesis-as-printed, PI
+    .venv/bin/python scripts/acceptance.py reel           # Fig 5.3: reel-out at 2 m/s
+    .venv/bin/python scripts/acceptance.py pi             # Fig 5.12: PI law steering (calm)
+    .venv/bin/python scripts/acceptance.py adaptivity     # Fig 5.9-5.11: C_S = 2πu, remedies, 0.5x / 2x estimates
+
+Figures go to docs/figures/, numbers to docs/results/<experiment>.json (docs/results.md
+quotes them). Every run is deterministic (seeded); ``--jobs`` sets the worker processes.
+J is the mean linear tracking error (5.2) over [settle, end], settle = first full figure
+eight (``kite_sim.analysis.tracking_summary``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from multiprocessing import Pool
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+FIG = ROOT / "docs" / "figures"
+RES = ROOT / "docs" / "results"
+
+TURBULENCE = {"model": "simplified_dryden", "sigma_longitudinal": 1.2, "sigma_lateral": 1.2,
+              "sigma_vertical": 1.2, "correlation_rate": 1.0}
+SEEDS = list(range(1, 11))
+DURATION = 120.0
+
+
+def _config(duration=DURATION, controller="adaptive", ctrl=None, seed=0, turbulence=False, reel=0.0, plant=None):
+    d = {"simulation": {"duration": duration, "controller": controller, "seed": seed, "reel_speed": reel},
+         "controller": dict(ctrl or {})}
+    if turbulence:
+        d["turbulence"] = dict(TURBULENCE)
+    if plant:
+        d["plant"] = plant
+    return d
+
+
+def fly(d: dict) -> dict:
+    """One run; returns the summary plus the series the figures need."""
+    from kite_sim.runner import ClosedLoop, SimulationConfig
+
+    cl = ClosedLoop(SimulationConfig.from_dict(d))
+    cl.run()
+    s = cl.summary()
+    rec = cl.record
+    lim = cl.controller.config.steering_limit
+    u = np.array(rec.steering)
+    t = np.array(rec.stamp_ns) * 1e-9
+    settle = s.get("settle_s")
+    win = t >= settle if settle is not None else np.zeros_like(t, dtype=bool)
+    s["steering_at_limit_fraction"] = float(np.mean(np.abs(u[win]) >= lim - 1e-12)) if win.any() else None
+    s["steering_limit"] = lim
+    series = {"t": t, "gamma": np.array(rec.gamma), "reference": np.array(rec.reference), "u": u,
+              "tether": np.array(rec.tether_length)}
+    if rec.weights:
+        series["wy10"] = np.array(rec.weights)[:, 1, 9]  # 10th Y-axis B-spline weight (Fig 5.9, 5.11)
+    keep = ("status", "duration_s", "settle_s", "mean_tracking_error", "max_tracking_error", "cycles",
+            "steering_max_abs", "steering_rate_max_abs", "steering_rms", "steering_at_limit_fraction",
+            "steering_limit", "held_commands", "seed", "controller", "tether_length_start_m", "tether_length_end_m")
+    return {"summary": {k: s.get(k) for k in keep}, "series": series, "config": d}
+
+
+def fly_summary(d: dict) -> dict:
+    return fly(d)["summary"]
+
+
+def _azel(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return np.degrees(np.arctan2(g[:, 1], g[:, 0])), np.degrees(np.arcsin(np.clip(g[:, 2], -1, 1)))
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _figure(path: Path, xlabel: str, ylabel: str, title: str, draw, size=(7, 3.2), legend=8) -> None:
+    """One figure: ``draw(ax)`` plots, this labels and writes it."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=size)
+    draw(ax)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(fontsize=legend)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _reference_curve():
+    from kite_controller.reference import FigureEight
+
+    ref = FigureEight(0.0, math.radians(30.0))
+    s = np.linspace(0.0, ref.length, 800)
+    return np.array([ref.evaluate(float(x))[0] for x in s])
+
+
+def _plot_trajectory(run: dict, path: Path, title: str) -> None:
+    plt = _plt()
+    ser, settle = run["series"], run["summary"]["settle_s"] or 0.0
+    fig, ax = plt.subplots(figsize=(7, 4))
+    rv, rw = _azel(_reference_curve())
+    ax.plot(rv, rw, "k--", lw=1, label="reference γ_t (5.1)")
+    m = ser["t"] >= settle
+    v, w = _azel(ser["gamma"][m])
+    ax.plot(v, w, lw=0.8, label=f"kite, t ≥ {settle:.0f} s")
+    ax.set_xlabel("azimuth [deg]")
+    ax.set_ylabel("elevation [deg]")
+    ax.set_title(title)
+    ax.set_aspect("equal")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _plot_steering(runs: list[tuple[str, dict]], path: Path, title: str) -> None:
+    lim = runs[0][1]["summary"]["steering_limit"]
+
+    def draw(ax):
+        for label, run in runs:
+            ax.plot(run["series"]["t"], run["series"]["u"], lw=0.8, label=label)
+        for y in (-lim, lim):
+            ax.axhline(y, color="r", lw=0.6, ls=":")
+
+    _figure(path, "t [s]", "u [rad]", title, draw, size=(8, 3.2))
+
+
+def _save(name: str, data: dict) -> None:
+    RES.mkdir(parents=True, exist_ok=True)
+    data = {"command": f".venv/bin/python scripts/acceptance.py {name}", **data}
+    (RES / f"{name}.json").write_text(json.dumps(data, indent=2, default=float) + "\n")
+
+
+# ----------------------------------------------------------------------------- experiments
+def exp_calm(pool) -> dict:
+    from kite_controller.adaptive import THESIS_VALUES
+
+    runs = pool.map(fly, [_config(), _config(ctrl=THESIS_VALUES)])
+    _plot_trajectory(runs[0], FIG / "fig5_2_trajectory.png", "No turbulence, adaptive law (defaults), 120 s")
+    _plot_steering([("adaptive (defaults)", runs[0]), ("thesis as printed", runs[1])], FIG / "fig5_4_steering.png",
+                   "Steering, no turbulence")
+    out = {"adaptive": runs[0]["summary"], "adaptive_thesis_as_printed": runs[1]["summary"],
+           "thesis_values": THESIS_VALUES}
+    _save("calm", out)
+    return out
+
+
+def exp_turbulence(pool) -> dict:
+    from kite_controller.adaptive import THESIS_VALUES
+
+    variants = {"adaptive": dict(), "adaptive_thesis_as_printed": dict(ctrl=THESIS_VALUES), "pi": dict(controller="pi")}
+    out: dict = {"sigma": 1.2, "correlation_rate": 1.0, "duration_s": DURATION, "seeds": SEEDS}
+    for name, kw in variants.items():
+        res = pool.map(fly_summary, [_config(seed=s, turbulence=True, **kw) for s in SEEDS])
+        J = [r["mean_tracking_error"] if r["status"] == "completed" else None for r in res]
+        ok = [j for j in J if j is not None]
+        out[name] = {"J": J, "J_mean": float(np.mean(ok)) if ok else None, "J_max": max(ok) if ok else None,
+                     "completed": sum(r["status"] == "completed" for r in res),
+                     "max_tracking_error": max(r["max_tracking_error"] or 0.0 for r in res),
+                     "steering_at_limit_fraction_mean": float(np.mean([r["steering_at_limit_fraction"] or 0.0 for r in res]))}
+    # authority check: the same law with a larger magnitude limit (not a target setting)
+    res = pool.map(fly_summary, [_config(seed=s, turbulence=True, ctrl={"steering_limit": 0.02}) for s in SEEDS])
+    J = [r["mean_tracking_error"] for r in res]
+    out["adaptive_limit_0.02"] = {"J": J, "J_mean": float(np.mean(J)), "note": "diagnostic only: steering_limit 0.02"}
+    def draw(ax):
+        for name in ("adaptive", "adaptive_thesis_as_printed", "pi"):
+            ax.semilogy(SEEDS, [j if j is not None else np.nan for j in out[name]["J"]], "o-",
+                        label=f"{name} (mean {out[name]['J_mean']:.4f})")
+        ax.axhline(0.005, color="r", ls=":", label="thesis bound 0.005")
+
+    _figure(FIG / "fig5_13_turbulence_J.png", "seed", "J (5.2)", "σ = 1.2 m/s, δ = 1.0, 120 s per seed", draw, legend=7)
+    _save("turbulence", out)
+    return out
+
+
+def exp_reel(pool) -> dict:
+    run = pool.map(fly, [_config(duration=60.0, reel=2.0)])[0]
+    _plot_trajectory(run, FIG / "fig5_3_reel_out.png", "Reel-out at 2 m/s, adaptive law, 60 s")
+    out = {"adaptive_reel_2mps": run["summary"]}
+    _save("reel", out)
+    return out
+
+
+def exp_pi(pool) -> dict:
+    runs = pool.map(fly, [_config(controller="pi"), _config()])
+    _plot_steering([("PI law (5.3)", runs[0]), ("adaptive", runs[1])], FIG / "fig5_12_pi_steering.png",
+                   "Steering, PI law vs adaptive, no turbulence")
+    out = {"pi": runs[0]["summary"], "adaptive": runs[1]["summary"]}
+    _save("pi", out)
+    return out
+
+
+def exp_adaptivity(pool) -> dict:
+    thin = {"kite": {"steering_curve": "thin_airfoil"}}
+    two_pi = 2.0 * math.pi
+    cases = {
+        "drift_none_from_2pi": dict(ctrl={"initial_cy": two_pi, "remedy": "none"}, plant=thin),
+        "dead_zone_from_2pi": dict(ctrl={"initial_cy": two_pi, "remedy": "dead_zone"}, plant=thin),
+        "modified_dead_zone_from_2pi": dict(ctrl={"initial_cy": two_pi, "remedy": "modified_dead_zone"}, plant=thin),
+        "none_from_pi": dict(ctrl={"initial_cy": two_pi, "initial_weight_scale": 0.5, "remedy": "none"}, plant=thin),
+        "dead_zone_from_pi": dict(ctrl={"initial_cy": two_pi, "initial_weight_scale": 0.5, "remedy": "dead_zone"}, plant=thin),
+        "modified_dead_zone_from_pi": dict(ctrl={"initial_cy": two_pi, "initial_weight_scale": 0.5,
+                                                 "remedy": "modified_dead_zone"}, plant=thin),
+        "interpolated_none_from_pi": dict(ctrl={"initial_cy": two_pi, "initial_weight_scale": 0.5, "remedy": "none",
+                                                "estimator_error": "interpolated"}, plant=thin),
+        "lift_estimates_0.5x_frozen": dict(ctrl={"initial_weight_scale": 0.5, "Gamma": 0.0}),
+        "lift_estimates_2x_frozen": dict(ctrl={"initial_weight_scale": 2.0, "Gamma": 0.0}),
+        "lift_exact_frozen": dict(ctrl={"Gamma": 0.0}),
+        "lift_y_weights_pi": dict(ctrl={"initial_cy": math.pi}),
+    }
+    names = list(cases)
+    runs = dict(zip(names, pool.map(fly, [_config(**cases[n]) for n in names])))
+    out: dict = {"duration_s": DURATION, "true_weight": two_pi, "cases": {}}
+    for n, r in runs.items():
+        w = r["series"].get("wy10")
+        t = r["series"]["t"]
+        entry = dict(r["summary"])
+        entry["mean_abs_steering_step"] = float(np.mean(np.abs(np.diff(r["series"]["u"]))))
+        if w is not None:
+            entry["wy10_at"] = {f"{x:g}s": float(w[np.searchsorted(t, x) - 1]) for x in (10, 20, 30, 60, 90, DURATION)}
+        out["cases"][n] = entry
+    def weights(names, true_line):
+        def draw(ax):
+            for n, ls in names:
+                ax.plot(runs[n]["series"]["t"], runs[n]["series"]["wy10"], ls, label=n)
+            if true_line:
+                ax.axhline(two_pi, color="k", lw=0.6, label="true 2π")
+        return draw
+
+    _figure(FIG / "fig5_9_drift.png", "t [s]", "10th Y weight", "C_S = 2πu, weights started at 2π (true value)",
+            weights((("drift_none_from_2pi", "-"), ("dead_zone_from_2pi", "--")), False))
+    _figure(FIG / "fig5_11_convergence.png", "t [s]", "10th Y weight", "C_S = 2πu, weights started at π, Γ = 1e5",
+            weights((("none_from_pi", "-"), ("dead_zone_from_pi", "--"), ("modified_dead_zone_from_pi", ":"),
+                     ("interpolated_none_from_pi", "-.")), True), legend=7)
+    _plot_steering([("estimates 0.5x", runs["lift_estimates_0.5x_frozen"]), ("estimates 2x", runs["lift_estimates_2x_frozen"]),
+                    ("exact", runs["lift_exact_frozen"])], FIG / "fig5_10_wrong_estimates.png",
+                   "Steering with frozen estimates (Γ = 0), no turbulence")
+    _save("adaptivity", out)
+    return out
+
+
+EXPERIMENTS = {"calm": exp_calm, "turbulence": exp_turbulence, "reel": exp_reel, "pi": exp_pi,
+               "adaptivity": exp_adaptivity}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("experiment", choices=[*EXPERIMENTS, "all"])
+    ap.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1))
+    args = ap.parse_args(argv)
+    FIG.mkdir(parents=True, exist_ok=True)
+    names = list(EXPERIMENTS) if args.experiment == "all" else [args.experiment]
+    with Pool(args.jobs) as pool:
+        for n in names:
+            t0 = time.perf_counter()
+            out = EXPERIMENTS[n](pool)
+            print(f"{n}: done in {time.perf_counter() - t0:.1f} s -> docs/results/{n}.json", flush=True)
+            print(json.dumps(out, default=float)[:2000], flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
