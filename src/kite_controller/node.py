@@ -1,0 +1,473 @@
+"""``kite-controller``: the ROS 2 node around the ROS-free tracking controller.
+
+Thin glue: everything the law does lives in :mod:`kite_controller` (the same objects the
+in-process runner flies); this node only
+
+* subscribes the five measurement topics (relative names, so ``--ros-args -r __ns:=/kite1``
+  moves them), matches them by exact stamp with :class:`kite_msgs_py.sync.StampSynchronizer`
+  and answers every complete set from the callback that completes it with exactly one
+  ``kite/steering`` and one ``kite/controller/reference`` (stamped with the set's stamp),
+  then the telemetry (``kite/controller/tracking``, ``kite/controller/weights``);
+* rejects and counts a set with a non-finite value or a non-unit quaternion (no command);
+* runs a watchdog on the node clock (wall or sim time): with no usable set for
+  ``measurement_timeout`` it reports ERROR on ``/diagnostics`` and publishes
+  ``controller.stale(now)``'s steering (``on_stale``: hold or ramp to neutral); it resumes
+  by itself when data return;
+* declares every field of the controller's config dataclass as a ROS parameter whose
+  descriptor (description, unit, range) is generated from the field's ``param()`` metadata,
+  and validates every value with the config machinery, so a bad value is refused with
+  the config's one-line reason (``ConfigError``) at run time and ends the process with
+  that line and exit code 2 at start-up.
+
+Run it as ``kite-controller --ros-args -r __ns:=/kite1 --params-file my.yaml`` (see
+``docs/controller_node.md``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+import typing
+from collections.abc import Sequence
+from functools import partial
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from kite_msgs_py import conversions, diagnostics, qos, topics
+from kite_msgs_py.config import ConfigError
+from kite_msgs_py.frames import quaternion_is_unit
+from kite_msgs_py.sync import StampSynchronizer
+
+from . import CONTROLLERS, OK, TrackingConfig, config_class, make_controller
+
+__all__ = ["NODE_NAME", "STATUS_NODE", "StartupError", "ControllerNode", "parameter_descriptors", "main"]
+
+#: Default node name (``-r __node:=other`` renames it).
+NODE_NAME = "kite_controller"
+#: Node part of the diagnostic status name: ``kitetrack/controller``.
+STATUS_NODE = "controller"
+#: Diagnostics at least this often [s of the node clock].
+DIAGNOSTICS_PERIOD_S = 1.0
+
+_INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
+_TYPE_TEXT = {float: "a floating-point number", int: "an integer", str: "a string", bool: "true or false"}
+_ROS_TYPE = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_INTEGER,
+             str: ParameterType.PARAMETER_STRING, bool: ParameterType.PARAMETER_BOOL}
+
+
+class StartupError(RuntimeError):
+    """A parameter given at start-up is invalid; the message is one line naming it."""
+
+
+# ---------------------------------------------------------------------------- descriptors
+def _constraint_text(row: dict[str, Any]) -> str:
+    if row.get("choices") is not None:
+        return "one of " + ", ".join(str(c) for c in row["choices"])
+    parts = [f"{op} {row[key]!r}" for key, op in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<="))
+             if row.get(key) is not None]
+    return " and ".join(parts) if parts else "finite"
+
+
+def parameter_descriptors(cls: type[TrackingConfig]) -> list[tuple[str, Any, type, ParameterDescriptor]]:
+    """(name, default, Python type, descriptor) of every field of the config class ``cls``,
+    from its ``param()`` metadata: the description carries the doc and unit,
+    ``additional_constraints`` the exact range (strict bounds included) and
+    Floating­PointRange / IntegerRange the closed hull of it (rclpy checks only closed
+    ranges; the config check, which runs first, enforces strictness)."""
+    hints = typing.get_type_hints(cls)
+    out = []
+    for row in cls.describe():
+        name, default = row["name"], row["default"]
+        kind = hints[name]
+        unit = row.get("unit") or ""
+        d = ParameterDescriptor(
+            name=name, type=_ROS_TYPE[kind],
+            description=row.get("doc", "") + (f" [{unit}]" if unit and unit != "-" else ""),
+            additional_constraints=_constraint_text(row) + (f" [{unit}]" if unit else ""))
+        lo = row["ge"] if row.get("ge") is not None else row.get("gt")
+        hi = row["le"] if row.get("le") is not None else row.get("lt")
+        if kind is float and (lo is not None or hi is not None):
+            d.floating_point_range = [FloatingPointRange(
+                from_value=float(lo) if lo is not None else -math.inf,
+                to_value=float(hi) if hi is not None else math.inf, step=0.0)]
+        elif kind is int and (lo is not None or hi is not None):
+            ilo = _INT64_MIN if lo is None else (int(row["ge"]) if row.get("ge") is not None
+                                                 else math.floor(row["gt"]) + 1)
+            ihi = _INT64_MAX if hi is None else (int(row["le"]) if row.get("le") is not None
+                                                 else math.ceil(row["lt"]) - 1)
+            d.integer_range = [IntegerRange(from_value=ilo, to_value=ihi, step=0)]
+        out.append((name, default, kind, d))
+    return out
+
+
+def _controller_descriptor() -> ParameterDescriptor:
+    return ParameterDescriptor(
+        name="controller", type=ParameterType.PARAMETER_STRING, read_only=True,
+        description="steering law; chooses which config's parameters are declared (fixed at start-up)",
+        additional_constraints="one of " + ", ".join(CONTROLLERS))
+
+
+# ---------------------------------------------------------------------------- the node
+class ControllerNode(Node):
+    """The controller node (see the module docstring).
+
+    Raises :class:`StartupError` from the constructor for an invalid start-up parameter.
+    """
+
+    def __init__(self, node_name: str = NODE_NAME, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        log = self.get_logger()
+        # -- the law and its parameters (one source of truth: the config dataclass)
+        name = self._declare("controller", "adaptive", str, _controller_descriptor(), None)
+        try:
+            self._config_cls = config_class(name)
+        except ValueError:
+            raise StartupError(f"controller = {name!r} is not allowed: must be one of "
+                               + ", ".join(repr(c) for c in CONTROLLERS)) from None
+        self._law = name
+        self._fields: dict[str, type] = {}
+        values = {}
+        for pname, default, kind, desc in parameter_descriptors(self._config_cls):
+            self._fields[pname] = kind
+            values[pname] = self._declare(pname, default, kind, desc, self._config_cls)
+        try:
+            config = self._config_cls.from_dict(values)
+        except ConfigError as exc:
+            raise StartupError(str(exc)) from None
+        ignored = sorted(set(self._overrides()) - set(self._fields) - {"controller", "use_sim_time"})
+        if ignored:
+            log.warning(f"parameters not used by the {name} law, ignored: {', '.join(ignored)}")
+
+        # -- counters (cumulative; published on /diagnostics)
+        self.counters = {
+            "sets_completed": 0,  # complete sets from the synchroniser
+            "sets_used": 0,  # given to the controller (answered with a command)
+            "sets_held": 0,  # used, but the controller held its command (status != ok)
+            "sets_rejected": 0,
+            "sets_rejected_nonfinite": 0,
+            "sets_rejected_quaternion": 0,
+            "stale_events": 0,  # transitions into ERROR (no usable set for measurement_timeout)
+            "stale_commands": 0,  # steering messages published by the watchdog
+            "output_guard": 0,  # non-finite / out-of-limit outputs replaced by the held command
+            "callback_errors": 0,  # exceptions caught in callbacks (never fatal)
+            "parameter_changes": 0,  # accepted runtime changes (each rebuilds the controller)
+        }
+        self._reject_mark = 0  # sets_rejected at the last periodic diagnostics
+        self._command_ns_last = 0  # wall time from completing callback to steering published [ns]
+        self._command_ns_max = 0
+        self._last_command = 0.0  # last steering published (the held fallback)
+        self._last_reference = None
+        self._last_status = "no_data"
+        self._last_stamp: int | None = None  # stamp of the last used set [ns]
+        self._last_used_clock: int | None = None  # node-clock time it arrived [ns]
+        self._stale = False
+        self._answered = False  # the current controller has answered at least one set
+        self._level = None  # level of the last diagnostics published
+        self._last_diag_clock: int | None = None
+
+        # -- publishers and subscriptions (QoS from the contract table)
+        self._pub_steering = self.create_publisher(
+            Float64, topics.STEERING, qos.qos_profile(topics.STEERING))
+        self._pub_reference = self.create_publisher(
+            PointStamped, topics.REFERENCE, qos.qos_profile(topics.REFERENCE))
+        self._pub_tracking = self.create_publisher(
+            JointState, topics.TRACKING, qos.qos_profile(topics.TRACKING))
+        self._pub_weights = self.create_publisher(
+            JointState, topics.WEIGHTS, qos.qos_profile(topics.WEIGHTS))
+        self._pub_diag = self.create_publisher(
+            DiagnosticArray, topics.DIAGNOSTICS, qos.qos_profile(topics.DIAGNOSTICS))
+        types = {topics.POSITION: PointStamped, topics.VELOCITY: Vector3Stamped,
+                 topics.ACCELERATION: Vector3Stamped, topics.APPARENT_WIND: Vector3Stamped,
+                 topics.ATTITUDE: QuaternionStamped}
+        self._subs = [self.create_subscription(types[t], t, partial(self._on_part, t), qos.qos_profile(t))
+                      for t in topics.MEASUREMENT_TOPICS]
+        self._sync = StampSynchronizer(topics.MEASUREMENT_TOPICS)
+        self._timer = None
+        self._apply(config)
+        log.info(f"{name} controller ready: answering complete sets on {self.resolve_topic_name(topics.POSITION)} "
+                 f"... (measurement_timeout {config.measurement_timeout} s, on_stale {config.on_stale})")
+
+    # ------------------------------------------------------------------ parameters
+    def _overrides(self) -> dict[str, Any]:
+        # rclpy keeps the --ros-args / params-file values here; read-only use, for the
+        # messages about wrong types and unused parameters.
+        return {k: p.value for k, p in getattr(self, "_parameter_overrides", {}).items()}
+
+    def _declare(self, name: str, default: Any, kind: type, desc: ParameterDescriptor,
+                 cls: type[TrackingConfig] | None) -> Any:
+        """Declare one parameter; wrong types and out-of-range values become StartupError
+        with the config's text. An integer given for a float parameter is accepted."""
+        try:
+            return self.declare_parameter(name, default, _copy(desc)).value
+        except InvalidParameterTypeException:
+            value = self._overrides().get(name)
+            if kind is float and isinstance(value, int) and not isinstance(value, bool):
+                return self.declare_parameter(name, float(value), _copy(desc), ignore_override=True).value
+            raise StartupError(f"parameter {name} = {value!r} has the wrong type: expected {_TYPE_TEXT[kind]}") from None
+        except InvalidParameterValueException as exc:
+            value = self._overrides().get(name)
+            if cls is not None:
+                try:
+                    cls.from_dict({name: value})
+                except ConfigError as err:
+                    raise StartupError(str(err)) from None
+            raise StartupError(f"parameter {name} = {value!r} is invalid: {exc}") from None
+
+    def _coerce(self, p: Parameter) -> Parameter:
+        if (self._fields.get(p.name) is float and p.type_ == Parameter.Type.INTEGER):
+            return Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+        return p
+
+    def set_parameters(self, parameter_list: Sequence[Parameter]) -> list[SetParametersResult]:
+        """As rclpy's, one parameter at a time, through :meth:`set_parameters_atomically`."""
+        return [self.set_parameters_atomically([p]) for p in parameter_list]
+
+    def set_parameters_atomically(self, parameter_list: Sequence[Parameter]) -> SetParametersResult:
+        """Validate with the config machinery first (refusal reason = the ConfigError's
+        one line), then let rclpy check types/descriptors and store; an accepted change
+        of a config field rebuilds the controller (a full reset, see the docs)."""
+        params = [self._coerce(p) for p in parameter_list]
+        changes = {p.name: p.value for p in params if p.name in self._fields}
+        candidate = None
+        if changes:
+            try:
+                candidate = self._config.replace(**changes)
+            except (ConfigError, TypeError) as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        result = super().set_parameters_atomically(params)
+        if result.successful and candidate is not None and candidate != self._config:
+            self.counters["parameter_changes"] += 1
+            self.get_logger().info(f"parameters {', '.join(sorted(changes))} changed: controller rebuilt (state reset)")
+            self._apply(candidate)
+        return result
+
+    def _apply(self, config: TrackingConfig) -> None:
+        """(Re)build the controller from a validated config: a full reset of its state."""
+        self._config = config
+        self._controller = make_controller(self._law, config)
+        self._answered = False
+        self._timeout_ns = int(round(config.measurement_timeout * 1e9))
+        self._sync.horizon_ns = self._timeout_ns
+        period = min(0.5 / config.rate, config.measurement_timeout / 4.0)
+        if self._timer is None or abs(self._timer.timer_period_ns - period * 1e9) > 1:
+            if self._timer is not None:
+                self.destroy_timer(self._timer)
+            self._timer = self.create_timer(period, self._on_tick)
+
+    @property
+    def config(self) -> TrackingConfig:
+        return self._config
+
+    @property
+    def controller(self):
+        return self._controller
+
+    # ------------------------------------------------------------------ data path
+    def _on_part(self, topic: str, msg) -> None:
+        t0 = time.perf_counter_ns()
+        try:
+            done = self._sync.add(topic, conversions.stamp_ns(msg), msg)
+            if done is not None:
+                self._on_set(done.stamp_ns, done.values, t0)
+        except Exception as exc:  # never die on a bad message
+            if not self.context.ok():
+                return
+            self.counters["callback_errors"] += 1
+            self.get_logger().error(f"callback error on {topic}: {exc!r}", throttle_duration_sec=1.0)
+
+    def _on_set(self, stamp: int, msgs: dict, t0: int) -> None:
+        c = self.counters
+        c["sets_completed"] += 1
+        m = conversions.measurement_from_msgs(msgs)
+        if not m.is_finite():
+            c["sets_rejected"] += 1
+            c["sets_rejected_nonfinite"] += 1
+            self._rejected(stamp, "non-finite value")
+            return
+        if not quaternion_is_unit(m.attitude):
+            c["sets_rejected"] += 1
+            c["sets_rejected_quaternion"] += 1
+            self._rejected(stamp, "non-unit attitude quaternion")
+            return
+        out = self._controller.update(m)
+        u = self._publish_steering(out.steering)
+        self._command_ns_last = dt = time.perf_counter_ns() - t0
+        if dt > self._command_ns_max:
+            self._command_ns_max = dt
+        ref = out.reference
+        if ref is None or not all(math.isfinite(x) for x in ref):
+            c["output_guard"] += 1
+            ref = self._last_reference if self._last_reference is not None else (0.0, 0.0, 1.0)
+        self._last_reference = ref
+        self._pub_reference.publish(conversions.reference_to_msg(stamp, ref))
+        self._pub_tracking.publish(conversions.tracking_to_msg(stamp, out.tracking_values()))
+        if out.weights is not None:
+            w = out.weights
+            self._pub_weights.publish(conversions.weights_to_msg(stamp, w[0], w[1], w[2]))
+        c["sets_used"] += 1
+        if out.status != OK:
+            c["sets_held"] += 1
+        self._last_status = out.status
+        self._last_stamp = stamp
+        now = self.get_clock().now().nanoseconds
+        self._last_used_clock = now if now else None  # 0: sim time not started, let the watchdog start it
+        self._answered = True
+        if self._stale:
+            self._stale = False
+            self.get_logger().info(f"measurement sets are back (stamp {stamp} ns): tracking resumed")
+        self._last_command = u
+        self._maybe_publish_diagnostics()
+
+    def _publish_steering(self, u: float) -> float:
+        """Publish u if finite and within the limit, else the held command."""
+        if not (math.isfinite(u) and abs(u) <= self._config.steering_limit):
+            self.counters["output_guard"] += 1
+            u = self._last_command
+        self._pub_steering.publish(conversions.float64_msg(u))
+        self._last_command = u
+        return u
+
+    def _rejected(self, stamp: int, why: str) -> None:
+        self.get_logger().warning(f"measurement set {stamp} ns rejected: {why}", throttle_duration_sec=1.0)
+        self._maybe_publish_diagnostics(force=True)  # every rejection is reported at once
+
+    # ------------------------------------------------------------------ watchdog, diagnostics
+    def _on_tick(self) -> None:
+        if not self.context.ok():  # shutting down (SIGINT/SIGTERM): publishers are gone
+            return
+        try:
+            now = self.get_clock().now().nanoseconds
+            if now == 0:  # use_sim_time and no /clock yet: time has not started
+                return
+            if self._last_used_clock is None or now < self._last_used_clock:
+                # first tick (start waiting for data now), or the clock jumped back (sim restart)
+                self._last_used_clock = now
+            age = now - self._last_used_clock
+            if age > self._timeout_ns:
+                if not self._stale:
+                    self._stale = True
+                    self.counters["stale_events"] += 1
+                    self.get_logger().error(self._stale_message(age), throttle_duration_sec=1.0)
+                if self._answered:
+                    out = self._controller.stale(self._last_stamp + age)
+                    self._last_status = out.status
+                    self.counters["stale_commands"] += 1
+                    self._publish_steering(out.steering)
+            periodic = self._last_diag_clock is None or now - self._last_diag_clock >= DIAGNOSTICS_PERIOD_S * 1e9
+            self._maybe_publish_diagnostics(force=periodic, periodic=periodic, now=now)
+        except Exception as exc:
+            if not self.context.ok():
+                return
+            self.counters["callback_errors"] += 1
+            self.get_logger().error(f"watchdog error: {exc!r}", throttle_duration_sec=1.0)
+
+    def _stale_message(self, age_ns: int) -> str:
+        what = ("no usable measurement set" if self._answered or self._last_stamp is not None
+                else "no measurement set received yet")
+        return (f"{what} for {age_ns * 1e-9:.2f} s (measurement_timeout {self._config.measurement_timeout:g} s); "
+                f"on_stale={self._config.on_stale}")
+
+    def _level_and_message(self, now: int) -> tuple[bytes, str]:
+        if self._stale:
+            return diagnostics.ERROR, self._stale_message(now - (self._last_used_clock or now))
+        fresh_rejects = self.counters["sets_rejected"] - self._reject_mark
+        if self._last_status not in (OK, "no_data"):
+            return diagnostics.WARN, f"holding the command: {self._last_status}"
+        if fresh_rejects:
+            return diagnostics.WARN, f"{fresh_rejects} measurement set(s) rejected since the last report"
+        if self._last_stamp is None:
+            return diagnostics.OK, "waiting for the first measurement set"
+        return diagnostics.OK, "tracking"
+
+    def _maybe_publish_diagnostics(self, force: bool = False, periodic: bool = False, now: int | None = None) -> None:
+        """Publish when the level changed, or when ``force``d; ``periodic`` starts a new
+        reporting period (rejections older than it no longer make the level WARN)."""
+        now = self.get_clock().now().nanoseconds if now is None else now
+        level, message = self._level_and_message(now)
+        if not force and level == self._level:
+            return
+        c = self.counters
+        s = self._sync.counters
+        values = {
+            "controller": self._law,
+            "status": self._last_status,
+            "sets_completed": c["sets_completed"],
+            "sets_used": c["sets_used"],
+            "sets_held": c["sets_held"],
+            "sets_rejected": c["sets_rejected"],
+            "sets_rejected_nonfinite": c["sets_rejected_nonfinite"],
+            "sets_rejected_quaternion": c["sets_rejected_quaternion"],
+            "sync_received": s.received,
+            "sync_dropped_sets": s.dropped_sets,
+            "sync_dropped_messages": s.dropped_messages,
+            "sync_duplicates": s.duplicates,
+            "sync_late": s.late,
+            "last_stamp_ns": self._last_stamp if self._last_stamp is not None else "",
+            "last_set_age_s": (now - self._last_used_clock) * 1e-9 if self._last_stamp is not None else "",
+            "steering": self._last_command,
+            "stale_events": c["stale_events"],
+            "stale_commands": c["stale_commands"],
+            "output_guard": c["output_guard"],
+            "callback_errors": c["callback_errors"],
+            "parameter_changes": c["parameter_changes"],
+            "command_us_last": self._command_ns_last / 1000.0,
+            "command_us_max": self._command_ns_max / 1000.0,
+        }
+        st = diagnostics.status(STATUS_NODE, level, message, values, hardware_id=self.get_fully_qualified_name())
+        self._pub_diag.publish(diagnostics.array(now, [st]))
+        self._level = level
+        if periodic:
+            self._last_diag_clock = now
+            self._reject_mark = c["sets_rejected"]
+
+
+def _copy(d: ParameterDescriptor) -> ParameterDescriptor:
+    # rclpy mutates the descriptor it is given; keep ours reusable after a failed declare
+    return ParameterDescriptor(name=d.name, type=d.type, description=d.description,
+                               additional_constraints=d.additional_constraints, read_only=d.read_only,
+                               floating_point_range=list(d.floating_point_range),
+                               integer_range=list(d.integer_range))
+
+
+# ---------------------------------------------------------------------------- entry point
+def main(args: list[str] | None = None) -> int:
+    """Console script ``kite-controller``: spin until SIGINT/SIGTERM (exit 0); an invalid
+    start-up parameter prints one line on stderr and exits 2."""
+    rclpy.init(args=args if args is not None else sys.argv)
+    node = None
+    code = 0
+    try:
+        node = ControllerNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except StartupError as exc:
+        print(f"kite-controller: error: {exc}", file=sys.stderr, flush=True)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # SIGINT/SIGTERM arrived while the node was being built: a clean stop
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,501 @@
+"""The ``kite-controller`` node against a scripted publisher (issue 5, "Interface contract").
+
+Each test starts the console script ``kite-controller`` as a separate process in its own
+ROS domain (``ROS_DOMAIN_ID`` from the pid and a per-test counter, localhost discovery)
+and under its own namespace (``-r __ns:=/t<pid>_<n>``, which also checks that every topic
+is relative), and talks to it from a test-side node on its own rclpy context with one
+SingleThreadedExecutor. The scripted publisher sends hand-built measurement sets of a kite
+flying along a circle of latitude (300 m radius, 20 m/s, 30° elevation, 10 m/s wind), with
+consistent r, ṙ, r̈, apparent wind and attitude, one set at a time (lockstep: the next set
+goes out when the previous one is answered, as in the sim). The expected commands come from
+the ROS-free controller fed the same sets in this process, so the node's answers are
+compared exactly.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from rcl_interfaces.msg import ParameterType  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64  # noqa: E402
+
+from kite_controller import AdaptiveControllerConfig, PIControllerConfig, make_controller  # noqa: E402
+from kite_controller.node import NODE_NAME  # noqa: E402
+from kite_msgs_py import conversions, diagnostics, qos, topics  # noqa: E402
+from kite_msgs_py.config import ConfigError  # noqa: E402
+from kite_msgs_py.frames import body_axes, quaternion_from_matrix  # noqa: E402
+from kite_msgs_py.measurement import MeasurementSet  # noqa: E402
+
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
+
+EXE = shutil.which("kite-controller", path=str(Path(sys.executable).parent)) or "kite-controller"
+DISCOVERY_S = 30.0  # bound on waiting for the graph (generous: the CI box may be loaded)
+ANSWER_S = 10.0  # bound on waiting for one answer
+_COUNTER = itertools.count()
+_MSG_TYPES = {topics.POSITION: PointStamped, topics.VELOCITY: Vector3Stamped, topics.ACCELERATION: Vector3Stamped,
+              topics.APPARENT_WIND: Vector3Stamped, topics.ATTITUDE: QuaternionStamped}
+T0_NS = 1_000_000_000_000  # first stamp: 1000 s
+
+
+# ----------------------------------------------------------------------------- scripted kite
+def circle_set(k: int, *, dt: float = 0.1, radius: float = 300.0, speed: float = 20.0,
+               elevation: float = math.radians(30.0), wind=(10.0, 0.0, 0.0), phi0: float = -0.3) -> MeasurementSet:
+    """Sample k (stamp T0 + k·dt) of a kite on the circle of latitude ``elevation`` at
+    ``speed``: r, ṙ, r̈ of uniform circular motion about z, apparent wind v_w − ṙ and the
+    attitude of the contract's body frame (x along ṙ − v_w, pod towards the ground station)."""
+    t = k * dt
+    om = speed / (radius * math.cos(elevation))
+    phi = phi0 + om * t
+    ce, se = math.cos(elevation), math.sin(elevation)
+    r = radius * np.array([ce * math.cos(phi), ce * math.sin(phi), se])
+    v = radius * ce * om * np.array([-math.sin(phi), math.cos(phi), 0.0])
+    a = -radius * ce * om * om * np.array([math.cos(phi), math.sin(phi), 0.0])
+    vw = np.asarray(wind, dtype=float)
+    q = quaternion_from_matrix(body_axes(v - vw, -r / np.linalg.norm(r)))
+    return MeasurementSet(T0_NS + round(t * 1e9), r, v, a, vw - v, q)
+
+
+def with_nan(m: MeasurementSet) -> MeasurementSet:
+    pos = m.position.copy()
+    pos[0] = math.nan
+    return MeasurementSet(m.stamp_ns, pos, m.velocity, m.acceleration, m.apparent_wind, m.attitude)
+
+
+def with_long_quaternion(m: MeasurementSet) -> MeasurementSet:
+    return MeasurementSet(m.stamp_ns, m.position, m.velocity, m.acceleration, m.apparent_wind, 1.01 * m.attitude)
+
+
+def model_outputs(law: str, params: dict, sets) -> list:
+    """What the ROS-free controller answers to ``sets`` (the node must match it exactly)."""
+    ctrl = make_controller(law, params)
+    return [ctrl.update(m) for m in sets]
+
+
+def config_error(cls, **changes) -> str:
+    with pytest.raises(ConfigError) as info:
+        cls().replace(**changes)
+    return str(info.value)
+
+
+# ----------------------------------------------------------------------------- harness
+class Harness:
+    """The node process plus the test-side node (publisher of the sets, recorder of the answers)."""
+
+    def __init__(self, tmp_path: Path, params: dict | None = None, extra: list[str] | None = None,
+                 wait: bool = True):
+        n = next(_COUNTER)
+        self.domain = 1 + (os.getpid() * 7 + n * 11) % 101
+        self.ns = f"/t{os.getpid()}_{n}"
+        self.fqn = f"{self.ns}/{NODE_NAME}"
+        env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+        cmd = [EXE, "--ros-args", "-r", f"__ns:={self.ns}", "--log-level", "warn"]
+        for k, v in (params or {}).items():
+            cmd += ["-p", f"{k}:={v}"]
+        cmd += extra or []
+        self.log_out = open(tmp_path / f"node{n}.out", "w+")
+        self.log_err = open(tmp_path / f"node{n}.err", "w+")
+        self.proc = subprocess.Popen(cmd, env=env, stdout=self.log_out, stderr=self.log_err, start_new_session=True)
+        self.context = None
+        self.steering: list[tuple[float, float]] = []  # (receive time [s, perf_counter], u)
+        self.references: list[tuple[float, int, np.ndarray]] = []
+        self.tracking: list[tuple[int, dict]] = []
+        self.weights: list[int] = []
+        self.diags: list[tuple[float, int, dict]] = []  # (receive time, stamp ns, status dict)
+        self.sent_at: list[float] = []  # time the completing (last) part of each set was published
+        if wait:
+            self._start_ros()
+
+    def _start_ros(self) -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=self.domain)
+        self.node = rclpy.create_node("scripted_kite", namespace=self.ns, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        node = self.node
+        self.pubs = {t: node.create_publisher(_MSG_TYPES[t], t, qos.qos_profile(t)) for t in topics.MEASUREMENT_TOPICS}
+        self.clock_pub = node.create_publisher(Clock, topics.CLOCK, qos.qos_profile(topics.CLOCK))
+        self.subs = [
+            node.create_subscription(Float64, topics.STEERING, self._on_steering, qos.qos_profile(topics.STEERING)),
+            node.create_subscription(PointStamped, topics.REFERENCE, self._on_reference,
+                                     qos.qos_profile(topics.REFERENCE)),
+            node.create_subscription(JointState, topics.TRACKING, self._on_tracking, qos.qos_profile(topics.TRACKING)),
+            node.create_subscription(JointState, topics.WEIGHTS, lambda m: self.weights.append(conversions.stamp_ns(m)),
+                                     qos.qos_profile(topics.WEIGHTS)),
+            node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag,
+                                     qos.qos_profile(topics.DIAGNOSTICS)),
+        ]
+        self.params = AsyncParameterClient(node, self.fqn)
+
+    # -- callbacks
+    def _on_steering(self, msg) -> None:
+        self.steering.append((time.perf_counter(), msg.data))
+
+    def _on_reference(self, msg) -> None:
+        stamp, gamma = conversions.reference_from_msg(msg)
+        self.references.append((time.perf_counter(), stamp, gamma))
+
+    def _on_tracking(self, msg) -> None:
+        self.tracking.append(conversions.scalars_from_msg(msg))
+
+    def _on_diag(self, msg) -> None:
+        for s in msg.status:
+            if s.hardware_id == self.fqn:
+                self.diags.append((time.perf_counter(), diagnostics.array_stamp_ns(msg), diagnostics.status_to_dict(s)))
+
+    # -- driving
+    def spin_until(self, predicate, timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out after {timeout} s waiting for {what}; node stderr:\n{self.stderr()}")
+            if self.proc.poll() is not None:
+                raise AssertionError(f"node exited with {self.proc.returncode} while waiting for {what}:\n"
+                                     f"{self.stderr()}")
+            self.executor.spin_once(timeout_sec=0.005)
+
+    def wait_for_graph(self, with_clock: bool = False) -> None:
+        def ready():
+            return (all(p.get_subscription_count() >= 1 for p in self.pubs.values())
+                    and all(s.get_publisher_count() >= 1 for s in self.subs)
+                    and (not with_clock or self.clock_pub.get_subscription_count() >= 1))
+        self.spin_until(ready, DISCOVERY_S, "discovery")
+        assert self.params.wait_for_services(timeout_sec=DISCOVERY_S)
+
+    def publish(self, m: MeasurementSet, order=None) -> None:
+        msgs = conversions.measurement_to_msgs(m)
+        for t in order or topics.MEASUREMENT_TOPICS:
+            self.pubs[t].publish(msgs[t])
+        self.sent_at.append(time.perf_counter())
+
+    def send_and_answer(self, m: MeasurementSet, order=None) -> None:
+        """Publish one set and wait for its steering and reference (lockstep)."""
+        n_s, n_r = len(self.steering), len(self.references)
+        self.publish(m, order)
+        self.spin_until(lambda: len(self.steering) > n_s and len(self.references) > n_r and
+                        len(self.tracking) >= len(self.references), ANSWER_S, f"the answer to set {m.stamp_ns}")
+
+    def last_diag_values(self) -> dict:
+        return self.diags[-1][2]["values"] if self.diags else {}
+
+    def wait_diag(self, predicate, timeout: float, what: str, start: int | None = None) -> dict:
+        """The first diagnostics (after index ``start``, default: from now) that satisfy ``predicate``."""
+        start = len(self.diags) if start is None else start
+        self.spin_until(lambda: any(predicate(d[2]) for d in self.diags[start:]), timeout, what)
+        return next(d for d in self.diags[start:] if predicate(d[2]))
+
+    def set_parameters(self, params: list[Parameter]):
+        future = self.params.set_parameters(params)
+        self.spin_until(future.done, ANSWER_S, "set_parameters")
+        return future.result().results
+
+    def get_parameters(self, names: list[str]):
+        future = self.params.get_parameters(names)
+        self.spin_until(future.done, ANSWER_S, "get_parameters")
+        return future.result().values
+
+    def stderr(self) -> str:
+        self.log_err.flush()
+        self.log_err.seek(0)
+        return self.log_err.read()
+
+    def close(self) -> int | None:
+        """Stop both ends: SIGTERM to the node's process group (SIGKILL after 10 s)."""
+        try:
+            if self.context is not None:
+                self.node.destroy_node()
+                self.executor.shutdown(timeout_sec=1.0)
+                rclpy.try_shutdown(context=self.context)
+        finally:
+            if self.proc.poll() is None:
+                os.killpg(self.proc.pid, signal.SIGTERM)
+                try:
+                    self.proc.wait(10)
+                except subprocess.TimeoutExpired:
+                    os.killpg(self.proc.pid, signal.SIGKILL)
+                    self.proc.wait(5)
+            self.log_out.close()
+            self.log_err.close()
+        return self.proc.returncode
+
+
+@pytest.fixture
+def harness(tmp_path, monkeypatch):
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # the test-side context too
+    made = []
+
+    def start(params=None, extra=None, wait=True, with_clock=False):
+        h = Harness(tmp_path, params, extra, wait)
+        made.append(h)
+        if wait:
+            h.wait_for_graph(with_clock)
+        return h
+
+    yield start
+    for h in made:
+        h.close()
+
+
+def _reference_stamps(h):
+    return [stamp for _, stamp, _ in h.references]
+
+
+# ----------------------------------------------------------------------------- 1. one command per set
+def test_one_command_and_one_reference_per_set(harness):
+    params = {"measurement_timeout": 2.0}  # a loaded CI box must not trip the watchdog here
+    h = harness(params)
+    rng = random.Random(5)
+    sets = [circle_set(k) for k in range(30)]
+    for k, m in enumerate(sets):
+        order = list(topics.MEASUREMENT_TOPICS)
+        if k % 3 == 1:
+            rng.shuffle(order)  # parts in shuffled order: still one set
+        h.send_and_answer(m, order)
+    expected = model_outputs("adaptive", params, sets)
+    # let anything extra arrive, then count exactly: one steering, one reference per set
+    final = h.wait_diag(lambda s: s["values"]["sets_used"] == "30", 5.0, "diagnostics with 30 sets used", start=0)
+    assert len(h.steering) == 30
+    assert len(h.references) == 30
+    assert _reference_stamps(h) == [m.stamp_ns for m in sets]
+    assert [stamp for stamp, _ in h.tracking] == [m.stamp_ns for m in sets]
+    assert h.weights == [m.stamp_ns for m in sets]
+    # the same law as in-process, bit for bit
+    assert [u for _, u in h.steering] == [o.steering for o in expected]
+    for (_, _, gamma), o in zip(h.references, expected):
+        assert gamma.tolist() == o.reference.tolist()
+    assert set(h.tracking[0][1]) >= set(topics.TRACKING_NAMES)
+    values = final[2]["values"]
+    assert values["sets_completed"] == "30" and values["sets_rejected"] == "0"
+    assert values["sync_dropped_sets"] == "0" and values["controller"] == "adaptive"
+    assert final[2]["name"] == diagnostics.status_name("controller")
+    # latency: completing part published -> its steering received (wall, both processes)
+    lat = np.array([t_u - t_s for (t_u, _), t_s in zip(h.steering, h.sent_at)]) * 1e3
+    first, lat = lat[0], lat[1:]  # the first set may wait for the node's side of discovery
+    print(f"\nset->steering latency: first set {first:.1f} ms; over the next {lat.size} sets median "
+          f"{np.median(lat):.2f} ms, "
+          f"p99 {np.percentile(lat, 99):.2f} ms, max {lat.max():.2f} ms; node-side command_us_max "
+          f"{values['command_us_max']}")
+    assert h.close() == 0  # SIGTERM: clean exit
+
+
+def test_sim_time_driven_by_the_data(harness):
+    """With use_sim_time the node answers on /clock time: diagnostics carry the sim stamps."""
+    params = {"measurement_timeout": 2.0}
+    h = harness({"use_sim_time": "true", **params}, with_clock=True)
+    sets = [circle_set(k) for k in range(15)]
+    clocks = [T0_NS - 500_000_000]
+    # until the node's clock runs on /clock: its periodic diagnostics then carry our stamp
+    deadline = time.monotonic() + DISCOVERY_S
+    while not any(stamp == clocks[0] for _, stamp, _ in h.diags):
+        assert time.monotonic() < deadline, "the node never took /clock"
+        h.clock_pub.publish(conversions.clock_msg(clocks[0]))
+        for _ in range(20):
+            h.executor.spin_once(timeout_sec=0.005)
+    for m in sets:
+        h.clock_pub.publish(conversions.clock_msg(m.stamp_ns))
+        clocks.append(m.stamp_ns)
+        h.send_and_answer(m)
+    # diagnostics are periodic in sim time: advance the clock by 1.1 s (< measurement_timeout)
+    clocks.append(sets[-1].stamp_ns + 1_100_000_000)
+    h.clock_pub.publish(conversions.clock_msg(clocks[-1]))
+    h.wait_diag(lambda s: s["values"]["sets_used"] == "15", 5.0, "diagnostics with 15 sets used", start=0)
+    assert len(h.steering) == 15 and _reference_stamps(h) == clocks[1:-1]
+    assert [u for _, u in h.steering] == [o.steering for o in model_outputs("adaptive", params, sets)]
+    assert "ERROR" not in [s["level"] for _, _, s in h.diags]
+    sim_diags = [stamp for _, stamp, s in h.diags if s["values"]["sets_used"] != "0"]
+    assert sim_diags and all(stamp in clocks for stamp in sim_diags)  # node clock = /clock
+
+
+# ----------------------------------------------------------------------------- 2. rejected sets
+def test_nonfinite_and_nonunit_sets_are_rejected_and_counted(harness):
+    params = {"measurement_timeout": 2.0}
+    h = harness(params)
+    sets = [circle_set(k) for k in range(9)]
+    bad = {3: with_nan(sets[3]), 5: with_long_quaternion(sets[5])}
+    rejected = 0
+    for k, m in enumerate(sets):
+        if k in bad:
+            rejected += 1
+            h.publish(bad[k])
+            h.wait_diag(lambda s, n=rejected: s["values"]["sets_rejected"] == str(n), ANSWER_S,
+                        f"rejection {rejected} reported")
+        else:
+            h.send_and_answer(m)
+    good = [m for k, m in enumerate(sets) if k not in bad]
+    values = h.wait_diag(lambda s: s["values"]["sets_used"] == "7", 5.0, "diagnostics with 7 sets used",
+                         start=0)[2]["values"]
+    assert values["sets_completed"] == "9"
+    assert values["sets_used"] == "7"
+    assert values["sets_rejected"] == "2"
+    assert values["sets_rejected_nonfinite"] == "1"
+    assert values["sets_rejected_quaternion"] == "1"
+    assert len(h.steering) == 7 and _reference_stamps(h) == [m.stamp_ns for m in good]
+    # never used: the node's commands are those of a controller that never saw the bad sets
+    assert [u for _, u in h.steering] == [o.steering for o in model_outputs("adaptive", params, good)]
+    assert all(math.isfinite(u) for _, u in h.steering)
+    levels = [s["level"] for _, _, s in h.diags]
+    assert "WARN" in levels and "ERROR" not in levels
+
+
+# ----------------------------------------------------------------------------- 3. stale input
+TIMEOUT = 0.3  # measurement_timeout of the stale tests [s]
+MARGIN = 0.5  # detection allowance: watchdog period (≤ 0.05 s) plus scheduling on a loaded box [s]
+
+
+def _go_stale(h, params):
+    sets = [circle_set(k) for k in range(10)]
+    for m in sets:
+        h.send_and_answer(m)
+    u0 = h.steering[-1][1]
+    assert u0 == model_outputs("adaptive", params, sets)[-1].steering and u0 != 0.0
+    n_before = len(h.steering)
+    t_last = h.sent_at[-1]
+    n_diag = len(h.diags)
+    err = h.wait_diag(lambda s: s["level"] == "ERROR", TIMEOUT + MARGIN + 2.0, "the ERROR diagnostic")
+    delay = err[0] - t_last
+    assert TIMEOUT <= delay <= TIMEOUT + MARGIN, delay
+    assert "no usable measurement set" in err[2]["message"]
+    # one new stale event (a start-up wait for the first set may have counted one before)
+    before = int(h.diags[n_diag - 1][2]["values"]["stale_events"])
+    assert int(err[2]["values"]["stale_events"]) == before + 1
+    h.stale_events = before + 1
+    return sets, u0, n_before, t_last
+
+
+def _resume(h, sets):
+    n_ref, n_diag = len(h.references), len(h.diags)
+    more = [circle_set(k) for k in range(len(sets) + 5, len(sets) + 8)]  # a gap: re-acquisition
+    for m in more:
+        h.send_and_answer(m)
+    ok = h.wait_diag(lambda s: s["level"] == "OK", 5.0, "OK again after data return", start=n_diag)
+    assert ok[2]["values"]["stale_events"] == str(h.stale_events)  # no new stale event
+    assert ok[2]["values"]["status"] == "ok"
+    assert _reference_stamps(h)[n_ref:] == [m.stamp_ns for m in more]
+
+
+def test_stale_input_hold(harness):
+    params = {"measurement_timeout": TIMEOUT, "on_stale": "hold", "steering_rate_limit": 0.01}
+    h = harness(params)
+    sets, u0, n_before, t_last = _go_stale(h, params)
+    h.spin_until(lambda: len(h.steering) >= n_before + 3, 5.0, "three stale commands")
+    assert [u for _, u in h.steering[n_before:]] == [u0] * (len(h.steering) - n_before)  # hold: unchanged
+    assert all(t > t_last + TIMEOUT for t, _ in h.steering[n_before:])
+    _resume(h, sets)
+
+
+def test_stale_input_neutral_ramps_at_the_rate_limit(harness):
+    rate = 0.01
+    params = {"measurement_timeout": TIMEOUT, "on_stale": "neutral", "steering_rate_limit": rate}
+    h = harness(params)
+    sets, u0, n_before, t_last = _go_stale(h, params)
+    h.spin_until(lambda: any(u == 0.0 for _, u in h.steering[n_before:]), abs(u0) / rate + 5.0, "steering at 0")
+    ramp = [(t, u) for t, u in h.steering[n_before:]]
+    us = [u for _, u in ramp]
+    first_zero = next(t for t, u in ramp if u == 0.0)
+    assert all(abs(b) <= abs(a) for a, b in zip([u0] + us, us))  # monotonic towards 0
+    assert all(u == 0.0 or math.copysign(1.0, u) == math.copysign(1.0, u0) for u in us)  # never overshoots
+    # at the rate limit: not faster than |u0|/rate after the last command, not much slower
+    ramp_time = first_zero - t_last
+    assert abs(u0) / rate - 0.02 <= ramp_time <= max(abs(u0) / rate, TIMEOUT) + MARGIN, (u0, ramp_time)
+    assert len(set(us)) > 3  # a ramp, not a jump
+    _resume(h, sets)
+
+
+# ----------------------------------------------------------------------------- 4. parameters
+def test_out_of_range_parameters_are_refused_at_runtime(harness):
+    params = {"measurement_timeout": 2.0}
+    h = harness(params)
+    D = ParameterType
+    cases = [
+        (Parameter("steering_limit", Parameter.Type.DOUBLE, -1.0),
+         config_error(AdaptiveControllerConfig, steering_limit=-1.0)),
+        (Parameter("kite_mass", Parameter.Type.DOUBLE, 0.0), config_error(AdaptiveControllerConfig, kite_mass=0.0)),
+        (Parameter("kite_mass", Parameter.Type.INTEGER, 0), config_error(AdaptiveControllerConfig, kite_mass=0.0)),
+        (Parameter("reference_elevation", Parameter.Type.DOUBLE, 1.3),
+         config_error(AdaptiveControllerConfig, reference_elevation=1.3)),
+        (Parameter("measurement_timeout", Parameter.Type.DOUBLE, 0.05),
+         config_error(AdaptiveControllerConfig, measurement_timeout=0.05)),
+        (Parameter("on_stale", Parameter.Type.STRING, "drift"), config_error(AdaptiveControllerConfig, on_stale="drift")),
+        (Parameter("remedy", Parameter.Type.STRING, "magic"), config_error(AdaptiveControllerConfig, remedy="magic")),
+    ]
+    for p, reason in cases:
+        (result,) = h.set_parameters([p])
+        assert not result.successful and result.reason == reason, (p.name, result.reason)
+    (result,) = h.set_parameters([Parameter("controller", Parameter.Type.STRING, "pi")])
+    assert not result.successful and "read-only" in result.reason
+    (v,) = h.get_parameters(["steering_limit"])
+    assert v.type == D.PARAMETER_DOUBLE and v.double_value == 0.015  # unchanged by the refusals
+    # descriptors generated from the config metadata
+    future = h.params.describe_parameters(["kite_mass", "spline_knots", "controller", "on_stale"])
+    h.spin_until(future.done, ANSWER_S, "describe_parameters")
+    mass, knots, law, on_stale = future.result().descriptors
+    assert mass.floating_point_range[0].from_value == 0.0 and mass.floating_point_range[0].to_value == math.inf
+    assert mass.additional_constraints == "> 0.0 [kg]" and "kg" in mass.description
+    assert (knots.integer_range[0].from_value, knots.integer_range[0].to_value) == (2, 1001)
+    assert law.read_only and on_stale.additional_constraints == "one of hold, neutral"
+    # a valid change is applied: the controller is rebuilt (state reset) with the new limit
+    (result,) = h.set_parameters([Parameter("steering_limit", Parameter.Type.DOUBLE, 0.005)])
+    assert result.successful, result.reason
+    sets = [circle_set(k) for k in range(6)]
+    for m in sets:
+        h.send_and_answer(m)
+    expected = model_outputs("adaptive", {**params, "steering_limit": 0.005}, sets)
+    assert [u for _, u in h.steering] == [o.steering for o in expected]
+    assert max(abs(u) for _, u in h.steering) == 0.005
+    assert h.last_diag_values()["parameter_changes"] == "1"
+
+
+@pytest.mark.parametrize("how, name", [("-p", "kite_mass"), ("file", "steering_limit")])
+def test_invalid_startup_parameter_exits_nonzero_with_one_line(harness, tmp_path, how, name):
+    if how == "-p":
+        extra = ["-p", "kite_mass:=0"]
+        reason = config_error(AdaptiveControllerConfig, kite_mass=0.0)
+    else:
+        f = tmp_path / "bad.yaml"
+        f.write_text("/**:\n  ros__parameters:\n    steering_limit: -1.0\n")
+        extra = ["--params-file", str(f)]
+        reason = config_error(AdaptiveControllerConfig, steering_limit=-1.0)
+    h = harness(extra=extra, wait=False)
+    rc = h.proc.wait(30)
+    lines = h.stderr().strip().splitlines()
+    assert rc == 2
+    assert lines == [f"kite-controller: error: {reason}"]
+    assert name in lines[0]
+
+
+# ----------------------------------------------------------------------------- 5. the PI law
+def test_controller_pi_switches_the_law(harness):
+    params = {"measurement_timeout": 2.0, "steering_limit": 0.3, "steering_rate_limit": 1.0}
+    h = harness({"controller": "pi", **params})
+    sets = [circle_set(k) for k in range(8)]
+    for m in sets:
+        h.send_and_answer(m)
+    pi = model_outputs("pi", params, sets)
+    adaptive = model_outputs("adaptive", params, sets)
+    got = [u for _, u in h.steering]
+    assert got == [o.steering for o in pi]
+    assert got != [o.steering for o in adaptive]  # the data tell the laws apart
+    assert h.weights == []  # the PI law has no estimator weights
+    p, i = h.get_parameters(["P", "I"])
+    assert (p.double_value, i.double_value) == (PIControllerConfig().P, PIControllerConfig().I)
+    h.wait_diag(lambda s: s["values"]["controller"] == "pi", 5.0, "diagnostics of the pi node", start=0)
