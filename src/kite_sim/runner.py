@@ -56,6 +56,7 @@ class RunSettings(Config):
     controller: str = param("adaptive", choices=("adaptive", "pi", "none"), doc="steering law (none: open loop)")
     actuation_latency: float = param(0.0, ge=0.0, le=10.0, unit="s", doc="delay from command to actuator")
     reel_speed: float = param(0.0, ge=-20.0, le=20.0, unit="m/s", doc="winch reel speed, reel-out positive")
+    reel_start: float = param(0.0, ge=0.0, unit="s", doc="time at which the winch starts reeling")
     seed: int = param(0, ge=0, doc="seeds turbulence (seed) and sensor noise (seed + 1)")
     cycles: float = param(0.0, ge=0.0, doc="stop after this many figure eights past settling (0: run `duration`)")
     initial_speed: float = param(20.0, ge=0.0, le=100.0, unit="m/s",
@@ -135,6 +136,8 @@ class LockstepSchedule:
         self.actuation_ns = ns_from_seconds(actuation_latency_s)
         self.end_ns = end_ns
         self.commands: collections.deque[tuple[int, float]] = collections.deque()
+        #: one-off instants the plant must stop at (e.g. the winch starting)
+        self.extra_events_ns: list[int] = []
 
     def schedule_command(self, now_ns: int, steering: float) -> None:
         self.commands.append((now_ns + self.actuation_ns, steering))
@@ -147,7 +150,7 @@ class LockstepSchedule:
 
     def next_event_ns(self, now_ns: int) -> int:
         """The next instant after ``now_ns`` at which something happens (≤ end)."""
-        candidates = [self.end_ns, self.sensors.next_sample_ns]
+        candidates = [self.end_ns, self.sensors.next_sample_ns] + self.extra_events_ns
         release = self.sensors.next_release_ns
         if release is not None:
             candidates.append(release)
@@ -196,10 +199,13 @@ class ClosedLoop:
             )
         self.wind = make_wind(cfg.wind, cfg.turbulence)
         self.plant = KitePlant(plant_cfg, self.wind)
-        self.plant.set_controls(steering=0.0, reel_speed=cfg.settings.reel_speed)
+        self.reel_start_ns = ns_from_seconds(cfg.settings.reel_start)
+        self.plant.set_controls(steering=0.0, reel_speed=cfg.settings.reel_speed if self.reel_start_ns == 0 else 0.0)
         self.sensors = SensorSuite(cfg.sensors)
         self.end_ns = ns_from_seconds(cfg.settings.duration)
         self.schedule = LockstepSchedule(self.sensors, cfg.settings.actuation_latency, self.end_ns)
+        if self.reel_start_ns > 0:
+            self.schedule.extra_events_ns.append(self.reel_start_ns)
         self.record = RunRecord()
         self.recorder = recorder
         self.now_ns = 0
@@ -221,7 +227,14 @@ class ClosedLoop:
         from kite_msgs_py import conversions as cv
 
         self._emit(topics.POWER_SETTING, cv.cdr_float64(self.plant.power_setting), 0)
-        self._emit(topics.REEL_SPEED, cv.cdr_float64(self.plant.reel_speed), 0)
+        self._emit_reel()
+
+    def _emit_reel(self) -> None:
+        if self.recorder is None:
+            return
+        from kite_msgs_py import conversions as cv
+
+        self._emit(topics.REEL_SPEED, cv.cdr_float64(self.plant.reel_speed), self.now_ns)
 
     def _emit_measurement(self, m: MeasurementSet, log_ns: int) -> None:
         if self.recorder is None:
@@ -273,6 +286,9 @@ class ClosedLoop:
 
     def _handle_instant(self) -> None:
         now = self.now_ns
+        if now == self.reel_start_ns and self.reel_start_ns > 0:
+            self.plant.set_controls(reel_speed=self.config.settings.reel_speed)
+            self._emit_reel()
         for u in self.schedule.due_commands(now):
             self._apply(u)
         sampled = now == self.sensors.next_sample_ns
