@@ -37,8 +37,10 @@ SEEDS = list(range(1, 11))
 DURATION = 120.0
 
 
-def _config(duration=DURATION, controller="adaptive", ctrl=None, seed=0, turbulence=False, reel=0.0, plant=None):
-    d = {"simulation": {"duration": duration, "controller": controller, "seed": seed, "reel_speed": reel},
+def _config(duration=DURATION, controller="adaptive", ctrl=None, seed=0, turbulence=False, reel=0.0, plant=None,
+            reel_start=0.0):
+    d = {"simulation": {"duration": duration, "controller": controller, "seed": seed, "reel_speed": reel,
+                        "reel_start": reel_start},
          "controller": dict(ctrl or {})}
     if turbulence:
         d["turbulence"] = dict(TURBULENCE)
@@ -190,10 +192,26 @@ def exp_turbulence(pool) -> dict:
     return out
 
 
+REEL_START = 30.0  # s: after the first full figure eight, as in the thesis' "part of a trajectory"
+REEL_SPEEDS = (0.5, 1.0, 2.0)
+
+
 def exp_reel(pool) -> dict:
-    run = pool.map(fly, [_config(duration=60.0, reel=2.0)])[0]
-    _plot_trajectory(run, FIG / "fig5_3_reel_out.png", "Reel-out at 2 m/s, adaptive law, 60 s")
-    out = {"adaptive_reel_2mps": run["summary"]}
+    """Reel-out started after settling; J over the reeling window [REEL_START, end]."""
+    runs = pool.map(fly, [_config(duration=REEL_START + 60.0, reel=v, reel_start=REEL_START) for v in REEL_SPEEDS])
+    out = {}
+    for v, run in zip(REEL_SPEEDS, runs):
+        ser = run["series"]
+        win = ser["t"] >= REEL_START
+        err = np.linalg.norm(ser["gamma"][win] - ser["reference"][win], axis=1)
+        summary = dict(run["summary"])
+        summary["reel_window_mean_tracking_error"] = float(err.mean()) if err.size else None
+        summary["reel_window_max_tracking_error"] = float(err.max()) if err.size else None
+        out[f"adaptive_reel_{v:g}mps"] = summary
+    _plot_trajectory(runs[0], FIG / "fig5_3_reel_out.png",
+                     f"Reel-out at {REEL_SPEEDS[0]:g} m/s from t = {REEL_START:g} s, adaptive law")
+    _plot_trajectory(runs[-1], FIG / "fig5_3_reel_out_2mps.png",
+                     f"Reel-out at {REEL_SPEEDS[-1]:g} m/s from t = {REEL_START:g} s, adaptive law")
     _save("reel", out)
     return out
 
