@@ -37,8 +37,9 @@ SEEDS = list(range(1, 11))
 DURATION = 120.0
 
 
-def _config(duration=DURATION, controller="adaptive", ctrl=None, seed=0, turbulence=False, reel=0.0, plant=None,
+def _config(duration=None, controller="adaptive", ctrl=None, seed=0, turbulence=False, reel=0.0, plant=None,
             reel_start=0.0):
+    duration = DURATION if duration is None else duration
     d = {"simulation": {"duration": duration, "controller": controller, "seed": seed, "reel_speed": reel,
                         "reel_start": reel_start},
          "controller": dict(ctrl or {})}
@@ -279,17 +280,24 @@ EXPERIMENTS = {"calm": exp_calm, "turbulence": exp_turbulence, "reel": exp_reel,
 
 
 def main(argv=None) -> int:
+    global FIG, RES, DURATION, SEEDS
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("experiment", choices=[*EXPERIMENTS, "all"])
     ap.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1))
+    ap.add_argument("--reduced", action="store_true", help="40 s runs, 2 seeds (for the test suite)")
+    ap.add_argument("--figures-dir", type=Path, default=ROOT / "docs" / "figures")
+    ap.add_argument("--results-dir", type=Path, default=ROOT / "docs" / "results")
     args = ap.parse_args(argv)
+    FIG, RES = args.figures_dir, args.results_dir
+    if args.reduced:
+        DURATION, SEEDS = 40.0, [1, 2]
     FIG.mkdir(parents=True, exist_ok=True)
     names = list(EXPERIMENTS) if args.experiment == "all" else [args.experiment]
     with Pool(args.jobs) as pool:
         for n in names:
             t0 = time.perf_counter()
             out = EXPERIMENTS[n](pool)
-            print(f"{n}: done in {time.perf_counter() - t0:.1f} s -> docs/results/{n}.json", flush=True)
+            print(f"{n}: done in {time.perf_counter() - t0:.1f} s -> {RES / (n + '.json')}", flush=True)
             print(json.dumps(out, default=float)[:2000], flush=True)
     return 0
 
