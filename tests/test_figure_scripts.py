@@ -35,3 +35,14 @@ def test_figure_script_runs_reduced(tmp_path, script, figures, result):
             assert sum(data["laws"][law]["completed"]) + sum(data["laws"][law]["crashed"]) <= 3
     else:
         assert data["runs"] == 8 and data["points"] == 2
+
+
+def test_acceptance_script_runs_reduced(tmp_path):
+    code = load("acceptance").main(["all", "--reduced", "--jobs", "2", "--figures-dir", str(tmp_path / "fig"),
+                                    "--results-dir", str(tmp_path / "res")])
+    assert code == 0
+    for name in ("fig5_2_trajectory.png", "fig5_3_reel_out.png", "fig5_4_steering.png", "fig5_9_drift.png",
+                 "fig5_10_wrong_estimates.png", "fig5_11_convergence.png", "fig5_12_pi_steering.png"):
+        assert (tmp_path / "fig" / name).stat().st_size > 2000, name
+    turbulence = json.loads((tmp_path / "res" / "turbulence.json").read_text())
+    assert turbulence["seeds"] == [1, 2]
