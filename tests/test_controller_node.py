@@ -499,3 +499,13 @@ def test_controller_pi_switches_the_law(harness):
     p, i = h.get_parameters(["P", "I"])
     assert (p.double_value, i.double_value) == (PIControllerConfig().P, PIControllerConfig().I)
     h.wait_diag(lambda s: s["values"]["controller"] == "pi", 5.0, "diagnostics of the pi node", start=0)
+
+
+# ----------------------------------------------------------------------------- docs
+def test_docs_list_every_declared_parameter():
+    from kite_controller.node import parameter_descriptors
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "controller_node.md").read_text()
+    for cls in (AdaptiveControllerConfig, PIControllerConfig):
+        for name, *_ in parameter_descriptors(cls):
+            assert f"| `{name}` |" in text, f"docs/controller_node.md lacks {name}; regenerate with parameters_markdown()"

@@ -25,7 +25,7 @@ Run it as ``kite-controller --ros-args -r __ns:=/kite1 --params-file my.yaml`` (
 
 from __future__ import annotations
 
-import dataclasses
+import gc
 import math
 import sys
 import time
@@ -52,7 +52,8 @@ from kite_msgs_py.sync import StampSynchronizer
 
 from . import CONTROLLERS, OK, TrackingConfig, config_class, make_controller
 
-__all__ = ["NODE_NAME", "STATUS_NODE", "StartupError", "ControllerNode", "parameter_descriptors", "main"]
+__all__ = ["NODE_NAME", "STATUS_NODE", "StartupError", "ControllerNode", "parameter_descriptors",
+           "parameters_markdown", "main"]
 
 #: Default node name (``-r __node:=other`` renames it).
 NODE_NAME = "kite_controller"
@@ -110,6 +111,17 @@ def parameter_descriptors(cls: type[TrackingConfig]) -> list[tuple[str, Any, typ
             d.integer_range = [IntegerRange(from_value=ilo, to_value=ihi, step=0)]
         out.append((name, default, kind, d))
     return out
+
+
+def parameters_markdown(cls: type[TrackingConfig]) -> str:
+    """The parameter table of ``docs/controller_node.md`` for config class ``cls``, from the
+    same metadata as the descriptors (the docs test checks that the page holds it)."""
+    rows = ["| parameter | type | default | range | unit | meaning |", "|---|---|---|---|---|---|"]
+    for name, default, kind, d in parameter_descriptors(cls):
+        row = next(r for r in cls.describe() if r["name"] == name)
+        rows.append(f"| `{name}` | {kind.__name__} | `{default!r}` | {_constraint_text(row)} | {row.get('unit') or ''} "
+                    f"| {(row.get('doc') or '').replace('|', chr(92) + '|')} |")
+    return "\n".join(rows)
 
 
 def _controller_descriptor() -> ParameterDescriptor:
@@ -450,6 +462,7 @@ def main(args: list[str] | None = None) -> int:
     code = 0
     try:
         node = ControllerNode()
+        gc.freeze()  # start-up objects out of the collector's way: shorter pauses per set
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
