@@ -313,25 +313,32 @@ class ControllerNode(Node):
             c["sets_rejected_quaternion"] += 1
             self._rejected(stamp, "non-unit attitude quaternion")
             return
-        out = self._controller.update(m)
-        u = self._publish_steering(out.steering)
+        try:
+            out = self._controller.update(m)
+        except Exception as exc:  # a library bug must not cost the answer: hold the command
+            c["callback_errors"] += 1
+            self.get_logger().error(f"controller.update failed at {stamp} ns: {exc!r}", throttle_duration_sec=1.0)
+            out = None
+        u = self._publish_steering(out.steering if out is not None else math.nan)
         self._command_ns_last = dt = time.perf_counter_ns() - t0
         if dt > self._command_ns_max:
             self._command_ns_max = dt
-        ref = out.reference
+        ref = out.reference if out is not None else None
         if ref is None or not all(math.isfinite(x) for x in ref):
             c["output_guard"] += 1
             ref = self._last_reference if self._last_reference is not None else (0.0, 0.0, 1.0)
         self._last_reference = ref
         self._pub_reference.publish(conversions.reference_to_msg(stamp, ref))
-        self._pub_tracking.publish(conversions.tracking_to_msg(stamp, out.tracking_values()))
-        if out.weights is not None:
-            w = out.weights
-            self._pub_weights.publish(conversions.weights_to_msg(stamp, w[0], w[1], w[2]))
+        if out is not None:
+            self._pub_tracking.publish(conversions.tracking_to_msg(stamp, out.tracking_values()))
+            if out.weights is not None:
+                w = out.weights
+                self._pub_weights.publish(conversions.weights_to_msg(stamp, w[0], w[1], w[2]))
         c["sets_used"] += 1
-        if out.status != OK:
+        status = out.status if out is not None else "controller_error"
+        if status != OK:
             c["sets_held"] += 1
-        self._last_status = out.status
+        self._last_status = status
         self._last_stamp = stamp
         now = self.get_clock().now().nanoseconds
         self._last_used_clock = now if now else None  # 0: sim time not started, let the watchdog start it
@@ -427,7 +434,8 @@ class ControllerNode(Node):
             "sync_duplicates": s.duplicates,
             "sync_late": s.late,
             "last_stamp_ns": self._last_stamp if self._last_stamp is not None else "",
-            "last_set_age_s": (now - self._last_used_clock) * 1e-9 if self._last_stamp is not None else "",
+            "last_set_age_s": ((now - self._last_used_clock) * 1e-9
+                               if self._last_stamp is not None and self._last_used_clock is not None else ""),
             "steering": self._last_command,
             "stale_events": c["stale_events"],
             "stale_commands": c["stale_commands"],
