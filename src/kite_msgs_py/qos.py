@@ -68,6 +68,8 @@ QOS: dict[str, QosSpec] = {
     **{t: RELIABLE_10 for t in topics.ALL_TOPICS},
     topics.CLOCK: CLOCK_QOS,
     topics.DIAGNOSTICS: DIAGNOSTICS_QOS,
+    # internal lockstep topics: reliable like the data they pace (one message in flight per instant)
+    **{t: RELIABLE_10 for t in topics.SIM_TOPICS},
 }
 
 

@@ -46,6 +46,12 @@ __all__ = [
     "message_type",
     "absolute",
     "relative",
+    "SIM_STATE",
+    "SIM_ACK",
+    "SIM_TOPICS",
+    "SIM_TYPES",
+    "SIM_STATE_NAMES",
+    "SIM_ACK_NAMES",
 ]
 
 #: The ground frame: origin at the tether's ground attachment, x downwind, z up.
@@ -111,6 +117,50 @@ BAG_TOPICS: tuple[str, ...] = (*MEASUREMENT_TOPICS, STEERING, REFERENCE, WIND, T
 #: diagnostics. /clock is not recorded: every bag message's log time already is sim time.
 RECORDED_TOPICS: tuple[str, ...] = (*BAG_TOPICS, POWER_SETTING, REEL_SPEED, SIM_TRUTH, DIAGNOSTICS)
 
+# --- internal lockstep topics of the simulated graph (kite-plant <-> kite-sensors only;
+# not part of what a controller or hardware sees, not recorded; see docs/ros.md)
+SIM_STATE = "sim/state"  #: plant -> sensors: one event instant (truth readout at samples), JointState
+SIM_ACK = "sim/ack"  #: sensors -> plant: what was released at that instant, and the gust grid, JointState
+
+#: Types of the internal simulation topics (kept apart from TYPES, the contract's table).
+SIM_TYPES: dict[str, str] = {
+    SIM_STATE: "sensor_msgs/msg/JointState",
+    SIM_ACK: "sensor_msgs/msg/JointState",
+}
+SIM_TOPICS: tuple[str, ...] = tuple(SIM_TYPES)
+
+#: Names of SIM_STATE's ``JointState.position`` (header.stamp = the event instant [ns]).
+SIM_STATE_NAMES: tuple[str, ...] = (
+    "sampled",  # 1: a sample instant, the readout below is valid; 0: release/command instant only
+    "final",  # 1: the run is over (no readout); the plant publishes no further instant
+    "wind_request",  # 1: asks for the exact wind segment [segment_t0, segment_t1] (hint-dependent models)
+    "segment_t0", "segment_t1",  # [s], the plant's own float times of the segment asked for
+    "hint_x", "hint_y", "hint_z", "hint_airspeed",  # wind-model hints at segment_t0 [m], [m/s]
+    "time",  # plant time [s]
+    "position_x", "position_y", "position_z",
+    "velocity_x", "velocity_y", "velocity_z",
+    "acceleration_x", "acceleration_y", "acceleration_z",
+    "wind_x", "wind_y", "wind_z",
+    "apparent_wind_x", "apparent_wind_y", "apparent_wind_z",
+    "pod_x", "pod_y", "pod_z",
+    "attitude_x", "attitude_y", "attitude_z", "attitude_w",
+    "angle_of_attack", "tether_length",
+    "ground_force_x", "ground_force_y", "ground_force_z",
+    "node_count",
+)
+
+#: Names of SIM_ACK's ``JointState.position``; ``velocity`` holds (stamp [ns], publish wall
+#: time [ns, CLOCK_MONOTONIC]) pairs of the sets released at the instant, ``effort`` the gust
+#: values (3 per grid point, from grid index ``gust_first``, or the segment's samples).
+SIM_ACK_NAMES: tuple[str, ...] = (
+    "hello",  # 1: not an answer to an instant: the sensors are ready (sent until the first instant)
+    "next_release_ns",  # when the oldest pending set is due [ns], -1 when none
+    "next_sample_ns",  # next grid sample time [ns]
+    "gust_first",  # grid index of the first gust value in effort, -1 when none
+    "segment",  # 1: effort is the exact segment asked for by a wind_request
+    "segment_t0", "segment_dt",  # the segment's first sample time and spacing [s]
+)
+
 #: Names of the scalars in TRACKING's ``JointState.position`` (units in docs/interface.md).
 #: Consumers look values up by name, so appending a name later breaks nobody.
 TRACKING_NAMES: tuple[str, ...] = (
@@ -151,9 +201,9 @@ def message_type(topic: str) -> str:
 
     Raises KeyError naming the topic if it is not part of the contract.
     """
-    key = topic if topic in TYPES else relative(topic)
+    key = topic if topic in TYPES or topic in SIM_TYPES else relative(topic)
     try:
-        return TYPES[key]
+        return TYPES[key] if key in TYPES else SIM_TYPES[key]
     except KeyError:
         raise KeyError(f"{topic!r} is not a contract topic") from None
 

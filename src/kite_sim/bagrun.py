@@ -1,0 +1,219 @@
+"""Rebuild a run's :class:`~kite_sim.runner.RunRecord` and figures from its bag alone.
+
+A bag written by ``kite-fly`` (either transport), by ``kite-record`` on hardware or by a
+replay holds everything the figures need: the measurement sets (``kite/position`` by
+stamp), the controller's answers (``kite/controller/reference`` stamped with the set's
+stamp), the commands (``kite/steering``, unstamped: paired with the references logged at
+the same time, in order), the telemetry (``kite/controller/tracking`` by stamp, for s_c)
+and the plant truth (``sim/truth``). ``kite-fly --transport ros`` builds its
+``summary.json`` and plots from here; a later ``kite-analyze`` can do the same for any bag.
+
+Usage::
+
+    from kite_sim.bagrun import summary_from_bag
+    summary, record = summary_from_bag("runs/latest/bag", config)   # config: SimulationConfig or None
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kite_msgs_py import topics
+from kite_msgs_py.bag import is_complete, read_messages
+from kite_sim.runner import RunRecord
+
+__all__ = ["BagContents", "read_bag", "record_from_bag", "summary_from_bag", "config_summary", "diagnostics_from_bag"]
+
+
+class BagContents:
+    """The decoded contract topics of one bag (namespace-relative names)."""
+
+    def __init__(self) -> None:
+        self.positions: dict[int, tuple[int, np.ndarray]] = {}  # stamp -> (log time, r)
+        self.references: list[tuple[int, int, np.ndarray]] = []  # (log time, stamp, γ_t), bag order
+        self.steering: list[tuple[int, float]] = []  # (log time, u), bag order
+        self.tracking: dict[int, dict[str, float]] = {}
+        self.weights: dict[int, np.ndarray] = {}
+        self.truth: list[tuple[int, dict[str, float]]] = []
+        self.diagnostics: list[tuple[int, Any]] = []
+        self.counts: collections.Counter = collections.Counter()
+        self.complete = True
+
+
+def read_bag(path: str | os.PathLike, namespace: str = "") -> BagContents:
+    """Decode the topics a run summary needs (and /diagnostics) from a bag directory or file."""
+    from rclpy.serialization import deserialize_message
+
+    from kite_msgs_py import conversions as cv
+    from kite_msgs_py.bag import _message_class
+
+    name = {topics.absolute(t, namespace): t for t in (*topics.RECORDED_TOPICS,)}
+    out = BagContents()
+    out.complete = is_complete(path)
+    classes: dict[str, Any] = {}
+    messages = sorted(read_messages(path, list(name)), key=lambda m: m.log_time_ns) if not out.complete else \
+        read_messages(path, list(name))
+    for m in messages:
+        topic = name.get(m.topic)
+        if topic is None:
+            continue
+        out.counts[topic] += 1
+        cls = classes.get(m.msgtype) or classes.setdefault(m.msgtype, _message_class(m.msgtype))
+        try:
+            msg = deserialize_message(m.data, cls)
+        except Exception:  # noqa: BLE001 - a damaged message is skipped, not fatal
+            out.counts["undecodable"] += 1
+            continue
+        t = m.log_time_ns
+        if topic == topics.POSITION:
+            out.positions.setdefault(cv.stamp_ns(msg), (t, cv.vector_from_msg(msg)))
+        elif topic == topics.REFERENCE:
+            s, g = cv.reference_from_msg(msg)
+            out.references.append((t, s, g))
+        elif topic == topics.STEERING:
+            out.steering.append((t, float(msg.data)))
+        elif topic == topics.TRACKING:
+            s, values = cv.scalars_from_msg(msg)
+            out.tracking.setdefault(s, values)
+        elif topic == topics.WEIGHTS:
+            s, cx, cy, cz = cv.weights_from_msg(msg)
+            out.weights.setdefault(s, np.array([cx, cy, cz]))
+        elif topic == topics.SIM_TRUTH:
+            out.truth.append(cv.scalars_from_msg(msg))
+        elif topic == topics.DIAGNOSTICS:
+            out.diagnostics.append((t, msg))
+    return out
+
+
+def _pair_steering(contents: BagContents) -> dict[int, float]:
+    """Steering of each answered stamp: commands and references logged at the same time
+    are paired in bag order (the controller publishes one of each per set)."""
+    by_time: dict[int, collections.deque] = collections.defaultdict(collections.deque)
+    for t, u in contents.steering:
+        by_time[t].append(u)
+    out = {}
+    for t, s, _ in contents.references:
+        q = by_time.get(t)
+        if q:
+            out[s] = q.popleft()
+    return out
+
+
+def record_from_bag(path_or_contents, namespace: str = "") -> RunRecord:
+    """The :class:`RunRecord` of the answered measurement sets in a bag, in stamp order."""
+    c = path_or_contents if isinstance(path_or_contents, BagContents) else read_bag(path_or_contents, namespace)
+    steering = _pair_steering(c)
+    rec = RunRecord()
+    for _, s, ref in sorted(c.references, key=lambda x: x[1]):
+        if s not in c.positions or s not in steering:
+            continue
+        log, r = c.positions[s]
+        rec.stamp_ns.append(s)
+        rec.release_ns.append(log)
+        rec.gamma.append(r / np.linalg.norm(r))
+        rec.reference.append(ref)
+        rec.steering.append(steering[s])
+        rec.status.append("")
+        rec.tracking.append(c.tracking.get(s, {}))
+        if s in c.weights:
+            rec.weights.append(c.weights[s])
+    for s, values in c.truth:
+        rec.truth_time.append(s * 1e-9)
+        rec.tether_length.append(values.get("tether_length", float("nan")))
+    return rec
+
+
+def diagnostics_from_bag(contents: BagContents) -> dict[str, dict[str, Any]]:
+    """The last status of every node in the bag: {name: {level, message, values}}, plus
+    ``worst`` per node (the worst level seen) and counts of WARN/ERROR reports."""
+    from kite_msgs_py.diagnostics import status_to_dict
+
+    out: dict[str, dict[str, Any]] = {}
+    order = {"OK": 0, "WARN": 1, "STALE": 2, "ERROR": 3}
+    for _, arr in contents.diagnostics:
+        for st in arr.status:
+            d = status_to_dict(st)
+            prev = out.get(d["name"])
+            worst = d["level"] if prev is None or order.get(d["level"], 0) > order.get(prev["worst"], 0) else prev["worst"]
+            warn = (prev["warn_reports"] if prev else 0) + (d["level"] == "WARN")
+            err = (prev["error_reports"] if prev else 0) + (d["level"] == "ERROR")
+            out[d["name"]] = {**d, "worst": worst, "warn_reports": warn, "error_reports": err}
+    return out
+
+
+def config_summary(config) -> dict[str, Any]:
+    """The configuration part of a run summary (as ``ClosedLoop.summary`` reports it)."""
+    cfg = config
+    turb = cfg.turbulence
+    return {
+        "controller": cfg.settings.controller,
+        "seed": cfg.settings.seed,
+        "turbulence": max(turb.sigma_longitudinal, turb.sigma_lateral, turb.sigma_vertical)
+        if turb.model != "none" else 0.0,
+        "turbulence_model": turb.model,
+        "correlation_rate": turb.correlation_rate,
+        "latency": cfg.sensors.latency,
+        "actuation_latency": cfg.settings.actuation_latency,
+        "reel_speed": cfg.settings.reel_speed,
+    }
+
+
+def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "") -> tuple[dict[str, Any], RunRecord]:
+    """Figures of a run from its bag: J of (5.2) after settling and companions
+    (:func:`kite_sim.analysis.tracking_summary`), counts, and with ``config`` (a
+    :class:`~kite_sim.runner.SimulationConfig`) its settings and the reference length."""
+    from kite_sim.analysis import tracking_summary
+
+    c = read_bag(path, namespace)
+    rec = record_from_bag(c)
+    out: dict[str, Any] = {
+        "bag_complete": c.complete,
+        "measurements": len(rec.stamp_ns),
+        "sets_recorded": len(c.positions),
+        "tether_length_start_m": rec.tether_length[0] if rec.tether_length else None,
+    }
+    ctrl_diag = diagnostics_from_bag(c)
+    ctrl = ctrl_diag.get("kitetrack/controller")
+    if ctrl is not None:
+        vals = ctrl["values"]
+        for key, name in (("held_commands", "sets_held"), ("stale_events", "stale_events"),
+                          ("sets_rejected", "sets_rejected")):
+            try:
+                out[key] = int(vals[name])
+            except (KeyError, ValueError):
+                pass
+    out["diagnostics"] = {name: {"level": d["level"], "worst": d["worst"], "message": d["message"],
+                                 "warn_reports": d["warn_reports"], "error_reports": d["error_reports"]}
+                          for name, d in ctrl_diag.items()}
+    if config is not None:
+        out.update(config_summary(config))
+        controller = config.make_controller()
+        if controller is not None:
+            out.update(tracking_summary(
+                np.array(rec.stamp_ns, dtype=np.int64) * 1e-9,
+                np.array(rec.gamma).reshape(-1, 3),
+                np.array(rec.reference).reshape(-1, 3),
+                np.array([t.get("corrected_path_length", np.nan) for t in rec.tracking]),
+                np.array(rec.steering),
+                controller.reference.length,
+            ))
+    return out, rec
+
+
+def reference_curve(config, points: int = 1000):
+    """(points, 3) samples of the configured controller's reference over one lap, or None."""
+    controller = config.make_controller() if config is not None else None
+    return controller.reference.sample(points) if controller is not None else None
+
+
+def plots_from_bag(path: str | os.PathLike, config, out_dir: str | os.PathLike) -> list[str]:
+    """Write the run plots (as ``--transport inprocess`` does) from a bag."""
+    from kite_sim.rundir import write_plots
+
+    summary, rec = summary_from_bag(path, config)
+    return write_plots(rec, reference_curve(config), summary.get("settle_s"), Path(out_dir))

@@ -1,0 +1,380 @@
+"""ROS 2 nodes of the simulated graph: ``kite-plant``, ``kite-sensors`` and ``kite-record``.
+
+What they share lives here: typed-config parameters (every field of the run's config
+dataclasses is a ROS parameter ``section.field[.subfield]``, validated by the same
+config machinery as the in-process runner, so a bad value ends the node with the
+config's one-line reason and exit code 2), clean shutdown on SIGINT/SIGTERM (the nodes
+install their own handlers so that they can finish what they are doing: the recorder
+closes its bag), the spin loop (one SingleThreadedExecutor per process) and a small
+``/diagnostics`` publisher.
+
+See ``docs/ros.md`` for the graph, the lockstep protocol and how to run the nodes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import signal
+import sys
+import time
+import typing
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from kite_msgs_py.config import Config, ConfigError
+
+__all__ = [
+    "StartupError",
+    "flatten",
+    "unflatten",
+    "declare_config",
+    "ShutdownFlag",
+    "spin",
+    "run_node",
+    "Diagnostics",
+    "node_args",
+    "node_main",
+    "monotonic_ns",
+    "cdr_joint_state",
+    "read_joint_state",
+    "names_block",
+    "float64_value",
+    "header_stamp_ns",
+]
+
+#: Parameters every rclpy node has; not part of any config section.
+_BUILTIN_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
+
+
+class StartupError(RuntimeError):
+    """A start-up parameter or condition is invalid; the message is one line."""
+
+
+# ---------------------------------------------------------------------------- parameters
+def flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{"plant": {"kite": {"mass": 13.0}}}`` → ``{"plant.kite.mass": 13.0}``."""
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(flatten(value, name + "."))
+        else:
+            out[name] = value
+    return out
+
+
+def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
+    """Inverse of :func:`flatten`."""
+    out: dict[str, Any] = {}
+    for name, value in flat.items():
+        parts = name.split(".")
+        d = out
+        for p in parts[:-1]:
+            nxt = d.setdefault(p, {})
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"parameter {name} conflicts with parameter {'.'.join(parts[:-1])}")
+            d = nxt
+        if isinstance(d.get(parts[-1]), dict):
+            raise ConfigError(f"parameter {name} is a section, not a value")
+        d[parts[-1]] = value
+    return out
+
+
+def _describe(cls: type[Config], prefix: str) -> dict[str, tuple[Any, str]]:
+    """Flattened default and description of every field of ``cls`` (nested configs too)."""
+    hints = typing.get_type_hints(cls)
+    out: dict[str, tuple[Any, str]] = {}
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        hint = hints.get(f.name)
+        name = f"{prefix}.{f.name}"
+        if isinstance(hint, type) and issubclass(hint, Config):
+            out.update(_describe(hint, name))
+            continue
+        meta = f.metadata
+        if f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
+            default = f.default_factory()  # type: ignore[misc]
+        else:
+            continue
+        unit = meta.get("unit") or ""
+        out[name] = (default, (meta.get("doc") or "") + (f" [{unit}]" if unit else ""))
+    return out
+
+
+def declare_config(node, sections: Mapping[str, type[Config]]) -> dict[str, Config]:
+    """Declare every field of each config section as a parameter and build the configs.
+
+    The node must be made with ``automatically_declare_parameters_from_overrides=True``
+    so that ``--params-file`` and ``-p`` values are declared with their own types; the
+    fields not given are declared here with their defaults and descriptions. A parameter
+    outside the sections, or a value the config refuses, raises :class:`StartupError`
+    with one line. Changes at run time are refused (the values are read at start-up).
+    """
+    from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+
+    declared = set(node.list_parameters([], 0).names)
+    for section, cls in sections.items():
+        for name, (default, doc) in _describe(cls, section).items():
+            if name in declared:
+                continue
+            value = list(default) if isinstance(default, tuple) else default
+            node.declare_parameter(name, value, ParameterDescriptor(description=doc, read_only=True))
+    values: dict[str, Any] = {}
+    for name in node.list_parameters([], 0).names:
+        if name in _BUILTIN_PARAMETERS:
+            continue
+        head = name.split(".", 1)[0]
+        if head not in sections or "." not in name:
+            allowed = ", ".join(sorted(sections))
+            raise StartupError(f"parameter {name} is unknown: parameters are <section>.<field> with section one of "
+                               f"{allowed}")
+        value = node.get_parameter(name).value
+        values[name] = list(value) if isinstance(value, (list, tuple)) or hasattr(value, "tolist") else value
+    nested = unflatten(values)
+    configs = {}
+    try:
+        for section, cls in sections.items():
+            configs[section] = cls.from_dict(nested.get(section))
+    except (ConfigError, TypeError) as exc:
+        raise StartupError(str(exc).splitlines()[0]) from None
+
+    def refuse(params):
+        names = ", ".join(p.name for p in params)
+        return SetParametersResult(successful=False, reason=f"{names}: read at start-up; restart the node to change")
+
+    node.add_on_set_parameters_callback(refuse)
+    return configs
+
+
+# ---------------------------------------------------------------------------- shutdown, spinning
+class ShutdownFlag:
+    """Set by SIGINT / SIGTERM (handlers installed by :meth:`install`)."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+
+    def __bool__(self) -> bool:
+        return self.signal is not None
+
+    def install(self) -> "ShutdownFlag":
+        def handler(signum, _frame):
+            self.signal = signum
+
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
+        return self
+
+
+def spin(executor, stop: Callable[[], bool], poll: Callable[[], float | None] | None = None,
+         wait_s: float = 0.05) -> None:
+    """Spin ``executor`` one callback at a time until ``stop()``.
+
+    ``poll()`` runs after every callback (and every ``wait_s`` when idle); it may return
+    how long the loop may sleep before it wants to run again [s].
+    """
+    timeout = wait_s
+    while not stop():
+        executor.spin_once(timeout_sec=timeout)
+        timeout = wait_s
+        if poll is not None:
+            hint = poll()
+            if hint is not None:
+                timeout = max(0.0, min(wait_s, hint))
+
+
+def run_node(prog: str, argv: list[str] | None, build: Callable[[ShutdownFlag], Any]) -> int:
+    """Common ``main`` of the nodes: init rclpy without its signal handlers, install ours,
+    build the node (``build(flag)`` returns an object with ``node``, ``run(executor)`` and
+    optional ``close()``), run it; a :class:`StartupError` / ``ConfigError`` prints one
+    line on stderr and exits 2."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    argv = list(sys.argv if argv is None else argv)
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    flag = ShutdownFlag().install()
+    app = None
+    code = 0
+    try:
+        app = build(flag)
+        executor = SingleThreadedExecutor()
+        executor.add_node(app.node)
+        code = app.run(executor) or 0
+    except (StartupError, ConfigError) as exc:
+        print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr, flush=True)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if app is not None:
+            try:
+                close = getattr(app, "close", None)
+                if close is not None:
+                    close()
+            finally:
+                app.node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def node_main(prog: str, doc: str, argv: list[str] | None, build: Callable[[ShutdownFlag], Any]) -> int:
+    """``main`` of a node whose only own option is ``--help`` (prints ``doc``)."""
+    own, _ = node_args(argv)
+    if own and own[0] in ("-h", "--help"):
+        print(doc)
+        return 0
+    return run_node(prog, sys.argv if argv is None else [prog, *argv], build)
+
+
+def node_args(argv: list[str] | None) -> tuple[list[str], list[str]]:
+    """Split a command line into (own arguments, ROS arguments from ``--ros-args`` on)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--ros-args" in argv:
+        i = argv.index("--ros-args")
+        return argv[:i], argv[i:]
+    return argv, []
+
+
+# ---------------------------------------------------------------------------- diagnostics
+class Diagnostics:
+    """``/diagnostics`` for one node: :meth:`publish` when the level changes or at least
+    every ``period_ns`` of the given clock (sim or wall time)."""
+
+    def __init__(self, node, name: str, period_ns: int = 1_000_000_000) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from kite_msgs_py import qos, topics
+
+        self.node = node
+        self.name = name
+        self.period_ns = period_ns
+        self._pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.qos_profile(topics.DIAGNOSTICS))
+        self._level = None
+        self._message = None
+        self._last_ns: int | None = None
+
+    def due(self, now_ns: int, level: Any = None, message: str | None = None) -> bool:
+        if self._last_ns is None or level != self._level or message is not None and message != self._message:
+            return True
+        return now_ns - self._last_ns >= self.period_ns or now_ns < self._last_ns
+
+    def publish(self, now_ns: int, level: Any, message: str, values: Mapping[str, Any]) -> None:
+        from kite_msgs_py import diagnostics
+
+        st = diagnostics.status(self.name, level, message, values, hardware_id=self.node.get_fully_qualified_name())
+        try:
+            self._pub.publish(diagnostics.array(now_ns, [st]))
+        except Exception:  # context already shut down
+            return
+        self._level, self._message, self._last_ns = level, message, now_ns
+
+
+def monotonic_ns() -> int:
+    return time.monotonic_ns()
+
+
+# ---------------------------------------------------------------------------- JointState CDR
+# The internal lockstep topics are JointStates of named scalars. rclpy needs ~75 µs to
+# deserialize one with 40 names; these read and write the canonical CDR directly (~5 µs).
+_U32 = __import__("struct").Struct("<I")
+_STAMP = __import__("struct").Struct("<iI")
+
+
+def _align(off: int, n: int) -> int:
+    return off + (-(off - 4) % n)  # CDR alignment counts from the end of the 4-byte encapsulation
+
+
+def cdr_joint_state(stamp_ns: int, names, position, velocity=(), effort=()) -> bytes:
+    """CDR of a JointState (frame ``ground``) with the three float64 sequences."""
+    import numpy as np
+
+    from kite_msgs_py import conversions as cv
+
+    buf = bytearray(cv.cdr_scalars(stamp_ns, names, position)[:-8])  # drop the two empty counts
+    for seq in (velocity, effort):
+        arr = np.ascontiguousarray(np.asarray(seq, dtype="<f8").reshape(-1))
+        buf.extend(b"\x00" * (-(len(buf) - 4) % 4))
+        buf.extend(_U32.pack(arr.size))
+        if arr.size:
+            buf.extend(b"\x00" * (-(len(buf) - 4) % 8))
+            buf.extend(arr.tobytes())
+    return bytes(buf)
+
+
+def read_joint_state(data: bytes, names_block: tuple[bytes, tuple[str, ...]] | None = None):
+    """(stamp [ns], names, position, velocity, effort) of a JointState's CDR bytes.
+
+    ``names_block`` = (the CDR bytes of a known name sequence, its names) skips decoding
+    the names when the message carries exactly those (see :func:`names_block`).
+    Raises ValueError on malformed data.
+    """
+    import numpy as np
+
+    try:
+        sec, nsec = _STAMP.unpack_from(data, 4)
+        off = 12
+        (n,) = _U32.unpack_from(data, off)
+        off += 4 + n  # frame_id
+        off = _align(off, 4)
+        if names_block is not None and data.startswith(names_block[0], off):
+            names = names_block[1]
+            off += len(names_block[0])
+        else:
+            (count,) = _U32.unpack_from(data, off)
+            off += 4
+            out = []
+            for _ in range(count):
+                off = _align(off, 4)
+                (n,) = _U32.unpack_from(data, off)
+                out.append(bytes(data[off + 4: off + 3 + n]).decode())
+                off += 4 + n
+            names = tuple(out)
+        arrays = []
+        for _ in range(3):
+            off = _align(off, 4)
+            (count,) = _U32.unpack_from(data, off)
+            off += 4
+            if count:
+                off = _align(off, 8)
+                if off + 8 * count > len(data):
+                    raise ValueError("sequence runs past the end")
+                arrays.append(np.frombuffer(data, dtype="<f8", count=count, offset=off))
+                off += 8 * count
+            else:
+                arrays.append(np.empty(0))
+    except Exception as exc:  # struct.error, UnicodeDecodeError, ...
+        raise ValueError(f"malformed JointState ({exc})") from None
+    return sec * 1_000_000_000 + nsec, names, arrays[0], arrays[1], arrays[2]
+
+
+def names_block(names) -> tuple[bytes, tuple[str, ...]]:
+    """The CDR bytes of a name sequence as it follows the frame id ``ground``."""
+    from kite_msgs_py import conversions as cv
+
+    data = cv.cdr_scalars(0, names, [0.0] * len(names))
+    off = _align(12 + 4 + len(b"ground") + 1, 4)
+    end = off + 4
+    for name in names:
+        end = _align(end, 4) + 4 + len(name.encode()) + 1
+    return bytes(data[off:end]), tuple(names)
+
+
+def float64_value(data: bytes) -> float:
+    """The value of a std_msgs/Float64's CDR bytes."""
+    return __import__("struct").unpack_from("<d", data, 4)[0]
+
+
+def header_stamp_ns(data: bytes) -> int:
+    """``header.stamp`` [ns] of any stamped message's CDR bytes (the header comes first)."""
+    sec, nsec = _STAMP.unpack_from(data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+def _import_type(msgtype: str):
+    """The rclpy message class of "pkg/msg/Type"."""
+    import importlib
+
+    pkg, ns, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{ns}"), name)

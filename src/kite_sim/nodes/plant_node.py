@@ -1,0 +1,675 @@
+"""``kite-plant``: the kite-and-tether plant as a ROS 2 node, the clock of the simulated graph.
+
+It integrates :class:`kite_sim.plant.KitePlant` (the same object the in-process runner
+flies) over exactly the intervals :class:`kite_sim.runner.ClosedLoop` integrates, so the
+ROS graph and ``--transport inprocess`` give the same numbers for the same seed. Per event
+instant t (integer ns; the event rule of :class:`kite_sim.runner.LockstepSchedule`):
+
+1. apply the commands due at t; at a sample time publish ``sim/truth``;
+2. publish ``/clock`` = t and ``sim/state`` (the instant, with the truth readout at samples);
+3. wait for ``kite-sensors``' ``sim/ack`` of t: which measurement sets it released at t
+   (and the gust grid the plant flies in);
+4. wait for the controller's answer to each released set: one ``kite/controller/reference``
+   stamped with the set's stamp and one ``kite/steering``; the command is applied
+   ``simulation.actuation_latency`` after t. After ``ros.answer_timeout`` (wall) without
+   an answer it reports WARN on ``/diagnostics`` and goes on with the held command;
+5. apply the commands due at t, step to the next instant (the earliest of: end, next
+   sample, next release, next command, next whole second — the in-process runner's
+   progress chunks).
+
+With ``ros.realtime`` the instants are paced to the wall clock (sim time advances with wall
+time, HIL rehearsal) and answers are waited for at most half a sample period.
+
+Parameters: the sections ``simulation``, ``plant``, ``wind``, ``turbulence``, ``sensors``
+of :class:`kite_sim.runner.SimulationConfig` as ``section.field`` (e.g.
+``plant.kite.mass``; ``kite-fly`` writes them with ``--params-file``), and ``ros.*`` of
+:class:`PlantNodeConfig`. See ``docs/ros.md``.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kite_msgs_py import conversions as cv
+from kite_msgs_py import diagnostics as dg
+from kite_msgs_py import qos, topics
+from kite_msgs_py.config import Config, param
+from kite_msgs_py.measurement import ns_from_seconds
+from kite_sim.config import PlantConfig
+from kite_sim.runner import RunSettings
+from kite_sim.sensors import SensorConfig, SensorSuite
+from kite_sim.turbulence import TurbulenceConfig, grid_span, make_wind
+from kite_sim.wind import WindConfig, WindSegment
+
+from . import (
+    Diagnostics,
+    declare_config,
+    float64_value,
+    header_stamp_ns,
+    monotonic_ns,
+    names_block,
+    node_main,
+    read_joint_state,
+    spin,
+)
+
+__all__ = ["NODE_NAME", "PlantNodeConfig", "RemoteWind", "NeedSegment", "PlantNode", "main"]
+
+NODE_NAME = "kite_plant"
+_S = 1_000_000_000
+_ACK_NAMES = names_block(topics.SIM_ACK_NAMES)
+_ACK = {n: i for i, n in enumerate(topics.SIM_ACK_NAMES)}
+
+
+@dataclasses.dataclass(frozen=True)
+class PlantNodeConfig(Config):
+    """ROS-side settings of ``kite-plant`` (parameters ``ros.*``)."""
+
+    section = "ros"
+    answer_timeout: float = param(2.0, gt=0.0, le=3600.0, unit="s",
+                                  doc="wall time to wait for the controller's answers before a WARN and going on")
+    sensors_timeout: float = param(10.0, gt=0.0, le=3600.0, unit="s",
+                                   doc="wall time to wait for kite-sensors' ack before stopping the run (ERROR)")
+    expect_answers: bool = param(True, doc="wait for one steering + reference per released set (false: open loop)")
+    wait_for_operator: bool = param(False, doc="start only after kite/power_setting and winch/reel_speed arrived")
+    realtime: bool = param(False, doc="pace sim time to the wall clock (HIL rehearsal)")
+    start_timeout: float = param(60.0, gt=0.0, unit="s", doc="give up when the graph is not ready after this long")
+    stats_file: str = param("", doc="write the run's statistics (JSON) to this file at the end")
+    exit_when_done: bool = param(True, doc="exit after the final instant (else keep spinning until SIGINT)")
+
+
+class NeedSegment(Exception):
+    """Raised by :class:`RemoteWind` when it does not hold the gusts a segment needs yet."""
+
+    def __init__(self, t0: float, t1: float, position, airspeed) -> None:
+        super().__init__(f"wind segment [{t0}, {t1}] not received yet")
+        self.t0, self.t1 = float(t0), float(t1)
+        self.position = np.array(position if position is not None else (math.nan,) * 3, dtype=float)
+        self.airspeed = float(airspeed) if airspeed is not None else math.nan
+
+
+class RemoteWind:
+    """A :class:`kite_sim.wind.WindModel` whose gusts come from ``kite-sensors``.
+
+    For models whose gust values depend only on the grid index (``none``,
+    ``simplified_dryden``) it holds the grid values the sensors sent ahead and builds
+    exactly the segment :class:`kite_sim.turbulence.TurbulentWind` would. For the full
+    Dryden model, whose grid points depend on the kite's altitude and airspeed at the
+    start of each segment, every segment is asked for (``wind_request``) with the plant's
+    hints and served by the sensors' own ``TurbulentWind``. When a segment is not there,
+    :meth:`segment` raises :class:`NeedSegment` before the plant has changed anything,
+    so the caller can fetch it and retry the very same call.
+    """
+
+    def __init__(self, wind: WindConfig, turbulence: TurbulenceConfig) -> None:
+        self.config = wind
+        self.step = turbulence.grid_step
+        self.hinted = turbulence.model == "dryden"
+        self._first = 0
+        self._values = np.empty((0, 3))
+        self._prepared: tuple[tuple, WindSegment] | None = None
+
+    def add_grid(self, first: int, values: np.ndarray) -> None:
+        """Gust values [m/s] at grid indices first, first + 1, ... (duplicates ignored)."""
+        values = np.asarray(values, dtype=float).reshape(-1, 3)
+        if not len(values):
+            return
+        end = self._first + len(self._values)
+        if not len(self._values):
+            self._first, self._values = first, values.copy()
+            return
+        if first > end:
+            raise ValueError(f"gust grid gap: have up to index {end - 1}, got {first}")
+        new = values[end - first:] if first + len(values) > end else values[:0]
+        if len(new):
+            self._values = np.concatenate((self._values, new))
+
+    def prepare(self, t0: float, t1: float, position, airspeed, seg: WindSegment) -> None:
+        """The exact segment for the call segment(t0, t1, position, airspeed)."""
+        self._prepared = (self._key(t0, t1, position, airspeed), seg)
+
+    @staticmethod
+    def _key(t0, t1, position, airspeed) -> tuple:
+        pos = tuple(float(x) for x in position) if position is not None else None
+        return float(t0), float(t1), pos, None if airspeed is None else float(airspeed)
+
+    def segment(self, t0, t1, kite_position=None, airspeed=None) -> WindSegment:
+        if self.hinted:
+            key = self._key(t0, t1, kite_position, airspeed)
+            if self._prepared is not None and self._prepared[0] == key:
+                seg = self._prepared[1]
+                self._prepared = None
+                return seg
+            raise NeedSegment(t0, t1, kite_position, airspeed)
+        j0, j1 = grid_span(t0, t1, self.step)
+        lo, hi = j0 - self._first, j1 - self._first
+        if lo < 0 or hi >= len(self._values):
+            raise NeedSegment(t0, t1, kite_position, airspeed)
+        seg = WindSegment.make(self.config, j0 * self.step, self.step, self._values[lo: hi + 1])
+        if lo > 0:  # the plant asks in time order: older grid values are never needed again
+            self._values = self._values[lo:]
+            self._first = j0
+        return seg
+
+
+class PlantNode:
+    """The ``kite-plant`` node (see the module docstring)."""
+
+    def __init__(self, stop, node=None) -> None:
+        from rclpy.node import Node
+        from geometry_msgs.msg import PointStamped
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64
+
+        self.stop = stop
+        self.node = node or Node(NODE_NAME, automatically_declare_parameters_from_overrides=True)
+        cfgs = declare_config(self.node, {
+            "simulation": RunSettings, "plant": PlantConfig, "wind": WindConfig,
+            "turbulence": TurbulenceConfig, "sensors": SensorConfig, "ros": PlantNodeConfig,
+        })
+        self.settings: RunSettings = cfgs["simulation"]
+        self.plant_config: PlantConfig = cfgs["plant"]
+        self.wind_config: WindConfig = cfgs["wind"]
+        self.turbulence: TurbulenceConfig = cfgs["turbulence"]
+        self.ros: PlantNodeConfig = cfgs["ros"]
+        self.grid = SensorSuite(cfgs["sensors"])  # only its sample grid is used
+        self._grid_index = 0
+        self.end_ns = ns_from_seconds(self.settings.duration)
+        self.actuation_ns = ns_from_seconds(self.settings.actuation_latency)
+        self.remote = None if self.turbulence.is_calm else RemoteWind(self.wind_config, self.turbulence)
+        self.plant = None
+
+        n = self.node
+        self._pub_clock = n.create_publisher(Clock, topics.CLOCK, qos.qos_profile(topics.CLOCK))
+        self._pub_state = n.create_publisher(JointState, topics.SIM_STATE, qos.qos_profile(topics.SIM_STATE))
+        self._pub_truth = n.create_publisher(JointState, topics.SIM_TRUTH, qos.qos_profile(topics.SIM_TRUTH))
+        self._sub_ack = n.create_subscription(JointState, topics.SIM_ACK, self._on_ack,
+                                              qos.qos_profile(topics.SIM_ACK), raw=True)
+        self._sub_steering = n.create_subscription(Float64, topics.STEERING, self._on_steering,
+                                                   qos.qos_profile(topics.STEERING), raw=True)
+        self._sub_reference = n.create_subscription(PointStamped, topics.REFERENCE, self._on_reference,
+                                                    qos.qos_profile(topics.REFERENCE), raw=True)
+        self._sub_power = n.create_subscription(Float64, topics.POWER_SETTING, self._on_power,
+                                                qos.qos_profile(topics.POWER_SETTING), raw=True)
+        self._sub_reel = n.create_subscription(Float64, topics.REEL_SPEED, self._on_reel,
+                                               qos.qos_profile(topics.REEL_SPEED), raw=True)
+        self.diag = Diagnostics(n, "plant")
+
+        # run state
+        self.phase = "starting"  # starting | ack | answers | wind | paused | done
+        self.now_ns = 0
+        self._wall_start_ns: int | None = None
+        self._created_ns = monotonic_ns()
+        self._deadline_ns: int | None = None
+        self._sensors_ready = False
+        self._operator = {"power_setting": None, "reel_speed": None}
+        self._commands: collections.deque[list] = collections.deque()  # [due_ns, value or None]
+        self._awaiting: dict[int, int] = {}  # stamp -> publish wall time [ns] of sets not yet answered
+        self._early: dict[int, int] = {}  # stamp -> receive wall time [ns] of answers that came before the ack
+        self._timed_out: set[int] = set()  # stamps given up on
+        self._released_now: list[int] = []
+        self._steering_fifo: collections.deque[float] = collections.deque()
+        self._next_release_ns: int | None = None
+        self._pending_step: tuple[int, str] | None = None  # (target_ns, "step" | "construct")
+        self._wind_need: NeedSegment | None = None
+        self._finished = False
+        self._level = dg.STALE
+        self._message = "waiting for kite-sensors, the controller and the operator"
+        self.stats: dict[str, Any] = {
+            "instants": 0, "samples": 0, "sets_released": 0, "answers": 0, "answer_timeouts": 0,
+            "unanswered_sets": 0, "late_answers": 0, "unsolicited_commands": 0, "rejected_commands": 0,
+            "stray_acks": 0, "wind_requests": 0, "bad_messages": 0, "callback_errors": 0,
+        }
+        self.command_latency_ns: list[int] = []
+        self.wall_ns = {"ack": 0, "answers": 0, "wind": 0, "step": 0, "publish": 0}  # where the run's wall time goes
+        self._phase_since = 0
+        self.status = "starting"
+        self.status_reason = ""
+        self.exit_code = 0
+        n.get_logger().info(
+            f"kite-plant ready: {self.settings.duration:g} s, actuation latency {self.settings.actuation_latency:g} s, "
+            f"turbulence {self.turbulence.model}, {'realtime' if self.ros.realtime else 'sim-time lockstep'}")
+
+    # ------------------------------------------------------------------ plant construction
+    def _build_plant(self) -> bool:
+        """Construct the plant (its constructor asks the wind model once); False when
+        the wind for that first call has to be fetched first."""
+        from kite_sim.plant import KitePlant
+
+        wind = self.remote if self.remote is not None else make_wind(self.wind_config, self.turbulence)
+        try:
+            plant = KitePlant(self.plant_config, wind)
+        except NeedSegment as need:
+            self._request_wind(need, 0, "construct")
+            return False
+        plant.set_controls(steering=0.0, reel_speed=self.settings.reel_speed)
+        for name, value in self._operator.items():
+            if value is not None:
+                plant.set_controls(**{name: value})
+        self.plant = plant
+        return True
+
+    # ------------------------------------------------------------------ callbacks
+    def _guard(fn):  # noqa: N805 - decorator: a callback never kills the node
+        def wrapper(self, *args):
+            try:
+                fn(self, *args)
+            except Exception as exc:  # noqa: BLE001
+                self.stats["callback_errors"] += 1
+                self.node.get_logger().error(f"{fn.__name__}: {exc!r}", throttle_duration_sec=1.0)
+        wrapper.__name__ = fn.__name__
+        return wrapper
+
+    @_guard
+    def _on_power(self, data: bytes) -> None:
+        self._operator_value("power_setting", data)
+
+    @_guard
+    def _on_reel(self, data: bytes) -> None:
+        self._operator_value("reel_speed", data)
+
+    def _operator_value(self, name: str, data: bytes) -> None:
+        value = float64_value(data)
+        if not math.isfinite(value):
+            self.stats["rejected_commands"] += 1
+            return
+        self._operator[name] = value
+        if self.plant is not None:
+            self.plant.set_controls(**{name: value})
+
+    @_guard
+    def _on_steering(self, data: bytes) -> None:
+        value = float64_value(data)
+        if not math.isfinite(value):
+            self.stats["rejected_commands"] += 1
+            self.node.get_logger().warning("non-finite kite/steering ignored", throttle_duration_sec=1.0)
+            return
+        self._steering_fifo.append(value)
+        self._check_answers()
+
+    @_guard
+    def _on_reference(self, data: bytes) -> None:
+        stamp = header_stamp_ns(data)
+        now = monotonic_ns()
+        wall = self._awaiting.pop(stamp, None)
+        if wall is None:
+            if stamp in self._timed_out:
+                self.stats["late_answers"] += 1
+            else:  # the answer overtook the sensors' ack of its release: keep it for the ack
+                self._early[stamp] = now
+                if len(self._early) > 1000:
+                    self._early.pop(next(iter(self._early)))
+            return
+        self.stats["answers"] += 1
+        self.command_latency_ns.append(now - wall)
+        self._check_answers()
+
+    @_guard
+    def _on_ack(self, data: bytes) -> None:
+        try:
+            stamp, names, pos, vel, eff = read_joint_state(data, _ACK_NAMES)
+            if names != topics.SIM_ACK_NAMES:
+                raise ValueError(f"unexpected names {names[:3]}...")
+        except ValueError as exc:
+            self.stats["bad_messages"] += 1
+            self.node.get_logger().warning(f"bad sim/ack: {exc}", throttle_duration_sec=1.0)
+            return
+        if pos[_ACK["hello"]] == 1.0:
+            self._add_wind(pos, eff)
+            self._sensors_ready = True
+            return
+        if stamp != self.now_ns:
+            self.stats["stray_acks"] += 1
+            return
+        if self.phase == "wind":
+            self._add_wind(pos, eff)
+            self._wind_arrived()
+            return
+        if self.phase != "ack":
+            self.stats["stray_acks"] += 1
+            return
+        self._add_wind(pos, eff)
+        nr = int(pos[_ACK["next_release_ns"]])
+        self._next_release_ns = nr if nr >= 0 else None
+        pairs = vel.reshape(-1, 2) if vel.size else np.empty((0, 2))
+        self._released_now = []
+        for s, wall in pairs:
+            s = int(s)
+            self._released_now.append(s)
+            self.stats["sets_released"] += 1
+            if self.ros.expect_answers:
+                self._commands.append([self.now_ns + self.actuation_ns, None])
+                early = self._early.pop(s, None)
+                if early is None:
+                    self._awaiting[s] = int(wall)
+                else:
+                    self.stats["answers"] += 1
+                    self.command_latency_ns.append(early - int(wall))
+        self._mark("answers")
+        self._deadline_ns = monotonic_ns() + self._answer_wait_ns()
+        self._check_answers()
+
+    def _add_wind(self, pos, eff) -> None:
+        if self.remote is None or not eff.size:
+            return
+        if pos[_ACK["segment"]] == 1.0:
+            need = self._wind_need
+            if need is None:
+                return
+            seg = WindSegment.make(self.wind_config, float(pos[_ACK["segment_t0"]]), float(pos[_ACK["segment_dt"]]),
+                                   eff.reshape(-1, 3))
+            self.remote.prepare(need.t0, need.t1, None if np.isnan(need.position).all() else need.position,
+                                None if math.isnan(need.airspeed) else need.airspeed, seg)
+        else:
+            first = int(pos[_ACK["gust_first"]])
+            if first >= 0:
+                self.remote.add_grid(first, eff.reshape(-1, 3))
+
+    # ------------------------------------------------------------------ the instant
+    def _answer_wait_ns(self) -> int:
+        wait = self.ros.answer_timeout
+        if self.ros.realtime:
+            wait = min(wait, 0.5 * self.grid.period_ns * 1e-9)
+        return ns_from_seconds(wait)
+
+    def _apply_due(self) -> None:
+        while self._commands and self._commands[0][0] <= self.now_ns and self._commands[0][1] is not None:
+            self.plant.set_controls(steering=self._commands.popleft()[1])
+
+    def _mark(self, phase: str) -> None:
+        t = monotonic_ns()
+        if self.phase in self.wall_ns:
+            self.wall_ns[self.phase] += t - self._phase_since
+        self._phase_since = t
+        self.phase = phase
+
+    def _begin_instant(self) -> None:
+        t_begin = monotonic_ns()
+        self._mark("instant")
+        now = self.now_ns
+        self.stats["instants"] += 1
+        self._apply_due()
+        sampled = now == self.grid.sample_time_ns(self._grid_index)
+        values = np.zeros(len(topics.SIM_STATE_NAMES))
+        self._pub_clock.publish(cv.cdr_clock(now))  # first: everything of this instant is logged at `now`
+        if sampled:
+            self.stats["samples"] += 1
+            while self.grid.sample_time_ns(self._grid_index) <= now:
+                self._grid_index += 1
+            s = self.plant.sample()
+            self._pub_truth.publish(cv.cdr_scalars(now, topics.SIM_TRUTH_NAMES, [
+                s.tether_length, float(np.linalg.norm(s.ground_force)), float(s.node_count)]))
+            values[0] = 1.0
+            values[9:] = np.concatenate((
+                [s.time], s.position, s.velocity, s.acceleration, s.wind, s.apparent_wind, s.pod_vector,
+                s.attitude, [s.angle_of_attack, s.tether_length], s.ground_force, [float(s.node_count)]))
+        self._pub_state.publish(cv.cdr_scalars(now, topics.SIM_STATE_NAMES, values))
+        self.wall_ns["publish"] += monotonic_ns() - t_begin
+        self._phase_since = monotonic_ns()
+        self.phase = "ack"
+        self._deadline_ns = monotonic_ns() + ns_from_seconds(self.ros.sensors_timeout)
+        if self.diag.due(now, self._level):
+            self._publish_diagnostics()
+
+    def _check_answers(self) -> None:
+        if self.phase != "answers":
+            return
+        if any(s in self._awaiting for s in self._released_now):
+            return
+        unfilled = sum(1 for c in self._commands if c[1] is None)
+        if len(self._steering_fifo) < unfilled:
+            return
+        self._finish_instant()
+
+    def _finish_instant(self) -> None:
+        for c in self._commands:  # answers fill the command slots in release order
+            if c[1] is None:
+                c[1] = self._steering_fifo.popleft()
+        while self._steering_fifo:  # commands nobody waited for (watchdog, late answers)
+            self.stats["unsolicited_commands"] += 1
+            self._commands.append([self.now_ns + self.actuation_ns, self._steering_fifo.popleft()])
+        self._apply_due()
+        if self.now_ns >= self.end_ns:
+            self._finish_run("completed", "")
+            return
+        self._step_to(self._next_event_ns())
+
+    def _next_event_ns(self) -> int:
+        now = self.now_ns
+        candidates = [self.end_ns, self.grid.sample_time_ns(self._grid_index), (now // _S + 1) * _S]
+        if self._next_release_ns is not None:
+            candidates.append(self._next_release_ns)
+        if self._commands:
+            candidates.append(self._commands[0][0])
+        later = [c for c in candidates if c > now]
+        return min(later) if later else self.end_ns
+
+    def _step_to(self, target_ns: int) -> None:
+        self._mark("step")
+        try:
+            self.plant.step((target_ns - self.now_ns) * 1e-9)
+        except NeedSegment as need:
+            self._request_wind(need, target_ns, "step")
+            return
+        self._mark("stepped")
+        self._after_step(target_ns)
+
+    def _after_step(self, target_ns: int) -> None:
+        self.now_ns = target_ns
+        if self.plant.status != "running":
+            self._finish_run(self.plant.status, self.plant.status_reason)
+            return
+        if self.ros.realtime:
+            self.phase = "paused"
+            return
+        self._begin_instant()
+
+    def _request_wind(self, need: NeedSegment, target_ns: int, what: str) -> None:
+        self.stats["wind_requests"] += 1
+        self._wind_need = need
+        self._pending_step = (target_ns, what)
+        values = np.zeros(len(topics.SIM_STATE_NAMES))
+        values[2:9] = [1.0, need.t0, need.t1, *need.position, need.airspeed]
+        self._pub_state.publish(cv.cdr_scalars(self.now_ns, topics.SIM_STATE_NAMES, values))
+        self._resume_phase = "starting" if self.phase == "starting" else "stepped"
+        self._mark("wind")
+        self._deadline_ns = monotonic_ns() + ns_from_seconds(self.ros.sensors_timeout)
+
+    def _wind_arrived(self) -> None:
+        target, what = self._pending_step
+        self._pending_step = None
+        self._mark(self._resume_phase if what == "construct" else "step")
+        if what == "construct":
+            if self._build_plant():
+                self._start()
+            return
+        try:
+            self.plant.step((target - self.now_ns) * 1e-9)
+        except NeedSegment as need:  # still missing (should not happen): ask again
+            self._request_wind(need, target, "step")
+            return
+        self._wind_need = None
+        self._mark("stepped")
+        self._after_step(target)
+
+    # ------------------------------------------------------------------ start, end
+    def _graph_ready(self) -> bool:
+        if not self._sensors_ready or self._pub_state.get_subscription_count() < 1:
+            return False
+        if self.ros.expect_answers and (self._sub_steering.get_publisher_count() < 1
+                                        or self._sub_reference.get_publisher_count() < 1):
+            return False
+        if self.ros.wait_for_operator and any(v is None for v in self._operator.values()):
+            return False
+        return True
+
+    def _start(self) -> None:
+        self._wall_start_ns = monotonic_ns()
+        self.status = "running"
+        self._level, self._message = dg.OK, "stepping"
+        self.node.get_logger().info("graph ready: starting the run at t = 0")
+        self._begin_instant()
+
+    def _finish_run(self, status: str, reason: str) -> None:
+        self.phase = "done"
+        self.status = status
+        self.status_reason = reason
+        self._wall_end_ns = monotonic_ns()
+        values = np.zeros(len(topics.SIM_STATE_NAMES))
+        values[1] = 1.0
+        try:
+            self._pub_state.publish(cv.cdr_scalars(self.now_ns, topics.SIM_STATE_NAMES, values))
+            self._pub_clock.publish(cv.cdr_clock(self.now_ns))
+        except Exception:  # noqa: BLE001 - shutting down
+            pass
+        if status in ("completed", "crashed", "diverged"):
+            self._level, self._message = dg.OK, f"run {status} at t = {self.now_ns * 1e-9:.3f} s"
+        else:
+            self._level, self._message = dg.ERROR, f"run stopped: {reason}"
+        self._publish_diagnostics()
+        self._write_stats()
+        self.node.get_logger().info(f"run {status} at t = {self.now_ns * 1e-9:.3f} s {reason}".rstrip())
+        self._finished = True
+
+    def summary(self) -> dict[str, Any]:
+        lat = np.array(self.command_latency_ns, dtype=float) * 1e-6
+        wall = None
+        if self._wall_start_ns is not None:
+            wall = (getattr(self, "_wall_end_ns", None) or monotonic_ns()) - self._wall_start_ns
+        out = {
+            "status": self.status,
+            "status_reason": self.status_reason,
+            "duration_s": self.now_ns * 1e-9,
+            "end_ns": self.now_ns,
+            "run_wall_s": wall * 1e-9 if wall is not None else None,
+            "startup_wall_s": ((self._wall_start_ns or monotonic_ns()) - self._created_ns) * 1e-9,
+            "realtime_factor": (self.now_ns / wall) if wall else None,
+            "tether_length_end_m": self.plant.tether_length if self.plant is not None else None,
+            "plant_steps": self.plant.stats.steps if self.plant is not None else 0,
+            "command_latency_ms_median": float(np.median(lat)) if lat.size else None,
+            "command_latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
+            "command_latency_ms_max": float(lat.max()) if lat.size else None,
+            "wall_s_by_phase": {k: v * 1e-9 for k, v in self.wall_ns.items()},
+            **self.stats,
+        }
+        return out
+
+    def _write_stats(self) -> None:
+        if not self.ros.stats_file:
+            return
+        path = Path(self.ros.stats_file)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(json.dumps(self.summary(), indent=2, sort_keys=True) + "\n")
+        tmp.replace(path)
+
+    def _publish_diagnostics(self) -> None:
+        s = self.stats
+        values = {
+            "sim_time_s": self.now_ns * 1e-9,
+            "phase": self.phase,
+            "instants": s["instants"],
+            "sets_released": s["sets_released"],
+            "answers": s["answers"],
+            "answer_timeouts": s["answer_timeouts"],
+            "unanswered_sets": s["unanswered_sets"],
+            "late_answers": s["late_answers"],
+            "unsolicited_commands": s["unsolicited_commands"],
+            "rejected_commands": s["rejected_commands"],
+            "wind_requests": s["wind_requests"],
+            "callback_errors": s["callback_errors"],
+            "steering": self.plant.steering if self.plant is not None else 0.0,
+            "plant_status": self.plant.status if self.plant is not None else "not built",
+        }
+        self.diag.publish(self.now_ns, self._level, self._message, values)
+
+    # ------------------------------------------------------------------ polling
+    def poll(self) -> float | None:
+        """Start-up, timeouts and real-time pacing; returns how soon to poll again [s]."""
+        now_wall = monotonic_ns()
+        if self.phase == "starting":
+            if self._graph_ready():
+                if self.plant is not None or self._build_plant():
+                    self._start()
+            elif now_wall - self._created_ns > ns_from_seconds(self.ros.start_timeout):
+                self.exit_code = 3
+                self._finish_run("error", f"graph not ready after {self.ros.start_timeout:g} s "
+                                 f"(sensors ready: {self._sensors_ready}, controller matched: "
+                                 f"{self._sub_steering.get_publisher_count() > 0})")
+            elif self.diag.due(0, self._level):
+                self._publish_diagnostics()
+            return 0.02
+        if self.phase == "paused":
+            due = self._wall_start_ns + self.now_ns
+            if now_wall >= due:
+                self._begin_instant()
+                return None
+            return (due - now_wall) * 1e-9
+        if self.phase in ("ack", "answers", "wind") and self._deadline_ns is not None and now_wall > self._deadline_ns:
+            if self.phase == "answers":
+                self._answer_timeout()
+            else:
+                self.exit_code = 3
+                self._finish_run("error", f"kite-sensors did not answer instant t = {self.now_ns * 1e-9:.3f} s "
+                                 f"within {self.ros.sensors_timeout:g} s")
+        return None
+
+    def _answer_timeout(self) -> None:
+        missing = [s for s in self._released_now if s in self._awaiting]
+        unfilled = sum(1 for c in self._commands if c[1] is None)
+        lacking = max(0, unfilled - len(self._steering_fifo))
+        self.stats["answer_timeouts"] += 1
+        self.stats["unanswered_sets"] += max(len(missing), lacking)
+        for s in missing:
+            self._awaiting.pop(s, None)
+            self._timed_out.add(s)
+        # drop the slots no answer will fill; the plant goes on with the held command
+        dropped = 0
+        for c in reversed(self._commands):
+            if dropped >= lacking:
+                break
+            if c[1] is None:
+                self._commands.remove(c)
+                dropped += 1
+        self._level = dg.WARN
+        self._message = (f"controller did not answer {max(len(missing), lacking)} set(s) within "
+                         f"{self._answer_wait_ns() * 1e-9:g} s (last at t = {self.now_ns * 1e-9:.3f} s); "
+                         "going on with the held command")
+        if not self.ros.realtime:
+            self.node.get_logger().warning(self._message, throttle_duration_sec=1.0)
+        self._publish_diagnostics()
+        self._finish_instant()
+
+    # ------------------------------------------------------------------ main loop
+    def run(self, executor) -> int:
+        spin(executor, lambda: bool(self.stop) or (self._finished and self.ros.exit_when_done), self.poll)
+        if self._finished:
+            # let the final messages reach their subscribers before the process goes
+            for pub in (self._pub_state, self._pub_clock):
+                try:
+                    from rclpy.duration import Duration
+
+                    pub.wait_for_all_acked(Duration(seconds=1.0))
+                except Exception:  # noqa: BLE001
+                    pass
+        else:
+            self.status, self.status_reason = "interrupted", "stopped by a signal"
+            self._write_stats()
+        return self.exit_code
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script ``kite-plant`` (``--ros-args --params-file run.yaml -p plant.kite.mass:=14``)."""
+    return node_main("kite-plant", __doc__, argv, PlantNode)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

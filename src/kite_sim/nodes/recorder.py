@@ -1,0 +1,288 @@
+"""``kite-record``: record topics to a rosbag2-compatible MCAP bag, raw bytes, no re-encoding.
+
+Every topic is subscribed with ``raw=True`` and the contract's QoS and written as received
+(:class:`kite_msgs_py.bag.BagWriter`: chunks reach the disk at least every 0.5 s, so a
+recorder killed with SIGKILL leaves every message older than 1 s readable; SIGINT or
+SIGTERM drain the subscriptions for ``ros.drain`` s and close the bag indexed, with its
+``metadata.yaml``).
+
+Log times. With ``ros.sim_time`` (what ``kite-fly`` uses) the log time of a message is the
+sim time that was current when it was *published*: the recorder keeps the history of
+``/clock`` with each message's DDS source timestamp and gives a message the ``/clock``
+value that was last published before it. In the lockstep graph every message of an
+instant is published after that instant's ``/clock`` and before the next one, so the log
+times are exact and independent of how far the recorder lags behind — a measurement set
+is logged at its release time (stamp + latency), a command at the instant it answers, as
+the in-process runner logs them. Telemetry published by the controller after its command
+may be logged at the next instant if the plant is quicker. Without ``ros.sim_time`` the
+log time is the receive time on the wall clock.
+
+Usage::
+
+    kite-record --out runs/hil/bag                       # the contract topics (topics.RECORDED_TOPICS)
+    kite-record --out b --topics measurement kite/steering --sim-time --ros-args -r __ns:=/kite1
+"""
+
+from __future__ import annotations
+
+import argparse
+import bisect
+import dataclasses
+import functools
+import sys
+import time
+
+from kite_msgs_py import diagnostics as dg
+from kite_msgs_py import qos, topics
+from kite_msgs_py.config import Config, param
+
+from . import Diagnostics, StartupError, declare_config, header_stamp_ns, node_args, run_node, spin
+
+__all__ = ["NODE_NAME", "RecorderConfig", "Recorder", "parse_topics", "main"]
+
+NODE_NAME = "kite_recorder"
+#: group names accepted in topic lists
+TOPIC_GROUPS = {
+    "measurement": topics.MEASUREMENT_TOPICS,
+    "commands": topics.COMMAND_TOPICS,
+    "telemetry": topics.TELEMETRY_TOPICS,
+    "all": topics.RECORDED_TOPICS,
+}
+_CLOCK_HISTORY = 20000
+#: reader history depth of every recorded topic [messages]
+READER_DEPTH = 1000
+
+
+@dataclasses.dataclass(frozen=True)
+class RecorderConfig(Config):
+    """Settings of ``kite-record`` (parameters ``ros.*``; the command line sets them too)."""
+
+    section = "ros"
+    output: str = param("", doc="bag directory to create (must not exist or be empty)")
+    topics: str = param("", doc="topics to record, separated by commas or spaces (names or groups "
+                                "measurement, commands, telemetry, all); empty: all contract topics")
+    require: str = param("", doc="topics that must have a matched publisher before the recorder reports ready")
+    sim_time: bool = param(False, doc="log times from /clock at publication (exact in the lockstep graph)")
+    drain: float = param(0.3, ge=0.0, le=60.0, unit="s", doc="on SIGINT/SIGTERM keep receiving this long")
+    flush_interval: float = param(0.5, gt=0.0, le=10.0, unit="s", doc="close a bag chunk at least this often")
+
+
+def parse_topics(text: str | list[str] | tuple[str, ...]) -> tuple[str, ...]:
+    """Topic names from a list or a comma/space-separated string; groups expanded, order kept."""
+    items = text.replace(",", " ").split() if isinstance(text, str) else [t for x in text for t in
+                                                                          x.replace(",", " ").split()]
+    out: list[str] = []
+    for item in items:
+        for t in TOPIC_GROUPS.get(item, (item,)):
+            if t not in out:
+                out.append(t)
+    return tuple(out)
+
+
+class Recorder:
+    """The ``kite-record`` node (see the module docstring)."""
+
+    def __init__(self, stop, cli: argparse.Namespace | None = None, node=None) -> None:
+        from rclpy.node import Node
+        from rosgraph_msgs.msg import Clock
+
+        from kite_msgs_py.bag import BagWriter
+
+        from . import _import_type
+
+        self.stop = stop
+        self.node = node or Node(NODE_NAME, automatically_declare_parameters_from_overrides=True)
+        cfg: RecorderConfig = declare_config(self.node, {"ros": RecorderConfig})["ros"]
+        if cli is not None:
+            changes = {k: v for k, v in (("output", cli.out), ("topics", " ".join(cli.topics or []) or None),
+                                         ("require", " ".join(cli.require or []) or None),
+                                         ("drain", cli.drain)) if v is not None}
+            if cli.sim_time:
+                changes["sim_time"] = True
+            cfg = cfg.replace(**changes)
+        if not cfg.output:
+            raise StartupError("ros.output (--out) is required: the bag directory to write")
+        self.config = cfg
+        names = parse_topics(cfg.topics) or topics.RECORDED_TOPICS
+        required = parse_topics(cfg.require)
+        unknown = [t for t in required if t not in names]
+        if unknown:
+            raise StartupError(f"required topic {unknown[0]} is not among the recorded topics")
+        types = {}
+        for t in names:
+            try:
+                types[t] = topics.message_type(t)
+            except KeyError:
+                raise StartupError(f"topic {t} is not a kitetrack topic; its type is unknown") from None
+        if topics.CLOCK in names:
+            raise StartupError("/clock is not recorded: the log times are sim time already")
+        namespace = self.node.get_namespace()
+        try:
+            self.bag = BagWriter(cfg.output, namespace="" if namespace == "/" else namespace,
+                                 flush_interval_s=cfg.flush_interval)
+        except (FileExistsError, OSError) as exc:
+            raise StartupError(f"cannot create bag {cfg.output}: {exc}") from None
+        n = self.node
+        self._clock_src: list[int] = []
+        self._clock_sim: list[int] = []
+        self._clock_type = Clock
+        self._clock_trimmed = False
+        self._clock_sub = None
+        if cfg.sim_time:
+            from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+            # created first: when /clock and data are both waiting, the executor takes /clock first
+            self._clock_sub = n.create_subscription(
+                Clock, topics.CLOCK, self._on_clock, QoSProfile(depth=READER_DEPTH, reliability=ReliabilityPolicy.RELIABLE),
+                raw=True)
+        self.counts = {t: 0 for t in names}
+        self._subs = {}
+        for t in names:
+            self.bag.add_topic(t, types[t], qos.qos_spec(t))
+            self._subs[t] = n.create_subscription(_import_type(types[t]), t, functools.partial(self._on_message, t),
+                                                  self._reader_qos(t), raw=True)
+        self.required = required
+        self.ready = not required
+        self.errors = 0
+        self.diag = Diagnostics(n, "recorder")
+        self.closed = False
+        n.get_logger().info(f"recording {len(names)} topics to {cfg.output} "
+                            f"({'sim time from /clock' if cfg.sim_time else 'wall time'})")
+
+    @staticmethod
+    def _reader_qos(topic: str):
+        """The contract's QoS with a deep reader history: a recorder that lags behind for a
+        moment (a chunk being compressed, a slow wake-up) must queue, not overwrite. Depth
+        is not part of QoS matching, so every contract publisher still matches."""
+        profile = qos.qos_profile(topic)
+        profile.depth = READER_DEPTH
+        return profile
+
+    # ------------------------------------------------------------------ time
+    def _add_clock(self, item) -> None:
+        data, info = item
+        src = int(info.get("source_timestamp", 0)) if isinstance(info, dict) else 0
+        self._clock_src.append(src)
+        self._clock_sim.append(header_stamp_ns(data))  # Clock = one builtin_interfaces/Time
+        if len(self._clock_src) > _CLOCK_HISTORY:
+            del self._clock_src[: _CLOCK_HISTORY // 2]
+            del self._clock_sim[: _CLOCK_HISTORY // 2]
+            self._clock_trimmed = True
+
+    def _on_clock(self, data, info) -> None:
+        self._add_clock((data, info))
+
+    def _drain_clock(self) -> None:
+        sub = self._clock_sub
+        with sub.handle:
+            while True:
+                item = sub.handle.take_message(self._clock_type, True)
+                if item is None:
+                    return
+                self._add_clock(item)
+
+    def now_ns(self) -> int:
+        if self.config.sim_time:
+            return self._clock_sim[-1] if self._clock_sim else 0
+        return time.time_ns()
+
+    def _log_time(self, info) -> int:
+        if not self.config.sim_time:
+            t = int(info.get("received_timestamp", 0)) if isinstance(info, dict) else 0
+            return t or time.time_ns()
+        self._drain_clock()
+        if not self._clock_src:
+            return 0
+        src = int(info.get("source_timestamp", 0)) if isinstance(info, dict) else 0
+        i = bisect.bisect_right(self._clock_src, src) - 1 if src else len(self._clock_src) - 1
+        if i < 0:  # published before the first /clock we know of
+            return self._clock_sim[0] if self._clock_trimmed else 0
+        return self._clock_sim[i]
+
+    # ------------------------------------------------------------------ data
+    def _on_message(self, topic: str, data: bytes, info) -> None:
+        self._write(topic, data, info)
+        # Take everything else that is waiting now, on every topic: one executor cycle costs
+        # far more than a take, and a recorder that falls more than a writer's history
+        # depth (10) behind loses messages.
+        for name, sub in self._subs.items():
+            try:
+                with sub.handle:
+                    while True:
+                        item = sub.handle.take_message(sub.msg_type, True)
+                        if item is None:
+                            break
+                        self._write(name, item[0], item[1])
+            except Exception as exc:  # noqa: BLE001 - destroyed while shutting down
+                self.errors += 1
+                self.node.get_logger().error(f"{name}: {exc!r}", throttle_duration_sec=1.0)
+
+    def _write(self, topic: str, data: bytes, info) -> None:
+        try:
+            t = self._log_time(info)
+            self.bag.write(topic, data, t, t if self.config.sim_time else None)
+            self.counts[topic] += 1
+        except Exception as exc:  # noqa: BLE001 - never die on a message
+            self.errors += 1
+            self.node.get_logger().error(f"{topic}: {exc!r}", throttle_duration_sec=1.0)
+
+    # ------------------------------------------------------------------ readiness, diagnostics
+    def _check_ready(self) -> bool:
+        return all(self._subs[t].get_publisher_count() >= 1 for t in self.required)
+
+    def poll(self) -> float | None:
+        if not self.ready and self._check_ready():
+            self.ready = True
+            self.node.get_logger().info("every required topic has a publisher: ready")
+            self._publish_diagnostics(force=True)
+        elif self.diag.due(self.now_ns(), dg.OK if self.ready else dg.STALE):
+            self._publish_diagnostics()
+        return None
+
+    def _publish_diagnostics(self, force: bool = False) -> None:
+        level = dg.OK if self.ready else dg.STALE
+        message = "recording" if self.ready else "waiting for publishers of the required topics"
+        if self.errors:
+            level, message = dg.WARN, f"recording; {self.errors} message(s) could not be written"
+        values = {"ready": self.ready, "messages": sum(self.counts.values()), "errors": self.errors,
+                  "bag": self.config.output}
+        if not self.ready:
+            values["missing"] = " ".join(t for t in self.required if self._subs[t].get_publisher_count() < 1)
+        self.diag.publish(self.now_ns(), level, message, values)
+
+    def run(self, executor) -> int:
+        spin(executor, lambda: bool(self.stop), self.poll, wait_s=0.1)
+        # drain what is still in flight, then close the bag cleanly
+        end = time.monotonic() + self.config.drain
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.02)
+        self.close()
+        return 0
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self.bag.close()
+            self.node.get_logger().info(f"bag closed: {sum(self.counts.values())} messages in {self.config.output}")
+
+
+def make_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="kite-record", description="Record kitetrack topics to an MCAP bag "
+                                "(rosbag2 layout). ROS arguments follow --ros-args.")
+    p.add_argument("--out", help="bag directory to create (parameter ros.output)")
+    p.add_argument("--topics", nargs="+", help="topics or groups (measurement, commands, telemetry, all)")
+    p.add_argument("--require", nargs="+", help="topics that need a publisher before the recorder reports ready")
+    p.add_argument("--sim-time", action="store_true", help="log times from /clock (sim time)")
+    p.add_argument("--drain", type=float, help="seconds to keep receiving after SIGINT/SIGTERM")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script ``kite-record``."""
+    own, ros = node_args(argv)
+    cli = make_parser().parse_args(own)
+    return run_node("kite-record", ["kite-record", *ros], lambda stop: Recorder(stop, cli))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

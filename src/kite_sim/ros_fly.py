@@ -1,0 +1,342 @@
+"""``kite-fly --transport ros``: the ROS 2 graph of a run, started, watched and stopped.
+
+:func:`run_ros` starts four processes — ``kite-record``, ``kite-controller``,
+``kite-sensors`` and ``kite-plant`` — in their own ROS domain (``ROS_DOMAIN_ID`` from the
+environment, else one picked from the process id; discovery limited to localhost), gives
+them one parameters file written from the :class:`~kite_sim.runner.SimulationConfig`
+(``RUN/ros/params.yaml``), and acts as the operator: once the recorder reports that every
+topic it records has a publisher, it publishes ``kite/power_setting`` and
+``winch/reel_speed``, which is the plant's signal to start. The plant then runs the
+lockstep in sim time (see :mod:`kite_sim.nodes.plant_node`) and exits when the run is over;
+the others are stopped with SIGINT, the recorder last so the bag closes indexed. The run
+directory is the in-process one — ``summary.json`` (built from the bag by
+:mod:`kite_sim.bagrun`), ``config.yaml``, ``bag/``, the plots — plus ``ros/`` with the
+parameters file, one log per node and the plant's statistics.
+
+SIGINT or SIGTERM to ``kite-fly`` stops every node the same way (bag closed, summary with
+status ``interrupted``). No process outlives :func:`run_ros`: each runs in its own process
+group, which is killed if it does not stop within its grace period.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from kite_msgs_py import topics
+
+__all__ = ["run_ros", "write_params", "pick_domain_id", "NODES"]
+
+#: (name, module, node name) of the processes of the graph, in start order
+NODES = (
+    ("recorder", "kite_sim.nodes.recorder", "kite_recorder"),
+    ("controller", "kite_controller.node", "kite_controller"),
+    ("sensors", "kite_sim.nodes.sensors_node", "kite_sensors"),
+    ("plant", "kite_sim.nodes.plant_node", "kite_plant"),
+)
+START_TIMEOUT_S = 90.0
+STALL_TIMEOUT_S = 60.0
+STOP_GRACE_S = 10.0
+
+
+def pick_domain_id() -> int:
+    """``ROS_DOMAIN_ID`` if set, else one in 1..101 from the process id (a run's own graph)."""
+    env = os.environ.get("ROS_DOMAIN_ID")
+    if env:
+        return int(env)
+    return 1 + os.getpid() % 101
+
+
+def _section(data: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in data.items() if v is not None}
+
+
+def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool) -> Path:
+    """The one parameters file of the graph, ``/**/<node>: ros__parameters: ...``."""
+    import yaml
+
+    ros_dir = out / "ros"
+    open_loop = cfg.settings.controller == "none"
+    sim = {"simulation": cfg.settings.to_dict(), "wind": cfg.wind.to_dict(), "turbulence": cfg.turbulence.to_dict(),
+           "sensors": cfg.sensors.to_dict()}
+    recorded = [t for t in topics.RECORDED_TOPICS
+                if not (open_loop and t in (*topics.TELEMETRY_TOPICS, topics.STEERING))]
+    params = {
+        "/**/kite_plant": {"ros__parameters": {
+            **sim, "plant": plant_config.to_dict(),
+            "ros": {"stats_file": str((ros_dir / "plant_stats.json").resolve()), "expect_answers": not open_loop,
+                    "wait_for_operator": True, "realtime": bool(realtime)},
+        }},
+        "/**/kite_sensors": {"ros__parameters": {
+            "sensors": sim["sensors"], "wind": sim["wind"], "turbulence": sim["turbulence"],
+            "ros": {"min_subscribers": 1 if open_loop else 2},
+        }},
+        "/**/kite_recorder": {"ros__parameters": {
+            "ros": {"output": str((out / "bag").resolve()), "topics": " ".join(recorded),
+                    "require": " ".join(recorded), "sim_time": True},
+        }},
+    }
+    if not open_loop:
+        params["/**/kite_controller"] = {"ros__parameters": {
+            "controller": cfg.settings.controller, **_section(dict(cfg.controller)), "use_sim_time": True}}
+    class NoAliases(yaml.SafeDumper):  # rcl's parameter parser refuses YAML anchors
+        def ignore_aliases(self, data):
+            return True
+
+    path.write_text(yaml.dump(params, Dumper=NoAliases, sort_keys=False))
+    return path
+
+
+class _Graph:
+    """The node processes of one run."""
+
+    def __init__(self, out: Path, params: Path, env: dict[str, str], open_loop: bool) -> None:
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.logs: dict[str, Path] = {}
+        for name, module, _ in NODES:
+            if open_loop and name == "controller":
+                continue
+            log = out / "ros" / f"{name}.log"
+            self.logs[name] = log
+            with open(log, "wb") as fh:
+                self.procs[name] = subprocess.Popen(
+                    [sys.executable, "-m", module, "--ros-args", "--params-file", str(params)],
+                    stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+
+    def exited(self) -> dict[str, int]:
+        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
+
+    def tail(self, name: str, lines: int = 5) -> str:
+        try:
+            text = self.logs[name].read_text(errors="replace").strip().splitlines()
+        except OSError:
+            return ""
+        return " | ".join(text[-lines:])
+
+    def stop(self, names, grace_s: float = STOP_GRACE_S) -> None:
+        """SIGINT to each process group, wait up to ``grace_s``, then SIGKILL."""
+        procs = [self.procs[n] for n in names if n in self.procs]
+        for p in procs:
+            if p.poll() is None:
+                _signal_group(p, signal.SIGINT)
+        deadline = time.monotonic() + grace_s
+        for p in procs:
+            try:
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        for p in procs:
+            stuck = p.poll() is None
+            _signal_group(p, signal.SIGKILL)  # anything left in the group (children of the node) goes too
+            if stuck:
+                p.wait(timeout=5.0)
+
+
+def _signal_group(p: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(p.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+class _Operator:
+    """kite-fly's own node: publishes the operator's commands and watches /diagnostics."""
+
+    def __init__(self, power_setting: float, reel_speed: float) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+        from std_msgs.msg import Float64
+
+        from kite_msgs_py import qos
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("kite_fly", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._pub_power = self.node.create_publisher(Float64, topics.POWER_SETTING,
+                                                     qos.qos_profile(topics.POWER_SETTING))
+        self._pub_reel = self.node.create_publisher(Float64, topics.REEL_SPEED, qos.qos_profile(topics.REEL_SPEED))
+        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag,
+                                      qos.qos_profile(topics.DIAGNOSTICS))
+        self.values = (power_setting, reel_speed)
+        self.status: dict[str, dict] = {}
+        self.recorder_ready = False
+        self.sent = False
+        self.sim_time_s = 0.0
+        self.last_progress = time.monotonic()
+
+    def _on_diag(self, msg) -> None:
+        from kite_msgs_py.diagnostics import status_to_dict
+
+        for st in msg.status:
+            d = status_to_dict(st)
+            self.status[d["name"]] = d
+            if d["name"] == "kitetrack/recorder" and d["values"].get("ready") == "true":
+                self.recorder_ready = True
+            if d["name"] == "kitetrack/plant":
+                try:
+                    t = float(d["values"].get("sim_time_s", "0"))
+                except ValueError:
+                    t = 0.0
+                if t > self.sim_time_s:
+                    self.sim_time_s = t
+                    self.last_progress = time.monotonic()
+
+    def spin(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while True:
+            self.executor.spin_once(timeout_sec=max(0.0, min(0.05, end - time.monotonic())))
+            if time.monotonic() >= end:
+                return
+
+    def maybe_send(self) -> None:
+        """Publish power setting and reel speed once the recorder is ready and both the
+        plant and the recorder are matched (they are the plant's start signal)."""
+        from kite_msgs_py import conversions as cv
+
+        if self.sent or not self.recorder_ready:
+            return
+        if self._pub_power.get_subscription_count() < 2 or self._pub_reel.get_subscription_count() < 2:
+            return
+        self._pub_power.publish(cv.float64_msg(self.values[0]))
+        self._pub_reel.publish(cv.float64_msg(self.values[1]))
+        self.sent = True
+        self.last_progress = time.monotonic()
+
+    def close(self) -> None:
+        import rclpy
+
+        try:
+            self.executor.shutdown(timeout_sec=1.0)
+            self.node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=self.context)
+
+
+def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = True,
+            progress: bool = True) -> dict[str, Any]:
+    """Fly ``cfg`` on the ROS graph and write the run directory ``out``; returns the summary."""
+    from kite_sim import bagrun
+    from kite_sim.rundir import _write_yaml, write_plots
+    from kite_sim.runner import ClosedLoop
+
+    wall0 = time.perf_counter()
+    out = Path(out)
+    if cfg.settings.cycles > 0:
+        msg = "simulation.cycles is not supported on the ROS transport; use --duration (or --transport inprocess)"
+        print(f"kite-fly: {msg}", file=sys.stderr)
+        return {"status": "error", "status_reason": msg, "transport": "ros"}
+    (out / "ros").mkdir(parents=True, exist_ok=True)
+    # the exact configuration the in-process loop would fly: seeds derived, start on the reference
+    loop = ClosedLoop(cfg)
+    seeded, plant_config = loop.config, loop.plant.config
+    params = write_params(out / "ros" / "params.yaml", seeded, plant_config, out, realtime)
+    domain = pick_domain_id()
+    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env = dict(os.environ)
+    open_loop = seeded.settings.controller == "none"
+
+    stop = {"signal": None}
+
+    def handler(signum, _frame):
+        stop["signal"] = signum
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    graph = None
+    operator = None
+    status, reason = "error", ""
+    bar = None
+    try:
+        graph = _Graph(out, params, env, open_loop)
+        operator = _Operator(plant_config.kite.power_setting, seeded.settings.reel_speed)
+        if progress and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            bar = tqdm(total=round(seeded.settings.duration), unit="sim s", file=sys.stderr, leave=False)
+        start = time.monotonic()
+        while True:
+            operator.spin(0.05)
+            operator.maybe_send()
+            if bar is not None:
+                bar.n = min(round(operator.sim_time_s), bar.total)
+                bar.refresh()
+            if stop["signal"] is not None:
+                status, reason = "interrupted", f"kite-fly received {signal.Signals(stop['signal']).name}"
+                break
+            done = graph.exited()
+            if "plant" in done:
+                status, reason = ("completed", "") if done["plant"] == 0 else (
+                    "error", f"kite-plant exited with code {done['plant']}: {graph.tail('plant')}")
+                break
+            dead = {n: c for n, c in done.items() if n != "plant"}
+            if dead:
+                name, code = next(iter(dead.items()))
+                status, reason = "error", f"kite-{name} exited with code {code}: {graph.tail(name)}"
+                break
+            if not operator.sent and time.monotonic() - start > START_TIMEOUT_S:
+                status, reason = "error", f"the graph did not come up within {START_TIMEOUT_S:g} s"
+                break
+            if operator.sent and time.monotonic() - operator.last_progress > STALL_TIMEOUT_S:
+                status, reason = "error", f"no progress for {STALL_TIMEOUT_S:g} s at t = {operator.sim_time_s:g} s"
+                break
+        if status == "completed":
+            operator.spin(0.2)  # the last messages reach the recorder
+    finally:
+        if bar is not None:
+            bar.close()
+        if graph is not None:
+            graph.stop(["plant"])
+            graph.stop(["sensors", "controller"])
+            graph.stop(["recorder"])
+        if operator is not None:
+            operator.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+
+    # ------------------------------------------------------------------ the run directory
+    stats_path = out / "ros" / "plant_stats.json"
+    stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
+    if status == "completed":
+        status = stats.get("status", "error")
+        reason = stats.get("status_reason", "") or ("" if status == "completed" else "kite-plant wrote no statistics")
+    summary: dict[str, Any] = {"status": status, "status_reason": reason, "transport": "ros",
+                               "duration_s": stats.get("duration_s", 0.0)}
+    bag = out / "bag"
+    if bag.exists():
+        try:
+            from_bag, record = bagrun.summary_from_bag(bag, seeded)
+        except Exception as exc:  # noqa: BLE001 - a damaged bag still gets a summary
+            from_bag, record = {"bag_error": repr(exc)}, None
+        summary.update(from_bag)
+        summary["bag"] = "bag"
+        if plots and record is not None and record.stamp_ns:
+            summary["plots"] = write_plots(record, bagrun.reference_curve(seeded), summary.get("settle_s"), out)
+    summary.update(bagrun.config_summary(seeded))
+    for key in ("tether_length_end_m", "plant_steps", "answer_timeouts", "unanswered_sets", "late_answers",
+                "command_latency_ms_median", "command_latency_ms_p99", "command_latency_ms_max", "startup_wall_s",
+                "run_wall_s"):
+        if key in stats:
+            summary[key] = stats[key]
+    wall = time.perf_counter() - wall0
+    summary["wall_s"] = wall
+    run_wall = stats.get("run_wall_s")
+    summary["realtime_factor"] = summary["duration_s"] / run_wall if run_wall else None
+    summary["realtime_factor_total"] = summary["duration_s"] / wall if wall > 0 else None
+    summary["ros_domain_id"] = domain
+    if operator is not None:
+        summary["final_diagnostics"] = {n: f"{d['level']}: {d['message']}" for n, d in sorted(operator.status.items())}
+    _write_yaml(out / "config.yaml", seeded.to_dict())
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True, default=str) + "\n")
+    if status != "completed" and reason:
+        print(f"kite-fly: {status}: {reason}", file=sys.stderr)
+    return summary
