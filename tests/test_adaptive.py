@@ -16,7 +16,7 @@ from scipy.integrate import solve_ivp
 from kite_controller import (AdaptiveController, AdaptiveControllerConfig, ControllerOutput, PIControllerConfig,
                              make_controller)
 from kite_controller import geometry as geo
-from kite_controller.adaptive import DEFAULT_CY, THESIS_VALUES, WeightEstimator, control_increment, sensitivities
+from kite_controller.adaptive import DEFAULT_CY, THESIS_VALUES, TUNED_VALUES, WeightEstimator, control_increment, sensitivities
 from kite_controller.bspline import UniformBSpline
 from kite_msgs_py.config import ConfigError
 from kite_msgs_py.frames import quaternion_from_matrix
@@ -81,11 +81,14 @@ def fly_toy(controller, duration=60.0, start=None, rate=10.0, cy=DEFAULT_CY, mas
 
 # ----------------------------------------------------------------------------- config / API
 def test_config_defaults_are_the_thesis_values():
-    """Defaults are the thesis' values except the documented deviations (THESIS_VALUES)."""
+    """Defaults are the thesis' (and the contract's) values; the tuned profile changes only the
+    fields it names (docs/controller.md, deviations 10-12)."""
     assert THESIS_VALUES == {"I": 0.1, "kite_mass": 20.0, "estimator_error": "interpolated"}
-    d = AdaptiveControllerConfig()
-    assert (d.I, d.kite_mass, d.estimator_error) == (2.0, 13.0, "end")  # docs/controller.md, deviations 10-12
-    c = AdaptiveControllerConfig(**THESIS_VALUES)
+    assert TUNED_VALUES == {"I": 2.0, "estimator_error": "end"}
+    d = AdaptiveControllerConfig(**TUNED_VALUES)
+    assert (d.I, d.estimator_error) == (2.0, "end")
+    c = AdaptiveControllerConfig()
+    assert c == AdaptiveControllerConfig(**THESIS_VALUES)
     assert (c.K, c.P, c.I, c.Gamma) == (3.0, 0.1, 0.1, 1e5)
     assert (c.kite_mass, c.kite_area, c.air_density) == (20.0, 11.0, 1.225)
     assert dataclasses.replace(d, **THESIS_VALUES) == c
@@ -322,7 +325,7 @@ def test_hold_off_integrates_zeta_only():
 
 
 def test_adaptation_starts_after_the_delay():
-    c = make_controller("adaptive", {"adaptation_delay": 5.0, "remedy": "none", "kite_mass": 10.0})
+    c = make_controller("adaptive", {**TUNED_VALUES, "adaptation_delay": 5.0, "remedy": "none", "kite_mass": 10.0})
     _, _, _, outs = fly_toy(c, duration=8.0, mass=10.0, cy=0.7 * DEFAULT_CY)
     before = [o.weights[1] for o in outs if o.stamp_ns <= 5.0e9]
     assert all(np.all(w == DEFAULT_CY) for w in before)
@@ -422,7 +425,7 @@ def test_random_inputs_never_break_the_limits():
 
 # ----------------------------------------------------------------------------- closed loop (toy kite)
 def test_tracks_the_figure_eight_with_exact_estimates():
-    c = make_controller("adaptive", {"kite_mass": 10.0})
+    c = make_controller("adaptive", {**TUNED_VALUES, "kite_mass": 10.0})
     t, err, u, outs = fly_toy(c, duration=60.0)
     late = t >= 20.0
     assert all(o.ok for o in outs)
@@ -441,7 +444,7 @@ def test_thesis_as_printed_tracks_worse():
 
 @pytest.mark.parametrize("scale", [0.5, 2.0])
 def test_tracks_with_wrong_estimates(scale):
-    c = make_controller("adaptive", {"kite_mass": 10.0, "initial_weight_scale": scale})
+    c = make_controller("adaptive", {**TUNED_VALUES, "kite_mass": 10.0, "initial_weight_scale": scale})
     t, err, u, outs = fly_toy(c, duration=60.0)
     assert err[t >= 20.0].mean() < 5e-3
     assert np.max(np.abs(u)) <= LIM
@@ -449,7 +452,7 @@ def test_tracks_with_wrong_estimates(scale):
 
 def test_acquires_the_reference_anywhere_near_the_figure_eight():
     for start in ((-0.2, math.radians(33), 2.0), (0.25, math.radians(27), -1.5)):
-        c = make_controller("adaptive", {"kite_mass": 10.0})
+        c = make_controller("adaptive", {**TUNED_VALUES, "kite_mass": 10.0})
         t, err, _, outs = fly_toy(c, duration=40.0, start=start)
         first = outs[0]
         assert abs(first.turning_angle - first.reference_turning_angle) <= math.pi
@@ -458,7 +461,7 @@ def test_acquires_the_reference_anywhere_near_the_figure_eight():
 
 
 def test_median_update_time():
-    c = make_controller("adaptive", {"kite_mass": 10.0})
+    c = make_controller("adaptive", {**TUNED_VALUES, "kite_mass": 10.0})
     ms = [sphere_measurement(k * 10**8, 0.01 * math.sin(0.1 * k), 0.5, 0.3 + 0.05 * k, 0.1, 0.002)
           for k in range(400)]
     times = []

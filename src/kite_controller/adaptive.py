@@ -35,6 +35,8 @@ from .controller import OK, Sample, TrackingConfig, TrackingController
 
 __all__ = [
     "REMEDIES",
+    "THESIS_VALUES",
+    "TUNED_VALUES",
     "AdaptiveControllerConfig",
     "AdaptiveController",
     "WeightEstimator",
@@ -46,9 +48,15 @@ __all__ = [
 REMEDIES = ("none", "dead_zone", "projection", "sigma_modification", "e_modification", "modified_dead_zone")
 
 #: The fields whose defaults deviate from the thesis (§4.2, §5.3), with the thesis' values:
-#: ``AdaptiveControllerConfig(**THESIS_VALUES)`` is the controller exactly as printed. Why the
-#: defaults differ: docs/controller.md, "Deviations" 10 to 12.
+#: The defaults are the thesis' (§5.3) and the interface contract's values; this dict names the
+#: three that kitetrack's tuned profile changes, at their thesis values.
 THESIS_VALUES = {"I": 0.1, "kite_mass": 20.0, "estimator_error": "interpolated"}
+
+#: kitetrack's tuned profile (docs/controller.md, deviations 10–12): what the simulation runner
+#: flies unless a run configures otherwise. ``kite_mass`` is set by the runner to the mass the
+#: side force moves in the simulated plant (13 kg for the chain tether, whose pod is a separate
+#: node 12 m below the kite); on hardware set it to what your kite's steering accelerates.
+TUNED_VALUES = {"I": 2.0, "estimator_error": "end"}
 
 #: dC_S/du of the default plant: the NACA 0018 lift slope 0.11 per degree [1/rad].
 DEFAULT_CY = 0.11 * 180.0 / math.pi
@@ -60,9 +68,9 @@ class AdaptiveControllerConfig(TrackingConfig):
 
     K: float = param(3.0, gt=0.0, unit="1/s", doc="decay rate of e, (4.10)")
     P: float = param(0.1, gt=0.0, unit="-", doc="weight of the turning-angle error in e, (4.9)")
-    I: float = param(2.0, ge=0.0, unit="-", doc="weight of μ in e, (4.9); the thesis uses 0.1 (see docs/controller.md)")
+    I: float = param(0.1, ge=0.0, unit="-", doc="weight of μ in e, (4.9); kitetrack's tuned profile uses 2.0 (docs/controller.md)")
     Gamma: float = param(1e5, ge=0.0, unit="-", doc="adaptation gain Γ of (4.16); 0 freezes the weights")
-    kite_mass: float = param(13.0, gt=0.0, unit="kg", doc="m of (4.5): the mass the side force accelerates (the kite node; the thesis says kite plus pod, 20 kg, see docs/controller.md)")
+    kite_mass: float = param(20.0, gt=0.0, unit="kg", doc="m of (4.5), kite plus pod (thesis); in the simulated chain plant the side force moves the 13 kg kite node only (docs/controller.md)")
     kite_area: float = param(11.0, gt=0.0, unit="m^2", doc="projected area S of (4.5)")
     air_density: float = param(1.225, gt=0.0, unit="kg/m^3", doc="ρ of (4.5)")
     initial_cx: float = param(0.0, unit="1/rad", doc="initial C_x (body x) control derivative")
@@ -81,7 +89,7 @@ class AdaptiveControllerConfig(TrackingConfig):
     mu_saturation: float = param(0.0, ge=0.0, unit="-",
                                  doc="shape the μ term of (4.9) as I·m tanh(μ/m) with this m (0: linear Iμ as in the thesis); "
                                      "bounds the heading correction to I·m/P far from the track")
-    estimator_error: str = param("end", choices=("interpolated", "end"),
+    estimator_error: str = param("interpolated", choices=("interpolated", "end"),
                                  doc="e over an estimator interval: linear between the two measurements (thesis §5.1), "
                                      "or held at its end value, where the effect of the held increment ũ first shows")
     adaptation_delay: float = param(10.0, ge=0.0, unit="s", doc="no adaptation for this long after the first sample")

@@ -100,11 +100,29 @@ class SimulationConfig:
             "wind": self.wind.to_dict(),
             "turbulence": self.turbulence.to_dict(),
             "sensors": self.sensors.to_dict(),
-            "controller": dict(self.controller),
+            "controller": self.controller_settings(),
         }
 
     def replace(self, **changes: Any) -> "SimulationConfig":
         return dataclasses.replace(self, **changes)
+
+    def controller_settings(self) -> dict[str, Any]:
+        """The controller section a run flies with: for the adaptive law, kitetrack's tuned
+        profile (``kite_controller.adaptive.TUNED_VALUES``) and ``kite_mass`` = the mass the
+        plant's side force moves, then whatever the run's ``controller`` section sets.
+
+        The library's own defaults stay the thesis' values (a hardware user gets those); the
+        simulation knows its plant, so it fills in the mass: the kite alone on the chain
+        tether (the pod is the next node, 12 m below), kite plus pod where the pod is lumped.
+        """
+        if self.settings.controller != "adaptive":
+            return dict(self.controller)
+        from kite_controller.adaptive import TUNED_VALUES
+
+        plant = self.plant
+        lumped = plant.tether.model != "chain" or plant.tether.elements < 2
+        mass = plant.kite.mass + (plant.tether.pod_mass if lumped else 0.0)
+        return {**TUNED_VALUES, "kite_mass": mass, **dict(self.controller)}
 
     def make_controller(self):
         """The configured controller (None for an open-loop run)."""
@@ -112,7 +130,7 @@ class SimulationConfig:
             return None
         from kite_controller import make_controller
 
-        return make_controller(self.settings.controller, dict(self.controller))
+        return make_controller(self.settings.controller, self.controller_settings())
 
     def seeded(self) -> "SimulationConfig":
         """Turbulence and sensor seeds derived from the run seed."""
