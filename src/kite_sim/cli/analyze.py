@@ -1,0 +1,139 @@
+"""``kite-analyze RUN_OR_BAG``: recompute a run's figures and plots from its bag alone.
+
+A bag recorded on real hardware with the contract topics gets the same analysis as a
+simulated one: J of (5.2) after the first full figure eight, cycles, steering statistics,
+the latency seen (measurement release − sample stamp, command − sample stamp, from the log
+times), message counts and the nodes' diagnostics.
+
+    kite-analyze runs/latest                 # a run directory (uses its config.yaml)
+    kite-analyze flight_bag/ --json          # any bag directory or .mcap file
+    kite-analyze flight_bag/ --plots out/    # also write the four plots
+
+Without a config.yaml the reference length is the thesis' L = 4/3; when the bag has no
+tracking telemetry, the settling point is found from the references' own arc length.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["analyze", "main"]
+
+
+def _locate(path: Path) -> tuple[Path, Path | None]:
+    """(bag path, config.yaml or None) for a run directory, bag directory or .mcap file."""
+    if (path / "bag").exists():
+        cfg = path / "config.yaml"
+        return path / "bag", cfg if cfg.exists() else None
+    if path.exists():
+        cfg = path.parent / "config.yaml"
+        return path, cfg if cfg.exists() else None
+    raise FileNotFoundError(f"{path} is neither a run directory, a bag directory nor an .mcap file")
+
+
+def _latencies(contents) -> dict[str, Any]:
+    """Latency seen in the log times [ms]: measurement release and command, both against the stamp."""
+    out: dict[str, Any] = {}
+    release = [(log - s) * 1e-6 for s, (log, _) in contents.positions.items()]
+    command = [(log - s) * 1e-6 for log, s, _ in contents.references]
+    for name, values in (("measurement_latency_ms", release), ("command_latency_ms", command)):
+        if values:
+            v = np.array(values)
+            out[name] = {"median": float(np.median(v)), "p99": float(np.percentile(v, 99)), "max": float(v.max())}
+    return out
+
+
+def analyze(path: str | Path, plots_dir: str | Path | None = None) -> dict[str, Any]:
+    """The summary of a run or bag (see the module docstring)."""
+    from kite_sim import bagrun
+    from kite_sim.analysis import tracking_summary
+    from kite_sim.runner import load_simulation_config
+
+    bag, cfg_path = _locate(Path(path))
+    config = load_simulation_config(cfg_path) if cfg_path is not None else None
+    contents = bagrun.read_bag(bag)
+    summary, record = bagrun.summary_from_bag(bag, config)
+    if config is None or config.settings.controller == "none":
+        from kite_controller.reference import REFERENCE_LENGTH
+
+        s_c = np.array([t.get("corrected_path_length", np.nan) for t in record.tracking], dtype=float)
+        if record.reference and not np.isfinite(s_c).any():
+            ref = np.array(record.reference)
+            s_c = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(ref, axis=0), axis=1))))
+        if record.stamp_ns:
+            summary.update(tracking_summary(np.array(record.stamp_ns) * 1e-9, np.array(record.gamma),
+                                            np.array(record.reference), s_c, np.array(record.steering),
+                                            REFERENCE_LENGTH))
+    summary["bag"] = str(bag)
+    summary["config"] = str(cfg_path) if cfg_path else None
+    summary["message_counts"] = {k: int(v) for k, v in sorted(contents.counts.items())}
+    summary.update(_latencies(contents))
+    if record.stamp_ns:
+        t = np.array(record.stamp_ns) * 1e-9
+        summary["duration_s"] = float(t[-1] - t[0])
+    if plots_dir is not None:
+        from kite_sim.rundir import write_plots
+
+        out = Path(plots_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        summary["plots"] = write_plots(record, bagrun.reference_curve(config) if config is not None else _default_curve(),
+                                       summary.get("settle_s"), out)
+    return summary
+
+
+def _default_curve():
+    from kite_controller.reference import FigureEight
+
+    return FigureEight().sample(1000)
+
+
+def _table(summary: dict[str, Any]) -> str:
+    rows = [("bag", summary.get("bag")), ("complete (indexed)", summary.get("bag_complete")),
+            ("measurement sets answered", summary.get("measurements")), ("duration [s]", summary.get("duration_s")),
+            ("settled at [s]", summary.get("settle_s")), ("figure eights after settling", summary.get("cycles")),
+            ("mean tracking error J", summary.get("mean_tracking_error")),
+            ("max tracking error", summary.get("max_tracking_error")),
+            ("steering rms [rad]", summary.get("steering_rms")),
+            ("steering max |u| [rad]", summary.get("steering_max_abs")),
+            ("steering max |du/dt| [rad/s]", summary.get("steering_rate_max_abs"))]
+    for key in ("measurement_latency_ms", "command_latency_ms"):
+        if key in summary:
+            d = summary[key]
+            rows.append((key.replace("_", " "), f"median {d['median']:.3f}, p99 {d['p99']:.3f}, max {d['max']:.3f}"))
+    lines = []
+    for k, v in rows:
+        if isinstance(v, float):
+            v = f"{v:.6g}"
+        lines.append(f"  {k:32s} {v}")
+    for name, d in (summary.get("diagnostics") or {}).items():
+        lines.append(f"  {'diagnostics ' + name:32s} last {d['level']}, worst {d['worst']}: {d['message']}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="kite-analyze", description="Analyze a kitetrack run or any contract bag.")
+    p.add_argument("path", type=Path, help="run directory, bag directory or .mcap file")
+    p.add_argument("--json", action="store_true", help="one JSON object for machines")
+    p.add_argument("--plots", type=Path, metavar="DIR", help="also write the plots into DIR")
+    args = p.parse_args(argv)
+    try:
+        summary = analyze(args.path, args.plots)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"kite-analyze: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(summary, sort_keys=True, default=str))
+    else:
+        print("kite-analyze")
+        print(_table(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

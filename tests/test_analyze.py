@@ -1,0 +1,57 @@
+"""kite-analyze: the figures of a run recomputed from its bag alone."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+
+from kite_sim.cli.analyze import analyze, main
+from kite_sim.rundir import run_to_directory
+from kite_sim.runner import RunSettings, SimulationConfig
+from kite_sim.sensors import SensorConfig
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("analyze") / "run"
+    cfg = SimulationConfig(settings=RunSettings(duration=40.0), sensors=SensorConfig(latency=0.13))
+    summary = run_to_directory(cfg, out, plots=False)
+    summary.pop("_loop")
+    return out, summary
+
+
+def test_bag_alone_reproduces_the_run_summary(run):
+    out, summary = run
+    again = analyze(out)
+    for key in ("mean_tracking_error", "max_tracking_error", "settle_s", "cycles", "steering_rms",
+                "steering_max_abs"):
+        assert again[key] == summary[key], key
+    # 401 samples in [0, 40] s; the last two are still in the 130 ms FIFO when the run ends
+    assert again["measurements"] == summary["measurements"] == 399
+
+
+def test_a_bare_bag_without_config_gets_the_same_figures(run, tmp_path):
+    out, summary = run
+    bare = tmp_path / "flight"
+    shutil.copytree(out / "bag", bare)
+    again = analyze(bare)
+    assert again["config"] is None
+    assert again["mean_tracking_error"] == summary["mean_tracking_error"]
+
+
+def test_latency_seen_is_the_configured_latency(run):
+    out, _ = run
+    again = analyze(out)
+    lat = again["measurement_latency_ms"]
+    assert lat["median"] == lat["max"] == pytest.approx(130.0, abs=1e-9)
+
+
+def test_cli_json_and_plots(run, tmp_path, capsys):
+    out, summary = run
+    assert main([str(out), "--json", "--plots", str(tmp_path / "plots")]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["mean_tracking_error"] == summary["mean_tracking_error"]
+    assert (tmp_path / "plots" / "trajectory.png").exists()
+    assert main([str(tmp_path / "nothing-here")]) == 2
