@@ -53,6 +53,12 @@ def pick_domain_id() -> int:
     return 1 + os.getpid() % 101
 
 
+def _controller_settings(cfg) -> dict[str, Any]:
+    """The controller parameters the in-process loop flies with (tuned profile and all)."""
+    settings = getattr(cfg, "controller_settings", None)
+    return dict(settings()) if settings is not None else dict(cfg.controller)
+
+
 def _section(data: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in data.items() if v is not None}
 
@@ -84,7 +90,7 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool) -> Pa
     }
     if not open_loop:
         params["/**/kite_controller"] = {"ros__parameters": {
-            "controller": cfg.settings.controller, **_section(dict(cfg.controller)), "use_sim_time": True}}
+            "controller": cfg.settings.controller, **_section(_controller_settings(cfg)), "use_sim_time": True}}
     class NoAliases(yaml.SafeDumper):  # rcl's parameter parser refuses YAML anchors
         def ignore_aliases(self, data):
             return True

@@ -365,8 +365,9 @@ class PlantNode:
             need = self._wind_need
             if need is None:
                 return
+            # a writable copy: numba compiles (slowly, and differently) for read-only buffers
             seg = WindSegment.make(self.wind_config, float(pos[_ACK["segment_t0"]]), float(pos[_ACK["segment_dt"]]),
-                                   eff.reshape(-1, 3))
+                                   eff.reshape(-1, 3).copy())
             self.remote.prepare(need.t0, need.t1, None if np.isnan(need.position).all() else need.position,
                                 None if math.isnan(need.airspeed) else need.airspeed, seg)
         else:
