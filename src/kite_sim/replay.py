@@ -1,0 +1,159 @@
+"""``kite-replay RUN_OR_BAG``: republish a recorded run with its recorded timing and ``/clock``.
+
+Every message is published as recorded (the raw CDR bytes, no re-encoding), on its topic
+with the contract's QoS, at wall time start + (log time − first log time) / rate; before the
+messages of each log time ``/clock`` is set to that log time, so nodes with
+``use_sim_time`` (a controller, a viewer) see the recorded sim time. A bag recorded by
+``kite-fly`` therefore replays the measurement sets at their release times, each with its
+sample stamp — exactly what drove the controller in the run::
+
+    kite-controller --ros-args --params-file RUN/ros/params.yaml &        # a fresh controller
+    kite-replay RUN --topics measurement --rate 5 --wait-subscribers 1    # the same commands again
+
+Names are published relative to the replay node's namespace (``--ros-args -r __ns:=/kite2``
+moves them); the bag's own names are taken to be under the root namespace.
+
+Options: ``--rate R`` (speed-up; 0 = as fast as possible), ``--topics`` (names or the
+groups measurement, commands, telemetry, all; default every recorded topic), ``--no-clock``,
+``--wait-subscribers N`` (wait until every replayed topic has N matched subscribers),
+``--start``/``--end`` (seconds of log time). Exit status 0 after the last message.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from kite_msgs_py import qos, topics
+
+from .nodes import StartupError, _import_type, node_args, run_node
+
+__all__ = ["bag_path", "load_messages", "Replayer", "main"]
+
+
+def bag_path(path: str | Path) -> Path:
+    """The bag of a run directory, or the bag directory / .mcap file itself."""
+    p = Path(path)
+    if (p / "bag").exists():
+        return p / "bag"
+    if not p.exists():
+        raise StartupError(f"{p} is neither a run directory, a bag directory nor an .mcap file")
+    return p
+
+
+def load_messages(path: str | Path, wanted: tuple[str, ...] | None = None, start_s: float | None = None,
+                  end_s: float | None = None):
+    """The bag's messages in log-time order (also for a truncated bag), filtered."""
+    from kite_msgs_py.bag import read_messages
+
+    names = None if not wanted else [topics.absolute(t) for t in wanted]
+    msgs = sorted(read_messages(bag_path(path), names), key=lambda m: m.log_time_ns)
+    msgs = [m for m in msgs if m.topic != topics.CLOCK]
+    if msgs and (start_s is not None or end_s is not None):
+        t0 = msgs[0].log_time_ns
+        lo = t0 + round((start_s or 0.0) * 1e9)
+        hi = t0 + round(end_s * 1e9) if end_s is not None else None
+        msgs = [m for m in msgs if m.log_time_ns >= lo and (hi is None or m.log_time_ns <= hi)]
+    return msgs
+
+
+class Replayer:
+    """The ``kite-replay`` node: publishes the loaded messages on their schedule."""
+
+    def __init__(self, stop, args: argparse.Namespace) -> None:
+        from rclpy.node import Node
+        from rosgraph_msgs.msg import Clock
+
+        from .nodes.recorder import parse_topics
+
+        self.stop = stop
+        self.args = args
+        if not args.rate >= 0:
+            raise StartupError(f"--rate = {args.rate} must be >= 0")
+        wanted = parse_topics(args.topics or [])
+        self.messages = load_messages(args.bag, wanted or None, args.start, args.end)
+        if not self.messages:
+            raise StartupError(f"no messages to replay in {args.bag}")
+        self.node = Node("kite_replay")
+        self._pubs = {}
+        for m in self.messages:
+            if m.topic in self._pubs:
+                continue
+            name = topics.relative(m.topic)
+            try:
+                profile = qos.qos_profile(name)
+            except KeyError:
+                profile = qos.qos_profile(topics.POSITION)  # not a contract topic: reliable, depth 10
+            self._pubs[m.topic] = self.node.create_publisher(_import_type(m.msgtype), name, profile)
+        self._clock = None if args.no_clock else self.node.create_publisher(
+            Clock, topics.CLOCK, qos.qos_profile(topics.CLOCK))
+        self.published = 0
+
+    def _wait_for_subscribers(self, executor) -> None:
+        need = self.args.wait_subscribers
+        if need <= 0:
+            return
+        deadline = time.monotonic() + self.args.wait_timeout
+        while any(p.get_subscription_count() < need for p in self._pubs.values()):
+            if self.stop or time.monotonic() > deadline:
+                missing = [t for t, p in self._pubs.items() if p.get_subscription_count() < need]
+                raise StartupError(f"no {need} subscriber(s) on {', '.join(missing)} within "
+                                   f"{self.args.wait_timeout:g} s")
+            executor.spin_once(timeout_sec=0.05)
+        time.sleep(0.2)  # matched on both sides
+
+    def run(self, executor) -> int:
+        from kite_msgs_py import conversions as cv
+
+        self._wait_for_subscribers(executor)
+        rate = self.args.rate
+        t0 = self.messages[0].log_time_ns
+        wall0 = time.monotonic()
+        last_clock = None
+        for m in self.messages:
+            if self.stop:
+                return 0
+            if rate > 0:
+                due = wall0 + (m.log_time_ns - t0) * 1e-9 / rate
+                while not self.stop and (wait := due - time.monotonic()) > 0:
+                    executor.spin_once(timeout_sec=min(wait, 0.05))
+            if self._clock is not None and m.log_time_ns != last_clock:
+                self._clock.publish(cv.cdr_clock(m.log_time_ns))
+                last_clock = m.log_time_ns
+            self._pubs[m.topic].publish(m.data)
+            self.published += 1
+        from rclpy.duration import Duration
+
+        for p in [*self._pubs.values(), *([self._clock] if self._clock is not None else [])]:  # the tail
+            p.wait_for_all_acked(Duration(seconds=2.0))
+        self.node.get_logger().info(f"replayed {self.published} messages "
+                                    f"({(self.messages[-1].log_time_ns - t0) * 1e-9:.3f} s of log time)")
+        return 0
+
+
+def make_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="kite-replay", description="Republish a recorded kitetrack bag with its "
+                                "recorded timing and /clock. ROS arguments follow --ros-args.")
+    p.add_argument("bag", metavar="RUN_OR_BAG", help="run directory, bag directory or .mcap file")
+    p.add_argument("--rate", type=float, default=1.0, help="speed-up factor (0: as fast as possible; default 1)")
+    p.add_argument("--topics", nargs="+", help="topics or groups (measurement, commands, telemetry, all)")
+    p.add_argument("--no-clock", action="store_true", help="do not publish /clock")
+    p.add_argument("--wait-subscribers", type=int, default=0, metavar="N",
+                   help="wait until every replayed topic has N matched subscribers")
+    p.add_argument("--wait-timeout", type=float, default=30.0, metavar="S", help="how long to wait for them")
+    p.add_argument("--start", type=float, help="skip the first S seconds of log time")
+    p.add_argument("--end", type=float, help="stop after S seconds of log time")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script ``kite-replay``."""
+    own, ros = node_args(argv)
+    args = make_parser().parse_args(own)
+    return run_node("kite-replay", ["kite-replay", *ros], lambda stop: Replayer(stop, args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

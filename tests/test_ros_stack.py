@@ -1,0 +1,258 @@
+"""The ROS 2 stack (kite-fly --transport ros): equivalence with the in-process loop, exact
+latency, clean shutdown on SIGTERM, a readable bag after SIGKILL of the recorder.
+
+Every kite-fly run gets its own ROS_DOMAIN_ID (from the pid and a counter) with discovery
+limited to localhost; every process is started in its own session and killed (process
+group) in a finally, so nothing outlives a test, and every wait is bounded.
+"""
+
+from __future__ import annotations
+
+import collections
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kite_msgs_py import topics
+from kite_msgs_py.bag import BagReader, is_complete, read_messages
+from kite_sim.nodes import header_stamp_ns
+
+pytestmark = pytest.mark.ros
+
+_DOMAINS = itertools.count()
+RUN_TIMEOUT_S = 150.0
+
+
+def next_domain() -> int:
+    """A fresh ROS domain for each graph of this test process (0..101 range, pid-based)."""
+    return 1 + (os.getpid() * 13 + next(_DOMAINS)) % 101
+
+
+def ros_env(domain: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    return env
+
+
+def spawn(cmd: list[str], env: dict[str, str], log: Path) -> subprocess.Popen:
+    """Start ``cmd`` in its own session (so its whole process group can be killed)."""
+    with open(log, "wb") as fh:
+        return subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+
+
+def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, grace_s: float = 15.0) -> int | None:
+    """Signal ``proc``'s group, wait up to ``grace_s``, then kill the group; returns the exit code."""
+    for s, wait in ((sig, grace_s), (signal.SIGKILL, 5.0)):
+        try:
+            os.killpg(proc.pid, s)
+        except (ProcessLookupError, PermissionError):
+            pass
+        try:
+            return proc.wait(timeout=wait)
+        except subprocess.TimeoutExpired:
+            continue
+    return proc.poll()
+
+
+def graph_processes(marker: str) -> list[int]:
+    """Pids of live processes whose command line mentions ``marker`` (a run directory)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (d / "stat").read_text().split()[2]
+        except OSError:
+            continue
+        if marker in cmd and state != "Z":
+            out.append(int(d.name))
+    return out
+
+
+def kite_fly(out: Path, *opts: str, domain: int | None = None) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "kite_sim.cli.fly", "--out", str(out), "--no-plots", "--json", *opts]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return spawn(cmd, ros_env(domain if domain is not None else next_domain()), out.parent / f"{out.name}.log")
+
+
+def run_kite_fly(out: Path, *opts: str) -> dict:
+    proc = kite_fly(out, *opts)
+    try:
+        proc.wait(timeout=RUN_TIMEOUT_S)
+    finally:
+        stop(proc)
+    assert not graph_processes(str(out)), "a node outlived kite-fly"
+    return json.loads((out / "summary.json").read_text())
+
+
+def inprocess(out: Path, *opts: str) -> dict:
+    from kite_sim.cli.fly import main
+
+    assert main(["--transport", "inprocess", "--out", str(out), "--no-plots", "--json", *opts]) == 0
+    return json.loads((out / "summary.json").read_text())
+
+
+def decoded(bag: Path) -> dict[str, list]:
+    """topic -> [(log time, flat float64 values)] of the contract topics, in bag order."""
+    out = collections.defaultdict(list)
+
+    def flat(x, acc):
+        if isinstance(x, dict):
+            for v in x.values():
+                flat(v, acc)
+        elif isinstance(x, list):
+            for v in x:
+                flat(v, acc)
+        elif isinstance(x, (int, float)) and not isinstance(x, bool):
+            acc.append(float(x))
+        return acc
+
+    wanted = [*topics.BAG_TOPICS, topics.POWER_SETTING, topics.REEL_SPEED, topics.SIM_TRUTH]
+    for topic, log, d in BagReader(bag, topics=wanted, decode="dict"):
+        out[topics.relative(topic)].append((log, np.array(flat(d, []))))
+    return out
+
+
+def assert_same_values(a: dict, b: dict, rtol: float = 1e-9) -> None:
+    for topic in [*topics.BAG_TOPICS, topics.SIM_TRUTH]:
+        assert len(a[topic]) == len(b[topic]) > 0, topic
+        for (_, x), (_, y) in zip(a[topic], b[topic]):
+            np.testing.assert_allclose(y, x, rtol=rtol, atol=0.0, err_msg=topic)
+
+
+# ---------------------------------------------------------------------------- tests
+def test_ros_graph_flies_exactly_like_the_inprocess_loop(tmp_path):
+    opts = ("--duration", "24", "--turbulence", "1.2", "--seed", "3")
+    ref = inprocess(tmp_path / "inprocess", *opts)
+    ros = run_kite_fly(tmp_path / "ros", *opts)
+    assert ros["status"] == "completed", ros.get("status_reason")
+    assert ros["answer_timeouts"] == 0
+    a, b = decoded(tmp_path / "inprocess" / "bag"), decoded(tmp_path / "ros" / "bag")
+    assert_same_values(a, b)
+    # the measurement sets, commands, wind and truth are logged at the same sim times too
+    for topic in [*topics.MEASUREMENT_TOPICS, topics.STEERING, topics.REFERENCE, topics.WIND, topics.SIM_TRUTH]:
+        assert [t for t, _ in a[topic]] == [t for t, _ in b[topic]], topic
+    assert ref["mean_tracking_error"] is not None
+    assert ros["mean_tracking_error"] == pytest.approx(ref["mean_tracking_error"], rel=1e-9)
+    assert ros["settle_s"] == ref["settle_s"] and ros["measurements"] == ref["measurements"] == 241
+    for name in ("trajectory.png", "steering.png"):
+        assert not (tmp_path / "ros" / name).exists()  # --no-plots
+    assert (tmp_path / "ros" / "config.yaml").exists() and is_complete(tmp_path / "ros" / "bag")
+
+
+def test_latencies_shift_release_and_command_by_exactly_their_values(tmp_path):
+    opts = ("--duration", "3", "--latency", "0.13", "--actuation-latency", "0.05", "--turbulence", "0.8")
+    inprocess(tmp_path / "inprocess", *opts)
+    ros = run_kite_fly(tmp_path / "ros", *opts)
+    assert ros["status"] == "completed", ros.get("status_reason")
+    bag = tmp_path / "ros" / "bag"
+    for topic in topics.MEASUREMENT_TOPICS:
+        msgs = list(read_messages(bag, [topics.absolute(topic)]))
+        assert len(msgs) == 29  # stamps 0.0 .. 2.8 s are released by 3.0 s
+        assert all(m.log_time_ns - header_stamp_ns(m.data) == 130_000_000 for m in msgs), topic
+    # the same values as in-process: the 50 ms actuation delay is applied at the same instants
+    assert_same_values(decoded(tmp_path / "inprocess" / "bag"), decoded(bag))
+
+
+def _wait_for(predicate, timeout_s: float, what: str, proc: subprocess.Popen | None = None) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"kite-fly ended early ({proc.returncode}) while waiting for {what}")
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.1)
+
+
+def _started(out: Path) -> bool:
+    log = out / "ros" / "plant.log"
+    return log.exists() and "starting the run" in log.read_text(errors="replace")
+
+
+def test_sigterm_to_kite_fly_stops_every_node_and_leaves_an_indexed_bag(tmp_path):
+    out = tmp_path / "run"
+    proc = kite_fly(out, "--duration", "3000")
+    try:
+        _wait_for(lambda: _started(out), 90.0, "the run to start", proc)
+        time.sleep(1.5)
+        os.kill(proc.pid, signal.SIGTERM)  # kite-fly itself, not its group: it must stop the nodes
+        code = proc.wait(timeout=60.0)
+    finally:
+        stop(proc)
+    assert code == 1  # the run did not complete
+    assert not graph_processes(str(out))
+    bag = out / "bag"
+    assert is_complete(bag) and (bag / "metadata.yaml").exists()
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        counts = collections.Counter(c.topic for c, _, _ in reader.messages())
+    assert counts["/kite/position"] > 10 and counts["/kite/steering"] >= counts["/kite/position"] - 1
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["measurements"] > 10
+
+
+def test_sigkill_to_the_recorder_leaves_every_message_older_than_a_second(tmp_path):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.signals import SignalHandlerOptions
+    from rosgraph_msgs.msg import Clock
+
+    out = tmp_path / "run"
+    domain = next_domain()
+    proc = kite_fly(out, "--duration", "3000", domain=domain)
+    ctx = rclpy.Context()
+    seen: list[tuple[float, int]] = []  # (wall, sim time) as /clock goes by
+    node = None
+    try:
+        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+        node = rclpy.create_node("sigkill_watch", context=ctx)
+        node.create_subscription(Clock, topics.CLOCK, lambda d: seen.append((time.monotonic(), header_stamp_ns(d))),
+                                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE), raw=True)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        _wait_for(lambda: _started(out), 90.0, "the run to start", proc)
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.05)
+        recorder = [p for p in graph_processes(str(out / "ros" / "params.yaml"))
+                    if b"kite_sim.nodes.recorder" in Path(f"/proc/{p}/cmdline").read_bytes()]
+        assert len(recorder) == 1
+        killed_at = time.monotonic()
+        os.kill(recorder[0], signal.SIGKILL)
+        code = proc.wait(timeout=60.0)  # kite-fly notices and stops the rest
+    finally:
+        stop(proc)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    assert code == 1 and not graph_processes(str(out))
+    bag = out / "bag"
+    assert not is_complete(bag)
+    # every set released more than 1 s before the kill is on disk, in order, none missing
+    old_enough = max(sim for wall, sim in seen if wall <= killed_at - 1.0)
+    assert old_enough >= 2_000_000_000
+    stamps = sorted(header_stamp_ns(m.data) for m in read_messages(bag, ["/kite/position"]))
+    expected = list(range(0, old_enough + 1, 100_000_000))
+    assert stamps[: len(expected)] == expected
+    steering = [m for m in read_messages(bag, ["/kite/steering"]) if m.log_time_ns <= old_enough]
+    assert len(steering) == len(expected)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["bag_complete"] is False and summary["measurements"] >= len(expected)
+    from kite_msgs_py.bag import recover
+
+    assert recover(bag) >= len(stamps) and is_complete(tmp_path / "run" / "bag-recovered")
