@@ -25,6 +25,7 @@ from kite_msgs_py.config import Config, ConfigError
 
 __all__ = [
     "StartupError",
+    "NODE_OPTIONS",
     "flatten",
     "unflatten",
     "declare_config",
@@ -41,6 +42,11 @@ __all__ = [
     "float64_value",
     "header_stamp_ns",
 ]
+
+#: Options of every kitetrack sim node: parameters come from --params-file / -p, declared
+#: with their own types, then validated by the typed configs. (Turning the parameter
+#: services off to shorten rclpy's wait set made no measurable difference; they stay.)
+NODE_OPTIONS = {"automatically_declare_parameters_from_overrides": True}
 
 #: Parameters every rclpy node has; not part of any config section.
 _BUILTIN_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})

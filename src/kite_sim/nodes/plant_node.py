@@ -50,6 +50,7 @@ from kite_sim.turbulence import TurbulenceConfig, grid_span, make_wind
 from kite_sim.wind import WindConfig, WindSegment
 
 from . import (
+    NODE_OPTIONS,
     Diagnostics,
     declare_config,
     float64_value,
@@ -171,7 +172,7 @@ class PlantNode:
         from std_msgs.msg import Float64
 
         self.stop = stop
-        self.node = node or Node(NODE_NAME, automatically_declare_parameters_from_overrides=True)
+        self.node = node or Node(NODE_NAME, **NODE_OPTIONS)
         cfgs = declare_config(self.node, {
             "simulation": RunSettings, "plant": PlantConfig, "wind": WindConfig,
             "turbulence": TurbulenceConfig, "sensors": SensorConfig, "ros": PlantNodeConfig,
@@ -407,13 +408,14 @@ class PlantNode:
             while self.grid.sample_time_ns(self._grid_index) <= now:
                 self._grid_index += 1
             s = self.plant.sample()
-            self._pub_truth.publish(cv.cdr_scalars(now, topics.SIM_TRUTH_NAMES, [
-                s.tether_length, float(np.linalg.norm(s.ground_force)), float(s.node_count)]))
             values[0] = 1.0
             values[9:] = np.concatenate((
                 [s.time], s.position, s.velocity, s.acceleration, s.wind, s.apparent_wind, s.pod_vector,
                 s.attitude, [s.angle_of_attack, s.tether_length], s.ground_force, [float(s.node_count)]))
         self._pub_state.publish(cv.cdr_scalars(now, topics.SIM_STATE_NAMES, values))
+        if sampled:  # after sim/state, which is on the critical path; still after this instant's /clock
+            self._pub_truth.publish(cv.cdr_scalars(now, topics.SIM_TRUTH_NAMES, [
+                s.tether_length, float(np.linalg.norm(s.ground_force)), float(s.node_count)]))
         self.wall_ns["publish"] += monotonic_ns() - t_begin
         self._phase_since = monotonic_ns()
         self.phase = "ack"

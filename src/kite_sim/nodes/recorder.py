@@ -36,7 +36,7 @@ from kite_msgs_py import diagnostics as dg
 from kite_msgs_py import qos, topics
 from kite_msgs_py.config import Config, param
 
-from . import Diagnostics, StartupError, declare_config, header_stamp_ns, node_args, run_node, spin
+from . import NODE_OPTIONS, Diagnostics, StartupError, declare_config, header_stamp_ns, node_args, run_node, spin
 
 __all__ = ["NODE_NAME", "RecorderConfig", "Recorder", "parse_topics", "main"]
 
@@ -91,7 +91,7 @@ class Recorder:
         from . import _import_type
 
         self.stop = stop
-        self.node = node or Node(NODE_NAME, automatically_declare_parameters_from_overrides=True)
+        self.node = node or Node(NODE_NAME, **NODE_OPTIONS)
         cfg: RecorderConfig = declare_config(self.node, {"ros": RecorderConfig})["ros"]
         if cli is not None:
             changes = {k: v for k, v in (("output", cli.out), ("topics", " ".join(cli.topics or []) or None),

@@ -38,6 +38,7 @@ from kite_sim.turbulence import TurbulenceConfig, TurbulentWind, grid_span, make
 from kite_sim.wind import WindConfig
 
 from . import (
+    NODE_OPTIONS,
     Diagnostics,
     cdr_joint_state,
     declare_config,
@@ -78,7 +79,7 @@ class SensorsNode:
         from sensor_msgs.msg import JointState
 
         self.stop = stop
-        self.node = node or Node(NODE_NAME, automatically_declare_parameters_from_overrides=True)
+        self.node = node or Node(NODE_NAME, **NODE_OPTIONS)
         cfgs = declare_config(self.node, {"sensors": SensorConfig, "wind": WindConfig,
                                           "turbulence": TurbulenceConfig, "ros": SensorsNodeConfig})
         self.ros: SensorsNodeConfig = cfgs["ros"]
@@ -162,17 +163,19 @@ class SensorsNode:
             self._wind_request(stamp, v)
             return
         self.counters["instants"] += 1
+        sample = None
         if v[_I["sampled"]] == 1.0:
             sample = self._sample(v)
             self.suite.take(sample, stamp_ns=stamp)
-            self._pub_wind.publish(cv.cdr_vector3_stamped(stamp, sample.wind))
         released = self.suite.release(stamp)
         wall = monotonic_ns()
         pairs = []
-        for m in released:
+        for m in released:  # the controller's input first: it is the critical path
             for topic, payload in cv.cdr_measurement(m).items():
                 self._pubs[topic].publish(payload)
             pairs += [float(m.stamp_ns), float(wall)]
+        if sample is not None:  # before the ack: the plant cannot move on (and /clock) before it
+            self._pub_wind.publish(cv.cdr_vector3_stamped(stamp, sample.wind))
         self._ack(stamp, released=pairs, gust=self._gust_upto(stamp, self.suite.next_sample_ns))
         if self.diag.due(stamp, self._level):
             self._level, self._message = dg.OK, "sampling"

@@ -1,0 +1,174 @@
+"""Benchmark of the ROS 2 stack: ``kite-fly`` on the ROS transport, 120 s simulated.
+
+Runs ``kite-fly --duration 120`` (three node processes plus the recorder, sim-time
+lockstep) in its own ROS domain and reports, from the run's summary and the plant's
+statistics:
+
+* ``realtime_factor`` — simulated time / wall time of the run itself (from the first
+  instant to the last; start-up of the five processes excluded), target >= 50;
+* ``realtime_factor_total`` — the same including start-up, discovery and shutdown;
+* ``command_latency_p99_ms`` (and p50, max) — wall time from ``kite-sensors`` publishing
+  a measurement set to ``kite-plant`` receiving its answer (the reference, which the
+  controller publishes right after the steering), target <= 5 ms;
+* ``wall_s_by_phase`` — where the plant's wall time went (waiting for the sensors' ack,
+  waiting for the controller's answers, publishing, integrating).
+
+A second measurement isolates the controller node: a driver process publishes the bag's
+measurement sets one at a time and times the node's answer (``controller_answer_*_ms``).
+
+The last line printed is one JSON object.
+
+    .venv/bin/python benchmarks/ros_stack.py [--duration 120] [--turbulence 1.2] [--no-controller-probe]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+TARGET_RTF = 50.0
+TARGET_P99_MS = 5.0
+
+
+def _env(domain: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    return env
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    for sig, wait in ((signal.SIGINT, 15.0), (signal.SIGKILL, 5.0)):
+        try:
+            os.killpg(proc.pid, sig)
+        except (ProcessLookupError, PermissionError):
+            pass
+        try:
+            proc.wait(timeout=wait)
+            return
+        except subprocess.TimeoutExpired:
+            continue
+
+
+def run_fly(out: Path, duration: float, turbulence: float, domain: int) -> dict:
+    cmd = [sys.executable, "-m", "kite_sim.cli.fly", "--duration", str(duration), "--out", str(out), "--no-plots",
+           "--json", "--turbulence", str(turbulence), "--seed", "1"]
+    with open(out.parent / "kite-fly.log", "wb") as log:
+        proc = subprocess.Popen(cmd, env=_env(domain), stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        try:
+            proc.wait(timeout=60.0 + 10.0 * duration)
+        finally:
+            _stop(proc)
+    summary = json.loads((out / "summary.json").read_text())
+    stats = json.loads((out / "ros" / "plant_stats.json").read_text())
+    return summary, stats
+
+
+def probe_controller(run: Path, domain: int, sets: int = 300) -> dict:
+    """Answer latency of the controller node alone, driven set by set from the run's bag."""
+    import collections
+
+    import rclpy
+    from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import Float64
+
+    from kite_msgs_py import conversions as cv
+    from kite_msgs_py import qos, topics
+    from kite_msgs_py.bag import read_messages
+    from kite_sim.nodes import header_stamp_ns
+
+    by_stamp: dict[int, dict[str, bytes]] = collections.defaultdict(dict)
+    for m in read_messages(run / "bag", [topics.absolute(t) for t in topics.MEASUREMENT_TOPICS]):
+        by_stamp[header_stamp_ns(m.data)][topics.relative(m.topic)] = m.data
+    stamps = sorted(by_stamp)[:sets]
+    with open(run.parent / "controller-probe.log", "wb") as log:
+        ctrl = subprocess.Popen([sys.executable, "-m", "kite_controller.node", "--ros-args", "--params-file",
+                                 str(run / "ros" / "params.yaml")], env=_env(domain), stdout=log,
+                                stderr=subprocess.STDOUT, start_new_session=True)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("controller_probe", context=ctx)
+    try:
+        types = {topics.POSITION: PointStamped, topics.VELOCITY: Vector3Stamped, topics.ACCELERATION: Vector3Stamped,
+                 topics.APPARENT_WIND: Vector3Stamped, topics.ATTITUDE: QuaternionStamped}
+        pubs = {t: node.create_publisher(types[t], t, qos.qos_profile(t)) for t in topics.MEASUREMENT_TOPICS}
+        clock = node.create_publisher(Clock, topics.CLOCK, qos.qos_profile(topics.CLOCK))
+        got = {"ref": None}
+        node.create_subscription(PointStamped, topics.REFERENCE, lambda d: got.__setitem__("ref", header_stamp_ns(d)),
+                                 qos.qos_profile(topics.REFERENCE), raw=True)
+        node.create_subscription(Float64, topics.STEERING, lambda d: None, qos.qos_profile(topics.STEERING), raw=True)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        deadline = time.monotonic() + 60.0
+        while any(p.get_subscription_count() < 1 for p in pubs.values()) and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+        time.sleep(0.5)
+        lat = []
+        for s in stamps:
+            clock.publish(cv.cdr_clock(s))
+            t0 = time.perf_counter()
+            for t in topics.MEASUREMENT_TOPICS:
+                pubs[t].publish(by_stamp[s][t])
+            while got["ref"] != s and time.perf_counter() - t0 < 2.0:
+                ex.spin_once(timeout_sec=0.1)
+            lat.append(time.perf_counter() - t0)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        _stop(ctrl)
+    a = np.array(lat) * 1e3
+    return {"controller_answer_p50_ms": float(np.median(a)), "controller_answer_p99_ms": float(np.percentile(a, 99)),
+            "controller_answer_sets": len(a)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--duration", type=float, default=120.0, help="simulated time [s] (default 120)")
+    p.add_argument("--turbulence", type=float, default=1.2, help="turbulence intensity [m/s] (default 1.2)")
+    p.add_argument("--no-controller-probe", action="store_true", help="skip the controller-only measurement")
+    args = p.parse_args(argv)
+    domain = 1 + (os.getpid() * 7) % 101
+    with tempfile.TemporaryDirectory(prefix="kite-ros-bench-") as tmp:
+        out = Path(tmp) / "run"
+        summary, stats = run_fly(out, args.duration, args.turbulence, domain)
+        result = {
+            "status": summary.get("status"),
+            "duration_s": summary.get("duration_s"),
+            "realtime_factor": summary.get("realtime_factor"),
+            "realtime_factor_total": summary.get("realtime_factor_total"),
+            "run_wall_s": stats.get("run_wall_s"),
+            "startup_wall_s": stats.get("startup_wall_s"),
+            "command_latency_p50_ms": stats.get("command_latency_ms_median"),
+            "command_latency_p99_ms": stats.get("command_latency_ms_p99"),
+            "command_latency_max_ms": stats.get("command_latency_ms_max"),
+            "answer_timeouts": stats.get("answer_timeouts"),
+            "sets": stats.get("sets_released"),
+            "wall_s_by_phase": stats.get("wall_s_by_phase"),
+            "mean_tracking_error": summary.get("mean_tracking_error"),
+            "cpus": os.cpu_count(),
+        }
+        if not args.no_controller_probe:
+            result.update(probe_controller(out, 1 + (domain + 50) % 101))
+    result["target_realtime_factor"] = TARGET_RTF
+    result["target_command_latency_p99_ms"] = TARGET_P99_MS
+    for k, v in result.items():
+        if k != "wall_s_by_phase":
+            print(f"{k:32s} {v}")
+    print(json.dumps(result, sort_keys=True))
+    return 0 if result["status"] == "completed" else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
