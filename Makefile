@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 fly: $(STAMP)
-	$(BIN)/kite-fly --transport inprocess --duration 60
+	$(BIN)/kite-fly --duration 60
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
