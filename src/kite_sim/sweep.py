@@ -240,6 +240,10 @@ def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None,
         if bar is not None:
             bar.close()
         appender.close()
+        # workers may still send a heartbeat while the scheduler goes away; that is not news
+        import logging
+
+        logging.getLogger("distributed").setLevel(logging.CRITICAL)
         client.close()
         if cluster is not None:
             cluster.close()
