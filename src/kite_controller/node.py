@@ -40,6 +40,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped
 from sensor_msgs.msg import JointState
@@ -203,7 +204,10 @@ class ControllerNode(Node):
         types = {topics.POSITION: PointStamped, topics.VELOCITY: Vector3Stamped,
                  topics.ACCELERATION: Vector3Stamped, topics.APPARENT_WIND: Vector3Stamped,
                  topics.ATTITUDE: QuaternionStamped}
-        self._subs = [self.create_subscription(types[t], t, partial(self._on_part, t), qos.qos_profile(t))
+        # raw: the parts are decoded from their CDR bytes (conversions.*_from_cdr, ~2 µs a part;
+        # rclpy's deserialization into message objects costs 20 - 40 µs a part)
+        self._types = types
+        self._subs = [self.create_subscription(types[t], t, partial(self._on_part, t), qos.qos_profile(t), raw=True)
                       for t in topics.MEASUREMENT_TOPICS]
         self._sync = StampSynchronizer(topics.MEASUREMENT_TOPICS)
         self._timer = None
@@ -287,10 +291,14 @@ class ControllerNode(Node):
         return self._controller
 
     # ------------------------------------------------------------------ data path
-    def _on_part(self, topic: str, msg) -> None:
+    def _on_part(self, topic: str, data: bytes) -> None:
         t0 = time.perf_counter_ns()
         try:
-            done = self._sync.add(topic, conversions.stamp_ns(msg), msg)
+            try:
+                stamp = conversions.stamp_from_cdr(data)
+            except ValueError:  # not plain CDR: let rclpy decode it
+                stamp = conversions.stamp_ns(deserialize_message(data, self._types[topic]))
+            done = self._sync.add(topic, stamp, data)
             if done is not None:
                 self._on_set(done.stamp_ns, done.values, t0)
         except Exception as exc:  # never die on a bad message
@@ -299,10 +307,17 @@ class ControllerNode(Node):
             self.counters["callback_errors"] += 1
             self.get_logger().error(f"callback error on {topic}: {exc!r}", throttle_duration_sec=1.0)
 
-    def _on_set(self, stamp: int, msgs: dict, t0: int) -> None:
+    def _decode(self, parts: dict):
+        try:
+            return conversions.measurement_from_cdr(parts)
+        except ValueError:  # not plain CDR (another vendor's encoding): let rclpy decode it
+            return conversions.measurement_from_msgs(
+                {t: deserialize_message(data, self._types[t]) for t, data in parts.items()})
+
+    def _on_set(self, stamp: int, parts: dict, t0: int) -> None:
         c = self.counters
         c["sets_completed"] += 1
-        m = conversions.measurement_from_msgs(msgs)
+        m = self._decode(parts)
         if not m.is_finite():
             c["sets_rejected"] += 1
             c["sets_rejected_nonfinite"] += 1
@@ -328,12 +343,13 @@ class ControllerNode(Node):
             c["output_guard"] += 1
             ref = self._last_reference if self._last_reference is not None else (0.0, 0.0, 1.0)
         self._last_reference = ref
-        self._pub_reference.publish(conversions.reference_to_msg(stamp, ref))
+        # pre-serialized CDR (the same bytes rclpy would serialize; no message objects)
+        self._pub_reference.publish(conversions.cdr_point_stamped(stamp, ref))
         if out is not None:
-            self._pub_tracking.publish(conversions.tracking_to_msg(stamp, out.tracking_values()))
+            self._pub_tracking.publish(conversions.cdr_tracking(stamp, out.tracking_values()))
             if out.weights is not None:
                 w = out.weights
-                self._pub_weights.publish(conversions.weights_to_msg(stamp, w[0], w[1], w[2]))
+                self._pub_weights.publish(conversions.cdr_weights(stamp, w[0], w[1], w[2]))
         c["sets_used"] += 1
         status = out.status if out is not None else "controller_error"
         if status != OK:
@@ -354,7 +370,7 @@ class ControllerNode(Node):
         if not (math.isfinite(u) and abs(u) <= self._config.steering_limit):
             self.counters["output_guard"] += 1
             u = self._last_command
-        self._pub_steering.publish(conversions.float64_msg(u))
+        self._pub_steering.publish(conversions.cdr_float64(u))
         self._last_command = u
         return u
 
@@ -462,6 +478,17 @@ def _copy(d: ParameterDescriptor) -> ParameterDescriptor:
 
 
 # ---------------------------------------------------------------------------- entry point
+def spin(executor, wait_s: float = 0.1) -> None:
+    """Spin until the context is shut down (SIGINT/SIGTERM), with one reused wait set:
+    every callback is called directly (rclpy's executor costs 0.2 - 0.4 ms per callback
+    here); parameter services are served through ``executor`` (see ``WaitLoop``)."""
+    from kite_sim.nodes.waitloop import WaitLoop
+
+    loop = WaitLoop(executor)
+    while True:
+        loop.spin_once(wait_s)  # raises ExternalShutdownException once the context is shut down
+
+
 def main(args: list[str] | None = None) -> int:
     """Console script ``kite-controller``: spin until SIGINT/SIGTERM (exit 0); an invalid
     start-up parameter prints one line on stderr and exits 2."""
@@ -473,7 +500,7 @@ def main(args: list[str] | None = None) -> int:
         gc.freeze()  # start-up objects out of the collector's way: shorter pauses per set
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        executor.spin()
+        spin(executor)
     except StartupError as exc:
         print(f"kite-controller: error: {exc}", file=sys.stderr, flush=True)
         code = 2

@@ -59,6 +59,12 @@ __all__ = [
     "cdr_measurement",
     "cdr_tracking",
     "cdr_weights",
+    "stamp_from_cdr",
+    "vector_from_cdr",
+    "quaternion_from_cdr",
+    "frame_from_cdr",
+    "float64_from_cdr",
+    "measurement_from_cdr",
 ]
 
 _NS_PER_S = 1_000_000_000
@@ -389,3 +395,97 @@ def cdr_weights(stamp: int, cx, cy, cz) -> bytes:
     """CDR of ``weights_to_msg(stamp, cx, cy, cz)``."""
     n, flat = _weight_vector(cx, cy, cz)
     return cdr_scalars(stamp, topics.weight_names(n), flat)
+
+
+# ------------------------------------------------------------------ direct CDR decoding
+# The inverses of the encoders above, for subscriptions taken raw (``raw=True``): rclpy
+# needs 20 – 40 µs to deserialize a PointStamped into a message object, these ~2 µs.
+# Plain CDR in either byte order is read (the encapsulation says which); any other
+# encapsulation (XCDR2, ...) or a truncated message raises ValueError.
+_LE, _BE = 0x01, 0x00
+
+
+def _cdr_order(data) -> str:
+    if len(data) < 4 or data[0] != 0 or data[1] not in (_LE, _BE):
+        raise ValueError("not a plain CDR message (unknown encapsulation)")
+    return "<" if data[1] == _LE else ">"
+
+
+def _cdr_header(data) -> tuple[str, int, str, int]:
+    """(byte order, stamp [ns], frame id, offset after the header) of a stamped message."""
+    order = _cdr_order(data)
+    try:
+        sec, nanosec, n = _struct.unpack_from(order + "iII", data, 4)
+        end = 16 + n
+        if n < 1 or end > len(data) or data[end - 1] != 0:
+            raise ValueError("bad frame id")
+        frame = bytes(data[16: end - 1]).decode()
+    except (_struct.error, UnicodeDecodeError) as exc:
+        raise ValueError(f"truncated or malformed header ({exc})") from None
+    return order, sec * _NS_PER_S + nanosec, frame, end
+
+
+def _cdr_doubles(data, order: str, off: int, count: int) -> tuple[float, ...]:
+    off += -(off - 4) % 8
+    if off + 8 * count > len(data):
+        raise ValueError("message ends before its values")
+    return _struct.unpack_from(f"{order}{count}d", data, off)
+
+
+def stamp_from_cdr(data) -> int:
+    """``header.stamp`` [ns] of the CDR bytes of any stamped message (header first)."""
+    order = _cdr_order(data)
+    try:
+        sec, nanosec = _struct.unpack_from(order + "iI", data, 4)
+    except _struct.error as exc:
+        raise ValueError(f"truncated header ({exc})") from None
+    return sec * _NS_PER_S + nanosec
+
+
+def vector_from_cdr(data) -> tuple[int, np.ndarray]:
+    """(stamp [ns], (3,) float64) of a PointStamped's or Vector3Stamped's CDR bytes;
+    the inverse of :func:`cdr_point_stamped` / :func:`cdr_vector3_stamped` (any frame id)."""
+    order, stamp, _, off = _cdr_header(data)
+    return stamp, np.array(_cdr_doubles(data, order, off, 3), dtype=np.float64)
+
+
+def quaternion_from_cdr(data) -> tuple[int, np.ndarray]:
+    """(stamp [ns], (4,) float64 x, y, z, w) of a QuaternionStamped's CDR bytes."""
+    order, stamp, _, off = _cdr_header(data)
+    return stamp, np.array(_cdr_doubles(data, order, off, 4), dtype=np.float64)
+
+
+def frame_from_cdr(data) -> str:
+    """``header.frame_id`` of the CDR bytes of any stamped message."""
+    return _cdr_header(data)[2]
+
+
+def float64_from_cdr(data) -> float:
+    """The value of a std_msgs/Float64's CDR bytes (the inverse of :func:`cdr_float64`)."""
+    order = _cdr_order(data)
+    try:
+        return _struct.unpack_from(order + "d", data, 4)[0]
+    except _struct.error as exc:
+        raise ValueError(f"truncated Float64 ({exc})") from None
+
+
+def measurement_from_cdr(parts: Mapping[str, bytes]) -> MeasurementSet:
+    """MeasurementSet from the CDR bytes of the five messages keyed by (relative) topic;
+    the inverse of :func:`cdr_measurement` and the raw counterpart of
+    :func:`measurement_from_msgs` (same ValueErrors for a missing topic or differing stamps)."""
+    missing = [t for t in topics.MEASUREMENT_TOPICS if t not in parts]
+    if missing:
+        raise ValueError(f"measurement set is missing {', '.join(missing)}")
+    decoded = {t: (quaternion_from_cdr if t == topics.ATTITUDE else vector_from_cdr)(parts[t])
+               for t in topics.MEASUREMENT_TOPICS}
+    stamps = {s for s, _ in decoded.values()}
+    if len(stamps) != 1:
+        raise ValueError(f"measurement set has differing stamps {sorted(stamps)} [ns]")
+    return MeasurementSet(
+        stamp_ns=stamps.pop(),
+        position=decoded[topics.POSITION][1],
+        velocity=decoded[topics.VELOCITY][1],
+        acceleration=decoded[topics.ACCELERATION][1],
+        apparent_wind=decoded[topics.APPARENT_WIND][1],
+        attitude=decoded[topics.ATTITUDE][1],
+    )

@@ -14,6 +14,7 @@ See ``docs/ros.md`` for the graph, the lockstep protocol and how to run the node
 from __future__ import annotations
 
 import dataclasses
+import gc
 import signal
 import sys
 import time
@@ -173,15 +174,23 @@ class ShutdownFlag:
 
 
 def spin(executor, stop: Callable[[], bool], poll: Callable[[], float | None] | None = None,
-         wait_s: float = 0.05) -> None:
-    """Spin ``executor`` one callback at a time until ``stop()``.
+         wait_s: float = 0.05, batch_s: float = 0.0) -> None:
+    """Spin the nodes of ``executor`` until ``stop()``, with a :class:`~.waitloop.WaitLoop`
+    (one reused wait set; callbacks called directly; services through the executor).
 
-    ``poll()`` runs after every callback (and every ``wait_s`` when idle); it may return
-    how long the loop may sleep before it wants to run again [s].
+    ``poll()`` runs after every wake-up (and every ``wait_s`` when idle); it may return
+    how long the loop may sleep before it wants to run again [s]. ``batch_s`` > 0: after a
+    wake-up that ran callbacks, sleep ``batch_s``, so that what arrives meanwhile is
+    handled in one go (the recorder: one wake-up per batch instead of
+    one per message).
     """
+    from .waitloop import WaitLoop
+
+    loop = WaitLoop(executor)
     timeout = wait_s
     while not stop():
-        executor.spin_once(timeout_sec=timeout)
+        if loop.spin_once(timeout) and batch_s > 0.0:
+            time.sleep(batch_s)
         timeout = wait_s
         if poll is not None:
             hint = poll()
@@ -205,6 +214,7 @@ def run_node(prog: str, argv: list[str] | None, build: Callable[[ShutdownFlag], 
     code = 0
     try:
         app = build(flag)
+        gc.freeze()  # start-up objects (imports, configs, the node) out of the collector's way
         executor = SingleThreadedExecutor()
         executor.add_node(app.node)
         code = app.run(executor) or 0

@@ -222,6 +222,8 @@ class PlantNode:
         self._next_release_ns: int | None = None
         self._pending_step: tuple[int, str] | None = None  # (target_ns, "step" | "construct")
         self._wind_need: NeedSegment | None = None
+        self._clock_ns: int | None = None  # the last /clock published
+        self._truth: bytes | None = None  # this instant's sim/truth, published once the ack is in
         self._finished = False
         self._level = dg.STALE
         self._message = "waiting for kite-sensors, the controller and the operator"
@@ -356,6 +358,9 @@ class PlantNode:
                     self.stats["answers"] += 1
                     self.command_latency_ns.append(early - int(wall))
         self._mark("answers")
+        if self._truth is not None:
+            self._publish_timed(self._pub_truth, self._truth)
+            self._truth = None
         self._deadline_ns = monotonic_ns() + self._answer_wait_ns()
         self._check_answers()
 
@@ -394,6 +399,14 @@ class PlantNode:
         self._phase_since = t
         self.phase = phase
 
+    def _publish_timed(self, pub, data: bytes) -> None:
+        """Publish outside ``_begin_instant``; the time counts as "publish", not as the phase."""
+        t = monotonic_ns()
+        pub.publish(data)
+        dt = monotonic_ns() - t
+        self.wall_ns["publish"] += dt
+        self._phase_since += dt
+
     def _begin_instant(self) -> None:
         t_begin = monotonic_ns()
         self._mark("instant")
@@ -402,7 +415,9 @@ class PlantNode:
         self._apply_due()
         sampled = now == self.grid.sample_time_ns(self._grid_index)
         values = np.zeros(len(topics.SIM_STATE_NAMES))
-        self._pub_clock.publish(cv.cdr_clock(now))  # first: everything of this instant is logged at `now`
+        if self._clock_ns != now:  # first: everything of this instant is logged at `now`
+            self._pub_clock.publish(cv.cdr_clock(now))
+            self._clock_ns = now
         if sampled:
             self.stats["samples"] += 1
             while self.grid.sample_time_ns(self._grid_index) <= now:
@@ -413,9 +428,10 @@ class PlantNode:
                 [s.time], s.position, s.velocity, s.acceleration, s.wind, s.apparent_wind, s.pod_vector,
                 s.attitude, [s.angle_of_attack, s.tether_length], s.ground_force, [float(s.node_count)]))
         self._pub_state.publish(cv.cdr_scalars(now, topics.SIM_STATE_NAMES, values))
-        if sampled:  # after sim/state, which is on the critical path; still after this instant's /clock
-            self._pub_truth.publish(cv.cdr_scalars(now, topics.SIM_TRUTH_NAMES, [
-                s.tether_length, float(np.linalg.norm(s.ground_force)), float(s.node_count)]))
+        # sim/truth goes out once the ack is in (the plant waits for the controller then, and
+        # the sensors have the CPU now); still after this instant's /clock, before the next
+        self._truth = cv.cdr_scalars(now, topics.SIM_TRUTH_NAMES, [
+            s.tether_length, float(np.linalg.norm(s.ground_force)), float(s.node_count)]) if sampled else None
         self.wall_ns["publish"] += monotonic_ns() - t_begin
         self._phase_since = monotonic_ns()
         self.phase = "ack"
@@ -444,7 +460,13 @@ class PlantNode:
         if self.now_ns >= self.end_ns:
             self._finish_run("completed", "")
             return
-        self._step_to(self._next_event_ns())
+        target = self._next_event_ns()
+        if not self.ros.realtime:
+            # Everything of this instant is in (ack, answers), so the next instant's /clock can
+            # go out now: its delivery overlaps the integration instead of delaying sim/state.
+            self._publish_timed(self._pub_clock, cv.cdr_clock(target))
+            self._clock_ns = target
+        self._step_to(target)
 
     def _next_event_ns(self) -> int:
         now = self.now_ns

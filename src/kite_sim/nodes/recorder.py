@@ -51,6 +51,8 @@ TOPIC_GROUPS = {
 _CLOCK_HISTORY = 20000
 #: reader history depth of every recorded topic [messages]
 READER_DEPTH = 1000
+#: after a wake-up that took messages, sleep this long before the next [s] (one batch)
+BATCH_S = 0.01
 
 
 @dataclasses.dataclass(frozen=True)
@@ -251,7 +253,10 @@ class Recorder:
         self.diag.publish(self.now_ns(), level, message, values)
 
     def run(self, executor) -> int:
-        spin(executor, lambda: bool(self.stop), self.poll, wait_s=0.1)
+        # batches: the bag does not need a wake-up per message (log times come from the DDS
+        # source timestamps, the reader history is deep), the lockstep's critical path
+        # needs the CPU
+        spin(executor, lambda: bool(self.stop), self.poll, wait_s=0.1, batch_s=BATCH_S)
         # drain what is still in flight, then close the bag cleanly
         end = time.monotonic() + self.config.drain
         while time.monotonic() < end:

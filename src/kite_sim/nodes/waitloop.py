@@ -1,0 +1,131 @@
+"""A lean wait loop for the nodes of one process: what the kitetrack nodes spin on.
+
+rclpy's ``SingleThreadedExecutor.spin_once`` costs 0.2 – 0.4 ms of CPU per callback on the
+2-vCPU VM this was measured on: it rebuilds a wait set (and a timeout timer) from every
+entity of the node, the parameter services included, wraps each callback in a ``Task``,
+and triggers its own guard condition twice per callback, so the wait after a callback
+returns at once with nothing to do. In the lockstep graph every instant is a chain of such
+wake-ups (plant → sensors → controller → plant), so that overhead was most of an instant.
+
+:class:`WaitLoop` keeps one rcl wait set (rebuilt only when the node's entities change),
+waits on every subscription, timer, service and client of the executor's nodes, and then
+
+* takes every message waiting on each ready subscription (in the node's subscription
+  order, as the executor would) and calls the subscription's callback directly;
+* calls each ready timer's callback (sim-time timers included: rcl adds their time-jump
+  guard conditions to the wait set, as for the executor);
+* hands ready services and clients, and — at least every ``fallback_period_s`` — the
+  entities it does not wait on (guard conditions, QoS event waitables), to the
+  executor's own ``spin_once(timeout_sec=0)``.
+
+Callbacks are plain functions (no coroutines) and callback groups are not consulted: one
+thread runs everything, as with the single-threaded executor. The executor stays the
+node's executor — it is still what serves parameter requests.
+"""
+
+from __future__ import annotations
+
+import time
+from contextlib import ExitStack
+
+__all__ = ["WaitLoop"]
+
+#: messages taken from one subscription per wake-up before the others get their turn
+_MAX_TAKES = 256
+
+
+class WaitLoop:
+    """Spin the nodes of ``executor`` with one reused wait set (see the module docstring)."""
+
+    def __init__(self, executor, fallback_period_s: float = 0.1) -> None:
+        from rclpy.executors import ExternalShutdownException
+        from rclpy.impl.implementation_singleton import rclpy_implementation
+        from rclpy.subscription import Subscription
+
+        self.executor = executor
+        self.context = executor.context
+        self._rclpy = rclpy_implementation
+        self._with_info = Subscription.CallbackType.WithMessageInfo
+        self._shutdown_exc = ExternalShutdownException
+        self._fallback_ns = int(fallback_period_s * 1e9)
+        self._last_fallback = time.monotonic_ns()
+        self._key: tuple | None = None
+        self._ws = None
+        self._subs: list = []
+        self._timers: list = []
+        self._services: list = []
+        self._clients: list = []
+
+    def _entities(self) -> None:
+        subs, timers, services, clients = [], [], [], []
+        for node in self.executor.get_nodes():
+            subs.extend(node.subscriptions)
+            timers.extend(node.timers)
+            services.extend(node.services)
+            clients.extend(node.clients)
+        key = (tuple(map(id, subs)), tuple(map(id, timers)), tuple(map(id, services)), tuple(map(id, clients)))
+        if key != self._key:
+            self._ws = self._rclpy.WaitSet(len(subs), 0, len(timers), len(clients), len(services), 0,
+                                           self.context.handle)
+            self._key = key
+            self._subs, self._timers, self._services, self._clients = subs, timers, services, clients
+
+    def spin_once(self, timeout_sec: float) -> int:
+        """Wait up to ``timeout_sec`` for work, do all of it; returns the number of callbacks run.
+
+        Raises ``ExternalShutdownException`` when the context has been shut down.
+        """
+        if not self.context.ok():
+            raise self._shutdown_exc()
+        self._entities()
+        ws = self._ws
+        with ExitStack() as stack:
+            ws.clear_entities()
+            for entities, add in ((self._subs, ws.add_subscription), (self._timers, ws.add_timer),
+                                  (self._clients, ws.add_client), (self._services, ws.add_service)):
+                for entity in entities:
+                    stack.enter_context(entity.handle)  # (__enter__ returns None)
+                    add(entity.handle)
+            stack.enter_context(self.context.handle)
+            try:
+                ws.wait(max(0, int(timeout_sec * 1e9)))
+            except Exception:  # noqa: BLE001 - the context went away during the wait
+                if not self.context.ok():
+                    raise self._shutdown_exc() from None
+                raise
+            ready_subs = ws.get_ready_entities("subscription")
+            ready_timers = ws.get_ready_entities("timer")
+            others = len(ws.get_ready_entities("service")) + len(ws.get_ready_entities("client"))
+        if not self.context.ok():
+            raise self._shutdown_exc()
+        done = 0
+        if ready_timers:
+            for tmr in self._timers:
+                if tmr.handle.pointer in ready_timers:
+                    with tmr.handle:
+                        if not tmr.handle.is_timer_ready():
+                            continue
+                        tmr.handle.call_timer()
+                    tmr.callback()
+                    done += 1
+        if ready_subs:
+            for sub in self._subs:
+                if sub.handle.pointer not in ready_subs:
+                    continue
+                info = sub._callback_type is self._with_info  # noqa: SLF001
+                for _ in range(_MAX_TAKES):
+                    with sub.handle:
+                        item = sub.handle.take_message(sub.msg_type, sub.raw)
+                    if item is None:
+                        break
+                    if info:
+                        sub.callback(item[0], item[1])
+                    else:
+                        sub.callback(item[0])
+                    done += 1
+        now = time.monotonic_ns()
+        if others or now - self._last_fallback >= self._fallback_ns:
+            self._last_fallback = now
+            for _ in range(max(1, others)):
+                self.executor.spin_once(timeout_sec=0)
+        return done

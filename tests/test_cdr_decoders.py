@@ -1,0 +1,149 @@
+"""The CDR decoders of ``kite_msgs_py.conversions`` (``*_from_cdr``): exact inverses of the
+encoders, the same values as rclpy's deserialization, also of rclpy-serialized bytes (what a
+raw subscription receives; rclpy leaves its alignment padding uninitialised, so bytes are
+compared outside the padding only), both byte orders, and a ValueError (never a wrong
+value) for anything else."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped  # noqa: E402
+from std_msgs.msg import Float64  # noqa: E402
+
+from kite_msgs_py import conversions as cv  # noqa: E402
+from kite_msgs_py import topics  # noqa: E402
+from kite_msgs_py.measurement import MeasurementSet  # noqa: E402
+
+STAMPS = [0, 1, 999_999_999, 1_000_000_000, 123_456_789_012_345, -1, -1_500_000_000]
+VALUES = [(0.0, -0.0, 1.0), (1e-300, -1e300, math.pi), (math.nan, math.inf, -math.inf)]
+
+
+def _like_rclpy(ours: bytes, msg) -> bytes:
+    """rclpy's serialization of ``msg``, checked equal to ``ours`` outside the zero padding."""
+    theirs = serialize_message(msg)
+    assert len(theirs) == len(ours)
+    assert all(a == b or a == 0 for a, b in zip(ours, theirs))
+    return theirs
+
+
+def _same(a, b) -> bool:
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return a.shape == b.shape and bool(np.all((a == b) | (np.isnan(a) & np.isnan(b))))
+
+
+@pytest.mark.parametrize("stamp", STAMPS)
+@pytest.mark.parametrize("xyz", VALUES)
+def test_vectors_round_trip_and_match_rclpy(stamp, xyz):
+    for enc, msg_of, cls in ((cv.cdr_point_stamped, cv.point_stamped, PointStamped),
+                             (cv.cdr_vector3_stamped, cv.vector3_stamped, Vector3Stamped)):
+        data = enc(stamp, xyz)
+        theirs = _like_rclpy(data, msg_of(stamp, xyz))  # the bytes a raw subscription receives
+        for raw in (data, theirs):
+            got_stamp, got = cv.vector_from_cdr(raw)
+            assert got_stamp == stamp == cv.stamp_from_cdr(raw)
+            assert got.dtype == np.float64 and _same(got, xyz)
+            assert _same(got, cv.vector_from_msg(deserialize_message(raw, cls)))
+            assert cv.frame_from_cdr(raw) == topics.FRAME_GROUND
+
+
+@pytest.mark.parametrize("stamp", STAMPS)
+def test_quaternion_and_float64_round_trip(stamp):
+    q = (0.1, -0.2, 0.3, math.sqrt(1 - 0.14))
+    data = cv.cdr_quaternion_stamped(stamp, q)
+    theirs = _like_rclpy(data, cv.quaternion_stamped(stamp, q))
+    for raw in (data, theirs):
+        got_stamp, got = cv.quaternion_from_cdr(raw)
+        assert got_stamp == stamp and _same(got, q)
+        assert _same(got, cv.quaternion_from_msg(deserialize_message(raw, QuaternionStamped)))
+    for value in (0.0, -0.0, 0.015, -1e-308, math.inf, math.nan):
+        raw = cv.cdr_float64(value)
+        assert raw == serialize_message(cv.float64_msg(value))
+        assert _same(cv.float64_from_cdr(raw), value)
+        assert _same(cv.float64_from_cdr(raw), deserialize_message(raw, Float64).data)
+
+
+@pytest.mark.parametrize("frame", ["", "g", "ground", "kite1/ground_frame", "äöü"])
+def test_any_frame_id_length(frame):
+    for pad in range(9):  # every alignment of the payload after the string
+        name = frame + "x" * pad
+        data = cv.cdr_point_stamped(7, (1.0, 2.0, 3.0), frame_id=name)
+        theirs = _like_rclpy(data, cv.point_stamped(7, (1.0, 2.0, 3.0), frame_id=name))
+        assert cv.vector_from_cdr(data)[1].tolist() == cv.vector_from_cdr(theirs)[1].tolist() == [1.0, 2.0, 3.0]
+        assert cv.frame_from_cdr(data) == name
+        qd = cv.cdr_quaternion_stamped(7, (0.0, 0.0, 0.0, 1.0), frame_id=name)
+        assert cv.quaternion_from_cdr(qd)[1].tolist() == [0.0, 0.0, 0.0, 1.0]
+
+
+def _big_endian_point(stamp: int, xyz, frame: str = "ground") -> bytes:
+    sec, nsec = divmod(stamp, 1_000_000_000)
+    raw = frame.encode() + b"\x00"
+    buf = bytearray(b"\x00\x00\x00\x00" + struct.pack(">iII", sec, nsec, len(raw)) + raw)
+    buf.extend(b"\x00" * (-(len(buf) - 4) % 8))
+    return bytes(buf + struct.pack(">3d", *xyz))
+
+
+def test_big_endian_cdr_is_read():
+    data = _big_endian_point(3_000_000_123, (1.5, -2.5, 1e-9))
+    assert cv.vector_from_cdr(data)[0] == 3_000_000_123
+    assert cv.vector_from_cdr(data)[1].tolist() == [1.5, -2.5, 1e-9]
+    assert cv.float64_from_cdr(b"\x00\x00\x00\x00" + struct.pack(">d", 0.25)) == 0.25
+
+
+@pytest.mark.parametrize("bad", [
+    b"",
+    b"\x00\x01",
+    b"\x00\x07\x00\x00" + bytes(40),  # XCDR2: not decoded here
+    b"\x01\x01\x00\x00" + bytes(40),
+])
+def test_unknown_or_short_data_raises_value_error(bad):
+    for dec in (cv.vector_from_cdr, cv.quaternion_from_cdr, cv.stamp_from_cdr, cv.float64_from_cdr):
+        with pytest.raises(ValueError):
+            dec(bad)
+
+
+def test_truncated_messages_raise_value_error():
+    data = cv.cdr_point_stamped(5, (1.0, 2.0, 3.0))
+    for n in range(len(data)):
+        with pytest.raises(ValueError):
+            cv.vector_from_cdr(data[:n])
+    q = cv.cdr_quaternion_stamped(5, (0.0, 0.0, 0.0, 1.0))
+    with pytest.raises(ValueError):
+        cv.quaternion_from_cdr(q[:-1])
+    broken = bytearray(data)
+    broken[12:16] = struct.pack("<I", 10_000)  # frame id longer than the message
+    with pytest.raises(ValueError):
+        cv.vector_from_cdr(bytes(broken))
+
+
+def _set(stamp: int) -> MeasurementSet:
+    return MeasurementSet(stamp, np.array([100.0, 20.0, 150.0]), np.array([-3.0, 20.0, 1.0]),
+                          np.array([0.5, -1.0, 9.81]), np.array([13.0, -20.0, -1.0]),
+                          np.array([0.0, 0.0, 0.6, 0.8]))
+
+
+def test_measurement_set_round_trip():
+    m = _set(4_200_000_000)
+    back = cv.measurement_from_cdr(cv.cdr_measurement(m))
+    ref = cv.measurement_from_msgs(cv.measurement_to_msgs(m))
+    for got in (back, ref):
+        assert got.stamp_ns == m.stamp_ns
+        for field in ("position", "velocity", "acceleration", "apparent_wind", "attitude"):
+            assert getattr(got, field).tolist() == getattr(m, field).tolist()
+
+
+def test_measurement_set_refuses_what_measurement_from_msgs_refuses():
+    parts = cv.cdr_measurement(_set(100))
+    with pytest.raises(ValueError, match="missing"):
+        cv.measurement_from_cdr({t: v for t, v in parts.items() if t != topics.ATTITUDE})
+    mixed = dict(parts)
+    mixed[topics.VELOCITY] = cv.cdr_measurement(_set(200))[topics.VELOCITY]
+    with pytest.raises(ValueError, match="differing stamps"):
+        cv.measurement_from_cdr(mixed)
