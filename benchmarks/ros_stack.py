@@ -13,7 +13,9 @@ statistics:
 * ``wall_s_by_phase`` — where the plant's wall time went (waiting for the sensors' ack,
   waiting for the controller's answers, publishing, integrating).
 
-A second measurement isolates the controller node: a driver process publishes the bag's
+``machine_busy_pct``, ``other_processes_cpu_pct`` (processes not part of the run), ``steal_pct``
+and ``loadavg_1min`` say how idle the machine was (a figure taken while something else runs
+says little). A second measurement isolates the controller node: a driver process publishes the bag's
 measurement sets one at a time and times the node's answer (``controller_answer_*_ms``).
 
 The last line printed is one JSON object.
@@ -57,6 +59,46 @@ def _stop(proc: subprocess.Popen) -> None:
             return
         except subprocess.TimeoutExpired:
             continue
+
+
+def _cpu_ticks() -> dict[str, int]:
+    """Machine-wide CPU ticks (/proc/stat: busy, idle, steal) and per-process busy ticks."""
+    out = {"busy": 0, "idle": 0, "steal": 0}
+    try:
+        f = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+        out.update(busy=f[0] + f[1] + f[2] + f[5] + f[6], idle=f[3] + f[4], steal=f[7] if len(f) > 7 else 0)
+    except (OSError, ValueError, IndexError):
+        pass
+    return out
+
+
+def _process_ticks() -> dict[int, tuple[str, int]]:
+    procs = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+                cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            f = stat.rsplit(")", 1)[1].split()
+            procs[int(d.name)] = (cmd, int(f[11]) + int(f[12]))
+    return procs
+
+
+def machine_state(before: dict, after: dict, procs0: dict, procs1: dict, marker: str) -> dict:
+    """How busy the machine was during the run apart from it: the CPU share of processes that
+    are not part of this run (by command line), steal time, load average at the end."""
+    total = sum(after[k] - before[k] for k in ("busy", "idle", "steal")) or 1
+    others = sum(t - procs0.get(pid, ("", t))[1] for pid, (cmd, t) in procs1.items()
+                 if marker not in cmd and "ros_stack.py" not in cmd)
+    try:
+        load = float(Path("/proc/loadavg").read_text().split()[0])
+    except (OSError, ValueError):
+        load = None
+    return {"machine_busy_pct": 100.0 * (after["busy"] - before["busy"]) / total,
+            "other_processes_cpu_pct": 100.0 * others / total,
+            "steal_pct": 100.0 * (after["steal"] - before["steal"]) / total, "loadavg_1min": load}
 
 
 def run_fly(out: Path, duration: float, turbulence: float, domain: int) -> dict:
@@ -142,7 +184,9 @@ def main(argv: list[str] | None = None) -> int:
     domain = 1 + (os.getpid() * 7) % 101
     with tempfile.TemporaryDirectory(prefix="kite-ros-bench-") as tmp:
         out = Path(tmp) / "run"
+        ticks0, procs0 = _cpu_ticks(), _process_ticks()
         summary, stats = run_fly(out, args.duration, args.turbulence, domain)
+        machine = machine_state(ticks0, _cpu_ticks(), procs0, _process_ticks(), str(out))
         result = {
             "status": summary.get("status"),
             "duration_s": summary.get("duration_s"),
@@ -158,6 +202,7 @@ def main(argv: list[str] | None = None) -> int:
             "wall_s_by_phase": stats.get("wall_s_by_phase"),
             "mean_tracking_error": summary.get("mean_tracking_error"),
             "cpus": os.cpu_count(),
+            **machine,
         }
         if not args.no_controller_probe:
             result.update(probe_controller(out, 1 + (domain + 50) % 101))

@@ -40,6 +40,15 @@ NODES = (
     ("sensors", "kite_sim.nodes.sensors_node", "kite_sensors"),
     ("plant", "kite_sim.nodes.plant_node", "kite_plant"),
 )
+#: Where the node processes run: ``KITETRACK_ROS_PLACEMENT`` = ``name=cpus[:nice],...``
+#: (e.g. ``plant=0,sensors=0,controller=1,recorder=1:5``; cpus joined by ``+`` or a range
+#: ``0-1``; nice is an increment); "none" or empty: as the scheduler likes. Entries naming
+#: CPUs the machine lacks are ignored, and so is a nice increment the user may not apply.
+#: The default raises the recorder's priority: the lockstep does not wait for it, and on a
+#: loaded machine a recorder starved for ~0.1 s lost messages (DDS-level, unrecoverable
+#: from the writers' depth-10 histories) — 2 of 7 runs under two busy loops, 0 of 10 with it.
+PLACEMENT_ENV = "KITETRACK_ROS_PLACEMENT"
+DEFAULT_PLACEMENT = "recorder=:-5"
 START_TIMEOUT_S = 90.0
 STALL_TIMEOUT_S = 60.0
 STOP_GRACE_S = 10.0
@@ -51,6 +60,47 @@ def pick_domain_id() -> int:
     if env:
         return int(env)
     return 1 + os.getpid() % 101
+
+
+def _cpus(text: str) -> set[int]:
+    out: set[int] = set()
+    for part in text.split("+"):
+        lo, _, hi = part.partition("-")
+        out.update(range(int(lo), int(hi or lo) + 1))
+    return out
+
+
+def placement(text: str | None = None) -> dict[str, tuple[set[int] | None, int]]:
+    """{node: (CPU set or None, nice increment)} from ``KITETRACK_ROS_PLACEMENT`` syntax
+    (CPUs joined by ``+``: ``0+1`` or ``0-1``). Entries naming a CPU the machine does not
+    have are ignored."""
+    text = os.environ.get(PLACEMENT_ENV, DEFAULT_PLACEMENT) if text is None else text
+    out: dict[str, tuple[set[int] | None, int]] = {}
+    if not text or text.strip() == "none":
+        return out
+    try:
+        available = os.sched_getaffinity(0)
+    except (AttributeError, OSError):
+        return out
+    for item in text.split(","):
+        name, _, spec = item.strip().partition("=")
+        cpus_text, _, nice = spec.partition(":")
+        cpus = _cpus(cpus_text) if cpus_text else None
+        if cpus is not None and not cpus <= available:
+            continue
+        out[name] = (cpus, int(nice or 0))
+    return out
+
+
+def _place(name: str, pid: int, where: dict[str, tuple[set[int] | None, int]]) -> None:
+    cpus, nice = where.get(name, (None, 0))
+    try:
+        if cpus:
+            os.sched_setaffinity(pid, cpus)
+        if nice:
+            os.setpriority(os.PRIO_PROCESS, pid, os.getpriority(os.PRIO_PROCESS, pid) + nice)
+    except (AttributeError, OSError):
+        pass
 
 
 def _controller_settings(cfg) -> dict[str, Any]:
@@ -105,6 +155,7 @@ class _Graph:
     def __init__(self, out: Path, params: Path, env: dict[str, str], open_loop: bool) -> None:
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
+        where = placement()
         for name, module, _ in NODES:
             if open_loop and name == "controller":
                 continue
@@ -114,6 +165,7 @@ class _Graph:
                 self.procs[name] = subprocess.Popen(
                     [sys.executable, "-m", module, "--ros-args", "--params-file", str(params)],
                     stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+            _place(name, self.procs[name].pid, where)  # before the node has started its DDS threads
 
     def exited(self) -> dict[str, int]:
         return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
