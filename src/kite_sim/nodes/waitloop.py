@@ -39,6 +39,7 @@ class WaitLoop:
 
     def __init__(self, executor, fallback_period_s: float = 0.1) -> None:
         from rclpy.executors import ExternalShutdownException
+        from rclpy.exceptions import InvalidHandle
         from rclpy.impl.implementation_singleton import rclpy_implementation
         from rclpy.subscription import Subscription
 
@@ -47,6 +48,7 @@ class WaitLoop:
         self._rclpy = rclpy_implementation
         self._with_info = Subscription.CallbackType.WithMessageInfo
         self._shutdown_exc = ExternalShutdownException
+        self._invalid = InvalidHandle
         self._fallback_ns = int(fallback_period_s * 1e9)
         self._last_fallback = time.monotonic_ns()
         self._key: tuple | None = None
@@ -101,21 +103,28 @@ class WaitLoop:
         done = 0
         if ready_timers:
             for tmr in self._timers:
-                if tmr.handle.pointer in ready_timers:
+                try:
+                    if tmr.handle.pointer not in ready_timers:
+                        continue
                     with tmr.handle:
                         if not tmr.handle.is_timer_ready():
                             continue
                         tmr.handle.call_timer()
-                    tmr.callback()
-                    done += 1
+                except self._invalid:  # destroyed by an earlier callback of this wake-up
+                    continue
+                tmr.callback()
+                done += 1
         if ready_subs:
             for sub in self._subs:
-                if sub.handle.pointer not in ready_subs:
-                    continue
                 info = sub._callback_type is self._with_info  # noqa: SLF001
                 for _ in range(_MAX_TAKES):
-                    with sub.handle:
-                        item = sub.handle.take_message(sub.msg_type, sub.raw)
+                    try:
+                        if sub.handle.pointer not in ready_subs:
+                            break
+                        with sub.handle:
+                            item = sub.handle.take_message(sub.msg_type, sub.raw)
+                    except self._invalid:  # destroyed by an earlier callback of this wake-up
+                        break
                     if item is None:
                         break
                     if info:
