@@ -88,12 +88,12 @@ def test_qos_for_every_topic():
         spec = qos.qos_spec(t)
         assert spec.reliability == "reliable" and spec.durability == "volatile"
     for t in (*topics.MEASUREMENT_TOPICS, *topics.COMMAND_TOPICS):
-        assert qos.qos_spec(t).depth == 10
+        assert qos.qos_spec(t).depth == 1000  # a lagging recorder must lose nothing
     assert qos.qos_spec(topics.CLOCK).depth == 1
     profile = qos.qos_profile(topics.POSITION)
     from rclpy.qos import ReliabilityPolicy
 
-    assert profile.depth == 10 and profile.reliability == ReliabilityPolicy.RELIABLE
+    assert profile.depth == 1000 and profile.reliability == ReliabilityPolicy.RELIABLE
 
 
 def test_pure_modules_do_not_import_rclpy():

@@ -482,7 +482,7 @@ def spin(executor, wait_s: float = 0.1) -> None:
     """Spin until the context is shut down (SIGINT/SIGTERM), with one reused wait set:
     every callback is called directly (rclpy's executor costs 0.2 - 0.4 ms per callback
     here); parameter services are served through ``executor`` (see ``WaitLoop``)."""
-    from kite_sim.nodes.waitloop import WaitLoop
+    from kite_msgs_py.waitloop import WaitLoop
 
     loop = WaitLoop(executor)
     while True:

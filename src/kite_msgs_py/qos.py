@@ -2,14 +2,17 @@
 
 Why these choices:
 
-* Measurement, command, reference and telemetry topics are **reliable, keep-last 10,
+* Measurement, command, reference and telemetry topics are **reliable, keep-last 1000,
   volatile**. The sim graph runs in lockstep: the plant takes no step before the
   controller has answered the previous measurement set, so a single lost message would
   stall the loop until the timeout, and a lost command would break ROS ↔ in-process
-  equivalence. At most one message per topic is in flight per step, so a depth of 10
-  never overflows in lockstep and bounds the queue in real-time (HIL) mode, where a late
-  subscriber should get fresh data rather than a backlog. Volatile: a node that starts
-  late must not act on stale history.
+  equivalence. The recorder is not part of the lockstep, and a reliable writer with
+  keep-last history drops samples a slow reader has not acknowledged once the history is
+  full: with depth 10 a recorder starved for ~0.3 s on a busy machine lost messages (2 of 7
+  runs). Depth 1000 per topic (100 s of a 10 Hz topic) keeps every sample for a lagging
+  recorder, costs a few hundred kB, and changes nothing in lockstep, where at most one
+  message per topic is in flight. Volatile: a node that starts late must not act on stale
+  history.
 * ``/clock``: reliable, keep-last 1, volatile. Only the newest time matters; reliable on
   the publisher side is compatible with rclpy's own TimeSource subscription, which is
   best effort with depth 1.
@@ -25,7 +28,7 @@ import dataclasses
 
 from . import topics
 
-__all__ = ["QosSpec", "RELIABLE_10", "CLOCK_QOS", "DIAGNOSTICS_QOS", "QOS", "qos_spec", "qos_profile"]
+__all__ = ["QosSpec", "RELIABLE_DATA", "RELIABLE_10", "CLOCK_QOS", "DIAGNOSTICS_QOS", "QOS", "qos_spec", "qos_profile"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,13 +62,15 @@ class QosSpec:
         }
 
 
+#: data topics: deep enough that a lagging recorder loses nothing (see above)
+RELIABLE_DATA = QosSpec("reliable", "volatile", 1000)
 RELIABLE_10 = QosSpec("reliable", "volatile", 10)
 CLOCK_QOS = QosSpec("reliable", "volatile", 1)
 DIAGNOSTICS_QOS = QosSpec("reliable", "volatile", 10)
 
 #: QoS of every contract topic (relative names, as in :mod:`kite_msgs_py.topics`).
 QOS: dict[str, QosSpec] = {
-    **{t: RELIABLE_10 for t in topics.ALL_TOPICS},
+    **{t: RELIABLE_DATA for t in topics.ALL_TOPICS},
     topics.CLOCK: CLOCK_QOS,
     topics.DIAGNOSTICS: DIAGNOSTICS_QOS,
     # internal lockstep topics: reliable like the data they pace (one message in flight per instant)

@@ -85,7 +85,7 @@ class Replayer:
             try:
                 profile = qos.qos_profile(name)
             except KeyError:
-                profile = qos.qos_profile(topics.POSITION)  # not a contract topic: reliable, depth 10
+                profile = qos.qos_profile(topics.POSITION)  # not a contract topic: the data topics' QoS (reliable, deep)
             self._pubs[m.topic] = self.node.create_publisher(_import_type(m.msgtype), name, profile)
         self._clock = None if args.no_clock else self.node.create_publisher(
             Clock, topics.CLOCK, qos.qos_profile(topics.CLOCK))

@@ -44,9 +44,10 @@ NODES = (
 #: (e.g. ``plant=0,sensors=0,controller=1,recorder=1:5``; cpus joined by ``+`` or a range
 #: ``0-1``; nice is an increment); "none" or empty: as the scheduler likes. Entries naming
 #: CPUs the machine lacks are ignored, and so is a nice increment the user may not apply.
-#: The default raises the recorder's priority: the lockstep does not wait for it, and on a
-#: loaded machine a recorder starved for ~0.1 s lost messages (DDS-level, unrecoverable
-#: from the writers' depth-10 histories) — 2 of 7 runs under two busy loops, 0 of 10 with it.
+#: The default raises the recorder's priority where allowed: the lockstep does not wait for
+#: it, and on a loaded machine a starved recorder lost messages from the writers' depth-10
+#: histories (2 of 7 runs under two busy loops). The data topics' writer history is now
+#: 1000 deep (kite_msgs_py.qos), which is the fix; the priority is a second line of defence.
 PLACEMENT_ENV = "KITETRACK_ROS_PLACEMENT"
 DEFAULT_PLACEMENT = "recorder=:-5"
 START_TIMEOUT_S = 90.0

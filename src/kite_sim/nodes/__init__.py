@@ -175,7 +175,7 @@ class ShutdownFlag:
 
 def spin(executor, stop: Callable[[], bool], poll: Callable[[], float | None] | None = None,
          wait_s: float = 0.05, batch_s: float = 0.0) -> None:
-    """Spin the nodes of ``executor`` until ``stop()``, with a :class:`~.waitloop.WaitLoop`
+    """Spin the nodes of ``executor`` until ``stop()``, with a :class:`~kite_msgs_py.waitloop.WaitLoop`
     (one reused wait set; callbacks called directly; services through the executor).
 
     ``poll()`` runs after every wake-up (and every ``wait_s`` when idle); it may return
@@ -184,7 +184,7 @@ def spin(executor, stop: Callable[[], bool], poll: Callable[[], float | None] | 
     handled in one go (the recorder: one wake-up per batch instead of
     one per message).
     """
-    from .waitloop import WaitLoop
+    from kite_msgs_py.waitloop import WaitLoop
 
     loop = WaitLoop(executor)
     timeout = wait_s
