@@ -533,7 +533,9 @@ def _stage(
     return -1
 
 
-@numba.njit(cache=True)
+# nogil: a Dask worker (or any host with a busy event-loop thread) otherwise forces the
+# integrating thread to hand the GIL over every switch interval
+@numba.njit(cache=True, nogil=True)
 def advance(
     t0: float,
     t1: float,
