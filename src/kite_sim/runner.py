@@ -146,6 +146,21 @@ def load_simulation_config(path: str | Path) -> SimulationConfig:
     return SimulationConfig.from_dict(load_yaml(path))
 
 
+#: the in-process loop advances in 1 s chunks, so whole seconds are step boundaries too
+CHUNK_NS = 1_000_000_000
+
+
+def next_instant_ns(now_ns: int, end_ns: int, candidates: "list[int | None]") -> int:
+    """The lockstep event rule shared by :class:`ClosedLoop` and the ROS plant node.
+
+    The next instant after ``now_ns`` is the earliest of ``end_ns``, the next whole second
+    and the given candidate times (next sample, next release, next command, one-off events;
+    ``None`` entries are ignored).
+    """
+    later = [c for c in (end_ns, (now_ns // CHUNK_NS + 1) * CHUNK_NS, *candidates) if c is not None and c > now_ns]
+    return min(later, default=end_ns)
+
+
 class LockstepSchedule:
     """Event times of one run in integer ns: samples, releases and command applications."""
 
@@ -168,13 +183,9 @@ class LockstepSchedule:
 
     def next_event_ns(self, now_ns: int) -> int:
         """The next instant after ``now_ns`` at which something happens (≤ end)."""
-        candidates = [self.end_ns, self.sensors.next_sample_ns] + self.extra_events_ns
-        release = self.sensors.next_release_ns
-        if release is not None:
-            candidates.append(release)
-        if self.commands:
-            candidates.append(self.commands[0][0])
-        return min(c for c in candidates if c > now_ns) if any(c > now_ns for c in candidates) else self.end_ns
+        command = self.commands[0][0] if self.commands else None
+        return next_instant_ns(now_ns, self.end_ns, [self.sensors.next_sample_ns, self.sensors.next_release_ns,
+                                                     command, *self.extra_events_ns])
 
 
 @dataclasses.dataclass
@@ -226,6 +237,12 @@ class ClosedLoop:
             self.schedule.extra_events_ns.append(self.reel_start_ns)
         self.record = RunRecord()
         self.recorder = recorder
+        # the CDR encoders import the ROS message packages: only a recording run needs them
+        self._cv = None
+        if recorder is not None:
+            from kite_msgs_py import conversions
+
+            self._cv = conversions
         self.now_ns = 0
         self.last_release_ns: int | None = None
         self.controller_wall_s: list[float] = []
@@ -242,31 +259,27 @@ class ClosedLoop:
     def _emit_static(self) -> None:
         if self.recorder is None:
             return
-        from kite_msgs_py import conversions as cv
-
+        cv = self._cv
         self._emit(topics.POWER_SETTING, cv.cdr_float64(self.plant.power_setting), 0)
         self._emit_reel()
 
     def _emit_reel(self) -> None:
         if self.recorder is None:
             return
-        from kite_msgs_py import conversions as cv
-
+        cv = self._cv
         self._emit(topics.REEL_SPEED, cv.cdr_float64(self.plant.reel_speed), self.now_ns)
 
     def _emit_measurement(self, m: MeasurementSet, log_ns: int) -> None:
         if self.recorder is None:
             return
-        from kite_msgs_py import conversions as cv
-
+        cv = self._cv
         for topic, data in cv.cdr_measurement(m).items():
             self._emit(topic, data, log_ns)
 
     def _emit_truth(self, stamp_ns: int, sample) -> None:
         if self.recorder is None:
             return
-        from kite_msgs_py import conversions as cv
-
+        cv = self._cv
         self._emit(topics.WIND, cv.cdr_vector3_stamped(stamp_ns, sample.wind), stamp_ns)
         self._emit(
             topics.SIM_TRUTH,
@@ -278,15 +291,13 @@ class ClosedLoop:
     def _emit_steering(self, steering: float, log_ns: int) -> None:
         if self.recorder is None:
             return
-        from kite_msgs_py import conversions as cv
-
+        cv = self._cv
         self._emit(topics.STEERING, cv.cdr_float64(steering), log_ns)
 
     def _emit_output(self, out, log_ns: int) -> None:
         if self.recorder is None:
             return
-        from kite_msgs_py import conversions as cv
-
+        cv = self._cv
         self._emit_steering(out.steering, log_ns)
         self._emit(topics.REFERENCE, cv.cdr_point_stamped(out.stamp_ns, out.reference), log_ns)
         self._emit(topics.TRACKING, cv.cdr_tracking(out.stamp_ns, out.tracking_values()), log_ns)
@@ -381,9 +392,8 @@ class ClosedLoop:
         return s_c - self._settle_s_c >= (1.0 + cycles) * self.controller.reference.length
 
     def run(self, progress: Callable[[float], None] | None = None) -> "ClosedLoop":
-        step_ns = ns_from_seconds(1.0)
         while self.running:
-            self.advance_to(self.now_ns + step_ns)
+            self.advance_to(self.now_ns + CHUNK_NS)
             if progress is not None:
                 progress(self.now_ns * 1e-9)
         return self

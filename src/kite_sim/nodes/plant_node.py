@@ -45,7 +45,7 @@ from kite_msgs_py import qos, topics
 from kite_msgs_py.config import Config, param
 from kite_msgs_py.measurement import ns_from_seconds
 from kite_sim.config import PlantConfig
-from kite_sim.runner import RunSettings
+from kite_sim.runner import RunSettings, next_instant_ns
 from kite_sim.sensors import SensorConfig, SensorSuite
 from kite_sim.turbulence import TurbulenceConfig, grid_span, make_wind
 from kite_sim.wind import WindConfig, WindSegment
@@ -66,7 +66,6 @@ from . import (
 __all__ = ["NODE_NAME", "PlantNodeConfig", "RemoteWind", "NeedSegment", "PlantNode", "main"]
 
 NODE_NAME = "kite_plant"
-_S = 1_000_000_000
 _ACK_NAMES = names_block(topics.SIM_ACK_NAMES)
 _ACK = {n: i for i, n in enumerate(topics.SIM_ACK_NAMES)}
 
@@ -470,14 +469,9 @@ class PlantNode:
         self._step_to(target)
 
     def _next_event_ns(self) -> int:
-        now = self.now_ns
-        candidates = [self.end_ns, self.grid.sample_time_ns(self._grid_index), (now // _S + 1) * _S]
-        if self._next_release_ns is not None:
-            candidates.append(self._next_release_ns)
-        if self._commands:
-            candidates.append(self._commands[0][0])
-        later = [c for c in candidates if c > now]
-        return min(later) if later else self.end_ns
+        command = self._commands[0][0] if self._commands else None
+        return next_instant_ns(self.now_ns, self.end_ns,
+                               [self.grid.sample_time_ns(self._grid_index), self._next_release_ns, command])
 
     def _step_to(self, target_ns: int) -> None:
         self._mark("step")
