@@ -290,8 +290,11 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
 
     wall0 = time.perf_counter()
     out = Path(out)
-    if cfg.settings.cycles > 0:
-        msg = "simulation.cycles is not supported on the ROS transport; use --duration (or --transport inprocess)"
+    unsupported = [name for name, value in (("simulation.cycles", cfg.settings.cycles),
+                                            ("simulation.reel_start", cfg.settings.reel_start)) if value > 0]
+    if unsupported:
+        msg = (f"{unsupported[0]} is not supported on the ROS transport; use --duration and a reel speed from t = 0 "
+               "(or --transport inprocess)")
         print(f"kite-fly: {msg}", file=sys.stderr)
         return {"status": "error", "status_reason": msg, "transport": "ros"}
     (out / "ros").mkdir(parents=True, exist_ok=True)
