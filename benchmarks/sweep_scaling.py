@@ -12,7 +12,6 @@ The last line of output is one JSON object (target: speedup ≥ 1.7 on this 2-co
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import platform
@@ -21,14 +20,6 @@ import time
 from pathlib import Path
 
 from kite_sim import sweep
-
-
-def rows(path: Path) -> list[dict]:
-    with (path / "sweep.csv").open() as fh:
-        out = list(csv.DictReader(fh))
-    for r in out:
-        r.pop("wall_s")
-    return out
 
 
 def main() -> None:
@@ -45,7 +36,7 @@ def main() -> None:
             walls[workers] = time.perf_counter() - t0
             print(f"{workers} worker(s): {args.runs} runs in {walls[workers]:.1f} s "
                   f"({args.runs / walls[workers]:.2f} runs/s)", flush=True)
-        identical = rows(Path(tmp) / "w1") == rows(Path(tmp) / "w2")
+        identical = sweep.read_table(Path(tmp) / "w1", timing=False) == sweep.read_table(Path(tmp) / "w2", timing=False)
     result = {
         "benchmark": "sweep_scaling",
         "runs": args.runs,

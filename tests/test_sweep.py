@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import os
 import signal
 import subprocess
@@ -18,11 +17,7 @@ TINY = dict(sigmas=[0.0, 1.2], deltas=[1.0], runs=3, controllers=["adaptive"])
 
 
 def table(path: Path) -> list[dict]:
-    with (path / "sweep.csv").open() as fh:
-        rows = list(csv.DictReader(fh))
-    for r in rows:
-        r.pop("wall_s")
-    return rows
+    return sweep.read_table(path, timing=False)
 
 
 def test_plan_has_every_combination_once_with_stable_ids():

@@ -120,8 +120,7 @@ class KitePlant:
         self.status_reason = ""
         self._set_initial_state()
         self._update_masses()
-        self._p[dyn.P_T_START] = 0.0
-        self._p[dyn.P_REST0] = self._rest[0]
+        self._anchor_interval()
         self._last_segment = self.wind.segment(0.0, 1e-3, self._X[n - 1].copy(), 0.0)
         self._refresh_readout()
 
@@ -213,14 +212,19 @@ class KitePlant:
         self._refresh_readout()
         return self.status
 
+    def _anchor_interval(self) -> None:
+        """Anchor the time-dependent length at the current time: the ground element's rest
+        length (chain) or the sphere radius (constraint) that the reel speed changes."""
+        self._p[dyn.P_T_START] = self.time
+        if self._model == dyn.MODEL_CONSTRAINT:
+            self._p[dyn.P_REST0] = float(np.linalg.norm(self._X[0]))
+        else:
+            self._p[dyn.P_REST0] = self._rest[0]
+
     def _advance(self, t_stop: float, seg: WindSegment) -> None:
         n = self._n
         X, V, A = self._X[:n], self._V[:n], self._A[:n]
-        self._p[dyn.P_T_START] = self.time
-        if self._model == dyn.MODEL_CONSTRAINT:
-            self._p[dyn.P_REST0] = float(np.linalg.norm(X[0]))
-        else:
-            self._p[dyn.P_REST0] = self._rest[0]
+        self._anchor_interval()
         t, h, code = dyn.advance(
             self.time, t_stop, self._h, X, V, A, n, self._rest[:n], self._mass[:n], self._p,
             self._curve.breaks, self._curve.coefficients, seg.params, seg.gust, self._tol, self._aux, self._stats,
@@ -360,8 +364,7 @@ class KitePlant:
         n = self._n
         F = np.empty((n, 3))
         W = np.empty((n, 3))
-        self._p[dyn.P_T_START] = self.time
-        self._p[dyn.P_REST0] = self._rest[0] if self._model == dyn.MODEL_CHAIN else float(np.linalg.norm(self._X[0]))
+        self._anchor_interval()
         seg = self._last_segment
         dyn.accelerations(
             self.time, self._X[:n], self._V[:n], n, self._rest[:n], self._mass[:n], self._p,

@@ -28,7 +28,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["SweepPlan", "plan", "run_row", "load_rows", "run_sweep", "COLUMNS", "write_plots", "aggregate"]
+__all__ = ["SweepPlan", "plan", "run_row", "load_rows", "read_table", "run_sweep", "COLUMNS", "write_plots", "aggregate"]
 
 #: columns of the table, in order
 COLUMNS = (
@@ -258,6 +258,17 @@ def finalize(sweep: SweepPlan, out: Path) -> list[dict[str, Any]]:
         w.writeheader()
         w.writerows(table)
     return table
+
+
+def read_table(out: Path, timing: bool = True) -> list[dict[str, str]]:
+    """The tidy table ``out/sweep.csv``; without ``timing`` the ``wall_s`` column is dropped,
+    which leaves exactly what must not depend on the worker count."""
+    with (Path(out) / "sweep.csv").open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not timing:
+        for r in rows:
+            r.pop("wall_s")
+    return rows
 
 
 def aggregate(table: Iterable[dict[str, Any]]) -> dict[tuple, dict[str, float]]:
