@@ -48,6 +48,8 @@ NODES = (
 #: it, and on a loaded machine a starved recorder lost messages from the writers' depth-10
 #: histories (2 of 7 runs under two busy loops). The data topics' writer history is now
 #: 1000 deep (kite_msgs_py.qos), which is the fix; the priority is a second line of defence.
+#: wait this long after the recorder reports ready before starting the run [s of wall time]
+RECORDER_SETTLE_S = 0.5
 PLACEMENT_ENV = "KITETRACK_ROS_PLACEMENT"
 DEFAULT_PLACEMENT = "recorder=:-5"
 START_TIMEOUT_S = 90.0
@@ -128,7 +130,7 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool) -> Pa
         "/**/kite_plant": {"ros__parameters": {
             **sim, "plant": plant_config.to_dict(),
             "ros": {"stats_file": str((ros_dir / "plant_stats.json").resolve()), "expect_answers": not open_loop,
-                    "wait_for_operator": True, "realtime": bool(realtime)},
+                    "wait_for_operator": True, "realtime": bool(realtime), "truth_subscribers": 1},
         }},
         "/**/kite_sensors": {"ros__parameters": {
             "sensors": sim["sensors"], "wind": sim["wind"], "turbulence": sim["turbulence"],
@@ -229,6 +231,7 @@ class _Operator:
         self.values = (power_setting, reel_speed)
         self.status: dict[str, dict] = {}
         self.recorder_ready = False
+        self.recorder_ready_since = 0.0
         self.sent = False
         self.sim_time_s = 0.0
         self.last_progress = time.monotonic()
@@ -239,8 +242,9 @@ class _Operator:
         for st in msg.status:
             d = status_to_dict(st)
             self.status[d["name"]] = d
-            if d["name"] == "kitetrack/recorder" and d["values"].get("ready") == "true":
+            if d["name"] == "kitetrack/recorder" and d["values"].get("ready") == "true" and not self.recorder_ready:
                 self.recorder_ready = True
+                self.recorder_ready_since = time.monotonic()
             if d["name"] == "kitetrack/plant":
                 try:
                     t = float(d["values"].get("sim_time_s", "0"))
@@ -263,6 +267,10 @@ class _Operator:
         from kite_msgs_py import conversions as cv
 
         if self.sent or not self.recorder_ready:
+            return
+        # the recorder's readers see the publishers; give the publishers' writers a moment to
+        # match the readers too (discovery is not symmetric), or the first messages are lost
+        if time.monotonic() - self.recorder_ready_since < RECORDER_SETTLE_S:
             return
         if self._pub_power.get_subscription_count() < 2 or self._pub_reel.get_subscription_count() < 2:
             return

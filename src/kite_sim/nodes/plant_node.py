@@ -85,6 +85,9 @@ class PlantNodeConfig(Config):
     start_timeout: float = param(60.0, gt=0.0, unit="s", doc="give up when the graph is not ready after this long")
     stats_file: str = param("", doc="write the run's statistics (JSON) to this file at the end")
     exit_when_done: bool = param(True, doc="exit after the final instant (else keep spinning until SIGINT)")
+    truth_subscribers: int = param(0, ge=0, le=100,
+                                   doc="start only once sim/truth has this many matched subscribers (kite-fly: 1, "
+                                       "the recorder), so no truth sample goes out before the recorder can take it")
 
 
 class NeedSegment(Exception):
@@ -524,6 +527,10 @@ class PlantNode:
     # ------------------------------------------------------------------ start, end
     def _graph_ready(self) -> bool:
         if not self._sensors_ready or self._pub_state.get_subscription_count() < 1:
+            return False
+        # the recorder seeing our publisher does not mean our writer has matched its reader
+        # yet; samples published before that are lost to it (seen: 68 of 241 in one run)
+        if self._pub_truth.get_subscription_count() < self.ros.truth_subscribers:
             return False
         if self.ros.expect_answers and (self._sub_steering.get_publisher_count() < 1
                                         or self._sub_reference.get_publisher_count() < 1):
