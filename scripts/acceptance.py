@@ -38,10 +38,10 @@ DURATION = 120.0
 
 
 def _config(duration=None, controller="adaptive", ctrl=None, seed=0, turbulence=False, reel=0.0, plant=None,
-            reel_start=0.0):
+            reel_start=0.0, reel_ramp=0.0):
     duration = DURATION if duration is None else duration
     d = {"simulation": {"duration": duration, "controller": controller, "seed": seed, "reel_speed": reel,
-                        "reel_start": reel_start},
+                        "reel_start": reel_start, "reel_ramp": reel_ramp},
          "controller": dict(ctrl or {})}
     if turbulence:
         d["turbulence"] = dict(TURBULENCE)
@@ -66,7 +66,8 @@ def fly(d: dict) -> dict:
     s["steering_at_limit_fraction"] = float(np.mean(np.abs(u[win]) >= lim - 1e-12)) if win.any() else None
     s["steering_limit"] = lim
     series = {"t": t, "gamma": np.array(rec.gamma), "reference": np.array(rec.reference), "u": u,
-              "tether": np.array(rec.tether_length)}
+              "tether": np.array(rec.tether_length), "truth_t": np.array(rec.truth_time),
+              "truth_position": np.array(rec.truth_position)}
     if rec.weights:
         series["wy10"] = np.array(rec.weights)[:, 1, 9]  # 10th Y-axis B-spline weight (Fig 5.9, 5.11)
     keep = ("status", "duration_s", "settle_s", "mean_tracking_error", "max_tracking_error", "cycles",
@@ -209,11 +210,53 @@ def exp_reel(pool) -> dict:
         summary["reel_window_mean_tracking_error"] = float(err.mean()) if err.size else None
         summary["reel_window_max_tracking_error"] = float(err.max()) if err.size else None
         out[f"adaptive_reel_{v:g}mps"] = summary
+    out["winch_ramp_and_authority_at_2mps"] = _reel_feasibility(pool)
     _plot_trajectory(runs[0], FIG / "fig5_3_reel_out.png",
                      f"Reel-out at {REEL_SPEEDS[0]:g} m/s from t = {REEL_START:g} s, adaptive law")
     _plot_trajectory(runs[-1], FIG / "fig5_3_reel_out_2mps.png",
                      f"Reel-out at {REEL_SPEEDS[-1]:g} m/s from t = {REEL_START:g} s, adaptive law")
     _save("reel", out)
+    return out
+
+
+def _tangential_speed(run: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Kite speed across the tether direction [m/s] at the sample times, by central differences."""
+    t, x = run["series"]["truth_t"], run["series"]["truth_position"]
+    v = np.gradient(x, t, axis=0)
+    rh = x / np.linalg.norm(x, axis=1)[:, None]
+    return t, np.linalg.norm(v - np.sum(v * rh, axis=1)[:, None] * rh, axis=1)
+
+
+def _reel_feasibility(pool) -> dict:
+    """Is 2 m/s out of reach because of the step start or the steering limit?  The winch
+    ramped to 2 m/s over 10 s and 40 s (simulation.reel_ramp), at the thesis' ±0.015 rad and,
+    as a diagnostic only, at ±0.05 rad; J, time at the limit and the kite's crosswind speed
+    over the last 40 s at full reel speed, beside the same window without reeling."""
+    full = 40.0
+    cases = [("no reel (reference)", 0.0, 10.0, 0.015), ("ramp 10 s", 2.0, 10.0, 0.015),
+             ("ramp 40 s", 2.0, 40.0, 0.015), ("ramp 10 s, limit 0.05 (diagnostic)", 2.0, 10.0, 0.05),
+             ("ramp 40 s, limit 0.05 (diagnostic)", 2.0, 40.0, 0.05)]
+    runs = pool.map(fly, [_config(duration=REEL_START + ramp + full, reel=v, reel_start=REEL_START,
+                                  reel_ramp=ramp, ctrl={"steering_limit": lim}) for _, v, ramp, lim in cases])
+    out = {}
+    for (name, v, ramp, lim), run in zip(cases, runs):
+        ser = run["series"]
+        t0 = REEL_START + ramp
+        win = ser["t"] >= t0
+        err = np.linalg.norm(ser["gamma"][win] - ser["reference"][win], axis=1)
+        tt, vt = _tangential_speed(run)
+        sw = tt >= t0
+        ramp_win = (ser["t"] >= REEL_START) & ~win
+        ramp_err = np.linalg.norm(ser["gamma"][ramp_win] - ser["reference"][ramp_win], axis=1)
+        out[name] = {"reel_speed": v, "reel_ramp_s": ramp, "steering_limit": lim,
+                     "ramp_mean_tracking_error": float(ramp_err.mean()) if ramp_err.size else None,
+                     "status": run["summary"]["status"], "duration_s": run["summary"]["duration_s"],
+                     "window_s": [t0, t0 + full],
+                     "window_mean_tracking_error": float(err.mean()) if err.size else None,
+                     "window_max_tracking_error": float(err.max()) if err.size else None,
+                     "window_at_limit_fraction": float(np.mean(np.abs(ser["u"][win]) >= lim - 1e-12)) if err.size else None,
+                     "window_crosswind_speed_mean": float(vt[sw].mean()) if sw.any() else None,
+                     "window_crosswind_speed_min": float(vt[sw].min()) if sw.any() else None}
     return out
 
 

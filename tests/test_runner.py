@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from kite_msgs_py import topics
+from kite_msgs_py.conversions import float64_from_cdr
 from kite_msgs_py.bag import read_messages
 from kite_msgs_py.config import ConfigError
 from kite_sim.runner import ClosedLoop, RunSettings, SimulationConfig, load_simulation_config
@@ -96,3 +97,23 @@ def test_run_directory_has_summary_plots_and_a_bag_with_exact_counts(tmp_path):
     for topic in topics.MEASUREMENT_TOPICS + (topics.STEERING, topics.REFERENCE, topics.TRACKING, topics.WEIGHTS,
                                               topics.WIND):
         assert counts[topics.absolute(topic)] == n, topic
+
+
+def test_winch_ramps_to_the_reel_speed_in_sample_steps_and_pays_out_their_integral():
+    """reel_ramp = 1 s at 10 Hz: ten equal steps at the sample instants 2.0, 2.1, …, 2.9 s; the
+    tether then grows by the integral of the commanded speed (2 m/s: 0.1 s × (0.2 + … + 2.0)
+    = 1.1 m by t = 3 s, then 2 m/s)."""
+    log = []
+    cfg = SimulationConfig.from_dict({"simulation": {"duration": 4.0, "reel_speed": 2.0, "reel_start": 2.0,
+                                                     "reel_ramp": 1.0}})
+    loop = ClosedLoop(cfg, recorder=lambda topic, data, t: log.append((topic, data, t)))
+    loop.advance_to(3_000_000_000)
+    assert loop.plant.tether_length == pytest.approx(301.1, abs=1e-9)
+    loop.run()
+    assert loop.plant.tether_length == pytest.approx(303.1, abs=1e-9)
+    reel = [(t, float64_from_cdr(d)) for topic, d, t in log if topic == topics.REEL_SPEED]
+    assert reel[0] == (0, 0.0)
+    assert [t for t, _ in reel[1:]] == [2_000_000_000 + k * 100_000_000 for k in range(10)]
+    assert [v for _, v in reel[1:]] == pytest.approx([0.2 * (k + 1) for k in range(10)], rel=1e-12)
+    with pytest.raises(ConfigError, match="reel_ramp"):
+        RunSettings.from_dict({"reel_ramp": -1.0})

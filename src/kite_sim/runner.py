@@ -57,6 +57,9 @@ class RunSettings(Config):
     actuation_latency: float = param(0.0, ge=0.0, le=10.0, unit="s", doc="delay from command to actuator")
     reel_speed: float = param(0.0, ge=-20.0, le=20.0, unit="m/s", doc="winch reel speed, reel-out positive")
     reel_start: float = param(0.0, ge=0.0, unit="s", doc="time at which the winch starts reeling")
+    reel_ramp: float = param(0.0, ge=0.0, le=1e4, unit="s",
+                             doc="the winch reaches reel_speed this long after reel_start, in equal steps at the "
+                                 "sample instants (0: a step, as an ideal winch)")
     seed: int = param(0, ge=0, doc="seeds turbulence (seed) and sensor noise (seed + 1)")
     cycles: float = param(0.0, ge=0.0, doc="stop after this many figure eights past settling (0: run `duration`)")
     initial_speed: float = param(20.0, ge=0.0, le=100.0, unit="m/s",
@@ -229,7 +232,10 @@ class ClosedLoop:
         self.wind = make_wind(cfg.wind, cfg.turbulence)
         self.plant = KitePlant(plant_cfg, self.wind)
         self.reel_start_ns = ns_from_seconds(cfg.settings.reel_start)
-        self.plant.set_controls(steering=0.0, reel_speed=cfg.settings.reel_speed if self.reel_start_ns == 0 else 0.0)
+        self._reel_step_count = max(1, math.ceil(cfg.settings.reel_ramp * cfg.sensors.rate - 1e-9))
+        self._reel_steps = 0
+        immediate = self.reel_start_ns == 0 and self._reel_step_count == 1
+        self.plant.set_controls(steering=0.0, reel_speed=cfg.settings.reel_speed if immediate else 0.0)
         self.sensors = SensorSuite(cfg.sensors)
         self.end_ns = ns_from_seconds(cfg.settings.duration)
         self.schedule = LockstepSchedule(self.sensors, cfg.settings.actuation_latency, self.end_ns)
@@ -315,8 +321,13 @@ class ClosedLoop:
 
     def _handle_instant(self) -> None:
         now = self.now_ns
-        if now == self.reel_start_ns and self.reel_start_ns > 0:
-            self.plant.set_controls(reel_speed=self.config.settings.reel_speed)
+        target = self.config.settings.reel_speed
+        if now >= self.reel_start_ns and self.plant.reel_speed != target and (
+                now == self.reel_start_ns or now == self.sensors.next_sample_ns):
+            # the winch steps towards reel_speed at reel_start and at each sample instant after it:
+            # a finite acceleration without extra plant steps (reel_ramp = 0: one step)
+            self._reel_steps += 1
+            self.plant.set_controls(reel_speed=target * min(1.0, self._reel_steps / self._reel_step_count))
             self._emit_reel()
         for u in self.schedule.due_commands(now):
             self._apply(u)
