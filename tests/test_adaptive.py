@@ -81,14 +81,18 @@ def fly_toy(controller, duration=60.0, start=None, rate=10.0, cy=DEFAULT_CY, mas
 
 # ----------------------------------------------------------------------------- config / API
 def test_config_defaults_are_the_thesis_values():
-    """Defaults are the thesis' (and the contract's) values; the tuned profile changes only the
+    """Defaults are the thesis' (and the contract's) values plus the sign-projection guard
+    (deviation 14), which "thesis as printed" turns off; the tuned profile changes only the
     fields it names (docs/controller.md, deviations 10-12)."""
-    assert THESIS_VALUES == {"I": 0.1, "kite_mass": 20.0, "estimator_error": "interpolated"}
+    assert THESIS_VALUES == {"I": 0.1, "kite_mass": 20.0, "estimator_error": "interpolated",
+                             "sign_projection": False}
     assert TUNED_VALUES == {"I": 2.0, "estimator_error": "end"}
     d = AdaptiveControllerConfig(**TUNED_VALUES)
-    assert (d.I, d.estimator_error) == (2.0, "end")
+    assert (d.I, d.estimator_error, d.sign_projection) == (2.0, "end", True)
     c = AdaptiveControllerConfig()
-    assert c == AdaptiveControllerConfig(**THESIS_VALUES)
+    assert c.sign_projection and (c.weight_floor, c.weight_ceiling, c.cross_weight_bound) == (0.2, 5.0, 0.5)
+    assert dataclasses.replace(c, sign_projection=False) == AdaptiveControllerConfig(**THESIS_VALUES)
+    c = dataclasses.replace(c, sign_projection=False)
     assert (c.K, c.P, c.I, c.Gamma) == (3.0, 0.1, 0.1, 1e5)
     assert (c.kite_mass, c.kite_area, c.air_density) == (20.0, 11.0, 1.225)
     assert dataclasses.replace(d, **THESIS_VALUES) == c
@@ -302,6 +306,27 @@ def test_projection_keeps_weights_within_the_bound():
     assert np.max(w) == pytest.approx(6.5)
     free = drive(estimator("none"), 0.05, 0.005, n=50)
     assert np.max(free) > 6.5
+
+
+def test_sign_projection_keeps_the_side_force_estimate_on_its_side_of_zero():
+    """e λ ũ < 0 drives the C_y weights down; without the guard they cross zero (the turbulent
+    crashes of docs/controller.md, deviation 14), with it they stop at weight_floor × 6.3, and
+    the cross networks stay within ±cross_weight_bound × 6.3."""
+    free = drive(estimator("none"), -0.05, 0.005, n=50)
+    assert np.min(free) < 0.0
+    est = estimator("none", sign_bounds=(0.2, 5.0, 0.5))
+    w = drive(est, -0.05, 0.005, n=50)
+    assert np.min(w) == pytest.approx(0.2 * 6.3) and np.all(w >= 0.2 * 6.3 - 1e-12)
+    up = drive(estimator("none", sign_bounds=(0.2, 5.0, 0.5)), 0.05, 0.005, n=200)
+    assert np.max(up) == pytest.approx(5.0 * 6.3)
+    cross = estimator("none", sign_bounds=(0.2, 5.0, 0.5))
+    j, c = cross.spline.active(0.0)
+    for _ in range(50):
+        cross.integrate(0.1, 0.05, 0.05, (10.0, 0.0, -10.0), (10.0, 0.0, -10.0), 0.005, 0.005, j, c)
+    assert np.max(np.abs(cross.weights[[0, 2]])) == pytest.approx(0.5 * 6.3)
+    assert estimator("none", sign_bounds=(0.2, 5.0, 0.5)).bounds is not None
+    spline = UniformBSpline(-LIM, LIM)  # no known sign: no bounds
+    assert WeightEstimator(spline, (0.0, 0.0, 0.0), Gamma=1e5, P=0.1, K=3.0, sign_bounds=(0.2, 5, 0.5)).bounds is None
 
 
 def test_sigma_modification_leaks_towards_zero():

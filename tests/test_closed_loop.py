@@ -64,3 +64,26 @@ def test_turbulent_adaptive_beats_pi_on_the_same_seed():
     assert ad["mean_tracking_error"] < 0.005  # measured 0.0018
     assert pi["mean_tracking_error"] > 5.0 * ad["mean_tracking_error"]  # measured 0.054
     assert pi["steering_max_abs"] <= LIMIT + 1e-15
+
+
+def test_sign_projection_keeps_the_law_alive_through_a_stall_in_slow_turbulence():
+    """σ = 1.2, δ = 0.25, seed 16: at ~17 s the kite nearly stops at a lobe top in a downdraft.
+    Unguarded, the estimator drives B̂ through zero to ~−1e20 and the law freezes u while the
+    kite dives into the ground; with the sign projection (the default) the C_y weights stay
+    above 0.2 × their initial value, B̂ stays of the order of the model's (~70 rad/s per rad;
+    it changes sign only through λ while the kite's ground speed is nearly zero) and the run
+    completes its figure eight (docs/controller.md, deviation 14)."""
+    slow = dict(TURBULENCE, correlation_rate=0.25)
+
+    def run(ctrl):
+        d = {"simulation": {"duration": 150.0, "seed": 16, "cycles": 1.0}, "turbulence": slow, "controller": ctrl}
+        cl = ClosedLoop(SimulationConfig.from_dict(d))
+        cl.run()
+        b = np.array([t.get("control_effectiveness", np.nan) for t in cl.record.tracking])
+        return cl.summary()["status"], b, np.array(cl.record.weights)[:, 1]
+
+    status, b, wy = run({})
+    assert status == "completed"
+    assert np.min(wy) >= 0.2 * wy[0, 0] - 1e-12 and np.nanmax(np.abs(b)) < 1e3
+    status, b, _ = run({"sign_projection": False})
+    assert status == "crashed" and np.nanmin(b) < -1e6

@@ -47,10 +47,11 @@ __all__ = [
 #: Drift remedies of §5.5 (``modified_dead_zone`` is the thesis' choice).
 REMEDIES = ("none", "dead_zone", "projection", "sigma_modification", "e_modification", "modified_dead_zone")
 
-#: The fields whose defaults deviate from the thesis (§4.2, §5.3), with the thesis' values:
-#: The defaults are the thesis' (§5.3) and the interface contract's values; this dict names the
-#: three that kitetrack's tuned profile changes, at their thesis values.
-THESIS_VALUES = {"I": 0.1, "kite_mass": 20.0, "estimator_error": "interpolated"}
+#: "The thesis as printed": ``AdaptiveControllerConfig(**THESIS_VALUES)``. The defaults are the
+#: thesis' (§5.3) and the interface contract's values plus one guard the thesis does not have
+#: (``sign_projection``, docs/controller.md deviation 14); this dict turns the guard off and names
+#: the three fields kitetrack's tuned profile changes, at their thesis values.
+THESIS_VALUES = {"I": 0.1, "kite_mass": 20.0, "estimator_error": "interpolated", "sign_projection": False}
 
 #: kitetrack's tuned profile (docs/controller.md, deviations 10–12): what the simulation runner
 #: flies unless a run configures otherwise. ``kite_mass`` is set by the runner to the mass the
@@ -94,6 +95,14 @@ class AdaptiveControllerConfig(TrackingConfig):
                                      "or held at its end value, where the effect of the held increment ũ first shows")
     adaptation_delay: float = param(10.0, ge=0.0, unit="s", doc="no adaptation for this long after the first sample")
     estimator_substeps: int = param(8, ge=1, le=4096, unit="-", doc="implicit trapezoidal substeps per interval")
+    sign_projection: bool = param(True, doc="guard: keep the C_y weights within [weight_floor, weight_ceiling] × their "
+                                            "initial value and the C_x, C_z weights within ±cross_weight_bound × |initial C_y|, "
+                                            "so no estimate of the control effectiveness can cross zero (docs/controller.md, "
+                                            "deviation 14; the thesis has no such guard)")
+    weight_floor: float = param(0.2, ge=0.0, le=1.0, unit="-", doc="sign projection: smallest C_y weight / initial")
+    weight_ceiling: float = param(5.0, ge=1.0, unit="-", doc="sign projection: largest C_y weight / initial")
+    cross_weight_bound: float = param(0.5, ge=0.0, unit="-",
+                                      doc="sign projection: largest |C_x|, |C_z| weight / |initial C_y|")
     min_control_effectiveness: float = param(1e-3, gt=0.0, unit="rad/s/rad", doc="hold when |B̂| is below this")
     min_tangential_ratio: float = param(1e-3, ge=0.0, lt=1.0, unit="-",
                                         doc="hold when the tangential part of ∂γ̈/∂u is below this fraction of it (Thm 4.2.1)")
@@ -144,7 +153,8 @@ class WeightEstimator:
     def __init__(self, spline: UniformBSpline, initial: tuple[float, float, float], *, Gamma: float, P: float,
                  K: float, remedy: str = "modified_dead_zone", dead_zone_width: float = 0.0,
                  dead_zone_rate_threshold: float = 0.01, projection_bound: float = math.inf,
-                 sigma_leakage: float = 0.0, e_leakage: float = 0.0, substeps: int = 8):
+                 sigma_leakage: float = 0.0, e_leakage: float = 0.0, substeps: int = 8,
+                 sign_bounds: tuple[float, float, float] | None = None):
         if remedy not in REMEDIES:
             raise ValueError(f"unknown remedy {remedy!r}; choose one of {', '.join(REMEDIES)}")
         self.spline = spline
@@ -157,7 +167,20 @@ class WeightEstimator:
         self.sigma_leakage = float(sigma_leakage)
         self.e_leakage = float(e_leakage)
         self.substeps = int(substeps)
+        #: per-row weight bounds (lo, hi) of the sign projection, or None
+        self.bounds = self._sign_bounds(sign_bounds)
         self.reset()
+
+    def _sign_bounds(self, sign_bounds):
+        """(lo, hi) arrays of shape (3, 1) from (floor, ceiling, cross) relative to the initial C_y
+        weight; None without bounds or when C_y starts at 0 (no known sign)."""
+        cy = self.initial[1]
+        if sign_bounds is None or cy == 0.0:
+            return None
+        floor, ceiling, cross = (float(v) for v in sign_bounds)
+        y = sorted((floor * cy, ceiling * cy))
+        m = cross * abs(cy)
+        return np.array([[-m], [y[0]], [-m]]), np.array([[m], [y[1]], [m]])
 
     def reset(self) -> None:
         self.weights = np.array([[c] * self.spline.size for c in self.initial], dtype=float)
@@ -207,6 +230,9 @@ class WeightEstimator:
         if self.remedy == "projection":
             m = self.projection_bound
             np.clip(w, -m, m, out=w)
+        if self.bounds is not None:  # only the active block moved, unless a leakage scaled all
+            block = w if phi != 1.0 else w[:, j:j + k]
+            np.clip(block, self.bounds[0], self.bounds[1], out=block)
 
     def _trapezoid(self, dt, n, e0, e1, lam0, lam1, du, du0, j, c, kappa):
         """n implicit trapezoidal substeps in the reduced variables (φ, G, ζ); None if unsafe."""
@@ -281,7 +307,9 @@ class AdaptiveController(TrackingController):
             Gamma=config.Gamma, P=config.P, K=config.K, remedy=config.remedy,
             dead_zone_width=config.dead_zone_width, dead_zone_rate_threshold=config.dead_zone_rate_threshold,
             projection_bound=config.projection_bound, sigma_leakage=config.sigma_leakage,
-            e_leakage=config.e_leakage, substeps=config.estimator_substeps)
+            e_leakage=config.e_leakage, substeps=config.estimator_substeps,
+            sign_bounds=((config.weight_floor, config.weight_ceiling, config.cross_weight_bound)
+                         if config.sign_projection else None))
         super().__init__(config)
 
     # ------------------------------------------------------------------ hooks
