@@ -62,6 +62,9 @@ NODE_NAME = "kite_controller"
 STATUS_NODE = "controller"
 #: Diagnostics at least this often [s of the node clock].
 DIAGNOSTICS_PERIOD_S = 1.0
+#: Without a measurement part for this long [ns of wall time] the node wakes for every
+#: message again (``/clock`` included, so the watchdog runs on time).
+_IDLE_NS = 250_000_000
 
 _INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
 _TYPE_TEXT = {float: "a floating-point number", int: "an integer", str: "a string", bool: "true or false"}
@@ -210,6 +213,8 @@ class ControllerNode(Node):
         self._subs = [self.create_subscription(types[t], t, partial(self._on_part, t), qos.qos_profile(t), raw=True)
                       for t in topics.MEASUREMENT_TOPICS]
         self._sync = StampSynchronizer(topics.MEASUREMENT_TOPICS)
+        self._wake_last = (self._subs[-1],)
+        self._last_part_ns = 0  # wall time of the last measurement part taken [ns]
         self._timer = None
         self._apply(config)
         log.info(f"{name} controller ready: answering complete sets on {self.resolve_topic_name(topics.POSITION)} "
@@ -291,8 +296,23 @@ class ControllerNode(Node):
         return self._controller
 
     # ------------------------------------------------------------------ data path
+    def wake_subscriptions(self):
+        """The subscriptions worth waking up for (None: all), asked before every wait.
+
+        No set can complete before its last part arrives, so while data flow and no partial
+        set is pending, the node waits only for the last topic of the contract's order (the
+        order publishers send a set in): when it wakes, the other four parts and ``/clock``
+        are normally in already and are taken in the same wake-up — one wake-up per set
+        instead of one per part. A partial set pending (parts in another order, a lost part)
+        or no data for ``_IDLE_NS``: wait for everything, as without this.
+        """
+        if self._sync.pending or time.monotonic_ns() - self._last_part_ns > _IDLE_NS:
+            return None
+        return self._wake_last
+
     def _on_part(self, topic: str, data: bytes) -> None:
         t0 = time.perf_counter_ns()
+        self._last_part_ns = time.monotonic_ns()
         try:
             try:
                 stamp = conversions.stamp_from_cdr(data)
@@ -481,10 +501,16 @@ def _copy(d: ParameterDescriptor) -> ParameterDescriptor:
 def spin(executor, wait_s: float = 0.1) -> None:
     """Spin until the context is shut down (SIGINT/SIGTERM), with one reused wait set:
     every callback is called directly (rclpy's executor costs 0.2 - 0.4 ms per callback
-    here); parameter services are served through ``executor`` (see ``WaitLoop``)."""
+    here); parameter services are served through ``executor`` (see ``WaitLoop``). A
+    :class:`ControllerNode` picks the subscriptions worth waking up for
+    (:meth:`ControllerNode.wake_subscriptions`)."""
     from kite_msgs_py.waitloop import WaitLoop
 
-    loop = WaitLoop(executor)
+    wake = None
+    for node in executor.get_nodes():
+        if isinstance(node, ControllerNode):
+            wake = node.wake_subscriptions
+    loop = WaitLoop(executor, wake=wake)
     while True:
         loop.spin_once(wait_s)  # raises ExternalShutdownException once the context is shut down
 

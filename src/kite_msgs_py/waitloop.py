@@ -21,12 +21,19 @@ waits on every subscription, timer, service and client of the executor's nodes, 
 Callbacks are plain functions (no coroutines) and callback groups are not consulted: one
 thread runs everything, as with the single-threaded executor. The executor stays the
 node's executor — it is still what serves parameter requests.
+
+Fewer wake-ups: ``wake`` (optional) returns, before each wait, the subscriptions that are
+worth waking up for — e.g. a node that needs five parts of a measurement set waits only
+for the part that completes it. The others are not in the wait set but are still taken,
+every wake-up, whatever woke the loop (a take on an empty subscription costs ~2 µs; a
+wake-up of the process costs 50 – 100 µs of CPU here, more with the other core busy).
+``None`` means all of them. Timers that became ready during the callbacks (a sim-time
+timer whose ``/clock`` was just taken) run in the same wake-up.
 """
 
 from __future__ import annotations
 
 import time
-from contextlib import ExitStack
 
 __all__ = ["WaitLoop"]
 
@@ -37,7 +44,7 @@ _MAX_TAKES = 256
 class WaitLoop:
     """Spin the nodes of ``executor`` with one reused wait set (see the module docstring)."""
 
-    def __init__(self, executor, fallback_period_s: float = 0.1) -> None:
+    def __init__(self, executor, fallback_period_s: float = 0.1, wake=None) -> None:
         from rclpy.executors import ExternalShutdownException
         from rclpy.exceptions import InvalidHandle
         from rclpy.impl.implementation_singleton import rclpy_implementation
@@ -45,6 +52,7 @@ class WaitLoop:
 
         self.executor = executor
         self.context = executor.context
+        self.wake = wake
         self._rclpy = rclpy_implementation
         self._with_info = Subscription.CallbackType.WithMessageInfo
         self._shutdown_exc = ExternalShutdownException
@@ -81,14 +89,27 @@ class WaitLoop:
             raise self._shutdown_exc()
         self._entities()
         ws = self._ws
-        with ExitStack() as stack:
+        selected = self.wake() if self.wake is not None else None
+        waited = self._subs if selected is None else [s for s in self._subs if s in selected]
+        handles = [e.handle for e in waited]
+        handles += [e.handle for e in self._timers]
+        handles += [e.handle for e in self._clients]
+        handles += [e.handle for e in self._services]
+        handles.append(self.context.handle)
+        entered = []
+        try:
+            for h in handles:  # keep each entity alive while rcl waits on it
+                h.__enter__()
+                entered.append(h)
             ws.clear_entities()
-            for entities, add in ((self._subs, ws.add_subscription), (self._timers, ws.add_timer),
-                                  (self._clients, ws.add_client), (self._services, ws.add_service)):
-                for entity in entities:
-                    stack.enter_context(entity.handle)  # (__enter__ returns None)
-                    add(entity.handle)
-            stack.enter_context(self.context.handle)
+            for e in waited:
+                ws.add_subscription(e.handle)
+            for e in self._timers:
+                ws.add_timer(e.handle)
+            for e in self._clients:
+                ws.add_client(e.handle)
+            for e in self._services:
+                ws.add_service(e.handle)
             try:
                 ws.wait(max(0, int(timeout_sec * 1e9)))
             except Exception:  # noqa: BLE001 - the context went away during the wait
@@ -96,30 +117,24 @@ class WaitLoop:
                     raise self._shutdown_exc() from None
                 raise
             ready_subs = ws.get_ready_entities("subscription")
-            ready_timers = ws.get_ready_entities("timer")
-            others = len(ws.get_ready_entities("service")) + len(ws.get_ready_entities("client"))
+            ready_timers = ws.get_ready_entities("timer") if self._timers else ()
+            others = (len(ws.get_ready_entities("service")) + len(ws.get_ready_entities("client"))
+                      if self._services or self._clients else 0)
+        finally:
+            for h in reversed(entered):
+                h.__exit__(None, None, None)
         if not self.context.ok():
             raise self._shutdown_exc()
         done = 0
         if ready_timers:
-            for tmr in self._timers:
-                try:
-                    if tmr.handle.pointer not in ready_timers:
-                        continue
-                    with tmr.handle:
-                        if not tmr.handle.is_timer_ready():
-                            continue
-                        tmr.handle.call_timer()
-                except self._invalid:  # destroyed by an earlier callback of this wake-up
-                    continue
-                tmr.callback()
-                done += 1
-        if ready_subs:
+            done += self._run_timers(ready_timers)
+        if ready_subs or selected is not None:
+            polled = selected is not None
             for sub in self._subs:
                 info = sub._callback_type is self._with_info  # noqa: SLF001
                 for _ in range(_MAX_TAKES):
                     try:
-                        if sub.handle.pointer not in ready_subs:
+                        if not (polled or sub.handle.pointer in ready_subs):
                             break
                         with sub.handle:
                             item = sub.handle.take_message(sub.msg_type, sub.raw)
@@ -132,9 +147,28 @@ class WaitLoop:
                     else:
                         sub.callback(item[0])
                     done += 1
+            if done and self._timers:  # e.g. a sim-time timer made ready by the /clock just taken
+                done += self._run_timers(None)
         now = time.monotonic_ns()
         if others or now - self._last_fallback >= self._fallback_ns:
             self._last_fallback = now
             for _ in range(max(1, others)):
                 self.executor.spin_once(timeout_sec=0)
+        return done
+
+    def _run_timers(self, ready) -> int:
+        """Call the ready timers (``ready``: pointers from the wait set; None: check each)."""
+        done = 0
+        for tmr in self._timers:
+            try:
+                if ready is not None and tmr.handle.pointer not in ready:
+                    continue
+                with tmr.handle:
+                    if not tmr.handle.is_timer_ready():
+                        continue
+                    tmr.handle.call_timer()
+            except self._invalid:  # destroyed by an earlier callback of this wake-up
+                continue
+            tmr.callback()
+            done += 1
         return done

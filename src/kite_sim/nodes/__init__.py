@@ -174,7 +174,7 @@ class ShutdownFlag:
 
 
 def spin(executor, stop: Callable[[], bool], poll: Callable[[], float | None] | None = None,
-         wait_s: float = 0.05, batch_s: float = 0.0) -> None:
+         wait_s: float = 0.05, batch_s: float = 0.0, wake: Callable[[], Any] | None = None) -> None:
     """Spin the nodes of ``executor`` until ``stop()``, with a :class:`~kite_msgs_py.waitloop.WaitLoop`
     (one reused wait set; callbacks called directly; services through the executor).
 
@@ -182,11 +182,12 @@ def spin(executor, stop: Callable[[], bool], poll: Callable[[], float | None] | 
     how long the loop may sleep before it wants to run again [s]. ``batch_s`` > 0: after a
     wake-up that ran callbacks, sleep ``batch_s``, so that what arrives meanwhile is
     handled in one go (the recorder: one wake-up per batch instead of
-    one per message).
+    one per message). ``wake()``: the subscriptions worth waking up for before each wait
+    (None: all; see ``WaitLoop``).
     """
     from kite_msgs_py.waitloop import WaitLoop
 
-    loop = WaitLoop(executor)
+    loop = WaitLoop(executor, wake=wake)
     timeout = wait_s
     while not stop():
         if loop.spin_once(timeout) and batch_s > 0.0:

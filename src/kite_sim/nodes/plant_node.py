@@ -676,8 +676,25 @@ class PlantNode:
         self._finish_instant()
 
     # ------------------------------------------------------------------ main loop
+    def _wake(self):
+        """The subscriptions worth waking up for (None: all). While it waits for the ack, only
+        the ack can move the instant on; while it waits for answers, only the reference of a
+        set not answered yet, or else a missing steering message. Everything else that came
+        meanwhile (answers that overtook the ack, operator commands) is taken at the same
+        wake-up: one wake-up per message the instant needs, not one per message."""
+        if self.phase in ("ack", "wind"):
+            return self._wake_ack
+        if self.phase == "answers":
+            if any(s in self._awaiting for s in self._released_now):
+                return self._wake_reference
+            return self._wake_steering
+        return None
+
     def run(self, executor) -> int:
-        spin(executor, lambda: bool(self.stop) or (self._finished and self.ros.exit_when_done), self.poll)
+        self._wake_ack, self._wake_reference = (self._sub_ack,), (self._sub_reference,)
+        self._wake_steering = (self._sub_steering,)
+        spin(executor, lambda: bool(self.stop) or (self._finished and self.ros.exit_when_done), self.poll,
+             wake=self._wake)
         if self._finished:
             # let the final messages reach their subscribers before the process goes
             for pub in (self._pub_state, self._pub_clock):
