@@ -50,6 +50,10 @@ NODES = (
 #: 1000 deep (kite_msgs_py.qos), which is the fix; the priority is a second line of defence.
 #: wait this long after the recorder reports ready before starting the run [s of wall time]
 RECORDER_SETTLE_S = 0.5
+#: Fast DDS profile of the graph's processes (docs/ros.md, "Fast DDS profile"); kite-fly sets
+#: FASTRTPS_DEFAULT_PROFILES_FILE to it unless the environment names a profile file already
+FASTDDS_PROFILE = Path(__file__).with_name("fastdds_profile.xml")
+FASTDDS_PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
 PLACEMENT_ENV = "KITETRACK_ROS_PLACEMENT"
 DEFAULT_PLACEMENT = "recorder=:-5"
 START_TIMEOUT_S = 90.0
@@ -313,6 +317,9 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
     domain = pick_domain_id()
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if FASTDDS_PROFILE.exists() and not any(os.environ.get(k) for k in (FASTDDS_PROFILE_ENV,
+                                                                         "FASTDDS_DEFAULT_PROFILES_FILE")):
+        os.environ[FASTDDS_PROFILE_ENV] = str(FASTDDS_PROFILE)
     env = dict(os.environ)
     open_loop = seeded.settings.controller == "none"
 

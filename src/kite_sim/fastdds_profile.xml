@@ -1,0 +1,28 @@
+<?xml version="1.0" encoding="UTF-8" ?>
+<!--
+  Fast DDS profile of the kitetrack sim graph. kite-fly points its node processes at it
+  (FASTRTPS_DEFAULT_PROFILES_FILE, unless the environment names another file); see
+  docs/ros.md, "Fast DDS profile". rmw_fastrtps still applies every ROS QoS of the
+  contract (RELIABLE, keep-last depth, VOLATILE: RMW_FASTRTPS_USE_QOS_FROM_XML stays
+  unset), so this changes timing details of the reliable protocol, not what is delivered.
+
+  nackSupressionDuration: after a reliable writer sends a sample to a reader it marks it
+  "underway" and starts this timer; when it expires the sample counts as unacknowledged
+  (repairable on a NACK). With the default of 0 every write woke the writer's event thread
+  once per matched reader (~18 wake-ups per lockstep instant in kite-sensors, each one
+  preempting the publishing thread). 20 ms: one wake-up per 20 ms per reader. Samples are
+  still resent when a reader NACKs them (after the next heartbeat); only a NACK arriving
+  within 20 ms of the original send is ignored, as it would be in flight anyway.
+-->
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <data_writer profile_name="kitetrack_writer" is_default_profile="true">
+      <times>
+        <nackSupressionDuration>
+          <sec>0</sec>
+          <nanosec>20000000</nanosec>
+        </nackSupressionDuration>
+      </times>
+    </data_writer>
+  </profiles>
+</dds>
