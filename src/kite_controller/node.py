@@ -80,6 +80,8 @@ class StartupError(RuntimeError):
 def _constraint_text(row: dict[str, Any]) -> str:
     if row.get("choices") is not None:
         return "one of " + ", ".join(str(c) for c in row["choices"])
+    if isinstance(row.get("default"), bool):
+        return "true or false"
     parts = [f"{op} {row[key]!r}" for key, op in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<="))
              if row.get(key) is not None]
     return " and ".join(parts) if parts else "finite"

@@ -303,7 +303,8 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
     wall0 = time.perf_counter()
     out = Path(out)
     unsupported = [name for name, value in (("simulation.cycles", cfg.settings.cycles),
-                                            ("simulation.reel_start", cfg.settings.reel_start)) if value > 0]
+                                            ("simulation.reel_start", cfg.settings.reel_start),
+                                            ("simulation.reel_ramp", cfg.settings.reel_ramp)) if value > 0]
     if unsupported:
         msg = (f"{unsupported[0]} is not supported on the ROS transport; use --duration and a reel speed from t = 0 "
                "(or --transport inprocess)")
