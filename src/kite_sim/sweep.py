@@ -219,8 +219,11 @@ def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None,
         client = Client(scheduler)
     else:
         n = workers or default_workers()
+        # CRITICAL: at shutdown a worker may still send a heartbeat to the departed scheduler and
+        # log a traceback (the full chapter-5 grid printed four); a failed run is reported by
+        # run_row's `error` column and future.result(), not by the worker's log
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=40)
+                               silence_logs=50)
         client = Client(cluster)
     appender = _Appender(results)
     bar = None
