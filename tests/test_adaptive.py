@@ -83,12 +83,12 @@ def fly_toy(controller, duration=60.0, start=None, rate=10.0, cy=DEFAULT_CY, mas
 def test_config_defaults_are_the_thesis_values():
     """Defaults are the thesis' (and the contract's) values plus the sign-projection guard
     (deviation 14), which "thesis as printed" turns off; the tuned profile changes only the
-    fields it names (docs/controller.md, deviations 10-12)."""
+    fields it names (docs/controller.md, deviations 10-12 and 15)."""
     assert THESIS_VALUES == {"I": 0.1, "kite_mass": 20.0, "estimator_error": "interpolated",
-                             "sign_projection": False}
-    assert TUNED_VALUES == {"I": 2.0, "estimator_error": "end"}
+                             "preview_horizon": 0.0, "sign_projection": False}
+    assert TUNED_VALUES == {"I": 2.0, "estimator_error": "end", "preview_horizon": 2.0}
     d = AdaptiveControllerConfig(**TUNED_VALUES)
-    assert (d.I, d.estimator_error, d.sign_projection) == (2.0, "end", True)
+    assert (d.I, d.estimator_error, d.sign_projection, d.preview_horizon) == (2.0, "end", True, 2.0)
     c = AdaptiveControllerConfig()
     assert c.sign_projection and (c.weight_floor, c.weight_ceiling, c.cross_weight_bound) == (0.2, 5.0, 0.5)
     assert dataclasses.replace(c, sign_projection=False) == AdaptiveControllerConfig(**THESIS_VALUES)
@@ -495,3 +495,58 @@ def test_median_update_time():
         c.update(m)
         times.append(time.perf_counter() - t0)
     assert np.median(times) < 500e-6
+
+
+# ----------------------------------------------------------------------------- preview (deviation 15)
+class _ConstantTurn:
+    """A stand-in reference that turns at a constant rate with a fixed heading."""
+
+    def __init__(self, rate, heading):
+        self.rate, self.heading = rate, heading
+
+    def dtheta_ds(self, s):
+        return self.rate
+
+    def theta(self, s):
+        return self.heading
+
+
+def _preview_state(theta, cos_w=math.cos(math.radians(30)), speed=0.08, rho=300.0, f=0.4, b=70.0, u=0.005):
+    kin = type("Kin", (), dict(speed=speed, rho=rho, cos_w=cos_w))()
+    smp = type("Smp", (), dict(kin=kin, theta=theta, theta_rate=f, s_c=0.3, dt=0.1))()
+    ctl = AdaptiveController(AdaptiveControllerConfig(preview_horizon=2.0))
+    ctl._b_hat, ctl._u, ctl._q = b, u, speed
+    return ctl, smp
+
+
+def test_turn_shortfall_is_the_reference_rate_beyond_the_reachable_band_integrated():
+    """Reachable now: f + B̂(±0.015 − u*) = 0.4 + 70 (0.015 − 0.005) = 1.1 rad/s at most. A reference
+    turning at 1.5 rad/s (ds_c/dt·dθ_t/ds) for the 2-s horizon falls 0.4 rad/s short: 0.8 rad; on the
+    reachable side nothing is short; with the heading reversed ahead (θ_t = π against θ = 0) gravity's
+    share −g cos w cos θ / v adds 2 g cos w / v to what is reachable."""
+    ctl, smp = _preview_state(theta=0.0)
+    q = smp.kin.speed
+    ctl.reference = _ConstantTurn(1.5 / q, 0.0)
+    assert ctl._turn_shortfall(smp) == pytest.approx(0.8, rel=1e-12)
+    ctl.reference = _ConstantTurn(0.9 / q, 0.0)
+    assert ctl._turn_shortfall(smp) == 0.0
+    lo = 0.4 + 70.0 * (-0.015 - 0.005)  # −1.0 rad/s
+    ctl.reference = _ConstantTurn(-1.25 / q, 0.0)
+    assert ctl._turn_shortfall(smp) == pytest.approx(2.0 * (-1.25 - lo), rel=1e-12)
+    gk = 9.81 * smp.kin.cos_w / (smp.kin.speed * smp.kin.rho)  # 0.354 rad/s
+    ctl.reference = _ConstantTurn(1.5 / q, math.pi)
+    assert ctl._turn_shortfall(smp) == 0.0  # 1.5 < 1.1 + 2 gk
+    ctl.reference = _ConstantTurn(2.5 / q, math.pi)
+    assert ctl._turn_shortfall(smp) == pytest.approx(2.0 * (2.5 - 1.1 - 2.0 * gk), rel=1e-12)
+    ctl._b_hat = math.nan  # no estimate yet: no preview
+    assert ctl._turn_shortfall(smp) == 0.0
+
+
+def test_preview_moves_the_turning_angle_target_ahead_by_its_shortfall():
+    ctl, smp = _preview_state(theta=0.0)
+    smp.theta_ref, smp.mu, smp.mu_rate = 0.1, 0.002, 0.0
+    e0, _ = ctl._error(smp)
+    ctl._preview = 0.3
+    e1, _ = ctl._error(smp)
+    assert e1 == pytest.approx(e0 - ctl.config.P * 0.3, rel=1e-12)
+    assert AdaptiveControllerConfig().preview_horizon == 0.0 and TUNED_VALUES["preview_horizon"] == 2.0

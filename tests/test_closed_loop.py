@@ -82,8 +82,19 @@ def test_sign_projection_keeps_the_law_alive_through_a_stall_in_slow_turbulence(
         b = np.array([t.get("control_effectiveness", np.nan) for t in cl.record.tracking])
         return cl.summary()["status"], b, np.array(cl.record.weights)[:, 1]
 
-    status, b, wy = run({})
+    no_preview = {"preview_horizon": 0.0}  # the guard alone, as traced (deviation 14)
+    status, b, wy = run(no_preview)
     assert status == "completed"
     assert np.min(wy) >= 0.2 * wy[0, 0] - 1e-12 and np.nanmax(np.abs(b)) < 1e3
-    status, b, _ = run({"sign_projection": False})
+    status, b, _ = run(dict(no_preview, sign_projection=False))
     assert status == "crashed" and np.nanmin(b) < -1e6
+    assert run({})[0] == "completed"  # the simulation profile, preview on
+
+
+def test_preview_cuts_the_calm_air_error_at_the_infeasible_lobe_bottoms(calm):
+    """Turning early by the predicted shortfall (deviation 15) spreads the lobe-bottom error that
+    the ±0.015 rad limit forces: calm 120 s J 0.0026 → 0.0020 in docs/results.md."""
+    _, without = fly(ctrl={"preview_horizon": 0.0})
+    _, with_preview = calm
+    assert with_preview["mean_tracking_error"] < 0.85 * without["mean_tracking_error"]
+    assert with_preview["max_tracking_error"] < without["max_tracking_error"]

@@ -51,13 +51,14 @@ REMEDIES = ("none", "dead_zone", "projection", "sigma_modification", "e_modifica
 #: thesis' (§5.3) and the interface contract's values plus one guard the thesis does not have
 #: (``sign_projection``, docs/controller.md deviation 14); this dict turns the guard off and names
 #: the three fields kitetrack's tuned profile changes, at their thesis values.
-THESIS_VALUES = {"I": 0.1, "kite_mass": 20.0, "estimator_error": "interpolated", "sign_projection": False}
+THESIS_VALUES = {"I": 0.1, "kite_mass": 20.0, "estimator_error": "interpolated", "preview_horizon": 0.0,
+                 "sign_projection": False}
 
 #: kitetrack's tuned profile (docs/controller.md, deviations 10–12): what the simulation runner
 #: flies unless a run configures otherwise. ``kite_mass`` is set by the runner to the mass the
 #: side force moves in the simulated plant (13 kg for the chain tether, whose pod is a separate
 #: node 12 m below the kite); on hardware set it to what your kite's steering accelerates.
-TUNED_VALUES = {"I": 2.0, "estimator_error": "end"}
+TUNED_VALUES = {"I": 2.0, "estimator_error": "end", "preview_horizon": 2.0}
 
 #: dC_S/du of the default plant: the NACA 0018 lift slope 0.11 per degree [1/rad].
 DEFAULT_CY = 0.11 * 180.0 / math.pi
@@ -95,6 +96,13 @@ class AdaptiveControllerConfig(TrackingConfig):
                                      "or held at its end value, where the effect of the held increment ũ first shows")
     adaptation_delay: float = param(10.0, ge=0.0, unit="s", doc="no adaptation for this long after the first sample")
     estimator_substeps: int = param(8, ge=1, le=4096, unit="-", doc="implicit trapezoidal substeps per interval")
+    preview_horizon: float = param(0.0, ge=0.0, le=10.0, unit="s",
+                                   doc="look this far ahead along the reference for turn rates beyond the steering "
+                                       "limit and start turning early by the predicted shortfall (0: off, as (4.10); "
+                                       "docs/controller.md, deviation 15)")
+    preview_gain: float = param(1.0, ge=0.0, le=10.0, unit="-", doc="fraction of the predicted shortfall turned early")
+    preview_gravity: float = param(9.81, ge=0.0, le=30.0, unit="m/s^2",
+                                   doc="g of the preview's turn-rate model (how gravity's share changes with heading)")
     sign_projection: bool = param(True, doc="guard: keep the C_y weights within [weight_floor, weight_ceiling] × their "
                                             "initial value and the C_x, C_z weights within ±cross_weight_bound × |initial C_y|, "
                                             "so no estimate of the control effectiveness can cross zero (docs/controller.md, "
@@ -317,6 +325,8 @@ class AdaptiveController(TrackingController):
         self.estimator.reset()
         self._prev = None  # (stamp, e, λ, ũ, ũ0, j, c) of the last decided sample
         self._e = self._b_hat = math.nan
+        self._preview = 0.0  # turning-angle lead δ of the preview [rad]
+        self._preview_prev = 0.0  # δ at the previous sample
 
     def _restart_law(self) -> None:
         self._prev = None
@@ -329,18 +339,60 @@ class AdaptiveController(TrackingController):
         self._prev = None
 
     def _error(self, smp: Sample) -> tuple[float, float]:
-        """(e, de/dt contribution of μ): e = P(θ − θ_t) + I φ(μ) (4.9) and I φ'(μ) dμ/dt,
-        φ(μ) = μ (thesis) or m tanh(μ/m) with m = ``mu_saturation``."""
+        """(e, de/dt contribution of μ): e = P(θ − θ_t − δ) + I φ(μ) (4.9) and I φ'(μ) dμ/dt,
+        φ(μ) = μ (thesis) or m tanh(μ/m) with m = ``mu_saturation``; δ the preview's early turn
+        (0 unless ``preview_horizon`` > 0)."""
         cfg = self.config
         m = cfg.mu_saturation
+        dtheta = smp.theta - smp.theta_ref - self._preview  # the preview's early turn moves θ_t ahead
         if m > 0.0:
             t = math.tanh(smp.mu / m)
-            return cfg.P * (smp.theta - smp.theta_ref) + cfg.I * m * t, cfg.I * (1.0 - t * t) * smp.mu_rate
-        return cfg.P * (smp.theta - smp.theta_ref) + cfg.I * smp.mu, cfg.I * smp.mu_rate
+            return cfg.P * dtheta + cfg.I * m * t, cfg.I * (1.0 - t * t) * smp.mu_rate
+        return cfg.P * dtheta + cfg.I * smp.mu, cfg.I * smp.mu_rate
+
+    def _turn_shortfall(self, smp: Sample) -> float:
+        """Predicted turning-angle shortfall [rad] over the next ``preview_horizon`` seconds.
+
+        The reachable turn rates now are f + B̂ (±u_max − u*) (f = dθ/dt at u*, B̂ of the last
+        step). Along the reference ahead (s_c advancing at the current ds_c/dt) only gravity's
+        share −g cos w cos θ / v of the turn rate is taken to change with the heading θ (the
+        speed v and the aerodynamic authority are held). The shortfall is the integral of the
+        reference rate beyond that reachable band: turning by it early spreads over the whole
+        turn the error that the kite would otherwise collect where the turn is infeasible.
+        """
+        cfg = self.config
+        b = self._b_hat
+        kin = smp.kin
+        f = smp.theta_rate
+        if not (math.isfinite(b) and b != 0.0 and math.isfinite(f) and kin.speed > 0.0 and kin.rho > 0.0):
+            return 0.0
+        lim, u = self._limit, self._u
+        r1, r2 = f + b * (lim - u), f + b * (-lim - u)
+        hi, lo = (r1, r2) if r1 > r2 else (r2, r1)
+        gk = cfg.preview_gravity * kin.cos_w / (kin.speed * kin.rho)
+        g_now = -gk * math.cos(smp.theta)
+        ref, q, s = self.reference, self._q, smp.s_c
+        n = 8
+        h = cfg.preview_horizon / n
+        short = 0.0
+        for k in range(n):
+            sf = s + q * (k + 0.5) * h
+            r = ref.dtheta_ds(sf) * q
+            dg = -gk * math.cos(ref.theta(sf)) - g_now
+            if r > hi + dg:
+                short += r - hi - dg
+            elif r < lo + dg:
+                short += r - lo - dg
+        return short * h
 
     def _law(self, smp: Sample, dt: float) -> tuple[float, str | None]:
         cfg = self.config
         est = self.estimator
+        if cfg.preview_horizon > 0.0 and math.isfinite(smp.dt):
+            self._preview_prev = self._preview
+            self._preview = cfg.preview_gain * self._turn_shortfall(smp)
+        else:
+            self._preview = self._preview_prev = 0.0
         e, mu_term = self._error(smp)
         self._e = e
         lam, axes = sensitivities(smp.kin, smp.quaternion, smp.airspeed, cfg.kite_mass, cfg.kite_area,
@@ -349,6 +401,11 @@ class AdaptiveController(TrackingController):
         if prev is not None and prev[0] < smp.stamp_ns:
             interval = (smp.stamp_ns - prev[0]) * 1e-9
             adapt = cfg.Gamma > 0.0 and (prev[0] - self._start_ns) * 1e-9 >= cfg.adaptation_delay
+            if self._preview or self._preview_prev:
+                # (4.16) assumes de/dt = −Ke under the model; while the preview moves the target
+                # (δ ≠ 0, its rate not in the feedforward) that fails by P dδ/dt, which the
+                # estimator would learn as a model error (from 0.5×, weights sagged after 60 s)
+                adapt = False
             e0 = e if cfg.estimator_error == "end" else prev[1]
             est.integrate(interval, e0, e, prev[2], lam, prev[3], prev[4], prev[5], prev[6], adapt)
         elif est.zeta != 0.0 and math.isfinite(smp.dt):
