@@ -48,6 +48,8 @@ NODES = (
 #: it, and on a loaded machine a starved recorder lost messages from the writers' depth-10
 #: histories (2 of 7 runs under two busy loops). The data topics' writer history is now
 #: 1000 deep (kite_msgs_py.qos), which is the fix; the priority is a second line of defence.
+#: On a machine that gives kite-fly exactly two CPUs the default also pins the serial pair
+#: plant + sensors to one and controller + recorder to the other (:func:`default_placement`).
 #: wait this long after the recorder reports ready before starting the run [s of wall time]
 RECORDER_SETTLE_S = 0.5
 #: Fast DDS profile of the graph's processes (docs/ros.md, "Fast DDS profile"); kite-fly sets
@@ -56,6 +58,9 @@ FASTDDS_PROFILE = Path(__file__).with_name("fastdds_profile.xml")
 FASTDDS_PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
 PLACEMENT_ENV = "KITETRACK_ROS_PLACEMENT"
 DEFAULT_PLACEMENT = "recorder=:-5"
+#: the two-CPU default: measured on the 2-vCPU VM, 8 interleaved pairs, realtime factor +11 %
+#: on average (−7 … +29 %, 6 of 8 better); docs/ros.md, "Performance (measured)"
+TWO_CPU_PLACEMENT = "plant={a},sensors={a},controller={b},recorder={b}:-5"
 START_TIMEOUT_S = 90.0
 STALL_TIMEOUT_S = 60.0
 STOP_GRACE_S = 10.0
@@ -77,11 +82,24 @@ def _cpus(text: str) -> set[int]:
     return out
 
 
+def default_placement() -> str:
+    """The placement used when ``KITETRACK_ROS_PLACEMENT`` is unset: :data:`TWO_CPU_PLACEMENT`
+    when this process may run on exactly two CPUs (the case measured), else
+    :data:`DEFAULT_PLACEMENT` (the scheduler places the nodes; only the recorder's priority)."""
+    try:
+        available = sorted(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return DEFAULT_PLACEMENT
+    if len(available) == 2:
+        return TWO_CPU_PLACEMENT.format(a=available[0], b=available[1])
+    return DEFAULT_PLACEMENT
+
+
 def placement(text: str | None = None) -> dict[str, tuple[set[int] | None, int]]:
     """{node: (CPU set or None, nice increment)} from ``KITETRACK_ROS_PLACEMENT`` syntax
     (CPUs joined by ``+``: ``0+1`` or ``0-1``). Entries naming a CPU the machine does not
     have are ignored."""
-    text = os.environ.get(PLACEMENT_ENV, DEFAULT_PLACEMENT) if text is None else text
+    text = os.environ.get(PLACEMENT_ENV, default_placement()) if text is None else text
     out: dict[str, tuple[set[int] | None, int]] = {}
     if not text or text.strip() == "none":
         return out
