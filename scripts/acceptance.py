@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from kite_sim.analysis import tracking_errors
+
 ROOT = Path(__file__).resolve().parents[1]
 FIG = ROOT / "docs" / "figures"
 RES = ROOT / "docs" / "results"
@@ -204,8 +206,7 @@ def exp_reel(pool) -> dict:
     out = {}
     for v, run in zip(REEL_SPEEDS, runs):
         ser = run["series"]
-        win = ser["t"] >= REEL_START
-        err = np.linalg.norm(ser["gamma"][win] - ser["reference"][win], axis=1)
+        err = tracking_errors(ser["gamma"], ser["reference"])[ser["t"] >= REEL_START]
         summary = dict(run["summary"])
         summary["reel_window_mean_tracking_error"] = float(err.mean()) if err.size else None
         summary["reel_window_max_tracking_error"] = float(err.max()) if err.size else None
@@ -243,11 +244,10 @@ def _reel_feasibility(pool) -> dict:
         ser = run["series"]
         t0 = REEL_START + ramp
         win = ser["t"] >= t0
-        err = np.linalg.norm(ser["gamma"][win] - ser["reference"][win], axis=1)
+        errors = tracking_errors(ser["gamma"], ser["reference"])
+        err, ramp_err = errors[win], errors[(ser["t"] >= REEL_START) & ~win]
         tt, vt = _tangential_speed(run)
         sw = tt >= t0
-        ramp_win = (ser["t"] >= REEL_START) & ~win
-        ramp_err = np.linalg.norm(ser["gamma"][ramp_win] - ser["reference"][ramp_win], axis=1)
         out[name] = {"reel_speed": v, "reel_ramp_s": ramp, "steering_limit": lim,
                      "ramp_mean_tracking_error": float(ramp_err.mean()) if ramp_err.size else None,
                      "status": run["summary"]["status"], "duration_s": run["summary"]["duration_s"],
