@@ -50,11 +50,11 @@ REMEDIES = ("none", "dead_zone", "projection", "sigma_modification", "e_modifica
 #: "The thesis as printed": ``AdaptiveControllerConfig(**THESIS_VALUES)``. The defaults are the
 #: thesis' (§5.3) and the interface contract's values plus one guard the thesis does not have
 #: (``sign_projection``, docs/controller.md deviation 14); this dict turns the guard off and names
-#: the three fields kitetrack's tuned profile changes, at their thesis values.
+#: the fields kitetrack's tuned profile changes (or fills in: ``kite_mass``), at their thesis values.
 THESIS_VALUES = {"I": 0.1, "kite_mass": 20.0, "estimator_error": "interpolated", "preview_horizon": 0.0,
                  "sign_projection": False}
 
-#: kitetrack's tuned profile (docs/controller.md, deviations 10–12): what the simulation runner
+#: kitetrack's tuned profile (docs/controller.md, deviations 10–12 and 15): what the simulation runner
 #: flies unless a run configures otherwise. ``kite_mass`` is set by the runner to the mass the
 #: side force moves in the simulated plant (13 kg for the chain tether, whose pod is a separate
 #: node 12 m below the kite); on hardware set it to what your kite's steering accelerates.

@@ -58,8 +58,8 @@ FASTDDS_PROFILE = Path(__file__).with_name("fastdds_profile.xml")
 FASTDDS_PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
 PLACEMENT_ENV = "KITETRACK_ROS_PLACEMENT"
 DEFAULT_PLACEMENT = "recorder=:-5"
-#: the two-CPU default: measured on the 2-vCPU VM, 8 interleaved pairs, realtime factor +11 %
-#: on average (−7 … +29 %, 6 of 8 better); docs/ros.md, "Performance (measured)"
+#: the two-CPU default, measured against the scheduler's placement on the 2-vCPU VM in
+#: interleaved pairs (docs/ros.md, "Performance (measured)")
 TWO_CPU_PLACEMENT = "plant={a},sensors={a},controller={b},recorder={b}:-5"
 START_TIMEOUT_S = 90.0
 STALL_TIMEOUT_S = 60.0
