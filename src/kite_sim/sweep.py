@@ -212,6 +212,8 @@ def run_sweep(sweep: SweepPlan, out: Path, workers: int | None = None, scheduler
 
 def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None, scheduler: str | None,
                  progress: bool) -> None:
+    import logging
+
     from dask.distributed import Client, LocalCluster, as_completed
 
     cluster = None
@@ -223,7 +225,7 @@ def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None,
         # log a traceback (the full chapter-5 grid printed four); a failed run is reported by
         # run_row's `error` column and future.result(), not by the worker's log
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=50)
+                               silence_logs=logging.CRITICAL)
         client = Client(cluster)
     appender = _Appender(results)
     bar = None
@@ -244,8 +246,6 @@ def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None,
             bar.close()
         appender.close()
         # workers may still send a heartbeat while the scheduler goes away; that is not news
-        import logging
-
         logging.getLogger("distributed").setLevel(logging.CRITICAL)
         client.close()
         if cluster is not None:
