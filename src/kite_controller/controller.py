@@ -26,7 +26,7 @@ from typing import ClassVar
 import numpy as np
 
 from kite_msgs_py.config import Config, ConfigError, param
-from kite_msgs_py.measurement import MeasurementSet
+from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
 
 from .geometry import SampleKinematics, sample_kinematics
 from .reference import FigureEight
@@ -159,7 +159,7 @@ class TrackingController:
         self.reference = FigureEight(config.reference_azimuth, config.reference_elevation)
         self._limit = config.steering_limit
         self._rate_limit = config.steering_rate_limit
-        self._timeout_ns = int(round(config.measurement_timeout * 1e9))
+        self._timeout_ns = ns_from_seconds(config.measurement_timeout)
         self._path_gain = config.path_length_gain
         self._lead = config.reference_lead / config.rate
         self.reset()

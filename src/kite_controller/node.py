@@ -49,6 +49,7 @@ from std_msgs.msg import Float64
 from kite_msgs_py import conversions, diagnostics, qos, topics
 from kite_msgs_py.config import ConfigError
 from kite_msgs_py.frames import quaternion_is_unit
+from kite_msgs_py.measurement import ns_from_seconds
 from kite_msgs_py.sync import StampSynchronizer
 
 from . import CONTROLLERS, OK, TrackingConfig, config_class, make_controller
@@ -281,7 +282,7 @@ class ControllerNode(Node):
         self._config = config
         self._controller = make_controller(self._law, config)
         self._answered = False
-        self._timeout_ns = int(round(config.measurement_timeout * 1e9))
+        self._timeout_ns = ns_from_seconds(config.measurement_timeout)
         self._sync.horizon_ns = self._timeout_ns
         period = min(0.5 / config.rate, config.measurement_timeout / 4.0)
         if self._timer is None or abs(self._timer.timer_period_ns - period * 1e9) > 1:
