@@ -321,9 +321,9 @@ class ClosedLoop:
 
     def _handle_instant(self) -> None:
         now = self.now_ns
+        sampled = now == self.sensors.next_sample_ns
         target = self.config.settings.reel_speed
-        if now >= self.reel_start_ns and self.plant.reel_speed != target and (
-                now == self.reel_start_ns or now == self.sensors.next_sample_ns):
+        if now >= self.reel_start_ns and self.plant.reel_speed != target and (now == self.reel_start_ns or sampled):
             # the winch steps towards reel_speed at reel_start and at each sample instant after it:
             # a finite acceleration without extra plant steps (reel_ramp = 0: one step)
             self._reel_steps += 1
@@ -331,7 +331,6 @@ class ClosedLoop:
             self._emit_reel()
         for u in self.schedule.due_commands(now):
             self._apply(u)
-        sampled = now == self.sensors.next_sample_ns
         if sampled:
             sample = self.plant.sample()
             self.sensors.take(sample, stamp_ns=now)
