@@ -91,25 +91,18 @@ class WaitLoop:
         ws = self._ws
         selected = self.wake() if self.wake is not None else None
         waited = self._subs if selected is None else [s for s in self._subs if s in selected]
-        handles = [e.handle for e in waited]
-        handles += [e.handle for e in self._timers]
-        handles += [e.handle for e in self._clients]
-        handles += [e.handle for e in self._services]
-        handles.append(self.context.handle)
         entered = []
         try:
-            for h in handles:  # keep each entity alive while rcl waits on it
-                h.__enter__()
-                entered.append(h)
             ws.clear_entities()
-            for e in waited:
-                ws.add_subscription(e.handle)
-            for e in self._timers:
-                ws.add_timer(e.handle)
-            for e in self._clients:
-                ws.add_client(e.handle)
-            for e in self._services:
-                ws.add_service(e.handle)
+            for entities, add in ((waited, ws.add_subscription), (self._timers, ws.add_timer),
+                                  (self._clients, ws.add_client), (self._services, ws.add_service)):
+                for entity in entities:
+                    h = entity.handle
+                    h.__enter__()  # keep each entity alive while rcl waits on it
+                    entered.append(h)
+                    add(h)
+            self.context.handle.__enter__()
+            entered.append(self.context.handle)
             try:
                 ws.wait(max(0, int(timeout_sec * 1e9)))
             except Exception:  # noqa: BLE001 - the context went away during the wait
