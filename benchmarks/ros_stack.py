@@ -20,7 +20,13 @@ measurement sets one at a time and times the node's answer (``controller_answer_
 
 The last line printed is one JSON object.
 
-    .venv/bin/python benchmarks/ros_stack.py [--duration 120] [--turbulence 1.2] [--no-controller-probe]
+    .venv/bin/python benchmarks/ros_stack.py [--duration 120] [--turbulence 1.2] [--repeats 3] [--no-controller-probe]
+
+``--repeats N`` (default 3) flies the same run N times: ``realtime_factor`` is the best of them
+(as ``closed_loop.py``; the VM's speed drifts by up to 2x between runs and other load only
+slows a run down) and the other figures are that run's; ``realtime_factor_median``/``_min``/
+``_runs`` and ``command_latency_p99_ms_runs``/``_worst`` give the spread over the repeats. ``same_result_every_run`` checks that the
+repeats agree bit for bit (they fly one seed in lockstep).
 """
 
 from __future__ import annotations
@@ -175,35 +181,74 @@ def probe_controller(run: Path, domain: int, sets: int = 300) -> dict:
             "controller_answer_sets": len(a)}
 
 
+def one_run(out: Path, duration: float, turbulence: float, domain: int) -> dict:
+    """One ``kite-fly`` run and how idle the machine was meanwhile."""
+    ticks0, procs0 = _cpu_ticks(), _process_ticks()
+    summary, stats = run_fly(out, duration, turbulence, domain)
+    machine = machine_state(ticks0, _cpu_ticks(), procs0, _process_ticks(), str(out))
+    return {
+        "status": summary.get("status"),
+        "duration_s": summary.get("duration_s"),
+        "realtime_factor": summary.get("realtime_factor"),
+        "realtime_factor_total": summary.get("realtime_factor_total"),
+        "run_wall_s": stats.get("run_wall_s"),
+        "startup_wall_s": stats.get("startup_wall_s"),
+        "command_latency_p50_ms": stats.get("command_latency_ms_median"),
+        "command_latency_p99_ms": stats.get("command_latency_ms_p99"),
+        "command_latency_max_ms": stats.get("command_latency_ms_max"),
+        "answer_timeouts": stats.get("answer_timeouts"),
+        "sets": stats.get("sets_released"),
+        "wall_s_by_phase": stats.get("wall_s_by_phase"),
+        "mean_tracking_error": summary.get("mean_tracking_error"),
+        **machine,
+    }
+
+
+def combine(runs: list[dict]) -> dict:
+    """The repeats as one result: the fastest run's figures (as ``closed_loop.py`` and
+    ``timeit``: other load only ever slows a run down, so the run with the least
+    interference says most about the code), and the spread over every repeat — the median
+    and slowest realtime factor, every run's p99 command latency and the worst of them."""
+    done = [r for r in runs if r["status"] == "completed" and r["realtime_factor"] is not None]
+    best = max(done, key=lambda r: r["realtime_factor"]) if done else runs[-1]
+    result = dict(best)
+    rtf = [r["realtime_factor"] for r in done]
+    p99 = [r["command_latency_p99_ms"] for r in done if r["command_latency_p99_ms"] is not None]
+    result.update({
+        "status": "completed" if len(done) == len(runs) else next(r["status"] for r in runs if r not in done),
+        "repeats": len(runs),
+        "realtime_factor_runs": [round(x, 2) for x in rtf],
+        "realtime_factor_median": float(np.median(rtf)) if rtf else None,
+        "realtime_factor_min": min(rtf) if rtf else None,
+        "command_latency_p99_ms_worst": max(p99) if p99 else None,
+        "command_latency_p99_ms_runs": [round(x, 3) for x in p99],
+        # every repeat flies the same seed in lockstep, so they must agree to the last bit
+        "same_result_every_run": len({r["mean_tracking_error"] for r in runs}) == 1,
+        "other_processes_cpu_pct": max(r["other_processes_cpu_pct"] for r in runs),
+        "steal_pct": max(r["steal_pct"] for r in runs),
+    })
+    return result
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--duration", type=float, default=120.0, help="simulated time [s] (default 120)")
     p.add_argument("--turbulence", type=float, default=1.2, help="turbulence intensity [m/s] (default 1.2)")
+    p.add_argument("--repeats", type=int, default=3, help="runs of kite-fly (default 3; the best is reported)")
     p.add_argument("--no-controller-probe", action="store_true", help="skip the controller-only measurement")
     args = p.parse_args(argv)
+    if args.repeats < 1:
+        p.error(f"--repeats = {args.repeats} is out of range: must be >= 1")
     domain = 1 + (os.getpid() * 7) % 101
     with tempfile.TemporaryDirectory(prefix="kite-ros-bench-") as tmp:
-        out = Path(tmp) / "run"
-        ticks0, procs0 = _cpu_ticks(), _process_ticks()
-        summary, stats = run_fly(out, args.duration, args.turbulence, domain)
-        machine = machine_state(ticks0, _cpu_ticks(), procs0, _process_ticks(), str(out))
-        result = {
-            "status": summary.get("status"),
-            "duration_s": summary.get("duration_s"),
-            "realtime_factor": summary.get("realtime_factor"),
-            "realtime_factor_total": summary.get("realtime_factor_total"),
-            "run_wall_s": stats.get("run_wall_s"),
-            "startup_wall_s": stats.get("startup_wall_s"),
-            "command_latency_p50_ms": stats.get("command_latency_ms_median"),
-            "command_latency_p99_ms": stats.get("command_latency_ms_p99"),
-            "command_latency_max_ms": stats.get("command_latency_ms_max"),
-            "answer_timeouts": stats.get("answer_timeouts"),
-            "sets": stats.get("sets_released"),
-            "wall_s_by_phase": stats.get("wall_s_by_phase"),
-            "mean_tracking_error": summary.get("mean_tracking_error"),
-            "cpus": os.cpu_count(),
-            **machine,
-        }
+        runs = []
+        for k in range(args.repeats):
+            out = Path(tmp) / f"run{k}"
+            runs.append(one_run(out, args.duration, args.turbulence, 1 + (domain + 13 * k) % 101))
+            print(f"run {k + 1}/{args.repeats}: realtime_factor {runs[-1]['realtime_factor']}, "
+                  f"command_latency_p99_ms {runs[-1]['command_latency_p99_ms']}", flush=True)
+        result = combine(runs)
+        result["cpus"] = os.cpu_count()
         if not args.no_controller_probe:
             result.update(probe_controller(out, 1 + (domain + 50) % 101))
     result["target_realtime_factor"] = TARGET_RTF
@@ -212,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
         if k != "wall_s_by_phase":
             print(f"{k:32s} {v}")
     print(json.dumps(result, sort_keys=True))
-    return 0 if result["status"] == "completed" else 1
+    return 0 if result["status"] == "completed" and result["same_result_every_run"] else 1
 
 
 if __name__ == "__main__":

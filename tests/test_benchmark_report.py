@@ -1,0 +1,43 @@
+"""How benchmarks/ros_stack.py folds its repeats into one JSON result (pure, no ROS)."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def load(name: str):
+    spec = importlib.util.spec_from_file_location(f"bench_{name}", BENCHMARKS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def run(rtf, p99, j=0.009, status="completed"):
+    return {"status": status, "realtime_factor": rtf, "command_latency_p99_ms": p99, "mean_tracking_error": j,
+            "other_processes_cpu_pct": 0.5, "steal_pct": 0.0, "run_wall_s": 120.0 / rtf if rtf else None}
+
+
+def test_fastest_run_is_reported_with_the_spread():
+    combine = load("ros_stack").combine
+    out = combine([run(48.0, 4.1), run(66.0, 2.5), run(57.0, 3.0)])
+    assert out["realtime_factor"] == 66.0
+    assert out["run_wall_s"] == 120.0 / 66.0  # the fastest run's own figures
+    assert out["command_latency_p99_ms"] == 2.5
+    assert out["command_latency_p99_ms_worst"] == 4.1
+    assert out["realtime_factor_median"] == 57.0 and out["realtime_factor_min"] == 48.0
+    assert out["realtime_factor_runs"] == [48.0, 66.0, 57.0]
+    assert out["repeats"] == 3 and out["status"] == "completed" and out["same_result_every_run"]
+
+
+def test_a_failed_or_diverging_repeat_is_not_hidden():
+    combine = load("ros_stack").combine
+    out = combine([run(60.0, 2.0), run(None, None, j=None, status="error")])
+    assert out["status"] == "error"
+    assert out["realtime_factor_runs"] == [60.0]
+    out = combine([run(60.0, 2.0, j=0.009), run(61.0, 2.0, j=0.0091)])
+    assert not out["same_result_every_run"]
