@@ -4,6 +4,7 @@
     .venv/bin/python scripts/acceptance.py all            # everything (~1 min on 2 cores)
     .venv/bin/python scripts/acceptance.py calm           # Fig 5.2, 5.4: no turbulence
     .venv/bin/python scripts/acceptance.py turbulence     # σ = 1.2, δ = 1.0, 10 seeds; adaptive, thesis-as-printed, PI
+    .venv/bin/python scripts/acceptance.py turbulence_holdout  # the same for the defaults on seeds 11-50
     .venv/bin/python scripts/acceptance.py reel           # Fig 5.3: reel-out at 2 m/s
     .venv/bin/python scripts/acceptance.py pi             # Fig 5.12: PI law steering (calm)
     .venv/bin/python scripts/acceptance.py adaptivity     # Fig 5.9-5.11: C_S = 2πu, remedies, 0.5x / 2x estimates
@@ -196,6 +197,22 @@ def exp_turbulence(pool) -> dict:
     return out
 
 
+HOLDOUT_SEEDS = list(range(11, 51))
+
+
+def exp_turbulence_holdout(pool) -> dict:
+    """The σ = 1.2 experiment of the defaults on 40 seeds never used for tuning (11–50): how
+    representative the 10 acceptance seeds are."""
+    res = pool.map(fly_summary, [_config(seed=s, turbulence=True) for s in HOLDOUT_SEEDS])
+    J = [r["mean_tracking_error"] if r["status"] == "completed" else None for r in res]
+    ok = [j for j in J if j is not None]
+    out = {"sigma": 1.2, "correlation_rate": 1.0, "duration_s": DURATION, "seeds": HOLDOUT_SEEDS, "J": J,
+           "J_mean": float(np.mean(ok)) if ok else None, "J_median": float(np.median(ok)) if ok else None,
+           "completed": len(ok), "below_0.005": sum(j <= 0.005 for j in ok)}
+    _save("turbulence_holdout", out)
+    return out
+
+
 REEL_START = 30.0  # s: after the first full figure eight, as in the thesis' "part of a trajectory"
 REEL_SPEEDS = (0.5, 1.0, 2.0)
 
@@ -318,12 +335,13 @@ def exp_adaptivity(pool) -> dict:
     return out
 
 
-EXPERIMENTS = {"calm": exp_calm, "turbulence": exp_turbulence, "reel": exp_reel, "pi": exp_pi,
+EXPERIMENTS = {"calm": exp_calm, "turbulence": exp_turbulence, "turbulence_holdout": exp_turbulence_holdout,
+               "reel": exp_reel, "pi": exp_pi,
                "adaptivity": exp_adaptivity}
 
 
 def main(argv=None) -> int:
-    global FIG, RES, DURATION, SEEDS
+    global FIG, RES, DURATION, SEEDS, HOLDOUT_SEEDS
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("experiment", choices=[*EXPERIMENTS, "all"])
     ap.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1))
@@ -333,7 +351,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     FIG, RES = args.figures_dir, args.results_dir
     if args.reduced:
-        DURATION, SEEDS = 40.0, [1, 2]
+        DURATION, SEEDS, HOLDOUT_SEEDS = 40.0, [1, 2], [11, 12]
     FIG.mkdir(parents=True, exist_ok=True)
     names = list(EXPERIMENTS) if args.experiment == "all" else [args.experiment]
     with Pool(args.jobs) as pool:

@@ -48,3 +48,5 @@ def test_acceptance_script_runs_reduced(tmp_path):
         assert (tmp_path / "fig" / name).stat().st_size > 2000, name
     turbulence = json.loads((tmp_path / "res" / "turbulence.json").read_text())
     assert turbulence["seeds"] == [1, 2]
+    holdout = json.loads((tmp_path / "res" / "turbulence_holdout.json").read_text())
+    assert holdout["seeds"] == [11, 12] and len(holdout["J"]) == 2
