@@ -368,3 +368,31 @@ def test_config_loads_from_yaml(tmp_path):
     path.write_text("kite:\n  mass: 15.0\ntether:\n  elements: 10\n")
     cfg = PlantConfig.from_yaml(path)
     assert cfg.kite.mass == 15.0 and cfg.tether.elements == 10 and cfg.tether.length == 300.0
+
+
+def test_construction_compiles_every_kernel_a_step_needs():
+    """The first step of a run must not stop to compile (or load from numba's cache): a fresh
+    interpreter, so specializations compiled by other tests do not hide a missing one."""
+    import subprocess
+    import sys
+
+    code = """
+from kite_sim import dynamics as dyn
+from kite_sim.config import InitialStateConfig, PlantConfig
+from kite_sim.plant import KitePlant
+from kite_sim import turbulence as tb, wind
+from kite_sim.turbulence import TurbulenceConfig, make_wind
+kernels = (dyn.advance, dyn.ground_rest_length, dyn.ground_strain_rate_offset, wind.wind_velocity, tb._propagate)
+turbulence = TurbulenceConfig(model="simplified_dryden", sigma_longitudinal=1.0, sigma_lateral=1.0, sigma_vertical=1.0)
+plant = KitePlant(PlantConfig(initial=InitialStateConfig(speed=20.0)), make_wind(turbulence=turbulence))
+before = [list(k.signatures) for k in kernels]
+plant.set_controls(steering=0.01, reel_speed=3.0)
+for _ in range(60):
+    plant.step(0.1)
+plant.element_tension(0)
+assert plant.status == "running" and plant.stats.splits > 0
+print(before == [list(k.signatures) for k in kernels], all(before))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["True", "True"]

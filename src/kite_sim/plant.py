@@ -123,6 +123,24 @@ class KitePlant:
         self._anchor_interval()
         self._last_segment = self.wind.segment(0.0, 1e-3, self._X[n - 1].copy(), 0.0)
         self._refresh_readout()
+        self._compile_kernels()
+
+    def _compile_kernels(self) -> None:
+        """Compile (or load from numba's cache) the integrator for this plant's argument types
+        now, on throwaway copies of the state, so that the first step of a run does not stall:
+        with an empty cache that is ~5 s, which would stop a real-time (HIL) graph at t = 0
+        and distort the first run's realtime factor. The state is not touched."""
+        n = self._n
+        p = self._p.copy()
+        seg = self._last_segment
+        X, V, A = self._X[:n].copy(), self._V[:n].copy(), self._A[:n].copy()
+        dyn.advance(self.time, self.time + 1e-9, 1e-9, X, V, A, n, self._rest[:n].copy(), self._mass[:n].copy(), p,
+                    self._curve.breaks, self._curve.coefficients, seg.params, seg.gust, self._tol, self._aux.copy(),
+                    self._stats.copy())
+        seg.at(self._X[n - 1].copy(), self.time)  # the step's airspeed estimate, from Python
+        if self._model == dyn.MODEL_CHAIN:
+            dyn.ground_rest_length(self.time, p)
+            dyn.ground_strain_rate_offset(self.time, float(self._rest[0]), float(self._rest[0]), p)
 
     def _set_initial_state(self) -> None:
         ini = self.config.initial
