@@ -357,6 +357,34 @@ def test_nonfinite_and_nonunit_sets_are_rejected_and_counted(harness):
     assert "WARN" in levels and "ERROR" not in levels
 
 
+def test_truncated_part_is_rejected_and_a_restarted_stream_is_followed(harness):
+    """A part cut short after its stamp is a rejected set (not a lost one); stamps that jump
+    back by more than measurement_timeout (a bag replayed in a loop) restart the controller,
+    which then answers exactly as a fresh one."""
+    from rclpy.serialization import serialize_message
+
+    params = {"measurement_timeout": 2.0}
+    h = harness(params)
+    first = [circle_set(k) for k in range(30, 34)]
+    for m in first:
+        h.send_and_answer(m)
+    cut = circle_set(34)
+    msgs = conversions.measurement_to_msgs(cut)
+    for t in topics.MEASUREMENT_TOPICS:
+        data = serialize_message(msgs[t])
+        h.pubs[t].publish(data[:20] if t == topics.ACCELERATION else data)
+    h.wait_diag(lambda s: s["values"]["sets_rejected_undecodable"] == "1", ANSWER_S, "the truncated set rejected")
+    h.send_and_answer(circle_set(35))
+    replay = [circle_set(k) for k in range(4)]  # 3.5 s back
+    for m in replay:
+        h.send_and_answer(m)
+    values = h.wait_diag(lambda s: s["values"]["sets_used"] == "9", 5.0, "9 sets used", start=0)[2]["values"]
+    assert values["stream_restarts"] == "1" and values["sets_rejected"] == "1"
+    assert values["sets_completed"] == "10" and values["callback_errors"] == "0"
+    assert _reference_stamps(h) == [m.stamp_ns for m in first + [circle_set(35)] + replay]
+    assert [u for _, u in h.steering[-4:]] == [o.steering for o in model_outputs("adaptive", params, replay)]
+
+
 # ----------------------------------------------------------------------------- 3. stale input
 TIMEOUT = 0.3  # measurement_timeout of the stale tests [s]
 MARGIN = 0.5  # detection allowance: watchdog period (≤ 0.05 s) plus scheduling on a loaded box [s]
@@ -435,6 +463,8 @@ def test_out_of_range_parameters_are_refused_at_runtime(harness):
          config_error(AdaptiveControllerConfig, reference_elevation=1.3)),
         (Parameter("measurement_timeout", Parameter.Type.DOUBLE, 0.05),
          config_error(AdaptiveControllerConfig, measurement_timeout=0.05)),
+        (Parameter("measurement_timeout", Parameter.Type.DOUBLE, 1e300),  # once overflowed ns and killed the node
+         config_error(AdaptiveControllerConfig, measurement_timeout=1e300)),
         (Parameter("on_stale", Parameter.Type.STRING, "drift"), config_error(AdaptiveControllerConfig, on_stale="drift")),
         (Parameter("remedy", Parameter.Type.STRING, "magic"), config_error(AdaptiveControllerConfig, remedy="magic")),
     ]

@@ -127,3 +127,48 @@ def test_unknown_topic_and_reset():
     assert [s.add(*p) for p in parts(0)][-1].stamp_ns == 0  # replay restart from t = 0
     with pytest.raises(ValueError):
         StampSynchronizer(topics=("a", "a"))
+
+
+def feed(s, stamps):
+    """Offer every part of each stamp in order; the stamps of the sets returned."""
+    out = []
+    for stamp in stamps:
+        for p in parts(stamp):
+            done = s.add(*p)
+            if done is not None:
+                out.append((done.stamp_ns, done.restart))
+    return out
+
+
+def test_stream_restart_is_followed_once_its_first_set_completes():
+    # a bag replayed in a loop: stamps 0..99 twice; the first set of the second pass is
+    # more than the horizon behind the last one, so it restarts the stream
+    s = StampSynchronizer(horizon_ns=5 * DT)
+    out = feed(s, [k * DT for k in range(100)] * 2)
+    assert len(out) == 200
+    assert [r for _, r in out].count(True) == 1 and out[100] == (0, True)
+    assert [st for st, _ in out[100:]] == [k * DT for k in range(100)]
+    assert s.counters.restarts == 1 and s.counters.late == 0
+
+
+def test_stray_old_part_neither_restarts_nor_blocks():
+    s = StampSynchronizer(horizon_ns=5 * DT)
+    feed(s, [k * DT for k in range(50)])
+    assert s.add("kite/position", 0, "stray") is None  # far behind: only a restart candidate
+    out = feed(s, [k * DT for k in range(50, 100)])
+    assert [r for _, r in out] == [False] * 50 and s.counters.restarts == 0
+    # a part between the horizon and the last set is plainly late
+    assert s.add("kite/position", 97 * DT, "late") is None and s.counters.late == 1
+
+
+def test_stray_part_far_ahead_does_not_block_the_stream():
+    s = StampSynchronizer(horizon_ns=5 * DT)
+    feed(s, [k * DT for k in range(10)])
+    assert s.add("kite/position", 2**31 * 10**9, "garbage") is None
+    out = feed(s, [k * DT for k in range(10, 1010)])
+    assert len(out) == 1000  # every later set is answered
+    assert s.pending == 0  # the stray part was dropped by the first set completing after it
+    assert s.counters.dropped_sets == 1 and s.counters.dropped_messages == 1
+    # and a stray part only a little ahead (inside the horizon) costs nothing either
+    s.add("kite/position", 1012 * DT, "early")
+    assert len(feed(s, [k * DT for k in range(1010, 1020)])) == 10

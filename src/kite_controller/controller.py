@@ -98,9 +98,9 @@ class TrackingConfig(Config):
                                        doc="elevation of the reference's start point γ_t(0)")
     steering_limit: float = param(0.015, gt=0.0, unit="rad", doc="magnitude limit on u")
     steering_rate_limit: float = param(0.05, gt=0.0, unit="rad/s", doc="rate limit on u")
-    rate: float = param(10.0, gt=0.0, unit="Hz",
+    rate: float = param(10.0, gt=0.0, le=1000.0, unit="Hz",
                         doc="nominal update rate (the law itself uses the measurement stamps)")
-    measurement_timeout: float = param(0.5, gt=0.0, unit="s",
+    measurement_timeout: float = param(0.5, gt=0.0, le=3600.0, unit="s",
                                        doc="a longer gap between measurements is stale: re-acquire the reference")
     on_stale: str = param("hold", choices=("hold", "neutral"),
                           doc="command while measurements are stale: keep u, or ramp it to 0 at the rate limit")

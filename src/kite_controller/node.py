@@ -177,6 +177,8 @@ class ControllerNode(Node):
             "sets_rejected": 0,
             "sets_rejected_nonfinite": 0,
             "sets_rejected_quaternion": 0,
+            "sets_rejected_undecodable": 0,  # a part whose stamp decoded but not the rest
+            "stream_restarts": 0,  # stamps jumped back by more than measurement_timeout
             "stale_events": 0,  # transitions into ERROR (no usable set for measurement_timeout)
             "stale_commands": 0,  # steering messages published by the watchdog
             "output_guard": 0,  # non-finite / out-of-limit outputs replaced by the held command
@@ -264,23 +266,27 @@ class ControllerNode(Node):
         of a config field rebuilds the controller (a full reset, see the docs)."""
         params = [self._coerce(p) for p in parameter_list]
         changes = {p.name: p.value for p in params if p.name in self._fields}
-        candidate = None
+        candidate = built = None
         if changes:
             try:
                 candidate = self._config.replace(**changes)
+                if candidate != self._config:  # build before storing: a refused value stores nothing
+                    built = make_controller(self._law, candidate)
             except (ConfigError, TypeError) as exc:
                 return SetParametersResult(successful=False, reason=str(exc))
+            except Exception as exc:  # noqa: BLE001 - a value the law cannot use must not kill the node
+                return SetParametersResult(successful=False, reason=f"controller cannot be built: {exc}")
         result = super().set_parameters_atomically(params)
-        if result.successful and candidate is not None and candidate != self._config:
+        if result.successful and built is not None:
             self.counters["parameter_changes"] += 1
             self.get_logger().info(f"parameters {', '.join(sorted(changes))} changed: controller rebuilt (state reset)")
-            self._apply(candidate)
+            self._apply(candidate, built)
         return result
 
-    def _apply(self, config: TrackingConfig) -> None:
+    def _apply(self, config: TrackingConfig, controller=None) -> None:
         """(Re)build the controller from a validated config: a full reset of its state."""
         self._config = config
-        self._controller = make_controller(self._law, config)
+        self._controller = controller if controller is not None else make_controller(self._law, config)
         self._answered = False
         self._timeout_ns = ns_from_seconds(config.measurement_timeout)
         self._sync.horizon_ns = self._timeout_ns
@@ -323,7 +329,7 @@ class ControllerNode(Node):
                 stamp = conversions.stamp_ns(deserialize_message(data, self._types[topic]))
             done = self._sync.add(topic, stamp, data)
             if done is not None:
-                self._on_set(done.stamp_ns, done.values, t0)
+                self._on_set(done.stamp_ns, done.values, t0, done.restart)
         except Exception as exc:  # never die on a bad message
             if not self.context.ok():
                 return
@@ -337,10 +343,20 @@ class ControllerNode(Node):
             return conversions.measurement_from_msgs(
                 {t: deserialize_message(data, self._types[t]) for t, data in parts.items()})
 
-    def _on_set(self, stamp: int, parts: dict, t0: int) -> None:
+    def _on_set(self, stamp: int, parts: dict, t0: int, restart: bool = False) -> None:
         c = self.counters
         c["sets_completed"] += 1
-        m = self._decode(parts)
+        if restart:  # stamps jumped back by more than measurement_timeout: a new stream
+            c["stream_restarts"] += 1
+            self.get_logger().warning(f"measurement stamps restarted at {stamp} ns: controller rebuilt (state reset)")
+            self._apply(self._config)
+        try:
+            m = self._decode(parts)
+        except Exception as exc:  # noqa: BLE001 - e.g. a truncated part that only its stamp survived
+            c["sets_rejected"] += 1
+            c["sets_rejected_undecodable"] += 1
+            self._rejected(stamp, f"undecodable part: {exc!r}")
+            return
         if not m.is_finite():
             c["sets_rejected"] += 1
             c["sets_rejected_nonfinite"] += 1
@@ -412,6 +428,8 @@ class ControllerNode(Node):
             if self._last_used_clock is None or now < self._last_used_clock:
                 # first tick (start waiting for data now), or the clock jumped back (sim restart)
                 self._last_used_clock = now
+            if self._last_diag_clock is not None and now < self._last_diag_clock:
+                self._last_diag_clock = None  # keep the periodic diagnostics going after a jump back
             age = now - self._last_used_clock
             if age > self._timeout_ns:
                 if not self._stale:
@@ -467,6 +485,8 @@ class ControllerNode(Node):
             "sets_rejected": c["sets_rejected"],
             "sets_rejected_nonfinite": c["sets_rejected_nonfinite"],
             "sets_rejected_quaternion": c["sets_rejected_quaternion"],
+            "sets_rejected_undecodable": c["sets_rejected_undecodable"],
+            "stream_restarts": c["stream_restarts"],
             "sync_received": s.received,
             "sync_dropped_sets": s.dropped_sets,
             "sync_dropped_messages": s.dropped_messages,

@@ -13,7 +13,14 @@ that completes it, so this is exact matching (not message_filters' approximate p
   stays bounded when a topic goes silent;
 * a repeated (topic, stamp) is counted as a duplicate and ignored (the first value wins),
   and a part arriving for a stamp at or before the last completed one is counted as late
-  and ignored.
+  and ignored;
+* the stream may restart (a bag replayed in a loop, a simulator restarted, a sensor clock
+  reset): parts more than ``horizon_ns`` *behind* the last completed stamp are collected
+  as one candidate set, and when that set completes it is returned with ``restart=True``
+  and the synchroniser starts over from it (a single stray old part cannot trigger this);
+* one stray part far *ahead* (a garbage stamp) does not block the stream: the horizon is
+  measured from the newest stamp that at least two parts (or a completed set) agree on,
+  and a completing set drops partial sets more than ``horizon_ns`` ahead of it.
 """
 
 from __future__ import annotations
@@ -33,6 +40,9 @@ class CompleteSet:
 
     stamp_ns: int
     values: dict[str, Any]
+    #: True when this set restarted the stream (its stamp lies more than the horizon before
+    #: the previous set's): whoever integrates over sets should start over too
+    restart: bool = False
 
 
 @dataclasses.dataclass
@@ -45,6 +55,7 @@ class SyncCounters:
     dropped_messages: int = 0  #: messages inside those discarded sets
     duplicates: int = 0  #: repeated (topic, stamp), ignored
     late: int = 0  #: parts for stamps at or before the last completed one, ignored
+    restarts: int = 0  #: complete sets far behind the last one that restarted the stream
 
 
 class StampSynchronizer:
@@ -55,8 +66,10 @@ class StampSynchronizer:
     topics : iterable of str
         Topics that make up one set (default: the five measurement topics).
     horizon_ns : int or None
-        Drop a partial set whose stamp is more than this behind the newest stamp seen
-        [ns]; None keeps partial sets until overtaken or over capacity.
+        Drop a partial set whose stamp is more than this behind the newest stamp the
+        stream reached [ns]; a set completing more than this behind the last one restarts
+        the stream. None keeps partial sets until overtaken or over capacity and never
+        restarts.
     max_pending : int
         Most partial sets held at once; the oldest is dropped beyond it.
     """
@@ -80,7 +93,10 @@ class StampSynchronizer:
         # of order, so the oldest is found with min() (max_pending is small).
         self._pending: dict[int, dict[str, Any]] = {}
         self._last_completed: int | None = None
+        # newest stamp the stream has reached (a completed set, or two parts of one set)
         self._newest: int | None = None
+        # (stamp, parts) of the newest set seen far behind the last completed one
+        self._candidate: tuple[int, dict[str, Any]] | None = None
 
     # ---------------------------------------------------------------- queries
     @property
@@ -105,14 +121,15 @@ class StampSynchronizer:
         stamp_ns = int(stamp_ns)
         c = self.counters
         c.received += 1
-        if self._last_completed is not None and stamp_ns <= self._last_completed:
-            if stamp_ns == self._last_completed:
+        last = self._last_completed
+        if last is not None and stamp_ns <= last:
+            if self.horizon_ns is not None and stamp_ns < last - self.horizon_ns:
+                return self._restart_part(topic, stamp_ns, value)
+            if stamp_ns == last:
                 c.duplicates += 1
             else:
                 c.late += 1
             return None
-        if self._newest is None or stamp_ns > self._newest:
-            self._newest = stamp_ns
         parts = self._pending.get(stamp_ns)
         if parts is None:
             parts = self._pending[stamp_ns] = {}
@@ -122,12 +139,49 @@ class StampSynchronizer:
         parts[topic] = value
         if len(parts) == len(self.topics):
             del self._pending[stamp_ns]
-            self._last_completed = stamp_ns
-            self._drop(lambda s: s < stamp_ns)
-            c.completed += 1
+            self._complete(stamp_ns)
             return CompleteSet(stamp_ns, {t: parts[t] for t in self.topics})
+        if len(parts) >= 2 and (self._newest is None or stamp_ns > self._newest):
+            self._newest = stamp_ns  # two parts agree: a stamp the stream really reached
         self._expire()
         return None
+
+    def _complete(self, stamp_ns: int) -> None:
+        self._last_completed = stamp_ns
+        if self._newest is None or stamp_ns > self._newest:
+            self._newest = stamp_ns
+        self._drop(lambda s: s < stamp_ns)
+        if self.horizon_ns is not None:  # stray parts far ahead of the stream
+            ahead = stamp_ns + self.horizon_ns
+            self._drop(lambda s: s > ahead)
+        self._candidate = None
+        self.counters.completed += 1
+
+    def _restart_part(self, topic: str, stamp_ns: int, value: Any) -> CompleteSet | None:
+        """A part far behind the last completed set: collect the newest such stamp; if its
+        set completes, the stream has restarted there."""
+        c = self.counters
+        cand = self._candidate
+        if cand is None or stamp_ns > cand[0]:
+            if cand is not None:
+                c.dropped_sets += 1
+                c.dropped_messages += len(cand[1])
+            cand = self._candidate = (stamp_ns, {})
+        elif stamp_ns < cand[0]:
+            c.late += 1
+            return None
+        parts = cand[1]
+        if topic in parts:
+            c.duplicates += 1
+            return None
+        parts[topic] = value
+        if len(parts) < len(self.topics):
+            return None
+        self._drop(lambda s: True)  # everything pending belongs to the old stream
+        self._newest = None
+        c.restarts += 1
+        self._complete(stamp_ns)
+        return CompleteSet(stamp_ns, {t: parts[t] for t in self.topics}, restart=True)
 
     def _expire(self) -> None:
         if self.horizon_ns is not None and self._newest is not None:
@@ -148,3 +202,4 @@ class StampSynchronizer:
         self._pending.clear()
         self._last_completed = None
         self._newest = None
+        self._candidate = None
