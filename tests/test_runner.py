@@ -99,6 +99,39 @@ def test_run_directory_has_summary_plots_and_a_bag_with_exact_counts(tmp_path):
         assert counts[topics.absolute(topic)] == n, topic
 
 
+def test_same_seed_gives_the_same_bag_byte_for_byte(tmp_path):
+    # chunks close on message counts, not on the wall clock (a slow and a fast machine, or
+    # two runs minutes apart, would otherwise split them differently)
+    cfg = config(duration=40.0, seed=7).replace(turbulence=TurbulenceConfig(
+        model="simplified_dryden", sigma_longitudinal=1.0, sigma_lateral=1.0, sigma_vertical=1.0))
+    for name in ("a", "b"):
+        run_to_directory(cfg, tmp_path / name, plots=False)
+    a, b = ((tmp_path / n / "bag" / "bag_0.mcap").read_bytes() for n in ("a", "b"))
+    assert a == b
+    assert (tmp_path / "a" / "bag" / "metadata.yaml").read_text() == (tmp_path / "b" / "bag" / "metadata.yaml").read_text()
+
+
+def test_interrupted_run_leaves_a_summary_saying_so_and_a_closed_bag(tmp_path, monkeypatch):
+    calls = {"n": 0}
+    real = ClosedLoop.advance_to
+
+    def interrupt_later(self, target_ns):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(self, target_ns)
+
+    monkeypatch.setattr(ClosedLoop, "advance_to", interrupt_later)
+    with pytest.raises(KeyboardInterrupt):
+        run_to_directory(config(duration=30.0), tmp_path / "run", plots=False)
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and "KeyboardInterrupt" in summary["status_reason"]
+    assert 0.0 < summary["duration_s"] < 30.0
+    assert (tmp_path / "run" / "config.yaml").exists()
+    stamps = [m for m in read_messages(tmp_path / "run" / "bag") if m.topic == topics.absolute(topics.POSITION)]
+    assert len(stamps) == summary["measurements"]
+
+
 def test_winch_ramps_to_the_reel_speed_in_sample_steps_and_pays_out_their_integral():
     """reel_ramp = 1 s at 10 Hz: ten equal steps at the sample instants 2.0, 2.1, …, 2.9 s; the
     tether then grows by the integral of the commanded speed (2 m/s: 0.1 s × (0.2 + … + 2.0)
@@ -117,3 +150,21 @@ def test_winch_ramps_to_the_reel_speed_in_sample_steps_and_pays_out_their_integr
     assert [v for _, v in reel[1:]] == pytest.approx([0.2 * (k + 1) for k in range(10)], rel=1e-12)
     with pytest.raises(ConfigError, match="reel_ramp"):
         RunSettings.from_dict({"reel_ramp": -1.0})
+
+
+@pytest.mark.parametrize("what", ["out_is_a_file", "out_below_a_file", "config_not_yaml", "config_is_a_directory",
+                                  "duration_below_1ns"])
+def test_cli_bad_paths_and_values_give_one_line_and_status_2(tmp_path, capsys, what):
+    from kite_sim.cli.fly import main
+
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("simulation: {duration: [1\n")
+    args = {"out_is_a_file": ["--out", str(afile)], "out_below_a_file": ["--out", str(afile / "run")],
+            "config_not_yaml": ["--config", str(bad), "--out", str(tmp_path / "r")],
+            "config_is_a_directory": ["--config", str(tmp_path), "--out", str(tmp_path / "r")],
+            "duration_below_1ns": ["--duration", "1e-12", "--out", str(tmp_path / "r")]}[what]
+    assert main(["--transport", "inprocess", "--no-plots", *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("kite-fly: ") and "\n" not in err and "Traceback" not in err

@@ -330,3 +330,14 @@ def test_invalid_turbulence_config_is_refused(changes, field):
 def test_unknown_turbulence_key_is_refused():
     with pytest.raises(ConfigError, match="turbulence: unknown key 'sigma'"):
         TurbulenceConfig.from_dict({"model": "dryden", "sigma": 1.0})
+
+
+def test_reported_intensity_names_the_sigma_a_run_flew():
+    from kite_sim.turbulence import reported_intensity
+
+    assert reported_intensity(TurbulenceConfig()) == 0.0
+    assert reported_intensity(TurbulenceConfig(model="simplified_dryden", sigma_longitudinal=0.4,
+                                               sigma_lateral=1.2, sigma_vertical=0.3)) == 1.2
+    # MIL low altitude: σ_w = 0.1 W20 whatever the sigma_* fields say
+    mil = TurbulenceConfig(model="dryden", dryden_intensity="mil_low_altitude", wind_speed_20ft=7.5)
+    assert reported_intensity(mil) == pytest.approx(0.75, rel=1e-15)

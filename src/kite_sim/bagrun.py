@@ -26,6 +26,7 @@ import numpy as np
 from kite_msgs_py import topics
 from kite_msgs_py.bag import is_complete, read_messages
 from kite_sim.runner import RunRecord
+from kite_sim.turbulence import reported_intensity
 
 __all__ = ["BagContents", "read_bag", "record_from_bag", "summary_from_bag", "config_summary", "diagnostics_from_bag"]
 
@@ -153,8 +154,7 @@ def config_summary(config) -> dict[str, Any]:
     return {
         "controller": cfg.settings.controller,
         "seed": cfg.settings.seed,
-        "turbulence": max(turb.sigma_longitudinal, turb.sigma_lateral, turb.sigma_vertical)
-        if turb.model != "none" else 0.0,
+        "turbulence": reported_intensity(turb),
         "turbulence_model": turb.model,
         "correlation_rate": turb.correlation_rate,
         "latency": cfg.sensors.latency,

@@ -24,7 +24,10 @@ import numpy as np
 
 from kite_sim.runner import ClosedLoop, RunRecord, SimulationConfig
 
-__all__ = ["run_to_directory", "write_plots"]
+__all__ = ["run_to_directory", "write_plots", "INPROCESS_CHUNK_MESSAGES"]
+
+#: messages per MCAP chunk of an in-process run's bag (~10 s of flight at 10 Hz)
+INPROCESS_CHUNK_MESSAGES = 1500
 
 
 def run_to_directory(
@@ -37,7 +40,10 @@ def run_to_directory(
         out.mkdir(parents=True, exist_ok=True)
         from kite_msgs_py.bag import BagWriter
 
-        bag = BagWriter(out / "bag")
+        # Chunks close by message count and size only, never on the wall clock: the same seed
+        # then gives the same bag, byte for byte (the ROS recorder, a separate process that may be
+        # killed, also closes them on time). An interrupted run still closes the bag (finally).
+        bag = BagWriter(out / "bag", flush_interval_s=None, flush_every=INPROCESS_CHUNK_MESSAGES)
     loop = ClosedLoop(config, recorder=(bag.write if bag is not None else None))
     bar = None
     if progress:
@@ -45,34 +51,56 @@ def run_to_directory(
 
         bar = tqdm(total=round(config.settings.duration), unit="sim s", file=sys.stderr, leave=False,
                    disable=not sys.stderr.isatty())
+    if out_dir is not None:
+        _write_yaml(Path(out_dir) / "config.yaml", loop.config.to_dict())
     wall0 = time.perf_counter()
-    try:
-        def tick(t: float) -> None:
-            if bar is not None:
-                bar.n = min(round(t), bar.total)
-                bar.refresh()
 
-        loop.run(progress=tick)
-    finally:
+    def finish() -> dict[str, Any]:
         if bar is not None:
             bar.close()
         if bag is not None:
             bag.close()
-    wall = time.perf_counter() - wall0
-    summary = loop.summary()
-    summary["wall_s"] = wall
-    summary["realtime_factor"] = summary["duration_s"] / wall if wall > 0 else None
-    if out_dir is not None:
-        out = Path(out_dir)
-        summary["bag"] = "bag"
+        wall = time.perf_counter() - wall0
+        result = loop.summary()
+        result["wall_s"] = wall
+        result["realtime_factor"] = result["duration_s"] / wall if wall > 0 else None
+        if out_dir is not None:
+            result["bag"] = "bag"
+        return result
+
+    def tick(t: float) -> None:
+        if bar is not None:
+            bar.n = min(round(t), bar.total)
+            bar.refresh()
+
+    try:
+        loop.run(progress=tick)
+    except BaseException as exc:  # Ctrl-C or a bug: close the bag, say what was flown, re-raise
+        try:
+            summary = finish()
+            summary["status"], summary["status_reason"] = "interrupted", repr(exc)
+            if out_dir is not None:
+                write_summary(Path(out_dir), summary)
+        except Exception:  # never hide the original exception
+            pass
+        raise
+    summary = finish()
+    out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
         if plots:
             curve = loop.controller.reference.sample(1000) if loop.controller is not None else None
             settle = loop.settle_ns * 1e-9 if loop.settle_ns is not None else None
             summary["plots"] = write_plots(loop.record, curve, settle, out)
-        _write_yaml(out / "config.yaml", loop.config.to_dict())
-        (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+        write_summary(out, summary)
     summary["_loop"] = loop
     return summary
+
+
+def write_summary(out: Path, summary: dict[str, Any]) -> None:
+    """``summary.json``, written to a temporary file and renamed: never half a file."""
+    tmp = out / "summary.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=2, sort_keys=True, default=str) + "\n")
+    tmp.replace(out / "summary.json")
 
 
 def _write_yaml(path: Path, data: dict) -> None:

@@ -33,7 +33,7 @@ from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
 from kite_sim.config import InitialStateConfig, PlantConfig
 from kite_sim.plant import KitePlant
 from kite_sim.sensors import SensorConfig, SensorSuite
-from kite_sim.turbulence import TurbulenceConfig, make_wind
+from kite_sim.turbulence import TurbulenceConfig, make_wind, reported_intensity
 from kite_sim.wind import WindConfig
 
 __all__ = [
@@ -52,7 +52,7 @@ class RunSettings(Config):
     """Run-level settings (YAML section ``simulation``)."""
 
     section = "simulation"
-    duration: float = param(60.0, gt=0.0, le=1e6, unit="s", doc="simulated time")
+    duration: float = param(60.0, ge=1e-9, le=1e6, unit="s", doc="simulated time")
     controller: str = param("adaptive", choices=("adaptive", "pi", "none"), doc="steering law (none: open loop)")
     actuation_latency: float = param(0.0, ge=0.0, le=10.0, unit="s", doc="delay from command to actuator")
     reel_speed: float = param(0.0, ge=-20.0, le=20.0, unit="m/s", doc="winch reel speed, reel-out positive")
@@ -418,11 +418,10 @@ class ClosedLoop:
         result: dict[str, Any] = {
             "status": status,
             "status_reason": self.plant.status_reason,
-            "duration_s": self.now_ns * 1e-9,
+            "duration_s": self.now_ns / 1e9,
             "controller": cfg.settings.controller,
             "seed": cfg.settings.seed,
-            "turbulence": max(cfg.turbulence.sigma_longitudinal, cfg.turbulence.sigma_lateral,
-                              cfg.turbulence.sigma_vertical) if cfg.turbulence.model != "none" else 0.0,
+            "turbulence": reported_intensity(cfg.turbulence),
             "turbulence_model": cfg.turbulence.model,
             "correlation_rate": cfg.turbulence.correlation_rate,
             "latency": cfg.sensors.latency,
@@ -446,6 +445,8 @@ class ClosedLoop:
                     self.controller.reference.length,
                 )
             )
+        else:  # open loop: nothing to track, but the summary keeps its keys
+            result.update({"settle_s": None, "mean_tracking_error": None, "max_tracking_error": None, "cycles": None})
         if self.controller_wall_s:
             result["controller_step_us_median"] = float(np.median(self.controller_wall_s) * 1e6)
         return result

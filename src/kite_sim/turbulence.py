@@ -299,6 +299,19 @@ def dryden_scales(altitude: float, config: TurbulenceConfig) -> tuple[np.ndarray
     return scales, sigmas
 
 
+def reported_intensity(config: TurbulenceConfig) -> float:
+    """The one σ [m/s] a run summary reports as ``turbulence``: 0 without turbulence, the
+    largest configured ``sigma_*``, or — for the full Dryden model with
+    ``dryden_intensity = 'mil_low_altitude'`` — σ_w = 0.1·W20, the vertical intensity, which
+    the low-altitude model makes independent of altitude (σ_u = σ_v are larger below
+    1000 ft, see :func:`dryden_scales`)."""
+    if config.model == "none":
+        return 0.0
+    if config.model == "dryden" and config.dryden_intensity == "mil_low_altitude":
+        return 0.1 * config.wind_speed_20ft
+    return max(config.sigma_longitudinal, config.sigma_lateral, config.sigma_vertical)
+
+
 # --------------------------------------------------------------------------- wind model
 def grid_span(t0: float, t1: float, step: float) -> tuple[int, int]:
     """First and last grid index (k·step) whose samples cover [t0, t1], at least two points.

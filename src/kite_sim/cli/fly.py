@@ -110,6 +110,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"kite-fly: {exc}", file=sys.stderr)
         return 2
     out = args.out or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a file in the way, no permission, ...
+        print(f"kite-fly: cannot use {str(out)!r} as the run directory: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     if (out / "bag").exists():
         print(f"kite-fly: run directory {out} already holds a bag; choose another --out", file=sys.stderr)
         return 2
