@@ -575,7 +575,7 @@ class PlantNode:
         out = {
             "status": self.status,
             "status_reason": self.status_reason,
-            "duration_s": self.now_ns * 1e-9,
+            "duration_s": self.now_ns / 1e9,
             "end_ns": self.now_ns,
             "run_wall_s": wall * 1e-9 if wall is not None else None,
             "startup_wall_s": ((self._wall_start_ns or monotonic_ns()) - self._created_ns) * 1e-9,
