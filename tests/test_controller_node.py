@@ -398,15 +398,18 @@ def _go_stale(h, params):
     assert u0 == model_outputs("adaptive", params, sets)[-1].steering and u0 != 0.0
     n_before = len(h.steering)
     t_last = h.sent_at[-1]
-    n_diag = len(h.diags)
-    err = h.wait_diag(lambda s: s["level"] == "ERROR", TIMEOUT + MARGIN + 2.0, "the ERROR diagnostic")
+    # The test's executor runs the diagnostics callback (created last) only when no answer is
+    # waiting, so a start-up ERROR ("no measurement set received yet") may be taken only now:
+    # wait for the ERROR of *this* gap, named by its message.
+    err = h.wait_diag(lambda s: s["level"] == "ERROR" and "no usable measurement set" in s["message"],
+                      TIMEOUT + MARGIN + 2.0, "the ERROR diagnostic")
     delay = err[0] - t_last
     assert TIMEOUT <= delay <= TIMEOUT + MARGIN, delay
-    assert "no usable measurement set" in err[2]["message"]
-    # one new stale event (a start-up wait for the first set may have counted one before)
-    before = int(h.diags[n_diag - 1][2]["values"]["stale_events"])
-    assert int(err[2]["values"]["stale_events"]) == before + 1
-    h.stale_events = before + 1
+    # this gap is one stale event; a start-up wait for the first set may have counted one before
+    events = int(err[2]["values"]["stale_events"])
+    startup = [int(d[2]["values"]["stale_events"]) for d in h.diags if "received yet" in d[2]["message"]]
+    assert events == 1 + (max(startup) if startup else 0) or (not startup and events == 2), events
+    h.stale_events = events
     return sets, u0, n_before, t_last
 
 
