@@ -385,6 +385,30 @@ def test_truncated_part_is_rejected_and_a_restarted_stream_is_followed(harness):
     assert [u for _, u in h.steering[-4:]] == [o.steering for o in model_outputs("adaptive", params, replay)]
 
 
+def test_backlog_longer_than_the_timeout_is_answered_set_by_set(harness):
+    """The node stalls (SIGSTOP) while 3 s of sets queue up, six times measurement_timeout;
+    on resuming it takes the backlog round robin, so every queued set completes and is
+    answered in order (taking 256 parts of one topic first lost all but ~6)."""
+    h = harness({"measurement_timeout": 0.5})
+    sets = [circle_set(k) for k in range(33)]
+    for m in sets[:3]:
+        h.send_and_answer(m)
+    os.kill(h.proc.pid, signal.SIGSTOP)
+    try:
+        for m in sets[3:]:
+            h.publish(m)
+        deadline = time.monotonic() + 0.3
+        while time.monotonic() < deadline:
+            h.executor.spin_once(timeout_sec=0.01)
+    finally:
+        os.kill(h.proc.pid, signal.SIGCONT)
+    h.spin_until(lambda: len(h.references) >= len(sets), ANSWER_S, "answers to the whole backlog")
+    assert _reference_stamps(h) == [m.stamp_ns for m in sets]
+    values = h.wait_diag(lambda s: s["values"]["sets_used"] == str(len(sets)), 5.0, "all sets used",
+                         start=0)[2]["values"]
+    assert values["sync_dropped_sets"] == "0" and values["sets_rejected"] == "0"
+
+
 # ----------------------------------------------------------------------------- 3. stale input
 TIMEOUT = 0.3  # measurement_timeout of the stale tests [s]
 MARGIN = 0.5  # detection allowance: watchdog period (≤ 0.05 s) plus scheduling on a loaded box [s]

@@ -37,7 +37,7 @@ import time
 
 __all__ = ["WaitLoop"]
 
-#: messages taken from one subscription per wake-up before the others get their turn
+#: most rounds of takes per wake-up (one message from each subscription per round)
 _MAX_TAKES = 256
 
 
@@ -123,23 +123,32 @@ class WaitLoop:
             done += self._run_timers(ready_timers)
         if ready_subs or selected is not None:
             polled = selected is not None
-            for sub in self._subs:
-                info = sub._callback_type is self._with_info  # noqa: SLF001
-                for _ in range(_MAX_TAKES):
+            try:
+                active = [sub for sub in self._subs if polled or sub.handle.pointer in ready_subs]
+            except self._invalid:
+                active = list(self._subs)
+            # Round robin, one message from each subscription per round: after a stall the
+            # backlog of a multi-topic set arrives interleaved (all parts of the oldest set
+            # first), as a synchroniser with a horizon needs, instead of 256 of one topic.
+            for _ in range(_MAX_TAKES):
+                if not active:
+                    break
+                still = []
+                for sub in active:
                     try:
-                        if not (polled or sub.handle.pointer in ready_subs):
-                            break
                         with sub.handle:
                             item = sub.handle.take_message(sub.msg_type, sub.raw)
                     except self._invalid:  # destroyed by an earlier callback of this wake-up
-                        break
+                        continue
                     if item is None:
-                        break
-                    if info:
+                        continue
+                    if sub._callback_type is self._with_info:  # noqa: SLF001
                         sub.callback(item[0], item[1])
                     else:
                         sub.callback(item[0])
                     done += 1
+                    still.append(sub)
+                active = still
             if done and self._timers:  # e.g. a sim-time timer made ready by the /clock just taken
                 done += self._run_timers(None)
         now = time.monotonic_ns()
