@@ -276,3 +276,24 @@ def test_sigkill_leaves_messages_older_than_1s_readable(tmp_path, active_s):
     with AnyReader([fixed], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
         assert sum(1 for _ in reader.messages()) == len(got)
     shutil.rmtree(path)
+
+
+def test_failed_background_flush_is_counted_not_silent(tmp_path):
+    from kite_msgs_py import conversions as cv
+    from kite_msgs_py.bag import BagWriter, read_messages
+
+    w = BagWriter(tmp_path / "b", flush_interval_s=0.02)
+    real = w._mcap.flush
+
+    def disk_full():
+        raise OSError(28, "No space left on device")
+
+    w._mcap.flush = disk_full
+    w.write("kite/steering", cv.cdr_float64(0.01), 1)
+    deadline = time.monotonic() + 5.0
+    while w.flush_errors == 0 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert w.flush_errors >= 1 and "No space left" in w.last_flush_error
+    w._mcap.flush = real  # the disk has room again: the bag still closes with every message
+    w.close()
+    assert [m.topic for m in read_messages(tmp_path / "b")] == ["/kite/steering"]

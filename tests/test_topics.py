@@ -104,3 +104,31 @@ def test_pure_modules_do_not_import_rclpy():
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_split_namespace_finds_the_contract_name_under_any_namespace():
+    assert topics.split_namespace("/kite1/kite/position") == ("/kite1", "kite/position")
+    assert topics.split_namespace("/a/b/kite/controller/reference") == ("/a/b", "kite/controller/reference")
+    assert topics.split_namespace("/kite/apparent_wind") == ("", "kite/apparent_wind")  # not ".../wind"
+    assert topics.split_namespace("/kite1/wind") == ("/kite1", "wind")
+    assert topics.split_namespace("/diagnostics") == ("", "/diagnostics")
+    assert topics.split_namespace("/foo/bar") == ("", "foo/bar")
+
+
+def test_namespaced_bag_keeps_contract_qos_and_replay_selects_by_contract_name(tmp_path):
+    from kite_msgs_py import conversions as cv
+    from kite_msgs_py.bag import BagWriter, read_messages, recover
+    from kite_sim.replay import load_messages
+
+    with BagWriter(tmp_path / "ns", namespace="/kite1") as w:
+        for k in range(5):
+            w.write(topics.POSITION, cv.cdr_point_stamped(k * 100_000_000, (1.0, 2.0, 3.0)), k * 100_000_000)
+            w.write(topics.STEERING, cv.cdr_float64(0.01 * k), k * 100_000_000)
+    picked = load_messages(tmp_path / "ns", ("kite/position",))
+    assert [m.topic for m in picked] == ["/kite1/kite/position"] * 5
+    assert len(load_messages(tmp_path / "ns", ("/kite1/kite/steering",))) == 5
+    # a bag rewritten from its messages (recover) keeps the contract QoS of namespaced topics
+    assert recover(tmp_path / "ns", tmp_path / "rec") == 10
+    meta = (tmp_path / "rec" / "metadata.yaml").read_text()
+    assert "depth: 1000" in meta and "depth: 10\n" not in meta
+    assert len(list(read_messages(tmp_path / "rec"))) == 10

@@ -280,6 +280,9 @@ class BagWriter:
         self.mcap_path, self.metadata_path = _bag_paths(self.path)
         self.namespace = namespace
         self.flush_interval_s = flush_interval_s
+        #: chunk flushes by the background thread that failed (e.g. disk full), and the last error
+        self.flush_errors = 0
+        self.last_flush_error = ""
         self.flush_every = flush_every
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
         if compression not in comp:
@@ -329,8 +332,8 @@ class BagWriter:
         if msgtype is None:
             msgtype = _topics.message_type(topic)
         if qos is None:
-            try:
-                qos = qos_spec(topic)
+            try:  # a contract topic under any namespace has the contract's QoS
+                qos = qos_spec(_topics.split_namespace(name)[1])
             except (KeyError, ValueError):
                 qos = QosSpec()
         schema_id = self._schemas.get(msgtype)
@@ -415,7 +418,11 @@ class BagWriter:
                     and self._unflushed
                     and time.monotonic() - self._last_flush >= self.flush_interval_s / 2
                 ):
-                    self._flush_locked()
+                    try:
+                        self._flush_locked()
+                    except Exception as exc:  # noqa: BLE001 - e.g. ENOSPC: keep the thread, say so
+                        self.flush_errors += 1
+                        self.last_flush_error = repr(exc)
 
     # ---------------------------------------------------------------- closing
     @property

@@ -49,6 +49,7 @@ __all__ = [
     "SIM_STATE",
     "SIM_ACK",
     "SIM_TOPICS",
+    "split_namespace",
     "SIM_TYPES",
     "SIM_STATE_NAMES",
     "SIM_ACK_NAMES",
@@ -219,6 +220,22 @@ def absolute(topic: str, namespace: str = "") -> str:
         return topic
     ns = namespace.strip("/")
     return f"/{ns}/{topic}" if ns else f"/{topic}"
+
+
+def split_namespace(topic: str) -> tuple[str, str]:
+    """(namespace, relative contract name) of an absolute topic a bag stores, e.g.
+    ``/kite1/kite/position`` → (``/kite1``, ``kite/position``); ``/diagnostics`` and
+    ``/clock`` → ("", itself). A name that ends in no contract topic is returned as
+    ("", name without the leading slash)."""
+    if topic in (DIAGNOSTICS, CLOCK):
+        return "", topic
+    body = topic.lstrip("/")
+    for name in sorted((*TYPES, *SIM_TYPES), key=len, reverse=True):  # longest first
+        if body == name:
+            return "", name
+        if body.endswith("/" + name):
+            return "/" + body[: -len(name) - 1], name
+    return "", body
 
 
 def relative(topic: str, namespace: str = "") -> str:

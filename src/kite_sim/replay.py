@@ -48,8 +48,11 @@ def load_messages(path: str | Path, wanted: tuple[str, ...] | None = None, start
     """The bag's messages in log-time order (also for a truncated bag), filtered."""
     from kite_msgs_py.bag import read_messages
 
-    names = None if not wanted else [topics.absolute(t) for t in wanted]
-    msgs = sorted(read_messages(bag_path(path), names), key=lambda m: m.log_time_ns)
+    msgs = sorted(read_messages(bag_path(path)), key=lambda m: m.log_time_ns)
+    if wanted:  # contract names match under whatever namespace the bag was recorded in
+        exact = {t for t in wanted if t.startswith("/")}
+        rel = {t for t in wanted if not t.startswith("/")}
+        msgs = [m for m in msgs if m.topic in exact or topics.split_namespace(m.topic)[1] in rel]
     msgs = [m for m in msgs if m.topic != topics.CLOCK]
     if msgs and (start_s is not None or end_s is not None):
         t0 = msgs[0].log_time_ns
@@ -81,7 +84,8 @@ class Replayer:
         for m in self.messages:
             if m.topic in self._pubs:
                 continue
-            name = topics.relative(m.topic)
+            # relative again: `-r __ns:=/kite1` republishes a /kite1 bag under /kite1
+            name = topics.split_namespace(m.topic)[1]
             try:
                 profile = qos.qos_profile(name)
             except KeyError:

@@ -146,6 +146,7 @@ class Recorder:
         self.required = required
         self.ready = not required
         self.errors = 0
+        self.bad_clocks = 0  # malformed /clock messages ignored (also in errors)
         self.diag = Diagnostics(n, "recorder")
         self.closed = False
         n.get_logger().info(f"recording {len(names)} topics to {cfg.output} "
@@ -163,9 +164,16 @@ class Recorder:
     # ------------------------------------------------------------------ time
     def _add_clock(self, item) -> None:
         data, info = item
-        src = int(info.get("source_timestamp", 0)) if isinstance(info, dict) else 0
+        try:  # parse first: the two histories must stay the same length
+            sim = header_stamp_ns(data)  # Clock = one builtin_interfaces/Time
+            src = int(info.get("source_timestamp", 0)) if isinstance(info, dict) else 0
+        except Exception as exc:  # noqa: BLE001 - a malformed /clock is counted, never fatal
+            self.errors += 1
+            self.bad_clocks += 1
+            self.node.get_logger().error(f"malformed /clock ignored: {exc!r}", throttle_duration_sec=1.0)
+            return
         self._clock_src.append(src)
-        self._clock_sim.append(header_stamp_ns(data))  # Clock = one builtin_interfaces/Time
+        self._clock_sim.append(sim)
         if len(self._clock_src) > _CLOCK_HISTORY:
             del self._clock_src[: _CLOCK_HISTORY // 2]
             del self._clock_sim[: _CLOCK_HISTORY // 2]
@@ -246,7 +254,10 @@ class Recorder:
         message = "recording" if self.ready else "waiting for publishers of the required topics"
         if self.errors:
             level, message = dg.WARN, f"recording; {self.errors} message(s) could not be written"
+        if self.bag.flush_errors:  # data may sit in memory only: a kill now would lose it
+            level, message = dg.ERROR, f"chunks cannot be written to disk: {self.bag.last_flush_error}"
         values = {"ready": self.ready, "messages": sum(self.counts.values()), "errors": self.errors,
+                  "bad_clocks": self.bad_clocks, "flush_errors": self.bag.flush_errors,
                   "bag": self.config.output}
         if not self.ready:
             values["missing"] = " ".join(t for t in self.required if self._subs[t].get_publisher_count() < 1)
