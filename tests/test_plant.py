@@ -396,3 +396,23 @@ print(before == [list(k.signatures) for k in kernels], all(before))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split() == ["True", "True"]
+
+
+@pytest.mark.parametrize("name, value", [("steering", 1e300), ("power_setting", 0.6), ("reel_speed", -20.5),
+                                         ("reel_speed", math.nan)])
+def test_out_of_range_controls_are_refused_and_change_nothing(name, value):
+    # a finite but huge power setting or reel speed once stalled or diverged the integrator
+    plant = KitePlant()
+    plant.set_controls(steering=0.01, power_setting=0.02, reel_speed=1.0)
+    with pytest.raises(ValueError, match=name):
+        plant.set_controls(**{"steering": 0.005, name: value})  # the valid part is not applied either
+    assert (plant.steering, plant.power_setting, plant.reel_speed) == (0.01, 0.02, 1.0)
+
+
+def test_plant_node_takes_only_commands_the_plant_takes():
+    from kite_sim.nodes.plant_node import _acceptable
+    from kite_sim.plant import CONTROL_LIMITS
+
+    for name, (limit, _) in CONTROL_LIMITS.items():
+        assert _acceptable(name, limit) and _acceptable(name, -limit) and _acceptable(name, 0.0)
+        assert not any(_acceptable(name, v) for v in (limit * 1.0001, -1e300, math.inf, math.nan))

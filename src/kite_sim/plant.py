@@ -42,6 +42,9 @@ _STATUS_NAMES = {
 
 #: longest interval integrated with fixed ground-element bookkeeping while reeling [s]
 REEL_CHECK_INTERVAL = 0.1
+#: largest |input| :meth:`KitePlant.set_controls` accepts, and its unit: far beyond any real
+#: kite (the thesis limits steering to 0.015 rad), but a finite garbage command is refused
+CONTROL_LIMITS = {"steering": (0.5, "rad"), "power_setting": (0.5, "rad"), "reel_speed": (20.0, "m/s")}
 
 
 @dataclasses.dataclass
@@ -192,9 +195,11 @@ class KitePlant:
     ) -> None:
         """Set the inputs held over the next steps; ``None`` keeps a value.
 
-        Non-finite inputs are refused (ValueError) so that a bad command cannot poison
-        the state.
+        Non-finite inputs and inputs beyond :data:`CONTROL_LIMITS` are refused (ValueError,
+        nothing is changed) so that a bad command cannot poison the state: a finite but huge
+        power setting or reel speed would otherwise stall or diverge the integrator.
         """
+        new = []
         for name, value, index in (
             ("steering", steering, dyn.P_STEERING),
             ("power_setting", power_setting, dyn.P_POWER),
@@ -203,8 +208,13 @@ class KitePlant:
             if value is None:
                 continue
             value = float(value)
+            limit, unit = CONTROL_LIMITS[name]
             if not math.isfinite(value):
                 raise ValueError(f"{name} = {value} is not finite")
+            if abs(value) > limit:
+                raise ValueError(f"{name} = {value!r} is out of range: must be within ±{limit:g} [{unit}]")
+            new.append((index, value))
+        for index, value in new:
             self._p[index] = value
 
     # ------------------------------------------------------------------ stepping

@@ -32,7 +32,8 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="simulated time [s] (default 60)")
     p.add_argument("--controller", choices=("adaptive", "pi", "none"), help="steering law (default adaptive)")
     p.add_argument("--turbulence", type=float, metavar="SIGMA",
-                   help="simplified Dryden intensity on all three axes [m/s] (default 0)")
+                   help="turbulence intensity on all three axes [m/s] (simplified Dryden unless --config chose a "
+                        "model; default 0)")
     p.add_argument("--correlation-rate", type=float, metavar="DELTA", help="turbulence correlation rate δ [1/s] (default 1.0)")
     p.add_argument("--latency", type=float, metavar="S", help="measurement latency [s] (default 0)")
     p.add_argument("--actuation-latency", type=float, metavar="S", help="command latency [s] (default 0)")
@@ -63,7 +64,9 @@ def build_config(args: argparse.Namespace):
     turb = {}
     if args.turbulence is not None:
         turb.update(sigma_longitudinal=args.turbulence, sigma_lateral=args.turbulence, sigma_vertical=args.turbulence)
-        turb["model"] = "simplified_dryden" if args.turbulence > 0 else cfg.turbulence.model
+        # σ on all three axes; a --config that chose a turbulence model (e.g. full Dryden) keeps it
+        if args.turbulence > 0 and cfg.turbulence.model == "none":
+            turb["model"] = "simplified_dryden"
     if args.correlation_rate is not None:
         turb["correlation_rate"] = args.correlation_rate
     if turb:

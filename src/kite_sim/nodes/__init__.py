@@ -271,11 +271,21 @@ class Diagnostics:
         self._level = None
         self._message = None
         self._last_ns: int | None = None
+        self._last_wall_ns: int | None = None
 
     def due(self, now_ns: int, level: Any = None, message: str | None = None) -> bool:
         if self._last_ns is None or level != self._level or message is not None and message != self._message:
             return True
         return now_ns - self._last_ns >= self.period_ns or now_ns < self._last_ns
+
+    def due_wall(self, level: Any = None) -> bool:
+        """As :meth:`due` while a node's clock stands still (start-up: sim time is 0 until
+        the run begins): at least every ``period_ns`` of wall time, and on level changes."""
+        now = time.monotonic_ns()
+        if level != self._level or self._last_wall_ns is None or now - self._last_wall_ns >= self.period_ns:
+            self._last_wall_ns = now
+            return True
+        return False
 
     def publish(self, now_ns: int, level: Any, message: str, values: Mapping[str, Any]) -> None:
         from kite_msgs_py import diagnostics

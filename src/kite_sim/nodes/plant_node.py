@@ -45,6 +45,7 @@ from kite_msgs_py import qos, topics
 from kite_msgs_py.config import Config, param
 from kite_msgs_py.measurement import ns_from_seconds
 from kite_sim.config import PlantConfig
+from kite_sim.plant import CONTROL_LIMITS
 from kite_sim.runner import RunSettings, next_instant_ns
 from kite_sim.sensors import SensorConfig, SensorSuite
 from kite_sim.turbulence import TurbulenceConfig, grid_span, make_wind
@@ -68,6 +69,16 @@ __all__ = ["NODE_NAME", "PlantNodeConfig", "RemoteWind", "NeedSegment", "PlantNo
 NODE_NAME = "kite_plant"
 _ACK_NAMES = names_block(topics.SIM_ACK_NAMES)
 _ACK = {n: i for i, n in enumerate(topics.SIM_ACK_NAMES)}
+
+
+def _acceptable(name: str, value: float) -> bool:
+    """A command the plant takes: finite and within ``kite_sim.plant.CONTROL_LIMITS``."""
+    return math.isfinite(value) and abs(value) <= CONTROL_LIMITS[name][0]
+
+
+def _limit_text(name: str) -> str:
+    limit, unit = CONTROL_LIMITS[name]
+    return f"must be finite and within ±{limit:g} {unit}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -229,6 +240,7 @@ class PlantNode:
         self._truth: bytes | None = None  # this instant's sim/truth, published once the ack is in
         self._finished = False
         self._level = dg.STALE
+        self._warn_until_ns = 0  # sim time until which an answer timeout keeps the level at WARN
         self._message = "waiting for kite-sensors, the controller and the operator"
         self.stats: dict[str, Any] = {
             "instants": 0, "samples": 0, "sets_released": 0, "answers": 0, "answer_timeouts": 0,
@@ -285,8 +297,10 @@ class PlantNode:
 
     def _operator_value(self, name: str, data: bytes) -> None:
         value = float64_value(data)
-        if not math.isfinite(value):
+        if not _acceptable(name, value):
             self.stats["rejected_commands"] += 1
+            self.node.get_logger().warning(f"{name} = {value!r} ignored: {_limit_text(name)}",
+                                           throttle_duration_sec=1.0)
             return
         self._operator[name] = value
         if self.plant is not None:
@@ -295,9 +309,10 @@ class PlantNode:
     @_guard
     def _on_steering(self, data: bytes) -> None:
         value = float64_value(data)
-        if not math.isfinite(value):
+        if not _acceptable("steering", value):
             self.stats["rejected_commands"] += 1
-            self.node.get_logger().warning("non-finite kite/steering ignored", throttle_duration_sec=1.0)
+            self.node.get_logger().warning(f"kite/steering = {value!r} ignored: {_limit_text('steering')}",
+                                           throttle_duration_sec=1.0)
             return
         self._steering_fifo.append(value)
         self._check_answers()
@@ -450,6 +465,9 @@ class PlantNode:
         unfilled = sum(1 for c in self._commands if c[1] is None)
         if len(self._steering_fifo) < unfilled:
             return
+        if self._level == dg.WARN and self.now_ns >= self._warn_until_ns:
+            # answered in time again for a whole second of sim time since the last timeout
+            self._level, self._message = dg.OK, "stepping"
         self._finish_instant()
 
     def _finish_instant(self) -> None:
@@ -631,7 +649,7 @@ class PlantNode:
                 self._finish_run("error", f"graph not ready after {self.ros.start_timeout:g} s "
                                  f"(sensors ready: {self._sensors_ready}, controller matched: "
                                  f"{self._sub_steering.get_publisher_count() > 0})")
-            elif self.diag.due(0, self._level):
+            elif self.diag.due_wall(self._level):  # sim time stands at 0 until the run starts
                 self._publish_diagnostics()
             return 0.02
         if self.phase == "paused":
@@ -667,6 +685,7 @@ class PlantNode:
                 self._commands.remove(c)
                 dropped += 1
         self._level = dg.WARN
+        self._warn_until_ns = self.now_ns + 1_000_000_000
         self._message = (f"controller did not answer {max(len(missing), lacking)} set(s) within "
                          f"{self._answer_wait_ns() * 1e-9:g} s (last at t = {self.now_ns * 1e-9:.3f} s); "
                          "going on with the held command")

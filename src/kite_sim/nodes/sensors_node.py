@@ -232,7 +232,7 @@ class SensorsNode:
             self._last_hello = now
             if self._ready():
                 self._ack(0, hello=True, gust=self._resend_initial_gust())
-            if self.diag.due(0, self._level):
+            if self.diag.due_wall(self._level):  # sim time stands at 0 until the run starts
                 self._publish_diagnostics()
         return self.ros.hello_period / 2
 
