@@ -297,3 +297,15 @@ def test_failed_background_flush_is_counted_not_silent(tmp_path):
     w._mcap.flush = real  # the disk has room again: the bag still closes with every message
     w.close()
     assert [m.topic for m in read_messages(tmp_path / "b")] == ["/kite/steering"]
+
+
+def test_check_bag_refuses_what_is_not_a_bag(tmp_path):
+    from kite_msgs_py.bag import check_bag, is_complete
+
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "fake.mcap").write_text("hello")
+    with pytest.raises(ValueError, match="no .mcap file"):
+        check_bag(tmp_path / "empty")
+    with pytest.raises(ValueError, match="not an MCAP file"):
+        check_bag(tmp_path / "fake.mcap")
+    assert not is_complete(tmp_path / "empty")  # nothing to be complete

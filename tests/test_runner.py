@@ -168,3 +168,15 @@ def test_cli_bad_paths_and_values_give_one_line_and_status_2(tmp_path, capsys, w
     assert main(["--transport", "inprocess", "--no-plots", *args]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("kite-fly: ") and "\n" not in err and "Traceback" not in err
+
+
+def test_sensor_noise_stream_is_no_other_runs_gust_stream():
+    from kite_sim.runner import sensor_seed
+
+    seeds = [sensor_seed(k) for k in range(100)]
+    assert len(set(seeds)) == 100 and all(s >= 100 for s in seeds)  # never a small run seed
+    noise = np.random.Generator(np.random.PCG64(sensor_seed(0))).standard_normal(1000)
+    gusts = np.random.Generator(np.random.PCG64(1)).standard_normal(1000)  # run seed 1's gust stream
+    assert not np.intersect1d(noise, gusts).size
+    cfg = config(duration=1.0, seed=7).seeded()
+    assert cfg.turbulence.seed == 7 and cfg.sensors.seed == sensor_seed(7)

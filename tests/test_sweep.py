@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -85,6 +86,37 @@ def test_a_failing_run_is_a_row_not_a_failed_sweep(monkeypatch):
     def boom(row):
         raise RuntimeError("plant exploded")
 
+    first = sweep.plan(**TINY).rows()[0]  # planned (and validated) before the run goes wrong
     monkeypatch.setattr(sweep, "_config_for", boom)
-    row = sweep.run_row(sweep.plan(**TINY).rows()[0])
+    row = sweep.run_row(first)
     assert row["status"] == "error" and "plant exploded" in row["error"]
+
+
+@pytest.mark.parametrize("bad, what", [(dict(first_seed=-1), "first-seed"), (dict(max_duration=-5.0), "duration"),
+                                       (dict(max_duration=math.nan), "duration"), (dict(cycles=-1.0), "cycles"),
+                                       (dict(sigmas=[40.0]), "sigma"), (dict(deltas=[20.0]), "")])
+def test_plan_refuses_a_grid_point_the_configs_refuse(bad, what):
+    with pytest.raises(ValueError, match=what) as info:
+        sweep.plan(**{**TINY, **bad})
+    assert "\n" not in str(info.value)
+
+
+def test_run_ids_separate_every_input_and_grid_values_are_not_repeated():
+    a = sweep.plan(**{**TINY, "deltas": [0.1234567]}).rows()[0]["run_id"]
+    b = sweep.plan(**{**TINY, "deltas": [0.1234568]}).rows()[0]["run_id"]
+    c = sweep.plan(**{**TINY, "deltas": [0.1234567], "max_duration": 20.0}).rows()[0]["run_id"]
+    assert len({a, b, c}) == 3
+    twice = sweep.plan(**{**TINY, "sigmas": [0.0, 0.0]})
+    assert twice.sigmas == (0.0,) and len(twice.rows()) == len(sweep.plan(**{**TINY, "sigmas": [0.0]}).rows())
+
+
+def test_error_rows_are_retried_not_reused(tmp_path, monkeypatch):
+    p = sweep.plan(**TINY)
+    real = sweep.run_row
+    monkeypatch.setattr(sweep, "run_row", lambda row: {**{k: row[k] for k in ("run_id", "controller", "sigma",
+                        "delta", "latency", "seed")}, "status": "error", "error": "transient"})
+    first = sweep.run_sweep(p, tmp_path, workers=1, progress=False)
+    monkeypatch.setattr(sweep, "run_row", real)
+    second = sweep.run_sweep(p, tmp_path, workers=1, progress=False)
+    assert first["ran"] == second["ran"] == len(p.rows())
+    assert {r["status"] for r in second["rows"]} == {"completed"}

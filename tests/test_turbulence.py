@@ -341,3 +341,11 @@ def test_reported_intensity_names_the_sigma_a_run_flew():
     # MIL low altitude: σ_w = 0.1 W20 whatever the sigma_* fields say
     mil = TurbulenceConfig(model="dryden", dryden_intensity="mil_low_altitude", wind_speed_20ft=7.5)
     assert reported_intensity(mil) == pytest.approx(0.75, rel=1e-15)
+
+
+def test_full_dryden_ignores_nonfinite_hints():
+    wind = make_wind(turbulence=TurbulenceConfig(model="dryden", sigma_longitudinal=1.0, sigma_lateral=1.0,
+                                                 sigma_vertical=1.0))
+    rates, sigmas = wind.dryden_parameters(np.array([0.0, 0.0, math.nan]), math.nan)
+    assert np.all(np.isfinite(rates)) and np.all(np.isfinite(sigmas))
+    assert np.array_equal(rates, wind.dryden_parameters(None, None)[0])  # the configured defaults

@@ -530,9 +530,29 @@ def mcap_files(path: str | os.PathLike) -> list[Path]:
     return sorted(p.glob("*.mcap"), key=lambda f: (len(f.name), f.name))
 
 
+def check_bag(path: str | os.PathLike) -> list[Path]:
+    """The bag's MCAP files; ValueError (one line) when ``path`` holds none or a file does
+    not start with the MCAP magic (a text file named ``.mcap``, an empty directory)."""
+    files = mcap_files(path)
+    if not files:
+        raise ValueError(f"{path} holds no .mcap file: not a bag")
+    for f in files:
+        try:
+            with open(f, "rb") as fh:
+                head = fh.read(len(_MAGIC))
+        except OSError as exc:
+            raise ValueError(f"{f} cannot be read: {exc.strerror or exc}") from None
+        if head != _MAGIC:
+            raise ValueError(f"{f} is not an MCAP file (no MCAP magic at its start)")
+    return files
+
+
 def is_complete(path: str | os.PathLike) -> bool:
-    """True when every MCAP file of the bag ends with a footer and magic (closed cleanly)."""
-    for f in mcap_files(path):
+    """True when the bag has MCAP files and every one ends with a footer and magic (closed cleanly)."""
+    files = mcap_files(path)
+    if not files:
+        return False
+    for f in files:
         with open(f, "rb") as fh:
             fh.seek(0, io.SEEK_END)
             if fh.tell() < 2 * len(_MAGIC) + 37:

@@ -60,7 +60,7 @@ class RunSettings(Config):
     reel_ramp: float = param(0.0, ge=0.0, le=1e4, unit="s",
                              doc="the winch reaches reel_speed this long after reel_start, in equal steps at the "
                                  "sample instants (0: a step, as an ideal winch)")
-    seed: int = param(0, ge=0, doc="seeds turbulence (seed) and sensor noise (seed + 1)")
+    seed: int = param(0, ge=0, doc="seeds turbulence (seed) and sensor noise (runner.sensor_seed(seed))")
     cycles: float = param(0.0, ge=0.0, doc="stop after this many figure eights past settling (0: run `duration`)")
     initial_speed: float = param(20.0, ge=0.0, le=100.0, unit="m/s",
                                  doc="closed loop: the kite starts on the reference at this speed and heading")
@@ -136,12 +136,21 @@ class SimulationConfig:
         return make_controller(self.settings.controller, self.controller_settings())
 
     def seeded(self) -> "SimulationConfig":
-        """Turbulence and sensor seeds derived from the run seed."""
+        """Turbulence and sensor seeds derived from the run seed (they replace any set in
+        the sections): the gusts from ``seed`` itself, the sensor noise and dropout from
+        :func:`sensor_seed` — a stream of its own, so that no run's noise is another run's
+        gusts (``seed + 1``, as before, was exactly the next seed's gust stream)."""
         seed = self.settings.seed
         return self.replace(
             turbulence=self.turbulence.replace(seed=seed),
-            sensors=self.sensors.replace(seed=seed + 1),
+            sensors=self.sensors.replace(seed=sensor_seed(seed)),
         )
+
+
+def sensor_seed(run_seed: int) -> int:
+    """The sensor stream's seed for a run seed: 63 bits from ``SeedSequence([run_seed, 1])``,
+    independent of every gust stream ``PCG64(k)``."""
+    return int(np.random.SeedSequence([int(run_seed), 1]).generate_state(1, np.uint64)[0] >> np.uint64(1))
 
 
 def load_simulation_config(path: str | Path) -> SimulationConfig:

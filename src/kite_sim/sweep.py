@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import itertools
 import math
 import os
@@ -56,8 +57,12 @@ class SweepPlan:
             self.controllers, self.latencies, self.sigmas, self.deltas, range(self.runs)
         ):
             seed = self.first_seed + k
+            # readable prefix, plus a digest of every input at full precision and of the code,
+            # so that two different runs never share a cached result
+            digest = hashlib.sha1(repr((controller, float(latency), float(sigma), float(delta), int(seed),
+                                        self.max_duration, self.cycles, code_version())).encode()).hexdigest()[:10]
             out.append({
-                "run_id": f"{controller}_l{latency:g}_s{sigma:g}_d{delta:g}_r{seed}",
+                "run_id": f"{controller}_l{latency:g}_s{sigma:g}_d{delta:g}_r{seed}_{digest}",
                 "controller": controller,
                 "sigma": float(sigma),
                 "delta": float(delta),
@@ -89,8 +94,46 @@ def plan(sigmas: Sequence[float], deltas: Sequence[float], runs: int, controller
             raise ValueError(f"--controller {c!r} is not allowed: must be adaptive or pi")
     if not sigmas or not deltas or not controllers:
         raise ValueError("a sweep needs at least one --sigma, --delta and --controller")
-    return SweepPlan(tuple(map(float, sigmas)), tuple(map(float, deltas)), int(runs), tuple(controllers),
-                     tuple(map(float, latencies)), int(first_seed), float(max_duration), float(cycles))
+    if first_seed < 0:
+        raise ValueError(f"--first-seed = {first_seed} is out of range: must be >= 0")
+
+    def unique(values):  # a value given twice would run, and count, twice
+        return tuple(dict.fromkeys(values))
+
+    sweep = SweepPlan(unique(map(float, sigmas)), unique(map(float, deltas)), int(runs), unique(controllers),
+                      unique(map(float, latencies)), int(first_seed), float(max_duration), float(cycles))
+    # every grid point's configuration, validated now: one clear error instead of a grid of error rows
+    from kite_msgs_py.config import ConfigError
+
+    seen = set()
+    for row in sweep.rows():
+        key = (row["controller"], row["latency"], row["sigma"], row["delta"])
+        if key in seen:
+            continue
+        seen.add(key)
+        try:
+            _config_for(row)
+        except (ConfigError, ValueError) as exc:
+            raise ValueError(str(exc).splitlines()[0]) from None
+    return sweep
+
+
+_CODE_VERSION: str | None = None
+
+
+def code_version() -> str:
+    """Digest of the simulator's and controller's source (kite_sim, kite_controller,
+    kite_msgs_py): cached sweep results from other code are not reused."""
+    global _CODE_VERSION
+    if _CODE_VERSION is None:
+        h = hashlib.sha1()
+        root = Path(__file__).resolve().parents[1]
+        for package in ("kite_sim", "kite_controller", "kite_msgs_py"):
+            for path in sorted((root / package).rglob("*.py")):
+                h.update(str(path.relative_to(root)).encode())
+                h.update(path.read_bytes())
+        _CODE_VERSION = h.hexdigest()[:12]
+    return _CODE_VERSION
 
 
 def _config_for(row: dict[str, Any]):
@@ -157,7 +200,7 @@ def load_rows(path: Path) -> dict[str, dict[str, Any]]:
     with path.open(newline="") as fh:
         for rec in csv.DictReader(fh):
             if rec.get("run_id") and rec.get("status") and len(rec) == len(COLUMNS) and None not in rec.values():
-                rows[rec["run_id"]] = rec
+                rows[rec["run_id"]] = rec  # a later row for the same run (a retry) replaces it
     return rows
 
 
@@ -200,7 +243,8 @@ def run_sweep(sweep: SweepPlan, out: Path, workers: int | None = None, scheduler
     results = out / RESULTS
     rows = sweep.rows()
     done = load_rows(results)
-    todo = [r for r in rows if r["run_id"] not in done]
+    # an `error` row (an exception, a lost worker) is retried; physics outcomes are results
+    todo = [r for r in rows if r["run_id"] not in done or done[r["run_id"]]["status"] == "error"]
     t0 = time.perf_counter()
     if todo:
         _run_on_dask(todo, results, workers, scheduler, progress)
@@ -237,8 +281,15 @@ def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None,
         bar = tqdm(total=len(todo), unit="run", file=sys.stderr, disable=not sys.stderr.isatty())
     try:
         futures = client.map(run_row, todo, key=[f"run-{r['run_id']}" for r in todo], pure=False)
+        by_key = {f"run-{r['run_id']}": r for r in todo}
         for future in as_completed(futures):
-            appender.add(future.result())
+            try:
+                row = future.result()
+            except Exception as exc:  # noqa: BLE001 - a worker died (KilledWorker) or the task was lost
+                r = by_key[future.key]
+                row = {k: r[k] for k in ("run_id", "controller", "sigma", "delta", "latency", "seed")}
+                row.update(status="error", error=f"worker lost: {type(exc).__name__}: {exc}"[:500])
+            appender.add(row)
             if bar is not None:
                 bar.update(1)
     finally:

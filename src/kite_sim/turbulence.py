@@ -350,6 +350,10 @@ class TurbulentWind:
         """Rates V/L [1/s] and intensities σ [m/s] of the full Dryden model for these hints."""
         altitude = self.config.reference_height if kite_position is None else float(kite_position[2])
         speed = self.config.speed if airspeed is None else float(airspeed)
+        if not math.isfinite(altitude):  # a bad hint must not turn every later gust into NaN
+            altitude = self.config.reference_height
+        if not math.isfinite(speed):
+            speed = self.config.speed
         speed = max(speed, self.turbulence.airspeed_min)
         scales, sigmas = dryden_scales(altitude, self.turbulence)
         return speed / scales, sigmas

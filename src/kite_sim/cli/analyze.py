@@ -56,6 +56,9 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None) -> dict[str, 
     from kite_sim.runner import load_simulation_config
 
     bag, cfg_path = _locate(Path(path))
+    from kite_msgs_py.bag import check_bag
+
+    check_bag(bag)  # one clear line for an empty directory or a file that is no MCAP
     config = load_simulation_config(cfg_path) if cfg_path is not None else None
     contents = bagrun.read_bag(bag)
     summary, record = bagrun.summary_from_bag(bag, config)
