@@ -8,8 +8,12 @@ and rows are written as they finish, so
 * the same options give the same rows whatever the number of workers (only ``wall_s``
   differs);
 * an interrupted sweep, started again with the same options and ``--out``, runs only the
-  missing rows;
-* a run that crashes, diverges or raises is a row with that status, not a failed sweep.
+  missing rows — and the ``error`` rows (an exception, a lost worker), which are retried;
+* a row is reused only for the same inputs at full precision *and the same source code*
+  (its ``run_id`` ends in a digest of both, :func:`code_version`), so a change to the
+  simulator or controller never serves stale results;
+* a run that crashes, diverges or raises, or whose worker dies, is a row with that status,
+  not a failed sweep.
 
 The engine is Dask distributed: a :class:`~dask.distributed.LocalCluster` sized to this
 machine by default, or an existing cluster by address (``--scheduler tcp://host:8786``).
