@@ -519,7 +519,10 @@ def test_out_of_range_parameters_are_refused_at_runtime(harness):
     expected = model_outputs("adaptive", {**params, "steering_limit": 0.005}, sets)
     assert [u for _, u in h.steering] == [o.steering for o in expected]
     assert max(abs(u) for _, u in h.steering) == 0.005
-    assert h.last_diag_values()["parameter_changes"] == "1"
+    # the next diagnostics (at least once a second) count the change; the test executor may
+    # not have taken any diagnostics yet, so wait for them rather than read the last one
+    h.wait_diag(lambda s: s["values"].get("parameter_changes") == "1", 5.0, "the parameter change counted",
+                start=0)
 
 
 @pytest.mark.parametrize("how, name", [("-p", "kite_mass"), ("file", "steering_limit")])

@@ -195,6 +195,8 @@ class WeightEstimator:
         self.zeta = 0.0
         #: substeps used in the last interval (grows when the implicit step would be unsafe)
         self.last_substeps = 0
+        #: intervals whose update was not finite and was dropped (the weights kept)
+        self.rejected_intervals = 0
 
     def derivatives(self, u_star: float) -> tuple[int, list[float], tuple[float, float, float]]:
         """(j, b values, (Ĉ_x, Ĉ_y, Ĉ_z)) at u*: active basis and estimated control derivatives."""
@@ -226,9 +228,17 @@ class WeightEstimator:
             self.last_substeps = n
             return
         phi, G, zeta = result
+        if not (math.isfinite(phi) and math.isfinite(zeta) and all(math.isfinite(g) for g in G)):
+            # an overflow that slipped past the step-size guard (a finite but absurd sample):
+            # keep the weights, as for the unsafe step, rather than poisoning them for good
+            self.zeta *= math.exp(-self.K * dt)
+            self.last_substeps = n
+            self.rejected_intervals += 1
+            return
         self.last_substeps = n
         self.zeta = zeta
         w = self.weights
+        saved = w.copy()
         if phi != 1.0:
             w *= phi
         k = len(c)
@@ -241,6 +251,10 @@ class WeightEstimator:
         if self.bounds is not None:  # only the active block moved, unless a leakage scaled all
             block = w if phi != 1.0 else w[:, j:j + k]
             np.clip(block, self.bounds[0], self.bounds[1], out=block)
+        if not np.isfinite(w[:, j:j + k]).all() or (phi != 1.0 and not np.isfinite(w).all()):
+            # finite G and φ can still overflow a weight (unbounded weights, absurd data)
+            w[...] = saved
+            self.rejected_intervals += 1
 
     def _trapezoid(self, dt, n, e0, e1, lam0, lam1, du, du0, j, c, kappa):
         """n implicit trapezoidal substeps in the reduced variables (φ, G, ζ); None if unsafe."""

@@ -127,6 +127,12 @@ class TrackingConfig(Config):
             raise ConfigError(
                 f"{self.section}.path_length_gain = {self.path_length_gain!r} is out of range: "
                 f"must be < rate = {self.rate:g} [1/s] (explicit correction step)")
+        # Heun's step of the projection feedback does not grow while k_s·dt <= 2, and no
+        # interval between tracked samples exceeds measurement_timeout (longer: re-acquired)
+        if not self.path_length_gain * self.measurement_timeout <= 2.0:
+            raise ConfigError(
+                f"{self.section}.path_length_gain = {self.path_length_gain!r} is out of range: must be "
+                f"<= 2/measurement_timeout = {2.0 / self.measurement_timeout:g} [1/s] (stable correction step)")
 
 
 class Sample:
@@ -238,7 +244,8 @@ class TrackingController:
             dt = (now_ns - self._last_command_ns) * 1e-9 if self._last_command_ns is not None else 0.0
             step = self._rate_limit * max(0.0, min(dt, self.config.measurement_timeout))
             self._u -= max(-step, min(step, self._u))  # towards 0 by at most one rate-limited step
-            self._last_command_ns = now_ns
+        # a held command is a command too: the next update's rate limit counts from it
+        self._last_command_ns = now_ns
         return ControllerOutput(now_ns, self._u, self._reference_point(), "stale")
 
     # ------------------------------------------------------------------ tracker

@@ -110,6 +110,10 @@ class Config:
             if hint in (float, int) or (isinstance(value, (int, float)) and not isinstance(value, bool)):
                 if isinstance(value, bool) or not isinstance(value, (int, float)):
                     raise ConfigError(f"{name} = {value!r} has the wrong type: expected a number")
+                try:
+                    float(value)
+                except OverflowError:  # a 400-digit integer from YAML
+                    raise ConfigError(f"{name} = {str(value)[:20]}... is out of range: too large for a float") from None
                 if hint is int and not float(value).is_integer():
                     raise ConfigError(f"{name} = {value!r} has the wrong type: expected an integer")
                 if hint is int:
