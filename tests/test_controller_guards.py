@@ -1,7 +1,6 @@
 """Guards of the controller library against finite but absurd data and config (pure, no ROS).
 
-A kite on a circle of latitude (300 m, 20 m/s, 30° elevation, 10 m/s wind) with consistent
-r, ṙ, r̈, apparent wind and attitude, as in tests/test_controller_node.py.
+The kite flies a circle of latitude (tests/scripted_kite.py).
 """
 
 from __future__ import annotations
@@ -13,24 +12,8 @@ import pytest
 
 from kite_controller import AdaptiveControllerConfig, make_controller
 from kite_msgs_py.config import ConfigError
-from kite_msgs_py.frames import body_axes, quaternion_from_matrix
 from kite_msgs_py.measurement import MeasurementSet
-
-T0_NS = 1_000_000_000_000
-
-
-def circle_set(k, dt=0.1, radius=300.0, speed=20.0, elevation=math.radians(30.0), phi0=-0.3, stamp=None):
-    t = k * dt
-    om = speed / (radius * math.cos(elevation))
-    phi = phi0 + om * t
-    ce, se = math.cos(elevation), math.sin(elevation)
-    r = radius * np.array([ce * math.cos(phi), ce * math.sin(phi), se])
-    v = radius * ce * om * np.array([-math.sin(phi), math.cos(phi), 0.0])
-    a = -radius * ce * om * om * np.array([math.cos(phi), math.sin(phi), 0.0])
-    wind = np.array([10.0, 0.0, 0.0])
-    q = quaternion_from_matrix(body_axes(v - wind, -r / np.linalg.norm(r)))
-    return MeasurementSet(T0_NS + round(t * 1e9) if stamp is None else stamp, r, v, a, wind - v, q)
-
+from scripted_kite import circle_set
 
 def test_one_absurd_acceleration_does_not_poison_the_estimator():
     # found by review: a single finite glitch (r̈ off by 1e9 m/s²) overflowed the estimator

@@ -44,8 +44,8 @@ from kite_controller import AdaptiveControllerConfig, PIControllerConfig, make_c
 from kite_controller.node import NODE_NAME  # noqa: E402
 from kite_msgs_py import conversions, diagnostics, qos, topics  # noqa: E402
 from kite_msgs_py.config import ConfigError  # noqa: E402
-from kite_msgs_py.frames import body_axes, quaternion_from_matrix  # noqa: E402
 from kite_msgs_py.measurement import MeasurementSet  # noqa: E402
+from scripted_kite import T0_NS, circle_set  # noqa: E402,F401
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
 
@@ -55,27 +55,9 @@ ANSWER_S = 10.0  # bound on waiting for one answer
 _COUNTER = itertools.count()
 _MSG_TYPES = {topics.POSITION: PointStamped, topics.VELOCITY: Vector3Stamped, topics.ACCELERATION: Vector3Stamped,
               topics.APPARENT_WIND: Vector3Stamped, topics.ATTITUDE: QuaternionStamped}
-T0_NS = 1_000_000_000_000  # first stamp: 1000 s
 
 
 # ----------------------------------------------------------------------------- scripted kite
-def circle_set(k: int, *, dt: float = 0.1, radius: float = 300.0, speed: float = 20.0,
-               elevation: float = math.radians(30.0), wind=(10.0, 0.0, 0.0), phi0: float = -0.3) -> MeasurementSet:
-    """Sample k (stamp T0 + k·dt) of a kite on the circle of latitude ``elevation`` at
-    ``speed``: r, ṙ, r̈ of uniform circular motion about z, apparent wind v_w − ṙ and the
-    attitude of the contract's body frame (x along ṙ − v_w, pod towards the ground station)."""
-    t = k * dt
-    om = speed / (radius * math.cos(elevation))
-    phi = phi0 + om * t
-    ce, se = math.cos(elevation), math.sin(elevation)
-    r = radius * np.array([ce * math.cos(phi), ce * math.sin(phi), se])
-    v = radius * ce * om * np.array([-math.sin(phi), math.cos(phi), 0.0])
-    a = -radius * ce * om * om * np.array([math.cos(phi), math.sin(phi), 0.0])
-    vw = np.asarray(wind, dtype=float)
-    q = quaternion_from_matrix(body_axes(v - vw, -r / np.linalg.norm(r)))
-    return MeasurementSet(T0_NS + round(t * 1e9), r, v, a, vw - v, q)
-
-
 def with_nan(m: MeasurementSet) -> MeasurementSet:
     pos = m.position.copy()
     pos[0] = math.nan
