@@ -55,3 +55,21 @@ def test_cli_json_and_plots(run, tmp_path, capsys):
     assert data["mean_tracking_error"] == summary["mean_tracking_error"]
     assert (tmp_path / "plots" / "trajectory.png").exists()
     assert main([str(tmp_path / "nothing-here")]) == 2
+
+
+def test_a_bag_of_measurements_only_gets_its_trajectory_and_says_why_no_j(run, tmp_path):
+    # e.g. a hardware bag recorded before any controller flew
+    from kite_msgs_py import topics
+    from kite_msgs_py.bag import BagWriter, read_messages
+
+    out, summary = run
+    keep = {topics.absolute(t) for t in topics.MEASUREMENT_TOPICS}
+    with BagWriter(tmp_path / "meas") as w:
+        for m in read_messages(out / "bag"):
+            if m.topic in keep:
+                w.write(m.topic, m.data, m.log_time_ns, m.publish_time_ns, m.msgtype)
+    result = analyze(tmp_path / "meas", plots_dir=tmp_path / "plots")
+    assert result["measurement_sets_recorded"] == summary["measurements"] == 399
+    assert result.get("mean_tracking_error") is None and "no controller answers" in result["note"]
+    assert result["plots"] == ["trajectory.png"] and (tmp_path / "plots" / "trajectory.png").stat().st_size > 1000
+    assert result["duration_s"] == pytest.approx(39.8, abs=1e-9)

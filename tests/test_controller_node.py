@@ -289,7 +289,10 @@ def test_sim_time_driven_by_the_data(harness):
     # until the node's clock runs on /clock: its periodic diagnostics then carry our stamp
     deadline = time.monotonic() + DISCOVERY_S
     while not any(stamp == clocks[0] for _, stamp, _ in h.diags):
-        assert time.monotonic() < deadline, "the node never took /clock"
+        assert time.monotonic() < deadline, (
+            f"the node never took /clock: {len(h.diags)} diagnostics, stamps "
+            f"{sorted({st for _, st, _ in h.diags})[:5]}, levels {[d['level'] for _, _, d in h.diags][:5]}; "
+            f"node stderr:\n{h.stderr()[-1500:]}")
         h.clock_pub.publish(conversions.clock_msg(clocks[0]))
         for _ in range(20):
             h.executor.spin_once(timeout_sec=0.005)

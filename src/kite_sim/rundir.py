@@ -123,7 +123,9 @@ def write_plots(record: RunRecord, reference_curve: np.ndarray | None, settle: f
 
     ``record`` needs ``stamp_ns``, ``gamma``, ``reference``, ``steering`` and optionally
     ``weights``; ``reference_curve`` is (N, 3) points of γ_t over one lap; ``settle`` [s].
-    Used for in-process runs and for runs rebuilt from a bag alike.
+    Used for in-process runs and for runs rebuilt from a bag alike. A record without
+    controller answers (``reference`` empty: a bag of measurements only) gets the
+    trajectory plot alone.
     """
     import matplotlib
 
@@ -136,7 +138,8 @@ def write_plots(record: RunRecord, reference_curve: np.ndarray | None, settle: f
         return names
     t = np.array(rec.stamp_ns) * 1e-9
     gamma = np.array(rec.gamma)
-    ref = np.array(rec.reference)
+    answered = len(rec.reference) == len(rec.gamma) and len(rec.steering) == len(rec.gamma)
+    ref = np.array(rec.reference) if answered else None
 
     def azel(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return np.degrees(np.arctan2(g[:, 1], g[:, 0])), np.degrees(np.arcsin(np.clip(g[:, 2], -1, 1)))
@@ -154,6 +157,8 @@ def write_plots(record: RunRecord, reference_curve: np.ndarray | None, settle: f
     ax.legend(loc="best")
     ax.set_aspect("equal", adjustable="datalim")
     names.append(_save(fig, out, "trajectory.png"))
+    if not answered:
+        return names
 
     fig, ax = plt.subplots(figsize=(7, 3.5))
     ax.plot(t, np.array(rec.steering), lw=1)

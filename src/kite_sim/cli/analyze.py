@@ -53,7 +53,7 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None) -> dict[str, 
     """The summary of a run or bag (see the module docstring)."""
     from kite_sim import bagrun
     from kite_sim.analysis import tracking_summary
-    from kite_sim.runner import load_simulation_config
+    from kite_sim.runner import RunRecord, load_simulation_config
 
     bag, cfg_path = _locate(Path(path))
     from kite_msgs_py.bag import check_bag
@@ -80,6 +80,18 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None) -> dict[str, 
     if record.stamp_ns:
         t = np.array(record.stamp_ns) * 1e-9
         summary["duration_s"] = float(t[-1] - t[0])
+    summary["measurement_sets_recorded"] = len(contents.positions)
+    if not record.stamp_ns and contents.positions:
+        # a bag of measurements only (e.g. from hardware, before a controller flew): the path
+        # is there, the tracking figures need the controller's answers
+        summary["note"] = ("no controller answers (kite/controller/reference with kite/steering) in the bag: "
+                           "tracking figures not computed; trajectory only")
+        stamps = sorted(contents.positions)
+        t = np.array(stamps) * 1e-9
+        summary["duration_s"] = float(t[-1] - t[0])
+        record = RunRecord()
+        record.stamp_ns = stamps
+        record.gamma = [contents.positions[s][1] / np.linalg.norm(contents.positions[s][1]) for s in stamps]
     if plots_dir is not None:
         from kite_sim.rundir import write_plots
 
@@ -98,6 +110,7 @@ def _default_curve():
 
 def _table(summary: dict[str, Any]) -> str:
     rows = [("bag", summary.get("bag")), ("complete (indexed)", summary.get("bag_complete")),
+            ("measurement sets recorded", summary.get("measurement_sets_recorded")),
             ("measurement sets answered", summary.get("measurements")), ("duration [s]", summary.get("duration_s")),
             ("settled at [s]", summary.get("settle_s")), ("figure eights after settling", summary.get("cycles")),
             ("mean tracking error J", summary.get("mean_tracking_error")),
@@ -114,6 +127,8 @@ def _table(summary: dict[str, Any]) -> str:
         if isinstance(v, float):
             v = f"{v:.6g}"
         lines.append(f"  {k:32s} {v}")
+    if summary.get("note"):
+        lines.append(f"  {'note':32s} {summary['note']}")
     for name, d in (summary.get("diagnostics") or {}).items():
         lines.append(f"  {'diagnostics ' + name:32s} last {d['level']}, worst {d['worst']}: {d['message']}")
     return "\n".join(lines)
