@@ -329,6 +329,9 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
         print(f"kite-fly: {msg}", file=sys.stderr)
         return {"status": "error", "status_reason": msg, "transport": "ros"}
     (out / "ros").mkdir(parents=True, exist_ok=True)
+    from kite_msgs_py.shm import remove_stale_fastdds_shm
+
+    remove_stale_fastdds_shm()  # dead ports of SIGKILLed ROS processes would swallow messages
     # the exact configuration the in-process loop would fly: seeds derived, start on the reference
     loop = ClosedLoop(cfg)
     seeded, plant_config = loop.config, loop.plant.config
