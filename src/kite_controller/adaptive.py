@@ -195,7 +195,7 @@ class WeightEstimator:
         self.zeta = 0.0
         #: substeps used in the last interval (grows when the implicit step would be unsafe)
         self.last_substeps = 0
-        #: intervals whose update was not finite and was dropped (the weights kept)
+        #: intervals whose update was dropped, unsafe or not finite (the weights kept)
         self.rejected_intervals = 0
 
     def derivatives(self, u_star: float) -> tuple[int, list[float], tuple[float, float, float]]:
@@ -223,18 +223,14 @@ class WeightEstimator:
             if result is not None or n >= 4096:
                 break
             n *= 2
+        if result is not None and not all(math.isfinite(x) for x in (result[0], result[2], *result[1])):
+            result = None  # an overflow that slipped past the step-size guard (a finite but absurd sample)
         if result is None:  # pathological data: keep the weights, let ζ decay
-            self.zeta *= math.exp(-self.K * dt)
-            self.last_substeps = n
-            return
-        phi, G, zeta = result
-        if not (math.isfinite(phi) and math.isfinite(zeta) and all(math.isfinite(g) for g in G)):
-            # an overflow that slipped past the step-size guard (a finite but absurd sample):
-            # keep the weights, as for the unsafe step, rather than poisoning them for good
             self.zeta *= math.exp(-self.K * dt)
             self.last_substeps = n
             self.rejected_intervals += 1
             return
+        phi, G, zeta = result
         self.last_substeps = n
         self.zeta = zeta
         w = self.weights
