@@ -410,9 +410,12 @@ def test_out_of_range_controls_are_refused_and_change_nothing(name, value):
 
 
 def test_plant_node_takes_only_commands_the_plant_takes():
-    from kite_sim.nodes.plant_node import _acceptable
-    from kite_sim.plant import CONTROL_LIMITS
+    # the plant node screens commands with the plant's own check
+    from kite_sim.nodes import plant_node
+    from kite_sim.plant import CONTROL_LIMITS, control_error
 
+    assert plant_node.control_error is control_error
     for name, (limit, _) in CONTROL_LIMITS.items():
-        assert _acceptable(name, limit) and _acceptable(name, -limit) and _acceptable(name, 0.0)
-        assert not any(_acceptable(name, v) for v in (limit * 1.0001, -1e300, math.inf, math.nan))
+        assert control_error(name, limit) is None and control_error(name, -limit) is None
+        assert control_error(name, 0.0) is None
+        assert all(control_error(name, v) for v in (limit * 1.0001, -1e300, math.inf, math.nan))

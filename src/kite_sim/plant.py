@@ -47,6 +47,17 @@ REEL_CHECK_INTERVAL = 0.1
 CONTROL_LIMITS = {"steering": (0.5, "rad"), "power_setting": (0.5, "rad"), "reel_speed": (20.0, "m/s")}
 
 
+def control_error(name: str, value: float) -> str | None:
+    """Why the plant refuses ``value`` for input ``name`` (one line), or None when it takes it:
+    finite and within :data:`CONTROL_LIMITS`."""
+    limit, unit = CONTROL_LIMITS[name]
+    if not math.isfinite(value):
+        return f"{name} = {value} is not finite"
+    if abs(value) > limit:
+        return f"{name} = {value!r} is out of range: must be within ±{limit:g} [{unit}]"
+    return None
+
+
 @dataclasses.dataclass
 class PlantStats:
     """Integrator work counters since construction."""
@@ -208,11 +219,9 @@ class KitePlant:
             if value is None:
                 continue
             value = float(value)
-            limit, unit = CONTROL_LIMITS[name]
-            if not math.isfinite(value):
-                raise ValueError(f"{name} = {value} is not finite")
-            if abs(value) > limit:
-                raise ValueError(f"{name} = {value!r} is out of range: must be within ±{limit:g} [{unit}]")
+            why = control_error(name, value)
+            if why is not None:
+                raise ValueError(why)
             new.append((index, value))
         for index, value in new:
             self._p[index] = value

@@ -45,7 +45,7 @@ from kite_msgs_py import qos, topics
 from kite_msgs_py.config import Config, param
 from kite_msgs_py.measurement import ns_from_seconds
 from kite_sim.config import PlantConfig
-from kite_sim.plant import CONTROL_LIMITS
+from kite_sim.plant import control_error
 from kite_sim.runner import RunSettings, next_instant_ns
 from kite_sim.sensors import SensorConfig, SensorSuite
 from kite_sim.turbulence import TurbulenceConfig, grid_span, make_wind
@@ -69,16 +69,6 @@ __all__ = ["NODE_NAME", "PlantNodeConfig", "RemoteWind", "NeedSegment", "PlantNo
 NODE_NAME = "kite_plant"
 _ACK_NAMES = names_block(topics.SIM_ACK_NAMES)
 _ACK = {n: i for i, n in enumerate(topics.SIM_ACK_NAMES)}
-
-
-def _acceptable(name: str, value: float) -> bool:
-    """A command the plant takes: finite and within ``kite_sim.plant.CONTROL_LIMITS``."""
-    return math.isfinite(value) and abs(value) <= CONTROL_LIMITS[name][0]
-
-
-def _limit_text(name: str) -> str:
-    limit, unit = CONTROL_LIMITS[name]
-    return f"must be finite and within ±{limit:g} {unit}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -297,10 +287,10 @@ class PlantNode:
 
     def _operator_value(self, name: str, data: bytes) -> None:
         value = float64_value(data)
-        if not _acceptable(name, value):
+        why = control_error(name, value)
+        if why is not None:
             self.stats["rejected_commands"] += 1
-            self.node.get_logger().warning(f"{name} = {value!r} ignored: {_limit_text(name)}",
-                                           throttle_duration_sec=1.0)
+            self.node.get_logger().warning(f"command ignored: {why}", throttle_duration_sec=1.0)
             return
         self._operator[name] = value
         if self.plant is not None:
@@ -309,10 +299,10 @@ class PlantNode:
     @_guard
     def _on_steering(self, data: bytes) -> None:
         value = float64_value(data)
-        if not _acceptable("steering", value):
+        why = control_error("steering", value)
+        if why is not None:
             self.stats["rejected_commands"] += 1
-            self.node.get_logger().warning(f"kite/steering = {value!r} ignored: {_limit_text('steering')}",
-                                           throttle_duration_sec=1.0)
+            self.node.get_logger().warning(f"kite/steering ignored: {why}", throttle_duration_sec=1.0)
             return
         self._steering_fifo.append(value)
         self._check_answers()
