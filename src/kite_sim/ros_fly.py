@@ -315,7 +315,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
             progress: bool = True) -> dict[str, Any]:
     """Fly ``cfg`` on the ROS graph and write the run directory ``out``; returns the summary."""
     from kite_sim import bagrun
-    from kite_sim.rundir import _write_yaml, write_plots
+    from kite_sim.rundir import _write_yaml, write_plots, write_summary
     from kite_sim.runner import ClosedLoop
 
     wall0 = time.perf_counter()
@@ -435,7 +435,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
     if operator is not None:
         summary["final_diagnostics"] = {n: f"{d['level']}: {d['message']}" for n, d in sorted(operator.status.items())}
     _write_yaml(out / "config.yaml", seeded.to_dict())
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True, default=str) + "\n")
+    write_summary(out, summary)
     if status != "completed" and reason:
         print(f"kite-fly: {status}: {reason}", file=sys.stderr)
     return summary
