@@ -109,12 +109,10 @@ def plan(sigmas: Sequence[float], deltas: Sequence[float], runs: int, controller
     # every grid point's configuration, validated now: one clear error instead of a grid of error rows
     from kite_msgs_py.config import ConfigError
 
-    seen = set()
-    for row in sweep.rows():
-        key = (row["controller"], row["latency"], row["sigma"], row["delta"])
-        if key in seen:
-            continue
-        seen.add(key)
+    for controller, latency, sigma, delta in itertools.product(sweep.controllers, sweep.latencies, sweep.sigmas,
+                                                                sweep.deltas):
+        row = {"controller": controller, "latency": latency, "sigma": sigma, "delta": delta,
+               "seed": sweep.first_seed, "max_duration": sweep.max_duration, "cycles": sweep.cycles}
         try:
             _config_for(row)
         except (ConfigError, ValueError) as exc:
