@@ -111,15 +111,15 @@ class Config:
                 if isinstance(value, bool) or not isinstance(value, (int, float)):
                     raise ConfigError(f"{name} = {value!r} has the wrong type: expected a number")
                 try:
-                    float(value)
+                    as_float = float(value)
                 except OverflowError:  # a 400-digit integer from YAML
                     raise ConfigError(f"{name} = {str(value)[:20]}... is out of range: too large for a float") from None
-                if hint is int and not float(value).is_integer():
+                if hint is int and not as_float.is_integer():
                     raise ConfigError(f"{name} = {value!r} has the wrong type: expected an integer")
                 if hint is int:
                     object.__setattr__(self, f.name, int(value))
                 elif hint is float:
-                    object.__setattr__(self, f.name, float(value))
+                    object.__setattr__(self, f.name, as_float)
                 _check_number(name, value, meta)
             elif hint is bool and not isinstance(value, bool):
                 raise ConfigError(f"{name} = {value!r} has the wrong type: expected true or false")
