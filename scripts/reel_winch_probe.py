@@ -30,6 +30,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from acceptance import RES, _config  # noqa: E402
 
+from kite_sim.analysis import tracking_errors  # noqa: E402
+
 START_S = 30.0
 DURATION_S = 150.0
 ACCEL_STEP = 0.2  # m/s per 0.1-s sample: 2 m/s²
@@ -70,7 +72,7 @@ def fly(case: tuple) -> dict:
     summary = cl.summary()
     rec = cl.record
     t = np.array(rec.stamp_ns) * 1e-9
-    err = np.linalg.norm(np.array(rec.gamma) - np.array(rec.reference), axis=1)
+    err = tracking_errors(rec.gamma, rec.reference)
     win = t >= START_S
     a = np.array(log) if log else np.zeros((1, 4))
     return {"case": list(case), "status": summary["status"], "end_s": round(summary["duration_s"], 1),
