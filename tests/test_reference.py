@@ -111,3 +111,17 @@ def test_closest_point_search(ref):
 def test_lookup_is_fast(ref):
     per_call = timeit.timeit(lambda: ref.evaluate(0.77), number=2000) / 2000
     assert per_call < 20e-6
+
+
+def test_lowest_allowed_start_keeps_the_whole_figure_eight_above_the_horizon():
+    """The curve spans ±0.0923 rad in elevation around its start: the config's lower bound
+    0.1 rad keeps all of it in the sky, and a lower start is refused with the range."""
+    from kite_controller.adaptive import AdaptiveControllerConfig
+    from kite_msgs_py.config import ConfigError
+
+    ref = FigureEight(elevation=0.1)
+    lowest = float(np.min(np.arcsin(ref._gamma_table[:, 2])))
+    assert 0.0 < lowest < 0.01
+    assert 0.1 - lowest == pytest.approx(0.0923, abs=5e-4)
+    with pytest.raises(ConfigError, match=r"reference_elevation = 0.09 is out of range: must be >= 0.1"):
+        AdaptiveControllerConfig(reference_elevation=0.09)

@@ -94,8 +94,10 @@ class TrackingConfig(Config):
 
     reference_azimuth: float = param(0.0, ge=-math.pi, le=math.pi, unit="rad",
                                      doc="azimuth of the reference's start point γ_t(0), from +x (downwind)")
-    reference_elevation: float = param(math.radians(30.0), gt=0.0, lt=1.3, unit="rad",
-                                       doc="elevation of the reference's start point γ_t(0)")
+    # the figure eight reaches 0.0923 rad (5.29°) below its start point (and as far above it):
+    # a lower start would put part of the reference below the horizon
+    reference_elevation: float = param(math.radians(30.0), ge=0.1, lt=1.3, unit="rad",
+                                       doc="elevation of the reference's start point γ_t(0); the curve spans ±5.3° around it")
     steering_limit: float = param(0.015, gt=0.0, unit="rad", doc="magnitude limit on u")
     steering_rate_limit: float = param(0.05, gt=0.0, unit="rad/s", doc="rate limit on u")
     rate: float = param(10.0, gt=0.0, le=1000.0, unit="Hz",
