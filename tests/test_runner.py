@@ -111,7 +111,8 @@ def test_same_seed_gives_the_same_bag_byte_for_byte(tmp_path):
     assert (tmp_path / "a" / "bag" / "metadata.yaml").read_text() == (tmp_path / "b" / "bag" / "metadata.yaml").read_text()
 
 
-def test_interrupted_run_leaves_a_summary_saying_so_and_a_closed_bag(tmp_path, monkeypatch):
+def _interrupt_on_third_chunk(monkeypatch) -> None:
+    """Ctrl-C as the run's third chunk starts."""
     calls = {"n": 0}
     real = ClosedLoop.advance_to
 
@@ -122,6 +123,10 @@ def test_interrupted_run_leaves_a_summary_saying_so_and_a_closed_bag(tmp_path, m
         return real(self, target_ns)
 
     monkeypatch.setattr(ClosedLoop, "advance_to", interrupt_later)
+
+
+def test_interrupted_run_leaves_a_summary_saying_so_and_a_closed_bag(tmp_path, monkeypatch):
+    _interrupt_on_third_chunk(monkeypatch)
     with pytest.raises(KeyboardInterrupt):
         run_to_directory(config(duration=30.0), tmp_path / "run", plots=False)
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
@@ -168,6 +173,28 @@ def test_cli_bad_paths_and_values_give_one_line_and_status_2(tmp_path, capsys, w
     assert main(["--transport", "inprocess", "--no-plots", *args]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("kite-fly: ") and "\n" not in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("when", ["before_the_run", "during_the_run"])
+def test_cli_ctrl_c_gives_one_line_and_status_130(tmp_path, capsys, monkeypatch, when):
+    """Ctrl-C while the config is built (no run yet) or mid-run (the run directory keeps an
+    interrupted summary): one line on stderr, exit status 130, no traceback."""
+    import kite_sim.cli.fly as fly
+
+    if when == "before_the_run":
+        def build(_args):
+            raise KeyboardInterrupt
+        monkeypatch.setattr(fly, "build_config", build)
+    else:
+        _interrupt_on_third_chunk(monkeypatch)
+    out = tmp_path / "run"
+    assert fly.main(["--transport", "inprocess", "--no-plots", "--duration", "30", "--out", str(out)]) == 130
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("kite-fly: interrupted") and "\n" not in err and "Traceback" not in err
+    if when == "during_the_run":
+        assert json.loads((out / "summary.json").read_text())["status"] == "interrupted"
+    else:
+        assert not out.exists()
 
 
 def test_sensor_noise_stream_is_no_other_runs_gust_stream():

@@ -106,6 +106,16 @@ def _point_latest(out: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        # Ctrl-C before a run installed its own handler (imports, config, graph start-up):
+        # nothing was flown, so there is nothing to keep — one line, not a traceback
+        print("kite-fly: interrupted before the run started", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str] | None) -> int:
     args = make_parser().parse_args(argv)
     try:
         cfg = build_config(args)
@@ -132,7 +142,12 @@ def main(argv: list[str] | None = None) -> int:
     else:
         from kite_sim.rundir import run_to_directory
 
-        summary = run_to_directory(cfg, out, progress=True, plots=not args.no_plots)
+        try:
+            summary = run_to_directory(cfg, out, progress=True, plots=not args.no_plots)
+        except KeyboardInterrupt:
+            print(f"\nkite-fly: interrupted; {out} keeps what was flown (summary.json says status interrupted)",
+                  file=sys.stderr)
+            return 130
     summary.pop("_loop", None)
     if args.out is None:
         _point_latest(out)
