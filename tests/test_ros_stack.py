@@ -204,6 +204,28 @@ def test_sigterm_to_kite_fly_stops_every_node_and_leaves_an_indexed_bag(tmp_path
     assert summary["status"] == "interrupted" and summary["measurements"] > 10
 
 
+def test_sigkill_to_the_plant_still_reports_how_far_the_run_got(tmp_path):
+    """kite-plant killed mid-run writes no statistics: the summary says error, names the plant,
+    and takes duration_s from the last truth sample in the bag instead of reporting 0."""
+    out = tmp_path / "run"
+    proc = kite_fly(out, "--duration", "3000")
+    try:
+        _wait_for(lambda: _started(out), 90.0, "the run to start", proc)
+        time.sleep(2.0)
+        plant = [p for p in graph_processes(str(out / "ros" / "params.yaml"))
+                 if b"kite_sim.nodes.plant_node" in Path(f"/proc/{p}/cmdline").read_bytes()]
+        assert len(plant) == 1
+        os.kill(plant[0], signal.SIGKILL)
+        code = proc.wait(timeout=60.0)
+    finally:
+        stop(proc)
+    assert code == 1 and not graph_processes(str(out))
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "error" and "kite-plant exited with code -9" in summary["status_reason"]
+    truth = [header_stamp_ns(m.data) for m in read_messages(out / "bag", [topics.absolute(topics.SIM_TRUTH)])]
+    assert truth and summary["duration_s"] >= max(truth) * 1e-9 > 1.0
+
+
 def test_sigkill_to_the_recorder_leaves_every_message_older_than_a_second(tmp_path):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor

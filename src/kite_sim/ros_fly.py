@@ -411,6 +411,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
     summary: dict[str, Any] = {"status": status, "status_reason": reason, "transport": "ros",
                                "duration_s": stats.get("duration_s", 0.0)}
     bag = out / "bag"
+    record = None
     if bag.exists():
         try:
             from_bag, record = bagrun.summary_from_bag(bag, seeded)
@@ -420,6 +421,13 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
         summary["bag"] = "bag"
         if plots and record is not None and record.stamp_ns:
             summary["plots"] = write_plots(record, bagrun.reference_curve(seeded), summary.get("settle_s"), out)
+    if "duration_s" not in stats:
+        # kite-plant wrote no statistics (killed, or it crashed): how far the run got is the
+        # last truth sample on disk, or the last sim time the plant reported
+        reached = [operator.sim_time_s] if operator is not None else []
+        if record is not None and record.truth_time:
+            reached.append(float(record.truth_time[-1]))
+        summary["duration_s"] = max(reached, default=0.0)
     summary.update(bagrun.config_summary(seeded))
     for key in ("tether_length_end_m", "plant_steps", "answer_timeouts", "unanswered_sets", "late_answers",
                 "command_latency_ms_median", "command_latency_ms_p99", "command_latency_ms_max", "startup_wall_s",
