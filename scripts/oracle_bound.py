@@ -1,0 +1,302 @@
+#!/usr/bin/env python3
+"""How well could *any* steering within the thesis' limits track at σ = 1.2? A clairvoyant bound.
+
+The adaptive law misses J ≤ 0.005 at σ = 1.2 m/s, δ = 1 (docs/results.md). This script asks
+whether that is the law or the plant: it flies the same plant, wind and seed with a
+*clairvoyant* model-predictive controller that knows everything the law does not — the exact
+plant (it plans on copies of the simulated plant itself) and the future gusts (the copies
+carry the wind model's random state, so they see the same gusts the real run will meet). It
+keeps the law's limits (|u| ≤ 0.015 rad, |u̇| ≤ 0.05 rad/s, a new command every 0.1 s).
+
+Planner: the command over the next ``horizon`` seconds is a sequence of target levels, one
+per ``segment`` seconds, that u approaches at the rate limit. Every segment the plan is
+shifted by one segment and improved by one pass of coordinate search (each level tried at
+−lim, −lim/2, 0, lim/2, lim and ±lim/4 around its current value) on the cost
+Σ ‖γ − γ_t‖ over the horizon, the **cross-track** distance of each 0.1 s sample to the
+reference curve (nearest point within a progress window, so the plan cannot switch lobes at
+the crossing). The first segment of the best plan is flown.
+
+What the figures mean: the planner is not globally optimal, so its J is an *achievable* value
+(an upper bound of the best J of any steering within the limits, given clairvoyance), not a
+lower bound. For a like-for-like comparison the adaptive law's run of the same seed is scored
+the same way (cross-track J) next to its official J of (5.2), over the same window
+[settle_s of the adaptive run, end].
+
+``--forecast mean`` / ``expected`` make the planner causal: its copies fly in the mean wind,
+or in the conditional mean of the gust given its value now. ``--experiment reel`` asks the
+same of the reel-out target: calm air, the winch at 2 m/s from t = 30 s, J over [30 s, 90 s]
+(no gusts, so the planner knows everything).
+
+    .venv/bin/python scripts/oracle_bound.py                      # clairvoyant, seeds 1-10 (~20 min, 2 cores)
+    .venv/bin/python scripts/oracle_bound.py --forecast mean      # causal planner, same seeds
+    .venv/bin/python scripts/oracle_bound.py --experiment reel    # reel-out at 2 m/s (~4 min)
+
+Writes ``docs/results/oracle_bound_<forecast>.json`` (``oracle_bound_reel.json``); the last
+line of stdout is one JSON object.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import sys
+import time
+from multiprocessing import Pool
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from acceptance import REEL_START, RES, _config  # noqa: E402  (the acceptance experiments' exact configs)
+
+DT = 0.1  # command and sample interval [s], the controller's 10 Hz
+BACK, AHEAD = 40, 200  # progress window on the 4096-point reference table (one sample moves ~25)
+
+
+class CrossTrack:
+    """Cross-track distance ‖γ − γ_t(s*)‖ to the reference curve, s* the nearest table point
+    within a window ahead of the last one (so the projection follows the lobe being flown)."""
+
+    def __init__(self, reference) -> None:
+        self.table = reference._gamma_table
+        self.m = len(self.table)
+
+    def start(self, gamma: np.ndarray) -> int:
+        return int(np.argmin(np.sum((self.table - gamma) ** 2, axis=1)))
+
+    def step(self, index: int, gamma: np.ndarray) -> tuple[int, float]:
+        window = (index + np.arange(-BACK, AHEAD)) % self.m
+        d2 = np.sum((self.table[window] - gamma) ** 2, axis=1)
+        k = int(np.argmin(d2))
+        return int(window[k]), float(np.sqrt(d2[k]))
+
+
+def _unit(r: np.ndarray) -> np.ndarray:
+    return r / np.linalg.norm(r)
+
+
+def _controls(u0: float, levels: np.ndarray, per_segment: int, lim: float, du: float) -> np.ndarray:
+    """The 0.1-s commands that approach each level at the rate limit, within ±lim."""
+    out = np.empty(len(levels) * per_segment)
+    u = u0
+    k = 0
+    for level in levels:
+        for _ in range(per_segment):
+            u = min(lim, max(-lim, u + min(du, max(-du, level - u))))
+            out[k] = u
+            k += 1
+    return out
+
+
+class ExpectedGust:
+    """The gust forecast a causal planner can have: the conditional mean of the simplified
+    Dryden (Ornstein–Uhlenbeck) gust given its value g0 now, g0·e^(−δ(t − t_now)); ``rate`` 0
+    holds it, ``g0`` = 0 is the mean wind."""
+
+    def __init__(self, config, g0: np.ndarray, t_now: float, rate: float, step: float = 0.05) -> None:
+        from kite_sim.wind import WindSegment
+
+        self.config, self.g0, self.t_now, self.rate, self.step = config, np.asarray(g0, float), t_now, rate, step
+        self._make = WindSegment.make
+
+    def segment(self, t0, t1, kite_position=None, airspeed=None):
+        times = t0 + self.step * np.arange(int(np.ceil((t1 - t0) / self.step - 1e-9)) + 1)
+        decay = np.exp(-self.rate * np.maximum(times - self.t_now, 0.0))
+        return self._make(self.config, float(t0), self.step, decay[:, None] * self.g0[None, :])
+
+
+def experiment_config(experiment: str, seed: int, duration: float, steering_limit: float | None = None) -> dict:
+    """The acceptance experiment's run: σ = 1.2, δ = 1 turbulence, or calm reel-out at 2 m/s
+    from t = REEL_START (``acceptance.py reel``); ``steering_limit`` replaces the thesis'
+    0.015 rad (a diagnostic: how much authority would be enough?)."""
+    ctrl = {} if steering_limit is None else {"steering_limit": steering_limit}
+    if experiment == "reel":
+        return _config(duration=duration, seed=seed, reel=2.0, reel_start=REEL_START, ctrl=ctrl)
+    return _config(duration=duration, seed=seed, turbulence=True, ctrl=ctrl)
+
+
+def _reel_at(cl, t: float) -> float:
+    """The winch schedule of the run (a step at reel_start; reel_ramp is not used here)."""
+    st = cl.config.settings
+    return st.reel_speed if t >= st.reel_start - 1e-9 else 0.0
+
+
+def _rollout(plant, index: int, controls: np.ndarray, track: CrossTrack, forecast=None, reel=None) -> float:
+    p = copy.deepcopy(plant)
+    if forecast is not None:
+        p.wind = forecast
+    cost = 0.0
+    for u in controls:
+        p.set_controls(steering=float(u), reel_speed=None if reel is None else reel(p.time))
+        if p.step(DT) != "running":
+            return cost + 10.0 * (len(controls))  # a crash is worse than any tracking error
+        index, d = track.step(index, _unit(p.sample().position))
+        cost += d
+    return cost
+
+
+def fly_oracle(seed: int, duration: float, horizon: float, segment: float, forecast: str = "exact",
+               experiment: str = "turbulence", steering_limit: float | None = None) -> dict:
+    from kite_sim.runner import ClosedLoop, SimulationConfig
+    from kite_sim.wind import MeanWind
+
+    cl = ClosedLoop(SimulationConfig.from_dict(experiment_config(experiment, seed, duration, steering_limit)))
+    reel = (lambda t: _reel_at(cl, t)) if cl.config.settings.reel_speed != 0.0 else None
+    if cl.config.settings.reel_ramp > 0.0:
+        raise ValueError("reel_ramp is not supported by the planner")
+    mean_wind = MeanWind(cl.wind.config)
+    rate = cl.config.turbulence.correlation_rate
+    plant, ref = cl.plant, cl.controller.reference
+    lim, du = cl.controller.config.steering_limit, cl.controller.config.steering_rate_limit * DT
+    track = CrossTrack(ref)
+    per = max(1, round(segment / DT))
+    n_seg = max(1, round(horizon / segment))
+    levels = np.zeros(n_seg)
+    u = 0.0
+    index = track.start(_unit(plant.sample().position))
+    t_s, err, steer = [0.0], [track.step(index, _unit(plant.sample().position))[1]], [0.0]
+    rollouts = 0
+    t0 = time.perf_counter()
+    steps = round(duration / DT)
+    k = 0
+    while k < steps and plant.status == "running":
+        fc = None
+        if forecast != "exact":
+            sample = plant.sample()
+            g0 = sample.wind - mean_wind.segment(plant.time, plant.time + DT).at(sample.position, plant.time)
+            fc = ExpectedGust(cl.wind.config, g0 if forecast == "expected" else 0.0 * g0, plant.time, rate)
+        best = _rollout(plant, index, _controls(u, levels, per, lim, du), track, fc, reel)
+        rollouts += 1
+        for j in range(n_seg):
+            options = {-lim, -0.5 * lim, 0.0, 0.5 * lim, lim,
+                       min(lim, levels[j] + 0.25 * lim), max(-lim, levels[j] - 0.25 * lim)}
+            options.discard(levels[j])
+            for value in sorted(options):
+                trial = levels.copy()
+                trial[j] = value
+                c = _rollout(plant, index, _controls(u, trial, per, lim, du), track, fc, reel)
+                rollouts += 1
+                if c < best:
+                    best, levels = c, trial
+        for uk in _controls(u, levels, per, lim, du)[:per]:
+            if k >= steps or plant.status != "running":
+                break
+            plant.set_controls(steering=float(uk), reel_speed=None if reel is None else reel(plant.time))
+            plant.step(DT)
+            u = float(uk)
+            k += 1
+            index, d = track.step(index, _unit(plant.sample().position))
+            t_s.append(k * DT)
+            err.append(d)
+            steer.append(u)
+        levels = np.append(levels[1:], levels[-1])
+    return {"seed": seed, "status": plant.status, "status_time": plant.status_time,
+            "tether_length_end_m": plant.sample().tether_length, "t": np.array(t_s), "cross_track": np.array(err),
+            "u": np.array(steer), "rollouts": rollouts, "wall_s": time.perf_counter() - t0, "limit": lim}
+
+
+def fly_adaptive(seed: int, duration: float, experiment: str = "turbulence",
+                 steering_limit: float | None = None) -> dict:
+    from kite_sim.runner import ClosedLoop, SimulationConfig
+
+    cl = ClosedLoop(SimulationConfig.from_dict(experiment_config(experiment, seed, duration, steering_limit)))
+    cl.run()
+    s = cl.summary()
+    track = CrossTrack(cl.controller.reference)
+    gam = np.array([_unit(r) for r in cl.record.truth_position])
+    index = track.start(gam[0])
+    err = []
+    for g in gam:
+        index, d = track.step(index, g)
+        err.append(d)
+    stamps = np.array(cl.record.stamp_ns) * 1e-9
+    paired = np.linalg.norm(np.array(cl.record.gamma) - np.array(cl.record.reference), axis=1)
+    return {"seed": seed, "status": s["status"], "settle_s": s.get("settle_s"),
+            "mean_tracking_error": s.get("mean_tracking_error"), "stamps": stamps, "paired": paired,
+            "t": np.array(cl.record.truth_time), "cross_track": np.array(err)}
+
+
+def _job(args):
+    kind, seed, duration, horizon, segment, forecast, experiment, limit = args
+    if kind == "oracle":
+        return fly_oracle(seed, duration, horizon, segment, forecast, experiment, limit)
+    return fly_adaptive(seed, duration, experiment, limit)
+
+
+def _window_mean(run: dict, settle: float) -> float | None:
+    w = run["t"] >= settle - 1e-9
+    return float(np.mean(run["cross_track"][w])) if w.any() else None
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--experiment", choices=("turbulence", "reel"), default="turbulence",
+                    help="σ = 1.2, δ = 1 (window from the adaptive run's settle_s), or calm reel-out at 2 m/s "
+                         "from t = 30 s (window from 30 s, as acceptance.py reel)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=None, help="default 1-10 (turbulence), 0 (reel)")
+    ap.add_argument("--duration", type=float, default=None, help="default 120 s (turbulence), 90 s (reel)")
+    ap.add_argument("--horizon", type=float, default=6.0, help="planning horizon [s]")
+    ap.add_argument("--segment", type=float, default=0.5, help="length of one plan level, and re-planning period [s]")
+    ap.add_argument("--forecast", choices=("exact", "expected", "mean"), default="exact",
+                    help="the planner's gusts: the real future ones (clairvoyant), their conditional mean "
+                         "g0·e^(−δτ) from the gust now (causal), or none")
+    ap.add_argument("--steering-limit", type=float, default=None,
+                    help="diagnostic: replace the thesis' 0.015 rad for both the planner and the adaptive law")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=None,
+                    help="default docs/results/oracle_bound_<forecast>.json, oracle_bound_reel.json")
+    a = ap.parse_args(argv)
+    reel = a.experiment == "reel"
+    a.seeds = a.seeds or ([0] if reel else list(range(1, 11)))
+    a.duration = a.duration or (REEL_START + 60.0 if reel else 120.0)
+    name = "oracle_bound_reel" if reel else f"oracle_bound_{a.forecast}"
+    if a.steering_limit is not None:
+        name += f"_limit_{a.steering_limit:g}"
+    a.out = a.out or RES / f"{name}.json"
+    common = (a.duration, a.horizon, a.segment, a.forecast, a.experiment, a.steering_limit)
+    jobs = [("oracle", s, *common) for s in a.seeds] + [("adaptive", s, *common) for s in a.seeds]
+    t0 = time.perf_counter()
+    with Pool(a.workers) as pool:
+        results = pool.map(_job, jobs, chunksize=1)
+    oracle = {r["seed"]: r for r in results[: len(a.seeds)]}
+    adaptive = {r["seed"]: r for r in results[len(a.seeds):]}
+    rows = []
+    for s in a.seeds:
+        ad, orc = adaptive[s], oracle[s]
+        start = REEL_START if reel else (ad["settle_s"] if ad["settle_s"] is not None else 30.0)
+        w = orc["t"] >= start - 1e-9
+        aw = ad["stamps"] >= start - 1e-9
+        rows.append({
+            "seed": s, "window_start_s": start, "adaptive_status": ad["status"],
+            "adaptive_J": float(np.mean(ad["paired"][aw])) if aw.any() else None,
+            "adaptive_cross_track_J": _window_mean(ad, start),
+            "oracle_status": "completed" if orc["status"] == "running" else orc["status"],
+            "oracle_status_time": orc["status_time"], "oracle_tether_length_end_m": orc["tether_length_end_m"],
+            "oracle_cross_track_J": _window_mean(orc, start),
+            "oracle_max_cross_track": float(np.max(orc["cross_track"][w])) if w.any() else None,
+            "oracle_at_limit_fraction": float(np.mean(np.abs(orc["u"][w]) >= orc["limit"] - 1e-12)) if w.any() else None,
+            "oracle_rollouts": orc["rollouts"], "oracle_wall_s": round(orc["wall_s"], 1),
+        })
+        print(json.dumps(rows[-1]), flush=True)
+
+    def mean(key):
+        vals = [r[key] for r in rows if r[key] is not None and np.isfinite(r[key])]
+        return float(np.mean(vals)) if vals else None
+
+    out = {"experiment": f"oracle_bound_{a.experiment}", "duration_s": a.duration, "seeds": a.seeds,
+           "forecast": a.forecast, "horizon_s": a.horizon, "segment_s": a.segment,
+           "steering_limit": a.steering_limit if a.steering_limit is not None else 0.015,
+           "mean_adaptive_J": mean("adaptive_J"), "mean_adaptive_cross_track_J": mean("adaptive_cross_track_J"),
+           "mean_oracle_cross_track_J": mean("oracle_cross_track_J"),
+           "oracle_completed": sum(r["oracle_status"] == "completed" for r in rows),
+           "wall_s": round(time.perf_counter() - t0, 1), "rows": rows}
+    if not reel:
+        out.update(sigma=1.2, correlation_rate=1.0)
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(json.dumps(out, indent=1) + "\n")
+    print(json.dumps({k: v for k, v in out.items() if k != "rows"}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
