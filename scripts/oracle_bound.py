@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""How well could *any* steering within the thesis' limits track at σ = 1.2? A clairvoyant bound.
+"""How well could a better-informed steering within the thesis' limits track? A planner on copies of the plant.
 
 The adaptive law misses J ≤ 0.005 at σ = 1.2 m/s, δ = 1 (docs/results.md). This script asks
 whether that is the law or the plant: it flies the same plant, wind and seed with a
@@ -9,16 +9,21 @@ carry the wind model's random state, so they see the same gusts the real run wil
 keeps the law's limits (|u| ≤ 0.015 rad, |u̇| ≤ 0.05 rad/s, a new command every 0.1 s).
 
 Planner: the command over the next ``horizon`` seconds is a sequence of target levels, one
-per ``segment`` seconds, that u approaches at the rate limit. Every segment the plan is
-shifted by one segment and improved by one pass of coordinate search (each level tried at
-−lim, −lim/2, 0, lim/2, lim and ±lim/4 around its current value) on the cost
+per ``segment`` seconds, that u approaches at the rate limit. Every segment three plans are
+flown on copies: the previous plan shifted by a segment, **the adaptive law itself flying
+on** (a copy of the controller fed the copy's samples), and the law's commands as levels.
+The better level plan is improved by one pass of coordinate search (each level tried at
+−lim, −lim/2, 0, lim/2, lim and ±lim/4 around its current value). The cost is
 Σ ‖γ − γ_t‖ over the horizon, the **cross-track** distance of each 0.1 s sample to the
-reference curve (nearest point within a progress window, so the plan cannot switch lobes at
-the crossing). The first segment of the best plan is flown.
+reference curve (nearest point within a progress window, so a plan can neither switch lobes
+at the crossing nor fly one backwards); a crash costs more than any distance for every
+sample it leaves unflown. For the next segment the planner flies the law when the law's
+rollout is no worse than the best plan, else the plan. Because the law is always a
+candidate, the planner only departs from it where a copy shows it doing better.
 
 What the figures mean: the planner is not globally optimal, so its J is an *achievable* value
-(an upper bound of the best J of any steering within the limits, given clairvoyance), not a
-lower bound. For a like-for-like comparison the adaptive law's run of the same seed is scored
+(the best J of any steering within the limits, given the same knowledge, is at most that), not
+a lower bound. For a like-for-like comparison the adaptive law's run of the same seed is scored
 the same way (cross-track J) next to its official J of (5.2), over the same window
 [settle_s of the adaptive run, end].
 
@@ -50,7 +55,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from acceptance import REEL_START, RES, _config  # noqa: E402  (the acceptance experiments' exact configs)
 
 DT = 0.1  # command and sample interval [s], the controller's 10 Hz
-BACK, AHEAD = 40, 200  # progress window on the 4096-point reference table (one sample moves ~25)
+STEP_NS = 100_000_000  # the same, in ns (the sample stamps)
+# progress window on the 4096-point reference table (one 0.1-s sample moves ~25 points): a
+# few points back for noise, never enough to fly a lobe backwards
+BACK, AHEAD = 8, 200
+FORECASTS = ("exact", "mean", "expected")
 
 
 class CrossTrack:
@@ -121,41 +130,81 @@ def _reel_at(cl, t: float) -> float:
     return st.reel_speed if t >= st.reel_start - 1e-9 else 0.0
 
 
-def _rollout(plant, index: int, controls: np.ndarray, track: CrossTrack, forecast=None, reel=None) -> float:
+CRASH_COST = 10.0  # per 0.1-s sample not flown: above any distance on the unit sphere (≤ 2)
+
+
+class LawCopy:
+    """The adaptive law as it would fly on: a controller and an ideal sensor suite that are
+    fed the plant's samples at the 0.1-s instants (stamps k·100 ms), as ClosedLoop does."""
+
+    def __init__(self, controller, sensors) -> None:
+        self.controller, self.sensors = controller, sensors
+
+    def command(self, plant, k: int) -> float:
+        """The law's steering [rad] for [k·0.1 s, (k + 1)·0.1 s], from the sample at k·0.1 s."""
+        stamp = k * STEP_NS
+        self.sensors.take(plant.sample(), stamp_ns=stamp)
+        u = self.controller.steering
+        for m in self.sensors.release(stamp):
+            u = self.controller.update(m).steering
+        return u
+
+    def follow(self, u_flown: float) -> None:
+        """The command actually flown was ``u_flown``: the law's next increment and rate limit
+        count from it (the estimator keeps what it was given)."""
+        self.controller._u = float(u_flown)
+
+
+def _rollout(plant, index: int, controls, track: CrossTrack, forecast=None, reel=None, law=None,
+             k0: int = 0) -> tuple[float, list[float]]:
+    """Fly a copy of ``plant`` for len(controls) samples of 0.1 s and return (Σ cross-track
+    distance, the commands flown). With ``law`` (a :class:`LawCopy`, copied here) the commands
+    are the law's own, ``controls`` only sets the length; a crash costs CRASH_COST per sample
+    left, so a later crash is always the better plan."""
     p = copy.deepcopy(plant)
     if forecast is not None:
         p.wind = forecast
-    cost = 0.0
-    for u in controls:
-        p.set_controls(steering=float(u), reel_speed=None if reel is None else reel(p.time))
+    law = copy.deepcopy(law) if law is not None else None
+    cost, flown = 0.0, []
+    n = len(controls)
+    for i in range(n):
+        u = law.command(p, k0 + i) if law is not None else float(controls[i])
+        flown.append(u)
+        p.set_controls(steering=u, reel_speed=None if reel is None else reel(p.time))
         if p.step(DT) != "running":
-            return cost + 10.0 * (len(controls))  # a crash is worse than any tracking error
+            return cost + CRASH_COST * (n - i), flown
         index, d = track.step(index, _unit(p.sample().position))
         cost += d
-    return cost
+    return cost, flown
 
 
 def fly_oracle(seed: int, duration: float, horizon: float, segment: float, forecast: str = "exact",
                experiment: str = "turbulence", steering_limit: float | None = None) -> dict:
+    """Fly one run with the planner; ``horizon`` and ``segment`` in s, ``forecast`` one of
+    exact | mean | expected. Returns the 0.1-s series of cross-track distance and steering."""
     from kite_sim.runner import ClosedLoop, SimulationConfig
     from kite_sim.wind import MeanWind
 
+    if forecast not in FORECASTS:
+        raise ValueError(f"forecast = {forecast!r} is not one of {', '.join(FORECASTS)}")
     cl = ClosedLoop(SimulationConfig.from_dict(experiment_config(experiment, seed, duration, steering_limit)))
     reel = (lambda t: _reel_at(cl, t)) if cl.config.settings.reel_speed != 0.0 else None
     if cl.config.settings.reel_ramp > 0.0:
-        raise ValueError("reel_ramp is not supported by the planner")
+        raise ValueError(f"simulation.reel_ramp = {cl.config.settings.reel_ramp} is not supported by the planner (0 only)")
     mean_wind = MeanWind(cl.wind.config)
-    rate = cl.config.turbulence.correlation_rate
+    rate = cl.config.turbulence.correlation_rate  # [1/s]
     plant, ref = cl.plant, cl.controller.reference
+    law = LawCopy(cl.controller, cl.sensors)
     lim, du = cl.controller.config.steering_limit, cl.controller.config.steering_rate_limit * DT
     track = CrossTrack(ref)
     per = max(1, round(segment / DT))
     n_seg = max(1, round(horizon / segment))
+    n_steps = per * n_seg
     levels = np.zeros(n_seg)
     u = 0.0
     index = track.start(_unit(plant.sample().position))
     t_s, err, steer = [0.0], [track.step(index, _unit(plant.sample().position))[1]], [0.0]
-    rollouts = 0
+    rollouts, law_segments, segments = 0, 0, 0
     t0 = time.perf_counter()
     steps = round(duration / DT)
     k = 0
@@ -164,9 +213,15 @@ def fly_oracle(seed: int, duration: float, horizon: float, segment: float, forec
         if forecast != "exact":
             sample = plant.sample()
             g0 = sample.wind - mean_wind.segment(plant.time, plant.time + DT).at(sample.position, plant.time)
-            fc = ExpectedGust(cl.wind.config, g0 if forecast == "expected" else 0.0 * g0, plant.time, rate)
-        best = _rollout(plant, index, _controls(u, levels, per, lim, du), track, fc, reel)
-        rollouts += 1
+            fc = ExpectedGust(cl.wind.config, g0 if forecast == "expected" else np.zeros(3), plant.time, rate)
+        # the law flying on is one candidate; its commands, as levels, seed the search too
+        law_cost, law_u = _rollout(plant, index, np.empty(n_steps), track, fc, reel, law, k)
+        best, _ = _rollout(plant, index, _controls(u, levels, per, lim, du), track, fc, reel)
+        seeded = np.array([np.mean(law_u[j * per:(j + 1) * per]) for j in range(n_seg)])
+        seeded_cost, _ = _rollout(plant, index, _controls(u, seeded, per, lim, du), track, fc, reel)
+        rollouts += 3
+        if seeded_cost < best:
+            best, levels = seeded_cost, seeded
         for j in range(n_seg):
             options = {-lim, -0.5 * lim, 0.0, 0.5 * lim, lim,
                        min(lim, levels[j] + 0.25 * lim), max(-lim, levels[j] - 0.25 * lim)}
@@ -174,16 +229,23 @@ def fly_oracle(seed: int, duration: float, horizon: float, segment: float, forec
             for value in sorted(options):
                 trial = levels.copy()
                 trial[j] = value
-                c = _rollout(plant, index, _controls(u, trial, per, lim, du), track, fc, reel)
+                c, _ = _rollout(plant, index, _controls(u, trial, per, lim, du), track, fc, reel)
                 rollouts += 1
                 if c < best:
                     best, levels = c, trial
-        for uk in _controls(u, levels, per, lim, du)[:per]:
+        use_law = law_cost <= best
+        segments += 1
+        law_segments += use_law
+        planned = _controls(u, levels, per, lim, du)
+        for i in range(per):
             if k >= steps or plant.status != "running":
                 break
-            plant.set_controls(steering=float(uk), reel_speed=None if reel is None else reel(plant.time))
+            u_law = law.command(plant, k)  # every sample, so the law's tracker stays current
+            uk = u_law if use_law else float(planned[i])
+            law.follow(uk)
+            plant.set_controls(steering=uk, reel_speed=None if reel is None else reel(plant.time))
             plant.step(DT)
-            u = float(uk)
+            u = uk
             k += 1
             index, d = track.step(index, _unit(plant.sample().position))
             t_s.append(k * DT)
@@ -192,7 +254,8 @@ def fly_oracle(seed: int, duration: float, horizon: float, segment: float, forec
         levels = np.append(levels[1:], levels[-1])
     return {"seed": seed, "status": plant.status, "status_time": plant.status_time,
             "tether_length_end_m": plant.sample().tether_length, "t": np.array(t_s), "cross_track": np.array(err),
-            "u": np.array(steer), "rollouts": rollouts, "wall_s": time.perf_counter() - t0, "limit": lim}
+            "u": np.array(steer), "rollouts": rollouts, "law_segment_fraction": law_segments / max(segments, 1),
+            "wall_s": time.perf_counter() - t0, "limit": lim}
 
 
 def fly_adaptive(seed: int, duration: float, experiment: str = "turbulence",
@@ -237,7 +300,7 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=None, help="default 120 s (turbulence), 90 s (reel)")
     ap.add_argument("--horizon", type=float, default=6.0, help="planning horizon [s]")
     ap.add_argument("--segment", type=float, default=0.5, help="length of one plan level, and re-planning period [s]")
-    ap.add_argument("--forecast", choices=("exact", "expected", "mean"), default="exact",
+    ap.add_argument("--forecast", choices=FORECASTS, default="exact",
                     help="the planner's gusts: the real future ones (clairvoyant), their conditional mean "
                          "g0·e^(−δτ) from the gust now (causal), or none")
     ap.add_argument("--steering-limit", type=float, default=None,
@@ -264,17 +327,26 @@ def main(argv=None) -> int:
     for s in a.seeds:
         ad, orc = adaptive[s], oracle[s]
         start = REEL_START if reel else (ad["settle_s"] if ad["settle_s"] is not None else 30.0)
+        end = float(orc["t"][-1])  # the planner's run may end early (crash)
         w = orc["t"] >= start - 1e-9
         aw = ad["stamps"] >= start - 1e-9
+        same = (ad["t"] >= start - 1e-9) & (ad["t"] <= end + 1e-9)
         rows.append({
-            "seed": s, "window_start_s": start, "adaptive_status": ad["status"],
-            "adaptive_J": float(np.mean(ad["paired"][aw])) if aw.any() else None,
+            "seed": s, "window_start_s": start, "window_from_settle": not reel and ad["settle_s"] is not None,
+            "adaptive_status": ad["status"],
+            # the law's J: (5.2) as the run summary gives it (σ = 1.2), or the plain mean of the
+            # paired errors over the reeling window as acceptance.py reel reports it
+            "adaptive_J": (float(np.mean(ad["paired"][aw])) if aw.any() else None) if reel
+            else ad["mean_tracking_error"],
             "adaptive_cross_track_J": _window_mean(ad, start),
+            "adaptive_cross_track_J_planner_window": float(np.mean(ad["cross_track"][same])) if same.any() else None,
+            "planner_window_end_s": end,
             "oracle_status": "completed" if orc["status"] == "running" else orc["status"],
             "oracle_status_time": orc["status_time"], "oracle_tether_length_end_m": orc["tether_length_end_m"],
             "oracle_cross_track_J": _window_mean(orc, start),
             "oracle_max_cross_track": float(np.max(orc["cross_track"][w])) if w.any() else None,
             "oracle_at_limit_fraction": float(np.mean(np.abs(orc["u"][w]) >= orc["limit"] - 1e-12)) if w.any() else None,
+            "oracle_law_segment_fraction": orc["law_segment_fraction"],
             "oracle_rollouts": orc["rollouts"], "oracle_wall_s": round(orc["wall_s"], 1),
         })
         print(json.dumps(rows[-1]), flush=True)

@@ -85,5 +85,41 @@ def test_script_runs_reduced_and_writes_its_table(tmp_path):
     row = data["rows"][0]
     # no settle within 3 s: the window starts at 30 s, after the run; the planner flew all 30 samples
     assert row["oracle_status"] == "completed" and row["oracle_cross_track_J"] is None
-    # six plans of two levels, each tried at up to six other values, plus the shifted plan
-    assert 6 * (1 + 2 * 4) <= row["oracle_rollouts"] <= 6 * (1 + 2 * 6)
+    # six plans of two levels, each tried at up to seven other values, plus the shifted plan,
+    # the law flying on and the law's commands as levels
+    assert 6 * (3 + 2 * 4) <= row["oracle_rollouts"] <= 6 * (3 + 2 * 7)
+    assert 0.0 <= row["oracle_law_segment_fraction"] <= 1.0
+
+
+def test_law_copy_flies_the_commands_of_the_closed_loop():
+    """The planner's candidate "the law flying on" is the law: fed the same plant's samples at
+    the 0.1-s instants it gives ClosedLoop's commands (to rounding of the plant's clock)."""
+    from kite_sim.runner import ClosedLoop, SimulationConfig
+
+    d = ob.experiment_config("turbulence", seed=2, duration=3.0)
+    ref = ClosedLoop(SimulationConfig.from_dict(d)).run()
+    cl = ClosedLoop(SimulationConfig.from_dict(d))
+    law = ob.LawCopy(cl.controller, cl.sensors)
+    flown = []
+    for k in range(30):
+        u = law.command(cl.plant, k)
+        flown.append(u)
+        cl.plant.set_controls(steering=u)
+        cl.plant.step(ob.DT)
+    np.testing.assert_allclose(flown, ref.record.steering[:30], rtol=0, atol=1e-9)
+    assert max(abs(u) for u in flown) > 1e-3  # it steered
+
+
+def test_causal_copies_do_not_see_the_real_gusts():
+    from kite_sim.runner import ClosedLoop, SimulationConfig
+    from kite_sim.wind import WindConfig
+
+    cl = ClosedLoop(SimulationConfig.from_dict(ob.experiment_config("turbulence", seed=4, duration=5.0)))
+    track = ob.CrossTrack(cl.controller.reference)
+    index = track.start(ob._unit(cl.plant.sample().position))
+    controls = np.full(20, 0.004)
+    exact, _ = ob._rollout(cl.plant, index, controls, track)
+    again, _ = ob._rollout(cl.plant, index, controls, track)
+    mean, _ = ob._rollout(cl.plant, index, controls, track, ob.ExpectedGust(WindConfig(), np.zeros(3), 0.0, 1.0))
+    assert exact == again and mean != exact
+    assert cl.plant.time == 0.0  # the rollouts flew copies
