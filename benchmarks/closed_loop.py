@@ -8,7 +8,9 @@ warm-up run compiles the JIT code and builds the cached reference table first; t
 * ``realtime_factor`` = simulated seconds / wall seconds of the whole loop (target ≥ 200 on
   one core);
 * ``controller_step_us`` = median wall time of one ``controller.update()`` [µs] over all
-  repeats (target ≤ 500 µs); ``controller_step_us_p99`` its 99th percentile.
+  repeats (target ≤ 500 µs); ``controller_step_us_p99`` its 99th percentile;
+* ``reference_lookup_us`` = one ``FigureEight.evaluate`` [µs], best of 5 × 2000 calls (the
+  controller makes ~10 per update; it was a timed unit test before, target ≤ 20 µs).
 
 Run:  .venv/bin/python benchmarks/closed_loop.py [--repeats N]
 The last line of output is one JSON object.
@@ -21,6 +23,7 @@ import json
 import os
 import platform
 import time
+import timeit
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -58,6 +61,8 @@ def main() -> None:
         print(f"run: {wall:.3f} s wall for {SIMULATED_S:g} s simulated, J = {summary['mean_tracking_error']:.5f}",
               flush=True)
     best = min(walls)
+    ref = loop.controller.reference
+    lookup = min(timeit.repeat(lambda: ref.evaluate(0.77), number=2000, repeat=5)) / 2000
     result = {
         "benchmark": "closed_loop",
         "simulated_s": SIMULATED_S,
@@ -65,6 +70,7 @@ def main() -> None:
         "realtime_factor": SIMULATED_S / best,
         "controller_step_us": float(np.median(steps) * 1e6),
         "controller_step_us_p99": float(np.percentile(steps, 99) * 1e6),
+        "reference_lookup_us": lookup * 1e6,
         "controller_updates": len(steps) // max(1, args.repeats),
         "plant_steps": summary["plant_steps"],
         "mean_tracking_error": summary["mean_tracking_error"],

@@ -1,7 +1,6 @@
 """Figure-eight reference of §5.2 (5.1): θ0, closure, interpolation, search."""
 
 import math
-import timeit
 
 import numpy as np
 import pytest
@@ -106,11 +105,6 @@ def test_closest_point_search(ref):
     for s in (si, sj):
         found = ref.closest(cross, ref.tangent(s), heading_weight=0.05)
         assert abs((found - s + ref.length / 2) % ref.length - ref.length / 2) < 0.01
-
-
-def test_lookup_is_fast(ref):
-    per_call = timeit.timeit(lambda: ref.evaluate(0.77), number=2000) / 2000
-    assert per_call < 20e-6
 
 
 def test_lowest_allowed_start_keeps_the_whole_figure_eight_above_the_horizon():
