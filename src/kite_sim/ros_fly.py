@@ -408,8 +408,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
     if status == "completed":
         status = stats.get("status", "error")
         reason = stats.get("status_reason", "") or ("" if status == "completed" else "kite-plant wrote no statistics")
-    summary: dict[str, Any] = {"status": status, "status_reason": reason, "transport": "ros",
-                               "duration_s": stats.get("duration_s", 0.0)}
+    summary: dict[str, Any] = {"status": status, "status_reason": reason, "transport": "ros"}
     bag = out / "bag"
     record = None
     if bag.exists():
@@ -421,7 +420,9 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
         summary["bag"] = "bag"
         if plots and record is not None and record.stamp_ns:
             summary["plots"] = write_plots(record, bagrun.reference_curve(seeded), summary.get("settle_s"), out)
-    if "duration_s" not in stats:
+    if "duration_s" in stats:
+        summary["duration_s"] = stats["duration_s"]
+    else:
         # kite-plant wrote no statistics (killed, or it crashed): how far the run got is the
         # last truth sample on disk, or the last sim time the plant reported
         reached = [operator.sim_time_s] if operator is not None else []
