@@ -51,6 +51,8 @@ from pathlib import Path
 
 import numpy as np
 
+from kite_sim.analysis import tracking_errors
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from acceptance import REEL_START, RES, _config  # noqa: E402  (the acceptance experiments' exact configs)
 
@@ -273,7 +275,7 @@ def fly_adaptive(seed: int, duration: float, experiment: str = "turbulence",
         index, d = track.step(index, g)
         err.append(d)
     stamps = np.array(cl.record.stamp_ns) * 1e-9
-    paired = np.linalg.norm(np.array(cl.record.gamma) - np.array(cl.record.reference), axis=1)
+    paired = tracking_errors(np.array(cl.record.gamma), np.array(cl.record.reference))
     return {"seed": seed, "status": s["status"], "settle_s": s.get("settle_s"),
             "mean_tracking_error": s.get("mean_tracking_error"), "stamps": stamps, "paired": paired,
             "t": np.array(cl.record.truth_time), "cross_track": np.array(err)}
