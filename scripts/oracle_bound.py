@@ -53,6 +53,7 @@ import numpy as np
 
 from kite_msgs_py.measurement import ns_from_seconds
 from kite_sim.analysis import tracking_errors
+from kite_sim.wind import DecayingGust
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from acceptance import REEL_START, RES, _config  # noqa: E402  (the acceptance experiments' exact configs)
@@ -67,20 +68,17 @@ FORECASTS = ("exact", "mean", "expected")
 
 class CrossTrack:
     """Cross-track distance ‖γ − γ_t(s*)‖ to the reference curve, s* the nearest table point
-    within a window ahead of the last one (so the projection follows the lobe being flown)."""
+    within a window ahead of the last one (so the projection follows the lobe being flown);
+    :meth:`FigureEight.cross_track`, which the supervisor scores with too."""
 
     def __init__(self, reference) -> None:
-        self.table = reference._gamma_table
-        self.m = len(self.table)
+        self.reference = reference
 
     def start(self, gamma: np.ndarray) -> int:
-        return int(np.argmin(np.sum((self.table - gamma) ** 2, axis=1)))
+        return self.reference.table_index(gamma)
 
     def step(self, index: int, gamma: np.ndarray) -> tuple[int, float]:
-        window = (index + np.arange(-BACK, AHEAD)) % self.m
-        d2 = np.sum((self.table[window] - gamma) ** 2, axis=1)
-        k = int(np.argmin(d2))
-        return int(window[k]), float(np.sqrt(d2[k]))
+        return self.reference.cross_track(index, gamma, BACK, AHEAD)
 
 
 def _unit(r: np.ndarray) -> np.ndarray:
@@ -100,21 +98,8 @@ def _controls(u0: float, levels: np.ndarray, per_segment: int, lim: float, du: f
     return out
 
 
-class ExpectedGust:
-    """The gust forecast a causal planner can have: the conditional mean of the simplified
-    Dryden (Ornstein–Uhlenbeck) gust given its value g0 now, g0·e^(−δ(t − t_now)); ``rate`` 0
-    holds it, ``g0`` = 0 is the mean wind."""
-
-    def __init__(self, config, g0: np.ndarray, t_now: float, rate: float, step: float = 0.05) -> None:
-        from kite_sim.wind import WindSegment
-
-        self.config, self.g0, self.t_now, self.rate, self.step = config, np.asarray(g0, float), t_now, rate, step
-        self._make = WindSegment.make
-
-    def segment(self, t0, t1, kite_position=None, airspeed=None):
-        times = t0 + self.step * np.arange(int(np.ceil((t1 - t0) / self.step - 1e-9)) + 1)
-        decay = np.exp(-self.rate * np.maximum(times - self.t_now, 0.0))
-        return self._make(self.config, float(t0), self.step, decay[:, None] * self.g0[None, :])
+#: the causal planner's gust forecast (kite_sim.wind.DecayingGust, also the supervisor's)
+ExpectedGust = DecayingGust
 
 
 def experiment_config(experiment: str, seed: int, duration: float, steering_limit: float | None = None) -> dict:

@@ -111,6 +111,25 @@ class AdaptiveControllerConfig(TrackingConfig):
                                  "the commands already sent but not yet seen in the data, and e is predicted to the "
                                  "stamp + D at which the new command acts (thesis §6.2's short-horizon prediction; "
                                  "0: the law as (4.10))")
+    supervisor: str = param("none", choices=("none", "model_predictive"),
+                            doc="supervisory layer over the law: 'model_predictive' re-chooses, every "
+                                "supervisor_period, a turning-angle and a lateral bias of e from rollouts of the "
+                                "law itself on a prediction model of the kite (kite_controller.supervisor; "
+                                "docs/controller.md, deviation 17); 'none': the law alone")
+    supervisor_period: float = param(0.5, ge=0.05, le=10.0, unit="s", doc="how often the supervisor re-chooses the bias")
+    supervisor_horizon: float = param(4.0, ge=0.1, le=30.0, unit="s", doc="how far ahead each candidate bias is flown")
+    supervisor_turn_bias: float = param(0.15, ge=0.0, le=1.0, unit="rad",
+                                        doc="candidate turning-angle biases are 0 and ± this (θ_t moved by it in e)")
+    supervisor_lateral_bias: float = param(0.006, ge=0.0, le=0.1, unit="-",
+                                           doc="candidate lateral biases are 0 and ± this (μ's set point on the unit sphere)")
+    supervisor_start: float = param(12.0, ge=0.0, le=1e6, unit="s",
+                                    doc="no supervision for this long after the first sample (the law acquires the reference)")
+    supervisor_gust_rate: float = param(1.0, ge=0.0, le=100.0, unit="1/s",
+                                        doc="the prediction's gust forecast: the gust measured now decays as e^(−rate·τ) "
+                                            "(the simplified Dryden correlation rate δ; 0 holds it)")
+    supervisor_model: str = param("", doc="the supervisor's prediction model: a YAML file whose plant and wind sections "
+                                         "(kite_sim's) describe the kite and the mean wind; '' = in-process, the run's "
+                                         "own plant and wind (kite-controller needs the file)")
     sign_projection: bool = param(True, doc="guard: keep the C_y weights within [weight_floor, weight_ceiling] × their "
                                             "initial value and the C_x, C_z weights within ±cross_weight_bound × |initial C_y|, "
                                             "so no estimate of the control effectiveness can cross zero (docs/controller.md, "
@@ -125,6 +144,9 @@ class AdaptiveControllerConfig(TrackingConfig):
 
     def check(self) -> None:
         super().check()
+        if self.supervisor_horizon < self.supervisor_period:
+            raise ConfigError(f"{self.section}.supervisor_horizon = {self.supervisor_horizon!r} is out of range: must be "
+                              f">= supervisor_period = {self.supervisor_period!r} [s]")
         if self.remedy == "projection":
             worst = max(abs(self.initial_cx), abs(self.initial_cy), abs(self.initial_cz)) * self.initial_weight_scale
             if worst > self.projection_bound:
@@ -354,6 +376,21 @@ class AdaptiveController(TrackingController):
         self._e = self._b_hat = math.nan
         self._preview = 0.0  # turning-angle lead δ of the preview [rad]
         self._preview_prev = 0.0  # δ at the previous sample
+        self._turn_bias = self._lateral_bias = 0.0  # set by a supervisor (set_bias)
+
+    def set_bias(self, turn: float, lateral: float) -> None:
+        """Bias e = P(θ − θ_t − δ − turn) + I(φ(μ) − lateral) from now on: the turning-angle
+        target moved by ``turn`` [rad] and μ's set point by ``lateral`` [-, unit sphere]. A
+        supervisor's handle (:mod:`.supervisor`); (0, 0), the default, is the law itself."""
+        turn, lateral = float(turn), float(lateral)
+        if not (math.isfinite(turn) and math.isfinite(lateral)):
+            raise ValueError(f"bias ({turn!r}, {lateral!r}) is out of range: must be finite")
+        self._turn_bias, self._lateral_bias = turn, lateral
+
+    @property
+    def bias(self) -> tuple[float, float]:
+        """The supervisor's (turning-angle [rad], lateral [-]) bias of e now."""
+        return self._turn_bias, self._lateral_bias
 
     def _restart_law(self) -> None:
         self._prev = None
@@ -372,16 +409,21 @@ class AdaptiveController(TrackingController):
             self._last_measured = (sample.stamp_ns, self._e) if sample is not None else None
 
     def _error(self, smp: Sample) -> tuple[float, float]:
-        """(e, de/dt contribution of μ): e = P(θ − θ_t − δ) + I φ(μ) (4.9) and I φ'(μ) dμ/dt,
-        φ(μ) = μ (thesis) or m tanh(μ/m) with m = ``mu_saturation``; δ the preview's early turn
-        (0 unless ``preview_horizon`` > 0)."""
+        """(e, de/dt contribution of μ): e = P(θ − θ_t − δ − b_θ) + I (φ(μ) − b_μ) (4.9) and
+        I φ'(μ) dμ/dt, φ(μ) = μ (thesis) or m tanh(μ/m) with m = ``mu_saturation``; δ the
+        preview's early turn (0 unless ``preview_horizon`` > 0), (b_θ, b_μ) a supervisor's bias
+        (0 unless :meth:`set_bias`)."""
         cfg = self.config
         m = cfg.mu_saturation
         dtheta = smp.theta - smp.theta_ref - self._preview  # the preview's early turn moves θ_t ahead
         if m > 0.0:
             t = math.tanh(smp.mu / m)
-            return cfg.P * dtheta + cfg.I * m * t, cfg.I * (1.0 - t * t) * smp.mu_rate
-        return cfg.P * dtheta + cfg.I * smp.mu, cfg.I * smp.mu_rate
+            e, mu_term = cfg.P * dtheta + cfg.I * m * t, cfg.I * (1.0 - t * t) * smp.mu_rate
+        else:
+            e, mu_term = cfg.P * dtheta + cfg.I * smp.mu, cfg.I * smp.mu_rate
+        if self._turn_bias or self._lateral_bias:
+            e -= cfg.P * self._turn_bias + cfg.I * self._lateral_bias
+        return e, mu_term
 
     def _turn_shortfall(self, smp: Sample) -> float:
         """Predicted turning-angle shortfall [rad] over the next ``preview_horizon`` seconds.

@@ -200,6 +200,24 @@ class FigureEight:
             s += ds
         return s % self.length
 
+    def table_index(self, gamma) -> int:
+        """Index of the table point (spacing :attr:`step` in s) nearest to the unit vector ``gamma``."""
+        return int(np.argmin(np.sum((self._gamma_table - np.asarray(gamma, dtype=float)) ** 2, axis=1)))
+
+    def cross_track(self, index: int, gamma, back: int = 8, ahead: int = 200) -> tuple[int, float]:
+        """(index, distance): the table point nearest to ``gamma`` among ``back`` points behind
+        and ``ahead`` points past ``index``, and its distance ‖γ − γ_t‖ on the unit sphere.
+
+        Following a flight sample by sample, the window keeps the projection on the lobe being
+        flown: at the crossing it cannot jump to the other branch, nor run a lobe backwards
+        (at 4096 points per period one 0.1-s sample moves ~25 points).
+        """
+        m = len(self._gamma_table)
+        window = (int(index) + np.arange(-back, ahead)) % m
+        d2 = np.sum((self._gamma_table[window] - np.asarray(gamma, dtype=float)) ** 2, axis=1)
+        k = int(np.argmin(d2))
+        return int(window[k]), float(math.sqrt(d2[k]))
+
     def sample(self, count: int = 1000) -> np.ndarray:
         """γ_t at ``count`` points evenly spaced over one period, (count, 3) (for plots)."""
         return np.array([self.evaluate(s)[0] for s in np.linspace(0.0, self.length, count, endpoint=False)])

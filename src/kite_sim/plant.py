@@ -455,6 +455,21 @@ class KitePlant:
         self._update_masses()
         self._refresh_readout()
 
+    def restart(self, time: float, positions: np.ndarray, velocities: np.ndarray,
+                rest_lengths: np.ndarray | None = None, wind: WindModel | None = None) -> None:
+        """Start flying again at ``time`` [s] from the given node states (shapes as for
+        :meth:`set_state`), in ``wind`` if given: status back to running, the wind read afresh.
+        A prediction model's entry point (``kite_sim.predictor``); the controls are kept."""
+        if not math.isfinite(time):
+            raise ValueError(f"time = {time!r} is out of range: must be finite [s]")
+        if wind is not None:
+            self.wind = wind
+        self.time = float(time)
+        self.status, self.status_time, self.status_reason = "running", None, ""
+        kite = np.asarray(positions, dtype=float)[-1]
+        self._last_segment = self.wind.segment(self.time, self.time + 1e-3, kite.copy(), 0.0)
+        self.set_state(positions, velocities, rest_lengths)
+
     def sample(self) -> PlantSample:
         """The readout at the current time."""
         n = self._n

@@ -162,7 +162,24 @@ class SimulationConfig:
             return None
         from kite_controller import make_controller
 
-        return make_controller(self.settings.controller, self.controller_settings())
+        controller = make_controller(self.settings.controller, self.controller_settings())
+        if getattr(controller.config, "supervisor", "none") == "model_predictive":
+            return self._supervised(controller)
+        return controller
+
+    def _supervised(self, law):
+        """The law under the model-predictive supervisor, its model this run's plant and mean
+        wind or those of ``controller.supervisor_model`` (kite_sim.predictor); refused where the
+        model is wrong by construction."""
+        from kite_sim.predictor import load_model, supervise
+
+        if self.settings.reel_speed != 0.0:
+            raise ConfigError(f"controller.supervisor = 'model_predictive' needs a constant tether length: "
+                              f"simulation.reel_speed = {self.settings.reel_speed!r} is out of range: must be 0 [m/s] "
+                              f"(its prediction model does not reel)")
+        path = law.config.supervisor_model
+        plant, wind = load_model(path) if path else (self.plant, self.wind)
+        return supervise(law, plant, wind)
 
     def seeded(self) -> "SimulationConfig":
         """Turbulence and sensor seeds derived from the run seed (they replace any set in

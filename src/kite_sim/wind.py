@@ -144,6 +144,23 @@ class MeanWind:
         return WindSegment.make(self.config, t0, max(t1 - t0, 1e-9), self._zero)
 
 
+class DecayingGust:
+    """The mean wind plus a gust g0 measured at ``t_now`` decaying as g0·e^(−rate·(t − t_now)):
+    the conditional mean of the simplified Dryden (Ornstein–Uhlenbeck) gust given its value now,
+    i.e. the best causal forecast of it (``rate`` = its correlation rate δ [1/s]; 0 holds g0,
+    g0 = 0 is the mean wind). Sampled every ``step`` seconds from t0."""
+
+    def __init__(self, config: WindConfig, g0: np.ndarray, t_now: float, rate: float, step: float = 0.05) -> None:
+        if not step > 0.0:
+            raise ConfigError(f"step = {step} is out of range: must be > 0 [s]")
+        self.config, self.g0, self.t_now, self.rate, self.step = config, np.asarray(g0, float), t_now, rate, step
+
+    def segment(self, t0, t1, kite_position=None, airspeed=None) -> WindSegment:
+        times = t0 + self.step * np.arange(int(np.ceil((t1 - t0) / self.step - 1e-9)) + 1)
+        decay = np.exp(-self.rate * np.maximum(times - self.t_now, 0.0))
+        return WindSegment.make(self.config, float(t0), self.step, decay[:, None] * self.g0[None, :])
+
+
 class CallableWind:
     """Wrap a gust function ``g(t) -> (3,)`` [m/s], added to a mean wind.
 

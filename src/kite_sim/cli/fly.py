@@ -40,6 +40,10 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--compensate-latency", action="store_true",
                    help="adaptive law: compensate the loop's dead time (controller.dead_time = measurement + "
                         "actuation latency; thesis §6.2's short-horizon prediction)")
+    p.add_argument("--supervise", action="store_true",
+                   help="adaptive law: the model-predictive supervisor re-chooses a bias of the law's error every "
+                        "0.5 s from 4-s rollouts of the law on a model of the kite (controller.supervisor = "
+                        "model_predictive; the run's plant is the model; ~2.4x real time in-process)")
     p.add_argument("--reel-speed", type=float, metavar="M_S", help="reel speed, reel-out positive [m/s] (default 0)")
     p.add_argument("--reel-start", type=float, metavar="S",
                    help="the winch starts reeling at this sim time [s] (default 0; Fig 5.3 runs: 30, after settling)")
@@ -96,6 +100,12 @@ def build_config(args: argparse.Namespace):
         dead_time = cfg.sensors.latency + cfg.settings.actuation_latency
         cfg = cfg.replace(controller={**dict(cfg.controller), "dead_time": dead_time})
         cfg.make_controller()  # validated now: one line for a dead time out of range
+    if args.supervise:
+        if cfg.settings.controller != "adaptive":
+            raise ConfigError(f"--supervise needs the adaptive law, not simulation.controller = {cfg.settings.controller!r}")
+        cfg = cfg.replace(controller={**dict(cfg.controller), "supervisor": "model_predictive"})
+    if cfg.settings.controller == "adaptive" and dict(cfg.controller).get("supervisor", "none") != "none":
+        cfg.make_controller()  # validated now: one line for a reeling run
     return cfg
 
 
