@@ -41,7 +41,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
 from kite_controller import AdaptiveControllerConfig, PIControllerConfig, make_controller  # noqa: E402
-from kite_controller.node import NODE_NAME  # noqa: E402
+from kite_controller.node import NODE_NAME, _node_refuses  # noqa: E402
 from kite_msgs_py import conversions, diagnostics, qos, topics  # noqa: E402
 from kite_msgs_py.config import ConfigError  # noqa: E402
 from kite_msgs_py.measurement import MeasurementSet  # noqa: E402
@@ -479,6 +479,9 @@ def test_out_of_range_parameters_are_refused_at_runtime(harness):
          config_error(AdaptiveControllerConfig, measurement_timeout=1e300)),
         (Parameter("on_stale", Parameter.Type.STRING, "drift"), config_error(AdaptiveControllerConfig, on_stale="drift")),
         (Parameter("remedy", Parameter.Type.STRING, "magic"), config_error(AdaptiveControllerConfig, remedy="magic")),
+        # a valid config this node cannot fly: the supervisor needs its model file
+        (Parameter("supervisor", Parameter.Type.STRING, "model_predictive"),
+         _node_refuses(AdaptiveControllerConfig(supervisor="model_predictive"))),
     ]
     for p, reason in cases:
         (result,) = h.set_parameters([p])
@@ -511,7 +514,7 @@ def test_out_of_range_parameters_are_refused_at_runtime(harness):
 
 
 @pytest.mark.parametrize("how, name", [("-p", "kite_mass"), ("-p-double", "kite_mass"), ("-p-int-below", "K"),
-                                       ("file", "steering_limit")])
+                                       ("file", "steering_limit"), ("-p-supervisor", "supervisor")])
 def test_invalid_startup_parameter_exits_nonzero_with_one_line(harness, tmp_path, how, name):
     # an integer for a float parameter outside the descriptor's range (kite_mass:=0, K:=-1)
     # once escaped as a traceback with status 1
@@ -521,6 +524,9 @@ def test_invalid_startup_parameter_exits_nonzero_with_one_line(harness, tmp_path
     elif how == "-p-double":
         extra = ["-p", "kite_mass:=1e-300"]
         reason = config_error(AdaptiveControllerConfig, kite_mass=1e-300)
+    elif how == "-p-supervisor":
+        extra = ["-p", "supervisor:=model_predictive"]
+        reason = _node_refuses(AdaptiveControllerConfig(supervisor="model_predictive"))
     elif how == "-p-int-below":
         extra = ["-p", "K:=-1"]
         reason = config_error(AdaptiveControllerConfig, K=-1.0)

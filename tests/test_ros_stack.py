@@ -233,6 +233,24 @@ def test_latency_compensation_flies_on_the_ros_graph_as_in_process(tmp_path):
     assert [v for _, v in plain[topics.STEERING]] != [v for _, v in a[topics.STEERING]]
 
 
+def test_supervisor_flies_on_the_ros_graph_as_in_process(tmp_path):
+    """--supervise: kite-controller reads the run's plant as its prediction model from the file
+    kite-fly writes (ros/supervisor_model.yaml), so its choices, and the bags, are the
+    in-process loop's value for value; and the steering differs from the law alone's."""
+    run = tmp_path / "run.yaml"
+    run.write_text("controller: {supervisor_start: 2.0, supervisor_horizon: 2.0}\n")
+    opts = ("--duration", "6", "--turbulence", "1.2", "--seed", "1", "--config", str(run))
+    inprocess(tmp_path / "plain", *opts)
+    ref = inprocess(tmp_path / "inprocess", *opts, "--supervise")
+    ros = run_kite_fly(tmp_path / "ros", *opts, "--supervise")
+    assert ros["status"] == ref["status"] == "completed", ros.get("status_reason")
+    assert (tmp_path / "ros" / "ros" / "supervisor_model.yaml").exists()
+    a, b = decoded(tmp_path / "inprocess" / "bag"), decoded(tmp_path / "ros" / "bag")
+    assert_same_values(a, b)
+    plain = decoded(tmp_path / "plain" / "bag")
+    assert [v for _, v in plain[topics.STEERING]] != [v for _, v in a[topics.STEERING]]
+
+
 def _wait_for(predicate, timeout_s: float, what: str, proc: subprocess.Popen | None = None) -> None:
     deadline = time.monotonic() + timeout_s
     while not predicate():

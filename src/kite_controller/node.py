@@ -156,6 +156,37 @@ def _invalid_value(name: str, value: Any, cls: type[TrackingConfig] | None, exc:
     return StartupError(f"parameter {name} = {value!r} is invalid: {exc}")
 
 
+def _supervised(config: TrackingConfig) -> bool:
+    return getattr(config, "supervisor", "none") != "none"
+
+
+def _node_refuses(config: TrackingConfig) -> str | None:
+    """Why this node cannot fly ``config`` (None: it can): the model-predictive supervisor
+    needs a prediction model of the kite, which the node reads from ``supervisor_model``."""
+    if _supervised(config):
+        if not config.supervisor_model:
+            return (f"supervisor = {config.supervisor!r} needs supervisor_model: a YAML file whose plant and wind "
+                    f"sections describe the kite (kite-fly --transport ros writes one)")
+        from kite_sim.predictor import load_model  # the model library, only when supervised
+
+        try:
+            load_model(config.supervisor_model)
+        except ConfigError as exc:
+            return str(exc)
+    return None
+
+
+def _build(law: str, config: TrackingConfig):
+    """The controller of ``config``: the law, under the supervisor with the model of
+    ``supervisor_model`` when ``supervisor`` is on (docs/controller.md, deviation 17)."""
+    controller = make_controller(law, config)
+    if _supervised(config):
+        from kite_sim.predictor import load_model, supervise
+
+        controller = supervise(controller, *load_model(config.supervisor_model))
+    return controller
+
+
 # ---------------------------------------------------------------------------- the node
 class ControllerNode(LifecycleNode):
     """The controller node (see the module docstring).
@@ -187,6 +218,9 @@ class ControllerNode(LifecycleNode):
             config = self._config_cls.from_dict(values)
         except ConfigError as exc:
             raise StartupError(str(exc)) from None
+        refusal = _node_refuses(config)
+        if refusal:
+            raise StartupError(refusal)
         ignored = sorted(set(self._overrides()) - set(self._fields) - {"controller", "autostart", "use_sim_time"})
         if ignored:
             log.warning(f"parameters not used by the {name} law, ignored: {', '.join(ignored)}")
@@ -375,8 +409,11 @@ class ControllerNode(LifecycleNode):
         if changes:
             try:
                 candidate = self._config.replace(**changes)
+                refusal = _node_refuses(candidate)
+                if refusal:
+                    return SetParametersResult(successful=False, reason=refusal)
                 if candidate != self._config:  # build before storing: a refused value stores nothing
-                    built = make_controller(self._law, candidate)
+                    built = _build(self._law, candidate)
             except (ConfigError, TypeError) as exc:
                 return SetParametersResult(successful=False, reason=str(exc))
             except Exception as exc:  # noqa: BLE001 - a value the law cannot use must not kill the node
@@ -391,7 +428,7 @@ class ControllerNode(LifecycleNode):
     def _apply(self, config: TrackingConfig, controller=None) -> None:
         """(Re)build the controller from a validated config: a full reset of its state."""
         self._config = config
-        self._controller = controller if controller is not None else make_controller(self._law, config)
+        self._controller = controller if controller is not None else _build(self._law, config)
         self._answered = False
         self._timeout_ns = ns_from_seconds(config.measurement_timeout)
         self._sync.horizon_ns = self._timeout_ns

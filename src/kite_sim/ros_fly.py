@@ -138,6 +138,14 @@ def _section(data: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in data.items() if v is not None}
 
 
+def _write_model(path: Path, plant_config, wind_config) -> None:
+    """The supervisor's prediction model for kite-controller: the run's plant and mean wind."""
+    import yaml
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump({"plant": plant_config.to_dict(), "wind": wind_config.to_dict()}, sort_keys=False))
+
+
 def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool) -> Path:
     """The one parameters file of the graph, ``/**/<node>: ros__parameters: ...``."""
     import yaml
@@ -164,8 +172,14 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool) -> Pa
         }},
     }
     if not open_loop:
+        controller = _section(_controller_settings(cfg))
+        if controller.get("supervisor", "none") != "none" and not controller.get("supervisor_model"):
+            # in-process the supervisor's model is the run's plant; the node reads it from a file
+            model = ros_dir / "supervisor_model.yaml"
+            _write_model(model, plant_config, cfg.wind)
+            controller["supervisor_model"] = str(model.resolve())
         params["/**/kite_controller"] = {"ros__parameters": {
-            "controller": cfg.settings.controller, **_section(_controller_settings(cfg)), "use_sim_time": True}}
+            "controller": cfg.settings.controller, **controller, "use_sim_time": True}}
     class NoAliases(yaml.SafeDumper):  # rcl's parameter parser refuses YAML anchors
         def ignore_aliases(self, data):
             return True
