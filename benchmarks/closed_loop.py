@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import time
 import timeit
 
@@ -30,6 +29,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
+from _machine import machine  # noqa: E402  (benchmarks/_machine.py)
 from kite_sim.runner import ClosedLoop, SimulationConfig  # noqa: E402
 
 SIMULATED_S = 120.0
@@ -74,9 +74,7 @@ def main() -> None:
         "controller_updates": len(steps) // max(1, args.repeats),
         "plant_steps": summary["plant_steps"],
         "mean_tracking_error": summary["mean_tracking_error"],
-        "python": platform.python_version(),
-        "machine": platform.machine(),
-        "cpus": os.cpu_count(),
+        **machine(),
     }
     print(json.dumps(result))
 
