@@ -8,6 +8,7 @@
     .venv/bin/python scripts/acceptance.py reel           # Fig 5.3: reel-out at 2 m/s
     .venv/bin/python scripts/acceptance.py pi             # Fig 5.12: PI law steering (calm)
     .venv/bin/python scripts/acceptance.py adaptivity     # Fig 5.9-5.11: C_S = 2πu, remedies, 0.5x / 2x estimates
+    .venv/bin/python scripts/acceptance.py supervised     # σ = 1.2 with the model-predictive supervisor (~25 min; not in all)
 
 Figures go to docs/figures/, numbers to docs/results/<experiment>.json (docs/results.md
 quotes them). Every run is deterministic (seeded); ``--jobs`` sets the worker processes.
@@ -213,6 +214,36 @@ def exp_turbulence_holdout(pool) -> dict:
     return out
 
 
+SUPERVISED = {"supervisor": "model_predictive"}
+
+
+def _j_stats(res: list[dict]) -> dict:
+    J = [r["mean_tracking_error"] if r["status"] == "completed" else None for r in res]
+    ok = [j for j in J if j is not None]
+    return {"J": J, "J_mean": float(np.mean(ok)) if ok else None, "J_median": float(np.median(ok)) if ok else None,
+            "completed": len(ok), "below_0.005": sum(j <= 0.005 for j in ok),
+            "steering_at_limit_fraction_mean": float(np.mean([r["steering_at_limit_fraction"] or 0.0 for r in res]))}
+
+
+def exp_supervised(pool) -> dict:
+    """The adaptive law under the model-predictive supervisor (docs/controller.md, deviation
+    17), beside the law alone: σ = 1.2, δ = 1 on the acceptance seeds and on the hold-out
+    seeds, and calm air. Not in ``all``: ~25 min on 2 cores (the supervisor flies 9 rollouts of
+    4 s every 0.5 s)."""
+    out: dict = {"sigma": 1.2, "correlation_rate": 1.0, "duration_s": DURATION, "seeds": SEEDS,
+                 "holdout_seeds": HOLDOUT_SEEDS, "supervisor": SUPERVISED}
+    t0 = time.perf_counter()
+    for name, seeds in (("seeds", SEEDS), ("holdout", HOLDOUT_SEEDS)):
+        for label, ctrl in (("adaptive", {}), ("supervised", SUPERVISED)):
+            res = pool.map(fly_summary, [_config(seed=s, turbulence=True, ctrl=ctrl) for s in seeds])
+            out[f"{label}_{name}"] = _j_stats(res)
+    calm = pool.map(fly_summary, [_config(), _config(ctrl=SUPERVISED)])
+    out["calm"] = {"adaptive": calm[0], "supervised": calm[1]}
+    out["wall_s"] = time.perf_counter() - t0
+    _save("supervised", out)
+    return out
+
+
 REEL_START = 30.0  # s: after the first full figure eight, as in the thesis' "part of a trajectory"
 REEL_SPEEDS = (0.5, 1.0, 2.0)
 
@@ -337,7 +368,9 @@ def exp_adaptivity(pool) -> dict:
 
 EXPERIMENTS = {"calm": exp_calm, "turbulence": exp_turbulence, "turbulence_holdout": exp_turbulence_holdout,
                "reel": exp_reel, "pi": exp_pi,
-               "adaptivity": exp_adaptivity}
+               "adaptivity": exp_adaptivity, "supervised": exp_supervised}
+#: what ``all`` runs: everything but the slow supervised experiment
+ALL = [name for name in EXPERIMENTS if name != "supervised"]
 
 
 def main(argv=None) -> int:
@@ -353,7 +386,7 @@ def main(argv=None) -> int:
     if args.reduced:
         DURATION, SEEDS, HOLDOUT_SEEDS = 40.0, [1, 2], [11, 12]
     FIG.mkdir(parents=True, exist_ok=True)
-    names = list(EXPERIMENTS) if args.experiment == "all" else [args.experiment]
+    names = ALL if args.experiment == "all" else [args.experiment]
     with Pool(args.jobs) as pool:
         for n in names:
             t0 = time.perf_counter()
