@@ -6,6 +6,7 @@ and in turbulence the supervised law tracks better than the law alone."""
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 
 import numpy as np
@@ -177,3 +178,31 @@ def test_cross_track_follows_the_lobe_being_flown():
     n = np.cross(g, t)
     k, d = ref.cross_track(ref.table_index(g), (g + 0.01 * n) / np.linalg.norm(g + 0.01 * n))
     assert d == pytest.approx(0.01, rel=1e-3)
+
+
+class _BrokenPredictor:
+    def start(self, measurement):
+        raise RuntimeError("model blew up")
+
+
+def test_a_failing_model_leaves_the_law_flying_and_is_counted():
+    plain = _flown(16.0, seed=5, turbulence=True)
+    cfg = _cfg(16.0, seed=5, turbulence=True)
+    cl = ClosedLoop(cfg)
+    cl.controller = ModelPredictiveSupervisor(
+        make_controller("adaptive", {**cfg.controller_settings(), "supervisor_start": 10.0}), _BrokenPredictor())
+    cl.run()
+    assert cl.controller.failed_plans == 13 and cl.controller.plans == 0  # 10 s, 10.5 s, ..., 16 s
+    assert cl.record.steering == plain.record.steering
+
+
+def test_the_lap_position_is_searched_afresh_after_a_gap():
+    cl = _flown(30.0, seed=2)
+    sup = ModelPredictiveSupervisor(make_controller("adaptive", {"supervisor_start": 1e6}), _BrokenPredictor())
+    m = _last_measurement(cl)
+    sup.update(m)
+    ref = sup.reference
+    far = ref.gamma(ref.closest(m.position / np.linalg.norm(m.position)) + 0.5 * ref.length)
+    later = dataclasses.replace(m, stamp_ns=m.stamp_ns + 2_000_000_000, position=far * np.linalg.norm(m.position))
+    sup.update(later)
+    assert sup._index == ref.table_index(far)  # half a lap on: beyond any window

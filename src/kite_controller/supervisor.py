@@ -29,6 +29,7 @@ real-time deployment must plan beside the control loop (see docs/controller.md).
 
 from __future__ import annotations
 
+import collections
 import copy
 import math
 import time
@@ -102,6 +103,7 @@ class ModelPredictiveSupervisor:
         self._dt_ns = ns_from_seconds(self._dt)
         self._steps = max(1, round(cfg.supervisor_horizon / self._dt))
         self._start_after_ns = ns_from_seconds(cfg.supervisor_start)
+        self._timeout_ns = ns_from_seconds(cfg.measurement_timeout)
         self.reset()
 
     # ------------------------------------------------------------------ the law's face
@@ -134,8 +136,10 @@ class ModelPredictiveSupervisor:
         self.biased_plans = 0
         #: the cost of each candidate at the last choice (None before)
         self.last_costs: list[float] | None = None
-        #: wall time of each choice [s] (for the benchmark: must stay below the period to plan in real time)
-        self.plan_wall_s: list[float] = []
+        #: wall time of the last 10 000 choices [s] (for the benchmark: must stay below the period to plan in real time)
+        self.plan_wall_s: collections.deque[float] = collections.deque(maxlen=10_000)
+        #: choices given up because the model could not be started or a rollout failed (the bias is kept)
+        self.failed_plans = 0
 
     def stale(self, now_ns: int) -> ControllerOutput:
         return self.law.stale(now_ns)
@@ -145,6 +149,8 @@ class ModelPredictiveSupervisor:
         stamp = int(m.stamp_ns)
         if self._last_ns is not None and stamp <= self._last_ns:
             return self.law.update(m)  # the law answers a stale stamp with a held command
+        if self._last_ns is not None and stamp - self._last_ns > self._timeout_ns:
+            self._index = None  # after a gap the kite may be anywhere on the lap: search it all again
         self._last_ns = stamp
         gamma = _unit(m.position)
         if gamma is not None:
@@ -164,9 +170,10 @@ class ModelPredictiveSupervisor:
         t0 = time.perf_counter()
         try:
             start = self.predictor.start(m)
-        except (ValueError, ArithmeticError):  # no model at this state: fly the law as it is
+            costs = [self._rollout(start, m, bias) for bias in self.candidates]
+        except Exception:  # noqa: BLE001 - a model that fails must not cost the answer: the law flies on
+            self.failed_plans += 1
             return
-        costs = [self._rollout(start, m, bias) for bias in self.candidates]
         best = min(range(len(costs)), key=costs.__getitem__)
         if not costs[0] > costs[best]:  # the law itself wins ties
             best = 0
