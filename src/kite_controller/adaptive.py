@@ -377,6 +377,7 @@ class AdaptiveController(TrackingController):
         self._preview = 0.0  # turning-angle lead δ of the preview [rad]
         self._preview_prev = 0.0  # δ at the previous sample
         self._turn_bias = self._lateral_bias = 0.0  # set by a supervisor (set_bias)
+        self._bias_step = False  # the bias changed since the last sample
 
     def set_bias(self, turn: float, lateral: float) -> None:
         """Bias e = P(θ − θ_t − δ − turn) + I(φ(μ) − lateral) from now on: the turning-angle
@@ -385,6 +386,10 @@ class AdaptiveController(TrackingController):
         turn, lateral = float(turn), float(lateral)
         if not (math.isfinite(turn) and math.isfinite(lateral)):
             raise ValueError(f"bias ({turn!r}, {lateral!r}) is out of range: must be finite")
+        if (turn, lateral) != (self._turn_bias, self._lateral_bias):
+            # e steps by P Δb_θ + I Δb_μ at the next sample, which no model error caused: the
+            # estimator interval that ends there must not learn from it (as for the preview)
+            self._bias_step = True
         self._turn_bias, self._lateral_bias = turn, lateral
 
     @property
@@ -463,6 +468,7 @@ class AdaptiveController(TrackingController):
     def _law(self, smp: Sample, dt: float) -> tuple[float, str | None]:
         cfg = self.config
         est = self.estimator
+        bias_step, self._bias_step = self._bias_step, False
         if cfg.preview_horizon > 0.0 and math.isfinite(smp.dt):
             self._preview_prev = self._preview
             self._preview = cfg.preview_gain * self._turn_shortfall(smp)
@@ -476,10 +482,11 @@ class AdaptiveController(TrackingController):
         if prev is not None and prev[0] < smp.stamp_ns:
             interval = (smp.stamp_ns - prev[0]) * 1e-9
             adapt = cfg.Gamma > 0.0 and (prev[0] - self._start_ns) * 1e-9 >= cfg.adaptation_delay
-            if self._preview or self._preview_prev:
+            if self._preview or self._preview_prev or bias_step:
                 # (4.16) assumes de/dt = −Ke under the model; while the preview moves the target
                 # (δ ≠ 0, its rate not in the feedforward) that fails by P dδ/dt, which the
-                # estimator would learn as a model error (from 0.5×, weights sagged after 60 s)
+                # estimator would learn as a model error (from 0.5×, weights sagged after 60 s);
+                # a supervisor's bias step likewise
                 adapt = False
             e0 = e if cfg.estimator_error == "end" else prev[1]
             est.integrate(interval, e0, e, prev[2], lam, prev[3], prev[4], prev[5], prev[6], adapt)

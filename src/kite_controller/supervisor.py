@@ -64,8 +64,9 @@ class PredictionModel(Protocol):
 class Predictor(Protocol):
     """Builds prediction models from measurements."""
 
-    def start(self, measurement: MeasurementSet) -> PredictionModel:
-        """A model at the state the measurement set shows, with the wind forecast it implies."""
+    def start(self, measurement: MeasurementSet, steering: float) -> PredictionModel:
+        """A model at the state the measurement set shows, flying the command ``steering`` [rad]
+        in effect, with the wind forecast the set implies."""
 
 
 class ModelPredictiveSupervisor:
@@ -79,7 +80,8 @@ class ModelPredictiveSupervisor:
     Parameters
     ----------
     law : AdaptiveController
-        The law that flies; its bias is what the supervisor sets.
+        The law that flies; its bias is what the supervisor sets. It is reset here (the
+        supervisor's own state starts with it).
     predictor : Predictor
         The prediction model.
     """
@@ -169,7 +171,7 @@ class ModelPredictiveSupervisor:
     def _choose(self, m: MeasurementSet) -> None:
         t0 = time.perf_counter()
         try:
-            start = self.predictor.start(m)
+            start = self.predictor.start(m, self.law.steering)
             costs = [self._rollout(start, m, bias) for bias in self.candidates]
         except Exception:  # noqa: BLE001 - a model that fails must not cost the answer: the law flies on
             self.failed_plans += 1

@@ -1,12 +1,14 @@
 """The prediction model of the model-predictive supervisor (``kite_controller.supervisor``):
 the thesis' point-mass plant of chapter 3, started from one measurement set.
 
-What the controller measures is the kite: r, ṙ and its attitude. The tether's state is not
-measured, so the model assumes it straight from the ground attachment to the kite, each node
-moving with the velocity of a rigid rotation about the attachment (the shape the plant itself
-starts from), and the control pod one element below the kite opposite the body z axis (the
-body frame's z points away from the pod, docs/interface.md). The unstretched length is the
-configured tether length: the model does not reel. The wind is the mean wind plus the gust
+What the controller measures is the kite: r, ṙ, r̈ and its attitude. The tether's state is
+not measured, so the model assumes it straight from the ground attachment to the control pod,
+each node moving with the velocity of the kite's rigid rotation about the attachment; the pod
+hangs one element below the kite in the plane of the body x and z axes (body z points away
+from the pod, docs/interface.md), leaning along the airflow by the angle, and with the
+stretch, that reproduce the measured acceleration of the kite (the attitude does not show the
+lean, which sets the angle of attack). The unstretched length is the configured tether length:
+the model does not reel. The wind is the mean wind plus the gust
 measured now — the measured wind ṙ + (v_w − ṙ) less the mean — decaying at the turbulence's
 correlation rate (:class:`kite_sim.wind.DecayingGust`, the Ornstein–Uhlenbeck conditional
 mean): the best forecast a causal controller can have, never the future wind.
@@ -18,6 +20,7 @@ nominal-model experiment: the model is exact, its state and wind are estimates.
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 
@@ -29,6 +32,12 @@ from kite_sim.plant import KitePlant
 from kite_sim.wind import DecayingGust, MeanWind, WindConfig
 
 __all__ = ["PlantModel", "PlantPredictor", "load_model", "supervise"]
+
+#: the pod's lean β along the airflow searched [rad]: α = asin|sin β| + θ_p up to ~0.6 rad,
+#: past the lift curve's stall
+BETA_RANGE = 0.6
+#: the pod element's trial stretch for its secant step [m]
+STRETCH_STEP = 1e-3
 
 
 class PlantModel:
@@ -69,40 +78,101 @@ class PlantPredictor:
         self._mean = MeanWind(wind)
         self._template = KitePlant(plant, self._mean)  # compiled once; copied for every start
         self._chain = plant.tether.model == "chain"
-        n = self._template.node_count
-        self._fractions = (np.arange(n) + 1.0) / n
+        self._fractions = (np.arange(self._template.node_count) + 1.0) / self._template.node_count
         self._rest = self._template.rest_lengths
 
-    def start(self, measurement: MeasurementSet) -> PlantModel:
-        """The model at the measured kite state; raises ValueError if that state is not finite."""
+    def start(self, measurement: MeasurementSet, steering: float = 0.0) -> PlantModel:
+        """The model at the measured kite state, flying ``steering`` [rad] (the command in
+        effect); raises ValueError if that state is not finite.
+
+        Chain tether: the pod hangs one element below the kite, in the plane of the measured
+        body x and z axes, at the angle β to −z and the stretch that make the model's kite
+        acceleration closest to the measured one. β is what the attitude does not show: the
+        pod's lean along the airflow sets the angle of attack, α = asin|sin β| + θ_p, and with
+        it the lift; the stretch sets the element's tension. The tether below the pod is straight from the anchor, every node moving
+        as in the rigid rotation ω = r × ṙ / |r|² of the kite about the anchor.
+        """
         m = measurement
         if not m.is_finite():
             raise ValueError("measurement set is not finite: no model")
         t = m.stamp_ns * 1e-9
         r = np.asarray(m.position, dtype=float)
         v = np.asarray(m.velocity, dtype=float)
-        f = self._fractions
-        X = f[:, None] * r[None, :]
-        V = f[:, None] * v[None, :]
-        n = len(f)
-        if self._chain and n >= 2:
-            body_z = matrix_from_quaternion(np.asarray(m.attitude, dtype=float))[:, 2]
-            X[n - 2] = r - (np.linalg.norm(r) / n) * body_z
+        rr = float(np.dot(r, r))
+        if not rr > 0.0:
+            raise ValueError("kite at the anchor: no model")
+        n = len(self._fractions)
         mean = self._mean.segment(t, t + 1e-3).at(r, t)
         gust = np.asarray(m.apparent_wind, dtype=float) + v - mean
         plant = copy.deepcopy(self._template)
-        plant.restart(t, X, V, self._rest, wind=DecayingGust(self.wind_config, gust, t, self.gust_rate))
+        plant.set_controls(steering=steering)
+        wind = DecayingGust(self.wind_config, gust, t, self.gust_rate)
+        if not (self._chain and n >= 2):  # the kite is the only node: its state is the measurement
+            plant.restart(t, r[None, :], v[None, :], self._rest, wind=wind)
+            return PlantModel(plant)
+        body = matrix_from_quaternion(np.asarray(m.attitude, dtype=float))
+        omega = np.cross(r, v) / rr
+        # the chord over the rest length: the line's mean strain, given to the pod element too
+        pod_element = self._rest[-1] * math.sqrt(rr) / float(np.sum(self._rest))
+        below = (np.arange(n - 1) + 1.0) / (n - 1)
+        measured = np.asarray(m.acceleration, dtype=float)
+        X = np.empty((n, 3))
+        V = np.empty((n, 3))
+
+        def miss_at(direction: np.ndarray, length: float) -> np.ndarray:
+            pod = r + length * direction
+            X[: n - 1] = below[:, None] * pod[None, :]
+            X[n - 1] = r
+            V[:] = np.cross(omega, X)
+            V[n - 1] = v
+            plant.restart(t, X, V, self._rest, wind=wind)
+            return plant.sample().acceleration - measured
+
+        def place(beta: float) -> float:
+            # the pod element is stiff (k0/l0 ≈ 73 kN/m): a centimetre of stretch is ~50 m/s² on
+            # the kite, so its length is fitted too, by one secant step (the kite's acceleration
+            # is linear in it, through the element's tension)
+            direction = -math.cos(beta) * body[:, 2] - math.sin(beta) * body[:, 0]
+            m0 = miss_at(direction, pod_element)
+            slope = (miss_at(direction, pod_element + STRETCH_STEP) - m0) / STRETCH_STEP
+            ss = float(np.dot(slope, slope))
+            length = pod_element
+            if ss > 0.0:
+                length = min(1.1 * pod_element, max(0.9 * pod_element, pod_element - float(np.dot(m0, slope)) / ss))
+            miss = miss_at(direction, length)
+            return float(np.dot(miss, miss))
+
+        # coarse grid, then golden-section refinement around its best point
+        grid = np.linspace(-BETA_RANGE, BETA_RANGE, 13)
+        misses = [place(b) for b in grid]
+        k = int(np.argmin(misses))
+        lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+        g = (math.sqrt(5.0) - 1.0) / 2.0
+        a, b = hi - g * (hi - lo), lo + g * (hi - lo)
+        fa, fb = place(a), place(b)
+        for _ in range(10):
+            if fa < fb:
+                hi, b, fb = b, a, fa
+                a = hi - g * (hi - lo)
+                fa = place(a)
+            else:
+                lo, a, fa = a, b, fb
+                b = lo + g * (hi - lo)
+                fb = place(b)
+        place(0.5 * (lo + hi))
         return PlantModel(plant)
 
 
 def load_model(path: str) -> tuple[PlantConfig, WindConfig]:
-    """The prediction model of a YAML file: its ``plant`` and ``wind`` sections (a run's
-    ``config.yaml`` will do; other sections are not read). ConfigError, one line, if the file
-    cannot be read or a section is invalid."""
+    """The prediction model of a YAML file: its ``plant`` and ``wind`` sections, both required
+    (a run's ``config.yaml`` will do; other sections are not read). ConfigError, one line, if
+    the file cannot be read, a section is missing or not a mapping, or a value is invalid."""
     data = load_yaml(path)
-    if not isinstance(data, dict):
-        raise ConfigError(f"supervisor_model {str(path)!r} is not a mapping with plant and wind sections")
-    return PlantConfig.from_dict(data.get("plant")), WindConfig.from_dict(data.get("wind"))
+    for section in ("plant", "wind"):
+        if not isinstance(data, dict) or not isinstance(data.get(section), dict):
+            raise ConfigError(f"supervisor_model {str(path)!r} has no {section} section: the file must map plant and "
+                              f"wind to their settings (a run's config.yaml will do)")
+    return PlantConfig.from_dict(data["plant"]), WindConfig.from_dict(data["wind"])
 
 
 def supervise(law, plant: PlantConfig, wind: WindConfig):
