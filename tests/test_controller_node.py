@@ -513,6 +513,25 @@ def test_out_of_range_parameters_are_refused_at_runtime(harness):
                 start=0)
 
 
+def test_the_supervisor_model_is_read_once_and_flies_the_law_until_the_first_choice(harness, tmp_path):
+    model = tmp_path / "model.yaml"
+    model.write_text("plant: {kite: {mass: 13.0}}\nwind: {speed: 6.0}\n")
+    params = {"measurement_timeout": 2.0}
+    h = harness({**params, "supervisor": "model_predictive", "supervisor_model": str(model)})
+    model.unlink()  # read at start-up: a rebuild must not need the file again
+    (result,) = h.set_parameters([Parameter("P", Parameter.Type.DOUBLE, 0.2)])
+    assert result.successful, result.reason
+    sets = [circle_set(k) for k in range(6)]
+    for m in sets:
+        h.send_and_answer(m)
+    # no choice before supervisor_start (12 s): the supervised node answers as the law does
+    expected = model_outputs("adaptive", {**params, "P": 0.2}, sets)
+    assert [u for _, u in h.steering] == [o.steering for o in expected]
+    # a path that was never read is read when set, and refused if it is not there
+    (result,) = h.set_parameters([Parameter("supervisor_model", Parameter.Type.STRING, str(tmp_path / "gone.yaml"))])
+    assert not result.successful and "does not exist" in result.reason
+
+
 @pytest.mark.parametrize("how, name", [("-p", "kite_mass"), ("-p-double", "kite_mass"), ("-p-int-below", "K"),
                                        ("file", "steering_limit"), ("-p-supervisor", "supervisor")])
 def test_invalid_startup_parameter_exits_nonzero_with_one_line(harness, tmp_path, how, name):

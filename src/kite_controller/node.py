@@ -160,30 +160,43 @@ def _supervised(config: TrackingConfig) -> bool:
     return getattr(config, "supervisor", "none") != "none"
 
 
-def _node_refuses(config: TrackingConfig) -> str | None:
+def _node_refuses(config: TrackingConfig, models: dict | None = None) -> str | None:
     """Why this node cannot fly ``config`` (None: it can): the model-predictive supervisor
-    needs a prediction model of the kite, which the node reads from ``supervisor_model``."""
+    needs a prediction model of the kite, which the node reads from ``supervisor_model``
+    (once per path: ``models`` caches what was read)."""
     if _supervised(config):
         if not config.supervisor_model:
             return (f"supervisor = {config.supervisor!r} needs supervisor_model: a YAML file whose plant and wind "
                     f"sections describe the kite (kite-fly --transport ros writes one)")
-        from kite_sim.predictor import load_model  # the model library, only when supervised
-
         try:
-            load_model(config.supervisor_model)
+            _model(config.supervisor_model, models)
         except ConfigError as exc:
             return str(exc)
     return None
 
 
-def _build(law: str, config: TrackingConfig):
+def _model(path: str, models: dict | None):
+    """The prediction model (plant, wind) of the file ``path``, from ``models`` if it was read
+    before: a rebuild (parameter change, stream restart, activation) must not depend on the
+    file still being there."""
+    if models is not None and path in models:
+        return models[path]
+    from kite_sim.predictor import load_model  # the model library, only when supervised
+
+    model = load_model(path)
+    if models is not None:
+        models[path] = model
+    return model
+
+
+def _build(law: str, config: TrackingConfig, models: dict | None = None):
     """The controller of ``config``: the law, under the supervisor with the model of
     ``supervisor_model`` when ``supervisor`` is on (docs/controller.md, deviation 17)."""
     controller = make_controller(law, config)
     if _supervised(config):
-        from kite_sim.predictor import load_model, supervise
+        from kite_sim.predictor import supervise
 
-        controller = supervise(controller, *load_model(config.supervisor_model))
+        controller = supervise(controller, *_model(config.supervisor_model, models))
     return controller
 
 
@@ -218,7 +231,8 @@ class ControllerNode(LifecycleNode):
             config = self._config_cls.from_dict(values)
         except ConfigError as exc:
             raise StartupError(str(exc)) from None
-        refusal = _node_refuses(config)
+        self._models: dict = {}  # supervisor_model path -> (plant, wind), read once
+        refusal = _node_refuses(config, self._models)
         if refusal:
             raise StartupError(refusal)
         ignored = sorted(set(self._overrides()) - set(self._fields) - {"controller", "autostart", "use_sim_time"})
@@ -409,11 +423,11 @@ class ControllerNode(LifecycleNode):
         if changes:
             try:
                 candidate = self._config.replace(**changes)
-                refusal = _node_refuses(candidate)
+                refusal = _node_refuses(candidate, self._models)
                 if refusal:
                     return SetParametersResult(successful=False, reason=refusal)
                 if candidate != self._config:  # build before storing: a refused value stores nothing
-                    built = _build(self._law, candidate)
+                    built = _build(self._law, candidate, self._models)
             except (ConfigError, TypeError) as exc:
                 return SetParametersResult(successful=False, reason=str(exc))
             except Exception as exc:  # noqa: BLE001 - a value the law cannot use must not kill the node
@@ -428,7 +442,7 @@ class ControllerNode(LifecycleNode):
     def _apply(self, config: TrackingConfig, controller=None) -> None:
         """(Re)build the controller from a validated config: a full reset of its state."""
         self._config = config
-        self._controller = controller if controller is not None else _build(self._law, config)
+        self._controller = controller if controller is not None else _build(self._law, config, self._models)
         self._answered = False
         self._timeout_ns = ns_from_seconds(config.measurement_timeout)
         self._sync.horizon_ns = self._timeout_ns
