@@ -76,7 +76,8 @@ def fly(d: dict) -> dict:
         series["wy10"] = np.array(rec.weights)[:, 1, 9]  # 10th Y-axis B-spline weight (Fig 5.9, 5.11)
     keep = ("status", "duration_s", "settle_s", "mean_tracking_error", "max_tracking_error", "cycles",
             "steering_max_abs", "steering_rate_max_abs", "steering_rms", "steering_at_limit_fraction",
-            "steering_limit", "held_commands", "seed", "controller", "tether_length_start_m", "tether_length_end_m")
+            "steering_limit", "held_commands", "seed", "controller", "tether_length_start_m", "tether_length_end_m",
+            "supervisor_plans", "supervisor_biased_plans", "supervisor_failed_plans")
     return {"summary": {k: s.get(k) for k in keep}, "series": series, "config": d}
 
 
@@ -220,8 +221,10 @@ SUPERVISED = {"supervisor": "model_predictive"}
 def _j_stats(res: list[dict]) -> dict:
     J = [r["mean_tracking_error"] if r["status"] == "completed" else None for r in res]
     ok = [j for j in J if j is not None]
+    plans = [(r.get("supervisor_biased_plans"), r.get("supervisor_plans")) for r in res]
     return {"J": J, "J_mean": float(np.mean(ok)) if ok else None, "J_median": float(np.median(ok)) if ok else None,
             "completed": len(ok), "below_0.005": sum(j <= 0.005 for j in ok),
+            "biased_plan_fraction": [b / n if n else None for b, n in plans] if plans[0][1] is not None else None,
             "steering_at_limit_fraction_mean": float(np.mean([r["steering_at_limit_fraction"] or 0.0 for r in res]))}
 
 

@@ -660,6 +660,10 @@ class ClosedLoop:
             result["turbulence_coarse_segments"] = self.wind.coarse_segments
         if self.controller_wall_s:
             result["controller_step_us_median"] = float(np.median(self.controller_wall_s) * 1e6)
+        if hasattr(self.controller, "biased_plans"):  # the model-predictive supervisor's choices
+            sup = self.controller
+            result.update(supervisor_plans=sup.plans, supervisor_biased_plans=sup.biased_plans,
+                          supervisor_failed_plans=sup.failed_plans)
         return result
 
 
