@@ -349,6 +349,19 @@ def test_cli_compensate_latency_sets_the_dead_time_and_needs_the_adaptive_law(tm
     assert err == "kite-fly: --compensate-latency needs the adaptive law, not simulation.controller = 'pi'"
 
 
+def test_cli_refuses_a_controller_section_the_chosen_law_cannot_take_in_one_line(tmp_path, capsys):
+    # --controller pi over a file's adaptive-only settings once ran into a traceback mid-start
+    from kite_sim.cli.fly import main
+
+    run = tmp_path / "run.yaml"
+    run.write_text("controller: {dead_time: 0.1}\n")
+    assert main(["--transport", "inprocess", "--config", str(run), "--controller", "pi", "--no-plots",
+                 "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("kite-fly: controller: unknown key 'dead_time'")
+    assert not (tmp_path / "r").exists()
+
+
 def test_cycle_counter_settles_after_one_lap_and_ends_after_the_cycles():
     """L = 1, cycles = 1: the first finite s_c (0.2) is the origin; settling at the first
     answer 1 past it (stamp 3); done once the last answer is 2 past it. NaN answers (held

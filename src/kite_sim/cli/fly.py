@@ -99,13 +99,14 @@ def build_config(args: argparse.Namespace):
                               f"{cfg.settings.controller!r}")
         dead_time = cfg.sensors.latency + cfg.settings.actuation_latency
         cfg = cfg.replace(controller={**dict(cfg.controller), "dead_time": dead_time})
-        cfg.make_controller()  # validated now: one line for a dead time out of range
     if args.supervise:
         if cfg.settings.controller != "adaptive":
             raise ConfigError(f"--supervise needs the adaptive law, not simulation.controller = {cfg.settings.controller!r}")
         cfg = cfg.replace(controller={**dict(cfg.controller), "supervisor": "model_predictive"})
-    if cfg.settings.controller == "adaptive" and dict(cfg.controller).get("supervisor", "none") != "none":
-        cfg.make_controller()  # validated now: one line for a reeling run
+    # validated now, as the combination flies: the options may have made a controller section
+    # the chosen law refuses (--controller pi over a file's adaptive settings), a dead time out
+    # of range, or a supervised run that reels: one line, not a traceback mid-run
+    cfg.make_controller()
     return cfg
 
 
