@@ -45,27 +45,30 @@ def _last_measurement(cl: ClosedLoop):
     return m
 
 
-def test_the_model_starts_at_what_was_measured():
-    cl = _flown(25.0, seed=3, turbulence=True)
+@pytest.mark.parametrize("seed, duration", [(3, 25.0), (10, 16.5)])
+def test_the_model_starts_at_what_was_measured(seed, duration):
+    """Seed 3 at 25 s (taut line) and seed 10 at 16.5 s (the kite 0.14 m nearer than the
+    tether's rest length, where a slack start once left the pod element 10 % overstretched)."""
+    cl = _flown(duration, seed=seed, turbulence=True)
     m = _last_measurement(cl)
     cfg = cl.config
-    model = PlantPredictor(cfg.plant, cfg.wind, 1.0).start(m, cl.plant.steering)
+    in_effect = cl.record.steering[-2]  # the last answer is applied after the sample: not in its r''
+    model = PlantPredictor(cfg.plant, cfg.wind, 1.0).start(m, in_effect)
     got = model.measurement(m.stamp_ns)
     # kite state exact; the gust is the measured one, so the apparent wind is too; the pod
-    # is put opposite body z, so the attitude the model reads is the measured one
+    # lies in the body x-z plane, so the attitude the model reads is the measured one
     np.testing.assert_allclose(got.position, m.position, rtol=0, atol=1e-9)
     np.testing.assert_allclose(got.velocity, m.velocity, rtol=0, atol=1e-9)
     np.testing.assert_allclose(got.apparent_wind, m.apparent_wind, rtol=0, atol=1e-9)
     np.testing.assert_allclose(matrix_from_quaternion(got.attitude), matrix_from_quaternion(m.attitude), atol=1e-9)
     # the pod's lean and stretch are fitted to the measured acceleration: the angle of attack
     # the attitude does not show comes out as the plant's (a pod opposite body z gave α = θ_p
-    # and 54 kN in its element, the acceleration 300 m/s² off)
-    real = cl.plant.sample()
-    assert np.linalg.norm(got.acceleration - m.acceleration) < 0.25 * np.linalg.norm(m.acceleration)
-    assert model.plant.sample().angle_of_attack == pytest.approx(real.angle_of_attack, abs=0.02)
+    # and 54 kN in its element, the acceleration 130-320 m/s² off)
+    assert np.linalg.norm(got.acceleration - m.acceleration) < 1.0  # m/s²
+    assert model.plant.sample().angle_of_attack == pytest.approx(cl.plant.sample().angle_of_attack, abs=0.01)
     # the tether is straight, of the configured rest length, so it pulls: the kite stays on it
     assert model.plant.tether_length == pytest.approx(cfg.plant.tether.length, rel=1e-12)
-    assert model.advance(0.0, 1.0)
+    assert model.advance(in_effect, 1.0)
     assert abs(np.linalg.norm(model.measurement(0).position) - np.linalg.norm(m.position)) < 5.0
 
 
@@ -168,6 +171,12 @@ def test_the_model_file_gives_the_prediction_model(tmp_path):
             load_model(str(f))
     f.write_text("- 1\n")
     with pytest.raises(ConfigError, match="must hold a mapping"):
+        load_model(str(f))
+    f.write_text("plant: {kite: 5}\nwind: {}\n")  # once passed through, to fail in the plant
+    with pytest.raises(ConfigError, match=r"plant.kite = 5 is not allowed: must be a mapping of kite settings"):
+        load_model(str(f))
+    f.write_bytes(b"plant: {}\nwind: {speed: \xff}\n")
+    with pytest.raises(ConfigError, match="is not UTF-8 text"):
         load_model(str(f))
 
 

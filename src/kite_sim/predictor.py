@@ -3,8 +3,8 @@ the thesis' point-mass plant of chapter 3, started from one measurement set.
 
 What the controller measures is the kite: r, ṙ, r̈ and its attitude. The tether's state is
 not measured, so the model assumes it straight from the ground attachment to the control pod,
-each node moving with the velocity of the kite's rigid rotation about the attachment; the pod
-hangs one element below the kite in the plane of the body x and z axes (body z points away
+each node moving at its fraction of the pod's velocity; the pod moves with the kite as one
+rigid body and hangs one element below it in the plane of the body x and z axes (body z points away
 from the pod, docs/interface.md), leaning along the airflow by the angle, and with the
 stretch, that reproduce the measured acceleration of the kite (the attitude does not show the
 lean, which sets the angle of attack). The unstretched length is the configured tether length:
@@ -36,8 +36,11 @@ __all__ = ["PlantModel", "PlantPredictor", "load_model", "supervise"]
 #: the pod's lean β along the airflow searched [rad]: α = asin|sin β| + θ_p up to ~0.6 rad,
 #: past the lift curve's stall
 BETA_RANGE = 0.6
-#: the pod element's trial stretch for its secant step [m]
+#: the pod element's trial stretch for its secant step [m], the strain it starts from, and the
+#: largest strain it may be given (2 %: 18 kN, four times the tension of crosswind flight)
 STRETCH_STEP = 1e-3
+STRETCH_START = 1e-3
+STRETCH_MAX = 0.02
 
 
 class PlantModel:
@@ -89,8 +92,9 @@ class PlantPredictor:
         body x and z axes, at the angle β to −z and the stretch that make the model's kite
         acceleration closest to the measured one. β is what the attitude does not show: the
         pod's lean along the airflow sets the angle of attack, α = asin|sin β| + θ_p, and with
-        it the lift; the stretch sets the element's tension. The tether below the pod is straight from the anchor, every node moving
-        as in the rigid rotation ω = r × ṙ / |r|² of the kite about the anchor.
+        it the lift; the stretch (from 0.1 % to at most 2 %) sets the element's tension. The pod
+        moves with the kite as one rigid body; the tether below it is straight from the anchor,
+        its nodes moving with uniform strain rate (each at its fraction of the pod's velocity).
         """
         m = measurement
         if not m.is_finite():
@@ -112,8 +116,10 @@ class PlantPredictor:
             return PlantModel(plant)
         body = matrix_from_quaternion(np.asarray(m.attitude, dtype=float))
         omega = np.cross(r, v) / rr
-        # the chord over the rest length: the line's mean strain, given to the pod element too
-        pod_element = self._rest[-1] * math.sqrt(rr) / float(np.sum(self._rest))
+        rest = float(self._rest[-1])
+        # the secant step starts taut: a slack start (the kite nearer than the rest length) would
+        # leave the acceleration blind to the length
+        pod_element = rest * max(math.sqrt(rr) / float(np.sum(self._rest)), 1.0 + STRETCH_START)
         below = (np.arange(n - 1) + 1.0) / (n - 1)
         measured = np.asarray(m.acceleration, dtype=float)
         X = np.empty((n, 3))
@@ -123,7 +129,9 @@ class PlantPredictor:
             pod = r + length * direction
             X[: n - 1] = below[:, None] * pod[None, :]
             X[n - 1] = r
-            V[:] = np.cross(omega, X)
+            # the pod moves with the kite as one rigid body (its element neither stretching nor
+            # damping), the line below with uniform strain rate from the anchor
+            V[: n - 1] = below[:, None] * (v + np.cross(omega, pod - r))[None, :]
             V[n - 1] = v
             plant.restart(t, X, V, self._rest, wind=wind)
             return plant.sample().acceleration - measured
@@ -137,8 +145,8 @@ class PlantPredictor:
             slope = (miss_at(direction, pod_element + STRETCH_STEP) - m0) / STRETCH_STEP
             ss = float(np.dot(slope, slope))
             length = pod_element
-            if ss > 0.0:
-                length = min(1.1 * pod_element, max(0.9 * pod_element, pod_element - float(np.dot(m0, slope)) / ss))
+            if ss > 1.0:  # taut (≈ 5600 m/s² per m when it is): else the length does not matter
+                length = min(rest * (1.0 + STRETCH_MAX), max(rest, pod_element - float(np.dot(m0, slope)) / ss))
             miss = miss_at(direction, length)
             return float(np.dot(miss, miss))
 
