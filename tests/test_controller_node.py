@@ -533,7 +533,8 @@ def test_the_supervisor_model_is_read_once_and_flies_the_law_until_the_first_cho
 
 
 @pytest.mark.parametrize("how, name", [("-p", "kite_mass"), ("-p-double", "kite_mass"), ("-p-int-below", "K"),
-                                       ("file", "steering_limit"), ("-p-supervisor", "supervisor")])
+                                       ("file", "steering_limit"), ("-p-supervisor", "supervisor"),
+                                       ("-p-bad-model", "plant.kite")])
 def test_invalid_startup_parameter_exits_nonzero_with_one_line(harness, tmp_path, how, name):
     # an integer for a float parameter outside the descriptor's range (kite_mass:=0, K:=-1)
     # once escaped as a traceback with status 1
@@ -543,6 +544,11 @@ def test_invalid_startup_parameter_exits_nonzero_with_one_line(harness, tmp_path
     elif how == "-p-double":
         extra = ["-p", "kite_mass:=1e-300"]
         reason = config_error(AdaptiveControllerConfig, kite_mass=1e-300)
+    elif how == "-p-bad-model":  # a section that is not a mapping once escaped as a traceback, status 1
+        bad = tmp_path / "model.yaml"
+        bad.write_text("plant: {kite: 5}\nwind: {}\n")
+        extra = ["-p", "supervisor:=model_predictive", "-p", f"supervisor_model:={bad}"]
+        reason = "plant.kite = 5 is not allowed: must be a mapping of kite settings"
     elif how == "-p-supervisor":
         extra = ["-p", "supervisor:=model_predictive"]
         reason = _node_refuses(AdaptiveControllerConfig(supervisor="model_predictive"))

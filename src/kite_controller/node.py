@@ -181,9 +181,14 @@ def _model(path: str, models: dict | None):
     file still being there."""
     if models is not None and path in models:
         return models[path]
-    from kite_sim.predictor import load_model  # the model library, only when supervised
+    from kite_sim.plant import KitePlant  # the model library, only when supervised
+    from kite_sim.predictor import load_model
 
     model = load_model(path)
+    try:  # a model the config accepts but the plant cannot build must be refused here, in one line
+        KitePlant(model[0])
+    except Exception as exc:  # noqa: BLE001
+        raise ConfigError(f"supervisor_model {path!r} cannot be flown: {exc}") from None
     if models is not None:
         models[path] = model
     return model

@@ -154,7 +154,10 @@ class Config:
         kwargs = {}
         for key, value in data.items():
             hint = hints.get(key)
-            if isinstance(hint, type) and issubclass(hint, Config) and isinstance(value, Mapping):
+            if isinstance(hint, type) and issubclass(hint, Config) and not isinstance(value, hint):
+                if not isinstance(value, Mapping):
+                    raise ConfigError(f"{prefix}.{key} = {value!r} is not allowed: must be a mapping of "
+                                      f"{hint.section or key} settings")
                 value = hint.from_dict(value)
             kwargs[key] = value
         return cls(**kwargs)
@@ -199,6 +202,8 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
         data = yaml.safe_load(path.read_text()) or {}
     except FileNotFoundError:
         raise ConfigError(f"config file {str(path)!r} does not exist") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"config file {str(path)!r} is not UTF-8 text") from None
     except OSError as exc:  # a directory, no permission, ...
         raise ConfigError(f"config file {str(path)!r} cannot be read: {exc.strerror or exc}") from None
     except yaml.YAMLError as exc:
