@@ -8,7 +8,7 @@
     .venv/bin/python scripts/acceptance.py reel           # Fig 5.3: reel-out at 2 m/s
     .venv/bin/python scripts/acceptance.py pi             # Fig 5.12: PI law steering (calm)
     .venv/bin/python scripts/acceptance.py adaptivity     # Fig 5.9-5.11: C_S = 2πu, remedies, 0.5x / 2x estimates
-    .venv/bin/python scripts/acceptance.py supervised     # σ = 1.2 with the model-predictive supervisor (~25 min; not in all)
+    .venv/bin/python scripts/acceptance.py supervised     # σ = 1.2 with the model-predictive supervisor (~12 min; not in all)
 
 Figures go to docs/figures/, numbers to docs/results/<experiment>.json (docs/results.md
 quotes them). Every run is deterministic (seeded); ``--jobs`` sets the worker processes.
@@ -231,7 +231,7 @@ def _j_stats(res: list[dict]) -> dict:
 def exp_supervised(pool) -> dict:
     """The adaptive law under the model-predictive supervisor (docs/controller.md, deviation
     17), beside the law alone: σ = 1.2, δ = 1 on the acceptance seeds and on the hold-out
-    seeds, and calm air. Not in ``all``: ~25 min on 2 cores (the supervisor flies 9 rollouts of
+    seeds, and calm air. Not in ``all``: ~12 min on 2 idle cores (the supervisor flies 9 rollouts of
     4 s every 0.5 s)."""
     out: dict = {"sigma": 1.2, "correlation_rate": 1.0, "duration_s": DURATION, "seeds": SEEDS,
                  "holdout_seeds": HOLDOUT_SEEDS, "supervisor": SUPERVISED}
