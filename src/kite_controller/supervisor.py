@@ -129,8 +129,7 @@ class ModelPredictiveSupervisor:
     def reset(self) -> None:
         """Forget all state, the law's too; no bias until the next choice."""
         self.law.reset()
-        self._first_ns: int | None = None
-        self._next_plan_ns: int | None = None
+        self._next_plan_ns: int | None = None  # None until the first sample
         self._index: int | None = None  # the reference table point the kite is nearest to
         self._last_ns: int | None = None
         #: choices made, and how many of them were a bias other than (0, 0)
@@ -159,8 +158,7 @@ class ModelPredictiveSupervisor:
             ref = self.law.reference
             self._index = (ref.table_index(gamma) if self._index is None
                            else ref.cross_track(self._index, gamma)[0])
-        if self._first_ns is None:
-            self._first_ns = stamp
+        if self._next_plan_ns is None:
             self._next_plan_ns = stamp + self._start_after_ns
         if stamp >= self._next_plan_ns and gamma is not None and m.is_finite():
             self._next_plan_ns = stamp + self._period_ns

@@ -81,7 +81,6 @@ class PlantPredictor:
         self._mean = MeanWind(wind)
         self._template = KitePlant(plant, self._mean)  # compiled once; copied for every start
         self._chain = plant.tether.model == "chain"
-        self._fractions = (np.arange(self._template.node_count) + 1.0) / self._template.node_count
         self._rest = self._template.rest_lengths
 
     def start(self, measurement: MeasurementSet, steering: float = 0.0) -> PlantModel:
@@ -105,7 +104,7 @@ class PlantPredictor:
         rr = float(np.dot(r, r))
         if not rr > 0.0:
             raise ValueError("kite at the anchor: no model")
-        n = len(self._fractions)
+        n = self._template.node_count
         mean = self._mean.segment(t, t + 1e-3).at(r, t)
         gust = np.asarray(m.apparent_wind, dtype=float) + v - mean
         plant = copy.deepcopy(self._template)
@@ -176,8 +175,8 @@ def load_model(path: str) -> tuple[PlantConfig, WindConfig]:
     (a run's ``config.yaml`` will do; other sections are not read). ConfigError, one line, if
     the file cannot be read, a section is missing or not a mapping, or a value is invalid."""
     data = load_yaml(path)
-    for section in ("plant", "wind"):
-        if not isinstance(data, dict) or not isinstance(data.get(section), dict):
+    for section in ("plant", "wind"):  # load_yaml gives a mapping; each section must be one too
+        if not isinstance(data.get(section), dict):
             raise ConfigError(f"supervisor_model {str(path)!r} has no {section} section: the file must map plant and "
                               f"wind to their settings (a run's config.yaml will do)")
     return PlantConfig.from_dict(data["plant"]), WindConfig.from_dict(data["wind"])
