@@ -60,6 +60,7 @@ from kite_msgs_py.measurement import ns_from_seconds
 from kite_msgs_py.sync import StampSynchronizer
 
 from . import CONTROLLERS, OK, TrackingConfig, config_class, make_controller
+from .supervisor import supervised
 
 __all__ = ["NODE_NAME", "STATUS_NODE", "StartupError", "ControllerNode", "parameter_descriptors",
            "parameters_markdown", "main"]
@@ -156,15 +157,11 @@ def _invalid_value(name: str, value: Any, cls: type[TrackingConfig] | None, exc:
     return StartupError(f"parameter {name} = {value!r} is invalid: {exc}")
 
 
-def _supervised(config: TrackingConfig) -> bool:
-    return getattr(config, "supervisor", "none") != "none"
-
-
 def _node_refuses(config: TrackingConfig, models: dict | None = None) -> str | None:
     """Why this node cannot fly ``config`` (None: it can): the model-predictive supervisor
     needs a prediction model of the kite, which the node reads from ``supervisor_model``
     (once per path: ``models`` caches what was read)."""
-    if _supervised(config):
+    if supervised(config):
         if not config.supervisor_model:
             return (f"supervisor = {config.supervisor!r} needs supervisor_model: a YAML file whose plant and wind "
                     f"sections describe the kite (kite-fly --transport ros writes one)")
@@ -198,7 +195,7 @@ def _build(law: str, config: TrackingConfig, models: dict | None = None):
     """The controller of ``config``: the law, under the supervisor with the model of
     ``supervisor_model`` when ``supervisor`` is on (docs/controller.md, deviation 17)."""
     controller = make_controller(law, config)
-    if _supervised(config):
+    if supervised(config):
         from kite_sim.predictor import supervise
 
         controller = supervise(controller, *_model(config.supervisor_model, models))

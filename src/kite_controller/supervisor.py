@@ -40,11 +40,17 @@ from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
 from .adaptive import AdaptiveController
 from .controller import ControllerOutput
 
-__all__ = ["CRASH_COST", "PredictionModel", "Predictor", "ModelPredictiveSupervisor"]
+__all__ = ["CRASH_COST", "PredictionModel", "Predictor", "ModelPredictiveSupervisor", "supervised"]
 
 #: Cost of every predicted sample a rollout loses to a crash: above any distance on the unit
 #: sphere (≤ 2), so a later crash is always the better rollout.
 CRASH_COST = 10.0
+
+
+def supervised(config) -> bool:
+    """Whether a law's config asks for the supervisor (``supervisor`` ≠ 'none'; the PI law's
+    config has no such field): the one test the runner and the ROS node both make."""
+    return getattr(config, "supervisor", "none") != "none"
 
 
 class PredictionModel(Protocol):

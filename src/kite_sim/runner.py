@@ -161,9 +161,10 @@ class SimulationConfig:
         if self.settings.controller == "none":
             return None
         from kite_controller import make_controller
+        from kite_controller.supervisor import supervised
 
         controller = make_controller(self.settings.controller, self.controller_settings())
-        if getattr(controller.config, "supervisor", "none") == "model_predictive":
+        if supervised(controller.config):
             return self._supervised(controller)
         return controller
 
