@@ -202,15 +202,20 @@ def exp_turbulence(pool) -> dict:
 HOLDOUT_SEEDS = list(range(11, 51))
 
 
+def _j_stats(res: list[dict]) -> dict:
+    """J of (5.2) per run (None unless completed), and its mean, median, count and how many
+    meet the thesis' 0.005."""
+    J = [r["mean_tracking_error"] if r["status"] == "completed" else None for r in res]
+    ok = [j for j in J if j is not None]
+    return {"J": J, "J_mean": float(np.mean(ok)) if ok else None, "J_median": float(np.median(ok)) if ok else None,
+            "completed": len(ok), "below_0.005": sum(j <= 0.005 for j in ok)}
+
+
 def exp_turbulence_holdout(pool) -> dict:
     """The σ = 1.2 experiment of the defaults on 40 seeds never used for tuning (11–50): how
     representative the 10 acceptance seeds are."""
     res = pool.map(fly_summary, [_config(seed=s, turbulence=True) for s in HOLDOUT_SEEDS])
-    J = [r["mean_tracking_error"] if r["status"] == "completed" else None for r in res]
-    ok = [j for j in J if j is not None]
-    out = {"sigma": 1.2, "correlation_rate": 1.0, "duration_s": DURATION, "seeds": HOLDOUT_SEEDS, "J": J,
-           "J_mean": float(np.mean(ok)) if ok else None, "J_median": float(np.median(ok)) if ok else None,
-           "completed": len(ok), "below_0.005": sum(j <= 0.005 for j in ok)}
+    out = {"sigma": 1.2, "correlation_rate": 1.0, "duration_s": DURATION, "seeds": HOLDOUT_SEEDS, **_j_stats(res)}
     _save("turbulence_holdout", out)
     return out
 
@@ -218,12 +223,9 @@ def exp_turbulence_holdout(pool) -> dict:
 SUPERVISED = {"supervisor": "model_predictive"}
 
 
-def _j_stats(res: list[dict]) -> dict:
-    J = [r["mean_tracking_error"] if r["status"] == "completed" else None for r in res]
-    ok = [j for j in J if j is not None]
+def _supervised_stats(res: list[dict]) -> dict:
     plans = [(r.get("supervisor_biased_plans"), r.get("supervisor_plans")) for r in res]
-    return {"J": J, "J_mean": float(np.mean(ok)) if ok else None, "J_median": float(np.median(ok)) if ok else None,
-            "completed": len(ok), "below_0.005": sum(j <= 0.005 for j in ok),
+    return {**_j_stats(res),
             "biased_plan_fraction": [b / n if n else None for b, n in plans] if plans[0][1] is not None else None,
             "steering_at_limit_fraction_mean": float(np.mean([r["steering_at_limit_fraction"] or 0.0 for r in res]))}
 
@@ -239,7 +241,7 @@ def exp_supervised(pool) -> dict:
     for name, seeds in (("seeds", SEEDS), ("holdout", HOLDOUT_SEEDS)):
         for label, ctrl in (("adaptive", {}), ("supervised", SUPERVISED)):
             res = pool.map(fly_summary, [_config(seed=s, turbulence=True, ctrl=ctrl) for s in seeds])
-            out[f"{label}_{name}"] = _j_stats(res)
+            out[f"{label}_{name}"] = _supervised_stats(res)
     calm = pool.map(fly_summary, [_config(), _config(ctrl=SUPERVISED)])
     out["calm"] = {"adaptive": calm[0], "supervised": calm[1]}
     out["wall_s"] = time.perf_counter() - t0
