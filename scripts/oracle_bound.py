@@ -98,10 +98,6 @@ def _controls(u0: float, levels: np.ndarray, per_segment: int, lim: float, du: f
     return out
 
 
-#: the causal planner's gust forecast (kite_sim.wind.DecayingGust, also the supervisor's)
-ExpectedGust = DecayingGust
-
-
 def experiment_config(experiment: str, seed: int, duration: float, steering_limit: float | None = None) -> dict:
     """The acceptance experiment's run: σ = 1.2, δ = 1 turbulence, or calm reel-out at 2 m/s
     from t = REEL_START (``acceptance.py reel``); ``steering_limit`` replaces the thesis'
@@ -197,7 +193,7 @@ def fly_oracle(seed: int, duration: float, horizon: float, segment: float, forec
         if forecast != "exact":
             sample = plant.sample()
             g0 = sample.wind - mean_wind.segment(plant.time, plant.time + DT).at(sample.position, plant.time)
-            fc = ExpectedGust(cl.wind.config, g0 if forecast == "expected" else np.zeros(3), plant.time, rate)
+            fc = DecayingGust(cl.wind.config, g0 if forecast == "expected" else np.zeros(3), plant.time, rate)
         # the law flying on is one candidate; its commands, as levels, seed the search too
         law_cost, law_u = _rollout(plant, index, np.empty(n_steps), track, fc, reel, law, k)
         best, _ = _rollout(plant, index, _controls(u, levels, per, lim, du), track, fc, reel)

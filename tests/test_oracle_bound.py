@@ -50,10 +50,10 @@ def test_cross_track_is_zero_on_the_curve_and_follows_the_lobe_being_flown():
 
 
 def test_expected_gust_is_the_ou_conditional_mean():
-    from kite_sim.wind import WindConfig
+    from kite_sim.wind import DecayingGust, WindConfig
 
     g0 = np.array([1.0, -0.5, 0.25])
-    fc = ob.ExpectedGust(WindConfig(), g0, t_now=10.0, rate=1.0)
+    fc = DecayingGust(WindConfig(), g0, t_now=10.0, rate=1.0)
     seg = fc.segment(10.0, 12.0)
     for t in (10.0, 10.5, 11.0, 12.0):
         wind = seg.at(np.array([0.0, 0.0, 100.0]), t)
@@ -112,7 +112,7 @@ def test_law_copy_flies_the_commands_of_the_closed_loop():
 
 def test_causal_copies_do_not_see_the_real_gusts():
     from kite_sim.runner import ClosedLoop, SimulationConfig
-    from kite_sim.wind import WindConfig
+    from kite_sim.wind import DecayingGust, WindConfig
 
     cl = ClosedLoop(SimulationConfig.from_dict(ob.experiment_config("turbulence", seed=4, duration=5.0)))
     track = ob.CrossTrack(cl.controller.reference)
@@ -120,6 +120,6 @@ def test_causal_copies_do_not_see_the_real_gusts():
     controls = np.full(20, 0.004)
     exact, _ = ob._rollout(cl.plant, index, controls, track)
     again, _ = ob._rollout(cl.plant, index, controls, track)
-    mean, _ = ob._rollout(cl.plant, index, controls, track, ob.ExpectedGust(WindConfig(), np.zeros(3), 0.0, 1.0))
+    mean, _ = ob._rollout(cl.plant, index, controls, track, DecayingGust(WindConfig(), np.zeros(3), 0.0, 1.0))
     assert exact == again and mean != exact
     assert cl.plant.time == 0.0  # the rollouts flew copies
