@@ -91,7 +91,9 @@ def test_zero_biases_fly_the_law_bit_for_bit():
                  supervisor_turn_bias=0.0, supervisor_lateral_bias=0.0)
     assert isinstance(sup.controller, ModelPredictiveSupervisor)
     assert sup.controller.candidates == [(0.0, 0.0)]
-    assert sup.controller.plans == 31  # every 0.5 s from the sample at 5 s to the one at 20 s
+    # due every 0.5 s from the sample at 5 s to the one at 20 s, each in effect 0.4 s
+    # (supervisor_delay) later: the one due at 20 s is still being made
+    assert sup.controller.plans == 30
     assert sup.controller.biased_plans == 0
     assert sup.record.steering == plain.record.steering
     assert sup.summary()["mean_tracking_error"] == plain.summary()["mean_tracking_error"]
@@ -101,7 +103,7 @@ def test_the_choice_is_the_cheapest_rollout_and_the_law_wins_ties():
     cl = _flown(25.0, seed=7, turbulence=True, supervisor="model_predictive", supervisor_start=20.0)
     sup = cl.controller
     assert len(sup.candidates) == 9 and sup.candidates[0] == (0.0, 0.0)
-    assert sup.plans == 11  # samples at 20, 20.5, ..., 25 s
+    assert sup.plans == 10  # due at 20, 20.5, ..., 25 s; the last one takes effect after the run
     costs = sup.last_costs
     best = min(range(9), key=costs.__getitem__)
     expected = sup.candidates[0 if costs[0] <= costs[best] else best]
@@ -133,7 +135,7 @@ def test_the_supervised_law_tracks_better_in_turbulence():
     sup = _flown(60.0, seed=1, turbulence=True, supervisor="model_predictive").summary()
     assert plain["status"] == sup["status"] == "completed"
     assert sup["mean_tracking_error"] < 0.95 * plain["mean_tracking_error"]
-    assert sup["supervisor_plans"] == 97 and 0 < sup["supervisor_biased_plans"] < 97  # from 12 s to 60 s
+    assert sup["supervisor_plans"] == 96 and 0 < sup["supervisor_biased_plans"] < 96  # due 12 s ... 59.5 s
     assert sup["supervisor_failed_plans"] == 0
 
 
@@ -216,7 +218,7 @@ def test_a_failing_model_leaves_the_law_flying_and_is_counted():
     cl.controller = ModelPredictiveSupervisor(
         make_controller("adaptive", {**cfg.controller_settings(), "supervisor_start": 10.0}), _BrokenPredictor())
     cl.run()
-    assert cl.controller.failed_plans == 13 and cl.controller.plans == 0  # 10 s, 10.5 s, ..., 16 s
+    assert cl.controller.failed_plans == 12 and cl.controller.plans == 0  # due 10 s, 10.5 s, ..., 15.5 s
     assert cl.record.steering == plain.record.steering
 
 
@@ -230,3 +232,138 @@ def test_the_lap_position_is_searched_afresh_after_a_gap():
     later = dataclasses.replace(m, stamp_ns=m.stamp_ns + 2_000_000_000, position=far * np.linalg.norm(m.position))
     sup.update(later)
     assert sup._index == ref.table_index(far)  # half a lap on: beyond any window
+
+
+class _RecordingSupervisor(ModelPredictiveSupervisor):
+    """Notes, at every fresh sample, whether a choice was just started and the bias in effect
+    when the law answered."""
+
+    def update(self, m):
+        before = self.plans + self.failed_plans
+        out = super().update(m)
+        self.log.append((int(m.stamp_ns), self._pending is not None, self.plans + self.failed_plans - before,
+                         self.law.bias))
+        return out
+
+
+def _delayed(duration, delay, executor=None, **ctrl):
+    cfg = _cfg(duration, seed=2, turbulence=True, supervisor="model_predictive", supervisor_start=10.0,
+               supervisor_delay=delay, **ctrl)
+    cl = ClosedLoop(cfg)
+    law = make_controller("adaptive", cfg.controller_settings())
+    cl.controller = _RecordingSupervisor(law, PlantPredictor(cfg.plant, cfg.wind, law.config.supervisor_gust_rate),
+                                         executor)
+    cl.controller.log = []
+    cl.run()
+    return cl
+
+
+def test_a_delayed_choice_takes_effect_exactly_d_samples_later_and_a_worker_gives_the_same_commands():
+    from concurrent.futures import ThreadPoolExecutor
+
+    inline = _delayed(14.0, 0.25)  # 0.25 s at 10 Hz: rounded up to 3 samples
+    sup = inline.controller
+    assert sup.delay_samples == 3
+    log = sup.log
+    due = [i for i, (_, pending, _, _) in enumerate(log) if pending and not log[i - 1][1]]
+    done = [i for i, (_, _, made, _) in enumerate(log) if made]
+    assert len(due) == 9 and [log[i][0] for i in due][:2] == [10_000_000_000, 10_500_000_000]  # 10, 10.5, ..., 14 s
+    assert done == [i + 3 for i in due[:len(done)]] and len(done) == 8  # the one due at 14 s is still pending
+    assert sup.plans == 8 and sup.biased_plans > 0 and sup.failed_plans == 0
+    # the bias changes only at the samples where a choice took effect
+    changes = [i for i in range(1, len(log)) if log[i][3] != log[i - 1][3]]
+    assert set(changes) <= set(done) and changes
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        worker = _delayed(14.0, 0.25, executor=pool)
+    assert worker.record.steering == inline.record.steering
+    assert worker.controller.last_costs == sup.last_costs
+    assert len(worker.controller.plan_wait_s) == 8
+
+
+def test_a_choice_that_takes_effect_at_once_is_the_inline_choice():
+    """supervisor_delay 0 (the default) chooses at the sample it is due at, before the law
+    answers it: an executor is not used, and the commands are those without one."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    plain = _delayed(12.0, 0.0)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        worker = _delayed(12.0, 0.0, executor=pool)
+    done = [i for i, (_, pending, made, _) in enumerate(plain.controller.log) if made]
+    assert [plain.controller.log[i][0] for i in done] == [10_000_000_000, 10_500_000_000, 11_000_000_000,
+                                                         11_500_000_000, 12_000_000_000]
+    assert not any(pending for _, pending, _, _ in plain.controller.log)
+    assert worker.record.steering == plain.record.steering
+
+
+def test_a_model_that_fails_in_the_worker_is_counted_when_the_choice_was_due():
+    from concurrent.futures import ThreadPoolExecutor
+
+    plain = _flown(13.0, seed=5, turbulence=True)
+    cfg = _cfg(13.0, seed=5, turbulence=True)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        cl = ClosedLoop(cfg)
+        cl.controller = ModelPredictiveSupervisor(
+            make_controller("adaptive", {**cfg.controller_settings(), "supervisor_start": 10.0,
+                                         "supervisor_delay": 0.2}), _BrokenPredictor(), pool)
+        cl.run()
+    assert cl.controller.failed_plans == 6 and cl.controller.plans == 0  # due 10, ..., 12.5 s; 13 s still pending
+    assert cl.record.steering == plain.record.steering
+
+
+def test_the_delay_must_be_shorter_than_the_period():
+    with pytest.raises(ConfigError, match=r"supervisor_delay = 0\.5 is out of range: must be < supervisor_period = 0\.5"):
+        make_controller("adaptive", {"supervisor": "model_predictive", "supervisor_delay": 0.5})
+    with pytest.raises(ConfigError, match=r"supervisor_delay = -0\.1 is out of range"):
+        make_controller("adaptive", {"supervisor_delay": -0.1})
+
+
+class _SegmentModel:
+    """Records what it is flown: (command, seconds) per advance."""
+
+    def __init__(self):
+        self.segments = []
+
+    def copy(self):
+        twin = _SegmentModel()
+        twin.segments = list(self.segments)
+        return twin
+
+    def advance(self, steering, dt):
+        self.segments.append((steering, dt))
+        return True
+
+
+def test_the_model_is_flown_each_command_the_dead_time_after_the_stamp_it_answers():
+    from kite_controller.supervisor import _Flight
+
+    ms = 1_000_000
+    # D = 130 ms at 10 Hz: the command answering the sample at 0 acts at 130 ms, in the second
+    # interval; two commands already sent act at 30 ms and 100 ms (the latter over [100, ...))
+    flight = _Flight(_SegmentModel(), 0.001, [(30 * ms, 0.002), (100 * ms, 0.003)], 130 * ms)
+    assert flight.fly(0, 0.010, 0.1, 100 * ms)
+    assert flight.fly(100 * ms, 0.020, 0.1, 100 * ms)
+    assert flight.fly(200 * ms, 0.030, 0.1, 100 * ms)
+    got = [(u, round(dt, 12)) for u, dt in flight.model.segments]
+    assert got == [(0.001, 0.03), (0.002, 0.07), (0.003, 0.03), (0.010, 0.07), (0.010, 0.03), (0.020, 0.07)]
+    assert sum(dt for _, dt in flight.model.segments) == pytest.approx(0.3, abs=1e-15)
+    assert list(flight.queue) == [(330 * ms, 0.030)]
+    # no dead time: each command flies the whole interval after the sample it answers, as one step
+    now = _Flight(_SegmentModel(), 0.001, [], 0)
+    now.fly(0, 0.010, 0.1, 100 * ms)
+    now.fly(100 * ms, 0.020, 0.1, 100 * ms)
+    assert now.model.segments == [(0.010, 0.1), (0.020, 0.1)]
+
+
+def test_the_law_reports_the_commands_in_flight_under_its_dead_time():
+    cl = _flown(20.0, seed=2, dead_time=0.25)
+    law = cl.controller
+    stamp = cl.record.stamp_ns[-1]
+    u, later = law.commands_in_flight(stamp)
+    sent = cl.record.steering
+    # answers to the samples at 19.8 and 19.9 s act at 20.05 and 20.15 s, after the last stamp
+    # (20 s; its own answer too, at 20.25 s); the one answering 19.7 s acts from 19.95 s on
+    assert [t for t, _ in later] == [stamp + 50_000_000, stamp + 150_000_000, stamp + 250_000_000]
+    assert [c for _, c in later] == sent[-3:]
+    assert u == sent[-4]
+    plain = _flown(5.0, seed=2).controller
+    assert plain.commands_in_flight(0) == (plain.steering, []) and plain.dead_time_ns == 0

@@ -122,6 +122,12 @@ class AdaptiveControllerConfig(TrackingConfig):
                                         doc="candidate turning-angle biases are 0 and ± this (θ_t moved by it in e)")
     supervisor_lateral_bias: float = param(0.006, ge=0.0, le=0.1, unit="-",
                                            doc="candidate lateral biases are 0 and ± this (μ's set point on the unit sphere)")
+    supervisor_delay: float = param(0.4, ge=0.0, le=10.0, unit="s",
+                                    doc="from the measurement a choice starts at to the sample its bias takes effect at "
+                                        "(rounded up to whole samples); the rollouts fly the bias in effect until then. "
+                                        "0: plan inside the answer to that sample; > 0: kite-controller plans in a "
+                                        "background thread, so the answer is not delayed (set it above the choice's "
+                                        "wall time). Must be < supervisor_period")
     supervisor_start: float = param(12.0, ge=0.0, le=1e6, unit="s",
                                     doc="no supervision for this long after the first sample (the law acquires the reference)")
     supervisor_gust_rate: float = param(1.0, ge=0.0, le=100.0, unit="1/s",
@@ -147,6 +153,9 @@ class AdaptiveControllerConfig(TrackingConfig):
         if self.supervisor_horizon < self.supervisor_period:
             raise ConfigError(f"{self.section}.supervisor_horizon = {self.supervisor_horizon!r} is out of range: must be "
                               f">= supervisor_period = {self.supervisor_period!r} [s]")
+        if self.supervisor_delay >= self.supervisor_period:
+            raise ConfigError(f"{self.section}.supervisor_delay = {self.supervisor_delay!r} is out of range: must be "
+                              f"< supervisor_period = {self.supervisor_period!r} [s]")
         if self.remedy == "projection":
             worst = max(abs(self.initial_cx), abs(self.initial_cy), abs(self.initial_cz)) * self.initial_weight_scale
             if worst > self.projection_bound:
@@ -391,6 +400,27 @@ class AdaptiveController(TrackingController):
             # estimator interval that ends there must not learn from it (as for the preview)
             self._bias_step = True
         self._turn_bias, self._lateral_bias = turn, lateral
+
+    def commands_in_flight(self, stamp_ns: int) -> tuple[float, list[tuple[int, float]]]:
+        """The command [rad] acting on the kite from ``stamp_ns`` on (one that acts at that very
+        instant included) and the (time it acts [ns], command [rad]) of those sent but acting later, under the law's ``dead_time`` D (each
+        command acts D after the stamp it answers). With D = 0 every command acts at once:
+        (the last command sent, [])."""
+        if not self._dead_ns:
+            return self.steering, []
+        u = self._u_effective
+        later = []
+        for acts_ns, command in self._in_flight:
+            if acts_ns <= stamp_ns:
+                u = command
+            else:
+                later.append((acts_ns, command))
+        return u, later
+
+    @property
+    def dead_time_ns(self) -> int:
+        """D of ``dead_time`` [ns]: from a measurement's stamp to when the command answering it acts."""
+        return self._dead_ns
 
     @property
     def bias(self) -> tuple[float, float]:

@@ -23,8 +23,14 @@ The model is a :class:`Predictor` (a protocol; ``kite_sim.predictor.PlantPredict
 the point-mass plant of chapter 3 from one measurement set), so this module stays free of
 the simulator. Nothing here imports rclpy.
 
-Cost: 9 rollouts of 4 s every 0.5 s. In-process the planning takes no simulated time; a
-real-time deployment must plan beside the control loop (see docs/controller.md).
+Timing: a choice may take effect ``supervisor_delay`` after the measurement it starts from;
+the rollouts fly the bias in effect until then, and the choice can be computed beside the
+loop (an executor; kite-controller runs one worker thread), so on hardware the answer to a
+sample never waits for the 9 rollouts of 4 s. The model's commands act the law's
+``dead_time`` after the stamp they answer, as in the loop it predicts.
+
+Cost: 9 rollouts of 4 s every 0.5 s, ~0.1-0.2 s of CPU. In-process the planning takes no
+simulated time.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ import collections
 import copy
 import math
 import time
+from concurrent.futures import Executor, Future
 from typing import Any, Protocol
 
 from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
@@ -40,7 +47,7 @@ from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
 from .adaptive import AdaptiveController
 from .controller import ControllerOutput
 
-__all__ = ["CRASH_COST", "PredictionModel", "Predictor", "ModelPredictiveSupervisor", "supervised"]
+__all__ = ["CRASH_COST", "PredictionModel", "Predictor", "ModelPredictiveSupervisor", "choose_bias", "supervised"]
 
 #: Cost of every predicted sample a rollout loses to a crash: above any distance on the unit
 #: sphere (≤ 2), so a later crash is always the better rollout.
@@ -83,22 +90,36 @@ class ModelPredictiveSupervisor:
     controller. The law's config gives the supervisor's settings (``supervisor_*`` fields of
     :class:`.adaptive.AdaptiveControllerConfig`).
 
+    A choice starts from the measurement set it is due at and takes effect
+    ``supervisor_delay`` later, rounded up to whole samples (d samples; 0: at once). The
+    rollouts fly the bias in effect over those d samples, so the choice is made for the
+    instant it acts. With d > 0 the choice can be computed beside the loop: give an
+    ``executor`` (one worker, e.g. ``concurrent.futures.ThreadPoolExecutor(1)``) and the
+    answer to a sample never waits for planning, unless a choice takes longer than d samples,
+    in which case the d-th sample waits for it (``plan_wait_s``). The choice is computed from
+    a copy of the state taken when it was due, so with or without an executor the same
+    measurements give the same commands.
+
     Parameters
     ----------
     law : AdaptiveController
         The law that flies; its bias is what the supervisor sets. It is reset here (the
         supervisor's own state starts with it).
     predictor : Predictor
-        The prediction model.
+        The prediction model. With an executor it is used from the worker, one choice at a
+        time.
+    executor : concurrent.futures.Executor, optional
+        Where choices with d > 0 are computed (None: inline, at the sample they are due at).
     """
 
     name = "adaptive"
 
-    def __init__(self, law: AdaptiveController, predictor: Predictor) -> None:
+    def __init__(self, law: AdaptiveController, predictor: Predictor, executor: Executor | None = None) -> None:
         if not isinstance(law, AdaptiveController):
             raise ValueError(f"the supervisor needs the adaptive law, not {type(law).__name__}")
         self.law = law
         self.predictor = predictor
+        self.executor = executor
         cfg = law.config
         bt, bm = cfg.supervisor_turn_bias, cfg.supervisor_lateral_bias
         #: the candidate (turning-angle [rad], lateral [-]) biases, the law itself first
@@ -110,6 +131,8 @@ class ModelPredictiveSupervisor:
         self._dt = 1.0 / cfg.rate
         self._dt_ns = ns_from_seconds(self._dt)
         self._steps = max(1, round(cfg.supervisor_horizon / self._dt))
+        #: samples from the one a choice is due at to the one its bias takes effect at
+        self.delay_samples = math.ceil(cfg.supervisor_delay * cfg.rate - 1e-9)
         self._start_after_ns = ns_from_seconds(cfg.supervisor_start)
         self._timeout_ns = ns_from_seconds(cfg.measurement_timeout)
         self.reset()
@@ -133,11 +156,17 @@ class ModelPredictiveSupervisor:
         return getattr(self.law, name)
 
     def reset(self) -> None:
-        """Forget all state, the law's too; no bias until the next choice."""
+        """Forget all state, the law's too; no bias until the next choice (one being computed
+        is dropped)."""
         self.law.reset()
+        pending = getattr(self, "_pending", None)
+        if pending is not None and isinstance(pending[1], Future):
+            pending[1].cancel()  # not started yet: the worker is free for the next choice at once
         self._next_plan_ns: int | None = None  # None until the first sample
         self._index: int | None = None  # the reference table point the kite is nearest to
         self._last_ns: int | None = None
+        #: the choice being made: [samples until it takes effect, its Future or its result]
+        self._pending: list | None = None
         #: choices made, and how many of them were a bias other than (0, 0)
         self.plans = 0
         self.biased_plans = 0
@@ -145,6 +174,9 @@ class ModelPredictiveSupervisor:
         self.last_costs: list[float] | None = None
         #: wall time of the last 10 000 choices [s] (for the benchmark: must stay below the period to plan in real time)
         self.plan_wall_s: collections.deque[float] = collections.deque(maxlen=10_000)
+        #: how long the sample a choice takes effect at waited for it [s], last 10 000 (0 when it was ready)
+        self.plan_wait_s: collections.deque[float] = collections.deque(maxlen=10_000)
+        self.plan_wait_max_s = 0.0  #: the longest of those waits since the reset [s]
         #: choices given up because the model could not be started or a rollout failed (the bias is kept)
         self.failed_plans = 0
 
@@ -152,7 +184,8 @@ class ModelPredictiveSupervisor:
         return self.law.stale(now_ns)
 
     def update(self, m: MeasurementSet) -> ControllerOutput:
-        """Re-choose the bias if one is due, then answer ``m`` with the law."""
+        """Put a choice into effect if it is due, start the next one if it is due, then answer
+        ``m`` with the law."""
         stamp = int(m.stamp_ns)
         if self._last_ns is not None and stamp <= self._last_ns:
             return self.law.update(m)  # the law answers a stale stamp with a held command
@@ -164,22 +197,52 @@ class ModelPredictiveSupervisor:
             ref = self.law.reference
             self._index = (ref.table_index(gamma) if self._index is None
                            else ref.cross_track(self._index, gamma)[0])
+        if self._pending is not None:
+            self._pending[0] -= 1
+            if self._pending[0] <= 0:
+                self._take_effect()
         if self._next_plan_ns is None:
             self._next_plan_ns = stamp + self._start_after_ns
         if stamp >= self._next_plan_ns and gamma is not None and m.is_finite():
             self._next_plan_ns = stamp + self._period_ns
-            self._choose(m)
+            if self._pending is not None:  # samples were lost: the last choice is overdue
+                self._take_effect()
+            self._start_choice(m)
         return self.law.update(m)
 
     # ------------------------------------------------------------------ planning
-    def _choose(self, m: MeasurementSet) -> None:
+    def _start_choice(self, m: MeasurementSet) -> None:
+        law = self.law
+        # the reference tables and the basis are read-only: share them, copy the state
+        snapshot = copy.deepcopy(law, {id(law.reference): law.reference, id(law.spline): law.spline})
+        args = (snapshot, self.predictor, m, self._index, self.candidates, self.delay_samples, self._steps,
+                self._dt, self._dt_ns)
+        if self.delay_samples > 0 and self.executor is not None:
+            self._pending = [self.delay_samples, self.executor.submit(choose_bias, *args)]
+        else:
+            try:
+                outcome = choose_bias(*args)
+            except Exception as exc:  # noqa: BLE001 - reported when the choice would have taken effect
+                outcome = exc
+            self._pending = [self.delay_samples, outcome]
+            if self.delay_samples == 0:
+                self._take_effect()
+
+    def _take_effect(self) -> None:
+        outcome = self._pending[1]
+        self._pending = None
         t0 = time.perf_counter()
         try:
-            start = self.predictor.start(m, self.law.steering)
-            costs = [self._rollout(start, m, bias) for bias in self.candidates]
+            if isinstance(outcome, Exception):
+                raise outcome
+            costs, wall = outcome.result() if isinstance(outcome, Future) else outcome
         except Exception:  # noqa: BLE001 - a model that fails must not cost the answer: the law flies on
             self.failed_plans += 1
             return
+        finally:
+            wait = time.perf_counter() - t0
+            self.plan_wait_s.append(wait)
+            self.plan_wait_max_s = max(self.plan_wait_max_s, wait)
         best = min(range(len(costs)), key=costs.__getitem__)
         if not costs[0] > costs[best]:  # the law itself wins ties
             best = 0
@@ -187,32 +250,89 @@ class ModelPredictiveSupervisor:
         self.plans += 1
         self.biased_plans += best != 0
         self.law.set_bias(*self.candidates[best])
-        self.plan_wall_s.append(time.perf_counter() - t0)
+        self.plan_wall_s.append(wall)
 
-    def _rollout(self, start: PredictionModel, m: MeasurementSet, bias: tuple[float, float]) -> float:
-        """Σ cross-track distance of the law flying with ``bias`` on a copy of the model."""
-        law = self.law
-        # the reference tables and the basis are read-only: share them, copy the state
-        twin = copy.deepcopy(law, {id(law.reference): law.reference, id(law.spline): law.spline})
-        twin.set_bias(*bias)
-        model = start.copy()
-        ref = law.reference
-        index = self._index
-        u = twin.update(m).steering
-        stamp = int(m.stamp_ns)
-        cost = 0.0
-        for i in range(self._steps):
-            if not model.advance(u, self._dt):
-                return cost + CRASH_COST * (self._steps - i)
-            stamp += self._dt_ns
-            sample = model.measurement(stamp)
-            gamma = _unit(sample.position)
-            if gamma is None:
-                return cost + CRASH_COST * (self._steps - i)
-            index, distance = ref.cross_track(index, gamma)
-            cost += distance
-            u = twin.update(sample).steering
-        return cost
+
+class _Flight:
+    """A prediction model and the commands sent to it but not yet acting: each command acts
+    ``dead_ns`` after the stamp of the sample it answers (the law's ``dead_time``; 0: at once),
+    as in the loop being predicted."""
+
+    __slots__ = ("model", "u", "queue", "dead_ns")
+
+    def __init__(self, model: PredictionModel, u: float, queue: list[tuple[int, float]], dead_ns: int) -> None:
+        self.model, self.u, self.queue, self.dead_ns = model, u, collections.deque(queue), dead_ns
+
+    def copy(self) -> "_Flight":
+        return _Flight(self.model.copy(), self.u, list(self.queue), self.dead_ns)
+
+    def fly(self, stamp_ns: int, command: float, dt: float, dt_ns: int) -> bool:
+        """Send ``command`` in answer to the sample at ``stamp_ns`` and fly to the next one,
+        ``dt`` [s] = ``dt_ns`` later; False once the model has crashed or diverged."""
+        queue = self.queue
+        queue.append((stamp_ns + self.dead_ns, command))
+        t, end = stamp_ns, stamp_ns + dt_ns
+        while True:
+            while queue and queue[0][0] <= t:  # a command acting at t acts over [t, ...)
+                self.u = queue.popleft()[1]
+            if not queue or queue[0][0] >= end:
+                return self.model.advance(self.u, dt if t == stamp_ns else (end - t) * 1e-9)
+            if not self.model.advance(self.u, (queue[0][0] - t) * 1e-9):
+                return False
+            t = queue[0][0]
+
+
+def choose_bias(law: AdaptiveController, predictor: Predictor, m: MeasurementSet, index: int | None,
+                candidates: list[tuple[float, float]], delay_samples: int, steps: int, dt: float,
+                dt_ns: int) -> tuple[list[float], float]:
+    """The cost of each candidate bias: Σ cross-track distance of the ``steps`` predicted
+    samples after it takes effect, ``delay_samples`` after ``m``, with the law flying its
+    present bias until then (a crash costs :data:`CRASH_COST` per sample lost). The model's
+    commands act the law's ``dead_time`` after the stamp they answer, those already sent
+    included. ``law`` is a copy the caller no longer uses; it is flown. Returns (costs, wall
+    time [s])."""
+    t0 = time.perf_counter()
+    ref = law.reference
+    stamp = int(m.stamp_ns)
+    u, queue = law.commands_in_flight(stamp)
+    flight = _Flight(predictor.start(m, u), u, queue, law.dead_time_ns)
+    sample = m
+    for i in range(delay_samples):  # common to every candidate: flown once
+        if not flight.fly(stamp, law.update(sample).steering, dt, dt_ns):
+            return [CRASH_COST] * len(candidates), time.perf_counter() - t0
+        stamp += dt_ns
+        sample = flight.model.measurement(stamp)
+        gamma = _unit(sample.position)
+        if gamma is None:
+            return [CRASH_COST] * len(candidates), time.perf_counter() - t0
+        index = ref.cross_track(index, gamma)[0]
+    costs = [_rollout(law, flight, sample, index, bias, steps, dt, dt_ns) for bias in candidates]
+    return costs, time.perf_counter() - t0
+
+
+def _rollout(law: AdaptiveController, start: _Flight, m: MeasurementSet, index: int | None,
+             bias: tuple[float, float], steps: int, dt: float, dt_ns: int) -> float:
+    """Σ cross-track distance of a copy of ``law`` flying with ``bias`` on a copy of the
+    flight, from the sample ``m`` it is at."""
+    twin = copy.deepcopy(law, {id(law.reference): law.reference, id(law.spline): law.spline})
+    twin.set_bias(*bias)
+    flight = start.copy()
+    ref = law.reference
+    stamp = int(m.stamp_ns)
+    u = twin.update(m).steering
+    cost = 0.0
+    for i in range(steps):
+        if not flight.fly(stamp, u, dt, dt_ns):
+            return cost + CRASH_COST * (steps - i)
+        stamp += dt_ns
+        sample = flight.model.measurement(stamp)
+        gamma = _unit(sample.position)
+        if gamma is None:
+            return cost + CRASH_COST * (steps - i)
+        index, distance = ref.cross_track(index, gamma)
+        cost += distance
+        u = twin.update(sample).steering
+    return cost
 
 
 def _unit(r) -> tuple[float, float, float] | None:

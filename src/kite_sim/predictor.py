@@ -182,9 +182,10 @@ def load_model(path: str) -> tuple[PlantConfig, WindConfig]:
     return PlantConfig.from_dict(data["plant"]), WindConfig.from_dict(data["wind"])
 
 
-def supervise(law, plant: PlantConfig, wind: WindConfig):
+def supervise(law, plant: PlantConfig, wind: WindConfig, executor=None):
     """``law`` (the adaptive law) under the model-predictive supervisor, its model ``plant`` in
-    the mean ``wind`` (``kite_controller.supervisor``; the law's config gives the settings)."""
+    the mean ``wind`` (``kite_controller.supervisor``; the law's config gives the settings),
+    its choices computed on ``executor`` when they take effect later (None: inline)."""
     from kite_controller.supervisor import ModelPredictiveSupervisor
 
-    return ModelPredictiveSupervisor(law, PlantPredictor(plant, wind, law.config.supervisor_gust_rate))
+    return ModelPredictiveSupervisor(law, PlantPredictor(plant, wind, law.config.supervisor_gust_rate), executor)
