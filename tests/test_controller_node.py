@@ -527,6 +527,11 @@ def test_the_supervisor_model_is_read_once_and_flies_the_law_until_the_first_cho
     # no choice before supervisor_start (12 s): the supervised node answers as the law does
     expected = model_outputs("adaptive", {**params, "P": 0.2}, sets)
     assert [u for _, u in h.steering] == [o.steering for o in expected]
+    # its counters are on /diagnostics (no choice made yet, none waited for)
+    diag = h.wait_diag(lambda s: s["values"].get("supervisor_plans") == "0", 5.0, "the supervisor's counters",
+                       start=0)[2]
+    assert diag["values"]["supervisor_failed_plans"] == "0" and diag["values"]["supervisor_plan_ms_last"] == ""
+    assert float(diag["values"]["supervisor_wait_ms_max"]) == 0.0
     # a path that was never read is read when set, and refused if it is not there
     (result,) = h.set_parameters([Parameter("supervisor_model", Parameter.Type.STRING, str(tmp_path / "gone.yaml"))])
     assert not result.successful and "does not exist" in result.reason

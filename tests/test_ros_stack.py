@@ -233,12 +233,15 @@ def test_latency_compensation_flies_on_the_ros_graph_as_in_process(tmp_path):
     assert [v for _, v in plain[topics.STEERING]] != [v for _, v in a[topics.STEERING]]
 
 
-def test_supervisor_flies_on_the_ros_graph_as_in_process(tmp_path):
+@pytest.mark.parametrize("delay", [0.0, 0.2])
+def test_supervisor_flies_on_the_ros_graph_as_in_process(tmp_path, delay):
     """--supervise: kite-controller reads the run's plant as its prediction model from the file
     kite-fly writes (ros/supervisor_model.yaml), so its choices, and the bags, are the
-    in-process loop's value for value; and the steering differs from the law alone's."""
+    in-process loop's value for value; and the steering differs from the law alone's. With a
+    supervisor_delay the node computes the choices in its background worker, the in-process
+    loop inline: the same values."""
     run = tmp_path / "run.yaml"
-    run.write_text("controller: {supervisor_start: 2.0, supervisor_horizon: 2.0}\n")
+    run.write_text(f"controller: {{supervisor_start: 2.0, supervisor_horizon: 2.0, supervisor_delay: {delay}}}\n")
     opts = ("--duration", "6", "--turbulence", "1.2", "--seed", "1", "--config", str(run))
     inprocess(tmp_path / "plain", *opts)
     ref = inprocess(tmp_path / "inprocess", *opts, "--supervise")

@@ -38,6 +38,7 @@ import sys
 import time
 import typing
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 from typing import Any
 
@@ -79,6 +80,10 @@ _INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
 _TYPE_TEXT = {float: "a floating-point number", int: "an integer", str: "a string", bool: "true or false"}
 _ROS_TYPE = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_INTEGER,
              str: ParameterType.PARAMETER_STRING, bool: ParameterType.PARAMETER_BOOL}
+
+
+#: the interpreter's thread switch interval while a supervisor plans beside the data path [s]
+PLANNER_SWITCH_INTERVAL_S = 0.0005
 
 
 class StartupError(RuntimeError):
@@ -191,14 +196,15 @@ def _model(path: str, models: dict | None):
     return model
 
 
-def _build(law: str, config: TrackingConfig, models: dict | None = None):
+def _build(law: str, config: TrackingConfig, models: dict | None = None, planner=None):
     """The controller of ``config``: the law, under the supervisor with the model of
-    ``supervisor_model`` when ``supervisor`` is on (docs/controller.md, deviation 17)."""
+    ``supervisor_model`` when ``supervisor`` is on (docs/controller.md, deviation 17), its
+    choices computed on ``planner`` (an executor; None: inside the answer to a sample)."""
     controller = make_controller(law, config)
     if supervised(config):
         from kite_sim.predictor import supervise
 
-        controller = supervise(controller, *_model(config.supervisor_model, models))
+        controller = supervise(controller, *_model(config.supervisor_model, models), planner)
     return controller
 
 
@@ -234,6 +240,9 @@ class ControllerNode(LifecycleNode):
         except ConfigError as exc:
             raise StartupError(str(exc)) from None
         self._models: dict = {}  # supervisor_model path -> (plant, wind), read once
+        # the supervisor's choices with supervisor_delay > 0 are computed here, beside the data
+        # path (one worker: one choice at a time); made on first use
+        self._planner: ThreadPoolExecutor | None = None
         refusal = _node_refuses(config, self._models)
         if refusal:
             raise StartupError(refusal)
@@ -429,7 +438,7 @@ class ControllerNode(LifecycleNode):
                 if refusal:
                     return SetParametersResult(successful=False, reason=refusal)
                 if candidate != self._config:  # build before storing: a refused value stores nothing
-                    built = _build(self._law, candidate, self._models)
+                    built = _build(self._law, candidate, self._models, self._planner_for(candidate))
             except (ConfigError, TypeError) as exc:
                 return SetParametersResult(successful=False, reason=str(exc))
             except Exception as exc:  # noqa: BLE001 - a value the law cannot use must not kill the node
@@ -444,7 +453,8 @@ class ControllerNode(LifecycleNode):
     def _apply(self, config: TrackingConfig, controller=None) -> None:
         """(Re)build the controller from a validated config: a full reset of its state."""
         self._config = config
-        self._controller = controller if controller is not None else _build(self._law, config, self._models)
+        self._controller = (controller if controller is not None
+                            else _build(self._law, config, self._models, self._planner_for(config)))
         self._answered = False
         self._timeout_ns = ns_from_seconds(config.measurement_timeout)
         self._sync.horizon_ns = self._timeout_ns
@@ -453,6 +463,24 @@ class ControllerNode(LifecycleNode):
             if self._timer is not None:
                 self.destroy_timer(self._timer)
             self._timer = self.create_timer(period, self._on_tick)
+
+    def _planner_for(self, config: TrackingConfig) -> ThreadPoolExecutor | None:
+        """The background worker of a supervisor whose choices take effect later
+        (``supervisor_delay`` > 0); None where a choice is computed inside the answer."""
+        if not (supervised(config) and config.supervisor_delay > 0.0):
+            return None
+        if self._planner is None:
+            self._planner = ThreadPoolExecutor(max_workers=1, thread_name_prefix="supervisor")
+            # the worker holds the GIL for CPython's switch interval (5 ms) at a time: a set
+            # arriving meanwhile would wait that long for each of the data path's GIL takes
+            sys.setswitchinterval(min(sys.getswitchinterval(), PLANNER_SWITCH_INTERVAL_S))
+        return self._planner
+
+    def destroy_node(self) -> None:
+        if getattr(self, "_planner", None) is not None:  # a choice being computed is dropped, not waited for
+            self._planner.shutdown(wait=False, cancel_futures=True)
+            self._planner = None
+        super().destroy_node()
 
     @property
     def config(self) -> TrackingConfig:
@@ -677,6 +705,15 @@ class ControllerNode(LifecycleNode):
             "command_us_last": self._command_ns_last / 1000.0,
             "command_us_max": self._command_ns_max / 1000.0,
         }
+        sup = self._controller
+        if hasattr(sup, "plan_wait_s"):  # the supervisor's health: is it choosing, in time?
+            values.update({
+                "supervisor_plans": sup.plans,
+                "supervisor_biased_plans": sup.biased_plans,
+                "supervisor_failed_plans": sup.failed_plans,
+                "supervisor_plan_ms_last": sup.plan_wall_s[-1] * 1e3 if sup.plan_wall_s else "",
+                "supervisor_wait_ms_max": sup.plan_wait_max_s * 1e3,
+            })
         st = diagnostics.status(STATUS_NODE, level, message, values, hardware_id=self.get_fully_qualified_name())
         self._pub_diag.publish(diagnostics.array(now, [st]))
         self._level = level

@@ -43,7 +43,9 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--supervise", action="store_true",
                    help="adaptive law: the model-predictive supervisor re-chooses a bias of the law's error every "
                         "0.5 s from 4-s rollouts of the law on a model of the kite (controller.supervisor = "
-                        "model_predictive; the run's plant is the model; ~4-6x real time in-process)")
+                        "model_predictive; the run's plant is the model; each choice acts supervisor_delay = 0.4 s "
+                        "after the sample it starts from, so kite-controller computes it beside the loop; with "
+                        "--compensate-latency the model flies the dead time too; ~2.5-6x real time in-process)")
     p.add_argument("--reel-speed", type=float, metavar="M_S", help="reel speed, reel-out positive [m/s] (default 0)")
     p.add_argument("--reel-start", type=float, metavar="S",
                    help="the winch starts reeling at this sim time [s] (default 0; Fig 5.3 runs: 30, after settling)")
