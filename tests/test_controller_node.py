@@ -666,3 +666,39 @@ def test_docs_list_every_declared_parameter():
             assert f"| `{name}` |" in text, f"docs/controller_node.md lacks {name}; regenerate with parameters_markdown()"
         # the whole table, ranges and defaults included, as generated from the config
         assert parameters_markdown(cls) in text, f"docs/controller_node.md's {cls.__name__} table is stale"
+
+
+def test_the_supervisor_worker_lives_with_the_node_and_the_switch_interval_is_restored(tmp_path, monkeypatch):
+    """In-process: a supervised node with supervisor_delay > 0 makes its worker thread when it
+    builds the controller, shortens the interpreter's switch interval meanwhile, keeps the one
+    worker over a rebuild, and on destroy shuts it
+    down and restores the interval; with the delay at 0 it makes none."""
+    from kite_controller.node import PLANNER_SWITCH_INTERVAL_S, ControllerNode
+
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    model = tmp_path / "model.yaml"
+    model.write_text("plant: {kite: {mass: 13.0}}\nwind: {speed: 6.0}\n")
+    before = sys.getswitchinterval()
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=1 + (os.getpid() * 7 + next(_COUNTER) * 11) % 101)
+    try:
+        overrides = [Parameter("supervisor", Parameter.Type.STRING, "model_predictive"),
+                     Parameter("supervisor_model", Parameter.Type.STRING, str(model))]
+        node = ControllerNode(context=context, parameter_overrides=overrides)
+        worker = node._planner
+        assert worker is not None and node.controller.executor is worker
+        assert sys.getswitchinterval() == PLANNER_SWITCH_INTERVAL_S
+        old = node.controller
+        (result,) = node.set_parameters([Parameter("P", Parameter.Type.DOUBLE, 0.2)])
+        assert result.successful, result.reason
+        assert node.controller is not old and node.controller.executor is worker
+        node.destroy_node()
+        assert node._planner is None and worker._shutdown
+        assert sys.getswitchinterval() == before
+        inline = ControllerNode(context=context, parameter_overrides=[
+            *overrides, Parameter("supervisor_delay", Parameter.Type.DOUBLE, 0.0)])
+        assert inline._planner is None and inline.controller.executor is None
+        assert sys.getswitchinterval() == before
+        inline.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)

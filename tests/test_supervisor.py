@@ -285,9 +285,14 @@ def test_a_choice_that_takes_effect_at_once_is_the_inline_choice():
     answers it: an executor is not used, and the commands are those without one."""
     from concurrent.futures import ThreadPoolExecutor
 
+    class Refusing(ThreadPoolExecutor):
+        def submit(self, *args, **kwargs):
+            raise AssertionError("a choice that acts at once was sent to the worker")
+
     plain = _delayed(12.0, 0.0)
-    with ThreadPoolExecutor(max_workers=1) as pool:
+    with Refusing(max_workers=1) as pool:
         worker = _delayed(12.0, 0.0, executor=pool)
+    assert worker.controller.plans == plain.controller.plans == 5 and worker.controller.failed_plans == 0
     done = [i for i, (_, pending, made, _) in enumerate(plain.controller.log) if made]
     assert [plain.controller.log[i][0] for i in done] == [10_000_000_000, 10_500_000_000, 11_000_000_000,
                                                          11_500_000_000, 12_000_000_000]
@@ -367,3 +372,25 @@ def test_the_law_reports_the_commands_in_flight_under_its_dead_time():
     assert u == sent[-4]
     plain = _flown(5.0, seed=2).controller
     assert plain.commands_in_flight(0) == (plain.steering, []) and plain.dead_time_ns == 0
+    # D a whole number of samples: the answer to the sample 0.2 s back acts at this very stamp,
+    # which the sample does not show yet (its acceleration is from before): it is still in flight
+    whole = _flown(20.0, seed=2, dead_time=0.2)
+    stamp = whole.record.stamp_ns[-1]
+    u, later = whole.controller.commands_in_flight(stamp)
+    assert [t for t, _ in later] == [stamp, stamp + 100_000_000, stamp + 200_000_000]
+    assert [c for _, c in later] == whole.record.steering[-3:] and u == whole.record.steering[-4]
+
+
+def test_a_choice_made_before_a_gap_is_dropped():
+    """A choice due just before the measurements stop is not put into effect after they return
+    (> measurement_timeout later): the flight it was made for is gone."""
+    cl = _flown(30.0, seed=2)
+    law = make_controller("adaptive", {"supervisor_start": 0.0, "supervisor_delay": 0.3})
+    sup = ModelPredictiveSupervisor(law, PlantPredictor(cl.config.plant, cl.config.wind, 1.0))
+    m = _last_measurement(cl)
+    sup.update(m)  # the first sample: a choice is due (supervisor_start 0) and starts
+    assert sup._pending is not None and sup.plans == 0
+    later = dataclasses.replace(m, stamp_ns=m.stamp_ns + 2_000_000_000)
+    sup.update(later)
+    assert sup.plans == 0 and sup.failed_plans == 0  # dropped, not put into effect
+    assert sup._pending is not None and sup._pending[0] == later.stamp_ns + 300_000_000  # a fresh one

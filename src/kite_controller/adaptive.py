@@ -402,16 +402,17 @@ class AdaptiveController(TrackingController):
         self._turn_bias, self._lateral_bias = turn, lateral
 
     def commands_in_flight(self, stamp_ns: int) -> tuple[float, list[tuple[int, float]]]:
-        """The command [rad] acting on the kite from ``stamp_ns`` on (one that acts at that very
-        instant included) and the (time it acts [ns], command [rad]) of those sent but acting later, under the law's ``dead_time`` D (each
-        command acts D after the stamp it answers). With D = 0 every command acts at once:
-        (the last command sent, [])."""
+        """The command [rad] the sample stamped ``stamp_ns`` shows the kite under, and the (time
+        it acts [ns], command [rad]) of those sent but not in that sample, under the law's
+        ``dead_time`` D (each command acts D after the stamp it answers). One that acts at the
+        very stamp is not in the sample yet (as for the law's own compensation), so it is in
+        the list. With D = 0 every command acts at once: (the last command sent, [])."""
         if not self._dead_ns:
             return self.steering, []
         u = self._u_effective
         later = []
         for acts_ns, command in self._in_flight:
-            if acts_ns <= stamp_ns:
+            if acts_ns < stamp_ns:
                 u = command
             else:
                 later.append((acts_ns, command))

@@ -61,7 +61,7 @@ from kite_msgs_py.measurement import ns_from_seconds
 from kite_msgs_py.sync import StampSynchronizer
 
 from . import CONTROLLERS, OK, TrackingConfig, config_class, make_controller
-from .supervisor import supervised
+from .supervisor import ModelPredictiveSupervisor, supervised
 
 __all__ = ["NODE_NAME", "STATUS_NODE", "StartupError", "ControllerNode", "parameter_descriptors",
            "parameters_markdown", "main"]
@@ -243,6 +243,7 @@ class ControllerNode(LifecycleNode):
         # the supervisor's choices with supervisor_delay > 0 are computed here, beside the data
         # path (one worker: one choice at a time); made on first use
         self._planner: ThreadPoolExecutor | None = None
+        self._switch_interval_before: float | None = None  # the interpreter's, restored with the worker
         refusal = _node_refuses(config, self._models)
         if refusal:
             raise StartupError(refusal)
@@ -453,6 +454,9 @@ class ControllerNode(LifecycleNode):
     def _apply(self, config: TrackingConfig, controller=None) -> None:
         """(Re)build the controller from a validated config: a full reset of its state."""
         self._config = config
+        old = getattr(self, "_controller", None)
+        if isinstance(old, ModelPredictiveSupervisor):  # its choice being made must not hold up the worker
+            old.cancel()
         self._controller = (controller if controller is not None
                             else _build(self._law, config, self._models, self._planner_for(config)))
         self._answered = False
@@ -473,13 +477,15 @@ class ControllerNode(LifecycleNode):
             self._planner = ThreadPoolExecutor(max_workers=1, thread_name_prefix="supervisor")
             # the worker holds the GIL for CPython's switch interval (5 ms) at a time: a set
             # arriving meanwhile would wait that long for each of the data path's GIL takes
-            sys.setswitchinterval(min(sys.getswitchinterval(), PLANNER_SWITCH_INTERVAL_S))
+            self._switch_interval_before = sys.getswitchinterval()
+            sys.setswitchinterval(min(self._switch_interval_before, PLANNER_SWITCH_INTERVAL_S))
         return self._planner
 
     def destroy_node(self) -> None:
         if getattr(self, "_planner", None) is not None:  # a choice being computed is dropped, not waited for
             self._planner.shutdown(wait=False, cancel_futures=True)
             self._planner = None
+            sys.setswitchinterval(self._switch_interval_before)
         super().destroy_node()
 
     @property

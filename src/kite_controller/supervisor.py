@@ -159,14 +159,12 @@ class ModelPredictiveSupervisor:
         """Forget all state, the law's too; no bias until the next choice (one being computed
         is dropped)."""
         self.law.reset()
-        pending = getattr(self, "_pending", None)
-        if pending is not None and isinstance(pending[1], Future):
-            pending[1].cancel()  # not started yet: the worker is free for the next choice at once
+        self.cancel()
         self._next_plan_ns: int | None = None  # None until the first sample
         self._index: int | None = None  # the reference table point the kite is nearest to
         self._last_ns: int | None = None
-        #: the choice being made: [samples until it takes effect, its Future or its result]
-        self._pending: list | None = None
+        #: the choice being made: (the stamp it takes effect at [ns], its Future, result or exception)
+        self._pending: tuple | None = None
         #: choices made, and how many of them were a bias other than (0, 0)
         self.plans = 0
         self.biased_plans = 0
@@ -180,6 +178,13 @@ class ModelPredictiveSupervisor:
         #: choices given up because the model could not be started or a rollout failed (the bias is kept)
         self.failed_plans = 0
 
+    def cancel(self) -> None:
+        """Drop the choice being made, if any (a worker that has not started it never will)."""
+        pending = self.__dict__.get("_pending")  # not the law's attribute of that name
+        if pending is not None and isinstance(pending[1], Future):
+            pending[1].cancel()
+        self._pending = None
+
     def stale(self, now_ns: int) -> ControllerOutput:
         return self.law.stale(now_ns)
 
@@ -191,16 +196,17 @@ class ModelPredictiveSupervisor:
             return self.law.update(m)  # the law answers a stale stamp with a held command
         if self._last_ns is not None and stamp - self._last_ns > self._timeout_ns:
             self._index = None  # after a gap the kite may be anywhere on the lap: search it all again
+            self.cancel()  # and a choice made for the flight before it no longer applies
         self._last_ns = stamp
         gamma = _unit(m.position)
         if gamma is not None:
             ref = self.law.reference
             self._index = (ref.table_index(gamma) if self._index is None
                            else ref.cross_track(self._index, gamma)[0])
-        if self._pending is not None:
-            self._pending[0] -= 1
-            if self._pending[0] <= 0:
-                self._take_effect()
+        # by the stamp, so a lost sample does not move the instant the rollouts assumed (half a
+        # sample's tolerance for jittery stamps)
+        if self._pending is not None and stamp >= self._pending[0] - self._dt_ns // 2:
+            self._take_effect()
         if self._next_plan_ns is None:
             self._next_plan_ns = stamp + self._start_after_ns
         if stamp >= self._next_plan_ns and gamma is not None and m.is_finite():
@@ -213,20 +219,21 @@ class ModelPredictiveSupervisor:
     # ------------------------------------------------------------------ planning
     def _start_choice(self, m: MeasurementSet) -> None:
         law = self.law
-        # the reference tables and the basis are read-only: share them, copy the state
-        snapshot = copy.deepcopy(law, {id(law.reference): law.reference, id(law.spline): law.spline})
-        args = (snapshot, self.predictor, m, self._index, self.candidates, self.delay_samples, self._steps,
-                self._dt, self._dt_ns)
-        if self.delay_samples > 0 and self.executor is not None:
-            self._pending = [self.delay_samples, self.executor.submit(choose_bias, *args)]
-        else:
-            try:
+        due_ns = int(m.stamp_ns) + self.delay_samples * self._dt_ns
+        try:
+            # the reference tables and the basis are read-only: share them, copy the state
+            snapshot = copy.deepcopy(law, {id(law.reference): law.reference, id(law.spline): law.spline})
+            args = (snapshot, self.predictor, m, self._index, self.candidates, self.delay_samples, self._steps,
+                    self._dt, self._dt_ns)
+            if self.delay_samples > 0 and self.executor is not None:
+                outcome = self.executor.submit(choose_bias, *args)
+            else:
                 outcome = choose_bias(*args)
-            except Exception as exc:  # noqa: BLE001 - reported when the choice would have taken effect
-                outcome = exc
-            self._pending = [self.delay_samples, outcome]
-            if self.delay_samples == 0:
-                self._take_effect()
+        except Exception as exc:  # noqa: BLE001 - counted when the choice would have taken effect
+            outcome = exc
+        self._pending = (due_ns, outcome)
+        if self.delay_samples == 0:
+            self._take_effect()
 
     def _take_effect(self) -> None:
         outcome = self._pending[1]
