@@ -9,6 +9,7 @@
     .venv/bin/python scripts/acceptance.py pi             # Fig 5.12: PI law steering (calm)
     .venv/bin/python scripts/acceptance.py adaptivity     # Fig 5.9-5.11: C_S = 2πu, remedies, 0.5x / 2x estimates
     .venv/bin/python scripts/acceptance.py supervised     # σ = 1.2 with the model-predictive supervisor (~12 min; not in all)
+    .venv/bin/python scripts/acceptance.py supervised_timing  # its supervisor_delay and latency (~15 min; not in all)
 
 Figures go to docs/figures/, numbers to docs/results/<experiment>.json (docs/results.md
 quotes them). Every run is deterministic (seeded); ``--jobs`` sets the worker processes.
@@ -249,6 +250,32 @@ def exp_supervised(pool) -> dict:
     return out
 
 
+SUPERVISOR_DELAYS = (0.0, 0.1, 0.3, 0.4)
+LATENCY = 0.15  # s: measurement latency of the latency case, and the law's dead_time
+
+
+def exp_supervised_timing(pool) -> dict:
+    """When the supervisor's choices act, and latency in its model (docs/controller.md,
+    deviation 17, "Timing"): σ = 1.2 on the acceptance seeds with ``supervisor_delay`` 0, 0.1,
+    0.3, 0.4 s; and with 0.15 s measurement latency, the law with its dead-time compensation
+    (``dead_time`` 0.15 s) alone and under the supervisor, whose model flies the commands D
+    late. Not in ``all``: ~15 min on 2 idle cores."""
+    out: dict = {"sigma": 1.2, "correlation_rate": 1.0, "duration_s": DURATION, "seeds": SEEDS, "latency_s": LATENCY}
+    t0 = time.perf_counter()
+    for delay in SUPERVISOR_DELAYS:
+        res = pool.map(fly_summary, [_config(seed=s, turbulence=True, ctrl={**SUPERVISED, "supervisor_delay": delay})
+                                     for s in SEEDS])
+        out[f"supervised_delay_{delay:g}s"] = _supervised_stats(res)
+    for label, ctrl in (("adaptive", {}), ("supervised", SUPERVISED)):
+        configs = [_config(seed=s, turbulence=True, ctrl={**ctrl, "dead_time": LATENCY}) for s in SEEDS]
+        for c in configs:
+            c["sensors"] = {"latency": LATENCY}
+        out[f"{label}_latency"] = _supervised_stats(pool.map(fly_summary, configs))
+    out["wall_s"] = time.perf_counter() - t0
+    _save("supervised_timing", out)
+    return out
+
+
 REEL_START = 30.0  # s: after the first full figure eight, as in the thesis' "part of a trajectory"
 REEL_SPEEDS = (0.5, 1.0, 2.0)
 
@@ -373,9 +400,9 @@ def exp_adaptivity(pool) -> dict:
 
 EXPERIMENTS = {"calm": exp_calm, "turbulence": exp_turbulence, "turbulence_holdout": exp_turbulence_holdout,
                "reel": exp_reel, "pi": exp_pi,
-               "adaptivity": exp_adaptivity, "supervised": exp_supervised}
-#: what ``all`` runs: everything but the slow supervised experiment
-ALL = [name for name in EXPERIMENTS if name != "supervised"]
+               "adaptivity": exp_adaptivity, "supervised": exp_supervised, "supervised_timing": exp_supervised_timing}
+#: what ``all`` runs: everything but the slow supervised experiments
+ALL = [name for name in EXPERIMENTS if not name.startswith("supervised")]
 
 
 def main(argv=None) -> int:
