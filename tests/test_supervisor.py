@@ -129,7 +129,7 @@ def test_the_bias_moves_e_by_exactly_p_b_theta_plus_i_b_mu():
 
 def test_the_supervised_law_tracks_better_in_turbulence():
     """σ = 1.2, δ = 1, seed 1 over 60 s (one of the seeds with lulls at the lobe bottoms): the
-    supervisor lowers J of (5.2) by more than 5 % (measured 0.0126 → 0.0115; over 120 s it is
+    supervisor lowers J of (5.2) by more than 5 % (measured 0.0126 → 0.0114; over 120 s it is
     better on all of seeds 1–10, docs/results.md)."""
     plain = _flown(60.0, seed=1, turbulence=True).summary()
     sup = _flown(60.0, seed=1, turbulence=True, supervisor="model_predictive").summary()
