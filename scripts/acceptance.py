@@ -10,6 +10,7 @@
     .venv/bin/python scripts/acceptance.py adaptivity     # Fig 5.9-5.11: C_S = 2πu, remedies, 0.5x / 2x estimates
     .venv/bin/python scripts/acceptance.py supervised     # σ = 1.2 with the model-predictive supervisor (~12 min; not in all)
     .venv/bin/python scripts/acceptance.py supervised_timing  # its supervisor_delay and latency (~15 min; not in all)
+    .venv/bin/python scripts/acceptance.py supervised_noise   # with noisy, lossy sensors (~4 min; not in all)
 
 Figures go to docs/figures/, numbers to docs/results/<experiment>.json (docs/results.md
 quotes them). Every run is deterministic (seeded); ``--jobs`` sets the worker processes.
@@ -276,6 +277,29 @@ def exp_supervised_timing(pool) -> dict:
     return out
 
 
+#: sensor errors of the noise case: roughly an RTK-GNSS/IMU kite pod, and 2 % of the sets lost
+NOISY_SENSORS = {"noise_position": 0.05, "noise_velocity": 0.05, "noise_acceleration": 0.5,
+                 "noise_apparent_wind": 0.3, "noise_attitude": 0.01, "dropout_probability": 0.02}
+
+
+def exp_supervised_noise(pool) -> dict:
+    """The supervisor with noisy, lossy sensors (NOISY_SENSORS, the noise seeded per seed):
+    its model starts from the raw measurement set, unfiltered. σ = 1.2 on the acceptance
+    seeds, the law alone and supervised. Not in ``all``: ~3-5 min on 2 cores."""
+    out: dict = {"sigma": 1.2, "correlation_rate": 1.0, "duration_s": DURATION, "seeds": SEEDS,
+                 "sensors": NOISY_SENSORS}
+    t0 = time.perf_counter()
+    for label, ctrl in (("adaptive", {}), ("supervised", SUPERVISED)):
+        configs = [_config(seed=s, turbulence=True, ctrl=ctrl) for s in SEEDS]
+        for c, s in zip(configs, SEEDS):
+            c["sensors"] = {**NOISY_SENSORS, "seed": s}
+        res = pool.map(fly_summary, configs)
+        out[label] = {**_supervised_stats(res), "failed_plans": [r.get("supervisor_failed_plans") for r in res]}
+    out["wall_s"] = time.perf_counter() - t0
+    _save("supervised_noise", out)
+    return out
+
+
 REEL_START = 30.0  # s: after the first full figure eight, as in the thesis' "part of a trajectory"
 REEL_SPEEDS = (0.5, 1.0, 2.0)
 
@@ -400,7 +424,8 @@ def exp_adaptivity(pool) -> dict:
 
 EXPERIMENTS = {"calm": exp_calm, "turbulence": exp_turbulence, "turbulence_holdout": exp_turbulence_holdout,
                "reel": exp_reel, "pi": exp_pi,
-               "adaptivity": exp_adaptivity, "supervised": exp_supervised, "supervised_timing": exp_supervised_timing}
+               "adaptivity": exp_adaptivity, "supervised": exp_supervised, "supervised_timing": exp_supervised_timing,
+               "supervised_noise": exp_supervised_noise}
 #: what ``all`` runs: everything but the slow supervised experiments
 ALL = [name for name in EXPERIMENTS if not name.startswith("supervised")]
 
