@@ -670,7 +670,8 @@ def test_docs_list_every_declared_parameter():
 
 def test_the_supervisor_worker_lives_with_the_node_and_the_switch_interval_is_restored(tmp_path, monkeypatch):
     """In-process: a supervised node with supervisor_delay > 0 makes its worker thread when it
-    builds the controller, shortens the interpreter's switch interval meanwhile, keeps the one
+    builds the controller, shortens the interpreter's switch interval meanwhile, never waits
+    for a late choice off sim time (and does on it), keeps the one
     worker over a rebuild, and on destroy shuts it
     down and restores the interval; with the delay at 0 it makes none."""
     from kite_controller.node import PLANNER_SWITCH_INTERVAL_S, ControllerNode
@@ -688,6 +689,7 @@ def test_the_supervisor_worker_lives_with_the_node_and_the_switch_interval_is_re
         worker = node._planner
         assert worker is not None and node.controller.executor is worker
         assert sys.getswitchinterval() == PLANNER_SWITCH_INTERVAL_S
+        assert node.controller.wait_limit_s == 0.0  # wall clock: a late choice is dropped, never waited for
         old = node.controller
         (result,) = node.set_parameters([Parameter("P", Parameter.Type.DOUBLE, 0.2)])
         assert result.successful, result.reason
@@ -696,8 +698,10 @@ def test_the_supervisor_worker_lives_with_the_node_and_the_switch_interval_is_re
         assert node._planner is None and worker._shutdown
         assert sys.getswitchinterval() == before
         inline = ControllerNode(context=context, parameter_overrides=[
-            *overrides, Parameter("supervisor_delay", Parameter.Type.DOUBLE, 0.0)])
+            *overrides, Parameter("supervisor_delay", Parameter.Type.DOUBLE, 0.0),
+            Parameter("use_sim_time", Parameter.Type.BOOL, True)])
         assert inline._planner is None and inline.controller.executor is None
+        assert inline.controller.wait_limit_s is None  # sim time: waits, so lockstep bags stay deterministic
         assert sys.getswitchinterval() == before
         inline.destroy_node()
     finally:

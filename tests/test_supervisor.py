@@ -394,3 +394,35 @@ def test_a_choice_made_before_a_gap_is_dropped():
     sup.update(later)
     assert sup.plans == 0 and sup.failed_plans == 0  # dropped, not put into effect
     assert sup._pending is not None and sup._pending[0] == later.stamp_ns + 300_000_000  # a fresh one
+
+
+class _NeverDone:
+    """An executor whose choices never finish (a hung worker)."""
+
+    def __init__(self):
+        self.futures = []
+
+    def submit(self, fn, *args, **kwargs):
+        from concurrent.futures import Future
+
+        self.futures.append(Future())
+        return self.futures[-1]
+
+
+def test_on_a_wall_clock_a_late_choice_is_dropped_and_the_law_flies_on():
+    """wait_limit_s = 0 (kite-controller off sim time): a choice not ready when it is to take
+    effect is cancelled and counted, the sample is answered at once, and the law flies as if
+    unsupervised."""
+    plain = _flown(13.0, seed=5, turbulence=True)
+    cfg = _cfg(13.0, seed=5, turbulence=True)
+    hung = _NeverDone()
+    cl = ClosedLoop(cfg)
+    cl.controller = ModelPredictiveSupervisor(
+        make_controller("adaptive", {**cfg.controller_settings(), "supervisor_start": 10.0}),
+        PlantPredictor(cfg.plant, cfg.wind, 1.0), hung)
+    cl.controller.wait_limit_s = 0.0
+    cl.run()
+    sup = cl.controller
+    assert sup.late_plans == 6 and sup.plans == 0 and sup.failed_plans == 0  # due 10 ... 12.5 s; 13 s pending
+    assert len(hung.futures) == 7 and all(f.cancelled() for f in hung.futures[:6])
+    assert cl.record.steering == plain.record.steering

@@ -459,6 +459,10 @@ class ControllerNode(LifecycleNode):
             old.cancel()
         self._controller = (controller if controller is not None
                             else _build(self._law, config, self._models, self._planner_for(config)))
+        if isinstance(self._controller, ModelPredictiveSupervisor):
+            # in sim-time lockstep a sample waits for a late choice (the bags stay deterministic);
+            # on a wall clock it never does: the choice is dropped and counted
+            self._controller.wait_limit_s = None if self.get_parameter("use_sim_time").value else 0.0
         self._answered = False
         self._timeout_ns = ns_from_seconds(config.measurement_timeout)
         self._sync.horizon_ns = self._timeout_ns
@@ -717,6 +721,7 @@ class ControllerNode(LifecycleNode):
                 "supervisor_plans": sup.plans,
                 "supervisor_biased_plans": sup.biased_plans,
                 "supervisor_failed_plans": sup.failed_plans,
+                "supervisor_late_plans": sup.late_plans,
                 "supervisor_plan_ms_last": sup.plan_wall_s[-1] * 1e3 if sup.plan_wall_s else "",
                 "supervisor_wait_ms_max": sup.plan_wait_max_s * 1e3,
             })

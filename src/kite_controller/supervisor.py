@@ -120,6 +120,10 @@ class ModelPredictiveSupervisor:
         self.law = law
         self.predictor = predictor
         self.executor = executor
+        #: how long [s] the sample a choice takes effect at may wait for a worker's choice that is
+        #: not ready (None: as long as it takes, so that lockstep runs stay deterministic; 0 on a
+        #: wall clock, where a late choice is dropped and counted in ``late_plans``)
+        self.wait_limit_s: float | None = None
         cfg = law.config
         bt, bm = cfg.supervisor_turn_bias, cfg.supervisor_lateral_bias
         #: the candidate (turning-angle [rad], lateral [-]) biases, the law itself first
@@ -177,6 +181,8 @@ class ModelPredictiveSupervisor:
         self.plan_wait_max_s = 0.0  #: the longest of those waits since the reset [s]
         #: choices given up because the model could not be started or a rollout failed (the bias is kept)
         self.failed_plans = 0
+        #: worker choices not ready within ``wait_limit_s`` when they were to take effect (dropped)
+        self.late_plans = 0
 
     def cancel(self) -> None:
         """Drop the choice being made, if any (a worker that has not started it never will)."""
@@ -242,7 +248,11 @@ class ModelPredictiveSupervisor:
         try:
             if isinstance(outcome, Exception):
                 raise outcome
-            costs, wall = outcome.result() if isinstance(outcome, Future) else outcome
+            costs, wall = outcome.result(self.wait_limit_s) if isinstance(outcome, Future) else outcome
+        except TimeoutError:  # concurrent.futures.TimeoutError since 3.11
+            outcome.cancel()
+            self.late_plans += 1
+            return
         except Exception:  # noqa: BLE001 - a model that fails must not cost the answer: the law flies on
             self.failed_plans += 1
             return
