@@ -84,6 +84,9 @@ _ROS_TYPE = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER
 
 #: the interpreter's thread switch interval while a supervisor plans beside the data path [s]
 PLANNER_SWITCH_INTERVAL_S = 0.0005
+#: [live planner workers in this process, the switch interval before the first]: nodes that
+#: share a process (tests, a composed launch) restore it only when the last worker goes
+_PLANNERS: list = [0, None]
 
 
 class StartupError(RuntimeError):
@@ -243,7 +246,6 @@ class ControllerNode(LifecycleNode):
         # the supervisor's choices with supervisor_delay > 0 are computed here, beside the data
         # path (one worker: one choice at a time); made on first use
         self._planner: ThreadPoolExecutor | None = None
-        self._switch_interval_before: float | None = None  # the interpreter's, restored with the worker
         refusal = _node_refuses(config, self._models)
         if refusal:
             raise StartupError(refusal)
@@ -481,15 +483,19 @@ class ControllerNode(LifecycleNode):
             self._planner = ThreadPoolExecutor(max_workers=1, thread_name_prefix="supervisor")
             # the worker holds the GIL for CPython's switch interval (5 ms) at a time: a set
             # arriving meanwhile would wait that long for each of the data path's GIL takes
-            self._switch_interval_before = sys.getswitchinterval()
-            sys.setswitchinterval(min(self._switch_interval_before, PLANNER_SWITCH_INTERVAL_S))
+            if _PLANNERS[0] == 0:
+                _PLANNERS[1] = sys.getswitchinterval()
+                sys.setswitchinterval(min(_PLANNERS[1], PLANNER_SWITCH_INTERVAL_S))
+            _PLANNERS[0] += 1
         return self._planner
 
     def destroy_node(self) -> None:
         if getattr(self, "_planner", None) is not None:  # a choice being computed is dropped, not waited for
             self._planner.shutdown(wait=False, cancel_futures=True)
             self._planner = None
-            sys.setswitchinterval(self._switch_interval_before)
+            _PLANNERS[0] -= 1
+            if _PLANNERS[0] == 0:
+                sys.setswitchinterval(_PLANNERS[1])
         super().destroy_node()
 
     @property

@@ -217,8 +217,8 @@ class ModelPredictiveSupervisor:
             self._next_plan_ns = stamp + self._start_after_ns
         if stamp >= self._next_plan_ns and gamma is not None and m.is_finite():
             self._next_plan_ns = stamp + self._period_ns
-            if self._pending is not None:  # samples were lost: the last choice is overdue
-                self._take_effect()
+            if self._pending is not None:  # not due yet (stamps closer than 1/rate): it was made for an instant now past
+                self.cancel()
             self._start_choice(m)
         return self.law.update(m)
 
@@ -248,11 +248,14 @@ class ModelPredictiveSupervisor:
         try:
             if isinstance(outcome, Exception):
                 raise outcome
-            costs, wall = outcome.result(self.wait_limit_s) if isinstance(outcome, Future) else outcome
-        except TimeoutError:  # concurrent.futures.TimeoutError since 3.11
-            outcome.cancel()
-            self.late_plans += 1
-            return
+            if isinstance(outcome, Future):
+                try:
+                    outcome = outcome.result(self.wait_limit_s)
+                except TimeoutError:  # the worker's choice is late (concurrent.futures.TimeoutError since 3.11)
+                    outcome.cancel()
+                    self.late_plans += 1
+                    return
+            costs, wall = outcome
         except Exception:  # noqa: BLE001 - a model that fails must not cost the answer: the law flies on
             self.failed_plans += 1
             return
