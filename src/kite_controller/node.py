@@ -722,7 +722,7 @@ class ControllerNode(LifecycleNode):
             "command_us_max": self._command_ns_max / 1000.0,
         }
         sup = self._controller
-        if hasattr(sup, "plan_wait_s"):  # the supervisor's health: is it choosing, in time?
+        if isinstance(sup, ModelPredictiveSupervisor):  # its health: is it choosing, in time?
             values.update({
                 "supervisor_plans": sup.plans,
                 "supervisor_biased_plans": sup.biased_plans,

@@ -227,9 +227,7 @@ class ModelPredictiveSupervisor:
         law = self.law
         due_ns = int(m.stamp_ns) + self.delay_samples * self._dt_ns
         try:
-            # the reference tables and the basis are read-only: share them, copy the state
-            snapshot = copy.deepcopy(law, {id(law.reference): law.reference, id(law.spline): law.spline})
-            args = (snapshot, self.predictor, m, self._index, self.candidates, self.delay_samples, self._steps,
+            args = (_copy_law(law), self.predictor, m, self._index, self.candidates, self.delay_samples, self._steps,
                     self._dt, self._dt_ns)
             if self.delay_samples > 0 and self.executor is not None:
                 outcome = self.executor.submit(choose_bias, *args)
@@ -318,13 +316,11 @@ def choose_bias(law: AdaptiveController, predictor: Predictor, m: MeasurementSet
     flight = _Flight(predictor.start(m, u), u, queue, law.dead_time_ns)
     sample = m
     for i in range(delay_samples):  # common to every candidate: flown once
-        if not flight.fly(stamp, law.update(sample).steering, dt, dt_ns):
+        reached = _next_sample(flight, stamp, law.update(sample).steering, dt, dt_ns)
+        if reached is None:
             return [CRASH_COST] * len(candidates), time.perf_counter() - t0
         stamp += dt_ns
-        sample = flight.model.measurement(stamp)
-        gamma = _unit(sample.position)
-        if gamma is None:
-            return [CRASH_COST] * len(candidates), time.perf_counter() - t0
+        sample, gamma = reached
         index = ref.cross_track(index, gamma)[0]
     costs = [_rollout(law, flight, sample, index, bias, steps, dt, dt_ns) for bias in candidates]
     return costs, time.perf_counter() - t0
@@ -334,7 +330,7 @@ def _rollout(law: AdaptiveController, start: _Flight, m: MeasurementSet, index: 
              bias: tuple[float, float], steps: int, dt: float, dt_ns: int) -> float:
     """Σ cross-track distance of a copy of ``law`` flying with ``bias`` on a copy of the
     flight, from the sample ``m`` it is at."""
-    twin = copy.deepcopy(law, {id(law.reference): law.reference, id(law.spline): law.spline})
+    twin = _copy_law(law)
     twin.set_bias(*bias)
     flight = start.copy()
     ref = law.reference
@@ -342,17 +338,31 @@ def _rollout(law: AdaptiveController, start: _Flight, m: MeasurementSet, index: 
     u = twin.update(m).steering
     cost = 0.0
     for i in range(steps):
-        if not flight.fly(stamp, u, dt, dt_ns):
+        reached = _next_sample(flight, stamp, u, dt, dt_ns)
+        if reached is None:
             return cost + CRASH_COST * (steps - i)
         stamp += dt_ns
-        sample = flight.model.measurement(stamp)
-        gamma = _unit(sample.position)
-        if gamma is None:
-            return cost + CRASH_COST * (steps - i)
+        sample, gamma = reached
         index, distance = ref.cross_track(index, gamma)
         cost += distance
         u = twin.update(sample).steering
     return cost
+
+
+def _copy_law(law: AdaptiveController) -> AdaptiveController:
+    """A copy of the law's state; the reference tables and the basis are read-only, so shared."""
+    return copy.deepcopy(law, {id(law.reference): law.reference, id(law.spline): law.spline})
+
+
+def _next_sample(flight: _Flight, stamp_ns: int, command: float, dt: float,
+                 dt_ns: int) -> tuple[MeasurementSet, tuple[float, float, float]] | None:
+    """Answer the sample at ``stamp_ns`` with ``command`` and fly to the next: that sample and
+    its direction γ, or None once the model has crashed or its position is zero or not finite."""
+    if not flight.fly(stamp_ns, command, dt, dt_ns):
+        return None
+    sample = flight.model.measurement(stamp_ns + dt_ns)
+    gamma = _unit(sample.position)
+    return None if gamma is None else (sample, gamma)
 
 
 def _unit(r) -> tuple[float, float, float] | None:
