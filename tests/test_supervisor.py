@@ -211,12 +211,21 @@ class _BrokenPredictor:
         raise RuntimeError("model blew up")
 
 
+def _supervised_by(duration, seed, predictor=None, executor=None, cls=ModelPredictiveSupervisor, **ctrl):
+    """A σ = 1.2 run of the law (settings ``ctrl``) under ``cls`` with ``predictor`` (default:
+    the run's own plant and wind) and ``executor``, before it flies (``cl.run()``)."""
+    cfg = _cfg(duration, seed=seed, turbulence=True)
+    cl = ClosedLoop(cfg)
+    law = make_controller("adaptive", {**cfg.controller_settings(), **ctrl})
+    if predictor is None:
+        predictor = PlantPredictor(cfg.plant, cfg.wind, law.config.supervisor_gust_rate)
+    cl.controller = cls(law, predictor, executor)
+    return cl
+
+
 def test_a_failing_model_leaves_the_law_flying_and_is_counted():
     plain = _flown(16.0, seed=5, turbulence=True)
-    cfg = _cfg(16.0, seed=5, turbulence=True)
-    cl = ClosedLoop(cfg)
-    cl.controller = ModelPredictiveSupervisor(
-        make_controller("adaptive", {**cfg.controller_settings(), "supervisor_start": 10.0}), _BrokenPredictor())
+    cl = _supervised_by(16.0, 5, _BrokenPredictor(), supervisor_start=10.0)
     cl.run()
     assert cl.controller.failed_plans == 12 and cl.controller.plans == 0  # due 10 s, 10.5 s, ..., 15.5 s
     assert cl.record.steering == plain.record.steering
@@ -247,12 +256,8 @@ class _RecordingSupervisor(ModelPredictiveSupervisor):
 
 
 def _delayed(duration, delay, executor=None, **ctrl):
-    cfg = _cfg(duration, seed=2, turbulence=True, supervisor="model_predictive", supervisor_start=10.0,
-               supervisor_delay=delay, **ctrl)
-    cl = ClosedLoop(cfg)
-    law = make_controller("adaptive", cfg.controller_settings())
-    cl.controller = _RecordingSupervisor(law, PlantPredictor(cfg.plant, cfg.wind, law.config.supervisor_gust_rate),
-                                         executor)
+    cl = _supervised_by(duration, 2, executor=executor, cls=_RecordingSupervisor, supervisor_start=10.0,
+                        supervisor_delay=delay, **ctrl)
     cl.controller.log = []
     cl.run()
     return cl
@@ -304,12 +309,8 @@ def test_a_model_that_fails_in_the_worker_is_counted_when_the_choice_was_due():
     from concurrent.futures import ThreadPoolExecutor
 
     plain = _flown(13.0, seed=5, turbulence=True)
-    cfg = _cfg(13.0, seed=5, turbulence=True)
     with ThreadPoolExecutor(max_workers=1) as pool:
-        cl = ClosedLoop(cfg)
-        cl.controller = ModelPredictiveSupervisor(
-            make_controller("adaptive", {**cfg.controller_settings(), "supervisor_start": 10.0,
-                                         "supervisor_delay": 0.2}), _BrokenPredictor(), pool)
+        cl = _supervised_by(13.0, 5, _BrokenPredictor(), pool, supervisor_start=10.0, supervisor_delay=0.2)
         cl.run()
     assert cl.controller.failed_plans == 6 and cl.controller.plans == 0  # due 10, ..., 12.5 s; 13 s still pending
     assert cl.record.steering == plain.record.steering
@@ -414,12 +415,8 @@ def test_on_a_wall_clock_a_late_choice_is_dropped_and_the_law_flies_on():
     effect is cancelled and counted, the sample is answered at once, and the law flies as if
     unsupervised."""
     plain = _flown(13.0, seed=5, turbulence=True)
-    cfg = _cfg(13.0, seed=5, turbulence=True)
     hung = _NeverDone()
-    cl = ClosedLoop(cfg)
-    cl.controller = ModelPredictiveSupervisor(
-        make_controller("adaptive", {**cfg.controller_settings(), "supervisor_start": 10.0}),
-        PlantPredictor(cfg.plant, cfg.wind, 1.0), hung)
+    cl = _supervised_by(13.0, 5, executor=hung, supervisor_start=10.0)
     cl.controller.wait_limit_s = 0.0
     cl.run()
     sup = cl.controller
