@@ -44,7 +44,7 @@ DURATION = 120.0
 
 
 def _config(duration=None, controller="adaptive", ctrl=None, seed=0, turbulence=False, reel=0.0, plant=None,
-            reel_start=0.0, reel_ramp=0.0):
+            reel_start=0.0, reel_ramp=0.0, sensors=None):
     duration = DURATION if duration is None else duration
     d = {"simulation": {"duration": duration, "controller": controller, "seed": seed, "reel_speed": reel,
                         "reel_start": reel_start, "reel_ramp": reel_ramp},
@@ -53,6 +53,8 @@ def _config(duration=None, controller="adaptive", ctrl=None, seed=0, turbulence=
         d["turbulence"] = dict(TURBULENCE)
     if plant:
         d["plant"] = plant
+    if sensors:
+        d["sensors"] = sensors
     return d
 
 
@@ -268,9 +270,8 @@ def exp_supervised_timing(pool) -> dict:
                                      for s in SEEDS])
         out[f"supervised_delay_{delay:g}s"] = _supervised_stats(res)
     for label, ctrl in (("adaptive", {}), ("supervised", SUPERVISED)):
-        configs = [_config(seed=s, turbulence=True, ctrl={**ctrl, "dead_time": LATENCY}) for s in SEEDS]
-        for c in configs:
-            c["sensors"] = {"latency": LATENCY}
+        configs = [_config(seed=s, turbulence=True, ctrl={**ctrl, "dead_time": LATENCY}, sensors={"latency": LATENCY})
+                   for s in SEEDS]
         out[f"{label}_latency"] = _supervised_stats(pool.map(fly_summary, configs))
     out["wall_s"] = time.perf_counter() - t0
     _save("supervised_timing", out)
@@ -290,10 +291,8 @@ def exp_supervised_noise(pool) -> dict:
                  "sensors": NOISY_SENSORS}
     t0 = time.perf_counter()
     for label, ctrl in (("adaptive", {}), ("supervised", SUPERVISED)):
-        configs = [_config(seed=s, turbulence=True, ctrl=ctrl) for s in SEEDS]
-        for c, s in zip(configs, SEEDS):
-            c["sensors"] = {**NOISY_SENSORS, "seed": s}
-        res = pool.map(fly_summary, configs)
+        res = pool.map(fly_summary, [_config(seed=s, turbulence=True, ctrl=ctrl, sensors={**NOISY_SENSORS, "seed": s})
+                                     for s in SEEDS])
         out[label] = {**_supervised_stats(res), "failed_plans": [r.get("supervisor_failed_plans") for r in res]}
     out["wall_s"] = time.perf_counter() - t0
     _save("supervised_noise", out)
