@@ -107,9 +107,12 @@ def machine_state(before: dict, after: dict, procs0: dict, procs1: dict, marker:
             "steal_pct": 100.0 * (after["steal"] - before["steal"]) / total, "loadavg_1min": load}
 
 
-def run_fly(out: Path, duration: float, turbulence: float, domain: int) -> dict:
+def run_fly(out: Path, duration: float, turbulence: float, domain: int,
+            extra: tuple[str, ...] = ()) -> tuple[dict, dict]:
+    """``kite-fly`` on the ROS transport (seed 1, ``extra`` options appended): its summary and
+    the plant's statistics."""
     cmd = [sys.executable, "-m", "kite_sim.cli.fly", "--duration", str(duration), "--out", str(out), "--no-plots",
-           "--json", "--turbulence", str(turbulence), "--seed", "1"]
+           "--json", "--turbulence", str(turbulence), "--seed", "1", *extra]
     with open(out.parent / "kite-fly.log", "wb") as log:
         proc = subprocess.Popen(cmd, env=_env(domain), stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
         try:

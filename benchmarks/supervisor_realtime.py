@@ -22,13 +22,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 from _machine import machine  # benchmarks/_machine.py
-from ros_stack import _cpu_ticks, _env, _process_ticks, _stop, machine_state  # benchmarks/ros_stack.py
+from ros_stack import _cpu_ticks, _process_ticks, machine_state, run_fly  # benchmarks/ros_stack.py
 
 from kite_controller.adaptive import AdaptiveControllerConfig
 
@@ -37,19 +36,9 @@ def one_run(out: Path, duration: float, delay: float, domain: int) -> dict:
     out.mkdir(parents=True)
     config = out / "run.yaml"
     config.write_text(f"controller: {{supervisor_start: 5.0, supervisor_delay: {delay}}}\n")
-    cmd = [sys.executable, "-m", "kite_sim.cli.fly", "--duration", str(duration), "--out", str(out / "run"),
-           "--no-plots", "--json", "--turbulence", "1.2", "--seed", "1", "--realtime", "--supervise",
-           "--config", str(config)]
     ticks0, procs0 = _cpu_ticks(), _process_ticks()
-    with open(out / "kite-fly.log", "wb") as log:
-        proc = subprocess.Popen(cmd, env=_env(domain), stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-        try:
-            proc.wait(timeout=120.0 + 2.0 * duration)
-        finally:
-            _stop(proc)
+    summary, stats = run_fly(out / "run", duration, 1.2, domain, ("--realtime", "--supervise", "--config", str(config)))
     busy = machine_state(ticks0, _cpu_ticks(), procs0, _process_ticks(), str(out))
-    summary = json.loads((out / "run" / "summary.json").read_text())
-    stats = json.loads((out / "run" / "ros" / "plant_stats.json").read_text())
     return {
         "supervisor_delay_s": delay,
         "status": summary.get("status"),
