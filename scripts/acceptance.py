@@ -8,6 +8,7 @@
     .venv/bin/python scripts/acceptance.py reel           # Fig 5.3: reel-out at 2 m/s
     .venv/bin/python scripts/acceptance.py pi             # Fig 5.12: PI law steering (calm)
     .venv/bin/python scripts/acceptance.py adaptivity     # Fig 5.9-5.11: C_S = 2πu, remedies, 0.5x / 2x estimates
+    .venv/bin/python scripts/acceptance.py direction      # the figure eight flown the other way round (~2 min)
     .venv/bin/python scripts/acceptance.py supervised     # σ = 1.2 with the model-predictive supervisor (~12 min; not in all)
     .venv/bin/python scripts/acceptance.py supervised_timing  # its supervisor_delay and latency (~15 min; not in all)
     .venv/bin/python scripts/acceptance.py supervised_noise   # with noisy, lossy sensors (~4 min; not in all)
@@ -253,6 +254,75 @@ def exp_supervised(pool) -> dict:
     return out
 
 
+REVERSED = {"reference_direction": "reversed"}
+#: the reversed direction with the μ term bounded (mu_saturation): a bounded approach angle
+#: of (I/P)·m = 1 rad, which keeps a kite thrown off the curve from circling
+REVERSED_BOUNDED = {**REVERSED, "mu_saturation": 0.05}
+LOST = 0.15  # a paired error above this after settling (45 m at 300 m) counts as the figure eight lost
+
+
+def fly_scored(d: dict) -> dict:
+    """One run's summary plus its cross-track J over the same window [settle, end]: the mean
+    distance of the kite's γ to the reference *curve* (FigureEight.cross_track, a progress
+    window along the lobe flown), which, unlike the pairing of (5.2), no re-indexing of s_c
+    can lower."""
+    from kite_controller.reference import FigureEight
+
+    run = fly(d)
+    s, ser = dict(run["summary"]), run["series"]
+    ref = FigureEight(reverse=d["controller"].get("reference_direction") == "reversed")
+    settle = s["settle_s"]
+    if settle is None:
+        s["cross_track_J"] = s["paired_max_after_settle"] = None
+        return s
+    w = ser["t"] >= settle
+    index, xt = ref.table_index(ser["gamma"][0]), []
+    for g in ser["gamma"]:
+        index, dist = ref.cross_track(index, g)
+        xt.append(dist)
+    s["cross_track_J"] = float(np.mean(np.array(xt)[w]))
+    s["paired_max_after_settle"] = float(np.max(tracking_errors(ser["gamma"][w], ser["reference"][w])))
+    return s
+
+
+def exp_direction(pool) -> dict:
+    """The thesis' figure eight flown the other way round (``reference_direction`` =
+    reversed, θ0 + π): calm air, σ = 1.2 on seeds 1–50, reel-out; J of (5.2) and cross-track J.
+    Not one of the issue's acceptance items (those use (5.1) as printed); thesis §6.2's
+    "design of suitable target trajectories"."""
+    seeds = SEEDS + HOLDOUT_SEEDS
+    variants = {"thesis": {}, "reversed": REVERSED, "reversed_bounded": REVERSED_BOUNDED}
+    out: dict = {"sigma": 1.2, "correlation_rate": 1.0, "duration_s": DURATION, "seeds": seeds,
+                 "variants": variants, "lost_threshold": LOST}
+    calm = pool.map(fly, [_config(ctrl=c) for c in variants.values()])
+    out["calm"] = {k: r["summary"] for k, r in zip(variants, calm)}
+    _plot_trajectory(calm[1], FIG / "direction_reversed_calm.png",
+                     "No turbulence, reversed flight direction (θ0 + π), 120 s")
+    _plot_steering([("thesis direction", calm[0]), ("reversed", calm[1])], FIG / "direction_steering.png",
+                   "Steering, no turbulence, both flight directions")
+    for name, ctrl in variants.items():
+        res = pool.map(fly_scored, [_config(seed=s, turbulence=True, ctrl=ctrl) for s in seeds])
+        xt = [r["cross_track_J"] for r in res]
+        stats = {}
+        for label, pick in (("seeds_1_10", lambda s: s in SEEDS), ("holdout", lambda s: s not in SEEDS)):
+            sub = [r for s, r in zip(seeds, res) if pick(s)]
+            sx = [r["cross_track_J"] for r in sub if r["cross_track_J"] is not None]
+            stats[label] = {**_j_stats(sub), "cross_track_J_mean": float(np.mean(sx)) if sx else None}
+        out[f"turbulence_{name}"] = {
+            **_j_stats(res), **stats, "cross_track_J": xt,
+            "cross_track_J_mean": float(np.mean([x for x in xt if x is not None])),
+            "settled": sum(r["settle_s"] is not None for r in res),
+            "lost": [s for s, r in zip(seeds, res)
+                     if r["settle_s"] is None or (r["paired_max_after_settle"] or 0.0) > LOST],
+            "steering_at_limit_fraction_mean": float(np.mean([r["steering_at_limit_fraction"] or 0.0 for r in res]))}
+    cases = [(n, v) for n in ("reversed", "reversed_bounded") for v in (1.0, 2.0)]
+    reel = pool.map(fly, [_config(duration=REEL_START + 60.0, reel=v, reel_start=REEL_START, ctrl=variants[n])
+                          for n, v in cases])
+    out["reel"] = {f"{n}_{v:g}mps": _reel_window(r) for (n, v), r in zip(cases, reel)}
+    _save("direction", out)
+    return out
+
+
 SUPERVISOR_DELAYS = (0.0, 0.1, 0.3, 0.4)
 LATENCY = 0.15  # s: measurement latency of the latency case, and the law's dead_time
 
@@ -303,17 +373,20 @@ REEL_START = 30.0  # s: after the first full figure eight, as in the thesis' "pa
 REEL_SPEEDS = (0.5, 1.0, 2.0)
 
 
+def _reel_window(run: dict) -> dict:
+    """A reel run's summary plus its paired error over the reeling window [REEL_START, end]."""
+    ser = run["series"]
+    err = tracking_errors(ser["gamma"], ser["reference"])[ser["t"] >= REEL_START]
+    summary = dict(run["summary"])
+    summary["reel_window_mean_tracking_error"] = float(err.mean()) if err.size else None
+    summary["reel_window_max_tracking_error"] = float(err.max()) if err.size else None
+    return summary
+
+
 def exp_reel(pool) -> dict:
     """Reel-out started after settling; J over the reeling window [REEL_START, end]."""
     runs = pool.map(fly, [_config(duration=REEL_START + 60.0, reel=v, reel_start=REEL_START) for v in REEL_SPEEDS])
-    out = {}
-    for v, run in zip(REEL_SPEEDS, runs):
-        ser = run["series"]
-        err = tracking_errors(ser["gamma"], ser["reference"])[ser["t"] >= REEL_START]
-        summary = dict(run["summary"])
-        summary["reel_window_mean_tracking_error"] = float(err.mean()) if err.size else None
-        summary["reel_window_max_tracking_error"] = float(err.max()) if err.size else None
-        out[f"adaptive_reel_{v:g}mps"] = summary
+    out = {f"adaptive_reel_{v:g}mps": _reel_window(run) for v, run in zip(REEL_SPEEDS, runs)}
     out["winch_ramp_and_authority_at_2mps"] = _reel_feasibility(pool)
     _plot_trajectory(runs[0], FIG / "fig5_3_reel_out.png",
                      f"Reel-out at {REEL_SPEEDS[0]:g} m/s from t = {REEL_START:g} s, adaptive law")
@@ -424,7 +497,7 @@ def exp_adaptivity(pool) -> dict:
 EXPERIMENTS = {"calm": exp_calm, "turbulence": exp_turbulence, "turbulence_holdout": exp_turbulence_holdout,
                "reel": exp_reel, "pi": exp_pi,
                "adaptivity": exp_adaptivity, "supervised": exp_supervised, "supervised_timing": exp_supervised_timing,
-               "supervised_noise": exp_supervised_noise}
+               "supervised_noise": exp_supervised_noise, "direction": exp_direction}
 #: what ``all`` runs: everything but the slow supervised experiments
 ALL = [name for name in EXPERIMENTS if not name.startswith("supervised")]
 

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from kite_controller.adaptive import THESIS_VALUES
+from kite_controller.reference import FigureEight
 from kite_sim.runner import ClosedLoop, SimulationConfig
 
 TURBULENCE = {"model": "simplified_dryden", "sigma_longitudinal": 1.2, "sigma_lateral": 1.2,
@@ -98,3 +99,24 @@ def test_preview_cuts_the_calm_air_error_at_the_infeasible_lobe_bottoms(calm):
     _, with_preview = calm
     assert with_preview["mean_tracking_error"] < 0.85 * without["mean_tracking_error"]
     assert with_preview["max_tracking_error"] < without["max_tracking_error"]
+
+
+def test_reversed_flight_direction_does_not_saturate_in_calm_air(calm):
+    """The same figure eight flown the other way (reference_direction = reversed, θ0 + π): it
+    dives through the crossing and climbs the outer sides, where the steering demand fits the
+    ±0.015 rad authority (measured 60 s: J 0.00021, max 0.0009, |u| ≤ 0.0138, against the
+    thesis direction's J 0.0025 with 26 % of the time at the limit; docs/results.md)."""
+    cl, s = fly(ctrl={"reference_direction": "reversed"})
+    _, thesis = calm
+    assert s["status"] == "completed" and s["held_commands"] == 0
+    assert s["settle_s"] is not None and s["settle_s"] < 25.0 and s["cycles"] > 1.5
+    assert s["mean_tracking_error"] < 0.2 * thesis["mean_tracking_error"]
+    assert s["max_tracking_error"] < 0.002
+    assert np.max(np.abs(cl.record.steering)) < 0.95 * LIMIT  # never at the limit
+    # it flies the thesis' curve: every sample after settling lies on it (nearest point)
+    rev = cl.controller.reference
+    t = np.array(cl.record.stamp_ns) * 1e-9
+    gamma = np.array(cl.record.gamma)[t >= s["settle_s"]]
+    table = FigureEight().sample(4096)
+    nearest = np.min(np.linalg.norm(gamma[:, None, :] - table[None, :, :], axis=-1), axis=1)
+    assert rev.reverse and np.max(nearest) < 0.002

@@ -119,3 +119,28 @@ def test_lowest_allowed_start_keeps_the_whole_figure_eight_above_the_horizon():
     assert 0.1 - lowest == pytest.approx(0.0923, abs=5e-4)
     with pytest.raises(ConfigError, match=r"reference_elevation = 0.09 is out of range: must be >= 0.1"):
         AdaptiveControllerConfig(reference_elevation=0.09)
+
+
+def test_reversed_is_the_same_curve_traced_backwards(ref):
+    """θ0 + π is the other closing root: γ_rev(s) = γ_t(L − s), T_rev(s) = −T_t(L − s), and the
+    geodesic curvature changes sign (the same turns, flown the other way)."""
+    rev = FigureEight(reverse=True)
+    assert rev.theta0 == pytest.approx(BESSEL_ZERO + math.pi / 2, abs=1e-10)
+    assert rev.closure_error < 1e-8
+    for s in np.linspace(0.0, REFERENCE_LENGTH, 37):
+        assert np.linalg.norm(rev.gamma(s) - ref.gamma(REFERENCE_LENGTH - s)) < 1e-9
+        assert np.linalg.norm(rev.tangent(s) + ref.tangent(REFERENCE_LENGTH - s)) < 1e-9
+        assert rev.geodesic_curvature(s) == pytest.approx(-ref.geodesic_curvature(REFERENCE_LENGTH - s), abs=1e-7)
+    # the thesis' curve climbs through its start (the crossing), the reversed one dives
+    assert ref.tangent(0.0)[2] > 0.5 and rev.tangent(0.0)[2] < -0.5
+
+
+def test_reference_direction_is_a_validated_controller_setting():
+    from kite_controller.adaptive import AdaptiveController, AdaptiveControllerConfig
+    from kite_msgs_py.config import ConfigError
+
+    assert AdaptiveControllerConfig().reference_direction == "thesis"
+    law = AdaptiveController(AdaptiveControllerConfig(reference_direction="reversed"))
+    assert law.reference.reverse and law.reference.theta0 == pytest.approx(BESSEL_ZERO + math.pi / 2, abs=1e-10)
+    with pytest.raises(ConfigError, match=r"reference_direction = 'backwards' is not allowed: must be one of 'thesis', 'reversed'"):
+        AdaptiveControllerConfig(reference_direction="backwards")

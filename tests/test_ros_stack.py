@@ -233,6 +233,21 @@ def test_latency_compensation_flies_on_the_ros_graph_as_in_process(tmp_path):
     assert [v for _, v in plain[topics.STEERING]] != [v for _, v in a[topics.STEERING]]
 
 
+def test_reversed_flight_direction_flies_on_the_ros_graph_as_in_process(tmp_path):
+    """--reference-direction reversed reaches kite-controller as its reference_direction
+    parameter: the bags agree value for value, and the reference points differ from the
+    thesis direction's (the curve is flown the other way)."""
+    opts = ("--duration", "4", "--turbulence", "1.2", "--seed", "3")
+    plain = inprocess(tmp_path / "plain", *opts)
+    ref = inprocess(tmp_path / "inprocess", *opts, "--reference-direction", "reversed")
+    ros = run_kite_fly(tmp_path / "ros", *opts, "--reference-direction", "reversed")
+    assert ros["status"] == ref["status"] == plain["status"] == "completed", ros.get("status_reason")
+    a, b = decoded(tmp_path / "inprocess" / "bag"), decoded(tmp_path / "ros" / "bag")
+    assert_same_values(a, b)
+    thesis = decoded(tmp_path / "plain" / "bag")
+    assert not np.allclose([v for _, v in thesis[topics.REFERENCE]], [v for _, v in a[topics.REFERENCE]])
+
+
 @pytest.mark.parametrize("delay", [0.0, 0.2])
 def test_supervisor_flies_on_the_ros_graph_as_in_process(tmp_path, delay):
     """--supervise: kite-controller reads the run's plant as its prediction model from the file

@@ -349,6 +349,18 @@ def test_cli_compensate_latency_sets_the_dead_time_and_needs_the_adaptive_law(tm
     assert err == "kite-fly: --compensate-latency needs the adaptive law, not simulation.controller = 'pi'"
 
 
+@pytest.mark.parametrize("law", ["adaptive", "pi"])
+def test_cli_reference_direction_reverses_either_law_s_figure_eight(law):
+    from kite_controller.reference import BESSEL_ZERO
+    from kite_sim.cli.fly import build_config, make_parser
+
+    plain = build_config(make_parser().parse_args(["--controller", law])).make_controller()
+    ctrl = build_config(make_parser().parse_args(["--controller", law, "--reference-direction", "reversed"])).make_controller()
+    assert not plain.reference.reverse and ctrl.reference.reverse
+    assert ctrl.reference.theta0 == pytest.approx(BESSEL_ZERO + math.pi / 2, abs=1e-10)
+    assert np.linalg.norm(ctrl.reference.gamma(0.3) - plain.reference.gamma(ctrl.reference.length - 0.3)) < 1e-9
+
+
 def test_cli_refuses_a_controller_section_the_chosen_law_cannot_take_in_one_line(tmp_path, capsys):
     # --controller pi over a file's adaptive-only settings once ran into a traceback mid-start
     from kite_sim.cli.fly import main

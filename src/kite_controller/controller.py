@@ -98,6 +98,9 @@ class TrackingConfig(Config):
     # a lower start would put part of the reference below the horizon
     reference_elevation: float = param(math.radians(30.0), ge=0.1, lt=1.3, unit="rad",
                                        doc="elevation of the reference's start point γ_t(0); the curve spans ±5.3° around it")
+    reference_direction: str = param("thesis", choices=("thesis", "reversed"),
+                                     doc="thesis: θ0 of (5.1), climbing through the crossing; reversed: θ0 + π, the same "
+                                         "curve flown the other way, diving through the crossing (docs/results.md)")
     steering_limit: float = param(0.015, gt=0.0, le=10.0, unit="rad", doc="magnitude limit on u")
     steering_rate_limit: float = param(0.05, gt=0.0, le=100.0, unit="rad/s", doc="rate limit on u")
     rate: float = param(10.0, gt=0.0, le=1000.0, unit="Hz",
@@ -164,7 +167,8 @@ class TrackingController:
 
     def __init__(self, config: TrackingConfig):
         self.config = config
-        self.reference = FigureEight(config.reference_azimuth, config.reference_elevation)
+        self.reference = FigureEight(config.reference_azimuth, config.reference_elevation,
+                                     reverse=config.reference_direction == "reversed")
         self._limit = config.steering_limit
         self._rate_limit = config.steering_rate_limit
         self._timeout_ns = ns_from_seconds(config.measurement_timeout)

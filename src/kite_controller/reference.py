@@ -14,7 +14,11 @@ root finding. Its root is θ0 = A − π/2 = 0.8340292309… for *every* start e
 start azimuth): with θ0 − A = −π/2 the turning angle is symmetric about "straight down",
 θ_t(s + L/2) = π − θ_t(s) (mod 2π), so the second half of the curve is the mirror image of
 the first in a meridian and the curve closes. This is the thesis' 0.834029 to all six digits
-it gives; the other root, A + π/2 − 2π, is the same figure eight flown the other way up.
+it gives; the other root, A + π/2 − 2π ≡ θ0 + π, is the same figure eight flown the other way
+round (``reverse=True``): θ_t(s) + π is the heading of the curve traced backwards from the same
+start, γ_t(L − s), because θ_t(L − s) = θ_t(s). The thesis' root climbs through the crossing
+and dives down the lobes' outer sides; the reversed one dives through the crossing and climbs
+the outer sides (docs/results.md, "Flight direction").
 With the default start (0, 30°) the figure eight spans w ∈ [24.706°, 35.294°], its lobes
 reach v = +17.24° and −15.97°, and its mirror meridian is at v = 0.633°.
 
@@ -84,6 +88,8 @@ class FigureEight:
         Start point γ_t(0) = p(azimuth, elevation) [rad].
     theta0 : float or None
         θ0 of (5.1) [rad]; None (default) finds the closing value by root finding.
+    reverse : bool
+        Fly the curve the other way round: θ0 + π (the same points, traced backwards).
     amplitude, length : float
         A [rad] and L [-] of (5.1).
     intervals : int
@@ -91,7 +97,8 @@ class FigureEight:
     """
 
     def __init__(self, azimuth: float = 0.0, elevation: float = math.radians(30.0), theta0: float | None = None,
-                 amplitude: float = BESSEL_ZERO, length: float = REFERENCE_LENGTH, intervals: int = 4096):
+                 amplitude: float = BESSEL_ZERO, length: float = REFERENCE_LENGTH, intervals: int = 4096,
+                 reverse: bool = False):
         if not -0.5 * math.pi < elevation < 0.5 * math.pi:
             raise ValueError(f"reference elevation {elevation!r} must lie strictly between −π/2 and π/2")
         self.azimuth = float(azimuth)
@@ -99,6 +106,9 @@ class FigureEight:
         self.amplitude = float(amplitude)
         self.length = float(length)
         self.theta0 = closing_theta0(self.elevation, self.amplitude, self.length) if theta0 is None else float(theta0)
+        self.reverse = bool(reverse)
+        if self.reverse:
+            self.theta0 += math.pi
         self.intervals = int(intervals)
         self.step = self.length / self.intervals
         self._k = 2.0 * math.pi / self.length

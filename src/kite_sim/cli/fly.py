@@ -46,6 +46,10 @@ def make_parser() -> argparse.ArgumentParser:
                         "model_predictive; the run's plant is the model; each choice acts supervisor_delay = 0.4 s "
                         "after the sample it starts from, so kite-controller computes it beside the loop; with "
                         "--compensate-latency the model flies the dead time too; ~2.5-6x real time in-process)")
+    p.add_argument("--reference-direction", choices=("thesis", "reversed"),
+                   help="thesis: the figure eight of (5.1), climbing through the crossing; reversed: the same curve "
+                        "flown the other way, diving through the crossing (controller.reference_direction; "
+                        "default thesis)")
     p.add_argument("--reel-speed", type=float, metavar="M_S", help="reel speed, reel-out positive [m/s] (default 0)")
     p.add_argument("--reel-start", type=float, metavar="S",
                    help="the winch starts reeling at this sim time [s] (default 0; Fig 5.3 runs: 30, after settling)")
@@ -101,6 +105,8 @@ def build_config(args: argparse.Namespace):
                               f"{cfg.settings.controller!r}")
         dead_time = cfg.sensors.latency + cfg.settings.actuation_latency
         cfg = cfg.replace(controller={**dict(cfg.controller), "dead_time": dead_time})
+    if args.reference_direction is not None:
+        cfg = cfg.replace(controller={**dict(cfg.controller), "reference_direction": args.reference_direction})
     if args.supervise:
         if cfg.settings.controller != "adaptive":
             raise ConfigError(f"--supervise needs the adaptive law, not simulation.controller = {cfg.settings.controller!r}")
