@@ -8,7 +8,7 @@
     .venv/bin/python scripts/acceptance.py reel           # Fig 5.3: reel-out at 2 m/s
     .venv/bin/python scripts/acceptance.py pi             # Fig 5.12: PI law steering (calm)
     .venv/bin/python scripts/acceptance.py adaptivity     # Fig 5.9-5.11: C_S = 2πu, remedies, 0.5x / 2x estimates
-    .venv/bin/python scripts/acceptance.py direction      # the figure eight flown the other way round (~2 min)
+    .venv/bin/python scripts/acceptance.py reference_design  # flown the other way round, from 25° / 35° (~4 min)
     .venv/bin/python scripts/acceptance.py supervised     # σ = 1.2 with the model-predictive supervisor (~12 min; not in all)
     .venv/bin/python scripts/acceptance.py supervised_timing  # its supervisor_delay and latency (~15 min; not in all)
     .venv/bin/python scripts/acceptance.py supervised_noise   # with noisy, lossy sensors (~4 min; not in all)
@@ -258,7 +258,16 @@ REVERSED = {"reference_direction": "reversed"}
 #: the reversed direction with the μ term bounded (mu_saturation): a bounded approach angle
 #: of (I/P)·m = 1 rad, which keeps a kite thrown off the curve from circling
 REVERSED_BOUNDED = {**REVERSED, "mu_saturation": 0.05}
+#: reference designs: name -> (controller settings, start elevation of the reference and the kite [deg])
+DESIGNS = {"thesis": ({}, 30.0), "reversed": (REVERSED, 30.0), "reversed_bounded": (REVERSED_BOUNDED, 30.0),
+           "thesis_25deg": ({}, 25.0), "thesis_35deg": ({}, 35.0), "reversed_bounded_25deg": (REVERSED_BOUNDED, 25.0)}
 LOST = 0.15  # a paired error above this after settling (45 m at 300 m) counts as the figure eight lost
+
+
+def _design_config(design: str, **kw) -> dict:
+    ctrl, elevation = DESIGNS[design]
+    el = math.radians(elevation)
+    return _config(ctrl={**ctrl, "reference_elevation": el}, plant={"initial": {"elevation": el}}, **kw)
 
 
 def fly_scored(d: dict) -> dict:
@@ -266,11 +275,11 @@ def fly_scored(d: dict) -> dict:
     distance of the kite's γ to the reference *curve* (FigureEight.cross_track, a progress
     window along the lobe flown), which, unlike the pairing of (5.2), no re-indexing of s_c
     can lower."""
-    from kite_controller.reference import FigureEight
+    from kite_sim.runner import SimulationConfig
 
     run = fly(d)
     s, ser = dict(run["summary"]), run["series"]
-    ref = FigureEight(reverse=d["controller"].get("reference_direction") == "reversed")
+    ref = SimulationConfig.from_dict(d).make_controller().reference
     settle = s["settle_s"]
     if settle is None:
         s["cross_track_J"] = s["paired_max_after_settle"] = None
@@ -285,23 +294,24 @@ def fly_scored(d: dict) -> dict:
     return s
 
 
-def exp_direction(pool) -> dict:
-    """The thesis' figure eight flown the other way round (``reference_direction`` =
-    reversed, θ0 + π): calm air, σ = 1.2 on seeds 1–50, reel-out; J of (5.2) and cross-track J.
-    Not one of the issue's acceptance items (those use (5.1) as printed); thesis §6.2's
-    "design of suitable target trajectories"."""
+def exp_reference_design(pool) -> dict:
+    """Thesis §6.2's "design of suitable target trajectories": the figure eight of (5.1) flown
+    the other way round (``reference_direction`` = reversed, θ0 + π) and started 5° lower or
+    higher (``reference_elevation``, the kite's initial elevation with it). Calm air, σ = 1.2 on
+    seeds 1–50 with J of (5.2) and cross-track J, reel-out. Not one of the issue's acceptance
+    items: those use (5.1) as printed, from 30°."""
     seeds = SEEDS + HOLDOUT_SEEDS
-    variants = {"thesis": {}, "reversed": REVERSED, "reversed_bounded": REVERSED_BOUNDED}
     out: dict = {"sigma": 1.2, "correlation_rate": 1.0, "duration_s": DURATION, "seeds": seeds,
-                 "variants": variants, "lost_threshold": LOST}
-    calm = pool.map(fly, [_config(ctrl=c) for c in variants.values()])
-    out["calm"] = {k: r["summary"] for k, r in zip(variants, calm)}
+                 "designs": {k: {"controller": c, "elevation_deg": e} for k, (c, e) in DESIGNS.items()},
+                 "lost_threshold": LOST}
+    calm = pool.map(fly, [_design_config(k) for k in DESIGNS])
+    out["calm"] = {k: r["summary"] for k, r in zip(DESIGNS, calm)}
     _plot_trajectory(calm[1], FIG / "direction_reversed_calm.png",
                      "No turbulence, reversed flight direction (θ0 + π), 120 s")
     _plot_steering([("thesis direction", calm[0]), ("reversed", calm[1])], FIG / "direction_steering.png",
                    "Steering, no turbulence, both flight directions")
-    for name, ctrl in variants.items():
-        res = pool.map(fly_scored, [_config(seed=s, turbulence=True, ctrl=ctrl) for s in seeds])
+    for name in DESIGNS:
+        res = pool.map(fly_scored, [_design_config(name, seed=s, turbulence=True) for s in seeds])
         xt = [r["cross_track_J"] for r in res]
         stats = {}
         for label, pick in (("seeds_1_10", lambda s: s in SEEDS), ("holdout", lambda s: s not in SEEDS)):
@@ -315,11 +325,11 @@ def exp_direction(pool) -> dict:
             "lost": [s for s, r in zip(seeds, res)
                      if r["settle_s"] is None or (r["paired_max_after_settle"] or 0.0) > LOST],
             "steering_at_limit_fraction_mean": float(np.mean([r["steering_at_limit_fraction"] or 0.0 for r in res]))}
-    cases = [(n, v) for n in ("reversed", "reversed_bounded") for v in (1.0, 2.0)]
-    reel = pool.map(fly, [_config(duration=REEL_START + 60.0, reel=v, reel_start=REEL_START, ctrl=variants[n])
+    cases = [(n, v) for n in DESIGNS if n != "thesis" for v in (1.0, 2.0)]
+    reel = pool.map(fly, [_design_config(n, duration=REEL_START + 60.0, reel=v, reel_start=REEL_START)
                           for n, v in cases])
     out["reel"] = {f"{n}_{v:g}mps": _reel_window(r) for (n, v), r in zip(cases, reel)}
-    _save("direction", out)
+    _save("reference_design", out)
     return out
 
 
@@ -497,7 +507,7 @@ def exp_adaptivity(pool) -> dict:
 EXPERIMENTS = {"calm": exp_calm, "turbulence": exp_turbulence, "turbulence_holdout": exp_turbulence_holdout,
                "reel": exp_reel, "pi": exp_pi,
                "adaptivity": exp_adaptivity, "supervised": exp_supervised, "supervised_timing": exp_supervised_timing,
-               "supervised_noise": exp_supervised_noise, "direction": exp_direction}
+               "supervised_noise": exp_supervised_noise, "reference_design": exp_reference_design}
 #: what ``all`` runs: everything but the slow supervised experiments
 ALL = [name for name in EXPERIMENTS if not name.startswith("supervised")]
 

@@ -3,7 +3,7 @@ tether, 6 m/s wind), in-process, asserting tracking — not just completion.
 
 Bounds are set from the measured figures in docs/results.md with a margin (the runs are
 deterministic, so the margin covers platform floating-point differences, not noise):
-calm 60 s J = 0.0025, σ = 1.2 seed 4 J = 0.0018 (adaptive) vs 0.054 (PI).
+calm 60 s J = 0.0018, σ = 1.2 seed 4 J = 0.0016 (adaptive) vs 0.054 (PI), 60 s each.
 """
 
 from __future__ import annotations
@@ -39,8 +39,8 @@ def test_calm_adaptive_tracks_the_figure_eight(calm):
     assert s["status"] == "completed" and s["held_commands"] == 0
     assert s["settle_s"] is not None and s["settle_s"] < 25.0  # first full figure eight
     assert s["cycles"] > 1.5
-    assert s["mean_tracking_error"] < 0.004  # measured 0.0025 (1.5 m at 300 m)
-    assert s["max_tracking_error"] < 0.02  # measured 0.014, at the lobe bottoms (steering authority)
+    assert s["mean_tracking_error"] < 0.004  # measured 0.0018 (0.5 m at 300 m)
+    assert s["max_tracking_error"] < 0.02  # measured 0.0099, at the lobe bottoms (steering authority)
 
 
 def test_calm_steering_within_limits(calm):
@@ -55,14 +55,14 @@ def test_deviations_improve_on_the_thesis_as_printed(calm):
     _, s = calm
     _, thesis = fly(ctrl=THESIS_VALUES)
     assert thesis["status"] == "completed"
-    assert thesis["mean_tracking_error"] > 3.0 * s["mean_tracking_error"]  # measured 0.0108 vs 0.0025
+    assert thesis["mean_tracking_error"] > 3.0 * s["mean_tracking_error"]  # measured 0.0108 vs 0.0018
 
 
 def test_turbulent_adaptive_beats_pi_on_the_same_seed():
     _, ad = fly(seed=4, turbulence=True)
     _, pi = fly(controller="pi", seed=4, turbulence=True)
     assert ad["status"] == pi["status"] == "completed"
-    assert ad["mean_tracking_error"] < 0.005  # measured 0.0018
+    assert ad["mean_tracking_error"] < 0.005  # measured 0.0016
     assert pi["mean_tracking_error"] > 5.0 * ad["mean_tracking_error"]  # measured 0.054
     assert pi["steering_max_abs"] <= LIMIT + 1e-15
 
@@ -105,7 +105,7 @@ def test_reversed_flight_direction_does_not_saturate_in_calm_air(calm):
     """The same figure eight flown the other way (reference_direction = reversed, θ0 + π): it
     dives through the crossing and climbs the outer sides, where the steering demand fits the
     ±0.015 rad authority (measured 60 s: J 0.00021, max 0.0009, |u| ≤ 0.0138, against the
-    thesis direction's J 0.0025 with 26 % of the time at the limit; docs/results.md)."""
+    thesis direction's J 0.0018; over 120 s 26 % of the time at the limit; docs/results.md)."""
     cl, s = fly(ctrl={"reference_direction": "reversed"})
     _, thesis = calm
     assert s["status"] == "completed" and s["held_commands"] == 0
@@ -120,3 +120,21 @@ def test_reversed_flight_direction_does_not_saturate_in_calm_air(calm):
     table = FigureEight().sample(4096)
     nearest = np.min(np.linalg.norm(gamma[:, None, :] - table[None, :, :], axis=-1), axis=1)
     assert rev.reverse and np.max(nearest) < 0.002
+
+
+def test_a_lower_figure_eight_tracks_better_in_calm_air(calm):
+    """Started 5° lower, the same reference meets more radial wind (6 cos w cos v m/s): the kite
+    flies faster against the same gravity, so less of the lap is beyond the steering authority
+    (measured 60 s: J 0.00086, max 0.0043 at 25° against 0.0018, 0.0099 at 30°; docs/results.md,
+    "Reference design")."""
+    el = np.radians(25.0)
+    d = {"simulation": {"duration": 60.0}, "controller": {"reference_elevation": el},
+         "plant": {"initial": {"elevation": el}}}
+    cl = ClosedLoop(SimulationConfig.from_dict(d))
+    cl.run()
+    low, (_, thesis) = cl.summary(), calm
+    assert low["status"] == "completed" and low["cycles"] > 1.5
+    elevations = np.degrees(np.arcsin(np.array(cl.record.reference)[:, 2]))
+    assert elevations.min() == pytest.approx(25.0 - 5.294, abs=0.01)  # the curve moved down with its start
+    assert low["mean_tracking_error"] < 0.6 * thesis["mean_tracking_error"]
+    assert low["max_tracking_error"] < thesis["max_tracking_error"]

@@ -50,7 +50,7 @@ def test_acceptance_script_runs_reduced(tmp_path):
     assert turbulence["seeds"] == [1, 2]
     holdout = json.loads((tmp_path / "res" / "turbulence_holdout.json").read_text())
     assert holdout["seeds"] == [11, 12] and len(holdout["J"]) == 2
-    direction = json.loads((tmp_path / "res" / "direction.json").read_text())
+    direction = json.loads((tmp_path / "res" / "reference_design.json").read_text())
     assert direction["seeds"] == [1, 2, 11, 12] and len(direction["turbulence_reversed"]["cross_track_J"]) == 4
     # flown the other way round, the calm figure eight is inside the steering authority
     calm = direction["calm"]
