@@ -8,7 +8,7 @@
     .venv/bin/python scripts/acceptance.py reel           # Fig 5.3: reel-out at 2 m/s
     .venv/bin/python scripts/acceptance.py pi             # Fig 5.12: PI law steering (calm)
     .venv/bin/python scripts/acceptance.py adaptivity     # Fig 5.9-5.11: C_S = 2πu, remedies, 0.5x / 2x estimates
-    .venv/bin/python scripts/acceptance.py reference_design  # flown the other way round, from 25° / 35° (~4 min)
+    .venv/bin/python scripts/acceptance.py reference_design  # flown the other way round, from 20°-35° (~4 min)
     .venv/bin/python scripts/acceptance.py supervised     # σ = 1.2 with the model-predictive supervisor (~12 min; not in all)
     .venv/bin/python scripts/acceptance.py supervised_timing  # its supervisor_delay and latency (~15 min; not in all)
     .venv/bin/python scripts/acceptance.py supervised_noise   # with noisy, lossy sensors (~4 min; not in all)
@@ -45,7 +45,7 @@ DURATION = 120.0
 
 
 def _config(duration=None, controller="adaptive", ctrl=None, seed=0, turbulence=False, reel=0.0, plant=None,
-            reel_start=0.0, reel_ramp=0.0, sensors=None):
+            reel_start=0.0, reel_ramp=0.0, sensors=None, cycles=None):
     duration = DURATION if duration is None else duration
     d = {"simulation": {"duration": duration, "controller": controller, "seed": seed, "reel_speed": reel,
                         "reel_start": reel_start, "reel_ramp": reel_ramp},
@@ -56,6 +56,8 @@ def _config(duration=None, controller="adaptive", ctrl=None, seed=0, turbulence=
         d["plant"] = plant
     if sensors:
         d["sensors"] = sensors
+    if cycles is not None:
+        d["simulation"]["cycles"] = cycles
     return d
 
 
@@ -117,19 +119,18 @@ def _figure(path: Path, xlabel: str, ylabel: str, title: str, draw, size=(7, 3.2
     plt.close(fig)
 
 
-def _reference_curve():
-    from kite_controller.reference import FigureEight
+def _reference_curve(config: dict) -> np.ndarray:
+    """γ_t over one lap of the reference a run's config flies (800 points)."""
+    from kite_sim.runner import SimulationConfig
 
-    ref = FigureEight(0.0, math.radians(30.0))
-    s = np.linspace(0.0, ref.length, 800)
-    return np.array([ref.evaluate(float(x))[0] for x in s])
+    return SimulationConfig.from_dict(config).make_controller().reference.sample(800)
 
 
 def _plot_trajectory(run: dict, path: Path, title: str) -> None:
     plt = _plt()
     ser, settle = run["series"], run["summary"]["settle_s"] or 0.0
     fig, ax = plt.subplots(figsize=(7, 4))
-    rv, rw = _azel(_reference_curve())
+    rv, rw = _azel(_reference_curve(run["config"]))
     ax.plot(rv, rw, "k--", lw=1, label="reference γ_t (5.1)")
     m = ser["t"] >= settle
     v, w = _azel(ser["gamma"][m])
@@ -260,14 +261,16 @@ REVERSED = {"reference_direction": "reversed"}
 REVERSED_BOUNDED = {**REVERSED, "mu_saturation": 0.05}
 #: reference designs: name -> (controller settings, start elevation of the reference and the kite [deg])
 DESIGNS = {"thesis": ({}, 30.0), "reversed": (REVERSED, 30.0), "reversed_bounded": (REVERSED_BOUNDED, 30.0),
-           "thesis_25deg": ({}, 25.0), "thesis_35deg": ({}, 35.0), "reversed_bounded_25deg": (REVERSED_BOUNDED, 25.0)}
+           "thesis_20deg": ({}, 20.0), "thesis_22.5deg": ({}, 22.5), "thesis_25deg": ({}, 25.0),
+           "thesis_27.5deg": ({}, 27.5), "thesis_35deg": ({}, 35.0), "reversed_bounded_25deg": (REVERSED_BOUNDED, 25.0)}
 LOST = 0.15  # a paired error above this after settling (45 m at 300 m) counts as the figure eight lost
+ONE_CYCLE_SEEDS = 100  # runs per design of the Fig-5.5 statistic (one figure eight after settling)
 
 
 def _design_config(design: str, **kw) -> dict:
+    """The run config of a design (the runner starts the kite at the reference's start point)."""
     ctrl, elevation = DESIGNS[design]
-    el = math.radians(elevation)
-    return _config(ctrl={**ctrl, "reference_elevation": el}, plant={"initial": {"elevation": el}}, **kw)
+    return _config(ctrl={**ctrl, "reference_elevation": math.radians(elevation)}, **kw)
 
 
 def fly_scored(d: dict) -> dict:
@@ -294,10 +297,26 @@ def fly_scored(d: dict) -> dict:
     return s
 
 
+def _plot_elevation(out: dict, path: Path) -> None:
+    """J of the thesis direction against the start elevation of the reference."""
+    names = sorted((n for n, (c, _) in DESIGNS.items() if not c), key=lambda n: DESIGNS[n][1])
+    el = [DESIGNS[n][1] for n in names]
+
+    def draw(ax):
+        for key, label, style in (("seeds_1_10", "seeds 1–10", "o-"), ("holdout", "seeds 11–50", "s-")):
+            ax.plot(el, [out[f"turbulence_{n}"][key]["J_mean"] for n in names], style, label=f"mean J, {label}")
+        ax.plot(el, [out[f"turbulence_{n}"]["J_median"] for n in names], "^:", label="median J, seeds 1–50")
+        ax.axhline(0.005, color="r", ls=":", label="thesis bound 0.005")
+        ax.axvline(30.0, color="k", lw=0.6, ls="--", label="the issue's 30°")
+
+    _figure(path, "start elevation of the reference [deg]", "J (5.2)",
+            "σ = 1.2 m/s, δ = 1.0, 120 s per seed, adaptive law, thesis direction", draw, legend=7)
+
+
 def exp_reference_design(pool) -> dict:
     """Thesis §6.2's "design of suitable target trajectories": the figure eight of (5.1) flown
-    the other way round (``reference_direction`` = reversed, θ0 + π) and started 5° lower or
-    higher (``reference_elevation``, the kite's initial elevation with it). Calm air, σ = 1.2 on
+    the other way round (``reference_direction`` = reversed, θ0 + π) and started lower or
+    higher, 20°–35° (``reference_elevation``, the kite's initial elevation with it). Calm air, σ = 1.2 on
     seeds 1–50 with J of (5.2) and cross-track J, reel-out. Not one of the issue's acceptance
     items: those use (5.1) as printed, from 30°."""
     seeds = SEEDS + HOLDOUT_SEEDS
@@ -305,7 +324,12 @@ def exp_reference_design(pool) -> dict:
                  "designs": {k: {"controller": c, "elevation_deg": e} for k, (c, e) in DESIGNS.items()},
                  "lost_threshold": LOST}
     calm = pool.map(fly, [_design_config(k) for k in DESIGNS])
-    out["calm"] = {k: r["summary"] for k, r in zip(DESIGNS, calm)}
+    out["calm"] = {}
+    for k, r in zip(DESIGNS, calm):
+        t, speed = _tangential_speed(r)
+        after = speed[t >= r["summary"]["settle_s"]]
+        out["calm"][k] = {**r["summary"], "crosswind_speed_mean": float(after.mean()),
+                          "crosswind_speed_min": float(after.min()), "crosswind_speed_max": float(after.max())}
     _plot_trajectory(calm[1], FIG / "direction_reversed_calm.png",
                      "No turbulence, reversed flight direction (θ0 + π), 120 s")
     _plot_steering([("thesis direction", calm[0]), ("reversed", calm[1])], FIG / "direction_steering.png",
@@ -325,6 +349,14 @@ def exp_reference_design(pool) -> dict:
             "lost": [s for s, r in zip(seeds, res)
                      if r["settle_s"] is None or (r["paired_max_after_settle"] or 0.0) > LOST],
             "steering_at_limit_fraction_mean": float(np.mean([r["steering_at_limit_fraction"] or 0.0 for r in res]))}
+    _plot_elevation(out, FIG / "reference_elevation_J.png")
+    # the statistic of the thesis' Fig 5.5: one figure eight after settling, 100 seeds
+    one = {}
+    for name in ("thesis_20deg", "thesis_25deg", "thesis"):
+        res = pool.map(fly_summary, [_design_config(name, seed=s, turbulence=True, cycles=1.0)
+                                     for s in range(1, ONE_CYCLE_SEEDS + 1)])
+        one[name] = _j_stats(res)
+    out["one_cycle"] = {"seeds": ONE_CYCLE_SEEDS, **one}
     cases = [(n, v) for n in DESIGNS if n != "thesis" for v in (1.0, 2.0)]
     reel = pool.map(fly, [_design_config(n, duration=REEL_START + 60.0, reel=v, reel_start=REEL_START)
                           for n, v in cases])
@@ -513,7 +545,7 @@ ALL = [name for name in EXPERIMENTS if not name.startswith("supervised")]
 
 
 def main(argv=None) -> int:
-    global FIG, RES, DURATION, SEEDS, HOLDOUT_SEEDS
+    global FIG, RES, DURATION, SEEDS, HOLDOUT_SEEDS, ONE_CYCLE_SEEDS
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("experiment", choices=[*EXPERIMENTS, "all"])
     ap.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1))
@@ -523,7 +555,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     FIG, RES = args.figures_dir, args.results_dir
     if args.reduced:
-        DURATION, SEEDS, HOLDOUT_SEEDS = 40.0, [1, 2], [11, 12]
+        DURATION, SEEDS, HOLDOUT_SEEDS, ONE_CYCLE_SEEDS = 40.0, [1, 2], [11, 12], 2
     FIG.mkdir(parents=True, exist_ok=True)
     names = ALL if args.experiment == "all" else [args.experiment]
     with Pool(args.jobs) as pool:

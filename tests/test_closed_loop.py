@@ -128,8 +128,7 @@ def test_a_lower_figure_eight_tracks_better_in_calm_air(calm):
     (measured 60 s: J 0.00086, max 0.0043 at 25° against 0.0018, 0.0099 at 30°; docs/results.md,
     "Reference design")."""
     el = np.radians(25.0)
-    d = {"simulation": {"duration": 60.0}, "controller": {"reference_elevation": el},
-         "plant": {"initial": {"elevation": el}}}
+    d = {"simulation": {"duration": 60.0}, "controller": {"reference_elevation": el}}  # the kite starts on it
     cl = ClosedLoop(SimulationConfig.from_dict(d))
     cl.run()
     low, (_, thesis) = cl.summary(), calm

@@ -93,7 +93,11 @@ def test_closest_point_search(ref):
         p = np.array(g) + 0.01 * n
         p /= np.linalg.norm(p)
         assert ref.closest(p) == pytest.approx(s, abs=5e-4)
-    # the self-crossing: two branches, the heading picks the right one
+    assert_heading_picks_the_branch_at_the_crossing(ref)
+
+
+def assert_heading_picks_the_branch_at_the_crossing(ref):
+    """The self-crossing: two branches equally close, the heading picks the one flown."""
     gam = ref.sample(4000)
     d = np.linalg.norm(gam[:, None, :] - gam[None, :, :], axis=-1)
     idx = np.arange(4000)
@@ -131,8 +135,15 @@ def test_reversed_is_the_same_curve_traced_backwards(ref):
         assert np.linalg.norm(rev.gamma(s) - ref.gamma(REFERENCE_LENGTH - s)) < 1e-9
         assert np.linalg.norm(rev.tangent(s) + ref.tangent(REFERENCE_LENGTH - s)) < 1e-9
         assert rev.geodesic_curvature(s) == pytest.approx(-ref.geodesic_curvature(REFERENCE_LENGTH - s), abs=1e-7)
-    # the thesis' curve climbs through its start (the crossing), the reversed one dives
+    # the thesis' curve climbs through its start (0.86° from the crossing), the reversed one dives
     assert ref.tangent(0.0)[2] > 0.5 and rev.tangent(0.0)[2] < -0.5
+    # acquisition and the progress-window projection follow the reversed direction
+    assert_heading_picks_the_branch_at_the_crossing(rev)
+    index = rev.table_index(rev.gamma(0.2))
+    for s in np.linspace(0.2, 0.2 + REFERENCE_LENGTH, 200):  # a lap forwards along the reversed curve
+        index, dist = rev.cross_track(index, rev.gamma(s))
+        lag = (index * rev.step - s + REFERENCE_LENGTH / 2) % REFERENCE_LENGTH - REFERENCE_LENGTH / 2
+        assert dist < 1e-3 and abs(lag) <= rev.step
 
 
 def test_reference_direction_is_a_validated_controller_setting():
