@@ -1,5 +1,6 @@
 # Two commands for users: `make fly` and `make test`. Both create .venv on first use and
-# re-use it afterwards; the install step re-runs only when pyproject.toml changes.
+# re-use it afterwards; the install step re-runs only when pyproject.toml or constraints.txt
+# changes. constraints.txt pins every package to the versions the figures in docs/ were made with.
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
@@ -7,10 +8,10 @@ STAMP  := $(VENV)/.kitetrack-installed
 
 .PHONY: fly test bench clean-venv
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml constraints.txt
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[dev]'
 	@touch $(STAMP)
 
 fly: $(STAMP)
