@@ -531,6 +531,7 @@ def test_the_supervisor_model_is_read_once_and_flies_the_law_until_the_first_cho
     diag = h.wait_diag(lambda s: s["values"].get("supervisor_plans") == "0", 5.0, "the supervisor's counters",
                        start=0)[2]
     assert diag["values"]["supervisor_failed_plans"] == "0" and diag["values"]["supervisor_plan_ms_last"] == ""
+    assert diag["values"]["supervisor_dropped_plans"] == "0"
     assert float(diag["values"]["supervisor_wait_ms_max"]) == 0.0
     # a path that was never read is read when set, and refused if it is not there
     (result,) = h.set_parameters([Parameter("supervisor_model", Parameter.Type.STRING, str(tmp_path / "gone.yaml"))])

@@ -136,7 +136,7 @@ def test_the_supervised_law_tracks_better_in_turbulence():
     assert plain["status"] == sup["status"] == "completed"
     assert sup["mean_tracking_error"] < 0.95 * plain["mean_tracking_error"]
     assert sup["supervisor_plans"] == 96 and 0 < sup["supervisor_biased_plans"] < 96  # due 12 s ... 59.5 s
-    assert sup["supervisor_failed_plans"] == 0
+    assert sup["supervisor_failed_plans"] == 0 and sup["supervisor_dropped_plans"] == 0
 
 
 def test_supervisor_settings_are_validated():
@@ -394,7 +394,14 @@ def test_a_choice_made_before_a_gap_is_dropped():
     later = dataclasses.replace(m, stamp_ns=m.stamp_ns + 2_000_000_000)
     sup.update(later)
     assert sup.plans == 0 and sup.failed_plans == 0  # dropped, not put into effect
+    assert sup.dropped_plans == 1  # and counted
     assert sup._pending is not None and sup._pending[0] == later.stamp_ns + 300_000_000  # a fresh one
+    sup.cancel()  # as a rebuilt node does with the old supervisor
+    assert sup.dropped_plans == 2 and sup._pending is None
+    sup.cancel()  # nothing pending: nothing dropped
+    assert sup.dropped_plans == 2
+    sup.reset()
+    assert sup.dropped_plans == 0
 
 
 class _NeverDone:
@@ -421,5 +428,6 @@ def test_on_a_wall_clock_a_late_choice_is_dropped_and_the_law_flies_on():
     cl.run()
     sup = cl.controller
     assert sup.late_plans == 6 and sup.plans == 0 and sup.failed_plans == 0  # due 10 ... 12.5 s; 13 s pending
+    assert sup.dropped_plans == 0  # late is not dropped
     assert len(hung.futures) == 7 and all(f.cancelled() for f in hung.futures[:6])
     assert cl.record.steering == plain.record.steering

@@ -728,6 +728,7 @@ class ControllerNode(LifecycleNode):
                 "supervisor_biased_plans": sup.biased_plans,
                 "supervisor_failed_plans": sup.failed_plans,
                 "supervisor_late_plans": sup.late_plans,
+                "supervisor_dropped_plans": sup.dropped_plans,
                 "supervisor_plan_ms_last": sup.plan_wall_s[-1] * 1e3 if sup.plan_wall_s else "",
                 "supervisor_wait_ms_max": sup.plan_wait_max_s * 1e3,
             })

@@ -183,12 +183,19 @@ class ModelPredictiveSupervisor:
         self.failed_plans = 0
         #: worker choices not ready within ``wait_limit_s`` when they were to take effect (dropped)
         self.late_plans = 0
+        #: choices dropped before they were due: after a gap in the measurements, when the next
+        #: one was due first (stamps closer than 1/rate), or by :meth:`cancel` (a rebuilt node)
+        self.dropped_plans = 0
 
     def cancel(self) -> None:
-        """Drop the choice being made, if any (a worker that has not started it never will)."""
+        """Drop the choice being made, if any (a worker that has not started it never will);
+        it counts in ``dropped_plans``."""
         pending = self.__dict__.get("_pending")  # not the law's attribute of that name
-        if pending is not None and isinstance(pending[1], Future):
-            pending[1].cancel()
+        if pending is not None:
+            if isinstance(pending[1], Future):
+                pending[1].cancel()
+            # reset() cancels before it declares the counter (and the law has none to find)
+            self.dropped_plans = self.__dict__.get("dropped_plans", 0) + 1
         self._pending = None
 
     def stale(self, now_ns: int) -> ControllerOutput:

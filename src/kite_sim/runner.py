@@ -664,7 +664,7 @@ class ClosedLoop:
         if hasattr(self.controller, "biased_plans"):  # the model-predictive supervisor's choices
             sup = self.controller
             result.update(supervisor_plans=sup.plans, supervisor_biased_plans=sup.biased_plans,
-                          supervisor_failed_plans=sup.failed_plans)
+                          supervisor_failed_plans=sup.failed_plans, supervisor_dropped_plans=sup.dropped_plans)
         return result
 
 
