@@ -311,6 +311,31 @@ def test_sim_time_driven_by_the_data(harness):
     assert sim_diags and all(stamp in clocks for stamp in sim_diags)  # node clock = /clock
 
 
+def test_diagnostics_report_how_old_the_sets_are_when_answered(harness):
+    """set_age_ms_median / _max: node clock at the answer minus the set's stamp, the part of the
+    loop's dead time the stamps show (what dead_time needs). With /clock 150 ms ahead of
+    every set, as a sensor latency of 150 ms makes it in the lockstep sim."""
+    h = harness({"use_sim_time": "true", "measurement_timeout": 2.0}, with_clock=True)
+    latency = 150_000_000
+    sets = [circle_set(k) for k in range(15)]
+    deadline = time.monotonic() + DISCOVERY_S
+    while not any(stamp == T0_NS - 500_000_000 for _, stamp, _ in h.diags):
+        assert time.monotonic() < deadline, f"the node never took /clock; node stderr:\n{h.stderr()[-1500:]}"
+        h.clock_pub.publish(conversions.clock_msg(T0_NS - 500_000_000))
+        for _ in range(20):
+            h.executor.spin_once(timeout_sec=0.005)
+    for m in sets:
+        h.clock_pub.publish(conversions.clock_msg(m.stamp_ns + latency))
+        for _ in range(4):  # the clock is another topic: let it land before the set
+            h.executor.spin_once(timeout_sec=0.005)
+        h.send_and_answer(m)
+    h.clock_pub.publish(conversions.clock_msg(sets[-1].stamp_ns + 1_100_000_000))
+    diag = h.wait_diag(lambda s: s["values"]["sets_used"] == "15", 5.0, "diagnostics with 15 sets used", start=0)[2]
+    # the median is robust to a clock message that lands after its set (age 50 ms then)
+    assert float(diag["values"]["set_age_ms_median"]) == 150.0
+    assert float(diag["values"]["set_age_ms_max"]) == 150.0
+
+
 # ----------------------------------------------------------------------------- 2. rejected sets
 def test_nonfinite_and_nonunit_sets_are_rejected_and_counted(harness):
     params = {"measurement_timeout": 2.0}

@@ -32,8 +32,10 @@ Run it as ``kite-controller --ros-args -r __ns:=/kite1 --params-file my.yaml`` (
 
 from __future__ import annotations
 
+import collections
 import gc
 import math
+import statistics
 import sys
 import time
 import typing
@@ -287,6 +289,9 @@ class ControllerNode(LifecycleNode):
         self._last_status = "no_data"
         self._last_stamp: int | None = None  # stamp of the last used set [ns]
         self._last_used_clock: int | None = None  # node-clock time it arrived [ns]
+        #: node-clock time of answering minus stamp of the last 100 used sets [ns]: the part
+        #: of the loop's dead time the stamps show (with synchronised clocks), for dead_time
+        self._set_ages: collections.deque[int] = collections.deque(maxlen=100)
         self._stale = False
         self._answered = False  # the current controller has answered at least one set
         self._level = None  # level of the last diagnostics published
@@ -369,6 +374,7 @@ class ControllerNode(LifecycleNode):
         self._last_status = "no_data"
         self._last_stamp = None
         self._last_used_clock = None
+        self._set_ages.clear()
         self._level = None
         self._last_diag_clock = None
         self._reject_mark = self.counters["sets_rejected"]
@@ -602,6 +608,8 @@ class ControllerNode(LifecycleNode):
         self._last_stamp = stamp
         now = self.get_clock().now().nanoseconds
         self._last_used_clock = now if now else None  # 0: sim time not started, let the watchdog start it
+        if now:
+            self._set_ages.append(now - stamp)
         self._answered = True
         if self._stale:
             self._stale = False
@@ -720,6 +728,8 @@ class ControllerNode(LifecycleNode):
             "activations": c["activations"],
             "command_us_last": self._command_ns_last / 1000.0,
             "command_us_max": self._command_ns_max / 1000.0,
+            "set_age_ms_median": statistics.median(self._set_ages) * 1e-6 if self._set_ages else "",
+            "set_age_ms_max": max(self._set_ages) * 1e-6 if self._set_ages else "",
         }
         sup = self._controller
         if isinstance(sup, ModelPredictiveSupervisor):  # its health: is it choosing, in time?
