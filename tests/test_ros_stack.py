@@ -231,6 +231,11 @@ def test_latency_compensation_flies_on_the_ros_graph_as_in_process(tmp_path):
     assert_same_values(a, b)
     plain = decoded(tmp_path / "plain" / "bag")
     assert [v for _, v in plain[topics.STEERING]] != [v for _, v in a[topics.STEERING]]
+    # told only the actuation latency, the node measures the 0.13 s from the sets' ages on its
+    # /clock and flies exactly as the law told the whole dead time
+    measured = run_kite_fly(tmp_path / "measured", *opts, "--compensate-latency", "measured")
+    assert measured["status"] == "completed", measured.get("status_reason")
+    assert_same_values(a, decoded(tmp_path / "measured" / "bag"))
 
 
 def test_reversed_flight_direction_flies_on_the_ros_graph_as_in_process(tmp_path):

@@ -361,6 +361,45 @@ def test_cli_reference_direction_reverses_either_law_s_figure_eight(law):
     assert np.linalg.norm(ctrl.reference.gamma(0.3) - plain.reference.gamma(ctrl.reference.length - 0.3)) < 1e-9
 
 
+def test_a_measured_dead_time_flies_as_the_known_one():
+    """--compensate-latency measured: the law is told only the actuation latency (0.05 s) and
+    takes the measurement latency (0.13 s) from the sets' ages; in lockstep every age is 0.13 s,
+    so D = 0.18 s from the first set and the commands are those of the law told D."""
+    from kite_sim.cli.fly import build_config, make_parser
+
+    def flown(*opts):
+        cfg = build_config(make_parser().parse_args(["--transport", "inprocess", "--duration", "20", "--latency",
+                                                     "0.13", "--actuation-latency", "0.05", "--turbulence", "1.2",
+                                                     "--seed", "3", *opts]))
+        cl = ClosedLoop(cfg)
+        cl.run()
+        return cl
+
+    known, measured = flown("--compensate-latency"), flown("--compensate-latency", "measured")
+    assert measured.config.controller["dead_time"] == 0.05
+    assert measured.controller.config.dead_time_source == "measured"
+    assert known.controller.dead_time_ns == measured.controller.dead_time_ns == 180_000_000
+    assert len(measured.record.steering) > 150 and measured.record.steering == known.record.steering
+
+
+def test_the_measured_dead_time_is_the_median_age_and_ignores_clock_trouble():
+    from kite_controller.adaptive import AGE_WINDOW, AdaptiveController, AdaptiveControllerConfig
+
+    law = AdaptiveController(AdaptiveControllerConfig(dead_time=0.05, dead_time_source="measured"))
+    assert law.dead_time_ns == 50_000_000  # nothing measured yet: the actuation part
+    for age in (130, 130, 150, -5, 2500):  # ms; a negative or > 1 s age is not latency
+        law.observe_set_age(age * 1_000_000)
+    assert law.dead_time_ns == 50_000_000 + 130_000_000  # median of 130, 130, 150
+    for _ in range(AGE_WINDOW):  # the window forgets: the latency grew to 200 ms
+        law.observe_set_age(200_000_000)
+    assert law.dead_time_ns == 250_000_000
+    law.reset()
+    assert law.dead_time_ns == 50_000_000
+    fixed = AdaptiveController(AdaptiveControllerConfig(dead_time=0.05))
+    fixed.observe_set_age(130_000_000)
+    assert fixed.dead_time_ns == 50_000_000  # fixed: the ages are not used
+
+
 def test_cli_refuses_a_controller_section_the_chosen_law_cannot_take_in_one_line(tmp_path, capsys):
     # --controller pi over a file's adaptive-only settings once ran into a traceback mid-start
     from kite_sim.cli.fly import main

@@ -26,6 +26,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import math
+import statistics
 
 import numpy as np
 
@@ -36,6 +37,7 @@ from .bspline import UniformBSpline
 from .controller import OK, ControllerOutput, Sample, TrackingConfig, TrackingController
 
 __all__ = [
+    "AGE_WINDOW",
     "REMEDIES",
     "THESIS_VALUES",
     "TUNED_VALUES",
@@ -45,6 +47,10 @@ __all__ = [
     "control_increment",
     "sensitivities",
 ]
+
+#: dead_time_source = measured: D follows the median age of this many of the last sets answered.
+AGE_WINDOW = 50
+_MAX_AGE_NS = 1_000_000_000  # an older "age" is a clock out of step, not latency (dead_time <= 1 s)
 
 #: Drift remedies of §5.5 (``modified_dead_zone`` is the thesis' choice).
 REMEDIES = ("none", "dead_zone", "projection", "sigma_modification", "e_modification", "modified_dead_zone")
@@ -110,7 +116,12 @@ class AdaptiveControllerConfig(TrackingConfig):
                                  "(measurement + actuation latency); > 0 compensates it: the turn rate is corrected for "
                                  "the commands already sent but not yet seen in the data, and e is predicted to the "
                                  "stamp + D at which the new command acts (thesis §6.2's short-horizon prediction; "
-                                 "0: the law as (4.10))")
+                                 "0: the law as (4.10)); with dead_time_source = measured, the part of D the stamps "
+                                 "do not show (the actuation latency)")
+    dead_time_source: str = param("fixed", choices=("fixed", "measured"),
+                                  doc="fixed: D = dead_time; measured: D = dead_time + the median age of the last "
+                                      "50 sets when they were answered (observe_set_age: arrival clock minus stamp, "
+                                      "the measurement latency when the clocks agree)")
     supervisor: str = param("none", choices=("none", "model_predictive"),
                             doc="supervisory layer over the law: 'model_predictive' re-chooses, every "
                                 "supervisor_period, a turning-angle and a lateral bias of e from rollouts of the "
@@ -372,6 +383,8 @@ class AdaptiveController(TrackingController):
     # ------------------------------------------------------------------ hooks
     def _reset_law(self) -> None:
         self._dead_ns = ns_from_seconds(self.config.dead_time)
+        #: ages of the last sets answered [ns] (dead_time_source = measured)
+        self._set_ages: collections.deque[int] = collections.deque(maxlen=AGE_WINDOW)
         # dead-time compensation: (time the command acts [ns], command [rad]) not yet in effect
         # at the last measurement's stamp, and the command in effect there
         self._in_flight: collections.deque[tuple[int, float]] = collections.deque()
@@ -417,6 +430,31 @@ class AdaptiveController(TrackingController):
             else:
                 later.append((acts_ns, command))
         return u, later
+
+    def observe_set_age(self, age_ns: int) -> None:
+        """The set about to be answered arrived ``age_ns`` after its stamp. With
+        ``dead_time_source`` = measured, D becomes ``dead_time`` + the median of the last
+        ``AGE_WINDOW`` ages in [0, 1 s] (others are clock trouble, not latency, and are
+        ignored); with fixed, nothing changes."""
+        if self.config.dead_time_source != "measured":
+            return
+        age_ns = int(age_ns)
+        if not 0 <= age_ns <= _MAX_AGE_NS:
+            return
+        self._set_ages.append(age_ns)
+        self._set_dead_ns(ns_from_seconds(self.config.dead_time) + int(statistics.median_low(self._set_ages)))
+
+    def _set_dead_ns(self, dead_ns: int) -> None:
+        """Change D. Commands in flight keep the instants they were sent for; switching the
+        compensation on starts from the command in effect now (with D = 0 all have acted)."""
+        if dead_ns == self._dead_ns:
+            return
+        if not self._dead_ns or not dead_ns:
+            self._in_flight.clear()
+            self._pending_flight.clear()
+            self._u_effective = self._u
+            self._last_measured = None
+        self._dead_ns = dead_ns
 
     @property
     def dead_time_ns(self) -> int:

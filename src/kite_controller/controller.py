@@ -192,6 +192,10 @@ class TrackingController:
         """The current command u* [rad]."""
         return self._u
 
+    def observe_set_age(self, age_ns: int) -> None:
+        """The set about to be answered arrived ``age_ns`` [ns] after its stamp (the caller's
+        clock). Laws that compensate a measured dead time use it; the default ignores it."""
+
     def update(self, m: MeasurementSet) -> ControllerOutput:
         """Answer one measurement set: the new steering command and telemetry."""
         stamp = int(m.stamp_ns)

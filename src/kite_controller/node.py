@@ -578,7 +578,10 @@ class ControllerNode(LifecycleNode):
             c["sets_rejected_quaternion"] += 1
             self._rejected(stamp, "non-unit attitude quaternion")
             return
+        now = self.get_clock().now().nanoseconds  # the set arrived now (0: sim time not started)
         try:
+            if now:
+                self._controller.observe_set_age(now - stamp)
             out = self._controller.update(m)
         except Exception as exc:  # a library bug must not cost the answer: hold the command
             c["callback_errors"] += 1
@@ -606,7 +609,6 @@ class ControllerNode(LifecycleNode):
             c["sets_held"] += 1
         self._last_status = status
         self._last_stamp = stamp
-        now = self.get_clock().now().nanoseconds
         self._last_used_clock = now if now else None  # 0: sim time not started, let the watchdog start it
         if now:
             self._set_ages.append(now - stamp)

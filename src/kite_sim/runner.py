@@ -559,6 +559,7 @@ class ClosedLoop:
             if self.controller is None:
                 continue
             t0 = time.perf_counter()
+            self.controller.observe_set_age(now - m.stamp_ns)  # released now: its latency, as a node measures it
             out = self.controller.update(m)
             self.controller_wall_s.append(time.perf_counter() - t0)
             self._record_output(m, out, now)

@@ -37,9 +37,11 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--correlation-rate", type=float, metavar="DELTA", help="turbulence correlation rate δ [1/s] (default 1.0)")
     p.add_argument("--latency", type=float, metavar="S", help="measurement latency [s] (default 0)")
     p.add_argument("--actuation-latency", type=float, metavar="S", help="command latency [s] (default 0)")
-    p.add_argument("--compensate-latency", action="store_true",
-                   help="adaptive law: compensate the loop's dead time (controller.dead_time = measurement + "
-                        "actuation latency; thesis §6.2's short-horizon prediction)")
+    p.add_argument("--compensate-latency", nargs="?", const="known", choices=("known", "measured"),
+                   help="adaptive law: compensate the loop's dead time (thesis §6.2's short-horizon prediction). "
+                        "known (the default): controller.dead_time = measurement + actuation latency; measured: "
+                        "the controller measures the sets' age itself (dead_time_source = measured) and is told "
+                        "only the actuation latency")
     p.add_argument("--supervise", action="store_true",
                    help="adaptive law: the model-predictive supervisor re-chooses a bias of the law's error every "
                         "0.5 s from 4-s rollouts of the law on a model of the kite (controller.supervisor = "
@@ -103,8 +105,11 @@ def build_config(args: argparse.Namespace):
         if cfg.settings.controller != "adaptive":
             raise ConfigError(f"--compensate-latency needs the adaptive law, not simulation.controller = "
                               f"{cfg.settings.controller!r}")
-        dead_time = cfg.sensors.latency + cfg.settings.actuation_latency
-        cfg = cfg.replace(controller={**dict(cfg.controller), "dead_time": dead_time})
+        if args.compensate_latency == "measured":
+            extra = {"dead_time": cfg.settings.actuation_latency, "dead_time_source": "measured"}
+        else:
+            extra = {"dead_time": cfg.sensors.latency + cfg.settings.actuation_latency}
+        cfg = cfg.replace(controller={**dict(cfg.controller), **extra})
     if args.reference_direction is not None:
         cfg = cfg.replace(controller={**dict(cfg.controller), "reference_direction": args.reference_direction})
     if args.supervise:
