@@ -361,6 +361,18 @@ def test_cli_reference_direction_reverses_either_law_s_figure_eight(law):
     assert np.linalg.norm(ctrl.reference.gamma(0.3) - plain.reference.gamma(ctrl.reference.length - 0.3)) < 1e-9
 
 
+def test_cli_reference_elevation_is_in_degrees_and_refused_in_degrees(tmp_path, capsys):
+    from kite_sim.cli.fly import build_config, main, make_parser
+
+    law = build_config(make_parser().parse_args(["--reference-elevation", "25"])).make_controller()
+    assert law.config.reference_elevation == pytest.approx(math.radians(25.0), abs=1e-15)
+    assert law.reference.elevation == pytest.approx(math.radians(25.0), abs=1e-15)
+    assert main(["--transport", "inprocess", "--reference-elevation", "3", "--no-plots",
+                 "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "kite-fly: --reference-elevation = 3.0 is out of range: must be >= 5.73 and < 74.48 [deg]"
+
+
 def test_a_measured_dead_time_flies_as_the_known_one():
     """--compensate-latency measured: the law is told only the actuation latency (0.05 s) and
     takes the measurement latency (0.13 s) from the sets' ages; in lockstep every age is 0.13 s,

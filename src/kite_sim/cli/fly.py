@@ -13,7 +13,9 @@ Exit status 0 only when the run completed (not crashed or diverged); 2 for bad o
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -52,6 +54,9 @@ def make_parser() -> argparse.ArgumentParser:
                    help="thesis: the figure eight of (5.1), climbing through the crossing; reversed: the same curve "
                         "flown the other way, diving through the crossing (controller.reference_direction; "
                         "default thesis)")
+    p.add_argument("--reference-elevation", type=float, metavar="DEG",
+                   help="elevation of the figure eight's start point [deg]; the curve spans ±5.3° around it and the "
+                        "kite starts there (controller.reference_elevation, in rad; default 30)")
     p.add_argument("--reel-speed", type=float, metavar="M_S", help="reel speed, reel-out positive [m/s] (default 0)")
     p.add_argument("--reel-start", type=float, metavar="S",
                    help="the winch starts reeling at this sim time [s] (default 0; Fig 5.3 runs: 30, after settling)")
@@ -110,6 +115,16 @@ def build_config(args: argparse.Namespace):
         else:
             extra = {"dead_time": cfg.sensors.latency + cfg.settings.actuation_latency}
         cfg = cfg.replace(controller={**dict(cfg.controller), **extra})
+    if args.reference_elevation is not None:
+        from kite_controller.controller import TrackingConfig
+
+        meta = {f.name: f.metadata for f in dataclasses.fields(TrackingConfig)}["reference_elevation"]
+        lo, hi = math.degrees(meta["ge"]), math.degrees(meta["lt"])
+        if not lo <= args.reference_elevation < hi:  # said in the option's degrees (nan fails too)
+            raise ConfigError(f"--reference-elevation = {args.reference_elevation!r} is out of range: must be "
+                              f">= {lo:.2f} and < {hi:.2f} [deg]")
+        cfg = cfg.replace(controller={**dict(cfg.controller),
+                                      "reference_elevation": math.radians(args.reference_elevation)})
     if args.reference_direction is not None:
         cfg = cfg.replace(controller={**dict(cfg.controller), "reference_direction": args.reference_direction})
     if args.supervise:
