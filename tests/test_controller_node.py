@@ -334,6 +334,7 @@ def test_diagnostics_report_how_old_the_sets_are_when_answered(harness):
     # the median is robust to a clock message that lands after its set (age 50 ms then)
     assert float(diag["values"]["set_age_ms_median"]) == 150.0
     assert float(diag["values"]["set_age_ms_max"]) == 150.0
+    assert float(diag["values"]["dead_time_ms"]) == 0.0  # the law's D: no compensation here
 
 
 # ----------------------------------------------------------------------------- 2. rejected sets
@@ -692,6 +693,34 @@ def test_docs_list_every_declared_parameter():
             assert f"| `{name}` |" in text, f"docs/controller_node.md lacks {name}; regenerate with parameters_markdown()"
         # the whole table, ranges and defaults included, as generated from the config
         assert parameters_markdown(cls) in text, f"docs/controller_node.md's {cls.__name__} table is stale"
+
+
+def test_a_rebuilt_node_keeps_the_measured_dead_time_and_a_new_stream_measures_afresh(monkeypatch):
+    """In-process: with dead_time_source = measured, a parameter change rebuilds the law with
+    the ages the node has seen (D unchanged), an activation starts from none (D = dead_time)."""
+    from kite_controller.node import ControllerNode
+
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=1 + (os.getpid() * 7 + next(_COUNTER) * 11) % 101)
+    try:
+        node = ControllerNode(context=context, parameter_overrides=[
+            Parameter("dead_time", Parameter.Type.DOUBLE, 0.05),
+            Parameter("dead_time_source", Parameter.Type.STRING, "measured")])
+        assert node.controller.dead_time_ns == 50_000_000
+        for age_ms in (130, 130, 140):  # as _on_set records them, and hands each to the law
+            node._set_ages.append(age_ms * 1_000_000)
+            node.controller.observe_set_age(age_ms * 1_000_000)
+        assert node.controller.dead_time_ns == 180_000_000
+        old = node.controller
+        (result,) = node.set_parameters([Parameter("P", Parameter.Type.DOUBLE, 0.2)])
+        assert result.successful, result.reason
+        assert node.controller is not old and node.controller.dead_time_ns == 180_000_000
+        node._fresh_start()  # what an activation does: the kite may be anywhere, the latency too
+        assert node.controller.dead_time_ns == 50_000_000 and not node._set_ages
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
 
 
 def test_the_supervisor_worker_lives_with_the_node_and_the_switch_interval_is_restored(tmp_path, monkeypatch):

@@ -394,6 +394,45 @@ def test_a_measured_dead_time_flies_as_the_known_one():
     assert len(measured.record.steering) > 150 and measured.record.steering == known.record.steering
 
 
+def test_a_falling_measured_dead_time_keeps_the_commands_in_order():
+    """A backlog at start-up: the first sets arrive 0.6 s old, then 0.13 s. D falls from 0.65
+    to 0.18 s; a command sent after the fall must not act before one sent before it (the
+    actuator keeps the order), so the commands in flight stay sorted by the instant they act."""
+    from kite_sim.cli.fly import build_config, make_parser
+
+    cfg = build_config(make_parser().parse_args(["--transport", "inprocess", "--duration", "8", "--latency", "0.13",
+                                                 "--actuation-latency", "0.05", "--compensate-latency", "measured"]))
+    cl = ClosedLoop(cfg)
+    law = cl.controller
+    observe, update, seen = law.observe_set_age, law.update, []
+
+    def backlog(age_ns):
+        observe(age_ns + (470_000_000 if len(seen) < 3 else 0))
+
+    def checked(m):
+        out = update(m)
+        acts = [t for t, _ in law._in_flight]
+        seen.append(law.dead_time_ns)
+        assert acts == sorted(acts), (m.stamp_ns, acts)
+        assert [t for t, _ in law._pending_flight] == sorted(t for t, _ in law._pending_flight)
+        return out
+
+    law.observe_set_age, law.update = backlog, checked
+    cl.run()
+    assert seen[:3] == [650_000_000] * 3 and seen[-1] == 180_000_000 and cl.summary()["status"] == "completed"
+    assert all(abs(u) <= law.config.steering_limit for u in cl.record.steering)
+
+
+def test_a_bare_compensate_latency_is_the_known_dead_time_whatever_the_config_file_chose(tmp_path):
+    from kite_sim.cli.fly import build_config, make_parser
+
+    cfg_file = tmp_path / "run.yaml"
+    cfg_file.write_text("controller: {dead_time_source: measured, dead_time: 0.02}\n")
+    law = build_config(make_parser().parse_args(["--config", str(cfg_file), "--latency", "0.13",
+                                                 "--actuation-latency", "0.05", "--compensate-latency"])).make_controller()
+    assert law.config.dead_time_source == "fixed" and law.dead_time_ns == 180_000_000
+
+
 def test_the_measured_dead_time_is_the_median_age_and_ignores_clock_trouble():
     from kite_controller.adaptive import AGE_WINDOW, AdaptiveController, AdaptiveControllerConfig
 

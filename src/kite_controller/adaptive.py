@@ -445,16 +445,25 @@ class AdaptiveController(TrackingController):
         self._set_dead_ns(ns_from_seconds(self.config.dead_time) + int(statistics.median_low(self._set_ages)))
 
     def _set_dead_ns(self, dead_ns: int) -> None:
-        """Change D. Commands in flight keep the instants they were sent for; switching the
-        compensation on starts from the command in effect now (with D = 0 all have acted)."""
+        """Change D. Commands in flight keep the instants they were sent for, and a later
+        command never acts before an earlier one (:meth:`_acts_at`), so after a fall of D the
+        next commands act when the last one in flight does. Switching the compensation on
+        starts from the command in effect now (with D = 0 all have acted). The estimator skips
+        the intervals whose increment was sent under the old D (none is matched to them)."""
         if dead_ns == self._dead_ns:
             return
         if not self._dead_ns or not dead_ns:
             self._in_flight.clear()
-            self._pending_flight.clear()
             self._u_effective = self._u
-            self._last_measured = None
+        self._pending_flight.clear()
+        self._last_measured = None
         self._dead_ns = dead_ns
+
+    def _acts_at(self, stamp_ns: int) -> int:
+        """When a command answering ``stamp_ns`` acts: stamp + D, but not before the last one in
+        flight (D may have fallen since it was sent; the actuator keeps the order)."""
+        acts = stamp_ns + self._dead_ns
+        return max(acts, self._in_flight[-1][0]) if self._in_flight else acts
 
     @property
     def dead_time_ns(self) -> int:
@@ -640,15 +649,17 @@ class AdaptiveController(TrackingController):
         if self._dead_ns and out.status == "stale" and (not self._in_flight or self._in_flight[-1][1] != out.steering):
             # a watchdog command (the neutral ramp) acts when issued: the controller cannot tell
             # how D splits into measurement and actuation latency, so it counts none of it
-            self._in_flight.append((int(now_ns), out.steering))
+            self._in_flight.append((max(int(now_ns), self._in_flight[-1][0]) if self._in_flight else int(now_ns),
+                                    out.steering))
         return out
 
     def _commit(self, smp: Sample, u: float, u_wanted: float, dt: float) -> None:
         stamp, e, lam, du0, j, c = self._pending
         self._prev = (stamp, e, lam, u - self._u, du0, j, c)
         if self._dead_ns:
-            self._in_flight.append((stamp + self._dead_ns, u))
-            self._pending_flight.append((stamp + self._dead_ns, self._prev))
+            acts = self._acts_at(stamp)
+            self._in_flight.append((acts, u))
+            self._pending_flight.append((acts, self._prev))
             self._last_measured = (stamp, e)
 
     def _errors(self, smp: Sample) -> tuple[float, float, float]:

@@ -289,8 +289,8 @@ class ControllerNode(LifecycleNode):
         self._last_status = "no_data"
         self._last_stamp: int | None = None  # stamp of the last used set [ns]
         self._last_used_clock: int | None = None  # node-clock time it arrived [ns]
-        #: node-clock time of answering minus stamp of the last 100 used sets [ns]: the part
-        #: of the loop's dead time the stamps show (with synchronised clocks), for dead_time
+        #: node-clock time of arrival minus stamp of the last 100 used sets [ns]: the part of
+        #: the loop's dead time the stamps show (with synchronised clocks), for dead_time
         self._set_ages: collections.deque[int] = collections.deque(maxlen=100)
         self._stale = False
         self._answered = False  # the current controller has answered at least one set
@@ -368,13 +368,13 @@ class ControllerNode(LifecycleNode):
         """A fresh controller, synchroniser, watchdog and report: the kite may be anywhere
         after a hand-over."""
         self._sync.reset()
+        self._set_ages.clear()  # before the rebuild, which hands the ages to the new law
         self._apply(self._config)
         self._last_command = 0.0
         self._last_reference = None
         self._last_status = "no_data"
         self._last_stamp = None
         self._last_used_clock = None
-        self._set_ages.clear()
         self._level = None
         self._last_diag_clock = None
         self._reject_mark = self.counters["sets_rejected"]
@@ -467,6 +467,8 @@ class ControllerNode(LifecycleNode):
             old.cancel()
         self._controller = (controller if controller is not None
                             else _build(self._law, config, self._models, self._planner_for(config)))
+        for age in self._set_ages:  # a rebuilt law that measures its dead time keeps the stream's ages
+            self._controller.observe_set_age(age)
         if isinstance(self._controller, ModelPredictiveSupervisor):
             # in sim-time lockstep a sample waits for a late choice (the bags stay deterministic);
             # on a wall clock it never does: the choice is dropped and counted
@@ -560,6 +562,7 @@ class ControllerNode(LifecycleNode):
         if restart:  # stamps jumped back by more than measurement_timeout: a new stream
             c["stream_restarts"] += 1
             self.get_logger().warning(f"measurement stamps restarted at {stamp} ns: controller rebuilt (state reset)")
+            self._set_ages.clear()  # the new stream's latency is measured afresh
             self._apply(self._config)
         try:
             m = self._decode(parts)
@@ -732,6 +735,8 @@ class ControllerNode(LifecycleNode):
             "command_us_max": self._command_ns_max / 1000.0,
             "set_age_ms_median": statistics.median(self._set_ages) * 1e-6 if self._set_ages else "",
             "set_age_ms_max": max(self._set_ages) * 1e-6 if self._set_ages else "",
+            # the dead time D the adaptive law compensates now (fixed or measured; 0: off)
+            "dead_time_ms": self._controller.dead_time_ns * 1e-6 if hasattr(self._controller, "dead_time_ns") else "",
         }
         sup = self._controller
         if isinstance(sup, ModelPredictiveSupervisor):  # its health: is it choosing, in time?

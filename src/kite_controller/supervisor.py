@@ -26,8 +26,9 @@ the simulator. Nothing here imports rclpy.
 Timing: a choice may take effect ``supervisor_delay`` after the measurement it starts from;
 the rollouts fly the bias in effect until then, and the choice can be computed beside the
 loop (an executor; kite-controller runs one worker thread), so on hardware the answer to a
-sample never waits for the 9 rollouts of 4 s. The model's commands act the law's
-``dead_time`` after the stamp they answer, as in the loop it predicts.
+sample never waits for the 9 rollouts of 4 s. The model's commands act the law's current
+dead time (``dead_time_ns``: ``dead_time``, or measured) after the stamp they answer, as in
+the loop it predicts.
 
 Cost: 9 rollouts of 4 s every 0.5 s, ~0.1-0.2 s of CPU. In-process the planning takes no
 simulated time.
@@ -184,12 +185,12 @@ class ModelPredictiveSupervisor:
         #: worker choices not ready within ``wait_limit_s`` when they were to take effect (dropped)
         self.late_plans = 0
         #: choices dropped before they were due: after a gap in the measurements, when the next
-        #: one was due first (stamps closer than 1/rate), or by :meth:`cancel` (a rebuilt node)
+        #: one was due first (stamps closer than 1/rate), or by any other :meth:`cancel` call
         self.dropped_plans = 0
 
     def cancel(self) -> None:
         """Drop the choice being made, if any (a worker that has not started it never will);
-        it counts in ``dropped_plans``."""
+        it counts in ``dropped_plans`` (of this supervisor: a rebuilt node's new one starts at 0)."""
         pending = self.__dict__.get("_pending")  # not the law's attribute of that name
         if pending is not None:
             if isinstance(pending[1], Future):

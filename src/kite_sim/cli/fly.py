@@ -113,7 +113,7 @@ def build_config(args: argparse.Namespace):
         if args.compensate_latency == "measured":
             extra = {"dead_time": cfg.settings.actuation_latency, "dead_time_source": "measured"}
         else:
-            extra = {"dead_time": cfg.sensors.latency + cfg.settings.actuation_latency}
+            extra = {"dead_time": cfg.sensors.latency + cfg.settings.actuation_latency, "dead_time_source": "fixed"}
         cfg = cfg.replace(controller={**dict(cfg.controller), **extra})
     if args.reference_elevation is not None:
         from kite_controller.controller import TrackingConfig
