@@ -444,6 +444,12 @@ def test_the_measured_dead_time_is_the_median_age_and_ignores_clock_trouble():
     for _ in range(AGE_WINDOW):  # the window forgets: the latency grew to 200 ms
         law.observe_set_age(200_000_000)
     assert law.dead_time_ns == 250_000_000
+    # jitter of ±3 ms moves the median by less than DEAD_TIME_STEP_NS: D stays, and so does
+    # the estimator's queue (each change of D costs it an interval)
+    law._pending_flight.append((0, None))
+    for k in range(3 * AGE_WINDOW):
+        law.observe_set_age(200_000_000 + ((k * 7919) % 7 - 3) * 1_000_000)
+    assert law.dead_time_ns == 250_000_000 and len(law._pending_flight) == 1
     law.reset()
     assert law.dead_time_ns == 50_000_000
     fixed = AdaptiveController(AdaptiveControllerConfig(dead_time=0.05))

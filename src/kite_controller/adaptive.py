@@ -38,6 +38,7 @@ from .controller import OK, ControllerOutput, Sample, TrackingConfig, TrackingCo
 
 __all__ = [
     "AGE_WINDOW",
+    "DEAD_TIME_STEP_NS",
     "REMEDIES",
     "THESIS_VALUES",
     "TUNED_VALUES",
@@ -51,6 +52,8 @@ __all__ = [
 #: dead_time_source = measured: D follows the median age of this many of the last sets answered.
 AGE_WINDOW = 50
 _MAX_AGE_NS = 1_000_000_000  # an older "age" is a clock out of step, not latency (dead_time <= 1 s)
+#: the measured D changes only by this much or more [ns] (5 ms: half a 100 Hz period, a twentieth of 10 Hz)
+DEAD_TIME_STEP_NS = 5_000_000
 
 #: Drift remedies of §5.5 (``modified_dead_zone`` is the thesis' choice).
 REMEDIES = ("none", "dead_zone", "projection", "sigma_modification", "e_modification", "modified_dead_zone")
@@ -435,14 +438,19 @@ class AdaptiveController(TrackingController):
         """The set about to be answered arrived ``age_ns`` after its stamp. With
         ``dead_time_source`` = measured, D becomes ``dead_time`` + the median of the last
         ``AGE_WINDOW`` ages in [0, 1 s] (others are clock trouble, not latency, and are
-        ignored); with fixed, nothing changes."""
+        ignored), at the first age and then whenever that differs from D by
+        ``DEAD_TIME_STEP_NS`` or more; with fixed, nothing changes."""
         if self.config.dead_time_source != "measured":
             return
         age_ns = int(age_ns)
         if not 0 <= age_ns <= _MAX_AGE_NS:
             return
         self._set_ages.append(age_ns)
-        self._set_dead_ns(ns_from_seconds(self.config.dead_time) + int(statistics.median_low(self._set_ages)))
+        dead_ns = ns_from_seconds(self.config.dead_time) + int(statistics.median_low(self._set_ages))
+        # jitter moves the median by a little at almost every set; each change of D costs the
+        # estimator an interval, so D follows only changes of DEAD_TIME_STEP or more
+        if abs(dead_ns - self._dead_ns) >= DEAD_TIME_STEP_NS or (self._set_ages and len(self._set_ages) == 1):
+            self._set_dead_ns(dead_ns)
 
     def _set_dead_ns(self, dead_ns: int) -> None:
         """Change D. Commands in flight keep the instants they were sent for, and a later
