@@ -539,6 +539,28 @@ def test_out_of_range_parameters_are_refused_at_runtime(harness):
                 start=0)
 
 
+def test_a_parameter_change_in_flight_moves_on_from_the_last_command(harness):
+    """The rebuilt law takes the last published command as the one in effect, so the steering
+    moves on from it within the rate limit instead of stepping to neutral."""
+    params = {"measurement_timeout": 2.0}
+    h = harness(params)
+    before, after = [circle_set(k) for k in range(8)], [circle_set(k) for k in range(8, 14)]
+    for m in before:
+        h.send_and_answer(m)
+    last = h.steering[-1][1]
+    assert abs(last) > 0.003  # the circle needs steering: a step to 0 would show
+    (result,) = h.set_parameters([Parameter("P", Parameter.Type.DOUBLE, 0.2)])
+    assert result.successful, result.reason
+    for m in after:
+        h.send_and_answer(m)
+    fresh = make_controller("adaptive", {**params, "P": 0.2})
+    fresh.continue_from(last)
+    got = [u for _, u in h.steering[len(before):]]
+    assert got == [fresh.update(m).steering for m in after]
+    rate = AdaptiveControllerConfig().steering_rate_limit
+    assert abs(got[0] - last) <= rate * 0.1 * (1 + 1e-12)  # one 10-Hz step within the rate limit
+
+
 def test_the_supervisor_model_is_read_once_and_flies_the_law_until_the_first_choice(harness, tmp_path):
     model = tmp_path / "model.yaml"
     model.write_text("plant: {kite: {mass: 13.0}}\nwind: {speed: 6.0}\n")

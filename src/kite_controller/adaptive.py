@@ -434,6 +434,10 @@ class AdaptiveController(TrackingController):
                 later.append((acts_ns, command))
         return u, later
 
+    def continue_from(self, steering: float) -> None:
+        super().continue_from(steering)
+        self._u_effective = self._u  # what the kite flies under; nothing of this law is in flight
+
     def observe_set_age(self, age_ns: int) -> None:
         """The set about to be answered arrived ``age_ns`` after its stamp. With
         ``dead_time_source`` = measured, D becomes ``dead_time`` + the median of the last

@@ -192,6 +192,14 @@ class TrackingController:
         """The current command u* [rad]."""
         return self._u
 
+    def continue_from(self, steering: float) -> None:
+        """Take ``steering`` [rad] as the command in effect (a rebuilt controller taking over a
+        flying kite): the next command moves from it within the rate limit, not from 0.
+        Clipped to the magnitude limit; a non-finite value is ignored."""
+        u = float(steering)
+        if math.isfinite(u):
+            self._u = min(max(u, -self._limit), self._limit)
+
     def observe_set_age(self, age_ns: int) -> None:
         """The set about to be answered arrived ``age_ns`` [ns] after its stamp (the caller's
         clock). Laws that compensate a measured dead time use it; the default ignores it."""

@@ -457,6 +457,9 @@ class ControllerNode(LifecycleNode):
             self.counters["parameter_changes"] += 1
             self.get_logger().info(f"parameters {', '.join(sorted(changes))} changed: controller rebuilt (state reset)")
             self._apply(candidate, built)
+            # the kite flies on under the last command: the new law moves from it within the
+            # rate limit (the actuator's), not in one step to neutral
+            self._controller.continue_from(self._last_command)
         return result
 
     def _apply(self, config: TrackingConfig, controller=None) -> None:
