@@ -466,6 +466,13 @@ def test_stale_input_hold(harness):
     h.spin_until(lambda: len(h.steering) >= n_before + 3, 5.0, "three stale commands")
     assert [u for _, u in h.steering[n_before:]] == [u0] * (len(h.steering) - n_before)  # hold: unchanged
     assert all(t > t_last + TIMEOUT for t, _ in h.steering[n_before:])
+    # a parameter change during the stale spell: the rebuilt law holds the same command, and
+    # the watchdog goes on commanding with it
+    (result,) = h.set_parameters([Parameter("P", Parameter.Type.DOUBLE, 0.2)])
+    assert result.successful, result.reason
+    n_changed = len(h.steering)
+    h.spin_until(lambda: len(h.steering) >= n_changed + 3, 5.0, "three stale commands after the change")
+    assert [u for _, u in h.steering[n_changed:]] == [u0] * (len(h.steering) - n_changed)
     _resume(h, sets)
 
 
@@ -719,7 +726,7 @@ def test_docs_list_every_declared_parameter():
 
 def test_a_rebuilt_node_keeps_the_measured_dead_time_and_a_new_stream_measures_afresh(monkeypatch):
     """In-process: with dead_time_source = measured, a parameter change rebuilds the law with
-    the ages the node has seen (D unchanged), an activation starts from none (D = dead_time)."""
+    the ages the node has seen (D their median), an activation starts from none (D = dead_time)."""
     from kite_controller.node import ControllerNode
 
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

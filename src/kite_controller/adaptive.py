@@ -453,8 +453,19 @@ class AdaptiveController(TrackingController):
         dead_ns = ns_from_seconds(self.config.dead_time) + int(statistics.median_low(self._set_ages))
         # jitter moves the median by a little at almost every set; each change of D costs the
         # estimator an interval, so D follows only changes of DEAD_TIME_STEP or more
-        if abs(dead_ns - self._dead_ns) >= DEAD_TIME_STEP_NS or (self._set_ages and len(self._set_ages) == 1):
+        if abs(dead_ns - self._dead_ns) >= DEAD_TIME_STEP_NS or len(self._set_ages) == 1:
             self._set_dead_ns(dead_ns)
+
+    def restore_set_ages(self, ages) -> None:
+        """With ``dead_time_source`` = measured: the window becomes the last ``AGE_WINDOW`` of
+        ``ages`` [ns, oldest first] in [0, 1 s], and D = ``dead_time`` + their median at once
+        (so within ``DEAD_TIME_STEP_NS`` of the D of the law they came from)."""
+        if self.config.dead_time_source != "measured":
+            return
+        self._set_ages.clear()
+        self._set_ages.extend(int(a) for a in ages if 0 <= int(a) <= _MAX_AGE_NS)
+        if self._set_ages:
+            self._set_dead_ns(ns_from_seconds(self.config.dead_time) + int(statistics.median_low(self._set_ages)))
 
     def _set_dead_ns(self, dead_ns: int) -> None:
         """Change D. Commands in flight keep the instants they were sent for, and a later

@@ -204,6 +204,10 @@ class TrackingController:
         """The set about to be answered arrived ``age_ns`` [ns] after its stamp (the caller's
         clock). Laws that compensate a measured dead time use it; the default ignores it."""
 
+    def restore_set_ages(self, ages) -> None:
+        """Start from these set ages [ns], oldest first (a rebuilt controller taking over the
+        stream); the default ignores them."""
+
     def update(self, m: MeasurementSet) -> ControllerOutput:
         """Answer one measurement set: the new steering command and telemetry."""
         stamp = int(m.stamp_ns)

@@ -368,7 +368,7 @@ class ControllerNode(LifecycleNode):
         """A fresh controller, synchroniser, watchdog and report: the kite may be anywhere
         after a hand-over."""
         self._sync.reset()
-        self._set_ages.clear()  # before the rebuild, which hands the ages to the new law
+        self._set_ages.clear()
         self._apply(self._config)
         self._last_command = 0.0
         self._last_reference = None
@@ -436,7 +436,8 @@ class ControllerNode(LifecycleNode):
     def set_parameters_atomically(self, parameter_list: Sequence[Parameter]) -> SetParametersResult:
         """Validate with the config machinery first (refusal reason = the ConfigError's
         one line), then let rclpy check types/descriptors and store; an accepted change
-        of a config field rebuilds the controller (a full reset, see the docs)."""
+        of a config field rebuilds the controller (a reset that keeps the command in effect and
+        the measured set ages, see the docs)."""
         params = [self._coerce(p) for p in parameter_list]
         changes = {p.name: p.value for p in params if p.name in self._fields}
         candidate = built = None
@@ -455,28 +456,33 @@ class ControllerNode(LifecycleNode):
         result = super().set_parameters_atomically(params)
         if result.successful and built is not None:
             self.counters["parameter_changes"] += 1
-            self.get_logger().info(f"parameters {', '.join(sorted(changes))} changed: controller rebuilt (state reset)")
-            self._apply(candidate, built)
-            # the kite flies on under the last command: the new law moves from it within the
-            # rate limit (the actuator's), not in one step to neutral
-            self._controller.continue_from(self._last_command)
+            self.get_logger().info(f"parameters {', '.join(sorted(changes))} changed: controller rebuilt "
+                                   "(state reset; the command in effect kept)")
+            self._apply(candidate, built, carry=True)
         return result
 
-    def _apply(self, config: TrackingConfig, controller=None) -> None:
-        """(Re)build the controller from a validated config: a full reset of its state."""
+    def _apply(self, config: TrackingConfig, controller=None, carry: bool = False) -> None:
+        """(Re)build the controller from a validated config: a reset of its state. With
+        ``carry`` (a parameter change in flight) the new law continues from the last published
+        command, within the rate limit, and from the stream's set ages (measured dead time),
+        and the watchdog keeps acting on it."""
         self._config = config
         old = getattr(self, "_controller", None)
         if isinstance(old, ModelPredictiveSupervisor):  # its choice being made must not hold up the worker
             old.cancel()
         self._controller = (controller if controller is not None
                             else _build(self._law, config, self._models, self._planner_for(config)))
-        for age in self._set_ages:  # a rebuilt law that measures its dead time keeps the stream's ages
-            self._controller.observe_set_age(age)
+        if carry:
+            # the kite flies on under the last command: the new law moves from it within the
+            # rate limit (the actuator's), not in one step to neutral
+            self._controller.continue_from(self._last_command)
+            self._controller.restore_set_ages(self._set_ages)
+        else:
+            self._answered = False
         if isinstance(self._controller, ModelPredictiveSupervisor):
             # in sim-time lockstep a sample waits for a late choice (the bags stay deterministic);
             # on a wall clock it never does: the choice is dropped and counted
             self._controller.wait_limit_s = None if self.get_parameter("use_sim_time").value else 0.0
-        self._answered = False
         self._timeout_ns = ns_from_seconds(config.measurement_timeout)
         self._sync.horizon_ns = self._timeout_ns
         period = min(0.5 / config.rate, config.measurement_timeout / 4.0)
@@ -564,8 +570,8 @@ class ControllerNode(LifecycleNode):
             return
         if restart:  # stamps jumped back by more than measurement_timeout: a new stream
             c["stream_restarts"] += 1
-            self.get_logger().warning(f"measurement stamps restarted at {stamp} ns: controller rebuilt (state reset)")
-            self._set_ages.clear()  # the new stream's latency is measured afresh
+            self.get_logger().warning(f"measurement stamps restarted at {stamp} ns: controller rebuilt (full reset)")
+            self._set_ages.clear()  # the new stream's latency is measured afresh (diagnostics)
             self._apply(self._config)
         try:
             m = self._decode(parts)
