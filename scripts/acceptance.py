@@ -81,7 +81,8 @@ def fly(d: dict) -> dict:
               "truth_position": np.array(rec.truth_position)}
     if rec.weights:
         series["wy10"] = np.array(rec.weights)[:, 1, 9]  # 10th Y-axis B-spline weight (Fig 5.9, 5.11)
-    keep = ("status", "duration_s", "settle_s", "mean_tracking_error", "max_tracking_error", "cycles",
+    keep = ("status", "duration_s", "settle_s", "mean_tracking_error", "max_tracking_error", "mean_cross_track_error",
+            "max_cross_track_error", "cycles",
             "steering_max_abs", "steering_rate_max_abs", "steering_rms", "steering_at_limit_fraction",
             "steering_limit", "held_commands", "seed", "controller", "tether_length_start_m", "tether_length_end_m",
             "supervisor_plans", "supervisor_biased_plans", "supervisor_failed_plans")
@@ -274,26 +275,14 @@ def _design_config(design: str, **kw) -> dict:
 
 
 def fly_scored(d: dict) -> dict:
-    """One run's summary plus its cross-track J over the same window [settle, end]: the mean
-    distance of the kite's γ to the reference *curve* (FigureEight.cross_track, a progress
-    window along the lobe flown), which, unlike the pairing of (5.2), no re-indexing of s_c
-    can lower."""
-    from kite_sim.runner import SimulationConfig
-
-    run = fly(d)
-    s, ser = dict(run["summary"]), run["series"]
-    ref = SimulationConfig.from_dict(d).make_controller().reference
-    settle = s["settle_s"]
-    if settle is None:
-        s["cross_track_J"] = s["paired_max_after_settle"] = None
-        return s
-    w = ser["t"] >= settle
-    index, xt = ref.table_index(ser["gamma"][0]), []
-    for g in ser["gamma"]:
-        index, dist = ref.cross_track(index, g)
-        xt.append(dist)
-    s["cross_track_J"] = float(np.mean(np.array(xt)[w]))
-    s["paired_max_after_settle"] = float(np.max(tracking_errors(ser["gamma"][w], ser["reference"][w])))
+    """One run's summary with its cross-track J (``cross_track_J``: the summary's
+    ``mean_cross_track_error``, the mean distance of the kite's γ to the reference *curve* over
+    the same window [settle, end] as J, which no re-indexing of s_c can lower;
+    ``kite_sim.analysis.cross_track_errors``) and ``paired_max_after_settle`` (the summary's
+    ``max_tracking_error``, over the same window)."""
+    s = dict(fly(d)["summary"])
+    s["cross_track_J"] = s["mean_cross_track_error"]
+    s["paired_max_after_settle"] = s["max_tracking_error"]
     return s
 
 

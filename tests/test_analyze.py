@@ -25,9 +25,12 @@ def run(tmp_path_factory):
 def test_bag_alone_reproduces_the_run_summary(run):
     out, summary = run
     again = analyze(out)
-    for key in ("mean_tracking_error", "max_tracking_error", "settle_s", "cycles", "steering_rms",
-                "steering_max_abs"):
+    for key in ("mean_tracking_error", "max_tracking_error", "mean_cross_track_error", "max_cross_track_error",
+                "settle_s", "cycles", "steering_rms", "steering_max_abs"):
         assert again[key] == summary[key], key
+    # in calm air the kite flies on the reference point it is paired with, so the distance to
+    # the curve is at most the paired one (and close to it)
+    assert 0.5 * summary["mean_tracking_error"] < summary["mean_cross_track_error"] <= summary["mean_tracking_error"]
     # 401 samples in [0, 40] s; the last two are still in the 130 ms FIFO when the run ends
     assert again["measurements"] == summary["measurements"] == 399
 

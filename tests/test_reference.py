@@ -155,3 +155,24 @@ def test_reference_direction_is_a_validated_controller_setting():
     assert law.reference.reverse and law.reference.theta0 == pytest.approx(BESSEL_ZERO + math.pi / 2, abs=1e-10)
     with pytest.raises(ConfigError, match=r"reference_direction = 'backwards' is not allowed: must be one of 'thesis', 'reversed'"):
         AdaptiveControllerConfig(reference_direction="backwards")
+
+
+def test_cross_track_errors_measure_the_distance_to_the_curve(ref):
+    """kite_sim.analysis.cross_track_errors: a path on the curve is 0 away; one offset sideways
+    by d (along γ_t × T_t) is d away to first order, whatever s_c a controller paired it with."""
+    from kite_sim.analysis import cross_track_errors
+
+    s = np.linspace(0.3, 0.3 + 1.2 * REFERENCE_LENGTH, 600)  # past a full lap, from one lobe
+    on = np.array([ref.gamma(x) for x in s])
+    assert np.max(cross_track_errors(on, ref)) < 1e-6  # between table points too (the chord's sag)
+    d = 0.004
+    off = []
+    for x in s:
+        g, t, _, _ = ref.evaluate(x)
+        p = np.array(g) + d * np.cross(g, t)
+        off.append(p / np.linalg.norm(p))
+    err = cross_track_errors(np.array(off), ref)
+    assert np.all(np.abs(err - d) < 1e-6)  # the sideways offset, to second order in d
+    gap = np.array(off)
+    gap[10] = np.nan
+    assert np.isnan(cross_track_errors(gap, ref)[10]) and np.all(np.isfinite(np.delete(cross_track_errors(gap, ref), 10)))

@@ -145,6 +145,7 @@ def test_ros_graph_flies_exactly_like_the_inprocess_loop(tmp_path):
         assert [t for t, _ in a[topic]] == [t for t, _ in b[topic]], topic
     assert ref["mean_tracking_error"] is not None
     assert ros["mean_tracking_error"] == pytest.approx(ref["mean_tracking_error"], rel=1e-9)
+    assert ros["mean_cross_track_error"] == pytest.approx(ref["mean_cross_track_error"], rel=1e-9)
     assert ros["settle_s"] == ref["settle_s"] and ros["measurements"] == ref["measurements"] == 241
     for name in ("trajectory.png", "steering.png"):
         assert not (tmp_path / "ros" / name).exists()  # --no-plots

@@ -228,6 +228,21 @@ class FigureEight:
         k = int(np.argmin(d2))
         return int(window[k]), float(math.sqrt(d2[k]))
 
+    def segment_distance(self, index: int, gamma) -> float:
+        """Distance from the unit vector ``gamma`` to the curve near table point ``index``: to
+        the nearer of the two chords from it to its neighbours, so not limited by the table's
+        spacing (a point between two table points is ~0 away, not up to half a spacing; the
+        chord's sag is ~1e-7 on the unit sphere at 4096 points a lap)."""
+        m = len(self._gamma_table)
+        g = np.asarray(gamma, dtype=float)
+        p = self._gamma_table[index % m]
+        best = float(np.linalg.norm(g - p))
+        for q in (self._gamma_table[(index - 1) % m], self._gamma_table[(index + 1) % m]):
+            chord = q - p
+            t = min(1.0, max(0.0, float(np.dot(g - p, chord) / np.dot(chord, chord))))
+            best = min(best, float(np.linalg.norm(g - (p + t * chord))))
+        return best
+
     def sample(self, count: int = 1000) -> np.ndarray:
         """γ_t at ``count`` points evenly spaced over one period, (count, 3) (for plots)."""
         return np.array([self.evaluate(s)[0] for s in np.linspace(0.0, self.length, count, endpoint=False)])

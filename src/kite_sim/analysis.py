@@ -11,12 +11,32 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["tracking_summary", "tracking_errors"]
+__all__ = ["cross_track_errors", "tracking_summary", "tracking_errors"]
 
 
 def tracking_errors(gamma: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """Linear tracking error ‖γ − γ_t‖ on the unit sphere for each pair (thesis (5.2))."""
     return np.linalg.norm(np.asarray(gamma) - np.asarray(reference), axis=1)
+
+
+def cross_track_errors(gamma: np.ndarray, curve) -> np.ndarray:
+    """Distance ‖γ − γ_t(s*)‖ on the unit sphere from each measured γ to the reference *curve*
+    ``curve`` (a :class:`kite_controller.reference.FigureEight`), s* the nearest table point
+    in a progress window ahead of the previous sample's (``FigureEight.cross_track``), so the
+    projection follows the lobe being flown. Unlike the pairing of (5.2) it does not depend on
+    how the controller indexes s_c. The distance is to the chords between table points
+    (``FigureEight.segment_distance``), so the table's spacing adds no floor. nan where γ is
+    not finite."""
+    gamma = np.asarray(gamma, dtype=float).reshape(-1, 3)
+    out = np.full(len(gamma), np.nan)
+    index = None
+    for k, g in enumerate(gamma):
+        if not np.all(np.isfinite(g)):
+            continue
+        index = curve.table_index(g) if index is None else index
+        index, _ = curve.cross_track(index, g)
+        out[k] = curve.segment_distance(index, g)
+    return out
 
 
 def tracking_summary(
@@ -26,6 +46,7 @@ def tracking_summary(
     corrected_path_length: np.ndarray,
     steering: np.ndarray,
     reference_length: float,
+    curve=None,
 ) -> dict[str, Any]:
     """J of (5.2) after the first full figure eight, and companions.
 
@@ -37,6 +58,9 @@ def tracking_summary(
     corrected_path_length : (N,) s_c of each answer (nan when undefined)
     steering : (N,) commands [rad]
     reference_length : L of (5.1)
+    curve : FigureEight or None
+        The reference curve flown; when given, ``mean_cross_track_error`` and
+        ``max_cross_track_error`` (:func:`cross_track_errors`) over the same window as J.
 
     Returns a dict with ``settle_s`` (time the controller completed its first figure eight,
     i.e. s_c advanced by L; None if it never did), ``mean_tracking_error`` J =
@@ -54,6 +78,8 @@ def tracking_summary(
         "steering_max_abs": None,
         "steering_rate_max_abs": None,
     }
+    if curve is not None:
+        out["mean_cross_track_error"] = out["max_cross_track_error"] = None
     if times.size == 0:
         return out
     err = tracking_errors(gamma, reference)
@@ -76,6 +102,12 @@ def tracking_summary(
     else:
         out["mean_tracking_error"] = float(e.mean())
     out["max_tracking_error"] = float(e.max())
+    if curve is not None:
+        x = cross_track_errors(gamma, curve)[window]
+        ok = np.isfinite(x)
+        if ok.sum() >= 2 and t[ok][-1] > t[ok][0]:
+            out["mean_cross_track_error"] = float(np.trapezoid(x[ok], t[ok]) / (t[ok][-1] - t[ok][0]))
+            out["max_cross_track_error"] = float(x[ok].max())
     s_end = s_c[finite][-1]
     out["cycles"] = float(max(0.0, (s_end - s0) / reference_length - 1.0))
     out["steering_rms"] = float(math.sqrt(np.mean(u * u)))

@@ -201,6 +201,7 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "") 
                 np.array([t.get("corrected_path_length", np.nan) for t in rec.tracking]),
                 np.array(rec.steering),
                 controller.reference.length,
+                curve=controller.reference,
             ))
     return out, rec
 

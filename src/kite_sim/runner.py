@@ -652,6 +652,7 @@ class ClosedLoop:
                     np.array([t["corrected_path_length"] for t in self.record.tracking]),
                     np.array(self.record.steering),
                     self.controller.reference.length,
+                    curve=self.controller.reference,
                 )
             )
         else:  # open loop: nothing to track, but the summary keeps its keys

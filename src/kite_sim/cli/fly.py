@@ -139,7 +139,8 @@ def build_config(args: argparse.Namespace):
 
 
 def _print_summary(summary: dict, out: Path | None) -> None:
-    keys = ("status", "controller", "duration_s", "settle_s", "mean_tracking_error", "max_tracking_error", "cycles",
+    keys = ("status", "controller", "duration_s", "settle_s", "mean_tracking_error", "max_tracking_error",
+            "mean_cross_track_error", "cycles",
             "turbulence", "correlation_rate", "latency", "steering_max_abs", "realtime_factor")
     print("kite-fly summary")
     for k in keys:
