@@ -133,6 +133,7 @@ class FigureEight:
         self._dw = (np.sin(th) * self.step).tolist()
         g = np.stack((np.cos(w) * np.cos(v), np.cos(w) * np.sin(v), np.sin(w)), axis=-1)
         self._gamma_table = g[:-1]  # one period, for closest-point search
+        self._gamma_list = [tuple(row) for row in self._gamma_table.tolist()]  # the same, for scalar use
         self._tangent_table = np.array([self.tangent(si) for si in s[:-1]])
 
     # ------------------------------------------------------------------ scalar lookups
@@ -223,8 +224,16 @@ class FigureEight:
         (at 4096 points per period one 0.1-s sample moves ~25 points).
         """
         m = len(self._gamma_table)
+        lo = int(index) - back
+        g = np.asarray(gamma, dtype=float)
+        if 0 <= lo and lo + back + ahead <= m:  # no wrap: a view, no index array (the same numbers)
+            diff = self._gamma_table[lo:lo + back + ahead] - g
+            d2 = np.einsum("ij,ij->i", diff, diff)
+            k = int(np.argmin(d2))
+            return lo + k, float(math.sqrt(d2[k]))
         window = (int(index) + np.arange(-back, ahead)) % m
-        d2 = np.sum((self._gamma_table[window] - np.asarray(gamma, dtype=float)) ** 2, axis=1)
+        diff = self._gamma_table[window] - g
+        d2 = np.einsum("ij,ij->i", diff, diff)
         k = int(np.argmin(d2))
         return int(window[k]), float(math.sqrt(d2[k]))
 
@@ -233,15 +242,18 @@ class FigureEight:
         the nearer of the two chords from it to its neighbours, so not limited by the table's
         spacing (a point between two table points is ~0 away, not up to half a spacing; the
         chord's sag is ~1e-7 on the unit sphere at 4096 points a lap)."""
-        m = len(self._gamma_table)
-        g = np.asarray(gamma, dtype=float)
-        p = self._gamma_table[index % m]
-        best = float(np.linalg.norm(g - p))
-        for q in (self._gamma_table[(index - 1) % m], self._gamma_table[(index + 1) % m]):
-            chord = q - p
-            t = min(1.0, max(0.0, float(np.dot(g - p, chord) / np.dot(chord, chord))))
-            best = min(best, float(np.linalg.norm(g - (p + t * chord))))
-        return best
+        table = self._gamma_list
+        m = len(table)
+        gx, gy, gz = (float(c) for c in gamma)
+        px, py, pz = table[index % m]
+        dx, dy, dz = gx - px, gy - py, gz - pz
+        best = dx * dx + dy * dy + dz * dz
+        for qx, qy, qz in (table[(index - 1) % m], table[(index + 1) % m]):
+            cx, cy, cz = qx - px, qy - py, qz - pz  # the chord to a neighbour (plain floats: ~1 µs)
+            t = min(1.0, max(0.0, (dx * cx + dy * cy + dz * cz) / (cx * cx + cy * cy + cz * cz)))
+            ex, ey, ez = dx - t * cx, dy - t * cy, dz - t * cz
+            best = min(best, ex * ex + ey * ey + ez * ez)
+        return math.sqrt(best)
 
     def sample(self, count: int = 1000) -> np.ndarray:
         """γ_t at ``count`` points evenly spaced over one period, (count, 3) (for plots)."""
