@@ -239,6 +239,23 @@ def test_latency_compensation_flies_on_the_ros_graph_as_in_process(tmp_path):
     assert_same_values(a, decoded(tmp_path / "measured" / "bag"))
 
 
+def test_jittered_latency_and_a_measured_dead_time_fly_on_the_ros_graph_as_in_process(tmp_path):
+    """--latency-jitter: the sensors node releases each set at its own instant (stamp + 0.1 s +
+    U[0, 0.04 s]), the plant steps to those instants, and the controller measures its dead time
+    from the ages: the bags agree value for value, and their log times too."""
+    opts = ("--duration", "6", "--latency", "0.1", "--latency-jitter", "0.04", "--actuation-latency", "0.05",
+            "--turbulence", "1.2", "--seed", "4", "--compensate-latency", "measured")
+    ref = inprocess(tmp_path / "inprocess", *opts)
+    ros = run_kite_fly(tmp_path / "ros", *opts)
+    assert ros["status"] == ref["status"] == "completed", ros.get("status_reason")
+    a, b = decoded(tmp_path / "inprocess" / "bag"), decoded(tmp_path / "ros" / "bag")
+    assert_same_values(a, b)
+    for topic in [*topics.MEASUREMENT_TOPICS, topics.STEERING]:
+        assert [t for t, _ in a[topic]] == [t for t, _ in b[topic]], topic
+    logged = [t for t, _ in a[topics.POSITION]]  # logged when released
+    assert len({t % 100_000_000 for t in logged}) > 10  # off the 0.1-s grid: each set's own delay
+
+
 def test_reversed_flight_direction_flies_on_the_ros_graph_as_in_process(tmp_path):
     """--reference-direction reversed reaches kite-controller as its reference_direction
     parameter: the bags agree value for value, and the reference points differ from the

@@ -394,6 +394,28 @@ def test_a_measured_dead_time_flies_as_the_known_one():
     assert len(measured.record.steering) > 150 and measured.record.steering == known.record.steering
 
 
+def test_with_jittered_latency_the_measured_dead_time_is_the_median_age_and_compensates():
+    """0.1 s + U[0, 0.04 s] of measurement latency and 0.05 s of actuation: the law, told only the
+    0.05 s, settles on D within DEAD_TIME_STEP of 0.05 s + the median age (≈ 0.12 s), and flies
+    much closer than without compensation (measured 60 s, σ = 1.2, seed 3: J 0.0019 against 0.0046)."""
+    from kite_controller.adaptive import DEAD_TIME_STEP_NS
+    from kite_sim.cli.fly import build_config, make_parser
+
+    def flown(*opts):
+        cfg = build_config(make_parser().parse_args(["--transport", "inprocess", "--duration", "60", "--latency", "0.1",
+                                                     "--latency-jitter", "0.04", "--actuation-latency", "0.05",
+                                                     "--turbulence", "1.2", "--seed", "3", *opts]))
+        cl = ClosedLoop(cfg)
+        cl.run()
+        return cl
+
+    plain, measured = flown(), flown("--compensate-latency", "measured")
+    ages = np.array(measured.record.release_ns) - np.array(measured.record.stamp_ns)
+    assert ages.min() >= 100_000_000 and ages.max() <= 140_000_000 and len(set(ages.tolist())) > 100
+    assert abs(measured.controller.dead_time_ns - (50_000_000 + np.median(ages))) < DEAD_TIME_STEP_NS
+    assert measured.summary()["mean_tracking_error"] < 0.6 * plain.summary()["mean_tracking_error"]
+
+
 def test_a_falling_measured_dead_time_keeps_the_commands_in_order():
     """A backlog at start-up: the first sets arrive 0.6 s old, then 0.13 s. D falls from 0.65
     to 0.18 s; a command sent after the fall must not act before one sent before it (the

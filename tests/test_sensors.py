@@ -90,6 +90,44 @@ def test_fifo_releases_each_sample_exactly_latency_later(latency, latency_ns):
     assert all(released_at[s] - s == latency_ns for s in released_at)
 
 
+def _released_ages(config: SensorConfig, samples: int = 2000) -> tuple[list[int], list[int], list]:
+    """(stamps, release instants, sets) of ``samples`` grid samples, each released at the
+    instant the suite says it is due (as the runner schedules it)."""
+    suite = SensorSuite(config)
+    stamps, released, sets = [], [], []
+    for k in range(samples):
+        now = suite.sample_time_ns(k)
+        while suite.next_release_ns is not None and suite.next_release_ns < now:
+            t = suite.next_release_ns
+            for m in suite.release(t):
+                released.append(t)
+                sets.append(m)
+        suite.take(plant_sample(now * 1e-9), stamp_ns=now)
+        stamps.append(now)
+        for m in suite.release(now):
+            released.append(now)
+            sets.append(m)
+    return stamps, released, sets
+
+
+def test_latency_jitter_delays_each_set_uniformly_and_in_order():
+    """latency 0.1 s + jitter U[0, 0.04 s]: every age is in [0.1, 0.14] s, their mean is the
+    uniform's (0.12 s, to 3 standard errors), the sets come out in stamp order with
+    non-decreasing release times, and the noise realisation is that of the jitter-free suite."""
+    lat, jit = 100 * MS, 40 * MS
+    config = SensorConfig(latency=0.1, latency_jitter=0.04, noise_position=0.05, seed=7)
+    stamps, released, sets = _released_ages(config)
+    ages = np.array(released) - np.array([m.stamp_ns for m in sets])
+    assert [m.stamp_ns for m in sets] == stamps[:len(sets)] and len(sets) > 1990
+    assert np.all(np.diff(released) >= 0)
+    assert ages.min() >= lat and ages.max() <= lat + jit
+    # the order-keeping link only lengthens a wait, and seldom here (0.1 s between samples)
+    assert abs(ages.mean() - (lat + jit / 2)) < 3 * (jit / math.sqrt(12)) / math.sqrt(len(ages))
+    _, plain_released, plain = _released_ages(SensorConfig(latency=0.1, noise_position=0.05, seed=7))
+    assert all(np.array_equal(a.position, b.position) for a, b in zip(sets, plain))
+    assert np.all(np.array(plain_released) - np.array([m.stamp_ns for m in plain]) == lat)
+
+
 def test_release_boundary_is_exact_to_the_nanosecond():
     suite = SensorSuite(SensorConfig(latency=0.13))
     suite.take(plant_sample(0.1))

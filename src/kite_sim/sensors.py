@@ -7,7 +7,9 @@ exceeds 100 ms (§6). :class:`SensorSuite` models what it receives:
 * per-channel white Gaussian noise (position, velocity, acceleration, apparent wind) and a
   small random rotation of the attitude;
 * independent dropout of whole samples (counted, never released);
-* a FIFO in simulation time that releases each set exactly ``latency`` after its stamp.
+* a FIFO in simulation time that releases each set ``latency`` after its stamp, plus, with
+  ``latency_jitter`` > 0, a uniform random extra delay in [0, latency_jitter] (its own random
+  stream; a link keeps the order, so a set is never released before the one taken before it).
 
 Each set carries the time it was taken (``stamp_ns``), not the time it is released.
 Frames follow :mod:`kite_msgs_py.frames` (thesis §3.1.2). Plain NumPy; no rclpy.
@@ -37,6 +39,8 @@ class SensorConfig(Config):
     section = "sensors"
     rate: float = param(10.0, gt=0.0, le=1000.0, unit="Hz", doc="sampling rate (thesis §5.3: 10 Hz)")
     latency: float = param(0.0, ge=0.0, le=10.0, unit="s", doc="delay from sampling to release (exact to 1 ns)")
+    latency_jitter: float = param(0.0, ge=0.0, le=10.0, unit="s",
+                                  doc="each set waits a further uniform random [0, latency_jitter] (in order; own stream)")
     noise_position: float = param(0.0, ge=0.0, unit="m", doc="white-noise std of each component of r")
     noise_velocity: float = param(0.0, ge=0.0, unit="m/s", doc="white-noise std of each component of ṙ")
     noise_acceleration: float = param(0.0, ge=0.0, unit="m/s²", doc="white-noise std of each component of r̈")
@@ -98,7 +102,11 @@ class SensorSuite:
             [c.noise_position, c.noise_velocity, c.noise_acceleration, c.noise_apparent_wind, c.noise_attitude], 3
         )
         self._rng = np.random.Generator(np.random.PCG64(c.seed))
-        self._fifo: collections.deque[MeasurementSet] = collections.deque()
+        self.jitter_ns = ns_from_seconds(c.latency_jitter)
+        # a stream of its own: jitter on or off leaves the noise and dropout realisation alone
+        self._jitter_rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([c.seed, 1])))
+        #: (release time [ns], set), in stamp order and with non-decreasing release times
+        self._fifo: collections.deque[tuple[int, MeasurementSet]] = collections.deque()
         self._next_index = 0
         self._last_stamp: int | None = None
         self.taken = 0  #: samples taken (dropped ones included)
@@ -149,29 +157,33 @@ class SensorSuite:
         attitude = np.array(sample.attitude, dtype=float)
         if self.config.noise_attitude > 0.0:
             attitude = rotate_attitude(attitude, noise[12:15])
-        self._fifo.append(
-            MeasurementSet(
-                stamp_ns=stamp,
-                position=np.asarray(sample.position, dtype=float) + noise[0:3],
-                velocity=np.asarray(sample.velocity, dtype=float) + noise[3:6],
-                acceleration=np.asarray(sample.acceleration, dtype=float) + noise[6:9],
-                apparent_wind=np.asarray(sample.apparent_wind, dtype=float) + noise[9:12],
-                attitude=attitude,
-            )
-        )
+        release = stamp + self.latency_ns
+        if self.jitter_ns:
+            release += int(self._jitter_rng.integers(0, self.jitter_ns, endpoint=True))
+            if self._fifo:
+                release = max(release, self._fifo[-1][0])  # the link keeps the order
+        self._fifo.append((release, MeasurementSet(
+            stamp_ns=stamp,
+            position=np.asarray(sample.position, dtype=float) + noise[0:3],
+            velocity=np.asarray(sample.velocity, dtype=float) + noise[3:6],
+            acceleration=np.asarray(sample.acceleration, dtype=float) + noise[6:9],
+            apparent_wind=np.asarray(sample.apparent_wind, dtype=float) + noise[9:12],
+            attitude=attitude,
+        )))
 
     def release(self, now_ns: int) -> list[MeasurementSet]:
-        """Pop, in stamp order, every set whose stamp + latency ≤ now_ns (exact integer ns)."""
+        """Pop, in stamp order, every set whose release time (stamp + latency, + its jitter)
+        is ≤ now_ns (exact integer ns)."""
         out = []
-        while self._fifo and self._fifo[0].stamp_ns + self.latency_ns <= now_ns:
-            out.append(self._fifo.popleft())
+        while self._fifo and self._fifo[0][0] <= now_ns:
+            out.append(self._fifo.popleft()[1])
         self.released += len(out)
         return out
 
     @property
     def next_release_ns(self) -> int | None:
         """When the oldest pending set is due [ns], or None when the FIFO is empty."""
-        return self._fifo[0].stamp_ns + self.latency_ns if self._fifo else None
+        return self._fifo[0][0] if self._fifo else None
 
     @property
     def pending(self) -> int:

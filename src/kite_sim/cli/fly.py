@@ -38,6 +38,9 @@ def make_parser() -> argparse.ArgumentParser:
                         "model; default 0)")
     p.add_argument("--correlation-rate", type=float, metavar="DELTA", help="turbulence correlation rate δ [1/s] (default 1.0)")
     p.add_argument("--latency", type=float, metavar="S", help="measurement latency [s] (default 0)")
+    p.add_argument("--latency-jitter", type=float, metavar="S",
+                   help="each measurement set waits a further uniform random [0, S] on top of --latency, in "
+                        "order (sensors.latency_jitter; default 0)")
     p.add_argument("--actuation-latency", type=float, metavar="S", help="command latency [s] (default 0)")
     p.add_argument("--compensate-latency", nargs="?", const="known", choices=("known", "measured"),
                    help="adaptive law: compensate the loop's dead time (thesis §6.2's short-horizon prediction). "
@@ -104,6 +107,8 @@ def build_config(args: argparse.Namespace):
         cfg = cfg.replace(turbulence=cfg.turbulence.replace(**turb))
     if args.latency is not None:
         cfg = cfg.replace(sensors=cfg.sensors.replace(latency=args.latency))
+    if args.latency_jitter is not None:
+        cfg = cfg.replace(sensors=cfg.sensors.replace(latency_jitter=args.latency_jitter))
     if args.tether is not None:
         cfg = cfg.replace(plant=cfg.plant.replace(tether=cfg.plant.tether.replace(model=args.tether)))
     if args.compensate_latency:
