@@ -121,11 +121,26 @@ def test_latency_jitter_delays_each_set_uniformly_and_in_order():
     assert [m.stamp_ns for m in sets] == stamps[:len(sets)] and len(sets) > 1990
     assert np.all(np.diff(released) >= 0)
     assert ages.min() >= lat and ages.max() <= lat + jit
-    # the order-keeping link only lengthens a wait, and seldom here (0.1 s between samples)
+    # the order-keeping link only lengthens a wait, and never here (jitter < the 0.1-s period)
     assert abs(ages.mean() - (lat + jit / 2)) < 3 * (jit / math.sqrt(12)) / math.sqrt(len(ages))
     _, plain_released, plain = _released_ages(SensorConfig(latency=0.1, noise_position=0.05, seed=7))
     assert all(np.array_equal(a.position, b.position) for a, b in zip(sets, plain))
     assert np.all(np.array(plain_released) - np.array([m.stamp_ns for m in plain]) == lat)
+
+
+def test_a_jitter_longer_than_the_period_keeps_the_order_and_dropout_leaves_it_alone():
+    """jitter 0.3 s at 10 Hz: sets overtake nothing (release times non-decreasing, several at
+    one instant, each at least latency after its stamp); with 20 % dropout the kept sets wait
+    exactly as without it (the jitter is drawn for lost samples too)."""
+    stamps, released, sets = _released_ages(SensorConfig(latency=0.05, latency_jitter=0.3, seed=3), 500)
+    assert [m.stamp_ns for m in sets] == stamps[:len(sets)]
+    assert np.all(np.diff(released) >= 0) and len(set(released)) < len(released)  # bunched by the link
+    assert all(r - m.stamp_ns >= 50 * MS for r, m in zip(released, sets))
+    free = _released_ages(SensorConfig(latency=0.05, latency_jitter=0.04, seed=3), 500)
+    lossy = _released_ages(SensorConfig(latency=0.05, latency_jitter=0.04, seed=3, dropout_probability=0.2), 500)
+    wait = {m.stamp_ns: r - m.stamp_ns for r, m in zip(free[1], free[2])}
+    kept = {m.stamp_ns: r - m.stamp_ns for r, m in zip(lossy[1], lossy[2])}
+    assert 300 < len(kept) < 450 and all(kept[t] == wait[t] for t in kept)
 
 
 def test_release_boundary_is_exact_to_the_nanosecond():

@@ -158,6 +158,7 @@ def config_summary(config) -> dict[str, Any]:
         "turbulence_model": turb.model,
         "correlation_rate": turb.correlation_rate,
         "latency": cfg.sensors.latency,
+        "latency_jitter": cfg.sensors.latency_jitter,
         "actuation_latency": cfg.settings.actuation_latency,
         "reel_speed": cfg.settings.reel_speed,
     }

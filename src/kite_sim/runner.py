@@ -7,7 +7,7 @@ same config and seed give the same numbers and the same bag.
 Event order
 -----------
 Time is kept in integer nanoseconds. Samples are taken on the sensor grid t_k = k/rate;
-each measurement set is released ``sensors.latency`` after its stamp, answered by the
+each measurement set is released ``sensors.latency`` (+ its ``latency_jitter``) after its stamp, answered by the
 controller at once, and its command reaches the plant ``actuation_latency`` later. The
 plant integrates between consecutive events with its inputs held. At one instant the order
 is: set the winch's reel speed (:class:`Winch`), apply due commands, take the sample (a
@@ -634,6 +634,7 @@ class ClosedLoop:
             "turbulence_model": cfg.turbulence.model,
             "correlation_rate": cfg.turbulence.correlation_rate,
             "latency": cfg.sensors.latency,
+            "latency_jitter": cfg.sensors.latency_jitter,
             "actuation_latency": cfg.settings.actuation_latency,
             "reel_speed": cfg.settings.reel_speed,
             "tether_length_start_m": self.record.tether_length[0] if self.record.tether_length else None,

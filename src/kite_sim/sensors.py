@@ -151,17 +151,17 @@ class SensorSuite:
         self.taken += 1
         lost = self._rng.random() < self.config.dropout_probability
         noise = self._rng.standard_normal(15) * self._sigmas
+        # drawn for a lost sample too, so dropout leaves the jitter of the others alone
+        jitter = int(self._jitter_rng.integers(0, self.jitter_ns, endpoint=True)) if self.jitter_ns else 0
         if lost:
             self.dropped += 1
             return
         attitude = np.array(sample.attitude, dtype=float)
         if self.config.noise_attitude > 0.0:
             attitude = rotate_attitude(attitude, noise[12:15])
-        release = stamp + self.latency_ns
-        if self.jitter_ns:
-            release += int(self._jitter_rng.integers(0, self.jitter_ns, endpoint=True))
-            if self._fifo:
-                release = max(release, self._fifo[-1][0])  # the link keeps the order
+        release = stamp + self.latency_ns + jitter
+        if self._fifo and release < self._fifo[-1][0]:
+            release = self._fifo[-1][0]  # the link keeps the order
         self._fifo.append((release, MeasurementSet(
             stamp_ns=stamp,
             position=np.asarray(sample.position, dtype=float) + noise[0:3],

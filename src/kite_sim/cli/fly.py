@@ -44,7 +44,8 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--actuation-latency", type=float, metavar="S", help="command latency [s] (default 0)")
     p.add_argument("--compensate-latency", nargs="?", const="known", choices=("known", "measured"),
                    help="adaptive law: compensate the loop's dead time (thesis §6.2's short-horizon prediction). "
-                        "known (the default): controller.dead_time = measurement + actuation latency; measured: "
+                        "known (the default): controller.dead_time = measurement (nominal: --latency, no "
+                        "jitter) + actuation latency; measured: "
                         "the controller measures the sets' age itself (dead_time_source = measured) and is told "
                         "only the actuation latency")
     p.add_argument("--supervise", action="store_true",
@@ -146,7 +147,7 @@ def build_config(args: argparse.Namespace):
 def _print_summary(summary: dict, out: Path | None) -> None:
     keys = ("status", "controller", "duration_s", "settle_s", "mean_tracking_error", "max_tracking_error",
             "mean_cross_track_error", "cycles",
-            "turbulence", "correlation_rate", "latency", "steering_max_abs", "realtime_factor")
+            "turbulence", "correlation_rate", "latency", "latency_jitter", "steering_max_abs", "realtime_factor")
     print("kite-fly summary")
     for k in keys:
         v = summary.get(k)

@@ -12,7 +12,7 @@ sim time that was current when it was *published*: the recorder keeps the histor
 value that was last published before it. In the lockstep graph every message of an
 instant is published after that instant's ``/clock`` and before the next one, so the log
 times are exact and independent of how far the recorder lags behind — a measurement set
-is logged at its release time (stamp + latency), a command at the instant it answers, as
+is logged at its release time (stamp + latency + its jitter), a command at the instant it answers, as
 the in-process runner logs them. Telemetry published by the controller after its command
 may be logged at the next instant if the plant is quicker. Without ``ros.sim_time`` the
 log time is the receive time on the wall clock.

@@ -11,7 +11,7 @@ bit-identical noise:
 * the sensor suite (:class:`kite_sim.sensors.SensorSuite`): at every sample instant of
   ``sim/state`` it measures the plant's truth readout (noise, dropout), publishes the
   contract's ``wind`` (wind at the kite at the sample time) and releases every set whose
-  stamp + ``sensors.latency`` is due at that instant on the five measurement topics (one
+  release time (stamp + ``sensors.latency`` + its jitter) is due at that instant on the five measurement topics (one
   stamp = the sample time). Then it acks the instant on ``sim/ack`` with the stamps it
   released, so the plant knows how many answers to wait for.
 
@@ -106,7 +106,8 @@ class SensorsNode:
         self._last_hello = 0
         self.counters = {"instants": 0, "wind_requests": 0, "bad_messages": 0, "callback_errors": 0}
         self._level, self._message = dg.STALE, "waiting for kite-plant"
-        n.get_logger().info(f"kite-sensors ready: {self.suite.config.rate:g} Hz, latency {self.suite.config.latency:g} s, "
+        n.get_logger().info(f"kite-sensors ready: {self.suite.config.rate:g} Hz, latency {self.suite.config.latency:g} s "
+                            f"+ U[0, {self.suite.config.latency_jitter:g}] s, "
                             f"turbulence {self.turbulence.model}")
 
     # ------------------------------------------------------------------ gusts
