@@ -274,18 +274,6 @@ def _design_config(design: str, **kw) -> dict:
     return _config(ctrl={**ctrl, "reference_elevation": math.radians(elevation)}, **kw)
 
 
-def fly_scored(d: dict) -> dict:
-    """One run's summary with its cross-track J (``cross_track_J``: the summary's
-    ``mean_cross_track_error``, the mean distance of the kite's γ to the reference *curve* over
-    the same window [settle, end] as J, which no re-indexing of s_c can lower;
-    ``kite_sim.analysis.cross_track_errors``) and ``paired_max_after_settle`` (the summary's
-    ``max_tracking_error``, over the same window)."""
-    s = dict(fly(d)["summary"])
-    s["cross_track_J"] = s["mean_cross_track_error"]
-    s["paired_max_after_settle"] = s["max_tracking_error"]
-    return s
-
-
 def _plot_elevation(out: dict, path: Path) -> None:
     """J of the thesis direction against the start elevation of the reference."""
     names = sorted((n for n, (c, _) in DESIGNS.items() if not c), key=lambda n: DESIGNS[n][1])
@@ -324,19 +312,21 @@ def exp_reference_design(pool) -> dict:
     _plot_steering([("thesis direction", calm[0]), ("reversed", calm[1])], FIG / "direction_steering.png",
                    "Steering, no turbulence, both flight directions")
     for name in DESIGNS:
-        res = pool.map(fly_scored, [_design_config(name, seed=s, turbulence=True) for s in seeds])
-        xt = [r["cross_track_J"] for r in res]
+        # the summary's cross-track J: the distance to the curve over J's window, which no
+        # re-indexing of s_c can lower (kite_sim.analysis.cross_track_errors)
+        res = pool.map(fly_summary, [_design_config(name, seed=s, turbulence=True) for s in seeds])
+        xt = [r["mean_cross_track_error"] for r in res]
         stats = {}
         for label, pick in (("seeds_1_10", lambda s: s in SEEDS), ("holdout", lambda s: s not in SEEDS)):
             sub = [r for s, r in zip(seeds, res) if pick(s)]
-            sx = [r["cross_track_J"] for r in sub if r["cross_track_J"] is not None]
+            sx = [r["mean_cross_track_error"] for r in sub if r["mean_cross_track_error"] is not None]
             stats[label] = {**_j_stats(sub), "cross_track_J_mean": float(np.mean(sx)) if sx else None}
         out[f"turbulence_{name}"] = {
             **_j_stats(res), **stats, "cross_track_J": xt,
             "cross_track_J_mean": float(np.mean([x for x in xt if x is not None])),
             "settled": sum(r["settle_s"] is not None for r in res),
             "lost": [s for s, r in zip(seeds, res)
-                     if r["settle_s"] is None or (r["paired_max_after_settle"] or 0.0) > LOST],
+                     if r["settle_s"] is None or (r["max_tracking_error"] or 0.0) > LOST],
             "steering_at_limit_fraction_mean": float(np.mean([r["steering_at_limit_fraction"] or 0.0 for r in res]))}
     _plot_elevation(out, FIG / "reference_elevation_J.png")
     # the statistic of the thesis' Fig 5.5: one figure eight after settling, 100 seeds
