@@ -450,7 +450,7 @@ class AdaptiveController(TrackingController):
         if not 0 <= age_ns <= _MAX_AGE_NS:
             return
         self._set_ages.append(age_ns)
-        dead_ns = ns_from_seconds(self.config.dead_time) + int(statistics.median_low(self._set_ages))
+        dead_ns = self._measured_dead_ns()
         # jitter moves the median by a little at almost every set; each change of D costs the
         # estimator an interval, so D follows only changes of DEAD_TIME_STEP or more
         if abs(dead_ns - self._dead_ns) >= DEAD_TIME_STEP_NS or len(self._set_ages) == 1:
@@ -465,11 +465,15 @@ class AdaptiveController(TrackingController):
         self._set_ages.clear()
         self._set_ages.extend(int(a) for a in ages if 0 <= int(a) <= _MAX_AGE_NS)
         if self._set_ages:
-            self._set_dead_ns(ns_from_seconds(self.config.dead_time) + int(statistics.median_low(self._set_ages)))
+            self._set_dead_ns(self._measured_dead_ns())
+
+    def _measured_dead_ns(self) -> int:
+        """D from the window: ``dead_time`` + the median (low) of the ages in it [ns]."""
+        return ns_from_seconds(self.config.dead_time) + int(statistics.median_low(self._set_ages))
 
     def _set_dead_ns(self, dead_ns: int) -> None:
         """Change D. Commands in flight keep the instants they were sent for, and a later
-        command never acts before an earlier one (:meth:`_acts_at`), so after a fall of D the
+        command never acts before an earlier one (:meth:`_in_order`), so after a fall of D the
         next commands act when the last one in flight does. Switching the compensation on
         starts from the command in effect now (with D = 0 all have acted). The estimator skips
         the intervals whose increment was sent under the old D (none is matched to them)."""
@@ -482,11 +486,11 @@ class AdaptiveController(TrackingController):
         self._last_measured = None
         self._dead_ns = dead_ns
 
-    def _acts_at(self, stamp_ns: int) -> int:
-        """When a command answering ``stamp_ns`` acts: stamp + D, but not before the last one in
-        flight (D may have fallen since it was sent; the actuator keeps the order)."""
-        acts = stamp_ns + self._dead_ns
-        return max(acts, self._in_flight[-1][0]) if self._in_flight else acts
+    def _in_order(self, acts_ns: int) -> int:
+        """When a command meant to act at ``acts_ns`` acts: not before the last one in flight
+        (D may have fallen since that was sent, and a watchdog command acts when issued; the
+        actuator keeps the order)."""
+        return max(acts_ns, self._in_flight[-1][0]) if self._in_flight else acts_ns
 
     @property
     def dead_time_ns(self) -> int:
@@ -672,15 +676,14 @@ class AdaptiveController(TrackingController):
         if self._dead_ns and out.status == "stale" and (not self._in_flight or self._in_flight[-1][1] != out.steering):
             # a watchdog command (the neutral ramp) acts when issued: the controller cannot tell
             # how D splits into measurement and actuation latency, so it counts none of it
-            self._in_flight.append((max(int(now_ns), self._in_flight[-1][0]) if self._in_flight else int(now_ns),
-                                    out.steering))
+            self._in_flight.append((self._in_order(int(now_ns)), out.steering))
         return out
 
     def _commit(self, smp: Sample, u: float, u_wanted: float, dt: float) -> None:
         stamp, e, lam, du0, j, c = self._pending
         self._prev = (stamp, e, lam, u - self._u, du0, j, c)
         if self._dead_ns:
-            acts = self._acts_at(stamp)
+            acts = self._in_order(stamp + self._dead_ns)
             self._in_flight.append((acts, u))
             self._pending_flight.append((acts, self._prev))
             self._last_measured = (stamp, e)
