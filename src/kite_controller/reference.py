@@ -223,19 +223,14 @@ class FigureEight:
         flown: at the crossing it cannot jump to the other branch, nor run a lobe backwards
         (at 4096 points per period one 0.1-s sample moves ~25 points).
         """
-        m = len(self._gamma_table)
-        lo = int(index) - back
-        g = np.asarray(gamma, dtype=float)
-        if 0 <= lo and lo + back + ahead <= m:  # no wrap: a view, no index array (the same numbers)
-            diff = self._gamma_table[lo:lo + back + ahead] - g
-            d2 = np.einsum("ij,ij->i", diff, diff)
-            k = int(np.argmin(d2))
-            return lo + k, float(math.sqrt(d2[k]))
-        window = (int(index) + np.arange(-back, ahead)) % m
-        diff = self._gamma_table[window] - g
+        table = self._gamma_table
+        m, lo, n = len(table), int(index) - back, back + ahead
+        # a view where the window does not wrap (no index array; the same numbers either way)
+        rows = table[lo:lo + n] if 0 <= lo and lo + n <= m else np.take(table, range(lo, lo + n), axis=0, mode="wrap")
+        diff = rows - np.asarray(gamma, dtype=float)
         d2 = np.einsum("ij,ij->i", diff, diff)
         k = int(np.argmin(d2))
-        return int(window[k]), float(math.sqrt(d2[k]))
+        return (lo + k) % m, float(math.sqrt(d2[k]))
 
     def segment_distance(self, index: int, gamma) -> float:
         """Distance from the unit vector ``gamma`` to the curve near table point ``index``: to
