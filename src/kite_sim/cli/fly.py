@@ -120,7 +120,7 @@ def build_config(args: argparse.Namespace):
             extra = {"dead_time": cfg.settings.actuation_latency, "dead_time_source": "measured"}
         else:
             extra = {"dead_time": cfg.sensors.latency + cfg.settings.actuation_latency, "dead_time_source": "fixed"}
-        cfg = cfg.replace(controller={**dict(cfg.controller), **extra})
+        cfg = _with_controller(cfg, **extra)
     if args.reference_elevation is not None:
         from kite_controller.controller import TrackingConfig
 
@@ -129,19 +129,23 @@ def build_config(args: argparse.Namespace):
         if not lo <= args.reference_elevation < hi:  # said in the option's degrees (nan fails too)
             raise ConfigError(f"--reference-elevation = {args.reference_elevation!r} is out of range: must be "
                               f">= {lo:.2f} and < {hi:.2f} [deg]")
-        cfg = cfg.replace(controller={**dict(cfg.controller),
-                                      "reference_elevation": math.radians(args.reference_elevation)})
+        cfg = _with_controller(cfg, reference_elevation=math.radians(args.reference_elevation))
     if args.reference_direction is not None:
-        cfg = cfg.replace(controller={**dict(cfg.controller), "reference_direction": args.reference_direction})
+        cfg = _with_controller(cfg, reference_direction=args.reference_direction)
     if args.supervise:
         if cfg.settings.controller != "adaptive":
             raise ConfigError(f"--supervise needs the adaptive law, not simulation.controller = {cfg.settings.controller!r}")
-        cfg = cfg.replace(controller={**dict(cfg.controller), "supervisor": "model_predictive"})
+        cfg = _with_controller(cfg, supervisor="model_predictive")
     # validated now, as the combination flies: the options may have made a controller section
     # the chosen law refuses (--controller pi over a file's adaptive settings), a dead time out
     # of range, or a supervised run that reels: one line, not a traceback mid-run
     cfg.make_controller()
     return cfg
+
+
+def _with_controller(cfg, **fields):
+    """``cfg`` with these fields set in its controller section (the others kept)."""
+    return cfg.replace(controller={**dict(cfg.controller), **fields})
 
 
 def _print_summary(summary: dict, out: Path | None) -> None:
