@@ -368,7 +368,6 @@ class ControllerNode(LifecycleNode):
         """A fresh controller, synchroniser, watchdog and report: the kite may be anywhere
         after a hand-over."""
         self._sync.reset()
-        self._set_ages.clear()
         self._apply(self._config)
         self._last_command = 0.0
         self._last_reference = None
@@ -477,8 +476,9 @@ class ControllerNode(LifecycleNode):
             # rate limit (the actuator's), not in one step to neutral
             self._controller.continue_from(self._last_command)
             self._controller.restore_set_ages(self._set_ages)
-        else:
+        else:  # a new start (activation, a new stream): its latency is measured afresh
             self._answered = False
+            self._set_ages.clear()
         if isinstance(self._controller, ModelPredictiveSupervisor):
             # in sim-time lockstep a sample waits for a late choice (the bags stay deterministic);
             # on a wall clock it never does: the choice is dropped and counted
@@ -571,7 +571,6 @@ class ControllerNode(LifecycleNode):
         if restart:  # stamps jumped back by more than measurement_timeout: a new stream
             c["stream_restarts"] += 1
             self.get_logger().warning(f"measurement stamps restarted at {stamp} ns: controller rebuilt (full reset)")
-            self._set_ages.clear()  # the new stream's latency is measured afresh (diagnostics)
             self._apply(self._config)
         try:
             m = self._decode(parts)
