@@ -373,21 +373,26 @@ def test_cli_reference_elevation_is_in_degrees_and_refused_in_degrees(tmp_path, 
     assert err == "kite-fly: --reference-elevation = 3.0 is out of range: must be >= 5.73 and < 74.48 [deg]"
 
 
+def _cli_loop(*opts: str) -> ClosedLoop:
+    """The in-process loop kite-fly would fly with these options (not run yet)."""
+    from kite_sim.cli.fly import build_config, make_parser
+
+    return ClosedLoop(build_config(make_parser().parse_args(["--transport", "inprocess", *opts])))
+
+
+def _cli_flown(*opts: str) -> ClosedLoop:
+    cl = _cli_loop(*opts)
+    cl.run()
+    return cl
+
+
 def test_a_measured_dead_time_flies_as_the_known_one():
     """--compensate-latency measured: the law is told only the actuation latency (0.05 s) and
     takes the measurement latency (0.13 s) from the sets' ages; in lockstep every age is 0.13 s,
     so D = 0.18 s from the first set and the commands are those of the law told D."""
-    from kite_sim.cli.fly import build_config, make_parser
-
-    def flown(*opts):
-        cfg = build_config(make_parser().parse_args(["--transport", "inprocess", "--duration", "20", "--latency",
-                                                     "0.13", "--actuation-latency", "0.05", "--turbulence", "1.2",
-                                                     "--seed", "3", *opts]))
-        cl = ClosedLoop(cfg)
-        cl.run()
-        return cl
-
-    known, measured = flown("--compensate-latency"), flown("--compensate-latency", "measured")
+    opts = ("--duration", "20", "--latency", "0.13", "--actuation-latency", "0.05", "--turbulence", "1.2", "--seed", "3")
+    known = _cli_flown(*opts, "--compensate-latency")
+    measured = _cli_flown(*opts, "--compensate-latency", "measured")
     assert measured.config.controller["dead_time"] == 0.05
     assert measured.controller.config.dead_time_source == "measured"
     assert known.controller.dead_time_ns == measured.controller.dead_time_ns == 180_000_000
@@ -399,17 +404,10 @@ def test_with_jittered_latency_the_measured_dead_time_is_the_median_age_and_comp
     0.05 s, settles on D within DEAD_TIME_STEP of 0.05 s + the median age (≈ 0.12 s), and flies
     much closer than without compensation (measured 60 s, σ = 1.2, seed 3: J 0.0019 against 0.0046)."""
     from kite_controller.adaptive import DEAD_TIME_STEP_NS
-    from kite_sim.cli.fly import build_config, make_parser
 
-    def flown(*opts):
-        cfg = build_config(make_parser().parse_args(["--transport", "inprocess", "--duration", "60", "--latency", "0.1",
-                                                     "--latency-jitter", "0.04", "--actuation-latency", "0.05",
-                                                     "--turbulence", "1.2", "--seed", "3", *opts]))
-        cl = ClosedLoop(cfg)
-        cl.run()
-        return cl
-
-    plain, measured = flown(), flown("--compensate-latency", "measured")
+    opts = ("--duration", "60", "--latency", "0.1", "--latency-jitter", "0.04", "--actuation-latency", "0.05",
+            "--turbulence", "1.2", "--seed", "3")
+    plain, measured = _cli_flown(*opts), _cli_flown(*opts, "--compensate-latency", "measured")
     ages = np.array(measured.record.release_ns) - np.array(measured.record.stamp_ns)
     assert ages.min() >= 100_000_000 and ages.max() <= 140_000_000 and len(set(ages.tolist())) > 100
     assert abs(measured.controller.dead_time_ns - (50_000_000 + np.median(ages))) < DEAD_TIME_STEP_NS
@@ -420,11 +418,8 @@ def test_a_falling_measured_dead_time_keeps_the_commands_in_order():
     """A backlog at start-up: the first sets arrive 0.6 s old, then 0.13 s. D falls from 0.65
     to 0.18 s; a command sent after the fall must not act before one sent before it (the
     actuator keeps the order), so the commands in flight stay sorted by the instant they act."""
-    from kite_sim.cli.fly import build_config, make_parser
-
-    cfg = build_config(make_parser().parse_args(["--transport", "inprocess", "--duration", "8", "--latency", "0.13",
-                                                 "--actuation-latency", "0.05", "--compensate-latency", "measured"]))
-    cl = ClosedLoop(cfg)
+    cl = _cli_loop("--duration", "8", "--latency", "0.13", "--actuation-latency", "0.05", "--compensate-latency",
+                   "measured")
     law = cl.controller
     observe, update, seen = law.observe_set_age, law.update, []
 
