@@ -666,3 +666,33 @@ def test_a_neutral_watchdog_command_counts_as_in_flight_until_it_acts():
     assert ctrl._in_flight[-1] == (t_gap, out.steering)
     ctrl.update(circle_set(0, stamp=t_gap - 100_000_000))  # sampled before the watchdog command acted
     assert ctrl._u_effective == u_before
+
+
+def test_a_rebuilt_law_takes_over_the_commands_in_flight():
+    """continue_flight: the new law's view of the flight at the handover stamp is the old
+    law's (the command in effect and each (time, command) still to act), and it answers
+    otherwise than a law that takes the last command as acting; commands beyond the limit
+    are clipped, non-finite ones dropped, and without a dead time nothing is taken."""
+    cfg = AdaptiveControllerConfig(dead_time=0.3, steering_limit=0.1, steering_rate_limit=1.0)
+    old = AdaptiveController(cfg)
+    for k in range(4):
+        old.update(circle_set(k))
+    stamp = circle_set(3).stamp_ns
+    effective, in_flight = old.commands_in_flight(stamp)
+    assert len(in_flight) == 4 and effective == 0.0
+    new = AdaptiveController(cfg)
+    new.continue_from(old.steering)
+    new.continue_flight(effective, in_flight)
+    assert new.commands_in_flight(stamp) == (effective, in_flight)
+    blind = AdaptiveController(cfg)  # takes the last command as acting already
+    blind.continue_from(old.steering)
+    assert blind.commands_in_flight(stamp) == (old.steering, [])
+    assert [new.update(circle_set(k)).steering for k in range(4, 8)] != [blind.update(circle_set(k)).steering
+                                                                          for k in range(4, 8)]
+    odd = AdaptiveController(cfg)
+    odd.continue_flight(0.5, [(stamp + 1, 0.2), (stamp + 2, math.nan), (stamp + 3, -0.05)])
+    assert odd.commands_in_flight(stamp) == (0.1, [(stamp + 1, 0.1), (stamp + 3, -0.05)])
+    plain = AdaptiveController(AdaptiveControllerConfig())
+    plain.continue_from(0.01)
+    plain.continue_flight(0.0, [(stamp, 0.005)])
+    assert plain.commands_in_flight(stamp) == (0.01, [])

@@ -438,6 +438,26 @@ class AdaptiveController(TrackingController):
         super().continue_from(steering)
         self._u_effective = self._u  # what the kite flies under; nothing of this law is in flight
 
+    def continue_flight(self, effective: float, in_flight) -> None:
+        """Take over the commands of the law this one replaces that have not acted yet, as its
+        :meth:`commands_in_flight` gave them at the last stamp: the kite flies ``effective``
+        [rad] there, and each (time it acts [ns], command [rad]) of ``in_flight`` acts at its
+        time, so the compensation predicts from them as the old law would have. Call after
+        :meth:`continue_from` and :meth:`restore_set_ages` (which may change D). Without a
+        dead time every command acts at once, and nothing is taken. Commands are clipped to
+        the magnitude limit; non-finite ones are ignored."""
+        if not self._dead_ns:
+            return
+        lim = self._limit
+        u = float(effective)
+        if math.isfinite(u):
+            self._u_effective = min(max(u, -lim), lim)
+        self._in_flight.clear()
+        for acts_ns, command in in_flight:
+            c = float(command)
+            if math.isfinite(c):
+                self._in_flight.append((self._in_order(int(acts_ns)), min(max(c, -lim), lim)))
+
     def observe_set_age(self, age_ns: int) -> None:
         """The set about to be answered arrived ``age_ns`` after its stamp. With
         ``dead_time_source`` = measured, D becomes ``dead_time`` + the median of the last
