@@ -49,6 +49,10 @@ def sample_message(topic, k):
         return diagnostics.array(t, [diagnostics.status("controller", k % 4, f"k={k}", {"sets": k})])
     if topic == topics.CLOCK:
         return c.clock_msg(t)
+    if topic == topics.REFERENCE_PATH:  # a small great circle: k + 3 points, unit tangents
+        phi = np.linspace(0.0, 1.0, k + 3)
+        return c.reference_path_to_msg(t, np.column_stack((np.cos(phi), np.sin(phi), 0 * phi)),
+                                       np.column_stack((-np.sin(phi), np.cos(phi), 0 * phi)))
     raise AssertionError(topic)
 
 

@@ -546,12 +546,16 @@ def test_out_of_range_parameters_are_refused_at_runtime(harness):
                 start=0)
 
 
-def test_a_parameter_change_in_flight_moves_on_from_the_last_command(harness):
+@pytest.mark.parametrize("dead_time", [0.0, 0.3])
+def test_a_parameter_change_in_flight_moves_on_from_the_last_command(harness, dead_time):
     """The rebuilt law takes the last published command as the one in effect, so the steering
-    moves on from it within the rate limit instead of stepping to neutral."""
-    params = {"measurement_timeout": 2.0}
+    moves on from it within the rate limit instead of stepping to neutral. Under a dead time
+    (0.3 s: none of the four commands has acted at the last stamp) it also takes over the
+    old law's commands in flight and predicts from them, which changes its commands."""
+    # limits wide enough that the law does not sit at them: what it predicts shows in its commands
+    params = {"measurement_timeout": 2.0, "dead_time": dead_time, "steering_limit": 0.1, "steering_rate_limit": 1.0}
     h = harness(params)
-    before, after = [circle_set(k) for k in range(8)], [circle_set(k) for k in range(8, 14)]
+    before, after = [circle_set(k) for k in range(4)], [circle_set(k) for k in range(4, 12)]
     for m in before:
         h.send_and_answer(m)
     last = h.steering[-1][1]
@@ -562,10 +566,43 @@ def test_a_parameter_change_in_flight_moves_on_from_the_last_command(harness):
         h.send_and_answer(m)
     fresh = make_controller("adaptive", {**params, "P": 0.2})
     fresh.continue_from(last)
+    blind = make_controller("adaptive", {**params, "P": 0.2})
+    blind.continue_from(last)
+    old = make_controller("adaptive", params)
+    assert [old.update(m).steering for m in before] == [u for _, u in h.steering[:len(before)]]
+    effective, in_flight = old.commands_in_flight(before[-1].stamp_ns)
+    # D = 0.3 s: all four commands act at or after the last stamp (one acting at it is not in it)
+    assert len(in_flight) == (4 if dead_time else 0)
+    fresh.continue_flight(effective, in_flight)
+    assert fresh.commands_in_flight(before[-1].stamp_ns) == (effective, in_flight)
     got = [u for _, u in h.steering[len(before):]]
     assert got == [fresh.update(m).steering for m in after]
-    rate = AdaptiveControllerConfig().steering_rate_limit
-    assert abs(got[0] - last) <= rate * 0.1 * (1 + 1e-12)  # one 10-Hz step within the rate limit
+    assert (got != [blind.update(m).steering for m in after]) == bool(dead_time)
+    assert abs(got[0] - last) <= params["steering_rate_limit"] * 0.1 * (1 + 1e-12)  # one 10-Hz step within the rate limit
+
+
+def test_the_reference_path_is_latched_and_sent_again_only_when_the_curve_moves(harness):
+    """kite/controller/reference_path (transient local): a subscriber that joins after the
+    node started still gets the curve, FigureEight's 400 points bit for bit; a gain change
+    sends nothing, a reference_elevation change sends the moved curve, once."""
+    from nav_msgs.msg import Path as PathMsg
+
+    from kite_controller.reference import FigureEight
+
+    h = harness()
+    paths = []
+    h.node.create_subscription(PathMsg, topics.REFERENCE_PATH, paths.append, qos.qos_profile(topics.REFERENCE_PATH))
+    h.spin_until(lambda: len(paths) == 1, DISCOVERY_S, "the latched reference path")
+    np.testing.assert_array_equal(conversions.path_from_msg(paths[0])[1], FigureEight().sample(400))
+    assert paths[0].header.frame_id == topics.FRAME_GROUND
+    (result,) = h.set_parameters([Parameter("K", Parameter.Type.DOUBLE, 2.5)])
+    assert result.successful, result.reason
+    (result,) = h.set_parameters([Parameter("reference_elevation", Parameter.Type.DOUBLE, 0.45)])
+    assert result.successful, result.reason
+    h.spin_until(lambda: len(paths) == 2, ANSWER_S, "the moved reference path")
+    np.testing.assert_array_equal(conversions.path_from_msg(paths[1])[1], FigureEight(elevation=0.45).sample(400))
+    h.send_and_answer(circle_set(0))  # the node answers on: nothing else was sent meanwhile
+    assert len(paths) == 2
 
 
 def test_the_supervisor_model_is_read_once_and_flies_the_law_until_the_first_choice(harness, tmp_path):
@@ -758,7 +795,7 @@ def test_the_supervisor_worker_lives_with_the_node_and_the_switch_interval_is_re
     for a late choice off sim time (and does on it), keeps the one
     worker over a rebuild, and on destroy shuts it
     down and restores the interval; with the delay at 0 it makes none."""
-    from kite_controller.node import PLANNER_SWITCH_INTERVAL_S, ControllerNode
+    from kite_controller.node import PLANNER_SWITCH_INTERVAL_S, SIM_TIME_PLAN_WAIT_S, ControllerNode
 
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     model = tmp_path / "model.yaml"
@@ -785,7 +822,8 @@ def test_the_supervisor_worker_lives_with_the_node_and_the_switch_interval_is_re
             *overrides, Parameter("supervisor_delay", Parameter.Type.DOUBLE, 0.0),
             Parameter("use_sim_time", Parameter.Type.BOOL, True)])
         assert inline._planner is None and inline.controller.executor is None
-        assert inline.controller.wait_limit_s is None  # sim time: waits, so lockstep bags stay deterministic
+        # sim time: waits (lockstep bags stay deterministic), with a backstop against a hung worker
+        assert inline.controller.wait_limit_s == SIM_TIME_PLAN_WAIT_S == 30.0
         assert sys.getswitchinterval() == before
         inline.destroy_node()
     finally:

@@ -409,16 +409,16 @@ def test_sigkill_to_the_recorder_leaves_every_message_older_than_a_second(tmp_pa
 
 def test_default_placement_pins_the_serial_pairs_only_on_two_cpus(monkeypatch):
     """Exactly two CPUs allowed: plant + sensors on the first, controller + recorder (nice −5)
-    on the second; one or more than two: the scheduler places the nodes, recorder at −5; the
-    environment variable overrides either."""
+    + the view (nice +5) on the second; one or more than two: the scheduler places the nodes,
+    recorder at −5, the view at +5; the environment variable overrides either."""
     from kite_sim import ros_fly
 
     monkeypatch.delenv(ros_fly.PLACEMENT_ENV, raising=False)
     monkeypatch.setattr(ros_fly.os, "sched_getaffinity", lambda pid: {3, 5})
     assert ros_fly.placement() == {"plant": ({3}, 0), "sensors": ({3}, 0), "controller": ({5}, 0),
-                                   "recorder": ({5}, -5)}
+                                   "recorder": ({5}, -5), "viz": ({5}, 5)}
     for cpus in ({0}, {0, 1, 2, 3}):
         monkeypatch.setattr(ros_fly.os, "sched_getaffinity", lambda pid, c=cpus: c)
-        assert ros_fly.placement() == {"recorder": (None, -5)}
+        assert ros_fly.placement() == {"recorder": (None, -5), "viz": (None, 5)}
     monkeypatch.setenv(ros_fly.PLACEMENT_ENV, "none")
     assert ros_fly.placement() == {}

@@ -18,8 +18,9 @@ def test_names_are_relative_except_ros_wide_ones():
 
 
 def test_names_unique_and_typed():
-    assert len(set(topics.ALL_TOPICS)) == len(topics.ALL_TOPICS) == 15
-    for t in topics.ALL_TOPICS:
+    assert len(set(topics.ALL_TOPICS)) == len(topics.ALL_TOPICS) == 16
+    assert not set(topics.VIZ_TOPICS) & set(topics.ALL_TOPICS) and len(set(topics.VIZ_TOPICS)) == 5
+    for t in (*topics.ALL_TOPICS, *topics.VIZ_TOPICS):
         pkg, ns, name = topics.message_type(t).split("/")
         assert ns == "msg"
         # every type is importable from the installed interfaces
@@ -54,6 +55,8 @@ def test_absolute_and_relative():
         assert topics.relative(topics.absolute(t, "ns")[len("/ns"):] if not t.startswith("/") else t) == t
         assert topics.relative(topics.absolute(t, "a/b"), "a/b") == t
     assert topics.message_type("/wind") == "geometry_msgs/msg/Vector3Stamped"
+    assert topics.message_type("/viz/kite_trail") == "nav_msgs/msg/Path"
+    assert topics.split_namespace("/kite1/viz/markers") == ("/kite1", topics.VIZ_MARKERS)
     with pytest.raises(KeyError):
         topics.message_type("kite/nope")
     with pytest.raises(ValueError):
@@ -84,9 +87,13 @@ def test_named_scalars():
 
 
 def test_qos_for_every_topic():
-    for t in topics.ALL_TOPICS:
+    latched = {topics.REFERENCE_PATH, topics.VIZ_REFERENCE_PATH}
+    for t in (*topics.ALL_TOPICS, *topics.VIZ_TOPICS):
         spec = qos.qos_spec(t)
-        assert spec.reliability == "reliable" and spec.durability == "volatile"
+        assert spec.reliability == "reliable"
+        assert spec.durability == ("transient_local" if t in latched else "volatile"), t
+    for t in latched:  # a viewer that starts late gets the one curve being flown, no older one
+        assert qos.qos_spec(t).depth == 1
     for t in (*topics.MEASUREMENT_TOPICS, *topics.COMMAND_TOPICS):
         assert qos.qos_spec(t).depth == 1000  # a lagging recorder must lose nothing
     assert qos.qos_spec(topics.CLOCK).depth == 1

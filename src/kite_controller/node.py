@@ -53,6 +53,7 @@ from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped
+from nav_msgs.msg import Path
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
@@ -74,6 +75,14 @@ NODE_NAME = "kite_controller"
 STATUS_NODE = "controller"
 #: Diagnostics at least this often [s of the node clock].
 DIAGNOSTICS_PERIOD_S = 1.0
+#: in sim time a sample waits this long [s of wall time] at most for a supervisor choice that
+#: is not ready: a normal choice takes < 1 s even on a loaded machine, so this changes no bag,
+#: but a hung worker costs the run 30 s per choice (counted in supervisor_late_plans) instead of
+#: stalling the lockstep for good (kite-fly gives up after 60 s without progress)
+SIM_TIME_PLAN_WAIT_S = 30.0
+#: points of the reference curve on ``kite/controller/reference_path`` (L/400 ≈ 0.0033 apart
+#: on the unit sphere: about a metre at 300 m)
+REFERENCE_PATH_POINTS = 400
 #: Without a measurement part for this long [ns of wall time] the node wakes for every
 #: message again (``/clock`` included, so the watchdog runs on time).
 _IDLE_NS = 250_000_000
@@ -308,6 +317,9 @@ class ControllerNode(LifecycleNode):
             JointState, topics.WEIGHTS, qos.qos_profile(topics.WEIGHTS))
         self._pub_diag = self.create_publisher(
             DiagnosticArray, topics.DIAGNOSTICS, qos.qos_profile(topics.DIAGNOSTICS))
+        self._pub_reference_path = self.create_publisher(
+            Path, topics.REFERENCE_PATH, qos.qos_profile(topics.REFERENCE_PATH))
+        self._published_curve = None  # (azimuth, elevation, direction) of the last reference path sent
         types = {topics.POSITION: PointStamped, topics.VELOCITY: Vector3Stamped,
                  topics.ACCELERATION: Vector3Stamped, topics.APPARENT_WIND: Vector3Stamped,
                  topics.ATTITUDE: QuaternionStamped}
@@ -476,13 +488,22 @@ class ControllerNode(LifecycleNode):
             # rate limit (the actuator's), not in one step to neutral
             self._controller.continue_from(self._last_command)
             self._controller.restore_set_ages(self._set_ages)
+            # under a dead time the old law's latest commands have not acted yet: the new one
+            # predicts from them (the PI law has no dead time, hence no such methods)
+            flight = getattr(old, "commands_in_flight", None)
+            take = getattr(self._controller, "continue_flight", None)
+            if flight is not None and take is not None and self._last_stamp is not None:
+                take(*flight(self._last_stamp))
         else:  # a new start (activation, a new stream): its latency is measured afresh
             self._answered = False
             self._set_ages.clear()
         if isinstance(self._controller, ModelPredictiveSupervisor):
-            # in sim-time lockstep a sample waits for a late choice (the bags stay deterministic);
-            # on a wall clock it never does: the choice is dropped and counted
-            self._controller.wait_limit_s = None if self.get_parameter("use_sim_time").value else 0.0
+            # in sim-time lockstep a sample waits for a late choice (the bags stay deterministic),
+            # up to a backstop against a hung worker; on a wall clock it never does: the choice
+            # is dropped and counted
+            self._controller.wait_limit_s = (SIM_TIME_PLAN_WAIT_S if self.get_parameter("use_sim_time").value
+                                             else 0.0)
+        self._publish_reference_path()
         self._timeout_ns = ns_from_seconds(config.measurement_timeout)
         self._sync.horizon_ns = self._timeout_ns
         period = min(0.5 / config.rate, config.measurement_timeout / 4.0)
@@ -490,6 +511,19 @@ class ControllerNode(LifecycleNode):
             if self._timer is not None:
                 self.destroy_timer(self._timer)
             self._timer = self.create_timer(period, self._on_tick)
+
+    def _publish_reference_path(self) -> None:
+        """Send the curve the controller now tracks on ``kite/controller/reference_path``
+        (latched), when it is not the one sent last: at start-up and after a parameter change
+        that moves it."""
+        ref = self._controller.reference
+        curve = (ref.azimuth, ref.elevation, ref.reverse)
+        if curve == self._published_curve:
+            return
+        points, tangents = ref.sample_with_tangents(REFERENCE_PATH_POINTS)
+        self._pub_reference_path.publish(
+            conversions.reference_path_to_msg(self.get_clock().now().nanoseconds, points, tangents))
+        self._published_curve = curve
 
     def _planner_for(self, config: TrackingConfig) -> ThreadPoolExecutor | None:
         """The background worker of a supervisor whose choices take effect later

@@ -252,4 +252,10 @@ class FigureEight:
 
     def sample(self, count: int = 1000) -> np.ndarray:
         """γ_t at ``count`` points evenly spaced over one period, (count, 3) (for plots)."""
-        return np.array([self.evaluate(s)[0] for s in np.linspace(0.0, self.length, count, endpoint=False)])
+        return self.sample_with_tangents(count)[0]
+
+    def sample_with_tangents(self, count: int = 1000) -> tuple[np.ndarray, np.ndarray]:
+        """γ_t and T_t at ``count`` points evenly spaced in s over one period, starting at s = 0,
+        each (count, 3) [-]."""
+        rows = [self.evaluate(s) for s in np.linspace(0.0, self.length, count, endpoint=False)]
+        return np.array([r[0] for r in rows]), np.array([r[1] for r in rows])

@@ -16,12 +16,14 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped
+from geometry_msgs.msg import PointStamped, PoseStamped, QuaternionStamped, Vector3Stamped
+from nav_msgs.msg import Path
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Header
 
 from . import topics
+from .frames import quaternion_from_matrix
 from .measurement import MeasurementSet
 
 __all__ = [
@@ -40,6 +42,10 @@ __all__ = [
     "value_from_float64",
     "reference_to_msg",
     "reference_from_msg",
+    "pose_stamped",
+    "path_to_msg",
+    "path_from_msg",
+    "reference_path_to_msg",
     "wind_to_msg",
     "wind_from_msg",
     "scalars_to_msg",
@@ -54,6 +60,7 @@ __all__ = [
     "cdr_vector3_stamped",
     "cdr_quaternion_stamped",
     "cdr_float64",
+    "cdr_path",
     "cdr_clock",
     "cdr_scalars",
     "cdr_measurement",
@@ -202,6 +209,62 @@ def reference_to_msg(stamp: int, gamma_t) -> PointStamped:
 def reference_from_msg(msg: PointStamped) -> tuple[int, np.ndarray]:
     """(stamp [ns], γ_t (3,))."""
     return stamp_ns(msg), vector_from_msg(msg)
+
+
+def pose_stamped(stamp: int, xyz, xyzw, frame_id: str = topics.FRAME_GROUND) -> PoseStamped:
+    """``geometry_msgs/PoseStamped`` of a position (3,) [m] and an orientation quaternion
+    (x, y, z, w) (body → ``frame_id``, as RViz reads a pose) at ``stamp`` [ns]."""
+    q = np.asarray(xyzw, dtype=np.float64)
+    if q.shape != (4,):
+        raise ValueError(f"quaternion must have shape (4,), not {q.shape}")
+    msg = PoseStamped(header=make_header(stamp, frame_id))
+    p, o = msg.pose.position, msg.pose.orientation
+    p.x, p.y, p.z = _xyz(xyz, "position")
+    o.x, o.y, o.z, o.w = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    return msg
+
+
+def path_to_msg(stamp: int, points, orientations=None, frame_id: str = topics.FRAME_GROUND) -> Path:
+    """``nav_msgs/Path`` through ``points`` (n, 3), every pose stamped ``stamp`` [ns].
+
+    ``orientations`` (n, 4) are quaternions (x, y, z, w); None: the identity for every pose.
+    Raises ValueError on a wrong shape.
+    """
+    pts, quats = _path_arrays(points, orientations)
+    header = make_header(stamp, frame_id)
+    poses = []
+    for x, y, z, qx, qy, qz, qw in np.column_stack((pts, quats)).tolist():
+        pose = PoseStamped(header=header)
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = x, y, z
+        o = pose.pose.orientation
+        o.x, o.y, o.z, o.w = qx, qy, qz, qw
+        poses.append(pose)
+    return Path(header=header, poses=poses)
+
+
+def path_from_msg(msg: Path) -> tuple[int, np.ndarray]:
+    """(stamp [ns] of the path's header, its points (n, 3))."""
+    pts = np.array([(p.pose.position.x, p.pose.position.y, p.pose.position.z) for p in msg.poses],
+                   dtype=np.float64).reshape(-1, 3)
+    return stamp_ns(msg), pts
+
+
+def reference_path_to_msg(stamp: int, points, tangents) -> Path:
+    """The reference curve γ_t (unit sphere, ground frame) as a ``nav_msgs/Path``: each pose
+    at a point of the curve, its x axis along the tangent T_t there and its z axis radially
+    out (γ_t), so a viewer's arrows point the way the curve is flown."""
+    pts = np.asarray(points, dtype=np.float64)
+    tan = np.asarray(tangents, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or tan.shape != pts.shape:
+        raise ValueError(f"reference points and tangents must both have shape (n, 3), not {pts.shape} "
+                         f"and {tan.shape}")
+    quats = np.empty((pts.shape[0], 4))
+    for i in range(pts.shape[0]):
+        z = pts[i] / np.linalg.norm(pts[i])
+        x = tan[i] - np.dot(tan[i], z) * z  # the tangent, made exactly perpendicular to z
+        x /= np.linalg.norm(x)
+        quats[i] = quaternion_from_matrix(np.column_stack((x, np.cross(z, x), z)))
+    return path_to_msg(stamp, pts, quats)
 
 
 def wind_to_msg(stamp: int, wind) -> Vector3Stamped:
@@ -356,6 +419,52 @@ def cdr_quaternion_stamped(stamp: int, xyzw, frame_id: str = topics.FRAME_GROUND
     if q.shape != (4,):
         raise ValueError(f"quaternion must have shape (4,), not {q.shape}")
     return _stamp(stamp) + _after_stamp(frame_id, None, 8) + _QUAT.pack(*q.tolist())
+
+
+def _path_arrays(points, orientations) -> tuple[np.ndarray, np.ndarray]:
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"path points must have shape (n, 3), not {pts.shape}")
+    if orientations is None:
+        quats = np.zeros((pts.shape[0], 4))
+        quats[:, 3] = 1.0
+    else:
+        quats = np.asarray(orientations, dtype=np.float64)
+        if quats.shape != (pts.shape[0], 4):
+            raise ValueError(f"path orientations must have shape ({pts.shape[0]}, 4), not {quats.shape}")
+    return pts, quats
+
+
+def cdr_path(stamp: int, points, orientations=None, frame_id: str = topics.FRAME_GROUND) -> bytes:
+    """CDR of ``path_to_msg(stamp, points, orientations, frame_id)``, built with NumPy: a
+    300-pose path costs ~0.05 ms instead of the message objects' ~4.6 ms."""
+    pts, quats = _path_arrays(points, orientations)
+    n = pts.shape[0]
+    sec, nanosec = divmod(int(stamp), _NS_PER_S)
+    buf = bytearray(_ENCAPSULATION + _STAMP.pack(sec, nanosec))
+    _cdr_string(buf, frame_id)
+    _pad(buf, 4)
+    buf.extend(_struct.pack("<I", n))
+    start = len(buf)
+    pose = bytearray(buf)  # one PoseStamped's header where the first one begins
+    pose.extend(_STAMP.pack(sec, nanosec))
+    _cdr_string(pose, frame_id)
+    _pad(pose, 8)
+    prefix = bytes(pose[start:])
+    size = len(prefix) + 56  # 7 float64: position, orientation
+    values = np.ascontiguousarray(np.column_stack((pts, quats)), dtype="<f8")
+    if (start - 4) % 8 == 0 and size % 8 == 0:  # every pose has the same layout
+        block = np.empty((n, size), dtype=np.uint8)
+        block[:, :len(prefix)] = np.frombuffer(prefix, dtype=np.uint8)
+        block[:, len(prefix):] = values.view(np.uint8).reshape(n, 56)
+        return bytes(buf) + block.tobytes()
+    for row in values.tolist():  # a frame id whose length shifts the alignment pose by pose
+        _pad(buf, 4)
+        buf.extend(_STAMP.pack(sec, nanosec))
+        _cdr_string(buf, frame_id)
+        _pad(buf, 8)
+        buf.extend(_struct.pack("<7d", *row))
+    return bytes(buf)
 
 
 def cdr_float64(value: float) -> bytes:

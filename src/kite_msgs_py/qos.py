@@ -17,6 +17,10 @@ Why these choices:
   the publisher side is compatible with rclpy's own TimeSource subscription, which is
   best effort with depth 1.
 * ``/diagnostics``: reliable, keep-last 10, volatile, like ROS' diagnostic tools.
+* The reference path (the whole curve, sent once per controller build) and the view's
+  reference path: reliable, keep-last 1, **transient local** ("latched"): a viewer or
+  recorder that starts later still gets the curve being flown. Only the newest matters.
+* The view's other topics (``viz/*``): reliable, keep-last 10, volatile; nothing waits on them.
 
 The table is plain data (:class:`QosSpec`) so that the bag writer can store the offered
 QoS without importing rclpy; :func:`qos_profile` builds the ``rclpy.qos.QoSProfile``.
@@ -28,7 +32,7 @@ import dataclasses
 
 from . import topics
 
-__all__ = ["QosSpec", "RELIABLE_DATA", "RELIABLE_10", "CLOCK_QOS", "DIAGNOSTICS_QOS", "QOS", "qos_spec", "qos_profile"]
+__all__ = ["QosSpec", "RELIABLE_DATA", "RELIABLE_10", "CLOCK_QOS", "DIAGNOSTICS_QOS", "LATCHED", "QOS", "qos_spec", "qos_profile"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,12 +71,16 @@ RELIABLE_DATA = QosSpec("reliable", "volatile", 1000)
 RELIABLE_10 = QosSpec("reliable", "volatile", 10)
 CLOCK_QOS = QosSpec("reliable", "volatile", 1)
 DIAGNOSTICS_QOS = QosSpec("reliable", "volatile", 10)
+LATCHED = QosSpec("reliable", "transient_local", 1)
 
 #: QoS of every contract topic (relative names, as in :mod:`kite_msgs_py.topics`).
 QOS: dict[str, QosSpec] = {
     **{t: RELIABLE_DATA for t in topics.ALL_TOPICS},
     topics.CLOCK: CLOCK_QOS,
     topics.DIAGNOSTICS: DIAGNOSTICS_QOS,
+    topics.REFERENCE_PATH: LATCHED,
+    **{t: RELIABLE_10 for t in topics.VIZ_TOPICS},
+    topics.VIZ_REFERENCE_PATH: LATCHED,
     # internal lockstep topics: reliable like the data they pace (one message in flight per instant)
     **{t: RELIABLE_10 for t in topics.SIM_TOPICS},
 }

@@ -34,6 +34,7 @@ __all__ = [
     "MEASUREMENT_TOPICS",
     "COMMAND_TOPICS",
     "TELEMETRY_TOPICS",
+    "REFERENCE_PATH",
     "ALL_TOPICS",
     "BAG_TOPICS",
     "RECORDED_TOPICS",
@@ -53,6 +54,13 @@ __all__ = [
     "SIM_TYPES",
     "SIM_STATE_NAMES",
     "SIM_ACK_NAMES",
+    "VIZ_KITE_POSE",
+    "VIZ_KITE_TRAIL",
+    "VIZ_REFERENCE_PATH",
+    "VIZ_REFERENCE_POINT",
+    "VIZ_MARKERS",
+    "VIZ_TYPES",
+    "VIZ_TOPICS",
 ]
 
 #: The ground frame: origin at the tether's ground attachment, x downwind, z up.
@@ -77,6 +85,9 @@ WIND = "wind"  #: wind velocity at the kite [m/s]
 REFERENCE = "kite/controller/reference"  #: γ_t on the unit sphere [-]
 TRACKING = "kite/controller/tracking"  #: JointState of named scalars, see TRACKING_NAMES
 WEIGHTS = "kite/controller/weights"  #: JointState of estimator weights, see weight_names()
+#: the whole reference curve γ_t on the unit sphere [-], latched (transient local): published
+#: when the controller is built, and again whenever a parameter change rebuilds it
+REFERENCE_PATH = "kite/controller/reference_path"
 
 # --- plant-side simulation truth (never read by the controller)
 SIM_TRUTH = "sim/truth"  #: JointState of named scalars, see SIM_TRUTH_NAMES
@@ -104,6 +115,7 @@ TYPES: dict[str, str] = {
     REFERENCE: "geometry_msgs/msg/PointStamped",
     TRACKING: "sensor_msgs/msg/JointState",
     WEIGHTS: "sensor_msgs/msg/JointState",
+    REFERENCE_PATH: "nav_msgs/msg/Path",
     SIM_TRUTH: "sensor_msgs/msg/JointState",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
     CLOCK: "rosgraph_msgs/msg/Clock",
@@ -115,8 +127,9 @@ ALL_TOPICS: tuple[str, ...] = tuple(TYPES)
 BAG_TOPICS: tuple[str, ...] = (*MEASUREMENT_TOPICS, STEERING, REFERENCE, WIND, TRACKING, WEIGHTS)
 
 #: What the ROS recorder records: the above plus the other commands, the plant truth and
-#: diagnostics. /clock is not recorded: every bag message's log time already is sim time.
-RECORDED_TOPICS: tuple[str, ...] = (*BAG_TOPICS, POWER_SETTING, REEL_SPEED, SIM_TRUTH, DIAGNOSTICS)
+#: diagnostics, and the latched reference path. /clock is not recorded: every bag message's
+#: log time already is sim time.
+RECORDED_TOPICS: tuple[str, ...] = (*BAG_TOPICS, POWER_SETTING, REEL_SPEED, SIM_TRUTH, DIAGNOSTICS, REFERENCE_PATH)
 
 # --- internal lockstep topics of the simulated graph (kite-plant <-> kite-sensors only;
 # not part of what a controller or hardware sees, not recorded; see docs/ros.md)
@@ -129,6 +142,24 @@ SIM_TYPES: dict[str, str] = {
     SIM_ACK: "sensor_msgs/msg/JointState",
 }
 SIM_TOPICS: tuple[str, ...] = tuple(SIM_TYPES)
+
+# --- the view of a flight for RViz / Foxglove (kite-viz; derived from the contract topics
+# above, in metres in the ground frame; not read by any node of the loop, not recorded)
+VIZ_KITE_POSE = "viz/kite_pose"  #: r [m] and the attitude, PoseStamped
+VIZ_KITE_TRAIL = "viz/kite_trail"  #: r over the last ``viz.trail_duration`` [m], Path
+VIZ_REFERENCE_PATH = "viz/reference_path"  #: γ_t·|r| [m], Path, latched; re-sent as |r| changes
+VIZ_REFERENCE_POINT = "viz/reference_point"  #: γ_t·|r| of the set it answers [m], PointStamped
+VIZ_MARKERS = "viz/markers"  #: ground station, line of sight ground → kite, MarkerArray
+
+#: Types of the view's topics (kept apart from TYPES, the contract's table).
+VIZ_TYPES: dict[str, str] = {
+    VIZ_KITE_POSE: "geometry_msgs/msg/PoseStamped",
+    VIZ_KITE_TRAIL: "nav_msgs/msg/Path",
+    VIZ_REFERENCE_PATH: "nav_msgs/msg/Path",
+    VIZ_REFERENCE_POINT: "geometry_msgs/msg/PointStamped",
+    VIZ_MARKERS: "visualization_msgs/msg/MarkerArray",
+}
+VIZ_TOPICS: tuple[str, ...] = tuple(VIZ_TYPES)
 
 #: Names of SIM_STATE's ``JointState.position`` (header.stamp = the event instant [ns]).
 SIM_STATE_NAMES: tuple[str, ...] = (
@@ -203,10 +234,11 @@ def message_type(topic: str) -> str:
 
     Raises KeyError naming the topic if it is not part of the contract.
     """
-    key = topic if topic in TYPES or topic in SIM_TYPES else relative(topic)
+    tables = (TYPES, SIM_TYPES, VIZ_TYPES)
+    key = topic if any(topic in t for t in tables) else relative(topic)
     try:
-        return TYPES[key] if key in TYPES else SIM_TYPES[key]
-    except KeyError:
+        return next(t[key] for t in tables if key in t)
+    except StopIteration:
         raise KeyError(f"{topic!r} is not a contract topic") from None
 
 
@@ -231,7 +263,7 @@ def split_namespace(topic: str) -> tuple[str, str]:
     if topic in (DIAGNOSTICS, CLOCK):
         return "", topic
     body = topic.lstrip("/")
-    for name in sorted((*TYPES, *SIM_TYPES), key=len, reverse=True):  # longest first
+    for name in sorted((*TYPES, *SIM_TYPES, *VIZ_TYPES), key=len, reverse=True):  # longest first
         if body == name:
             return "", name
         if body.endswith("/" + name):

@@ -1,14 +1,15 @@
 """``kite-fly --transport ros``: the ROS 2 graph of a run, started, watched and stopped.
 
 :func:`run_ros` starts four processes — ``kite-record``, ``kite-controller``,
-``kite-sensors`` and ``kite-plant`` — in their own ROS domain (``ROS_DOMAIN_ID`` from the
+``kite-sensors`` and ``kite-plant`` (and ``kite-viz`` with ``viz``) — in their own ROS domain (``ROS_DOMAIN_ID`` from the
 environment, else one picked from the process id; discovery limited to localhost), gives
 them one parameters file written from the :class:`~kite_sim.runner.SimulationConfig`
 (``RUN/ros/params.yaml``), and acts as the operator: once the recorder reports that every
 topic it records has a publisher, it publishes ``kite/power_setting`` and
 ``winch/reel_speed``, which is the plant's signal to start. The plant then runs the
 lockstep in sim time (see :mod:`kite_sim.nodes.plant_node`) and exits when the run is over;
-the others are stopped with SIGINT, the recorder last so the bag closes indexed. The run
+the others are stopped with SIGINT, the view after the loop's nodes and the recorder last so
+the bag closes indexed. The run
 directory is the in-process one — ``summary.json`` (built from the bag by
 :mod:`kite_sim.bagrun`), ``config.yaml``, ``bag/``, the plots — plus ``ros/`` with the
 parameters file, one log per node and the plant's statistics.
@@ -40,10 +41,13 @@ NODES = (
     ("sensors", "kite_sim.nodes.sensors_node", "kite_sensors"),
     ("plant", "kite_sim.nodes.plant_node", "kite_plant"),
 )
+#: the view (``--viz``): started after the loop's nodes, stopped before the recorder
+VIZ_NODE = ("viz", "kite_sim.nodes.viz_node", "kite_viz")
 #: Where the node processes run: ``KITETRACK_ROS_PLACEMENT`` = ``name=cpus[:nice],...``
 #: (e.g. ``plant=0,sensors=0,controller=1,recorder=1:5``; cpus joined by ``+`` or a range
 #: ``0-1``; nice is an increment); "none" or empty: as the scheduler likes. Entries naming
 #: CPUs the machine lacks are ignored, and so is a nice increment the user may not apply.
+#: The view (``--viz``) runs at a lower priority: the lockstep does not wait for it either.
 #: The default raises the recorder's priority where allowed: the lockstep does not wait for
 #: it, and on a loaded machine a starved recorder lost messages from the writers' depth-10
 #: histories (2 of 7 runs under two busy loops). The data topics' writer history is now
@@ -57,10 +61,10 @@ RECORDER_SETTLE_S = 0.5
 FASTDDS_PROFILE = Path(__file__).with_name("fastdds_profile.xml")
 FASTDDS_PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
 PLACEMENT_ENV = "KITETRACK_ROS_PLACEMENT"
-DEFAULT_PLACEMENT = "recorder=:-5"
+DEFAULT_PLACEMENT = "recorder=:-5,viz=:5"
 #: the two-CPU default, measured against the scheduler's placement on the 2-vCPU VM in
 #: interleaved pairs (docs/ros.md, "Performance (measured)")
-TWO_CPU_PLACEMENT = "plant={a},sensors={a},controller={b},recorder={b}:-5"
+TWO_CPU_PLACEMENT = "plant={a},sensors={a},controller={b},recorder={b}:-5,viz={b}:5"
 START_TIMEOUT_S = 90.0
 STALL_TIMEOUT_S = 60.0
 STOP_GRACE_S = 10.0
@@ -146,8 +150,9 @@ def _write_model(path: Path, plant_config, wind_config) -> None:
     path.write_text(yaml.safe_dump({"plant": plant_config.to_dict(), "wind": wind_config.to_dict()}, sort_keys=False))
 
 
-def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool) -> Path:
-    """The one parameters file of the graph, ``/**/<node>: ros__parameters: ...``."""
+def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: bool = False) -> Path:
+    """The one parameters file of the graph, ``/**/<node>: ros__parameters: ...``; with
+    ``viz`` the recorder records (and waits for) the view's topics too."""
     import yaml
 
     ros_dir = out / "ros"
@@ -155,7 +160,10 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool) -> Pa
     sim = {"simulation": cfg.settings.to_dict(), "wind": cfg.wind.to_dict(), "turbulence": cfg.turbulence.to_dict(),
            "sensors": cfg.sensors.to_dict()}
     recorded = [t for t in topics.RECORDED_TOPICS
-                if not (open_loop and t in (*topics.TELEMETRY_TOPICS, topics.STEERING))]
+                if not (open_loop and t in (*topics.TELEMETRY_TOPICS, topics.STEERING, topics.REFERENCE_PATH))]
+    if viz:  # open loop there is no reference to view
+        recorded += [t for t in topics.VIZ_TOPICS
+                     if not (open_loop and t in (topics.VIZ_REFERENCE_PATH, topics.VIZ_REFERENCE_POINT))]
     params = {
         "/**/kite_plant": {"ros__parameters": {
             **sim, "plant": plant_config.to_dict(),
@@ -191,11 +199,11 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool) -> Pa
 class _Graph:
     """The node processes of one run."""
 
-    def __init__(self, out: Path, params: Path, env: dict[str, str], open_loop: bool) -> None:
+    def __init__(self, out: Path, params: Path, env: dict[str, str], open_loop: bool, viz: bool = False) -> None:
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
         where = placement()
-        for name, module, _ in NODES:
+        for name, module, _ in (*NODES, VIZ_NODE) if viz else NODES:
             if open_loop and name == "controller":
                 continue
             log = out / "ros" / f"{name}.log"
@@ -326,8 +334,9 @@ class _Operator:
 
 
 def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = True,
-            progress: bool = True) -> dict[str, Any]:
-    """Fly ``cfg`` on the ROS graph and write the run directory ``out``; returns the summary."""
+            progress: bool = True, viz: bool = False) -> dict[str, Any]:
+    """Fly ``cfg`` on the ROS graph and write the run directory ``out``; returns the summary.
+    ``viz``: run ``kite-viz`` in the graph too and record its topics."""
     from kite_sim import bagrun
     from kite_sim.rundir import _write_yaml, write_plots, write_summary
     from kite_sim.runner import ClosedLoop
@@ -341,7 +350,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
     # the exact configuration the in-process loop would fly: seeds derived, start on the reference
     loop = ClosedLoop(cfg)
     seeded, plant_config = loop.config, loop.plant.config
-    params = write_params(out / "ros" / "params.yaml", seeded, plant_config, out, realtime)
+    params = write_params(out / "ros" / "params.yaml", seeded, plant_config, out, realtime, viz)
     domain = pick_domain_id()
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -362,7 +371,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
     status, reason = "error", ""
     bar = None
     try:
-        graph = _Graph(out, params, env, open_loop)
+        graph = _Graph(out, params, env, open_loop, viz)
         operator = _Operator(plant_config.kite.power_setting, seeded.settings.reel_speed)
         if progress and sys.stderr.isatty():
             from tqdm import tqdm
@@ -402,6 +411,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
         if graph is not None:
             graph.stop(["plant"])
             graph.stop(["sensors", "controller"])
+            graph.stop([VIZ_NODE[0]])  # it shows what has arrived before it exits, then the recorder drains
             graph.stop(["recorder"])
         if operator is not None:
             operator.close()

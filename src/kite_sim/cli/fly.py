@@ -77,6 +77,9 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="run directory (default runs/<timestamp>)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--realtime", action="store_true", help="ros transport: run against the wall clock at 10 Hz (HIL rehearsal)")
+    p.add_argument("--viz", action="store_true",
+                   help="ros transport: also run kite-viz (viz/* topics for RViz 2 or Foxglove, frame 'ground') and "
+                        "record its topics in the bag")
     p.add_argument("--json", action="store_true", help="print the summary as JSON only")
     return p
 
@@ -209,7 +212,7 @@ def _main(argv: list[str] | None) -> int:
             print("kite-fly: the ROS transport is not available in this build; use --transport inprocess",
                   file=sys.stderr)
             return 2
-        summary = run_ros(cfg, out, realtime=args.realtime, plots=not args.no_plots)
+        summary = run_ros(cfg, out, realtime=args.realtime, plots=not args.no_plots, viz=args.viz)
     else:
         from kite_sim.rundir import run_to_directory
 

@@ -47,6 +47,7 @@ TOPIC_GROUPS = {
     "commands": topics.COMMAND_TOPICS,
     "telemetry": topics.TELEMETRY_TOPICS,
     "all": topics.RECORDED_TOPICS,
+    "viz": topics.VIZ_TOPICS,
 }
 _CLOCK_HISTORY = 20000
 #: reader history depth of every recorded topic [messages]
@@ -286,7 +287,7 @@ def make_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="kite-record", description="Record kitetrack topics to an MCAP bag "
                                 "(rosbag2 layout). ROS arguments follow --ros-args.")
     p.add_argument("--out", help="bag directory to create (parameter ros.output)")
-    p.add_argument("--topics", nargs="+", help="topics or groups (measurement, commands, telemetry, all)")
+    p.add_argument("--topics", nargs="+", help="topics or groups (measurement, commands, telemetry, all, viz)")
     p.add_argument("--require", nargs="+", help="topics that need a publisher before the recorder reports ready")
     p.add_argument("--sim-time", action="store_true", help="log times from /clock (sim time)")
     p.add_argument("--drain", type=float, help="seconds to keep receiving after SIGINT/SIGTERM")

@@ -1,0 +1,460 @@
+"""``kite-viz``: a view of a flight for RViz 2 or Foxglove, from the contract topics alone.
+
+It reads what any kitetrack graph publishes — the measurement set's position and attitude,
+the controller's reference point and its latched reference path — and republishes it in
+the shapes viewers display, in metres in the ``ground`` frame (set RViz's fixed frame to
+``ground``; no TF is needed):
+
+=========================  ===============================  =====================================
+``viz/kite_pose``          geometry_msgs/PoseStamped        r [m] and the attitude (body → ground)
+``viz/kite_trail``         nav_msgs/Path                    r over the last ``viz.trail_duration``
+``viz/reference_path``     nav_msgs/Path (latched)          the reference curve γ_t scaled to |r|
+``viz/reference_point``    geometry_msgs/PointStamped       γ_t·|r| of the set it answers
+``viz/markers``            visualization_msgs/MarkerArray   ground station, line of sight to the kite
+=========================  ===============================  =====================================
+
+The controller flies on the unit sphere (γ = r/|r|); the view puts the reference on the
+sphere of the kite's distance, and sends the path again when |r| has changed by more than
+``viz.rescale_tolerance`` (reel-out). It works the same against the simulated graph,
+``kite-replay`` of a bag, or hardware: it only listens. Every output is stamped with the
+stamp of the measurement set it comes from, so a recorded view lines up with the data.
+
+Not part of the loop: nothing waits for it, and a bad or missing message only leaves the
+view as it was (counted on ``/diagnostics``). The pure core, :class:`FlightView`, imports
+without rclpy and is tested without it.
+
+Usage::
+
+    kite-viz                                   # beside kite-fly --transport ros, a replay or hardware
+    kite-viz --ros-args -r __ns:=/kite1 -p viz.trail_duration:=60.0
+    kite-fly --viz ...                         # kite-fly starts it in its graph
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import sys
+import time
+
+import numpy as np
+
+from kite_msgs_py import conversions as cv
+from kite_msgs_py import diagnostics as dg
+from kite_msgs_py import qos, topics
+from kite_msgs_py.config import Config, param
+from kite_msgs_py.frames import quaternion_is_unit
+
+from . import NODE_OPTIONS, Diagnostics, declare_config, node_main, spin
+
+__all__ = ["NODE_NAME", "VizConfig", "KiteTrail", "KiteState", "FlightView", "Markers", "VizNode", "main"]
+
+NODE_NAME = "kite_viz"
+#: how far the stamps of a position and an attitude may lie behind the newest before the
+#: half set is dropped [ns] (also: a stream restart, e.g. a replay looping)
+_SYNC_HORIZON_NS = 1_000_000_000
+#: most stamps held waiting for their other part
+_MAX_PENDING = 64
+#: after SIGINT/SIGTERM, keep taking what has arrived for this long [s of wall time]
+DRAIN_S = 0.5
+#: |r| of this many recent sets is kept to scale the reference point answering each one
+_RADII_KEPT = 64
+
+
+@dataclasses.dataclass(frozen=True)
+class VizConfig(Config):
+    """Settings of ``kite-viz`` (parameters ``viz.*``)."""
+
+    section = "viz"
+    trail_duration: float = param(30.0, gt=0.0, le=3600.0, unit="s",
+                                  doc="how much of the kite's path viz/kite_trail shows (by stamp)")
+    trail_period: float = param(0.5, ge=0.0, le=60.0, unit="s",
+                                doc="send viz/kite_trail at most this often, by stamp (0: with every set); a "
+                                    "300-pose path per set would cost more than the rest of the view")
+    rescale_tolerance: float = param(0.01, gt=0.0, le=1.0, unit="-",
+                                     doc="send viz/reference_path again when |r| has changed by more than this "
+                                         "fraction since it was last sent")
+    line_width: float = param(0.5, gt=0.0, le=100.0, unit="m", doc="width of the line of sight in viz/markers")
+    station_size: float = param(5.0, gt=0.0, le=1000.0, unit="m", doc="diameter of the ground station in viz/markers")
+
+
+class KiteTrail:
+    """The kite's positions of the last ``duration_ns`` [ns] of stamps, oldest first.
+
+    A stamp at or before the newest is ignored (the synchroniser lets none through, except
+    after a restart, which :meth:`clear` handles); the window is measured from the newest
+    stamp, so the trail of a replay at any speed is the same.
+    """
+
+    def __init__(self, duration_ns: int) -> None:
+        if duration_ns <= 0:
+            raise ValueError(f"trail duration {duration_ns} ns must be > 0")
+        self.duration_ns = int(duration_ns)
+        self._stamps: collections.deque[int] = collections.deque()
+        self._points: collections.deque[tuple[float, float, float]] = collections.deque()
+
+    def __len__(self) -> int:
+        return len(self._stamps)
+
+    def clear(self) -> None:
+        self._stamps.clear()
+        self._points.clear()
+
+    def add(self, stamp_ns: int, position) -> None:
+        """Append ``position`` (3,) [m] at ``stamp_ns`` and drop what is older than the window."""
+        stamp_ns = int(stamp_ns)
+        if self._stamps and stamp_ns <= self._stamps[-1]:
+            return
+        self._stamps.append(stamp_ns)
+        self._points.append(tuple(float(c) for c in position))
+        oldest = stamp_ns - self.duration_ns
+        while self._stamps[0] < oldest:
+            self._stamps.popleft()
+            self._points.popleft()
+
+    def points(self) -> np.ndarray:
+        """(n, 3) [m], oldest first."""
+        return np.array(self._points, dtype=np.float64).reshape(-1, 3)
+
+
+@dataclasses.dataclass(frozen=True)
+class KiteState:
+    """What one complete (position, attitude) pair gives the view."""
+
+    stamp_ns: int
+    position: np.ndarray  #: r [m]
+    attitude: np.ndarray  #: body → ground (x, y, z, w)
+    #: the reference path scaled to this set's |r| [m], when it is to be sent again; else None
+    reference_path: np.ndarray | None
+    restart: bool  #: the stream restarted here (the trail starts over)
+    send_trail: bool  #: the trail is due (``viz.trail_period`` since it was last sent, or a restart)
+    #: (stamp, γ_t·|r| [m]) of the reference points that were waiting for this set (or older)
+    reference_points: list = dataclasses.field(default_factory=list)
+
+
+class FlightView:
+    """The view's state, without ROS: feed it parts and the reference, read what to publish.
+
+    Parameters
+    ----------
+    config : VizConfig
+    """
+
+    def __init__(self, config: VizConfig | None = None) -> None:
+        self.config = config or VizConfig()
+        self.trail = KiteTrail(round(self.config.trail_duration * 1e9))
+        self._pending: dict[int, dict[str, np.ndarray]] = {}  # stamp -> the parts received so far
+        self._released_ns: int | None = None  # stamp of the newest pair released
+        self._restart = False  # a new stream began: the next usable state starts the trail over
+        self._waiting_points: collections.deque[tuple[int, np.ndarray]] = collections.deque()  # γ_t before its set
+        self._completed = 0
+        self._radii: collections.OrderedDict[int, float] = collections.OrderedDict()
+        self.reference_unit: np.ndarray | None = None  #: the reference curve on the unit sphere, (n, 3)
+        self.reference_orientations: np.ndarray | None = None  #: its poses' quaternions, (n, 4)
+        self._sent_radius: float | None = None  # |r| the reference path was last sent at
+        self._trail_sent_ns: int | None = None  # stamp the trail was last sent at
+        self.radius: float | None = None  #: |r| of the newest set [m]
+        #: what was ignored, by reason (reported on /diagnostics)
+        self.ignored = {"non_finite_position": 0, "zero_position": 0, "bad_attitude": 0, "bad_reference_path": 0,
+                        "bad_reference_point": 0, "late_part": 0, "duplicate_part": 0, "unpaired_part": 0,
+                        "unpaired_reference_point": 0}
+
+    @property
+    def sets(self) -> int:
+        """Complete (position, attitude) pairs taken (usable or not)."""
+        return self._completed
+
+    def add_part(self, topic: str, stamp_ns: int, value) -> list[KiteState]:
+        """Offer a position (3,) [m] or attitude (4,) at ``stamp_ns``; returns the usable
+        states of the pairs this releases, oldest first.
+
+        Pairs are released in stamp order: the view is not in lockstep, so when it lags, one
+        topic's parts run ahead of the other's, and a pair that completes waits for an older
+        one still missing its other part (up to ``_SYNC_HORIZON_NS`` of stamps or
+        ``_MAX_PENDING`` stamps, after which the older part is dropped and counted). A part at
+        or before the newest pair released is late (counted); one more than the horizon
+        before it starts a new stream (a replay looping): the trail starts over.
+        """
+        if topic not in (topics.POSITION, topics.ATTITUDE):
+            raise ValueError(f"{topic!r} is neither {topics.POSITION} nor {topics.ATTITUDE}")
+        stamp_ns = int(stamp_ns)
+        done = self._released_ns
+        if done is not None and stamp_ns <= done:
+            if stamp_ns >= done - _SYNC_HORIZON_NS:
+                self.ignored["late_part"] += 1
+                return []
+            self._pending.clear()
+            self._released_ns = None
+            self._restart = True  # reported with the first usable state of the new stream
+        parts = self._pending.setdefault(stamp_ns, {})
+        if topic in parts:
+            self.ignored["duplicate_part"] += 1
+            return []
+        parts[topic] = np.asarray(value, dtype=np.float64)
+        out = []
+        while self._pending:
+            oldest = min(self._pending)
+            pair = self._pending[oldest]
+            if len(pair) < 2:
+                if max(self._pending) - oldest <= _SYNC_HORIZON_NS and len(self._pending) <= _MAX_PENDING:
+                    break
+                del self._pending[oldest]
+                self.ignored["unpaired_part"] += 1
+                continue
+            del self._pending[oldest]
+            self._released_ns = oldest
+            self._completed += 1
+            state = self._take(oldest, pair[topics.POSITION], pair[topics.ATTITUDE], self._restart)
+            if state is not None:
+                self._restart = False
+                out.append(state)
+        return out
+
+    def _take(self, stamp_ns: int, r: np.ndarray, q: np.ndarray, restart: bool) -> KiteState | None:
+        if r.shape != (3,) or not np.all(np.isfinite(r)):
+            self.ignored["non_finite_position"] += 1
+            return None
+        radius = float(np.linalg.norm(r))
+        if radius == 0.0:
+            self.ignored["zero_position"] += 1
+            return None
+        if q.shape != (4,) or not quaternion_is_unit(q):
+            self.ignored["bad_attitude"] += 1
+            return None
+        if restart:
+            self.trail.clear()
+            self._radii.clear()
+            self._trail_sent_ns = None
+        self.radius = radius
+        self._radii[stamp_ns] = radius
+        while len(self._radii) > _RADII_KEPT:
+            self._radii.popitem(last=False)
+        self.trail.add(stamp_ns, r)
+        last = self._trail_sent_ns
+        send_trail = last is None or stamp_ns - last >= round(self.config.trail_period * 1e9)
+        if send_trail:
+            self._trail_sent_ns = stamp_ns
+        return KiteState(stamp_ns, r, q, self._reference_to_send(), restart, send_trail, self._points_due())
+
+    def set_reference_path(self, points, orientations=None) -> np.ndarray | None:
+        """Take the controller's reference curve (n, 3) on the unit sphere, and its poses'
+        quaternions (n, 4) if any; returns it scaled to the newest |r| to send now (None
+        before the first set, or when the curve is unusable: then the old one is kept)."""
+        pts = np.asarray(points, dtype=np.float64)
+        usable = pts.ndim == 2 and pts.shape[0] >= 2 and pts.shape[1] == 3 and bool(np.all(np.isfinite(pts)))
+        if not usable or np.any(np.abs(np.linalg.norm(pts, axis=1) - 1.0) > 1e-6):
+            self.ignored["bad_reference_path"] += 1
+            return None
+        quats = None if orientations is None else np.asarray(orientations, dtype=np.float64)
+        self.reference_unit = pts
+        self.reference_orientations = quats if quats is not None and quats.shape == (pts.shape[0], 4) else None
+        self._sent_radius = None
+        return self._reference_to_send()
+
+    @property
+    def last_stamp_ns(self) -> int | None:
+        """Stamp of the newest set taken [ns] (the view's time), None before the first."""
+        return next(reversed(self._radii)) if self._radii else None
+
+    def reference_point(self, stamp_ns: int, gamma_t) -> list[tuple[int, np.ndarray]]:
+        """Take γ_t answering the set stamped ``stamp_ns``; returns the (stamp, γ_t·|r| [m])
+        pairs that can be shown now. γ_t is scaled by the |r| of its own set: if that set has
+        not been released yet (the controller answered before the view caught up), γ_t waits
+        for it (:attr:`KiteState.reference_points`); a set that is gone or never came gives the
+        newest |r|. A γ_t that is not a unit vector is ignored and counted."""
+        g = np.asarray(gamma_t, dtype=np.float64)
+        if g.shape != (3,) or not np.all(np.isfinite(g)) or abs(float(np.linalg.norm(g)) - 1.0) > 1e-6:
+            self.ignored["bad_reference_point"] += 1
+            return []
+        stamp_ns = int(stamp_ns)
+        if self._released_ns is None or stamp_ns > self._released_ns:
+            self._waiting_points.append((stamp_ns, g))
+            while len(self._waiting_points) > _MAX_PENDING:
+                self._waiting_points.popleft()
+                self.ignored["unpaired_reference_point"] += 1
+            return []
+        return self._scaled(stamp_ns, g)
+
+    def _scaled(self, stamp_ns: int, g: np.ndarray) -> list[tuple[int, np.ndarray]]:
+        radius = self._radii.get(stamp_ns, self.radius)
+        return [] if radius is None else [(stamp_ns, g * radius)]
+
+    def _points_due(self) -> list[tuple[int, np.ndarray]]:
+        out = []
+        waiting = self._waiting_points
+        while waiting and waiting[0][0] <= self._released_ns:
+            out += self._scaled(*waiting.popleft())
+        return out
+
+    def _reference_to_send(self) -> np.ndarray | None:
+        if self.reference_unit is None or self.radius is None:
+            return None
+        sent = self._sent_radius
+        if sent is not None and abs(self.radius - sent) <= self.config.rescale_tolerance * sent:
+            return None
+        self._sent_radius = self.radius
+        return self.reference_unit * self.radius
+
+
+class Markers:
+    """``visualization_msgs/MarkerArray`` of the view: the ground station (a sphere at the
+    origin, id 0) and the line of sight from it to the kite (id 1), namespace ``kitetrack``,
+    frame ``ground``. The line is straight: the contract carries no tether shape. Built once;
+    :meth:`at` moves the kite's end and the stamps (a Marker costs ~0.2 ms to build)."""
+
+    def __init__(self, config: VizConfig) -> None:
+        from geometry_msgs.msg import Point
+        from visualization_msgs.msg import Marker, MarkerArray
+
+        station = Marker(ns="kitetrack", id=0, type=Marker.SPHERE, action=Marker.ADD)
+        station.header.frame_id = topics.FRAME_GROUND
+        station.pose.orientation.w = 1.0
+        station.scale.x = station.scale.y = station.scale.z = config.station_size
+        station.color.r, station.color.g, station.color.b, station.color.a = 0.4, 0.4, 0.4, 1.0
+        line = Marker(ns="kitetrack", id=1, type=Marker.LINE_LIST, action=Marker.ADD)
+        line.header.frame_id = topics.FRAME_GROUND
+        line.pose.orientation.w = 1.0
+        line.scale.x = config.line_width
+        line.color.r, line.color.g, line.color.b, line.color.a = 0.9, 0.9, 0.9, 0.8
+        line.points = [Point(), Point()]
+        self.message = MarkerArray(markers=[station, line])
+        self._kite_end = line.points[1]
+
+    def at(self, stamp_ns: int, position):
+        """The message for the kite at ``position`` (3,) [m], stamped ``stamp_ns``."""
+        stamp = cv.time_from_ns(stamp_ns)
+        for marker in self.message.markers:
+            marker.header.stamp = stamp
+        end = self._kite_end
+        end.x, end.y, end.z = (float(c) for c in position)
+        return self.message
+
+
+class VizNode:
+    """The ``kite-viz`` node (see the module docstring)."""
+
+    def __init__(self, stop, node=None) -> None:
+        from rclpy.node import Node
+        from geometry_msgs.msg import PointStamped, PoseStamped, QuaternionStamped
+        from nav_msgs.msg import Path
+        from visualization_msgs.msg import MarkerArray
+
+        self.stop = stop
+        self.node = node or Node(NODE_NAME, **NODE_OPTIONS)
+        self.view = FlightView(declare_config(self.node, {"viz": VizConfig})["viz"])
+        n = self.node
+        self._pub_pose = n.create_publisher(PoseStamped, topics.VIZ_KITE_POSE, qos.qos_profile(topics.VIZ_KITE_POSE))
+        self._pub_trail = n.create_publisher(Path, topics.VIZ_KITE_TRAIL, qos.qos_profile(topics.VIZ_KITE_TRAIL))
+        self._pub_path = n.create_publisher(Path, topics.VIZ_REFERENCE_PATH,
+                                            qos.qos_profile(topics.VIZ_REFERENCE_PATH))
+        self._pub_point = n.create_publisher(PointStamped, topics.VIZ_REFERENCE_POINT,
+                                             qos.qos_profile(topics.VIZ_REFERENCE_POINT))
+        self._pub_markers = n.create_publisher(MarkerArray, topics.VIZ_MARKERS, qos.qos_profile(topics.VIZ_MARKERS))
+        self._subs = [
+            n.create_subscription(PointStamped, topics.POSITION, self._on_position, qos.qos_profile(topics.POSITION)),
+            n.create_subscription(QuaternionStamped, topics.ATTITUDE, self._on_attitude,
+                                  qos.qos_profile(topics.ATTITUDE)),
+            n.create_subscription(PointStamped, topics.REFERENCE, self._on_reference, qos.qos_profile(topics.REFERENCE)),
+            n.create_subscription(Path, topics.REFERENCE_PATH, self._on_reference_path,
+                                  qos.qos_profile(topics.REFERENCE_PATH)),
+        ]
+        self._markers = Markers(self.view.config)
+        self._cpu_first = 0.0  # process CPU time when the first set was shown [s]
+        self.counters = {"poses": 0, "trails": 0, "reference_paths": 0, "reference_points": 0, "callback_errors": 0}
+        self.diag = Diagnostics(n, "viz")
+        n.get_logger().info(f"kite-viz: viewing {n.resolve_topic_name(topics.POSITION)} in frame "
+                            f"'{topics.FRAME_GROUND}' on {n.resolve_topic_name('viz')}/*")
+
+    # ------------------------------------------------------------------ callbacks
+    def _guarded(self, fn, msg) -> None:
+        try:
+            fn(msg)
+        except Exception as exc:  # noqa: BLE001 - a view must never take the node down
+            self.counters["callback_errors"] += 1
+            self.node.get_logger().error(f"kite-viz: message ignored: {exc!r}", throttle_duration_sec=1.0)
+
+    def _on_position(self, msg) -> None:
+        self._guarded(lambda m: self._take(topics.POSITION, cv.stamp_ns(m), cv.vector_from_msg(m)), msg)
+
+    def _on_attitude(self, msg) -> None:
+        self._guarded(lambda m: self._take(topics.ATTITUDE, cv.stamp_ns(m), cv.quaternion_from_msg(m)), msg)
+
+    def _take(self, topic: str, stamp_ns: int, value: np.ndarray) -> None:
+        for state in self.view.add_part(topic, stamp_ns, value):
+            self._show(state)
+
+    def _show(self, state) -> None:
+        if self.counters["poses"] == 0:
+            self._cpu_first = time.process_time()
+        self._pub_pose.publish(cv.pose_stamped(state.stamp_ns, state.position, state.attitude))
+        if state.send_trail:
+            self._pub_trail.publish(cv.cdr_path(state.stamp_ns, self.view.trail.points()))
+            self.counters["trails"] += 1
+        self._pub_markers.publish(self._markers.at(state.stamp_ns, state.position))
+        self.counters["poses"] += 1
+        if state.reference_path is not None:
+            self._send_path(state.stamp_ns, state.reference_path)
+        self._send_points(state.reference_points)
+        level, message = self._status()
+        if self.diag.due(state.stamp_ns, level, message):
+            self._publish_diagnostics(state.stamp_ns)
+
+    def _on_reference_path(self, msg) -> None:
+        def take(m) -> None:
+            stamp, points = cv.path_from_msg(m)
+            orientations = [(p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z, p.pose.orientation.w)
+                            for p in m.poses]
+            scaled = self.view.set_reference_path(points, orientations)
+            if scaled is not None:
+                self._send_path(self.view.last_stamp_ns or stamp, scaled)
+
+        self._guarded(take, msg)
+
+    def _on_reference(self, msg) -> None:
+        self._guarded(lambda m: self._send_points(self.view.reference_point(cv.stamp_ns(m), cv.vector_from_msg(m))),
+                      msg)
+
+    def _send_points(self, points) -> None:
+        for stamp, point in points:
+            self._pub_point.publish(cv.point_stamped(stamp, point))
+            self.counters["reference_points"] += 1
+
+    def _send_path(self, stamp_ns: int, points: np.ndarray) -> None:
+        self._pub_path.publish(cv.cdr_path(stamp_ns, points, self.view.reference_orientations))
+        self.counters["reference_paths"] += 1
+
+    # ------------------------------------------------------------------ diagnostics, run
+    def _status(self) -> tuple[int, str]:
+        ignored = sum(self.view.ignored.values()) + self.counters["callback_errors"]
+        level, message = (dg.WARN, f"{ignored} message(s) ignored") if ignored else (dg.OK, "viewing")
+        if self.view.reference_unit is None:
+            message += "; no reference path yet"
+        return level, message
+
+    def _publish_diagnostics(self, stamp_ns: int) -> None:
+        level, message = self._status()
+        values = {"sets": self.view.sets, **self.counters, **{f"ignored_{k}": v for k, v in self.view.ignored.items()}}
+        if self.view.radius is not None:
+            values["distance_m"] = round(self.view.radius, 3)
+        self.diag.publish(stamp_ns, level, message, values)
+
+    def run(self, executor) -> int:
+        spin(executor, lambda: bool(self.stop), wait_s=0.1)
+        # what has arrived is still shown: a recorder stopped after the view gets all of it
+        end = time.monotonic() + DRAIN_S
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.02)
+        shown = self.counters["poses"]
+        per_set = (f", {(time.process_time() - self._cpu_first) / (shown - 1) * 1e3:.2f} ms of CPU per set after the "
+                   "first" if shown > 1 else "")
+        self.node.get_logger().info(f"kite-viz: {shown} sets shown{per_set}")
+        return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script ``kite-viz``."""
+    return node_main("kite-viz", __doc__, argv, lambda stop: VizNode(stop))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

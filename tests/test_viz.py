@@ -1,0 +1,233 @@
+"""The view of a flight (kite-viz) and the controller's latched reference path.
+
+The pure core (:class:`kite_sim.nodes.viz_node.FlightView`) and the conversions are tested
+without ROS; one ROS test flies ``kite-fly --viz`` while reeling out and checks the recorded
+view against the recorded flight, message for message.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from kite_controller.reference import FigureEight
+from kite_msgs_py import conversions as cv
+from kite_msgs_py import topics
+from kite_msgs_py.frames import matrix_from_quaternion
+from kite_sim.nodes.viz_node import FlightView, KiteTrail, VizConfig
+
+S = 1_000_000_000
+
+
+def _parts(view: FlightView, stamp: int, r, q=(0.0, 0.0, 0.0, 1.0)):
+    """Offer one set's attitude, then its position; the state it releases, or None."""
+    assert view.add_part(topics.ATTITUDE, stamp, np.array(q)) == []
+    states = view.add_part(topics.POSITION, stamp, np.array(r, dtype=float))
+    assert len(states) <= 1
+    return states[0] if states else None
+
+
+def test_reference_path_message_is_the_curve_with_its_tangent_frame():
+    """Each pose of kite/controller/reference_path lies on γ_t (the same floats) and its
+    orientation's x axis is T_t, its z axis γ_t (radially out), to 1e-12."""
+    ref = FigureEight()
+    points, tangents = ref.sample_with_tangents(400)
+    np.testing.assert_array_equal(points[0], ref.gamma(0.0))
+    np.testing.assert_allclose(np.linalg.norm(points, axis=1), 1.0, atol=1e-12)
+    msg = cv.reference_path_to_msg(7 * S, points, tangents)
+    assert msg.header.frame_id == topics.FRAME_GROUND and len(msg.poses) == 400
+    stamp, back = cv.path_from_msg(msg)
+    assert stamp == 7 * S
+    np.testing.assert_array_equal(back, points)
+    for pose, g, t in zip(msg.poses, points, tangents):
+        o = pose.pose.orientation
+        m = matrix_from_quaternion(np.array([o.x, o.y, o.z, o.w]))
+        np.testing.assert_allclose(m[:, 0], t, atol=1e-12)
+        np.testing.assert_allclose(m[:, 2], g, atol=1e-12)
+    with pytest.raises(ValueError, match=r"shape \(n, 3\)"):
+        cv.reference_path_to_msg(0, points, tangents[:-1])
+    with pytest.raises(ValueError, match=r"orientations must have shape \(2, 4\)"):
+        cv.path_to_msg(0, points[:2], np.zeros((3, 4)))
+
+
+def test_trail_keeps_exactly_the_last_duration_of_stamps():
+    """10 Hz for 60 s with a 30-s window: the 301 positions stamped in [t − 30 s, t], oldest
+    first; a repeated or older stamp changes nothing."""
+    trail = KiteTrail(30 * S)
+    for k in range(601):
+        trail.add(k * S // 10, (k, 0.0, 1.0))
+    pts = trail.points()
+    assert len(trail) == 301 and pts.shape == (301, 3)
+    assert pts[0, 0] == 300.0 and pts[-1, 0] == 600.0
+    trail.add(60 * S, (-1.0, 0.0, 0.0))
+    trail.add(59 * S, (-1.0, 0.0, 0.0))
+    assert len(trail) == 301 and trail.points()[-1, 0] == 600.0
+    with pytest.raises(ValueError, match="must be > 0"):
+        KiteTrail(0)
+
+
+def test_view_puts_the_reference_on_the_kite_sphere_and_resends_it_as_the_line_pays_out():
+    """The unit-sphere reference is sent scaled to |r| (to 1e-12) at the first set, again
+    only when |r| has moved by more than rescale_tolerance (1 %) from where it was sent, and
+    a reference point answering a set is γ_t·|r| of that very set."""
+    view = FlightView(VizConfig(trail_period=0.0))
+    ref = FigureEight()
+    unit = ref.sample(200)
+    assert view.set_reference_path(unit) is None  # no kite yet: nothing to scale to
+    direction = ref.gamma(0.0)
+    sent = []
+    for k, radius in enumerate([300.0, 301.0, 302.9, 303.1, 305.0, 306.2]):
+        state = _parts(view, k * S // 10, radius * direction)
+        assert state is not None and state.stamp_ns == k * S // 10 and state.send_trail
+        if state.reference_path is not None:
+            np.testing.assert_allclose(np.linalg.norm(state.reference_path, axis=1), radius, rtol=1e-12)
+            sent.append(radius)
+    assert sent == [300.0, 303.1, 306.2]  # 302.9 is within 1 % of 300, 305.0 within 1 % of 303.1
+    g = ref.gamma(0.3)
+    ((stamp, point),) = view.reference_point(S // 10, g)
+    assert stamp == S // 10
+    np.testing.assert_allclose(point, 301.0 * g, rtol=1e-15)
+    # γ_t for a set the view has not seen yet waits for it, then takes its |r|
+    assert view.reference_point(6 * S // 10, g) == [] and view.reference_point(7 * S // 10, -g) == []
+    state = _parts(view, 6 * S // 10, 310.0 * direction)
+    assert [s for s, _ in state.reference_points] == [6 * S // 10]
+    np.testing.assert_allclose(state.reference_points[0][1], 310.0 * g, rtol=1e-15)
+    state = _parts(view, 8 * S // 10, 312.0 * direction)  # the set of 0.7 s never came: the newest |r|
+    np.testing.assert_allclose(state.reference_points[0][1], -312.0 * g, rtol=1e-15)
+    # a new curve (a parameter change moved it) is sent at once, at the newest |r|
+    np.testing.assert_allclose(np.linalg.norm(view.set_reference_path(FigureEight(elevation=0.4).sample(50)), axis=1),
+                               312.0, rtol=1e-12)
+    assert view.sets == 8 and sum(view.ignored.values()) == 0
+
+
+def test_view_sends_the_trail_at_most_every_trail_period():
+    view = FlightView(VizConfig(trail_period=0.5))
+    due = [_parts(view, k * S // 10, (300.0, 0.0, 100.0)).send_trail for k in range(12)]
+    assert [k for k, d in enumerate(due) if d] == [0, 5, 10]
+
+
+def test_view_ignores_bad_input_and_counts_it():
+    """A NaN or zero position, a non-unit attitude, an off-sphere or malformed reference
+    path, a non-unit reference point: ignored, counted by reason; the view goes on."""
+    view = FlightView()
+    assert _parts(view, 1, (math.nan, 0.0, 1.0)) is None
+    assert _parts(view, 2, (0.0, 0.0, 0.0)) is None
+    assert _parts(view, 3, (300.0, 0.0, 10.0), q=(0.0, 0.0, 0.0, 1.1)) is None
+    assert view.set_reference_path(2.0 * FigureEight().sample(10)) is None
+    assert view.set_reference_path(np.zeros((5, 2))) is None
+    assert view.reference_point(4, (0.0, 0.0, 2.0)) == []
+    assert view.ignored == {"non_finite_position": 1, "zero_position": 1, "bad_attitude": 1, "bad_reference_path": 2,
+                            "bad_reference_point": 1, "late_part": 0, "duplicate_part": 0, "unpaired_part": 0,
+                            "unpaired_reference_point": 0}
+    view.add_part(topics.POSITION, 9, (300.0, 0.0, 10.0))
+    view.add_part(topics.POSITION, 9, (300.0, 0.0, 11.0))
+    assert view.ignored["duplicate_part"] == 1
+    assert view.reference_unit is None
+    state = _parts(view, 4, (300.0, 0.0, 10.0))
+    assert state is not None and view.radius == pytest.approx(math.hypot(300.0, 10.0), rel=1e-15)
+
+
+def test_pairs_that_complete_out_of_order_are_released_in_stamp_order():
+    """A lagging view takes one topic's parts ahead of the other's: every pair is still
+    released, in stamp order; a pair missing its attitude holds the newer ones back until
+    it is more than 1 s of stamps old, then it alone is dropped and counted."""
+    view = FlightView()
+    for k in range(5):
+        assert view.add_part(topics.POSITION, k * S // 10, (300.0, float(k), 50.0)) == []
+    released = [st.stamp_ns for k in (2, 0, 1, 4, 3) for st in view.add_part(topics.ATTITUDE, k * S // 10, (0, 0, 0, 1.0))]
+    assert released == [k * S // 10 for k in range(5)] and view.sets == 5
+    base = 10 * S
+    view.add_part(topics.POSITION, base, (300.0, 0.0, 50.0))  # its attitude never comes
+    held = [st for k in range(1, 11) for st in _parts_list(view, base + k * S // 10)]
+    assert held == []  # 1.0 s of stamps behind: still waited for
+    late = _parts_list(view, base + 11 * S // 10)
+    assert [st.stamp_ns for st in late] == [base + k * S // 10 for k in range(1, 12)]
+    assert view.ignored["unpaired_part"] == 1 and view.sets == 16
+    assert view.add_part(topics.POSITION, base + 5 * S // 10, (1.0, 0.0, 0.0)) == []  # at or before the newest
+    assert view.ignored["late_part"] == 1
+    with pytest.raises(ValueError, match="neither"):
+        view.add_part(topics.VELOCITY, 0, (0.0, 0.0, 0.0))
+
+
+def _parts_list(view: FlightView, stamp: int) -> list:
+    """Offer one set's attitude, then its position; every state the two release."""
+    return [*view.add_part(topics.ATTITUDE, stamp, np.array([0.0, 0.0, 0.0, 1.0])),
+            *view.add_part(topics.POSITION, stamp, np.array([300.0, 0.0, 50.0]))]
+
+
+def test_a_stream_that_restarts_starts_the_trail_over():
+    """Stamps that jump back by more than the synchroniser's horizon (a replay looping) are
+    a new stream: the trail holds only the new set, and it is sent at once."""
+    view = FlightView(VizConfig(trail_period=10.0))
+    for k in range(30):
+        _parts(view, 100 * S + k * S // 10, (300.0, float(k), 50.0))
+    assert len(view.trail) == 30
+    state = _parts(view, 5 * S, (300.0, 0.0, 50.0))
+    assert state.restart and state.send_trail and len(view.trail) == 1 and view.last_stamp_ns == 5 * S
+
+
+# ---------------------------------------------------------------------------- ROS
+@pytest.mark.ros
+def test_kite_fly_viz_records_a_view_of_every_set(tmp_path):
+    """kite-fly --viz while reeling out at 2 m/s: the bag holds the controller's latched
+    reference path once (the curve of FigureEight() bit for bit), one pose, marker array and
+    reference point per measurement set, equal to the recorded set (the point to 1e-12), the
+    trail every 0.5 s of stamps, and the scaled reference path each time |r| moved by more
+    than 1 %; and the loop flies exactly as without the view."""
+    from test_ros_stack import assert_same_values, decoded, inprocess, run_kite_fly
+    from rclpy.serialization import deserialize_message
+
+    from kite_msgs_py.bag import _message_class, read_messages
+
+    opts = ("--duration", "5", "--reel-speed", "2", "--turbulence", "1.2", "--seed", "2")
+    ref = inprocess(tmp_path / "inprocess", *opts)
+    ros = run_kite_fly(tmp_path / "ros", *opts, "--viz")
+    assert ros["status"] == ref["status"] == "completed", ros.get("status_reason")
+    assert_same_values(decoded(tmp_path / "inprocess" / "bag"), decoded(tmp_path / "ros" / "bag"))
+    msgs: dict[str, list] = {}
+    for m in read_messages(tmp_path / "ros" / "bag"):
+        msgs.setdefault(topics.relative(m.topic), []).append(deserialize_message(m.data, _message_class(m.msgtype)))
+    positions = {cv.stamp_ns(m): cv.vector_from_msg(m) for m in msgs[topics.POSITION]}
+    attitudes = {cv.stamp_ns(m): cv.quaternion_from_msg(m) for m in msgs[topics.ATTITUDE]}
+    stamps = sorted(positions)
+    assert len(stamps) == 51
+
+    (path,) = msgs[topics.REFERENCE_PATH]
+    points, tangents = FigureEight().sample_with_tangents(400)
+    np.testing.assert_array_equal(cv.path_from_msg(path)[1], points)
+
+    poses = msgs[topics.VIZ_KITE_POSE]  # in stamp order, even if the view lagged behind the loop
+    assert [cv.stamp_ns(p) for p in poses] == stamps
+    for p in poses:
+        s, pos, o = cv.stamp_ns(p), p.pose.position, p.pose.orientation
+        np.testing.assert_array_equal([pos.x, pos.y, pos.z], positions[s])
+        np.testing.assert_array_equal([o.x, o.y, o.z, o.w], attitudes[s])
+    assert [cv.stamp_ns(m.markers[1]) for m in msgs[topics.VIZ_MARKERS]] == stamps
+    last = msgs[topics.VIZ_MARKERS][-1].markers[1].points[1]
+    np.testing.assert_array_equal([last.x, last.y, last.z], positions[stamps[-1]])
+
+    points_by_stamp = {cv.stamp_ns(m): cv.vector_from_msg(m) for m in msgs[topics.VIZ_REFERENCE_POINT]}
+    references = {cv.stamp_ns(m): cv.vector_from_msg(m) for m in msgs[topics.REFERENCE]}
+    assert sorted(points_by_stamp) == sorted(references) == stamps
+    for s, g in references.items():
+        np.testing.assert_allclose(points_by_stamp[s], g * np.linalg.norm(positions[s]), rtol=1e-12)
+
+    trails = msgs[topics.VIZ_KITE_TRAIL]
+    assert [cv.stamp_ns(t) for t in trails] == stamps[::5]  # 0.5 s of stamps at 10 Hz
+    np.testing.assert_array_equal(cv.path_from_msg(trails[-1])[1], [positions[s] for s in stamps])
+
+    # |r| grows ~2 m/s from 300 m: re-sent whenever it moved > 1 % from where it was last sent
+    expected, sent = [], None
+    for s in stamps:
+        radius = float(np.linalg.norm(positions[s]))
+        if sent is None or abs(radius - sent) > 0.01 * sent:
+            expected.append(s)
+            sent = radius
+    scaled = msgs[topics.VIZ_REFERENCE_PATH]
+    assert len(expected) >= 2 and [cv.stamp_ns(m) for m in scaled] == expected
+    for m in scaled:
+        np.testing.assert_allclose(np.linalg.norm(cv.path_from_msg(m)[1], axis=1),
+                                   np.linalg.norm(positions[cv.stamp_ns(m)]), rtol=1e-12)
+    assert ros["diagnostics"]["kitetrack/viz"]["worst"] == "OK"
