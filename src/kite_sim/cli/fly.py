@@ -191,6 +191,11 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None) -> int:
     args = make_parser().parse_args(argv)
+    for flag in ("realtime", "viz"):
+        if getattr(args, flag) and args.transport != "ros":
+            # the in-process loop has no wall clock to keep and no topics to view
+            print(f"kite-fly: --{flag} needs --transport ros (it is {args.transport})", file=sys.stderr)
+            return 2
     try:
         cfg = build_config(args)
     except (ConfigError, ValueError) as exc:
