@@ -231,3 +231,27 @@ def test_kite_fly_viz_records_a_view_of_every_set(tmp_path):
         np.testing.assert_allclose(np.linalg.norm(cv.path_from_msg(m)[1], axis=1),
                                    np.linalg.norm(positions[cv.stamp_ns(m)]), rtol=1e-12)
     assert ros["diagnostics"]["kitetrack/viz"]["worst"] == "OK"
+
+
+def test_the_rviz_config_shows_every_view_topic_in_the_ground_frame_with_the_contract_qos():
+    """src/kite_sim/kitetrack.rviz: fixed frame ``ground``; one display per viz/* topic (by
+    absolute name), each asking for the QoS the view publishes with (a latched path needs a
+    transient-local display, or RViz never shows a curve sent before it subscribed)."""
+    import yaml
+
+    from kite_msgs_py import qos
+    from kite_sim.nodes.viz_node import RVIZ_CONFIG
+
+    config = yaml.safe_load(RVIZ_CONFIG.read_text())
+    manager = config["Visualization Manager"]
+    assert manager["Global Options"]["Fixed Frame"] == topics.FRAME_GROUND
+    shown = {}
+    for display in manager["Displays"]:
+        if "Topic" in display:
+            shown[display["Topic"]["Value"]] = display["Topic"]
+    assert sorted(shown) == sorted(topics.absolute(t) for t in topics.VIZ_TOPICS)
+    for t in topics.VIZ_TOPICS:
+        spec, asked = qos.qos_spec(t), shown[topics.absolute(t)]
+        assert asked["Reliability Policy"].lower().replace(" ", "_") == spec.reliability
+        assert asked["Durability Policy"].lower().replace(" ", "_") == spec.durability
+        assert asked["Depth"] == spec.depth

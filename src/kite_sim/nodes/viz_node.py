@@ -28,6 +28,7 @@ Usage::
     kite-viz                                   # beside kite-fly --transport ros, a replay or hardware
     kite-viz --ros-args -r __ns:=/kite1 -p viz.trail_duration:=60.0
     kite-fly --viz ...                         # kite-fly starts it in its graph
+    rviz2 -d <RVIZ_CONFIG>                     # the view, set up (src/kite_sim/kitetrack.rviz)
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ import collections
 import dataclasses
 import sys
 import time
+import pathlib
 
 import numpy as np
 
@@ -47,9 +49,11 @@ from kite_msgs_py.frames import quaternion_is_unit
 
 from . import NODE_OPTIONS, Diagnostics, declare_config, node_main, spin
 
-__all__ = ["NODE_NAME", "VizConfig", "KiteTrail", "KiteState", "FlightView", "Markers", "VizNode", "main"]
+__all__ = ["NODE_NAME", "RVIZ_CONFIG", "VizConfig", "KiteTrail", "KiteState", "FlightView", "Markers", "VizNode", "main"]
 
 NODE_NAME = "kite_viz"
+#: an RViz 2 configuration showing every viz/* topic (``rviz2 -d RVIZ_CONFIG``)
+RVIZ_CONFIG = pathlib.Path(__file__).resolve().parent.parent / "kitetrack.rviz"
 #: how far the stamps of a position and an attitude may lie behind the newest before the
 #: half set is dropped [ns] (also: a stream restart, e.g. a replay looping)
 _SYNC_HORIZON_NS = 1_000_000_000
