@@ -120,7 +120,7 @@ def test_view_ignores_bad_input_and_counts_it():
     assert view.reference_point(4, (0.0, 0.0, 2.0)) == []
     assert view.ignored == {"non_finite_position": 1, "zero_position": 1, "bad_attitude": 1, "bad_reference_path": 2,
                             "bad_reference_point": 1, "late_part": 0, "duplicate_part": 0, "unpaired_part": 0,
-                            "unpaired_reference_point": 0}
+                            "unpaired_reference_point": 0, "bad_reference_orientation": 0}
     view.add_part(topics.POSITION, 9, (300.0, 0.0, 10.0))
     view.add_part(topics.POSITION, 9, (300.0, 0.0, 11.0))
     assert view.ignored["duplicate_part"] == 1
@@ -131,8 +131,9 @@ def test_view_ignores_bad_input_and_counts_it():
 
 def test_pairs_that_complete_out_of_order_are_released_in_stamp_order():
     """A lagging view takes one topic's parts ahead of the other's: every pair is still
-    released, in stamp order; a pair missing its attitude holds the newer ones back until
-    it is more than 1 s of stamps old, then it alone is dropped and counted."""
+    released, in stamp order; a pair missing its attitude holds the newer ones back until a
+    complete pair lies more than 1 s of stamps beyond it, then it alone is dropped and
+    counted."""
     view = FlightView()
     for k in range(5):
         assert view.add_part(topics.POSITION, k * S // 10, (300.0, float(k), 50.0)) == []
@@ -149,6 +150,36 @@ def test_pairs_that_complete_out_of_order_are_released_in_stamp_order():
     assert view.ignored["late_part"] == 1
     with pytest.raises(ValueError, match="neither"):
         view.add_part(topics.VELOCITY, 0, (0.0, 0.0, 0.0))
+
+
+def test_one_garbage_stamp_holds_nothing_up_and_one_stale_part_restarts_nothing():
+    """A lone part stamped far in the future is dropped once a pair completes (it never
+    moves the view's time); a lone part far in the past only waits for its other half: the
+    trail stays. A whole pair far in the past is a new stream: the view starts over, and the
+    reference points waiting for the old stream are forgotten."""
+    view = FlightView(VizConfig(trail_duration=3600.0))
+    shown = [st for k in range(10) for st in _parts_list(view, 100 * S + k * S // 10)]
+    assert view.add_part(topics.POSITION, 10**18, (300.0, 0.0, 50.0)) == []
+    shown += [st for k in range(10, 200) for st in _parts_list(view, 100 * S + k * S // 10)]
+    assert [st.stamp_ns for st in shown] == [100 * S + k * S // 10 for k in range(200)]
+    assert view.ignored["unpaired_part"] == 1 and len(view.trail) == 200
+    assert view.add_part(topics.ATTITUDE, 50 * S, (0.0, 0.0, 0.0, 1.0)) == []  # a stray, long ago
+    again = _parts_list(view, 120 * S)
+    assert len(again) == 1 and not again[0].restart and len(view.trail) == 201
+    assert view.reference_point(121 * S, (1.0, 0.0, 0.0)) == []  # waits for a set of the old stream
+    new = _parts_list(view, 5 * S)
+    assert len(new) == 1 and new[0].restart and len(view.trail) == 1 and new[0].reference_points == []
+    assert _parts_list(view, 5 * S + S // 10)[0].reference_points == []  # the old one was dropped, not shown
+
+
+def test_a_reference_path_with_bad_frames_keeps_its_points_with_identity_poses():
+    view = FlightView()
+    pts, tangents = FigureEight().sample_with_tangents(20)
+    quats = np.tile([0.0, 0.0, 0.0, 1.0], (20, 1))
+    quats[3] = [0.0, 0.0, 0.0, math.nan]
+    view.set_reference_path(pts, quats)
+    np.testing.assert_array_equal(view.reference_unit, pts)
+    assert view.reference_orientations is None and view.ignored["bad_reference_orientation"] == 1
 
 
 def _parts_list(view: FlightView, stamp: int) -> list:

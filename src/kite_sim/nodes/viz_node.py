@@ -150,6 +150,7 @@ class FlightView:
         self._pending: dict[int, dict[str, np.ndarray]] = {}  # stamp -> the parts received so far
         self._released_ns: int | None = None  # stamp of the newest pair released
         self._restart = False  # a new stream began: the next usable state starts the trail over
+        self._candidate: tuple[int, dict[str, np.ndarray]] | None = None  # a part far before the stream
         self._waiting_points: collections.deque[tuple[int, np.ndarray]] = collections.deque()  # γ_t before its set
         self._completed = 0
         self._radii: collections.OrderedDict[int, float] = collections.OrderedDict()
@@ -161,7 +162,7 @@ class FlightView:
         #: what was ignored, by reason (reported on /diagnostics)
         self.ignored = {"non_finite_position": 0, "zero_position": 0, "bad_attitude": 0, "bad_reference_path": 0,
                         "bad_reference_point": 0, "late_part": 0, "duplicate_part": 0, "unpaired_part": 0,
-                        "unpaired_reference_point": 0}
+                        "unpaired_reference_point": 0, "bad_reference_orientation": 0}
 
     @property
     def sets(self) -> int:
@@ -174,38 +175,71 @@ class FlightView:
 
         Pairs are released in stamp order: the view is not in lockstep, so when it lags, one
         topic's parts run ahead of the other's, and a pair that completes waits for an older
-        one still missing its other part (up to ``_SYNC_HORIZON_NS`` of stamps or
-        ``_MAX_PENDING`` stamps, after which the older part is dropped and counted). A part at
-        or before the newest pair released is late (counted); one more than the horizon
-        before it starts a new stream (a replay looping): the trail starts over.
+        one still missing its other part — until a complete pair lies more than
+        ``_SYNC_HORIZON_NS`` of stamps beyond it (or ``_MAX_PENDING`` stamps are held): then
+        the lone part is dropped and counted. A lone part more than the horizon *ahead* of a
+        pair that completes is dropped too (a garbage stamp must not hold anything up), and
+        only complete pairs move the view's time, so one such part changes nothing.
+
+        A part at or before the newest pair released is late (counted). A whole pair more than
+        the horizon before it starts a new stream (a replay looping): the view starts over
+        from it; a lone old part only waits, alone, for its other half.
         """
         if topic not in (topics.POSITION, topics.ATTITUDE):
             raise ValueError(f"{topic!r} is neither {topics.POSITION} nor {topics.ATTITUDE}")
         stamp_ns = int(stamp_ns)
+        value = np.asarray(value, dtype=np.float64)
         done = self._released_ns
         if done is not None and stamp_ns <= done:
             if stamp_ns >= done - _SYNC_HORIZON_NS:
                 self.ignored["late_part"] += 1
                 return []
-            self._pending.clear()
-            self._released_ns = None
-            self._restart = True  # reported with the first usable state of the new stream
+            return self._old_part(topic, stamp_ns, value)
         parts = self._pending.setdefault(stamp_ns, {})
         if topic in parts:
             self.ignored["duplicate_part"] += 1
             return []
-        parts[topic] = np.asarray(value, dtype=np.float64)
+        parts[topic] = value
+        if len(parts) == 2:  # a complete pair: stray lone parts far ahead of it go
+            for stamp in [t for t, p in self._pending.items() if len(p) < 2 and t > stamp_ns + _SYNC_HORIZON_NS]:
+                del self._pending[stamp]
+                self.ignored["unpaired_part"] += 1
+        return self._release()
+
+    def _old_part(self, topic: str, stamp_ns: int, value: np.ndarray) -> list[KiteState]:
+        """A part far before the newest pair released: a new stream if its pair completes."""
+        candidate = self._candidate
+        if candidate is None or candidate[0] != stamp_ns:
+            if candidate is not None:
+                self.ignored["unpaired_part"] += 1
+            self._candidate = (stamp_ns, {topic: value})
+            return []
+        if topic in candidate[1]:
+            self.ignored["duplicate_part"] += 1
+            return []
+        candidate[1][topic] = value
+        self._candidate = None
+        self.ignored["unpaired_part"] += sum(len(p) for p in self._pending.values())
+        self._pending = {stamp_ns: candidate[1]}
+        self._released_ns = None
+        self._waiting_points.clear()
+        self._restart = True  # reported with the first usable state of the new stream
+        return self._release()
+
+    def _release(self) -> list[KiteState]:
         out = []
-        while self._pending:
-            oldest = min(self._pending)
-            pair = self._pending[oldest]
+        pending = self._pending
+        while pending:
+            oldest = min(pending)
+            pair = pending[oldest]
             if len(pair) < 2:
-                if max(self._pending) - oldest <= _SYNC_HORIZON_NS and len(self._pending) <= _MAX_PENDING:
+                complete = [t for t, p in pending.items() if len(p) == 2]
+                if (not complete or max(complete) - oldest <= _SYNC_HORIZON_NS) and len(pending) <= _MAX_PENDING:
                     break
-                del self._pending[oldest]
+                del pending[oldest]
                 self.ignored["unpaired_part"] += 1
                 continue
-            del self._pending[oldest]
+            del pending[oldest]
             self._released_ns = oldest
             self._completed += 1
             state = self._take(oldest, pair[topics.POSITION], pair[topics.ATTITUDE], self._restart)
@@ -250,8 +284,11 @@ class FlightView:
             self.ignored["bad_reference_path"] += 1
             return None
         quats = None if orientations is None else np.asarray(orientations, dtype=np.float64)
+        if quats is not None and (quats.shape != (pts.shape[0], 4) or not all(quaternion_is_unit(q) for q in quats)):
+            quats = None  # the points are good; their frames are not: identity poses
+            self.ignored["bad_reference_orientation"] += 1
         self.reference_unit = pts
-        self.reference_orientations = quats if quats is not None and quats.shape == (pts.shape[0], 4) else None
+        self.reference_orientations = quats
         self._sent_radius = None
         return self._reference_to_send()
 
@@ -399,9 +436,6 @@ class VizNode:
         if state.reference_path is not None:
             self._send_path(state.stamp_ns, state.reference_path)
         self._send_points(state.reference_points)
-        level, message = self._status()
-        if self.diag.due(state.stamp_ns, level, message):
-            self._publish_diagnostics(state.stamp_ns)
 
     def _on_reference_path(self, msg) -> None:
         def take(m) -> None:
@@ -435,6 +469,13 @@ class VizNode:
             message += "; no reference path yet"
         return level, message
 
+    def poll(self) -> None:
+        """``/diagnostics`` at least every second of wall time and when the level changes,
+        whether sets arrive or not (a view that shows nothing must still say why)."""
+        level, _ = self._status()
+        if self.diag.due_wall(level):
+            self._publish_diagnostics(self.node.get_clock().now().nanoseconds)
+
     def _publish_diagnostics(self, stamp_ns: int) -> None:
         level, message = self._status()
         values = {"sets": self.view.sets, **self.counters, **{f"ignored_{k}": v for k, v in self.view.ignored.items()}}
@@ -443,7 +484,7 @@ class VizNode:
         self.diag.publish(stamp_ns, level, message, values)
 
     def run(self, executor) -> int:
-        spin(executor, lambda: bool(self.stop), wait_s=0.1)
+        spin(executor, lambda: bool(self.stop), self.poll, wait_s=0.1)
         # what has arrived is still shown: a recorder stopped after the view gets all of it
         end = time.monotonic() + DRAIN_S
         while time.monotonic() < end:
