@@ -49,6 +49,8 @@ def sample_message(topic, k):
         return diagnostics.array(t, [diagnostics.status("controller", k % 4, f"k={k}", {"sets": k})])
     if topic == topics.CLOCK:
         return c.clock_msg(t)
+    if topic == topics.SIM_TETHER:  # a straight line of k + 2 nodes from the ground
+        return c.path_to_msg(t, np.outer(np.arange(k + 2.0), [10.0, 0.0, 5.0]))
     if topic == topics.REFERENCE_PATH:  # a small great circle: k + 3 points, unit tangents
         phi = np.linspace(0.0, 1.0, k + 3)
         return c.reference_path_to_msg(t, np.column_stack((np.cos(phi), np.sin(phi), 0 * phi)),

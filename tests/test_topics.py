@@ -18,7 +18,7 @@ def test_names_are_relative_except_ros_wide_ones():
 
 
 def test_names_unique_and_typed():
-    assert len(set(topics.ALL_TOPICS)) == len(topics.ALL_TOPICS) == 16
+    assert len(set(topics.ALL_TOPICS)) == len(topics.ALL_TOPICS) == 17
     assert not set(topics.VIZ_TOPICS) & set(topics.ALL_TOPICS) and len(set(topics.VIZ_TOPICS)) == 5
     for t in (*topics.ALL_TOPICS, *topics.VIZ_TOPICS):
         pkg, ns, name = topics.message_type(t).split("/")

@@ -261,12 +261,22 @@ def test_kite_fly_viz_records_a_view_of_every_set(tmp_path):
     for m in scaled:
         np.testing.assert_allclose(np.linalg.norm(cv.path_from_msg(m)[1], axis=1),
                                    np.linalg.norm(positions[cv.stamp_ns(m)]), rtol=1e-12)
+    # the tether's shape at every sample: ground attachment first, the kite (ideal sensors: the
+    # measured position) last, one node per element (sim/truth's node_count) in between
+    tethers = msgs[topics.SIM_TETHER]
+    assert [cv.stamp_ns(m) for m in tethers] == stamps
+    nodes = {cv.stamp_ns(m): cv.scalars_from_msg(m)[1]["node_count"] for m in msgs[topics.SIM_TRUTH]}
+    for m in tethers:
+        s, shape = cv.path_from_msg(m)
+        assert len(shape) == nodes[s] + 1
+        np.testing.assert_array_equal(shape[0], [0.0, 0.0, 0.0])
+        np.testing.assert_array_equal(shape[-1], positions[s])
     assert ros["diagnostics"]["kitetrack/viz"]["worst"] == "OK"
 
 
 def test_the_rviz_config_shows_every_view_topic_in_the_ground_frame_with_the_contract_qos():
-    """src/kite_sim/kitetrack.rviz: fixed frame ``ground``; one display per viz/* topic (by
-    absolute name), each asking for the QoS the view publishes with (a latched path needs a
+    """src/kite_sim/kitetrack.rviz: fixed frame ``ground``; one display per viz/* topic and
+    the sim's tether (by absolute name), each asking for the QoS the view publishes with (a latched path needs a
     transient-local display, or RViz never shows a curve sent before it subscribed)."""
     import yaml
 
@@ -280,8 +290,8 @@ def test_the_rviz_config_shows_every_view_topic_in_the_ground_frame_with_the_con
     for display in manager["Displays"]:
         if "Topic" in display:
             shown[display["Topic"]["Value"]] = display["Topic"]
-    assert sorted(shown) == sorted(topics.absolute(t) for t in topics.VIZ_TOPICS)
-    for t in topics.VIZ_TOPICS:
+    assert sorted(shown) == sorted(topics.absolute(t) for t in (*topics.VIZ_TOPICS, topics.SIM_TETHER))
+    for t in (*topics.VIZ_TOPICS, topics.SIM_TETHER):
         spec, asked = qos.qos_spec(t), shown[topics.absolute(t)]
         assert asked["Reliability Policy"].lower().replace(" ", "_") == spec.reliability
         assert asked["Durability Policy"].lower().replace(" ", "_") == spec.durability

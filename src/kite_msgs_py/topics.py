@@ -29,6 +29,7 @@ __all__ = [
     "TRACKING",
     "WEIGHTS",
     "SIM_TRUTH",
+    "SIM_TETHER",
     "DIAGNOSTICS",
     "CLOCK",
     "MEASUREMENT_TOPICS",
@@ -91,6 +92,9 @@ REFERENCE_PATH = "kite/controller/reference_path"
 
 # --- plant-side simulation truth (never read by the controller)
 SIM_TRUTH = "sim/truth"  #: JointState of named scalars, see SIM_TRUTH_NAMES
+#: the tether's shape: the ground attachment, then every node up to the kite [m], a Path per
+#: sample (only with kite-plant's ros.publish_tether; kite-fly --viz turns it on and records it)
+SIM_TETHER = "sim/tether"
 
 # --- ROS-wide, absolute by convention
 DIAGNOSTICS = "/diagnostics"
@@ -117,6 +121,7 @@ TYPES: dict[str, str] = {
     WEIGHTS: "sensor_msgs/msg/JointState",
     REFERENCE_PATH: "nav_msgs/msg/Path",
     SIM_TRUTH: "sensor_msgs/msg/JointState",
+    SIM_TETHER: "nav_msgs/msg/Path",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
     CLOCK: "rosgraph_msgs/msg/Clock",
 }

@@ -161,14 +161,16 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
            "sensors": cfg.sensors.to_dict()}
     recorded = [t for t in topics.RECORDED_TOPICS
                 if not (open_loop and t in (*topics.TELEMETRY_TOPICS, topics.STEERING, topics.REFERENCE_PATH))]
-    if viz:  # open loop there is no reference to view
-        recorded += [t for t in topics.VIZ_TOPICS
-                     if not (open_loop and t in (topics.VIZ_REFERENCE_PATH, topics.VIZ_REFERENCE_POINT))]
+    if viz:  # the view and the tether's shape; open loop there is no reference to view
+        recorded += [topics.SIM_TETHER, *(t for t in topics.VIZ_TOPICS
+                                          if not (open_loop and t in (topics.VIZ_REFERENCE_PATH,
+                                                                      topics.VIZ_REFERENCE_POINT)))]
     params = {
         "/**/kite_plant": {"ros__parameters": {
             **sim, "plant": plant_config.to_dict(),
             "ros": {"stats_file": str((ros_dir / "plant_stats.json").resolve()), "expect_answers": not open_loop,
-                    "wait_for_operator": True, "realtime": bool(realtime), "truth_subscribers": 1},
+                    "wait_for_operator": True, "realtime": bool(realtime), "truth_subscribers": 1,
+                    "publish_tether": bool(viz)},
         }},
         "/**/kite_sensors": {"ros__parameters": {
             "sensors": sim["sensors"], "wind": sim["wind"], "turbulence": sim["turbulence"],

@@ -89,6 +89,8 @@ class PlantNodeConfig(Config):
     start_timeout: float = param(60.0, gt=0.0, unit="s", doc="give up when the graph is not ready after this long")
     stats_file: str = param("", doc="write the run's statistics (JSON) to this file at the end")
     exit_when_done: bool = param(True, doc="exit after the final instant (else keep spinning until SIGINT)")
+    publish_tether: bool = param(False, doc="publish the tether's shape on sim/tether at every sample (a view of "
+                                             "the sim; ~0.1 ms per sample on the lockstep's path)")
     truth_subscribers: int = param(0, ge=0, le=100,
                                    doc="start only once sim/truth has this many matched subscribers (kite-fly: 1, "
                                        "the recorder), so no truth sample goes out before the recorder can take it")
@@ -201,6 +203,12 @@ class PlantNode:
         self._pub_clock = n.create_publisher(Clock, topics.CLOCK, qos.qos_profile(topics.CLOCK))
         self._pub_state = n.create_publisher(JointState, topics.SIM_STATE, qos.qos_profile(topics.SIM_STATE))
         self._pub_truth = n.create_publisher(JointState, topics.SIM_TRUTH, qos.qos_profile(topics.SIM_TRUTH))
+        self._pub_tether = None
+        if self.ros.publish_tether:
+            from nav_msgs.msg import Path
+
+            self._pub_tether = n.create_publisher(Path, topics.SIM_TETHER, qos.qos_profile(topics.SIM_TETHER))
+        self._tether: bytes | None = None  # the shape at this instant's sample, sent with sim/truth
         self._sub_ack = n.create_subscription(JointState, topics.SIM_ACK, self._on_ack,
                                               qos.qos_profile(topics.SIM_ACK), raw=True)
         self._sub_steering = n.create_subscription(Float64, topics.STEERING, self._on_steering,
@@ -408,6 +416,9 @@ class PlantNode:
         if self._truth is not None:
             self._publish_timed(self._pub_truth, self._truth)
             self._truth = None
+        if self._tether is not None:
+            self._publish_timed(self._pub_tether, self._tether)
+            self._tether = None
         self._deadline_ns = monotonic_ns() + self._answer_wait_ns()
         self._check_answers()
 
@@ -492,6 +503,8 @@ class PlantNode:
         # the sensors have the CPU now); still after this instant's /clock, before the next
         self._truth = (cv.cdr_scalars(now, topics.SIM_TRUTH_NAMES, sim_truth_values(s, self.plant.reel_speed))
                        if sampled else None)
+        if sampled and self._pub_tether is not None:
+            self._tether = cv.cdr_path(now, np.vstack((np.zeros((1, 3)), self.plant.positions)))
         self.wall_ns["publish"] += monotonic_ns() - t_begin
         self._phase_since = monotonic_ns()
         self.phase = "ack"
