@@ -228,6 +228,10 @@ def test_kite_fly_viz_records_a_view_of_every_set(tmp_path):
     (path,) = msgs[topics.REFERENCE_PATH]
     points, tangents = FigureEight().sample_with_tangents(400)
     np.testing.assert_array_equal(cv.path_from_msg(path)[1], points)
+    # the in-process runner records the same latched curve, byte for byte, at log time 0
+    (mine,) = [m for m in read_messages(tmp_path / "inprocess" / "bag") if m.topic == "/" + topics.REFERENCE_PATH]
+    (theirs,) = [m for m in read_messages(tmp_path / "ros" / "bag") if m.topic == "/" + topics.REFERENCE_PATH]
+    assert mine.data == theirs.data and mine.log_time_ns == theirs.log_time_ns == 0
 
     poses = msgs[topics.VIZ_KITE_POSE]  # in stamp order, even if the view lagged behind the loop
     assert [cv.stamp_ns(p) for p in poses] == stamps

@@ -80,9 +80,6 @@ DIAGNOSTICS_PERIOD_S = 1.0
 #: but a hung worker costs the run 30 s per choice (counted in supervisor_late_plans) instead of
 #: stalling the lockstep for good (kite-fly gives up after 60 s without progress)
 SIM_TIME_PLAN_WAIT_S = 30.0
-#: points of the reference curve on ``kite/controller/reference_path`` (L/400 ≈ 0.0033 apart
-#: on the unit sphere: about a metre at 300 m)
-REFERENCE_PATH_POINTS = 400
 #: Without a measurement part for this long [ns of wall time] the node wakes for every
 #: message again (``/clock`` included, so the watchdog runs on time).
 _IDLE_NS = 250_000_000
@@ -520,9 +517,9 @@ class ControllerNode(LifecycleNode):
         curve = (ref.azimuth, ref.elevation, ref.reverse)
         if curve == self._published_curve:
             return
-        points, tangents = ref.sample_with_tangents(REFERENCE_PATH_POINTS)
+        points, tangents = ref.sample_with_tangents(topics.REFERENCE_PATH_POINTS)
         self._pub_reference_path.publish(
-            conversions.reference_path_to_msg(self.get_clock().now().nanoseconds, points, tangents))
+            conversions.cdr_reference_path(self.get_clock().now().nanoseconds, points, tangents))
         self._published_curve = curve
 
     def _planner_for(self, config: TrackingConfig) -> ThreadPoolExecutor | None:

@@ -61,6 +61,7 @@ __all__ = [
     "cdr_quaternion_stamped",
     "cdr_float64",
     "cdr_path",
+    "cdr_reference_path",
     "cdr_clock",
     "cdr_scalars",
     "cdr_measurement",
@@ -249,10 +250,9 @@ def path_from_msg(msg: Path) -> tuple[int, np.ndarray]:
     return stamp_ns(msg), pts
 
 
-def reference_path_to_msg(stamp: int, points, tangents) -> Path:
-    """The reference curve γ_t (unit sphere, ground frame) as a ``nav_msgs/Path``: each pose
-    at a point of the curve, its x axis along the tangent T_t there and its z axis radially
-    out (γ_t), so a viewer's arrows point the way the curve is flown."""
+def _curve_frames(points, tangents) -> tuple[np.ndarray, np.ndarray]:
+    """(points, quaternions) of poses on a curve on the sphere: x axis along the tangent, z
+    axis radially out."""
     pts = np.asarray(points, dtype=np.float64)
     tan = np.asarray(tangents, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3 or tan.shape != pts.shape:
@@ -264,7 +264,20 @@ def reference_path_to_msg(stamp: int, points, tangents) -> Path:
         x = tan[i] - np.dot(tan[i], z) * z  # the tangent, made exactly perpendicular to z
         x /= np.linalg.norm(x)
         quats[i] = quaternion_from_matrix(np.column_stack((x, np.cross(z, x), z)))
-    return path_to_msg(stamp, pts, quats)
+    return pts, quats
+
+
+def reference_path_to_msg(stamp: int, points, tangents) -> Path:
+    """The reference curve γ_t (unit sphere, ground frame) as a ``nav_msgs/Path``: each pose
+    at a point of the curve, its x axis along the tangent T_t there and its z axis radially
+    out (γ_t), so a viewer's arrows point the way the curve is flown."""
+    return path_to_msg(stamp, *_curve_frames(points, tangents))
+
+
+def cdr_reference_path(stamp: int, points, tangents) -> bytes:
+    """CDR of ``reference_path_to_msg(stamp, points, tangents)`` (what kite-controller sends
+    and the in-process runner records: the same bytes)."""
+    return cdr_path(stamp, *_curve_frames(points, tangents))
 
 
 def wind_to_msg(stamp: int, wind) -> Vector3Stamped:

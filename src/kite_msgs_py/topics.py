@@ -44,6 +44,7 @@ __all__ = [
     "SIM_TRUTH_NAMES",
     "WEIGHT_AXES",
     "WEIGHT_COUNT",
+    "REFERENCE_PATH_POINTS",
     "weight_names",
     "message_type",
     "absolute",
@@ -226,6 +227,9 @@ SIM_TRUTH_NAMES: tuple[str, ...] = (
 WEIGHT_AXES: tuple[str, ...] = ("cx", "cy", "cz")
 #: Default number of weights per network (21 uniform knots); messages may carry any count.
 WEIGHT_COUNT = 21
+#: Poses of REFERENCE_PATH: evenly spaced in s over one period from s = 0 (L/400 ≈ 0.0033
+#: apart on the unit sphere, about a metre at 300 m).
+REFERENCE_PATH_POINTS = 400
 
 
 @functools.lru_cache(maxsize=8)

@@ -495,6 +495,9 @@ class ClosedLoop:
         # the operator's command, as on the ROS graph; the winch's speed over time (reel_start,
         # reel_ramp) is in sim/truth
         self._emit(topics.REEL_SPEED, cv.cdr_float64(self.config.settings.reel_speed), 0)
+        if self.controller is not None:  # the curve being tracked, as kite-controller latches it at start-up
+            points, tangents = self.controller.reference.sample_with_tangents(topics.REFERENCE_PATH_POINTS)
+            self._emit(topics.REFERENCE_PATH, cv.cdr_reference_path(0, points, tangents), 0)
 
     def _emit_measurement(self, m: MeasurementSet, log_ns: int) -> None:
         if self.recorder is None:
