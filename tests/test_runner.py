@@ -373,14 +373,13 @@ def test_cli_reference_elevation_is_in_degrees_and_refused_in_degrees(tmp_path, 
     assert err == "kite-fly: --reference-elevation = 3.0 is out of range: must be >= 5.73 and < 74.48 [deg]"
 
 
-@pytest.mark.parametrize("flag", ["--viz", "--realtime"])
-def test_cli_refuses_ros_only_options_in_process_in_one_line(tmp_path, capsys, flag):
-    """--viz and --realtime mean something only on the ROS graph: in-process they are refused
-    with exit status 2 and one line, and nothing is flown (no run directory)."""
+def test_cli_refuses_realtime_in_process_in_one_line(tmp_path, capsys):
+    """--realtime means something only on the ROS graph: in-process it is refused with exit
+    status 2 and one line, and nothing is flown (no run directory)."""
     from kite_sim.cli.fly import main
 
-    assert main(["--transport", "inprocess", flag, "--out", str(tmp_path / "r")]) == 2
-    assert capsys.readouterr().err.strip() == f"kite-fly: {flag} needs --transport ros (it is inprocess)"
+    assert main(["--transport", "inprocess", "--realtime", "--out", str(tmp_path / "r")]) == 2
+    assert capsys.readouterr().err.strip() == "kite-fly: --realtime needs --transport ros (it is inprocess)"
     assert not (tmp_path / "r").exists()
 
 

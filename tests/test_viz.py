@@ -206,15 +206,16 @@ def test_kite_fly_viz_records_a_view_of_every_set(tmp_path):
     reference path once (the curve of FigureEight() bit for bit), one pose, marker array and
     reference point per measurement set, equal to the recorded set (the point to 1e-12), the
     trail every 0.5 s of stamps, and the scaled reference path each time |r| moved by more
-    than 1 %; and the loop flies exactly as without the view."""
+    than 1 %, and the tether at every sample; the loop flies exactly as in-process, and the
+    in-process run with --viz records the same view."""
     from test_ros_stack import assert_same_values, decoded, inprocess, run_kite_fly
     from rclpy.serialization import deserialize_message
 
     from kite_msgs_py.bag import _message_class, read_messages
 
-    opts = ("--duration", "5", "--reel-speed", "2", "--turbulence", "1.2", "--seed", "2")
+    opts = ("--duration", "5", "--reel-speed", "2", "--turbulence", "1.2", "--seed", "2", "--viz")
     ref = inprocess(tmp_path / "inprocess", *opts)
-    ros = run_kite_fly(tmp_path / "ros", *opts, "--viz")
+    ros = run_kite_fly(tmp_path / "ros", *opts)
     assert ros["status"] == ref["status"] == "completed", ros.get("status_reason")
     assert_same_values(decoded(tmp_path / "inprocess" / "bag"), decoded(tmp_path / "ros" / "bag"))
     msgs: dict[str, list] = {}
@@ -276,6 +277,21 @@ def test_kite_fly_viz_records_a_view_of_every_set(tmp_path):
         np.testing.assert_array_equal(shape[0], [0.0, 0.0, 0.0])
         np.testing.assert_array_equal(shape[-1], positions[s])
     assert ros["diagnostics"]["kitetrack/viz"]["worst"] == "OK"
+
+    # the in-process run records the same view from the same FlightView: the same bytes
+    # (the marker array, serialized by rclpy with uninitialised padding: the same message)
+    mine: dict[str, list] = {}
+    for m in read_messages(tmp_path / "inprocess" / "bag"):
+        mine.setdefault(topics.relative(m.topic), []).append(m.data)
+    theirs: dict[str, list] = {}
+    for m in read_messages(tmp_path / "ros" / "bag"):
+        theirs.setdefault(topics.relative(m.topic), []).append(m.data)
+    for topic in (*topics.VIZ_TOPICS, topics.SIM_TETHER):
+        if topic == topics.VIZ_MARKERS:
+            cls = _message_class(topics.VIZ_TYPES[topic])
+            assert [deserialize_message(d, cls) for d in mine[topic]] == msgs[topic], topic
+        else:
+            assert mine[topic] == theirs[topic], topic
 
 
 def test_the_rviz_config_shows_every_view_topic_in_the_ground_frame_with_the_contract_qos():

@@ -46,6 +46,7 @@ __all__ = [
     "path_to_msg",
     "path_from_msg",
     "reference_path_to_msg",
+    "curve_frames",
     "wind_to_msg",
     "wind_from_msg",
     "scalars_to_msg",
@@ -60,6 +61,7 @@ __all__ = [
     "cdr_vector3_stamped",
     "cdr_quaternion_stamped",
     "cdr_float64",
+    "cdr_pose_stamped",
     "cdr_path",
     "cdr_reference_path",
     "cdr_clock",
@@ -250,7 +252,7 @@ def path_from_msg(msg: Path) -> tuple[int, np.ndarray]:
     return stamp_ns(msg), pts
 
 
-def _curve_frames(points, tangents) -> tuple[np.ndarray, np.ndarray]:
+def curve_frames(points, tangents) -> tuple[np.ndarray, np.ndarray]:
     """(points, quaternions) of poses on a curve on the sphere: x axis along the tangent, z
     axis radially out."""
     pts = np.asarray(points, dtype=np.float64)
@@ -271,13 +273,13 @@ def reference_path_to_msg(stamp: int, points, tangents) -> Path:
     """The reference curve γ_t (unit sphere, ground frame) as a ``nav_msgs/Path``: each pose
     at a point of the curve, its x axis along the tangent T_t there and its z axis radially
     out (γ_t), so a viewer's arrows point the way the curve is flown."""
-    return path_to_msg(stamp, *_curve_frames(points, tangents))
+    return path_to_msg(stamp, *curve_frames(points, tangents))
 
 
 def cdr_reference_path(stamp: int, points, tangents) -> bytes:
     """CDR of ``reference_path_to_msg(stamp, points, tangents)`` (what kite-controller sends
     and the in-process runner records: the same bytes)."""
-    return cdr_path(stamp, *_curve_frames(points, tangents))
+    return cdr_path(stamp, *curve_frames(points, tangents))
 
 
 def wind_to_msg(stamp: int, wind) -> Vector3Stamped:
@@ -446,6 +448,15 @@ def _path_arrays(points, orientations) -> tuple[np.ndarray, np.ndarray]:
         if quats.shape != (pts.shape[0], 4):
             raise ValueError(f"path orientations must have shape ({pts.shape[0]}, 4), not {quats.shape}")
     return pts, quats
+
+
+def cdr_pose_stamped(stamp: int, xyz, xyzw, frame_id: str = topics.FRAME_GROUND) -> bytes:
+    """CDR of ``pose_stamped(stamp, xyz, xyzw, frame_id)``."""
+    q = np.asarray(xyzw, dtype=np.float64)
+    if q.shape != (4,):
+        raise ValueError(f"quaternion must have shape (4,), not {q.shape}")
+    return (_stamp(stamp) + _after_stamp(frame_id, None, 8) + _VEC3.pack(*_xyz(xyz, "position"))
+            + _QUAT.pack(*q.tolist()))
 
 
 def cdr_path(stamp: int, points, orientations=None, frame_id: str = topics.FRAME_GROUND) -> bytes:

@@ -31,9 +31,11 @@ INPROCESS_CHUNK_MESSAGES = 1500
 
 
 def run_to_directory(
-    config: SimulationConfig, out_dir: str | Path | None, progress: bool = False, plots: bool = True
+    config: SimulationConfig, out_dir: str | Path | None, progress: bool = False, plots: bool = True,
+    viz: bool = False,
 ) -> dict[str, Any]:
-    """Run ``config`` in-process; write the run directory when ``out_dir`` is given."""
+    """Run ``config`` in-process; write the run directory when ``out_dir`` is given (with
+    ``viz``, its bag holds the view of kite-viz and the tether's shape too)."""
     bag = None
     if out_dir is not None:
         out = Path(out_dir)
@@ -44,7 +46,7 @@ def run_to_directory(
         # then gives the same bag, byte for byte (the ROS recorder, a separate process that may be
         # killed, also closes them on time). An interrupted run still closes the bag (finally).
         bag = BagWriter(out / "bag", flush_interval_s=None, flush_every=INPROCESS_CHUNK_MESSAGES)
-    loop = ClosedLoop(config, recorder=(bag.write if bag is not None else None))
+    loop = ClosedLoop(config, recorder=(bag.write if bag is not None else None), view=viz)
     bar = None
     if progress:
         from tqdm import tqdm

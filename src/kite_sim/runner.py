@@ -441,10 +441,14 @@ class ClosedLoop:
 
     ``recorder`` (optional) is called as ``recorder(topic, cdr_bytes, log_time_ns)`` for
     every message of the contract the run produces, so a bag of an in-process run holds
-    the same topics, stamps and bytes as one recorded from the ROS graph.
+    the same topics, stamps and bytes as one recorded from the ROS graph. With ``view`` it
+    also gets the view of ``kite-viz`` (``viz/*``, from the same
+    :class:`~kite_sim.nodes.viz_node.FlightView`) and the tether's shape (``sim/tether``), as
+    ``kite-fly --viz`` records them from the graph.
     """
 
-    def __init__(self, config: SimulationConfig, recorder: Callable[[str, bytes, int], None] | None = None) -> None:
+    def __init__(self, config: SimulationConfig, recorder: Callable[[str, bytes, int], None] | None = None,
+                 view: bool = False) -> None:
         self.config = config.seeded()
         cfg = self.config
         self.controller = cfg.make_controller()
@@ -474,6 +478,12 @@ class ClosedLoop:
             from kite_msgs_py import conversions
 
             self._cv = conversions
+        self._view = self._view_encoder = None
+        if view and recorder is not None:
+            from kite_sim.nodes.viz_node import FlightView, ViewEncoder
+
+            self._view = FlightView()
+            self._view_encoder = ViewEncoder(self._view)
         self.now_ns = 0
         self.last_release_ns: int | None = None
         self.controller_wall_s: list[float] = []
@@ -498,6 +508,12 @@ class ClosedLoop:
         if self.controller is not None:  # the curve being tracked, as kite-controller latches it at start-up
             points, tangents = self.controller.reference.sample_with_tangents(topics.REFERENCE_PATH_POINTS)
             self._emit(topics.REFERENCE_PATH, cv.cdr_reference_path(0, points, tangents), 0)
+            if self._view is not None:  # before the first set: nothing to scale it to yet
+                self._view.set_reference_path(*cv.curve_frames(points, tangents))
+
+    def _emit_view(self, messages, log_ns: int) -> None:
+        for topic, data in messages:
+            self._emit(topic, data, log_ns)
 
     def _emit_measurement(self, m: MeasurementSet, log_ns: int) -> None:
         if self.recorder is None:
@@ -505,6 +521,10 @@ class ClosedLoop:
         cv = self._cv
         for topic, data in cv.cdr_measurement(m).items():
             self._emit(topic, data, log_ns)
+        if self._view is not None:
+            for topic, value in ((topics.POSITION, m.position), (topics.ATTITUDE, m.attitude)):
+                for state in self._view.add_part(topic, m.stamp_ns, value):
+                    self._emit_view(self._view_encoder.state(state), log_ns)
 
     def _emit_truth(self, stamp_ns: int, sample) -> None:
         if self.recorder is None:
@@ -516,6 +536,9 @@ class ClosedLoop:
             cv.cdr_scalars(stamp_ns, topics.SIM_TRUTH_NAMES, sim_truth_values(sample, self.plant.reel_speed)),
             stamp_ns,
         )
+        if self._view is not None:  # as kite-plant with ros.publish_tether
+            self._emit(topics.SIM_TETHER, cv.cdr_path(stamp_ns, np.vstack((np.zeros((1, 3)), self.plant.positions))),
+                       stamp_ns)
 
     def _emit_steering(self, steering: float, log_ns: int) -> None:
         if self.recorder is None:
@@ -529,6 +552,8 @@ class ClosedLoop:
         cv = self._cv
         self._emit_steering(out.steering, log_ns)
         self._emit(topics.REFERENCE, cv.cdr_point_stamped(out.stamp_ns, out.reference), log_ns)
+        if self._view is not None:
+            self._emit_view(self._view_encoder.points(self._view.reference_point(out.stamp_ns, out.reference)), log_ns)
         self._emit(topics.TRACKING, cv.cdr_tracking(out.stamp_ns, out.tracking_values()), log_ns)
         if out.weights is not None:
             w = out.weights

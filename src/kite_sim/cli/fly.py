@@ -78,8 +78,8 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--realtime", action="store_true", help="ros transport: run against the wall clock at 10 Hz (HIL rehearsal)")
     p.add_argument("--viz", action="store_true",
-                   help="ros transport: also run kite-viz (viz/* topics for RViz 2 or Foxglove, frame 'ground') and "
-                        "record its topics in the bag")
+                   help="also record the view of kite-viz (viz/* topics for RViz 2 or Foxglove, frame 'ground') and "
+                        "the tether's shape (sim/tether) in the bag; on the ros transport kite-viz runs in the graph")
     p.add_argument("--json", action="store_true", help="print the summary as JSON only")
     return p
 
@@ -191,11 +191,9 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None) -> int:
     args = make_parser().parse_args(argv)
-    for flag in ("realtime", "viz"):
-        if getattr(args, flag) and args.transport != "ros":
-            # the in-process loop has no wall clock to keep and no topics to view
-            print(f"kite-fly: --{flag} needs --transport ros (it is {args.transport})", file=sys.stderr)
-            return 2
+    if args.realtime and args.transport != "ros":  # the in-process loop has no wall clock to keep
+        print(f"kite-fly: --realtime needs --transport ros (it is {args.transport})", file=sys.stderr)
+        return 2
     try:
         cfg = build_config(args)
     except (ConfigError, ValueError) as exc:
@@ -222,7 +220,7 @@ def _main(argv: list[str] | None) -> int:
         from kite_sim.rundir import run_to_directory
 
         try:
-            summary = run_to_directory(cfg, out, progress=True, plots=not args.no_plots)
+            summary = run_to_directory(cfg, out, progress=True, plots=not args.no_plots, viz=args.viz)
         except KeyboardInterrupt:
             print(f"\nkite-fly: interrupted; {out} keeps what was flown (summary.json says status interrupted)",
                   file=sys.stderr)

@@ -49,7 +49,8 @@ from kite_msgs_py.frames import quaternion_is_unit
 
 from . import NODE_OPTIONS, Diagnostics, declare_config, node_main, spin
 
-__all__ = ["NODE_NAME", "RVIZ_CONFIG", "VizConfig", "KiteTrail", "KiteState", "FlightView", "Markers", "VizNode", "main"]
+__all__ = ["NODE_NAME", "RVIZ_CONFIG", "VizConfig", "KiteTrail", "KiteState", "FlightView", "Markers", "ViewEncoder",
+           "VizNode", "main"]
 
 NODE_NAME = "kite_viz"
 #: an RViz 2 configuration showing every viz/* topic (``rviz2 -d RVIZ_CONFIG``)
@@ -59,8 +60,10 @@ RVIZ_CONFIG = pathlib.Path(__file__).resolve().parent.parent / "kitetrack.rviz"
 _SYNC_HORIZON_NS = 1_000_000_000
 #: most stamps held waiting for their other part
 _MAX_PENDING = 64
-#: after SIGINT/SIGTERM, keep taking what has arrived for this long [s of wall time]
+#: after SIGINT/SIGTERM, keep taking what arrives until nothing has for DRAIN_S, at most
+#: DRAIN_MAX_S [s of wall time]
 DRAIN_S = 0.5
+DRAIN_MAX_S = 5.0
 #: |r| of this many recent sets is kept to scale the reference point answering each one
 _RADII_KEPT = 64
 
@@ -360,6 +363,13 @@ class Markers:
         line.points = [Point(), Point()]
         self.message = MarkerArray(markers=[station, line])
         self._kite_end = line.points[1]
+        from rclpy.serialization import serialize_message
+
+        from kite_msgs_py.bag import cdr_length
+
+        # of the CDR, the same for every set; found here (~0.4 s with rosbags' type store, the
+        # first time in a process), not at the first set, where it would stall the view
+        self._length = cdr_length(serialize_message(self.message), topics.VIZ_TYPES[topics.VIZ_MARKERS])
 
     def at(self, stamp_ns: int, position):
         """The message for the kite at ``position`` (3,) [m], stamped ``stamp_ns``."""
@@ -369,6 +379,45 @@ class Markers:
         end = self._kite_end
         end.x, end.y, end.z = (float(c) for c in position)
         return self.message
+
+    def cdr(self, stamp_ns: int, position) -> bytes:
+        """CDR of :meth:`at`, cut to its exact length (rclpy's serializer may over-allocate;
+        the length, found once at construction with rosbags' parser, stays: only fixed-size
+        fields change from set to set)."""
+        from rclpy.serialization import serialize_message
+
+        return serialize_message(self.at(stamp_ns, position))[: self._length]
+
+
+class ViewEncoder:
+    """The view's messages as (topic, CDR bytes): what ``kite-viz`` publishes and what the
+    in-process runner records with ``--viz``, from the same :class:`FlightView` states, so
+    both transports give the same view. Poses, paths and points are written with NumPy
+    (``conversions.cdr_*``); the marker array through rclpy's serializer
+    (:meth:`Markers.cdr`)."""
+
+    def __init__(self, view: FlightView) -> None:
+        self.view = view
+        self._markers = Markers(view.config)
+
+    def state(self, state: KiteState) -> list[tuple[str, bytes]]:
+        """Everything one released set shows: its pose, the trail when due, the markers, the
+        rescaled reference path when due, and the reference points waiting for it."""
+        stamp = state.stamp_ns
+        out = [(topics.VIZ_KITE_POSE, cv.cdr_pose_stamped(stamp, state.position, state.attitude))]
+        if state.send_trail:
+            out.append((topics.VIZ_KITE_TRAIL, cv.cdr_path(stamp, self.view.trail.points())))
+        out.append((topics.VIZ_MARKERS, self._markers.cdr(stamp, state.position)))
+        if state.reference_path is not None:
+            out.append(self.reference_path(stamp, state.reference_path))
+        return out + self.points(state.reference_points)
+
+    def reference_path(self, stamp_ns: int, scaled: np.ndarray) -> tuple[str, bytes]:
+        return topics.VIZ_REFERENCE_PATH, cv.cdr_path(stamp_ns, scaled, self.view.reference_orientations)
+
+    @staticmethod
+    def points(points) -> list[tuple[str, bytes]]:
+        return [(topics.VIZ_REFERENCE_POINT, cv.cdr_point_stamped(stamp, point)) for stamp, point in points]
 
 
 class VizNode:
@@ -399,8 +448,12 @@ class VizNode:
             n.create_subscription(Path, topics.REFERENCE_PATH, self._on_reference_path,
                                   qos.qos_profile(topics.REFERENCE_PATH)),
         ]
-        self._markers = Markers(self.view.config)
+        self.encoder = ViewEncoder(self.view)
+        self._pubs = {topics.VIZ_KITE_POSE: self._pub_pose, topics.VIZ_KITE_TRAIL: self._pub_trail,
+                      topics.VIZ_REFERENCE_PATH: self._pub_path, topics.VIZ_REFERENCE_POINT: self._pub_point,
+                      topics.VIZ_MARKERS: self._pub_markers}
         self._cpu_first = 0.0  # process CPU time when the first set was shown [s]
+        self._callbacks = 0  # messages taken (the drain at shutdown waits until they stop coming)
         self.counters = {"poses": 0, "trails": 0, "reference_paths": 0, "reference_points": 0, "callback_errors": 0}
         self.diag = Diagnostics(n, "viz")
         n.get_logger().info(f"kite-viz: viewing {n.resolve_topic_name(topics.POSITION)} in frame "
@@ -408,6 +461,7 @@ class VizNode:
 
     # ------------------------------------------------------------------ callbacks
     def _guarded(self, fn, msg) -> None:
+        self._callbacks += 1
         try:
             fn(msg)
         except Exception as exc:  # noqa: BLE001 - a view must never take the node down
@@ -427,15 +481,17 @@ class VizNode:
     def _show(self, state) -> None:
         if self.counters["poses"] == 0:
             self._cpu_first = time.process_time()
-        self._pub_pose.publish(cv.pose_stamped(state.stamp_ns, state.position, state.attitude))
-        if state.send_trail:
-            self._pub_trail.publish(cv.cdr_path(state.stamp_ns, self.view.trail.points()))
-            self.counters["trails"] += 1
-        self._pub_markers.publish(self._markers.at(state.stamp_ns, state.position))
-        self.counters["poses"] += 1
-        if state.reference_path is not None:
-            self._send_path(state.stamp_ns, state.reference_path)
-        self._send_points(state.reference_points)
+        self._send(self.encoder.state(state))
+
+    _COUNTED = {topics.VIZ_KITE_POSE: "poses", topics.VIZ_KITE_TRAIL: "trails",
+                topics.VIZ_REFERENCE_PATH: "reference_paths", topics.VIZ_REFERENCE_POINT: "reference_points"}
+
+    def _send(self, messages) -> None:
+        for topic, data in messages:
+            self._pubs[topic].publish(data)
+            counter = self._COUNTED.get(topic)
+            if counter is not None:
+                self.counters[counter] += 1
 
     def _on_reference_path(self, msg) -> None:
         def take(m) -> None:
@@ -444,22 +500,13 @@ class VizNode:
                             for p in m.poses]
             scaled = self.view.set_reference_path(points, orientations)
             if scaled is not None:
-                self._send_path(self.view.last_stamp_ns or stamp, scaled)
+                self._send([self.encoder.reference_path(self.view.last_stamp_ns or stamp, scaled)])
 
         self._guarded(take, msg)
 
     def _on_reference(self, msg) -> None:
-        self._guarded(lambda m: self._send_points(self.view.reference_point(cv.stamp_ns(m), cv.vector_from_msg(m))),
-                      msg)
-
-    def _send_points(self, points) -> None:
-        for stamp, point in points:
-            self._pub_point.publish(cv.point_stamped(stamp, point))
-            self.counters["reference_points"] += 1
-
-    def _send_path(self, stamp_ns: int, points: np.ndarray) -> None:
-        self._pub_path.publish(cv.cdr_path(stamp_ns, points, self.view.reference_orientations))
-        self.counters["reference_paths"] += 1
+        self._guarded(lambda m: self._send(self.encoder.points(
+            self.view.reference_point(cv.stamp_ns(m), cv.vector_from_msg(m)))), msg)
 
     # ------------------------------------------------------------------ diagnostics, run
     def _status(self) -> tuple[int, str]:
@@ -485,10 +532,14 @@ class VizNode:
 
     def run(self, executor) -> int:
         spin(executor, lambda: bool(self.stop), self.poll, wait_s=0.1)
-        # what has arrived is still shown: a recorder stopped after the view gets all of it
-        end = time.monotonic() + DRAIN_S
-        while time.monotonic() < end:
+        # what has arrived is still shown: a recorder stopped after the view gets all of it.
+        # Until nothing has come for DRAIN_S (a view that lags has a backlog), at most DRAIN_MAX_S.
+        start = time.monotonic()
+        quiet_since, seen = start, self._callbacks
+        while time.monotonic() - quiet_since < DRAIN_S and time.monotonic() - start < DRAIN_MAX_S:
             executor.spin_once(timeout_sec=0.02)
+            if self._callbacks != seen:
+                quiet_since, seen = time.monotonic(), self._callbacks
         shown = self.counters["poses"]
         per_set = (f", {(time.process_time() - self._cpu_first) / (shown - 1) * 1e3:.2f} ms of CPU per set after the "
                    "first" if shown > 1 else "")
