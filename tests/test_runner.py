@@ -100,13 +100,16 @@ def test_run_directory_has_summary_plots_and_a_bag_with_exact_counts(tmp_path):
         assert counts[topics.absolute(topic)] == n, topic
 
 
-def test_same_seed_gives_the_same_bag_byte_for_byte(tmp_path):
+@pytest.mark.parametrize("viz", [False, True])
+def test_same_seed_gives_the_same_bag_byte_for_byte(tmp_path, viz):
     # chunks close on message counts, not on the wall clock (a slow and a fast machine, or
-    # two runs minutes apart, would otherwise split them differently)
+    # two runs minutes apart, would otherwise split them differently); with the view too,
+    # whose marker array is written from a zero-padded template (rclpy's serializer leaves
+    # its padding uninitialised)
     cfg = config(duration=40.0, seed=7).replace(turbulence=TurbulenceConfig(
         model="simplified_dryden", sigma_longitudinal=1.0, sigma_lateral=1.0, sigma_vertical=1.0))
     for name in ("a", "b"):
-        run_to_directory(cfg, tmp_path / name, plots=False)
+        run_to_directory(cfg, tmp_path / name, plots=False, viz=viz)
     a, b = ((tmp_path / n / "bag" / "bag_0.mcap").read_bytes() for n in ("a", "b"))
     assert a == b
     assert (tmp_path / "a" / "bag" / "metadata.yaml").read_text() == (tmp_path / "b" / "bag" / "metadata.yaml").read_text()

@@ -102,6 +102,32 @@ def test_view_puts_the_reference_on_the_kite_sphere_and_resends_it_as_the_line_p
     assert view.sets == 8 and sum(view.ignored.values()) == 0
 
 
+def test_the_marker_array_is_the_same_bytes_for_the_same_set_and_decodes_to_the_message():
+    """Markers.cdr writes the stamps and the kite's end into a zero-padded template: equal to
+    rosbags' (zero-padded) encoding of the message for 100 random sets, padded to a multiple
+    of 4 bytes as a DDS subscriber receives it, the same bytes when called again, and rclpy
+    decodes it to the message's values."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from visualization_msgs.msg import MarkerArray
+
+    from kite_msgs_py.bag import _typestore
+    from kite_sim.nodes.viz_node import Markers
+
+    markers, store, msgtype = Markers(VizConfig()), _typestore(), topics.VIZ_TYPES[topics.VIZ_MARKERS]
+    rng = np.random.default_rng(3)
+    for _ in range(100):
+        stamp = int(rng.integers(0, 2**31 - 1)) * S + int(rng.integers(0, S))
+        r = rng.normal(size=3) * 300.0
+        data = markers.cdr(stamp, r)
+        assert data == markers.cdr(stamp, r)
+        clean = store.serialize_cdr(store.deserialize_cdr(serialize_message(markers.at(stamp, r)), msgtype), msgtype)
+        assert data == bytes(clean) + b"\x00" * (-len(clean) % 4) and len(data) % 4 == 0  # as DDS delivers it
+        back = deserialize_message(data, MarkerArray)
+        assert [cv.stamp_ns(m) for m in back.markers] == [stamp, stamp]
+        end = back.markers[1].points[1]
+        assert (end.x, end.y, end.z) == tuple(r)
+
+
 def test_view_sends_the_trail_at_most_every_trail_period():
     view = FlightView(VizConfig(trail_period=0.5))
     due = [_parts(view, k * S // 10, (300.0, 0.0, 100.0)).send_trail for k in range(12)]
@@ -279,7 +305,6 @@ def test_kite_fly_viz_records_a_view_of_every_set(tmp_path):
     assert ros["diagnostics"]["kitetrack/viz"]["worst"] == "OK"
 
     # the in-process run records the same view from the same FlightView: the same bytes
-    # (the marker array, serialized by rclpy with uninitialised padding: the same message)
     mine: dict[str, list] = {}
     for m in read_messages(tmp_path / "inprocess" / "bag"):
         mine.setdefault(topics.relative(m.topic), []).append(m.data)
@@ -287,11 +312,7 @@ def test_kite_fly_viz_records_a_view_of_every_set(tmp_path):
     for m in read_messages(tmp_path / "ros" / "bag"):
         theirs.setdefault(topics.relative(m.topic), []).append(m.data)
     for topic in (*topics.VIZ_TOPICS, topics.SIM_TETHER):
-        if topic == topics.VIZ_MARKERS:
-            cls = _message_class(topics.VIZ_TYPES[topic])
-            assert [deserialize_message(d, cls) for d in mine[topic]] == msgs[topic], topic
-        else:
-            assert mine[topic] == theirs[topic], topic
+        assert mine[topic] == theirs[topic], topic
 
 
 def test_the_rviz_config_shows_every_view_topic_in_the_ground_frame_with_the_contract_qos():

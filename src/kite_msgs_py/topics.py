@@ -150,7 +150,8 @@ SIM_TYPES: dict[str, str] = {
 SIM_TOPICS: tuple[str, ...] = tuple(SIM_TYPES)
 
 # --- the view of a flight for RViz / Foxglove (kite-viz; derived from the contract topics
-# above, in metres in the ground frame; not read by any node of the loop, not recorded)
+# above, in metres in the ground frame; not read by any node of the loop; recorded only by
+# kite-fly --viz)
 VIZ_KITE_POSE = "viz/kite_pose"  #: r [m] and the attitude, PoseStamped
 VIZ_KITE_TRAIL = "viz/kite_trail"  #: r over the last ``viz.trail_duration`` [m], Path
 VIZ_REFERENCE_PATH = "viz/reference_path"  #: γ_t·|r| [m], Path, latched; re-sent as |r| changes

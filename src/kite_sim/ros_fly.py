@@ -182,7 +182,7 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
         }},
     }
     if viz:  # its /diagnostics in the bag's time, like every other node's
-        params["/**/kite_viz"] = {"ros__parameters": {"use_sim_time": True}}
+        params["/**/kite_viz"] = {"ros__parameters": {"use_sim_time": True, "viz": {"drain": 5.0}}}
     if not open_loop:
         controller = _section(_controller_settings(cfg))
         if controller.get("supervisor", "none") != "none" and not controller.get("supervisor_model"):

@@ -35,9 +35,10 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import pathlib
+import struct
 import sys
 import time
-import pathlib
 
 import numpy as np
 
@@ -60,10 +61,11 @@ RVIZ_CONFIG = pathlib.Path(__file__).resolve().parent.parent / "kitetrack.rviz"
 _SYNC_HORIZON_NS = 1_000_000_000
 #: most stamps held waiting for their other part
 _MAX_PENDING = 64
+_STAMP = struct.Struct("<iI")  # builtin_interfaces/Time in little-endian CDR
+_POINT = struct.Struct("<3d")
 #: after SIGINT/SIGTERM, keep taking what arrives until nothing has for DRAIN_S, at most
-#: DRAIN_MAX_S [s of wall time]
+#: ``viz.drain`` [s of wall time]
 DRAIN_S = 0.5
-DRAIN_MAX_S = 5.0
 #: |r| of this many recent sets is kept to scale the reference point answering each one
 _RADII_KEPT = 64
 
@@ -83,6 +85,10 @@ class VizConfig(Config):
                                          "fraction since it was last sent")
     line_width: float = param(0.5, gt=0.0, le=100.0, unit="m", doc="width of the line of sight in viz/markers")
     station_size: float = param(5.0, gt=0.0, le=1000.0, unit="m", doc="diameter of the ground station in viz/markers")
+    drain: float = param(1.0, ge=0.0, le=60.0, unit="s",
+                         doc="after SIGINT/SIGTERM, show what still arrives until nothing has for 0.5 s, at most this "
+                             "long (kite-fly: 5 s, so a view that lags behind a fast sim catches up before the "
+                             "recorder stops)")
 
 
 class KiteTrail:
@@ -363,13 +369,31 @@ class Markers:
         line.points = [Point(), Point()]
         self.message = MarkerArray(markers=[station, line])
         self._kite_end = line.points[1]
+        self._template, self._stamp_offsets, self._point_offset = self._layout()
+
+    def _layout(self) -> tuple[bytes, tuple[int, ...], int]:
+        """The CDR of the array with zero padding (rclpy's serializer leaves its padding bytes
+        uninitialised, so its output differs from call to call; rosbags' writes zeros), and
+        where the two header stamps and the kite's end lie in it: found by encoding sentinel
+        values once (~0.4 s with rosbags' type store, the first time in a process; here, not
+        at the first set, where it would stall the view)."""
         from rclpy.serialization import serialize_message
 
-        from kite_msgs_py.bag import cdr_length
+        from kite_msgs_py.bag import _typestore
 
-        # of the CDR, the same for every set; found here (~0.4 s with rosbags' type store, the
-        # first time in a process), not at the first set, where it would stall the view
-        self._length = cdr_length(serialize_message(self.message), topics.VIZ_TYPES[topics.VIZ_MARKERS])
+        msgtype = topics.VIZ_TYPES[topics.VIZ_MARKERS]
+        stamp_ns, point = 123_456_789 * 1_000_000_000 + 987_654_321, (1.25e-300, -2.5e-299, 3.75e-298)
+        store = _typestore()
+        clean = bytes(store.serialize_cdr(store.deserialize_cdr(serialize_message(self.at(stamp_ns, point)), msgtype),
+                                          msgtype))
+        stamp_bytes = _STAMP.pack(*divmod(stamp_ns, 1_000_000_000))
+        stamps = tuple(i for i in range(len(clean) - 7) if clean[i:i + 8] == stamp_bytes)
+        point_at = clean.find(_POINT.pack(*point))
+        if len(stamps) != 2 or point_at < 0 or clean.find(_POINT.pack(*point), point_at + 1) >= 0:
+            raise RuntimeError("the marker array's CDR layout was not found")  # a changed message definition
+        # the DDS payload is padded to a multiple of 4 bytes with zeros (533 -> 536 here): what a
+        # subscriber, and so the ROS recorder, gets; the in-process bag then holds the same bytes
+        return clean + b"\x00" * (-len(clean) % 4), stamps, point_at
 
     def at(self, stamp_ns: int, position):
         """The message for the kite at ``position`` (3,) [m], stamped ``stamp_ns``."""
@@ -381,12 +405,14 @@ class Markers:
         return self.message
 
     def cdr(self, stamp_ns: int, position) -> bytes:
-        """CDR of :meth:`at`, cut to its exact length (rclpy's serializer may over-allocate;
-        the length, found once at construction with rosbags' parser, stays: only fixed-size
-        fields change from set to set)."""
-        from rclpy.serialization import serialize_message
-
-        return serialize_message(self.at(stamp_ns, position))[: self._length]
+        """CDR of :meth:`at`: the zero-padded template with the stamps and the kite's end
+        written in (the same bytes for the same set, in any process; ~2 µs)."""
+        buf = bytearray(self._template)
+        sec_nsec = divmod(int(stamp_ns), 1_000_000_000)
+        for offset in self._stamp_offsets:
+            _STAMP.pack_into(buf, offset, *sec_nsec)
+        _POINT.pack_into(buf, self._point_offset, *(float(c) for c in position))
+        return bytes(buf)
 
 
 class ViewEncoder:
@@ -533,10 +559,10 @@ class VizNode:
     def run(self, executor) -> int:
         spin(executor, lambda: bool(self.stop), self.poll, wait_s=0.1)
         # what has arrived is still shown: a recorder stopped after the view gets all of it.
-        # Until nothing has come for DRAIN_S (a view that lags has a backlog), at most DRAIN_MAX_S.
+        # Until nothing has come for DRAIN_S (a view that lags has a backlog), at most viz.drain.
         start = time.monotonic()
         quiet_since, seen = start, self._callbacks
-        while time.monotonic() - quiet_since < DRAIN_S and time.monotonic() - start < DRAIN_MAX_S:
+        while time.monotonic() - quiet_since < DRAIN_S and time.monotonic() - start < self.view.config.drain:
             executor.spin_once(timeout_sec=0.02)
             if self._callbacks != seen:
                 quiet_since, seen = time.monotonic(), self._callbacks
