@@ -337,3 +337,49 @@ def test_the_rviz_config_shows_every_view_topic_in_the_ground_frame_with_the_con
         assert asked["Reliability Policy"].lower().replace(" ", "_") == spec.reliability
         assert asked["Durability Policy"].lower().replace(" ", "_") == spec.durability
         assert asked["Depth"] == spec.depth
+
+
+def test_the_view_of_a_recorded_flight_equals_the_view_recorded_with_it(tmp_path, capsys):
+    """kite-viz --bag: the view computed afterwards from a bag without one is the in-process
+    --viz run's view, topic by topic, byte for byte and log time for log time; a namespaced
+    (hardware-style) bag gets its view under the same namespace; a bag that already holds a
+    view, or holds two kites with none chosen, is refused with one line."""
+    from kite_msgs_py.bag import BagWriter, read_messages
+    from kite_sim.cli.fly import main as fly
+    from kite_sim.nodes.viz_node import main as viz
+
+    opts = ["--transport", "inprocess", "--duration", "12", "--reel-speed", "2", "--turbulence", "1.2",
+            "--seed", "4", "--no-plots", "--json"]
+    assert fly([*opts, "--out", str(tmp_path / "plain")]) == 0
+    assert fly([*opts, "--viz", "--out", str(tmp_path / "viewed")]) == 0
+    assert viz(["--bag", str(tmp_path / "plain")]) == 0
+
+    def by_topic(path, prefix="/viz/"):
+        out: dict[str, list] = {}
+        for m in read_messages(path):
+            if m.topic.startswith(prefix):
+                out.setdefault(m.topic, []).append((m.log_time_ns, m.data))
+        return out
+
+    after, during = by_topic(tmp_path / "plain" / "view"), by_topic(tmp_path / "viewed" / "bag")
+    assert sorted(after) == sorted(topics.absolute(t) for t in topics.VIZ_TOPICS)
+    assert after == during and len(after[topics.absolute(topics.VIZ_KITE_POSE)]) == 121
+
+    # the same flight as a hardware bag of kite /kite1
+    with BagWriter(tmp_path / "kite1", namespace="/kite1", flush_interval_s=None) as bag:
+        for m in read_messages(tmp_path / "plain" / "bag"):
+            bag.write(topics.relative(m.topic), m.data, m.log_time_ns)
+    assert viz(["--bag", str(tmp_path / "kite1")]) == 0
+    assert by_topic(tmp_path / "kite1_view", "/kite1/viz/") == {
+        t.replace("/viz/", "/kite1/viz/"): v for t, v in during.items()}
+
+    assert viz(["--bag", str(tmp_path / "viewed")]) == 2  # already holds the view
+    with BagWriter(tmp_path / "two", flush_interval_s=None) as bag:
+        for ns in ("/a", "/b"):
+            bag.write(f"{ns}/{topics.POSITION}", cv.cdr_point_stamped(0, (300.0, 0.0, 100.0)), 0,
+                      msgtype=topics.TYPES[topics.POSITION])
+    capsys.readouterr()
+    assert viz(["--bag", str(tmp_path / "two")]) == 2
+    assert capsys.readouterr().err.strip() == ("kite-viz: the bag holds several kites (/a, /b); choose one with "
+                                               "--namespace")
+    assert viz(["--bag", str(tmp_path / "two"), "--namespace", "/a", "--out", str(tmp_path / "a_view")]) == 0

@@ -28,6 +28,7 @@ Usage::
     kite-viz                                   # beside kite-fly --transport ros, a replay or hardware
     kite-viz --ros-args -r __ns:=/kite1 -p viz.trail_duration:=60.0
     kite-fly --viz ...                         # kite-fly starts it in its graph
+    kite-viz --bag runs/latest                 # no ROS: the view of a recorded flight, in runs/latest/view
     rviz2 -d <RVIZ_CONFIG>                     # the view, set up (src/kite_sim/kitetrack.rviz)
 """
 
@@ -51,7 +52,7 @@ from kite_msgs_py.frames import quaternion_is_unit
 from . import NODE_OPTIONS, Diagnostics, declare_config, node_main, spin
 
 __all__ = ["NODE_NAME", "RVIZ_CONFIG", "VizConfig", "KiteTrail", "KiteState", "FlightView", "Markers", "ViewEncoder",
-           "VizNode", "main"]
+           "VizNode", "view_bag", "main"]
 
 NODE_NAME = "kite_viz"
 #: an RViz 2 configuration showing every viz/* topic (``rviz2 -d RVIZ_CONFIG``)
@@ -573,8 +574,113 @@ class VizNode:
         return 0
 
 
+def view_bag(source, out, namespace: str | None = None, config: VizConfig | None = None) -> dict[str, int]:
+    """Write the view of a recorded flight (any kitetrack bag: sim, replay or hardware) to a
+    new bag ``out``: the same :class:`FlightView` and :class:`ViewEncoder` as the node, fed
+    the bag's positions, attitudes, references and reference path in log-time order, each
+    output logged at the log time of the message it comes from. ``sim/tether`` is copied as
+    it is. No ROS graph is needed. Returns the messages written per topic.
+
+    ``namespace``: the kite to view when the bag holds several (``/kite1``); None: the only
+    one. Raises ValueError when the bag already holds a view, holds no positions, or holds
+    several kites and none was chosen."""
+    from rclpy.serialization import deserialize_message
+
+    from kite_msgs_py.bag import BagWriter, is_complete, read_messages
+
+    messages = list(read_messages(source))
+    if not is_complete(source):  # a truncated bag is read in file order
+        messages.sort(key=lambda m: m.log_time_ns)
+    split = {m.topic: topics.split_namespace(m.topic) for m in messages}
+    kites = sorted({ns for ns, rel in split.values() if rel == topics.POSITION})
+    if namespace is not None:
+        namespace = "/" + namespace.strip("/") if namespace.strip("/") else ""
+        if namespace not in kites:
+            raise ValueError(f"no {topics.POSITION} under namespace {namespace or '/'!r} (the bag has "
+                             f"{', '.join(k or '/' for k in kites) or 'none'})")
+    elif not kites:
+        raise ValueError(f"the bag holds no {topics.POSITION}: nothing to view")
+    elif len(kites) > 1:
+        raise ValueError(f"the bag holds several kites ({', '.join(k or '/' for k in kites)}); "
+                         "choose one with --namespace")
+    else:
+        namespace = kites[0]
+    if any(ns == namespace and rel in topics.VIZ_TYPES for ns, rel in split.values()):
+        raise ValueError(f"{source} already holds the view (viz/*): open it as it is")
+    view = FlightView(config)
+    encoder = ViewEncoder(view)
+    path_type = _PATH_TYPE()
+    counts: collections.Counter = collections.Counter()
+    with BagWriter(out, namespace=namespace, flush_interval_s=None) as bag:
+        for m in messages:
+            ns, rel = split[m.topic]
+            if ns != namespace:
+                continue
+            t = m.log_time_ns
+            if rel == topics.POSITION:
+                made = [x for st in view.add_part(rel, *cv.vector_from_cdr(m.data)) for x in encoder.state(st)]
+            elif rel == topics.ATTITUDE:
+                made = [x for st in view.add_part(rel, *cv.quaternion_from_cdr(m.data)) for x in encoder.state(st)]
+            elif rel == topics.REFERENCE:
+                made = encoder.points(view.reference_point(*cv.vector_from_cdr(m.data)))
+            elif rel == topics.REFERENCE_PATH:
+                msg = deserialize_message(m.data, path_type)
+                stamp, points = cv.path_from_msg(msg)
+                orientations = [(p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z,
+                                 p.pose.orientation.w) for p in msg.poses]
+                scaled = view.set_reference_path(points, orientations)
+                made = [] if scaled is None else [encoder.reference_path(view.last_stamp_ns or stamp, scaled)]
+            elif rel == topics.SIM_TETHER:
+                made = [(rel, m.data)]
+            else:
+                continue
+            for topic, data in made:
+                bag.write(topic, data, t)
+                counts[topic] += 1
+    return dict(counts)
+
+
+def _PATH_TYPE():
+    from nav_msgs.msg import Path
+
+    return Path
+
+
+def _offline(argv: list[str]) -> int:
+    import argparse
+
+    p = argparse.ArgumentParser(prog="kite-viz", description="Without --bag: the kite-viz node (ROS arguments "
+                                "after --ros-args). With --bag: write the view of a recorded flight to a new "
+                                "bag, no ROS graph needed.")
+    p.add_argument("--bag", type=pathlib.Path, required=True, help="run directory, bag directory or .mcap file")
+    p.add_argument("--out", type=pathlib.Path,
+                   help="bag directory to create (default: RUN/view for a run directory, else BAG_view)")
+    p.add_argument("--namespace", help="the kite to view when the bag holds several (e.g. /kite1)")
+    args = p.parse_args(argv)
+    source = args.bag / "bag" if (args.bag / "bag").exists() else args.bag
+    if not source.exists():
+        print(f"kite-viz: {args.bag} is neither a run directory, a bag directory nor an .mcap file", file=sys.stderr)
+        return 2
+    out = args.out or (args.bag / "view" if source != args.bag else args.bag.with_name(args.bag.stem + "_view"))
+    if out.exists():
+        print(f"kite-viz: {out} exists; choose another --out", file=sys.stderr)
+        return 2
+    try:
+        counts = view_bag(source, out, args.namespace)
+    except ValueError as exc:
+        print(f"kite-viz: {exc}", file=sys.stderr)
+        return 2
+    print(f"kite-viz: the view of {source} in {out}: "
+          + ", ".join(f"{n} {t}" for t, n in sorted(counts.items())))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Console script ``kite-viz``."""
+    """Console script ``kite-viz``: the node, or with ``--bag`` the view of a recorded flight."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    own = args[: args.index("--ros-args")] if "--ros-args" in args else args
+    if any(a == "--bag" or a.startswith("--bag=") for a in own):
+        return _offline(own)
     return node_main("kite-viz", __doc__, argv, lambda stop: VizNode(stop))
 
 
