@@ -588,10 +588,15 @@ def view_bag(source, out, namespace: str | None = None, config: VizConfig | None
 
     from kite_msgs_py.bag import BagWriter, is_complete, read_messages
 
-    messages = list(read_messages(source))
+    wanted = {topics.POSITION, topics.ATTITUDE, topics.REFERENCE, topics.REFERENCE_PATH, topics.SIM_TETHER}
+    split: dict[str, tuple[str, str]] = {}
+    messages = []
+    for m in read_messages(source):  # only what the view reads is kept (a long bag is mostly other topics)
+        ns_rel = split.get(m.topic) or split.setdefault(m.topic, topics.split_namespace(m.topic))
+        if ns_rel[1] in wanted:
+            messages.append(m)
     if not is_complete(source):  # a truncated bag is read in file order
         messages.sort(key=lambda m: m.log_time_ns)
-    split = {m.topic: topics.split_namespace(m.topic) for m in messages}
     kites = sorted({ns for ns, rel in split.values() if rel == topics.POSITION})
     if namespace is not None:
         namespace = "/" + namespace.strip("/") if namespace.strip("/") else ""
