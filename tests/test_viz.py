@@ -382,4 +382,17 @@ def test_the_view_of_a_recorded_flight_equals_the_view_recorded_with_it(tmp_path
     assert viz(["--bag", str(tmp_path / "two")]) == 2
     assert capsys.readouterr().err.strip() == ("kite-viz: the bag holds several kites (/a, /b); choose one with "
                                                "--namespace")
-    assert viz(["--bag", str(tmp_path / "two"), "--namespace", "/a", "--out", str(tmp_path / "a_view")]) == 0
+    # /a has a position but no attitude: nothing to view, said so (exit 1)
+    assert viz(["--bag", str(tmp_path / "two"), "--namespace", "/a", "--out", str(tmp_path / "a_view")]) == 1
+    assert "no set could be viewed" in capsys.readouterr().err
+    # the default place of the view of a lone bag file; ROS arguments, and --out alone, refused
+    (tmp_path / "loose").mkdir()
+    mcap = next((tmp_path / "plain" / "bag").glob("*.mcap"))
+    (tmp_path / "loose" / "f.mcap").write_bytes(mcap.read_bytes())
+    assert viz(["--bag", str(tmp_path / "loose" / "f.mcap")]) == 0 and (tmp_path / "loose" / "f.mcap_view").is_dir()
+    assert viz(["--bag", str(tmp_path / "plain"), "--ros-args", "-p", "viz.trail_period:=0.0"]) == 2
+    assert viz(["--out", str(tmp_path / "x")]) == 2 and not (tmp_path / "x").exists()
+    (tmp_path / "fake.mcap").write_text("not a bag")
+    capsys.readouterr()
+    assert viz(["--bag", str(tmp_path / "fake.mcap")]) == 2
+    assert capsys.readouterr().err.strip().endswith("is not an MCAP file (no MCAP magic at its start)")

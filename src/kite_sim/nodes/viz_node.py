@@ -574,12 +574,14 @@ class VizNode:
         return 0
 
 
-def view_bag(source, out, namespace: str | None = None, config: VizConfig | None = None) -> dict[str, int]:
+def view_bag(source, out, namespace: str | None = None,
+             config: VizConfig | None = None) -> tuple[dict[str, int], dict[str, int]]:
     """Write the view of a recorded flight (any kitetrack bag: sim, replay or hardware) to a
     new bag ``out``: the same :class:`FlightView` and :class:`ViewEncoder` as the node, fed
     the bag's positions, attitudes, references and reference path in log-time order, each
     output logged at the log time of the message it comes from. ``sim/tether`` is copied as
-    it is. No ROS graph is needed. Returns the messages written per topic.
+    it is. No ROS graph is needed. Returns (messages written per topic, what the view
+    ignored, by reason, as :attr:`FlightView.ignored`).
 
     ``namespace``: the kite to view when the bag holds several (``/kite1``); None: the only
     one. Raises ValueError when the bag already holds a view, holds no positions, or holds
@@ -642,7 +644,7 @@ def view_bag(source, out, namespace: str | None = None, config: VizConfig | None
             for topic, data in made:
                 bag.write(topic, data, t)
                 counts[topic] += 1
-    return dict(counts)
+    return dict(counts), dict(view.ignored)
 
 
 def _PATH_TYPE():
@@ -651,41 +653,74 @@ def _PATH_TYPE():
     return Path
 
 
+def _default_out(given: pathlib.Path, source: pathlib.Path) -> pathlib.Path:
+    """RUN/view for a run directory (or its bag, or a file in it); BAG_view beside a bag
+    directory (or beside the directory of a bag file)."""
+    bag_dir = source.parent if source.is_file() else source
+    if bag_dir.name == "bag" and (bag_dir.parent / "config.yaml").exists():
+        return bag_dir.parent / "view"
+    if source.is_file() and not (bag_dir / "metadata.yaml").exists():  # a lone .mcap file
+        return source.with_name(source.name + "_view")
+    return bag_dir.with_name(bag_dir.name + "_view")
+
+
 def _offline(argv: list[str]) -> int:
     import argparse
 
-    p = argparse.ArgumentParser(prog="kite-viz", description="Without --bag: the kite-viz node (ROS arguments "
-                                "after --ros-args). With --bag: write the view of a recorded flight to a new "
-                                "bag, no ROS graph needed.")
+    from kite_msgs_py.bag import check_bag
+
+    p = argparse.ArgumentParser(prog="kite-viz", description="With --bag: write the view of a recorded flight to a "
+                                "new bag, no ROS graph needed, with the view's default settings (docs/ros.md, "
+                                "'Viewing a flight'). Without --bag: the kite-viz node, configured with ROS "
+                                "arguments after --ros-args.")
     p.add_argument("--bag", type=pathlib.Path, required=True, help="run directory, bag directory or .mcap file")
     p.add_argument("--out", type=pathlib.Path,
-                   help="bag directory to create (default: RUN/view for a run directory, else BAG_view)")
+                   help="bag directory to create (default: RUN/view for a run, else BAG_view beside the bag)")
     p.add_argument("--namespace", help="the kite to view when the bag holds several (e.g. /kite1)")
-    args = p.parse_args(argv)
-    source = args.bag / "bag" if (args.bag / "bag").exists() else args.bag
-    if not source.exists():
-        print(f"kite-viz: {args.bag} is neither a run directory, a bag directory nor an .mcap file", file=sys.stderr)
-        return 2
-    out = args.out or (args.bag / "view" if source != args.bag else args.bag.with_name(args.bag.stem + "_view"))
-    if out.exists():
-        print(f"kite-viz: {out} exists; choose another --out", file=sys.stderr)
-        return 2
     try:
-        counts = view_bag(source, out, args.namespace)
-    except ValueError as exc:
-        print(f"kite-viz: {exc}", file=sys.stderr)
+        args = p.parse_args(argv)
+    except SystemExit as exc:  # --help, or a usage error (argparse printed it)
+        return int(exc.code or 0)
+    source = args.bag / "bag" if (args.bag / "bag").is_dir() else args.bag
+    try:
+        if not source.exists():
+            raise ValueError(f"{args.bag} is neither a run directory, a bag directory nor an .mcap file")
+        check_bag(source)
+        out = args.out or _default_out(args.bag, source)
+        if out.exists():
+            raise ValueError(f"{out} exists; choose another --out")
+        view_counts = view_bag(source, out, args.namespace)
+    except (ValueError, OSError) as exc:
+        print(f"kite-viz: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
-    print(f"kite-viz: the view of {source} in {out}: "
-          + ", ".join(f"{n} {t}" for t, n in sorted(counts.items())))
+    counts, ignored = view_counts
+    shown = ", ".join(f"{n} {t}" for t, n in sorted(counts.items())) or "nothing"
+    print(f"kite-viz: the view of {source} in {out}: {shown}")
+    if any(ignored.values()):
+        print("kite-viz: ignored: " + ", ".join(f"{n} {k}" for k, n in sorted(ignored.items()) if n), file=sys.stderr)
+    if not counts.get(topics.VIZ_KITE_POSE):
+        print("kite-viz: no set could be viewed (a position and an attitude with the same stamp)", file=sys.stderr)
+        return 1
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     """Console script ``kite-viz``: the node, or with ``--bag`` the view of a recorded flight."""
     args = list(sys.argv[1:] if argv is None else argv)
-    own = args[: args.index("--ros-args")] if "--ros-args" in args else args
-    if any(a == "--bag" or a.startswith("--bag=") for a in own):
+    ros_at = args.index("--ros-args") if "--ros-args" in args else len(args)
+    own, ros = args[:ros_at], args[ros_at:]
+    offline = {"--bag", "--out", "--namespace"}
+    named = [a.split("=")[0] for a in args if a.split("=")[0] in offline]
+    if "--bag" in named:
+        if ros or any(a.split("=")[0] in offline for a in ros):
+            print("kite-viz: --bag takes no ROS arguments (--namespace chooses the kite; the view's settings are "
+                  "its defaults)", file=sys.stderr)
+            return 2
         return _offline(own)
+    if named:
+        print(f"kite-viz: {named[0]} needs --bag (the node takes its namespace and settings as ROS arguments)",
+              file=sys.stderr)
+        return 2
     return node_main("kite-viz", __doc__, argv, lambda stop: VizNode(stop))
 
 
