@@ -417,6 +417,24 @@ class _NeverDone:
         return self.futures[-1]
 
 
+def test_in_sim_time_a_hung_worker_costs_the_wait_limit_per_choice_and_the_law_flies_on():
+    """A finite wait limit (kite-controller in sim time: SIM_TIME_PLAN_WAIT_S) against a
+    worker that never finishes: each choice is waited for that long, then dropped and counted
+    as late; the run completes and flies as the law alone."""
+    import time as _time
+
+    plain = _flown(13.0, seed=5, turbulence=True)
+    hung = _NeverDone()
+    cl = _supervised_by(13.0, 5, executor=hung, supervisor_start=10.0)
+    cl.controller.wait_limit_s = 0.02
+    t0 = _time.perf_counter()
+    cl.run()
+    sup = cl.controller
+    assert sup.late_plans == 6 and sup.plans == 0
+    assert min(list(sup.plan_wait_s)[-6:]) >= 0.02 and _time.perf_counter() - t0 >= 6 * 0.02
+    assert cl.record.steering == plain.record.steering
+
+
 def test_on_a_wall_clock_a_late_choice_is_dropped_and_the_law_flies_on():
     """wait_limit_s = 0 (kite-controller off sim time): a choice not ready when it is to take
     effect is cancelled and counted, the sample is answered at once, and the law flies as if
