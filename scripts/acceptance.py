@@ -27,12 +27,12 @@ import math
 import os
 import sys
 import time
-from multiprocessing import Pool
 from pathlib import Path
 
 import numpy as np
 
 from kite_sim.analysis import tracking_errors
+from kite_sim.pool import process_pool
 
 ROOT = Path(__file__).resolve().parents[1]
 FIG = ROOT / "docs" / "figures"
@@ -537,7 +537,7 @@ def main(argv=None) -> int:
         DURATION, SEEDS, HOLDOUT_SEEDS, ONE_CYCLE_SEEDS = 40.0, [1, 2], [11, 12], 2
     FIG.mkdir(parents=True, exist_ok=True)
     names = ALL if args.experiment == "all" else [args.experiment]
-    with Pool(args.jobs) as pool:
+    with process_pool(args.jobs) as pool:
         for n in names:
             t0 = time.perf_counter()
             out = EXPERIMENTS[n](pool)

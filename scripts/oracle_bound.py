@@ -46,13 +46,13 @@ import copy
 import json
 import sys
 import time
-from multiprocessing import Pool
 from pathlib import Path
 
 import numpy as np
 
 from kite_msgs_py.measurement import ns_from_seconds
 from kite_sim.analysis import tracking_errors
+from kite_sim.pool import process_pool
 from kite_sim.wind import DecayingGust
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -299,7 +299,7 @@ def main(argv=None) -> int:
     common = (a.duration, a.horizon, a.segment, a.forecast, a.experiment, a.steering_limit)
     jobs = [("oracle", s, *common) for s in a.seeds] + [("adaptive", s, *common) for s in a.seeds]
     t0 = time.perf_counter()
-    with Pool(a.workers) as pool:
+    with process_pool(a.workers) as pool:
         results = pool.map(_job, jobs, chunksize=1)
     oracle = {r["seed"]: r for r in results[: len(a.seeds)]}
     adaptive = {r["seed"]: r for r in results[len(a.seeds):]}

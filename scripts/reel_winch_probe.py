@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import json
 import sys
-from multiprocessing import Pool
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from acceptance import RES, _config  # noqa: E402
 
 from kite_sim.analysis import tracking_errors  # noqa: E402
+from kite_sim.pool import process_pool  # noqa: E402
 
 START_S = 30.0
 DURATION_S = 150.0
@@ -103,7 +103,7 @@ def fly(case: tuple) -> dict:
 
 
 def main() -> int:
-    with Pool(2, maxtasksperchild=1) as pool:
+    with process_pool(2, maxtasksperchild=1) as pool:
         rows = pool.map(fly, CASES)
     for r in rows:
         print(json.dumps(r))
