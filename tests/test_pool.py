@@ -1,26 +1,49 @@
 """kite_sim.pool.process_pool: workers forked from a process that has used rclpy never
-garbage-collect an object they inherited (the fork-safety of the experiment scripts)."""
+garbage-collect an object they inherited, and a worker that dies ends ``map`` with an
+error instead of a hang (the fork-safety of the experiment scripts)."""
 
 from __future__ import annotations
 
 import gc
+import os
+import signal
+import time
+from concurrent.futures.process import BrokenProcessPool
+
+import pytest
 
 from kite_sim.pool import process_pool
 
 
 def _inherited_state(_):
-    """In a worker: how many objects are frozen (inherited, never collected there), and a
-    full collection survives."""
+    """In a worker: how many objects are frozen (inherited, never collected there); a full
+    collection survives."""
     frozen = gc.get_freeze_count()
     gc.collect()
     return frozen
 
 
-def test_workers_inherit_the_parents_objects_frozen_and_the_parent_is_thawed_after():
+def _square_or_crash(k):
+    if k == 3:
+        os.kill(os.getpid(), signal.SIGKILL)  # dies as the worker that collected an inherited rclpy object did
+    return k * k
+
+
+@pytest.mark.parametrize("maxtasksperchild", [None, 1])
+def test_workers_inherit_the_parents_objects_frozen_and_the_parent_is_thawed_after(maxtasksperchild):
     keep = [object() for _ in range(1000)]  # objects the parent has when the pool forks
     assert gc.get_freeze_count() == 0
-    with process_pool(2, maxtasksperchild=1) as pool:  # re-forked for every task: frozen each time
+    with process_pool(2, maxtasksperchild=maxtasksperchild) as pool:  # 1: re-forked for every task
         counts = pool.map(_inherited_state, range(4))
         assert gc.get_freeze_count() > len(keep)
+        assert pool.map(abs, [-3, 2, -1]) == [3, 2, 1]  # results in order, as Pool.map
     assert all(c > len(keep) for c in counts)
     assert gc.get_freeze_count() == 0
+
+
+def test_a_worker_that_dies_ends_map_with_an_error_not_a_hang():
+    t0 = time.monotonic()
+    with pytest.raises(BrokenProcessPool):
+        with process_pool(2) as pool:
+            pool.map(_square_or_crash, range(6))
+    assert time.monotonic() - t0 < 30.0 and gc.get_freeze_count() == 0

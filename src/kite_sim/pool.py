@@ -1,41 +1,64 @@
-"""A process pool that is safe to fork from a process that has used rclpy.
+"""A process pool that is safe to fork from a process that has used rclpy, and that fails
+instead of hanging when a worker dies.
 
-The experiment scripts fan runs out over ``multiprocessing.Pool`` (fork: the workers start at
-once and share the parent's imports). When the parent has had a ROS context — the test suite
+The experiment scripts fan runs out over forked worker processes (the workers start at once
+and share the parent's imports). When the parent has had a ROS context — the test suite
 runs the scripts in the same process as the node tests — a forked worker inherits Python
 objects that hold rclpy/DDS handles whose threads did not survive the fork. If the worker's
-garbage collector finalizes one of them, it crashes (a segmentation fault seen once in a
-fresh-clone CI run, inside ``FigureEight.__init__`` during a collection), the pool loses
-the task, and ``map`` waits forever.
+garbage collector finalizes one of them, it crashes (a segmentation fault in a fresh-clone CI
+run, inside ``FigureEight.__init__`` during a collection), and a ``multiprocessing.Pool``
+then waits for the lost task for ever.
 
-:func:`process_pool` moves every object the parent has at that moment into the collector's
-permanent generation (:func:`gc.freeze`, meant for exactly this) for as long as the pool
-lives, so no worker, including those re-forked by ``maxtasksperchild``, ever collects an
-inherited object. Workers exit through ``os._exit`` and never run the interpreter's teardown.
-The parent's own collector ignores the frozen objects until the pool closes; the objects are
-thawed then.
+:func:`process_pool` therefore
+
+* moves every object the parent has into the collector's permanent generation
+  (:func:`gc.freeze`, meant for exactly this) for as long as the pool lives, so no worker
+  ever collects an inherited object (workers leave through ``os._exit``, without the
+  interpreter's teardown); the objects are thawed when the pool closes;
+* runs the tasks on a :class:`concurrent.futures.ProcessPoolExecutor` over ``fork``, whose
+  ``map`` raises :class:`~concurrent.futures.process.BrokenProcessPool` when a worker dies,
+  so a crash ends the script with an error instead of a hang. With ``maxtasksperchild``
+  (which that executor cannot combine with ``fork``) it is a ``multiprocessing.Pool``.
 """
 
 from __future__ import annotations
 
 import contextlib
 import gc
-from collections.abc import Iterator
-from multiprocessing import Pool
-from multiprocessing.pool import Pool as PoolType
+import multiprocessing
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
 
 __all__ = ["process_pool"]
 
 
+class _ExecutorPool:
+    """``Pool.map`` on a ProcessPoolExecutor: the results as a list, in order."""
+
+    def __init__(self, executor: ProcessPoolExecutor) -> None:
+        self.executor = executor
+
+    def map(self, fn: Callable[[Any], Any], iterable: Iterable[Any], chunksize: int = 1) -> list:
+        return list(self.executor.map(fn, iterable, chunksize=chunksize))
+
+
 @contextlib.contextmanager
-def process_pool(processes: int | None = None, **kwargs) -> Iterator[PoolType]:
-    """``multiprocessing.Pool(processes, **kwargs)`` with the parent's objects frozen for the
-    pool's lifetime (see the module docstring); terminated on exit, as ``with Pool(...)``
-    does."""
+def process_pool(processes: int | None = None, maxtasksperchild: int | None = None) -> Iterator[Any]:
+    """A pool of ``processes`` forked workers with ``map(fn, iterable, chunksize=1)``, the
+    parent's objects frozen for its lifetime (see the module docstring). On exit the workers
+    are stopped, as ``with Pool(...)`` does."""
     gc.collect()
     gc.freeze()
     try:
-        with Pool(processes, **kwargs) as pool:
-            yield pool
+        if maxtasksperchild is not None:
+            with multiprocessing.get_context("fork").Pool(processes, maxtasksperchild=maxtasksperchild) as pool:
+                yield pool
+        else:
+            executor = ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("fork"))
+            try:
+                yield _ExecutorPool(executor)
+            finally:
+                executor.shutdown(wait=True, cancel_futures=True)
     finally:
         gc.unfreeze()
