@@ -329,7 +329,10 @@ def test_diagnostics_report_how_old_the_sets_are_when_answered(harness):
         for _ in range(4):  # the clock is another topic: let it land before the set
             h.executor.spin_once(timeout_sec=0.005)
         h.send_and_answer(m)
-    h.clock_pub.publish(conversions.clock_msg(sets[-1].stamp_ns + 1_100_000_000))
+    # diagnostics are periodic in sim time (1 s): the last may have gone out at the last set's
+    # clock (its stamp + 150 ms), so 1.2 s past its stamp is a period past any of them (1.1 s
+    # is not: one fresh-clone run timed out here) and still short of measurement_timeout
+    h.clock_pub.publish(conversions.clock_msg(sets[-1].stamp_ns + 1_200_000_000))
     diag = h.wait_diag(lambda s: s["values"]["sets_used"] == "15", 5.0, "diagnostics with 15 sets used", start=0)[2]
     # the median is robust to a clock message that lands after its set (age 50 ms then)
     assert float(diag["values"]["set_age_ms_median"]) == 150.0
