@@ -478,12 +478,11 @@ class ClosedLoop:
             from kite_msgs_py import conversions
 
             self._cv = conversions
-        self._view = self._view_encoder = None
+        self._view_encoder = None  # the view's state is its FlightView (``.view``)
         if view and recorder is not None:
             from kite_sim.nodes.viz_node import FlightView, ViewEncoder
 
-            self._view = FlightView()
-            self._view_encoder = ViewEncoder(self._view)
+            self._view_encoder = ViewEncoder(FlightView())
         self.now_ns = 0
         self.last_release_ns: int | None = None
         self.controller_wall_s: list[float] = []
@@ -506,10 +505,11 @@ class ClosedLoop:
         # reel_ramp) is in sim/truth
         self._emit(topics.REEL_SPEED, cv.cdr_float64(self.config.settings.reel_speed), 0)
         if self.controller is not None:  # the curve being tracked, as kite-controller latches it at start-up
-            points, tangents = self.controller.reference.sample_with_tangents(topics.REFERENCE_PATH_POINTS)
-            self._emit(topics.REFERENCE_PATH, cv.cdr_reference_path(0, points, tangents), 0)
-            if self._view is not None:  # before the first set: nothing to scale it to yet
-                self._view.set_reference_path(*cv.curve_frames(points, tangents))
+            points, frames = cv.curve_frames(
+                *self.controller.reference.sample_with_tangents(topics.REFERENCE_PATH_POINTS))
+            self._emit(topics.REFERENCE_PATH, cv.cdr_path(0, points, frames), 0)  # = cdr_reference_path
+            if self._view_encoder is not None:  # before the first set: nothing to scale it to, nothing shown
+                self._emit_view(self._view_encoder.curve(0, points, frames), 0)
 
     def _emit_view(self, messages, log_ns: int) -> None:
         for topic, data in messages:
@@ -521,10 +521,9 @@ class ClosedLoop:
         cv = self._cv
         for topic, data in cv.cdr_measurement(m).items():
             self._emit(topic, data, log_ns)
-        if self._view is not None:
+        if self._view_encoder is not None:
             for topic, value in ((topics.POSITION, m.position), (topics.ATTITUDE, m.attitude)):
-                for state in self._view.add_part(topic, m.stamp_ns, value):
-                    self._emit_view(self._view_encoder.state(state), log_ns)
+                self._emit_view(self._view_encoder.part(topic, m.stamp_ns, value), log_ns)
 
     def _emit_truth(self, stamp_ns: int, sample) -> None:
         if self.recorder is None:
@@ -536,7 +535,7 @@ class ClosedLoop:
             cv.cdr_scalars(stamp_ns, topics.SIM_TRUTH_NAMES, sim_truth_values(sample, self.plant.reel_speed)),
             stamp_ns,
         )
-        if self._view is not None:  # as kite-plant with ros.publish_tether
+        if self._view_encoder is not None:  # as kite-plant with ros.publish_tether
             self._emit(topics.SIM_TETHER, cv.cdr_path(stamp_ns, np.vstack((np.zeros((1, 3)), self.plant.positions))),
                        stamp_ns)
 
@@ -552,8 +551,8 @@ class ClosedLoop:
         cv = self._cv
         self._emit_steering(out.steering, log_ns)
         self._emit(topics.REFERENCE, cv.cdr_point_stamped(out.stamp_ns, out.reference), log_ns)
-        if self._view is not None:
-            self._emit_view(self._view_encoder.points(self._view.reference_point(out.stamp_ns, out.reference)), log_ns)
+        if self._view_encoder is not None:
+            self._emit_view(self._view_encoder.reference(out.stamp_ns, out.reference), log_ns)
         self._emit(topics.TRACKING, cv.cdr_tracking(out.stamp_ns, out.tracking_values()), log_ns)
         if out.weights is not None:
             w = out.weights

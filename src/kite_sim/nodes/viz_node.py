@@ -442,9 +442,33 @@ class ViewEncoder:
     def reference_path(self, stamp_ns: int, scaled: np.ndarray) -> tuple[str, bytes]:
         return topics.VIZ_REFERENCE_PATH, cv.cdr_path(stamp_ns, scaled, self.view.reference_orientations)
 
+    # what the node, the in-process runner and view_bag feed the view, and what it shows then
+    def part(self, topic: str, stamp_ns: int, value) -> list[tuple[str, bytes]]:
+        """A position or attitude part (:meth:`FlightView.add_part`): the messages of the sets
+        it releases."""
+        return [x for state in self.view.add_part(topic, stamp_ns, value) for x in self.state(state)]
+
+    def reference(self, stamp_ns: int, gamma_t) -> list[tuple[str, bytes]]:
+        """γ_t answering the set ``stamp_ns`` (:meth:`FlightView.reference_point`)."""
+        return self.points(self.view.reference_point(stamp_ns, gamma_t))
+
+    def curve(self, stamp_ns: int, points, orientations=None) -> list[tuple[str, bytes]]:
+        """The controller's reference curve (:meth:`FlightView.set_reference_path`): the scaled
+        path, stamped with the newest set's stamp (``stamp_ns`` before any), once there is a
+        kite to scale it to."""
+        scaled = self.view.set_reference_path(points, orientations)
+        return [] if scaled is None else [self.reference_path(self.view.last_stamp_ns or stamp_ns, scaled)]
+
     @staticmethod
     def points(points) -> list[tuple[str, bytes]]:
         return [(topics.VIZ_REFERENCE_POINT, cv.cdr_point_stamped(stamp, point)) for stamp, point in points]
+
+
+def _curve_from_msg(msg) -> tuple[int, np.ndarray, list[tuple[float, float, float, float]]]:
+    """(stamp [ns], points (n, 3), orientations (x, y, z, w)) of a ``nav_msgs/Path``."""
+    stamp, points = cv.path_from_msg(msg)
+    return stamp, points, [(p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z, p.pose.orientation.w)
+                           for p in msg.poses]
 
 
 class VizNode:
@@ -502,13 +526,10 @@ class VizNode:
         self._guarded(lambda m: self._take(topics.ATTITUDE, cv.stamp_ns(m), cv.quaternion_from_msg(m)), msg)
 
     def _take(self, topic: str, stamp_ns: int, value: np.ndarray) -> None:
-        for state in self.view.add_part(topic, stamp_ns, value):
-            self._show(state)
-
-    def _show(self, state) -> None:
-        if self.counters["poses"] == 0:
+        messages = self.encoder.part(topic, stamp_ns, value)
+        if messages and self.counters["poses"] == 0:
             self._cpu_first = time.process_time()
-        self._send(self.encoder.state(state))
+        self._send(messages)
 
     _COUNTED = {topics.VIZ_KITE_POSE: "poses", topics.VIZ_KITE_TRAIL: "trails",
                 topics.VIZ_REFERENCE_PATH: "reference_paths", topics.VIZ_REFERENCE_POINT: "reference_points"}
@@ -521,19 +542,10 @@ class VizNode:
                 self.counters[counter] += 1
 
     def _on_reference_path(self, msg) -> None:
-        def take(m) -> None:
-            stamp, points = cv.path_from_msg(m)
-            orientations = [(p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z, p.pose.orientation.w)
-                            for p in m.poses]
-            scaled = self.view.set_reference_path(points, orientations)
-            if scaled is not None:
-                self._send([self.encoder.reference_path(self.view.last_stamp_ns or stamp, scaled)])
-
-        self._guarded(take, msg)
+        self._guarded(lambda m: self._send(self.encoder.curve(*_curve_from_msg(m))), msg)
 
     def _on_reference(self, msg) -> None:
-        self._guarded(lambda m: self._send(self.encoder.points(
-            self.view.reference_point(cv.stamp_ns(m), cv.vector_from_msg(m)))), msg)
+        self._guarded(lambda m: self._send(self.encoder.reference(cv.stamp_ns(m), cv.vector_from_msg(m))), msg)
 
     # ------------------------------------------------------------------ diagnostics, run
     def _status(self) -> tuple[int, str]:
@@ -625,18 +637,13 @@ def view_bag(source, out, namespace: str | None = None,
                 continue
             t = m.log_time_ns
             if rel == topics.POSITION:
-                made = [x for st in view.add_part(rel, *cv.vector_from_cdr(m.data)) for x in encoder.state(st)]
+                made = encoder.part(rel, *cv.vector_from_cdr(m.data))
             elif rel == topics.ATTITUDE:
-                made = [x for st in view.add_part(rel, *cv.quaternion_from_cdr(m.data)) for x in encoder.state(st)]
+                made = encoder.part(rel, *cv.quaternion_from_cdr(m.data))
             elif rel == topics.REFERENCE:
-                made = encoder.points(view.reference_point(*cv.vector_from_cdr(m.data)))
+                made = encoder.reference(*cv.vector_from_cdr(m.data))
             elif rel == topics.REFERENCE_PATH:
-                msg = deserialize_message(m.data, path_type)
-                stamp, points = cv.path_from_msg(msg)
-                orientations = [(p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z,
-                                 p.pose.orientation.w) for p in msg.poses]
-                scaled = view.set_reference_path(points, orientations)
-                made = [] if scaled is None else [encoder.reference_path(view.last_stamp_ns or stamp, scaled)]
+                made = encoder.curve(*_curve_from_msg(deserialize_message(m.data, path_type)))
             elif rel == topics.SIM_TETHER:
                 made = [(rel, m.data)]
             else:
