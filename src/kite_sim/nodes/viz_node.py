@@ -598,6 +598,7 @@ def view_bag(source, out, namespace: str | None = None,
     ``namespace``: the kite to view when the bag holds several (``/kite1``); None: the only
     one. Raises ValueError when the bag already holds a view, holds no positions, or holds
     several kites and none was chosen."""
+    from nav_msgs.msg import Path
     from rclpy.serialization import deserialize_message
 
     from kite_msgs_py.bag import BagWriter, is_complete, read_messages
@@ -628,7 +629,6 @@ def view_bag(source, out, namespace: str | None = None,
         raise ValueError(f"{source} already holds the view (viz/*): open it as it is")
     view = FlightView(config)
     encoder = ViewEncoder(view)
-    path_type = _PATH_TYPE()
     counts: collections.Counter = collections.Counter()
     with BagWriter(out, namespace=namespace, flush_interval_s=None) as bag:
         for m in messages:
@@ -643,7 +643,7 @@ def view_bag(source, out, namespace: str | None = None,
             elif rel == topics.REFERENCE:
                 made = encoder.reference(*cv.vector_from_cdr(m.data))
             elif rel == topics.REFERENCE_PATH:
-                made = encoder.curve(*_curve_from_msg(deserialize_message(m.data, path_type)))
+                made = encoder.curve(*_curve_from_msg(deserialize_message(m.data, Path)))
             elif rel == topics.SIM_TETHER:
                 made = [(rel, m.data)]
             else:
@@ -652,12 +652,6 @@ def view_bag(source, out, namespace: str | None = None,
                 bag.write(topic, data, t)
                 counts[topic] += 1
     return dict(counts), dict(view.ignored)
-
-
-def _PATH_TYPE():
-    from nav_msgs.msg import Path
-
-    return Path
 
 
 def _default_out(given: pathlib.Path, source: pathlib.Path) -> pathlib.Path:
