@@ -9,6 +9,7 @@
     .venv/bin/python scripts/acceptance.py pi             # Fig 5.12: PI law steering (calm)
     .venv/bin/python scripts/acceptance.py adaptivity     # Fig 5.9-5.11: C_S = 2πu, remedies, 0.5x / 2x estimates
     .venv/bin/python scripts/acceptance.py reference_design  # flown the other way round, from 20°-35° (~4 min)
+    .venv/bin/python scripts/acceptance.py reference_move    # §6.2: the figure eight moved in flight (~8 min; not in all)
     .venv/bin/python scripts/acceptance.py supervised     # σ = 1.2 with the model-predictive supervisor (~12 min; not in all)
     .venv/bin/python scripts/acceptance.py supervised_timing  # its supervisor_delay and latency (~15 min; not in all)
     .venv/bin/python scripts/acceptance.py supervised_noise   # with noisy, lossy sensors (~4 min; not in all)
@@ -515,12 +516,116 @@ def exp_adaptivity(pool) -> dict:
     return out
 
 
+MOVE_AT = 60.0  # s: when the reference is moved (two figure eights after the start)
+MOVE_WINDOW = 30.0  # s: the transition window [MOVE_AT, MOVE_AT + MOVE_WINDOW)
+#: (name, coordinate, new value [deg]) of the moves from the default start (0°, 30°)
+MOVES = (("elevation 30° → 25°", "elevation", 25.0), ("elevation 30° → 35°", "elevation", 35.0),
+         ("azimuth 0° → +10°", "azimuth", 10.0), ("azimuth 0° → −10°", "azimuth", -10.0))
+#: how the move is made: the node's way before the tenth session (a fresh law on the new curve,
+#: continued from the last command), at once with the law kept (slew rate 0), and slewed
+MOVE_MODES = (("rebuild", None), ("at once", 0.0), ("slew 0.005 rad/s", 0.005), ("slew 0.01 rad/s", 0.01),
+              ("slew 0.02 rad/s", 0.02))
+
+
+def fly_move(job: tuple[dict, str, float, float | None]) -> dict:
+    """One run with a reference move at MOVE_AT: J and the largest paired error over the
+    transition window and over the rest of the run, after the move."""
+    from kite_controller import make_controller
+    from kite_sim.runner import ClosedLoop, SimulationConfig
+
+    d, coordinate, degrees, slew_rate = job
+    cl = ClosedLoop(SimulationConfig.from_dict(d))
+    cl.advance_to(int(MOVE_AT * 1e9))
+    law = cl.controller
+    value = math.radians(degrees)
+    if slew_rate is None:  # what a parameter change did before: rebuild, keep only the command
+        fresh = make_controller(d["simulation"]["controller"], law.config.replace(**{f"reference_{coordinate}": value}))
+        fresh.continue_from(law.steering)
+        cl.controller = fresh
+    else:
+        law.move_reference(**{coordinate: value})
+    cl.run()
+    rec = cl.record
+    t = np.array(rec.stamp_ns) * 1e-9
+    err = tracking_errors(np.array(rec.gamma), np.array(rec.reference))
+    out = {"status": "completed" if cl.plant.status == "running" else cl.plant.status, "duration_s": cl.now_ns / 1e9}
+    for name, lo, hi in (("before", MOVE_AT - 20.0, MOVE_AT), ("transition", MOVE_AT, MOVE_AT + MOVE_WINDOW),
+                         ("after", MOVE_AT + MOVE_WINDOW, math.inf)):
+        w = (t >= lo) & (t < hi)
+        out[f"{name}_mean_tracking_error"] = float(err[w].mean()) if w.any() else None
+        out[f"{name}_max_tracking_error"] = float(err[w].max()) if w.any() else None
+    u = np.array(rec.steering)
+    w = (t >= MOVE_AT) & (t < MOVE_AT + MOVE_WINDOW)
+    out["transition_at_limit_fraction"] = float(np.mean(np.abs(u[w]) >= law.config.steering_limit - 1e-12)) if w.any() else None
+    out["series"] = {"t": t, "gamma": np.array(rec.gamma), "reference": np.array(rec.reference)}
+    return out
+
+
+def _move_stats(runs: list[dict]) -> dict:
+    done = [r for r in runs if r["status"] == "completed"]
+    stats = {"runs": len(runs), "completed": len(done)}
+    for key in ("transition_mean_tracking_error", "transition_max_tracking_error", "after_mean_tracking_error",
+                "transition_at_limit_fraction"):
+        vals = [r[key] for r in done if r[key] is not None]
+        stats[f"{key}_mean"] = float(np.mean(vals)) if vals else None
+    vals = [r["transition_max_tracking_error"] for r in done if r["transition_max_tracking_error"] is not None]
+    stats["transition_max_tracking_error_worst"] = float(np.max(vals)) if vals else None
+    return stats
+
+
+def exp_reference_move(pool) -> dict:
+    """Thesis §6.2, smooth transitions: the figure eight moved in flight at MOVE_AT, calm and
+    at σ = 1.2 (SEEDS), made the old way (rebuild), at once and slewed (move_reference)."""
+    duration = MOVE_AT + 2 * MOVE_WINDOW
+    jobs, keys = [], []
+    for move, coordinate, degrees in MOVES:
+        for mode, rate in MOVE_MODES:
+            ctrl = {} if rate is None else {"reference_slew_rate": rate}
+            for seed in [0, *SEEDS]:
+                jobs.append((_config(duration=duration, seed=seed, turbulence=seed > 0, ctrl=ctrl), coordinate, degrees, rate))
+                keys.append((move, mode, seed))
+    runs = pool.map(fly_move, jobs)
+    out: dict = {"move_at_s": MOVE_AT, "transition_window_s": MOVE_WINDOW, "duration_s": duration,
+                 "seeds": SEEDS, "turbulence": TURBULENCE}
+    for move, _, _ in MOVES:
+        out[move] = {}
+        for mode, _ in MOVE_MODES:
+            calm = next(r for (m, md, s), r in zip(keys, runs) if (m, md, s) == (move, mode, 0))
+            gusty = [r for (m, md, s), r in zip(keys, runs) if m == move and md == mode and s > 0]
+            out[move][mode] = {"calm": {k: v for k, v in calm.items() if k != "series"},
+                               "turbulence": _move_stats(gusty)}
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, (move, coordinate, degrees) in zip(axes, MOVES[:1] + MOVES[2:3]):
+        for mode, style in (("rebuild", "C3"), ("slew 0.01 rad/s", "C0")):
+            run = next(r for (m, md, s), r in zip(keys, runs) if (m, md, s) == (move, mode, 0))
+            ser = run["series"]
+            w = (ser["t"] >= MOVE_AT - 10.0) & (ser["t"] < MOVE_AT + MOVE_WINDOW)
+            v, el = _azel(ser["gamma"][w])
+            ax.plot(v, el, color=style, lw=0.8, label=f"kite, {mode}")
+        rv, rw = _azel(_reference_curve(_config()))
+        ax.plot(rv, rw, "k:", lw=0.8, label="reference before")
+        rv, rw = _azel(_reference_curve(_config(ctrl={f"reference_{coordinate}": math.radians(degrees)})))
+        ax.plot(rv, rw, "k--", lw=0.8, label="reference after")
+        ax.set_title(f"{move} at t = {MOVE_AT:g} s, calm ({MOVE_AT - 10:g}–{MOVE_AT + MOVE_WINDOW:g} s)", fontsize=9)
+        ax.set_xlabel("azimuth [deg]")
+        ax.set_ylabel("elevation [deg]")
+        ax.set_aspect("equal")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(FIG / "reference_move.png", dpi=110)
+    plt.close(fig)
+    _save("reference_move", out)
+    return out
+
+
 EXPERIMENTS = {"calm": exp_calm, "turbulence": exp_turbulence, "turbulence_holdout": exp_turbulence_holdout,
                "reel": exp_reel, "pi": exp_pi,
                "adaptivity": exp_adaptivity, "supervised": exp_supervised, "supervised_timing": exp_supervised_timing,
-               "supervised_noise": exp_supervised_noise, "reference_design": exp_reference_design}
-#: what ``all`` runs: everything but the slow supervised experiments
-ALL = [name for name in EXPERIMENTS if not name.startswith("supervised")]
+               "supervised_noise": exp_supervised_noise, "reference_design": exp_reference_design,
+               "reference_move": exp_reference_move}
+#: what ``all`` runs: everything but the slow supervised experiments and the reference moves
+ALL = [name for name in EXPERIMENTS if not name.startswith("supervised") and name != "reference_move"]
 
 
 def main(argv=None) -> int:

@@ -603,9 +603,50 @@ def test_the_reference_path_is_latched_and_sent_again_only_when_the_curve_moves(
     (result,) = h.set_parameters([Parameter("reference_elevation", Parameter.Type.DOUBLE, 0.45)])
     assert result.successful, result.reason
     h.spin_until(lambda: len(paths) == 2, ANSWER_S, "the moved reference path")
-    np.testing.assert_array_equal(conversions.path_from_msg(paths[1])[1], FigureEight(elevation=0.45).sample(400))
+    # no set flown yet: the curve moves at once (FigureEight.moved, ~1e-12 from a fresh build)
+    moved = conversions.path_from_msg(paths[1])[1]
+    np.testing.assert_array_equal(moved, FigureEight().moved(0.0, 0.45).sample(400))
+    np.testing.assert_allclose(moved, FigureEight(elevation=0.45).sample(400), rtol=0, atol=1e-11)
     h.send_and_answer(circle_set(0))  # the node answers on: nothing else was sent meanwhile
     assert len(paths) == 2
+
+
+def test_a_reference_move_in_flight_keeps_the_law_and_sends_the_moving_curve(harness):
+    """A change of reference_elevation alone, in flight, moves the curve (move_reference at
+    reference_slew_rate) instead of rebuilding the law: the commands are a library law's that
+    was moved at the same set, and the path is re-sent as the curve goes, at most once per
+    second of stamps and when it arrives."""
+    from nav_msgs.msg import Path as PathMsg
+
+    params = {"measurement_timeout": 2.0}
+    h = harness(params)
+    paths = []
+    h.node.create_subscription(PathMsg, topics.REFERENCE_PATH, paths.append, qos.qos_profile(topics.REFERENCE_PATH))
+    h.spin_until(lambda: len(paths) == 1, DISCOVERY_S, "the latched reference path")
+    before, after = [circle_set(k) for k in range(5)], [circle_set(k) for k in range(5, 20)]
+    for m in before:
+        h.send_and_answer(m)
+    # 0.3° at 0.01 rad/s: five tracked steps of 0.001 rad and a last one of 0.000236 rad
+    target = math.radians(30.0 - 0.3)
+    (result,) = h.set_parameters([Parameter("reference_elevation", Parameter.Type.DOUBLE, target)])
+    assert result.successful, result.reason
+    for m in after:
+        h.send_and_answer(m)
+    law = make_controller("adaptive", params)
+    expected = [law.update(m) for m in before]
+    law.move_reference(elevation=target)
+    expected += [law.update(m) for m in after]
+    assert [u for _, u in h.steering] == [o.steering for o in expected]
+    assert _reference_stamps(h) == [m.stamp_ns for m in before + after]
+    # the path: at start-up, after the first moving set (stamp 5), and when the move ended (set 10)
+    h.spin_until(lambda: len(paths) == 3, ANSWER_S, "the moving reference path")
+    assert [conversions.path_from_msg(p)[0] for p in paths[1:]] == [after[0].stamp_ns, after[5].stamp_ns]
+    np.testing.assert_array_equal(conversions.path_from_msg(paths[2])[1], law.reference.sample(400))
+    assert law.reference.elevation == target and not law.reference_moving
+    diag = h.wait_diag(lambda s: s["values"].get("reference_moves") == "1" and s["values"]["reference_moving"] == "false",
+                       5.0, "the move counted and ended", start=0)[2]
+    assert diag["values"]["parameter_changes"] == "1"
+    assert len(paths) == 3
 
 
 def test_the_supervisor_model_is_read_once_and_flies_the_law_until_the_first_choice(harness, tmp_path):

@@ -101,6 +101,11 @@ class TrackingConfig(Config):
     reference_direction: str = param("thesis", choices=("thesis", "reversed"),
                                      doc="thesis: θ0 of (5.1), climbing through the crossing; reversed: θ0 + π, the same "
                                          "curve flown the other way, diving through the crossing (docs/results.md)")
+    reference_slew_rate: float = param(0.01, ge=0.0, le=1.0, unit="rad/s",
+                                       doc="a move of the reference in flight (move_reference; a change of "
+                                           "reference_azimuth/_elevation on the node) carries its start point "
+                                           "there at this angular speed, the law's state kept (0: at once, the "
+                                           "reference re-acquired)")
     steering_limit: float = param(0.015, gt=0.0, le=10.0, unit="rad", doc="magnitude limit on u")
     steering_rate_limit: float = param(0.05, gt=0.0, le=100.0, unit="rad/s", doc="rate limit on u")
     rate: float = param(10.0, gt=0.0, le=1000.0, unit="Hz",
@@ -179,7 +184,13 @@ class TrackingController:
     # ------------------------------------------------------------------ public API
     def reset(self) -> None:
         """Forget all state: command back to 0, reference re-acquired at the next sample,
-        estimator back to its initial weights."""
+        estimator back to its initial weights. A reference move under way ends where it was
+        going (the config's start point)."""
+        cfg = self.config
+        if (self.reference.azimuth, self.reference.elevation) != (cfg.reference_azimuth, cfg.reference_elevation):
+            self.reference = self.reference.moved(cfg.reference_azimuth, cfg.reference_elevation)
+        self._slew_target: tuple[float, float] | None = None
+        self._reacquire = False
         self._u = 0.0
         self._last_stamp: int | None = None  # last measurement answered (any status)
         self._last_command_ns: int | None = None  # time of the last command change/decision
@@ -199,6 +210,61 @@ class TrackingController:
         u = float(steering)
         if math.isfinite(u):
             self._u = min(max(u, -self._limit), self._limit)
+
+    def move_reference(self, azimuth: float | None = None, elevation: float | None = None) -> None:
+        """Move the figure eight in flight so that it starts at (``azimuth``, ``elevation``)
+        [rad] (None: keep that coordinate), keeping everything the law has learnt.
+
+        Thesis §6.2 asks for "smooth transitions between different regimes of operation": with
+        ``reference_slew_rate`` > 0 the start point travels there along a straight line in
+        (azimuth, elevation) at that angular speed on the sphere, one step per tracked sample,
+        and the curve is always the (5.1) figure eight of its current start
+        (:meth:`FigureEight.moved`); μ's rate counts the curve's own motion. With 0 the curve
+        moves at once and the reference is re-acquired at the next sample, as after a gap.
+        Before the first tracked sample the curve moves at once (there is no flight to carry
+        over). The target is validated as the config fields (``ConfigError`` naming the field)
+        and becomes :attr:`config`'s ``reference_azimuth``/``reference_elevation``; a move under
+        way is redirected.
+        """
+        cfg = self.config
+        target = cfg.replace(reference_azimuth=cfg.reference_azimuth if azimuth is None else float(azimuth),
+                             reference_elevation=cfg.reference_elevation if elevation is None else float(elevation))
+        self.config = target
+        goal = (target.reference_azimuth, target.reference_elevation)
+        if goal == (self.reference.azimuth, self.reference.elevation):
+            self._slew_target = None
+        elif target.reference_slew_rate > 0.0 and self._last_tracked_ns is not None:
+            self._slew_target = goal
+        else:  # at once; before the first sample there is nothing to carry over
+            self.reference = self.reference.moved(*goal)
+            self._slew_target = None
+            self._reacquire = self._last_tracked_ns is not None
+
+    @property
+    def reference_moving(self) -> bool:
+        """True while a :meth:`move_reference` is carrying the curve to its target."""
+        return self._slew_target is not None
+
+    def freeze_reference(self) -> None:
+        """Stop a move where the curve is now (a planner's copy of the law flies a frozen
+        curve: moving it costs ~2 ms a sample)."""
+        self._slew_target = None
+
+    def _slew(self, dt: float) -> FigureEight:
+        """Advance a reference move by ``dt`` [s]; returns the curve before the step."""
+        before = self.reference
+        az, el = before.azimuth, before.elevation
+        goal_az, goal_el = self._slew_target
+        distance = math.hypot((goal_az - az) * math.cos(el), goal_el - el)
+        step = self.config.reference_slew_rate * dt
+        if distance <= step:
+            az, el = goal_az, goal_el
+            self._slew_target = None
+        else:
+            f = step / distance
+            az, el = az + f * (goal_az - az), el + f * (goal_el - el)
+        self.reference = before.moved(az, el)
+        return before
 
     def observe_set_age(self, age_ns: int) -> None:
         """The set about to be answered arrived ``age_ns`` [ns] after its stamp (the caller's
@@ -296,9 +362,11 @@ class TrackingController:
         kin = smp.kin
         gdx, gdy, gdz = kin.gamma_dot
         ref = self.reference
-        stale = (self._last_tracked_ns is None
+        stale = (self._last_tracked_ns is None or self._reacquire
                  or smp.stamp_ns - self._last_tracked_ns > self._timeout_ns)
+        before = None  # the curve before this sample's step of a reference move
         if stale:
+            self._reacquire = False
             if self._last_tracked_ns is not None:
                 self._restart_law()
             heading = (gdx / kin.speed, gdy / kin.speed, gdz / kin.speed)
@@ -310,6 +378,9 @@ class TrackingController:
         else:
             dt = (smp.stamp_ns - self._last_tracked_ns) * 1e-9
             smp.dt = dt
+            if self._slew_target is not None:
+                before = self._slew(dt)
+                ref = self.reference
             # Heun's rule for ds_c/dt = γ̇·T_t(s_c) + k_s (γ − γ_t(s_c))·T_t(s_c), γ̇ and γ linear
             # between the samples (k_s = path_length_gain; 0 is Definition 4.2.1 exactly).
             s_pred = self._s + dt * self._q
@@ -332,6 +403,11 @@ class TrackingController:
         ny = gt[2] * tt[0] - gt[0] * tt[2]
         nz = gt[0] * tt[1] - gt[1] * tt[0]
         ddx, ddy, ddz = gdx - q * tt[0], gdy - q * tt[1], gdz - q * tt[2]
+        if before is not None:  # γ̇_t also has the curve's own motion: ∂γ_t/∂t at this s_c
+            g0 = before.evaluate(s)[0]
+            ddx -= (gt[0] - g0[0]) / smp.dt
+            ddy -= (gt[1] - g0[1]) / smp.dt
+            ddz -= (gt[2] - g0[2]) / smp.dt
         side = nx * dx + ny * dy + nz * dz
         if self.config.mu_definition == "lateral":
             # μ = n·d, dμ/dt = ṅ·d + n·ḋ with ṅ = −(ds_c/dt) κ_g T_t (κ_g of the reference).

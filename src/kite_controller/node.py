@@ -80,6 +80,11 @@ DIAGNOSTICS_PERIOD_S = 1.0
 #: but a hung worker costs the run 30 s per choice (counted in supervisor_late_plans) instead of
 #: stalling the lockstep for good (kite-fly gives up after 60 s without progress)
 SIM_TIME_PLAN_WAIT_S = 30.0
+#: While a reference move carries the curve, kite/controller/reference_path is re-sent at most
+#: this often [ns of set stamps] (and once more when the move ends).
+PATH_MOVE_PERIOD_NS = 1_000_000_000
+#: Parameters whose change alone moves the curve (move_reference) instead of rebuilding the law.
+_MOVE_FIELDS = frozenset({"reference_azimuth", "reference_elevation"})
 #: Without a measurement part for this long [ns of wall time] the node wakes for every
 #: message again (``/clock`` included, so the watchdog runs on time).
 _IDLE_NS = 250_000_000
@@ -275,7 +280,8 @@ class ControllerNode(LifecycleNode):
             "stale_commands": 0,  # steering messages published by the watchdog
             "output_guard": 0,  # non-finite / out-of-limit outputs replaced by the held command
             "callback_errors": 0,  # exceptions caught in callbacks (never fatal)
-            "parameter_changes": 0,  # accepted runtime changes (each rebuilds the controller)
+            "parameter_changes": 0,  # accepted runtime changes (each rebuilds the controller or moves the curve)
+            "reference_moves": 0,  # of those, changes of reference_azimuth/_elevation alone (the law kept)
             "sets_ignored_inactive": 0,  # complete sets that arrived while the node was not active
             "activations": 0,  # lifecycle activations (each starts a fresh controller)
         }
@@ -300,6 +306,7 @@ class ControllerNode(LifecycleNode):
         self._set_ages: collections.deque[int] = collections.deque(maxlen=100)
         self._stale = False
         self._answered = False  # the current controller has answered at least one set
+        self._moving = False  # a reference move is carrying the curve (re-send its path as it goes)
         self._level = None  # level of the last diagnostics published
         self._last_diag_clock: int | None = None
 
@@ -317,6 +324,7 @@ class ControllerNode(LifecycleNode):
         self._pub_reference_path = self.create_publisher(
             Path, topics.REFERENCE_PATH, qos.qos_profile(topics.REFERENCE_PATH))
         self._published_curve = None  # (azimuth, elevation, direction) of the last reference path sent
+        self._path_sent_stamp: int | None = None  # stamp of the set after which a moving curve was last sent
         types = {topics.POSITION: PointStamped, topics.VELOCITY: Vector3Stamped,
                  topics.ACCELERATION: Vector3Stamped, topics.APPARENT_WIND: Vector3Stamped,
                  topics.ATTITUDE: QuaternionStamped}
@@ -448,21 +456,36 @@ class ControllerNode(LifecycleNode):
         the measured set ages, see the docs)."""
         params = [self._coerce(p) for p in parameter_list]
         changes = {p.name: p.value for p in params if p.name in self._fields}
-        candidate = built = None
+        candidate = built = move = None
         if changes:
             try:
                 candidate = self._config.replace(**changes)
                 refusal = _node_refuses(candidate, self._models)
                 if refusal:
                     return SetParametersResult(successful=False, reason=refusal)
-                if candidate != self._config:  # build before storing: a refused value stores nothing
+                moved = {k for k in changes if getattr(candidate, k) != getattr(self._config, k)}
+                if moved and moved <= _MOVE_FIELDS:  # a move of the curve: the law flies on (thesis §6.2)
+                    move = (candidate.reference_azimuth, candidate.reference_elevation)
+                elif candidate != self._config:  # build before storing: a refused value stores nothing
                     built = _build(self._law, candidate, self._models, self._planner_for(candidate))
             except (ConfigError, TypeError) as exc:
                 return SetParametersResult(successful=False, reason=str(exc))
             except Exception as exc:  # noqa: BLE001 - a value the law cannot use must not kill the node
                 return SetParametersResult(successful=False, reason=f"controller cannot be built: {exc}")
         result = super().set_parameters_atomically(params)
-        if result.successful and built is not None:
+        if result.successful and move is not None:
+            self.counters["parameter_changes"] += 1
+            self.counters["reference_moves"] += 1
+            self._controller.move_reference(*move)
+            self._config = candidate
+            how = (f"at {candidate.reference_slew_rate:g} rad/s" if candidate.reference_slew_rate > 0.0
+                   else "at once (reference_slew_rate 0), re-acquired")
+            self.get_logger().info(f"reference moving to azimuth {move[0]:.4f} rad, elevation {move[1]:.4f} rad "
+                                   f"{how}; the law's state kept")
+            self._moving = True
+            self._path_sent_stamp = None
+            self._publish_reference_path()  # moved at once (slew rate 0, or no flight yet)
+        elif result.successful and built is not None:
             self.counters["parameter_changes"] += 1
             self.get_logger().info(f"parameters {', '.join(sorted(changes))} changed: controller rebuilt "
                                    "(state reset; the command in effect kept)")
@@ -500,6 +523,7 @@ class ControllerNode(LifecycleNode):
             # is dropped and counted
             self._controller.wait_limit_s = (SIM_TIME_PLAN_WAIT_S if self.get_parameter("use_sim_time").value
                                              else 0.0)
+        self._moving = False  # a rebuilt law starts on its config's curve
         self._publish_reference_path()
         self._timeout_ns = ns_from_seconds(config.measurement_timeout)
         self._sync.horizon_ns = self._timeout_ns
@@ -509,18 +533,23 @@ class ControllerNode(LifecycleNode):
                 self.destroy_timer(self._timer)
             self._timer = self.create_timer(period, self._on_tick)
 
-    def _publish_reference_path(self) -> None:
+    def _publish_reference_path(self, stamp: int | None = None) -> None:
         """Send the curve the controller now tracks on ``kite/controller/reference_path``
-        (latched), when it is not the one sent last: at start-up and after a parameter change
-        that moves it."""
+        (latched), when it is not the one sent last: at start-up, after a parameter change
+        that moves it, and while a reference move carries it (``stamp``: the set just answered;
+        then at most once per second of stamps, and when the move ends, stamped with the set)."""
         ref = self._controller.reference
         curve = (ref.azimuth, ref.elevation, ref.reverse)
         if curve == self._published_curve:
             return
+        if stamp is not None and (self._controller.reference_moving and self._path_sent_stamp is not None
+                                  and stamp - self._path_sent_stamp < PATH_MOVE_PERIOD_NS):
+            return
         points, tangents = ref.sample_with_tangents(topics.REFERENCE_PATH_POINTS)
-        self._pub_reference_path.publish(
-            conversions.cdr_reference_path(self.get_clock().now().nanoseconds, points, tangents))
+        header = self.get_clock().now().nanoseconds if stamp is None else stamp
+        self._pub_reference_path.publish(conversions.cdr_reference_path(header, points, tangents))
         self._published_curve = curve
+        self._path_sent_stamp = stamp  # the throttle counts set stamps only
 
     def _planner_for(self, config: TrackingConfig) -> ThreadPoolExecutor | None:
         """The background worker of a supervisor whose choices take effect later
@@ -659,6 +688,9 @@ class ControllerNode(LifecycleNode):
             self._stale = False
             self.get_logger().info(f"measurement sets are back (stamp {stamp} ns): tracking resumed")
         self._last_command = u
+        if self._moving:
+            self._moving = self._controller.reference_moving
+            self._publish_reference_path(stamp)
         self._maybe_publish_diagnostics()
 
     def _publish_steering(self, u: float) -> float:
@@ -767,6 +799,8 @@ class ControllerNode(LifecycleNode):
             "output_guard": c["output_guard"],
             "callback_errors": c["callback_errors"],
             "parameter_changes": c["parameter_changes"],
+            "reference_moves": c["reference_moves"],
+            "reference_moving": self._controller.reference_moving,
             "lifecycle_state": self._lifecycle,
             "sets_ignored_inactive": c["sets_ignored_inactive"],
             "activations": c["activations"],

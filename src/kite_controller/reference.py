@@ -44,6 +44,8 @@ REFERENCE_LENGTH: float = 4.0 / 3.0
 
 _RTOL = 1e-12
 _ATOL = 1e-13
+#: 4-point Gauss–Legendre nodes on [−1, 1] and weights (numpy.polynomial.legendre.leggauss(4))
+_GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(4)
 
 
 def _theta(s, amplitude, length, theta0):
@@ -133,8 +135,69 @@ class FigureEight:
         self._dw = (np.sin(th) * self.step).tolist()
         g = np.stack((np.cos(w) * np.cos(v), np.cos(w) * np.sin(v), np.sin(w)), axis=-1)
         self._gamma_table = g[:-1]  # one period, for closest-point search
-        self._gamma_list = [tuple(row) for row in self._gamma_table.tolist()]  # the same, for scalar use
+        self._gamma_rows = None  # the same as tuples, for scalar use (built when first needed)
         self._tangent_table = np.array([self.tangent(si) for si in s[:-1]])
+
+    def moved(self, azimuth: float, elevation: float) -> "FigureEight":
+        """The same figure eight started at (``azimuth``, ``elevation``) [rad]: a new object
+        (this one is unchanged, so a copy of the law flying on it in another thread is not
+        disturbed), built in about a millisecond instead of the constructor's ODE solve.
+
+        (5.1) fixes θ_t(s), so w(s) − w(0) = ∫ sin θ_t ds does not depend on the start and
+        only v needs recomputing: v(s) − v(0) = ∫ cos θ_t / cos w ds, by 4-point Gauss–Legendre
+        quadrature on every table interval with w Hermite-interpolated (its slope sin θ_t is
+        exact). The result agrees with ``FigureEight(azimuth, elevation)`` to ~1e-12 rad
+        (tested); θ0 is kept, since the closing θ0 is the same for every start (module
+        docstring). A move of the azimuth alone is exact: v shifts by a constant.
+        """
+        if not -0.5 * math.pi < elevation < 0.5 * math.pi:
+            raise ValueError(f"reference elevation {elevation!r} must lie strictly between −π/2 and π/2")
+        new = object.__new__(FigureEight)
+        new.__dict__.update({k: getattr(self, k) for k in
+                             ("amplitude", "length", "theta0", "reverse", "intervals", "step", "_k", "_s",
+                              "closure_error", "_dw")})
+        new.azimuth, new.elevation = float(azimuth), float(elevation)
+        s = self._s
+        w = np.asarray(self._w) + (new.elevation - self.elevation)
+        if new.elevation == self.elevation:
+            v = np.asarray(self._v) + (new.azimuth - self.azimuth)
+        else:
+            h = self.step
+            dw = np.asarray(self._dw)  # sin θ_t · h at the nodes, independent of the start
+            nodes = (1.0 + _GL_NODES) / 2.0  # on [0, 1]
+            t, t2 = nodes[:, None], nodes[:, None] ** 2
+            t3 = t2 * nodes[:, None]
+            w_nodes = ((2 * t3 - 3 * t2 + 1) * w[:-1] + (t3 - 2 * t2 + t) * dw[:-1]
+                       + (-2 * t3 + 3 * t2) * w[1:] + (t3 - t2) * dw[1:])
+            th_nodes = _theta(s[:-1] + h * t, self.amplitude, self.length, self.theta0)
+            increments = 0.5 * h * (_GL_WEIGHTS[:, None] * np.cos(th_nodes) / np.cos(w_nodes)).sum(axis=0)
+            v = np.concatenate(([0.0], np.cumsum(increments))) + new.azimuth
+            v[-1] = v[0]  # periodic, as the constructor's table (the quadrature closes to ~1e-15)
+        new._set_tables(v, w, np.cos(_theta(s, self.amplitude, self.length, self.theta0)))
+        return new
+
+    def _set_tables(self, v: np.ndarray, w: np.ndarray, cos_theta: np.ndarray) -> None:
+        """Lookup tables of :meth:`moved` from the nodes' (v, w); the tangent table is
+        computed vectorised (the constructor's per-point one agrees to rounding)."""
+        th = _theta(self._s, self.amplitude, self.length, self.theta0)
+        self._v = v.tolist()
+        self._w = w.tolist()
+        self._dv = (cos_theta / np.cos(w) * self.step).tolist()
+        sv, cv, sw, cw = np.sin(v), np.cos(v), np.sin(w), np.cos(w)
+        g = np.stack((cw * cv, cw * sv, sw), axis=-1)
+        self._gamma_table = g[:-1]
+        self._gamma_rows = None
+        st = np.sin(th)
+        self._tangent_table = np.stack((-cos_theta * sv - st * cv * sw, cos_theta * cv - st * sv * sw, st * cw),
+                                       axis=-1)[:-1]
+
+    @property
+    def _gamma_list(self) -> list[tuple[float, float, float]]:
+        """The table's points as tuples of floats (scalar arithmetic on them is ~10× faster than
+        on NumPy rows); built at the first use, which a moved reference may never reach."""
+        if self._gamma_rows is None:
+            self._gamma_rows = [tuple(row) for row in self._gamma_table.tolist()]
+        return self._gamma_rows
 
     # ------------------------------------------------------------------ scalar lookups
     def theta(self, s: float) -> float:

@@ -1,0 +1,127 @@
+"""Moving the figure eight in flight (thesis §6.2, smooth transitions): FigureEight.moved and
+TrackingController.move_reference (pure, no ROS)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from kite_controller import AdaptiveControllerConfig, PIControllerConfig, make_controller
+from kite_controller.reference import FigureEight
+from kite_msgs_py.config import ConfigError
+
+from scripted_kite import circle_set
+
+
+@pytest.fixture(scope="module")
+def ref():
+    return FigureEight()
+
+
+S = np.linspace(0.0, 4.0 / 3.0, 501)
+
+
+@pytest.mark.parametrize("azimuth_deg, elevation_deg", [(0.0, 25.0), (-12.0, 35.5), (7.0, 30.0), (0.0, 14.0)])
+def test_a_moved_curve_is_the_figure_eight_built_at_the_new_start(ref, azimuth_deg, elevation_deg):
+    az, el = math.radians(azimuth_deg), math.radians(elevation_deg)
+    moved, built = ref.moved(az, el), FigureEight(az, el)
+    assert (moved.azimuth, moved.elevation) == (az, el)
+    for s in S:
+        g, t, th, dth = moved.evaluate(s)
+        g2, t2, th2, dth2 = built.evaluate(s)
+        assert np.max(np.abs(np.subtract(g, g2))) < 2e-11 and np.max(np.abs(np.subtract(t, t2))) < 2e-11
+        # (5.1) fixes θ_t(s) for every start; the closing θ0 is A − π/2 for all of them, which
+        # the constructor's root finding (DOP853 at rtol 1e-12) gives to ~1e-12
+        assert th == pytest.approx(th2, abs=5e-12) and dth == dth2
+    assert np.max(np.abs(moved._tangent_table - built._tangent_table)) < 2e-11
+    # closes on itself, and the search finds its points
+    assert np.linalg.norm(moved.gamma(0.0) - moved.gamma(moved.length)) < 1e-12
+    assert moved.closest(built.gamma(0.3), built.tangent(0.3), 0.05) == pytest.approx(0.3, abs=1e-9)
+    assert moved.segment_distance(100, built.gamma(100 * built.step)) < 1e-10
+
+
+def test_an_azimuth_move_is_a_rotation_about_the_vertical_and_leaves_the_original_alone(ref):
+    before = [ref.evaluate(s) for s in S]
+    moved = ref.moved(0.2, ref.elevation)
+    c, s_ = math.cos(0.2), math.sin(0.2)
+    rot = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+    for s, (g, t, _, _) in zip(S, before):
+        assert np.allclose(moved.gamma(s), rot @ g, atol=1e-14, rtol=0)
+        assert np.allclose(moved.tangent(s), rot @ t, atol=1e-14, rtol=0)
+    assert [ref.evaluate(s) for s in S] == before  # a new object: the old curve is untouched
+    with pytest.raises(ValueError, match="elevation"):
+        ref.moved(0.0, 2.0)
+
+
+def _fly(ctrl, sets):
+    return [ctrl.update(m) for m in sets]
+
+
+def test_a_slewed_move_carries_the_start_point_at_the_slew_rate_and_keeps_the_law():
+    cfg = AdaptiveControllerConfig(reference_slew_rate=0.01)
+    ctrl = make_controller("adaptive", cfg)
+    _fly(ctrl, [circle_set(k) for k in range(5)])
+    weights = ctrl._weights().copy()
+    s_before = ctrl._s
+    target = math.radians(29.5)  # 0.00873 rad below: the slew takes 9 samples of 0.1 s (0.001 rad each)
+    ctrl.move_reference(elevation=target)
+    assert ctrl.reference_moving and ctrl.config.reference_elevation == target
+    assert ctrl.config == cfg.replace(reference_elevation=target)
+    assert np.array_equal(ctrl._weights(), weights) and ctrl._s == s_before  # nothing reset
+    elevations = []
+    for k in range(5, 16):
+        out = ctrl.update(circle_set(k))
+        assert out.ok
+        elevations.append(ctrl.reference.elevation)
+    steps = np.diff([math.radians(30.0), *elevations])
+    assert np.allclose(steps[:8], -0.001, rtol=0, atol=1e-12)  # rate × dt, tracked sample by sample
+    assert elevations[8:] == [target] * 3 and not ctrl.reference_moving
+    # the law was not restarted: the estimator interval and s_c ran on through the move
+    assert all(math.isfinite(o) for o in (ctrl._s, out.corrected_path_length))
+
+
+def test_a_move_at_once_reacquires_the_reference_at_the_next_sample():
+    ctrl = make_controller("pi", PIControllerConfig(reference_slew_rate=0.0))
+    _fly(ctrl, [circle_set(k) for k in range(5)])
+    ctrl.move_reference(azimuth=math.radians(5.0))
+    assert not ctrl.reference_moving and ctrl.reference.azimuth == math.radians(5.0)
+    m = circle_set(5)
+    out = ctrl.update(m)
+    gamma = m.position / np.linalg.norm(m.position)
+    heading = m.velocity / np.linalg.norm(m.velocity)
+    s = ctrl.reference.closest(gamma, heading, ctrl.config.acquire_heading_weight)
+    assert out.corrected_path_length % ctrl.reference.length == pytest.approx(s, abs=1e-12)
+
+
+def test_mu_rate_counts_the_curve_s_own_motion():
+    """dμ/dt of the telemetry against the central difference of μ, on a kite flying past a
+    curve that is being moved: they agree to O(dt²) only with ∂γ_t/∂t in dμ/dt."""
+    cfg = PIControllerConfig(reference_slew_rate=0.02, path_length_gain=0.0, reference_elevation=math.radians(31.0))
+    ctrl = make_controller("pi", cfg)
+    dt = 0.02
+    sets = [circle_set(k, dt=dt) for k in range(40)]
+    outs = _fly(ctrl, sets[:10])
+    ctrl.move_reference(elevation=math.radians(36.0))  # 0.087 rad at 0.02 rad/s: moving throughout
+    outs += _fly(ctrl, sets[10:])
+    assert ctrl.reference_moving
+    mu = np.array([o.signed_tracking_error for o in outs])
+    rate = np.array([o.signed_tracking_error_rate for o in outs])
+    central = (mu[2:] - mu[:-2]) / (2 * dt)
+    moving = slice(11, 37)  # central differences wholly inside the move
+    assert np.max(np.abs(central[moving] - rate[1:-1][moving])) < 2e-4
+    # the curve's motion is ~0.02 rad/s across the kite's path: without it dμ/dt would be off by that
+    assert np.max(np.abs(central[moving])) > 0.01
+
+
+def test_move_reference_validates_like_the_config_and_reset_lands_on_the_target():
+    ctrl = make_controller("adaptive", {})
+    with pytest.raises(ConfigError, match="reference_elevation"):
+        ctrl.move_reference(elevation=1.4)
+    assert ctrl.config.reference_elevation == math.radians(30.0) and not ctrl.reference_moving
+    _fly(ctrl, [circle_set(k) for k in range(3)])
+    ctrl.move_reference(azimuth=0.1)
+    ctrl.update(circle_set(3))
+    assert ctrl.reference_moving and 0.0 < ctrl.reference.azimuth < 0.1
+    ctrl.reset()
+    assert (ctrl.reference.azimuth, ctrl.reference.elevation) == (0.1, math.radians(30.0))
+    assert not ctrl.reference_moving
