@@ -597,7 +597,7 @@ def exp_reference_move(pool) -> dict:
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for ax, (move, coordinate, degrees) in zip(axes, MOVES[:1] + MOVES[2:3]):
-        for mode, style in (("rebuild", "C3"), ("slew 0.01 rad/s", "C0")):
+        for mode, style in (("rebuild", "C3"), ("slew 0.005 rad/s", "C0")):
             run = next(r for (m, md, s), r in zip(keys, runs) if (m, md, s) == (move, mode, 0))
             ser = run["series"]
             w = (ser["t"] >= MOVE_AT - 10.0) & (ser["t"] < MOVE_AT + MOVE_WINDOW)

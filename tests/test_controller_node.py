@@ -623,11 +623,11 @@ def test_a_reference_move_in_flight_keeps_the_law_and_sends_the_moving_curve(har
     paths = []
     h.node.create_subscription(PathMsg, topics.REFERENCE_PATH, paths.append, qos.qos_profile(topics.REFERENCE_PATH))
     h.spin_until(lambda: len(paths) == 1, DISCOVERY_S, "the latched reference path")
-    before, after = [circle_set(k) for k in range(5)], [circle_set(k) for k in range(5, 20)]
+    before, after = [circle_set(k) for k in range(5)], [circle_set(k) for k in range(5, 25)]
     for m in before:
         h.send_and_answer(m)
-    # 0.3° at 0.01 rad/s: five tracked steps of 0.001 rad and a last one of 0.000236 rad
-    target = math.radians(30.0 - 0.3)
+    # 0.5° at the default 0.005 rad/s: 17 tracked steps of 0.0005 rad and a last one of 0.000227 rad
+    target = math.radians(30.0 - 0.5)
     (result,) = h.set_parameters([Parameter("reference_elevation", Parameter.Type.DOUBLE, target)])
     assert result.successful, result.reason
     for m in after:
@@ -638,15 +638,16 @@ def test_a_reference_move_in_flight_keeps_the_law_and_sends_the_moving_curve(har
     expected += [law.update(m) for m in after]
     assert [u for _, u in h.steering] == [o.steering for o in expected]
     assert _reference_stamps(h) == [m.stamp_ns for m in before + after]
-    # the path: at start-up, after the first moving set (stamp 5), and when the move ended (set 10)
-    h.spin_until(lambda: len(paths) == 3, ANSWER_S, "the moving reference path")
-    assert [conversions.path_from_msg(p)[0] for p in paths[1:]] == [after[0].stamp_ns, after[5].stamp_ns]
-    np.testing.assert_array_equal(conversions.path_from_msg(paths[2])[1], law.reference.sample(400))
+    # the path: at start-up, after the first moving set (set 5), a second of stamps later (set 15)
+    # and when the move ended (set 22)
+    h.spin_until(lambda: len(paths) == 4, ANSWER_S, "the moving reference path")
+    assert [conversions.path_from_msg(p)[0] for p in paths[1:]] == [after[k].stamp_ns for k in (0, 10, 17)]
+    np.testing.assert_array_equal(conversions.path_from_msg(paths[3])[1], law.reference.sample(400))
     assert law.reference.elevation == target and not law.reference_moving
     diag = h.wait_diag(lambda s: s["values"].get("reference_moves") == "1" and s["values"]["reference_moving"] == "false",
                        5.0, "the move counted and ended", start=0)[2]
     assert diag["values"]["parameter_changes"] == "1"
-    assert len(paths) == 3
+    assert len(paths) == 4
 
 
 def test_the_supervisor_model_is_read_once_and_flies_the_law_until_the_first_choice(harness, tmp_path):

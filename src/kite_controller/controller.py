@@ -101,7 +101,7 @@ class TrackingConfig(Config):
     reference_direction: str = param("thesis", choices=("thesis", "reversed"),
                                      doc="thesis: θ0 of (5.1), climbing through the crossing; reversed: θ0 + π, the same "
                                          "curve flown the other way, diving through the crossing (docs/results.md)")
-    reference_slew_rate: float = param(0.01, ge=0.0, le=1.0, unit="rad/s",
+    reference_slew_rate: float = param(0.005, ge=0.0, le=1.0, unit="rad/s",
                                        doc="a move of the reference in flight (move_reference; a change of "
                                            "reference_azimuth/_elevation on the node) carries its start point "
                                            "there at this angular speed, the law's state kept (0: at once, the "
