@@ -521,25 +521,33 @@ MOVE_WINDOW = 30.0  # s: the transition window [MOVE_AT, MOVE_AT + MOVE_WINDOW)
 #: (name, coordinate, new value [deg]) of the moves from the default start (0°, 30°)
 MOVES = (("elevation 30° → 25°", "elevation", 25.0), ("elevation 30° → 35°", "elevation", 35.0),
          ("azimuth 0° → +10°", "azimuth", 10.0), ("azimuth 0° → −10°", "azimuth", -10.0))
-#: how the move is made: the node's way before the tenth session (a fresh law on the new curve,
-#: continued from the last command), at once with the law kept (slew rate 0), and slewed
-MOVE_MODES = (("rebuild", None), ("at once", 0.0), ("slew 0.005 rad/s", 0.005), ("slew 0.01 rad/s", 0.01),
-              ("slew 0.02 rad/s", 0.02))
+#: how the move is made, and the controller settings of the run: the node's way before the tenth
+#: session (a fresh law on the new curve, continued from the last command, acquiring the curve
+#: where it is), the same rebuild acquiring it by a move through the kite (the tenth session's
+#: default for a law that starts far from its curve), at once with the law kept (slew rate 0),
+#: and slewed (move_reference)
+MOVE_MODES = (("rebuild, acquired where it is", "rebuild", {"acquire_move_distance": 10.0}),
+              ("rebuild, acquired by a move", "rebuild", {}),
+              ("at once", "move", {"reference_slew_rate": 0.0}),
+              ("slew 0.005 rad/s", "move", {"reference_slew_rate": 0.005}),
+              ("slew 0.01 rad/s", "move", {"reference_slew_rate": 0.01}),
+              ("slew 0.02 rad/s", "move", {"reference_slew_rate": 0.02}))
 
 
-def fly_move(job: tuple[dict, str, float, float | None]) -> dict:
+def fly_move(job: tuple[dict, str, float, str, dict]) -> dict:
     """One run with a reference move at MOVE_AT: J and the largest paired error over the
     transition window and over the rest of the run, after the move."""
     from kite_controller import make_controller
     from kite_sim.runner import ClosedLoop, SimulationConfig
 
-    d, coordinate, degrees, slew_rate = job
+    d, coordinate, degrees, how, settings = job
     cl = ClosedLoop(SimulationConfig.from_dict(d))
     cl.advance_to(int(MOVE_AT * 1e9))
     law = cl.controller
     value = math.radians(degrees)
-    if slew_rate is None:  # what a parameter change did before: rebuild, keep only the command
-        fresh = make_controller(d["simulation"]["controller"], law.config.replace(**{f"reference_{coordinate}": value}))
+    if how == "rebuild":  # a fresh law on the new curve, as a parameter change made it before
+        fresh = make_controller(d["simulation"]["controller"],
+                                law.config.replace(**{f"reference_{coordinate}": value, **settings}))
         fresh.continue_from(law.steering)
         cl.controller = fresh
     else:
@@ -554,6 +562,17 @@ def fly_move(job: tuple[dict, str, float, float | None]) -> dict:
         w = (t >= lo) & (t < hi)
         out[f"{name}_mean_tracking_error"] = float(err[w].mean()) if w.any() else None
         out[f"{name}_max_tracking_error"] = float(err[w].max()) if w.any() else None
+    # against the same curve for every way of moving: the target, from the move on
+    from kite_sim.analysis import cross_track_errors
+
+    target = cl.controller.reference
+    cfg = cl.controller.config
+    if (target.azimuth, target.elevation) != (cfg.reference_azimuth, cfg.reference_elevation):
+        target = target.moved(cfg.reference_azimuth, cfg.reference_elevation)
+    after_move = t >= MOVE_AT
+    to_target = cross_track_errors(np.array(rec.gamma)[after_move], target)
+    out["transition_target_distance_mean"] = float(np.mean(to_target[t[after_move] < MOVE_AT + MOVE_WINDOW]))
+    out["target_reached_s"] = _reached(t[after_move] - MOVE_AT, to_target)
     u = np.array(rec.steering)
     w = (t >= MOVE_AT) & (t < MOVE_AT + MOVE_WINDOW)
     out["transition_at_limit_fraction"] = float(np.mean(np.abs(u[w]) >= law.config.steering_limit - 1e-12)) if w.any() else None
@@ -561,13 +580,33 @@ def fly_move(job: tuple[dict, str, float, float | None]) -> dict:
     return out
 
 
+REACHED_DISTANCE = 0.02  # on the unit sphere (6 m at 300 m)
+REACHED_HOLD = 10.0  # s
+
+
+def _reached(t: np.ndarray, distance: np.ndarray) -> float | None:
+    """First time [s after the move] from which the kite stays within REACHED_DISTANCE of the
+    target curve for REACHED_HOLD seconds (None: not in the run)."""
+    close = distance < REACHED_DISTANCE
+    start = None
+    for k in range(len(t)):
+        if not close[k]:
+            start = None
+        elif start is None:
+            start = k
+        if start is not None and t[k] - t[start] >= REACHED_HOLD:
+            return float(t[start])
+    return None
+
+
 def _move_stats(runs: list[dict]) -> dict:
     done = [r for r in runs if r["status"] == "completed"]
     stats = {"runs": len(runs), "completed": len(done)}
     for key in ("transition_mean_tracking_error", "transition_max_tracking_error", "after_mean_tracking_error",
-                "transition_at_limit_fraction"):
+                "transition_at_limit_fraction", "transition_target_distance_mean", "target_reached_s"):
         vals = [r[key] for r in done if r[key] is not None]
         stats[f"{key}_mean"] = float(np.mean(vals)) if vals else None
+    stats["target_reached"] = sum(r["target_reached_s"] is not None for r in done)
     vals = [r["transition_max_tracking_error"] for r in done if r["transition_max_tracking_error"] is not None]
     stats["transition_max_tracking_error_worst"] = float(np.max(vals)) if vals else None
     return stats
@@ -579,17 +618,18 @@ def exp_reference_move(pool) -> dict:
     duration = MOVE_AT + 2 * MOVE_WINDOW
     jobs, keys = [], []
     for move, coordinate, degrees in MOVES:
-        for mode, rate in MOVE_MODES:
-            ctrl = {} if rate is None else {"reference_slew_rate": rate}
+        for mode, how, settings in MOVE_MODES:
+            ctrl = settings if how == "move" else {}
             for seed in [0, *SEEDS]:
-                jobs.append((_config(duration=duration, seed=seed, turbulence=seed > 0, ctrl=ctrl), coordinate, degrees, rate))
+                jobs.append((_config(duration=duration, seed=seed, turbulence=seed > 0, ctrl=ctrl), coordinate, degrees,
+                             how, settings))
                 keys.append((move, mode, seed))
     runs = pool.map(fly_move, jobs)
     out: dict = {"move_at_s": MOVE_AT, "transition_window_s": MOVE_WINDOW, "duration_s": duration,
                  "seeds": SEEDS, "turbulence": TURBULENCE}
     for move, _, _ in MOVES:
         out[move] = {}
-        for mode, _ in MOVE_MODES:
+        for mode, _, _ in MOVE_MODES:
             calm = next(r for (m, md, s), r in zip(keys, runs) if (m, md, s) == (move, mode, 0))
             gusty = [r for (m, md, s), r in zip(keys, runs) if m == move and md == mode and s > 0]
             out[move][mode] = {"calm": {k: v for k, v in calm.items() if k != "series"},
@@ -597,7 +637,7 @@ def exp_reference_move(pool) -> dict:
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for ax, (move, coordinate, degrees) in zip(axes, MOVES[:1] + MOVES[2:3]):
-        for mode, style in (("rebuild", "C3"), ("slew 0.005 rad/s", "C0")):
+        for mode, style in (("rebuild, acquired where it is", "C3"), ("slew 0.01 rad/s", "C0")):
             run = next(r for (m, md, s), r in zip(keys, runs) if (m, md, s) == (move, mode, 0))
             ser = run["series"]
             w = (ser["t"] >= MOVE_AT - 10.0) & (ser["t"] < MOVE_AT + MOVE_WINDOW)

@@ -573,6 +573,10 @@ def test_a_parameter_change_in_flight_moves_on_from_the_last_command(harness, de
     blind.continue_from(last)
     old = make_controller("adaptive", params)
     assert [old.update(m).steering for m in before] == [u for _, u in h.steering[:len(before)]]
+    # the old law acquired its curve by moving it through the kite: the new ones carry it on
+    assert old.acquisition_moves == 1
+    fresh.continue_reference(old.reference)
+    blind.continue_reference(old.reference)
     effective, in_flight = old.commands_in_flight(before[-1].stamp_ns)
     # D = 0.3 s: all four commands act at or after the last stamp (one acting at it is not in it)
     assert len(in_flight) == (4 if dead_time else 0)
@@ -607,8 +611,19 @@ def test_the_reference_path_is_latched_and_sent_again_only_when_the_curve_moves(
     moved = conversions.path_from_msg(paths[1])[1]
     np.testing.assert_array_equal(moved, FigureEight().moved(0.0, 0.45).sample(400))
     np.testing.assert_allclose(moved, FigureEight(elevation=0.45).sample(400), rtol=0, atol=1e-11)
-    h.send_and_answer(circle_set(0))  # the node answers on: nothing else was sent meanwhile
-    assert len(paths) == 2
+    # the scripted kite flies 4.6° above the moved curve: the law acquires it by moving it through
+    # the kite (acquire_move_distance), and the node sends the curve it now tracks, with the set's stamp
+    law = make_controller("adaptive", {})
+    law.move_reference(elevation=0.45)  # as the node did: before any set, at once
+    law.update(circle_set(0))
+    h.send_and_answer(circle_set(0))
+    h.spin_until(lambda: len(paths) == 3, ANSWER_S, "the curve moved through the kite")
+    assert law.reference_moving and conversions.path_from_msg(paths[2])[0] == circle_set(0).stamp_ns
+    np.testing.assert_array_equal(conversions.path_from_msg(paths[2])[1], law.reference.sample(400))
+    h.send_and_answer(circle_set(1))  # 0.1 s later, moving on: not sent again within a second of stamps
+    for _ in range(50):
+        h.executor.spin_once(timeout_sec=0.01)
+    assert len(paths) == 3
 
 
 def test_a_reference_move_in_flight_keeps_the_law_and_sends_the_moving_curve(harness):
@@ -618,7 +633,8 @@ def test_a_reference_move_in_flight_keeps_the_law_and_sends_the_moving_curve(har
     second of stamps and when it arrives."""
     from nav_msgs.msg import Path as PathMsg
 
-    params = {"measurement_timeout": 2.0}
+    # acquired where it is (the scripted circle passes 0.02 rad from the curve): only this move
+    params = {"measurement_timeout": 2.0, "acquire_move_distance": 10.0, "reference_slew_rate": 0.005}
     h = harness(params)
     paths = []
     h.node.create_subscription(PathMsg, topics.REFERENCE_PATH, paths.append, qos.qos_profile(topics.REFERENCE_PATH))
@@ -626,7 +642,7 @@ def test_a_reference_move_in_flight_keeps_the_law_and_sends_the_moving_curve(har
     before, after = [circle_set(k) for k in range(5)], [circle_set(k) for k in range(5, 25)]
     for m in before:
         h.send_and_answer(m)
-    # 0.5° at the default 0.005 rad/s: 17 tracked steps of 0.0005 rad and a last one of 0.000227 rad
+    # 0.5° at 0.005 rad/s: 17 tracked steps of 0.0005 rad and a last one of 0.000227 rad
     target = math.radians(30.0 - 0.5)
     (result,) = h.set_parameters([Parameter("reference_elevation", Parameter.Type.DOUBLE, target)])
     assert result.successful, result.reason
@@ -648,6 +664,44 @@ def test_a_reference_move_in_flight_keeps_the_law_and_sends_the_moving_curve(har
                        5.0, "the move counted and ended", start=0)[2]
     assert diag["values"]["parameter_changes"] == "1"
     assert len(paths) == 4
+
+
+def test_during_a_move_a_new_slew_rate_is_taken_in_flight_and_a_rebuild_carries_the_curve_on(harness):
+    """Mid-move, reference_slew_rate alone is handed to the flying law (retarget), and a
+    steering_limit change rebuilds the law on the curve where it is, which then moves on: the
+    node's commands are those of library laws doing the same, and the curve never jumps."""
+    params = {"measurement_timeout": 2.0, "acquire_move_distance": 10.0, "reference_slew_rate": 0.005}
+    h = harness(params)
+    sets = [circle_set(k) for k in range(20)]
+    target = math.radians(29.0)
+    law = make_controller("adaptive", params)
+    expected, starts = [], []
+    for k, m in enumerate(sets):
+        if k == 4:
+            (result,) = h.set_parameters([Parameter("reference_elevation", Parameter.Type.DOUBLE, target)])
+            assert result.successful, result.reason
+            law.move_reference(elevation=target)
+        elif k == 8:
+            (result,) = h.set_parameters([Parameter("reference_slew_rate", Parameter.Type.DOUBLE, 0.01)])
+            assert result.successful, result.reason
+            law.retarget(law.config.replace(reference_slew_rate=0.01))
+        elif k == 12:
+            (result,) = h.set_parameters([Parameter("steering_limit", Parameter.Type.DOUBLE, 0.012)])
+            assert result.successful, result.reason
+            fresh = make_controller("adaptive", law.config.replace(steering_limit=0.012))
+            fresh.continue_from(expected[-1].steering)
+            fresh.continue_reference(law.reference)
+            law = fresh
+        h.send_and_answer(m)
+        expected.append(law.update(m))
+        starts.append(law.reference.elevation)
+        if k == 14:
+            assert law.reference_moving  # 4 steps of 0.0005 and 6 of 0.001 (one an acquisition): still going
+    assert [u for _, u in h.steering] == [o.steering for o in expected]
+    # the curve's start moves by at most one slew step a sample, the rebuild included
+    assert np.max(np.abs(np.diff([math.radians(30.0), *starts]))) <= 0.001 + 1e-12
+    diag = h.wait_diag(lambda s: s["values"].get("parameter_changes") == "3", 5.0, "three changes", start=0)[2]
+    assert diag["values"]["reference_moves"] == "1"
 
 
 def test_the_supervisor_model_is_read_once_and_flies_the_law_until_the_first_choice(harness, tmp_path):

@@ -18,8 +18,12 @@ def test_defaults():
     assert (c.steering_limit, c.steering_rate_limit, c.rate) == (0.015, 0.05, 10.0)
 
 
+#: these tests put the kite off the curve on purpose: acquire it there, do not move the curve to it
+HERE = {"acquire_heading_weight": 0.0, "acquire_move_distance": 10.0}
+
+
 def first_output(v, w, theta, **cfg):
-    c = make_controller("pi", dict(cfg, acquire_heading_weight=0.0))
+    c = make_controller("pi", dict(cfg, **HERE))
     return c, c.update(sphere_measurement(0, v, w, theta, 0.1))
 
 
@@ -30,7 +34,7 @@ def test_sign_is_stabilising():
     g, t, th, _ = ref.evaluate(s)
     v, w = geo.azimuth_elevation(np.array(g))
     # on the reference, heading turned counter-clockwise (θ > θ_t): steer clockwise (u < 0)
-    c = PIController(PIControllerConfig(acquire_heading_weight=0.0))
+    c = PIController(PIControllerConfig(**HERE))
     out = c.update(sphere_measurement(0, v, w, th + 0.05, 0.1))
     assert out.turning_angle > out.reference_turning_angle
     assert out.steering < 0
@@ -40,7 +44,7 @@ def test_sign_is_stabilising():
     p = np.array(g) + 0.01 * n
     p /= np.linalg.norm(p)
     v, w = geo.azimuth_elevation(p)
-    c = PIController(PIControllerConfig(acquire_heading_weight=0.0))
+    c = PIController(PIControllerConfig(**HERE))
     e1, e2 = geo.tangent_basis(v, w)
     theta = math.atan2(float(np.dot(t, e2)), float(np.dot(t, e1)))
     out = c.update(sphere_measurement(0, v, w, theta, 0.1))

@@ -58,7 +58,8 @@ def _fly(ctrl, sets):
 
 
 def test_a_slewed_move_carries_the_start_point_at_the_slew_rate_and_keeps_the_law():
-    cfg = AdaptiveControllerConfig(reference_slew_rate=0.01)
+    # acquired where it is (the scripted circle passes 0.02 rad from the curve), not moved to it
+    cfg = AdaptiveControllerConfig(reference_slew_rate=0.01, acquire_move_distance=10.0)
     ctrl = make_controller("adaptive", cfg)
     _fly(ctrl, [circle_set(k) for k in range(5)])
     weights = ctrl._weights().copy()
@@ -68,6 +69,10 @@ def test_a_slewed_move_carries_the_start_point_at_the_slew_rate_and_keeps_the_la
     assert ctrl.reference_moving and ctrl.config.reference_elevation == target
     assert ctrl.config == cfg.replace(reference_elevation=target)
     assert np.array_equal(ctrl._weights(), weights) and ctrl._s == s_before  # nothing reset
+    def restarted():
+        pytest.fail("the law was reset or restarted by the move")
+
+    ctrl._reset_law = ctrl._restart_law = restarted  # a move must not reach either
     elevations = []
     for k in range(5, 16):
         out = ctrl.update(circle_set(k))
@@ -76,8 +81,6 @@ def test_a_slewed_move_carries_the_start_point_at_the_slew_rate_and_keeps_the_la
     steps = np.diff([math.radians(30.0), *elevations])
     assert np.allclose(steps[:8], -0.001, rtol=0, atol=1e-12)  # rate × dt, tracked sample by sample
     assert elevations[8:] == [target] * 3 and not ctrl.reference_moving
-    # the law was not restarted: the estimator interval and s_c ran on through the move
-    assert all(math.isfinite(o) for o in (ctrl._s, out.corrected_path_length))
 
 
 def test_a_move_at_once_reacquires_the_reference_at_the_next_sample():
@@ -96,7 +99,8 @@ def test_a_move_at_once_reacquires_the_reference_at_the_next_sample():
 def test_mu_rate_counts_the_curve_s_own_motion():
     """dμ/dt of the telemetry against the central difference of μ, on a kite flying past a
     curve that is being moved: they agree to O(dt²) only with ∂γ_t/∂t in dμ/dt."""
-    cfg = PIControllerConfig(reference_slew_rate=0.02, path_length_gain=0.0, reference_elevation=math.radians(31.0))
+    cfg = PIControllerConfig(reference_slew_rate=0.02, path_length_gain=0.0, reference_elevation=math.radians(31.0),
+                             acquire_move_distance=10.0)
     ctrl = make_controller("pi", cfg)
     dt = 0.02
     sets = [circle_set(k, dt=dt) for k in range(40)]
@@ -114,7 +118,7 @@ def test_mu_rate_counts_the_curve_s_own_motion():
 
 
 def test_move_reference_validates_like_the_config_and_reset_lands_on_the_target():
-    ctrl = make_controller("adaptive", {})
+    ctrl = make_controller("adaptive", {"acquire_move_distance": 10.0})
     with pytest.raises(ConfigError, match="reference_elevation"):
         ctrl.move_reference(elevation=1.4)
     assert ctrl.config.reference_elevation == math.radians(30.0) and not ctrl.reference_moving
@@ -125,3 +129,95 @@ def test_move_reference_validates_like_the_config_and_reset_lands_on_the_target(
     ctrl.reset()
     assert (ctrl.reference.azimuth, ctrl.reference.elevation) == (0.1, math.radians(30.0))
     assert not ctrl.reference_moving
+
+
+def test_far_from_the_curve_the_law_acquires_it_through_the_kite_and_carries_it_home():
+    """Acquisition farther than acquire_move_distance (here a fresh law on a kite 0.02 rad off
+    its curve): the curve is moved so that γ_t(s_c) is the kite's γ and θ_t keeps (5.1), then
+    carried back to the config's start at the slew rate."""
+    cfg = AdaptiveControllerConfig()
+    ctrl = make_controller("adaptive", cfg)
+    m = circle_set(0)
+    gamma = m.position / np.linalg.norm(m.position)
+    heading = m.velocity / np.linalg.norm(m.velocity)
+    home = FigureEight()
+    s_home = home.closest(gamma, heading, cfg.acquire_heading_weight)
+    assert np.linalg.norm(home.gamma(s_home) - gamma) > cfg.acquire_move_distance
+    out = ctrl.update(m)
+    assert np.allclose(out.reference, gamma, rtol=0, atol=1e-12) and abs(out.signed_tracking_error) < 1e-12
+    assert out.corrected_path_length == s_home and out.reference_turning_angle == home.theta(s_home)
+    assert ctrl.reference_moving and ctrl.config == cfg  # the config's curve is where it goes
+    distance = math.hypot((ctrl.reference.azimuth - cfg.reference_azimuth) * math.cos(ctrl.reference.elevation),
+                          ctrl.reference.elevation - cfg.reference_elevation)
+    steps = math.ceil(distance / (cfg.reference_slew_rate * 0.1))
+    for k in range(1, steps + 1):
+        assert ctrl.reference_moving
+        ctrl.update(circle_set(k))
+    assert not ctrl.reference_moving
+    assert (ctrl.reference.azimuth, ctrl.reference.elevation) == (cfg.reference_azimuth, cfg.reference_elevation)
+
+
+def test_near_the_curve_or_without_a_slew_the_acquisition_does_not_move_it():
+    m = circle_set(0)
+    for cfg in (AdaptiveControllerConfig(acquire_move_distance=0.05), AdaptiveControllerConfig(reference_slew_rate=0.0)):
+        ctrl = make_controller("adaptive", cfg)
+        ctrl.update(m)
+        assert not ctrl.reference_moving and (ctrl.reference.azimuth, ctrl.reference.elevation) == (0.0, math.radians(30.0))
+
+
+def test_a_kite_beyond_the_elevations_a_start_may_have_is_acquired_on_the_nearest_allowed_curve():
+    """A kite at 80° (a start at most just below 1.3 rad, 74.5°): the curve's start is put at the
+    top of its range, finite, and carried home from there."""
+    ctrl = make_controller("pi", {})
+    m = circle_set(0, elevation=math.radians(80.0), speed=5.0)
+    gamma = m.position / np.linalg.norm(m.position)
+    home = FigureEight()
+    far = min(np.linalg.norm(home.sample(2000) - gamma, axis=1))
+    out = ctrl.update(m)
+    assert out.ok and ctrl.reference_moving
+    assert ctrl.reference.elevation == pytest.approx(1.3, abs=1e-11) and ctrl.reference.elevation < 1.3
+    assert all(math.isfinite(x) for x in out.reference) and 1e-4 < abs(out.signed_tracking_error) < far / 10
+
+
+def test_retarget_takes_only_where_and_how_the_curve_moves():
+    ctrl = make_controller("adaptive", {"acquire_move_distance": 10.0})
+    _fly(ctrl, [circle_set(k) for k in range(3)])
+    cfg = ctrl.config
+    with pytest.raises(ValueError, match="not K"):
+        ctrl.retarget(cfg.replace(K=2.0, reference_elevation=0.5))
+    assert ctrl.config == cfg and not ctrl.reference_moving
+    ctrl.retarget(cfg.replace(reference_elevation=0.5, reference_slew_rate=0.02, acquire_move_distance=0.5))
+    assert ctrl.reference_moving and ctrl.config.reference_slew_rate == 0.02
+    ctrl.update(circle_set(3))
+    assert ctrl.reference.elevation == pytest.approx(math.radians(30.0) - 0.002, abs=1e-12)  # 0.02 rad/s × 0.1 s
+
+
+def test_a_rebuilt_law_carries_on_the_curve_the_old_one_was_moving():
+    old = make_controller("pi", {"acquire_move_distance": 10.0, "reference_slew_rate": 0.005})
+    _fly(old, [circle_set(k) for k in range(3)])
+    old.move_reference(elevation=0.5)
+    old.update(circle_set(3))
+    assert old.reference_moving
+    new = make_controller("pi", old.config.replace(P=0.05))
+    new.continue_reference(old.reference)
+    assert new.reference is old.reference and new.reference_moving
+    new.update(circle_set(4))  # acquired on the curve where it was
+    assert new.reference is old.reference
+    new.update(circle_set(5))  # and on towards 0.5 rad at the slew rate
+    assert new.reference.elevation == pytest.approx(old.reference.elevation - 0.0005, abs=1e-12)
+    flipped = make_controller("pi", old.config.replace(reference_direction="reversed"))
+    flipped.continue_reference(old.reference)  # the other way round: a new curve, at once
+    assert flipped.reference is not old.reference and not flipped.reference_moving
+
+
+def test_a_planner_s_copy_of_a_moving_law_flies_the_curve_frozen_where_it_is():
+    from kite_controller.supervisor import _copy_law
+
+    law = make_controller("adaptive", {"acquire_move_distance": 10.0})
+    _fly(law, [circle_set(k) for k in range(3)])
+    law.move_reference(azimuth=0.1)
+    law.update(circle_set(3))
+    twin = _copy_law(law)
+    assert law.reference_moving and not twin.reference_moving and twin.reference is law.reference
+    twin.update(circle_set(4))
+    assert twin.reference is law.reference  # no ~2 ms rebuild per rollout sample

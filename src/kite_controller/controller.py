@@ -7,7 +7,9 @@ Both laws (:mod:`.adaptive`, :mod:`.pi`) share everything but the law itself:
 3. advance the corrected path length s_c (Def. 4.2.1, Heun's rule over the actual stamp
    interval) or, at the first sample and after a gap longer than ``measurement_timeout``,
    acquire it as the table point closest to the measured γ (heading breaks the tie where
-   the figure eight crosses itself);
+   the figure eight crosses itself); farther than ``acquire_move_distance`` from the curve,
+   the curve is moved through the kite there and carried back to its place at
+   ``reference_slew_rate`` (:meth:`TrackingController.move_reference`);
 4. measure θ as the unwrapped angle of γ̇ in (e1, e2), on the 2π branch with |θ − θ_t| ≤ π
    at acquisition, continuously afterwards; μ, dμ/dt and e = P(θ − θ_t) + Iμ (4.9);
 5. the law proposes a command; magnitude limit and rate limit (per actual interval) apply;
@@ -31,9 +33,11 @@ from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
 from .geometry import SampleKinematics, sample_kinematics
 from .reference import FigureEight
 
-__all__ = ["OK", "ControllerOutput", "TrackingConfig", "TrackingController", "Sample"]
+__all__ = ["MOVE_FIELDS", "OK", "ControllerOutput", "TrackingConfig", "TrackingController", "Sample"]
 
 OK = "ok"
+#: Config fields a flying law takes without a rebuild (:meth:`TrackingController.retarget`).
+MOVE_FIELDS = frozenset({"reference_azimuth", "reference_elevation", "reference_slew_rate", "acquire_move_distance"})
 _TWO_PI = 2.0 * math.pi
 _NAN = math.nan
 
@@ -101,7 +105,7 @@ class TrackingConfig(Config):
     reference_direction: str = param("thesis", choices=("thesis", "reversed"),
                                      doc="thesis: θ0 of (5.1), climbing through the crossing; reversed: θ0 + π, the same "
                                          "curve flown the other way, diving through the crossing (docs/results.md)")
-    reference_slew_rate: float = param(0.005, ge=0.0, le=1.0, unit="rad/s",
+    reference_slew_rate: float = param(0.01, ge=0.0, le=1.0, unit="rad/s",
                                        doc="a move of the reference in flight (move_reference; a change of "
                                            "reference_azimuth/_elevation on the node) carries its start point "
                                            "there at this angular speed, the law's state kept (0: at once, the "
@@ -120,6 +124,10 @@ class TrackingConfig(Config):
                              doc="Liouville term of dθ/dt: tan w · ẋ (exact) or sin w · ẋ as printed in (4.4)")
     acquire_heading_weight: float = param(0.05, ge=0.0, le=100.0, unit="rad",
                                           doc="weight of heading mismatch when acquiring s_c (0: nearest point only)")
+    acquire_move_distance: float = param(0.01, gt=0.0, le=10.0, unit="rad",
+                                         doc="acquiring the reference farther than this from the kite (on the unit "
+                                             "sphere), with reference_slew_rate > 0, moves the curve through the kite "
+                                             "and carries it back to its place at the slew rate")
     path_length_gain: float = param(1.0, ge=0.0, le=1e3, unit="1/s",
                                     doc="k_s: ds_c/dt = γ̇·T_t + k_s (γ − γ_t)·T_t pulls γ_t to the kite's projection "
                                         "(0: Definition 4.2.1 exactly)")
@@ -143,6 +151,34 @@ class TrackingConfig(Config):
             raise ConfigError(
                 f"{self.section}.path_length_gain = {self.path_length_gain!r} is out of range: must be "
                 f"<= 2/measurement_timeout = {2.0 / self.measurement_timeout:g} [1/s] (stable correction step)")
+
+
+def _motion(new, old, dt: float) -> tuple[float, float, float]:
+    return ((new[0] - old[0]) / dt, (new[1] - old[1]) / dt, (new[2] - old[2]) / dt)
+
+
+def _dot(a, b) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _distance(a, b) -> float:
+    return math.sqrt((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2)
+
+
+def _range(field: dataclasses.Field) -> tuple[float, float]:
+    """The closed range a float config field allows (its ge/gt and le/lt bounds, nudged inside
+    the strict ones by one part in 1e12)."""
+    meta = field.metadata
+    lo, hi = -math.inf, math.inf
+    if meta.get("ge") is not None:
+        lo = meta["ge"]
+    elif meta.get("gt") is not None:
+        lo = meta["gt"] + 1e-12 * max(1.0, abs(meta["gt"]))
+    if meta.get("le") is not None:
+        hi = meta["le"]
+    elif meta.get("lt") is not None:
+        hi = meta["lt"] - 1e-12 * max(1.0, abs(meta["lt"]))
+    return lo, hi
 
 
 class Sample:
@@ -191,6 +227,7 @@ class TrackingController:
             self.reference = self.reference.moved(cfg.reference_azimuth, cfg.reference_elevation)
         self._slew_target: tuple[float, float] | None = None
         self._reacquire = False
+        self._acquisition_moves = 0
         self._u = 0.0
         self._last_stamp: int | None = None  # last measurement answered (any status)
         self._last_command_ns: int | None = None  # time of the last command change/decision
@@ -227,18 +264,43 @@ class TrackingController:
         way is redirected.
         """
         cfg = self.config
-        target = cfg.replace(reference_azimuth=cfg.reference_azimuth if azimuth is None else float(azimuth),
-                             reference_elevation=cfg.reference_elevation if elevation is None else float(elevation))
-        self.config = target
-        goal = (target.reference_azimuth, target.reference_elevation)
+        self.retarget(cfg.replace(reference_azimuth=cfg.reference_azimuth if azimuth is None else float(azimuth),
+                                  reference_elevation=cfg.reference_elevation if elevation is None else float(elevation)))
+
+    def retarget(self, config: TrackingConfig) -> None:
+        """Take ``config``'s :data:`MOVE_FIELDS` (where the curve goes, how fast, when an
+        acquisition moves it) in flight, as :meth:`move_reference` does; every other field
+        must be the current config's (``ValueError`` otherwise: those need a new law)."""
+        if not isinstance(config, type(self.config)):
+            raise TypeError(f"retarget needs a {type(self.config).__name__}, not {type(config).__name__}")
+        other = [f.name for f in dataclasses.fields(config)
+                 if f.name not in MOVE_FIELDS and getattr(config, f.name) != getattr(self.config, f.name)]
+        if other:
+            raise ValueError(f"retarget changes only {', '.join(sorted(MOVE_FIELDS))}, not {', '.join(other)}")
+        self.config = config
+        goal = (config.reference_azimuth, config.reference_elevation)
         if goal == (self.reference.azimuth, self.reference.elevation):
             self._slew_target = None
-        elif target.reference_slew_rate > 0.0 and self._last_tracked_ns is not None:
+        elif config.reference_slew_rate > 0.0 and self._last_tracked_ns is not None:
             self._slew_target = goal
         else:  # at once; before the first sample there is nothing to carry over
             self.reference = self.reference.moved(*goal)
             self._slew_target = None
             self._reacquire = self._last_tracked_ns is not None
+
+    def continue_reference(self, curve: FigureEight) -> None:
+        """A rebuilt law taking over a flying kite: start from the curve the old law was
+        tracking (``curve``, e.g. part-way through a move, or moved through the kite at an
+        acquisition) and carry it on to this config's start at ``reference_slew_rate``, instead
+        of jumping to it. Ignored for a curve flown the other way round, or without a slew."""
+        cfg = self.config
+        goal = (cfg.reference_azimuth, cfg.reference_elevation)
+        if (curve.reverse != self.reference.reverse or cfg.reference_slew_rate <= 0.0
+                or (curve.azimuth, curve.elevation) == goal):
+            return
+        self.reference = curve
+        self._ref = curve.evaluate(0.0)
+        self._slew_target = goal
 
     @property
     def reference_moving(self) -> bool:
@@ -249,6 +311,34 @@ class TrackingController:
         """Stop a move where the curve is now (a planner's copy of the law flies a frozen
         curve: moving it costs ~2 ms a sample)."""
         self._slew_target = None
+
+    @property
+    def acquisition_moves(self) -> int:
+        """How often an acquisition far from the curve moved it through the kite (since the
+        last :meth:`reset`)."""
+        return self._acquisition_moves
+
+    def _move_through(self, gamma, s: float) -> FigureEight:
+        """Acquisition far from the curve: move it (at once) so that γ_t(s) is the kite's γ,
+        then carry it back to the config's start at ``reference_slew_rate``, as a move. The
+        kite then starts on its reference, as in a flight started where it is, instead of
+        μ's term pulling it across the sky to the curve. The start's elevation stays within the
+        config's range (a kite too low or too high is not reached exactly)."""
+        ref, cfg = self.reference, self.config
+        v_t, w_t = ref.coordinates(s)
+        w = math.asin(max(-1.0, min(1.0, gamma[2])))
+        fields = {f.name: f for f in dataclasses.fields(cfg)}
+        lo, hi = _range(fields["reference_elevation"])
+        elevation = min(max(ref.elevation + (w - w_t), lo), hi)
+        # w(s) shifts with the start's elevation; v(s) does not, exactly: one azimuth correction
+        at_elevation = ref.moved(ref.azimuth, elevation)
+        shift = math.atan2(gamma[1], gamma[0]) - at_elevation.coordinates(s)[0]
+        azimuth = math.remainder(ref.azimuth + shift, _TWO_PI)
+        self.reference = at_elevation.moved(azimuth, elevation)
+        self._acquisition_moves += 1
+        goal = (cfg.reference_azimuth, cfg.reference_elevation)
+        self._slew_target = None if goal == (azimuth, elevation) else goal
+        return self.reference
 
     def _slew(self, dt: float) -> FigureEight:
         """Advance a reference move by ``dt`` [s]; returns the curve before the step."""
@@ -371,6 +461,9 @@ class TrackingController:
                 self._restart_law()
             heading = (gdx / kin.speed, gdy / kin.speed, gdz / kin.speed)
             s = ref.closest(kin.gamma, heading, self.config.acquire_heading_weight)
+            if self.config.reference_slew_rate > 0.0 and _distance(kin.gamma, ref.evaluate(s)[0]) > \
+                    self.config.acquire_move_distance:
+                ref = self._move_through(kin.gamma, s)
             if self._s is not None:  # keep s_c cumulative across a re-acquisition
                 s += ref.length * math.floor(self._s / ref.length)
             self._ref = ref.evaluate(s)
@@ -384,10 +477,18 @@ class TrackingController:
             # Heun's rule for ds_c/dt = γ̇·T_t(s_c) + k_s (γ − γ_t(s_c))·T_t(s_c), γ̇ and γ linear
             # between the samples (k_s = path_length_gain; 0 is Definition 4.2.1 exactly).
             s_pred = self._s + dt * self._q
-            s = self._s + 0.5 * dt * (self._q + self._path_rate(kin, ref.evaluate(s_pred)))
+            at_pred = ref.evaluate(s_pred)
+            rate = self._path_rate(kin, at_pred)
+            if before is not None:  # a moving curve: its own motion along T_t is not the kite's
+                rate -= _dot(_motion(at_pred[0], before.evaluate(s_pred)[0], dt), at_pred[1])
+            s = self._s + 0.5 * dt * (self._q + rate)
             self._ref = ref.evaluate(s)
         gt, tt, th_t, dth_t = self._ref
         q = self._path_rate(kin, self._ref)
+        motion = None
+        if before is not None:  # ∂γ_t/∂t at this s_c, over the sample's step of the move
+            motion = _motion(gt, before.evaluate(s)[0], smp.dt)
+            q -= _dot(motion, tt)
         self._s, self._q, self._last_tracked_ns = s, q, smp.stamp_ns
         # θ: unwrapped angle of γ̇ in (e1, e2); branch chosen against θ_t at acquisition.
         heading = kin.heading
@@ -396,18 +497,17 @@ class TrackingController:
         else:
             theta = self._theta + ((heading - self._theta + math.pi) % _TWO_PI - math.pi)
         self._theta = theta
-        # μ and dμ/dt (§4.2.2) with J x = γ_t × x and γ̇_t = T_t ds_c/dt.
+        # μ and dμ/dt (§4.2.2) with J x = γ_t × x and γ̇_t = T_t ds_c/dt (+ ∂γ_t/∂t while moving).
         gx, gy, gz = kin.gamma
         dx, dy, dz = gx - gt[0], gy - gt[1], gz - gt[2]
         nx = gt[1] * tt[2] - gt[2] * tt[1]
         ny = gt[2] * tt[0] - gt[0] * tt[2]
         nz = gt[0] * tt[1] - gt[1] * tt[0]
         ddx, ddy, ddz = gdx - q * tt[0], gdy - q * tt[1], gdz - q * tt[2]
-        if before is not None:  # γ̇_t also has the curve's own motion: ∂γ_t/∂t at this s_c
-            g0 = before.evaluate(s)[0]
-            ddx -= (gt[0] - g0[0]) / smp.dt
-            ddy -= (gt[1] - g0[1]) / smp.dt
-            ddz -= (gt[2] - g0[2]) / smp.dt
+        if motion is not None:  # γ̇_t = T_t ds_c/dt + ∂γ_t/∂t on a moving curve
+            ddx -= motion[0]
+            ddy -= motion[1]
+            ddz -= motion[2]
         side = nx * dx + ny * dy + nz * dz
         if self.config.mu_definition == "lateral":
             # μ = n·d, dμ/dt = ṅ·d + n·ḋ with ṅ = −(ds_c/dt) κ_g T_t (κ_g of the reference).

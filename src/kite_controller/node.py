@@ -18,8 +18,10 @@ in-process runner flies); this node only
   ``-p autostart:=false`` it comes up unconfigured, receives but does not answer (counted
   as ``sets_ignored_inactive``), and flies once a ground station or operator sends
   ``configure`` and ``activate`` on ``~/change_state`` (lifecycle_msgs/srv/ChangeState).
-  Each activation starts a fresh controller (the reference is re-acquired where the kite
-  is); ``deactivate`` stops the commands at once and hands the kite back;
+  Each activation starts a fresh controller (the reference is acquired where the kite is:
+  farther than ``acquire_move_distance`` from it, the curve is moved through the kite and
+  carried home at ``reference_slew_rate``); ``deactivate`` stops the commands at once and
+  hands the kite back;
 * declares every field of the controller's config dataclass as a ROS parameter whose
   descriptor (description, unit, range) is generated from the field's ``param()`` metadata,
   and validates every value with the config machinery, so a bad value is refused with
@@ -64,6 +66,7 @@ from kite_msgs_py.measurement import ns_from_seconds
 from kite_msgs_py.sync import StampSynchronizer
 
 from . import CONTROLLERS, OK, TrackingConfig, config_class, make_controller
+from .controller import MOVE_FIELDS
 from .supervisor import ModelPredictiveSupervisor, supervised
 
 __all__ = ["NODE_NAME", "STATUS_NODE", "StartupError", "ControllerNode", "parameter_descriptors",
@@ -83,8 +86,6 @@ SIM_TIME_PLAN_WAIT_S = 30.0
 #: While a reference move carries the curve, kite/controller/reference_path is re-sent at most
 #: this often [ns of set stamps] (and once more when the move ends).
 PATH_MOVE_PERIOD_NS = 1_000_000_000
-#: Parameters whose change alone moves the curve (move_reference) instead of rebuilding the law.
-_MOVE_FIELDS = frozenset({"reference_azimuth", "reference_elevation"})
 #: Without a measurement part for this long [ns of wall time] the node wakes for every
 #: message again (``/clock`` included, so the watchdog runs on time).
 _IDLE_NS = 250_000_000
@@ -306,7 +307,6 @@ class ControllerNode(LifecycleNode):
         self._set_ages: collections.deque[int] = collections.deque(maxlen=100)
         self._stale = False
         self._answered = False  # the current controller has answered at least one set
-        self._moving = False  # a reference move is carrying the curve (re-send its path as it goes)
         self._level = None  # level of the last diagnostics published
         self._last_diag_clock: int | None = None
 
@@ -451,9 +451,11 @@ class ControllerNode(LifecycleNode):
 
     def set_parameters_atomically(self, parameter_list: Sequence[Parameter]) -> SetParametersResult:
         """Validate with the config machinery first (refusal reason = the ConfigError's
-        one line), then let rclpy check types/descriptors and store; an accepted change
-        of a config field rebuilds the controller (a reset that keeps the command in effect and
-        the measured set ages, see the docs)."""
+        one line), then let rclpy check types/descriptors and store. An accepted change of
+        the reference's place or slew alone (``MOVE_FIELDS``) is handed to the flying law
+        (``retarget``: a move of the curve); any other change of a config field rebuilds the
+        controller (a reset that keeps the command in effect, the measured set ages and the
+        curve being flown, which moves on to its configured place; see the docs)."""
         params = [self._coerce(p) for p in parameter_list]
         changes = {p.name: p.value for p in params if p.name in self._fields}
         candidate = built = move = None
@@ -464,8 +466,8 @@ class ControllerNode(LifecycleNode):
                 if refusal:
                     return SetParametersResult(successful=False, reason=refusal)
                 moved = {k for k in changes if getattr(candidate, k) != getattr(self._config, k)}
-                if moved and moved <= _MOVE_FIELDS:  # a move of the curve: the law flies on (thesis §6.2)
-                    move = (candidate.reference_azimuth, candidate.reference_elevation)
+                if moved and moved <= MOVE_FIELDS:  # where the curve goes, or how: the law flies on (§6.2)
+                    move = moved
                 elif candidate != self._config:  # build before storing: a refused value stores nothing
                     built = _build(self._law, candidate, self._models, self._planner_for(candidate))
             except (ConfigError, TypeError) as exc:
@@ -475,16 +477,19 @@ class ControllerNode(LifecycleNode):
         result = super().set_parameters_atomically(params)
         if result.successful and move is not None:
             self.counters["parameter_changes"] += 1
-            self.counters["reference_moves"] += 1
-            self._controller.move_reference(*move)
+            self._controller.retarget(candidate)
             self._config = candidate
-            how = (f"at {candidate.reference_slew_rate:g} rad/s" if candidate.reference_slew_rate > 0.0
-                   else "at once (reference_slew_rate 0), re-acquired")
-            self.get_logger().info(f"reference moving to azimuth {move[0]:.4f} rad, elevation {move[1]:.4f} rad "
-                                   f"{how}; the law's state kept")
-            self._moving = True
-            self._path_sent_stamp = None
-            self._publish_reference_path()  # moved at once (slew rate 0, or no flight yet)
+            if move & {"reference_azimuth", "reference_elevation"}:
+                self.counters["reference_moves"] += 1
+                how = (f"at {candidate.reference_slew_rate:g} rad/s" if candidate.reference_slew_rate > 0.0
+                       else "at once (reference_slew_rate 0), re-acquired")
+                self.get_logger().info(f"reference moving to azimuth {candidate.reference_azimuth:.4f} rad, elevation "
+                                       f"{candidate.reference_elevation:.4f} rad {how}; the law's state kept")
+            else:
+                self.get_logger().info(f"parameters {', '.join(sorted(move))} changed; the law's state kept")
+            self._path_sent_stamp = None  # the next answer sends the moving curve
+            if not self._controller.reference_moving:
+                self._publish_reference_path()  # moved at once (slew rate 0, or no flight yet)
         elif result.successful and built is not None:
             self.counters["parameter_changes"] += 1
             self.get_logger().info(f"parameters {', '.join(sorted(changes))} changed: controller rebuilt "
@@ -514,6 +519,9 @@ class ControllerNode(LifecycleNode):
             take = getattr(self._controller, "continue_flight", None)
             if flight is not None and take is not None and self._last_stamp is not None:
                 take(*flight(self._last_stamp))
+            # a curve part-way through a move (or moved through the kite) moves on, not jumps
+            if old is not None and self._last_stamp is not None:
+                self._controller.continue_reference(old.reference)
         else:  # a new start (activation, a new stream): its latency is measured afresh
             self._answered = False
             self._set_ages.clear()
@@ -523,7 +531,7 @@ class ControllerNode(LifecycleNode):
             # is dropped and counted
             self._controller.wait_limit_s = (SIM_TIME_PLAN_WAIT_S if self.get_parameter("use_sim_time").value
                                              else 0.0)
-        self._moving = False  # a rebuilt law starts on its config's curve
+        self._path_sent_stamp = None
         self._publish_reference_path()
         self._timeout_ns = ns_from_seconds(config.measurement_timeout)
         self._sync.horizon_ns = self._timeout_ns
@@ -536,8 +544,9 @@ class ControllerNode(LifecycleNode):
     def _publish_reference_path(self, stamp: int | None = None) -> None:
         """Send the curve the controller now tracks on ``kite/controller/reference_path``
         (latched), when it is not the one sent last: at start-up, after a parameter change
-        that moves it, and while a reference move carries it (``stamp``: the set just answered;
-        then at most once per second of stamps, and when the move ends, stamped with the set)."""
+        that moves it, and after every answer (``stamp``: the set's) that found it moved — a
+        reference move, or an acquisition far from the curve, which moves it through the kite —
+        at most once per second of stamps while it moves, and when it arrives."""
         ref = self._controller.reference
         curve = (ref.azimuth, ref.elevation, ref.reverse)
         if curve == self._published_curve:
@@ -688,9 +697,7 @@ class ControllerNode(LifecycleNode):
             self._stale = False
             self.get_logger().info(f"measurement sets are back (stamp {stamp} ns): tracking resumed")
         self._last_command = u
-        if self._moving:
-            self._moving = self._controller.reference_moving
-            self._publish_reference_path(stamp)
+        self._publish_reference_path(stamp)  # the curve moves (move_reference, or an acquisition far from it)
         self._maybe_publish_diagnostics()
 
     def _publish_steering(self, u: float) -> float:
@@ -801,6 +808,7 @@ class ControllerNode(LifecycleNode):
             "parameter_changes": c["parameter_changes"],
             "reference_moves": c["reference_moves"],
             "reference_moving": self._controller.reference_moving,
+            "acquisition_moves": self._controller.acquisition_moves,
             "lifecycle_state": self._lifecycle,
             "sets_ignored_inactive": c["sets_ignored_inactive"],
             "activations": c["activations"],

@@ -141,7 +141,7 @@ class FigureEight:
     def moved(self, azimuth: float, elevation: float) -> "FigureEight":
         """The same figure eight started at (``azimuth``, ``elevation``) [rad]: a new object
         (this one is unchanged, so a copy of the law flying on it in another thread is not
-        disturbed), built in about a millisecond instead of the constructor's ODE solve.
+        disturbed), built in 1–2 ms instead of the constructor's ODE solve (~65 ms).
 
         (5.1) fixes θ_t(s), so w(s) − w(0) = ∫ sin θ_t ds does not depend on the start and
         only v needs recomputing: v(s) − v(0) = ∫ cos θ_t / cos w ds, by 4-point Gauss–Legendre
@@ -155,24 +155,35 @@ class FigureEight:
         new = object.__new__(FigureEight)
         new.__dict__.update({k: getattr(self, k) for k in
                              ("amplitude", "length", "theta0", "reverse", "intervals", "step", "_k", "_s",
-                              "closure_error", "_dw")})
+                              "closure_error", "_dw")})  # the closure of w does not depend on the start
         new.azimuth, new.elevation = float(azimuth), float(elevation)
         s = self._s
+        if new.elevation == self.elevation:  # a rotation about the vertical: shift v, rotate the tables
+            shift = new.azimuth - self.azimuth
+            c, sn = math.cos(shift), math.sin(shift)
+            rotation_t = np.array([[c, sn, 0.0], [-sn, c, 0.0], [0.0, 0.0, 1.0]])  # R^T, for rows
+            new._v = (np.asarray(self._v) + shift).tolist()
+            new._w, new._dv = self._w, self._dv  # never written after construction: shared
+            new._gamma_table = self._gamma_table @ rotation_t
+            new._tangent_table = self._tangent_table @ rotation_t
+            new._gamma_rows = None
+            return new
         w = np.asarray(self._w) + (new.elevation - self.elevation)
-        if new.elevation == self.elevation:
-            v = np.asarray(self._v) + (new.azimuth - self.azimuth)
-        else:
-            h = self.step
-            dw = np.asarray(self._dw)  # sin θ_t · h at the nodes, independent of the start
-            nodes = (1.0 + _GL_NODES) / 2.0  # on [0, 1]
-            t, t2 = nodes[:, None], nodes[:, None] ** 2
-            t3 = t2 * nodes[:, None]
-            w_nodes = ((2 * t3 - 3 * t2 + 1) * w[:-1] + (t3 - 2 * t2 + t) * dw[:-1]
-                       + (-2 * t3 + 3 * t2) * w[1:] + (t3 - t2) * dw[1:])
-            th_nodes = _theta(s[:-1] + h * t, self.amplitude, self.length, self.theta0)
-            increments = 0.5 * h * (_GL_WEIGHTS[:, None] * np.cos(th_nodes) / np.cos(w_nodes)).sum(axis=0)
-            v = np.concatenate(([0.0], np.cumsum(increments))) + new.azimuth
-            v[-1] = v[0]  # periodic, as the constructor's table (the quadrature closes to ~1e-15)
+        h = self.step
+        dw = np.asarray(self._dw)  # sin θ_t · h at the nodes, independent of the start
+        nodes = (1.0 + _GL_NODES) / 2.0  # on [0, 1]
+        t, t2 = nodes[:, None], nodes[:, None] ** 2
+        t3 = t2 * nodes[:, None]
+        w_nodes = ((2 * t3 - 3 * t2 + 1) * w[:-1] + (t3 - 2 * t2 + t) * dw[:-1]
+                   + (-2 * t3 + 3 * t2) * w[1:] + (t3 - t2) * dw[1:])
+        th_nodes = _theta(s[:-1] + h * t, self.amplitude, self.length, self.theta0)
+        increments = 0.5 * h * (_GL_WEIGHTS[:, None] * np.cos(th_nodes) / np.cos(w_nodes)).sum(axis=0)
+        v = np.concatenate(([0.0], np.cumsum(increments))) + new.azimuth
+        # the constructor's closure_error, |γ(L) − γ(0)|, for the new start (~1e-15 at the closing θ0)
+        end = (math.cos(w[-1]) * math.cos(v[-1]), math.cos(w[-1]) * math.sin(v[-1]), math.sin(w[-1]))
+        start = (math.cos(w[0]) * math.cos(v[0]), math.cos(w[0]) * math.sin(v[0]), math.sin(w[0]))
+        new.closure_error = math.dist(end, start)
+        v[-1] = v[0]  # periodic, as the constructor's table
         new._set_tables(v, w, np.cos(_theta(s, self.amplitude, self.length, self.theta0)))
         return new
 

@@ -645,6 +645,15 @@ class ClosedLoop:
         return self
 
     # ---------------------------------------------------------------- results
+    def _configured_curve(self):
+        """The figure eight the controller is configured to fly: where its curve is unless a
+        move (an acquisition far from it moves it through the kite) has not brought it home, so
+        the cross-track figures measure the distance to the curve the run was set to fly."""
+        ref, cfg = self.controller.reference, self.controller.config
+        if (ref.azimuth, ref.elevation) == (cfg.reference_azimuth, cfg.reference_elevation):
+            return ref
+        return ref.moved(cfg.reference_azimuth, cfg.reference_elevation)
+
     def summary(self) -> dict[str, Any]:
         """The run's figures: status, J of (5.2) after settling, cycles, timing."""
         from kite_sim.analysis import tracking_summary
@@ -680,7 +689,7 @@ class ClosedLoop:
                     np.array([t["corrected_path_length"] for t in self.record.tracking]),
                     np.array(self.record.steering),
                     self.controller.reference.length,
-                    curve=self.controller.reference,
+                    curve=self._configured_curve(),
                 )
             )
         else:  # open loop: nothing to track, but the summary keeps its keys
