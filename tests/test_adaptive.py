@@ -477,13 +477,20 @@ def test_tracks_with_wrong_estimates(scale):
 
 
 def test_acquires_the_reference_anywhere_near_the_figure_eight():
+    """Acquired where it is (acquire_move_distance out of reach; the starts are 0.03-0.04
+    from the curve): the kite steers onto it. With the default, the curve is moved through
+    the kite and carried home (tests/test_reference_move.py): it ends on the same curve."""
     for start in ((-0.2, math.radians(33), 2.0), (0.25, math.radians(27), -1.5)):
-        c = make_controller("adaptive", {**TUNED_VALUES, "kite_mass": 10.0})
-        t, err, _, outs = fly_toy(c, duration=40.0, start=start)
-        first = outs[0]
-        assert abs(first.turning_angle - first.reference_turning_angle) <= math.pi
-        assert err[0] < 0.05
-        assert err[t >= 20.0].mean() < 1e-3
+        for moved in (False, True):
+            c = make_controller("adaptive", {**TUNED_VALUES, "kite_mass": 10.0,
+                                             **({} if moved else {"acquire_move_distance": 10.0})})
+            t, err, _, outs = fly_toy(c, duration=40.0, start=start)
+            first = outs[0]
+            assert abs(first.turning_angle - first.reference_turning_angle) <= math.pi
+            assert c.acquisition_moves == int(moved)
+            assert (err[0] < 1e-12) if moved else (0.02 < err[0] < 0.05)
+            assert not c.reference_moving and (c.reference.azimuth, c.reference.elevation) == (0.0, math.radians(30))
+            assert err[t >= 20.0].mean() < 1e-3
 
 
 def test_median_update_time():

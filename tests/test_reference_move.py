@@ -221,3 +221,40 @@ def test_a_planner_s_copy_of_a_moving_law_flies_the_curve_frozen_where_it_is():
     assert law.reference_moving and not twin.reference_moving and twin.reference is law.reference
     twin.update(circle_set(4))
     assert twin.reference is law.reference  # no ~2 ms rebuild per rollout sample
+
+
+def test_a_law_taking_over_a_flying_kite_slews_even_before_its_first_sample():
+    """A rebuild carries the curve on (continue_reference); a second change before the next
+    set (the node splits a parameter list into single sets) must slew from it, not jump."""
+    old = make_controller("pi", {"acquire_move_distance": 10.0})
+    _fly(old, [circle_set(k) for k in range(3)])
+    old.move_reference(elevation=0.45)
+    old.update(circle_set(3))
+    new = make_controller("pi", old.config.replace(P=0.05))
+    new.continue_reference(old.reference)
+    new.retarget(new.config.replace(reference_slew_rate=0.02))
+    assert new.reference is old.reference and new.reference_moving
+
+
+def test_an_acquisition_move_across_the_back_of_the_window_goes_home_the_short_way():
+    """reference_azimuth π and a kite 0.1 rad past it (azimuth −π + 0.1): the moved start lies
+    within π of the config's, so the slew home is ~0.1 rad, not 2π − 0.1."""
+    ctrl = make_controller("pi", {"reference_azimuth": math.pi})
+    m = circle_set(0, phi0=math.pi + 0.1, wind=(-10.0, 0.0, 0.0))
+    ctrl.update(m)
+    assert ctrl.acquisition_moves == 1 and ctrl.reference_moving
+    assert abs(ctrl.reference.azimuth - math.pi) < 0.4
+    gamma = m.position / np.linalg.norm(m.position)
+    assert np.allclose(ctrl.update(m.__class__(m.stamp_ns + 1, m.position, m.velocity, m.acceleration,
+                                               m.apparent_wind, m.attitude)).reference, gamma, atol=1e-3)
+
+
+def test_a_frozen_copy_does_not_move_its_curve_at_an_acquisition_either():
+    from kite_controller.supervisor import _copy_law
+
+    law = make_controller("adaptive", {})
+    _fly(law, [circle_set(k) for k in range(3)])
+    twin = _copy_law(law)
+    far = circle_set(30, elevation=math.radians(40.0))  # after a gap, and 5° above the curve
+    twin.update(far)
+    assert twin.reference is law.reference and twin.acquisition_moves == law.acquisition_moves

@@ -228,6 +228,8 @@ class TrackingController:
         self._slew_target: tuple[float, float] | None = None
         self._reacquire = False
         self._acquisition_moves = 0
+        self._carried = False  # continue_reference: taking over a flying kite
+        self._frozen = False  # freeze_reference: the curve stays where it is
         self._u = 0.0
         self._last_stamp: int | None = None  # last measurement answered (any status)
         self._last_command_ns: int | None = None  # time of the last command change/decision
@@ -281,7 +283,7 @@ class TrackingController:
         goal = (config.reference_azimuth, config.reference_elevation)
         if goal == (self.reference.azimuth, self.reference.elevation):
             self._slew_target = None
-        elif config.reference_slew_rate > 0.0 and self._last_tracked_ns is not None:
+        elif config.reference_slew_rate > 0.0 and (self._last_tracked_ns is not None or self._carried):
             self._slew_target = goal
         else:  # at once; before the first sample there is nothing to carry over
             self.reference = self.reference.moved(*goal)
@@ -295,6 +297,7 @@ class TrackingController:
         of jumping to it. Ignored for a curve flown the other way round, or without a slew."""
         cfg = self.config
         goal = (cfg.reference_azimuth, cfg.reference_elevation)
+        self._carried = True  # in flight before its first sample: later moves slew too
         if (curve.reverse != self.reference.reverse or cfg.reference_slew_rate <= 0.0
                 or (curve.azimuth, curve.elevation) == goal):
             return
@@ -308,9 +311,11 @@ class TrackingController:
         return self._slew_target is not None
 
     def freeze_reference(self) -> None:
-        """Stop a move where the curve is now (a planner's copy of the law flies a frozen
-        curve: moving it costs ~2 ms a sample)."""
+        """Stop a move where the curve is now, and move it no more, not even at an
+        acquisition (a planner's copy of the law flies a frozen curve: moving it costs up to
+        ~2 ms a sample)."""
         self._slew_target = None
+        self._frozen = True
 
     @property
     def acquisition_moves(self) -> int:
@@ -333,7 +338,8 @@ class TrackingController:
         # w(s) shifts with the start's elevation; v(s) does not, exactly: one azimuth correction
         at_elevation = ref.moved(ref.azimuth, elevation)
         shift = math.atan2(gamma[1], gamma[0]) - at_elevation.coordinates(s)[0]
-        azimuth = math.remainder(ref.azimuth + shift, _TWO_PI)
+        # within π of the config's azimuth, so the slew home takes the short way round
+        azimuth = cfg.reference_azimuth + math.remainder(ref.azimuth + shift - cfg.reference_azimuth, _TWO_PI)
         self.reference = at_elevation.moved(azimuth, elevation)
         self._acquisition_moves += 1
         goal = (cfg.reference_azimuth, cfg.reference_elevation)
@@ -461,8 +467,8 @@ class TrackingController:
                 self._restart_law()
             heading = (gdx / kin.speed, gdy / kin.speed, gdz / kin.speed)
             s = ref.closest(kin.gamma, heading, self.config.acquire_heading_weight)
-            if self.config.reference_slew_rate > 0.0 and _distance(kin.gamma, ref.evaluate(s)[0]) > \
-                    self.config.acquire_move_distance:
+            if not self._frozen and self.config.reference_slew_rate > 0.0 and \
+                    _distance(kin.gamma, ref.evaluate(s)[0]) > self.config.acquire_move_distance:
                 ref = self._move_through(kin.gamma, s)
             if self._s is not None:  # keep s_c cumulative across a re-acquisition
                 s += ref.length * math.floor(self._s / ref.length)

@@ -179,7 +179,7 @@ class FigureEight:
         th_nodes = _theta(s[:-1] + h * t, self.amplitude, self.length, self.theta0)
         increments = 0.5 * h * (_GL_WEIGHTS[:, None] * np.cos(th_nodes) / np.cos(w_nodes)).sum(axis=0)
         v = np.concatenate(([0.0], np.cumsum(increments))) + new.azimuth
-        # the constructor's closure_error, |γ(L) − γ(0)|, for the new start (~1e-15 at the closing θ0)
+        # the constructor's closure_error, |γ(L) − γ(0)|, for the new start (~1e-14 at the closing θ0)
         end = (math.cos(w[-1]) * math.cos(v[-1]), math.cos(w[-1]) * math.sin(v[-1]), math.sin(w[-1]))
         start = (math.cos(w[0]) * math.cos(v[0]), math.cos(w[0]) * math.sin(v[0]), math.sin(w[0]))
         new.closure_error = math.dist(end, start)

@@ -360,8 +360,9 @@ def _rollout(law: AdaptiveController, start: _Flight, m: MeasurementSet, index: 
 def _copy_law(law: AdaptiveController) -> AdaptiveController:
     """A copy of the law's state; the reference tables and the basis are read-only, so shared.
     A reference move under way is not continued in the copy: its curve stays where it is for
-    the rollout (at the default 0.005 rad/s it is 0.02 rad off the moving curve at the end of a
-    4 s horizon), where moving it would cost ~2 ms a sample."""
+    the rollout (at the default 0.01 rad/s it is 0.04 rad off the moving curve at the end of a
+    4 s horizon), and an acquisition in the copy does not move it either: moving it would cost
+    up to ~2 ms a sample."""
     twin = copy.deepcopy(law, {id(law.reference): law.reference, id(law.spline): law.spline})
     twin.freeze_reference()
     return twin
