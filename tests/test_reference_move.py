@@ -258,3 +258,50 @@ def test_a_frozen_copy_does_not_move_its_curve_at_an_acquisition_either():
     far = circle_set(30, elevation=math.radians(40.0))  # after a gap, and 5° above the curve
     twin.update(far)
     assert twin.reference is law.reference and twin.acquisition_moves == law.acquisition_moves
+
+
+@pytest.mark.parametrize("text, fragment", [
+    ("60:0", "entry 1 '60:0' must be T:AZ:EL"), ("60:0:25 x:0:25", "entry 2 'x:0:25' must be T:AZ:EL"),
+    ("60:0:80", "EL = 80.0 must be >= 5.73 and < 74.48 [deg]"), ("60:-181:30", "AZ = -181.0 must be >= -180"),
+    ("60:0:25,30:0:30", "entry 2 T = 30.0 must be >= 60"), ("inf:0:30", "T = inf must be >= 0"),
+])
+def test_reference_moves_are_refused_in_one_line_naming_the_entry(text, fragment):
+    with pytest.raises(ConfigError) as info:
+        AdaptiveControllerConfig(reference_moves=text)
+    message = str(info.value)
+    assert message.startswith(f"controller.reference_moves = {text!r} is ") and fragment in message
+    assert "\n" not in message
+
+
+def test_the_schedule_counts_from_the_first_set_and_gives_the_last_entry_due():
+    from kite_controller.controller import ReferenceSchedule
+
+    s = ReferenceSchedule("1:0:25 1:2:26, 3:0:30")
+    t0 = 7_000_000_000
+    got = [s.due(t0 + k * 500_000_000) for k in range(9)]  # sets every 0.5 s from t0
+    assert got[:2] == [None, None] and got[3] is None and got[4:6] == [None, None] and got[7:] == [None, None]
+    assert got[2] == (math.radians(2.0), math.radians(26.0))  # two entries at 1 s: the last one wins
+    assert got[6] == (0.0, math.radians(30.0))
+    s.restart()
+    assert s.due(100) is None and s.due(100 + 1_000_000_000) == (math.radians(2.0), math.radians(26.0))
+
+
+def test_the_in_process_runner_moves_the_reference_on_schedule_and_records_the_moving_curve():
+    from kite_msgs_py import topics
+    from kite_sim.runner import ClosedLoop, SimulationConfig
+
+    paths = []
+    cl = ClosedLoop(SimulationConfig.from_dict({"simulation": {"duration": 30.0},
+                                                "controller": {"reference_moves": "5:0:28"}}),
+                    recorder=lambda topic, data, log: paths.append(log) if topic == topics.REFERENCE_PATH else None)
+    cl.advance_to(4_950_000_000)
+    assert cl.controller.config.reference_elevation == math.radians(30.0)
+    cl.advance_to(5_000_000_000)  # the set stamped 5.0 s, the first one 5 s after the first set (0.0 s)
+    assert cl.controller.config.reference_elevation == math.radians(28.0) and cl.controller.reference_moving
+    cl.run()
+    assert not cl.controller.reference_moving and cl.controller.reference.elevation == math.radians(28.0)
+    # 2° (0.0349 rad) at 0.01 rad/s: 35 steps of 0.1 s from the set at 5.0 s, which already takes the
+    # first; sent at 0, after that set, every second of stamps and on arrival (8.4 s)
+    assert paths == [0, 5_000_000_000, 6_000_000_000, 7_000_000_000, 8_000_000_000, 8_400_000_000]
+    summary = cl.summary()  # cross-track against the configured curve: 28° from the set at 5.0 s
+    assert summary["status"] == "completed" and 0.0 < summary["mean_cross_track_error"] < 0.01

@@ -271,6 +271,35 @@ def test_reversed_flight_direction_flies_on_the_ros_graph_as_in_process(tmp_path
     assert not np.allclose([v for _, v in thesis[topics.REFERENCE]], [v for _, v in a[topics.REFERENCE]])
 
 
+def test_a_scheduled_reference_move_flies_on_the_ros_graph_as_in_process(tmp_path):
+    """--move-reference reaches kite-controller as its reference_moves parameter, which moves
+    the curve at the same set as the in-process runner does (as a change of its own
+    reference_elevation): the bags agree value for value, and both hold the moving curve's
+    paths with the same stamps and points."""
+    opts = ("--duration", "5", "--turbulence", "1.2", "--seed", "3", "--move-reference", "1.5:2:29")
+    ref = inprocess(tmp_path / "inprocess", *opts)
+    ros = run_kite_fly(tmp_path / "ros", *opts)
+    assert ros["status"] == ref["status"] == "completed", ros.get("status_reason")
+    a, b = decoded(tmp_path / "inprocess" / "bag"), decoded(tmp_path / "ros" / "bag")
+    assert_same_values(a, b)
+
+    def paths(run):
+        from kite_msgs_py import conversions
+        from kite_msgs_py.bag import BagReader as Reader
+
+        return [conversions.path_from_msg(msg) for _, _, msg in
+                Reader(tmp_path / run / "bag", topics=[topics.absolute(topics.REFERENCE_PATH)], decode="message")]
+
+    inproc, graph = paths("inprocess"), paths("ros")
+    # start-up, then the set at 1.5 s (the move's first step), every second of stamps while it moves,
+    # and the arrival (0.035 rad on the sphere at 0.01 rad/s: 35 steps, the last at 5.0 s)
+    assert [stamp for stamp, _ in inproc[1:]] == [1_500_000_000, 2_500_000_000, 3_500_000_000, 4_500_000_000,
+                                                   5_000_000_000]
+    assert [stamp for stamp, _ in graph] == [stamp for stamp, _ in inproc]
+    for (_, x), (_, y) in zip(inproc, graph):
+        np.testing.assert_array_equal(x, y)
+
+
 @pytest.mark.parametrize("delay", [0.0, 0.2])
 def test_supervisor_flies_on_the_ros_graph_as_in_process(tmp_path, delay):
     """--supervise: kite-controller reads the run's plant as its prediction model from the file

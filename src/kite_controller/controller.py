@@ -33,11 +33,13 @@ from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
 from .geometry import SampleKinematics, sample_kinematics
 from .reference import FigureEight
 
-__all__ = ["MOVE_FIELDS", "OK", "ControllerOutput", "TrackingConfig", "TrackingController", "Sample"]
+__all__ = ["MOVE_FIELDS", "OK", "ControllerOutput", "ReferenceSchedule", "TrackingConfig", "TrackingController",
+           "CurveAnnouncer", "Sample", "parse_reference_moves"]
 
 OK = "ok"
 #: Config fields a flying law takes without a rebuild (:meth:`TrackingController.retarget`).
-MOVE_FIELDS = frozenset({"reference_azimuth", "reference_elevation", "reference_slew_rate", "acquire_move_distance"})
+MOVE_FIELDS = frozenset({"reference_azimuth", "reference_elevation", "reference_slew_rate", "acquire_move_distance",
+                         "reference_moves"})
 _TWO_PI = 2.0 * math.pi
 _NAN = math.nan
 
@@ -135,8 +137,13 @@ class TrackingConfig(Config):
                                   doc="evaluate dθ_t/ds this many nominal periods (1/rate) ahead along the reference, "
                                       "so the held command matches the interval's mean reference rate (0: as in (4.10))")
     min_path_speed: float = param(1e-3, gt=0.0, le=10.0, unit="rad/s", doc="hold below this |γ̇| (θ undefined)")
+    reference_moves: str = param("", doc="scheduled moves of the reference, 'T:AZ:EL,...': at T s after the first "
+                                         "set answered, move the start to azimuth AZ, elevation EL [deg] (as a change "
+                                         "of reference_azimuth/_elevation); applied by kite-controller and the "
+                                         "in-process runner ('': none)")
 
     def check(self) -> None:
+        parse_reference_moves(self.reference_moves, f"{self.section}.reference_moves")
         if not self.measurement_timeout > 1.0 / self.rate:
             raise ConfigError(
                 f"{self.section}.measurement_timeout = {self.measurement_timeout!r} is out of range: "
@@ -179,6 +186,95 @@ def _range(field: dataclasses.Field) -> tuple[float, float]:
     elif meta.get("lt") is not None:
         hi = meta["lt"] - 1e-12 * max(1.0, abs(meta["lt"]))
     return lo, hi
+
+
+def parse_reference_moves(text: str, name: str = "controller.reference_moves") -> tuple[tuple[float, float, float], ...]:
+    """The entries of ``reference_moves``: (T [s after the first set answered], azimuth [rad],
+    elevation [rad]) for each ``T:AZ:EL`` (degrees), separated by commas or blanks, T not
+    decreasing. A malformed entry or a value out of range raises ``ConfigError`` naming it and
+    the allowed range."""
+    lo, hi = _range({f.name: f for f in dataclasses.fields(TrackingConfig)}["reference_elevation"])
+    moves, last = [], 0.0
+    for k, entry in enumerate(text.replace(",", " ").split(), start=1):
+        parts = entry.split(":")
+        try:
+            t, az, el = (float(p) for p in parts) if len(parts) == 3 else (None, None, None)
+        except ValueError:
+            t = az = el = None
+        if t is None:
+            raise ConfigError(f"{name} = {text!r} is not allowed: entry {k} {entry!r} must be T:AZ:EL "
+                              "(seconds after the first set answered, then azimuth and elevation in degrees)")
+        if not last <= t < math.inf:
+            raise ConfigError(f"{name} = {text!r} is out of range: entry {k} T = {t!r} must be >= {last:g} "
+                              "(the previous entry's) and finite [s]")
+        if not -180.0 <= az <= 180.0:
+            raise ConfigError(f"{name} = {text!r} is out of range: entry {k} AZ = {az!r} must be >= -180 and "
+                              "<= 180 [deg]")
+        if not lo <= math.radians(el) <= hi:
+            raise ConfigError(f"{name} = {text!r} is out of range: entry {k} EL = {el!r} must be >= "
+                              f"{math.degrees(lo):.4g} and < {math.degrees(hi):.4g} [deg] (reference_elevation's range)")
+        moves.append((t, math.radians(az), math.radians(el)))
+        last = t
+    return tuple(moves)
+
+
+class ReferenceSchedule:
+    """The clock of ``reference_moves``: :meth:`due` at every set, before the law answers it,
+    gives the (azimuth, elevation) [rad] to move the reference to at that set (the last entry
+    due, when one or more fell due since the previous set), else None. T counts from the
+    stamp of the first set it was asked about (since :meth:`restart`). The node and the
+    in-process runner both use it, so a scheduled move lands on the same set in both."""
+
+    def __init__(self, text: str) -> None:
+        self.moves = parse_reference_moves(text)
+        self.restart()
+
+    def restart(self) -> None:
+        """A new flight: T counts from the next set again."""
+        self._first_ns: int | None = None
+        self._next = 0
+
+    def due(self, stamp_ns: int) -> tuple[float, float] | None:
+        if self._next >= len(self.moves):
+            return None
+        if self._first_ns is None:
+            self._first_ns = int(stamp_ns)
+        target = None
+        while self._next < len(self.moves) and \
+                self._first_ns + round(self.moves[self._next][0] * 1e9) <= stamp_ns:
+            target = self.moves[self._next][1:]
+            self._next += 1
+        return target
+
+
+class CurveAnnouncer:
+    """When ``kite/controller/reference_path`` is (re)sent, for kite-controller and the
+    in-process runner alike: whenever the curve tracked is not the one sent last — at start-up,
+    after a change that moves it at once, and after an answer (``stamp``: the set's) that finds
+    it moved by a move or an acquisition far from it — but while it moves at most once per
+    :attr:`PERIOD_NS` of set stamps (and once more when it arrives)."""
+
+    PERIOD_NS = 1_000_000_000
+
+    def __init__(self) -> None:
+        self.sent: tuple[float, float, bool] | None = None  # (azimuth, elevation, reverse) last sent
+        self.sent_stamp: int | None = None  # the set after which a moving curve was last sent
+
+    def new_period(self) -> None:
+        """A move was requested: the next answer that finds the curve moved sends it."""
+        self.sent_stamp = None
+
+    def due(self, controller: "TrackingController", stamp: int | None = None) -> bool:
+        """True if the curve ``controller`` tracks is to be sent now (and counts it as sent)."""
+        ref = controller.reference
+        curve = (ref.azimuth, ref.elevation, ref.reverse)
+        if curve == self.sent:
+            return False
+        if (stamp is not None and controller.reference_moving and self.sent_stamp is not None
+                and stamp - self.sent_stamp < self.PERIOD_NS):
+            return False
+        self.sent, self.sent_stamp = curve, stamp
+        return True
 
 
 class Sample:

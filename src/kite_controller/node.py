@@ -66,7 +66,7 @@ from kite_msgs_py.measurement import ns_from_seconds
 from kite_msgs_py.sync import StampSynchronizer
 
 from . import CONTROLLERS, OK, TrackingConfig, config_class, make_controller
-from .controller import MOVE_FIELDS
+from .controller import MOVE_FIELDS, CurveAnnouncer, ReferenceSchedule
 from .supervisor import ModelPredictiveSupervisor, supervised
 
 __all__ = ["NODE_NAME", "STATUS_NODE", "StartupError", "ControllerNode", "parameter_descriptors",
@@ -83,9 +83,6 @@ DIAGNOSTICS_PERIOD_S = 1.0
 #: but a hung worker costs the run 30 s per choice (counted in supervisor_late_plans) instead of
 #: stalling the lockstep for good (kite-fly gives up after 60 s without progress)
 SIM_TIME_PLAN_WAIT_S = 30.0
-#: While a reference move carries the curve, kite/controller/reference_path is re-sent at most
-#: this often [ns of set stamps] (and once more when the move ends).
-PATH_MOVE_PERIOD_NS = 1_000_000_000
 #: Without a measurement part for this long [ns of wall time] the node wakes for every
 #: message again (``/clock`` included, so the watchdog runs on time).
 _IDLE_NS = 250_000_000
@@ -323,8 +320,7 @@ class ControllerNode(LifecycleNode):
             DiagnosticArray, topics.DIAGNOSTICS, qos.qos_profile(topics.DIAGNOSTICS))
         self._pub_reference_path = self.create_publisher(
             Path, topics.REFERENCE_PATH, qos.qos_profile(topics.REFERENCE_PATH))
-        self._published_curve = None  # (azimuth, elevation, direction) of the last reference path sent
-        self._path_sent_stamp: int | None = None  # stamp of the set after which a moving curve was last sent
+        self._announcer = CurveAnnouncer()  # when kite/controller/reference_path is (re)sent
         types = {topics.POSITION: PointStamped, topics.VELOCITY: Vector3Stamped,
                  topics.ACCELERATION: Vector3Stamped, topics.APPARENT_WIND: Vector3Stamped,
                  topics.ATTITUDE: QuaternionStamped}
@@ -478,6 +474,8 @@ class ControllerNode(LifecycleNode):
         if result.successful and move is not None:
             self.counters["parameter_changes"] += 1
             self._controller.retarget(candidate)
+            if "reference_moves" in move:  # a new plan: its T counts from the next set
+                self._schedule = ReferenceSchedule(candidate.reference_moves)
             self._config = candidate
             if move & {"reference_azimuth", "reference_elevation"}:
                 self.counters["reference_moves"] += 1
@@ -487,7 +485,7 @@ class ControllerNode(LifecycleNode):
                                        f"{candidate.reference_elevation:.4f} rad {how}; the law's state kept")
             else:
                 self.get_logger().info(f"parameters {', '.join(sorted(move))} changed; the law's state kept")
-            self._path_sent_stamp = None  # the next answer sends the moving curve
+            self._announcer.new_period()  # the next answer sends the moving curve
             if not self._controller.reference_moving:
                 self._publish_reference_path()  # moved at once (slew rate 0, or no flight yet)
         elif result.successful and built is not None:
@@ -501,7 +499,10 @@ class ControllerNode(LifecycleNode):
         """(Re)build the controller from a validated config: a reset of its state. With
         ``carry`` (a parameter change in flight) the new law continues from the last published
         command, within the rate limit, and from the stream's set ages (measured dead time),
-        and the watchdog keeps acting on it."""
+        and the watchdog keeps acting on it. A new start (not ``carry``) starts the
+        ``reference_moves`` schedule afresh; a change of it starts the new one."""
+        if not carry or config.reference_moves != self._config.reference_moves:
+            self._schedule = ReferenceSchedule(config.reference_moves)
         self._config = config
         old = getattr(self, "_controller", None)
         if isinstance(old, ModelPredictiveSupervisor):  # its choice being made must not hold up the worker
@@ -531,7 +532,7 @@ class ControllerNode(LifecycleNode):
             # is dropped and counted
             self._controller.wait_limit_s = (SIM_TIME_PLAN_WAIT_S if self.get_parameter("use_sim_time").value
                                              else 0.0)
-        self._path_sent_stamp = None
+        self._announcer.new_period()
         self._publish_reference_path()
         self._timeout_ns = ns_from_seconds(config.measurement_timeout)
         self._sync.horizon_ns = self._timeout_ns
@@ -547,18 +548,11 @@ class ControllerNode(LifecycleNode):
         that moves it, and after every answer (``stamp``: the set's) that found it moved — a
         reference move, or an acquisition far from the curve, which moves it through the kite —
         at most once per second of stamps while it moves, and when it arrives."""
-        ref = self._controller.reference
-        curve = (ref.azimuth, ref.elevation, ref.reverse)
-        if curve == self._published_curve:
+        if not self._announcer.due(self._controller, stamp):
             return
-        if stamp is not None and (self._controller.reference_moving and self._path_sent_stamp is not None
-                                  and stamp - self._path_sent_stamp < PATH_MOVE_PERIOD_NS):
-            return
-        points, tangents = ref.sample_with_tangents(topics.REFERENCE_PATH_POINTS)
+        points, tangents = self._controller.reference.sample_with_tangents(topics.REFERENCE_PATH_POINTS)
         header = self.get_clock().now().nanoseconds if stamp is None else stamp
         self._pub_reference_path.publish(conversions.cdr_reference_path(header, points, tangents))
-        self._published_curve = curve
-        self._path_sent_stamp = stamp  # the throttle counts set stamps only
 
     def _planner_for(self, config: TrackingConfig) -> ThreadPoolExecutor | None:
         """The background worker of a supervisor whose choices take effect later
@@ -648,6 +642,9 @@ class ControllerNode(LifecycleNode):
             c["sets_rejected_undecodable"] += 1
             self._rejected(stamp, f"undecodable part: {exc!r}")
             return
+        target = self._schedule.due(stamp)  # reference_moves: as the in-process runner, before the answer
+        if target is not None:
+            self._scheduled_move(stamp, *target)
         if not m.is_finite():
             c["sets_rejected"] += 1
             c["sets_rejected_nonfinite"] += 1
@@ -699,6 +696,14 @@ class ControllerNode(LifecycleNode):
         self._last_command = u
         self._publish_reference_path(stamp)  # the curve moves (move_reference, or an acquisition far from it)
         self._maybe_publish_diagnostics()
+
+    def _scheduled_move(self, stamp: int, azimuth: float, elevation: float) -> None:
+        """A move of ``reference_moves`` fell due at this set: set the node's own parameters,
+        so they, the diagnostics and any rebuild follow it, as an operator's change would."""
+        result = self.set_parameters_atomically([Parameter("reference_azimuth", Parameter.Type.DOUBLE, azimuth),
+                                                 Parameter("reference_elevation", Parameter.Type.DOUBLE, elevation)])
+        if not result.successful:  # validated with the schedule; kept for safety, never fatal
+            self.get_logger().error(f"scheduled reference move at {stamp} ns refused: {result.reason}")
 
     def _publish_steering(self, u: float) -> float:
         """Publish u if finite and within the limit, else the held command."""

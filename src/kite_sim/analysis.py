@@ -19,24 +19,59 @@ def tracking_errors(gamma: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.asarray(gamma) - np.asarray(reference), axis=1)
 
 
-def cross_track_errors(gamma: np.ndarray, curve) -> np.ndarray:
+def cross_track_errors(gamma: np.ndarray, curve, state: dict | None = None) -> np.ndarray:
     """Distance ‖γ − γ_t(s*)‖ on the unit sphere from each measured γ to the reference *curve*
     ``curve`` (a :class:`kite_controller.reference.FigureEight`), s* the nearest table point
     in a progress window ahead of the previous sample's (``FigureEight.cross_track``), so the
     projection follows the lobe being flown. Unlike the pairing of (5.2) it does not depend on
     how the controller indexes s_c. The distance is to the chords between table points
     (``FigureEight.segment_distance``), so the table's spacing adds no floor. nan where γ is
-    not finite."""
+    not finite. ``state`` (a dict) carries the projection's table index in and out, so a
+    flight measured in pieces against moved copies of one curve (same s grid) keeps its lobe
+    across the pieces."""
     gamma = np.asarray(gamma, dtype=float).reshape(-1, 3)
     out = np.full(len(gamma), np.nan)
-    index = None
+    index = None if state is None else state.get("index")
     for k, g in enumerate(gamma):
         if not np.all(np.isfinite(g)):
             continue
         index = curve.table_index(g) if index is None else index
         index, _ = curve.cross_track(index, g)
         out[k] = curve.segment_distance(index, g)
+    if state is not None:
+        state["index"] = index
     return out
+
+
+def scheduled_curves(curve, reference_moves: str, stamps_s) -> list[tuple[float, Any]]:
+    """[(from [s], curve)] of a run whose controller config has ``reference_moves``: ``curve``
+    (the configured start) from the beginning, and the curve moved to each scheduled target from
+    the stamp of the set it fell due at (:class:`kite_controller.controller.ReferenceSchedule`,
+    run over the answered sets' ``stamps_s`` as the node and the runner run it). Without moves,
+    [(−inf, curve)]."""
+    from kite_controller.controller import ReferenceSchedule
+
+    out = [(-math.inf, curve)]
+    schedule = ReferenceSchedule(reference_moves)
+    if schedule.moves:
+        for t in stamps_s:
+            target = schedule.due(round(float(t) * 1e9))
+            if target is not None:
+                out.append((float(t), curve.moved(*target)))
+    return out
+
+
+def _cross_track_by_segment(times: np.ndarray, gamma: np.ndarray, curve) -> np.ndarray:
+    if not isinstance(curve, list):
+        return cross_track_errors(gamma, curve)
+    x = np.full(len(times), np.nan)
+    bounds = [t for t, _ in curve[1:]] + [math.inf]
+    state: dict = {}  # the kite's place on the lap carries over: a moved curve keeps its s grid
+    for (start, c), end in zip(curve, bounds):
+        part = (times >= start) & (times < end)
+        if part.any():
+            x[part] = cross_track_errors(np.asarray(gamma)[part], c, state)
+    return x
 
 
 def tracking_summary(
@@ -58,9 +93,11 @@ def tracking_summary(
     corrected_path_length : (N,) s_c of each answer (nan when undefined)
     steering : (N,) commands [rad]
     reference_length : L of (5.1)
-    curve : FigureEight or None
+    curve : FigureEight, a list of (from [s], FigureEight), or None
         The reference curve flown; when given, ``mean_cross_track_error`` and
-        ``max_cross_track_error`` (:func:`cross_track_errors`) over the same window as J.
+        ``max_cross_track_error`` (:func:`cross_track_errors`) over the same window as J. A
+        list (:func:`scheduled_curves`) measures each sample against the curve configured at
+        its time.
 
     Returns a dict with ``settle_s`` (time the controller completed its first figure eight,
     i.e. s_c advanced by L; None if it never did), ``mean_tracking_error`` J =
@@ -103,7 +140,7 @@ def tracking_summary(
         out["mean_tracking_error"] = float(e.mean())
     out["max_tracking_error"] = float(e.max())
     if curve is not None:
-        x = cross_track_errors(gamma, curve)[window]
+        x = _cross_track_by_segment(times, gamma, curve)[window]
         ok = np.isfinite(x)
         if ok.sum() >= 2 and t[ok][-1] > t[ok][0]:
             out["mean_cross_track_error"] = float(np.trapezoid(x[ok], t[ok]) / (t[ok][-1] - t[ok][0]))

@@ -168,7 +168,7 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "") 
     """Figures of a run from its bag: J of (5.2) after settling and companions
     (:func:`kite_sim.analysis.tracking_summary`), counts, and with ``config`` (a
     :class:`~kite_sim.runner.SimulationConfig`) its settings and the reference length."""
-    from kite_sim.analysis import tracking_summary
+    from kite_sim.analysis import scheduled_curves, tracking_summary
 
     c = read_bag(path, namespace)
     rec = record_from_bag(c)
@@ -202,7 +202,8 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "") 
                 np.array([t.get("corrected_path_length", np.nan) for t in rec.tracking]),
                 np.array(rec.steering),
                 controller.reference.length,
-                curve=controller.reference,
+                curve=scheduled_curves(controller.reference, controller.config.reference_moves,
+                                       np.array(rec.stamp_ns, dtype=np.int64) * 1e-9),
             ))
     return out, rec
 

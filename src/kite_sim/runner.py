@@ -487,6 +487,12 @@ class ClosedLoop:
         self.last_release_ns: int | None = None
         self.controller_wall_s: list[float] = []
         self.stale_events = 0
+        # reference_moves: the schedule kite-controller keeps, and its cadence for the moving curve
+        from kite_controller.controller import CurveAnnouncer, ReferenceSchedule
+
+        self._schedule = ReferenceSchedule(self.controller.config.reference_moves if self.controller is not None else "")
+        self._start_curve = self.controller.reference if self.controller is not None else None  # as configured
+        self._announcer = CurveAnnouncer()
         self.cycle_counter = CycleCounter(cfg.settings.cycles,
                                           self.controller.reference.length if self.controller is not None else math.nan)
         self._emit_static()
@@ -505,11 +511,25 @@ class ClosedLoop:
         # reel_ramp) is in sim/truth
         self._emit(topics.REEL_SPEED, cv.cdr_float64(self.config.settings.reel_speed), 0)
         if self.controller is not None:  # the curve being tracked, as kite-controller latches it at start-up
+            self._announcer.due(self.controller)
             points, frames = cv.curve_frames(
                 *self.controller.reference.sample_with_tangents(topics.REFERENCE_PATH_POINTS))
             self._emit(topics.REFERENCE_PATH, cv.cdr_path(0, points, frames), 0)  # = cdr_reference_path
             if self._view_encoder is not None:  # before the first set: nothing to scale it to, nothing shown
                 self._emit_view(self._view_encoder.curve(0, points, frames), 0)
+
+    def _emit_reference_path(self, stamp_ns: int | None, log_ns: int) -> None:
+        """``kite/controller/reference_path`` again when the curve has moved, on kite-controller's
+        cadence (:class:`~kite_controller.controller.CurveAnnouncer`): stamped with the set
+        (``stamp_ns``) or, for a move made at once, with the time (``None``)."""
+        if self.recorder is None or not self._announcer.due(self.controller, stamp_ns):
+            return
+        points, frames = self._cv.curve_frames(
+            *self.controller.reference.sample_with_tangents(topics.REFERENCE_PATH_POINTS))
+        header = log_ns if stamp_ns is None else stamp_ns
+        self._emit(topics.REFERENCE_PATH, self._cv.cdr_path(header, points, frames), log_ns)
+        if self._view_encoder is not None:
+            self._emit_view(self._view_encoder.curve(header, points, frames), log_ns)
 
     def _emit_view(self, messages, log_ns: int) -> None:
         for topic, data in messages:
@@ -585,12 +605,20 @@ class ClosedLoop:
             self.last_release_ns = now
             if self.controller is None:
                 continue
+            target = self._schedule.due(m.stamp_ns)  # reference_moves, as kite-controller applies them
+            if target is not None:
+                law = self.controller.config
+                self.controller.retarget(law.replace(reference_azimuth=target[0], reference_elevation=target[1]))
+                self._announcer.new_period()
+                if not self.controller.reference_moving:  # moved at once: sent now, as the node does
+                    self._emit_reference_path(None, now)
             t0 = time.perf_counter()
             self.controller.observe_set_age(now - m.stamp_ns)  # released now: its latency, as a node measures it
             out = self.controller.update(m)
             self.controller_wall_s.append(time.perf_counter() - t0)
             self._record_output(m, out, now)
             self.schedule.schedule_command(now, out.steering)
+            self._emit_reference_path(m.stamp_ns, now)  # the curve moved (a move, an acquisition far from it)
         if sampled and self.controller is not None and self.last_release_ns is not None:
             # watchdog, checked on the sample grid: no set for measurement_timeout → on_stale
             timeout_ns = ns_from_seconds(self.controller.config.measurement_timeout)
@@ -645,14 +673,16 @@ class ClosedLoop:
         return self
 
     # ---------------------------------------------------------------- results
-    def _configured_curve(self):
-        """The figure eight the controller is configured to fly: where its curve is unless a
-        move (an acquisition far from it moves it through the kite) has not brought it home, so
-        the cross-track figures measure the distance to the curve the run was set to fly."""
-        ref, cfg = self.controller.reference, self.controller.config
-        if (ref.azimuth, ref.elevation) == (cfg.reference_azimuth, cfg.reference_elevation):
-            return ref
-        return ref.moved(cfg.reference_azimuth, cfg.reference_elevation)
+    def _configured_curves(self):
+        """The figure eights the controller was configured to fly, from when (see
+        :func:`kite_sim.analysis.scheduled_curves`): the run's start, moved by its
+        ``reference_moves``. An acquisition far from the curve moves the curve flown, not the one
+        configured, so the cross-track figures measure the distance to the curve the run was set
+        to fly. Computed from the config as ``kite-fly`` does for a ROS run's bag."""
+        from kite_sim.analysis import scheduled_curves
+
+        return scheduled_curves(self._start_curve, self.controller.config.reference_moves,
+                                np.array(self.record.stamp_ns, dtype=np.int64) * 1e-9)
 
     def summary(self) -> dict[str, Any]:
         """The run's figures: status, J of (5.2) after settling, cycles, timing."""
@@ -689,7 +719,7 @@ class ClosedLoop:
                     np.array([t["corrected_path_length"] for t in self.record.tracking]),
                     np.array(self.record.steering),
                     self.controller.reference.length,
-                    curve=self._configured_curve(),
+                    curve=self._configured_curves(),
                 )
             )
         else:  # open loop: nothing to track, but the summary keeps its keys

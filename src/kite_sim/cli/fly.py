@@ -61,6 +61,11 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--reference-elevation", type=float, metavar="DEG",
                    help="elevation of the figure eight's start point [deg]; the curve spans ±5.3° around it and the "
                         "kite starts there (controller.reference_elevation, in rad; default 30)")
+    p.add_argument("--move-reference", action="append", metavar="T:AZ:EL",
+                   help="move the figure eight's start to azimuth AZ, elevation EL [deg] T s after the first set "
+                        "answered, at controller.reference_slew_rate (default 0.01 rad/s), the law kept; repeat for a "
+                        "plan (controller.reference_moves; kite-controller applies it as a change of its "
+                        "reference_azimuth/_elevation)")
     p.add_argument("--reel-speed", type=float, metavar="M_S", help="reel speed, reel-out positive [m/s] (default 0)")
     p.add_argument("--reel-start", type=float, metavar="S",
                    help="the winch starts reeling at this sim time [s] (default 0; Fig 5.3 runs: 30, after settling)")
@@ -135,6 +140,8 @@ def build_config(args: argparse.Namespace):
         cfg = _with_controller(cfg, reference_elevation=math.radians(args.reference_elevation))
     if args.reference_direction is not None:
         cfg = _with_controller(cfg, reference_direction=args.reference_direction)
+    if args.move_reference:
+        cfg = _with_controller(cfg, reference_moves=",".join(args.move_reference))
     if args.supervise:
         if cfg.settings.controller != "adaptive":
             raise ConfigError(f"--supervise needs the adaptive law, not simulation.controller = {cfg.settings.controller!r}")
