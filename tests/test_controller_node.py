@@ -704,6 +704,30 @@ def test_during_a_move_a_new_slew_rate_is_taken_in_flight_and_a_rebuild_carries_
     assert diag["values"]["reference_moves"] == "1"
 
 
+def test_reference_moves_count_from_the_first_set_answered_and_set_the_node_s_own_parameters(harness):
+    """A rejected first set does not start the plan's clock: 0.5 s after the first set answered
+    the node sets its own reference_elevation (the parameter shows it) and its commands are a
+    library law's moved at that set."""
+    params = {"measurement_timeout": 2.0, "acquire_move_distance": 10.0, "reference_moves": "0.5:0:29.5"}
+    h = harness(params)
+    h.publish(with_nan(circle_set(0)))
+    h.wait_diag(lambda s: s["values"]["sets_rejected"] == "1", ANSWER_S, "the rejection reported")
+    sets = [circle_set(k) for k in range(1, 12)]
+    for m in sets:
+        h.send_and_answer(m)
+    law = make_controller("adaptive", params)
+    expected = []
+    for k, m in enumerate(sets):
+        if k == 5:  # stamped 0.5 s after sets[0], the first set answered
+            law.retarget(law.config.replace(reference_elevation=math.radians(29.5)))
+        expected.append(law.update(m).steering)
+    assert [u for _, u in h.steering] == expected
+    (value,) = h.get_parameters(["reference_elevation"])
+    assert value.double_value == math.radians(29.5)
+    diag = h.wait_diag(lambda s: s["values"].get("reference_moves") == "1", 5.0, "the move counted", start=0)[2]
+    assert diag["values"]["parameter_changes"] == "1"
+
+
 def test_the_supervisor_model_is_read_once_and_flies_the_law_until_the_first_choice(harness, tmp_path):
     model = tmp_path / "model.yaml"
     model.write_text("plant: {kite: {mass: 13.0}}\nwind: {speed: 6.0}\n")

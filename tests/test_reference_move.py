@@ -305,3 +305,26 @@ def test_the_in_process_runner_moves_the_reference_on_schedule_and_records_the_m
     assert paths == [0, 5_000_000_000, 6_000_000_000, 7_000_000_000, 8_000_000_000, 8_400_000_000]
     summary = cl.summary()  # cross-track against the configured curve: 28° from the set at 5.0 s
     assert summary["status"] == "completed" and 0.0 < summary["mean_cross_track_error"] < 0.01
+
+
+def test_a_reference_moves_value_that_is_not_a_string_is_refused_in_one_line():
+    # YAML reads an unquoted 5:0:28 as the base-60 integer 18028
+    with pytest.raises(ConfigError, match=r"^controller.reference_moves = 18028 has the wrong type: expected a string"):
+        AdaptiveControllerConfig.from_dict({"reference_moves": 18028})
+
+
+def test_the_runner_measures_the_cross_track_error_against_the_curve_configured_at_each_set():
+    """Whatever moved the configured curve — the plan, or a move_reference on the running loop —
+    each sample's cross-track distance is to the curve configured when it was answered; a
+    scheduled target equal to the current one changes nothing (as on the node)."""
+    from kite_sim.runner import ClosedLoop, SimulationConfig
+
+    cl = ClosedLoop(SimulationConfig.from_dict({"simulation": {"duration": 12.0},
+                                                "controller": {"reference_moves": "2:0:30"}}))
+    cl.advance_to(5_000_000_000)
+    assert not cl.controller.reference_moving  # 2:0:30 is where it already was
+    cl.controller.move_reference(elevation=math.radians(29.0))
+    cl.run()
+    curves = cl._configured_curves()
+    assert [t for t, _ in curves] == [-math.inf, 5_100_000_000 * 1e-9]  # noted at the next set answered
+    assert curves[1][1].elevation == math.radians(29.0) and curves[0][1] is cl._start_curve

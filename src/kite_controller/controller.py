@@ -193,6 +193,9 @@ def parse_reference_moves(text: str, name: str = "controller.reference_moves") -
     elevation [rad]) for each ``T:AZ:EL`` (degrees), separated by commas or blanks, T not
     decreasing. A malformed entry or a value out of range raises ``ConfigError`` naming it and
     the allowed range."""
+    if not isinstance(text, str):  # e.g. YAML's reading of an unquoted 5:0:28 (a base-60 integer)
+        raise ConfigError(f"{name} = {text!r} has the wrong type: expected a string of T:AZ:EL entries "
+                          "(quote it in YAML)")
     lo, hi = _range({f.name: f for f in dataclasses.fields(TrackingConfig)}["reference_elevation"])
     moves, last = [], 0.0
     for k, entry in enumerate(text.replace(",", " ").split(), start=1):

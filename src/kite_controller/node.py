@@ -642,9 +642,6 @@ class ControllerNode(LifecycleNode):
             c["sets_rejected_undecodable"] += 1
             self._rejected(stamp, f"undecodable part: {exc!r}")
             return
-        target = self._schedule.due(stamp)  # reference_moves: as the in-process runner, before the answer
-        if target is not None:
-            self._scheduled_move(stamp, *target)
         if not m.is_finite():
             c["sets_rejected"] += 1
             c["sets_rejected_nonfinite"] += 1
@@ -655,6 +652,9 @@ class ControllerNode(LifecycleNode):
             c["sets_rejected_quaternion"] += 1
             self._rejected(stamp, "non-unit attitude quaternion")
             return
+        target = self._schedule.due(stamp)  # reference_moves, over the sets answered, before the answer
+        if target is not None:
+            self._scheduled_move(stamp, *target)
         now = self.get_clock().now().nanoseconds  # the set arrived now (0: sim time not started)
         try:
             if now:

@@ -33,6 +33,19 @@ from typing import Any
 __all__ = ["process_pool"]
 
 
+class _ChunkedPool:
+    """``multiprocessing.Pool`` whose ``map`` sends one task at a time by default: with
+    ``maxtasksperchild`` its workers come and go, and ``Pool.map`` without a chunksize divides
+    by the number of live workers, which can be 0 for a moment (ZeroDivisionError; seen once in a
+    fresh-clone test run)."""
+
+    def __init__(self, pool) -> None:
+        self.pool = pool
+
+    def map(self, fn: Callable[[Any], Any], iterable: Iterable[Any], chunksize: int = 1) -> list:
+        return self.pool.map(fn, iterable, chunksize=chunksize)
+
+
 class _ExecutorPool:
     """``Pool.map`` on a ProcessPoolExecutor: the results as a list, in order."""
 
@@ -53,7 +66,7 @@ def process_pool(processes: int | None = None, maxtasksperchild: int | None = No
     try:
         if maxtasksperchild is not None:
             with multiprocessing.get_context("fork").Pool(processes, maxtasksperchild=maxtasksperchild) as pool:
-                yield pool
+                yield _ChunkedPool(pool)
         else:
             executor = ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("fork"))
             try:

@@ -31,6 +31,7 @@ import numpy as np
 
 from kite_msgs_py import topics
 from kite_msgs_py.config import Config, ConfigError, load_yaml, param
+from kite_msgs_py.frames import quaternion_is_unit
 from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
 from kite_sim.config import InitialStateConfig, PlantConfig
 from kite_sim.plant import CONTROL_LIMITS, KitePlant
@@ -492,6 +493,9 @@ class ClosedLoop:
 
         self._schedule = ReferenceSchedule(self.controller.config.reference_moves if self.controller is not None else "")
         self._start_curve = self.controller.reference if self.controller is not None else None  # as configured
+        #: (from [s], configured start (azimuth, elevation)): where the controller was set to fly
+        self._configured = [(-math.inf, (self._start_curve.azimuth, self._start_curve.elevation))] \
+            if self.controller is not None else []
         self._announcer = CurveAnnouncer()
         self.cycle_counter = CycleCounter(cfg.settings.cycles,
                                           self.controller.reference.length if self.controller is not None else math.nan)
@@ -605,13 +609,17 @@ class ClosedLoop:
             self.last_release_ns = now
             if self.controller is None:
                 continue
-            target = self._schedule.due(m.stamp_ns)  # reference_moves, as kite-controller applies them
-            if target is not None:
-                law = self.controller.config
+            # reference_moves, as kite-controller applies them: over the sets it would answer (it
+            # rejects non-finite sets and non-unit attitudes before the law sees them), and only
+            # a target that changes the config (the node's parameters then do not change either)
+            target = self._schedule.due(m.stamp_ns) if m.is_finite() and quaternion_is_unit(m.attitude) else None
+            law = self.controller.config
+            if target is not None and target != (law.reference_azimuth, law.reference_elevation):
                 self.controller.retarget(law.replace(reference_azimuth=target[0], reference_elevation=target[1]))
                 self._announcer.new_period()
                 if not self.controller.reference_moving:  # moved at once: sent now, as the node does
                     self._emit_reference_path(None, now)
+            self._note_configured_curve(m.stamp_ns)
             t0 = time.perf_counter()
             self.controller.observe_set_age(now - m.stamp_ns)  # released now: its latency, as a node measures it
             out = self.controller.update(m)
@@ -673,16 +681,24 @@ class ClosedLoop:
         return self
 
     # ---------------------------------------------------------------- results
-    def _configured_curves(self):
-        """The figure eights the controller was configured to fly, from when (see
-        :func:`kite_sim.analysis.scheduled_curves`): the run's start, moved by its
-        ``reference_moves``. An acquisition far from the curve moves the curve flown, not the one
-        configured, so the cross-track figures measure the distance to the curve the run was set
-        to fly. Computed from the config as ``kite-fly`` does for a ROS run's bag."""
-        from kite_sim.analysis import scheduled_curves
+    def _note_configured_curve(self, stamp_ns: int) -> None:
+        """Before each answer: if the controller's configured start has changed (its
+        ``reference_moves``, or a ``move_reference``/``retarget`` on the running loop), the
+        configured curve is the moved one from this set on."""
+        cfg = self.controller.config
+        start = (cfg.reference_azimuth, cfg.reference_elevation)
+        if start != self._configured[-1][1]:
+            self._configured.append((stamp_ns * 1e-9, start))
 
-        return scheduled_curves(self._start_curve, self.controller.config.reference_moves,
-                                np.array(self.record.stamp_ns, dtype=np.int64) * 1e-9)
+    def _configured_curves(self):
+        """[(from [s], curve)]: the figure eights the controller was configured to fly, from
+        when (the sets at which its configured start changed). An acquisition far from the curve
+        moves the curve flown, not the one configured, so the cross-track figures measure the
+        distance to the curve the run was set to fly. For a schedule this is what
+        :func:`kite_sim.analysis.scheduled_curves` gives ``kite-fly`` for a ROS run's bag."""
+        first = self._start_curve
+        return [(t, first if start == (first.azimuth, first.elevation) else first.moved(*start))
+                for t, start in self._configured]
 
     def summary(self) -> dict[str, Any]:
         """The run's figures: status, J of (5.2) after settling, cycles, timing."""

@@ -141,6 +141,8 @@ def build_config(args: argparse.Namespace):
     if args.reference_direction is not None:
         cfg = _with_controller(cfg, reference_direction=args.reference_direction)
     if args.move_reference:
+        if cfg.settings.controller == "none":
+            raise ConfigError("--move-reference needs a controller, not simulation.controller = 'none' (open loop)")
         cfg = _with_controller(cfg, reference_moves=",".join(args.move_reference))
     if args.supervise:
         if cfg.settings.controller != "adaptive":
