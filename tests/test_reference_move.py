@@ -328,3 +328,20 @@ def test_the_runner_measures_the_cross_track_error_against_the_curve_configured_
     curves = cl._configured_curves()
     assert [t for t, _ in curves] == [-math.inf, 5_100_000_000 * 1e-9]  # noted at the next set answered
     assert curves[1][1].elevation == math.radians(29.0) and curves[0][1] is cl._start_curve
+
+
+def test_the_plots_of_a_planned_run_draw_every_curve_it_was_configured_to_fly():
+    """kite-analyze and the ROS transport's plots (bagrun.reference_curve over the answered
+    stamps) and the in-process run's (its configured curves) draw the same curves."""
+    from kite_sim import bagrun
+    from kite_sim.runner import ClosedLoop, SimulationConfig
+
+    cfg = SimulationConfig.from_dict({"simulation": {"duration": 6.0}, "controller": {"reference_moves": "2:0:29,4:3:29"}})
+    cl = ClosedLoop(cfg)
+    cl.run()
+    drawn = bagrun.reference_curve(cfg, 200, record=cl.record)
+    assert isinstance(drawn, list) and len(drawn) == 3
+    for got, (_, curve) in zip(drawn, cl._configured_curves()):
+        np.testing.assert_array_equal(got, curve.sample(200))
+    assert np.allclose(drawn[2], FigureEight(math.radians(3.0), math.radians(29.0)).sample(200), atol=1e-10)
+    assert bagrun.reference_curve(SimulationConfig.from_dict({}), 200, record=cl.record).shape == (200, 3)

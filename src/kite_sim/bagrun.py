@@ -208,10 +208,21 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "") 
     return out, rec
 
 
-def reference_curve(config, points: int = 1000):
-    """(points, 3) samples of the configured controller's reference over one lap, or None."""
+def reference_curve(config, points: int = 1000, record=None):
+    """(points, 3) samples of the configured controller's reference over one lap, or None;
+    with a ``record`` (its answered stamps) and ``reference_moves`` in the config, a list of
+    them: the configured start's curve, then each curve the plan moved it to
+    (:func:`kite_sim.analysis.scheduled_curves`)."""
+    from kite_sim.analysis import scheduled_curves
+
     controller = config.make_controller() if config is not None else None
-    return controller.reference.sample(points) if controller is not None else None
+    if controller is None:
+        return None
+    if record is None or not controller.config.reference_moves:
+        return controller.reference.sample(points)
+    curves = scheduled_curves(controller.reference, controller.config.reference_moves,
+                              np.array(record.stamp_ns, dtype=np.int64) * 1e-9)
+    return [c.sample(points) for _, c in curves]
 
 
 def plots_from_bag(path: str | os.PathLike, config, out_dir: str | os.PathLike) -> list[str]:
@@ -219,4 +230,4 @@ def plots_from_bag(path: str | os.PathLike, config, out_dir: str | os.PathLike) 
     from kite_sim.rundir import write_plots
 
     summary, rec = summary_from_bag(path, config)
-    return write_plots(rec, reference_curve(config), summary.get("settle_s"), Path(out_dir))
+    return write_plots(rec, reference_curve(config, record=rec), summary.get("settle_s"), Path(out_dir))

@@ -439,7 +439,8 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
         summary.update(from_bag)
         summary["bag"] = "bag"
         if plots and record is not None and record.stamp_ns:
-            summary["plots"] = write_plots(record, bagrun.reference_curve(seeded), summary.get("settle_s"), out)
+            summary["plots"] = write_plots(record, bagrun.reference_curve(seeded, record=record), summary.get("settle_s"),
+                                           out)
     if "duration_s" in stats:
         summary["duration_s"] = stats["duration_s"]
     else:

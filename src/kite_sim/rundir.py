@@ -90,7 +90,10 @@ def run_to_directory(
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         if plots:
-            curve = loop.controller.reference.sample(1000) if loop.controller is not None else None
+            # the configured curves: the start's, and those a plan or a move put it at
+            curve = [c.sample(1000) for _, c in loop._configured_curves()] if loop.controller is not None else None
+            if curve is not None and len(curve) == 1:
+                curve = curve[0]
             settle = loop.settle_ns * 1e-9 if loop.settle_ns is not None else None
             summary["plots"] = write_plots(loop.record, curve, settle, out)
         write_summary(out, summary)
@@ -124,7 +127,8 @@ def write_plots(record: RunRecord, reference_curve: np.ndarray | None, settle: f
     """The four PNG plots of a run; returns their file names.
 
     ``record`` needs ``stamp_ns``, ``gamma``, ``reference``, ``steering`` and optionally
-    ``weights``; ``reference_curve`` is (N, 3) points of γ_t over one lap; ``settle`` [s].
+    ``weights``; ``reference_curve`` is (N, 3) points of γ_t over one lap, or a list of them
+    (the configured curve and the ones a plan of moves put it at, in order); ``settle`` [s].
     Used for in-process runs and for runs rebuilt from a bag alike. A record without
     controller answers (``reference`` empty: a bag of measurements only) gets the
     trajectory plot alone.
@@ -148,8 +152,13 @@ def write_plots(record: RunRecord, reference_curve: np.ndarray | None, settle: f
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
     if reference_curve is not None:
-        a, e = azel(np.asarray(reference_curve))
-        ax.plot(a, e, "k--", lw=1, label="reference γ_t")
+        curves = reference_curve if isinstance(reference_curve, list) else [reference_curve]
+        for k, c in enumerate(curves):
+            a, e = azel(np.asarray(c))
+            if k == 0:
+                ax.plot(a, e, "k--", lw=1, label="reference γ_t")
+            else:
+                ax.plot(a, e, ls="--", color="0.55", lw=1, label="reference, moved" if k == 1 else None)
     a, e = azel(gamma)
     ax.plot(a, e, lw=1, label="kite γ")
     ax.set_xlabel("azimuth [deg]")

@@ -97,7 +97,8 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None) -> dict[str, 
 
         out = Path(plots_dir)
         out.mkdir(parents=True, exist_ok=True)
-        summary["plots"] = write_plots(record, bagrun.reference_curve(config) if config is not None else _default_curve(),
+        summary["plots"] = write_plots(record, bagrun.reference_curve(config, record=record) if config is not None
+                                       else _default_curve(),
                                        summary.get("settle_s"), out)
     return summary
 
