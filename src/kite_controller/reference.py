@@ -48,6 +48,13 @@ _ATOL = 1e-13
 _GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(4)
 
 
+def _closure_error(v: np.ndarray, w: np.ndarray) -> float:
+    """|γ(L) − γ(0)| on the unit sphere of a table of (v, w) from s = 0 to L [-]."""
+    return float(np.linalg.norm(
+        np.array([math.cos(w[-1]) * math.cos(v[-1]), math.cos(w[-1]) * math.sin(v[-1]), math.sin(w[-1])])
+        - np.array([math.cos(w[0]) * math.cos(v[0]), math.cos(w[0]) * math.sin(v[0]), math.sin(w[0])])))
+
+
 def _theta(s, amplitude, length, theta0):
     return amplitude * (np.cos(2.0 * np.pi * s / length) - 1.0) + theta0
 
@@ -120,23 +127,15 @@ class FigureEight:
             raise RuntimeError(f"reference integration failed: {sol.message}")
         v = sol.y[0] + self.azimuth
         w = sol.y[1]
-        th = _theta(s, self.amplitude, self.length, self.theta0)
         #: closure error of the integrated curve on the sphere, |γ(L) − γ(0)| [-]
-        self.closure_error = float(np.linalg.norm(
-            np.array([math.cos(w[-1]) * math.cos(v[-1]), math.cos(w[-1]) * math.sin(v[-1]), math.sin(w[-1])])
-            - np.array([math.cos(w[0]) * math.cos(v[0]), math.cos(w[0]) * math.sin(v[0]), math.sin(w[0])])))
+        self.closure_error = _closure_error(v, w)
         # Force exact periodicity of the table (the closure error is ~1e-14).
         v[-1], w[-1] = v[0], w[0]
         self._s = s
-        self._v = v.tolist()
-        self._w = w.tolist()
-        # Exact slopes from the ODE, scaled by the step for the Hermite form.
-        self._dv = (np.cos(th) / np.cos(w) * self.step).tolist()
-        self._dw = (np.sin(th) * self.step).tolist()
-        g = np.stack((np.cos(w) * np.cos(v), np.cos(w) * np.sin(v), np.sin(w)), axis=-1)
-        self._gamma_table = g[:-1]  # one period, for closest-point search
-        self._gamma_rows = None  # the same as tuples, for scalar use (built when first needed)
-        self._tangent_table = np.array([self.tangent(si) for si in s[:-1]])
+        # Exact slope of w from the ODE, scaled by the step for the Hermite form (the same for
+        # every start: dw/ds = sin θ_t)
+        self._dw = (np.sin(_theta(s, self.amplitude, self.length, self.theta0)) * self.step).tolist()
+        self._set_tables(v, w)
 
     def moved(self, azimuth: float, elevation: float) -> "FigureEight":
         """The same figure eight started at (``azimuth``, ``elevation``) [rad]: a new object
@@ -179,28 +178,25 @@ class FigureEight:
         th_nodes = _theta(s[:-1] + h * t, self.amplitude, self.length, self.theta0)
         increments = 0.5 * h * (_GL_WEIGHTS[:, None] * np.cos(th_nodes) / np.cos(w_nodes)).sum(axis=0)
         v = np.concatenate(([0.0], np.cumsum(increments))) + new.azimuth
-        # the constructor's closure_error, |γ(L) − γ(0)|, for the new start (~1e-14 at the closing θ0)
-        end = (math.cos(w[-1]) * math.cos(v[-1]), math.cos(w[-1]) * math.sin(v[-1]), math.sin(w[-1]))
-        start = (math.cos(w[0]) * math.cos(v[0]), math.cos(w[0]) * math.sin(v[0]), math.sin(w[0]))
-        new.closure_error = math.dist(end, start)
+        new.closure_error = _closure_error(v, w)  # for the new start (~1e-14 at the closing θ0)
         v[-1] = v[0]  # periodic, as the constructor's table
-        new._set_tables(v, w, np.cos(_theta(s, self.amplitude, self.length, self.theta0)))
+        new._set_tables(v, w)
         return new
 
-    def _set_tables(self, v: np.ndarray, w: np.ndarray, cos_theta: np.ndarray) -> None:
-        """Lookup tables of :meth:`moved` from the nodes' (v, w); the tangent table is
-        computed vectorised (the constructor's per-point one agrees to rounding)."""
+    def _set_tables(self, v: np.ndarray, w: np.ndarray) -> None:
+        """The lookup tables from (v, w) at the nodes ``self._s``, one period with the end equal
+        to the start: the lists the scalar lookups read (v's exact slope cos θ_t / cos w scaled by
+        the step), and the point and tangent tables of the closest-point search."""
         th = _theta(self._s, self.amplitude, self.length, self.theta0)
+        ct, st = np.cos(th), np.sin(th)
         self._v = v.tolist()
         self._w = w.tolist()
-        self._dv = (cos_theta / np.cos(w) * self.step).tolist()
+        self._dv = (ct / np.cos(w) * self.step).tolist()
         sv, cv, sw, cw = np.sin(v), np.cos(v), np.sin(w), np.cos(w)
-        g = np.stack((cw * cv, cw * sv, sw), axis=-1)
-        self._gamma_table = g[:-1]
-        self._gamma_rows = None
-        st = np.sin(th)
-        self._tangent_table = np.stack((-cos_theta * sv - st * cv * sw, cos_theta * cv - st * sv * sw, st * cw),
-                                       axis=-1)[:-1]
+        self._gamma_table = np.stack((cw * cv, cw * sv, sw), axis=-1)[:-1]  # one period
+        self._gamma_rows = None  # the same as tuples, for scalar use (built when first needed)
+        # T_t = cos θ_t e1 + sin θ_t e2 at the nodes, as :meth:`evaluate` gives it
+        self._tangent_table = np.stack((-ct * sv - st * cv * sw, ct * cv - st * sv * sw, st * cw), axis=-1)[:-1]
 
     @property
     def _gamma_list(self) -> list[tuple[float, float, float]]:
