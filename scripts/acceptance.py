@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kite_sim.analysis import tracking_errors
+from kite_sim.analysis import cross_track_errors, tracking_errors
 from kite_sim.pool import process_pool
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -563,8 +563,6 @@ def fly_move(job: tuple[dict, str, float, str, dict]) -> dict:
         out[f"{name}_mean_tracking_error"] = float(err[w].mean()) if w.any() else None
         out[f"{name}_max_tracking_error"] = float(err[w].max()) if w.any() else None
     # against the same curve for every way of moving: the target, from the move on
-    from kite_sim.analysis import cross_track_errors
-
     target = cl.controller.reference
     cfg = cl.controller.config
     if (target.azimuth, target.elevation) != (cfg.reference_azimuth, cfg.reference_elevation):

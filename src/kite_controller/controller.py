@@ -168,10 +168,6 @@ def _dot(a, b) -> float:
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def _distance(a, b) -> float:
-    return math.sqrt((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2)
-
-
 def _range(field: dataclasses.Field) -> tuple[float, float]:
     """The closed range a float config field allows (its ge/gt and le/lt bounds, nudged inside
     the strict ones by one part in 1e12)."""
@@ -188,6 +184,10 @@ def _range(field: dataclasses.Field) -> tuple[float, float]:
     return lo, hi
 
 
+#: the closed range of ``reference_elevation`` (its strict upper bound nudged inside)
+_ELEVATION_RANGE = _range({f.name: f for f in dataclasses.fields(TrackingConfig)}["reference_elevation"])
+
+
 def parse_reference_moves(text: str, name: str = "controller.reference_moves") -> tuple[tuple[float, float, float], ...]:
     """The entries of ``reference_moves``: (T [s after the first set answered], azimuth [rad],
     elevation [rad]) for each ``T:AZ:EL`` (degrees), separated by commas or blanks, T not
@@ -196,7 +196,7 @@ def parse_reference_moves(text: str, name: str = "controller.reference_moves") -
     if not isinstance(text, str):  # e.g. YAML's reading of an unquoted 5:0:28 (a base-60 integer)
         raise ConfigError(f"{name} = {text!r} has the wrong type: expected a string of T:AZ:EL entries "
                           "(quote it in YAML)")
-    lo, hi = _range({f.name: f for f in dataclasses.fields(TrackingConfig)}["reference_elevation"])
+    lo, hi = _ELEVATION_RANGE
     moves, last = [], 0.0
     for k, entry in enumerate(text.replace(",", " ").split(), start=1):
         parts = entry.split(":")
@@ -237,8 +237,13 @@ class ReferenceSchedule:
         self._first_ns: int | None = None
         self._next = 0
 
+    @property
+    def pending(self) -> bool:
+        """An entry has yet to fall due (:meth:`due` can still give a target)."""
+        return self._next < len(self.moves)
+
     def due(self, stamp_ns: int) -> tuple[float, float] | None:
-        if self._next >= len(self.moves):
+        if not self.pending:
             return None
         if self._first_ns is None:
             self._first_ns = int(stamp_ns)
@@ -431,8 +436,7 @@ class TrackingController:
         ref, cfg = self.reference, self.config
         v_t, w_t = ref.coordinates(s)
         w = math.asin(max(-1.0, min(1.0, gamma[2])))
-        fields = {f.name: f for f in dataclasses.fields(cfg)}
-        lo, hi = _range(fields["reference_elevation"])
+        lo, hi = _ELEVATION_RANGE
         elevation = min(max(ref.elevation + (w - w_t), lo), hi)
         # w(s) shifts with the start's elevation; v(s) does not, exactly: one azimuth correction
         at_elevation = ref.moved(ref.azimuth, elevation)
@@ -567,7 +571,7 @@ class TrackingController:
             heading = (gdx / kin.speed, gdy / kin.speed, gdz / kin.speed)
             s = ref.closest(kin.gamma, heading, self.config.acquire_heading_weight)
             if not self._frozen and self.config.reference_slew_rate > 0.0 and \
-                    _distance(kin.gamma, ref.evaluate(s)[0]) > self.config.acquire_move_distance:
+                    math.dist(kin.gamma, ref.evaluate(s)[0]) > self.config.acquire_move_distance:
                 ref = self._move_through(kin.gamma, s)
             if self._s is not None:  # keep s_c cumulative across a re-acquisition
                 s += ref.length * math.floor(self._s / ref.length)

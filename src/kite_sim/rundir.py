@@ -92,8 +92,6 @@ def run_to_directory(
         if plots:
             # the configured curves: the start's, and those a plan or a move put it at
             curve = [c.sample(1000) for _, c in loop._configured_curves()] if loop.controller is not None else None
-            if curve is not None and len(curve) == 1:
-                curve = curve[0]
             settle = loop.settle_ns * 1e-9 if loop.settle_ns is not None else None
             summary["plots"] = write_plots(loop.record, curve, settle, out)
         write_summary(out, summary)

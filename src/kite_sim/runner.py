@@ -515,17 +515,14 @@ class ClosedLoop:
         # reel_ramp) is in sim/truth
         self._emit(topics.REEL_SPEED, cv.cdr_float64(self.config.settings.reel_speed), 0)
         if self.controller is not None:  # the curve being tracked, as kite-controller latches it at start-up
-            self._announcer.due(self.controller)
-            points, frames = cv.curve_frames(
-                *self.controller.reference.sample_with_tangents(topics.REFERENCE_PATH_POINTS))
-            self._emit(topics.REFERENCE_PATH, cv.cdr_path(0, points, frames), 0)  # = cdr_reference_path
-            if self._view_encoder is not None:  # before the first set: nothing to scale it to, nothing shown
-                self._emit_view(self._view_encoder.curve(0, points, frames), 0)
+            self._emit_reference_path(None, 0)
 
     def _emit_reference_path(self, stamp_ns: int | None, log_ns: int) -> None:
-        """``kite/controller/reference_path`` again when the curve has moved, on kite-controller's
-        cadence (:class:`~kite_controller.controller.CurveAnnouncer`): stamped with the set
-        (``stamp_ns``) or, for a move made at once, with the time (``None``)."""
+        """``kite/controller/reference_path`` (``cdr_reference_path``'s bytes) and the view's
+        curve, at the start and again when the curve has moved, on kite-controller's cadence
+        (:class:`~kite_controller.controller.CurveAnnouncer`): stamped with the set
+        (``stamp_ns``) or, at the start and for a move made at once, with the time (``None``).
+        Before the first set the view has nothing to scale the curve to and shows none."""
         if self.recorder is None or not self._announcer.due(self.controller, stamp_ns):
             return
         points, frames = self._cv.curve_frames(
@@ -612,7 +609,8 @@ class ClosedLoop:
             # reference_moves, as kite-controller applies them: over the sets it would answer (it
             # rejects non-finite sets and non-unit attitudes before the law sees them), and only
             # a target that changes the config (the node's parameters then do not change either)
-            target = self._schedule.due(m.stamp_ns) if m.is_finite() and quaternion_is_unit(m.attitude) else None
+            target = (self._schedule.due(m.stamp_ns)
+                      if self._schedule.pending and m.is_finite() and quaternion_is_unit(m.attitude) else None)
             law = self.controller.config
             if target is not None and target != (law.reference_azimuth, law.reference_elevation):
                 self.controller.retarget(law.replace(reference_azimuth=target[0], reference_elevation=target[1]))
