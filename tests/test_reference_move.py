@@ -96,11 +96,13 @@ def test_a_move_at_once_reacquires_the_reference_at_the_next_sample():
     assert out.corrected_path_length % ctrl.reference.length == pytest.approx(s, abs=1e-12)
 
 
-def test_mu_rate_counts_the_curve_s_own_motion():
+@pytest.mark.parametrize("mu_definition, bound", [("thesis", 2e-4), ("lateral", 1e-5)])
+def test_mu_rate_counts_the_curve_s_own_motion(mu_definition, bound):
     """dμ/dt of the telemetry against the central difference of μ, on a kite flying past a
-    curve that is being moved: they agree to O(dt²) only with ∂γ_t/∂t in dμ/dt."""
+    curve that is being moved: they agree to O(dt²) only with ∂γ_t/∂t in dμ/dt; the lateral μ
+    = n·d also needs the normal's own turn ∂n/∂t·d (without it: 3.5e-5, with it 4.6e-6)."""
     cfg = PIControllerConfig(reference_slew_rate=0.02, path_length_gain=0.0, reference_elevation=math.radians(31.0),
-                             acquire_move_distance=10.0)
+                             acquire_move_distance=10.0, mu_definition=mu_definition)
     ctrl = make_controller("pi", cfg)
     dt = 0.02
     sets = [circle_set(k, dt=dt) for k in range(40)]
@@ -112,7 +114,7 @@ def test_mu_rate_counts_the_curve_s_own_motion():
     rate = np.array([o.signed_tracking_error_rate for o in outs])
     central = (mu[2:] - mu[:-2]) / (2 * dt)
     moving = slice(11, 37)  # central differences wholly inside the move
-    assert np.max(np.abs(central[moving] - rate[1:-1][moving])) < 2e-4
+    assert np.max(np.abs(central[moving] - rate[1:-1][moving])) < bound
     # the curve's motion is ~0.02 rad/s across the kite's path: without it dμ/dt would be off by that
     assert np.max(np.abs(central[moving])) > 0.01
 

@@ -594,9 +594,10 @@ class TrackingController:
             self._ref = ref.evaluate(s)
         gt, tt, th_t, dth_t = self._ref
         q = self._path_rate(kin, self._ref)
-        motion = None
+        motion = at_before = None
         if before is not None:  # ∂γ_t/∂t at this s_c, over the sample's step of the move
-            motion = _motion(gt, before.evaluate(s)[0], smp.dt)
+            at_before = before.evaluate(s)
+            motion = _motion(gt, at_before[0], smp.dt)
             q -= _dot(motion, tt)
         self._s, self._q, self._last_tracked_ns = s, q, smp.stamp_ns
         # θ: unwrapped angle of γ̇ in (e1, e2); branch chosen against θ_t at acquisition.
@@ -623,6 +624,10 @@ class TrackingController:
             kappa = ref.geodesic_curvature(s)
             mu = side
             mu_rate = -q * kappa * (tt[0] * dx + tt[1] * dy + tt[2] * dz) + nx * ddx + ny * ddy + nz * ddz
+            if at_before is not None:  # and the normal's own turn on a moving curve, ∂n/∂t·d
+                bg, bt = at_before[0], at_before[1]
+                n_old = (bg[1] * bt[2] - bg[2] * bt[1], bg[2] * bt[0] - bg[0] * bt[2], bg[0] * bt[1] - bg[1] * bt[0])
+                mu_rate += _dot(_motion((nx, ny, nz), n_old, smp.dt), (dx, dy, dz))
         else:
             dist = math.sqrt(dx * dx + dy * dy + dz * dz)
             sign = 1.0 if side > 0.0 else (-1.0 if side < 0.0 else 0.0)
