@@ -311,6 +311,57 @@ def test_sim_time_driven_by_the_data(harness):
     assert sim_diags and all(stamp in clocks for stamp in sim_diags)  # node clock = /clock
 
 
+def _take_clock(h, clock_ns: int) -> None:
+    """Publish /clock until the node runs on it (its periodic diagnostics carry the stamp)."""
+    deadline = time.monotonic() + DISCOVERY_S
+    while not any(stamp == clock_ns for _, stamp, _ in h.diags):
+        assert time.monotonic() < deadline, f"the node never took /clock; node stderr:\n{h.stderr()[-1500:]}"
+        h.clock_pub.publish(conversions.clock_msg(clock_ns))
+        for _ in range(20):
+            h.executor.spin_once(timeout_sec=0.005)
+
+
+def test_sim_time_watchdog_acts_at_each_clock_by_the_lockstep_rule(harness):
+    """In sim time the watchdog runs at each /clock the node takes, not on a wall timer
+    (kite_msgs_py.watchdog): no command while sim time stands still, however long the wall
+    pause; then one command at each /clock more than measurement_timeout after the last set's
+    instant, at most one per watchdog period (min(0.5/rate, timeout/4) = 50 ms here), each
+    the library's controller.stale() at the last stamp plus the clock's age."""
+    params = {"measurement_timeout": TIMEOUT, "on_stale": "neutral", "steering_rate_limit": 0.01}
+    h = harness({"use_sim_time": "true", **params}, with_clock=True)
+    _take_clock(h, T0_NS - 500_000_000)
+    sets = [circle_set(k) for k in range(10)]
+    for m in sets:
+        h.clock_pub.publish(conversions.clock_msg(m.stamp_ns))  # the lockstep: /clock, then its sets
+        for _ in range(4):
+            h.executor.spin_once(timeout_sec=0.005)
+        h.send_and_answer(m)
+    model = make_controller("adaptive", params)
+    assert [u for _, u in h.steering] == [model.update(m).steering for m in sets]
+    n = len(h.steering)
+    t_end = time.monotonic() + 1.0  # three timeouts of wall time, no /clock: no command
+    while time.monotonic() < t_end:
+        h.executor.spin_once(timeout_sec=0.01)
+    assert len(h.steering) == n
+    last = sets[-1].stamp_ns
+    ms = 1_000_000
+    # (clock after the last set [ms], a command due): 300 is the timeout itself (not yet past);
+    # 330 is 20 ms after the command at 310; 360 is 50 ms after it; 500 again
+    for offset, due in ((100, False), (200, False), (300, False), (310, True), (330, False), (360, True),
+                        (500, True), (500, False)):
+        h.clock_pub.publish(conversions.clock_msg(last + offset * ms))
+        if due:
+            h.spin_until(lambda: len(h.steering) > n, ANSWER_S, f"the watchdog's command at +{offset} ms")
+            assert h.steering[-1][1] == model.stale(last + offset * ms).steering, offset
+            n += 1
+        else:
+            t_end = time.monotonic() + 0.3
+            while time.monotonic() < t_end:
+                h.executor.spin_once(timeout_sec=0.01)
+        assert len(h.steering) == n, offset
+    assert abs(h.steering[-1][1]) < abs(h.steering[-4][1])  # ramping to neutral
+
+
 def test_diagnostics_report_how_old_the_sets_are_when_answered(harness):
     """set_age_ms_median / _max: node clock at the answer minus the set's stamp, the part of the
     loop's dead time the stamps show (what dead_time needs). With /clock 150 ms ahead of

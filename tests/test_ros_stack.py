@@ -283,18 +283,50 @@ def test_a_scheduled_reference_move_flies_on_the_ros_graph_as_in_process(tmp_pat
     a, b = decoded(tmp_path / "inprocess" / "bag"), decoded(tmp_path / "ros" / "bag")
     assert_same_values(a, b)
 
-    def paths(run):
-        from kite_msgs_py import conversions
-        from kite_msgs_py.bag import BagReader as Reader
-
-        return [conversions.path_from_msg(msg) for _, _, msg in
-                Reader(tmp_path / run / "bag", topics=[topics.absolute(topics.REFERENCE_PATH)], decode="message")]
-
-    inproc, graph = paths("inprocess"), paths("ros")
+    inproc, graph = _reference_paths(tmp_path / "inprocess" / "bag"), _reference_paths(tmp_path / "ros" / "bag")
     # start-up, then the set at 1.5 s (the move's first step), every second of stamps while it moves,
     # and the arrival (0.035 rad on the sphere at 0.01 rad/s: 35 steps, the last at 5.0 s)
     assert [stamp for stamp, _ in inproc[1:]] == [1_500_000_000, 2_500_000_000, 3_500_000_000, 4_500_000_000,
                                                    5_000_000_000]
+    assert [stamp for stamp, _ in graph] == [stamp for stamp, _ in inproc]
+    for (_, x), (_, y) in zip(inproc, graph):
+        np.testing.assert_array_equal(x, y)
+
+
+def _reference_paths(bag: Path) -> list:
+    from kite_msgs_py import conversions
+
+    return [conversions.path_from_msg(msg) for _, _, msg in
+            BagReader(bag, topics=[topics.absolute(topics.REFERENCE_PATH)], decode="message")]
+
+
+def test_gaps_in_the_data_fly_on_the_ros_graph_as_in_process(tmp_path):
+    """70 % of the samples lost, with measurement and actuation latency: the controller goes
+    stale again and again, its watchdog ramps the command to neutral, and after each gap it
+    re-acquires the reference, moving the curve through the kite where it is farther than
+    acquire_move_distance (lowered to 1 mm so that it happens here). In sim time the watchdog
+    acts at the instants kite_msgs_py.watchdog fixes, which kite-plant waits for, so every
+    command goes out and acts at the same instant as in-process, and the bags agree value for
+    value, the moving curve's paths included."""
+    config = tmp_path / "dropout.yaml"
+    config.write_text("sensors:\n  dropout_probability: 0.7\n"
+                      "controller:\n  on_stale: neutral\n  acquire_move_distance: 0.001\n")
+    opts = ("--config", str(config), "--duration", "10", "--turbulence", "1.2", "--seed", "3",
+            "--latency", "0.05", "--actuation-latency", "0.03")
+    ref = inprocess(tmp_path / "inprocess", *opts)
+    ros = run_kite_fly(tmp_path / "ros", *opts)
+    assert ros["status"] == ref["status"] == "completed", ros.get("status_reason")
+    assert ref["stale_events"] >= 2 and ref["stale_commands"] > ref["stale_events"]
+    # the plant waited for each watchdog command it predicted, and no other came
+    assert ros["watchdog_commands"] == ref["stale_commands"]
+    assert ros["unsolicited_commands"] == ros["answer_timeouts"] == 0
+    a, b = decoded(tmp_path / "inprocess" / "bag"), decoded(tmp_path / "ros" / "bag")
+    assert_same_values(a, b)
+    for topic in [*topics.MEASUREMENT_TOPICS, topics.STEERING, topics.SIM_TRUTH]:
+        assert [t for t, _ in a[topic]] == [t for t, _ in b[topic]], topic
+    assert len(a[topics.STEERING]) == ref["measurements"] + ref["stale_commands"]
+    inproc, graph = _reference_paths(tmp_path / "inprocess" / "bag"), _reference_paths(tmp_path / "ros" / "bag")
+    assert len(inproc) > 2  # start-up, and curves moved by acquisitions after gaps
     assert [stamp for stamp, _ in graph] == [stamp for stamp, _ in inproc]
     for (_, x), (_, y) in zip(inproc, graph):
         np.testing.assert_array_equal(x, y)

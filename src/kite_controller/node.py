@@ -64,6 +64,7 @@ from kite_msgs_py.config import ConfigError
 from kite_msgs_py.frames import quaternion_is_unit
 from kite_msgs_py.measurement import ns_from_seconds
 from kite_msgs_py.sync import StampSynchronizer
+from kite_msgs_py.watchdog import LockstepWatchdog, watchdog_period_s
 
 from . import CONTROLLERS, OK, TrackingConfig, config_class, make_controller
 from .controller import MOVE_FIELDS, CurveAnnouncer, ReferenceSchedule
@@ -333,6 +334,20 @@ class ControllerNode(LifecycleNode):
         self._wake_last = (self._subs[-1],)
         self._last_part_ns = 0  # wall time of the last measurement part taken [ns]
         self._timer = None
+        # In sim time the watchdog runs at each /clock taken, before the sets of that instant
+        # (kite_msgs_py.watchdog), not on the timer: kite-plant waits for the commands that
+        # rule predicts, so runs through a gap are reproducible and equal the in-process loop.
+        # The node's own reader of /clock is drained first at every wake-up (spin(), WaitLoop
+        # ``first``) and woken for, so the instant a set is answered at is its release instant.
+        self._lockstep: LockstepWatchdog | None = None
+        self._clock_sub = None
+        self._sim_clock_ns: int | None = None  # the newest /clock taken by _on_clock [ns]
+        if self.get_parameter("use_sim_time").value:
+            from rosgraph_msgs.msg import Clock
+
+            self._clock_sub = self.create_subscription(Clock, topics.CLOCK, self._on_clock,
+                                                       qos.qos_profile(topics.CLOCK), raw=True)
+            self._wake_last = (*self._wake_last, self._clock_sub)
         self._apply(config)
         if autostart:
             for what, trigger in (("configure", self.trigger_configure), ("activate", self.trigger_activate)):
@@ -536,7 +551,11 @@ class ControllerNode(LifecycleNode):
         self._publish_reference_path()
         self._timeout_ns = ns_from_seconds(config.measurement_timeout)
         self._sync.horizon_ns = self._timeout_ns
-        period = min(0.5 / config.rate, config.measurement_timeout / 4.0)
+        period = watchdog_period_s(config.rate, config.measurement_timeout)
+        lockstep = LockstepWatchdog(self._timeout_ns, ns_from_seconds(period))
+        if carry and self._lockstep is not None:  # the same flight: its gap and last command go on
+            lockstep.last_used_ns, lockstep.next_ns = self._lockstep.last_used_ns, self._lockstep.next_ns
+        self._lockstep = lockstep
         if self._timer is None or abs(self._timer.timer_period_ns - period * 1e9) > 1:
             if self._timer is not None:
                 self.destroy_timer(self._timer)
@@ -601,6 +620,12 @@ class ControllerNode(LifecycleNode):
             return None
         return self._wake_last
 
+    def first_subscriptions(self) -> tuple:
+        """The subscriptions to drain before any other at each wake-up: in sim time the node's
+        own ``/clock`` reader, so the watchdog runs at each instant before that instant's sets
+        and a set is answered at the newest time (kite_msgs_py.watchdog)."""
+        return (self._clock_sub,) if self._clock_sub is not None else ()
+
     def _on_part(self, topic: str, data: bytes) -> None:
         t0 = time.perf_counter_ns()
         self._last_part_ns = time.monotonic_ns()
@@ -655,9 +680,12 @@ class ControllerNode(LifecycleNode):
         target = self._schedule.due(stamp)  # reference_moves, over the sets answered, before the answer
         if target is not None:
             self._scheduled_move(stamp, *target)
-        now = self.get_clock().now().nanoseconds  # the set arrived now (0: sim time not started)
+        # the set arrived now (None: sim time not started); in sim time the /clock this node
+        # took last, which the lockstep makes the set's release instant (0 included)
+        now = (self._sim_clock_ns if self._clock_sub is not None
+               else self.get_clock().now().nanoseconds or None)
         try:
-            if now:
+            if now is not None:
                 self._controller.observe_set_age(now - stamp)
             out = self._controller.update(m)
         except Exception as exc:  # a library bug must not cost the answer: hold the command
@@ -686,8 +714,9 @@ class ControllerNode(LifecycleNode):
             c["sets_held"] += 1
         self._last_status = status
         self._last_stamp = stamp
-        self._last_used_clock = now if now else None  # 0: sim time not started, let the watchdog start it
-        if now:
+        self._last_used_clock = now  # None: sim time not started, let the watchdog start it
+        if now is not None:
+            self._lockstep.used(now)
             self._set_ages.append(now - stamp)
         self._answered = True
         if self._stale:
@@ -728,8 +757,8 @@ class ControllerNode(LifecycleNode):
                 return
             if self._last_diag_clock is not None and now < self._last_diag_clock:
                 self._last_diag_clock = None  # keep the periodic diagnostics going after a jump back
-            if self._active:  # not active: no watchdog (nothing is commanded), the periodic report only
-                self._watchdog(now)
+            if self._active and self._clock_sub is None:  # not active: no watchdog, the periodic report only
+                self._watchdog(now)  # (in sim time it runs on /clock: _on_clock)
             periodic = self._last_diag_clock is None or now - self._last_diag_clock >= DIAGNOSTICS_PERIOD_S * 1e9
             self._maybe_publish_diagnostics(force=periodic, periodic=periodic, now=now)
         except Exception as exc:
@@ -738,8 +767,24 @@ class ControllerNode(LifecycleNode):
             self.counters["callback_errors"] += 1
             self.get_logger().error(f"watchdog error: {exc!r}", throttle_duration_sec=1.0)
 
-    def _watchdog(self, now: int) -> None:
-        """No usable set for measurement_timeout: ERROR once, and on_stale's command."""
+    def _on_clock(self, data: bytes) -> None:
+        """Sim time: the watchdog at this instant, before its sets (kite_msgs_py.watchdog)."""
+        try:
+            now = conversions.clock_from_cdr(data)
+            if self._sim_clock_ns is not None and now < self._sim_clock_ns:  # the sim restarted
+                self._lockstep.restart()
+            self._sim_clock_ns = now
+            if now and self._active:
+                self._watchdog(now, self._lockstep)
+        except Exception as exc:  # never die on a bad message
+            if not self.context.ok():
+                return
+            self.counters["callback_errors"] += 1
+            self.get_logger().error(f"watchdog error on /clock: {exc!r}", throttle_duration_sec=1.0)
+
+    def _watchdog(self, now: int, lockstep: LockstepWatchdog | None = None) -> None:
+        """No usable set for measurement_timeout: ERROR once, and on_stale's command (on a
+        timer: at every tick; in sim time: when ``lockstep`` says it is due)."""
         if self._last_used_clock is None or now < self._last_used_clock:
             # first tick (start waiting for data now), or the clock jumped back (sim restart)
             self._last_used_clock = now
@@ -749,7 +794,7 @@ class ControllerNode(LifecycleNode):
                 self._stale = True
                 self.counters["stale_events"] += 1
                 self.get_logger().error(self._stale_message(age), throttle_duration_sec=1.0)
-            if self._answered:
+            if self._answered and (lockstep is None or lockstep.due(now)):
                 out = self._controller.stale(self._last_stamp + age)
                 self._last_status = out.status
                 self.counters["stale_commands"] += 1
@@ -860,11 +905,12 @@ def spin(executor, wait_s: float = 0.1) -> None:
     (:meth:`ControllerNode.wake_subscriptions`)."""
     from kite_msgs_py.waitloop import WaitLoop
 
-    wake = None
+    wake, first = None, ()
     for node in executor.get_nodes():
         if isinstance(node, ControllerNode):
             wake = node.wake_subscriptions
-    loop = WaitLoop(executor, wake=wake)
+            first = node.first_subscriptions()
+    loop = WaitLoop(executor, wake=wake, first=first)
     while True:
         loop.spin_once(wait_s)  # raises ExternalShutdownException once the context is shut down
 

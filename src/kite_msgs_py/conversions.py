@@ -70,6 +70,7 @@ __all__ = [
     "cdr_tracking",
     "cdr_weights",
     "stamp_from_cdr",
+    "clock_from_cdr",
     "vector_from_cdr",
     "quaternion_from_cdr",
     "frame_from_cdr",
@@ -573,6 +574,12 @@ def stamp_from_cdr(data) -> int:
     except _struct.error as exc:
         raise ValueError(f"truncated header ({exc})") from None
     return sec * _NS_PER_S + nanosec
+
+
+def clock_from_cdr(data) -> int:
+    """The time [ns] of a ``rosgraph_msgs/Clock``'s CDR bytes (its only field is the stamp);
+    the inverse of :func:`cdr_clock`."""
+    return stamp_from_cdr(data)
 
 
 def vector_from_cdr(data) -> tuple[int, np.ndarray]:

@@ -29,6 +29,10 @@ every wake-up, whatever woke the loop (a take on an empty subscription costs ~2 
 wake-up of the process costs 50 – 100 µs of CPU here, more with the other core busy).
 ``None`` means all of them. Timers that became ready during the callbacks (a sim-time
 timer whose ``/clock`` was just taken) run in the same wake-up.
+
+``first`` (optional): subscriptions drained to their last message at every wake-up before
+any other is taken, e.g. a node's own ``/clock`` reader, so that the messages taken after it
+see the newest time.
 """
 
 from __future__ import annotations
@@ -44,7 +48,7 @@ _MAX_TAKES = 256
 class WaitLoop:
     """Spin the nodes of ``executor`` with one reused wait set (see the module docstring)."""
 
-    def __init__(self, executor, fallback_period_s: float = 0.1, wake=None) -> None:
+    def __init__(self, executor, fallback_period_s: float = 0.1, wake=None, first=()) -> None:
         from rclpy.executors import ExternalShutdownException
         from rclpy.exceptions import InvalidHandle
         from rclpy.impl.implementation_singleton import rclpy_implementation
@@ -53,6 +57,7 @@ class WaitLoop:
         self.executor = executor
         self.context = executor.context
         self.wake = wake
+        self.first = tuple(first)
         self._rclpy = rclpy_implementation
         self._with_info = Subscription.CallbackType.WithMessageInfo
         self._shutdown_exc = ExternalShutdownException
@@ -121,6 +126,8 @@ class WaitLoop:
         done = 0
         if ready_timers:
             done += self._run_timers(ready_timers)
+        for sub in self.first:
+            done += self._drain(sub)
         if ready_subs or selected is not None:
             polled = selected is not None
             try:
@@ -156,6 +163,24 @@ class WaitLoop:
             self._last_fallback = now
             for _ in range(max(1, others)):
                 self.executor.spin_once(timeout_sec=0)
+        return done
+
+    def _drain(self, sub) -> int:
+        """Take and handle every message waiting on ``sub``."""
+        done = 0
+        for _ in range(_MAX_TAKES):
+            try:
+                with sub.handle:
+                    item = sub.handle.take_message(sub.msg_type, sub.raw)
+            except self._invalid:  # destroyed
+                return done
+            if item is None:
+                return done
+            if sub._callback_type is self._with_info:  # noqa: SLF001
+                sub.callback(item[0], item[1])
+            else:
+                sub.callback(item[0])
+            done += 1
         return done
 
     def _run_timers(self, ready) -> int:

@@ -183,6 +183,7 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "") 
     if ctrl is not None:
         vals = ctrl["values"]
         for key, name in (("held_commands", "sets_held"), ("stale_events", "stale_events"),
+                          ("stale_commands", "stale_commands"),
                           ("sets_rejected", "sets_rejected")):
             try:
                 out[key] = int(vals[name])

@@ -30,7 +30,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+from kite_controller import config_class
 from kite_msgs_py import topics
+from kite_msgs_py.watchdog import watchdog_period_s
 
 __all__ = ["run_ros", "write_params", "pick_domain_id", "NODES"]
 
@@ -181,6 +183,12 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
                     "require": " ".join(recorded), "sim_time": True},
         }},
     }
+    if not open_loop:
+        # the plant waits for the controller's watchdog commands where they are due in sim time
+        law = config_class(cfg.settings.controller).from_dict(_controller_settings(cfg))
+        params["/**/kite_plant"]["ros__parameters"]["ros"].update(
+            watchdog_timeout=law.measurement_timeout,
+            watchdog_period=watchdog_period_s(law.rate, law.measurement_timeout))
     if viz:  # its /diagnostics in the bag's time, like every other node's
         params["/**/kite_viz"] = {"ros__parameters": {"use_sim_time": True, "viz": {"drain": 5.0}}}
     if not open_loop:
@@ -452,6 +460,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
         summary["duration_s"] = max(reached, default=0.0)
     summary.update(bagrun.config_summary(seeded))
     for key in ("tether_length_end_m", "plant_steps", "answer_timeouts", "unanswered_sets", "late_answers",
+                "unsolicited_commands", "watchdog_commands",
                 "command_latency_ms_median", "command_latency_ms_p99", "command_latency_ms_max", "startup_wall_s",
                 "run_wall_s"):
         if key in stats:

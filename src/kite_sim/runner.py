@@ -33,6 +33,7 @@ from kite_msgs_py import topics
 from kite_msgs_py.config import Config, ConfigError, load_yaml, param
 from kite_msgs_py.frames import quaternion_is_unit
 from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
+from kite_msgs_py.watchdog import LockstepWatchdog, watchdog_period_s
 from kite_sim.config import InitialStateConfig, PlantConfig
 from kite_sim.plant import CONTROL_LIMITS, KitePlant
 from kite_sim.sensors import SensorConfig, SensorSuite
@@ -486,8 +487,17 @@ class ClosedLoop:
             self._view_encoder = ViewEncoder(FlightView())
         self.now_ns = 0
         self.last_release_ns: int | None = None
+        self._last_release_stamp_ns: int | None = None
         self.controller_wall_s: list[float] = []
-        self.stale_events = 0
+        self.stale_events = 0  # transitions into stale, as kite-controller counts them
+        self.stale_commands = 0  # steering commands of the watchdog
+        self._stale = False
+        #: the watchdog's commands at the instants kite-controller sends them in sim time
+        self._watchdog = None
+        if self.controller is not None:
+            law = self.controller.config
+            self._watchdog = LockstepWatchdog(ns_from_seconds(law.measurement_timeout),
+                                              ns_from_seconds(watchdog_period_s(law.rate, law.measurement_timeout)))
         # reference_moves: the schedule kite-controller keeps, and its cadence for the moving curve
         from kite_controller.controller import CurveAnnouncer, ReferenceSchedule
 
@@ -601,11 +611,16 @@ class ClosedLoop:
             self.record.truth_position.append(sample.position)
             self.record.tether_length.append(sample.tether_length)
             self._emit_truth(now, sample)
+        if self._watchdog is not None:
+            self._watch(now)
         for m in self.sensors.release(now):
             self._emit_measurement(m, now)
             self.last_release_ns = now
             if self.controller is None:
                 continue
+            self._last_release_stamp_ns = m.stamp_ns
+            self._watchdog.used(now)
+            self._stale = False
             # reference_moves, as kite-controller applies them: over the sets it would answer (it
             # rejects non-finite sets and non-unit attitudes before the law sees them), and only
             # a target that changes the config (the node's parameters then do not change either)
@@ -625,16 +640,23 @@ class ClosedLoop:
             self._record_output(m, out, now)
             self.schedule.schedule_command(now, out.steering)
             self._emit_reference_path(m.stamp_ns, now)  # the curve moved (a move, an acquisition far from it)
-        if sampled and self.controller is not None and self.last_release_ns is not None:
-            # watchdog, checked on the sample grid: no set for measurement_timeout → on_stale
-            timeout_ns = ns_from_seconds(self.controller.config.measurement_timeout)
-            if now - self.last_release_ns > timeout_ns:
-                out = self.controller.stale(now)
-                self.stale_events += 1
-                self._emit_steering(out.steering, now)
-                self.schedule.schedule_command(now, out.steering)
         for u in self.schedule.due_commands(now):
             self._apply(u)
+
+    def _watch(self, now: int) -> None:
+        """The watchdog at this instant, before its sets (kite_msgs_py.watchdog): no set for
+        measurement_timeout → controller.stale's command, at most once per watchdog period."""
+        wd = self._watchdog
+        if wd.stale(now) and not self._stale:
+            self._stale = True
+            self.stale_events += 1
+        if wd.due(now):
+            # in the controller's stamp time, as kite-controller converts its clock: the last
+            # set's stamp plus the time since it was answered
+            out = self.controller.stale(self._last_release_stamp_ns + (now - wd.last_used_ns))
+            self.stale_commands += 1
+            self._emit_steering(out.steering, now)
+            self.schedule.schedule_command(now, out.steering)
 
     def _record_output(self, m: MeasurementSet, out, release_ns: int) -> None:
         rec = self.record
@@ -722,6 +744,7 @@ class ClosedLoop:
             "measurements": len(self.record.stamp_ns),
             "held_commands": sum(1 for s in self.record.status if s != "ok"),
             "stale_events": self.stale_events,
+            "stale_commands": self.stale_commands,
             "plant_steps": self.plant.stats.steps,
         }
         if self.controller is not None:

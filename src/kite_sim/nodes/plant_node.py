@@ -46,6 +46,7 @@ from kite_msgs_py import diagnostics as dg
 from kite_msgs_py import qos, topics
 from kite_msgs_py.config import Config, param
 from kite_msgs_py.measurement import ns_from_seconds
+from kite_msgs_py.watchdog import LockstepWatchdog
 from kite_controller.reference import REFERENCE_LENGTH
 from kite_sim.config import PlantConfig
 from kite_sim.plant import control_error
@@ -91,6 +92,12 @@ class PlantNodeConfig(Config):
     exit_when_done: bool = param(True, doc="exit after the final instant (else keep spinning until SIGINT)")
     publish_tether: bool = param(False, doc="publish the tether's shape on sim/tether at every sample (a view of "
                                              "the sim; ~0.1 ms per sample on the lockstep's path)")
+    watchdog_timeout: float = param(0.0, ge=0.0, le=3600.0, unit="s",
+                                    doc="the controller's measurement_timeout: wait for its watchdog's commands at the "
+                                        "instants kite_msgs_py.watchdog predicts (0: expect none; kite-fly sets it)")
+    watchdog_period: float = param(0.05, gt=0.0, le=3600.0, unit="s",
+                                   doc="the controller's watchdog period, min(0.5/rate, measurement_timeout/4) "
+                                       "(kite-fly sets it)")
     truth_subscribers: int = param(0, ge=0, le=100,
                                    doc="start only once sim/truth has this many matched subscribers (kite-fly: 1, "
                                        "the recorder), so no truth sample goes out before the recorder can take it")
@@ -196,6 +203,10 @@ class PlantNode:
         self._grid_index = 0
         self.end_ns = ns_from_seconds(self.settings.duration)
         self.actuation_ns = ns_from_seconds(self.settings.actuation_latency)
+        # the controller's watchdog commands in sim time come at instants this predicts
+        self._watchdog = (LockstepWatchdog(ns_from_seconds(self.ros.watchdog_timeout),
+                                           ns_from_seconds(self.ros.watchdog_period))
+                          if self.ros.watchdog_timeout > 0.0 and self.ros.expect_answers else None)
         self.remote = None if self.turbulence.is_calm else RemoteWind(self.wind_config, self.turbulence)
         self.plant = None
 
@@ -256,6 +267,7 @@ class PlantNode:
         self.stats: dict[str, Any] = {
             "instants": 0, "samples": 0, "sets_released": 0, "answers": 0, "answer_timeouts": 0,
             "unanswered_sets": 0, "late_answers": 0, "unsolicited_commands": 0, "rejected_commands": 0,
+            "watchdog_commands": 0,
             "stray_acks": 0, "wind_requests": 0, "bad_messages": 0, "callback_errors": 0,
         }
         self.command_latency_ns: list[int] = []
@@ -404,6 +416,8 @@ class PlantNode:
             s = int(s)
             self._released_now.append(s)
             self.stats["sets_released"] += 1
+            if self._watchdog is not None:
+                self._watchdog.used(self.now_ns)
             if self.ros.expect_answers:
                 self._commands.append([self.now_ns + self.actuation_ns, None])
                 early = self._early.pop(s, None)
@@ -483,6 +497,11 @@ class PlantNode:
             self.plant.set_controls(power_setting=power)
         self.winch.set_for_instant(self.plant, now, self._reel_target())  # as ClosedLoop
         self._apply_due()
+        if self._watchdog is not None and self._watchdog.due(now):
+            # the controller's watchdog sends a command at this instant, before this instant's
+            # answers (kite_msgs_py.watchdog): its slot comes first, the answers' after it
+            self._commands.append([now + self.actuation_ns, None])
+            self.stats["watchdog_commands"] += 1
         sampled = now == self.grid.sample_time_ns(self._grid_index)
         values = np.zeros(len(topics.SIM_STATE_NAMES))
         if self._clock_ns != now:  # first: everything of this instant is logged at `now`
@@ -694,6 +713,7 @@ class PlantNode:
             "unanswered_sets": s["unanswered_sets"],
             "late_answers": s["late_answers"],
             "unsolicited_commands": s["unsolicited_commands"],
+            "watchdog_commands": s["watchdog_commands"],
             "rejected_commands": s["rejected_commands"],
             "wind_requests": s["wind_requests"],
             "callback_errors": s["callback_errors"],

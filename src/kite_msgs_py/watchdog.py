@@ -1,0 +1,77 @@
+"""When the controller's watchdog acts in sim time: one rule for kite-controller, kite-plant
+and the in-process runner, so that a run through a gap in the data is reproducible and the
+same on both transports.
+
+On a wall clock ``kite-controller``'s watchdog is a timer: every :func:`watchdog_period_s`,
+with no usable measurement set for ``measurement_timeout``, it publishes
+``controller.stale(...)``'s steering (``on_stale``: hold, or ramp to neutral). In sim time a
+timer fires whenever the process gets round to the ``/clock`` that made it due, and a plant
+stepping in lockstep goes on without waiting for a command it does not know is coming: the
+command lands on whatever instant the plant has reached by then. So in sim time the rule is
+instead, in all three places:
+
+    At every instant t of the sim clock, **before** the sets released at t are answered, the
+    watchdog sends a stale command iff a set has been answered since the controller started,
+    t − (the instant that set was answered at) > ``measurement_timeout``, and no stale
+    command went out in the last :func:`watchdog_period_s` (t ≥ last one + period).
+
+``kite-controller`` evaluates it at each ``/clock`` it takes, ``kite-plant`` at each instant
+to know that it must wait for that command (``ros.watchdog_timeout``, ``ros.watchdog_period``;
+``kite-fly`` sets them from the controller's config), and ``kite_sim.runner.ClosedLoop`` at
+each instant. Instants are the same in both transports (samples, releases, commands, winch
+events), so the commands are too.
+
+Plain Python, no rclpy.
+"""
+
+from __future__ import annotations
+
+__all__ = ["LockstepWatchdog", "watchdog_period_s"]
+
+
+def watchdog_period_s(rate: float, measurement_timeout: float) -> float:
+    """The watchdog's period [s]: half the controller's sample interval, and at most a quarter
+    of its timeout (so that a gap is noticed within 25 % of the timeout).
+
+    ``rate`` [Hz] and ``measurement_timeout`` [s] are the controller config's fields.
+    """
+    return min(0.5 / rate, measurement_timeout / 4.0)
+
+
+class LockstepWatchdog:
+    """The sim-time watchdog rule of this module (times in integer nanoseconds of sim time).
+
+    Call :meth:`due` once at each instant, before that instant's sets, and :meth:`used` for
+    each set answered at it; :meth:`restart` when the controller starts afresh (nothing
+    answered yet).
+    """
+
+    __slots__ = ("timeout_ns", "period_ns", "last_used_ns", "next_ns")
+
+    def __init__(self, timeout_ns: int, period_ns: int) -> None:
+        if timeout_ns <= 0 or period_ns <= 0:
+            raise ValueError(f"watchdog timeout_ns = {timeout_ns} and period_ns = {period_ns} must both be > 0")
+        self.timeout_ns = int(timeout_ns)
+        self.period_ns = int(period_ns)
+        self.last_used_ns: int | None = None  # instant of the last set answered
+        self.next_ns: int | None = None  # no stale command before this instant
+
+    def restart(self) -> None:
+        """A fresh controller: nothing answered, no command sent."""
+        self.last_used_ns = None
+        self.next_ns = None
+
+    def used(self, clock_ns: int) -> None:
+        """A set was answered at instant ``clock_ns``."""
+        self.last_used_ns = int(clock_ns)
+
+    def stale(self, clock_ns: int) -> bool:
+        """No set answered for longer than the timeout at ``clock_ns`` (False before the first)."""
+        return self.last_used_ns is not None and clock_ns - self.last_used_ns > self.timeout_ns
+
+    def due(self, clock_ns: int) -> bool:
+        """Whether a stale command goes out at instant ``clock_ns`` (then it counts as sent)."""
+        if not self.stale(clock_ns) or (self.next_ns is not None and clock_ns < self.next_ns):
+            return False
+        self.next_ns = int(clock_ns) + self.period_ns
+        return True

@@ -1,0 +1,86 @@
+"""The controller watchdog's sim-time rule (kite_msgs_py.watchdog), and the in-process runner
+flying it: commands at the instants the rule fixes, counted by hand from the release times."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kite_msgs_py.bag import read_messages
+from kite_msgs_py.conversions import float64_from_cdr
+from kite_msgs_py.watchdog import LockstepWatchdog, watchdog_period_s
+from kite_sim.rundir import run_to_directory
+from kite_sim.runner import ClosedLoop, RunSettings, SimulationConfig
+from kite_sim.sensors import SensorConfig
+
+MS = 1_000_000
+
+
+def test_period_is_half_a_sample_interval_and_at_most_a_quarter_of_the_timeout():
+    assert watchdog_period_s(10.0, 0.5) == 0.05
+    assert watchdog_period_s(10.0, 0.12) == 0.03
+    assert watchdog_period_s(2.0, 10.0) == 0.25
+
+
+def test_rule_before_a_set_past_the_timeout_and_at_most_once_per_period():
+    wd = LockstepWatchdog(300 * MS, 50 * MS)
+    assert not wd.due(10_000 * MS)  # nothing answered yet: nothing to hold
+    wd.used(1_000 * MS)
+    # (instant [ms], due): the timeout itself is not past it; then one per 50 ms at most
+    for t, due in ((1_100, False), (1_300, False), (1_301, True), (1_340, False), (1_351, True), (1_351, False),
+                   (1_500, True), (1_540, False)):
+        assert wd.due(t * MS) is due, t
+    wd.used(1_540 * MS)  # a set: no command until the next gap
+    assert not wd.due(1_800 * MS) and not wd.stale(1_840 * MS)
+    assert wd.due(1_841 * MS)
+    wd.restart()
+    assert not wd.stale(10_000 * MS) and not wd.due(10_000 * MS)
+    with pytest.raises(ValueError, match="period_ns = 0"):
+        LockstepWatchdog(300 * MS, 0)
+
+
+@pytest.mark.parametrize("latency", [0.0, 0.05])
+def test_inprocess_watchdog_commands_fall_where_the_rule_puts_them(tmp_path, latency):
+    """70 % of the samples lost: each gap longer than measurement_timeout (0.5 s) gives one
+    command at every instant more than 0.5 s after the last release, at most one per 50 ms,
+    before that instant's set; each logged on /kite/steering at its instant. The instants are
+    the samples (every 0.1 s) and, with latency, the releases (0.05 s after the samples kept)."""
+    cfg = SimulationConfig(settings=RunSettings(duration=12.0, seed=2), controller={"on_stale": "neutral"}).replace(
+        sensors=SensorConfig(dropout_probability=0.7, latency=latency, seed=2))
+    summary = run_to_directory(cfg, tmp_path / "run", plots=False)
+    loop: ClosedLoop = summary.pop("_loop")
+    releases = [int(r) for r in loop.record.release_ns]
+    released = set(releases)
+    instants = sorted({*range(0, 12_000 * MS + 1, 100 * MS), *released})  # samples, releases
+    expected = []
+    last, sent = None, None
+    for t in instants:
+        if last is not None and t - last > 500 * MS and (sent is None or t >= sent + 50 * MS):
+            expected.append(t)
+            sent = t
+        if t in released:
+            last = t
+    assert len(expected) >= 10
+    assert summary["stale_commands"] == len(expected)
+    gaps = sum(1 for a, b in zip(releases, releases[1:] + [12_000 * MS]) if b - a > 500 * MS
+               and any(a < t <= b for t in expected))
+    assert summary["stale_events"] == gaps
+    steering = [(m.log_time_ns, float64_from_cdr(m.data)) for m in read_messages(tmp_path / "run" / "bag",
+                                                                                   ["/kite/steering"])]
+    answers = [t for t, _ in steering if t in released]
+    watchdog = sorted(set(t for t, _ in steering) - released)
+    # every answer is logged at its release; the watchdog's commands at the rule's instants
+    # (those at a release instant go out before that answer, so they are counted by position)
+    assert len(steering) == len(releases) + len(expected)
+    assert len(answers) >= len(releases)
+    assert set(watchdog) <= set(expected)
+    logged = [t for t, _ in steering]
+    for t in expected:
+        assert t in logged, t
+        if t in released:  # the command before the answer at the same instant
+            assert logged.count(t) == 2
+    # on_stale = neutral: within a gap the commands move to 0, never past it
+    values = dict(steering)
+    for a, b in zip(expected, expected[1:]):
+        if b - a <= 100 * MS and a not in released and b not in released:
+            assert abs(values[b]) <= abs(values[a]) and np.sign(values[b]) in (0.0, np.sign(values[a]))
