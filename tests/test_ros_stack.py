@@ -308,10 +308,9 @@ def test_gaps_in_the_data_fly_on_the_ros_graph_as_in_process(tmp_path):
     acts at the instants kite_msgs_py.watchdog fixes, which kite-plant waits for, so every
     command goes out and acts at the same instant as in-process, and the bags agree value for
     value, the moving curve's paths included."""
-    config = tmp_path / "dropout.yaml"
-    config.write_text("sensors:\n  dropout_probability: 0.7\n"
-                      "controller:\n  on_stale: neutral\n  acquire_move_distance: 0.001\n")
-    opts = ("--config", str(config), "--duration", "10", "--turbulence", "1.2", "--seed", "3",
+    config = tmp_path / "stale.yaml"
+    config.write_text("controller:\n  on_stale: neutral\n  acquire_move_distance: 0.001\n")
+    opts = ("--config", str(config), "--dropout", "0.7", "--duration", "10", "--turbulence", "1.2", "--seed", "3",
             "--latency", "0.05", "--actuation-latency", "0.03")
     ref = inprocess(tmp_path / "inprocess", *opts)
     ros = run_kite_fly(tmp_path / "ros", *opts)

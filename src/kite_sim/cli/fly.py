@@ -42,6 +42,10 @@ def make_parser() -> argparse.ArgumentParser:
                    help="each measurement set waits a further uniform random [0, S] on top of --latency, in "
                         "order (sensors.latency_jitter; default 0)")
     p.add_argument("--actuation-latency", type=float, metavar="S", help="command latency [s] (default 0)")
+    p.add_argument("--dropout", type=float, metavar="P",
+                   help="probability that a measurement sample is lost (sensors.dropout_probability, 0 <= P < 1; "
+                        "default 0); a gap longer than controller.measurement_timeout makes the controller's "
+                        "watchdog act (on_stale), at the same instants on both transports")
     p.add_argument("--compensate-latency", nargs="?", const="known", choices=("known", "measured"),
                    help="adaptive law: compensate the loop's dead time (thesis §6.2's short-horizon prediction). "
                         "known (the default): controller.dead_time = measurement (nominal: --latency, no "
@@ -118,6 +122,8 @@ def build_config(args: argparse.Namespace):
         cfg = cfg.replace(sensors=cfg.sensors.replace(latency=args.latency))
     if args.latency_jitter is not None:
         cfg = cfg.replace(sensors=cfg.sensors.replace(latency_jitter=args.latency_jitter))
+    if args.dropout is not None:
+        cfg = cfg.replace(sensors=cfg.sensors.replace(dropout_probability=args.dropout))
     if args.tether is not None:
         cfg = cfg.replace(plant=cfg.plant.replace(tether=cfg.plant.tether.replace(model=args.tether)))
     if args.compensate_latency:
@@ -163,7 +169,8 @@ def _with_controller(cfg, **fields):
 def _print_summary(summary: dict, out: Path | None) -> None:
     keys = ("status", "controller", "duration_s", "settle_s", "mean_tracking_error", "max_tracking_error",
             "mean_cross_track_error", "cycles",
-            "turbulence", "correlation_rate", "latency", "latency_jitter", "steering_max_abs", "realtime_factor")
+            "turbulence", "correlation_rate", "latency", "latency_jitter", "steering_max_abs", "stale_commands",
+            "realtime_factor")
     print("kite-fly summary")
     for k in keys:
         v = summary.get(k)
