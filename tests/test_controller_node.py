@@ -160,7 +160,8 @@ class Harness:
         def ready():
             return (all(p.get_subscription_count() >= 1 for p in self.pubs.values())
                     and all(s.get_publisher_count() >= 1 for s in self.subs)
-                    and (not with_clock or self.clock_pub.get_subscription_count() >= 1))
+                    # a sim-time node reads /clock twice: rclpy's TimeSource and its watchdog
+                    and (not with_clock or self.clock_pub.get_subscription_count() >= 2))
         self.spin_until(ready, DISCOVERY_S, "discovery")
         assert self.params.wait_for_services(timeout_sec=DISCOVERY_S)
 
@@ -321,14 +322,23 @@ def _take_clock(h, clock_ns: int) -> None:
             h.executor.spin_once(timeout_sec=0.005)
 
 
-def test_sim_time_watchdog_acts_at_each_clock_by_the_lockstep_rule(harness):
+@pytest.mark.parametrize("reliability", ["reliable", "best_effort"])
+def test_sim_time_watchdog_acts_at_each_clock_by_the_lockstep_rule(harness, reliability):
     """In sim time the watchdog runs at each /clock the node takes, not on a wall timer
     (kite_msgs_py.watchdog): no command while sim time stands still, however long the wall
     pause; then one command at each /clock more than measurement_timeout after the last set's
     instant, at most one per watchdog period (min(0.5/rate, timeout/4) = 50 ms here), each
-    the library's controller.stale() at the last stamp plus the clock's age."""
+    the library's controller.stale() at the last stamp plus the clock's age, and the ERROR on
+    /diagnostics at the first. With kite-plant's reliable /clock and with the best-effort one
+    of rclcpp tools (a bag player). A /clock that jumps back restarts the wait from there."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
     params = {"measurement_timeout": TIMEOUT, "on_stale": "neutral", "steering_rate_limit": 0.01}
     h = harness({"use_sim_time": "true", **params}, with_clock=True)
+    if reliability == "best_effort":
+        h.clock_pub = h.node.create_publisher(Clock, topics.CLOCK,
+                                              QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+        h.spin_until(lambda: h.clock_pub.get_subscription_count() >= 2, DISCOVERY_S, "both /clock readers")
     _take_clock(h, T0_NS - 500_000_000)
     sets = [circle_set(k) for k in range(10)]
     for m in sets:
@@ -345,21 +355,34 @@ def test_sim_time_watchdog_acts_at_each_clock_by_the_lockstep_rule(harness):
     assert len(h.steering) == n
     last = sets[-1].stamp_ns
     ms = 1_000_000
+
+    def clocks(start, steps):
+        nonlocal n
+        for offset, due in steps:
+            n_diag = len(h.diags)
+            h.clock_pub.publish(conversions.clock_msg(start + offset * ms))
+            if due:
+                h.spin_until(lambda: len(h.steering) > n, ANSWER_S, f"the watchdog's command at +{offset} ms")
+                # the node's stamp time: the last stamp plus the time since the wait started
+                assert h.steering[-1][1] == model.stale(last + offset * ms).steering, offset
+                n += 1
+            else:
+                t_end = time.monotonic() + 0.3
+                while time.monotonic() < t_end:
+                    h.executor.spin_once(timeout_sec=0.01)
+            assert len(h.steering) == n, offset
+            if due and n == len(sets) + 1:  # the first stale command: the ERROR at the same clock
+                h.wait_diag(lambda d: d["level"] == "ERROR", ANSWER_S, "the ERROR", start=n_diag)
+                assert any(st == start + offset * ms for _, st, d in h.diags[n_diag:] if d["level"] == "ERROR")
+
     # (clock after the last set [ms], a command due): 300 is the timeout itself (not yet past);
     # 330 is 20 ms after the command at 310; 360 is 50 ms after it; 500 again
-    for offset, due in ((100, False), (200, False), (300, False), (310, True), (330, False), (360, True),
-                        (500, True), (500, False)):
-        h.clock_pub.publish(conversions.clock_msg(last + offset * ms))
-        if due:
-            h.spin_until(lambda: len(h.steering) > n, ANSWER_S, f"the watchdog's command at +{offset} ms")
-            assert h.steering[-1][1] == model.stale(last + offset * ms).steering, offset
-            n += 1
-        else:
-            t_end = time.monotonic() + 0.3
-            while time.monotonic() < t_end:
-                h.executor.spin_once(timeout_sec=0.01)
-        assert len(h.steering) == n, offset
+    clocks(last, ((100, False), (200, False), (300, False), (310, True), (330, False), (360, True), (500, True),
+                  (500, False)))
     assert abs(h.steering[-1][1]) < abs(h.steering[-4][1])  # ramping to neutral
+    # the clock jumps back 10 s (a sim restarted): the wait starts afresh from there
+    back = last - 10_000_000_000
+    clocks(back, ((0, False), (300, False), (301, True)))
 
 
 def test_diagnostics_report_how_old_the_sets_are_when_answered(harness):
@@ -999,6 +1022,10 @@ def test_the_supervisor_worker_lives_with_the_node_and_the_switch_interval_is_re
         # sim time: waits (lockstep bags stay deterministic), with a backstop against a hung worker
         assert inline.controller.wait_limit_s == SIM_TIME_PLAN_WAIT_S == 30.0
         assert sys.getswitchinterval() == before
+        # the watchdog's clock is chosen at start-up: switching it in flight is refused in one line
+        (result,) = inline.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, False)])
+        assert not result.successful and result.reason.startswith("use_sim_time is fixed at start-up")
+        assert inline.get_parameter("use_sim_time").value is True
         inline.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)

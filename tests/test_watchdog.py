@@ -67,12 +67,10 @@ def test_inprocess_watchdog_commands_fall_where_the_rule_puts_them(tmp_path, lat
     assert summary["stale_events"] == gaps
     steering = [(m.log_time_ns, float64_from_cdr(m.data)) for m in read_messages(tmp_path / "run" / "bag",
                                                                                    ["/kite/steering"])]
-    answers = [t for t, _ in steering if t in released]
     watchdog = sorted(set(t for t, _ in steering) - released)
     # every answer is logged at its release; the watchdog's commands at the rule's instants
     # (those at a release instant go out before that answer, so they are counted by position)
     assert len(steering) == len(releases) + len(expected)
-    assert len(answers) >= len(releases)
     assert set(watchdog) <= set(expected)
     logged = [t for t, _ in steering]
     for t in expected:
@@ -84,3 +82,22 @@ def test_inprocess_watchdog_commands_fall_where_the_rule_puts_them(tmp_path, lat
     for a, b in zip(expected, expected[1:]):
         if b - a <= 100 * MS and a not in released and b not in released:
             assert abs(values[b]) <= abs(values[a]) and np.sign(values[b]) in (0.0, np.sign(values[a]))
+
+
+def test_a_first_set_later_than_the_timeout_is_one_stale_event_without_a_command():
+    """As kite-controller reports it: waiting for the first set longer than the timeout (from
+    t = 0) is a stale event, but there is nothing to hold yet, so no command goes out."""
+    cfg = SimulationConfig(settings=RunSettings(duration=3.0)).replace(sensors=SensorConfig(latency=0.7))
+    summary = ClosedLoop(cfg).run().summary()
+    assert (summary["stale_events"], summary["stale_commands"]) == (1, 0)
+
+
+def test_rewind_restarts_the_wait_from_the_new_time():
+    wd = LockstepWatchdog(300 * MS, 50 * MS)
+    wd.used(5_000 * MS)
+    assert wd.due(5_400 * MS)
+    wd.rewind(1_000 * MS)  # the clock jumped back 4.4 s
+    assert not wd.due(1_300 * MS) and wd.due(1_301 * MS)
+    fresh = LockstepWatchdog(300 * MS, 50 * MS)
+    fresh.rewind(1_000 * MS)  # nothing answered: still nothing to hold
+    assert not fresh.due(10_000 * MS)

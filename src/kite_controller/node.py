@@ -343,10 +343,14 @@ class ControllerNode(LifecycleNode):
         self._clock_sub = None
         self._sim_clock_ns: int | None = None  # the newest /clock taken by _on_clock [ns]
         if self.get_parameter("use_sim_time").value:
+            from rclpy.qos import QoSProfile, ReliabilityPolicy
             from rosgraph_msgs.msg import Clock
 
-            self._clock_sub = self.create_subscription(Clock, topics.CLOCK, self._on_clock,
-                                                       qos.qos_profile(topics.CLOCK), raw=True)
+            # best effort, as rclpy's own /clock reader: it matches every clock source (kite-plant's
+            # reliable one, and the best-effort ClockQoS of rclcpp tools such as a bag player)
+            self._clock_sub = self.create_subscription(
+                Clock, topics.CLOCK, self._on_clock, QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT),
+                raw=True)
             self._wake_last = (*self._wake_last, self._clock_sub)
         self._apply(config)
         if autostart:
@@ -468,6 +472,11 @@ class ControllerNode(LifecycleNode):
         controller (a reset that keeps the command in effect, the measured set ages and the
         curve being flown, which moves on to its configured place; see the docs)."""
         params = [self._coerce(p) for p in parameter_list]
+        for p in params:
+            if p.name == "use_sim_time" and bool(p.value) != bool(self.get_parameter("use_sim_time").value):
+                return SetParametersResult(successful=False, reason=(
+                    "use_sim_time is fixed at start-up (the watchdog runs on /clock or on a timer by it): "
+                    "restart the node to change it"))
         changes = {p.name: p.value for p in params if p.name in self._fields}
         candidate = built = move = None
         if changes:
@@ -682,8 +691,9 @@ class ControllerNode(LifecycleNode):
             self._scheduled_move(stamp, *target)
         # the set arrived now (None: sim time not started); in sim time the /clock this node
         # took last, which the lockstep makes the set's release instant (0 included)
-        now = (self._sim_clock_ns if self._clock_sub is not None
-               else self.get_clock().now().nanoseconds or None)
+        now = self._sim_clock_ns if self._clock_sub is not None else None
+        if now is None:  # a wall clock; or sim time before this node's reader took a /clock
+            now = self.get_clock().now().nanoseconds or None
         try:
             if now is not None:
                 self._controller.observe_set_age(now - stamp)
@@ -772,10 +782,11 @@ class ControllerNode(LifecycleNode):
         try:
             now = conversions.clock_from_cdr(data)
             if self._sim_clock_ns is not None and now < self._sim_clock_ns:  # the sim restarted
-                self._lockstep.restart()
+                self._lockstep.rewind(now)
             self._sim_clock_ns = now
-            if now and self._active:
+            if self._active:  # a /clock of 0 is a time too: the start of the sim, the wait starts there
                 self._watchdog(now, self._lockstep)
+                self._maybe_publish_diagnostics(now=now)  # the ERROR goes out at once, as on a timer
         except Exception as exc:  # never die on a bad message
             if not self.context.ok():
                 return

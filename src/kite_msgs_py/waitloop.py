@@ -30,9 +30,9 @@ wake-up of the process costs 50 – 100 µs of CPU here, more with the other cor
 ``None`` means all of them. Timers that became ready during the callbacks (a sim-time
 timer whose ``/clock`` was just taken) run in the same wake-up.
 
-``first`` (optional): subscriptions drained to their last message at every wake-up before
-any other is taken, e.g. a node's own ``/clock`` reader, so that the messages taken after it
-see the newest time.
+``first`` (optional): subscriptions drained to their last message before any other is
+taken, at every wake-up and again before each round of takes, e.g. a node's own ``/clock``
+reader, so that the messages taken after it see the newest time.
 """
 
 from __future__ import annotations
@@ -126,8 +126,6 @@ class WaitLoop:
         done = 0
         if ready_timers:
             done += self._run_timers(ready_timers)
-        for sub in self.first:
-            done += self._drain(sub)
         if ready_subs or selected is not None:
             polled = selected is not None
             try:
@@ -138,6 +136,10 @@ class WaitLoop:
             # backlog of a multi-topic set arrives interleaved (all parts of the oldest set
             # first), as a synchroniser with a horizon needs, instead of 256 of one topic.
             for _ in range(_MAX_TAKES):
+                # ``first`` at the start of every round: what came meanwhile (a newer /clock,
+                # published before the messages that follow it) is handled before them
+                for sub in self.first:
+                    done += self._drain(sub)
                 if not active:
                     break
                 still = []

@@ -61,6 +61,13 @@ class LockstepWatchdog:
         self.last_used_ns = None
         self.next_ns = None
 
+    def rewind(self, clock_ns: int) -> None:
+        """The clock jumped back to ``clock_ns`` (a sim restarted): the wait for data restarts
+        there, as if the last set had been answered then."""
+        if self.last_used_ns is not None:
+            self.last_used_ns = int(clock_ns)
+        self.next_ns = None
+
     def used(self, clock_ns: int) -> None:
         """A set was answered at instant ``clock_ns``."""
         self.last_used_ns = int(clock_ns)

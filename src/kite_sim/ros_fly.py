@@ -189,6 +189,9 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
         params["/**/kite_plant"]["ros__parameters"]["ros"].update(
             watchdog_timeout=law.measurement_timeout,
             watchdog_period=watchdog_period_s(law.rate, law.measurement_timeout))
+    # /clock's readers: the recorder's, the controller's two (rclpy's and its watchdog's), the
+    # view's; all matched before the first instant, so that none misses t = 0
+    params["/**/kite_plant"]["ros__parameters"]["ros"]["clock_subscribers"] = 1 + (0 if open_loop else 2) + int(viz)
     if viz:  # its /diagnostics in the bag's time, like every other node's
         params["/**/kite_viz"] = {"ros__parameters": {"use_sim_time": True, "viz": {"drain": 5.0}}}
     if not open_loop:

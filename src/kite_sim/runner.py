@@ -647,7 +647,10 @@ class ClosedLoop:
         """The watchdog at this instant, before its sets (kite_msgs_py.watchdog): no set for
         measurement_timeout → controller.stale's command, at most once per watchdog period."""
         wd = self._watchdog
-        if wd.stale(now) and not self._stale:
+        # stale as kite-controller reports it: no set for the timeout, counted from t = 0 before
+        # the first (an ERROR without a command: nothing to hold yet)
+        waited = now - (self.last_release_ns if self.last_release_ns is not None else 0)
+        if waited > wd.timeout_ns and not self._stale:
             self._stale = True
             self.stale_events += 1
         if wd.due(now):

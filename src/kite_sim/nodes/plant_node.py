@@ -98,6 +98,10 @@ class PlantNodeConfig(Config):
     watchdog_period: float = param(0.05, gt=0.0, le=3600.0, unit="s",
                                    doc="the controller's watchdog period, min(0.5/rate, measurement_timeout/4) "
                                        "(kite-fly sets it)")
+    clock_subscribers: int = param(0, ge=0, le=100,
+                                   doc="start only once /clock has this many matched subscribers (kite-fly: the "
+                                       "recorder's, and the controller's two: rclpy's and the watchdog's), so none "
+                                       "misses the first instant")
     truth_subscribers: int = param(0, ge=0, le=100,
                                    doc="start only once sim/truth has this many matched subscribers (kite-fly: 1, "
                                        "the recorder), so no truth sample goes out before the recorder can take it")
@@ -359,7 +363,15 @@ class PlantNode:
             return
         self.stats["answers"] += 1
         self.command_latency_ns.append(now - wall)
+        self._answered_now()
         self._check_answers()
+
+    def _answered_now(self) -> None:
+        """A set released at this instant was answered: the controller's watchdog counts from
+        it, as the controller does (kite_msgs_py.watchdog; a set it rejects or, inactive, does
+        not answer does not count)."""
+        if self._watchdog is not None:
+            self._watchdog.used(self.now_ns)
 
     @_guard
     def _on_tracking(self, data: bytes) -> None:
@@ -416,8 +428,6 @@ class PlantNode:
             s = int(s)
             self._released_now.append(s)
             self.stats["sets_released"] += 1
-            if self._watchdog is not None:
-                self._watchdog.used(self.now_ns)
             if self.ros.expect_answers:
                 self._commands.append([self.now_ns + self.actuation_ns, None])
                 early = self._early.pop(s, None)
@@ -426,6 +436,7 @@ class PlantNode:
                 else:
                     self.stats["answers"] += 1
                     self.command_latency_ns.append(early - int(wall))
+                    self._answered_now()
         self._mark("answers")
         if self._truth is not None:
             self._publish_timed(self._pub_truth, self._truth)
@@ -630,6 +641,8 @@ class PlantNode:
         # yet; samples published before that are lost to it (seen: 68 of 241 in one run)
         if self._pub_truth.get_subscription_count() < self.ros.truth_subscribers:
             return False
+        if self._pub_clock.get_subscription_count() < self.ros.clock_subscribers:
+            return False
         if self.ros.expect_answers and (self._sub_steering.get_publisher_count() < 1
                                         or self._sub_reference.get_publisher_count() < 1):
             return False
@@ -643,7 +656,8 @@ class PlantNode:
         self._wall_start_ns = monotonic_ns()
         self.status = "running"
         self._level, self._message = dg.OK, "stepping"
-        self.node.get_logger().info("graph ready: starting the run at t = 0")
+        self.node.get_logger().info(f"graph ready ({self._pub_clock.get_subscription_count()} /clock subscribers): "
+                                    "starting the run at t = 0")
         self._begin_instant()
 
     def _finish_run(self, status: str, reason: str) -> None:
@@ -765,6 +779,10 @@ class PlantNode:
         lacking = max(0, unfilled - len(self._steering_fifo))
         self.stats["answer_timeouts"] += 1
         self.stats["unanswered_sets"] += max(len(missing), lacking)
+        if self._watchdog is not None:
+            # a controller that does not answer (inactive, gone) sends no watchdog commands
+            # either: expect none until it answers again
+            self._watchdog.restart()
         for s in missing:
             self._awaiting.pop(s, None)
             self._timed_out[s] = None
