@@ -101,3 +101,21 @@ def test_rewind_restarts_the_wait_from_the_new_time():
     fresh = LockstepWatchdog(300 * MS, 50 * MS)
     fresh.rewind(1_000 * MS)  # nothing answered: still nothing to hold
     assert not fresh.due(10_000 * MS)
+
+
+def test_the_bag_pairs_each_answer_with_its_command_not_the_watchdog_s(tmp_path):
+    """Through gaps, a record rebuilt from the bag (kite-analyze, the ROS summary) equals the
+    run's own. At a gap's end the watchdog's command is logged at the same time as the answer,
+    before it, and the bag pairs each set with the last commands of its time (the answer
+    re-acquiring after the gap holds the same value, so this cannot tell the order apart; it
+    asserts the round trip)."""
+    from kite_sim.bagrun import record_from_bag
+
+    cfg = SimulationConfig(settings=RunSettings(duration=12.0, seed=2), controller={"on_stale": "neutral"}).replace(
+        sensors=SensorConfig(dropout_probability=0.7, seed=2))
+    summary = run_to_directory(cfg, tmp_path / "run", plots=False)
+    loop: ClosedLoop = summary.pop("_loop")
+    rebuilt = record_from_bag(tmp_path / "run" / "bag")
+    assert summary["stale_commands"] > 0
+    assert rebuilt.stamp_ns == loop.record.stamp_ns
+    assert rebuilt.steering == loop.record.steering

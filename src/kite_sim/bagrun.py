@@ -93,15 +93,22 @@ def read_bag(path: str | os.PathLike, namespace: str = "") -> BagContents:
 
 def _pair_steering(contents: BagContents) -> dict[int, float]:
     """Steering of each answered stamp: commands and references logged at the same time
-    are paired in bag order (the controller publishes one of each per set)."""
-    by_time: dict[int, collections.deque] = collections.defaultdict(collections.deque)
+    are paired in bag order (the controller publishes one of each per set). A watchdog
+    command logged at the same time goes out before that instant's answers
+    (kite_msgs_py.watchdog), so the last commands of each time are the answers'."""
+    steering: dict[int, list[float]] = collections.defaultdict(list)
     for t, u in contents.steering:
-        by_time[t].append(u)
-    out = {}
+        steering[t].append(u)
+    answered: dict[int, list[int]] = collections.defaultdict(list)
     for t, s, _ in contents.references:
-        q = by_time.get(t)
-        if q:
-            out[s] = q.popleft()
+        answered[t].append(s)
+    out = {}
+    for t, stamps in answered.items():
+        commands = steering.get(t, [])
+        # without a command for every reference (a lost message), pair from the front as before
+        first = len(commands) - len(stamps) if len(commands) >= len(stamps) else 0
+        for s, u in zip(stamps, commands[first:]):
+            out[s] = u
     return out
 
 
