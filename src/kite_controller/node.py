@@ -759,34 +759,35 @@ class ControllerNode(LifecycleNode):
 
     # ------------------------------------------------------------------ watchdog, diagnostics
     def _on_tick(self) -> None:
-        if not self.context.ok():  # shutting down (SIGINT/SIGTERM): publishers are gone
+        """The timer, on a wall clock: the watchdog and the periodic diagnostics (in sim time
+        both run at each /clock instead: _on_clock)."""
+        if not self.context.ok() or self._clock_sub is not None:  # shutting down; or sim time
             return
         try:
-            now = self.get_clock().now().nanoseconds
-            if now == 0:  # use_sim_time and no /clock yet: time has not started
-                return
-            if self._last_diag_clock is not None and now < self._last_diag_clock:
-                self._last_diag_clock = None  # keep the periodic diagnostics going after a jump back
-            if self._active and self._clock_sub is None:  # not active: no watchdog, the periodic report only
-                self._watchdog(now)  # (in sim time it runs on /clock: _on_clock)
-            periodic = self._last_diag_clock is None or now - self._last_diag_clock >= DIAGNOSTICS_PERIOD_S * 1e9
-            self._maybe_publish_diagnostics(force=periodic, periodic=periodic, now=now)
+            self._tick(self.get_clock().now().nanoseconds)
         except Exception as exc:
             if not self.context.ok():
                 return
             self.counters["callback_errors"] += 1
             self.get_logger().error(f"watchdog error: {exc!r}", throttle_duration_sec=1.0)
 
+    def _tick(self, now: int, lockstep: LockstepWatchdog | None = None) -> None:
+        if self._last_diag_clock is not None and now < self._last_diag_clock:
+            self._last_diag_clock = None  # keep the periodic diagnostics going after a jump back
+        if self._active:  # not active: no watchdog (nothing is commanded), the periodic report only
+            self._watchdog(now, lockstep)
+        periodic = self._last_diag_clock is None or now - self._last_diag_clock >= DIAGNOSTICS_PERIOD_S * 1e9
+        self._maybe_publish_diagnostics(force=periodic, periodic=periodic, now=now)
+
     def _on_clock(self, data: bytes) -> None:
-        """Sim time: the watchdog at this instant, before its sets (kite_msgs_py.watchdog)."""
+        """Sim time: the watchdog at this instant, before its sets (kite_msgs_py.watchdog), and
+        the diagnostics (periodic, and at once on a change of level), stamped with the instant."""
         try:
             now = conversions.clock_from_cdr(data)
             if self._sim_clock_ns is not None and now < self._sim_clock_ns:  # the sim restarted
                 self._lockstep.rewind(now)
             self._sim_clock_ns = now
-            if self._active:  # a /clock of 0 is a time too: the start of the sim, the wait starts there
-                self._watchdog(now, self._lockstep)
-                self._maybe_publish_diagnostics(now=now)  # the ERROR goes out at once, as on a timer
+            self._tick(now, self._lockstep)  # a /clock of 0 is a time too: the sim's start, the wait starts there
         except Exception as exc:  # never die on a bad message
             if not self.context.ok():
                 return
@@ -809,6 +810,8 @@ class ControllerNode(LifecycleNode):
                 out = self._controller.stale(self._last_stamp + age)
                 self._last_status = out.status
                 self.counters["stale_commands"] += 1
+                if lockstep is not None:  # the diagnostics first: the command lets the lockstep go on
+                    self._maybe_publish_diagnostics(now=now)
                 self._publish_steering(out.steering)
 
     def _stale_message(self, age_ns: int) -> str:
@@ -823,7 +826,8 @@ class ControllerNode(LifecycleNode):
                 return diagnostics.OK, "finalized: not commanding (lifecycle shut down; restart the node to fly)"
             return diagnostics.OK, f"{self._lifecycle}: not commanding (lifecycle; configure and activate to fly)"
         if self._stale:
-            return diagnostics.ERROR, self._stale_message(now - (self._last_used_clock or now))
+            waited_since = self._last_used_clock if self._last_used_clock is not None else now
+            return diagnostics.ERROR, self._stale_message(now - waited_since)
         fresh_rejects = self.counters["sets_rejected"] - self._reject_mark
         if self._last_status not in (OK, "no_data"):
             return diagnostics.WARN, f"holding the command: {self._last_status}"

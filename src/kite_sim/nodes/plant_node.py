@@ -750,7 +750,10 @@ class PlantNode:
                                  f"(sensors ready: {self._sensors_ready}, controller matched: "
                                  f"{self._sub_steering.get_publisher_count() > 0}"
                                  + (f", tracking telemetry matched: {self._sub_tracking.get_publisher_count() > 0}"
-                                    if self._sub_tracking is not None else "") + ")")
+                                    if self._sub_tracking is not None else "")
+                                 + f", sim/truth readers {self._pub_truth.get_subscription_count()} of "
+                                   f"{self.ros.truth_subscribers}, /clock readers "
+                                   f"{self._pub_clock.get_subscription_count()} of {self.ros.clock_subscribers})")
             elif self.diag.due_wall(self._level):  # sim time stands at 0 until the run starts
                 self._publish_diagnostics()
             return 0.02
@@ -779,9 +782,10 @@ class PlantNode:
         lacking = max(0, unfilled - len(self._steering_fifo))
         self.stats["answer_timeouts"] += 1
         self.stats["unanswered_sets"] += max(len(missing), lacking)
-        if self._watchdog is not None:
-            # a controller that does not answer (inactive, gone) sends no watchdog commands
-            # either: expect none until it answers again
+        if self._watchdog is not None and lacking > len(missing):
+            # a watchdog command predicted here did not come: the controller's watchdog is not
+            # running (inactive, gone), so expect none until it answers again (one that only
+            # rejected a set still counts from its last answer, and its commands still come)
             self._watchdog.restart()
         for s in missing:
             self._awaiting.pop(s, None)
