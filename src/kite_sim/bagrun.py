@@ -190,12 +190,15 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "") 
     if ctrl is not None:
         vals = ctrl["values"]
         for key, name in (("held_commands", "sets_held"), ("stale_events", "stale_events"),
-                          ("stale_commands", "stale_commands"),
                           ("sets_rejected", "sets_rejected")):
             try:
                 out[key] = int(vals[name])
             except (KeyError, ValueError):
                 pass
+    if c.references:
+        # the commands that answer no set are the watchdog's: counted from the bag itself, not
+        # from the controller's last diagnostics (up to a second old)
+        out["stale_commands"] = max(0, len(c.steering) - len(c.references))
     out["diagnostics"] = {name: {"level": d["level"], "worst": d["worst"], "message": d["message"],
                                  "warn_reports": d["warn_reports"], "error_reports": d["error_reports"]}
                           for name, d in ctrl_diag.items()}
