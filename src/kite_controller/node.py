@@ -337,8 +337,8 @@ class ControllerNode(LifecycleNode):
         # In sim time the watchdog runs at each /clock taken, before the sets of that instant
         # (kite_msgs_py.watchdog), not on the timer: kite-plant waits for the commands that
         # rule predicts, so runs through a gap are reproducible and equal the in-process loop.
-        # The node's own reader of /clock is drained first at every wake-up (spin(), WaitLoop
-        # ``first``) and woken for, so the instant a set is answered at is its release instant.
+        # The node's own reader of /clock is woken for and drained before every round of takes
+        # (spin(), WaitLoop ``first``), so the instant a set is answered at is its release instant.
         self._lockstep: LockstepWatchdog | None = None
         self._clock_sub = None
         self._sim_clock_ns: int | None = None  # the newest /clock taken by _on_clock [ns]
@@ -565,7 +565,8 @@ class ControllerNode(LifecycleNode):
         if carry and self._lockstep is not None:  # the same flight: its gap and last command go on
             lockstep.last_used_ns, lockstep.next_ns = self._lockstep.last_used_ns, self._lockstep.next_ns
         self._lockstep = lockstep
-        if self._timer is None or abs(self._timer.timer_period_ns - period * 1e9) > 1:
+        if self._clock_sub is None and (self._timer is None or abs(self._timer.timer_period_ns - period * 1e9) > 1):
+            # (a wall clock only: in sim time the watchdog and the diagnostics run on /clock)
             if self._timer is not None:
                 self.destroy_timer(self._timer)
             self._timer = self.create_timer(period, self._on_tick)
