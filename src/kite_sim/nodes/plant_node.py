@@ -792,14 +792,16 @@ class PlantNode:
             self._timed_out[s] = None
             if len(self._timed_out) > 10_000:  # a controller that never answers must not grow it for ever
                 self._timed_out.pop(next(iter(self._timed_out)))
-        # drop the slots no answer will fill; the plant goes on with the held command
-        dropped = 0
+        # drop the slots no answer will fill (the newest); the plant goes on with the held command
+        # (chosen first, then removed: a deque must not change while it is iterated)
+        drop = []
         for c in reversed(self._commands):
-            if dropped >= lacking:
+            if len(drop) >= lacking:
                 break
             if c[1] is None:
-                self._commands.remove(c)
-                dropped += 1
+                drop.append(id(c))
+        if drop:
+            self._commands = collections.deque(c for c in self._commands if id(c) not in drop)
         self._level = dg.WARN
         self._warn_until_ns = self.now_ns + 1_000_000_000
         if missing or lacking or not no_telemetry:

@@ -1,0 +1,68 @@
+"""kite-plant's side of the watchdog rule (kite_msgs_py.watchdog) when answers do not come:
+it stops expecting the controller's watchdog commands only when one it predicted did not come
+(pure: a bare PlantNode, no ROS graph)."""
+
+from __future__ import annotations
+
+import collections
+import types
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+from kite_msgs_py.watchdog import LockstepWatchdog  # noqa: E402
+from kite_sim.nodes.plant_node import PlantNode  # noqa: E402
+
+MS = 1_000_000
+
+
+class _Log:
+    def warning(self, *args, **kwargs):
+        pass
+
+
+def bare_plant(now_ms: int, released: list[int], watchdog_slot: bool, fifo: list[float]) -> PlantNode:
+    """The state _answer_timeout meets at instant ``now_ms``: the slots of the sets released
+    now (and of a predicted watchdog command first), the commands that came."""
+    p = PlantNode.__new__(PlantNode)  # only the answer bookkeeping: no node, plant or graph
+    p.now_ns = now_ms * MS
+    p.ros = types.SimpleNamespace(realtime=False, answer_timeout=2.0)
+    p.node = types.SimpleNamespace(get_logger=lambda: _Log())
+    p.stats = collections.defaultdict(int)
+    p._cycles = 0
+    p._released_now = [s * MS for s in released]
+    p._awaiting = {s * MS: 0 for s in released}
+    p._s_c, p._timed_out = {}, {}
+    p._commands = collections.deque(([[p.now_ns, None]] if watchdog_slot else []) +
+                                    [[p.now_ns, None] for _ in released])
+    p._steering_fifo = collections.deque(fifo)
+    p._watchdog = LockstepWatchdog(300 * MS, 50 * MS)
+    p._watchdog.used(1_000 * MS)
+    p._publish_diagnostics = p._finish_instant = lambda: None
+    return p
+
+
+@pytest.mark.parametrize("watchdog_slot, fifo, expect_more", [
+    (False, [], True),  # a set not answered (rejected, or late): its watchdog goes on counting
+    (True, [0.01], True),  # the predicted watchdog command came, the set's answer did not
+    (True, [], False),  # neither came: the controller's watchdog is not running (inactive, gone)
+])
+def test_expectations_stop_only_when_a_predicted_watchdog_command_did_not_come(watchdog_slot, fifo, expect_more):
+    p = bare_plant(1_400, [1_400], watchdog_slot, fifo)
+    p._answer_timeout()
+    assert p.stats["answer_timeouts"] == 1
+    assert p._watchdog.stale(1_500 * MS) is expect_more  # still counting from the set at 1.0 s
+    assert p._watchdog.due(1_500 * MS) is expect_more
+
+
+def test_an_answer_timeout_drops_only_the_unfilled_slots_with_commands_in_flight():
+    """With actuation latency the commands of earlier instants are still queued when an answer
+    does not come: the missing one's slot is dropped, those in flight stay (this raised
+    "deque mutated during iteration" before the eleventh session)."""
+    p = bare_plant(1_400, [1_400], watchdog_slot=False, fifo=[])
+    in_flight = [[1_350 * MS, 0.004], [1_380 * MS, 0.005]]
+    p._commands.extendleft(reversed(in_flight))
+    p._answer_timeout()
+    assert list(p._commands) == in_flight
+    assert p.stats["unanswered_sets"] == 1
