@@ -765,7 +765,12 @@ class PlantNode:
             return (due - now_wall) * 1e-9
         if self.phase in ("ack", "answers", "wind") and self._deadline_ns is not None and now_wall > self._deadline_ns:
             if self.phase == "answers":
-                self._answer_timeout()
+                try:
+                    self._answer_timeout()
+                except Exception as exc:  # noqa: BLE001 - as _begin_instant: end the run, do not die
+                    self.stats["callback_errors"] += 1
+                    self.exit_code = 3
+                    self._finish_run("error", f"answer timeout at t = {self.now_ns * 1e-9:.3f} s failed: {exc!r}")
             else:
                 self.exit_code = 3
                 self._finish_run("error", f"kite-sensors did not answer instant t = {self.now_ns * 1e-9:.3f} s "
