@@ -119,3 +119,19 @@ def test_the_bag_pairs_each_answer_with_its_command_not_the_watchdog_s(tmp_path)
     assert summary["stale_commands"] > 0
     assert rebuilt.stamp_ns == loop.record.stamp_ns
     assert rebuilt.steering == loop.record.steering
+
+
+def test_a_kite_fly_bag_counts_the_watchdog_s_commands_exactly(tmp_path):
+    """With the run's config (a kite-fly run: the controller is the only steering source), the
+    bag's summary counts the commands that answer no set: the run's stale_commands. Without it
+    (any bag, e.g. a hardware flight handed over to a pilot) it does not guess from the bag."""
+    from kite_sim.bagrun import summary_from_bag
+
+    cfg = SimulationConfig(settings=RunSettings(duration=12.0, seed=2)).replace(
+        sensors=SensorConfig(dropout_probability=0.7, seed=2))
+    summary = run_to_directory(cfg, tmp_path / "run", plots=False)
+    summary.pop("_loop")
+    with_config, _ = summary_from_bag(tmp_path / "run" / "bag", cfg)
+    assert with_config["stale_commands"] == summary["stale_commands"] > 0
+    bare, _ = summary_from_bag(tmp_path / "run" / "bag")
+    assert "stale_commands" not in bare  # an in-process bag has no controller diagnostics either

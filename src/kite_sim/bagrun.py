@@ -190,14 +190,17 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "") 
     if ctrl is not None:
         vals = ctrl["values"]
         for key, name in (("held_commands", "sets_held"), ("stale_events", "stale_events"),
-                          ("sets_rejected", "sets_rejected")):
+                          ("stale_commands", "stale_commands"), ("sets_rejected", "sets_rejected")):
             try:
                 out[key] = int(vals[name])
             except (KeyError, ValueError):
                 pass
-    if c.references:
-        # the commands that answer no set are the watchdog's: counted from the bag itself, not
-        # from the controller's last diagnostics (up to a second old)
+    if config is not None and c.references and c.steering:
+        # a kite-fly run (its config given): kite-controller is the only source of kite/steering
+        # and the recorder ran from before the first instant, so the commands that answer no set
+        # are the watchdog's, counted exactly from the bag instead of from the controller's last
+        # diagnostics (up to a second old). Not for other bags: a hand-over to a pilot, a
+        # recording started in flight or a lost message would count too.
         out["stale_commands"] = max(0, len(c.steering) - len(c.references))
     out["diagnostics"] = {name: {"level": d["level"], "worst": d["worst"], "message": d["message"],
                                  "warn_reports": d["warn_reports"], "error_reports": d["error_reports"]}
