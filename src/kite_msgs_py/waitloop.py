@@ -144,19 +144,9 @@ class WaitLoop:
                     break
                 still = []
                 for sub in active:
-                    try:
-                        with sub.handle:
-                            item = sub.handle.take_message(sub.msg_type, sub.raw)
-                    except self._invalid:  # destroyed by an earlier callback of this wake-up
-                        continue
-                    if item is None:
-                        continue
-                    if sub._callback_type is self._with_info:  # noqa: SLF001
-                        sub.callback(item[0], item[1])
-                    else:
-                        sub.callback(item[0])
-                    done += 1
-                    still.append(sub)
+                    if self._take(sub):
+                        done += 1
+                        still.append(sub)
                 active = still
             if done and self._timers:  # e.g. a sim-time timer made ready by the /clock just taken
                 done += self._run_timers(None)
@@ -167,21 +157,26 @@ class WaitLoop:
                 self.executor.spin_once(timeout_sec=0)
         return done
 
+    def _take(self, sub) -> bool:
+        """Take one message waiting on ``sub`` and call its callback; False when there was
+        none (or ``sub`` was destroyed by an earlier callback of this wake-up)."""
+        try:
+            with sub.handle:
+                item = sub.handle.take_message(sub.msg_type, sub.raw)
+        except self._invalid:
+            return False
+        if item is None:
+            return False
+        if sub._callback_type is self._with_info:  # noqa: SLF001
+            sub.callback(item[0], item[1])
+        else:
+            sub.callback(item[0])
+        return True
+
     def _drain(self, sub) -> int:
         """Take and handle every message waiting on ``sub``."""
         done = 0
-        for _ in range(_MAX_TAKES):
-            try:
-                with sub.handle:
-                    item = sub.handle.take_message(sub.msg_type, sub.raw)
-            except self._invalid:  # destroyed
-                return done
-            if item is None:
-                return done
-            if sub._callback_type is self._with_info:  # noqa: SLF001
-                sub.callback(item[0], item[1])
-            else:
-                sub.callback(item[0])
+        while done < _MAX_TAKES and self._take(sub):
             done += 1
         return done
 
