@@ -494,9 +494,14 @@ class PlantNode:
         try:
             self._begin_instant_unguarded()
         except Exception as exc:  # noqa: BLE001 - left half-done, the lockstep would wait for ever
-            self.stats["callback_errors"] += 1
-            self.exit_code = 3
-            self._finish_run("error", f"instant t = {self.now_ns * 1e-9:.3f} s failed: {exc!r}")
+            self._end_on_error("instant", exc)
+
+    def _end_on_error(self, what: str, exc: Exception) -> None:
+        """A step of the lockstep failed: end the run with status error and the reason (a
+        half-done instant would stall the graph, an escaped exception kill the process)."""
+        self.stats["callback_errors"] += 1
+        self.exit_code = 3
+        self._finish_run("error", f"{what} t = {self.now_ns * 1e-9:.3f} s failed: {exc!r}")
 
     def _begin_instant_unguarded(self) -> None:
         t_begin = monotonic_ns()
@@ -767,10 +772,8 @@ class PlantNode:
             if self.phase == "answers":
                 try:
                     self._answer_timeout()
-                except Exception as exc:  # noqa: BLE001 - as _begin_instant: end the run, do not die
-                    self.stats["callback_errors"] += 1
-                    self.exit_code = 3
-                    self._finish_run("error", f"answer timeout at t = {self.now_ns * 1e-9:.3f} s failed: {exc!r}")
+                except Exception as exc:  # noqa: BLE001 - end the run, do not die
+                    self._end_on_error("answer timeout at", exc)
             else:
                 self.exit_code = 3
                 self._finish_run("error", f"kite-sensors did not answer instant t = {self.now_ns * 1e-9:.3f} s "
