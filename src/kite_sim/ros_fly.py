@@ -172,6 +172,9 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
             **sim, "plant": plant_config.to_dict(),
             "ros": {"stats_file": str((ros_dir / "plant_stats.json").resolve()), "expect_answers": not open_loop,
                     "wait_for_operator": True, "realtime": bool(realtime), "truth_subscribers": 1,
+                    # /clock's readers: the recorder's, the controller's two (rclpy's and its
+                    # watchdog's), the view's; all matched before the first instant, so none misses t = 0
+                    "clock_subscribers": 1 + (0 if open_loop else 2) + int(viz),
                     "publish_tether": bool(viz)},
         }},
         "/**/kite_sensors": {"ros__parameters": {
@@ -183,15 +186,6 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
                     "require": " ".join(recorded), "sim_time": True},
         }},
     }
-    if not open_loop:
-        # the plant waits for the controller's watchdog commands where they are due in sim time
-        law = config_class(cfg.settings.controller).from_dict(_controller_settings(cfg))
-        params["/**/kite_plant"]["ros__parameters"]["ros"].update(
-            watchdog_timeout=law.measurement_timeout,
-            watchdog_period=watchdog_period_s(law.rate, law.measurement_timeout))
-    # /clock's readers: the recorder's, the controller's two (rclpy's and its watchdog's), the
-    # view's; all matched before the first instant, so that none misses t = 0
-    params["/**/kite_plant"]["ros__parameters"]["ros"]["clock_subscribers"] = 1 + (0 if open_loop else 2) + int(viz)
     if viz:  # its /diagnostics in the bag's time, like every other node's
         params["/**/kite_viz"] = {"ros__parameters": {"use_sim_time": True, "viz": {"drain": 5.0}}}
     if not open_loop:
@@ -203,6 +197,12 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
             controller["supervisor_model"] = str(model.resolve())
         params["/**/kite_controller"] = {"ros__parameters": {
             "controller": cfg.settings.controller, **controller, "use_sim_time": True}}
+        # the plant waits for the controller's watchdog commands where they are due in sim time
+        law = config_class(cfg.settings.controller).from_dict(controller)
+        params["/**/kite_plant"]["ros__parameters"]["ros"].update(
+            watchdog_timeout=law.measurement_timeout,
+            watchdog_period=watchdog_period_s(law.rate, law.measurement_timeout))
+
     class NoAliases(yaml.SafeDumper):  # rcl's parameter parser refuses YAML anchors
         def ignore_aliases(self, data):
             return True
