@@ -124,6 +124,23 @@ def decoded(bag: Path) -> dict[str, list]:
     return out
 
 
+def fly_both_transports(tmp_path: Path, *opts: str) -> tuple[dict, dict, dict]:
+    """kite-fly ``opts`` in-process and on the ROS graph: (in-process summary, ROS summary, the
+    ROS bag decoded), the ROS run completed and both bags equal in value."""
+    ref = inprocess(tmp_path / "inprocess", *opts)
+    ros = run_kite_fly(tmp_path / "ros", *opts)
+    assert ros["status"] == "completed", ros.get("status_reason")
+    a, b = decoded(tmp_path / "inprocess" / "bag"), decoded(tmp_path / "ros" / "bag")
+    assert_same_values(a, b)
+    return ref, ros, b
+
+
+def truth_value(values: np.ndarray, name: str) -> float:
+    """One scalar of a flattened sim/truth message: its JointState positions are its last numbers."""
+    names = topics.SIM_TRUTH_NAMES
+    return float(values[len(values) - len(names) + names.index(name)])
+
+
 def assert_same_values(a: dict, b: dict, rtol: float = 1e-9) -> None:
     for topic in [*topics.BAG_TOPICS, topics.SIM_TRUTH]:
         assert len(a[topic]) == len(b[topic]) > 0, topic
@@ -173,13 +190,8 @@ def test_winch_schedule_flies_on_the_ros_graph_as_in_process(tmp_path):
     so the samples read 0 up to 1.0 s, then 0.8, 1.2, 1.6, 2.0; the tether pays out their
     integral, 0.05·0.4 + 0.1·(0.8 + 1.2 + 1.6) + 1.6·2 = 3.58 m by 3 s."""
     opts = ("--reel-start", "1.05", "--reel-ramp", "0.5", "--duration", "3", "--reel-speed", "2", "--turbulence", "0.8")
-    ref = inprocess(tmp_path / "inprocess", *opts)
-    ros = run_kite_fly(tmp_path / "ros", *opts)
-    assert ros["status"] == "completed", ros.get("status_reason")
-    a, b = decoded(tmp_path / "inprocess" / "bag"), decoded(tmp_path / "ros" / "bag")
-    assert_same_values(a, b)
-    assert topics.SIM_TRUTH_NAMES[-1] == "reel_speed"  # the last number of each flattened message
-    reel = [values[-1] for _, values in b[topics.SIM_TRUTH]]
+    ref, ros, b = fly_both_transports(tmp_path, *opts)
+    reel = [truth_value(values, "reel_speed") for _, values in b[topics.SIM_TRUTH]]
     assert reel[:11] == [0.0] * 11 and reel[11:16] == pytest.approx([0.8, 1.2, 1.6, 2.0, 2.0], rel=1e-12)
     assert ros["tether_length_end_m"] == pytest.approx(ref["tether_length_end_m"], rel=1e-12)
     assert ref["tether_length_end_m"] == pytest.approx(303.58, abs=1e-9)
@@ -190,15 +202,27 @@ def test_tension_winch_flies_on_the_ros_graph_as_in_process(tmp_path):
     speed through the same runner.Winch as ClosedLoop, so the bags agree value for value."""
     opts = ("--winch", "tension", "--reel-speed", "3", "--reel-start", "1", "--duration", "4", "--turbulence", "1.2",
             "--seed", "4")
-    ref = inprocess(tmp_path / "inprocess", *opts)
-    ros = run_kite_fly(tmp_path / "ros", *opts)
-    assert ros["status"] == "completed", ros.get("status_reason")
-    a, b = decoded(tmp_path / "inprocess" / "bag"), decoded(tmp_path / "ros" / "bag")
-    assert_same_values(a, b)
-    reel = [values[-1] for _, values in b[topics.SIM_TRUTH]]
+    ref, ros, b = fly_both_transports(tmp_path, *opts)
+    reel = [truth_value(values, "reel_speed") for _, values in b[topics.SIM_TRUTH]]
     assert reel[:10] == [0.0] * 10 and max(reel) > 0.5  # it paid out from 1 s on
     assert ros["tether_length_end_m"] == pytest.approx(ref["tether_length_end_m"], rel=1e-12)
     assert ref["tether_length_end_m"] > 301.0
+
+
+def test_pumping_winch_flies_on_the_ros_graph_as_in_process(tmp_path):
+    """--winch pumping: the plant node runs the cycle (reel speed and power setting, from each
+    sample's force and tether length) through the same runner.Winch as ClosedLoop, the
+    operator's power setting giving way to it, so the bags agree value for value and the
+    summaries' energies, taken from each bag's sim/truth, exactly."""
+    opts = ("--winch", "pumping", "--reel-speed", "3", "--reel-start", "1", "--duration", "10",
+            "--pumping-lengths", "300:301")
+    ref, ros, b = fly_both_transports(tmp_path, *opts)
+    power = [truth_value(values, "power_setting") for _, values in b[topics.SIM_TRUTH]]
+    assert min(power) < -0.1 and power[0] == 0.01  # it depowered to reel in
+    assert ref["pumping_cycles"] >= 1
+    for key in ("tether_length_end_m", "winch_energy_out_J", "winch_energy_in_J", "pumping_cycles",
+                "pumping_mean_power_W"):
+        assert ros[key] == ref[key], key
 
 
 def test_cycles_end_the_ros_run_at_the_same_instant_as_in_process(tmp_path):

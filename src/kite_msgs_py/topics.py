@@ -222,6 +222,7 @@ SIM_TRUTH_NAMES: tuple[str, ...] = (
     "ground_force",  # tether force at the ground attachment, magnitude [N]
     "node_count",  # number of tether nodes [-]
     "reel_speed",  # the winch's reel speed at the sample, reel-out positive [m/s]
+    "power_setting",  # the power setting θ_p flown from the sample on [rad] (the pumping winch changes it)
 )
 
 #: Body-frame control derivatives estimated by the controller, one B-spline network each.

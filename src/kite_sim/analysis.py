@@ -152,3 +152,51 @@ def tracking_summary(
     if u.size >= 2:
         out["steering_rate_max_abs"] = float(np.max(np.abs(np.diff(u) / np.diff(t))))
     return out
+
+
+def winch_summary(times, ground_force, reel_speed) -> dict[str, Any]:
+    """Energy through the winch, and the pumping cycles, from the plant's truth samples.
+
+    Parameters
+    ----------
+    times : array_like
+        Sample times [s], increasing (``sim/truth`` stamps).
+    ground_force : array_like
+        Tether force at the ground attachment at each sample [N].
+    reel_speed : array_like
+        The reel speed flown from each sample on, reel-out positive [m/s].
+
+    Returns
+    -------
+    dict
+        ``winch_energy_out_J``: Σ F·v·Δt over the samples reeling out (the energy a generator
+        on the winch takes in) [J]; ``winch_energy_in_J``: Σ F·|v|·Δt over those reeling in
+        (spent) [J]; ``pumping_cycles``: complete cycles, a cycle running from the first
+        reel-out sample of the run, or the first after a reel-in, to the next such sample;
+        ``pumping_mean_power_W``: the net energy of the complete cycles over their duration
+        [W] (None without one). Δt is the time to the next sample (the last sample: the one
+        before it), so each speed counts over the interval it is flown.
+    """
+    t = np.asarray(times, dtype=float)
+    force = np.asarray(ground_force, dtype=float)
+    v = np.asarray(reel_speed, dtype=float)
+    if t.size < 2:
+        return {"winch_energy_out_J": 0.0, "winch_energy_in_J": 0.0, "pumping_cycles": 0, "pumping_mean_power_W": None}
+    dt = np.diff(t)
+    dt = np.append(dt, dt[-1])
+    work = force * v * dt
+    starts = []  # first reel-out sample of the run, and the first after each reel-in
+    reeled_in = True
+    for k, speed in enumerate(v):
+        if speed > 0.0 and reeled_in:
+            starts.append(k)
+            reeled_in = False
+        elif speed < 0.0:
+            reeled_in = True
+    cycles = max(0, len(starts) - 1)
+    power = None
+    if cycles:
+        a, b = starts[0], starts[-1]
+        power = float(np.sum(work[a:b]) / (t[b] - t[a]))
+    return {"winch_energy_out_J": float(np.sum(work[v > 0.0])), "winch_energy_in_J": float(np.sum(-work[v < 0.0])),
+            "pumping_cycles": cycles, "pumping_mean_power_W": power}

@@ -25,7 +25,7 @@ import numpy as np
 
 from kite_msgs_py import topics
 from kite_msgs_py.bag import is_complete, read_messages
-from kite_sim.runner import RunRecord
+from kite_sim.runner import RunRecord, reeling_summary
 from kite_sim.turbulence import reported_intensity
 
 __all__ = ["BagContents", "read_bag", "record_from_bag", "summary_from_bag", "config_summary", "diagnostics_from_bag"]
@@ -133,6 +133,8 @@ def record_from_bag(path_or_contents, namespace: str = "") -> RunRecord:
     for s, values in c.truth:
         rec.truth_time.append(s * 1e-9)
         rec.tether_length.append(values.get("tether_length", float("nan")))
+        rec.truth_ground_force.append(values.get("ground_force", float("nan")))
+        rec.truth_reel_speed.append(values.get("reel_speed", 0.0))
     return rec
 
 
@@ -202,6 +204,7 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "") 
         # diagnostics (up to a second old). Not for other bags: a hand-over to a pilot, a
         # recording started in flight or a lost message would count too.
         out["stale_commands"] = max(0, len(c.steering) - len(c.references))
+    out.update(reeling_summary(rec))
     out["diagnostics"] = {name: {"level": d["level"], "worst": d["worst"], "message": d["message"],
                                  "warn_reports": d["warn_reports"], "error_reports": d["error_reports"]}
                           for name, d in ctrl_diag.items()}

@@ -68,28 +68,48 @@ class RunSettings(Config):
     reel_ramp: float = param(0.0, ge=0.0, le=1e4, unit="s",
                              doc="the winch reaches reel_speed this long after reel_start, in equal steps at the "
                                  "sample instants (0: a step, as an ideal winch)")
-    winch: str = param("speed", choices=("speed", "tension"),
+    winch: str = param("speed", choices=("speed", "tension", "pumping"),
                        doc="speed: the winch runs at reel_speed (from reel_start, over reel_ramp); tension: from "
                            "reel_start it pays out at reel_speed × clip((F − winch_force_low)/(winch_force_high − "
                            "winch_force_low), 0, 1) of the ground tether force F at each sample (thesis §6.2: a "
-                           "winch targeting a line force), at most winch_max_acceleration")
+                           "winch targeting a line force), at most winch_max_acceleration; pumping: from reel_start "
+                           "a pumping cycle (thesis §6.2, the third open problem): reel-out as tension up to "
+                           "pumping_length_high, then depowered to pumping_power_in and reel-in at "
+                           "pumping_reel_in_speed down to pumping_length_low, and again")
     winch_force_low: float = param(2000.0, ge=0.0, le=1e6, unit="N", doc="tension winch: no reel-out below this force")
     winch_force_high: float = param(3000.0, ge=0.0, le=1e6, unit="N",
                                     doc="tension winch: the full reel_speed from this force on")
     winch_max_acceleration: float = param(2.0, gt=0.0, le=100.0, unit="m/s^2",
                                           doc="tension winch: largest change of the reel speed per second")
+    pumping_length_low: float = param(300.0, gt=0.0, le=1e5, unit="m",
+                                      doc="pumping winch: reel-in ends and reel-out starts at this tether length")
+    pumping_length_high: float = param(400.0, gt=0.0, le=1e5, unit="m",
+                                       doc="pumping winch: reel-out ends and reel-in starts at this tether length")
+    pumping_reel_in_speed: float = param(2.0, gt=0.0, le=20.0, unit="m/s",
+                                         doc="pumping winch: reel-in speed, reached as the kite is depowered")
+    pumping_power_in: float = param(-0.2, ge=-0.5, le=0.5, unit="rad",
+                                    doc="pumping winch: power setting θ_p while reeling in (reel-out flies the "
+                                        "plant's, or the operator's, power setting)")
+    pumping_power_rate: float = param(0.1, gt=0.0, le=10.0, unit="rad/s",
+                                      doc="pumping winch: largest change of the power setting per second")
     seed: int = param(0, ge=0, doc="seeds turbulence (seed) and sensor noise (runner.sensor_seed(seed))")
     cycles: float = param(0.0, ge=0.0, doc="stop after this many figure eights past settling (0: run `duration`)")
     initial_speed: float = param(20.0, ge=0.0, le=100.0, unit="m/s",
                                  doc="closed loop: the kite starts on the reference at this speed and heading")
 
     def check(self) -> None:
-        if self.winch == "tension" and self.reel_ramp > 0.0:
+        if self.winch != "speed" and self.reel_ramp > 0.0:
             raise ConfigError(f"simulation.reel_ramp = {self.reel_ramp!r} is out of range for simulation.winch = "
-                              "'tension': must be 0 (the tension winch ramps at winch_max_acceleration) [s]")
-        if self.winch == "tension" and not self.winch_force_high > self.winch_force_low:
+                              f"{self.winch!r}: must be 0 (this winch ramps at winch_max_acceleration) [s]")
+        if self.winch != "speed" and not self.winch_force_high > self.winch_force_low:
             raise ConfigError(f"simulation.winch_force_high = {self.winch_force_high!r} is out of range: must be > "
                               f"winch_force_low = {self.winch_force_low!r} [N]")
+        if self.winch == "pumping" and not self.pumping_length_high > self.pumping_length_low:
+            raise ConfigError(f"simulation.pumping_length_high = {self.pumping_length_high!r} is out of range: must be "
+                              f"> pumping_length_low = {self.pumping_length_low!r} [m]")
+        if self.winch == "pumping" and not self.reel_speed > 0.0:
+            raise ConfigError(f"simulation.reel_speed = {self.reel_speed!r} is out of range for simulation.winch = "
+                              "'pumping': must be > 0 (the largest reel-out speed) [m/s]")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -317,6 +337,18 @@ class Winch:
       ``winch_max_acceleration`` / rate per sample. It pays out while the kite pulls hard
       and stops where the kite slows, so the kite keeps the airspeed it steers with.
       ``reel_ramp`` is not used (the acceleration limit is the ramp).
+    * ``pumping``: the pumping cycle of a ground-generation kite (thesis §6.2, the third open
+      problem: "the winch might perhaps be controlled together with the power setting of the
+      kite, in order to target an appropriate line force"). From ``reel_start``, at each
+      sample, from the tether length ℓ of the sample: **reel-out** as the tension winch, at
+      the power setting the kite flew before (the plant's, or the operator's), until
+      ℓ ≥ ``pumping_length_high``; then **reel-in**: the power setting moves to
+      ``pumping_power_in`` at ``pumping_power_rate`` and the winch reels in at
+      ``pumping_reel_in_speed`` × the share of that depowering done (so the kite is not
+      reeled in powered, which multiplies the line force), until ℓ ≤ ``pumping_length_low``;
+      then it powers up again and reels out. Speed changes obey ``winch_max_acceleration``.
+      The trajectory controller is not told: it flies its figure eight throughout, and the
+      power setting is this ground station's (the operator's is ignored from reel_start on).
     """
 
     def __init__(self, settings: RunSettings, sensors: SensorSuite) -> None:
@@ -324,11 +356,20 @@ class Winch:
         self.mode = settings.winch
         self.force_band = (settings.winch_force_low, settings.winch_force_high)
         self.max_step = settings.winch_max_acceleration / sensors.config.rate  # [m/s] per sample
-        self.current = 0.0  # tension mode: the speed set at the last sample [m/s]
+        self.current = 0.0  # tension and pumping: the speed set at the last sample [m/s]
+        self.lengths = (settings.pumping_length_low, settings.pumping_length_high)
+        self.reel_in_speed = settings.pumping_reel_in_speed
+        self.power_in = settings.pumping_power_in
+        self.power_step = settings.pumping_power_rate / sensors.config.rate  # [rad] per sample
+        #: pumping: None before reel_start, then "out" or "in"
+        self.phase: str | None = None
+        self.power_out: float | None = None  #: pumping: the power setting of reel-out [rad]
+        self.power: float | None = None  #: pumping: the power setting set at the last sample [rad]
+        self.reel_ins = 0  #: pumping: reel-in phases begun
 
     @property
     def uses_force(self) -> bool:
-        return self.mode == "tension"
+        return self.mode != "speed"
 
     @property
     def immediate(self) -> bool:
@@ -345,6 +386,22 @@ class Winch:
             return self.schedule.speed(now_ns, target)
         return self.current
 
+    def power_setting(self, requested: float) -> float:
+        """The power setting [rad] the kite flies: ``requested`` (the plant's or the operator's),
+        except while the pumping winch runs the cycle."""
+        return requested if self.power is None else self.power
+
+    def _accelerate(self, want: float) -> float:
+        change = want - self.current
+        # exactly the wanted speed once within a step (adding the difference can land an ulp
+        # past it, e.g. beyond the plant's ±20 m/s)
+        self.current = want if abs(change) <= self.max_step else self.current + math.copysign(self.max_step, change)
+        return self.current
+
+    def _tension_speed(self, target: float, ground_force: float) -> float:
+        lo, hi = self.force_band
+        return target * min(1.0, max(0.0, (ground_force - lo) / (hi - lo)))
+
     def after_sample(self, now_ns: int, target: float, ground_force: float) -> float:
         """Tension mode: the reel speed [m/s] from the sample at ``now_ns`` on, given the
         ground tether force [N] measured there."""
@@ -353,13 +410,34 @@ class Winch:
         elif target <= 0.0:
             want = target
         else:
-            lo, hi = self.force_band
-            want = target * min(1.0, max(0.0, (ground_force - lo) / (hi - lo)))
-        change = want - self.current
-        # exactly the wanted speed once within a step (adding the difference can land an ulp
-        # past it, e.g. beyond the plant's ±20 m/s)
-        self.current = want if abs(change) <= self.max_step else self.current + math.copysign(self.max_step, change)
-        return self.current
+            want = self._tension_speed(target, ground_force)
+        return self._accelerate(want)
+
+    def pumping_after_sample(self, now_ns: int, target: float, ground_force: float, tether_length: float,
+                             power_setting: float) -> tuple[float, float]:
+        """Pumping mode: (reel speed [m/s], power setting [rad]) from the sample at ``now_ns``
+        on, given the ground force [N], the tether length [m] measured there and the power
+        setting the kite flies at it."""
+        if now_ns < self.schedule.start_ns:
+            return self._accelerate(0.0), power_setting
+        if self.phase is None:
+            self.phase, self.power_out = "out", power_setting
+        low, high = self.lengths
+        if self.phase == "out" and tether_length >= high:
+            self.phase = "in"
+            self.reel_ins += 1
+        elif self.phase == "in" and tether_length <= low:
+            self.phase = "out"
+        goal = self.power_in if self.phase == "in" else self.power_out
+        change = goal - power_setting
+        self.power = goal if abs(change) <= self.power_step else power_setting + math.copysign(self.power_step, change)
+        if self.phase == "out":
+            want = self._tension_speed(max(target, 0.0), ground_force)
+        else:
+            span = self.power_out - self.power_in
+            done = 1.0 if span == 0.0 else min(1.0, max(0.0, (self.power_out - self.power) / span))
+            want = -self.reel_in_speed * done
+        return self._accelerate(want), self.power
 
     def set_for_instant(self, plant: KitePlant, now_ns: int, target: float) -> None:
         """Give ``plant`` the reel speed of the instant ``now_ns`` (before its sample)."""
@@ -368,12 +446,20 @@ class Winch:
             plant.set_controls(reel_speed=reel)
 
     def set_after_sample(self, plant: KitePlant, now_ns: int, target: float, sample) -> None:
-        """Tension mode: give ``plant`` the speed read from ``sample``'s ground force (the
-        load cell at the sample), flown from it on; nothing in speed mode."""
-        if self.uses_force:
-            reel = self.after_sample(now_ns, target, float(np.linalg.norm(sample.ground_force)))
-            if reel != plant.reel_speed:
-                plant.set_controls(reel_speed=reel)
+        """Tension and pumping modes: give ``plant`` the speed (and, pumping, the power setting)
+        read from ``sample`` (the load cell and the line counter at the sample), flown from it
+        on; nothing in speed mode."""
+        if not self.uses_force:
+            return
+        force = float(np.linalg.norm(sample.ground_force))
+        if self.mode == "pumping":
+            reel, power = self.pumping_after_sample(now_ns, target, force, sample.tether_length, plant.power_setting)
+            if power != plant.power_setting:
+                plant.set_controls(power_setting=power)
+        else:
+            reel = self.after_sample(now_ns, target, force)
+        if reel != plant.reel_speed:
+            plant.set_controls(reel_speed=reel)
 
 
 class CycleCounter:
@@ -414,11 +500,12 @@ class CycleCounter:
                 and self.last - self.first >= (1.0 + self.cycles) * self.length)
 
 
-def sim_truth_values(sample, reel_speed: float) -> list[float]:
+def sim_truth_values(sample, reel_speed: float, power_setting: float) -> list[float]:
     """The ``sim/truth`` scalars of one plant sample, in ``topics.SIM_TRUTH_NAMES`` order
-    (both transports record them through this one function)."""
+    (both transports record them through this one function); ``reel_speed`` [m/s] and
+    ``power_setting`` [rad] are the winch's and the kite's from the sample on."""
     return [sample.tether_length, float(np.linalg.norm(sample.ground_force)), float(sample.node_count),
-            float(reel_speed)]
+            float(reel_speed), float(power_setting)]
 
 
 @dataclasses.dataclass
@@ -436,6 +523,19 @@ class RunRecord:
     tether_length: list[float] = dataclasses.field(default_factory=list)
     truth_time: list[float] = dataclasses.field(default_factory=list)
     truth_position: list[np.ndarray] = dataclasses.field(default_factory=list)
+    truth_ground_force: list[float] = dataclasses.field(default_factory=list)  #: [N], per truth sample
+    truth_reel_speed: list[float] = dataclasses.field(default_factory=list)  #: [m/s], flown from the sample on
+
+
+def reeling_summary(record: RunRecord) -> dict[str, Any]:
+    """The winch's energies and pumping cycles of a run that reeled
+    (:func:`kite_sim.analysis.winch_summary` of its truth samples); {} for one that did not.
+    Both transports' summaries use it, in-process from the run, ROS from the bag."""
+    from kite_sim.analysis import winch_summary
+
+    if not any(record.truth_reel_speed):
+        return {}
+    return winch_summary(record.truth_time, record.truth_ground_force, record.truth_reel_speed)
 
 
 class ClosedLoop:
@@ -563,7 +663,7 @@ class ClosedLoop:
         self._emit(topics.WIND, cv.cdr_vector3_stamped(stamp_ns, sample.wind), stamp_ns)
         self._emit(
             topics.SIM_TRUTH,
-            cv.cdr_scalars(stamp_ns, topics.SIM_TRUTH_NAMES, sim_truth_values(sample, self.plant.reel_speed)),
+            cv.cdr_scalars(stamp_ns, topics.SIM_TRUTH_NAMES, sim_truth_values(sample, self.plant.reel_speed, self.plant.power_setting)),
             stamp_ns,
         )
         if self._view_encoder is not None:  # as kite-plant with ros.publish_tether
@@ -610,6 +710,8 @@ class ClosedLoop:
             self.record.truth_time.append(now * 1e-9)
             self.record.truth_position.append(sample.position)
             self.record.tether_length.append(sample.tether_length)
+            self.record.truth_ground_force.append(float(np.linalg.norm(sample.ground_force)))
+            self.record.truth_reel_speed.append(self.plant.reel_speed)
             self._emit_truth(now, sample)
         if self._watchdog is not None:
             self._watch(now)
@@ -750,6 +852,7 @@ class ClosedLoop:
             "stale_commands": self.stale_commands,
             "plant_steps": self.plant.stats.steps,
         }
+        result.update(reeling_summary(self.record))
         if self.controller is not None:
             result.update(
                 tracking_summary(

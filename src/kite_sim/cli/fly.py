@@ -73,10 +73,20 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--reel-speed", type=float, metavar="M_S", help="reel speed, reel-out positive [m/s] (default 0)")
     p.add_argument("--reel-start", type=float, metavar="S",
                    help="the winch starts reeling at this sim time [s] (default 0; Fig 5.3 runs: 30, after settling)")
-    p.add_argument("--winch", choices=("speed", "tension"),
+    p.add_argument("--winch", choices=("speed", "tension", "pumping"),
                    help="speed: reel at --reel-speed; tension: pay out up to --reel-speed as the ground tether force "
-                        "rises through simulation.winch_force_low..high (default 2000..3000 N), at most 2 m/s² "
-                        "(default speed)")
+                        "rises through simulation.winch_force_low..high (default 2000..3000 N), at most 2 m/s²; "
+                        "pumping: pumping cycles from --reel-start, reel-out as tension up to the longer of "
+                        "--pumping-lengths, then depowered (--power-in) and reel-in at --reel-in-speed down to the "
+                        "shorter (default speed)")
+    p.add_argument("--pumping-lengths", metavar="LOW:HIGH",
+                   help="pumping winch: tether lengths at which reel-in ends and reel-out ends [m] "
+                        "(simulation.pumping_length_low/_high; default 300:400)")
+    p.add_argument("--reel-in-speed", type=float, metavar="M_S",
+                   help="pumping winch: reel-in speed [m/s] (simulation.pumping_reel_in_speed; default 2)")
+    p.add_argument("--power-in", type=float, metavar="RAD",
+                   help="pumping winch: power setting while reeling in [rad] (simulation.pumping_power_in; "
+                        "default -0.2)")
     p.add_argument("--reel-ramp", type=float, metavar="S",
                    help="the winch reaches --reel-speed this long after --reel-start, in equal steps at the samples "
                         "[s] (default 0: a step)")
@@ -101,11 +111,15 @@ def build_config(args: argparse.Namespace):
     settings = {}
     for opt, field in (("duration", "duration"), ("controller", "controller"), ("actuation_latency", "actuation_latency"),
                        ("reel_speed", "reel_speed"), ("reel_start", "reel_start"), ("reel_ramp", "reel_ramp"),
-                       ("winch", "winch"),
+                       ("winch", "winch"), ("reel_in_speed", "pumping_reel_in_speed"),
+                       ("power_in", "pumping_power_in"),
                        ("seed", "seed"), ("cycles", "cycles")):
         value = getattr(args, opt)
         if value is not None:
             settings[field] = value
+    if args.pumping_lengths is not None:
+        settings["pumping_length_low"], settings["pumping_length_high"] = _pair(
+            "--pumping-lengths", args.pumping_lengths, "LOW:HIGH in metres, e.g. 300:400")
     if settings:
         cfg = cfg.replace(settings=cfg.settings.replace(**settings))
     turb = {}
@@ -161,6 +175,17 @@ def build_config(args: argparse.Namespace):
     return cfg
 
 
+def _pair(option: str, text: str, form: str) -> tuple[float, float]:
+    """Two numbers of an ``A:B`` option; ConfigError, one line, naming the option and its form."""
+    parts = text.split(":")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        return float(parts[0]), float(parts[1])
+    except ValueError:
+        raise ConfigError(f"{option} = {text!r} is not valid: must be {form}") from None
+
+
 def _with_controller(cfg, **fields):
     """``cfg`` with these fields set in its controller section (the others kept)."""
     return cfg.replace(controller={**dict(cfg.controller), **fields})
@@ -171,6 +196,9 @@ def _print_summary(summary: dict, out: Path | None) -> None:
             "mean_cross_track_error", "cycles",
             "turbulence", "correlation_rate", "latency", "latency_jitter", "steering_max_abs", "stale_commands",
             "realtime_factor")
+    if "pumping_cycles" in summary:  # a run that reeled
+        keys += ("tether_length_end_m", "winch_energy_out_J", "winch_energy_in_J", "pumping_cycles",
+                 "pumping_mean_power_W")
     print("kite-fly summary")
     for k in keys:
         v = summary.get(k)

@@ -509,6 +509,8 @@ class PlantNode:
         now = self.now_ns
         self.stats["instants"] += 1
         power = self._operator["power_setting"]
+        if power is not None:
+            power = self.winch.power_setting(power)  # the pumping winch's, once it runs the cycle
         if power is not None and power != self.plant.power_setting:
             self.plant.set_controls(power_setting=power)
         self.winch.set_for_instant(self.plant, now, self._reel_target())  # as ClosedLoop
@@ -536,7 +538,7 @@ class PlantNode:
         self._pub_state.publish(cv.cdr_scalars(now, topics.SIM_STATE_NAMES, values))
         # sim/truth goes out once the ack is in (the plant waits for the controller then, and
         # the sensors have the CPU now); still after this instant's /clock, before the next
-        self._truth = (cv.cdr_scalars(now, topics.SIM_TRUTH_NAMES, sim_truth_values(s, self.plant.reel_speed))
+        self._truth = (cv.cdr_scalars(now, topics.SIM_TRUTH_NAMES, sim_truth_values(s, self.plant.reel_speed, self.plant.power_setting))
                        if sampled else None)
         if sampled and self._pub_tether is not None:
             self._tether = cv.cdr_path(now, np.vstack((np.zeros((1, 3)), self.plant.positions)))

@@ -1,0 +1,126 @@
+"""The pumping winch (simulation.winch: pumping, thesis §6.2's third open problem) and the
+winch's energy bookkeeping (kite_sim.analysis.winch_summary)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kite_msgs_py import topics
+from kite_msgs_py.config import ConfigError
+from kite_sim.analysis import winch_summary
+from kite_sim.runner import ClosedLoop, RunSettings, SimulationConfig, Winch
+from kite_sim.sensors import SensorConfig, SensorSuite
+
+S = 1_000_000_000  # ns
+PUMPING = {"winch": "pumping", "reel_start": 1.0, "reel_speed": 3.0, "pumping_length_low": 300.0,
+           "pumping_length_high": 301.0, "pumping_reel_in_speed": 2.0, "pumping_power_in": -0.2,
+           "pumping_power_rate": 0.1}
+
+
+def test_pumping_winch_law_on_scripted_samples():
+    """At 10 Hz: the power setting moves by 0.1 rad/s / 10 = 0.01 rad per sample, the speed by
+    2 m/s² / 10 = 0.2 m/s. Reel-out is the tension law (2000..3000 N, ceiling 3 m/s) at the power
+    flown before reel_start; from ℓ ≥ 301 m it depowers to -0.2 rad and reels in at 2 m/s times
+    the share of the depowering done; from ℓ ≤ 300 m it powers up again and reels out."""
+    winch = Winch(RunSettings(**PUMPING), SensorSuite(SensorConfig()))
+    assert winch.uses_force and not winch.immediate and winch.event_ns == S
+    assert winch.pumping_after_sample(S - 1, 3.0, 5000.0, 300.0, 0.01) == (0.0, 0.01)
+    assert winch.phase is None and winch.power_setting(0.03) == 0.03  # the operator's, before the cycle runs
+    t = S
+    speed, power = winch.pumping_after_sample(t, 3.0, 5000.0, 300.0, 0.01)
+    assert (speed, power) == (pytest.approx(0.2, abs=1e-12), 0.01) and winch.phase == "out"
+    assert winch.power_setting(0.03) == 0.01  # the cycle's from now on
+    for force in (5000.0, 5000.0, 2500.0):
+        t += S // 10
+        speed, power = winch.pumping_after_sample(t, 3.0, force, 300.5, power)
+    assert speed == pytest.approx(0.8, abs=1e-12) and power == 0.01  # 0.4, 0.6, then 0.8 towards 1.5
+    t += S // 10
+    speed, power = winch.pumping_after_sample(t, 3.0, 5000.0, 301.0, power)
+    assert winch.phase == "in" and winch.reel_ins == 1
+    assert power == pytest.approx(0.0, abs=1e-15) and speed == pytest.approx(0.6, abs=1e-12)
+    powers, speeds = [power], [speed]
+    for _ in range(30):
+        t += S // 10
+        speed, power = winch.pumping_after_sample(t, 3.0, 9000.0, 300.9, power)  # the force does not matter now
+        powers.append(power)
+        speeds.append(speed)
+    assert np.diff(powers[:21]) == pytest.approx([-0.01] * 20, abs=1e-12) and powers[21:] == [-0.2] * 10
+    prev = 0.8
+    for p, v in zip(powers, speeds):
+        want = -2.0 * (0.01 - p) / 0.21
+        assert v == pytest.approx(prev + max(-0.2, min(0.2, want - prev)), abs=1e-12)
+        prev = v
+    assert speeds[-1] == -2.0
+    t += S // 10
+    speed, power = winch.pumping_after_sample(t, 3.0, 500.0, 300.0, power)
+    assert winch.phase == "out" and winch.reel_ins == 1
+    assert power == pytest.approx(-0.19, abs=1e-12) and speed == pytest.approx(-1.8, abs=1e-12)  # towards 0 (no pull)
+
+
+def test_pumping_settings_are_checked_in_one_line():
+    with pytest.raises(ConfigError, match="pumping_length_high = 300.0 is out of range: must be > pumping_length_low"):
+        RunSettings.from_dict({**PUMPING, "pumping_length_high": 300.0})
+    with pytest.raises(ConfigError, match="reel_speed = 0.0 is out of range for simulation.winch = 'pumping'"):
+        RunSettings.from_dict({**PUMPING, "reel_speed": 0.0})
+    with pytest.raises(ConfigError, match="reel_ramp .* must be 0"):
+        RunSettings.from_dict({**PUMPING, "reel_ramp": 2.0})
+    with pytest.raises(ConfigError, match="pumping_power_in = -0.6 is out of range"):
+        RunSettings.from_dict({**PUMPING, "pumping_power_in": -0.6})
+
+
+def test_winch_summary_is_the_work_of_the_speeds_flown():
+    """1 kN; 0.1 s samples; reel-out at 1 m/s for 1 s, reel-in at 2 m/s for 0.5 s, out again:
+    out 1000 J per second out, in 1000 J per 0.5 s in; one complete cycle of 1.5 s with a net
+    of 0 J, a second one incomplete."""
+    t = np.arange(40) * 0.1
+    v = np.array([0.0] * 5 + [1.0] * 10 + [-2.0] * 5 + [1.0] * 10 + [-2.0] * 5 + [0.0] * 5)
+    f = np.full(t.size, 1000.0)
+    s = winch_summary(t, f, v)
+    assert s["winch_energy_out_J"] == pytest.approx(2000.0, rel=1e-12)
+    assert s["winch_energy_in_J"] == pytest.approx(2000.0, rel=1e-12)
+    assert s["pumping_cycles"] == 1 and s["pumping_mean_power_W"] == pytest.approx(0.0, abs=1e-9)
+    f[5:15] = 3000.0  # the first reel-out pulls three times as hard: 2000 J more in 1.5 s
+    assert winch_summary(t, f, v)["pumping_mean_power_W"] == pytest.approx(2000.0 / 1.5, rel=1e-12)
+    assert winch_summary(t[:1], f[:1], v[:1])["pumping_cycles"] == 0
+
+
+def test_pumping_cycles_keep_the_kite_tracking_and_their_energy_is_the_bags():
+    """Calm air, pumping from 30 s between 300 and 310 m: the power setting flown never moves
+    faster than 0.1 rad/s, reel-in starts at ≥ 310 m and reel-out at ≤ 300 m, the summary's
+    energies are those of sim/truth as recorded, the cycle makes net energy, and the kite keeps
+    tracking (J 0.012 in the measured run; a constant 2 m/s reel-out loses it, J 0.28)."""
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    from kite_msgs_py.conversions import scalars_from_msg
+
+    log = []
+    cfg = SimulationConfig.from_dict({"simulation": {**PUMPING, "duration": 90.0, "reel_start": 30.0,
+                                                     "pumping_length_high": 310.0}})
+    loop = ClosedLoop(cfg, recorder=lambda topic, data, t: log.append(data) if topic == topics.SIM_TRUTH else None)
+    loop.run()
+    summary = loop.summary()
+    assert summary["status"] == "completed"
+    truth = [scalars_from_msg(deserialize_message(d, JointState)) for d in log]
+    stamps = np.array([s for s, _ in truth], dtype=float) * 1e-9
+    values = {name: np.array([v[name] for _, v in truth]) for name in topics.SIM_TRUTH_NAMES}
+    power, speed, length = values["power_setting"], values["reel_speed"], values["tether_length"]
+    assert np.max(np.abs(np.diff(power))) <= 0.01 + 1e-12
+    assert power.min() == pytest.approx(-0.2, abs=1e-12) and power.max() == pytest.approx(0.01, abs=1e-12)
+    reeling_in = speed < 0.0
+    first_in = np.flatnonzero(reeling_in[1:] & ~reeling_in[:-1]) + 1
+    # the first sample reeling out after each reel-in (the winch may stand still in between)
+    last_in = np.maximum.accumulate(np.where(reeling_in, np.arange(speed.size), -1))
+    out = speed > 0.0
+    first_out = np.flatnonzero(out[1:] & (last_in[:-1] > np.maximum.accumulate(np.where(out, np.arange(speed.size),
+                                                                                         -1))[:-1])) + 1
+    assert first_in.size >= 2 and first_out.size >= 2
+    assert np.all(length[first_in - 1] >= 310.0 - 3.0)  # the winch had to stop first: ≤ v²/2a + vΔt of run-on
+    assert np.all(power[first_in] < 0.01) and np.all(length[last_in[first_out]] <= 300.0 + 1e-9)
+    again = winch_summary(stamps, values["ground_force"], speed)
+    for key in ("winch_energy_out_J", "winch_energy_in_J", "pumping_cycles", "pumping_mean_power_W"):
+        assert summary[key] == again[key]
+    assert summary["pumping_cycles"] == first_out.size
+    assert summary["pumping_mean_power_W"] > 100.0
+    assert summary["mean_tracking_error"] < 0.02
