@@ -1,0 +1,151 @@
+#!/usr/bin/env python
+"""Pumping cycles under the trajectory controller (thesis §6.2, the third open problem).
+
+"Missing is a controller to automate the reeling in and out of the tether. The winch might
+perhaps be controlled together with the power setting of the kite, in order to target an
+appropriate line force." The runner's pumping winch (``simulation.winch: pumping``,
+``kite-fly --winch pumping``, both transports; ``kite_sim.runner.Winch``) does that: from
+``reel_start`` it reels out as the tension winch (pays out at reel_speed × clip((F −
+F_lo)/(F_hi − F_lo), 0, 1) of the ground force F) up to ``pumping_length_high``, then depowers
+the kite to ``pumping_power_in`` at ``pumping_power_rate`` and reels in at
+``pumping_reel_in_speed`` (scaled by the share of the depowering done) down to
+``pumping_length_low``, and again. The adaptive law flies its figure eight throughout and is
+not told the phase.
+
+This script flies, in-process, 300 ↔ 400 m from t = 30 s for 750 s (three cycles or more):
+
+* calm air, a grid of the reel-out force band, the reel-in power setting and the reel-in
+  speed: complete cycles, the mean power of the complete cycles (net winch work over their
+  duration), J of (5.2) on the reel-out and on the reel-in samples, the largest error, the
+  largest ground force;
+* σ = 1.2 m/s, δ = 1, seeds 1-10, the defaults: the same figures per seed.
+
+    .venv/bin/python scripts/pumping_cycle.py      # ~2 min on 2 cores; docs/results/pumping_cycle.json, docs/figures/pumping_cycle.png
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from acceptance import FIG, RES, TURBULENCE, _plt  # noqa: E402
+
+from kite_sim.pool import process_pool  # noqa: E402
+
+START_S = 30.0
+DURATION_S = 780.0
+DEFAULTS = {"winch": "pumping", "reel_start": START_S, "reel_speed": 3.0, "winch_force_low": 2000.0,
+            "winch_force_high": 3000.0, "pumping_length_low": 300.0, "pumping_length_high": 400.0}
+GRID = [{"winch_force_low": lo, "winch_force_high": hi, "reel_speed": vmax, "pumping_power_in": p_in,
+         "pumping_reel_in_speed": v_in}
+        for lo, hi, vmax in ((2000.0, 3000.0, 3.0), (1500.0, 3500.0, 4.0))
+        for p_in in (-0.15, -0.2, -0.25)
+        for v_in in (2.0, 3.0)]
+SEEDS = list(range(1, 11))
+
+
+def fly(case: dict, seed: int = 0, turbulence: bool = False, series: bool = False) -> dict:
+    from kite_sim.runner import ClosedLoop, SimulationConfig
+
+    d = {"simulation": {"duration": DURATION_S, "seed": seed, **DEFAULTS, **case}}
+    if turbulence:
+        d["turbulence"] = dict(TURBULENCE)
+    cl = ClosedLoop(SimulationConfig.from_dict(d))
+    cl.run()
+    s = cl.summary()
+    rec = cl.record
+    t = np.array(rec.stamp_ns) * 1e-9
+    err = np.linalg.norm(np.array(rec.gamma) - np.array(rec.reference), axis=1)
+    truth_t = np.array(rec.truth_time)
+    reel = np.array(rec.truth_reel_speed)
+    # zero latency: each answered set's stamp is a truth sample's time
+    phase = reel[np.clip(np.searchsorted(truth_t, t - 1e-9), 0, reel.size - 1)]
+    settle = s.get("settle_s") or np.inf
+    out_win, in_win = (t >= START_S) & (t >= settle) & (phase >= 0.0), (t >= settle) & (phase < 0.0)
+    force = np.array(rec.truth_ground_force)
+    result = {
+        "case": case, "seed": seed, "turbulence": turbulence, "status": s["status"],
+        "status_time_s": s["duration_s"], "pumping_cycles": s.get("pumping_cycles"),
+        "pumping_mean_power_W": s.get("pumping_mean_power_W"),
+        "winch_energy_out_J": s.get("winch_energy_out_J"), "winch_energy_in_J": s.get("winch_energy_in_J"),
+        "J": s.get("mean_tracking_error"), "J_cross_track": s.get("mean_cross_track_error"),
+        "max_error": s.get("max_tracking_error"),
+        "J_reel_out": float(err[out_win].mean()) if out_win.any() else None,
+        "J_reel_in": float(err[in_win].mean()) if in_win.any() else None,
+        "max_ground_force_N": float(force[truth_t >= START_S].max()),  # after the launch transient
+        "mean_reel_out_speed": float(reel[reel > 0].mean()) if (reel > 0).any() else None,
+        "reel_in_time_fraction": float(np.mean(reel[truth_t >= START_S] < 0.0)),
+    }
+    if series:
+        result["series"] = {"t": truth_t.tolist(), "tether": list(rec.tether_length), "reel": reel.tolist(),
+                            "force": force.tolist(), "err_t": t.tolist(), "err": err.tolist()}
+    return result
+
+
+def _calm(case: dict) -> dict:
+    return fly(case)
+
+
+def _gusty(seed: int) -> dict:
+    return fly({}, seed=seed, turbulence=True)
+
+
+def _figure(run: dict) -> str:
+    plt = _plt()
+    s = run["series"]
+    fig, axes = plt.subplots(4, 1, figsize=(8, 8), sharex=True)
+    axes[0].plot(s["t"], s["tether"])
+    axes[0].set_ylabel("tether [m]")
+    axes[1].plot(s["t"], s["reel"])
+    axes[1].set_ylabel("reel speed [m/s]")
+    axes[2].plot(s["t"], np.array(s["force"]) / 1000.0)
+    axes[2].set_ylabel("ground force [kN]")
+    axes[3].plot(s["err_t"], s["err"])
+    axes[3].set_ylabel("|γ − γ_t|")
+    axes[3].set_xlabel("t [s]")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[0].set_title("Pumping cycles 300 ↔ 400 m under the adaptive law, calm air (defaults)")
+    fig.tight_layout()
+    FIG.mkdir(parents=True, exist_ok=True)
+    path = FIG / "pumping_cycle.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path.relative_to(FIG.parent.parent))
+
+
+def main() -> int:
+    t0 = time.perf_counter()
+    with process_pool(2) as pool:
+        calm = pool.map(_calm, GRID)
+        gusty = pool.map(_gusty, SEEDS)
+    default = fly({}, series=True)
+    out = {
+        "command": "scripts/pumping_cycle.py", "duration_s": DURATION_S, "defaults": DEFAULTS,
+        "calm_default": {k: v for k, v in default.items() if k != "series"},
+        "calm_grid": calm,
+        "sigma_1_2": gusty,
+        "sigma_1_2_mean": {k: float(np.mean([r[k] for r in gusty if r[k] is not None]))
+                           for k in ("pumping_mean_power_W", "J", "J_reel_out", "J_reel_in", "max_error")},
+        "figure": _figure(default),
+        "wall_s": time.perf_counter() - t0,
+    }
+    RES.mkdir(parents=True, exist_ok=True)
+    (RES / "pumping_cycle.json").write_text(json.dumps(out, indent=1) + "\n")
+    for r in [out["calm_default"], *calm]:
+        print(json.dumps({k: r[k] for k in ("case", "status", "pumping_cycles", "pumping_mean_power_W", "J_reel_out",
+                                            "J_reel_in", "max_error", "max_ground_force_N", "mean_reel_out_speed")}))
+    for r in gusty:
+        print(json.dumps({k: r[k] for k in ("seed", "status", "pumping_cycles", "pumping_mean_power_W", "J_reel_out",
+                                            "J_reel_in", "max_error")}))
+    print(json.dumps({"sigma_1_2_mean": out["sigma_1_2_mean"], "wall_s": out["wall_s"]}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
