@@ -76,3 +76,18 @@ def test_a_bag_of_measurements_only_gets_its_trajectory_and_says_why_no_j(run, t
     assert result.get("mean_tracking_error") is None and "no controller answers" in result["note"]
     assert result["plots"] == ["trajectory.png"] and (tmp_path / "plots" / "trajectory.png").stat().st_size > 1000
     assert result["duration_s"] == pytest.approx(39.8, abs=1e-9)
+
+
+def test_held_answers_are_counted_from_the_bag_as_the_run_counted_them(tmp_path):
+    """A kite started at rest: the first set has |γ̇| = 0, so the law holds its command
+    (path_speed_zero) and says so in the answer's telemetry (command_held = 1); the bag's
+    count is the run's, exactly, and every other answer is not held."""
+    cfg = SimulationConfig(settings=RunSettings(duration=3.0, initial_speed=0.0))
+    summary = run_to_directory(cfg, tmp_path / "run", plots=False)
+    loop = summary.pop("_loop")
+    assert loop.record.status[0] == "path_speed_zero" and set(loop.record.status[1:]) == {"ok"}
+    assert summary["held_commands"] == 1
+    again = analyze(tmp_path / "run")
+    assert again["held_commands"] == 1
+    held = [t["command_held"] for t in loop.record.tracking]
+    assert held == [1.0] + [0.0] * (len(held) - 1)

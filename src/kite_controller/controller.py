@@ -89,6 +89,8 @@ class ControllerOutput:
             "reference_turning_angle_rate": self.reference_turning_angle_rate,
             "steering_unlimited": self.steering_unlimited,
             "control_effectiveness": self.control_effectiveness,
+            # the held answers can be counted from a bag, exactly, as the summaries' held_commands
+            "command_held": 0.0 if self.ok else 1.0,
         }
 
 

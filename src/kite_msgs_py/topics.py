@@ -214,6 +214,7 @@ TRACKING_NAMES: tuple[str, ...] = (
     "reference_turning_angle_rate",  # dθ_t/dt [rad/s]
     "steering_unlimited",  # u* + ũ before the limits [rad]
     "control_effectiveness",  # B̂ = Σ λ_i ŵ_i·b [rad/s per rad]
+    "command_held",  # 1 when the answer held the command (status not ok: a guard, a stale stamp), else 0 [-]
 )
 
 #: Names of the scalars in SIM_TRUTH's ``JointState.position``.
