@@ -18,14 +18,18 @@ This script flies, in-process, 300 ↔ 400 m from t = 30 s for 750 s (three cycl
   speed: complete cycles, the mean power of the complete cycles (net winch work over their
   duration), J of (5.2) on the reel-out and on the reel-in samples, the largest error, the
   largest ground force;
-* σ = 1.2 m/s, δ = 1, seeds 1-10, the defaults: the same figures per seed.
+* σ = 1.2 m/s, δ = 1, seeds 1-10, the defaults: the same figures per seed;
+* where the figure eight lies (``controller.reference_elevation``; the acceptance figures
+  keep the issue's 30°): calm at 20° and 25° with two reel-out bands, and σ = 1.2 seeds 1-10
+  at 20°.
 
-    .venv/bin/python scripts/pumping_cycle.py      # ~2 min on 2 cores; docs/results/pumping_cycle.json, docs/figures/pumping_cycle.png
+    .venv/bin/python scripts/pumping_cycle.py      # ~1.5-2 min on 2 cores; docs/results/pumping_cycle.json, docs/figures/pumping_cycle.png
 """
 
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -49,10 +53,11 @@ GRID = [{"winch_force_low": lo, "winch_force_high": hi, "reel_speed": vmax, "pum
 SEEDS = list(range(1, 11))
 
 
-def fly(case: dict, seed: int = 0, turbulence: bool = False, series: bool = False) -> dict:
+def fly(case: dict, seed: int = 0, turbulence: bool = False, series: bool = False, elevation_deg: float = 30.0) -> dict:
     from kite_sim.runner import ClosedLoop, SimulationConfig
 
-    d = {"simulation": {"duration": DURATION_S, "seed": seed, **DEFAULTS, **case}}
+    d = {"simulation": {"duration": DURATION_S, "seed": seed, **DEFAULTS, **case},
+         "controller": {"reference_elevation": math.radians(elevation_deg)}}
     if turbulence:
         d["turbulence"] = dict(TURBULENCE)
     cl = ClosedLoop(SimulationConfig.from_dict(d))
@@ -69,7 +74,7 @@ def fly(case: dict, seed: int = 0, turbulence: bool = False, series: bool = Fals
     out_win, in_win = (t >= START_S) & (t >= settle) & (phase >= 0.0), (t >= settle) & (phase < 0.0)
     force = np.array(rec.truth_ground_force)
     result = {
-        "case": case, "seed": seed, "turbulence": turbulence, "status": s["status"],
+        "case": case, "seed": seed, "turbulence": turbulence, "elevation_deg": elevation_deg, "status": s["status"],
         "status_time_s": s["duration_s"], "pumping_cycles": s.get("pumping_cycles"),
         "pumping_mean_power_W": s.get("pumping_mean_power_W"),
         "winch_energy_out_J": s.get("winch_energy_out_J"), "winch_energy_in_J": s.get("winch_energy_in_J"),
@@ -93,6 +98,15 @@ def _calm(case: dict) -> dict:
 
 def _gusty(seed: int) -> dict:
     return fly({}, seed=seed, turbulence=True)
+
+
+BANDS = [{}, {"winch_force_low": 2500.0, "winch_force_high": 3500.0}]
+LOW = [(el, band, 0) for el in (20.0, 25.0) for band in BANDS] + [(20.0, {}, seed) for seed in SEEDS]
+
+
+def _low(args) -> dict:
+    el, band, seed = args
+    return fly(band, seed=seed, turbulence=seed > 0, elevation_deg=el)
 
 
 def _figure(run: dict) -> str:
@@ -124,6 +138,7 @@ def main() -> int:
     with process_pool(2) as pool:
         calm = pool.map(_calm, GRID)
         gusty = pool.map(_gusty, SEEDS)
+        low = pool.map(_low, LOW)
     default = fly({}, series=True)
     out = {
         "command": "scripts/pumping_cycle.py", "duration_s": DURATION_S, "defaults": DEFAULTS,
@@ -132,6 +147,10 @@ def main() -> int:
         "sigma_1_2": gusty,
         "sigma_1_2_mean": {k: float(np.mean([r[k] for r in gusty if r[k] is not None]))
                            for k in ("pumping_mean_power_W", "J", "J_reel_out", "J_reel_in", "max_error")},
+        "elevation_calm": [r for r in low if not r["turbulence"]],
+        "elevation_20_sigma_1_2": [r for r in low if r["turbulence"]],
+        "elevation_20_sigma_1_2_mean": {k: float(np.mean([r[k] for r in low if r["turbulence"] and r[k] is not None]))
+                                        for k in ("pumping_mean_power_W", "J", "J_reel_out", "J_reel_in", "max_error")},
         "figure": _figure(default),
         "wall_s": time.perf_counter() - t0,
     }
@@ -140,10 +159,11 @@ def main() -> int:
     for r in [out["calm_default"], *calm]:
         print(json.dumps({k: r[k] for k in ("case", "status", "pumping_cycles", "pumping_mean_power_W", "J_reel_out",
                                             "J_reel_in", "max_error", "max_ground_force_N", "mean_reel_out_speed")}))
-    for r in gusty:
-        print(json.dumps({k: r[k] for k in ("seed", "status", "pumping_cycles", "pumping_mean_power_W", "J_reel_out",
-                                            "J_reel_in", "max_error")}))
-    print(json.dumps({"sigma_1_2_mean": out["sigma_1_2_mean"], "wall_s": out["wall_s"]}))
+    for r in [*gusty, *low]:
+        print(json.dumps({k: r[k] for k in ("elevation_deg", "case", "seed", "status", "pumping_cycles",
+                                            "pumping_mean_power_W", "J_reel_out", "J_reel_in", "max_error")}))
+    print(json.dumps({"sigma_1_2_mean": out["sigma_1_2_mean"],
+                      "elevation_20_sigma_1_2_mean": out["elevation_20_sigma_1_2_mean"], "wall_s": out["wall_s"]}))
     return 0
 
 
