@@ -23,7 +23,7 @@ This script flies, in-process, 300 ↔ 400 m from t = 30 s for 750 s (three cycl
   keep the issue's 30°): calm at 20° and 25° with two reel-out bands, and σ = 1.2 seeds 1-10
   at 20°.
 
-    .venv/bin/python scripts/pumping_cycle.py      # ~1.5-2 min on 2 cores; docs/results/pumping_cycle.json, docs/figures/pumping_cycle.png
+    .venv/bin/python scripts/pumping_cycle.py      # ~2 min on 2 cores; docs/results/pumping_cycle.json, docs/figures/pumping_cycle.png
 """
 
 from __future__ import annotations
@@ -82,14 +82,34 @@ def fly(case: dict, seed: int = 0, turbulence: bool = False, series: bool = Fals
         "max_error": s.get("max_tracking_error"),
         "J_reel_out": float(err[out_win].mean()) if out_win.any() else None,
         "J_reel_in": float(err[in_win].mean()) if in_win.any() else None,
-        "max_ground_force_N": float(force[truth_t >= START_S].max()),  # after the launch transient
+        # once pumping (at reel_start the kite is at the lap's peak force of constant-length
+        # flight, 4.3 kN, before the winch yields), and once cycling, from the first reel-in
+        "max_ground_force_N": float(force[truth_t > START_S].max()),
+        "max_ground_force_cycling_N": float(force[np.argmax(reel < 0.0):].max()) if (reel < 0.0).any() else None,
         "mean_reel_out_speed": float(reel[reel > 0].mean()) if (reel > 0).any() else None,
+        # over the reel-out phases, the winch's stops included
+        "reel_out_phase_mean_speed": float(reel[(truth_t > START_S) & (reel >= 0.0)].mean()),
+        "max_reel_speed": float(reel.max()),
+        "cycle_durations_s": _cycle_durations(truth_t, reel, np.array(rec.tether_length)),
         "reel_in_time_fraction": float(np.mean(reel[truth_t >= START_S] < 0.0)),
     }
     if series:
         result["series"] = {"t": truth_t.tolist(), "tether": list(rec.tether_length), "reel": reel.tolist(),
                             "force": force.tolist(), "err_t": t.tolist(), "err": err.tolist()}
     return result
+
+
+def _cycle_durations(t: np.ndarray, reel: np.ndarray, length: np.ndarray) -> list[float]:
+    """Durations [s] of the complete cycles: between the first reel-out samples of strokes
+    from the band's low end (the run's first, from 300 m, and each after a reel-in)."""
+    starts, reeled_in = [], True
+    for k, v in enumerate(reel):
+        if v > 0.0 and reeled_in:
+            starts.append(t[k])
+            reeled_in = False
+        elif v < 0.0:
+            reeled_in = True
+    return [float(b - a) for a, b in zip(starts, starts[1:])]
 
 
 def _calm(case: dict) -> dict:

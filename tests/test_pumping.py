@@ -67,21 +67,33 @@ def test_pumping_settings_are_checked_in_one_line():
         RunSettings.from_dict({**PUMPING, "reel_ramp": 2.0})
     with pytest.raises(ConfigError, match="pumping_power_in = -0.6 is out of range"):
         RunSettings.from_dict({**PUMPING, "pumping_power_in": -0.6})
+    # reeling in powered would multiply the line force: refused where the reel-out power is known
+    with pytest.raises(ConfigError, match=r"pumping_power_in = 0.01 is out of range: must be < "
+                                          r"plant.kite.power_setting = 0.01"):
+        SimulationConfig.from_dict({"simulation": {**PUMPING, "pumping_power_in": 0.01}})
+    with pytest.raises(ConfigError, match="must be < plant.kite.power_setting = -0.3"):
+        Winch(RunSettings(**PUMPING), SensorSuite(SensorConfig()), power_setting=-0.3)
 
 
 def test_winch_summary_is_the_work_of_the_speeds_flown():
-    """1 kN; 0.1 s samples; reel-out at 1 m/s for 1 s, reel-in at 2 m/s for 0.5 s, out again:
-    out 1000 J per second out, in 1000 J per 0.5 s in; one complete cycle of 1.5 s with a net
-    of 0 J, a second one incomplete."""
+    """1 kN; 0.1 s samples; from 300 m: reel-out at 1 m/s for 1 s, reel-in at 2 m/s for 0.5 s,
+    twice, then out again: 1000 J per second out, 1000 J per 0.5 s in (the last sample's speed
+    is not flown: 2.4 s out in all). Cycles start at a reel-out after a reel-in, and at the
+    run's first only if it starts from the band's low end: 1 complete cycle, or 2 counting
+    the first stroke from 300 m; a first stroke begun inside the band is not a whole one."""
     t = np.arange(40) * 0.1
-    v = np.array([0.0] * 5 + [1.0] * 10 + [-2.0] * 5 + [1.0] * 10 + [-2.0] * 5 + [0.0] * 5)
+    v = np.array([0.0] * 5 + [1.0] * 10 + [-2.0] * 5 + [1.0] * 10 + [-2.0] * 5 + [1.0] * 5)
+    length = 300.0 + np.concatenate(([0.0], np.cumsum(v[:-1] * 0.1)))
     f = np.full(t.size, 1000.0)
     s = winch_summary(t, f, v)
-    assert s["winch_energy_out_J"] == pytest.approx(2000.0, rel=1e-12)
+    assert s["winch_energy_out_J"] == pytest.approx(2400.0, rel=1e-12)
     assert s["winch_energy_in_J"] == pytest.approx(2000.0, rel=1e-12)
     assert s["pumping_cycles"] == 1 and s["pumping_mean_power_W"] == pytest.approx(0.0, abs=1e-9)
-    f[5:15] = 3000.0  # the first reel-out pulls three times as hard: 2000 J more in 1.5 s
-    assert winch_summary(t, f, v)["pumping_mean_power_W"] == pytest.approx(2000.0 / 1.5, rel=1e-12)
+    both = winch_summary(t, f, v, length, 300.0)
+    assert both["pumping_cycles"] == 2 and both["pumping_mean_power_W"] == pytest.approx(0.0, abs=1e-9)
+    assert winch_summary(t, f, v, length, 299.0)["pumping_cycles"] == 1  # the first stroke began above the band
+    f[5:15] = 3000.0  # the first reel-out pulls three times as hard: 2000 J more over the 3 s of two cycles
+    assert winch_summary(t, f, v, length, 300.0)["pumping_mean_power_W"] == pytest.approx(2000.0 / 3.0, rel=1e-12)
     assert winch_summary(t[:1], f[:1], v[:1])["pumping_cycles"] == 0
 
 
@@ -118,7 +130,7 @@ def test_pumping_cycles_keep_the_kite_tracking_and_their_energy_is_the_bags():
     assert first_in.size >= 2 and first_out.size >= 2
     assert np.all(length[first_in - 1] >= 310.0 - 3.0)  # the winch had to stop first: ≤ v²/2a + vΔt of run-on
     assert np.all(power[first_in] < 0.01) and np.all(length[last_in[first_out]] <= 300.0 + 1e-9)
-    again = winch_summary(stamps, values["ground_force"], speed)
+    again = winch_summary(stamps, values["ground_force"], speed, length, 300.0)  # the first stroke from 300 m counts
     for key in ("winch_energy_out_J", "winch_energy_in_J", "pumping_cycles", "pumping_mean_power_W"):
         assert summary[key] == again[key]
     assert summary["pumping_cycles"] == first_out.size

@@ -154,7 +154,8 @@ def tracking_summary(
     return out
 
 
-def winch_summary(times, ground_force, reel_speed) -> dict[str, Any]:
+def winch_summary(times, ground_force, reel_speed, tether_length=None, cycle_start_length: float | None = None
+                  ) -> dict[str, Any]:
     """Energy through the winch, and the pumping cycles, from the plant's truth samples.
 
     Parameters
@@ -165,6 +166,14 @@ def winch_summary(times, ground_force, reel_speed) -> dict[str, Any]:
         Tether force at the ground attachment at each sample [N].
     reel_speed : array_like
         The reel speed flown from each sample on, reel-out positive [m/s].
+    tether_length : array_like, optional
+        The tether length at each sample [m].
+    cycle_start_length : float, optional
+        The length a cycle's reel-out starts from (the pumping winch's
+        ``pumping_length_low``) [m]: the run's first reel-out starts a cycle only if the tether
+        is no longer than this there (+1 mm), so a first stroke begun inside the band is not
+        counted as a whole one. Without it (or without ``tether_length``) only reel-outs after
+        a reel-in start cycles.
 
     Returns
     -------
@@ -172,21 +181,25 @@ def winch_summary(times, ground_force, reel_speed) -> dict[str, Any]:
         ``winch_energy_out_J``: Σ F·v·Δt over the samples reeling out (the energy a generator
         on the winch takes in) [J]; ``winch_energy_in_J``: Σ F·|v|·Δt over those reeling in
         (spent) [J]; ``pumping_cycles``: complete cycles, a cycle running from the first
-        reel-out sample of the run, or the first after a reel-in, to the next such sample;
-        ``pumping_mean_power_W``: the net energy of the complete cycles over their duration
-        [W] (None without one). Δt is the time to the next sample (the last sample: the one
-        before it), so each speed counts over the interval it is flown.
+        reel-out sample after a reel-in (or the run's first, see ``cycle_start_length``) to
+        the next such sample; ``pumping_mean_power_W``: the net energy of the complete cycles
+        over their duration [W] (None without one). Δt is the time to the next sample, so each
+        speed counts over the interval it is flown; the last sample's speed is flown no more
+        (Δt = 0).
     """
     t = np.asarray(times, dtype=float)
     force = np.asarray(ground_force, dtype=float)
     v = np.asarray(reel_speed, dtype=float)
     if t.size < 2:
         return {"winch_energy_out_J": 0.0, "winch_energy_in_J": 0.0, "pumping_cycles": 0, "pumping_mean_power_W": None}
-    dt = np.diff(t)
-    dt = np.append(dt, dt[-1])
+    dt = np.append(np.diff(t), 0.0)
     work = force * v * dt
-    starts = []  # first reel-out sample of the run, and the first after each reel-in
-    reeled_in = True
+    starts = []  # the first reel-out sample after each reel-in, and the run's first if it starts a stroke
+    reeled_in = False
+    if cycle_start_length is not None and tether_length is not None:
+        out = np.flatnonzero(v > 0.0)
+        length = np.asarray(tether_length, dtype=float)
+        reeled_in = bool(out.size) and length[out[0]] <= cycle_start_length + 1e-3
     for k, speed in enumerate(v):
         if speed > 0.0 and reeled_in:
             starts.append(k)

@@ -208,7 +208,7 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "") 
             # likewise the held answers, from the controller's telemetry of each answer (a run
             # whose controller raised publishes none for that answer, as in-process)
             out["held_commands"] = sum(1 for v in c.tracking.values() if v["command_held"] == 1.0)
-    out.update(reeling_summary(rec))
+    out.update(reeling_summary(rec, config.settings if config is not None else None))
     out["diagnostics"] = {name: {"level": d["level"], "worst": d["worst"], "message": d["message"],
                                  "warn_reports": d["warn_reports"], "error_reports": d["error_reports"]}
                           for name, d in ctrl_diag.items()}

@@ -139,6 +139,7 @@ class SimulationConfig:
             sensors=SensorConfig.from_dict(data.get("sensors")),
             controller=dict(data.get("controller") or {}),
         )
+        check_pumping_power(cfg.settings, cfg.plant.kite.power_setting)
         controller = cfg.make_controller()  # validate the controller section now
         limit, unit = CONTROL_LIMITS["steering"]
         if controller is not None and controller.config.steering_limit > limit:
@@ -325,6 +326,15 @@ class WinchSchedule:
         return target * self.fraction(now_ns)
 
 
+def check_pumping_power(settings: RunSettings, power_setting: float | None) -> None:
+    """ConfigError, one line, if a pumping winch would not depower the kite to reel in:
+    ``pumping_power_in`` must be below ``power_setting`` [rad], the one flown before
+    reel_start (reeling in powered multiplies the line force and spends what reel-out made)."""
+    if settings.winch == "pumping" and power_setting is not None and not settings.pumping_power_in < power_setting:
+        raise ConfigError(f"simulation.pumping_power_in = {settings.pumping_power_in!r} is out of range: must be < "
+                          f"plant.kite.power_setting = {power_setting!r}, the reel-out power setting [rad]")
+
+
 class Winch:
     """The ground station's winch, shared by :class:`ClosedLoop` and the ROS plant node: the
     reel speed it runs at each instant (``simulation.winch``).
@@ -351,7 +361,10 @@ class Winch:
       power setting is this ground station's (the operator's is ignored from reel_start on).
     """
 
-    def __init__(self, settings: RunSettings, sensors: SensorSuite) -> None:
+    def __init__(self, settings: RunSettings, sensors: SensorSuite, power_setting: float | None = None) -> None:
+        """``power_setting`` [rad]: the kite's before reel_start (the plant config's), which a
+        pumping winch's ``pumping_power_in`` must be below (None: not checked)."""
+        check_pumping_power(settings, power_setting)
         self.schedule = WinchSchedule(settings, sensors)
         self.mode = settings.winch
         self.force_band = (settings.winch_force_low, settings.winch_force_high)
@@ -527,15 +540,18 @@ class RunRecord:
     truth_reel_speed: list[float] = dataclasses.field(default_factory=list)  #: [m/s], flown from the sample on
 
 
-def reeling_summary(record: RunRecord) -> dict[str, Any]:
+def reeling_summary(record: RunRecord, settings: RunSettings | None = None) -> dict[str, Any]:
     """The winch's energies and pumping cycles of a run that reeled
     (:func:`kite_sim.analysis.winch_summary` of its truth samples); {} for one that did not.
-    Both transports' summaries use it, in-process from the run, ROS from the bag."""
+    Both transports' summaries use it, in-process from the run, ROS from the bag; ``settings``
+    (the run's) tell a pumping run's first stroke from the band's start."""
     from kite_sim.analysis import winch_summary
 
     if not any(record.truth_reel_speed):
         return {}
-    return winch_summary(record.truth_time, record.truth_ground_force, record.truth_reel_speed)
+    start = settings.pumping_length_low if settings is not None and settings.winch == "pumping" else None
+    return winch_summary(record.truth_time, record.truth_ground_force, record.truth_reel_speed,
+                         record.tether_length if start is not None else None, start)
 
 
 class ClosedLoop:
@@ -566,7 +582,7 @@ class ClosedLoop:
         self.wind = make_wind(cfg.wind, cfg.turbulence)
         self.plant = KitePlant(plant_cfg, self.wind)
         self.sensors = SensorSuite(cfg.sensors)
-        self.winch = Winch(cfg.settings, self.sensors)
+        self.winch = Winch(cfg.settings, self.sensors, cfg.plant.kite.power_setting)
         self.plant.set_controls(steering=0.0, reel_speed=cfg.settings.reel_speed if self.winch.immediate else 0.0)
         self.end_ns = ns_from_seconds(cfg.settings.duration)
         self.schedule = LockstepSchedule(self.sensors, cfg.settings.actuation_latency, self.end_ns)
@@ -852,7 +868,7 @@ class ClosedLoop:
             "stale_commands": self.stale_commands,
             "plant_steps": self.plant.stats.steps,
         }
-        result.update(reeling_summary(self.record))
+        result.update(reeling_summary(self.record, cfg.settings))
         if self.controller is not None:
             result.update(
                 tracking_summary(

@@ -105,7 +105,7 @@ def make_parser() -> argparse.ArgumentParser:
 
 def build_config(args: argparse.Namespace):
     """The run configuration from ``--config`` and the command-line overrides."""
-    from kite_sim.runner import SimulationConfig, load_simulation_config
+    from kite_sim.runner import SimulationConfig, check_pumping_power, load_simulation_config
 
     cfg = load_simulation_config(args.config) if args.config else SimulationConfig()
     settings = {}
@@ -172,6 +172,7 @@ def build_config(args: argparse.Namespace):
     # the chosen law refuses (--controller pi over a file's adaptive settings), a dead time out
     # of range, or a supervised run that reels: one line, not a traceback mid-run
     cfg.make_controller()
+    check_pumping_power(cfg.settings, cfg.plant.kite.power_setting)
     return cfg
 
 

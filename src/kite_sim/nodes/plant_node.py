@@ -203,7 +203,7 @@ class PlantNode:
         self.turbulence: TurbulenceConfig = cfgs["turbulence"]
         self.ros: PlantNodeConfig = cfgs["ros"]
         self.grid = SensorSuite(cfgs["sensors"])  # only its sample grid is used
-        self.winch = Winch(self.settings, self.grid)
+        self.winch = Winch(self.settings, self.grid, self.plant_config.kite.power_setting)
         self._grid_index = 0
         self.end_ns = ns_from_seconds(self.settings.duration)
         self.actuation_ns = ns_from_seconds(self.settings.actuation_latency)
@@ -272,6 +272,7 @@ class PlantNode:
             "instants": 0, "samples": 0, "sets_released": 0, "answers": 0, "answer_timeouts": 0,
             "unanswered_sets": 0, "late_answers": 0, "unsolicited_commands": 0, "rejected_commands": 0,
             "watchdog_commands": 0,
+            "overridden_power_settings": 0,  # operator power settings the pumping cycle did not fly
             "stray_acks": 0, "wind_requests": 0, "bad_messages": 0, "callback_errors": 0,
         }
         self.command_latency_ns: list[int] = []
@@ -333,6 +334,12 @@ class PlantNode:
             self.stats["rejected_commands"] += 1
             self.node.get_logger().warning(f"command ignored: {why}", throttle_duration_sec=1.0)
             return
+        if name == "power_setting" and self.winch.power is not None:
+            # the pumping cycle owns the power setting from reel_start: say so rather than drop it silently
+            self.stats["overridden_power_settings"] += 1
+            self.node.get_logger().warning(
+                f"kite/power_setting {value!r} ignored: the pumping winch sets the power setting from "
+                f"simulation.reel_start on (its reel-out value is {self.winch.power_out!r})", throttle_duration_sec=1.0)
         # taken at the next instant (_begin_instant), as every input of the lockstep: applied
         # mid-instant it would change what is flown after this instant's truth was recorded
         self._operator[name] = value
