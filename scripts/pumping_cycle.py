@@ -18,7 +18,8 @@ This script flies, in-process, 300 ↔ 400 m from t = 30 s for 750 s (three cycl
   speed: complete cycles, the mean power of the complete cycles (net winch work over their
   duration), J of (5.2) on the reel-out and on the reel-in samples, the largest error, the
   largest ground force;
-* σ = 1.2 m/s, δ = 1, seeds 1-10, the defaults: the same figures per seed;
+* σ = 1.2 m/s, δ = 1, seeds 1-10, the defaults: the same figures per seed, and for the best
+  calm alternative (reel-in at -0.25 rad and 3 m/s);
 * where the figure eight lies (``controller.reference_elevation``; the acceptance figures
   keep the issue's 30°): calm at 20° and 25° with two reel-out bands, and σ = 1.2 seeds 1-10
   at 20°.
@@ -120,6 +121,13 @@ def _gusty(seed: int) -> dict:
     return fly({}, seed=seed, turbulence=True)
 
 
+ALTERNATIVE = {"pumping_power_in": -0.25, "pumping_reel_in_speed": 3.0}
+
+
+def _gusty_alternative(seed: int) -> dict:
+    return fly(ALTERNATIVE, seed=seed, turbulence=True)
+
+
 BANDS = [{}, {"winch_force_low": 2500.0, "winch_force_high": 3500.0}]
 LOW = [(el, band, 0) for el in (20.0, 25.0) for band in BANDS] + [(20.0, {}, seed) for seed in SEEDS]
 
@@ -158,6 +166,7 @@ def main() -> int:
     with process_pool(2) as pool:
         calm = pool.map(_calm, GRID)
         gusty = pool.map(_gusty, SEEDS)
+        alternative = pool.map(_gusty_alternative, SEEDS)
         low = pool.map(_low, LOW)
     default = fly({}, series=True)
     out = {
@@ -167,6 +176,9 @@ def main() -> int:
         "sigma_1_2": gusty,
         "sigma_1_2_mean": {k: float(np.mean([r[k] for r in gusty if r[k] is not None]))
                            for k in ("pumping_mean_power_W", "J", "J_reel_out", "J_reel_in", "max_error")},
+        "sigma_1_2_alternative": alternative,
+        "sigma_1_2_alternative_mean": {k: float(np.mean([r[k] for r in alternative if r[k] is not None]))
+                                       for k in ("pumping_mean_power_W", "J", "J_reel_out", "J_reel_in", "max_error")},
         "elevation_calm": [r for r in low if not r["turbulence"]],
         "elevation_20_sigma_1_2": [r for r in low if r["turbulence"]],
         "elevation_20_sigma_1_2_mean": {k: float(np.mean([r[k] for r in low if r["turbulence"] and r[k] is not None]))
@@ -179,7 +191,7 @@ def main() -> int:
     for r in [out["calm_default"], *calm]:
         print(json.dumps({k: r[k] for k in ("case", "status", "pumping_cycles", "pumping_mean_power_W", "J_reel_out",
                                             "J_reel_in", "max_error", "max_ground_force_N", "mean_reel_out_speed")}))
-    for r in [*gusty, *low]:
+    for r in [*gusty, *alternative, *low]:
         print(json.dumps({k: r[k] for k in ("elevation_deg", "case", "seed", "status", "pumping_cycles",
                                             "pumping_mean_power_W", "J_reel_out", "J_reel_in", "max_error")}))
     print(json.dumps({"sigma_1_2_mean": out["sigma_1_2_mean"],
