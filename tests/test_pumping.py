@@ -136,3 +136,19 @@ def test_pumping_cycles_keep_the_kite_tracking_and_their_energy_is_the_bags():
     assert summary["pumping_cycles"] == first_out.size
     assert summary["pumping_mean_power_W"] > 100.0
     assert summary["mean_tracking_error"] < 0.02
+
+
+def test_kite_analyze_gives_the_run_s_pumping_figures_from_its_bag(tmp_path):
+    """The bag alone (its sim/truth and the run's config) gives the figures the run
+    reported, and kite-analyze's table shows them."""
+    from kite_sim.cli.analyze import _table, analyze
+    from kite_sim.rundir import run_to_directory
+
+    cfg = SimulationConfig.from_dict({"simulation": {**PUMPING, "duration": 10.0}})
+    summary = run_to_directory(cfg, tmp_path / "run", plots=False)
+    summary.pop("_loop")
+    again = analyze(tmp_path / "run")
+    assert summary["pumping_cycles"] >= 1
+    for key in ("winch_energy_out_J", "winch_energy_in_J", "pumping_cycles", "pumping_mean_power_W"):
+        assert again[key] == summary[key], key
+    assert f"pumping cycles                   {summary['pumping_cycles']}" in _table(again)

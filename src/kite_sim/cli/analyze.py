@@ -119,6 +119,11 @@ def _table(summary: dict[str, Any]) -> str:
             ("steering rms [rad]", summary.get("steering_rms")),
             ("steering max |u| [rad]", summary.get("steering_max_abs")),
             ("steering max |du/dt| [rad/s]", summary.get("steering_rate_max_abs"))]
+    if "pumping_cycles" in summary:  # the bag's truth shows the winch reeling
+        rows += [("winch energy out [J]", summary.get("winch_energy_out_J")),
+                 ("winch energy in [J]", summary.get("winch_energy_in_J")),
+                 ("pumping cycles", summary.get("pumping_cycles")),
+                 ("mean cycle power [W]", summary.get("pumping_mean_power_W"))]
     for key in ("measurement_latency_ms", "command_latency_ms"):
         if key in summary:
             d = summary[key]
