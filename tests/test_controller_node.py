@@ -1029,3 +1029,44 @@ def test_the_supervisor_worker_lives_with_the_node_and_the_switch_interval_is_re
         inline.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
+
+
+def test_an_answer_whose_controller_raised_is_held_and_its_telemetry_says_so(monkeypatch):
+    """In-process: controller.update raises on the third set. The node still answers it, with
+    the last command (no NaN out), counts it held and a callback error, and publishes its
+    telemetry with command_held = 1 and every other value undefined, so a bag counts it as the
+    node does (and a --cycles plant waiting for the telemetry goes on)."""
+    from rclpy.serialization import deserialize_message
+
+    from kite_controller.node import ControllerNode
+
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=1 + (os.getpid() * 7 + next(_COUNTER) * 11) % 101)
+    try:
+        node = ControllerNode(context=context)
+        steering, tracking = [], []
+        monkeypatch.setattr(node._pub_steering, "publish", lambda data: steering.append(data))
+        monkeypatch.setattr(node._pub_tracking, "publish", lambda data: tracking.append(data))
+        sets = [circle_set(k) for k in range(4)]
+        real_update = node.controller.update
+
+        def update(m):
+            if m.stamp_ns == sets[2].stamp_ns:
+                raise RuntimeError("scripted failure")
+            return real_update(m)
+
+        monkeypatch.setattr(node.controller, "update", update)
+        for m in sets:
+            monkeypatch.setattr(node, "_decode", lambda parts, m=m: m)
+            node._on_set(m.stamp_ns, {}, time.perf_counter_ns())
+        assert len(steering) == len(tracking) == 4
+        u = [conversions.float64_from_cdr(d) for d in steering]
+        assert all(math.isfinite(x) for x in u) and u[2] == u[1]  # held, finite
+        values = [conversions.scalars_from_msg(deserialize_message(d, JointState))[1] for d in tracking]
+        assert [v["command_held"] for v in values] == [0.0, 0.0, 1.0, 0.0]
+        assert all(math.isnan(v) for k, v in values[2].items() if k != "command_held")
+        assert node.counters["sets_held"] == 1 and node.counters["callback_errors"] == 1
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)

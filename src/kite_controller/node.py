@@ -93,6 +93,9 @@ _TYPE_TEXT = {float: "a floating-point number", int: "an integer", str: "a strin
 _ROS_TYPE = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_INTEGER,
              str: ParameterType.PARAMETER_STRING, bool: ParameterType.PARAMETER_BOOL}
 
+#: Telemetry of an answer whose controller raised: nothing defined, the command held.
+_ERROR_TELEMETRY = {**{name: math.nan for name in topics.TRACKING_NAMES}, "command_held": 1.0}
+
 
 #: the interpreter's thread switch interval while a supervisor plans beside the data path [s]
 PLANNER_SWITCH_INTERVAL_S = 0.0005
@@ -714,7 +717,10 @@ class ControllerNode(LifecycleNode):
         self._last_reference = ref
         # pre-serialized CDR (the same bytes rclpy would serialize; no message objects)
         self._pub_reference.publish(conversions.cdr_point_stamped(stamp, ref))
-        if out is not None:
+        if out is None:
+            # the answer is held; its telemetry says so (and --cycles' plant, waiting for it, goes on)
+            self._pub_tracking.publish(conversions.cdr_tracking(stamp, _ERROR_TELEMETRY))
+        else:
             self._pub_tracking.publish(conversions.cdr_tracking(stamp, out.tracking_values()))
             if out.weights is not None:
                 w = out.weights

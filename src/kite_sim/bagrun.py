@@ -205,8 +205,8 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "") 
         # recording started in flight or a lost message would count too.
         out["stale_commands"] = max(0, len(c.steering) - len(c.references))
         if c.tracking and all("command_held" in v for v in c.tracking.values()):
-            # likewise the held answers, from the controller's telemetry of each answer (a run
-            # whose controller raised publishes none for that answer, as in-process)
+            # likewise the held answers, from the controller's telemetry of each answer
+            # (kite-controller publishes it for an answer whose controller raised too)
             out["held_commands"] = sum(1 for v in c.tracking.values() if v["command_held"] == 1.0)
     out.update(reeling_summary(rec, config.settings if config is not None else None))
     out["diagnostics"] = {name: {"level": d["level"], "worst": d["worst"], "message": d["message"],

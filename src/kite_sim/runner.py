@@ -379,6 +379,8 @@ class Winch:
         self.power_out: float | None = None  #: pumping: the power setting of reel-out [rad]
         self.power: float | None = None  #: pumping: the power setting set at the last sample [rad]
         self.reel_ins = 0  #: pumping: reel-in phases begun
+        #: pumping: the reel-out power setting the cycle started from was not above pumping_power_in
+        self.cannot_depower = False
 
     @property
     def uses_force(self) -> bool:
@@ -435,20 +437,23 @@ class Winch:
             return self._accelerate(0.0), power_setting
         if self.phase is None:
             self.phase, self.power_out = "out", power_setting
+            # an operator's reel-out power at or below pumping_power_in (the config's is checked):
+            # reel-in then keeps it rather than power the kite up to reel in
+            self.cannot_depower = not self.power_in < power_setting
         low, high = self.lengths
         if self.phase == "out" and tether_length >= high:
             self.phase = "in"
             self.reel_ins += 1
         elif self.phase == "in" and tether_length <= low:
             self.phase = "out"
-        goal = self.power_in if self.phase == "in" else self.power_out
+        goal = min(self.power_in, self.power_out) if self.phase == "in" else self.power_out
         change = goal - power_setting
         self.power = goal if abs(change) <= self.power_step else power_setting + math.copysign(self.power_step, change)
         if self.phase == "out":
             want = self._tension_speed(max(target, 0.0), ground_force)
         else:
             span = self.power_out - self.power_in
-            done = 1.0 if span == 0.0 else min(1.0, max(0.0, (self.power_out - self.power) / span))
+            done = 1.0 if span <= 0.0 else min(1.0, max(0.0, (self.power_out - self.power) / span))
             want = -self.reel_in_speed * done
         return self._accelerate(want), self.power
 

@@ -204,6 +204,7 @@ class PlantNode:
         self.ros: PlantNodeConfig = cfgs["ros"]
         self.grid = SensorSuite(cfgs["sensors"])  # only its sample grid is used
         self.winch = Winch(self.settings, self.grid, self.plant_config.kite.power_setting)
+        self._depower_warned = False
         self._grid_index = 0
         self.end_ns = ns_from_seconds(self.settings.duration)
         self.actuation_ns = ns_from_seconds(self.settings.actuation_latency)
@@ -538,6 +539,12 @@ class PlantNode:
                 self._grid_index += 1
             s = self.plant.sample()
             self.winch.set_after_sample(self.plant, now, self._reel_target(), s)  # as ClosedLoop
+            if self.winch.cannot_depower and not self._depower_warned:
+                self._depower_warned = True
+                self.node.get_logger().warning(
+                    f"the pumping winch starts from the operator's power setting {self.winch.power_out!r}, not above "
+                    f"simulation.pumping_power_in = {self.settings.pumping_power_in!r}: it will reel in without "
+                    "depowering")
             values[0] = 1.0
             values[9:] = np.concatenate((
                 [s.time], s.position, s.velocity, s.acceleration, s.wind, s.apparent_wind, s.pod_vector,
@@ -743,6 +750,7 @@ class PlantNode:
             "unsolicited_commands": s["unsolicited_commands"],
             "watchdog_commands": s["watchdog_commands"],
             "rejected_commands": s["rejected_commands"],
+            "overridden_power_settings": s["overridden_power_settings"],
             "wind_requests": s["wind_requests"],
             "callback_errors": s["callback_errors"],
             "steering": self.plant.steering if self.plant is not None else 0.0,
