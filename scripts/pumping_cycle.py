@@ -20,6 +20,8 @@ This script flies, in-process, 300 ↔ 400 m from t = 30 s for 750 s (three cycl
   largest ground force;
 * σ = 1.2 m/s, δ = 1, seeds 1-10, the defaults: the same figures per seed, and for the best
   calm alternative (reel-in at -0.25 rad and 3 m/s);
+* a constant reel-out instead of the tension law (a 0-1 N band: the ceiling whenever the line
+  pulls): calm at 0.5 / 0.7 / 0.85 m/s from 30° and 20°, and σ = 1.2 seeds 1-5 at 0.7 m/s;
 * where the figure eight lies (``controller.reference_elevation``; the acceptance figures
   keep the issue's 30°): calm at 20° and 25° with two reel-out bands, and σ = 1.2 seeds 1-10
   at 20°.
@@ -128,6 +130,13 @@ def _gusty_alternative(seed: int) -> dict:
     return fly(ALTERNATIVE, seed=seed, turbulence=True)
 
 
+def _constant(args) -> dict:
+    speed, el, seed = args
+    return fly({"winch_force_low": 0.0, "winch_force_high": 1.0, "reel_speed": speed}, seed=seed, turbulence=seed > 0,
+               elevation_deg=el)
+
+
+CONSTANT = [(v, el, 0) for el in (30.0, 20.0) for v in (0.5, 0.7, 0.85)] + [(0.7, 30.0, s) for s in SEEDS[:5]]
 BANDS = [{}, {"winch_force_low": 2500.0, "winch_force_high": 3500.0}]
 LOW = [(el, band, 0) for el in (20.0, 25.0) for band in BANDS] + [(20.0, {}, seed) for seed in SEEDS]
 
@@ -168,6 +177,7 @@ def main() -> int:
         gusty = pool.map(_gusty, SEEDS)
         alternative = pool.map(_gusty_alternative, SEEDS)
         low = pool.map(_low, LOW)
+        constant = pool.map(_constant, CONSTANT)
     default = fly({}, series=True)
     out = {
         "command": "scripts/pumping_cycle.py", "duration_s": DURATION_S, "defaults": DEFAULTS,
@@ -179,6 +189,7 @@ def main() -> int:
         "sigma_1_2_alternative": alternative,
         "sigma_1_2_alternative_mean": {k: float(np.mean([r[k] for r in alternative if r[k] is not None]))
                                        for k in ("pumping_mean_power_W", "J", "J_reel_out", "J_reel_in", "max_error")},
+        "constant_reel_out": constant,
         "elevation_calm": [r for r in low if not r["turbulence"]],
         "elevation_20_sigma_1_2": [r for r in low if r["turbulence"]],
         "elevation_20_sigma_1_2_mean": {k: float(np.mean([r[k] for r in low if r["turbulence"] and r[k] is not None]))
@@ -191,7 +202,7 @@ def main() -> int:
     for r in [out["calm_default"], *calm]:
         print(json.dumps({k: r[k] for k in ("case", "status", "pumping_cycles", "pumping_mean_power_W", "J_reel_out",
                                             "J_reel_in", "max_error", "max_ground_force_N", "mean_reel_out_speed")}))
-    for r in [*gusty, *alternative, *low]:
+    for r in [*gusty, *alternative, *low, *constant]:
         print(json.dumps({k: r[k] for k in ("elevation_deg", "case", "seed", "status", "pumping_cycles",
                                             "pumping_mean_power_W", "J_reel_out", "J_reel_in", "max_error")}))
     print(json.dumps({"sigma_1_2_mean": out["sigma_1_2_mean"],
