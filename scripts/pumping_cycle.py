@@ -26,7 +26,8 @@ This script flies, in-process, 300 ↔ 400 m from t = 30 s for 750 s (three cycl
   keep the issue's 30°): calm at 20° and 25° with two reel-out bands, and σ = 1.2 seeds 1-10
   at 20°.
 
-    .venv/bin/python scripts/pumping_cycle.py      # ~2 min on 2 cores; docs/results/pumping_cycle.json, docs/figures/pumping_cycle.png
+    .venv/bin/python scripts/pumping_cycle.py   # ~2.5 min on 2 cores
+    # writes docs/results/pumping_cycle.json and docs/figures/pumping_cycle.png
 """
 
 from __future__ import annotations

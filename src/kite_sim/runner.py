@@ -684,7 +684,8 @@ class ClosedLoop:
         self._emit(topics.WIND, cv.cdr_vector3_stamped(stamp_ns, sample.wind), stamp_ns)
         self._emit(
             topics.SIM_TRUTH,
-            cv.cdr_scalars(stamp_ns, topics.SIM_TRUTH_NAMES, sim_truth_values(sample, self.plant.reel_speed, self.plant.power_setting)),
+            cv.cdr_scalars(stamp_ns, topics.SIM_TRUTH_NAMES,
+                           sim_truth_values(sample, self.plant.reel_speed, self.plant.power_setting)),
             stamp_ns,
         )
         if self._view_encoder is not None:  # as kite-plant with ros.publish_tether

@@ -552,7 +552,8 @@ class PlantNode:
         self._pub_state.publish(cv.cdr_scalars(now, topics.SIM_STATE_NAMES, values))
         # sim/truth goes out once the ack is in (the plant waits for the controller then, and
         # the sensors have the CPU now); still after this instant's /clock, before the next
-        self._truth = (cv.cdr_scalars(now, topics.SIM_TRUTH_NAMES, sim_truth_values(s, self.plant.reel_speed, self.plant.power_setting))
+        self._truth = (cv.cdr_scalars(now, topics.SIM_TRUTH_NAMES,
+                                      sim_truth_values(s, self.plant.reel_speed, self.plant.power_setting))
                        if sampled else None)
         if sampled and self._pub_tether is not None:
             self._tether = cv.cdr_path(now, np.vstack((np.zeros((1, 3)), self.plant.positions)))
