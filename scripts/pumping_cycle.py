@@ -28,10 +28,13 @@ This script flies, in-process, 300 ↔ 400 m from t = 30 s for 750 s (three cycl
 
     .venv/bin/python scripts/pumping_cycle.py   # ~2.5 min on 2 cores
     # writes docs/results/pumping_cycle.json and docs/figures/pumping_cycle.png
+    .venv/bin/python scripts/pumping_cycle.py --reduced --figures-dir /tmp/f --results-dir /tmp/r
+    # 300 <-> 310 m for 150 s, a few runs of each kind (the tests)
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import sys
@@ -41,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from acceptance import FIG, RES, TURBULENCE, _plt  # noqa: E402
+from acceptance import FIG, RES, ROOT, TURBULENCE, _plt  # noqa: E402
 
 from kite_sim.pool import process_pool  # noqa: E402
 
@@ -168,12 +171,35 @@ def _figure(run: dict) -> str:
     path = FIG / "pumping_cycle.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    return str(path.relative_to(FIG.parent.parent))
+    try:
+        return str(path.resolve().relative_to(ROOT))
+    except ValueError:  # a figures directory outside the repository
+        return str(path)
 
 
-def main() -> int:
+def _reduce() -> None:
+    """The reduced setting: a 10 m stroke for 150 s and a few runs of each kind. Module
+    globals, set before the pool forks its workers, which read them."""
+    global DURATION_S, GRID, SEEDS, LOW, CONSTANT
+    DURATION_S = 150.0
+    DEFAULTS["pumping_length_high"] = 310.0
+    GRID, SEEDS = GRID[:2], SEEDS[:2]
+    LOW, CONSTANT = LOW[:1] + LOW[4:5], CONSTANT[:1] + CONSTANT[6:7]
+
+
+def main(argv: list[str] | None = None) -> int:
+    global FIG, RES
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--reduced", action="store_true", help="300 <-> 310 m for 150 s, a few runs (the tests)")
+    p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--figures-dir", type=Path, default=FIG)
+    p.add_argument("--results-dir", type=Path, default=RES)
+    args = p.parse_args(argv)
+    FIG, RES = args.figures_dir, args.results_dir
+    if args.reduced:
+        _reduce()
     t0 = time.perf_counter()
-    with process_pool(2) as pool:
+    with process_pool(args.jobs) as pool:
         calm = pool.map(_calm, GRID)
         gusty = pool.map(_gusty, SEEDS)
         alternative = pool.map(_gusty_alternative, SEEDS)
@@ -181,7 +207,8 @@ def main() -> int:
         constant = pool.map(_constant, CONSTANT)
     default = fly({}, series=True)
     out = {
-        "command": "scripts/pumping_cycle.py", "duration_s": DURATION_S, "defaults": DEFAULTS,
+        "command": "scripts/pumping_cycle.py" + (" --reduced" if args.reduced else ""), "duration_s": DURATION_S,
+        "defaults": DEFAULTS,
         "calm_default": {k: v for k, v in default.items() if k != "series"},
         "calm_grid": calm,
         "sigma_1_2": gusty,

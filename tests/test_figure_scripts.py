@@ -57,3 +57,19 @@ def test_acceptance_script_runs_reduced(tmp_path):
     assert calm["reversed"]["mean_tracking_error"] < 0.3 * calm["thesis"]["mean_tracking_error"]
     assert calm["reversed"]["steering_at_limit_fraction"] == 0.0 < calm["thesis"]["steering_at_limit_fraction"]
     assert (tmp_path / "fig" / "direction_reversed_calm.png").stat().st_size > 2000
+
+
+def test_pumping_cycle_script_runs_reduced(tmp_path):
+    """scripts/pumping_cycle.py --reduced: 300 ↔ 310 m for 150 s, a few runs of each kind; the
+    calm default run completes whole cycles and makes net energy, and the figure is drawn."""
+    code = load("pumping_cycle").main(["--reduced", "--jobs", "2", "--figures-dir", str(tmp_path / "fig"),
+                                       "--results-dir", str(tmp_path / "res")])
+    assert code == 0
+    assert (tmp_path / "fig" / "pumping_cycle.png").stat().st_size > 2000
+    data = json.loads((tmp_path / "res" / "pumping_cycle.json").read_text())
+    assert data["command"].endswith("--reduced") and data["defaults"]["pumping_length_high"] == 310.0
+    calm = data["calm_default"]
+    assert calm["status"] == "completed" and calm["pumping_cycles"] >= 2 and calm["pumping_mean_power_W"] > 0.0
+    assert [r["seed"] for r in data["sigma_1_2"]] == [1, 2] and len(data["calm_grid"]) == 2
+    assert len(data["elevation_calm"]) == len(data["elevation_20_sigma_1_2"]) == 1
+    assert len(data["constant_reel_out"]) == 2
