@@ -342,6 +342,7 @@ def test_gaps_in_the_data_fly_on_the_ros_graph_as_in_process(tmp_path):
     assert ref["stale_events"] >= 2 and ref["stale_commands"] > ref["stale_events"]
     # the plant waited for each watchdog command it predicted, and no other came
     assert ros["watchdog_commands"] == ros["stale_commands"] == ref["stale_commands"]
+    assert ros["stale_events"] == ref["stale_events"]  # from the bag, as the runner counts them
     assert ros["unsolicited_commands"] == ros["answer_timeouts"] == 0
     a, b = decoded(tmp_path / "inprocess" / "bag"), decoded(tmp_path / "ros" / "bag")
     assert_same_values(a, b)

@@ -9,6 +9,7 @@ import pytest
 from kite_msgs_py.bag import read_messages
 from kite_msgs_py.conversions import float64_from_cdr
 from kite_msgs_py.watchdog import LockstepWatchdog, watchdog_period_s
+from kite_sim.cli.analyze import analyze
 from kite_sim.rundir import run_to_directory
 from kite_sim.runner import ClosedLoop, RunSettings, SimulationConfig
 from kite_sim.sensors import SensorConfig
@@ -65,6 +66,9 @@ def test_inprocess_watchdog_commands_fall_where_the_rule_puts_them(tmp_path, lat
     gaps = sum(1 for a, b in zip(releases, releases[1:] + [12_000 * MS]) if b - a > 500 * MS
                and any(a < t <= b for t in expected))
     assert summary["stale_events"] == gaps
+    # the bag alone gives both counts (a kite-fly run: its config beside the bag)
+    again = analyze(tmp_path / "run")
+    assert (again["stale_events"], again["stale_commands"]) == (gaps, len(expected))
     steering = [(m.log_time_ns, float64_from_cdr(m.data)) for m in read_messages(tmp_path / "run" / "bag",
                                                                                    ["/kite/steering"])]
     watchdog = sorted(set(t for t, _ in steering) - released)
@@ -84,12 +88,16 @@ def test_inprocess_watchdog_commands_fall_where_the_rule_puts_them(tmp_path, lat
             assert abs(values[b]) <= abs(values[a]) and np.sign(values[b]) in (0.0, np.sign(values[a]))
 
 
-def test_a_first_set_later_than_the_timeout_is_one_stale_event_without_a_command():
+def test_a_first_set_later_than_the_timeout_is_one_stale_event_without_a_command(tmp_path):
     """As kite-controller reports it: waiting for the first set longer than the timeout (from
-    t = 0) is a stale event, but there is nothing to hold yet, so no command goes out."""
+    t = 0) is a stale event, but there is nothing to hold yet, so no command goes out; the bag
+    shows it by the first set's release, 0.7 s > 0.5 s."""
     cfg = SimulationConfig(settings=RunSettings(duration=3.0)).replace(sensors=SensorConfig(latency=0.7))
-    summary = ClosedLoop(cfg).run().summary()
+    summary = run_to_directory(cfg, tmp_path / "run", plots=False)
+    summary.pop("_loop")
     assert (summary["stale_events"], summary["stale_commands"]) == (1, 0)
+    again = analyze(tmp_path / "run")
+    assert (again["stale_events"], again["stale_commands"]) == (1, 0)
 
 
 def test_rewind_restarts_the_wait_from_the_new_time():

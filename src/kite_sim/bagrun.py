@@ -25,6 +25,7 @@ import numpy as np
 
 from kite_msgs_py import topics
 from kite_msgs_py.bag import is_complete, read_messages
+from kite_msgs_py.measurement import ns_from_seconds
 from kite_sim.runner import RunRecord, reeling_summary
 from kite_sim.turbulence import reported_intensity
 
@@ -110,6 +111,27 @@ def _pair_steering(contents: BagContents) -> dict[int, float]:
         for s, u in zip(stamps, commands[first:]):
             out[s] = u
     return out
+
+
+def _stale_events(contents: BagContents, timeout_ns: int, end_ns: int | None) -> int:
+    """Transitions into stale of a kite-fly run (the runner's and kite-controller's
+    ``stale_events``), from its bag: the watchdog's first command after each answer (the
+    commands beyond the answers at a log time; they go out before that time's answers, so an
+    answer at the same time ends the gap after them), plus one for a first set released more
+    than ``timeout_ns`` after t = 0 (or none by ``end_ns``), which has no command to show it:
+    there was nothing to hold yet."""
+    commands = collections.Counter(t for t, _ in contents.steering)
+    answers = collections.Counter(t for t, _, _ in contents.references)
+    first = min((log for log, _ in contents.positions.values()), default=None)
+    events = int(first > timeout_ns if first is not None else end_ns is not None and end_ns > timeout_ns)
+    stale = False
+    for t in sorted(commands.keys() | answers.keys()):
+        if commands[t] > answers[t] and not stale:
+            events += 1
+            stale = True
+        if answers[t]:
+            stale = False
+    return events
 
 
 def record_from_bag(path_or_contents, namespace: str = "") -> RunRecord:
@@ -208,6 +230,10 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "") 
             # likewise the held answers, from the controller's telemetry of each answer
             # (kite-controller publishes it for an answer whose controller raised too)
             out["held_commands"] = sum(1 for v in c.tracking.values() if v["command_held"] == 1.0)
+        controller = config.make_controller()
+        if controller is not None:
+            end = round(rec.truth_time[-1] * 1e9) if rec.truth_time else None
+            out["stale_events"] = _stale_events(c, ns_from_seconds(controller.config.measurement_timeout), end)
     out.update(reeling_summary(rec, config.settings if config is not None else None))
     out["diagnostics"] = {name: {"level": d["level"], "worst": d["worst"], "message": d["message"],
                                  "warn_reports": d["warn_reports"], "error_reports": d["error_reports"]}
