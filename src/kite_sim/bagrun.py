@@ -153,10 +153,7 @@ def record_from_bag(path_or_contents, namespace: str = "") -> RunRecord:
         if s in c.weights:
             rec.weights.append(c.weights[s])
     for s, values in c.truth:
-        rec.truth_time.append(s * 1e-9)
-        rec.tether_length.append(values.get("tether_length", float("nan")))
-        rec.truth_ground_force.append(values.get("ground_force", float("nan")))
-        rec.truth_reel_speed.append(values.get("reel_speed", 0.0))
+        rec.add_truth(s * 1e-9, values)
     return rec
 
 
@@ -209,6 +206,7 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "") 
         "sets_recorded": len(c.positions),
         "tether_length_start_m": rec.tether_length[0] if rec.tether_length else None,
     }
+    controller = config.make_controller() if config is not None else None
     ctrl_diag = diagnostics_from_bag(c)
     ctrl = ctrl_diag.get("kitetrack/controller")
     if ctrl is not None:
@@ -230,7 +228,6 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "") 
             # likewise the held answers, from the controller's telemetry of each answer
             # (kite-controller publishes it for an answer whose controller raised too)
             out["held_commands"] = sum(1 for v in c.tracking.values() if v["command_held"] == 1.0)
-        controller = config.make_controller()
         if controller is not None:
             end = round(rec.truth_time[-1] * 1e9) if rec.truth_time else None
             out["stale_events"] = _stale_events(c, ns_from_seconds(controller.config.measurement_timeout), end)
@@ -240,7 +237,6 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "") 
                           for name, d in ctrl_diag.items()}
     if config is not None:
         out.update(config_summary(config))
-        controller = config.make_controller()
         if controller is not None:
             out.update(tracking_summary(
                 np.array(rec.stamp_ns, dtype=np.int64) * 1e-9,

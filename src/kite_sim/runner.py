@@ -544,6 +544,14 @@ class RunRecord:
     truth_ground_force: list[float] = dataclasses.field(default_factory=list)  #: [N], per truth sample
     truth_reel_speed: list[float] = dataclasses.field(default_factory=list)  #: [m/s], flown from the sample on
 
+    def add_truth(self, time_s: float, values: Mapping[str, float]) -> None:
+        """One ``sim/truth`` sample at ``time_s`` [s], its scalars by ``topics.SIM_TRUTH_NAMES``
+        (the run's own, or a bag's, whose older recordings may lack some names)."""
+        self.truth_time.append(time_s)
+        self.tether_length.append(values.get("tether_length", math.nan))
+        self.truth_ground_force.append(values.get("ground_force", math.nan))
+        self.truth_reel_speed.append(values.get("reel_speed", 0.0))
+
 
 def reeling_summary(record: RunRecord, settings: RunSettings | None = None) -> dict[str, Any]:
     """The winch's energies and pumping cycles of a run that reeled
@@ -677,17 +685,13 @@ class ClosedLoop:
             for topic, value in ((topics.POSITION, m.position), (topics.ATTITUDE, m.attitude)):
                 self._emit_view(self._view_encoder.part(topic, m.stamp_ns, value), log_ns)
 
-    def _emit_truth(self, stamp_ns: int, sample) -> None:
+    def _emit_truth(self, stamp_ns: int, sample, truth: list[float]) -> None:
+        """The wind and ``sim/truth`` of one sample (``truth``: its :func:`sim_truth_values`)."""
         if self.recorder is None:
             return
         cv = self._cv
         self._emit(topics.WIND, cv.cdr_vector3_stamped(stamp_ns, sample.wind), stamp_ns)
-        self._emit(
-            topics.SIM_TRUTH,
-            cv.cdr_scalars(stamp_ns, topics.SIM_TRUTH_NAMES,
-                           sim_truth_values(sample, self.plant.reel_speed, self.plant.power_setting)),
-            stamp_ns,
-        )
+        self._emit(topics.SIM_TRUTH, cv.cdr_scalars(stamp_ns, topics.SIM_TRUTH_NAMES, truth), stamp_ns)
         if self._view_encoder is not None:  # as kite-plant with ros.publish_tether
             self._emit(topics.SIM_TETHER, cv.cdr_path(stamp_ns, np.vstack((np.zeros((1, 3)), self.plant.positions))),
                        stamp_ns)
@@ -729,12 +733,10 @@ class ClosedLoop:
             sample = self.plant.sample()
             self.winch.set_after_sample(self.plant, now, self.config.settings.reel_speed, sample)
             self.sensors.take(sample, stamp_ns=now)
-            self.record.truth_time.append(now * 1e-9)
+            truth = sim_truth_values(sample, self.plant.reel_speed, self.plant.power_setting)
+            self.record.add_truth(now * 1e-9, dict(zip(topics.SIM_TRUTH_NAMES, truth)))
             self.record.truth_position.append(sample.position)
-            self.record.tether_length.append(sample.tether_length)
-            self.record.truth_ground_force.append(float(np.linalg.norm(sample.ground_force)))
-            self.record.truth_reel_speed.append(self.plant.reel_speed)
-            self._emit_truth(now, sample)
+            self._emit_truth(now, sample, truth)
         if self._watchdog is not None:
             self._watch(now)
         for m in self.sensors.release(now):
