@@ -46,6 +46,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from acceptance import FIG, RES, ROOT, TURBULENCE, _plt  # noqa: E402
 
+from kite_sim.analysis import pumping_cycle_starts  # noqa: E402
 from kite_sim.pool import process_pool  # noqa: E402
 
 START_S = 30.0
@@ -107,15 +108,8 @@ def fly(case: dict, seed: int = 0, turbulence: bool = False, series: bool = Fals
 
 
 def _cycle_durations(t: np.ndarray, reel: np.ndarray, length: np.ndarray) -> list[float]:
-    """Durations [s] of the complete cycles: between the first reel-out samples of strokes
-    from the band's low end (the run's first, from 300 m, and each after a reel-in)."""
-    starts, reeled_in = [], True
-    for k, v in enumerate(reel):
-        if v > 0.0 and reeled_in:
-            starts.append(t[k])
-            reeled_in = False
-        elif v < 0.0:
-            reeled_in = True
+    """Durations [s] of the complete cycles, as the run summary counts them."""
+    starts = t[pumping_cycle_starts(reel, length, DEFAULTS["pumping_length_low"])]
     return [float(b - a) for a, b in zip(starts, starts[1:])]
 
 

@@ -154,6 +154,27 @@ def tracking_summary(
     return out
 
 
+def pumping_cycle_starts(reel_speed, tether_length=None, cycle_start_length: float | None = None) -> list[int]:
+    """Indices of the samples that start pumping cycles: the first reel-out sample (speed
+    > 0) after each reel-in (speed < 0), and the run's first reel-out sample if the tether is
+    then no longer than ``cycle_start_length`` [m] (+1 mm; both given), i.e. a stroke from
+    the band's low end (see :func:`winch_summary`)."""
+    v = np.asarray(reel_speed, dtype=float)
+    reeled_in = False
+    if cycle_start_length is not None and tether_length is not None:
+        out = np.flatnonzero(v > 0.0)
+        length = np.asarray(tether_length, dtype=float)
+        reeled_in = bool(out.size) and length[out[0]] <= cycle_start_length + 1e-3
+    starts = []
+    for k, speed in enumerate(v):
+        if speed > 0.0 and reeled_in:
+            starts.append(k)
+            reeled_in = False
+        elif speed < 0.0:
+            reeled_in = True
+    return starts
+
+
 def winch_summary(times, ground_force, reel_speed, tether_length=None, cycle_start_length: float | None = None
                   ) -> dict[str, Any]:
     """Energy through the winch, and the pumping cycles, from the plant's truth samples.
@@ -194,18 +215,7 @@ def winch_summary(times, ground_force, reel_speed, tether_length=None, cycle_sta
         return {"winch_energy_out_J": 0.0, "winch_energy_in_J": 0.0, "pumping_cycles": 0, "pumping_mean_power_W": None}
     dt = np.append(np.diff(t), 0.0)
     work = force * v * dt
-    starts = []  # the first reel-out sample after each reel-in, and the run's first if it starts a stroke
-    reeled_in = False
-    if cycle_start_length is not None and tether_length is not None:
-        out = np.flatnonzero(v > 0.0)
-        length = np.asarray(tether_length, dtype=float)
-        reeled_in = bool(out.size) and length[out[0]] <= cycle_start_length + 1e-3
-    for k, speed in enumerate(v):
-        if speed > 0.0 and reeled_in:
-            starts.append(k)
-            reeled_in = False
-        elif speed < 0.0:
-            reeled_in = True
+    starts = pumping_cycle_starts(v, tether_length, cycle_start_length)
     cycles = max(0, len(starts) - 1)
     power = None
     if cycles:
