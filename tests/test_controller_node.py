@@ -239,6 +239,17 @@ def harness(tmp_path, monkeypatch):
         h.close()
 
 
+@pytest.fixture
+def node_context(monkeypatch):
+    """An rclpy context of its own (a domain from this process' range, localhost only) for a
+    ControllerNode built in the test's process; shut down afterwards."""
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=1 + (os.getpid() * 7 + next(_COUNTER) * 11) % 101)
+    yield context
+    rclpy.try_shutdown(context=context)
+
+
 def _reference_stamps(h):
     return [stamp for _, stamp, _ in h.references]
 
@@ -958,35 +969,29 @@ def test_docs_list_every_declared_parameter():
         assert parameters_markdown(cls) in text, f"docs/controller_node.md's {cls.__name__} table is stale"
 
 
-def test_a_rebuilt_node_keeps_the_measured_dead_time_and_a_new_stream_measures_afresh(monkeypatch):
+def test_a_rebuilt_node_keeps_the_measured_dead_time_and_a_new_stream_measures_afresh(node_context):
     """In-process: with dead_time_source = measured, a parameter change rebuilds the law with
     the ages the node has seen (D their median), an activation starts from none (D = dead_time)."""
     from kite_controller.node import ControllerNode
 
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=1 + (os.getpid() * 7 + next(_COUNTER) * 11) % 101)
-    try:
-        node = ControllerNode(context=context, parameter_overrides=[
-            Parameter("dead_time", Parameter.Type.DOUBLE, 0.05),
-            Parameter("dead_time_source", Parameter.Type.STRING, "measured")])
-        assert node.controller.dead_time_ns == 50_000_000
-        for age_ms in (130, 130, 140):  # as _on_set records them, and hands each to the law
-            node._set_ages.append(age_ms * 1_000_000)
-            node.controller.observe_set_age(age_ms * 1_000_000)
-        assert node.controller.dead_time_ns == 180_000_000
-        old = node.controller
-        (result,) = node.set_parameters([Parameter("P", Parameter.Type.DOUBLE, 0.2)])
-        assert result.successful, result.reason
-        assert node.controller is not old and node.controller.dead_time_ns == 180_000_000
-        node._fresh_start()  # what an activation does: the kite may be anywhere, the latency too
-        assert node.controller.dead_time_ns == 50_000_000 and not node._set_ages
-        node.destroy_node()
-    finally:
-        rclpy.try_shutdown(context=context)
+    node = ControllerNode(context=node_context, parameter_overrides=[
+        Parameter("dead_time", Parameter.Type.DOUBLE, 0.05),
+        Parameter("dead_time_source", Parameter.Type.STRING, "measured")])
+    assert node.controller.dead_time_ns == 50_000_000
+    for age_ms in (130, 130, 140):  # as _on_set records them, and hands each to the law
+        node._set_ages.append(age_ms * 1_000_000)
+        node.controller.observe_set_age(age_ms * 1_000_000)
+    assert node.controller.dead_time_ns == 180_000_000
+    old = node.controller
+    (result,) = node.set_parameters([Parameter("P", Parameter.Type.DOUBLE, 0.2)])
+    assert result.successful, result.reason
+    assert node.controller is not old and node.controller.dead_time_ns == 180_000_000
+    node._fresh_start()  # what an activation does: the kite may be anywhere, the latency too
+    assert node.controller.dead_time_ns == 50_000_000 and not node._set_ages
+    node.destroy_node()
 
 
-def test_the_supervisor_worker_lives_with_the_node_and_the_switch_interval_is_restored(tmp_path, monkeypatch):
+def test_the_supervisor_worker_lives_with_the_node_and_the_switch_interval_is_restored(tmp_path, node_context):
     """In-process: a supervised node with supervisor_delay > 0 makes its worker thread when it
     builds the controller, shortens the interpreter's switch interval meanwhile, never waits
     for a late choice off sim time (and does on it), keeps the one
@@ -994,44 +999,38 @@ def test_the_supervisor_worker_lives_with_the_node_and_the_switch_interval_is_re
     down and restores the interval; with the delay at 0 it makes none."""
     from kite_controller.node import PLANNER_SWITCH_INTERVAL_S, SIM_TIME_PLAN_WAIT_S, ControllerNode
 
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     model = tmp_path / "model.yaml"
     model.write_text("plant: {kite: {mass: 13.0}}\nwind: {speed: 6.0}\n")
     before = sys.getswitchinterval()
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=1 + (os.getpid() * 7 + next(_COUNTER) * 11) % 101)
-    try:
-        overrides = [Parameter("supervisor", Parameter.Type.STRING, "model_predictive"),
-                     Parameter("supervisor_model", Parameter.Type.STRING, str(model))]
-        node = ControllerNode(context=context, parameter_overrides=overrides)
-        worker = node._planner
-        assert worker is not None and node.controller.executor is worker
-        assert sys.getswitchinterval() == PLANNER_SWITCH_INTERVAL_S
-        assert node.controller.wait_limit_s == 0.0  # wall clock: a late choice is dropped, never waited for
-        old = node.controller
-        (result,) = node.set_parameters([Parameter("P", Parameter.Type.DOUBLE, 0.2)])
-        assert result.successful, result.reason
-        assert node.controller is not old and node.controller.executor is worker
-        node.destroy_node()
-        assert node._planner is None and worker._shutdown
-        assert sys.getswitchinterval() == before
-        inline = ControllerNode(context=context, parameter_overrides=[
-            *overrides, Parameter("supervisor_delay", Parameter.Type.DOUBLE, 0.0),
-            Parameter("use_sim_time", Parameter.Type.BOOL, True)])
-        assert inline._planner is None and inline.controller.executor is None
-        # sim time: waits (lockstep bags stay deterministic), with a backstop against a hung worker
-        assert inline.controller.wait_limit_s == SIM_TIME_PLAN_WAIT_S == 30.0
-        assert sys.getswitchinterval() == before
-        # the watchdog's clock is chosen at start-up: switching it in flight is refused in one line
-        (result,) = inline.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, False)])
-        assert not result.successful and result.reason.startswith("use_sim_time is fixed at start-up")
-        assert inline.get_parameter("use_sim_time").value is True
-        inline.destroy_node()
-    finally:
-        rclpy.try_shutdown(context=context)
+    overrides = [Parameter("supervisor", Parameter.Type.STRING, "model_predictive"),
+                 Parameter("supervisor_model", Parameter.Type.STRING, str(model))]
+    node = ControllerNode(context=node_context, parameter_overrides=overrides)
+    worker = node._planner
+    assert worker is not None and node.controller.executor is worker
+    assert sys.getswitchinterval() == PLANNER_SWITCH_INTERVAL_S
+    assert node.controller.wait_limit_s == 0.0  # wall clock: a late choice is dropped, never waited for
+    old = node.controller
+    (result,) = node.set_parameters([Parameter("P", Parameter.Type.DOUBLE, 0.2)])
+    assert result.successful, result.reason
+    assert node.controller is not old and node.controller.executor is worker
+    node.destroy_node()
+    assert node._planner is None and worker._shutdown
+    assert sys.getswitchinterval() == before
+    inline = ControllerNode(context=node_context, parameter_overrides=[
+        *overrides, Parameter("supervisor_delay", Parameter.Type.DOUBLE, 0.0),
+        Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+    assert inline._planner is None and inline.controller.executor is None
+    # sim time: waits (lockstep bags stay deterministic), with a backstop against a hung worker
+    assert inline.controller.wait_limit_s == SIM_TIME_PLAN_WAIT_S == 30.0
+    assert sys.getswitchinterval() == before
+    # the watchdog's clock is chosen at start-up: switching it in flight is refused in one line
+    (result,) = inline.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, False)])
+    assert not result.successful and result.reason.startswith("use_sim_time is fixed at start-up")
+    assert inline.get_parameter("use_sim_time").value is True
+    inline.destroy_node()
 
 
-def test_an_answer_whose_controller_raised_is_held_and_its_telemetry_says_so(monkeypatch):
+def test_an_answer_whose_controller_raised_is_held_and_its_telemetry_says_so(monkeypatch, node_context):
     """In-process: controller.update raises on the third set. The node still answers it, with
     the last command (no NaN out), counts it held and a callback error, and publishes its
     telemetry with command_held = 1 and every other value undefined, so a bag counts it as the
@@ -1040,33 +1039,27 @@ def test_an_answer_whose_controller_raised_is_held_and_its_telemetry_says_so(mon
 
     from kite_controller.node import ControllerNode
 
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=1 + (os.getpid() * 7 + next(_COUNTER) * 11) % 101)
-    try:
-        node = ControllerNode(context=context)
-        steering, tracking = [], []
-        monkeypatch.setattr(node._pub_steering, "publish", lambda data: steering.append(data))
-        monkeypatch.setattr(node._pub_tracking, "publish", lambda data: tracking.append(data))
-        sets = [circle_set(k) for k in range(4)]
-        real_update = node.controller.update
+    node = ControllerNode(context=node_context)
+    steering, tracking = [], []
+    monkeypatch.setattr(node._pub_steering, "publish", lambda data: steering.append(data))
+    monkeypatch.setattr(node._pub_tracking, "publish", lambda data: tracking.append(data))
+    sets = [circle_set(k) for k in range(4)]
+    real_update = node.controller.update
 
-        def update(m):
-            if m.stamp_ns == sets[2].stamp_ns:
-                raise RuntimeError("scripted failure")
-            return real_update(m)
+    def update(m):
+        if m.stamp_ns == sets[2].stamp_ns:
+            raise RuntimeError("scripted failure")
+        return real_update(m)
 
-        monkeypatch.setattr(node.controller, "update", update)
-        for m in sets:
-            monkeypatch.setattr(node, "_decode", lambda parts, m=m: m)
-            node._on_set(m.stamp_ns, {}, time.perf_counter_ns())
-        assert len(steering) == len(tracking) == 4
-        u = [conversions.float64_from_cdr(d) for d in steering]
-        assert all(math.isfinite(x) for x in u) and u[2] == u[1]  # held, finite
-        values = [conversions.scalars_from_msg(deserialize_message(d, JointState))[1] for d in tracking]
-        assert [v["command_held"] for v in values] == [0.0, 0.0, 1.0, 0.0]
-        assert all(math.isnan(v) for k, v in values[2].items() if k != "command_held")
-        assert node.counters["sets_held"] == 1 and node.counters["callback_errors"] == 1
-        node.destroy_node()
-    finally:
-        rclpy.try_shutdown(context=context)
+    monkeypatch.setattr(node.controller, "update", update)
+    for m in sets:
+        monkeypatch.setattr(node, "_decode", lambda parts, m=m: m)
+        node._on_set(m.stamp_ns, {}, time.perf_counter_ns())
+    assert len(steering) == len(tracking) == 4
+    u = [conversions.float64_from_cdr(d) for d in steering]
+    assert all(math.isfinite(x) for x in u) and u[2] == u[1]  # held, finite
+    values = [conversions.scalars_from_msg(deserialize_message(d, JointState))[1] for d in tracking]
+    assert [v["command_held"] for v in values] == [0.0, 0.0, 1.0, 0.0]
+    assert all(math.isnan(v) for k, v in values[2].items() if k != "command_held")
+    assert node.counters["sets_held"] == 1 and node.counters["callback_errors"] == 1
+    node.destroy_node()
