@@ -113,35 +113,30 @@ def _cycle_durations(t: np.ndarray, reel: np.ndarray, length: np.ndarray) -> lis
     return [float(b - a) for a, b in zip(starts, starts[1:])]
 
 
-def _calm(case: dict) -> dict:
-    return fly(case)
-
-
-def _gusty(seed: int) -> dict:
-    return fly({}, seed=seed, turbulence=True)
-
-
 ALTERNATIVE = {"pumping_power_in": -0.25, "pumping_reel_in_speed": 3.0}
-
-
-def _gusty_alternative(seed: int) -> dict:
-    return fly(ALTERNATIVE, seed=seed, turbulence=True)
-
-
-def _constant(args) -> dict:
-    speed, el, seed = args
-    return fly({"winch_force_low": 0.0, "winch_force_high": 1.0, "reel_speed": speed}, seed=seed, turbulence=seed > 0,
-               elevation_deg=el)
-
-
+#: (reel speed [m/s], elevation [deg], seed; 0: calm) of the constant reel-out runs
 CONSTANT = [(v, el, 0) for el in (30.0, 20.0) for v in (0.5, 0.7, 0.85)] + [(0.7, 30.0, s) for s in SEEDS[:5]]
 BANDS = [{}, {"winch_force_low": 2500.0, "winch_force_high": 3500.0}]
+#: (elevation [deg], reel-out band, seed; 0: calm) of the runs off the issue's 30°
 LOW = [(el, band, 0) for el in (20.0, 25.0) for band in BANDS] + [(20.0, {}, seed) for seed in SEEDS]
 
 
-def _low(args) -> dict:
-    el, band, seed = args
-    return fly(band, seed=seed, turbulence=seed > 0, elevation_deg=el)
+def _runs() -> dict[str, list[dict]]:
+    """The runs of each group, as keyword arguments of :func:`fly` (from the module's lists,
+    which ``--reduced`` shortens)."""
+    constant = [{"case": {"winch_force_low": 0.0, "winch_force_high": 1.0, "reel_speed": v}, "seed": seed,
+                 "turbulence": seed > 0, "elevation_deg": el} for v, el, seed in CONSTANT]
+    return {
+        "calm_grid": [{"case": case} for case in GRID],
+        "sigma_1_2": [{"case": {}, "seed": seed, "turbulence": True} for seed in SEEDS],
+        "sigma_1_2_alternative": [{"case": ALTERNATIVE, "seed": seed, "turbulence": True} for seed in SEEDS],
+        "low": [{"case": band, "seed": seed, "turbulence": seed > 0, "elevation_deg": el} for el, band, seed in LOW],
+        "constant_reel_out": constant,
+    }
+
+
+def _fly(kwargs: dict) -> dict:
+    return fly(**kwargs)
 
 
 def _figure(run: dict) -> str:
@@ -193,12 +188,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.reduced:
         _reduce()
     t0 = time.perf_counter()
-    with process_pool(args.jobs) as pool:
-        calm = pool.map(_calm, GRID)
-        gusty = pool.map(_gusty, SEEDS)
-        alternative = pool.map(_gusty_alternative, SEEDS)
-        low = pool.map(_low, LOW)
-        constant = pool.map(_constant, CONSTANT)
+    groups = _runs()
+    with process_pool(args.jobs) as pool:  # one map: no group waits for the last run of the one before
+        flown = iter(pool.map(_fly, [run for runs in groups.values() for run in runs]))
+    calm, gusty, alternative, low, constant = ([next(flown) for _ in runs] for runs in groups.values())
     default = fly({}, series=True)
     out = {
         "command": "scripts/pumping_cycle.py" + (" --reduced" if args.reduced else ""), "duration_s": DURATION_S,
