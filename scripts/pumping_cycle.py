@@ -24,9 +24,14 @@ This script flies, in-process, 300 ↔ 400 m from t = 30 s for 750 s (three cycl
   pulls): calm at 0.5 / 0.7 / 0.85 m/s from 30° and 20°, and σ = 1.2 seeds 1-5 at 0.7 m/s;
 * where the figure eight lies (``controller.reference_elevation``; the acceptance figures
   keep the issue's 30°): calm at 20° and 25° with two reel-out bands, and σ = 1.2 seeds 1-10
-  at 20°.
+  at 20°;
+* the figure eight moved up the wind window for reel-in (the thesis' "higher-level control
+  system" coordinating winch and trajectory, tried here as this script's outer loop, not a
+  runner feature): at each start of a reel-in ``move_reference`` carries the start point up
+  to 40-50° and, at a measured distance |r| or at reel-out, back to 30°; calm, and σ = 1.2
+  seeds 1-10 for four of the settings.
 
-    .venv/bin/python scripts/pumping_cycle.py   # ~2.5 min on 2 cores
+    .venv/bin/python scripts/pumping_cycle.py   # ~6 min on 2 cores
     # writes docs/results/pumping_cycle.json and docs/figures/pumping_cycle.png
     .venv/bin/python scripts/pumping_cycle.py --reduced --figures-dir /tmp/f --results-dir /tmp/r
     # 300 <-> 310 m for 150 s, a few runs of each kind (the tests)
@@ -61,15 +66,23 @@ GRID = [{"winch_force_low": lo, "winch_force_high": hi, "reel_speed": vmax, "pum
 SEEDS = list(range(1, 11))
 
 
-def fly(case: dict, seed: int = 0, turbulence: bool = False, series: bool = False, elevation_deg: float = 30.0) -> dict:
+def fly(case: dict, seed: int = 0, turbulence: bool = False, series: bool = False, elevation_deg: float = 30.0,
+        reel_in_elevation_deg: float | None = None, return_distance: float = 0.0, slew_rate: float = 0.01) -> dict:
+    """One run. With ``reel_in_elevation_deg``: this script's outer loop moves the figure eight
+    up to that elevation when the winch begins a reel-in, and back to ``elevation_deg`` when the
+    measured distance |r| to the kite falls to ``return_distance`` [m] or reel-out begins,
+    whichever is first, at ``slew_rate`` [rad/s] (``move_reference``; not a runner feature)."""
     from kite_sim.runner import ClosedLoop, SimulationConfig
 
     d = {"simulation": {"duration": DURATION_S, "seed": seed, **DEFAULTS, **case},
-         "controller": {"reference_elevation": math.radians(elevation_deg)}}
+         "controller": {"reference_elevation": math.radians(elevation_deg), "reference_slew_rate": slew_rate}}
     if turbulence:
         d["turbulence"] = dict(TURBULENCE)
     cl = ClosedLoop(SimulationConfig.from_dict(d))
-    cl.run()
+    if reel_in_elevation_deg is None:
+        cl.run()
+    else:
+        _fly_moving_up(cl, math.radians(reel_in_elevation_deg), math.radians(elevation_deg), return_distance)
     s = cl.summary()
     rec = cl.record
     t = np.array(rec.stamp_ns) * 1e-9
@@ -107,6 +120,24 @@ def fly(case: dict, seed: int = 0, turbulence: bool = False, series: bool = Fals
     return result
 
 
+def _fly_moving_up(cl, up: float, home: float, return_distance: float) -> None:
+    """Fly ``cl`` to its end, moving its figure eight to elevation ``up`` [rad] at each start of
+    a reel-in and back ``home`` at |r| <= ``return_distance`` [m] or at reel-out, after the
+    sample of each 0.1-s instant (the controller's next set flies the move)."""
+    phase, raised, k = None, False, 0
+    while cl.running:
+        k += 1
+        cl.advance_to(k * 100_000_000)
+        now = cl.winch.phase
+        if now == "in" and phase != "in":
+            cl.controller.move_reference(elevation=up)
+            raised = True
+        elif raised and (now != "in" or float(np.linalg.norm(cl.record.truth_position[-1])) <= return_distance):
+            cl.controller.move_reference(elevation=home)
+            raised = False
+        phase = now
+
+
 def _cycle_durations(t: np.ndarray, reel: np.ndarray, length: np.ndarray) -> list[float]:
     """Durations [s] of the complete cycles, as the run summary counts them."""
     starts = t[pumping_cycle_starts(reel, length, DEFAULTS["pumping_length_low"])]
@@ -119,6 +150,12 @@ CONSTANT = [(v, el, 0) for el in (30.0, 20.0) for v in (0.5, 0.7, 0.85)] + [(0.7
 BANDS = [{}, {"winch_force_low": 2500.0, "winch_force_high": 3500.0}]
 #: (elevation [deg], reel-out band, seed; 0: calm) of the runs off the issue's 30°
 LOW = [(el, band, 0) for el in (20.0, 25.0) for band in BANDS] + [(20.0, {}, seed) for seed in SEEDS]
+#: (reel-in elevation [deg], return distance [m], slew rate [rad/s], reel-in power setting [rad])
+#: of the figure eight moved up for reel-in; each flown calm, and the UP_GUSTY ones at σ = 1.2
+#: over SEEDS
+UP = [(40.0, 330.0, 0.02, -0.2), (45.0, 335.0, 0.02, -0.2), (45.0, 350.0, 0.02, -0.2), (45.0, 0.0, 0.01, -0.2),
+      (45.0, 0.0, 0.02, -0.2), (50.0, 0.0, 0.01, -0.2), (45.0, 335.0, 0.02, -0.15)]
+UP_GUSTY = [UP[0], UP[1], UP[3], UP[6]]
 
 
 def _runs() -> dict[str, list[dict]]:
@@ -132,11 +169,38 @@ def _runs() -> dict[str, list[dict]]:
         "sigma_1_2_alternative": [{"case": ALTERNATIVE, "seed": seed, "turbulence": True} for seed in SEEDS],
         "low": [{"case": band, "seed": seed, "turbulence": seed > 0, "elevation_deg": el} for el, band, seed in LOW],
         "constant_reel_out": constant,
+        "reel_in_up": [{"case": {"pumping_power_in": power}, "seed": seed, "turbulence": seed > 0,
+                        "reel_in_elevation_deg": el, "return_distance": back, "slew_rate": rate}
+                       for seeds, ups in (([0], UP), (SEEDS, UP_GUSTY)) for el, back, rate, power in ups for seed in seeds],
     }
 
 
 def _fly(kwargs: dict) -> dict:
-    return fly(**kwargs)
+    result = fly(**kwargs)
+    if kwargs.get("reel_in_elevation_deg") is not None:
+        result.update({k: kwargs[k] for k in ("reel_in_elevation_deg", "return_distance", "slew_rate")})
+    return result
+
+
+def _up_summary(up: list[dict]) -> list[dict]:
+    """Per (reel-in elevation, return distance, slew rate, reel-in power setting, calm or σ = 1.2): runs, crashes,
+    complete cycles, the mean cycle power [W] over the runs that completed one, the largest error."""
+    def key(r: dict) -> tuple:
+        return (r["reel_in_elevation_deg"], r["return_distance"], r["slew_rate"], r["case"]["pumping_power_in"],
+                r["turbulence"])
+
+    rows = []
+    for el, back, rate, power, gusty in sorted({key(r) for r in up}):
+        rs = [r for r in up if key(r) == (el, back, rate, power, gusty)]
+        powers = [r["pumping_mean_power_W"] for r in rs if r["pumping_mean_power_W"] is not None]
+        rows.append({"reel_in_elevation_deg": el, "return_distance": back, "slew_rate": rate,
+                     "pumping_power_in": power, "turbulence": gusty,
+                     "runs": len(rs), "crashed": sum(r["status"] != "completed" for r in rs),
+                     "cycles": sum(r["pumping_cycles"] or 0 for r in rs),
+                     "pumping_mean_power_W": float(np.mean(powers)) if powers else None,
+                     "J_reel_in": float(np.mean([r["J_reel_in"] for r in rs if r["J_reel_in"] is not None])),
+                     "max_error": max(r["max_error"] for r in rs)})
+    return rows
 
 
 def _figure(run: dict) -> str:
@@ -169,11 +233,12 @@ def _figure(run: dict) -> str:
 def _reduce() -> None:
     """The reduced setting: a 10 m stroke for 150 s and a few runs of each kind. Module
     globals, set before the pool forks its workers, which read them."""
-    global DURATION_S, GRID, SEEDS, LOW, CONSTANT
+    global DURATION_S, GRID, SEEDS, LOW, CONSTANT, UP, UP_GUSTY
     DURATION_S = 150.0
     DEFAULTS["pumping_length_high"] = 310.0
     GRID, SEEDS = GRID[:2], SEEDS[:2]
     LOW, CONSTANT = LOW[:1] + LOW[4:5], CONSTANT[:1] + CONSTANT[6:7]
+    UP, UP_GUSTY = [(40.0, 305.0, 0.02, -0.2)], []
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -191,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
     groups = _runs()
     with process_pool(args.jobs) as pool:  # one map: no group waits for the last run of the one before
         flown = iter(pool.map(_fly, [run for runs in groups.values() for run in runs]))
-    calm, gusty, alternative, low, constant = ([next(flown) for _ in runs] for runs in groups.values())
+    calm, gusty, alternative, low, constant, up = ([next(flown) for _ in runs] for runs in groups.values())
     default = fly({}, series=True)
     out = {
         "command": "scripts/pumping_cycle.py" + (" --reduced" if args.reduced else ""), "duration_s": DURATION_S,
@@ -209,6 +274,8 @@ def main(argv: list[str] | None = None) -> int:
         "elevation_20_sigma_1_2": [r for r in low if r["turbulence"]],
         "elevation_20_sigma_1_2_mean": {k: float(np.mean([r[k] for r in low if r["turbulence"] and r[k] is not None]))
                                         for k in ("pumping_mean_power_W", "J", "J_reel_out", "J_reel_in", "max_error")},
+        "reel_in_up": up,
+        "reel_in_up_summary": _up_summary(up),
         "figure": _figure(default),
         "wall_s": time.perf_counter() - t0,
     }
@@ -217,6 +284,8 @@ def main(argv: list[str] | None = None) -> int:
     for r in [out["calm_default"], *calm]:
         print(json.dumps({k: r[k] for k in ("case", "status", "pumping_cycles", "pumping_mean_power_W", "J_reel_out",
                                             "J_reel_in", "max_error", "max_ground_force_N", "mean_reel_out_speed")}))
+    for r in out["reel_in_up_summary"]:
+        print(json.dumps(r))
     for r in [*gusty, *alternative, *low, *constant]:
         print(json.dumps({k: r[k] for k in ("elevation_deg", "case", "seed", "status", "pumping_cycles",
                                             "pumping_mean_power_W", "J_reel_out", "J_reel_in", "max_error")}))
