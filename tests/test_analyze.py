@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import shutil
 
 import pytest
@@ -91,3 +92,46 @@ def test_held_answers_are_counted_from_the_bag_as_the_run_counted_them(tmp_path)
     assert again["held_commands"] == 1
     held = [t["command_held"] for t in loop.record.tracking]
     assert held == [1.0] + [0.0] * (len(held) - 1)
+
+
+def test_j_has_no_window_when_the_run_settles_at_its_last_sample():
+    """J of (5.2) over [settle, end]: a run that completes its first figure eight at its last
+    answer has an empty window, so J, the maxima and the steering statistics are None (not the
+    error of that one sample), as the cross-track J already was."""
+    import numpy as np
+
+    from kite_controller.reference import FigureEight
+    from kite_sim.analysis import tracking_summary
+
+    curve = FigureEight()
+    s = np.linspace(0.0, curve.length, 11)  # the last sample completes the lap
+    gamma = np.array([curve.gamma(x) for x in s])
+    t = np.arange(11) * 0.1
+    out = tracking_summary(t, gamma, gamma + 1e-3, s, np.zeros(11), curve.length, curve=curve)
+    assert out["settle_s"] == pytest.approx(1.0) and out["cycles"] == 0.0
+    for key in ("mean_tracking_error", "max_tracking_error", "mean_cross_track_error", "steering_rms",
+                "steering_max_abs"):
+        assert out[key] is None, key
+    s2 = np.append(s, curve.length + 0.05)  # one sample more: a window of 0.1 s
+    gamma2 = np.vstack([gamma, curve.gamma(s2[-1])])
+    out = tracking_summary(np.append(t, 1.1), gamma2, gamma2 + 1e-3, s2, np.zeros(12), curve.length)
+    assert out["mean_tracking_error"] == pytest.approx(math.sqrt(3e-6), rel=1e-9)
+
+
+def test_worst_diagnostic_level_leaves_out_the_stale_start_up():
+    """A node that reports STALE while it waits for the graph (the recorder, the sensors) and OK
+    after is worst OK; STALE after it had started counts, and a node only ever STALE stays so."""
+    from types import SimpleNamespace
+
+    from kite_msgs_py import diagnostics as dg
+    from kite_sim.bagrun import diagnostics_from_bag
+
+    def arr(name, level):
+        return SimpleNamespace(status=[dg.status(name, level, "m", {})])
+
+    seq = [arr("a", dg.STALE), arr("a", dg.OK), arr("b", dg.STALE), arr("b", dg.OK), arr("b", dg.STALE),
+           arr("b", dg.OK), arr("c", dg.STALE), arr("d", dg.STALE), arr("d", dg.WARN), arr("d", dg.OK)]
+    got = diagnostics_from_bag(SimpleNamespace(diagnostics=[(k, a) for k, a in enumerate(seq)]))
+    assert {n.removeprefix("kitetrack/"): (d["level"], d["worst"]) for n, d in got.items()} == {
+        "a": ("OK", "OK"), "b": ("OK", "STALE"), "c": ("STALE", "STALE"), "d": ("OK", "WARN")}
+    assert got["kitetrack/d"]["warn_reports"] == 1 and "started" not in got["kitetrack/a"]

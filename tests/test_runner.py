@@ -513,3 +513,66 @@ def test_cycle_counter_settles_after_one_lap_and_ends_after_the_cycles():
         assert counter.settle_ns == (3 if stamp >= 3 else None)
         assert counter.done == (stamp == 6) and not never.done
     assert never.settle_ns == 3
+
+
+def test_cli_warns_once_in_one_line_for_each_option_that_does_nothing():
+    """Options that this run will not use are flown anyway, with one warning line each."""
+    from kite_sim.cli.fly import build_config, make_parser, option_warnings
+
+    def warned(*opts: str) -> list[str]:
+        args = make_parser().parse_args(list(opts))
+        return option_warnings(args, build_config(args))
+
+    assert warned() == [] and warned("--winch", "pumping", "--reel-speed", "3", "--pumping-lengths", "300:400",
+                                     "--reel-start", "30", "--duration", "60", "--power-in", "-0.25") == []
+    assert warned("--compensate-latency") == [
+        "--compensate-latency: the loop has no dead time (--latency and --actuation-latency are 0), so it changes "
+        "nothing"]
+    assert warned("--latency", "0.1", "--compensate-latency") == []
+    assert warned("--reel-ramp", "5") == ["--reel-ramp: the reel speed is 0, so the winch stands still"]
+    assert warned("--winch", "tension", "--power-in", "-0.1", "--reel-in-speed", "1") == [
+        "--reel-in-speed, --power-in: only the pumping winch uses them (--winch pumping; this run: tension)",
+        "--winch tension with --reel-speed 0 never reels: --reel-speed is its largest reel-out speed"]
+    assert warned("--reel-speed", "1", "--reel-start", "60") == [
+        "--reel-start 60: the winch would start after the run ends (--duration 60)"]
+    assert warned("--winch", "pumping", "--reel-speed", "3", "--pumping-lengths", "10:20") == [
+        "the pumping band 10:20 m lies below the tether's start length 300 m: the first stroke reels in to 10 m"]
+    assert warned("--duration", "60", "--move-reference", "40:0:25", "--move-reference", "80:8:30,90:0:30") == [
+        "--move-reference 80:8:30 90:0:30: due after the run ends (--duration 60 s), not flown"]
+
+
+def test_cli_help_states_the_ranges_the_validation_refuses_with():
+    from kite_msgs_py.config import range_text
+    from kite_sim.cli.fly import make_parser
+    from kite_sim.sensors import SensorConfig
+
+    help_of = {a.dest: " ".join(a.help.split()) for a in make_parser()._actions if a.help}
+    assert range_text(SensorConfig, "latency") == ">= 0.0 and <= 10.0 [s]"
+    assert f"measurement latency, {range_text(SensorConfig, 'latency')}" in help_of["latency"]
+    assert ">= -20.0 and <= 20.0 [m/s]" in help_of["reel_speed"]
+    assert ">= -0.5 and <= 0.5 [rad]" in help_of["power_in"]
+    assert ">= 5.73 and < 74.48 [deg]" in help_of["reference_elevation"]  # as --reference-elevation refuses
+    assert ">= 0.0 and < 1.0" in help_of["dropout"]
+
+
+def test_cli_says_why_a_run_crashed_and_keeps_runs_latest_at_the_newest_run(tmp_path, monkeypatch, capsys):
+    """The console summary names a crash's reason; a run given --out inside runs/ becomes
+    runs/latest too; a run too short for J says so on stderr instead of printing None alone."""
+    from kite_sim.cli.fly import main
+
+    monkeypatch.chdir(tmp_path)
+    # open loop on the single spring-damper from rest: it cannot lift the pod's weight and falls (~7 s)
+    assert main(["--transport", "inprocess", "--controller", "none", "--tether", "spring_damper", "--duration", "15",
+                 "--no-plots", "--out", "runs/fall"]) == 1
+    out = capsys.readouterr().out
+    assert "  status                 crashed\n  status_reason          kite reached the ground\n" in out
+    assert (tmp_path / "runs" / "latest").resolve() == (tmp_path / "runs" / "fall").resolve()
+    assert main(["--transport", "inprocess", "--duration", "2", "--no-plots", "--out", "runs/short"]) == 0
+    captured = capsys.readouterr()
+    assert "status_reason" not in captured.out
+    assert captured.err.strip().splitlines() == [
+        "kite-fly: note: J is undefined: the run ended before the first full figure eight was completed "
+        "(settling, settle_s) or right at it, so J of (5.2) has no window; fly longer (--duration)"]
+    assert (tmp_path / "runs" / "latest").resolve() == (tmp_path / "runs" / "short").resolve()
+    assert main(["--transport", "inprocess", "--duration", "2", "--no-plots", "--out", str(tmp_path / "elsewhere")]) == 0
+    assert (tmp_path / "runs" / "latest").resolve() == (tmp_path / "runs" / "short").resolve()  # not in runs/

@@ -870,7 +870,7 @@ class ControllerNode(LifecycleNode):
             "sync_duplicates": s.duplicates,
             "sync_late": s.late,
             "last_stamp_ns": self._last_stamp if self._last_stamp is not None else "",
-            "last_set_age_s": ((now - self._last_used_clock) * 1e-9
+            "time_since_last_set_s": ((now - self._last_used_clock) * 1e-9
                                if self._last_stamp is not None and self._last_used_clock is not None else ""),
             "steering": self._last_command,
             "stale_events": c["stale_events"],

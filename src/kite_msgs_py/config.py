@@ -22,7 +22,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
-__all__ = ["ConfigError", "param", "Config", "load_yaml"]
+__all__ = ["ConfigError", "param", "Config", "load_yaml", "range_text"]
 
 T = TypeVar("T", bound="Config")
 
@@ -68,6 +68,12 @@ def _range_text(meta: Mapping[str, Any]) -> str:
     if meta.get("unit"):
         text += f" [{meta['unit']}]"
     return text
+
+
+def range_text(config_class: type, name: str) -> str:
+    """The allowed range of field ``name`` of ``config_class`` as its refusal says it, e.g.
+    ``">= 0.0 and <= 10.0 [s]"`` (for help texts that must agree with the validation)."""
+    return _range_text({f.name: f for f in dataclasses.fields(config_class)}[name].metadata)
 
 
 def _check_number(name: str, value: float, meta: Mapping[str, Any]) -> None:

@@ -103,7 +103,9 @@ def tracking_summary(
     i.e. s_c advanced by L; None if it never did), ``mean_tracking_error`` J =
     (1/T) ∫ ‖γ − γ_t‖ dt over [settle_s, end] by the trapezoidal rule on the actual stamps,
     ``max_tracking_error`` over the same window, ``cycles`` (figure eights completed after
-    settling), and steering statistics over the window.
+    settling), and steering statistics over the window. J, the maxima and the steering
+    statistics are None when the window has no length (not settled, or settled at the last
+    sample).
     """
     times = np.asarray(times, dtype=float)
     out: dict[str, Any] = {
@@ -134,10 +136,11 @@ def tracking_summary(
     e = err[window]
     u = np.asarray(steering, dtype=float)[window]
     out["settle_s"] = float(times[i0])
-    if t.size >= 2 and t[-1] > t[0]:
-        out["mean_tracking_error"] = float(np.trapezoid(e, t) / (t[-1] - t[0]))
-    else:
-        out["mean_tracking_error"] = float(e.mean())
+    s_end = s_c[finite][-1]
+    out["cycles"] = float(max(0.0, (s_end - s0) / reference_length - 1.0))
+    if not (t.size >= 2 and t[-1] > t[0]):  # settled at the last sample: no window, no J (nor max, steering)
+        return out
+    out["mean_tracking_error"] = float(np.trapezoid(e, t) / (t[-1] - t[0]))
     out["max_tracking_error"] = float(e.max())
     if curve is not None:
         x = _cross_track_by_segment(times, gamma, curve)[window]
@@ -145,8 +148,6 @@ def tracking_summary(
         if ok.sum() >= 2 and t[ok][-1] > t[ok][0]:
             out["mean_cross_track_error"] = float(np.trapezoid(x[ok], t[ok]) / (t[ok][-1] - t[ok][0]))
             out["max_cross_track_error"] = float(x[ok].max())
-    s_end = s_c[finite][-1]
-    out["cycles"] = float(max(0.0, (s_end - s0) / reference_length - 1.0))
     out["steering_rms"] = float(math.sqrt(np.mean(u * u)))
     out["steering_max_abs"] = float(np.max(np.abs(u)))
     if u.size >= 2:

@@ -159,7 +159,9 @@ def record_from_bag(path_or_contents, namespace: str = "") -> RunRecord:
 
 def diagnostics_from_bag(contents: BagContents) -> dict[str, dict[str, Any]]:
     """The last status of every node in the bag: {name: {level, message, values}}, plus
-    ``worst`` per node (the worst level seen) and counts of WARN/ERROR reports."""
+    ``worst`` per node (the worst level seen once the node had started: the STALE reports
+    before its first other one, e.g. a recorder or sensor node waiting for the plant, are its
+    start-up, not a fault) and counts of WARN/ERROR reports."""
     from kite_msgs_py.diagnostics import status_to_dict
 
     out: dict[str, dict[str, Any]] = {}
@@ -168,10 +170,15 @@ def diagnostics_from_bag(contents: BagContents) -> dict[str, dict[str, Any]]:
         for st in arr.status:
             d = status_to_dict(st)
             prev = out.get(d["name"])
+            if prev is not None and prev["started"] is False:  # only STALE so far: start-up
+                prev = {**prev, "worst": d["level"]}
             worst = d["level"] if prev is None or order.get(d["level"], 0) > order.get(prev["worst"], 0) else prev["worst"]
             warn = (prev["warn_reports"] if prev else 0) + (d["level"] == "WARN")
             err = (prev["error_reports"] if prev else 0) + (d["level"] == "ERROR")
-            out[d["name"]] = {**d, "worst": worst, "warn_reports": warn, "error_reports": err}
+            started = (prev is not None and prev["started"]) or d["level"] != "STALE"
+            out[d["name"]] = {**d, "worst": worst, "warn_reports": warn, "error_reports": err, "started": started}
+    for d in out.values():
+        del d["started"]
     return out
 
 

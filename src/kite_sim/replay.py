@@ -142,13 +142,14 @@ def make_parser() -> argparse.ArgumentParser:
                                 "recorded timing and /clock. ROS arguments follow --ros-args.")
     p.add_argument("bag", metavar="RUN_OR_BAG", help="run directory, bag directory or .mcap file")
     p.add_argument("--rate", type=float, default=1.0, help="speed-up factor (0: as fast as possible; default 1)")
-    p.add_argument("--topics", nargs="+", help="topics or groups (measurement, commands, telemetry, all)")
+    p.add_argument("--topics", nargs="+", help="topics or groups (measurement, commands, telemetry, all; default all)")
     p.add_argument("--no-clock", action="store_true", help="do not publish /clock")
     p.add_argument("--wait-subscribers", type=int, default=0, metavar="N",
                    help="wait until every replayed topic has N matched subscribers")
-    p.add_argument("--wait-timeout", type=float, default=30.0, metavar="S", help="how long to wait for them")
-    p.add_argument("--start", type=float, help="skip the first S seconds of log time")
-    p.add_argument("--end", type=float, help="stop after S seconds of log time")
+    p.add_argument("--wait-timeout", type=float, default=30.0, metavar="S",
+                   help="how long to wait for them [s] (default 30)")
+    p.add_argument("--start", type=float, metavar="S", help="skip the first S seconds of log time")
+    p.add_argument("--end", type=float, metavar="S", help="stop after S seconds of log time")
     return p
 
 

@@ -2,8 +2,11 @@
 
 A bag recorded on real hardware with the contract topics gets the same analysis as a
 simulated one: J of (5.2) after the first full figure eight, cycles, steering statistics,
-the latency seen (measurement release − sample stamp, command − sample stamp, from the log
-times), message counts and the nodes' diagnostics.
+the delays seen in the log times (a measurement's release − its sample stamp, the answer's
+publication − the stamp of the set it answers; in sim time, so the controller's own compute
+time is 0 there, and an actuation latency, after the answer, is not seen), message counts and
+the nodes' diagnostics. With the run's config, also the cross-track J (the distance to the
+configured curve), as ``kite-fly`` reports it.
 
     kite-analyze runs/latest                 # a run directory (uses its config.yaml)
     kite-analyze flight_bag/ --json          # any bag directory or .mcap file
@@ -38,7 +41,9 @@ def _locate(path: Path) -> tuple[Path, Path | None]:
 
 
 def _latencies(contents) -> dict[str, Any]:
-    """Latency seen in the log times [ms]: measurement release and command, both against the stamp."""
+    """Delays seen in the log times [ms], both against the sample stamp: the measurement's
+    release (``measurement_latency_ms``) and the answer's publication (``command_latency_ms``;
+    not kite-fly's ``command_latency_ms_median``, the node's wall-clock compute time)."""
     out: dict[str, Any] = {}
     release = [(log - s) * 1e-6 for s, (log, _) in contents.positions.items()]
     command = [(log - s) * 1e-6 for log, s, _ in contents.references]
@@ -112,10 +117,15 @@ def _default_curve():
 def _table(summary: dict[str, Any]) -> str:
     rows = [("bag", summary.get("bag")), ("complete (indexed)", summary.get("bag_complete")),
             ("measurement sets recorded", summary.get("measurement_sets_recorded")),
-            ("measurement sets answered", summary.get("measurements")), ("duration [s]", summary.get("duration_s")),
+            ("measurement sets answered", summary.get("measurements")),
+            ("first to last set answered [s]", summary.get("duration_s")),
             ("settled at [s]", summary.get("settle_s")), ("figure eights after settling", summary.get("cycles")),
             ("mean tracking error J", summary.get("mean_tracking_error")),
-            ("max tracking error", summary.get("max_tracking_error")),
+            ("max tracking error", summary.get("max_tracking_error"))]
+    if "mean_cross_track_error" in summary:  # the configured curve is known (the run's config)
+        rows += [("mean cross-track error", summary.get("mean_cross_track_error")),
+                 ("max cross-track error", summary.get("max_cross_track_error"))]
+    rows += [
             ("steering rms [rad]", summary.get("steering_rms")),
             ("steering max |u| [rad]", summary.get("steering_max_abs")),
             ("steering max |du/dt| [rad/s]", summary.get("steering_rate_max_abs"))]
@@ -124,10 +134,11 @@ def _table(summary: dict[str, Any]) -> str:
                  ("winch energy in [J]", summary.get("winch_energy_in_J")),
                  ("pumping cycles", summary.get("pumping_cycles")),
                  ("mean cycle power [W]", summary.get("pumping_mean_power_W"))]
-    for key in ("measurement_latency_ms", "command_latency_ms"):
+    for key, label in (("measurement_latency_ms", "set released after stamp [ms]"),
+                       ("command_latency_ms", "answer sent after stamp [ms]")):
         if key in summary:
             d = summary[key]
-            rows.append((key.replace("_", " "), f"median {d['median']:.3f}, p99 {d['p99']:.3f}, max {d['max']:.3f}"))
+            rows.append((label, f"median {d['median']:.3f}, p99 {d['p99']:.3f}, max {d['max']:.3f}"))
     lines = []
     for k, v in rows:
         if isinstance(v, float):

@@ -22,30 +22,47 @@ from pathlib import Path
 
 from kite_msgs_py.config import ConfigError
 
-__all__ = ["main", "build_config", "make_parser"]
+__all__ = ["main", "build_config", "make_parser", "option_warnings", "result_notes"]
 
 
 def make_parser() -> argparse.ArgumentParser:
+    from kite_controller.controller import _ELEVATION_RANGE
+    from kite_msgs_py.config import range_text
+    from kite_sim.runner import RunSettings
+    from kite_sim.sensors import SensorConfig
+    from kite_sim.turbulence import TurbulenceConfig
+
+    def run(name: str) -> str:  # the range the validation allows, as its refusal says it
+        return range_text(RunSettings, name)
+
+    lo_el, hi_el = (math.degrees(x) for x in _ELEVATION_RANGE)
     p = argparse.ArgumentParser(prog="kite-fly", description="Fly the kite along the figure eight and record the run.")
     p.add_argument("--transport", choices=("ros", "inprocess"), default="ros",
-                   help="ros: three ROS 2 node processes in sim-time lockstep; inprocess: same objects, no ROS")
+                   help="ros: three ROS 2 node processes in sim-time lockstep; inprocess: same objects, no ROS "
+                        "(default ros)")
     p.add_argument("--config", type=Path, help="YAML run configuration (sections simulation, plant, wind, "
                    "turbulence, sensors, controller); options below override it")
-    p.add_argument("--duration", type=float, help="simulated time [s] (default 60)")
+    p.add_argument("--duration", type=float, metavar="S", help=f"simulated time, {run('duration')} (default 60)")
     p.add_argument("--controller", choices=("adaptive", "pi", "none"), help="steering law (default adaptive)")
     p.add_argument("--turbulence", type=float, metavar="SIGMA",
-                   help="turbulence intensity on all three axes [m/s] (simplified Dryden unless --config chose a "
-                        "model; default 0)")
-    p.add_argument("--correlation-rate", type=float, metavar="DELTA", help="turbulence correlation rate δ [1/s] (default 1.0)")
-    p.add_argument("--latency", type=float, metavar="S", help="measurement latency [s] (default 0)")
+                   help="turbulence intensity on all three axes, "
+                        f"{range_text(TurbulenceConfig, 'sigma_longitudinal')} (simplified Dryden unless --config "
+                        "chose a model; default 0)")
+    p.add_argument("--correlation-rate", type=float, metavar="DELTA",
+                   help=f"turbulence correlation rate δ, {range_text(TurbulenceConfig, 'correlation_rate')} "
+                        "(default 1.0)")
+    p.add_argument("--latency", type=float, metavar="S",
+                   help=f"measurement latency, {range_text(SensorConfig, 'latency')} (default 0)")
     p.add_argument("--latency-jitter", type=float, metavar="S",
                    help="each measurement set waits a further uniform random [0, S] on top of --latency, in "
-                        "order (sensors.latency_jitter; default 0)")
-    p.add_argument("--actuation-latency", type=float, metavar="S", help="command latency [s] (default 0)")
+                        f"order, {range_text(SensorConfig, 'latency_jitter')} (sensors.latency_jitter; default 0)")
+    p.add_argument("--actuation-latency", type=float, metavar="S",
+                   help=f"delay from command to actuator, {run('actuation_latency')} (default 0)")
     p.add_argument("--dropout", type=float, metavar="P",
-                   help="probability that a measurement sample is lost (sensors.dropout_probability, 0 <= P < 1; "
-                        "default 0); a gap longer than controller.measurement_timeout makes the controller's "
-                        "watchdog act (on_stale), at the same instants on both transports")
+                   help="probability that a measurement sample is lost (sensors.dropout_probability, "
+                        f"{range_text(SensorConfig, 'dropout_probability')}; default 0); a gap longer than "
+                        "controller.measurement_timeout makes the controller's watchdog act (on_stale), at the "
+                        "same instants on both transports")
     p.add_argument("--compensate-latency", nargs="?", const="known", choices=("known", "measured"),
                    help="adaptive law: compensate the loop's dead time (thesis §6.2's short-horizon prediction). "
                         "known (the default): controller.dead_time = measurement (nominal: --latency, no "
@@ -63,16 +80,20 @@ def make_parser() -> argparse.ArgumentParser:
                         "flown the other way, diving through the crossing (controller.reference_direction; "
                         "default thesis)")
     p.add_argument("--reference-elevation", type=float, metavar="DEG",
-                   help="elevation of the figure eight's start point [deg]; the curve spans ±5.3° around it and the "
-                        "kite starts there (controller.reference_elevation, in rad; default 30)")
+                   help=f"elevation of the figure eight's start point, >= {lo_el:.2f} and < {hi_el:.2f} [deg]; the "
+                        "curve spans ±5.3° around it and the kite starts there (controller.reference_elevation, in "
+                        "rad; default 30)")
     p.add_argument("--move-reference", action="append", metavar="T:AZ:EL",
-                   help="move the figure eight's start to azimuth AZ, elevation EL [deg] T s after the first set "
-                        "answered, at controller.reference_slew_rate (default 0.01 rad/s), the law kept; repeat for a "
-                        "plan (controller.reference_moves; kite-controller applies it as a change of its "
-                        "reference_azimuth/_elevation)")
-    p.add_argument("--reel-speed", type=float, metavar="M_S", help="reel speed, reel-out positive [m/s] (default 0)")
+                   help="move the figure eight's start to azimuth AZ (-180..180 deg), elevation EL (as "
+                        "--reference-elevation) T s after the first set answered, at controller.reference_slew_rate "
+                        "(default 0.01 rad/s), the law kept; repeat for a plan (controller.reference_moves; "
+                        "kite-controller applies it as a change of its reference_azimuth/_elevation)")
+    p.add_argument("--reel-speed", type=float, metavar="M_S",
+                   help=f"reel speed, reel-out positive, {run('reel_speed')} (default 0): the speed winch's speed; "
+                        "the tension and pumping winches' largest reel-out speed (pumping needs it > 0)")
     p.add_argument("--reel-start", type=float, metavar="S",
-                   help="the winch starts reeling at this sim time [s] (default 0; Fig 5.3 runs: 30, after settling)")
+                   help=f"the winch starts reeling at this sim time, {run('reel_start')} (default 0; Fig 5.3 runs: "
+                        "30, after settling)")
     p.add_argument("--winch", choices=("speed", "tension", "pumping"),
                    help="speed: reel at --reel-speed; tension: pay out up to --reel-speed as the ground tether force "
                         "rises through simulation.winch_force_low..high (default 2000..3000 N), at most 2 m/s²; "
@@ -80,20 +101,26 @@ def make_parser() -> argparse.ArgumentParser:
                         "--pumping-lengths, then depowered (--power-in) and reel-in at --reel-in-speed down to the "
                         "shorter (default speed)")
     p.add_argument("--pumping-lengths", metavar="LOW:HIGH",
-                   help="pumping winch: tether lengths at which reel-in ends and reel-out ends [m] "
-                        "(simulation.pumping_length_low/_high; default 300:400)")
+                   help="pumping winch: tether lengths at which reel-in ends and reel-out ends, each "
+                        f"{run('pumping_length_low')}, LOW < HIGH (simulation.pumping_length_low/_high; default "
+                        "300:400; the tether starts at plant.tether.length, 300 m)")
     p.add_argument("--reel-in-speed", type=float, metavar="M_S",
-                   help="pumping winch: reel-in speed [m/s] (simulation.pumping_reel_in_speed; default 2)")
+                   help=f"pumping winch: reel-in speed, {run('pumping_reel_in_speed')} "
+                        "(simulation.pumping_reel_in_speed; default 2)")
     p.add_argument("--power-in", type=float, metavar="RAD",
-                   help="pumping winch: power setting while reeling in [rad] (simulation.pumping_power_in; "
-                        "default -0.2)")
+                   help=f"pumping winch: power setting while reeling in, {run('pumping_power_in')}, below the "
+                        "reel-out one (plant.kite.power_setting, 0.01: lower is depowered; "
+                        "simulation.pumping_power_in; default -0.2)")
     p.add_argument("--reel-ramp", type=float, metavar="S",
-                   help="the winch reaches --reel-speed this long after --reel-start, in equal steps at the samples "
-                        "[s] (default 0: a step)")
+                   help="speed winch: it reaches --reel-speed this long after --reel-start, in equal steps at the "
+                        f"samples, {run('reel_ramp')} (default 0: a step)")
     p.add_argument("--tether", choices=("chain", "spring_damper", "constraint"), help="tether model (default chain)")
-    p.add_argument("--seed", type=int, help="seed of turbulence and sensor noise (default 0)")
-    p.add_argument("--cycles", type=float, help="stop after this many figure eights past settling")
-    p.add_argument("--out", type=Path, help="run directory (default runs/<timestamp>)")
+    p.add_argument("--seed", type=int, help=f"seed of turbulence and sensor noise, {run('seed')} (default 0)")
+    p.add_argument("--cycles", type=float,
+                   help=f"stop after this many figure eights past settling, {run('cycles')} (default: none, "
+                        "fly --duration); --duration still ends the run")
+    p.add_argument("--out", type=Path, help="run directory (default runs/<timestamp>); runs/latest points at the "
+                   "newest run directory in runs/")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--realtime", action="store_true", help="ros transport: run against the wall clock at 10 Hz (HIL rehearsal)")
     p.add_argument("--viz", action="store_true",
@@ -192,17 +219,35 @@ def _with_controller(cfg, **fields):
     return cfg.replace(controller={**dict(cfg.controller), **fields})
 
 
-def _print_summary(summary: dict, out: Path | None) -> None:
-    keys = ("status", "controller", "duration_s", "settle_s", "mean_tracking_error", "max_tracking_error",
-            "mean_cross_track_error", "cycles",
-            "turbulence", "correlation_rate", "latency", "latency_jitter", "steering_max_abs", "stale_commands",
-            "realtime_factor")
+def _print_summary(summary: dict, out: Path | None, cfg=None) -> None:
+    keys = ("status",)
+    if summary.get("status") != "completed":
+        keys += ("status_reason",)
+    keys += ("controller", "duration_s", "settle_s", "mean_tracking_error", "max_tracking_error",
+             "mean_cross_track_error", "cycles",
+             "turbulence", "correlation_rate", "latency", "latency_jitter")
+    if summary.get("actuation_latency"):
+        keys += ("actuation_latency",)
+    keys += ("steering_max_abs", "stale_commands", "realtime_factor")
     if "pumping_cycles" in summary:  # a run that reeled
-        keys += ("tether_length_end_m", "winch_energy_out_J", "winch_energy_in_J", "pumping_cycles",
-                 "pumping_mean_power_W")
+        keys += ("tether_length_end_m", "winch_energy_out_J", "winch_energy_in_J")
+        if cfg is not None and cfg.settings.winch == "pumping":
+            keys += ("pumping_cycles", "pumping_mean_power_W")
+    shown = {k: summary.get(k) for k in keys}
+    if cfg is not None:  # settings that change the run but have no figure of their own above
+        law = dict(cfg.controller)
+        if law.get("supervisor", "none") != "none":
+            shown["supervisor"] = law["supervisor"]
+        if law.get("dead_time"):
+            shown["dead_time"] = law["dead_time"]
+        if law.get("dead_time_source", "fixed") != "fixed":
+            shown["dead_time_source"] = law["dead_time_source"]
+        if cfg.sensors.dropout_probability:
+            shown["dropout_probability"] = cfg.sensors.dropout_probability
+        if cfg.settings.winch != "speed":
+            shown["winch"] = cfg.settings.winch
     print("kite-fly summary")
-    for k in keys:
-        v = summary.get(k)
+    for k, v in shown.items():
         if isinstance(v, float):
             v = f"{v:.6g}"
         print(f"  {k:22s} {v}")
@@ -213,8 +258,59 @@ def _print_summary(summary: dict, out: Path | None) -> None:
             print(f"  {'plot':22s} {out / name}")
 
 
+def option_warnings(args: argparse.Namespace, cfg) -> list[str]:
+    """One line for each option given that will do nothing in this run (it is flown anyway)."""
+    st = cfg.settings
+    out = []
+    if args.compensate_latency == "known" and cfg.sensors.latency + st.actuation_latency == 0.0:
+        out.append("--compensate-latency: the loop has no dead time (--latency and --actuation-latency are 0), "
+                   "so it changes nothing")
+    if st.winch == "speed" and st.reel_ramp > 0.0 and st.reel_speed == 0.0:
+        out.append("--reel-ramp: the reel speed is 0, so the winch stands still")
+    pumping_options = [name for name, value in (("--pumping-lengths", args.pumping_lengths),
+                                                ("--reel-in-speed", args.reel_in_speed),
+                                                ("--power-in", args.power_in)) if value is not None]
+    if pumping_options and st.winch != "pumping":
+        out.append(f"{', '.join(pumping_options)}: only the pumping winch uses "
+                   f"{'it' if len(pumping_options) == 1 else 'them'} (--winch pumping; this run: {st.winch})")
+    if st.winch == "tension" and st.reel_speed == 0.0:
+        out.append("--winch tension with --reel-speed 0 never reels: --reel-speed is its largest reel-out speed")
+    if st.winch != "speed" or st.reel_speed != 0.0:
+        if st.reel_start >= st.duration:
+            out.append(f"--reel-start {st.reel_start:g}: the winch would start after the run ends "
+                       f"(--duration {st.duration:g})")
+    if st.winch == "pumping" and st.pumping_length_high <= cfg.plant.tether.length:
+        out.append(f"the pumping band {st.pumping_length_low:g}:{st.pumping_length_high:g} m lies below the tether's "
+                   f"start length {cfg.plant.tether.length:g} m: the first stroke reels in to "
+                   f"{st.pumping_length_low:g} m")
+    if args.move_reference:
+        from kite_controller.controller import parse_reference_moves
+
+        late = [entry for entry, (t, _, _) in zip(",".join(args.move_reference).replace(",", " ").split(),
+                                                 parse_reference_moves(",".join(args.move_reference)))
+                if t >= st.duration]
+        if late:
+            out.append(f"--move-reference {' '.join(late)}: due after the run ends (--duration {st.duration:g} s), "
+                       "not flown")
+    return out
+
+
+def result_notes(summary: dict, cfg) -> list[str]:
+    """One line for each thing a user would otherwise have to dig out of the summary."""
+    notes = []
+    completed = summary.get("status") == "completed"
+    if completed and cfg.settings.controller != "none" and summary.get("mean_tracking_error") is None:
+        notes.append("J is undefined: the run ended before the first full figure eight was completed (settling, "
+                     "settle_s) or right at it, so J of (5.2) has no window; fly longer (--duration)")
+    wanted = cfg.settings.cycles
+    if completed and wanted and (summary.get("cycles") or 0.0) < wanted:
+        notes.append(f"--cycles {wanted:g} not reached: --duration ended the run after "
+                     f"{summary.get('cycles') or 0.0:.3g} figure eights past settling")
+    return notes
+
+
 def _point_latest(out: Path) -> None:
-    """Keep ``runs/latest`` pointing at the newest default run directory."""
+    """Keep ``runs/latest`` pointing at the newest run directory in ``runs/``."""
     link = out.parent / "latest"
     try:
         if link.is_symlink() or link.exists():
@@ -244,6 +340,8 @@ def _main(argv: list[str] | None) -> int:
     except (ConfigError, ValueError) as exc:
         print(f"kite-fly: {exc}", file=sys.stderr)
         return 2
+    for line in option_warnings(args, cfg):
+        print(f"kite-fly: warning: {line}", file=sys.stderr)
     out = args.out or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -271,12 +369,14 @@ def _main(argv: list[str] | None) -> int:
                   file=sys.stderr)
             return 130
     summary.pop("_loop", None)
-    if args.out is None:
+    if args.out is None or out.parent == Path("runs"):
         _point_latest(out)
     if args.json:
         print(json.dumps(summary, sort_keys=True))
     else:
-        _print_summary(summary, out)
+        _print_summary(summary, out, cfg)
+    for line in result_notes(summary, cfg):
+        print(f"kite-fly: note: {line}", file=sys.stderr)
     return 0 if summary.get("status") == "completed" else 1
 
 

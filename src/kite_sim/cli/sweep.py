@@ -23,19 +23,19 @@ FULL_DELTA = (0.25, 0.5, 1.0, 2.0)
 
 def make_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="kite-sweep", description="Sweep turbulence × correlation rate × seeds × controller.")
-    p.add_argument("--sigma", type=float, nargs="+", default=list(FULL_SIGMA), help="turbulence intensities σ [m/s]")
-    p.add_argument("--delta", type=float, nargs="+", default=list(FULL_DELTA), help="correlation rates δ [1/s]")
+    p.add_argument("--sigma", type=float, nargs="+", default=list(FULL_SIGMA), help="turbulence intensities σ [m/s] (default 0 0.3 ... 1.8, Fig. 5.5's 7)")
+    p.add_argument("--delta", type=float, nargs="+", default=list(FULL_DELTA), help="correlation rates δ [1/s] (default 0.25 0.5 1 2, Fig. 5.5's 4)")
     p.add_argument("--runs", type=int, default=100, help="seeds per grid point (default 100, as Fig. 5.5)")
     p.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
-    p.add_argument("--controller", nargs="+", default=["adaptive", "pi"], help="adaptive, pi and/or adaptive_compensated (the adaptive law with controller.dead_time = the latency)")
-    p.add_argument("--latency", type=float, nargs="+", default=[0.0], help="measurement latencies [s]")
+    p.add_argument("--controller", nargs="+", default=["adaptive", "pi"], help="adaptive, pi and/or adaptive_compensated (the adaptive law with controller.dead_time = the latency; default adaptive pi)")
+    p.add_argument("--latency", type=float, nargs="+", default=[0.0], help="measurement latencies [s] (default 0)")
     p.add_argument("--cycles", type=float, default=1.0, help="figure eights flown after settling (default 1)")
-    p.add_argument("--max-duration", type=float, default=150.0, help="cap on simulated time per run [s]")
-    p.add_argument("--out", type=Path, default=Path("runs/sweep"), help="output directory (resumable)")
+    p.add_argument("--max-duration", type=float, default=150.0, help="cap on simulated time per run [s] (default 150)")
+    p.add_argument("--out", type=Path, default=Path("runs/sweep"), help="output directory, resumable (default runs/sweep)")
     p.add_argument("--workers", type=int, help="LocalCluster worker processes (default: the cores of this machine)")
     p.add_argument("--scheduler", help="address of an existing Dask scheduler (instead of a LocalCluster)")
     p.add_argument("--dry-run", action="store_true", help="print the plan and exit")
-    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures (Fig 5.5, 5.13)")
     return p
 
 

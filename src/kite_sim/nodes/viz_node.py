@@ -29,6 +29,7 @@ Usage::
     kite-viz --ros-args -r __ns:=/kite1 -p viz.trail_duration:=60.0
     kite-fly --viz ...                         # kite-fly starts it in its graph
     kite-viz --bag runs/latest                 # no ROS: the view of a recorded flight, in runs/latest/view
+                                               # (a flight flown with --viz has its view in its bag already)
     rviz2 -d <RVIZ_CONFIG>                     # the view, set up (src/kite_sim/kitetrack.rviz)
 """
 
@@ -722,6 +723,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"kite-viz: {named[0]} needs --bag (the node takes its namespace and settings as ROS arguments)",
               file=sys.stderr)
         return 2
+    if own and own[0] in ("-h", "--help"):  # the node's text, then the options of --bag
+        print(__doc__)
+        return _offline(["--help"])
     return node_main("kite-viz", __doc__, argv, lambda stop: VizNode(stop))
 
 
