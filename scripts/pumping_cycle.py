@@ -184,7 +184,8 @@ def _fly(kwargs: dict) -> dict:
 
 def _up_summary(up: list[dict]) -> list[dict]:
     """Per (reel-in elevation, return distance, slew rate, reel-in power setting, calm or σ = 1.2): runs, crashes,
-    complete cycles, the mean cycle power [W] over the runs that completed one, the largest error."""
+    complete cycles, the mean cycle power [W] over the runs that completed (a crashed run's cycles before
+    its crash are not averaged in), the mean reel-in J and the largest error."""
     def key(r: dict) -> tuple:
         return (r["reel_in_elevation_deg"], r["return_distance"], r["slew_rate"], r["case"]["pumping_power_in"],
                 r["turbulence"])
@@ -192,7 +193,8 @@ def _up_summary(up: list[dict]) -> list[dict]:
     rows = []
     for el, back, rate, power, gusty in sorted({key(r) for r in up}):
         rs = [r for r in up if key(r) == (el, back, rate, power, gusty)]
-        powers = [r["pumping_mean_power_W"] for r in rs if r["pumping_mean_power_W"] is not None]
+        powers = [r["pumping_mean_power_W"] for r in rs
+                  if r["status"] == "completed" and r["pumping_mean_power_W"] is not None]
         rows.append({"reel_in_elevation_deg": el, "return_distance": back, "slew_rate": rate,
                      "pumping_power_in": power, "turbulence": gusty,
                      "runs": len(rs), "crashed": sum(r["status"] != "completed" for r in rs),

@@ -119,8 +119,10 @@ def test_j_has_no_window_when_the_run_settles_at_its_last_sample():
 
 
 def test_worst_diagnostic_level_leaves_out_the_stale_start_up():
-    """A node that reports STALE while it waits for the graph (the recorder, the sensors) and OK
-    after is worst OK; STALE after it had started counts, and a node only ever STALE stays so."""
+    """This stack's nodes report STALE while they wait for the graph (the recorder, the
+    sensors): such a node that reports OK after is worst OK; STALE after it had started counts,
+    a node only ever STALE stays so, and another node's STALE counts from the first report (a
+    bag recorded mid-flight)."""
     from types import SimpleNamespace
 
     from kite_msgs_py import diagnostics as dg
@@ -129,9 +131,11 @@ def test_worst_diagnostic_level_leaves_out_the_stale_start_up():
     def arr(name, level):
         return SimpleNamespace(status=[dg.status(name, level, "m", {})])
 
-    seq = [arr("a", dg.STALE), arr("a", dg.OK), arr("b", dg.STALE), arr("b", dg.OK), arr("b", dg.STALE),
-           arr("b", dg.OK), arr("c", dg.STALE), arr("d", dg.STALE), arr("d", dg.WARN), arr("d", dg.OK)]
+    seq = [arr("recorder", dg.STALE), arr("recorder", dg.OK), arr("sensors", dg.STALE), arr("sensors", dg.OK),
+           arr("sensors", dg.STALE), arr("sensors", dg.OK), arr("viz", dg.STALE), arr("plant", dg.STALE),
+           arr("plant", dg.WARN), arr("plant", dg.OK), arr("gps", dg.STALE), arr("gps", dg.OK)]
     got = diagnostics_from_bag(SimpleNamespace(diagnostics=[(k, a) for k, a in enumerate(seq)]))
     assert {n.removeprefix("kitetrack/"): (d["level"], d["worst"]) for n, d in got.items()} == {
-        "a": ("OK", "OK"), "b": ("OK", "STALE"), "c": ("STALE", "STALE"), "d": ("OK", "WARN")}
-    assert got["kitetrack/d"]["warn_reports"] == 1 and "started" not in got["kitetrack/a"]
+        "recorder": ("OK", "OK"), "sensors": ("OK", "STALE"), "viz": ("STALE", "STALE"), "plant": ("OK", "WARN"),
+        "gps": ("OK", "STALE")}
+    assert got["kitetrack/plant"]["warn_reports"] == 1 and "started" not in got["kitetrack/recorder"]

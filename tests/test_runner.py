@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 
 import numpy as np
 import pytest
@@ -373,7 +374,9 @@ def test_cli_reference_elevation_is_in_degrees_and_refused_in_degrees(tmp_path, 
     assert main(["--transport", "inprocess", "--reference-elevation", "3", "--no-plots",
                  "--out", str(tmp_path / "r")]) == 2
     err = capsys.readouterr().err.strip()
-    assert err == "kite-fly: --reference-elevation = 3.0 is out of range: must be >= 5.73 and < 74.48 [deg]"
+    assert err == ("kite-fly: --reference-elevation = 3.0 is out of range: must be >= 5.72958 and < 74.4845 [deg] "
+                   "(0.1 to 1.3 rad)")
+    assert build_config(make_parser().parse_args(["--reference-elevation", "74.4845"])).make_controller()  # < 1.3 rad
 
 
 def test_cli_refuses_realtime_in_process_in_one_line(tmp_path, capsys):
@@ -537,8 +540,17 @@ def test_cli_warns_once_in_one_line_for_each_option_that_does_nothing():
         "--reel-start 60: the winch would start after the run ends (--duration 60)"]
     assert warned("--winch", "pumping", "--reel-speed", "3", "--pumping-lengths", "10:20") == [
         "the pumping band 10:20 m lies below the tether's start length 300 m: the first stroke reels in to 10 m"]
-    assert warned("--duration", "60", "--move-reference", "40:0:25", "--move-reference", "80:8:30,90:0:30") == [
-        "--move-reference 80:8:30 90:0:30: due after the run ends (--duration 60 s), not flown"]
+    assert warned("--duration", "60", "--move-reference", "40:0:25", "--move-reference", "60:8:30,90:0:30") == [
+        "reference move 90:0:30: due after the last set the run answers (t = 60 s: --duration 60 − latency 0), "
+        "not flown"]
+    assert warned("--duration", "20", "--latency", "0.5", "--move-reference", "19.8:5:30") == [
+        "reference move 19.8:5:30: due after the last set the run answers (t = 19.5 s: --duration 20 − latency "
+        "0.5), not flown"]
+    assert warned("--latency-jitter", "0.1", "--compensate-latency") == [
+        "--compensate-latency known compensates the nominal latency only, 0 here: the jitter is not compensated "
+        "(--compensate-latency measured measures it)"]
+    assert warned("--controller", "none", "--cycles", "1") == [
+        "--cycles needs a controller (it counts the controller's figure eights): open loop, the run lasts --duration"]
 
 
 def test_cli_help_states_the_ranges_the_validation_refuses_with():
@@ -551,7 +563,7 @@ def test_cli_help_states_the_ranges_the_validation_refuses_with():
     assert f"measurement latency, {range_text(SensorConfig, 'latency')}" in help_of["latency"]
     assert ">= -20.0 and <= 20.0 [m/s]" in help_of["reel_speed"]
     assert ">= -0.5 and <= 0.5 [rad]" in help_of["power_in"]
-    assert ">= 5.73 and < 74.48 [deg]" in help_of["reference_elevation"]  # as --reference-elevation refuses
+    assert ">= 5.72958 and < 74.4845 [deg] (0.1 to 1.3 rad)" in help_of["reference_elevation"]  # as it refuses
     assert ">= 0.0 and < 1.0" in help_of["dropout"]
 
 
@@ -576,3 +588,10 @@ def test_cli_says_why_a_run_crashed_and_keeps_runs_latest_at_the_newest_run(tmp_
     assert (tmp_path / "runs" / "latest").resolve() == (tmp_path / "runs" / "short").resolve()
     assert main(["--transport", "inprocess", "--duration", "2", "--no-plots", "--out", str(tmp_path / "elsewhere")]) == 0
     assert (tmp_path / "runs" / "latest").resolve() == (tmp_path / "runs" / "short").resolve()  # not in runs/
+    assert main(["--transport", "inprocess", "--duration", "2", "--no-plots", "--out", str(tmp_path / "runs" / "abs")]) == 0
+    assert (tmp_path / "runs" / "latest").resolve() == (tmp_path / "runs" / "abs").resolve()  # in runs/, absolute
+    capsys.readouterr()
+    assert main(["--transport", "inprocess", "--duration", "2", "--no-plots", "--out", "runs/latest"]) == 2
+    assert capsys.readouterr().err.strip() == ("kite-fly: --out runs/latest is the link to the newest run; choose "
+                                               "another --out")
+    assert os.readlink(tmp_path / "runs" / "latest") == "abs"

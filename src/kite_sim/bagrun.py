@@ -157,11 +157,16 @@ def record_from_bag(path_or_contents, namespace: str = "") -> RunRecord:
     return rec
 
 
+#: the nodes of this stack whose STALE before their first other report is their start-up
+START_UP_STALE = frozenset(f"kitetrack/{n}" for n in ("plant", "sensors", "recorder", "viz", "controller"))
+
+
 def diagnostics_from_bag(contents: BagContents) -> dict[str, dict[str, Any]]:
     """The last status of every node in the bag: {name: {level, message, values}}, plus
-    ``worst`` per node (the worst level seen once the node had started: the STALE reports
-    before its first other one, e.g. a recorder or sensor node waiting for the plant, are its
-    start-up, not a fault) and counts of WARN/ERROR reports."""
+    ``worst`` per node (the worst level seen; for this stack's own nodes, :data:`START_UP_STALE`,
+    once the node had started: their STALE reports before the first other one, e.g. a recorder
+    or sensor node waiting for the plant, are their start-up, not a fault) and counts of
+    WARN/ERROR reports."""
     from kite_msgs_py.diagnostics import status_to_dict
 
     out: dict[str, dict[str, Any]] = {}
@@ -170,7 +175,7 @@ def diagnostics_from_bag(contents: BagContents) -> dict[str, dict[str, Any]]:
         for st in arr.status:
             d = status_to_dict(st)
             prev = out.get(d["name"])
-            if prev is not None and prev["started"] is False:  # only STALE so far: start-up
+            if prev is not None and prev["started"] is False and d["name"] in START_UP_STALE:  # only STALE so far
                 prev = {**prev, "worst": d["level"]}
             worst = d["level"] if prev is None or order.get(d["level"], 0) > order.get(prev["worst"], 0) else prev["worst"]
             warn = (prev["warn_reports"] if prev else 0) + (d["level"] == "WARN")

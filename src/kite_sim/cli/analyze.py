@@ -43,7 +43,8 @@ def _locate(path: Path) -> tuple[Path, Path | None]:
 def _latencies(contents) -> dict[str, Any]:
     """Delays seen in the log times [ms], both against the sample stamp: the measurement's
     release (``measurement_latency_ms``) and the answer's publication (``command_latency_ms``;
-    not kite-fly's ``command_latency_ms_median``, the node's wall-clock compute time)."""
+    not kite-fly's ``command_latency_ms_median``, the wall-clock round trip from the sensor
+    node's release of a set to the plant's receipt of its answer)."""
     out: dict[str, Any] = {}
     release = [(log - s) * 1e-6 for s, (log, _) in contents.positions.items()]
     command = [(log - s) * 1e-6 for log, s, _ in contents.references]
@@ -118,7 +119,8 @@ def _table(summary: dict[str, Any]) -> str:
     rows = [("bag", summary.get("bag")), ("complete (indexed)", summary.get("bag_complete")),
             ("measurement sets recorded", summary.get("measurement_sets_recorded")),
             ("measurement sets answered", summary.get("measurements")),
-            ("first to last set answered [s]", summary.get("duration_s")),
+            ("first to last set answered [s]" if summary.get("measurements") else "first to last set recorded [s]",
+             summary.get("duration_s")),
             ("settled at [s]", summary.get("settle_s")), ("figure eights after settling", summary.get("cycles")),
             ("mean tracking error J", summary.get("mean_tracking_error")),
             ("max tracking error", summary.get("max_tracking_error"))]

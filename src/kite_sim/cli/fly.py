@@ -26,7 +26,6 @@ __all__ = ["main", "build_config", "make_parser", "option_warnings", "result_not
 
 
 def make_parser() -> argparse.ArgumentParser:
-    from kite_controller.controller import _ELEVATION_RANGE
     from kite_msgs_py.config import range_text
     from kite_sim.runner import RunSettings
     from kite_sim.sensors import SensorConfig
@@ -35,7 +34,6 @@ def make_parser() -> argparse.ArgumentParser:
     def run(name: str) -> str:  # the range the validation allows, as its refusal says it
         return range_text(RunSettings, name)
 
-    lo_el, hi_el = (math.degrees(x) for x in _ELEVATION_RANGE)
     p = argparse.ArgumentParser(prog="kite-fly", description="Fly the kite along the figure eight and record the run.")
     p.add_argument("--transport", choices=("ros", "inprocess"), default="ros",
                    help="ros: three ROS 2 node processes in sim-time lockstep; inprocess: same objects, no ROS "
@@ -49,8 +47,8 @@ def make_parser() -> argparse.ArgumentParser:
                         f"{range_text(TurbulenceConfig, 'sigma_longitudinal')} (simplified Dryden unless --config "
                         "chose a model; default 0)")
     p.add_argument("--correlation-rate", type=float, metavar="DELTA",
-                   help=f"turbulence correlation rate δ, {range_text(TurbulenceConfig, 'correlation_rate')} "
-                        "(default 1.0)")
+                   help=f"turbulence correlation rate δ, {range_text(TurbulenceConfig, 'correlation_rate')} and, "
+                        "with turbulence, <= 0.1/turbulence.grid_step (10 1/s at the default grid) (default 1.0)")
     p.add_argument("--latency", type=float, metavar="S",
                    help=f"measurement latency, {range_text(SensorConfig, 'latency')} (default 0)")
     p.add_argument("--latency-jitter", type=float, metavar="S",
@@ -80,7 +78,7 @@ def make_parser() -> argparse.ArgumentParser:
                         "flown the other way, diving through the crossing (controller.reference_direction; "
                         "default thesis)")
     p.add_argument("--reference-elevation", type=float, metavar="DEG",
-                   help=f"elevation of the figure eight's start point, >= {lo_el:.2f} and < {hi_el:.2f} [deg]; the "
+                   help=f"elevation of the figure eight's start point, {_elevation_range_deg()}; the "
                         "curve spans ±5.3° around it and the kite starts there (controller.reference_elevation, in "
                         "rad; default 30)")
     p.add_argument("--move-reference", action="append", metavar="T:AZ:EL",
@@ -180,10 +178,10 @@ def build_config(args: argparse.Namespace):
         from kite_controller.controller import TrackingConfig
 
         meta = {f.name: f.metadata for f in dataclasses.fields(TrackingConfig)}["reference_elevation"]
-        lo, hi = math.degrees(meta["ge"]), math.degrees(meta["lt"])
-        if not lo <= args.reference_elevation < hi:  # said in the option's degrees (nan fails too)
+        # compared in the config's radians, said in the option's degrees (nan fails too)
+        if not meta["ge"] <= math.radians(args.reference_elevation) < meta["lt"]:
             raise ConfigError(f"--reference-elevation = {args.reference_elevation!r} is out of range: must be "
-                              f">= {lo:.2f} and < {hi:.2f} [deg]")
+                              f"{_elevation_range_deg()}")
         cfg = _with_controller(cfg, reference_elevation=math.radians(args.reference_elevation))
     if args.reference_direction is not None:
         cfg = _with_controller(cfg, reference_direction=args.reference_direction)
@@ -201,6 +199,15 @@ def build_config(args: argparse.Namespace):
     cfg.make_controller()
     check_pumping_power(cfg.settings, cfg.plant.kite.power_setting)
     return cfg
+
+
+def _elevation_range_deg() -> str:
+    """``controller.reference_elevation``'s range in degrees, with its exact bounds in rad."""
+    from kite_controller.controller import TrackingConfig
+
+    meta = {f.name: f.metadata for f in dataclasses.fields(TrackingConfig)}["reference_elevation"]
+    return (f">= {math.degrees(meta['ge']):.6g} and < {math.degrees(meta['lt']):.6g} [deg] "
+            f"({meta['ge']:g} to {meta['lt']:g} rad)")
 
 
 def _pair(option: str, text: str, form: str) -> tuple[float, float]:
@@ -263,8 +270,18 @@ def option_warnings(args: argparse.Namespace, cfg) -> list[str]:
     st = cfg.settings
     out = []
     if args.compensate_latency == "known" and cfg.sensors.latency + st.actuation_latency == 0.0:
-        out.append("--compensate-latency: the loop has no dead time (--latency and --actuation-latency are 0), "
-                   "so it changes nothing")
+        from kite_sim.runner import load_simulation_config
+
+        given = dict(load_simulation_config(args.config).controller).get("dead_time", 0.0) if args.config else 0.0
+        if cfg.sensors.latency_jitter > 0.0:
+            out.append("--compensate-latency known compensates the nominal latency only, 0 here: the jitter is not "
+                       "compensated (--compensate-latency measured measures it)")
+        elif given:
+            out.append(f"--compensate-latency sets controller.dead_time to 0 (--latency and --actuation-latency "
+                       f"are 0), replacing --config's {given:g} s")
+        else:
+            out.append("--compensate-latency: the loop has no dead time (--latency and --actuation-latency are 0), "
+                       "so it changes nothing")
     if st.winch == "speed" and st.reel_ramp > 0.0 and st.reel_speed == 0.0:
         out.append("--reel-ramp: the reel speed is 0, so the winch stands still")
     pumping_options = [name for name, value in (("--pumping-lengths", args.pumping_lengths),
@@ -283,15 +300,21 @@ def option_warnings(args: argparse.Namespace, cfg) -> list[str]:
         out.append(f"the pumping band {st.pumping_length_low:g}:{st.pumping_length_high:g} m lies below the tether's "
                    f"start length {cfg.plant.tether.length:g} m: the first stroke reels in to "
                    f"{st.pumping_length_low:g} m")
-    if args.move_reference:
+    plan = dict(cfg.controller).get("reference_moves", "") if st.controller != "none" else ""
+    if plan:  # from --move-reference or the --config file
         from kite_controller.controller import parse_reference_moves
 
-        late = [entry for entry, (t, _, _) in zip(",".join(args.move_reference).replace(",", " ").split(),
-                                                 parse_reference_moves(",".join(args.move_reference)))
-                if t >= st.duration]
+        # T counts from the first set's stamp (0); the last set released within the run is
+        # stamped duration − latency
+        last = st.duration - cfg.sensors.latency
+        late = [entry for entry, (t, _, _) in zip(plan.replace(",", " ").split(), parse_reference_moves(plan))
+                if t > last]
         if late:
-            out.append(f"--move-reference {' '.join(late)}: due after the run ends (--duration {st.duration:g} s), "
-                       "not flown")
+            out.append(f"reference move {' '.join(late)}: due after the last set the run answers "
+                       f"(t = {last:g} s: --duration {st.duration:g} − latency {cfg.sensors.latency:g}), not flown")
+    if st.cycles and st.controller == "none":
+        out.append("--cycles needs a controller (it counts the controller's figure eights): open loop, the run "
+                   "lasts --duration")
     return out
 
 
@@ -303,7 +326,7 @@ def result_notes(summary: dict, cfg) -> list[str]:
         notes.append("J is undefined: the run ended before the first full figure eight was completed (settling, "
                      "settle_s) or right at it, so J of (5.2) has no window; fly longer (--duration)")
     wanted = cfg.settings.cycles
-    if completed and wanted and (summary.get("cycles") or 0.0) < wanted:
+    if completed and wanted and cfg.settings.controller != "none" and (summary.get("cycles") or 0.0) < wanted:
         notes.append(f"--cycles {wanted:g} not reached: --duration ended the run after "
                      f"{summary.get('cycles') or 0.0:.3g} figure eights past settling")
     return notes
@@ -343,6 +366,10 @@ def _main(argv: list[str] | None) -> int:
     for line in option_warnings(args, cfg):
         print(f"kite-fly: warning: {line}", file=sys.stderr)
     out = args.out or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+    in_runs = out.resolve().parent == Path("runs").resolve()  # runs/latest follows it
+    if in_runs and out.name == "latest":
+        print("kite-fly: --out runs/latest is the link to the newest run; choose another --out", file=sys.stderr)
+        return 2
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:  # a file in the way, no permission, ...
@@ -369,8 +396,8 @@ def _main(argv: list[str] | None) -> int:
                   file=sys.stderr)
             return 130
     summary.pop("_loop", None)
-    if args.out is None or out.parent == Path("runs"):
-        _point_latest(out)
+    if in_runs:
+        _point_latest(out.resolve())
     if args.json:
         print(json.dumps(summary, sort_keys=True))
     else:
