@@ -31,7 +31,7 @@ This script flies, in-process, 300 ↔ 400 m from t = 30 s for 750 s (three cycl
   to 40-50° and, at a measured distance |r| or at reel-out, back to 30°; calm, and σ = 1.2
   seeds 1-10 for four of the settings.
 
-    .venv/bin/python scripts/pumping_cycle.py   # ~6 min on 2 cores
+    .venv/bin/python scripts/pumping_cycle.py   # 5-7 min on 2 cores
     # writes docs/results/pumping_cycle.json and docs/figures/pumping_cycle.png
     .venv/bin/python scripts/pumping_cycle.py --reduced --figures-dir /tmp/f --results-dir /tmp/r
     # 300 <-> 310 m for 150 s, a few runs of each kind (the tests)

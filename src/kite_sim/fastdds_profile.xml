@@ -13,9 +13,35 @@
   preempting the publishing thread). 20 ms: one wake-up per 20 ms per reader. Samples are
   still resent when a reader NACKs them (after the next heartbeat); only a NACK arriving
   within 20 ms of the original send is ignored, as it would be in flight anyway.
+
+  Participant discovery (thirteenth session): the node processes start one after another
+  over ~1 s (imports, the plant's compiled kernels). With Fast DDS's default of 5 initial
+  announcements 100 ms apart, then one every 3 s, a participant that missed another's first
+  announcements waited for the next periodic one, and the graph took 5.3-5.7 s to come up in
+  a 5-s run. 20 announcements 50 ms apart, then one a second: 3.2-4.3 s (docs/performance.md).
+  Discovery traffic only; the lease duration (20 s) and every QoS stay as they were.
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
+    <participant profile_name="kitetrack_participant" is_default_profile="true">
+      <rtps>
+        <builtin>
+          <discovery_config>
+            <initialAnnouncements>
+              <count>20</count>
+              <period>
+                <sec>0</sec>
+                <nanosec>50000000</nanosec>
+              </period>
+            </initialAnnouncements>
+            <leaseAnnouncement>
+              <sec>1</sec>
+              <nanosec>0</nanosec>
+            </leaseAnnouncement>
+          </discovery_config>
+        </builtin>
+      </rtps>
+    </participant>
     <data_writer profile_name="kitetrack_writer" is_default_profile="true">
       <times>
         <nackSupressionDuration>
