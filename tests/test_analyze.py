@@ -34,6 +34,8 @@ def test_bag_alone_reproduces_the_run_summary(run):
     assert 0.5 * summary["mean_tracking_error"] < summary["mean_cross_track_error"] <= summary["mean_tracking_error"]
     # 401 samples in [0, 40] s; the last two are still in the 130 ms FIFO when the run ends
     assert again["measurements"] == summary["measurements"] == 399
+    # the sim time of the run from its truth samples, as kite-fly reports it (not 39.8 s of answers)
+    assert again["duration_s"] == summary["duration_s"] == 40.0 and again["duration_source"] == "sim/truth"
 
 
 def test_a_bare_bag_without_config_gets_the_same_figures(run, tmp_path):

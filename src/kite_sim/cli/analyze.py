@@ -83,9 +83,13 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None) -> dict[str, 
     summary["config"] = str(cfg_path) if cfg_path else None
     summary["message_counts"] = {k: int(v) for k, v in sorted(contents.counts.items())}
     summary.update(_latencies(contents))
-    if record.stamp_ns:
+    if record.truth_time:  # a simulated run: its sim time, as kite-fly reports it
+        summary["duration_s"] = float(record.truth_time[-1])
+        summary["duration_source"] = "sim/truth"
+    elif record.stamp_ns:
         t = np.array(record.stamp_ns) * 1e-9
         summary["duration_s"] = float(t[-1] - t[0])
+        summary["duration_source"] = "sets answered"
     summary["measurement_sets_recorded"] = len(contents.positions)
     if not record.stamp_ns and contents.positions:
         # a bag of measurements only (e.g. from hardware, before a controller flew): the path
@@ -95,6 +99,7 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None) -> dict[str, 
         stamps = sorted(contents.positions)
         t = np.array(stamps) * 1e-9
         summary["duration_s"] = float(t[-1] - t[0])
+        summary["duration_source"] = "sets recorded"
         record = RunRecord()
         record.stamp_ns = stamps
         record.gamma = [contents.positions[s][1] / np.linalg.norm(contents.positions[s][1]) for s in stamps]
@@ -119,7 +124,8 @@ def _table(summary: dict[str, Any]) -> str:
     rows = [("bag", summary.get("bag")), ("complete (indexed)", summary.get("bag_complete")),
             ("measurement sets recorded", summary.get("measurement_sets_recorded")),
             ("measurement sets answered", summary.get("measurements")),
-            ("first to last set answered [s]" if summary.get("measurements") else "first to last set recorded [s]",
+            ({"sim/truth": "duration (sim time) [s]", "sets answered": "first to last set answered [s]",
+              "sets recorded": "first to last set recorded [s]"}.get(summary.get("duration_source"), "duration [s]"),
              summary.get("duration_s")),
             ("settled at [s]", summary.get("settle_s")), ("figure eights after settling", summary.get("cycles")),
             ("mean tracking error J", summary.get("mean_tracking_error")),
