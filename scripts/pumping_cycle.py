@@ -28,7 +28,7 @@ This script flies, in-process, 300 ↔ 400 m from t = 30 s for 750 s (three cycl
 * the figure eight moved up the wind window for reel-in (the thesis' "higher-level control
   system" coordinating winch and trajectory, tried here as this script's outer loop, not a
   runner feature): at each start of a reel-in ``move_reference`` carries the start point up
-  to 40-50° and, at a measured distance |r| or at reel-out, back to 30°; calm, and σ = 1.2
+  to 40-50° and, at a distance |r| (the plant's) or at reel-out, back to 30°; calm, and σ = 1.2
   seeds 1-10 for four of the settings.
 
     .venv/bin/python scripts/pumping_cycle.py   # 5-7 min on 2 cores
@@ -70,8 +70,9 @@ def fly(case: dict, seed: int = 0, turbulence: bool = False, series: bool = Fals
         reel_in_elevation_deg: float | None = None, return_distance: float = 0.0, slew_rate: float = 0.01) -> dict:
     """One run. With ``reel_in_elevation_deg``: this script's outer loop moves the figure eight
     up to that elevation when the winch begins a reel-in, and back to ``elevation_deg`` when the
-    measured distance |r| to the kite falls to ``return_distance`` [m] or reel-out begins,
-    whichever is first, at ``slew_rate`` [rad/s] (``move_reference``; not a runner feature)."""
+    distance |r| to the kite (the plant's; the sensors here are ideal) falls to
+    ``return_distance`` [m] or reel-out begins, whichever is first, at ``slew_rate`` [rad/s]
+    (``move_reference``; not a runner feature)."""
     from kite_sim.runner import ClosedLoop, SimulationConfig
 
     d = {"simulation": {"duration": DURATION_S, "seed": seed, **DEFAULTS, **case},
