@@ -170,20 +170,21 @@ def diagnostics_from_bag(contents: BagContents) -> dict[str, dict[str, Any]]:
     from kite_msgs_py.diagnostics import status_to_dict
 
     out: dict[str, dict[str, Any]] = {}
+    started: set[str] = set()  # names that have reported something other than STALE
     order = {"OK": 0, "WARN": 1, "STALE": 2, "ERROR": 3}
     for _, arr in contents.diagnostics:
         for st in arr.status:
             d = status_to_dict(st)
-            prev = out.get(d["name"])
-            if prev is not None and prev["started"] is False and d["name"] in START_UP_STALE:  # only STALE so far
-                prev = {**prev, "worst": d["level"]}
-            worst = d["level"] if prev is None or order.get(d["level"], 0) > order.get(prev["worst"], 0) else prev["worst"]
-            warn = (prev["warn_reports"] if prev else 0) + (d["level"] == "WARN")
-            err = (prev["error_reports"] if prev else 0) + (d["level"] == "ERROR")
-            started = (prev is not None and prev["started"]) or d["level"] != "STALE"
-            out[d["name"]] = {**d, "worst": worst, "warn_reports": warn, "error_reports": err, "started": started}
-    for d in out.values():
-        del d["started"]
+            name, level = d["name"], d["level"]
+            prev = out.get(name)
+            # the worst so far, unless it is only this node's start-up STALE
+            before = prev["worst"] if prev is not None and (name in started or name not in START_UP_STALE) else None
+            worst = level if before is None or order.get(level, 0) > order.get(before, 0) else before
+            warn = (prev["warn_reports"] if prev else 0) + (level == "WARN")
+            err = (prev["error_reports"] if prev else 0) + (level == "ERROR")
+            if level != "STALE":
+                started.add(name)
+            out[name] = {**d, "worst": worst, "warn_reports": warn, "error_reports": err}
     return out
 
 

@@ -175,11 +175,9 @@ def build_config(args: argparse.Namespace):
             extra = {"dead_time": cfg.sensors.latency + cfg.settings.actuation_latency, "dead_time_source": "fixed"}
         cfg = _with_controller(cfg, **extra)
     if args.reference_elevation is not None:
-        from kite_controller.controller import TrackingConfig
-
-        meta = {f.name: f.metadata for f in dataclasses.fields(TrackingConfig)}["reference_elevation"]
+        lo, hi = _elevation_bounds()
         # compared in the config's radians, said in the option's degrees (nan fails too)
-        if not meta["ge"] <= math.radians(args.reference_elevation) < meta["lt"]:
+        if not lo <= math.radians(args.reference_elevation) < hi:
             raise ConfigError(f"--reference-elevation = {args.reference_elevation!r} is out of range: must be "
                               f"{_elevation_range_deg()}")
         cfg = _with_controller(cfg, reference_elevation=math.radians(args.reference_elevation))
@@ -201,13 +199,18 @@ def build_config(args: argparse.Namespace):
     return cfg
 
 
-def _elevation_range_deg() -> str:
-    """``controller.reference_elevation``'s range in degrees, with its exact bounds in rad."""
+def _elevation_bounds() -> tuple[float, float]:
+    """``controller.reference_elevation``'s bounds [rad]: >= the first, < the second."""
     from kite_controller.controller import TrackingConfig
 
     meta = {f.name: f.metadata for f in dataclasses.fields(TrackingConfig)}["reference_elevation"]
-    return (f">= {math.degrees(meta['ge']):.6g} and < {math.degrees(meta['lt']):.6g} [deg] "
-            f"({meta['ge']:g} to {meta['lt']:g} rad)")
+    return meta["ge"], meta["lt"]
+
+
+def _elevation_range_deg() -> str:
+    """``controller.reference_elevation``'s range in degrees, with its exact bounds in rad."""
+    lo, hi = _elevation_bounds()
+    return f">= {math.degrees(lo):.6g} and < {math.degrees(hi):.6g} [deg] ({lo:g} to {hi:g} rad)"
 
 
 def _pair(option: str, text: str, form: str) -> tuple[float, float]:
@@ -226,7 +229,7 @@ def _with_controller(cfg, **fields):
     return cfg.replace(controller={**dict(cfg.controller), **fields})
 
 
-def _print_summary(summary: dict, out: Path | None, cfg=None) -> None:
+def _print_summary(summary: dict, out: Path | None, cfg) -> None:
     keys = ("status",)
     if summary.get("status") != "completed":
         keys += ("status_reason",)
@@ -238,21 +241,21 @@ def _print_summary(summary: dict, out: Path | None, cfg=None) -> None:
     keys += ("steering_max_abs", "stale_commands", "realtime_factor")
     if "pumping_cycles" in summary:  # a run that reeled
         keys += ("tether_length_end_m", "winch_energy_out_J", "winch_energy_in_J")
-        if cfg is not None and cfg.settings.winch == "pumping":
+        if cfg.settings.winch == "pumping":
             keys += ("pumping_cycles", "pumping_mean_power_W")
     shown = {k: summary.get(k) for k in keys}
-    if cfg is not None:  # settings that change the run but have no figure of their own above
-        law = dict(cfg.controller)
-        if law.get("supervisor", "none") != "none":
-            shown["supervisor"] = law["supervisor"]
-        if law.get("dead_time"):
-            shown["dead_time"] = law["dead_time"]
-        if law.get("dead_time_source", "fixed") != "fixed":
-            shown["dead_time_source"] = law["dead_time_source"]
-        if cfg.sensors.dropout_probability:
-            shown["dropout_probability"] = cfg.sensors.dropout_probability
-        if cfg.settings.winch != "speed":
-            shown["winch"] = cfg.settings.winch
+    # settings that change the run but have no figure of their own above
+    law = dict(cfg.controller)
+    if law.get("supervisor", "none") != "none":
+        shown["supervisor"] = law["supervisor"]
+    if law.get("dead_time"):
+        shown["dead_time"] = law["dead_time"]
+    if law.get("dead_time_source", "fixed") != "fixed":
+        shown["dead_time_source"] = law["dead_time_source"]
+    if cfg.sensors.dropout_probability:
+        shown["dropout_probability"] = cfg.sensors.dropout_probability
+    if cfg.settings.winch != "speed":
+        shown["winch"] = cfg.settings.winch
     print("kite-fly summary")
     for k, v in shown.items():
         if isinstance(v, float):
