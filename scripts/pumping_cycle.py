@@ -29,9 +29,12 @@ This script flies, in-process, 300 ↔ 400 m from t = 30 s for 750 s (three cycl
   system" coordinating winch and trajectory, tried here as this script's outer loop, not a
   runner feature): at each start of a reel-in ``move_reference`` carries the start point up
   to 40-50° and, at a distance |r| (the plant's) or at reel-out, back to 30°; calm, and σ = 1.2
-  seeds 1-10 for four of the settings.
+  seeds 1-10 for four of the settings;
+* the reel-in powering the kite up again while its airspeed is below 10 m/s
+  (``simulation.pumping_min_airspeed``), with the figure eight at 30° and moved up to 40° (also
+  brought back when a recovery starts): calm, σ = 1.2 seeds 1-30, and seeds 11-30 without it.
 
-    .venv/bin/python scripts/pumping_cycle.py   # 5-7 min on 2 cores
+    .venv/bin/python scripts/pumping_cycle.py   # 10-12 min on 2 cores
     # writes docs/results/pumping_cycle.json and docs/figures/pumping_cycle.png
     .venv/bin/python scripts/pumping_cycle.py --reduced --figures-dir /tmp/f --results-dir /tmp/r
     # 300 <-> 310 m for 150 s, a few runs of each kind (the tests)
@@ -71,7 +74,8 @@ def fly(case: dict, seed: int = 0, turbulence: bool = False, series: bool = Fals
     """One run. With ``reel_in_elevation_deg``: this script's outer loop moves the figure eight
     up to that elevation when the winch begins a reel-in, and back to ``elevation_deg`` when the
     distance |r| to the kite (the plant's; the sensors here are ideal) falls to
-    ``return_distance`` [m] or reel-out begins, whichever is first, at ``slew_rate`` [rad/s]
+    ``return_distance`` [m] or reel-out begins or the winch begins to power the kite up for its
+    airspeed (``simulation.pumping_min_airspeed``), whichever is first, at ``slew_rate`` [rad/s]
     (``move_reference``; not a runner feature)."""
     from kite_sim.runner import ClosedLoop, SimulationConfig
 
@@ -101,7 +105,7 @@ def fly(case: dict, seed: int = 0, turbulence: bool = False, series: bool = Fals
         "pumping_mean_power_W": s.get("pumping_mean_power_W"),
         "winch_energy_out_J": s.get("winch_energy_out_J"), "winch_energy_in_J": s.get("winch_energy_in_J"),
         "J": s.get("mean_tracking_error"), "J_cross_track": s.get("mean_cross_track_error"),
-        "max_error": s.get("max_tracking_error"),
+        "max_error": s.get("max_tracking_error"), "pumping_reel_in_recoveries": s.get("pumping_reel_in_recoveries"),
         "J_reel_out": float(err[out_win].mean()) if out_win.any() else None,
         "J_reel_in": float(err[in_win].mean()) if in_win.any() else None,
         # once pumping (at reel_start the kite is at the lap's peak force of constant-length
@@ -123,8 +127,9 @@ def fly(case: dict, seed: int = 0, turbulence: bool = False, series: bool = Fals
 
 def _fly_moving_up(cl, up: float, home: float, return_distance: float) -> None:
     """Fly ``cl`` to its end, moving its figure eight to elevation ``up`` [rad] at each start of
-    a reel-in and back ``home`` at |r| <= ``return_distance`` [m] or at reel-out, after the
-    sample of each 0.1-s instant (the controller's next set flies the move)."""
+    a reel-in and back ``home`` at |r| <= ``return_distance`` [m], at reel-out, or when the
+    winch powers the kite up for its airspeed, after the sample of each 0.1-s instant (the
+    controller's next set flies the move)."""
     phase, raised, k = None, False, 0
     while cl.running:
         k += 1
@@ -133,7 +138,8 @@ def _fly_moving_up(cl, up: float, home: float, return_distance: float) -> None:
         if now == "in" and phase != "in":
             cl.controller.move_reference(elevation=up)
             raised = True
-        elif raised and (now != "in" or float(np.linalg.norm(cl.record.truth_position[-1])) <= return_distance):
+        elif raised and (now != "in" or cl.winch.recovering
+                         or float(np.linalg.norm(cl.record.truth_position[-1])) <= return_distance):
             cl.controller.move_reference(elevation=home)
             raised = False
         phase = now
@@ -157,6 +163,14 @@ LOW = [(el, band, 0) for el in (20.0, 25.0) for band in BANDS] + [(20.0, {}, see
 UP = [(40.0, 330.0, 0.02, -0.2), (45.0, 335.0, 0.02, -0.2), (45.0, 350.0, 0.02, -0.2), (45.0, 0.0, 0.01, -0.2),
       (45.0, 0.0, 0.02, -0.2), (50.0, 0.0, 0.01, -0.2), (45.0, 335.0, 0.02, -0.15)]
 UP_GUSTY = [UP[0], UP[1], UP[3], UP[6]]
+#: a reel-in powers the kite up again below this airspeed [m/s] (simulation.pumping_min_airspeed; chosen
+#: on SEEDS from 8, 10 and 12 in a scratch grid of a first version that stopped the drum), and the seeds
+#: never used for choosing it
+RECOVER_AIRSPEED = 10.0
+HOLDOUT = list(range(11, 31))
+#: (label, reel-in elevation [deg] or None, return distance [m], minimum airspeed [m/s], seeds; 0: calm)
+RECOVER = [(label, up, 330.0, v, seeds) for label, up in (("30 deg, not moved", None), ("40 deg, back at 330 m", 40.0))
+           for v, seeds in ((RECOVER_AIRSPEED, [0, *SEEDS, *HOLDOUT]), (0.0, HOLDOUT))]
 
 
 def _runs() -> dict[str, list[dict]]:
@@ -173,11 +187,18 @@ def _runs() -> dict[str, list[dict]]:
         "reel_in_up": [{"case": {"pumping_power_in": power}, "seed": seed, "turbulence": seed > 0,
                         "reel_in_elevation_deg": el, "return_distance": back, "slew_rate": rate}
                        for seeds, ups in (([0], UP), (SEEDS, UP_GUSTY)) for el, back, rate, power in ups for seed in seeds],
+        "airspeed_recovery": [{"case": {"pumping_min_airspeed": v}, "seed": seed, "turbulence": seed > 0,
+                           "reel_in_elevation_deg": up, "return_distance": back, "slew_rate": 0.02, "label": label}
+                          for label, up, back, v, seeds in RECOVER for seed in seeds],
     }
 
 
 def _fly(kwargs: dict) -> dict:
+    kwargs = dict(kwargs)
+    label = kwargs.pop("label", None)
     result = fly(**kwargs)
+    if label is not None:
+        result["label"] = label
     if kwargs.get("reel_in_elevation_deg") is not None:
         result.update({k: kwargs[k] for k in ("reel_in_elevation_deg", "return_distance", "slew_rate")})
     return result
@@ -201,6 +222,28 @@ def _up_summary(up: list[dict]) -> list[dict]:
                      "runs": len(rs), "crashed": sum(r["status"] != "completed" for r in rs),
                      "cycles": sum(r["pumping_cycles"] or 0 for r in rs),
                      "pumping_mean_power_W": float(np.mean(powers)) if powers else None,
+                     "J_reel_in": float(np.mean([r["J_reel_in"] for r in rs if r["J_reel_in"] is not None])),
+                     "max_error": max(r["max_error"] for r in rs)})
+    return rows
+
+
+def _recovery_summary(runs: list[dict]) -> list[dict]:
+    """Per (label, minimum airspeed, seeds: calm, 1-10 or 11-30): runs, crashes, runs whose
+    largest error went over 0.3 (the figure eight lost for a while), recoveries, the mean cycle
+    power [W] and J over the runs that completed, the mean reel-in J, the largest error."""
+    def group(r: dict) -> str:
+        return "calm" if not r["turbulence"] else ("1-10" if r["seed"] in SEEDS else "11-30")
+
+    rows = []
+    for label, v, seeds in dict.fromkeys((r["label"], r["case"]["pumping_min_airspeed"], group(r)) for r in runs):
+        rs = [r for r in runs if (r["label"], r["case"]["pumping_min_airspeed"], group(r)) == (label, v, seeds)]
+        ok = [r for r in rs if r["status"] == "completed"]
+        powers = [r["pumping_mean_power_W"] for r in ok if r["pumping_mean_power_W"] is not None]
+        rows.append({"label": label, "pumping_min_airspeed": v, "seeds": seeds, "runs": len(rs),
+                     "crashed": len(rs) - len(ok), "over_0_3": sum(r["max_error"] > 0.3 for r in rs),
+                     "recoveries": sum(r["pumping_reel_in_recoveries"] or 0 for r in rs),
+                     "pumping_mean_power_W": float(np.mean(powers)) if powers else None,
+                     "J": float(np.mean([r["J"] for r in ok])) if ok else None,
                      "J_reel_in": float(np.mean([r["J_reel_in"] for r in rs if r["J_reel_in"] is not None])),
                      "max_error": max(r["max_error"] for r in rs)})
     return rows
@@ -236,12 +279,13 @@ def _figure(run: dict) -> str:
 def _reduce() -> None:
     """The reduced setting: a 10 m stroke for 150 s and a few runs of each kind. Module
     globals, set before the pool forks its workers, which read them."""
-    global DURATION_S, GRID, SEEDS, LOW, CONSTANT, UP, UP_GUSTY
+    global DURATION_S, GRID, SEEDS, LOW, CONSTANT, UP, UP_GUSTY, RECOVER
     DURATION_S = 150.0
     DEFAULTS["pumping_length_high"] = 310.0
     GRID, SEEDS = GRID[:2], SEEDS[:2]
     LOW, CONSTANT = LOW[:1] + LOW[4:5], CONSTANT[:1] + CONSTANT[6:7]
     UP, UP_GUSTY = [(40.0, 305.0, 0.02, -0.2)], []
+    RECOVER = [("40 deg, back at 305 m", 40.0, 305.0, 20.0, [0])]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -259,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
     groups = _runs()
     with process_pool(args.jobs) as pool:  # one map: no group waits for the last run of the one before
         flown = iter(pool.map(_fly, [run for runs in groups.values() for run in runs]))
-    calm, gusty, alternative, low, constant, up = ([next(flown) for _ in runs] for runs in groups.values())
+    calm, gusty, alternative, low, constant, up, recovery = ([next(flown) for _ in runs] for runs in groups.values())
     default = fly({}, series=True)
     out = {
         "command": "scripts/pumping_cycle.py" + (" --reduced" if args.reduced else ""), "duration_s": DURATION_S,
@@ -279,6 +323,8 @@ def main(argv: list[str] | None = None) -> int:
                                         for k in ("pumping_mean_power_W", "J", "J_reel_out", "J_reel_in", "max_error")},
         "reel_in_up": up,
         "reel_in_up_summary": _up_summary(up),
+        "airspeed_recovery": recovery,
+        "airspeed_recovery_summary": _recovery_summary(recovery),
         "figure": _figure(default),
         "wall_s": time.perf_counter() - t0,
     }
@@ -287,7 +333,7 @@ def main(argv: list[str] | None = None) -> int:
     for r in [out["calm_default"], *calm]:
         print(json.dumps({k: r[k] for k in ("case", "status", "pumping_cycles", "pumping_mean_power_W", "J_reel_out",
                                             "J_reel_in", "max_error", "max_ground_force_N", "mean_reel_out_speed")}))
-    for r in out["reel_in_up_summary"]:
+    for r in out["reel_in_up_summary"] + out["airspeed_recovery_summary"]:
         print(json.dumps(r))
     for r in [*gusty, *alternative, *low, *constant]:
         print(json.dumps({k: r[k] for k in ("elevation_deg", "case", "seed", "status", "pumping_cycles",

@@ -73,3 +73,5 @@ def test_pumping_cycle_script_runs_reduced(tmp_path):
     assert [r["seed"] for r in data["sigma_1_2"]] == [1, 2] and len(data["calm_grid"]) == 2
     assert len(data["elevation_calm"]) == len(data["elevation_20_sigma_1_2"]) == 1
     assert len(data["constant_reel_out"]) == 2
+    row, = data["airspeed_recovery_summary"]  # the figure eight moved up; the reel-in recovers below 20 m/s
+    assert row["runs"] == 1 and row["recoveries"] == data["airspeed_recovery"][0]["pumping_reel_in_recoveries"] >= 1

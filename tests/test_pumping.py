@@ -169,3 +169,62 @@ def test_a_reel_out_power_not_above_the_reel_in_one_is_kept_for_reel_in():
         assert power == -0.3
         speeds.append(speed)
     assert winch.phase == "in" and speeds[-1] == -2.0  # accelerating at 0.2 m/s per sample to the full speed
+
+
+def test_a_reel_in_powers_the_kite_up_while_its_airspeed_is_below_the_minimum():
+    """pumping_min_airspeed 10 m/s, margin 2 m/s: a reel-in sample below 10 m/s begins a
+    recovery (one count): the power setting moves back up at 0.01 rad per sample while the
+    drum reels in on at the full 2 m/s, through 11.9 m/s; at 12 m/s it depowers again and
+    reels in at 2 m/s × the share of the depowering done (within 0.2 m/s per sample). Reel-out
+    ignores the airspeed, and a recovery ends at the change of phase."""
+    winch = Winch(RunSettings(**PUMPING, pumping_min_airspeed=10.0), SensorSuite(SensorConfig()))
+    t = S
+    speed, power = winch.pumping_after_sample(t, 3.0, 2000.0, 300.5, 0.01, airspeed=5.0)
+    assert winch.phase == "out" and not winch.recovering and winch.recoveries == 0 and (speed, power) == (0.0, 0.01)
+    t += S // 10
+    speed, power = winch.pumping_after_sample(t, 3.0, 2000.0, 301.0, power, airspeed=20.0)
+    for _ in range(30):  # fully depowered, reeling in at 2 m/s
+        t += S // 10
+        speed, power = winch.pumping_after_sample(t, 3.0, 500.0, 300.9, power, airspeed=20.0)
+    assert (speed, power) == (-2.0, -0.2) and winch.recoveries == 0
+    speeds, powers = [], []
+    for airspeed in (9.9, 11.0, 11.9, 10.0, 11.9):
+        t += S // 10
+        speed, power = winch.pumping_after_sample(t, 3.0, 500.0, 300.9, power, airspeed=airspeed)
+        speeds.append(speed)
+        powers.append(power)
+        assert winch.recovering and winch.recoveries == 1
+    assert speeds == [-2.0] * 5
+    assert powers == pytest.approx([-0.19, -0.18, -0.17, -0.16, -0.15], abs=1e-12)
+    t += S // 10
+    speed, power = winch.pumping_after_sample(t, 3.0, 500.0, 300.9, power, airspeed=12.0)
+    assert not winch.recovering and power == pytest.approx(-0.16, abs=1e-12)
+    # it wants -2 × (0.01 + 0.16)/0.21 = -1.62 m/s and gets there within 0.2 m/s per sample
+    assert speed == pytest.approx(-1.8, abs=1e-12)
+    t += S // 10
+    winch.pumping_after_sample(t, 3.0, 500.0, 300.9, power, airspeed=9.0)
+    assert winch.recovering and winch.recoveries == 2
+    t += S // 10
+    winch.pumping_after_sample(t, 3.0, 500.0, 300.0, power, airspeed=9.0)
+    assert winch.phase == "out" and not winch.recovering and winch.recoveries == 2
+
+
+def test_the_airspeed_recovery_is_off_by_default_and_a_run_counts_its_recoveries():
+    """With the default pumping_min_airspeed 0 no airspeed starts a recovery; with the minimum
+    above every airspeed flown a run recovers from its first reel-in sample on, so the kite
+    is never depowered (the power setting stays the reel-out one) while the drum reels in."""
+    assert RunSettings().pumping_min_airspeed == 0.0
+    winch = Winch(RunSettings(**PUMPING), SensorSuite(SensorConfig()))
+    winch.pumping_after_sample(S, 3.0, 2000.0, 301.0, 0.01, airspeed=0.0)
+    assert winch.phase == "in" and not winch.recovering
+    d = {"simulation": {**PUMPING, "duration": 8.0, "pumping_min_airspeed": 100.0, "pumping_airspeed_margin": 0.0},
+         "plant": {"tether": {"length": 300.5}}}
+    cl = ClosedLoop(SimulationConfig.from_dict(d))
+    powers, k = [], 0
+    while cl.running:
+        k += 1
+        cl.advance_to(k * S // 10)
+        powers.append(cl.plant.power_setting)
+    s = cl.summary()
+    assert s["status"] == "completed" and s["pumping_reel_in_recoveries"] == cl.winch.reel_ins >= 1
+    assert set(powers) == {0.01} and min(cl.record.truth_reel_speed) < -1.5  # reeling in, towards 2 m/s

@@ -213,15 +213,16 @@ def test_pumping_winch_flies_on_the_ros_graph_as_in_process(tmp_path):
     """--winch pumping: the plant node runs the cycle (reel speed and power setting, from each
     sample's force and tether length) through the same runner.Winch as ClosedLoop, the
     operator's power setting giving way to it, so the bags agree value for value and the
-    summaries' energies, taken from each bag's sim/truth, exactly."""
+    summaries' energies, taken from each bag's sim/truth, exactly. The reel-in recovers for
+    the airspeed (``--reel-in-min-airspeed``, from the sample's apparent wind) on both."""
     opts = ("--winch", "pumping", "--reel-speed", "3", "--reel-start", "1", "--duration", "10",
-            "--pumping-lengths", "300:301")
+            "--pumping-lengths", "300:301", "--reel-in-min-airspeed", "18")
     ref, ros, b = fly_both_transports(tmp_path, *opts)
     power = [truth_value(values, "power_setting") for _, values in b[topics.SIM_TRUTH]]
     assert min(power) < -0.1 and power[0] == 0.01  # it depowered to reel in
-    assert ref["pumping_cycles"] >= 1
+    assert ref["pumping_cycles"] >= 1 and ref["pumping_reel_in_recoveries"] >= 1
     for key in ("tether_length_end_m", "winch_energy_out_J", "winch_energy_in_J", "pumping_cycles",
-                "pumping_mean_power_W"):
+                "pumping_mean_power_W", "pumping_reel_in_recoveries"):
         assert ros[key] == ref[key], key
 
 

@@ -92,6 +92,14 @@ class RunSettings(Config):
                                         "plant's, or the operator's, power setting)")
     pumping_power_rate: float = param(0.1, gt=0.0, le=10.0, unit="rad/s",
                                       doc="pumping winch: largest change of the power setting per second")
+    pumping_min_airspeed: float = param(0.0, ge=0.0, le=100.0, unit="m/s",
+                                        doc="pumping winch: while reeling in, power the kite up again when its "
+                                            "airspeed at a sample falls below this, reeling in on at "
+                                            "pumping_reel_in_speed, until it is pumping_airspeed_margin above "
+                                            "(0: never)")
+    pumping_airspeed_margin: float = param(2.0, ge=0.0, le=100.0, unit="m/s",
+                                           doc="pumping winch: a recovery for pumping_min_airspeed ends once the "
+                                               "airspeed is this much above it")
     seed: int = param(0, ge=0, doc="seeds turbulence (seed) and sensor noise (runner.sensor_seed(seed))")
     cycles: float = param(0.0, ge=0.0, doc="stop after this many figure eights past settling (0: run `duration`)")
     initial_speed: float = param(20.0, ge=0.0, le=100.0, unit="m/s",
@@ -357,6 +365,13 @@ class Winch:
       ``pumping_reel_in_speed`` × the share of that depowering done (so the kite is not
       reeled in powered, which multiplies the line force), until ℓ ≤ ``pumping_length_low``;
       then it powers up again and reels out. Speed changes obey ``winch_max_acceleration``.
+      With ``pumping_min_airspeed`` > 0 a reel-in **recovers** when the kite's airspeed at a
+      sample falls below it: the power setting moves back towards the reel-out one at
+      ``pumping_power_rate`` while the drum reels in on at ``pumping_reel_in_speed`` (the
+      reel-in adds to the apparent wind; stopping the drum, tried first, lost the figure
+      eight more often), until the airspeed is ``pumping_airspeed_margin`` above the
+      minimum; then it depowers again, the reel-in speed scaled as before. Depowered in a
+      lull, the kite otherwise slows until gravity beats the steering.
       The trajectory controller is not told: it flies its figure eight throughout, and the
       power setting is this ground station's (the operator's is ignored from reel_start on).
     """
@@ -374,6 +389,10 @@ class Winch:
         self.reel_in_speed = settings.pumping_reel_in_speed
         self.power_in = settings.pumping_power_in
         self.power_step = settings.pumping_power_rate / sensors.config.rate  # [rad] per sample
+        self.min_airspeed = settings.pumping_min_airspeed
+        self.resume_airspeed = settings.pumping_min_airspeed + settings.pumping_airspeed_margin
+        self.recovering = False  #: pumping: a reel-in is powering the kite up for its airspeed
+        self.recoveries = 0  #: pumping: recoveries begun
         #: pumping: None before reel_start, then "out" or "in"
         self.phase: str | None = None
         self.power_out: float | None = None  #: pumping: the power setting of reel-out [rad]
@@ -429,10 +448,11 @@ class Winch:
         return self._accelerate(want)
 
     def pumping_after_sample(self, now_ns: int, target: float, ground_force: float, tether_length: float,
-                             power_setting: float) -> tuple[float, float]:
+                             power_setting: float, airspeed: float = math.inf) -> tuple[float, float]:
         """Pumping mode: (reel speed [m/s], power setting [rad]) from the sample at ``now_ns``
-        on, given the ground force [N], the tether length [m] measured there and the power
-        setting the kite flies at it."""
+        on, given the ground force [N], the tether length [m] measured there, the power
+        setting the kite flies at it and the kite's airspeed [m/s] there (for
+        ``pumping_min_airspeed``)."""
         if now_ns < self.schedule.start_ns:
             return self._accelerate(0.0), power_setting
         if self.phase is None:
@@ -446,11 +466,20 @@ class Winch:
             self.reel_ins += 1
         elif self.phase == "in" and tether_length <= low:
             self.phase = "out"
-        goal = min(self.power_in, self.power_out) if self.phase == "in" else self.power_out
+        if self.phase != "in":
+            self.recovering = False
+        elif not self.recovering and airspeed < self.min_airspeed:
+            self.recovering = True
+            self.recoveries += 1
+        elif self.recovering and airspeed >= self.resume_airspeed:
+            self.recovering = False
+        goal = min(self.power_in, self.power_out) if self.phase == "in" and not self.recovering else self.power_out
         change = goal - power_setting
         self.power = goal if abs(change) <= self.power_step else power_setting + math.copysign(self.power_step, change)
         if self.phase == "out":
             want = self._tension_speed(max(target, 0.0), ground_force)
+        elif self.recovering:
+            want = -self.reel_in_speed
         else:
             span = self.power_out - self.power_in
             done = 1.0 if span <= 0.0 else min(1.0, max(0.0, (self.power_out - self.power) / span))
@@ -471,7 +500,8 @@ class Winch:
             return
         force = float(np.linalg.norm(sample.ground_force))
         if self.mode == "pumping":
-            reel, power = self.pumping_after_sample(now_ns, target, force, sample.tether_length, plant.power_setting)
+            reel, power = self.pumping_after_sample(now_ns, target, force, sample.tether_length, plant.power_setting,
+                                                    float(np.linalg.norm(sample.apparent_wind)))
             if power != plant.power_setting:
                 plant.set_controls(power_setting=power)
         else:
@@ -877,6 +907,8 @@ class ClosedLoop:
             "plant_steps": self.plant.stats.steps,
         }
         result.update(reeling_summary(self.record, cfg.settings))
+        if cfg.settings.winch == "pumping":
+            result["pumping_reel_in_recoveries"] = self.winch.recoveries
         if self.controller is not None:
             result.update(
                 tracking_summary(

@@ -109,6 +109,11 @@ def make_parser() -> argparse.ArgumentParser:
                    help=f"pumping winch: power setting while reeling in, {run('pumping_power_in')}, below the "
                         "reel-out one (plant.kite.power_setting, 0.01: lower is depowered; "
                         "simulation.pumping_power_in; default -0.2)")
+    p.add_argument("--reel-in-min-airspeed", type=float, metavar="M_S",
+                   help=f"pumping winch: while reeling in, power the kite up again (reeling in on) once its "
+                        f"airspeed is below this, {run('pumping_min_airspeed')}, until it is "
+                        "simulation.pumping_airspeed_margin (2 m/s) above (simulation.pumping_min_airspeed; "
+                        "default 0: never)")
     p.add_argument("--reel-ramp", type=float, metavar="S",
                    help="speed winch: it reaches --reel-speed this long after --reel-start, in equal steps at the "
                         f"samples, {run('reel_ramp')} (default 0: a step)")
@@ -137,7 +142,7 @@ def build_config(args: argparse.Namespace):
     for opt, field in (("duration", "duration"), ("controller", "controller"), ("actuation_latency", "actuation_latency"),
                        ("reel_speed", "reel_speed"), ("reel_start", "reel_start"), ("reel_ramp", "reel_ramp"),
                        ("winch", "winch"), ("reel_in_speed", "pumping_reel_in_speed"),
-                       ("power_in", "pumping_power_in"),
+                       ("power_in", "pumping_power_in"), ("reel_in_min_airspeed", "pumping_min_airspeed"),
                        ("seed", "seed"), ("cycles", "cycles")):
         value = getattr(args, opt)
         if value is not None:
@@ -243,6 +248,8 @@ def _print_summary(summary: dict, out: Path | None, cfg) -> None:
         keys += ("tether_length_end_m", "winch_energy_out_J", "winch_energy_in_J")
         if cfg.settings.winch == "pumping":
             keys += ("pumping_cycles", "pumping_mean_power_W")
+            if cfg.settings.pumping_min_airspeed > 0.0:
+                keys += ("pumping_reel_in_recoveries",)
     shown = {k: summary.get(k) for k in keys}
     # settings that change the run but have no figure of their own above
     law = dict(cfg.controller)
@@ -289,7 +296,9 @@ def option_warnings(args: argparse.Namespace, cfg) -> list[str]:
         out.append("--reel-ramp: the reel speed is 0, so the winch stands still")
     pumping_options = [name for name, value in (("--pumping-lengths", args.pumping_lengths),
                                                 ("--reel-in-speed", args.reel_in_speed),
-                                                ("--power-in", args.power_in)) if value is not None]
+                                                ("--power-in", args.power_in),
+                                                ("--reel-in-min-airspeed", args.reel_in_min_airspeed))
+                       if value is not None]
     if pumping_options and st.winch != "pumping":
         out.append(f"{', '.join(pumping_options)}: only the pumping winch uses "
                    f"{'it' if len(pumping_options) == 1 else 'them'} (--winch pumping; this run: {st.winch})")

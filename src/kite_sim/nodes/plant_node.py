@@ -724,6 +724,8 @@ class PlantNode:
             "wall_s_by_phase": {k: v * 1e-9 for k, v in self.wall_ns.items()},
             **self.stats,
         }
+        if self.settings.winch == "pumping":
+            out["pumping_reel_in_recoveries"] = self.winch.recoveries  # as ClosedLoop.summary
         return out
 
     def _write_stats(self) -> None:
@@ -754,6 +756,8 @@ class PlantNode:
             "overridden_power_settings": s["overridden_power_settings"],
             "wind_requests": s["wind_requests"],
             "callback_errors": s["callback_errors"],
+            "winch_phase": self.winch.phase or "idle",
+            "pumping_reel_in_recoveries": self.winch.recoveries,
             "steering": self.plant.steering if self.plant is not None else 0.0,
             "plant_status": self.plant.status if self.plant is not None else "not built",
         }
