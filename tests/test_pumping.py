@@ -157,18 +157,20 @@ def test_kite_analyze_gives_the_run_s_pumping_figures_from_its_bag(tmp_path):
 def test_a_reel_out_power_not_above_the_reel_in_one_is_kept_for_reel_in():
     """An operator's reel-out power setting (ROS: not checked by the config) at or below
     pumping_power_in: the cycle notes it cannot depower and reels in at that power, at the
-    full reel-in speed, rather than power the kite up to reel in."""
-    winch = Winch(RunSettings(**PUMPING), SensorSuite(SensorConfig()), power_setting=0.01)
+    full reel-in speed, rather than power the kite up to reel in. A slow kite then has no
+    depowering to recover from: no recovery is counted."""
+    winch = Winch(RunSettings(**PUMPING, pumping_min_airspeed=10.0), SensorSuite(SensorConfig()), power_setting=0.01)
     t = S
     speed, power = winch.pumping_after_sample(t, 3.0, 5000.0, 300.0, -0.3)
     assert winch.cannot_depower and winch.power_out == -0.3
     speeds = []
     for _ in range(15):
         t += S // 10
-        speed, power = winch.pumping_after_sample(t, 3.0, 5000.0, 301.5, power)
+        speed, power = winch.pumping_after_sample(t, 3.0, 5000.0, 301.5, power, airspeed=5.0)
         assert power == -0.3
         speeds.append(speed)
     assert winch.phase == "in" and speeds[-1] == -2.0  # accelerating at 0.2 m/s per sample to the full speed
+    assert winch.recoveries == 0 and not winch.recovering
 
 
 def test_a_reel_in_powers_the_kite_up_while_its_airspeed_is_below_the_minimum():

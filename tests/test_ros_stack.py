@@ -23,6 +23,7 @@ import pytest
 
 from kite_msgs_py import topics
 from kite_msgs_py.bag import BagReader, is_complete, read_messages
+from kite_sim.bagrun import diagnostics_from_bag, read_bag
 from kite_sim.nodes import header_stamp_ns
 
 pytestmark = pytest.mark.ros
@@ -224,6 +225,10 @@ def test_pumping_winch_flies_on_the_ros_graph_as_in_process(tmp_path):
     for key in ("tether_length_end_m", "winch_energy_out_J", "winch_energy_in_J", "pumping_cycles",
                 "pumping_mean_power_W", "pumping_reel_in_recoveries"):
         assert ros[key] == ref[key], key
+    # the plant's last diagnostic counts the same recoveries
+    plant = diagnostics_from_bag(read_bag(tmp_path / "ros" / "bag"))["kitetrack/plant"]["values"]
+    assert float(plant["pumping_reel_in_recoveries"]) == ref["pumping_reel_in_recoveries"]
+    assert plant["winch_phase"] in ("out", "in", "in, recovering")
 
 
 def test_cycles_end_the_ros_run_at_the_same_instant_as_in_process(tmp_path):

@@ -468,7 +468,8 @@ class Winch:
             self.phase = "out"
         if self.phase != "in":
             self.recovering = False
-        elif not self.recovering and airspeed < self.min_airspeed:
+        elif not self.recovering and airspeed < self.min_airspeed and not self.cannot_depower:
+            # (a kite that was never depowered has nothing to recover: not counted)
             self.recovering = True
             self.recoveries += 1
         elif self.recovering and airspeed >= self.resume_airspeed:
@@ -494,8 +495,9 @@ class Winch:
 
     def set_after_sample(self, plant: KitePlant, now_ns: int, target: float, sample) -> None:
         """Tension and pumping modes: give ``plant`` the speed (and, pumping, the power setting)
-        read from ``sample`` (the load cell and the line counter at the sample), flown from it
-        on; nothing in speed mode."""
+        read from ``sample`` (the load cell and the line counter at the sample, and for
+        ``pumping_min_airspeed`` the kite's airspeed, |apparent wind|, an ideal pitot), flown
+        from it on; nothing in speed mode."""
         if not self.uses_force:
             return
         force = float(np.linalg.norm(sample.ground_force))

@@ -756,11 +756,14 @@ class PlantNode:
             "overridden_power_settings": s["overridden_power_settings"],
             "wind_requests": s["wind_requests"],
             "callback_errors": s["callback_errors"],
-            "winch_phase": self.winch.phase or "idle",
-            "pumping_reel_in_recoveries": self.winch.recoveries,
             "steering": self.plant.steering if self.plant is not None else 0.0,
             "plant_status": self.plant.status if self.plant is not None else "not built",
         }
+        if self.settings.winch == "pumping":
+            w = self.winch
+            values["winch_phase"] = ("before reel_start" if w.phase is None
+                                     else "in, recovering" if w.recovering else w.phase)
+            values["pumping_reel_in_recoveries"] = w.recoveries
         self.diag.publish(self.now_ns, self._level, self._message, values)
 
     # ------------------------------------------------------------------ polling
