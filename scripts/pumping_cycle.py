@@ -32,9 +32,10 @@ This script flies, in-process, 300 ↔ 400 m from t = 30 s for 750 s (three cycl
   seeds 1-10 for four of the settings;
 * the reel-in powering the kite up again while its airspeed is below 10 m/s
   (``simulation.pumping_min_airspeed``), with the figure eight at 30° and moved up to 40° (also
-  brought back when a recovery starts): calm, σ = 1.2 seeds 1-30, and seeds 11-30 without it.
+  brought back when a recovery starts, and in two more settings after 1.5 or 3 s at the
+  steering limit): calm, σ = 1.2 seeds 1-30, and seeds 11-30 without it.
 
-    .venv/bin/python scripts/pumping_cycle.py   # 10-12 min on 2 cores
+    .venv/bin/python scripts/pumping_cycle.py   # 13-16 min on 2 cores
     # writes docs/results/pumping_cycle.json and docs/figures/pumping_cycle.png
     .venv/bin/python scripts/pumping_cycle.py --reduced --figures-dir /tmp/f --results-dir /tmp/r
     # 300 <-> 310 m for 150 s, a few runs of each kind (the tests)
@@ -70,12 +71,14 @@ SEEDS = list(range(1, 11))
 
 
 def fly(case: dict, seed: int = 0, turbulence: bool = False, series: bool = False, elevation_deg: float = 30.0,
-        reel_in_elevation_deg: float | None = None, return_distance: float = 0.0, slew_rate: float = 0.01) -> dict:
+        reel_in_elevation_deg: float | None = None, return_distance: float = 0.0, slew_rate: float = 0.01,
+        limit_time: float | None = None) -> dict:
     """One run. With ``reel_in_elevation_deg``: this script's outer loop moves the figure eight
     up to that elevation when the winch begins a reel-in, and back to ``elevation_deg`` when the
     distance |r| to the kite (the plant's; the sensors here are ideal) falls to
     ``return_distance`` [m] or reel-out begins or the winch begins to power the kite up for its
-    airspeed (``simulation.pumping_min_airspeed``), whichever is first, at ``slew_rate`` [rad/s]
+    airspeed (``simulation.pumping_min_airspeed``) or, with ``limit_time`` [s], the steering has
+    been at its limit for that long, whichever is first, at ``slew_rate`` [rad/s]
     (``move_reference``; not a runner feature)."""
     from kite_sim.runner import ClosedLoop, SimulationConfig
 
@@ -87,7 +90,8 @@ def fly(case: dict, seed: int = 0, turbulence: bool = False, series: bool = Fals
     if reel_in_elevation_deg is None:
         cl.run()
     else:
-        _fly_moving_up(cl, math.radians(reel_in_elevation_deg), math.radians(elevation_deg), return_distance)
+        _fly_moving_up(cl, math.radians(reel_in_elevation_deg), math.radians(elevation_deg), return_distance,
+                       limit_time)
     s = cl.summary()
     rec = cl.record
     t = np.array(rec.stamp_ns) * 1e-9
@@ -125,20 +129,25 @@ def fly(case: dict, seed: int = 0, turbulence: bool = False, series: bool = Fals
     return result
 
 
-def _fly_moving_up(cl, up: float, home: float, return_distance: float) -> None:
+def _fly_moving_up(cl, up: float, home: float, return_distance: float, limit_time: float | None = None) -> None:
     """Fly ``cl`` to its end, moving its figure eight to elevation ``up`` [rad] at each start of
-    a reel-in and back ``home`` at |r| <= ``return_distance`` [m], at reel-out, or when the
-    winch powers the kite up for its airspeed, after the sample of each 0.1-s instant (the
+    a reel-in and back ``home`` at |r| <= ``return_distance`` [m], at reel-out, when the
+    winch powers the kite up for its airspeed, or (``limit_time`` [s]) once the steering has
+    been at its limit for that long, after the sample of each 0.1-s instant (the
     controller's next set flies the move)."""
-    phase, raised, k = None, False, 0
+    phase, raised, k, at_limit = None, False, 0, 0
+    limit = cl.controller.config.steering_limit
     while cl.running:
         k += 1
         cl.advance_to(k * 100_000_000)
+        steering = cl.record.steering[-1] if cl.record.steering else 0.0
+        at_limit = at_limit + 1 if abs(steering) >= limit - 1e-12 else 0  # consecutive sets at the limit
+        saturated = limit_time is not None and at_limit * 0.1 >= limit_time - 1e-9
         now = cl.winch.phase
         if now == "in" and phase != "in":
             cl.controller.move_reference(elevation=up)
             raised = True
-        elif raised and (now != "in" or cl.winch.recovering
+        elif raised and (now != "in" or cl.winch.recovering or saturated
                          or float(np.linalg.norm(cl.record.truth_position[-1])) <= return_distance):
             cl.controller.move_reference(elevation=home)
             raised = False
@@ -168,9 +177,13 @@ UP_GUSTY = [UP[0], UP[1], UP[3], UP[6]]
 #: never used for choosing it
 RECOVER_AIRSPEED = 10.0
 HOLDOUT = list(range(11, 31))
-#: (label, reel-in elevation [deg] or None, return distance [m], minimum airspeed [m/s], seeds; 0: calm)
-RECOVER = [(label, up, 330.0, v, seeds) for label, up in (("30 deg, not moved", None), ("40 deg, back at 330 m", 40.0))
-           for v, seeds in ((RECOVER_AIRSPEED, [0, *SEEDS, *HOLDOUT]), (0.0, HOLDOUT))]
+#: (label, reel-in elevation [deg] or None, return distance [m], minimum airspeed [m/s], time at the steering
+#: limit that brings the figure eight back [s] or None, seeds; 0: calm)
+RECOVER = [(label, up, 330.0, v, None, seeds)
+           for label, up in (("30 deg, not moved", None), ("40 deg, back at 330 m", 40.0))
+           for v, seeds in ((RECOVER_AIRSPEED, [0, *SEEDS, *HOLDOUT]), (0.0, HOLDOUT))] + [
+    (f"40 deg, back at 330 m or after {t:g} s at the steering limit", 40.0, 330.0, RECOVER_AIRSPEED, t,
+     [0, *SEEDS, *HOLDOUT]) for t in (1.5, 3.0)]
 
 
 def _runs() -> dict[str, list[dict]]:
@@ -188,8 +201,9 @@ def _runs() -> dict[str, list[dict]]:
                         "reel_in_elevation_deg": el, "return_distance": back, "slew_rate": rate}
                        for seeds, ups in (([0], UP), (SEEDS, UP_GUSTY)) for el, back, rate, power in ups for seed in seeds],
         "airspeed_recovery": [{"case": {"pumping_min_airspeed": v}, "seed": seed, "turbulence": seed > 0,
-                           "reel_in_elevation_deg": up, "return_distance": back, "slew_rate": 0.02, "label": label}
-                          for label, up, back, v, seeds in RECOVER for seed in seeds],
+                           "reel_in_elevation_deg": up, "return_distance": back, "slew_rate": 0.02,
+                           "limit_time": limit_time, "label": label}
+                          for label, up, back, v, limit_time, seeds in RECOVER for seed in seeds],
     }
 
 
@@ -201,6 +215,7 @@ def _fly(kwargs: dict) -> dict:
         result["label"] = label
     if kwargs.get("reel_in_elevation_deg") is not None:
         result.update({k: kwargs[k] for k in ("reel_in_elevation_deg", "return_distance", "slew_rate")})
+        result["limit_time"] = kwargs.get("limit_time")
     return result
 
 
@@ -285,7 +300,7 @@ def _reduce() -> None:
     GRID, SEEDS = GRID[:2], SEEDS[:2]
     LOW, CONSTANT = LOW[:1] + LOW[4:5], CONSTANT[:1] + CONSTANT[6:7]
     UP, UP_GUSTY = [(40.0, 305.0, 0.02, -0.2)], []
-    RECOVER = [("40 deg, back at 305 m", 40.0, 305.0, 20.0, [0])]
+    RECOVER = [("40 deg, back at 305 m", 40.0, 305.0, 20.0, None, [0])]
 
 
 def main(argv: list[str] | None = None) -> int:
