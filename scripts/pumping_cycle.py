@@ -33,9 +33,10 @@ This script flies, in-process, 300 ↔ 400 m from t = 30 s for 750 s (three cycl
 * the reel-in powering the kite up again while its airspeed is below 10 m/s
   (``simulation.pumping_min_airspeed``), with the figure eight at 30° and moved up to 40° (also
   brought back when a recovery starts, and in two more settings after 1.5 or 3 s at the
-  steering limit): calm, σ = 1.2 seeds 1-30, and seeds 11-30 without it.
+  steering limit; and with a 5-m/s margin, alone and with the 3-s rule): calm, σ = 1.2 seeds
+  1-30, and seeds 11-30 without it.
 
-    .venv/bin/python scripts/pumping_cycle.py   # 13-16 min on 2 cores
+    .venv/bin/python scripts/pumping_cycle.py   # 15-21 min on 2 cores
     # writes docs/results/pumping_cycle.json and docs/figures/pumping_cycle.png
     .venv/bin/python scripts/pumping_cycle.py --reduced --figures-dir /tmp/f --results-dir /tmp/r
     # 300 <-> 310 m for 150 s, a few runs of each kind (the tests)
@@ -177,13 +178,15 @@ UP_GUSTY = [UP[0], UP[1], UP[3], UP[6]]
 #: never used for choosing it
 RECOVER_AIRSPEED = 10.0
 HOLDOUT = list(range(11, 31))
-#: (label, reel-in elevation [deg] or None, return distance [m], minimum airspeed [m/s], time at the steering
-#: limit that brings the figure eight back [s] or None, seeds; 0: calm)
-RECOVER = [(label, up, 330.0, v, None, seeds)
+#: (label, reel-in elevation [deg] or None, return distance [m], minimum airspeed [m/s], its margin [m/s],
+#: time at the steering limit that brings the figure eight back [s] or None, seeds; 0: calm)
+RECOVER = [(label, up, 330.0, v, 2.0, None, seeds)
            for label, up in (("30 deg, not moved", None), ("40 deg, back at 330 m", 40.0))
            for v, seeds in ((RECOVER_AIRSPEED, [0, *SEEDS, *HOLDOUT]), (0.0, HOLDOUT))] + [
-    (f"40 deg, back at 330 m or after {t:g} s at the steering limit", 40.0, 330.0, RECOVER_AIRSPEED, t,
-     [0, *SEEDS, *HOLDOUT]) for t in (1.5, 3.0)]
+    (f"40 deg, back at 330 m or after {t:g} s at the steering limit", 40.0, 330.0, RECOVER_AIRSPEED, 2.0, t,
+     [0, *SEEDS, *HOLDOUT]) for t in (1.5, 3.0)] + [
+    (f"40 deg, back at 330 m{'' if t is None else f' or after {t:g} s at the steering limit'}, margin 5 m/s", 40.0,
+     330.0, RECOVER_AIRSPEED, 5.0, t, [0, *SEEDS, *HOLDOUT]) for t in (None, 3.0)]
 
 
 def _runs() -> dict[str, list[dict]]:
@@ -200,10 +203,11 @@ def _runs() -> dict[str, list[dict]]:
         "reel_in_up": [{"case": {"pumping_power_in": power}, "seed": seed, "turbulence": seed > 0,
                         "reel_in_elevation_deg": el, "return_distance": back, "slew_rate": rate}
                        for seeds, ups in (([0], UP), (SEEDS, UP_GUSTY)) for el, back, rate, power in ups for seed in seeds],
-        "airspeed_recovery": [{"case": {"pumping_min_airspeed": v}, "seed": seed, "turbulence": seed > 0,
+        "airspeed_recovery": [{"case": {"pumping_min_airspeed": v, "pumping_airspeed_margin": margin}, "seed": seed,
+                               "turbulence": seed > 0,
                            "reel_in_elevation_deg": up, "return_distance": back, "slew_rate": 0.02,
                            "limit_time": limit_time, "label": label}
-                          for label, up, back, v, limit_time, seeds in RECOVER for seed in seeds],
+                          for label, up, back, v, margin, limit_time, seeds in RECOVER for seed in seeds],
     }
 
 
@@ -254,7 +258,8 @@ def _recovery_summary(runs: list[dict]) -> list[dict]:
         rs = [r for r in runs if (r["label"], r["case"]["pumping_min_airspeed"], group(r)) == (label, v, seeds)]
         ok = [r for r in rs if r["status"] == "completed"]
         powers = [r["pumping_mean_power_W"] for r in ok if r["pumping_mean_power_W"] is not None]
-        rows.append({"label": label, "pumping_min_airspeed": v, "seeds": seeds, "runs": len(rs),
+        rows.append({"label": label, "pumping_min_airspeed": v,
+                     "pumping_airspeed_margin": rs[0]["case"].get("pumping_airspeed_margin"), "seeds": seeds, "runs": len(rs),
                      "crashed": len(rs) - len(ok), "over_0_3": sum(r["max_error"] > 0.3 for r in rs),
                      "recoveries": sum(r["pumping_reel_in_recoveries"] or 0 for r in rs),
                      "pumping_mean_power_W": float(np.mean(powers)) if powers else None,
@@ -300,7 +305,7 @@ def _reduce() -> None:
     GRID, SEEDS = GRID[:2], SEEDS[:2]
     LOW, CONSTANT = LOW[:1] + LOW[4:5], CONSTANT[:1] + CONSTANT[6:7]
     UP, UP_GUSTY = [(40.0, 305.0, 0.02, -0.2)], []
-    RECOVER = [("40 deg, back at 305 m", 40.0, 305.0, 20.0, None, [0])]
+    RECOVER = [("40 deg, back at 305 m", 40.0, 305.0, 20.0, 2.0, None, [0])]
 
 
 def main(argv: list[str] | None = None) -> int:
