@@ -202,12 +202,12 @@ def _runs() -> dict[str, list[dict]]:
         "constant_reel_out": constant,
         "reel_in_up": [{"case": {"pumping_power_in": power}, "seed": seed, "turbulence": seed > 0,
                         "reel_in_elevation_deg": el, "return_distance": back, "slew_rate": rate}
-                       for seeds, ups in (([0], UP), (SEEDS, UP_GUSTY)) for el, back, rate, power in ups for seed in seeds],
+                       for seeds, ups in (([0], UP), (SEEDS, UP_GUSTY)) for el, back, rate, power in ups
+                       for seed in seeds],
         "airspeed_recovery": [{"case": {"pumping_min_airspeed": v, "pumping_airspeed_margin": margin}, "seed": seed,
-                               "turbulence": seed > 0,
-                           "reel_in_elevation_deg": up, "return_distance": back, "slew_rate": 0.02,
-                           "limit_time": limit_time, "label": label}
-                          for label, up, back, v, margin, limit_time, seeds in RECOVER for seed in seeds],
+                               "turbulence": seed > 0, "reel_in_elevation_deg": up, "return_distance": back,
+                               "slew_rate": 0.02, "limit_time": limit_time, "label": label}
+                              for label, up, back, v, margin, limit_time, seeds in RECOVER for seed in seeds],
     }
 
 
@@ -218,8 +218,8 @@ def _fly(kwargs: dict) -> dict:
     if label is not None:
         result["label"] = label
     if kwargs.get("reel_in_elevation_deg") is not None:
-        result.update({k: kwargs[k] for k in ("reel_in_elevation_deg", "return_distance", "slew_rate")})
-        result["limit_time"] = kwargs.get("limit_time")
+        result.update({k: kwargs.get(k)
+                       for k in ("reel_in_elevation_deg", "return_distance", "slew_rate", "limit_time")})
     return result
 
 
@@ -259,7 +259,8 @@ def _recovery_summary(runs: list[dict]) -> list[dict]:
         ok = [r for r in rs if r["status"] == "completed"]
         powers = [r["pumping_mean_power_W"] for r in ok if r["pumping_mean_power_W"] is not None]
         rows.append({"label": label, "pumping_min_airspeed": v,
-                     "pumping_airspeed_margin": rs[0]["case"].get("pumping_airspeed_margin"), "seeds": seeds, "runs": len(rs),
+                     "pumping_airspeed_margin": rs[0]["case"].get("pumping_airspeed_margin"), "seeds": seeds,
+                     "runs": len(rs),
                      "crashed": len(rs) - len(ok), "over_0_3": sum(r["max_error"] > 0.3 for r in rs),
                      "recoveries": sum(r["pumping_reel_in_recoveries"] or 0 for r in rs),
                      "pumping_mean_power_W": float(np.mean(powers)) if powers else None,

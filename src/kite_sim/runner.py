@@ -487,6 +487,10 @@ class Winch:
             want = -self.reel_in_speed * done
         return self._accelerate(want), self.power
 
+    def summary(self) -> dict[str, int]:
+        """The winch's part of a run summary, both transports': the pumping winch's recoveries."""
+        return {"pumping_reel_in_recoveries": self.recoveries} if self.mode == "pumping" else {}
+
     def set_for_instant(self, plant: KitePlant, now_ns: int, target: float) -> None:
         """Give ``plant`` the reel speed of the instant ``now_ns`` (before its sample)."""
         reel = self.speed(now_ns, target)
@@ -909,8 +913,7 @@ class ClosedLoop:
             "plant_steps": self.plant.stats.steps,
         }
         result.update(reeling_summary(self.record, cfg.settings))
-        if cfg.settings.winch == "pumping":
-            result["pumping_reel_in_recoveries"] = self.winch.recoveries
+        result.update(self.winch.summary())
         if self.controller is not None:
             result.update(
                 tracking_summary(

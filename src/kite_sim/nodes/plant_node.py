@@ -723,9 +723,8 @@ class PlantNode:
             "command_latency_ms_max": float(lat.max()) if lat.size else None,
             "wall_s_by_phase": {k: v * 1e-9 for k, v in self.wall_ns.items()},
             **self.stats,
+            **self.winch.summary(),  # as ClosedLoop.summary
         }
-        if self.settings.winch == "pumping":
-            out["pumping_reel_in_recoveries"] = self.winch.recoveries  # as ClosedLoop.summary
         return out
 
     def _write_stats(self) -> None:
