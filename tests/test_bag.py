@@ -44,7 +44,7 @@ def sample_message(topic, k):
     if topic == topics.TRACKING:
         return c.tracking_to_msg(t, {n: k + i / 7 for i, n in enumerate(topics.TRACKING_NAMES)})
     if topic == topics.SIM_TRUTH:
-        return c.scalars_to_msg(t, topics.SIM_TRUTH_NAMES, [100.0 + k, 3e3, 20, 0.5 * k, 0.01])
+        return c.scalars_to_msg(t, topics.SIM_TRUTH_NAMES, [100.0 + k, 3e3, 20, 0.5 * k, 0.01, float(k % 2)])
     if topic == topics.DIAGNOSTICS:
         return diagnostics.array(t, [diagnostics.status("controller", k % 4, f"k={k}", {"sets": k})])
     if topic == topics.CLOCK:

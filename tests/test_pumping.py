@@ -140,18 +140,46 @@ def test_pumping_cycles_keep_the_kite_tracking_and_their_energy_is_the_bags():
 
 def test_kite_analyze_gives_the_run_s_pumping_figures_from_its_bag(tmp_path):
     """The bag alone (its sim/truth and the run's config) gives the figures the run
-    reported, and kite-analyze's table shows them."""
+    reported, and kite-analyze's table shows them; the recoveries of a reel-in below 18 m/s
+    are counted from sim/truth's winch_recovering, as many as the winch began, with or
+    without the run's config."""
+    import shutil
+
     from kite_sim.cli.analyze import _table, analyze
     from kite_sim.rundir import run_to_directory
 
-    cfg = SimulationConfig.from_dict({"simulation": {**PUMPING, "duration": 10.0}})
+    cfg = SimulationConfig.from_dict({"simulation": {**PUMPING, "duration": 10.0, "pumping_min_airspeed": 18.0}})
     summary = run_to_directory(cfg, tmp_path / "run", plots=False)
-    summary.pop("_loop")
+    loop = summary.pop("_loop")
     again = analyze(tmp_path / "run")
     assert summary["pumping_cycles"] >= 1
-    for key in ("winch_energy_out_J", "winch_energy_in_J", "pumping_cycles", "pumping_mean_power_W"):
+    assert summary["pumping_reel_in_recoveries"] == loop.winch.recoveries >= 1
+    for key in ("winch_energy_out_J", "winch_energy_in_J", "pumping_cycles", "pumping_mean_power_W",
+                "pumping_reel_in_recoveries"):
         assert again[key] == summary[key], key
     assert f"pumping cycles                   {summary['pumping_cycles']}" in _table(again)
+    assert f"reel-in airspeed recoveries      {loop.winch.recoveries}" in _table(again)
+    shutil.copytree(tmp_path / "run" / "bag", tmp_path / "bare")
+    assert analyze(tmp_path / "bare")["pumping_reel_in_recoveries"] == loop.winch.recoveries
+
+
+def test_recoveries_are_the_rises_of_the_recorded_flag():
+    """recovery_count: rises of winch_recovering, a first sample set counting; None for an
+    empty record or one recorded before the flag existed (NaN); a run that recovered at no
+    sample, summarised without its config, reports no count."""
+    from kite_sim.analysis import recovery_count
+    from kite_sim.runner import RunRecord, reeling_summary
+
+    assert recovery_count([0, 1, 1, 0, 0, 1, 0, 1]) == 3
+    assert recovery_count([1, 1, 0]) == 1 and recovery_count([0.0, 0.0]) == 0
+    assert recovery_count([]) is None and recovery_count([0.0, float("nan")]) is None
+    rec = RunRecord()
+    for k, speed in enumerate((0.0, 1.0, -1.0)):
+        rec.add_truth(0.1 * k, {"tether_length": 300.0, "ground_force": 1e3, "reel_speed": speed, "winch_recovering": 0.0})
+    assert "pumping_reel_in_recoveries" not in reeling_summary(rec)
+    assert reeling_summary(rec, RunSettings(**PUMPING))["pumping_reel_in_recoveries"] == 0
+    rec.truth_recovering[-1] = 1.0
+    assert reeling_summary(rec)["pumping_reel_in_recoveries"] == 1
 
 
 def test_a_reel_out_power_not_above_the_reel_in_one_is_kept_for_reel_in():

@@ -224,6 +224,7 @@ SIM_TRUTH_NAMES: tuple[str, ...] = (
     "node_count",  # number of tether nodes [-]
     "reel_speed",  # the winch's reel speed at the sample, reel-out positive [m/s]
     "power_setting",  # the power setting θ_p flown from the sample on [rad] (the pumping winch changes it)
+    "winch_recovering",  # 1 while a pumping reel-in powers the kite up for its airspeed (from the sample on), else 0 [-]
 )
 
 #: Body-frame control derivatives estimated by the controller, one B-spline network each.

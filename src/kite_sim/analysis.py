@@ -176,6 +176,19 @@ def pumping_cycle_starts(reel_speed, tether_length=None, cycle_start_length: flo
     return starts
 
 
+def recovery_count(recovering) -> int | None:
+    """Recoveries begun, from the ``winch_recovering`` flag of each truth sample (1 while the
+    pumping winch powers the kite up for its airspeed, else 0): its rises, a run's first
+    sample counting as one if set. None if a sample lacks the flag (NaN: a bag recorded
+    before the name existed). A recovery lasts at least one sample (it ends at a later one),
+    so this equals the winch's own count."""
+    flags = np.asarray(recovering, dtype=float)
+    if flags.size == 0 or not np.all(np.isfinite(flags)):
+        return None
+    on = flags > 0.5
+    return int(on[0]) + int(np.count_nonzero(on[1:] & ~on[:-1]))
+
+
 def winch_summary(times, ground_force, reel_speed, tether_length=None, cycle_start_length: float | None = None
                   ) -> dict[str, Any]:
     """Energy through the winch, and the pumping cycles, from the plant's truth samples.

@@ -488,7 +488,8 @@ class Winch:
         return self._accelerate(want), self.power
 
     def summary(self) -> dict[str, int]:
-        """The winch's part of a run summary, both transports': the pumping winch's recoveries."""
+        """The pumping winch's recoveries, for kite-plant's statistics (run summaries count
+        them from ``sim/truth``'s ``winch_recovering``, :func:`reeling_summary`)."""
         return {"pumping_reel_in_recoveries": self.recoveries} if self.mode == "pumping" else {}
 
     def set_for_instant(self, plant: KitePlant, now_ns: int, target: float) -> None:
@@ -554,12 +555,13 @@ class CycleCounter:
                 and self.last - self.first >= (1.0 + self.cycles) * self.length)
 
 
-def sim_truth_values(sample, reel_speed: float, power_setting: float) -> list[float]:
+def sim_truth_values(sample, reel_speed: float, power_setting: float, recovering: bool = False) -> list[float]:
     """The ``sim/truth`` scalars of one plant sample, in ``topics.SIM_TRUTH_NAMES`` order
-    (both transports record them through this one function); ``reel_speed`` [m/s] and
-    ``power_setting`` [rad] are the winch's and the kite's from the sample on."""
+    (both transports record them through this one function); ``reel_speed`` [m/s],
+    ``power_setting`` [rad] and ``recovering`` (:attr:`Winch.recovering`) are the winch's and
+    the kite's from the sample on."""
     return [sample.tether_length, float(np.linalg.norm(sample.ground_force)), float(sample.node_count),
-            float(reel_speed), float(power_setting)]
+            float(reel_speed), float(power_setting), 1.0 if recovering else 0.0]
 
 
 @dataclasses.dataclass
@@ -579,6 +581,8 @@ class RunRecord:
     truth_position: list[np.ndarray] = dataclasses.field(default_factory=list)
     truth_ground_force: list[float] = dataclasses.field(default_factory=list)  #: [N], per truth sample
     truth_reel_speed: list[float] = dataclasses.field(default_factory=list)  #: [m/s], flown from the sample on
+    #: 1 while the pumping winch recovers the airspeed, else 0 (NaN: a bag recorded before the name)
+    truth_recovering: list[float] = dataclasses.field(default_factory=list)
 
     def add_truth(self, time_s: float, values: Mapping[str, float]) -> None:
         """One ``sim/truth`` sample at ``time_s`` [s], its scalars by ``topics.SIM_TRUTH_NAMES``
@@ -587,20 +591,29 @@ class RunRecord:
         self.tether_length.append(values.get("tether_length", math.nan))
         self.truth_ground_force.append(values.get("ground_force", math.nan))
         self.truth_reel_speed.append(values.get("reel_speed", 0.0))
+        self.truth_recovering.append(values.get("winch_recovering", math.nan))
 
 
 def reeling_summary(record: RunRecord, settings: RunSettings | None = None) -> dict[str, Any]:
     """The winch's energies and pumping cycles of a run that reeled
-    (:func:`kite_sim.analysis.winch_summary` of its truth samples); {} for one that did not.
-    Both transports' summaries use it, in-process from the run, ROS from the bag; ``settings``
-    (the run's) tell a pumping run's first stroke from the band's start."""
-    from kite_sim.analysis import winch_summary
+    (:func:`kite_sim.analysis.winch_summary` of its truth samples; {} for one that did not),
+    and a pumping run's ``pumping_reel_in_recoveries``
+    (:func:`kite_sim.analysis.recovery_count`; without ``settings`` only if there were any).
+    Both transports' summaries use it, in-process from the run, ROS from the bag, as
+    ``kite-analyze`` does; ``settings`` (the run's) tell a pumping run's first stroke from the
+    band's start."""
+    from kite_sim.analysis import recovery_count, winch_summary
 
-    if not any(record.truth_reel_speed):
-        return {}
-    start = settings.pumping_length_low if settings is not None and settings.winch == "pumping" else None
-    return winch_summary(record.truth_time, record.truth_ground_force, record.truth_reel_speed,
-                         record.tether_length if start is not None else None, start)
+    out: dict[str, Any] = {}
+    pumping = settings is not None and settings.winch == "pumping"
+    if any(record.truth_reel_speed):
+        start = settings.pumping_length_low if pumping else None
+        out = winch_summary(record.truth_time, record.truth_ground_force, record.truth_reel_speed,
+                            record.tether_length if start is not None else None, start)
+    recoveries = recovery_count(record.truth_recovering)
+    if recoveries is not None and (pumping or (settings is None and recoveries)):
+        out["pumping_reel_in_recoveries"] = recoveries
+    return out
 
 
 class ClosedLoop:
@@ -769,7 +782,7 @@ class ClosedLoop:
             sample = self.plant.sample()
             self.winch.set_after_sample(self.plant, now, self.config.settings.reel_speed, sample)
             self.sensors.take(sample, stamp_ns=now)
-            truth = sim_truth_values(sample, self.plant.reel_speed, self.plant.power_setting)
+            truth = sim_truth_values(sample, self.plant.reel_speed, self.plant.power_setting, self.winch.recovering)
             self.record.add_truth(now * 1e-9, dict(zip(topics.SIM_TRUTH_NAMES, truth)))
             self.record.truth_position.append(sample.position)
             self._emit_truth(now, sample, truth)
@@ -913,7 +926,6 @@ class ClosedLoop:
             "plant_steps": self.plant.stats.steps,
         }
         result.update(reeling_summary(self.record, cfg.settings))
-        result.update(self.winch.summary())
         if self.controller is not None:
             result.update(
                 tracking_summary(

@@ -142,6 +142,8 @@ def _table(summary: dict[str, Any]) -> str:
                  ("winch energy in [J]", summary.get("winch_energy_in_J")),
                  ("pumping cycles", summary.get("pumping_cycles")),
                  ("mean cycle power [W]", summary.get("pumping_mean_power_W"))]
+    if "pumping_reel_in_recoveries" in summary:  # sim/truth's winch_recovering (a pumping run)
+        rows.append(("reel-in airspeed recoveries", summary["pumping_reel_in_recoveries"]))
     for key, label in (("measurement_latency_ms", "set released after stamp [ms]"),
                        ("command_latency_ms", "answer sent after stamp [ms]")):
         if key in summary:

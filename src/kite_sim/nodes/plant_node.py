@@ -553,7 +553,8 @@ class PlantNode:
         # sim/truth goes out once the ack is in (the plant waits for the controller then, and
         # the sensors have the CPU now); still after this instant's /clock, before the next
         self._truth = (cv.cdr_scalars(now, topics.SIM_TRUTH_NAMES,
-                                      sim_truth_values(s, self.plant.reel_speed, self.plant.power_setting))
+                                      sim_truth_values(s, self.plant.reel_speed, self.plant.power_setting,
+                                                       self.winch.recovering))
                        if sampled else None)
         if sampled and self._pub_tether is not None:
             self._tether = cv.cdr_path(now, np.vstack((np.zeros((1, 3)), self.plant.positions)))
@@ -723,7 +724,7 @@ class PlantNode:
             "command_latency_ms_max": float(lat.max()) if lat.size else None,
             "wall_s_by_phase": {k: v * 1e-9 for k, v in self.wall_ns.items()},
             **self.stats,
-            **self.winch.summary(),  # as ClosedLoop.summary
+            **self.winch.summary(),  # the winch's count (summaries take it from sim/truth)
         }
         return out
 
