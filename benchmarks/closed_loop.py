@@ -1,14 +1,17 @@
-"""Closed-loop benchmark (issue 4): thesis defaults, adaptive law, 120 s simulated, in-process.
+"""Closed-loop benchmark (issue 4): thesis plant defaults, adaptive law, 120 s simulated, in-process.
 
-Plant (25-element chain), 6 m/s wind, ideal 10 Hz sensors and the adaptive controller with
-its defaults, stepped by ``kite_sim.runner.ClosedLoop`` (no recorder, no plots). A short
+Plant (25-element chain) with the thesis' defaults, 6 m/s wind, ideal 10 Hz sensors and the
+adaptive controller as the runner flies it by default (kitetrack's tuned profile,
+docs/controller.md), stepped by ``kite_sim.runner.ClosedLoop`` (no recorder, no plots). A short
 warm-up run compiles the JIT code and builds the cached reference table first; then one
-120 s run is timed per repeat (the best is reported).
+120 s run is timed per repeat (the best is reported), and as many with the controller at the
+thesis' values (``THESIS_VALUES``: no preview, interpolated estimator error).
 
 * ``realtime_factor`` = simulated seconds / wall seconds of the whole loop (target ≥ 200 on
-  one core);
+  one core); ``thesis_values_realtime_factor`` the same at the thesis' values;
 * ``controller_step_us`` = median wall time of one ``controller.update()`` [µs] over all
   repeats (target ≤ 500 µs); ``controller_step_us_p99`` its 99th percentile;
+  ``thesis_values_controller_step_us`` the median at the thesis' values;
 * ``reference_lookup_us`` = one ``FigureEight.evaluate`` [µs], best of 5 × 2000 calls (the
   controller makes ~10 per update; it was a timed unit test before, target ≤ 20 µs).
 
@@ -30,13 +33,15 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from _machine import machine  # noqa: E402  (benchmarks/_machine.py)
+from kite_controller.adaptive import THESIS_VALUES  # noqa: E402
 from kite_sim.runner import ClosedLoop, SimulationConfig  # noqa: E402
 
 SIMULATED_S = 120.0
 
 
-def run(duration: float) -> tuple[ClosedLoop, float]:
-    cfg = SimulationConfig.from_dict({"simulation": {"duration": duration, "controller": "adaptive"}})
+def run(duration: float, controller: dict | None = None) -> tuple[ClosedLoop, float]:
+    cfg = SimulationConfig.from_dict({"simulation": {"duration": duration, "controller": "adaptive"},
+                                      "controller": dict(controller or {})})
     start = time.perf_counter()
     loop = ClosedLoop(cfg)
     loop.run()
@@ -62,6 +67,11 @@ def main() -> None:
               flush=True)
     best = min(walls)
     ref = loop.controller.reference
+    thesis_walls, thesis_steps = [], []
+    for _ in range(max(1, args.repeats)):
+        thesis_loop, wall = run(SIMULATED_S, THESIS_VALUES)
+        thesis_walls.append(wall)
+        thesis_steps.extend(thesis_loop.controller_wall_s)
     lookup = min(timeit.repeat(lambda: ref.evaluate(0.77), number=2000, repeat=5)) / 2000
     result = {
         "benchmark": "closed_loop",
@@ -71,6 +81,9 @@ def main() -> None:
         "controller_step_us": float(np.median(steps) * 1e6),
         "controller_step_us_p99": float(np.percentile(steps, 99) * 1e6),
         "reference_lookup_us": lookup * 1e6,
+        "thesis_values_realtime_factor": SIMULATED_S / min(thesis_walls),
+        "thesis_values_controller_step_us": float(np.median(thesis_steps) * 1e6),
+        "thesis_values_mean_tracking_error": thesis_loop.summary()["mean_tracking_error"],
         "controller_updates": len(steps) // max(1, args.repeats),
         "plant_steps": summary["plant_steps"],
         "mean_tracking_error": summary["mean_tracking_error"],

@@ -167,28 +167,32 @@ def _save(name: str, data: dict) -> None:
 
 # ----------------------------------------------------------------------------- experiments
 def exp_calm(pool) -> dict:
-    from kite_controller.adaptive import THESIS_VALUES
+    from kite_controller.adaptive import PRINTED_LAW_VALUES, THESIS_VALUES
 
-    runs = pool.map(fly, [_config(), _config(ctrl=THESIS_VALUES)])
+    runs = pool.map(fly, [_config(), _config(ctrl=THESIS_VALUES), _config(ctrl=PRINTED_LAW_VALUES)])
     _plot_trajectory(runs[0], FIG / "fig5_2_trajectory.png", "No turbulence, adaptive law (defaults), 120 s")
-    _plot_steering([("adaptive (defaults)", runs[0]), ("thesis as printed", runs[1])], FIG / "fig5_4_steering.png",
+    _plot_steering([("adaptive (defaults)", runs[0]), ("thesis' values", runs[1])], FIG / "fig5_4_steering.png",
                    "Steering, no turbulence")
-    out = {"adaptive": runs[0]["summary"], "adaptive_thesis_as_printed": runs[1]["summary"],
-           "thesis_values": THESIS_VALUES}
+    out = {"adaptive": runs[0]["summary"], "adaptive_thesis_values": runs[1]["summary"],
+           "adaptive_printed_law": runs[2]["summary"], "thesis_values": THESIS_VALUES,
+           "printed_law_values": PRINTED_LAW_VALUES}
     _save("calm", out)
     return out
 
 
 def exp_turbulence(pool) -> dict:
-    from kite_controller.adaptive import THESIS_VALUES
+    from kite_controller.adaptive import PRINTED_LAW_VALUES, THESIS_VALUES
 
-    variants = {"adaptive": dict(), "adaptive_thesis_as_printed": dict(ctrl=THESIS_VALUES), "pi": dict(controller="pi")}
+    variants = {"adaptive": dict(), "adaptive_thesis_values": dict(ctrl=THESIS_VALUES),
+                "adaptive_printed_law": dict(ctrl=PRINTED_LAW_VALUES), "pi": dict(controller="pi")}
     out: dict = {"sigma": 1.2, "correlation_rate": 1.0, "duration_s": DURATION, "seeds": SEEDS}
     for name, kw in variants.items():
         res = pool.map(fly_summary, [_config(seed=s, turbulence=True, **kw) for s in SEEDS])
         J = [r["mean_tracking_error"] if r["status"] == "completed" else None for r in res]
         ok = [j for j in J if j is not None]
+        xt = [r["mean_cross_track_error"] for r in res if r["status"] == "completed"]
         out[name] = {"J": J, "J_mean": float(np.mean(ok)) if ok else None, "J_max": max(ok) if ok else None,
+                     "cross_track_J_mean": float(np.mean(xt)) if xt else None,
                      "completed": sum(r["status"] == "completed" for r in res),
                      "max_tracking_error": max(r["max_tracking_error"] or 0.0 for r in res),
                      "steering_at_limit_fraction_mean": float(np.mean([r["steering_at_limit_fraction"] or 0.0 for r in res]))}
@@ -197,7 +201,7 @@ def exp_turbulence(pool) -> dict:
     J = [r["mean_tracking_error"] for r in res]
     out["adaptive_limit_0.02"] = {"J": J, "J_mean": float(np.mean(J)), "note": "diagnostic only: steering_limit 0.02"}
     def draw(ax):
-        for name in ("adaptive", "adaptive_thesis_as_printed", "pi"):
+        for name in ("adaptive", "adaptive_thesis_values", "adaptive_printed_law", "pi"):
             ax.semilogy(SEEDS, [j if j is not None else np.nan for j in out[name]["J"]], "o-",
                         label=f"{name} (mean {out[name]['J_mean']:.4f})")
         ax.axhline(0.005, color="r", ls=":", label="thesis bound 0.005")

@@ -16,7 +16,7 @@ from scipy.integrate import solve_ivp
 from kite_controller import (AdaptiveController, AdaptiveControllerConfig, ControllerOutput, PIControllerConfig,
                              make_controller)
 from kite_controller import geometry as geo
-from kite_controller.adaptive import DEFAULT_CY, THESIS_VALUES, TUNED_VALUES, WeightEstimator, control_increment, sensitivities
+from kite_controller.adaptive import DEFAULT_CY, PRINTED_LAW_VALUES, THESIS_VALUES, TUNED_VALUES, WeightEstimator, control_increment, sensitivities
 from kite_controller.bspline import UniformBSpline
 from kite_msgs_py.config import ConfigError
 from kite_msgs_py.frames import quaternion_from_matrix
@@ -83,8 +83,9 @@ def fly_toy(controller, duration=60.0, start=None, rate=10.0, cy=DEFAULT_CY, mas
 # ----------------------------------------------------------------------------- config / API
 def test_config_defaults_are_the_thesis_values():
     """Defaults are the thesis' (and the contract's) values plus the sign-projection guard
-    (deviation 14), which "thesis as printed" turns off; the tuned profile changes only the
-    fields it names (docs/controller.md, deviations 10-12 and 15)."""
+    (deviation 14), which "the thesis' values" turn off; the tuned profile changes only the
+    fields it names (docs/controller.md, deviations 10-12 and 15); "the law as printed" also
+    switches off the s_c feedback, the reference lead and tan w (deviations 5, 6, 2)."""
     assert THESIS_VALUES == {"I": 0.1, "kite_mass": 20.0, "estimator_error": "interpolated",
                              "preview_horizon": 0.0, "sign_projection": False}
     assert TUNED_VALUES == {"I": 2.0, "estimator_error": "end", "preview_horizon": 2.0}
@@ -98,6 +99,9 @@ def test_config_defaults_are_the_thesis_values():
     assert (c.kite_mass, c.kite_area, c.air_density) == (20.0, 11.0, 1.225)
     assert dataclasses.replace(d, **THESIS_VALUES) == c
     assert (c.steering_limit, c.steering_rate_limit, c.rate) == (0.015, 0.05, 10.0)
+    printed = AdaptiveControllerConfig(**PRINTED_LAW_VALUES)
+    assert dataclasses.replace(c, path_length_gain=0.0, reference_lead=0.0, sphere_term="thesis") == printed
+    assert (c.path_length_gain, c.reference_lead, c.sphere_term) == (1.0, 0.5, "exact")
     assert (c.reference_azimuth, c.reference_elevation) == (0.0, pytest.approx(math.radians(30)))
     assert (c.spline_order, c.spline_knots, c.remedy, c.adaptation_delay) == (3, 21, "modified_dead_zone", 10.0)
     assert c.initial_cy == pytest.approx(6.3025, abs=1e-4) and c.initial_cx == c.initial_cz == 0.0

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kite_controller.adaptive import THESIS_VALUES
+from kite_controller.adaptive import PRINTED_LAW_VALUES, THESIS_VALUES
 from kite_controller.reference import FigureEight
 from kite_sim.runner import ClosedLoop, SimulationConfig
 
@@ -51,11 +51,17 @@ def test_calm_steering_within_limits(calm):
     assert np.max(np.abs(np.diff(u) / np.diff(t))) <= RATE * (1 + 1e-9)
 
 
-def test_deviations_improve_on_the_thesis_as_printed(calm):
+def test_deviations_improve_on_the_thesis_values_and_on_the_law_as_printed(calm):
+    """The tuned profile beats the thesis' values (deviations 10-12, 14, 15), and these beat the
+    law as printed (deviation 5, the s_c feedback, above all), also in the distance to the
+    curve itself, which no re-indexing of s_c can lower."""
     _, s = calm
     _, thesis = fly(ctrl=THESIS_VALUES)
-    assert thesis["status"] == "completed"
-    assert thesis["mean_tracking_error"] > 3.0 * s["mean_tracking_error"]  # measured 0.0108 vs 0.0018
+    _, printed = fly(ctrl=PRINTED_LAW_VALUES)
+    assert thesis["status"] == printed["status"] == "completed"
+    assert thesis["mean_tracking_error"] > 3.0 * s["mean_tracking_error"]  # measured 0.0108 vs 0.0019
+    assert printed["mean_tracking_error"] > 3.0 * thesis["mean_tracking_error"]  # measured 0.0418
+    assert printed["mean_cross_track_error"] > 2.0 * thesis["mean_cross_track_error"]  # measured 0.031 vs 0.010
 
 
 def test_turbulent_adaptive_beats_pi_on_the_same_seed():

@@ -41,6 +41,7 @@ __all__ = [
     "DEAD_TIME_STEP_NS",
     "REMEDIES",
     "THESIS_VALUES",
+    "PRINTED_LAW_VALUES",
     "TUNED_VALUES",
     "AdaptiveControllerConfig",
     "AdaptiveController",
@@ -58,12 +59,23 @@ DEAD_TIME_STEP_NS = 5_000_000
 #: Drift remedies of §5.5 (``modified_dead_zone`` is the thesis' choice).
 REMEDIES = ("none", "dead_zone", "projection", "sigma_modification", "e_modification", "modified_dead_zone")
 
-#: "The thesis as printed": ``AdaptiveControllerConfig(**THESIS_VALUES)``. The defaults are the
+#: "The thesis' values": ``AdaptiveControllerConfig(**THESIS_VALUES)``. The defaults are the
 #: thesis' (§5.3) and the interface contract's values plus one guard the thesis does not have
 #: (``sign_projection``, docs/controller.md deviation 14); this dict turns the guard off and names
 #: the fields kitetrack's tuned profile changes (or fills in: ``kite_mass``), at their thesis values.
+#: It keeps kitetrack's reading of the law (docs/controller.md, deviations 1–9), including two
+#: additions that can be switched off: the projection feedback of s_c (5) and the reference
+#: lead (6); :data:`PRINTED_LAW_VALUES` switches them off too.
 THESIS_VALUES = {"I": 0.1, "kite_mass": 20.0, "estimator_error": "interpolated", "preview_horizon": 0.0,
                  "sign_projection": False}
+
+#: "The law as printed": :data:`THESIS_VALUES` with s_c of Definition 4.2.1 exactly
+#: (``path_length_gain`` 0), (4.10) without the reference lead and (4.4)'s sin w
+#: (``sphere_term`` "thesis"), i.e. every deviation of docs/controller.md that is a switch off.
+#: What stays is what cannot be read otherwise: the corrected γ̈ (1), θ measured directly
+#: (3, equal to Liouville's integral), μ's sign from J T_t (4), the implicit estimator
+#: integration (7) and the B-spline reading (8).
+PRINTED_LAW_VALUES = {**THESIS_VALUES, "path_length_gain": 0.0, "reference_lead": 0.0, "sphere_term": "thesis"}
 
 #: kitetrack's tuned profile (docs/controller.md, deviations 10–12 and 15): what the simulation runner
 #: flies unless a run configures otherwise. ``kite_mass`` is set by the runner to the mass the
@@ -261,7 +273,9 @@ class WeightEstimator:
 
     def integrate(self, dt: float, e0: float, e1: float, lam0, lam1, du: float, du0: float, j: int,
                   c: list[float], adapt: bool = True) -> None:
-        """Advance (ŵ, ζ) over one interval of length dt [s].
+        """Advance (ŵ, ζ) over one interval of length dt [s]: the estimator update (4.16) driven
+        by the modified tracking error e_m = e − ζ of (4.15), implicitly (docs/controller.md,
+        "Estimator integration").
 
         e0, e1: tracking error at the start and end; lam0, lam1: (λ_x, λ_y, λ_z) at the start
         and end (both linearly interpolated); du = ũ, du0 = ũ0 decided at the start and held;

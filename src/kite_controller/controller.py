@@ -476,7 +476,8 @@ class TrackingController:
         stream); the default ignores them."""
 
     def update(self, m: MeasurementSet) -> ControllerOutput:
-        """Answer one measurement set: the new steering command and telemetry."""
+        """Answer one measurement set: the new steering command u [rad] (u* + ũ of the law, within
+        the magnitude and rate limits) and telemetry (θ, θ_t, μ, e of (4.9), s_c, ...)."""
         stamp = int(m.stamp_ns)
         if self._last_stamp is not None and stamp <= self._last_stamp:
             return self._held_output(stamp, "non_monotonic_stamp", None)

@@ -119,7 +119,8 @@ def projected_path(r, r_dot, r_ddot) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 
 def tangent_components(gamma: np.ndarray, vector: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Components (x, y) of ``vector`` in the (e1, e2) basis at γ (the thesis' ẋ, ẏ or ẍ, ÿ)."""
+    """Components (x, y) of ``vector`` in the (e1, e2) basis of (4.1) at γ (the thesis' ẋ, ẏ
+    or ẍ, ÿ), in the vector's units (γ̇ [1/s], γ̈ [1/s²] on the unit sphere)."""
     v, w = azimuth_elevation(gamma)
     e1, e2 = tangent_basis(v, w)
     vec = np.asarray(vector, dtype=float)
@@ -209,7 +210,8 @@ def corrected_path_length_increment(gamma_dot0, tangent_ref0, gamma_dot1, tangen
 
 # ------------------------------------------------------------ signed tracking error (§4.2.2)
 def signed_tracking_error(gamma, gamma_ref, tangent_ref) -> np.ndarray:
-    """μ = |γ − γ_t| sgn(J T_t · (γ − γ_t)) with J x = γ_t × x [-].
+    """μ = |γ − γ_t| sgn(J T_t · (γ − γ_t)) with J x = γ_t × x [-], the signed linear tracking
+    error of §4.2.2 (in e of (4.9)) on the unit sphere.
 
     Positive when γ lies to the left of the reference direction T_t (counter-clockwise
     side, seen from outside the sphere). The thesis writes Jγ̇_t; γ̇_t = T_t ds_c/dt has
@@ -224,7 +226,8 @@ def signed_tracking_error(gamma, gamma_ref, tangent_ref) -> np.ndarray:
 
 
 def signed_tracking_error_rate(gamma, gamma_dot, gamma_ref, tangent_ref) -> np.ndarray:
-    """dμ/dt [1/s] with the reference advancing at ds_c/dt = γ̇·T_t (γ̇_t = T_t ds_c/dt).
+    """dμ/dt [1/s] of §4.2.2's μ (in ė of (4.10)), with the reference advancing at
+    ds_c/dt = γ̇·T_t (γ̇_t = T_t ds_c/dt; γ, γ_t on the unit sphere [-], γ̇ [1/s]).
 
     dμ/dt = sgn(J T_t·d) d·ḋ/|d| with d = γ − γ_t, ḋ = γ̇ − γ̇_t; where d = 0 it is the
     one-sided limit for a lateral approach, (J T_t)·γ̇.

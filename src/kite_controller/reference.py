@@ -233,7 +233,9 @@ class FigureEight:
         return v, w
 
     def evaluate(self, s: float) -> tuple[tuple[float, float, float], tuple[float, float, float], float, float]:
-        """(γ_t, T_t, θ_t, dθ_t/ds) at s as Python floats (the controller's fast path).
+        """(γ_t, T_t, θ_t, dθ_t/ds) at s as Python floats (the controller's fast path): γ_t and
+        T_t unit vectors in the ground frame [-], θ_t of (5.1) [rad], dθ_t/ds [rad per unit
+        path length on the unit sphere]; s is the corrected path length s_c [-].
 
         T_t = cos θ_t e1 + sin θ_t e2 at γ_t, the unit tangent of Definition 4.2.1.
         """
