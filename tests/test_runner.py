@@ -353,6 +353,27 @@ def test_cli_compensate_latency_sets_the_dead_time_and_needs_the_adaptive_law(tm
     assert err == "kite-fly: --compensate-latency needs the adaptive law, not simulation.controller = 'pi'"
 
 
+def test_cli_law_values_fly_the_thesis_and_the_printed_law_under_the_run_file(tmp_path, capsys):
+    """--law-values thesis / printed give the controller exactly THESIS_VALUES / PRINTED_LAW_VALUES
+    over the library's defaults (no tuned field left); a run file's controller field still
+    holds over them; the PI law refuses the option in one line."""
+    from kite_controller.adaptive import PRINTED_LAW_VALUES, THESIS_VALUES, AdaptiveControllerConfig
+    from kite_sim.cli.fly import build_config, main, make_parser
+
+    for name, values in (("thesis", THESIS_VALUES), ("printed", PRINTED_LAW_VALUES)):
+        law = build_config(make_parser().parse_args(["--law-values", name])).make_controller().config
+        assert law == AdaptiveControllerConfig(**values), name
+    tuned = build_config(make_parser().parse_args(["--law-values", "tuned"])).make_controller().config
+    assert tuned == build_config(make_parser().parse_args([])).make_controller().config
+    run_file = tmp_path / "run.yaml"
+    run_file.write_text("controller: {I: 0.5}\n")
+    law = build_config(make_parser().parse_args(["--config", str(run_file), "--law-values", "printed"]))
+    assert law.make_controller().config.I == 0.5 and law.make_controller().config.path_length_gain == 0.0
+    assert main(["--transport", "inprocess", "--controller", "pi", "--law-values", "thesis", "--no-plots",
+                 "--out", str(tmp_path / "r")]) == 2
+    assert capsys.readouterr().err.strip() == "kite-fly: --law-values needs the adaptive law, not simulation.controller = 'pi'"
+
+
 @pytest.mark.parametrize("law", ["adaptive", "pi"])
 def test_cli_reference_direction_reverses_either_law_s_figure_eight(law):
     from kite_controller.reference import BESSEL_ZERO

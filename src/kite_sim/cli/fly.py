@@ -67,6 +67,13 @@ def make_parser() -> argparse.ArgumentParser:
                         "jitter) + actuation latency; measured: "
                         "the controller measures the sets' age itself (dead_time_source = measured) and is told "
                         "only the actuation latency")
+    p.add_argument("--law-values", choices=tuple(LAW_VALUES),
+                   help="adaptive law: whose values it flies under the run's controller section. tuned "
+                        "(the default): kitetrack's tuned profile (I 2.0, estimator error at the interval's end, "
+                        "2-s preview, kite_mass of the plant); thesis: the thesis' §5.3 values (THESIS_VALUES: "
+                        "I 0.1, kite_mass 20 kg, interpolated estimator error, no preview, no sign projection); "
+                        "printed: the law as printed (PRINTED_LAW_VALUES: the thesis' values and also s_c of "
+                        "Definition 4.2.1 exactly, no reference lead, sin w of (4.4)); docs/controller.md")
     p.add_argument("--supervise", action="store_true",
                    help="adaptive law: the model-predictive supervisor re-chooses a bias of the law's error every "
                         "0.5 s from 4-s rollouts of the law on a model of the kite (controller.supervisor = "
@@ -133,11 +140,27 @@ def make_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _law_values() -> dict[str, dict]:
+    """``--law-values``: the adaptive law's value sets (the runner fills in the tuned one)."""
+    from kite_controller.adaptive import PRINTED_LAW_VALUES, THESIS_VALUES
+
+    return {"tuned": {}, "thesis": THESIS_VALUES, "printed": PRINTED_LAW_VALUES}
+
+
+LAW_VALUES = ("tuned", "thesis", "printed")
+
+
 def build_config(args: argparse.Namespace):
     """The run configuration from ``--config`` and the command-line overrides."""
     from kite_sim.runner import SimulationConfig, check_pumping_power, load_simulation_config
 
     cfg = load_simulation_config(args.config) if args.config else SimulationConfig()
+    if args.law_values is not None:
+        if (args.controller or cfg.settings.controller) != "adaptive":
+            raise ConfigError(f"--law-values needs the adaptive law, not simulation.controller = "
+                              f"{args.controller or cfg.settings.controller!r}")
+        # under the file's controller section: what a run file sets explicitly still holds
+        cfg = cfg.replace(controller={**_law_values()[args.law_values], **dict(cfg.controller)})
     settings = {}
     for opt, field in (("duration", "duration"), ("controller", "controller"), ("actuation_latency", "actuation_latency"),
                        ("reel_speed", "reel_speed"), ("reel_start", "reel_start"), ("reel_ramp", "reel_ramp"),
@@ -234,7 +257,7 @@ def _with_controller(cfg, **fields):
     return cfg.replace(controller={**dict(cfg.controller), **fields})
 
 
-def _print_summary(summary: dict, out: Path | None, cfg) -> None:
+def _print_summary(summary: dict, out: Path | None, cfg, law_values: str | None = None) -> None:
     keys = ("status",)
     if summary.get("status") != "completed":
         keys += ("status_reason",)
@@ -253,6 +276,8 @@ def _print_summary(summary: dict, out: Path | None, cfg) -> None:
     shown = {k: summary.get(k) for k in keys}
     # settings that change the run but have no figure of their own above
     law = dict(cfg.controller)
+    if law_values not in (None, "tuned"):
+        shown["law_values"] = law_values
     if law.get("supervisor", "none") != "none":
         shown["supervisor"] = law["supervisor"]
     if law.get("dead_time"):
@@ -413,7 +438,7 @@ def _main(argv: list[str] | None) -> int:
     if args.json:
         print(json.dumps(summary, sort_keys=True))
     else:
-        _print_summary(summary, out, cfg)
+        _print_summary(summary, out, cfg, args.law_values)
     for line in result_notes(summary, cfg):
         print(f"kite-fly: note: {line}", file=sys.stderr)
     return 0 if summary.get("status") == "completed" else 1
