@@ -104,10 +104,11 @@ def test_duplicates():
 
 def test_horizon_and_capacity_bound_memory():
     s = StampSynchronizer(horizon_ns=3 * DT)
-    for k in range(10):  # attitude never arrives
+    feed(s, [0])
+    for k in range(1, 11):  # then attitude never arrives
         for p in parts(k * DT)[:4]:
             s.add(*p)
-    # sets older than newest - horizon are gone: stamps 6..9 remain (9 - 3 = 6)
+    # sets older than newest - horizon are gone: stamps 7..10 remain (10 - 3 = 7)
     assert s.pending == 4
     assert s.counters.dropped_sets == 6 and s.counters.dropped_messages == 24
     s = StampSynchronizer(max_pending=5)
@@ -172,3 +173,39 @@ def test_stray_part_far_ahead_does_not_block_the_stream():
     # and a stray part only a little ahead (inside the horizon) costs nothing either
     s.add("kite/position", 1012 * DT, "early")
     assert len(feed(s, [k * DT for k in range(1010, 1020)])) == 10
+
+
+@pytest.mark.parametrize("ahead_ns", [2 * 10**9, 10**11, 10**18])
+def test_parts_agreeing_on_a_stamp_far_ahead_do_not_block_the_stream(ahead_ns):
+    """Position and velocity of one set stamped far ahead (one glitching clock): the parts
+    agree, but a stamp beyond the horizon is reached only by a set completing there, so every
+    real set after the glitch is answered and the glitch is dropped by the first of them."""
+    s = StampSynchronizer(horizon_ns=5 * DT)
+    feed(s, [k * DT for k in range(40)])
+    glitch = 40 * DT + ahead_ns
+    assert s.add("kite/position", glitch, "glitch") is None and s.add("kite/velocity", glitch, "glitch") is None
+    out = feed(s, [k * DT for k in range(40, 70)])
+    assert out == [(k * DT, False) for k in range(40, 70)]
+    c = s.counters
+    assert (c.completed, c.dropped_sets, c.dropped_messages, c.restarts) == (70, 1, 2, 0) and s.pending == 0
+
+
+def test_parts_alone_advance_the_horizon_step_by_step_not_by_a_jump():
+    """With a topic silent, agreeing parts move the newest stamp forward one sample at a time
+    (old partial sets expire), but not past the horizon in one step, and not before a set
+    has completed."""
+    s = StampSynchronizer(horizon_ns=3 * DT)
+    for p in parts(0)[:2]:
+        s.add(*p)
+    for p in parts(100 * DT)[:2]:  # nothing completed yet: no newest stamp to expire from
+        s.add(*p)
+    assert s.pending == 2
+    s = StampSynchronizer(horizon_ns=3 * DT)
+    feed(s, [0])
+    for p in parts(10 * DT)[:2]:  # a jump of 10 samples: not taken from parts alone
+        s.add(*p)
+    for k in range(1, 4):
+        for p in parts(k * DT)[:2]:
+            s.add(*p)
+    assert s.pending == 4 and s.counters.dropped_sets == 0
+    assert [st for st, _ in feed(s, [4 * DT])] == [4 * DT]  # completes; 1..3 overtaken

@@ -18,9 +18,12 @@ that completes it, so this is exact matching (not message_filters' approximate p
   reset): parts more than ``horizon_ns`` *behind* the last completed stamp are collected
   as one candidate set, and when that set completes it is returned with ``restart=True``
   and the synchroniser starts over from it (a single stray old part cannot trigger this);
-* one stray part far *ahead* (a garbage stamp) does not block the stream: the horizon is
-  measured from the newest stamp that at least two parts (or a completed set) agree on,
-  and a completing set drops partial sets more than ``horizon_ns`` ahead of it.
+* stray parts far *ahead* (a garbage stamp, also on several topics at once, as a GNSS time
+  glitch on position and velocity) do not block the stream: the horizon is measured from
+  the newest stamp the stream reached, a completed set or one that at least two parts agree
+  on; a stamp agreed by parts alone moves it at most ``horizon_ns`` ahead (and not before
+  the first set completed), so a jump beyond that needs a set completing there; and a
+  completing set drops partial sets more than ``horizon_ns`` ahead of it.
 """
 
 from __future__ import annotations
@@ -141,10 +144,20 @@ class StampSynchronizer:
             del self._pending[stamp_ns]
             self._complete(stamp_ns)
             return CompleteSet(stamp_ns, {t: parts[t] for t in self.topics})
-        if len(parts) >= 2 and (self._newest is None or stamp_ns > self._newest):
+        if len(parts) >= 2 and self._advances_by_parts(stamp_ns):
             self._newest = stamp_ns  # two parts agree: a stamp the stream really reached
         self._expire()
         return None
+
+    def _advances_by_parts(self, stamp_ns: int) -> bool:
+        """Whether parts agreeing on ``stamp_ns`` move the newest stamp: only forward, from a
+        stamp already reached, and by at most the horizon (agreeing garbage, such as one
+        glitching clock stamping two topics, would otherwise expire every real set as it
+        arrives)."""
+        newest = self._newest
+        if newest is None or stamp_ns <= newest:
+            return False
+        return self.horizon_ns is None or stamp_ns - newest <= self.horizon_ns
 
     def _complete(self, stamp_ns: int) -> None:
         self._last_completed = stamp_ns
