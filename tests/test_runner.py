@@ -616,3 +616,14 @@ def test_cli_says_why_a_run_crashed_and_keeps_runs_latest_at_the_newest_run(tmp_
     assert capsys.readouterr().err.strip() == ("kite-fly: --out runs/latest is the link to the newest run; choose "
                                                "another --out")
     assert os.readlink(tmp_path / "runs" / "latest") == "abs"
+
+
+def test_seeds_beyond_int64_are_refused_in_one_line():
+    """Seeds reach the ROS nodes as int64 parameters: a larger one would arrive as a double
+    (another seed, other numbers than in-process), so it is refused, naming the range."""
+    from kite_msgs_py.config import SEED_MAX, ConfigError
+
+    assert config(seed=SEED_MAX).settings.seed == 2**63 - 1
+    with pytest.raises(ConfigError, match=r"^simulation.seed = 9223372036854775808 is out of range: must be >= 0 "
+                                          r"and <= 9223372036854775807$"):
+        config(seed=SEED_MAX + 1)

@@ -22,13 +22,18 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
-__all__ = ["ConfigError", "param", "Config", "load_yaml", "range_text"]
+__all__ = ["ConfigError", "param", "Config", "load_yaml", "range_text", "SEED_MAX"]
 
 T = TypeVar("T", bound="Config")
 
 
 class ConfigError(ValueError):
     """A configuration value is missing, unknown, of the wrong type or out of range."""
+
+
+#: The largest seed [-]: seeds travel to the ROS nodes as int64 parameters (a larger integer
+#: would arrive as a double, a different seed).
+SEED_MAX = 2**63 - 1
 
 
 def param(
@@ -78,8 +83,9 @@ def range_text(config_class: type, name: str) -> str:
 
 def _check_number(name: str, value: float, meta: Mapping[str, Any]) -> None:
     shown = value
-    value = float(value)
-    bad = not math.isfinite(value)
+    # an integer is compared exactly (2**63 - 1 is no float); anything else as a float
+    value = value if isinstance(value, int) and not isinstance(value, bool) else float(value)
+    bad = isinstance(value, float) and not math.isfinite(value)
     if meta.get("gt") is not None and not value > meta["gt"]:
         bad = True
     if meta.get("ge") is not None and not value >= meta["ge"]:

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from kite_msgs_py import topics
-from kite_msgs_py.config import Config, ConfigError, load_yaml, param
+from kite_msgs_py.config import SEED_MAX, Config, ConfigError, load_yaml, param
 from kite_msgs_py.frames import quaternion_is_unit
 from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
 from kite_msgs_py.watchdog import LockstepWatchdog, watchdog_period_s
@@ -100,7 +100,7 @@ class RunSettings(Config):
     pumping_airspeed_margin: float = param(2.0, ge=0.0, le=100.0, unit="m/s",
                                            doc="pumping winch: a recovery for pumping_min_airspeed ends once the "
                                                "airspeed is this much above it")
-    seed: int = param(0, ge=0, doc="seeds turbulence (seed) and sensor noise (runner.sensor_seed(seed))")
+    seed: int = param(0, ge=0, le=SEED_MAX, doc="seeds turbulence (seed) and sensor noise (runner.sensor_seed(seed))")
     cycles: float = param(0.0, ge=0.0, doc="stop after this many figure eights past settling (0: run `duration`)")
     initial_speed: float = param(20.0, ge=0.0, le=100.0, unit="m/s",
                                  doc="closed loop: the kite starts on the reference at this speed and heading")

@@ -24,7 +24,7 @@ from fractions import Fraction
 
 import numpy as np
 
-from kite_msgs_py.config import Config, param
+from kite_msgs_py.config import SEED_MAX, Config, param
 from kite_msgs_py.frames import body_axes, matrix_from_quaternion, quaternion_from_matrix
 from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
 from kite_sim.sample import PlantSample
@@ -47,7 +47,7 @@ class SensorConfig(Config):
     noise_apparent_wind: float = param(0.0, ge=0.0, unit="m/s", doc="white-noise std of each component of v_w − ṙ")
     noise_attitude: float = param(0.0, ge=0.0, le=1.0, unit="rad", doc="std of the attitude error about each body axis")
     dropout_probability: float = param(0.0, ge=0.0, lt=1.0, doc="probability that a sample is lost")
-    seed: int = param(0, ge=0, doc="seed of the PCG64 noise and dropout stream")
+    seed: int = param(0, ge=0, le=SEED_MAX, doc="seed of the PCG64 noise and dropout stream")
 
 
 def attitude_from_state(velocity: np.ndarray, wind: np.ndarray, pod_vector: np.ndarray) -> np.ndarray:

@@ -56,7 +56,7 @@ import numba
 import numpy as np
 from scipy.special import gammainc
 
-from kite_msgs_py.config import Config, ConfigError, param
+from kite_msgs_py.config import SEED_MAX, Config, ConfigError, param
 from kite_sim.wind import MeanWind, WindConfig, WindModel, WindSegment
 
 __all__ = [
@@ -102,7 +102,7 @@ class TurbulenceConfig(Config):
     sigma_vertical: float = param(0.0, ge=0.0, le=30.0, unit="m/s", doc="σ_ve, gust along +z")
     correlation_rate: float = param(1.0, gt=0.0, unit="1/s", doc="δ of the simplified model")
     grid_step: float = param(0.01, gt=0.0, le=1.0, unit="s", doc="fixed gust generation grid Δt")
-    seed: int = param(0, ge=0, doc="seed of the PCG64 gust stream")
+    seed: int = param(0, ge=0, le=SEED_MAX, doc="seed of the PCG64 gust stream")
     dryden_intensity: str = param(
         "sigma", choices=("sigma", "mil_low_altitude"), doc="full Dryden: σ from the sigma_* fields or from W20"
     )
