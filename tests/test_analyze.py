@@ -141,3 +141,47 @@ def test_worst_diagnostic_level_leaves_out_the_stale_start_up():
         "recorder": ("OK", "OK"), "sensors": ("OK", "STALE"), "viz": ("STALE", "STALE"), "plant": ("OK", "WARN"),
         "gps": ("OK", "STALE")}
     assert got["kitetrack/plant"]["warn_reports"] == 1 and "started" not in got["kitetrack/recorder"]
+
+
+def test_summaries_are_strict_json_and_steering_statistics_skip_foreign_non_finite_commands():
+    """A NaN or inf on kite/steering in a bag (a foreign publisher; the plant refuses it) leaves
+    the steering statistics those of the finite commands, and a summary is written with null
+    where a value is not finite, never the NaN a strict JSON parser refuses."""
+    import numpy as np
+
+    from kite_sim.analysis import tracking_summary
+    from kite_sim.rundir import json_safe, summary_json
+
+    t = np.arange(0.0, 10.0, 0.1)
+    gamma = np.tile([1.0, 0.0, 0.0], (t.size, 1))
+    s_c = np.linspace(0.0, 3.0, t.size)
+    u = 0.01 * np.sin(t)
+    clean = tracking_summary(t, gamma, gamma, s_c, u, 4.0 / 3.0)
+    dirty = u.copy()
+    dirty[[70, 71, 90]] = [np.nan, np.inf, -np.inf]
+    got = tracking_summary(t, gamma, gamma, s_c, dirty, 4.0 / 3.0)
+    finite = np.delete(np.arange(t.size), [70, 71, 90])
+    window = finite[t[finite] >= clean["settle_s"]]
+    assert got["steering_max_abs"] == float(np.max(np.abs(u[window])))
+    assert got["steering_rms"] == float(np.sqrt(np.mean(u[window] ** 2)))
+    assert got["steering_rate_max_abs"] == float(np.max(np.abs(np.diff(u[window]) / np.diff(t[window]))))
+    assert json_safe({"a": float("nan"), "b": [np.float64("inf"), 1.5], "c": "x"}) == {"a": None, "b": [None, 1.5],
+                                                                                        "c": "x"}
+    assert json.loads(summary_json({"steering_rms": float("nan")})) == {"steering_rms": None}
+
+
+def test_steering_the_plant_would_refuse_is_left_out_of_a_bag_s_figures(tmp_path):
+    """kite/steering messages the plant refuses (not finite, or beyond its ±0.5 rad) were not
+    flown: read_bag leaves them out of the commands and counts them, and the summary says how
+    many (a foreign publisher on a live graph)."""
+    from std_msgs.msg import Float64
+
+    from kite_msgs_py import bag, topics
+    from kite_sim.bagrun import read_bag, summary_from_bag
+
+    with bag.BagWriter(tmp_path / "b") as w:
+        for k, u in enumerate((0.01, float("nan"), 1e308, -0.6, -0.01, float("inf"))):
+            w.write(topics.STEERING, bag.serialize(Float64(data=u)), k * 100_000_000)
+    c = read_bag(tmp_path / "b")
+    assert [u for _, u in c.steering] == [0.01, -0.01] and c.counts["steering_refused"] == 4
+    assert summary_from_bag(tmp_path / "b")[0]["steering_refused_in_bag"] == 4

@@ -148,10 +148,17 @@ def tracking_summary(
         if ok.sum() >= 2 and t[ok][-1] > t[ok][0]:
             out["mean_cross_track_error"] = float(np.trapezoid(x[ok], t[ok]) / (t[ok][-1] - t[ok][0]))
             out["max_cross_track_error"] = float(x[ok].max())
-    out["steering_rms"] = float(math.sqrt(np.mean(u * u)))
-    out["steering_max_abs"] = float(np.max(np.abs(u)))
-    if u.size >= 2:
-        out["steering_rate_max_abs"] = float(np.max(np.abs(np.diff(u) / np.diff(t))))
+    # over the finite commands only: a bag may hold a foreign publisher's NaN or inf on kite/steering
+    # (the plant refuses those), and a statistic must not become NaN for it
+    ok = np.isfinite(u)
+    if ok.any():
+        u, tu = u[ok], t[ok]
+        out["steering_rms"] = float(math.sqrt(np.mean(u * u)))
+        out["steering_max_abs"] = float(np.max(np.abs(u)))
+        if u.size >= 2 and tu[-1] > tu[0]:
+            dt = np.diff(tu)
+            step = dt > 0.0
+            out["steering_rate_max_abs"] = float(np.max(np.abs(np.diff(u)[step] / dt[step])))
     return out
 
 

@@ -26,6 +26,7 @@ import numpy as np
 from kite_msgs_py import topics
 from kite_msgs_py.bag import is_complete, read_messages
 from kite_msgs_py.measurement import ns_from_seconds
+from kite_sim.plant import control_error
 from kite_sim.runner import RunRecord, reeling_summary
 from kite_sim.turbulence import reported_intensity
 
@@ -78,6 +79,11 @@ def read_bag(path: str | os.PathLike, namespace: str = "") -> BagContents:
             s, g = cv.reference_from_msg(msg)
             out.references.append((t, s, g))
         elif topic == topics.STEERING:
+            if control_error("steering", float(msg.data)) is not None:
+                # not flown (the plant refuses it: a foreign publisher's NaN, inf or 1e308), so
+                # neither an answer nor a statistic of the steering
+                out.counts["steering_refused"] += 1
+                continue
             out.steering.append((t, float(msg.data)))
         elif topic == topics.TRACKING:
             s, values = cv.scalars_from_msg(msg)
@@ -219,6 +225,8 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "") 
         "sets_recorded": len(c.positions),
         "tether_length_start_m": rec.tether_length[0] if rec.tether_length else None,
     }
+    if c.counts["steering_refused"]:  # left out of every figure: the plant would not fly them
+        out["steering_refused_in_bag"] = c.counts["steering_refused"]
     controller = config.make_controller() if config is not None else None
     ctrl_diag = diagnostics_from_bag(c)
     ctrl = ctrl_diag.get("kitetrack/controller")

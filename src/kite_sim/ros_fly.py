@@ -463,7 +463,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
         summary["duration_s"] = max(reached, default=0.0)
     summary.update(bagrun.config_summary(seeded))
     for key in ("tether_length_end_m", "plant_steps", "answer_timeouts", "unanswered_sets", "late_answers",
-                "unsolicited_commands", "watchdog_commands",
+                "unsolicited_commands", "watchdog_commands", "rejected_commands",
                 "command_latency_ms_median", "command_latency_ms_p99", "command_latency_ms_max", "startup_wall_s",
                 "run_wall_s"):
         if key in stats:

@@ -15,6 +15,7 @@ Layout (the same for ``--transport inprocess`` and ``--transport ros``)::
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -99,10 +100,28 @@ def run_to_directory(
     return summary
 
 
+def json_safe(value: Any) -> Any:
+    """``value`` with every non-finite float (NaN, ±inf, NumPy's too) as None, recursively
+    through dicts, lists and tuples, so that ``json.dumps`` writes strict JSON (``null``, never
+    the ``NaN`` a strict parser refuses)."""
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):  # np.float64 is a float too
+        return None
+    return value
+
+
+def summary_json(summary: dict[str, Any], **dumps) -> str:
+    """A summary as strict JSON (:func:`json_safe`), keys sorted; ``dumps``: more json.dumps options."""
+    return json.dumps(json_safe(summary), sort_keys=True, default=str, allow_nan=False, **dumps)
+
+
 def write_summary(out: Path, summary: dict[str, Any]) -> None:
     """``summary.json``, written to a temporary file and renamed: never half a file."""
     tmp = out / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2, sort_keys=True, default=str) + "\n")
+    tmp.write_text(summary_json(summary, indent=2) + "\n")
     tmp.replace(out / "summary.json")
 
 

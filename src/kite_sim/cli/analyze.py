@@ -19,7 +19,6 @@ tracking telemetry, the settling point is found from the references' own arc len
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -173,7 +172,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"kite-analyze: {exc}", file=sys.stderr)
         return 2
     if args.json:
-        print(json.dumps(summary, sort_keys=True, default=str))
+        from kite_sim.rundir import summary_json
+
+        print(summary_json(summary))
     else:
         print("kite-analyze")
         print(_table(summary))

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import sys
 import time
@@ -436,7 +435,9 @@ def _main(argv: list[str] | None) -> int:
     if in_runs:
         _point_latest(out.resolve())
     if args.json:
-        print(json.dumps(summary, sort_keys=True))
+        from kite_sim.rundir import summary_json
+
+        print(summary_json(summary))
     else:
         _print_summary(summary, out, cfg, args.law_values)
     for line in result_notes(summary, cfg):

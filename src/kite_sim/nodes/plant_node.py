@@ -332,8 +332,7 @@ class PlantNode:
         value = float64_value(data)
         why = control_error(name, value)
         if why is not None:
-            self.stats["rejected_commands"] += 1
-            self.node.get_logger().warning(f"command ignored: {why}", throttle_duration_sec=1.0)
+            self._reject(f"command ignored: {why}")
             return
         if name == "power_setting" and self.winch.power is not None:
             # the pumping cycle owns the power setting from reel_start: say so rather than drop it silently
@@ -345,13 +344,21 @@ class PlantNode:
         # mid-instant it would change what is flown after this instant's truth was recorded
         self._operator[name] = value
 
+    def _reject(self, why: str) -> None:
+        """Count a refused command, log it and show it on /diagnostics as WARN for a second of
+        sim time (as an unanswered set), unless something worse is shown."""
+        self.stats["rejected_commands"] += 1
+        self.node.get_logger().warning(why, throttle_duration_sec=1.0)
+        if self._level in (dg.OK, dg.WARN):
+            self._level, self._message = dg.WARN, why
+            self._warn_until_ns = self.now_ns + 1_000_000_000
+
     @_guard
     def _on_steering(self, data: bytes) -> None:
         value = float64_value(data)
         why = control_error("steering", value)
         if why is not None:
-            self.stats["rejected_commands"] += 1
-            self.node.get_logger().warning(f"kite/steering ignored: {why}", throttle_duration_sec=1.0)
+            self._reject(f"kite/steering ignored: {why}")
             return
         self._steering_fifo.append(value)
         self._check_answers()
