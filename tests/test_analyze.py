@@ -185,3 +185,32 @@ def test_steering_the_plant_would_refuse_is_left_out_of_a_bag_s_figures(tmp_path
     c = read_bag(tmp_path / "b")
     assert [u for _, u in c.steering] == [0.01, -0.01] and c.counts["steering_refused"] == 4
     assert summary_from_bag(tmp_path / "b")[0]["steering_refused_in_bag"] == 4
+
+
+def test_damaged_empty_and_unwritable_inputs_are_refused_in_one_line(run, tmp_path, capsys):
+    """A bag with a damaged record, one cut off before its first chunk, and a --plots path
+    that cannot be a directory: exit status 2 and one line naming the file; the run's .mcap
+    file itself is analysed with the run's config, as its bag directory is."""
+    from kite_msgs_py.bag import mcap_files
+
+    out, summary = run
+    mcap = mcap_files(out / "bag")[0]
+    data = bytearray(mcap.read_bytes())
+    damaged = bytearray(data)
+    damaged[data.rfind(b"geometry_msgs/msg/PointStamped")] = 0xFF  # a schema name in the summary: no UTF-8
+    for name, content in (("damaged", damaged), ("cut", data[:100])):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "bag_0.mcap").write_bytes(bytes(content))
+    assert main([str(tmp_path / "damaged")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"kite-analyze: {tmp_path / 'damaged' / 'bag_0.mcap'} is damaged: ")
+    assert main([str(tmp_path / "cut")]) == 2
+    assert capsys.readouterr().err.strip() == (f"kite-analyze: {tmp_path / 'cut'} holds no message that can be read "
+                                               "(cut off before its first complete chunk?)")
+    (tmp_path / "file").write_text("")
+    assert main([str(out), "--plots", str(tmp_path / "file" / "plots")]) == 2
+    assert capsys.readouterr().err.strip() == (f"kite-analyze: --plots {tmp_path / 'file' / 'plots'}: cannot make "
+                                               "the directory (Not a directory)")
+    again = analyze(mcap)
+    assert again["config"] == str(out / "config.yaml")
+    assert again["mean_cross_track_error"] == summary["mean_cross_track_error"]

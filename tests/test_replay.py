@@ -137,3 +137,29 @@ def test_replay_republishes_topics_with_their_timing_and_clock(tmp_path):
     # recorded timing at rate 2: 3.04 s of log time in ~1.5 s of wall time
     arrivals = [t for t, _ in listener.heard[topics.POSITION]]
     assert 1.2 < arrivals[-1] - arrivals[0] < 3.0
+
+
+@pytest.mark.parametrize("opts, line", [
+    (["--rate", "nan"], "--rate = nan is out of range: must be >= 0 and finite (0: as fast as possible)"),
+    (["--start", "inf"], "--start = inf is out of range: must be >= 0 and finite [s of log time]"),
+    (["--end", "-1"], "--end = -1.0 is out of range: must be >= 0 and finite [s of log time]"),
+    (["--start", "5", "--end", "2"], "--end = 2.0 is out of range: must be > --start = 5.0 [s]"),
+    (["--wait-timeout", "nan"], "--wait-timeout = nan is out of range: must be > 0 and finite [s]"),
+    (["--wait-subscribers", "-1"], "--wait-subscribers = -1 is out of range: must be >= 0"),
+])
+def test_bad_replay_options_are_refused_in_one_line_before_ros_starts(opts, line, capsys):
+    from kite_sim.replay import main
+
+    assert main(["some_run", *opts]) == 2
+    assert capsys.readouterr().err.strip() == f"kite-replay: error: {line}"
+
+
+def test_a_params_file_that_cannot_be_read_is_refused_in_one_line(tmp_path, capsys):
+    """rclpy.init refuses a missing params file: the node says so in one line (without rcl's
+    source locations) and exits 2 instead of raising."""
+    from kite_sim.nodes.plant_node import main
+
+    assert main(["--ros-args", "--params-file", str(tmp_path / "missing.yaml")]) == 2
+    err = [x for x in capsys.readouterr().err.strip().splitlines() if not x.startswith("[ERROR]")]
+    assert err == [f"kite-plant: error: failed to initialize rcl: Couldn't parse params file: '--params-file "
+                   f"{tmp_path / 'missing.yaml'}'. Error: Error opening YAML file (ROS arguments)"]

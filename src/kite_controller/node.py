@@ -65,6 +65,7 @@ from kite_msgs_py.frames import quaternion_is_unit
 from kite_msgs_py.measurement import ns_from_seconds
 from kite_msgs_py.sync import StampSynchronizer
 from kite_msgs_py.watchdog import LockstepWatchdog, watchdog_period_s
+from kite_msgs_py.waitloop import init_rclpy
 
 from . import CONTROLLERS, OK, TrackingConfig, config_class, make_controller
 from .controller import MOVE_FIELDS, CurveAnnouncer, ReferenceSchedule
@@ -940,7 +941,10 @@ def spin(executor, wait_s: float = 0.1) -> None:
 def main(args: list[str] | None = None) -> int:
     """Console script ``kite-controller``: spin until SIGINT/SIGTERM (exit 0); an invalid
     start-up parameter prints one line on stderr and exits 2."""
-    rclpy.init(args=args if args is not None else sys.argv)
+    why = init_rclpy(args if args is not None else sys.argv)
+    if why is not None:
+        print(f"kite-controller: error: {why}", file=sys.stderr, flush=True)
+        return 2
     node = None
     code = 0
     try:

@@ -597,6 +597,8 @@ def read_messages(
     A complete file is read through its index, in log-time order. A truncated one (writer
     killed) is scanned linearly in file order up to its last complete chunk; sort by
     ``log_time_ns`` if order matters. ``topics``: absolute names to keep (default all).
+    A complete file with a record that does not decode (damaged bytes) raises ValueError,
+    one line naming the file.
     """
     wanted = None if topics is None else set(topics)
     for f in mcap_files(path):
@@ -606,17 +608,21 @@ def read_messages(
                 source = make_reader(fh).iter_messages(topics=wanted, log_time_order=True)
             else:
                 source = _scan(fh)
-            for schema, channel, message in source:
-                if wanted is not None and channel.topic not in wanted:
-                    continue
-                yield RawMessage(
-                    topic=channel.topic,
-                    msgtype=schema.name if schema is not None else "",
-                    log_time_ns=message.log_time,
-                    publish_time_ns=message.publish_time,
-                    data=message.data,
-                    sequence=message.sequence,
-                )
+            try:
+                for schema, channel, message in source:
+                    if wanted is not None and channel.topic not in wanted:
+                        continue
+                    yield RawMessage(
+                        topic=channel.topic,
+                        msgtype=schema.name if schema is not None else "",
+                        log_time_ns=message.log_time,
+                        publish_time_ns=message.publish_time,
+                        data=message.data,
+                        sequence=message.sequence,
+                    )
+            except Exception as exc:  # noqa: BLE001 - the mcap reader's errors on damaged bytes vary
+                why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                raise ValueError(f"{f} is damaged: a record does not decode ({why})") from None
 
 
 def _message_class(msgtype: str):

@@ -48,7 +48,12 @@ def load_messages(path: str | Path, wanted: tuple[str, ...] | None = None, start
     """The bag's messages in log-time order (also for a truncated bag), filtered."""
     from kite_msgs_py.bag import read_messages
 
-    msgs = sorted(read_messages(bag_path(path)), key=lambda m: m.log_time_ns)
+    path = bag_path(path)
+    try:
+        msgs = sorted(read_messages(path), key=lambda m: m.log_time_ns)
+    except Exception as exc:  # noqa: BLE001 - a damaged file: one line naming it, not a traceback
+        raise StartupError(f"{path} is not a readable bag: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
+                           ) from None
     if wanted:  # contract names match under whatever namespace the bag was recorded in
         exact = {t for t in wanted if t.startswith("/")}
         rel = {t for t in wanted if not t.startswith("/")}
@@ -69,14 +74,20 @@ class Replayer:
         from rclpy.node import Node
         from rosgraph_msgs.msg import Clock
 
-        from .nodes.recorder import parse_topics
+        from .nodes.recorder import TOPIC_GROUPS, parse_topics
 
         self.stop = stop
         self.args = args
-        if not args.rate >= 0:
-            raise StartupError(f"--rate = {args.rate} must be >= 0")
         wanted = parse_topics(args.topics or [])
         self.messages = load_messages(args.bag, wanted or None, args.start, args.end)
+        if wanted:  # a name the bag does not have is a typo, not an empty selection
+            recorded = {m.topic for m in load_messages(args.bag)}
+            names = recorded | {topics.split_namespace(t)[1] for t in recorded}
+            given = [t for x in args.topics for t in x.replace(",", " ").split()]
+            unknown = [t for t in given if t not in TOPIC_GROUPS and t not in names]
+            if unknown:
+                raise StartupError(f"--topics: {', '.join(repr(t) for t in unknown)} not in {args.bag} (groups: "
+                                   f"{', '.join(TOPIC_GROUPS)}; recorded: {', '.join(sorted(recorded))})")
         if not self.messages:
             raise StartupError(f"no messages to replay in {args.bag}")
         self.node = Node("kite_replay")
@@ -153,10 +164,35 @@ def make_parser() -> argparse.ArgumentParser:
     return p
 
 
+def option_error(args: argparse.Namespace) -> str | None:
+    """Why these options cannot replay anything (one line naming the option and its range), or None."""
+    import math
+
+    def bad(value, ok):
+        return value is not None and not (math.isfinite(value) and ok(value))
+
+    if bad(args.rate, lambda v: v >= 0.0):
+        return f"--rate = {args.rate!r} is out of range: must be >= 0 and finite (0: as fast as possible)"
+    for name in ("start", "end"):
+        if bad(getattr(args, name), lambda v: v >= 0.0):
+            return f"--{name} = {getattr(args, name)!r} is out of range: must be >= 0 and finite [s of log time]"
+    if args.start is not None and args.end is not None and not args.end > args.start:
+        return f"--end = {args.end!r} is out of range: must be > --start = {args.start!r} [s]"
+    if bad(args.wait_timeout, lambda v: v > 0.0):
+        return f"--wait-timeout = {args.wait_timeout!r} is out of range: must be > 0 and finite [s]"
+    if args.wait_subscribers < 0:
+        return f"--wait-subscribers = {args.wait_subscribers!r} is out of range: must be >= 0"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     """Console script ``kite-replay``."""
     own, ros = node_args(argv)
     args = make_parser().parse_args(own)
+    why = option_error(args)
+    if why is not None:
+        print(f"kite-replay: error: {why}", file=sys.stderr, flush=True)
+        return 2
     return run_node("kite-replay", ["kite-replay", *ros], lambda stop: Replayer(stop, args))
 
 

@@ -35,6 +35,8 @@ def _locate(path: Path) -> tuple[Path, Path | None]:
         return path / "bag", cfg if cfg.exists() else None
     if path.exists():
         cfg = path.parent / "config.yaml"
+        if path.is_file() and not cfg.exists():  # RUN/bag/bag_0.mcap: the run's config, as for RUN/bag
+            cfg = path.parent.parent / "config.yaml"
         return path, cfg if cfg.exists() else None
     raise FileNotFoundError(f"{path} is neither a run directory, a bag directory nor an .mcap file")
 
@@ -66,6 +68,8 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None) -> dict[str, 
     check_bag(bag)  # one clear line for an empty directory or a file that is no MCAP
     config = load_simulation_config(cfg_path) if cfg_path is not None else None
     contents = bagrun.read_bag(bag)
+    if not sum(contents.counts.values()):
+        raise ValueError(f"{bag} holds no message that can be read (cut off before its first complete chunk?)")
     summary, record = bagrun.summary_from_bag(bag, config)
     if config is None or config.settings.controller == "none":
         from kite_controller.reference import REFERENCE_LENGTH
@@ -166,6 +170,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true", help="one JSON object for machines")
     p.add_argument("--plots", type=Path, metavar="DIR", help="also write the plots into DIR")
     args = p.parse_args(argv)
+    if args.plots is not None:
+        try:  # before the bag is read: a directory it cannot write to is the user's to fix first
+            args.plots.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            print(f"kite-analyze: --plots {args.plots}: cannot make the directory ({exc.strerror or exc})",
+                  file=sys.stderr)
+            return 2
     try:
         summary = analyze(args.path, args.plots)
     except (FileNotFoundError, ValueError) as exc:

@@ -23,6 +23,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from kite_msgs_py.config import Config, ConfigError
+from kite_msgs_py.waitloop import init_rclpy
 
 __all__ = [
     "StartupError",
@@ -209,7 +210,10 @@ def run_node(prog: str, argv: list[str] | None, build: Callable[[ShutdownFlag], 
     from rclpy.signals import SignalHandlerOptions
 
     argv = list(sys.argv if argv is None else argv)
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    why = init_rclpy(argv, signal_handler_options=SignalHandlerOptions.NO)
+    if why is not None:
+        print(f"{prog}: error: {why}", file=sys.stderr, flush=True)
+        return 2
     flag = ShutdownFlag().install()
     app = None
     code = 0
