@@ -329,6 +329,36 @@ def test_cli_ctrl_c_gives_one_line_and_status_130(tmp_path, capsys, monkeypatch,
         assert not out.exists()
 
 
+def test_cli_sigterm_in_process_stops_as_ctrl_c_does_with_status_143(tmp_path, capsys, monkeypatch):
+    """SIGTERM to an in-process kite-fly (a job scheduler's stop): the run stops at once, the
+    bag is closed and summary.json says interrupted by SIGTERM; exit status 143 = 128 + 15;
+    the process's own SIGTERM handler is back afterwards."""
+    import os
+    import signal
+
+    import kite_sim.cli.fly as fly
+    from kite_msgs_py.bag import is_complete
+
+    calls = {"n": 0}
+    real = ClosedLoop.advance_to
+
+    def terminate_later(self, target_ns):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return real(self, target_ns)
+
+    monkeypatch.setattr(ClosedLoop, "advance_to", terminate_later)
+    before = signal.getsignal(signal.SIGTERM)
+    out = tmp_path / "run"
+    assert fly.main(["--transport", "inprocess", "--no-plots", "--duration", "30", "--out", str(out)]) == 143
+    assert signal.getsignal(signal.SIGTERM) is before
+    assert capsys.readouterr().err.strip().startswith("kite-fly: interrupted")
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and "SIGTERM" in summary["status_reason"]
+    assert is_complete(out / "bag") and summary["duration_s"] < 30.0
+
+
 def test_sensor_noise_stream_is_no_other_runs_gust_stream():
     from kite_sim.runner import sensor_seed
 

@@ -368,6 +368,10 @@ def result_notes(summary: dict, cfg) -> list[str]:
     return notes
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM during an in-process run: stopped as by Ctrl-C, exit status 143 (128 + 15)."""
+
+
 def _point_latest(out: Path) -> None:
     """Keep ``runs/latest`` pointing at the newest run directory in ``runs/``."""
     link = out.parent / "latest"
@@ -423,14 +427,22 @@ def _main(argv: list[str] | None) -> int:
             return 2
         summary = run_ros(cfg, out, realtime=args.realtime, plots=not args.no_plots, viz=args.viz)
     else:
+        import signal
+
         from kite_sim.rundir import run_to_directory
 
+        def terminated(signum, frame):  # as Ctrl-C: the bag closed, the summary written
+            raise _Terminated("SIGTERM")
+
+        previous = signal.signal(signal.SIGTERM, terminated)
         try:
             summary = run_to_directory(cfg, out, progress=True, plots=not args.no_plots, viz=args.viz)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as exc:
             print(f"\nkite-fly: interrupted; {out} keeps what was flown (summary.json says status interrupted)",
                   file=sys.stderr)
-            return 130
+            return 143 if isinstance(exc, _Terminated) else 130
+        finally:
+            signal.signal(signal.SIGTERM, previous)
     summary.pop("_loop", None)
     if in_runs:
         _point_latest(out.resolve())
