@@ -213,4 +213,13 @@ def test_damaged_empty_and_unwritable_inputs_are_refused_in_one_line(run, tmp_pa
                                                "the directory (Not a directory)")
     again = analyze(mcap)
     assert again["config"] == str(out / "config.yaml")
+    assert again["duration_s"] == summary["duration_s"]
     assert again["mean_cross_track_error"] == summary["mean_cross_track_error"]
+
+
+def test_the_sim_time_of_a_bag_is_its_last_truth_stamp_in_seconds_exactly(tmp_path):
+    """30 s of sim time is 30.0 as kite-fly reports it (ns / 1e9), not 30.000000000000004
+    (ns * 1e-9)."""
+    cfg = SimulationConfig(settings=RunSettings(duration=30.0))
+    summary = run_to_directory(cfg, tmp_path / "run", plots=False)
+    assert summary["duration_s"] == analyze(tmp_path / "run")["duration_s"] == 30.0

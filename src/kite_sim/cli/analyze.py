@@ -86,8 +86,8 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None) -> dict[str, 
     summary["config"] = str(cfg_path) if cfg_path else None
     summary["message_counts"] = {k: int(v) for k, v in sorted(contents.counts.items())}
     summary.update(_latencies(contents))
-    if record.truth_time:  # a simulated run: its sim time, as kite-fly reports it
-        summary["duration_s"] = float(record.truth_time[-1])
+    if record.truth_time:  # a simulated run: its sim time, as kite-fly reports it (ns / 1e9, not ns * 1e-9)
+        summary["duration_s"] = max(stamp for stamp, _ in contents.truth) / 1e9
         summary["duration_source"] = "sim/truth"
     elif record.stamp_ns:
         t = np.array(record.stamp_ns) * 1e-9
