@@ -840,7 +840,7 @@ def test_the_supervisor_model_is_read_once_and_flies_the_law_until_the_first_cho
 
 @pytest.mark.parametrize("how, name", [("-p", "kite_mass"), ("-p-double", "kite_mass"), ("-p-int-below", "K"),
                                        ("file", "steering_limit"), ("-p-supervisor", "supervisor"),
-                                       ("-p-bad-model", "plant.kite")])
+                                       ("-p-bad-model", "plant.kite"), ("-p-typo", "steering_limt")])
 def test_invalid_startup_parameter_exits_nonzero_with_one_line(harness, tmp_path, how, name):
     # an integer for a float parameter outside the descriptor's range (kite_mass:=0, K:=-1)
     # once escaped as a traceback with status 1
@@ -858,6 +858,10 @@ def test_invalid_startup_parameter_exits_nonzero_with_one_line(harness, tmp_path
     elif how == "-p-supervisor":
         extra = ["-p", "supervisor:=model_predictive"]
         reason = _node_refuses(AdaptiveControllerConfig(supervisor="model_predictive"))
+    elif how == "-p-typo":  # a name no law has: refused (another law's parameter is only ignored, with a warning)
+        extra = ["-p", "steering_limt:=0.01"]
+        reason = ("unknown parameter steering_limt: no law (adaptive, pi) has it (kite-controller's parameters: "
+                  "docs/controller_node.md)")
     elif how == "-p-int-below":
         extra = ["-p", "K:=-1"]
         reason = config_error(AdaptiveControllerConfig, K=-1.0)

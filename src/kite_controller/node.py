@@ -34,6 +34,7 @@ Run it as ``kite-controller --ros-args -r __ns:=/kite1 --params-file my.yaml`` (
 
 from __future__ import annotations
 
+import dataclasses
 import collections
 import gc
 import math
@@ -266,6 +267,14 @@ class ControllerNode(LifecycleNode):
         if refusal:
             raise StartupError(refusal)
         ignored = sorted(set(self._overrides()) - set(self._fields) - {"controller", "autostart", "use_sim_time"})
+        # a name no law has is a typo (steering_limt), not another law's setting: refused, as the
+        # other nodes refuse an unknown parameter
+        known = {f.name for law in CONTROLLERS for f in dataclasses.fields(config_class(law))}
+        unknown = [p for p in ignored if p not in known]
+        if unknown:
+            raise StartupError(f"unknown parameter{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}: no "
+                               f"law ({', '.join(CONTROLLERS)}) has {'them' if len(unknown) > 1 else 'it'} "
+                               "(kite-controller's parameters: docs/controller_node.md)")
         if ignored:
             log.warning(f"parameters not used by the {name} law, ignored: {', '.join(ignored)}")
 
