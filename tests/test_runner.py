@@ -584,6 +584,10 @@ def test_cli_warns_once_in_one_line_for_each_option_that_does_nothing():
         "nothing"]
     assert warned("--latency", "0.1", "--compensate-latency") == []
     assert warned("--reel-ramp", "5") == ["--reel-ramp: the reel speed is 0, so the winch stands still"]
+    assert warned("--reel-start", "5") == ["--reel-start: the reel speed is 0, so the winch stands still (--reel-speed)"]
+    assert warned("--correlation-rate", "2") == [
+        "--correlation-rate: no turbulence in this run (--turbulence SIGMA, or a turbulence model in --config)"]
+    assert warned("--correlation-rate", "2", "--turbulence", "1.2") == []
     assert warned("--winch", "tension", "--power-in", "-0.1", "--reel-in-speed", "1") == [
         "--reel-in-speed, --power-in: only the pumping winch uses them (--winch pumping; this run: tension)",
         "--winch tension with --reel-speed 0 never reels: --reel-speed is its largest reel-out speed"]

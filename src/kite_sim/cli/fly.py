@@ -318,6 +318,11 @@ def option_warnings(args: argparse.Namespace, cfg) -> list[str]:
                        "so it changes nothing")
     if st.winch == "speed" and st.reel_ramp > 0.0 and st.reel_speed == 0.0:
         out.append("--reel-ramp: the reel speed is 0, so the winch stands still")
+    if args.reel_start is not None and st.winch == "speed" and st.reel_speed == 0.0:
+        out.append("--reel-start: the reel speed is 0, so the winch stands still (--reel-speed)")
+    if args.correlation_rate is not None and cfg.turbulence.model == "none":
+        out.append("--correlation-rate: no turbulence in this run (--turbulence SIGMA, or a turbulence model "
+                   "in --config)")
     pumping_options = [name for name, value in (("--pumping-lengths", args.pumping_lengths),
                                                 ("--reel-in-speed", args.reel_in_speed),
                                                 ("--power-in", args.power_in),
