@@ -223,3 +223,31 @@ def test_the_sim_time_of_a_bag_is_its_last_truth_stamp_in_seconds_exactly(tmp_pa
     cfg = SimulationConfig(settings=RunSettings(duration=30.0))
     summary = run_to_directory(cfg, tmp_path / "run", plots=False)
     assert summary["duration_s"] == analyze(tmp_path / "run")["duration_s"] == 30.0
+
+
+def test_a_kite_under_a_namespace_is_found_and_several_are_told_apart(run, tmp_path, capsys):
+    """A bag recorded under /kite1 (one namespace per kite, as on hardware) gives the figures
+    of the same bag at the root; with a second kite under /kite2 kite-analyze asks for
+    --namespace in one line and analyses the one chosen."""
+    from kite_msgs_py import bag, topics
+    from kite_msgs_py.bag import read_messages
+
+    out, summary = run
+    for name, kites in (("one", ("/kite1",)), ("two", ("/kite1", "/kite2"))):
+        with bag.BagWriter(tmp_path / name, flush_interval_s=None) as w:
+            for m in read_messages(out / "bag"):
+                rel = topics.split_namespace(m.topic)[1]
+                for ns in kites:
+                    w.write(m.topic if m.topic == topics.DIAGNOSTICS else ns + "/" + rel, m.data, m.log_time_ns,
+                            m.publish_time_ns, msgtype=m.msgtype)
+    bare = analyze(out / "bag")
+    one = analyze(tmp_path / "one")
+    assert one["namespace"] == "/kite1" and one["measurement_sets_recorded"] == bare["measurement_sets_recorded"] > 0
+    for key in ("mean_tracking_error", "max_tracking_error", "settle_s", "steering_rms"):
+        assert one[key] == bare[key], key
+    assert main([str(tmp_path / "two")]) == 2
+    assert capsys.readouterr().err.strip() == (f"kite-analyze: {tmp_path / 'two'}: the bag holds several kites (/kite1, "
+                                               "/kite2); choose one with --namespace")
+    assert analyze(tmp_path / "two", namespace="kite2")["mean_tracking_error"] == bare["mean_tracking_error"]
+    assert main([str(tmp_path / "two"), "--namespace", "/kite3"]) == 2
+    assert "no kite/position under namespace '/kite3' (the bag has /kite1, /kite2)" in capsys.readouterr().err

@@ -589,6 +589,26 @@ def _scan(fh) -> Iterator[tuple[Schema | None, Channel, Message]]:
                     yield schemas.get(channel.schema_id), channel, rec
 
 
+def bag_topics(path: str | os.PathLike) -> set[str]:
+    """The topic names a bag's messages are on: from the summary of a complete file (no
+    message read), by a scan of a truncated one."""
+    out: set[str] = set()
+    for f in mcap_files(path):
+        if is_complete(f):
+            try:
+                with open(f, "rb") as fh:
+                    summary = make_reader(fh).get_summary()
+            except Exception as exc:  # noqa: BLE001 - as read_messages: one line naming the file
+                why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                raise ValueError(f"{f} is damaged: a record does not decode ({why})") from None
+            if summary is not None:
+                counts = summary.statistics.channel_message_counts if summary.statistics else None
+                out.update(c.topic for i, c in summary.channels.items() if counts is None or counts.get(i, 0))
+                continue
+        out.update(m.topic for m in read_messages(f))
+    return out
+
+
 def read_messages(
     path: str | os.PathLike, topics: Iterable[str] | None = None
 ) -> Iterator[RawMessage]:

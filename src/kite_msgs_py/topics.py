@@ -50,6 +50,7 @@ __all__ = [
     "absolute",
     "relative",
     "split_namespace",
+    "kite_namespace",
     "SIM_STATE",
     "SIM_ACK",
     "SIM_TOPICS",
@@ -282,6 +283,25 @@ def split_namespace(topic: str) -> tuple[str, str]:
         if body.endswith("/" + name):
             return "/" + body[: -len(name) - 1], name
     return "", body
+
+
+def kite_namespace(bag_topics, namespace: str | None = None) -> str | None:
+    """The namespace of the kite to read from a bag ("" for the root), from the names its
+    messages are on: ``namespace`` (normalised, "/kite1" or "kite1") if the kite's positions
+    are under it, else the only namespace that has them (a hardware bag recorded under
+    ``/kite1``), None when none has. ValueError (one line naming the choices) when it has
+    several and none was chosen, or not the one chosen."""
+    kites = sorted({ns for ns, rel in map(split_namespace, bag_topics) if rel == POSITION})
+    if namespace is not None:
+        namespace = "/" + namespace.strip("/") if namespace.strip("/") else ""
+        if namespace not in kites:
+            raise ValueError(f"no {POSITION} under namespace {namespace or '/'!r} (the bag has "
+                             f"{', '.join(k or '/' for k in kites) or 'none'})")
+        return namespace
+    if len(kites) > 1:
+        raise ValueError(f"the bag holds several kites ({', '.join(k or '/' for k in kites)}); choose one with "
+                         "--namespace")
+    return kites[0] if kites else None
 
 
 def relative(topic: str, namespace: str = "") -> str:

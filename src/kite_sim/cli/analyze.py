@@ -13,7 +13,9 @@ configured curve), as ``kite-fly`` reports it.
     kite-analyze flight_bag/ --plots out/    # also write the four plots
 
 Without a config.yaml the reference length is the thesis' L = 4/3; when the bag has no
-tracking telemetry, the settling point is found from the references' own arc length.
+tracking telemetry, the settling point is found from the references' own arc length. A kite
+recorded under a namespace (``/kite1/kite/position``, one namespace per kite) is analysed
+under it: the only kite in the bag, or the one ``--namespace /kite1`` chooses.
 """
 
 from __future__ import annotations
@@ -56,21 +58,31 @@ def _latencies(contents) -> dict[str, Any]:
     return out
 
 
-def analyze(path: str | Path, plots_dir: str | Path | None = None) -> dict[str, Any]:
-    """The summary of a run or bag (see the module docstring)."""
+def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: str | None = None) -> dict[str, Any]:
+    """The summary of a run or bag (see the module docstring); ``namespace``: the kite's, when
+    the bag holds several (None: the root's, or the only kite's)."""
     from kite_sim import bagrun
     from kite_sim.analysis import tracking_summary
     from kite_sim.runner import RunRecord, load_simulation_config
 
     bag, cfg_path = _locate(Path(path))
-    from kite_msgs_py.bag import check_bag
+    from kite_msgs_py.bag import bag_topics, check_bag
 
     check_bag(bag)  # one clear line for an empty directory or a file that is no MCAP
+    from kite_msgs_py.topics import kite_namespace
+
+    names = bag_topics(bag)
+    try:
+        namespace = kite_namespace(names, namespace) or ""
+    except ValueError as exc:
+        raise ValueError(f"{bag}: {exc}") from None
     config = load_simulation_config(cfg_path) if cfg_path is not None else None
-    contents = bagrun.read_bag(bag)
+    contents = bagrun.read_bag(bag, namespace)
     if not sum(contents.counts.values()):
         raise ValueError(f"{bag} holds no message that can be read (cut off before its first complete chunk?)")
-    summary, record = bagrun.summary_from_bag(bag, config)
+    summary, record = bagrun.summary_from_bag(bag, config, namespace)
+    if namespace:
+        summary["namespace"] = namespace
     if config is None or config.settings.controller == "none":
         from kite_controller.reference import REFERENCE_LENGTH
 
@@ -169,6 +181,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("path", type=Path, help="run directory, bag directory or .mcap file")
     p.add_argument("--json", action="store_true", help="one JSON object for machines")
     p.add_argument("--plots", type=Path, metavar="DIR", help="also write the plots into DIR")
+    p.add_argument("--namespace", metavar="NS", help="the kite to analyse when the bag holds several (e.g. /kite1; "
+                                                     "default: the only one)")
     args = p.parse_args(argv)
     if args.plots is not None:
         try:  # before the bag is read: a directory it cannot write to is the user's to fix first
@@ -178,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
             return 2
     try:
-        summary = analyze(args.path, args.plots)
+        summary = analyze(args.path, args.plots, args.namespace)
     except (FileNotFoundError, ValueError) as exc:
         print(f"kite-analyze: {exc}", file=sys.stderr)
         return 2

@@ -613,19 +613,9 @@ def view_bag(source, out, namespace: str | None = None,
             messages.append(m)
     if not is_complete(source):  # a truncated bag is read in file order
         messages.sort(key=lambda m: m.log_time_ns)
-    kites = sorted({ns for ns, rel in split.values() if rel == topics.POSITION})
-    if namespace is not None:
-        namespace = "/" + namespace.strip("/") if namespace.strip("/") else ""
-        if namespace not in kites:
-            raise ValueError(f"no {topics.POSITION} under namespace {namespace or '/'!r} (the bag has "
-                             f"{', '.join(k or '/' for k in kites) or 'none'})")
-    elif not kites:
+    namespace = topics.kite_namespace(split, namespace)
+    if namespace is None:
         raise ValueError(f"the bag holds no {topics.POSITION}: nothing to view")
-    elif len(kites) > 1:
-        raise ValueError(f"the bag holds several kites ({', '.join(k or '/' for k in kites)}); "
-                         "choose one with --namespace")
-    else:
-        namespace = kites[0]
     if any(ns == namespace and rel in topics.VIZ_TYPES for ns, rel in split.values()):
         raise ValueError(f"{source} already holds the view (viz/*): open it as it is")
     view = FlightView(config)
