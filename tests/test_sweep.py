@@ -94,7 +94,9 @@ def test_a_failing_run_is_a_row_not_a_failed_sweep(monkeypatch):
 
 @pytest.mark.parametrize("bad, what", [(dict(first_seed=-1), "first-seed"), (dict(max_duration=-5.0), "duration"),
                                        (dict(max_duration=math.nan), "duration"), (dict(cycles=-1.0), "cycles"),
-                                       (dict(sigmas=[40.0]), "sigma"), (dict(deltas=[20.0]), "")])
+                                       (dict(sigmas=[40.0]), "sigma"), (dict(deltas=[20.0]), ""),
+                                       (dict(controllers=["adaptive_compensated"], latencies=[2.0]),
+                                        r"^controller.dead_time = 2.0 is out of range: must be >= 0.0 and <= 1.0 \[s\]$")])
 def test_plan_refuses_a_grid_point_the_configs_refuse(bad, what):
     with pytest.raises(ValueError, match=what) as info:
         sweep.plan(**{**TINY, **bad})
@@ -120,3 +122,19 @@ def test_error_rows_are_retried_not_reused(tmp_path, monkeypatch):
     second = sweep.run_sweep(p, tmp_path, workers=1, progress=False)
     assert first["ran"] == second["ran"] == len(p.rows())
     assert {r["status"] for r in second["rows"]} == {"completed"}
+
+
+def test_ctrl_c_keeps_the_rows_done_and_says_so_in_one_line(tmp_path, monkeypatch, capsys):
+    """Ctrl-C during a sweep: exit status 130 and one line saying how many rows the table keeps
+    (the same command resumes), no traceback."""
+    from kite_sim.cli import sweep as cli
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep, "run_sweep", interrupted)
+    assert cli.main(["--sigma", "0", "--delta", "1", "--runs", "2", "--controller", "pi", "--out", str(tmp_path / "s"),
+                     "--no-plots"]) == 130
+    err = capsys.readouterr().err.strip()
+    assert err == (f"kite-sweep: interrupted; {tmp_path / 's' / sweep.RESULTS} keeps 0 of 2 rows (the same command "
+                   "runs only the missing ones)")

@@ -63,7 +63,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"workers: {args.scheduler or (args.workers or sweep.default_workers())}")
         print(json.dumps({"runs": len(rows), "to_run": missing}))
         return 0
-    result = sweep.run_sweep(plan, args.out, workers=args.workers, scheduler=args.scheduler)
+    try:
+        result = sweep.run_sweep(plan, args.out, workers=args.workers, scheduler=args.scheduler)
+    except KeyboardInterrupt:
+        kept = len(sweep.load_rows(args.out / sweep.RESULTS))
+        print(f"\nkite-sweep: interrupted; {args.out / sweep.RESULTS} keeps {kept} of {len(rows)} rows (the same "
+              "command runs only the missing ones)", file=sys.stderr)
+        return 130
     table = result.pop("rows")
     if not args.no_plots:
         result["plots"] = sweep.write_plots(table, args.out)
