@@ -22,6 +22,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -1032,6 +1033,46 @@ def test_the_supervisor_worker_lives_with_the_node_and_the_switch_interval_is_re
     assert not result.successful and result.reason.startswith("use_sim_time is fixed at start-up")
     assert inline.get_parameter("use_sim_time").value is True
     inline.destroy_node()
+
+
+def test_a_supervisor_model_set_ahead_is_read_beside_the_loop_and_switching_on_reads_it_no_more(
+        tmp_path, node_context, monkeypatch):
+    """In-process: setting supervisor_model while the supervisor is off reads and builds the
+    model on a thread of its own (the model library takes ~1.5 s to load on first use, which
+    stopped the loop in flight); switching the supervisor on then waits for that thread and
+    reads nothing again. A file that is no model is refused when switched on, with its
+    reason, although it was read ahead."""
+    import kite_controller.node as node_module
+    from kite_controller.node import ControllerNode
+
+    model = tmp_path / "model.yaml"
+    model.write_text("plant: {kite: {mass: 13.0}}\nwind: {speed: 6.0}\n")
+    node = ControllerNode(context=node_context)
+    reads = []
+    real = node_module._model
+
+    def counted(path, models):
+        if path not in (models or {}):
+            reads.append((path, threading.current_thread().name))
+        return real(path, models)
+
+    monkeypatch.setattr(node_module, "_model", counted)
+    (result,) = node.set_parameters([Parameter("supervisor_model", Parameter.Type.STRING, str(model))])
+    assert result.successful, result.reason
+    assert str(model) in node._model_readers  # reading, beside the loop
+    (result,) = node.set_parameters([Parameter("supervisor", Parameter.Type.STRING, "model_predictive")])
+    assert result.successful, result.reason
+    assert reads == [(str(model), "supervisor-model")] and str(model) in node._models
+    assert node.controller.executor is node._planner is not None  # supervised
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("plant: {kite: 5}\nwind: {}\n")  # not a model: refused when the supervisor is switched on
+    (result,) = node.set_parameters([Parameter("supervisor", Parameter.Type.STRING, "none")])
+    (result,) = node.set_parameters([Parameter("supervisor_model", Parameter.Type.STRING, str(bad))])
+    assert result.successful, result.reason
+    node._model_readers[str(bad)].join()
+    (result,) = node.set_parameters([Parameter("supervisor", Parameter.Type.STRING, "model_predictive")])
+    node.destroy_node()
+    assert not result.successful and result.reason == "plant.kite = 5 is not allowed: must be a mapping of kite settings"
 
 
 def test_an_answer_whose_controller_raised_is_held_and_its_telemetry_says_so(monkeypatch, node_context):

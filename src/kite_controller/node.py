@@ -40,6 +40,7 @@ import gc
 import math
 import statistics
 import sys
+import threading
 import time
 import typing
 from collections.abc import Sequence
@@ -263,9 +264,12 @@ class ControllerNode(LifecycleNode):
         # the supervisor's choices with supervisor_delay > 0 are computed here, beside the data
         # path (one worker: one choice at a time); made on first use
         self._planner: ThreadPoolExecutor | None = None
+        #: supervisor_model path -> the thread reading it ahead of the supervisor being switched on
+        self._model_readers: dict[str, threading.Thread] = {}
         refusal = _node_refuses(config, self._models)
         if refusal:
             raise StartupError(refusal)
+        self._read_model_ahead(config)
         ignored = sorted(set(self._overrides()) - set(self._fields) - {"controller", "autostart", "use_sim_time"})
         # a name no law has is a typo (steering_limt), not another law's setting: refused, as the
         # other nodes refuse an unknown parameter
@@ -468,6 +472,25 @@ class ControllerNode(LifecycleNode):
         except InvalidParameterValueException as exc:
             raise _invalid_value(name, self._overrides().get(name), cls, exc) from None
 
+    def _read_model_ahead(self, config: TrackingConfig) -> None:
+        """With ``supervisor_model`` set and the supervisor off, read and build the model on a
+        thread of its own now, so that switching the supervisor on in flight does not stop the
+        loop for the ~1.5 s the model library takes to load on first use (the watchdog would
+        act meanwhile). A model that cannot be flown is refused, with its reason, when the
+        supervisor is switched on; here its error is dropped."""
+        path = getattr(config, "supervisor_model", "")  # the PI law has none
+        if not path or supervised(config) or path in self._models or path in self._model_readers:
+            return
+
+        def read() -> None:
+            try:
+                _model(path, self._models)
+            except Exception:  # noqa: BLE001 - said when the supervisor is switched on
+                pass
+
+        reader = self._model_readers[path] = threading.Thread(target=read, name="supervisor-model", daemon=True)
+        reader.start()
+
     def _coerce(self, p: Parameter) -> Parameter:
         if (self._fields.get(p.name) is float and p.type_ == Parameter.Type.INTEGER):
             return Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
@@ -495,6 +518,9 @@ class ControllerNode(LifecycleNode):
         if changes:
             try:
                 candidate = self._config.replace(**changes)
+                reader = self._model_readers.get(candidate.supervisor_model) if supervised(candidate) else None
+                if reader is not None:  # being read ahead: wait for it rather than read it twice
+                    reader.join()
                 refusal = _node_refuses(candidate, self._models)
                 if refusal:
                     return SetParametersResult(successful=False, reason=refusal)
@@ -508,6 +534,8 @@ class ControllerNode(LifecycleNode):
             except Exception as exc:  # noqa: BLE001 - a value the law cannot use must not kill the node
                 return SetParametersResult(successful=False, reason=f"controller cannot be built: {exc}")
         result = super().set_parameters_atomically(params)
+        if result.successful and candidate is not None:
+            self._read_model_ahead(candidate)
         if result.successful and move is not None:
             self.counters["parameter_changes"] += 1
             self._controller.retarget(candidate)
