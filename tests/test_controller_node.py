@@ -1035,6 +1035,23 @@ def test_the_supervisor_worker_lives_with_the_node_and_the_switch_interval_is_re
     inline.destroy_node()
 
 
+def test_a_parameter_the_node_has_not_is_refused_with_its_name(node_context):
+    """In-process (the parameter service takes the same path): rclpy's reason for an
+    undeclared name names nothing, so the node says which, and whether another law has it."""
+    from kite_controller.node import ControllerNode
+
+    node = ControllerNode(context=node_context)
+    (result,) = node.set_parameters([Parameter("bogus", Parameter.Type.DOUBLE, 1.0)])
+    assert not result.successful
+    assert result.reason == "undeclared parameter bogus (kite-controller's parameters: docs/controller_node.md)"
+    node.destroy_node()
+    pi = ControllerNode(context=node_context, parameter_overrides=[Parameter("controller", Parameter.Type.STRING, "pi")])
+    (result,) = pi.set_parameters([Parameter("Gamma", Parameter.Type.DOUBLE, 1e4)])
+    assert not result.successful
+    assert result.reason == "Gamma: not a parameter of the pi law (the law is chosen at start-up: controller)"
+    pi.destroy_node()
+
+
 def test_a_supervisor_model_set_ahead_is_read_beside_the_loop_and_switching_on_reads_it_no_more(
         tmp_path, node_context, monkeypatch):
     """In-process: setting supervisor_model while the supervisor is off reads and builds the

@@ -274,6 +274,7 @@ class ControllerNode(LifecycleNode):
         # a name no law has is a typo (steering_limt), not another law's setting: refused, as the
         # other nodes refuse an unknown parameter
         known = {f.name for law in CONTROLLERS for f in dataclasses.fields(config_class(law))}
+        self._other_laws_fields = known - set(self._fields)
         unknown = [p for p in ignored if p not in known]
         if unknown:
             raise StartupError(f"unknown parameter{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}: no "
@@ -508,6 +509,14 @@ class ControllerNode(LifecycleNode):
         controller (a reset that keeps the command in effect, the measured set ages and the
         curve being flown, which moves on to its configured place; see the docs)."""
         params = [self._coerce(p) for p in parameter_list]
+        undeclared = [p.name for p in params if not self.has_parameter(p.name)]
+        if undeclared:  # rclpy's own reason names none of them
+            other = [n for n in undeclared if n in self._other_laws_fields]
+            why = (f"{', '.join(other)}: not a parameter of the {self._law} law (the law is chosen at start-up: "
+                   "controller)" if other == undeclared else
+                   f"undeclared parameter{'s' if len(undeclared) > 1 else ''} {', '.join(undeclared)} "
+                   "(kite-controller's parameters: docs/controller_node.md)")
+            return SetParametersResult(successful=False, reason=why)
         for p in params:
             if p.name == "use_sim_time" and bool(p.value) != bool(self.get_parameter("use_sim_time").value):
                 return SetParametersResult(successful=False, reason=(
