@@ -269,19 +269,21 @@ class ControllerNode(LifecycleNode):
         refusal = _node_refuses(config, self._models)
         if refusal:
             raise StartupError(refusal)
-        self._read_model_ahead(config)
-        ignored = sorted(set(self._overrides()) - set(self._fields) - {"controller", "autostart", "use_sim_time"})
+        # declared: ours (controller, autostart) and rclpy's (use_sim_time,
+        # start_type_description_service), all in use
+        ignored = sorted(p for p in set(self._overrides()) - set(self._fields) if not self.has_parameter(p))
         # a name no law has is a typo (steering_limt), not another law's setting: refused, as the
         # other nodes refuse an unknown parameter
         known = {f.name for law in CONTROLLERS for f in dataclasses.fields(config_class(law))}
         self._other_laws_fields = known - set(self._fields)
-        unknown = [p for p in ignored if p not in known]
+        unknown = [p for p in ignored if p not in known and not p.startswith("qos_overrides.")]  # rclpy's convention
         if unknown:
             raise StartupError(f"unknown parameter{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}: no "
                                f"law ({', '.join(CONTROLLERS)}) has {'them' if len(unknown) > 1 else 'it'} "
                                "(kite-controller's parameters: docs/controller_node.md)")
         if ignored:
             log.warning(f"parameters not used by the {name} law, ignored: {', '.join(ignored)}")
+        self._read_model_ahead(config)
 
         # -- counters (cumulative; published on /diagnostics)
         self.counters = {
