@@ -171,9 +171,10 @@ def test_summaries_are_strict_json_and_steering_statistics_skip_foreign_non_fini
 
 
 def test_steering_the_plant_would_refuse_is_left_out_of_a_bag_s_figures(tmp_path):
-    """kite/steering messages the plant refuses (not finite, or beyond its ±0.5 rad) were not
-    flown: read_bag leaves them out of the commands and counts them, and the summary says how
-    many (a foreign publisher on a live graph)."""
+    """kite/steering messages that were never flown are left out of the commands and counted,
+    and the summary says how many (a foreign publisher on a live graph): a non-finite one in
+    any bag, and in a simulated run's bag also one beyond the simulated plant's ±0.5 rad (a
+    hardware kite may take more)."""
     from std_msgs.msg import Float64
 
     from kite_msgs_py import bag, topics
@@ -183,8 +184,10 @@ def test_steering_the_plant_would_refuse_is_left_out_of_a_bag_s_figures(tmp_path
         for k, u in enumerate((0.01, float("nan"), 1e308, -0.6, -0.01, float("inf"))):
             w.write(topics.STEERING, bag.serialize(Float64(data=u)), k * 100_000_000)
     c = read_bag(tmp_path / "b")
+    assert [u for _, u in c.steering] == [0.01, 1e308, -0.6, -0.01] and c.counts["steering_refused"] == 2
+    c = read_bag(tmp_path / "b", simulated=True)
     assert [u for _, u in c.steering] == [0.01, -0.01] and c.counts["steering_refused"] == 4
-    assert summary_from_bag(tmp_path / "b")[0]["steering_refused_in_bag"] == 4
+    assert summary_from_bag(tmp_path / "b")[0]["steering_refused_in_bag"] == 2
 
 
 def test_damaged_empty_and_unwritable_inputs_are_refused_in_one_line(run, tmp_path, capsys):

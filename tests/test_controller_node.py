@@ -1086,7 +1086,10 @@ def test_a_supervisor_model_set_ahead_is_read_beside_the_loop_and_switching_on_r
     (result,) = node.set_parameters([Parameter("supervisor", Parameter.Type.STRING, "none")])
     (result,) = node.set_parameters([Parameter("supervisor_model", Parameter.Type.STRING, str(bad))])
     assert result.successful, result.reason
-    node._model_readers[str(bad)].join()
+    reader = node._model_readers.get(str(bad))
+    if reader is not None:
+        reader.join()
+    assert str(bad) not in node._model_readers  # a failed read ahead is forgotten: a fixed file is read ahead again
     (result,) = node.set_parameters([Parameter("supervisor", Parameter.Type.STRING, "model_predictive")])
     node.destroy_node()
     assert not result.successful and result.reason == "plant.kite = 5 is not allowed: must be a mapping of kite settings"

@@ -92,7 +92,9 @@ def test_a_failing_run_is_a_row_not_a_failed_sweep(monkeypatch):
     assert row["status"] == "error" and "plant exploded" in row["error"]
 
 
-@pytest.mark.parametrize("bad, what", [(dict(first_seed=-1), "first-seed"), (dict(max_duration=-5.0), "duration"),
+@pytest.mark.parametrize("bad, what", [(dict(first_seed=-1), "first-seed"),
+                                       (dict(first_seed=2**63 - 2), r"^--first-seed = 9223372036854775806 is out of "
+                                        r"range: must be >= 0 and <= 9223372036854775805"), (dict(max_duration=-5.0), "duration"),
                                        (dict(max_duration=math.nan), "duration"), (dict(cycles=-1.0), "cycles"),
                                        (dict(sigmas=[40.0]), "sigma"), (dict(deltas=[20.0]), ""),
                                        (dict(controllers=["adaptive_compensated"], latencies=[2.0]),

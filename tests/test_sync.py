@@ -207,5 +207,10 @@ def test_parts_alone_advance_the_horizon_step_by_step_not_by_a_jump():
     for k in range(1, 4):
         for p in parts(k * DT)[:2]:
             s.add(*p)
-    assert s.pending == 4 and s.counters.dropped_sets == 0
-    assert [st for st, _ in feed(s, [4 * DT])] == [4 * DT]  # completes; 1..3 overtaken
+    assert s.pending == 4 and s.counters.dropped_sets == 0  # newest 3: nothing older than 0 to expire
+    for k in range(4, 7):  # one sample at a time the newest stamp moves to 6: 1 and 2 expire (< 6 - 3)
+        for p in parts(k * DT)[:2]:
+            s.add(*p)
+    assert sorted(s._pending) == [k * DT for k in (3, 4, 5, 6, 10)] and s.counters.dropped_sets == 2
+    assert [st for st, _ in feed(s, [7 * DT])] == [7 * DT]  # completes; 3..6 overtaken, 10 within the horizon
+    assert sorted(s._pending) == [10 * DT]

@@ -489,7 +489,7 @@ class ControllerNode(LifecycleNode):
             try:
                 _model(path, self._models)
             except Exception:  # noqa: BLE001 - said when the supervisor is switched on
-                pass
+                self._model_readers.pop(path, None)  # a fixed file at this path is read ahead again
 
         reader = self._model_readers[path] = threading.Thread(target=read, name="supervisor-model", daemon=True)
         reader.start()

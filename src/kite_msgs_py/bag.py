@@ -628,21 +628,25 @@ def read_messages(
                 source = make_reader(fh).iter_messages(topics=wanted, log_time_order=True)
             else:
                 source = _scan(fh)
-            try:
-                for schema, channel, message in source:
-                    if wanted is not None and channel.topic not in wanted:
-                        continue
-                    yield RawMessage(
-                        topic=channel.topic,
-                        msgtype=schema.name if schema is not None else "",
-                        log_time_ns=message.log_time,
-                        publish_time_ns=message.publish_time,
-                        data=message.data,
-                        sequence=message.sequence,
-                    )
-            except Exception as exc:  # noqa: BLE001 - the mcap reader's errors on damaged bytes vary
-                why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-                raise ValueError(f"{f} is damaged: a record does not decode ({why})") from None
+            source = iter(source)
+            while True:
+                try:  # only the reading: what a consumer throws in is its own
+                    schema, channel, message = next(source)
+                except StopIteration:
+                    break
+                except Exception as exc:  # noqa: BLE001 - the mcap reader's errors on damaged bytes vary
+                    why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                    raise ValueError(f"{f} is damaged: a record does not decode ({why})") from None
+                if wanted is not None and channel.topic not in wanted:
+                    continue
+                yield RawMessage(
+                    topic=channel.topic,
+                    msgtype=schema.name if schema is not None else "",
+                    log_time_ns=message.log_time,
+                    publish_time_ns=message.publish_time,
+                    data=message.data,
+                    sequence=message.sequence,
+                )
 
 
 def _message_class(msgtype: str):

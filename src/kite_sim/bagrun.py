@@ -17,6 +17,7 @@ Usage::
 from __future__ import annotations
 
 import collections
+import math
 import os
 from pathlib import Path
 from typing import Any
@@ -48,8 +49,12 @@ class BagContents:
         self.complete = True
 
 
-def read_bag(path: str | os.PathLike, namespace: str = "") -> BagContents:
-    """Decode the topics a run summary needs (and /diagnostics) from a bag directory or file."""
+def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = False) -> BagContents:
+    """Decode the topics a run summary needs (and /diagnostics) from a bag directory or file.
+
+    ``kite/steering`` that was never flown is left out and counted (``steering_refused``):
+    a non-finite value always, and with ``simulated`` (a kite-fly run's bag) also one beyond
+    the simulated plant's limit, which it refuses (a hardware kite may take more)."""
     from rclpy.serialization import deserialize_message
 
     from kite_msgs_py import conversions as cv
@@ -79,12 +84,13 @@ def read_bag(path: str | os.PathLike, namespace: str = "") -> BagContents:
             s, g = cv.reference_from_msg(msg)
             out.references.append((t, s, g))
         elif topic == topics.STEERING:
-            if control_error("steering", float(msg.data)) is not None:
+            value = float(msg.data)
+            if not math.isfinite(value) or (simulated and control_error("steering", value) is not None):
                 # not flown (the plant refuses it: a foreign publisher's NaN, inf or 1e308), so
                 # neither an answer nor a statistic of the steering
                 out.counts["steering_refused"] += 1
                 continue
-            out.steering.append((t, float(msg.data)))
+            out.steering.append((t, value))
         elif topic == topics.TRACKING:
             s, values = cv.scalars_from_msg(msg)
             out.tracking.setdefault(s, values)
@@ -217,7 +223,7 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "") 
     :class:`~kite_sim.runner.SimulationConfig`) its settings and the reference length."""
     from kite_sim.analysis import scheduled_curves, tracking_summary
 
-    c = read_bag(path, namespace)
+    c = read_bag(path, namespace, simulated=config is not None)
     rec = record_from_bag(c)
     out: dict[str, Any] = {
         "bag_complete": c.complete,

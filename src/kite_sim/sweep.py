@@ -98,8 +98,11 @@ def plan(sigmas: Sequence[float], deltas: Sequence[float], runs: int, controller
             raise ValueError(f"--controller {c!r} is not allowed: must be one of {', '.join(SWEEP_CONTROLLERS)}")
     if not sigmas or not deltas or not controllers:
         raise ValueError("a sweep needs at least one --sigma, --delta and --controller")
-    if first_seed < 0:
-        raise ValueError(f"--first-seed = {first_seed} is out of range: must be >= 0")
+    from kite_msgs_py.config import SEED_MAX
+
+    if not 0 <= first_seed <= SEED_MAX - (runs - 1):  # every run's seed, first_seed + k, within SEED_MAX
+        raise ValueError(f"--first-seed = {first_seed} is out of range: must be >= 0 and <= {SEED_MAX - (runs - 1)} "
+                         f"(--runs {runs} seeds from it, each <= {SEED_MAX})")
 
     def unique(values):  # a value given twice would run, and count, twice
         return tuple(dict.fromkeys(values))

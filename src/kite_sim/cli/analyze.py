@@ -37,7 +37,7 @@ def _locate(path: Path) -> tuple[Path, Path | None]:
         return path / "bag", cfg if cfg.exists() else None
     if path.exists():
         cfg = path.parent / "config.yaml"
-        if path.is_file() and not cfg.exists():  # RUN/bag/bag_0.mcap: the run's config, as for RUN/bag
+        if path.is_file() and not cfg.exists() and path.parent.name == "bag":  # RUN/bag/bag_0.mcap: the run's
             cfg = path.parent.parent / "config.yaml"
         return path, cfg if cfg.exists() else None
     raise FileNotFoundError(f"{path} is neither a run directory, a bag directory nor an .mcap file")
@@ -77,7 +77,7 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: st
     except ValueError as exc:
         raise ValueError(f"{bag}: {exc}") from None
     config = load_simulation_config(cfg_path) if cfg_path is not None else None
-    contents = bagrun.read_bag(bag, namespace)
+    contents = bagrun.read_bag(bag, namespace, simulated=config is not None)
     if not sum(contents.counts.values()):
         raise ValueError(f"{bag} holds no message that can be read (cut off before its first complete chunk?)")
     summary, record = bagrun.summary_from_bag(bag, config, namespace)

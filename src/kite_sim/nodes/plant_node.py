@@ -346,10 +346,11 @@ class PlantNode:
 
     def _reject(self, why: str) -> None:
         """Count a refused command, log it and show it on /diagnostics as WARN for a second of
-        sim time (as an unanswered set), unless something worse is shown."""
+        sim time (as an unanswered set), unless another status is shown (a timeout's WARN, an
+        ERROR, the run's end)."""
         self.stats["rejected_commands"] += 1
         self.node.get_logger().warning(why, throttle_duration_sec=1.0)
-        if self._level in (dg.OK, dg.WARN):
+        if self._level == dg.OK and not self._finished:  # not over a timeout's WARN, nor the final status
             self._level, self._message = dg.WARN, why
             self._warn_until_ns = self.now_ns + 1_000_000_000
 
