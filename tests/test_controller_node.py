@@ -165,6 +165,18 @@ class Harness:
                     and (not with_clock or self.clock_pub.get_subscription_count() >= 2))
         self.spin_until(ready, DISCOVERY_S, "discovery")
         assert self.params.wait_for_services(timeout_sec=DISCOVERY_S)
+        # the services are found once their request topics match; the node's answers travel on
+        # response topics that a loaded machine may match later (Fast DDS then drops the answer:
+        # "failed to send response (timeout)"), so one harmless request is repeated until answered
+        for _ in range(int(DISCOVERY_S / 2.0)):
+            future = self.params.get_parameters(["use_sim_time"])
+            try:
+                self.spin_until(future.done, 2.0, "a first parameter answer")
+                break
+            except AssertionError:
+                continue
+        else:
+            raise AssertionError("the node's parameter services never answered")
 
     def publish(self, m: MeasurementSet, order=None) -> None:
         msgs = conversions.measurement_to_msgs(m)
