@@ -77,7 +77,7 @@ def full_bag(tmp_path_factory):
 @pytest.mark.parametrize(
     "names,pos,vel,eff",
     [([], [], [], []), (["a"], [1.0], [], []), (["abc", "de"], [1.0, 2.0], [3.0, 4.0], []),
-     (["a"], [], [], [5.0]), (list(topics.weight_names()), list(range(63)), [], [])],
+     (["a"], [], [], [5.0]), (list(topics.weight_names()), list(range(66)), [], [])],
 )
 def test_serialize_is_exact_cdr(names, pos, vel, eff):
     """serialize() drops serialize_message's over-allocation: the result is the exact CDR

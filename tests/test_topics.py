@@ -81,7 +81,10 @@ def test_bag_topic_lists():
 
 def test_named_scalars():
     names = topics.weight_names()
-    assert len(names) == 63 and names[0] == "cx_0" and names[21] == "cy_0" and names[-1] == "cz_20"
+    assert len(names) == 66 and names[0] == "cx_0" and names[22] == "cy_0" and names[-1] == "cz_21"
+    from kite_controller import make_controller
+
+    assert make_controller("adaptive").estimator.weights.shape == (3, topics.WEIGHT_COUNT)  # the default networks' size
     assert len(set(topics.TRACKING_NAMES)) == len(topics.TRACKING_NAMES)
     assert topics.TRACKING_NAMES[:2] == ("tracking_error", "modified_tracking_error")
 

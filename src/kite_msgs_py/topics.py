@@ -230,8 +230,9 @@ SIM_TRUTH_NAMES: tuple[str, ...] = (
 
 #: Body-frame control derivatives estimated by the controller, one B-spline network each.
 WEIGHT_AXES: tuple[str, ...] = ("cx", "cy", "cz")
-#: Default number of weights per network (21 uniform knots); messages may carry any count.
-WEIGHT_COUNT = 21
+#: Default number of weights per network: 21 uniform knots of order 3 give 22 basis functions
+#: (docs/controller.md, deviation 8); messages may carry any count.
+WEIGHT_COUNT = 22
 #: Poses of REFERENCE_PATH: evenly spaced in s over one period from s = 0 (L/400 ≈ 0.0033
 #: apart on the unit sphere, about a metre at 300 m).
 REFERENCE_PATH_POINTS = 400
