@@ -217,13 +217,16 @@ def config_summary(config) -> dict[str, Any]:
     }
 
 
-def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "") -> tuple[dict[str, Any], RunRecord]:
+def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "",
+                     contents: BagContents | None = None) -> tuple[dict[str, Any], RunRecord]:
     """Figures of a run from its bag: J of (5.2) after settling and companions
     (:func:`kite_sim.analysis.tracking_summary`), counts, and with ``config`` (a
     :class:`~kite_sim.runner.SimulationConfig`) its settings and the reference length."""
     from kite_sim.analysis import scheduled_curves, tracking_summary
 
-    c = read_bag(path, namespace, simulated=config is not None)
+    # ``contents``: the same bag already read (read_bag(path, namespace, simulated=config is not
+    # None)), so a caller that needs it too does not decode it twice
+    c = contents if contents is not None else read_bag(path, namespace, simulated=config is not None)
     rec = record_from_bag(c)
     out: dict[str, Any] = {
         "bag_complete": c.complete,

@@ -80,7 +80,7 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: st
     contents = bagrun.read_bag(bag, namespace, simulated=config is not None)
     if not sum(contents.counts.values()):
         raise ValueError(f"{bag} holds no message that can be read (cut off before its first complete chunk?)")
-    summary, record = bagrun.summary_from_bag(bag, config, namespace)
+    summary, record = bagrun.summary_from_bag(bag, config, namespace, contents)
     if namespace:
         summary["namespace"] = namespace
     if config is None or config.settings.controller == "none":
