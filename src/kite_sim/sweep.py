@@ -33,7 +33,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["SweepPlan", "plan", "run_row", "load_rows", "read_table", "run_sweep", "COLUMNS", "write_plots", "aggregate"]
+__all__ = ["SweepPlan", "plan", "run_row", "load_rows", "rows_to_run", "read_table", "run_sweep", "COLUMNS", "write_plots", "aggregate"]
 
 #: columns of the table, in order
 COLUMNS = (
@@ -254,15 +254,20 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def rows_to_run(rows: list[dict[str, Any]], done: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """The rows of a plan that ``done`` (:func:`load_rows`) does not hold as finished: missing,
+    or an ``error`` row (an exception, a lost worker), which is retried; physics outcomes
+    (completed, crashed, diverged) are results."""
+    return [r for r in rows if r["run_id"] not in done or done[r["run_id"]]["status"] == "error"]
+
+
 def run_sweep(sweep: SweepPlan, out: Path, workers: int | None = None, scheduler: str | None = None,
               progress: bool = True) -> dict[str, Any]:
     """Run the missing rows of ``sweep`` into ``out/results.csv``; write the tidy table and plots."""
     out.mkdir(parents=True, exist_ok=True)
     results = out / RESULTS
     rows = sweep.rows()
-    done = load_rows(results)
-    # an `error` row (an exception, a lost worker) is retried; physics outcomes are results
-    todo = [r for r in rows if r["run_id"] not in done or done[r["run_id"]]["status"] == "error"]
+    todo = rows_to_run(rows, load_rows(results))
     t0 = time.perf_counter()
     if todo:
         _run_on_dask(todo, results, workers, scheduler, progress)

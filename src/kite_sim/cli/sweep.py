@@ -53,8 +53,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"kite-sweep: --workers = {args.workers} is out of range: must be >= 1", file=sys.stderr)
         return 2
     rows = plan.rows()
-    done = sweep.load_rows(args.out / sweep.RESULTS)
-    missing = sum(r["run_id"] not in done or done[r["run_id"]]["status"] == "error" for r in rows)  # as run_sweep
+    missing = len(sweep.rows_to_run(rows, sweep.load_rows(args.out / sweep.RESULTS)))
     if args.dry_run:
         print(f"sweep plan: {len(plan.controllers)} controller(s) {list(plan.controllers)} × "
               f"{len(plan.latencies)} latency × {len(plan.sigmas)} σ {list(plan.sigmas)} × "
@@ -66,8 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = sweep.run_sweep(plan, args.out, workers=args.workers, scheduler=args.scheduler)
     except KeyboardInterrupt:
-        table = sweep.load_rows(args.out / sweep.RESULTS)  # this plan's finished rows (an error row runs again)
-        kept = sum(r["run_id"] in table and table[r["run_id"]]["status"] != "error" for r in rows)
+        kept = len(rows) - len(sweep.rows_to_run(rows, sweep.load_rows(args.out / sweep.RESULTS)))
         print(f"\nkite-sweep: interrupted; {args.out / sweep.RESULTS} keeps {kept} of {len(rows)} rows (the same "
               "command runs only the missing ones)", file=sys.stderr)
         return 130
