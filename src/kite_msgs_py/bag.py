@@ -589,6 +589,12 @@ def _scan(fh) -> Iterator[tuple[Schema | None, Channel, Message]]:
                     yield schemas.get(channel.schema_id), channel, rec
 
 
+def _damaged(f: Path, exc: Exception) -> ValueError:
+    """The one-line error for an MCAP file whose records the reader could not decode."""
+    why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return ValueError(f"{f} is damaged: a record does not decode ({why})")
+
+
 def bag_topics(path: str | os.PathLike) -> set[str]:
     """The topic names a bag's messages are on: from the summary of a complete file (no
     message read), by a scan of a truncated one."""
@@ -599,8 +605,7 @@ def bag_topics(path: str | os.PathLike) -> set[str]:
                 with open(f, "rb") as fh:
                     summary = make_reader(fh).get_summary()
             except Exception as exc:  # noqa: BLE001 - as read_messages: one line naming the file
-                why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-                raise ValueError(f"{f} is damaged: a record does not decode ({why})") from None
+                raise _damaged(f, exc) from None
             if summary is not None:
                 counts = summary.statistics.channel_message_counts if summary.statistics else None
                 out.update(c.topic for i, c in summary.channels.items() if counts is None or counts.get(i, 0))
@@ -635,8 +640,7 @@ def read_messages(
                 except StopIteration:
                     break
                 except Exception as exc:  # noqa: BLE001 - the mcap reader's errors on damaged bytes vary
-                    why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-                    raise ValueError(f"{f} is damaged: a record does not decode ({why})") from None
+                    raise _damaged(f, exc) from None
                 if wanted is not None and channel.topic not in wanted:
                     continue
                 yield RawMessage(

@@ -81,7 +81,12 @@ class Replayer:
         wanted = parse_topics(args.topics or [])
         self.messages = load_messages(args.bag, wanted or None, args.start, args.end)
         if wanted:  # a name the bag does not have is a typo, not an empty selection
-            recorded = {m.topic for m in load_messages(args.bag)}
+            from kite_msgs_py.bag import bag_topics
+
+            try:
+                recorded = bag_topics(bag_path(args.bag)) - {topics.CLOCK}  # as load_messages, from the summary
+            except ValueError as exc:  # a damaged summary
+                raise StartupError(str(exc)) from None
             names = recorded | {topics.split_namespace(t)[1] for t in recorded}
             given = [t for x in args.topics for t in x.replace(",", " ").split()]
             unknown = [t for t in given if t not in TOPIC_GROUPS and t not in names]
