@@ -34,8 +34,8 @@ Run it as ``kite-controller --ros-args -r __ns:=/kite1 --params-file my.yaml`` (
 
 from __future__ import annotations
 
-import dataclasses
 import collections
+import dataclasses
 import gc
 import math
 import statistics
