@@ -165,9 +165,15 @@ class Harness:
                     and (not with_clock or self.clock_pub.get_subscription_count() >= 2))
         self.spin_until(ready, DISCOVERY_S, "discovery")
         assert self.params.wait_for_services(timeout_sec=DISCOVERY_S)
-        # the services are found once their request topics match; the node's answers travel on
-        # response topics that a loaded machine may match later (Fast DDS then drops the answer:
-        # "failed to send response (timeout)"), so one harmless request is repeated until answered
+
+    def _parameters_answered(self) -> None:
+        """Before a test's first parameter request: the services are found once their request
+        topics match, but the node's answers travel on response topics that a loaded machine
+        may match later (Fast DDS then drops the answer: "failed to send response (timeout)"),
+        so one harmless request is repeated until answered. Only tests that use parameters
+        wait for it (the others start their sets at once, inside measurement_timeout)."""
+        if getattr(self, "_answered", False):
+            return
         for _ in range(int(DISCOVERY_S / 2.0)):
             future = self.params.get_parameters(["use_sim_time"])
             try:
@@ -177,6 +183,7 @@ class Harness:
                 continue
         else:
             raise AssertionError("the node's parameter services never answered")
+        self._answered = True
 
     def publish(self, m: MeasurementSet, order=None) -> None:
         msgs = conversions.measurement_to_msgs(m)
@@ -201,11 +208,13 @@ class Harness:
         return next(d for d in self.diags[start:] if predicate(d[2]))
 
     def set_parameters(self, params: list[Parameter]):
+        self._parameters_answered()
         future = self.params.set_parameters(params)
         self.spin_until(future.done, ANSWER_S, "set_parameters")
         return future.result().results
 
     def get_parameters(self, names: list[str]):
+        self._parameters_answered()
         future = self.params.get_parameters(names)
         self.spin_until(future.done, ANSWER_S, "get_parameters")
         return future.result().values
