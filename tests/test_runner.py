@@ -289,6 +289,28 @@ def test_a_steering_limit_beyond_what_the_simulated_plant_accepts_is_refused():
         SimulationConfig.from_dict({"controller": {"steering_limit": 5.0}})
 
 
+def test_every_construction_of_a_simulation_config_validates_the_combination(tmp_path):
+    """Not only from_dict: the constructor and replace() refuse what would not fly, with the
+    same one line, so a SimulationConfig that exists is one a run can be built from."""
+    from kite_sim.runner import RunSettings
+
+    with pytest.raises(ConfigError, match=r"controller.K = -1.0 is out of range"):
+        SimulationConfig(controller={"K": -1.0})
+    base = SimulationConfig()
+    with pytest.raises(ConfigError, match=r"controller.steering_limit = 5.0 is out of range for the simulated plant"):
+        base.replace(controller={"steering_limit": 5.0})
+    with pytest.raises(ConfigError, match=r"unknown"):  # an adaptive key under the PI law
+        base.replace(settings=RunSettings(controller="pi"), controller={"Gamma": 1e4})
+    supervised = base.replace(controller={"supervisor": "model_predictive"})
+    with pytest.raises(ConfigError, match=r"needs a constant tether length: simulation.reel_speed = 1.0"):
+        supervised.replace(settings=supervised.settings.replace(reel_speed=1.0))
+    with pytest.raises(ConfigError, match=r"supervisor_model"):
+        base.replace(controller={"supervisor": "model_predictive", "supervisor_model": str(tmp_path / "missing.yaml")})
+    with pytest.raises(ConfigError, match=r"pumping_power_in = 0.01 is out of range: must be < plant.kite.power_setting"):
+        SimulationConfig(settings=RunSettings(winch="pumping", reel_speed=2.0, pumping_power_in=0.01))
+    assert base.replace(controller={"K": 2.0}).controller_settings()["K"] == 2.0  # valid changes still go through
+
+
 @pytest.mark.parametrize("what", ["out_is_a_file", "out_below_a_file", "config_not_yaml", "config_is_a_directory",
                                   "duration_below_1ns"])
 def test_cli_bad_paths_and_values_give_one_line_and_status_2(tmp_path, capsys, what):

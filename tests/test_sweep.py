@@ -96,7 +96,7 @@ def test_a_failing_run_is_a_row_not_a_failed_sweep(monkeypatch):
                                        (dict(first_seed=2**63 - 2), r"^--first-seed = 9223372036854775806 is out of "
                                         r"range: must be >= 0 and <= 9223372036854775805"), (dict(max_duration=-5.0), "duration"),
                                        (dict(max_duration=math.nan), "duration"), (dict(cycles=-1.0), "cycles"),
-                                       (dict(sigmas=[40.0]), "sigma"), (dict(deltas=[20.0]), ""),
+                                       (dict(sigmas=[40.0]), "sigma"), (dict(deltas=[20.0]), "correlation_rate = 20.0"),
                                        (dict(controllers=["adaptive_compensated"], latencies=[2.0]),
                                         r"^controller.dead_time = 2.0 is out of range: must be >= 0.0 and <= 1.0 \[s\]$")])
 def test_plan_refuses_a_grid_point_the_configs_refuse(bad, what):

@@ -174,7 +174,10 @@ def load_model(path: str) -> tuple[PlantConfig, WindConfig]:
     """The prediction model of a YAML file: its ``plant`` and ``wind`` sections, both required
     (a run's ``config.yaml`` will do; other sections are not read). ConfigError, one line, if
     the file cannot be read, a section is missing or not a mapping, or a value is invalid."""
-    data = load_yaml(path)
+    try:
+        data = load_yaml(path)
+    except ConfigError as exc:  # "config file ... does not exist" would not say which setting named it
+        raise ConfigError(f"supervisor_model {str(path)!r} cannot be used: {exc}") from None
     for section in ("plant", "wind"):  # load_yaml gives a mapping; each section must be one too
         if not isinstance(data.get(section), dict):
             raise ConfigError(f"supervisor_model {str(path)!r} has no {section} section: the file must map plant and "

@@ -147,14 +147,47 @@ class SimulationConfig:
             sensors=SensorConfig.from_dict(data.get("sensors")),
             controller=dict(data.get("controller") or {}),
         )
-        check_pumping_power(cfg.settings, cfg.plant.kite.power_setting)
-        controller = cfg.make_controller()  # validate the controller section now
-        limit, unit = CONTROL_LIMITS["steering"]
-        if controller is not None and controller.config.steering_limit > limit:
-            # the law would command what the simulated plant refuses (hardware may allow more)
-            raise ConfigError(f"controller.steering_limit = {controller.config.steering_limit!r} is out of range for "
-                              f"the simulated plant: must be <= {limit} [{unit}] (kite_sim.plant.CONTROL_LIMITS)")
         return cfg
+
+    def __post_init__(self) -> None:
+        self.check()
+
+    def check(self) -> None:
+        """ConfigError, one line, if the sections do not fly together. Each section validated
+        itself when it was built; this checks what spans them, and the ``controller`` section
+        (a plain mapping until the law is built) against the law it configures:
+
+        * a pumping winch's reel-in power setting below the reel-out one (:func:`check_pumping_power`);
+        * the controller section as the law takes it (:meth:`controller_settings`: unknown
+          keys, ranges, the law's own cross-field rules);
+        * its ``steering_limit`` within what the simulated plant accepts (hardware may allow
+          more, so the law alone does not refuse it);
+        * the supervisor only at constant tether length, and its ``supervisor_model`` file readable.
+
+        Run by every construction (:meth:`from_dict`, :meth:`replace`, the constructor), so a
+        configuration that exists is one that flies; building the law itself waits for
+        :meth:`make_controller`.
+        """
+        check_pumping_power(self.settings, self.plant.kite.power_setting)
+        if self.settings.controller == "none":
+            return
+        from kite_controller import config_class
+        from kite_controller.supervisor import supervised
+
+        law = config_class(self.settings.controller).from_dict(self.controller_settings())
+        limit, unit = CONTROL_LIMITS["steering"]
+        if law.steering_limit > limit:
+            raise ConfigError(f"controller.steering_limit = {law.steering_limit!r} is out of range for "
+                              f"the simulated plant: must be <= {limit} [{unit}] (kite_sim.plant.CONTROL_LIMITS)")
+        if supervised(law):
+            if self.settings.reel_speed != 0.0:
+                raise ConfigError(f"controller.supervisor = 'model_predictive' needs a constant tether length: "
+                                  f"simulation.reel_speed = {self.settings.reel_speed!r} is out of range: must be 0 "
+                                  f"[m/s] (its prediction model does not reel)")
+            if law.supervisor_model:
+                from kite_sim.predictor import load_model
+
+                load_model(law.supervisor_model)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -201,14 +234,10 @@ class SimulationConfig:
 
     def _supervised(self, law):
         """The law under the model-predictive supervisor, its model this run's plant and mean
-        wind or those of ``controller.supervisor_model`` (kite_sim.predictor); refused where the
-        model is wrong by construction."""
+        wind or those of ``controller.supervisor_model`` (kite_sim.predictor); where the model
+        is wrong by construction (a reeling run) :meth:`check` has refused it."""
         from kite_sim.predictor import load_model, supervise
 
-        if self.settings.reel_speed != 0.0:
-            raise ConfigError(f"controller.supervisor = 'model_predictive' needs a constant tether length: "
-                              f"simulation.reel_speed = {self.settings.reel_speed!r} is out of range: must be 0 [m/s] "
-                              f"(its prediction model does not reel)")
         path = law.config.supervisor_model
         plant, wind = load_model(path) if path else (self.plant, self.wind)
         return supervise(law, plant, wind)

@@ -112,18 +112,12 @@ def plan(sigmas: Sequence[float], deltas: Sequence[float], runs: int, controller
     # every grid point's configuration, validated now: one clear error instead of a grid of error rows
     from kite_msgs_py.config import ConfigError
 
-    from kite_controller import config_class
-
-    laws_checked = set()
     for controller, latency, sigma, delta in itertools.product(sweep.controllers, sweep.latencies, sweep.sigmas,
                                                                 sweep.deltas):
         row = {"controller": controller, "latency": latency, "sigma": sigma, "delta": delta,
                "seed": sweep.first_seed, "max_duration": sweep.max_duration, "cycles": sweep.cycles}
         try:
-            cfg = _config_for(row)
-            if (controller, latency) not in laws_checked:  # the law's section (e.g. dead_time <= 1 s) too
-                laws_checked.add((controller, latency))
-                config_class(cfg.settings.controller).from_dict(cfg.controller_settings())
+            _config_for(row)  # SimulationConfig.check: the law's section too (e.g. dead_time <= 1 s)
         except (ConfigError, ValueError) as exc:
             raise ValueError(str(exc).splitlines()[0]) from None
     return sweep

@@ -151,7 +151,7 @@ LAW_VALUES = ("tuned", "thesis", "printed")
 
 def build_config(args: argparse.Namespace):
     """The run configuration from ``--config`` and the command-line overrides."""
-    from kite_sim.runner import SimulationConfig, check_pumping_power, load_simulation_config
+    from kite_sim.runner import SimulationConfig, load_simulation_config
 
     cfg = load_simulation_config(args.config) if args.config else SimulationConfig()
     if args.law_values is not None:
@@ -218,11 +218,9 @@ def build_config(args: argparse.Namespace):
         if cfg.settings.controller != "adaptive":
             raise ConfigError(f"--supervise needs the adaptive law, not simulation.controller = {cfg.settings.controller!r}")
         cfg = _with_controller(cfg, supervisor="model_predictive")
-    # validated now, as the combination flies: the options may have made a controller section
-    # the chosen law refuses (--controller pi over a file's adaptive settings), a dead time out
-    # of range, or a supervised run that reels: one line, not a traceback mid-run
-    cfg.make_controller()
-    check_pumping_power(cfg.settings, cfg.plant.kite.power_setting)
+    # each replace above validated the combination as it flies (SimulationConfig.check): a
+    # controller section the chosen law refuses (--controller pi over a file's adaptive
+    # settings), a dead time out of range, a supervised run that reels is one line here
     return cfg
 
 
