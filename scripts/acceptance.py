@@ -13,6 +13,7 @@
     .venv/bin/python scripts/acceptance.py supervised     # σ = 1.2 with the model-predictive supervisor (~12 min; not in all)
     .venv/bin/python scripts/acceptance.py supervised_timing  # its supervisor_delay and latency (~15 min; not in all)
     .venv/bin/python scripts/acceptance.py supervised_noise   # with noisy, lossy sensors (~4 min; not in all)
+    .venv/bin/python scripts/acceptance.py convergence_search # Fig 5.11 over Γ, D, threshold (~3 min; not in all)
 
 Figures go to docs/figures/, numbers to docs/results/<experiment>.json (docs/results.md
 quotes them). Every run is deterministic (seeded); ``--jobs`` sets the worker processes.
@@ -462,6 +463,55 @@ def _reel_feasibility(pool) -> dict:
     return out
 
 
+def exp_convergence_search(pool) -> dict:
+    """Fig 5.11 searched further: does any adaptation gain Γ, dead-zone width D or rate
+    threshold bring the 10th Y weight, started at π, closer to its true 2π (C_S = 2πu)?
+    The modified dead zone over a D × threshold grid at Γ = 1e5 and 1e6 (300 s), each remedy
+    at Γ = 1e5, 1e6, 1e7 (600 s), and no remedy for 2400 s at Γ = 1e5 and 1e6."""
+    thin = {"kite": {"steering_curve": "thin_airfoil"}}
+    two_pi = 2.0 * math.pi
+
+    def case(duration, **ctrl):
+        return _config(duration=duration, plant=thin,
+                       ctrl={"initial_cy": two_pi, "initial_weight_scale": 0.5, **ctrl})
+
+    cases: dict[str, tuple[float, dict]] = {}
+    for gamma in (1e5, 1e6):
+        for width in (3e-4, 1e-3, 3e-3):
+            for threshold in (0.005, 0.01, 0.02):
+                cases[f"modified_dead_zone Γ={gamma:g} D={width:g} threshold={threshold:g}"] = (300.0, dict(
+                    remedy="modified_dead_zone", Gamma=gamma, dead_zone_width=width, dead_zone_rate_threshold=threshold))
+    for gamma in (1e5, 1e6, 1e7):
+        for remedy in ("none", "modified_dead_zone"):
+            cases[f"{remedy} Γ={gamma:g} 600 s"] = (600.0, dict(remedy=remedy, Gamma=gamma))
+    for gamma in (1e5, 1e6):
+        cases[f"none Γ={gamma:g} 2400 s"] = (2400.0, dict(remedy="none", Gamma=gamma))
+    names = list(cases)
+    runs = dict(zip(names, pool.map(fly, [case(d, **c) for d, c in (cases[n] for n in names)])))
+    out: dict = {"true_weight": two_pi, "initial_weight": math.pi, "cases": {}}
+    for n, r in runs.items():
+        duration, ctrl = cases[n]
+        t, w = r["series"]["t"], r["series"]["wy10"]
+        marks = [x for x in (20, 60, 120, 300, 600, 1200, 2400) if x <= duration]
+        out["cases"][n] = {"controller": ctrl, "duration_s": duration, "status": r["summary"]["status"],
+                           "mean_tracking_error": r["summary"]["mean_tracking_error"],
+                           "mean_abs_steering_step": float(np.mean(np.abs(np.diff(r["series"]["u"])))),
+                           "wy10_at": {f"{x:g}s": float(w[np.searchsorted(t, x) - 1]) for x in marks},
+                           "wy10_min": float(w.min()), "wy10_max": float(w.max())}
+
+    def draw(ax):
+        for gamma, ls in ((1e5, "-"), (1e6, "--"), (1e7, ":")):
+            for remedy, color in (("none", "C0"), ("modified_dead_zone", "C1")):
+                r = runs[f"{remedy} Γ={gamma:g} 600 s"]
+                ax.plot(r["series"]["t"], r["series"]["wy10"], ls, color=color, label=f"{remedy}, Γ = {gamma:g}")
+        ax.axhline(two_pi, color="k", lw=0.6, label="true 2π")
+
+    _figure(FIG / "fig5_11_convergence_search.png", "t [s]", "10th Y weight",
+            "C_S = 2πu, weights started at π: Γ and remedy, 600 s", draw, legend=6)
+    _save("convergence_search", out)
+    return out
+
+
 def exp_pi(pool) -> dict:
     runs = pool.map(fly, [_config(controller="pi"), _config()])
     _plot_steering([("PI law (5.3)", runs[0]), ("adaptive", runs[1])], FIG / "fig5_12_pi_steering.png",
@@ -665,9 +715,11 @@ EXPERIMENTS = {"calm": exp_calm, "turbulence": exp_turbulence, "turbulence_holdo
                "reel": exp_reel, "pi": exp_pi,
                "adaptivity": exp_adaptivity, "supervised": exp_supervised, "supervised_timing": exp_supervised_timing,
                "supervised_noise": exp_supervised_noise, "reference_design": exp_reference_design,
-               "reference_move": exp_reference_move}
-#: what ``all`` runs: everything but the slow supervised experiments and the reference moves
-ALL = [name for name in EXPERIMENTS if not name.startswith("supervised") and name != "reference_move"]
+               "reference_move": exp_reference_move, "convergence_search": exp_convergence_search}
+#: what ``all`` runs: everything but the slow supervised experiments, the reference moves and
+#: the convergence search
+ALL = [name for name in EXPERIMENTS if not name.startswith("supervised") and name not in ("reference_move",
+                                                                                         "convergence_search")]
 
 
 def main(argv=None) -> int:
