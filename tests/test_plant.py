@@ -348,18 +348,18 @@ def test_non_finite_control_is_refused():
 @pytest.mark.parametrize(
     "data, field",
     [
-        ({"kite": {"mass": -1.0}}, "kite.mass"),
-        ({"tether": {"elements": 0}}, "tether.elements"),
-        ({"tether": {"length": 5.0}}, "tether.length"),
-        ({"tether": {"radius": 0.0}}, "tether.radius"),
-        ({"kite": {"steering_curve": "banking"}}, "kite.steering_curve"),
+        ({"kite": {"mass": -1.0}}, "plant.kite.mass"),
+        ({"tether": {"elements": 0}}, "plant.tether.elements"),
+        ({"tether": {"length": 5.0}}, "plant.tether.length"),
+        ({"tether": {"radius": 0.0}}, "plant.tether.radius"),
+        ({"kite": {"steering_curve": "banking"}}, "plant.kite.steering_curve"),
         ({"wings": 2}, "unknown key 'wings'"),
         ({"tether": {"colour": "red"}}, "unknown key 'colour'"),
-        ({"integrator": {"rtol": 0.0}}, "integrator.rtol"),
+        ({"integrator": {"rtol": 0.0}}, "plant.integrator.rtol"),
     ],
 )
 def test_invalid_config_is_refused_naming_the_field(data, field):
-    with pytest.raises(ConfigError, match=field.replace(".", r"\.")) as info:
+    with pytest.raises(ConfigError, match="^" + field.replace(".", r"\.") if field.startswith("plant.") else field) as info:
         PlantConfig.from_dict(data)
     assert "\n" not in str(info.value)
 

@@ -163,7 +163,7 @@ def test_the_model_file_gives_the_prediction_model(tmp_path):
     sup = _cfg(1.0, supervisor="model_predictive", supervisor_model=str(f)).make_controller()
     assert sup.predictor.plant_config.kite.mass == 15.0 and sup.predictor.wind_config.speed == 7.0
     f.write_text("plant: {kite: {mass: -1}}\nwind: {}\n")
-    with pytest.raises(ConfigError, match=r"kite.mass = -1 is out of range"):
+    with pytest.raises(ConfigError, match=r"^supervisor_model .*model.yaml': plant.kite.mass = -1 is out of range"):
         load_model(str(f))
     with pytest.raises(ConfigError, match="does not exist"):
         load_model(str(tmp_path / "missing.yaml"))

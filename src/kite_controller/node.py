@@ -67,7 +67,7 @@ from kite_msgs_py.frames import quaternion_is_unit
 from kite_msgs_py.measurement import ns_from_seconds
 from kite_msgs_py.sync import StampSynchronizer
 from kite_msgs_py.watchdog import LockstepWatchdog, watchdog_period_s
-from kite_msgs_py.waitloop import init_rclpy
+from kite_msgs_py.rosnode import init_rclpy
 
 from . import CONTROLLERS, OK, TrackingConfig, config_class, make_controller
 from .controller import MOVE_FIELDS, CurveAnnouncer, ReferenceSchedule

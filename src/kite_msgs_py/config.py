@@ -6,7 +6,7 @@ their metadata (see :func:`param`), and every instance is validated when it is m
 whether from Python, a YAML file or ROS parameters, so a bad value is refused with a
 one-line message naming the field and its allowed range::
 
-    ConfigError: kite.mass = -1.0 is out of range: must be > 0 [kg]
+    ConfigError: plant.kite.mass = -1.0 is out of range: must be > 0 [kg]
 
 The machinery is deliberately small (no pydantic): a ROS node maps its declared
 parameters onto the same dataclass, so the node and the in-process runner validate
@@ -169,7 +169,7 @@ class Config:
             if isinstance(hint, type) and issubclass(hint, Config) and not isinstance(value, hint):
                 if not isinstance(value, Mapping):
                     raise ConfigError(f"{prefix}.{key} = {value!r} is not allowed: must be a mapping of "
-                                      f"{hint.section or key} settings")
+                                      f"{key} settings")
                 value = hint.from_dict(value)
             kwargs[key] = value
         return cls(**kwargs)

@@ -197,16 +197,3 @@ class WaitLoop:
             done += 1
         return done
 
-
-def init_rclpy(args: list[str], **kwargs) -> str | None:
-    """``rclpy.init(args=args, **kwargs)``; None when it worked, else why not in one line (a
-    params file that is missing or not YAML, a malformed ``-p`` rule), without rcl's source
-    locations, for a node's ``main`` to print and exit 2 instead of a traceback."""
-    import rclpy
-
-    try:
-        rclpy.init(args=args, **kwargs)
-    except RuntimeError as exc:  # rclpy's RCLError
-        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        return text.split(", at /")[0].rstrip(". ") + " (ROS arguments)"
-    return None

@@ -18,7 +18,7 @@ __all__ = ["KiteConfig", "TetherConfig", "InitialStateConfig", "IntegratorConfig
 class KiteConfig(Config):
     """Point-mass kite of thesis §3.1.2."""
 
-    section = "kite"
+    section = "plant.kite"
     mass: float = param(13.0, gt=0.0, unit="kg", doc="kite mass without the control pod")
     area: float = param(11.0, gt=0.0, unit="m^2", doc="projected surface area S")
     span: float = param(6.0, gt=0.0, unit="m", doc="wing span b")
@@ -35,7 +35,7 @@ class KiteConfig(Config):
 class TetherConfig(Config):
     """Tether of thesis §3.2: constraint, single spring-damper or point-mass chain."""
 
-    section = "tether"
+    section = "plant.tether"
     model: str = param("chain", choices=("chain", "spring_damper", "constraint"), doc="tether model")
     length: float = param(300.0, gt=0.0, unit="m", doc="initial unstretched length")
     elements: int = param(25, ge=1, le=400, doc="chain elements (chain model only)")
@@ -68,19 +68,19 @@ class TetherConfig(Config):
     def check(self) -> None:
         if self.model == "chain" and self.length / self.elements < self.min_element_length:
             raise ConfigError(
-                f"tether.length = {self.length} m is shorter than {self.elements} elements of at least "
-                f"tether.min_element_length = {self.min_element_length} m"
+                f"plant.tether.length = {self.length} m is shorter than {self.elements} elements of at least "
+                f"plant.tether.min_element_length = {self.min_element_length} m"
             )
         # after a split the ground element holds (split − 1) nominal lengths and after a merge
         # (merge + 1): both must sit between the thresholds, or the element would flip back
         if self.merge_factor >= self.split_factor - 1.0:
             raise ConfigError(
-                f"tether.merge_factor = {self.merge_factor} is out of range: must be < "
-                f"tether.split_factor − 1 = {self.split_factor - 1.0} for hysteresis"
+                f"plant.tether.merge_factor = {self.merge_factor} is out of range: must be < "
+                f"plant.tether.split_factor − 1 = {self.split_factor - 1.0} for hysteresis"
             )
         if self.model == "chain" and self.elements > self.max_elements:
             raise ConfigError(
-                f"tether.elements = {self.elements} is out of range: must be <= tether.max_elements"
+                f"plant.tether.elements = {self.elements} is out of range: must be <= plant.tether.max_elements"
                 f" = {self.max_elements}"
             )
 
@@ -89,7 +89,7 @@ class TetherConfig(Config):
 class InitialStateConfig(Config):
     """Where the kite starts: straight tether at rest length, kite at (azimuth, elevation)."""
 
-    section = "initial"
+    section = "plant.initial"
     elevation: float = param(math.radians(30.0), gt=0.0, lt=math.pi / 2, unit="rad", doc="kite elevation")
     azimuth: float = param(0.0, ge=-math.pi, le=math.pi, unit="rad", doc="kite azimuth from +x (downwind)")
     speed: float = param(0.0, ge=0.0, le=100.0, unit="m/s", doc="initial kite speed (tangential)")
@@ -102,7 +102,7 @@ class InitialStateConfig(Config):
 class IntegratorConfig(Config):
     """Adaptive L-stable TR-BDF2 (ESDIRK) integrator with Newton iterations."""
 
-    section = "integrator"
+    section = "plant.integrator"
     rtol: float = param(1e-4, gt=0.0, lt=1.0, doc="relative tolerance")
     atol_position: float = param(1e-3, gt=0.0, unit="m", doc="absolute position tolerance")
     atol_velocity: float = param(1e-3, gt=0.0, unit="m/s", doc="absolute velocity tolerance")

@@ -182,7 +182,10 @@ def load_model(path: str) -> tuple[PlantConfig, WindConfig]:
         if not isinstance(data.get(section), dict):
             raise ConfigError(f"supervisor_model {str(path)!r} has no {section} section: the file must map plant and "
                               f"wind to their settings (a run's config.yaml will do)")
-    return PlantConfig.from_dict(data["plant"]), WindConfig.from_dict(data["wind"])
+    try:
+        return PlantConfig.from_dict(data["plant"]), WindConfig.from_dict(data["wind"])
+    except ConfigError as exc:  # a value of the model, not of the run: say which file holds it
+        raise ConfigError(f"supervisor_model {str(path)!r}: {exc}") from None
 
 
 def supervise(law, plant: PlantConfig, wind: WindConfig, executor=None):

@@ -23,7 +23,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from kite_msgs_py.config import Config, ConfigError
-from kite_msgs_py.waitloop import init_rclpy
+from kite_msgs_py.rosnode import init_rclpy, is_rclpy_parameter
 
 __all__ = [
     "StartupError",
@@ -49,10 +49,6 @@ __all__ = [
 #: with their own types, then validated by the typed configs. (Turning the parameter
 #: services off to shorten rclpy's wait set made no measurable difference; they stay.)
 NODE_OPTIONS = {"automatically_declare_parameters_from_overrides": True}
-
-#: Parameters every rclpy node has; not part of any config section.
-_BUILTIN_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
-
 
 class StartupError(RuntimeError):
     """A start-up parameter or condition is invalid; the message is one line."""
@@ -130,7 +126,7 @@ def declare_config(node, sections: Mapping[str, type[Config]]) -> dict[str, Conf
             node.declare_parameter(name, value, ParameterDescriptor(description=doc, read_only=True))
     values: dict[str, Any] = {}
     for name in node.list_parameters([], 0).names:
-        if name in _BUILTIN_PARAMETERS:
+        if is_rclpy_parameter(name):
             continue
         head = name.split(".", 1)[0]
         if head not in sections or "." not in name:

@@ -1,0 +1,33 @@
+"""What every kitetrack node shares with rclpy at start-up: initialising it with a one-line
+reason instead of a traceback, and the parameters rclpy itself puts on a node.
+
+Importing this module does not import rclpy; :func:`init_rclpy` does.
+"""
+
+from __future__ import annotations
+
+__all__ = ["RCLPY_PARAMETERS", "is_rclpy_parameter", "init_rclpy"]
+
+#: Parameters rclpy declares on every node; no kitetrack configuration has them.
+RCLPY_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
+
+
+def is_rclpy_parameter(name: str) -> bool:
+    """Whether ``name`` is one of rclpy's own parameters (:data:`RCLPY_PARAMETERS`) rather
+    than one of a kitetrack node's: the one rule the sim nodes and kite-controller both use
+    to tell a typo from a parameter that is not theirs to refuse."""
+    return name in RCLPY_PARAMETERS
+
+
+def init_rclpy(args: list[str], **kwargs) -> str | None:
+    """``rclpy.init(args=args, **kwargs)``; None when it worked, else why not in one line (a
+    params file that is missing or not YAML, a malformed ``-p`` rule), without rcl's source
+    locations, for a node's ``main`` to print and exit 2 instead of a traceback."""
+    import rclpy
+
+    try:
+        rclpy.init(args=args, **kwargs)
+    except RuntimeError as exc:  # rclpy's RCLError
+        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        return text.split(", at /")[0].rstrip(". ") + " (ROS arguments)"
+    return None
