@@ -74,7 +74,7 @@ class Replayer:
         from rclpy.node import Node
         from rosgraph_msgs.msg import Clock
 
-        from .nodes.recorder import TOPIC_GROUPS, parse_topics
+        from .nodes.recorder import TOPIC_GROUPS, parse_topics, topic_items
 
         self.stop = stop
         self.args = args
@@ -88,8 +88,7 @@ class Replayer:
             except ValueError as exc:  # a damaged summary
                 raise StartupError(str(exc)) from None
             names = recorded | {topics.split_namespace(t)[1] for t in recorded}
-            given = [t for x in args.topics for t in x.replace(",", " ").split()]
-            unknown = [t for t in given if t not in TOPIC_GROUPS and t not in names]
+            unknown = [t for t in topic_items(args.topics) if t not in TOPIC_GROUPS and t not in names]
             if unknown:
                 raise StartupError(f"--topics: {', '.join(repr(t) for t in unknown)} not in {args.bag} (groups: "
                                    f"{', '.join(TOPIC_GROUPS)}; recorded: {', '.join(sorted(recorded))})")

@@ -38,7 +38,7 @@ from kite_msgs_py.config import Config, param
 
 from . import NODE_OPTIONS, Diagnostics, StartupError, declare_config, header_stamp_ns, node_args, run_node, spin
 
-__all__ = ["NODE_NAME", "RecorderConfig", "Recorder", "parse_topics", "main"]
+__all__ = ["NODE_NAME", "RecorderConfig", "Recorder", "topic_items", "parse_topics", "main"]
 
 NODE_NAME = "kite_recorder"
 #: group names accepted in topic lists
@@ -70,12 +70,17 @@ class RecorderConfig(Config):
     flush_interval: float = param(0.5, gt=0.0, le=10.0, unit="s", doc="close a bag chunk at least this often")
 
 
+def topic_items(text: str | list[str] | tuple[str, ...]) -> list[str]:
+    """The names and group names given, from a list or a comma/space-separated string (or
+    a list of such strings), in order, groups not expanded."""
+    parts = [text] if isinstance(text, str) else list(text)
+    return [t for x in parts for t in x.replace(",", " ").split()]
+
+
 def parse_topics(text: str | list[str] | tuple[str, ...]) -> tuple[str, ...]:
     """Topic names from a list or a comma/space-separated string; groups expanded, order kept."""
-    items = text.replace(",", " ").split() if isinstance(text, str) else [t for x in text for t in
-                                                                          x.replace(",", " ").split()]
     out: list[str] = []
-    for item in items:
+    for item in topic_items(text):
         for t in TOPIC_GROUPS.get(item, (item,)):
             if t not in out:
                 out.append(t)
