@@ -17,6 +17,7 @@ from __future__ import annotations
 import itertools
 import math
 import os
+import re
 import random
 import shutil
 import signal
@@ -86,14 +87,18 @@ class Harness:
     """The node process plus the test-side node (publisher of the sets, recorder of the answers)."""
 
     def __init__(self, tmp_path: Path, params: dict | None = None, extra: list[str] | None = None,
-                 wait: bool = True):
+                 wait: bool = True, pub_qos=None):
         n = next(_COUNTER)
         self.domain = 1 + (os.getpid() * 7 + n * 11) % 101
         self.ns = f"/t{os.getpid()}_{n}"
         self.fqn = f"{self.ns}/{NODE_NAME}"
         env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
         cmd = [EXE, "--ros-args", "-r", f"__ns:={self.ns}", "--log-level", "warn"]
-        for k, v in (params or {}).items():
+        if callable(params):  # parameters that name the node's namespace (QoS overrides)
+            params = params(self.ns)
+        # the scripted sets are stamped from T0 = 1000 s and sent faster than real time: on the
+        # wall clock the node's stamp check would drop them all (its own tests switch it on)
+        for k, v in {"stamp_check": "false", **(params or {})}.items():
             cmd += ["-p", f"{k}:={v}"]
         cmd += extra or []
         self.log_out = open(tmp_path / f"node{n}.out", "w+")
@@ -106,6 +111,7 @@ class Harness:
         self.weights: list[int] = []
         self.diags: list[tuple[float, int, dict]] = []  # (receive time, stamp ns, status dict)
         self.sent_at: list[float] = []  # time the completing (last) part of each set was published
+        self.pub_qos = pub_qos  # the measurement publishers' QoS (None: the contract's)
         if wait:
             self._start_ros()
 
@@ -116,7 +122,8 @@ class Harness:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         node = self.node
-        self.pubs = {t: node.create_publisher(_MSG_TYPES[t], t, qos.qos_profile(t)) for t in topics.MEASUREMENT_TOPICS}
+        self.pubs = {t: node.create_publisher(_MSG_TYPES[t], t, self.pub_qos or qos.qos_profile(t))
+                     for t in topics.MEASUREMENT_TOPICS}
         self.clock_pub = node.create_publisher(Clock, topics.CLOCK, qos.qos_profile(topics.CLOCK))
         self.subs = [
             node.create_subscription(Float64, topics.STEERING, self._on_steering, qos.qos_profile(topics.STEERING)),
@@ -249,8 +256,8 @@ def harness(tmp_path, monkeypatch):
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # the test-side context too
     made = []
 
-    def start(params=None, extra=None, wait=True, with_clock=False):
-        h = Harness(tmp_path, params, extra, wait)
+    def start(params=None, extra=None, wait=True, with_clock=False, pub_qos=None):
+        h = Harness(tmp_path, params, extra, wait, pub_qos)
         made.append(h)
         if wait:
             h.wait_for_graph(with_clock)
@@ -270,6 +277,151 @@ def node_context(monkeypatch):
     rclpy.init(context=context, domain_id=1 + (os.getpid() * 7 + next(_COUNTER) * 11) % 101)
     yield context
     rclpy.try_shutdown(context=context)
+
+
+def _wall_set(k: int, offset_s: float = 0.0) -> MeasurementSet:
+    """Set k of the scripted kite stamped with this machine's clock now (plus ``offset_s``)."""
+    return circle_set(k, stamp=time.time_ns() + round(offset_s * 1e9))
+
+
+def _first_wall_answer(h) -> list[MeasurementSet]:
+    """Send wall-stamped sets every 0.1 s until the node answers one (the first parts after
+    discovery can reach it later than measurement_timeout, and are then rightly dropped)."""
+    sent = []
+    deadline = time.monotonic() + DISCOVERY_S
+    while not h.references:
+        assert time.monotonic() < deadline, f"no wall-stamped set answered; node stderr:\n{h.stderr()[-1500:]}"
+        sent.append(_wall_set(len(sent)))
+        h.publish(sent[-1])
+        end = time.monotonic() + 0.1
+        while time.monotonic() < end and not h.references:
+            h.executor.spin_once(timeout_sec=0.01)
+    return sent
+
+
+def test_on_a_wall_clock_parts_stamped_far_from_the_node_s_clock_are_dropped(harness):
+    """stamp_check (hardware): a set stamped 0, an hour back, a year or 3 s ahead is dropped
+    part by part before the synchroniser. None of them is answered, none restarts the stream
+    or resets the law, and the true sets on either side are answered as if they were not
+    there (the same commands as the library given only the true sets)."""
+    params = {"measurement_timeout": 2.0}  # no watchdog command while the counts are read
+    h = harness({**params, "stamp_check": "true"})
+    sent = _first_wall_answer(h)
+    for _ in range(2):
+        sent.append(_wall_set(len(sent)))
+        h.send_and_answer(sent[-1])
+    start = len(h.diags)
+    for bad in (0, time.time_ns() - 3600 * 10**9, time.time_ns() + 365 * 86400 * 10**9, time.time_ns() + 3 * 10**9):
+        h.publish(circle_set(10, stamp=bad))
+    h.wait_diag(lambda s: s["values"]["parts_rejected_stamp"] == "20", ANSWER_S, "20 parts dropped", start=start)
+    warn = h.wait_diag(lambda s: s["level"] == "WARN" and "dropped for their stamps" in s["message"], ANSWER_S,
+                       "the WARN", start=start)
+    assert "from this node's clock" in warn[2]["message"]
+    for _ in range(3):
+        sent.append(_wall_set(len(sent)))
+        h.send_and_answer(sent[-1])
+    answered = set(_reference_stamps(h))
+    good = [m for m in sent if m.stamp_ns in answered]  # the first sent may have come too late
+    assert good[-6:] == sent[-6:] and len(answered) == len(good)
+    values = h.wait_diag(lambda s: s["values"]["sets_used"] == str(len(good)), 5.0, "every good set used",
+                         start=0)[2]["values"]
+    assert values["stream_restarts"] == "0" and values["sets_completed"] == str(len(good))
+    assert values["sets_rejected"] == "0"
+    # the stamps' spacing is the wall clock's, so the library is given the same stamps
+    assert [u for _, u in h.steering] == [o.steering for o in model_outputs("adaptive", params, good)]
+
+
+def test_a_driver_clock_5_s_ahead_makes_the_node_stale_and_says_why(harness):
+    """Every part 5 s ahead of the node's clock (an unsynchronised driver): nothing is
+    flown, and the ERROR names the offset and the rule instead of 'nothing received'."""
+    h = harness({"measurement_timeout": 0.5, "stamp_check": "true"})
+    start = len(h.diags)
+    deadline = time.monotonic() + 3.0
+    k = 0
+    while time.monotonic() < deadline and not any(d[2]["level"] == "ERROR" for d in h.diags[start:]):
+        h.publish(_wall_set(k, offset_s=5.0))
+        k += 1
+        end = time.monotonic() + 0.1
+        while time.monotonic() < end:
+            h.executor.spin_once(timeout_sec=0.01)
+    err = h.wait_diag(lambda s: s["level"] == "ERROR", 1.0, "the ERROR", start=start)[2]
+    offset = re.search(r"parts dropped for their stamps \(kite/\w+ \+(\d+\.\d+) s from this node's clock", err["message"])
+    assert offset and 4.8 < float(offset.group(1)) <= 5.0, err["message"]  # less the transport's delay
+    assert not h.steering and not h.references
+
+
+def test_a_best_effort_driver_is_named_and_flies_with_a_qos_override(harness):
+    """A driver publishing best effort (sensor-data QoS) cannot match the reliable
+    subscriptions: the node counts it and names the override on /diagnostics. With
+    qos_overrides.<topic>.subscription.reliability: best_effort (rclpy's convention) it flies."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    best_effort = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+    h = harness({"measurement_timeout": 0.5}, wait=False, pub_qos=best_effort)
+    h._start_ros()
+    h.spin_until(lambda: any(d[2]["values"].get("qos_incompatible", "0") == "5" for d in h.diags), DISCOVERY_S,
+                 "the five mismatches counted")
+    err = h.wait_diag(lambda s: s["level"] == "ERROR", DISCOVERY_S, "the stale ERROR", start=0)[2]
+    assert f"publishers on {', '.join(topics.MEASUREMENT_TOPICS)} offer a QoS this node cannot match (RELIABILITY; " \
+           "it subscribes reliable: set qos_overrides.<topic>.subscription.reliability: best_effort" in err["message"], \
+        err["message"]
+    assert h.last_diag_values()["qos_incompatible"] == "5"
+
+    g = harness(lambda ns: {"measurement_timeout": 2.0, **{f"qos_overrides.{ns}/{t}.subscription.reliability":
+                                                            "best_effort" for t in topics.MEASUREMENT_TOPICS}},
+                pub_qos=best_effort)
+    k = 0
+    deadline = time.monotonic() + DISCOVERY_S
+    while not g.references:  # best effort: what is sent before both ends have matched is lost
+        assert time.monotonic() < deadline, f"no best-effort set answered; node stderr:\n{g.stderr()[-1500:]}"
+        g.publish(circle_set(k))
+        k += 1
+        end = time.monotonic() + 0.1
+        while time.monotonic() < end and not g.references:
+            g.executor.spin_once(timeout_sec=0.01)
+    more = [circle_set(j) for j in range(k, k + 3)]
+    for m in more:
+        g.publish(m)
+    g.spin_until(lambda: more[-1].stamp_ns in _reference_stamps(g), ANSWER_S, "the answers to three more")
+    answered = _reference_stamps(g)
+    assert answered == sorted(answered) and answered[-3:] == [m.stamp_ns for m in more]
+    assert "QoS overrides ignored" not in g.stderr() and "not used by" not in g.stderr()
+    assert g.last_diag_values().get("qos_incompatible", "0") == "0"
+
+
+def test_parts_that_never_complete_a_set_are_explained(harness):
+    """Parts flow but no set completes: the ERROR says which topic sends nothing, or that
+    the five topics' stamps never match (a driver stamping each sensor separately), and
+    a frame other than 'ground' is reported."""
+    h = harness({"measurement_timeout": 0.5})
+    start = len(h.diags)
+    for k in range(8):
+        msgs = conversions.measurement_to_msgs(circle_set(k))
+        for t in topics.MEASUREMENT_TOPICS[:-1]:  # never the attitude
+            if t == topics.POSITION:
+                msgs[t].header.frame_id = "map"
+            h.pubs[t].publish(msgs[t])
+        end = time.monotonic() + 0.1
+        while time.monotonic() < end:
+            h.executor.spin_once(timeout_sec=0.01)
+    err = h.wait_diag(lambda s: s["level"] == "ERROR", 2.0, "the stale ERROR", start=start)[2]
+    assert f"none on {topics.MEASUREMENT_TOPICS[-1]}" in err["message"], err["message"]
+    assert "kite/position:map" in err["values"]["frames"] and "kite/velocity:ground" in err["values"]["frames"]
+    assert "'map', not 'ground'" in h.stderr()
+
+    g = harness({"measurement_timeout": 0.5})
+    start = len(g.diags)
+    for k in range(8):
+        m = circle_set(k)
+        msgs = conversions.measurement_to_msgs(m)
+        for i, t in enumerate(topics.MEASUREMENT_TOPICS):  # each sensor 1 ms apart
+            msgs[t].header.stamp = conversions.time_from_ns(m.stamp_ns + i * 1_000_000)
+            g.pubs[t].publish(msgs[t])
+        end = time.monotonic() + 0.1
+        while time.monotonic() < end:
+            g.executor.spin_once(timeout_sec=0.01)
+    err = g.wait_diag(lambda s: s["level"] == "ERROR", 2.0, "the stale ERROR", start=start)[2]
+    assert "no five share a stamp" in err["message"] and "4.000 ms apart" in err["message"], err["message"]
 
 
 def _reference_stamps(h):
@@ -862,7 +1014,8 @@ def test_the_supervisor_model_is_read_once_and_flies_the_law_until_the_first_cho
 
 @pytest.mark.parametrize("how, name", [("-p", "kite_mass"), ("-p-double", "kite_mass"), ("-p-int-below", "K"),
                                        ("file", "steering_limit"), ("-p-supervisor", "supervisor"),
-                                       ("-p-bad-model", "plant.kite"), ("-p-typo", "steering_limt")])
+                                       ("-p-bad-model", "plant.kite"), ("-p-typo", "steering_limt"),
+                                       ("-p-yaml-word", "on_stale"), ("-p-timeout", "measurement_timeout")])
 def test_invalid_startup_parameter_exits_nonzero_with_one_line(harness, tmp_path, how, name):
     # an integer for a float parameter outside the descriptor's range (kite_mass:=0, K:=-1)
     # once escaped as a traceback with status 1
@@ -876,7 +1029,7 @@ def test_invalid_startup_parameter_exits_nonzero_with_one_line(harness, tmp_path
         bad = tmp_path / "model.yaml"
         bad.write_text("plant: {kite: 5}\nwind: {}\n")
         extra = ["-p", "supervisor:=model_predictive", "-p", f"supervisor_model:={bad}"]
-        reason = "plant.kite = 5 is not allowed: must be a mapping of kite settings"
+        reason = f"supervisor_model {str(bad)!r}: plant.kite = 5 is not allowed: must be a mapping of kite settings"
     elif how == "-p-supervisor":
         extra = ["-p", "supervisor:=model_predictive"]
         reason = _node_refuses(AdaptiveControllerConfig(supervisor="model_predictive"))
@@ -884,6 +1037,13 @@ def test_invalid_startup_parameter_exits_nonzero_with_one_line(harness, tmp_path
         extra = ["-p", "steering_limt:=0.01"]
         reason = ("unknown parameter steering_limt: no law (adaptive, pi) has it (kite-controller's parameters: "
                   "docs/controller_node.md)")
+    elif how == "-p-yaml-word":  # YAML reads off as false: the line says so, and what is allowed
+        extra = ["-p", "on_stale:=off"]
+        reason = ("parameter on_stale = False has the wrong type: expected a string (one of 'hold', 'neutral'; a YAML "
+                  "word such as off or on is read as true or false unless quoted)")
+    elif how == "-p-timeout":  # refused by the rule with path_length_gain: the line names both
+        extra = ["-p", "measurement_timeout:=3.0"]
+        reason = config_error(AdaptiveControllerConfig, measurement_timeout=3.0)
     elif how == "-p-int-below":
         extra = ["-p", "K:=-1"]
         reason = config_error(AdaptiveControllerConfig, K=-1.0)
@@ -1113,7 +1273,8 @@ def test_a_supervisor_model_set_ahead_is_read_beside_the_loop_and_switching_on_r
     assert str(bad) not in node._model_readers  # a failed read ahead is forgotten: a fixed file is read ahead again
     (result,) = node.set_parameters([Parameter("supervisor", Parameter.Type.STRING, "model_predictive")])
     node.destroy_node()
-    assert not result.successful and result.reason == "plant.kite = 5 is not allowed: must be a mapping of kite settings"
+    assert not result.successful and result.reason == (f"supervisor_model {str(bad)!r}: plant.kite = 5 is not allowed: "
+                                                       "must be a mapping of kite settings")
 
 
 def test_an_answer_whose_controller_raised_is_held_and_its_telemetry_says_so(monkeypatch, node_context):

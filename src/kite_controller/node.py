@@ -65,9 +65,9 @@ from kite_msgs_py import conversions, diagnostics, qos, topics
 from kite_msgs_py.config import ConfigError
 from kite_msgs_py.frames import quaternion_is_unit
 from kite_msgs_py.measurement import ns_from_seconds
+from kite_msgs_py.rosnode import init_rclpy
 from kite_msgs_py.sync import StampSynchronizer
 from kite_msgs_py.watchdog import LockstepWatchdog, watchdog_period_s
-from kite_msgs_py.rosnode import init_rclpy
 
 from . import CONTROLLERS, OK, TrackingConfig, config_class, make_controller
 from .controller import MOVE_FIELDS, CurveAnnouncer, ReferenceSchedule
@@ -92,6 +92,9 @@ SIM_TIME_PLAN_WAIT_S = 30.0
 _IDLE_NS = 250_000_000
 
 _INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
+#: the stamp rule of ``stamp_check``, as the log and /diagnostics say it
+_STAMP_RULE = ("on a wall clock parts must be stamped with this machine's clock, within ±measurement_timeout "
+               "of it (stamp_check; synchronise the drivers' clocks, or lower their latency)")
 _TYPE_TEXT = {float: "a floating-point number", int: "an integer", str: "a string", bool: "true or false"}
 _ROS_TYPE = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_INTEGER,
              str: ParameterType.PARAMETER_STRING, bool: ParameterType.PARAMETER_BOOL}
@@ -163,6 +166,12 @@ def parameters_markdown(cls: type[TrackingConfig]) -> str:
         rows.append(f"| `{name}` | {kind.__name__} | `{default!r}` | {_constraint_text(row)} | {row.get('unit') or ''} "
                     f"| {(row.get('doc') or '').replace('|', chr(92) + '|')} |")
     return "\n".join(rows)
+
+
+def _choices(cls: type[TrackingConfig] | None, name: str) -> tuple:
+    """The allowed values of the config field ``name`` of ``cls`` (empty: any)."""
+    fields = {f.name: f for f in dataclasses.fields(cls)} if cls is not None else {}
+    return tuple(fields[name].metadata.get("choices") or ()) if name in fields else ()
 
 
 def _controller_descriptor() -> ParameterDescriptor:
@@ -251,6 +260,11 @@ class ControllerNode(LifecycleNode):
             name="autostart", type=ParameterType.PARAMETER_BOOL, read_only=True,
             description="configure and activate at start-up (false: wait for the lifecycle transitions on "
                         "~/change_state before answering any set)"), None)
+        stamp_check = self._declare("stamp_check", True, bool, ParameterDescriptor(
+            name="stamp_check", type=ParameterType.PARAMETER_BOOL, read_only=True,
+            description="on a wall clock (use_sim_time false): drop measurement parts stamped more than "
+                        "measurement_timeout before or after this node's clock (a driver's clock glitch, an "
+                        "unsynchronised clock, a part later than the watchdog allows); no effect in sim time"), None)
         self._fields: dict[str, type] = {}
         values = {}
         for pname, default, kind, desc in parameter_descriptors(self._config_cls):
@@ -269,20 +283,28 @@ class ControllerNode(LifecycleNode):
         refusal = _node_refuses(config, self._models)
         if refusal:
             raise StartupError(refusal)
-        # declared: ours (controller, autostart) and rclpy's (use_sim_time,
-        # start_type_description_service), all in use
-        ignored = sorted(p for p in set(self._overrides()) - set(self._fields) if not self.has_parameter(p))
+        # declared: ours (controller, autostart, stamp_check) and rclpy's (use_sim_time,
+        # start_type_description_service), all in use; and the QoS overrides rclpy declares
+        # for the measurement subscriptions when it makes them (below)
+        overridable = tuple(f"qos_overrides.{self.resolve_topic_name(t)}.subscription." for t in topics.MEASUREMENT_TOPICS)
+        ignored = sorted(p for p in set(self._overrides()) - set(self._fields)
+                         if not self.has_parameter(p) and not p.startswith(overridable))
+        foreign_qos = [p for p in ignored if p.startswith("qos_overrides.")]  # rclpy's convention, another topic
+        ignored = [p for p in ignored if p not in foreign_qos]
         # a name no law has is a typo (steering_limt), not another law's setting: refused, as the
         # other nodes refuse an unknown parameter
         known = {f.name for law in CONTROLLERS for f in dataclasses.fields(config_class(law))}
         self._other_laws_fields = known - set(self._fields)
-        unknown = [p for p in ignored if p not in known and not p.startswith("qos_overrides.")]  # rclpy's convention
+        unknown = [p for p in ignored if p not in known]
         if unknown:
             raise StartupError(f"unknown parameter{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}: no "
                                f"law ({', '.join(CONTROLLERS)}) has {'them' if len(unknown) > 1 else 'it'} "
                                "(kite-controller's parameters: docs/controller_node.md)")
         if ignored:
             log.warning(f"parameters not used by the {name} law, ignored: {', '.join(ignored)}")
+        if foreign_qos:
+            log.warning(f"QoS overrides ignored: {', '.join(foreign_qos)} (kite-controller takes them for its "
+                        "measurement subscriptions only: qos_overrides.<topic>.subscription.reliability|depth|history)")
         self._read_model_ahead(config)
 
         # -- counters (cumulative; published on /diagnostics)
@@ -302,6 +324,8 @@ class ControllerNode(LifecycleNode):
             "parameter_changes": 0,  # accepted runtime changes (each rebuilds the controller or moves the curve)
             "reference_moves": 0,  # of those, changes of reference_azimuth/_elevation alone (the law kept)
             "sets_ignored_inactive": 0,  # complete sets that arrived while the node was not active
+            "parts_rejected_stamp": 0,  # wall clock, stamp_check: parts stamped beyond ±measurement_timeout of now
+            "qos_incompatible": 0,  # publishers on a measurement topic whose QoS the subscription cannot match
             "activations": 0,  # lifecycle activations (each starts a fresh controller)
         }
         self._active = False
@@ -323,6 +347,9 @@ class ControllerNode(LifecycleNode):
         #: node-clock time of arrival minus stamp of the last 100 used sets [ns]: the part of
         #: the loop's dead time the stamps show (with synchronised clocks), for dead_time
         self._set_ages: collections.deque[int] = collections.deque(maxlen=100)
+        #: stamps of the last 101 used sets [ns]: the stream's own rate, beside the ``rate`` parameter
+        self._used_stamps: collections.deque[int] = collections.deque(maxlen=101)
+        self._rate_warned = False
         self._stale = False
         self._answered = False  # the current controller has answered at least one set
         self._level = None  # level of the last diagnostics published
@@ -348,8 +375,27 @@ class ControllerNode(LifecycleNode):
         # raw: the parts are decoded from their CDR bytes (conversions.*_from_cdr, ~2 µs a part;
         # rclpy's deserialization into message objects costs 20 - 40 µs a part)
         self._types = types
-        self._subs = [self.create_subscription(types[t], t, partial(self._on_part, t), qos.qos_profile(t), raw=True)
-                      for t in topics.MEASUREMENT_TOPICS]
+        # qos_overrides.<topic>.subscription.reliability etc. (rclpy's convention): a hardware
+        # driver that publishes best effort (sensor-data QoS) matches no reliable subscription;
+        # a publisher that cannot match is counted and named on /diagnostics
+        from rclpy.event_handler import SubscriptionEventCallbacks
+        from rclpy.qos_overriding_options import QoSOverridingOptions
+
+        self._subs = [self.create_subscription(
+            types[t], t, partial(self._on_part, t), qos.qos_profile(t), raw=True,
+            qos_overriding_options=QoSOverridingOptions.with_default_policies(),
+            event_callbacks=SubscriptionEventCallbacks(incompatible_qos=partial(self._on_incompatible_qos, t)))
+            for t in topics.MEASUREMENT_TOPICS]
+        #: per measurement topic: parts taken since the last complete set, the newest stamp, the
+        #: frame id first seen (why no set completes, for /diagnostics; foreign frames are said once)
+        self._parts_since_set = dict.fromkeys(topics.MEASUREMENT_TOPICS, 0)
+        self._newest_part_stamp: dict[str, int] = {}
+        self._frames: dict[str, str] = {}
+        self._stamp_check = bool(stamp_check) and not self.get_parameter("use_sim_time").value
+        self._stamp_reject: tuple[str, int] | None = None  # (topic, stamp - clock) of the last part dropped
+        self._stamp_rejects_since_set = 0
+        self._part_reject_mark = 0  # parts_rejected_stamp at the last periodic diagnostics
+        self._qos_incompatible: dict[str, str] = {}  # topic -> the policy of its last mismatch
         self._sync = StampSynchronizer(topics.MEASUREMENT_TOPICS)
         self._wake_last = (self._subs[-1],)
         self._last_part_ns = 0  # wall time of the last measurement part taken [ns]
@@ -465,8 +511,11 @@ class ControllerNode(LifecycleNode):
         except InvalidParameterTypeException:
             value = self._overrides().get(name)
             if not (kind is float and isinstance(value, int) and not isinstance(value, bool)):
+                choices = _choices(cls, name)
+                hint = (f" (one of {', '.join(repr(c) for c in choices)}; a YAML word such as off or on is read as "
+                        "true or false unless quoted)" if kind is str and choices else "")
                 raise StartupError(f"parameter {name} = {value!r} has the wrong type: "
-                                   f"expected {_TYPE_TEXT[kind]}") from None
+                                   f"expected {_TYPE_TEXT[kind]}{hint}") from None
             try:
                 return self.declare_parameter(name, float(value), _copy(desc), ignore_override=True).value
             except InvalidParameterValueException as exc:
@@ -696,14 +745,65 @@ class ControllerNode(LifecycleNode):
                 stamp = conversions.stamp_from_cdr(data)
             except ValueError:  # not plain CDR: let rclpy decode it
                 stamp = conversions.stamp_ns(deserialize_message(data, self._types[topic]))
+            if topic not in self._frames:
+                self._check_frame(topic, data)
+            if self._stamp_check and not self._stamp_plausible(topic, stamp):
+                return
+            self._parts_since_set[topic] += 1
+            self._newest_part_stamp[topic] = stamp
             done = self._sync.add(topic, stamp, data)
             if done is not None:
+                self._parts_since_set = dict.fromkeys(self._parts_since_set, 0)
+                self._stamp_rejects_since_set = 0
                 self._on_set(done.stamp_ns, done.values, t0, done.restart)
         except Exception as exc:  # never die on a bad message
             if not self.context.ok():
                 return
             self.counters["callback_errors"] += 1
             self.get_logger().error(f"callback error on {topic}: {exc!r}", throttle_duration_sec=1.0)
+
+    def _stamp_plausible(self, topic: str, stamp: int) -> bool:
+        """On a wall clock (``stamp_check``): whether a part's stamp lies within
+        ±measurement_timeout of the node's clock. One outside cannot be flown on: a stamp ahead
+        is a clock glitch or an unsynchronised driver clock (answered, it would be taken for a
+        set after a long gap, and the next true one for a restarted stream), one behind is
+        older than the watchdog allows. Dropped before the synchroniser, so it moves nothing."""
+        offset = stamp - self.get_clock().now().nanoseconds
+        if -self._timeout_ns <= offset <= self._timeout_ns:
+            return True
+        self.counters["parts_rejected_stamp"] += 1
+        self._stamp_rejects_since_set += 1
+        self._stamp_reject = (topic, offset)
+        self.get_logger().warning(
+            f"{topic} part stamped {offset * 1e-9:+.3f} s from this node's clock dropped: {_STAMP_RULE}",
+            throttle_duration_sec=1.0)
+        if self.counters["parts_rejected_stamp"] - self._part_reject_mark == 1:
+            self._maybe_publish_diagnostics(force=True)  # the first of a reporting period at once
+        return False
+
+    def _check_frame(self, topic: str, data: bytes) -> None:
+        """The first part of each topic: a frame id other than the contract's is said once
+        (the values are flown as ground-frame values; there is no transform to apply)."""
+        try:
+            frame = conversions.frame_from_cdr(data)
+        except ValueError:  # not plain CDR: let rclpy decode it
+            frame = deserialize_message(data, self._types[topic]).header.frame_id
+        self._frames[topic] = frame
+        if frame != topics.FRAME_GROUND:
+            self.get_logger().warning(
+                f"{topic} is stamped in frame {frame!r}, not {topics.FRAME_GROUND!r}: flown as ground-frame values "
+                "(x downwind, z up, origin at the tether's ground attachment; docs/interface.md)")
+
+    def _on_incompatible_qos(self, topic: str, info) -> None:
+        """A publisher on ``topic`` offers a QoS this subscription cannot match (rclpy has logged it)."""
+        try:
+            self.counters["qos_incompatible"] += max(int(info.total_count_change), 0)
+            kind = getattr(info.last_policy_kind, "name", str(info.last_policy_kind)).removeprefix("RMW_QOS_POLICY_")
+            self._qos_incompatible[topic] = kind
+            self._maybe_publish_diagnostics(force=True)
+        except Exception as exc:  # never die on an event
+            self.counters["callback_errors"] += 1
+            self.get_logger().error(f"QoS event error on {topic}: {exc!r}", throttle_duration_sec=1.0)
 
     def _decode(self, parts: dict):
         try:
@@ -784,6 +884,9 @@ class ControllerNode(LifecycleNode):
         if now is not None:
             self._lockstep.used(now)
             self._set_ages.append(now - stamp)
+        if self._used_stamps and stamp <= self._used_stamps[-1]:
+            self._used_stamps.clear()  # a new stream
+        self._used_stamps.append(stamp)
         self._answered = True
         if self._stale:
             self._stale = False
@@ -870,11 +973,42 @@ class ControllerNode(LifecycleNode):
                     self._maybe_publish_diagnostics(now=now)
                 self._publish_steering(out.steering)
 
+    def _set_interval_ns(self) -> float | None:
+        """Median interval between the stamps of the last used sets [ns] (None: fewer than 20)."""
+        if len(self._used_stamps) < 21:
+            return None
+        stamps = list(self._used_stamps)
+        return statistics.median(b - a for a, b in zip(stamps, stamps[1:]))
+
     def _stale_message(self, age_ns: int) -> str:
         what = ("no usable measurement set" if self._answered or self._last_stamp is not None
                 else "no measurement set received yet")
+        why = self._why_no_set()
         return (f"{what} for {age_ns * 1e-9:.2f} s (measurement_timeout {self._config.measurement_timeout:g} s); "
-                f"on_stale={self._config.on_stale}")
+                f"on_stale={self._config.on_stale}" + (f"; {why}" if why else ""))
+
+    def _why_no_set(self) -> str:
+        """What the parts taken since the last complete set say about why none completes."""
+        if self._stamp_rejects_since_set and self._stamp_reject is not None:
+            topic, offset = self._stamp_reject
+            return f"parts dropped for their stamps ({topic} {offset * 1e-9:+.3f} s from this node's clock: {_STAMP_RULE})"
+        if self._qos_incompatible and not any(self._parts_since_set.values()):
+            names = ", ".join(self._qos_incompatible)
+            kinds = ", ".join(sorted(set(self._qos_incompatible.values())))
+            first = self.resolve_topic_name(next(iter(self._qos_incompatible)))
+            fix = (f"it subscribes reliable: set qos_overrides.<topic>.subscription.reliability: best_effort for each, "
+                   f"e.g. qos_overrides.{first}.subscription.reliability" if kinds == "RELIABILITY"
+                   else "docs/interface.md, QoS")
+            return f"publishers on {names} offer a QoS this node cannot match ({kinds}; {fix})"
+        taken = sum(self._parts_since_set.values())
+        if not taken:
+            return ""
+        missing = [t for t, n in self._parts_since_set.items() if n == 0]
+        if missing:
+            return f"{taken} parts taken since, none on {', '.join(missing)}"
+        stamps = self._newest_part_stamp.values()
+        return (f"{taken} parts taken on every topic, but no five share a stamp (exact match; the newest stamps "
+                f"lie {(max(stamps) - min(stamps)) * 1e-6:.3f} ms apart)")
 
     def _level_and_message(self, now: int) -> tuple[bytes, str]:
         if not self._active:  # a choice of the operator, not a fault
@@ -885,10 +1019,17 @@ class ControllerNode(LifecycleNode):
             waited_since = self._last_used_clock if self._last_used_clock is not None else now
             return diagnostics.ERROR, self._stale_message(now - waited_since)
         fresh_rejects = self.counters["sets_rejected"] - self._reject_mark
+        fresh_part_rejects = self.counters["parts_rejected_stamp"] - self._part_reject_mark
         if self._last_status not in (OK, "no_data"):
             return diagnostics.WARN, f"holding the command: {self._last_status}"
         if fresh_rejects:
             return diagnostics.WARN, f"{fresh_rejects} measurement set(s) rejected since the last report"
+        if fresh_part_rejects and self._stamp_reject is not None:
+            topic, offset = self._stamp_reject
+            return diagnostics.WARN, (f"{fresh_part_rejects} measurement part(s) dropped for their stamps since the "
+                                      f"last report ({topic} {offset * 1e-9:+.3f} s from this node's clock)")
+        if self._qos_incompatible and self._last_stamp is None:
+            return diagnostics.WARN, f"waiting for the first measurement set; {self._why_no_set()}"
         if self._last_stamp is None:
             return diagnostics.OK, "waiting for the first measurement set"
         return diagnostics.OK, "tracking"
@@ -902,6 +1043,15 @@ class ControllerNode(LifecycleNode):
             return
         c = self.counters
         s = self._sync.counters
+        interval = self._set_interval_ns()
+        if periodic and interval is not None and not self._rate_warned:
+            expected = 1e9 / self._config.rate
+            if abs(interval - expected) > 0.25 * expected:
+                self._rate_warned = True
+                self.get_logger().warning(
+                    f"measurement sets arrive every {interval * 1e-6:.1f} ms (median of the last "
+                    f"{len(self._used_stamps) - 1}), but rate = {self._config.rate:g} Hz says {expected * 1e-6:.1f} ms: "
+                    "set rate to the sensors' (it sets the reference lead and the watchdog's period)")
         values = {
             "controller": self._law,
             "status": self._last_status,
@@ -913,6 +1063,11 @@ class ControllerNode(LifecycleNode):
             "sets_rejected_quaternion": c["sets_rejected_quaternion"],
             "sets_rejected_undecodable": c["sets_rejected_undecodable"],
             "stream_restarts": c["stream_restarts"],
+            "parts_rejected_stamp": c["parts_rejected_stamp"],
+            "stamp_check": self._stamp_check,
+            "qos_incompatible": c["qos_incompatible"],
+            "parts_since_last_set": " ".join(f"{t}:{n}" for t, n in self._parts_since_set.items()),
+            "frames": " ".join(f"{t}:{f}" for t, f in self._frames.items()),
             "sync_received": s.received,
             "sync_dropped_sets": s.dropped_sets,
             "sync_dropped_messages": s.dropped_messages,
@@ -936,6 +1091,7 @@ class ControllerNode(LifecycleNode):
             "command_us_last": self._command_ns_last / 1000.0,
             "command_us_max": self._command_ns_max / 1000.0,
             "set_age_ms_median": statistics.median(self._set_ages) * 1e-6 if self._set_ages else "",
+            "set_interval_ms_median": interval * 1e-6 if interval is not None else "",
             "set_age_ms_max": max(self._set_ages) * 1e-6 if self._set_ages else "",
             # the dead time D the adaptive law compensates now (fixed or measured; 0: off)
             "dead_time_ms": self._controller.dead_time_ns * 1e-6 if hasattr(self._controller, "dead_time_ns") else "",
@@ -957,6 +1113,7 @@ class ControllerNode(LifecycleNode):
         if periodic:
             self._last_diag_clock = now
             self._reject_mark = c["sets_rejected"]
+            self._part_reject_mark = c["parts_rejected_stamp"]
 
 
 def _copy(d: ParameterDescriptor) -> ParameterDescriptor:
