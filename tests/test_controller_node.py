@@ -1216,6 +1216,24 @@ def test_the_supervisor_worker_lives_with_the_node_and_the_switch_interval_is_re
     inline.destroy_node()
 
 
+def test_on_stale_changes_in_flight_without_a_rebuild(node_context):
+    """In-process: on_stale is the watchdog's policy, read only when a command is due
+    without data, so a change of it is handed to the flying law (retarget): the estimates
+    and the rest of the law's state are kept; anything else with it still rebuilds."""
+    from kite_controller.node import ControllerNode
+
+    node = ControllerNode(context=node_context)
+    law = node.controller
+    (result,) = node.set_parameters([Parameter("on_stale", Parameter.Type.STRING, "neutral")])
+    assert result.successful, result.reason
+    assert node.controller is law and law.config.on_stale == "neutral" and node.counters["parameter_changes"] == 1
+    assert node.counters["reference_moves"] == 0
+    result = node.set_parameters_atomically([Parameter("on_stale", Parameter.Type.STRING, "hold"),
+                                             Parameter("P", Parameter.Type.DOUBLE, 0.2)])
+    assert result.successful and node.controller is not law and node.controller.config.on_stale == "hold"
+    node.destroy_node()
+
+
 def test_a_parameter_the_node_has_not_is_refused_with_its_name(node_context):
     """In-process (the parameter service takes the same path): rclpy's reason for an
     undeclared name names nothing, so the node says which, and whether another law has it."""

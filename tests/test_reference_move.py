@@ -194,6 +194,20 @@ def test_retarget_takes_only_where_and_how_the_curve_moves():
     assert ctrl.reference.elevation == pytest.approx(math.radians(30.0) - 0.002, abs=1e-12)  # 0.02 rad/s × 0.1 s
 
 
+def test_retarget_takes_on_stale_and_the_watchdog_then_follows_it():
+    """on_stale changes what stale() does and nothing else: the law flies on, no move starts."""
+    ctrl = make_controller("adaptive", {"acquire_move_distance": 10.0})  # acquired in place: no move under way
+    _fly(ctrl, [circle_set(k) for k in range(3)])
+    twin = make_controller("adaptive", {"acquire_move_distance": 10.0})
+    _fly(twin, [circle_set(k) for k in range(3)])
+    ctrl.retarget(ctrl.config.replace(on_stale="neutral"))
+    assert not ctrl.reference_moving and ctrl.config.on_stale == "neutral"
+    assert ctrl.update(circle_set(3)).steering == twin.update(circle_set(3)).steering
+    late = circle_set(3).stamp_ns + 2_000_000_000
+    held, ramped = twin.stale(late).steering, ctrl.stale(late).steering
+    assert abs(ramped) == pytest.approx(max(0.0, abs(held) - 0.05 * 0.5), abs=1e-12)  # one clamped step to 0
+
+
 def test_a_rebuilt_law_carries_on_the_curve_the_old_one_was_moving():
     old = make_controller("pi", {"acquire_move_distance": 10.0, "reference_slew_rate": 0.005})
     _fly(old, [circle_set(k) for k in range(3)])

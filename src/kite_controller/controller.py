@@ -33,13 +33,17 @@ from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
 from .geometry import SampleKinematics, sample_kinematics
 from .reference import FigureEight
 
-__all__ = ["MOVE_FIELDS", "OK", "ControllerOutput", "ReferenceSchedule", "TrackingConfig", "TrackingController",
+__all__ = ["MOVE_FIELDS", "RETARGET_FIELDS", "OK", "ControllerOutput", "ReferenceSchedule", "TrackingConfig", "TrackingController",
            "CurveAnnouncer", "Sample", "parse_reference_moves"]
 
 OK = "ok"
 #: Config fields a flying law takes without a rebuild (:meth:`TrackingController.retarget`).
 MOVE_FIELDS = frozenset({"reference_azimuth", "reference_elevation", "reference_slew_rate", "acquire_move_distance",
                          "reference_moves"})
+#: All the fields :meth:`TrackingController.retarget` takes: the moves, and ``on_stale``, the
+#: watchdog's policy, which only :meth:`TrackingController.stale` reads (changing what the
+#: kite does in a data gap is no reason to forget what the law has learnt).
+RETARGET_FIELDS = MOVE_FIELDS | {"on_stale"}
 _TWO_PI = 2.0 * math.pi
 _NAN = math.nan
 
@@ -378,15 +382,16 @@ class TrackingController:
                                   reference_elevation=cfg.reference_elevation if elevation is None else float(elevation)))
 
     def retarget(self, config: TrackingConfig) -> None:
-        """Take ``config``'s :data:`MOVE_FIELDS` (where the curve goes, how fast, when an
-        acquisition moves it) in flight, as :meth:`move_reference` does; every other field
-        must be the current config's (``ValueError`` otherwise: those need a new law)."""
+        """Take ``config``'s :data:`RETARGET_FIELDS` in flight: the :data:`MOVE_FIELDS` (where
+        the curve goes, how fast, when an acquisition moves it), as :meth:`move_reference`
+        does, and ``on_stale``; every other field must be the current config's (``ValueError``
+        otherwise: those need a new law)."""
         if not isinstance(config, type(self.config)):
             raise TypeError(f"retarget needs a {type(self.config).__name__}, not {type(config).__name__}")
         other = [f.name for f in dataclasses.fields(config)
-                 if f.name not in MOVE_FIELDS and getattr(config, f.name) != getattr(self.config, f.name)]
+                 if f.name not in RETARGET_FIELDS and getattr(config, f.name) != getattr(self.config, f.name)]
         if other:
-            raise ValueError(f"retarget changes only {', '.join(sorted(MOVE_FIELDS))}, not {', '.join(other)}")
+            raise ValueError(f"retarget changes only {', '.join(sorted(RETARGET_FIELDS))}, not {', '.join(other)}")
         self.config = config
         goal = (config.reference_azimuth, config.reference_elevation)
         if goal == (self.reference.azimuth, self.reference.elevation):

@@ -70,7 +70,7 @@ from kite_msgs_py.sync import StampSynchronizer
 from kite_msgs_py.watchdog import LockstepWatchdog, watchdog_period_s
 
 from . import CONTROLLERS, OK, TrackingConfig, config_class, make_controller
-from .controller import MOVE_FIELDS, CurveAnnouncer, ReferenceSchedule
+from .controller import MOVE_FIELDS, RETARGET_FIELDS, CurveAnnouncer, ReferenceSchedule
 from .supervisor import ModelPredictiveSupervisor, supervised
 
 __all__ = ["NODE_NAME", "STATUS_NODE", "StartupError", "ControllerNode", "parameter_descriptors",
@@ -555,8 +555,9 @@ class ControllerNode(LifecycleNode):
     def set_parameters_atomically(self, parameter_list: Sequence[Parameter]) -> SetParametersResult:
         """Validate with the config machinery first (refusal reason = the ConfigError's
         one line), then let rclpy check types/descriptors and store. An accepted change of
-        the reference's place or slew alone (``MOVE_FIELDS``) is handed to the flying law
-        (``retarget``: a move of the curve); any other change of a config field rebuilds the
+        the reference's place or slew (``MOVE_FIELDS``) or of ``on_stale``, alone
+        (``RETARGET_FIELDS``), is handed to the flying law (``retarget``: a move of the curve,
+        or the watchdog's policy); any other change of a config field rebuilds the
         controller (a reset that keeps the command in effect, the measured set ages and the
         curve being flown, which moves on to its configured place; see the docs)."""
         params = [self._coerce(p) for p in parameter_list]
@@ -585,7 +586,7 @@ class ControllerNode(LifecycleNode):
                 if refusal:
                     return SetParametersResult(successful=False, reason=refusal)
                 moved = {k for k in changes if getattr(candidate, k) != getattr(self._config, k)}
-                if moved and moved <= MOVE_FIELDS:  # where the curve goes, or how: the law flies on (§6.2)
+                if moved and moved <= RETARGET_FIELDS:  # where the curve goes, or how (§6.2); on_stale: the law flies on
                     move = moved
                 elif candidate != self._config:  # build before storing: a refused value stores nothing
                     built = _build(self._law, candidate, self._models, self._planner_for(candidate))
@@ -610,9 +611,10 @@ class ControllerNode(LifecycleNode):
                                        f"{candidate.reference_elevation:.4f} rad {how}; the law's state kept")
             else:
                 self.get_logger().info(f"parameters {', '.join(sorted(move))} changed; the law's state kept")
-            self._announcer.new_period()  # the next answer sends the moving curve
-            if not self._controller.reference_moving:
-                self._publish_reference_path()  # moved at once (slew rate 0, or no flight yet)
+            if move & MOVE_FIELDS:  # (on_stale alone leaves the curve where it is)
+                self._announcer.new_period()  # the next answer sends the moving curve
+                if not self._controller.reference_moving:
+                    self._publish_reference_path()  # moved at once (slew rate 0, or no flight yet)
         elif result.successful and built is not None:
             self.counters["parameter_changes"] += 1
             self.get_logger().info(f"parameters {', '.join(sorted(changes))} changed: controller rebuilt "
