@@ -793,7 +793,7 @@ class ControllerNode(LifecycleNode):
         self._frames[topic] = frame
         if frame != topics.FRAME_GROUND:
             self.get_logger().warning(
-                f"{topic} is stamped in frame {frame!r}, not {topics.FRAME_GROUND!r}: flown as ground-frame values "
+                f"{topic} is in frame {frame!r}, not {topics.FRAME_GROUND!r}: flown as ground-frame values "
                 "(x downwind, z up, origin at the tether's ground attachment; docs/interface.md)")
 
     def _on_incompatible_qos(self, topic: str, info) -> None:
