@@ -363,9 +363,12 @@ def test_a_best_effort_driver_is_named_and_flies_with_a_qos_override(harness):
                  "the five mismatches counted")
     err = h.wait_diag(lambda s: s["level"] == "ERROR", DISCOVERY_S, "the stale ERROR", start=0)[2]
     assert f"publishers on {', '.join(topics.MEASUREMENT_TOPICS)} offer a QoS this node cannot match (RELIABILITY; " \
-           "it subscribes reliable: set qos_overrides.<topic>.subscription.reliability: best_effort" in err["message"], \
+           "the subscriptions are reliable: set qos_overrides.<topic>.subscription.reliability: best_effort" in err["message"], \
         err["message"]
     assert h.last_diag_values()["qos_incompatible"] == "5"
+    # the node's own log says it too (rclpy logs a mismatch only when no callback is given)
+    h.spin_until(lambda: h.stderr().count("offers a QoS this subscription cannot match (RELIABILITY)") == 5, 2.0,
+                 "one warning per topic in the node's log")
 
     g = harness(lambda ns: {"measurement_timeout": 2.0, **{f"qos_overrides.{ns}/{t}.subscription.reliability":
                                                             "best_effort" for t in topics.MEASUREMENT_TOPICS}},
@@ -389,39 +392,86 @@ def test_a_best_effort_driver_is_named_and_flies_with_a_qos_override(harness):
     assert g.last_diag_values().get("qos_incompatible", "0") == "0"
 
 
+@pytest.mark.parametrize("override, reason", [
+    ("reliability:=bogus", "reliability = 'bogus' is not allowed: must be one of 'reliable', 'best_effort'"),
+    ("depth:=-3", "depth = -3 is out of range: must be an integer >= 1 and <= 1000000"),
+    ("reliabilty:=best_effort", "reliabilty is not allowed: kite-controller takes QoS overrides of reliability, "
+                                "history, depth for its measurement subscriptions"),
+    ("durability:=transient_local", "durability is not allowed: kite-controller takes QoS overrides of reliability, "
+                                    "history, depth for its measurement subscriptions")])
+def test_a_qos_override_rclpy_would_fail_on_or_not_apply_is_one_line(harness, override, reason):
+    """A bad value once ended in a 33-line traceback (status 1); a policy the subscriptions
+    take no override for, or a typo, was silently not applied. Both: one line, status 2."""
+    h = harness(lambda ns: {f"qos_overrides.{ns}/kite/position.subscription.{override.split(':=')[0]}":
+                            override.split(":=")[1]}, wait=False)
+    rc = h.proc.wait(30)
+    lines = h.stderr().strip().splitlines()
+    assert rc == 2 and len(lines) == 1, lines
+    assert lines[0] == f"kite-controller: error: parameter qos_overrides.{h.ns}/kite/position.subscription.{reason}"
+
+
+def test_a_stamp_more_than_a_period_ahead_is_dropped_and_silence_is_named(harness):
+    """stamp_check: ahead of the node's clock only one period is allowed (a synchronised
+    stamp is never ahead): a set 0.3 s ahead, inside measurement_timeout, is dropped, so it
+    neither steps the steering by its gap nor makes the true sets after it late. Once the
+    driver falls silent, the stale ERROR says so rather than repeating an old reason."""
+    params = {"measurement_timeout": 0.5}
+    h = harness({**params, "stamp_check": "true"})
+    sent = _first_wall_answer(h)
+    h.publish(_wall_set(len(sent), offset_s=0.3))
+    for _ in range(3):
+        sent.append(_wall_set(len(sent) + 1))
+        h.send_and_answer(sent[-1])
+    values = h.wait_diag(lambda s: s["values"]["parts_rejected_stamp"] == "5", 2.0, "the 5 parts dropped",
+                         start=0)[2]["values"]
+    assert values["sync_late"] == "0" and values["stream_restarts"] == "0"
+    assert _reference_stamps(h)[-3:] == [m.stamp_ns for m in sent[-3:]]
+    start = len(h.diags)
+    err = h.wait_diag(lambda s: s["level"] == "ERROR", 3.0, "the stale ERROR", start=start)[2]
+    deadline = time.monotonic() + 2.0
+    while "no measurement part for" not in err["message"] and time.monotonic() < deadline:
+        err = h.wait_diag(lambda s: s["level"] == "ERROR", 2.0, "a later stale report")[2]
+    assert re.search(r"; no measurement part for \d+\.\d\d s \(wall time\)$", err["message"]), err["message"]
+
+
 def test_parts_that_never_complete_a_set_are_explained(harness):
     """Parts flow but no set completes: the ERROR says which topic sends nothing, or that
     the five topics' stamps never match (a driver stamping each sensor separately), and
     a frame other than 'ground' is reported."""
-    h = harness({"measurement_timeout": 0.5})
-    start = len(h.diags)
-    for k in range(8):
+    def flow(h, parts, what):
+        """Publish parts every 0.1 s until an ERROR names ``what`` (the reason while they flow)."""
+        start, k = len(h.diags), 0
+        deadline = time.monotonic() + 5.0
+        while not any(d[2]["level"] == "ERROR" and what in d[2]["message"] for d in h.diags[start:]):
+            assert time.monotonic() < deadline, [d[2]["message"] for d in h.diags[start:]]
+            for t, msg in parts(k):
+                h.pubs[t].publish(msg)
+            k += 1
+            end = time.monotonic() + 0.1
+            while time.monotonic() < end:
+                h.executor.spin_once(timeout_sec=0.01)
+        return next(d[2] for d in h.diags[start:] if d[2]["level"] == "ERROR" and what in d[2]["message"])
+
+    def without_attitude(k):
         msgs = conversions.measurement_to_msgs(circle_set(k))
-        for t in topics.MEASUREMENT_TOPICS[:-1]:  # never the attitude
-            if t == topics.POSITION:
-                msgs[t].header.frame_id = "map"
-            h.pubs[t].publish(msgs[t])
-        end = time.monotonic() + 0.1
-        while time.monotonic() < end:
-            h.executor.spin_once(timeout_sec=0.01)
-    err = h.wait_diag(lambda s: s["level"] == "ERROR", 2.0, "the stale ERROR", start=start)[2]
-    assert f"none on {topics.MEASUREMENT_TOPICS[-1]}" in err["message"], err["message"]
+        msgs[topics.POSITION].header.frame_id = "map"
+        return [(t, msgs[t]) for t in topics.MEASUREMENT_TOPICS[:-1]]
+
+    h = harness({"measurement_timeout": 0.5})
+    err = flow(h, without_attitude, f"none on {topics.MEASUREMENT_TOPICS[-1]}")
     assert "kite/position:map" in err["values"]["frames"] and "kite/velocity:ground" in err["values"]["frames"]
     assert "'map', not 'ground'" in h.stderr()
 
-    g = harness({"measurement_timeout": 0.5})
-    start = len(g.diags)
-    for k in range(8):
+    def stamped_apart(k):
         m = circle_set(k)
         msgs = conversions.measurement_to_msgs(m)
         for i, t in enumerate(topics.MEASUREMENT_TOPICS):  # each sensor 1 ms apart
             msgs[t].header.stamp = conversions.time_from_ns(m.stamp_ns + i * 1_000_000)
-            g.pubs[t].publish(msgs[t])
-        end = time.monotonic() + 0.1
-        while time.monotonic() < end:
-            g.executor.spin_once(timeout_sec=0.01)
-    err = g.wait_diag(lambda s: s["level"] == "ERROR", 2.0, "the stale ERROR", start=start)[2]
-    assert "no five share a stamp" in err["message"] and "4.000 ms apart" in err["message"], err["message"]
+        return [(t, msgs[t]) for t in topics.MEASUREMENT_TOPICS]
+
+    g = harness({"measurement_timeout": 0.5})
+    err = flow(g, stamped_apart, "no five share a stamp")
+    assert "the newest stamps lie 4.000 ms apart" in err["message"], err["message"]
 
 
 def _reference_stamps(h):
@@ -626,7 +676,9 @@ def test_nonfinite_and_nonunit_sets_are_rejected_and_counted(harness):
     # never used: the node's commands are those of a controller that never saw the bad sets
     assert [u for _, u in h.steering] == [o.steering for o in model_outputs("adaptive", params, good)]
     assert all(math.isfinite(u) for _, u in h.steering)
-    levels = [s["level"] for _, _, s in h.diags]
+    # from the first answer on (a loaded machine's discovery can outlast measurement_timeout
+    # before the first set, and the start-up ERROR then is true, not what this test is about)
+    levels = [s["level"] for _, _, s in h.diags if s["values"]["sets_used"] != "0"]
     assert "WARN" in levels and "ERROR" not in levels
 
 

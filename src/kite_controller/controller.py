@@ -164,7 +164,7 @@ class TrackingConfig(Config):
             raise ConfigError(
                 f"{self.section}.path_length_gain = {self.path_length_gain!r} is out of range: must be "
                 f"<= 2/measurement_timeout = {2.0 / self.measurement_timeout:g} [1/s] (stable correction step; "
-                f"or measurement_timeout = {self.measurement_timeout!r} <= 2/path_length_gain = "
+                f"or measurement_timeout = {self.measurement_timeout!r} must be <= 2/path_length_gain = "
                 f"{2.0 / self.path_length_gain:g} [s])")
 
 

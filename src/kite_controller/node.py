@@ -93,8 +93,8 @@ _IDLE_NS = 250_000_000
 
 _INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
 #: the stamp rule of ``stamp_check``, as the log and /diagnostics say it
-_STAMP_RULE = ("on a wall clock parts must be stamped with this machine's clock, within ±measurement_timeout "
-               "of it (stamp_check; synchronise the drivers' clocks, or lower their latency)")
+_STAMP_RULE = ("on a wall clock parts must be stamped with this machine's clock, at most measurement_timeout "
+               "behind it and one period ahead (stamp_check; synchronise the drivers' clocks, or lower their latency)")
 _TYPE_TEXT = {float: "a floating-point number", int: "an integer", str: "a string", bool: "true or false"}
 _ROS_TYPE = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_INTEGER,
              str: ParameterType.PARAMETER_STRING, bool: ParameterType.PARAMETER_BOOL}
@@ -166,6 +166,39 @@ def parameters_markdown(cls: type[TrackingConfig]) -> str:
         rows.append(f"| `{name}` | {kind.__name__} | `{default!r}` | {_constraint_text(row)} | {row.get('unit') or ''} "
                     f"| {(row.get('doc') or '').replace('|', chr(92) + '|')} |")
     return "\n".join(rows)
+
+
+def _qos_fix(topic: str, kind: str) -> str:
+    """What to do about a publisher on ``topic`` (resolved) whose ``kind`` of QoS policy cannot match."""
+    if kind == "RELIABILITY":
+        return f"the subscription is reliable: set qos_overrides.{topic}.subscription.reliability: best_effort"
+    return "docs/interface.md, QoS"
+
+
+#: the QoS policies the measurement subscriptions take overrides for, and the values allowed
+_QOS_OVERRIDES = {"reliability": ("reliable", "best_effort"), "history": ("keep_last", "keep_all"), "depth": None}
+
+
+def _check_qos_overrides(overrides: dict[str, Any], ours: tuple[str, ...]) -> None:
+    """StartupError, one line, for a QoS override of a measurement subscription (names
+    starting with one of ``ours``) that rclpy would not apply (another policy, a typo) or
+    would fail on with a traceback (a value that is not a policy's, a depth below 1)."""
+    for name, value in sorted(overrides.items()):
+        prefix = next((p for p in ours if name.startswith(p)), None)
+        if prefix is None:
+            continue
+        policy = name[len(prefix):]
+        if policy not in _QOS_OVERRIDES:
+            raise StartupError(f"parameter {name} is not allowed: kite-controller takes QoS overrides of "
+                               f"{', '.join(_QOS_OVERRIDES)} for its measurement subscriptions")
+        allowed = _QOS_OVERRIDES[policy]
+        if allowed is None:
+            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 10**6:
+                raise StartupError(f"parameter {name} = {value!r} is out of range: must be an integer >= 1 and "
+                                   "<= 1000000")
+        elif value not in allowed:
+            raise StartupError(f"parameter {name} = {value!r} is not allowed: must be one of "
+                               f"{', '.join(repr(a) for a in allowed)}")
 
 
 def _choices(cls: type[TrackingConfig] | None, name: str) -> tuple:
@@ -263,8 +296,9 @@ class ControllerNode(LifecycleNode):
         stamp_check = self._declare("stamp_check", True, bool, ParameterDescriptor(
             name="stamp_check", type=ParameterType.PARAMETER_BOOL, read_only=True,
             description="on a wall clock (use_sim_time false): drop measurement parts stamped more than "
-                        "measurement_timeout before or after this node's clock (a driver's clock glitch, an "
-                        "unsynchronised clock, a part later than the watchdog allows); no effect in sim time"), None)
+                        "measurement_timeout behind this node's clock or one period ahead of it (a driver's clock "
+                        "glitch, an unsynchronised clock, a part later than the watchdog allows); no effect in sim "
+                        "time"), None)
         self._fields: dict[str, type] = {}
         values = {}
         for pname, default, kind, desc in parameter_descriptors(self._config_cls):
@@ -286,9 +320,11 @@ class ControllerNode(LifecycleNode):
         # declared: ours (controller, autostart, stamp_check) and rclpy's (use_sim_time,
         # start_type_description_service), all in use; and the QoS overrides rclpy declares
         # for the measurement subscriptions when it makes them (below)
-        overridable = tuple(f"qos_overrides.{self.resolve_topic_name(t)}.subscription." for t in topics.MEASUREMENT_TOPICS)
-        ignored = sorted(p for p in set(self._overrides()) - set(self._fields)
-                         if not self.has_parameter(p) and not p.startswith(overridable))
+        ours = tuple(f"qos_overrides.{self.resolve_topic_name(t)}.subscription." for t in topics.MEASUREMENT_TOPICS)
+        overrides = self._overrides()
+        _check_qos_overrides(overrides, ours)
+        ignored = sorted(p for p in set(overrides) - set(self._fields)
+                         if not self.has_parameter(p) and not p.startswith(ours))
         foreign_qos = [p for p in ignored if p.startswith("qos_overrides.")]  # rclpy's convention, another topic
         ignored = [p for p in ignored if p not in foreign_qos]
         # a name no law has is a typo (steering_limt), not another law's setting: refused, as the
@@ -324,7 +360,7 @@ class ControllerNode(LifecycleNode):
             "parameter_changes": 0,  # accepted runtime changes (each rebuilds the controller or moves the curve)
             "reference_moves": 0,  # of those, changes of reference_azimuth/_elevation alone (the law kept)
             "sets_ignored_inactive": 0,  # complete sets that arrived while the node was not active
-            "parts_rejected_stamp": 0,  # wall clock, stamp_check: parts stamped beyond ±measurement_timeout of now
+            "parts_rejected_stamp": 0,  # wall clock, stamp_check: parts stamped too far behind or ahead of now
             "qos_incompatible": 0,  # publishers on a measurement topic whose QoS the subscription cannot match
             "activations": 0,  # lifecycle activations (each starts a fresh controller)
         }
@@ -347,10 +383,12 @@ class ControllerNode(LifecycleNode):
         #: node-clock time of arrival minus stamp of the last 100 used sets [ns]: the part of
         #: the loop's dead time the stamps show (with synchronised clocks), for dead_time
         self._set_ages: collections.deque[int] = collections.deque(maxlen=100)
-        #: stamps of the last 101 used sets [ns]: the stream's own rate, beside the ``rate`` parameter
-        self._used_stamps: collections.deque[int] = collections.deque(maxlen=101)
+        #: stamps of the last 101 position parts received [ns]: the drivers' own rate, beside the
+        #: ``rate`` parameter (parts, not sets: a lost or dropped set is not a slower sensor)
+        self._part_stamps: collections.deque[int] = collections.deque(maxlen=101)
         self._rate_warned = False
         self._stale = False
+        self._stale_why = ""  # the kind of reason the last stale log line gave (_why_no_set)
         self._answered = False  # the current controller has answered at least one set
         self._level = None  # level of the last diagnostics published
         self._last_diag_clock: int | None = None
@@ -586,7 +624,7 @@ class ControllerNode(LifecycleNode):
                 if refusal:
                     return SetParametersResult(successful=False, reason=refusal)
                 moved = {k for k in changes if getattr(candidate, k) != getattr(self._config, k)}
-                if moved and moved <= RETARGET_FIELDS:  # where the curve goes, or how (§6.2); on_stale: the law flies on
+                if moved and moved <= RETARGET_FIELDS:  # the curve's place or slew (§6.2), on_stale: the law flies on
                     move = moved
                 elif candidate != self._config:  # build before storing: a refused value stores nothing
                     built = _build(self._law, candidate, self._models, self._planner_for(candidate))
@@ -662,6 +700,8 @@ class ControllerNode(LifecycleNode):
         self._announcer.new_period()
         self._publish_reference_path()
         self._timeout_ns = ns_from_seconds(config.measurement_timeout)
+        #: stamp_check: how far ahead of the node's clock a stamp may be (clock sync error) [ns]
+        self._lead_ns = min(self._timeout_ns, ns_from_seconds(1.0 / config.rate))
         self._sync.horizon_ns = self._timeout_ns
         period = watchdog_period_s(config.rate, config.measurement_timeout)
         lockstep = LockstepWatchdog(self._timeout_ns, ns_from_seconds(period))
@@ -747,6 +787,10 @@ class ControllerNode(LifecycleNode):
                 stamp = conversions.stamp_from_cdr(data)
             except ValueError:  # not plain CDR: let rclpy decode it
                 stamp = conversions.stamp_ns(deserialize_message(data, self._types[topic]))
+            if topic == topics.POSITION:
+                if self._part_stamps and stamp <= self._part_stamps[-1]:
+                    self._part_stamps.clear()  # a new stream (or a repeat)
+                self._part_stamps.append(stamp)
             if topic not in self._frames:
                 self._check_frame(topic, data)
             if self._stamp_check and not self._stamp_plausible(topic, stamp):
@@ -765,13 +809,15 @@ class ControllerNode(LifecycleNode):
             self.get_logger().error(f"callback error on {topic}: {exc!r}", throttle_duration_sec=1.0)
 
     def _stamp_plausible(self, topic: str, stamp: int) -> bool:
-        """On a wall clock (``stamp_check``): whether a part's stamp lies within
-        ±measurement_timeout of the node's clock. One outside cannot be flown on: a stamp ahead
-        is a clock glitch or an unsynchronised driver clock (answered, it would be taken for a
-        set after a long gap, and the next true one for a restarted stream), one behind is
-        older than the watchdog allows. Dropped before the synchroniser, so it moves nothing."""
+        """On a wall clock (``stamp_check``): whether a part's stamp lies at most
+        measurement_timeout behind the node's clock and at most one period (1/rate, or
+        measurement_timeout if shorter) ahead of it. One outside cannot be flown on. Ahead, it
+        is a clock glitch or an unsynchronised driver clock: answered, it would be taken for
+        a set after a gap of that length (the steering moving by the gap's worth of rate limit
+        at once) and the true sets after it for late ones. Behind, it is older than the
+        watchdog allows. Dropped before the synchroniser, so it moves nothing."""
         offset = stamp - self.get_clock().now().nanoseconds
-        if -self._timeout_ns <= offset <= self._timeout_ns:
+        if -self._timeout_ns <= offset <= self._lead_ns:
             return True
         self.counters["parts_rejected_stamp"] += 1
         self._stamp_rejects_since_set += 1
@@ -790,6 +836,8 @@ class ControllerNode(LifecycleNode):
             frame = conversions.frame_from_cdr(data)
         except ValueError:  # not plain CDR: let rclpy decode it
             frame = deserialize_message(data, self._types[topic]).header.frame_id
+        if len(frame) > 64:  # a driver's garbage must not fill every log line and diagnostics message
+            frame = frame[:61] + "..."
         self._frames[topic] = frame
         if frame != topics.FRAME_GROUND:
             self.get_logger().warning(
@@ -801,6 +849,10 @@ class ControllerNode(LifecycleNode):
         try:
             self.counters["qos_incompatible"] += max(int(info.total_count_change), 0)
             kind = getattr(info.last_policy_kind, "name", str(info.last_policy_kind)).removeprefix("RMW_QOS_POLICY_")
+            if topic not in self._qos_incompatible:  # rclpy logs it only when no callback is given
+                self.get_logger().warning(
+                    f"a publisher on {self.resolve_topic_name(topic)} offers a QoS this subscription cannot match "
+                    f"({kind}): nothing it sends arrives ({_qos_fix(self.resolve_topic_name(topic), kind)})")
             self._qos_incompatible[topic] = kind
             self._maybe_publish_diagnostics(force=True)
         except Exception as exc:  # never die on an event
@@ -886,9 +938,6 @@ class ControllerNode(LifecycleNode):
         if now is not None:
             self._lockstep.used(now)
             self._set_ages.append(now - stamp)
-        if self._used_stamps and stamp <= self._used_stamps[-1]:
-            self._used_stamps.clear()  # a new stream
-        self._used_stamps.append(stamp)
         self._answered = True
         if self._stale:
             self._stale = False
@@ -963,10 +1012,14 @@ class ControllerNode(LifecycleNode):
             self._last_used_clock = now
         age = now - self._last_used_clock
         if age > self._timeout_ns:
+            why = self._why_no_set()[0]
             if not self._stale:
                 self._stale = True
                 self.counters["stale_events"] += 1
                 self.get_logger().error(self._stale_message(age), throttle_duration_sec=1.0)
+            elif why != self._stale_why:  # the log says it again when the reason changes
+                self.get_logger().error(self._stale_message(age), throttle_duration_sec=1.0)
+            self._stale_why = why
             if self._answered and (lockstep is None or lockstep.due(now)):
                 out = self._controller.stale(self._last_stamp + age)
                 self._last_status = out.status
@@ -975,42 +1028,49 @@ class ControllerNode(LifecycleNode):
                     self._maybe_publish_diagnostics(now=now)
                 self._publish_steering(out.steering)
 
-    def _set_interval_ns(self) -> float | None:
-        """Median interval between the stamps of the last used sets [ns] (None: fewer than 20)."""
-        if len(self._used_stamps) < 21:
+    def _part_interval_ns(self) -> float | None:
+        """Median interval between the stamps of the last position parts [ns] (None: fewer than 21)."""
+        if len(self._part_stamps) < 21:
             return None
-        stamps = list(self._used_stamps)
+        stamps = list(self._part_stamps)
         return statistics.median(b - a for a, b in zip(stamps, stamps[1:]))
 
     def _stale_message(self, age_ns: int) -> str:
         what = ("no usable measurement set" if self._answered or self._last_stamp is not None
                 else "no measurement set received yet")
-        why = self._why_no_set()
+        why = self._why_no_set()[1]
         return (f"{what} for {age_ns * 1e-9:.2f} s (measurement_timeout {self._config.measurement_timeout:g} s); "
                 f"on_stale={self._config.on_stale}" + (f"; {why}" if why else ""))
 
-    def _why_no_set(self) -> str:
-        """What the parts taken since the last complete set say about why none completes."""
+    def _why_no_set(self) -> tuple[str, str]:
+        """What the parts taken since the last complete set say about why none completes: a
+        kind (what the stale log line is repeated for when it changes) and the text."""
+        if self._last_part_ns == 0 and not self._qos_incompatible:
+            return "none", (f"no measurement part received at all (on {self.resolve_topic_name(topics.POSITION)} ...: "
+                            "check the drivers' topic names, namespace and ROS_DOMAIN_ID)")
+        silent = time.monotonic_ns() - self._last_part_ns
+        if self._last_part_ns and silent > self._timeout_ns:
+            return "silent", f"no measurement part for {silent * 1e-9:.2f} s (wall time)"
         if self._stamp_rejects_since_set and self._stamp_reject is not None:
             topic, offset = self._stamp_reject
-            return f"parts dropped for their stamps ({topic} {offset * 1e-9:+.3f} s from this node's clock: {_STAMP_RULE})"
-        if self._qos_incompatible and not any(self._parts_since_set.values()):
-            names = ", ".join(self._qos_incompatible)
-            kinds = ", ".join(sorted(set(self._qos_incompatible.values())))
-            first = self.resolve_topic_name(next(iter(self._qos_incompatible)))
-            fix = (f"it subscribes reliable: set qos_overrides.<topic>.subscription.reliability: best_effort for each, "
-                   f"e.g. qos_overrides.{first}.subscription.reliability" if kinds == "RELIABILITY"
-                   else "docs/interface.md, QoS")
-            return f"publishers on {names} offer a QoS this node cannot match ({kinds}; {fix})"
+            return "stamps", (f"parts dropped for their stamps ({topic} {offset * 1e-9:+.3f} s from this node's clock: "
+                              f"{_STAMP_RULE})")
+        missing = [t for t, n in self._parts_since_set.items() if n == 0]
+        mismatched = [t for t in missing if t in self._qos_incompatible]
+        if mismatched:
+            kinds = ", ".join(sorted({self._qos_incompatible[t] for t in mismatched}))
+            fix = (f"the subscriptions are reliable: set qos_overrides.<topic>.subscription.reliability: best_effort "
+                   f"for each, e.g. qos_overrides.{self.resolve_topic_name(mismatched[0])}.subscription.reliability"
+                   if kinds == "RELIABILITY" else "docs/interface.md, QoS")
+            return "qos", f"publishers on {', '.join(mismatched)} offer a QoS this node cannot match ({kinds}; {fix})"
         taken = sum(self._parts_since_set.values())
         if not taken:
-            return ""
-        missing = [t for t, n in self._parts_since_set.items() if n == 0]
+            return "", ""
         if missing:
-            return f"{taken} parts taken since, none on {', '.join(missing)}"
+            return "missing", f"{taken} parts taken since, none on {', '.join(missing)}"
         stamps = self._newest_part_stamp.values()
-        return (f"{taken} parts taken on every topic, but no five share a stamp (exact match; the newest stamps "
-                f"lie {(max(stamps) - min(stamps)) * 1e-6:.3f} ms apart)")
+        return "mismatch", (f"{taken} parts taken on every topic, but no five share a stamp (exact match; the newest "
+                            f"stamps lie {(max(stamps) - min(stamps)) * 1e-6:.3f} ms apart)")
 
     def _level_and_message(self, now: int) -> tuple[bytes, str]:
         if not self._active:  # a choice of the operator, not a fault
@@ -1031,7 +1091,7 @@ class ControllerNode(LifecycleNode):
             return diagnostics.WARN, (f"{fresh_part_rejects} measurement part(s) dropped for their stamps since the "
                                       f"last report ({topic} {offset * 1e-9:+.3f} s from this node's clock)")
         if self._qos_incompatible and self._last_stamp is None:
-            return diagnostics.WARN, f"waiting for the first measurement set; {self._why_no_set()}"
+            return diagnostics.WARN, f"waiting for the first measurement set; {self._why_no_set()[1]}"
         if self._last_stamp is None:
             return diagnostics.OK, "waiting for the first measurement set"
         return diagnostics.OK, "tracking"
@@ -1045,15 +1105,16 @@ class ControllerNode(LifecycleNode):
             return
         c = self.counters
         s = self._sync.counters
-        interval = self._set_interval_ns()
+        interval = self._part_interval_ns()
         if periodic and interval is not None and not self._rate_warned:
             expected = 1e9 / self._config.rate
             if abs(interval - expected) > 0.25 * expected:
                 self._rate_warned = True
                 self.get_logger().warning(
-                    f"measurement sets arrive every {interval * 1e-6:.1f} ms (median of the last "
-                    f"{len(self._used_stamps) - 1}), but rate = {self._config.rate:g} Hz says {expected * 1e-6:.1f} ms: "
-                    "set rate to the sensors' (it sets the reference lead and the watchdog's period)")
+                    f"measurement parts are stamped every {interval * 1e-6:.1f} ms (median of the last "
+                    f"{len(self._part_stamps) - 1} on {topics.POSITION}), but rate = {self._config.rate:g} Hz says "
+                    f"{expected * 1e-6:.1f} ms: set rate to the sensors' (it sets the reference lead and the "
+                    "watchdog's period)")
         values = {
             "controller": self._law,
             "status": self._last_status,
@@ -1093,7 +1154,7 @@ class ControllerNode(LifecycleNode):
             "command_us_last": self._command_ns_last / 1000.0,
             "command_us_max": self._command_ns_max / 1000.0,
             "set_age_ms_median": statistics.median(self._set_ages) * 1e-6 if self._set_ages else "",
-            "set_interval_ms_median": interval * 1e-6 if interval is not None else "",
+            "part_interval_ms_median": interval * 1e-6 if interval is not None else "",
             "set_age_ms_max": max(self._set_ages) * 1e-6 if self._set_ages else "",
             # the dead time D the adaptive law compensates now (fixed or measured; 0: off)
             "dead_time_ms": self._controller.dead_time_ns * 1e-6 if hasattr(self._controller, "dead_time_ns") else "",
