@@ -330,12 +330,64 @@ def test_ground_contact_ends_the_run_as_crashed():
 
 
 def test_non_finite_state_ends_the_run_as_diverged():
+    """set_state refuses a non-finite state; one that becomes non-finite in flight (here put
+    there behind the API's back) ends the run as diverged, with a reason."""
     plant = KitePlant()
     x = plant.positions
     x[3, 0] = np.nan
-    plant.set_state(x, plant.velocities)
+    with pytest.raises(ValueError, match="must be finite"):
+        plant.set_state(x, plant.velocities)
+    plant._X[3, 0] = np.nan
     assert plant.step(0.1) == "diverged"
     assert plant.status_reason
+
+
+def test_the_plant_api_refuses_what_it_cannot_fly_in_one_line():
+    """Misuse a researcher runs into: a wrong type, a state of the wrong shape or node
+    count, an element out of range, an infinite step; and a failed restart changes nothing."""
+    from kite_sim.turbulence import TurbulenceConfig, make_wind
+    from kite_sim.wind import WindConfig
+
+    with pytest.raises(TypeError, match="config must be a PlantConfig"):
+        KitePlant({"tether": {"elements": 3}})
+    with pytest.raises(TypeError, match="wind must be a wind model"):
+        KitePlant(PlantConfig(), WindConfig())
+    plant = KitePlant()
+    n = plant.node_count
+    with pytest.raises(ValueError, match="give the 24 rest_lengths too"):
+        plant.set_state(plant.positions[1:], plant.velocities[1:])
+    with pytest.raises(IndexError, match=f"element = {n} is out of range: must be an integer >= 0 and < {n}"):
+        plant.element_tension(n)
+    with pytest.raises(IndexError, match="element = -1 is out of range"):
+        plant.element_tension(-1)
+    with pytest.raises(ValueError, match="must be > 0 and finite"):
+        plant.step(math.inf)
+    gusty = KitePlant(PlantConfig(), make_wind(WindConfig(), TurbulenceConfig(
+        model="simplified_dryden", sigma_longitudinal=1.2, sigma_lateral=1.2, sigma_vertical=1.2)))
+    x0, v0 = gusty.positions, gusty.velocities
+    for _ in range(30):  # the wind keeps only the gusts of the intervals still to come
+        gusty.step(0.1)
+    x3 = gusty.positions
+    with pytest.raises(ValueError, match="already discarded"):  # the gusts of t = 0 are gone
+        gusty.restart(0.0, x0, v0)
+    assert gusty.time == pytest.approx(3.0) and np.array_equal(gusty.positions, x3) and gusty.step(0.1) == "running"
+
+
+def test_the_constraint_tether_reports_its_force_as_the_element_tension():
+    """The constraint tether is a rigid link: its one element's tension is the line force
+    along it (the anchor force's radial part), its rest length the paid-out length."""
+    plant = KitePlant(PlantConfig.from_dict({"tether": {"model": "constraint"}, "initial": {"speed": 20.0}}))
+    plant.step(1.0)
+    r = plant.positions[0]
+    radial = float(np.dot(plant.sample().ground_force, r) / np.linalg.norm(r))
+    assert radial > 1000.0 and plant.element_tension(0) == pytest.approx(radial, rel=1e-12)
+    plant.set_controls(reel_speed=2.0)
+    plant.step(1.0)
+    assert plant.rest_lengths == pytest.approx([plant.tether_length], rel=1e-12)
+    assert plant.tether_length == pytest.approx(302.0, abs=1e-6)
+    still = KitePlant(PlantConfig.from_dict({"tether": {"model": "constraint"}}))  # from rest, in 6 m/s
+    still.step(1.0)
+    assert still.element_tension(0) < 0.0  # it pushes while the falling kite builds up airspeed (plant.md)
 
 
 def test_non_finite_control_is_refused():
@@ -356,6 +408,9 @@ def test_non_finite_control_is_refused():
         ({"wings": 2}, "unknown key 'wings'"),
         ({"tether": {"colour": "red"}}, "unknown key 'colour'"),
         ({"integrator": {"rtol": 0.0}}, "plant.integrator.rtol"),
+        ({"tether": {"drag": 0.5}}, "plant.tether.drag = 0.5 has the wrong type: expected true or false"),
+        ({"kite": {"aerodynamics": 1}}, "plant.kite.aerodynamics = 1 has the wrong type"),  # not a switch: say true
+        ({"ground_contact": -3.0}, "plant.ground_contact = -3.0 has the wrong type"),
     ],
 )
 def test_invalid_config_is_refused_naming_the_field(data, field):

@@ -119,7 +119,10 @@ class Config:
             hint = hints.get(f.name)
             if isinstance(value, Config):
                 continue
-            if hint in (float, int) or (isinstance(value, (int, float)) and not isinstance(value, bool)):
+            if hint is bool:  # before the numbers: 0.5 or 2 is not a switch (nor is 1: say true)
+                if not isinstance(value, bool):
+                    raise ConfigError(f"{name} = {value!r} has the wrong type: expected true or false")
+            elif hint in (float, int) or (isinstance(value, (int, float)) and not isinstance(value, bool)):
                 if isinstance(value, bool) or not isinstance(value, (int, float)):
                     raise ConfigError(f"{name} = {value!r} has the wrong type: expected a number")
                 try:
@@ -133,8 +136,6 @@ class Config:
                 elif hint is float:
                     object.__setattr__(self, f.name, as_float)
                 _check_number(name, value, meta)
-            elif hint is bool and not isinstance(value, bool):
-                raise ConfigError(f"{name} = {value!r} has the wrong type: expected true or false")
             elif isinstance(value, (tuple, list)) and value and all(
                 isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
             ):

@@ -42,6 +42,9 @@ _STATUS_NAMES = {
 
 #: longest interval integrated with fixed ground-element bookkeeping while reeling [s]
 REEL_CHECK_INTERVAL = 0.1
+#: the longest interval :meth:`KitePlant.step` asks the wind for at once [s] (a turbulent
+#: wind builds its gust grid for the whole interval: 1e8 s would be 224 GiB)
+WIND_CHUNK = 10.0
 #: largest |input| :meth:`KitePlant.set_controls` accepts, and its unit: far beyond any real
 #: kite (the thesis limits steering to 0.015 rad), but a finite garbage command is refused
 CONTROL_LIMITS = {"steering": (0.5, "rad"), "power_setting": (0.5, "rad"), "reel_speed": (20.0, "m/s")}
@@ -82,6 +85,12 @@ class KitePlant:
     """
 
     def __init__(self, config: PlantConfig | None = None, wind: WindModel | None = None) -> None:
+        if config is not None and not isinstance(config, PlantConfig):
+            raise TypeError(f"config must be a PlantConfig (PlantConfig.from_dict for a mapping), not "
+                            f"{type(config).__name__}")
+        if wind is not None and not callable(getattr(wind, "segment", None)):
+            raise TypeError(f"wind must be a wind model (kite_sim.wind: MeanWind(config), make_wind(...)), not "
+                            f"{type(wind).__name__}")
         self.config = config or PlantConfig()
         self.wind: WindModel = wind if wind is not None else MeanWind()
         self._curve = lift_curve()
@@ -228,12 +237,17 @@ class KitePlant:
 
     # ------------------------------------------------------------------ stepping
     def step(self, dt: float) -> str:
-        """Integrate over [t, t + dt] with the current controls; return the status."""
-        if not dt > 0.0:
-            raise ValueError(f"dt = {dt} is out of range: must be > 0 s")
-        if self.status != "running":
-            return self.status
+        """Integrate over [t, t + dt] [s] with the current controls; return the status. The
+        wind is read for at most :data:`WIND_CHUNK` at a time (the gusts do not depend on how
+        the interval is split)."""
+        if not (dt > 0.0 and math.isfinite(dt)):
+            raise ValueError(f"dt = {dt} is out of range: must be > 0 and finite [s]")
         t_end = self.time + dt
+        while self.status == "running" and self.time < t_end - 1e-12:
+            self._step_to(min(t_end, self.time + WIND_CHUNK))
+        return self.status
+
+    def _step_to(self, t_end: float) -> None:
         n = self._n
         kite = self._X[n - 1].copy()
         airspeed = float(np.linalg.norm(self._V[n - 1] - self._last_segment.at(kite, self.time)))
@@ -247,7 +261,6 @@ class KitePlant:
             if self._p[dyn.P_REEL] != 0.0 and self.status == "running":
                 self._reel_bookkeeping()
         self._refresh_readout()
-        return self.status
 
     def _anchor_interval(self) -> None:
         """Anchor the time-dependent length at the current time: the ground element's rest
@@ -281,6 +294,8 @@ class KitePlant:
                 dyn.STATUS_DIVERGED: "state became non-finite or ran away",
                 dyn.STATUS_STEP_FAILED: "integrator step size underflow",
             }[code]
+            if code != dyn.STATUS_CRASHED and not np.all(np.isfinite(seg.at(self._X[n - 1].copy(), self.time))):
+                self.status_reason += " (the wind model gave a non-finite wind at the kite)"
 
     # ------------------------------------------------------------------ reel-out / reel-in
     def _reel_bookkeeping(self) -> None:
@@ -381,8 +396,16 @@ class KitePlant:
 
     # ------------------------------------------------------------------ readout
     def element_tension(self, element: int) -> float:
-        """Tension of an element [N] (spring plus damping; 0 when slack), at the current time."""
+        """Tension of an element [N] at the current time, element 0 at the ground. Chain and
+        spring-damper: spring plus damping, 0 when slack. Constraint: the line's force along
+        it, which is negative when the rigid link pushes the kite out (it cannot go slack)."""
         n = self._n
+        if not (isinstance(element, (int, np.integer)) and 0 <= element < n):
+            raise IndexError(f"element = {element!r} is out of range: must be an integer >= 0 and < {n} "
+                             "(node_count; 0 is the ground element)")
+        if self._model == dyn.MODEL_CONSTRAINT:
+            r = self._X[0]
+            return float(np.dot(self._aux[0:3], r) / np.linalg.norm(r))
         lower_x = self._X[element - 1] if element > 0 else np.zeros(3)
         lower_v = self._V[element - 1] if element > 0 else np.zeros(3)
         dx = self._X[element] - lower_x
@@ -421,15 +444,21 @@ class KitePlant:
 
     @property
     def velocities(self) -> np.ndarray:
+        """Node velocities (n, 3) [m/s], ground to kite (a copy)."""
         return self._V[: self._n].copy()
 
     @property
     def rest_lengths(self) -> np.ndarray:
-        """Element rest lengths (n,) [m], ground element first (a copy)."""
+        """Element rest lengths (n,) [m], ground element first (a copy); the constraint
+        tether's one element has the paid-out length."""
+        if self._model == dyn.MODEL_CONSTRAINT:
+            return np.array([self.tether_length])
         return self._rest[: self._n].copy()
 
     @property
     def masses(self) -> np.ndarray:
+        """Node masses (n,) [kg], ground to kite: tether mass lumped at the nodes, the pod's
+        on the node below the kite (chain) or on the kite (lumped models)."""
         return self._mass[: self._n].copy()
 
     @property
@@ -440,12 +469,11 @@ class KitePlant:
         return float(np.sum(self._rest[: self._n]))
 
     def set_state(self, positions: np.ndarray, velocities: np.ndarray, rest_lengths: np.ndarray | None = None) -> None:
-        """Replace the node states (for tests and restarts); shapes must match the chain."""
-        positions = np.asarray(positions, dtype=float)
-        velocities = np.asarray(velocities, dtype=float)
+        """Replace the node states [m, m/s] (for tests and restarts): (n, 3) arrays, ground to
+        kite, finite. A different node count than now needs the n rest lengths [m] as well
+        (chain); the constraint and spring-damper tethers have one node."""
+        positions, velocities, rest_lengths = self._checked_state(positions, velocities, rest_lengths)
         n = positions.shape[0]
-        if positions.shape != (n, 3) or velocities.shape != (n, 3):
-            raise ValueError("positions and velocities must both be (n, 3) arrays")
         self._ensure_capacity(n)
         self._n = n
         self._X[:n] = positions
@@ -455,19 +483,43 @@ class KitePlant:
         self._update_masses()
         self._refresh_readout()
 
+    def _checked_state(self, positions, velocities, rest_lengths):
+        positions = np.asarray(positions, dtype=float)
+        velocities = np.asarray(velocities, dtype=float)
+        n = positions.shape[0] if positions.ndim == 2 else 0
+        if n < 1 or positions.shape != (n, 3) or velocities.shape != (n, 3):
+            raise ValueError(f"positions and velocities must both be (n, 3) arrays, not {positions.shape} and "
+                             f"{velocities.shape}")
+        if not (np.all(np.isfinite(positions)) and np.all(np.isfinite(velocities))):
+            raise ValueError("positions and velocities must be finite")
+        if self._model == dyn.MODEL_CONSTRAINT or self.config.tether.model != "chain":
+            if n != 1:
+                raise ValueError(f"positions has {n} nodes: the {self.config.tether.model} tether has 1 (the kite)")
+        if rest_lengths is not None:
+            rest_lengths = np.asarray(rest_lengths, dtype=float)
+            if rest_lengths.shape != (n,) or not np.all(rest_lengths > 0.0) or not np.all(np.isfinite(rest_lengths)):
+                raise ValueError(f"rest_lengths must be {n} finite lengths > 0 [m], one per element")
+        elif n != self._n and self._model == dyn.MODEL_CHAIN:
+            raise ValueError(f"positions has {n} nodes, the tether {self._n}: give the {n} rest_lengths too")
+        return positions, velocities, rest_lengths
+
     def restart(self, time: float, positions: np.ndarray, velocities: np.ndarray,
                 rest_lengths: np.ndarray | None = None, wind: WindModel | None = None) -> None:
-        """Start flying again at ``time`` [s] from the given node states (shapes as for
+        """Start flying again at ``time`` [s] from the given node states (as for
         :meth:`set_state`), in ``wind`` if given: status back to running, the wind read afresh.
-        A prediction model's entry point (``kite_sim.predictor``); the controls are kept."""
+        A prediction model's entry point (``kite_sim.predictor``); the controls are kept, and
+        so are the integrator's step size and statistics (so a restart is not bit for bit a
+        new plant: build one for that). Nothing changes if it raises (a state of the wrong
+        shape, a wind that cannot be read at ``time``)."""
         if not math.isfinite(time):
             raise ValueError(f"time = {time!r} is out of range: must be finite [s]")
-        if wind is not None:
-            self.wind = wind
+        positions, velocities, rest_lengths = self._checked_state(positions, velocities, rest_lengths)
+        model = wind if wind is not None else self.wind
+        segment = model.segment(float(time), float(time) + 1e-3, positions[-1].copy(), 0.0)
+        self.wind = model
         self.time = float(time)
         self.status, self.status_time, self.status_reason = "running", None, ""
-        kite = np.asarray(positions, dtype=float)[-1]
-        self._last_segment = self.wind.segment(self.time, self.time + 1e-3, kite.copy(), 0.0)
+        self._last_segment = segment
         self.set_state(positions, velocities, rest_lengths)
 
     def sample(self) -> PlantSample:

@@ -190,6 +190,10 @@ class SimulationConfig:
                 load_model(law.supervisor_model)
 
     def to_dict(self) -> dict[str, Any]:
+        """The run as it flies: the ``controller`` section is :meth:`controller_settings`
+        (the tuned profile and the plant's kite mass written out), so a run directory's
+        ``config.yaml`` flies the same law again even under a changed plant; it is not the
+        section the user gave (``from_dict(to_dict(c))`` flies as ``c``, but is not equal to it)."""
         return {
             "simulation": self.settings.to_dict(),
             "plant": self.plant.to_dict(),

@@ -83,9 +83,12 @@ class SensorSuite:
 
         while running:
             for stamp in sensors.sample_times_ns(t_ns, t_next_ns):   # or sensors.next_sample_ns
-                sensors.take(plant.sample_at(stamp))
+                plant.step(stamp * 1e-9 - plant.time)                 # (if stamp is after plant.time)
+                sensors.take(plant.sample(), stamp)
             for m in sensors.release(now_ns):
                 controller.update(m)
+
+    (``kite_sim.runner.ClosedLoop`` is this loop, with the event times in integer ns.)
 
     Random numbers: per sample one uniform (dropout) then 15 normals (3 each for position,
     velocity, acceleration, apparent wind and the attitude rotation vector) are always drawn, so enabling noise on one channel or dropout
