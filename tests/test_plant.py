@@ -373,6 +373,25 @@ def test_the_plant_api_refuses_what_it_cannot_fly_in_one_line():
     assert gusty.time == pytest.approx(3.0) and np.array_equal(gusty.positions, x3) and gusty.step(0.1) == "running"
 
 
+def test_the_aerodynamics_readout_is_the_force_the_integrator_flies():
+    """With gravity off and no tether drag, a steady constraint-tethered kite's acceleration
+    is the aerodynamic force plus the line force over its mass; the coefficients are those
+    of the lift curve at α, and C_L / C_D is the model's L/D."""
+    plant = KitePlant(PlantConfig.from_dict({"tether": {"model": "constraint"}, "initial": {"speed": 20.0},
+                                             "gravity": 0.0}))
+    plant.step(5.0)
+    aero, s = plant.aerodynamics(), plant.sample()
+    mass = plant.masses[-1]
+    line = -s.ground_force  # the line pulls the kite towards the anchor as hard as it pulls the anchor
+    assert s.acceleration == pytest.approx((aero.force + line) / mass, abs=1e-6 * np.linalg.norm(s.acceleration))
+    assert aero.angle_of_attack == pytest.approx(s.angle_of_attack, abs=1e-12)
+    assert aero.airspeed == pytest.approx(np.linalg.norm(s.apparent_wind), rel=1e-12)
+    assert aero.lift_to_drag == pytest.approx(aero.lift_coefficient / aero.drag_coefficient)
+    q = 0.5 * plant.config.air_density * aero.airspeed**2 * plant.config.kite.area
+    coefficients = np.hypot(np.hypot(aero.lift_coefficient, aero.drag_coefficient), aero.side_coefficient)
+    assert np.linalg.norm(aero.force) == pytest.approx(q * coefficients, rel=1e-12)
+
+
 def test_the_constraint_tether_reports_its_force_as_the_element_tension():
     """The constraint tether is a rigid link: its one element's tension is the line force
     along it (the anchor force's radial part), its rest length the paid-out length."""

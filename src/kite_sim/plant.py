@@ -31,7 +31,7 @@ from kite_sim.sample import PlantSample
 from kite_sim.sensors import attitude_from_state
 from kite_sim.wind import MeanWind, WindModel, WindSegment
 
-__all__ = ["KitePlant", "PlantStats"]
+__all__ = ["KitePlant", "KiteAerodynamics", "PlantStats"]
 
 _STATUS_NAMES = {
     dyn.STATUS_OK: "running",
@@ -62,6 +62,31 @@ def control_error(name: str, value: float) -> str | None:
 
 
 @dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
+class KiteAerodynamics:
+    """The kite's aerodynamics at one instant (thesis §3.1.2), from :meth:`KitePlant.aerodynamics`.
+
+    force : (3,) array
+        Aerodynamic force on the kite, ground frame [N] (zero with ``kite.aerodynamics`` off).
+    airspeed : float
+        |v_a| = |ṙ − v_w| [m/s].
+    angle_of_attack : float
+        α = arccos(p·e_z) + θ_p [rad].
+    lift_coefficient, drag_coefficient, side_coefficient : float
+        C_L(α), C_D = C_D0 + k C_L² and C_S(u) [-].
+    lift_to_drag : float
+        C_L / C_D [-].
+    """
+
+    force: np.ndarray
+    airspeed: float
+    angle_of_attack: float
+    lift_coefficient: float
+    drag_coefficient: float
+    side_coefficient: float
+    lift_to_drag: float
+
+
 class PlantStats:
     """Integrator work counters since construction."""
 
@@ -419,6 +444,25 @@ class KitePlant:
         if element == 0 and self._model == dyn.MODEL_CHAIN:
             rate -= dyn.ground_strain_rate_offset(self.time, length, l0, self._p)
         return float((tether.unit_stiffness * (length - l0) + tether.unit_damping * rate) / l0)
+
+    def aerodynamics(self) -> KiteAerodynamics:
+        """The kite's aerodynamic force and coefficients at the current time (thesis §3.1.2),
+        computed as the integrator does."""
+        n = self._n
+        x, v, wind, pod = self._X[n - 1], self._V[n - 1], self._wind_at_kite, self._aux[4:7]
+        p = self._p
+        force = np.zeros(3)
+        alpha = dyn.kite_aero_force(x.copy(), v.copy(), wind.copy(), pod.copy(), p, self._curve.breaks,
+                                    self._curve.coefficients, force)
+        cl = float(self._curve(alpha))
+        cd = float(p[dyn.P_CD0] + p[dyn.P_K_INDUCED] * cl * cl)
+        u = float(p[dyn.P_STEERING])
+        cs = float(self._curve(u)) if p[dyn.P_CS_MODE] == 0.0 else 2.0 * math.pi * u
+        if not self.config.kite.aerodynamics:
+            force[:] = 0.0
+        return KiteAerodynamics(force=force, airspeed=float(np.linalg.norm(v - wind)), angle_of_attack=float(alpha),
+                                lift_coefficient=cl, drag_coefficient=cd, side_coefficient=cs,
+                                lift_to_drag=cl / cd if cd > 0.0 else math.nan)
 
     def _refresh_readout(self) -> None:
         n = self._n
