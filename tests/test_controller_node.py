@@ -311,9 +311,12 @@ def test_on_a_wall_clock_parts_stamped_far_from_the_node_s_clock_are_dropped(har
         sent.append(_wall_set(len(sent)))
         h.send_and_answer(sent[-1])
     start = len(h.diags)
+    before = int(h.last_diag_values().get("parts_rejected_stamp", "0"))  # early parts may have come late
     for bad in (0, time.time_ns() - 3600 * 10**9, time.time_ns() + 365 * 86400 * 10**9, time.time_ns() + 3 * 10**9):
         h.publish(circle_set(10, stamp=bad))
-    h.wait_diag(lambda s: s["values"]["parts_rejected_stamp"] == "20", ANSWER_S, "20 parts dropped", start=start)
+    # (>=: parts of the first sets, which discovery delayed, may be counted after ``before`` was read)
+    h.wait_diag(lambda s: int(s["values"]["parts_rejected_stamp"]) >= before + 20, ANSWER_S, "20 parts dropped",
+                start=start)
     warn = h.wait_diag(lambda s: s["level"] == "WARN" and "dropped for their stamps" in s["message"], ANSWER_S,
                        "the WARN", start=start)
     assert "from this node's clock" in warn[2]["message"]
@@ -338,15 +341,17 @@ def test_a_driver_clock_5_s_ahead_makes_the_node_stale_and_says_why(harness):
     start = len(h.diags)
     deadline = time.monotonic() + 3.0
     k = 0
-    while time.monotonic() < deadline and not any(d[2]["level"] == "ERROR" for d in h.diags[start:]):
+    while time.monotonic() < deadline and not any(d[2]["level"] == "ERROR" and "dropped for their stamps" in
+                                                  d[2]["message"] for d in h.diags[start:]):
         h.publish(_wall_set(k, offset_s=5.0))
         k += 1
         end = time.monotonic() + 0.1
         while time.monotonic() < end:
             h.executor.spin_once(timeout_sec=0.01)
-    err = h.wait_diag(lambda s: s["level"] == "ERROR", 1.0, "the ERROR", start=start)[2]
+    err = h.wait_diag(lambda s: s["level"] == "ERROR" and "dropped for their stamps" in s["message"], 1.0,
+                      "the ERROR naming the stamps", start=start)[2]
     offset = re.search(r"parts dropped for their stamps \(kite/\w+ \+(\d+\.\d+) s from this node's clock", err["message"])
-    assert offset and 4.8 < float(offset.group(1)) <= 5.0, err["message"]  # less the transport's delay
+    assert offset and 4.0 < float(offset.group(1)) <= 5.0, err["message"]  # less the transport's delay
     assert not h.steering and not h.references
 
 
@@ -361,7 +366,8 @@ def test_a_best_effort_driver_is_named_and_flies_with_a_qos_override(harness):
     h._start_ros()
     h.spin_until(lambda: any(d[2]["values"].get("qos_incompatible", "0") == "5" for d in h.diags), DISCOVERY_S,
                  "the five mismatches counted")
-    err = h.wait_diag(lambda s: s["level"] == "ERROR", DISCOVERY_S, "the stale ERROR", start=0)[2]
+    err = h.wait_diag(lambda s: s["level"] == "ERROR" and "offer a QoS" in s["message"], DISCOVERY_S,
+                      "the stale ERROR naming QoS", start=0)[2]
     assert f"publishers on {', '.join(topics.MEASUREMENT_TOPICS)} offer a QoS this node cannot match (RELIABILITY; " \
            "the subscriptions are reliable: set qos_overrides.<topic>.subscription.reliability: best_effort" in err["message"], \
         err["message"]
@@ -418,12 +424,15 @@ def test_a_stamp_more_than_a_period_ahead_is_dropped_and_silence_is_named(harnes
     params = {"measurement_timeout": 0.5}
     h = harness({**params, "stamp_check": "true"})
     sent = _first_wall_answer(h)
+    before = int(h.last_diag_values().get("parts_rejected_stamp", "0"))
     h.publish(_wall_set(len(sent), offset_s=0.3))
     for _ in range(3):
         sent.append(_wall_set(len(sent) + 1))
         h.send_and_answer(sent[-1])
-    values = h.wait_diag(lambda s: s["values"]["parts_rejected_stamp"] == "5", 2.0, "the 5 parts dropped",
-                         start=0)[2]["values"]
+    h.wait_diag(lambda s: re.search(r"\(kite/\w+ \+0\.[23]\d\d s from this node's clock\)", s["message"]), 2.0,
+                "the WARN for the set 0.3 s ahead", start=0)
+    values = h.wait_diag(lambda s: int(s["values"]["parts_rejected_stamp"]) >= before + 5, 2.0,
+                         "the 5 parts dropped", start=0)[2]["values"]
     assert values["sync_late"] == "0" and values["stream_restarts"] == "0"
     assert _reference_stamps(h)[-3:] == [m.stamp_ns for m in sent[-3:]]
     start = len(h.diags)

@@ -421,6 +421,11 @@ def test_cli_law_values_fly_the_thesis_and_the_printed_law_under_the_run_file(tm
     run_file.write_text("controller: {I: 0.5}\n")
     law = build_config(make_parser().parse_args(["--config", str(run_file), "--law-values", "printed"]))
     assert law.make_controller().config.I == 0.5 and law.make_controller().config.path_length_gain == 0.0
+    pi_file = tmp_path / "pi.yaml"  # a PI run file flown adaptive with a profile: --controller first
+    pi_file.write_text("simulation: {controller: pi}\n")
+    law = build_config(make_parser().parse_args(["--config", str(pi_file), "--controller", "adaptive",
+                                                 "--law-values", "thesis"])).make_controller().config
+    assert law == AdaptiveControllerConfig(**THESIS_VALUES)
     assert main(["--transport", "inprocess", "--controller", "pi", "--law-values", "thesis", "--no-plots",
                  "--out", str(tmp_path / "r")]) == 2
     assert capsys.readouterr().err.strip() == "kite-fly: --law-values needs the adaptive law, not simulation.controller = 'pi'"

@@ -92,6 +92,9 @@ SIM_TIME_PLAN_WAIT_S = 30.0
 _IDLE_NS = 250_000_000
 
 _INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
+#: stamp_check: a stamp may lead the node's clock by one period, and by at least this much
+#: (clock synchronisation across machines, NTP: a few ms) [ns]
+_MIN_LEAD_NS = 20_000_000
 #: the stamp rule of ``stamp_check``, as the log and /diagnostics say it
 _STAMP_RULE = ("on a wall clock parts must be stamped with this machine's clock, at most measurement_timeout "
                "behind it and one period ahead (stamp_check; synchronise the drivers' clocks, or lower their latency)")
@@ -432,6 +435,8 @@ class ControllerNode(LifecycleNode):
         self._stamp_check = bool(stamp_check) and not self.get_parameter("use_sim_time").value
         self._stamp_reject: tuple[str, int] | None = None  # (topic, stamp - clock) of the last part dropped
         self._stamp_rejects_since_set = 0
+        self._ignored_since_set = 0  # late or repeated parts since the last complete set
+        self._rejected_since_used = 0  # complete sets rejected since the last one used
         self._part_reject_mark = 0  # parts_rejected_stamp at the last periodic diagnostics
         self._qos_incompatible: dict[str, str] = {}  # topic -> the policy of its last mismatch
         self._sync = StampSynchronizer(topics.MEASUREMENT_TOPICS)
@@ -513,6 +518,10 @@ class ControllerNode(LifecycleNode):
         self._level = None
         self._last_diag_clock = None
         self._reject_mark = self.counters["sets_rejected"]
+        self._part_reject_mark = self.counters["parts_rejected_stamp"]
+        self._parts_since_set = dict.fromkeys(self._parts_since_set, 0)
+        self._stamp_rejects_since_set = self._ignored_since_set = self._rejected_since_used = 0
+        self._stamp_reject = None
 
     def on_configure(self, state) -> TransitionCallbackReturn:
         # the parameters were validated at start-up and on every change: nothing else to set up
@@ -701,7 +710,9 @@ class ControllerNode(LifecycleNode):
         self._publish_reference_path()
         self._timeout_ns = ns_from_seconds(config.measurement_timeout)
         #: stamp_check: how far ahead of the node's clock a stamp may be (clock sync error) [ns]
-        self._lead_ns = min(self._timeout_ns, ns_from_seconds(1.0 / config.rate))
+        self._lead_ns = max(min(self._timeout_ns, ns_from_seconds(1.0 / config.rate)), _MIN_LEAD_NS)
+        if config.rate != getattr(self, "_warned_rate", config.rate):
+            self._rate_warned = False  # a new rate: compared afresh
         self._sync.horizon_ns = self._timeout_ns
         period = watchdog_period_s(config.rate, config.measurement_timeout)
         lockstep = LockstepWatchdog(self._timeout_ns, ns_from_seconds(period))
@@ -787,20 +798,27 @@ class ControllerNode(LifecycleNode):
                 stamp = conversions.stamp_from_cdr(data)
             except ValueError:  # not plain CDR: let rclpy decode it
                 stamp = conversions.stamp_ns(deserialize_message(data, self._types[topic]))
-            if topic == topics.POSITION:
-                if self._part_stamps and stamp <= self._part_stamps[-1]:
-                    self._part_stamps.clear()  # a new stream (or a repeat)
-                self._part_stamps.append(stamp)
             if topic not in self._frames:
                 self._check_frame(topic, data)
             if self._stamp_check and not self._stamp_plausible(topic, stamp):
                 return
-            self._parts_since_set[topic] += 1
-            self._newest_part_stamp[topic] = stamp
+            if topic == topics.POSITION:
+                if self._part_stamps and stamp <= self._part_stamps[-1]:
+                    self._part_stamps.clear()  # a new stream (or a repeat)
+                self._part_stamps.append(stamp)
+            self._qos_incompatible.pop(topic, None)  # something does arrive on it
+            sc = self._sync.counters
+            ignored = sc.late + sc.duplicates
             done = self._sync.add(topic, stamp, data)
+            if sc.late + sc.duplicates > ignored:  # behind the last set, or a repeat: not towards a set
+                self._ignored_since_set += 1
+            else:
+                self._parts_since_set[topic] += 1
+                self._newest_part_stamp[topic] = stamp
             if done is not None:
                 self._parts_since_set = dict.fromkeys(self._parts_since_set, 0)
                 self._stamp_rejects_since_set = 0
+                self._ignored_since_set = 0
                 self._on_set(done.stamp_ns, done.values, t0, done.restart)
         except Exception as exc:  # never die on a bad message
             if not self.context.ok():
@@ -816,7 +834,7 @@ class ControllerNode(LifecycleNode):
         a set after a gap of that length (the steering moving by the gap's worth of rate limit
         at once) and the true sets after it for late ones. Behind, it is older than the
         watchdog allows. Dropped before the synchroniser, so it moves nothing."""
-        offset = stamp - self.get_clock().now().nanoseconds
+        offset = stamp - time.time_ns()  # the node's clock on a wall clock (6 µs less than get_clock().now())
         if -self._timeout_ns <= offset <= self._lead_ns:
             return True
         self.counters["parts_rejected_stamp"] += 1
@@ -833,9 +851,12 @@ class ControllerNode(LifecycleNode):
         """The first part of each topic: a frame id other than the contract's is said once
         (the values are flown as ground-frame values; there is no transform to apply)."""
         try:
-            frame = conversions.frame_from_cdr(data)
-        except ValueError:  # not plain CDR: let rclpy decode it
-            frame = deserialize_message(data, self._types[topic]).header.frame_id
+            try:
+                frame = conversions.frame_from_cdr(data)
+            except ValueError:  # not plain CDR: let rclpy decode it
+                frame = deserialize_message(data, self._types[topic]).header.frame_id
+        except Exception:  # noqa: BLE001 - a truncated part: the set it completes is rejected as undecodable
+            return
         if len(frame) > 64:  # a driver's garbage must not fill every log line and diagnostics message
             frame = frame[:61] + "..."
         self._frames[topic] = frame
@@ -845,7 +866,8 @@ class ControllerNode(LifecycleNode):
                 "(x downwind, z up, origin at the tether's ground attachment; docs/interface.md)")
 
     def _on_incompatible_qos(self, topic: str, info) -> None:
-        """A publisher on ``topic`` offers a QoS this subscription cannot match (rclpy has logged it)."""
+        """A publisher on ``topic`` offers a QoS this subscription cannot match: counted (each
+        mismatch event), logged once per topic, named on /diagnostics until a part arrives."""
         try:
             self.counters["qos_incompatible"] += max(int(info.total_count_change), 0)
             kind = getattr(info.last_policy_kind, "name", str(info.last_policy_kind)).removeprefix("RMW_QOS_POLICY_")
@@ -939,6 +961,7 @@ class ControllerNode(LifecycleNode):
             self._lockstep.used(now)
             self._set_ages.append(now - stamp)
         self._answered = True
+        self._rejected_since_used = 0
         if self._stale:
             self._stale = False
             self.get_logger().info(f"measurement sets are back (stamp {stamp} ns): tracking resumed")
@@ -964,6 +987,7 @@ class ControllerNode(LifecycleNode):
         return u
 
     def _rejected(self, stamp: int, why: str) -> None:
+        self._rejected_since_used += 1
         self.get_logger().warning(f"measurement set {stamp} ns rejected: {why}", throttle_duration_sec=1.0)
         self._maybe_publish_diagnostics(force=True)  # every rejection is reported at once
 
@@ -1049,12 +1073,15 @@ class ControllerNode(LifecycleNode):
             return "none", (f"no measurement part received at all (on {self.resolve_topic_name(topics.POSITION)} ...: "
                             "check the drivers' topic names, namespace and ROS_DOMAIN_ID)")
         silent = time.monotonic_ns() - self._last_part_ns
-        if self._last_part_ns and silent > self._timeout_ns:
+        if self._last_part_ns and silent > self._timeout_ns and self._clock_sub is None:  # (sim time: no wall gaps)
             return "silent", f"no measurement part for {silent * 1e-9:.2f} s (wall time)"
         if self._stamp_rejects_since_set and self._stamp_reject is not None:
             topic, offset = self._stamp_reject
             return "stamps", (f"parts dropped for their stamps ({topic} {offset * 1e-9:+.3f} s from this node's clock: "
                               f"{_STAMP_RULE})")
+        if self._rejected_since_used and not any(self._parts_since_set.values()):
+            return "rejected", (f"the {self._rejected_since_used} set(s) completed since the last one used were "
+                                "rejected (non-finite, non-unit quaternion or undecodable: sets_rejected_*)")
         missing = [t for t, n in self._parts_since_set.items() if n == 0]
         mismatched = [t for t in missing if t in self._qos_incompatible]
         if mismatched:
@@ -1064,6 +1091,9 @@ class ControllerNode(LifecycleNode):
                    if kinds == "RELIABILITY" else "docs/interface.md, QoS")
             return "qos", f"publishers on {', '.join(mismatched)} offer a QoS this node cannot match ({kinds}; {fix})"
         taken = sum(self._parts_since_set.values())
+        if self._ignored_since_set and not taken:
+            return "late", (f"{self._ignored_since_set} parts since the last set were for its stamp or before it "
+                            "(late or repeated: a driver clock stepping back?)")
         if not taken:
             return "", ""
         if missing:
@@ -1110,6 +1140,7 @@ class ControllerNode(LifecycleNode):
             expected = 1e9 / self._config.rate
             if abs(interval - expected) > 0.25 * expected:
                 self._rate_warned = True
+                self._warned_rate = self._config.rate
                 self.get_logger().warning(
                     f"measurement parts are stamped every {interval * 1e-6:.1f} ms (median of the last "
                     f"{len(self._part_stamps) - 1} on {topics.POSITION}), but rate = {self._config.rate:g} Hz says "

@@ -14,8 +14,9 @@ RCLPY_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
 
 def is_rclpy_parameter(name: str) -> bool:
     """Whether ``name`` is one of rclpy's own parameters (:data:`RCLPY_PARAMETERS`) rather
-    than one of a kitetrack node's: the one rule the sim nodes and kite-controller both use
-    to tell a typo from a parameter that is not theirs to refuse."""
+    than one of a kitetrack node's: how the sim nodes tell a typo from a parameter that is
+    not theirs to refuse (kite-controller asks rclpy, ``has_parameter``, which also covers the
+    QoS overrides it declares)."""
     return name in RCLPY_PARAMETERS
 
 

@@ -61,8 +61,7 @@ def control_error(name: str, value: float) -> str | None:
     return None
 
 
-@dataclasses.dataclass
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)  # eq: its force is an array
 class KiteAerodynamics:
     """The kite's aerodynamics at one instant (thesis §3.1.2), from :meth:`KitePlant.aerodynamics`.
 
@@ -87,6 +86,7 @@ class KiteAerodynamics:
     lift_to_drag: float
 
 
+@dataclasses.dataclass
 class PlantStats:
     """Integrator work counters since construction."""
 
@@ -263,8 +263,9 @@ class KitePlant:
     # ------------------------------------------------------------------ stepping
     def step(self, dt: float) -> str:
         """Integrate over [t, t + dt] [s] with the current controls; return the status. The
-        wind is read for at most :data:`WIND_CHUNK` at a time (the gusts do not depend on how
-        the interval is split)."""
+        wind is read for at most :data:`WIND_CHUNK` at a time (a step of at most that is one
+        read, as always; the simplified-Dryden gusts do not depend on how a longer one is
+        split, the full Dryden model's scales are set at each read's start)."""
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt = {dt} is out of range: must be > 0 and finite [s]")
         t_end = self.time + dt
@@ -425,7 +426,7 @@ class KitePlant:
         spring-damper: spring plus damping, 0 when slack. Constraint: the line's force along
         it, which is negative when the rigid link pushes the kite out (it cannot go slack)."""
         n = self._n
-        if not (isinstance(element, (int, np.integer)) and 0 <= element < n):
+        if isinstance(element, bool) or not (isinstance(element, (int, np.integer)) and 0 <= element < n):
             raise IndexError(f"element = {element!r} is out of range: must be an integer >= 0 and < {n} "
                              "(node_count; 0 is the ground element)")
         if self._model == dyn.MODEL_CONSTRAINT:
@@ -536,6 +537,8 @@ class KitePlant:
                              f"{velocities.shape}")
         if not (np.all(np.isfinite(positions)) and np.all(np.isfinite(velocities))):
             raise ValueError("positions and velocities must be finite")
+        if not np.linalg.norm(positions[-1]) > 0.0:
+            raise ValueError("the kite (the last node) must not be at the ground attachment")
         if self._model == dyn.MODEL_CONSTRAINT or self.config.tether.model != "chain":
             if n != 1:
                 raise ValueError(f"positions has {n} nodes: the {self.config.tether.model} tether has 1 (the kite)")

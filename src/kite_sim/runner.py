@@ -164,9 +164,10 @@ class SimulationConfig:
           more, so the law alone does not refuse it);
         * the supervisor only at constant tether length, and its ``supervisor_model`` file readable.
 
-        Run by every construction (:meth:`from_dict`, :meth:`replace`, the constructor), so a
-        configuration that exists is one that flies; building the law itself waits for
-        :meth:`make_controller`.
+        Run by every construction (:meth:`from_dict`, :meth:`replace`, the constructor; not by
+        unpickling), so a configuration that exists is one a run can be built from (with
+        ``simulation.controller: none`` the controller section is not read, so not checked);
+        building the law itself waits for :meth:`make_controller`.
         """
         check_pumping_power(self.settings, self.plant.kite.power_setting)
         if self.settings.controller == "none":

@@ -154,12 +154,9 @@ def build_config(args: argparse.Namespace):
     from kite_sim.runner import SimulationConfig, load_simulation_config
 
     cfg = load_simulation_config(args.config) if args.config else SimulationConfig()
-    if args.law_values is not None:
-        if (args.controller or cfg.settings.controller) != "adaptive":
-            raise ConfigError(f"--law-values needs the adaptive law, not simulation.controller = "
-                              f"{args.controller or cfg.settings.controller!r}")
-        # under the file's controller section: what a run file sets explicitly still holds
-        cfg = cfg.replace(controller={**_law_values()[args.law_values], **dict(cfg.controller)})
+    if args.law_values is not None and (args.controller or cfg.settings.controller) != "adaptive":
+        raise ConfigError(f"--law-values needs the adaptive law, not simulation.controller = "
+                          f"{args.controller or cfg.settings.controller!r}")
     settings = {}
     for opt, field in (("duration", "duration"), ("controller", "controller"), ("actuation_latency", "actuation_latency"),
                        ("reel_speed", "reel_speed"), ("reel_start", "reel_start"), ("reel_ramp", "reel_ramp"),
@@ -174,6 +171,10 @@ def build_config(args: argparse.Namespace):
             "--pumping-lengths", args.pumping_lengths, "LOW:HIGH in metres, e.g. 300:400")
     if settings:
         cfg = cfg.replace(settings=cfg.settings.replace(**settings))
+    if args.law_values is not None:
+        # after --controller (each replace is validated: the profile's keys are the adaptive
+        # law's), under the file's controller section: what a run file sets explicitly still holds
+        cfg = cfg.replace(controller={**_law_values()[args.law_values], **dict(cfg.controller)})
     turb = {}
     if args.turbulence is not None:
         turb.update(sigma_longitudinal=args.turbulence, sigma_lateral=args.turbulence, sigma_vertical=args.turbulence)
