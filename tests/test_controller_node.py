@@ -526,9 +526,11 @@ def test_one_command_and_one_reference_per_set(harness):
 
 
 def test_sim_time_driven_by_the_data(harness):
-    """With use_sim_time the node answers on /clock time: diagnostics carry the sim stamps."""
+    """With use_sim_time the node answers on /clock time: diagnostics carry the sim stamps.
+    stamp_check, asked for, does nothing here: the stamps (1000 s on) are the sim's, far from
+    the wall clock, and not one part is dropped."""
     params = {"measurement_timeout": 2.0}
-    h = harness({"use_sim_time": "true", **params}, with_clock=True)
+    h = harness({"use_sim_time": "true", "stamp_check": "true", **params}, with_clock=True)
     sets = [circle_set(k) for k in range(15)]
     clocks = [T0_NS - 500_000_000]
     # until the node's clock runs on /clock: its periodic diagnostics then carry our stamp
@@ -554,6 +556,7 @@ def test_sim_time_driven_by_the_data(harness):
     assert "ERROR" not in [s["level"] for _, _, s in h.diags]
     sim_diags = [stamp for _, stamp, s in h.diags if s["values"]["sets_used"] != "0"]
     assert sim_diags and all(stamp in clocks for stamp in sim_diags)  # node clock = /clock
+    assert h.last_diag_values()["stamp_check"] == "false" and h.last_diag_values()["parts_rejected_stamp"] == "0"
 
 
 def _take_clock(h, clock_ns: int) -> None:
