@@ -9,6 +9,9 @@ in-process runner flies); this node only
   ``kite/steering`` and one ``kite/controller/reference`` (stamped with the set's stamp),
   then the telemetry (``kite/controller/tracking``, ``kite/controller/weights``);
 * rejects and counts a set with a non-finite value or a non-unit quaternion (no command);
+  on a wall clock (hardware) it drops a part stamped too far from its own clock before the
+  synchroniser (``stamp_check``), and its measurement subscriptions take rclpy's QoS
+  overrides (a best-effort driver); ``/diagnostics`` says why no set completes;
 * runs a watchdog on the node clock (wall or sim time): with no usable set for
   ``measurement_timeout`` it reports ERROR on ``/diagnostics`` and publishes
   ``controller.stale(now)``'s steering (``on_stale``: hold or ramp to neutral); it resumes
