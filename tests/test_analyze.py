@@ -190,6 +190,29 @@ def test_steering_the_plant_would_refuse_is_left_out_of_a_bag_s_figures(tmp_path
     assert summary_from_bag(tmp_path / "b")[0]["steering_refused_in_bag"] == 2
 
 
+def test_a_foreign_non_finite_position_is_no_place_to_measure_at_and_bad_times_are_refused(tmp_path):
+    """A foreign NaN on kite/position (a live graph's stray publisher) is left out of the
+    bag's positions and counted, so it cannot blank J; and a bag refuses a time MCAP cannot
+    store (a negative /clock reached the recorder, and its chunk then could not be written)."""
+    from geometry_msgs.msg import PointStamped
+
+    from kite_msgs_py import bag, conversions, topics
+    from kite_sim.bagrun import read_bag
+
+    with bag.BagWriter(tmp_path / "b") as w:
+        for k, x in enumerate((float("nan"), 300.0, float("inf"))):
+            msg = PointStamped()
+            msg.header.stamp = conversions.time_from_ns(k * 100_000_000)
+            msg.point.x = x
+            w.write(topics.POSITION, bag.serialize(msg), k * 100_000_000)
+        for t in (-1, 2**64):
+            with pytest.raises(ValueError, match=r"log_time_ns = .* is out of range: must be >= 0 and < 2\*\*64"):
+                w.write(topics.POSITION, bag.serialize(PointStamped()), t)
+    c = read_bag(tmp_path / "b")
+    assert list(c.positions) == [100_000_000] and c.counts["positions_nonfinite"] == 2
+    assert bag.is_complete(tmp_path / "b")
+
+
 def test_damaged_empty_and_unwritable_inputs_are_refused_in_one_line(run, tmp_path, capsys):
     """A bag with a damaged record, one cut off before its first chunk, and a --plots path
     that cannot be a directory: exit status 2 and one line naming the file; the run's .mcap

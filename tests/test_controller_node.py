@@ -569,6 +569,27 @@ def _take_clock(h, clock_ns: int) -> None:
             h.executor.spin_once(timeout_sec=0.005)
 
 
+def test_a_negative_clock_is_ignored_and_the_node_flies_on(harness):
+    """A /clock of −5 s (a foreign publisher) once killed the node: rclpy's own time source
+    raises on it, out of the spin loop. The loop now catches that (logged), the node's own
+    reader ignores it, and the next sets are answered as if it had not come."""
+    from rosgraph_msgs.msg import Clock
+
+    params = {"measurement_timeout": 2.0}
+    h = harness({"use_sim_time": "true", **params}, with_clock=True)
+    _take_clock(h, T0_NS - 500_000_000)
+    bad = Clock()
+    bad.clock.sec = -5
+    h.clock_pub.publish(bad)
+    sets = [circle_set(k) for k in range(3)]
+    for m in sets:
+        h.clock_pub.publish(conversions.clock_msg(m.stamp_ns))
+        h.send_and_answer(m)
+    assert h.proc.poll() is None
+    assert [u for _, u in h.steering] == [o.steering for o in model_outputs("adaptive", params, sets)]
+    h.spin_until(lambda: "negative" in h.stderr(), 2.0, "the node's note of the negative /clock")
+
+
 @pytest.mark.parametrize("reliability", ["reliable", "best_effort"])
 def test_sim_time_watchdog_acts_at_each_clock_by_the_lockstep_rule(harness, reliability):
     """In sim time the watchdog runs at each /clock the node takes, not on a wall timer

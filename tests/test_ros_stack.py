@@ -422,6 +422,26 @@ def test_sigterm_to_kite_fly_stops_every_node_and_leaves_an_indexed_bag(tmp_path
     assert summary["status"] == "interrupted" and summary["measurements"] > 10
 
 
+def test_no_node_outlives_a_sigkilled_kite_fly_and_the_recorder_closes_its_bag(tmp_path):
+    """SIGKILL to kite-fly itself (it cannot stop the nodes): each node has asked the kernel
+    for SIGTERM when its parent dies, so none stays holding the domain (they did, adopted by
+    init), and the recorder's SIGTERM closes the bag, indexed."""
+    out = tmp_path / "run"
+    proc = kite_fly(out, "--duration", "3000")
+    try:
+        _wait_for(lambda: _started(out), 90.0, "the run to start", proc)
+        time.sleep(1.5)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10.0)
+        _wait_for(lambda: not graph_processes(str(out / "ros" / "params.yaml")), 30.0, "every node to stop")
+    finally:
+        stop(proc)
+        for pid in graph_processes(str(out)):
+            os.kill(pid, signal.SIGKILL)
+    bag = out / "bag"
+    assert is_complete(bag) and (bag / "metadata.yaml").exists()
+
+
 def test_sigkill_to_the_plant_still_reports_how_far_the_run_got(tmp_path):
     """kite-plant killed mid-run writes no statistics: the summary says error, names the plant,
     and takes duration_s from the last truth sample in the bag instead of reporting 0."""

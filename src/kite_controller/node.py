@@ -1021,6 +1021,10 @@ class ControllerNode(LifecycleNode):
         the diagnostics (periodic, and at once on a change of level), stamped with the instant."""
         try:
             now = conversions.clock_from_cdr(data)
+            if now < 0:  # no sim starts before 0 (rclpy's own time source refuses it too)
+                self.counters["callback_errors"] += 1
+                self.get_logger().error(f"/clock of {now} ns ignored: negative", throttle_duration_sec=1.0)
+                return
             if self._sim_clock_ns is not None and now < self._sim_clock_ns:  # the sim restarted
                 self._lockstep.rewind(now)
             self._sim_clock_ns = now

@@ -368,6 +368,9 @@ class BagWriter:
         name = self._name(topic)
         log_time_ns = int(log_time_ns)
         publish = log_time_ns if publish_time_ns is None else int(publish_time_ns)
+        for what, t in (("log_time_ns", log_time_ns), ("publish_time_ns", publish)):
+            if not 0 <= t < 2**64:  # MCAP times are unsigned 64-bit: refused here, not when the chunk is written
+                raise ValueError(f"{what} = {t} is out of range: must be >= 0 and < 2**64 [ns]")
         with self._lock:
             if self._closed:
                 raise ValueError("bag is closed")
@@ -440,12 +443,14 @@ class BagWriter:
                 return
             self._closed = True
             info = self._metadata()
-            self._mcap.add_metadata(
-                "rosbag2",
-                {"serialized_metadata": yaml.safe_dump(info, sort_keys=False), "ROS_DISTRO": ROS_DISTRO},
-            )
-            self._mcap.finish()
-            self._file.close()
+            try:
+                self._mcap.add_metadata(
+                    "rosbag2",
+                    {"serialized_metadata": yaml.safe_dump(info, sort_keys=False), "ROS_DISTRO": ROS_DISTRO},
+                )
+                self._mcap.finish()
+            finally:  # a failed finish (a full disk) still leaves the chunks written and the file closed
+                self._file.close()
             tmp = self.metadata_path.with_suffix(".yaml.tmp")
             tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False))
             tmp.replace(self.metadata_path)

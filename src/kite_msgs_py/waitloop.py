@@ -64,6 +64,8 @@ class WaitLoop:
         self._invalid = InvalidHandle
         self._fallback_ns = int(fallback_period_s * 1e9)
         self._last_fallback = time.monotonic_ns()
+        #: callbacks that raised (caught and logged: a bad message must not end the node)
+        self.callback_errors = 0
         self._key: tuple | None = None
         self._ws = None
         self._subs: list = []
@@ -167,11 +169,23 @@ class WaitLoop:
             return False
         if item is None:
             return False
-        if sub._callback_type is self._with_info:  # noqa: SLF001
-            sub.callback(item[0], item[1])
-        else:
-            sub.callback(item[0])
+        try:
+            if sub._callback_type is self._with_info:  # noqa: SLF001
+                sub.callback(item[0], item[1])
+            else:
+                sub.callback(item[0])
+        except Exception as exc:  # noqa: BLE001 - never die on a bad message (rclpy's own time source
+            self._callback_failed(sub, exc)  # raised on a /clock with negative seconds)
         return True
+
+    def _callback_failed(self, entity, exc: Exception) -> None:
+        """A callback raised: counted (``callback_errors``) and logged, throttled; the loop goes on."""
+        self.callback_errors += 1
+        import rclpy.logging
+
+        name = getattr(entity, "topic_name", None) or type(entity).__name__
+        rclpy.logging.get_logger("kitetrack.waitloop").error(
+            f"callback on {name} raised {exc!r}; ignored ({self.callback_errors} so far)", throttle_duration_sec=1.0)
 
     def _drain(self, sub) -> int:
         """Take and handle every message waiting on ``sub``."""
@@ -193,7 +207,10 @@ class WaitLoop:
                     tmr.handle.call_timer()
             except self._invalid:  # destroyed by an earlier callback of this wake-up
                 continue
-            tmr.callback()
+            try:
+                tmr.callback()
+            except Exception as exc:  # noqa: BLE001 - as for messages
+                self._callback_failed(tmr, exc)
             done += 1
         return done
 

@@ -79,7 +79,11 @@ def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = Fal
             continue
         t = m.log_time_ns
         if topic == topics.POSITION:
-            out.positions.setdefault(cv.stamp_ns(msg), (t, cv.vector_from_msg(msg)))
+            r = cv.vector_from_msg(msg)
+            if not np.all(np.isfinite(r)):  # no kite was there (a foreign NaN): not a place to measure J at
+                out.counts["positions_nonfinite"] += 1
+                continue
+            out.positions.setdefault(cv.stamp_ns(msg), (t, r))
         elif topic == topics.REFERENCE:
             s, g = cv.reference_from_msg(msg)
             out.references.append((t, s, g))

@@ -226,7 +226,8 @@ class _Graph:
             with open(log, "wb") as fh:
                 self.procs[name] = subprocess.Popen(
                     [sys.executable, "-m", module, "--ros-args", "--params-file", str(params)],
-                    stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+                    stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
+                    preexec_fn=_die_with_parent)
             _place(name, self.procs[name].pid, where)  # before the node has started its DDS threads
 
     def exited(self) -> dict[str, int]:
@@ -245,6 +246,7 @@ class _Graph:
         for p in procs:
             if p.poll() is None:
                 _signal_group(p, signal.SIGINT)
+                _signal_group(p, signal.SIGCONT)  # a stopped node (SIGSTOP) must run to finish, e.g. close its bag
         deadline = time.monotonic() + grace_s
         for p in procs:
             try:
@@ -256,6 +258,21 @@ class _Graph:
             _signal_group(p, signal.SIGKILL)  # anything left in the group (children of the node) goes too
             if stuck:
                 p.wait(timeout=5.0)
+
+
+def _die_with_parent() -> None:
+    """In a node's process before exec: SIGTERM to it when kite-fly dies, SIGKILL included
+    (Linux PR_SET_PDEATHSIG), so no node outlives kite-fly holding the domain; a node stops
+    on SIGTERM as on SIGINT (the recorder closes its bag)."""
+    parent = os.getppid()
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # 1 = PR_SET_PDEATHSIG
+    except Exception:  # noqa: BLE001 - not Linux: kite-fly's own stop() remains the only way
+        return
+    if os.getppid() != parent:  # kite-fly died before the request was in place
+        os.kill(os.getpid(), signal.SIGTERM)
 
 
 def _signal_group(p: subprocess.Popen, sig: int) -> None:
@@ -352,13 +369,14 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
             progress: bool = True, viz: bool = False) -> dict[str, Any]:
     """Fly ``cfg`` on the ROS graph and write the run directory ``out``; returns the summary.
     ``viz``: run ``kite-viz`` in the graph too and record its topics."""
-    from kite_sim import bagrun
-    from kite_sim.rundir import _write_yaml, write_plots, write_summary
+    from kite_sim.rundir import _write_yaml
     from kite_sim.runner import ClosedLoop
 
     wall0 = time.perf_counter()
     out = Path(out)
     (out / "ros").mkdir(parents=True, exist_ok=True)
+    stats_path = out / "ros" / "plant_stats.json"
+    stats_path.unlink(missing_ok=True)  # an earlier run's in this directory must not become this one's
     from kite_msgs_py.shm import remove_stale_fastdds_shm
 
     remove_stale_fastdds_shm()  # dead ports of SIGKILLed ROS processes would swallow messages
@@ -366,6 +384,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
     loop = ClosedLoop(cfg)
     seeded, plant_config = loop.config, loop.plant.config
     params = write_params(out / "ros" / "params.yaml", seeded, plant_config, out, realtime, viz)
+    _write_yaml(out / "config.yaml", seeded.to_dict())  # first: what was asked for, whatever follows
     domain = pick_domain_id()
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -430,11 +449,20 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
             graph.stop(["recorder"])
         if operator is not None:
             operator.close()
+    try:  # a SIGINT / SIGTERM from here on is noted (stop), not a cut-off summary of a flown run
+        return _finish(out, seeded, status, reason, stats_path, operator, domain, plots, wall0)
+    finally:
         for s, h in old.items():
             signal.signal(s, h)
 
-    # ------------------------------------------------------------------ the run directory
-    stats_path = out / "ros" / "plant_stats.json"
+
+def _finish(out: Path, seeded, status: str, reason: str, stats_path: Path, operator, domain: int, plots: bool,
+            wall0: float) -> dict[str, Any]:
+    """The run directory from what the graph left: the summary (from the bag and the plant's
+    statistics) and the plots."""
+    from kite_sim import bagrun
+    from kite_sim.rundir import write_plots, write_summary
+
     stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
     if status == "completed":
         status = stats.get("status", "error")
@@ -449,9 +477,18 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
             from_bag, record = {"bag_error": repr(exc)}, None
         summary.update(from_bag)
         summary["bag"] = "bag"
+        samples = stats.get("samples")
+        if record is not None and isinstance(samples, int) and len(record.truth_time) < samples:
+            # the recorder fell behind by more than its history (or stopped): say so, loudly
+            summary["bag_missing_samples"] = samples - len(record.truth_time)
+            print(f"kite-fly: warning: the bag holds {len(record.truth_time)} of the {samples} samples the plant "
+                  "took (the recorder fell behind or stopped); the figures are of what was recorded", file=sys.stderr)
         if plots and record is not None and record.stamp_ns:
-            summary["plots"] = write_plots(record, bagrun.reference_curve(seeded, record=record), summary.get("settle_s"),
-                                           out)
+            try:
+                summary["plots"] = write_plots(record, bagrun.reference_curve(seeded, record=record),
+                                               summary.get("settle_s"), out)
+            except OSError as exc:  # a full disk: the summary matters more
+                summary["plots_error"] = f"{type(exc).__name__}: {exc}"
     if "duration_s" in stats:
         summary["duration_s"] = stats["duration_s"]
     else:
@@ -476,7 +513,6 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
     summary["ros_domain_id"] = domain
     if operator is not None:
         summary["final_diagnostics"] = {n: f"{d['level']}: {d['message']}" for n, d in sorted(operator.status.items())}
-    _write_yaml(out / "config.yaml", seeded.to_dict())
     write_summary(out, summary)
     if status != "completed" and reason:
         print(f"kite-fly: {status}: {reason}", file=sys.stderr)

@@ -173,6 +173,8 @@ class Recorder:
         try:  # parse first: the two histories must stay the same length
             sim = header_stamp_ns(data)  # Clock = one builtin_interfaces/Time
             src = int(info.get("source_timestamp", 0)) if isinstance(info, dict) else 0
+            if sim < 0:  # a bag's log times are unsigned: it could not be written
+                raise ValueError(f"negative time {sim} ns")
         except Exception as exc:  # noqa: BLE001 - a malformed /clock is counted, never fatal
             self.errors += 1
             self.bad_clocks += 1
