@@ -408,7 +408,7 @@ def test_sigterm_to_kite_fly_stops_every_node_and_leaves_an_indexed_bag(tmp_path
         code = proc.wait(timeout=60.0)
     finally:
         stop(proc)
-    assert code == 1  # the run did not complete
+    assert code == 143  # interrupted by SIGTERM, as an in-process run (128 + 15)
     assert not graph_processes(str(out))
     bag = out / "bag"
     assert is_complete(bag) and (bag / "metadata.yaml").exists()

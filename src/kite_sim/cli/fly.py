@@ -429,7 +429,14 @@ def _main(argv: list[str] | None) -> int:
             print("kite-fly: the ROS transport is not available in this build; use --transport inprocess",
                   file=sys.stderr)
             return 2
-        summary = run_ros(cfg, out, realtime=args.realtime, plots=not args.no_plots, viz=args.viz)
+        try:
+            summary = run_ros(cfg, out, realtime=args.realtime, plots=not args.no_plots, viz=args.viz)
+        except OSError as exc:  # the run directory could not take the summary (a full disk, ...)
+            print(f"kite-fly: error: cannot write the run directory {str(out)!r}: {exc.strerror or exc}",
+                  file=sys.stderr)
+            return 1
+        if summary.get("status") == "interrupted":  # as the in-process run: 128 + the signal
+            return 143 if "SIGTERM" in summary.get("status_reason", "") else 130
     else:
         import signal
 
