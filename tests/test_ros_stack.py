@@ -442,6 +442,32 @@ def test_no_node_outlives_a_sigkilled_kite_fly_and_the_recorder_closes_its_bag(t
     assert is_complete(bag) and (bag / "metadata.yaml").exists()
 
 
+def test_two_runs_in_one_domain_stop_instead_of_mixing_their_messages(tmp_path):
+    """Two kite-fly runs given the same ROS_DOMAIN_ID would each record the other's kite (a
+    QA pass found a 'completed' run with both kites in its bag), and the second's nodes could
+    stall the first: the second sees the first's /clock before it starts a node and stops
+    with an error that says so; the first flies on undisturbed."""
+    domain = next_domain()
+    a, b = tmp_path / "a", tmp_path / "b"
+    first = kite_fly(a, "--duration", "3000", domain=domain)
+    second = None
+    try:
+        _wait_for(lambda: _started(a), 90.0, "the first run to start", first)
+        second = kite_fly(b, "--duration", "3000", domain=domain)
+        assert second.wait(timeout=90.0) == 1
+        first_code = stop(first)  # SIGINT, unless it stopped by itself
+    finally:
+        stop(first)
+        if second is not None:
+            stop(second)
+    summary = json.loads((b / "summary.json").read_text())
+    assert summary["status"] == "error" and f"another graph flies in ROS_DOMAIN_ID {domain}" in summary["status_reason"]
+    assert not (b / "ros" / "plant.log").exists()  # not one node of its own was started
+    first_summary = json.loads((a / "summary.json").read_text())
+    assert (first_code, first_summary["status"]) == (130, "interrupted")
+    assert not graph_processes(str(a)) and not graph_processes(str(b))
+
+
 def test_sigkill_to_the_plant_still_reports_how_far_the_run_got(tmp_path):
     """kite-plant killed mid-run writes no statistics: the summary says error, names the plant,
     and takes duration_s from the last truth sample in the bag instead of reporting 0."""

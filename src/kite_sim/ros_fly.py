@@ -282,6 +282,14 @@ def _signal_group(p: subprocess.Popen, sig: int) -> None:
         pass
 
 
+#: how long kite-fly looks for another graph's /clock in its domain before starting its own [s]
+DOMAIN_CHECK_S = 0.5
+
+
+class _DomainTaken(RuntimeError):
+    """Another graph runs in this run's ROS domain."""
+
+
 class _Operator:
     """kite-fly's own node: publishes the operator's commands and watches /diagnostics."""
 
@@ -311,6 +319,16 @@ class _Operator:
         self.sent = False
         self.sim_time_s = 0.0
         self.last_progress = time.monotonic()
+
+    def foreign_clocks(self, wait_s: float) -> int:
+        """Publishers of /clock seen within ``wait_s`` of discovery, before this run's graph
+        exists: another graph's kite-plant (or a bag player) in the domain."""
+        deadline = time.monotonic() + wait_s
+        while True:
+            found = self.node.count_publishers(topics.CLOCK)
+            if found or time.monotonic() >= deadline:
+                return found
+            self.spin(0.05)
 
     def _on_diag(self, msg) -> None:
         from kite_msgs_py.diagnostics import status_to_dict
@@ -405,8 +423,13 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
     status, reason = "error", ""
     bar = None
     try:
-        graph = _Graph(out, params, env, open_loop, viz)
         operator = _Operator(plant_config.kite.power_setting, seeded.settings.reel_speed)
+        foreign = operator.foreign_clocks(DOMAIN_CHECK_S)
+        if foreign:  # another graph flies in this domain: its nodes would answer ours (a stalled run)
+            raise _DomainTaken(f"another graph flies in ROS_DOMAIN_ID {domain} ({foreign} publisher(s) of "
+                               f"{topics.CLOCK} before this run's graph started): give each run its own "
+                               "ROS_DOMAIN_ID (unset, kite-fly picks one)")
+        graph = _Graph(out, params, env, open_loop, viz)
         if progress and sys.stderr.isatty():
             from tqdm import tqdm
 
@@ -431,6 +454,12 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
                 name, code = next(iter(dead.items()))
                 status, reason = "error", f"kite-{name} exited with code {code}: {graph.tail(name)}"
                 break
+            clocks = operator.node.count_publishers(topics.CLOCK)  # ~6 µs: every round, so a short overlap is seen
+            if clocks > 1:  # only this graph's kite-plant publishes /clock: the runs would mix
+                status, reason = "error", (
+                    f"another graph shares ROS_DOMAIN_ID {domain} ({clocks} publishers of {topics.CLOCK}): the runs "
+                    "would mix each other's messages; give each run its own ROS_DOMAIN_ID (unset, kite-fly picks one)")
+                break
             if not operator.sent and time.monotonic() - start > START_TIMEOUT_S:
                 status, reason = "error", f"the graph did not come up within {START_TIMEOUT_S:g} s"
                 break
@@ -439,6 +468,8 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
                 break
         if status == "completed":
             operator.spin(0.2)  # the last messages reach the recorder
+    except _DomainTaken as exc:
+        status, reason = "error", str(exc)
     finally:
         if bar is not None:
             bar.close()
