@@ -580,14 +580,18 @@ def test_a_negative_clock_is_ignored_and_the_node_flies_on(harness):
     _take_clock(h, T0_NS - 500_000_000)
     bad = Clock()
     bad.clock.sec = -5
-    h.clock_pub.publish(bad)
+    deadline = time.monotonic() + 10.0
+    while "negative" not in h.stderr():  # /clock keeps 1: sent again until it is taken, not overwritten
+        assert time.monotonic() < deadline and h.proc.poll() is None, h.stderr()[-1500:]
+        h.clock_pub.publish(bad)
+        for _ in range(20):
+            h.executor.spin_once(timeout_sec=0.005)
     sets = [circle_set(k) for k in range(3)]
     for m in sets:
         h.clock_pub.publish(conversions.clock_msg(m.stamp_ns))
         h.send_and_answer(m)
     assert h.proc.poll() is None
     assert [u for _, u in h.steering] == [o.steering for o in model_outputs("adaptive", params, sets)]
-    h.spin_until(lambda: "negative" in h.stderr(), 2.0, "the node's note of the negative /clock")
 
 
 @pytest.mark.parametrize("reliability", ["reliable", "best_effort"])

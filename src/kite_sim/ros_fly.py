@@ -21,6 +21,7 @@ group, which is killed if it does not stop within its grace period.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import signal
@@ -227,7 +228,7 @@ class _Graph:
                 self.procs[name] = subprocess.Popen(
                     [sys.executable, "-m", module, "--ros-args", "--params-file", str(params)],
                     stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
-                    preexec_fn=_die_with_parent)
+                    preexec_fn=functools.partial(_die_with_parent, os.getpid()))
             _place(name, self.procs[name].pid, where)  # before the node has started its DDS threads
 
     def exited(self) -> dict[str, int]:
@@ -260,19 +261,30 @@ class _Graph:
                 p.wait(timeout=5.0)
 
 
-def _die_with_parent() -> None:
-    """In a node's process before exec: SIGTERM to it when kite-fly dies, SIGKILL included
-    (Linux PR_SET_PDEATHSIG), so no node outlives kite-fly holding the domain; a node stops
-    on SIGTERM as on SIGINT (the recorder closes its bag)."""
-    parent = os.getppid()
+def _prctl():
+    """libc's prctl, looked up in kite-fly itself (None: not Linux). The child only calls it:
+    kite-fly has DDS threads by then, and a forked child of a threaded process must not load
+    or allocate much before exec."""
     try:
         import ctypes
 
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # 1 = PR_SET_PDEATHSIG
-    except Exception:  # noqa: BLE001 - not Linux: kite-fly's own stop() remains the only way
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+_PRCTL = _prctl()
+
+
+def _die_with_parent(parent: int) -> None:
+    """In a node's process before exec: SIGTERM to it when kite-fly dies, SIGKILL included
+    (Linux PR_SET_PDEATHSIG), so no node outlives kite-fly holding the domain; a node stops
+    on SIGTERM as on SIGINT (the recorder closes its bag)."""
+    if _PRCTL is None:  # not Linux: kite-fly's own stop() remains the only way
         return
+    _PRCTL(1, 15)  # PR_SET_PDEATHSIG, SIGTERM
     if os.getppid() != parent:  # kite-fly died before the request was in place
-        os.kill(os.getpid(), signal.SIGTERM)
+        os.kill(os.getpid(), 15)
 
 
 def _signal_group(p: subprocess.Popen, sig: int) -> None:
