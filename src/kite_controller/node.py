@@ -430,15 +430,13 @@ class ControllerNode(LifecycleNode):
             qos_overriding_options=QoSOverridingOptions.with_default_policies(),
             event_callbacks=SubscriptionEventCallbacks(incompatible_qos=partial(self._on_incompatible_qos, t)))
             for t in topics.MEASUREMENT_TOPICS]
-        #: per measurement topic: parts taken since the last complete set, the newest stamp, the
-        #: frame id first seen (why no set completes, for /diagnostics; foreign frames are said once)
-        self._parts_since_set = dict.fromkeys(topics.MEASUREMENT_TOPICS, 0)
+        #: per measurement topic: the newest stamp, the frame id first seen (why no set completes,
+        #: for /diagnostics; foreign frames are said once)
         self._newest_part_stamp: dict[str, int] = {}
         self._frames: dict[str, str] = {}
         self._stamp_check = bool(stamp_check) and not self.get_parameter("use_sim_time").value
         self._stamp_reject: tuple[str, int] | None = None  # (topic, stamp - clock) of the last part dropped
-        self._stamp_rejects_since_set = 0
-        self._ignored_since_set = 0  # late or repeated parts since the last complete set
+        self._new_set_window()
         self._rejected_since_used = 0  # complete sets rejected since the last one used
         self._part_reject_mark = 0  # parts_rejected_stamp at the last periodic diagnostics
         self._qos_incompatible: dict[str, str] = {}  # topic -> the policy of its last mismatch
@@ -522,8 +520,8 @@ class ControllerNode(LifecycleNode):
         self._last_diag_clock = None
         self._reject_mark = self.counters["sets_rejected"]
         self._part_reject_mark = self.counters["parts_rejected_stamp"]
-        self._parts_since_set = dict.fromkeys(self._parts_since_set, 0)
-        self._stamp_rejects_since_set = self._ignored_since_set = self._rejected_since_used = 0
+        self._new_set_window()
+        self._rejected_since_used = 0
         self._stamp_reject = None
 
     def on_configure(self, state) -> TransitionCallbackReturn:
@@ -819,15 +817,19 @@ class ControllerNode(LifecycleNode):
                 self._parts_since_set[topic] += 1
                 self._newest_part_stamp[topic] = stamp
             if done is not None:
-                self._parts_since_set = dict.fromkeys(self._parts_since_set, 0)
-                self._stamp_rejects_since_set = 0
-                self._ignored_since_set = 0
+                self._new_set_window()
                 self._on_set(done.stamp_ns, done.values, t0, done.restart)
         except Exception as exc:  # never die on a bad message
             if not self.context.ok():
                 return
             self.counters["callback_errors"] += 1
             self.get_logger().error(f"callback error on {topic}: {exc!r}", throttle_duration_sec=1.0)
+
+    def _new_set_window(self) -> None:
+        """Start counting afresh what arrives towards the next complete set (_why_no_set)."""
+        self._parts_since_set = dict.fromkeys(topics.MEASUREMENT_TOPICS, 0)  # parts taken, per topic
+        self._stamp_rejects_since_set = 0  # parts dropped by stamp_check
+        self._ignored_since_set = 0  # late or repeated parts
 
     def _stamp_plausible(self, topic: str, stamp: int) -> bool:
         """On a wall clock (``stamp_check``): whether a part's stamp lies at most
