@@ -539,7 +539,7 @@ class KitePlant:
             raise ValueError("positions and velocities must be finite")
         if not np.linalg.norm(positions[-1]) > 0.0:
             raise ValueError("the kite (the last node) must not be at the ground attachment")
-        if self._model == dyn.MODEL_CONSTRAINT or self.config.tether.model != "chain":
+        if self.config.tether.model != "chain":  # the constraint and spring-damper tethers: the kite alone
             if n != 1:
                 raise ValueError(f"positions has {n} nodes: the {self.config.tether.model} tether has 1 (the kite)")
         if rest_lengths is not None:
