@@ -20,7 +20,9 @@ nominal-model experiment: the model is exact, its state and wind are estimates.
 from __future__ import annotations
 
 import copy
+import functools
 import math
+import os
 
 import numpy as np
 
@@ -173,7 +175,25 @@ class PlantPredictor:
 def load_model(path: str) -> tuple[PlantConfig, WindConfig]:
     """The prediction model of a YAML file: its ``plant`` and ``wind`` sections, both required
     (a run's ``config.yaml`` will do; other sections are not read). ConfigError, one line, if
-    the file cannot be read, a section is missing or not a mapping, or a value is invalid."""
+    the file cannot be read, a section is missing or not a mapping, or a value is invalid.
+
+    A file read before and unchanged since (same path, modification time and size) is not
+    read again: ``SimulationConfig.check`` validates it at every construction of a supervised
+    configuration and ``make_controller`` builds from it (the configs are frozen, so sharing
+    them is safe)."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return _read_model(path)  # the one-line error of a file that cannot be read
+    return _read_model_once((os.path.realpath(path), st.st_mtime_ns, st.st_size), path)
+
+
+@functools.lru_cache(maxsize=16)
+def _read_model_once(identity: tuple[str, int, int], path: str) -> tuple[PlantConfig, WindConfig]:
+    return _read_model(path)
+
+
+def _read_model(path: str) -> tuple[PlantConfig, WindConfig]:
     try:
         data = load_yaml(path)
     except ConfigError as exc:  # "config file ... does not exist" would not say which setting named it
