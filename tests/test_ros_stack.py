@@ -468,6 +468,96 @@ def test_two_runs_in_one_domain_stop_instead_of_mixing_their_messages(tmp_path):
     assert not graph_processes(str(a)) and not graph_processes(str(b))
 
 
+LURKER = """
+import rclpy, sys, time
+rclpy.init()
+nodes = [rclpy.create_node(n) for n in sys.argv[1:]]
+print("up", flush=True)
+time.sleep(120)
+"""
+
+
+def _fly_beside(tmp_path: Path, lurker_nodes: tuple[str, ...], kitetrack_profile: bool, *opts: str):
+    """kite-fly in a domain where another process holds ROS nodes named ``lurker_nodes`` (with
+    kite-fly's Fast DDS profile, as another run has, or with Fast DDS's defaults, as a hardware
+    stack has); returns kite-fly's exit code, the summary and the domain."""
+    from kite_sim.ros_fly import FASTDDS_PROFILE, FASTDDS_PROFILE_ENV
+
+    domain = next_domain()
+    env = ros_env(domain)
+    env.pop(FASTDDS_PROFILE_ENV, None)
+    if kitetrack_profile:
+        env[FASTDDS_PROFILE_ENV] = str(FASTDDS_PROFILE)
+    lurker = spawn([sys.executable, "-c", LURKER, *lurker_nodes], env, tmp_path / "lurker.log")
+    try:
+        _wait_for(lambda: b"up" in (tmp_path / "lurker.log").read_bytes(), 60.0, "the lurker's nodes", lurker)
+        out = tmp_path / "run"
+        proc = kite_fly(out, *opts, domain=domain)
+        try:
+            code = proc.wait(timeout=90.0)
+        finally:
+            stop(proc)
+    finally:
+        stop(lurker)
+    assert not graph_processes(str(out))
+    return code, json.loads((out / "summary.json").read_text()), domain
+
+
+def test_a_run_still_starting_in_the_domain_is_seen_by_its_kite_fly_node(tmp_path):
+    """A run whose graph is still starting has no /clock yet, only kite-fly's own node: a second
+    run sees that node and refuses. A lone viewer (kite_viz) is no graph and is not named."""
+    code, summary, domain = _fly_beside(tmp_path, ("kite_fly", "kite_viz"), True, "--duration", "5")
+    assert code == 1 and summary["status"] == "error"
+    assert f"another graph flies in ROS_DOMAIN_ID {domain} (1 node(s) kite_fly before" in summary["status_reason"]
+    assert not (tmp_path / "run" / "ros" / "plant.log").exists()
+
+
+def test_other_graph_names_every_node_and_clock_that_is_not_this_runs(monkeypatch):
+    """kite-fly's check, in process: before its graph starts anything of a run's graph counts;
+    once it flies, only what is beyond its own nodes, and never another kite_fly (a run that
+    looks and will refuse)."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+    from rosgraph_msgs.msg import Clock
+
+    from kite_sim.ros_fly import _Operator
+
+    domain = next_domain()
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+    operator = None
+    try:
+        others = [rclpy.create_node(n, context=ctx)
+                  for n in ("kite_fly", "kite_plant", "kite_controller", "kite_controller", "kite_viz")]
+        others[1].create_publisher(Clock, "/clock", 1)
+        operator = _Operator(1.0, 0.0)
+        before = "1 publisher(s) of /clock, 1 node(s) kite_fly, 2 node(s) kite_controller, 1 node(s) kite_plant"
+        _wait_for(lambda: operator.spin(0.05) or operator.other_graph() == before, 30.0, "discovery")
+        ours = frozenset({"kite_recorder", "kite_controller", "kite_sensors", "kite_plant"})
+        assert operator.other_graph(ours) == "2 node(s) kite_controller"
+        assert operator.other_graph(ours - {"kite_controller"}) == "2 node(s) kite_controller"
+        for node in others[2:4]:
+            node.destroy_node()
+        _wait_for(lambda: operator.spin(0.05) or operator.other_graph(ours) == "", 30.0, "the controllers to leave")
+    finally:
+        if operator is not None:
+            operator.close()
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_a_hardware_controller_in_the_domain_stops_the_run(tmp_path):
+    """A kite_controller of another stack (Fast DDS defaults: it announces itself every 3 s, so
+    the check before the start may miss it) would answer this run's sensors: the run stops with
+    an error naming it, before its start or while it flies."""
+    code, summary, domain = _fly_beside(tmp_path, ("kite_controller",), False, "--duration", "3000")
+    assert code == 1 and summary["status"] == "error"
+    reason = summary["status_reason"]
+    assert (f"another graph flies in ROS_DOMAIN_ID {domain} (1 node(s) kite_controller before" in reason
+            or f"another graph shares ROS_DOMAIN_ID {domain} (2 node(s) kite_controller)" in reason), reason
+
+
 def test_sigkill_to_the_plant_still_reports_how_far_the_run_got(tmp_path):
     """kite-plant killed mid-run writes no statistics: the summary says error, names the plant,
     and takes duration_s from the last truth sample in the bag instead of reporting 0."""

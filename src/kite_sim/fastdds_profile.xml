@@ -20,6 +20,13 @@
   announcements waited for the next periodic one, and the graph took 5.3-5.7 s to come up in
   a 5-s run. 20 announcements 50 ms apart, then one a second: 3.2-4.3 s (docs/performance.md).
   Discovery traffic only; the lease duration (20 s) and every QoS stay as they were.
+
+  Announcements every 0.2 s (seventeenth session; they were every second): a participant
+  that has found another learns its endpoints when the other announces itself, so kite-fly's
+  check for another graph in its domain (ros_fly.DOMAIN_CHECK_S) found a flying graph
+  0.1-1.2 s after its own participant existed, and a 0.5-s check missed one in CI; now
+  0.0-0.5 s. Five participants announcing five times a second are ~25 small packets a second
+  on the loopback.
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
@@ -35,8 +42,8 @@
               </period>
             </initialAnnouncements>
             <leaseAnnouncement>
-              <sec>1</sec>
-              <nanosec>0</nanosec>
+              <sec>0</sec>
+              <nanosec>200000000</nanosec>
             </leaseAnnouncement>
           </discovery_config>
         </builtin>

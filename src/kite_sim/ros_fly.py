@@ -21,6 +21,7 @@ group, which is killed if it does not stop within its grace period.
 
 from __future__ import annotations
 
+import collections
 import functools
 import json
 import os
@@ -218,10 +219,12 @@ class _Graph:
     def __init__(self, out: Path, params: Path, env: dict[str, str], open_loop: bool, viz: bool = False) -> None:
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
+        names = []
         where = placement()
-        for name, module, _ in (*NODES, VIZ_NODE) if viz else NODES:
+        for name, module, node_name in (*NODES, VIZ_NODE) if viz else NODES:
             if open_loop and name == "controller":
                 continue
+            names.append(node_name)
             log = out / "ros" / f"{name}.log"
             self.logs[name] = log
             with open(log, "wb") as fh:
@@ -230,6 +233,8 @@ class _Graph:
                     stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
                     preexec_fn=functools.partial(_die_with_parent, os.getpid()))
             _place(name, self.procs[name].pid, where)  # before the node has started its DDS threads
+        #: the ROS node names of this graph's processes
+        self.node_names = frozenset(names)
 
     def exited(self) -> dict[str, int]:
         return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
@@ -294,8 +299,14 @@ def _signal_group(p: subprocess.Popen, sig: int) -> None:
         pass
 
 
-#: how long kite-fly looks for another graph's /clock in its domain before starting its own [s]
-DOMAIN_CHECK_S = 0.5
+#: how long kite-fly looks for another graph in its domain before starting its own [s]. With the
+#: Fast DDS profile's announcements every 0.2 s, a probe found a flying graph's /clock publisher
+#: or one of its nodes within 0.02-0.67 s (45 probes, two of them with both CPUs saturated;
+#: docs/performance.md); 0.5 s with announcements every second missed one in CI.
+DOMAIN_CHECK_S = 1.0
+#: node names that belong to one run's graph: a second of any of them in the domain is another run
+#: (or a hardware stack) whose topics would mix with this one's. kite_viz only watches.
+GRAPH_NODE_NAMES = ("kite_fly", *(name for _, _, name in NODES))
 
 
 class _DomainTaken(RuntimeError):
@@ -332,12 +343,27 @@ class _Operator:
         self.sim_time_s = 0.0
         self.last_progress = time.monotonic()
 
-    def foreign_clocks(self, wait_s: float) -> int:
-        """Publishers of /clock seen within ``wait_s`` of discovery, before this run's graph
-        exists: another graph's kite-plant (or a bag player) in the domain."""
+    def other_graph(self, ours: frozenset[str] = frozenset()) -> str:
+        """What this node sees of another graph in its domain, "" for nothing. ``ours``: the node
+        names of this run's graph once it is started (empty before). Another graph is a /clock
+        publisher or a node of ``GRAPH_NODE_NAMES`` that is not this run's (a kite-plant, a bag
+        player, a run still starting with only its kite_fly node, a hardware stack's
+        kite_controller). Once this run's graph is started another kite_fly alone does not count:
+        that is a run looking before it starts, and it will refuse."""
+        clocks = self.node.count_publishers(topics.CLOCK)
+        seen = collections.Counter(name for name, _ in self.node.get_node_names_and_namespaces())
+        seen[self.node.get_name()] -= 1  # this node itself
+        found = [f"{clocks} publisher(s) of {topics.CLOCK}"] if clocks > (1 if ours else 0) else []
+        found += [f"{seen[name]} node(s) {name}" for name in GRAPH_NODE_NAMES
+                  if seen[name] > (name in ours) and not (ours and name == "kite_fly")]
+        return ", ".join(found)
+
+    def other_graph_before_start(self, wait_s: float) -> str:
+        """``other_graph()`` as seen within ``wait_s`` of this node's discovery, before this
+        run's graph exists; returns as soon as something is seen."""
         deadline = time.monotonic() + wait_s
         while True:
-            found = self.node.count_publishers(topics.CLOCK)
+            found = self.other_graph()
             if found or time.monotonic() >= deadline:
                 return found
             self.spin(0.05)
@@ -436,11 +462,10 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
     bar = None
     try:
         operator = _Operator(plant_config.kite.power_setting, seeded.settings.reel_speed)
-        foreign = operator.foreign_clocks(DOMAIN_CHECK_S)
+        foreign = operator.other_graph_before_start(DOMAIN_CHECK_S)
         if foreign:  # another graph flies in this domain: its nodes would answer ours (a stalled run)
-            raise _DomainTaken(f"another graph flies in ROS_DOMAIN_ID {domain} ({foreign} publisher(s) of "
-                               f"{topics.CLOCK} before this run's graph started): give each run its own "
-                               "ROS_DOMAIN_ID (unset, kite-fly picks one)")
+            raise _DomainTaken(f"another graph flies in ROS_DOMAIN_ID {domain} ({foreign} before this run's "
+                               "graph started): give each run its own ROS_DOMAIN_ID (unset, kite-fly picks one)")
         graph = _Graph(out, params, env, open_loop, viz)
         if progress and sys.stderr.isatty():
             from tqdm import tqdm
@@ -466,11 +491,11 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
                 name, code = next(iter(dead.items()))
                 status, reason = "error", f"kite-{name} exited with code {code}: {graph.tail(name)}"
                 break
-            clocks = operator.node.count_publishers(topics.CLOCK)  # ~6 µs: every round, so a short overlap is seen
-            if clocks > 1:  # only this graph's kite-plant publishes /clock: the runs would mix
+            foreign = operator.other_graph(graph.node_names)  # ~15 µs: every round, so a short overlap is seen
+            if foreign:  # only this graph's kite-plant publishes /clock: the runs would mix
                 status, reason = "error", (
-                    f"another graph shares ROS_DOMAIN_ID {domain} ({clocks} publishers of {topics.CLOCK}): the runs "
-                    "would mix each other's messages; give each run its own ROS_DOMAIN_ID (unset, kite-fly picks one)")
+                    f"another graph shares ROS_DOMAIN_ID {domain} ({foreign}): the runs would mix each other's "
+                    "messages; give each run its own ROS_DOMAIN_ID (unset, kite-fly picks one)")
                 break
             if not operator.sent and time.monotonic() - start > START_TIMEOUT_S:
                 status, reason = "error", f"the graph did not come up within {START_TIMEOUT_S:g} s"
