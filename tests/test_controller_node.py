@@ -199,11 +199,14 @@ class Harness:
         self.sent_at.append(time.perf_counter())
 
     def send_and_answer(self, m: MeasurementSet, order=None) -> None:
-        """Publish one set and wait for its steering and reference (lockstep)."""
+        """Publish one set and wait for its steering and its reference (lockstep): the
+        reference carries the set's stamp, so an answer still in flight to an earlier set (one
+        of several sent until the node was up) is not taken for this one's."""
         n_s, n_r = len(self.steering), len(self.references)
         self.publish(m, order)
-        self.spin_until(lambda: len(self.steering) > n_s and len(self.references) > n_r and
-                        len(self.tracking) >= len(self.references), ANSWER_S, f"the answer to set {m.stamp_ns}")
+        self.spin_until(lambda: any(r[1] == m.stamp_ns for r in self.references[n_r:]) and len(self.steering) > n_s
+                        and len(self.steering) >= len(self.references) and len(self.tracking) >= len(self.references),
+                        ANSWER_S, f"the answer to set {m.stamp_ns}")
 
     def last_diag_values(self) -> dict:
         return self.diags[-1][2]["values"] if self.diags else {}
@@ -339,7 +342,7 @@ def test_a_driver_clock_5_s_ahead_makes_the_node_stale_and_says_why(harness):
     flown, and the ERROR names the offset and the rule instead of 'nothing received'."""
     h = harness({"measurement_timeout": 0.5, "stamp_check": "true"})
     start = len(h.diags)
-    deadline = time.monotonic() + 3.0
+    deadline = time.monotonic() + 10.0  # ends at the ERROR; long for a loaded box
     k = 0
     while time.monotonic() < deadline and not any(d[2]["level"] == "ERROR" and "dropped for their stamps" in
                                                   d[2]["message"] for d in h.diags[start:]):
@@ -366,11 +369,12 @@ def test_a_best_effort_driver_is_named_and_flies_with_a_qos_override(harness):
     h._start_ros()
     h.spin_until(lambda: any(d[2]["values"].get("qos_incompatible", "0") == "5" for d in h.diags), DISCOVERY_S,
                  "the five mismatches counted")
-    err = h.wait_diag(lambda s: s["level"] == "ERROR" and "offer a QoS" in s["message"], DISCOVERY_S,
-                      "the stale ERROR naming QoS", start=0)[2]
-    assert f"publishers on {', '.join(topics.MEASUREMENT_TOPICS)} offer a QoS this node cannot match (RELIABILITY; " \
-           "the subscriptions are reliable: set qos_overrides.<topic>.subscription.reliability: best_effort" in err["message"], \
-        err["message"]
+    # the mismatches are found one topic after another: the ERROR that names all five
+    named = f"publishers on {', '.join(topics.MEASUREMENT_TOPICS)} offer a QoS this node cannot match (RELIABILITY; "
+    err = h.wait_diag(lambda s: s["level"] == "ERROR" and named in s["message"], DISCOVERY_S,
+                      "the stale ERROR naming QoS on the five topics", start=0)[2]
+    assert named + "the subscriptions are reliable: set qos_overrides.<topic>.subscription.reliability: best_effort" \
+        in err["message"], err["message"]
     assert h.last_diag_values()["qos_incompatible"] == "5"
     # the node's own log says it too (rclpy logs a mismatch only when no callback is given)
     h.spin_until(lambda: h.stderr().count("offers a QoS this subscription cannot match (RELIABILITY)") == 5, 2.0,
@@ -437,7 +441,7 @@ def test_a_stamp_more_than_a_period_ahead_is_dropped_and_silence_is_named(harnes
     assert _reference_stamps(h)[-3:] == [m.stamp_ns for m in sent[-3:]]
     start = len(h.diags)
     err = h.wait_diag(lambda s: s["level"] == "ERROR", 3.0, "the stale ERROR", start=start)[2]
-    deadline = time.monotonic() + 2.0
+    deadline = time.monotonic() + 6.0  # ends at the report; long for a loaded box
     while "no measurement part for" not in err["message"] and time.monotonic() < deadline:
         err = h.wait_diag(lambda s: s["level"] == "ERROR", 2.0, "a later stale report")[2]
     assert re.search(r"; no measurement part for \d+\.\d\d s \(wall time\)$", err["message"]), err["message"]
@@ -450,7 +454,7 @@ def test_parts_that_never_complete_a_set_are_explained(harness):
     def flow(h, parts, what):
         """Publish parts every 0.1 s until an ERROR names ``what`` (the reason while they flow)."""
         start, k = len(h.diags), 0
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + 10.0  # ends at the ERROR; long for a loaded box
         while not any(d[2]["level"] == "ERROR" and what in d[2]["message"] for d in h.diags[start:]):
             assert time.monotonic() < deadline, [d[2]["message"] for d in h.diags[start:]]
             for t, msg in parts(k):
@@ -533,16 +537,7 @@ def test_sim_time_driven_by_the_data(harness):
     h = harness({"use_sim_time": "true", "stamp_check": "true", **params}, with_clock=True)
     sets = [circle_set(k) for k in range(15)]
     clocks = [T0_NS - 500_000_000]
-    # until the node's clock runs on /clock: its periodic diagnostics then carry our stamp
-    deadline = time.monotonic() + DISCOVERY_S
-    while not any(stamp == clocks[0] for _, stamp, _ in h.diags):
-        assert time.monotonic() < deadline, (
-            f"the node never took /clock: {len(h.diags)} diagnostics, stamps "
-            f"{sorted({st for _, st, _ in h.diags})[:5]}, levels {[d['level'] for _, _, d in h.diags][:5]}; "
-            f"node stderr:\n{h.stderr()[-1500:]}")
-        h.clock_pub.publish(conversions.clock_msg(clocks[0]))
-        for _ in range(20):
-            h.executor.spin_once(timeout_sec=0.005)
+    _take_clock(h, clocks[0])  # until the node's clock runs on /clock
     for m in sets:
         h.clock_pub.publish(conversions.clock_msg(m.stamp_ns))
         clocks.append(m.stamp_ns)
@@ -560,13 +555,23 @@ def test_sim_time_driven_by_the_data(harness):
 
 
 def _take_clock(h, clock_ns: int) -> None:
-    """Publish /clock until the node runs on it (its periodic diagnostics carry the stamp)."""
+    """Publish /clock until the node runs on it: its diagnostics carry the stamp. The node
+    reports at once only on its first /clock, a jump back or a period later, and that first
+    report can go out before its writer has matched this reader (lost; one loaded run waited
+    30 s for the next), so every second message is 1 µs ahead and the next jumps back to
+    ``clock_ns``; the node's clock ends at ``clock_ns``."""
     deadline = time.monotonic() + DISCOVERY_S
+    k = 0
     while not any(stamp == clock_ns for _, stamp, _ in h.diags):
-        assert time.monotonic() < deadline, f"the node never took /clock; node stderr:\n{h.stderr()[-1500:]}"
-        h.clock_pub.publish(conversions.clock_msg(clock_ns))
+        assert time.monotonic() < deadline, (
+            f"the node never took /clock: {len(h.diags)} diagnostics, stamps "
+            f"{sorted({st for _, st, _ in h.diags})[:5]}, levels {[d['level'] for _, _, d in h.diags][:5]}; "
+            f"node stderr:\n{h.stderr()[-1500:]}")
+        h.clock_pub.publish(conversions.clock_msg(clock_ns + 1000 * (k % 2)))
+        k += 1
         for _ in range(20):
             h.executor.spin_once(timeout_sec=0.005)
+    h.clock_pub.publish(conversions.clock_msg(clock_ns))
 
 
 def test_a_negative_clock_is_ignored_and_the_node_flies_on(harness):
@@ -664,12 +669,7 @@ def test_diagnostics_report_how_old_the_sets_are_when_answered(harness):
     h = harness({"use_sim_time": "true", "measurement_timeout": 2.0}, with_clock=True)
     latency = 150_000_000
     sets = [circle_set(k) for k in range(15)]
-    deadline = time.monotonic() + DISCOVERY_S
-    while not any(stamp == T0_NS - 500_000_000 for _, stamp, _ in h.diags):
-        assert time.monotonic() < deadline, f"the node never took /clock; node stderr:\n{h.stderr()[-1500:]}"
-        h.clock_pub.publish(conversions.clock_msg(T0_NS - 500_000_000))
-        for _ in range(20):
-            h.executor.spin_once(timeout_sec=0.005)
+    _take_clock(h, T0_NS - 500_000_000)
     for m in sets:
         h.clock_pub.publish(conversions.clock_msg(m.stamp_ns + latency))
         for _ in range(4):  # the clock is another topic: let it land before the set
