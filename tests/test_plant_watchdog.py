@@ -66,3 +66,21 @@ def test_an_answer_timeout_drops_only_the_unfilled_slots_with_commands_in_flight
     p._answer_timeout()
     assert list(p._commands) == in_flight
     assert p.stats["unanswered_sets"] == 1
+
+
+def test_a_late_answer_counts_in_the_command_latency_once(monkeypatch):
+    """--realtime: an answer that comes after the plant gave up on it is a late answer, and its
+    latency counts in command_latency_ms_* (they were of the answers on time only, so a
+    stalling controller's worst answers were left out of the maximum); a repeat counts as late
+    again but adds no latency."""
+    import kite_sim.nodes.plant_node as plant_node
+
+    p = bare_plant(1_400, [1_400], watchdog_slot=False, fifo=[])
+    p.command_latency_ns, p._early = [], {}
+    p._answer_timeout()  # released at wall time 0 (bare_plant), given up on
+    monkeypatch.setattr(plant_node, "header_stamp_ns", lambda data: 1_400 * MS)
+    monkeypatch.setattr(plant_node, "monotonic_ns", lambda: 2_500 * MS)
+    p._on_reference(b"")
+    p._on_reference(b"")
+    assert p.stats["late_answers"] == 2 and p.command_latency_ns == [2_500 * MS]
+    assert p.stats["answers"] == 0 and not p._early

@@ -257,7 +257,9 @@ class PlantNode:
         self._commands: collections.deque[list] = collections.deque()  # [due_ns, value or None]
         self._awaiting: dict[int, int] = {}  # stamp -> publish wall time [ns] of sets not yet answered
         self._early: dict[int, int] = {}  # stamp -> receive wall time [ns] of answers that came before the ack
-        self._timed_out: dict[int, None] = {}  # stamps given up on (insertion-ordered, the newest 10000)
+        # stamps given up on -> their release's wall time [ns], None once a late answer came
+        # (insertion-ordered, the newest 10000)
+        self._timed_out: dict[int, int | None] = {}
         self._released_now: list[int] = []
         self._steering_fifo: collections.deque[float] = collections.deque()
         self._next_release_ns: int | None = None
@@ -372,6 +374,10 @@ class PlantNode:
         if wall is None:
             if stamp in self._timed_out:
                 self.stats["late_answers"] += 1
+                released = self._timed_out[stamp]
+                if released is not None:  # its latency counts too (once): the figures are of every answer
+                    self.command_latency_ns.append(now - released)
+                    self._timed_out[stamp] = None
             else:  # the answer overtook the sensors' ack of its release: keep it for the ack
                 self._early[stamp] = now
                 if len(self._early) > 1000:
@@ -454,12 +460,7 @@ class PlantNode:
                     self.command_latency_ns.append(early - int(wall))
                     self._answered_now()
         self._mark("answers")
-        if self._truth is not None:
-            self._publish_timed(self._pub_truth, self._truth)
-            self._truth = None
-        if self._tether is not None:
-            self._publish_timed(self._pub_tether, self._tether)
-            self._tether = None
+        self._publish_sample()
         self._deadline_ns = monotonic_ns() + self._answer_wait_ns()
         self._check_answers()
 
@@ -497,6 +498,15 @@ class PlantNode:
             self.wall_ns[self.phase] += t - self._phase_since
         self._phase_since = t
         self.phase = phase
+
+    def _publish_sample(self) -> None:
+        """This instant's sim/truth (and sim/tether), held back until the ack is in."""
+        if self._truth is not None:
+            self._publish_timed(self._pub_truth, self._truth)
+            self._truth = None
+        if self._tether is not None:
+            self._publish_timed(self._pub_tether, self._tether)
+            self._tether = None
 
     def _publish_timed(self, pub, data: bytes) -> None:
         """Publish outside ``_begin_instant``; the time counts as "publish", not as the phase."""
@@ -829,8 +839,7 @@ class PlantNode:
             # rejected a set still counts from its last answer, and its commands still come)
             self._watchdog.restart()
         for s in missing:
-            self._awaiting.pop(s, None)
-            self._timed_out[s] = None
+            self._timed_out[s] = self._awaiting.pop(s)
             if len(self._timed_out) > 10_000:  # a controller that never answers must not grow it for ever
                 self._timed_out.pop(next(iter(self._timed_out)))
         # drop the slots no answer will fill (the newest); the plant goes on with the held command
@@ -886,18 +895,22 @@ class PlantNode:
         self._wake_tracking = (self._sub_tracking,) if self._sub_tracking is not None else None
         spin(executor, lambda: bool(self.stop) or (self._finished and self.ros.exit_when_done), self.poll,
              wake=self._wake)
-        if self._finished:
-            # let the final messages reach their subscribers before the process goes
-            for pub in (self._pub_state, self._pub_clock):
-                try:
-                    from rclpy.duration import Duration
-
-                    pub.wait_for_all_acked(Duration(seconds=1.0))
-                except Exception:  # noqa: BLE001
-                    pass
-        else:
+        if not self._finished:
             self.status, self.status_reason = "interrupted", "stopped by a signal"
+            # a sample taken while the plant waited for the sensors' ack: counted in the
+            # statistics, so recorded too (kite-fly compares the two)
+            self._publish_sample()
             self._write_stats()
+        # let the final messages reach their subscribers before the process goes; 1 s in all
+        # (a dead subscriber stays matched, and acks nothing, until its lease ends)
+        from rclpy.duration import Duration
+
+        end_ns = monotonic_ns() + 1_000_000_000
+        for pub in (self._pub_state, self._pub_clock, self._pub_truth):
+            try:
+                pub.wait_for_all_acked(Duration(nanoseconds=max(0, end_ns - monotonic_ns())))
+            except Exception:  # noqa: BLE001
+                pass
         return self.exit_code
 
 
