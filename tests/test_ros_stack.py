@@ -420,6 +420,10 @@ def test_sigterm_to_kite_fly_stops_every_node_and_leaves_an_indexed_bag(tmp_path
     assert counts["/kite/position"] > 10 and counts["/kite/steering"] >= counts["/kite/position"] - 1
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "interrupted" and summary["measurements"] > 10
+    # the plant's last sample, taken while it waited for the sensors' ack, is recorded too (it
+    # was not, and every interrupted run warned of a recorder that fell behind by one sample)
+    samples = json.loads((out / "ros" / "plant_stats.json").read_text())["samples"]
+    assert counts[topics.absolute(topics.SIM_TRUTH)] == samples and "bag_missing_samples" not in summary
 
 
 def test_no_node_outlives_a_sigkilled_kite_fly_and_the_recorder_closes_its_bag(tmp_path):
@@ -575,7 +579,7 @@ def test_sigkill_to_the_plant_still_reports_how_far_the_run_got(tmp_path):
         stop(proc)
     assert code == 1 and not graph_processes(str(out))
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"] == "error" and "kite-plant exited with code -9" in summary["status_reason"]
+    assert summary["status"] == "error" and "kite-plant exited with code -9 (killed by SIGKILL)" in summary["status_reason"]
     truth = [header_stamp_ns(m.data) for m in read_messages(out / "bag", [topics.absolute(topics.SIM_TRUTH)])]
     assert truth and summary["duration_s"] >= max(truth) * 1e-9 > 1.0
 

@@ -329,16 +329,22 @@ def test_cli_bad_paths_and_values_give_one_line_and_status_2(tmp_path, capsys, w
     assert err.startswith("kite-fly: ") and "\n" not in err and "Traceback" not in err
 
 
-@pytest.mark.parametrize("when", ["before_the_run", "during_the_run"])
+@pytest.mark.parametrize("when", ["before_the_run", "while_the_loop_is_built", "during_the_run"])
 def test_cli_ctrl_c_gives_one_line_and_status_130(tmp_path, capsys, monkeypatch, when):
-    """Ctrl-C while the config is built (no run yet) or mid-run (the run directory keeps an
-    interrupted summary): one line on stderr, exit status 130, no traceback."""
+    """Ctrl-C while the config is built (no run yet), while the loop is built (the run
+    directory kite-fly made goes again: it had kept an open, empty bag, and a second try with
+    the same --out was refused) or mid-run (the run directory keeps an interrupted summary):
+    one line on stderr, exit status 130, no traceback."""
     import kite_sim.cli.fly as fly
+    import kite_sim.rundir as rundir
+
+    def interrupt(*_args, **_kwargs):
+        raise KeyboardInterrupt
 
     if when == "before_the_run":
-        def build(_args):
-            raise KeyboardInterrupt
-        monkeypatch.setattr(fly, "build_config", build)
+        monkeypatch.setattr(fly, "build_config", interrupt)
+    elif when == "while_the_loop_is_built":
+        monkeypatch.setattr(rundir, "ClosedLoop", interrupt)
     else:
         _interrupt_on_third_chunk(monkeypatch)
     out = tmp_path / "run"
@@ -347,18 +353,31 @@ def test_cli_ctrl_c_gives_one_line_and_status_130(tmp_path, capsys, monkeypatch,
     assert err.startswith("kite-fly: interrupted") and "\n" not in err and "Traceback" not in err
     if when == "during_the_run":
         assert json.loads((out / "summary.json").read_text())["status"] == "interrupted"
+        assert "keeps what was flown" in err
     else:
         assert not out.exists()
+    if when == "while_the_loop_is_built":
+        assert err == f"kite-fly: interrupted; nothing was flown; {out} removed"
+        out.mkdir()  # a directory the user made is left as it was, the bag in it closed
+        assert fly.main(["--transport", "inprocess", "--no-plots", "--duration", "30", "--out", str(out)]) == 130
+        assert capsys.readouterr().err.strip() == f"kite-fly: interrupted; nothing was flown; {out} holds no summary"
+        from kite_msgs_py.bag import is_complete
+
+        assert is_complete(out / "bag")
 
 
-def test_cli_sigterm_in_process_stops_as_ctrl_c_does_with_status_143(tmp_path, capsys, monkeypatch):
-    """SIGTERM to an in-process kite-fly (a job scheduler's stop): the run stops at once, the
-    bag is closed and summary.json says interrupted by SIGTERM; exit status 143 = 128 + 15;
-    the process's own SIGTERM handler is back afterwards."""
+@pytest.mark.parametrize("signame", ["SIGTERM", "SIGHUP"])
+def test_cli_sigterm_in_process_stops_as_ctrl_c_does_with_status_143(tmp_path, capsys, monkeypatch, signame):
+    """SIGTERM to an in-process kite-fly (a job scheduler's stop), or SIGHUP (its terminal
+    closed): the run stops at once, the bag is closed and summary.json says interrupted by the
+    signal; exit status 128 + the signal (143, 129); the process's own handler is back
+    afterwards."""
     import os
     import signal
 
     import kite_sim.cli.fly as fly
+
+    sig = signal.Signals[signame]
     from kite_msgs_py.bag import is_complete
 
     calls = {"n": 0}
@@ -367,18 +386,48 @@ def test_cli_sigterm_in_process_stops_as_ctrl_c_does_with_status_143(tmp_path, c
     def terminate_later(self, target_ns):
         calls["n"] += 1
         if calls["n"] == 3:
-            os.kill(os.getpid(), signal.SIGTERM)
+            os.kill(os.getpid(), sig)
         return real(self, target_ns)
 
     monkeypatch.setattr(ClosedLoop, "advance_to", terminate_later)
-    before = signal.getsignal(signal.SIGTERM)
-    out = tmp_path / "run"
-    assert fly.main(["--transport", "inprocess", "--no-plots", "--duration", "30", "--out", str(out)]) == 143
-    assert signal.getsignal(signal.SIGTERM) is before
+    before = signal.signal(sig, signal.SIG_DFL)  # pytest's own, if any, is restored below
+    try:
+        out = tmp_path / "run"
+        assert fly.main(["--transport", "inprocess", "--no-plots", "--duration", "30", "--out", str(out)]) == 128 + sig
+        assert signal.getsignal(sig) is signal.SIG_DFL
+    finally:
+        signal.signal(sig, before)
     assert capsys.readouterr().err.strip().startswith("kite-fly: interrupted")
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"] == "interrupted" and "SIGTERM" in summary["status_reason"]
+    assert summary["status"] == "interrupted" and signame in summary["status_reason"]
     assert is_complete(out / "bag") and summary["duration_s"] < 30.0
+
+
+def test_cli_under_nohup_a_sighup_does_not_stop_the_run(tmp_path, monkeypatch):
+    """nohup ignores SIGHUP so that a run outlives its terminal: kite-fly keeps it ignored."""
+    import os
+    import signal
+
+    import kite_sim.cli.fly as fly
+
+    calls = {"n": 0}
+    real = ClosedLoop.advance_to
+
+    def hang_up_later(self, target_ns):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            os.kill(os.getpid(), signal.SIGHUP)
+        return real(self, target_ns)
+
+    monkeypatch.setattr(ClosedLoop, "advance_to", hang_up_later)
+    before = signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    try:
+        out = tmp_path / "run"
+        assert fly.main(["--transport", "inprocess", "--no-plots", "--duration", "30", "--out", str(out)]) == 0
+        assert signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGHUP, before)
+    assert json.loads((out / "summary.json").read_text())["status"] == "completed" and calls["n"] > 3
 
 
 def test_sensor_noise_stream_is_no_other_runs_gust_stream():

@@ -14,7 +14,7 @@ directory is the in-process one — ``summary.json`` (built from the bag by
 :mod:`kite_sim.bagrun`), ``config.yaml``, ``bag/``, the plots — plus ``ros/`` with the
 parameters file, one log per node and the plant's statistics.
 
-SIGINT or SIGTERM to ``kite-fly`` stops every node the same way (bag closed, summary with
+SIGINT, SIGTERM or SIGHUP to ``kite-fly`` stops every node the same way (bag closed, summary with
 status ``interrupted``). No process outlives :func:`run_ros`: each runs in its own process
 group, which is killed if it does not stop within its grace period.
 """
@@ -309,6 +309,16 @@ DOMAIN_CHECK_S = 1.0
 GRAPH_NODE_NAMES = ("kite_fly", *(name for _, _, name in NODES))
 
 
+def _exit_text(code: int) -> str:
+    """A node's exit status in words: "code 1", or "code -9 (killed by SIGKILL)"."""
+    if code < 0:
+        try:
+            return f"code {code} (killed by {signal.Signals(-code).name})"
+        except ValueError:
+            pass
+    return f"code {code}"
+
+
 class _DomainTaken(RuntimeError):
     """Another graph runs in this run's ROS domain."""
 
@@ -455,7 +465,9 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
     def handler(signum, _frame):
         stop["signal"] = signum
 
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    # SIGHUP (the terminal closed) as SIGTERM, unless ignored (nohup)
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+           if s != signal.SIGHUP or signal.getsignal(s) is not signal.SIG_IGN}
     graph = None
     operator = None
     status, reason = "error", ""
@@ -484,12 +496,12 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
             done = graph.exited()
             if "plant" in done:
                 status, reason = ("completed", "") if done["plant"] == 0 else (
-                    "error", f"kite-plant exited with code {done['plant']}: {graph.tail('plant')}")
+                    "error", f"kite-plant exited with {_exit_text(done['plant'])}: {graph.tail('plant')}")
                 break
             dead = {n: c for n, c in done.items() if n != "plant"}
             if dead:
                 name, code = next(iter(dead.items()))
-                status, reason = "error", f"kite-{name} exited with code {code}: {graph.tail(name)}"
+                status, reason = "error", f"kite-{name} exited with {_exit_text(code)}: {graph.tail(name)}"
                 break
             foreign = operator.other_graph(graph.node_names)  # ~15 µs: every round, so a short overlap is seen
             if foreign:  # only this graph's kite-plant publishes /clock: the runs would mix
@@ -517,7 +529,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
             graph.stop(["recorder"])
         if operator is not None:
             operator.close()
-    try:  # a SIGINT / SIGTERM from here on is noted (stop), not a cut-off summary of a flown run
+    try:  # a SIGINT / SIGTERM / SIGHUP from here on is noted (stop), not a cut-off summary of a flown run
         return _finish(out, seeded, status, reason, stats_path, operator, domain, plots, wall0)
     finally:
         for s, h in old.items():

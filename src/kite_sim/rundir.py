@@ -47,7 +47,12 @@ def run_to_directory(
         # then gives the same bag, byte for byte (the ROS recorder, a separate process that may be
         # killed, also closes them on time). An interrupted run still closes the bag (finally).
         bag = BagWriter(out / "bag", flush_interval_s=None, flush_every=INPROCESS_CHUNK_MESSAGES)
-    loop = ClosedLoop(config, recorder=(bag.write if bag is not None else None), view=viz)
+    try:
+        loop = ClosedLoop(config, recorder=(bag.write if bag is not None else None), view=viz)
+    except BaseException:  # Ctrl-C while building (or a bad config): nothing flown, the bag closed
+        if bag is not None:
+            bag.close()
+        raise
     bar = None
     if progress:
         from tqdm import tqdm

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import signal
 import sys
 import time
 from pathlib import Path
@@ -373,7 +374,37 @@ def result_notes(summary: dict, cfg) -> list[str]:
 
 
 class _Terminated(KeyboardInterrupt):
-    """SIGTERM during an in-process run: stopped as by Ctrl-C, exit status 143 (128 + 15)."""
+    """SIGTERM or SIGHUP during a run: stopped as by Ctrl-C, exit status 128 + the signal."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+#: the signals kite-fly stops a run on as on Ctrl-C (SIGHUP: the terminal closed), besides SIGINT
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+
+
+def _exit_status(summary: dict) -> int:
+    """128 + the signal an interrupted run names in its status reason (130 for SIGINT)."""
+    reason = summary.get("status_reason", "")
+    for sig in STOP_SIGNALS:
+        if sig.name in reason:
+            return 128 + sig
+    return 130
+
+
+def _discard_unflown(out: Path, created: bool) -> str:
+    """A run interrupted before it flew leaves nothing: the directory kite-fly created goes.
+    Returns what to tell the user."""
+    if (out / "summary.json").exists():
+        return f"{out} keeps what was flown (summary.json says status interrupted)"
+    if created:
+        import shutil
+
+        shutil.rmtree(out, ignore_errors=True)
+        return f"nothing was flown; {out} removed"
+    return f"nothing was flown; {out} holds no summary"
 
 
 def _point_latest(out: Path) -> None:
@@ -414,6 +445,7 @@ def _main(argv: list[str] | None) -> int:
     if in_runs and out.name == "latest":
         print("kite-fly: --out runs/latest is the link to the newest run; choose another --out", file=sys.stderr)
         return 2
+    created = not out.exists()
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:  # a file in the way, no permission, ...
@@ -429,31 +461,36 @@ def _main(argv: list[str] | None) -> int:
             print("kite-fly: the ROS transport is not available in this build; use --transport inprocess",
                   file=sys.stderr)
             return 2
-        try:
+
+    def terminated(signum, frame):  # as Ctrl-C: the bag closed, the summary written
+        raise _Terminated(signum)
+
+    # nohup's ignored SIGHUP stays ignored; run_ros installs its own handlers while the graph runs
+    previous = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+    for sig, handler in previous.items():
+        if handler is not signal.SIG_IGN:
+            signal.signal(sig, terminated)
+    try:
+        if args.transport == "ros":
             summary = run_ros(cfg, out, realtime=args.realtime, plots=not args.no_plots, viz=args.viz)
-        except OSError as exc:  # the run directory could not take the summary (a full disk, ...)
-            print(f"kite-fly: error: cannot write the run directory {str(out)!r}: {exc.strerror or exc}",
-                  file=sys.stderr)
-            return 1
-        if summary.get("status") == "interrupted":  # as the in-process run: 128 + the signal
-            return 143 if "SIGTERM" in summary.get("status_reason", "") else 130
-    else:
-        import signal
+        else:
+            from kite_sim.rundir import run_to_directory
 
-        from kite_sim.rundir import run_to_directory
-
-        def terminated(signum, frame):  # as Ctrl-C: the bag closed, the summary written
-            raise _Terminated("SIGTERM")
-
-        previous = signal.signal(signal.SIGTERM, terminated)
-        try:
             summary = run_to_directory(cfg, out, progress=True, plots=not args.no_plots, viz=args.viz)
-        except KeyboardInterrupt as exc:
-            print(f"\nkite-fly: interrupted; {out} keeps what was flown (summary.json says status interrupted)",
-                  file=sys.stderr)
-            return 143 if isinstance(exc, _Terminated) else 130
-        finally:
-            signal.signal(signal.SIGTERM, previous)
+    except KeyboardInterrupt as exc:
+        print(f"\nkite-fly: interrupted; {_discard_unflown(out, created)}", file=sys.stderr)
+        return 128 + exc.signum if isinstance(exc, _Terminated) else 130
+    except OSError as exc:  # the run directory could not take the summary (a full disk, ...)
+        if args.transport != "ros":
+            raise
+        print(f"kite-fly: error: cannot write the run directory {str(out)!r}: {exc.strerror or exc}",
+              file=sys.stderr)
+        return 1
+    finally:
+        for sig, handler in previous.items():  # None: a handler not set from Python, i.e. the default here
+            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
+    if summary.get("status") == "interrupted":  # as the in-process run: 128 + the signal
+        return _exit_status(summary)
     summary.pop("_loop", None)
     if in_runs:
         _point_latest(out.resolve())
