@@ -536,12 +536,18 @@ def test_other_graph_names_every_node_and_clock_that_is_not_this_runs(monkeypatc
         others = [rclpy.create_node(n, context=ctx)
                   for n in ("kite_fly", "kite_plant", "kite_controller", "kite_controller", "kite_viz")]
         others[1].create_publisher(Clock, "/clock", 1)
+        # a stack in its own namespace has its own topics (-r __ns:=/kite1): not another graph
+        others += [rclpy.create_node(n, namespace="/kite1", context=ctx) for n in ("kite_sensors", "kite_recorder")]
         operator = _Operator(1.0, 0.0)
         before = "1 publisher(s) of /clock, 1 node(s) kite_fly, 2 node(s) kite_controller, 1 node(s) kite_plant"
-        _wait_for(lambda: operator.spin(0.05) or operator.other_graph() == before, 30.0, "discovery")
+        _wait_for(lambda: operator.spin(0.05) or ("/kite1" in {ns for _, ns in operator.node.get_node_names_and_namespaces()}
+                                                  and operator.other_graph() == before), 30.0, "discovery")
+        # a view counts for a run that records its topics (--viz)
+        assert operator.other_graph(viz=True) == before + ", 1 node(s) kite_viz"
         ours = frozenset({"kite_recorder", "kite_controller", "kite_sensors", "kite_plant"})
         assert operator.other_graph(ours) == "2 node(s) kite_controller"
         assert operator.other_graph(ours - {"kite_controller"}) == "2 node(s) kite_controller"
+        assert operator.other_graph(ours | {"kite_viz"}) == "2 node(s) kite_controller"  # a --viz run's own view
         for node in others[2:4]:
             node.destroy_node()
         _wait_for(lambda: operator.spin(0.05) or operator.other_graph(ours) == "", 30.0, "the controllers to leave")
@@ -549,6 +555,33 @@ def test_other_graph_names_every_node_and_clock_that_is_not_this_runs(monkeypatc
         if operator is not None:
             operator.close()
         rclpy.try_shutdown(context=ctx)
+
+
+def test_a_signal_during_the_domain_check_starts_no_node(tmp_path, monkeypatch):
+    """Ctrl-C while kite-fly looks for another graph: the run ends interrupted there, without
+    starting the four node processes only to stop them (a review found it did)."""
+    from kite_sim import ros_fly
+    from kite_sim.runner import RunSettings, SimulationConfig
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(next_domain()))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv(ros_fly.FASTDDS_PROFILE_ENV, str(ros_fly.FASTDDS_PROFILE))
+
+    def interrupted_check(self, wait_s, viz=False, until=lambda: False):
+        os.kill(os.getpid(), signal.SIGINT)
+        assert until()  # the handler has run: the check ends at once
+        return ""
+
+    def no_graph(*args, **kwargs):
+        raise AssertionError("a node was started")
+
+    monkeypatch.setattr(ros_fly._Operator, "other_graph_before_start", interrupted_check)
+    monkeypatch.setattr(ros_fly, "_Graph", no_graph)
+    before = signal.getsignal(signal.SIGINT)
+    cfg = SimulationConfig(settings=RunSettings(duration=5.0))
+    summary = ros_fly.run_ros(cfg, tmp_path / "run", plots=False, progress=False)
+    assert (summary["status"], summary["status_reason"]) == ("interrupted", "kite-fly received SIGINT")
+    assert signal.getsignal(signal.SIGINT) is before
 
 
 def test_a_hardware_controller_in_the_domain_stops_the_run(tmp_path):

@@ -329,7 +329,8 @@ def test_cli_bad_paths_and_values_give_one_line_and_status_2(tmp_path, capsys, w
     assert err.startswith("kite-fly: ") and "\n" not in err and "Traceback" not in err
 
 
-@pytest.mark.parametrize("when", ["before_the_run", "while_the_loop_is_built", "during_the_run"])
+@pytest.mark.parametrize("when", ["before_the_run", "while_the_loop_is_built", "during_the_run",
+                                  "while_the_plots_are_drawn"])
 def test_cli_ctrl_c_gives_one_line_and_status_130(tmp_path, capsys, monkeypatch, when):
     """Ctrl-C while the config is built (no run yet), while the loop is built (the run
     directory kite-fly made goes again: it had kept an open, empty bag, and a second try with
@@ -345,25 +346,32 @@ def test_cli_ctrl_c_gives_one_line_and_status_130(tmp_path, capsys, monkeypatch,
         monkeypatch.setattr(fly, "build_config", interrupt)
     elif when == "while_the_loop_is_built":
         monkeypatch.setattr(rundir, "ClosedLoop", interrupt)
+    elif when == "while_the_plots_are_drawn":
+        monkeypatch.setattr(rundir, "write_plots", interrupt)
     else:
         _interrupt_on_third_chunk(monkeypatch)
     out = tmp_path / "run"
-    assert fly.main(["--transport", "inprocess", "--no-plots", "--duration", "30", "--out", str(out)]) == 130
+    plots = [] if when == "while_the_plots_are_drawn" else ["--no-plots"]
+    assert fly.main(["--transport", "inprocess", *plots, "--duration", "30", "--out", str(out)]) == 130
     err = capsys.readouterr().err.strip()
     assert err.startswith("kite-fly: interrupted") and "\n" not in err and "Traceback" not in err
-    if when == "during_the_run":
-        assert json.loads((out / "summary.json").read_text())["status"] == "interrupted"
-        assert "keeps what was flown" in err
+    if when in ("during_the_run", "while_the_plots_are_drawn"):
+        # a flown run is kept (a review found one deleted when Ctrl-C came while its plots were drawn)
+        status = json.loads((out / "summary.json").read_text())["status"]
+        assert status == ("interrupted" if when == "during_the_run" else "completed")
+        assert err == f"kite-fly: interrupted; {out} keeps what was flown (summary.json)"
+        from kite_msgs_py.bag import is_complete
+
+        assert is_complete(out / "bag")
     else:
         assert not out.exists()
     if when == "while_the_loop_is_built":
         assert err == f"kite-fly: interrupted; nothing was flown; {out} removed"
-        out.mkdir()  # a directory the user made is left as it was, the bag in it closed
+        out.mkdir()  # a directory the user made is left as it was: what the run added goes, the rest stays
+        (out / "config.yaml").write_text("mine\n")
         assert fly.main(["--transport", "inprocess", "--no-plots", "--duration", "30", "--out", str(out)]) == 130
-        assert capsys.readouterr().err.strip() == f"kite-fly: interrupted; nothing was flown; {out} holds no summary"
-        from kite_msgs_py.bag import is_complete
-
-        assert is_complete(out / "bag")
+        assert capsys.readouterr().err.strip() == f"kite-fly: interrupted; nothing was flown; {out} is as it was"
+        assert [p.name for p in out.iterdir()] == ["config.yaml"] and (out / "config.yaml").read_text() == "mine\n"
 
 
 @pytest.mark.parametrize("signame", ["SIGTERM", "SIGHUP"])
@@ -737,3 +745,58 @@ def test_seeds_beyond_int64_are_refused_in_one_line():
     with pytest.raises(ConfigError, match=r"^simulation.seed = 9223372036854775808 is out of range: must be >= 0 "
                                           r"and <= 9223372036854775807$"):
         config(seed=SEED_MAX + 1)
+
+
+@pytest.mark.parametrize("transport", ["inprocess", "ros"])
+def test_a_hung_up_terminal_stops_the_run_as_sighup_and_keeps_the_summary(tmp_path, transport):
+    """kite-fly in a terminal that goes away (the master side of its pty closed: the kernel
+    sends SIGHUP, and every write to the terminal fails with EIO from then on): the run stops,
+    the summary is written and the exit status is 129. Writing the progress bar or a last
+    line to the dead terminal had ended it with a traceback, and on the ROS transport before
+    the summary was written (a review)."""
+    import fcntl
+    import os
+    import pty
+    import select
+    import struct
+    import sys
+    import termios
+    import time
+
+    out = tmp_path / "run"
+    env = dict(os.environ, ROS_DOMAIN_ID=str(60 + os.getpid() % 20), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    flying = (out / "config.yaml") if transport == "inprocess" else (out / "ros" / "plant.log")
+    pid, master = pty.fork()
+    if pid == 0:  # the child: kite-fly on the pty, its controlling terminal, 80 columns (a bar is drawn)
+        try:
+            fcntl.ioctl(0, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
+            os.execve(sys.executable, [sys.executable, "-m", "kite_sim.cli.fly", "--transport", transport,
+                                       "--no-plots", "--duration", "3000", "--out", str(out)], env)
+        finally:
+            os._exit(127)
+    seen, deadline = b"", time.monotonic() + 90.0
+    try:  # until the run flies (in-process: config.yaml is written just before; ROS: the plant says so)
+        while not (flying.exists() and (transport == "inprocess" or "starting the run" in flying.read_text())):
+            assert time.monotonic() < deadline, seen[-500:]
+            if select.select([master], [], [], 0.2)[0]:
+                try:
+                    seen += os.read(master, 4096)
+                except OSError:
+                    break
+        time.sleep(1.0)
+        os.read(master, 65536)  # the bar, drawn meanwhile
+    finally:
+        os.close(master)  # the terminal hangs up
+    deadline = time.monotonic() + 60.0
+    while True:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            break
+        if time.monotonic() > deadline:
+            os.kill(pid, 9)
+            os.waitpid(pid, 0)
+            raise AssertionError("kite-fly did not stop on the hang-up")
+        time.sleep(0.1)
+    assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 129, status
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and "SIGHUP" in summary["status_reason"]

@@ -35,6 +35,7 @@ from typing import Any
 from kite_controller import config_class
 from kite_msgs_py import topics
 from kite_msgs_py.watchdog import watchdog_period_s
+from kite_sim import stopsignals
 
 __all__ = ["run_ros", "write_params", "pick_domain_id", "NODES"]
 
@@ -300,12 +301,13 @@ def _signal_group(p: subprocess.Popen, sig: int) -> None:
 
 
 #: how long kite-fly looks for another graph in its domain before starting its own [s]. With the
-#: Fast DDS profile's announcements every 0.2 s, a probe found a flying graph's /clock publisher
-#: or one of its nodes within 0.02-0.67 s (45 probes, two of them with both CPUs saturated;
-#: docs/performance.md); 0.5 s with announcements every second missed one in CI.
+#: Fast DDS profile's announcements every 0.2 s this check found a flying graph within 0.0-0.49 s
+#: (30 probes, 15 of them with both CPUs saturated; docs/performance.md); 0.5 s with
+#: announcements every second missed one in CI.
 DOMAIN_CHECK_S = 1.0
 #: node names that belong to one run's graph: a second of any of them in the domain is another run
-#: (or a hardware stack) whose topics would mix with this one's. kite_viz only watches.
+#: (or a hardware stack) whose topics would mix with this one's. kite_viz counts only for a run
+#: that records the view's topics (--viz).
 GRAPH_NODE_NAMES = ("kite_fly", *(name for _, _, name in NODES))
 
 
@@ -353,28 +355,32 @@ class _Operator:
         self.sim_time_s = 0.0
         self.last_progress = time.monotonic()
 
-    def other_graph(self, ours: frozenset[str] = frozenset()) -> str:
+    def other_graph(self, ours: frozenset[str] = frozenset(), viz: bool = False) -> str:
         """What this node sees of another graph in its domain, "" for nothing. ``ours``: the node
         names of this run's graph once it is started (empty before). Another graph is a /clock
-        publisher or a node of ``GRAPH_NODE_NAMES`` that is not this run's (a kite-plant, a bag
+        publisher or a node of ``GRAPH_NODE_NAMES`` in this node's namespace (the root; a
+        namespaced stack has its own topics) that is not this run's: a kite-plant, a bag
         player, a run still starting with only its kite_fly node, a hardware stack's
-        kite_controller). Once this run's graph is started another kite_fly alone does not count:
-        that is a run looking before it starts, and it will refuse."""
+        kite_controller; with ``viz`` (this run records the view's topics) a kite_viz too.
+        Once this run's graph is started another kite_fly alone does not count: that is a run
+        looking before it starts, and it will refuse."""
         clocks = self.node.count_publishers(topics.CLOCK)
-        seen = collections.Counter(name for name, _ in self.node.get_node_names_and_namespaces())
+        here = self.node.get_namespace()
+        seen = collections.Counter(name for name, ns in self.node.get_node_names_and_namespaces() if ns == here)
         seen[self.node.get_name()] -= 1  # this node itself
+        names = (*GRAPH_NODE_NAMES, VIZ_NODE[2]) if viz or VIZ_NODE[2] in ours else GRAPH_NODE_NAMES
         found = [f"{clocks} publisher(s) of {topics.CLOCK}"] if clocks > (1 if ours else 0) else []
-        found += [f"{seen[name]} node(s) {name}" for name in GRAPH_NODE_NAMES
+        found += [f"{seen[name]} node(s) {name}" for name in names
                   if seen[name] > (name in ours) and not (ours and name == "kite_fly")]
         return ", ".join(found)
 
-    def other_graph_before_start(self, wait_s: float) -> str:
+    def other_graph_before_start(self, wait_s: float, viz: bool = False, until=lambda: False) -> str:
         """``other_graph()`` as seen within ``wait_s`` of this node's discovery, before this
-        run's graph exists; returns as soon as something is seen."""
+        run's graph exists; returns as soon as something is seen, or ``until()`` is true."""
         deadline = time.monotonic() + wait_s
         while True:
-            found = self.other_graph()
-            if found or time.monotonic() >= deadline:
+            found = self.other_graph(viz=viz)
+            if found or until() or time.monotonic() >= deadline:
                 return found
             self.spin(0.05)
 
@@ -463,21 +469,41 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
     stop = {"signal": None}
 
     def handler(signum, _frame):
+        if signum == signal.SIGHUP:
+            stopsignals.detach_from_terminal()  # writes to a hung-up terminal fail (EIO)
         stop["signal"] = signum
 
-    # SIGHUP (the terminal closed) as SIGTERM, unless ignored (nohup)
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-           if s != signal.SIGHUP or signal.getsignal(s) is not signal.SIG_IGN}
+    old = {}
+    try:  # the handlers are put back whatever happens (they are installed inside the try)
+        for s in (signal.SIGINT, *stopsignals.STOP_SIGNALS):
+            if stopsignals.wanted(s):
+                old[s] = signal.signal(s, handler)
+        status, reason, operator = _fly(out, seeded, plant_config, params, env, open_loop, viz, domain, progress,
+                                        stop)
+        # a SIGINT / SIGTERM / SIGHUP from here on is noted (stop), not a cut-off summary of a flown run
+        return _finish(out, seeded, status, reason, stats_path, operator, domain, plots, wall0)
+    finally:
+        stopsignals.restore(old)
+
+
+def _fly(out: Path, seeded, plant_config, params: Path, env: dict[str, str], open_loop: bool, viz: bool,
+         domain: int, progress: bool, stop: dict) -> tuple[str, str, _Operator | None]:
+    """Start the graph, fly until the plant ends the run (or a node dies, another graph
+    appears, a signal comes: ``stop``), stop the graph; returns the status, its reason and
+    kite-fly's own node (closed; what it saw of the diagnostics)."""
     graph = None
     operator = None
     status, reason = "error", ""
     bar = None
     try:
         operator = _Operator(plant_config.kite.power_setting, seeded.settings.reel_speed)
-        foreign = operator.other_graph_before_start(DOMAIN_CHECK_S)
+        foreign = operator.other_graph_before_start(DOMAIN_CHECK_S, viz, until=lambda: stop["signal"] is not None)
         if foreign:  # another graph flies in this domain: its nodes would answer ours (a stalled run)
             raise _DomainTaken(f"another graph flies in ROS_DOMAIN_ID {domain} ({foreign} before this run's "
                                "graph started): give each run its own ROS_DOMAIN_ID (unset, kite-fly picks one)")
+        if stop["signal"] is not None:  # during the check: no node is started
+            status, reason = "interrupted", f"kite-fly received {signal.Signals(stop['signal']).name}"
+            return status, reason, operator
         graph = _Graph(out, params, env, open_loop, viz)
         if progress and sys.stderr.isatty():
             from tqdm import tqdm
@@ -529,11 +555,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
             graph.stop(["recorder"])
         if operator is not None:
             operator.close()
-    try:  # a SIGINT / SIGTERM / SIGHUP from here on is noted (stop), not a cut-off summary of a flown run
-        return _finish(out, seeded, status, reason, stats_path, operator, domain, plots, wall0)
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+    return status, reason, operator
 
 
 def _finish(out: Path, seeded, status: str, reason: str, stats_path: Path, operator, domain: int, plots: bool,

@@ -37,30 +37,8 @@ def run_to_directory(
 ) -> dict[str, Any]:
     """Run ``config`` in-process; write the run directory when ``out_dir`` is given (with
     ``viz``, its bag holds the view of kite-viz and the tether's shape too)."""
-    bag = None
-    if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        from kite_msgs_py.bag import BagWriter
-
-        # Chunks close by message count and size only, never on the wall clock: the same seed
-        # then gives the same bag, byte for byte (the ROS recorder, a separate process that may be
-        # killed, also closes them on time). An interrupted run still closes the bag (finally).
-        bag = BagWriter(out / "bag", flush_interval_s=None, flush_every=INPROCESS_CHUNK_MESSAGES)
-    try:
-        loop = ClosedLoop(config, recorder=(bag.write if bag is not None else None), view=viz)
-    except BaseException:  # Ctrl-C while building (or a bad config): nothing flown, the bag closed
-        if bag is not None:
-            bag.close()
-        raise
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=round(config.settings.duration), unit="sim s", file=sys.stderr, leave=False,
-                   disable=not sys.stderr.isatty())
-    if out_dir is not None:
-        _write_yaml(Path(out_dir) / "config.yaml", loop.config.to_dict())
+    bag = loop = bar = None
+    out = Path(out_dir) if out_dir is not None else None
     wall0 = time.perf_counter()
 
     def finish() -> dict[str, Any]:
@@ -72,7 +50,7 @@ def run_to_directory(
         result = loop.summary()
         result["wall_s"] = wall
         result["realtime_factor"] = result["duration_s"] / wall if wall > 0 else None
-        if out_dir is not None:
+        if out is not None:
             result["bag"] = "bag"
         return result
 
@@ -81,26 +59,53 @@ def run_to_directory(
             bar.n = min(round(t), bar.total)
             bar.refresh()
 
+    stage = "building"  # then "flying", then "flown"
     try:
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            from kite_msgs_py.bag import BagWriter
+
+            # Chunks close by message count and size only, never on the wall clock: the same seed
+            # then gives the same bag, byte for byte (the ROS recorder, a separate process that may be
+            # killed, also closes them on time). An interrupted run still closes the bag (below).
+            bag = BagWriter(out / "bag", flush_interval_s=None, flush_every=INPROCESS_CHUNK_MESSAGES)
+        loop = ClosedLoop(config, recorder=(bag.write if bag is not None else None), view=viz)
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=round(config.settings.duration), unit="sim s", file=sys.stderr, leave=False,
+                       disable=not sys.stderr.isatty())
+        if out is not None:
+            _write_yaml(out / "config.yaml", loop.config.to_dict())
+        wall0 = time.perf_counter()
+        stage = "flying"
         loop.run(progress=tick)
+        stage = "flown"
+        summary = finish()
+        if out is not None:
+            write_summary(out, summary)  # first: a Ctrl-C while the plots are drawn keeps the flight
+            if plots:
+                # the configured curves: the start's, and those a plan or a move put it at
+                curve = ([c.sample(1000) for _, c in loop._configured_curves()]
+                         if loop.controller is not None else None)
+                settle = loop.settle_ns * 1e-9 if loop.settle_ns is not None else None
+                summary["plots"] = write_plots(loop.record, curve, settle, out)
+                write_summary(out, summary)
     except BaseException as exc:  # Ctrl-C or a bug: close the bag, say what was flown, re-raise
         try:
-            summary = finish()
-            summary["status"], summary["status_reason"] = "interrupted", repr(exc)
-            if out_dir is not None:
-                write_summary(Path(out_dir), summary)
+            if stage == "building":  # nothing flown: the bar and the bag only need closing
+                if bar is not None:
+                    bar.close()
+                if bag is not None:
+                    bag.close()
+            elif stage == "flying":
+                summary = finish()
+                summary["status"], summary["status_reason"] = "interrupted", repr(exc)
+                if out is not None:
+                    write_summary(out, summary)
         except Exception:  # never hide the original exception
             pass
         raise
-    summary = finish()
-    out = Path(out_dir) if out_dir is not None else None
-    if out is not None:
-        if plots:
-            # the configured curves: the start's, and those a plan or a move put it at
-            curve = [c.sample(1000) for _, c in loop._configured_curves()] if loop.controller is not None else None
-            settle = loop.settle_ns * 1e-9 if loop.settle_ns is not None else None
-            summary["plots"] = write_plots(loop.record, curve, settle, out)
-        write_summary(out, summary)
     summary["_loop"] = loop
     return summary
 

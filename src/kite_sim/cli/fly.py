@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from kite_msgs_py.config import ConfigError
+from kite_sim import stopsignals
 
 __all__ = ["main", "build_config", "make_parser", "option_warnings", "result_notes"]
 
@@ -381,30 +382,52 @@ class _Terminated(KeyboardInterrupt):
         self.signum = signum
 
 
-#: the signals kite-fly stops a run on as on Ctrl-C (SIGHUP: the terminal closed), besides SIGINT
-STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+def _terminated(signum, frame):  # as Ctrl-C: the bag closed, the summary written
+    if signum == signal.SIGHUP:
+        stopsignals.detach_from_terminal()  # writes to a hung-up terminal fail (EIO)
+    raise _Terminated(signum)
+
+
+def _interrupt_status(exc: KeyboardInterrupt) -> int:
+    return 128 + exc.signum if isinstance(exc, _Terminated) else 130
 
 
 def _exit_status(summary: dict) -> int:
     """128 + the signal an interrupted run names in its status reason (130 for SIGINT)."""
     reason = summary.get("status_reason", "")
-    for sig in STOP_SIGNALS:
+    for sig in stopsignals.STOP_SIGNALS:
         if sig.name in reason:
             return 128 + sig
     return 130
 
 
-def _discard_unflown(out: Path, created: bool) -> str:
-    """A run interrupted before it flew leaves nothing: the directory kite-fly created goes.
-    Returns what to tell the user."""
-    if (out / "summary.json").exists():
-        return f"{out} keeps what was flown (summary.json says status interrupted)"
-    if created:
-        import shutil
+def _bag_has_messages(bag: Path) -> bool:
+    """Whether ``bag`` holds a message (True when it cannot be read: keep what is unclear)."""
+    try:
+        from kite_msgs_py.bag import read_messages
 
+        return next(iter(read_messages(bag)), None) is not None
+    except Exception:  # noqa: BLE001 - a damaged bag may still hold a flight
+        return True
+
+
+def _discard_unflown(out: Path, created: bool, before: set[str]) -> str:
+    """A run interrupted before it flew leaves nothing: the directory kite-fly created goes, or
+    in a directory the user gave, what this run added to it (``before``: the names it held).
+    Anything flown (a summary, a bag with a message) stays. Returns what to tell the user."""
+    import shutil
+
+    if (out / "summary.json").exists():
+        return f"{out} keeps what was flown (summary.json)"
+    if (out / "bag").exists() and _bag_has_messages(out / "bag"):
+        return f"{out} keeps what was flown (bag/; no summary)"
+    if created:
         shutil.rmtree(out, ignore_errors=True)
         return f"nothing was flown; {out} removed"
-    return f"nothing was flown; {out} holds no summary"
+    for path in (out.iterdir() if out.is_dir() else ()):
+        if path.name not in before:
+            shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)
+    return f"nothing was flown; {out} is as it was"
 
 
 def _point_latest(out: Path) -> None:
@@ -419,13 +442,19 @@ def _point_latest(out: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    previous = {}
     try:
+        for sig in stopsignals.STOP_SIGNALS:  # inside the try: whatever was installed is put back
+            if stopsignals.wanted(sig):
+                previous[sig] = signal.signal(sig, _terminated)
         return _main(argv)
-    except KeyboardInterrupt:
-        # Ctrl-C before a run installed its own handler (imports, config, graph start-up):
-        # nothing was flown, so there is nothing to keep — one line, not a traceback
+    except KeyboardInterrupt as exc:
+        # Ctrl-C before a run started (imports, config): nothing was flown, so there is
+        # nothing to keep — one line, not a traceback
         print("kite-fly: interrupted before the run started", file=sys.stderr)
-        return 130
+        return _interrupt_status(exc)
+    finally:
+        stopsignals.restore(previous)
 
 
 def _main(argv: list[str] | None) -> int:
@@ -445,15 +474,6 @@ def _main(argv: list[str] | None) -> int:
     if in_runs and out.name == "latest":
         print("kite-fly: --out runs/latest is the link to the newest run; choose another --out", file=sys.stderr)
         return 2
-    created = not out.exists()
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:  # a file in the way, no permission, ...
-        print(f"kite-fly: cannot use {str(out)!r} as the run directory: {exc.strerror or exc}", file=sys.stderr)
-        return 2
-    if (out / "bag").exists():
-        print(f"kite-fly: run directory {out} already holds a bag; choose another --out", file=sys.stderr)
-        return 2
     if args.transport == "ros":
         try:
             from kite_sim.ros_fly import run_ros  # the ROS stack (issue 5)
@@ -461,34 +481,34 @@ def _main(argv: list[str] | None) -> int:
             print("kite-fly: the ROS transport is not available in this build; use --transport inprocess",
                   file=sys.stderr)
             return 2
-
-    def terminated(signum, frame):  # as Ctrl-C: the bag closed, the summary written
-        raise _Terminated(signum)
-
-    # nohup's ignored SIGHUP stays ignored; run_ros installs its own handlers while the graph runs
-    previous = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
-    for sig, handler in previous.items():
-        if handler is not signal.SIG_IGN:
-            signal.signal(sig, terminated)
-    try:
-        if args.transport == "ros":
+    else:
+        from kite_sim.rundir import run_to_directory
+    created = not out.exists()
+    before = set() if created or not out.is_dir() else {p.name for p in out.iterdir()}
+    try:  # from the directory on: an interrupt before anything is flown leaves it as it was
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:  # a file in the way, no permission, ...
+            print(f"kite-fly: cannot use {str(out)!r} as the run directory: {exc.strerror or exc}", file=sys.stderr)
+            return 2
+        if (out / "bag").exists():
+            print(f"kite-fly: run directory {out} already holds a bag; choose another --out", file=sys.stderr)
+            return 2
+        if args.transport == "ros":  # it installs its own handlers while the graph runs
             summary = run_ros(cfg, out, realtime=args.realtime, plots=not args.no_plots, viz=args.viz)
         else:
-            from kite_sim.rundir import run_to_directory
-
             summary = run_to_directory(cfg, out, progress=True, plots=not args.no_plots, viz=args.viz)
     except KeyboardInterrupt as exc:
-        print(f"\nkite-fly: interrupted; {_discard_unflown(out, created)}", file=sys.stderr)
-        return 128 + exc.signum if isinstance(exc, _Terminated) else 130
+        with stopsignals.ignored():  # a second Ctrl-C must not cut the clean-up short
+            what = _discard_unflown(out, created, before)
+        print(f"\nkite-fly: interrupted; {what}", file=sys.stderr)
+        return _interrupt_status(exc)
     except OSError as exc:  # the run directory could not take the summary (a full disk, ...)
         if args.transport != "ros":
             raise
         print(f"kite-fly: error: cannot write the run directory {str(out)!r}: {exc.strerror or exc}",
               file=sys.stderr)
         return 1
-    finally:
-        for sig, handler in previous.items():  # None: a handler not set from Python, i.e. the default here
-            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
     if summary.get("status") == "interrupted":  # as the in-process run: 128 + the signal
         return _exit_status(summary)
     summary.pop("_loop", None)

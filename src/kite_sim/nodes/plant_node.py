@@ -906,7 +906,9 @@ class PlantNode:
         from rclpy.duration import Duration
 
         end_ns = monotonic_ns() + 1_000_000_000
-        for pub in (self._pub_state, self._pub_clock, self._pub_truth):
+        for pub in (self._pub_state, self._pub_clock, self._pub_truth, self._pub_tether):
+            if pub is None:  # no sim/tether asked for
+                continue
             try:
                 pub.wait_for_all_acked(Duration(nanoseconds=max(0, end_ns - monotonic_ns())))
             except Exception:  # noqa: BLE001

@@ -1,0 +1,61 @@
+"""The signals kite-fly stops a run on, besides SIGINT, and what a hang-up needs.
+
+SIGTERM (a job scheduler's stop) and SIGHUP (the terminal closed) stop a run as Ctrl-C does:
+the bag closed, the summary written, exit status 128 + the signal. A SIGHUP that ``nohup``
+ignores stays ignored. After a real hang-up every write to the terminal fails (EIO), which
+would cost the summary: :func:`detach_from_terminal` points the standard streams that are a
+terminal at ``/dev/null`` first.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import stat
+
+#: stop a run as SIGINT does (SIGHUP: the terminal closed)
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+
+
+def wanted(sig: int) -> bool:
+    """Whether kite-fly should handle ``sig``: not a SIGHUP that is ignored (``nohup``)."""
+    return not (sig == signal.SIGHUP and signal.getsignal(sig) is signal.SIG_IGN)
+
+
+def detach_from_terminal() -> None:
+    """Point stdin/stdout/stderr at /dev/null where they are a character device other than
+    /dev/null, i.e. a terminal (after SIGHUP; ``isatty`` is already false on a hung-up one).
+    Files and pipes stay as they are."""
+    try:
+        devnull = os.open(os.devnull, os.O_RDWR)
+        null_device = os.fstat(devnull).st_rdev
+    except OSError:
+        return
+    try:
+        for fd in (0, 1, 2):
+            with contextlib.suppress(OSError):
+                st = os.fstat(fd)
+                if stat.S_ISCHR(st.st_mode) and st.st_rdev != null_device:
+                    os.dup2(devnull, fd)
+    finally:
+        os.close(devnull)
+
+
+def restore(previous: dict[int, object]) -> None:
+    """Put back the handlers ``signal.signal`` returned (None, a handler not set from Python:
+    the default)."""
+    for sig, handler in previous.items():
+        signal.signal(sig, signal.SIG_DFL if handler is None else handler)
+
+
+@contextlib.contextmanager
+def ignored(signals=(signal.SIGINT, *STOP_SIGNALS)):
+    """Ignore ``signals`` inside the block (a clean-up the user already asked for must finish)."""
+    previous = {}
+    try:
+        for sig in signals:
+            previous[sig] = signal.signal(sig, signal.SIG_IGN)
+        yield
+    finally:
+        restore(previous)
