@@ -558,17 +558,17 @@ def _take_clock(h, clock_ns: int) -> None:
     """Publish /clock until the node runs on it: its diagnostics carry the stamp. The node
     reports at once only on its first /clock, a jump back or a period later, and that first
     report can go out before its writer has matched this reader (lost; one loaded run waited
-    30 s for the next), so each message is 1 µs before the last — a jump back, reported — down
-    to ``clock_ns``, where the node's clock ends."""
+    30 s for the next), so each message is 1 µs before the last — a jump back, reported —
+    from ``clock_ns`` + 1 s down; the last one sets the node's clock to ``clock_ns``."""
     deadline = time.monotonic() + DISCOVERY_S
-    steps = int(DISCOVERY_S / 0.1) + 1  # one message per 0.1 s below
+    top = 1_000_000  # µs above clock_ns: more steps than the deadline allows
     k = 0
-    while not any(clock_ns <= stamp <= clock_ns + 1000 * steps for _, stamp, _ in h.diags):
-        assert time.monotonic() < deadline, (
+    while not any(clock_ns < stamp <= clock_ns + 1000 * top for _, stamp, _ in h.diags):
+        assert time.monotonic() < deadline and k < top, (
             f"the node never took /clock: {len(h.diags)} diagnostics, stamps "
             f"{sorted({st for _, st, _ in h.diags})[:5]}, levels {[d['level'] for _, _, d in h.diags][:5]}; "
             f"node stderr:\n{h.stderr()[-1500:]}")
-        h.clock_pub.publish(conversions.clock_msg(clock_ns + 1000 * max(0, steps - k)))
+        h.clock_pub.publish(conversions.clock_msg(clock_ns + 1000 * (top - k)))
         k += 1
         for _ in range(20):
             h.executor.spin_once(timeout_sec=0.005)

@@ -557,11 +557,11 @@ def test_other_graph_names_every_node_and_clock_that_is_not_this_runs(monkeypatc
         rclpy.try_shutdown(context=ctx)
 
 
-def test_a_signal_during_the_domain_check_starts_no_node(tmp_path, monkeypatch):
-    """Ctrl-C while kite-fly looks for another graph: the run ends interrupted there, without
-    starting the four node processes only to stop them (a review found it did)."""
+def test_a_signal_during_the_domain_check_starts_no_node(tmp_path, monkeypatch, capsys):
+    """Ctrl-C while kite-fly looks for another graph: nothing is flown, so not one node process
+    is started only to be stopped (a review found they were) and the run directory goes."""
+    import kite_sim.cli.fly as fly
     from kite_sim import ros_fly
-    from kite_sim.runner import RunSettings, SimulationConfig
 
     monkeypatch.setenv("ROS_DOMAIN_ID", str(next_domain()))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -578,10 +578,10 @@ def test_a_signal_during_the_domain_check_starts_no_node(tmp_path, monkeypatch):
     monkeypatch.setattr(ros_fly._Operator, "other_graph_before_start", interrupted_check)
     monkeypatch.setattr(ros_fly, "_Graph", no_graph)
     before = signal.getsignal(signal.SIGINT)
-    cfg = SimulationConfig(settings=RunSettings(duration=5.0))
-    summary = ros_fly.run_ros(cfg, tmp_path / "run", plots=False, progress=False)
-    assert (summary["status"], summary["status_reason"]) == ("interrupted", "kite-fly received SIGINT")
-    assert signal.getsignal(signal.SIGINT) is before
+    out = tmp_path / "run"
+    assert fly.main(["--no-plots", "--duration", "5", "--out", str(out)]) == 130
+    assert capsys.readouterr().err.strip().endswith(f"kite-fly: interrupted; nothing was flown; {out} removed")
+    assert not out.exists() and signal.getsignal(signal.SIGINT) is before
 
 
 def test_a_hardware_controller_in_the_domain_stops_the_run(tmp_path):

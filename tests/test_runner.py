@@ -329,8 +329,8 @@ def test_cli_bad_paths_and_values_give_one_line_and_status_2(tmp_path, capsys, w
     assert err.startswith("kite-fly: ") and "\n" not in err and "Traceback" not in err
 
 
-@pytest.mark.parametrize("when", ["before_the_run", "while_the_loop_is_built", "during_the_run",
-                                  "while_the_plots_are_drawn"])
+@pytest.mark.parametrize("when", ["before_the_run", "while_the_loop_is_built", "while_the_config_is_written",
+                                  "during_the_run", "while_the_plots_are_drawn"])
 def test_cli_ctrl_c_gives_one_line_and_status_130(tmp_path, capsys, monkeypatch, when):
     """Ctrl-C while the config is built (no run yet), while the loop is built (the run
     directory kite-fly made goes again: it had kept an open, empty bag, and a second try with
@@ -346,6 +346,8 @@ def test_cli_ctrl_c_gives_one_line_and_status_130(tmp_path, capsys, monkeypatch,
         monkeypatch.setattr(fly, "build_config", interrupt)
     elif when == "while_the_loop_is_built":
         monkeypatch.setattr(rundir, "ClosedLoop", interrupt)
+    elif when == "while_the_config_is_written":  # the loop is built: its static topics are in the bag
+        monkeypatch.setattr(rundir, "_write_yaml", interrupt)
     elif when == "while_the_plots_are_drawn":
         monkeypatch.setattr(rundir, "write_plots", interrupt)
     else:
@@ -367,11 +369,15 @@ def test_cli_ctrl_c_gives_one_line_and_status_130(tmp_path, capsys, monkeypatch,
         assert not out.exists()
     if when == "while_the_loop_is_built":
         assert err == f"kite-fly: interrupted; nothing was flown; {out} removed"
-        out.mkdir()  # a directory the user made is left as it was: what the run added goes, the rest stays
+        # a directory the user made is left as it was: what the run added goes, the rest stays, and
+        # an old summary there is not taken for this run's flight
+        out.mkdir()
         (out / "config.yaml").write_text("mine\n")
+        (out / "summary.json").write_text("{}\n")
         assert fly.main(["--transport", "inprocess", "--no-plots", "--duration", "30", "--out", str(out)]) == 130
         assert capsys.readouterr().err.strip() == f"kite-fly: interrupted; nothing was flown; {out} is as it was"
-        assert [p.name for p in out.iterdir()] == ["config.yaml"] and (out / "config.yaml").read_text() == "mine\n"
+        assert sorted(p.name for p in out.iterdir()) == ["config.yaml", "summary.json"]
+        assert (out / "config.yaml").read_text() == "mine\n" and (out / "summary.json").read_text() == "{}\n"
 
 
 @pytest.mark.parametrize("signame", ["SIGTERM", "SIGHUP"])
@@ -784,7 +790,8 @@ def test_a_hung_up_terminal_stops_the_run_as_sighup_and_keeps_the_summary(tmp_pa
                 except OSError:
                     break
         time.sleep(1.0)
-        os.read(master, 65536)  # the bar, drawn meanwhile
+        if select.select([master], [], [], 0.5)[0]:
+            os.read(master, 65536)  # the bar, drawn meanwhile
     finally:
         os.close(master)  # the terminal hangs up
     deadline = time.monotonic() + 60.0

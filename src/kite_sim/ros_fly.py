@@ -501,9 +501,8 @@ def _fly(out: Path, seeded, plant_config, params: Path, env: dict[str, str], ope
         if foreign:  # another graph flies in this domain: its nodes would answer ours (a stalled run)
             raise _DomainTaken(f"another graph flies in ROS_DOMAIN_ID {domain} ({foreign} before this run's "
                                "graph started): give each run its own ROS_DOMAIN_ID (unset, kite-fly picks one)")
-        if stop["signal"] is not None:  # during the check: no node is started
-            status, reason = "interrupted", f"kite-fly received {signal.Signals(stop['signal']).name}"
-            return status, reason, operator
+        if stop["signal"] is not None:  # during the check: nothing flown, no node started, no summary
+            raise stopsignals.Stopped(stop["signal"])
         graph = _Graph(out, params, env, open_loop, viz)
         if progress and sys.stderr.isatty():
             from tqdm import tqdm

@@ -80,10 +80,11 @@ def run_to_directory(
         wall0 = time.perf_counter()
         stage = "flying"
         loop.run(progress=tick)
-        stage = "flown"
         summary = finish()
         if out is not None:
             write_summary(out, summary)  # first: a Ctrl-C while the plots are drawn keeps the flight
+        stage = "flown"
+        if out is not None:
             if plots:
                 # the configured curves: the start's, and those a plan or a move put it at
                 curve = ([c.sample(1000) for _, c in loop._configured_curves()]
@@ -93,11 +94,14 @@ def run_to_directory(
                 write_summary(out, summary)
     except BaseException as exc:  # Ctrl-C or a bug: close the bag, say what was flown, re-raise
         try:
-            if stage == "building":  # nothing flown: the bar and the bag only need closing
+            if stage == "building":  # nothing flown: close the bar; the bag (its static topics only) goes
                 if bar is not None:
                     bar.close()
                 if bag is not None:
                     bag.close()
+                    import shutil
+
+                    shutil.rmtree(out / "bag", ignore_errors=True)
             elif stage == "flying":
                 summary = finish()
                 summary["status"], summary["status_reason"] = "interrupted", repr(exc)

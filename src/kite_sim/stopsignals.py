@@ -18,15 +18,29 @@ import stat
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
 
 
+class Stopped(KeyboardInterrupt):
+    """A run stopped by ``signum`` (SIGINT, SIGTERM, SIGHUP): as Ctrl-C, exit status 128 + it."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def exit_status(exc: KeyboardInterrupt) -> int:
+    """128 + the signal that stopped the run (a plain KeyboardInterrupt: SIGINT, 130)."""
+    return 128 + (exc.signum if isinstance(exc, Stopped) else signal.SIGINT)
+
+
 def wanted(sig: int) -> bool:
     """Whether kite-fly should handle ``sig``: not a SIGHUP that is ignored (``nohup``)."""
     return not (sig == signal.SIGHUP and signal.getsignal(sig) is signal.SIG_IGN)
 
 
 def detach_from_terminal() -> None:
-    """Point stdin/stdout/stderr at /dev/null where they are a character device other than
-    /dev/null, i.e. a terminal (after SIGHUP; ``isatty`` is already false on a hung-up one).
-    Files and pipes stay as they are."""
+    """Point stdin/stdout/stderr at /dev/null where they are a hung-up terminal (after SIGHUP):
+    a character device other than /dev/null on which ``isatty`` fails (it does once the
+    terminal has hung up; a ``kill -HUP`` leaves a live terminal as it is). Files and pipes
+    stay as they are."""
     try:
         devnull = os.open(os.devnull, os.O_RDWR)
         null_device = os.fstat(devnull).st_rdev
@@ -36,7 +50,7 @@ def detach_from_terminal() -> None:
         for fd in (0, 1, 2):
             with contextlib.suppress(OSError):
                 st = os.fstat(fd)
-                if stat.S_ISCHR(st.st_mode) and st.st_rdev != null_device:
+                if stat.S_ISCHR(st.st_mode) and st.st_rdev != null_device and not os.isatty(fd):
                     os.dup2(devnull, fd)
     finally:
         os.close(devnull)

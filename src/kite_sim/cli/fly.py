@@ -374,22 +374,10 @@ def result_notes(summary: dict, cfg) -> list[str]:
     return notes
 
 
-class _Terminated(KeyboardInterrupt):
-    """SIGTERM or SIGHUP during a run: stopped as by Ctrl-C, exit status 128 + the signal."""
-
-    def __init__(self, signum: int) -> None:
-        super().__init__(signal.Signals(signum).name)
-        self.signum = signum
-
-
 def _terminated(signum, frame):  # as Ctrl-C: the bag closed, the summary written
     if signum == signal.SIGHUP:
         stopsignals.detach_from_terminal()  # writes to a hung-up terminal fail (EIO)
-    raise _Terminated(signum)
-
-
-def _interrupt_status(exc: KeyboardInterrupt) -> int:
-    return 128 + exc.signum if isinstance(exc, _Terminated) else 130
+    raise stopsignals.Stopped(signum)
 
 
 def _exit_status(summary: dict) -> int:
@@ -411,23 +399,35 @@ def _bag_has_messages(bag: Path) -> bool:
         return True
 
 
-def _discard_unflown(out: Path, created: bool, before: set[str]) -> str:
+def _entries(out: Path) -> dict[str, int]:
+    """The names in directory ``out`` and their modification times [ns] (empty if none)."""
+    try:
+        return {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+    except OSError:
+        return {}
+
+
+def _discard_unflown(out: Path, created: bool, before: dict[str, int]) -> str:
     """A run interrupted before it flew leaves nothing: the directory kite-fly created goes, or
-    in a directory the user gave, what this run added to it (``before``: the names it held).
-    Anything flown (a summary, a bag with a message) stays. Returns what to tell the user."""
+    in a directory the user gave, what this run added to it (``before``: its entries then).
+    Anything flown (a summary this run wrote, a bag with a message) stays. Returns what to tell
+    the user."""
     import shutil
 
-    if (out / "summary.json").exists():
+    now = _entries(out)
+    if "summary.json" in now and now["summary.json"] != before.get("summary.json"):
         return f"{out} keeps what was flown (summary.json)"
-    if (out / "bag").exists() and _bag_has_messages(out / "bag"):
+    if "bag" not in before and (out / "bag").exists() and _bag_has_messages(out / "bag"):
         return f"{out} keeps what was flown (bag/; no summary)"
     if created:
         shutil.rmtree(out, ignore_errors=True)
         return f"nothing was flown; {out} removed"
-    for path in (out.iterdir() if out.is_dir() else ()):
-        if path.name not in before:
-            shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)
-    return f"nothing was flown; {out} is as it was"
+    for name in set(now) - set(before):
+        path = out / name
+        shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)
+    changed = sorted(n for n in set(now) & set(before) if now[n] != before[n])
+    return (f"nothing was flown; {out} is as it was" if not changed else
+            f"nothing was flown; what the run added to {out} removed ({', '.join(changed)} rewritten)")
 
 
 def _point_latest(out: Path) -> None:
@@ -452,7 +452,7 @@ def main(argv: list[str] | None = None) -> int:
         # Ctrl-C before a run started (imports, config): nothing was flown, so there is
         # nothing to keep — one line, not a traceback
         print("kite-fly: interrupted before the run started", file=sys.stderr)
-        return _interrupt_status(exc)
+        return stopsignals.exit_status(exc)
     finally:
         stopsignals.restore(previous)
 
@@ -484,7 +484,7 @@ def _main(argv: list[str] | None) -> int:
     else:
         from kite_sim.rundir import run_to_directory
     created = not out.exists()
-    before = set() if created or not out.is_dir() else {p.name for p in out.iterdir()}
+    before = {} if created else _entries(out)
     try:  # from the directory on: an interrupt before anything is flown leaves it as it was
         try:
             out.mkdir(parents=True, exist_ok=True)
@@ -502,13 +502,22 @@ def _main(argv: list[str] | None) -> int:
         with stopsignals.ignored():  # a second Ctrl-C must not cut the clean-up short
             what = _discard_unflown(out, created, before)
         print(f"\nkite-fly: interrupted; {what}", file=sys.stderr)
-        return _interrupt_status(exc)
+        return stopsignals.exit_status(exc)
     except OSError as exc:  # the run directory could not take the summary (a full disk, ...)
         if args.transport != "ros":
             raise
         print(f"kite-fly: error: cannot write the run directory {str(out)!r}: {exc.strerror or exc}",
               file=sys.stderr)
         return 1
+    try:
+        return _report(args, cfg, out, in_runs, summary)
+    except KeyboardInterrupt as exc:  # while the summary is printed: the run is complete on disk
+        print(f"\nkite-fly: interrupted; {out} holds the run", file=sys.stderr)
+        return stopsignals.exit_status(exc)
+
+
+def _report(args, cfg, out: Path, in_runs: bool, summary: dict) -> int:
+    """Print what a run gave (its summary, notes); the exit status."""
     if summary.get("status") == "interrupted":  # as the in-process run: 128 + the signal
         return _exit_status(summary)
     summary.pop("_loop", None)
