@@ -595,6 +595,27 @@ def test_a_hardware_controller_in_the_domain_stops_the_run(tmp_path):
             or f"another graph shares ROS_DOMAIN_ID {domain} (2 node(s) kite_controller)" in reason), reason
 
 
+def test_a_dead_nodes_log_is_summed_up_by_the_line_that_says_why():
+    """The status reason of a node that died quotes its log: the exception of a traceback and
+    where it was raised, else the last ERROR, else the last line, each without rclpy's
+    "[LEVEL] [stamp] [node]: " (it quoted the last five lines, timestamps and all)."""
+    from kite_sim.ros_fly import log_gist
+
+    traceback = ("[INFO] [1798074238.407035575] [kite_plant]: kite-plant ready\n"
+                 "Traceback (most recent call last):\n"
+                 '  File "/x/plant_node.py", line 10, in run\n    step()\n'
+                 '  File "/x/plant.py", line 99, in step\n    raise ValueError("bad")\n'
+                 "ValueError: bad\n")
+    assert log_gist(traceback) == 'ValueError: bad (File "/x/plant.py", line 99, in step)'
+    errors = ("[INFO] [1.5] [kite_controller]: up\n[ERROR] [2.5] [kite_controller]: no measurement set for 2 s\n"
+              "[INFO] [3.0] [kite_controller]: stopping\n")
+    assert log_gist(errors) == "no measurement set for 2 s"
+    assert log_gist("[INFO] [1.5] [kite_plant]: graph ready\n\n") == "graph ready"
+    assert log_gist("kite-controller: error: parameter rate = 0 is out of range\n") == \
+        "kite-controller: error: parameter rate = 0 is out of range"
+    assert log_gist("") == "" and len(log_gist("x" * 1000)) == 300
+
+
 def test_sigkill_to_the_plant_still_reports_how_far_the_run_got(tmp_path):
     """kite-plant killed mid-run writes no statistics: the summary says error, names the plant,
     and takes duration_s from the last truth sample in the bag instead of reporting 0."""
@@ -613,6 +634,7 @@ def test_sigkill_to_the_plant_still_reports_how_far_the_run_got(tmp_path):
     assert code == 1 and not graph_processes(str(out))
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "error" and "kite-plant exited with code -9 (killed by SIGKILL)" in summary["status_reason"]
+    assert summary["status_reason"].endswith("(see ros/plant.log)") and "[INFO]" not in summary["status_reason"]
     truth = [header_stamp_ns(m.data) for m in read_messages(out / "bag", [topics.absolute(topics.SIM_TRUTH)])]
     assert truth and summary["duration_s"] >= max(truth) * 1e-9 > 1.0
 

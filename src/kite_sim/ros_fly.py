@@ -25,6 +25,7 @@ import collections
 import functools
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -240,12 +241,15 @@ class _Graph:
     def exited(self) -> dict[str, int]:
         return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
 
-    def tail(self, name: str, lines: int = 5) -> str:
+    def tail(self, name: str) -> str:
+        """What node ``name``'s log says about its end (``log_gist``), and where the log is."""
         try:
-            text = self.logs[name].read_text(errors="replace").strip().splitlines()
+            text = self.logs[name].read_text(errors="replace")
         except OSError:
             return ""
-        return " | ".join(text[-lines:])
+        gist = log_gist(text)
+        where = f"ros/{self.logs[name].name}"
+        return f"{gist} (see {where})" if gist else f"see {where}"
 
     def stop(self, names, grace_s: float = STOP_GRACE_S) -> None:
         """SIGINT to each process group, wait up to ``grace_s``, then SIGKILL."""
@@ -265,6 +269,32 @@ class _Graph:
             _signal_group(p, signal.SIGKILL)  # anything left in the group (children of the node) goes too
             if stuck:
                 p.wait(timeout=5.0)
+
+
+_RCLPY_PREFIX = re.compile(r"^\[(DEBUG|INFO|WARN|ERROR|FATAL)\] \[\d+(\.\d+)?\] \[[^\]]*\]: ")
+_GIST_CHARS = 300
+
+
+def log_gist(text: str) -> str:
+    """The line of a node's log that says why it ended, without rclpy's "[LEVEL] [stamp]
+    [node]: " prefix, at most 300 characters: a traceback's exception line (and where it was
+    raised), else the last ERROR or FATAL line, else the last line ("" for an empty log)."""
+    lines = [line.rstrip() for line in text.splitlines() if line.strip()]
+    if not lines:
+        return ""
+    gist = None
+    if any(line.startswith("Traceback (most recent call last):") for line in lines):
+        start = max(i for i, line in enumerate(lines) if line.startswith("Traceback (most recent call last):"))
+        frames = [line.strip() for line in lines[start:] if line.strip().startswith("File ")]
+        error = next((line for line in reversed(lines[start + 1:]) if not line.startswith((" ", "\t"))), None)
+        if error is not None:
+            gist = error + (f" ({frames[-1]})" if frames else "")
+    if gist is None:
+        errors = [line for line in lines if _RCLPY_PREFIX.match(line) and _RCLPY_PREFIX.match(line).group(1)
+                  in ("ERROR", "FATAL")]
+        gist = errors[-1] if errors else lines[-1]
+    gist = _RCLPY_PREFIX.sub("", gist)
+    return gist if len(gist) <= _GIST_CHARS else gist[:_GIST_CHARS - 1] + "…"
 
 
 def _prctl():
