@@ -4,7 +4,7 @@ SIGTERM (a job scheduler's stop) and SIGHUP (the terminal closed) stop a run as 
 the bag closed, the summary written, exit status 128 + the signal. A SIGHUP that ``nohup``
 ignores stays ignored. After a real hang-up every write to the terminal fails (EIO), which
 would cost the summary: :func:`detach_from_terminal` points the standard streams that are a
-terminal at ``/dev/null`` first.
+hung-up terminal at ``/dev/null`` first.
 """
 
 from __future__ import annotations
