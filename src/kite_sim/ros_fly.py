@@ -221,12 +221,11 @@ class _Graph:
     def __init__(self, out: Path, params: Path, env: dict[str, str], open_loop: bool, viz: bool = False) -> None:
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
-        names = []
         where = placement()
-        for name, module, node_name in (*NODES, VIZ_NODE) if viz else NODES:
-            if open_loop and name == "controller":
-                continue
-            names.append(node_name)
+        nodes = [n for n in ((*NODES, VIZ_NODE) if viz else NODES) if not (open_loop and n[0] == "controller")]
+        #: the ROS node names of this graph's processes
+        self.node_names = frozenset(node_name for _, _, node_name in nodes)
+        for name, module, _ in nodes:
             log = out / "ros" / f"{name}.log"
             self.logs[name] = log
             with open(log, "wb") as fh:
@@ -235,8 +234,6 @@ class _Graph:
                     stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
                     preexec_fn=functools.partial(_die_with_parent, os.getpid()))
             _place(name, self.procs[name].pid, where)  # before the node has started its DDS threads
-        #: the ROS node names of this graph's processes
-        self.node_names = frozenset(names)
 
     def exited(self) -> dict[str, int]:
         return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
@@ -349,6 +346,10 @@ def _exit_text(code: int) -> str:
         except ValueError:
             pass
     return f"code {code}"
+
+
+#: what the domain checks' errors tell the user to do
+_OWN_DOMAIN = "give each run its own ROS_DOMAIN_ID (unset, kite-fly picks one)"
 
 
 class _DomainTaken(RuntimeError):
@@ -498,16 +499,12 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
 
     stop = {"signal": None}
 
-    def handler(signum, _frame):
-        if signum == signal.SIGHUP:
-            stopsignals.detach_from_terminal()  # writes to a hung-up terminal fail (EIO)
+    def noted(signum: int) -> None:
         stop["signal"] = signum
 
     old = {}
     try:  # the handlers are put back whatever happens (they are installed inside the try)
-        for s in (signal.SIGINT, *stopsignals.STOP_SIGNALS):
-            if stopsignals.wanted(s):
-                old[s] = signal.signal(s, handler)
+        stopsignals.install(noted, old, (signal.SIGINT, *stopsignals.STOP_SIGNALS))
         status, reason, operator = _fly(out, seeded, plant_config, params, env, open_loop, viz, domain, progress,
                                         stop)
         # a SIGINT / SIGTERM / SIGHUP from here on is noted (stop), not a cut-off summary of a flown run
@@ -530,7 +527,7 @@ def _fly(out: Path, seeded, plant_config, params: Path, env: dict[str, str], ope
         foreign = operator.other_graph_before_start(DOMAIN_CHECK_S, viz, until=lambda: stop["signal"] is not None)
         if foreign:  # another graph flies in this domain: its nodes would answer ours (a stalled run)
             raise _DomainTaken(f"another graph flies in ROS_DOMAIN_ID {domain} ({foreign} before this run's "
-                               "graph started): give each run its own ROS_DOMAIN_ID (unset, kite-fly picks one)")
+                               f"graph started): {_OWN_DOMAIN}")
         if stop["signal"] is not None:  # during the check: nothing flown, no node started, no summary
             raise stopsignals.Stopped(stop["signal"])
         graph = _Graph(out, params, env, open_loop, viz)
@@ -560,9 +557,8 @@ def _fly(out: Path, seeded, plant_config, params: Path, env: dict[str, str], ope
                 break
             foreign = operator.other_graph(graph.node_names)  # ~15 µs: every round, so a short overlap is seen
             if foreign:  # only this graph's kite-plant publishes /clock: the runs would mix
-                status, reason = "error", (
-                    f"another graph shares ROS_DOMAIN_ID {domain} ({foreign}): the runs would mix each other's "
-                    "messages; give each run its own ROS_DOMAIN_ID (unset, kite-fly picks one)")
+                status, reason = "error", (f"another graph shares ROS_DOMAIN_ID {domain} ({foreign}): the runs "
+                                           f"would mix each other's messages; {_OWN_DOMAIN}")
                 break
             if not operator.sent and time.monotonic() - start > START_TIMEOUT_S:
                 status, reason = "error", f"the graph did not come up within {START_TIMEOUT_S:g} s"

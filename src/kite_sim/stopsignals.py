@@ -56,6 +56,21 @@ def detach_from_terminal() -> None:
         os.close(devnull)
 
 
+def install(on_stop, previous: dict[int, object], signals=STOP_SIGNALS) -> None:
+    """Make ``on_stop(signum)`` the handler of each of ``signals`` that is ``wanted``, after
+    :func:`detach_from_terminal` for SIGHUP. ``previous`` gets each replaced handler as it goes,
+    so a caller that installs inside a ``try`` restores exactly what was installed
+    (:func:`restore`), whenever a signal cuts the installing short."""
+    def handler(signum, _frame):
+        if signum == signal.SIGHUP:
+            detach_from_terminal()  # writes to a hung-up terminal fail (EIO)
+        on_stop(signum)
+
+    for sig in signals:
+        if wanted(sig):
+            previous[sig] = signal.signal(sig, handler)
+
+
 def restore(previous: dict[int, object]) -> None:
     """Put back the handlers ``signal.signal`` returned (None, a handler not set from Python:
     the default)."""

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-import signal
 import sys
 import time
 from pathlib import Path
@@ -374,9 +373,7 @@ def result_notes(summary: dict, cfg) -> list[str]:
     return notes
 
 
-def _terminated(signum, frame):  # as Ctrl-C: the bag closed, the summary written
-    if signum == signal.SIGHUP:
-        stopsignals.detach_from_terminal()  # writes to a hung-up terminal fail (EIO)
+def _terminated(signum: int):  # as Ctrl-C: the bag closed, the summary written
     raise stopsignals.Stopped(signum)
 
 
@@ -444,9 +441,7 @@ def _point_latest(out: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     previous = {}
     try:
-        for sig in stopsignals.STOP_SIGNALS:  # inside the try: whatever was installed is put back
-            if stopsignals.wanted(sig):
-                previous[sig] = signal.signal(sig, _terminated)
+        stopsignals.install(_terminated, previous)  # inside the try: whatever was installed is put back
         return _main(argv)
     except KeyboardInterrupt as exc:
         # Ctrl-C before a run started (imports, config): nothing was flown, so there is
