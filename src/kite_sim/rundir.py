@@ -41,11 +41,14 @@ def run_to_directory(
     out = Path(out_dir) if out_dir is not None else None
     wall0 = time.perf_counter()
 
-    def finish() -> dict[str, Any]:
+    def close() -> None:
         if bar is not None:
             bar.close()
         if bag is not None:
             bag.close()
+
+    def finish() -> dict[str, Any]:
+        close()
         wall = time.perf_counter() - wall0
         result = loop.summary()
         result["wall_s"] = wall
@@ -84,21 +87,17 @@ def run_to_directory(
         if out is not None:
             write_summary(out, summary)  # first: a Ctrl-C while the plots are drawn keeps the flight
         stage = "flown"
-        if out is not None:
-            if plots:
-                # the configured curves: the start's, and those a plan or a move put it at
-                curve = ([c.sample(1000) for _, c in loop._configured_curves()]
-                         if loop.controller is not None else None)
-                settle = loop.settle_ns * 1e-9 if loop.settle_ns is not None else None
-                summary["plots"] = write_plots(loop.record, curve, settle, out)
-                write_summary(out, summary)
+        if out is not None and plots:
+            # the configured curves: the start's, and those a plan or a move put it at
+            curve = [c.sample(1000) for _, c in loop._configured_curves()] if loop.controller is not None else None
+            settle = loop.settle_ns * 1e-9 if loop.settle_ns is not None else None
+            summary["plots"] = write_plots(loop.record, curve, settle, out)
+            write_summary(out, summary)
     except BaseException as exc:  # Ctrl-C or a bug: close the bag, say what was flown, re-raise
         try:
             if stage == "building":  # nothing flown: close the bar; the bag (its static topics only) goes
-                if bar is not None:
-                    bar.close()
+                close()
                 if bag is not None:
-                    bag.close()
                     import shutil
 
                     shutil.rmtree(out / "bag", ignore_errors=True)
