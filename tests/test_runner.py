@@ -116,18 +116,34 @@ def test_same_seed_gives_the_same_bag_byte_for_byte(tmp_path, viz):
     assert (tmp_path / "a" / "bag" / "metadata.yaml").read_text() == (tmp_path / "b" / "bag" / "metadata.yaml").read_text()
 
 
-def _interrupt_on_third_chunk(monkeypatch) -> None:
-    """Ctrl-C as the run's third chunk starts."""
+def _on_third_chunk(monkeypatch, act) -> dict[str, int]:
+    """``act()`` as the run's third chunk starts; returns the count of chunks started."""
     calls = {"n": 0}
     real = ClosedLoop.advance_to
 
-    def interrupt_later(self, target_ns):
+    def act_later(self, target_ns):
         calls["n"] += 1
         if calls["n"] == 3:
-            raise KeyboardInterrupt
+            act()
         return real(self, target_ns)
 
-    monkeypatch.setattr(ClosedLoop, "advance_to", interrupt_later)
+    monkeypatch.setattr(ClosedLoop, "advance_to", act_later)
+    return calls
+
+
+def _interrupt_on_third_chunk(monkeypatch) -> None:
+    """Ctrl-C as the run's third chunk starts."""
+    def interrupt():
+        raise KeyboardInterrupt
+
+    _on_third_chunk(monkeypatch, interrupt)
+
+
+def _signal_on_third_chunk(monkeypatch, sig: int) -> dict[str, int]:
+    """``sig`` to this process as the run's third chunk starts."""
+    import os
+
+    return _on_third_chunk(monkeypatch, lambda: os.kill(os.getpid(), sig))
 
 
 def test_interrupted_run_leaves_a_summary_saying_so_and_a_closed_bag(tmp_path, monkeypatch):
@@ -386,24 +402,13 @@ def test_cli_sigterm_in_process_stops_as_ctrl_c_does_with_status_143(tmp_path, c
     closed): the run stops at once, the bag is closed and summary.json says interrupted by the
     signal; exit status 128 + the signal (143, 129); the process's own handler is back
     afterwards."""
-    import os
     import signal
 
     import kite_sim.cli.fly as fly
-
-    sig = signal.Signals[signame]
     from kite_msgs_py.bag import is_complete
 
-    calls = {"n": 0}
-    real = ClosedLoop.advance_to
-
-    def terminate_later(self, target_ns):
-        calls["n"] += 1
-        if calls["n"] == 3:
-            os.kill(os.getpid(), sig)
-        return real(self, target_ns)
-
-    monkeypatch.setattr(ClosedLoop, "advance_to", terminate_later)
+    sig = signal.Signals[signame]
+    _signal_on_third_chunk(monkeypatch, sig)
     before = signal.signal(sig, signal.SIG_DFL)  # pytest's own, if any, is restored below
     try:
         out = tmp_path / "run"
@@ -419,21 +424,11 @@ def test_cli_sigterm_in_process_stops_as_ctrl_c_does_with_status_143(tmp_path, c
 
 def test_cli_under_nohup_a_sighup_does_not_stop_the_run(tmp_path, monkeypatch):
     """nohup ignores SIGHUP so that a run outlives its terminal: kite-fly keeps it ignored."""
-    import os
     import signal
 
     import kite_sim.cli.fly as fly
 
-    calls = {"n": 0}
-    real = ClosedLoop.advance_to
-
-    def hang_up_later(self, target_ns):
-        calls["n"] += 1
-        if calls["n"] == 3:
-            os.kill(os.getpid(), signal.SIGHUP)
-        return real(self, target_ns)
-
-    monkeypatch.setattr(ClosedLoop, "advance_to", hang_up_later)
+    calls = _signal_on_third_chunk(monkeypatch, signal.SIGHUP)
     before = signal.signal(signal.SIGHUP, signal.SIG_IGN)
     try:
         out = tmp_path / "run"
