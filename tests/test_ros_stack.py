@@ -584,6 +584,34 @@ def test_a_signal_during_the_domain_check_starts_no_node(tmp_path, monkeypatch, 
     assert not out.exists() and signal.getsignal(signal.SIGINT) is before
 
 
+def test_a_signal_while_the_graph_starts_leaves_the_directory_as_it_was(tmp_path, monkeypatch, capsys):
+    """Ctrl-C after the nodes were started but before the plant had its start signal: nothing
+    was flown, so the graph is stopped and what the run added goes (it had kept a summary
+    ``interrupted`` and a bag of static topics, which refused the next try with the same --out).
+    In a directory the user gave, what was there stays."""
+    import kite_sim.cli.fly as fly
+    from kite_sim import ros_fly
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(next_domain()))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv(ros_fly.FASTDDS_PROFILE_ENV, str(ros_fly.FASTDDS_PROFILE))
+    started = []
+
+    def interrupted_start(self):  # the graph is up as far as the recorder: stop instead of starting it
+        if self.recorder_ready and not started:
+            started.append(True)
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(ros_fly._Operator, "maybe_send", interrupted_start)
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine\n")
+    assert fly.main(["--no-plots", "--duration", "5", "--out", str(out)]) == 130
+    assert started
+    assert capsys.readouterr().err.strip().endswith(f"kite-fly: interrupted; nothing was flown; {out} is as it was")
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+
+
 def test_a_hardware_controller_in_the_domain_stops_the_run(tmp_path):
     """A kite_controller of another stack (Fast DDS defaults: it announces itself every 3 s, so
     the check before the start may miss it) would answer this run's sensors: the run stops with

@@ -15,7 +15,8 @@ directory is the in-process one — ``summary.json`` (built from the bag by
 parameters file, one log per node and the plant's statistics.
 
 SIGINT, SIGTERM or SIGHUP to ``kite-fly`` stops every node the same way (bag closed, summary with
-status ``interrupted``). No process outlives :func:`run_ros`: each runs in its own process
+status ``interrupted``); stopped before the plant's start signal went out, nothing was flown:
+no summary, and :class:`~kite_sim.stopsignals.Stopped` is raised. No process outlives :func:`run_ros`: each runs in its own process
 group, which is killed if it does not stop within its grace period.
 """
 
@@ -507,6 +508,14 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
         stopsignals.install(noted, old, (signal.SIGINT, *stopsignals.STOP_SIGNALS))
         status, reason, operator = _fly(out, seeded, plant_config, params, env, open_loop, viz, domain, progress,
                                         stop)
+        if status == "interrupted" and not (operator is not None and operator.sent):
+            # stopped while the graph started: the plant never had its start signal, so nothing was
+            # flown (as the in-process run before its loop); the bag holds the static topics only.
+            # kite-fly removes what the run added, so the same --out can be tried again
+            import shutil
+
+            shutil.rmtree(out / "bag", ignore_errors=True)
+            raise stopsignals.Stopped(stop["signal"])
         # a SIGINT / SIGTERM / SIGHUP from here on is noted (stop), not a cut-off summary of a flown run
         return _finish(out, seeded, status, reason, stats_path, operator, domain, plots, wall0)
     finally:
