@@ -27,6 +27,15 @@
   0.1-1.2 s after its own participant existed, and a 0.5-s check missed one in CI; now
   0.0-0.5 s. Five participants announcing five times a second are ~25 small packets a second
   on the loopback.
+
+  heartbeatPeriod 0.1 s (eighteenth session; Fast DDS's default is 3 s): a reader
+  acknowledges what it has received when the writer's heartbeat asks it to, so a writer
+  waiting for its samples to be acknowledged (kite-plant before it exits, publishers'
+  wait_for_all_acked) waited for the next periodic heartbeat. kite-plant gives its last
+  messages 1 s in all and ran out of it in every run (sim/state was never acknowledged in
+  time): each ROS run ended 1 s later than it needed to. Now 0.04-0.1 s. A writer sends
+  periodic heartbeats only while it has samples not yet acknowledged, so once they are in it
+  is silent again.
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
@@ -51,6 +60,10 @@
     </participant>
     <data_writer profile_name="kitetrack_writer" is_default_profile="true">
       <times>
+        <heartbeatPeriod>
+          <sec>0</sec>
+          <nanosec>100000000</nanosec>
+        </heartbeatPeriod>
         <nackSupressionDuration>
           <sec>0</sec>
           <nanosec>20000000</nanosec>

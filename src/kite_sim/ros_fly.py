@@ -360,7 +360,9 @@ class _DomainTaken(RuntimeError):
 class _Operator:
     """kite-fly's own node: publishes the operator's commands and watches /diagnostics."""
 
-    def __init__(self, power_setting: float, reel_speed: float) -> None:
+    def __init__(self, power_setting: float = 0.0, reel_speed: float = 0.0) -> None:
+        """``power_setting`` [rad] and ``reel_speed`` [m/s]: the start signal's values (``values``,
+        settable until it is sent)."""
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
@@ -372,6 +374,8 @@ class _Operator:
         self.context = rclpy.Context()
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("kite_fly", context=self.context)
+        self.created = time.monotonic()  # its discovery of the domain starts here
+        self._closed = False
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._pub_power = self.node.create_publisher(Float64, topics.POWER_SETTING,
@@ -407,9 +411,10 @@ class _Operator:
         return ", ".join(found)
 
     def other_graph_before_start(self, wait_s: float, viz: bool = False, until=lambda: False) -> str:
-        """``other_graph()`` as seen within ``wait_s`` of this node's discovery, before this
-        run's graph exists; returns as soon as something is seen, or ``until()`` is true."""
-        deadline = time.monotonic() + wait_s
+        """``other_graph()`` as seen within ``wait_s`` of this node's creation (its discovery
+        of the domain), before this run's graph exists; returns as soon as something is seen,
+        or ``until()`` is true."""
+        deadline = self.created + wait_s
         while True:
             found = self.other_graph(viz=viz)
             if found or until() or time.monotonic() >= deadline:
@@ -460,8 +465,12 @@ class _Operator:
         self.last_progress = time.monotonic()
 
     def close(self) -> None:
+        """Shut the node and its context down (once; a second call does nothing)."""
         import rclpy
 
+        if self._closed:
+            return
+        self._closed = True
         try:
             self.executor.shutdown(timeout_sec=1.0)
             self.node.destroy_node()
@@ -484,11 +493,6 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
     from kite_msgs_py.shm import remove_stale_fastdds_shm
 
     remove_stale_fastdds_shm()  # dead ports of SIGKILLed ROS processes would swallow messages
-    # the exact configuration the in-process loop would fly: seeds derived, start on the reference
-    loop = ClosedLoop(cfg)
-    seeded, plant_config = loop.config, loop.plant.config
-    params = write_params(out / "ros" / "params.yaml", seeded, plant_config, out, realtime, viz)
-    _write_yaml(out / "config.yaml", seeded.to_dict())  # first: what was asked for, whatever follows
     domain = pick_domain_id()
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -496,43 +500,53 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
                                                                          "FASTDDS_DEFAULT_PROFILES_FILE")):
         os.environ[FASTDDS_PROFILE_ENV] = str(FASTDDS_PROFILE)
     env = dict(os.environ)
-    open_loop = seeded.settings.controller == "none"
+    # kite-fly's own node first: discovery runs in the middleware's threads, so the check for
+    # another graph in the domain (DOMAIN_CHECK_S from the node's creation) runs while the loop
+    # is built below (0.6-1.4 s) instead of after it
+    operator = _Operator()
+    try:
+        # the exact configuration the in-process loop would fly: seeds derived, start on the reference
+        loop = ClosedLoop(cfg)
+        seeded, plant_config = loop.config, loop.plant.config
+        params = write_params(out / "ros" / "params.yaml", seeded, plant_config, out, realtime, viz)
+        _write_yaml(out / "config.yaml", seeded.to_dict())  # first: what was asked for, whatever follows
+        operator.values = (plant_config.kite.power_setting, seeded.settings.reel_speed)
+        open_loop = seeded.settings.controller == "none"
 
-    stop = {"signal": None}
+        stop = {"signal": None}
 
-    def noted(signum: int) -> None:
-        stop["signal"] = signum
+        def noted(signum: int) -> None:
+            stop["signal"] = signum
 
-    old = {}
-    try:  # the handlers are put back whatever happens (they are installed inside the try)
-        stopsignals.install(noted, old, (signal.SIGINT, *stopsignals.STOP_SIGNALS))
-        status, reason, operator = _fly(out, seeded, plant_config, params, env, open_loop, viz, domain, progress,
-                                        stop)
-        if status == "interrupted" and not (operator is not None and operator.sent):
-            # stopped while the graph started: the plant never had its start signal, so nothing was
-            # flown (as the in-process run before its loop); the bag holds the static topics only.
-            # kite-fly removes what the run added, so the same --out can be tried again
-            import shutil
+        old = {}
+        try:  # the handlers are put back whatever happens (they are installed inside the try)
+            stopsignals.install(noted, old, (signal.SIGINT, *stopsignals.STOP_SIGNALS))
+            status, reason = _fly(operator, out, seeded, params, env, open_loop, viz, domain, progress, stop)
+            if status == "interrupted" and not operator.sent:
+                # stopped while the graph started: the plant never had its start signal, so nothing
+                # was flown (as the in-process run before its loop); the bag holds the static topics
+                # only. kite-fly removes what the run added, so the same --out can be tried again
+                import shutil
 
-            shutil.rmtree(out / "bag", ignore_errors=True)
-            raise stopsignals.Stopped(stop["signal"])
-        # a SIGINT / SIGTERM / SIGHUP from here on is noted (stop), not a cut-off summary of a flown run
-        return _finish(out, seeded, status, reason, stats_path, operator, domain, plots, wall0)
+                shutil.rmtree(out / "bag", ignore_errors=True)
+                raise stopsignals.Stopped(stop["signal"])
+            # a SIGINT / SIGTERM / SIGHUP from here on is noted (stop), not a cut-off summary of a flown run
+            return _finish(out, seeded, status, reason, stats_path, operator, domain, plots, wall0)
+        finally:
+            stopsignals.restore(old)
     finally:
-        stopsignals.restore(old)
+        operator.close()  # (_fly closed it after the flight; a second close does nothing)
 
 
-def _fly(out: Path, seeded, plant_config, params: Path, env: dict[str, str], open_loop: bool, viz: bool,
-         domain: int, progress: bool, stop: dict) -> tuple[str, str, _Operator | None]:
+def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, str], open_loop: bool, viz: bool,
+         domain: int, progress: bool, stop: dict) -> tuple[str, str]:
     """Start the graph, fly until the plant ends the run (or a node dies, another graph
-    appears, a signal comes: ``stop``), stop the graph; returns the status, its reason and
-    kite-fly's own node (closed; what it saw of the diagnostics)."""
+    appears, a signal comes: ``stop``), stop the graph; returns the status and its reason.
+    ``operator``: kite-fly's own node, closed on return (what it saw of the diagnostics stays)."""
     graph = None
-    operator = None
     status, reason = "error", ""
     bar = None
     try:
-        operator = _Operator(plant_config.kite.power_setting, seeded.settings.reel_speed)
         foreign = operator.other_graph_before_start(DOMAIN_CHECK_S, viz, until=lambda: stop["signal"] is not None)
         if foreign:  # another graph flies in this domain: its nodes would answer ours (a stalled run)
             raise _DomainTaken(f"another graph flies in ROS_DOMAIN_ID {domain} ({foreign} before this run's "
@@ -587,9 +601,8 @@ def _fly(out: Path, seeded, plant_config, params: Path, env: dict[str, str], ope
             graph.stop(["sensors", "controller"])
             graph.stop([VIZ_NODE[0]])  # it shows what has arrived before it exits, then the recorder drains
             graph.stop(["recorder"])
-        if operator is not None:
-            operator.close()
-    return status, reason, operator
+        operator.close()
+    return status, reason
 
 
 def _finish(out: Path, seeded, status: str, reason: str, stats_path: Path, operator, domain: int, plots: bool,
