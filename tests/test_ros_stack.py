@@ -168,6 +168,9 @@ def test_ros_graph_flies_exactly_like_the_inprocess_loop(tmp_path):
     for name in ("trajectory.png", "steering.png"):
         assert not (tmp_path / "ros" / name).exists()  # --no-plots
     assert (tmp_path / "ros" / "config.yaml").exists() and is_complete(tmp_path / "ros" / "bag")
+    # every subscriber acknowledged the plant's last messages before it exited (with Fast DDS's
+    # default 3-s heartbeat none was asked to in time: each run waited out the plant's second)
+    assert "last messages acknowledged by every subscriber in" in (tmp_path / "ros" / "ros" / "plant.log").read_text()
 
 
 def test_latencies_shift_release_and_command_by_exactly_their_values(tmp_path):

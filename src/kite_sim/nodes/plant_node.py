@@ -905,14 +905,25 @@ class PlantNode:
         # (a dead subscriber stays matched, and acks nothing, until its lease ends)
         from rclpy.duration import Duration
 
-        end_ns = monotonic_ns() + 1_000_000_000
+        begin_ns = monotonic_ns()
+        end_ns = begin_ns + 1_000_000_000
+        unacked = []
         for pub in (self._pub_state, self._pub_clock, self._pub_truth, self._pub_tether):
             if pub is None:  # no sim/tether asked for
                 continue
             try:
-                pub.wait_for_all_acked(Duration(nanoseconds=max(0, end_ns - monotonic_ns())))
+                if not pub.wait_for_all_acked(Duration(nanoseconds=max(0, end_ns - monotonic_ns()))):
+                    unacked.append(pub.topic_name)
             except Exception:  # noqa: BLE001
-                pass
+                unacked.append(pub.topic_name)
+        waited = (monotonic_ns() - begin_ns) * 1e-9
+        try:
+            self.node.get_logger().info(f"last messages acknowledged by every subscriber in {waited:.3f} s"
+                                        if not unacked else
+                                        f"last messages on {', '.join(unacked)} not acknowledged by every "
+                                        f"subscriber within {waited:.3f} s (a subscriber gone?)")
+        except Exception:  # noqa: BLE001 - shutting down
+            pass
         return self.exit_code
 
 
