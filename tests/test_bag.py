@@ -315,3 +315,18 @@ def test_check_bag_refuses_what_is_not_a_bag(tmp_path):
     with pytest.raises(ValueError, match="not an MCAP file"):
         check_bag(tmp_path / "fake.mcap")
     assert not is_complete(tmp_path / "empty")  # nothing to be complete
+
+
+@pytest.mark.parametrize("damage", ["", "rosbag2_bagfile_information: [\n", "version: 9\n",
+                                    "rosbag2_bagfile_information:\n  version: 9\n"])
+def test_a_damaged_metadata_yaml_does_not_hide_the_data(full_bag, tmp_path, damage):
+    """metadata.yaml empty, cut off, or without the file list: the messages are read from the
+    bag's .mcap files all the same (kite-analyze and kite-viz --bag had ended with a TypeError,
+    a ParserError or a KeyError traceback, a QA pass)."""
+    path = full_bag[0]
+    copy = tmp_path / "bag"
+    shutil.copytree(path, copy)
+    (copy / "metadata.yaml").write_text(damage)
+    assert bag.mcap_files(copy) == [copy / p.name for p in bag.mcap_files(path)]
+    assert [(m.topic, m.log_time_ns, m.data) for m in bag.read_messages(copy)] == \
+        [(m.topic, m.log_time_ns, m.data) for m in bag.read_messages(path)]

@@ -163,3 +163,152 @@ def test_a_params_file_that_cannot_be_read_is_refused_in_one_line(tmp_path, caps
     err = [x for x in capsys.readouterr().err.strip().splitlines() if not x.startswith("[ERROR]")]
     assert err == [f"kite-plant: error: failed to initialize rcl: Couldn't parse params file: '--params-file "
                    f"{tmp_path / 'missing.yaml'}'. Error: Error opening YAML file (ROS arguments)"]
+
+
+class _Replay:
+    """A :class:`~kite_sim.replay.Replayer` built in this process (its own ROS domain), to see
+    what it would publish without running it."""
+
+    def __init__(self, *argv: str) -> None:
+        import rclpy
+
+        from kite_sim.nodes import ShutdownFlag
+        from kite_sim.replay import Replayer, make_parser
+
+        self.ctx_ok = False
+        rclpy.init(domain_id=next_domain())
+        self.ctx_ok = True
+        self.replayer = None
+        try:
+            self.replayer = Replayer(ShutdownFlag(), make_parser().parse_args(list(argv)))
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        import rclpy
+
+        if self.replayer is not None:
+            self.replayer.node.destroy_node()
+        if self.ctx_ok:
+            rclpy.try_shutdown()
+            self.ctx_ok = False
+
+
+def _replayer(*argv: str):
+    """(messages, published topics) a replay of ``argv`` would send; StartupError as raised."""
+    r = _Replay(*argv)
+    try:
+        return r.replayer.messages, set(r.replayer._pubs)
+    finally:
+        r.close()
+
+
+def _with_foreign_topic(src: Path, out: Path) -> int:
+    """``src``'s bag again at ``out`` (one MCAP file) plus /driver/status, a driver's own type
+    that is not installed here, beside every position; returns how many of those it holds."""
+    from mcap.writer import Writer
+
+    out.mkdir()
+    n = 0
+    with open(out / f"{out.name}_0.mcap", "wb") as fh:
+        w = Writer(fh)
+        w.start(profile="ros2", library="test")
+        schema = w.register_schema("my_driver_msgs/msg/Status", "ros2msg", b"float64 x")
+        foreign = w.register_channel("/driver/status", "cdr", schema)
+        channels = {}
+        for m in read_messages(src):
+            if m.topic not in channels:
+                s = w.register_schema(m.msgtype, "ros2msg", b"")
+                channels[m.topic] = w.register_channel(m.topic, "cdr", s)
+            w.add_message(channels[m.topic], m.log_time_ns, m.data, m.publish_time_ns)
+            if m.topic == topics.absolute(topics.POSITION):
+                w.add_message(foreign, m.log_time_ns, b"\x00\x01\x00\x00" + bytes(8), m.publish_time_ns)
+                n += 1
+        w.finish()
+    return n
+
+
+def test_a_topic_whose_type_is_not_installed_is_left_out_or_refused_when_asked_for(tmp_path):
+    """A hardware bag holds a driver's own message type: the replay leaves that topic out (it
+    had ended with a ModuleNotFoundError traceback, a QA pass), and refuses in one line when
+    --topics names it."""
+    from kite_sim.nodes import StartupError
+
+    run = _recorded_run(tmp_path, duration="3")
+    bag = tmp_path / "foreign"
+    added = _with_foreign_topic(run / "bag", bag)
+    recorded = list(read_messages(run / "bag"))
+    messages, published = _replayer(str(bag), "--rate", "0")
+    assert added == sum(m.topic == topics.absolute(topics.POSITION) for m in recorded) > 0
+    assert len(messages) == len([m for m in recorded if m.topic != topics.CLOCK])
+    assert published == {m.topic for m in recorded} - {topics.CLOCK}
+    with pytest.raises(StartupError, match=r"^--topics: cannot replay /driver/status \(my_driver_msgs/msg/Status\): "
+                                           r"the message type is not installed here$"):
+        _replayer(str(bag), "--topics", "/driver/status", topics.POSITION)
+
+
+def test_a_bag_of_several_kites_replays_the_one_chosen(tmp_path):
+    """Two kites under /kite1 and /kite2 would both come out on the replay node's topics: the
+    replay asks for --namespace in one line (as kite-analyze), and replays the chosen kite's
+    topics and the shared /diagnostics."""
+    from kite_msgs_py import bag as bagmod
+    from kite_sim.nodes import StartupError
+
+    run = _recorded_run(tmp_path, duration="3")
+    recorded = [m for m in read_messages(run / "bag") if m.topic != topics.CLOCK]
+    two = tmp_path / "two"
+    with bagmod.BagWriter(two, flush_interval_s=None) as w:
+        for m in recorded:
+            for ns in ("/kite1", "/kite2"):
+                if m.topic != topics.DIAGNOSTICS or ns == "/kite1":
+                    topic = m.topic if m.topic == topics.DIAGNOSTICS else ns + m.topic
+                    w.write(topic, m.data, m.log_time_ns, m.publish_time_ns, msgtype=m.msgtype)
+    with pytest.raises(StartupError, match=r"^the bag holds several kites \(/kite1, /kite2\); choose one with "
+                                           r"--namespace$"):
+        _replayer(str(two), "--rate", "0")
+    messages, published = _replayer(str(two), "--rate", "0", "--namespace", "kite2")
+    assert len(messages) == len(recorded)
+    assert published == {m.topic if m.topic == topics.DIAGNOSTICS else "/kite2" + m.topic for m in recorded}
+
+
+def test_start_replays_the_latched_reference_path_first(tmp_path):
+    """The reference path is published once, at the start, and latched: --start 1 still sends
+    it, first, at the first replayed log time (it was dropped with the first second, and a
+    viewer never had its figure eight)."""
+    run = _recorded_run(tmp_path, duration="3")
+    path = topics.absolute(topics.REFERENCE_PATH)
+    recorded = [m for m in read_messages(run / "bag") if m.topic != topics.CLOCK]
+    assert [m.log_time_ns for m in recorded if m.topic == path] == [recorded[0].log_time_ns]
+    messages, _ = _replayer(str(run), "--rate", "0", "--start", "1")
+    later = [m for m in recorded if m.log_time_ns >= recorded[0].log_time_ns + 1_000_000_000]
+    assert messages[0].topic == path and messages[0].log_time_ns == later[0].log_time_ns
+    assert messages[0].data == next(m.data for m in recorded if m.topic == path)
+    assert messages[1:] == later
+    only, _ = _replayer(str(run), "--rate", "0", "--start", "1", "--topics", topics.REFERENCE_PATH)
+    assert [m.topic for m in only] == [path]
+
+
+@pytest.mark.parametrize("sig, waiting", [(2, False), (15, True)])
+def test_a_stopped_replay_says_how_far_it_got_and_exits_with_the_signal(tmp_path, sig, waiting):
+    """SIGINT or SIGTERM ends a replay with 128 + the signal and a line saying how many of its
+    messages went out; it had exited 0 (as a finished replay), or, while it waited for
+    subscribers, said they had not come within the timeout."""
+    run = _recorded_run(tmp_path, duration="3")
+    log = tmp_path / "replay.log"
+    opts = ["--wait-subscribers", "1"] if waiting else ["--rate", "0.2"]
+    proc = spawn([sys.executable, "-m", "kite_sim.replay", str(run), *opts], ros_env(next_domain()), log)
+    try:
+        deadline = time.monotonic() + 60.0
+        while not (log.exists() and "replaying" in log.read_text()) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(0.5)
+        code = stop(proc, sig)
+    finally:
+        stop(proc)
+    total = len([m for m in read_messages(run / "bag") if m.topic != topics.CLOCK])
+    text = log.read_text()
+    assert code == 128 + sig, text
+    lines = [line for line in text.splitlines() if "interrupted after" in line]
+    assert len(lines) == 1 and lines[0].endswith(f" of {total} messages"), text
+    assert ("interrupted after 0 of" in lines[0]) == waiting and "within" not in text

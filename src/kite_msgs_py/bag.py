@@ -524,14 +524,21 @@ class RawMessage:
 
 
 def mcap_files(path: str | os.PathLike) -> list[Path]:
-    """The MCAP file(s) of a bag directory (or ``[path]`` for a file), in split order."""
+    """The MCAP file(s) of a bag directory (or ``[path]`` for a file), in split order: as
+    ``metadata.yaml`` lists them, or, without one that can be read, the directory's
+    ``*.mcap`` files by name."""
     p = Path(path)
     if p.is_file():
         return [p]
     meta = p / "metadata.yaml"
     if meta.is_file():
-        info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
-        return [p / Path(f).name for f in info["relative_file_paths"]]
+        try:
+            info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+            files = [p / Path(f).name for f in info["relative_file_paths"]]
+        except (OSError, UnicodeDecodeError, yaml.YAMLError, TypeError, KeyError):
+            files = []  # a damaged metadata.yaml (empty, cut off, edited): the data is in the .mcap files
+        if files:
+            return files
     return sorted(p.glob("*.mcap"), key=lambda f: (len(f.name), f.name))
 
 

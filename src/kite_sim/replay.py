@@ -16,12 +16,17 @@ moves them); the bag's own names are taken to be under the root namespace.
 Options: ``--rate R`` (speed-up; 0 = as fast as possible), ``--topics`` (names or the
 groups measurement, commands, telemetry, all; default every recorded topic), ``--no-clock``,
 ``--wait-subscribers N`` (wait until every replayed topic has N matched subscribers),
-``--start``/``--end`` (seconds of log time). Exit status 0 after the last message.
+``--start``/``--end`` (seconds of log time; a latched topic's last message before ``--start``,
+the reference path, is replayed first), ``--namespace`` (the kite of a bag of several; the
+others' contract topics are left out). Topics whose message type is not installed (a
+driver's own) are left out with a warning, or refused when ``--topics`` names them. Exit
+status 0 after the last message, 128 + the signal when SIGINT or SIGTERM stopped it.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -63,8 +68,26 @@ def load_messages(path: str | Path, wanted: tuple[str, ...] | None = None, start
         t0 = msgs[0].log_time_ns
         lo = t0 + round((start_s or 0.0) * 1e9)
         hi = t0 + round(end_s * 1e9) if end_s is not None else None
-        msgs = [m for m in msgs if m.log_time_ns >= lo and (hi is None or m.log_time_ns <= hi)]
+        kept = [m for m in msgs if m.log_time_ns >= lo and (hi is None or m.log_time_ns <= hi)]
+        # a latched topic (the reference path: published once, at the start) is state, not an
+        # event: its last message before --start still holds at the start, so it is replayed first
+        latched = {}
+        for m in msgs:
+            if m.log_time_ns < lo and _latched(m.topic):
+                latched[m.topic] = m
+        if latched:
+            first = kept[0].log_time_ns if kept else lo
+            kept = [dataclasses.replace(m, log_time_ns=first) for m in latched.values()] + kept
+        msgs = kept
     return msgs
+
+
+def _latched(topic: str) -> bool:
+    """Whether ``topic`` (absolute, under any namespace) is transient local in the contract."""
+    try:
+        return qos.qos_spec(topics.split_namespace(topic)[1]).durability == "transient_local"
+    except KeyError:  # not a contract topic
+        return False
 
 
 class Replayer:
@@ -92,63 +115,121 @@ class Replayer:
             if unknown:
                 raise StartupError(f"--topics: {', '.join(repr(t) for t in unknown)} not in {args.bag} (groups: "
                                    f"{', '.join(TOPIC_GROUPS)}; recorded: {', '.join(sorted(recorded))})")
+        self.messages = self._one_kite(self.messages, args.namespace)
         if not self.messages:
             raise StartupError(f"no messages to replay in {args.bag}")
-        self.node = Node("kite_replay")
-        self._pubs = {}
+        types, untyped = {}, {}
         for m in self.messages:
-            if m.topic in self._pubs:
-                continue
+            if m.topic not in types and m.topic not in untyped:
+                try:
+                    types[m.topic] = _import_type(m.msgtype)
+                except (ImportError, AttributeError, ValueError):  # a driver's own type, not installed here
+                    untyped[m.topic] = m.msgtype
+        asked = [t for t in untyped if t in (wanted or ()) or topics.split_namespace(t)[1] in (wanted or ())]
+        if asked:
+            raise StartupError(f"--topics: cannot replay {', '.join(f'{t} ({untyped[t]})' for t in asked)}: the "
+                               "message type is not installed here")
+        self.messages = [m for m in self.messages if m.topic in types]
+        if not self.messages:
+            raise StartupError(f"no messages to replay in {args.bag}: no recorded type is installed here "
+                               f"({', '.join(sorted(set(untyped.values())))})")
+        self.node = Node("kite_replay")
+        if untyped:
+            self.node.get_logger().warning(
+                f"not replayed, their message types are not installed here: "
+                f"{', '.join(f'{t} ({untyped[t]})' for t in sorted(untyped))}")
+        self._pubs = {}
+        for topic, msg_class in types.items():
             # relative again: `-r __ns:=/kite1` republishes a /kite1 bag under /kite1
-            name = topics.split_namespace(m.topic)[1]
+            name = topics.split_namespace(topic)[1]
             try:
                 profile = qos.qos_profile(name)
             except KeyError:
                 profile = qos.qos_profile(topics.POSITION)  # not a contract topic: the data topics' QoS (reliable, deep)
-            self._pubs[m.topic] = self.node.create_publisher(_import_type(m.msgtype), name, profile)
+            self._pubs[topic] = self.node.create_publisher(msg_class, name, profile)
         self._clock = None if args.no_clock else self.node.create_publisher(
             Clock, topics.CLOCK, qos.qos_profile(topics.CLOCK))
         self.published = 0
 
-    def _wait_for_subscribers(self, executor) -> None:
+    @staticmethod
+    def _one_kite(messages, namespace: str | None):
+        """The messages of one kite: a bag of several (recorded under /kite1, /kite2, ...) would
+        put both on the same topics, so one is chosen (``--namespace``, else the only one);
+        the other kites' contract topics are left out, everything else is kept."""
+        try:
+            kite = topics.kite_namespace({m.topic for m in messages}, namespace)
+        except ValueError as exc:  # several kites and none chosen, or not the one chosen
+            raise StartupError(str(exc)) from None
+        if kite is None:  # no positions at all: nothing to choose between
+            return messages
+
+        contract = {*topics.TYPES, *topics.SIM_TYPES, *topics.VIZ_TYPES}
+
+        def other_kite(topic: str) -> bool:
+            ns, rel = topics.split_namespace(topic)
+            return ns != kite and rel in contract and topic not in (topics.DIAGNOSTICS, topics.CLOCK)  # shared
+
+        return [m for m in messages if not other_kite(m.topic)]
+
+    def _wait_for_subscribers(self, executor) -> bool:
+        """Wait for ``--wait-subscribers`` on every topic; False when a signal came meanwhile."""
         need = self.args.wait_subscribers
         if need <= 0:
-            return
+            return True
         deadline = time.monotonic() + self.args.wait_timeout
         while any(p.get_subscription_count() < need for p in self._pubs.values()):
-            if self.stop or time.monotonic() > deadline:
+            if self.stop:
+                return False
+            if time.monotonic() > deadline:
                 missing = [t for t, p in self._pubs.items() if p.get_subscription_count() < need]
                 raise StartupError(f"no {need} subscriber(s) on {', '.join(missing)} within "
                                    f"{self.args.wait_timeout:g} s")
             executor.spin_once(timeout_sec=0.05)
         time.sleep(0.2)  # matched on both sides
+        return True
+
+    def _interrupted(self) -> int:
+        """Say how far the replay got; the exit status of a stopping signal, 128 + its number."""
+        self.node.get_logger().warning(f"interrupted after {self.published} of {len(self.messages)} messages")
+        return 128 + int(self.stop.signal)
 
     def run(self, executor) -> int:
+        from rclpy.duration import Duration
+
         from kite_msgs_py import conversions as cv
 
-        self._wait_for_subscribers(executor)
         rate = self.args.rate
         t0 = self.messages[0].log_time_ns
+        span = (self.messages[-1].log_time_ns - t0) * 1e-9
+        need = self.args.wait_subscribers
+        self.node.get_logger().info(
+            f"replaying {len(self.messages)} messages on {len(self._pubs)} topics ({span:.3f} s of log time, "
+            f"{f'rate {rate:g}' if rate > 0 else 'as fast as possible'})"
+            + (f" once each has {need} subscriber(s)" if need > 0 else ""))
+        if not self._wait_for_subscribers(executor):
+            return self._interrupted()
         wall0 = time.monotonic()
         last_clock = None
         for m in self.messages:
             if self.stop:
-                return 0
+                return self._interrupted()
             if rate > 0:
                 due = wall0 + (m.log_time_ns - t0) * 1e-9 / rate
                 while not self.stop and (wait := due - time.monotonic()) > 0:
                     executor.spin_once(timeout_sec=min(wait, 0.05))
+                if self.stop:
+                    return self._interrupted()
             if self._clock is not None and m.log_time_ns != last_clock:
                 self._clock.publish(cv.cdr_clock(m.log_time_ns))
                 last_clock = m.log_time_ns
             self._pubs[m.topic].publish(m.data)
             self.published += 1
-        from rclpy.duration import Duration
-
-        for p in [*self._pubs.values(), *([self._clock] if self._clock is not None else [])]:  # the tail
-            p.wait_for_all_acked(Duration(seconds=2.0))
-        self.node.get_logger().info(f"replayed {self.published} messages "
-                                    f"({(self.messages[-1].log_time_ns - t0) * 1e-9:.3f} s of log time)")
+        # the tail reaches its subscribers: 2 s in all (a subscriber gone stays matched, and acks
+        # nothing, until its lease ends; one wait per publisher had taken 2 s each)
+        end = time.monotonic() + 2.0
+        for p in [*self._pubs.values(), *([self._clock] if self._clock is not None else [])]:
+            p.wait_for_all_acked(Duration(nanoseconds=round(max(0.0, end - time.monotonic()) * 1e9)))
+        self.node.get_logger().info(f"replayed {self.published} messages ({span:.3f} s of log time)")
         return 0
 
 
@@ -165,6 +246,8 @@ def make_parser() -> argparse.ArgumentParser:
                    help="how long to wait for them [s] (default 30)")
     p.add_argument("--start", type=float, metavar="S", help="skip the first S seconds of log time")
     p.add_argument("--end", type=float, metavar="S", help="stop after S seconds of log time")
+    p.add_argument("--namespace", metavar="NS", help="the kite to replay from a bag of several (/kite1, ...); "
+                   "default: the only one")
     return p
 
 
