@@ -96,9 +96,12 @@ def test_a_failing_run_is_a_row_not_a_failed_sweep(monkeypatch):
                                        (dict(first_seed=2**63 - 2), r"^--first-seed = 9223372036854775806 is out of "
                                         r"range: must be >= 0 and <= 9223372036854775805"), (dict(max_duration=-5.0), "duration"),
                                        (dict(max_duration=math.nan), "duration"), (dict(cycles=-1.0), "cycles"),
-                                       (dict(sigmas=[40.0]), "sigma"), (dict(deltas=[20.0]), "correlation_rate = 20.0"),
+                                       (dict(sigmas=[40.0]), r"^--controller adaptive --latency 0 --sigma 40 --delta 1: "
+                                        r"turbulence.sigma_longitudinal = 40.0 is out of range"),
+                                       (dict(deltas=[20.0]), r"^--delta 20.0 is out of range: must be > 0 and <= 10 1/s$"),
                                        (dict(controllers=["adaptive_compensated"], latencies=[2.0]),
-                                        r"^controller.dead_time = 2.0 is out of range: must be >= 0.0 and <= 1.0 \[s\]$")])
+                                        r"^--controller adaptive_compensated --latency 2 --sigma 0 --delta 1: "
+                                        r"controller.dead_time = 2.0 is out of range: must be >= 0.0 and <= 1.0 \[s\]$")])
 def test_plan_refuses_a_grid_point_the_configs_refuse(bad, what):
     with pytest.raises(ValueError, match=what) as info:
         sweep.plan(**{**TINY, **bad})
@@ -140,3 +143,64 @@ def test_ctrl_c_keeps_the_rows_done_and_says_so_in_one_line(tmp_path, monkeypatc
     err = capsys.readouterr().err.strip()
     assert err == (f"kite-sweep: interrupted; {tmp_path / 's' / sweep.RESULTS} keeps 0 of 2 rows (the same command "
                    "runs only the missing ones)")
+
+
+def test_sigterm_keeps_the_rows_done_as_ctrl_c_does(tmp_path, monkeypatch, capsys):
+    """SIGTERM (a batch system ending the job) stops a sweep as Ctrl-C does: the workers are
+    shut down, one line says what the table keeps, exit status 143 (it exited silently, with
+    leaked semaphores, a QA pass)."""
+    from kite_sim.cli import sweep as cli
+
+    def terminated(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGTERM)
+        raise AssertionError("SIGTERM did not stop the sweep")
+
+    monkeypatch.setattr(sweep, "run_sweep", terminated)
+    before = signal.getsignal(signal.SIGTERM)
+    assert cli.main(["--sigma", "0", "--delta", "1", "--runs", "2", "--controller", "pi", "--out", str(tmp_path / "s"),
+                     "--no-plots"]) == 143
+    assert capsys.readouterr().err.strip() == (f"kite-sweep: interrupted; {tmp_path / 's' / sweep.RESULTS} keeps 0 "
+                                               "of 2 rows (the same command runs only the missing ones)")
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_an_unusable_out_a_foreign_results_file_or_no_scheduler_is_one_line(tmp_path, monkeypatch, capsys):
+    """--out that is a file, a results.csv with other columns (another version's: rows appended
+    to it would not match them), a scheduler that cannot be reached: one line each and no
+    traceback; the foreign file is left as it was."""
+    import dask.distributed
+
+    from kite_sim.cli import sweep as cli
+
+    grid = ["--sigma", "0", "--delta", "1", "--runs", "1", "--controller", "pi", "--no-plots"]
+    (tmp_path / "file").write_text("x")
+    assert cli.main([*grid, "--out", str(tmp_path / "file")]) == 2
+    assert capsys.readouterr().err.strip() == (f"kite-sweep: cannot use {str(tmp_path / 'file')!r} as the output "
+                                               "directory: File exists")
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / sweep.RESULTS).write_text("run_id,controller,status\nx,pi,completed\n")
+    assert cli.main([*grid, "--out", str(old)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"kite-sweep: {old / sweep.RESULTS} has other columns than this version writes (run_id, "
+                          "controller, status instead of run_id, controller, sigma,") and "\n" not in err
+    assert (old / sweep.RESULTS).read_text() == "run_id,controller,status\nx,pi,completed\n"
+
+    def unreachable(address, *args, **kwargs):
+        raise OSError(f"Timed out trying to connect to {address} after 30 s")
+
+    monkeypatch.setattr(dask.distributed, "Client", unreachable)
+    assert cli.main([*grid, "--out", str(tmp_path / "s"), "--scheduler", "tcp://127.0.0.1:1"]) == 1
+    assert capsys.readouterr().err.strip() == ("kite-sweep: error: cannot reach the Dask scheduler tcp://127.0.0.1:1: "
+                                               "Timed out trying to connect to tcp://127.0.0.1:1 after 30 s")
+
+
+def test_a_header_cut_off_by_a_kill_is_written_again(tmp_path):
+    """A sweep killed while it wrote the header of results.csv: the next one starts the file
+    afresh (the torn header had been dropped and the rows appended with none)."""
+    p = sweep.plan(**TINY)
+    (tmp_path / sweep.RESULTS).write_text("run_id,contr")
+    assert sweep.load_rows(tmp_path / sweep.RESULTS) == {}
+    result = sweep.run_sweep(p, tmp_path, workers=1, progress=False)
+    assert result["ran"] == len(p.rows()) and len(sweep.load_rows(tmp_path / sweep.RESULTS)) == len(p.rows())
+    assert (tmp_path / sweep.RESULTS).read_text().splitlines()[0] == ",".join(sweep.COLUMNS)

@@ -87,9 +87,16 @@ def plan(sigmas: Sequence[float], deltas: Sequence[float], runs: int, controller
     for s in sigmas:
         if not (s >= 0 and math.isfinite(s)):
             raise ValueError(f"--sigma {s} is out of range: must be >= 0 m/s")
+    from kite_sim.turbulence import MAX_RATE_TIMES_STEP, TurbulenceConfig
+
+    delta_max = MAX_RATE_TIMES_STEP / TurbulenceConfig().grid_step  # the gust grid must resolve 1/δ
     for d in deltas:
-        if not (d > 0 and math.isfinite(d)):
-            raise ValueError(f"--delta {d} is out of range: must be > 0 1/s")
+        if not (0 < d <= delta_max):
+            raise ValueError(f"--delta {d} is out of range: must be > 0 and <= {delta_max:g} 1/s")
+    if not (max_duration > 0 and math.isfinite(max_duration)):
+        raise ValueError(f"--max-duration {max_duration} is out of range: must be > 0 s and finite")
+    if not (cycles >= 0 and math.isfinite(cycles)):
+        raise ValueError(f"--cycles {cycles} is out of range: must be >= 0 and finite (0: fly --max-duration)")
     for lat in latencies:
         if not (0 <= lat <= 10):
             raise ValueError(f"--latency {lat} is out of range: must be in [0, 10] s")
@@ -119,7 +126,9 @@ def plan(sigmas: Sequence[float], deltas: Sequence[float], runs: int, controller
         try:
             _config_for(row)  # SimulationConfig.check: the law's section too (e.g. dead_time <= 1 s)
         except (ConfigError, ValueError) as exc:
-            raise ValueError(str(exc).splitlines()[0]) from None
+            # the field is the run's configuration; say which of the sweep's options made it
+            point = f"--controller {controller} --latency {latency:g} --sigma {sigma:g} --delta {delta:g}"
+            raise ValueError(f"{point}: {str(exc).splitlines()[0]}") from None
     return sweep
 
 
@@ -205,12 +214,17 @@ def _format(value: Any) -> str:
 
 
 def load_rows(path: Path) -> dict[str, dict[str, Any]]:
-    """Rows already in a results file (by run_id); a torn last line is ignored."""
+    """Rows already in a results file (by run_id); a torn last line is ignored. ValueError (one
+    line) when its header is not this version's columns: rows appended to it would not match."""
     rows: dict[str, dict[str, Any]] = {}
-    if not path.exists():
+    if not path.exists() or b"\n" not in path.read_bytes()[:4096]:  # none, or a header cut off by a kill
         return rows
     with path.open(newline="") as fh:
-        for rec in csv.DictReader(fh):
+        reader = csv.DictReader(fh)
+        if tuple(reader.fieldnames or ()) != COLUMNS:
+            raise ValueError(f"{path} has other columns than this version writes ({', '.join(reader.fieldnames or [])}"
+                             f" instead of {', '.join(COLUMNS)}): move it away or choose another --out")
+        for rec in reader:
             if rec.get("run_id") and rec.get("status") and len(rec) == len(COLUMNS) and None not in rec.values():
                 rows[rec["run_id"]] = rec  # a later row for the same run (a retry) replaces it
     return rows
@@ -220,12 +234,12 @@ class _Appender:
     """Append rows to the results CSV, fsynced, so a killed sweep loses at most the row in flight."""
 
     def __init__(self, path: Path) -> None:
-        new = not path.exists() or path.stat().st_size == 0
-        if not new:
-            # drop a torn last line left by a kill
+        if path.exists():
+            # drop a torn last line left by a kill (the header too, if that was all)
             data = path.read_bytes()
             if not data.endswith(b"\n"):
                 path.write_bytes(data[: data.rfind(b"\n") + 1])
+        new = not path.exists() or path.stat().st_size == 0
         self.fh = path.open("a", newline="")
         self.writer = csv.writer(self.fh)
         if new:
@@ -279,7 +293,10 @@ def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None,
 
     cluster = None
     if scheduler:
-        client = Client(scheduler)
+        try:
+            client = Client(scheduler)
+        except OSError as exc:  # no scheduler there (timed out), refused, ...
+            raise OSError(f"cannot reach the Dask scheduler {scheduler}: {str(exc).splitlines()[0]}") from None
     else:
         n = workers or default_workers()
         # CRITICAL: at shutdown a worker may still send a heartbeat to the departed scheduler and
@@ -380,6 +397,10 @@ def write_plots(table: list[dict[str, Any]], out: Path) -> list[str]:
     names = []
     controllers = sorted({k[0] for k in agg})
     latencies = sorted({k[1] for k in agg})
+    if not (max_duration > 0 and math.isfinite(max_duration)):
+        raise ValueError(f"--max-duration {max_duration} is out of range: must be > 0 s and finite")
+    if not (cycles >= 0 and math.isfinite(cycles)):
+        raise ValueError(f"--cycles {cycles} is out of range: must be >= 0 and finite (0: fly --max-duration)")
     for lat in latencies:
         fig, axes = plt.subplots(1, len(controllers), figsize=(5.5 * len(controllers), 4), squeeze=False, sharey=True)
         for ax, ctrl in zip(axes[0], controllers):

@@ -29,7 +29,8 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
     p.add_argument("--controller", nargs="+", default=["adaptive", "pi"], help="adaptive, pi and/or adaptive_compensated (the adaptive law with controller.dead_time = the latency; default adaptive pi)")
     p.add_argument("--latency", type=float, nargs="+", default=[0.0], help="measurement latencies [s] (default 0)")
-    p.add_argument("--cycles", type=float, default=1.0, help="figure eights flown after settling (default 1)")
+    p.add_argument("--cycles", type=float, default=1.0, help="figure eights flown after settling (default 1; "
+                   "0: every run flies --max-duration)")
     p.add_argument("--max-duration", type=float, default=150.0, help="cap on simulated time per run [s] (default 150)")
     p.add_argument("--out", type=Path, default=Path("runs/sweep"), help="output directory, resumable (default runs/sweep)")
     p.add_argument("--workers", type=int, help="LocalCluster worker processes (default: the cores of this machine)")
@@ -39,9 +40,26 @@ def make_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _terminated(signum: int):  # as Ctrl-C: the rows so far are kept, the workers stopped
+    from kite_sim import stopsignals
+
+    raise stopsignals.Stopped(signum)
+
+
 def main(argv: list[str] | None = None) -> int:
+    from kite_sim import stopsignals
+
+    previous = {}
+    try:
+        stopsignals.install(_terminated, previous)
+        return _main(argv)
+    finally:
+        stopsignals.restore(previous)
+
+
+def _main(argv: list[str] | None) -> int:
     args = make_parser().parse_args(argv)
-    from kite_sim import sweep
+    from kite_sim import stopsignals, sweep
 
     try:
         plan = sweep.plan(args.sigma, args.delta, args.runs, args.controller, args.latency, args.first_seed,
@@ -53,7 +71,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"kite-sweep: --workers = {args.workers} is out of range: must be >= 1", file=sys.stderr)
         return 2
     rows = plan.rows()
-    missing = len(sweep.rows_to_run(rows, sweep.load_rows(args.out / sweep.RESULTS)))
+    try:
+        missing = len(sweep.rows_to_run(rows, sweep.load_rows(args.out / sweep.RESULTS)))
+    except ValueError as exc:  # a results file of another version
+        print(f"kite-sweep: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"kite-sweep: cannot read {args.out / sweep.RESULTS}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     if args.dry_run:
         print(f"sweep plan: {len(plan.controllers)} controller(s) {list(plan.controllers)} × "
               f"{len(plan.latencies)} latency × {len(plan.sigmas)} σ {list(plan.sigmas)} × "
@@ -63,12 +88,22 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps({"runs": len(rows), "to_run": missing}))
         return 0
     try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a file in the way, no permission, ...
+        print(f"kite-sweep: cannot use {str(args.out)!r} as the output directory: {exc.strerror or exc}",
+              file=sys.stderr)
+        return 2
+    try:
         result = sweep.run_sweep(plan, args.out, workers=args.workers, scheduler=args.scheduler)
-    except KeyboardInterrupt:
-        kept = len(rows) - len(sweep.rows_to_run(rows, sweep.load_rows(args.out / sweep.RESULTS)))
-        print(f"\nkite-sweep: interrupted; {args.out / sweep.RESULTS} keeps {kept} of {len(rows)} rows (the same "
-              "command runs only the missing ones)", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        with stopsignals.ignored():  # a second signal must not cut the count short
+            kept = len(rows) - len(sweep.rows_to_run(rows, sweep.load_rows(args.out / sweep.RESULTS)))
+            print(f"\nkite-sweep: interrupted; {args.out / sweep.RESULTS} keeps {kept} of {len(rows)} rows (the "
+                  "same command runs only the missing ones)", file=sys.stderr)
+        return stopsignals.exit_status(exc)
+    except OSError as exc:  # the scheduler cannot be reached, the disk is full, ...
+        print(f"kite-sweep: error: {exc}", file=sys.stderr)
+        return 1
     table = result.pop("rows")
     if not args.no_plots:
         result["plots"] = sweep.write_plots(table, args.out)
