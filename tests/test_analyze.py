@@ -277,3 +277,45 @@ def test_a_kite_under_a_namespace_is_found_and_several_are_told_apart(run, tmp_p
     assert analyze(tmp_path / "two", namespace="kite2")["mean_tracking_error"] == bare["mean_tracking_error"]
     assert main([str(tmp_path / "two"), "--namespace", "/kite3"]) == 2
     assert "no kite/position under namespace '/kite3' (the bag has /kite1, /kite2)" in capsys.readouterr().err
+
+
+def test_a_complete_bag_without_a_flight_says_so_and_names_its_topics(tmp_path, capsys):
+    """A complete bag of the view's topics only (kite-viz --bag writes one) has no flight to
+    analyse: one line saying so and naming what it has, not "cut off before its first
+    complete chunk?" (which a bag closed cleanly is not; a QA pass)."""
+    from rclpy.serialization import serialize_message
+
+    from kite_msgs_py import bag, topics
+    from kite_msgs_py.bag import _message_class
+
+    view = tmp_path / "view"
+    topic = topics.absolute(topics.VIZ_REFERENCE_PATH)
+    msgtype = topics.VIZ_TYPES[topics.VIZ_REFERENCE_PATH]
+    with bag.BagWriter(view, flush_interval_s=None) as w:
+        w.write(topic, serialize_message(_message_class(msgtype)()), 1, 1, msgtype=msgtype)
+    assert main([str(view)]) == 2
+    assert capsys.readouterr().err.strip() == (f"kite-analyze: {view} holds no message on the topics a flight is "
+                                               f"analysed from (kite/position, kite/steering, ...): it has {topic}")
+
+
+def test_a_reader_that_stops_early_gets_no_traceback_and_a_failed_analysis_leaves_no_plots_dir(run, tmp_path,
+                                                                                              capsys):
+    """`kite-analyze RUN | head -1`: the table's first line, exit 0 and nothing on stderr (it
+    ended with a BrokenPipeError traceback); --plots DIR made for an analysis that fails is
+    removed again, and a config.yaml the configs refuse is named."""
+    import subprocess
+    import sys
+
+    out, _ = run
+    proc = subprocess.Popen([sys.executable, "-m", "kite_sim.cli.analyze", str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    proc.stdout.close()  # the reader has gone before the table is written: EPIPE
+    assert proc.wait(timeout=60) == 0 and proc.stderr.read() == b""
+    assert main([str(tmp_path), "--plots", str(tmp_path / "plots")]) == 2
+    assert not (tmp_path / "plots").exists()
+    capsys.readouterr()
+    bad = tmp_path / "bad"
+    shutil.copytree(out, bad)
+    (bad / "config.yaml").write_text("simulation:\n  duration: -1\n")
+    assert main([str(bad)]) == 2
+    assert capsys.readouterr().err.strip().startswith(f"kite-analyze: {bad / 'config.yaml'}: simulation.duration = -1")

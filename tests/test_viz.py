@@ -382,9 +382,12 @@ def test_the_view_of_a_recorded_flight_equals_the_view_recorded_with_it(tmp_path
     assert viz(["--bag", str(tmp_path / "two")]) == 2
     assert capsys.readouterr().err.strip() == ("kite-viz: the bag holds several kites (/a, /b); choose one with "
                                                "--namespace")
-    # /a has a position but no attitude: nothing to view, said so (exit 1)
+    # /a has a position but no attitude: nothing to view, said so (exit 1), and the bag made for
+    # the view goes (it was left, and refused the next try's --out)
     assert viz(["--bag", str(tmp_path / "two"), "--namespace", "/a", "--out", str(tmp_path / "a_view")]) == 1
-    assert "no set could be viewed" in capsys.readouterr().err
+    assert capsys.readouterr().err.strip().endswith(f"no set could be viewed (a position and an attitude with the "
+                                                    f"same stamp); {tmp_path / 'a_view'} removed")
+    assert not (tmp_path / "a_view").exists()
     # the default place of the view of a lone bag file; ROS arguments, and --out alone, refused
     (tmp_path / "loose").mkdir()
     mcap = next((tmp_path / "plain" / "bag").glob("*.mcap"))

@@ -21,6 +21,7 @@ under it: the only kite in the bag, or the one ``--namespace /kite1`` chooses.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -76,9 +77,17 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: st
         namespace = kite_namespace(names, namespace) or ""
     except ValueError as exc:
         raise ValueError(f"{bag}: {exc}") from None
-    config = load_simulation_config(cfg_path) if cfg_path is not None else None
+    try:
+        config = load_simulation_config(cfg_path) if cfg_path is not None else None
+    except ValueError as exc:  # ConfigError too: say which file
+        raise ValueError(f"{cfg_path}: {str(exc).splitlines()[0]}") from None
     contents = bagrun.read_bag(bag, namespace, simulated=config is not None)
     if not sum(contents.counts.values()):
+        from kite_msgs_py.bag import is_complete
+
+        if is_complete(bag):  # read to its end: it simply has no flight in it
+            raise ValueError(f"{bag} holds no message on the topics a flight is analysed from (kite/position, "
+                             f"kite/steering, ...): it has {', '.join(sorted(names)) or 'no topic'}")
         raise ValueError(f"{bag} holds no message that can be read (cut off before its first complete chunk?)")
     summary, record = bagrun.summary_from_bag(bag, config, namespace, contents)
     if namespace:
@@ -184,6 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--namespace", metavar="NS", help="the kite to analyse when the bag holds several (e.g. /kite1; "
                                                      "default: the only one)")
     args = p.parse_args(argv)
+    made = args.plots is not None and not args.plots.exists()
     if args.plots is not None:
         try:  # before the bag is read: a directory it cannot write to is the user's to fix first
             args.plots.mkdir(parents=True, exist_ok=True)
@@ -194,15 +204,24 @@ def main(argv: list[str] | None = None) -> int:
     try:
         summary = analyze(args.path, args.plots, args.namespace)
     except (FileNotFoundError, ValueError) as exc:
+        if made:  # nothing was drawn: the directory made for the plots goes again
+            try:
+                args.plots.rmdir()
+            except OSError:
+                pass
         print(f"kite-analyze: {exc}", file=sys.stderr)
         return 2
-    if args.json:
-        from kite_sim.rundir import summary_json
+    try:
+        if args.json:
+            from kite_sim.rundir import summary_json
 
-        print(summary_json(summary))
-    else:
-        print("kite-analyze")
-        print(_table(summary))
+            print(summary_json(summary))
+        else:
+            print("kite-analyze")
+            print(_table(summary))
+        sys.stdout.flush()
+    except BrokenPipeError:  # `kite-analyze RUN | head`: the reader has what it wanted
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
     return 0
 
 

@@ -686,13 +686,18 @@ def _offline(argv: list[str]) -> int:
         print(f"kite-viz: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
     counts, ignored = view_counts
-    shown = ", ".join(f"{n} {t}" for t, n in sorted(counts.items())) or "nothing"
-    print(f"kite-viz: the view of {source} in {out}: {shown}")
     if any(ignored.values()):
         print("kite-viz: ignored: " + ", ".join(f"{n} {k}" for k, n in sorted(ignored.items()) if n), file=sys.stderr)
     if not counts.get(topics.VIZ_KITE_POSE):
-        print("kite-viz: no set could be viewed (a position and an attitude with the same stamp)", file=sys.stderr)
+        # no kite to show: the bag made for the view goes (it would refuse the next try's --out)
+        import shutil
+
+        shutil.rmtree(out, ignore_errors=True)
+        print(f"kite-viz: no set could be viewed (a position and an attitude with the same stamp); {out} removed",
+              file=sys.stderr)
         return 1
+    shown = ", ".join(f"{n} {t}" for t, n in sorted(counts.items()))
+    print(f"kite-viz: the view of {source} in {out}: {shown}")
     return 0
 
 
