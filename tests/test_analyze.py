@@ -310,7 +310,7 @@ def test_a_reader_that_stops_early_gets_no_traceback_and_a_failed_analysis_leave
     proc = subprocess.Popen([sys.executable, "-m", "kite_sim.cli.analyze", str(out)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE)
     proc.stdout.close()  # the reader has gone before the table is written: EPIPE
-    assert proc.wait(timeout=60) == 0 and proc.stderr.read() == b""
+    assert proc.wait(timeout=60) == 0 and proc.stderr.read() == b""  # (J is defined: no note either)
     assert main([str(tmp_path), "--plots", str(tmp_path / "plots")]) == 2
     assert not (tmp_path / "plots").exists()
     capsys.readouterr()
@@ -319,3 +319,13 @@ def test_a_reader_that_stops_early_gets_no_traceback_and_a_failed_analysis_leave
     (bad / "config.yaml").write_text("simulation:\n  duration: -1\n")
     assert main([str(bad)]) == 2
     assert capsys.readouterr().err.strip().startswith(f"kite-analyze: {bad / 'config.yaml'}: simulation.duration = -1")
+
+
+def test_a_bag_shorter_than_settling_gets_the_note_kite_fly_gives(tmp_path, capsys):
+    """J is None when the bag ends before the first full figure eight: kite-analyze says why on
+    stderr, as kite-fly does for the run."""
+    run_to_directory(SimulationConfig(settings=RunSettings(duration=10.0)), tmp_path / "short", plots=False)
+    assert main([str(tmp_path / "short")]) == 0
+    assert capsys.readouterr().err.strip() == (
+        "kite-analyze: note: J is undefined: the bag ends before the first full figure eight was completed "
+        "(settling, settle_s) or right at it, or holds no reference, so J of (5.2) has no window")

@@ -222,6 +222,10 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.flush()
     except BrokenPipeError:  # `kite-analyze RUN | head`: the reader has what it wanted
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+    if summary.get("mean_tracking_error") is None and summary.get("measurement_sets_recorded"):
+        print("kite-analyze: note: J is undefined: the bag ends before the first full figure eight was completed "
+              "(settling, settle_s) or right at it, or holds no reference, so J of (5.2) has no window",
+              file=sys.stderr)
     return 0
 
 
