@@ -232,6 +232,17 @@ def test_spring_damper_tether_is_one_element_with_the_pod_on_the_kite():
 
 
 # ---------------------------------------------------------------------------- aerodynamics
+def test_the_shipped_lift_spline_is_the_fit_of_the_table_to_the_bit():
+    """lift_curve() reads the spline's coefficients from data/naca0018_lift_spline.csv (no
+    SciPy in the node processes): they are exactly what fitting the table gives. After a
+    change of the table: kite_sim.aero.write_lift_spline()."""
+    from kite_sim.aero import fit_lift_curve
+
+    shipped, fitted = lift_curve(), fit_lift_curve()
+    assert np.array_equal(shipped.breaks, fitted.breaks) and shipped.breaks.shape == (105,)
+    assert np.array_equal(shipped.coefficients, fitted.coefficients)
+
+
 def test_lift_fit_passes_through_the_table_and_is_odd():
     curve = lift_curve()
     deg, cl = naca0018_table()

@@ -9,7 +9,11 @@ A = b²/S, not the table's drag column.
 
 For evaluation inside compiled right-hand sides the spline is converted to piecewise
 cubic polynomial coefficients (:class:`LiftCurve` exposes ``breaks`` and ``coefficients``
-for :func:`eval_piecewise_cubic`).
+for :func:`eval_piecewise_cubic`). The fit (:func:`fit_lift_curve`, SciPy) is shipped as
+those coefficients, ``data/naca0018_lift_spline.csv``, exact to the bit (floats written
+with ``repr``): :func:`lift_curve` reads them with NumPy alone, so a plant process does not
+import ``scipy.interpolate`` (0.6 s of every node's start-up). A test fits the table again
+and compares; :func:`write_lift_spline` rewrites the file after a change of the table.
 """
 
 from __future__ import annotations
@@ -21,9 +25,12 @@ from importlib import resources
 
 import numba
 import numpy as np
-from scipy.interpolate import PPoly, make_interp_spline
 
-__all__ = ["LiftCurve", "naca0018_table", "lift_curve", "eval_piecewise_cubic", "induced_drag_factor"]
+__all__ = ["LiftCurve", "naca0018_table", "lift_curve", "fit_lift_curve", "write_lift_spline",
+           "eval_piecewise_cubic", "induced_drag_factor"]
+
+#: the shipped coefficients of :func:`fit_lift_curve` (package data of ``kite_sim``)
+LIFT_SPLINE_FILE = "data/naca0018_lift_spline.csv"
 
 
 def naca0018_table() -> tuple[np.ndarray, np.ndarray]:
@@ -54,7 +61,35 @@ class LiftCurve:
 
 @lru_cache(maxsize=1)
 def lift_curve() -> LiftCurve:
-    """The NACA 0018 lift curve of thesis Fig. 3.4 (cached)."""
+    """The NACA 0018 lift curve of thesis Fig. 3.4 (cached): :func:`fit_lift_curve` as shipped
+    in :data:`LIFT_SPLINE_FILE`, one row per piece (its lower break and c0..c3), the upper
+    break of the last piece in a last row of its own."""
+    text = resources.files("kite_sim").joinpath(LIFT_SPLINE_FILE).read_text()
+    rows = [[float(v) for v in line.split(",")] for line in text.splitlines() if line and not line.startswith("#")]
+    breaks = np.array([r[0] for r in rows])
+    coefs = np.array([r[1:] for r in rows[:-1]])
+    return LiftCurve(breaks=np.ascontiguousarray(breaks), coefficients=np.ascontiguousarray(coefs))
+
+
+def write_lift_spline(path=None) -> None:
+    """Write :func:`fit_lift_curve` as :data:`LIFT_SPLINE_FILE` (default: into this package)."""
+    import pathlib
+
+    curve = fit_lift_curve()
+    path = pathlib.Path(path) if path is not None else pathlib.Path(__file__).parent / LIFT_SPLINE_FILE
+    lines = ["# NACA 0018 lift curve, Re = 2e6 (Sheldahl & Klimas, SAND80-2114, 1981; data/naca0018_re2e6.csv):",
+             "# the periodic cubic spline of kite_sim.aero.fit_lift_curve as pieces: lower break [rad], then",
+             "# c0, c1, c2, c3 of c0 + c1 dx + c2 dx^2 + c3 dx^3; the last row is the upper break alone.",
+             "# Written by kite_sim.aero.write_lift_spline(); floats in repr (exact)."]
+    lines += [",".join(repr(float(v)) for v in (b, *c)) for b, c in zip(curve.breaks[:-1], curve.coefficients)]
+    lines.append(repr(float(curve.breaks[-1])))
+    path.write_text("\n".join(lines) + "\n")
+
+
+def fit_lift_curve() -> LiftCurve:
+    """The periodic cubic spline through the mirrored NACA 0018 table (SciPy)."""
+    from scipy.interpolate import PPoly, make_interp_spline
+
     deg, cl = naca0018_table()
     alpha = np.radians(np.concatenate((-deg[:0:-1], deg)))
     values = np.concatenate((-cl[:0:-1], cl))

@@ -54,7 +54,6 @@ import math
 
 import numba
 import numpy as np
-from scipy.special import gammainc
 
 from kite_msgs_py.config import SEED_MAX, Config, ConfigError, param
 from kite_sim.wind import MeanWind, WindConfig, WindModel, WindSegment
@@ -151,6 +150,8 @@ def transition(order: int, rate_step: float) -> tuple[np.ndarray, np.ndarray]:
     e = math.exp(-t)
     phi = e * np.array([[1.0 + t, t], [-t, 1.0 - t]])
     u = 2.0 * t
+    from scipy.special import gammainc  # here: scipy.special costs the node processes 0.2 s at start-up
+
     q11 = float(gammainc(3.0, u))
     q12 = 2.0 * t * t * e * e
     q22 = -math.expm1(-u) + e * e * (u - 2.0 * t * t)  # 1 − e^(−u)(1 − u + u²/2)
