@@ -270,12 +270,21 @@ def test_a_bag_of_several_kites_replays_the_one_chosen(tmp_path):
     messages, published = _replayer(str(two), "--rate", "0", "--namespace", "kite2")
     assert len(messages) == len(recorded)
     assert published == {m.topic if m.topic == topics.DIAGNOSTICS else "/kite2" + m.topic for m in recorded}
+    # the kite is chosen from the whole bag, whatever --topics keeps (a review: without the
+    # positions both kites' commands came out on the same topics)
+    with pytest.raises(StartupError, match=r"^the bag holds several kites"):
+        _replayer(str(two), "--rate", "0", "--topics", "commands")
+    _, published = _replayer(str(two), "--rate", "0", "--topics", "commands", "--namespace", "/kite1")
+    commands = {topics.absolute(t) for t in (topics.STEERING, topics.POWER_SETTING, topics.REEL_SPEED)}
+    assert published == {"/kite1" + t for t in commands if any(m.topic == t for m in recorded)} != set()
 
 
 def test_start_replays_the_latched_reference_path_first(tmp_path):
     """The reference path is published once, at the start, and latched: --start 1 still sends
     it, first, at the first replayed log time (it was dropped with the first second, and a
     viewer never had its figure eight)."""
+    from kite_sim.nodes import StartupError
+
     run = _recorded_run(tmp_path, duration="3")
     path = topics.absolute(topics.REFERENCE_PATH)
     recorded = [m for m in read_messages(run / "bag") if m.topic != topics.CLOCK]
@@ -287,6 +296,8 @@ def test_start_replays_the_latched_reference_path_first(tmp_path):
     assert messages[1:] == later
     only, _ = _replayer(str(run), "--rate", "0", "--start", "1", "--topics", topics.REFERENCE_PATH)
     assert [m.topic for m in only] == [path]
+    with pytest.raises(StartupError, match=r"^no messages to replay in "):  # past the end: nothing to replay
+        _replayer(str(run), "--rate", "0", "--start", "100")
 
 
 @pytest.mark.parametrize("sig, waiting", [(2, False), (15, True)])

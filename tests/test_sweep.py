@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
@@ -204,3 +205,54 @@ def test_a_header_cut_off_by_a_kill_is_written_again(tmp_path):
     result = sweep.run_sweep(p, tmp_path, workers=1, progress=False)
     assert result["ran"] == len(p.rows()) and len(sweep.load_rows(tmp_path / sweep.RESULTS)) == len(p.rows())
     assert (tmp_path / sweep.RESULTS).read_text().splitlines()[0] == ",".join(sweep.COLUMNS)
+
+
+def test_a_sweep_draws_its_plots_and_a_signal_while_it_does_says_the_table_is_complete(tmp_path, monkeypatch,
+                                                                                        capsys):
+    """Without --no-plots the sweep draws Fig 5.5 and 5.13 from its table (a review found a
+    NameError there that every --no-plots test missed); a SIGTERM while they are drawn ends
+    the sweep with 143 and one line, the table complete, no traceback."""
+    from kite_sim.cli import sweep as cli
+
+    grid = ["--sigma", "0", "--delta", "1", "--runs", "1", "--controller", "pi", "--workers", "1",
+            "--max-duration", "25", "--cycles", "0"]
+    assert cli.main([*grid, "--out", str(tmp_path / "a")]) == 0
+    plotted = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["plots"]
+    assert plotted and all((tmp_path / "a" / p).stat().st_size > 0 for p in plotted)
+
+    def terminated(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGTERM)
+        raise AssertionError("SIGTERM did not stop the sweep")
+
+    monkeypatch.setattr(sweep, "write_plots", terminated)
+    assert cli.main([*grid, "--out", str(tmp_path / "a")]) == 143  # the row is reused, then the plots
+    assert capsys.readouterr().err.strip() == (f"kite-sweep: interrupted; {tmp_path / 'a' / 'sweep.csv'} holds all "
+                                               "1 rows")
+
+
+def test_a_results_file_of_another_version_without_a_newline_is_left_as_it_is(tmp_path):
+    """Only the start of this version's own header counts as a header cut off by a kill; a
+    file of other columns, even without its newline, is refused and not touched."""
+    results = tmp_path / sweep.RESULTS
+    results.write_text("run_id,controller,status")
+    with pytest.raises(ValueError, match="has other columns than this version writes"):
+        sweep.load_rows(results)
+    assert results.read_text() == "run_id,controller,status"
+
+
+def test_deferred_signals_act_once_the_block_is_over():
+    """stopsignals.deferred holds a SIGINT back while the block runs (the sweep's workers
+    start there) and delivers it afterwards, to the handler in place before."""
+    from kite_sim import stopsignals
+
+    seen = []
+    before = signal.signal(signal.SIGINT, lambda signum, frame: seen.append(signum))
+    try:
+        with stopsignals.deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+            assert seen == []
+        time.sleep(0.05)
+        assert seen == [signal.SIGINT]
+    finally:
+        signal.signal(signal.SIGINT, before)

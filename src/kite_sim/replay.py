@@ -35,7 +35,7 @@ from kite_msgs_py import qos, topics
 
 from .nodes import StartupError, _import_type, node_args, run_node
 
-__all__ = ["bag_path", "load_messages", "Replayer", "main"]
+__all__ = ["bag_path", "load_messages", "one_kite", "Replayer", "main"]
 
 
 def bag_path(path: str | Path) -> Path:
@@ -49,8 +49,9 @@ def bag_path(path: str | Path) -> Path:
 
 
 def load_messages(path: str | Path, wanted: tuple[str, ...] | None = None, start_s: float | None = None,
-                  end_s: float | None = None):
-    """The bag's messages in log-time order (also for a truncated bag), filtered."""
+                  end_s: float | None = None, namespace: str | None = None):
+    """The bag's messages in log-time order (also for a truncated bag), filtered: one kite's
+    (:func:`one_kite`, chosen from the whole bag), ``wanted`` topics, ``start_s``..``end_s``."""
     from kite_msgs_py.bag import read_messages
 
     path = bag_path(path)
@@ -59,6 +60,8 @@ def load_messages(path: str | Path, wanted: tuple[str, ...] | None = None, start
     except Exception as exc:  # noqa: BLE001 - a damaged file: one line naming it, not a traceback
         raise StartupError(f"{path} is not a readable bag: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
                            ) from None
+    msgs = one_kite(msgs, namespace)
+    bag_end = max((m.log_time_ns for m in msgs if m.topic != topics.CLOCK), default=None)
     if wanted:  # contract names match under whatever namespace the bag was recorded in
         exact = {t for t in wanted if t.startswith("/")}
         rel = {t for t in wanted if not t.startswith("/")}
@@ -75,11 +78,31 @@ def load_messages(path: str | Path, wanted: tuple[str, ...] | None = None, start
         for m in msgs:
             if m.log_time_ns < lo and _latched(m.topic):
                 latched[m.topic] = m
-        if latched:
+        if latched and (kept or lo <= bag_end):  # a --start past the bag's end replays nothing
             first = kept[0].log_time_ns if kept else lo
             kept = [dataclasses.replace(m, log_time_ns=first) for m in latched.values()] + kept
         msgs = kept
     return msgs
+
+
+def one_kite(messages, namespace: str | None):
+    """The messages of one kite: a bag of several (recorded under /kite1, /kite2, ...) would
+    put both on the same topics, so one is chosen (``--namespace``, else the only one);
+    the other kites' contract topics are left out, everything else is kept."""
+    try:
+        kite = topics.kite_namespace({m.topic for m in messages}, namespace)
+    except ValueError as exc:  # several kites and none chosen, or not the one chosen
+        raise StartupError(str(exc)) from None
+    if kite is None:  # no positions at all: nothing to choose between
+        return messages
+
+    contract = {*topics.TYPES, *topics.SIM_TYPES, *topics.VIZ_TYPES}
+
+    def other_kite(topic: str) -> bool:
+        ns, rel = topics.split_namespace(topic)
+        return ns != kite and rel in contract and topic not in (topics.DIAGNOSTICS, topics.CLOCK)  # shared
+
+    return [m for m in messages if not other_kite(m.topic)]
 
 
 def _latched(topic: str) -> bool:
@@ -102,7 +125,7 @@ class Replayer:
         self.stop = stop
         self.args = args
         wanted = parse_topics(args.topics or [])
-        self.messages = load_messages(args.bag, wanted or None, args.start, args.end)
+        self.messages = load_messages(args.bag, wanted or None, args.start, args.end, args.namespace)
         if wanted:  # a name the bag does not have is a typo, not an empty selection
             from kite_msgs_py.bag import bag_topics
 
@@ -115,7 +138,6 @@ class Replayer:
             if unknown:
                 raise StartupError(f"--topics: {', '.join(repr(t) for t in unknown)} not in {args.bag} (groups: "
                                    f"{', '.join(TOPIC_GROUPS)}; recorded: {', '.join(sorted(recorded))})")
-        self.messages = self._one_kite(self.messages, args.namespace)
         if not self.messages:
             raise StartupError(f"no messages to replay in {args.bag}")
         types, untyped = {}, {}
@@ -150,26 +172,6 @@ class Replayer:
         self._clock = None if args.no_clock else self.node.create_publisher(
             Clock, topics.CLOCK, qos.qos_profile(topics.CLOCK))
         self.published = 0
-
-    @staticmethod
-    def _one_kite(messages, namespace: str | None):
-        """The messages of one kite: a bag of several (recorded under /kite1, /kite2, ...) would
-        put both on the same topics, so one is chosen (``--namespace``, else the only one);
-        the other kites' contract topics are left out, everything else is kept."""
-        try:
-            kite = topics.kite_namespace({m.topic for m in messages}, namespace)
-        except ValueError as exc:  # several kites and none chosen, or not the one chosen
-            raise StartupError(str(exc)) from None
-        if kite is None:  # no positions at all: nothing to choose between
-            return messages
-
-        contract = {*topics.TYPES, *topics.SIM_TYPES, *topics.VIZ_TYPES}
-
-        def other_kite(topic: str) -> bool:
-            ns, rel = topics.split_namespace(topic)
-            return ns != kite and rel in contract and topic not in (topics.DIAGNOSTICS, topics.CLOCK)  # shared
-
-        return [m for m in messages if not other_kite(m.topic)]
 
     def _wait_for_subscribers(self, executor) -> bool:
         """Wait for ``--wait-subscribers`` on every topic; False when a signal came meanwhile."""

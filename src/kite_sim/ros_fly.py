@@ -487,6 +487,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
 
     wall0 = time.perf_counter()
     out = Path(out)
+    bag_before = (out / "bag").exists()  # someone else's (the recorder refuses it): never removed here
     (out / "ros").mkdir(parents=True, exist_ok=True)
     stats_path = out / "ros" / "plant_stats.json"
     stats_path.unlink(missing_ok=True)  # an earlier run's in this directory must not become this one's
@@ -526,9 +527,10 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
                 # stopped while the graph started: the plant never had its start signal, so nothing
                 # was flown (as the in-process run before its loop); the bag holds the static topics
                 # only. kite-fly removes what the run added, so the same --out can be tried again
-                import shutil
+                if not bag_before:
+                    import shutil
 
-                shutil.rmtree(out / "bag", ignore_errors=True)
+                    shutil.rmtree(out / "bag", ignore_errors=True)
                 raise stopsignals.Stopped(stop["signal"])
             # a SIGINT / SIGTERM / SIGHUP from here on is noted (stop), not a cut-off summary of a flown run
             return _finish(out, seeded, status, reason, stats_path, operator, domain, plots, wall0)

@@ -88,3 +88,26 @@ def ignored(signals=(signal.SIGINT, *STOP_SIGNALS)):
         yield
     finally:
         restore(previous)
+
+
+@contextlib.contextmanager
+def deferred(signals=(signal.SIGINT, *STOP_SIGNALS)):
+    """Hold ``signals`` back inside the block (a step that must not be cut in half, such as
+    starting worker processes, which would be left running) and deliver the first that came
+    once it is over, to the handlers that were in place."""
+    came: list[int] = []
+    previous = {}
+
+    def note(signum, _frame):
+        if not came:
+            came.append(signum)
+
+    try:
+        for sig in signals:
+            if sig != signal.SIGHUP or wanted(sig):
+                previous[sig] = signal.signal(sig, note)
+        yield
+    finally:
+        restore(previous)
+        if came:
+            os.kill(os.getpid(), came[0])

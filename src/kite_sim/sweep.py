@@ -217,7 +217,7 @@ def load_rows(path: Path) -> dict[str, dict[str, Any]]:
     """Rows already in a results file (by run_id); a torn last line is ignored. ValueError (one
     line) when its header is not this version's columns: rows appended to it would not match."""
     rows: dict[str, dict[str, Any]] = {}
-    if not path.exists() or b"\n" not in path.read_bytes()[:4096]:  # none, or a header cut off by a kill
+    if not path.exists() or _torn_header(path):  # none, or a header cut off by a kill
         return rows
     with path.open(newline="") as fh:
         reader = csv.DictReader(fh)
@@ -230,15 +230,23 @@ def load_rows(path: Path) -> dict[str, dict[str, Any]]:
     return rows
 
 
+def _torn_header(path: Path) -> bool:
+    """Whether ``path`` holds nothing but the start of this version's header (a sweep killed
+    while it wrote it); anything else, another version's header too, is not to be dropped."""
+    data = path.read_bytes()
+    return b"\n" not in data and (",".join(COLUMNS) + "\n").encode().startswith(data)
+
+
 class _Appender:
     """Append rows to the results CSV, fsynced, so a killed sweep loses at most the row in flight."""
 
     def __init__(self, path: Path) -> None:
         if path.exists():
-            # drop a torn last line left by a kill (the header too, if that was all)
+            # drop a torn last line left by a kill (the header too, if that was all), in place:
+            # a rewrite would leave an empty file if killed between its truncation and its write
             data = path.read_bytes()
-            if not data.endswith(b"\n"):
-                path.write_bytes(data[: data.rfind(b"\n") + 1])
+            if data and not data.endswith(b"\n"):
+                os.truncate(path, data.rfind(b"\n") + 1)
         new = not path.exists() or path.stat().st_size == 0
         self.fh = path.open("a", newline="")
         self.writer = csv.writer(self.fh)
@@ -291,29 +299,32 @@ def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None,
 
     from dask.distributed import Client, LocalCluster, as_completed
 
-    cluster = None
-    if scheduler:
-        try:
-            client = Client(scheduler)
-        except OSError as exc:  # no scheduler there (timed out), refused, ...
-            raise OSError(f"cannot reach the Dask scheduler {scheduler}: {str(exc).splitlines()[0]}") from None
-    else:
-        n = workers or default_workers()
-        # CRITICAL: at shutdown a worker may still send a heartbeat to the departed scheduler and
-        # log a traceback (the full chapter-5 grid printed four); a failed run is reported by
-        # run_row's `error` column and future.result(), not by the worker's log
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=logging.CRITICAL)
-        client = Client(cluster)
-    appender = _Appender(results)
-    bar = None
-    if progress:
-        import sys
+    from kite_sim import stopsignals
 
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(todo), unit="run", file=sys.stderr, disable=not sys.stderr.isatty())
+    cluster = client = appender = bar = None
     try:
+        if scheduler:
+            try:
+                client = Client(scheduler)
+            except OSError as exc:  # no scheduler there (timed out), refused, ...
+                raise OSError(f"cannot reach the Dask scheduler {scheduler}: {str(exc).splitlines()[0]}") from None
+        else:
+            n = workers or default_workers()
+            # a Ctrl-C while the workers start would leave them running: it acts once they are up
+            with stopsignals.deferred():
+                # CRITICAL: at shutdown a worker may still send a heartbeat to the departed
+                # scheduler and log a traceback (the full chapter-5 grid printed four); a failed
+                # run is reported by run_row's `error` column and future.result(), not by its log
+                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                                       silence_logs=logging.CRITICAL)
+                client = Client(cluster)
+        appender = _Appender(results)
+        if progress:
+            import sys
+
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(todo), unit="run", file=sys.stderr, disable=not sys.stderr.isatty())
         futures = client.map(run_row, todo, key=[f"run-{r['run_id']}" for r in todo], pure=False)
         by_key = {f"run-{r['run_id']}": r for r in todo}
         for future in as_completed(futures):
@@ -327,14 +338,17 @@ def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None,
             if bar is not None:
                 bar.update(1)
     finally:
-        if bar is not None:
-            bar.close()
-        appender.close()
-        # workers may still send a heartbeat while the scheduler goes away; that is not news
-        logging.getLogger("distributed").setLevel(logging.CRITICAL)
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        with stopsignals.ignored():  # a second Ctrl-C or SIGTERM must not leave the workers behind
+            if bar is not None:
+                bar.close()
+            if appender is not None:
+                appender.close()
+            # workers may still send a heartbeat while the scheduler goes away; that is not news
+            logging.getLogger("distributed").setLevel(logging.CRITICAL)
+            if client is not None:
+                client.close()
+            if cluster is not None:
+                cluster.close()
 
 
 def finalize(sweep: SweepPlan, out: Path) -> list[dict[str, Any]]:
@@ -397,10 +411,6 @@ def write_plots(table: list[dict[str, Any]], out: Path) -> list[str]:
     names = []
     controllers = sorted({k[0] for k in agg})
     latencies = sorted({k[1] for k in agg})
-    if not (max_duration > 0 and math.isfinite(max_duration)):
-        raise ValueError(f"--max-duration {max_duration} is out of range: must be > 0 s and finite")
-    if not (cycles >= 0 and math.isfinite(cycles)):
-        raise ValueError(f"--cycles {cycles} is out of range: must be >= 0 and finite (0: fly --max-duration)")
     for lat in latencies:
         fig, axes = plt.subplots(1, len(controllers), figsize=(5.5 * len(controllers), 4), squeeze=False, sharey=True)
         for ax, ctrl in zip(axes[0], controllers):

@@ -193,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--namespace", metavar="NS", help="the kite to analyse when the bag holds several (e.g. /kite1; "
                                                      "default: the only one)")
     args = p.parse_args(argv)
-    made = args.plots is not None and not args.plots.exists()
+    made = [] if args.plots is None else [d for d in (args.plots, *args.plots.parents) if not d.exists()]
     if args.plots is not None:
         try:  # before the bag is read: a directory it cannot write to is the user's to fix first
             args.plots.mkdir(parents=True, exist_ok=True)
@@ -204,11 +204,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         summary = analyze(args.path, args.plots, args.namespace)
     except (FileNotFoundError, ValueError) as exc:
-        if made:  # nothing was drawn: the directory made for the plots goes again
+        for d in made:  # nothing was drawn: the directories made for the plots go again (deepest first)
             try:
-                args.plots.rmdir()
+                d.rmdir()
             except OSError:
-                pass
+                break
         print(f"kite-analyze: {exc}", file=sys.stderr)
         return 2
     try:

@@ -105,15 +105,19 @@ def _main(argv: list[str] | None) -> int:
         print(f"kite-sweep: error: {exc}", file=sys.stderr)
         return 1
     table = result.pop("rows")
-    if not args.no_plots:
-        result["plots"] = sweep.write_plots(table, args.out)
-    counts: dict[str, int] = {}
-    for r in table:
-        counts[r["status"]] = counts.get(r["status"], 0) + 1
-    result["status_counts"] = counts
-    print(f"kite-sweep: {result['runs']} rows in {result['table']} ({result['ran']} run now, "
-          f"{result['reused']} reused) in {result['wall_s']:.1f} s; statuses {counts}")
-    print(json.dumps(result))
+    try:
+        if not args.no_plots:
+            result["plots"] = sweep.write_plots(table, args.out)
+        counts: dict[str, int] = {}
+        for r in table:
+            counts[r["status"]] = counts.get(r["status"], 0) + 1
+        result["status_counts"] = counts
+        print(f"kite-sweep: {result['runs']} rows in {result['table']} ({result['ran']} run now, "
+              f"{result['reused']} reused) in {result['wall_s']:.1f} s; statuses {counts}")
+        print(json.dumps(result))
+    except KeyboardInterrupt as exc:  # after the runs (the plots, the report): the table is complete
+        print(f"\nkite-sweep: interrupted; {result['table']} holds all {len(table)} rows", file=sys.stderr)
+        return stopsignals.exit_status(exc)
     return 0
 
 

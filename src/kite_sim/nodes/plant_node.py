@@ -908,14 +908,15 @@ class PlantNode:
         begin_ns = monotonic_ns()
         end_ns = begin_ns + 1_000_000_000
         unacked = []
-        for pub in (self._pub_state, self._pub_clock, self._pub_truth, self._pub_tether):
+        for name, pub in ((topics.SIM_STATE, self._pub_state), (topics.CLOCK, self._pub_clock),
+                          (topics.SIM_TRUTH, self._pub_truth), (topics.SIM_TETHER, self._pub_tether)):
             if pub is None:  # no sim/tether asked for
                 continue
             try:
                 if not pub.wait_for_all_acked(Duration(nanoseconds=max(0, end_ns - monotonic_ns()))):
-                    unacked.append(pub.topic_name)
-            except Exception:  # noqa: BLE001
-                unacked.append(pub.topic_name)
+                    unacked.append(name)
+            except Exception:  # noqa: BLE001 - a publisher already gone
+                unacked.append(name)
         waited = (monotonic_ns() - begin_ns) * 1e-9
         try:
             self.node.get_logger().info(f"last messages acknowledged by every subscriber in {waited:.3f} s"
