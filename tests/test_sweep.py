@@ -240,19 +240,67 @@ def test_a_results_file_of_another_version_without_a_newline_is_left_as_it_is(tm
     assert results.read_text() == "run_id,controller,status"
 
 
-def test_deferred_signals_act_once_the_block_is_over():
+def test_deferred_signals_act_once_the_block_is_over_a_second_at_once_and_ignored_ones_not_at_all():
     """stopsignals.deferred holds a SIGINT back while the block runs (the sweep's workers
-    start there) and delivers it afterwards, to the handler in place before."""
+    start and stop there) and delivers it afterwards to the handler in place before, unless
+    told not to (an exception already on its way out); a second one acts at once; a signal
+    that was ignored stays ignored (a background job's workers inherit that)."""
     from kite_sim import stopsignals
 
     seen = []
     before = signal.signal(signal.SIGINT, lambda signum, frame: seen.append(signum))
     try:
         with stopsignals.deferred():
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.05)
-            assert seen == []
-        time.sleep(0.05)
+            signal.raise_signal(signal.SIGINT)
+            assert seen == [] and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN
         assert seen == [signal.SIGINT]
+        with stopsignals.deferred():
+            signal.raise_signal(signal.SIGINT)
+            signal.raise_signal(signal.SIGINT)
+            assert seen == [signal.SIGINT] * 2  # the second acted at once
+        assert seen == [signal.SIGINT] * 2
+        with stopsignals.deferred(deliver=lambda: False):
+            signal.raise_signal(signal.SIGINT)
+        assert seen == [signal.SIGINT] * 2
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        with stopsignals.deferred():
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
     finally:
         signal.signal(signal.SIGINT, before)
+
+
+def test_a_sweep_runs_outside_the_main_thread_too(tmp_path):
+    """Signal handlers can only be set in the main thread: run_sweep from another thread (a
+    notebook's worker, a service) runs its rows instead of failing in the clean-up."""
+    import threading
+
+    p = sweep.plan([0.0], [1.0], 1, ["pi"], max_duration=5.0, cycles=0.0)
+    result, failure = {}, []
+
+    def go():
+        try:
+            result.update(sweep.run_sweep(p, tmp_path, workers=1, progress=False))
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            failure.append(exc)
+
+    worker = threading.Thread(target=go)
+    worker.start()
+    worker.join(120)
+    assert not failure and result["ran"] == 1 and result["rows"][0]["status"] == "completed"
+
+
+def test_a_last_row_cut_off_before_its_line_end_is_run_again(tmp_path):
+    """A kill between a row's last field and its line end: the row is not taken as finished
+    (it had been counted as reused, then dropped by the appender: lost from the table)."""
+    results = tmp_path / sweep.RESULTS
+    row = {c: "" for c in sweep.COLUMNS} | {"run_id": "r1", "status": "completed", "controller": "pi"}
+    appender = sweep._Appender(results)
+    appender.add(row)
+    appender.close()
+    assert list(sweep.load_rows(results)) == ["r1"]
+    data = results.read_bytes()
+    assert data.endswith(b"\r\n")
+    results.write_bytes(data[:-2])  # every field there, the line end not
+    assert sweep.load_rows(results) == {}
+    sweep._Appender(results).close()
+    assert results.read_bytes() == data[: data.index(b"\n") + 1]  # the header, in place

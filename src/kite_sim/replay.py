@@ -61,14 +61,16 @@ def load_messages(path: str | Path, wanted: tuple[str, ...] | None = None, start
         raise StartupError(f"{path} is not a readable bag: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
                            ) from None
     msgs = one_kite(msgs, namespace)
-    bag_end = max((m.log_time_ns for m in msgs if m.topic != topics.CLOCK), default=None)
+    # --start and --end count from the bag's first message, whatever --topics keeps
+    times = [m.log_time_ns for m in msgs if m.topic != topics.CLOCK]
+    bag_start, bag_end = (times[0], times[-1]) if times else (None, None)
     if wanted:  # contract names match under whatever namespace the bag was recorded in
         exact = {t for t in wanted if t.startswith("/")}
         rel = {t for t in wanted if not t.startswith("/")}
         msgs = [m for m in msgs if m.topic in exact or topics.split_namespace(m.topic)[1] in rel]
     msgs = [m for m in msgs if m.topic != topics.CLOCK]
     if msgs and (start_s is not None or end_s is not None):
-        t0 = msgs[0].log_time_ns
+        t0 = bag_start
         lo = t0 + round((start_s or 0.0) * 1e9)
         hi = t0 + round(end_s * 1e9) if end_s is not None else None
         kept = [m for m in msgs if m.log_time_ns >= lo and (hi is None or m.log_time_ns <= hi)]

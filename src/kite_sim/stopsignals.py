@@ -13,6 +13,7 @@ import contextlib
 import os
 import signal
 import stat
+import threading
 
 #: stop a run as SIGINT does (SIGHUP: the terminal closed)
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
@@ -80,34 +81,45 @@ def restore(previous: dict[int, object]) -> None:
 
 @contextlib.contextmanager
 def ignored(signals=(signal.SIGINT, *STOP_SIGNALS)):
-    """Ignore ``signals`` inside the block (a clean-up the user already asked for must finish)."""
+    """Ignore ``signals`` inside the block (a clean-up the user already asked for must finish).
+    Outside the main thread (where handlers cannot be set) it does nothing."""
     previous = {}
     try:
-        for sig in signals:
-            previous[sig] = signal.signal(sig, signal.SIG_IGN)
+        if threading.current_thread() is threading.main_thread():
+            for sig in signals:
+                previous[sig] = signal.signal(sig, signal.SIG_IGN)
         yield
     finally:
         restore(previous)
 
 
 @contextlib.contextmanager
-def deferred(signals=(signal.SIGINT, *STOP_SIGNALS)):
+def deferred(signals=(signal.SIGINT, *STOP_SIGNALS), deliver=lambda: True):
     """Hold ``signals`` back inside the block (a step that must not be cut in half, such as
-    starting worker processes, which would be left running) and deliver the first that came
-    once it is over, to the handlers that were in place."""
+    starting or stopping worker processes, which would be left running) and deliver the first
+    that came once it is over, to the handlers that were in place, if ``deliver()`` (e.g. not
+    while an exception is already on its way out: it would replace it). A second signal acts
+    at once. Signals that are ignored (SIG_IGN: a background job's SIGINT, ``nohup``'s SIGHUP)
+    stay ignored, also for the processes started inside. Outside the main thread it does
+    nothing."""
     came: list[int] = []
     previous = {}
 
     def note(signum, _frame):
-        if not came:
-            came.append(signum)
+        came.append(signum)
+        if len(came) > 1:  # asked twice: no more waiting
+            restore(previous)
+            previous.clear()
+            signal.raise_signal(signum)
 
     try:
-        for sig in signals:
-            if sig != signal.SIGHUP or wanted(sig):
-                previous[sig] = signal.signal(sig, note)
+        if threading.current_thread() is threading.main_thread():
+            for sig in signals:
+                if signal.getsignal(sig) is not signal.SIG_IGN:
+                    previous[sig] = signal.signal(sig, note)
         yield
     finally:
+        held = bool(previous)
         restore(previous)
-        if came:
-            os.kill(os.getpid(), came[0])
+        if held and came and deliver():
+            signal.raise_signal(came[0])

@@ -24,9 +24,11 @@ from __future__ import annotations
 import csv
 import dataclasses
 import hashlib
+import io
 import itertools
 import math
 import os
+import sys
 import time
 import traceback
 from collections.abc import Iterable, Sequence
@@ -219,7 +221,12 @@ def load_rows(path: Path) -> dict[str, dict[str, Any]]:
     rows: dict[str, dict[str, Any]] = {}
     if not path.exists() or _torn_header(path):  # none, or a header cut off by a kill
         return rows
-    with path.open(newline="") as fh:
+    data = path.read_bytes()
+    if b"\n" in data:
+        # up to the last line end only, as _Appender keeps it: a last row cut off before its
+        # line end (even one with all its fields) was not finished, and is run again
+        data = data[: data.rfind(b"\n") + 1]
+    with io.StringIO(data.decode(), newline="") as fh:
         reader = csv.DictReader(fh)
         if tuple(reader.fieldnames or ()) != COLUMNS:
             raise ValueError(f"{path} has other columns than this version writes ({', '.join(reader.fieldnames or [])}"
@@ -320,14 +327,14 @@ def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None,
                 client = Client(cluster)
         appender = _Appender(results)
         if progress:
-            import sys
-
             from tqdm import tqdm
 
             bar = tqdm(total=len(todo), unit="run", file=sys.stderr, disable=not sys.stderr.isatty())
         futures = client.map(run_row, todo, key=[f"run-{r['run_id']}" for r in todo], pure=False)
         by_key = {f"run-{r['run_id']}": r for r in todo}
-        for future in as_completed(futures):
+        written: set[str] = set()
+
+        def take(future) -> None:
             try:
                 row = future.result()
             except Exception as exc:  # noqa: BLE001 - a worker died (KilledWorker) or the task was lost
@@ -335,20 +342,41 @@ def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None,
                 row = {k: r[k] for k in ("run_id", "controller", "sigma", "delta", "latency", "seed")}
                 row.update(status="error", error=f"worker lost: {type(exc).__name__}: {exc}"[:500])
             appender.add(row)
+            written.add(future.key)
             if bar is not None:
                 bar.update(1)
+
+        try:
+            for future in as_completed(futures):
+                take(future)
+        except BaseException:  # a stop: the runs that have finished meanwhile are kept too
+            with stopsignals.ignored():
+                for future in futures:
+                    if future.key not in written and future.done() and future.status == "finished":
+                        try:
+                            take(future)
+                        except Exception:  # noqa: BLE001 - keep what can be kept
+                            pass
+            raise
     finally:
-        with stopsignals.ignored():  # a second Ctrl-C or SIGTERM must not leave the workers behind
-            if bar is not None:
-                bar.close()
-            if appender is not None:
-                appender.close()
-            # workers may still send a heartbeat while the scheduler goes away; that is not news
-            logging.getLogger("distributed").setLevel(logging.CRITICAL)
-            if client is not None:
-                client.close()
-            if cluster is not None:
-                cluster.close()
+        # a signal while the workers stop would leave them running: it acts once they are gone,
+        # unless an exception (the first stop) is already on its way out
+        in_flight = sys.exc_info()[1] is not None
+        with stopsignals.deferred(deliver=lambda: not in_flight):
+            try:
+                if bar is not None:
+                    bar.close()
+                if appender is not None:
+                    appender.close()
+            finally:
+                # workers may still send a heartbeat while the scheduler goes away; that is not news
+                logging.getLogger("distributed").setLevel(logging.CRITICAL)
+                try:
+                    if client is not None:
+                        client.close()
+                finally:
+                    if cluster is not None:
+                        cluster.close()
 
 
 def finalize(sweep: SweepPlan, out: Path) -> list[dict[str, Any]]:
