@@ -359,10 +359,11 @@ def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None,
                             pass
             raise
     finally:
-        # a signal while the workers stop would leave them running: it acts once they are gone,
-        # unless an exception (the first stop) is already on its way out
-        in_flight = sys.exc_info()[1] is not None
-        with stopsignals.deferred(deliver=lambda: not in_flight):
+        # a signal while the workers stop would leave them running: after a stop (or any
+        # exception on its way out) more signals are ignored; after a finished sweep one is
+        # held back and acts once the workers are gone
+        stopping = sys.exc_info()[1] is not None
+        with stopsignals.ignored() if stopping else stopsignals.deferred():
             try:
                 if bar is not None:
                     bar.close()
