@@ -510,6 +510,35 @@ def _fly_beside(tmp_path: Path, lurker_nodes: tuple[str, ...], kitetrack_profile
     return code, json.loads((out / "summary.json").read_text()), domain
 
 
+def test_a_domain_kite_fly_picked_itself_and_finds_taken_is_traded_for_the_next(tmp_path, monkeypatch, capsys):
+    """Two runs without ROS_DOMAIN_ID whose process ids fall on one domain: the second says so
+    and flies in the next domain instead of refusing (a domain the user chose is never
+    changed: test_two_runs_in_one_domain_...)."""
+    import kite_sim.cli.fly as fly
+    from kite_sim import ros_fly
+
+    domain = next_domain()
+    env = ros_env(domain)
+    env[ros_fly.FASTDDS_PROFILE_ENV] = str(ros_fly.FASTDDS_PROFILE)
+    lurker = spawn([sys.executable, "-c", LURKER, "kite_plant"], env, tmp_path / "lurker.log")
+    try:
+        _wait_for(lambda: b"up" in (tmp_path / "lurker.log").read_bytes(), 60.0, "the lurker's node", lurker)
+        monkeypatch.delenv("ROS_DOMAIN_ID", raising=False)
+        monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        monkeypatch.setenv(ros_fly.FASTDDS_PROFILE_ENV, str(ros_fly.FASTDDS_PROFILE))
+        monkeypatch.setattr(ros_fly, "pick_domain_id", lambda: domain)
+        out = tmp_path / "run"
+        assert fly.main(["--no-plots", "--json", "--duration", "3", "--out", str(out)]) == 0
+    finally:
+        stop(lurker)
+    following = 1 + domain % 101
+    assert f"kite-fly: ROS_DOMAIN_ID {domain} is taken (1 node(s) kite_plant); trying {following}" in \
+        capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["ros_domain_id"] == following
+    assert not graph_processes(str(out))
+
+
 def test_a_run_still_starting_in_the_domain_is_seen_by_its_kite_fly_node(tmp_path):
     """A run whose graph is still starting has no /clock yet, only kite-fly's own node: a second
     run sees that node and refuses. A lone viewer (kite_viz) is no graph and is not named."""

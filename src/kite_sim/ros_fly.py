@@ -333,6 +333,8 @@ def _signal_group(p: subprocess.Popen, sig: int) -> None:
 #: (30 probes, 15 of them with both CPUs saturated; docs/performance.md); 0.5 s with
 #: announcements every second missed one in CI.
 DOMAIN_CHECK_S = 1.0
+#: domains a run tries when it picked its own (ROS_DOMAIN_ID unset) and finds them taken
+DOMAIN_TRIES = 5
 #: node names that belong to one run's graph: a second of any of them in the domain is another run
 #: (or a hardware stack) whose topics would mix with this one's. kite_viz counts only for a run
 #: that records the view's topics (--viz).
@@ -494,6 +496,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
     from kite_msgs_py.shm import remove_stale_fastdds_shm
 
     remove_stale_fastdds_shm()  # dead ports of SIGKILLed ROS processes would swallow messages
+    chosen = bool(os.environ.get("ROS_DOMAIN_ID"))  # the user's: never changed
     domain = pick_domain_id()
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -522,6 +525,8 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
         old = {}
         try:  # the handlers are put back whatever happens (they are installed inside the try)
             stopsignals.install(noted, old, (signal.SIGINT, *stopsignals.STOP_SIGNALS))
+            if not chosen:
+                operator, domain = _free_domain(operator, domain, env, viz, stop)
             status, reason = _fly(operator, out, seeded, params, env, open_loop, viz, domain, progress, stop)
             if status == "interrupted" and not operator.sent:
                 # stopped while the graph started: the plant never had its start signal, so nothing
@@ -538,6 +543,28 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
             stopsignals.restore(old)
     finally:
         operator.close()  # (_fly closed it after the flight; a second close does nothing)
+
+
+def _free_domain(operator: _Operator, domain: int, env: dict[str, str], viz: bool,
+                 stop: dict) -> tuple[_Operator, int]:
+    """A domain kite-fly picked itself (``ROS_DOMAIN_ID`` unset) in which another graph flies
+    (two runs started at once whose process ids fall on one domain): the next one, up to
+    :data:`DOMAIN_TRIES` in all, each checked as the first (:data:`DOMAIN_CHECK_S`), with a
+    new node of kite-fly's own there. Returns that node and its domain; ``env`` (the nodes'
+    environment) and ``os.environ`` name it. The last one tried is checked again by
+    :func:`_fly`, which refuses it if it is taken too."""
+    for _ in range(DOMAIN_TRIES - 1):
+        foreign = operator.other_graph_before_start(DOMAIN_CHECK_S, viz, until=lambda: stop["signal"] is not None)
+        if not foreign or stop["signal"] is not None:
+            break
+        following = 1 + domain % 101
+        print(f"kite-fly: ROS_DOMAIN_ID {domain} is taken ({foreign}); trying {following}", file=sys.stderr)
+        values = operator.values
+        operator.close()
+        domain = following
+        os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"] = str(domain)
+        operator = _Operator(*values)
+    return operator, domain
 
 
 def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, str], open_loop: bool, viz: bool,
