@@ -1105,7 +1105,8 @@ def test_the_supervisor_model_is_read_once_and_flies_the_law_until_the_first_cho
 @pytest.mark.parametrize("how, name", [("-p", "kite_mass"), ("-p-double", "kite_mass"), ("-p-int-below", "K"),
                                        ("file", "steering_limit"), ("-p-supervisor", "supervisor"),
                                        ("-p-bad-model", "plant.kite"), ("-p-typo", "steering_limt"),
-                                       ("-p-yaml-word", "on_stale"), ("-p-timeout", "measurement_timeout")])
+                                       ("-p-yaml-word", "on_stale"), ("-p-timeout", "measurement_timeout"),
+                                       ("-p-sim-time", "use_sim_time")])
 def test_invalid_startup_parameter_exits_nonzero_with_one_line(harness, tmp_path, how, name):
     # an integer for a float parameter outside the descriptor's range (kite_mass:=0, K:=-1)
     # once escaped as a traceback with status 1
@@ -1134,6 +1135,10 @@ def test_invalid_startup_parameter_exits_nonzero_with_one_line(harness, tmp_path
     elif how == "-p-timeout":  # refused by the rule with path_length_gain: the line names both
         extra = ["-p", "measurement_timeout:=3.0"]
         reason = config_error(AdaptiveControllerConfig, measurement_timeout=3.0)
+    elif how == "-p-sim-time":  # rclpy's own parameter, of the wrong type: was a 28-line traceback, status 1
+        extra = ["-p", "use_sim_time:=maybe"]
+        reason = ("Trying to set parameter 'use_sim_time' to 'maybe' of type 'STRING', expecting type 'BOOL': "
+                  "use_sim_time")
     elif how == "-p-int-below":
         extra = ["-p", "K:=-1"]
         reason = config_error(AdaptiveControllerConfig, K=-1.0)
@@ -1148,6 +1153,22 @@ def test_invalid_startup_parameter_exits_nonzero_with_one_line(harness, tmp_path
     assert rc == 2
     assert lines == [f"kite-controller: error: {reason}"]
     assert name in lines[0]
+
+
+def test_help_prints_the_usage_and_a_stray_argument_is_refused_before_any_node_starts():
+    """`kite-controller --help` on a hardware machine had started the node, which activated
+    itself and took the kite; now it prints the usage, and a word before --ros-args is refused
+    in one line (exit 2). Neither initialises ROS."""
+    from kite_controller import node
+
+    helped = subprocess.run([sys.executable, "-m", "kite_controller.node", "--help"], capture_output=True, text=True,
+                            timeout=60)
+    assert helped.returncode == 0 and helped.stdout.strip() == node.USAGE.strip() and helped.stderr == ""
+    stray = subprocess.run([sys.executable, "-m", "kite_controller.node", "bogus", "--ros-args", "-p", "K:=2.0"],
+                           capture_output=True, text=True, timeout=60)
+    assert stray.returncode == 2 and stray.stdout == ""
+    assert stray.stderr.strip() == ("kite-controller: error: unrecognized arguments: bogus (ROS arguments follow "
+                                    "--ros-args; --help for the usage)")
 
 
 # ----------------------------------------------------------------------------- 5. the PI law

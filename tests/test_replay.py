@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import collections
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -300,11 +301,11 @@ def test_start_replays_the_latched_reference_path_first(tmp_path):
         _replayer(str(run), "--rate", "0", "--start", "100")
 
 
-@pytest.mark.parametrize("sig, waiting", [(2, False), (15, True)])
+@pytest.mark.parametrize("sig, waiting", [(2, False), (15, True), (1, False)])
 def test_a_stopped_replay_says_how_far_it_got_and_exits_with_the_signal(tmp_path, sig, waiting):
-    """SIGINT or SIGTERM ends a replay with 128 + the signal and a line saying how many of its
-    messages went out; it had exited 0 (as a finished replay), or, while it waited for
-    subscribers, said they had not come within the timeout."""
+    """SIGINT, SIGTERM or SIGHUP ends a replay with 128 + the signal and a line saying how many
+    of its messages went out; it had exited 0 (as a finished replay), or, while it waited for
+    subscribers, said they had not come within the timeout (SIGHUP killed it outright)."""
     run = _recorded_run(tmp_path, duration="3")
     log = tmp_path / "replay.log"
     opts = ["--wait-subscribers", "1"] if waiting else ["--rate", "0.2"]
@@ -323,3 +324,29 @@ def test_a_stopped_replay_says_how_far_it_got_and_exits_with_the_signal(tmp_path
     lines = [line for line in text.splitlines() if "interrupted after" in line]
     assert len(lines) == 1 and lines[0].endswith(f" of {total} messages"), text
     assert ("interrupted after 0 of" in lines[0]) == waiting and "within" not in text
+
+
+def test_a_hung_up_recorder_drains_and_closes_its_bag(tmp_path):
+    """kite-record whose terminal closes (SIGHUP) stops as on SIGINT: every message it was
+    sent is in the bag, which is closed and indexed (SIGHUP had killed it: no index, the last
+    ~0.1 s of messages lost; a QA pass)."""
+    from kite_msgs_py.bag import is_complete
+
+    run = _recorded_run(tmp_path, duration="3")
+    domain = next_domain()
+    rec = tmp_path / "rec"
+    recorder = spawn([sys.executable, "-m", "kite_sim.nodes.recorder", "--out", str(rec), "--topics",
+                      topics.POSITION], ros_env(domain), tmp_path / "recorder.log")
+    replay = None
+    try:
+        replay = spawn([sys.executable, "-m", "kite_sim.replay", str(run), "--topics", topics.POSITION, "--rate", "0",
+                        "--no-clock", "--wait-subscribers", "1"], ros_env(domain), tmp_path / "replay.log")
+        assert replay.wait(timeout=90) == 0, (tmp_path / "replay.log").read_text()
+        code = stop(recorder, signal.SIGHUP)
+    finally:
+        if replay is not None:
+            stop(replay)
+        stop(recorder)
+    assert code == 0, (tmp_path / "recorder.log").read_text()
+    sent = [m.data for m in read_messages(run / "bag", [topics.absolute(topics.POSITION)])]
+    assert is_complete(rec) and [m.data for m in read_messages(rec)] == sent

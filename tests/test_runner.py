@@ -691,6 +691,23 @@ def test_cli_warns_once_in_one_line_for_each_option_that_does_nothing():
         "(--compensate-latency measured measures it)"]
     assert warned("--controller", "none", "--cycles", "1") == [
         "--cycles needs a controller (it counts the controller's figure eights): open loop, the run lasts --duration"]
+    # open loop flies no reference; with a controller the kite starts on it, not at plant.initial (a QA pass)
+    assert warned("--controller", "none", "--reference-elevation", "20", "--reference-direction", "reversed") == [
+        "--reference-elevation, --reference-direction: open loop (--controller none) flies no reference"]
+    assert warned("--controller", "none") == []
+
+
+def test_cli_warns_that_a_run_files_initial_state_is_not_flown_with_a_controller(tmp_path):
+    from kite_sim.cli.fly import build_config, make_parser, option_warnings
+
+    f = tmp_path / "run.yaml"
+    f.write_text("plant:\n  initial:\n    elevation: 0.3\n")
+    for opts, expected in ((["--config", str(f)], ["plant.initial of --config is not flown: with a controller the "
+                                                   "kite starts on the reference at simulation.initial_speed "
+                                                   "(--controller none starts it at plant.initial)"]),
+                           (["--config", str(f), "--controller", "none"], [])):
+        args = make_parser().parse_args(opts)
+        assert option_warnings(args, build_config(args)) == expected
 
 
 def test_cli_help_states_the_ranges_the_validation_refuses_with():
@@ -802,3 +819,27 @@ def test_a_hung_up_terminal_stops_the_run_as_sighup_and_keeps_the_summary(tmp_pa
     assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 129, status
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "interrupted" and "SIGHUP" in summary["status_reason"]
+
+
+@pytest.mark.parametrize("value", ["5", "[1, 2]", "abc", "0", "false", "[]"])
+@pytest.mark.parametrize("section", ["simulation", "plant", "controller"])
+def test_a_run_file_section_that_is_not_a_mapping_is_refused_in_one_line(tmp_path, section, value):
+    """`simulation: 5` gave a TypeError traceback, `simulation: abc` a message naming no field,
+    and `simulation: 0` flew the defaults without a word (a QA pass): each is one line now."""
+    f = tmp_path / "run.yaml"
+    f.write_text(f"{section}: {value}\n")
+    with pytest.raises(ConfigError) as info:
+        load_simulation_config(f)
+    assert str(info.value).startswith(f"{section} = ") and str(info.value).endswith(
+        f"is not allowed: must be a mapping of {section} settings")
+
+
+def test_numbers_written_as_1e5_in_a_run_file_are_numbers(tmp_path):
+    """YAML 1.1 (PyYAML) reads 1e5 as a string; the docs and ROS parameter files write numbers
+    so: a run file takes them as numbers (`controller.Gamma = '1e5' has the wrong type` before)."""
+    f = tmp_path / "run.yaml"
+    f.write_text("simulation:\n  duration: 2e1\ncontroller:\n  Gamma: 1e5\nplant:\n  integrator:\n    rtol: 1e-4\n")
+    cfg = load_simulation_config(f)
+    assert cfg.settings.duration == 20.0 and cfg.controller["Gamma"] == 1e5 and cfg.plant.integrator.rtol == 1e-4
+    f.write_text("simulation:\n  seed: 1e3\n")  # an integral number for an integer field, as 1000.0 is
+    assert load_simulation_config(f).settings.seed == 1000

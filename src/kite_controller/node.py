@@ -53,7 +53,7 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.parameter import Parameter
@@ -1246,10 +1246,28 @@ def spin(executor, wait_s: float = 0.1) -> None:
         loop.spin_once(wait_s)  # raises ExternalShutdownException once the context is shut down
 
 
+USAGE = """usage: kite-controller [-h] [--ros-args -p NAME:=VALUE ... --params-file FILE ...]
+
+The kitetrack controller node (docs/controller_node.md lists every parameter with its range).
+With the default autostart:=true it configures and activates itself and answers measurement
+sets at once; -p autostart:=false waits for a lifecycle configure/activate."""
+
+
 def main(args: list[str] | None = None) -> int:
     """Console script ``kite-controller``: spin until SIGINT/SIGTERM (exit 0); an invalid
-    start-up parameter prints one line on stderr and exits 2."""
-    why = init_rclpy(args if args is not None else sys.argv)
+    start-up parameter prints one line on stderr and exits 2. ``-h``/``--help`` prints the
+    usage and starts nothing; any other argument before ``--ros-args`` is refused (a node
+    started by a stray word would take the kite)."""
+    argv = list(args if args is not None else sys.argv)
+    own = argv[1:argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
+    if own and own[0] in ("-h", "--help"):
+        print(USAGE)
+        return 0
+    if own:
+        print(f"kite-controller: error: unrecognized arguments: {' '.join(own)} (ROS arguments follow --ros-args; "
+              "--help for the usage)", file=sys.stderr, flush=True)
+        return 2
+    why = init_rclpy(argv)
     if why is not None:
         print(f"kite-controller: error: {why}", file=sys.stderr, flush=True)
         return 2
@@ -1263,6 +1281,9 @@ def main(args: list[str] | None = None) -> int:
         spin(executor)
     except StartupError as exc:
         print(f"kite-controller: error: {exc}", file=sys.stderr, flush=True)
+        code = 2
+    except ParameterException as exc:  # rclpy's own (use_sim_time:=maybe)
+        print(f"kite-controller: error: {str(exc).splitlines()[0]}", file=sys.stderr, flush=True)
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

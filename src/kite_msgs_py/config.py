@@ -155,8 +155,10 @@ class Config:
     @classmethod
     def from_dict(cls: type[T], data: Mapping[str, Any] | None) -> T:
         """Build from a mapping; unknown keys and nested sections are validated."""
-        data = dict(data or {})
         prefix = cls.section or cls.__name__
+        if data is not None and not isinstance(data, Mapping):
+            raise ConfigError(f"{prefix} = {data!r} is not allowed: must be a mapping of {prefix} settings")
+        data = dict(data or {})
         hints = typing.get_type_hints(cls)
         known = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
         unknown = sorted(set(data) - set(known))
@@ -206,13 +208,29 @@ class Config:
         return rows
 
 
+def _run_file_loader():
+    """PyYAML's safe loader, except that ``1e5`` and ``1e-7`` are numbers as in YAML 1.2 (and
+    in a ROS parameters file): YAML 1.1 wants a dot (``1.0e+5``) and read them as strings."""
+    import re
+
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    Loader.add_implicit_resolver("tag:yaml.org,2002:float",
+                                 re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+                                 list("-+0123456789"))
+    return Loader
+
+
 def load_yaml(path: str | Path) -> dict[str, Any]:
-    """Read a YAML mapping; a non-mapping document is an error."""
+    """Read a YAML mapping; a non-mapping document is an error. Numbers as ``1e5`` are numbers."""
     import yaml
 
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        data = yaml.load(path.read_text(), Loader=_run_file_loader()) or {}  # noqa: S506 - a SafeLoader
     except FileNotFoundError:
         raise ConfigError(f"config file {str(path)!r} does not exist") from None
     except UnicodeDecodeError:

@@ -139,6 +139,9 @@ class SimulationConfig:
         unknown = sorted(set(data) - set(cls.SECTIONS))
         if unknown:
             raise ConfigError(f"config: unknown section {unknown[0]!r}; allowed sections are {', '.join(cls.SECTIONS)}")
+        for name in cls.SECTIONS:  # `simulation: 5` (or 0, or a list) is no section: say so, never fly defaults
+            if name in data and data[name] is not None and not isinstance(data[name], Mapping):
+                raise ConfigError(f"{name} = {data[name]!r} is not allowed: must be a mapping of {name} settings")
         cfg = cls(
             settings=RunSettings.from_dict(data.get("simulation")),
             plant=PlantConfig.from_dict(data.get("plant")),

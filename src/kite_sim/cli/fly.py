@@ -356,6 +356,19 @@ def option_warnings(args: argparse.Namespace, cfg) -> list[str]:
     if st.cycles and st.controller == "none":
         out.append("--cycles needs a controller (it counts the controller's figure eights): open loop, the run "
                    "lasts --duration")
+    if st.controller == "none":
+        unused = [name for name, given in (("--reference-elevation", args.reference_elevation),
+                                           ("--reference-direction", args.reference_direction),
+                                           ("--move-reference", args.move_reference)) if given]
+        if unused:
+            out.append(f"{', '.join(unused)}: open loop (--controller none) flies no reference")
+    elif args.config:
+        from kite_msgs_py.config import load_yaml
+
+        raw = load_yaml(args.config).get("plant")
+        if isinstance(raw, dict) and raw.get("initial"):
+            out.append("plant.initial of --config is not flown: with a controller the kite starts on the reference "
+                       "at simulation.initial_speed (--controller none starts it at plant.initial)")
     return out
 
 

@@ -153,7 +153,10 @@ def declare_config(node, sections: Mapping[str, type[Config]]) -> dict[str, Conf
 
 # ---------------------------------------------------------------------------- shutdown, spinning
 class ShutdownFlag:
-    """Set by SIGINT / SIGTERM (handlers installed by :meth:`install`)."""
+    """Set by SIGINT / SIGTERM / SIGHUP (handlers installed by :meth:`install`): the node
+    stops as it does on SIGINT (the recorder drains and closes its bag). A SIGHUP that is
+    ignored (``nohup``) stays ignored; one that comes (the terminal closed) had killed the
+    node outright, leaving an unindexed bag without its last messages."""
 
     def __init__(self) -> None:
         self.signal: int | None = None
@@ -162,11 +165,14 @@ class ShutdownFlag:
         return self.signal is not None
 
     def install(self) -> "ShutdownFlag":
+        from kite_sim import stopsignals
+
         def handler(signum, _frame):
-            self.signal = signum
+            if self.signal is None:
+                self.signal = signum
 
         signal.signal(signal.SIGINT, handler)
-        signal.signal(signal.SIGTERM, handler)
+        stopsignals.install(lambda signum: handler(signum, None), {})
         return self
 
 
