@@ -1102,6 +1102,27 @@ def test_the_supervisor_model_is_read_once_and_flies_the_law_until_the_first_cho
     assert not result.successful and "does not exist" in result.reason
 
 
+def test_setting_the_supervisor_model_while_the_supervisor_is_off_keeps_the_law_flying(harness, tmp_path):
+    """The documented in-flight recipe sets supervisor_model first: with the supervisor off the
+    law does not read it, so the law flies on as if nothing had changed (it was rebuilt, its
+    learnt weights lost, a QA pass); a file that is not there is refused at once."""
+    model = tmp_path / "model.yaml"
+    model.write_text("plant: {kite: {mass: 13.0}}\nwind: {speed: 6.0}\n")
+    params = {"measurement_timeout": 2.0}
+    h = harness(params)
+    sets = [circle_set(k) for k in range(8)]
+    for m in sets[:4]:
+        h.send_and_answer(m)
+    (result,) = h.set_parameters([Parameter("supervisor_model", Parameter.Type.STRING, str(tmp_path / "gone.yaml"))])
+    assert not result.successful and result.reason.startswith("supervisor_model: config file") and \
+        "does not exist" in result.reason
+    (result,) = h.set_parameters([Parameter("supervisor_model", Parameter.Type.STRING, str(model))])
+    assert result.successful, result.reason
+    for m in sets[4:]:
+        h.send_and_answer(m)
+    assert [u for _, u in h.steering] == [o.steering for o in model_outputs("adaptive", params, sets)]
+
+
 @pytest.mark.parametrize("how, name", [("-p", "kite_mass"), ("-p-double", "kite_mass"), ("-p-int-below", "K"),
                                        ("file", "steering_limit"), ("-p-supervisor", "supervisor"),
                                        ("-p-bad-model", "plant.kite"), ("-p-typo", "steering_limt"),

@@ -624,6 +624,7 @@ class ControllerNode(LifecycleNode):
                     "restart the node to change it"))
         changes = {p.name: p.value for p in params if p.name in self._fields}
         candidate = built = move = None
+        store_only = False
         if changes:
             try:
                 candidate = self._config.replace(**changes)
@@ -636,6 +637,18 @@ class ControllerNode(LifecycleNode):
                 moved = {k for k in changes if getattr(candidate, k) != getattr(self._config, k)}
                 if moved and moved <= RETARGET_FIELDS:  # the curve's place or slew (§6.2), on_stale: the law flies on
                     move = moved
+                elif moved == {"supervisor_model"} and not supervised(candidate):
+                    # the law without its supervisor does not read it: stored and read ahead, no
+                    # rebuild (it had reset the law's learnt weights); a file that is not there or
+                    # not YAML is refused now, a model that cannot be flown when it is switched on
+                    if candidate.supervisor_model:
+                        from kite_msgs_py.config import load_yaml
+
+                        try:
+                            load_yaml(candidate.supervisor_model)
+                        except ConfigError as exc:
+                            raise ConfigError(f"supervisor_model: {exc}") from None
+                    store_only = True
                 elif candidate != self._config:  # build before storing: a refused value stores nothing
                     built = _build(self._law, candidate, self._models, self._planner_for(candidate))
             except (ConfigError, TypeError) as exc:
@@ -663,6 +676,11 @@ class ControllerNode(LifecycleNode):
                 self._announcer.new_period()  # the next answer sends the moving curve
                 if not self._controller.reference_moving:
                     self._publish_reference_path()  # moved at once (slew rate 0, or no flight yet)
+        elif result.successful and store_only:
+            self.counters["parameter_changes"] += 1
+            self._config = candidate
+            self.get_logger().info(f"supervisor_model set to {candidate.supervisor_model!r} (read ahead; the "
+                                   "supervisor is off); the law's state kept")
         elif result.successful and built is not None:
             self.counters["parameter_changes"] += 1
             self.get_logger().info(f"parameters {', '.join(sorted(changes))} changed: controller rebuilt "
