@@ -867,6 +867,8 @@ def test_out_of_range_parameters_are_refused_at_runtime(harness):
         # a valid config this node cannot fly: the supervisor needs its model file
         (Parameter("supervisor", Parameter.Type.STRING, "model_predictive"),
          _node_refuses(AdaptiveControllerConfig(supervisor="model_predictive"))),
+        # a double for an integer parameter: the config machinery's line naming it, not rclpy's
+        (Parameter("spline_knots", Parameter.Type.DOUBLE, 2.5), config_error(AdaptiveControllerConfig, spline_knots=2.5)),
     ]
     for p, reason in cases:
         (result,) = h.set_parameters([p])
@@ -875,6 +877,10 @@ def test_out_of_range_parameters_are_refused_at_runtime(harness):
     assert not result.successful and "read-only" in result.reason
     (v,) = h.get_parameters(["steering_limit"])
     assert v.type == D.PARAMETER_DOUBLE and v.double_value == 0.015  # unchanged by the refusals
+    (result,) = h.set_parameters([Parameter("spline_knots", Parameter.Type.DOUBLE, 21.0)])  # integral: taken as 21
+    assert result.successful, result.reason
+    (v,) = h.get_parameters(["spline_knots"])
+    assert v.type == D.PARAMETER_INTEGER and v.integer_value == 21
     # descriptors generated from the config metadata
     future = h.params.describe_parameters(["kite_mass", "spline_knots", "controller", "on_stale"])
     h.spin_until(future.done, ANSWER_S, "describe_parameters")

@@ -592,8 +592,14 @@ class ControllerNode(LifecycleNode):
         reader.start()
 
     def _coerce(self, p: Parameter) -> Parameter:
+        """An integer for a float parameter, and an integral double (21.0) for an integer one,
+        as the config machinery takes them (rclpy's typed parameters would refuse the latter
+        naming no parameter)."""
         if (self._fields.get(p.name) is float and p.type_ == Parameter.Type.INTEGER):
             return Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+        if (self._fields.get(p.name) is int and p.type_ == Parameter.Type.DOUBLE and math.isfinite(p.value)
+                and float(p.value).is_integer()):
+            return Parameter(p.name, Parameter.Type.INTEGER, int(p.value))
         return p
 
     def set_parameters(self, parameter_list: Sequence[Parameter]) -> list[SetParametersResult]:
