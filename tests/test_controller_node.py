@@ -1124,9 +1124,16 @@ def test_setting_the_supervisor_model_while_the_supervisor_is_off_keeps_the_law_
         "does not exist" in result.reason
     (result,) = h.set_parameters([Parameter("supervisor_model", Parameter.Type.STRING, str(model))])
     assert result.successful, result.reason
-    for m in sets[4:]:
+    for m in sets[4:6]:
         h.send_and_answer(m)
-    assert [u for _, u in h.steering] == [o.steering for o in model_outputs("adaptive", params, sets)]
+    assert [u for _, u in h.steering] == [o.steering for o in model_outputs("adaptive", params, sets[:6])]
+    # and the law flies on through a move of the reference after it (the review: the node died,
+    # the flying law's config still naming the old model refused the move)
+    (result,) = h.set_parameters([Parameter("reference_elevation", Parameter.Type.DOUBLE, 0.45)])
+    assert result.successful, result.reason
+    for m in sets[6:]:
+        h.send_and_answer(m)
+    assert h.proc.poll() is None and len(h.steering) == len(sets)
 
 
 @pytest.mark.parametrize("how, name", [("-p", "kite_mass"), ("-p-double", "kite_mass"), ("-p-int-below", "K"),

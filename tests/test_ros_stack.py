@@ -523,7 +523,7 @@ def test_a_domain_kite_fly_picked_itself_and_finds_taken_is_traded_for_the_next(
     lurker = spawn([sys.executable, "-c", LURKER, "kite_plant"], env, tmp_path / "lurker.log")
     try:
         _wait_for(lambda: b"up" in (tmp_path / "lurker.log").read_bytes(), 60.0, "the lurker's node", lurker)
-        monkeypatch.delenv("ROS_DOMAIN_ID", raising=False)
+        monkeypatch.setenv("ROS_DOMAIN_ID", "")  # unset for kite-fly; the run's own setting undone afterwards
         monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         monkeypatch.setenv(ros_fly.FASTDDS_PROFILE_ENV, str(ros_fly.FASTDDS_PROFILE))
         monkeypatch.setattr(ros_fly, "pick_domain_id", lambda: domain)
@@ -531,11 +531,11 @@ def test_a_domain_kite_fly_picked_itself_and_finds_taken_is_traded_for_the_next(
         assert fly.main(["--no-plots", "--json", "--duration", "3", "--out", str(out)]) == 0
     finally:
         stop(lurker)
-    following = 1 + domain % 101
+    summary = json.loads((out / "summary.json").read_text())
+    following = summary["ros_domain_id"]
+    assert summary["status"] == "completed" and following != domain and 1 <= following <= 101
     assert f"kite-fly: ROS_DOMAIN_ID {domain} is taken (1 node(s) kite_plant); trying {following}" in \
         capsys.readouterr().err
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"] == "completed" and summary["ros_domain_id"] == following
     assert not graph_processes(str(out))
 
 

@@ -702,10 +702,14 @@ def test_cli_warns_that_a_run_files_initial_state_is_not_flown_with_a_controller
 
     f = tmp_path / "run.yaml"
     f.write_text("plant:\n  initial:\n    elevation: 0.3\n")
+    from kite_sim.rundir import _write_yaml
+
+    again = tmp_path / "config.yaml"  # a run's own config.yaml (every field, the initial state's defaults too)
+    _write_yaml(again, ClosedLoop(SimulationConfig()).config.to_dict())
     for opts, expected in ((["--config", str(f)], ["plant.initial of --config is not flown: with a controller the "
                                                    "kite starts on the reference at simulation.initial_speed "
                                                    "(--controller none starts it at plant.initial)"]),
-                           (["--config", str(f), "--controller", "none"], [])):
+                           (["--config", str(f), "--controller", "none"], []), (["--config", str(again)], [])):
         args = make_parser().parse_args(opts)
         assert option_warnings(args, build_config(args)) == expected
 

@@ -666,7 +666,14 @@ class ControllerNode(LifecycleNode):
             self._read_model_ahead(candidate)
         if result.successful and move is not None:
             self.counters["parameter_changes"] += 1
-            self._controller.retarget(candidate)
+            try:
+                self._controller.retarget(candidate)
+            except Exception as exc:  # noqa: BLE001 - a stored value the law refuses must not kill the node
+                self.get_logger().error(f"parameters {', '.join(sorted(move))}: the flying law refused them ({exc}); "
+                                        "controller rebuilt (state reset; the command in effect kept)")
+                self._apply(candidate, _build(self._law, candidate, self._models, self._planner_for(candidate)),
+                            carry=True)
+                return result
             if "reference_moves" in move:  # a new plan: its T counts from the next set
                 self._schedule = ReferenceSchedule(candidate.reference_moves)
             self._config = candidate
@@ -685,6 +692,9 @@ class ControllerNode(LifecycleNode):
         elif result.successful and store_only:
             self.counters["parameter_changes"] += 1
             self._config = candidate
+            law = self._controller
+            if getattr(law, "config", None) is not None and hasattr(law.config, "supervisor_model"):
+                law.config = law.config.replace(supervisor_model=candidate.supervisor_model)  # (retarget compares)
             self.get_logger().info(f"supervisor_model set to {candidate.supervisor_model!r} (read ahead; the "
                                    "supervisor is off); the law's state kept")
         elif result.successful and built is not None:

@@ -401,7 +401,8 @@ class _Operator:
         player, a run still starting with only its kite_fly node, a hardware stack's
         kite_controller; with ``viz`` (this run records the view's topics) a kite_viz too.
         Once this run's graph is started another kite_fly alone does not count: that is a run
-        looking before it starts, and it will refuse."""
+        looking before it starts, and it will refuse (or move to another domain, in one it
+        picked itself)."""
         clocks = self.node.count_publishers(topics.CLOCK)
         here = self.node.get_namespace()
         seen = collections.Counter(name for name, ns in self.node.get_node_names_and_namespaces() if ns == here)
@@ -548,22 +549,32 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
 def _free_domain(operator: _Operator, domain: int, env: dict[str, str], viz: bool,
                  stop: dict) -> tuple[_Operator, int]:
     """A domain kite-fly picked itself (``ROS_DOMAIN_ID`` unset) in which another graph flies
-    (two runs started at once whose process ids fall on one domain): the next one, up to
-    :data:`DOMAIN_TRIES` in all, each checked as the first (:data:`DOMAIN_CHECK_S`), with a
-    new node of kite-fly's own there. Returns that node and its domain; ``env`` (the nodes'
+    (another run whose process id fell on the same domain): another one, picked at random
+    among those not tried, up to :data:`DOMAIN_TRIES` in all, each checked as the first
+    (:data:`DOMAIN_CHECK_S`), with a new node of kite-fly's own there. Returns that node and its domain; ``env`` (the nodes'
     environment) and ``os.environ`` name it. The last one tried is checked again by
     :func:`_fly`, which refuses it if it is taken too."""
-    for _ in range(DOMAIN_TRIES - 1):
-        foreign = operator.other_graph_before_start(DOMAIN_CHECK_S, viz, until=lambda: stop["signal"] is not None)
-        if not foreign or stop["signal"] is not None:
-            break
-        following = 1 + domain % 101
-        print(f"kite-fly: ROS_DOMAIN_ID {domain} is taken ({foreign}); trying {following}", file=sys.stderr)
-        values = operator.values
-        operator.close()
-        domain = following
-        os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"] = str(domain)
-        operator = _Operator(*values)
+    import random
+
+    first, tried = operator, {domain}
+    pick = random.Random(os.getpid() ^ time.monotonic_ns())  # two runs moving at once should not meet again
+    try:
+        for _ in range(DOMAIN_TRIES - 1):
+            foreign = operator.other_graph_before_start(DOMAIN_CHECK_S, viz, until=lambda: stop["signal"] is not None)
+            if not foreign or stop["signal"] is not None:
+                break
+            following = pick.choice([d for d in range(1, 102) if d not in tried])
+            print(f"kite-fly: ROS_DOMAIN_ID {domain} is taken ({foreign}); trying {following}", file=sys.stderr)
+            values = operator.values
+            operator.close()
+            domain = following
+            tried.add(domain)
+            os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"] = str(domain)
+            operator = _Operator(*values)
+    except BaseException:
+        if operator is not first:  # the caller closes only the node it gave
+            operator.close()
+        raise
     return operator, domain
 
 

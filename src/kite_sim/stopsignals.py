@@ -85,12 +85,20 @@ def ignored(signals=(signal.SIGINT, *STOP_SIGNALS)):
     Outside the main thread (where handlers cannot be set) it does nothing."""
     previous = {}
     try:
-        if threading.current_thread() is threading.main_thread():
-            for sig in signals:
-                previous[sig] = signal.signal(sig, signal.SIG_IGN)
+        ignore(signals, previous)
         yield
     finally:
         restore(previous)
+
+
+def ignore(signals=(signal.SIGINT, *STOP_SIGNALS), previous: dict | None = None) -> dict:
+    """Ignore ``signals`` from now on (in the main thread; elsewhere nothing); returns the
+    handlers they had (into ``previous`` as it goes), for :func:`restore`."""
+    previous = {} if previous is None else previous
+    if threading.current_thread() is threading.main_thread():
+        for sig in signals:
+            previous[sig] = signal.signal(sig, signal.SIG_IGN)
+    return previous
 
 
 @contextlib.contextmanager

@@ -21,6 +21,7 @@ machine by default, or an existing cluster by address (``--scheduler tcp://host:
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import hashlib
@@ -309,6 +310,7 @@ def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None,
     from kite_sim import stopsignals
 
     cluster = client = appender = bar = None
+    stop_handlers = None  # set once a stop is being handled: further signals ignored until the end
     try:
         if scheduler:
             try:
@@ -350,20 +352,21 @@ def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None,
             for future in as_completed(futures):
                 take(future)
         except BaseException:  # a stop: the runs that have finished meanwhile are kept too
-            with stopsignals.ignored():
-                for future in futures:
-                    if future.key not in written and future.done() and future.status == "finished":
-                        try:
-                            take(future)
-                        except Exception:  # noqa: BLE001 - keep what can be kept
-                            pass
+            stop_handlers = stopsignals.ignore()  # until the workers are gone (restored at the end)
+            for future in futures:
+                if future.key not in written and future.done() and future.status == "finished":
+                    try:
+                        take(future)
+                    except Exception:  # noqa: BLE001 - keep what can be kept
+                        pass
             raise
     finally:
         # a signal while the workers stop would leave them running: after a stop (or any
         # exception on its way out) more signals are ignored; after a finished sweep one is
         # held back and acts once the workers are gone
-        stopping = sys.exc_info()[1] is not None
-        with stopsignals.ignored() if stopping else stopsignals.deferred():
+        if stop_handlers is None and sys.exc_info()[1] is not None:
+            stop_handlers = stopsignals.ignore()
+        with stopsignals.deferred() if stop_handlers is None else contextlib.nullcontext():
             try:
                 if bar is not None:
                     bar.close()
@@ -376,8 +379,12 @@ def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None,
                     if client is not None:
                         client.close()
                 finally:
-                    if cluster is not None:
-                        cluster.close()
+                    try:
+                        if cluster is not None:
+                            cluster.close()
+                    finally:
+                        if stop_handlers is not None:
+                            stopsignals.restore(stop_handlers)
 
 
 def finalize(sweep: SweepPlan, out: Path) -> list[dict[str, Any]]:
