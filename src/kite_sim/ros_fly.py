@@ -16,8 +16,9 @@ parameters file, one log per node and the plant's statistics.
 
 SIGINT, SIGTERM or SIGHUP to ``kite-fly`` stops every node the same way (bag closed, summary with
 status ``interrupted``); stopped before the plant's start signal went out, nothing was flown:
-no summary, and :class:`~kite_sim.stopsignals.Stopped` is raised. No process outlives :func:`run_ros`: each runs in its own process
-group, which is killed if it does not stop within its grace period.
+no summary, and :class:`~kite_sim.stopsignals.Stopped` is raised. No process outlives
+:func:`run_ros`: each runs in its own process group, which is killed if it does not stop
+within its grace period.
 """
 
 from __future__ import annotations
@@ -551,9 +552,9 @@ def _free_domain(operator: _Operator, domain: int, env: dict[str, str], viz: boo
     """A domain kite-fly picked itself (``ROS_DOMAIN_ID`` unset) in which another graph flies
     (another run whose process id fell on the same domain): another one, picked at random
     among those not tried, up to :data:`DOMAIN_TRIES` in all, each checked as the first
-    (:data:`DOMAIN_CHECK_S`), with a new node of kite-fly's own there. Returns that node and its domain; ``env`` (the nodes'
-    environment) and ``os.environ`` name it. The last one tried is checked again by
-    :func:`_fly`, which refuses it if it is taken too."""
+    (:data:`DOMAIN_CHECK_S`), with a new node of kite-fly's own there. Returns that node and
+    its domain; ``env`` (the nodes' environment) and ``os.environ`` name it. The last one
+    tried is checked again by :func:`_fly`, which refuses it if it is taken too."""
     import random
 
     first, tried = operator, {domain}
