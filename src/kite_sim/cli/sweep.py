@@ -53,6 +53,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         stopsignals.install(_terminated, previous)
         return _main(argv)
+    except KeyboardInterrupt as exc:  # while planning, before a row ran: nothing to keep, no traceback
+        print("kite-sweep: interrupted before the sweep started", file=sys.stderr)
+        return stopsignals.exit_status(exc)
     finally:
         stopsignals.restore(previous)
 
