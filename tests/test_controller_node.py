@@ -529,6 +529,26 @@ def test_one_command_and_one_reference_per_set(harness):
     assert h.close() == 0  # SIGTERM: clean exit
 
 
+def test_a_hang_up_does_not_stop_the_controller(harness):
+    """The terminal the node was started from closes (SIGHUP): the node says so and goes on
+    answering, so the kite keeps its controller (SIGHUP had killed it); SIGTERM still stops
+    it cleanly."""
+    params = {"measurement_timeout": 2.0}
+    h = harness(params)
+    sets = [circle_set(k) for k in range(6)]
+    for m in sets[:3]:
+        h.send_and_answer(m)
+    os.kill(h.proc.pid, signal.SIGHUP)
+    deadline = time.monotonic() + 10.0
+    while "SIGHUP (the terminal closed): flying on" not in h.stderr() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert "SIGHUP (the terminal closed): flying on" in h.stderr()
+    for m in sets[3:]:
+        h.send_and_answer(m)
+    assert [u for _, u in h.steering] == [o.steering for o in model_outputs("adaptive", params, sets)]
+    assert h.close() == 0  # SIGTERM: clean exit
+
+
 def test_sim_time_driven_by_the_data(harness):
     """With use_sim_time the node answers on /clock time: diagnostics carry the sim stamps.
     stamp_check, asked for, does nothing here: the stamps (1000 s on) are the sim's, far from

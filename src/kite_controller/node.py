@@ -1280,6 +1280,26 @@ def spin(executor, wait_s: float = 0.1) -> None:
         loop.spin_once(wait_s)  # raises ExternalShutdownException once the context is shut down
 
 
+def _keep_flying_on_hangup(node) -> None:
+    """SIGHUP (the terminal or SSH session the node was started from closed) would kill the
+    node, and the kite would lose its controller: it is logged and the node flies on (stop it
+    with SIGINT / SIGTERM, or a lifecycle ``deactivate``). The hung-up terminal's standard
+    streams go to /dev/null first: every write to them fails from then on. A SIGHUP already
+    ignored (``nohup``) stays ignored."""
+    import signal
+
+    if signal.getsignal(signal.SIGHUP) is signal.SIG_IGN:
+        return
+
+    def hung_up(_signum, _frame):
+        from kite_sim.stopsignals import detach_from_terminal
+
+        detach_from_terminal()
+        node.get_logger().warning("SIGHUP (the terminal closed): flying on; SIGINT or SIGTERM stops the node")
+
+    signal.signal(signal.SIGHUP, hung_up)
+
+
 USAGE = """usage: kite-controller [-h] [--ros-args -p NAME:=VALUE ... --params-file FILE ...]
 
 The kitetrack controller node (docs/controller_node.md lists every parameter with its range).
@@ -1309,6 +1329,7 @@ def main(args: list[str] | None = None) -> int:
     code = 0
     try:
         node = ControllerNode()
+        _keep_flying_on_hangup(node)
         gc.freeze()  # start-up objects out of the collector's way: shorter pauses per set
         executor = SingleThreadedExecutor()
         executor.add_node(node)
