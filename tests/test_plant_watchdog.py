@@ -18,8 +18,11 @@ MS = 1_000_000
 
 
 class _Log:
-    def warning(self, *args, **kwargs):
-        pass
+    def __init__(self) -> None:
+        self.warnings: list[str] = []
+
+    def warning(self, text, *args, **kwargs):
+        self.warnings.append(text)
 
 
 def bare_plant(now_ms: int, released: list[int], watchdog_slot: bool, fifo: list[float]) -> PlantNode:
@@ -28,7 +31,8 @@ def bare_plant(now_ms: int, released: list[int], watchdog_slot: bool, fifo: list
     p = PlantNode.__new__(PlantNode)  # only the answer bookkeeping: no node, plant or graph
     p.now_ns = now_ms * MS
     p.ros = types.SimpleNamespace(realtime=False, answer_timeout=2.0)
-    p.node = types.SimpleNamespace(get_logger=lambda: _Log())
+    log = _Log()
+    p.node = types.SimpleNamespace(get_logger=lambda: log)
     p.stats = collections.defaultdict(int)
     p._cycles = 0
     p._released_now = [s * MS for s in released]
@@ -84,3 +88,18 @@ def test_a_late_answer_counts_in_the_command_latency_once(monkeypatch):
     p._on_reference(b"")
     assert p.stats["late_answers"] == 2 and p.command_latency_ns == [2_500 * MS]
     assert p.stats["answers"] == 0 and not p._early
+
+
+def test_a_realtime_instant_behind_the_wall_clock_is_counted_and_said():
+    """--realtime: an instant that begins more than 0.1 s after its wall time (the plant
+    stalled 1.4 s) is counted, its lag kept and a warning logged; the summary had said
+    "completed", real-time factor 1.0, with no trace of the burst that caught up (a QA pass)."""
+    p = bare_plant(6_500, [], watchdog_slot=False, fifo=[])
+    p.stats.update(realtime_late_instants=0, realtime_lag_ms_max=0.0)
+    p._note_realtime_lag(20 * MS)  # the poll's granularity: on time
+    assert p.stats["realtime_late_instants"] == 0 and p.stats["realtime_lag_ms_max"] == 20.0
+    assert p.node.get_logger().warnings == []
+    p._note_realtime_lag(1_420 * MS)
+    assert p.stats["realtime_late_instants"] == 1 and p.stats["realtime_lag_ms_max"] == 1420.0
+    assert p.node.get_logger().warnings == ["--realtime: t = 6.500 s began 1.420 s behind the wall clock (the sim "
+                                            "could not keep up; it catches up at once)"]

@@ -540,7 +540,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
                     shutil.rmtree(out / "bag", ignore_errors=True)
                 raise stopsignals.Stopped(stop["signal"])
             # a SIGINT / SIGTERM / SIGHUP from here on is noted (stop), not a cut-off summary of a flown run
-            return _finish(out, seeded, status, reason, stats_path, operator, domain, plots, wall0)
+            return _finish(out, seeded, status, reason, stats_path, operator, domain, plots, wall0, realtime)
         finally:
             stopsignals.restore(old)
     finally:
@@ -647,7 +647,7 @@ def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, st
 
 
 def _finish(out: Path, seeded, status: str, reason: str, stats_path: Path, operator, domain: int, plots: bool,
-            wall0: float) -> dict[str, Any]:
+            wall0: float, realtime: bool = False) -> dict[str, Any]:
     """The run directory from what the graph left: the summary (from the bag and the plant's
     statistics) and the plots."""
     from kite_sim import bagrun
@@ -692,7 +692,7 @@ def _finish(out: Path, seeded, status: str, reason: str, stats_path: Path, opera
     for key in ("tether_length_end_m", "plant_steps", "answer_timeouts", "unanswered_sets", "late_answers",
                 "unsolicited_commands", "watchdog_commands", "rejected_commands",
                 "command_latency_ms_median", "command_latency_ms_p99", "command_latency_ms_max", "startup_wall_s",
-                "run_wall_s"):
+                "run_wall_s", *(("realtime_late_instants", "realtime_lag_ms_max") if realtime else ())):
         if key in stats:
             summary[key] = stats[key]
     wall = time.perf_counter() - wall0

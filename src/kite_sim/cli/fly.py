@@ -376,6 +376,10 @@ def option_warnings(args: argparse.Namespace, cfg) -> list[str]:
 def result_notes(summary: dict, cfg) -> list[str]:
     """One line for each thing a user would otherwise have to dig out of the summary."""
     notes = []
+    if summary.get("realtime_late_instants"):
+        notes.append(f"--realtime: {summary['realtime_late_instants']} instant(s) began more than 0.1 s behind the "
+                     f"wall clock (at most {summary['realtime_lag_ms_max'] * 1e-3:.3f} s): the sim fell behind and "
+                     "caught up in a burst (realtime_lag_ms_max)")
     completed = summary.get("status") == "completed"
     if completed and cfg.settings.controller != "none" and summary.get("mean_tracking_error") is None:
         notes.append("J is undefined: the run ended before the first full figure eight was completed (settling, "

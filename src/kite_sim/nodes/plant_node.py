@@ -72,6 +72,9 @@ __all__ = ["NODE_NAME", "PlantNodeConfig", "RemoteWind", "NeedSegment", "PlantNo
 
 NODE_NAME = "kite_plant"
 _ACK_NAMES = names_block(topics.SIM_ACK_NAMES)
+#: ros.realtime: an instant begun this much after its wall time counts as late (a 10 Hz
+#: sample period: beyond the poll's granularity, and what a controller on the wall clock sees)
+REALTIME_LATE_NS = 100_000_000
 _ACK = {n: i for i, n in enumerate(topics.SIM_ACK_NAMES)}
 
 
@@ -277,6 +280,9 @@ class PlantNode:
             "watchdog_commands": 0,
             "overridden_power_settings": 0,  # operator power settings the pumping cycle did not fly
             "stray_acks": 0, "wind_requests": 0, "bad_messages": 0, "callback_errors": 0,
+            # ros.realtime: instants begun more than REALTIME_LATE_NS after their wall time
+            # (the sim fell behind: a stall, a starved CPU) and the largest lag [ms]
+            "realtime_late_instants": 0, "realtime_lag_ms_max": 0.0,
         }
         self.command_latency_ns: list[int] = []
         self.wall_ns = {"ack": 0, "answers": 0, "wind": 0, "step": 0, "publish": 0}  # where the run's wall time goes
@@ -719,7 +725,9 @@ class PlantNode:
             self._level, self._message = dg.ERROR, f"run stopped: {reason}"
         self._publish_diagnostics()
         self._write_stats()
-        self.node.get_logger().info(f"run {status} at t = {self.now_ns * 1e-9:.3f} s {reason}".rstrip())
+        log = self.node.get_logger()
+        (log.info if status in ("completed", "crashed", "diverged", "interrupted") else log.error)(
+            f"run {status} at t = {self.now_ns * 1e-9:.3f} s {reason}".rstrip())
         self._finished = True
 
     def summary(self) -> dict[str, Any]:
@@ -808,6 +816,7 @@ class PlantNode:
         if self.phase == "paused":
             due = self._wall_start_ns + self.now_ns
             if now_wall >= due:
+                self._note_realtime_lag(now_wall - due)
                 self._begin_instant()
                 return None
             return (due - now_wall) * 1e-9
@@ -822,6 +831,17 @@ class PlantNode:
                 self._finish_run("error", f"kite-sensors did not answer instant t = {self.now_ns * 1e-9:.3f} s "
                                  f"within {self.ros.sensors_timeout:g} s")
         return None
+
+    def _note_realtime_lag(self, lag_ns: int) -> None:
+        """--realtime: an instant begins ``lag_ns`` after its wall time. Beyond
+        :data:`REALTIME_LATE_NS` the sim has fallen behind (a stall, a starved CPU) and the
+        instants now come in a burst: counted, the largest lag kept, and said (once a second)."""
+        if lag_ns > REALTIME_LATE_NS:
+            self.stats["realtime_late_instants"] += 1
+            self.node.get_logger().warning(
+                f"--realtime: t = {self.now_ns * 1e-9:.3f} s began {lag_ns * 1e-9:.3f} s behind the wall clock "
+                "(the sim could not keep up; it catches up at once)", throttle_duration_sec=1.0)
+        self.stats["realtime_lag_ms_max"] = max(self.stats["realtime_lag_ms_max"], lag_ns * 1e-6)
 
     def _answer_timeout(self) -> None:
         no_telemetry = [s for s in self._released_now
@@ -864,8 +884,7 @@ class PlantNode:
             self._message = (f"no tracking telemetry within {self._answer_wait_ns() * 1e-9:g} s for "
                              f"{len(no_telemetry)} answered set(s) (last at t = {self.now_ns * 1e-9:.3f} s): "
                              "they do not count for simulation.cycles")
-        if not self.ros.realtime:
-            self.node.get_logger().warning(self._message, throttle_duration_sec=1.0)
+        self.node.get_logger().warning(self._message, throttle_duration_sec=1.0)  # (once a second at most)
         self._publish_diagnostics()
         self._finish_instant()
 
@@ -922,7 +941,8 @@ class PlantNode:
             self.node.get_logger().info(f"last messages acknowledged by every subscriber in {waited:.3f} s"
                                         if not unacked else
                                         f"last messages on {', '.join(unacked)} not acknowledged by every "
-                                        f"subscriber within {waited:.3f} s (a subscriber gone?)")
+                                        f"subscriber within {waited:.3f} s (a subscriber gone, or Fast DDS's "
+                                        "3-s default heartbeat: kite-fly's nodes use kite_sim/fastdds_profile.xml)")
         except Exception:  # noqa: BLE001 - shutting down
             pass
         return self.exit_code
