@@ -768,3 +768,27 @@ def test_default_placement_pins_the_serial_pairs_only_on_two_cpus(monkeypatch):
         assert ros_fly.placement() == {"recorder": (None, -5), "viz": (None, 5)}
     monkeypatch.setenv(ros_fly.PLACEMENT_ENV, "none")
     assert ros_fly.placement() == {}
+
+
+def test_a_node_started_by_hand_takes_kitetracks_fast_dds_profile_unless_one_is_named(monkeypatch, capsys):
+    """kite-fly points its graph at kite_sim/fastdds_profile.xml; the sim nodes, the recorder and
+    kite-replay started by hand now do so themselves (with Fast DDS's defaults a by-hand graph
+    took ~5 s to come up and the plant waited out its 1 s for acknowledgements; a QA pass),
+    and a profile the environment names is kept."""
+    from kite_sim.nodes import FASTDDS_PROFILE, FASTDDS_PROFILE_ENV, use_kitetrack_profile
+
+    env: dict[str, str] = {}
+    assert use_kitetrack_profile(env) and env == {FASTDDS_PROFILE_ENV: str(FASTDDS_PROFILE)}
+    for named in ({FASTDDS_PROFILE_ENV: "/etc/mine.xml"}, {"FASTDDS_DEFAULT_PROFILES_FILE": "/etc/mine.xml"}):
+        env = dict(named)
+        assert not use_kitetrack_profile(env) and env == named
+    # every node's main sets it before the middleware starts (here: before rclpy is initialised)
+    import kite_sim.nodes as nodes
+
+    for name in (FASTDDS_PROFILE_ENV, "FASTDDS_DEFAULT_PROFILES_FILE"):
+        monkeypatch.setenv(name, "")  # unset for the node; undone afterwards
+    seen = []
+    monkeypatch.setattr(nodes, "init_rclpy", lambda argv, **kw: seen.append(os.environ[FASTDDS_PROFILE_ENV]) or "x")
+    assert nodes.run_node("kite-probe", ["kite-probe"], lambda stop: None) == 2
+    assert seen == [str(FASTDDS_PROFILE)] and FASTDDS_PROFILE.is_file()
+    capsys.readouterr()

@@ -39,6 +39,7 @@ from kite_controller import config_class
 from kite_msgs_py import topics
 from kite_msgs_py.watchdog import watchdog_period_s
 from kite_sim import stopsignals
+from kite_sim.nodes import FASTDDS_PROFILE, FASTDDS_PROFILE_ENV, use_kitetrack_profile
 
 __all__ = ["run_ros", "write_params", "pick_domain_id", "NODES"]
 
@@ -64,10 +65,9 @@ VIZ_NODE = ("viz", "kite_sim.nodes.viz_node", "kite_viz")
 #: plant + sensors to one and controller + recorder to the other (:func:`default_placement`).
 #: wait this long after the recorder reports ready before starting the run [s of wall time]
 RECORDER_SETTLE_S = 0.5
-#: Fast DDS profile of the graph's processes (docs/ros.md, "Fast DDS profile"); kite-fly sets
-#: FASTRTPS_DEFAULT_PROFILES_FILE to it unless the environment names a profile file already
-FASTDDS_PROFILE = Path(__file__).with_name("fastdds_profile.xml")
-FASTDDS_PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
+# FASTDDS_PROFILE (kite_sim.nodes): the Fast DDS profile of the graph's processes (docs/ros.md,
+# "Fast DDS profile"); kite-fly sets FASTRTPS_DEFAULT_PROFILES_FILE to it unless the
+# environment names a profile file already (use_kitetrack_profile), as every sim node does
 PLACEMENT_ENV = "KITETRACK_ROS_PLACEMENT"
 DEFAULT_PLACEMENT = "recorder=:-5,viz=:5"
 #: the two-CPU default, measured against the scheduler's placement on the 2-vCPU VM in
@@ -502,9 +502,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
     domain = pick_domain_id()
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    if FASTDDS_PROFILE.exists() and not any(os.environ.get(k) for k in (FASTDDS_PROFILE_ENV,
-                                                                         "FASTDDS_DEFAULT_PROFILES_FILE")):
-        os.environ[FASTDDS_PROFILE_ENV] = str(FASTDDS_PROFILE)
+    use_kitetrack_profile()  # for kite-fly's own node and, through env, the graph's
     env = dict(os.environ)
     # kite-fly's own node first: discovery runs in the middleware's threads, so the check for
     # another graph in the domain (DOMAIN_CHECK_S from the node's creation) runs while the loop

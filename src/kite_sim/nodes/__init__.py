@@ -202,6 +202,28 @@ def spin(executor, stop: Callable[[], bool], poll: Callable[[], float | None] | 
                 timeout = max(0.0, min(wait_s, hint))
 
 
+#: the Fast DDS profile of kitetrack's graphs (docs/ros.md, "Fast DDS profile")
+FASTDDS_PROFILE = __import__("pathlib").Path(__file__).parents[1] / "fastdds_profile.xml"
+FASTDDS_PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
+
+
+def use_kitetrack_profile(environ=None) -> bool:
+    """Point ``FASTRTPS_DEFAULT_PROFILES_FILE`` of ``environ`` (default ``os.environ``) at
+    :data:`FASTDDS_PROFILE` unless it or ``FASTDDS_DEFAULT_PROFILES_FILE`` names a profile
+    already: kite-fly does so for its graph, and a node started by hand then gets the same
+    discovery and heartbeat timing (with Fast DDS's defaults a graph started by hand took
+    ~5 s to come up and the plant waited 1 s for acknowledgements at the end). Returns whether
+    it did."""
+    import os
+
+    environ = os.environ if environ is None else environ
+    if any(environ.get(k) for k in (FASTDDS_PROFILE_ENV, "FASTDDS_DEFAULT_PROFILES_FILE")) or \
+            not FASTDDS_PROFILE.exists():
+        return False
+    environ[FASTDDS_PROFILE_ENV] = str(FASTDDS_PROFILE)
+    return True
+
+
 def run_node(prog: str, argv: list[str] | None, build: Callable[[ShutdownFlag], Any]) -> int:
     """Common ``main`` of the nodes: init rclpy without its signal handlers, install ours,
     build the node (``build(flag)`` returns an object with ``node``, ``run(executor)`` and
@@ -212,6 +234,7 @@ def run_node(prog: str, argv: list[str] | None, build: Callable[[ShutdownFlag], 
     from rclpy.signals import SignalHandlerOptions
 
     argv = list(sys.argv if argv is None else argv)
+    use_kitetrack_profile()  # before the middleware reads it, at the first participant
     why = init_rclpy(argv, signal_handler_options=SignalHandlerOptions.NO)
     if why is not None:
         print(f"{prog}: error: {why}", file=sys.stderr, flush=True)
