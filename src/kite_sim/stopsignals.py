@@ -72,6 +72,28 @@ def install(on_stop, previous: dict[int, object], signals=STOP_SIGNALS) -> None:
             previous[sig] = signal.signal(sig, handler)
 
 
+def stop_on_signals(main, argv, before_start: str) -> int:
+    """``main(argv)`` of a command line (kite-fly, kite-sweep) with SIGTERM and SIGHUP raising
+    :class:`Stopped` as Ctrl-C raises KeyboardInterrupt, so that ``main`` cleans up once for
+    all three; their handlers are put back on return. A stop that ``main`` does not catch
+    (before its work began: imports, configuration) prints ``before_start`` on stderr, one
+    line instead of a traceback, and returns 128 + the signal."""
+    import sys
+
+    def stopped(signum: int):
+        raise Stopped(signum)
+
+    previous = {}
+    try:
+        install(stopped, previous)  # inside the try: whatever was installed is put back
+        return main(argv)
+    except KeyboardInterrupt as exc:
+        print(before_start, file=sys.stderr)
+        return exit_status(exc)
+    finally:
+        restore(previous)
+
+
 def restore(previous: dict[int, object]) -> None:
     """Put back the handlers ``signal.signal`` returned (None, a handler not set from Python:
     the default)."""

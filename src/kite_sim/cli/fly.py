@@ -391,10 +391,6 @@ def result_notes(summary: dict, cfg) -> list[str]:
     return notes
 
 
-def _terminated(signum: int):  # as Ctrl-C: the bag closed, the summary written
-    raise stopsignals.Stopped(signum)
-
-
 def _exit_status(summary: dict) -> int:
     """128 + the signal an interrupted run names in its status reason (130 for SIGINT)."""
     reason = summary.get("status_reason", "")
@@ -457,17 +453,9 @@ def _point_latest(out: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    previous = {}
-    try:
-        stopsignals.install(_terminated, previous)  # inside the try: whatever was installed is put back
-        return _main(argv)
-    except KeyboardInterrupt as exc:
-        # Ctrl-C before a run started (imports, config): nothing was flown, so there is
-        # nothing to keep — one line, not a traceback
-        print("kite-fly: interrupted before the run started", file=sys.stderr)
-        return stopsignals.exit_status(exc)
-    finally:
-        stopsignals.restore(previous)
+    # SIGTERM and SIGHUP stop a run as Ctrl-C does (the bag closed, the summary written); one
+    # before the run started (imports, config): nothing was flown, nothing to keep, one line
+    return stopsignals.stop_on_signals(_main, argv, "kite-fly: interrupted before the run started")
 
 
 def _main(argv: list[str] | None) -> int:

@@ -40,24 +40,12 @@ def make_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _terminated(signum: int):  # as Ctrl-C: the rows so far are kept, the workers stopped
-    from kite_sim import stopsignals
-
-    raise stopsignals.Stopped(signum)
-
-
 def main(argv: list[str] | None = None) -> int:
     from kite_sim import stopsignals
 
-    previous = {}
-    try:
-        stopsignals.install(_terminated, previous)
-        return _main(argv)
-    except KeyboardInterrupt as exc:  # while planning, before a row ran: nothing to keep, no traceback
-        print("kite-sweep: interrupted before the sweep started", file=sys.stderr)
-        return stopsignals.exit_status(exc)
-    finally:
-        stopsignals.restore(previous)
+    # SIGTERM and SIGHUP stop a sweep as Ctrl-C does (the rows so far kept, the workers
+    # stopped); one while it plans, before a row ran: nothing to keep, one line
+    return stopsignals.stop_on_signals(_main, argv, "kite-sweep: interrupted before the sweep started")
 
 
 def _main(argv: list[str] | None) -> int:

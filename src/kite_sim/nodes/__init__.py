@@ -167,12 +167,11 @@ class ShutdownFlag:
     def install(self) -> "ShutdownFlag":
         from kite_sim import stopsignals
 
-        def handler(signum, _frame):
-            if self.signal is None:
+        def noted(signum: int) -> None:
+            if self.signal is None:  # the first one says why the node stopped
                 self.signal = signum
 
-        signal.signal(signal.SIGINT, handler)
-        stopsignals.install(lambda signum: handler(signum, None), {})
+        stopsignals.install(noted, {}, (signal.SIGINT, *stopsignals.STOP_SIGNALS))
         return self
 
 
