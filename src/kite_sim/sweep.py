@@ -366,25 +366,21 @@ def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None,
         # held back and acts once the workers are gone
         if stop_handlers is None and sys.exc_info()[1] is not None:
             stop_handlers = stopsignals.ignore()
-        with stopsignals.deferred() if stop_handlers is None else contextlib.nullcontext():
-            try:
-                if bar is not None:
-                    bar.close()
-                if appender is not None:
-                    appender.close()
-            finally:
-                # workers may still send a heartbeat while the scheduler goes away; that is not news
-                logging.getLogger("distributed").setLevel(logging.CRITICAL)
-                try:
-                    if client is not None:
-                        client.close()
-                finally:
-                    try:
-                        if cluster is not None:
-                            cluster.close()
-                    finally:
-                        if stop_handlers is not None:
-                            stopsignals.restore(stop_handlers)
+        # every step runs whatever an earlier one raised; they run in the reverse order of their
+        # pushing: the bar, the results file, the log level, the client, the cluster, the signals
+        with contextlib.ExitStack() as clean_up:
+            if stop_handlers is not None:
+                clean_up.callback(stopsignals.restore, stop_handlers)
+            else:
+                clean_up.enter_context(stopsignals.deferred())
+            for done_with in (cluster, client):
+                if done_with is not None:
+                    clean_up.callback(done_with.close)
+            # workers may still send a heartbeat while the scheduler goes away; that is not news
+            clean_up.callback(logging.getLogger("distributed").setLevel, logging.CRITICAL)
+            for done_with in (appender, bar):
+                if done_with is not None:
+                    clean_up.callback(done_with.close)
 
 
 def finalize(sweep: SweepPlan, out: Path) -> list[dict[str, Any]]:
