@@ -361,13 +361,11 @@ def option_warnings(args: argparse.Namespace, cfg) -> list[str]:
                                            ("--reference-direction", args.reference_direction)) if given]
         if unused:
             out.append(f"{', '.join(unused)}: open loop (--controller none) flies no reference")
-    elif args.config:
-        from kite_msgs_py.config import load_yaml
+    else:
         from kite_sim.config import InitialStateConfig
 
-        raw = load_yaml(args.config).get("plant")
-        # (a run's own config.yaml holds the defaults: flying it again is no reason to warn)
-        if isinstance(raw, dict) and raw.get("initial") and cfg.plant.initial != InitialStateConfig():
+        # only a run file sets it (a run's own config.yaml holds the defaults: no reason to warn)
+        if cfg.plant.initial != InitialStateConfig():
             out.append("plant.initial of --config is not flown: with a controller the kite starts on the reference "
                        "at simulation.initial_speed (--controller none starts it at plant.initial)")
     return out
