@@ -24,6 +24,7 @@ import pytest
 from kite_msgs_py import topics
 from kite_msgs_py.bag import BagReader, is_complete, read_messages
 from kite_sim.bagrun import diagnostics_from_bag, read_bag
+from kite_sim import nodes
 from kite_sim.nodes import header_stamp_ns
 
 pytestmark = pytest.mark.ros
@@ -488,7 +489,7 @@ def _fly_beside(tmp_path: Path, lurker_nodes: tuple[str, ...], kitetrack_profile
     """kite-fly in a domain where another process holds ROS nodes named ``lurker_nodes`` (with
     kite-fly's Fast DDS profile, as another run has, or with Fast DDS's defaults, as a hardware
     stack has); returns kite-fly's exit code, the summary and the domain."""
-    from kite_sim.ros_fly import FASTDDS_PROFILE, FASTDDS_PROFILE_ENV
+    from kite_sim.nodes import FASTDDS_PROFILE, FASTDDS_PROFILE_ENV
 
     domain = next_domain()
     env = ros_env(domain)
@@ -519,13 +520,13 @@ def test_a_domain_kite_fly_picked_itself_and_finds_taken_is_traded_for_the_next(
 
     domain = next_domain()
     env = ros_env(domain)
-    env[ros_fly.FASTDDS_PROFILE_ENV] = str(ros_fly.FASTDDS_PROFILE)
+    env[nodes.FASTDDS_PROFILE_ENV] = str(nodes.FASTDDS_PROFILE)
     lurker = spawn([sys.executable, "-c", LURKER, "kite_plant"], env, tmp_path / "lurker.log")
     try:
         _wait_for(lambda: b"up" in (tmp_path / "lurker.log").read_bytes(), 60.0, "the lurker's node", lurker)
         monkeypatch.setenv("ROS_DOMAIN_ID", "")  # unset for kite-fly; the run's own setting undone afterwards
         monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        monkeypatch.setenv(ros_fly.FASTDDS_PROFILE_ENV, str(ros_fly.FASTDDS_PROFILE))
+        monkeypatch.setenv(nodes.FASTDDS_PROFILE_ENV, str(nodes.FASTDDS_PROFILE))
         monkeypatch.setattr(ros_fly, "pick_domain_id", lambda: domain)
         out = tmp_path / "run"
         assert fly.main(["--no-plots", "--json", "--duration", "3", "--out", str(out)]) == 0
@@ -597,7 +598,7 @@ def test_a_signal_during_the_domain_check_starts_no_node(tmp_path, monkeypatch, 
 
     monkeypatch.setenv("ROS_DOMAIN_ID", str(next_domain()))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.setenv(ros_fly.FASTDDS_PROFILE_ENV, str(ros_fly.FASTDDS_PROFILE))
+    monkeypatch.setenv(nodes.FASTDDS_PROFILE_ENV, str(nodes.FASTDDS_PROFILE))
 
     def interrupted_check(self, wait_s, viz=False, until=lambda: False):
         os.kill(os.getpid(), signal.SIGINT)
@@ -626,7 +627,7 @@ def test_a_signal_while_the_graph_starts_leaves_the_directory_as_it_was(tmp_path
 
     monkeypatch.setenv("ROS_DOMAIN_ID", str(next_domain()))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.setenv(ros_fly.FASTDDS_PROFILE_ENV, str(ros_fly.FASTDDS_PROFILE))
+    monkeypatch.setenv(nodes.FASTDDS_PROFILE_ENV, str(nodes.FASTDDS_PROFILE))
     started = []
 
     def interrupted_start(self):  # the graph is up as far as the recorder: stop instead of starting it

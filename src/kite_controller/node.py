@@ -1288,13 +1288,13 @@ def _keep_flying_on_hangup(node) -> None:
     ignored (``nohup``) stays ignored."""
     import signal
 
-    if signal.getsignal(signal.SIGHUP) is signal.SIG_IGN:
+    from kite_sim import stopsignals
+
+    if not stopsignals.wanted(signal.SIGHUP):
         return
 
     def hung_up(_signum, _frame):
-        from kite_sim.stopsignals import detach_from_terminal
-
-        detach_from_terminal()
+        stopsignals.detach_from_terminal()
         node.get_logger().warning("SIGHUP (the terminal closed): flying on; SIGINT or SIGTERM stops the node")
 
     signal.signal(signal.SIGHUP, hung_up)
@@ -1312,8 +1312,10 @@ def main(args: list[str] | None = None) -> int:
     start-up parameter prints one line on stderr and exits 2. ``-h``/``--help`` prints the
     usage and starts nothing; any other argument before ``--ros-args`` is refused (a node
     started by a stray word would take the kite)."""
+    from kite_sim.nodes import node_args
+
     argv = list(args if args is not None else sys.argv)
-    own = argv[1:argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
+    own, _ = node_args(argv[1:])
     if own and own[0] in ("-h", "--help"):
         print(USAGE)
         return 0

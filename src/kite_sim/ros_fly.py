@@ -39,7 +39,7 @@ from kite_controller import config_class
 from kite_msgs_py import topics
 from kite_msgs_py.watchdog import watchdog_period_s
 from kite_sim import stopsignals
-from kite_sim.nodes import FASTDDS_PROFILE, FASTDDS_PROFILE_ENV, use_kitetrack_profile
+from kite_sim.nodes import use_kitetrack_profile
 
 __all__ = ["run_ros", "write_params", "pick_domain_id", "NODES"]
 
@@ -65,9 +65,6 @@ VIZ_NODE = ("viz", "kite_sim.nodes.viz_node", "kite_viz")
 #: plant + sensors to one and controller + recorder to the other (:func:`default_placement`).
 #: wait this long after the recorder reports ready before starting the run [s of wall time]
 RECORDER_SETTLE_S = 0.5
-# FASTDDS_PROFILE (kite_sim.nodes): the Fast DDS profile of the graph's processes (docs/ros.md,
-# "Fast DDS profile"); kite-fly sets FASTRTPS_DEFAULT_PROFILES_FILE to it unless the
-# environment names a profile file already (use_kitetrack_profile), as every sim node does
 PLACEMENT_ENV = "KITETRACK_ROS_PLACEMENT"
 DEFAULT_PLACEMENT = "recorder=:-5,viz=:5"
 #: the two-CPU default, measured against the scheduler's placement on the 2-vCPU VM in
