@@ -14,6 +14,7 @@
     .venv/bin/python scripts/acceptance.py supervised_timing  # its supervisor_delay and latency (~15 min; not in all)
     .venv/bin/python scripts/acceptance.py supervised_noise   # with noisy, lossy sensors (~4 min; not in all)
     .venv/bin/python scripts/acceptance.py convergence_search # Fig 5.11 over Γ, D, threshold (~1 min; not in all)
+    .venv/bin/python scripts/acceptance.py tether_drag    # J against the cable drag's reading (~5 min; not in all)
 
 Figures go to docs/figures/, numbers to docs/results/<experiment>.json (docs/results.md
 quotes them). Every run is deterministic (seeded); ``--jobs`` sets the worker processes.
@@ -347,6 +348,70 @@ def exp_reference_design(pool) -> dict:
                           for n, v in cases])
     out["reel"] = {f"{n}_{v:g}mps": _reel_window(r) for (n, v), r in zip(cases, reel)}
     _save("reference_design", out)
+    return out
+
+
+#: readings of the thesis' "cable element surface area A" in the cable drag ½ρ‖v_a,⊥‖² A C_D^t
+#: (§3.2.3), as factors on this plant's A = 2r·l (the element's projected area, r = 2 mm):
+#: none, r·l (the 2 mm read as the diameter), 2r·l (ours), 2πr·l (its lateral surface)
+TETHER_DRAG_SCALES = {"none": 0.0, "r_l": 0.5, "0.75": 0.75, "2r_l_printed": 1.0, "2pi_r_l": math.pi}
+
+
+def _plot_tether_drag(out: dict, path: Path) -> None:
+    """Mean J of the tether-drag study against the drag's scale (log axis: the 2πr·l reading is
+    ten times worse)."""
+    scales = list(TETHER_DRAG_SCALES.values())
+
+    def draw(ax):
+        for key, label, style in (("seeds_1_10", "seeds 1–10", "o-"), ("holdout", "seeds 11–50", "s-"),
+                                  ("one_cycle", f"one cycle, {ONE_CYCLE_SEEDS} seeds (Fig 5.5)", "^:"),
+                                  ("thesis_values_seeds_1_10", "the thesis' values, seeds 1–10", "d--")):
+            ax.semilogy(scales, [out[f"drag_{k}"][key]["J_mean"] for k in TETHER_DRAG_SCALES], style, label=label)
+        ax.axhline(0.005, color="r", ls=":", label="thesis bound 0.005")
+        ax.axvline(1.0, color="k", lw=0.6, ls="--", label="this plant (2r·l)")
+
+    _figure(path, "cable drag area / this plant's (2r·l, r = 2 mm)", "mean J (5.2)",
+            "σ = 1.2 m/s, δ = 1.0, adaptive law: J against the tether's drag", draw, legend=7)
+
+
+def exp_tether_drag(pool) -> dict:
+    """Which plant reading accounts for the gap to the thesis' J ≤ 0.005?  The cable drag of
+    §3.2.3 scaled by TETHER_DRAG_SCALES (through ``plant.tether.drag_coefficient``; the line's
+    mass and stiffness unchanged), and a line of radius 1 mm (drag halved, mass quartered).
+    Calm air (J, time at the limit, crosswind speed), σ = 1.2 on seeds 1–10 and 11–50 with the
+    defaults and on 1–10 with the thesis' values, Fig 5.5's one-cycle statistic over 100 seeds,
+    reel-out at 2 m/s. Not an acceptance figure: the acceptance items fly the printed plant.
+    Not in ``all`` (~5 min on 2 cores)."""
+    from kite_controller.adaptive import THESIS_VALUES
+    from kite_sim.config import TetherConfig
+
+    cdt = TetherConfig().drag_coefficient
+    plants = {f"drag_{k}": {"tether": {"drag_coefficient": cdt * f}} for k, f in TETHER_DRAG_SCALES.items()}
+    plants["radius_1mm"] = {"tether": {"radius": 0.001}}
+    out: dict = {"sigma": 1.2, "correlation_rate": 1.0, "duration_s": DURATION, "seeds": SEEDS,
+                 "holdout_seeds": HOLDOUT_SEEDS, "one_cycle_seeds": ONE_CYCLE_SEEDS,
+                 "printed_drag_coefficient": cdt, "scales": TETHER_DRAG_SCALES, "plants": plants}
+    for name, plant in plants.items():
+        calm = fly(_config(plant=plant))
+        t, speed = _tangential_speed(calm)
+        after = speed[t >= calm["summary"]["settle_s"]] if calm["summary"]["settle_s"] is not None else speed
+        row = {"calm": {**calm["summary"], "crosswind_speed_mean": float(after.mean()),
+                        "crosswind_speed_min": float(after.min())}}
+        row["seeds_1_10"] = _j_stats(pool.map(fly_summary, [_config(seed=s, turbulence=True, plant=plant)
+                                                          for s in SEEDS]))
+        row["holdout"] = _j_stats(pool.map(fly_summary, [_config(seed=s, turbulence=True, plant=plant)
+                                                       for s in HOLDOUT_SEEDS]))
+        row["thesis_values_seeds_1_10"] = _j_stats(pool.map(fly_summary, [
+            _config(seed=s, turbulence=True, plant=plant, ctrl=THESIS_VALUES) for s in SEEDS]))
+        row["one_cycle"] = _j_stats(pool.map(fly_summary, [_config(seed=s, turbulence=True, plant=plant, cycles=1.0)
+                                                         for s in range(1, ONE_CYCLE_SEEDS + 1)]))
+        row["reel_2mps"] = _reel_window(fly(_config(duration=REEL_START + 60.0, reel=2.0, reel_start=REEL_START,
+                                                    plant=plant)))
+        out[name] = row
+        print(f"  {name}: calm J {row['calm']['mean_tracking_error']}, seeds 1-10 J {row['seeds_1_10']['J_mean']}, "
+              f"11-50 J {row['holdout']['J_mean']}", flush=True)
+    _plot_tether_drag(out, FIG / "tether_drag_J.png")
+    _save("tether_drag", out)
     return out
 
 
@@ -715,11 +780,13 @@ EXPERIMENTS = {"calm": exp_calm, "turbulence": exp_turbulence, "turbulence_holdo
                "reel": exp_reel, "pi": exp_pi,
                "adaptivity": exp_adaptivity, "supervised": exp_supervised, "supervised_timing": exp_supervised_timing,
                "supervised_noise": exp_supervised_noise, "reference_design": exp_reference_design,
-               "reference_move": exp_reference_move, "convergence_search": exp_convergence_search}
-#: what ``all`` runs: everything but the slow supervised experiments, the reference moves and
-#: the convergence search
+               "reference_move": exp_reference_move, "convergence_search": exp_convergence_search,
+               "tether_drag": exp_tether_drag}
+#: what ``all`` runs: everything but the slow supervised experiments, the reference moves, the
+#: convergence search and the tether-drag study
 ALL = [name for name in EXPERIMENTS if not name.startswith("supervised") and name not in ("reference_move",
-                                                                                         "convergence_search")]
+                                                                                         "convergence_search",
+                                                                                         "tether_drag")]
 
 
 def main(argv=None) -> int:

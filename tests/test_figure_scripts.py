@@ -59,6 +59,25 @@ def test_acceptance_script_runs_reduced(tmp_path):
     assert (tmp_path / "fig" / "direction_reversed_calm.png").stat().st_size > 2000
 
 
+def test_tether_drag_study_runs_reduced(tmp_path):
+    """acceptance.py tether_drag --reduced: every reading of the cable drag is flown, and the
+    calm kite flies the faster the less drag its line has (the study's mechanism: authority
+    grows with the airspeed squared while gravity's share of the turn falls)."""
+    acceptance = load("acceptance")
+    code = acceptance.main(["tether_drag", "--reduced", "--jobs", "2", "--figures-dir", str(tmp_path / "fig"),
+                            "--results-dir", str(tmp_path / "res")])
+    assert code == 0
+    assert (tmp_path / "fig" / "tether_drag_J.png").stat().st_size > 2000
+    data = json.loads((tmp_path / "res" / "tether_drag.json").read_text())
+    scales = acceptance.TETHER_DRAG_SCALES
+    assert data["plants"]["drag_2r_l_printed"] == {"tether": {"drag_coefficient": 1.22}}
+    speeds = [data[f"drag_{k}"]["calm"]["crosswind_speed_mean"] for k in sorted(scales, key=scales.get)]
+    assert speeds == sorted(speeds, reverse=True) and speeds[0] > speeds[-1] + 5.0
+    for k in [f"drag_{k}" for k in scales] + ["radius_1mm"]:
+        assert len(data[k]["seeds_1_10"]["J"]) == len(data[k]["holdout"]["J"]) == 2
+        assert len(data[k]["one_cycle"]["J"]) == 2 and data[k]["reel_2mps"]["tether_length_end_m"] > 300.0
+
+
 def test_pumping_cycle_script_runs_reduced(tmp_path):
     """scripts/pumping_cycle.py --reduced: 300 ↔ 310 m for 150 s, a few runs of each kind; the
     calm default run completes whole cycles and makes net energy, and the figure is drawn."""
