@@ -847,3 +847,16 @@ def test_numbers_written_as_1e5_in_a_run_file_are_numbers(tmp_path):
     assert cfg.settings.duration == 20.0 and cfg.controller["Gamma"] == 1e5 and cfg.plant.integrator.rtol == 1e-4
     f.write_text("simulation:\n  seed: 1e3\n")  # an integral number for an integer field, as 1000.0 is
     assert load_simulation_config(f).settings.seed == 1000
+
+
+def test_a_run_file_reads_numbers_as_yaml_1_2_and_ros_parameter_files_do(tmp_path):
+    """YAML 1.1 read `1:30` as the sexagesimal 90 and `010` as the octal 8: a run file reads
+    them as a ROS parameters file (YAML 1.2) does, a string (refused in one line) and 10."""
+    f = tmp_path / "run.yaml"
+    f.write_text("simulation:\n  seed: 010\n  duration: 0x1E\n")
+    cfg = load_simulation_config(f)
+    assert (cfg.settings.seed, cfg.settings.duration) == (10, 30.0)
+    f.write_text("simulation:\n  duration: 1:30\n")
+    with pytest.raises(ConfigError) as info:
+        load_simulation_config(f)
+    assert str(info.value).startswith("simulation.duration = '1:30' ") and "\n" not in str(info.value)

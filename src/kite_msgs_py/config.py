@@ -208,9 +208,17 @@ class Config:
         return rows
 
 
+#: YAML 1.2 core-schema numbers (as ROS parameter files read them): decimal, 0x hex, 0o octal
+#: integers; floats with a dot or an exponent (``1e5``), ``.inf``, ``.nan``
+_YAML12_INT = r"^[-+]?[0-9]+$|^0x[0-9a-fA-F]+$|^0o[0-7]+$"
+_YAML12_FLOAT = (r"^[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?$"
+                 r"|^[-+]?\.(?:inf|Inf|INF)$|^\.(?:nan|NaN|NAN)$")
+
+
 def _run_file_loader():
-    """PyYAML's safe loader, except that ``1e5`` and ``1e-7`` are numbers as in YAML 1.2 (and
-    in a ROS parameters file): YAML 1.1 wants a dot (``1.0e+5``) and read them as strings."""
+    """PyYAML's safe loader with YAML 1.2's numbers, as ROS parameter files have them. YAML 1.1
+    read ``1e5`` and ``1e-7`` as strings (it wants a dot), ``1:30`` as the sexagesimal 90,
+    ``010`` as the octal 8 and ``1_000`` as 1000: now numbers, a string, 10 and a string."""
     import re
 
     import yaml
@@ -218,9 +226,19 @@ def _run_file_loader():
     class Loader(yaml.SafeLoader):
         pass
 
-    Loader.add_implicit_resolver("tag:yaml.org,2002:float",
-                                 re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-                                 list("-+0123456789"))
+    def construct_int(loader, node):
+        text = loader.construct_scalar(node)
+        if text.startswith(("0x", "0o")):
+            return int(text[2:], 16 if text[1] == "x" else 8)
+        return int(text, 10)
+
+    Loader.yaml_implicit_resolvers = {
+        first: [(tag, regexp) for tag, regexp in resolvers
+                if tag not in ("tag:yaml.org,2002:int", "tag:yaml.org,2002:float")]
+        for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+    Loader.add_implicit_resolver("tag:yaml.org,2002:int", re.compile(_YAML12_INT), list("-+0123456789"))
+    Loader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(_YAML12_FLOAT), list("-+.0123456789"))
+    Loader.add_constructor("tag:yaml.org,2002:int", construct_int)
     return Loader
 
 
