@@ -147,3 +147,17 @@ def test_measurement_set_refuses_what_measurement_from_msgs_refuses():
     mixed[topics.VELOCITY] = cv.cdr_measurement(_set(200))[topics.VELOCITY]
     with pytest.raises(ValueError, match="differing stamps"):
         cv.measurement_from_cdr(mixed)
+
+
+@pytest.mark.parametrize("stamp, delta", [(0, 1_798_091_102_546_336_979), (3_900_000_000, 1_798_091_102_999_999_999),
+                                          (123_456_789, -123_456_789)])
+def test_restamped_moves_only_the_stamp_and_back_exactly(stamp, delta):
+    """kite-clock-bridge's map: the header stamp moves by delta [ns] (seconds carried), every other
+    byte stays, and moved back it is the message it was, byte for byte."""
+    from kite_sim.nodes import header_stamp_ns, restamped
+
+    data = cv.cdr_vector3_stamped(stamp, np.array([1.5, -2.0, 3.25]))
+    moved = restamped(data, delta)
+    assert header_stamp_ns(moved) == stamp + delta and moved[12:] == data[12:] and moved[:4] == data[:4]
+    assert restamped(moved, -delta) == data
+    assert header_stamp_ns(restamped(data, -stamp - 1)) == 0  # never below 0

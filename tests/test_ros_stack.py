@@ -174,6 +174,30 @@ def test_ros_graph_flies_exactly_like_the_inprocess_loop(tmp_path):
     assert "last messages acknowledged by every subscriber in" in (tmp_path / "ros" / "ros" / "plant.log").read_text()
 
 
+def test_a_controller_on_the_wall_clock_flies_the_realtime_graph_as_the_inprocess_loop(tmp_path):
+    """--realtime --wall-clock: kite-controller runs as on hardware (use_sim_time false, its stamp
+    check on, its watchdog on a wall timer) behind kite-clock-bridge, which stamps the sets with
+    the wall time and maps the answers back. Answered in time, it flies the sim-time numbers
+    exactly (its law sees only stamp differences, and the map is integer nanoseconds), drops no
+    part for its stamp, and the bag is the ordinary sim-time bag."""
+    opts = ("--duration", "4", "--turbulence", "1.2", "--seed", "3", "--latency", "0.1")
+    inprocess(tmp_path / "inprocess", *opts)
+    ros = run_kite_fly(tmp_path / "ros", *opts, "--realtime", "--wall-clock")
+    assert ros["status"] == "completed", ros.get("status_reason")
+    assert ros["answer_timeouts"] == 0 and ros["late_answers"] == 0
+    assert ros["controller_clock"] == "wall" and ros["controller_parts_rejected_stamp"] == 0
+    bag = tmp_path / "ros" / "bag"
+    assert_same_values(decoded(tmp_path / "inprocess" / "bag"), decoded(bag))
+    params = (tmp_path / "ros" / "ros" / "params.yaml").read_text()
+    assert "use_sim_time: false" in params and "kite_clock_bridge" in params
+    # every stamp in the bag is sim time, the controller's diagnostics' too (they came back through
+    # the bridge; the last may be its wall-timer watchdog's, a little after the run's 4 s)
+    diagnostics = list(read_messages(bag, [topics.DIAGNOSTICS]))
+    assert diagnostics and max(header_stamp_ns(m.data) for m in diagnostics) < 60_000_000_000
+    assert "kitetrack/clock_bridge" in ros["final_diagnostics"] and "kitetrack/controller" in ros["final_diagnostics"]
+    assert "origin" in (tmp_path / "ros" / "ros" / "bridge.log").read_text()
+
+
 def test_latencies_shift_release_and_command_by_exactly_their_values(tmp_path):
     opts = ("--duration", "3", "--latency", "0.13", "--actuation-latency", "0.05", "--turbulence", "0.8")
     inprocess(tmp_path / "inprocess", *opts)

@@ -525,6 +525,22 @@ def test_cli_refuses_realtime_in_process_in_one_line(tmp_path, capsys):
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.parametrize("argv, line", [
+    (["--transport", "ros", "--wall-clock"],
+     "kite-fly: --wall-clock needs --realtime (a controller on the wall clock flies only a sim paced to it)"),
+    (["--transport", "ros", "--realtime", "--wall-clock", "--controller", "none"],
+     "kite-fly: --wall-clock needs a controller (it is none)"),
+])
+def test_cli_refuses_a_wall_clock_it_cannot_fly_in_one_line(tmp_path, capsys, argv, line):
+    """--wall-clock puts kite-controller on the wall clock: without --realtime the sim would not
+    keep to it, and open loop there is no controller; each is refused before anything flies."""
+    from kite_sim.cli.fly import main
+
+    assert main([*argv, "--out", str(tmp_path / "r")]) == 2
+    assert capsys.readouterr().err.strip() == line
+    assert not (tmp_path / "r").exists()
+
+
 def _cli_loop(*opts: str) -> ClosedLoop:
     """The in-process loop kite-fly would fly with these options (not run yet)."""
     from kite_sim.cli.fly import build_config, make_parser

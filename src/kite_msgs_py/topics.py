@@ -32,6 +32,8 @@ __all__ = [
     "SIM_TETHER",
     "DIAGNOSTICS",
     "CLOCK",
+    "HIL_NAMESPACE",
+    "HIL_DIAGNOSTICS",
     "MEASUREMENT_TOPICS",
     "COMMAND_TOPICS",
     "TELEMETRY_TOPICS",
@@ -101,6 +103,12 @@ SIM_TETHER = "sim/tether"
 # --- ROS-wide, absolute by convention
 DIAGNOSTICS = "/diagnostics"
 CLOCK = "/clock"
+
+# --- kite-fly --wall-clock: kite-controller runs in this namespace behind kite-clock-bridge,
+# which maps the sim graph's stamps to the wall clock and back (docs/ros.md, "Real time")
+HIL_NAMESPACE = "/hil"
+#: where that controller's /diagnostics are remapped to (the bridge returns them restamped)
+HIL_DIAGNOSTICS = HIL_NAMESPACE + DIAGNOSTICS
 
 #: The five topics of one measurement set, in MeasurementSet field order.
 MEASUREMENT_TOPICS: tuple[str, ...] = (POSITION, VELOCITY, ACCELERATION, APPARENT_WIND, ATTITUDE)

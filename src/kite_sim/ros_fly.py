@@ -52,6 +52,13 @@ NODES = (
 )
 #: the view (``--viz``): started after the loop's nodes, stopped before the recorder
 VIZ_NODE = ("viz", "kite_sim.nodes.viz_node", "kite_viz")
+#: ``wall_clock``: the map between the graph's sim time and the controller's wall clock,
+#: started before the controller
+BRIDGE_NODE = ("bridge", "kite_sim.nodes.clock_bridge", "kite_clock_bridge")
+#: ``wall_clock``: kite-controller's arguments beyond the parameters file: its namespace behind
+#: the bridge, its /diagnostics there too (the bridge returns them restamped)
+WALL_CLOCK_CONTROLLER_ARGS = ("-r", f"__ns:={topics.HIL_NAMESPACE}",
+                              "-r", f"{topics.DIAGNOSTICS}:={topics.HIL_DIAGNOSTICS}")
 #: Where the node processes run: ``KITETRACK_ROS_PLACEMENT`` = ``name=cpus[:nice],...``
 #: (e.g. ``plant=0,sensors=0,controller=1,recorder=1:5``; cpus joined by ``+`` or a range
 #: ``0-1``; nice is an increment); "none" or empty: as the scheduler likes. Entries naming
@@ -155,9 +162,11 @@ def _write_model(path: Path, plant_config, wind_config) -> None:
     path.write_text(yaml.safe_dump({"plant": plant_config.to_dict(), "wind": wind_config.to_dict()}, sort_keys=False))
 
 
-def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: bool = False) -> Path:
+def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: bool = False,
+                 wall_clock: bool = False) -> Path:
     """The one parameters file of the graph, ``/**/<node>: ros__parameters: ...``; with
-    ``viz`` the recorder records (and waits for) the view's topics too."""
+    ``viz`` the recorder records (and waits for) the view's topics too; with ``wall_clock``
+    kite-controller runs on the wall clock behind kite-clock-bridge."""
     import yaml
 
     ros_dir = out / "ros"
@@ -176,8 +185,9 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
             "ros": {"stats_file": str((ros_dir / "plant_stats.json").resolve()), "expect_answers": not open_loop,
                     "wait_for_operator": True, "realtime": bool(realtime), "truth_subscribers": 1,
                     # /clock's readers: the recorder's, the controller's two (rclpy's and its
-                    # watchdog's), the view's; all matched before the first instant, so none misses t = 0
-                    "clock_subscribers": 1 + (0 if open_loop else 2) + int(viz),
+                    # watchdog's) or, on the wall clock, the bridge's, the view's; all matched
+                    # before the first instant, so none misses t = 0
+                    "clock_subscribers": 1 + (0 if open_loop else 1 if wall_clock else 2) + int(viz),
                     "publish_tether": bool(viz)},
         }},
         "/**/kite_sensors": {"ros__parameters": {
@@ -199,7 +209,12 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
             _write_model(model, plant_config, cfg.wind)
             controller["supervisor_model"] = str(model.resolve())
         params["/**/kite_controller"] = {"ros__parameters": {
-            "controller": cfg.settings.controller, **controller, "use_sim_time": True}}
+            "controller": cfg.settings.controller, **controller, "use_sim_time": not wall_clock,
+            # on the wall clock kite-fly activates it just before the start, as an operator would:
+            # active while the graph comes up, its watchdog would report that wait as stale data
+            **({"autostart": False} if wall_clock else {})}}
+        if wall_clock:
+            params["/**/kite_clock_bridge"] = {"ros__parameters": {"use_sim_time": False}}
         # the plant waits for the controller's watchdog commands where they are due in sim time
         law = config_class(cfg.settings.controller).from_dict(controller)
         params["/**/kite_plant"]["ros__parameters"]["ros"].update(
@@ -217,19 +232,23 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
 class _Graph:
     """The node processes of one run."""
 
-    def __init__(self, out: Path, params: Path, env: dict[str, str], open_loop: bool, viz: bool = False) -> None:
+    def __init__(self, out: Path, params: Path, env: dict[str, str], open_loop: bool, viz: bool = False,
+                 wall_clock: bool = False) -> None:
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
         where = placement()
         nodes = [n for n in ((*NODES, VIZ_NODE) if viz else NODES) if not (open_loop and n[0] == "controller")]
+        if wall_clock and not open_loop:
+            nodes.insert(1, BRIDGE_NODE)
         #: the ROS node names of this graph's processes
         self.node_names = frozenset(node_name for _, _, node_name in nodes)
         for name, module, _ in nodes:
             log = out / "ros" / f"{name}.log"
             self.logs[name] = log
             with open(log, "wb") as fh:
+                extra = WALL_CLOCK_CONTROLLER_ARGS if wall_clock and name == "controller" else ()
                 self.procs[name] = subprocess.Popen(
-                    [sys.executable, "-m", module, "--ros-args", "--params-file", str(params)],
+                    [sys.executable, "-m", module, "--ros-args", "--params-file", str(params), *extra],
                     stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
                     preexec_fn=functools.partial(_die_with_parent, os.getpid()))
             _place(name, self.procs[name].pid, where)  # before the node has started its DDS threads
@@ -388,6 +407,9 @@ class _Operator:
         self.recorder_ready = False
         self.recorder_ready_since = 0.0
         self.sent = False
+        #: a managed node to configure and activate just before the start signal (its node name)
+        self.activate_first: str | None = None
+        self.start_error = ""  # why the start signal did not go out ("" while none)
         self.sim_time_s = 0.0
         self.last_progress = time.monotonic()
 
@@ -440,6 +462,34 @@ class _Operator:
                     self.sim_time_s = t
                     self.last_progress = time.monotonic()
 
+    def activate(self, node: str, timeout_s: float = 5.0) -> str:
+        """Configure and activate the managed node ``node`` (fully qualified) through its
+        ``~/change_state``, as an operator does before a flight; "" when done, else why not."""
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+
+        client = self.node.create_client(ChangeState, f"{node}/change_state")
+        try:
+            if not client.wait_for_service(timeout_sec=timeout_s):
+                return f"{node}/change_state was not offered within {timeout_s:g} s"
+            for tid, label in ((Transition.TRANSITION_CONFIGURE, "configure"),
+                               (Transition.TRANSITION_ACTIVATE, "activate")):
+                future = client.call_async(ChangeState.Request(transition=Transition(id=tid)))
+                deadline = time.monotonic() + timeout_s
+                while not future.done() and time.monotonic() < deadline:
+                    self.executor.spin_once(timeout_sec=0.05)
+                if not future.done():
+                    return f"{node}: no answer to {label} within {timeout_s:g} s"
+                if not future.result().success:
+                    return f"{node} refused {label} (see its log)"
+            return ""
+        finally:
+            self.node.destroy_client(client)
+
+    def plant_ended(self) -> bool:
+        """Whether kite-plant has said its run is over (its last instant answered or given up)."""
+        return self.status.get("kitetrack/plant", {}).get("values", {}).get("phase") == "done"
+
     def spin(self, seconds: float) -> None:
         end = time.monotonic() + seconds
         while True:
@@ -459,6 +509,16 @@ class _Operator:
         if time.monotonic() - self.recorder_ready_since < RECORDER_SETTLE_S:
             return
         if self._pub_power.get_subscription_count() < 2 or self._pub_reel.get_subscription_count() < 2:
+            return
+        if self.activate_first is not None and not self.start_error:
+            # only once the plant waits for nothing but this signal: activated earlier, a
+            # controller on the wall clock would count the graph's coming up as stale data
+            plant = self.status.get("kitetrack/plant", {}).get("values", {})
+            if plant.get("waiting_for") != "the operator":
+                return
+            self.start_error = self.activate(self.activate_first)
+            self.activate_first = None
+        if self.start_error:
             return
         self._pub_power.publish(cv.float64_msg(self.values[0]))
         self._pub_reel.publish(cv.float64_msg(self.values[1]))
@@ -480,9 +540,13 @@ class _Operator:
 
 
 def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = True,
-            progress: bool = True, viz: bool = False) -> dict[str, Any]:
+            progress: bool = True, viz: bool = False, wall_clock: bool = False) -> dict[str, Any]:
     """Fly ``cfg`` on the ROS graph and write the run directory ``out``; returns the summary.
-    ``viz``: run ``kite-viz`` in the graph too and record its topics."""
+    ``viz``: run ``kite-viz`` in the graph too and record its topics. ``wall_clock`` (with
+    ``realtime``): kite-controller on the wall clock, as on hardware, behind kite-clock-bridge
+    (:mod:`kite_sim.nodes.clock_bridge`)."""
+    if wall_clock and not realtime:
+        raise ValueError("wall_clock needs realtime: a controller on the wall clock flies only a sim paced to it")
     from kite_sim.rundir import _write_yaml
     from kite_sim.runner import ClosedLoop
 
@@ -509,7 +573,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
         # the exact configuration the in-process loop would fly: seeds derived, start on the reference
         loop = ClosedLoop(cfg)
         seeded, plant_config = loop.config, loop.plant.config
-        params = write_params(out / "ros" / "params.yaml", seeded, plant_config, out, realtime, viz)
+        params = write_params(out / "ros" / "params.yaml", seeded, plant_config, out, realtime, viz, wall_clock)
         _write_yaml(out / "config.yaml", seeded.to_dict())  # first: what was asked for, whatever follows
         operator.values = (plant_config.kite.power_setting, seeded.settings.reel_speed)
         open_loop = seeded.settings.controller == "none"
@@ -524,7 +588,8 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
             stopsignals.install(noted, old, (signal.SIGINT, *stopsignals.STOP_SIGNALS))
             if not chosen:
                 operator, domain = _free_domain(operator, domain, env, viz, stop)
-            status, reason = _fly(operator, out, seeded, params, env, open_loop, viz, domain, progress, stop)
+            status, reason = _fly(operator, out, seeded, params, env, open_loop, viz, domain, progress, stop,
+                                  wall_clock)
             if status == "interrupted" and not operator.sent:
                 # stopped while the graph started: the plant never had its start signal, so nothing
                 # was flown (as the in-process run before its loop); the bag holds the static topics
@@ -535,7 +600,8 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
                     shutil.rmtree(out / "bag", ignore_errors=True)
                 raise stopsignals.Stopped(stop["signal"])
             # a SIGINT / SIGTERM / SIGHUP from here on is noted (stop), not a cut-off summary of a flown run
-            return _finish(out, seeded, status, reason, stats_path, operator, domain, plots, wall0, realtime)
+            return _finish(out, seeded, status, reason, stats_path, operator, domain, plots, wall0, realtime,
+                           wall_clock and not open_loop)
         finally:
             stopsignals.restore(old)
     finally:
@@ -575,7 +641,7 @@ def _free_domain(operator: _Operator, domain: int, env: dict[str, str], viz: boo
 
 
 def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, str], open_loop: bool, viz: bool,
-         domain: int, progress: bool, stop: dict) -> tuple[str, str]:
+         domain: int, progress: bool, stop: dict, wall_clock: bool = False) -> tuple[str, str]:
     """Start the graph, fly until the plant ends the run (or a node dies, another graph
     appears, a signal comes: ``stop``), stop the graph; returns the status and its reason.
     ``operator``: kite-fly's own node, closed on return (what it saw of the diagnostics stays)."""
@@ -589,12 +655,15 @@ def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, st
                                f"graph started): {_OWN_DOMAIN}")
         if stop["signal"] is not None:  # during the check: nothing flown, no node started, no summary
             raise stopsignals.Stopped(stop["signal"])
-        graph = _Graph(out, params, env, open_loop, viz)
+        graph = _Graph(out, params, env, open_loop, viz, wall_clock)
+        if wall_clock and not open_loop:
+            operator.activate_first = f"{topics.HIL_NAMESPACE}/{NODES[1][2]}"
         if progress and sys.stderr.isatty():
             from tqdm import tqdm
 
             bar = tqdm(total=round(seeded.settings.duration), unit="sim s", file=sys.stderr, leave=False)
         start = time.monotonic()
+        ended = set()  # nodes stopped because the run is over: their exit is no failure
         while True:
             operator.spin(0.05)
             operator.maybe_send()
@@ -609,7 +678,14 @@ def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, st
                 status, reason = ("completed", "") if done["plant"] == 0 else (
                     "error", f"kite-plant exited with {_exit_text(done['plant'])}: {graph.tail('plant')}")
                 break
-            dead = {n: c for n, c in done.items() if n != "plant"}
+            if wall_clock and not ended and operator.plant_ended():
+                # on the wall clock the controller's watchdog would take the end of the data for a
+                # stale gap (measurement_timeout after the last set) and the bag would show a
+                # stale command after the flight: it stops as soon as the plant says the run is over
+                ended = {"controller", BRIDGE_NODE[0]}
+                graph.stop(sorted(ended))
+                continue
+            dead = {n: c for n, c in done.items() if n != "plant" and n not in ended}
             if dead:
                 name, code = next(iter(dead.items()))
                 status, reason = "error", f"kite-{name} exited with {_exit_text(code)}: {graph.tail(name)}"
@@ -618,6 +694,9 @@ def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, st
             if foreign:  # only this graph's kite-plant publishes /clock: the runs would mix
                 status, reason = "error", (f"another graph shares ROS_DOMAIN_ID {domain} ({foreign}): the runs "
                                            f"would mix each other's messages; {_OWN_DOMAIN}")
+                break
+            if operator.start_error:
+                status, reason = "error", f"the run did not start: {operator.start_error}"
                 break
             if not operator.sent and time.monotonic() - start > START_TIMEOUT_S:
                 status, reason = "error", f"the graph did not come up within {START_TIMEOUT_S:g} s"
@@ -634,7 +713,7 @@ def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, st
             bar.close()
         if graph is not None:
             graph.stop(["plant"])
-            graph.stop(["sensors", "controller"])
+            graph.stop(["sensors", "controller", BRIDGE_NODE[0]])
             graph.stop([VIZ_NODE[0]])  # it shows what has arrived before it exits, then the recorder drains
             graph.stop(["recorder"])
         operator.close()
@@ -642,7 +721,7 @@ def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, st
 
 
 def _finish(out: Path, seeded, status: str, reason: str, stats_path: Path, operator, domain: int, plots: bool,
-            wall0: float, realtime: bool = False) -> dict[str, Any]:
+            wall0: float, realtime: bool = False, wall_clock: bool = False) -> dict[str, Any]:
     """The run directory from what the graph left: the summary (from the bag and the plant's
     statistics) and the plots."""
     from kite_sim import bagrun
@@ -696,6 +775,11 @@ def _finish(out: Path, seeded, status: str, reason: str, stats_path: Path, opera
     summary["realtime_factor"] = summary["duration_s"] / run_wall if run_wall else None
     summary["realtime_factor_total"] = summary["duration_s"] / wall if wall > 0 else None
     summary["ros_domain_id"] = domain
+    summary["controller_clock"] = "wall" if wall_clock else "sim"
+    if wall_clock and operator is not None:  # what its stamp check dropped (0 when every set was fresh)
+        values = operator.status.get("kitetrack/controller", {}).get("values", {})
+        if "parts_rejected_stamp" in values:
+            summary["controller_parts_rejected_stamp"] = int(values["parts_rejected_stamp"])
     if operator is not None:
         summary["final_diagnostics"] = {n: f"{d['level']}: {d['message']}" for n, d in sorted(operator.status.items())}
     write_summary(out, summary)

@@ -133,6 +133,10 @@ def make_parser() -> argparse.ArgumentParser:
                    "newest run directory in runs/")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--realtime", action="store_true", help="ros transport: run against the wall clock at 10 Hz (HIL rehearsal)")
+    p.add_argument("--wall-clock", action="store_true",
+                   help="with --realtime: fly kite-controller on the wall clock as on hardware (use_sim_time false, "
+                        "its stamp check on), behind kite-clock-bridge, which maps the graph's sim-time stamps to the "
+                        "wall clock and back")
     p.add_argument("--viz", action="store_true",
                    help="also record the view of kite-viz (viz/* topics for RViz 2 or Foxglove, frame 'ground') and "
                         "the tether's shape (sim/tether) in the bag; on the ros transport kite-viz runs in the graph")
@@ -461,10 +465,17 @@ def _main(argv: list[str] | None) -> int:
     if args.realtime and args.transport != "ros":  # the in-process loop has no wall clock to keep
         print(f"kite-fly: --realtime needs --transport ros (it is {args.transport})", file=sys.stderr)
         return 2
+    if args.wall_clock and not args.realtime:
+        print("kite-fly: --wall-clock needs --realtime (a controller on the wall clock flies only a sim paced to it)",
+              file=sys.stderr)
+        return 2
     try:
         cfg = build_config(args)
     except (ConfigError, ValueError) as exc:
         print(f"kite-fly: {exc}", file=sys.stderr)
+        return 2
+    if args.wall_clock and cfg.settings.controller == "none":
+        print("kite-fly: --wall-clock needs a controller (it is none)", file=sys.stderr)
         return 2
     for line in option_warnings(args, cfg):
         print(f"kite-fly: warning: {line}", file=sys.stderr)
@@ -494,7 +505,8 @@ def _main(argv: list[str] | None) -> int:
             print(f"kite-fly: run directory {out} already holds a bag; choose another --out", file=sys.stderr)
             return 2
         if args.transport == "ros":  # it installs its own handlers while the graph runs
-            summary = run_ros(cfg, out, realtime=args.realtime, plots=not args.no_plots, viz=args.viz)
+            summary = run_ros(cfg, out, realtime=args.realtime, plots=not args.no_plots, viz=args.viz,
+                              wall_clock=args.wall_clock)
         else:
             summary = run_to_directory(cfg, out, progress=True, plots=not args.no_plots, viz=args.viz)
     except KeyboardInterrupt as exc:

@@ -43,6 +43,7 @@ __all__ = [
     "names_block",
     "float64_value",
     "header_stamp_ns",
+    "restamped",
 ]
 
 #: Options of every kitetrack sim node: parameters come from --params-file / -p, declared
@@ -425,6 +426,16 @@ def header_stamp_ns(data: bytes) -> int:
     """``header.stamp`` [ns] of any stamped message's CDR bytes (the header comes first)."""
     sec, nsec = _STAMP.unpack_from(data, 4)
     return sec * 1_000_000_000 + nsec
+
+
+def restamped(data: bytes, delta_ns: int) -> bytes:
+    """A stamped message's CDR bytes with ``header.stamp`` moved by ``delta_ns`` [ns], not
+    below 0 (kite-clock-bridge's map between the sim graph's time and the wall clock). The
+    rest of the message is untouched, so a stamp moved there and back is the one it was."""
+    stamp = max(0, header_stamp_ns(data) + delta_ns)
+    out = bytearray(data)
+    _STAMP.pack_into(out, 4, *divmod(stamp, 1_000_000_000))
+    return bytes(out)
 
 
 def _import_type(msgtype: str):

@@ -681,23 +681,30 @@ class PlantNode:
         self._after_step(target)
 
     # ------------------------------------------------------------------ start, end
-    def _graph_ready(self) -> bool:
+    def _start_missing(self) -> list[str]:
+        """What the run still waits for before its first instant, in words ([] = ready)."""
+        missing = []
         if not self._sensors_ready or self._pub_state.get_subscription_count() < 1:
-            return False
+            missing.append("kite-sensors")
+        if self.ros.expect_answers and (self._sub_steering.get_publisher_count() < 1
+                                        or self._sub_reference.get_publisher_count() < 1
+                                        or self._sub_tracking is not None
+                                        and self._sub_tracking.get_publisher_count() < 1):
+            missing.append("the controller")
         # the recorder seeing our publisher does not mean our writer has matched its reader
         # yet; samples published before that are lost to it (seen: 68 of 241 in one run)
         if self._pub_truth.get_subscription_count() < self.ros.truth_subscribers:
-            return False
+            missing.append(f"sim/truth readers ({self._pub_truth.get_subscription_count()} of "
+                           f"{self.ros.truth_subscribers})")
         if self._pub_clock.get_subscription_count() < self.ros.clock_subscribers:
-            return False
-        if self.ros.expect_answers and (self._sub_steering.get_publisher_count() < 1
-                                        or self._sub_reference.get_publisher_count() < 1):
-            return False
-        if self._sub_tracking is not None and self._sub_tracking.get_publisher_count() < 1:
-            return False
+            missing.append(f"/clock readers ({self._pub_clock.get_subscription_count()} of "
+                           f"{self.ros.clock_subscribers})")
         if self.ros.wait_for_operator and any(v is None for v in self._operator.values()):
-            return False
-        return True
+            missing.append("the operator")
+        return missing
+
+    def _graph_ready(self) -> bool:
+        return not self._start_missing()
 
     def _start(self) -> None:
         self._wall_start_ns = monotonic_ns()
@@ -785,6 +792,8 @@ class PlantNode:
             "steering": self.plant.steering if self.plant is not None else 0.0,
             "plant_status": self.plant.status if self.plant is not None else "not built",
         }
+        if self.phase == "starting":
+            values["waiting_for"] = ", ".join(self._start_missing())
         if self.settings.winch == "pumping":
             w = self.winch
             values["winch_phase"] = ("before reel_start" if w.phase is None
@@ -797,21 +806,30 @@ class PlantNode:
         """Start-up, timeouts and real-time pacing; returns how soon to poll again [s]."""
         now_wall = monotonic_ns()
         if self.phase == "starting":
-            if self._graph_ready():
+            if self.plant is None and self._sensors_ready and (self.remote is None or not self.remote.hinted):
+                # built while the graph comes up (~0.4 s), not after the operator's start signal: on
+                # the wall clock (kite-fly --realtime --wall-clock) the controller, activated just
+                # before that signal, waits only for the first set. (A wind model that needs the
+                # kite's position, full Dryden, asks for its first segment at construction: that
+                # plant is built at the start, as before.)
+                self._build_plant()
+            missing = self._start_missing()
+            if not missing:
                 if self.plant is not None or self._build_plant():
                     self._start()
             elif now_wall - self._created_ns > ns_from_seconds(self.ros.start_timeout):
                 self.exit_code = 3
-                self._finish_run("error", f"graph not ready after {self.ros.start_timeout:g} s "
-                                 f"(sensors ready: {self._sensors_ready}, controller matched: "
-                                 f"{self._sub_steering.get_publisher_count() > 0}"
-                                 + (f", tracking telemetry matched: {self._sub_tracking.get_publisher_count() > 0}"
-                                    if self._sub_tracking is not None else "")
-                                 + f", sim/truth readers {self._pub_truth.get_subscription_count()} of "
-                                   f"{self.ros.truth_subscribers}, /clock readers "
-                                   f"{self._pub_clock.get_subscription_count()} of {self.ros.clock_subscribers})")
-            elif self.diag.due_wall(self._level):  # sim time stands at 0 until the run starts
-                self._publish_diagnostics()
+                self._finish_run("error", f"graph not ready after {self.ros.start_timeout:g} s (waiting for "
+                                 f"{', '.join(missing)})")
+            else:
+                # what it waits for, said as soon as that changes (kite-fly --wall-clock activates
+                # the controller once only the operator is missing) and every second of wall time
+                # while it stands (sim time stands at 0 until the run starts)
+                message = "waiting for " + ", ".join(missing)
+                changed = message != self._message
+                self._message = message
+                if self.diag.due_wall(self._level) or changed:
+                    self._publish_diagnostics()
             return 0.02
         if self.phase == "paused":
             due = self._wall_start_ns + self.now_ns

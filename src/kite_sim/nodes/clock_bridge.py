@@ -1,0 +1,210 @@
+"""``kite-clock-bridge``: kite-controller on the wall clock, as it flies hardware, against the
+simulated graph paced to the wall clock (``kite-fly --realtime --wall-clock``).
+
+The simulated graph stamps everything in sim time, which starts at 0 (its ``/clock``). A
+controller on the wall clock (``use_sim_time`` false) drops measurement parts stamped more
+than ``measurement_timeout`` behind its clock (``stamp_check``) and runs its watchdog on a
+wall timer, so it cannot fly those stamps. This node sits between the two: kite-controller
+runs in the namespace :data:`~kite_msgs_py.topics.HIL_NAMESPACE` with its ``/diagnostics``
+remapped to :data:`~kite_msgs_py.topics.HIL_DIAGNOSTICS`, and the bridge
+
+* forwards the five measurement topics of the graph into that namespace with every stamp
+  moved by the **origin**, the wall time [ns] at which the plant's sim time 0 went out: the
+  first ``/clock`` message's arrival on this node's wall clock minus its value (the plant
+  publishes ``/clock`` for t = 0 as it starts pacing, before anything of that instant), so a
+  set reaches the controller as old as the sensors' latency made it;
+* returns the controller's answers to the graph with the origin taken off again: the
+  reference, the tracking and weights telemetry, the latched reference path, its
+  diagnostics (stamps), and the steering (unstamped, as it is).
+
+The map is in integer nanoseconds, so an answer's stamp comes back as the stamp of the set it
+answers, and the bag, the summary and every tool downstream see the ordinary sim-time run.
+The graph-side ends of a topic are created once the controller's end exists (the measurement
+subscriptions once the controller subscribes to all five, an answer's publisher once the
+controller publishes it): the graph's readiness checks (the sensors' subscribers, the plant's
+"controller matched") then wait for the controller itself, not for this node.
+
+It adds two hops to each round trip (~1 ms each on one machine). Its own status goes to
+``/diagnostics`` as ``kitetrack/clock_bridge`` (origin, messages each way, the largest age a
+forwarded set had on arrival). Parameters: none of its own; ``use_sim_time`` must stay false.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from kite_msgs_py import diagnostics as dg
+from kite_msgs_py import qos, topics
+
+from . import NODE_OPTIONS, Diagnostics, StartupError, _import_type, header_stamp_ns, node_main, restamped, spin
+
+__all__ = ["NODE_NAME", "ClockBridgeNode", "main"]
+
+NODE_NAME = "kite_clock_bridge"
+#: the controller's answers that carry a header stamp, returned with the origin taken off
+_STAMPED_ANSWERS = (topics.REFERENCE, topics.TRACKING, topics.WEIGHTS)
+
+
+class ClockBridgeNode:
+    """The ``kite-clock-bridge`` node (see the module docstring)."""
+
+    def __init__(self, stop, node=None) -> None:
+        from rclpy.node import Node
+
+        self.stop = stop
+        self.node = node or Node(NODE_NAME, **NODE_OPTIONS)
+        n = self.node
+        if n.get_parameter("use_sim_time").value:
+            raise StartupError("use_sim_time must be false: the bridge maps sim time to this node's wall clock")
+        self.origin_ns: int | None = None
+        self.sim_now_ns = 0
+        self.counters = {"forwarded": 0, "returned": 0, "bad_messages": 0, "set_age_ms_max": 0.0}
+        self._types = {t: _import_type(topics.message_type(t)) for t in (*topics.MEASUREMENT_TOPICS, *_STAMPED_ANSWERS,
+                                                      topics.STEERING, topics.REFERENCE_PATH, topics.DIAGNOSTICS)}
+        hil = topics.HIL_NAMESPACE
+        # controller side: its inputs published now (it matches them), its outputs read now
+        self._to_controller = {t: n.create_publisher(self._types[t], topics.absolute(t, hil), qos.qos_profile(t))
+                               for t in topics.MEASUREMENT_TOPICS}
+        self._to_graph: dict[str, object] = {}
+        self._from_graph: list = []
+        for t in (*_STAMPED_ANSWERS, topics.STEERING, topics.REFERENCE_PATH):
+            n.create_subscription(self._types[t], topics.absolute(t, hil), self._returner(t), qos.qos_profile(t),
+                                  raw=True)
+        n.create_subscription(self._types[topics.DIAGNOSTICS], topics.HIL_DIAGNOSTICS,
+                              self._returner(topics.DIAGNOSTICS), qos.qos_profile(topics.DIAGNOSTICS), raw=True)
+        from rosgraph_msgs.msg import Clock
+
+        n.create_subscription(Clock, topics.CLOCK, self._on_clock, qos.qos_profile(topics.CLOCK), raw=True)
+        self.diag = Diagnostics(n, "clock_bridge")
+        self._pending_path: bytes | None = None
+        n.get_logger().info(f"kite-clock-bridge: the graph's sim time <-> the wall clock of {hil}/kite_controller")
+
+    # ------------------------------------------------------------------ the map
+    def _wall_now_ns(self) -> int:
+        return self.node.get_clock().now().nanoseconds
+
+    def _on_clock(self, data: bytes) -> None:
+        try:
+            clock_ns = header_stamp_ns(data)  # rosgraph_msgs/Clock is one Time: at the header's place
+        except Exception:  # noqa: BLE001 - never die on a bad message
+            self.counters["bad_messages"] += 1
+            return
+        if self.origin_ns is None:
+            self._set_origin(self._wall_now_ns() - clock_ns, "the first /clock")
+        self.sim_now_ns = max(self.sim_now_ns, clock_ns)
+
+    def _set_origin(self, origin_ns: int, source: str) -> None:
+        self.origin_ns = origin_ns
+        self.node.get_logger().info(f"origin {origin_ns} ns (wall time of sim time 0, from {source})")
+        if self._pending_path is not None and topics.REFERENCE_PATH in self._to_graph:
+            self._return_path(self._pending_path)
+            self._pending_path = None
+
+    def _forwarder(self, topic: str):
+        pub = self._to_controller[topic]
+
+        def forward(data: bytes) -> None:
+            try:
+                stamp = header_stamp_ns(data)
+                now = self._wall_now_ns()
+                if self.origin_ns is None:  # a set before the first /clock: as fresh as it can be
+                    self._set_origin(now - stamp, f"{topics.absolute(topic)} before any /clock")
+                out = restamped(data, self.origin_ns)
+            except Exception:  # noqa: BLE001
+                self.counters["bad_messages"] += 1
+                return
+            pub.publish(out)
+            self.counters["forwarded"] += 1
+            age_ms = (now - stamp - self.origin_ns) * 1e-6
+            if age_ms > self.counters["set_age_ms_max"]:
+                self.counters["set_age_ms_max"] = age_ms
+
+        return forward
+
+    def _returner(self, topic: str):
+        def give_back(data: bytes) -> None:
+            pub = self._to_graph.get(topic)
+            if topic == topics.REFERENCE_PATH:
+                if pub is None or self.origin_ns is None:  # latched: the newest waits for both
+                    self._pending_path = data
+                    return
+                self._return_path(data)
+                return
+            if pub is None:
+                return
+            try:
+                # before the origin is known (the controller's start-up diagnostics): sim time 0
+                origin = self.origin_ns if self.origin_ns is not None else header_stamp_ns(data)
+                out = data if topic == topics.STEERING else restamped(data, -origin)
+            except Exception:  # noqa: BLE001
+                self.counters["bad_messages"] += 1
+                return
+            pub.publish(out)
+            self.counters["returned"] += 1
+
+        return give_back
+
+    def _return_path(self, data: bytes) -> None:
+        """The reference path (nav_msgs/Path: a stamp in its header and in each pose's)."""
+        from rclpy.serialization import deserialize_message
+
+        try:
+            path = deserialize_message(data, self._types[topics.REFERENCE_PATH])
+            for header in (path.header, *(pose.header for pose in path.poses)):
+                t = max(0, header.stamp.sec * 1_000_000_000 + header.stamp.nanosec - self.origin_ns)
+                header.stamp.sec, header.stamp.nanosec = divmod(t, 1_000_000_000)
+        except Exception:  # noqa: BLE001
+            self.counters["bad_messages"] += 1
+            return
+        self._to_graph[topics.REFERENCE_PATH].publish(path)
+        self.counters["returned"] += 1
+
+    # ------------------------------------------------------------------ connecting, status
+    def _connect(self) -> None:
+        """Create the graph-side end of each topic whose controller-side end exists."""
+        n = self.node
+        hil = topics.HIL_NAMESPACE
+        for t in (*_STAMPED_ANSWERS, topics.STEERING, topics.REFERENCE_PATH):
+            if t not in self._to_graph and n.count_publishers(topics.absolute(t, hil)) > 0:
+                self._to_graph[t] = n.create_publisher(self._types[t], t, qos.qos_profile(t))
+                if t == topics.REFERENCE_PATH and self._pending_path is not None and self.origin_ns is not None:
+                    self._return_path(self._pending_path)
+                    self._pending_path = None
+        if topics.DIAGNOSTICS not in self._to_graph and n.count_publishers(topics.HIL_DIAGNOSTICS) > 0:
+            self._to_graph[topics.DIAGNOSTICS] = n.create_publisher(
+                self._types[topics.DIAGNOSTICS], topics.DIAGNOSTICS, qos.qos_profile(topics.DIAGNOSTICS))
+        if not self._from_graph and all(p.get_subscription_count() > 0 for p in self._to_controller.values()):
+            self._from_graph = [n.create_subscription(self._types[t], t, self._forwarder(t), qos.qos_profile(t),
+                                                      raw=True) for t in topics.MEASUREMENT_TOPICS]
+            n.get_logger().info("the controller subscribes to every measurement topic: forwarding them")
+
+    def _publish_diagnostics(self) -> None:
+        connected = bool(self._from_graph)
+        level = dg.OK if connected else dg.STALE
+        message = "bridging" if connected else "waiting for the controller's subscriptions"
+        if self.diag.due(self.sim_now_ns, level, message) or (not connected and self.diag.due_wall(level)):
+            self.diag.publish(self.sim_now_ns, level, message, {
+                "origin_ns": self.origin_ns if self.origin_ns is not None else "",
+                "connected_topics": len(self._to_graph), **self.counters})
+
+    def poll(self) -> float | None:
+        if not self._from_graph or len(self._to_graph) < len(_STAMPED_ANSWERS) + 3:
+            self._connect()
+        self._publish_diagnostics()
+        return 0.05
+
+    def run(self, executor) -> int:
+        spin(executor, lambda: bool(self.stop), self.poll)
+        self.node.get_logger().info(f"stopped: {self.counters['forwarded']} measurement messages forwarded, "
+                                    f"{self.counters['returned']} answers returned, largest set age on arrival "
+                                    f"{self.counters['set_age_ms_max']:.1f} ms")
+        return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script ``kite-clock-bridge`` (``--ros-args --params-file run.yaml``)."""
+    return node_main("kite-clock-bridge", __doc__, argv, ClockBridgeNode)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
