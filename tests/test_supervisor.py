@@ -72,12 +72,32 @@ def test_the_model_starts_at_what_was_measured(seed, duration):
     assert abs(np.linalg.norm(model.measurement(0).position) - np.linalg.norm(m.position)) < 5.0
 
 
+def test_the_model_flies_the_same_from_a_wall_clock_stamp_as_from_sim_time():
+    """On hardware the stamps are wall time, ~1.8e18 ns: a model run on that absolute time had
+    a float64 resolution of 2.4e-7 s, coarser than the integrator's smallest step, and one
+    plan ran on for the rest of a flight (kite-fly --realtime --wall-clock). The model keeps
+    its own clock from 0, so the stamp changes nothing: the same flight to the bit."""
+    cl = _flown(25.0, seed=3, turbulence=True)
+    m = _last_measurement(cl)
+    wall = dataclasses.replace(m, stamp_ns=1_798_091_102_546_336_979)
+    predictor = PlantPredictor(cl.config.plant, cl.config.wind, 1.0)
+    flights = []
+    for start in (m, wall):
+        model = predictor.start(start, cl.plant.steering)
+        for u in (0.015, -0.015, 0.0, 0.01):
+            assert model.advance(u, 1.0)
+        flights.append(model.measurement(start.stamp_ns))
+    for a, b in zip(dataclasses.astuple(flights[0])[1:], dataclasses.astuple(flights[1])[1:]):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_the_forecast_gust_decays_at_the_correlation_rate():
     cl = _flown(5.0, seed=4, turbulence=True)
     m = _last_measurement(cl)
     model = PlantPredictor(cl.config.plant, cl.config.wind, 2.0).start(m, cl.plant.steering)
     wind = model.plant.wind
-    t = m.stamp_ns * 1e-9
+    t = model.plant.time  # the model's own clock, from 0 at the measurement
+    assert t == 0.0
     r = np.asarray(m.position)
     g_now = wind.segment(t, t + 0.1).at(r, t) - np.array([cl.config.wind.speed, 0.0, 0.0])
     g_later = wind.segment(t + 1.0, t + 1.1).at(r, t + 1.0) - np.array([cl.config.wind.speed, 0.0, 0.0])

@@ -100,7 +100,13 @@ class PlantPredictor:
         m = measurement
         if not m.is_finite():
             raise ValueError("measurement set is not finite: no model")
-        t = m.stamp_ns * 1e-9
+        # the model's own clock starts at 0: a wall-clock stamp (~1.8e9 s since 1970) leaves a
+        # float64 time a resolution of 2.4e-7 s, coarser than the integrator's smallest step
+        # (1e-8 s), and a model whose step had shrunk made no progress: one plan of
+        # kite-controller on the wall clock ran on for the rest of a flight, every later choice
+        # late (found by kite-fly --realtime --wall-clock). The mean wind is steady and the gust
+        # model decays from the measurement, so nothing else reads the absolute time.
+        t = 0.0
         r = np.asarray(m.position, dtype=float)
         v = np.asarray(m.velocity, dtype=float)
         rr = float(np.dot(r, r))

@@ -215,10 +215,12 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
             **({"autostart": False} if wall_clock else {})}}
         if wall_clock:
             params["/**/kite_clock_bridge"] = {"ros__parameters": {"use_sim_time": False}}
-        # the plant waits for the controller's watchdog commands where they are due in sim time
+        # the plant waits for the controller's watchdog commands where they are due in sim time;
+        # on the wall clock they come from a wall timer, not at those instants: the plant takes
+        # them as they come, at its next instant, as a kite would
         law = config_class(cfg.settings.controller).from_dict(controller)
         params["/**/kite_plant"]["ros__parameters"]["ros"].update(
-            watchdog_timeout=law.measurement_timeout,
+            watchdog_timeout=0.0 if wall_clock else law.measurement_timeout,
             watchdog_period=watchdog_period_s(law.rate, law.measurement_timeout))
 
     class NoAliases(yaml.SafeDumper):  # rcl's parameter parser refuses YAML anchors

@@ -72,9 +72,13 @@ class ClockBridgeNode:
                                   raw=True)
         n.create_subscription(self._types[topics.DIAGNOSTICS], topics.HIL_DIAGNOSTICS,
                               self._returner(topics.DIAGNOSTICS), qos.qos_profile(topics.DIAGNOSTICS), raw=True)
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
 
-        n.create_subscription(Clock, topics.CLOCK, self._on_clock, qos.qos_profile(topics.CLOCK), raw=True)
+        # best effort, as kite-controller's own /clock reader: it matches a reliable /clock (the
+        # plant's) and a best-effort one (a bag player's) alike; any /clock gives the origin
+        n.create_subscription(Clock, topics.CLOCK, self._on_clock,
+                              QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT), raw=True)
         self.diag = Diagnostics(n, "clock_bridge")
         self._pending_path: bytes | None = None
         n.get_logger().info(f"kite-clock-bridge: the graph's sim time <-> the wall clock of {hil}/kite_controller")

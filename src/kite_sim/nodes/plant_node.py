@@ -668,7 +668,8 @@ class PlantNode:
         self._pending_step = None
         self._mark(self._resume_phase if what == "construct" else "step")
         if what == "construct":
-            if self._build_plant():
+            # built ahead while the graph comes up, it starts once nothing else is missing (poll)
+            if self._build_plant() and not self._start_missing():
                 self._start()
             return
         try:
