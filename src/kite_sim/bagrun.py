@@ -174,7 +174,8 @@ def record_from_bag(path_or_contents, namespace: str = "") -> RunRecord:
 
 
 #: the nodes of this stack whose STALE before their first other report is their start-up
-START_UP_STALE = frozenset(f"kitetrack/{n}" for n in ("plant", "sensors", "recorder", "viz", "controller"))
+START_UP_STALE = frozenset(f"kitetrack/{n}" for n in ("plant", "sensors", "recorder", "viz", "controller",
+                                                       "clock_bridge"))
 
 
 def diagnostics_from_bag(contents: BagContents) -> dict[str, dict[str, Any]]:
