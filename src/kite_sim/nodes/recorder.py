@@ -253,7 +253,11 @@ class Recorder:
             self.ready = True
             self.node.get_logger().info("every required topic has a publisher: ready")
             self._publish_diagnostics(force=True)
-        elif self.diag.due(self.now_ns(), dg.OK if self.ready else dg.STALE):
+        elif self.diag.due(now := self.now_ns(), level := dg.OK if self.ready else dg.STALE) or \
+                now == 0 and self.diag.due_wall(level):
+            # before a sim-time run starts its clock stands at 0: the status goes out every second
+            # of wall time, as the plant's and the sensors' do. Sent once, a "ready" that kite-fly
+            # missed (the full test suite's load, once) left the run waiting for the start timeout
             self._publish_diagnostics()
         return None
 
