@@ -813,7 +813,8 @@ class PlantNode:
                 # before that signal, waits only for the first set. (A wind model that needs the
                 # kite's position, full Dryden, asks for its first segment at construction: that
                 # plant is built at the start, as before.)
-                self._build_plant()
+                if not self._build_plant():  # it asked kite-sensors for wind: the answer resumes here
+                    return 0.02
             missing = self._start_missing()
             if not missing:
                 if self.plant is not None or self._build_plant():
