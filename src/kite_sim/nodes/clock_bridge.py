@@ -21,7 +21,7 @@ The map is in integer nanoseconds, so an answer's stamp comes back as the stamp 
 answers, and the bag, the summary and every tool downstream see the ordinary sim-time run.
 The graph-side ends of a topic are created once the controller's end exists (the measurement
 subscriptions once the controller subscribes to all five, an answer's publisher once the
-controller publishes it): the graph's readiness checks (the sensors' subscribers, the plant's
+controller's writer of it has matched the bridge's reader): the graph's readiness checks (the sensors' subscribers, the plant's
 "controller matched") then wait for the controller itself, not for this node.
 
 It adds two hops to each round trip (~1 ms each on one machine). Its own status goes to
@@ -67,11 +67,12 @@ class ClockBridgeNode:
                                for t in topics.MEASUREMENT_TOPICS}
         self._to_graph: dict[str, object] = {}
         self._from_graph: list = []
-        for t in (*_STAMPED_ANSWERS, topics.STEERING, topics.REFERENCE_PATH):
-            n.create_subscription(self._types[t], topics.absolute(t, hil), self._returner(t), qos.qos_profile(t),
-                                  raw=True)
-        n.create_subscription(self._types[topics.DIAGNOSTICS], topics.HIL_DIAGNOSTICS,
-                              self._returner(topics.DIAGNOSTICS), qos.qos_profile(topics.DIAGNOSTICS), raw=True)
+        self._from_controller = {
+            t: n.create_subscription(self._types[t], topics.absolute(t, hil), self._returner(t), qos.qos_profile(t),
+                                     raw=True) for t in (*_STAMPED_ANSWERS, topics.STEERING, topics.REFERENCE_PATH)}
+        self._from_controller[topics.DIAGNOSTICS] = n.create_subscription(
+            self._types[topics.DIAGNOSTICS], topics.HIL_DIAGNOSTICS, self._returner(topics.DIAGNOSTICS),
+            qos.qos_profile(topics.DIAGNOSTICS), raw=True)
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
 
@@ -165,18 +166,15 @@ class ClockBridgeNode:
 
     # ------------------------------------------------------------------ connecting, status
     def _connect(self) -> None:
-        """Create the graph-side end of each topic whose controller-side end exists."""
+        """Create the graph-side end of each topic once the controller's end has matched ours
+        (its writer to our reader: from then on nothing it sends is lost to us)."""
         n = self.node
-        hil = topics.HIL_NAMESPACE
-        for t in (*_STAMPED_ANSWERS, topics.STEERING, topics.REFERENCE_PATH):
-            if t not in self._to_graph and n.count_publishers(topics.absolute(t, hil)) > 0:
+        for t, sub in self._from_controller.items():
+            if t not in self._to_graph and sub.get_publisher_count() > 0:
                 self._to_graph[t] = n.create_publisher(self._types[t], t, qos.qos_profile(t))
                 if t == topics.REFERENCE_PATH and self._pending_path is not None and self.origin_ns is not None:
                     self._return_path(self._pending_path)
                     self._pending_path = None
-        if topics.DIAGNOSTICS not in self._to_graph and n.count_publishers(topics.HIL_DIAGNOSTICS) > 0:
-            self._to_graph[topics.DIAGNOSTICS] = n.create_publisher(
-                self._types[topics.DIAGNOSTICS], topics.DIAGNOSTICS, qos.qos_profile(topics.DIAGNOSTICS))
         if not self._from_graph and all(p.get_subscription_count() > 0 for p in self._to_controller.values()):
             self._from_graph = [n.create_subscription(self._types[t], t, self._forwarder(t), qos.qos_profile(t),
                                                       raw=True) for t in topics.MEASUREMENT_TOPICS]
@@ -192,7 +190,7 @@ class ClockBridgeNode:
                 "connected_topics": len(self._to_graph), **self.counters})
 
     def poll(self) -> float | None:
-        if not self._from_graph or len(self._to_graph) < len(_STAMPED_ANSWERS) + 3:
+        if not self._from_graph or len(self._to_graph) < len(self._from_controller):
             self._connect()
         self._publish_diagnostics()
         return 0.05
