@@ -614,6 +614,38 @@ def test_other_graph_names_every_node_and_clock_that_is_not_this_runs(monkeypatc
         rclpy.try_shutdown(context=ctx)
 
 
+def test_a_node_in_the_wall_clock_namespace_is_another_graph_unless_it_is_this_runs_controller(monkeypatch):
+    """--wall-clock's controller lives in /hil: a stray /hil/kite_controller would have been
+    activated by kite-fly and flown beside its own (a QA pass: both answered every set and the
+    run said completed). Before a graph starts any /hil node counts; once a wall-clock run
+    flies (its bridge among its nodes), one is its own."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    from kite_sim.ros_fly import BRIDGE_NODE, _Operator
+
+    domain = next_domain()
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+    operator = None
+    try:
+        stray = [rclpy.create_node("kite_controller", namespace=topics.HIL_NAMESPACE, context=ctx)]
+        operator = _Operator(1.0, 0.0)
+        _wait_for(lambda: operator.spin(0.05) or operator.other_graph() == "1 node(s) in /hil", 30.0, "discovery")
+        ours = frozenset({"kite_recorder", "kite_controller", "kite_sensors", "kite_plant", BRIDGE_NODE[2]})
+        assert operator.other_graph(ours) == ""
+        assert operator.other_graph(ours - {BRIDGE_NODE[2]}) == "1 node(s) in /hil"  # a run flying on sim time
+        stray.append(rclpy.create_node("kite_controller", namespace=topics.HIL_NAMESPACE, context=ctx))
+        _wait_for(lambda: operator.spin(0.05) or operator.other_graph(ours) == "2 node(s) in /hil", 30.0,
+                  "the second")
+    finally:
+        if operator is not None:
+            operator.close()
+        rclpy.try_shutdown(context=ctx)
+
+
 def test_a_signal_during_the_domain_check_starts_no_node(tmp_path, monkeypatch, capsys):
     """Ctrl-C while kite-fly looks for another graph: nothing is flown, so not one node process
     is started only to be stopped (a review found they were) and the run directory goes."""
@@ -667,6 +699,32 @@ def test_a_signal_while_the_graph_starts_leaves_the_directory_as_it_was(tmp_path
     assert started
     assert capsys.readouterr().err.strip().endswith(f"kite-fly: interrupted; nothing was flown; {out} is as it was")
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+
+
+def test_a_signal_while_kite_fly_activates_the_wall_clock_controller_flies_nothing(tmp_path, monkeypatch, capsys):
+    """--wall-clock: Ctrl-C while kite-fly configures and activates the controller (a QA pass:
+    the activation went on and the start signal went out, so the kite flew a sample): no start
+    signal goes out, nothing is flown, and the directory is left as it was."""
+    import kite_sim.cli.fly as fly
+    from kite_sim import ros_fly
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(next_domain()))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv(nodes.FASTDDS_PROFILE_ENV, str(nodes.FASTDDS_PROFILE))
+    activate = ros_fly._Operator.activate
+    asked = []
+
+    def interrupted_activation(self, node, timeout_s=5.0):
+        asked.append(node)
+        os.kill(os.getpid(), signal.SIGINT)  # arrives while the transitions are under way
+        return activate(self, node, timeout_s)
+
+    monkeypatch.setattr(ros_fly._Operator, "activate", interrupted_activation)
+    out = tmp_path / "run"
+    assert fly.main(["--no-plots", "--duration", "5", "--realtime", "--wall-clock", "--out", str(out)]) == 130
+    assert asked == ["/hil/kite_controller"]
+    assert capsys.readouterr().err.strip().endswith(f"kite-fly: interrupted; nothing was flown; {out} removed")
+    assert not out.exists()
 
 
 def test_a_hardware_controller_in_the_domain_stops_the_run(tmp_path):

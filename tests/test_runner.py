@@ -530,10 +530,16 @@ def test_cli_refuses_realtime_in_process_in_one_line(tmp_path, capsys):
      "kite-fly: --wall-clock needs --realtime (a controller on the wall clock flies only a sim paced to it)"),
     (["--transport", "ros", "--realtime", "--wall-clock", "--controller", "none"],
      "kite-fly: --wall-clock needs a controller (it is none)"),
+    (["--transport", "ros", "--realtime", "--wall-clock", "--latency", "0.4", "--latency-jitter", "0.1"],
+     "kite-fly: --wall-clock with a sensor latency of 0.5 s (latency + jitter): kite-controller's stamp check drops "
+     "every part older than its measurement_timeout (0.5 s), so no set would be flown; give "
+     "controller.measurement_timeout more than the latency, or fly without --wall-clock"),
 ])
 def test_cli_refuses_a_wall_clock_it_cannot_fly_in_one_line(tmp_path, capsys, argv, line):
     """--wall-clock puts kite-controller on the wall clock: without --realtime the sim would not
-    keep to it, and open loop there is no controller; each is refused before anything flies."""
+    keep to it, open loop there is no controller, and sets released after the controller's
+    measurement_timeout would all be dropped by its stamp check; each is refused before anything
+    flies."""
     from kite_sim.cli.fly import main
 
     assert main([*argv, "--out", str(tmp_path / "r")]) == 2

@@ -72,6 +72,9 @@ WALL_CLOCK_CONTROLLER_ARGS = ("-r", f"__ns:={topics.HIL_NAMESPACE}",
 #: plant + sensors to one and controller + recorder to the other (:func:`default_placement`).
 #: wait this long after the recorder reports ready before starting the run [s of wall time]
 RECORDER_SETTLE_S = 0.5
+#: --realtime on sim time: wait at most this long after the recorder is ready for the
+#: controller to say it is active before starting anyway [s of wall time]
+ACTIVE_WAIT_S = 10.0
 PLACEMENT_ENV = "KITETRACK_ROS_PLACEMENT"
 DEFAULT_PLACEMENT = "recorder=:-5,viz=:5"
 #: the two-CPU default, measured against the scheduler's placement on the 2-vCPU VM in
@@ -411,6 +414,11 @@ class _Operator:
         self.sent = False
         #: a managed node to configure and activate just before the start signal (its node name)
         self.activate_first: str | None = None
+        #: true once the run is to stop: no activation goes on, no start signal goes out
+        self.stopping = lambda: False
+        #: --realtime on sim time: the start signal waits until the controller (autostarted)
+        #: reports itself active, at most ACTIVE_WAIT_S after the recorder is ready
+        self.await_controller = False
         self.start_error = ""  # why the start signal did not go out ("" while none)
         self.sim_time_s = 0.0
         self.last_progress = time.monotonic()
@@ -427,12 +435,18 @@ class _Operator:
         picked itself)."""
         clocks = self.node.count_publishers(topics.CLOCK)
         here = self.node.get_namespace()
-        seen = collections.Counter(name for name, ns in self.node.get_node_names_and_namespaces() if ns == here)
+        graph = self.node.get_node_names_and_namespaces()
+        seen = collections.Counter(name for name, ns in graph if ns == here)
         seen[self.node.get_name()] -= 1  # this node itself
         names = (*GRAPH_NODE_NAMES, VIZ_NODE[2]) if viz or VIZ_NODE[2] in ours else GRAPH_NODE_NAMES
         found = [f"{clocks} publisher(s) of {topics.CLOCK}"] if clocks > (1 if ours else 0) else []
         found += [f"{seen[name]} node(s) {name}" for name in names
                   if seen[name] > (name in ours) and not (ours and name == "kite_fly")]
+        # --wall-clock's controller lives in /hil: any node there that is not this run's would be
+        # activated and fly beside it (a QA pass: both answered every set, the run "completed")
+        hil = sum(1 for _, ns in graph if ns == topics.HIL_NAMESPACE)
+        if hil > (1 if BRIDGE_NODE[2] in ours else 0):
+            found.append(f"{hil} node(s) in {topics.HIL_NAMESPACE}")
         return ", ".join(found)
 
     def other_graph_before_start(self, wait_s: float, viz: bool = False, until=lambda: False) -> str:
@@ -478,8 +492,10 @@ class _Operator:
                                (Transition.TRANSITION_ACTIVATE, "activate")):
                 future = client.call_async(ChangeState.Request(transition=Transition(id=tid)))
                 deadline = time.monotonic() + timeout_s
-                while not future.done() and time.monotonic() < deadline:
+                while not future.done() and time.monotonic() < deadline and not self.stopping():
                     self.executor.spin_once(timeout_sec=0.05)
+                if self.stopping():
+                    return ""  # the caller sends no start signal
                 if not future.done():
                     return f"{node}: no answer to {label} within {timeout_s:g} s"
                 if not future.result().success:
@@ -512,6 +528,12 @@ class _Operator:
             return
         if self._pub_power.get_subscription_count() < 2 or self._pub_reel.get_subscription_count() < 2:
             return
+        if self.await_controller and time.monotonic() - self.recorder_ready_since < ACTIVE_WAIT_S:
+            # the plant paced to the wall clock waits half a sample for an answer: a start before
+            # the controller is active leaves the first sets unanswered (a QA pass, with --viz)
+            values = self.status.get("kitetrack/controller", {}).get("values", {})
+            if values.get("lifecycle_state") != "active":
+                return
         if self.activate_first is not None and not self.start_error:
             # only once the plant waits for nothing but this signal: activated earlier, a
             # controller on the wall clock would count the graph's coming up as stale data
@@ -520,7 +542,7 @@ class _Operator:
                 return
             self.start_error = self.activate(self.activate_first)
             self.activate_first = None
-        if self.start_error:
+        if self.start_error or self.stopping():  # a signal while it activated: nothing is flown
             return
         self._pub_power.publish(cv.float64_msg(self.values[0]))
         self._pub_reel.publish(cv.float64_msg(self.values[1]))
@@ -590,6 +612,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
             stopsignals.install(noted, old, (signal.SIGINT, *stopsignals.STOP_SIGNALS))
             if not chosen:
                 operator, domain = _free_domain(operator, domain, env, viz, stop)
+            operator.await_controller = realtime and not wall_clock and not open_loop
             status, reason = _fly(operator, out, seeded, params, env, open_loop, viz, domain, progress, stop,
                                   wall_clock)
             if status == "interrupted" and not operator.sent:
@@ -660,6 +683,7 @@ def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, st
         graph = _Graph(out, params, env, open_loop, viz, wall_clock)
         if wall_clock and not open_loop:
             operator.activate_first = f"{topics.HIL_NAMESPACE}/{NODES[1][2]}"
+        operator.stopping = lambda: stop["signal"] is not None
         if progress and sys.stderr.isatty():
             from tqdm import tqdm
 

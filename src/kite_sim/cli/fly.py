@@ -460,6 +460,23 @@ def main(argv: list[str] | None = None) -> int:
     return stopsignals.stop_on_signals(_main, argv, "kite-fly: interrupted before the run started")
 
 
+def _wall_clock_latency_error(cfg) -> str:
+    """Why ``cfg`` cannot fly with the controller on the wall clock ("" if it can): its stamp
+    check drops every part older than ``measurement_timeout``, so sets released later than that
+    after their stamp (latency plus jitter) are never flown (a QA pass: 356 parts dropped,
+    75 answer timeouts, and the run said completed)."""
+    from kite_controller import config_class
+    from kite_sim.ros_fly import _controller_settings
+
+    timeout = config_class(cfg.settings.controller).from_dict(_controller_settings(cfg)).measurement_timeout
+    age = cfg.sensors.latency + cfg.sensors.latency_jitter
+    if age < timeout:
+        return ""
+    return (f"--wall-clock with a sensor latency of {age:g} s (latency + jitter): kite-controller's stamp check "
+            f"drops every part older than its measurement_timeout ({timeout:g} s), so no set would be flown; "
+            "give controller.measurement_timeout more than the latency, or fly without --wall-clock")
+
+
 def _main(argv: list[str] | None) -> int:
     args = make_parser().parse_args(argv)
     if args.realtime and args.transport != "ros":  # the in-process loop has no wall clock to keep
@@ -476,6 +493,9 @@ def _main(argv: list[str] | None) -> int:
         return 2
     if args.wall_clock and cfg.settings.controller == "none":
         print("kite-fly: --wall-clock needs a controller (it is none)", file=sys.stderr)
+        return 2
+    if args.wall_clock and (why := _wall_clock_latency_error(cfg)):
+        print(f"kite-fly: {why}", file=sys.stderr)
         return 2
     for line in option_warnings(args, cfg):
         print(f"kite-fly: warning: {line}", file=sys.stderr)
