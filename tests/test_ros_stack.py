@@ -9,6 +9,7 @@ group) in a finally, so nothing outlives a test, and every wait is bounded.
 from __future__ import annotations
 
 import collections
+import contextlib
 import itertools
 import json
 import os
@@ -573,13 +574,12 @@ def test_a_run_still_starting_in_the_domain_is_seen_by_its_kite_fly_node(tmp_pat
     assert not (tmp_path / "run" / "ros" / "plant.log").exists()
 
 
-def test_other_graph_names_every_node_and_clock_that_is_not_this_runs(monkeypatch):
-    """kite-fly's check, in process: before its graph starts anything of a run's graph counts;
-    once it flies, only what is beyond its own nodes, and never another kite_fly (a run that
-    looks and will refuse)."""
+@contextlib.contextmanager
+def _beside_another_graph(monkeypatch):
+    """In a fresh domain: (an rclpy context for another graph's nodes, a function that makes
+    kite-fly's own node, ``_Operator``); everything is shut down afterwards."""
     import rclpy
     from rclpy.signals import SignalHandlerOptions
-    from rosgraph_msgs.msg import Clock
 
     from kite_sim.ros_fly import _Operator
 
@@ -588,14 +588,34 @@ def test_other_graph_names_every_node_and_clock_that_is_not_this_runs(monkeypatc
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
-    operator = None
+    made: list[_Operator] = []
+
+    def operator() -> _Operator:
+        made.append(_Operator(1.0, 0.0))
+        return made[-1]
+
     try:
+        yield ctx, operator
+    finally:
+        for op in made:
+            op.close()
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_other_graph_names_every_node_and_clock_that_is_not_this_runs(monkeypatch):
+    """kite-fly's check, in process: before its graph starts anything of a run's graph counts;
+    once it flies, only what is beyond its own nodes, and never another kite_fly (a run that
+    looks and will refuse)."""
+    import rclpy
+    from rosgraph_msgs.msg import Clock
+
+    with _beside_another_graph(monkeypatch) as (ctx, make_operator):
         others = [rclpy.create_node(n, context=ctx)
                   for n in ("kite_fly", "kite_plant", "kite_controller", "kite_controller", "kite_viz")]
         others[1].create_publisher(Clock, "/clock", 1)
         # a stack in its own namespace has its own topics (-r __ns:=/kite1): not another graph
         others += [rclpy.create_node(n, namespace="/kite1", context=ctx) for n in ("kite_sensors", "kite_recorder")]
-        operator = _Operator(1.0, 0.0)
+        operator = make_operator()
         before = "1 publisher(s) of /clock, 1 node(s) kite_fly, 2 node(s) kite_controller, 1 node(s) kite_plant"
         _wait_for(lambda: operator.spin(0.05) or ("/kite1" in {ns for _, ns in operator.node.get_node_names_and_namespaces()}
                                                   and operator.other_graph() == before), 30.0, "discovery")
@@ -608,10 +628,6 @@ def test_other_graph_names_every_node_and_clock_that_is_not_this_runs(monkeypatc
         for node in others[2:4]:
             node.destroy_node()
         _wait_for(lambda: operator.spin(0.05) or operator.other_graph(ours) == "", 30.0, "the controllers to leave")
-    finally:
-        if operator is not None:
-            operator.close()
-        rclpy.try_shutdown(context=ctx)
 
 
 def test_a_node_in_the_wall_clock_namespace_is_another_graph_unless_it_is_this_runs_controller(monkeypatch):
@@ -620,19 +636,12 @@ def test_a_node_in_the_wall_clock_namespace_is_another_graph_unless_it_is_this_r
     run said completed). Before a graph starts any /hil node counts; once a wall-clock run
     flies (its bridge among its nodes), one is its own."""
     import rclpy
-    from rclpy.signals import SignalHandlerOptions
 
-    from kite_sim.ros_fly import BRIDGE_NODE, _Operator
+    from kite_sim.ros_fly import BRIDGE_NODE
 
-    domain = next_domain()
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
-    operator = None
-    try:
+    with _beside_another_graph(monkeypatch) as (ctx, make_operator):
         stray = [rclpy.create_node("kite_controller", namespace=topics.HIL_NAMESPACE, context=ctx)]
-        operator = _Operator(1.0, 0.0)
+        operator = make_operator()
         _wait_for(lambda: operator.spin(0.05) or operator.other_graph() == "1 node(s) in /hil", 30.0, "discovery")
         ours = frozenset({"kite_recorder", "kite_controller", "kite_sensors", "kite_plant", BRIDGE_NODE[2]})
         assert operator.other_graph(ours) == ""
@@ -640,10 +649,6 @@ def test_a_node_in_the_wall_clock_namespace_is_another_graph_unless_it_is_this_r
         stray.append(rclpy.create_node("kite_controller", namespace=topics.HIL_NAMESPACE, context=ctx))
         _wait_for(lambda: operator.spin(0.05) or operator.other_graph(ours) == "2 node(s) in /hil", 30.0,
                   "the second")
-    finally:
-        if operator is not None:
-            operator.close()
-        rclpy.try_shutdown(context=ctx)
 
 
 def test_a_signal_during_the_domain_check_starts_no_node(tmp_path, monkeypatch, capsys):
