@@ -353,7 +353,8 @@ def exp_reference_design(pool) -> dict:
 
 #: readings of the thesis' "cable element surface area A" in the cable drag ½ρ‖v_a,⊥‖² A C_D^t
 #: (§3.2.3), as factors on this plant's A = 2r·l (the element's projected area, r = 2 mm):
-#: none, r·l (the 2 mm read as the diameter), 2r·l (ours), 2πr·l (its lateral surface)
+#: none, r·l (the 2 mm read as the diameter), 0.75 (between), 2r·l (ours), 2πr·l (its lateral
+#: surface)
 TETHER_DRAG_SCALES = {"none": 0.0, "r_l": 0.5, "0.75": 0.75, "2r_l_printed": 1.0, "2pi_r_l": math.pi}
 
 

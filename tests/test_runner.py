@@ -530,10 +530,10 @@ def test_cli_refuses_realtime_in_process_in_one_line(tmp_path, capsys):
      "kite-fly: --wall-clock needs --realtime (a controller on the wall clock flies only a sim paced to it)"),
     (["--transport", "ros", "--realtime", "--wall-clock", "--controller", "none"],
      "kite-fly: --wall-clock needs a controller (it is none)"),
-    (["--transport", "ros", "--realtime", "--wall-clock", "--latency", "0.4", "--latency-jitter", "0.1"],
-     "kite-fly: --wall-clock with a sensor latency of 0.5 s (latency + jitter): kite-controller's stamp check drops "
-     "every part older than its measurement_timeout (0.5 s), so no set would be flown; give "
-     "controller.measurement_timeout more than the latency, or fly without --wall-clock"),
+    (["--transport", "ros", "--realtime", "--wall-clock", "--latency", "0.4", "--latency-jitter", "0.09"],
+     "kite-fly: --wall-clock with a sensor latency of 0.49 s (latency + jitter): kite-controller's stamp check drops "
+     "parts older than its measurement_timeout (0.5 s), and sets this late (with 20 ms for the bridge's hops) would "
+     "be; give controller.measurement_timeout more than that, or fly without --wall-clock"),
 ])
 def test_cli_refuses_a_wall_clock_it_cannot_fly_in_one_line(tmp_path, capsys, argv, line):
     """--wall-clock puts kite-controller on the wall clock: without --realtime the sim would not
@@ -872,13 +872,20 @@ def test_numbers_written_as_1e5_in_a_run_file_are_numbers(tmp_path):
 
 
 def test_a_run_file_reads_numbers_as_yaml_1_2_and_ros_parameter_files_do(tmp_path):
-    """YAML 1.1 read `1:30` as the sexagesimal 90 and `010` as the octal 8: a run file reads
-    them as a ROS parameters file (YAML 1.2) does, a string (refused in one line) and 10."""
+    """YAML 1.1 read `1:30` as the sexagesimal 90: a run file reads it as a ROS parameters file
+    does, a string (refused in one line). `010` is the octal 8 to YAML 1.1 and rcl, 10 to YAML
+    1.2: refused in one line naming where it is. Hex agrees everywhere."""
     f = tmp_path / "run.yaml"
-    f.write_text("simulation:\n  seed: 010\n  duration: 0x1E\n")
+    f.write_text("simulation:\n  seed: 10\n  duration: 0x1E\n")
     cfg = load_simulation_config(f)
     assert (cfg.settings.seed, cfg.settings.duration) == (10, 30.0)
     f.write_text("simulation:\n  duration: 1:30\n")
     with pytest.raises(ConfigError) as info:
         load_simulation_config(f)
     assert str(info.value).startswith("simulation.duration = '1:30' ") and "\n" not in str(info.value)
+    f.write_text("simulation:\n  seed: 010\n")
+    with pytest.raises(ConfigError) as info:
+        load_simulation_config(f)
+    assert str(info.value) == (f"config file {str(f)!r} is not valid YAML (line 2, column 9): '010' is ambiguous: "
+                               "YAML 1.1 and ROS parameter files read it as the octal 8, YAML 1.2 as 10; write it "
+                               "without the leading zero")

@@ -208,17 +208,21 @@ class Config:
         return rows
 
 
-#: YAML 1.2 core-schema numbers (as ROS parameter files read them): decimal, 0x hex, 0o octal
-#: integers; floats with a dot or an exponent (``1e5``), ``.inf``, ``.nan``
-_YAML12_INT = r"^[-+]?[0-9]+$|^0x[0-9a-fA-F]+$|^0o[0-7]+$"
+#: numbers as YAML 1.2 and ROS parameter files agree on them: decimal and 0x hex integers;
+#: floats with a dot or an exponent (``1e5``), ``.inf``, ``.nan``. An integer with a leading
+#: zero is refused: YAML 1.1 and rcl's parameter parser (strtol, base 0) read ``010`` as the
+#: octal 8, YAML 1.2 as 10.
+_YAML12_INT = r"^[-+]?[0-9]+$|^0x[0-9a-fA-F]+$"
 _YAML12_FLOAT = (r"^[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?$"
                  r"|^[-+]?\.(?:inf|Inf|INF)$|^\.(?:nan|NaN|NAN)$")
 
 
 def _run_file_loader():
-    """PyYAML's safe loader with YAML 1.2's numbers, as ROS parameter files have them. YAML 1.1
-    read ``1e5`` and ``1e-7`` as strings (it wants a dot), ``1:30`` as the sexagesimal 90,
-    ``010`` as the octal 8 and ``1_000`` as 1000: now numbers, a string, 10 and a string."""
+    """PyYAML's safe loader with the numbers YAML 1.2 and ROS parameter files read alike. YAML
+    1.1 read ``1e5`` and ``1e-7`` as strings (it wants a dot) and ``1:30`` as the sexagesimal
+    90: now a number, and a string (which a numeric field refuses). ``010`` is refused (octal
+    8 to YAML 1.1 and ROS, 10 to YAML 1.2); ``1_000`` and ``0o17`` are strings, as ROS reads
+    them."""
     import re
 
     import yaml
@@ -228,8 +232,14 @@ def _run_file_loader():
 
     def construct_int(loader, node):
         text = loader.construct_scalar(node)
-        if text.startswith(("0x", "0o")):
-            return int(text[2:], 16 if text[1] == "x" else 8)
+        if text.startswith("0x"):
+            return int(text[2:], 16)
+        digits = text.lstrip("+-")
+        if len(digits) > 1 and digits.startswith("0"):
+            raise yaml.constructor.ConstructorError(
+                None, None, f"{text!r} is ambiguous: YAML 1.1 and ROS parameter files read it as the octal "
+                            f"{int(text, 8)}, YAML 1.2 as {int(text, 10)}; write it without the leading zero",
+                node.start_mark)
         return int(text, 10)
 
     Loader.yaml_implicit_resolvers = {

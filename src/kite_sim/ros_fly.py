@@ -39,7 +39,7 @@ from kite_controller import config_class
 from kite_msgs_py import topics
 from kite_msgs_py.watchdog import watchdog_period_s
 from kite_sim import stopsignals
-from kite_sim.nodes import use_kitetrack_profile
+from kite_sim.nodes import WAITING_FOR_OPERATOR, use_kitetrack_profile
 
 __all__ = ["run_ros", "write_params", "pick_domain_id", "NODES"]
 
@@ -59,6 +59,8 @@ BRIDGE_NODE = ("bridge", "kite_sim.nodes.clock_bridge", "kite_clock_bridge")
 #: the bridge, its /diagnostics there too (the bridge returns them restamped)
 WALL_CLOCK_CONTROLLER_ARGS = ("-r", f"__ns:={topics.HIL_NAMESPACE}",
                               "-r", f"{topics.DIAGNOSTICS}:={topics.HIL_DIAGNOSTICS}")
+#: ``wall_clock``: the controller's fully qualified node name there (kite-fly activates it)
+WALL_CLOCK_CONTROLLER = f"{topics.HIL_NAMESPACE}/kite_controller"
 #: Where the node processes run: ``KITETRACK_ROS_PLACEMENT`` = ``name=cpus[:nice],...``
 #: (e.g. ``plant=0,sensors=0,controller=1,recorder=1:5``; cpus joined by ``+`` or a range
 #: ``0-1``; nice is an increment); "none" or empty: as the scheduler likes. Entries naming
@@ -245,8 +247,10 @@ class _Graph:
         nodes = [n for n in ((*NODES, VIZ_NODE) if viz else NODES) if not (open_loop and n[0] == "controller")]
         if wall_clock and not open_loop:
             nodes.insert(1, BRIDGE_NODE)
-        #: the ROS node names of this graph's processes
-        self.node_names = frozenset(node_name for _, _, node_name in nodes)
+        #: the ROS node names of this graph's processes in the root namespace (on the wall clock
+        #: the controller is in /hil: a kite_controller in the root is another stack's)
+        self.node_names = frozenset(node_name for name, _, node_name in nodes
+                                    if not (wall_clock and name == "controller"))
         for name, module, _ in nodes:
             log = out / "ros" / f"{name}.log"
             self.logs[name] = log
@@ -416,9 +420,10 @@ class _Operator:
         self.activate_first: str | None = None
         #: true once the run is to stop: no activation goes on, no start signal goes out
         self.stopping = lambda: False
-        #: --realtime on sim time: the start signal waits until the controller (autostarted)
-        #: reports itself active, at most ACTIVE_WAIT_S after the recorder is ready
-        self.await_controller = False
+        #: --realtime on sim time: the controller (autostarted) whose lifecycle state must be
+        #: active before the start signal goes out, at most ACTIVE_WAIT_S after the recorder is ready
+        self.await_controller: str | None = None
+        self._state_client = None
         self.start_error = ""  # why the start signal did not go out ("" while none)
         self.sim_time_s = 0.0
         self.last_progress = time.monotonic()
@@ -432,7 +437,8 @@ class _Operator:
         kite_controller; with ``viz`` (this run records the view's topics) a kite_viz too.
         Once this run's graph is started another kite_fly alone does not count: that is a run
         looking before it starts, and it will refuse (or move to another domain, in one it
-        picked itself)."""
+        picked itself). Any node in /hil (``topics.HIL_NAMESPACE``) counts too, but for the
+        controller of a --wall-clock run (``ours`` holds its bridge)."""
         clocks = self.node.count_publishers(topics.CLOCK)
         here = self.node.get_namespace()
         graph = self.node.get_node_names_and_namespaces()
@@ -486,8 +492,12 @@ class _Operator:
 
         client = self.node.create_client(ChangeState, f"{node}/change_state")
         try:
-            if not client.wait_for_service(timeout_sec=timeout_s):
-                return f"{node}/change_state was not offered within {timeout_s:g} s"
+            deadline = time.monotonic() + timeout_s
+            while not client.wait_for_service(timeout_sec=0.1):
+                if self.stopping():
+                    return ""  # the caller sends no start signal
+                if time.monotonic() >= deadline:
+                    return f"{node}/change_state was not offered within {timeout_s:g} s"
             for tid, label in ((Transition.TRANSITION_CONFIGURE, "configure"),
                                (Transition.TRANSITION_ACTIVATE, "activate")):
                 future = client.call_async(ChangeState.Request(transition=Transition(id=tid)))
@@ -504,9 +514,28 @@ class _Operator:
         finally:
             self.node.destroy_client(client)
 
+    def lifecycle_state(self, node: str, timeout_s: float = 0.5) -> str | None:
+        """The lifecycle state ("active", "inactive", ...) the managed node ``node`` reports on
+        its ``~/get_state`` (a request, so no report can be missed); None without an answer."""
+        from lifecycle_msgs.srv import GetState
+
+        if self._state_client is None:
+            self._state_client = self.node.create_client(GetState, f"{node}/get_state")
+        if not self._state_client.service_is_ready():
+            return None
+        future = self._state_client.call_async(GetState.Request())
+        deadline = time.monotonic() + timeout_s
+        while not future.done() and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+        return future.result().current_state.label if future.done() and future.result() is not None else None
+
+    def values(self, name: str) -> dict[str, str]:
+        """The values of the last /diagnostics status ``name`` seen ({} before any)."""
+        return self.status.get(name, {}).get("values", {})
+
     def plant_ended(self) -> bool:
         """Whether kite-plant has said its run is over (its last instant answered or given up)."""
-        return self.status.get("kitetrack/plant", {}).get("values", {}).get("phase") == "done"
+        return self.values("kitetrack/plant").get("phase") == "done"
 
     def spin(self, seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -528,17 +557,20 @@ class _Operator:
             return
         if self._pub_power.get_subscription_count() < 2 or self._pub_reel.get_subscription_count() < 2:
             return
-        if self.await_controller and time.monotonic() - self.recorder_ready_since < ACTIVE_WAIT_S:
+        if self.await_controller is not None:
             # the plant paced to the wall clock waits half a sample for an answer: a start before
             # the controller is active leaves the first sets unanswered (a QA pass, with --viz)
-            values = self.status.get("kitetrack/controller", {}).get("values", {})
-            if values.get("lifecycle_state") != "active":
-                return
+            if self.lifecycle_state(self.await_controller) != "active":
+                if time.monotonic() - self.recorder_ready_since < ACTIVE_WAIT_S:
+                    return
+                print(f"kite-fly: warning: {self.await_controller} is not active {ACTIVE_WAIT_S:g} s after the "
+                      "recorder was ready; starting anyway (its first answers may come too late)", file=sys.stderr)
+            self.await_controller = None
         if self.activate_first is not None and not self.start_error:
             # only once the plant waits for nothing but this signal: activated earlier, a
             # controller on the wall clock would count the graph's coming up as stale data
-            plant = self.status.get("kitetrack/plant", {}).get("values", {})
-            if plant.get("waiting_for") != "the operator":
+            plant = self.values("kitetrack/plant")
+            if plant.get("waiting_for") != WAITING_FOR_OPERATOR:
                 return
             self.start_error = self.activate(self.activate_first)
             self.activate_first = None
@@ -612,7 +644,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
             stopsignals.install(noted, old, (signal.SIGINT, *stopsignals.STOP_SIGNALS))
             if not chosen:
                 operator, domain = _free_domain(operator, domain, env, viz, stop)
-            operator.await_controller = realtime and not wall_clock and not open_loop
+            operator.await_controller = f"/{NODES[1][2]}" if realtime and not wall_clock and not open_loop else None
             status, reason = _fly(operator, out, seeded, params, env, open_loop, viz, domain, progress, stop,
                                   wall_clock)
             if status == "interrupted" and not operator.sent:
@@ -682,7 +714,7 @@ def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, st
             raise stopsignals.Stopped(stop["signal"])
         graph = _Graph(out, params, env, open_loop, viz, wall_clock)
         if wall_clock and not open_loop:
-            operator.activate_first = f"{topics.HIL_NAMESPACE}/{NODES[1][2]}"
+            operator.activate_first = WALL_CLOCK_CONTROLLER
         operator.stopping = lambda: stop["signal"] is not None
         if progress and sys.stderr.isatty():
             from tqdm import tqdm
@@ -801,9 +833,10 @@ def _finish(out: Path, seeded, status: str, reason: str, stats_path: Path, opera
     summary["realtime_factor"] = summary["duration_s"] / run_wall if run_wall else None
     summary["realtime_factor_total"] = summary["duration_s"] / wall if wall > 0 else None
     summary["ros_domain_id"] = domain
-    summary["controller_clock"] = "wall" if wall_clock else "sim"
+    summary["controller_clock"] = ("none" if seeded.settings.controller == "none" else
+                                   "wall" if wall_clock else "sim")
     if wall_clock and operator is not None:  # what its stamp check dropped (0 when every set was fresh)
-        values = operator.status.get("kitetrack/controller", {}).get("values", {})
+        values = operator.values("kitetrack/controller")
         if "parts_rejected_stamp" in values:
             summary["controller_parts_rejected_stamp"] = int(values["parts_rejected_stamp"])
     if operator is not None:

@@ -460,21 +460,26 @@ def main(argv: list[str] | None = None) -> int:
     return stopsignals.stop_on_signals(_main, argv, "kite-fly: interrupted before the run started")
 
 
+#: --wall-clock: what a set's transport through kite-clock-bridge may add to its age [s]
+WALL_CLOCK_TRANSPORT_MARGIN_S = 0.02
+
+
 def _wall_clock_latency_error(cfg) -> str:
     """Why ``cfg`` cannot fly with the controller on the wall clock ("" if it can): its stamp
-    check drops every part older than ``measurement_timeout``, so sets released later than that
-    after their stamp (latency plus jitter) are never flown (a QA pass: 356 parts dropped,
-    75 answer timeouts, and the run said completed)."""
+    check drops every part older than ``measurement_timeout``, so sets released that late after
+    their stamp (latency plus jitter, plus the bridge's hops) would not be flown (a QA pass:
+    356 parts dropped, 75 answer timeouts, and the run said completed)."""
     from kite_controller import config_class
     from kite_sim.ros_fly import _controller_settings
 
     timeout = config_class(cfg.settings.controller).from_dict(_controller_settings(cfg)).measurement_timeout
     age = cfg.sensors.latency + cfg.sensors.latency_jitter
-    if age < timeout:
+    if age + WALL_CLOCK_TRANSPORT_MARGIN_S < timeout:
         return ""
     return (f"--wall-clock with a sensor latency of {age:g} s (latency + jitter): kite-controller's stamp check "
-            f"drops every part older than its measurement_timeout ({timeout:g} s), so no set would be flown; "
-            "give controller.measurement_timeout more than the latency, or fly without --wall-clock")
+            f"drops parts older than its measurement_timeout ({timeout:g} s), and sets this late (with "
+            f"{WALL_CLOCK_TRANSPORT_MARGIN_S * 1e3:g} ms for the bridge's hops) would be; give "
+            "controller.measurement_timeout more than that, or fly without --wall-clock")
 
 
 def _main(argv: list[str] | None) -> int:

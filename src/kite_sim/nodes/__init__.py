@@ -44,7 +44,12 @@ __all__ = [
     "float64_value",
     "header_stamp_ns",
     "restamped",
+    "WAITING_FOR_OPERATOR",
 ]
+
+#: kite-plant's ``waiting_for`` (its start-up diagnostics) when only the operator's start signal
+#: is missing: kite-fly --wall-clock activates the controller then
+WAITING_FOR_OPERATOR = "the operator"
 
 #: Options of every kitetrack sim node: parameters come from --params-file / -p, declared
 #: with their own types, then validated by the typed configs. (Turning the parameter

@@ -10,9 +10,10 @@ remapped to :data:`~kite_msgs_py.topics.HIL_DIAGNOSTICS`, and the bridge
 
 * forwards the five measurement topics of the graph into that namespace with every stamp
   moved by the **origin**, the wall time [ns] at which the plant's sim time 0 went out: the
-  first ``/clock`` message's arrival on this node's wall clock minus its value (the plant
-  publishes ``/clock`` for t = 0 as it starts pacing, before anything of that instant), so a
-  set reaches the controller as old as the sensors' latency made it;
+  first ``/clock`` message's publish time (its writer's source timestamp, on this machine's
+  clock; its arrival where the middleware gives none) minus its value (the plant publishes
+  ``/clock`` for t = 0 as it starts pacing, before anything of that instant), so a set
+  reaches the controller as old as the sensors' latency made it;
 * returns the controller's answers to the graph with the origin taken off again: the
   reference, the tracking and weights telemetry, the latched reference path, its
   diagnostics (stamps), and the steering (unstamped, as it is).
@@ -88,14 +89,18 @@ class ClockBridgeNode:
     def _wall_now_ns(self) -> int:
         return self.node.get_clock().now().nanoseconds
 
-    def _on_clock(self, data: bytes) -> None:
+    def _on_clock(self, data: bytes, info) -> None:  # two parameters: rclpy passes the message info
         try:
             clock_ns = header_stamp_ns(data)  # rosgraph_msgs/Clock is one Time: at the header's place
         except Exception:  # noqa: BLE001 - never die on a bad message
             self.counters["bad_messages"] += 1
             return
         if self.origin_ns is None:
-            self._set_origin(self._wall_now_ns() - clock_ns, "the first /clock")
+            # the plant's publish time (its writer's source timestamp, this machine's clock), so
+            # a late callback here does not shift every stamp; the arrival where there is none
+            sent = int(info.get("source_timestamp", 0)) if isinstance(info, dict) else 0
+            self._set_origin((sent or self._wall_now_ns()) - clock_ns,
+                             "the first /clock's publish time" if sent else "the first /clock's arrival")
         self.sim_now_ns = max(self.sim_now_ns, clock_ns)
 
     def _set_origin(self, origin_ns: int, source: str) -> None:
@@ -138,9 +143,10 @@ class ClockBridgeNode:
             if pub is None:
                 return
             try:
-                # before the origin is known (the controller's start-up diagnostics): sim time 0
-                origin = self.origin_ns if self.origin_ns is not None else header_stamp_ns(data)
-                out = data if topic == topics.STEERING else restamped(data, -origin)
+                if topic == topics.STEERING:  # unstamped
+                    out = data
+                else:  # before the origin is known (the controller's start-up diagnostics): sim time 0
+                    out = restamped(data, -(self.origin_ns if self.origin_ns is not None else header_stamp_ns(data)))
             except Exception:  # noqa: BLE001
                 self.counters["bad_messages"] += 1
                 return

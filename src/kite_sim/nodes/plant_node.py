@@ -57,6 +57,7 @@ from kite_sim.wind import WindConfig, WindSegment
 
 from . import (
     NODE_OPTIONS,
+    WAITING_FOR_OPERATOR,
     Diagnostics,
     declare_config,
     float64_value,
@@ -701,11 +702,8 @@ class PlantNode:
             missing.append(f"/clock readers ({self._pub_clock.get_subscription_count()} of "
                            f"{self.ros.clock_subscribers})")
         if self.ros.wait_for_operator and any(v is None for v in self._operator.values()):
-            missing.append("the operator")
+            missing.append(WAITING_FOR_OPERATOR)
         return missing
-
-    def _graph_ready(self) -> bool:
-        return not self._start_missing()
 
     def _start(self) -> None:
         self._wall_start_ns = monotonic_ns()
@@ -807,7 +805,8 @@ class PlantNode:
         """Start-up, timeouts and real-time pacing; returns how soon to poll again [s]."""
         now_wall = monotonic_ns()
         if self.phase == "starting":
-            if self.plant is None and self._sensors_ready and (self.remote is None or not self.remote.hinted):
+            if self.plant is None and (self.remote is None or not self.remote.hinted) and \
+                    "kite-sensors" not in self._start_missing():
                 # built while the graph comes up (~0.4 s), not after the operator's start signal: on
                 # the wall clock (kite-fly --realtime --wall-clock) the controller, activated just
                 # before that signal, waits only for the first set. (A wind model that needs the
