@@ -529,13 +529,13 @@ class _Operator:
             self.executor.spin_once(timeout_sec=0.05)
         return future.result().current_state.label if future.done() and future.result() is not None else None
 
-    def values(self, name: str) -> dict[str, str]:
+    def status_values(self, name: str) -> dict[str, str]:
         """The values of the last /diagnostics status ``name`` seen ({} before any)."""
         return self.status.get(name, {}).get("values", {})
 
     def plant_ended(self) -> bool:
         """Whether kite-plant has said its run is over (its last instant answered or given up)."""
-        return self.values("kitetrack/plant").get("phase") == "done"
+        return self.status_values("kitetrack/plant").get("phase") == "done"
 
     def spin(self, seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -569,7 +569,7 @@ class _Operator:
         if self.activate_first is not None and not self.start_error:
             # only once the plant waits for nothing but this signal: activated earlier, a
             # controller on the wall clock would count the graph's coming up as stale data
-            plant = self.values("kitetrack/plant")
+            plant = self.status_values("kitetrack/plant")
             if plant.get("waiting_for") != WAITING_FOR_OPERATOR:
                 return
             self.start_error = self.activate(self.activate_first)
@@ -836,7 +836,7 @@ def _finish(out: Path, seeded, status: str, reason: str, stats_path: Path, opera
     summary["controller_clock"] = ("none" if seeded.settings.controller == "none" else
                                    "wall" if wall_clock else "sim")
     if wall_clock and operator is not None:  # what its stamp check dropped (0 when every set was fresh)
-        values = operator.values("kitetrack/controller")
+        values = operator.status_values("kitetrack/controller")
         if "parts_rejected_stamp" in values:
             summary["controller_parts_rejected_stamp"] = int(values["parts_rejected_stamp"])
     if operator is not None:
