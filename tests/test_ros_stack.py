@@ -809,6 +809,10 @@ def test_sigkill_to_the_recorder_leaves_every_message_older_than_a_second(tmp_pa
         ex = SingleThreadedExecutor(context=ctx)
         ex.add_node(node)
         _wait_for(lambda: _started(out), 90.0, "the run to start", proc)
+        # this process's node discovers the running graph in its own time (with Fast DDS's
+        # defaults, when no earlier test set kitetrack's profile here, once > 2 s): the 3 s of
+        # flight it watches start once it sees /clock
+        _wait_for(lambda: ex.spin_once(timeout_sec=0.05) or bool(seen), 30.0, "the watcher to see /clock", proc)
         end = time.monotonic() + 3.0
         while time.monotonic() < end:
             ex.spin_once(timeout_sec=0.05)
