@@ -487,9 +487,16 @@ class _Operator:
     def activate(self, node: str, timeout_s: float = 5.0) -> str:
         """Configure and activate the managed node ``node`` (fully qualified) through its
         ``~/change_state``, as an operator does before a flight; "" when done, else why not."""
+        return self.change_state(node, ("configure", "activate"), timeout_s)
+
+    def change_state(self, node: str, transitions: tuple[str, ...], timeout_s: float = 5.0) -> str:
+        """The lifecycle ``transitions`` ("configure", "activate", "deactivate") of the managed
+        node ``node``, one after the other; "" when done (or stopped: see ``stopping``), else why not."""
         from lifecycle_msgs.msg import Transition
         from lifecycle_msgs.srv import ChangeState
 
+        ids = {"configure": Transition.TRANSITION_CONFIGURE, "activate": Transition.TRANSITION_ACTIVATE,
+               "deactivate": Transition.TRANSITION_DEACTIVATE}
         client = self.node.create_client(ChangeState, f"{node}/change_state")
         try:
             deadline = time.monotonic() + timeout_s
@@ -498,9 +505,8 @@ class _Operator:
                     return ""  # the caller sends no start signal
                 if time.monotonic() >= deadline:
                     return f"{node}/change_state was not offered within {timeout_s:g} s"
-            for tid, label in ((Transition.TRANSITION_CONFIGURE, "configure"),
-                               (Transition.TRANSITION_ACTIVATE, "activate")):
-                future = client.call_async(ChangeState.Request(transition=Transition(id=tid)))
+            for label in transitions:
+                future = client.call_async(ChangeState.Request(transition=Transition(id=ids[label])))
                 deadline = time.monotonic() + timeout_s
                 while not future.done() and time.monotonic() < deadline and not self.stopping():
                     self.executor.spin_once(timeout_sec=0.05)
@@ -722,6 +728,7 @@ def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, st
             bar = tqdm(total=round(seeded.settings.duration), unit="sim s", file=sys.stderr, leave=False)
         start = time.monotonic()
         ended = set()  # nodes stopped because the run is over: their exit is no failure
+        deactivated = False  # wall_clock: the controller deactivated at the run's end
         while True:
             operator.spin(0.05)
             operator.maybe_send()
@@ -736,12 +743,16 @@ def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, st
                 status, reason = ("completed", "") if done["plant"] == 0 else (
                     "error", f"kite-plant exited with {_exit_text(done['plant'])}: {graph.tail('plant')}")
                 break
-            if wall_clock and not ended and operator.plant_ended():
+            if wall_clock and not deactivated and operator.plant_ended():
                 # on the wall clock the controller's watchdog would take the end of the data for a
                 # stale gap (measurement_timeout after the last set) and the bag would show a
-                # stale command after the flight: it stops as soon as the plant says the run is over
-                ended = {"controller", BRIDGE_NODE[0]}
-                graph.stop(sorted(ended))
+                # stale command after the flight: the operator deactivates it as soon as the plant
+                # says the run is over (an inactive controller commands nothing; what it sent
+                # before still passes the bridge, stopped with the others). Stopped if it will not.
+                deactivated = True
+                if operator.change_state(WALL_CLOCK_CONTROLLER, ("deactivate",)):
+                    ended = {"controller"}
+                    graph.stop(sorted(ended))
                 continue
             dead = {n: c for n, c in done.items() if n != "plant" and n not in ended}
             if dead:
