@@ -506,15 +506,13 @@ class _Operator:
                 if time.monotonic() >= deadline:
                     return f"{node}/change_state was not offered within {timeout_s:g} s"
             for label in transitions:
-                future = client.call_async(ChangeState.Request(transition=Transition(id=ids[label])))
-                deadline = time.monotonic() + timeout_s
-                while not future.done() and time.monotonic() < deadline and not self.stopping():
-                    self.executor.spin_once(timeout_sec=0.05)
+                answer = self._answer(client.call_async(ChangeState.Request(transition=Transition(id=ids[label]))),
+                                      timeout_s)
                 if self.stopping():
                     return ""  # the caller sends no start signal
-                if not future.done():
+                if answer is None:
                     return f"{node}: no answer to {label} within {timeout_s:g} s"
-                if not future.result().success:
+                if not answer.success:
                     return f"{node} refused {label} (see its log)"
             return ""
         finally:
@@ -529,11 +527,16 @@ class _Operator:
             self._state_client = self.node.create_client(GetState, f"{node}/get_state")
         if not self._state_client.service_is_ready():
             return None
-        future = self._state_client.call_async(GetState.Request())
+        answer = self._answer(self._state_client.call_async(GetState.Request()), timeout_s)
+        return answer.current_state.label if answer is not None else None
+
+    def _answer(self, future, timeout_s: float):
+        """A service call's response, spinning this node until it comes, ``timeout_s`` passes or
+        the run is stopping; None without one."""
         deadline = time.monotonic() + timeout_s
-        while not future.done() and time.monotonic() < deadline:
+        while not future.done() and time.monotonic() < deadline and not self.stopping():
             self.executor.spin_once(timeout_sec=0.05)
-        return future.result().current_state.label if future.done() and future.result() is not None else None
+        return future.result() if future.done() else None
 
     def status_values(self, name: str) -> dict[str, str]:
         """The values of the last /diagnostics status ``name`` seen ({} before any)."""

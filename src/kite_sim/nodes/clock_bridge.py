@@ -22,8 +22,9 @@ The map is in integer nanoseconds, so an answer's stamp comes back as the stamp 
 answers, and the bag, the summary and every tool downstream see the ordinary sim-time run.
 The graph-side ends of a topic are created once the controller's end exists (the measurement
 subscriptions once the controller subscribes to all five, an answer's publisher once the
-controller's writer of it has matched the bridge's reader): the graph's readiness checks (the sensors' subscribers, the plant's
-"controller matched") then wait for the controller itself, not for this node.
+controller's writer of it has matched the bridge's reader): the graph's readiness checks (the
+sensors' subscribers, the plant's "controller matched") then wait for the controller itself,
+not for this node.
 
 It adds two hops to each round trip (~1 ms each on one machine). Its own status goes to
 ``/diagnostics`` as ``kitetrack/clock_bridge`` (origin, messages each way, the largest age a
@@ -34,6 +35,7 @@ from __future__ import annotations
 
 import sys
 
+from kite_msgs_py import conversions as cv
 from kite_msgs_py import diagnostics as dg
 from kite_msgs_py import qos, topics
 
@@ -106,9 +108,7 @@ class ClockBridgeNode:
     def _set_origin(self, origin_ns: int, source: str) -> None:
         self.origin_ns = origin_ns
         self.node.get_logger().info(f"origin {origin_ns} ns (wall time of sim time 0, from {source})")
-        if self._pending_path is not None and topics.REFERENCE_PATH in self._to_graph:
-            self._return_path(self._pending_path)
-            self._pending_path = None
+        self._return_pending_path()
 
     def _forwarder(self, topic: str):
         pub = self._to_controller[topic]
@@ -134,11 +134,9 @@ class ClockBridgeNode:
     def _returner(self, topic: str):
         def give_back(data: bytes) -> None:
             pub = self._to_graph.get(topic)
-            if topic == topics.REFERENCE_PATH:
-                if pub is None or self.origin_ns is None:  # latched: the newest waits for both
-                    self._pending_path = data
-                    return
-                self._return_path(data)
+            if topic == topics.REFERENCE_PATH:  # latched: the newest waits for the origin and its publisher
+                self._pending_path = data
+                self._return_pending_path()
                 return
             if pub is None:
                 return
@@ -155,19 +153,23 @@ class ClockBridgeNode:
 
         return give_back
 
-    def _return_path(self, data: bytes) -> None:
-        """The reference path (nav_msgs/Path: a stamp in its header and in each pose's)."""
+    def _return_pending_path(self) -> None:
+        """The newest reference path (nav_msgs/Path: a stamp in its header and in each pose's),
+        once the origin and the graph-side publisher are there."""
         from rclpy.serialization import deserialize_message
 
+        pub = self._to_graph.get(topics.REFERENCE_PATH)
+        if self._pending_path is None or pub is None or self.origin_ns is None:
+            return
+        data, self._pending_path = self._pending_path, None
         try:
             path = deserialize_message(data, self._types[topics.REFERENCE_PATH])
             for header in (path.header, *(pose.header for pose in path.poses)):
-                t = max(0, header.stamp.sec * 1_000_000_000 + header.stamp.nanosec - self.origin_ns)
-                header.stamp.sec, header.stamp.nanosec = divmod(t, 1_000_000_000)
+                header.stamp = cv.time_from_ns(max(0, cv.ns_from_time(header.stamp) - self.origin_ns))
         except Exception:  # noqa: BLE001
             self.counters["bad_messages"] += 1
             return
-        self._to_graph[topics.REFERENCE_PATH].publish(path)
+        pub.publish(path)
         self.counters["returned"] += 1
 
     # ------------------------------------------------------------------ connecting, status
@@ -178,9 +180,7 @@ class ClockBridgeNode:
         for t, sub in self._from_controller.items():
             if t not in self._to_graph and sub.get_publisher_count() > 0:
                 self._to_graph[t] = n.create_publisher(self._types[t], t, qos.qos_profile(t))
-                if t == topics.REFERENCE_PATH and self._pending_path is not None and self.origin_ns is not None:
-                    self._return_path(self._pending_path)
-                    self._pending_path = None
+        self._return_pending_path()
         if not self._from_graph and all(p.get_subscription_count() > 0 for p in self._to_controller.values()):
             self._from_graph = [n.create_subscription(self._types[t], t, self._forwarder(t), qos.qos_profile(t),
                                                       raw=True) for t in topics.MEASUREMENT_TOPICS]

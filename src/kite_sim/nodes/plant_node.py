@@ -805,8 +805,8 @@ class PlantNode:
         """Start-up, timeouts and real-time pacing; returns how soon to poll again [s]."""
         now_wall = monotonic_ns()
         if self.phase == "starting":
-            if self.plant is None and (self.remote is None or not self.remote.hinted) and \
-                    "kite-sensors" not in self._start_missing():
+            missing = self._start_missing()
+            if self.plant is None and (self.remote is None or not self.remote.hinted) and "kite-sensors" not in missing:
                 # built while the graph comes up (~0.4 s), not after the operator's start signal: on
                 # the wall clock (kite-fly --realtime --wall-clock) the controller, activated just
                 # before that signal, waits only for the first set. (A wind model that needs the
@@ -814,7 +814,7 @@ class PlantNode:
                 # plant is built at the start, as before.)
                 if not self._build_plant():  # it asked kite-sensors for wind: the answer resumes here
                     return 0.02
-            missing = self._start_missing()
+                missing = self._start_missing()  # after the build's ~0.4 s
             if not missing:
                 if self.plant is not None or self._build_plant():
                     self._start()
