@@ -35,7 +35,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-from kite_controller import config_class
 from kite_msgs_py import topics
 from kite_msgs_py.watchdog import watchdog_period_s
 from kite_sim import stopsignals
@@ -223,7 +222,7 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
         # the plant waits for the controller's watchdog commands where they are due in sim time;
         # on the wall clock they come from a wall timer, not at those instants: the plant takes
         # them as they come, at its next instant, as a kite would
-        law = config_class(cfg.settings.controller).from_dict(controller)
+        law = cfg.law_config()
         params["/**/kite_plant"]["ros__parameters"]["ros"].update(
             watchdog_timeout=0.0 if wall_clock else law.measurement_timeout,
             watchdog_period=watchdog_period_s(law.rate, law.measurement_timeout))

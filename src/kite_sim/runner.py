@@ -175,10 +175,9 @@ class SimulationConfig:
         check_pumping_power(self.settings, self.plant.kite.power_setting)
         if self.settings.controller == "none":
             return
-        from kite_controller import config_class
         from kite_controller.supervisor import supervised
 
-        law = config_class(self.settings.controller).from_dict(self.controller_settings())
+        law = self.law_config()
         limit, unit = CONTROL_LIMITS["steering"]
         if law.steering_limit > limit:
             raise ConfigError(f"controller.steering_limit = {law.steering_limit!r} is out of range for "
@@ -227,6 +226,15 @@ class SimulationConfig:
         lumped = plant.tether.model != "chain" or plant.tether.elements < 2
         mass = plant.kite.mass + (plant.tether.pod_mass if lumped else 0.0)
         return {**TUNED_VALUES, "kite_mass": mass, **dict(self.controller)}
+
+    def law_config(self):
+        """The typed config of the law the run flies (``controller_settings`` read by its
+        class; None for an open-loop run): what kite-controller is given, without building it."""
+        if self.settings.controller == "none":
+            return None
+        from kite_controller import config_class
+
+        return config_class(self.settings.controller).from_dict(self.controller_settings())
 
     def make_controller(self):
         """The configured controller (None for an open-loop run)."""

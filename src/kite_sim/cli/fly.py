@@ -469,10 +469,7 @@ def _wall_clock_latency_error(cfg) -> str:
     check drops every part older than ``measurement_timeout``, so sets released that late after
     their stamp (latency plus jitter, plus the bridge's hops) would not be flown (a QA pass:
     356 parts dropped, 75 answer timeouts, and the run said completed)."""
-    from kite_controller import config_class
-    from kite_sim.ros_fly import _controller_settings
-
-    timeout = config_class(cfg.settings.controller).from_dict(_controller_settings(cfg)).measurement_timeout
+    timeout = cfg.law_config().measurement_timeout
     age = cfg.sensors.latency + cfg.sensors.latency_jitter
     if age + WALL_CLOCK_TRANSPORT_MARGIN_S < timeout:
         return ""
