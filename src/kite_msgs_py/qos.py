@@ -32,7 +32,7 @@ import dataclasses
 
 from . import topics
 
-__all__ = ["QosSpec", "RELIABLE_DATA", "RELIABLE_10", "CLOCK_QOS", "DIAGNOSTICS_QOS", "LATCHED", "QOS", "qos_spec", "qos_profile"]
+__all__ = ["QosSpec", "RELIABLE_DATA", "RELIABLE_10", "CLOCK_QOS", "DIAGNOSTICS_QOS", "LATCHED", "SENSOR_INPUT", "QOS", "qos_spec", "qos_profile"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,6 +72,7 @@ RELIABLE_10 = QosSpec("reliable", "volatile", 10)
 CLOCK_QOS = QosSpec("reliable", "volatile", 1)
 DIAGNOSTICS_QOS = QosSpec("reliable", "volatile", 10)
 LATCHED = QosSpec("reliable", "transient_local", 1)
+SENSOR_INPUT = QosSpec("best_effort", "volatile", 100)
 
 #: QoS of every contract topic (relative names, as in :mod:`kite_msgs_py.topics`).
 QOS: dict[str, QosSpec] = {
@@ -83,6 +84,9 @@ QOS: dict[str, QosSpec] = {
     topics.VIZ_REFERENCE_PATH: LATCHED,
     # internal lockstep topics: reliable like the data they pace (one message in flight per instant)
     **{t: RELIABLE_10 for t in topics.SIM_TOPICS},
+    # kite-nav-adapter's inputs: best effort, which matches a driver's reliable publisher and
+    # its best-effort one (rclcpp's SensorDataQoS) alike; deep enough for a 200-Hz IMU's burst
+    **{t: SENSOR_INPUT for t in topics.NAV_TOPICS},
 }
 
 

@@ -66,6 +66,11 @@ __all__ = [
     "VIZ_MARKERS",
     "VIZ_TYPES",
     "VIZ_TOPICS",
+    "NAV_ODOMETRY",
+    "NAV_IMU",
+    "NAV_WIND",
+    "NAV_TYPES",
+    "NAV_TOPICS",
 ]
 
 #: The ground frame: origin at the tether's ground attachment, x downwind, z up.
@@ -177,6 +182,22 @@ VIZ_TYPES: dict[str, str] = {
 }
 VIZ_TOPICS: tuple[str, ...] = tuple(VIZ_TYPES)
 
+# --- what kite-nav-adapter reads from a kite's navigation sensors (an INS/GNSS driver's own
+# messages, in ROS's conventions: REP 103/105/145) and turns into the measurement topics
+# above; remap them onto the driver's names (``-r nav/odometry:=/ins/odom``). Not part of
+# the contract a controller sees; not recorded.
+NAV_ODOMETRY = "nav/odometry"  #: the sensor's pose and velocity, nav_msgs/Odometry (ENU)
+NAV_IMU = "nav/imu"  #: its body rates and specific force, sensor_msgs/Imu
+NAV_WIND = "nav/wind"  #: wind velocity at the kite [m/s], ENU (or frame ``ground``), Vector3Stamped
+
+#: Types of the navigation inputs (kept apart from TYPES, the contract's table).
+NAV_TYPES: dict[str, str] = {
+    NAV_ODOMETRY: "nav_msgs/msg/Odometry",
+    NAV_IMU: "sensor_msgs/msg/Imu",
+    NAV_WIND: "geometry_msgs/msg/Vector3Stamped",
+}
+NAV_TOPICS: tuple[str, ...] = tuple(NAV_TYPES)
+
 #: Names of SIM_STATE's ``JointState.position`` (header.stamp = the event instant [ns]).
 SIM_STATE_NAMES: tuple[str, ...] = (
     "sampled",  # 1: a sample instant, the readout below is valid; 0: release/command instant only
@@ -257,7 +278,7 @@ def message_type(topic: str) -> str:
 
     Raises KeyError naming the topic if it is not part of the contract.
     """
-    tables = (TYPES, SIM_TYPES, VIZ_TYPES)
+    tables = (TYPES, SIM_TYPES, VIZ_TYPES, NAV_TYPES)
     key = topic if any(topic in t for t in tables) else relative(topic)
     try:
         return next(t[key] for t in tables if key in t)

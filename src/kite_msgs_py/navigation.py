@@ -1,0 +1,394 @@
+"""From a navigation solution (an INS/GNSS on the kite or its pod) to the contract's
+measurement set: the pure half of ``kite-nav-adapter`` (no rclpy).
+
+A flying kite's sensors rarely speak the contract directly. What an INS driver publishes, in
+ROS's own conventions, is
+
+* ``nav_msgs/Odometry`` (REP 105): the sensor's position in a local east-north-up frame
+  (``header.frame_id``, REP 103), its orientation (sensor body → that frame) and its velocity,
+  expressed in the body frame ``child_frame_id`` (``twist_frame = "body"``) or, as some GNSS
+  drivers do, in the navigation frame (``"world"``);
+* ``sensor_msgs/Imu`` (REP 145): ``linear_acceleration`` is the **specific force** in the body
+  frame (an accelerometer at rest reads +g upwards), ``angular_velocity`` the body rates;
+
+and a wind estimate comes from a ground station (or a constant is assumed). The controller
+wants, in the contract's ground frame (docs/interface.md, "Frames": origin at the tether's
+ground attachment, x downwind, z up), the kite's r, ṙ, kinematic r̈, the apparent wind
+v_w − ṙ and the attitude of the thesis' aerodynamic body frame (§3.1.2: x along ṙ − v_w, z
+away from the control pod). :func:`measurement_from_navigation` is that map:
+
+* ground frame: rotated about the vertical so that x points where the mean wind blows to,
+  ``wind_from`` being the meteorological direction it comes from (degrees clockwise from
+  north); origin at ``station_position`` (ENU coordinates of the ground attachment);
+* lever arm: the kite's reference point is ``sensor_offset`` from the sensor (body frame), so
+  r = r_s + R o, ṙ = ṙ_s + R(ω × o), r̈ = r̈_s + R(ω × (ω × o)) (the angular acceleration's
+  share, R(ω̇ × o), is not measured and left out: exact for a constant turn rate);
+* kinematic acceleration r̈_s = R f + g with g = (0, 0, −``gravity``);
+* the pod vector p (kite → pod) is the body axis ``pod_axis`` turned into the ground frame, and
+  the attitude is the contract's body frame built from ṙ − v_w and p
+  (:func:`kite_msgs_py.frames.body_axes`).
+
+:class:`NavigationAdapter` pairs the odometry with the IMU sample nearest its stamp (within
+``imu_tolerance``, once the IMU stream has reached that stamp), takes the newest wind, and
+keeps about one set per 1/``rate`` (the law was tuned at 10 Hz, thesis §5.3; INS solutions
+come at 50–200 Hz).
+Every set is stamped with its odometry's stamp, so the five parts agree exactly.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+import typing
+
+import numpy as np
+
+from .config import Config, ConfigError, param
+from .frames import body_axes, matrix_from_quaternion, quaternion_from_matrix, quaternion_is_unit
+from .measurement import MeasurementSet
+from .topics import FRAME_GROUND
+
+__all__ = ["NavAdapterConfig", "ground_rotation", "rotation_from_quaternion", "measurement_from_navigation",
+           "Odometry", "ImuSample", "NavigationAdapter", "DROP_REASONS", "MIN_AIRSPEED", "RESTART_BACK_NS"]
+
+#: below this airspeed [m/s] the body frame (x along ṙ − v_w) is rounding noise, whatever
+#: ``min_airspeed`` says: no set
+MIN_AIRSPEED = 1e-3
+#: what :class:`NavigationAdapter` counts when it publishes no set for an odometry message
+DROP_REASONS = ("decimated", "no_imu", "no_wind", "invalid", "out_of_order")
+#: a stamp this far behind its stream's newest [ns] is a restart (a clock step, a driver
+#: restarted, a bag looped, or the newest was a glitch far ahead): everything is forgotten
+RESTART_BACK_NS = 1_000_000_000
+
+
+def _vector3(name: str, value) -> tuple[float, float, float]:
+    if not isinstance(value, (tuple, list)) or len(value) != 3:
+        raise ConfigError(f"adapter.{name} = {value!r} is not allowed: must be a list of 3 numbers")
+    return tuple(float(v) for v in value)  # type: ignore[return-value]
+
+
+@dataclasses.dataclass(frozen=True)
+class NavAdapterConfig(Config):
+    """Settings of ``kite-nav-adapter`` (ROS parameters ``adapter.<field>``)."""
+
+    section: typing.ClassVar[str] = "adapter"
+
+    wind_from: float = param(270.0, ge=0.0, lt=360.0, unit="deg",
+                             doc="where the mean wind comes from, clockwise from north (meteorological); the "
+                                 "ground frame's x points the other way, downwind")
+    station_position: tuple[float, float, float] = param(
+        default_factory=lambda: (0.0, 0.0, 0.0), ge=-1e7, le=1e7, unit="m",
+        doc="the tether's ground attachment in the navigation (ENU) frame")
+    pod_axis: tuple[float, float, float] = param(
+        default_factory=lambda: (0.0, 0.0, -1.0), ge=-1.0, le=1.0, unit="-",
+        doc="unit vector from the kite towards the control pod in the sensor's body frame")
+    sensor_offset: tuple[float, float, float] = param(
+        default_factory=lambda: (0.0, 0.0, 0.0), ge=-100.0, le=100.0, unit="m",
+        doc="the kite's reference point relative to the sensor, in the sensor's body frame")
+    twist_frame: str = param("body", choices=("body", "world"),
+                             doc="frame of the odometry's linear velocity: body (REP 105, child_frame_id) or world "
+                                 "(the navigation frame)")
+    nav_frame: str = param("", doc="the odometry's expected header.frame_id; empty accepts any")
+    gravity: float = param(9.81, gt=0.0, le=30.0, unit="m/s^2", doc="gravity added back to the specific force")
+    rate: float = param(10.0, ge=0.0, le=1000.0, unit="Hz",
+                        doc="about this many sets per second of stamps: an odometry is taken 1/rate (less half its own "
+                            "interval) after the last one taken; 0: every one")
+    imu_tolerance: float = param(0.02, gt=0.0, le=1.0, unit="s",
+                                 doc="largest stamp difference between an odometry message and its IMU sample")
+    wind_source: str = param("topic", choices=("topic", "parameter"),
+                             doc="topic: the newest nav/wind message; parameter: wind_speed along the ground x")
+    wind_speed: float = param(0.0, ge=0.0, le=100.0, unit="m/s", doc="the wind with wind_source = parameter")
+    wind_timeout: float = param(5.0, gt=0.0, le=3600.0, unit="s",
+                                doc="a wind message further than this from the odometry's stamp is not used")
+    min_airspeed: float = param(1.0, ge=0.0, le=50.0, unit="m/s",
+                                doc="below it the body frame (x along the airflow) is noise: no set")
+    check_frames: bool = param(True, doc="refuse an IMU sample whose frame_id is not the odometry's child_frame_id "
+                                         "(their axes must agree; false only if they do under other names)")
+
+    def check(self) -> None:
+        for name in ("station_position", "pod_axis", "sensor_offset"):
+            object.__setattr__(self, name, _vector3(name, getattr(self, name)))
+        if self.wind_source == "parameter" and not self.wind_speed > 0.0:
+            raise ConfigError(f"adapter.wind_speed = {self.wind_speed} is out of range: must be > 0 [m/s] with "
+                              f"adapter.wind_source = 'parameter' (the attitude follows the airflow)")
+        norm = math.sqrt(sum(v * v for v in self.pod_axis))
+        if not abs(norm - 1.0) <= 1e-3:
+            raise ConfigError(f"adapter.pod_axis = {list(self.pod_axis)!r} is out of range: must be a unit vector "
+                              f"(its length is {norm:.6g})")
+
+    @property
+    def period_ns(self) -> int:
+        """Length of one decimation interval [ns]; 0 without decimation."""
+        return 0 if self.rate == 0.0 else int(round(1e9 / self.rate))
+
+
+def ground_rotation(wind_from_deg: float) -> np.ndarray:
+    """Rotation matrix R_gn taking east-north-up vectors into the ground frame, v_g = R_gn v_n.
+
+    Ground x points downwind: the wind coming from ``wind_from_deg`` (clockwise from north)
+    blows towards (−sin ψ, −cos ψ, 0) in ENU; z is up, y = z × x.
+    """
+    psi = math.radians(wind_from_deg)
+    s, c = math.sin(psi), math.cos(psi)
+    return np.array([[-s, -c, 0.0], [c, -s, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rotation_from_quaternion(q) -> np.ndarray:
+    """Rotation matrix of a quaternion (x, y, z, w) (body → frame), normalised first: a
+    driver's quaternion is unit only to its float precision."""
+    q = np.asarray(q, dtype=float)
+    return matrix_from_quaternion(q / np.linalg.norm(q))
+
+
+@dataclasses.dataclass(frozen=True)
+class Odometry:
+    """The fields of one ``nav_msgs/Odometry`` the adapter reads (navigation frame: ENU)."""
+
+    stamp_ns: int
+    frame_id: str
+    position: np.ndarray  #: sensor position [m], navigation frame
+    orientation: np.ndarray  #: sensor body → navigation frame, (x, y, z, w)
+    linear_velocity: np.ndarray  #: [m/s], body or navigation frame (``twist_frame``)
+    child_frame_id: str = ""  #: the sensor's body frame
+
+
+@dataclasses.dataclass(frozen=True)
+class ImuSample:
+    """The fields of one ``sensor_msgs/Imu`` the adapter reads (body frame)."""
+
+    stamp_ns: int
+    angular_velocity: np.ndarray  #: ω [rad/s]
+    specific_force: np.ndarray  #: f = r̈ − g [m/s²] (REP 145's linear_acceleration)
+    frame_id: str = ""  #: the frame of both vectors
+
+
+def _finite(name: str, value, size: int = 3) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (size,):
+        raise ValueError(f"{name} has {arr.size} components, not {size}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} is not finite")
+    return arr
+
+
+def measurement_from_navigation(odometry: Odometry, imu: ImuSample, wind, config: NavAdapterConfig,
+                                wind_in_ground: bool = False) -> MeasurementSet:
+    """The contract's measurement set for one navigation sample (see the module docstring).
+
+    Parameters
+    ----------
+    odometry, imu
+        The sensor's state; the set is stamped with ``odometry.stamp_ns``.
+    wind : (3,) array
+        The velocity the air moves with at the kite [m/s], in the navigation frame (ENU), or
+        in the ground frame if ``wind_in_ground``.
+    config
+        Frame, lever arm, pod axis, gravity.
+
+    Raises
+    ------
+    ValueError
+        With a short reason: a component not finite, an orientation that is not a unit
+        quaternion (tolerance 1e-3), or an attitude that is undefined (no airflow, or airflow
+        along the pod axis).
+    """
+    position = _finite("position", odometry.position)
+    orientation = _finite("orientation", odometry.orientation, 4)
+    velocity = _finite("linear velocity", odometry.linear_velocity)
+    omega = _finite("angular velocity", imu.angular_velocity)
+    force = _finite("specific force", imu.specific_force)
+    wind = _finite("wind", wind)
+    if not quaternion_is_unit(orientation):
+        raise ValueError(f"orientation is not a unit quaternion (length {np.linalg.norm(orientation):.6g})")
+    r_nb = rotation_from_quaternion(orientation)
+    r_gn = ground_rotation(config.wind_from)
+    offset = np.asarray(config.sensor_offset)
+    v_sensor = r_nb @ velocity if config.twist_frame == "body" else velocity
+    lever = np.cross(omega, offset)
+    r = r_gn @ (position + r_nb @ offset - np.asarray(config.station_position))
+    v = r_gn @ (v_sensor + r_nb @ lever)
+    a = r_gn @ (r_nb @ (force + np.cross(omega, lever)) + np.array([0.0, 0.0, -config.gravity]))
+    w = wind if wind_in_ground else r_gn @ wind
+    apparent = w - v
+    pod = r_gn @ (r_nb @ np.asarray(config.pod_axis))
+    airspeed = float(np.linalg.norm(apparent))
+    if not airspeed >= max(config.min_airspeed, MIN_AIRSPEED):
+        raise ValueError(f"attitude undefined: airspeed {airspeed:.3g} m/s is below "
+                         f"{max(config.min_airspeed, MIN_AIRSPEED):g} m/s")
+    try:
+        axes = body_axes(-apparent, pod)
+    except ValueError as exc:
+        raise ValueError(f"attitude undefined: {str(exc).removeprefix('body frame undefined: ')}") from None
+    return MeasurementSet(int(odometry.stamp_ns), r, v, a, apparent, quaternion_from_matrix(axes))
+
+
+class NavigationAdapter:
+    """Odometry + IMU (+ wind) → measurement sets, in stamp order (see the module docstring).
+
+    Feed it with :meth:`add_imu`, :meth:`add_wind` and :meth:`add_odometry` as messages
+    arrive, in any order across the topics; each call returns the sets it completed (a list,
+    oldest first).
+
+    * **Pairing.** An odometry message waits until the IMU stream has reached its stamp, then
+      takes the sample nearest to it within ``imu_tolerance`` (so one that arrives before its
+      IMU sample pairs as if it had come after); it is dropped (``no_imu``) once the IMU stream
+      has passed its stamp by more than the tolerance without one. The IMU history spans
+      :attr:`IMU_SPAN_NS` of stamps, so odometry that lags its IMU samples by up to that still
+      pairs, at any IMU rate.
+    * **Rate.** An odometry message is taken when it is at least 1/``rate`` minus half the
+      odometry's own interval after the last one taken (so jittered stamps of a 10-Hz INS all
+      count, and a 50-Hz one gives a set every 0.1 s); the others are ``decimated``.
+    * **Restarts.** A stamp more than :data:`RESTART_BACK_NS` behind its stream's newest
+      forgets everything but the wind (``restarts``, ``last_restart``): a clock step or a
+      restarted driver, or a single stamp far ahead that would otherwise stop the stream. A
+      smaller step back is ``out_of_order`` (odometry) or ``imu_out_of_order``.
+
+    ``counters`` counts the sets made and every odometry message that made none, by reason
+    (:data:`DROP_REASONS`); ``last_invalid`` is the reason of the last invalid one (or of the
+    last unusable wind), ``wind_invalid`` counts non-finite wind messages, ``wind_upwind`` the
+    sets whose measured wind blew against the ground frame's x (``wind_from`` the wrong way
+    round?).
+    """
+
+    #: the IMU history's span of stamps [ns]
+    IMU_SPAN_NS = 2_000_000_000
+    #: at most this many IMU samples (2 s at 5 kHz)
+    IMU_MAX = 10_000
+    #: odometry messages waiting for their IMU sample
+    PENDING_MAX = 50
+
+    def __init__(self, config: NavAdapterConfig | None = None) -> None:
+        self.config = config or NavAdapterConfig()
+        self._wind: tuple[int, np.ndarray, str] | None = None  # (stamp, vector, frame id)
+        self.counters = {"sets": 0, "odometry": 0, "imu": 0, "wind": 0, **{r: 0 for r in DROP_REASONS},
+                         "imu_out_of_order": 0, "wind_invalid": 0, "wind_upwind": 0, "restarts": 0}
+        self.last_invalid = ""
+        self.last_restart = ""
+        self._forget()
+
+    def _forget(self) -> None:
+        self._imu: collections.deque[ImuSample] = collections.deque(maxlen=self.IMU_MAX)
+        self._pending: collections.deque[Odometry] = collections.deque()
+        self._last_stamp_ns: int | None = None  # of the last set made
+        self._newest_odometry_ns: int | None = None  # of the newest odometry taken or decimated
+
+    def _restart(self, why: str) -> None:
+        self.counters["restarts"] += 1
+        self.last_restart = why
+        self._forget()
+
+    # ------------------------------------------------------------------ inputs
+    def add_imu(self, sample: ImuSample) -> list[MeasurementSet]:
+        self.counters["imu"] += 1
+        if self._imu and sample.stamp_ns <= self._imu[-1].stamp_ns:
+            if sample.stamp_ns >= self._imu[-1].stamp_ns - RESTART_BACK_NS:
+                self.counters["imu_out_of_order"] += 1
+                return []
+            self._restart(f"IMU stamps went back {(self._imu[-1].stamp_ns - sample.stamp_ns) * 1e-9:.3g} s")
+        self._imu.append(sample)
+        while self._imu[0].stamp_ns < sample.stamp_ns - self.IMU_SPAN_NS:
+            self._imu.popleft()
+        return self._complete()
+
+    def add_wind(self, stamp_ns: int, wind, frame_id: str = "") -> list[MeasurementSet]:
+        """The wind at the kite [m/s]: in frame ``ground`` or in the odometry's frame (ENU)."""
+        self.counters["wind"] += 1
+        vector = np.asarray(wind, dtype=float)
+        if vector.shape == (3,) and np.all(np.isfinite(vector)):
+            self._wind = (int(stamp_ns), vector, frame_id)
+        else:
+            self.counters["wind_invalid"] += 1
+            self.last_invalid = "wind is not finite"
+        return self._complete()
+
+    def add_odometry(self, odometry: Odometry) -> list[MeasurementSet]:
+        self.counters["odometry"] += 1
+        cfg = self.config
+        newest = self._newest_odometry_ns
+        if newest is not None and odometry.stamp_ns <= newest:
+            if odometry.stamp_ns >= newest - RESTART_BACK_NS:
+                self.counters["out_of_order"] += 1
+                return []
+            self._restart(f"odometry stamps went back {(newest - odometry.stamp_ns) * 1e-9:.3g} s")
+            newest = None
+        if cfg.nav_frame and odometry.frame_id != cfg.nav_frame:
+            self._invalid(f"odometry frame {odometry.frame_id!r} is not adapter.nav_frame {cfg.nav_frame!r}")
+            return []
+        self._newest_odometry_ns = odometry.stamp_ns
+        if self._decimated(odometry.stamp_ns, newest):
+            self.counters["decimated"] += 1
+            return []
+        if len(self._pending) == self.PENDING_MAX:
+            self._pending.popleft()
+            self.counters["no_imu"] += 1
+        self._pending.append(odometry)
+        return self._complete()
+
+    # ------------------------------------------------------------------ pairing
+    def _decimated(self, stamp_ns: int, previous_ns: int | None) -> bool:
+        """Whether this odometry comes too soon after the last one taken (made or waiting)."""
+        period = self.config.period_ns
+        last = self._pending[-1].stamp_ns if self._pending else self._last_stamp_ns
+        if period == 0 or last is None:
+            return False
+        slack = min(period // 2, (stamp_ns - previous_ns) // 2) if previous_ns is not None else 0
+        return stamp_ns - last < period - slack
+
+    def _imu_for(self, stamp_ns: int) -> ImuSample | None | bool:
+        """The IMU sample nearest ``stamp_ns`` within the tolerance; None while a nearer one
+        may still come; False when none will."""
+        if not self._imu or self._imu[-1].stamp_ns < stamp_ns:
+            return None
+        tol = int(round(self.config.imu_tolerance * 1e9))
+        best = min(self._imu, key=lambda s: abs(s.stamp_ns - stamp_ns))
+        return best if abs(best.stamp_ns - stamp_ns) <= tol else False
+
+    def _wind_for(self, odometry: Odometry) -> tuple[np.ndarray, bool] | None:
+        """(wind, whether it is in the ground frame) for this odometry, or None."""
+        cfg = self.config
+        if cfg.wind_source == "parameter":
+            return np.array([cfg.wind_speed, 0.0, 0.0]), True
+        if self._wind is None or abs(self._wind[0] - odometry.stamp_ns) > cfg.wind_timeout * 1e9:
+            return None
+        stamp, vector, frame = self._wind
+        if frame not in (FRAME_GROUND, odometry.frame_id):
+            self.last_invalid = f"wind frame {frame!r} is neither {FRAME_GROUND!r} nor the odometry's {odometry.frame_id!r}"
+            return None
+        return vector, frame == FRAME_GROUND
+
+    def _complete(self) -> list[MeasurementSet]:
+        made: list[MeasurementSet] = []
+        cfg = self.config
+        while self._pending:
+            odometry = self._pending[0]
+            imu = self._imu_for(odometry.stamp_ns)
+            if imu is None:
+                break  # the oldest waits, and the ones after it with it: sets leave in stamp order
+            self._pending.popleft()
+            if imu is False:
+                self.counters["no_imu"] += 1
+                continue
+            if cfg.check_frames and imu.frame_id and odometry.child_frame_id and imu.frame_id != odometry.child_frame_id:
+                self._invalid(f"IMU frame {imu.frame_id!r} is not the odometry's child frame "
+                              f"{odometry.child_frame_id!r} (adapter.check_frames)")
+                continue
+            wind = self._wind_for(odometry)
+            if wind is None:
+                self.counters["no_wind"] += 1
+                continue
+            try:
+                m = measurement_from_navigation(odometry, imu, wind[0], cfg, wind_in_ground=wind[1])
+            except ValueError as exc:
+                self._invalid(str(exc))
+                continue
+            if cfg.wind_source == "topic" and (m.apparent_wind + m.velocity)[0] < 0.0:
+                self.counters["wind_upwind"] += 1
+            self._last_stamp_ns = odometry.stamp_ns
+            self.counters["sets"] += 1
+            made.append(m)
+        return made
+
+    def _invalid(self, reason: str) -> None:
+        self.counters["invalid"] += 1
+        self.last_invalid = reason

@@ -1,0 +1,179 @@
+"""``kite-nav-adapter``: a kite's navigation sensors → the contract's five measurement topics,
+so kite-controller flies on an INS/GNSS as it flies the simulated kite.
+
+It reads what an INS driver publishes in ROS's conventions (relative names, remap them onto
+the driver's):
+
+* ``nav/odometry`` (nav_msgs/Odometry, REP 105): position and orientation in an ENU frame,
+  velocity in the body frame (``adapter.twist_frame``);
+* ``nav/imu`` (sensor_msgs/Imu, REP 145): specific force and body rates (its orientation is
+  not read: the odometry's is used);
+* ``nav/wind`` (geometry_msgs/Vector3Stamped): the wind at the kite in the ENU frame, or in
+  frame ``ground`` (not read with ``adapter.wind_source: parameter``);
+
+and publishes ``kite/position``, ``kite/velocity``, ``kite/acceleration``,
+``kite/apparent_wind`` and ``kite/attitude`` (the contract's QoS), one stamp per set: the
+odometry's. The map (ground frame downwind from ``adapter.wind_from``, lever arm, specific
+force → kinematic acceleration, attitude of the thesis' body frame from the airflow and the
+pod axis) is :mod:`kite_msgs_py.navigation`'s, tested without ROS; this node is glue.
+
+The inputs are read best effort (a reliable driver matches too). A message it cannot use is
+counted and dropped, never fatal; nothing non-finite is published. Its status goes to
+``/diagnostics`` as ``kitetrack/nav_adapter`` once a second: sets published, odometry
+dropped by reason (decimated, no_imu, no_wind, invalid with the last reason, out_of_order),
+restarts after a clock step, winds that blew against ground x, the age of the last set's
+stamp on this node's clock; ERROR when no set came for a second (two sets' intervals at a
+low rate). docs/controller_node.md, "Flying on an INS".
+Parameters: ``adapter.<field>`` of :class:`~kite_msgs_py.navigation.NavAdapterConfig`,
+read at start-up (a bad value ends the node with one line, exit status 2).
+"""
+
+from __future__ import annotations
+
+import sys
+
+from kite_msgs_py import conversions as cv
+from kite_msgs_py import diagnostics as dg
+from kite_msgs_py import qos, topics
+from kite_msgs_py.navigation import DROP_REASONS, ImuSample, NavAdapterConfig, NavigationAdapter, Odometry
+
+from . import NODE_OPTIONS, Diagnostics, _import_type, declare_config, monotonic_ns, node_main, spin
+
+__all__ = ["NODE_NAME", "NavAdapterNode", "main"]
+
+NODE_NAME = "kite_nav_adapter"
+REPORT_PERIOD_NS = 1_000_000_000  #: /diagnostics once per second of wall time
+
+
+def _xyz(v) -> tuple[float, float, float]:
+    return (v.x, v.y, v.z)
+
+
+class NavAdapterNode:
+    """The ``kite-nav-adapter`` node (see the module docstring)."""
+
+    def __init__(self, stop, node=None) -> None:
+        from rclpy.node import Node
+
+        self.stop = stop
+        self.node = n = node or Node(NODE_NAME, **NODE_OPTIONS)
+        self.config: NavAdapterConfig = declare_config(n, {"adapter": NavAdapterConfig})["adapter"]
+        self.adapter = NavigationAdapter(self.config)
+        self.bad_messages = 0  # messages that raised while read (never fatal)
+        self.not_finite = 0  # sets not published for a non-finite value (the last guard)
+        self.published = 0
+        self._last_set_wall_ns: int | None = None
+        self._last_set_stamp_ns: int | None = None
+        self._pubs = {t: n.create_publisher(_import_type(topics.message_type(t)), t, qos.qos_profile(t))
+                      for t in topics.MEASUREMENT_TOPICS}
+        subs = {topics.NAV_ODOMETRY: self._on_odometry, topics.NAV_IMU: self._on_imu}
+        if self.config.wind_source == "topic":
+            subs[topics.NAV_WIND] = self._on_wind
+        self._subs = [n.create_subscription(_import_type(topics.message_type(t)), t, cb, qos.qos_profile(t))
+                      for t, cb in subs.items()]
+        self.diag = Diagnostics(n, "nav_adapter")
+        self._reported = dict(self.adapter.counters)
+        self._last_report_ns: int | None = None
+        c = self.config
+        log = n.get_logger()
+        log.info(f"kite-nav-adapter: ground x points to {(c.wind_from + 180.0) % 360.0:g} deg (downwind of a wind "
+                 f"from {c.wind_from:g} deg), {'every set' if c.rate == 0 else f'about {c.rate:g} sets/s'}, wind "
+                 f"from {'nav/wind' if c.wind_source == 'topic' else f'{c.wind_speed:g} m/s along x'}")
+        if not c.nav_frame:
+            log.warning("adapter.nav_frame is empty: every odometry frame is taken for east-north-up with true "
+                        "north (an odom frame or a magnetic heading would turn the figure eight)")
+
+    # ------------------------------------------------------------------ callbacks
+    def _publish(self, sets) -> None:
+        for m in sets:
+            if not m.is_finite():  # measurement_from_navigation checks its inputs; this is the last guard
+                self.not_finite += 1
+                continue
+            msgs = cv.measurement_to_msgs(m)
+            for t in topics.MEASUREMENT_TOPICS:
+                self._pubs[t].publish(msgs[t])
+            self.published += 1
+            self._last_set_wall_ns = monotonic_ns()
+            self._last_set_stamp_ns = m.stamp_ns
+
+    def _on_odometry(self, msg) -> None:
+        try:
+            pose, twist = msg.pose.pose, msg.twist.twist
+            odometry = Odometry(cv.stamp_ns(msg), msg.header.frame_id, _xyz(pose.position),
+                                (pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w),
+                                _xyz(twist.linear), msg.child_frame_id)
+            sets = self.adapter.add_odometry(odometry)
+        except Exception:  # noqa: BLE001 - never die on a bad message
+            self.bad_messages += 1
+            return
+        self._publish(sets)
+
+    def _on_imu(self, msg) -> None:
+        try:
+            sets = self.adapter.add_imu(ImuSample(cv.stamp_ns(msg), _xyz(msg.angular_velocity),
+                                                  _xyz(msg.linear_acceleration), msg.header.frame_id))
+        except Exception:  # noqa: BLE001
+            self.bad_messages += 1
+            return
+        self._publish(sets)
+
+    def _on_wind(self, msg) -> None:
+        try:
+            sets = self.adapter.add_wind(cv.stamp_ns(msg), _xyz(msg.vector), msg.header.frame_id)
+        except Exception:  # noqa: BLE001
+            self.bad_messages += 1
+            return
+        self._publish(sets)
+
+    # ------------------------------------------------------------------ status
+    def _publish_diagnostics(self) -> None:
+        """Once a second of wall time: the level says what happened since the last report."""
+        wall = monotonic_ns()
+        if self._last_report_ns is not None and wall - self._last_report_ns < REPORT_PERIOD_NS:
+            return
+        self._last_report_ns = wall
+        counters = self.adapter.counters
+        since = {r: counters[r] - self._reported[r] for r in (*DROP_REASONS, "wind_upwind", "restarts")}
+        drops = ", ".join(f"{r} {k}" for r, k in since.items() if k and r not in ("decimated", "wind_upwind"))
+        # silence is an error only after two sets' worth of it (at a low rate, a second is not)
+        quiet_ns = max(REPORT_PERIOD_NS, 2 * self.config.period_ns)
+        if counters["odometry"] == 0:
+            level, message = dg.STALE, "no odometry received yet"
+        elif self._last_set_wall_ns is None or wall - self._last_set_wall_ns > quiet_ns:
+            level, message = dg.ERROR, f"no measurement set for {quiet_ns * 1e-9:g} s" + (f" ({drops})" if drops else "")
+        elif drops or since["wind_upwind"]:
+            level, message = dg.WARN, "dropped odometry: " + drops if drops else ""
+            if since["wind_upwind"]:
+                message += ("; " if drops else "") + ("the measured wind blows against ground x: is adapter.wind_from "
+                                                      "where it comes from?")
+        else:
+            level, message = dg.OK, "publishing"
+        now = self.node.get_clock().now().nanoseconds
+        lag = "" if self._last_set_stamp_ns is None else round((now - self._last_set_stamp_ns) * 1e-6, 1)
+        self.diag.publish(now, level, message, {
+            **counters, "published": self.published, "last_invalid": self.adapter.last_invalid,
+            "last_restart": self.adapter.last_restart, "bad_messages": self.bad_messages,
+            "not_finite": self.not_finite, "last_set_age_ms": lag,
+            "ground_x_heading_deg": (self.config.wind_from + 180.0) % 360.0})
+        self._reported = dict(counters)
+
+    def poll(self) -> float | None:
+        self._publish_diagnostics()
+        return 0.05
+
+    def run(self, executor) -> int:
+        spin(executor, lambda: bool(self.stop), self.poll)
+        c = self.adapter.counters
+        self.node.get_logger().info(
+            f"stopped: {c['sets']} sets from {c['odometry']} odometry messages "
+            f"({', '.join(f'{r} {c[r]}' for r in DROP_REASONS)})")
+        return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script ``kite-nav-adapter`` (``--ros-args -p adapter.wind_from:=250.0 ...``)."""
+    return node_main("kite-nav-adapter", __doc__, argv, NavAdapterNode)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,360 @@
+"""kite_msgs_py.navigation: an INS/GNSS solution → the contract's measurement set (no ROS).
+
+The round trip is the main check: a contract set (the scripted kite of the controller
+tests) is turned into what an INS in the pod would report (ENU frame, sensor body frame
+mounted at some rotation, lever arm, specific force, body-frame twist), and the adapter
+must give the set back. The hand-computed cases pin the conventions that a round trip alone
+would not (which way the ground frame points, the sign of gravity, the lever-arm terms).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+import pytest
+
+from kite_msgs_py.config import ConfigError
+from kite_msgs_py.frames import matrix_from_quaternion, quaternion_from_matrix
+from kite_msgs_py.measurement import MeasurementSet
+from kite_msgs_py.navigation import (DROP_REASONS, ImuSample, NavAdapterConfig, NavigationAdapter, Odometry,
+                                     ground_rotation, measurement_from_navigation, rotation_from_quaternion)
+from scripted_kite import T0_NS, circle_set
+
+MS = 1_000_000  # ns
+
+
+def _rot(axis, angle: float) -> np.ndarray:
+    axis = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k
+
+
+def ins_view(m: MeasurementSet, cfg: NavAdapterConfig, mounting: np.ndarray, omega=(0.0, 0.0, 0.0)):
+    """What an INS (body frame = the contract's body frame turned by ``mounting``) reports for
+    the kite state ``m``: the inverse of the adapter's map, written out independently."""
+    r_ng = ground_rotation(cfg.wind_from).T
+    body = matrix_from_quaternion(m.attitude)  # contract body -> ground
+    r_nb = r_ng @ body @ mounting  # sensor body -> ENU
+    offset = np.asarray(cfg.sensor_offset)
+    omega = np.asarray(omega, dtype=float)
+    lever = np.cross(omega, offset)
+    position = r_ng @ m.position + np.asarray(cfg.station_position) - r_nb @ offset
+    velocity = r_ng @ m.velocity - r_nb @ lever
+    acceleration = r_ng @ m.acceleration - r_nb @ np.cross(omega, lever)
+    force = r_nb.T @ (acceleration - np.array([0.0, 0.0, -cfg.gravity]))
+    twist = r_nb.T @ velocity if cfg.twist_frame == "body" else velocity
+    wind = r_ng @ (m.apparent_wind + m.velocity)
+    q = quaternion_from_matrix(r_nb)
+    return Odometry(m.stamp_ns, "map", position, q, twist), ImuSample(m.stamp_ns, omega, force), wind
+
+
+def assert_same_set(got: MeasurementSet, want: MeasurementSet, tol: float = 1e-9) -> None:
+    assert got.stamp_ns == want.stamp_ns
+    for name in ("position", "velocity", "acceleration", "apparent_wind"):
+        np.testing.assert_allclose(getattr(got, name), getattr(want, name), rtol=0, atol=tol, err_msg=name)
+    # q and −q are one rotation; quaternion_from_matrix picks w >= 0 for both
+    np.testing.assert_allclose(matrix_from_quaternion(got.attitude), matrix_from_quaternion(want.attitude),
+                               rtol=0, atol=tol)
+
+
+# ----------------------------------------------------------------------------- the map
+@pytest.mark.parametrize("wind_from, mounting, offset, twist_frame, omega", [
+    (270.0, np.eye(3), (0.0, 0.0, 0.0), "body", (0.0, 0.0, 0.0)),
+    (0.0, _rot((1, 0, 0), math.pi), (0.0, 0.0, 0.0), "body", (0.0, 0.0, 0.0)),  # mounted upside down
+    (123.4, _rot((1, 2, 3), 0.7), (0.3, -0.2, 4.0), "body", (0.2, -0.5, 0.9)),  # tilted, 4 m lever, turning
+    (359.9, _rot((0, 1, 1), -2.0), (1.0, 1.0, -1.0), "world", (-0.4, 0.1, 0.3)),
+])
+def test_an_ins_view_of_a_contract_set_maps_back_to_it(wind_from, mounting, offset, twist_frame, omega):
+    pod_axis = tuple(mounting.T @ np.array([0.0, 0.0, -1.0]))  # the contract body's −z in the sensor frame
+    cfg = NavAdapterConfig(wind_from=wind_from, station_position=(12.0, -7.5, 1.25), pod_axis=pod_axis,
+                           sensor_offset=offset, twist_frame=twist_frame)
+    for k in (0, 7, 31):
+        want = circle_set(k, wind=(6.0, 0.5, -0.2))
+        odometry, imu, wind = ins_view(want, cfg, mounting, omega)
+        assert_same_set(measurement_from_navigation(odometry, imu, wind, cfg), want)
+
+
+def test_the_ground_frame_points_downwind_with_the_origin_at_the_station():
+    el = math.radians(30.0)
+    up = 300.0 * math.sin(el)
+    across = 300.0 * math.cos(el)
+    kite_downwind = (across, 0.0, up)
+    cases = {  # wind from → where "downwind" lies in ENU
+        270.0: (across, 0.0, up),  # a westerly blows east
+        0.0: (0.0, -across, up),  # a northerly blows south
+        90.0: (-across, 0.0, up),
+        225.0: (across / math.sqrt(2), across / math.sqrt(2), up),  # from the south-west: north-east
+    }
+    station = np.array([100.0, 200.0, 3.0])
+    for wind_from, enu in cases.items():
+        cfg = NavAdapterConfig(wind_from=wind_from, station_position=tuple(station), wind_source="parameter",
+                               wind_speed=1.0)
+        odometry = Odometry(0, "map", station + np.array(enu), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0))
+        imu = ImuSample(0, (0.0, 0.0, 0.0), (0.0, 0.0, cfg.gravity))
+        m = measurement_from_navigation(odometry, imu, np.array([1.0, 0.0, 0.0]), cfg, wind_in_ground=True)
+        np.testing.assert_allclose(m.position, kite_downwind, rtol=0, atol=1e-12)
+        # y = z × x: the left of a kite facing downwind
+        np.testing.assert_allclose(ground_rotation(wind_from) @ (np.cross((0, 0, 1), ground_rotation(wind_from).T
+                                                                          @ np.array([1.0, 0.0, 0.0]))),
+                                   (0.0, 1.0, 0.0), atol=1e-15)
+
+
+def test_a_sensor_at_rest_has_no_kinematic_acceleration_whatever_its_tilt():
+    cfg = NavAdapterConfig(wind_source="parameter", wind_speed=6.0)
+    for rot in (np.eye(3), _rot((1, 1, 0), 0.9), _rot((0, 0, 1), 2.5) @ _rot((1, 0, 0), 0.4)):
+        q = quaternion_from_matrix(rot)
+        reading = rotation_from_quaternion(q).T @ np.array([0.0, 0.0, 9.81])  # an accelerometer reads +g up
+        m = measurement_from_navigation(Odometry(0, "map", (0.0, 0.0, 10.0), q, (0.0, 0.0, 0.0)),
+                                        ImuSample(0, (0.0, 0.0, 0.0), reading), np.array([6.0, 0.0, 0.0]), cfg,
+                                        wind_in_ground=True)
+        np.testing.assert_allclose(m.acceleration, 0.0, atol=1e-14)
+        np.testing.assert_allclose(m.apparent_wind, (6.0, 0.0, 0.0), atol=0)  # v_w − ṙ, at rest
+
+
+def test_the_lever_arm_of_a_turning_sensor_by_hand():
+    """Level sensor at the ENU origin, turning about the vertical at 0.5 rad/s; the kite's point
+    2 m ahead along body x: it moves at ω × o = (0, 1, 0) m/s and accelerates towards the axis at
+    ω²|o| = 0.5 m/s² (frame: wind from the west, so ground = ENU)."""
+    cfg = NavAdapterConfig(wind_from=270.0, sensor_offset=(2.0, 0.0, 0.0), wind_source="parameter", wind_speed=6.0)
+    m = measurement_from_navigation(Odometry(0, "map", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0)),
+                                    ImuSample(0, (0.0, 0.0, 0.5), (0.0, 0.0, 9.81)), np.array([6.0, 0.0, 0.0]),
+                                    cfg, wind_in_ground=True)
+    np.testing.assert_allclose(m.position, (2.0, 0.0, 0.0), atol=1e-15)
+    np.testing.assert_allclose(m.velocity, (0.0, 1.0, 0.0), atol=1e-15)
+    np.testing.assert_allclose(m.acceleration, (-0.5, 0.0, 0.0), atol=1e-15)
+
+
+def test_unusable_navigation_data_is_refused_with_its_reason():
+    cfg = NavAdapterConfig(wind_source="parameter", wind_speed=6.0)
+    good = Odometry(0, "map", (100.0, 0.0, 100.0), (0.0, 0.0, 0.0, 1.0), (0.0, 20.0, 0.0))
+    imu = ImuSample(0, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81))
+    wind = np.array([6.0, 0.0, 0.0])
+    cases = {
+        "position is not finite": Odometry(0, "map", (math.nan, 0.0, 100.0), good.orientation, good.linear_velocity),
+        "orientation is not a unit quaternion (length 1.1)": Odometry(0, "map", good.position, (0.0, 0.0, 0.0, 1.1),
+                                                                      good.linear_velocity),
+        "attitude undefined: airspeed 1.1e-15 m/s is below 1 m/s": Odometry(0, "map", good.position, good.orientation,
+                                                             (6.0, 0.0, 0.0)),  # moving with the air
+    }
+    for reason, odometry in cases.items():
+        with pytest.raises(ValueError, match=f"^{re.escape(reason)}$"):
+            measurement_from_navigation(odometry, imu, wind, cfg, wind_in_ground=True)
+    with pytest.raises(ValueError, match="^specific force is not finite$"):
+        measurement_from_navigation(good, ImuSample(0, (0.0, 0.0, 0.0), (0.0, math.inf, 9.81)), wind, cfg)
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"pod_axis": (0.0, 0.0, 0.0)}, "adapter.pod_axis = [0.0, 0.0, 0.0] is out of range: must be a unit vector "
+                                    "(its length is 0)"),
+    ({"pod_axis": (0.0, -1.0)}, "adapter.pod_axis = (0.0, -1.0) is not allowed: must be a list of 3 numbers"),
+    ({"wind_from": 360.0}, "adapter.wind_from = 360.0 is out of range: must be >= 0.0 and < 360.0 [deg]"),
+    ({"twist_frame": "child"}, "adapter.twist_frame = 'child' is not allowed: must be one of 'body', 'world'"),
+    ({"rate": -1.0}, "adapter.rate = -1.0 is out of range: must be >= 0.0 and <= 1000.0 [Hz]"),
+    ({"wind_source": "parameter"}, "adapter.wind_speed = 0.0 is out of range: must be > 0 [m/s] with "
+                                   "adapter.wind_source = 'parameter' (the attitude follows the airflow)"),
+])
+def test_a_bad_setting_is_refused_in_one_line(changes, message):
+    with pytest.raises(ConfigError) as info:
+        NavAdapterConfig.from_dict(changes)
+    assert str(info.value) == message
+
+
+# ----------------------------------------------------------------------------- pairing, decimation
+def _stream(adapter: NavigationAdapter, t_end_ms: int, imu_gap=(None, None), odometry_first: bool = False,
+            cfg: NavAdapterConfig | None = None):
+    """Odometry at 50 Hz from T0, IMU at 100 Hz 3 ms after each 10-ms tick, merged in stamp
+    order (the odometry first within a tick if ``odometry_first``); each IMU sample's
+    specific force carries its stamp in x, so a test can see which one was paired."""
+    cfg = cfg or adapter.config
+    events = []
+    for t in range(0, t_end_ms, 20):
+        m = circle_set(t // 100, stamp=T0_NS + t * MS) if t % 100 == 0 else circle_set(0, stamp=T0_NS + t * MS)
+        odometry, _, _ = ins_view(m, cfg, np.eye(3))
+        events.append((t - (5 if odometry_first else 0), 0, odometry))
+    for t in range(3, t_end_ms + 30, 10):
+        if imu_gap[0] is not None and imu_gap[0] < t < imu_gap[1]:
+            continue
+        events.append((t, 1, ImuSample(T0_NS + t * MS, (0.0, 0.0, 0.0), (float(t), 0.0, cfg.gravity))))
+    sets = []
+    for _, kind, item in sorted(events, key=lambda e: (e[0], e[1])):
+        sets += adapter.add_odometry(item) if kind == 0 else adapter.add_imu(item)
+    return sets
+
+
+def _stamps_ms(sets) -> list[int]:
+    return [(m.stamp_ns - T0_NS) // MS for m in sets]
+
+
+def test_one_set_per_tenth_of_a_second_paired_with_the_nearest_imu_sample():
+    cfg = NavAdapterConfig(wind_source="parameter", wind_speed=6.0)
+    adapter = NavigationAdapter(cfg)
+    sets = _stream(adapter, 2000)
+    assert _stamps_ms(sets) == list(range(0, 2000, 100))
+    # the 3-ms-late sample is nearer than the 7-ms-early one (f carries its stamp)
+    for m, t in zip(sets, range(0, 2000, 100)):
+        odometry, _, _ = ins_view(circle_set(t // 100, stamp=m.stamp_ns), cfg, np.eye(3))
+        for imu_ms, same in ((t + 3, True), (t - 7, False)):
+            other = measurement_from_navigation(odometry, ImuSample(0, (0.0, 0.0, 0.0), (imu_ms, 0.0, cfg.gravity)),
+                                                np.array([6.0, 0.0, 0.0]), cfg, wind_in_ground=True)
+            assert np.array_equal(other.acceleration, m.acceleration) == same
+    assert adapter.counters == {"sets": 20, "odometry": 100, "imu": 203, "wind": 0, "decimated": 80,
+                                "no_imu": 0, "no_wind": 0, "invalid": 0, "out_of_order": 0, "imu_out_of_order": 0,
+                                "wind_invalid": 0, "wind_upwind": 0, "restarts": 0}
+    # an odometry message that comes before the IMU samples around it pairs the same
+    early = NavigationAdapter(cfg)
+    assert [m.stamp_ns for m in _stream(early, 2000, odometry_first=True)] == [m.stamp_ns for m in sets]
+
+
+def test_every_odometry_message_without_decimation():
+    adapter = NavigationAdapter(NavAdapterConfig(wind_source="parameter", wind_speed=6.0, rate=0.0))
+    assert _stamps_ms(_stream(adapter, 1000)) == list(range(0, 1000, 20))
+
+
+def test_an_imu_gap_drops_the_sets_it_covers_and_no_other():
+    """No IMU sample between 450 and 1050 ms: the odometry taken at 500, 600 … 1000 ms waits
+    for the IMU to resume, finds nothing within 20 ms and is dropped (6); the odometry between
+    them, which came while they waited, was decimated; from 1060 ms, 0.1 s after 400 ms's set,
+    one set per 0.1 s again."""
+    adapter = NavigationAdapter(NavAdapterConfig(wind_source="parameter", wind_speed=6.0))
+    sets = _stream(adapter, 2000, imu_gap=(450, 1050))
+    assert _stamps_ms(sets) == [0, 100, 200, 300, 400, *range(1060, 2000, 100)]
+    assert adapter.counters["no_imu"] == 6
+    assert adapter.counters["sets"] + adapter.counters["no_imu"] + adapter.counters["decimated"] == 100
+
+
+def test_the_wind_topic_and_its_timeout():
+    cfg = NavAdapterConfig(wind_from=270.0, wind_timeout=5.0)
+    adapter = NavigationAdapter(cfg)
+    m = circle_set(0)
+    odometry, imu, wind = ins_view(m, cfg, np.eye(3))
+    adapter.add_imu(imu)
+    assert adapter.add_odometry(odometry) == [] and adapter.counters["no_wind"] == 1  # none yet
+    adapter.add_wind(m.stamp_ns - 6_000_000_000, wind, "map")  # 6 s before: too old
+    later = [ins_view(circle_set(k), cfg, np.eye(3)) for k in (1, 2, 3)]
+    adapter.add_imu(later[0][1])
+    assert adapter.add_odometry(later[0][0]) == [] and adapter.counters["no_wind"] == 2
+    adapter.add_wind(m.stamp_ns, later[1][2], "map")  # ENU, the odometry's frame
+    adapter.add_imu(later[1][1])
+    (got,) = adapter.add_odometry(later[1][0])
+    assert_same_set(got, circle_set(2))
+    adapter.add_wind(m.stamp_ns, circle_set(3).apparent_wind + circle_set(3).velocity, "ground")
+    adapter.add_imu(later[2][1])
+    (got,) = adapter.add_odometry(later[2][0])
+    assert_same_set(got, circle_set(3))
+    # a wind in some other frame is not taken for ENU
+    adapter.add_wind(m.stamp_ns, later[1][2], "odom")
+    nxt = ins_view(circle_set(4), cfg, np.eye(3))
+    adapter.add_imu(nxt[1])
+    assert adapter.add_odometry(nxt[0]) == [] and adapter.counters["no_wind"] == 3
+    assert adapter.last_invalid == "wind frame 'odom' is neither 'ground' nor the odometry's 'map'"
+    assert adapter.counters["wind_upwind"] == 0
+
+
+def test_bad_odometry_is_counted_and_the_stream_goes_on():
+    cfg = NavAdapterConfig(wind_source="parameter", wind_speed=10.0, rate=0.0, nav_frame="map")
+    adapter = NavigationAdapter(cfg)
+    views = [ins_view(circle_set(k), cfg, np.eye(3)) for k in range(5)]
+    for odometry, imu, _ in views:
+        adapter.add_imu(imu)
+    made = []
+    o = views[0][0]
+    made += adapter.add_odometry(o)
+    made += adapter.add_odometry(Odometry(views[1][0].stamp_ns, "map", (math.nan, 0, 0), o.orientation,
+                                          o.linear_velocity))
+    made += adapter.add_odometry(Odometry(views[2][0].stamp_ns, "odom", o.position, o.orientation,
+                                          o.linear_velocity))
+    made += adapter.add_odometry(views[0][0])  # a repeat
+    made += adapter.add_odometry(views[3][0])
+    assert [m.stamp_ns for m in made] == [views[0][0].stamp_ns, views[3][0].stamp_ns]
+    assert adapter.counters["invalid"] == 2 and adapter.counters["out_of_order"] == 1
+    assert adapter.last_invalid == "odometry frame 'odom' is not adapter.nav_frame 'map'"
+    assert all(m.is_finite() for m in made)
+    assert set(DROP_REASONS) <= set(adapter.counters)
+
+
+def test_the_orientation_turns_body_velocity_as_rep_103_says():
+    """A sensor yawed +90° (counter-clockwise seen from above: body x points north in ENU) moving
+    along its body x moves north; with the wind from the north (ground x = south) that is
+    −x in the ground frame, and ground y (= z × x) points east."""
+    yaw90 = (0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4))
+    cfg = NavAdapterConfig(wind_from=0.0, wind_source="parameter", wind_speed=6.0)
+    m = measurement_from_navigation(Odometry(0, "map", (0.0, 0.0, 0.0), yaw90, (20.0, 0.0, 0.0)),
+                                    ImuSample(0, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81)), np.array([6.0, 0.0, 0.0]),
+                                    cfg, wind_in_ground=True)
+    np.testing.assert_allclose(m.velocity, (-20.0, 0.0, 0.0), atol=1e-12)
+    east = measurement_from_navigation(Odometry(0, "map", (5.0, 0.0, 0.0), yaw90, (0.0, 0.0, 0.0)),
+                                       ImuSample(0, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81)), np.array([6.0, 0.0, 0.0]),
+                                       cfg, wind_in_ground=True)
+    np.testing.assert_allclose(east.position, (0.0, 5.0, 0.0), atol=1e-12)
+
+
+def test_jittered_stamps_of_a_10_hz_ins_all_make_sets():
+    """A 10-Hz INS whose stamps jitter by ±1 ms around the 0.1-s marks: every solution is taken
+    (a fixed grid of 0.1-s slots had dropped those on either side of a slot edge)."""
+    cfg = NavAdapterConfig(wind_source="parameter", wind_speed=6.0)
+    adapter = NavigationAdapter(cfg)
+    sets = []
+    for k in range(100):
+        stamp = T0_NS + k * 100 * MS + (MS if k % 2 else -MS)
+        odometry, imu, _ = ins_view(circle_set(k, stamp=stamp), cfg, np.eye(3))
+        sets += adapter.add_imu(imu) + adapter.add_odometry(odometry)
+    assert len(sets) == 100 and adapter.counters["decimated"] == 0
+
+
+def test_odometry_lagging_a_1_khz_imu_by_a_quarter_second_still_pairs():
+    cfg = NavAdapterConfig(wind_source="parameter", wind_speed=6.0)
+    adapter = NavigationAdapter(cfg)
+    sets = []
+    for t in range(0, 3000):  # ms: the IMU sample of t, and the odometry of t − 250 ms every 100 ms
+        sets += adapter.add_imu(ImuSample(T0_NS + t * MS, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81)))
+        if t >= 250 and (t - 250) % 100 == 0:
+            sets += adapter.add_odometry(ins_view(circle_set(0, stamp=T0_NS + (t - 250) * MS), cfg, np.eye(3))[0])
+    assert _stamps_ms(sets) == list(range(0, 2750, 100)) and adapter.counters["no_imu"] == 0
+
+
+@pytest.mark.parametrize("glitch", ["odometry far ahead", "imu far ahead", "clock stepped back"])
+def test_a_stamp_glitch_or_a_clock_step_does_not_stop_the_stream(glitch):
+    """One odometry or IMU stamp an hour ahead, or both clocks stepped back 100 s (a driver
+    restarted, GPS time taken up): the adapter forgets its history once and makes sets again."""
+    cfg = NavAdapterConfig(wind_source="parameter", wind_speed=6.0)
+    adapter = NavigationAdapter(cfg)
+    hour = 3_600_000  # ms
+
+    def solution(t_ms: int):
+        odometry, imu, _ = ins_view(circle_set(0, stamp=T0_NS + t_ms * MS), cfg, np.eye(3))
+        return odometry, imu
+
+    made = []
+    for k in range(30):
+        t = k * 100 if glitch != "clock stepped back" or k < 10 else (k * 100 - 100_000)
+        odometry, imu = solution(t)
+        if k == 10 and glitch == "odometry far ahead":
+            adapter.add_odometry(solution(t + hour)[0])
+        if k == 10 and glitch == "imu far ahead":
+            adapter.add_imu(solution(t + hour)[1])
+        made += adapter.add_imu(imu) + adapter.add_odometry(odometry)
+    assert len(made) >= 28 and adapter.counters["restarts"] == 1
+    # the IMU sample of the step comes first (3 ms after the last odometry's 0.9 s: 99.9 s back)
+    assert adapter.last_restart == {"odometry far ahead": "odometry stamps went back 3.6e+03 s",
+                                    "imu far ahead": "IMU stamps went back 3.6e+03 s",
+                                    "clock stepped back": "IMU stamps went back 99.9 s"}[glitch]
+    stamps = [m.stamp_ns for m in made]
+    assert stamps[-19:] == sorted(stamps[-19:])
+
+
+def test_an_imu_in_another_frame_than_the_odometry_s_body_is_refused():
+    cfg = NavAdapterConfig(wind_source="parameter", wind_speed=6.0)
+    odometry, imu, _ = ins_view(circle_set(0), cfg, np.eye(3))
+    odometry = Odometry(odometry.stamp_ns, "map", odometry.position, odometry.orientation, odometry.linear_velocity,
+                        "base_link")
+    imu = ImuSample(imu.stamp_ns, imu.angular_velocity, imu.specific_force, "imu_link")
+    adapter = NavigationAdapter(cfg)
+    adapter.add_imu(imu)
+    assert adapter.add_odometry(odometry) == []
+    assert adapter.last_invalid == ("IMU frame 'imu_link' is not the odometry's child frame 'base_link' "
+                                    "(adapter.check_frames)")
+    trusting = NavigationAdapter(cfg.replace(check_frames=False))
+    trusting.add_imu(imu)
+    assert len(trusting.add_odometry(odometry)) == 1
