@@ -47,6 +47,7 @@ from kite_controller.node import NODE_NAME, _node_refuses  # noqa: E402
 from kite_msgs_py import conversions, diagnostics, qos, topics  # noqa: E402
 from kite_msgs_py.config import ConfigError  # noqa: E402
 from kite_msgs_py.measurement import MeasurementSet  # noqa: E402
+from process_group import stop_group  # noqa: E402
 from scripted_kite import T0_NS, circle_set  # noqa: E402,F401
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
@@ -243,12 +244,7 @@ class Harness:
                 rclpy.try_shutdown(context=self.context)
         finally:
             if self.proc.poll() is None:
-                os.killpg(self.proc.pid, signal.SIGTERM)
-                try:
-                    self.proc.wait(10)
-                except subprocess.TimeoutExpired:
-                    os.killpg(self.proc.pid, signal.SIGKILL)
-                    self.proc.wait(5)
+                stop_group(self.proc)
             self.log_out.close()
             self.log_err.close()
         return self.proc.returncode

@@ -16,7 +16,6 @@ import itertools
 import math
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -38,6 +37,7 @@ from std_msgs.msg import Float64  # noqa: E402
 from kite_controller import make_controller  # noqa: E402
 from kite_msgs_py import conversions, diagnostics, qos, topics  # noqa: E402
 from kite_msgs_py.navigation import ImuSample, NavAdapterConfig, measurement_from_navigation  # noqa: E402
+from process_group import stop_group  # noqa: E402
 from scripted_kite import circle_set  # noqa: E402
 from test_navigation import _rot, assert_same_set, ins_view  # noqa: E402
 
@@ -68,25 +68,11 @@ def _stamp(ns: int):
 
 
 def _odometry_msg(o) -> OdometryMsg:
-    msg = OdometryMsg()
-    msg.header.stamp = _stamp(o.stamp_ns)
-    msg.header.frame_id = o.frame_id
-    msg.child_frame_id = "ins"
-    p, q, v = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist.linear
-    p.x, p.y, p.z = (float(x) for x in o.position)
-    q.x, q.y, q.z, q.w = (float(x) for x in o.orientation)
-    v.x, v.y, v.z = (float(x) for x in o.linear_velocity)
-    return msg
+    return conversions.odometry_to_msg(o)
 
 
 def _imu_msg(sample: ImuSample) -> Imu:
-    msg = Imu()
-    msg.header.stamp = _stamp(sample.stamp_ns)
-    msg.header.frame_id = "ins"
-    msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = (float(x) for x in sample.angular_velocity)
-    a = msg.linear_acceleration
-    a.x, a.y, a.z = (float(x) for x in sample.specific_force)
-    return msg
+    return conversions.imu_to_msg(sample)
 
 
 class Pair:
@@ -121,6 +107,7 @@ class Pair:
         self.tracking: dict[int, dict] = {}
         self.positions: list[int] = []
         self.adapter_status: list[dict] = []
+        self.controller_status: list[dict] = []
         node.create_subscription(PointStamped, topics.REFERENCE, lambda m: self.references.append(
             conversions.stamp_ns(m)), qos.qos_profile(topics.REFERENCE))
         node.create_subscription(Float64, topics.STEERING, lambda m: self.steering.append(m.data),
@@ -139,6 +126,8 @@ class Pair:
         for s in msg.status:
             if s.hardware_id == f"{self.ns}/kite_nav_adapter":
                 self.adapter_status.append(diagnostics.status_to_dict(s))
+            if s.hardware_id == f"{self.ns}/kite_controller":
+                self.controller_status.append(diagnostics.status_to_dict(s))
 
     def spin_until(self, predicate, timeout: float, what: str) -> bool:
         deadline = time.monotonic() + timeout
@@ -177,12 +166,7 @@ class Pair:
         rclpy.try_shutdown(context=self.context)
         for p in self.procs:
             if p.poll() is None:
-                os.killpg(p.pid, signal.SIGTERM)
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    os.killpg(p.pid, signal.SIGKILL)
-                    p.wait(5)
+                stop_group(p)
         for log in self.logs:
             log.close()
 
@@ -238,8 +222,16 @@ def test_the_controller_flies_an_ins_through_the_adapter_as_it_flies_the_contrac
     assert pair.positions[-len(answered):] == pair.references and len(pair.positions) <= len(sent)
     assert pair.positions == [m.stamp_ns for m, _ in sent[-len(pair.positions):]]
     assert pair.spin_until(lambda: len(pair.steering) >= len(answered), ANSWER_S, "steering")
-    assert len(pair.steering) == len(answered)
+    # the controller's own count of the sets it flew: the first may have reached it while the
+    # test's readers were still matching its answers (then the law started from it)
+    assert pair.spin_until(lambda: any(int(c["values"].get("sets_used", "0")) >= len(answered)
+                                       for c in pair.controller_status[-1:]), 5.0, "the controller's count")
+    used = int(pair.controller_status[-1]["values"]["sets_used"])
+    flown = answered if used == len(answered) else [sent[0], *answered]
+    assert used == len(flown)
     model = make_controller("adaptive", {})
+    for m, _ in flown[:len(flown) - len(answered)]:
+        model.update(m)
     expected = []
     for m, truth in answered:
         assert_same_set(m, truth)
@@ -248,7 +240,8 @@ def test_the_controller_flies_an_ins_through_the_adapter_as_it_flies_the_contrac
         got = pair.tracking[m.stamp_ns]
         for name in ("steering_unlimited", "tracking_error", "corrected_path_length"):
             assert np.array_equal(got[name], getattr(out, name), equal_nan=True), name
-    assert pair.steering == expected
+    # (the steering of a first set flown unseen may have reached this reader all the same)
+    assert pair.steering[-len(expected):] == expected and len(pair.steering) - len(expected) in (0, used - len(answered))
     assert pair.spin_until(lambda: any(s["values"].get("last_invalid") == "position is not finite"
                                        for s in pair.adapter_status), 5.0, "the adapter's status")
     status = next(s for s in pair.adapter_status if s["values"].get("last_invalid"))

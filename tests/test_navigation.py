@@ -19,7 +19,8 @@ from kite_msgs_py.config import ConfigError
 from kite_msgs_py.frames import matrix_from_quaternion, quaternion_from_matrix
 from kite_msgs_py.measurement import MeasurementSet
 from kite_msgs_py.navigation import (DROP_REASONS, ImuSample, NavAdapterConfig, NavigationAdapter, Odometry,
-                                     ground_rotation, measurement_from_navigation, rotation_from_quaternion)
+                                     ground_rotation, measurement_from_navigation, navigation_from_measurement,
+                                     rotation_from_quaternion)
 from scripted_kite import T0_NS, circle_set
 
 MS = 1_000_000  # ns
@@ -33,21 +34,9 @@ def _rot(axis, angle: float) -> np.ndarray:
 
 def ins_view(m: MeasurementSet, cfg: NavAdapterConfig, mounting: np.ndarray, omega=(0.0, 0.0, 0.0)):
     """What an INS (body frame = the contract's body frame turned by ``mounting``) reports for
-    the kite state ``m``: the inverse of the adapter's map, written out independently."""
-    r_ng = ground_rotation(cfg.wind_from).T
-    body = matrix_from_quaternion(m.attitude)  # contract body -> ground
-    r_nb = r_ng @ body @ mounting  # sensor body -> ENU
-    offset = np.asarray(cfg.sensor_offset)
-    omega = np.asarray(omega, dtype=float)
-    lever = np.cross(omega, offset)
-    position = r_ng @ m.position + np.asarray(cfg.station_position) - r_nb @ offset
-    velocity = r_ng @ m.velocity - r_nb @ lever
-    acceleration = r_ng @ m.acceleration - r_nb @ np.cross(omega, lever)
-    force = r_nb.T @ (acceleration - np.array([0.0, 0.0, -cfg.gravity]))
-    twist = r_nb.T @ velocity if cfg.twist_frame == "body" else velocity
-    wind = r_ng @ (m.apparent_wind + m.velocity)
-    q = quaternion_from_matrix(r_nb)
-    return Odometry(m.stamp_ns, "map", position, q, twist), ImuSample(m.stamp_ns, omega, force), wind
+    the kite state ``m`` (the library's inverse; the hand-computed cases below pin the
+    conventions both directions share)."""
+    return navigation_from_measurement(m, cfg, mounting, omega, child_frame_id="")
 
 
 def assert_same_set(got: MeasurementSet, want: MeasurementSet, tol: float = 1e-9) -> None:
@@ -358,3 +347,23 @@ def test_an_imu_in_another_frame_than_the_odometry_s_body_is_refused():
     trusting = NavigationAdapter(cfg.replace(check_frames=False))
     trusting.add_imu(imu)
     assert len(trusting.add_odometry(odometry)) == 1
+
+
+def test_wind_wait_pairs_each_odometry_with_the_wind_of_its_own_stamp():
+    """A wind estimated per sample (kite-fly --ins): an odometry message that arrives before its
+    wind waits for it, instead of flying the previous sample's gust; with the wind stream
+    stopped it is dropped as no_wind once the odometry is wind_timeout past it."""
+    cfg = NavAdapterConfig(wind_wait=True, rate=0.0, wind_timeout=1.0)
+    adapter = NavigationAdapter(cfg)
+    made = []
+    for k in range(5):
+        m = circle_set(k, wind=(6.0 + k, 0.0, 0.0))  # a gust that changes every sample
+        odometry, imu, wind = ins_view(m, cfg, np.eye(3))
+        made += adapter.add_imu(imu) + adapter.add_odometry(odometry)  # before its wind
+        assert len(made) == k
+        made += adapter.add_wind(m.stamp_ns, wind, "map")
+        assert_same_set(made[-1], m)
+    for k in range(5, 20):  # no more wind
+        made += adapter.add_imu(ins_view(circle_set(k), cfg, np.eye(3))[1])
+        made += adapter.add_odometry(ins_view(circle_set(k), cfg, np.eye(3))[0])
+    assert len(made) == 5 and adapter.counters["no_wind"] == 4  # 0.5 … 0.8 s: more than 1 s before 1.9 s

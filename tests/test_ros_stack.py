@@ -27,6 +27,7 @@ from kite_msgs_py.bag import BagReader, is_complete, read_messages
 from kite_sim.bagrun import diagnostics_from_bag, read_bag
 from kite_sim import nodes
 from kite_sim.nodes import header_stamp_ns
+from process_group import stop_group
 
 pytestmark = pytest.mark.ros
 
@@ -55,16 +56,7 @@ def spawn(cmd: list[str], env: dict[str, str], log: Path) -> subprocess.Popen:
 
 def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, grace_s: float = 15.0) -> int | None:
     """Signal ``proc``'s group, wait up to ``grace_s``, then kill the group; returns the exit code."""
-    for s, wait in ((sig, grace_s), (signal.SIGKILL, 5.0)):
-        try:
-            os.killpg(proc.pid, s)
-        except (ProcessLookupError, PermissionError):
-            pass
-        try:
-            return proc.wait(timeout=wait)
-        except subprocess.TimeoutExpired:
-            continue
-    return proc.poll()
+    return stop_group(proc, sig, grace_s)
 
 
 def graph_processes(marker: str) -> list[int]:
@@ -197,6 +189,28 @@ def test_a_controller_on_the_wall_clock_flies_the_realtime_graph_as_the_inproces
     assert diagnostics and max(header_stamp_ns(m.data) for m in diagnostics) < 60_000_000_000
     assert "kitetrack/clock_bridge" in ros["final_diagnostics"] and "kitetrack/controller" in ros["final_diagnostics"]
     assert "origin" in (tmp_path / "ros" / "ros" / "bridge.log").read_text()
+
+
+def test_an_ins_through_kite_nav_adapter_flies_the_graph_as_the_contract_sets_do(tmp_path):
+    """--ins: kite-sensors reports each set as an INS in the kite would (nav_msgs/Odometry in an
+    ENU frame with the velocity in its body frame, sensor_msgs/Imu with the specific force, a
+    wind estimate) and kite-nav-adapter makes the measurement sets of it, as on hardware. Every
+    set is made and answered; the sets, commands and truth equal the in-process run's to the
+    round trip's rounding (the ENU map and back, ~1e-15), not bit for bit."""
+    opts = ("--duration", "6", "--turbulence", "1.2", "--seed", "3", "--latency", "0.1")
+    ref = inprocess(tmp_path / "inprocess", *opts)
+    ros = run_kite_fly(tmp_path / "ros", *opts, "--ins")
+    assert ros["status"] == "completed", ros.get("status_reason")
+    assert ros["answer_timeouts"] == 0 and ros["measurement_source"] == "ins"
+    assert ros["measurements"] == ref["measurements"] == 60
+    assert ros["nav_adapter"]["sets"] == ros["nav_adapter"]["odometry"] == 60
+    assert all(ros["nav_adapter"][k] == 0 for k in ("decimated", "no_imu", "no_wind", "invalid", "restarts"))
+    a, b = decoded(tmp_path / "inprocess" / "bag"), decoded(tmp_path / "ros" / "bag")
+    for topic in [*topics.BAG_TOPICS, topics.SIM_TRUTH]:
+        assert len(a[topic]) == len(b[topic]) > 0, topic
+        for (_, x), (_, y) in zip(a[topic], b[topic]):
+            np.testing.assert_allclose(y, x, rtol=1e-9, atol=1e-9, err_msg=topic)
+    assert "kite_nav_adapter" in (tmp_path / "ros" / "ros" / "params.yaml").read_text()
 
 
 def test_latencies_shift_release_and_command_by_exactly_their_values(tmp_path):

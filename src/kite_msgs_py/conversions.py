@@ -38,6 +38,10 @@ __all__ = [
     "quaternion_from_msg",
     "measurement_to_msgs",
     "measurement_from_msgs",
+    "odometry_to_msg",
+    "odometry_from_msg",
+    "imu_to_msg",
+    "imu_from_msg",
     "float64_msg",
     "value_from_float64",
     "reference_to_msg",
@@ -291,6 +295,54 @@ def wind_to_msg(stamp: int, wind) -> Vector3Stamped:
 def wind_from_msg(msg: Vector3Stamped) -> tuple[int, np.ndarray]:
     """(stamp [ns], wind (3,) [m/s])."""
     return stamp_ns(msg), vector_from_msg(msg)
+
+
+# ------------------------------------------------------------------ navigation inputs (kite-nav-adapter)
+def odometry_to_msg(o):
+    """nav_msgs/Odometry of a :class:`kite_msgs_py.navigation.Odometry` (pose and linear
+    velocity; covariances and the angular twist zero)."""
+    from nav_msgs.msg import Odometry as OdometryMsg
+
+    msg = OdometryMsg()
+    msg.header = make_header(o.stamp_ns, o.frame_id)
+    msg.child_frame_id = o.child_frame_id
+    p, q, v = msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist.linear
+    p.x, p.y, p.z = _xyz(o.position, "position")
+    q.x, q.y, q.z, q.w = (float(x) for x in o.orientation)
+    v.x, v.y, v.z = _xyz(o.linear_velocity, "linear velocity")
+    return msg
+
+
+def odometry_from_msg(msg):
+    """The :class:`kite_msgs_py.navigation.Odometry` of a nav_msgs/Odometry."""
+    from .navigation import Odometry
+
+    pose, twist = msg.pose.pose, msg.twist.twist
+    q = pose.orientation
+    return Odometry(stamp_ns(msg), msg.header.frame_id, vector_from_msg(pose.position), np.array([q.x, q.y, q.z, q.w]),
+                    vector_from_msg(twist.linear), msg.child_frame_id)
+
+
+def imu_to_msg(sample):
+    """sensor_msgs/Imu of a :class:`kite_msgs_py.navigation.ImuSample` (no orientation:
+    its covariance's first element is −1, REP 145's "no estimate")."""
+    from sensor_msgs.msg import Imu
+
+    msg = Imu()
+    msg.header = make_header(sample.stamp_ns, sample.frame_id)
+    msg.orientation_covariance[0] = -1.0
+    w, a = msg.angular_velocity, msg.linear_acceleration
+    w.x, w.y, w.z = _xyz(sample.angular_velocity, "angular velocity")
+    a.x, a.y, a.z = _xyz(sample.specific_force, "specific force")
+    return msg
+
+
+def imu_from_msg(msg):
+    """The :class:`kite_msgs_py.navigation.ImuSample` of a sensor_msgs/Imu."""
+    from .navigation import ImuSample
+
+    return ImuSample(stamp_ns(msg), vector_from_msg(msg.angular_velocity), vector_from_msg(msg.linear_acceleration),
+                     msg.header.frame_id)
 
 
 # ------------------------------------------------------------------ named scalars (JointState)

@@ -50,6 +50,7 @@ from .measurement import MeasurementSet
 from .topics import FRAME_GROUND
 
 __all__ = ["NavAdapterConfig", "ground_rotation", "rotation_from_quaternion", "measurement_from_navigation",
+           "navigation_from_measurement",
            "Odometry", "ImuSample", "NavigationAdapter", "DROP_REASONS", "MIN_AIRSPEED", "RESTART_BACK_NS"]
 
 #: below this airspeed [m/s] the body frame (x along ṙ − v_w) is rounding noise, whatever
@@ -101,6 +102,9 @@ class NavAdapterConfig(Config):
     wind_speed: float = param(0.0, ge=0.0, le=100.0, unit="m/s", doc="the wind with wind_source = parameter")
     wind_timeout: float = param(5.0, gt=0.0, le=3600.0, unit="s",
                                 doc="a wind message further than this from the odometry's stamp is not used")
+    wind_wait: bool = param(False, doc="an odometry message waits for a wind message stamped at or after it and takes "
+                                       "the one nearest its stamp (a wind estimated per sample, as kite-fly --ins's "
+                                       "simulated INS publishes it); false: the newest wind, at once")
     min_airspeed: float = param(1.0, ge=0.0, le=50.0, unit="m/s",
                                 doc="below it the body frame (x along the airflow) is noise: no set")
     check_frames: bool = param(True, doc="refuse an IMU sample whose frame_id is not the odometry's child_frame_id "
@@ -223,6 +227,35 @@ def measurement_from_navigation(odometry: Odometry, imu: ImuSample, wind, config
     return MeasurementSet(int(odometry.stamp_ns), r, v, a, apparent, quaternion_from_matrix(axes))
 
 
+def navigation_from_measurement(m: MeasurementSet, config: NavAdapterConfig, mounting=None,
+                                angular_velocity=(0.0, 0.0, 0.0), frame_id: str = "map",
+                                child_frame_id: str = "ins") -> tuple[Odometry, ImuSample, np.ndarray]:
+    """What an INS would report for the kite state ``m``: the inverse of
+    :func:`measurement_from_navigation` (which gives ``m`` back from these, to rounding).
+
+    The sensor's body frame is the contract's body frame turned by ``mounting`` (a rotation
+    matrix, sensor body → contract body; default none), so the pod vector it sees is the
+    contract body's −z, ``mounting.T @ (0, 0, −1)``: ``config.pod_axis`` must be that. It sits
+    ``config.sensor_offset`` from the kite's point and turns at ``angular_velocity`` (body
+    frame) [rad/s]. Returns (odometry, IMU sample, wind in the ENU frame [m/s]), all stamped
+    ``m.stamp_ns``. For ``kite-sensors``' INS output (``ros.output: ins``) and the tests.
+    """
+    mounting = np.eye(3) if mounting is None else np.asarray(mounting, dtype=float)
+    r_ng = ground_rotation(config.wind_from).T
+    r_nb = r_ng @ matrix_from_quaternion(m.attitude) @ mounting
+    offset = np.asarray(config.sensor_offset)
+    omega = np.asarray(angular_velocity, dtype=float)
+    lever = np.cross(omega, offset)
+    position = r_ng @ m.position + np.asarray(config.station_position) - r_nb @ offset
+    velocity = r_ng @ m.velocity - r_nb @ lever
+    acceleration = r_ng @ m.acceleration - r_nb @ np.cross(omega, lever)
+    force = r_nb.T @ (acceleration - np.array([0.0, 0.0, -config.gravity]))
+    twist = r_nb.T @ velocity if config.twist_frame == "body" else velocity
+    odometry = Odometry(m.stamp_ns, frame_id, position, quaternion_from_matrix(r_nb), twist, child_frame_id)
+    imu = ImuSample(m.stamp_ns, omega, force, child_frame_id)
+    return odometry, imu, r_ng @ (m.apparent_wind + m.velocity)
+
+
 class NavigationAdapter:
     """Odometry + IMU (+ wind) → measurement sets, in stamp order (see the module docstring).
 
@@ -257,10 +290,12 @@ class NavigationAdapter:
     IMU_MAX = 10_000
     #: odometry messages waiting for their IMU sample
     PENDING_MAX = 50
+    #: wind messages kept (``wind_wait``: the one nearest an odometry's stamp is taken)
+    WIND_HISTORY = 50
 
     def __init__(self, config: NavAdapterConfig | None = None) -> None:
         self.config = config or NavAdapterConfig()
-        self._wind: tuple[int, np.ndarray, str] | None = None  # (stamp, vector, frame id)
+        self._winds: collections.deque[tuple[int, np.ndarray, str]] = collections.deque(maxlen=self.WIND_HISTORY)
         self.counters = {"sets": 0, "odometry": 0, "imu": 0, "wind": 0, **{r: 0 for r in DROP_REASONS},
                          "imu_out_of_order": 0, "wind_invalid": 0, "wind_upwind": 0, "restarts": 0}
         self.last_invalid = ""
@@ -296,7 +331,9 @@ class NavigationAdapter:
         self.counters["wind"] += 1
         vector = np.asarray(wind, dtype=float)
         if vector.shape == (3,) and np.all(np.isfinite(vector)):
-            self._wind = (int(stamp_ns), vector, frame_id)
+            if self._winds and int(stamp_ns) < self._winds[-1][0]:
+                self._winds.clear()  # a clock step: the history was of another time
+            self._winds.append((int(stamp_ns), vector, frame_id))
         else:
             self.counters["wind_invalid"] += 1
             self.last_invalid = "wind is not finite"
@@ -344,14 +381,25 @@ class NavigationAdapter:
         best = min(self._imu, key=lambda s: abs(s.stamp_ns - stamp_ns))
         return best if abs(best.stamp_ns - stamp_ns) <= tol else False
 
+    def _wind_waits(self, odometry: Odometry) -> bool:
+        """``wind_wait``: whether the wind stream has yet to reach this odometry's stamp."""
+        return (self.config.wind_wait and self.config.wind_source == "topic"
+                and (not self._winds or self._winds[-1][0] < odometry.stamp_ns))
+
     def _wind_for(self, odometry: Odometry) -> tuple[np.ndarray, bool] | None:
         """(wind, whether it is in the ground frame) for this odometry, or None."""
         cfg = self.config
         if cfg.wind_source == "parameter":
             return np.array([cfg.wind_speed, 0.0, 0.0]), True
-        if self._wind is None or abs(self._wind[0] - odometry.stamp_ns) > cfg.wind_timeout * 1e9:
+        if not self._winds:
             return None
-        stamp, vector, frame = self._wind
+        if cfg.wind_wait:
+            wind = min(self._winds, key=lambda w: abs(w[0] - odometry.stamp_ns))
+        else:
+            wind = self._winds[-1]
+        if abs(wind[0] - odometry.stamp_ns) > cfg.wind_timeout * 1e9:
+            return None
+        stamp, vector, frame = wind
         if frame not in (FRAME_GROUND, odometry.frame_id):
             self.last_invalid = f"wind frame {frame!r} is neither {FRAME_GROUND!r} nor the odometry's {odometry.frame_id!r}"
             return None
@@ -363,6 +411,13 @@ class NavigationAdapter:
         while self._pending:
             odometry = self._pending[0]
             imu = self._imu_for(odometry.stamp_ns)
+            if imu is not False and self._wind_waits(odometry):
+                newest = self._newest_odometry_ns
+                if newest is not None and newest - odometry.stamp_ns > cfg.wind_timeout * 1e9:
+                    self._pending.popleft()  # the wind stream stopped: it will not come
+                    self.counters["no_wind"] += 1
+                    continue
+                break
             if imu is None:
                 break  # the oldest waits, and the ones after it with it: sets leave in stamp order
             self._pending.popleft()

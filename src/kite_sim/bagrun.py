@@ -175,7 +175,11 @@ def record_from_bag(path_or_contents, namespace: str = "") -> RunRecord:
 
 #: the nodes of this stack whose STALE before their first other report is their start-up
 START_UP_STALE = frozenset(f"kitetrack/{n}" for n in ("plant", "sensors", "recorder", "viz", "controller",
-                                                       "clock_bridge"))
+                                                       "clock_bridge", "nav_adapter"))
+
+
+#: the counts of kite-nav-adapter's last status a summary reports (``nav_adapter``)
+NAV_ADAPTER_COUNTS = ("sets", "odometry", "decimated", "no_imu", "no_wind", "invalid", "out_of_order", "restarts")
 
 
 def diagnostics_from_bag(contents: BagContents) -> dict[str, dict[str, Any]]:
@@ -252,6 +256,10 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "",
                 out[key] = int(vals[name])
             except (KeyError, ValueError):
                 pass
+    adapter = ctrl_diag.get("kitetrack/nav_adapter")
+    if adapter is not None:  # kite-fly --ins, or a hardware bag: what the INS's messages made
+        out["nav_adapter"] = {k: int(adapter["values"][k]) for k in NAV_ADAPTER_COUNTS
+                              if str(adapter["values"].get(k, "")).isdigit()}
     if config is not None and c.references and c.steering:
         # a kite-fly run (its config given): kite-controller is the only source of kite/steering
         # and the recorder ran from before the first instant, so the commands that answer no set

@@ -38,6 +38,7 @@ from typing import Any
 from kite_msgs_py import topics
 from kite_msgs_py.watchdog import watchdog_period_s
 from kite_sim import stopsignals
+from kite_sim.lifecycle import LifecycleClient
 from kite_sim.nodes import WAITING_FOR_OPERATOR, use_kitetrack_profile
 
 __all__ = ["run_ros", "write_params", "pick_domain_id", "NODES"]
@@ -54,6 +55,9 @@ VIZ_NODE = ("viz", "kite_sim.nodes.viz_node", "kite_viz")
 #: ``wall_clock``: the map between the graph's sim time and the controller's wall clock,
 #: started before the controller
 BRIDGE_NODE = ("bridge", "kite_sim.nodes.clock_bridge", "kite_clock_bridge")
+#: ``ins``: kite-sensors reports what an INS in the kite would (nav/odometry, nav/imu, nav/wind)
+#: and this node turns it back into the measurement topics, as on hardware; started before the sensors
+ADAPTER_NODE = ("adapter", "kite_sim.nodes.nav_adapter", "kite_nav_adapter")
 #: ``wall_clock``: kite-controller's arguments beyond the parameters file: its namespace behind
 #: the bridge, its /diagnostics there too (the bridge returns them restamped)
 WALL_CLOCK_CONTROLLER_ARGS = ("-r", f"__ns:={topics.HIL_NAMESPACE}",
@@ -167,10 +171,11 @@ def _write_model(path: Path, plant_config, wind_config) -> None:
 
 
 def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: bool = False,
-                 wall_clock: bool = False) -> Path:
+                 wall_clock: bool = False, ins: bool = False) -> Path:
     """The one parameters file of the graph, ``/**/<node>: ros__parameters: ...``; with
     ``viz`` the recorder records (and waits for) the view's topics too; with ``wall_clock``
-    kite-controller runs on the wall clock behind kite-clock-bridge."""
+    kite-controller runs on the wall clock behind kite-clock-bridge; with ``ins`` the sensors
+    report as an INS would and kite-nav-adapter makes the measurement sets of it."""
     import yaml
 
     ros_dir = out / "ros"
@@ -196,13 +201,23 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
         }},
         "/**/kite_sensors": {"ros__parameters": {
             "sensors": sim["sensors"], "wind": sim["wind"], "turbulence": sim["turbulence"],
-            "ros": {"min_subscribers": 1 if open_loop else 2},
+            "ros": {"min_subscribers": 1 if open_loop or ins else 2, **({"output": "ins"} if ins else {})},
         }},
         "/**/kite_recorder": {"ros__parameters": {
             "ros": {"output": str((out / "bag").resolve()), "topics": " ".join(recorded),
                     "require": " ".join(recorded), "sim_time": True},
         }},
     }
+    if ins:
+        # every INS solution makes a set (the sensors sample at the law's rate already) and no
+        # set the sensors released may be dropped (the plant waits for its answer); its inputs
+        # are read once the controller and the recorder read its outputs, so the sensors'
+        # readiness (their INS topics matched) means theirs too
+        adapter = {"rate": 0.0, "imu_tolerance": 0.001, "min_airspeed": 0.0, "wind_wait": True}
+        params["/**/kite_sensors"]["ros__parameters"]["adapter"] = adapter
+        params["/**/kite_nav_adapter"] = {"ros__parameters": {
+            "use_sim_time": True, "adapter": adapter,
+            "ros": {"min_subscribers": 1 if open_loop else 2, "reliable_inputs": True}}}
     if viz:  # its /diagnostics in the bag's time, like every other node's
         params["/**/kite_viz"] = {"ros__parameters": {"use_sim_time": True, "viz": {"drain": 5.0}}}
     if not open_loop:
@@ -239,13 +254,15 @@ class _Graph:
     """The node processes of one run."""
 
     def __init__(self, out: Path, params: Path, env: dict[str, str], open_loop: bool, viz: bool = False,
-                 wall_clock: bool = False) -> None:
+                 wall_clock: bool = False, ins: bool = False) -> None:
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
         where = placement()
         nodes = [n for n in ((*NODES, VIZ_NODE) if viz else NODES) if not (open_loop and n[0] == "controller")]
         if wall_clock and not open_loop:
             nodes.insert(1, BRIDGE_NODE)
+        if ins:
+            nodes.insert(nodes.index(NODES[2]), ADAPTER_NODE)
         #: the ROS node names of this graph's processes in the root namespace (on the wall clock
         #: the controller is in /hil: a kite_controller in the root is another stack's)
         self.node_names = frozenset(node_name for name, _, node_name in nodes
@@ -363,7 +380,7 @@ DOMAIN_TRIES = 5
 #: node names that belong to one run's graph: a second of any of them in the domain is another run
 #: (or a hardware stack) whose topics would mix with this one's. kite_viz counts only for a run
 #: that records the view's topics (--viz).
-GRAPH_NODE_NAMES = ("kite_fly", *(name for _, _, name in NODES))
+GRAPH_NODE_NAMES = ("kite_fly", *(name for _, _, name in NODES), ADAPTER_NODE[2])
 
 
 def _exit_text(code: int) -> str:
@@ -422,7 +439,8 @@ class _Operator:
         #: --realtime on sim time: the controller (autostarted) whose lifecycle state must be
         #: active before the start signal goes out, at most ACTIVE_WAIT_S after the recorder is ready
         self.await_controller: str | None = None
-        self._state_client = None
+        # ``stopping`` is looked up at each wait: kite-fly sets it once the run's signals are known
+        self.lifecycle = LifecycleClient(self.node, self.executor, lambda: self.stopping())
         self.start_error = ""  # why the start signal did not go out ("" while none)
         self.sim_time_s = 0.0
         self.last_progress = time.monotonic()
@@ -491,51 +509,12 @@ class _Operator:
     def change_state(self, node: str, transitions: tuple[str, ...], timeout_s: float = 5.0) -> str:
         """The lifecycle ``transitions`` ("configure", "activate", "deactivate") of the managed
         node ``node``, one after the other; "" when done (or stopped: see ``stopping``), else why not."""
-        from lifecycle_msgs.msg import Transition
-        from lifecycle_msgs.srv import ChangeState
-
-        ids = {"configure": Transition.TRANSITION_CONFIGURE, "activate": Transition.TRANSITION_ACTIVATE,
-               "deactivate": Transition.TRANSITION_DEACTIVATE}
-        client = self.node.create_client(ChangeState, f"{node}/change_state")
-        try:
-            deadline = time.monotonic() + timeout_s
-            while not client.wait_for_service(timeout_sec=0.1):
-                if self.stopping():
-                    return ""  # the caller sends no start signal
-                if time.monotonic() >= deadline:
-                    return f"{node}/change_state was not offered within {timeout_s:g} s"
-            for label in transitions:
-                answer = self._answer(client.call_async(ChangeState.Request(transition=Transition(id=ids[label]))),
-                                      timeout_s)
-                if self.stopping():
-                    return ""  # the caller sends no start signal
-                if answer is None:
-                    return f"{node}: no answer to {label} within {timeout_s:g} s"
-                if not answer.success:
-                    return f"{node} refused {label} (see its log)"
-            return ""
-        finally:
-            self.node.destroy_client(client)
+        return self.lifecycle.change_state(node, transitions, timeout_s)
 
     def lifecycle_state(self, node: str, timeout_s: float = 0.5) -> str | None:
         """The lifecycle state ("active", "inactive", ...) the managed node ``node`` reports on
         its ``~/get_state`` (a request, so no report can be missed); None without an answer."""
-        from lifecycle_msgs.srv import GetState
-
-        if self._state_client is None:
-            self._state_client = self.node.create_client(GetState, f"{node}/get_state")
-        if not self._state_client.service_is_ready():
-            return None
-        answer = self._answer(self._state_client.call_async(GetState.Request()), timeout_s)
-        return answer.current_state.label if answer is not None else None
-
-    def _answer(self, future, timeout_s: float):
-        """A service call's response, spinning this node until it comes, ``timeout_s`` passes or
-        the run is stopping; None without one."""
-        deadline = time.monotonic() + timeout_s
-        while not future.done() and time.monotonic() < deadline and not self.stopping():
-            self.executor.spin_once(timeout_sec=0.05)
-        return future.result() if future.done() else None
+        return self.lifecycle.state(node, timeout_s)
 
     def status_values(self, name: str) -> dict[str, str]:
         """The values of the last /diagnostics status ``name`` seen ({} before any)."""
@@ -604,11 +583,12 @@ class _Operator:
 
 
 def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = True,
-            progress: bool = True, viz: bool = False, wall_clock: bool = False) -> dict[str, Any]:
+            progress: bool = True, viz: bool = False, wall_clock: bool = False, ins: bool = False) -> dict[str, Any]:
     """Fly ``cfg`` on the ROS graph and write the run directory ``out``; returns the summary.
     ``viz``: run ``kite-viz`` in the graph too and record its topics. ``wall_clock`` (with
     ``realtime``): kite-controller on the wall clock, as on hardware, behind kite-clock-bridge
-    (:mod:`kite_sim.nodes.clock_bridge`)."""
+    (:mod:`kite_sim.nodes.clock_bridge`). ``ins``: the measurement sets reach the controller
+    as on a kite with an INS, through kite-nav-adapter (:mod:`kite_sim.nodes.nav_adapter`)."""
     if wall_clock and not realtime:
         raise ValueError("wall_clock needs realtime: a controller on the wall clock flies only a sim paced to it")
     from kite_sim.rundir import _write_yaml
@@ -637,7 +617,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
         # the exact configuration the in-process loop would fly: seeds derived, start on the reference
         loop = ClosedLoop(cfg)
         seeded, plant_config = loop.config, loop.plant.config
-        params = write_params(out / "ros" / "params.yaml", seeded, plant_config, out, realtime, viz, wall_clock)
+        params = write_params(out / "ros" / "params.yaml", seeded, plant_config, out, realtime, viz, wall_clock, ins)
         _write_yaml(out / "config.yaml", seeded.to_dict())  # first: what was asked for, whatever follows
         operator.values = (plant_config.kite.power_setting, seeded.settings.reel_speed)
         open_loop = seeded.settings.controller == "none"
@@ -654,7 +634,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
                 operator, domain = _free_domain(operator, domain, env, viz, stop)
             operator.await_controller = f"/{NODES[1][2]}" if realtime and not wall_clock and not open_loop else None
             status, reason = _fly(operator, out, seeded, params, env, open_loop, viz, domain, progress, stop,
-                                  wall_clock)
+                                  wall_clock, ins)
             if status == "interrupted" and not operator.sent:
                 # stopped while the graph started: the plant never had its start signal, so nothing
                 # was flown (as the in-process run before its loop); the bag holds the static topics
@@ -666,7 +646,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
                 raise stopsignals.Stopped(stop["signal"])
             # a SIGINT / SIGTERM / SIGHUP from here on is noted (stop), not a cut-off summary of a flown run
             return _finish(out, seeded, status, reason, stats_path, operator, domain, plots, wall0, realtime,
-                           wall_clock and not open_loop)
+                           wall_clock and not open_loop, ins)
         finally:
             stopsignals.restore(old)
     finally:
@@ -706,7 +686,7 @@ def _free_domain(operator: _Operator, domain: int, env: dict[str, str], viz: boo
 
 
 def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, str], open_loop: bool, viz: bool,
-         domain: int, progress: bool, stop: dict, wall_clock: bool = False) -> tuple[str, str]:
+         domain: int, progress: bool, stop: dict, wall_clock: bool = False, ins: bool = False) -> tuple[str, str]:
     """Start the graph, fly until the plant ends the run (or a node dies, another graph
     appears, a signal comes: ``stop``), stop the graph; returns the status and its reason.
     ``operator``: kite-fly's own node, closed on return (what it saw of the diagnostics stays)."""
@@ -720,7 +700,7 @@ def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, st
                                f"graph started): {_OWN_DOMAIN}")
         if stop["signal"] is not None:  # during the check: nothing flown, no node started, no summary
             raise stopsignals.Stopped(stop["signal"])
-        graph = _Graph(out, params, env, open_loop, viz, wall_clock)
+        graph = _Graph(out, params, env, open_loop, viz, wall_clock, ins)
         if wall_clock and not open_loop:
             operator.activate_first = WALL_CLOCK_CONTROLLER
         operator.stopping = lambda: stop["signal"] is not None
@@ -784,7 +764,7 @@ def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, st
             bar.close()
         if graph is not None:
             graph.stop(["plant"])
-            graph.stop(["sensors", "controller", BRIDGE_NODE[0]])
+            graph.stop(["sensors", ADAPTER_NODE[0], "controller", BRIDGE_NODE[0]])
             graph.stop([VIZ_NODE[0]])  # it shows what has arrived before it exits, then the recorder drains
             graph.stop(["recorder"])
         operator.close()
@@ -792,7 +772,7 @@ def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, st
 
 
 def _finish(out: Path, seeded, status: str, reason: str, stats_path: Path, operator, domain: int, plots: bool,
-            wall0: float, realtime: bool = False, wall_clock: bool = False) -> dict[str, Any]:
+            wall0: float, realtime: bool = False, wall_clock: bool = False, ins: bool = False) -> dict[str, Any]:
     """The run directory from what the graph left: the summary (from the bag and the plant's
     statistics) and the plots."""
     from kite_sim import bagrun
@@ -848,6 +828,7 @@ def _finish(out: Path, seeded, status: str, reason: str, stats_path: Path, opera
     summary["ros_domain_id"] = domain
     summary["controller_clock"] = ("none" if seeded.settings.controller == "none" else
                                    "wall" if wall_clock else "sim")
+    summary["measurement_source"] = "ins" if ins else "sensors"  # (with ins, the bag's nav_adapter counts)
     if wall_clock and operator is not None:  # what its stamp check dropped (0 when every set was fresh)
         values = operator.status_values("kitetrack/controller")
         if "parts_rejected_stamp" in values:

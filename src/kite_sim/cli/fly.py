@@ -137,6 +137,10 @@ def make_parser() -> argparse.ArgumentParser:
                    help="with --realtime: fly kite-controller on the wall clock as on hardware (use_sim_time false, "
                         "its stamp check on), behind kite-clock-bridge, which maps the graph's sim-time stamps to the "
                         "wall clock and back")
+    p.add_argument("--ins", action="store_true",
+                   help="ros transport: kite-sensors reports as an INS in the kite would (nav_msgs/Odometry, "
+                        "sensor_msgs/Imu, a wind estimate) and kite-nav-adapter makes the measurement sets of it, as "
+                        "on hardware")
     p.add_argument("--viz", action="store_true",
                    help="also record the view of kite-viz (viz/* topics for RViz 2 or Foxglove, frame 'ground') and "
                         "the tether's shape (sim/tether) in the bag; on the ros transport kite-viz runs in the graph")
@@ -484,6 +488,9 @@ def _main(argv: list[str] | None) -> int:
     if args.realtime and args.transport != "ros":  # the in-process loop has no wall clock to keep
         print(f"kite-fly: --realtime needs --transport ros (it is {args.transport})", file=sys.stderr)
         return 2
+    if args.ins and args.transport != "ros":
+        print(f"kite-fly: --ins needs --transport ros (it is {args.transport})", file=sys.stderr)
+        return 2
     if args.wall_clock and not args.realtime:
         print("kite-fly: --wall-clock needs --realtime (a controller on the wall clock flies only a sim paced to it)",
               file=sys.stderr)
@@ -528,7 +535,7 @@ def _main(argv: list[str] | None) -> int:
             return 2
         if args.transport == "ros":  # it installs its own handlers while the graph runs
             summary = run_ros(cfg, out, realtime=args.realtime, plots=not args.no_plots, viz=args.viz,
-                              wall_clock=args.wall_clock)
+                              wall_clock=args.wall_clock, ins=args.ins)
         else:
             summary = run_to_directory(cfg, out, progress=True, plots=not args.no_plots, viz=args.viz)
     except KeyboardInterrupt as exc:

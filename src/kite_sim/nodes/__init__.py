@@ -332,6 +332,17 @@ class Diagnostics:
         self._level, self._message, self._last_ns = level, message, now_ns
 
 
+    def flush(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` until every reader has acknowledged what was published (a
+        node's last report before it exits); whether they did."""
+        from rclpy.duration import Duration
+
+        try:
+            return bool(self._pub.wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9))))
+        except Exception:  # noqa: BLE001 - context already shut down
+            return False
+
+
 def monotonic_ns() -> int:
     return time.monotonic_ns()
 

@@ -30,23 +30,35 @@ read at start-up (a bad value ends the node with one line, exit status 2).
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 
 from kite_msgs_py import conversions as cv
 from kite_msgs_py import diagnostics as dg
 from kite_msgs_py import qos, topics
-from kite_msgs_py.navigation import DROP_REASONS, ImuSample, NavAdapterConfig, NavigationAdapter, Odometry
+from kite_msgs_py.config import Config, param
+from kite_msgs_py.navigation import DROP_REASONS, NavAdapterConfig, NavigationAdapter
 
 from . import NODE_OPTIONS, Diagnostics, _import_type, declare_config, monotonic_ns, node_main, spin
 
 __all__ = ["NODE_NAME", "NavAdapterNode", "main"]
 
 NODE_NAME = "kite_nav_adapter"
+
+
+@dataclasses.dataclass(frozen=True)
+class NavAdapterNodeConfig(Config):
+    """ROS-side settings of ``kite-nav-adapter`` (parameters ``ros.*``)."""
+
+    section = "ros"
+    min_subscribers: int = param(0, ge=0, le=100,
+                                 doc="read the inputs only once each measurement topic has this many matched "
+                                     "subscribers (kite-fly --ins: the controller and the recorder, so the first "
+                                     "set reaches both); 0: at once")
+    reliable_inputs: bool = param(False, doc="read the inputs reliable (a lockstep sim's sensors) instead of best "
+                                             "effort (a driver's SensorDataQoS)")
+
 REPORT_PERIOD_NS = 1_000_000_000  #: /diagnostics once per second of wall time
-
-
-def _xyz(v) -> tuple[float, float, float]:
-    return (v.x, v.y, v.z)
 
 
 class NavAdapterNode:
@@ -57,7 +69,9 @@ class NavAdapterNode:
 
         self.stop = stop
         self.node = n = node or Node(NODE_NAME, **NODE_OPTIONS)
-        self.config: NavAdapterConfig = declare_config(n, {"adapter": NavAdapterConfig})["adapter"]
+        cfgs = declare_config(n, {"adapter": NavAdapterConfig, "ros": NavAdapterNodeConfig})
+        self.config: NavAdapterConfig = cfgs["adapter"]
+        self.ros: NavAdapterNodeConfig = cfgs["ros"]
         self.adapter = NavigationAdapter(self.config)
         self.bad_messages = 0  # messages that raised while read (never fatal)
         self.not_finite = 0  # sets not published for a non-finite value (the last guard)
@@ -66,14 +80,15 @@ class NavAdapterNode:
         self._last_set_stamp_ns: int | None = None
         self._pubs = {t: n.create_publisher(_import_type(topics.message_type(t)), t, qos.qos_profile(t))
                       for t in topics.MEASUREMENT_TOPICS}
-        subs = {topics.NAV_ODOMETRY: self._on_odometry, topics.NAV_IMU: self._on_imu}
+        self._inputs = {topics.NAV_ODOMETRY: self._on_odometry, topics.NAV_IMU: self._on_imu}
         if self.config.wind_source == "topic":
-            subs[topics.NAV_WIND] = self._on_wind
-        self._subs = [n.create_subscription(_import_type(topics.message_type(t)), t, cb, qos.qos_profile(t))
-                      for t, cb in subs.items()]
+            self._inputs[topics.NAV_WIND] = self._on_wind
+        self._subs: list = []
+        self._subscribe_when_matched()
         self.diag = Diagnostics(n, "nav_adapter")
         self._reported = dict(self.adapter.counters)
         self._last_report_ns: int | None = None
+        self._last_report_clock_ns = 0
         c = self.config
         log = n.get_logger()
         log.info(f"kite-nav-adapter: ground x points to {(c.wind_from + 180.0) % 360.0:g} deg (downwind of a wind "
@@ -82,6 +97,18 @@ class NavAdapterNode:
         if not c.nav_frame:
             log.warning("adapter.nav_frame is empty: every odometry frame is taken for east-north-up with true "
                         "north (an odom frame or a magnetic heading would turn the figure eight)")
+
+    def _subscribe_when_matched(self) -> None:
+        """The inputs' subscriptions, once every output has ``ros.min_subscribers`` readers."""
+        if self._subs or any(p.get_subscription_count() < self.ros.min_subscribers for p in self._pubs.values()):
+            return
+        from rclpy.qos import ReliabilityPolicy
+
+        for t, cb in self._inputs.items():
+            profile = qos.qos_profile(t)
+            if self.ros.reliable_inputs:
+                profile.reliability = ReliabilityPolicy.RELIABLE
+            self._subs.append(self.node.create_subscription(_import_type(topics.message_type(t)), t, cb, profile))
 
     # ------------------------------------------------------------------ callbacks
     def _publish(self, sets) -> None:
@@ -98,11 +125,7 @@ class NavAdapterNode:
 
     def _on_odometry(self, msg) -> None:
         try:
-            pose, twist = msg.pose.pose, msg.twist.twist
-            odometry = Odometry(cv.stamp_ns(msg), msg.header.frame_id, _xyz(pose.position),
-                                (pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w),
-                                _xyz(twist.linear), msg.child_frame_id)
-            sets = self.adapter.add_odometry(odometry)
+            sets = self.adapter.add_odometry(cv.odometry_from_msg(msg))
         except Exception:  # noqa: BLE001 - never die on a bad message
             self.bad_messages += 1
             return
@@ -110,8 +133,7 @@ class NavAdapterNode:
 
     def _on_imu(self, msg) -> None:
         try:
-            sets = self.adapter.add_imu(ImuSample(cv.stamp_ns(msg), _xyz(msg.angular_velocity),
-                                                  _xyz(msg.linear_acceleration), msg.header.frame_id))
+            sets = self.adapter.add_imu(cv.imu_from_msg(msg))
         except Exception:  # noqa: BLE001
             self.bad_messages += 1
             return
@@ -119,19 +141,23 @@ class NavAdapterNode:
 
     def _on_wind(self, msg) -> None:
         try:
-            sets = self.adapter.add_wind(cv.stamp_ns(msg), _xyz(msg.vector), msg.header.frame_id)
+            sets = self.adapter.add_wind(cv.stamp_ns(msg), cv.vector_from_msg(msg), msg.header.frame_id)
         except Exception:  # noqa: BLE001
             self.bad_messages += 1
             return
         self._publish(sets)
 
     # ------------------------------------------------------------------ status
-    def _publish_diagnostics(self) -> None:
-        """Once a second of wall time: the level says what happened since the last report."""
+    def _publish_diagnostics(self, final: bool = False) -> None:
+        """Once a second of wall time, and of the node's clock (sim time in a simulated graph,
+        which may run 50 times faster), and at the end: the level says what happened since the
+        last report."""
         wall = monotonic_ns()
-        if self._last_report_ns is not None and wall - self._last_report_ns < REPORT_PERIOD_NS:
+        now = self.node.get_clock().now().nanoseconds
+        if not final and self._last_report_ns is not None and wall - self._last_report_ns < REPORT_PERIOD_NS \
+                and 0 <= now - self._last_report_clock_ns < REPORT_PERIOD_NS:
             return
-        self._last_report_ns = wall
+        self._last_report_ns, self._last_report_clock_ns = wall, now
         counters = self.adapter.counters
         since = {r: counters[r] - self._reported[r] for r in (*DROP_REASONS, "wind_upwind", "restarts")}
         drops = ", ".join(f"{r} {k}" for r, k in since.items() if k and r not in ("decimated", "wind_upwind"))
@@ -148,7 +174,6 @@ class NavAdapterNode:
                                                       "where it comes from?")
         else:
             level, message = dg.OK, "publishing"
-        now = self.node.get_clock().now().nanoseconds
         lag = "" if self._last_set_stamp_ns is None else round((now - self._last_set_stamp_ns) * 1e-6, 1)
         self.diag.publish(now, level, message, {
             **counters, "published": self.published, "last_invalid": self.adapter.last_invalid,
@@ -158,11 +183,14 @@ class NavAdapterNode:
         self._reported = dict(counters)
 
     def poll(self) -> float | None:
+        self._subscribe_when_matched()
         self._publish_diagnostics()
         return 0.05
 
     def run(self, executor) -> int:
         spin(executor, lambda: bool(self.stop), self.poll)
+        self._publish_diagnostics(final=True)  # the counts of the whole run, for the bag
+        self.diag.flush(1.0)
         c = self.adapter.counters
         self.node.get_logger().info(
             f"stopped: {c['sets']} sets from {c['odometry']} odometry messages "

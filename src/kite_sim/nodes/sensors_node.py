@@ -32,6 +32,7 @@ from kite_msgs_py import conversions as cv
 from kite_msgs_py import diagnostics as dg
 from kite_msgs_py import qos, topics
 from kite_msgs_py.config import Config, param
+from kite_msgs_py.navigation import NavAdapterConfig, navigation_from_measurement
 from kite_sim.sample import PlantSample
 from kite_sim.sensors import SensorConfig, SensorSuite
 from kite_sim.turbulence import TurbulenceConfig, TurbulentWind, grid_span, make_wind
@@ -68,6 +69,10 @@ class SensorsNodeConfig(Config):
                                  doc="each measurement topic needs this many matched subscribers before the "
                                      "sensors report ready (controller, recorder)")
     hello_period: float = param(0.1, gt=0.0, le=10.0, unit="s", doc="how often to announce readiness (wall)")
+    output: str = param("contract", choices=("contract", "ins"),
+                        doc="contract: the five measurement topics; ins: what an INS in the kite reports "
+                            "(nav/odometry, nav/imu, nav/wind; adapter.* gives its frame), for kite-nav-adapter "
+                            "to turn back into them (kite-fly --ins)")
 
 
 class SensorsNode:
@@ -81,7 +86,8 @@ class SensorsNode:
         self.stop = stop
         self.node = node or Node(NODE_NAME, **NODE_OPTIONS)
         cfgs = declare_config(self.node, {"sensors": SensorConfig, "wind": WindConfig,
-                                          "turbulence": TurbulenceConfig, "ros": SensorsNodeConfig})
+                                          "turbulence": TurbulenceConfig, "ros": SensorsNodeConfig,
+                                          "adapter": NavAdapterConfig})
         self.ros: SensorsNodeConfig = cfgs["ros"]
         self.turbulence: TurbulenceConfig = cfgs["turbulence"]
         self.suite = SensorSuite(cfgs["sensors"])
@@ -94,7 +100,16 @@ class SensorsNode:
         types = {topics.POSITION: PointStamped, topics.VELOCITY: Vector3Stamped,
                  topics.ACCELERATION: Vector3Stamped, topics.APPARENT_WIND: Vector3Stamped,
                  topics.ATTITUDE: QuaternionStamped}
-        self._pubs = {t: n.create_publisher(types[t], t, qos.qos_profile(t)) for t in topics.MEASUREMENT_TOPICS}
+        self.ins: NavAdapterConfig | None = cfgs["adapter"] if self.ros.output == "ins" else None
+        if self.ins is None:
+            self._pubs = {t: n.create_publisher(types[t], t, qos.qos_profile(t)) for t in topics.MEASUREMENT_TOPICS}
+        else:  # reliable, as the lockstep needs (kite-nav-adapter reads them reliable in kite-fly's graph)
+            from geometry_msgs.msg import Vector3Stamped as Wind
+            from nav_msgs.msg import Odometry
+            from sensor_msgs.msg import Imu
+
+            self._pubs = {t: n.create_publisher(cls, t, qos.qos_profile(topics.POSITION))
+                          for t, cls in ((topics.NAV_WIND, Wind), (topics.NAV_IMU, Imu), (topics.NAV_ODOMETRY, Odometry))}
         self._pub_wind = n.create_publisher(Vector3Stamped, topics.WIND, qos.qos_profile(topics.WIND))
         self._pub_ack = n.create_publisher(JointState, topics.SIM_ACK, qos.qos_profile(topics.SIM_ACK))
         self._sub_state = n.create_subscription(JointState, topics.SIM_STATE, self._on_state,
@@ -172,8 +187,11 @@ class SensorsNode:
         wall = monotonic_ns()
         pairs = []
         for m in released:  # the controller's input first: it is the critical path
-            for topic, payload in cv.cdr_measurement(m).items():
-                self._pubs[topic].publish(payload)
+            if self.ins is None:
+                for topic, payload in cv.cdr_measurement(m).items():
+                    self._pubs[topic].publish(payload)
+            else:
+                self._publish_ins(m)
             pairs += [float(m.stamp_ns), float(wall)]
         if sample is not None:  # before the ack: the plant cannot move on (and /clock) before it
             self._pub_wind.publish(cv.cdr_vector3_stamped(stamp, sample.wind))
@@ -181,6 +199,15 @@ class SensorsNode:
         if self.diag.due(stamp, self._level):
             self._level, self._message = dg.OK, "sampling"
             self._publish_diagnostics()
+
+    def _publish_ins(self, m) -> None:
+        """The set as an INS at the kite's point would report it (ENU frame ``map``, body frame
+        ``ins`` = the contract's body frame), the wind first and the odometry last: the
+        adapter makes the set when the odometry arrives."""
+        odometry, imu, wind = navigation_from_measurement(m, self.ins)
+        self._pubs[topics.NAV_WIND].publish(cv.vector3_stamped(m.stamp_ns, wind, odometry.frame_id))
+        self._pubs[topics.NAV_IMU].publish(cv.imu_to_msg(imu))
+        self._pubs[topics.NAV_ODOMETRY].publish(cv.odometry_to_msg(odometry))
 
     def _wind_request(self, stamp: int, v: np.ndarray) -> None:
         self.counters["wind_requests"] += 1

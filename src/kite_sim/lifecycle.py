@@ -1,0 +1,108 @@
+"""A client of a managed node's lifecycle services (``~/change_state``, ``~/get_state``),
+for whoever hands a kite to the controller: ``kite-fly``'s operator on the wall clock and the
+ground station's ``kite-operator``.
+
+There is no ``ros2 lifecycle`` command in this environment, and rclpy offers no client of its
+own; this is the few lines of it kitetrack needs. It spins the node's executor itself while it
+waits, so it is for a node that does nothing else meanwhile (one SingleThreadedExecutor).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+__all__ = ["TRANSITIONS", "LifecycleClient"]
+
+#: the transitions an operator sends, by label; "shutdown" is sent as the one of the node's
+#: current state (``lifecycle_msgs/Transition`` has one per primary state)
+TRANSITIONS = ("configure", "activate", "deactivate", "cleanup", "shutdown")
+
+
+class LifecycleClient:
+    """``change_state`` / ``state`` of managed nodes, from ``node`` spun by ``executor``.
+
+    ``stopping()``: checked while waiting; true stops the wait (the caller is shutting down).
+    """
+
+    def __init__(self, node, executor, stopping: Callable[[], bool] = lambda: False) -> None:
+        self.node = node
+        self.executor = executor
+        self.stopping = stopping
+        self._state_clients: dict[str, object] = {}
+
+    def answer(self, future, timeout_s: float):
+        """A service call's response, spinning until it comes, ``timeout_s`` passes or
+        ``stopping()``; None without one."""
+        deadline = time.monotonic() + timeout_s
+        while not future.done() and time.monotonic() < deadline and not self.stopping():
+            self.executor.spin_once(timeout_sec=0.05)
+        return future.result() if future.done() else None
+
+    def _wait_for(self, client, service: str, timeout_s: float) -> str:
+        deadline = time.monotonic() + timeout_s
+        while not client.wait_for_service(timeout_sec=0.1):
+            if self.stopping():
+                return ""
+            if time.monotonic() >= deadline:
+                return f"{service} was not offered within {timeout_s:g} s"
+        return ""
+
+    def change_state(self, target: str, transitions: tuple[str, ...], timeout_s: float = 5.0) -> str:
+        """The lifecycle ``transitions`` (labels of :data:`TRANSITIONS`) of the managed node
+        ``target`` (fully qualified), one after the other; "" when done (or stopped), else why
+        not, in one line."""
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+
+        ids = {"configure": Transition.TRANSITION_CONFIGURE, "activate": Transition.TRANSITION_ACTIVATE,
+               "deactivate": Transition.TRANSITION_DEACTIVATE, "cleanup": Transition.TRANSITION_CLEANUP}
+        shutdown = {"unconfigured": Transition.TRANSITION_UNCONFIGURED_SHUTDOWN,
+                    "inactive": Transition.TRANSITION_INACTIVE_SHUTDOWN,
+                    "active": Transition.TRANSITION_ACTIVE_SHUTDOWN}
+        unknown = [t for t in transitions if t not in TRANSITIONS]
+        if unknown:
+            raise ValueError(f"transition {unknown[0]!r} is not one of {', '.join(TRANSITIONS)}")
+        client = self.node.create_client(ChangeState, f"{target}/change_state")
+        try:
+            why = self._wait_for(client, f"{target}/change_state", timeout_s)
+            if why or self.stopping():
+                return why
+            for label in transitions:
+                if label == "shutdown":
+                    state = self.state(target, timeout_s)
+                    if state not in shutdown:
+                        return f"{target} cannot shut down from {state or 'an unknown state'}"
+                    tid = shutdown[state]
+                else:
+                    tid = ids[label]
+                answer = self.answer(client.call_async(ChangeState.Request(transition=Transition(id=tid))), timeout_s)
+                if self.stopping():
+                    return ""
+                if answer is None:
+                    return f"{target}: no answer to {label} within {timeout_s:g} s"
+                if not answer.success:
+                    return f"{target} refused {label} (see its log)"
+            return ""
+        finally:
+            self.node.destroy_client(client)
+
+    def state(self, target: str, timeout_s: float = 0.5, wait_for_service: bool = False) -> str | None:
+        """The lifecycle state label ("unconfigured", "inactive", "active", "finalized", ...)
+        that ``target`` reports on its ``~/get_state`` (a request, so no report can be missed);
+        None without an answer. ``wait_for_service``: wait up to ``timeout_s`` for the
+        service to appear (else ask only if it is there now)."""
+        from lifecycle_msgs.srv import GetState
+
+        client = self._state_clients.get(target)
+        if client is None:
+            client = self._state_clients[target] = self.node.create_client(GetState, f"{target}/get_state")
+        if wait_for_service:
+            started = time.monotonic()
+            if self._wait_for(client, f"{target}/get_state", timeout_s):
+                return None
+            timeout_s = max(0.1, timeout_s - (time.monotonic() - started))
+        if not client.service_is_ready():
+            return None
+        answer = self.answer(client.call_async(GetState.Request()), timeout_s)
+        return answer.current_state.label if answer is not None else None
