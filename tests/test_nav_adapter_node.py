@@ -36,10 +36,11 @@ from std_msgs.msg import Float64  # noqa: E402
 
 from kite_controller import make_controller  # noqa: E402
 from kite_msgs_py import conversions, diagnostics, qos, topics  # noqa: E402
-from kite_msgs_py.navigation import ImuSample, NavAdapterConfig, measurement_from_navigation  # noqa: E402
+from kite_msgs_py.navigation import (ImuSample, NavAdapterConfig, measurement_from_navigation,  # noqa: E402
+                                     navigation_from_measurement)
 from process_group import stop_group  # noqa: E402
 from scripted_kite import circle_set  # noqa: E402
-from test_navigation import _rot, assert_same_set, ins_view  # noqa: E402
+from test_navigation import _rot, assert_same_set  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
 
@@ -196,12 +197,12 @@ def test_the_controller_flies_an_ins_through_the_adapter_as_it_flies_the_contrac
         # stamped with this machine's clock, at the start of its 0.1-s interval (the INS's own
         # 40-ms-later solution then falls in the same interval)
         truth = circle_set(k, stamp=time.time_ns() // period * period)
-        odometry, imu, wind = ins_view(truth, CFG, MOUNTING, omega)
-        before = ImuSample(truth.stamp_ns - 7_000_000, omega, imu.specific_force + 0.5)
-        after = ImuSample(truth.stamp_ns + 3_000_000, imu.angular_velocity, imu.specific_force)
+        odometry, imu, wind = navigation_from_measurement(truth, CFG, MOUNTING, omega)  # frames map, ins
+        before = ImuSample(truth.stamp_ns - 7_000_000, omega, imu.specific_force + 0.5, imu.frame_id)
+        after = ImuSample(truth.stamp_ns + 3_000_000, imu.angular_velocity, imu.specific_force, imu.frame_id)
         pair.send(k, odometry, before, after, wind)
         sent.append((measurement_from_navigation(odometry, after, wind, CFG), truth))
-        late = ins_view(circle_set(k, stamp=truth.stamp_ns + 40_000_000), CFG, MOUNTING, omega)[0]
+        late = navigation_from_measurement(circle_set(k, stamp=truth.stamp_ns + 40_000_000), CFG, MOUNTING, omega)[0]
         pair.odometry.publish(_odometry_msg(late))  # decimated
         answered = pair.spin_until(lambda: truth.stamp_ns in pair.references and truth.stamp_ns in pair.tracking,
                                    3.0 if k == 0 else ANSWER_S, f"the answer to set {k}")
@@ -212,7 +213,7 @@ def test_the_controller_flies_an_ins_through_the_adapter_as_it_flies_the_contrac
             bad.header.stamp = _stamp(truth.stamp_ns + period)
             bad.pose.pose.position.x = math.nan
             pair.odometry.publish(bad)
-            pair.imu.publish(_imu_msg(ImuSample(truth.stamp_ns + period, omega, imu.specific_force)))
+            pair.imu.publish(_imu_msg(ImuSample(truth.stamp_ns + period, omega, imu.specific_force, imu.frame_id)))
             start += 0.1
         pair.spin_until(lambda: False, max(0.0, 0.1 - (time.monotonic() - start)), "")
     answered = [(m, truth) for m, truth in sent if m.stamp_ns in pair.references]

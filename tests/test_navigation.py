@@ -34,9 +34,23 @@ def _rot(axis, angle: float) -> np.ndarray:
 
 def ins_view(m: MeasurementSet, cfg: NavAdapterConfig, mounting: np.ndarray, omega=(0.0, 0.0, 0.0)):
     """What an INS (body frame = the contract's body frame turned by ``mounting``) reports for
-    the kite state ``m`` (the library's inverse; the hand-computed cases below pin the
-    conventions both directions share)."""
-    return navigation_from_measurement(m, cfg, mounting, omega, child_frame_id="")
+    the kite state ``m``: the library's inverse, checked here against one written out anew."""
+    odometry, imu, wind = navigation_from_measurement(m, cfg, mounting, omega, child_frame_id="")
+    r_ng = ground_rotation(cfg.wind_from).T
+    r_nb = r_ng @ matrix_from_quaternion(m.attitude) @ mounting  # sensor body -> ENU
+    offset, omega = np.asarray(cfg.sensor_offset), np.asarray(omega, dtype=float)
+    lever = np.cross(omega, offset)
+    np.testing.assert_allclose(odometry.position, r_ng @ m.position + np.asarray(cfg.station_position) - r_nb @ offset,
+                               atol=1e-9)
+    velocity = r_ng @ m.velocity - r_nb @ lever
+    np.testing.assert_allclose(odometry.linear_velocity, r_nb.T @ velocity if cfg.twist_frame == "body" else velocity,
+                               atol=1e-12)
+    acceleration = r_ng @ m.acceleration - r_nb @ np.cross(omega, lever)
+    np.testing.assert_allclose(imu.specific_force, r_nb.T @ (acceleration + np.array([0.0, 0.0, cfg.gravity])),
+                               atol=1e-12)
+    np.testing.assert_allclose(rotation_from_quaternion(odometry.orientation), r_nb, atol=1e-12)
+    np.testing.assert_allclose(wind, r_ng @ (m.apparent_wind + m.velocity), atol=1e-12)
+    return odometry, imu, wind
 
 
 def assert_same_set(got: MeasurementSet, want: MeasurementSet, tol: float = 1e-9) -> None:
@@ -141,6 +155,8 @@ def test_unusable_navigation_data_is_refused_with_its_reason():
     ({"wind_from": 360.0}, "adapter.wind_from = 360.0 is out of range: must be >= 0.0 and < 360.0 [deg]"),
     ({"twist_frame": "child"}, "adapter.twist_frame = 'child' is not allowed: must be one of 'body', 'world'"),
     ({"rate": -1.0}, "adapter.rate = -1.0 is out of range: must be >= 0.0 and <= 1000.0 [Hz]"),
+    ({"nav_frame": 5}, "adapter.nav_frame = 5 has the wrong type: expected a string (quote it: "
+                       "adapter.nav_frame:=\"'5'\")"),
     ({"wind_source": "parameter"}, "adapter.wind_speed = 0.0 is out of range: must be > 0 [m/s] with "
                                    "adapter.wind_source = 'parameter' (the attitude follows the airflow)"),
 ])
@@ -189,7 +205,7 @@ def test_one_set_per_tenth_of_a_second_paired_with_the_nearest_imu_sample():
                                                 np.array([6.0, 0.0, 0.0]), cfg, wind_in_ground=True)
             assert np.array_equal(other.acceleration, m.acceleration) == same
     assert adapter.counters == {"sets": 20, "odometry": 100, "imu": 203, "wind": 0, "decimated": 80,
-                                "no_imu": 0, "no_wind": 0, "invalid": 0, "out_of_order": 0, "imu_out_of_order": 0,
+                                "no_imu": 0, "no_wind": 0, "invalid": 0, "out_of_order": 0, "overflow": 0, "imu_out_of_order": 0,
                                 "wind_invalid": 0, "wind_upwind": 0, "restarts": 0}
     # an odometry message that comes before the IMU samples around it pairs the same
     early = NavigationAdapter(cfg)

@@ -35,6 +35,12 @@ def test_a_value_is_converted_to_the_declared_type_or_refused_by_name():
     assert coerce("on_stale", "neutral", T.PARAMETER_STRING) == "neutral"
     assert coerce("label", "010", T.PARAMETER_STRING) == "010"  # a string stays as typed
     assert coerce("weights", "[1, 2.5]", T.PARAMETER_DOUBLE_ARRAY) == [1.0, 2.5]
+    # YAML 1.1 (PyYAML) reads these as strings; as numbers they are what everybody means
+    assert coerce("dead_time", "1e-3", T.PARAMETER_DOUBLE) == 0.001
+    assert coerce("dead_time", "-.5", T.PARAMETER_DOUBLE) == -0.5
+    assert coerce("seed", "010", T.PARAMETER_INTEGER) == 10
+    assert coerce("seed", "0x10", T.PARAMETER_INTEGER) == 16
+    assert coerce("weights", "[1e-3, 2]", T.PARAMETER_DOUBLE_ARRAY) == [0.001, 2.0]
     for name, text, code, message in (
             ("kite_mass", "heavy", T.PARAMETER_DOUBLE, "kite_mass = heavy has the wrong type: expected a number"),
             ("kite_mass", "true", T.PARAMETER_DOUBLE, "kite_mass = true has the wrong type: expected a number"),
@@ -53,6 +59,10 @@ def test_a_value_is_converted_to_the_declared_type_or_refused_by_name():
     (["fly", "now"], "kite-operator: error: fly takes no arguments (got now)"),
     (["state", "--watch"], "kite-operator: error: --watch and --values go with status"),
     (["--timeout", "0", "state"], "kite-operator: error: --timeout 0 is out of range: must be > 0 [s]"),
+    (["--namespace", "/kite-1", "state"], "kite-operator: error: --namespace '/kite-1' is not a ROS name: namespace "
+                                          "must not contain characters other than alphanumerics, '_', or '/'"),
+    (["--node", "foo-bar", "state"], "kite-operator: error: --node 'foo-bar' is not a ROS name: node name must not "
+                                     "contain characters other than alphanumerics or '_'"),
 ])
 def test_usage_errors_are_one_line_and_exit_2_before_ros_starts(argv, message, capsys):
     assert main(argv) == 2
@@ -114,11 +124,13 @@ def test_the_operator_hands_the_kite_to_the_controller_and_takes_it_back(control
     refused = controller.operator("deactivate")  # not a transition from inactive
     assert refused.returncode == 1
     assert refused.stderr.strip().splitlines() == [
-        f"kite-operator: {controller.ns}/kite_controller refused deactivate (see its log) (it is inactive)"]
+        f"kite-operator: {controller.ns}/kite_controller refused deactivate (see its log) (it was inactive, it is "
+        "inactive; from there: activate, cleanup, shutdown)"]
     assert _ok(controller.operator("fly")) == ["active"]
     assert _ok(controller.operator("shutdown")) == ["finalized"]
     again = controller.operator("fly")
-    assert again.returncode == 1 and "is finalized: it cannot fly again without a restart" in again.stderr
+    assert again.returncode == 1 and "is finalized: fly works from unconfigured, inactive or active (a finalized " \
+                                     "node flies again only after a restart)" in again.stderr
     assert controller.proc.poll() is None
 
 
@@ -138,9 +150,10 @@ def test_the_operator_reads_and_changes_parameters_as_the_node_validates_them(co
     wrong_type = controller.operator("set", "steering_limit=wide")
     assert wrong_type.returncode == 1 and wrong_type.stderr.strip() == (
         "kite-operator: steering_limit = wide has the wrong type: expected a number")
-    unknown = controller.operator("get", "gain")
+    unknown = controller.operator("get", "steering_limit", "gain")  # the known one is still read
     assert unknown.returncode == 1 and unknown.stderr.strip() == (
         f"kite-operator: {controller.ns}/kite_controller has no parameter gain")
+    assert unknown.stdout.strip() == "steering_limit = 0.015"
     assert _ok(controller.operator("get", "steering_limit")) == ["steering_limit = 0.015"]
 
 
@@ -152,6 +165,6 @@ def test_a_controller_that_is_not_there_is_exit_3_in_one_line(controller):
                               "2", "state"], env=controller.env, capture_output=True, text=True, timeout=60)
     assert missing.returncode == 3
     assert missing.stderr.strip().splitlines() == [
-        "kite-operator: /nobody/kite_controller did not answer on ~/get_state within 2 s (not running, another "
-        "ROS_DOMAIN_ID or namespace?)"]
+        "kite-operator: /nobody/kite_controller did not answer on ~/get_state within 2 s (not running, not a "
+        "managed node, another ROS_DOMAIN_ID or namespace?)"]
     assert time.monotonic() - start < 30

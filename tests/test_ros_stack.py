@@ -203,8 +203,11 @@ def test_an_ins_through_kite_nav_adapter_flies_the_graph_as_the_contract_sets_do
     assert ros["status"] == "completed", ros.get("status_reason")
     assert ros["answer_timeouts"] == 0 and ros["measurement_source"] == "ins"
     assert ros["measurements"] == ref["measurements"] == 60
-    assert ros["nav_adapter"]["sets"] == ros["nav_adapter"]["odometry"] == 60
-    assert all(ros["nav_adapter"][k] == 0 for k in ("decimated", "no_imu", "no_wind", "invalid", "restarts"))
+    counts = ros["nav_adapter"]
+    assert counts["sets"] == counts["published"] == counts["odometry"] == 60
+    assert all(counts[k] == 0 for k in ("decimated", "no_imu", "no_wind", "invalid", "out_of_order", "overflow",
+                                        "restarts", "not_finite", "bad_messages"))
+    assert ros["diagnostics"]["kitetrack/nav_adapter"]["level"] == "OK"  # its last report, as it exited
     a, b = decoded(tmp_path / "inprocess" / "bag"), decoded(tmp_path / "ros" / "bag")
     for topic in [*topics.BAG_TOPICS, topics.SIM_TRUTH]:
         assert len(a[topic]) == len(b[topic]) > 0, topic
@@ -860,14 +863,14 @@ def test_sigkill_to_the_recorder_leaves_every_message_older_than_a_second(tmp_pa
 
 
 def test_default_placement_pins_the_serial_pairs_only_on_two_cpus(monkeypatch):
-    """Exactly two CPUs allowed: plant + sensors on the first, controller + recorder (nice −5)
+    """Exactly two CPUs allowed: plant + sensors (+ the INS adapter) on the first, controller + recorder (nice −5)
     + the view (nice +5) on the second; one or more than two: the scheduler places the nodes,
     recorder at −5, the view at +5; the environment variable overrides either."""
     from kite_sim import ros_fly
 
     monkeypatch.delenv(ros_fly.PLACEMENT_ENV, raising=False)
     monkeypatch.setattr(ros_fly.os, "sched_getaffinity", lambda pid: {3, 5})
-    assert ros_fly.placement() == {"plant": ({3}, 0), "sensors": ({3}, 0), "controller": ({5}, 0),
+    assert ros_fly.placement() == {"plant": ({3}, 0), "sensors": ({3}, 0), "adapter": ({3}, 0), "controller": ({5}, 0),
                                    "recorder": ({5}, -5), "viz": ({5}, 5)}
     for cpus in ({0}, {0, 1, 2, 3}):
         monkeypatch.setattr(ros_fly.os, "sched_getaffinity", lambda pid, c=cpus: c)

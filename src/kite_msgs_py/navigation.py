@@ -29,7 +29,8 @@ away from the control pod). :func:`measurement_from_navigation` is that map:
   (:func:`kite_msgs_py.frames.body_axes`).
 
 :class:`NavigationAdapter` pairs the odometry with the IMU sample nearest its stamp (within
-``imu_tolerance``, once the IMU stream has reached that stamp), takes the newest wind, and
+``imu_tolerance``, once the IMU stream has reached that stamp), takes the newest wind (with
+``wind_wait``, the one nearest that stamp, once the wind stream has reached it), and
 keeps about one set per 1/``rate`` (the law was tuned at 10 Hz, thesis §5.3; INS solutions
 come at 50–200 Hz).
 Every set is stamped with its odometry's stamp, so the five parts agree exactly.
@@ -57,7 +58,7 @@ __all__ = ["NavAdapterConfig", "ground_rotation", "rotation_from_quaternion", "m
 #: ``min_airspeed`` says: no set
 MIN_AIRSPEED = 1e-3
 #: what :class:`NavigationAdapter` counts when it publishes no set for an odometry message
-DROP_REASONS = ("decimated", "no_imu", "no_wind", "invalid", "out_of_order")
+DROP_REASONS = ("decimated", "no_imu", "no_wind", "invalid", "out_of_order", "overflow")
 #: a stamp this far behind its stream's newest [ns] is a restart (a clock step, a driver
 #: restarted, a bag looped, or the newest was a glitch far ahead): everything is forgotten
 RESTART_BACK_NS = 1_000_000_000
@@ -98,7 +99,8 @@ class NavAdapterConfig(Config):
     imu_tolerance: float = param(0.02, gt=0.0, le=1.0, unit="s",
                                  doc="largest stamp difference between an odometry message and its IMU sample")
     wind_source: str = param("topic", choices=("topic", "parameter"),
-                             doc="topic: the newest nav/wind message; parameter: wind_speed along the ground x")
+                             doc="topic: nav/wind (the newest message, or with wind_wait the one nearest the "
+                                 "odometry's stamp); parameter: wind_speed along the ground x")
     wind_speed: float = param(0.0, ge=0.0, le=100.0, unit="m/s", doc="the wind with wind_source = parameter")
     wind_timeout: float = param(5.0, gt=0.0, le=3600.0, unit="s",
                                 doc="a wind message further than this from the odometry's stamp is not used")
@@ -111,6 +113,9 @@ class NavAdapterConfig(Config):
                                          "(their axes must agree; false only if they do under other names)")
 
     def check(self) -> None:
+        if not isinstance(self.nav_frame, str):  # -p adapter.nav_frame:=5 is an integer parameter
+            raise ConfigError(f"adapter.nav_frame = {self.nav_frame!r} has the wrong type: expected a string "
+                              f"(quote it: adapter.nav_frame:=\"'5'\")")
         for name in ("station_position", "pod_axis", "sensor_offset"):
             object.__setattr__(self, name, _vector3(name, getattr(self, name)))
         if self.wind_source == "parameter" and not self.wind_speed > 0.0:
@@ -231,7 +236,10 @@ def navigation_from_measurement(m: MeasurementSet, config: NavAdapterConfig, mou
                                 angular_velocity=(0.0, 0.0, 0.0), frame_id: str = "map",
                                 child_frame_id: str = "ins") -> tuple[Odometry, ImuSample, np.ndarray]:
     """What an INS would report for the kite state ``m``: the inverse of
-    :func:`measurement_from_navigation` (which gives ``m`` back from these, to rounding).
+    :func:`measurement_from_navigation`, which gives ``m`` back from these to rounding if
+    ``m``'s attitude is the body frame of its own airflow (x along −apparent wind), as a
+    noise-free set's is. With attitude or apparent-wind noise it is not: the adapter builds
+    the attitude from the airflow and the pod axis, not from the sensor's orientation.
 
     The sensor's body frame is the contract's body frame turned by ``mounting`` (a rotation
     matrix, sensor body → contract body; default none), so the pod vector it sees is the
@@ -302,6 +310,11 @@ class NavigationAdapter:
         self.last_restart = ""
         self._forget()
 
+    @property
+    def pending(self) -> int:
+        """Odometry messages waiting for their IMU sample (or, with ``wind_wait``, their wind)."""
+        return len(self._pending)
+
     def _forget(self) -> None:
         self._imu: collections.deque[ImuSample] = collections.deque(maxlen=self.IMU_MAX)
         self._pending: collections.deque[Odometry] = collections.deque()
@@ -334,6 +347,8 @@ class NavigationAdapter:
             if self._winds and int(stamp_ns) < self._winds[-1][0]:
                 self._winds.clear()  # a clock step: the history was of another time
             self._winds.append((int(stamp_ns), vector, frame_id))
+            while self._winds[0][0] < int(stamp_ns) - self.config.wind_timeout * 1e9:
+                self._winds.popleft()  # too old for any odometry to come
         else:
             self.counters["wind_invalid"] += 1
             self.last_invalid = "wind is not finite"
@@ -356,9 +371,9 @@ class NavigationAdapter:
         if self._decimated(odometry.stamp_ns, newest):
             self.counters["decimated"] += 1
             return []
-        if len(self._pending) == self.PENDING_MAX:
+        if len(self._pending) == self.PENDING_MAX:  # waiting for an IMU sample or a wind that lag too far
             self._pending.popleft()
-            self.counters["no_imu"] += 1
+            self.counters["overflow"] += 1
         self._pending.append(odometry)
         return self._complete()
 

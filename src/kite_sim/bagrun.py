@@ -179,7 +179,8 @@ START_UP_STALE = frozenset(f"kitetrack/{n}" for n in ("plant", "sensors", "recor
 
 
 #: the counts of kite-nav-adapter's last status a summary reports (``nav_adapter``)
-NAV_ADAPTER_COUNTS = ("sets", "odometry", "decimated", "no_imu", "no_wind", "invalid", "out_of_order", "restarts")
+NAV_ADAPTER_COUNTS = ("sets", "published", "odometry", "decimated", "no_imu", "no_wind", "invalid", "out_of_order",
+                      "overflow", "restarts", "not_finite", "bad_messages")
 
 
 def diagnostics_from_bag(contents: BagContents) -> dict[str, dict[str, Any]]:

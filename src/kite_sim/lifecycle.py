@@ -70,7 +70,7 @@ class LifecycleClient:
                 return why
             for label in transitions:
                 if label == "shutdown":
-                    state = self.state(target, timeout_s)
+                    state = self.state(target, timeout_s, wait_for_service=True)
                     if state not in shutdown:
                         return f"{target} cannot shut down from {state or 'an unknown state'}"
                     tid = shutdown[state]

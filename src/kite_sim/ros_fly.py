@@ -74,7 +74,8 @@ WALL_CLOCK_CONTROLLER = f"{topics.HIL_NAMESPACE}/kite_controller"
 #: histories (2 of 7 runs under two busy loops). The data topics' writer history is now
 #: 1000 deep (kite_msgs_py.qos), which is the fix; the priority is a second line of defence.
 #: On a machine that gives kite-fly exactly two CPUs the default also pins the serial pair
-#: plant + sensors to one and controller + recorder to the other (:func:`default_placement`).
+#: plant + sensors (+ kite-nav-adapter with --ins) to one and controller + recorder to the other
+#: (:func:`default_placement`).
 #: wait this long after the recorder reports ready before starting the run [s of wall time]
 RECORDER_SETTLE_S = 0.5
 #: --realtime on sim time: wait at most this long after the recorder is ready for the
@@ -84,7 +85,7 @@ PLACEMENT_ENV = "KITETRACK_ROS_PLACEMENT"
 DEFAULT_PLACEMENT = "recorder=:-5,viz=:5"
 #: the two-CPU default, measured against the scheduler's placement on the 2-vCPU VM in
 #: interleaved pairs (docs/ros.md, "Performance (measured)")
-TWO_CPU_PLACEMENT = "plant={a},sensors={a},controller={b},recorder={b}:-5,viz={b}:5"
+TWO_CPU_PLACEMENT = "plant={a},sensors={a},adapter={a},controller={b},recorder={b}:-5,viz={b}:5"
 START_TIMEOUT_S = 90.0
 STALL_TIMEOUT_S = 60.0
 STOP_GRACE_S = 10.0

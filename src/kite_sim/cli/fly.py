@@ -324,6 +324,10 @@ def option_warnings(args: argparse.Namespace, cfg) -> list[str]:
         else:
             out.append("--compensate-latency: the loop has no dead time (--latency and --actuation-latency are 0), "
                        "so it changes nothing")
+    if getattr(args, "ins", False) and (cfg.sensors.noise_attitude > 0.0 or cfg.sensors.noise_apparent_wind > 0.0):
+        out.append("--ins with attitude or apparent-wind noise: kite-nav-adapter builds the attitude from the "
+                   "measured airflow and the pod axis, not from the noisy attitude, so the run is not the one "
+                   "flown on the contract's topics")
     if st.winch == "speed" and st.reel_ramp > 0.0 and st.reel_speed == 0.0:
         out.append("--reel-ramp: the reel speed is 0, so the winch stands still")
     if args.reel_start is not None and st.winch == "speed" and st.reel_speed == 0.0:

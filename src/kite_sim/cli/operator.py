@@ -18,7 +18,8 @@ itself validates it and its refusal is printed as it gives it.
 
 Exit status: 0 done; 1 the node refused (a transition, a value, an unknown parameter); 2 a
 usage error; 3 the node did not answer within ``--timeout`` (not running, another
-``ROS_DOMAIN_ID``, another namespace).
+``ROS_DOMAIN_ID``, another namespace); 130 interrupted (Ctrl-C; ``status --watch`` ends so
+with 0).
 """
 
 from __future__ import annotations
@@ -33,6 +34,12 @@ __all__ = ["main", "make_parser", "coerce"]
 EXIT_REFUSED = 1
 EXIT_USAGE = 2
 EXIT_UNREACHABLE = 3
+EXIT_INTERRUPTED = 130
+#: the transitions this tool can send from each primary state (the lifecycle design's)
+VALID_TRANSITIONS = {"unconfigured": ("configure", "shutdown"), "inactive": ("activate", "cleanup", "shutdown"),
+                     "active": ("deactivate", "shutdown"), "finalized": ()}
+#: status: how long to gather the other nodes' reports after the first one [s]
+STATUS_GATHER_S = 1.5
 _COMMANDS = ("state", "fly", "configure", "activate", "deactivate", "cleanup", "shutdown", "get", "set", "status")
 
 
@@ -63,10 +70,23 @@ def coerce(name: str, text: str, type_code: int) -> Any:
     import yaml
     from rcl_interfaces.msg import ParameterType as T
 
+    def number(v, kind):
+        """``1e-3`` and ``-.5`` are numbers (PyYAML's YAML 1.1 reads them as strings), ``010``
+        the decimal 10 (as the node's parameter files refuse it, nobody means octal 8)."""
+        if isinstance(v, str):
+            try:
+                return int(v.replace("_", ""), 10) if kind is int else float(v)
+            except ValueError:
+                return v
+        return v
+
     try:
         value = yaml.safe_load(text) if text.strip() else ""
     except yaml.YAMLError:
         value = text
+    if type_code in (T.PARAMETER_INTEGER, T.PARAMETER_DOUBLE):
+        parsed = number(text.strip(), int if type_code == T.PARAMETER_INTEGER else float)
+        value = value if isinstance(parsed, str) else parsed  # (0x10: YAML's 16)
     kinds = {T.PARAMETER_BOOL: (bool, "true or false"), T.PARAMETER_INTEGER: (int, "an integer"),
              T.PARAMETER_DOUBLE: (float, "a number"), T.PARAMETER_STRING: (str, "a string")}
     arrays = {T.PARAMETER_BOOL_ARRAY: T.PARAMETER_BOOL, T.PARAMETER_INTEGER_ARRAY: T.PARAMETER_INTEGER,
@@ -74,6 +94,8 @@ def coerce(name: str, text: str, type_code: int) -> Any:
 
     def one(v, code):
         kind, what = kinds[code]
+        if kind in (int, float):
+            v = number(v, kind)
         if kind is str:
             return v if isinstance(v, str) else text if code == type_code else str(v)
         if kind is float and isinstance(v, (int, float)) and not isinstance(v, bool):
@@ -114,9 +136,11 @@ class _Session:
     def close(self) -> None:
         import rclpy
 
-        self.node.destroy_node()
-        self.executor.shutdown(timeout_sec=1.0)
-        rclpy.try_shutdown(context=self.context)
+        try:
+            self.node.destroy_node()
+            self.executor.shutdown(timeout_sec=1.0)
+        finally:
+            rclpy.try_shutdown(context=self.context)
 
     def state(self) -> str | None:
         return self.lifecycle.state(self.target, self.timeout_s, wait_for_service=True)
@@ -129,8 +153,8 @@ class _Session:
 
 
 def _unreachable(target: str, what: str, timeout_s: float) -> int:
-    print(f"kite-operator: {target} did not answer {what} within {timeout_s:g} s (not running, another "
-          f"ROS_DOMAIN_ID or namespace?)", file=sys.stderr)
+    print(f"kite-operator: {target} did not answer {what} within {timeout_s:g} s (not running, not a managed "
+          f"node, another ROS_DOMAIN_ID or namespace?)", file=sys.stderr)
     return EXIT_UNREACHABLE
 
 
@@ -141,16 +165,43 @@ def _transition(s: _Session, command: str) -> int:
     if command == "fly":
         steps = {"unconfigured": ("configure", "activate"), "inactive": ("activate",), "active": ()}.get(state)
         if steps is None:
-            print(f"kite-operator: {s.target} is {state}: it cannot fly again without a restart", file=sys.stderr)
+            print(f"kite-operator: {s.target} is {state}: fly works from unconfigured, inactive or active"
+                  + (" (a finalized node flies again only after a restart)" if state == "finalized" else ""),
+                  file=sys.stderr)
             return EXIT_REFUSED
     else:
         steps = (command,)
     why = s.lifecycle.change_state(s.target, steps, s.timeout_s)
+    now = s.lifecycle.state(s.target, s.timeout_s)
+    if why and command == "fly" and now == "active":  # another operator's fly got there first
+        why = ""
     if why:
-        print(f"kite-operator: {why} (it is {state})", file=sys.stderr)
+        valid = VALID_TRANSITIONS.get(now or "", ())
+        print(f"kite-operator: {why} (it was {state}, it is {now or 'unknown'}; from there: "
+              f"{', '.join(valid) if valid else 'none'})", file=sys.stderr)
         return EXIT_UNREACHABLE if "not offered" in why or "no answer" in why else EXIT_REFUSED
-    print(s.lifecycle.state(s.target, s.timeout_s) or "?")
+    print(now or "?")
     return 0
+
+
+def _types(s: _Session, client, names: list[str]) -> list[int] | None:
+    """The declared type code of each name (PARAMETER_NOT_SET for a name the node has not
+    declared, also when its answer is short); None without an answer."""
+    from rcl_interfaces.msg import ParameterType
+
+    answer = s.lifecycle.answer(client.get_parameter_types(names), s.timeout_s)
+    if answer is None:
+        return None
+    if len(answer.types) == len(names):
+        return list(answer.types)
+    # rclpy answers nothing at all when one name is undeclared: ask name by name
+    codes = []
+    for name in names:
+        one = s.lifecycle.answer(client.get_parameter_types([name]), s.timeout_s)
+        if one is None:
+            return None
+        codes.append(one.types[0] if len(one.types) == 1 else ParameterType.PARAMETER_NOT_SET)
+    return codes
 
 
 def _get(s: _Session, names: list[str]) -> int:
@@ -161,12 +212,10 @@ def _get(s: _Session, names: list[str]) -> int:
     if client is None:
         return _unreachable(s.target, "on its parameter services", s.timeout_s)
     # the node answers get_parameters with nothing for a name it has not declared: ask the types first
-    types = s.lifecycle.answer(client.get_parameter_types(names), s.timeout_s)
-    if types is None:
+    codes = _types(s, client, names)
+    if codes is None:
         return _unreachable(s.target, "get_parameter_types", s.timeout_s)
-    missing = [n for n, code in zip(names, types.types) if code == ParameterType.PARAMETER_NOT_SET]
-    missing += names[len(types.types):]
-    known = [n for n in names if n not in missing]
+    known = [n for n, code in zip(names, codes) if code != ParameterType.PARAMETER_NOT_SET]
     result = s.lifecycle.answer(client.get_parameters(known), s.timeout_s) if known else None
     if known and result is None:
         return _unreachable(s.target, "get_parameters", s.timeout_s)
@@ -176,7 +225,7 @@ def _get(s: _Session, names: list[str]) -> int:
             print(f"{name} = {parameter_value_to_python(values[name])!r}")
         else:
             print(f"kite-operator: {s.target} has no parameter {name}", file=sys.stderr)
-    return EXIT_REFUSED if missing else 0
+    return 0 if len(values) == len(names) else EXIT_REFUSED
 
 
 def _set(s: _Session, assignments: list[str]) -> int:
@@ -193,17 +242,17 @@ def _set(s: _Session, assignments: list[str]) -> int:
     client = s.parameters()
     if client is None:
         return _unreachable(s.target, "on its parameter services", s.timeout_s)
-    types = s.lifecycle.answer(client.get_parameter_types([n for n, _ in pairs]), s.timeout_s)
-    if types is None:
+    codes = _types(s, client, [n for n, _ in pairs])
+    if codes is None:
         return _unreachable(s.target, "get_parameter_types", s.timeout_s)
-    codes = [*types.types, *[ParameterType.PARAMETER_NOT_SET] * (len(pairs) - len(types.types))]
     params = []
     for (name, text), code in zip(pairs, codes):
         if code == ParameterType.PARAMETER_NOT_SET:
             print(f"kite-operator: {s.target} has no parameter {name}", file=sys.stderr)
             return EXIT_REFUSED
         try:
-            params.append(Parameter(name, value=coerce(name, text, code)))
+            # typed as declared: an empty list would otherwise be taken for a byte array
+            params.append(Parameter(name, Parameter.Type(code), coerce(name, text, code)))
         except ValueError as exc:
             print(f"kite-operator: {exc}", file=sys.stderr)
             return EXIT_REFUSED
@@ -211,12 +260,15 @@ def _set(s: _Session, assignments: list[str]) -> int:
     result = s.lifecycle.answer(client.set_parameters(params), s.timeout_s)
     if result is None:
         return _unreachable(s.target, "set_parameters", s.timeout_s)
-    code = 0
-    for p, r in zip(params, result.results):
-        if r.successful:
+    results = list(result.results)
+    code = 0 if len(results) == len(params) else EXIT_REFUSED
+    for i, p in enumerate(params):
+        r = results[i] if i < len(results) else None
+        if r is not None and r.successful:
             print(f"{p.name} = {p.value!r}")
         else:
-            print(f"kite-operator: {p.name} = {p.value!r} refused: {r.reason}", file=sys.stderr)
+            why = r.reason if r is not None else "no result in the node's answer"
+            print(f"kite-operator: {p.name} = {p.value!r} refused: {why}", file=sys.stderr)
             code = EXIT_REFUSED
     return code
 
@@ -228,6 +280,7 @@ def _status(s: _Session, namespace: str, watch: bool, values: bool) -> int:
 
     prefix = "" if namespace in ("", "/") else namespace.rstrip("/") + "/"
     seen: dict[tuple[str, str], dict] = {}
+    first_seen: dict[str, float] = {}
 
     def line(d: dict) -> str:
         text = f"{d['level']:<5} {d['name']} ({d['hardware_id']}): {d['message']}"
@@ -245,15 +298,20 @@ def _status(s: _Session, namespace: str, watch: bool, values: bool) -> int:
                 print(line(d), flush=True)
 
     s.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.qos_profile(topics.DIAGNOSTICS))
-    end = time.monotonic() + (float("inf") if watch else min(s.timeout_s, 3.0))
+    # up to --timeout for discovery and a first status; then STATUS_GATHER_S for the others
+    # (every node reports at least once a second)
+    end = time.monotonic() + (float("inf") if watch else s.timeout_s)
     try:
         while time.monotonic() < end:
             s.executor.spin_once(timeout_sec=0.1)
+            if seen and not watch:
+                end = min(end, first_seen.setdefault("t", time.monotonic()) + STATUS_GATHER_S)
     except KeyboardInterrupt:
-        return 0
+        if not watch:
+            raise
+        return 0  # the way --watch ends
     if not seen:
-        print(f"kite-operator: no /diagnostics from {prefix or '/'}* within {min(s.timeout_s, 3.0):g} s",
-              file=sys.stderr)
+        print(f"kite-operator: no /diagnostics from {prefix or '/'}* within {s.timeout_s:g} s", file=sys.stderr)
         return EXIT_UNREACHABLE
     for key in sorted(seen):
         print(line(seen[key]))
@@ -277,11 +335,22 @@ def main(argv: list[str] | None = None) -> int:
     if (args.watch or args.values) and args.command != "status":
         print("kite-operator: error: --watch and --values go with status", file=sys.stderr)
         return EXIT_USAGE
+    from rclpy.validate_namespace import validate_namespace
+    from rclpy.validate_node_name import validate_node_name
+
+    for option, value, check in (("--namespace", namespace, validate_namespace), ("--node", args.node, validate_node_name)):
+        try:
+            check(value)
+        except Exception as exc:  # rclpy's InvalidNamespaceException / InvalidNodeNameException
+            why = str(exc).splitlines()[0].split(": ", 1)[-1].rstrip(":")
+            print(f"kite-operator: error: {option} {value!r} is not a ROS name: {why}", file=sys.stderr)
+            return EXIT_USAGE
     from kite_sim.nodes import use_kitetrack_profile
 
     use_kitetrack_profile()  # the stack's discovery timing, before the first participant
-    session = _Session(target, args.timeout)
+    session = None
     try:
+        session = _Session(target, args.timeout)
         if args.command == "state":
             state = session.state()
             if state is None:
@@ -296,9 +365,13 @@ def main(argv: list[str] | None = None) -> int:
             return _status(session, namespace, args.watch, args.values)
         return _transition(session, args.command)
     except KeyboardInterrupt:
-        return 130
+        print("kite-operator: interrupted" + (" (a transition may have been sent: see `state`)"
+                                              if args.command not in ("state", "get", "status") else ""),
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
     finally:
-        session.close()
+        if session is not None:
+            session.close()
 
 
 if __name__ == "__main__":

@@ -17,15 +17,18 @@ odometry's. The map (ground frame downwind from ``adapter.wind_from``, lever arm
 force → kinematic acceleration, attitude of the thesis' body frame from the airflow and the
 pod axis) is :mod:`kite_msgs_py.navigation`'s, tested without ROS; this node is glue.
 
-The inputs are read best effort (a reliable driver matches too). A message it cannot use is
-counted and dropped, never fatal; nothing non-finite is published. Its status goes to
-``/diagnostics`` as ``kitetrack/nav_adapter`` once a second: sets published, odometry
+The inputs are read best effort (a reliable driver matches too; ``ros.reliable_inputs`` reads
+them reliable, as kite-fly's lockstep graph does), from when every output has
+``ros.min_subscribers`` readers (default 0: at once). A message it cannot use is counted and
+dropped, never fatal; nothing non-finite is published. Its status goes to ``/diagnostics``
+as ``kitetrack/nav_adapter`` once a second of wall time and of the node's clock, and as it
+exits (the whole run's counts, for the bag): sets published, odometry
 dropped by reason (decimated, no_imu, no_wind, invalid with the last reason, out_of_order),
 restarts after a clock step, winds that blew against ground x, the age of the last set's
 stamp on this node's clock; ERROR when no set came for a second (two sets' intervals at a
 low rate). docs/controller_node.md, "Flying on an INS".
-Parameters: ``adapter.<field>`` of :class:`~kite_msgs_py.navigation.NavAdapterConfig`,
-read at start-up (a bad value ends the node with one line, exit status 2).
+Parameters: ``adapter.<field>`` of :class:`~kite_msgs_py.navigation.NavAdapterConfig` and
+``ros.<field>`` of :class:`NavAdapterNodeConfig`, read at start-up (a bad value ends the node with one line, exit status 2).
 """
 
 from __future__ import annotations
@@ -58,7 +61,9 @@ class NavAdapterNodeConfig(Config):
     reliable_inputs: bool = param(False, doc="read the inputs reliable (a lockstep sim's sensors) instead of best "
                                              "effort (a driver's SensorDataQoS)")
 
-REPORT_PERIOD_NS = 1_000_000_000  #: /diagnostics once per second of wall time
+REPORT_PERIOD_NS = 1_000_000_000  #: /diagnostics once per second of wall time and of the node's clock
+#: a set stamped further than this from the node's clock is worth a WARN (the INS on another clock)
+STAMP_OFFSET_WARN_NS = 1_000_000_000
 
 
 class NavAdapterNode:
@@ -160,23 +165,42 @@ class NavAdapterNode:
         self._last_report_ns, self._last_report_clock_ns = wall, now
         counters = self.adapter.counters
         since = {r: counters[r] - self._reported[r] for r in (*DROP_REASONS, "wind_upwind", "restarts")}
-        drops = ", ".join(f"{r} {k}" for r, k in since.items() if k and r not in ("decimated", "wind_upwind"))
+        drops = ", ".join(f"{r} {since[r]}" for r in DROP_REASONS if since[r] and r != "decimated")
+        if drops and self.adapter.last_invalid and (since["invalid"] or since["no_wind"]):
+            drops += f"; last: {self.adapter.last_invalid}"
+        notes = []
+        if since["restarts"]:
+            notes.append(f"{since['restarts']} restart(s): {self.adapter.last_restart}")
+        if since["wind_upwind"]:
+            notes.append("the measured wind blows against ground x: is adapter.wind_from where it comes from?")
+        lag_ns = None if self._last_set_stamp_ns is None else now - self._last_set_stamp_ns
+        if lag_ns is not None and abs(lag_ns) > STAMP_OFFSET_WARN_NS and not final:
+            notes.append(f"the last set's stamp is {lag_ns * 1e-9:+.3g} s from this node's clock (the controller's "
+                         f"stamp_check drops parts older than its measurement_timeout: is the INS on this clock?)")
+        waiting = self.adapter.pending
+        if waiting:
+            notes.append(f"{waiting} odometry message(s) waiting for their IMU sample or wind")
         # silence is an error only after two sets' worth of it (at a low rate, a second is not)
         quiet_ns = max(REPORT_PERIOD_NS, 2 * self.config.period_ns)
-        if counters["odometry"] == 0:
+        silent_ns = None if self._last_set_wall_ns is None else wall - self._last_set_wall_ns
+        if final:  # the run's (or the driver's) end is no silence to report
+            level = dg.WARN if drops else dg.OK
+            message = f"stopped after {counters['sets']} sets" + (f" ({drops} in the last period)" if drops else "")
+        elif counters["odometry"] == 0:
             level, message = dg.STALE, "no odometry received yet"
-        elif self._last_set_wall_ns is None or wall - self._last_set_wall_ns > quiet_ns:
-            level, message = dg.ERROR, f"no measurement set for {quiet_ns * 1e-9:g} s" + (f" ({drops})" if drops else "")
-        elif drops or since["wind_upwind"]:
-            level, message = dg.WARN, "dropped odometry: " + drops if drops else ""
-            if since["wind_upwind"]:
-                message += ("; " if drops else "") + ("the measured wind blows against ground x: is adapter.wind_from "
-                                                      "where it comes from?")
+        elif silent_ns is None or silent_ns > quiet_ns:
+            level = dg.ERROR
+            message = ("no measurement set yet" if silent_ns is None else
+                       f"no measurement set for {silent_ns * 1e-9:.1f} s") + (f" (dropped: {drops})" if drops else "")
+        elif drops or notes:
+            level, message = dg.WARN, f"dropped odometry: {drops}" if drops else ""
         else:
             level, message = dg.OK, "publishing"
-        lag = "" if self._last_set_stamp_ns is None else round((now - self._last_set_stamp_ns) * 1e-6, 1)
+        if notes and not final:
+            message = "; ".join([message, *notes]) if message else "; ".join(notes)
+        lag = "" if lag_ns is None else round(lag_ns * 1e-6, 1)
         self.diag.publish(now, level, message, {
-            **counters, "published": self.published, "last_invalid": self.adapter.last_invalid,
+            **counters, "pending": self.adapter.pending, "published": self.published, "last_invalid": self.adapter.last_invalid,
             "last_restart": self.adapter.last_restart, "bad_messages": self.bad_messages,
             "not_finite": self.not_finite, "last_set_age_ms": lag,
             "ground_x_heading_deg": (self.config.wind_from + 180.0) % 360.0})

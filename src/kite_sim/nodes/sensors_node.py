@@ -41,6 +41,7 @@ from kite_sim.wind import WindConfig
 from . import (
     NODE_OPTIONS,
     Diagnostics,
+    _import_type,
     cdr_joint_state,
     declare_config,
     monotonic_ns,
@@ -104,12 +105,8 @@ class SensorsNode:
         if self.ins is None:
             self._pubs = {t: n.create_publisher(types[t], t, qos.qos_profile(t)) for t in topics.MEASUREMENT_TOPICS}
         else:  # reliable, as the lockstep needs (kite-nav-adapter reads them reliable in kite-fly's graph)
-            from geometry_msgs.msg import Vector3Stamped as Wind
-            from nav_msgs.msg import Odometry
-            from sensor_msgs.msg import Imu
-
-            self._pubs = {t: n.create_publisher(cls, t, qos.qos_profile(topics.POSITION))
-                          for t, cls in ((topics.NAV_WIND, Wind), (topics.NAV_IMU, Imu), (topics.NAV_ODOMETRY, Odometry))}
+            self._pubs = {t: n.create_publisher(_import_type(topics.message_type(t)), t, qos.qos_profile(topics.POSITION))
+                          for t in (topics.NAV_WIND, topics.NAV_IMU, topics.NAV_ODOMETRY)}
         self._pub_wind = n.create_publisher(Vector3Stamped, topics.WIND, qos.qos_profile(topics.WIND))
         self._pub_ack = n.create_publisher(JointState, topics.SIM_ACK, qos.qos_profile(topics.SIM_ACK))
         self._sub_state = n.create_subscription(JointState, topics.SIM_STATE, self._on_state,
