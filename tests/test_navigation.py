@@ -155,8 +155,7 @@ def test_unusable_navigation_data_is_refused_with_its_reason():
     ({"wind_from": 360.0}, "adapter.wind_from = 360.0 is out of range: must be >= 0.0 and < 360.0 [deg]"),
     ({"twist_frame": "child"}, "adapter.twist_frame = 'child' is not allowed: must be one of 'body', 'world'"),
     ({"rate": -1.0}, "adapter.rate = -1.0 is out of range: must be >= 0.0 and <= 1000.0 [Hz]"),
-    ({"nav_frame": 5}, "adapter.nav_frame = 5 has the wrong type: expected a string (quote it: "
-                       "adapter.nav_frame:=\"'5'\")"),
+    ({"nav_frame": 5}, "adapter.nav_frame = 5 has the wrong type: expected a string"),
     ({"wind_source": "parameter"}, "adapter.wind_speed = 0.0 is out of range: must be > 0 [m/s] with "
                                    "adapter.wind_source = 'parameter' (the attitude follows the airflow)"),
 ])

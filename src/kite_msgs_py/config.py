@@ -122,6 +122,9 @@ class Config:
             if hint is bool:  # before the numbers: 0.5 or 2 is not a switch (nor is 1: say true)
                 if not isinstance(value, bool):
                     raise ConfigError(f"{name} = {value!r} has the wrong type: expected true or false")
+            elif hint is str:  # a frame id or a path given as -p x:=5 arrives as an integer
+                if not isinstance(value, str):
+                    raise ConfigError(f"{name} = {value!r} has the wrong type: expected a string")
             elif hint in (float, int) or (isinstance(value, (int, float)) and not isinstance(value, bool)):
                 if isinstance(value, bool) or not isinstance(value, (int, float)):
                     raise ConfigError(f"{name} = {value!r} has the wrong type: expected a number")

@@ -113,9 +113,6 @@ class NavAdapterConfig(Config):
                                          "(their axes must agree; false only if they do under other names)")
 
     def check(self) -> None:
-        if not isinstance(self.nav_frame, str):  # -p adapter.nav_frame:=5 is an integer parameter
-            raise ConfigError(f"adapter.nav_frame = {self.nav_frame!r} has the wrong type: expected a string "
-                              f"(quote it: adapter.nav_frame:=\"'5'\")")
         for name in ("station_position", "pod_axis", "sensor_offset"):
             object.__setattr__(self, name, _vector3(name, getattr(self, name)))
         if self.wind_source == "parameter" and not self.wind_speed > 0.0:

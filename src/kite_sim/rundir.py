@@ -53,6 +53,7 @@ def run_to_directory(
         result = loop.summary()
         result["wall_s"] = wall
         result["realtime_factor"] = result["duration_s"] / wall if wall > 0 else None
+        result["measurement_source"] = "sensors"  # (kite-fly --ins, ROS only: "ins")
         if out is not None:
             result["bag"] = "bag"
         return result

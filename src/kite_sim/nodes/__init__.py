@@ -274,7 +274,12 @@ def node_main(prog: str, doc: str, argv: list[str] | None, build: Callable[[Shut
     """``main`` of a node whose only own option is ``--help`` (prints ``doc``)."""
     own, _ = node_args(argv)
     if own and own[0] in ("-h", "--help"):
-        print(doc)
+        try:
+            print(doc, flush=True)
+        except BrokenPipeError:  # `kite-plant --help | head`: the reader has what it wanted
+            import os
+
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
         return 0
     return run_node(prog, sys.argv if argv is None else [prog, *argv], build)
 
