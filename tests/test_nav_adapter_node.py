@@ -64,18 +64,6 @@ def _params(cfg: NavAdapterConfig) -> list[str]:
     return out
 
 
-def _stamp(ns: int):
-    return conversions.time_from_ns(ns)
-
-
-def _odometry_msg(o) -> OdometryMsg:
-    return conversions.odometry_to_msg(o)
-
-
-def _imu_msg(sample: ImuSample) -> Imu:
-    return conversions.imu_to_msg(sample)
-
-
 class Pair:
     """kite-nav-adapter and kite-controller, and the test's INS / recorder node."""
 
@@ -152,14 +140,10 @@ class Pair:
         assert ready, "the adapter and the controller did not come up"
 
     def send(self, k: int, odometry, imu_before: ImuSample, imu_after: ImuSample, wind_enu) -> None:
-        wind = Vector3Stamped()
-        wind.header.stamp = _stamp(odometry.stamp_ns)
-        wind.header.frame_id = "map"
-        wind.vector.x, wind.vector.y, wind.vector.z = (float(x) for x in wind_enu)
-        self.wind.publish(wind)
-        self.imu.publish(_imu_msg(imu_before))
-        self.odometry.publish(_odometry_msg(odometry))
-        self.imu.publish(_imu_msg(imu_after))
+        self.wind.publish(conversions.vector3_stamped(odometry.stamp_ns, wind_enu, odometry.frame_id))
+        self.imu.publish(conversions.imu_to_msg(imu_before))
+        self.odometry.publish(conversions.odometry_to_msg(odometry))
+        self.imu.publish(conversions.imu_to_msg(imu_after))
 
     def close(self) -> None:
         self.node.destroy_node()
@@ -203,17 +187,17 @@ def test_the_controller_flies_an_ins_through_the_adapter_as_it_flies_the_contrac
         pair.send(k, odometry, before, after, wind)
         sent.append((measurement_from_navigation(odometry, after, wind, CFG), truth))
         late = navigation_from_measurement(circle_set(k, stamp=truth.stamp_ns + 40_000_000), CFG, MOUNTING, omega)[0]
-        pair.odometry.publish(_odometry_msg(late))  # decimated
+        pair.odometry.publish(conversions.odometry_to_msg(late))  # decimated
         answered = pair.spin_until(lambda: truth.stamp_ns in pair.references and truth.stamp_ns in pair.tracking,
                                    3.0 if k == 0 else ANSWER_S, f"the answer to set {k}")
         # the first set may meet a graph still matching: it must be the only one unanswered
         assert answered or k == 0, f"set {k} was not answered"
         if k == 9:  # a broken INS solution in the next interval, with its IMU sample; no set in it
-            bad = _odometry_msg(late)
-            bad.header.stamp = _stamp(truth.stamp_ns + period)
+            bad = conversions.odometry_to_msg(late)
+            bad.header.stamp = conversions.time_from_ns(truth.stamp_ns + period)
             bad.pose.pose.position.x = math.nan
             pair.odometry.publish(bad)
-            pair.imu.publish(_imu_msg(ImuSample(truth.stamp_ns + period, omega, imu.specific_force, imu.frame_id)))
+            pair.imu.publish(conversions.imu_to_msg(ImuSample(truth.stamp_ns + period, omega, imu.specific_force, imu.frame_id)))
             start += 0.1
         pair.spin_until(lambda: False, max(0.0, 0.1 - (time.monotonic() - start)), "")
     answered = [(m, truth) for m, truth in sent if m.stamp_ns in pair.references]

@@ -218,10 +218,9 @@ def measurement_from_navigation(odometry: Odometry, imu: ImuSample, wind, config
     w = wind if wind_in_ground else r_gn @ wind
     apparent = w - v
     pod = r_gn @ (r_nb @ np.asarray(config.pod_axis))
-    airspeed = float(np.linalg.norm(apparent))
-    if not airspeed >= max(config.min_airspeed, MIN_AIRSPEED):
-        raise ValueError(f"attitude undefined: airspeed {airspeed:.3g} m/s is below "
-                         f"{max(config.min_airspeed, MIN_AIRSPEED):g} m/s")
+    airspeed, floor = float(np.linalg.norm(apparent)), max(config.min_airspeed, MIN_AIRSPEED)
+    if not airspeed >= floor:
+        raise ValueError(f"attitude undefined: airspeed {airspeed:.3g} m/s is below {floor:g} m/s")
     try:
         axes = body_axes(-apparent, pod)
     except ValueError as exc:

@@ -99,12 +99,18 @@ def qos_spec(topic: str) -> QosSpec:
         raise KeyError(f"{topic!r} is not a contract topic") from None
 
 
-def qos_profile(topic: str):
+def qos_profile(topic: str, reliability: str | None = None):
     """``rclpy.qos.QoSProfile`` for a contract topic; pass it to create_publisher /
-    create_subscription so both ends agree."""
+    create_subscription so both ends agree. ``reliability`` ("reliable" / "best_effort")
+    overrides the table's (kite-fly's lockstep graph reads kite-nav-adapter's best-effort
+    inputs reliable)."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     spec = qos_spec(topic)
+    if reliability is not None:
+        if reliability not in ("reliable", "best_effort"):
+            raise ValueError(f"reliability {reliability!r} is not 'reliable' or 'best_effort'")
+        spec = dataclasses.replace(spec, reliability=reliability)
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
         depth=spec.depth,

@@ -505,17 +505,7 @@ class _Operator:
     def activate(self, node: str, timeout_s: float = 5.0) -> str:
         """Configure and activate the managed node ``node`` (fully qualified) through its
         ``~/change_state``, as an operator does before a flight; "" when done, else why not."""
-        return self.change_state(node, ("configure", "activate"), timeout_s)
-
-    def change_state(self, node: str, transitions: tuple[str, ...], timeout_s: float = 5.0) -> str:
-        """The lifecycle ``transitions`` ("configure", "activate", "deactivate") of the managed
-        node ``node``, one after the other; "" when done (or stopped: see ``stopping``), else why not."""
-        return self.lifecycle.change_state(node, transitions, timeout_s)
-
-    def lifecycle_state(self, node: str, timeout_s: float = 0.5) -> str | None:
-        """The lifecycle state ("active", "inactive", ...) the managed node ``node`` reports on
-        its ``~/get_state`` (a request, so no report can be missed); None without an answer."""
-        return self.lifecycle.state(node, timeout_s)
+        return self.lifecycle.change_state(node, ("configure", "activate"), timeout_s)
 
     def status_values(self, name: str) -> dict[str, str]:
         """The values of the last /diagnostics status ``name`` seen ({} before any)."""
@@ -548,7 +538,8 @@ class _Operator:
         if self.await_controller is not None:
             # the plant paced to the wall clock waits half a sample for an answer: a start before
             # the controller is active leaves the first sets unanswered (a QA pass, with --viz)
-            if self.lifecycle_state(self.await_controller) != "active":
+            # (~/get_state: a request, so no report can be missed)
+            if self.lifecycle.state(self.await_controller) != "active":
                 if time.monotonic() - self.recorder_ready_since < ACTIVE_WAIT_S:
                     return
                 print(f"kite-fly: warning: {self.await_controller} is not active {ACTIVE_WAIT_S:g} s after the "
@@ -733,7 +724,7 @@ def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, st
                 # says the run is over (an inactive controller commands nothing; what it sent
                 # before still passes the bridge, stopped with the others). Stopped if it will not.
                 deactivated = True
-                if operator.change_state(WALL_CLOCK_CONTROLLER, ("deactivate",)):
+                if operator.lifecycle.change_state(WALL_CLOCK_CONTROLLER, ("deactivate",)):
                     ended = {"controller"}
                     graph.stop(sorted(ended))
                 continue

@@ -336,7 +336,6 @@ class Diagnostics:
             return
         self._level, self._message, self._last_ns = level, message, now_ns
 
-
     def flush(self, timeout_s: float) -> bool:
         """Wait up to ``timeout_s`` until every reader has acknowledged what was published (a
         node's last report before it exits); whether they did."""

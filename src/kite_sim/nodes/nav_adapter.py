@@ -85,9 +85,12 @@ class NavAdapterNode:
         self._last_set_stamp_ns: int | None = None
         self._pubs = {t: n.create_publisher(_import_type(topics.message_type(t)), t, qos.qos_profile(t))
                       for t in topics.MEASUREMENT_TOPICS}
-        self._inputs = {topics.NAV_ODOMETRY: self._on_odometry, topics.NAV_IMU: self._on_imu}
+        a = self.adapter
+        self._inputs = {topics.NAV_ODOMETRY: self._reader(lambda msg: a.add_odometry(cv.odometry_from_msg(msg))),
+                        topics.NAV_IMU: self._reader(lambda msg: a.add_imu(cv.imu_from_msg(msg)))}
         if self.config.wind_source == "topic":
-            self._inputs[topics.NAV_WIND] = self._on_wind
+            self._inputs[topics.NAV_WIND] = self._reader(
+                lambda msg: a.add_wind(cv.stamp_ns(msg), cv.vector_from_msg(msg), msg.header.frame_id))
         self._subs: list = []
         self._subscribe_when_matched()
         self.diag = Diagnostics(n, "nav_adapter")
@@ -107,12 +110,8 @@ class NavAdapterNode:
         """The inputs' subscriptions, once every output has ``ros.min_subscribers`` readers."""
         if self._subs or any(p.get_subscription_count() < self.ros.min_subscribers for p in self._pubs.values()):
             return
-        from rclpy.qos import ReliabilityPolicy
-
         for t, cb in self._inputs.items():
-            profile = qos.qos_profile(t)
-            if self.ros.reliable_inputs:
-                profile.reliability = ReliabilityPolicy.RELIABLE
+            profile = qos.qos_profile(t, reliability="reliable" if self.ros.reliable_inputs else None)
             self._subs.append(self.node.create_subscription(_import_type(topics.message_type(t)), t, cb, profile))
 
     # ------------------------------------------------------------------ callbacks
@@ -128,29 +127,18 @@ class NavAdapterNode:
             self._last_set_wall_ns = monotonic_ns()
             self._last_set_stamp_ns = m.stamp_ns
 
-    def _on_odometry(self, msg) -> None:
-        try:
-            sets = self.adapter.add_odometry(cv.odometry_from_msg(msg))
-        except Exception:  # noqa: BLE001 - never die on a bad message
-            self.bad_messages += 1
-            return
-        self._publish(sets)
+    def _reader(self, add):
+        """A subscription callback: ``add(msg)`` feeds the adapter; its sets are published. A
+        message that raises is counted, never fatal."""
+        def read(msg) -> None:
+            try:
+                sets = add(msg)
+            except Exception:  # noqa: BLE001 - never die on a bad message
+                self.bad_messages += 1
+                return
+            self._publish(sets)
 
-    def _on_imu(self, msg) -> None:
-        try:
-            sets = self.adapter.add_imu(cv.imu_from_msg(msg))
-        except Exception:  # noqa: BLE001
-            self.bad_messages += 1
-            return
-        self._publish(sets)
-
-    def _on_wind(self, msg) -> None:
-        try:
-            sets = self.adapter.add_wind(cv.stamp_ns(msg), cv.vector_from_msg(msg), msg.header.frame_id)
-        except Exception:  # noqa: BLE001
-            self.bad_messages += 1
-            return
-        self._publish(sets)
+        return read
 
     # ------------------------------------------------------------------ status
     def _publish_diagnostics(self, final: bool = False) -> None:

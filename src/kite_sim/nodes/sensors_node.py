@@ -105,7 +105,8 @@ class SensorsNode:
         if self.ins is None:
             self._pubs = {t: n.create_publisher(types[t], t, qos.qos_profile(t)) for t in topics.MEASUREMENT_TOPICS}
         else:  # reliable, as the lockstep needs (kite-nav-adapter reads them reliable in kite-fly's graph)
-            self._pubs = {t: n.create_publisher(_import_type(topics.message_type(t)), t, qos.qos_profile(topics.POSITION))
+            self._pubs = {t: n.create_publisher(_import_type(topics.message_type(t)), t,
+                                                qos.qos_profile(t, reliability="reliable"))
                           for t in (topics.NAV_WIND, topics.NAV_IMU, topics.NAV_ODOMETRY)}
         self._pub_wind = n.create_publisher(Vector3Stamped, topics.WIND, qos.qos_profile(topics.WIND))
         self._pub_ack = n.create_publisher(JointState, topics.SIM_ACK, qos.qos_profile(topics.SIM_ACK))
