@@ -53,6 +53,9 @@ _COUNTER = itertools.count()
 CFG = NavAdapterConfig(wind_from=225.0, station_position=(10.0, -5.0, 2.0), sensor_offset=(0.0, 0.0, 3.0),
                        pod_axis=(0.0, 0.0, -1.0))
 MOUNTING = _rot((0.0, 0.0, 1.0), math.radians(30.0))
+#: the controller's parameters in the test (its model here gets the same: with the default
+#: 0.5 s, a first set answered late made the model, not the node, take the gap for stale)
+CONTROLLER_PARAMS = {"measurement_timeout": 2.0}
 
 
 def _params(cfg: NavAdapterConfig) -> list[str]:
@@ -77,7 +80,8 @@ class Pair:
         self.procs = []
         for exe, extra in ((shutil.which("kite-nav-adapter", path=str(BIN)), _params(CFG)),
                            # the wall clock, stamp check on: as on hardware; no watchdog command meanwhile
-                           (shutil.which("kite-controller", path=str(BIN)), ["-p", "measurement_timeout:=2.0"])):
+                           (shutil.which("kite-controller", path=str(BIN)),
+                            ["-p", f"measurement_timeout:={CONTROLLER_PARAMS['measurement_timeout']}"])):
             err = open(tmp_path / f"{Path(exe).name}{n}.err", "w+")
             self.logs.append(err)
             self.procs.append(subprocess.Popen([exe, *common, *extra], env=env, stdout=subprocess.DEVNULL,
@@ -188,9 +192,12 @@ def test_the_controller_flies_an_ins_through_the_adapter_as_it_flies_the_contrac
         sent.append((measurement_from_navigation(odometry, after, wind, CFG), truth))
         late = navigation_from_measurement(circle_set(k, stamp=truth.stamp_ns + 40_000_000), CFG, MOUNTING, omega)[0]
         pair.odometry.publish(conversions.odometry_to_msg(late))  # decimated
+        # the first set may meet a graph still matching: it must be the only one unanswered. Its
+        # wait stays under the controller's measurement_timeout (2 s): a first set flown whose
+        # answer this reader missed must not be followed by a stale gap (the controller would
+        # re-acquire the reference, and the model below, fed the sets without one, would differ)
         answered = pair.spin_until(lambda: truth.stamp_ns in pair.references and truth.stamp_ns in pair.tracking,
-                                   3.0 if k == 0 else ANSWER_S, f"the answer to set {k}")
-        # the first set may meet a graph still matching: it must be the only one unanswered
+                                   1.0 if k == 0 else ANSWER_S, f"the answer to set {k}")
         assert answered or k == 0, f"set {k} was not answered"
         if k == 9:  # a broken INS solution in the next interval, with its IMU sample; no set in it
             bad = conversions.odometry_to_msg(late)
@@ -214,7 +221,7 @@ def test_the_controller_flies_an_ins_through_the_adapter_as_it_flies_the_contrac
     used = int(pair.controller_status[-1]["values"]["sets_used"])
     flown = answered if used == len(answered) else [sent[0], *answered]
     assert used == len(flown)
-    model = make_controller("adaptive", {})
+    model = make_controller("adaptive", CONTROLLER_PARAMS)  # as the node is configured
     for m, _ in flown[:len(flown) - len(answered)]:
         model.update(m)
     expected = []
@@ -224,7 +231,9 @@ def test_the_controller_flies_an_ins_through_the_adapter_as_it_flies_the_contrac
         expected.append(out.steering)
         got = pair.tracking[m.stamp_ns]
         for name in ("steering_unlimited", "tracking_error", "corrected_path_length"):
-            assert np.array_equal(got[name], getattr(out, name), equal_nan=True), name
+            assert np.array_equal(got[name], getattr(out, name), equal_nan=True), (
+                f"{name} at set {sent.index((m, truth))}: the controller used {used} sets, "
+                f"this reader saw {len(answered)} answers, from set {sent.index(answered[0])}")
     # (the steering of a first set flown unseen may have reached this reader all the same)
     assert pair.steering[-len(expected):] == expected and len(pair.steering) - len(expected) in (0, used - len(answered))
     assert pair.spin_until(lambda: any(s["values"].get("last_invalid") == "position is not finite"
