@@ -570,6 +570,46 @@ def test_sim_time_driven_by_the_data(harness):
     assert h.last_diag_values()["stamp_check"] == "false" and h.last_diag_values()["parts_rejected_stamp"] == "0"
 
 
+def test_with_clock_wait_a_set_ahead_of_its_clock_is_answered_at_its_release_instant(harness):
+    """clock_wait (kite-plant's lockstep, kite-fly sets it): a set whose parts were published
+    after the node's last answer, while no /clock has come since, is answered at the /clock
+    that follows it, as if that had come first. DDS delivers a /clock and the parts of
+    another writer in either order, and under load it did deliver them the wrong way round
+    (the plant's stale_clock_answers, docs/ros.md). Set 1's /clock comes 0.15 s of wall time
+    after its parts: its age is the release instant's (+30 ms), not the previous /clock's
+    (-70 ms). Set 2's never comes: after clock_wait (0.5 s) it is answered on the clock the
+    node has, and the timeout is counted."""
+    params = {"measurement_timeout": 2.0}
+    h = harness({"use_sim_time": "true", "clock_wait": "0.5", **params}, with_clock=True)
+    sets = [circle_set(k) for k in range(3)]
+    _take_clock(h, T0_NS - 500_000_000)
+    release = [m.stamp_ns + 30_000_000 for m in sets]
+    h.clock_pub.publish(conversions.clock_msg(release[0]))
+    h.send_and_answer(sets[0])
+    n = len(h.references)
+    h.publish(sets[1])
+    end = time.monotonic() + 0.15
+    while time.monotonic() < end:
+        h.executor.spin_once(timeout_sec=0.005)
+    assert len(h.references) == n, "set 1 was answered before its release instant's /clock"
+    h.clock_pub.publish(conversions.clock_msg(release[1]))
+    h.spin_until(lambda: len(h.references) > n and len(h.tracking) > n, ANSWER_S, "the answer to set 1")
+    sent = time.monotonic()
+    h.publish(sets[2])
+    h.spin_until(lambda: len(h.references) > n + 1 and len(h.tracking) > n + 1, ANSWER_S, "the answer to set 2")
+    waited = time.monotonic() - sent
+    ages = {stamp: v["set_age"] for stamp, v in h.tracking}
+    assert ages[sets[0].stamp_ns] == pytest.approx(0.03, abs=1e-12)
+    assert ages[sets[1].stamp_ns] == pytest.approx(0.03, abs=1e-12)  # without clock_wait: -0.07
+    assert ages[sets[2].stamp_ns] == pytest.approx(-0.07, abs=1e-12)  # the clock it had: release[1]
+    assert waited >= 0.45, waited
+    h.clock_pub.publish(conversions.clock_msg(release[2] + 1_000_000_000))  # a report (periodic in sim time)
+    _, _, d = h.wait_diag(lambda s: s["values"]["clock_wait_timeouts"] == "1", 5.0, "the timeout on /diagnostics",
+                          start=0)
+    assert d["values"]["clock_waits"] == "2"  # sets 1 and 2 (before the first answer nothing waits)
+    assert "no /clock within clock_wait = 0.5 s" in h.stderr()
+
+
 def _take_clock(h, clock_ns: int) -> None:
     """Publish /clock until the node runs on it: its diagnostics carry the stamp. The node
     reports at once only on its first /clock, a jump back or a period later, and that first
@@ -1459,8 +1499,9 @@ def test_a_supervisor_model_set_ahead_is_read_beside_the_loop_and_switching_on_r
 def test_an_answer_whose_controller_raised_is_held_and_its_telemetry_says_so(monkeypatch, node_context):
     """In-process: controller.update raises on the third set. The node still answers it, with
     the last command (no NaN out), counts it held and a callback error, and publishes its
-    telemetry with command_held = 1 and every other value undefined, so a bag counts it as the
-    node does (and a --cycles plant waiting for the telemetry goes on)."""
+    telemetry with command_held = 1 and every other value undefined but set_age (the node's
+    clock minus the stamp, known whatever the law did), so a bag counts it as the node does
+    (and a --cycles plant waiting for the telemetry goes on)."""
     from rclpy.serialization import deserialize_message
 
     from kite_controller.node import ControllerNode
@@ -1486,6 +1527,8 @@ def test_an_answer_whose_controller_raised_is_held_and_its_telemetry_says_so(mon
     assert all(math.isfinite(x) for x in u) and u[2] == u[1]  # held, finite
     values = [conversions.scalars_from_msg(deserialize_message(d, JointState))[1] for d in tracking]
     assert [v["command_held"] for v in values] == [0.0, 0.0, 1.0, 0.0]
-    assert all(math.isnan(v) for k, v in values[2].items() if k != "command_held")
+    assert all(math.isnan(v) for k, v in values[2].items() if k not in ("command_held", "set_age"))
+    ages = [v["set_age"] for v in values]  # the wall clock (no sim time) minus stamps from 1000 s on
+    assert all(math.isfinite(a) and a > 0 for a in ages) and ages == sorted(ages, key=lambda a: -a)
     assert node.counters["sets_held"] == 1 and node.counters["callback_errors"] == 1
     node.destroy_node()

@@ -103,3 +103,35 @@ def test_a_realtime_instant_behind_the_wall_clock_is_counted_and_said():
     assert p.stats["realtime_late_instants"] == 1 and p.stats["realtime_lag_ms_max"] == 1420.0
     assert p.node.get_logger().warnings == ["--realtime: t = 6.500 s began 1.420 s behind the wall clock (the sim "
                                             "could not keep up; it catches up at once)"]
+
+
+def _tracking_cdr(stamp_ns: int, set_age: float) -> bytes:
+    from kite_msgs_py import conversions, topics
+
+    return conversions.cdr_tracking(stamp_ns, {n: 0.0 for n in topics.TRACKING_NAMES} | {"set_age": set_age})
+
+
+@pytest.mark.parametrize("realtime", [False, True])
+def test_an_answer_on_an_older_clock_than_its_release_is_counted(realtime):
+    """Sim-time lockstep: the telemetry's set_age must be the release instant minus the stamp
+    (the controller takes each instant's /clock before the sets released at it). An age 10 ms
+    short (an answer on the instant before's clock), and a NaN (no clock at all), count as
+    stale-clock answers, with the larger lag kept and one warning; the exact age, and a set
+    this node did not release, do not. With ros.realtime the controller may be on the wall
+    clock (its ages are its own): nothing is checked."""
+    p = bare_plant(2_135, [], watchdog_slot=False, fifo=[])
+    p.ros.realtime = realtime
+    p.stats = collections.defaultdict(float)
+    p.stats["stale_clock_answers"] = 0
+    p._release_ns = {2_000 * MS: 2_134_539_259, 2_100 * MS: 2_235_000_000, 2_200 * MS: 2_330_000_000}
+    p._on_tracking(_tracking_cdr(2_000 * MS, 0.134539259))  # exact (float64 seconds of the ns)
+    p._on_tracking(_tracking_cdr(2_100 * MS, 0.125))  # 10 ms short
+    p._on_tracking(_tracking_cdr(2_200 * MS, float("nan")))
+    p._on_tracking(_tracking_cdr(2_300 * MS, 0.5))  # never released here (a late or foreign answer)
+    if realtime:
+        assert p.stats["stale_clock_answers"] == 0
+        return
+    assert p.stats["stale_clock_answers"] == 2
+    assert p.stats["stale_clock_ms_max"] == pytest.approx(10.0, abs=1e-9)
+    (warning,) = p.node.get_logger().warnings
+    assert "stamped 2100000000 ns, released at t = 2.235000 s" in warning and "10.000 ms behind" in warning

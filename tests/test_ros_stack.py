@@ -136,11 +136,20 @@ def truth_value(values: np.ndarray, name: str) -> float:
     return float(values[len(values) - len(names) + names.index(name)])
 
 
-def assert_same_values(a: dict, b: dict, rtol: float = 1e-9) -> None:
+def assert_same_values(a: dict, b: dict, rtol: float = 1e-9, own_set_ages: bool = False) -> list[float]:
+    """Every value of every contract topic and sim/truth equal. ``own_set_ages``: the
+    controller of ``b`` ran on its own (wall) clock, so its telemetry's set_age (the last
+    tracking value) is its own latency, not the release instant's; those ages are returned."""
+    ages = []
     for topic in [*topics.BAG_TOPICS, topics.SIM_TRUTH]:
         assert len(a[topic]) == len(b[topic]) > 0, topic
         for (_, x), (_, y) in zip(a[topic], b[topic]):
+            if own_set_ages and topic == topics.TRACKING:
+                assert topics.TRACKING_NAMES[-1] == "set_age"
+                ages.append(y[-1])
+                x, y = x[:-1], y[:-1]
             np.testing.assert_allclose(y, x, rtol=rtol, atol=0.0, err_msg=topic)
+    return ages
 
 
 # ---------------------------------------------------------------------------- tests
@@ -180,7 +189,10 @@ def test_a_controller_on_the_wall_clock_flies_the_realtime_graph_as_the_inproces
     assert ros["answer_timeouts"] == 0 and ros["late_answers"] == 0
     assert ros["controller_clock"] == "wall" and ros["controller_parts_rejected_stamp"] == 0
     bag = tmp_path / "ros" / "bag"
-    assert_same_values(decoded(tmp_path / "inprocess" / "bag"), decoded(bag))
+    ages = assert_same_values(decoded(tmp_path / "inprocess" / "bag"), decoded(bag), own_set_ages=True)
+    # its ages are its wall clock's: the sets reach it 0.1 s after their stamps (the sensors'
+    # latency, paced to the wall clock), plus the way through the bridge
+    assert len(ages) == 40 and all(0.099 <= age < 1.0 for age in ages), ages
     params = (tmp_path / "ros" / "ros" / "params.yaml").read_text()
     assert "use_sim_time: false" in params and "kite_clock_bridge" in params
     # every stamp in the bag is sim time, the controller's diagnostics' too (they came back through

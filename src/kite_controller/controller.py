@@ -78,9 +78,10 @@ class ControllerOutput:
     def ok(self) -> bool:
         return self.status == OK
 
-    def tracking_values(self) -> dict[str, float]:
+    def tracking_values(self, set_age_ns: int | None = None) -> dict[str, float]:
         """Telemetry scalars keyed by the names of ``kite_msgs_py.topics.TRACKING_NAMES``
-        (plus extras), for the tracking JointState."""
+        (plus extras), for the tracking JointState. ``set_age_ns``: the answering clock minus
+        the stamp [ns], as ``observe_set_age`` was given it (None: unknown, sent as NaN)."""
         return {
             "tracking_error": self.tracking_error,
             "modified_tracking_error": self.modified_tracking_error,
@@ -95,6 +96,7 @@ class ControllerOutput:
             "control_effectiveness": self.control_effectiveness,
             # the held answers can be counted from a bag, exactly, as the summaries' held_commands
             "command_held": 0.0 if self.ok else 1.0,
+            "set_age": set_age_ns * 1e-9 if set_age_ns is not None else _NAN,
         }
 
 

@@ -245,6 +245,9 @@ TRACKING_NAMES: tuple[str, ...] = (
     "steering_unlimited",  # u* + ũ before the limits [rad]
     "control_effectiveness",  # B̂ = Σ λ_i ŵ_i·b [rad/s per rad]
     "command_held",  # 1 when the answer held the command (status not ok: a guard, a stale stamp), else 0 [-]
+    # the answering clock minus the stamp when the set was answered (NaN: that clock had not
+    # started); the latency the set had when answered, per set, as set_age_ms_* on /diagnostics [s]
+    "set_age",
 )
 
 #: Names of the scalars in SIM_TRUTH's ``JointState.position``.

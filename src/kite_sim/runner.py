@@ -796,7 +796,7 @@ class ClosedLoop:
         cv = self._cv
         self._emit(topics.STEERING, cv.cdr_float64(steering), log_ns)
 
-    def _emit_output(self, out, log_ns: int) -> None:
+    def _emit_output(self, out, tracking: dict[str, float], log_ns: int) -> None:
         if self.recorder is None:
             return
         cv = self._cv
@@ -804,7 +804,7 @@ class ClosedLoop:
         self._emit(topics.REFERENCE, cv.cdr_point_stamped(out.stamp_ns, out.reference), log_ns)
         if self._view_encoder is not None:
             self._emit_view(self._view_encoder.reference(out.stamp_ns, out.reference), log_ns)
-        self._emit(topics.TRACKING, cv.cdr_tracking(out.stamp_ns, out.tracking_values()), log_ns)
+        self._emit(topics.TRACKING, cv.cdr_tracking(out.stamp_ns, tracking), log_ns)
         if out.weights is not None:
             w = out.weights
             self._emit(topics.WEIGHTS, cv.cdr_weights(out.stamp_ns, w[0], w[1], w[2]), log_ns)
@@ -889,11 +889,12 @@ class ClosedLoop:
         rec.reference.append(np.asarray(out.reference, dtype=float))
         rec.steering.append(out.steering)
         rec.status.append(out.status)
-        rec.tracking.append(out.tracking_values())
+        tracking = out.tracking_values(release_ns - m.stamp_ns)  # the age observe_set_age was given
+        rec.tracking.append(tracking)
         if out.weights is not None:
             rec.weights.append(np.array(out.weights, dtype=float))
         self.cycle_counter.observe(m.stamp_ns, out.corrected_path_length)
-        self._emit_output(out, release_ns)
+        self._emit_output(out, tracking, release_ns)
 
     @property
     def settle_ns(self) -> int | None:

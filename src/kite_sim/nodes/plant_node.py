@@ -73,6 +73,7 @@ __all__ = ["NODE_NAME", "PlantNodeConfig", "RemoteWind", "NeedSegment", "PlantNo
 
 NODE_NAME = "kite_plant"
 _ACK_NAMES = names_block(topics.SIM_ACK_NAMES)
+_TRACKING_NAMES = names_block(topics.TRACKING_NAMES)
 #: ros.realtime: an instant begun this much after its wall time counts as late (a 10 Hz
 #: sample period: beyond the poll's granularity, and what a controller on the wall clock sees)
 REALTIME_LATE_NS = 100_000_000
@@ -245,9 +246,12 @@ class PlantNode:
         self._cycles = self.settings.cycles if self.ros.expect_answers else 0.0
         self._s_c: dict[int, float] = {}  # stamp -> s_c of answered sets of this instant
         self._cycle_counter = CycleCounter(self._cycles, REFERENCE_LENGTH)
+        # the telemetry also says when each set was answered (set_age): in the lockstep that
+        # must be its release instant, which only this node knows (_check_set_age)
         self._sub_tracking = (n.create_subscription(JointState, topics.TRACKING, self._on_tracking,
                                                     qos.qos_profile(topics.TRACKING), raw=True)
-                              if self._cycles > 0 else None)
+                              if self.ros.expect_answers else None)
+        self._release_ns: dict[int, int] = {}  # stamp -> release instant [ns] of the newest sets released
         self.diag = Diagnostics(n, "plant")
 
         # run state
@@ -284,6 +288,10 @@ class PlantNode:
             # ros.realtime: instants begun more than REALTIME_LATE_NS after their wall time
             # (the sim fell behind: a stall, a starved CPU) and the largest lag [ms]
             "realtime_late_instants": 0, "realtime_lag_ms_max": 0.0,
+            # sim-time lockstep: answers whose telemetry's set_age is not the set's release
+            # instant minus its stamp, i.e. the controller answered before it had taken that
+            # instant's /clock, and the largest such lag [ms] (_check_set_age)
+            "stale_clock_answers": 0, "stale_clock_ms_max": 0.0,
         }
         self.command_latency_ns: list[int] = []
         self.wall_ns = {"ack": 0, "answers": 0, "wind": 0, "step": 0, "publish": 0}  # where the run's wall time goes
@@ -404,14 +412,40 @@ class PlantNode:
 
     @_guard
     def _on_tracking(self, data: bytes) -> None:
-        from rclpy.serialization import deserialize_message
-        from sensor_msgs.msg import JointState
-
-        stamp, values = cv.scalars_from_msg(deserialize_message(data, JointState))
+        stamp, names, pos, _, _ = read_joint_state(data, _TRACKING_NAMES)
+        values = dict(zip(names, pos.tolist()))
+        self._check_set_age(stamp, values.get("set_age", math.nan))
+        if self._cycles <= 0:
+            return
         self._s_c[stamp] = values.get("corrected_path_length", math.nan)
         if len(self._s_c) > 1000:  # telemetry of sets nobody waits for (late, unsolicited)
             self._s_c.pop(next(iter(self._s_c)))
         self._check_answers()
+
+    def _check_set_age(self, stamp: int, set_age: float) -> None:
+        """Sim-time lockstep: the controller answers a set at its release instant (its
+        ``/clock`` is taken before the set's parts, see the controller's WaitLoop ``first``),
+        so the ``set_age`` it reports must be the release instant minus the stamp, as in the
+        in-process loop. Otherwise it answered on an older ``/clock`` (one delivered after
+        the set, or lost to its best-effort reader): its measured dead time and watchdog then
+        differ from the in-process loop's. Counted, and said once as a WARN. With
+        ``ros.realtime`` the controller may run on the wall clock (kite-clock-bridge), where
+        its ages are its own."""
+        release = self._release_ns.get(stamp)
+        if release is None or self.ros.realtime:
+            return
+        lag_ms = ((release - stamp) * 1e-9 - set_age) * 1e3 if math.isfinite(set_age) else math.inf
+        if abs(lag_ms) <= 1e-6:  # within 1 ns: the float64 seconds of an integer age
+            return
+        first = self.stats["stale_clock_answers"] == 0
+        self.stats["stale_clock_answers"] += 1
+        if math.isfinite(lag_ms):  # (NaN: the controller had no clock at all; the count says it)
+            self.stats["stale_clock_ms_max"] = max(self.stats["stale_clock_ms_max"], abs(lag_ms))
+        if first:
+            self.node.get_logger().warning(
+                f"the controller answered the set stamped {stamp} ns, released at t = {release * 1e-9:.6f} s, "
+                f"with set_age {set_age!r} s (its clock {lag_ms:.3f} ms behind the release): this run may differ "
+                "from the in-process loop from here on")
 
     def _tracking_missing(self) -> bool:
         return self._cycles > 0 and any(s not in self._s_c for s in self._released_now if s not in self._timed_out)
@@ -457,6 +491,9 @@ class PlantNode:
             s = int(s)
             self._released_now.append(s)
             self.stats["sets_released"] += 1
+            self._release_ns[s] = self.now_ns
+            if len(self._release_ns) > 1000:
+                self._release_ns.pop(next(iter(self._release_ns)))
             if self.ros.expect_answers:
                 self._commands.append([self.now_ns + self.actuation_ns, None])
                 early = self._early.pop(s, None)
@@ -781,6 +818,7 @@ class PlantNode:
             "answers": s["answers"],
             "answer_timeouts": s["answer_timeouts"],
             "unanswered_sets": s["unanswered_sets"],
+            "stale_clock_answers": s["stale_clock_answers"],
             "late_answers": s["late_answers"],
             "unsolicited_commands": s["unsolicited_commands"],
             "watchdog_commands": s["watchdog_commands"],
