@@ -17,8 +17,11 @@ $(STAMP): pyproject.toml constraints.txt
 fly: $(STAMP)
 	$(BIN)/kite-fly --duration 60
 
+# Two workers (pytest-xdist): every test that starts ROS processes runs on one of them, one
+# after another as before (tests/conftest.py), the ROS-free tests on the other. ~6 min
+# instead of ~11 on the 2-vCPU VM. `.venv/bin/python -m pytest` alone still runs serially.
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n 2 --dist loadgroup
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/plant.py

@@ -507,6 +507,7 @@ def test_plant_node_takes_only_commands_the_plant_takes():
         assert all(control_error(name, v) for v in (limit * 1.0001, -1e300, math.inf, math.nan))
 
 
+@pytest.mark.ros  # a participant of its own: kept off the graphs the other ROS tests start
 def test_plant_node_takes_operator_inputs_at_the_next_instant(monkeypatch):
     """A reel speed or power setting from the operator is applied at the start of the next
     instant, not mid-instant (where it would change what is flown after the instant's truth

@@ -791,7 +791,7 @@ def test_seeds_beyond_int64_are_refused_in_one_line():
         config(seed=SEED_MAX + 1)
 
 
-@pytest.mark.parametrize("transport", ["inprocess", "ros"])
+@pytest.mark.parametrize("transport", ["inprocess", pytest.param("ros", marks=pytest.mark.ros)])
 def test_a_hung_up_terminal_stops_the_run_as_sighup_and_keeps_the_summary(tmp_path, transport):
     """kite-fly in a terminal that goes away (the master side of its pty closed: the kernel
     sends SIGHUP, and every write to the terminal fails with EIO from then on): the run stops,
