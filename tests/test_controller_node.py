@@ -570,44 +570,23 @@ def test_sim_time_driven_by_the_data(harness):
     assert h.last_diag_values()["stamp_check"] == "false" and h.last_diag_values()["parts_rejected_stamp"] == "0"
 
 
-def test_with_clock_wait_a_set_ahead_of_its_clock_is_answered_at_its_release_instant(harness):
-    """clock_wait (kite-plant's lockstep, kite-fly sets it): a set whose parts were published
-    after the node's last answer, while no /clock has come since, is answered at the /clock
-    that follows it, as if that had come first. DDS delivers a /clock and the parts of
-    another writer in either order, and under load it did deliver them the wrong way round
-    (the plant's stale_clock_answers, docs/ros.md). Set 1's /clock comes 0.15 s of wall time
-    after its parts: its age is the release instant's (+30 ms), not the previous /clock's
-    (-70 ms). Set 2's never comes: after clock_wait (0.5 s) it is answered on the clock the
-    node has, and the timeout is counted."""
-    params = {"measurement_timeout": 2.0}
-    h = harness({"use_sim_time": "true", "clock_wait": "0.5", **params}, with_clock=True)
-    sets = [circle_set(k) for k in range(3)]
-    _take_clock(h, T0_NS - 500_000_000)
-    release = [m.stamp_ns + 30_000_000 for m in sets]
-    h.clock_pub.publish(conversions.clock_msg(release[0]))
-    h.send_and_answer(sets[0])
-    n = len(h.references)
-    h.publish(sets[1])
-    end = time.monotonic() + 0.15
-    while time.monotonic() < end:
-        h.executor.spin_once(timeout_sec=0.005)
-    assert len(h.references) == n, "set 1 was answered before its release instant's /clock"
-    h.clock_pub.publish(conversions.clock_msg(release[1]))
-    h.spin_until(lambda: len(h.references) > n and len(h.tracking) > n, ANSWER_S, "the answer to set 1")
-    sent = time.monotonic()
-    h.publish(sets[2])
-    h.spin_until(lambda: len(h.references) > n + 1 and len(h.tracking) > n + 1, ANSWER_S, "the answer to set 2")
-    waited = time.monotonic() - sent
-    ages = {stamp: v["set_age"] for stamp, v in h.tracking}
-    assert ages[sets[0].stamp_ns] == pytest.approx(0.03, abs=1e-12)
-    assert ages[sets[1].stamp_ns] == pytest.approx(0.03, abs=1e-12)  # without clock_wait: -0.07
-    assert ages[sets[2].stamp_ns] == pytest.approx(-0.07, abs=1e-12)  # the clock it had: release[1]
-    assert waited >= 0.45, waited
-    h.clock_pub.publish(conversions.clock_msg(release[2] + 1_000_000_000))  # a report (periodic in sim time)
-    _, _, d = h.wait_diag(lambda s: s["values"]["clock_wait_timeouts"] == "1", 5.0, "the timeout on /diagnostics",
-                          start=0)
-    assert d["values"]["clock_waits"] == "2"  # sets 1 and 2 (before the first answer nothing waits)
-    assert "no /clock within clock_wait = 0.5 s" in h.stderr()
+def test_reliable_clock_reads_clock_reliably_and_the_default_best_effort(harness):
+    """kite-plant waits, before it releases an instant's sets, until every reliable reader of
+    /clock has acknowledged that instant's /clock (docs/ros.md, "An answer on an older
+    clock"); the controller's reader is among them only when reliable. reliable_clock makes
+    it so (kite-fly sets it); by default it reads best effort, which matches every clock
+    source, a bag player's best-effort one too. Read from the graph: the QoS of the node's two
+    /clock readers (rclpy's time source, best effort either way, and its own)."""
+    from rclpy.qos import ReliabilityPolicy
+
+    for reliable in (True, False):
+        h = harness({"use_sim_time": "true", "reliable_clock": str(reliable).lower()}, with_clock=True)
+        # the domain's only /clock readers (the harness publishes it; node names may not be
+        # known yet when the endpoints are)
+        kinds = sorted(i.qos_profile.reliability for i in h.node.get_subscriptions_info_by_topic(topics.CLOCK))
+        assert kinds == sorted([ReliabilityPolicy.BEST_EFFORT,
+                                ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT]), kinds
+        h.close()
 
 
 def _take_clock(h, clock_ns: int) -> None:

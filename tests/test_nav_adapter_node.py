@@ -209,10 +209,13 @@ def test_the_controller_flies_an_ins_through_the_adapter_as_it_flies_the_contrac
         pair.spin_until(lambda: False, max(0.0, 0.1 - (time.monotonic() - start)), "")
     answered = [(m, truth) for m, truth in sent if m.stamp_ns in pair.references]
     assert len(answered) >= 19 and pair.references == [m.stamp_ns for m, _ in answered]
-    # one set out of the adapter per scripted set, none of the decimated or the broken solution
-    # (the test's reader may have matched the adapter before the controller did)
-    assert pair.positions[-len(answered):] == pair.references and len(pair.positions) <= len(sent)
-    assert pair.positions == [m.stamp_ns for m, _ in sent[-len(pair.positions):]]
+    # one set out of the adapter per scripted set, in order, none of the decimated or the broken
+    # solution. The test's reader may have matched the adapter's writer before the controller's
+    # (an extra first set) or, on a loaded machine, after it (it missed one of the first sets)
+    made = [m.stamp_ns for m, _ in sent]
+    assert pair.positions == [s for s in made if s in set(pair.positions)], (pair.positions, made)
+    assert set(pair.references) - set(pair.positions) <= set(pair.references[:2]), (pair.positions, pair.references)
+    assert set(pair.positions) - set(pair.references) <= {made[0]}
     assert pair.spin_until(lambda: len(pair.steering) >= len(answered), ANSWER_S, "steering")
     # the controller's own count of the sets it flew: the first may have reached it while the
     # test's readers were still matching its answers (then the law started from it)

@@ -116,9 +116,10 @@ def test_an_answer_on_an_older_clock_than_its_release_is_counted(realtime):
     """Sim-time lockstep: the telemetry's set_age must be the release instant minus the stamp
     (the controller takes each instant's /clock before the sets released at it). An age 10 ms
     short (an answer on the instant before's clock), and a NaN (no clock at all), count as
-    stale-clock answers, with the larger lag kept and one warning; the exact age, and a set
-    this node did not release, do not. With ros.realtime the controller may be on the wall
-    clock (its ages are its own): nothing is checked."""
+    stale-clock answers, with the larger lag kept and one warning; the exact age, a set this
+    node did not release, a late answer (counted as late) and telemetry without set_age do
+    not. With ros.realtime the controller may be on the wall clock (its ages are its own):
+    nothing is checked."""
     p = bare_plant(2_135, [], watchdog_slot=False, fifo=[])
     p.ros.realtime = realtime
     p.stats = collections.defaultdict(float)
@@ -127,7 +128,14 @@ def test_an_answer_on_an_older_clock_than_its_release_is_counted(realtime):
     p._on_tracking(_tracking_cdr(2_000 * MS, 0.134539259))  # exact (float64 seconds of the ns)
     p._on_tracking(_tracking_cdr(2_100 * MS, 0.125))  # 10 ms short
     p._on_tracking(_tracking_cdr(2_200 * MS, float("nan")))
-    p._on_tracking(_tracking_cdr(2_300 * MS, 0.5))  # never released here (a late or foreign answer)
+    p._on_tracking(_tracking_cdr(2_300 * MS, 0.5))  # never released here (a foreign answer)
+    p._release_ns[2_400 * MS] = 2_430_000_000
+    p._timed_out[2_400 * MS] = None
+    p._on_tracking(_tracking_cdr(2_400 * MS, 0.9))  # answered after the plant gave up on it: a late answer
+    from kite_msgs_py import conversions
+
+    p._release_ns[2_500 * MS] = 2_530_000_000  # a controller that sends no set_age is not checked
+    p._on_tracking(conversions.cdr_tracking(2_500 * MS, {"tracking_error": 0.0}))
     if realtime:
         assert p.stats["stale_clock_answers"] == 0
         return

@@ -93,9 +93,6 @@ SIM_TIME_PLAN_WAIT_S = 30.0
 #: Without a measurement part for this long [ns of wall time] the node wakes for every
 #: message again (``/clock`` included, so the watchdog runs on time).
 _IDLE_NS = 250_000_000
-#: the largest clock_wait [s], and how often a set waiting for its /clock polls for it [s]
-CLOCK_WAIT_MAX_S = 10.0
-_CLOCK_POLL_S = 0.0001
 
 _INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
 #: stamp_check: a stamp may lead the node's clock by one period, and by at least this much
@@ -308,13 +305,12 @@ class ControllerNode(LifecycleNode):
                         "measurement_timeout behind this node's clock or one period ahead of it (a driver's clock "
                         "glitch, an unsynchronised clock, a part later than the watchdog allows); no effect in sim "
                         "time"), None)
-        clock_wait = self._declare("clock_wait", 0.0, float, ParameterDescriptor(
-            name="clock_wait", type=ParameterType.PARAMETER_DOUBLE, read_only=True,
-            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=CLOCK_WAIT_MAX_S, step=0.0)],
-            description="sim time in kite-plant's lockstep (kite-fly sets it): a set whose parts were published "
-                        "after this node's last answer, while no /clock has come since that answer, waits up to this "
-                        "long [s] for its release instant's /clock, which the plant published before it but which "
-                        "may arrive after it or (best effort) be lost; 0: off (a bag player's /clock, hardware)"), None)
+        reliable_clock = self._declare("reliable_clock", False, bool, ParameterDescriptor(
+            name="reliable_clock", type=ParameterType.PARAMETER_BOOL, read_only=True,
+            description="sim time: read /clock reliable, as kite-plant's lockstep needs (kite-fly sets it; the plant "
+                        "waits for every reliable reader to acknowledge an instant's /clock before it releases that "
+                        "instant's sets); false: best effort, which matches every clock source (a bag player's too)"),
+            None)
         self._fields: dict[str, type] = {}
         values = {}
         for pname, default, kind, desc in parameter_descriptors(self._config_cls):
@@ -373,9 +369,6 @@ class ControllerNode(LifecycleNode):
             "stale_commands": 0,  # steering messages published by the watchdog
             "output_guard": 0,  # non-finite / out-of-limit outputs replaced by the held command
             "callback_errors": 0,  # exceptions caught in callbacks (never fatal)
-            # clock_wait: sets that waited for their release instant's /clock, and waits that
-            # ran out (answered on the clock taken last)
-            "clock_waits": 0, "clock_wait_timeouts": 0,
             "parameter_changes": 0,  # accepted runtime changes (each rebuilds the controller or moves the curve)
             "reference_moves": 0,  # of those, changes of reference_azimuth/_elevation alone (the law kept)
             "sets_ignored_inactive": 0,  # complete sets that arrived while the node was not active
@@ -448,10 +441,6 @@ class ControllerNode(LifecycleNode):
         self._newest_part_stamp: dict[str, int] = {}
         self._frames: dict[str, str] = {}
         self._stamp_check = bool(stamp_check) and not self.get_parameter("use_sim_time").value
-        self._clock_wait_ns = ns_from_seconds(clock_wait) if self.get_parameter("use_sim_time").value else 0
-        self._clock_rx_ns = 0  # wall time [ns, CLOCK_REALTIME] the newest /clock was taken at
-        self._answer_wall_ns = 0  # wall time the last answer to a set was published at (the same clock)
-        self._part_source_ns = 0  # source timestamp (publish time) of the newest measurement part taken
         self._stamp_reject: tuple[str, int] | None = None  # (topic, stamp - clock) of the last part dropped
         self._new_set_window()
         self._rejected_since_used = 0  # complete sets rejected since the last one used
@@ -475,9 +464,9 @@ class ControllerNode(LifecycleNode):
 
             # best effort, as rclpy's own /clock reader: it matches every clock source (kite-plant's
             # reliable one, and the best-effort ClockQoS of rclcpp tools such as a bag player).
-            # With clock_wait (kite-plant's lockstep) reliable: a lost sample is repaired while
-            # the set waits for it (_await_release_clock), where best effort would lose it
-            reliability = ReliabilityPolicy.RELIABLE if self._clock_wait_ns else ReliabilityPolicy.BEST_EFFORT
+            # reliable_clock (kite-plant's lockstep): reliable, so that the plant's wait for the
+            # acknowledgement of each release instant's /clock includes this reader (docs/ros.md)
+            reliability = ReliabilityPolicy.RELIABLE if reliable_clock else ReliabilityPolicy.BEST_EFFORT
             self._clock_sub = self.create_subscription(
                 Clock, topics.CLOCK, self._on_clock, QoSProfile(depth=1, reliability=reliability), raw=True)
             self._wake_last = (*self._wake_last, self._clock_sub)
@@ -844,10 +833,9 @@ class ControllerNode(LifecycleNode):
         and a set is answered at the newest time (kite_msgs_py.watchdog)."""
         return (self._clock_sub,) if self._clock_sub is not None else ()
 
-    def _on_part(self, topic: str, data: bytes, info) -> None:
+    def _on_part(self, topic: str, data: bytes) -> None:
         t0 = time.perf_counter_ns()
         self._last_part_ns = time.monotonic_ns()
-        self._part_source_ns = info.get("source_timestamp", 0) if isinstance(info, dict) else 0
         try:
             try:
                 stamp = conversions.stamp_from_cdr(data)
@@ -979,8 +967,6 @@ class ControllerNode(LifecycleNode):
             self._scheduled_move(stamp, *target)
         # the set arrived now (None: sim time not started); in sim time the /clock this node
         # took last, which the lockstep makes the set's release instant (0 included)
-        if self._clock_wait_ns:
-            self._await_release_clock()
         now = self._sim_clock_ns if self._clock_sub is not None else None
         if now is None:  # a wall clock; or sim time before this node's reader took a /clock
             now = self.get_clock().now().nanoseconds or None
@@ -993,8 +979,6 @@ class ControllerNode(LifecycleNode):
             c["callback_errors"] += 1
             self.get_logger().error(f"controller.update failed at {stamp} ns: {exc!r}", throttle_duration_sec=1.0)
             out = None
-        # before the answer goes out: whatever the plant does once it has it is published later
-        self._answer_wall_ns = time.time_ns()
         u = self._publish_steering(out.steering if out is not None else math.nan)
         self._command_ns_last = dt = time.perf_counter_ns() - t0
         if dt > self._command_ns_max:
@@ -1087,7 +1071,6 @@ class ControllerNode(LifecycleNode):
                 self.counters["callback_errors"] += 1
                 self.get_logger().error(f"/clock of {now} ns ignored: negative", throttle_duration_sec=1.0)
                 return
-            self._clock_rx_ns = time.time_ns()
             if self._sim_clock_ns is not None and now < self._sim_clock_ns:  # the sim restarted
                 self._lockstep.rewind(now)
             self._sim_clock_ns = now
@@ -1097,44 +1080,6 @@ class ControllerNode(LifecycleNode):
                 return
             self.counters["callback_errors"] += 1
             self.get_logger().error(f"watchdog error on /clock: {exc!r}", throttle_duration_sec=1.0)
-
-    def _await_release_clock(self) -> None:
-        """``clock_wait``: kite-plant publishes each instant's ``/clock`` before it releases
-        that instant's sets, and the next instant's only after this node answered. A set whose
-        newest part was published after the last answer was therefore released at an instant
-        whose ``/clock`` went out after that answer. If none has been taken since, it is still
-        on its way: DDS delivered it after the parts, or is repairing its loss (measured under
-        load, 1 to 5 answers in 600 before this). It is taken first, as the wait loop would
-        have taken it, waiting up to ``clock_wait``; past that the set is answered on the
-        clock it has, and the timeout is counted and logged. Sets released together
-        (published before the answer to the first) and a gap's watchdog commands do not wait."""
-        if not self._answer_wall_ns or self._clock_rx_ns > self._answer_wall_ns \
-                or self._part_source_ns <= self._answer_wall_ns:
-            return
-        c = self.counters
-        c["clock_waits"] += 1
-        deadline = time.monotonic_ns() + self._clock_wait_ns
-        while not self._take_clock():
-            if time.monotonic_ns() >= deadline:
-                c["clock_wait_timeouts"] += 1
-                self.get_logger().warning(
-                    f"no /clock within clock_wait = {self._clock_wait_ns * 1e-9:g} s for a set published after the "
-                    f"last answer: answered on the clock taken last ({self._sim_clock_ns} ns)",
-                    throttle_duration_sec=1.0)
-                return
-            time.sleep(_CLOCK_POLL_S)
-
-    def _take_clock(self) -> bool:
-        """Take and handle every ``/clock`` waiting on this node's reader; whether one came."""
-        took = False
-        sub = self._clock_sub
-        while True:
-            with sub.handle:
-                item = sub.handle.take_message(sub.msg_type, sub.raw)
-            if item is None:
-                return took
-            self._on_clock(item[0])
-            took = True
 
     def _watchdog(self, now: int, lockstep: LockstepWatchdog | None = None) -> None:
         """No usable set for measurement_timeout: ERROR once, and on_stale's command (on a
@@ -1283,8 +1228,6 @@ class ControllerNode(LifecycleNode):
             "stale_commands": c["stale_commands"],
             "output_guard": c["output_guard"],
             "callback_errors": c["callback_errors"],
-            "clock_waits": c["clock_waits"],
-            "clock_wait_timeouts": c["clock_wait_timeouts"],
             "parameter_changes": c["parameter_changes"],
             "reference_moves": c["reference_moves"],
             "reference_moving": self._controller.reference_moving,

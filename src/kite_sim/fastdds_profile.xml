@@ -36,6 +36,15 @@
   time): each ROS run ended 1 s later than it needed to. Now 0.04-0.1 s. A writer sends
   periodic heartbeats only while it has samples not yet acknowledged, so once they are in it
   is silent again.
+
+  Readers' heartbeatResponseDelay 0 (twenty-first session; Fast DDS's default is 5 ms): at
+  each instant where sets are released kite-plant waits until every reliable reader of
+  /clock has acknowledged that instant's /clock, before it publishes sim/state (DDS does not
+  order two writers' samples at one reader, and under load kite-controller took sets before
+  their instant's /clock: docs/ros.md, "An answer on an older clock"). A reader sends that
+  acknowledgement when a heartbeat asks for it, and with the default it waited 5 ms first:
+  the wait cost 5.2 ms a sample and the 60-s run fell from ~45x to 12x real time. With 0 it
+  costs 0.17 ms on average (the /clock went out before the integration step).
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
@@ -70,5 +79,13 @@
         </nackSupressionDuration>
       </times>
     </data_writer>
+    <data_reader profile_name="kitetrack_reader" is_default_profile="true">
+      <times>
+        <heartbeatResponseDelay>
+          <sec>0</sec>
+          <nanosec>0</nanosec>
+        </heartbeatResponseDelay>
+      </times>
+    </data_reader>
   </profiles>
 </dds>

@@ -78,9 +78,6 @@ WALL_CLOCK_CONTROLLER = f"{topics.HIL_NAMESPACE}/kite_controller"
 #: (:func:`default_placement`).
 #: wait this long after the recorder reports ready before starting the run [s of wall time]
 RECORDER_SETTLE_S = 0.5
-#: kite-controller's clock_wait in sim time [s]: a /clock lost on its way is resent within a
-#: heartbeat period of the Fast DDS profile (0.1 s) and the NACK's answer
-CONTROLLER_CLOCK_WAIT_S = 0.25
 #: --realtime on sim time: wait at most this long after the recorder is ready for the
 #: controller to say it is active before starting anyway [s of wall time]
 ACTIVE_WAIT_S = 10.0
@@ -235,8 +232,9 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
             "controller": cfg.settings.controller, **controller, "use_sim_time": not wall_clock,
             # on the wall clock kite-fly activates it just before the start, as an operator would:
             # active while the graph comes up, its watchdog would report that wait as stale data
-            # (in sim time: each set waits for its release instant's /clock, docs/ros.md)
-            **({"autostart": False} if wall_clock else {"clock_wait": CONTROLLER_CLOCK_WAIT_S})}}
+            # (in sim time its /clock reader is reliable: the plant waits for it to acknowledge
+            # each release instant's /clock, docs/ros.md "An answer on an older clock")
+            **({"autostart": False} if wall_clock else {"reliable_clock": True})}}
         if wall_clock:
             params["/**/kite_clock_bridge"] = {"ros__parameters": {"use_sim_time": False}}
         # the plant waits for the controller's watchdog commands where they are due in sim time;

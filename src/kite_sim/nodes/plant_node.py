@@ -77,6 +77,10 @@ _TRACKING_NAMES = names_block(topics.TRACKING_NAMES)
 #: ros.realtime: an instant begun this much after its wall time counts as late (a 10 Hz
 #: sample period: beyond the poll's granularity, and what a controller on the wall clock sees)
 REALTIME_LATE_NS = 100_000_000
+#: at a release instant, wait at most this long [ns of wall time] for /clock's acknowledgement,
+#: and after a wait that ran out, release without waiting for this long
+_CLOCK_ACK_WAIT_NS = 250_000_000
+_CLOCK_ACK_PAUSE_NS = 5_000_000_000
 _ACK = {n: i for i, n in enumerate(topics.SIM_ACK_NAMES)}
 
 
@@ -252,6 +256,7 @@ class PlantNode:
                                                     qos.qos_profile(topics.TRACKING), raw=True)
                               if self.ros.expect_answers else None)
         self._release_ns: dict[int, int] = {}  # stamp -> release instant [ns] of the newest sets released
+        self._clock_ack_pause_until_ns = 0  # monotonic [ns]: no acknowledgement waits before it
         self.diag = Diagnostics(n, "plant")
 
         # run state
@@ -292,9 +297,11 @@ class PlantNode:
             # instant minus its stamp, i.e. the controller answered before it had taken that
             # instant's /clock, and the largest such lag [ms] (_check_set_age)
             "stale_clock_answers": 0, "stale_clock_ms_max": 0.0,
+            # release instants: waits for /clock's acknowledgement, the longest [ms], timeouts
+            "clock_ack_waits": 0, "clock_ack_ms_max": 0.0, "clock_ack_timeouts": 0,
         }
         self.command_latency_ns: list[int] = []
-        self.wall_ns = {"ack": 0, "answers": 0, "wind": 0, "step": 0, "publish": 0}  # where the run's wall time goes
+        self.wall_ns = {"ack": 0, "answers": 0, "wind": 0, "step": 0, "publish": 0, "clock_ack": 0}  # where the run's wall time goes
         self._phase_since = 0
         self.status = "starting"
         self.status_reason = ""
@@ -412,9 +419,16 @@ class PlantNode:
 
     @_guard
     def _on_tracking(self, data: bytes) -> None:
-        stamp, names, pos, _, _ = read_joint_state(data, _TRACKING_NAMES)
-        values = dict(zip(names, pos.tolist()))
-        self._check_set_age(stamp, values.get("set_age", math.nan))
+        if data[:2] == b"\x00\x01":  # little-endian plain CDR, as rclpy writes it: decoded here (fast)
+            stamp, names, pos, _, _ = read_joint_state(data, _TRACKING_NAMES)
+            values = dict(zip(names, pos.tolist()))
+        else:  # another encoding (another vendor's controller): rclpy decodes it
+            from rclpy.serialization import deserialize_message
+            from sensor_msgs.msg import JointState
+
+            stamp, values = cv.scalars_from_msg(deserialize_message(data, JointState))
+        if "set_age" in values:  # (a controller that does not send it is not checked)
+            self._check_set_age(stamp, values["set_age"])
         if self._cycles <= 0:
             return
         self._s_c[stamp] = values.get("corrected_path_length", math.nan)
@@ -427,12 +441,13 @@ class PlantNode:
         ``/clock`` is taken before the set's parts, see the controller's WaitLoop ``first``),
         so the ``set_age`` it reports must be the release instant minus the stamp, as in the
         in-process loop. Otherwise it answered on an older ``/clock`` (one delivered after
-        the set, or lost to its best-effort reader): its measured dead time and watchdog then
-        differ from the in-process loop's. Counted, and said once as a WARN. With
+        the set, or lost to a best-effort reader; :meth:`_clock_acknowledged` keeps that from
+        happening to a reliable one): its measured dead time and watchdog then differ from
+        the in-process loop's. Counted, and logged once as a warning. With
         ``ros.realtime`` the controller may run on the wall clock (kite-clock-bridge), where
         its ages are its own."""
         release = self._release_ns.get(stamp)
-        if release is None or self.ros.realtime:
+        if release is None or self.ros.realtime or stamp in self._timed_out:  # (a late answer is counted as one)
             return
         lag_ms = ((release - stamp) * 1e-9 - set_age) * 1e3 if math.isfinite(set_age) else math.inf
         if abs(lag_ms) <= 1e-6:  # within 1 ns: the float64 seconds of an integer age
@@ -611,6 +626,8 @@ class PlantNode:
             values[9:] = np.concatenate((
                 [s.time], s.position, s.velocity, s.acceleration, s.wind, s.apparent_wind, s.pod_vector,
                 s.attitude, [s.angle_of_attack, s.tether_length], s.ground_force, [float(s.node_count)]))
+        if self.ros.expect_answers and (sampled or now == self._next_release_ns):  # where sets are released
+            self._clock_acknowledged(now)
         self._pub_state.publish(cv.cdr_scalars(now, topics.SIM_STATE_NAMES, values))
         # sim/truth goes out once the ack is in (the plant waits for the controller then, and
         # the sensors have the CPU now); still after this instant's /clock, before the next
@@ -626,6 +643,37 @@ class PlantNode:
         self._deadline_ns = monotonic_ns() + ns_from_seconds(self.ros.sensors_timeout)
         if self.diag.due(now, self._level):
             self._publish_diagnostics()
+
+    def _clock_acknowledged(self, now: int) -> None:
+        """At a release instant, before ``sim/state`` makes the sensors release its sets: wait
+        until every reliable reader of ``/clock`` has acknowledged this instant's, so that the
+        controller (whose reader kite-fly makes reliable: its ``reliable_clock``) holds it
+        before the first part arrives. DDS does not order two writers' samples at one reader,
+        and under load the controller took sets before their instant's ``/clock`` or never
+        got it (docs/ros.md, "An answer on an older clock"). The ``/clock`` went out before
+        the integration step, so the acknowledgement is usually in already (0.17 ms a wait
+        on average, with the profile's reader answering heartbeats at once). A timeout
+        (``_CLOCK_ACK_WAIT_NS``) is counted and the run goes on."""
+        from rclpy.duration import Duration
+
+        t = monotonic_ns()
+        if t < self._clock_ack_pause_until_ns:
+            return
+        ok = self._pub_clock.wait_for_all_acked(Duration(nanoseconds=_CLOCK_ACK_WAIT_NS))
+        dt = monotonic_ns() - t
+        self.wall_ns["clock_ack"] += dt
+        self.stats["clock_ack_waits"] += 1
+        self.stats["clock_ack_ms_max"] = max(self.stats["clock_ack_ms_max"], dt * 1e-6)
+        if not ok:
+            # a reader gone without a word (SIGKILL: its lease runs 20 s) or stalled would cost
+            # every release the whole wait: pause the waits instead, and try again later
+            self.stats["clock_ack_timeouts"] += 1
+            self._clock_ack_pause_until_ns = monotonic_ns() + _CLOCK_ACK_PAUSE_NS
+            self.node.get_logger().warning(
+                f"a reader of /clock did not acknowledge t = {now * 1e-9:.3f} s within {_CLOCK_ACK_WAIT_NS * 1e-9:g} s "
+                f"(gone or stalled): the sets are released without waiting for it for {_CLOCK_ACK_PAUSE_NS * 1e-9:g} s "
+                "of wall time; until then the controller may answer on an older clock (stale_clock_answers)",
+                throttle_duration_sec=1.0)
 
     def _check_answers(self) -> None:
         if self.phase != "answers":
@@ -727,7 +775,7 @@ class PlantNode:
             missing.append("kite-sensors")
         if self.ros.expect_answers and (self._sub_steering.get_publisher_count() < 1
                                         or self._sub_reference.get_publisher_count() < 1
-                                        or self._sub_tracking is not None
+                                        or self._cycles > 0
                                         and self._sub_tracking.get_publisher_count() < 1):
             missing.append("the controller")
         # the recorder seeing our publisher does not mean our writer has matched its reader
