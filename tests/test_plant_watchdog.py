@@ -143,3 +143,37 @@ def test_an_answer_on_an_older_clock_than_its_release_is_counted(realtime):
     assert p.stats["stale_clock_ms_max"] == pytest.approx(10.0, abs=1e-9)
     (warning,) = p.node.get_logger().warnings
     assert "stamped 2100000000 ns, released at t = 2.235000 s" in warning and "10.000 ms behind" in warning
+
+
+def test_a_clock_acknowledgement_that_does_not_come_pauses_the_waits(monkeypatch):
+    """At a release instant the plant waits until the reliable /clock readers acknowledged
+    it (docs/ros.md, "An answer on an older clock"). A wait that runs out (a reader killed
+    or stalled) is counted and logged, and for the next 5 s of wall time the plant does not
+    wait at all (else every release would cost the whole 0.25 s); then it waits again."""
+    import kite_sim.nodes.plant_node as plant_node
+
+    wall = [0]
+    monkeypatch.setattr(plant_node, "monotonic_ns", lambda: wall[0])
+    answers, asked = [True, False, True], []
+
+    def wait_for_all_acked(timeout):
+        asked.append(timeout.nanoseconds)
+        wall[0] += 1_000_000  # each wait takes 1 ms here
+        return answers.pop(0)
+
+    p = bare_plant(1_000, [], watchdog_slot=False, fifo=[])
+    p._pub_clock = types.SimpleNamespace(wait_for_all_acked=wait_for_all_acked)
+    p.wall_ns = collections.defaultdict(int)
+    p._clock_ack_pause_until_ns = 0
+    p.stats = collections.defaultdict(float)
+    p._clock_acknowledged(1_000 * MS)  # acknowledged
+    p._clock_acknowledged(1_100 * MS)  # runs out
+    wall[0] += 4_900_000_000
+    p._clock_acknowledged(1_200 * MS)  # 4.9 s after the timeout: no wait
+    wall[0] += 200_000_000
+    p._clock_acknowledged(1_300 * MS)  # 5.1 s after: waits again
+    assert asked == [250_000_000] * 3 and answers == []
+    assert p.stats["clock_ack_waits"] == 3 and p.stats["clock_ack_timeouts"] == 1
+    assert p.wall_ns["clock_ack"] == 3_000_000 and p.wall_ns["publish"] == -3_000_000  # (moved out of publish)
+    (warning,) = p.node.get_logger().warnings
+    assert "did not acknowledge t = 1.100 s within 0.25 s" in warning

@@ -197,7 +197,8 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
                     # /clock's readers: the recorder's, the controller's two (rclpy's and its
                     # watchdog's) or, on the wall clock, the bridge's, the view's; all matched
                     # before the first instant, so none misses t = 0
-                    "clock_subscribers": 1 + (0 if open_loop else 1 if wall_clock else 2) + int(viz),
+                    # (kite-nav-adapter's rclpy one too, with --ins)
+                    "clock_subscribers": 1 + (0 if open_loop else 1 if wall_clock else 2) + int(viz) + int(ins),
                     "publish_tether": bool(viz)},
         }},
         "/**/kite_sensors": {"ros__parameters": {
@@ -812,7 +813,8 @@ def _finish(out: Path, seeded, status: str, reason: str, stats_path: Path, opera
                 "unsolicited_commands", "watchdog_commands", "rejected_commands",
                 "command_latency_ms_median", "command_latency_ms_p99", "command_latency_ms_max", "startup_wall_s",
                 "run_wall_s", *(("realtime_late_instants", "realtime_lag_ms_max") if realtime
-                                else ("stale_clock_answers", "stale_clock_ms_max"))):
+                                else ("stale_clock_answers", "stale_clock_ms_max")),
+                "clock_ack_waits", "clock_ack_timeouts"):
         if key in stats:
             summary[key] = stats[key]
     wall = time.perf_counter() - wall0

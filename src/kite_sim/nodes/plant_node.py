@@ -662,6 +662,7 @@ class PlantNode:
         ok = self._pub_clock.wait_for_all_acked(Duration(nanoseconds=_CLOCK_ACK_WAIT_NS))
         dt = monotonic_ns() - t
         self.wall_ns["clock_ack"] += dt
+        self.wall_ns["publish"] -= dt  # (inside _begin_instant's publishing time, counted here instead)
         self.stats["clock_ack_waits"] += 1
         self.stats["clock_ack_ms_max"] = max(self.stats["clock_ack_ms_max"], dt * 1e-6)
         if not ok:
@@ -867,6 +868,7 @@ class PlantNode:
             "answer_timeouts": s["answer_timeouts"],
             "unanswered_sets": s["unanswered_sets"],
             "stale_clock_answers": s["stale_clock_answers"],
+            "clock_ack_timeouts": s["clock_ack_timeouts"],
             "late_answers": s["late_answers"],
             "unsolicited_commands": s["unsolicited_commands"],
             "watchdog_commands": s["watchdog_commands"],
