@@ -301,7 +301,8 @@ class PlantNode:
             "clock_ack_waits": 0, "clock_ack_ms_max": 0.0, "clock_ack_timeouts": 0,
         }
         self.command_latency_ns: list[int] = []
-        self.wall_ns = {"ack": 0, "answers": 0, "wind": 0, "step": 0, "publish": 0, "clock_ack": 0}  # where the run's wall time goes
+        # where the run's wall time goes
+        self.wall_ns = {"ack": 0, "answers": 0, "wind": 0, "step": 0, "publish": 0, "clock_ack": 0}
         self._phase_since = 0
         self.status = "starting"
         self.status_reason = ""
@@ -653,7 +654,8 @@ class PlantNode:
         got it (docs/ros.md, "An answer on an older clock"). The ``/clock`` went out before
         the integration step, so the acknowledgement is usually in already (0.17 ms a wait
         on average, with the profile's reader answering heartbeats at once). A timeout
-        (``_CLOCK_ACK_WAIT_NS``) is counted and the run goes on."""
+        (``_CLOCK_ACK_WAIT_NS``) is counted and logged, and the waits pause for
+        ``_CLOCK_ACK_PAUSE_NS`` of wall time."""
         from rclpy.duration import Duration
 
         t = monotonic_ns()
