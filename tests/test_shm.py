@@ -1,10 +1,10 @@
-"""Stale Fast DDS shared-memory files are removed, files in use and foreign files are kept."""
+"""Stale shared-memory files are removed; files in use and foreign files are kept."""
 
 from __future__ import annotations
 
 import mmap
 
-from kite_msgs_py.shm import remove_stale_fastdds_shm
+from kite_msgs_py.shm import remove_stale_fastdds_shm, remove_unused
 
 
 def test_only_unused_fastdds_files_are_removed(tmp_path):
@@ -18,3 +18,16 @@ def test_only_unused_fastdds_files_are_removed(tmp_path):
         assert remove_stale_fastdds_shm(tmp_path) == len(stale)
         assert live.exists() and other.exists()
     assert not any(f.exists() for f in stale)
+
+
+def test_remove_unused_deletes_only_the_named_files_no_process_uses(tmp_path):
+    """What a SIGKILLed process group left (a multiprocessing semaphore its resource tracker
+    never unlinked) goes; a named file still mapped, and a file not named, stay."""
+    left = tmp_path / "sem.mp-left"
+    live = tmp_path / "sem.mp-live"
+    unnamed = tmp_path / "sem.mp-other"
+    for f in (left, live, unnamed):
+        f.write_bytes(b"\0" * 4096)
+    with open(live, "r+b") as fh, mmap.mmap(fh.fileno(), 4096):
+        assert remove_unused([left.name, live.name, "sem.mp-gone"], tmp_path) == 1
+    assert not left.exists() and live.exists() and unnamed.exists()

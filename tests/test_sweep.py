@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from kite_msgs_py.shm import SHM_DIR, remove_unused
 from kite_sim import sweep
 
 TINY = dict(sigmas=[0.0, 1.2], deltas=[1.0], runs=3, controllers=["adaptive"])
@@ -55,7 +56,12 @@ def test_rows_are_identical_with_one_and_two_workers(tmp_path):
     assert repr(direct["mean_tracking_error"]) == one[4]["mean_tracking_error"]
 
 
+def _semaphores() -> list[str]:
+    return [p.name for p in SHM_DIR.glob("sem.mp-*")] if SHM_DIR.is_dir() else []
+
+
 def test_interrupted_sweep_resumes_and_runs_only_missing_rows(tmp_path):
+    semaphores_before = set(_semaphores())
     out = tmp_path / "sweep"
     args = [sys.executable, "-m", "kite_sim.cli.sweep", "--sigma", "0", "0.6", "1.2", "--delta", "1", "--runs", "3",
             "--controller", "adaptive", "--workers", "1", "--no-plots", "--out", str(out)]
@@ -73,6 +79,10 @@ def test_interrupted_sweep_resumes_and_runs_only_missing_rows(tmp_path):
         os.killpg(proc.pid, signal.SIGKILL)
     finally:
         proc.wait(timeout=30)
+        # the group's multiprocessing resource tracker died with it: its named semaphores
+        # (/dev/shm/sem.mp-*, 6 a run) would stay until a reboot
+        time.sleep(0.5)  # (the workers' processes end after the group's leader)
+        remove_unused(set(_semaphores()) - semaphores_before)
     partial = len(sweep.load_rows(results))
     assert killed_early and 3 <= partial < 9
     done = subprocess.run(args, capture_output=True, text=True, timeout=300)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ["remove_stale_fastdds_shm"]
+__all__ = ["remove_stale_fastdds_shm", "remove_unused"]
 
 SHM_DIR = Path("/dev/shm")
 
@@ -61,5 +61,28 @@ def remove_stale_fastdds_shm(shm_dir: Path = SHM_DIR) -> int:
             f.unlink()
             removed += 1
         except OSError:
+            pass
+    return removed
+
+
+def remove_unused(names, shm_dir: Path = SHM_DIR) -> int:
+    """Delete those of ``names`` (file names in ``shm_dir``) that are this user's and that no
+    live process maps or holds open; returns how many. For what a killed process group left
+    behind, e.g. the named semaphores (``sem.mp-*``) of Python multiprocessing, which its
+    resource tracker unlinks at exit unless it is killed with the rest."""
+    wanted = set(names)
+    if not wanted or not shm_dir.is_dir():
+        return 0
+    used = _shm_files_in_use(shm_dir)
+    uid = os.getuid()
+    removed = 0
+    for name in wanted - used:
+        f = shm_dir / name
+        try:
+            if f.stat().st_uid != uid:
+                continue
+            f.unlink()
+            removed += 1
+        except OSError:  # gone meanwhile
             pass
     return removed
