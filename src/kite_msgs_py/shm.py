@@ -46,8 +46,7 @@ def remove_stale_fastdds_shm(shm_dir: Path = SHM_DIR) -> int:
     if not shm_dir.is_dir():
         return 0
     used = _shm_files_in_use(shm_dir)
-    uid = os.getuid()
-    removed = 0
+    stale = []
     for f in shm_dir.iterdir():
         name = f.name
         if not (name.startswith("fastrtps_") or name.startswith("sem.fastrtps_")) or name in used:
@@ -55,14 +54,8 @@ def remove_stale_fastdds_shm(shm_dir: Path = SHM_DIR) -> int:
         base = name[4:] if name.startswith("sem.") else name
         if base.split("_mutex")[0] in used or base.removesuffix("_el") in used:
             continue
-        try:
-            if f.stat().st_uid != uid:
-                continue
-            f.unlink()
-            removed += 1
-        except OSError:
-            pass
-    return removed
+        stale.append(f)
+    return _unlink_own(stale)
 
 
 def remove_unused(names, shm_dir: Path = SHM_DIR) -> int:
@@ -73,16 +66,19 @@ def remove_unused(names, shm_dir: Path = SHM_DIR) -> int:
     wanted = set(names)
     if not wanted or not shm_dir.is_dir():
         return 0
-    used = _shm_files_in_use(shm_dir)
+    return _unlink_own(shm_dir / name for name in wanted - _shm_files_in_use(shm_dir))
+
+
+def _unlink_own(paths) -> int:
+    """Delete those of ``paths`` this user owns; how many (one gone meanwhile is skipped)."""
     uid = os.getuid()
     removed = 0
-    for name in wanted - used:
-        f = shm_dir / name
+    for f in paths:
         try:
             if f.stat().st_uid != uid:
                 continue
             f.unlink()
             removed += 1
-        except OSError:  # gone meanwhile
+        except OSError:
             pass
     return removed
