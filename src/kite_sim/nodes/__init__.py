@@ -384,10 +384,13 @@ def read_joint_state(data: bytes, names_block: tuple[bytes, tuple[str, ...]] | N
 
     ``names_block`` = (the CDR bytes of a known name sequence, its names) skips decoding
     the names when the message carries exactly those (see :func:`names_block`).
-    Raises ValueError on malformed data.
+    Raises ValueError on malformed data, and on any encoding but little-endian plain CDR
+    (what rclpy writes here; the caller may let rclpy decode the others).
     """
     import numpy as np
 
+    if data[:2] != b"\x00\x01":
+        raise ValueError("not little-endian plain CDR")
     try:
         sec, nsec = _STAMP.unpack_from(data, 4)
         off = 12

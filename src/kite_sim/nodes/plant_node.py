@@ -420,10 +420,10 @@ class PlantNode:
 
     @_guard
     def _on_tracking(self, data: bytes) -> None:
-        if data[:2] == b"\x00\x01":  # little-endian plain CDR, as rclpy writes it: decoded here (fast)
+        try:  # little-endian plain CDR, as rclpy writes it: decoded here (fast)
             stamp, names, pos, _, _ = read_joint_state(data, _TRACKING_NAMES)
             values = dict(zip(names, pos.tolist()))
-        else:  # another encoding (another vendor's controller): rclpy decodes it
+        except ValueError:  # another encoding (another vendor's controller): rclpy decodes it
             from rclpy.serialization import deserialize_message
             from sensor_msgs.msg import JointState
 
