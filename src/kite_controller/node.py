@@ -966,11 +966,7 @@ class ControllerNode(LifecycleNode):
         if target is not None:
             self._scheduled_move(stamp, *target)
         # the set arrived now (None: sim time not started); in sim time the /clock this node
-        # took last, which the lockstep makes the set's release instant (0 included). The wait
-        # loop drains /clock at the start of each round of takes; a /clock that came after that
-        # drain but before this set's last part (the node preempted in between) is taken now
-        if self._clock_sub is not None:
-            self._take_clock()
+        # took last, which the lockstep makes the set's release instant (0 included)
         now = self._sim_clock_ns if self._clock_sub is not None else None
         if now is None:  # a wall clock; or sim time before this node's reader took a /clock
             now = self.get_clock().now().nanoseconds or None
@@ -1084,16 +1080,6 @@ class ControllerNode(LifecycleNode):
                 return
             self.counters["callback_errors"] += 1
             self.get_logger().error(f"watchdog error on /clock: {exc!r}", throttle_duration_sec=1.0)
-
-    def _take_clock(self) -> None:
-        """Take and handle every ``/clock`` waiting on this node's reader (a few µs when none)."""
-        sub = self._clock_sub
-        for _ in range(256):  # (depth 1: one at most, unless they keep coming)
-            with sub.handle:
-                item = sub.handle.take_message(sub.msg_type, sub.raw)
-            if item is None:
-                return
-            self._on_clock(item[0])
 
     def _watchdog(self, now: int, lockstep: LockstepWatchdog | None = None) -> None:
         """No usable set for measurement_timeout: ERROR once, and on_stale's command (on a

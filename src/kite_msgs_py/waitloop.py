@@ -31,8 +31,11 @@ wake-up of the process costs 50 – 100 µs of CPU here, more with the other cor
 timer whose ``/clock`` was just taken) run in the same wake-up.
 
 ``first`` (optional): subscriptions drained to their last message before any other is
-taken, at every wake-up and again before each round of takes, e.g. a node's own ``/clock``
-reader, so that the messages taken after it see the newest time.
+taken, at every wake-up, before each round of takes and after each message taken from
+another subscription, e.g. a node's own ``/clock`` reader, so that the messages taken after
+it see the newest time: in kite-plant's lockstep a set's parts are published only once the
+reader has acknowledged their instant's ``/clock``, so the part after the first one taken
+already sees it, however long this process was preempted within a round.
 """
 
 from __future__ import annotations
@@ -149,6 +152,11 @@ class WaitLoop:
                     if self._take(sub):
                         done += 1
                         still.append(sub)
+                        if self.first and sub not in self.first:
+                            # and after every message: a /clock that came while it was handled
+                            # (or while this process was preempted) goes before the next part
+                            for f in self.first:
+                                done += self._drain(f)
                 active = still
             if done and self._timers:  # e.g. a sim-time timer made ready by the /clock just taken
                 done += self._run_timers(None)
