@@ -34,7 +34,7 @@ from .geometry import SampleKinematics, sample_kinematics
 from .reference import FigureEight
 
 __all__ = ["MOVE_FIELDS", "RETARGET_FIELDS", "OK", "ControllerOutput", "ReferenceSchedule", "TrackingConfig", "TrackingController",
-           "CurveAnnouncer", "Sample", "parse_reference_moves"]
+           "CurveAnnouncer", "Sample", "parse_reference_moves", "set_age_value"]
 
 OK = "ok"
 #: Config fields a flying law takes without a rebuild (:meth:`TrackingController.retarget`).
@@ -46,6 +46,12 @@ MOVE_FIELDS = frozenset({"reference_azimuth", "reference_elevation", "reference_
 RETARGET_FIELDS = MOVE_FIELDS | {"on_stale"}
 _TWO_PI = 2.0 * math.pi
 _NAN = math.nan
+
+
+def set_age_value(set_age_ns: int | None) -> float:
+    """The telemetry's ``set_age`` [s] of an answer: the answering clock minus the stamp
+    (``set_age_ns`` [ns], as ``observe_set_age`` was given it); NaN when unknown (None)."""
+    return set_age_ns * 1e-9 if set_age_ns is not None else _NAN
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,7 +102,7 @@ class ControllerOutput:
             "control_effectiveness": self.control_effectiveness,
             # the held answers can be counted from a bag, exactly, as the summaries' held_commands
             "command_held": 0.0 if self.ok else 1.0,
-            "set_age": set_age_ns * 1e-9 if set_age_ns is not None else _NAN,
+            "set_age": set_age_value(set_age_ns),
         }
 
 

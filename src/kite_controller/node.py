@@ -73,7 +73,7 @@ from kite_msgs_py.sync import StampSynchronizer
 from kite_msgs_py.watchdog import LockstepWatchdog, watchdog_period_s
 
 from . import CONTROLLERS, OK, TrackingConfig, config_class, make_controller
-from .controller import MOVE_FIELDS, RETARGET_FIELDS, CurveAnnouncer, ReferenceSchedule
+from .controller import MOVE_FIELDS, RETARGET_FIELDS, CurveAnnouncer, ReferenceSchedule, set_age_value
 from .supervisor import ModelPredictiveSupervisor, supervised
 
 __all__ = ["NODE_NAME", "STATUS_NODE", "StartupError", "ControllerNode", "parameter_descriptors",
@@ -992,7 +992,7 @@ class ControllerNode(LifecycleNode):
         self._pub_reference.publish(conversions.cdr_point_stamped(stamp, ref))
         if out is None:
             # the answer is held; its telemetry says so (and --cycles' plant, waiting for it, goes on)
-            held = {**_ERROR_TELEMETRY, "set_age": age * 1e-9 if age is not None else math.nan}
+            held = {**_ERROR_TELEMETRY, "set_age": set_age_value(age)}
             self._pub_tracking.publish(conversions.cdr_tracking(stamp, held))
         else:
             self._pub_tracking.publish(conversions.cdr_tracking(stamp, out.tracking_values(age)))
