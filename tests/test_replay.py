@@ -70,7 +70,11 @@ def _recorded_run(tmp_path: Path, duration: str = "12") -> Path:
     return out
 
 
-def test_replayed_bag_drives_a_fresh_controller_to_the_same_commands(tmp_path):
+def _replay_into_a_fresh_controller(tmp_path: Path, replay_opts: list[str], stall_after: int | None = None):
+    """A 12-s run's measurement sets replayed into a fresh kite-controller (the run's own
+    parameters, on the replay's /clock): (the bag's steering, the bag's reference stamps, the
+    steering heard, the reference stamps heard). ``stall_after``: SIGSTOP the controller for
+    0.4 s of wall time (1.6 s of log time at rate 4) once it has answered that many sets."""
     from geometry_msgs.msg import PointStamped
     from std_msgs.msg import Float64
 
@@ -93,8 +97,15 @@ def test_replayed_bag_drives_a_fresh_controller_to_the_same_commands(tmp_path):
     listener = Listener(domain, {topics.STEERING: Float64, topics.REFERENCE: PointStamped})
     try:
         assert listener.spin_until(lambda: all(s.get_publisher_count() > 0 for s in listener.subs.values()), 60.0)
-        replay = spawn([sys.executable, "-m", "kite_sim.replay", str(run), "--topics", "measurement", "--rate", "4",
+        replay = spawn([sys.executable, "-m", "kite_sim.replay", str(run), "--topics", "measurement", *replay_opts,
                         "--wait-subscribers", "1"], env, tmp_path / "replay.log")
+        if stall_after is not None:
+            assert listener.spin_until(lambda: len(listener.heard[topics.REFERENCE]) >= stall_after, 60.0)
+            os.kill(controller.pid, signal.SIGSTOP)
+            try:
+                listener.spin_until(lambda: False, 0.4)
+            finally:
+                os.kill(controller.pid, signal.SIGCONT)
         assert listener.spin_until(lambda: replay.poll() is not None, 90.0), "replay did not finish"
         assert replay.returncode == 0, (tmp_path / "replay.log").read_text()
         listener.spin_until(lambda: len(listener.heard[topics.REFERENCE]) >= len(bag_refs), 10.0)
@@ -105,8 +116,27 @@ def test_replayed_bag_drives_a_fresh_controller_to_the_same_commands(tmp_path):
         listener.close()
     steering = [float64_value(d) for _, d in listener.heard[topics.STEERING]]
     refs = [header_stamp_ns(d) for _, d in listener.heard[topics.REFERENCE]]
+    return bag_steering, bag_refs, steering, refs
+
+
+def test_replayed_bag_drives_a_fresh_controller_to_the_same_commands(tmp_path):
+    """On the recorded timing (4x): the same 120 answers and commands, when the controller keeps up."""
+    bag_steering, bag_refs, steering, refs = _replay_into_a_fresh_controller(tmp_path, ["--rate", "4"])
     assert refs == bag_refs
     np.testing.assert_allclose(steering, bag_steering, rtol=1e-12, atol=0.0)
+
+
+def test_a_lockstep_replay_gives_the_same_commands_through_a_stalled_controller(tmp_path):
+    """--lockstep waits for each answer: a controller stopped for 0.4 s mid-replay still gives
+    the recorded 120 commands, one per set and no other. On the recorded timing at 4x that
+    stall (1.6 s of log time, more than measurement_timeout) cost one extra, held command:
+    the controller took a /clock that far ahead of the sets queued for it (CI, stop 26)."""
+    bag_steering, bag_refs, steering, refs = _replay_into_a_fresh_controller(
+        tmp_path, ["--lockstep"], stall_after=40)
+    assert refs == bag_refs
+    np.testing.assert_allclose(steering, bag_steering, rtol=1e-12, atol=0.0)
+    log = (tmp_path / "replay.log").read_text()
+    assert "not answered" not in log
 
 
 def test_replay_republishes_topics_with_their_timing_and_clock(tmp_path):
@@ -147,6 +177,7 @@ def test_replay_republishes_topics_with_their_timing_and_clock(tmp_path):
     (["--start", "5", "--end", "2"], "--end = 2.0 is out of range: must be > --start = 5.0 [s]"),
     (["--wait-timeout", "nan"], "--wait-timeout = nan is out of range: must be > 0 and finite [s]"),
     (["--wait-subscribers", "-1"], "--wait-subscribers = -1 is out of range: must be >= 0"),
+    (["--lockstep", "--answer-timeout", "0"], "--answer-timeout = 0.0 is out of range: must be > 0 and finite [s]"),
 ])
 def test_bad_replay_options_are_refused_in_one_line_before_ros_starts(opts, line, capsys):
     from kite_sim.replay import main
@@ -299,6 +330,23 @@ def test_start_replays_the_latched_reference_path_first(tmp_path):
     assert [m.topic for m in only] == [path]
     with pytest.raises(StartupError, match=r"^no messages to replay in "):  # past the end: nothing to replay
         _replayer(str(run), "--rate", "0", "--start", "100")
+
+
+def test_a_lockstep_replay_needs_the_whole_set_and_not_the_recorded_answers(tmp_path):
+    """--lockstep waits for the answer to each complete set: without the five measurement
+    topics none would complete, and with the bag's own controller/reference the replay would
+    hear its recorded answers instead of the controller's; both refused in one line."""
+    from kite_sim.nodes import StartupError
+
+    run = _recorded_run(tmp_path, duration="1")
+    with pytest.raises(StartupError, match=r"^--lockstep waits for the answer to each measurement set, but "
+                                           r"kite/attitude, kite/velocity are not replayed \(--topics measurement"):
+        _replayer(str(run), "--lockstep", "--topics", topics.POSITION, topics.ACCELERATION, topics.APPARENT_WIND)
+    with pytest.raises(StartupError, match=r"^--lockstep waits for the controller's kite/controller/reference, so "
+                                           r"it cannot replay /kite/controller/reference too"):
+        _replayer(str(run), "--lockstep", "--topics", "measurement", topics.REFERENCE)
+    messages, published = _replayer(str(run), "--lockstep", "--topics", "measurement")
+    assert published == {topics.absolute(t) for t in topics.MEASUREMENT_TOPICS}
 
 
 @pytest.mark.parametrize("sig, waiting", [(2, False), (15, True), (1, False)])

@@ -13,7 +13,22 @@ sample stamp — exactly what drove the controller in the run::
 Names are published relative to the replay node's namespace (``--ros-args -r __ns:=/kite2``
 moves them); the bag's own names are taken to be under the root namespace.
 
-Options: ``--rate R`` (speed-up; 0 = as fast as possible), ``--topics`` (names or the
+A replay on the recorded timing assumes the controller keeps up: one preempted for longer
+than ``measurement_timeout`` / R of wall time takes a ``/clock`` that far ahead of the sets
+still queued for it and acts as on a stale stream (one extra, held command), as it would on
+a wall clock. ``--lockstep`` paces the replay by the controller instead, as kite-plant's
+lockstep does: the messages of each log time go out once ``/clock`` has been acknowledged
+by its reliable readers (the controller's with ``reliable_clock``), and after a log time
+that completes a measurement set the replay waits for the controller's answer, the
+``controller/reference`` stamped with the set's stamp, before it goes on. Then the commands
+are the same however slow or loaded the machine is (``--answer-timeout``, 5 s: a set not
+answered by then, e.g. one the controller rejected, is counted, logged and passed)::
+
+    kite-controller --ros-args --params-file RUN/ros/params.yaml &
+    kite-replay RUN --topics measurement --lockstep --wait-subscribers 1
+
+Options: ``--rate R`` (speed-up; 0 = as fast as possible; default 1, with ``--lockstep`` 0),
+``--lockstep``, ``--answer-timeout S``, ``--topics`` (names or the
 groups measurement, commands, telemetry, all; default every recorded topic), ``--no-clock``,
 ``--wait-subscribers N`` (wait until every replayed topic has N matched subscribers),
 ``--start``/``--end`` (seconds of log time; a latched topic's last message before ``--start``,
@@ -35,7 +50,12 @@ from kite_msgs_py import qos, topics
 
 from .nodes import StartupError, _import_type, node_args, run_node
 
-__all__ = ["bag_path", "load_messages", "one_kite", "Replayer", "main"]
+__all__ = ["bag_path", "load_messages", "one_kite", "effective_rate", "Replayer", "main"]
+
+#: --lockstep: how long the replay waits for /clock's reliable readers to acknowledge an instant [s]
+_CLOCK_ACK_WAIT_S = 0.25
+#: --lockstep: sets with parts missing kept in mind, at most (the oldest is forgotten first)
+_INCOMPLETE_SETS = 1000
 
 
 def bag_path(path: str | Path) -> Path:
@@ -119,6 +139,7 @@ class Replayer:
     """The ``kite-replay`` node: publishes the loaded messages on their schedule."""
 
     def __init__(self, stop, args: argparse.Namespace) -> None:
+        from geometry_msgs.msg import PointStamped
         from rclpy.node import Node
         from rosgraph_msgs.msg import Clock
 
@@ -174,19 +195,67 @@ class Replayer:
         self._clock = None if args.no_clock else self.node.create_publisher(
             Clock, topics.CLOCK, qos.qos_profile(topics.CLOCK))
         self.published = 0
+        self.unanswered = 0  # --lockstep: complete sets the controller did not answer in --answer-timeout
+        self._answers = None
+        self._answered: set[int] = set()  # stamps of the answers taken and not yet waited for [ns]
+        if args.lockstep:
+            self._set_parts = {t: topics.split_namespace(t)[1] for t in types
+                               if topics.split_namespace(t)[1] in topics.MEASUREMENT_TOPICS}
+            missing = sorted(set(topics.MEASUREMENT_TOPICS) - set(self._set_parts.values()))
+            echoed = [t for t in types if topics.split_namespace(t)[1] == topics.REFERENCE]
+            if echoed:  # the replay would hear its own recorded answers
+                raise StartupError(f"--lockstep waits for the controller's {topics.REFERENCE}, so it cannot replay "
+                                   f"{echoed[0]} too (--topics measurement replays the set)")
+            if missing:
+                raise StartupError(f"--lockstep waits for the answer to each measurement set, but "
+                                   f"{', '.join(missing)} {'is' if len(missing) == 1 else 'are'} not replayed (--topics measurement "
+                                   "replays the set)")
+            self._answers = self.node.create_subscription(
+                PointStamped, topics.REFERENCE, self._on_answer, qos.qos_profile(topics.REFERENCE), raw=True)
+
+    def _on_answer(self, data: bytes) -> None:
+        from .nodes import header_stamp_ns
+
+        try:
+            self._answered.add(header_stamp_ns(data))
+        except Exception:  # noqa: BLE001 - never die on a bad message; its set times out instead
+            pass
+
+    def _await_answer(self, executor, stamp: int) -> bool:
+        """--lockstep: spin until the controller has answered the set stamped ``stamp`` [ns];
+        False when --answer-timeout passed first (counted and logged) or a signal came."""
+        deadline = time.monotonic() + self.args.answer_timeout
+        while stamp not in self._answered:
+            if self.stop:
+                return False
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                self.unanswered += 1
+                self.node.get_logger().warning(
+                    f"the measurement set stamped {stamp} ns was not answered within {self.args.answer_timeout:g} s "
+                    f"(rejected by the controller? see its log); going on ({self.unanswered} so far)",
+                    throttle_duration_sec=1.0)
+                return False
+            executor.spin_once(timeout_sec=min(left, 0.05))
+        self._answered.discard(stamp)
+        return True
 
     def _wait_for_subscribers(self, executor) -> bool:
         """Wait for ``--wait-subscribers`` on every topic; False when a signal came meanwhile."""
         need = self.args.wait_subscribers
-        if need <= 0:
+        if need <= 0 and self._answers is None:
             return True
         deadline = time.monotonic() + self.args.wait_timeout
-        while any(p.get_subscription_count() < need for p in self._pubs.values()):
+        while (any(p.get_subscription_count() < need for p in self._pubs.values())
+               or (self._answers is not None and self._answers.get_publisher_count() < 1)):
             if self.stop:
                 return False
             if time.monotonic() > deadline:
                 missing = [t for t, p in self._pubs.items() if p.get_subscription_count() < need]
-                raise StartupError(f"no {need} subscriber(s) on {', '.join(missing)} within "
+                if missing:
+                    raise StartupError(f"no {need} subscriber(s) on {', '.join(missing)} within "
+                                       f"{self.args.wait_timeout:g} s")
+                raise StartupError(f"--lockstep: no controller publishing {self._answers.topic_name} within "
                                    f"{self.args.wait_timeout:g} s")
             executor.spin_once(timeout_sec=0.05)
         time.sleep(0.2)  # matched on both sides
@@ -202,21 +271,32 @@ class Replayer:
 
         from kite_msgs_py import conversions as cv
 
-        rate = self.args.rate
+        from .nodes import header_stamp_ns
+
+        rate = effective_rate(self.args)
         t0 = self.messages[0].log_time_ns
         span = (self.messages[-1].log_time_ns - t0) * 1e-9
         need = self.args.wait_subscribers
         self.node.get_logger().info(
             f"replaying {len(self.messages)} messages on {len(self._pubs)} topics ({span:.3f} s of log time, "
-            f"{f'rate {rate:g}' if rate > 0 else 'as fast as possible'})"
+            f"{f'rate {rate:g}' if rate > 0 else 'as fast as possible'}"
+            f"{', each set once the one before is answered' if self._answers is not None else ''})"
             + (f" once each has {need} subscriber(s)" if need > 0 else ""))
         if not self._wait_for_subscribers(executor):
             return self._interrupted()
+        lockstep = self._answers is not None
+        parts: dict[int, set[str]] = {}  # --lockstep: the parts published of each set not yet complete
+        completed: list[int] = []  # --lockstep: stamps of the sets the last log time completed
         wall0 = time.monotonic()
         last_clock = None
         for m in self.messages:
             if self.stop:
                 return self._interrupted()
+            if m.log_time_ns != last_clock:
+                for stamp in completed:  # the log time before is over: its sets answered first
+                    if not self._await_answer(executor, stamp) and self.stop:
+                        return self._interrupted()
+                completed.clear()
             if rate > 0:
                 due = wall0 + (m.log_time_ns - t0) * 1e-9 / rate
                 while not self.stop and (wait := due - time.monotonic()) > 0:
@@ -225,9 +305,27 @@ class Replayer:
                     return self._interrupted()
             if self._clock is not None and m.log_time_ns != last_clock:
                 self._clock.publish(cv.cdr_clock(m.log_time_ns))
-                last_clock = m.log_time_ns
+                if lockstep:  # the instant before its messages, at every reliable reader (as kite-plant)
+                    self._clock.wait_for_all_acked(Duration(seconds=_CLOCK_ACK_WAIT_S))
+            last_clock = m.log_time_ns
             self._pubs[m.topic].publish(m.data)
             self.published += 1
+            part = self._set_parts.get(m.topic) if lockstep else None
+            if part is not None:
+                stamp = header_stamp_ns(m.data)
+                have = parts.setdefault(stamp, set())
+                have.add(part)
+                if len(have) == len(topics.MEASUREMENT_TOPICS):
+                    del parts[stamp]
+                    completed.append(stamp)
+                elif len(parts) > _INCOMPLETE_SETS:  # parts lost (a hardware bag): those sets never complete
+                    del parts[min(parts)]
+        for stamp in completed:
+            if not self._await_answer(executor, stamp) and self.stop:
+                return self._interrupted()
+        if self.unanswered:
+            self.node.get_logger().warning(f"{self.unanswered} complete measurement set(s) were not answered within "
+                                           f"--answer-timeout {self.args.answer_timeout:g} s")
         # the tail reaches its subscribers: 2 s in all (a subscriber gone stays matched, and acks
         # nothing, until its lease ends; one wait per publisher had taken 2 s each)
         end = time.monotonic() + 2.0
@@ -241,7 +339,13 @@ def make_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="kite-replay", description="Republish a recorded kitetrack bag with its "
                                 "recorded timing and /clock. ROS arguments follow --ros-args.")
     p.add_argument("bag", metavar="RUN_OR_BAG", help="run directory, bag directory or .mcap file")
-    p.add_argument("--rate", type=float, default=1.0, help="speed-up factor (0: as fast as possible; default 1)")
+    p.add_argument("--rate", type=float, default=None,
+                   help="speed-up factor (0: as fast as possible; default 1, with --lockstep 0)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="pace by the controller: each log time once /clock is acknowledged, and after each "
+                        "complete measurement set its answer (controller/reference with its stamp) first")
+    p.add_argument("--answer-timeout", type=float, default=5.0, metavar="S",
+                   help="--lockstep: how long to wait for an answer before going on [s] (default 5)")
     p.add_argument("--topics", nargs="+", help="topics or groups (measurement, commands, telemetry, all; default all)")
     p.add_argument("--no-clock", action="store_true", help="do not publish /clock")
     p.add_argument("--wait-subscribers", type=int, default=0, metavar="N",
@@ -253,6 +357,13 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--namespace", metavar="NS", help="the kite to replay from a bag of several (/kite1, ...); "
                    "default: the only one")
     return p
+
+
+def effective_rate(args: argparse.Namespace) -> float:
+    """The speed-up the replay runs at: ``--rate``, else 1 (0, paced by the answers alone, with ``--lockstep``)."""
+    if args.rate is not None:
+        return args.rate
+    return 0.0 if args.lockstep else 1.0
 
 
 def option_error(args: argparse.Namespace) -> str | None:
@@ -269,6 +380,8 @@ def option_error(args: argparse.Namespace) -> str | None:
             return f"--{name} = {getattr(args, name)!r} is out of range: must be >= 0 and finite [s of log time]"
     if args.start is not None and args.end is not None and not args.end > args.start:
         return f"--end = {args.end!r} is out of range: must be > --start = {args.start!r} [s]"
+    if bad(args.answer_timeout, lambda v: v > 0.0):
+        return f"--answer-timeout = {args.answer_timeout!r} is out of range: must be > 0 and finite [s]"
     if bad(args.wait_timeout, lambda v: v > 0.0):
         return f"--wait-timeout = {args.wait_timeout!r} is out of range: must be > 0 and finite [s]"
     if args.wait_subscribers < 0:
