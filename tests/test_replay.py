@@ -120,10 +120,21 @@ def _replay_into_a_fresh_controller(tmp_path: Path, replay_opts: list[str], stal
 
 
 def test_replayed_bag_drives_a_fresh_controller_to_the_same_commands(tmp_path):
-    """On the recorded timing (4x): the same 120 answers and commands, when the controller keeps up."""
+    """On the recorded timing (4x): the same 120 answers, in order, and the same commands. A
+    controller preempted for more than 0.125 s meanwhile (measurement_timeout / 4) takes a
+    /clock that far ahead of its queued sets and holds its command, as it would on a wall
+    clock (docs/ros.md, "Replay"); its commands are the recorded ones up to that held one
+    and differ after it (a gap restarts the stream). The lockstep test below asserts the
+    whole sequence whatever the machine's load."""
     bag_steering, bag_refs, steering, refs = _replay_into_a_fresh_controller(tmp_path, ["--rate", "4"])
-    assert refs == bag_refs
-    np.testing.assert_allclose(steering, bag_steering, rtol=1e-12, atol=0.0)
+    assert refs == bag_refs  # every set answered, in order, with its stamp
+    if len(steering) == len(bag_steering):  # the controller kept up
+        np.testing.assert_allclose(steering, bag_steering, rtol=1e-12, atol=0.0)
+    else:  # it held once or more, from the first difference on
+        assert len(steering) > len(bag_steering)
+        held_at = [i for i in range(1, len(bag_steering)) if steering[i] == steering[i - 1]
+                   and np.allclose(steering[:i], bag_steering[:i], rtol=1e-12, atol=0.0)]
+        assert held_at, "the commands differ from the recorded ones before any held command"
 
 
 def test_a_lockstep_replay_gives_the_same_commands_through_a_stalled_controller(tmp_path):
