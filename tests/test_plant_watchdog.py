@@ -177,3 +177,62 @@ def test_a_clock_acknowledgement_that_does_not_come_pauses_the_waits(monkeypatch
     assert p.wall_ns["clock_ack"] == 3_000_000 and p.wall_ns["publish"] == -3_000_000  # (moved out of publish)
     (warning,) = p.node.get_logger().warnings
     assert "did not acknowledge t = 1.100 s within 0.25 s" in warning
+
+
+@pytest.mark.parametrize("expect_answers, realtime, paused, samples, due", [
+    (True, False, False, 250, False),  # /clock's readers acknowledge every release: no wait needed
+    (True, False, True, 250, True),  # those waits paused (the recorder stopped): sim/truth's waits run
+    (True, False, True, 251, False),  # only every 250 samples
+    (True, False, True, 0, False),  # nothing published yet
+    (False, False, False, 500, True),  # open loop: no /clock waits, sim/truth's run every 250
+    (True, True, True, 250, False),  # against the wall clock the sim does not wait
+])
+def test_sim_truth_is_waited_for_every_250_samples_while_clock_waits_do_not_show_the_recorder(
+        monkeypatch, expect_answers, realtime, paused, samples, due):
+    import kite_sim.nodes.plant_node as plant_node
+
+    monkeypatch.setattr(plant_node, "monotonic_ns", lambda: 10_000_000_000)
+    p = bare_plant(1_000, [], watchdog_slot=False, fifo=[])
+    p.ros = types.SimpleNamespace(realtime=realtime, expect_answers=expect_answers)
+    p._clock_ack_pause_until_ns = 12_000_000_000 if paused else 0
+    p.stats["samples"] = samples
+    assert p._truth_wait_due() is due
+
+
+def test_a_stopped_recorder_holds_the_sim_until_it_has_taken_sim_truth(monkeypatch):
+    """The wait for sim/truth's readers goes on, in 1-s waits, until they acknowledge (a
+    recorder stopped for 2.5 s here), so the bag loses nothing; one that never comes is
+    given up after 30 s, counted and logged, and the waits pause for 30 s of wall time."""
+    import kite_sim.nodes.plant_node as plant_node
+
+    wall = [0]
+    monkeypatch.setattr(plant_node, "monotonic_ns", lambda: wall[0])
+    answers = [False, False, True]
+
+    def wait_for_all_acked(timeout):
+        assert timeout.nanoseconds == 1_000_000_000
+        if answers[0]:
+            wall[0] += 500_000_000  # taken half-way through the third wait
+        else:
+            wall[0] += timeout.nanoseconds
+        return answers.pop(0) if len(answers) > 1 else answers[0]
+
+    p = bare_plant(1_000, [], watchdog_slot=False, fifo=[])
+    p.stop = False
+    p._pub_truth = types.SimpleNamespace(wait_for_all_acked=wait_for_all_acked)
+    p.wall_ns = collections.defaultdict(int)
+    p._truth_ack_pause_until_ns = 0
+    p.stats = collections.defaultdict(float)
+    p._truth_acknowledged(25_000 * MS)
+    assert p.stats["truth_ack_waits"] == 1 and p.stats["truth_ack_timeouts"] == 0
+    assert p.stats["truth_ack_ms_max"] == pytest.approx(2_500.0)
+    assert p.wall_ns["truth_ack"] == 2_500_000_000 and p.wall_ns["publish"] == -2_500_000_000
+    (warning,) = p.node.get_logger().warnings
+    assert "t = 25.000 s: waited 2.5 s for a reader of sim/truth (the recorder)" in warning
+    answers[:] = [False]  # never again
+    p._truth_acknowledged(50_000 * MS)
+    assert p.stats["truth_ack_timeouts"] == 1 and p.stats["truth_ack_ms_max"] == pytest.approx(30_000.0)
+    assert "has not acknowledged the samples before t = 50.000 s within 30 s" in p.node.get_logger().warnings[-1]
+    before = wall[0]
+    p._truth_acknowledged(75_000 * MS)  # paused: no wait
+    assert wall[0] == before and p.stats["truth_ack_waits"] == 2

@@ -451,6 +451,14 @@ def _wait_for(predicate, timeout_s: float, what: str, proc: subprocess.Popen | N
         time.sleep(0.1)
 
 
+def _node_pid(out: Path, module: str) -> int:
+    """The pid of the one node process of kite-fly's graph at ``out`` that runs ``module``."""
+    pids = [p for p in graph_processes(str(out / "ros" / "params.yaml"))
+            if module.encode() in Path(f"/proc/{p}/cmdline").read_bytes()]
+    assert len(pids) == 1, f"{len(pids)} processes run {module}"
+    return pids[0]
+
+
 def _started(out: Path) -> bool:
     log = out / "ros" / "plant.log"
     return log.exists() and "starting the run" in log.read_text(errors="replace")
@@ -801,10 +809,7 @@ def test_sigkill_to_the_plant_still_reports_how_far_the_run_got(tmp_path):
     try:
         _wait_for(lambda: _started(out), 90.0, "the run to start", proc)
         time.sleep(2.0)
-        plant = [p for p in graph_processes(str(out / "ros" / "params.yaml"))
-                 if b"kite_sim.nodes.plant_node" in Path(f"/proc/{p}/cmdline").read_bytes()]
-        assert len(plant) == 1
-        os.kill(plant[0], signal.SIGKILL)
+        os.kill(_node_pid(out, "kite_sim.nodes.plant_node"), signal.SIGKILL)
         code = proc.wait(timeout=60.0)
     finally:
         stop(proc)
@@ -845,11 +850,9 @@ def test_sigkill_to_the_recorder_leaves_every_message_older_than_a_second(tmp_pa
         end = time.monotonic() + 3.0
         while time.monotonic() < end:
             ex.spin_once(timeout_sec=0.05)
-        recorder = [p for p in graph_processes(str(out / "ros" / "params.yaml"))
-                    if b"kite_sim.nodes.recorder" in Path(f"/proc/{p}/cmdline").read_bytes()]
-        assert len(recorder) == 1
+        recorder = _node_pid(out, "kite_sim.nodes.recorder")
         killed_at = time.monotonic()
-        os.kill(recorder[0], signal.SIGKILL)
+        os.kill(recorder, signal.SIGKILL)
         code = proc.wait(timeout=60.0)  # kite-fly notices and stops the rest
     finally:
         stop(proc)
@@ -872,6 +875,36 @@ def test_sigkill_to_the_recorder_leaves_every_message_older_than_a_second(tmp_pa
     from kite_msgs_py.bag import recover
 
     assert recover(bag) >= len(stamps) and is_complete(tmp_path / "run" / "bag-recovered")
+
+
+def test_a_recorder_stopped_for_3_s_loses_no_sample_and_the_bag_gives_the_in_process_figures(tmp_path):
+    """SIGSTOP to the recorder for 3 s mid-run (~120 s of flight at this machine's speed,
+    more than the writers' history of 1000 samples): /clock's acknowledgement times out and
+    those waits pause, so the plant waits for the recorder to take sim/truth every 250
+    samples. Before the twenty-second session the bag lacked 149-418 samples of such a
+    stall (and J of the bag was off); now it holds every one and the in-process J."""
+    out = tmp_path / "run"
+    proc = kite_fly(out, "--duration", "600")
+    try:
+        _wait_for(lambda: _started(out), 90.0, "the run to start", proc)
+        time.sleep(1.0)
+        recorder = _node_pid(out, "kite_sim.nodes.recorder")
+        os.kill(recorder, signal.SIGSTOP)
+        try:
+            time.sleep(3.0)
+        finally:
+            os.kill(recorder, signal.SIGCONT)
+        proc.wait(timeout=RUN_TIMEOUT_S)
+    finally:
+        stop(proc)
+    summary = json.loads((out / "summary.json").read_text())
+    stats = json.loads((out / "ros" / "plant_stats.json").read_text())
+    assert summary["status"] == "completed" and "bag_missing_samples" not in summary
+    assert stats["samples"] == 6001 == len(list(read_messages(out / "bag", [topics.absolute(topics.SIM_TRUTH)])))
+    assert stats["clock_ack_timeouts"] >= 1 and stats["truth_ack_timeouts"] == 0
+    assert summary["truth_ack_ms_max"] > 1000.0  # the sim waited for the recorder
+    assert summary["stale_clock_answers"] == 0
+    assert summary["mean_tracking_error"] == inprocess(tmp_path / "inprocess", "--duration", "600")["mean_tracking_error"]
 
 
 def test_default_placement_pins_the_serial_pairs_only_on_two_cpus(monkeypatch):

@@ -813,7 +813,8 @@ def _finish(out: Path, seeded, status: str, reason: str, stats_path: Path, opera
                 "unsolicited_commands", "watchdog_commands", "rejected_commands",
                 "command_latency_ms_median", "command_latency_ms_p99", "command_latency_ms_max", "startup_wall_s",
                 "run_wall_s", *(("realtime_late_instants", "realtime_lag_ms_max") if realtime
-                                else ("stale_clock_answers", "stale_clock_ms_max")),
+                                else ("stale_clock_answers", "stale_clock_ms_max", "truth_ack_ms_max",
+                                      "truth_ack_timeouts")),
                 "clock_ack_waits", "clock_ack_timeouts"):
         if key in stats:
             summary[key] = stats[key]

@@ -81,6 +81,15 @@ REALTIME_LATE_NS = 100_000_000
 #: and after a wait that ran out, release without waiting for this long
 _CLOCK_ACK_WAIT_NS = 250_000_000
 _CLOCK_ACK_PAUSE_NS = 5_000_000_000
+#: sim time: every this many samples, wait until every reliable reader of sim/truth (the
+#: recorder) has acknowledged all of it before the next (a quarter of the writers' history,
+#: qos.RELIABLE_DATA's 1000: a recorder stopped or descheduled loses nothing), in waits of
+#: _TRUTH_ACK_CHUNK_NS (a signal is handled between them), at most _TRUTH_ACK_MAX_NS, after
+#: which the waits pause for _TRUTH_ACK_PAUSE_NS of wall time
+_TRUTH_ACK_EVERY = 250
+_TRUTH_ACK_CHUNK_NS = 1_000_000_000
+_TRUTH_ACK_MAX_NS = 30_000_000_000
+_TRUTH_ACK_PAUSE_NS = 30_000_000_000
 _ACK = {n: i for i, n in enumerate(topics.SIM_ACK_NAMES)}
 
 
@@ -257,6 +266,7 @@ class PlantNode:
                               if self.ros.expect_answers else None)
         self._release_ns: dict[int, int] = {}  # stamp -> release instant [ns] of the newest sets released
         self._clock_ack_pause_until_ns = 0  # monotonic [ns]: no acknowledgement waits before it
+        self._truth_ack_pause_until_ns = 0  # monotonic [ns]: no sim/truth acknowledgement waits before it
         self.diag = Diagnostics(n, "plant")
 
         # run state
@@ -299,10 +309,13 @@ class PlantNode:
             "stale_clock_answers": 0, "stale_clock_ms_max": 0.0,
             # release instants: waits for /clock's acknowledgement, the longest [ms], timeouts
             "clock_ack_waits": 0, "clock_ack_ms_max": 0.0, "clock_ack_timeouts": 0,
+            # every _TRUTH_ACK_EVERY samples: waits for sim/truth's readers (the recorder), the
+            # longest [ms], and waits given up after _TRUTH_ACK_MAX_NS
+            "truth_ack_waits": 0, "truth_ack_ms_max": 0.0, "truth_ack_timeouts": 0,
         }
         self.command_latency_ns: list[int] = []
         # where the run's wall time goes
-        self.wall_ns = {"ack": 0, "answers": 0, "wind": 0, "step": 0, "publish": 0, "clock_ack": 0}
+        self.wall_ns = {"ack": 0, "answers": 0, "wind": 0, "step": 0, "publish": 0, "clock_ack": 0, "truth_ack": 0}
         self._phase_since = 0
         self.status = "starting"
         self.status_reason = ""
@@ -612,6 +625,8 @@ class PlantNode:
             self._pub_clock.publish(cv.cdr_clock(now))
             self._clock_ns = now
         if sampled:
+            if self._truth_wait_due():
+                self._truth_acknowledged(now)
             self.stats["samples"] += 1
             while self.grid.sample_time_ns(self._grid_index) <= now:
                 self._grid_index += 1
@@ -645,6 +660,16 @@ class PlantNode:
         if self.diag.due(now, self._level):
             self._publish_diagnostics()
 
+    def _count_ack_wait(self, kind: str, since_ns: int) -> int:
+        """A wait of ``kind`` ("clock_ack", "truth_ack") begun at ``since_ns`` is over: its
+        wall time (out of "publish", inside whose time it ran) and its statistics; returns it [ns]."""
+        dt = monotonic_ns() - since_ns
+        self.wall_ns[kind] += dt
+        self.wall_ns["publish"] -= dt
+        self.stats[f"{kind}_waits"] += 1
+        self.stats[f"{kind}_ms_max"] = max(self.stats[f"{kind}_ms_max"], dt * 1e-6)
+        return dt
+
     def _clock_acknowledged(self, now: int) -> None:
         """At a release instant, before ``sim/state`` makes the sensors release its sets: wait
         until every reliable reader of ``/clock`` has acknowledged this instant's, so that the
@@ -662,11 +687,7 @@ class PlantNode:
         if t < self._clock_ack_pause_until_ns:
             return
         ok = self._pub_clock.wait_for_all_acked(Duration(nanoseconds=_CLOCK_ACK_WAIT_NS))
-        dt = monotonic_ns() - t
-        self.wall_ns["clock_ack"] += dt
-        self.wall_ns["publish"] -= dt  # (inside _begin_instant's publishing time, counted here instead)
-        self.stats["clock_ack_waits"] += 1
-        self.stats["clock_ack_ms_max"] = max(self.stats["clock_ack_ms_max"], dt * 1e-6)
+        dt = self._count_ack_wait("clock_ack", t)
         if not ok:
             # a reader gone without a word (SIGKILL: its lease runs 20 s) or stalled would cost
             # every release the whole wait: pause the waits instead, and try again later
@@ -676,6 +697,52 @@ class PlantNode:
                 f"a reader of /clock did not acknowledge t = {now * 1e-9:.3f} s within {_CLOCK_ACK_WAIT_NS * 1e-9:g} s "
                 f"(gone or stalled): the sets are released without waiting for it for {_CLOCK_ACK_PAUSE_NS * 1e-9:g} s "
                 "of wall time; until then the controller may answer on an older clock (stale_clock_answers)",
+                throttle_duration_sec=1.0)
+
+    def _truth_wait_due(self) -> bool:
+        """Whether this sample waits for sim/truth's readers (``_truth_acknowledged``): every
+        ``_TRUTH_ACK_EVERY`` samples, in sim time, while the release instants do not wait for
+        ``/clock``'s readers, i.e. while those waits are paused after one ran out (a reader of
+        ``/clock``, the recorder's among them, stopped) or in open loop, where there are none.
+        Otherwise each release instant's acknowledged ``/clock`` already shows that the
+        recorder's participant is taking samples, and a wait would only sit out the writer's
+        next heartbeat (0.1 s; 45 ms a wait on average, 9 % of a 600-s run's wall time)."""
+        n = self.stats["samples"]
+        if not n or n % _TRUTH_ACK_EVERY or self.ros.realtime:
+            return False
+        return not self.ros.expect_answers or monotonic_ns() < self._clock_ack_pause_until_ns
+
+    def _truth_acknowledged(self, now: int) -> None:
+        """Before a sample, every ``_TRUTH_ACK_EVERY``: wait until every reliable reader of
+        ``sim/truth`` (the recorder) has acknowledged all of it. The recorder's readers and
+        the writers of every recorded topic keep 1000 messages (``qos.RELIABLE_DATA``), and
+        each recorded topic carries at most one message per sample: a recorder stopped
+        (SIGSTOP) or descheduled for longer than that had lost the oldest, 149 of 200 samples
+        of a 2-s stop (docs/ros.md, "Recording"). Now the sim waits for it. Not with
+        ``ros.realtime`` (the wall clock does not wait). A wait that runs past
+        ``_TRUTH_ACK_MAX_NS`` (a reader gone without a word stays matched for its 20-s lease;
+        kite-fly stops a graph whose recorder died) is counted and logged, and the waits
+        pause for ``_TRUTH_ACK_PAUSE_NS`` of wall time."""
+        from rclpy.duration import Duration
+
+        t = monotonic_ns()
+        if t < self._truth_ack_pause_until_ns:
+            return
+        ok = False
+        while not ok and not self.stop and monotonic_ns() - t < _TRUTH_ACK_MAX_NS:
+            ok = self._pub_truth.wait_for_all_acked(Duration(nanoseconds=_TRUTH_ACK_CHUNK_NS))
+        dt = self._count_ack_wait("truth_ack", t)
+        if dt > _TRUTH_ACK_CHUNK_NS and ok:
+            self.node.get_logger().warning(
+                f"t = {now * 1e-9:.3f} s: waited {dt * 1e-9:.1f} s for a reader of sim/truth (the recorder) to take "
+                "the samples before (stopped or starved?); nothing was lost", throttle_duration_sec=1.0)
+        if not ok and not self.stop:
+            self.stats["truth_ack_timeouts"] += 1
+            self._truth_ack_pause_until_ns = monotonic_ns() + _TRUTH_ACK_PAUSE_NS
+            self.node.get_logger().warning(
+                f"a reader of sim/truth (the recorder) has not acknowledged the samples before t = {now * 1e-9:.3f} s "
+                f"within {_TRUTH_ACK_MAX_NS * 1e-9:g} s (gone or stalled): the run goes on without waiting for it "
+                f"for {_TRUTH_ACK_PAUSE_NS * 1e-9:g} s of wall time, and the bag may lack samples",
                 throttle_duration_sec=1.0)
 
     def _check_answers(self) -> None:
@@ -871,6 +938,7 @@ class PlantNode:
             "unanswered_sets": s["unanswered_sets"],
             "stale_clock_answers": s["stale_clock_answers"],
             "clock_ack_timeouts": s["clock_ack_timeouts"],
+            "truth_ack_timeouts": s["truth_ack_timeouts"],
             "late_answers": s["late_answers"],
             "unsolicited_commands": s["unsolicited_commands"],
             "watchdog_commands": s["watchdog_commands"],
