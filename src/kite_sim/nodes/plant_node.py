@@ -642,10 +642,11 @@ class PlantNode:
             values[9:] = np.concatenate((
                 [s.time], s.position, s.velocity, s.acceleration, s.wind, s.apparent_wind, s.pod_vector,
                 s.attitude, [s.angle_of_attack, s.tether_length], s.ground_force, [float(s.node_count)]))
-        # where sets are released: the sensors' next release, or this sample's own set when the
-        # sensors' latency is 0 (their jitter only adds to it, so with latency > 0 a sample
-        # releases nothing of its own; waiting there too had doubled the waits)
-        if self.ros.expect_answers and ((sampled and not self.grid.latency_ns) or now == self._next_release_ns):
+        # where sets are released (the sensors' next release), and at every sample: with latency
+        # a sample releases nothing of its own, but the wait also gives the recorder this
+        # instant's /clock (its writer keeps 1) before sim/truth and the wind go out, so they
+        # are logged at the sample time (skipping it halved the waits and lost that; reverted)
+        if self.ros.expect_answers and (sampled or now == self._next_release_ns):
             self._clock_acknowledged(now)
         self._pub_state.publish(cv.cdr_scalars(now, topics.SIM_STATE_NAMES, values))
         # sim/truth goes out once the ack is in (the plant waits for the controller then, and
