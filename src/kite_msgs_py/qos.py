@@ -70,7 +70,10 @@ class QosSpec:
 RELIABLE_DATA = QosSpec("reliable", "volatile", 1000)
 RELIABLE_10 = QosSpec("reliable", "volatile", 10)
 CLOCK_QOS = QosSpec("reliable", "volatile", 1)
-DIAGNOSTICS_QOS = QosSpec("reliable", "volatile", 10)
+#: 100, not ROS' usual 10: kite-plant lets a stopped recorder fall 250 samples (25 s at 10 Hz)
+#: behind before it waits for it, ~25 reports of each node's 1-Hz status (depth does not
+#: enter QoS matching: readers of depth 10 still match)
+DIAGNOSTICS_QOS = QosSpec("reliable", "volatile", 100)
 LATCHED = QosSpec("reliable", "transient_local", 1)
 SENSOR_INPUT = QosSpec("best_effort", "volatile", 100)
 

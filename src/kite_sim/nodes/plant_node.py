@@ -719,8 +719,9 @@ class PlantNode:
     def _truth_acknowledged(self, now: int) -> None:
         """Before a sample, every ``_TRUTH_ACK_EVERY``: wait until every reliable reader of
         ``sim/truth`` (the recorder) has acknowledged all of it. The recorder's readers and
-        the writers of every recorded topic keep 1000 messages (``qos.RELIABLE_DATA``), and
-        each recorded topic carries at most one message per sample: a recorder stopped
+        the writers of the data topics keep 1000 messages (``qos.RELIABLE_DATA``; those of
+        /diagnostics 100, the view's 10), and each data topic carries at most one message
+        per sample: a recorder stopped
         (SIGSTOP) or descheduled for longer than that had lost the oldest, 149 of 200 samples
         of a 2-s stop (docs/ros.md, "Recording"). Now the sim waits for it. Not with
         ``ros.realtime`` (the wall clock does not wait). A wait that runs past
