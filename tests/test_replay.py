@@ -70,11 +70,27 @@ def _recorded_run(tmp_path: Path, duration: str = "12") -> Path:
     return out
 
 
+def _stale_commands(heard: list[tuple[float, bytes]]) -> int:
+    """The most stale (watchdog) commands kite-controller's /diagnostics reported [count]."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import deserialize_message
+
+    from kite_msgs_py.diagnostics import status_name, status_to_dict
+
+    counts = [int(d["values"]["stale_commands"]) for _, data in heard
+              for d in map(status_to_dict, deserialize_message(data, DiagnosticArray).status)
+              if d["name"] == status_name("controller") and "stale_commands" in d["values"]]
+    assert counts, "kite-controller reported no status"
+    return max(counts)
+
+
 def _replay_into_a_fresh_controller(tmp_path: Path, replay_opts: list[str], stall_after: int | None = None):
     """A 12-s run's measurement sets replayed into a fresh kite-controller (the run's own
     parameters, on the replay's /clock): (the bag's steering, the bag's reference stamps, the
-    steering heard, the reference stamps heard). ``stall_after``: SIGSTOP the controller for
-    0.4 s of wall time (1.6 s of log time at rate 4) once it has answered that many sets."""
+    steering heard, the reference stamps heard, the controller's stale commands).
+    ``stall_after``: SIGSTOP the controller for 0.4 s of wall time (1.6 s of log time at
+    rate 4) once it has answered that many sets, while the replay still runs."""
+    from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PointStamped
     from std_msgs.msg import Float64
 
@@ -94,7 +110,8 @@ def _replay_into_a_fresh_controller(tmp_path: Path, replay_opts: list[str], stal
     controller = spawn([sys.executable, "-m", "kite_controller.node", "--ros-args", "--params-file", str(params)],
                        env, tmp_path / "controller.log")
     replay = None
-    listener = Listener(domain, {topics.STEERING: Float64, topics.REFERENCE: PointStamped})
+    heard = {topics.STEERING: Float64, topics.REFERENCE: PointStamped, topics.DIAGNOSTICS: DiagnosticArray}
+    listener = Listener(domain, heard)
     try:
         assert listener.spin_until(lambda: all(s.get_publisher_count() > 0 for s in listener.subs.values()), 60.0)
         replay = spawn([sys.executable, "-m", "kite_sim.replay", str(run), "--topics", "measurement", *replay_opts,
@@ -104,11 +121,15 @@ def _replay_into_a_fresh_controller(tmp_path: Path, replay_opts: list[str], stal
             os.kill(controller.pid, signal.SIGSTOP)
             try:
                 listener.spin_until(lambda: False, 0.4)
+                # the stall fell within the replay: it had sets left to send
+                assert replay.poll() is None and len(listener.heard[topics.REFERENCE]) < len(bag_refs)
             finally:
                 os.kill(controller.pid, signal.SIGCONT)
         assert listener.spin_until(lambda: replay.poll() is not None, 90.0), "replay did not finish"
         assert replay.returncode == 0, (tmp_path / "replay.log").read_text()
-        listener.spin_until(lambda: len(listener.heard[topics.REFERENCE]) >= len(bag_refs), 10.0)
+        listener.spin_until(lambda: len(listener.heard[topics.REFERENCE]) >= len(bag_refs)
+                            and len(listener.heard[topics.STEERING]) >= len(bag_steering), 10.0)
+        listener.spin_until(lambda: False, 0.3)  # a held command beyond them, and the last status
     finally:
         if replay is not None:
             stop(replay)
@@ -116,38 +137,65 @@ def _replay_into_a_fresh_controller(tmp_path: Path, replay_opts: list[str], stal
         listener.close()
     steering = [float64_value(d) for _, d in listener.heard[topics.STEERING]]
     refs = [header_stamp_ns(d) for _, d in listener.heard[topics.REFERENCE]]
-    return bag_steering, bag_refs, steering, refs
+    return bag_steering, bag_refs, steering, refs, _stale_commands(listener.heard[topics.DIAGNOSTICS])
 
 
 def test_replayed_bag_drives_a_fresh_controller_to_the_same_commands(tmp_path):
     """On the recorded timing (4x): the same 120 answers, in order, and the same commands. A
     controller preempted for more than 0.125 s meanwhile (measurement_timeout / 4) takes a
-    /clock that far ahead of its queued sets and holds its command, as it would on a wall
-    clock (docs/ros.md, "Replay"); its commands are the recorded ones up to that held one
-    and differ after it (a gap restarts the stream). The lockstep test below asserts the
-    whole sequence whatever the machine's load."""
-    bag_steering, bag_refs, steering, refs = _replay_into_a_fresh_controller(tmp_path, ["--rate", "4"])
+    /clock that far ahead of its queued sets and sends a held (stale) command, as it would on
+    a wall clock (docs/ros.md, "Replay"): every command beyond the 120 answers is one of the
+    stale commands it reports, and its commands are the recorded ones up to the first
+    difference (after a gap they differ). The lockstep test below asserts the whole sequence
+    whatever the machine's load."""
+    bag_steering, bag_refs, steering, refs, stale = _replay_into_a_fresh_controller(tmp_path, ["--rate", "4"])
     assert refs == bag_refs  # every set answered, in order, with its stamp
-    if len(steering) == len(bag_steering):  # the controller kept up
+    assert len(steering) == len(bag_steering) + stale
+    if stale == 0:  # the controller kept up
         np.testing.assert_allclose(steering, bag_steering, rtol=1e-12, atol=0.0)
-    else:  # it held once or more, from the first difference on
-        assert len(steering) > len(bag_steering)
-        held_at = [i for i in range(1, len(bag_steering)) if steering[i] == steering[i - 1]
-                   and np.allclose(steering[:i], bag_steering[:i], rtol=1e-12, atol=0.0)]
-        assert held_at, "the commands differ from the recorded ones before any held command"
+    else:
+        first = next(i for i, (u, v) in enumerate(zip(steering, bag_steering)) if u != v)
+        assert first > 0
+        np.testing.assert_allclose(steering[:first], bag_steering[:first], rtol=1e-12, atol=0.0)
 
 
 def test_a_lockstep_replay_gives_the_same_commands_through_a_stalled_controller(tmp_path):
     """--lockstep waits for each answer: a controller stopped for 0.4 s mid-replay still gives
     the recorded 120 commands, one per set and no other. On the recorded timing at 4x that
-    stall (1.6 s of log time, more than measurement_timeout) cost one extra, held command:
-    the controller took a /clock that far ahead of the sets queued for it (CI, stop 26)."""
-    bag_steering, bag_refs, steering, refs = _replay_into_a_fresh_controller(
+    stall (1.6 s of log time, more than measurement_timeout) cost a held command and changed
+    the ones after it: the controller took a /clock that far ahead of the sets queued for it
+    (CI, stop 26)."""
+    bag_steering, bag_refs, steering, refs, stale = _replay_into_a_fresh_controller(
         tmp_path, ["--lockstep"], stall_after=40)
-    assert refs == bag_refs
+    assert refs == bag_refs and stale == 0
     np.testing.assert_allclose(steering, bag_steering, rtol=1e-12, atol=0.0)
     log = (tmp_path / "replay.log").read_text()
-    assert "not answered" not in log
+    assert "not answered" not in log and "has not acknowledged" not in log
+
+
+def test_a_lockstep_replay_into_a_controller_that_answers_nothing_stops_with_exit_1(tmp_path):
+    """An inactive controller (autostart false) answers no set: after three complete sets
+    unanswered within --answer-timeout the replay stops, says why, and exits 1 (it had
+    waited out every set, 5 s each)."""
+    run = _recorded_run(tmp_path, duration="3")
+    params = tmp_path / "params.yaml"
+    params.write_text("/**/kite_controller:\n  ros__parameters:\n    use_sim_time: true\n    autostart: false\n")
+    env = ros_env(next_domain())
+    controller = spawn([sys.executable, "-m", "kite_controller.node", "--ros-args", "--params-file", str(params)],
+                       env, tmp_path / "controller.log")
+    replay = None
+    try:
+        replay = spawn([sys.executable, "-m", "kite_sim.replay", str(run), "--topics", "measurement", "--lockstep",
+                        "--answer-timeout", "0.5"], env, tmp_path / "replay.log")
+        code = replay.wait(timeout=90.0)
+    finally:
+        if replay is not None:
+            stop(replay)
+        stop(controller)
+    log = (tmp_path / "replay.log").read_text()
+    assert code == 1, log
+    assert "the controller answered none of the last 3 complete measurement sets within --answer-timeout 0.5 s" in log
+    assert log.count("was not answered within 0.5 s") >= 1
 
 
 def test_replay_republishes_topics_with_their_timing_and_clock(tmp_path):
@@ -189,6 +237,9 @@ def test_replay_republishes_topics_with_their_timing_and_clock(tmp_path):
     (["--wait-timeout", "nan"], "--wait-timeout = nan is out of range: must be > 0 and finite [s]"),
     (["--wait-subscribers", "-1"], "--wait-subscribers = -1 is out of range: must be >= 0"),
     (["--lockstep", "--answer-timeout", "0"], "--answer-timeout = 0.0 is out of range: must be > 0 and finite [s]"),
+    (["--answer-timeout", "2"], "--answer-timeout is for --lockstep: without it the replay waits for no answer"),
+    (["--lockstep", "--no-clock"], "--lockstep with --no-clock: the controller answers each set at its log time on "
+                                   "the replay's /clock"),
 ])
 def test_bad_replay_options_are_refused_in_one_line_before_ros_starts(opts, line, capsys):
     from kite_sim.replay import main

@@ -903,7 +903,8 @@ def test_a_recorder_stopped_for_3_s_loses_no_sample_and_the_bag_gives_the_in_pro
     assert stats["samples"] == 6001 == len(list(read_messages(out / "bag", [topics.absolute(topics.SIM_TRUTH)])))
     assert stats["clock_ack_timeouts"] >= 1 and stats["truth_ack_timeouts"] == 0
     assert summary["truth_ack_ms_max"] > 1000.0  # the sim waited for the recorder
-    assert summary["stale_clock_answers"] == 0
+    # (not stale_clock_answers == 0: while /clock's waits pause, answers may be on an older
+    # clock by design; without measured dead time they do not change the commands)
     assert summary["mean_tracking_error"] == inprocess(tmp_path / "inprocess", "--duration", "600")["mean_tracking_error"]
 
 

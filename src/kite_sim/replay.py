@@ -5,37 +5,41 @@ with the contract's QoS, at wall time start + (log time − first log time) / ra
 messages of each log time ``/clock`` is set to that log time, so nodes with
 ``use_sim_time`` (a controller, a viewer) see the recorded sim time. A bag recorded by
 ``kite-fly`` therefore replays the measurement sets at their release times, each with its
-sample stamp — exactly what drove the controller in the run::
-
-    kite-controller --ros-args --params-file RUN/ros/params.yaml &        # a fresh controller
-    kite-replay RUN --topics measurement --rate 5 --wait-subscribers 1    # the same commands again
+sample stamp, as they drove the controller in the run.
 
 Names are published relative to the replay node's namespace (``--ros-args -r __ns:=/kite2``
 moves them); the bag's own names are taken to be under the root namespace.
 
-A replay on the recorded timing assumes the controller keeps up: one preempted for longer
-than ``measurement_timeout`` / R of wall time takes a ``/clock`` that far ahead of the sets
-still queued for it and acts as on a stale stream (one extra, held command), as it would on
-a wall clock. ``--lockstep`` paces the replay by the controller instead, as kite-plant's
-lockstep does: the messages of each log time go out once ``/clock`` has been acknowledged
-by its reliable readers (the controller's with ``reliable_clock``), and after a log time
-that completes a measurement set the replay waits for the controller's answer, the
-``controller/reference`` stamped with the set's stamp, before it goes on. Then the commands
-are the same however slow or loaded the machine is (``--answer-timeout``, 5 s: a set not
-answered by then, e.g. one the controller rejected, is counted, logged and passed)::
+A replay on the recorded timing gives a fresh controller the run's commands only while it
+keeps up: one preempted for longer than ``measurement_timeout`` / R of wall time takes a
+``/clock`` that far ahead of the sets still queued for it and acts as on a stale stream (a
+held command, and different commands after it), as it would on a wall clock.
+``--lockstep`` paces the replay by the controller instead, as kite-plant's lockstep does:
+the messages of each log time go out once ``/clock`` has been acknowledged by its reliable
+readers (the controller's with ``reliable_clock``), and after a log time that completes a
+measurement set the replay waits for the controller's answer, the ``controller/reference``
+stamped with the set's stamp, before it goes on. Then the commands are the run's however
+slow or loaded the machine is, for a bag without gaps in the data: the bag holds no
+``/clock``, so in a gap the controller sees no instant between two log times, and its
+watchdog acts at fewer instants than in the run. ``--answer-timeout`` (5 s): a complete set
+not answered by then (one the controller rejected) is counted, logged and passed; three in a
+row end the replay (exit 1: the controller answers nothing, inactive?), and any at all make
+its exit status 1::
 
-    kite-controller --ros-args --params-file RUN/ros/params.yaml &
-    kite-replay RUN --topics measurement --lockstep --wait-subscribers 1
+    kite-controller --ros-args --params-file RUN/ros/params.yaml &        # a fresh controller
+    kite-replay RUN --topics measurement --lockstep                       # the run's commands again
 
 Options: ``--rate R`` (speed-up; 0 = as fast as possible; default 1, with ``--lockstep`` 0),
 ``--lockstep``, ``--answer-timeout S``, ``--topics`` (names or the
 groups measurement, commands, telemetry, all; default every recorded topic), ``--no-clock``,
-``--wait-subscribers N`` (wait until every replayed topic has N matched subscribers),
+``--wait-subscribers N`` (wait until every replayed topic has N matched subscribers; with
+``--lockstep`` at least 1, on ``/clock`` too),
 ``--start``/``--end`` (seconds of log time; a latched topic's last message before ``--start``,
 the reference path, is replayed first), ``--namespace`` (the kite of a bag of several; the
 others' contract topics are left out). Topics whose message type is not installed (a
 driver's own) are left out with a warning, or refused when ``--topics`` names them. Exit
-status 0 after the last message, 128 + the signal when SIGINT or SIGTERM stopped it.
+status 0 after the last message (1 with ``--lockstep`` when a set went unanswered), 128 +
+the signal when SIGINT or SIGTERM stopped it.
 """
 
 from __future__ import annotations
@@ -52,10 +56,16 @@ from .nodes import StartupError, _import_type, node_args, run_node
 
 __all__ = ["bag_path", "load_messages", "one_kite", "effective_rate", "Replayer", "main"]
 
-#: --lockstep: how long the replay waits for /clock's reliable readers to acknowledge an instant [s]
+#: --lockstep: one wait for /clock's reliable readers to acknowledge an instant [s]
 _CLOCK_ACK_WAIT_S = 0.25
 #: --lockstep: sets with parts missing kept in mind, at most (the oldest is forgotten first)
 _INCOMPLETE_SETS = 1000
+#: --lockstep: give up waiting for /clock's acknowledgement after this long [s], and then
+#: publish without waiting for this long [s]
+_CLOCK_ACK_MAX_S = 30.0
+_CLOCK_ACK_PAUSE_S = 5.0
+#: --lockstep: this many complete sets in a row unanswered end the replay
+_UNANSWERED_IN_A_ROW = 3
 
 
 def bag_path(path: str | Path) -> Path:
@@ -195,7 +205,12 @@ class Replayer:
         self._clock = None if args.no_clock else self.node.create_publisher(
             Clock, topics.CLOCK, qos.qos_profile(topics.CLOCK))
         self.published = 0
+        self.answer_timeout = args.answer_timeout if args.answer_timeout is not None else 5.0  # [s]
         self.unanswered = 0  # --lockstep: complete sets the controller did not answer in --answer-timeout
+        self._unanswered_in_a_row = 0
+        self.clock_ack_timeouts = 0  # --lockstep: /clock acknowledgements that did not come in time
+        self._clock_ack_pause_until = 0.0  # monotonic [s]: no /clock acknowledgement waits before it
+        self.undecodable_parts = 0  # --lockstep: measurement parts whose header could not be read
         self._answers = None
         self._answered: set[int] = set()  # stamps of the answers taken and not yet waited for [ns]
         if args.lockstep:
@@ -224,34 +239,79 @@ class Replayer:
     def _await_answer(self, executor, stamp: int) -> bool:
         """--lockstep: spin until the controller has answered the set stamped ``stamp`` [ns];
         False when --answer-timeout passed first (counted and logged) or a signal came."""
-        deadline = time.monotonic() + self.args.answer_timeout
+        deadline = time.monotonic() + self.answer_timeout
         while stamp not in self._answered:
             if self.stop:
                 return False
             left = deadline - time.monotonic()
             if left <= 0.0:
                 self.unanswered += 1
+                self._unanswered_in_a_row += 1
                 self.node.get_logger().warning(
-                    f"the measurement set stamped {stamp} ns was not answered within {self.args.answer_timeout:g} s "
+                    f"the measurement set stamped {stamp} ns was not answered within {self.answer_timeout:g} s "
                     f"(rejected by the controller? see its log); going on ({self.unanswered} so far)",
                     throttle_duration_sec=1.0)
                 return False
             executor.spin_once(timeout_sec=min(left, 0.05))
-        self._answered.discard(stamp)
+        self._answered = {a for a in self._answered if a > stamp}  # (older ones were never waited for)
+        self._unanswered_in_a_row = 0
         return True
+
+    def _await_clock_ack(self) -> None:
+        """--lockstep: wait until /clock's reliable readers acknowledged the instant just
+        published (as kite-plant does), in waits of 0.25 s (a signal is handled between
+        them): a replay has no deadline, and a reader stopped for a while (the controller,
+        a recorder of the replay) gets every instant. One that has not acknowledged within
+        30 s (gone without a word: it stays matched for its 20-s lease) is counted and
+        logged, and the waits pause for 5 s."""
+        from rclpy.duration import Duration
+
+        t0 = time.monotonic()
+        if t0 < self._clock_ack_pause_until:
+            return
+        while not self._clock.wait_for_all_acked(Duration(seconds=_CLOCK_ACK_WAIT_S)):
+            if self.stop:
+                return
+            if time.monotonic() - t0 >= _CLOCK_ACK_MAX_S:
+                self.clock_ack_timeouts += 1
+                self._clock_ack_pause_until = time.monotonic() + _CLOCK_ACK_PAUSE_S
+                self.node.get_logger().warning(
+                    f"a reader of /clock has not acknowledged it within {_CLOCK_ACK_MAX_S:g} s (gone?): publishing "
+                    f"without waiting for it for {_CLOCK_ACK_PAUSE_S:g} s; meanwhile the controller may answer on an "
+                    f"older clock ({self.clock_ack_timeouts} so far)", throttle_duration_sec=1.0)
+                return
+
+    def _part_stamp(self, data: bytes) -> int | None:
+        """--lockstep: the header stamp of a measurement part [ns]; None (counted, logged) when
+        the bytes cannot be read (a damaged hardware bag): such a part completes no set."""
+        from .nodes import header_stamp_ns
+
+        try:
+            return header_stamp_ns(data)
+        except Exception:  # noqa: BLE001 - one damaged message must not end the replay
+            self.undecodable_parts += 1
+            self.node.get_logger().warning(f"a measurement part's header could not be read; it completes no set "
+                                           f"({self.undecodable_parts} so far)", throttle_duration_sec=1.0)
+            return None
 
     def _wait_for_subscribers(self, executor) -> bool:
         """Wait for ``--wait-subscribers`` on every topic; False when a signal came meanwhile."""
         need = self.args.wait_subscribers
-        if need <= 0 and self._answers is None:
+        lockstep = self._answers is not None
+        if lockstep:  # a part or /clock written before its reader matched is lost, yet counts as acknowledged
+            need = max(need, 1)
+        if need <= 0:
             return True
+        waited = dict(self._pubs)
+        if lockstep and self._clock is not None:
+            waited[topics.CLOCK] = self._clock
         deadline = time.monotonic() + self.args.wait_timeout
-        while (any(p.get_subscription_count() < need for p in self._pubs.values())
-               or (self._answers is not None and self._answers.get_publisher_count() < 1)):
+        while (any(p.get_subscription_count() < need for p in waited.values())
+               or (lockstep and self._answers.get_publisher_count() < 1)):
             if self.stop:
                 return False
             if time.monotonic() > deadline:
-                missing = [t for t, p in self._pubs.items() if p.get_subscription_count() < need]
+                missing = [t for t, p in waited.items() if p.get_subscription_count() < need]
                 if missing:
                     raise StartupError(f"no {need} subscriber(s) on {', '.join(missing)} within "
                                        f"{self.args.wait_timeout:g} s")
@@ -270,8 +330,6 @@ class Replayer:
         from rclpy.duration import Duration
 
         from kite_msgs_py import conversions as cv
-
-        from .nodes import header_stamp_ns
 
         rate = effective_rate(self.args)
         t0 = self.messages[0].log_time_ns
@@ -296,6 +354,8 @@ class Replayer:
                 for stamp in completed:  # the log time before is over: its sets answered first
                     if not self._await_answer(executor, stamp) and self.stop:
                         return self._interrupted()
+                    if self._unanswered_in_a_row >= _UNANSWERED_IN_A_ROW:
+                        return self._no_answers()
                 completed.clear()
             if rate > 0:
                 due = wall0 + (m.log_time_ns - t0) * 1e-9 / rate
@@ -306,13 +366,13 @@ class Replayer:
             if self._clock is not None and m.log_time_ns != last_clock:
                 self._clock.publish(cv.cdr_clock(m.log_time_ns))
                 if lockstep:  # the instant before its messages, at every reliable reader (as kite-plant)
-                    self._clock.wait_for_all_acked(Duration(seconds=_CLOCK_ACK_WAIT_S))
+                    self._await_clock_ack()
             last_clock = m.log_time_ns
             self._pubs[m.topic].publish(m.data)
             self.published += 1
             part = self._set_parts.get(m.topic) if lockstep else None
-            if part is not None:
-                stamp = header_stamp_ns(m.data)
+            stamp = self._part_stamp(m.data) if part is not None else None
+            if stamp is not None:
                 have = parts.setdefault(stamp, set())
                 have.add(part)
                 if len(have) == len(topics.MEASUREMENT_TOPICS):
@@ -323,16 +383,26 @@ class Replayer:
         for stamp in completed:
             if not self._await_answer(executor, stamp) and self.stop:
                 return self._interrupted()
-        if self.unanswered:
-            self.node.get_logger().warning(f"{self.unanswered} complete measurement set(s) were not answered within "
-                                           f"--answer-timeout {self.args.answer_timeout:g} s")
+            if self._unanswered_in_a_row >= _UNANSWERED_IN_A_ROW:
+                return self._no_answers()
         # the tail reaches its subscribers: 2 s in all (a subscriber gone stays matched, and acks
         # nothing, until its lease ends; one wait per publisher had taken 2 s each)
         end = time.monotonic() + 2.0
         for p in [*self._pubs.values(), *([self._clock] if self._clock is not None else [])]:
             p.wait_for_all_acked(Duration(nanoseconds=round(max(0.0, end - time.monotonic()) * 1e9)))
         self.node.get_logger().info(f"replayed {self.published} messages ({span:.3f} s of log time)")
+        if self.unanswered:
+            self.node.get_logger().error(f"{self.unanswered} complete measurement set(s) were not answered within "
+                                         f"--answer-timeout {self.answer_timeout:g} s")
+            return 1
         return 0
+
+    def _no_answers(self) -> int:
+        self.node.get_logger().error(
+            f"the controller answered none of the last {_UNANSWERED_IN_A_ROW} complete measurement sets within "
+            f"--answer-timeout {self.answer_timeout:g} s (is it active, on this namespace and ROS_DOMAIN_ID, "
+            f"on the replay's /clock? see its log): stopped after {self.published} of {len(self.messages)} messages")
+        return 1
 
 
 def make_parser() -> argparse.ArgumentParser:
@@ -344,7 +414,7 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--lockstep", action="store_true",
                    help="pace by the controller: each log time once /clock is acknowledged, and after each "
                         "complete measurement set its answer (controller/reference with its stamp) first")
-    p.add_argument("--answer-timeout", type=float, default=5.0, metavar="S",
+    p.add_argument("--answer-timeout", type=float, default=None, metavar="S",
                    help="--lockstep: how long to wait for an answer before going on [s] (default 5)")
     p.add_argument("--topics", nargs="+", help="topics or groups (measurement, commands, telemetry, all; default all)")
     p.add_argument("--no-clock", action="store_true", help="do not publish /clock")
@@ -382,6 +452,10 @@ def option_error(args: argparse.Namespace) -> str | None:
         return f"--end = {args.end!r} is out of range: must be > --start = {args.start!r} [s]"
     if bad(args.answer_timeout, lambda v: v > 0.0):
         return f"--answer-timeout = {args.answer_timeout!r} is out of range: must be > 0 and finite [s]"
+    if args.answer_timeout is not None and not args.lockstep:
+        return "--answer-timeout is for --lockstep: without it the replay waits for no answer"
+    if args.lockstep and args.no_clock:
+        return "--lockstep with --no-clock: the controller answers each set at its log time on the replay's /clock"
     if bad(args.wait_timeout, lambda v: v > 0.0):
         return f"--wait-timeout = {args.wait_timeout!r} is out of range: must be > 0 and finite [s]"
     if args.wait_subscribers < 0:
