@@ -13,7 +13,10 @@ thesis' values (``THESIS_VALUES``: no preview, interpolated estimator error).
   repeats (target ≤ 500 µs); ``controller_step_us_p99`` its 99th percentile;
   ``thesis_values_controller_step_us`` the median at the thesis' values;
 * ``reference_lookup_us`` = one ``FigureEight.evaluate`` [µs], best of 5 × 2000 calls (the
-  controller makes ~10 per update; it was a timed unit test before, target ≤ 20 µs).
+  controller makes ~10 per update; it was a timed unit test before, target ≤ 20 µs);
+* ``estimator_integrate_us`` = one ``WeightEstimator.integrate`` over a 0.1-s sample interval
+  (the implicit integration of (4.16) with Γ = 1e5) [µs], best of 5 × 200 calls (a timed
+  unit test before the twenty-second session, target ≤ 200 µs; timing targets live here).
 
 Run:  .venv/bin/python benchmarks/closed_loop.py [--repeats N]
 The last line of output is one JSON object.
@@ -49,6 +52,18 @@ def run(duration: float, controller: dict | None = None) -> tuple[ClosedLoop, fl
     return loop, wall
 
 
+def estimator_step():
+    """One call of the estimator's update between two measurements (the arguments of the
+    former unit test: weights at the point-mass values, one active spline block)."""
+    from kite_controller.adaptive import WeightEstimator
+    from kite_controller.bspline import UniformBSpline
+
+    spline = UniformBSpline(-0.015, 0.015)
+    est = WeightEstimator(spline, (0.0, 6.3, 0.0), Gamma=1e5, P=0.1, K=3.0)
+    j, c = spline.active(0.001)
+    return lambda: est.integrate(0.1, 0.01, 0.012, (0.0, 10.0, 0.0), (0.0, 10.5, 0.0), 0.001, 0.0012, j, c)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3, help="timed repetitions (best is reported)")
@@ -73,6 +88,7 @@ def main() -> None:
         thesis_walls.append(wall)
         thesis_steps.extend(thesis_loop.controller_wall_s)
     lookup = min(timeit.repeat(lambda: ref.evaluate(0.77), number=2000, repeat=5)) / 2000
+    integrate = min(timeit.repeat(estimator_step(), number=200, repeat=5)) / 200
     result = {
         "benchmark": "closed_loop",
         "simulated_s": SIMULATED_S,
@@ -81,6 +97,7 @@ def main() -> None:
         "controller_step_us": float(np.median(steps) * 1e6),
         "controller_step_us_p99": float(np.percentile(steps, 99) * 1e6),
         "reference_lookup_us": lookup * 1e6,
+        "estimator_integrate_us": integrate * 1e6,
         "thesis_values_realtime_factor": SIMULATED_S / min(thesis_walls),
         "thesis_values_controller_step_us": float(np.median(thesis_steps) * 1e6),
         "thesis_values_mean_tracking_error": thesis_loop.summary()["mean_tracking_error"],

@@ -7,7 +7,6 @@ exactly as the controller's model says (side force along body y).
 
 import dataclasses
 import math
-import time
 
 import numpy as np
 import pytest
@@ -265,16 +264,6 @@ def test_implicit_estimator_step_matches_a_stiff_solver(du, du0, e0, e1, substep
     assert set(moved) <= set(range(j, j + 3))
 
 
-def test_estimator_is_fast():
-    spline = UniformBSpline(-LIM, LIM)
-    est = WeightEstimator(spline, (0.0, 6.3, 0.0), Gamma=1e5, P=0.1, K=3.0)
-    j, c = spline.active(0.001)
-    t0 = time.perf_counter()
-    for _ in range(200):
-        est.integrate(0.1, 0.01, 0.012, (0.0, 10.0, 0.0), (0.0, 10.5, 0.0), 0.001, 0.0012, j, c)
-    assert (time.perf_counter() - t0) / 200 < 200e-6
-
-
 # ----------------------------------------------------------------------------- remedies (§5.5)
 def estimator(remedy, **kw):
     spline = UniformBSpline(-LIM, LIM)
@@ -495,18 +484,6 @@ def test_acquires_the_reference_anywhere_near_the_figure_eight():
             assert (err[0] < 1e-12) if moved else (0.02 < err[0] < 0.05)
             assert not c.reference_moving and (c.reference.azimuth, c.reference.elevation) == (0.0, math.radians(30))
             assert err[t >= 20.0].mean() < 1e-3
-
-
-def test_median_update_time():
-    c = make_controller("adaptive", {**TUNED_VALUES, "kite_mass": 10.0})
-    ms = [sphere_measurement(k * 10**8, 0.01 * math.sin(0.1 * k), 0.5, 0.3 + 0.05 * k, 0.1, 0.002)
-          for k in range(400)]
-    times = []
-    for m in ms:
-        t0 = time.perf_counter()
-        c.update(m)
-        times.append(time.perf_counter() - t0)
-    assert np.median(times) < 500e-6
 
 
 # ----------------------------------------------------------------------------- preview (deviation 15)
