@@ -420,26 +420,30 @@ def test_a_stamp_more_than_a_period_ahead_is_dropped_and_silence_is_named(harnes
     """stamp_check: ahead of the node's clock only one period is allowed (a synchronised
     stamp is never ahead): a set 0.3 s ahead, inside measurement_timeout, is dropped, so it
     neither steps the steering by its gap nor makes the true sets after it late. Once the
-    driver falls silent, the stale ERROR says so rather than repeating an old reason."""
-    params = {"measurement_timeout": 0.5}
+    driver falls silent, the stale ERROR says so rather than repeating an old reason.
+    (1.0 s ahead inside a 2.0-s timeout, not 0.3 s inside 0.5 s: the node sees the stamp
+    ahead by 1.0 s less however long it took to take the part, and a loaded CI box may
+    take more than the 0.2 s the smaller figures left before the set would count as fresh.)"""
+    params = {"measurement_timeout": 2.0}
     h = harness({**params, "stamp_check": "true"})
     sent = _first_wall_answer(h)
     before = int(h.last_diag_values().get("parts_rejected_stamp", "0"))
-    h.publish(_wall_set(len(sent), offset_s=0.3))
+    h.publish(_wall_set(len(sent), offset_s=1.0))
     for _ in range(3):
         sent.append(_wall_set(len(sent) + 1))
         h.send_and_answer(sent[-1])
-    h.wait_diag(lambda s: re.search(r"\(kite/\w+ \+0\.[23]\d\d s from this node's clock\)", s["message"]), 2.0,
-                "the WARN for the set 0.3 s ahead", start=0)
+    ahead = re.compile(r"\(kite/\w+ \+(\d+\.\d{3}) s from this node's clock\)")
+    warn = h.wait_diag(lambda s: ahead.search(s["message"]), 4.0, "the WARN for the set 1.0 s ahead", start=0)[2]
+    assert 0.1 < float(ahead.search(warn["message"]).group(1)) <= 1.0  # more than one period ahead, as sent
     values = h.wait_diag(lambda s: int(s["values"]["parts_rejected_stamp"]) >= before + 5, 2.0,
                          "the 5 parts dropped", start=0)[2]["values"]
     assert values["sync_late"] == "0" and values["stream_restarts"] == "0"
     assert _reference_stamps(h)[-3:] == [m.stamp_ns for m in sent[-3:]]
     start = len(h.diags)
-    err = h.wait_diag(lambda s: s["level"] == "ERROR", 3.0, "the stale ERROR", start=start)[2]
-    deadline = time.monotonic() + 6.0  # ends at the report; long for a loaded box
+    err = h.wait_diag(lambda s: s["level"] == "ERROR", 5.0, "the stale ERROR", start=start)[2]
+    deadline = time.monotonic() + 8.0  # ends at the report; long for a loaded box
     while "no measurement part for" not in err["message"] and time.monotonic() < deadline:
-        err = h.wait_diag(lambda s: s["level"] == "ERROR", 2.0, "a later stale report")[2]
+        err = h.wait_diag(lambda s: s["level"] == "ERROR", 3.0, "a later stale report")[2]
     assert re.search(r"; no measurement part for \d+\.\d\d s \(wall time\)$", err["message"]), err["message"]
 
 

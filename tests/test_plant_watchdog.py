@@ -149,7 +149,7 @@ def test_a_clock_acknowledgement_that_does_not_come_pauses_the_waits(monkeypatch
     """At a release instant the plant waits until the reliable /clock readers acknowledged
     it (docs/ros.md, "An answer on an older clock"). A wait that runs out (a reader killed
     or stalled) is counted and logged, and for the next 5 s of wall time the plant does not
-    wait at all (else every release would cost the whole 0.25 s); then it waits again."""
+    wait at all (else every release would cost the whole 1 s); then it waits again."""
     import kite_sim.nodes.plant_node as plant_node
 
     wall = [0]
@@ -172,11 +172,11 @@ def test_a_clock_acknowledgement_that_does_not_come_pauses_the_waits(monkeypatch
     p._clock_acknowledged(1_200 * MS)  # 4.9 s after the timeout: no wait
     wall[0] += 200_000_000
     p._clock_acknowledged(1_300 * MS)  # 5.1 s after: waits again
-    assert asked == [250_000_000] * 3 and answers == []
+    assert asked == [1_000_000_000] * 3 and answers == []
     assert p.stats["clock_ack_waits"] == 3 and p.stats["clock_ack_timeouts"] == 1
     assert p.wall_ns["clock_ack"] == 3_000_000 and p.wall_ns["publish"] == -3_000_000  # (moved out of publish)
     (warning,) = p.node.get_logger().warnings
-    assert "did not acknowledge t = 1.100 s within 0.25 s" in warning
+    assert "did not acknowledge t = 1.100 s within 1 s" in warning
 
 
 @pytest.mark.parametrize("expect_answers, realtime, paused, samples, due", [

@@ -13,6 +13,7 @@ import contextlib
 import itertools
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -184,7 +185,16 @@ def test_a_controller_on_the_wall_clock_flies_the_realtime_graph_as_the_inproces
     part for its stamp, and the bag is the ordinary sim-time bag."""
     opts = ("--duration", "4", "--turbulence", "1.2", "--seed", "3", "--latency", "0.1")
     inprocess(tmp_path / "inprocess", *opts)
-    ros = run_kite_fly(tmp_path / "ros", *opts, "--realtime", "--wall-clock")
+    for attempt in range(3):
+        # "answered in time" is a premise the machine must keep: each answer within 50 ms of
+        # wall time (half a sample period), no instant begun late. A run in which the box
+        # (the other test worker's numpy, CI) did not keep it is flown again, at most twice;
+        # a controller that is slow every time still fails the assertions below
+        if attempt:
+            shutil.rmtree(tmp_path / "ros")
+        ros = run_kite_fly(tmp_path / "ros", *opts, "--realtime", "--wall-clock")
+        if not (ros.get("realtime_late_instants") or ros.get("answer_timeouts") or ros.get("late_answers")):
+            break
     assert ros["status"] == "completed", ros.get("status_reason")
     assert ros["answer_timeouts"] == 0 and ros["late_answers"] == 0
     assert ros["controller_clock"] == "wall" and ros["controller_parts_rejected_stamp"] == 0

@@ -77,9 +77,13 @@ _TRACKING_NAMES = names_block(topics.TRACKING_NAMES)
 #: ros.realtime: an instant begun this much after its wall time counts as late (a 10 Hz
 #: sample period: beyond the poll's granularity, and what a controller on the wall clock sees)
 REALTIME_LATE_NS = 100_000_000
-#: at a release instant, wait at most this long [ns of wall time] for /clock's acknowledgement,
-#: and after a wait that ran out, release without waiting for this long
-_CLOCK_ACK_WAIT_NS = 250_000_000
+#: at a release instant, wait at most this long [ns of wall time] for /clock's acknowledgement
+#: (with ros.realtime _CLOCK_ACK_WAIT_REALTIME_NS: the wall clock does not wait), and after a
+#: wait that ran out, release without waiting for _CLOCK_ACK_PAUSE_NS. 1 s, not the 0.25 s of
+#: the twenty-first session: a reader's process preempted for 0.25 s on a loaded box (the
+#: test suite's other worker) then paused the waits for 5 s of a short run
+_CLOCK_ACK_WAIT_NS = 1_000_000_000
+_CLOCK_ACK_WAIT_REALTIME_NS = 250_000_000
 _CLOCK_ACK_PAUSE_NS = 5_000_000_000
 #: sim time: every this many samples, wait until every reliable reader of sim/truth (the
 #: recorder) has acknowledged all of it before the next (a quarter of the writers' history,
@@ -683,14 +687,15 @@ class PlantNode:
         got it (docs/ros.md, "An answer on an older clock"). The ``/clock`` went out before
         the integration step, so the acknowledgement is usually in already (0.17 ms a wait
         on average, with the profile's reader answering heartbeats at once). A timeout
-        (``_CLOCK_ACK_WAIT_NS``) is counted and logged, and the waits pause for
+        (``_CLOCK_ACK_WAIT_NS``, 1 s; 0.25 s with ``ros.realtime``) is counted and logged, and the waits pause for
         ``_CLOCK_ACK_PAUSE_NS`` of wall time."""
         from rclpy.duration import Duration
 
         t = monotonic_ns()
         if t < self._clock_ack_pause_until_ns:
             return
-        ok = self._pub_clock.wait_for_all_acked(Duration(nanoseconds=_CLOCK_ACK_WAIT_NS))
+        wait_ns = _CLOCK_ACK_WAIT_REALTIME_NS if self.ros.realtime else _CLOCK_ACK_WAIT_NS
+        ok = self._pub_clock.wait_for_all_acked(Duration(nanoseconds=wait_ns))
         dt = self._count_ack_wait("clock_ack", t)
         if not ok:
             # a reader gone without a word (SIGKILL: its lease runs 20 s) or stalled would cost
@@ -698,7 +703,7 @@ class PlantNode:
             self.stats["clock_ack_timeouts"] += 1
             self._clock_ack_pause_until_ns = monotonic_ns() + _CLOCK_ACK_PAUSE_NS
             self.node.get_logger().warning(
-                f"a reader of /clock did not acknowledge t = {now * 1e-9:.3f} s within {_CLOCK_ACK_WAIT_NS * 1e-9:g} s "
+                f"a reader of /clock did not acknowledge t = {now * 1e-9:.3f} s within {wait_ns * 1e-9:g} s "
                 f"(gone or stalled): the sets are released without waiting for it for {_CLOCK_ACK_PAUSE_NS * 1e-9:g} s "
                 "of wall time; until then the controller may answer on an older clock (stale_clock_answers)",
                 throttle_duration_sec=1.0)
