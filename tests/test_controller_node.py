@@ -1263,27 +1263,43 @@ def test_controller_pi_switches_the_law(harness):
 
 
 # ----------------------------------------------------------------------------- lifecycle
+def _lifecycle_client(h, srv_type, service: str):
+    """One client per service for the harness's node, made once: it waits for the service
+    and then lets discovery settle (kite_sim.lifecycle.SETTLE_S), as the service answers
+    only once it has matched the client's response reader and waits 100 ms for that. Fresh
+    clients per call lost an answer now and then on a loaded box."""
+    from kite_sim.lifecycle import SETTLE_S
+
+    clients = h.__dict__.setdefault("_lifecycle_clients", {})
+    if service not in clients:
+        client = h.node.create_client(srv_type, f"{h.fqn}/{service}")
+        assert client.wait_for_service(timeout_sec=DISCOVERY_S)
+        _spin_for(h, SETTLE_S)
+        clients[service] = client
+    return clients[service]
+
+
+def _spin_for(h, seconds: float) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        h.executor.spin_once(timeout_sec=0.05)
+
+
 def _change_state(h, transition_id: int) -> bool:
     from lifecycle_msgs.srv import ChangeState
 
-    client = h.node.create_client(ChangeState, f"{h.fqn}/change_state")
-    assert client.wait_for_service(timeout_sec=DISCOVERY_S)
     request = ChangeState.Request()
     request.transition.id = transition_id
-    future = client.call_async(request)
+    future = _lifecycle_client(h, ChangeState, "change_state").call_async(request)
     h.spin_until(future.done, ANSWER_S, f"change_state {transition_id}")
-    h.node.destroy_client(client)
     return future.result().success
 
 
 def _lifecycle_state(h) -> str:
     from lifecycle_msgs.srv import GetState
 
-    client = h.node.create_client(GetState, f"{h.fqn}/get_state")
-    assert client.wait_for_service(timeout_sec=DISCOVERY_S)
-    future = client.call_async(GetState.Request())
+    future = _lifecycle_client(h, GetState, "get_state").call_async(GetState.Request())
     h.spin_until(future.done, ANSWER_S, "get_state")
-    h.node.destroy_client(client)
     return future.result().current_state.label
 
 

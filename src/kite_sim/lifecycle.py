@@ -12,11 +12,20 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-__all__ = ["TRANSITIONS", "LifecycleClient"]
+__all__ = ["TRANSITIONS", "GOALS", "LifecycleClient"]
 
 #: the transitions an operator sends, by label; "shutdown" is sent as the one of the node's
 #: current state (``lifecycle_msgs/Transition`` has one per primary state)
 TRANSITIONS = ("configure", "activate", "deactivate", "cleanup", "shutdown")
+#: the primary state each transition ends in
+GOALS = {"configure": "inactive", "activate": "active", "deactivate": "inactive", "cleanup": "unconfigured",
+         "shutdown": "finalized"}
+#: after a fresh client first sees its service, let discovery settle this long [s]: the service
+#: answers only once it has matched the client's response reader, and waits 100 ms for that
+#: (rmw_fastrtps #390, #467; "client will not receive response", which nav2 meets at start-up too)
+SETTLE_S = 0.2
+#: a get_state request unanswered this long [s] is sent again (it changes nothing)
+RESEND_S = 1.0
 
 
 class LifecycleClient:
@@ -30,6 +39,7 @@ class LifecycleClient:
         self.executor = executor
         self.stopping = stopping
         self._state_clients: dict[str, object] = {}
+        self._settled: set[int] = set()  # ids of the clients that have waited SETTLE_S
 
     def answer(self, future, timeout_s: float):
         """A service call's response, spinning until it comes, ``timeout_s`` passes or
@@ -40,12 +50,19 @@ class LifecycleClient:
         return future.result() if future.done() else None
 
     def _wait_for(self, client, service: str, timeout_s: float) -> str:
+        """Wait for ``client``'s service, then :data:`SETTLE_S` for the service to match the
+        client too; "" when it is there (or stopped), else why not."""
         deadline = time.monotonic() + timeout_s
         while not client.wait_for_service(timeout_sec=0.1):
             if self.stopping():
                 return ""
             if time.monotonic() >= deadline:
                 return f"{service} was not offered within {timeout_s:g} s"
+        if id(client) not in self._settled:  # once per client
+            self._settled.add(id(client))
+            settle = time.monotonic() + SETTLE_S
+            while time.monotonic() < settle and not self.stopping():
+                self.executor.spin_once(timeout_sec=0.05)
         return ""
 
     def change_state(self, target: str, transitions: tuple[str, ...], timeout_s: float = 5.0) -> str:
@@ -80,11 +97,16 @@ class LifecycleClient:
                 if self.stopping():
                     return ""
                 if answer is None:
+                    # the transition may have been made and only its answer lost (the service
+                    # had not matched this client's response reader in time): ask the node
+                    if self.state(target, timeout_s, wait_for_service=True) == GOALS[label]:
+                        continue
                     return f"{target}: no answer to {label} within {timeout_s:g} s"
                 if not answer.success:
                     return f"{target} refused {label} (see its log)"
             return ""
         finally:
+            self._settled.discard(id(client))
             self.node.destroy_client(client)
 
     def state(self, target: str, timeout_s: float = 0.5, wait_for_service: bool = False) -> str | None:
@@ -104,5 +126,11 @@ class LifecycleClient:
             timeout_s = max(0.1, timeout_s - (time.monotonic() - started))
         if not client.service_is_ready():
             return None
-        answer = self.answer(client.call_async(GetState.Request()), timeout_s)
-        return answer.current_state.label if answer is not None else None
+        deadline = time.monotonic() + timeout_s
+        while True:  # a request whose answer was lost is sent again (see SETTLE_S)
+            left = deadline - time.monotonic()
+            answer = self.answer(client.call_async(GetState.Request()), min(left, RESEND_S))
+            if answer is not None:
+                return answer.current_state.label
+            if self.stopping() or time.monotonic() >= deadline:
+                return None
