@@ -178,14 +178,16 @@ class Harness:
         """Before a test's first parameter request: the services are found once their request
         topics match, but the node's answers travel on response topics that a loaded machine
         may match later (Fast DDS then drops the answer: "failed to send response (timeout)"),
-        so one harmless request is repeated until answered. Only tests that use parameters
+        so one harmless request is repeated until answered, every 0.5 s: a test that has
+        answered sets already must not reach the node's 2-s wall watchdog while it waits (a
+        stale command would join the steering it compares). Only tests that use parameters
         wait for it (the others start their sets at once, inside measurement_timeout)."""
         if getattr(self, "_answered", False):
             return
-        for _ in range(int(DISCOVERY_S / 2.0)):
+        for _ in range(int(DISCOVERY_S / 0.5)):
             future = self.params.get_parameters(["use_sim_time"])
             try:
-                self.spin_until(future.done, 2.0, "a first parameter answer")
+                self.spin_until(future.done, 0.5, "a first parameter answer")
                 break
             except AssertionError:
                 continue
