@@ -16,7 +16,8 @@ Why these choices:
 * ``/clock``: reliable, keep-last 1, volatile. Only the newest time matters; reliable on
   the publisher side is compatible with rclpy's own TimeSource subscription, which is
   best effort with depth 1.
-* ``/diagnostics``: reliable, keep-last 10, volatile, like ROS' diagnostic tools.
+* ``/diagnostics``: reliable, keep-last 100, volatile, like ROS' diagnostic tools (they keep
+  10) but deep enough for a recorder that kite-plant lets fall 250 samples behind.
 * The reference path (the whole curve, sent once per controller build) and the view's
   reference path: reliable, keep-last 1, **transient local** ("latched"): a viewer or
   recorder that starts later still gets the curve being flown. Only the newest matters.
