@@ -184,15 +184,18 @@ class Harness:
         wait for it (the others start their sets at once, inside measurement_timeout)."""
         if getattr(self, "_answered", False):
             return
-        for _ in range(int(DISCOVERY_S / 0.5)):
-            future = self.params.get_parameters(["use_sim_time"])
-            try:
-                self.spin_until(future.done, 0.5, "a first parameter answer")
-                break
-            except AssertionError:
-                continue
-        else:
-            raise AssertionError("the node's parameter services never answered")
+        futures = []  # any answer counts, a late one to an earlier request too
+        deadline = time.monotonic() + DISCOVERY_S
+        while not any(f.done() for f in futures):
+            if time.monotonic() > deadline:
+                raise AssertionError(f"the node's parameter services never answered; node stderr:\n{self.stderr()}")
+            futures.append(self.params.get_parameters(["use_sim_time"]))
+            resend = time.monotonic() + 0.5
+            while not any(f.done() for f in futures) and time.monotonic() < resend:
+                if self.proc.poll() is not None:
+                    raise AssertionError(f"node exited with {self.proc.returncode} while waiting for a first "
+                                         f"parameter answer:\n{self.stderr()}")
+                self.executor.spin_once(timeout_sec=0.005)
         self._answered = True
 
     def publish(self, m: MeasurementSet, order=None) -> None:

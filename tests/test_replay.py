@@ -154,19 +154,20 @@ def test_replayed_bag_drives_a_fresh_controller_to_the_same_commands(tmp_path):
     if stale == 0:  # the controller kept up
         np.testing.assert_allclose(steering, bag_steering, rtol=1e-12, atol=0.0)
     else:
-        first = next(i for i, (u, v) in enumerate(zip(steering, bag_steering)) if u != v)
+        first = next((i for i, (u, v) in enumerate(zip(steering, bag_steering)) if u != v), len(bag_steering))
         assert first > 0
         np.testing.assert_allclose(steering[:first], bag_steering[:first], rtol=1e-12, atol=0.0)
 
 
 def test_a_lockstep_replay_gives_the_same_commands_through_a_stalled_controller(tmp_path):
-    """--lockstep waits for each answer: a controller stopped for 0.4 s mid-replay still gives
-    the recorded 120 commands, one per set and no other. On the recorded timing at 4x that
+    """--lockstep waits for each answer: a controller stopped for 0.4 s mid-replay (at 4x, so
+    the stall falls well inside the replay) still gives the recorded 120 commands, one per
+    set and no other. On the recorded timing at 4x without --lockstep that
     stall (1.6 s of log time, more than measurement_timeout) cost a held command and changed
     the ones after it: the controller took a /clock that far ahead of the sets queued for it
     (CI, stop 26)."""
     bag_steering, bag_refs, steering, refs, stale = _replay_into_a_fresh_controller(
-        tmp_path, ["--lockstep"], stall_after=40)
+        tmp_path, ["--lockstep", "--rate", "4"], stall_after=40)
     assert refs == bag_refs and stale == 0
     np.testing.assert_allclose(steering, bag_steering, rtol=1e-12, atol=0.0)
     log = (tmp_path / "replay.log").read_text()

@@ -12,7 +12,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-__all__ = ["TRANSITIONS", "GOALS", "LifecycleClient"]
+__all__ = ["TRANSITIONS", "GOALS", "SOURCES", "LifecycleClient"]
 
 #: the transitions an operator sends, by label; "shutdown" is sent as the one of the node's
 #: current state (``lifecycle_msgs/Transition`` has one per primary state)
@@ -24,8 +24,12 @@ GOALS = {"configure": "inactive", "activate": "active", "deactivate": "inactive"
 #: answers only once it has matched the client's response reader, and waits 100 ms for that
 #: (rmw_fastrtps #390, #467; "client will not receive response", which nav2 meets at start-up too)
 SETTLE_S = 0.2
-#: a get_state request unanswered this long [s] is sent again (it changes nothing)
+#: a get_state request unanswered this long [s] is sent again (it changes nothing); a
+#: transition unanswered this long is looked for in the node's state
 RESEND_S = 1.0
+#: the primary states each transition is valid from (lifecycle_msgs' state machine)
+SOURCES = {"configure": ("unconfigured",), "activate": ("inactive",), "deactivate": ("active",),
+           "cleanup": ("inactive",), "shutdown": ("unconfigured", "inactive", "active")}
 
 
 class LifecycleClient:
@@ -44,10 +48,18 @@ class LifecycleClient:
     def answer(self, future, timeout_s: float):
         """A service call's response, spinning until it comes, ``timeout_s`` passes or
         ``stopping()``; None without one."""
-        deadline = time.monotonic() + timeout_s
-        while not future.done() and time.monotonic() < deadline and not self.stopping():
-            self.executor.spin_once(timeout_sec=0.05)
-        return future.result() if future.done() else None
+        return self._first((future,), time.monotonic() + timeout_s)
+
+    def _first(self, futures, until: float):
+        """The response of whichever of ``futures`` is done first, spinning until one is,
+        the monotonic time ``until`` or ``stopping()``; None without one."""
+        while True:
+            for f in futures:
+                if f.done():
+                    return f.result()
+            if time.monotonic() >= until or self.stopping():
+                return None
+            self.executor.spin_once(timeout_sec=max(0.0, min(0.05, until - time.monotonic())))
 
     def _wait_for(self, client, service: str, timeout_s: float) -> str:
         """Wait for ``client``'s service, then :data:`SETTLE_S` for the service to match the
@@ -67,8 +79,15 @@ class LifecycleClient:
 
     def change_state(self, target: str, transitions: tuple[str, ...], timeout_s: float = 5.0) -> str:
         """The lifecycle ``transitions`` (labels of :data:`TRANSITIONS`) of the managed node
-        ``target`` (fully qualified), one after the other; "" when done (or stopped), else why
-        not, in one line."""
+        ``target`` (fully qualified), one after the other, all within ``timeout_s``; "" when
+        done (or stopped), else why not, in one line ("... refused ...", "... no answer ...",
+        "... not offered ...").
+
+        A transition's answer can be lost (see :data:`SETTLE_S`) although the node made it:
+        one unanswered for :data:`RESEND_S` is looked for in the node's state, and counts as
+        done when the node went from a state the transition is valid from
+        (:data:`SOURCES`, asked before it was sent) to its goal (:data:`GOALS`). A node
+        that was not in such a state refuses it, answer or not."""
         from lifecycle_msgs.msg import Transition
         from lifecycle_msgs.srv import ChangeState
 
@@ -80,30 +99,50 @@ class LifecycleClient:
         unknown = [t for t in transitions if t not in TRANSITIONS]
         if unknown:
             raise ValueError(f"transition {unknown[0]!r} is not one of {', '.join(TRANSITIONS)}")
+        deadline = time.monotonic() + timeout_s
+
+        def left() -> float:
+            return max(0.0, deadline - time.monotonic())
+
         client = self.node.create_client(ChangeState, f"{target}/change_state")
         try:
             why = self._wait_for(client, f"{target}/change_state", timeout_s)
             if why or self.stopping():
                 return why
             for label in transitions:
-                if label == "shutdown":
-                    state = self.state(target, timeout_s, wait_for_service=True)
-                    if state not in shutdown:
-                        return f"{target} cannot shut down from {state or 'an unknown state'}"
-                    tid = shutdown[state]
-                else:
-                    tid = ids[label]
-                answer = self.answer(client.call_async(ChangeState.Request(transition=Transition(id=tid))), timeout_s)
+                before = self.state(target, max(left(), 0.1), wait_for_service=True)
                 if self.stopping():
                     return ""
-                if answer is None:
-                    # the transition may have been made and only its answer lost (the service
-                    # had not matched this client's response reader in time): ask the node
-                    if self.state(target, timeout_s, wait_for_service=True) == GOALS[label]:
-                        continue
-                    return f"{target}: no answer to {label} within {timeout_s:g} s"
-                if not answer.success:
+                if label == "shutdown":
+                    if before not in shutdown:
+                        return f"{target} cannot shut down from {before or 'an unknown state'}"
+                    tid = shutdown[before]
+                else:
+                    tid = ids[label]
+                future = client.call_async(ChangeState.Request(transition=Transition(id=tid)))
+                valid = before in SOURCES[label]
+                outcome = None  # "done" / "refused" once known
+                try:
+                    while outcome is None and left() > 0.0 and not self.stopping():
+                        answer = self._first((future,), time.monotonic() + min(left(), RESEND_S))
+                        if answer is not None:
+                            outcome = "done" if answer.success else "refused"
+                        elif left() > 0.0 and not self.stopping():
+                            # its answer may be lost: the node's state says what became of it
+                            now = self.state(target, min(left(), RESEND_S))
+                            if valid and now == GOALS[label]:
+                                outcome = "done"
+                            elif not valid and now is not None and now == before:
+                                outcome = "refused"  # not valid from there: the node refuses it
+                finally:
+                    if not future.done():
+                        client.remove_pending_request(future)
+                if self.stopping():
+                    return ""
+                if outcome == "refused":
                     return f"{target} refused {label} (see its log)"
+                if outcome is None:
+                    return f"{target}: no answer to {label} within {timeout_s:g} s"
             return ""
         finally:
             self._settled.discard(id(client))
@@ -112,25 +151,31 @@ class LifecycleClient:
     def state(self, target: str, timeout_s: float = 0.5, wait_for_service: bool = False) -> str | None:
         """The lifecycle state label ("unconfigured", "inactive", "active", "finalized", ...)
         that ``target`` reports on its ``~/get_state`` (a request, so no report can be missed);
-        None without an answer. ``wait_for_service``: wait up to ``timeout_s`` for the
-        service to appear (else ask only if it is there now)."""
+        None without an answer within ``timeout_s``. A request unanswered for
+        :data:`RESEND_S` is sent again, and the first answer to any of them counts.
+        ``wait_for_service``: wait up to ``timeout_s`` for the service to appear (else ask
+        only if it is there now)."""
         from lifecycle_msgs.srv import GetState
 
         client = self._state_clients.get(target)
         if client is None:
             client = self._state_clients[target] = self.node.create_client(GetState, f"{target}/get_state")
-        if wait_for_service:
-            started = time.monotonic()
-            if self._wait_for(client, f"{target}/get_state", timeout_s):
-                return None
-            timeout_s = max(0.1, timeout_s - (time.monotonic() - started))
+        deadline = time.monotonic() + timeout_s
+        if wait_for_service and self._wait_for(client, f"{target}/get_state", timeout_s):
+            return None
         if not client.service_is_ready():
             return None
-        deadline = time.monotonic() + timeout_s
-        while True:  # a request whose answer was lost is sent again (see SETTLE_S)
-            left = deadline - time.monotonic()
-            answer = self.answer(client.call_async(GetState.Request()), min(left, RESEND_S))
-            if answer is not None:
-                return answer.current_state.label
-            if self.stopping() or time.monotonic() >= deadline:
-                return None
+        deadline = max(deadline, time.monotonic() + 0.1)  # a request gets 0.1 s at least
+        futures = []
+        try:
+            while True:  # a request whose answer was lost is sent again (see SETTLE_S)
+                futures.append(client.call_async(GetState.Request()))
+                answer = self._first(futures, min(deadline, time.monotonic() + RESEND_S))
+                if answer is not None:
+                    return answer.current_state.label
+                if self.stopping() or time.monotonic() >= deadline:
+                    return None
+        finally:
+            for f in futures:  # rclpy keeps a pending request for the client's lifetime
+                if not f.done():
+                    client.remove_pending_request(f)

@@ -318,8 +318,26 @@ class Replayer:
                 raise StartupError(f"--lockstep: no controller publishing {self._answers.topic_name} within "
                                    f"{self.args.wait_timeout:g} s")
             executor.spin_once(timeout_sec=0.05)
+        if lockstep and self._clock is not None and not self._reliable_clock_readers(executor):
+            self.node.get_logger().warning(
+                "--lockstep: no reliable reader of /clock (kite-controller's reliable_clock:=true, as the run's "
+                "parameters file sets it): the replay cannot wait for the controller to hold each instant, and "
+                "sets may be answered on an older clock")
         time.sleep(0.2)  # matched on both sides
         return True
+
+    def _reliable_clock_readers(self, executor, wait_s: float = 2.0) -> int:
+        """How many reliable readers /clock has, waiting up to ``wait_s`` for one (the
+        controller's reliable reader may match after its best-effort TimeSource reader)."""
+        from rclpy.qos import ReliabilityPolicy
+
+        deadline = time.monotonic() + wait_s
+        while True:
+            n = sum(1 for e in self.node.get_subscriptions_info_by_topic(topics.CLOCK)
+                    if e.qos_profile.reliability == ReliabilityPolicy.RELIABLE)
+            if n or time.monotonic() >= deadline or self.stop:
+                return n
+            executor.spin_once(timeout_sec=0.05)
 
     def _interrupted(self) -> int:
         """Say how far the replay got; the exit status of a stopping signal, 128 + its number."""
@@ -339,7 +357,8 @@ class Replayer:
             f"replaying {len(self.messages)} messages on {len(self._pubs)} topics ({span:.3f} s of log time, "
             f"{f'rate {rate:g}' if rate > 0 else 'as fast as possible'}"
             f"{', each set once the one before is answered' if self._answers is not None else ''})"
-            + (f" once each has {need} subscriber(s)" if need > 0 else ""))
+            + (f" once each has {max(need, 1) if self._answers is not None else need} subscriber(s)"
+               if need > 0 or self._answers is not None else ""))
         if not self._wait_for_subscribers(executor):
             return self._interrupted()
         lockstep = self._answers is not None
@@ -351,7 +370,7 @@ class Replayer:
             if self.stop:
                 return self._interrupted()
             if m.log_time_ns != last_clock:
-                for stamp in completed:  # the log time before is over: its sets answered first
+                for stamp in sorted(completed):  # the log time before is over: its sets answered first
                     if not self._await_answer(executor, stamp) and self.stop:
                         return self._interrupted()
                     if self._unanswered_in_a_row >= _UNANSWERED_IN_A_ROW:
@@ -367,6 +386,8 @@ class Replayer:
                 self._clock.publish(cv.cdr_clock(m.log_time_ns))
                 if lockstep:  # the instant before its messages, at every reliable reader (as kite-plant)
                     self._await_clock_ack()
+                    if self.stop:
+                        return self._interrupted()
             last_clock = m.log_time_ns
             self._pubs[m.topic].publish(m.data)
             self.published += 1
@@ -380,17 +401,22 @@ class Replayer:
                     completed.append(stamp)
                 elif len(parts) > _INCOMPLETE_SETS:  # parts lost (a hardware bag): those sets never complete
                     del parts[min(parts)]
-        for stamp in completed:
+        for stamp in sorted(completed):
             if not self._await_answer(executor, stamp) and self.stop:
                 return self._interrupted()
             if self._unanswered_in_a_row >= _UNANSWERED_IN_A_ROW:
                 return self._no_answers()
+        if self.stop:
+            return self._interrupted()
         # the tail reaches its subscribers: 2 s in all (a subscriber gone stays matched, and acks
         # nothing, until its lease ends; one wait per publisher had taken 2 s each)
         end = time.monotonic() + 2.0
         for p in [*self._pubs.values(), *([self._clock] if self._clock is not None else [])]:
             p.wait_for_all_acked(Duration(nanoseconds=round(max(0.0, end - time.monotonic()) * 1e9)))
-        self.node.get_logger().info(f"replayed {self.published} messages ({span:.3f} s of log time)")
+        self.node.get_logger().info(
+            f"replayed {self.published} messages ({span:.3f} s of log time)"
+            + (f"; /clock acknowledgements timed out: {self.clock_ack_timeouts}, unreadable parts: "
+               f"{self.undecodable_parts}" if lockstep else ""))
         if self.unanswered:
             self.node.get_logger().error(f"{self.unanswered} complete measurement set(s) were not answered within "
                                          f"--answer-timeout {self.answer_timeout:g} s")
