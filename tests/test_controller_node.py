@@ -834,8 +834,12 @@ def _go_stale(h, params):
     # wait for the ERROR of *this* gap, named by its message.
     err = h.wait_diag(lambda s: s["level"] == "ERROR" and "no usable measurement set" in s["message"],
                       TIMEOUT + MARGIN + 2.0, "the ERROR diagnostic")
+    # when the node saw the gap, by its own clock (its report), and end to end by this
+    # process's, which a loaded box may schedule late: only a loose bound there
+    age = float(err[2]["values"]["time_since_last_set_s"])
+    assert TIMEOUT < age <= TIMEOUT + MARGIN, age
     delay = err[0] - t_last
-    assert TIMEOUT <= delay <= TIMEOUT + MARGIN, delay
+    assert TIMEOUT <= delay <= TIMEOUT + MARGIN + 2.0, delay
     # this gap is one stale event; a start-up wait for the first set may have counted one before
     events = int(err[2]["values"]["stale_events"])
     startup = [int(d[2]["values"]["stale_events"]) for d in h.diags if "received yet" in d[2]["message"]]
