@@ -50,6 +50,26 @@ class LifecycleClient:
         ``stopping()``; None without one."""
         return self._first((future,), time.monotonic() + timeout_s)
 
+    def ask(self, send: Callable[[], object], timeout_s: float, drop: Callable[[object], None] | None = None):
+        """An idempotent request's response (get_state, get_parameters, ...): ``send()`` makes
+        and sends it, again every :data:`RESEND_S` without an answer (see :data:`SETTLE_S`),
+        and the first answer to any of them counts; None without one within ``timeout_s``
+        (at least 0.1 s) or once ``stopping()``. ``drop(future)`` is called for each request
+        left unanswered (rclpy keeps a client's pending requests for its lifetime)."""
+        deadline = time.monotonic() + max(timeout_s, 0.1)
+        futures = []
+        try:
+            while True:
+                futures.append(send())
+                answer = self._first(futures, min(deadline, time.monotonic() + RESEND_S))
+                if answer is not None or self.stopping() or time.monotonic() >= deadline:
+                    return answer
+        finally:
+            if drop is not None:
+                for f in futures:
+                    if not f.done():
+                        drop(f)
+
     def _first(self, futures, until: float):
         """The response of whichever of ``futures`` is done first, spinning until one is,
         the monotonic time ``until`` or ``stopping()``; None without one."""
@@ -72,10 +92,15 @@ class LifecycleClient:
                 return f"{service} was not offered within {timeout_s:g} s"
         if id(client) not in self._settled:  # once per client
             self._settled.add(id(client))
-            settle = time.monotonic() + SETTLE_S
-            while time.monotonic() < settle and not self.stopping():
-                self.executor.spin_once(timeout_sec=0.05)
+            self.settle()
         return ""
+
+    def settle(self) -> None:
+        """Spin :data:`SETTLE_S`: for services a client of this node has just found (its own
+        clients do it once each; kite-operator's parameter client too)."""
+        until = time.monotonic() + SETTLE_S
+        while time.monotonic() < until and not self.stopping():
+            self.executor.spin_once(timeout_sec=0.05)
 
     def change_state(self, target: str, transitions: tuple[str, ...], timeout_s: float = 5.0) -> str:
         """The lifecycle ``transitions`` (labels of :data:`TRANSITIONS`) of the managed node
@@ -160,22 +185,11 @@ class LifecycleClient:
         client = self._state_clients.get(target)
         if client is None:
             client = self._state_clients[target] = self.node.create_client(GetState, f"{target}/get_state")
-        deadline = time.monotonic() + timeout_s
+        started = time.monotonic()
         if wait_for_service and self._wait_for(client, f"{target}/get_state", timeout_s):
             return None
         if not client.service_is_ready():
             return None
-        deadline = max(deadline, time.monotonic() + 0.1)  # a request gets 0.1 s at least
-        futures = []
-        try:
-            while True:  # a request whose answer was lost is sent again (see SETTLE_S)
-                futures.append(client.call_async(GetState.Request()))
-                answer = self._first(futures, min(deadline, time.monotonic() + RESEND_S))
-                if answer is not None:
-                    return answer.current_state.label
-                if self.stopping() or time.monotonic() >= deadline:
-                    return None
-        finally:
-            for f in futures:  # rclpy keeps a pending request for the client's lifetime
-                if not f.done():
-                    client.remove_pending_request(f)
+        answer = self.ask(lambda: client.call_async(GetState.Request()), timeout_s - (time.monotonic() - started),
+                          drop=client.remove_pending_request)
+        return answer.current_state.label if answer is not None else None

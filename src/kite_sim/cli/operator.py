@@ -149,7 +149,10 @@ class _Session:
         from rclpy.parameter_client import AsyncParameterClient
 
         client = AsyncParameterClient(self.node, self.target)
-        return client if client.wait_for_services(timeout_sec=self.timeout_s) else None
+        if not client.wait_for_services(timeout_sec=self.timeout_s):
+            return None
+        self.lifecycle.settle()  # its answers need the services to have matched it too (kite_sim.lifecycle)
+        return client
 
 
 def _unreachable(target: str, what: str, timeout_s: float) -> int:
@@ -189,7 +192,7 @@ def _types(s: _Session, client, names: list[str]) -> list[int] | None:
     declared, also when its answer is short); None without an answer."""
     from rcl_interfaces.msg import ParameterType
 
-    answer = s.lifecycle.answer(client.get_parameter_types(names), s.timeout_s)
+    answer = s.lifecycle.ask(lambda: client.get_parameter_types(names), s.timeout_s)
     if answer is None:
         return None
     if len(answer.types) == len(names):
@@ -197,7 +200,7 @@ def _types(s: _Session, client, names: list[str]) -> list[int] | None:
     # rclpy answers nothing at all when one name is undeclared: ask name by name
     codes = []
     for name in names:
-        one = s.lifecycle.answer(client.get_parameter_types([name]), s.timeout_s)
+        one = s.lifecycle.ask(lambda: client.get_parameter_types([name]), s.timeout_s)
         if one is None:
             return None
         codes.append(one.types[0] if len(one.types) == 1 else ParameterType.PARAMETER_NOT_SET)
@@ -216,7 +219,7 @@ def _get(s: _Session, names: list[str]) -> int:
     if codes is None:
         return _unreachable(s.target, "get_parameter_types", s.timeout_s)
     known = [n for n, code in zip(names, codes) if code != ParameterType.PARAMETER_NOT_SET]
-    result = s.lifecycle.answer(client.get_parameters(known), s.timeout_s) if known else None
+    result = s.lifecycle.ask(lambda: client.get_parameters(known), s.timeout_s) if known else None
     if known and result is None:
         return _unreachable(s.target, "get_parameters", s.timeout_s)
     values = dict(zip(known, result.values)) if known else {}
