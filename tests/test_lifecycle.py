@@ -17,7 +17,7 @@ import pytest
 
 import kite_sim.lifecycle as lifecycle
 
-#: lifecycle_msgs' transition ids: (the state it is valid from, or None for any primary state; the goal)
+#: lifecycle_msgs' transition ids: (the state it is valid from, the goal)
 _MACHINE = {1: ("unconfigured", "inactive"), 2: ("inactive", "unconfigured"), 3: ("inactive", "active"),
             4: ("active", "inactive"), 5: ("unconfigured", "finalized"), 6: ("inactive", "finalized"),
             7: ("active", "finalized")}
@@ -187,3 +187,33 @@ def test_a_fresh_client_lets_discovery_settle_once(clock):
     settled = clock.now
     assert c.state("/kite_controller", timeout_s=1.0, wait_for_service=True) == "unconfigured"
     assert clock.now == pytest.approx(settled, abs=0.002)  # the same client: no second wait
+
+
+def test_shutdown_without_a_state_is_no_answer_not_a_refusal(clock):
+    """Without a get_state answer the shutdown transition to send is unknown: "no answer"
+    (kite-operator: exit 3, unreachable), not "cannot shut down" (exit 1)."""
+    node = _Node(clock, "active", {"change_state": [0.01], "get_state": [None]})
+    why = _client(node, clock).change_state("/kite_controller", ("shutdown",), timeout_s=2.0)
+    assert why == "/kite_controller: no answer to get_state within 2 s" and node.state == "active"
+
+
+def test_a_transition_sent_late_in_the_timeout_still_gets_its_wait(clock):
+    """The state before took nearly the whole timeout (its first answers lost): the
+    transition that is then sent still gets RESEND_S and a look at the node's state, and its
+    lost answer is judged (made) instead of "no answer" with no wait at all."""
+    node = _Node(clock, "inactive", {"change_state": [None], "get_state": [None, None, 0.0]})
+    assert _client(node, clock).change_state("/kite_controller", ("activate",), timeout_s=2.5) == ""
+    assert node.state == "active" and clock.now <= 2.5 + 1.5
+
+
+def test_ask_resends_until_an_answer_and_drops_the_requests_left(clock):
+    sent, dropped = [], []
+
+    def send():
+        f = _Future(clock, "answer", None if len(sent) < 2 else 0.3)
+        sent.append(f)
+        return f
+
+    c = _client(_Node(clock, "inactive", {}), clock)
+    assert c.ask(send, 5.0, drop=dropped.append) == "answer"
+    assert len(sent) == 3 and dropped == sent[:2] and 2.3 <= clock.now < 2.4

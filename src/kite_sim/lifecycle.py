@@ -139,26 +139,35 @@ class LifecycleClient:
                 if self.stopping():
                     return ""
                 if label == "shutdown":
+                    if before is None:
+                        return f"{target}: no answer to get_state within {timeout_s:g} s"
                     if before not in shutdown:
-                        return f"{target} cannot shut down from {before or 'an unknown state'}"
+                        return f"{target} cannot shut down from {before}"
                     tid = shutdown[before]
                 else:
                     tid = ids[label]
                 future = client.call_async(ChangeState.Request(transition=Transition(id=tid)))
+                # a transition sent gets RESEND_S at least, and a look at the node's state
+                until = max(deadline, time.monotonic() + RESEND_S)
                 valid = before in SOURCES[label]
                 outcome = None  # "done" / "refused" once known
                 try:
-                    while outcome is None and left() > 0.0 and not self.stopping():
-                        answer = self._first((future,), time.monotonic() + min(left(), RESEND_S))
+                    while outcome is None and not self.stopping():
+                        answer = self._first((future,), min(until, time.monotonic() + RESEND_S))
+                        if answer is None and not self.stopping():
+                            # its answer may be lost: the node's state says what became of it
+                            # (one operator at a time: another's transitions meanwhile could
+                            # make this guess wrong; an answer that came meanwhile wins)
+                            now = self.state(target, max(0.1, min(until - time.monotonic(), RESEND_S)))
+                            answer = future.result() if future.done() else None
+                            if answer is None and valid and now == GOALS[label]:
+                                outcome = "done"
+                            elif answer is None and not valid and now is not None and now == before:
+                                outcome = "refused"  # not valid from there: the node refuses it
                         if answer is not None:
                             outcome = "done" if answer.success else "refused"
-                        elif left() > 0.0 and not self.stopping():
-                            # its answer may be lost: the node's state says what became of it
-                            now = self.state(target, min(left(), RESEND_S))
-                            if valid and now == GOALS[label]:
-                                outcome = "done"
-                            elif not valid and now is not None and now == before:
-                                outcome = "refused"  # not valid from there: the node refuses it
+                        if time.monotonic() >= until:
+                            break
                 finally:
                     if not future.done():
                         client.remove_pending_request(future)

@@ -187,20 +187,26 @@ def _transition(s: _Session, command: str) -> int:
     return 0
 
 
+def _cancel(future) -> None:
+    """An unanswered request of the parameter client, given up: cancelling its future runs the
+    client's own done callback, which drops the pending request."""
+    future.cancel()
+
+
 def _types(s: _Session, client, names: list[str]) -> list[int] | None:
     """The declared type code of each name (PARAMETER_NOT_SET for a name the node has not
     declared, also when its answer is short); None without an answer."""
     from rcl_interfaces.msg import ParameterType
 
-    answer = s.lifecycle.ask(lambda: client.get_parameter_types(names), s.timeout_s)
+    answer = s.lifecycle.ask(lambda: client.get_parameter_types(names), s.timeout_s, drop=_cancel)
     if answer is None:
         return None
     if len(answer.types) == len(names):
         return list(answer.types)
-    # rclpy answers nothing at all when one name is undeclared: ask name by name
+    # rclpy answers with an empty list when one name is undeclared: ask name by name
     codes = []
     for name in names:
-        one = s.lifecycle.ask(lambda: client.get_parameter_types([name]), s.timeout_s)
+        one = s.lifecycle.ask(lambda: client.get_parameter_types([name]), s.timeout_s, drop=_cancel)
         if one is None:
             return None
         codes.append(one.types[0] if len(one.types) == 1 else ParameterType.PARAMETER_NOT_SET)
@@ -219,7 +225,7 @@ def _get(s: _Session, names: list[str]) -> int:
     if codes is None:
         return _unreachable(s.target, "get_parameter_types", s.timeout_s)
     known = [n for n, code in zip(names, codes) if code != ParameterType.PARAMETER_NOT_SET]
-    result = s.lifecycle.ask(lambda: client.get_parameters(known), s.timeout_s) if known else None
+    result = s.lifecycle.ask(lambda: client.get_parameters(known), s.timeout_s, drop=_cancel) if known else None
     if known and result is None:
         return _unreachable(s.target, "get_parameters", s.timeout_s)
     values = dict(zip(known, result.values)) if known else {}
