@@ -30,6 +30,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ros_domains import next_domain
+
 rclpy = pytest.importorskip("rclpy")
 
 from rcl_interfaces.msg import ParameterType  # noqa: E402
@@ -90,7 +92,7 @@ class Harness:
     def __init__(self, tmp_path: Path, params: dict | None = None, extra: list[str] | None = None,
                  wait: bool = True, pub_qos=None):
         n = next(_COUNTER)
-        self.domain = 1 + (os.getpid() * 7 + n * 11) % 101
+        self.domain = next_domain()
         self.ns = f"/t{os.getpid()}_{n}"
         self.fqn = f"{self.ns}/{NODE_NAME}"
         env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
@@ -278,7 +280,7 @@ def node_context(monkeypatch):
     ControllerNode built in the test's process; shut down afterwards."""
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     context = rclpy.Context()
-    rclpy.init(context=context, domain_id=1 + (os.getpid() * 7 + next(_COUNTER) * 11) % 101)
+    rclpy.init(context=context, domain_id=next_domain())
     yield context
     rclpy.try_shutdown(context=context)
 

@@ -24,6 +24,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ros_domains import next_domain
+
 rclpy = pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
@@ -72,7 +74,7 @@ class Pair:
 
     def __init__(self, tmp_path: Path) -> None:
         n = next(_COUNTER)
-        self.domain = 1 + (os.getpid() * 13 + n * 17 + 5) % 101
+        self.domain = next_domain()
         self.ns = f"/nav{os.getpid()}_{n}"
         env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
         common = ["--ros-args", "-r", f"__ns:={self.ns}", "--log-level", "warn"]
@@ -248,7 +250,7 @@ def test_the_controller_flies_an_ins_through_the_adapter_as_it_flies_the_contrac
 
 def test_a_bad_setting_ends_the_adapter_with_one_line(tmp_path):
     exe = shutil.which("kite-nav-adapter", path=str(BIN))
-    env = dict(os.environ, ROS_DOMAIN_ID=str(1 + os.getpid() % 101), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain()), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     proc = subprocess.run([exe, "--ros-args", "-p", "adapter.pod_axis:=[0.0,0.0,0.5]"], env=env,
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2

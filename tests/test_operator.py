@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+from ros_domains import next_domain
+
 from kite_sim.cli.operator import coerce, main
 from process_group import stop_group
 
@@ -75,7 +77,7 @@ class Controller:
 
     def __init__(self, tmp_path: Path) -> None:
         n = next(_COUNTER)
-        self.domain = 1 + (os.getpid() * 3 + n * 19 + 41) % 101
+        self.domain = next_domain()
         self.ns = f"/op{os.getpid()}_{n}"
         self.env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
         self.err = open(tmp_path / f"controller{n}.err", "w+")

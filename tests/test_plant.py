@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 import pytest
+
+from ros_domains import next_domain
 
 from kite_msgs_py.config import ConfigError
 from kite_sim import dynamics as dyn
@@ -521,7 +522,7 @@ def test_plant_node_takes_operator_inputs_at_the_next_instant(monkeypatch):
 
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     context = rclpy.Context()
-    rclpy.init(context=context, domain_id=90 + os.getpid() % 10)
+    rclpy.init(context=context, domain_id=next_domain())
     try:
         node = rclpy.create_node(NODE_NAME, context=context, **NODE_OPTIONS,
                                  parameter_overrides=[Parameter("ros.expect_answers", value=False)])

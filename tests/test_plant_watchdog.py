@@ -202,7 +202,7 @@ def test_sim_truth_is_waited_for_every_250_samples_while_clock_waits_do_not_show
 def test_a_stopped_recorder_holds_the_sim_until_it_has_taken_sim_truth(monkeypatch):
     """The wait for sim/truth's readers goes on, in 1-s waits, until they acknowledge (a
     recorder stopped for 2.5 s here), so the bag loses nothing; one that never comes is
-    given up after 30 s, counted and logged, and the waits pause for 30 s of wall time."""
+    given up after 10 s, counted and logged, and the run does not wait for it again."""
     import kite_sim.nodes.plant_node as plant_node
 
     wall = [0]
@@ -231,8 +231,9 @@ def test_a_stopped_recorder_holds_the_sim_until_it_has_taken_sim_truth(monkeypat
     assert "t = 25.000 s: waited 2.5 s for a reader of sim/truth (the recorder)" in warning
     answers[:] = [False]  # never again
     p._truth_acknowledged(50_000 * MS)
-    assert p.stats["truth_ack_timeouts"] == 1 and p.stats["truth_ack_ms_max"] == pytest.approx(30_000.0)
-    assert "has not acknowledged the samples before t = 50.000 s within 30 s" in p.node.get_logger().warnings[-1]
+    assert p.stats["truth_ack_timeouts"] == 1 and p.stats["truth_ack_ms_max"] == pytest.approx(10_000.0)
+    assert "has not acknowledged the samples before t = 50.000 s within 10 s" in p.node.get_logger().warnings[-1]
     before = wall[0]
-    p._truth_acknowledged(75_000 * MS)  # paused: no wait
-    assert wall[0] == before and p.stats["truth_ack_waits"] == 2
+    wall[0] += 3600 * 10**9
+    p._truth_acknowledged(75_000 * MS)  # given up for the run: no wait, an hour later too
+    assert wall[0] == before + 3600 * 10**9 and p.stats["truth_ack_waits"] == 2

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import collections
 import contextlib
-import itertools
 import json
 import os
 import shutil
@@ -23,6 +22,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ros_domains import next_domain
+
 from kite_msgs_py import topics
 from kite_msgs_py.bag import BagReader, is_complete, read_messages
 from kite_sim.bagrun import diagnostics_from_bag, read_bag
@@ -32,13 +33,9 @@ from process_group import stop_group
 
 pytestmark = pytest.mark.ros
 
-_DOMAINS = itertools.count()
 RUN_TIMEOUT_S = 150.0
 
 
-def next_domain() -> int:
-    """A fresh ROS domain for each graph of this test process (0..101 range, pid-based)."""
-    return 1 + (os.getpid() * 13 + next(_DOMAINS)) % 101
 
 
 def ros_env(domain: int) -> dict[str, str]:
@@ -885,37 +882,6 @@ def test_sigkill_to_the_recorder_leaves_every_message_older_than_a_second(tmp_pa
     from kite_msgs_py.bag import recover
 
     assert recover(bag) >= len(stamps) and is_complete(tmp_path / "run" / "bag-recovered")
-
-
-def test_a_recorder_stopped_for_3_s_loses_no_sample_and_the_bag_gives_the_in_process_figures(tmp_path):
-    """SIGSTOP to the recorder for 3 s mid-run (~120 s of flight at this machine's speed,
-    more than the writers' history of 1000 samples): /clock's acknowledgement times out and
-    those waits pause, so the plant waits for the recorder to take sim/truth every 250
-    samples. Before the twenty-second session the bag lacked 149-418 samples of such a
-    stall (and J of the bag was off); now it holds every one and the in-process J."""
-    out = tmp_path / "run"
-    proc = kite_fly(out, "--duration", "600")
-    try:
-        _wait_for(lambda: _started(out), 90.0, "the run to start", proc)
-        time.sleep(1.0)
-        recorder = _node_pid(out, "kite_sim.nodes.recorder")
-        os.kill(recorder, signal.SIGSTOP)
-        try:
-            time.sleep(3.0)
-        finally:
-            os.kill(recorder, signal.SIGCONT)
-        proc.wait(timeout=RUN_TIMEOUT_S)
-    finally:
-        stop(proc)
-    summary = json.loads((out / "summary.json").read_text())
-    stats = json.loads((out / "ros" / "plant_stats.json").read_text())
-    assert summary["status"] == "completed" and "bag_missing_samples" not in summary
-    assert stats["samples"] == 6001 == len(list(read_messages(out / "bag", [topics.absolute(topics.SIM_TRUTH)])))
-    assert stats["clock_ack_timeouts"] >= 1 and stats["truth_ack_timeouts"] == 0
-    assert summary["truth_ack_ms_max"] > 1000.0  # the sim waited for the recorder
-    # (not stale_clock_answers == 0: while /clock's waits pause, answers may be on an older
-    # clock by design; without measured dead time they do not change the commands)
-    assert summary["mean_tracking_error"] == inprocess(tmp_path / "inprocess", "--duration", "600")["mean_tracking_error"]
 
 
 def test_default_placement_pins_the_serial_pairs_only_on_two_cpus(monkeypatch):

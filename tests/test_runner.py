@@ -9,6 +9,8 @@ import os
 import numpy as np
 import pytest
 
+from ros_domains import next_domain
+
 from kite_msgs_py import topics
 from kite_msgs_py.conversions import float64_from_cdr
 from kite_msgs_py.bag import read_messages
@@ -808,7 +810,7 @@ def test_a_hung_up_terminal_stops_the_run_as_sighup_and_keeps_the_summary(tmp_pa
     import time
 
     out = tmp_path / "run"
-    env = dict(os.environ, ROS_DOMAIN_ID=str(60 + os.getpid() % 20), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain()), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     flying = (out / "config.yaml") if transport == "inprocess" else (out / "ros" / "plant.log")
     pid, master = pty.fork()
     if pid == 0:  # the child: kite-fly on the pty, its controlling terminal, 80 columns (a bar is drawn)

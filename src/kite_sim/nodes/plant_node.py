@@ -89,11 +89,12 @@ _CLOCK_ACK_PAUSE_NS = 5_000_000_000
 #: recorder) has acknowledged all of it before the next (a quarter of the writers' history,
 #: qos.RELIABLE_DATA's 1000: a recorder stopped or descheduled loses nothing), in waits of
 #: _TRUTH_ACK_CHUNK_NS (a signal is handled between them), at most _TRUTH_ACK_MAX_NS, after
-#: which the waits pause for _TRUTH_ACK_PAUSE_NS of wall time
+#: which the run does not wait for it again (a reader that took nothing for that long is
+#: broken or gone: a Fast DDS shared-memory port of a process resumed after SIGSTOP can stay
+#: dead, and waiting again every 250 samples had nearly stopped such a run)
 _TRUTH_ACK_EVERY = 250
 _TRUTH_ACK_CHUNK_NS = 1_000_000_000
-_TRUTH_ACK_MAX_NS = 30_000_000_000
-_TRUTH_ACK_PAUSE_NS = 30_000_000_000
+_TRUTH_ACK_MAX_NS = 10_000_000_000
 _ACK = {n: i for i, n in enumerate(topics.SIM_ACK_NAMES)}
 
 
@@ -731,8 +732,8 @@ class PlantNode:
         of a 2-s stop (docs/ros.md, "Recording"). Now the sim waits for it. Not with
         ``ros.realtime`` (the wall clock does not wait). A wait that runs past
         ``_TRUTH_ACK_MAX_NS`` (a reader gone without a word stays matched for its 20-s lease;
-        kite-fly stops a graph whose recorder died) is counted and logged, and the waits
-        pause for ``_TRUTH_ACK_PAUSE_NS`` of wall time."""
+        kite-fly stops a graph whose recorder died) is counted and logged, and the run does
+        not wait for sim/truth's readers again."""
         from rclpy.duration import Duration
 
         t = monotonic_ns()
@@ -748,12 +749,11 @@ class PlantNode:
                 "the samples before (stopped or starved?); nothing was lost", throttle_duration_sec=1.0)
         if not ok and not self.stop:
             self.stats["truth_ack_timeouts"] += 1
-            self._truth_ack_pause_until_ns = monotonic_ns() + _TRUTH_ACK_PAUSE_NS
+            self._truth_ack_pause_until_ns = 2**63 - 1  # not again in this run
             self.node.get_logger().warning(
                 f"a reader of sim/truth (the recorder) has not acknowledged the samples before t = {now * 1e-9:.3f} s "
-                f"within {_TRUTH_ACK_MAX_NS * 1e-9:g} s (gone or stalled): the run goes on without waiting for it "
-                f"for {_TRUTH_ACK_PAUSE_NS * 1e-9:g} s of wall time, and the bag may lack samples",
-                throttle_duration_sec=1.0)
+                f"within {_TRUTH_ACK_MAX_NS * 1e-9:g} s (gone, stalled, or its shared-memory port dead): the run "
+                "goes on without waiting for it again, and the bag may lack samples (bag_missing_samples)")
 
     def _check_answers(self) -> None:
         if self.phase != "answers":
