@@ -294,16 +294,19 @@ class Replayer:
                                            f"({self.undecodable_parts} so far)", throttle_duration_sec=1.0)
             return None
 
+    def _subscribers_needed(self) -> int:
+        """``--wait-subscribers``; with ``--lockstep`` at least 1: a part or ``/clock`` written
+        before its reader matched is lost, yet counts as acknowledged."""
+        return max(self.args.wait_subscribers, 1) if self.args.lockstep else self.args.wait_subscribers
+
     def _wait_for_subscribers(self, executor) -> bool:
         """Wait for ``--wait-subscribers`` on every topic; False when a signal came meanwhile."""
-        need = self.args.wait_subscribers
-        lockstep = self._answers is not None
-        if lockstep:  # a part or /clock written before its reader matched is lost, yet counts as acknowledged
-            need = max(need, 1)
+        need = self._subscribers_needed()
+        lockstep = self.args.lockstep  # (which refuses --no-clock: self._clock is there)
         if need <= 0:
             return True
         waited = dict(self._pubs)
-        if lockstep and self._clock is not None:
+        if lockstep:
             waited[topics.CLOCK] = self._clock
         deadline = time.monotonic() + self.args.wait_timeout
         while (any(p.get_subscription_count() < need for p in waited.values())
@@ -318,7 +321,7 @@ class Replayer:
                 raise StartupError(f"--lockstep: no controller publishing {self._answers.topic_name} within "
                                    f"{self.args.wait_timeout:g} s")
             executor.spin_once(timeout_sec=0.05)
-        if lockstep and self._clock is not None and not self._reliable_clock_readers(executor):
+        if lockstep and not self._reliable_clock_readers(executor):
             self.node.get_logger().warning(
                 "--lockstep: no reliable reader of /clock (kite-controller's reliable_clock:=true, as the run's "
                 "parameters file sets it): the replay cannot wait for the controller to hold each instant, and "
@@ -352,16 +355,15 @@ class Replayer:
         rate = effective_rate(self.args)
         t0 = self.messages[0].log_time_ns
         span = (self.messages[-1].log_time_ns - t0) * 1e-9
-        need = self.args.wait_subscribers
+        need = self._subscribers_needed()
+        lockstep = self.args.lockstep
         self.node.get_logger().info(
             f"replaying {len(self.messages)} messages on {len(self._pubs)} topics ({span:.3f} s of log time, "
             f"{f'rate {rate:g}' if rate > 0 else 'as fast as possible'}"
-            f"{', each set once the one before is answered' if self._answers is not None else ''})"
-            + (f" once each has {max(need, 1) if self._answers is not None else need} subscriber(s)"
-               if need > 0 or self._answers is not None else ""))
+            f"{', each set once the one before is answered' if lockstep else ''})"
+            + (f" once each has {need} subscriber(s)" if need > 0 else ""))
         if not self._wait_for_subscribers(executor):
             return self._interrupted()
-        lockstep = self._answers is not None
         parts: dict[int, set[str]] = {}  # --lockstep: the parts published of each set not yet complete
         completed: list[int] = []  # --lockstep: stamps of the sets the last log time completed
         wall0 = time.monotonic()
@@ -369,12 +371,9 @@ class Replayer:
         for m in self.messages:
             if self.stop:
                 return self._interrupted()
-            if m.log_time_ns != last_clock:
-                for stamp in sorted(completed):  # the log time before is over: its sets answered first
-                    if not self._await_answer(executor, stamp) and self.stop:
-                        return self._interrupted()
-                    if self._unanswered_in_a_row >= _UNANSWERED_IN_A_ROW:
-                        return self._no_answers()
+            if m.log_time_ns != last_clock:  # the log time before is over: its sets answered first
+                if (code := self._await_answers(executor, completed)) is not None:
+                    return code
                 completed.clear()
             if rate > 0:
                 due = wall0 + (m.log_time_ns - t0) * 1e-9 / rate
@@ -401,11 +400,8 @@ class Replayer:
                     completed.append(stamp)
                 elif len(parts) > _INCOMPLETE_SETS:  # parts lost (a hardware bag): those sets never complete
                     del parts[min(parts)]
-        for stamp in sorted(completed):
-            if not self._await_answer(executor, stamp) and self.stop:
-                return self._interrupted()
-            if self._unanswered_in_a_row >= _UNANSWERED_IN_A_ROW:
-                return self._no_answers()
+        if (code := self._await_answers(executor, completed)) is not None:
+            return code
         if self.stop:
             return self._interrupted()
         # the tail reaches its subscribers: 2 s in all (a subscriber gone stays matched, and acks
@@ -422,6 +418,17 @@ class Replayer:
                                          f"--answer-timeout {self.answer_timeout:g} s")
             return 1
         return 0
+
+    def _await_answers(self, executor, stamps: list[int]) -> int | None:
+        """--lockstep: the answers to the sets ``stamps`` (completed at one log time), in stamp
+        order; the exit status when the replay ends here (a signal, or
+        ``_UNANSWERED_IN_A_ROW`` sets unanswered), else None."""
+        for stamp in sorted(stamps):
+            if not self._await_answer(executor, stamp) and self.stop:
+                return self._interrupted()
+            if self._unanswered_in_a_row >= _UNANSWERED_IN_A_ROW:
+                return self._no_answers()
+        return None
 
     def _no_answers(self) -> int:
         self.node.get_logger().error(
