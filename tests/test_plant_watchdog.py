@@ -221,7 +221,7 @@ def test_a_stopped_recorder_holds_the_sim_until_it_has_taken_sim_truth(monkeypat
     p.stop = False
     p._pub_truth = types.SimpleNamespace(wait_for_all_acked=wait_for_all_acked)
     p.wall_ns = collections.defaultdict(int)
-    p._truth_ack_pause_until_ns = 0
+    p._truth_waits_given_up = False
     p.stats = collections.defaultdict(float)
     p._truth_acknowledged(25_000 * MS)
     assert p.stats["truth_ack_waits"] == 1 and p.stats["truth_ack_timeouts"] == 0

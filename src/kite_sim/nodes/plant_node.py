@@ -98,6 +98,13 @@ _TRUTH_ACK_MAX_NS = 10_000_000_000
 _ACK = {n: i for i, n in enumerate(topics.SIM_ACK_NAMES)}
 
 
+def _remember(history: dict, key, value, limit: int) -> None:
+    """``history[key] = value``, forgetting the oldest entry (insertion order) beyond ``limit``."""
+    history[key] = value
+    if len(history) > limit:
+        history.pop(next(iter(history)))
+
+
 @dataclasses.dataclass(frozen=True)
 class PlantNodeConfig(Config):
     """ROS-side settings of ``kite-plant`` (parameters ``ros.*``)."""
@@ -271,7 +278,7 @@ class PlantNode:
                               if self.ros.expect_answers else None)
         self._release_ns: dict[int, int] = {}  # stamp -> release instant [ns] of the newest sets released
         self._clock_ack_pause_until_ns = 0  # monotonic [ns]: no acknowledgement waits before it
-        self._truth_ack_pause_until_ns = 0  # monotonic [ns]: no sim/truth acknowledgement waits before it
+        self._truth_waits_given_up = False  # a sim/truth wait ran out: no more in this run
         self.diag = Diagnostics(n, "plant")
 
         # run state
@@ -420,9 +427,7 @@ class PlantNode:
                     self.command_latency_ns.append(now - released)
                     self._timed_out[stamp] = None
             else:  # the answer overtook the sensors' ack of its release: keep it for the ack
-                self._early[stamp] = now
-                if len(self._early) > 1000:
-                    self._early.pop(next(iter(self._early)))
+                _remember(self._early, stamp, now, 1000)
             return
         self.stats["answers"] += 1
         self.command_latency_ns.append(now - wall)
@@ -450,9 +455,8 @@ class PlantNode:
             self._check_set_age(stamp, values["set_age"])
         if self._cycles <= 0:
             return
-        self._s_c[stamp] = values.get("corrected_path_length", math.nan)
-        if len(self._s_c) > 1000:  # telemetry of sets nobody waits for (late, unsolicited)
-            self._s_c.pop(next(iter(self._s_c)))
+        # (bounded: telemetry of sets nobody waits for, late or unsolicited, adds up)
+        _remember(self._s_c, stamp, values.get("corrected_path_length", math.nan), 1000)
         self._check_answers()
 
     def _check_set_age(self, stamp: int, set_age: float) -> None:
@@ -525,9 +529,7 @@ class PlantNode:
             s = int(s)
             self._released_now.append(s)
             self.stats["sets_released"] += 1
-            self._release_ns[s] = self.now_ns
-            if len(self._release_ns) > 1000:
-                self._release_ns.pop(next(iter(self._release_ns)))
+            _remember(self._release_ns, s, self.now_ns, 1000)
             if self.ros.expect_answers:
                 self._commands.append([self.now_ns + self.actuation_ns, None])
                 early = self._early.pop(s, None)
@@ -728,17 +730,17 @@ class PlantNode:
         the writers of the data topics keep 1000 messages (``qos.RELIABLE_DATA``; those of
         /diagnostics 100, the view's 10), and each data topic carries at most one message
         per sample: a recorder stopped
-        (SIGSTOP) or descheduled for longer than that had lost the oldest, 149 of 200 samples
-        of a 2-s stop (docs/ros.md, "Recording"). Now the sim waits for it. Not with
+        (SIGSTOP) or descheduled for longer than that had lost the oldest, 418 of 6001 samples
+        of a 600-s run with a 2-s stop (docs/ros.md, "Recording"). Now the sim waits for it. Not with
         ``ros.realtime`` (the wall clock does not wait). A wait that runs past
         ``_TRUTH_ACK_MAX_NS`` (a reader gone without a word stays matched for its 20-s lease;
         kite-fly stops a graph whose recorder died) is counted and logged, and the run does
         not wait for sim/truth's readers again."""
         from rclpy.duration import Duration
 
-        t = monotonic_ns()
-        if t < self._truth_ack_pause_until_ns:
+        if self._truth_waits_given_up:
             return
+        t = monotonic_ns()
         ok = False
         while not ok and not self.stop and monotonic_ns() - t < _TRUTH_ACK_MAX_NS:
             ok = self._pub_truth.wait_for_all_acked(Duration(nanoseconds=_TRUTH_ACK_CHUNK_NS))
@@ -749,7 +751,7 @@ class PlantNode:
                 "the samples before (stopped or starved?); nothing was lost", throttle_duration_sec=1.0)
         if not ok and not self.stop:
             self.stats["truth_ack_timeouts"] += 1
-            self._truth_ack_pause_until_ns = 2**63 - 1  # not again in this run
+            self._truth_waits_given_up = True
             self.node.get_logger().warning(
                 f"a reader of sim/truth (the recorder) has not acknowledged the samples before t = {now * 1e-9:.3f} s "
                 f"within {_TRUTH_ACK_MAX_NS * 1e-9:g} s (gone, stalled, or its shared-memory port dead): the run "
@@ -1046,9 +1048,8 @@ class PlantNode:
             # rejected a set still counts from its last answer, and its commands still come)
             self._watchdog.restart()
         for s in missing:
-            self._timed_out[s] = self._awaiting.pop(s)
-            if len(self._timed_out) > 10_000:  # a controller that never answers must not grow it for ever
-                self._timed_out.pop(next(iter(self._timed_out)))
+            # (bounded: a controller that never answers must not grow it for ever)
+            _remember(self._timed_out, s, self._awaiting.pop(s), 10_000)
         # drop the slots no answer will fill (the newest); the plant goes on with the held command
         # (chosen first, then removed: a deque must not change while it is iterated)
         drop = []
