@@ -34,15 +34,24 @@ class _Clock:
 
 
 class _Future:
-    def __init__(self, clock: _Clock, result, delay_s: float | None) -> None:
-        self._clock, self._result = clock, result
+    """As rclpy's: cancelling it runs ``on_cancel``, as the done callback ``call_async``
+    adds drops the client's pending request; a cancelled future is not done."""
+
+    def __init__(self, clock: _Clock, result, delay_s: float | None, on_cancel=lambda f: None) -> None:
+        self._clock, self._result, self._on_cancel = clock, result, on_cancel
         self._ready_at = None if delay_s is None else clock.now + delay_s  # None: the answer is lost
+        self.cancelled = False
 
     def done(self) -> bool:
-        return self._ready_at is not None and self._clock.now >= self._ready_at
+        return not self.cancelled and self._ready_at is not None and self._clock.now >= self._ready_at
 
     def result(self):
-        return self._result
+        return None if self.cancelled else self._result
+
+    def cancel(self) -> None:
+        if not self.done() and not self.cancelled:
+            self.cancelled = True
+            self._on_cancel(self)
 
 
 class _Node:
@@ -82,12 +91,9 @@ class _Node:
                         node.state = goal
                     result = types.SimpleNamespace(success=ok)
                     delay = None if node.hung else node._delay(service)
-                f = _Future(node.clock, result, delay)
+                f = _Future(node.clock, result, delay, on_cancel=node.pending.remove)
                 node.pending.append(f)
                 return f
-
-            def remove_pending_request(self, future) -> None:
-                node.pending.remove(future)
 
         return _Client()
 
@@ -206,8 +212,8 @@ def test_a_transition_sent_late_in_the_timeout_still_gets_its_wait(clock):
     assert node.state == "active" and clock.now <= 2.5 + 1.5
 
 
-def test_ask_resends_until_an_answer_and_drops_the_requests_left(clock):
-    sent, dropped = [], []
+def test_ask_resends_until_an_answer_and_cancels_the_requests_left(clock):
+    sent = []
 
     def send():
         f = _Future(clock, "answer", None if len(sent) < 2 else 0.3)
@@ -215,5 +221,5 @@ def test_ask_resends_until_an_answer_and_drops_the_requests_left(clock):
         return f
 
     c = _client(_Node(clock, "inactive", {}), clock)
-    assert c.ask(send, 5.0, drop=dropped.append) == "answer"
-    assert len(sent) == 3 and dropped == sent[:2] and 2.3 <= clock.now < 2.4
+    assert c.ask(send, 5.0) == "answer"
+    assert [f.cancelled for f in sent] == [True, True, False] and 2.3 <= clock.now < 2.4

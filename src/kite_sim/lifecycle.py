@@ -32,6 +32,15 @@ SOURCES = {"configure": ("unconfigured",), "activate": ("inactive",), "deactivat
            "cleanup": ("inactive",), "shutdown": ("unconfigured", "inactive", "active")}
 
 
+def _give_up(future) -> None:
+    """A request left unanswered: cancel its future. rclpy keeps a client's pending requests
+    for the client's lifetime; cancelling runs the done callback ``call_async`` added, which
+    drops it (the futures are not bound to an executor, so at once; checked against rclpy
+    7.1.6: one pending request before, none after)."""
+    if not future.done():
+        future.cancel()
+
+
 class LifecycleClient:
     """``change_state`` / ``state`` of managed nodes, from ``node`` spun by ``executor``.
 
@@ -50,12 +59,12 @@ class LifecycleClient:
         ``stopping()``; None without one."""
         return self._first((future,), time.monotonic() + timeout_s)
 
-    def ask(self, send: Callable[[], object], timeout_s: float, drop: Callable[[object], None] | None = None):
+    def ask(self, send: Callable[[], object], timeout_s: float):
         """An idempotent request's response (get_state, get_parameters, ...): ``send()`` makes
-        and sends it, again every :data:`RESEND_S` without an answer (see :data:`SETTLE_S`),
-        and the first answer to any of them counts; None without one within ``timeout_s``
-        (at least 0.1 s) or once ``stopping()``. ``drop(future)`` is called for each request
-        left unanswered (rclpy keeps a client's pending requests for its lifetime)."""
+        and sends it (a future of any rclpy client), again every :data:`RESEND_S` without an
+        answer (see :data:`SETTLE_S`), and the first answer to any of them counts; None
+        without one within ``timeout_s`` (at least 0.1 s) or once ``stopping()``. Requests
+        left unanswered are cancelled (see :func:`_give_up`)."""
         deadline = time.monotonic() + max(timeout_s, 0.1)
         futures = []
         try:
@@ -65,10 +74,8 @@ class LifecycleClient:
                 if answer is not None or self.stopping() or time.monotonic() >= deadline:
                     return answer
         finally:
-            if drop is not None:
-                for f in futures:
-                    if not f.done():
-                        drop(f)
+            for f in futures:
+                _give_up(f)
 
     def _first(self, futures, until: float):
         """The response of whichever of ``futures`` is done first, spinning until one is,
@@ -169,8 +176,7 @@ class LifecycleClient:
                         if time.monotonic() >= until:
                             break
                 finally:
-                    if not future.done():
-                        client.remove_pending_request(future)
+                    _give_up(future)
                 if self.stopping():
                     return ""
                 if outcome == "refused":
@@ -199,6 +205,5 @@ class LifecycleClient:
             return None
         if not client.service_is_ready():
             return None
-        answer = self.ask(lambda: client.call_async(GetState.Request()), timeout_s - (time.monotonic() - started),
-                          drop=client.remove_pending_request)
+        answer = self.ask(lambda: client.call_async(GetState.Request()), timeout_s - (time.monotonic() - started))
         return answer.current_state.label if answer is not None else None

@@ -29,15 +29,17 @@ import sys
 import time
 from typing import Any
 
+from kite_sim.lifecycle import SOURCES, TRANSITIONS
+
 __all__ = ["main", "make_parser", "coerce"]
 
 EXIT_REFUSED = 1
 EXIT_USAGE = 2
 EXIT_UNREACHABLE = 3
 EXIT_INTERRUPTED = 130
-#: the transitions this tool can send from each primary state (the lifecycle design's)
-VALID_TRANSITIONS = {"unconfigured": ("configure", "shutdown"), "inactive": ("activate", "cleanup", "shutdown"),
-                     "active": ("deactivate", "shutdown"), "finalized": ()}
+#: the transitions this tool can send from each primary state (kite_sim.lifecycle.SOURCES turned round)
+VALID_TRANSITIONS = {state: tuple(t for t in TRANSITIONS if state in SOURCES[t])
+                     for state in ("unconfigured", "inactive", "active", "finalized")}
 #: status: how long to gather the other nodes' reports after the first one [s]
 STATUS_GATHER_S = 1.5
 _COMMANDS = ("state", "fly", "configure", "activate", "deactivate", "cleanup", "shutdown", "get", "set", "status")
@@ -187,18 +189,12 @@ def _transition(s: _Session, command: str) -> int:
     return 0
 
 
-def _cancel(future) -> None:
-    """An unanswered request of the parameter client, given up: cancelling its future runs the
-    client's own done callback, which drops the pending request."""
-    future.cancel()
-
-
 def _types(s: _Session, client, names: list[str]) -> list[int] | None:
     """The declared type code of each name (PARAMETER_NOT_SET for a name the node has not
     declared, also when its answer is short); None without an answer."""
     from rcl_interfaces.msg import ParameterType
 
-    answer = s.lifecycle.ask(lambda: client.get_parameter_types(names), s.timeout_s, drop=_cancel)
+    answer = s.lifecycle.ask(lambda: client.get_parameter_types(names), s.timeout_s)
     if answer is None:
         return None
     if len(answer.types) == len(names):
@@ -206,7 +202,7 @@ def _types(s: _Session, client, names: list[str]) -> list[int] | None:
     # rclpy answers with an empty list when one name is undeclared: ask name by name
     codes = []
     for name in names:
-        one = s.lifecycle.ask(lambda: client.get_parameter_types([name]), s.timeout_s, drop=_cancel)
+        one = s.lifecycle.ask(lambda: client.get_parameter_types([name]), s.timeout_s)
         if one is None:
             return None
         codes.append(one.types[0] if len(one.types) == 1 else ParameterType.PARAMETER_NOT_SET)
@@ -225,7 +221,7 @@ def _get(s: _Session, names: list[str]) -> int:
     if codes is None:
         return _unreachable(s.target, "get_parameter_types", s.timeout_s)
     known = [n for n, code in zip(names, codes) if code != ParameterType.PARAMETER_NOT_SET]
-    result = s.lifecycle.ask(lambda: client.get_parameters(known), s.timeout_s, drop=_cancel) if known else None
+    result = s.lifecycle.ask(lambda: client.get_parameters(known), s.timeout_s) if known else None
     if known and result is None:
         return _unreachable(s.target, "get_parameters", s.timeout_s)
     values = dict(zip(known, result.values)) if known else {}
