@@ -79,6 +79,36 @@ def test_an_ins_view_of_a_contract_set_maps_back_to_it(wind_from, mounting, offs
         assert_same_set(measurement_from_navigation(odometry, imu, wind, cfg), want)
 
 
+def test_the_angular_acceleration_term_of_the_lever_arm_round_trips_and_is_what_leaving_it_out_costs():
+    """A tilted sensor 4 m from the kite's point, turning and speeding its turn up: the map with
+    ω̇ inverts the INS's view; without it the acceleration is off by exactly R(ω̇ × o) (4.0 m/s²
+    here), position and velocity not at all."""
+    mounting = _rot((1, 2, 3), 0.7)
+    offset, omega, omega_dot = (0.3, -0.2, 4.0), (0.2, -0.5, 0.9), (0.3, -1.0, 0.7)
+    cfg = NavAdapterConfig(wind_from=123.4, pod_axis=tuple(mounting.T @ np.array([0.0, 0.0, -1.0])),
+                           sensor_offset=offset)
+    want = circle_set(7, wind=(6.0, 0.5, -0.2))
+    odometry, imu, wind = navigation_from_measurement(want, cfg, mounting, omega, angular_acceleration=omega_dot)
+    assert_same_set(measurement_from_navigation(odometry, imu, wind, cfg, angular_acceleration=omega_dot), want)
+    without = measurement_from_navigation(odometry, imu, wind, cfg)
+    r_gb = ground_rotation(cfg.wind_from) @ rotation_from_quaternion(odometry.orientation)
+    np.testing.assert_allclose(want.acceleration - without.acceleration, r_gb @ np.cross(omega_dot, offset),
+                               rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.cross(omega_dot, offset), (-3.86, -0.99, 0.24), atol=1e-12)  # 3.99 m/s²
+    np.testing.assert_array_equal(without.position, measurement_from_navigation(odometry, imu, wind, cfg,
+                                                                                angular_acceleration=omega_dot).position)
+
+
+def test_a_sensor_speeding_its_turn_up_by_hand():
+    """Level sensor at rest, its turn rate about the vertical growing at 1 rad/s²; the kite's
+    point 2 m ahead along body x accelerates sideways at ω̇ × o = (0, 2, 0) m/s²."""
+    cfg = NavAdapterConfig(wind_from=270.0, sensor_offset=(2.0, 0.0, 0.0), wind_source="parameter", wind_speed=6.0)
+    m = measurement_from_navigation(Odometry(0, "map", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0)),
+                                    ImuSample(0, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81)), np.array([6.0, 0.0, 0.0]),
+                                    cfg, wind_in_ground=True, angular_acceleration=(0.0, 0.0, 1.0))
+    np.testing.assert_allclose(m.acceleration, (0.0, 2.0, 0.0), atol=1e-15)
+
+
 def test_the_ground_frame_points_downwind_with_the_origin_at_the_station():
     el = math.radians(30.0)
     up = 300.0 * math.sin(el)
@@ -156,6 +186,8 @@ def test_unusable_navigation_data_is_refused_with_its_reason():
     ({"twist_frame": "child"}, "adapter.twist_frame = 'child' is not allowed: must be one of 'body', 'world'"),
     ({"rate": -1.0}, "adapter.rate = -1.0 is out of range: must be >= 0.0 and <= 1000.0 [Hz]"),
     ({"nav_frame": 5}, "adapter.nav_frame = 5 has the wrong type: expected a string"),
+    ({"angular_acceleration_window": 1.5}, "adapter.angular_acceleration_window = 1.5 is out of range: must be "
+                                           ">= 0.0 and <= 1.0 [s]"),
     ({"wind_source": "parameter"}, "adapter.wind_speed = 0.0 is out of range: must be > 0 [m/s] with "
                                    "adapter.wind_source = 'parameter' (the attitude follows the airflow)"),
 ])
@@ -382,3 +414,114 @@ def test_wind_wait_pairs_each_odometry_with_the_wind_of_its_own_stamp():
         made += adapter.add_imu(ins_view(circle_set(k), cfg, np.eye(3))[1])
         made += adapter.add_odometry(ins_view(circle_set(k), cfg, np.eye(3))[0])
     assert len(made) == 5 and adapter.counters["no_wind"] == 4  # 0.5 … 0.8 s: more than 1 s before 1.9 s
+
+
+# ----------------------------------------------------------------------------- ω̇ from the body rates
+_W0, _ALPHA, _BETA = np.array([0.2, -0.5, 0.9]), np.array([0.3, -1.0, 0.7]), np.array([-0.4, 0.6, 0.2])
+
+
+def rate(t: float) -> np.ndarray:
+    return _W0 + _ALPHA * t + _BETA * t * t
+
+
+def rate_dot(t: float) -> np.ndarray:
+    return _ALPHA + 2.0 * _BETA * t
+
+
+def _turning_sensor_stream(cfg: NavAdapterConfig, imu_times_ms, odometry_ms=range(0, 1000, 20)):
+    """A tilted INS 4 m from the kite's point whose body rate follows
+    ω(t) = ω0 + α t + β t² (t [s] from T0): each odometry message is what it reports for the
+    circling kite, and the IMU samples at the odometry stamps carry the specific force of that
+    turn; the others carry the body rate only (the adapter pairs the nearest one)."""
+    mounting = _rot((1, 2, 3), 0.7)
+    truth, events = {}, []
+    for t in odometry_ms:
+        m = circle_set(0, stamp=T0_NS + t * MS, wind=(6.0, 0.5, -0.2))
+        odometry, imu, _ = navigation_from_measurement(m, cfg, mounting, rate(t * 1e-3), child_frame_id="",
+                                                       angular_acceleration=rate_dot(t * 1e-3))
+        truth[m.stamp_ns] = (m, odometry, imu)
+        events.append((t, 0, odometry))
+    for t in imu_times_ms:
+        stamp = T0_NS + round(t * MS)
+        sample = truth[stamp][2] if stamp in truth else ImuSample(stamp, rate(t * 1e-3), (0.0, 0.0, cfg.gravity))
+        events.append((t, 1, sample))
+    return truth, sorted(events, key=lambda e: (e[0], e[1]))
+
+
+#: the turning sensor's mounting (its pod axis) and lever arm, every set made
+_TURNING = dict(wind_from=123.4, pod_axis=tuple(_rot((1, 2, 3), 0.7).T @ np.array([0.0, 0.0, -1.0])),
+                sensor_offset=(0.3, -0.2, 4.0), rate=0.0, wind_timeout=10.0)
+
+
+def _feed(adapter: NavigationAdapter, events, wind=(6.0, 0.5, -0.2)):
+    adapter.add_wind(T0_NS, wind, "ground")
+    sets = []
+    for _, kind, item in events:
+        sets += adapter.add_odometry(item) if kind == 0 else adapter.add_imu(item)
+    return sets
+
+
+def test_the_window_s_fit_of_the_body_rates_gives_the_turning_sensor_s_kite_point_exactly():
+    """200-Hz body rates with a quadratic in time: a window centred on the stamp fits its slope
+    exactly (the t² term has no slope over symmetric samples), so every set is the kite's own
+    state to 1e-9; without the window every acceleration is off by R(ω̇(t) × o), 1.4–4.0 m/s²."""
+    imu_ms = [t * 5 for t in range(-20, 230)]
+    for window, exact in ((0.05, True), (0.1, True), (0.0, False)):
+        cfg = NavAdapterConfig(angular_acceleration_window=window, **_TURNING)
+        truth, events = _turning_sensor_stream(cfg, imu_ms)
+        adapter = NavigationAdapter(cfg)
+        sets = _feed(adapter, events)
+        assert [m.stamp_ns for m in sets] == sorted(truth), window
+        for m in sets:
+            want, odometry, _ = truth[m.stamp_ns]
+            if exact:
+                assert_same_set(m, want)
+            else:
+                r_gb = ground_rotation(cfg.wind_from) @ rotation_from_quaternion(odometry.orientation)
+                omega_dot = rate_dot((m.stamp_ns - T0_NS) * 1e-9)
+                np.testing.assert_allclose(want.acceleration - m.acceleration,
+                                           r_gb @ np.cross(omega_dot, cfg.sensor_offset), rtol=0, atol=1e-9)
+        assert adapter.counters["no_imu"] == 0
+
+
+def test_with_the_window_a_set_waits_for_the_body_rates_after_its_stamp():
+    """Half a 0.1-s window: the odometry at 100 ms becomes a set with the IMU sample at 150 ms,
+    not before; 5-ms samples up to 145 ms give none."""
+    cfg = NavAdapterConfig(angular_acceleration_window=0.1, **_TURNING)
+    truth, events = _turning_sensor_stream(cfg, [t * 5 for t in range(0, 31)], odometry_ms=[100])
+    adapter = NavigationAdapter(cfg)
+    assert _feed(adapter, [e for e in events if e[0] < 150]) == []
+    assert adapter.pending == 1
+    (m,) = _feed(adapter, [e for e in events if e[0] == 150])
+    assert m.stamp_ns == T0_NS + 100 * MS
+
+
+def test_a_window_without_body_rates_on_both_sides_of_the_stamp_drops_the_odometry():
+    """IMU samples every 5 ms but none in (100, 160) ms: within ±25 ms of the odometry at 100
+    and 120 ms there are samples only up to its stamp, at 140 and 160 ms only from it, so those
+    four are dropped as no_imu rather than flown with a one-sided (lagged or leading) ω̇; the
+    others make sets, exact where the window's samples lie symmetric about the stamp (40, 60,
+    200–240 ms). Where the gap makes them lopsided (80 ms: 55–100 ms, their mean 2.5 ms before
+    the stamp; 180 ms: 160–205 ms, 2.5 ms after) the fitted slope of the t² term is 2β·τ̄, which
+    is 0.015 m/s² at the kite's point. A non-finite body rate in a window (62 ms, in the windows
+    of 40, 60 and 80 ms) is left out of the fit."""
+    cfg = NavAdapterConfig(angular_acceleration_window=0.05, **_TURNING)
+    imu_ms = [t * 5 for t in range(0, 60) if not 100 < t * 5 < 160]
+    truth, events = _turning_sensor_stream(cfg, imu_ms, odometry_ms=range(40, 260, 20))
+    events.append((62, 1, ImuSample(T0_NS + 62 * MS, (math.nan, 0.0, 0.0), (0.0, 0.0, 9.81))))
+    events.sort(key=lambda e: (e[0], e[1]))
+    adapter = NavigationAdapter(cfg)
+    sets = _feed(adapter, events)
+    assert [(m.stamp_ns - T0_NS) // MS for m in sets] == [40, 60, 80, 180, 200, 220, 240]
+    assert adapter.counters["no_imu"] == 4
+    lopsided = {80: -2.5e-3, 180: 2.5e-3}  # the fitted samples' mean time from the stamp [s]
+    for m in sets:
+        want, odometry, _ = truth[m.stamp_ns]
+        mean_offset = lopsided.get((m.stamp_ns - T0_NS) // MS)
+        if mean_offset is None:
+            assert_same_set(m, want)
+            continue
+        r_gb = ground_rotation(cfg.wind_from) @ rotation_from_quaternion(odometry.orientation)
+        bias = r_gb @ np.cross(2.0 * _BETA * mean_offset, cfg.sensor_offset)
+        np.testing.assert_allclose(m.acceleration, want.acceleration + bias, rtol=0, atol=1e-9)
+        assert np.linalg.norm(bias) == pytest.approx(0.0148, abs=1e-4)

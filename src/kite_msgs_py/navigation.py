@@ -21,8 +21,10 @@ away from the control pod). :func:`measurement_from_navigation` is that map:
   ``wind_from`` being the meteorological direction it comes from (degrees clockwise from
   north); origin at ``station_position`` (ENU coordinates of the ground attachment);
 * lever arm: the kite's reference point is ``sensor_offset`` from the sensor (body frame), so
-  r = r_s + R o, ṙ = ṙ_s + R(ω × o), r̈ = r̈_s + R(ω × (ω × o)) (the angular acceleration's
-  share, R(ω̇ × o), is not measured and left out: exact for a constant turn rate);
+  r = r_s + R o, ṙ = ṙ_s + R(ω × o), r̈ = r̈_s + R(ω × (ω × o) + ω̇ × o). No IMU measures ω̇:
+  with ``angular_acceleration_window`` > 0 it is the slope of a least-squares line through
+  the body rates stamped within half that window of the set's stamp; with 0 (the default)
+  the term is left out, which is exact for a constant turn rate only;
 * kinematic acceleration r̈_s = R f + g with g = (0, 0, −``gravity``);
 * the pod vector p (kite → pod) is the body axis ``pod_axis`` turned into the ground frame, and
   the attitude is the contract's body frame built from ṙ − v_w and p
@@ -109,6 +111,12 @@ class NavAdapterConfig(Config):
                                        "simulated INS publishes it); false: the newest wind, at once")
     min_airspeed: float = param(1.0, ge=0.0, le=50.0, unit="m/s",
                                 doc="below it the body frame (x along the airflow) is noise: no set")
+    angular_acceleration_window: float = param(
+        0.0, ge=0.0, le=1.0, unit="s",
+        doc="ω̇ for the lever arm's R(ω̇ × o) term: the slope of a least-squares line through the IMU's body rates "
+            "stamped within half this of the odometry's stamp (each set then waits for the IMU stream to pass its "
+            "stamp by half of it; at least 3 samples, one on each side, or the odometry is dropped as no_imu); "
+            "0: the term is left out (exact in a steady turn only)")
     check_frames: bool = param(True, doc="refuse an IMU sample whose frame_id is not the odometry's child_frame_id "
                                          "(their axes must agree; false only if they do under other names)")
 
@@ -122,6 +130,11 @@ class NavAdapterConfig(Config):
         if not abs(norm - 1.0) <= 1e-3:
             raise ConfigError(f"adapter.pod_axis = {list(self.pod_axis)!r} is out of range: must be a unit vector "
                               f"(its length is {norm:.6g})")
+
+    @property
+    def half_window_ns(self) -> int:
+        """Half of ``angular_acceleration_window`` [ns]; 0 without the ω̇ term."""
+        return int(round(self.angular_acceleration_window * 0.5e9))
 
     @property
     def period_ns(self) -> int:
@@ -179,7 +192,7 @@ def _finite(name: str, value, size: int = 3) -> np.ndarray:
 
 
 def measurement_from_navigation(odometry: Odometry, imu: ImuSample, wind, config: NavAdapterConfig,
-                                wind_in_ground: bool = False) -> MeasurementSet:
+                                wind_in_ground: bool = False, angular_acceleration=None) -> MeasurementSet:
     """The contract's measurement set for one navigation sample (see the module docstring).
 
     Parameters
@@ -191,6 +204,9 @@ def measurement_from_navigation(odometry: Odometry, imu: ImuSample, wind, config
         in the ground frame if ``wind_in_ground``.
     config
         Frame, lever arm, pod axis, gravity.
+    angular_acceleration : (3,) array, optional
+        ω̇ of the sensor's body frame [rad/s²], in that frame, for the lever arm's R(ω̇ × o);
+        None leaves that term out.
 
     Raises
     ------
@@ -214,7 +230,10 @@ def measurement_from_navigation(odometry: Odometry, imu: ImuSample, wind, config
     lever = np.cross(omega, offset)
     r = r_gn @ (position + r_nb @ offset - np.asarray(config.station_position))
     v = r_gn @ (v_sensor + r_nb @ lever)
-    a = r_gn @ (r_nb @ (force + np.cross(omega, lever)) + np.array([0.0, 0.0, -config.gravity]))
+    turning = np.cross(omega, lever)
+    if angular_acceleration is not None:
+        turning = turning + np.cross(_finite("angular acceleration", angular_acceleration), offset)
+    a = r_gn @ (r_nb @ (force + turning) + np.array([0.0, 0.0, -config.gravity]))
     w = wind if wind_in_ground else r_gn @ wind
     apparent = w - v
     pod = r_gn @ (r_nb @ np.asarray(config.pod_axis))
@@ -230,7 +249,8 @@ def measurement_from_navigation(odometry: Odometry, imu: ImuSample, wind, config
 
 def navigation_from_measurement(m: MeasurementSet, config: NavAdapterConfig, mounting=None,
                                 angular_velocity=(0.0, 0.0, 0.0), frame_id: str = "map",
-                                child_frame_id: str = "ins") -> tuple[Odometry, ImuSample, np.ndarray]:
+                                child_frame_id: str = "ins",
+                                angular_acceleration=(0.0, 0.0, 0.0)) -> tuple[Odometry, ImuSample, np.ndarray]:
     """What an INS would report for the kite state ``m``: the inverse of
     :func:`measurement_from_navigation`, which gives ``m`` back from these to rounding if
     ``m``'s attitude is the body frame of its own airflow (x along −apparent wind), as a
@@ -241,7 +261,7 @@ def navigation_from_measurement(m: MeasurementSet, config: NavAdapterConfig, mou
     matrix, sensor body → contract body; default none), so the pod vector it sees is the
     contract body's −z, ``mounting.T @ (0, 0, −1)``: ``config.pod_axis`` must be that. It sits
     ``config.sensor_offset`` from the kite's point and turns at ``angular_velocity`` (body
-    frame) [rad/s]. Returns (odometry, IMU sample, wind in the ENU frame [m/s]), all stamped
+    frame) [rad/s], changing at ``angular_acceleration`` [rad/s²]. Returns (odometry, IMU sample, wind in the ENU frame [m/s]), all stamped
     ``m.stamp_ns``. For ``kite-sensors``' INS output (``ros.output: ins``) and the tests.
     """
     mounting = np.eye(3) if mounting is None else np.asarray(mounting, dtype=float)
@@ -252,7 +272,8 @@ def navigation_from_measurement(m: MeasurementSet, config: NavAdapterConfig, mou
     lever = np.cross(omega, offset)
     position = r_ng @ m.position + np.asarray(config.station_position) - r_nb @ offset
     velocity = r_ng @ m.velocity - r_nb @ lever
-    acceleration = r_ng @ m.acceleration - r_nb @ np.cross(omega, lever)
+    acceleration = r_ng @ m.acceleration - r_nb @ (np.cross(omega, lever)
+                                                   + np.cross(np.asarray(angular_acceleration, dtype=float), offset))
     force = r_nb.T @ (acceleration - np.array([0.0, 0.0, -config.gravity]))
     twist = r_nb.T @ velocity if config.twist_frame == "body" else velocity
     odometry = Odometry(m.stamp_ns, frame_id, position, quaternion_from_matrix(r_nb), twist, child_frame_id)
@@ -270,7 +291,10 @@ class NavigationAdapter:
     * **Pairing.** An odometry message waits until the IMU stream has reached its stamp, then
       takes the sample nearest to it within ``imu_tolerance`` (so one that arrives before its
       IMU sample pairs as if it had come after); it is dropped (``no_imu``) once the IMU stream
-      has passed its stamp by more than the tolerance without one. The IMU history spans
+      has passed its stamp by more than the tolerance without one. With
+      ``angular_acceleration_window`` it waits until the stream has passed its stamp by half
+      the window, and is dropped (``no_imu``) if fewer than 3 samples, or none on one side of
+      its stamp, lie within that half window: a one-sided slope would be a lagged ω̇. The IMU history spans
       :attr:`IMU_SPAN_NS` of stamps, so odometry that lags its IMU samples by up to that still
       pairs, at any IMU rate.
     * **Rate.** An odometry message is taken when it is at least 1/``rate`` minus half the
@@ -383,14 +407,33 @@ class NavigationAdapter:
         slack = min(period // 2, (stamp_ns - previous_ns) // 2) if previous_ns is not None else 0
         return stamp_ns - last < period - slack
 
-    def _imu_for(self, stamp_ns: int) -> ImuSample | None | bool:
-        """The IMU sample nearest ``stamp_ns`` within the tolerance; None while a nearer one
-        may still come; False when none will."""
-        if not self._imu or self._imu[-1].stamp_ns < stamp_ns:
+    def _imu_for(self, stamp_ns: int) -> tuple[ImuSample, np.ndarray | None] | None | bool:
+        """(The IMU sample nearest ``stamp_ns`` within the tolerance, ω̇ there or None without
+        the window); None while the samples it needs may still come; False when they will not."""
+        half = self.config.half_window_ns
+        if not self._imu or self._imu[-1].stamp_ns < stamp_ns + half:
             return None
         tol = int(round(self.config.imu_tolerance * 1e9))
         best = min(self._imu, key=lambda s: abs(s.stamp_ns - stamp_ns))
-        return best if abs(best.stamp_ns - stamp_ns) <= tol else False
+        if abs(best.stamp_ns - stamp_ns) > tol:
+            return False
+        if half == 0:
+            return best, None
+        omega_dot = self._angular_acceleration(stamp_ns, half)
+        return False if omega_dot is None else (best, omega_dot)
+
+    def _angular_acceleration(self, stamp_ns: int, half_ns: int) -> np.ndarray | None:
+        """ω̇ [rad/s²] at ``stamp_ns``: the least-squares slope of the body rates stamped within
+        ``half_ns`` of it, or None with fewer than 3 of them or none on one side."""
+        near = [s for s in self._imu if abs(s.stamp_ns - stamp_ns) <= half_ns
+                and np.shape(s.angular_velocity) == (3,) and np.all(np.isfinite(s.angular_velocity))]
+        if len(near) < 3 or near[0].stamp_ns >= stamp_ns or near[-1].stamp_ns <= stamp_ns:
+            return None
+        # seconds from the stamp: the ns stamps' size would cost the fit its precision
+        t = np.array([(s.stamp_ns - stamp_ns) * 1e-9 for s in near])
+        omega = np.array([s.angular_velocity for s in near], dtype=float)
+        t = t - t.mean()
+        return (t @ (omega - omega.mean(axis=0))) / (t @ t)
 
     def _wind_waits(self, odometry: Odometry) -> bool:
         """``wind_wait``: whether the wind stream has yet to reach this odometry's stamp."""
@@ -435,6 +478,7 @@ class NavigationAdapter:
             if imu is False:
                 self.counters["no_imu"] += 1
                 continue
+            imu, omega_dot = imu
             if cfg.check_frames and imu.frame_id and odometry.child_frame_id and imu.frame_id != odometry.child_frame_id:
                 self._invalid(f"IMU frame {imu.frame_id!r} is not the odometry's child frame "
                               f"{odometry.child_frame_id!r} (adapter.check_frames)")
@@ -444,7 +488,8 @@ class NavigationAdapter:
                 self.counters["no_wind"] += 1
                 continue
             try:
-                m = measurement_from_navigation(odometry, imu, wind[0], cfg, wind_in_ground=wind[1])
+                m = measurement_from_navigation(odometry, imu, wind[0], cfg, wind_in_ground=wind[1],
+                                                angular_acceleration=omega_dot)
             except ValueError as exc:
                 self._invalid(str(exc))
                 continue
