@@ -94,3 +94,14 @@ def test_pumping_cycle_script_runs_reduced(tmp_path):
     assert len(data["constant_reel_out"]) == 2
     row, = data["airspeed_recovery_summary"]  # the figure eight moved up; the reel-in recovers below 20 m/s
     assert row["runs"] == 1 and row["recoveries"] == data["airspeed_recovery"][0]["pumping_reel_in_recoveries"] >= 1
+
+
+def test_lever_arm_window_study_measures_the_term_it_adds():
+    """scripts/lever_arm_window.py on a noise-free gyro: without the window the error is the
+    left-out |ω̇ × o| itself, 4 m · 0.8 · 2π/5 rad/s² = 4.02 m/s² at the sets where the turn
+    rate changes fastest (t = 2.5 s, 5 s, ...); with a 0.1-s window what is left is the fit's
+    smoothing of the sine, a relative (kh)²/10 ≈ 4e-4 of that, under 2 mm/s²."""
+    study = load("lever_arm_window")
+    left_out = study.errors(0.0, 0.0)
+    assert left_out.max() == pytest.approx(4.0 * 0.8 * 2.0 * 3.141592653589793 / 5.0, rel=1e-9)
+    assert study.errors(0.1, 0.0).max() < 2e-3
