@@ -261,8 +261,9 @@ def navigation_from_measurement(m: MeasurementSet, config: NavAdapterConfig, mou
     matrix, sensor body → contract body; default none), so the pod vector it sees is the
     contract body's −z, ``mounting.T @ (0, 0, −1)``: ``config.pod_axis`` must be that. It sits
     ``config.sensor_offset`` from the kite's point and turns at ``angular_velocity`` (body
-    frame) [rad/s], changing at ``angular_acceleration`` [rad/s²]. Returns (odometry, IMU sample, wind in the ENU frame [m/s]), all stamped
-    ``m.stamp_ns``. For ``kite-sensors``' INS output (``ros.output: ins``) and the tests.
+    frame) [rad/s], changing at ``angular_acceleration`` [rad/s²]. Returns (odometry, IMU
+    sample, wind in the ENU frame [m/s]), all stamped ``m.stamp_ns``. For ``kite-sensors``'
+    INS output (``ros.output: ins``) and the tests.
     """
     mounting = np.eye(3) if mounting is None else np.asarray(mounting, dtype=float)
     r_ng = ground_rotation(config.wind_from).T
@@ -294,9 +295,9 @@ class NavigationAdapter:
       has passed its stamp by more than the tolerance without one. With
       ``angular_acceleration_window`` it waits until the stream has passed its stamp by half
       the window, and is dropped (``no_imu``) if fewer than 3 samples, or none on one side of
-      its stamp, lie within that half window: a one-sided slope would be a lagged ω̇. The IMU history spans
-      :attr:`IMU_SPAN_NS` of stamps, so odometry that lags its IMU samples by up to that still
-      pairs, at any IMU rate.
+      its stamp, lie within that half window: a one-sided slope would be a lagged ω̇. The IMU
+      history spans :attr:`IMU_SPAN_NS` of stamps, so odometry that lags its IMU samples by up
+      to that still pairs, at any IMU rate.
     * **Rate.** An odometry message is taken when it is at least 1/``rate`` minus half the
       odometry's own interval after the last one taken (so jittered stamps of a 10-Hz INS all
       count, and a 50-Hz one gives a set every 0.1 s); the others are ``decimated``.
