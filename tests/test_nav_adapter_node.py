@@ -245,6 +245,9 @@ def test_the_controller_flies_an_ins_through_the_adapter_as_it_flies_the_contrac
                                        for s in pair.adapter_status), 5.0, "the adapter's status")
     status = next(s for s in pair.adapter_status if s["values"].get("last_invalid"))
     assert status["values"]["invalid"] == "1"
+    # the scripted wind blows along ground x: from where adapter.wind_from says, no warning
+    assert (status["values"]["wind_from_measured_deg"], status["values"]["wind_azimuth_deg"]) == ("225.0", "0.0")
+    assert "measured mean wind" not in status["message"]
     assert all(p.poll() is None for p in pair.procs)
 
 

@@ -525,3 +525,50 @@ def test_a_window_without_body_rates_on_both_sides_of_the_stamp_drops_the_odomet
         bias = r_gb @ np.cross(2.0 * _BETA * mean_offset, cfg.sensor_offset)
         np.testing.assert_allclose(m.acceleration, want.acceleration + bias, rtol=0, atol=1e-9)
         assert np.linalg.norm(bias) == pytest.approx(0.0148, abs=1e-4)
+
+
+@pytest.mark.parametrize("wind_from, veer_deg", [(270.0, 0.0), (270.0, 25.0), (10.0, -40.0), (350.0, 30.0)])
+def test_the_measured_wind_s_direction_against_wind_from(wind_from, veer_deg):
+    """A wind that comes from ``veer_deg`` clockwise of where wind_from says blows to azimuth
+    −veer_deg of the ground frame (the controller's reference_azimuth sense) and is reported
+    to come from wind_from + veer_deg; the mean is over the last 100 sets, so after 100 sets of
+    a wind that turned back the report is the new wind's alone."""
+    cfg = NavAdapterConfig(wind_from=wind_from, rate=0.0, wind_timeout=10.0)
+    adapter = NavigationAdapter(cfg)
+    assert adapter.wind_azimuth_deg is None and adapter.wind_from_measured_deg is None
+
+    def blow(came_from: float, k0: int, n: int, speed: float = 6.0) -> None:
+        psi = math.radians(came_from)
+        enu = speed * np.array([-math.sin(psi), -math.cos(psi), 0.0])  # towards where it blows
+        for k in range(k0, k0 + n):
+            odometry, imu, _ = ins_view(circle_set(k, wind=ground_rotation(wind_from) @ enu), cfg, np.eye(3))
+            adapter.add_wind(odometry.stamp_ns, enu, odometry.frame_id)
+            adapter.add_imu(imu)
+            assert len(adapter.add_odometry(odometry)) == 1
+
+    blow(wind_from + veer_deg, 0, 30)
+    assert adapter.wind_azimuth_deg == pytest.approx(-veer_deg, abs=1e-9)
+    assert adapter.wind_from_measured_deg == pytest.approx((wind_from + veer_deg) % 360.0, abs=1e-9)
+    warning = adapter.wind_misalignment()  # beyond the default 20°
+    if abs(veer_deg) > 20.0:
+        assert warning == (f"the measured mean wind comes from {(wind_from + veer_deg) % 360.0:.0f} deg, "
+                           f"{abs(veer_deg):.0f} deg off adapter.wind_from {wind_from:g} (it blows to azimuth "
+                           f"{math.radians(-veer_deg):+.2f} rad: move the figure eight, reference_azimuth)")
+    else:
+        assert warning == ""
+    blow(wind_from, 30, 100)
+    assert adapter.wind_azimuth_deg == pytest.approx(0.0, abs=1e-9) and adapter.wind_misalignment() == ""
+
+
+def test_no_wind_direction_in_a_calm_or_from_the_wind_parameter():
+    cfg = NavAdapterConfig(rate=0.0, wind_timeout=10.0, min_airspeed=0.0)
+    adapter = NavigationAdapter(cfg)
+    for k in range(5):
+        odometry, imu, _ = ins_view(circle_set(k, wind=(0.5, 0.3, 0.0)), cfg, np.eye(3))
+        adapter.add_wind(odometry.stamp_ns, (0.3, 0.5, 0.0), odometry.frame_id)  # ENU: 0.58 m/s
+        adapter.add_imu(imu)
+        assert len(adapter.add_odometry(odometry)) == 1
+    assert adapter.wind_azimuth_deg is None
+    fixed = NavigationAdapter(NavAdapterConfig(wind_source="parameter", wind_speed=6.0))
+    _stream(fixed, 500)
+    assert fixed.counters["sets"] == 5 and fixed.wind_azimuth_deg is None

@@ -11,6 +11,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import json
+import math
 import os
 import shutil
 import signal
@@ -228,6 +229,12 @@ def test_an_ins_through_kite_nav_adapter_flies_the_graph_as_the_contract_sets_do
                                         "restarts", "not_finite", "bad_messages"))
     assert ros["diagnostics"]["kitetrack/nav_adapter"]["level"] == "OK"  # its last report, as it exited
     a, b = decoded(tmp_path / "inprocess" / "bag"), decoded(tmp_path / "ros" / "bag")
+    # the adapter's measured wind direction: that of the mean of the 60 sets' wind at the kite
+    # (the samples at 0-5.9 s; the one at 6 s is released after the run's end)
+    wind = np.array([values[-3:] for _, values in a[topics.WIND]])[:60]
+    azimuth = math.degrees(math.atan2(wind[:, 1].mean(), wind[:, 0].mean()))
+    assert counts["wind_azimuth_deg"] == pytest.approx(azimuth, abs=0.051)  # reported to 0.1°
+    assert counts["wind_from_measured_deg"] == pytest.approx((270.0 - azimuth) % 360.0, abs=0.051)
     for topic in [*topics.BAG_TOPICS, topics.SIM_TRUTH]:
         assert len(a[topic]) == len(b[topic]) > 0, topic
         for (_, x), (_, y) in zip(a[topic], b[topic]):

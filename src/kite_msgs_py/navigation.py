@@ -54,13 +54,18 @@ from .topics import FRAME_GROUND
 
 __all__ = ["NavAdapterConfig", "ground_rotation", "rotation_from_quaternion", "measurement_from_navigation",
            "navigation_from_measurement",
-           "Odometry", "ImuSample", "NavigationAdapter", "DROP_REASONS", "MIN_AIRSPEED", "RESTART_BACK_NS"]
+           "Odometry", "ImuSample", "NavigationAdapter", "DROP_REASONS", "MIN_AIRSPEED", "RESTART_BACK_NS",
+           "WIND_MEAN_SETS", "WIND_DIRECTION_MIN_SPEED"]
 
 #: below this airspeed [m/s] the body frame (x along ṙ − v_w) is rounding noise, whatever
 #: ``min_airspeed`` says: no set
 MIN_AIRSPEED = 1e-3
 #: what :class:`NavigationAdapter` counts when it publishes no set for an odometry message
 DROP_REASONS = ("decimated", "no_imu", "no_wind", "invalid", "out_of_order", "overflow")
+#: the measured mean wind's direction is computed over this many sets (10 s at 10 Hz)
+WIND_MEAN_SETS = 100
+#: below this mean horizontal wind [m/s] its direction is not reported (a calm has none)
+WIND_DIRECTION_MIN_SPEED = 1.0
 #: a stamp this far behind its stream's newest [ns] is a restart (a clock step, a driver
 #: restarted, a bag looped, or the newest was a glitch far ahead): everything is forgotten
 RESTART_BACK_NS = 1_000_000_000
@@ -117,6 +122,11 @@ class NavAdapterConfig(Config):
             "stamped within half this of the odometry's stamp (each set then waits for the IMU stream to pass its "
             "stamp by half of it; at least 3 samples, one on each side, or the odometry is dropped as no_imu); "
             "0: the term is left out (exact in a steady turn only)")
+    wind_misalignment_warn: float = param(
+        20.0, gt=0.0, le=180.0, unit="deg",
+        doc="warn on /diagnostics when the measured mean wind (the last sets' nav/wind, horizontal) blows more than "
+            "this far off the ground x that wind_from sets (the figure eight is then flown off the wind window's "
+            "centre: move it, reference_azimuth, or restart with the wind_from reported)")
     check_frames: bool = param(True, doc="refuse an IMU sample whose frame_id is not the odometry's child_frame_id "
                                          "(their axes must agree; false only if they do under other names)")
 
@@ -310,7 +320,8 @@ class NavigationAdapter:
     (:data:`DROP_REASONS`); ``last_invalid`` is the reason of the last invalid one (or of the
     last unusable wind), ``wind_invalid`` counts non-finite wind messages, ``wind_upwind`` the
     sets whose measured wind blew against the ground frame's x (``wind_from`` the wrong way
-    round?).
+    round?). :attr:`wind_azimuth_deg` and :attr:`wind_from_measured_deg` say where the measured
+    wind of the last :data:`WIND_MEAN_SETS` sets blows and comes from.
     """
 
     #: the IMU history's span of stamps [ns]
@@ -329,7 +340,31 @@ class NavigationAdapter:
                          "imu_out_of_order": 0, "wind_invalid": 0, "wind_upwind": 0, "restarts": 0}
         self.last_invalid = ""
         self.last_restart = ""
+        #: the ground-frame horizontal wind (x, y) of the last sets made from nav/wind [m/s]
+        self._set_winds: collections.deque[tuple[float, float]] = collections.deque(maxlen=WIND_MEAN_SETS)
         self._forget()
+
+    def _mean_wind(self) -> tuple[float, float] | None:
+        if not self._set_winds:
+            return None
+        x, y = (sum(c) / len(self._set_winds) for c in zip(*self._set_winds))
+        return (x, y) if math.hypot(x, y) >= WIND_DIRECTION_MIN_SPEED else None
+
+    @property
+    def wind_azimuth_deg(self) -> float | None:
+        """Where the measured mean wind blows to, as an azimuth of the ground frame [deg]
+        (from +x towards +y, the controller's ``reference_azimuth`` sense): 0 when
+        ``wind_from`` is right, −10 for a wind that veered 10° clockwise. None before a set
+        from nav/wind, or in a mean wind under :data:`WIND_DIRECTION_MIN_SPEED`."""
+        mean = self._mean_wind()
+        return None if mean is None else math.degrees(math.atan2(mean[1], mean[0]))
+
+    @property
+    def wind_from_measured_deg(self) -> float | None:
+        """Where the measured mean wind comes from, clockwise from north [deg, 0–360), as
+        ``wind_from`` is set; None as :attr:`wind_azimuth_deg`."""
+        azimuth = self.wind_azimuth_deg
+        return None if azimuth is None else (self.config.wind_from - azimuth) % 360.0
 
     @property
     def pending(self) -> int:
@@ -346,6 +381,16 @@ class NavigationAdapter:
         self.counters["restarts"] += 1
         self.last_restart = why
         self._forget()
+
+    def wind_misalignment(self) -> str:
+        """A warning when the measured mean wind blows more than ``wind_misalignment_warn``
+        off the ground frame's x, else ""."""
+        azimuth = self.wind_azimuth_deg
+        if azimuth is None or abs(azimuth) <= self.config.wind_misalignment_warn:
+            return ""
+        return (f"the measured mean wind comes from {self.wind_from_measured_deg:.0f} deg, {abs(azimuth):.0f} deg "
+                f"off adapter.wind_from {self.config.wind_from:g} (it blows to azimuth {math.radians(azimuth):+.2f} "
+                f"rad: move the figure eight, reference_azimuth)")
 
     # ------------------------------------------------------------------ inputs
     def add_imu(self, sample: ImuSample) -> list[MeasurementSet]:
@@ -494,8 +539,11 @@ class NavigationAdapter:
             except ValueError as exc:
                 self._invalid(str(exc))
                 continue
-            if cfg.wind_source == "topic" and (m.apparent_wind + m.velocity)[0] < 0.0:
-                self.counters["wind_upwind"] += 1
+            if cfg.wind_source == "topic":
+                wind_x, wind_y = (m.apparent_wind + m.velocity)[:2]
+                self._set_winds.append((float(wind_x), float(wind_y)))
+                if wind_x < 0.0:
+                    self.counters["wind_upwind"] += 1
             self._last_stamp_ns = odometry.stamp_ns
             self.counters["sets"] += 1
             made.append(m)

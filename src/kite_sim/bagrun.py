@@ -182,6 +182,9 @@ START_UP_STALE = frozenset(f"kitetrack/{n}" for n in ("plant", "sensors", "recor
 NAV_ADAPTER_COUNTS = ("sets", "published", "odometry", "decimated", "no_imu", "no_wind", "invalid", "out_of_order",
                       "overflow", "restarts", "not_finite", "bad_messages")
 
+#: the measured wind's direction in that status [deg]: where the figure eight flew in the wind
+NAV_ADAPTER_DIRECTIONS = ("wind_from_measured_deg", "wind_azimuth_deg")
+
 
 def diagnostics_from_bag(contents: BagContents) -> dict[str, dict[str, Any]]:
     """The last status of every node in the bag: {name: {level, message, values}}, plus
@@ -261,6 +264,11 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "",
     if adapter is not None:  # kite-fly --ins, or a hardware bag: what the INS's messages made
         out["nav_adapter"] = {k: int(adapter["values"][k]) for k in NAV_ADAPTER_COUNTS
                               if str(adapter["values"].get(k, "")).isdigit()}
+        for k in NAV_ADAPTER_DIRECTIONS:  # empty before a measured wind, or in a calm
+            try:
+                out["nav_adapter"][k] = float(adapter["values"][k])
+            except (KeyError, ValueError):
+                pass
     if config is not None and c.references and c.steering:
         # a kite-fly run (its config given): kite-controller is the only source of kite/steering
         # and the recorder ran from before the first instant, so the commands that answer no set

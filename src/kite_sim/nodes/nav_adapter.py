@@ -66,6 +66,11 @@ REPORT_PERIOD_NS = 1_000_000_000  #: /diagnostics once per second of wall time a
 STAMP_OFFSET_WARN_NS = 1_000_000_000
 
 
+def _rounded(value: float | None) -> float | str:
+    """A direction for /diagnostics [deg], to 0.1; empty when there is none."""
+    return "" if value is None else round(value, 1)
+
+
 class NavAdapterNode:
     """The ``kite-nav-adapter`` node (see the module docstring)."""
 
@@ -165,6 +170,8 @@ class NavAdapterNode:
         if lag_ns is not None and abs(lag_ns) > STAMP_OFFSET_WARN_NS and not final:
             notes.append(f"the last set's stamp is {lag_ns * 1e-9:+.3g} s from this node's clock (the controller's "
                          f"stamp_check drops parts older than its measurement_timeout: is the INS on this clock?)")
+        if self.adapter.wind_misalignment():
+            notes.append(self.adapter.wind_misalignment())
         waiting = self.adapter.pending
         if waiting:
             notes.append(f"{waiting} odometry message(s) waiting for their IMU sample or wind")
@@ -191,7 +198,9 @@ class NavAdapterNode:
             **counters, "pending": self.adapter.pending, "published": self.published, "last_invalid": self.adapter.last_invalid,
             "last_restart": self.adapter.last_restart, "bad_messages": self.bad_messages,
             "not_finite": self.not_finite, "last_set_age_ms": lag,
-            "ground_x_heading_deg": (self.config.wind_from + 180.0) % 360.0})
+            "ground_x_heading_deg": (self.config.wind_from + 180.0) % 360.0,
+            "wind_from_measured_deg": _rounded(self.adapter.wind_from_measured_deg),
+            "wind_azimuth_deg": _rounded(self.adapter.wind_azimuth_deg)})
         self._reported = dict(counters)
 
     def poll(self) -> float | None:
