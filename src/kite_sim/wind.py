@@ -11,7 +11,9 @@ interval the plant evaluates
 where U is the mean speed, f the height profile (1 for ``uniform``), e_x the downwind
 unit vector (+x of the ground frame) and g(t) the gust, linearly interpolated between
 samples (and held constant beyond the last one). Gusts are evaluated at the kite and
-applied to every node of the tether (as the thesis and Makani's simulator do).
+applied to every node of the tether: a gust field frozen over the 300 m of line, as
+Makani's simulator does. The thesis says nothing of where its gust applies (§5.3 names only
+"simplified Dryden [4] turbulence"), so this is our reading.
 
 Any model that can produce a ``WindSegment`` plugs in: :class:`MeanWind` here, the
 turbulence models in :mod:`kite_sim.turbulence`, or :class:`CallableWind`, which wraps an
