@@ -329,3 +329,18 @@ def test_a_bag_shorter_than_settling_gets_the_note_kite_fly_gives(tmp_path, caps
     assert capsys.readouterr().err.strip() == (
         "kite-analyze: note: J is undefined: the bag ends before the first full figure eight was completed "
         "(settling, settle_s) or right at it, or holds no reference, so J of (5.2) has no window")
+
+
+def test_the_table_shows_what_the_ins_adapter_made_and_dropped():
+    """A --ins run's or an INS-flown hardware bag's adapter counts are in the text output too,
+    not only in --json: sets of odometry, the drops by reason and the measured wind."""
+    from kite_sim.cli.analyze import _table
+
+    adapter = {"sets": 598, "odometry": 1201, "decimated": 600, "no_imu": 2, "no_wind": 0, "invalid": 1,
+               "out_of_order": 0, "overflow": 0, "wind_from_measured_deg": 272.2, "wind_azimuth_deg": -2.2}
+    row = next(line for line in _table({"nav_adapter": adapter}).splitlines() if "INS adapter" in line)
+    assert row.split("(last status)", 1)[1].strip() == ("598 sets of 1201 odometry messages (600 decimated); dropped: no_imu 2, "
+                                     "invalid 1; mean wind from 272.2 deg (azimuth -2.2 deg)")
+    row = next(line for line in _table({"nav_adapter": {"sets": 5, "odometry": 5}}).splitlines() if "INS" in line)
+    assert row.endswith("5 sets of 5 odometry messages; dropped: none")
+    assert "INS adapter" not in _table({})

@@ -173,6 +173,18 @@ def _table(summary: dict[str, Any]) -> str:
         if key in summary:
             d = summary[key]
             rows.append((label, f"median {d['median']:.3f}, p99 {d['p99']:.3f}, max {d['max']:.3f}"))
+    adapter = summary.get("nav_adapter")
+    if adapter:  # kite-nav-adapter made the sets (kite-fly --ins, or an INS on hardware)
+        from kite_msgs_py.navigation import DROP_REASONS
+
+        dropped = ", ".join(f"{r} {adapter[r]}" for r in DROP_REASONS if adapter.get(r) and r != "decimated")
+        text = f"{adapter.get('sets', '?')} sets of {adapter.get('odometry', '?')} odometry messages"
+        text += f" ({adapter['decimated']} decimated)" if adapter.get("decimated") else ""
+        text += f"; dropped: {dropped or 'none'}"
+        if "wind_from_measured_deg" in adapter:
+            text += (f"; mean wind from {adapter['wind_from_measured_deg']:g} deg "
+                     f"(azimuth {adapter.get('wind_azimuth_deg', 0.0):+g} deg)")
+        rows.append(("INS adapter (last status)", text))
     lines = []
     for k, v in rows:
         if isinstance(v, float):

@@ -41,7 +41,8 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, help="YAML run configuration (sections simulation, plant, wind, "
                    "turbulence, sensors, controller); options below override it")
     p.add_argument("--duration", type=float, metavar="S", help=f"simulated time, {run('duration')} (default 60)")
-    p.add_argument("--controller", choices=("adaptive", "pi", "none"), help="steering law (default adaptive)")
+    p.add_argument("--controller", choices=("adaptive", "pi", "none"),
+                   help="steering law (default adaptive; none: open loop, the steering held at 0)")
     p.add_argument("--turbulence", type=float, metavar="SIGMA",
                    help="turbulence intensity on all three axes, "
                         f"{range_text(TurbulenceConfig, 'sigma_longitudinal')} (simplified Dryden unless --config "

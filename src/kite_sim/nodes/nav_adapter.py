@@ -157,15 +157,15 @@ class NavAdapterNode:
             return
         self._last_report_ns, self._last_report_clock_ns = wall, now
         counters = self.adapter.counters
-        since = {r: counters[r] - self._reported[r] for r in (*DROP_REASONS, "wind_upwind", "restarts")}
+        since = {r: counters[r] - self._reported[r] for r in (*DROP_REASONS, "restarts")}
         drops = ", ".join(f"{r} {since[r]}" for r in DROP_REASONS if since[r] and r != "decimated")
         if drops and self.adapter.last_invalid and (since["invalid"] or since["no_wind"]):
             drops += f"; last: {self.adapter.last_invalid}"
         notes = []
         if since["restarts"]:
             notes.append(f"{since['restarts']} restart(s): {self.adapter.last_restart}")
-        if since["wind_upwind"]:
-            notes.append("the measured wind blows against ground x: is adapter.wind_from where it comes from?")
+        # one set's wind against ground x is a deep lull in gusts (a --ins run at σ = 1.2 met one
+        # 4 s in); a wind_from the wrong way round turns the mean, which wind_misalignment judges
         lag_ns = None if self._last_set_stamp_ns is None else now - self._last_set_stamp_ns
         if lag_ns is not None and abs(lag_ns) > STAMP_OFFSET_WARN_NS and not final:
             notes.append(f"the last set's stamp is {lag_ns * 1e-9:+.3g} s from this node's clock (the controller's "
