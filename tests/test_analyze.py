@@ -344,3 +344,25 @@ def test_the_table_shows_what_the_ins_adapter_made_and_dropped():
     row = next(line for line in _table({"nav_adapter": {"sets": 5, "odometry": 5}}).splitlines() if "INS" in line)
     assert row.endswith("5 sets of 5 odometry messages; dropped: none")
     assert "INS adapter" not in _table({})
+
+
+def test_plots_asked_of_a_bag_without_positions_leave_no_empty_directory(tmp_path, capsys):
+    """A bag with the controller's commands but no kite/position (a recording of the actuator
+    side only) is analysed, but has nothing to draw: --plots says so and leaves no empty
+    directory behind (a docs audit found one)."""
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64
+
+    from kite_msgs_py import bag, topics
+
+    recording = tmp_path / "steering_only"
+    topic = topics.absolute(topics.STEERING)
+    with bag.BagWriter(recording, flush_interval_s=None) as w:
+        for k in range(3):
+            w.write(topic, serialize_message(Float64(data=0.001 * k)), k + 1, k + 1,
+                    msgtype=topics.message_type(topics.STEERING))
+    plots = tmp_path / "out" / "plots"
+    assert main([str(recording), "--plots", str(plots)]) == 0
+    assert not (tmp_path / "out").exists()
+    assert capsys.readouterr().err.strip().endswith(
+        f"kite-analyze: note: no plots in {plots}: the bag holds no kite/position to draw")

@@ -213,16 +213,23 @@ def main(argv: list[str] | None = None) -> int:
             print(f"kite-analyze: --plots {args.plots}: cannot make the directory ({exc.strerror or exc})",
                   file=sys.stderr)
             return 2
-    try:
-        summary = analyze(args.path, args.plots, args.namespace)
-    except (FileNotFoundError, ValueError) as exc:
+    def unmake() -> None:
         for d in made:  # nothing was drawn: the directories made for the plots go again (deepest first)
             try:
                 d.rmdir()
             except OSError:
                 break
+
+    try:
+        summary = analyze(args.path, args.plots, args.namespace)
+    except (FileNotFoundError, ValueError) as exc:
+        unmake()
         print(f"kite-analyze: {exc}", file=sys.stderr)
         return 2
+    if args.plots is not None and not summary.get("plots"):
+        unmake()
+        print(f"kite-analyze: note: no plots in {args.plots}: the bag holds no kite/position to draw",
+              file=sys.stderr)
     try:
         if args.json:
             from kite_sim.rundir import summary_json
