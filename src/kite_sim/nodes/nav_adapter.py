@@ -68,7 +68,7 @@ STAMP_OFFSET_WARN_NS = 1_000_000_000
 
 def _rounded(value: float | None) -> float | str:
     """A direction for /diagnostics [deg], to 0.1; empty when there is none."""
-    return "" if value is None else round(value, 1)
+    return "" if value is None else round(value, 1) + 0.0  # (+ 0.0: no "-0.0")
 
 
 class NavAdapterNode:
@@ -170,8 +170,8 @@ class NavAdapterNode:
         if lag_ns is not None and abs(lag_ns) > STAMP_OFFSET_WARN_NS and not final:
             notes.append(f"the last set's stamp is {lag_ns * 1e-9:+.3g} s from this node's clock (the controller's "
                          f"stamp_check drops parts older than its measurement_timeout: is the INS on this clock?)")
-        if self.adapter.wind_misalignment():
-            notes.append(self.adapter.wind_misalignment())
+        if misaligned := self.adapter.wind_misalignment():
+            notes.append(misaligned)
         waiting = self.adapter.pending
         if waiting:
             notes.append(f"{waiting} odometry message(s) waiting for their IMU sample or wind")
