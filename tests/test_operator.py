@@ -19,7 +19,7 @@ import pytest
 
 from ros_domains import next_domain
 
-from kite_sim.cli.operator import coerce, main
+from kite_sim.cli.operator import coerce, main, preflight
 from process_group import stop_group
 
 BIN = Path(sys.executable).parent
@@ -60,6 +60,8 @@ def test_a_value_is_converted_to_the_declared_type_or_refused_by_name():
     (["get"], "kite-operator: error: get needs NAME ..."),
     (["fly", "now"], "kite-operator: error: fly takes no arguments (got now)"),
     (["state", "--watch"], "kite-operator: error: --watch and --values go with status"),
+    (["status", "--gather", "5"], "kite-operator: error: --gather goes with check"),
+    (["check", "--gather", "1"], "kite-operator: error: --gather 1 is out of range: must be >= 1.5 and <= 600 [s]"),
     (["--timeout", "0", "state"], "kite-operator: error: --timeout 0 is out of range: must be > 0 [s]"),
     (["--namespace", "/kite-1", "state"], "kite-operator: error: --namespace '/kite-1' is not a ROS name: namespace "
                                           "must not contain characters other than alphanumerics, '_', or '/'"),
@@ -69,6 +71,53 @@ def test_a_value_is_converted_to_the_declared_type_or_refused_by_name():
 def test_usage_errors_are_one_line_and_exit_2_before_ros_starts(argv, message, capsys):
     assert main(argv) == 2
     assert capsys.readouterr().err.strip().splitlines() == [message]
+
+
+def _status(level: str, message: str, **values) -> dict:
+    return {"level": level, "name": "kitetrack/controller", "message": message,
+            "values": {k: str(v) for k, v in values.items()}}
+
+
+def test_the_pre_flight_verdicts_by_hand():
+    """preflight() without ROS: a ready kite passes (a recorder WARN aside); each way of not
+    being ready is a FAIL naming what is missing, and the rate is judged against the
+    controller's own (20 sets in 2 s at 10 Hz pass; 14 warn; 0 fail with the controller's
+    reason)."""
+    all_five = {t: 1 for t in ("kite/position", "kite/velocity", "kite/acceleration", "kite/apparent_wind",
+                               "kite/attitude")}
+    statuses = [(10.0, _status("OK", "unconfigured: not commanding", sets_completed=40, parts_rejected_stamp=0,
+                               sets_rejected=0)),
+                (12.0, _status("OK", "unconfigured: not commanding", sets_completed=60, parts_rejected_stamp=0))]
+    ready = preflight("/kite1", "unconfigured", all_five, ["pod_driver", "kite_recorder"], statuses, 10.0,
+                      {"kitetrack/nav_adapter": {"level": "OK", "message": "publishing"}})
+    assert ready == [
+        ("PASS", "controller", "unconfigured: not commanding; `kite-operator fly` hands it the kite"),
+        ("PASS", "measurements", "a publisher on each of the five measurement topics"),
+        ("PASS", "sets", "10.0 sets/s complete, the controller's rate 10 Hz"),
+        ("PASS", "actuator", "pod_driver subscribes /kite1/kite/steering"),
+        ("PASS", "nav_adapter", "OK: publishing")]
+    slow = [statuses[0], (12.0, _status("OK", "", sets_completed=54, parts_rejected_stamp=3, sets_rejected=2))]
+    missing = dict(all_five, **{"kite/attitude": 0})
+    bad = preflight("", "active", missing, ["kite_recorder", "kite_viz"], slow, 10.0,
+                    {"kitetrack/nav_adapter": {"level": "ERROR", "message": "no measurement set for 3.0 s"}})
+    assert bad == [
+        ("WARN", "controller", "active: it commands the kite already"),
+        ("FAIL", "measurements", "no publisher on /kite/attitude"),
+        ("WARN", "sets", "7.0 sets/s complete, the controller's rate 10 Hz"),
+        ("FAIL", "stamps", "3 parts dropped for their stamps in 2.0 s (stamp_check: are the drivers on the "
+                           "controller's clock?)"),
+        ("WARN", "sets", "2 sets rejected (not finite, or not a unit quaternion)"),
+        ("FAIL", "actuator", "nothing but the recorder subscribes /kite/steering: is the pod's driver running?"),
+        ("FAIL", "nav_adapter", "ERROR: no measurement set for 3.0 s")]
+    silent = [statuses[0], (12.0, _status("ERROR", "no measurement set received yet", sets_completed=40))]
+    assert preflight("/k", "finalized", {}, [], silent, None, {})[:3] == [
+        ("FAIL", "controller", "finalized: it cannot fly the kite"),
+        ("FAIL", "measurements", "no publisher on /k/kite/position, /k/kite/velocity, /k/kite/acceleration, "
+                                 "/k/kite/apparent_wind, /k/kite/attitude"),
+        ("FAIL", "sets", "none completed in 2.0 s: no measurement set received yet")]
+    assert preflight("/k", "inactive", all_five, ["x"], statuses[:1], 10.0, {})[2][0] == "WARN"
+    assert preflight("/k", "inactive", all_five, ["x"], [], 10.0, {})[-1] == (
+        "WARN", "recorder", "nothing records this flight (kite-record)")
 
 
 # ----------------------------------------------------------------------------- against a controller
@@ -170,3 +219,70 @@ def test_a_controller_that_is_not_there_is_exit_3_in_one_line(controller):
         "kite-operator: /nobody/kite_controller did not answer on ~/get_state within 2 s (not running, not a "
         "managed node, another ROS_DOMAIN_ID or namespace?)"]
     assert time.monotonic() - start < 30
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(240)
+def test_check_fails_a_controller_with_no_data_and_no_actuator(controller):
+    """The bare controller (no drivers): its state passes, the missing topics, sets and
+    actuator fail by name, and the exit status is 1."""
+    proc = controller.operator("check", "--gather", "2")
+    assert proc.returncode == 1, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    ns = controller.ns
+    assert lines[0] == "PASS controller   unconfigured: not commanding; `kite-operator fly` hands it the kite"
+    assert lines[1] == (f"FAIL measurements no publisher on {ns}/kite/position, {ns}/kite/velocity, "
+                        f"{ns}/kite/acceleration, {ns}/kite/apparent_wind, {ns}/kite/attitude")
+    assert lines[2].startswith("FAIL sets         none completed in ")
+    assert lines[3:] == [f"FAIL actuator     nothing subscribes {ns}/kite/steering: is the pod's driver running?",
+                         "WARN recorder     nothing records this flight (kite-record)"]
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(240)
+def test_check_passes_a_kite_whose_drivers_publish_and_listen(controller):
+    """The test as the kite's drivers: the five measurement topics at 10 Hz on the wall clock
+    and a pod driver on kite/steering. The check passes (the recorder's WARN aside) with the
+    sets counted at about the controller's 10 Hz, and changes nothing: the controller stays
+    unconfigured."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import Float64
+
+    from kite_msgs_py import conversions, qos, topics
+    from kite_sim.nodes import _import_type
+    from scripted_kite import circle_set
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=controller.domain)
+    try:
+        node = rclpy.create_node("pod_driver", namespace=controller.ns, context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        pubs = {t: node.create_publisher(_import_type(topics.message_type(t)), t, qos.qos_profile(t))
+                for t in topics.MEASUREMENT_TOPICS}
+        node.create_subscription(Float64, topics.STEERING, lambda m: None, qos.qos_profile(topics.STEERING))
+        proc = subprocess.Popen([shutil.which("kite-operator", path=str(BIN)), "--namespace", controller.ns,
+                                 "check", "--gather", "3"], env=controller.env, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        k, deadline = 0, time.monotonic() + 90.0
+        while proc.poll() is None and time.monotonic() < deadline:
+            m = circle_set(k, stamp=time.time_ns())
+            for t, msg in conversions.measurement_to_msgs(m).items():
+                pubs[t].publish(msg)
+            k += 1
+            executor.spin_once(timeout_sec=0.0)
+            time.sleep(max(0.0, 0.1 - (time.time_ns() - m.stamp_ns) * 1e-9))
+        out, err = proc.communicate(timeout=10)
+    finally:
+        rclpy.try_shutdown(context=context)
+    assert proc.returncode == 0, (out, err)
+    lines = out.strip().splitlines()
+    assert lines[0] == "PASS controller   unconfigured: not commanding; `kite-operator fly` hands it the kite"
+    assert lines[1] == "PASS measurements a publisher on each of the five measurement topics"
+    sets = lines[2].split()
+    assert sets[:2] == ["PASS", "sets"] and 8.0 <= float(sets[2]) <= 11.0, lines[2]
+    assert lines[2].endswith("sets/s complete, the controller's rate 10 Hz")
+    assert lines[3:] == [f"PASS actuator     pod_driver subscribes {controller.ns}/kite/steering",
+                         "WARN recorder     nothing records this flight (kite-record)"]
+    assert _ok(controller.operator("state")) == ["unconfigured"] and k > 20

@@ -10,16 +10,23 @@ diagnostics.
     kite-operator --namespace /kite1 get steering_limit on_stale
     kite-operator --namespace /kite1 status           # the latest /diagnostics line of every node of the kite
     kite-operator --namespace /kite1 status --watch   # ... as they come, until Ctrl-C
+    kite-operator --namespace /kite1 check            # pre-flight: data in, sets complete, an actuator listening
 
 Transitions: ``configure``, ``activate``, ``deactivate``, ``cleanup``, ``shutdown`` (one
 each), and ``fly`` (whatever leads to active). A value given to ``set`` is read as YAML and
 converted to the parameter's declared type (``20`` for a float parameter is 20.0); the node
 itself validates it and its refusal is printed as it gives it.
 
-Exit status: 0 done; 1 the node refused (a transition, a value, an unknown parameter); 2 a
-usage error; 3 the node did not answer within ``--timeout`` (not running, another
-``ROS_DOMAIN_ID``, another namespace); 130 interrupted (Ctrl-C; ``status --watch`` ends so
-with 0).
+``check`` is docs/hardware.md's pre-flight check in one command: it watches the kite's
+/diagnostics for ``--gather`` seconds and the graph, and prints one PASS / WARN / FAIL line
+per item (the controller's state; a publisher on each measurement topic; sets completing at
+the controller's rate, none dropped for their stamps; a driver, not only the recorder, on
+kite/steering; a recorder; every other node's own status). It changes nothing.
+
+Exit status: 0 done (``check``: no FAIL); 1 the node refused (a transition, a value, an
+unknown parameter; ``check``: a FAIL); 2 a usage error; 3 the node did not answer within
+``--timeout`` (not running, another ``ROS_DOMAIN_ID``, another namespace); 130 interrupted
+(Ctrl-C; ``status --watch`` ends so with 0).
 """
 
 from __future__ import annotations
@@ -31,7 +38,7 @@ from typing import Any
 
 from kite_sim.lifecycle import SOURCES, TRANSITIONS
 
-__all__ = ["main", "make_parser", "coerce"]
+__all__ = ["main", "make_parser", "coerce", "preflight"]
 
 EXIT_REFUSED = 1
 EXIT_USAGE = 2
@@ -42,7 +49,12 @@ VALID_TRANSITIONS = {state: tuple(t for t in TRANSITIONS if state in SOURCES[t])
                      for state in ("unconfigured", "inactive", "active", "finalized")}
 #: status: how long to gather the other nodes' reports after the first one [s]
 STATUS_GATHER_S = 1.5
-_COMMANDS = ("state", "fly", "configure", "activate", "deactivate", "cleanup", "shutdown", "get", "set", "status")
+_COMMANDS = ("state", "fly", "configure", "activate", "deactivate", "cleanup", "shutdown", "get", "set", "status",
+             "check")
+#: check: sets complete at least this share of the controller's rate to PASS (else WARN)
+CHECK_RATE_SHARE = 0.8
+#: check: how long to watch the diagnostics after the controller's first status [s]
+CHECK_GATHER_S = 3.0
 
 
 class _Parser(argparse.ArgumentParser):
@@ -63,6 +75,9 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("args", nargs="*", metavar="ARG", help="get: NAME ...; set: NAME=VALUE ...")
     p.add_argument("--watch", action="store_true", help="status: print every status as it comes, until Ctrl-C")
     p.add_argument("--values", action="store_true", help="status: the statuses' values too")
+    p.add_argument("--gather", type=float, metavar="S",
+                   help="check: how long to watch the diagnostics after the controller's first status [s] "
+                        "(default 3; at least 1.5, for two of its once-a-second reports)")
     return p
 
 
@@ -323,6 +338,112 @@ def _status(s: _Session, namespace: str, watch: bool, values: bool) -> int:
     return 0
 
 
+def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_readers: list[str],
+              controller: list[tuple[float, dict]], rate_hz: float | None, others: dict[str, dict]) -> list[tuple[str, str, str]]:
+    """The pre-flight check's verdicts, ROS-free: (PASS | WARN | FAIL, item, why) per item.
+
+    ``ns`` the kite's namespace ("" at the root); ``state`` the controller's lifecycle state
+    (None: no answer); ``publishers`` the publisher count of each measurement topic (relative
+    name); ``steering_readers`` the node names subscribed to kite/steering; ``controller``
+    the controller's statuses as (monotonic time [s] of arrival, status dict) in order;
+    ``rate_hz`` its ``rate`` parameter; ``others`` the latest status of every other node of
+    the kite by status name.
+    """
+    from kite_msgs_py import topics
+
+    out: list[tuple[str, str, str]] = []
+    if state in ("unconfigured", "inactive"):
+        out.append(("PASS", "controller", f"{state}: not commanding; `kite-operator fly` hands it the kite"))
+    elif state == "active":
+        out.append(("WARN", "controller", "active: it commands the kite already"))
+    else:
+        out.append(("FAIL", "controller", f"{state or 'no answer on ~/get_state'}: it cannot fly the kite"))
+    missing = [f"{ns}/{t}" for t in topics.MEASUREMENT_TOPICS if not publishers.get(t)]
+    out.append(("FAIL", "measurements", f"no publisher on {', '.join(missing)}") if missing else
+               ("PASS", "measurements", "a publisher on each of the five measurement topics"))
+    if len(controller) < 2:
+        out.append(("FAIL" if not controller else "WARN", "sets",
+                    "no status from the controller on /diagnostics" if not controller else
+                    "one status from the controller only: the sets' rate not measured (a longer --gather?)"))
+    else:
+        (t0, first), (t1, last) = controller[0], controller[-1]
+
+        def grew(key: str) -> int:
+            try:
+                return int(last["values"][key]) - int(first["values"][key])
+            except (KeyError, ValueError):
+                return 0
+
+        seen = grew("sets_completed") / (t1 - t0)
+        want = f"the controller's rate {rate_hz:g} Hz" if rate_hz else "the controller's rate unknown"
+        if seen == 0.0:
+            out.append(("FAIL", "sets", f"none completed in {t1 - t0:.1f} s: {last['message']}"))
+        elif rate_hz and seen < CHECK_RATE_SHARE * rate_hz:
+            out.append(("WARN", "sets", f"{seen:.1f} sets/s complete, {want}"))
+        else:
+            out.append(("PASS", "sets", f"{seen:.1f} sets/s complete, {want}"))
+        if grew("parts_rejected_stamp"):
+            out.append(("FAIL", "stamps", f"{grew('parts_rejected_stamp')} parts dropped for their stamps in "
+                                          f"{t1 - t0:.1f} s (stamp_check: are the drivers on the controller's clock?)"))
+        if grew("sets_rejected"):
+            out.append(("WARN", "sets", f"{grew('sets_rejected')} sets rejected (not finite, or not a unit quaternion)"))
+    recorders = [n for n in steering_readers if n.startswith("kite_recorder")]
+    drivers = [n for n in steering_readers if not n.startswith(("kite_recorder", "kite_operator", "kite_viz"))]
+    steering = f"{ns}/{topics.STEERING}"
+    out.append(("PASS", "actuator", f"{', '.join(sorted(set(drivers)))} subscribes {steering}") if drivers else
+               ("FAIL", "actuator", f"nothing {'but the recorder ' if recorders else ''}subscribes {steering}: is "
+                                    "the pod's driver running?"))
+    if not recorders and "kitetrack/recorder" not in others:
+        out.append(("WARN", "recorder", "nothing records this flight (kite-record)"))
+    for name, d in sorted(others.items()):
+        level = {"OK": "PASS", "WARN": "WARN"}.get(d["level"], "FAIL")
+        out.append((level, name.removeprefix("kitetrack/"), f"{d['level']}: {d['message']}"))
+    return out
+
+
+def _check(s: _Session, namespace: str, gather_s: float) -> int:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.parameter import parameter_value_to_python
+
+    from kite_msgs_py import diagnostics, qos, topics
+
+    prefix = "" if namespace in ("", "/") else namespace.rstrip("/")
+    controller: list[tuple[float, dict]] = []
+    others: dict[str, dict] = {}
+
+    def on_diag(msg) -> None:
+        for st in msg.status:
+            d = diagnostics.status_to_dict(st)
+            if st.hardware_id == s.target:
+                controller.append((time.monotonic(), d))
+            elif st.hardware_id.startswith(prefix + "/") and st.hardware_id.count("/") == prefix.count("/") + 1:
+                others[d["name"]] = d
+
+    s.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.qos_profile(topics.DIAGNOSTICS))
+    state = s.state()
+    if state is None:
+        return _unreachable(s.target, "on ~/get_state", s.timeout_s)
+    rate = None
+    client = s.parameters()
+    if client is not None:
+        answer = s.lifecycle.ask(lambda: client.get_parameters(["rate"]), s.timeout_s)
+        if answer is not None and len(answer.values) == 1:
+            rate = parameter_value_to_python(answer.values[0])
+    end = time.monotonic() + s.timeout_s  # the first status, then gather_s more
+    while time.monotonic() < end:
+        s.executor.spin_once(timeout_sec=0.1)
+        if controller:
+            end = min(end, controller[0][0] + gather_s)
+    name = f"{prefix}/{topics.STEERING}"
+    readers = [i.node_name for i in s.node.get_subscriptions_info_by_topic(name)]
+    publishers = {t: s.node.count_publishers(f"{prefix}/{t}") for t in topics.MEASUREMENT_TOPICS}
+    verdicts = preflight(prefix, state, publishers, readers, controller, rate if isinstance(rate, float) else None,
+                         others)
+    for level, item, why in verdicts:
+        print(f"{level:<4} {item:<12} {why}")
+    return EXIT_REFUSED if any(level == "FAIL" for level, _, _ in verdicts) else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = make_parser().parse_args(argv)
     namespace = "/" + args.namespace.strip("/") if args.namespace.strip("/") else "/"
@@ -339,6 +460,14 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     if (args.watch or args.values) and args.command != "status":
         print("kite-operator: error: --watch and --values go with status", file=sys.stderr)
+        return EXIT_USAGE
+    if args.gather is not None and args.command != "check":
+        print("kite-operator: error: --gather goes with check", file=sys.stderr)
+        return EXIT_USAGE
+    gather = CHECK_GATHER_S if args.gather is None else args.gather
+    if not 1.5 <= gather <= 600.0:
+        print(f"kite-operator: error: --gather {gather:g} is out of range: must be >= 1.5 and <= 600 [s]",
+              file=sys.stderr)
         return EXIT_USAGE
     from rclpy.validate_namespace import validate_namespace
     from rclpy.validate_node_name import validate_node_name
@@ -368,6 +497,8 @@ def main(argv: list[str] | None = None) -> int:
             return _set(session, args.args)
         if args.command == "status":
             return _status(session, namespace, args.watch, args.values)
+        if args.command == "check":
+            return _check(session, namespace, gather)
         return _transition(session, args.command)
     except KeyboardInterrupt:
         print("kite-operator: interrupted" + (" (a transition may have been sent: see `state`)"
