@@ -244,7 +244,7 @@ def test_check_passes_a_kite_whose_drivers_publish_and_listen(controller):
     """The test as the kite's drivers: the five measurement topics at 10 Hz on the wall clock
     and a pod driver on kite/steering. The check passes (the recorder's WARN aside) with the
     sets counted at about the controller's 10 Hz, and changes nothing: the controller stays
-    unconfigured."""
+    unconfigured. (A WARN on the rate is no FAIL: the exit status stays 0.)"""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64
@@ -280,8 +280,11 @@ def test_check_passes_a_kite_whose_drivers_publish_and_listen(controller):
     lines = out.strip().splitlines()
     assert lines[0] == "PASS controller   unconfigured: not commanding; `kite-operator fly` hands it the kite"
     assert lines[1] == "PASS measurements a publisher on each of the five measurement topics"
-    sets = lines[2].split()
-    assert sets[:2] == ["PASS", "sets"] and 8.0 <= float(sets[2]) <= 11.0, lines[2]
+    # the rate is measured between two of the controller's reports as they arrive: a loaded
+    # machine that delays one, or this loop, moves it; the verdict must follow the 80 % rule
+    level, item, rate = lines[2].split()[:3]
+    assert item == "sets" and 6.0 <= float(rate) <= 13.0, lines[2]
+    assert level == ("PASS" if float(rate) >= 8.0 else "WARN"), lines[2]
     assert lines[2].endswith("sets/s complete, the controller's rate 10 Hz")
     assert lines[3:] == [f"PASS actuator     pod_driver subscribes {controller.ns}/kite/steering",
                          "WARN recorder     nothing records this flight (kite-record)"]
