@@ -531,8 +531,8 @@ def test_a_window_without_body_rates_on_both_sides_of_the_stamp_drops_the_odomet
 def test_the_measured_wind_s_direction_against_wind_from(wind_from, veer_deg):
     """A wind that comes from ``veer_deg`` clockwise of where wind_from says blows to azimuth
     −veer_deg of the ground frame (the controller's reference_azimuth sense) and is reported
-    to come from wind_from + veer_deg; the mean is over the last 100 sets, so after 100 sets of
-    a wind that turned back the report is the new wind's alone."""
+    to come from wind_from + veer_deg; the mean is over the sets of the last 10 s of stamps, so
+    after 100 sets at 10 Hz of a wind that turned back the report is the new wind's alone."""
     cfg = NavAdapterConfig(wind_from=wind_from, rate=0.0, wind_timeout=10.0)
     adapter = NavigationAdapter(cfg)
     assert adapter.wind_azimuth_deg is None and adapter.wind_from_measured_deg is None
@@ -572,3 +572,63 @@ def test_no_wind_direction_in_a_calm_or_from_the_wind_parameter():
     fixed = NavigationAdapter(NavAdapterConfig(wind_source="parameter", wind_speed=6.0))
     _stream(fixed, 500)
     assert fixed.counters["sets"] == 5 and fixed.wind_azimuth_deg is None
+
+
+def test_a_window_s_wait_is_no_overflow_and_no_long_wait():
+    """A 200-Hz INS with every solution taken (rate 0) and a 0.5-s window: 50 odometry messages
+    wait for the body rates 0.25 s after them at any moment, which is the window's need, not a
+    lagging IMU: every set is made, none overflows, none counts as waiting long. With the IMU
+    stopped at 0.6 s, what waits beyond that need overflows, and the queue stays bounded."""
+    cfg = NavAdapterConfig(angular_acceleration_window=0.5, **_TURNING)
+    odometry_ms = range(0, 1200, 5)
+
+    def fly(imu_ms, cfg=cfg):
+        truth, events = _turning_sensor_stream(cfg, imu_ms, odometry_ms=odometry_ms)
+        adapter = NavigationAdapter(cfg)
+        adapter.add_wind(T0_NS, (6.0, 0.5, -0.2), "ground")
+        longest = 0
+        for _, kind, item in events:
+            adapter.add_odometry(item) if kind == 0 else adapter.add_imu(item)
+            longest = max(longest, adapter.waiting_long)
+        return adapter, longest
+
+    adapter, longest = fly([t * 5 for t in range(-60, 300)])  # to 1495 ms: every stamp + 250 ms
+    assert adapter.counters["sets"] == 240 and adapter.counters["overflow"] == 0 and longest == 0
+    assert adapter.pending == 0
+    stopped, longest = fly([t * 5 for t in range(-60, 121)])  # to 600 ms
+    c = stopped.counters
+    assert c["sets"] == 71  # 0-350 ms: their + 250 ms came
+    assert c["overflow"] > 0 and c["sets"] + c["overflow"] + stopped.pending == 240
+    assert stopped.pending == 270 // 5 + 1  # the 270 ms a set may wait (half the window, the tolerance)
+    # at 10 sets/s the stopped IMU's waiting sets stay under PENDING_MAX: they show as waiting long
+    decimated, _ = fly([t * 5 for t in range(-60, 121)],
+                       NavAdapterConfig(angular_acceleration_window=0.5, **dict(_TURNING, rate=10.0)))
+    assert decimated.counters["sets"] == 4 and decimated.pending == 8  # sets 0-300 ms; 400-1100 ms wait
+    assert decimated.waiting_long == 6  # 400-900 ms: more than 270 ms behind the newest, 1195 ms
+
+
+def test_a_window_s_drop_and_a_missing_imu_sample_say_why():
+    cfg = NavAdapterConfig(angular_acceleration_window=0.1, **_TURNING)
+    truth, events = _turning_sensor_stream(cfg, [100, 150, 160], odometry_ms=[100])
+    adapter = NavigationAdapter(cfg)
+    assert _feed(adapter, events) == [] and adapter.counters["no_imu"] == 1
+    assert adapter.last_invalid == ("0 body rate(s) before and 1 after the stamp within ±50 ms "
+                                    "(adapter.angular_acceleration_window): ω̇ needs 3, one on each side")
+    plain = NavigationAdapter(NavAdapterConfig(**_TURNING))
+    truth, events = _turning_sensor_stream(plain.config, [60, 150], odometry_ms=[100])
+    assert _feed(plain, events) == [] and plain.counters["no_imu"] == 1
+    assert plain.last_invalid == "no IMU sample within adapter.imu_tolerance (20 ms)"
+
+
+def test_a_wind_from_the_wrong_way_round_is_told_to_restart():
+    cfg = NavAdapterConfig(wind_from=90.0, rate=0.0, wind_timeout=10.0)
+    adapter = NavigationAdapter(cfg)
+    enu = np.array([6.0, 0.0, 0.0])  # from the west, blowing east: 180° off a wind from the east
+    for k in range(3):
+        odometry, imu, _ = ins_view(circle_set(k, wind=ground_rotation(90.0) @ enu), cfg, np.eye(3))
+        adapter.add_wind(odometry.stamp_ns, enu, odometry.frame_id)
+        adapter.add_imu(imu)
+        assert len(adapter.add_odometry(odometry)) == 1
+    assert adapter.counters["wind_upwind"] == 3
+    assert adapter.wind_misalignment() == ("the measured mean wind comes from 270 deg, 180 deg off adapter.wind_from "
+                                           "90 (it blows against ground x: restart with adapter.wind_from about 270)")

@@ -116,6 +116,14 @@ def test_the_pre_flight_verdicts_by_hand():
                                  "/k/kite/apparent_wind, /k/kite/attitude"),
         ("FAIL", "sets", "none completed in 2.0 s: no measurement set received yet")]
     assert preflight("/k", "inactive", all_five, ["x"], statuses[:1], 10.0, {})[2][0] == "WARN"
+    restarted = [statuses[1], (13.0, _status("OK", "", sets_completed=5, parts_rejected_stamp=0, sets_rejected=0))]
+    assert preflight("/k", "inactive", all_five, ["x"], restarted, 10.0, {})[2] == (
+        "WARN", "sets", "the controller's counters or clock went back during the check (a restart?): check again")
+    # tools and hidden nodes are no pod driver; ros2 bag records as kite-record does
+    tools = ["_ros2cli_12345", "foxglove_bridge", "rqt_gui_py_node_1", "kite_viz", "rosbag2_recorder"]
+    verdicts = preflight("/k", "inactive", all_five, tools, statuses, 10.0, {})
+    assert verdicts[-1] == ("FAIL", "actuator", "nothing but the recorder subscribes /k/kite/steering: is the pod's "
+                                                "driver running?")
     assert preflight("/k", "inactive", all_five, ["x"], [], 10.0, {})[-1] == (
         "WARN", "recorder", "nothing records this flight (kite-record)")
 
@@ -255,6 +263,7 @@ def test_check_passes_a_kite_whose_drivers_publish_and_listen(controller):
 
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=controller.domain)
+    proc = None
     try:
         node = rclpy.create_node("pod_driver", namespace=controller.ns, context=context)
         executor = SingleThreadedExecutor(context=context)
@@ -262,11 +271,12 @@ def test_check_passes_a_kite_whose_drivers_publish_and_listen(controller):
         pubs = {t: node.create_publisher(_import_type(topics.message_type(t)), t, qos.qos_profile(t))
                 for t in topics.MEASUREMENT_TOPICS}
         node.create_subscription(Float64, topics.STEERING, lambda m: None, qos.qos_profile(topics.STEERING))
-        proc = subprocess.Popen([shutil.which("kite-operator", path=str(BIN)), "--namespace", controller.ns,
-                                 "check", "--gather", "3"], env=controller.env, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True)
         k, deadline = 0, time.monotonic() + 90.0
-        while proc.poll() is None and time.monotonic() < deadline:
+        while (proc is None or proc.poll() is None) and time.monotonic() < deadline:
+            if proc is None and k == 10:  # after a second of data: the controller has matched the drivers
+                proc = subprocess.Popen([shutil.which("kite-operator", path=str(BIN)), "--namespace", controller.ns,
+                                         "check", "--gather", "3"], env=controller.env, stdout=subprocess.PIPE,
+                                        stderr=subprocess.PIPE, text=True)
             m = circle_set(k, stamp=time.time_ns())
             for t, msg in conversions.measurement_to_msgs(m).items():
                 pubs[t].publish(msg)
@@ -275,6 +285,9 @@ def test_check_passes_a_kite_whose_drivers_publish_and_listen(controller):
             time.sleep(max(0.0, 0.1 - (time.time_ns() - m.stamp_ns) * 1e-9))
         out, err = proc.communicate(timeout=10)
     finally:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait()
         rclpy.try_shutdown(context=context)
     assert proc.returncode == 0, (out, err)
     lines = out.strip().splitlines()
@@ -284,7 +297,8 @@ def test_check_passes_a_kite_whose_drivers_publish_and_listen(controller):
     # machine that delays one, or this loop, moves it; the verdict must follow the 80 % rule
     level, item, rate = lines[2].split()[:3]
     assert item == "sets" and 6.0 <= float(rate) <= 13.0, lines[2]
-    assert level == ("PASS" if float(rate) >= 8.0 else "WARN"), lines[2]
+    if abs(float(rate) - 8.0) > 0.05:  # (printed to 0.1: 7.96 reads 8.0 and warns)
+        assert level == ("PASS" if float(rate) > 8.0 else "WARN"), lines[2]
     assert lines[2].endswith("sets/s complete, the controller's rate 10 Hz")
     assert lines[3:] == [f"PASS actuator     pod_driver subscribes {controller.ns}/kite/steering",
                          "WARN recorder     nothing records this flight (kite-record)"]

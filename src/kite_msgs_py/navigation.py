@@ -55,15 +55,15 @@ from .topics import FRAME_GROUND
 __all__ = ["NavAdapterConfig", "ground_rotation", "rotation_from_quaternion", "measurement_from_navigation",
            "navigation_from_measurement",
            "Odometry", "ImuSample", "NavigationAdapter", "DROP_REASONS", "MIN_AIRSPEED", "RESTART_BACK_NS",
-           "WIND_MEAN_SETS", "WIND_DIRECTION_MIN_SPEED"]
+           "WIND_MEAN_NS", "WIND_DIRECTION_MIN_SPEED"]
 
 #: below this airspeed [m/s] the body frame (x along ṙ − v_w) is rounding noise, whatever
 #: ``min_airspeed`` says: no set
 MIN_AIRSPEED = 1e-3
 #: what :class:`NavigationAdapter` counts when it publishes no set for an odometry message
 DROP_REASONS = ("decimated", "no_imu", "no_wind", "invalid", "out_of_order", "overflow")
-#: the measured mean wind's direction is computed over this many sets (10 s at 10 Hz)
-WIND_MEAN_SETS = 100
+#: the measured mean wind's direction is computed over the sets of this span of stamps [ns]
+WIND_MEAN_NS = 10_000_000_000
 #: below this mean horizontal wind [m/s] its direction is not reported (a calm has none)
 WIND_DIRECTION_MIN_SPEED = 1.0
 #: a stamp this far behind its stream's newest [ns] is a restart (a clock step, a driver
@@ -305,9 +305,10 @@ class NavigationAdapter:
       has passed its stamp by more than the tolerance without one. With
       ``angular_acceleration_window`` it waits until the stream has passed its stamp by half
       the window, and is dropped (``no_imu``) if fewer than 3 samples, or none on one side of
-      its stamp, lie within that half window: a one-sided slope would be a lagged ω̇. The IMU
-      history spans :attr:`IMU_SPAN_NS` of stamps, so odometry that lags its IMU samples by up
-      to that still pairs, at any IMU rate.
+      its stamp, lie within that half window: a one-sided slope would be a lagged ω̇
+      (``last_invalid`` says how many it found). The IMU history spans :attr:`IMU_SPAN_NS` of
+      stamps, so odometry that lags its IMU samples by up to that (less half the window)
+      still pairs, at any IMU rate.
     * **Rate.** An odometry message is taken when it is at least 1/``rate`` minus half the
       odometry's own interval after the last one taken (so jittered stamps of a 10-Hz INS all
       count, and a 50-Hz one gives a set every 0.1 s); the others are ``decimated``.
@@ -321,14 +322,16 @@ class NavigationAdapter:
     last unusable wind), ``wind_invalid`` counts non-finite wind messages, ``wind_upwind`` the
     sets whose measured wind blew against the ground frame's x (``wind_from`` the wrong way
     round?). :attr:`wind_azimuth_deg` and :attr:`wind_from_measured_deg` say where the measured
-    wind of the last :data:`WIND_MEAN_SETS` sets blows and comes from.
+    wind of the sets of the last :data:`WIND_MEAN_NS` of stamps blows and comes from.
+    :attr:`waiting_long` counts the odometry messages that wait longer than the pairing needs.
     """
 
     #: the IMU history's span of stamps [ns]
     IMU_SPAN_NS = 2_000_000_000
     #: at most this many IMU samples (2 s at 5 kHz)
     IMU_MAX = 10_000
-    #: odometry messages waiting for their IMU sample
+    #: odometry messages waiting for their IMU sample (or wind) beyond what the pairing needs:
+    #: more of them than this, and the oldest is dropped (``overflow``)
     PENDING_MAX = 50
     #: wind messages kept (``wind_wait``: the one nearest an odometry's stamp is taken)
     WIND_HISTORY = 50
@@ -340,14 +343,14 @@ class NavigationAdapter:
                          "imu_out_of_order": 0, "wind_invalid": 0, "wind_upwind": 0, "restarts": 0}
         self.last_invalid = ""
         self.last_restart = ""
-        #: the ground-frame horizontal wind (x, y) of the last sets made from nav/wind [m/s]
-        self._set_winds: collections.deque[tuple[float, float]] = collections.deque(maxlen=WIND_MEAN_SETS)
+        #: (stamp [ns], ground-frame horizontal wind x, y [m/s]) of the sets made from nav/wind
+        self._set_winds: collections.deque[tuple[int, float, float]] = collections.deque()
         self._forget()
 
     def _mean_wind(self) -> tuple[float, float] | None:
         if not self._set_winds:
             return None
-        x, y = (sum(c) / len(self._set_winds) for c in zip(*self._set_winds))
+        x, y = (sum(c) / len(self._set_winds) for c in list(zip(*self._set_winds))[1:])
         return (x, y) if math.hypot(x, y) >= WIND_DIRECTION_MIN_SPEED else None
 
     @property
@@ -371,6 +374,20 @@ class NavigationAdapter:
         """Odometry messages waiting for their IMU sample (or, with ``wind_wait``, their wind)."""
         return len(self._pending)
 
+    def _waits_long(self, odometry: Odometry) -> bool:
+        """Whether ``odometry`` has waited longer than the pairing needs: the odometry stream has
+        gone on by more than half the window and the IMU tolerance past it (an IMU or a wind
+        that lags)."""
+        newest = self._newest_odometry_ns
+        need = self.config.half_window_ns + int(round(self.config.imu_tolerance * 1e9))
+        return newest is not None and newest - odometry.stamp_ns > need
+
+    @property
+    def waiting_long(self) -> int:
+        """Odometry messages waiting longer than the pairing needs (:meth:`_waits_long`): what
+        the node warns of, not those a window makes wait for the body rates after them."""
+        return sum(1 for o in self._pending if self._waits_long(o))
+
     def _forget(self) -> None:
         self._imu: collections.deque[ImuSample] = collections.deque(maxlen=self.IMU_MAX)
         self._pending: collections.deque[Odometry] = collections.deque()
@@ -380,6 +397,7 @@ class NavigationAdapter:
     def _restart(self, why: str) -> None:
         self.counters["restarts"] += 1
         self.last_restart = why
+        self._set_winds.clear()  # stamped on the clock that went away
         self._forget()
 
     def wind_misalignment(self) -> str:
@@ -388,9 +406,12 @@ class NavigationAdapter:
         azimuth = self.wind_azimuth_deg
         if azimuth is None or abs(azimuth) <= self.config.wind_misalignment_warn:
             return ""
-        return (f"the measured mean wind comes from {self.wind_from_measured_deg:.0f} deg, {abs(azimuth):.0f} deg "
-                f"off adapter.wind_from {self.config.wind_from:g} (it blows to azimuth {math.radians(azimuth):+.2f} "
-                f"rad: move the figure eight, reference_azimuth)")
+        measured = self.wind_from_measured_deg
+        text = (f"the measured mean wind comes from {measured:.0f} deg, {abs(azimuth):.0f} deg off adapter.wind_from "
+                f"{self.config.wind_from:g}")
+        if abs(azimuth) > 90.0:  # no figure eight flies there: the frame itself is wrong
+            return text + f" (it blows against ground x: restart with adapter.wind_from about {measured:.0f})"
+        return text + f" (it blows to azimuth {math.radians(azimuth):+.2f} rad: move the figure eight, reference_azimuth)"
 
     # ------------------------------------------------------------------ inputs
     def add_imu(self, sample: ImuSample) -> list[MeasurementSet]:
@@ -437,7 +458,10 @@ class NavigationAdapter:
         if self._decimated(odometry.stamp_ns, newest):
             self.counters["decimated"] += 1
             return []
-        if len(self._pending) == self.PENDING_MAX:  # waiting for an IMU sample or a wind that lag too far
+        # the oldest goes when too many wait for an IMU sample or a wind that lag too far; those a
+        # window makes wait for the body rates after them are bounded by the window itself
+        if (len(self._pending) >= self.PENDING_MAX and self._waits_long(self._pending[0])) \
+                or len(self._pending) >= self.IMU_MAX:
             self._pending.popleft()
             self.counters["overflow"] += 1
         self._pending.append(odometry)
@@ -462,6 +486,7 @@ class NavigationAdapter:
         tol = int(round(self.config.imu_tolerance * 1e9))
         best = min(self._imu, key=lambda s: abs(s.stamp_ns - stamp_ns))
         if abs(best.stamp_ns - stamp_ns) > tol:
+            self.last_invalid = f"no IMU sample within adapter.imu_tolerance ({self.config.imu_tolerance * 1e3:g} ms)"
             return False
         if half == 0:
             return best, None
@@ -474,6 +499,10 @@ class NavigationAdapter:
         near = [s for s in self._imu if abs(s.stamp_ns - stamp_ns) <= half_ns
                 and np.shape(s.angular_velocity) == (3,) and np.all(np.isfinite(s.angular_velocity))]
         if len(near) < 3 or near[0].stamp_ns >= stamp_ns or near[-1].stamp_ns <= stamp_ns:
+            before = sum(1 for s in near if s.stamp_ns < stamp_ns)
+            after = sum(1 for s in near if s.stamp_ns > stamp_ns)
+            self.last_invalid = (f"{before} body rate(s) before and {after} after the stamp within ±{half_ns * 1e-6:g} ms "
+                                 f"(adapter.angular_acceleration_window): ω̇ needs 3, one on each side")
             return None
         # seconds from the stamp: the ns stamps' size would cost the fit its precision
         t = np.array([(s.stamp_ns - stamp_ns) * 1e-9 for s in near])
@@ -541,7 +570,9 @@ class NavigationAdapter:
                 continue
             if cfg.wind_source == "topic":
                 wind_x, wind_y = (m.apparent_wind + m.velocity)[:2]
-                self._set_winds.append((float(wind_x), float(wind_y)))
+                self._set_winds.append((m.stamp_ns, float(wind_x), float(wind_y)))
+                while self._set_winds[0][0] <= m.stamp_ns - WIND_MEAN_NS:  # (the last 10 s: 100 sets at 10 Hz)
+                    self._set_winds.popleft()
                 if wind_x < 0.0:
                     self.counters["wind_upwind"] += 1
             self._last_stamp_ns = odometry.stamp_ns

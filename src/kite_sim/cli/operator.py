@@ -55,6 +55,10 @@ _COMMANDS = ("state", "fly", "configure", "activate", "deactivate", "cleanup", "
 CHECK_RATE_SHARE = 0.8
 #: check: how long to watch the diagnostics after the controller's first status [s]
 CHECK_GATHER_S = 3.0
+#: check: readers of kite/steering that record it (kite-record, ros2 bag)
+RECORDER_NODES = ("kite_recorder", "rosbag2_recorder")
+#: check: readers of kite/steering that are tools, not the pod's driver (and every hidden node, "_...")
+TOOL_NODES = ("kite_operator", "kite_viz", "foxglove_bridge", "rqt", "rviz", "ros2cli", "_")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -345,7 +349,7 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
     ``ns`` the kite's namespace ("" at the root); ``state`` the controller's lifecycle state
     (None: no answer); ``publishers`` the publisher count of each measurement topic (relative
     name); ``steering_readers`` the node names subscribed to kite/steering; ``controller``
-    the controller's statuses as (monotonic time [s] of arrival, status dict) in order;
+    the controller's statuses as (their stamp on its clock [s], status dict) in order;
     ``rate_hz`` its ``rate`` parameter; ``others`` the latest status of every other node of
     the kite by status name.
     """
@@ -374,21 +378,25 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
             except (KeyError, ValueError):
                 return 0
 
-        seen = grew("sets_completed") / (t1 - t0)
+        seen = grew("sets_completed") / (t1 - t0) if t1 > t0 else -1.0
         want = f"the controller's rate {rate_hz:g} Hz" if rate_hz else "the controller's rate unknown"
-        if seen == 0.0:
+        keys = ("sets_completed", "parts_rejected_stamp", "sets_rejected")
+        if t1 <= t0 or any(grew(k) < 0 for k in keys):
+            out.append(("WARN", "sets", "the controller's counters or clock went back during the check (a restart?): "
+                                        "check again"))
+        elif seen == 0.0:
             out.append(("FAIL", "sets", f"none completed in {t1 - t0:.1f} s: {last['message']}"))
         elif rate_hz and seen < CHECK_RATE_SHARE * rate_hz:
             out.append(("WARN", "sets", f"{seen:.1f} sets/s complete, {want}"))
         else:
             out.append(("PASS", "sets", f"{seen:.1f} sets/s complete, {want}"))
-        if grew("parts_rejected_stamp"):
+        if grew("parts_rejected_stamp") > 0:
             out.append(("FAIL", "stamps", f"{grew('parts_rejected_stamp')} parts dropped for their stamps in "
                                           f"{t1 - t0:.1f} s (stamp_check: are the drivers on the controller's clock?)"))
-        if grew("sets_rejected"):
+        if grew("sets_rejected") > 0:
             out.append(("WARN", "sets", f"{grew('sets_rejected')} sets rejected (not finite, or not a unit quaternion)"))
-    recorders = [n for n in steering_readers if n.startswith("kite_recorder")]
-    drivers = [n for n in steering_readers if not n.startswith(("kite_recorder", "kite_operator", "kite_viz"))]
+    recorders = [n for n in steering_readers if n.startswith(RECORDER_NODES)]
+    drivers = [n for n in steering_readers if not n.startswith(RECORDER_NODES + TOOL_NODES)]
     steering = f"{ns}/{topics.STEERING}"
     out.append(("PASS", "actuator", f"{', '.join(sorted(set(drivers)))} subscribes {steering}") if drivers else
                ("FAIL", "actuator", f"nothing {'but the recorder ' if recorders else ''}subscribes {steering}: is "
@@ -410,12 +418,14 @@ def _check(s: _Session, namespace: str, gather_s: float) -> int:
     prefix = "" if namespace in ("", "/") else namespace.rstrip("/")
     controller: list[tuple[float, dict]] = []
     others: dict[str, dict] = {}
+    arrived: dict[str, float] = {}  # when the first status counted came [monotonic s]
 
     def on_diag(msg) -> None:
         for st in msg.status:
             d = diagnostics.status_to_dict(st)
-            if st.hardware_id == s.target:
-                controller.append((time.monotonic(), d))
+            if st.hardware_id == s.target:  # timed on its own clock: arrivals may bunch up
+                controller.append((diagnostics.array_stamp_ns(msg) * 1e-9, d))
+                arrived.setdefault("first", time.monotonic())
             elif st.hardware_id.startswith(prefix + "/") and st.hardware_id.count("/") == prefix.count("/") + 1:
                 others[d["name"]] = d
 
@@ -429,11 +439,15 @@ def _check(s: _Session, namespace: str, gather_s: float) -> int:
         answer = s.lifecycle.ask(lambda: client.get_parameters(["rate"]), s.timeout_s)
         if answer is not None and len(answer.values) == 1:
             rate = parameter_value_to_python(answer.values[0])
-    end = time.monotonic() + s.timeout_s  # the first status, then gather_s more
+    # count from here: the statuses that queued while the services were asked for came in a
+    # bunch, and the drivers may have matched the controller only meanwhile
+    controller.clear()
+    arrived.clear()
+    end = time.monotonic() + s.timeout_s  # for the first status; then gather_s from it
     while time.monotonic() < end:
         s.executor.spin_once(timeout_sec=0.1)
-        if controller:
-            end = min(end, controller[0][0] + gather_s)
+        if "first" in arrived:
+            end = arrived["first"] + gather_s
     name = f"{prefix}/{topics.STEERING}"
     readers = [i.node_name for i in s.node.get_subscriptions_info_by_topic(name)]
     publishers = {t: s.node.count_publishers(f"{prefix}/{t}") for t in topics.MEASUREMENT_TOPICS}
@@ -502,7 +516,7 @@ def main(argv: list[str] | None = None) -> int:
         return _transition(session, args.command)
     except KeyboardInterrupt:
         print("kite-operator: interrupted" + (" (a transition may have been sent: see `state`)"
-                                              if args.command not in ("state", "get", "status") else ""),
+                                              if args.command not in ("state", "get", "status", "check") else ""),
               file=sys.stderr)
         return EXIT_INTERRUPTED
     finally:

@@ -24,9 +24,11 @@ dropped, never fatal; nothing non-finite is published. Its status goes to ``/dia
 as ``kitetrack/nav_adapter`` once a second of wall time and of the node's clock, and as it
 exits (the whole run's counts, for the bag): sets published, odometry
 dropped by reason (decimated, no_imu, no_wind, invalid with the last reason, out_of_order),
-restarts after a clock step, winds that blew against ground x, the age of the last set's
-stamp on this node's clock; ERROR when no set came for a second (two sets' intervals at a
-low rate). docs/controller_node.md, "Flying on an INS".
+restarts after a clock step, single sets whose wind blew against ground x, where the measured
+mean wind comes from and blows to (WARN when it blows more than
+``adapter.wind_misalignment_warn`` off ground x), the age of the last set's stamp on this
+node's clock; ERROR when no set came for a second (two sets' intervals at a low rate).
+docs/controller_node.md, "Flying on an INS".
 Parameters: ``adapter.<field>`` of :class:`~kite_msgs_py.navigation.NavAdapterConfig` and
 ``ros.<field>`` of :class:`NavAdapterNodeConfig`, read at start-up (a bad value ends the node with one line, exit status 2).
 """
@@ -66,9 +68,13 @@ REPORT_PERIOD_NS = 1_000_000_000  #: /diagnostics once per second of wall time a
 STAMP_OFFSET_WARN_NS = 1_000_000_000
 
 
-def _rounded(value: float | None) -> float | str:
-    """A direction for /diagnostics [deg], to 0.1; empty when there is none."""
-    return "" if value is None else round(value, 1) + 0.0  # (+ 0.0: no "-0.0")
+def _rounded(value: float | None, turn: bool = False) -> float | str:
+    """A direction for /diagnostics [deg], to 0.1 (``turn``: in [0, 360), so 359.98 is 0.0);
+    empty when there is none."""
+    if value is None:
+        return ""
+    value = round(value, 1)
+    return (value % 360.0 if turn else value) + 0.0  # (+ 0.0: no "-0.0")
 
 
 class NavAdapterNode:
@@ -159,7 +165,7 @@ class NavAdapterNode:
         counters = self.adapter.counters
         since = {r: counters[r] - self._reported[r] for r in (*DROP_REASONS, "restarts")}
         drops = ", ".join(f"{r} {since[r]}" for r in DROP_REASONS if since[r] and r != "decimated")
-        if drops and self.adapter.last_invalid and (since["invalid"] or since["no_wind"]):
+        if drops and self.adapter.last_invalid and (since["invalid"] or since["no_wind"] or since["no_imu"]):
             drops += f"; last: {self.adapter.last_invalid}"
         notes = []
         if since["restarts"]:
@@ -172,9 +178,10 @@ class NavAdapterNode:
                          f"stamp_check drops parts older than its measurement_timeout: is the INS on this clock?)")
         if misaligned := self.adapter.wind_misalignment():
             notes.append(misaligned)
-        waiting = self.adapter.pending
+        waiting = self.adapter.waiting_long  # (not those a window makes wait for the rates after them)
         if waiting:
-            notes.append(f"{waiting} odometry message(s) waiting for their IMU sample or wind")
+            notes.append(f"{waiting} odometry message(s) waiting longer than the pairing needs for their IMU sample "
+                         "or wind")
         # silence is an error only after two sets' worth of it (at a low rate, a second is not)
         quiet_ns = max(REPORT_PERIOD_NS, 2 * self.config.period_ns)
         silent_ns = None if self._last_set_wall_ns is None else wall - self._last_set_wall_ns
@@ -199,7 +206,7 @@ class NavAdapterNode:
             "last_restart": self.adapter.last_restart, "bad_messages": self.bad_messages,
             "not_finite": self.not_finite, "last_set_age_ms": lag,
             "ground_x_heading_deg": (self.config.wind_from + 180.0) % 360.0,
-            "wind_from_measured_deg": _rounded(self.adapter.wind_from_measured_deg),
+            "wind_from_measured_deg": _rounded(self.adapter.wind_from_measured_deg, turn=True),
             "wind_azimuth_deg": _rounded(self.adapter.wind_azimuth_deg)})
         self._reported = dict(counters)
 
