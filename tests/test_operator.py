@@ -116,6 +116,16 @@ def test_the_pre_flight_verdicts_by_hand():
                                  "/k/kite/apparent_wind, /k/kite/attitude"),
         ("FAIL", "sets", "none completed in 2.0 s: no measurement set received yet")]
     assert preflight("/k", "inactive", all_five, ["x"], statuses[:1], 10.0, {})[2][0] == "WARN"
+    # the kite the adaptive law is told of: the library's defaults (the thesis' kite) warn
+    mine = preflight("/k", "inactive", all_five, ["x"], statuses, 10.0, {},
+                     {"controller": "adaptive", "kite_mass": 35.0, "kite_area": 25.0, "rate": 10.0})
+    assert mine[1] == ("PASS", "kite", "kite_mass 35 kg, kite_area 25 m²")
+    thesis = preflight("/k", "inactive", all_five, ["x"], statuses, 10.0, {},
+                       {"controller": "adaptive", "kite_mass": 20.0, "kite_area": 11.0})
+    assert thesis[1] == ("WARN", "kite", "kite_mass 20 kg, kite_area 11 m²: the thesis' kite, the library's defaults "
+                                         "(is it yours? the parameters file)")
+    assert all(v[1] != "kite" for v in preflight("/k", "inactive", all_five, ["x"], statuses, 10.0, {},
+                                                  {"controller": "pi"}))
     restarted = [statuses[1], (13.0, _status("OK", "", sets_completed=5, parts_rejected_stamp=0, sets_rejected=0))]
     assert preflight("/k", "inactive", all_five, ["x"], restarted, 10.0, {})[2] == (
         "WARN", "sets", "the controller's counters or clock went back during the check (a restart?): check again")
@@ -239,6 +249,9 @@ def test_check_fails_a_controller_with_no_data_and_no_actuator(controller):
     lines = proc.stdout.strip().splitlines()
     ns = controller.ns
     assert lines[0] == "PASS controller   unconfigured: not commanding; `kite-operator fly` hands it the kite"
+    assert lines[1] == ("WARN kite         kite_mass 20 kg, kite_area 11 m²: the thesis' kite, the library's defaults (is it yours? the "
+                        "parameters file)")
+    lines = lines[1:]
     assert lines[1] == (f"FAIL measurements no publisher on {ns}/kite/position, {ns}/kite/velocity, "
                         f"{ns}/kite/acceleration, {ns}/kite/apparent_wind, {ns}/kite/attitude")
     assert lines[2].startswith("FAIL sets         none completed in ")
@@ -292,6 +305,9 @@ def test_check_passes_a_kite_whose_drivers_publish_and_listen(controller):
     assert proc.returncode == 0, (out, err)
     lines = out.strip().splitlines()
     assert lines[0] == "PASS controller   unconfigured: not commanding; `kite-operator fly` hands it the kite"
+    assert lines[1] == ("WARN kite         kite_mass 20 kg, kite_area 11 m²: the thesis' kite, the library's defaults (is it yours? the "
+                        "parameters file)")  # (the WARN is no FAIL)
+    lines = lines[1:]
     assert lines[1] == "PASS measurements a publisher on each of the five measurement topics"
     # the rate is measured between two of the controller's reports as they arrive: a loaded
     # machine that delays one, or this loop, moves it; the verdict must follow the 80 % rule

@@ -343,7 +343,8 @@ def _status(s: _Session, namespace: str, watch: bool, values: bool) -> int:
 
 
 def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_readers: list[str],
-              controller: list[tuple[float, dict]], rate_hz: float | None, others: dict[str, dict]) -> list[tuple[str, str, str]]:
+              controller: list[tuple[float, dict]], rate_hz: float | None, others: dict[str, dict],
+              parameters: dict[str, Any] | None = None) -> list[tuple[str, str, str]]:
     """The pre-flight check's verdicts, ROS-free: (PASS | WARN | FAIL, item, why) per item.
 
     ``ns`` the kite's namespace ("" at the root); ``state`` the controller's lifecycle state
@@ -351,7 +352,8 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
     name); ``steering_readers`` the node names subscribed to kite/steering; ``controller``
     the controller's statuses as (their stamp on its clock [s], status dict) in order;
     ``rate_hz`` its ``rate`` parameter; ``others`` the latest status of every other node of
-    the kite by status name.
+    the kite by status name; ``parameters`` the controller's ``controller``, ``kite_mass`` and
+    ``kite_area`` as it answered them (the adaptive law's kite: the thesis' defaults are a WARN).
     """
     from kite_msgs_py import topics
 
@@ -362,6 +364,15 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
         out.append(("WARN", "controller", "active: it commands the kite already"))
     else:
         out.append(("FAIL", "controller", f"{state or 'no answer on ~/get_state'}: it cannot fly the kite"))
+    p = parameters or {}
+    if p.get("controller") == "adaptive" and "kite_mass" in p and "kite_area" in p:
+        from kite_controller.adaptive import AdaptiveControllerConfig
+
+        default = AdaptiveControllerConfig()
+        kite = f"kite_mass {p['kite_mass']:g} kg, kite_area {p['kite_area']:g} m²"
+        out.append(("WARN", "kite", f"{kite}: the thesis' kite, the library's defaults (is it yours? the "
+                                    "parameters file)") if (p["kite_mass"], p["kite_area"]) ==
+                   (default.kite_mass, default.kite_area) else ("PASS", "kite", kite))
     missing = [f"{ns}/{t}" for t in topics.MEASUREMENT_TOPICS if not publishers.get(t)]
     out.append(("FAIL", "measurements", f"no publisher on {', '.join(missing)}") if missing else
                ("PASS", "measurements", "a publisher on each of the five measurement topics"))
@@ -433,12 +444,19 @@ def _check(s: _Session, namespace: str, gather_s: float) -> int:
     state = s.state()
     if state is None:
         return _unreachable(s.target, "on ~/get_state", s.timeout_s)
-    rate = None
+    parameters: dict[str, Any] = {}
     client = s.parameters()
     if client is not None:
-        answer = s.lifecycle.ask(lambda: client.get_parameters(["rate"]), s.timeout_s)
-        if answer is not None and len(answer.values) == 1:
-            rate = parameter_value_to_python(answer.values[0])
+        names = ["rate", "controller"]
+        answer = s.lifecycle.ask(lambda: client.get_parameters(names), s.timeout_s)
+        if answer is not None and len(answer.values) == len(names):
+            parameters = dict(zip(names, map(parameter_value_to_python, answer.values)))
+        if parameters.get("controller") == "adaptive":  # (the PI law has no kite)
+            kite = ["kite_mass", "kite_area"]
+            answer = s.lifecycle.ask(lambda: client.get_parameters(kite), s.timeout_s)
+            if answer is not None and len(answer.values) == len(kite):
+                parameters.update(zip(kite, map(parameter_value_to_python, answer.values)))
+    rate = parameters.get("rate")
     # count from here: the statuses that queued while the services were asked for came in a
     # bunch, and the drivers may have matched the controller only meanwhile
     controller.clear()
@@ -452,7 +470,7 @@ def _check(s: _Session, namespace: str, gather_s: float) -> int:
     readers = [i.node_name for i in s.node.get_subscriptions_info_by_topic(name)]
     publishers = {t: s.node.count_publishers(f"{prefix}/{t}") for t in topics.MEASUREMENT_TOPICS}
     verdicts = preflight(prefix, state, publishers, readers, controller, rate if isinstance(rate, float) else None,
-                         others)
+                         others, parameters)
     for level, item, why in verdicts:
         print(f"{level:<4} {item:<12} {why}")
     return EXIT_REFUSED if any(level == "FAIL" for level, _, _ in verdicts) else 0
