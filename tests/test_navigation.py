@@ -599,7 +599,21 @@ def test_a_window_s_wait_is_no_overflow_and_no_long_wait():
     c = stopped.counters
     assert c["sets"] == 71  # 0-350 ms: their + 250 ms came
     assert c["overflow"] > 0 and c["sets"] + c["overflow"] + stopped.pending == 240
-    assert stopped.pending == 270 // 5 + 1  # the 270 ms a set may wait (half the window, the tolerance)
+    # PENDING_MAX waiting long, besides those the 270 ms a set may wait (half the window, the
+    # tolerance) keep waiting
+    assert stopped.waiting_long <= NavigationAdapter.PENDING_MAX
+    assert stopped.pending <= NavigationAdapter.PENDING_MAX + 270 // 5 + 1
+    # an IMU whose samples arrive 25-200 ms after their stamps (the odometry's at once) only
+    # delays the sets: every one is made, none overflows
+    for lag_ms in (25, 100, 200):
+        truth, events = _turning_sensor_stream(cfg, [t * 5 for t in range(-60, 300)], odometry_ms=odometry_ms)
+        late = sorted((((t + lag_ms if kind == 1 else t), kind, item) for t, kind, item in events),
+                      key=lambda e: (e[0], e[1]))
+        lagged = NavigationAdapter(cfg)
+        lagged.add_wind(T0_NS, (6.0, 0.5, -0.2), "ground")
+        for _, kind, item in late:
+            lagged.add_odometry(item) if kind == 0 else lagged.add_imu(item)
+        assert (lagged.counters["sets"], lagged.counters["overflow"]) == (240, 0), lag_ms
     # at 10 sets/s the stopped IMU's waiting sets stay under PENDING_MAX: they show as waiting long
     decimated, _ = fly([t * 5 for t in range(-60, 121)],
                        NavAdapterConfig(angular_acceleration_window=0.5, **dict(_TURNING, rate=10.0)))
@@ -632,3 +646,27 @@ def test_a_wind_from_the_wrong_way_round_is_told_to_restart():
     assert adapter.counters["wind_upwind"] == 3
     assert adapter.wind_misalignment() == ("the measured mean wind comes from 270 deg, 180 deg off adapter.wind_from "
                                            "90 (it blows against ground x: restart with adapter.wind_from about 270)")
+
+
+def test_the_restart_advice_is_a_wind_from_the_config_takes_and_a_stopped_wind_says_so():
+    """A wind from 359.7° (50 cm/s of it across) against wind_from 180: the advice is 0, which
+    adapter.wind_from accepts, not 360, which it refuses. Then the wind stops: the odometry
+    after its timeout is no_wind, and last_invalid says why (not an older reason)."""
+    cfg = NavAdapterConfig(wind_from=180.0, rate=0.0, wind_timeout=1.0)
+    adapter = NavigationAdapter(cfg)
+    psi = math.radians(359.7)
+    enu = 6.0 * np.array([-math.sin(psi), -math.cos(psi), 0.0])
+    for k in range(3):
+        odometry, imu, _ = ins_view(circle_set(k, wind=ground_rotation(180.0) @ enu), cfg, np.eye(3))
+        adapter.add_wind(odometry.stamp_ns, enu, odometry.frame_id)
+        adapter.add_imu(imu)
+        assert len(adapter.add_odometry(odometry)) == 1
+    advice = adapter.wind_misalignment()
+    assert advice.endswith("(it blows against ground x: restart with adapter.wind_from about 0)"), advice
+    NavAdapterConfig(wind_from=0.0)  # (what it advises is a valid setting)
+    for k in range(3, 30):  # 2.7 s more odometry, no more wind
+        odometry, imu, _ = ins_view(circle_set(k, wind=ground_rotation(180.0) @ enu), cfg, np.eye(3))
+        adapter.add_imu(imu)
+        adapter.add_odometry(odometry)
+    assert adapter.counters["no_wind"] == 17  # from 1.3 s on: more than 1 s after the last wind, at 0.2 s
+    assert adapter.last_invalid == "no nav/wind within adapter.wind_timeout (1 s) of the stamp"

@@ -122,8 +122,19 @@ def test_the_pre_flight_verdicts_by_hand():
     assert mine[1] == ("PASS", "kite", "kite_mass 35 kg, kite_area 25 m²")
     thesis = preflight("/k", "inactive", all_five, ["x"], statuses, 10.0, {},
                        {"controller": "adaptive", "kite_mass": 20.0, "kite_area": 11.0})
-    assert thesis[1] == ("WARN", "kite", "kite_mass 20 kg, kite_area 11 m²: the thesis' kite, the library's defaults "
-                                         "(is it yours? the parameters file)")
+    assert thesis[1] == ("WARN", "kite", "kite_mass 20 kg, kite_area 11 m²: kite_mass and kite_area are the library's "
+                                         "defaults, the thesis' kite's (is it yours? the parameters file)")
+    half = preflight("/k", "inactive", all_five, ["x"], statuses, 10.0, {},
+                     {"controller": "adaptive", "kite_mass": 20, "kite_area": 25.0})
+    assert half[1] == ("WARN", "kite", "kite_mass 20 kg, kite_area 25 m²: kite_mass is the library's default, the "
+                                       "thesis' kite's (is it yours? the parameters file)")
+    unanswered = preflight("/k", "inactive", all_five, ["x"], statuses, 10.0, {},
+                           {"controller": "adaptive", "kite_mass": None})
+    assert unanswered[1] == ("WARN", "kite", "kite_mass and kite_area not answered")
+    # a clock that stood still between the reports (a waiting sim graph): no rate, no verdict of one
+    still = [statuses[0], (10.0, _status("OK", "", sets_completed=40, parts_rejected_stamp=0, sets_rejected=0))]
+    assert preflight("/k", "inactive", all_five, ["x"], still, 10.0, {})[2] == (
+        "FAIL", "sets", "the controller's clock stood still over its reports; 0 sets completed")
     assert all(v[1] != "kite" for v in preflight("/k", "inactive", all_five, ["x"], statuses, 10.0, {},
                                                   {"controller": "pi"}))
     restarted = [statuses[1], (13.0, _status("OK", "", sets_completed=5, parts_rejected_stamp=0, sets_rejected=0))]
@@ -249,8 +260,8 @@ def test_check_fails_a_controller_with_no_data_and_no_actuator(controller):
     lines = proc.stdout.strip().splitlines()
     ns = controller.ns
     assert lines[0] == "PASS controller   unconfigured: not commanding; `kite-operator fly` hands it the kite"
-    assert lines[1] == ("WARN kite         kite_mass 20 kg, kite_area 11 m²: the thesis' kite, the library's defaults (is it yours? the "
-                        "parameters file)")
+    assert lines[1] == ("WARN kite         kite_mass 20 kg, kite_area 11 m²: kite_mass and kite_area are the library's "
+                        "defaults, the thesis' kite's (is it yours? the parameters file)")
     lines = lines[1:]
     assert lines[1] == (f"FAIL measurements no publisher on {ns}/kite/position, {ns}/kite/velocity, "
                         f"{ns}/kite/acceleration, {ns}/kite/apparent_wind, {ns}/kite/attitude")
@@ -305,12 +316,12 @@ def test_check_passes_a_kite_whose_drivers_publish_and_listen(controller):
     assert proc.returncode == 0, (out, err)
     lines = out.strip().splitlines()
     assert lines[0] == "PASS controller   unconfigured: not commanding; `kite-operator fly` hands it the kite"
-    assert lines[1] == ("WARN kite         kite_mass 20 kg, kite_area 11 m²: the thesis' kite, the library's defaults (is it yours? the "
-                        "parameters file)")  # (the WARN is no FAIL)
+    assert lines[1] == ("WARN kite         kite_mass 20 kg, kite_area 11 m²: kite_mass and kite_area are the library's "
+                        "defaults, the thesis' kite's (is it yours? the parameters file)")  # (the WARN is no FAIL)
     lines = lines[1:]
     assert lines[1] == "PASS measurements a publisher on each of the five measurement topics"
-    # the rate is measured between two of the controller's reports as they arrive: a loaded
-    # machine that delays one, or this loop, moves it; the verdict must follow the 80 % rule
+    # the rate is measured between two of the controller's reports by their stamps: a loaded
+    # machine that delays this loop's messages moves it; the verdict must follow the 80 % rule
     level, item, rate = lines[2].split()[:3]
     assert item == "sets" and 6.0 <= float(rate) <= 13.0, lines[2]
     if abs(float(rate) - 8.0) > 0.05:  # (printed to 0.1: 7.96 reads 8.0 and warns)

@@ -319,7 +319,7 @@ class NavigationAdapter:
 
     ``counters`` counts the sets made and every odometry message that made none, by reason
     (:data:`DROP_REASONS`); ``last_invalid`` is the reason of the last invalid one (or of the
-    last unusable wind), ``wind_invalid`` counts non-finite wind messages, ``wind_upwind`` the
+    last unusable wind, or why the last ``no_imu`` or ``no_wind`` drop was one), ``wind_invalid`` counts non-finite wind messages, ``wind_upwind`` the
     sets whose measured wind blew against the ground frame's x (``wind_from`` the wrong way
     round?). :attr:`wind_azimuth_deg` and :attr:`wind_from_measured_deg` say where the measured
     wind of the sets of the last :data:`WIND_MEAN_NS` of stamps blows and comes from.
@@ -406,11 +406,11 @@ class NavigationAdapter:
         azimuth = self.wind_azimuth_deg
         if azimuth is None or abs(azimuth) <= self.config.wind_misalignment_warn:
             return ""
-        measured = self.wind_from_measured_deg
-        text = (f"the measured mean wind comes from {measured:.0f} deg, {abs(azimuth):.0f} deg off adapter.wind_from "
+        measured = round(self.wind_from_measured_deg) % 360  # (359.6 is 0: wind_from must be < 360)
+        text = (f"the measured mean wind comes from {measured} deg, {abs(azimuth):.0f} deg off adapter.wind_from "
                 f"{self.config.wind_from:g}")
         if abs(azimuth) > 90.0:  # no figure eight flies there: the frame itself is wrong
-            return text + f" (it blows against ground x: restart with adapter.wind_from about {measured:.0f})"
+            return text + f" (it blows against ground x: restart with adapter.wind_from about {measured})"
         return text + f" (it blows to azimuth {math.radians(azimuth):+.2f} rad: move the figure eight, reference_azimuth)"
 
     # ------------------------------------------------------------------ inputs
@@ -460,8 +460,7 @@ class NavigationAdapter:
             return []
         # the oldest goes when too many wait for an IMU sample or a wind that lag too far; those a
         # window makes wait for the body rates after them are bounded by the window itself
-        if (len(self._pending) >= self.PENDING_MAX and self._waits_long(self._pending[0])) \
-                or len(self._pending) >= self.IMU_MAX:
+        if self.waiting_long >= self.PENDING_MAX or len(self._pending) >= self.IMU_MAX:
             self._pending.popleft()
             self.counters["overflow"] += 1
         self._pending.append(odometry)
@@ -521,12 +520,14 @@ class NavigationAdapter:
         if cfg.wind_source == "parameter":
             return np.array([cfg.wind_speed, 0.0, 0.0]), True
         if not self._winds:
+            self.last_invalid = "no nav/wind received yet"
             return None
         if cfg.wind_wait:
             wind = min(self._winds, key=lambda w: abs(w[0] - odometry.stamp_ns))
         else:
             wind = self._winds[-1]
         if abs(wind[0] - odometry.stamp_ns) > cfg.wind_timeout * 1e9:
+            self.last_invalid = f"no nav/wind within adapter.wind_timeout ({cfg.wind_timeout:g} s) of the stamp"
             return None
         stamp, vector, frame = wind
         if frame not in (FRAME_GROUND, odometry.frame_id):
@@ -545,6 +546,8 @@ class NavigationAdapter:
                 if newest is not None and newest - odometry.stamp_ns > cfg.wind_timeout * 1e9:
                     self._pending.popleft()  # the wind stream stopped: it will not come
                     self.counters["no_wind"] += 1
+                    self.last_invalid = (f"no nav/wind stamped at or after the odometry within adapter.wind_timeout "
+                                         f"({cfg.wind_timeout:g} s; adapter.wind_wait)")
                     continue
                 break
             if imu is None:

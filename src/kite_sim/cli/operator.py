@@ -365,14 +365,21 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
     else:
         out.append(("FAIL", "controller", f"{state or 'no answer on ~/get_state'}: it cannot fly the kite"))
     p = parameters or {}
-    if p.get("controller") == "adaptive" and "kite_mass" in p and "kite_area" in p:
+    if p.get("controller") == "adaptive":
         from kite_controller.adaptive import AdaptiveControllerConfig
 
-        default = AdaptiveControllerConfig()
-        kite = f"kite_mass {p['kite_mass']:g} kg, kite_area {p['kite_area']:g} m²"
-        out.append(("WARN", "kite", f"{kite}: the thesis' kite, the library's defaults (is it yours? the "
-                                    "parameters file)") if (p["kite_mass"], p["kite_area"]) ==
-                   (default.kite_mass, default.kite_area) else ("PASS", "kite", kite))
+        mass, area = p.get("kite_mass"), p.get("kite_area")
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (mass, area)):
+            out.append(("WARN", "kite", "kite_mass and kite_area not answered"))
+        else:
+            default = AdaptiveControllerConfig()
+            kite = f"kite_mass {mass:g} kg, kite_area {area:g} m²"
+            left = [n for n, v, d in (("kite_mass", mass, default.kite_mass), ("kite_area", area, default.kite_area))
+                    if v == d]
+            what = "kite_mass and kite_area are the library's defaults" if len(left) == 2 else \
+                f"{left[0]} is the library's default" if left else ""
+            out.append(("WARN", "kite", f"{kite}: {what}, the thesis' kite's (is it yours? the parameters file)")
+                       if left else ("PASS", "kite", kite))
     missing = [f"{ns}/{t}" for t in topics.MEASUREMENT_TOPICS if not publishers.get(t)]
     out.append(("FAIL", "measurements", f"no publisher on {', '.join(missing)}") if missing else
                ("PASS", "measurements", "a publisher on each of the five measurement topics"))
@@ -389,12 +396,15 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
             except (KeyError, ValueError):
                 return 0
 
-        seen = grew("sets_completed") / (t1 - t0) if t1 > t0 else -1.0
+        seen = grew("sets_completed") / (t1 - t0) if t1 > t0 else 0.0
         want = f"the controller's rate {rate_hz:g} Hz" if rate_hz else "the controller's rate unknown"
         keys = ("sets_completed", "parts_rejected_stamp", "sets_rejected")
-        if t1 <= t0 or any(grew(k) < 0 for k in keys):
+        if t1 < t0 or any(grew(k) < 0 for k in keys):
             out.append(("WARN", "sets", "the controller's counters or clock went back during the check (a restart?): "
                                         "check again"))
+        elif t1 == t0:  # its clock stood still (a sim graph that waits): no rate to measure
+            out.append(("WARN" if grew("sets_completed") else "FAIL", "sets",
+                        f"the controller's clock stood still over its reports; {grew('sets_completed')} sets completed"))
         elif seen == 0.0:
             out.append(("FAIL", "sets", f"none completed in {t1 - t0:.1f} s: {last['message']}"))
         elif rate_hz and seen < CHECK_RATE_SHARE * rate_hz:
