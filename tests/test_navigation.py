@@ -504,11 +504,12 @@ def test_a_window_without_body_rates_on_both_sides_of_the_stamp_drops_the_odomet
     200–240 ms). Where the gap makes them lopsided (80 ms: 55–100 ms, their mean 2.5 ms before
     the stamp; 180 ms: 160–205 ms, 2.5 ms after) the fitted slope of the t² term is 2β·τ̄, which
     is 0.015 m/s² at the kite's point. A non-finite body rate in a window (62 ms, in the windows
-    of 40, 60 and 80 ms) is left out of the fit."""
+    of 40, 60 and 80 ms) is left out of the fit, and so is a malformed one (63 ms)."""
     cfg = NavAdapterConfig(angular_acceleration_window=0.05, **_TURNING)
     imu_ms = [t * 5 for t in range(0, 60) if not 100 < t * 5 < 160]
     truth, events = _turning_sensor_stream(cfg, imu_ms, odometry_ms=range(40, 260, 20))
     events.append((62, 1, ImuSample(T0_NS + 62 * MS, (math.nan, 0.0, 0.0), (0.0, 0.0, 9.81))))
+    events.append((63, 1, ImuSample(T0_NS + 63 * MS, (0.1, 0.2), (0.0, 0.0, 9.81))))  # malformed: left out too
     events.sort(key=lambda e: (e[0], e[1]))
     adapter = NavigationAdapter(cfg)
     sets = _feed(adapter, events)

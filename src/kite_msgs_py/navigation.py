@@ -483,8 +483,9 @@ class NavigationAdapter:
         if not self._imu or self._imu[-1].stamp_ns < stamp_ns + half:
             return None
         tol = int(round(self.config.imu_tolerance * 1e9))
-        best = min(self._imu, key=lambda s: abs(s.stamp_ns - stamp_ns))
-        if abs(best.stamp_ns - stamp_ns) > tol:
+        candidates = self._imu_around(stamp_ns, tol)
+        best = min(candidates, key=lambda s: abs(s.stamp_ns - stamp_ns)) if candidates else None
+        if best is None:
             self.last_invalid = f"no IMU sample within adapter.imu_tolerance ({self.config.imu_tolerance * 1e3:g} ms)"
             return False
         if half == 0:
@@ -492,20 +493,37 @@ class NavigationAdapter:
         omega_dot = self._angular_acceleration(stamp_ns, half)
         return False if omega_dot is None else (best, omega_dot)
 
+    def _imu_around(self, stamp_ns: int, span_ns: int) -> list[ImuSample]:
+        """The IMU samples stamped within ``span_ns`` of ``stamp_ns``, oldest first. Scanned from
+        the newest back (the stamps increase), so a set costs the samples near it, not the
+        whole 2-s history (10 000 samples at 5 kHz)."""
+        found = []
+        for sample in reversed(self._imu):
+            if sample.stamp_ns < stamp_ns - span_ns:
+                break
+            if sample.stamp_ns <= stamp_ns + span_ns:
+                found.append(sample)
+        found.reverse()
+        return found
+
     def _angular_acceleration(self, stamp_ns: int, half_ns: int) -> np.ndarray | None:
         """ω̇ [rad/s²] at ``stamp_ns``: the least-squares slope of the body rates stamped within
         ``half_ns`` of it, or None with fewer than 3 of them or none on one side."""
-        near = [s for s in self._imu if abs(s.stamp_ns - stamp_ns) <= half_ns
-                and np.shape(s.angular_velocity) == (3,) and np.all(np.isfinite(s.angular_velocity))]
-        if len(near) < 3 or near[0].stamp_ns >= stamp_ns or near[-1].stamp_ns <= stamp_ns:
-            before = sum(1 for s in near if s.stamp_ns < stamp_ns)
-            after = sum(1 for s in near if s.stamp_ns > stamp_ns)
+        around = self._imu_around(stamp_ns, half_ns)
+        try:  # (one array for all: a per-sample check cost 1.8 ms per set at a 5-kHz IMU)
+            rates = np.array([s.angular_velocity for s in around], dtype=float).reshape(len(around), 3)
+        except (TypeError, ValueError):  # a malformed sample among them: sort them out one by one
+            around = [s for s in around if np.shape(s.angular_velocity) == (3,)]
+            rates = np.array([s.angular_velocity for s in around], dtype=float).reshape(len(around), 3)
+        usable = np.isfinite(rates).all(axis=1)
+        # seconds from the stamp: the ns stamps' size would cost the fit its precision
+        t = np.array([(s.stamp_ns - stamp_ns) * 1e-9 for s in around])[usable]
+        omega = rates[usable]
+        before, after = int(np.count_nonzero(t < 0.0)), int(np.count_nonzero(t > 0.0))
+        if t.size < 3 or not before or not after:
             self.last_invalid = (f"{before} body rate(s) before and {after} after the stamp within ±{half_ns * 1e-6:g} ms "
                                  f"(adapter.angular_acceleration_window): ω̇ needs 3, one on each side")
             return None
-        # seconds from the stamp: the ns stamps' size would cost the fit its precision
-        t = np.array([(s.stamp_ns - stamp_ns) * 1e-9 for s in near])
-        omega = np.array([s.angular_velocity for s in near], dtype=float)
         t = t - t.mean()
         return (t @ (omega - omega.mean(axis=0))) / (t @ t)
 
