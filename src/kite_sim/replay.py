@@ -56,13 +56,13 @@ from .nodes import StartupError, _import_type, node_args, run_node
 
 __all__ = ["bag_path", "load_messages", "one_kite", "effective_rate", "Replayer", "main"]
 
-#: --lockstep: one wait for /clock's reliable readers to acknowledge an instant [s]
-_CLOCK_ACK_WAIT_S = 0.25
+#: --lockstep: one wait for /clock's reliable readers to acknowledge an instant [ns]
+_CLOCK_ACK_WAIT_NS = 250_000_000
 #: --lockstep: sets with parts missing kept in mind, at most (the oldest is forgotten first)
 _INCOMPLETE_SETS = 1000
-#: --lockstep: give up waiting for /clock's acknowledgement after this long [s], and then
+#: --lockstep: give up waiting for /clock's acknowledgement after this long [ns], and then
 #: publish without waiting for this long [s]
-_CLOCK_ACK_MAX_S = 30.0
+_CLOCK_ACK_MAX_NS = 30_000_000_000
 _CLOCK_ACK_PAUSE_S = 5.0
 #: --lockstep: this many complete sets in a row unanswered end the replay
 _UNANSWERED_IN_A_ROW = 3
@@ -264,22 +264,18 @@ class Replayer:
         a recorder of the replay) gets every instant. One that has not acknowledged within
         30 s (gone without a word: it stays matched for its 20-s lease) is counted and
         logged, and the waits pause for 5 s."""
-        from rclpy.duration import Duration
+        from .nodes import wait_acknowledged
 
-        t0 = time.monotonic()
-        if t0 < self._clock_ack_pause_until:
+        if time.monotonic() < self._clock_ack_pause_until:
             return
-        while not self._clock.wait_for_all_acked(Duration(seconds=_CLOCK_ACK_WAIT_S)):
-            if self.stop:
-                return
-            if time.monotonic() - t0 >= _CLOCK_ACK_MAX_S:
-                self.clock_ack_timeouts += 1
-                self._clock_ack_pause_until = time.monotonic() + _CLOCK_ACK_PAUSE_S
-                self.node.get_logger().warning(
-                    f"a reader of /clock has not acknowledged it within {_CLOCK_ACK_MAX_S:g} s (gone?): publishing "
-                    f"without waiting for it for {_CLOCK_ACK_PAUSE_S:g} s; meanwhile the controller may answer on an "
-                    f"older clock ({self.clock_ack_timeouts} so far)", throttle_duration_sec=1.0)
-                return
+        if wait_acknowledged(self._clock, _CLOCK_ACK_WAIT_NS, _CLOCK_ACK_MAX_NS, lambda: bool(self.stop)) or self.stop:
+            return
+        self.clock_ack_timeouts += 1
+        self._clock_ack_pause_until = time.monotonic() + _CLOCK_ACK_PAUSE_S
+        self.node.get_logger().warning(
+            f"a reader of /clock has not acknowledged it within {_CLOCK_ACK_MAX_NS * 1e-9:g} s (gone?): publishing "
+            f"without waiting for it for {_CLOCK_ACK_PAUSE_S:g} s; meanwhile the controller may answer on an "
+            f"older clock ({self.clock_ack_timeouts} so far)", throttle_duration_sec=1.0)
 
     def _part_stamp(self, data: bytes) -> int | None:
         """--lockstep: the header stamp of a measurement part [ns]; None (counted, logged) when

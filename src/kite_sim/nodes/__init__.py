@@ -38,6 +38,7 @@ __all__ = [
     "node_args",
     "node_main",
     "monotonic_ns",
+    "wait_acknowledged",
     "cdr_joint_state",
     "read_joint_state",
     "names_block",
@@ -349,6 +350,21 @@ class Diagnostics:
 
 def monotonic_ns() -> int:
     return time.monotonic_ns()
+
+
+def wait_acknowledged(publisher, chunk_ns: int, max_ns: int, stopped: Callable[[], bool],
+                      clock: Callable[[], int] = time.monotonic_ns) -> bool:
+    """Wait until every reliable reader of ``publisher`` has acknowledged all it was sent:
+    in waits of ``chunk_ns`` (``stopped()``, a signal, is looked at between them), for at most
+    about ``max_ns`` of ``clock`` [ns] (the wall clock). Whether they did (False when stopped
+    or out of time)."""
+    from rclpy.duration import Duration
+
+    start = clock()
+    while not stopped() and clock() - start < max_ns:
+        if publisher.wait_for_all_acked(Duration(nanoseconds=chunk_ns)):
+            return True
+    return False
 
 
 # ---------------------------------------------------------------------------- JointState CDR

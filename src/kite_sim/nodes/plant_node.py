@@ -67,6 +67,7 @@ from . import (
     node_main,
     read_joint_state,
     spin,
+    wait_acknowledged,
 )
 
 __all__ = ["NODE_NAME", "PlantNodeConfig", "RemoteWind", "NeedSegment", "PlantNode", "main"]
@@ -736,14 +737,11 @@ class PlantNode:
         ``_TRUTH_ACK_MAX_NS`` (a reader gone without a word stays matched for its 20-s lease;
         kite-fly stops a graph whose recorder died) is counted and logged, and the run does
         not wait for sim/truth's readers again."""
-        from rclpy.duration import Duration
-
         if self._truth_waits_given_up:
             return
         t = monotonic_ns()
-        ok = False
-        while not ok and not self.stop and monotonic_ns() - t < _TRUTH_ACK_MAX_NS:
-            ok = self._pub_truth.wait_for_all_acked(Duration(nanoseconds=_TRUTH_ACK_CHUNK_NS))
+        ok = wait_acknowledged(self._pub_truth, _TRUTH_ACK_CHUNK_NS, _TRUTH_ACK_MAX_NS, lambda: bool(self.stop),
+                               clock=monotonic_ns)
         dt = self._count_ack_wait("truth_ack", t)
         if dt > _TRUTH_ACK_CHUNK_NS and ok:
             self.node.get_logger().warning(
