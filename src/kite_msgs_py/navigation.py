@@ -55,7 +55,7 @@ from .topics import FRAME_GROUND
 __all__ = ["NavAdapterConfig", "ground_rotation", "rotation_from_quaternion", "measurement_from_navigation",
            "navigation_from_measurement",
            "Odometry", "ImuSample", "NavigationAdapter", "DROP_REASONS", "MIN_AIRSPEED", "RESTART_BACK_NS",
-           "WIND_MEAN_NS", "WIND_DIRECTION_MIN_SPEED"]
+           "WIND_MEAN_NS", "WIND_DIRECTION_MIN_SPEED", "describe_drops"]
 
 #: below this airspeed [m/s] the body frame (x along ṙ − v_w) is rounding noise, whatever
 #: ``min_airspeed`` says: no set
@@ -69,6 +69,12 @@ WIND_DIRECTION_MIN_SPEED = 1.0
 #: a stamp this far behind its stream's newest [ns] is a restart (a clock step, a driver
 #: restarted, a bag looped, or the newest was a glitch far ahead): everything is forgotten
 RESTART_BACK_NS = 1_000_000_000
+
+
+def describe_drops(counts: typing.Mapping[str, int]) -> str:
+    """The odometry dropped by reason, as the adapter's status and kite-analyze say it:
+    "no_imu 2, invalid 1" ("" for none; decimation is no loss and is left out)."""
+    return ", ".join(f"{r} {counts[r]}" for r in DROP_REASONS if r != "decimated" and counts.get(r))
 
 
 def _vector3(name: str, value) -> tuple[float, float, float]:

@@ -175,9 +175,9 @@ def _table(summary: dict[str, Any]) -> str:
             rows.append((label, f"median {d['median']:.3f}, p99 {d['p99']:.3f}, max {d['max']:.3f}"))
     adapter = summary.get("nav_adapter")
     if adapter:  # kite-nav-adapter made the sets (kite-fly --ins, or an INS on hardware)
-        from kite_msgs_py.navigation import DROP_REASONS
+        from kite_msgs_py.navigation import describe_drops
 
-        dropped = ", ".join(f"{r} {adapter[r]}" for r in DROP_REASONS if adapter.get(r) and r != "decimated")
+        dropped = describe_drops(adapter)
         text = f"{adapter.get('sets', '?')} sets of {adapter.get('odometry', '?')} odometry messages"
         text += f" ({adapter['decimated']} decimated)" if adapter.get("decimated") else ""
         text += f"; dropped: {dropped or 'none'}"

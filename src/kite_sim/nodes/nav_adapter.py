@@ -42,7 +42,7 @@ from kite_msgs_py import conversions as cv
 from kite_msgs_py import diagnostics as dg
 from kite_msgs_py import qos, topics
 from kite_msgs_py.config import Config, param
-from kite_msgs_py.navigation import DROP_REASONS, NavAdapterConfig, NavigationAdapter
+from kite_msgs_py.navigation import DROP_REASONS, NavAdapterConfig, NavigationAdapter, describe_drops
 
 from . import NODE_OPTIONS, Diagnostics, _import_type, declare_config, monotonic_ns, node_main, spin
 
@@ -164,7 +164,7 @@ class NavAdapterNode:
         self._last_report_ns, self._last_report_clock_ns = wall, now
         counters = self.adapter.counters
         since = {r: counters[r] - self._reported[r] for r in (*DROP_REASONS, "restarts")}
-        drops = ", ".join(f"{r} {since[r]}" for r in DROP_REASONS if since[r] and r != "decimated")
+        drops = describe_drops(since)
         if drops and self.adapter.last_invalid and (since["invalid"] or since["no_wind"] or since["no_imu"]):
             drops += f"; last: {self.adapter.last_invalid}"
         notes = []
