@@ -19,6 +19,7 @@ import pytest
 
 from ros_domains import next_domain
 
+from kite_msgs_py import topics
 from kite_sim.cli.operator import coerce, main, preflight
 from process_group import stop_group
 
@@ -83,8 +84,7 @@ def test_the_pre_flight_verdicts_by_hand():
     being ready is a FAIL naming what is missing, and the rate is judged against the
     controller's own (20 sets in 2 s at 10 Hz pass; 14 warn; 0 fail with the controller's
     reason)."""
-    all_five = {t: 1 for t in ("kite/position", "kite/velocity", "kite/acceleration", "kite/apparent_wind",
-                               "kite/attitude")}
+    all_five = dict.fromkeys(topics.MEASUREMENT_TOPICS, 1)
     statuses = [(10.0, _status("OK", "unconfigured: not commanding", sets_completed=40, parts_rejected_stamp=0,
                                sets_rejected=0)),
                 (12.0, _status("OK", "unconfigured: not commanding", sets_completed=60, parts_rejected_stamp=0))]
@@ -281,7 +281,7 @@ def test_check_passes_a_kite_whose_drivers_publish_and_listen(controller):
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64
 
-    from kite_msgs_py import conversions, qos, topics
+    from kite_msgs_py import conversions, qos
     from kite_sim.nodes import _import_type
     from scripted_kite import circle_set
 

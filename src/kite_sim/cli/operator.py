@@ -228,8 +228,18 @@ def _types(s: _Session, client, names: list[str]) -> list[int] | None:
     return codes
 
 
-def _get(s: _Session, names: list[str]) -> int:
+def _values(s: _Session, client, names: list[str]) -> dict[str, Any] | None:
+    """{name: value} of declared parameters ``names``, as Python values; None without a
+    whole answer."""
     from rclpy.parameter import parameter_value_to_python
+
+    answer = s.lifecycle.ask(lambda: client.get_parameters(names), s.timeout_s)
+    if answer is None or len(answer.values) != len(names):
+        return None
+    return dict(zip(names, map(parameter_value_to_python, answer.values)))
+
+
+def _get(s: _Session, names: list[str]) -> int:
     from rcl_interfaces.msg import ParameterType
 
     client = s.parameters()
@@ -240,13 +250,12 @@ def _get(s: _Session, names: list[str]) -> int:
     if codes is None:
         return _unreachable(s.target, "get_parameter_types", s.timeout_s)
     known = [n for n, code in zip(names, codes) if code != ParameterType.PARAMETER_NOT_SET]
-    result = s.lifecycle.ask(lambda: client.get_parameters(known), s.timeout_s) if known else None
-    if known and result is None:
+    values = _values(s, client, known) if known else {}
+    if values is None:
         return _unreachable(s.target, "get_parameters", s.timeout_s)
-    values = dict(zip(known, result.values)) if known else {}
     for name in names:
         if name in values:
-            print(f"{name} = {parameter_value_to_python(values[name])!r}")
+            print(f"{name} = {values[name]!r}")
         else:
             print(f"kite-operator: {s.target} has no parameter {name}", file=sys.stderr)
     return 0 if len(values) == len(names) else EXIT_REFUSED
@@ -432,7 +441,6 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
 
 def _check(s: _Session, namespace: str, gather_s: float) -> int:
     from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.parameter import parameter_value_to_python
 
     from kite_msgs_py import diagnostics, qos, topics
 
@@ -457,15 +465,9 @@ def _check(s: _Session, namespace: str, gather_s: float) -> int:
     parameters: dict[str, Any] = {}
     client = s.parameters()
     if client is not None:
-        names = ["rate", "controller"]
-        answer = s.lifecycle.ask(lambda: client.get_parameters(names), s.timeout_s)
-        if answer is not None and len(answer.values) == len(names):
-            parameters = dict(zip(names, map(parameter_value_to_python, answer.values)))
+        parameters = _values(s, client, ["rate", "controller"]) or {}
         if parameters.get("controller") == "adaptive":  # (the PI law has no kite)
-            kite = ["kite_mass", "kite_area"]
-            answer = s.lifecycle.ask(lambda: client.get_parameters(kite), s.timeout_s)
-            if answer is not None and len(answer.values) == len(kite):
-                parameters.update(zip(kite, map(parameter_value_to_python, answer.values)))
+            parameters.update(_values(s, client, ["kite_mass", "kite_area"]) or {})
     rate = parameters.get("rate")
     # count from here: the statuses that queued while the services were asked for came in a
     # bunch, and the drivers may have matched the controller only meanwhile
