@@ -528,6 +528,23 @@ def test_a_window_without_body_rates_on_both_sides_of_the_stamp_drops_the_odomet
         assert np.linalg.norm(bias) == pytest.approx(0.0148, abs=1e-4)
 
 
+def _fly_in_wind(adapter: NavigationAdapter, came_from: float, ks, speed: float = 6.0, send_wind: bool = True) -> int:
+    """Samples ``ks`` of the circling kite (an ideal INS at its point, mounted level) in a wind
+    of ``speed`` [m/s] coming from ``came_from`` [deg clockwise from north], each with its
+    nav/wind message (ENU) unless not ``send_wind``; returns the sets made."""
+    cfg = adapter.config
+    psi = math.radians(came_from)
+    enu = speed * np.array([-math.sin(psi), -math.cos(psi), 0.0])  # towards where it blows
+    made = 0
+    for k in ks:
+        odometry, imu, _ = ins_view(circle_set(k, wind=ground_rotation(cfg.wind_from) @ enu), cfg, np.eye(3))
+        if send_wind:
+            adapter.add_wind(odometry.stamp_ns, enu, odometry.frame_id)
+        adapter.add_imu(imu)
+        made += len(adapter.add_odometry(odometry))
+    return made
+
+
 @pytest.mark.parametrize("wind_from, veer_deg", [(270.0, 0.0), (270.0, 25.0), (10.0, -40.0), (350.0, 30.0)])
 def test_the_measured_wind_s_direction_against_wind_from(wind_from, veer_deg):
     """A wind that comes from ``veer_deg`` clockwise of where wind_from says blows to azimuth
@@ -537,17 +554,7 @@ def test_the_measured_wind_s_direction_against_wind_from(wind_from, veer_deg):
     cfg = NavAdapterConfig(wind_from=wind_from, rate=0.0, wind_timeout=10.0)
     adapter = NavigationAdapter(cfg)
     assert adapter.wind_azimuth_deg is None and adapter.wind_from_measured_deg is None
-
-    def blow(came_from: float, k0: int, n: int, speed: float = 6.0) -> None:
-        psi = math.radians(came_from)
-        enu = speed * np.array([-math.sin(psi), -math.cos(psi), 0.0])  # towards where it blows
-        for k in range(k0, k0 + n):
-            odometry, imu, _ = ins_view(circle_set(k, wind=ground_rotation(wind_from) @ enu), cfg, np.eye(3))
-            adapter.add_wind(odometry.stamp_ns, enu, odometry.frame_id)
-            adapter.add_imu(imu)
-            assert len(adapter.add_odometry(odometry)) == 1
-
-    blow(wind_from + veer_deg, 0, 30)
+    assert _fly_in_wind(adapter, wind_from + veer_deg, range(0, 30)) == 30
     assert adapter.wind_azimuth_deg == pytest.approx(-veer_deg, abs=1e-9)
     assert adapter.wind_from_measured_deg == pytest.approx((wind_from + veer_deg) % 360.0, abs=1e-9)
     warning = adapter.wind_misalignment()  # beyond the default 20°
@@ -557,18 +564,14 @@ def test_the_measured_wind_s_direction_against_wind_from(wind_from, veer_deg):
                            f"{math.radians(-veer_deg):+.2f} rad: move the figure eight, reference_azimuth)")
     else:
         assert warning == ""
-    blow(wind_from, 30, 100)
+    assert _fly_in_wind(adapter, wind_from, range(30, 130)) == 100
     assert adapter.wind_azimuth_deg == pytest.approx(0.0, abs=1e-9) and adapter.wind_misalignment() == ""
 
 
 def test_no_wind_direction_in_a_calm_or_from_the_wind_parameter():
     cfg = NavAdapterConfig(rate=0.0, wind_timeout=10.0, min_airspeed=0.0)
     adapter = NavigationAdapter(cfg)
-    for k in range(5):
-        odometry, imu, _ = ins_view(circle_set(k, wind=(0.5, 0.3, 0.0)), cfg, np.eye(3))
-        adapter.add_wind(odometry.stamp_ns, (0.3, 0.5, 0.0), odometry.frame_id)  # ENU: 0.58 m/s
-        adapter.add_imu(imu)
-        assert len(adapter.add_odometry(odometry)) == 1
+    assert _fly_in_wind(adapter, 211.0, range(5), speed=0.58) == 5  # 0.58 m/s
     assert adapter.wind_azimuth_deg is None
     fixed = NavigationAdapter(NavAdapterConfig(wind_source="parameter", wind_speed=6.0))
     _stream(fixed, 500)
@@ -638,12 +641,7 @@ def test_a_window_s_drop_and_a_missing_imu_sample_say_why():
 def test_a_wind_from_the_wrong_way_round_is_told_to_restart():
     cfg = NavAdapterConfig(wind_from=90.0, rate=0.0, wind_timeout=10.0)
     adapter = NavigationAdapter(cfg)
-    enu = np.array([6.0, 0.0, 0.0])  # from the west, blowing east: 180° off a wind from the east
-    for k in range(3):
-        odometry, imu, _ = ins_view(circle_set(k, wind=ground_rotation(90.0) @ enu), cfg, np.eye(3))
-        adapter.add_wind(odometry.stamp_ns, enu, odometry.frame_id)
-        adapter.add_imu(imu)
-        assert len(adapter.add_odometry(odometry)) == 1
+    assert _fly_in_wind(adapter, 270.0, range(3)) == 3  # from the west: 180° off a wind from the east
     assert adapter.counters["wind_upwind"] == 3
     assert adapter.wind_misalignment() == ("the measured mean wind comes from 270 deg, 180 deg off adapter.wind_from "
                                            "90 (it blows against ground x: restart with adapter.wind_from about 270)")
@@ -655,19 +653,10 @@ def test_the_restart_advice_is_a_wind_from_the_config_takes_and_a_stopped_wind_s
     after its timeout is no_wind, and last_invalid says why (not an older reason)."""
     cfg = NavAdapterConfig(wind_from=180.0, rate=0.0, wind_timeout=1.0)
     adapter = NavigationAdapter(cfg)
-    psi = math.radians(359.7)
-    enu = 6.0 * np.array([-math.sin(psi), -math.cos(psi), 0.0])
-    for k in range(3):
-        odometry, imu, _ = ins_view(circle_set(k, wind=ground_rotation(180.0) @ enu), cfg, np.eye(3))
-        adapter.add_wind(odometry.stamp_ns, enu, odometry.frame_id)
-        adapter.add_imu(imu)
-        assert len(adapter.add_odometry(odometry)) == 1
+    assert _fly_in_wind(adapter, 359.7, range(3)) == 3
     advice = adapter.wind_misalignment()
     assert advice.endswith("(it blows against ground x: restart with adapter.wind_from about 0)"), advice
     NavAdapterConfig(wind_from=0.0)  # (what it advises is a valid setting)
-    for k in range(3, 30):  # 2.7 s more odometry, no more wind
-        odometry, imu, _ = ins_view(circle_set(k, wind=ground_rotation(180.0) @ enu), cfg, np.eye(3))
-        adapter.add_imu(imu)
-        adapter.add_odometry(odometry)
+    _fly_in_wind(adapter, 359.7, range(3, 30), send_wind=False)  # 2.7 s more odometry, no more wind
     assert adapter.counters["no_wind"] == 17  # from 1.3 s on: more than 1 s after the last wind, at 0.2 s
     assert adapter.last_invalid == "no nav/wind within adapter.wind_timeout (1 s) of the stamp"
