@@ -233,15 +233,18 @@ def test_spring_damper_tether_is_one_element_with_the_pod_on_the_kite():
 
 
 # ---------------------------------------------------------------------------- aerodynamics
-def test_the_shipped_lift_spline_is_the_fit_of_the_table_to_the_bit():
+def test_the_shipped_lift_spline_is_the_fit_of_the_table_to_rounding():
     """lift_curve() reads the spline's coefficients from data/naca0018_lift_spline.csv (no
-    SciPy in the node processes): they are exactly what fitting the table gives. After a
-    change of the table: kite_sim.aero.write_lift_spline()."""
+    SciPy in the node processes): they are what fitting the table gives. With the SciPy of
+    constraints.txt to the bit; another SciPy's banded solve differs in the last bits (1.11:
+    by 2.8e-11 at most, against coefficients up to 2.9e3), so the check is to 1e-13 of the
+    largest. After a change of the table: kite_sim.aero.write_lift_spline()."""
     from kite_sim.aero import fit_lift_curve
 
     shipped, fitted = lift_curve(), fit_lift_curve()
     assert np.array_equal(shipped.breaks, fitted.breaks) and shipped.breaks.shape == (105,)
-    assert np.array_equal(shipped.coefficients, fitted.coefficients)
+    scale = np.abs(fitted.coefficients).max()
+    assert np.abs(shipped.coefficients - fitted.coefficients).max() <= 1e-13 * scale
 
 
 def test_lift_fit_passes_through_the_table_and_is_odd():

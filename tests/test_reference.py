@@ -16,8 +16,18 @@ def ref():
     return FigureEight()
 
 
+#: the first zero of J0 to 24 digits (Abramowitz & Stegun, table 9.5; Newton on the series in
+#: 50-digit decimals gives the same)
+J0_FIRST_ZERO = "2.404825557695772768621632"
+
+
 def test_constants():
-    assert BESSEL_ZERO == float(jn_zeros(0, 1)[0])
+    # within one ulp of the true zero, and of SciPy's, whose last bit differs between releases
+    # (1.11: the nearest double; 1.12 and later: the one below, which this constant is)
+    from decimal import Decimal
+
+    assert abs(Decimal(BESSEL_ZERO) - Decimal(J0_FIRST_ZERO)) < Decimal(math.ulp(BESSEL_ZERO))
+    assert abs(BESSEL_ZERO - float(jn_zeros(0, 1)[0])) <= math.ulp(BESSEL_ZERO)
     assert BESSEL_ZERO == pytest.approx(2.404825557695773, abs=1e-14)
     assert abs(j0(BESSEL_ZERO)) < 1e-15
     assert REFERENCE_LENGTH == pytest.approx(4.0 / 3.0)

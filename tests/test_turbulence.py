@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from scipy.integrate import quad_vec
+from scipy.integrate import quad_vec, trapezoid
 from scipy.linalg import expm
 from scipy.signal import welch
 
@@ -108,7 +108,7 @@ def test_ar1_spectrum_tends_to_the_continuous_ou_spectrum():
     np.testing.assert_allclose(ar1_psd(f, 1.2, RATE, STEP), ou_psd(f, 1.2, RATE), rtol=2e-3)
     # and the OU spectrum integrates to σ² (one-sided, per Hz)
     grid = np.linspace(0.0, 2e4, 2_000_001)
-    assert np.trapezoid(ou_psd(grid, 1.2, RATE), grid) == pytest.approx(1.44, rel=1e-3)
+    assert trapezoid(ou_psd(grid, 1.2, RATE), grid) == pytest.approx(1.44, rel=1e-3)
 
 
 def test_simplified_is_the_exact_ar1_recursion_of_the_pcg64_stream():
@@ -239,11 +239,11 @@ def test_dryden_analytic_forms_are_consistent():
     """The PSDs integrate to σ², and are the Fourier transforms of the autocorrelations."""
     f = np.linspace(0.0, 2000.0, 4_000_001)
     for order in (1, 2):
-        assert np.trapezoid(dryden_psd(f, 1.1, 30.0, 25.0, order), f) == pytest.approx(1.21, rel=2e-3)
+        assert trapezoid(dryden_psd(f, 1.1, 30.0, 25.0, order), f) == pytest.approx(1.21, rel=2e-3)
         tau = np.linspace(0.0, 60.0, 600_001)
         r = dryden_autocorrelation(tau, 1.1, 30.0, 25.0, order)
         for fk in (0.05, 0.3):
-            transform = 4.0 * np.trapezoid(r * np.cos(2 * np.pi * fk * tau), tau)
+            transform = 4.0 * trapezoid(r * np.cos(2 * np.pi * fk * tau), tau)
             assert transform == pytest.approx(dryden_psd(fk, 1.1, 30.0, 25.0, order), rel=1e-4)
 
 

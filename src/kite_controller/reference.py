@@ -36,8 +36,10 @@ import numpy as np
 
 __all__ = ["BESSEL_ZERO", "REFERENCE_LENGTH", "closing_theta0", "FigureEight"]
 
-#: A of (5.1): the first zero of the Bessel function J0 [rad] (scipy.special.jn_zeros(0, 1);
-#: written out so that importing this module does not import SciPy).
+#: A of (5.1): the first zero of the Bessel function J0 [rad], as SciPy ≥ 1.12's
+#: ``jn_zeros(0, 1)`` gives it (written out so that importing this module does not import SciPy).
+#: The zero is 2.40482555769577276862…; this double is one ulp below the nearest one (SciPy 1.11
+#: gives that), kept so that no figure of docs/ moves in its last digits.
 BESSEL_ZERO: float = 2.4048255576957724
 #: L of (5.1): length of the projected reference trajectory on the unit sphere [-].
 REFERENCE_LENGTH: float = 4.0 / 3.0

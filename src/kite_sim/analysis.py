@@ -14,6 +14,14 @@ import numpy as np
 __all__ = ["cross_track_errors", "tracking_summary", "tracking_errors"]
 
 
+
+def _trapezoid(y: np.ndarray, x: np.ndarray) -> float:
+    """∫ y dx by the trapezoidal rule over 1-D samples, summed exactly as NumPy 2's
+    ``np.trapezoid`` sums (so figures do not move), written out because NumPy 1.26 (Ubuntu
+    24.04's, which an installed ROS 2 Jazzy's message modules are built against) has only
+    ``np.trapz``."""
+    return float(np.add.reduce(np.diff(x) * (y[1:] + y[:-1]) / 2.0))
+
 def tracking_errors(gamma: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """Linear tracking error ‖γ − γ_t‖ on the unit sphere for each pair (thesis (5.2))."""
     return np.linalg.norm(np.asarray(gamma) - np.asarray(reference), axis=1)
@@ -140,13 +148,13 @@ def tracking_summary(
     out["cycles"] = float(max(0.0, (s_end - s0) / reference_length - 1.0))
     if not (t.size >= 2 and t[-1] > t[0]):  # settled at the last sample: no window, no J (nor max, steering)
         return out
-    out["mean_tracking_error"] = float(np.trapezoid(e, t) / (t[-1] - t[0]))
+    out["mean_tracking_error"] = float(_trapezoid(e, t) / (t[-1] - t[0]))
     out["max_tracking_error"] = float(e.max())
     if curve is not None:
         x = _cross_track_by_segment(times, gamma, curve)[window]
         ok = np.isfinite(x)
         if ok.sum() >= 2 and t[ok][-1] > t[ok][0]:
-            out["mean_cross_track_error"] = float(np.trapezoid(x[ok], t[ok]) / (t[ok][-1] - t[ok][0]))
+            out["mean_cross_track_error"] = float(_trapezoid(x[ok], t[ok]) / (t[ok][-1] - t[ok][0]))
             out["max_cross_track_error"] = float(x[ok].max())
     # over the finite commands only: a bag may hold a foreign publisher's NaN or inf on kite/steering
     # (the plant refuses those), and a statistic must not become NaN for it
