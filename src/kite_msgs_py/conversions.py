@@ -6,12 +6,12 @@ copied as float64 values (bit-exact both ways). Every stamped message uses the f
 ``ground`` unless told otherwise.
 
 This module imports the message classes (not rclpy itself); it needs no ``rclpy.init``.
+The contract's CDR side (bytes of the same messages, and back) is :mod:`kite_msgs_py.cdr`,
+which needs no ROS at all; its functions are re-exported here.
 """
 
 from __future__ import annotations
 
-import functools
-import struct as _struct
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -22,8 +22,36 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Header
 
+from . import cdr as _cdr
 from . import topics
-from .frames import quaternion_from_matrix
+from .cdr import (  # noqa: F401  (re-exported: the contract's CDR side, ROS-free)
+    _NS_PER_S,
+    _measurement_parts,
+    _path_arrays,
+    _tracking_names,
+    _weight_vector,
+    _xyz,
+    cdr_clock,
+    cdr_float64,
+    cdr_measurement,
+    cdr_path,
+    cdr_point_stamped,
+    cdr_pose_stamped,
+    cdr_quaternion_stamped,
+    cdr_reference_path,
+    cdr_scalars,
+    cdr_tracking,
+    cdr_vector3_stamped,
+    cdr_weights,
+    clock_from_cdr,
+    curve_frames,
+    float64_from_cdr,
+    frame_from_cdr,
+    measurement_from_cdr,
+    quaternion_from_cdr,
+    stamp_from_cdr,
+    vector_from_cdr,
+)
 from .measurement import MeasurementSet
 
 __all__ = [
@@ -50,7 +78,6 @@ __all__ = [
     "path_to_msg",
     "path_from_msg",
     "reference_path_to_msg",
-    "curve_frames",
     "wind_to_msg",
     "wind_from_msg",
     "scalars_to_msg",
@@ -61,28 +88,8 @@ __all__ = [
     "clock_msg",
     "ns_from_clock",
     "msg_to_dict",
-    "cdr_point_stamped",
-    "cdr_vector3_stamped",
-    "cdr_quaternion_stamped",
-    "cdr_float64",
-    "cdr_pose_stamped",
-    "cdr_path",
-    "cdr_reference_path",
-    "cdr_clock",
-    "cdr_scalars",
-    "cdr_measurement",
-    "cdr_tracking",
-    "cdr_weights",
-    "stamp_from_cdr",
-    "clock_from_cdr",
-    "vector_from_cdr",
-    "quaternion_from_cdr",
-    "frame_from_cdr",
-    "float64_from_cdr",
-    "measurement_from_cdr",
+    *_cdr.__all__,  # curve_frames and the CDR encoders and decoders
 ]
-
-_NS_PER_S = 1_000_000_000
 
 
 # ------------------------------------------------------------------ stamps
@@ -109,11 +116,6 @@ def stamp_ns(msg) -> int:
 
 
 # ------------------------------------------------------------------ geometry
-def _xyz(values, what: str) -> tuple[float, float, float]:
-    v = np.asarray(values, dtype=np.float64)
-    if v.shape != (3,):
-        raise ValueError(f"{what} must have shape (3,), not {v.shape}")
-    return float(v[0]), float(v[1]), float(v[2])
 
 
 def point_stamped(stamp: int, xyz, frame_id: str = topics.FRAME_GROUND) -> PointStamped:
@@ -158,16 +160,6 @@ def quaternion_from_msg(msg) -> np.ndarray:
 
 
 # ------------------------------------------------------------------ measurement set
-def _measurement_parts(m: MeasurementSet, frame_id: str, point, vector, quaternion) -> dict:
-    # one place that maps MeasurementSet fields to topics, for messages and for CDR bytes
-    t = m.stamp_ns
-    return {
-        topics.POSITION: point(t, m.position, frame_id),
-        topics.VELOCITY: vector(t, m.velocity, frame_id),
-        topics.ACCELERATION: vector(t, m.acceleration, frame_id),
-        topics.APPARENT_WIND: vector(t, m.apparent_wind, frame_id),
-        topics.ATTITUDE: quaternion(t, m.attitude, frame_id),
-    }
 
 
 def measurement_to_msgs(m: MeasurementSet, frame_id: str = topics.FRAME_GROUND) -> dict[str, object]:
@@ -257,34 +249,11 @@ def path_from_msg(msg: Path) -> tuple[int, np.ndarray]:
     return stamp_ns(msg), pts
 
 
-def curve_frames(points, tangents) -> tuple[np.ndarray, np.ndarray]:
-    """(points, quaternions) of poses on a curve on the sphere: x axis along the tangent, z
-    axis radially out."""
-    pts = np.asarray(points, dtype=np.float64)
-    tan = np.asarray(tangents, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3 or tan.shape != pts.shape:
-        raise ValueError(f"reference points and tangents must both have shape (n, 3), not {pts.shape} "
-                         f"and {tan.shape}")
-    quats = np.empty((pts.shape[0], 4))
-    for i in range(pts.shape[0]):
-        z = pts[i] / np.linalg.norm(pts[i])
-        x = tan[i] - np.dot(tan[i], z) * z  # the tangent, made exactly perpendicular to z
-        x /= np.linalg.norm(x)
-        quats[i] = quaternion_from_matrix(np.column_stack((x, np.cross(z, x), z)))
-    return pts, quats
-
-
 def reference_path_to_msg(stamp: int, points, tangents) -> Path:
     """The reference curve γ_t (unit sphere, ground frame) as a ``nav_msgs/Path``: each pose
     at a point of the curve, its x axis along the tangent T_t there and its z axis radially
     out (γ_t), so a viewer's arrows point the way the curve is flown."""
     return path_to_msg(stamp, *curve_frames(points, tangents))
-
-
-def cdr_reference_path(stamp: int, points, tangents) -> bytes:
-    """CDR of ``reference_path_to_msg(stamp, points, tangents)`` (what kite-controller sends
-    and the in-process runner records: the same bytes)."""
-    return cdr_path(stamp, *curve_frames(points, tangents))
 
 
 def wind_to_msg(stamp: int, wind) -> Vector3Stamped:
@@ -367,24 +336,11 @@ def tracking_to_msg(stamp: int, values: Mapping[str, float]) -> JointState:
     return scalars_to_msg(stamp, names, [values[n] for n in names])
 
 
-def _tracking_names(values: Mapping[str, float]) -> list[str]:
-    names = [n for n in topics.TRACKING_NAMES if n in values]
-    return names + [n for n in values if n not in topics.TRACKING_NAMES]
-
-
 def weights_to_msg(stamp: int, cx, cy, cz) -> JointState:
     """Estimator weights of the C_x, C_y, C_z networks (equal lengths n), named
     ``cx_0 … cz_{n-1}`` (``topics.weight_names(n)``)."""
     n, flat = _weight_vector(cx, cy, cz)
     return scalars_to_msg(stamp, topics.weight_names(n), flat)
-
-
-def _weight_vector(cx, cy, cz) -> tuple[int, np.ndarray]:
-    arrays = [np.asarray(a, dtype=np.float64).reshape(-1) for a in (cx, cy, cz)]
-    n = arrays[0].size
-    if any(a.size != n for a in arrays):
-        raise ValueError("cx, cy and cz must have the same length")
-    return n, np.concatenate(arrays)
 
 
 def weights_from_msg(msg: JointState) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
@@ -422,262 +378,3 @@ def msg_to_dict(msg) -> dict:
                      (value.tolist() if hasattr(value, "tolist") else value)]
         out[name] = value
     return out
-
-
-# ------------------------------------------------------------------ direct CDR encoding
-# The in-process runner records the contract topics without building rclpy messages:
-# building one and calling serialize_message costs ~30 µs, these ~2 µs. The bytes are
-# the canonical little-endian CDR (zero padding, exact length) that a ROS subscription
-# receives for the same message, so in-process and ROS bags hold the same bytes.
-_ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR little endian, no options
-
-
-def _pad(buf: bytearray, n: int) -> None:
-    # CDR aligns relative to the end of the 4-byte encapsulation header
-    buf.extend(b"\x00" * (-(len(buf) - 4) % n))
-
-
-def _cdr_string(buf: bytearray, text: str) -> None:
-    raw = text.encode()
-    _pad(buf, 4)
-    buf.extend(_struct.pack("<I", len(raw) + 1))
-    buf.extend(raw)
-    buf.append(0)
-
-
-_STAMP = _struct.Struct("<iI")
-_VEC3 = _struct.Struct("<3d")
-_QUAT = _struct.Struct("<4d")
-
-
-@functools.lru_cache(maxsize=64)
-def _after_stamp(frame_id: str, names: tuple[str, ...] | None, align: int) -> bytes:
-    """The constant bytes between the stamp and the payload: frame id (and, for a
-    JointState, the name sequence), padded so the payload starts ``align``-aligned.
-    Cached because frame ids and telemetry names never change in a run."""
-    buf = bytearray(_ENCAPSULATION + b"\x00" * 8)
-    _cdr_string(buf, frame_id)
-    if names is not None:
-        _pad(buf, 4)
-        buf.extend(_struct.pack("<I", len(names)))
-        for name in names:
-            _cdr_string(buf, name)
-    _pad(buf, align)
-    return bytes(buf[12:])
-
-
-def _stamp(stamp: int) -> bytes:
-    sec, nanosec = divmod(int(stamp), _NS_PER_S)
-    return _ENCAPSULATION + _STAMP.pack(sec, nanosec)
-
-
-def cdr_point_stamped(stamp: int, xyz, frame_id: str = topics.FRAME_GROUND) -> bytes:
-    """CDR of ``point_stamped(stamp, xyz, frame_id)``."""
-    return _stamp(stamp) + _after_stamp(frame_id, None, 8) + _VEC3.pack(*_xyz(xyz, "point"))
-
-
-def cdr_vector3_stamped(stamp: int, xyz, frame_id: str = topics.FRAME_GROUND) -> bytes:
-    """CDR of ``vector3_stamped(stamp, xyz, frame_id)``."""
-    return _stamp(stamp) + _after_stamp(frame_id, None, 8) + _VEC3.pack(*_xyz(xyz, "vector"))
-
-
-def cdr_quaternion_stamped(stamp: int, xyzw, frame_id: str = topics.FRAME_GROUND) -> bytes:
-    """CDR of ``quaternion_stamped(stamp, xyzw, frame_id)``."""
-    q = np.asarray(xyzw, dtype=np.float64)
-    if q.shape != (4,):
-        raise ValueError(f"quaternion must have shape (4,), not {q.shape}")
-    return _stamp(stamp) + _after_stamp(frame_id, None, 8) + _QUAT.pack(*q.tolist())
-
-
-def _path_arrays(points, orientations) -> tuple[np.ndarray, np.ndarray]:
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"path points must have shape (n, 3), not {pts.shape}")
-    if orientations is None:
-        quats = np.zeros((pts.shape[0], 4))
-        quats[:, 3] = 1.0
-    else:
-        quats = np.asarray(orientations, dtype=np.float64)
-        if quats.shape != (pts.shape[0], 4):
-            raise ValueError(f"path orientations must have shape ({pts.shape[0]}, 4), not {quats.shape}")
-    return pts, quats
-
-
-def cdr_pose_stamped(stamp: int, xyz, xyzw, frame_id: str = topics.FRAME_GROUND) -> bytes:
-    """CDR of ``pose_stamped(stamp, xyz, xyzw, frame_id)``."""
-    q = np.asarray(xyzw, dtype=np.float64)
-    if q.shape != (4,):
-        raise ValueError(f"quaternion must have shape (4,), not {q.shape}")
-    return (_stamp(stamp) + _after_stamp(frame_id, None, 8) + _VEC3.pack(*_xyz(xyz, "position"))
-            + _QUAT.pack(*q.tolist()))
-
-
-def cdr_path(stamp: int, points, orientations=None, frame_id: str = topics.FRAME_GROUND) -> bytes:
-    """CDR of ``path_to_msg(stamp, points, orientations, frame_id)``, built with NumPy: a
-    300-pose path costs ~0.05 ms instead of the message objects' ~4.6 ms."""
-    pts, quats = _path_arrays(points, orientations)
-    n = pts.shape[0]
-    sec, nanosec = divmod(int(stamp), _NS_PER_S)
-    buf = bytearray(_ENCAPSULATION + _STAMP.pack(sec, nanosec))
-    _cdr_string(buf, frame_id)
-    _pad(buf, 4)
-    buf.extend(_struct.pack("<I", n))
-    start = len(buf)
-    pose = bytearray(buf)  # one PoseStamped's header where the first one begins
-    pose.extend(_STAMP.pack(sec, nanosec))
-    _cdr_string(pose, frame_id)
-    _pad(pose, 8)
-    prefix = bytes(pose[start:])
-    size = len(prefix) + 56  # 7 float64: position, orientation
-    values = np.ascontiguousarray(np.column_stack((pts, quats)), dtype="<f8")
-    if (start - 4) % 8 == 0 and size % 8 == 0:  # every pose has the same layout
-        block = np.empty((n, size), dtype=np.uint8)
-        block[:, :len(prefix)] = np.frombuffer(prefix, dtype=np.uint8)
-        block[:, len(prefix):] = values.view(np.uint8).reshape(n, 56)
-        return bytes(buf) + block.tobytes()
-    for row in values.tolist():  # a frame id whose length shifts the alignment pose by pose
-        _pad(buf, 4)
-        buf.extend(_STAMP.pack(sec, nanosec))
-        _cdr_string(buf, frame_id)
-        _pad(buf, 8)
-        buf.extend(_struct.pack("<7d", *row))
-    return bytes(buf)
-
-
-def cdr_float64(value: float) -> bytes:
-    """CDR of ``float64_msg(value)``."""
-    return _ENCAPSULATION + _struct.pack("<d", float(value))
-
-
-def cdr_clock(ns: int) -> bytes:
-    """CDR of ``clock_msg(ns)``."""
-    return _stamp(ns)
-
-
-def cdr_scalars(stamp: int, names: Sequence[str], values, frame_id: str = topics.FRAME_GROUND) -> bytes:
-    """CDR of ``scalars_to_msg(stamp, names, values, frame_id)`` (a JointState)."""
-    v = np.asarray(values, dtype=np.float64).reshape(-1)
-    if len(names) != v.size:
-        raise ValueError(f"{len(names)} names for {v.size} values")
-    head = _stamp(stamp) + _after_stamp(frame_id, tuple(names), 4) + _struct.pack("<I", v.size)
-    if v.size:
-        head += b"\x00" * (-(len(head) - 4) % 8)
-    tail = b"\x00" * (-(len(head) + 8 * v.size - 4) % 4) + b"\x00" * 8  # empty velocity, effort
-    return head + v.astype("<f8").tobytes() + tail
-
-
-def cdr_measurement(m: MeasurementSet, frame_id: str = topics.FRAME_GROUND) -> dict[str, bytes]:
-    """CDR of ``measurement_to_msgs(m)``, keyed by topic in MEASUREMENT_TOPICS order."""
-    return _measurement_parts(m, frame_id, cdr_point_stamped, cdr_vector3_stamped, cdr_quaternion_stamped)
-
-
-def cdr_tracking(stamp: int, values: Mapping[str, float]) -> bytes:
-    """CDR of ``tracking_to_msg(stamp, values)``."""
-    names = _tracking_names(values)
-    return cdr_scalars(stamp, names, [values[n] for n in names])
-
-
-def cdr_weights(stamp: int, cx, cy, cz) -> bytes:
-    """CDR of ``weights_to_msg(stamp, cx, cy, cz)``."""
-    n, flat = _weight_vector(cx, cy, cz)
-    return cdr_scalars(stamp, topics.weight_names(n), flat)
-
-
-# ------------------------------------------------------------------ direct CDR decoding
-# The inverses of the encoders above, for subscriptions taken raw (``raw=True``): rclpy
-# needs 20 – 40 µs to deserialize a PointStamped into a message object, these ~2 µs.
-# Plain CDR in either byte order is read (the encapsulation says which); any other
-# encapsulation (XCDR2, ...) or a truncated message raises ValueError.
-_LE, _BE = 0x01, 0x00
-
-
-def _cdr_order(data) -> str:
-    if len(data) < 4 or data[0] != 0 or data[1] not in (_LE, _BE):
-        raise ValueError("not a plain CDR message (unknown encapsulation)")
-    return "<" if data[1] == _LE else ">"
-
-
-def _cdr_header(data) -> tuple[str, int, str, int]:
-    """(byte order, stamp [ns], frame id, offset after the header) of a stamped message."""
-    order = _cdr_order(data)
-    try:
-        sec, nanosec, n = _struct.unpack_from(order + "iII", data, 4)
-        end = 16 + n
-        if n < 1 or end > len(data) or data[end - 1] != 0:
-            raise ValueError("bad frame id")
-        frame = bytes(data[16: end - 1]).decode()
-    except (_struct.error, UnicodeDecodeError) as exc:
-        raise ValueError(f"truncated or malformed header ({exc})") from None
-    return order, sec * _NS_PER_S + nanosec, frame, end
-
-
-def _cdr_doubles(data, order: str, off: int, count: int) -> tuple[float, ...]:
-    off += -(off - 4) % 8
-    if off + 8 * count > len(data):
-        raise ValueError("message ends before its values")
-    return _struct.unpack_from(f"{order}{count}d", data, off)
-
-
-def stamp_from_cdr(data) -> int:
-    """``header.stamp`` [ns] of the CDR bytes of any stamped message (header first)."""
-    order = _cdr_order(data)
-    try:
-        sec, nanosec = _struct.unpack_from(order + "iI", data, 4)
-    except _struct.error as exc:
-        raise ValueError(f"truncated header ({exc})") from None
-    return sec * _NS_PER_S + nanosec
-
-
-def clock_from_cdr(data) -> int:
-    """The time [ns] of a ``rosgraph_msgs/Clock``'s CDR bytes (its only field is the stamp);
-    the inverse of :func:`cdr_clock`."""
-    return stamp_from_cdr(data)
-
-
-def vector_from_cdr(data) -> tuple[int, np.ndarray]:
-    """(stamp [ns], (3,) float64) of a PointStamped's or Vector3Stamped's CDR bytes;
-    the inverse of :func:`cdr_point_stamped` / :func:`cdr_vector3_stamped` (any frame id)."""
-    order, stamp, _, off = _cdr_header(data)
-    return stamp, np.array(_cdr_doubles(data, order, off, 3), dtype=np.float64)
-
-
-def quaternion_from_cdr(data) -> tuple[int, np.ndarray]:
-    """(stamp [ns], (4,) float64 x, y, z, w) of a QuaternionStamped's CDR bytes."""
-    order, stamp, _, off = _cdr_header(data)
-    return stamp, np.array(_cdr_doubles(data, order, off, 4), dtype=np.float64)
-
-
-def frame_from_cdr(data) -> str:
-    """``header.frame_id`` of the CDR bytes of any stamped message."""
-    return _cdr_header(data)[2]
-
-
-def float64_from_cdr(data) -> float:
-    """The value of a std_msgs/Float64's CDR bytes (the inverse of :func:`cdr_float64`)."""
-    order = _cdr_order(data)
-    try:
-        return _struct.unpack_from(order + "d", data, 4)[0]
-    except _struct.error as exc:
-        raise ValueError(f"truncated Float64 ({exc})") from None
-
-
-def measurement_from_cdr(parts: Mapping[str, bytes]) -> MeasurementSet:
-    """MeasurementSet from the CDR bytes of the five messages keyed by (relative) topic;
-    the inverse of :func:`cdr_measurement` and the raw counterpart of
-    :func:`measurement_from_msgs` (same ValueErrors for a missing topic or differing stamps)."""
-    missing = [t for t in topics.MEASUREMENT_TOPICS if t not in parts]
-    if missing:
-        raise ValueError(f"measurement set is missing {', '.join(missing)}")
-    decoded = {t: (quaternion_from_cdr if t == topics.ATTITUDE else vector_from_cdr)(parts[t])
-               for t in topics.MEASUREMENT_TOPICS}
-    stamps = {s for s, _ in decoded.values()}
-    if len(stamps) != 1:
-        raise ValueError(f"measurement set has differing stamps {sorted(stamps)} [ns]")
-    return MeasurementSet(
-        stamp_ns=stamps.pop(),
-        position=decoded[topics.POSITION][1],
-        velocity=decoded[topics.VELOCITY][1],
-        acceleration=decoded[topics.ACCELERATION][1],
-        apparent_wind=decoded[topics.APPARENT_WIND][1],
-        attitude=decoded[topics.ATTITUDE][1],
-    )

@@ -697,12 +697,13 @@ class ClosedLoop:
             self.schedule.extra_events_ns.append(self.winch.event_ns)
         self.record = RunRecord()
         self.recorder = recorder
-        # the CDR encoders import the ROS message packages: only a recording run needs them
+        # the contract's CDR encoders: no ROS message packages needed, so a recording run
+        # flies where ROS 2 is not installed
         self._cv = None
         if recorder is not None:
-            from kite_msgs_py import conversions
+            from kite_msgs_py import cdr
 
-            self._cv = conversions
+            self._cv = cdr
         self._view_encoder = None  # the view's state is its FlightView (``.view``)
         if view and recorder is not None:
             from kite_sim.nodes.viz_node import FlightView, ViewEncoder
