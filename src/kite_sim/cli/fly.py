@@ -19,6 +19,7 @@ import sys
 import time
 from pathlib import Path
 
+from kite_msgs_py import entry
 from kite_msgs_py.config import ConfigError
 from kite_sim import stopsignals
 
@@ -520,9 +521,14 @@ def _main(argv: list[str] | None) -> int:
         return 2
     if args.transport == "ros":
         try:
+            import rclpy  # noqa: F401  (here, before the run directory: without ROS 2 none is made)
+
             from kite_sim.ros_fly import run_ros  # the ROS stack (issue 5)
-        except ImportError:
-            print("kite-fly: the ROS transport is not available in this build; use --transport inprocess",
+        except ImportError as exc:
+            module = entry.missing_ros_module(exc)
+            if module is None:
+                raise
+            print(entry.missing_ros_message("kite-fly", module, "or fly --transport inprocess, which needs no ROS"),
                   file=sys.stderr)
             return 2
     else:
