@@ -6,7 +6,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.kitetrack-installed
 
-.PHONY: fly test bench clean-venv
+.PHONY: fly test lint bench clean-venv
 
 $(STAMP): pyproject.toml constraints.txt
 	@test -x $(BIN)/python || $(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info[:2] == (3, 11) else "make: the ROS 2 Jazzy wheels that make installs exist for Python 3.11 only, and $(PYTHON) is " + sys.version.split()[0] + ": run make PYTHON=python3.11, or install beside an installed ROS 2 Jazzy (docs/hardware.md, section 0)")'
@@ -21,8 +21,12 @@ fly: $(STAMP)
 # Two workers (pytest-xdist): every test that starts ROS processes runs on one of them, one
 # after another as before (tests/conftest.py), the ROS-free tests on the other. ~6 min
 # instead of ~11 on the 2-vCPU VM. `.venv/bin/python -m pytest` alone still runs serially.
-test: $(STAMP)
+test: lint
 	$(BIN)/python -m pytest -n 2 --dist loadgroup
+
+# pyflakes' checks and syntax errors ([tool.ruff] in pyproject.toml), in well under a second
+lint: $(STAMP)
+	$(BIN)/ruff check src tests scripts benchmarks
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/plant.py

@@ -34,7 +34,7 @@ from kite_msgs_py.measurement import ns_from_seconds
 from kite_msgs_py.config import ConfigError, param
 
 from .bspline import UniformBSpline
-from .controller import OK, ControllerOutput, Sample, TrackingConfig, TrackingController
+from .controller import ControllerOutput, Sample, TrackingConfig, TrackingController
 
 __all__ = [
     "AGE_WINDOW",

@@ -700,7 +700,7 @@ class PlantNode:
             return
         wait_ns = _CLOCK_ACK_WAIT_REALTIME_NS if self.ros.realtime else _CLOCK_ACK_WAIT_NS
         ok = self._pub_clock.wait_for_all_acked(Duration(nanoseconds=wait_ns))
-        dt = self._count_ack_wait("clock_ack", t)
+        self._count_ack_wait("clock_ack", t)
         if not ok:
             # a reader gone without a word (SIGKILL: its lease runs 20 s) or stalled would cost
             # every release the whole wait: pause the waits instead, and try again later
