@@ -130,8 +130,8 @@ def test_worst_diagnostic_level_leaves_out_the_stale_start_up():
     from kite_msgs_py import diagnostics as dg
     from kite_sim.bagrun import diagnostics_from_bag
 
-    def arr(name, level):
-        return SimpleNamespace(status=[dg.status(name, level, "m", {})])
+    def arr(name, level):  # one DiagnosticArray's statuses, as read_bag decodes them
+        return [dg.status_to_dict(dg.status(name, level, "m", {}))]
 
     seq = [arr("recorder", dg.STALE), arr("recorder", dg.OK), arr("sensors", dg.STALE), arr("sensors", dg.OK),
            arr("sensors", dg.STALE), arr("sensors", dg.OK), arr("viz", dg.STALE), arr("plant", dg.STALE),

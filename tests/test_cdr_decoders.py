@@ -161,3 +161,70 @@ def test_restamped_moves_only_the_stamp_and_back_exactly(stamp, delta):
     assert header_stamp_ns(moved) == stamp + delta and moved[12:] == data[12:] and moved[:4] == data[:4]
     assert restamped(moved, -delta) == data
     assert header_stamp_ns(restamped(data, -stamp - 1)) == 0  # never below 0
+
+
+def _joint_states():
+    from sensor_msgs.msg import JointState
+
+    full = JointState()
+    full.header = cv.make_header(-1_500_000_000, "odd frame")
+    full.name, full.position, full.velocity, full.effort = ["a", "bc", "déf"], [1.0, -0.0, 1e300], [3.0], [4.0, 5.0]
+    return [cv.tracking_to_msg(123_456_789_012, {"tracking_error": 0.01, "turning_angle": -1.5, "mu": math.nan}),
+            cv.scalars_to_msg(9, [], []), full]
+
+
+def _diagnostic_array():
+    from kite_msgs_py import diagnostics as dg
+
+    return dg.array(1_000_000_007, [dg.status("controller", "WARN", "slow", {"sets": 3, "x": 0.5}),
+                                    dg.status("plant", 0, "", {}), dg.status("odd", 7, "?", {"k": "v", "": ""})])
+
+
+def _both_orders(data: bytes, msgtype: str) -> list[bytes]:
+    """``data`` and the same message in big-endian CDR (rosbags' serializer)."""
+    from kite_msgs_py.bag import _typestore
+
+    store = _typestore()
+    return [data, store.serialize_cdr(store.deserialize_cdr(data, msgtype), msgtype, little_endian=False)]
+
+
+def test_joint_states_and_diagnostics_decode_as_rclpy_deserializes_them():
+    from kite_msgs_py import diagnostics as dg
+    from kite_msgs_py.bag import serialize
+
+    for msg in _joint_states():
+        for data in _both_orders(serialize(msg), "sensor_msgs/msg/JointState"):
+            stamp, values = cv.scalars_from_cdr(data)
+            want_stamp, want = cv.scalars_from_msg(deserialize_message(serialize(msg), type(msg)))
+            assert stamp == want_stamp and list(values) == list(want) and _same(list(values.values()), list(want.values()))
+    w = cv.weights_to_msg(5, np.arange(21.0), -np.arange(21.0), np.full(21, math.pi))
+    for data in _both_orders(serialize(w), "sensor_msgs/msg/JointState"):
+        got, want = cv.weights_from_cdr(data), cv.weights_from_msg(w)
+        assert got[0] == want[0] and all(np.array_equal(a, b) for a, b in zip(got[1:], want[1:]))
+    arr = _diagnostic_array()
+    for data in _both_orders(serialize(arr), "diagnostic_msgs/msg/DiagnosticArray"):
+        stamp, statuses = cv.diagnostics_from_cdr(data)
+        assert stamp == dg.array_stamp_ns(arr)
+        assert statuses == [dg.status_to_dict(s) for s in arr.status]
+    assert statuses[2]["level"] == "b'\\x07'"  # an unknown level, as status_to_dict shows it
+
+
+def test_cut_or_foreign_joint_states_and_diagnostics_raise_value_error():
+    from kite_msgs_py.bag import serialize
+
+    for data, dec in [(serialize(m), cv.scalars_from_cdr) for m in _joint_states()] + \
+            [(serialize(_diagnostic_array()), cv.diagnostics_from_cdr)]:
+        for n in range(len(data)):
+            with pytest.raises(ValueError):
+                dec(data[:n])
+    from sensor_msgs.msg import JointState
+
+    short = JointState(name=["a", "b"], position=[1.0])
+    with pytest.raises(ValueError, match="2 names but 1 positions"):
+        cv.scalars_from_cdr(serialize(short))
+    with pytest.raises(ValueError, match="not the weights"):
+        cv.weights_from_cdr(cv.cdr_tracking(5, {"tracking_error": 0.1, "mu": 0.2, "turning_angle": 0.3}))
+    huge = bytearray(cv.cdr_scalars(7, ["a"], [1.0]))
+    huge[16:20] = struct.pack("<I", 2**31)  # a name sequence longer than the message
+    with pytest.raises(ValueError):
+        cv.scalars_from_cdr(bytes(huge))

@@ -21,6 +21,9 @@ from .frames import quaternion_from_matrix
 from .measurement import MeasurementSet
 
 __all__ = [
+    "scalars_from_cdr",
+    "weights_from_cdr",
+    "diagnostics_from_cdr",
     "cdr_point_stamped",
     "cdr_vector3_stamped",
     "cdr_quaternion_stamped",
@@ -336,6 +339,96 @@ def float64_from_cdr(data) -> float:
         return _struct.unpack_from(order + "d", data, 4)[0]
     except _struct.error as exc:
         raise ValueError(f"truncated Float64 ({exc})") from None
+
+
+def _cdr_count(data, order: str, off: int, what: str) -> tuple[int, int]:
+    """(a sequence's length, offset after it): a uint32 at the next 4-aligned offset."""
+    off += -(off - 4) % 4
+    try:
+        (n,) = _struct.unpack_from(order + "I", data, off)
+    except _struct.error as exc:
+        raise ValueError(f"message ends before the {what} ({exc})") from None
+    if n > len(data):  # more elements than bytes: not a sequence of this message
+        raise ValueError(f"{what} of {n} elements in a message of {len(data)} bytes")
+    return n, off + 4
+
+
+def _cdr_text(data, order: str, off: int, what: str) -> tuple[str, int]:
+    """(a CDR string, offset after it): length (with its NUL) at the next 4-aligned offset."""
+    n, off = _cdr_count(data, order, off, what)
+    end = off + n
+    if n < 1 or end > len(data) or data[end - 1] != 0:
+        raise ValueError(f"bad {what}")
+    try:
+        return bytes(data[off: end - 1]).decode(), end
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"bad {what} ({exc})") from None
+
+
+def scalars_from_cdr(data) -> tuple[int, dict[str, float]]:
+    """(stamp [ns], {name: value}) of a named-scalar JointState's CDR bytes (names and
+    positions; velocity and effort only read past): the inverse of :func:`cdr_scalars` and the
+    raw counterpart of ``conversions.scalars_from_msg``. ValueError when the message is
+    truncated or malformed, or names and positions differ in number."""
+    order, stamp, _, off = _cdr_header(data)
+    count, off = _cdr_count(data, order, off, "name sequence")
+    names = []
+    for _ in range(count):
+        name, off = _cdr_text(data, order, off, "joint name")
+        names.append(name)
+    n, off = _cdr_count(data, order, off, "position sequence")
+    if n != count:
+        raise ValueError(f"{count} names but {n} positions")
+    values = _cdr_doubles(data, order, off, n) if n else ()
+    off += (-(off - 4) % 8 + 8 * n) if n else 0
+    for what in ("velocity sequence", "effort sequence"):  # read past, so that a cut message is refused
+        k, off = _cdr_count(data, order, off, what)
+        if k:
+            _cdr_doubles(data, order, off, k)
+            off += -(off - 4) % 8 + 8 * k
+    return stamp, dict(zip(names, values))
+
+
+def weights_from_cdr(data) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """(stamp [ns], cx, cy, cz) of a weights JointState's CDR bytes (names
+    ``topics.weight_names(n)``): the inverse of :func:`cdr_weights`. ValueError when its names
+    are not those of n weights per network."""
+    stamp, values = scalars_from_cdr(data)
+    n = len(values) // len(topics.WEIGHT_AXES)
+    names = topics.weight_names(n)
+    if len(values) != len(names) or any(k not in values for k in names):
+        raise ValueError(f"not the weights of {len(topics.WEIGHT_AXES)} networks: {list(values)[:3]}...")
+    arr = np.array([values[k] for k in names], dtype=np.float64).reshape(len(topics.WEIGHT_AXES), n)
+    return stamp, arr[0], arr[1], arr[2]
+
+
+#: diagnostic_msgs/DiagnosticStatus levels by their byte (the message's constants)
+_LEVEL_NAMES = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
+
+
+def diagnostics_from_cdr(data) -> tuple[int, list[dict]]:
+    """(stamp [ns], statuses) of a diagnostic_msgs/DiagnosticArray's CDR bytes, each status
+    as ``diagnostics.status_to_dict`` renders a message: ``{"level": "ERROR", "name": ...,
+    "message": ..., "values": {key: value}}`` (an unknown level as the repr of its byte).
+    ValueError when the message is truncated or malformed."""
+    order, stamp, _, off = _cdr_header(data)
+    count, off = _cdr_count(data, order, off, "status sequence")
+    statuses = []
+    for _ in range(count):
+        if off >= len(data):
+            raise ValueError("message ends before a status")
+        level = data[off]
+        name, off = _cdr_text(data, order, off + 1, "status name")
+        message, off = _cdr_text(data, order, off, "status message")
+        _, off = _cdr_text(data, order, off, "hardware id")
+        pairs, off = _cdr_count(data, order, off, "value sequence")
+        values = {}
+        for _ in range(pairs):
+            key, off = _cdr_text(data, order, off, "key")
+            values[key], off = _cdr_text(data, order, off, "value")
+        statuses.append({"level": _LEVEL_NAMES.get(level, repr(bytes([level]))), "name": name,
+                         "message": message, "values": values})
+    return stamp, statuses
 
 
 def measurement_from_cdr(parts: Mapping[str, bytes]) -> MeasurementSet:

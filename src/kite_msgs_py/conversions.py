@@ -45,12 +45,15 @@ from .cdr import (  # noqa: F401  (re-exported: the contract's CDR side, ROS-fre
     cdr_weights,
     clock_from_cdr,
     curve_frames,
+    diagnostics_from_cdr,
     float64_from_cdr,
     frame_from_cdr,
     measurement_from_cdr,
     quaternion_from_cdr,
+    scalars_from_cdr,
     stamp_from_cdr,
     vector_from_cdr,
+    weights_from_cdr,
 )
 from .measurement import MeasurementSet
 

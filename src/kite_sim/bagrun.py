@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from kite_msgs_py import topics
+from kite_msgs_py import cdr, topics
 from kite_msgs_py.bag import is_complete, read_messages
 from kite_msgs_py.measurement import ns_from_seconds
 from kite_sim.plant import control_error
@@ -44,7 +44,8 @@ class BagContents:
         self.tracking: dict[int, dict[str, float]] = {}
         self.weights: dict[int, np.ndarray] = {}
         self.truth: list[tuple[int, dict[str, float]]] = []
-        self.diagnostics: list[tuple[int, Any]] = []
+        #: (log time, the statuses of one DiagnosticArray as diagnostics.status_to_dict renders them)
+        self.diagnostics: list[tuple[int, list[dict[str, Any]]]] = []
         self.counts: collections.Counter = collections.Counter()
         self.complete = True
 
@@ -55,15 +56,9 @@ def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = Fal
     ``kite/steering`` that was never flown is left out and counted (``steering_refused``):
     a non-finite value always, and with ``simulated`` (a kite-fly run's bag) also one beyond
     the simulated plant's limit, which it refuses (a hardware kite may take more)."""
-    from rclpy.serialization import deserialize_message
-
-    from kite_msgs_py import conversions as cv
-    from kite_msgs_py.bag import _message_class
-
     name = {topics.absolute(t, namespace): t for t in (*topics.RECORDED_TOPICS,)}
     out = BagContents()
     out.complete = is_complete(path)
-    classes: dict[str, Any] = {}
     messages = sorted(read_messages(path, list(name)), key=lambda m: m.log_time_ns) if not out.complete else \
         read_messages(path, list(name))
     for m in messages:
@@ -71,24 +66,25 @@ def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = Fal
         if topic is None:
             continue
         out.counts[topic] += 1
-        cls = classes.get(m.msgtype) or classes.setdefault(m.msgtype, _message_class(m.msgtype))
-        try:
-            msg = deserialize_message(m.data, cls)
-        except Exception:  # noqa: BLE001 - a damaged message is skipped, not fatal
+        decode = _DECODERS.get(topic)
+        try:  # kitetrack's own CDR decoders: no ROS 2 needed to read a bag
+            if m.msgtype != _TYPES[topic]:
+                raise ValueError(f"{m.msgtype} on {m.topic}")
+            value = decode(m.data) if decode is not None else None
+        except ValueError:  # a damaged message, or a foreign type on the topic: skipped, not fatal
             out.counts["undecodable"] += 1
             continue
         t = m.log_time_ns
         if topic == topics.POSITION:
-            r = cv.vector_from_msg(msg)
+            stamp, r = value
             if not np.all(np.isfinite(r)):  # no kite was there (a foreign NaN): not a place to measure J at
                 out.counts["positions_nonfinite"] += 1
                 continue
-            out.positions.setdefault(cv.stamp_ns(msg), (t, r))
+            out.positions.setdefault(stamp, (t, r))
         elif topic == topics.REFERENCE:
-            s, g = cv.reference_from_msg(msg)
+            s, g = value
             out.references.append((t, s, g))
         elif topic == topics.STEERING:
-            value = float(msg.data)
             if not math.isfinite(value) or (simulated and control_error("steering", value) is not None):
                 # not flown (the plant refuses it: a foreign publisher's NaN, inf or 1e308), so
                 # neither an answer nor a statistic of the steering
@@ -96,16 +92,37 @@ def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = Fal
                 continue
             out.steering.append((t, value))
         elif topic == topics.TRACKING:
-            s, values = cv.scalars_from_msg(msg)
+            s, values = value
             out.tracking.setdefault(s, values)
         elif topic == topics.WEIGHTS:
-            s, cx, cy, cz = cv.weights_from_msg(msg)
+            s, cx, cy, cz = value
             out.weights.setdefault(s, np.array([cx, cy, cz]))
         elif topic == topics.SIM_TRUTH:
-            out.truth.append(cv.scalars_from_msg(msg))
+            out.truth.append(value)
         elif topic == topics.DIAGNOSTICS:
-            out.diagnostics.append((t, msg))
+            out.diagnostics.append((t, value[1]))
     return out
+
+
+#: the recorded topics' contract types, and their decoders (the topics read_bag keeps nothing
+#: of are decoded only to count a damaged message; kite/controller/reference_path not at all)
+_TYPES = {**topics.TYPES, **topics.SIM_TYPES}
+_DECODERS = {
+    topics.POSITION: cdr.vector_from_cdr,
+    topics.VELOCITY: cdr.vector_from_cdr,
+    topics.ACCELERATION: cdr.vector_from_cdr,
+    topics.APPARENT_WIND: cdr.vector_from_cdr,
+    topics.ATTITUDE: cdr.quaternion_from_cdr,
+    topics.WIND: cdr.vector_from_cdr,
+    topics.POWER_SETTING: cdr.float64_from_cdr,
+    topics.REEL_SPEED: cdr.float64_from_cdr,
+    topics.REFERENCE: cdr.vector_from_cdr,
+    topics.STEERING: cdr.float64_from_cdr,
+    topics.TRACKING: cdr.scalars_from_cdr,
+    topics.WEIGHTS: cdr.weights_from_cdr,
+    topics.SIM_TRUTH: cdr.scalars_from_cdr,
+    topics.DIAGNOSTICS: cdr.diagnostics_from_cdr,
+}
 
 
 def _pair_steering(contents: BagContents) -> dict[int, float]:
@@ -193,14 +210,11 @@ def diagnostics_from_bag(contents: BagContents) -> dict[str, dict[str, Any]]:
     once the node had started: their STALE reports before the first other one, e.g. a recorder
     or sensor node waiting for the plant, are their start-up, not a fault) and counts of
     WARN/ERROR reports."""
-    from kite_msgs_py.diagnostics import status_to_dict
-
     out: dict[str, dict[str, Any]] = {}
     started: set[str] = set()  # names that have reported something other than STALE
     order = {"OK": 0, "WARN": 1, "STALE": 2, "ERROR": 3}
-    for _, arr in contents.diagnostics:
-        for st in arr.status:
-            d = status_to_dict(st)
+    for _, statuses in contents.diagnostics:
+        for d in statuses:
             name, level = d["name"], d["level"]
             prev = out.get(name)
             # the worst so far, unless it is only this node's start-up STALE
