@@ -5,7 +5,10 @@
 # /opt/ros/jazzy's message modules are built (docs/hardware.md, "Installing beside an installed
 # ROS 2 Jazzy"). Then the whole test suite runs there. ~8 min on the 2-vCPU VM.
 #
-#   scripts/check_beside_system_ros.sh [DIR]     (DIR: where the two venvs go; default a temp dir)
+#   scripts/check_beside_system_ros.sh [DIR [PYTEST ARGS...]]
+#
+# DIR: where the two venvs go (default: a new temporary directory, left for inspection; remove
+# it when done). PYTEST ARGS after it go to pytest, e.g. `-q -x` or a test file.
 #
 # What it cannot rehearse: Python 3.12 (Ubuntu 24.04's), and the apt packages themselves. The
 # "installed ROS" here is the PyPI wheels (Python 3.11) in a venv of its own, NumPy removed.
@@ -13,6 +16,7 @@ set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
 dir="${1:-$(mktemp -d -t kitetrack-system-ros.XXXXXX)}"
 mkdir -p "$dir"
+echo "venvs in $dir"
 py="${PYTHON:-python3}"
 ros_pins="$(grep -Eiv '^(numpy|scipy)==|^#' "$repo/constraints.txt")"
 

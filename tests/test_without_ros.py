@@ -5,26 +5,35 @@ that does need it says so in one line (kite_msgs_py.entry)."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import textwrap
 
+from kite_msgs_py import entry
 from kite_msgs_py.bag import read_messages
 from kite_sim.cli import fly
 
+#: ROS 2's Python packages that kitetrack or rclpy import, listed here apart from
+#: kite_msgs_py.entry.ROS_MODULES, so that a module missing there shows here as a traceback
+BLOCKED = ("rclpy", "rpyutils", "rosidl_parser", "rosidl_runtime_py", "ament_index_python", "rcl_interfaces",
+           "builtin_interfaces", "std_msgs", "geometry_msgs", "nav_msgs", "sensor_msgs", "diagnostic_msgs",
+           "rosgraph_msgs", "lifecycle_msgs", "visualization_msgs", "unique_identifier_msgs", "action_msgs",
+           "type_description_interfaces", "service_msgs")
+
 #: run first in the child: every import of a ROS 2 module fails as if it were not installed
-NO_ROS = textwrap.dedent("""
-    import importlib.abc, sys
-    from kite_msgs_py.entry import ROS_MODULES
+NO_ROS = f"""
+import importlib.abc, sys
+ROS_MODULES = {BLOCKED!r}
 
-    class NoRos(importlib.abc.MetaPathFinder):
-        def find_spec(self, name, path=None, target=None):
-            if name.split(".")[0] in ROS_MODULES:
-                raise ModuleNotFoundError(f"No module named {name!r}", name=name)
-            return None
+class NoRos(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ROS_MODULES:
+            raise ModuleNotFoundError(f"No module named {{name!r}}", name=name)
+        return None
 
-    sys.meta_path.insert(0, NoRos())
-""")
+sys.meta_path.insert(0, NoRos())
+"""
 
 
 def _child(code: str, *args: str) -> subprocess.CompletedProcess:
@@ -55,13 +64,38 @@ def test_an_in_process_flight_records_the_same_bag_without_ros(tmp_path):
     assert bags[0] == bags[1]  # message for message, byte for byte
 
 
+def test_kite_analyze_reads_a_bag_without_ros_as_it_does_with(tmp_path):
+    assert fly.main(["--transport", "inprocess", "--duration", "40", "--turbulence", "1.2", "--seed", "2",
+                     "--no-plots", "--out", str(tmp_path / "run")]) == 0
+    code = """
+        import sys
+        from kite_sim.cli import analyze
+        code = analyze.main(sys.argv[1:])
+        ros = sorted(m for m in sys.modules if m.split(".")[0] in ROS_MODULES)
+        print("ROS modules imported:", ros, file=sys.stderr)
+        sys.exit(code)
+    """
+    without = _child(code, str(tmp_path / "run"), "--json", "--plots", str(tmp_path / "plots"))
+    assert without.returncode == 0, without.stderr
+    assert "ROS modules imported: []" in without.stderr
+    assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == [
+        "steering.png", "tracking_error.png", "trajectory.png", "weights.png"]
+    with_ros = subprocess.run([sys.executable, "-m", "kite_sim.cli.analyze", str(tmp_path / "run"), "--json"],
+                              capture_output=True, text=True, timeout=300, check=True)
+    analysed = json.loads(without.stdout)
+    assert sorted(analysed.pop("plots")) == sorted(p.name for p in (tmp_path / "plots").iterdir())
+    assert analysed == json.loads(with_ros.stdout)  # every figure and count, to the last digit
+    run = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert analysed["mean_tracking_error"] == run["mean_tracking_error"]
+
+
 def test_a_program_that_needs_ros_says_so_in_one_line_and_exits_2(tmp_path):
-    assert fly.main(["--transport", "inprocess", "--duration", "5", "--no-plots", "--out", str(tmp_path / "run")]) == 0
     cases = {  # what each is asked to do needs rclpy (the help of most does not)
         "kite_controller": ["--help"],  # the node module imports rclpy
         "kite_fly": ["--duration", "1", "--out", str(tmp_path / "ros")],  # the ROS transport
         "kite_operator": ["status"],
-        "kite_analyze": [str(tmp_path / "run")],  # decodes the bag with rclpy
+        "kite_record": ["--help"],
+        "kite_viz": ["--help"],
     }
     for program, argv in cases.items():
         child = _child(f"""
@@ -72,7 +106,32 @@ def test_a_program_that_needs_ros_says_so_in_one_line_and_exits_2(tmp_path):
         """, *argv)
         lines = child.stderr.strip().splitlines()
         assert child.returncode == 2, (program, child.stderr)
-        assert len(lines) == 1 and "ROS 2 is not importable (no module named 'rclpy')" in lines[0], lines
+        assert len(lines) == 1 and "ROS 2 is not importable (no module named '" in lines[0], lines
+        assert lines[0].split("no module named '")[1].split("'")[0].split(".")[0] in entry.ROS_MODULES
         assert lines[0].startswith(program.replace("_", "-") + ":")
         assert "source /opt/ros/jazzy/setup.bash" in lines[0] and ".[ros]" in lines[0]
     assert not (tmp_path / "ros").exists()  # kite-fly asks for rclpy before it makes a run directory
+    viz = _child("""
+        import sys
+        from kite_msgs_py import entry
+        sys.argv = ["kite-fly", *sys.argv[1:]]
+        sys.exit(entry.kite_fly())
+    """, "--transport", "inprocess", "--viz", "--duration", "1", "--out", str(tmp_path / "viz"))
+    assert viz.returncode == 2 and viz.stderr.strip().endswith("--viz needs ROS 2 (fly without it)"), viz.stderr
+    assert not (tmp_path / "viz").exists()
+
+
+def test_a_ros_found_but_not_loading_is_named_with_where_it_is(tmp_path):
+    """A ROS 2 for another Python on PYTHONPATH (/opt/ros/jazzy's 3.12 packages in the 3.11
+    venv): rclpy is found, its compiled part is not; the line says which rclpy it found, not
+    "source /opt/ros/jazzy", which would be the cause."""
+    (tmp_path / "rclpy").mkdir()
+    (tmp_path / "rclpy" / "__init__.py").write_text("from rclpy._rclpy_pybind11 import rclpy_implementation\n")
+    child = subprocess.run([sys.executable, "-c", "import sys; from kite_msgs_py import entry; "
+                            "sys.argv = ['kite-controller']; sys.exit(entry.kite_controller())"],
+                           capture_output=True, text=True, timeout=60, check=False,
+                           env={**os.environ, "PYTHONPATH": str(tmp_path)})
+    lines = child.stderr.strip().splitlines()
+    assert child.returncode == 2 and len(lines) == 1, child.stderr
+    assert lines[0].startswith("kite-controller: ROS 2's 'rclpy._rclpy_pybind11' does not load for Python 3.")
+    assert f"(the rclpy at {tmp_path / 'rclpy'})" in lines[0]

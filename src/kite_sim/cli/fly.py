@@ -519,18 +519,18 @@ def _main(argv: list[str] | None) -> int:
     if in_runs and out.name == "latest":
         print("kite-fly: --out runs/latest is the link to the newest run; choose another --out", file=sys.stderr)
         return 2
+    # ROS 2 asked for here, before the run directory: without it none is made
     if args.transport == "ros":
-        try:
-            import rclpy  # noqa: F401  (here, before the run directory: without ROS 2 none is made)
-
-            from kite_sim.ros_fly import run_ros  # the ROS stack (issue 5)
-        except ImportError as exc:
-            module = entry.missing_ros_module(exc)
-            if module is None:
-                raise
-            print(entry.missing_ros_message("kite-fly", module, "or fly --transport inprocess, which needs no ROS"),
-                  file=sys.stderr)
-            return 2
+        why = entry.ros_unavailable("kite-fly", ("rclpy",), "or fly --transport inprocess, which needs no ROS")
+    elif args.viz:  # the view's messages are ROS's
+        why = entry.ros_unavailable("kite-fly", ("rclpy", "visualization_msgs.msg"), "--viz needs ROS 2 (fly without it)")
+    else:
+        why = None
+    if why is not None:
+        print(why, file=sys.stderr)
+        return 2
+    if args.transport == "ros":
+        from kite_sim.ros_fly import run_ros  # the ROS stack (issue 5)
     else:
         from kite_sim.rundir import run_to_directory
     created = not out.exists()

@@ -28,7 +28,7 @@ Usage::
     kite-viz                                   # beside kite-fly --transport ros, a replay or hardware
     kite-viz --ros-args -r __ns:=/kite1 -p viz.trail_duration:=60.0
     kite-fly --viz ...                         # kite-fly starts it in its graph
-    kite-viz --bag runs/latest                 # no ROS: the view of a recorded flight, in runs/latest/view
+    kite-viz --bag runs/latest                 # no ROS graph (the message packages all the same): the view of a recorded flight, in runs/latest/view
                                                # (a flight flown with --viz has its view in its bag already)
     rviz2 -d <RVIZ_CONFIG>                     # the view, set up (src/kite_sim/kitetrack.rviz)
 """
