@@ -213,6 +213,40 @@ def test_a_foreign_non_finite_position_is_no_place_to_measure_at_and_bad_times_a
     assert bag.is_complete(tmp_path / "b")
 
 
+def test_types_spelled_without_msg_are_read_and_foreign_types_are_counted_and_said(tmp_path, capsys):
+    """CDR under a schema named ``geometry_msgs/PointStamped`` (as some tools name ROS 2 types)
+    is the contract's PointStamped; a PoseStamped on kite/position, or a ROS 1 encoding under
+    the short name, is not decoded: counted, left out, and kite-analyze says so on stderr."""
+    from mcap.writer import Writer
+
+    from kite_msgs_py import cdr, topics
+    from kite_sim.bagrun import read_bag
+    from kite_sim.cli import analyze
+
+    path = tmp_path / "foreign.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        short = w.register_schema("geometry_msgs/PointStamped", "ros2msg", b"")
+        pose = w.register_schema("geometry_msgs/msg/PoseStamped", "ros2msg", b"")
+        ros1 = w.register_schema("geometry_msgs/PointStamped", "ros1msg", b"")
+        channels = [w.register_channel("/" + topics.POSITION, "cdr", short),
+                    w.register_channel("/" + topics.POSITION, "cdr", pose),
+                    w.register_channel("/" + topics.POSITION, "ros1", ros1)]
+        for k in range(3):
+            t = (k + 1) * 100_000_000
+            for channel in channels:
+                w.add_message(channel, log_time=t, publish_time=t, data=cdr.cdr_point_stamped(t, (300.0, 0.0, 10.0 * k)))
+        w.finish()
+    c = read_bag(path)
+    assert sorted(c.positions) == [100_000_000, 200_000_000, 300_000_000]
+    assert c.positions[300_000_000][1].tolist() == [300.0, 0.0, 20.0]
+    assert c.counts[topics.POSITION] == 9 and c.counts["undecodable"] == 6
+    assert analyze.main([str(path), "--json"]) == 0
+    said = [line for line in capsys.readouterr().err.splitlines() if "could not be decoded" in line]
+    assert len(said) == 1 and said[0].startswith("kite-analyze: warning: 6 messages of") and "left out" in said[0]
+
+
 def test_damaged_empty_and_unwritable_inputs_are_refused_in_one_line(run, tmp_path, capsys):
     """A bag with a damaged record, one cut off before its first chunk, and a --plots path
     that cannot be a directory: exit status 2 and one line naming the file; the run's .mcap

@@ -225,6 +225,24 @@ def test_cut_or_foreign_joint_states_and_diagnostics_raise_value_error():
     with pytest.raises(ValueError, match="not the weights"):
         cv.weights_from_cdr(cv.cdr_tracking(5, {"tracking_error": 0.1, "mu": 0.2, "turning_angle": 0.3}))
     huge = bytearray(cv.cdr_scalars(7, ["a"], [1.0]))
-    huge[16:20] = struct.pack("<I", 2**31)  # a name sequence longer than the message
+    assert huge[24:28] == struct.pack("<I", 1)  # after the frame id "ground" and its padding
+    huge[24:28] = struct.pack("<I", 2**31)  # a name sequence longer than the message
     with pytest.raises(ValueError):
         cv.scalars_from_cdr(bytes(huge))
+
+
+def test_strings_are_read_as_rclpy_reads_them_to_the_first_nul_and_not_utf8_replaced():
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from kite_msgs_py import diagnostics as dg
+    from kite_msgs_py.bag import serialize
+
+    data = bytearray(cv.cdr_point_stamped(5, (1.0, 2.0, 3.0), frame_id="ground"))
+    for raw in (b"gr\xb0und", b"ab\x00def"):  # a Latin-1 byte; an embedded NUL
+        data[16:22] = raw
+        want = deserialize_message(bytes(data), PointStamped).header.frame_id
+        assert cv.frame_from_cdr(bytes(data)) == want and cv.vector_from_cdr(bytes(data))[1].tolist() == [1.0, 2.0, 3.0]
+    arr = dg.array(7, [dg.status("pod", "OK", "temperature in \u00b0C", {"unit": "\u00b0C"})])
+    raw = serialize(arr).replace("\u00b0C".encode(), b"\xb0C ")  # a driver writing Latin-1: same length
+    want = [dg.status_to_dict(st) for st in deserialize_message(raw, DiagnosticArray).status]
+    assert cv.diagnostics_from_cdr(raw)[1] == want and "\ufffd" in want[0]["message"]

@@ -4,6 +4,7 @@ that does need it says so in one line (kite_msgs_py.entry)."""
 
 from __future__ import annotations
 
+import importlib.machinery
 import json
 import os
 import subprocess
@@ -135,3 +136,27 @@ def test_a_ros_found_but_not_loading_is_named_with_where_it_is(tmp_path):
     assert child.returncode == 2 and len(lines) == 1, child.stderr
     assert lines[0].startswith("kite-controller: ROS 2's 'rclpy._rclpy_pybind11' does not load for Python 3.")
     assert f"(the rclpy at {tmp_path / 'rclpy'})" in lines[0]
+
+
+def test_an_import_error_that_is_not_a_missing_ros_is_shown_whole(tmp_path):
+    """A name a ROS module lacks ("cannot import name", a bug or an older distribution) is not a
+    missing ROS 2: the traceback is shown; a compiled module in a ROS package that does not load
+    (its libraries missing) is named as ROS 2's."""
+    missing_name = ImportError("cannot import name 'Nope' from 'rclpy.qos'", name="rclpy.qos",
+                               path="/opt/ros/jazzy/lib/python3.12/site-packages/rclpy/qos.py")
+    assert entry.missing_ros_module(missing_name) is None
+    assert entry.missing_ros_module(ModuleNotFoundError("No module named 'numpy'", name="numpy")) is None
+    assert entry.missing_ros_module(ModuleNotFoundError("...", name="geometry_msgs.msg")) == "geometry_msgs.msg"
+    so = "/x/site-packages/rclpy/impl/_rclpy_pybind11" + importlib.machinery.EXTENSION_SUFFIXES[0]
+    assert entry.missing_ros_module(ImportError("librcl.so: cannot open", name="_rclpy_pybind11", path=so)) \
+        == "rclpy._rclpy_pybind11"
+    assert entry.missing_ros_module(ImportError("x", name="foo", path="/x/std_msgs/foo.py")) is None
+    (tmp_path / "rclpy").mkdir()
+    (tmp_path / "rclpy" / "__init__.py").write_text("from rclpy.qos import Nope\n")
+    (tmp_path / "rclpy" / "qos.py").write_text("")
+    child = subprocess.run([sys.executable, "-c", "import sys; from kite_msgs_py import entry; "
+                            "sys.argv = ['kite-controller']; sys.exit(entry.kite_controller())"],
+                           capture_output=True, text=True, timeout=60, check=False,
+                           env={**os.environ, "PYTHONPATH": str(tmp_path)})
+    assert child.returncode == 1 and "Traceback" in child.stderr
+    assert child.stderr.strip().splitlines()[-1].startswith("ImportError: cannot import name 'Nope' from 'rclpy.qos'")

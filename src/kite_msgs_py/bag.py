@@ -513,7 +513,8 @@ def _metadata_dict(file_name: str, start: int, duration: int, rows: list[tuple])
 # ====================================================================== reading
 @dataclasses.dataclass(frozen=True)
 class RawMessage:
-    """One stored message: absolute topic, type, times [ns] and the CDR bytes."""
+    """One stored message: absolute topic, type (the schema's name), times [ns], the bytes and
+    their encoding."""
 
     topic: str
     msgtype: str
@@ -521,6 +522,8 @@ class RawMessage:
     publish_time_ns: int
     data: bytes
     sequence: int = 0
+    #: the channel's message encoding ("cdr" for ROS 2; "" when not known)
+    encoding: str = ""
 
 
 def mcap_files(path: str | os.PathLike) -> list[Path]:
@@ -662,6 +665,7 @@ def read_messages(
                     publish_time_ns=message.publish_time,
                     data=message.data,
                     sequence=message.sequence,
+                    encoding=channel.message_encoding,
                 )
 
 

@@ -285,7 +285,7 @@ def _cdr_header(data) -> tuple[str, int, str, int]:
         end = 16 + n
         if n < 1 or end > len(data) or data[end - 1] != 0:
             raise ValueError("bad frame id")
-        frame = bytes(data[16: end - 1]).decode()
+        frame = bytes(data[16: end - 1]).split(b"\x00", 1)[0].decode(errors="replace")  # as rclpy reads it
     except (_struct.error, UnicodeDecodeError) as exc:
         raise ValueError(f"truncated or malformed header ({exc})") from None
     return order, sec * _NS_PER_S + nanosec, frame, end
@@ -359,10 +359,9 @@ def _cdr_text(data, order: str, off: int, what: str) -> tuple[str, int]:
     end = off + n
     if n < 1 or end > len(data) or data[end - 1] != 0:
         raise ValueError(f"bad {what}")
-    try:
-        return bytes(data[off: end - 1]).decode(), end
-    except UnicodeDecodeError as exc:
-        raise ValueError(f"bad {what} ({exc})") from None
+    # as rclpy reads it: up to the first NUL, bytes that are not UTF-8 replaced (a driver's
+    # Latin-1 "°C" in a status must not lose the whole message)
+    return bytes(data[off: end - 1]).split(b"\x00", 1)[0].decode(errors="replace"), end
 
 
 def scalars_from_cdr(data) -> tuple[int, dict[str, float]]:

@@ -11,6 +11,7 @@ naming the module it could not import and the two ways to provide it, and exits 
 from __future__ import annotations
 
 import importlib
+import importlib.machinery
 import importlib.util
 import sys
 from collections.abc import Callable, Iterable
@@ -30,16 +31,20 @@ ROS_MODULES = frozenset({
 
 def missing_ros_module(exc: BaseException) -> str | None:
     """The ROS 2 module whose import failed, if ``exc`` is that (else None): a module of
-    :data:`ROS_MODULES` not found, or found and failing to load its compiled part (rclpy's
-    C extension raises a plain ImportError naming it)."""
-    if isinstance(exc, ImportError) and exc.name:
-        if exc.name.split(".")[0] in ROS_MODULES:
+    :data:`ROS_MODULES` not found, or a compiled module inside one failing to load (rclpy's
+    C extension, its libraries not found: a plain ImportError naming it without its package,
+    its path inside the package). Any other ImportError, "cannot import name" from a module
+    that loaded among them, is a bug to be seen whole, not a missing ROS 2."""
+    if isinstance(exc, ModuleNotFoundError):
+        if exc.name and exc.name.split(".")[0] in ROS_MODULES:
             return exc.name
-        # a compiled module that fails to load names itself without its package (rclpy's
-        # _rclpy_pybind11, its libraries missing), but its path says whose it is
-        package = Path(exc.path).parent.name if exc.path else ""
-        if package in ROS_MODULES:
-            return f"{package}.{exc.name}"
+        return None
+    if isinstance(exc, ImportError) and exc.name and exc.path:
+        path = Path(exc.path)
+        compiled = any(path.name.endswith(suffix) for suffix in importlib.machinery.EXTENSION_SUFFIXES)
+        package = next((p.name for p in path.parents if p.name in ROS_MODULES), None)
+        if compiled and package is not None:
+            return exc.name if exc.name.split(".")[0] == package else f"{package}.{exc.name}"
     return None
 
 
@@ -49,7 +54,10 @@ def missing_ros_message(program: str, module: str, alternative: str | None = Non
     there but the module in it does not load (a ROS 2 for another Python on PYTHONPATH, or its
     libraries not on LD_LIBRARY_PATH), the line says where the package is instead."""
     top = module.split(".")[0]
-    spec = importlib.util.find_spec(top) if top != module else None
+    try:
+        spec = importlib.util.find_spec(top) if top != module else None
+    except (ImportError, ValueError):  # a broken stub in sys.modules: say it is missing
+        spec = None
     if spec is not None and spec.origin:
         line = (f"{program}: ROS 2's {module!r} does not load for Python {sys.version.split()[0]} "
                 f"(the {top} at {Path(spec.origin).parent}): a ROS 2 for another Python on PYTHONPATH "

@@ -49,6 +49,7 @@ __all__ = [
     "REFERENCE_PATH_POINTS",
     "weight_names",
     "message_type",
+    "message_modules",
     "absolute",
     "relative",
     "split_namespace",
@@ -287,6 +288,13 @@ def message_type(topic: str) -> str:
         return next(t[key] for t in tables if key in t)
     except StopIteration:
         raise KeyError(f"{topic!r} is not a contract topic") from None
+
+
+def message_modules(viz: bool = False) -> tuple[str, ...]:
+    """The Python modules ("pkg.msg") of every contract, simulation and navigation topic's type
+    (and the view's with ``viz``), sorted: what a ROS 2 graph of this stack imports."""
+    tables = (TYPES, SIM_TYPES, NAV_TYPES, *((VIZ_TYPES,) if viz else ()))
+    return tuple(sorted({t.split("/")[0] + ".msg" for table in tables for t in table.values()}))
 
 
 def absolute(topic: str, namespace: str = "") -> str:

@@ -68,7 +68,7 @@ def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = Fal
         out.counts[topic] += 1
         decode = _DECODERS.get(topic)
         try:  # kitetrack's own CDR decoders: no ROS 2 needed to read a bag
-            if m.msgtype != _TYPES[topic]:
+            if _contract_type(m) != _TYPES[topic]:
                 raise ValueError(f"{m.msgtype} on {m.topic}")
             value = decode(m.data) if decode is not None else None
         except ValueError:  # a damaged message, or a foreign type on the topic: skipped, not fatal
@@ -102,6 +102,16 @@ def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = Fal
         elif topic == topics.DIAGNOSTICS:
             out.diagnostics.append((t, value[1]))
     return out
+
+
+def _contract_type(m) -> str:
+    """The message's type as the contract spells it: ``pkg/msg/Type``, also for CDR written
+    under a schema named ``pkg/Type`` (as some tools name ROS 2 types); a type of another
+    encoding (a ROS 1 bag's) is left as it is, so it never matches."""
+    if m.encoding == "cdr" and m.msgtype.count("/") == 1:
+        package, name = m.msgtype.split("/")
+        return f"{package}/msg/{name}"
+    return m.msgtype
 
 
 #: the recorded topics' contract types, and their decoders (the topics read_bag keeps nothing

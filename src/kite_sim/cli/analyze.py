@@ -89,6 +89,10 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: st
             raise ValueError(f"{bag} holds no message on the topics a flight is analysed from (kite/position, "
                              f"kite/steering, ...): it has {', '.join(sorted(names)) or 'no topic'}")
         raise ValueError(f"{bag} holds no message that can be read (cut off before its first complete chunk?)")
+    if contents.counts["undecodable"]:  # left out of every figure: say so, not only in the counts
+        print(f"kite-analyze: warning: {contents.counts['undecodable']} messages of {bag} could not be decoded "
+              "(cut short, or not the contract's type on their topic) and are left out "
+              "(message_counts.undecodable)", file=sys.stderr)
     summary, record = bagrun.summary_from_bag(bag, config, namespace, contents)
     if namespace:
         summary["namespace"] = namespace

@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from kite_msgs_py import entry
+from kite_msgs_py import entry, topics
 from kite_msgs_py.config import ConfigError
 from kite_sim import stopsignals
 
@@ -521,7 +521,8 @@ def _main(argv: list[str] | None) -> int:
         return 2
     # ROS 2 asked for here, before the run directory: without it none is made
     if args.transport == "ros":
-        why = entry.ros_unavailable("kite-fly", ("rclpy",), "or fly --transport inprocess, which needs no ROS")
+        why = entry.ros_unavailable("kite-fly", ("rclpy", *topics.message_modules(viz=args.viz)),
+                                    "or fly --transport inprocess, which needs no ROS")
     elif args.viz:  # the view's messages are ROS's
         why = entry.ros_unavailable("kite-fly", ("rclpy", "visualization_msgs.msg"), "--viz needs ROS 2 (fly without it)")
     else:
