@@ -192,11 +192,24 @@ def test_joint_states_and_diagnostics_decode_as_rclpy_deserializes_them():
     from kite_msgs_py import diagnostics as dg
     from kite_msgs_py.bag import serialize
 
+    from kite_sim.nodes import names_block, read_joint_state
+
     for msg in _joint_states():
         for data in _both_orders(serialize(msg), "sensor_msgs/msg/JointState"):
             stamp, values = cv.scalars_from_cdr(data)
             want_stamp, want = cv.scalars_from_msg(deserialize_message(serialize(msg), type(msg)))
             assert stamp == want_stamp and list(values) == list(want) and _same(list(values.values()), list(want.values()))
+            got = cv.joint_state_from_cdr(data)
+            assert got[1] == tuple(msg.name)
+            for array, field in zip(got[2:], (msg.position, msg.velocity, msg.effort)):
+                assert _same(array, list(field))
+    # the lockstep's reader: little-endian only, the known names' fast path the same as decoding them
+    names = topics.SIM_ACK_NAMES
+    data = cv.cdr_scalars(7, names, np.arange(float(len(names))))
+    fast, slow = read_joint_state(data, names_block(names)), read_joint_state(data)
+    assert fast[:2] == slow[:2] == (7, names) and all(np.array_equal(a, b) for a, b in zip(fast[2:], slow[2:]))
+    with pytest.raises(ValueError, match="not little-endian"):
+        read_joint_state(_both_orders(data, "sensor_msgs/msg/JointState")[1])
     w = cv.weights_to_msg(5, np.arange(21.0), -np.arange(21.0), np.full(21, math.pi))
     for data in _both_orders(serialize(w), "sensor_msgs/msg/JointState"):
         got, want = cv.weights_from_cdr(data), cv.weights_from_msg(w)

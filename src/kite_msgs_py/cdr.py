@@ -21,6 +21,7 @@ from .frames import quaternion_from_matrix
 from .measurement import MeasurementSet
 
 __all__ = [
+    "joint_state_from_cdr",
     "scalars_from_cdr",
     "weights_from_cdr",
     "diagnostics_from_cdr",
@@ -364,28 +365,53 @@ def _cdr_text(data, order: str, off: int, what: str) -> tuple[str, int]:
     return bytes(data[off: end - 1]).split(b"\x00", 1)[0].decode(errors="replace"), end
 
 
+_FLOAT64 = {"<": np.dtype("<f8"), ">": np.dtype(">f8")}
+
+
+def joint_state_from_cdr(data, known_names: tuple[bytes, tuple[str, ...]] | None = None):
+    """(stamp [ns], names, position, velocity, effort) of a sensor_msgs/JointState's CDR bytes,
+    the three sequences as float64 arrays (views of ``data``).
+
+    ``known_names`` = (the CDR bytes of a name sequence as it follows the header, those names)
+    skips decoding the names when the message carries exactly those bytes (the lockstep's own
+    topics: ``kite_sim.nodes.names_block``). ValueError when the message is truncated or
+    malformed."""
+    order, stamp, _, off = _cdr_header(data)
+    off += -(off - 4) % 4
+    if known_names is not None and bytes(data).startswith(known_names[0], off):
+        names = known_names[1]
+        off += len(known_names[0])
+    else:
+        count, off = _cdr_count(data, order, off, "name sequence")
+        decoded = []
+        for _ in range(count):
+            name, off = _cdr_text(data, order, off, "joint name")
+            decoded.append(name)
+        names = tuple(decoded)
+    arrays = []
+    for what in ("position", "velocity", "effort"):
+        n, off = _cdr_count(data, order, off, f"{what} sequence")
+        if n:
+            off += -(off - 4) % 8
+            if off + 8 * n > len(data):
+                raise ValueError(f"message ends before its {what} values")
+            arrays.append(np.frombuffer(data, dtype=_FLOAT64[order], count=n, offset=off))
+            off += 8 * n
+        else:
+            arrays.append(np.empty(0))
+    return stamp, names, arrays[0], arrays[1], arrays[2]
+
+
 def scalars_from_cdr(data) -> tuple[int, dict[str, float]]:
     """(stamp [ns], {name: value}) of a named-scalar JointState's CDR bytes (names and
-    positions; velocity and effort only read past): the inverse of :func:`cdr_scalars` and the
-    raw counterpart of ``conversions.scalars_from_msg``. ValueError when the message is
-    truncated or malformed, or names and positions differ in number."""
-    order, stamp, _, off = _cdr_header(data)
-    count, off = _cdr_count(data, order, off, "name sequence")
-    names = []
-    for _ in range(count):
-        name, off = _cdr_text(data, order, off, "joint name")
-        names.append(name)
-    n, off = _cdr_count(data, order, off, "position sequence")
-    if n != count:
-        raise ValueError(f"{count} names but {n} positions")
-    values = _cdr_doubles(data, order, off, n) if n else ()
-    off += (-(off - 4) % 8 + 8 * n) if n else 0
-    for what in ("velocity sequence", "effort sequence"):  # read past, so that a cut message is refused
-        k, off = _cdr_count(data, order, off, what)
-        if k:
-            _cdr_doubles(data, order, off, k)
-            off += -(off - 4) % 8 + 8 * k
-    return stamp, dict(zip(names, values))
+    positions; velocity and effort only read past, :func:`joint_state_from_cdr`): the inverse
+    of :func:`cdr_scalars` and the raw counterpart of ``conversions.scalars_from_msg``.
+    ValueError when the message is truncated or malformed, or names and positions differ in
+    number."""
+    stamp, names, position, _, _ = joint_state_from_cdr(data)
+    if len(names) != position.size:
+        raise ValueError(f"{len(names)} names but {position.size} positions")
+    return stamp, dict(zip(names, position.tolist()))
 
 
 def weights_from_cdr(data) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:

@@ -48,6 +48,7 @@ from .cdr import (  # noqa: F401  (re-exported: the contract's CDR side, ROS-fre
     diagnostics_from_cdr,
     float64_from_cdr,
     frame_from_cdr,
+    joint_state_from_cdr,
     measurement_from_cdr,
     quaternion_from_cdr,
     scalars_from_cdr,

@@ -22,6 +22,7 @@ import typing
 from collections.abc import Callable, Mapping
 from typing import Any
 
+from kite_msgs_py import cdr as _cdr
 from kite_msgs_py.config import Config, ConfigError
 from kite_msgs_py.rosnode import init_rclpy, is_rclpy_parameter
 
@@ -396,52 +397,20 @@ def cdr_joint_state(stamp_ns: int, names, position, velocity=(), effort=()) -> b
 
 
 def read_joint_state(data: bytes, names_block: tuple[bytes, tuple[str, ...]] | None = None):
-    """(stamp [ns], names, position, velocity, effort) of a JointState's CDR bytes.
+    """(stamp [ns], names, position, velocity, effort) of a JointState's CDR bytes
+    (:func:`kite_msgs_py.cdr.joint_state_from_cdr`).
 
     ``names_block`` = (the CDR bytes of a known name sequence, its names) skips decoding
     the names when the message carries exactly those (see :func:`names_block`).
     Raises ValueError on malformed data, and on any encoding but little-endian plain CDR
     (what rclpy writes here; the caller may let rclpy decode the others).
     """
-    import numpy as np
-
     if data[:2] != b"\x00\x01":
         raise ValueError("not little-endian plain CDR")
     try:
-        sec, nsec = _STAMP.unpack_from(data, 4)
-        off = 12
-        (n,) = _U32.unpack_from(data, off)
-        off += 4 + n  # frame_id
-        off = _align(off, 4)
-        if names_block is not None and data.startswith(names_block[0], off):
-            names = names_block[1]
-            off += len(names_block[0])
-        else:
-            (count,) = _U32.unpack_from(data, off)
-            off += 4
-            out = []
-            for _ in range(count):
-                off = _align(off, 4)
-                (n,) = _U32.unpack_from(data, off)
-                out.append(bytes(data[off + 4: off + 3 + n]).decode())
-                off += 4 + n
-            names = tuple(out)
-        arrays = []
-        for _ in range(3):
-            off = _align(off, 4)
-            (count,) = _U32.unpack_from(data, off)
-            off += 4
-            if count:
-                off = _align(off, 8)
-                if off + 8 * count > len(data):
-                    raise ValueError("sequence runs past the end")
-                arrays.append(np.frombuffer(data, dtype="<f8", count=count, offset=off))
-                off += 8 * count
-            else:
-                arrays.append(np.empty(0))
-    except Exception as exc:  # struct.error, UnicodeDecodeError, ...
+        return _cdr.joint_state_from_cdr(data, names_block)
+    except ValueError as exc:
         raise ValueError(f"malformed JointState ({exc})") from None
-    return sec * 1_000_000_000 + nsec, names, arrays[0], arrays[1], arrays[2]
 
 
 def names_block(names) -> tuple[bytes, tuple[str, ...]]:
