@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from kite_msgs_py import topics
+from kite_msgs_py import cdr, topics  # (cdr: the bags' encoders, no ROS needed)
 from kite_msgs_py.config import SEED_MAX, Config, ConfigError, load_yaml, param
 from kite_msgs_py.frames import quaternion_is_unit
 from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
@@ -697,13 +697,6 @@ class ClosedLoop:
             self.schedule.extra_events_ns.append(self.winch.event_ns)
         self.record = RunRecord()
         self.recorder = recorder
-        # the contract's CDR encoders: no ROS message packages needed, so a recording run
-        # flies where ROS 2 is not installed
-        self._cv = None
-        if recorder is not None:
-            from kite_msgs_py import cdr
-
-            self._cv = cdr
         self._view_encoder = None  # the view's state is its FlightView (``.view``)
         if view and recorder is not None:
             from kite_sim.nodes.viz_node import FlightView, ViewEncoder
@@ -743,11 +736,10 @@ class ClosedLoop:
     def _emit_static(self) -> None:
         if self.recorder is None:
             return
-        cv = self._cv
-        self._emit(topics.POWER_SETTING, cv.cdr_float64(self.plant.power_setting), 0)
+        self._emit(topics.POWER_SETTING, cdr.cdr_float64(self.plant.power_setting), 0)
         # the operator's command, as on the ROS graph; the winch's speed over time (reel_start,
         # reel_ramp) is in sim/truth
-        self._emit(topics.REEL_SPEED, cv.cdr_float64(self.config.settings.reel_speed), 0)
+        self._emit(topics.REEL_SPEED, cdr.cdr_float64(self.config.settings.reel_speed), 0)
         if self.controller is not None:  # the curve being tracked, as kite-controller latches it at start-up
             self._emit_reference_path(None, 0)
 
@@ -759,10 +751,10 @@ class ClosedLoop:
         Before the first set the view has nothing to scale the curve to and shows none."""
         if self.recorder is None or not self._announcer.due(self.controller, stamp_ns):
             return
-        points, frames = self._cv.curve_frames(
+        points, frames = cdr.curve_frames(
             *self.controller.reference.sample_with_tangents(topics.REFERENCE_PATH_POINTS))
         header = log_ns if stamp_ns is None else stamp_ns
-        self._emit(topics.REFERENCE_PATH, self._cv.cdr_path(header, points, frames), log_ns)
+        self._emit(topics.REFERENCE_PATH, cdr.cdr_path(header, points, frames), log_ns)
         if self._view_encoder is not None:
             self._emit_view(self._view_encoder.curve(header, points, frames), log_ns)
 
@@ -773,8 +765,7 @@ class ClosedLoop:
     def _emit_measurement(self, m: MeasurementSet, log_ns: int) -> None:
         if self.recorder is None:
             return
-        cv = self._cv
-        for topic, data in cv.cdr_measurement(m).items():
+        for topic, data in cdr.cdr_measurement(m).items():
             self._emit(topic, data, log_ns)
         if self._view_encoder is not None:
             for topic, value in ((topics.POSITION, m.position), (topics.ATTITUDE, m.attitude)):
@@ -784,31 +775,28 @@ class ClosedLoop:
         """The wind and ``sim/truth`` of one sample (``truth``: its :func:`sim_truth_values`)."""
         if self.recorder is None:
             return
-        cv = self._cv
-        self._emit(topics.WIND, cv.cdr_vector3_stamped(stamp_ns, sample.wind), stamp_ns)
-        self._emit(topics.SIM_TRUTH, cv.cdr_scalars(stamp_ns, topics.SIM_TRUTH_NAMES, truth), stamp_ns)
+        self._emit(topics.WIND, cdr.cdr_vector3_stamped(stamp_ns, sample.wind), stamp_ns)
+        self._emit(topics.SIM_TRUTH, cdr.cdr_scalars(stamp_ns, topics.SIM_TRUTH_NAMES, truth), stamp_ns)
         if self._view_encoder is not None:  # as kite-plant with ros.publish_tether
-            self._emit(topics.SIM_TETHER, cv.cdr_path(stamp_ns, np.vstack((np.zeros((1, 3)), self.plant.positions))),
+            self._emit(topics.SIM_TETHER, cdr.cdr_path(stamp_ns, np.vstack((np.zeros((1, 3)), self.plant.positions))),
                        stamp_ns)
 
     def _emit_steering(self, steering: float, log_ns: int) -> None:
         if self.recorder is None:
             return
-        cv = self._cv
-        self._emit(topics.STEERING, cv.cdr_float64(steering), log_ns)
+        self._emit(topics.STEERING, cdr.cdr_float64(steering), log_ns)
 
     def _emit_output(self, out, tracking: dict[str, float], log_ns: int) -> None:
         if self.recorder is None:
             return
-        cv = self._cv
         self._emit_steering(out.steering, log_ns)
-        self._emit(topics.REFERENCE, cv.cdr_point_stamped(out.stamp_ns, out.reference), log_ns)
+        self._emit(topics.REFERENCE, cdr.cdr_point_stamped(out.stamp_ns, out.reference), log_ns)
         if self._view_encoder is not None:
             self._emit_view(self._view_encoder.reference(out.stamp_ns, out.reference), log_ns)
-        self._emit(topics.TRACKING, cv.cdr_tracking(out.stamp_ns, tracking), log_ns)
+        self._emit(topics.TRACKING, cdr.cdr_tracking(out.stamp_ns, tracking), log_ns)
         if out.weights is not None:
             w = out.weights
-            self._emit(topics.WEIGHTS, cv.cdr_weights(out.stamp_ns, w[0], w[1], w[2]), log_ns)
+            self._emit(topics.WEIGHTS, cdr.cdr_weights(out.stamp_ns, w[0], w[1], w[2]), log_ns)
 
     # ---------------------------------------------------------------- stepping
     @property
