@@ -489,14 +489,15 @@ class NavigationAdapter:
         if not self._imu or self._imu[-1].stamp_ns < stamp_ns + half:
             return None
         tol = int(round(self.config.imu_tolerance * 1e9))
-        candidates = self._imu_around(stamp_ns, tol)
+        near = self._imu_around(stamp_ns, max(tol, half))  # one scan for the pairing and the fit
+        candidates = [s for s in near if abs(s.stamp_ns - stamp_ns) <= tol]
         best = min(candidates, key=lambda s: abs(s.stamp_ns - stamp_ns)) if candidates else None
         if best is None:
             self.last_invalid = f"no IMU sample within adapter.imu_tolerance ({self.config.imu_tolerance * 1e3:g} ms)"
             return False
         if half == 0:
             return best, None
-        omega_dot = self._angular_acceleration(stamp_ns, half)
+        omega_dot = self._angular_acceleration(stamp_ns, half, [s for s in near if abs(s.stamp_ns - stamp_ns) <= half])
         return False if omega_dot is None else (best, omega_dot)
 
     def _imu_around(self, stamp_ns: int, span_ns: int) -> list[ImuSample]:
@@ -512,10 +513,10 @@ class NavigationAdapter:
         found.reverse()
         return found
 
-    def _angular_acceleration(self, stamp_ns: int, half_ns: int) -> np.ndarray | None:
-        """ω̇ [rad/s²] at ``stamp_ns``: the least-squares slope of the body rates stamped within
-        ``half_ns`` of it, or None with fewer than 3 of them or none on one side."""
-        around = self._imu_around(stamp_ns, half_ns)
+    def _angular_acceleration(self, stamp_ns: int, half_ns: int, around: list[ImuSample]) -> np.ndarray | None:
+        """ω̇ [rad/s²] at ``stamp_ns``: the least-squares slope of the body rates of ``around``
+        (the samples stamped within ``half_ns`` of it, oldest first), or None with fewer than
+        3 of them or none on one side."""
         try:  # (one array for all: a per-sample check cost 1.8 ms per set at a 5-kHz IMU)
             rates = np.array([s.angular_velocity for s in around], dtype=float).reshape(len(around), 3)
         except (TypeError, ValueError):  # a malformed sample among them: sort them out one by one
