@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.interpolate import BSpline
 
-from kite_controller.bspline import UniformBSpline
+from kite_controller.bspline import UniformBSpline, dot
 
 LIM = 0.015
 
@@ -50,3 +50,17 @@ def test_invalid_arguments():
         UniformBSpline(1.0, 1.0)
     with pytest.raises(ValueError):
         UniformBSpline(-1.0, 1.0, knots=1)
+
+
+def test_dot_adds_left_to_right_from_zero_on_every_python():
+    # 1e16 + 1 rounds to 1e16 (the spacing of doubles there is 2), so a left-to-right sum of
+    # 1e16, 1, -1e16 is 0; Python 3.12's compensated sum() gives 1. The law's estimates use the
+    # former so that a flight is the same bit for bit on Python 3.11 and 3.12.
+    assert dot([1e16, 1.0, -1e16], [1.0, 1.0, 1.0]) == 0.0
+    assert dot([0.1, 0.2, 0.3], [1.0, 1.0, 1.0]) == (0.0 + 0.1) + 0.2 + 0.3  # 0.6000000000000001
+    assert dot([-0.0], [1.0]) == 0.0 and str(dot([-0.0], [1.0])) == "0.0"  # as sum() from 0
+    assert dot([], []) == 0.0
+    s = UniformBSpline(-LIM, LIM)
+    w = np.random.default_rng(7).normal(size=s.size)
+    j, c = s.active(0.0041)
+    assert s.evaluate(w, 0.0041) == ((0.0 + w[j] * c[0]) + w[j + 1] * c[1]) + w[j + 2] * c[2]

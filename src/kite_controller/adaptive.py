@@ -33,7 +33,7 @@ import numpy as np
 from kite_msgs_py.measurement import ns_from_seconds
 from kite_msgs_py.config import ConfigError, param
 
-from .bspline import UniformBSpline
+from .bspline import UniformBSpline, dot
 from .controller import ControllerOutput, Sample, TrackingConfig, TrackingController
 
 __all__ = [
@@ -268,7 +268,7 @@ class WeightEstimator:
         j, c = self.spline.active(u_star)
         k = len(c)
         rows = self.weights[:, j:j + k].tolist()
-        est = tuple(sum(wm * cm for wm, cm in zip(row, c)) for row in rows)
+        est = tuple(dot(row, c) for row in rows)
         return j, c, est  # type: ignore[return-value]
 
     def integrate(self, dt: float, e0: float, e1: float, lam0, lam1, du: float, du0: float, j: int,
@@ -325,9 +325,9 @@ class WeightEstimator:
         half = 0.5 * h
         K = self.K
         dU = self.P * (du - du0)
-        cc = sum(ci * ci for ci in c)
+        cc = dot(c, c)
         rows = self.weights[:, j:j + len(c)].tolist()
-        a = [sum(wm * cm for wm, cm in zip(row, c)) for row in rows]  # ŵ_i(t0)·b
+        a = [dot(row, c) for row in rows]  # ŵ_i(t0)·b
         remedy = self.remedy
         D = self.dead_zone_width
         fast = abs(du) / dt > self.dead_zone_rate_threshold

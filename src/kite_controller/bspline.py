@@ -16,7 +16,22 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["UniformBSpline"]
+__all__ = ["UniformBSpline", "dot"]
+
+
+def dot(a, b) -> float:
+    """Σ a_i·b_i of two short float sequences, added left to right from 0.0.
+
+    This is how Python 3.11's ``sum()`` adds floats. Python 3.12's ``sum()`` compensates the
+    rounding of a float sum (Neumaier's algorithm), which moves the last bits of the law's
+    estimates and, through the feedback, a whole flight's last digits (J 0.0019468480974081481
+    against 0.0019468480974084018 calm). Adding in a fixed order keeps a seed's flight, and its
+    bag, the same bit for bit on both interpreters.
+    """
+    total = 0.0
+    for x, y in zip(a, b):
+        total += x * y
+    return total
 
 
 class UniformBSpline:
@@ -84,7 +99,7 @@ class UniformBSpline:
         """w · b(u) for one network (weights shape (size,))."""
         j, values = self.active(u)
         w = weights[j:j + self.order]
-        return float(sum(wi * bi for wi, bi in zip(w.tolist(), values)))
+        return dot(w.tolist(), values)
 
     def fit(self, function) -> np.ndarray:
         """Weights reproducing ``function`` at the Greville abscissae (exact for affine functions)."""

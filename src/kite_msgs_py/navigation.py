@@ -356,7 +356,11 @@ class NavigationAdapter:
     def _mean_wind(self) -> tuple[float, float] | None:
         if not self._set_winds:
             return None
-        x, y = (sum(c) / len(self._set_winds) for c in list(zip(*self._set_winds))[1:])
+        x = y = 0.0  # added in order, as Python 3.11's sum(): the same figure on 3.12 (no compensation)
+        for _, wx, wy in self._set_winds:
+            x += wx
+            y += wy
+        x, y = x / len(self._set_winds), y / len(self._set_winds)
         return (x, y) if math.hypot(x, y) >= WIND_DIRECTION_MIN_SPEED else None
 
     @property
