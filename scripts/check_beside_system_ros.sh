@@ -10,8 +10,9 @@
 # DIR: where the two venvs go (default: a new temporary directory, left for inspection; remove
 # it when done). PYTEST ARGS after it go to pytest, e.g. `-q -x` or a test file.
 #
-# What it cannot rehearse: Python 3.12 (Ubuntu 24.04's), and the apt packages themselves. The
-# "installed ROS" here is the PyPI wheels (Python 3.11) in a venv of its own, NumPy removed.
+# What it cannot rehearse: Python 3.12 (Ubuntu 24.04's) with ROS 2, and the apt packages
+# themselves. The "installed ROS" here is the PyPI wheels (Python 3.11) in a venv of its own,
+# NumPy removed. Python 3.12 without ROS 2: scripts/check_python312.sh.
 set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
 dir="${1:-$(mktemp -d -t kitetrack-system-ros.XXXXXX)}"

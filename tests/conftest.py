@@ -2,9 +2,40 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
+from kite_msgs_py.entry import missing_ros_module
 from kite_msgs_py.shm import remove_stale_fastdds_shm
+
+#: Set by scripts/check_python312.sh, which runs the suite on a Python for which no ROS 2 is
+#: installed here (3.12, Ubuntu 24.04's): a test that fails only because it imports ROS 2 is
+#: reported as skipped, "needs ROS 2", and every other failure stays a failure. Without it
+#: (make test, CI: ROS 2 is there) nothing is skipped.
+WITHOUT_ROS = os.environ.get("KITETRACK_TESTS_WITHOUT_ROS") == "1"
+
+
+def pytest_configure(config):
+    if not WITHOUT_ROS:
+        return
+    try:
+        import rclpy
+    except ImportError:
+        return
+    raise pytest.UsageError(f"KITETRACK_TESTS_WITHOUT_ROS=1 is for a Python without ROS 2, "
+                            f"but rclpy imports (from {rclpy.__file__})")
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item, call):
+    report = yield
+    if WITHOUT_ROS and report.failed and call.excinfo is not None:
+        module = missing_ros_module(call.excinfo.value)
+        if module is not None:
+            report.outcome = "skipped"
+            report.longrepr = (str(item.path), item.location[1] or 0, f"Skipped: needs ROS 2 ({module})")
+    return report
 
 
 @pytest.fixture(autouse=True)

@@ -14,12 +14,14 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
-from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from kite_msgs_py import bag, diagnostics, topics
-from kite_msgs_py import conversions as c
+pytest.importorskip("rclpy")  # the messages and their serialization are ROS 2's
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+
+from kite_msgs_py import bag, diagnostics, topics  # noqa: E402
+from kite_msgs_py import conversions as c  # noqa: E402
 
 N = 20
 DT = 100_000_000  # [ns]

@@ -2,11 +2,13 @@
 
 import numpy as np
 import pytest
-from rclpy.serialization import deserialize_message, serialize_message
 
-from kite_msgs_py import conversions as c
-from kite_msgs_py import diagnostics, topics
-from kite_msgs_py.measurement import MeasurementSet
+pytest.importorskip("rclpy")  # the messages and their serialization are ROS 2's
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+
+from kite_msgs_py import conversions as c  # noqa: E402
+from kite_msgs_py import diagnostics, topics  # noqa: E402
+from kite_msgs_py.measurement import MeasurementSet  # noqa: E402
 
 # Values chosen to catch any float round trip: subnormal, signed zero, huge, not-so-round.
 AWKWARD = np.array([5e-324, -0.0, 1.7976931348623157e308, 0.1, -1 / 3, np.nextafter(1.0, 2.0)])

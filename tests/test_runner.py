@@ -12,7 +12,7 @@ import pytest
 from ros_domains import next_domain
 
 from kite_msgs_py import topics
-from kite_msgs_py.conversions import float64_from_cdr
+from kite_msgs_py.cdr import float64_from_cdr
 from kite_msgs_py.bag import read_messages
 from kite_msgs_py.config import ConfigError
 from kite_sim.runner import ClosedLoop, RunSettings, SimulationConfig, load_simulation_config

@@ -12,11 +12,13 @@ import math
 import numpy as np
 import pytest
 
-from kite_controller.reference import FigureEight
-from kite_msgs_py import conversions as cv
-from kite_msgs_py import topics
-from kite_msgs_py.frames import matrix_from_quaternion
-from kite_sim.nodes.viz_node import FlightView, KiteTrail, VizConfig
+pytest.importorskip("rclpy")  # the messages and their serialization are ROS 2's
+
+from kite_controller.reference import FigureEight  # noqa: E402
+from kite_msgs_py import conversions as cv  # noqa: E402
+from kite_msgs_py import topics  # noqa: E402
+from kite_msgs_py.frames import matrix_from_quaternion  # noqa: E402
+from kite_sim.nodes.viz_node import FlightView, KiteTrail, VizConfig  # noqa: E402
 
 S = 1_000_000_000
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from kite_msgs_py.bag import read_messages
-from kite_msgs_py.conversions import float64_from_cdr
+from kite_msgs_py.cdr import float64_from_cdr
 from kite_msgs_py.watchdog import LockstepWatchdog, watchdog_period_s
 from kite_sim.cli.analyze import analyze
 from kite_sim.rundir import run_to_directory
