@@ -50,7 +50,7 @@ TOPIC_GROUPS = {
     "viz": topics.VIZ_TOPICS,
 }
 _CLOCK_HISTORY = 20000
-#: reader history depth of every recorded topic [messages]
+#: reader history depth of /clock [messages] (the recorded topics keep all: ``_reader_qos``)
 READER_DEPTH = 1000
 #: after a wake-up that took messages, sleep this long before the next [s] (one batch)
 BATCH_S = 0.01
@@ -160,11 +160,18 @@ class Recorder:
 
     @staticmethod
     def _reader_qos(topic: str):
-        """The contract's QoS with a deep reader history: a recorder that lags behind for a
-        moment (a chunk being compressed, a slow wake-up) must queue, not overwrite. Depth
-        is not part of QoS matching, so every contract publisher still matches."""
+        """The contract's QoS with a reader history that keeps all: a recorder that lags
+        behind (a chunk being compressed, a slow wake-up, a disk that stalls) must queue, not
+        overwrite. History is not part of QoS matching, so every contract publisher still
+        matches. Fast DDS holds up to 5000 samples a topic for the recorder to take; past
+        that it refuses the next and does not acknowledge it, so a reliable writer keeps it
+        (within its own history) and resends it, and the lockstep waits. A keep-last history
+        of 1000 had acknowledged and overwritten the oldest: docs/ros.md, "A recorder whose
+        own thread falls behind"."""
+        from rclpy.qos import HistoryPolicy
+
         profile = qos.qos_profile(topic)
-        profile.depth = READER_DEPTH
+        profile.history = HistoryPolicy.KEEP_ALL
         return profile
 
     # ------------------------------------------------------------------ time
