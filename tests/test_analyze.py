@@ -192,15 +192,17 @@ def test_steering_the_plant_would_refuse_is_left_out_of_a_bag_s_figures(tmp_path
 
 def test_a_foreign_non_finite_position_is_no_place_to_measure_at_and_bad_times_are_refused(tmp_path):
     """A foreign NaN on kite/position (a live graph's stray publisher) is left out of the
-    bag's positions and counted, so it cannot blank J; and a bag refuses a time MCAP cannot
-    store (a negative /clock reached the recorder, and its chunk then could not be written)."""
+    bag's positions and counted, so it cannot blank J, and so is a position at the ground
+    station (0, 0, 0), which has no direction (it made J NaN; a review); and a bag refuses a
+    time MCAP cannot store (a negative /clock reached the recorder, and its chunk then could
+    not be written)."""
     from geometry_msgs.msg import PointStamped
 
     from kite_msgs_py import bag, conversions, topics
     from kite_sim.bagrun import read_bag
 
     with bag.BagWriter(tmp_path / "b") as w:
-        for k, x in enumerate((float("nan"), 300.0, float("inf"))):
+        for k, x in enumerate((float("nan"), 300.0, float("inf"), 0.0)):
             msg = PointStamped()
             msg.header.stamp = conversions.time_from_ns(k * 100_000_000)
             msg.point.x = x
@@ -210,6 +212,7 @@ def test_a_foreign_non_finite_position_is_no_place_to_measure_at_and_bad_times_a
                 w.write(topics.POSITION, bag.serialize(PointStamped()), t)
     c = read_bag(tmp_path / "b")
     assert list(c.positions) == [100_000_000] and c.counts["positions_nonfinite"] == 2
+    assert c.counts["positions_at_origin"] == 1
     assert bag.is_complete(tmp_path / "b")
 
 
@@ -400,3 +403,75 @@ def test_plots_asked_of_a_bag_without_positions_leave_no_empty_directory(tmp_pat
     assert not (tmp_path / "out").exists()
     assert capsys.readouterr().err.strip().endswith(
         f"kite-analyze: note: no plots in {plots}: the bag holds no kite/position to draw")
+
+
+def test_a_bag_logged_on_the_wall_clock_pairs_each_answer_with_its_own_command(run, tmp_path):
+    """kite-record without --sim-time (a hardware flight) logs each message when it arrives, so
+    a set's command and its reference never share a log time: every answer had been lost
+    ("no controller answers"; a review). Here the run's bag is logged as on the wall clock: an
+    epoch offset, each command 20 µs before its reference, every seventh 15 µs after it (the
+    two writers' samples arriving the other way round), and on every fifth set a watchdog's
+    command 40 ms before the answer; the figures are the sim-time bag's."""
+    from kite_msgs_py import bag, topics
+    from kite_msgs_py.bag import read_messages
+    from kite_msgs_py.cdr import cdr_float64
+
+    out, _ = run
+    epoch = 1_767_225_600_000_000_000
+    with bag.BagWriter(tmp_path / "wall", flush_interval_s=None) as w:
+        k = 0
+        for m in read_messages(out / "bag"):
+            t = epoch + m.log_time_ns
+            if m.topic == topics.absolute(topics.STEERING):
+                k += 1
+                if k % 5 == 0:
+                    w.write(m.topic, cdr_float64(0.0123), t - 40_000_000, msgtype=m.msgtype)
+                t += 15_000 if k % 7 == 0 else -20_000
+            elif m.topic == topics.absolute(topics.TRACKING):
+                t += 30_000
+            w.write(m.topic, m.data, t, msgtype=m.msgtype)
+    sim, wall = analyze(out / "bag"), analyze(tmp_path / "wall")
+    assert wall["measurements"] == sim["measurements"] == 399
+    for key in ("mean_tracking_error", "max_tracking_error", "settle_s", "cycles", "steering_rms", "steering_max_abs",
+                "settle_after_first_answer_s"):
+        assert wall[key] == sim[key], key
+
+
+def test_a_settling_time_on_wall_clock_stamps_is_shown_whole_and_from_the_first_answer():
+    """A hardware bag's stamps are the wall clock's: "settled at 1.76723e+09" hid the seconds
+    that matter (a review); a sim-time bag's row is its stamp as before."""
+    from kite_sim.cli.analyze import _table
+
+    def row(summary):
+        return next(line for line in _table(summary).splitlines() if "settled at" in line).split(None, 3)[-1]
+
+    assert row({"settle_s": 1767225622.1, "settle_after_first_answer_s": 22.1}) == \
+        "1767225622.100 (stamp; 22.1 after the first set answered)"
+    assert row({"settle_s": 22.1, "settle_after_first_answer_s": 22.0}) == "22.1"
+    assert row({"settle_s": None}) == "None"
+
+
+def test_a_kite_s_figures_take_only_its_own_nodes_diagnostics(tmp_path):
+    """/diagnostics is absolute, so a recorder under /kite1 hears the other kites' nodes too,
+    each status named as its own (kitetrack/controller): a kite's summary took whichever
+    reported last (a review). Statuses are told apart by hardware_id, the node's fully
+    qualified name; a foreign hardware_id (a driver's own) is kept."""
+    from kite_msgs_py import bag, diagnostics as dg, topics
+    from kite_sim.bagrun import diagnostics_from_bag, read_bag
+
+    def status(ns, held, level):
+        return dg.status("controller", level, f"{ns} controller", {"sets_held": held},
+                         hardware_id=f"{ns}/kite_controller")
+
+    with bag.BagWriter(tmp_path / "b", flush_interval_s=None) as w:
+        w.write_message(topics.DIAGNOSTICS, dg.array(1, [status("/kite1", 0, dg.OK)]), 1)
+        w.write_message(topics.DIAGNOSTICS, dg.array(2, [status("/kite2", 57, dg.ERROR),
+                                                           dg.status("gps", dg.OK, "", {}, hardware_id="ublox-7")]), 2)
+        w.write_message(topics.DIAGNOSTICS, dg.array(3, [status("/kite1/hil", 1, dg.WARN)]), 3)
+    kite1 = diagnostics_from_bag(read_bag(tmp_path / "b", "/kite1"))
+    assert kite1["kitetrack/controller"]["message"] == "/kite1/hil controller"  # its own, the newest
+    assert kite1["kitetrack/controller"]["worst"] == "WARN" and "kitetrack/gps" in kite1
+    kite2 = diagnostics_from_bag(read_bag(tmp_path / "b", "kite2"))
+    assert kite2["kitetrack/controller"]["values"]["sets_held"] == "57"
+    every = diagnostics_from_bag(read_bag(tmp_path / "b"))  # the root kite's: everything is under /
+    assert every["kitetrack/controller"]["worst"] == "ERROR"

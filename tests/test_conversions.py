@@ -110,7 +110,7 @@ def test_diagnostics():
     a = roundtrip(diagnostics.array(1_500_000_000, [s, diagnostics.status("plant", diagnostics.OK, "")]))
     assert diagnostics.array_stamp_ns(a) == 1_500_000_000
     d = diagnostics.status_to_dict(a.status[0])
-    assert d == {"level": "ERROR", "name": "kitetrack/controller", "message": "stale input",
+    assert d == {"level": "ERROR", "name": "kitetrack/controller", "message": "stale input", "hardware_id": "",
                  "values": {"rejected_sets": "3", "age_s": "0.62"}}
     assert diagnostics.status_to_dict(a.status[1])["level"] == "OK"
     assert diagnostics.status("x", 3, "").level == diagnostics.STALE

@@ -314,3 +314,26 @@ def test_a_last_row_cut_off_before_its_line_end_is_run_again(tmp_path):
     assert sweep.load_rows(results) == {}
     sweep._Appender(results).close()
     assert results.read_bytes() == data[: data.index(b"\n") + 1]  # the header, in place
+
+
+def test_the_code_version_moves_with_the_lift_data_as_with_the_code(tmp_path):
+    """A sweep reuses a cached row only for the same code_version; the lift curve is read from
+    kite_sim/data, so a changed table must change it too (it hashed *.py only: a review)."""
+    import shutil
+
+    src = Path(sweep.__file__).resolve().parents[1]
+    copy = tmp_path / "src"
+    shutil.copytree(src, copy, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+
+    def version() -> str:
+        code = "import kite_sim.sweep as s, sys; assert s.__file__.startswith(sys.argv[1]); print(s.code_version())"
+        return subprocess.run([sys.executable, "-c", code, str(copy)], env={**os.environ, "PYTHONPATH": str(copy)},
+                              capture_output=True, text=True, check=True).stdout.strip()
+
+    first = version()
+    assert first == sweep.code_version()  # the copy is the same code and data
+    spline = copy / "kite_sim" / "data" / "naca0018_lift_spline.csv"
+    spline.write_text(spline.read_text() + "\n")
+    second = version()
+    (copy / "kite_controller" / "pi.py").write_text((copy / "kite_controller" / "pi.py").read_text() + "\n")
+    assert len({first, second, version()}) == 3

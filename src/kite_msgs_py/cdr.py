@@ -434,7 +434,8 @@ _LEVEL_NAMES = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
 def diagnostics_from_cdr(data) -> tuple[int, list[dict]]:
     """(stamp [ns], statuses) of a diagnostic_msgs/DiagnosticArray's CDR bytes, each status
     as ``diagnostics.status_to_dict`` renders a message: ``{"level": "ERROR", "name": ...,
-    "message": ..., "values": {key: value}}`` (an unknown level as the repr of its byte).
+    "message": ..., "hardware_id": ..., "values": {key: value}}`` (an unknown level as the
+    repr of its byte).
     ValueError when the message is truncated or malformed."""
     order, stamp, _, off = _cdr_header(data)
     count, off = _cdr_count(data, order, off, "status sequence")
@@ -445,14 +446,14 @@ def diagnostics_from_cdr(data) -> tuple[int, list[dict]]:
         level = data[off]
         name, off = _cdr_text(data, order, off + 1, "status name")
         message, off = _cdr_text(data, order, off, "status message")
-        _, off = _cdr_text(data, order, off, "hardware id")
+        hardware_id, off = _cdr_text(data, order, off, "hardware id")
         pairs, off = _cdr_count(data, order, off, "value sequence")
         values = {}
         for _ in range(pairs):
             key, off = _cdr_text(data, order, off, "key")
             values[key], off = _cdr_text(data, order, off, "value")
         statuses.append({"level": _LEVEL_NAMES.get(level, repr(bytes([level]))), "name": name,
-                         "message": message, "values": values})
+                         "message": message, "hardware_id": hardware_id, "values": values})
     return stamp, statuses
 
 

@@ -79,12 +79,14 @@ def array(stamp_ns: int, statuses: Iterable[DiagnosticStatus]) -> DiagnosticArra
 
 
 def status_to_dict(s: DiagnosticStatus) -> dict[str, Any]:
-    """``{"level": "ERROR", "name": ..., "message": ..., "values": {key: str}}``."""
+    """``{"level": "ERROR", "name": ..., "message": ..., "hardware_id": ..., "values": {key: str}}``
+    (``hardware_id``: kitetrack's nodes put their fully qualified name there)."""
     level = s.level if isinstance(s.level, bytes) else bytes([s.level])
     return {
         "level": LEVEL_NAMES.get(level, repr(level)),
         "name": s.name,
         "message": s.message,
+        "hardware_id": s.hardware_id,
         "values": {kv.key: kv.value for kv in s.values},
     }
 

@@ -4,7 +4,8 @@ A bag written by ``kite-fly`` (either transport), by ``kite-record`` on hardware
 replay holds everything the figures need: the measurement sets (``kite/position`` by
 stamp), the controller's answers (``kite/controller/reference`` stamped with the set's
 stamp), the commands (``kite/steering``, unstamped: paired with the references logged at
-the same time, in order), the telemetry (``kite/controller/tracking`` by stamp, for s_c)
+the same time, in order, or in a bag logged on the wall clock with the nearest one logged
+within :data:`PAIRING_WINDOW_NS`), the telemetry (``kite/controller/tracking`` by stamp, for s_c)
 and the plant truth (``sim/truth``). ``kite-fly --transport ros`` builds its
 ``summary.json`` and plots from here; a later ``kite-analyze`` can do the same for any bag.
 
@@ -16,6 +17,7 @@ Usage::
 
 from __future__ import annotations
 
+import bisect
 import collections
 import math
 import os
@@ -80,6 +82,9 @@ def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = Fal
             if not np.all(np.isfinite(r)):  # no kite was there (a foreign NaN): not a place to measure J at
                 out.counts["positions_nonfinite"] += 1
                 continue
+            if not np.any(r):  # the ground station itself: no direction, so no point on the sphere (γ = r/|r|)
+                out.counts["positions_at_origin"] += 1
+                continue
             out.positions.setdefault(stamp, (t, r))
         elif topic == topics.REFERENCE:
             s, g = value
@@ -100,8 +105,21 @@ def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = Fal
         elif topic == topics.SIM_TRUTH:
             out.truth.append(value)
         elif topic == topics.DIAGNOSTICS:
-            out.diagnostics.append((t, value[1]))
+            # /diagnostics is absolute: a recorder under /kite1 hears every kite's nodes. A
+            # status from a node outside the namespace (kitetrack's nodes give their fully
+            # qualified name as hardware_id) is another kite's; a foreign hardware_id is kept
+            statuses = [d for d in value[1] if _in_namespace(d["hardware_id"], namespace)]
+            if statuses:
+                out.diagnostics.append((t, statuses))
     return out
+
+
+def _in_namespace(hardware_id: str, namespace: str) -> bool:
+    """Whether a status with this ``hardware_id`` belongs to the kite in ``namespace``: a ROS
+    node name (``/kite1/kite_controller``) in it or below it (``/kite1/hil/...``), or any
+    other identifier (a driver's own: kept)."""
+    ns = namespace.strip("/")
+    return not ns or not hardware_id.startswith("/") or hardware_id.startswith(f"/{ns}/")
 
 
 def _contract_type(m) -> str:
@@ -135,11 +153,27 @@ _DECODERS = {
 }
 
 
+#: how far from its reference an answer's command may be logged in a bag whose log times are
+#: the messages' arrival times (kite-record on the wall clock: a hardware flight) [ns]; half a
+#: period of the thesis' 10 Hz, so the next set's command is never the nearer
+PAIRING_WINDOW_NS = 50_000_000
+
+
 def _pair_steering(contents: BagContents) -> dict[int, float]:
-    """Steering of each answered stamp: commands and references logged at the same time
-    are paired in bag order (the controller publishes one of each per set). A watchdog
-    command logged at the same time goes out before that instant's answers
-    (kite_msgs_py.watchdog), so the last commands of each time are the answers'."""
+    """Steering of each answered stamp.
+
+    In a sim-time bag (kite-fly, ``kite-record --sim-time``) a set's command and its reference
+    are logged at the same time, and those are paired in bag order (the controller publishes
+    one of each per set). A watchdog command logged at the same time goes out before that
+    instant's answers (kite_msgs_py.watchdog), so the last commands of each time are the
+    answers'.
+
+    A reference with no command at its log time is from a bag logged on the wall clock, where
+    each message is logged when it arrives: the command a few µs to ms before its reference
+    (the controller publishes it first), or after it when the two writers' samples arrive the
+    other way round. It takes the nearest command logged within :data:`PAIRING_WINDOW_NS`
+    that is at no reference's log time and not taken yet, the references in log order; a
+    reference with none (a lost command) has no steering."""
     steering: dict[int, list[float]] = collections.defaultdict(list)
     for t, u in contents.steering:
         steering[t].append(u)
@@ -147,12 +181,27 @@ def _pair_steering(contents: BagContents) -> dict[int, float]:
     for t, s, _ in contents.references:
         answered[t].append(s)
     out = {}
+    alone = []  # references logged with no command at their time
     for t, stamps in answered.items():
-        commands = steering.get(t, [])
+        commands = steering.get(t)
+        if not commands:
+            alone += [(t, s) for s in stamps]
+            continue
         # without a command for every reference (a lost message), pair from the front as before
         first = len(commands) - len(stamps) if len(commands) >= len(stamps) else 0
         for s, u in zip(stamps, commands[first:]):
             out[s] = u
+    if alone:
+        free = sorted((t, i, u) for i, (t, u) in enumerate(contents.steering) if t not in answered)
+        times = [t for t, _, _ in free]
+        taken = [False] * len(free)
+        for t, s in sorted(alone):
+            lo = bisect.bisect_left(times, t - PAIRING_WINDOW_NS)
+            hi = bisect.bisect_right(times, t + PAIRING_WINDOW_NS)
+            best = min((k for k in range(lo, hi) if not taken[k]), key=lambda k: abs(times[k] - t), default=None)
+            if best is not None:
+                taken[best] = True
+                out[s] = free[best][2]
     return out
 
 

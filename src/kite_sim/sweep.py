@@ -140,13 +140,16 @@ _CODE_VERSION: str | None = None
 
 def code_version() -> str:
     """Digest of the simulator's and controller's source (kite_sim, kite_controller,
-    kite_msgs_py): cached sweep results from other code are not reused."""
+    kite_msgs_py) and of the data they read (the lift curve's table and spline, kite_sim/data):
+    cached sweep results from other code or data are not reused."""
     global _CODE_VERSION
     if _CODE_VERSION is None:
         h = hashlib.sha1()
         root = Path(__file__).resolve().parents[1]
         for package in ("kite_sim", "kite_controller", "kite_msgs_py"):
-            for path in sorted((root / package).rglob("*.py")):
+            files = [f for f in (root / package).rglob("*") if f.is_file() and "__pycache__" not in f.parts
+                     and (f.suffix == ".py" or "data" in f.relative_to(root / package).parts[:1])]
+            for path in sorted(files):
                 h.update(str(path.relative_to(root)).encode())
                 h.update(path.read_bytes())
         _CODE_VERSION = h.hexdigest()[:12]

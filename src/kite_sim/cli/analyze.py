@@ -119,6 +119,10 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: st
         summary["duration_s"] = float(t[-1] - t[0])
         summary["duration_source"] = "sets answered"
     summary["measurement_sets_recorded"] = len(contents.positions)
+    if summary.get("settle_s") is not None and record.stamp_ns:
+        # a hardware bag's stamps are the wall clock's (1.7e9 s): the settling time that says
+        # something is the one from the first answered set
+        summary["settle_after_first_answer_s"] = summary["settle_s"] - record.stamp_ns[0] / 1e9
     if not record.stamp_ns and contents.positions:
         # a bag of measurements only (e.g. from hardware, before a controller flew): the path
         # is there, the tracking figures need the controller's answers
@@ -148,6 +152,15 @@ def _default_curve():
     return FigureEight().sample(1000)
 
 
+def _settled(summary: dict[str, Any]):
+    """The settling time as the table shows it: the stamp, and when the stamps are a wall
+    clock's (a hardware bag) the stamp in full and the time after the first answered set."""
+    settle, after = summary.get("settle_s"), summary.get("settle_after_first_answer_s")
+    if settle is None or after is None or abs(settle - after) < 1e6:
+        return settle
+    return f"{settle:.3f} (stamp; {after:.6g} after the first set answered)"
+
+
 def _table(summary: dict[str, Any]) -> str:
     rows = [("bag", summary.get("bag")), ("complete (indexed)", summary.get("bag_complete")),
             ("measurement sets recorded", summary.get("measurement_sets_recorded")),
@@ -155,7 +168,7 @@ def _table(summary: dict[str, Any]) -> str:
             ({"sim/truth": "duration (sim time) [s]", "sets answered": "first to last set answered [s]",
               "sets recorded": "first to last set recorded [s]"}.get(summary.get("duration_source"), "duration [s]"),
              summary.get("duration_s")),
-            ("settled at [s]", summary.get("settle_s")), ("figure eights after settling", summary.get("cycles")),
+            ("settled at [s]", _settled(summary)), ("figure eights after settling", summary.get("cycles")),
             ("mean tracking error J", summary.get("mean_tracking_error")),
             ("max tracking error", summary.get("max_tracking_error"))]
     if "mean_cross_track_error" in summary:  # the configured curve is known (the run's config)

@@ -323,7 +323,7 @@ def _status(s: _Session, namespace: str, watch: bool, values: bool) -> int:
 
     def on_diag(msg) -> None:
         for st in msg.status:
-            d = {**diagnostics.status_to_dict(st), "hardware_id": st.hardware_id}
+            d = diagnostics.status_to_dict(st)
             if not d["hardware_id"].startswith(prefix):
                 continue
             seen[(d["hardware_id"], d["name"])] = d
