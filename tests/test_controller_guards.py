@@ -107,3 +107,50 @@ def test_a_huge_but_finite_position_is_not_mistaken_for_the_zenith():
     out = ctrl.update(far)
     assert out.status == "path_speed_zero" and math.isfinite(out.steering)
     assert ctrl.update(circle_set(51)).status == "ok"
+
+
+def _with_velocity(m: MeasurementSet, velocity) -> MeasurementSet:
+    return MeasurementSet(m.stamp_ns, m.position, np.asarray(velocity, dtype=float), m.acceleration,
+                          m.apparent_wind, m.attitude)
+
+
+@pytest.mark.parametrize("law", ["adaptive", "pi"])
+def test_one_absurd_velocity_is_held_and_leaves_the_path_length_as_it_was(law):
+    """A finite velocity of 1e18 m/s (a driver's glitch) passed every check: one Heun step
+    carried s_c ~1e15 ahead, where a double cannot resolve a point on the figure eight, and the
+    kite never tracked again (a review: |μ| 0.0022 → 0.37). No kite flies faster than
+    max_path_speed (10 rad/s) about the ground station, so the law holds, s_c untouched."""
+    ctrl = make_controller(law, {})
+    for k in range(200):
+        before = ctrl.update(circle_set(k))
+    out = ctrl.update(_with_velocity(circle_set(200), circle_set(200).velocity * 1e18))
+    assert out.status == "path_speed_implausible" and out.steering == before.steering
+    after = ctrl.update(circle_set(201))
+    steady = make_controller(law, {})
+    for k in range(202):
+        if k != 200:
+            want = steady.update(circle_set(k))
+    # the held sample changes nothing but the interval the next one is answered over
+    assert after.status == "ok"
+    assert after.corrected_path_length == pytest.approx(want.corrected_path_length, abs=1e-3)
+    assert abs(after.corrected_path_length - before.corrected_path_length) < 0.01
+
+
+@pytest.mark.parametrize("first", [True, False])
+def test_a_velocity_whose_square_overflows_is_held_not_raised(first):
+    """[1.5e308, −1.5e308, 1e308] sums to a finite 1e308, so the input check passed, and |v|²
+    overflowed inside the kinematics: update raised, and a law freshly acquiring went on
+    raising until the data were stale (a review). Now it is held with non_finite_input, the
+    state untouched, and the next ordinary sample is answered."""
+    ctrl = make_controller("adaptive", {})
+    start = 0 if first else 100
+    for k in range(start):
+        ctrl.update(circle_set(k))
+    out = ctrl.update(_with_velocity(circle_set(start), [1.5e308, -1.5e308, 1e308]))
+    assert out.status == "non_finite_input" and math.isfinite(out.steering)
+    assert ctrl.update(circle_set(start + 1)).status == "ok"
+
+
+def test_max_path_speed_must_exceed_min_path_speed():
+    with pytest.raises(ConfigError, match=r"max_path_speed = 0.001 is out of range: must be > .*min_path_speed"):
+        AdaptiveControllerConfig(max_path_speed=1e-3)

@@ -1541,4 +1541,38 @@ def test_an_answer_whose_controller_raised_is_held_and_its_telemetry_says_so(mon
     ages = [v["set_age"] for v in values]  # the wall clock (no sim time) minus stamps from 1000 s on
     assert all(math.isfinite(a) and a > 0 for a in ages) and ages == sorted(ages, key=lambda a: -a)
     assert node.counters["sets_held"] == 1 and node.counters["callback_errors"] == 1
+    assert node.counters["output_guard"] == 0  # no bad output: counted once, as the error it is (was 2)
+    node.destroy_node()
+
+
+def test_the_held_command_of_a_raising_controller_keeps_a_steering_limit_lowered_since(monkeypatch, node_context):
+    """In-process: the last command was 0.01, then steering_limit is lowered to 0.004 and the
+    next set's controller raises. The held command went out as 0.01, beyond the new limit,
+    until the law answered again (a review); it is the last command within the limit now."""
+    from rclpy.parameter import Parameter
+
+    from kite_controller.node import ControllerNode
+
+    node = ControllerNode(context=node_context)
+    steering = []
+    monkeypatch.setattr(node._pub_steering, "publish", lambda data: steering.append(data))
+    k = 0
+    while abs(node._last_command) < 0.01:  # the law ramps at 0.005 rad a set towards the limit
+        m = circle_set(k)
+        monkeypatch.setattr(node, "_decode", lambda parts, m=m: m)
+        node._on_set(m.stamp_ns, {}, time.perf_counter_ns())
+        k += 1
+        assert k < 100
+    last = node._last_command
+    assert node.set_parameters([Parameter("steering_limit", Parameter.Type.DOUBLE, 0.004)])[0].successful
+
+    def update(m):
+        raise RuntimeError("scripted failure")
+
+    monkeypatch.setattr(node.controller, "update", update)
+    m = circle_set(k)
+    monkeypatch.setattr(node, "_decode", lambda parts, m=m: m)
+    node._on_set(m.stamp_ns, {}, time.perf_counter_ns())
+    held = conversions.float64_from_cdr(steering[-1])
+    assert held == math.copysign(0.004, last) and node.counters["output_guard"] == 0
     node.destroy_node()

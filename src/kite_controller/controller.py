@@ -151,6 +151,10 @@ class TrackingConfig(Config):
                                   doc="evaluate dθ_t/ds this many nominal periods (1/rate) ahead along the reference, "
                                       "so the held command matches the interval's mean reference rate (0: as in (4.10))")
     min_path_speed: float = param(1e-3, gt=0.0, le=10.0, unit="rad/s", doc="hold below this |γ̇| (θ undefined)")
+    max_path_speed: float = param(10.0, gt=0.0, le=1e6, unit="rad/s",
+                                  doc="hold above this |γ̇|: no kite flies so fast about the ground station (100 m/s "
+                                      "on a 10-m line), so the velocity is wrong; one such sample would carry s_c "
+                                      "laps away, for good")
     reference_moves: str = param("", doc="scheduled moves of the reference, 'T:AZ:EL,...': at T s after the first "
                                          "set answered, move the start to azimuth AZ, elevation EL [deg] (as a change "
                                          "of reference_azimuth/_elevation); applied by kite-controller and the "
@@ -158,6 +162,9 @@ class TrackingConfig(Config):
 
     def check(self) -> None:
         parse_reference_moves(self.reference_moves, f"{self.section}.reference_moves")
+        if not self.max_path_speed > self.min_path_speed:
+            raise ConfigError(f"{self.section}.max_path_speed = {self.max_path_speed} is out of range: must be > "
+                              f"{self.section}.min_path_speed ({self.min_path_speed}) [rad/s]")
         if not self.measurement_timeout > 1.0 / self.rate:
             raise ConfigError(
                 f"{self.section}.measurement_timeout = {self.measurement_timeout!r} is out of range: "
@@ -517,8 +524,13 @@ class TrackingController:
         kin = sample_kinematics(r, v, a)
         if isinstance(kin, str):
             return self._hold(stamp, dt_cmd, kin, None)
+        if not math.isfinite(kin.speed + kin.x_dot + kin.y_dot + kin.x_ddot + kin.y_ddot):
+            # finite inputs whose products overflow (|v| ~ 1e154 m/s): held before the state is touched
+            return self._hold(stamp, dt_cmd, "non_finite_input", None)
         if kin.speed < self.config.min_path_speed:
             return self._hold(stamp, dt_cmd, "path_speed_zero", None)
+        if kin.speed > self.config.max_path_speed:
+            return self._hold(stamp, dt_cmd, "path_speed_implausible", None)
         sample = Sample(stamp, kin, (q[0] / qn, q[1] / qn, q[2] / qn, q[3] / qn),
                         math.sqrt(aw[0] * aw[0] + aw[1] * aw[1] + aw[2] * aw[2]))
         self._track(sample)

@@ -979,13 +979,14 @@ class ControllerNode(LifecycleNode):
             c["callback_errors"] += 1
             self.get_logger().error(f"controller.update failed at {stamp} ns: {exc!r}", throttle_duration_sec=1.0)
             out = None
-        u = self._publish_steering(out.steering if out is not None else math.nan)
+        u = self._publish_steering(out.steering if out is not None else None)
         self._command_ns_last = dt = time.perf_counter_ns() - t0
         if dt > self._command_ns_max:
             self._command_ns_max = dt
         ref = out.reference if out is not None else None
         if ref is None or not all(math.isfinite(x) for x in ref):
-            c["output_guard"] += 1
+            if out is not None:  # a controller that raised is counted once, in callback_errors
+                c["output_guard"] += 1
             ref = self._last_reference if self._last_reference is not None else (0.0, 0.0, 1.0)
         self._last_reference = ref
         # pre-serialized CDR (the same bytes rclpy would serialize; no message objects)
@@ -1026,11 +1027,15 @@ class ControllerNode(LifecycleNode):
         if not result.successful:  # validated with the schedule; kept for safety, never fatal
             self.get_logger().error(f"scheduled reference move at {stamp} ns refused: {result.reason}")
 
-    def _publish_steering(self, u: float) -> float:
-        """Publish u if finite and within the limit, else the held command."""
-        if not (math.isfinite(u) and abs(u) <= self._config.steering_limit):
-            self.counters["output_guard"] += 1
-            u = self._last_command
+    def _publish_steering(self, u: float | None) -> float:
+        """Publish u if finite and within the limit, else the held command (None: the controller
+        raised, counted in callback_errors). The held command is the last one published, within
+        the limit as it is now: a ``steering_limit`` lowered since must not be exceeded by it."""
+        if u is None or not (math.isfinite(u) and abs(u) <= self._config.steering_limit):
+            if u is not None:
+                self.counters["output_guard"] += 1
+            limit = self._config.steering_limit
+            u = max(-limit, min(limit, self._last_command))
         self._pub_steering.publish(conversions.cdr_float64(u))
         self._last_command = u
         return u
