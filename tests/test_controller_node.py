@@ -1576,3 +1576,22 @@ def test_the_held_command_of_a_raising_controller_keeps_a_steering_limit_lowered
     held = conversions.float64_from_cdr(steering[-1])
     assert held == math.copysign(0.004, last) and node.counters["output_guard"] == 0
     node.destroy_node()
+
+
+def test_a_part_lagging_almost_the_timeout_at_200_hz_still_completes_every_set(node_context):
+    """In-process: the node's synchroniser held 64 partial sets whatever the rate, 0.32 s at
+    200 Hz, so an attitude 0.33 s behind the other parts (within measurement_timeout, 0.5 s)
+    dropped every set (a review: 64 of 1000 completed). It now holds the horizon's worth."""
+    from rclpy.parameter import Parameter
+
+    from kite_controller.node import ControllerNode
+
+    node = ControllerNode(context=node_context, parameter_overrides=[Parameter("rate", Parameter.Type.DOUBLE, 200.0)])
+    period, lag = 5_000_000, 450_000_000
+    arrivals = []
+    for k in range(1000):
+        arrivals += [(k * period, t, k * period) for t in topics.MEASUREMENT_TOPICS if t != topics.ATTITUDE]
+        arrivals.append((k * period + lag, topics.ATTITUDE, k * period))
+    done = [node._sync.add(t, stamp, b"") for _, t, stamp in sorted(arrivals, key=lambda a: a[0])]
+    assert sum(d is not None for d in done) == 1000 and node._sync.counters.dropped_sets == 0
+    node.destroy_node()

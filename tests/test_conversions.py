@@ -146,3 +146,23 @@ def test_direct_cdr_encoders_match_the_message_path():
         # repr: exact floats, and NaN (the test set's attitude) compares equal to itself
         assert repr(c.msg_to_dict(back)) == repr(c.msg_to_dict(msg)), msgtype
         assert store.serialize_cdr(store.deserialize_cdr(data, msgtype), msgtype) == data, msgtype
+
+
+def test_an_imu_field_flagged_no_estimate_reads_as_nan_not_as_zeros():
+    """sensor_msgs/Imu: covariance[0] = −1 means the field has no estimate (a driver without an
+    accelerometer leaves it 0); read as data, the zeros made the kite fall freely (a review).
+    The orientation's flag, which kitetrack's own INS sets, changes nothing: it is not read."""
+    from sensor_msgs.msg import Imu
+
+    msg = Imu()
+    msg.header.stamp = c.time_from_ns(5)
+    msg.angular_velocity.x, msg.linear_acceleration.z = 0.25, 9.5
+    msg.orientation_covariance[0] = -1.0
+    sample = c.imu_from_msg(roundtrip(msg))
+    assert sample.stamp_ns == 5 and sample.angular_velocity.tolist() == [0.25, 0.0, 0.0]
+    assert sample.specific_force.tolist() == [0.0, 0.0, 9.5]
+    msg.linear_acceleration_covariance[0] = -1.0
+    flagged = c.imu_from_msg(roundtrip(msg))
+    assert np.isnan(flagged.specific_force).all() and flagged.angular_velocity.tolist() == [0.25, 0.0, 0.0]
+    msg.angular_velocity_covariance[0] = -1.0
+    assert np.isnan(c.imu_from_msg(roundtrip(msg)).angular_velocity).all()

@@ -237,7 +237,7 @@ def test_one_set_per_tenth_of_a_second_paired_with_the_nearest_imu_sample():
             assert np.array_equal(other.acceleration, m.acceleration) == same
     assert adapter.counters == {"sets": 20, "odometry": 100, "imu": 203, "wind": 0, "decimated": 80,
                                 "no_imu": 0, "no_wind": 0, "invalid": 0, "out_of_order": 0, "overflow": 0, "imu_out_of_order": 0,
-                                "wind_invalid": 0, "wind_upwind": 0, "restarts": 0}
+                                "wind_invalid": 0, "wind_upwind": 0, "restarts": 0, "restarted": 0}
     # an odometry message that comes before the IMU samples around it pairs the same
     early = NavigationAdapter(cfg)
     assert [m.stamp_ns for m in _stream(early, 2000, odometry_first=True)] == [m.stamp_ns for m in sets]
@@ -378,6 +378,10 @@ def test_a_stamp_glitch_or_a_clock_step_does_not_stop_the_stream(glitch):
                                     "clock stepped back": "IMU stamps went back 99.9 s"}[glitch]
     stamps = [m.stamp_ns for m in made]
     assert stamps[-19:] == sorted(stamps[-19:])
+    # every odometry message is a set, a drop by reason or waiting: also those a restart forgot
+    # (they went uncounted; a review)
+    c = adapter.counters
+    assert c["odometry"] == c["sets"] + sum(c[r] for r in DROP_REASONS) + adapter.pending
 
 
 def test_an_imu_in_another_frame_than_the_odometry_s_body_is_refused():

@@ -90,16 +90,23 @@ def test_overtaken_partial_sets_are_dropped_and_late_parts_counted():
     assert s.counters.late == 2 and s.counters.completed == 1
 
 
-def test_duplicates():
+def test_duplicates_and_conflicts():
+    """The same message again is a duplicate, ignored; another value under a pending (topic,
+    stamp) is a conflict: two streams meet at that stamp, and the set starts over from the new
+    part (it was "first value wins", which made a set of two instants' parts; a review)."""
     s = StampSynchronizer()
     first = parts(DT)
     s.add(*first[0])
-    assert s.add(first[0][0], DT, "again") is None  # same topic, same stamp, pending
+    s.add(*first[1])
+    assert s.add(*first[0]) is None  # the same message again
+    assert s.add(first[0][0], DT, "again") is None  # another message with this stamp
+    assert s.pending == 1
     for p in first[1:]:
         r = s.add(*p)
-    assert r.values[first[0][0]] == first[0][2]  # first value wins
+    assert r.values[first[0][0]] == "again" and r.values[first[1][0]] == first[1][2]
     assert s.add(*first[2]) is None  # after completion
-    assert s.counters.duplicates == 2 and s.counters.completed == 1
+    c = s.counters
+    assert (c.duplicates, c.conflicts, c.dropped_sets, c.dropped_messages, c.completed) == (2, 1, 1, 2, 1)
 
 
 def test_horizon_and_capacity_bound_memory():
@@ -214,3 +221,44 @@ def test_parts_alone_advance_the_horizon_step_by_step_not_by_a_jump():
     assert sorted(s._pending) == [k * DT for k in (3, 4, 5, 6, 10)] and s.counters.dropped_sets == 2
     assert [st for st, _ in feed(s, [7 * DT])] == [7 * DT]  # completes; 3..6 overtaken, 10 within the horizon
     assert sorted(s._pending) == [10 * DT]
+
+
+def lagging(stamps, lag_sets, topic="kite/position"):
+    """The parts of each stamp in arrival order when ``topic`` arrives ``lag_sets`` sets after
+    the others (a driver with more latency than the rest)."""
+    out = []
+    for k, stamp in enumerate(stamps):
+        out += [p for p in parts(stamp) if p[0] != topic]
+        if k >= lag_sets:
+            out += [p for p in parts(stamps[k - lag_sets]) if p[0] == topic]
+    return out
+
+
+@pytest.mark.parametrize("lag_sets", [1, 2, 4])
+def test_a_restarted_stream_completes_with_one_topic_lagging_by_sets(lag_sets):
+    """A restart was followed only if all five parts of one stamp came before any part of the
+    next: with one driver a period or more behind the rest, a restarted stream never completed
+    a set again (a review: 0 sets in 20 s). Every set of the restarted stream whose lagging
+    part has arrived is answered, in order, as without a restart."""
+    s = StampSynchronizer(horizon_ns=5 * DT)
+    first = [100 * DT + k * DT for k in range(50)]
+    again = [k * DT for k in range(60)]
+    out = []
+    for p in lagging(first, lag_sets) + lagging(again, lag_sets):
+        done = s.add(*p)
+        if done is not None:
+            out.append((done.stamp_ns, done.restart))
+    restarted = [st for st, _ in out[out.index((0, True)):]]
+    assert restarted == again[:60 - lag_sets] and s.counters.restarts == 1
+
+
+def test_a_stray_old_part_does_not_hold_up_a_restart():
+    """A part of an old set delivered late, 0.9 s behind the last set, then the stream
+    restarts at 0 whole and in order: the stray was the restart candidate and every part
+    older than it was counted late, for good (a review: 0 sets in 60 s)."""
+    s = StampSynchronizer(horizon_ns=5 * DT)
+    feed(s, [k * DT for k in range(1000)])
+    assert s.add("kite/attitude", 990 * DT, "stray") is None
+    out = feed(s, [k * DT for k in range(100)])
+    assert out[0] == (0, True) and [st for st, _ in out] == [k * DT for k in range(100)]
+    assert s.counters.late == 0 and (s.counters.dropped_sets, s.counters.dropped_messages) == (1, 1)

@@ -757,6 +757,9 @@ class ControllerNode(LifecycleNode):
         if config.rate != getattr(self, "_warned_rate", config.rate):
             self._rate_warned = False  # a new rate: compared afresh
         self._sync.horizon_ns = self._timeout_ns
+        # room for every set within the horizon (and half again, for jitter): a fixed 64 was
+        # 0.32 s at 200 Hz, and a part lagging more than that dropped every set (a review)
+        self._sync.max_pending = max(64, math.ceil(1.5 * config.measurement_timeout * config.rate) + 8)
         period = watchdog_period_s(config.rate, config.measurement_timeout)
         lockstep = LockstepWatchdog(self._timeout_ns, ns_from_seconds(period))
         if carry and self._lockstep is not None:  # the same flight: its gap and last command go on
@@ -1224,6 +1227,7 @@ class ControllerNode(LifecycleNode):
             "sync_dropped_sets": s.dropped_sets,
             "sync_dropped_messages": s.dropped_messages,
             "sync_duplicates": s.duplicates,
+            "sync_conflicts": s.conflicts,
             "sync_late": s.late,
             "last_stamp_ns": self._last_stamp if self._last_stamp is not None else "",
             "time_since_last_set_s": ((now - self._last_used_clock) * 1e-9

@@ -311,11 +311,18 @@ def imu_to_msg(sample):
 
 
 def imu_from_msg(msg):
-    """The :class:`kite_msgs_py.navigation.ImuSample` of a sensor_msgs/Imu."""
+    """The :class:`kite_msgs_py.navigation.ImuSample` of a sensor_msgs/Imu. A vector whose
+    covariance's first element is −1 is "no estimate" (sensor_msgs/Imu: a driver without an
+    accelerometer or a gyro leaves it 0 and flags it so) and reads as NaN, which the adapter
+    refuses with its reason ("specific force is not finite"), instead of flying the zeros: a
+    missing accelerometer read as free fall."""
     from .navigation import ImuSample
 
-    return ImuSample(stamp_ns(msg), vector_from_msg(msg.angular_velocity), vector_from_msg(msg.linear_acceleration),
-                     msg.header.frame_id)
+    def field(vector, covariance):
+        return np.full(3, np.nan) if covariance[0] == -1.0 else vector_from_msg(vector)
+
+    return ImuSample(stamp_ns(msg), field(msg.angular_velocity, msg.angular_velocity_covariance),
+                     field(msg.linear_acceleration, msg.linear_acceleration_covariance), msg.header.frame_id)
 
 
 # ------------------------------------------------------------------ named scalars (JointState)

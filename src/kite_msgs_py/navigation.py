@@ -61,7 +61,7 @@ __all__ = ["NavAdapterConfig", "ground_rotation", "rotation_from_quaternion", "m
 #: ``min_airspeed`` says: no set
 MIN_AIRSPEED = 1e-3
 #: what :class:`NavigationAdapter` counts when it publishes no set for an odometry message
-DROP_REASONS = ("decimated", "no_imu", "no_wind", "invalid", "out_of_order", "overflow")
+DROP_REASONS = ("decimated", "no_imu", "no_wind", "invalid", "out_of_order", "overflow", "restarted")
 #: the measured mean wind's direction is computed over the sets of this span of stamps [ns]
 WIND_MEAN_NS = 10_000_000_000
 #: below this mean horizontal wind [m/s] its direction is not reported (a calm has none)
@@ -406,6 +406,7 @@ class NavigationAdapter:
 
     def _restart(self, why: str) -> None:
         self.counters["restarts"] += 1
+        self.counters["restarted"] += len(self._pending)  # odometry waiting on the old clock: no set
         self.last_restart = why
         self._set_winds.clear()  # stamped on the clock that went away
         self._forget()

@@ -11,13 +11,18 @@ that completes it, so this is exact matching (not message_filters' approximate p
 * a pending set older than ``horizon_ns`` behind the newest stamp seen is dropped and
   counted, and at most ``max_pending`` stamps are held (oldest dropped first), so memory
   stays bounded when a topic goes silent;
-* a repeated (topic, stamp) is counted as a duplicate and ignored (the first value wins),
-  and a part arriving for a stamp at or before the last completed one is counted as late
-  and ignored;
+* a repeated (topic, stamp) with the same value is counted as a duplicate and ignored; with
+  another value (two streams meeting at a stamp: a driver restarted a little way back) it is
+  counted as a conflict and the pending set starts over from it, so that a set is never
+  made of parts of two instants; a part arriving for a stamp at or before the last
+  completed one is counted as late and ignored;
 * the stream may restart (a bag replayed in a loop, a simulator restarted, a sensor clock
   reset): parts more than ``horizon_ns`` *behind* the last completed stamp are collected
-  as one candidate set, and when that set completes it is returned with ``restart=True``
-  and the synchroniser starts over from it (a single stray old part cannot trigger this);
+  by stamp as restart candidates (within ``horizon_ns`` of the newest of them, at most
+  ``max_pending``), and when one completes it is returned with ``restart=True`` and the
+  synchroniser starts over from it, the newer candidates carrying on as its pending sets (a
+  single stray old part cannot trigger this, nor hold a restart up; one topic lagging the
+  others by more than a period does not keep the restarted stream from completing);
 * stray parts far *ahead* (a garbage stamp, also on several topics at once, as a GNSS time
   glitch on position and velocity) do not block the stream: the horizon is measured from
   the newest stamp the stream reached, a completed set or one that at least two parts agree
@@ -56,7 +61,8 @@ class SyncCounters:
     completed: int = 0  #: complete sets returned
     dropped_sets: int = 0  #: partial sets discarded (overtaken, beyond horizon, over capacity)
     dropped_messages: int = 0  #: messages inside those discarded sets
-    duplicates: int = 0  #: repeated (topic, stamp), ignored
+    duplicates: int = 0  #: repeated (topic, stamp) with the same value, ignored
+    conflicts: int = 0  #: repeated (topic, stamp) with another value: the pending set started over from it
     late: int = 0  #: parts for stamps at or before the last completed one, ignored
     restarts: int = 0  #: complete sets far behind the last one that restarted the stream
 
@@ -98,8 +104,8 @@ class StampSynchronizer:
         self._last_completed: int | None = None
         # newest stamp the stream has reached (a completed set, or two parts of one set)
         self._newest: int | None = None
-        # (stamp, parts) of the newest set seen far behind the last completed one
-        self._candidate: tuple[int, dict[str, Any]] | None = None
+        # stamp -> parts of the sets seen far behind the last completed one (a restart?)
+        self._candidates: dict[int, dict[str, Any]] = {}
 
     # ---------------------------------------------------------------- queries
     @property
@@ -137,8 +143,16 @@ class StampSynchronizer:
         if parts is None:
             parts = self._pending[stamp_ns] = {}
         if topic in parts:
-            c.duplicates += 1
-            return None
+            if parts[topic] == value:  # the same message again (a redelivery, a bag replayed twice)
+                c.duplicates += 1
+                return None
+            # another message with this stamp: two streams meet at it (a driver restarted a
+            # little way back, a clock stepped back less than the horizon). The parts of one
+            # set must be of one instant, so the set starts over from this part
+            c.conflicts += 1
+            c.dropped_sets += 1
+            c.dropped_messages += len(parts)
+            parts = self._pending[stamp_ns] = {}
         parts[topic] = value
         if len(parts) == len(self.topics):
             del self._pending[stamp_ns]
@@ -167,34 +181,58 @@ class StampSynchronizer:
         if self.horizon_ns is not None:  # stray parts far ahead of the stream
             ahead = stamp_ns + self.horizon_ns
             self._drop(lambda s: s > ahead)
-        self._candidate = None
+        self._discard_candidates(lambda s: True)  # the stream goes on: no restart
         self.counters.completed += 1
 
     def _restart_part(self, topic: str, stamp_ns: int, value: Any) -> CompleteSet | None:
-        """A part far behind the last completed set: collect the newest such stamp; if its
-        set completes, the stream has restarted there."""
+        """A part far behind the last completed set: collected by stamp, as the stream's own
+        parts are; when one such set completes, the stream has restarted there."""
         c = self.counters
-        cand = self._candidate
-        if cand is None or stamp_ns > cand[0]:
-            if cand is not None:
-                c.dropped_sets += 1
-                c.dropped_messages += len(cand[1])
-            cand = self._candidate = (stamp_ns, {})
-        elif stamp_ns < cand[0]:
+        cands = self._candidates
+        # the restarting stream's horizon runs from the newest candidate two parts agree on,
+        # as the stream's own does: a single stray part of the old stream holds nothing up
+        newest = max((s for s, p in cands.items() if len(p) >= 2), default=None)
+        if newest is not None and stamp_ns < newest - self.horizon_ns:
             c.late += 1
             return None
-        parts = cand[1]
+        parts = cands.get(stamp_ns)
+        if parts is None:
+            parts = cands[stamp_ns] = {}
+            while len(cands) > self.max_pending:
+                oldest = min(cands)
+                self._discard_candidates(lambda s: s == oldest)
+            if stamp_ns not in cands:  # itself the oldest over capacity
+                return None
         if topic in parts:
             c.duplicates += 1
             return None
         parts[topic] = value
+        if len(parts) == 2 and (newest is None or stamp_ns > newest):
+            limit = stamp_ns - self.horizon_ns
+            self._discard_candidates(lambda s: s < limit)
         if len(parts) < len(self.topics):
             return None
+        del cands[stamp_ns]
+        newer = {s: p for s, p in cands.items() if s > stamp_ns}
+        for s in newer:
+            del cands[s]
         self._drop(lambda s: True)  # everything pending belongs to the old stream
         self._newest = None
         c.restarts += 1
-        self._complete(stamp_ns)
+        self._complete(stamp_ns)  # the candidates older than it are overtaken, and counted
+        ahead = stamp_ns + self.horizon_ns
+        for s, p in newer.items():  # the restarted stream's next sets, under way
+            if s > ahead:
+                c.dropped_sets += 1
+                c.dropped_messages += len(p)
+            else:
+                self._pending[s] = p
         return CompleteSet(stamp_ns, {t: parts[t] for t in self.topics}, restart=True)
+
+    def _discard_candidates(self, predicate) -> None:
+        for s in [s for s in self._candidates if predicate(s)]:
+            self.counters.dropped_sets += 1
+            self.counters.dropped_messages += len(self._candidates.pop(s))
 
     def _expire(self) -> None:
         if self.horizon_ns is not None and self._newest is not None:
@@ -215,4 +253,4 @@ class StampSynchronizer:
         self._pending.clear()
         self._last_completed = None
         self._newest = None
-        self._candidate = None
+        self._candidates.clear()
