@@ -1595,3 +1595,22 @@ def test_a_part_lagging_almost_the_timeout_at_200_hz_still_completes_every_set(n
     done = [node._sync.add(t, stamp, b"") for _, t, stamp in sorted(arrivals, key=lambda a: a[0])]
     assert sum(d is not None for d in done) == 1000 and node._sync.counters.dropped_sets == 0
     node.destroy_node()
+
+
+def test_the_wall_clock_watchdog_keeps_ticking_through_a_step_of_the_system_clock(node_context):
+    """In-process, on a wall clock: the watchdog's timer was on the node's clock, the system
+    time, and an NTP step back of X s stopped it for X s: no stale command, no ERROR, no
+    diagnostics (a review). It runs on the steady clock, which no step moves; its ticks still
+    read the node's clock, so a step back restarts the wait (docs/controller_node.md)."""
+    from rclpy.clock import ClockType
+
+    from kite_controller.node import ControllerNode
+
+    node = ControllerNode(context=node_context)
+    assert node._timer.clock.clock_type == ClockType.STEADY_TIME
+    assert node.get_clock().clock_type == ClockType.ROS_TIME
+    deadline = time.monotonic() + 5.0
+    while node._timer.time_until_next_call() > 0:  # it comes due on the steady clock
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    node.destroy_node()

@@ -337,3 +337,16 @@ def test_the_code_version_moves_with_the_lift_data_as_with_the_code(tmp_path):
     second = version()
     (copy / "kite_controller" / "pi.py").write_text((copy / "kite_controller" / "pi.py").read_text() + "\n")
     assert len({first, second, version()}) == 3
+
+
+def test_a_worker_with_other_code_than_the_sweep_s_makes_an_error_row_not_a_result():
+    """On a cluster (--scheduler) the rows are flown by the workers' kitetrack, which may not
+    be the client's: their figures were filed under the client's run_id (a review). A row
+    carries the code_version its run_id was made of, and a worker with another refuses it as
+    an error row (retried by the next sweep, never reused)."""
+    row = sweep.plan(**TINY).rows()[0]
+    assert row["code_version"] == sweep.code_version()
+    out = sweep.run_row({**row, "code_version": "0123456789ab"})
+    assert out["status"] == "error" and "mean_tracking_error" not in out
+    assert out["error"] == (f"RuntimeError: this worker's kitetrack (code_version {sweep.code_version()}) is not the "
+                            "sweep's (0123456789ab): install the same code on every worker")

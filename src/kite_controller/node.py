@@ -53,6 +53,7 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
@@ -769,7 +770,10 @@ class ControllerNode(LifecycleNode):
             # (a wall clock only: in sim time the watchdog and the diagnostics run on /clock)
             if self._timer is not None:
                 self.destroy_timer(self._timer)
-            self._timer = self.create_timer(period, self._on_tick)
+            # on the steady clock: a timer on the node's clock (the system time) stopped for as
+            # long as an NTP or chrony step put the clock back, and no stale command, ERROR or
+            # diagnostics went out meanwhile (a review); the ticks read the node's clock still
+            self._timer = self.create_timer(period, self._on_tick, clock=RosClock(clock_type=ClockType.STEADY_TIME))
 
     def _publish_reference_path(self, stamp: int | None = None) -> None:
         """Send the curve the controller now tracks on ``kite/controller/reference_path``

@@ -77,6 +77,7 @@ class SweepPlan:
                 "seed": int(seed),
                 "max_duration": self.max_duration,
                 "cycles": self.cycles,
+                "code_version": code_version(),  # what run_id was made of: checked where the row is flown
             })
         return out
 
@@ -189,6 +190,12 @@ def run_row(row: dict[str, Any]) -> dict[str, Any]:
     try:
         from kite_sim.runner import ClosedLoop
 
+        here = code_version()
+        if row.get("code_version", here) != here:
+            # a worker of a cluster (--scheduler) with other code than the client's: its figures
+            # would be filed under a run_id they are not of
+            raise RuntimeError(f"this worker's kitetrack (code_version {here}) is not the sweep's "
+                               f"({row['code_version']}): install the same code on every worker")
         loop = ClosedLoop(_config_for(row)).run()
         s = loop.summary()
         status = s["status"]
