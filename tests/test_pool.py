@@ -32,10 +32,12 @@ def _square_or_crash(k):
 @pytest.mark.parametrize("maxtasksperchild", [None, 1])
 def test_workers_inherit_the_parents_objects_frozen_and_the_parent_is_thawed_after(maxtasksperchild):
     keep = [object() for _ in range(1000)]  # objects the parent has when the pool forks
-    assert gc.get_freeze_count() == 0
+    # 0, but Python 3.12 starts with a few hundred objects frozen (375 on 3.12.1; 0 on 3.11 and
+    # 3.13), until a gc.unfreeze(): this test's first run in a process on 3.12 had failed here
+    before = gc.get_freeze_count()
     with process_pool(2, maxtasksperchild=maxtasksperchild) as pool:  # 1: re-forked for every task
         counts = pool.map(_inherited_state, range(4))
-        assert gc.get_freeze_count() > len(keep)
+        assert gc.get_freeze_count() > before + len(keep)
         assert pool.map(abs, [-3, 2, -1]) == [3, 2, 1]  # results in order, as Pool.map
     assert all(c > len(keep) for c in counts)
     assert gc.get_freeze_count() == 0
