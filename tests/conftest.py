@@ -17,14 +17,18 @@ WITHOUT_ROS = os.environ.get("KITETRACK_TESTS_WITHOUT_ROS") == "1"
 
 
 def pytest_configure(config):
-    if not WITHOUT_ROS:
-        return
     try:
         import rclpy
-    except ImportError:
-        return
-    raise pytest.UsageError(f"KITETRACK_TESTS_WITHOUT_ROS=1 is for a Python without ROS 2, "
-                            f"but rclpy imports (from {rclpy.__file__})")
+    except ImportError as exc:
+        if WITHOUT_ROS:
+            return
+        # eight modules importorskip rclpy: without this a broken ROS 2 would skip them and the
+        # suite would pass
+        raise pytest.UsageError(f"the suite needs ROS 2 and rclpy does not import ({exc}); "
+                                f"KITETRACK_TESTS_WITHOUT_ROS=1 runs what needs none") from None
+    if WITHOUT_ROS:
+        raise pytest.UsageError(f"KITETRACK_TESTS_WITHOUT_ROS=1 is for a Python without ROS 2, "
+                                f"but rclpy imports (from {rclpy.__file__})")
 
 
 @pytest.hookimpl(wrapper=True)

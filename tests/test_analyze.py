@@ -475,3 +475,44 @@ def test_a_kite_s_figures_take_only_its_own_nodes_diagnostics(tmp_path):
     assert kite2["kitetrack/controller"]["values"]["sets_held"] == "57"
     every = diagnostics_from_bag(read_bag(tmp_path / "b"))  # the root kite's: everything is under /
     assert every["kitetrack/controller"]["worst"] == "ERROR"
+
+
+def test_a_lost_command_in_a_fast_wall_clock_bag_leaves_its_answer_unpaired_not_the_rest_shifted():
+    """At 200 Hz the 50-ms pairing window spans ten sets: with one command lost, its reference
+    took the next set's command and every later one the one after its own (a review). The
+    window is at most half the references' median interval."""
+    import numpy as np
+
+    from kite_sim.bagrun import BagContents, _pair_steering
+
+    period, c = 5_000_000, BagContents()
+    for k in range(10):
+        t = 1_767_000_000_000_000_000 + k * period
+        if k != 3:  # the command of set 3 is lost
+            c.steering.append((t - 20_000, float(k)))
+        c.references.append((t, 1000 + k, np.zeros(3)))
+    assert {s - 1000: u for s, u in _pair_steering(c).items()} == {k: float(k) for k in range(10) if k != 3}
+
+
+def test_a_driver_s_status_is_kept_whatever_its_hardware_id_and_absurd_positions_are_no_place(tmp_path):
+    """A driver's hardware_id may be a device path (/dev/ttyACM0): only kitetrack's statuses,
+    whose hardware_id is their node's name, are told apart by namespace (a review). A position
+    whose length underflows to 0 or overflows is no place on the sphere either."""
+    from geometry_msgs.msg import PointStamped
+
+    from kite_msgs_py import bag, conversions, diagnostics as dg, topics
+    from kite_sim.bagrun import diagnostics_from_bag, read_bag
+
+    with bag.BagWriter(tmp_path / "b", flush_interval_s=None) as w:
+        gps = dg.status("gps", dg.OK, "", {}, hardware_id="/dev/ttyACM0")
+        gps.name = "ublox_gps"  # a driver's own status name
+        w.write_message(topics.DIAGNOSTICS, dg.array(1, [gps]), 1)
+        for k, x in enumerate((1e-200, 1e200, 300.0)):
+            msg = PointStamped()
+            msg.header.stamp = conversions.time_from_ns(k)
+            msg.point.x = msg.point.y = x
+            w.write(topics.absolute(topics.POSITION, "/kite1"), bag.serialize(msg), k + 10,
+                    msgtype="geometry_msgs/msg/PointStamped")
+    c = read_bag(tmp_path / "b", "/kite1")
+    assert "ublox_gps" in diagnostics_from_bag(c)
+    assert list(c.positions) == [2] and (c.counts["positions_at_origin"], c.counts["positions_nonfinite"]) == (1, 1)

@@ -64,3 +64,20 @@ def test_dot_adds_left_to_right_from_zero_on_every_python():
     w = np.random.default_rng(7).normal(size=s.size)
     j, c = s.active(0.0041)
     assert s.evaluate(w, 0.0041) == ((0.0 + w[j] * c[0]) + w[j + 1] * c[1]) + w[j + 2] * c[2]
+
+
+def test_the_law_s_code_adds_no_floats_with_the_builtin_sum():
+    """CI runs Python 3.11, whose sum() adds left to right like dot(): a sum() brought back on
+    the law's path would pass every test here and move the last bits on Python 3.12 (a review).
+    So the modules the law's numbers go through call no builtin sum() at all."""
+    import ast
+    from pathlib import Path
+
+    import kite_controller
+
+    package = Path(kite_controller.__file__).parent
+    for name in ("adaptive", "bspline", "controller", "geometry", "reference", "pi", "supervisor"):
+        tree = ast.parse((package / f"{name}.py").read_text())
+        calls = [n.lineno for n in ast.walk(tree)
+                 if isinstance(n, ast.Call) and isinstance(n.func, ast.Name) and n.func.id == "sum"]
+        assert not calls, f"kite_controller/{name}.py calls sum() at lines {calls}: use bspline.dot or math.fsum"

@@ -252,13 +252,34 @@ def test_a_restarted_stream_completes_with_one_topic_lagging_by_sets(lag_sets):
     assert restarted == again[:60 - lag_sets] and s.counters.restarts == 1
 
 
-def test_a_stray_old_part_does_not_hold_up_a_restart():
-    """A part of an old set delivered late, 0.9 s behind the last set, then the stream
-    restarts at 0 whole and in order: the stray was the restart candidate and every part
-    older than it was counted late, for good (a review: 0 sets in 60 s)."""
+@pytest.mark.parametrize("strays", [1, 2])
+def test_stray_old_parts_do_not_hold_up_a_restart(strays):
+    """Parts of an old set delivered late (a driver flushing a backlog), 0.9 s behind the last
+    set, then the stream restarts at 0 whole and in order: the stray was the restart candidate
+    and every part older than it was counted late, for good (two reviews: 0 sets in 60 s)."""
     s = StampSynchronizer(horizon_ns=5 * DT)
     feed(s, [k * DT for k in range(1000)])
-    assert s.add("kite/attitude", 990 * DT, "stray") is None
+    for topic in MEASUREMENT_TOPICS[:strays]:
+        assert s.add(topic, 990 * DT, "stray") is None
     out = feed(s, [k * DT for k in range(100)])
     assert out[0] == (0, True) and [st for st, _ in out] == [k * DT for k in range(100)]
-    assert s.counters.late == 0 and (s.counters.dropped_sets, s.counters.dropped_messages) == (1, 1)
+    assert s.counters.late == 0 and (s.counters.dropped_sets, s.counters.dropped_messages) == (1, strays)
+
+
+def test_every_part_offered_is_accounted_for_whatever_the_stream_does():
+    """Random streams of parts, late, repeated, conflicting, stray and restarting, with a small
+    capacity: every part is in a set returned, a dropped set, a duplicate, late, or held (the
+    restart candidates had lost one at capacity; a review)."""
+    for seed in range(300):
+        rng = random.Random(seed)
+        s = StampSynchronizer(horizon_ns=3 * DT, max_pending=rng.choice([1, 2, 4, 64]))
+        base = rng.choice([0, 1000]) * DT
+        for _ in range(rng.randint(1, 400)):
+            if rng.random() < 0.02:
+                base = rng.choice([0, 500, 1000]) * DT  # a restart, or back to where it was
+            stamp = base + rng.randint(-6, 6) * DT
+            base += DT // 5
+            topic = rng.choice(MEASUREMENT_TOPICS)
+            s.add(topic, stamp, rng.choice(["x", "y"]))  # a second value: a conflict
+        c = s.counters
+        assert c.received == c.completed * 5 + c.dropped_messages + c.duplicates + c.late + s.parts_held, seed

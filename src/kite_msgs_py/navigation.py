@@ -142,7 +142,7 @@ class NavAdapterConfig(Config):
         if self.wind_source == "parameter" and not self.wind_speed > 0.0:
             raise ConfigError(f"adapter.wind_speed = {self.wind_speed} is out of range: must be > 0 [m/s] with "
                               f"adapter.wind_source = 'parameter' (the attitude follows the airflow)")
-        norm = math.sqrt(sum(v * v for v in self.pod_axis))
+        norm = math.hypot(*self.pod_axis)  # not sum(): Python 3.12's compensates, and the check must not move
         if not abs(norm - 1.0) <= 1e-3:
             raise ConfigError(f"adapter.pod_axis = {list(self.pod_axis)!r} is out of range: must be a unit vector "
                               f"(its length is {norm:.6g})")

@@ -12,17 +12,20 @@ that completes it, so this is exact matching (not message_filters' approximate p
   counted, and at most ``max_pending`` stamps are held (oldest dropped first), so memory
   stays bounded when a topic goes silent;
 * a repeated (topic, stamp) with the same value is counted as a duplicate and ignored; with
-  another value (two streams meeting at a stamp: a driver restarted a little way back) it is
-  counted as a conflict and the pending set starts over from it, so that a set is never
-  made of parts of two instants; a part arriving for a stamp at or before the last
-  completed one is counted as late and ignored;
+  another value under a pending stamp (two streams meeting at it: a driver restarted a little
+  way back) it is counted as a conflict and the pending set starts over from it, the newer
+  stream's part winning (parts of the old stream that come after it can still join it; two
+  publishers on one topic with different bytes for the same stamps complete no set, which
+  the conflicts show); a part arriving for a stamp at or before the last completed one is
+  counted as late (or, at that stamp, as a duplicate) and ignored;
 * the stream may restart (a bag replayed in a loop, a simulator restarted, a sensor clock
   reset): parts more than ``horizon_ns`` *behind* the last completed stamp are collected
-  by stamp as restart candidates (within ``horizon_ns`` of the newest of them, at most
-  ``max_pending``), and when one completes it is returned with ``restart=True`` and the
-  synchroniser starts over from it, the newer candidates carrying on as its pending sets (a
-  single stray old part cannot trigger this, nor hold a restart up; one topic lagging the
-  others by more than a period does not keep the restarted stream from completing);
+  by stamp as restart candidates (at most ``max_pending``, the one added to longest ago
+  dropped first), and when one completes it is returned with ``restart=True`` and the
+  synchroniser starts over from it, the newer candidates within the horizon carrying on as
+  its pending sets (stray old parts cannot trigger this, nor hold a restart up; one topic
+  lagging the others by more than a period does not keep the restarted stream from
+  completing);
 * stray parts far *ahead* (a garbage stamp, also on several topics at once, as a GNSS time
   glitch on position and velocity) do not block the stream: the horizon is measured from
   the newest stamp the stream reached, a completed set or one that at least two parts agree
@@ -118,6 +121,12 @@ class StampSynchronizer:
         """Number of partial sets held."""
         return len(self._pending)
 
+    @property
+    def parts_held(self) -> int:
+        """Parts held in partial sets, restart candidates included: every part offered is in a
+        set returned, dropped, a duplicate, late, or held (``counters`` add up with this)."""
+        return sum(len(p) for p in self._pending.values()) + sum(len(p) for p in self._candidates.values())
+
     # ---------------------------------------------------------------- core
     def add(self, topic: str, stamp_ns: int, value: Any) -> CompleteSet | None:
         """Offer one message; return the set it completes, else None.
@@ -186,30 +195,21 @@ class StampSynchronizer:
 
     def _restart_part(self, topic: str, stamp_ns: int, value: Any) -> CompleteSet | None:
         """A part far behind the last completed set: collected by stamp, as the stream's own
-        parts are; when one such set completes, the stream has restarted there."""
+        parts are; when one such set completes, the stream has restarted there. Nothing is
+        late against a candidate (none has completed), so stray old parts hold no restart up:
+        beyond ``max_pending`` candidates the one added to longest ago is dropped."""
         c = self.counters
         cands = self._candidates
-        # the restarting stream's horizon runs from the newest candidate two parts agree on,
-        # as the stream's own does: a single stray part of the old stream holds nothing up
-        newest = max((s for s, p in cands.items() if len(p) >= 2), default=None)
-        if newest is not None and stamp_ns < newest - self.horizon_ns:
-            c.late += 1
-            return None
-        parts = cands.get(stamp_ns)
+        parts = cands.pop(stamp_ns, None)  # re-inserted last: the dict's order is the recency
         if parts is None:
-            parts = cands[stamp_ns] = {}
-            while len(cands) > self.max_pending:
-                oldest = min(cands)
-                self._discard_candidates(lambda s: s == oldest)
-            if stamp_ns not in cands:  # itself the oldest over capacity
-                return None
+            parts = {}
+            while len(cands) >= self.max_pending:
+                self._discard_candidates(lambda s, first=next(iter(cands)): s == first)
+        cands[stamp_ns] = parts
         if topic in parts:
             c.duplicates += 1
             return None
         parts[topic] = value
-        if len(parts) == 2 and (newest is None or stamp_ns > newest):
-            limit = stamp_ns - self.horizon_ns
-            self._discard_candidates(lambda s: s < limit)
         if len(parts) < len(self.topics):
             return None
         del cands[stamp_ns]

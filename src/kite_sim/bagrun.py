@@ -82,8 +82,12 @@ def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = Fal
             if not np.all(np.isfinite(r)):  # no kite was there (a foreign NaN): not a place to measure J at
                 out.counts["positions_nonfinite"] += 1
                 continue
-            if not np.any(r):  # the ground station itself: no direction, so no point on the sphere (γ = r/|r|)
+            length = np.linalg.norm(r)  # as γ = r/|r| is computed from it (record_from_bag)
+            if length == 0.0:  # the ground station (or 1e-200 m from it): no direction, no point on the sphere
                 out.counts["positions_at_origin"] += 1
+                continue
+            if not math.isfinite(length):  # finite components whose length overflows (1e200 m)
+                out.counts["positions_nonfinite"] += 1
                 continue
             out.positions.setdefault(stamp, (t, r))
         elif topic == topics.REFERENCE:
@@ -106,9 +110,11 @@ def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = Fal
             out.truth.append(value)
         elif topic == topics.DIAGNOSTICS:
             # /diagnostics is absolute: a recorder under /kite1 hears every kite's nodes. A
-            # status from a node outside the namespace (kitetrack's nodes give their fully
-            # qualified name as hardware_id) is another kite's; a foreign hardware_id is kept
-            statuses = [d for d in value[1] if _in_namespace(d["hardware_id"], namespace)]
+            # kitetrack status (its nodes give their fully qualified name as hardware_id) from a
+            # node outside the namespace is another kite's; any other status is kept (a
+            # driver's hardware_id may be a device path, /dev/ttyACM0)
+            statuses = [d for d in value[1]
+                        if not d["name"].startswith("kitetrack/") or _in_namespace(d["hardware_id"], namespace)]
             if statuses:
                 out.diagnostics.append((t, statuses))
     return out
@@ -154,8 +160,8 @@ _DECODERS = {
 
 
 #: how far from its reference an answer's command may be logged in a bag whose log times are
-#: the messages' arrival times (kite-record on the wall clock: a hardware flight) [ns]; half a
-#: period of the thesis' 10 Hz, so the next set's command is never the nearer
+#: the messages' arrival times (kite-record on the wall clock: a hardware flight) [ns]: half a
+#: period of the thesis' 10 Hz, and never more than half the median interval of the references
 PAIRING_WINDOW_NS = 50_000_000
 
 
@@ -171,9 +177,10 @@ def _pair_steering(contents: BagContents) -> dict[int, float]:
     A reference with no command at its log time is from a bag logged on the wall clock, where
     each message is logged when it arrives: the command a few µs to ms before its reference
     (the controller publishes it first), or after it when the two writers' samples arrive the
-    other way round. It takes the nearest command logged within :data:`PAIRING_WINDOW_NS`
-    that is at no reference's log time and not taken yet, the references in log order; a
-    reference with none (a lost command) has no steering."""
+    other way round. It takes the nearest command logged within :data:`PAIRING_WINDOW_NS` (or
+    half the references' median interval, if less) that is at no reference's log time and not
+    taken yet, the references in log order; a reference with none (a lost command) has no
+    steering."""
     steering: dict[int, list[float]] = collections.defaultdict(list)
     for t, u in contents.steering:
         steering[t].append(u)
@@ -195,9 +202,14 @@ def _pair_steering(contents: BagContents) -> dict[int, float]:
         free = sorted((t, i, u) for i, (t, u) in enumerate(contents.steering) if t not in answered)
         times = [t for t, _, _ in free]
         taken = [False] * len(free)
+        # never as wide as half the sets' period: above 20 Hz a lost command would take the
+        # next set's, and every later reference the one after its own
+        logged = sorted(answered)
+        gaps = np.diff(logged)
+        window = min(PAIRING_WINDOW_NS, int(np.median(gaps)) // 2) if len(gaps) else PAIRING_WINDOW_NS
         for t, s in sorted(alone):
-            lo = bisect.bisect_left(times, t - PAIRING_WINDOW_NS)
-            hi = bisect.bisect_right(times, t + PAIRING_WINDOW_NS)
+            lo = bisect.bisect_left(times, t - window)
+            hi = bisect.bisect_right(times, t + window)
             best = min((k for k in range(lo, hi) if not taken[k]), key=lambda k: abs(times[k] - t), default=None)
             if best is not None:
                 taken[best] = True
