@@ -516,3 +516,24 @@ def test_a_driver_s_status_is_kept_whatever_its_hardware_id_and_absurd_positions
     c = read_bag(tmp_path / "b", "/kite1")
     assert "ublox_gps" in diagnostics_from_bag(c)
     assert list(c.positions) == [2] and (c.counts["positions_at_origin"], c.counts["positions_nonfinite"]) == (1, 1)
+
+
+def test_a_bag_short_of_answered_sets_is_told_as_one_short_of_truth_samples():
+    """kite-fly compared only sim/truth with the plant's count: a recorder that fell behind lost
+    one instant's position, command and reference while sim/truth was whole, and nothing said
+    so (an 8-s stall of the recorder's thread, this session). Both shortfalls are told."""
+    from types import SimpleNamespace
+
+    from kite_sim.ros_fly import bag_shortfall
+
+    whole = SimpleNamespace(truth_time=[0.0] * 6001, stamp_ns=list(range(6001)))
+    stats = {"samples": 6001, "answers": 6001}
+    assert bag_shortfall(stats, whole) == {}
+    short = SimpleNamespace(truth_time=[0.0] * 6001, stamp_ns=list(range(6000)))
+    assert bag_shortfall(stats, short) == {"bag_missing_answers": (1, (
+        "the bag holds 6000 of the 6001 answered sets whole (position, command and reference; the recorder fell "
+        "behind or stopped)"))}
+    both = SimpleNamespace(truth_time=[0.0] * 5000, stamp_ns=list(range(4990)))
+    assert {k: v[0] for k, v in bag_shortfall(stats, both).items()} == {"bag_missing_samples": 1001,
+                                                                      "bag_missing_answers": 1011}
+    assert bag_shortfall({}, short) == {}  # a plant that wrote no statistics: nothing to compare with

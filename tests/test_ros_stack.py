@@ -504,6 +504,7 @@ def test_sigterm_to_kite_fly_stops_every_node_and_leaves_an_indexed_bag(tmp_path
     # was not, and every interrupted run warned of a recorder that fell behind by one sample)
     samples = json.loads((out / "ros" / "plant_stats.json").read_text())["samples"]
     assert counts[topics.absolute(topics.SIM_TRUTH)] == samples and "bag_missing_samples" not in summary
+    assert "bag_missing_answers" not in summary  # every set the plant had answered is in the bag whole
 
 
 def test_no_node_outlives_a_sigkilled_kite_fly_and_the_recorder_closes_its_bag(tmp_path):

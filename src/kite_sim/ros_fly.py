@@ -766,6 +766,24 @@ def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, st
     return status, reason
 
 
+def bag_shortfall(stats: dict[str, Any], record) -> dict[str, tuple[int, str]]:
+    """What a run's bag lacks of what kite-plant counted: ``bag_missing_samples`` (sim/truth
+    samples) and ``bag_missing_answers`` (answered sets without their position, command or
+    reference in the bag: a recorder that fell behind loses them on other topics than
+    sim/truth), each with the warning kite-fly prints. Empty when the bag has everything."""
+    out: dict[str, tuple[int, str]] = {}
+    samples, answers = stats.get("samples"), stats.get("answers")
+    if isinstance(samples, int) and len(record.truth_time) < samples:
+        out["bag_missing_samples"] = (samples - len(record.truth_time),
+                                      f"the bag holds {len(record.truth_time)} of the {samples} samples the plant "
+                                      "took (the recorder fell behind or stopped)")
+    if isinstance(answers, int) and len(record.stamp_ns) < answers:
+        out["bag_missing_answers"] = (answers - len(record.stamp_ns),
+                                      f"the bag holds {len(record.stamp_ns)} of the {answers} answered sets whole "
+                                      "(position, command and reference; the recorder fell behind or stopped)")
+    return out
+
+
 def _finish(out: Path, seeded, status: str, reason: str, stats_path: Path, operator, domain: int, plots: bool,
             wall0: float, realtime: bool = False, wall_clock: bool = False, ins: bool = False) -> dict[str, Any]:
     """The run directory from what the graph left: the summary (from the bag and the plant's
@@ -787,12 +805,11 @@ def _finish(out: Path, seeded, status: str, reason: str, stats_path: Path, opera
             from_bag, record = {"bag_error": repr(exc)}, None
         summary.update(from_bag)
         summary["bag"] = "bag"
-        samples = stats.get("samples")
-        if record is not None and isinstance(samples, int) and len(record.truth_time) < samples:
+        if record is not None:
             # the recorder fell behind by more than its history (or stopped): say so, loudly
-            summary["bag_missing_samples"] = samples - len(record.truth_time)
-            print(f"kite-fly: warning: the bag holds {len(record.truth_time)} of the {samples} samples the plant "
-                  "took (the recorder fell behind or stopped); the figures are of what was recorded", file=sys.stderr)
+            for key, line in bag_shortfall(stats, record).items():
+                summary[key] = line[0]
+                print(f"kite-fly: warning: {line[1]}; the figures are of what was recorded", file=sys.stderr)
         if plots and record is not None and record.stamp_ns:
             try:
                 summary["plots"] = write_plots(record, bagrun.reference_curve(seeded, record=record),
