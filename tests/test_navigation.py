@@ -664,3 +664,23 @@ def test_the_restart_advice_is_a_wind_from_the_config_takes_and_a_stopped_wind_s
     _fly_in_wind(adapter, 359.7, range(3, 30), send_wind=False)  # 2.7 s more odometry, no more wind
     assert adapter.counters["no_wind"] == 17  # from 1.3 s on: more than 1 s after the last wind, at 0.2 s
     assert adapter.last_invalid == "no nav/wind within adapter.wind_timeout (1 s) of the stamp"
+
+
+def test_one_imu_stamp_far_ahead_restarts_the_imu_history_only():
+    """A 50-Hz INS, one IMU stamp 1.1 s ahead: the next real IMU stamp goes back 1.1 s, which is
+    a restart, and it had forgotten the odometry too, so the decimation started over and a set
+    followed the last one 20 ms later (a review). The odometry's clock did not step, so only
+    the IMU history goes: the sets stay 0.1 s apart, and every odometry message is accounted."""
+    cfg = NavAdapterConfig(wind_source="parameter", wind_speed=6.0)
+    adapter = NavigationAdapter(cfg)
+    made = []
+    for k in range(200):
+        odometry, imu, _ = ins_view(circle_set(0, stamp=T0_NS + k * 20 * MS), cfg, np.eye(3))
+        if k == 52:  # between two sets (they are 5 solutions apart)
+            glitch = ImuSample(imu.stamp_ns + 1100 * MS, imu.angular_velocity, imu.specific_force, imu.frame_id)
+            made += adapter.add_imu(glitch)
+        made += adapter.add_imu(imu) + adapter.add_odometry(odometry)
+    c = adapter.counters
+    assert c["restarts"] == 1 and adapter.last_restart == "IMU stamps went back 1.1 s"
+    assert min(np.diff([m.stamp_ns for m in made])) == 100 * MS and len(made) >= 38
+    assert c["odometry"] == c["sets"] + sum(c[r] for r in DROP_REASONS) + adapter.pending

@@ -404,10 +404,17 @@ class NavigationAdapter:
         self._last_stamp_ns: int | None = None  # of the last set made
         self._newest_odometry_ns: int | None = None  # of the newest odometry taken or decimated
 
-    def _restart(self, why: str) -> None:
+    def _restart(self, why: str, imu_only: bool = False) -> None:
+        """Forget the history of a clock that went away. ``imu_only``: the IMU's stamps went
+        back while the odometry's did not (one IMU stamp glitching far ahead, then the real ones):
+        only the IMU history goes; the odometry waiting, the last set's stamp (the decimation)
+        and the measured winds stay, or a set would follow the last one 20 ms later (a review)."""
         self.counters["restarts"] += 1
-        self.counters["restarted"] += len(self._pending)  # odometry waiting on the old clock: no set
         self.last_restart = why
+        if imu_only:
+            self._imu = collections.deque(maxlen=self.IMU_MAX)
+            return
+        self.counters["restarted"] += len(self._pending)  # odometry waiting on the old clock: no set
         self._set_winds.clear()  # stamped on the clock that went away
         self._forget()
 
@@ -431,7 +438,11 @@ class NavigationAdapter:
             if sample.stamp_ns >= self._imu[-1].stamp_ns - RESTART_BACK_NS:
                 self.counters["imu_out_of_order"] += 1
                 return []
-            self._restart(f"IMU stamps went back {(self._imu[-1].stamp_ns - sample.stamp_ns) * 1e-9:.3g} s")
+            # the odometry's clock stepped too if its newest stamp is far ahead of this sample
+            newest = self._newest_odometry_ns
+            odometry_stepped = newest is None or newest > sample.stamp_ns + RESTART_BACK_NS
+            self._restart(f"IMU stamps went back {(self._imu[-1].stamp_ns - sample.stamp_ns) * 1e-9:.3g} s",
+                          imu_only=not odometry_stepped)
         self._imu.append(sample)
         while self._imu[0].stamp_ns < sample.stamp_ns - self.IMU_SPAN_NS:
             self._imu.popleft()
