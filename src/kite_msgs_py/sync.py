@@ -159,8 +159,7 @@ class StampSynchronizer:
             # little way back, a clock stepped back less than the horizon). The parts of one
             # set must be of one instant, so the set starts over from this part
             c.conflicts += 1
-            c.dropped_sets += 1
-            c.dropped_messages += len(parts)
+            self._dropped(parts)
             parts = self._pending[stamp_ns] = {}
         parts[topic] = value
         if len(parts) == len(self.topics):
@@ -190,7 +189,8 @@ class StampSynchronizer:
         if self.horizon_ns is not None:  # stray parts far ahead of the stream
             ahead = stamp_ns + self.horizon_ns
             self._drop(lambda s: s > ahead)
-        self._discard_candidates(lambda s: True)  # the stream goes on: no restart
+        if self._candidates:  # the stream goes on: no restart
+            self._drop(lambda s: True, self._candidates)
         self.counters.completed += 1
 
     def _restart_part(self, topic: str, stamp_ns: int, value: Any) -> CompleteSet | None:
@@ -204,7 +204,7 @@ class StampSynchronizer:
         if parts is None:
             parts = {}
             while len(cands) >= self.max_pending:
-                self._discard_candidates(lambda s, first=next(iter(cands)): s == first)
+                self._dropped(cands.pop(next(iter(cands))))
         cands[stamp_ns] = parts
         if topic in parts:
             c.duplicates += 1
@@ -223,16 +223,10 @@ class StampSynchronizer:
         ahead = stamp_ns + self.horizon_ns
         for s, p in newer.items():  # the restarted stream's next sets, under way
             if s > ahead:
-                c.dropped_sets += 1
-                c.dropped_messages += len(p)
+                self._dropped(p)
             else:
                 self._pending[s] = p
         return CompleteSet(stamp_ns, {t: parts[t] for t in self.topics}, restart=True)
-
-    def _discard_candidates(self, predicate) -> None:
-        for s in [s for s in self._candidates if predicate(s)]:
-            self.counters.dropped_sets += 1
-            self.counters.dropped_messages += len(self._candidates.pop(s))
 
     def _expire(self) -> None:
         if self.horizon_ns is not None and self._newest is not None:
@@ -242,10 +236,16 @@ class StampSynchronizer:
             oldest = min(self._pending)
             self._drop(lambda s: s == oldest)
 
-    def _drop(self, predicate) -> None:
-        for s in [s for s in self._pending if predicate(s)]:
-            self.counters.dropped_sets += 1
-            self.counters.dropped_messages += len(self._pending.pop(s))
+    def _drop(self, predicate, held: dict[int, dict[str, Any]] | None = None) -> None:
+        """Drop, and count, the partial sets of ``held`` (the pending ones by default, or the
+        restart candidates) whose stamp satisfies ``predicate``."""
+        held = self._pending if held is None else held
+        for s in [s for s in held if predicate(s)]:
+            self._dropped(held.pop(s))
+
+    def _dropped(self, parts: dict[str, Any]) -> None:
+        self.counters.dropped_sets += 1
+        self.counters.dropped_messages += len(parts)
 
     def reset(self) -> None:
         """Forget all pending parts and the last completed stamp (e.g. after the sim
