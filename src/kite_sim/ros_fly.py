@@ -772,15 +772,13 @@ def bag_shortfall(stats: dict[str, Any], record) -> dict[str, tuple[int, str]]:
     reference in the bag: a recorder that fell behind loses them on other topics than
     sim/truth), each with the warning kite-fly prints. Empty when the bag has everything."""
     out: dict[str, tuple[int, str]] = {}
-    samples, answers = stats.get("samples"), stats.get("answers")
-    if isinstance(samples, int) and len(record.truth_time) < samples:
-        out["bag_missing_samples"] = (samples - len(record.truth_time),
-                                      f"the bag holds {len(record.truth_time)} of the {samples} samples the plant "
-                                      "took (the recorder fell behind or stopped)")
-    if isinstance(answers, int) and len(record.stamp_ns) < answers:
-        out["bag_missing_answers"] = (answers - len(record.stamp_ns),
-                                      f"the bag holds {len(record.stamp_ns)} of the {answers} answered sets whole "
-                                      "(position, command and reference; the recorder fell behind or stopped)")
+    for key, counted, held, what in (
+            ("bag_missing_samples", stats.get("samples"), len(record.truth_time),
+             "samples the plant took (the recorder fell behind or stopped)"),
+            ("bag_missing_answers", stats.get("answers"), len(record.stamp_ns),
+             "answered sets whole (position, command and reference; the recorder fell behind or stopped)")):
+        if isinstance(counted, int) and held < counted:
+            out[key] = (counted - held, f"the bag holds {held} of the {counted} {what}")
     return out
 
 

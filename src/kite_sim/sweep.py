@@ -148,8 +148,7 @@ def code_version() -> str:
         h = hashlib.sha1()
         root = Path(__file__).resolve().parents[1]
         for package in ("kite_sim", "kite_controller", "kite_msgs_py"):
-            files = [f for f in (root / package).rglob("*") if f.is_file() and "__pycache__" not in f.parts
-                     and (f.suffix == ".py" or "data" in f.relative_to(root / package).parts[:1])]
+            files = [*(root / package).rglob("*.py"), *(f for f in (root / package / "data").rglob("*") if f.is_file())]
             for path in sorted(files):
                 h.update(str(path.relative_to(root)).encode())
                 h.update(path.read_bytes())
