@@ -54,17 +54,10 @@ done
 fly "$repo/.venv" bag-311 --duration 60 --turbulence 1.2 --seed 3 > /dev/null
 fly "$dir/venv" bag-312 --duration 60 --turbulence 1.2 --seed 3 > /dev/null
 "$dir/venv/bin/python" - "$dir/bag-311/bag" "$dir/bag-312/bag" <<'COMPARE'
-import pathlib, sys
-from mcap.reader import make_reader
+import sys
+from kite_msgs_py.bag import read_messages
 
-def messages(bag):
-    out = []
-    for path in sorted(pathlib.Path(bag).glob("*.mcap")):
-        with open(path, "rb") as f:
-            out += [(c.topic, m.log_time, m.data) for _, c, m in make_reader(f).iter_messages(log_time_order=False)]
-    return out
-
-a, b = messages(sys.argv[1]), messages(sys.argv[2])
+a, b = ([(m.topic, m.log_time_ns, m.data) for m in read_messages(bag)] for bag in sys.argv[1:])
 if a != b:
     sys.exit(f"check_python312.sh: the bags differ ({len(a)} and {len(b)} messages)")
 print(f"bag: the same {len(a)} messages, byte for byte, on 3.11 and 3.12")

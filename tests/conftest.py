@@ -22,8 +22,8 @@ def pytest_configure(config):
     except ImportError as exc:
         if WITHOUT_ROS:
             return
-        # eight modules importorskip rclpy: without this a broken ROS 2 would skip them and the
-        # suite would pass
+        # several modules importorskip rclpy: without this a broken ROS 2 would skip them and
+        # the suite would pass
         raise pytest.UsageError(f"the suite needs ROS 2 and rclpy does not import ({exc}); "
                                 f"KITETRACK_TESTS_WITHOUT_ROS=1 runs what needs none") from None
     if WITHOUT_ROS:

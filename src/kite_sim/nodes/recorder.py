@@ -165,9 +165,9 @@ class Recorder:
         overwrite. History is not part of QoS matching, so every contract publisher still
         matches. Fast DDS holds up to 5000 samples a topic for the recorder to take; past
         that it refuses the next and does not acknowledge it, so a reliable writer keeps it
-        (within its own history) and resends it, and the lockstep waits. A keep-last history
-        of 1000 had acknowledged and overwritten the oldest: docs/ros.md, "A recorder whose
-        own thread falls behind"."""
+        (within its own history) and resends it; a stall beyond that can still lose some. A
+        keep-last history of 1000 had acknowledged and overwritten the oldest: docs/ros.md,
+        "A recorder whose own thread falls behind", with the runs measured."""
         from rclpy.qos import HistoryPolicy
 
         profile = qos.qos_profile(topic)
