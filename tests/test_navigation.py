@@ -9,6 +9,7 @@ would not (which way the ground frame points, the sign of gravity, the lever-arm
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 
@@ -236,8 +237,9 @@ def test_one_set_per_tenth_of_a_second_paired_with_the_nearest_imu_sample():
                                                 np.array([6.0, 0.0, 0.0]), cfg, wind_in_ground=True)
             assert np.array_equal(other.acceleration, m.acceleration) == same
     assert adapter.counters == {"sets": 20, "odometry": 100, "imu": 203, "wind": 0, "decimated": 80,
-                                "no_imu": 0, "no_wind": 0, "invalid": 0, "out_of_order": 0, "overflow": 0, "imu_out_of_order": 0,
-                                "wind_invalid": 0, "wind_upwind": 0, "restarts": 0, "restarted": 0}
+                                "no_imu": 0, "no_wind": 0, "invalid": 0, "out_of_order": 0, "glitch": 0, "overflow": 0,
+                                "imu_out_of_order": 0,
+                                "imu_glitches": 0, "wind_invalid": 0, "wind_upwind": 0, "restarts": 0, "restarted": 0}
     # an odometry message that comes before the IMU samples around it pairs the same
     early = NavigationAdapter(cfg)
     assert [m.stamp_ns for m in _stream(early, 2000, odometry_first=True)] == [m.stamp_ns for m in sets]
@@ -666,21 +668,86 @@ def test_the_restart_advice_is_a_wind_from_the_config_takes_and_a_stopped_wind_s
     assert adapter.last_invalid == "no nav/wind within adapter.wind_timeout (1 s) of the stamp"
 
 
+def _ins_50_hz(cfg: NavAdapterConfig, imu_ahead_ms: int = 0, odometry_ahead_ms: int = 0):
+    """4 s of a 50-Hz INS (the IMU sample of each solution, then its odometry), with one IMU
+    sample and/or one odometry message stamped ``*_ahead_ms`` ahead of solution 52 (between two
+    sets: they are 5 solutions apart) before the real one; (the adapter, the sets made)."""
+    adapter = NavigationAdapter(cfg)
+    made = []
+    for k in range(200):
+        odometry, imu, _ = ins_view(circle_set(k % 7, stamp=T0_NS + k * 20 * MS), cfg, np.eye(3))
+        if k == 52 and imu_ahead_ms:
+            made += adapter.add_imu(dataclasses.replace(imu, stamp_ns=imu.stamp_ns + imu_ahead_ms * MS))
+        made += adapter.add_imu(imu)
+        if k == 52 and odometry_ahead_ms:
+            made += adapter.add_odometry(dataclasses.replace(odometry, stamp_ns=odometry.stamp_ns + odometry_ahead_ms * MS))
+        made += adapter.add_odometry(odometry)
+    c = adapter.counters
+    assert c["odometry"] == c["sets"] + sum(c[r] for r in DROP_REASONS) + adapter.pending
+    return adapter, made
+
+
 def test_one_imu_stamp_far_ahead_restarts_the_imu_history_only():
     """A 50-Hz INS, one IMU stamp 1.1 s ahead: the next real IMU stamp goes back 1.1 s, which is
     a restart, and it had forgotten the odometry too, so the decimation started over and a set
     followed the last one 20 ms later (a review). The odometry's clock did not step, so only
     the IMU history goes: the sets stay 0.1 s apart, and every odometry message is accounted."""
+    adapter, made = _ins_50_hz(NavAdapterConfig(wind_source="parameter", wind_speed=6.0), imu_ahead_ms=1100)
+    assert adapter.counters["restarts"] == 1 and adapter.last_restart == "IMU stamps went back 1.1 s"
+    assert min(np.diff([m.stamp_ns for m in made])) == 100 * MS and len(made) >= 38
+
+
+@pytest.mark.parametrize("window", [0.0, 0.1])
+@pytest.mark.parametrize("ahead_ms", [100, 500, 900])
+def test_one_imu_stamp_less_than_a_second_ahead_costs_no_set(ahead_ms, window):
+    """One IMU stamp 0.1-0.9 s ahead, then the real ones: they went back less than a restart,
+    so each was refused as out of order until the stream caught up with the glitch, and the
+    odometry found no IMU sample (0.5 s ahead: 21 no_imu, 4 of 40 sets lost; a review). The
+    glitch is dropped at the next real sample: the same sets as without it."""
+    cfg = NavAdapterConfig(wind_source="parameter", wind_speed=6.0, angular_acceleration_window=window)
+    (adapter, made), (clean, clean_made) = _ins_50_hz(cfg, imu_ahead_ms=ahead_ms), _ins_50_hz(cfg)
+    c = adapter.counters
+    assert c["imu_glitches"] == 1 and c["imu_out_of_order"] == 0 and c["restarts"] == 0
+    assert c["no_imu"] == clean.counters["no_imu"] == (1 if window else 0)  # (the first: no body rate before it)
+    assert len(made) == (39 if window else 40)
+    for got, want in zip(made, clean_made, strict=True):
+        assert_same_set(got, want, tol=0.0)
+
+
+def test_imu_samples_swapped_or_one_arriving_late_are_not_taken_for_a_glitch():
+    """Out of order, but no jump ahead: a sample swapped with its neighbour, or one arriving
+    behind three others, is itself refused (the samples after it stay)."""
+    adapter = NavigationAdapter(NavAdapterConfig(wind_source="parameter", wind_speed=6.0))
+    for t_ms in (0, 10, 20, 40, 30, 50, 60, 70, 80, 45):
+        adapter.add_imu(ImuSample(T0_NS + t_ms * MS, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81)))
+    assert adapter.counters["imu_out_of_order"] == 2 and adapter.counters["imu_glitches"] == 0
+    assert [(s.stamp_ns - T0_NS) // MS for s in adapter._imu] == [0, 10, 20, 40, 50, 60, 70, 80]
+
+
+@pytest.mark.parametrize("ahead_ms", [100, 500, 900])
+def test_one_odometry_stamp_less_than_a_second_ahead_costs_no_set_and_makes_none_wrong(ahead_ms):
+    """One odometry stamp 0.1-0.9 s ahead of its instant: it waited for the IMU sample of its
+    stamp and was made into a set of the earlier position with the later IMU sample, and the
+    real odometry was refused as out of order until the stream caught up (0.5 s: 4 of 40 sets
+    lost, the decimation's phase shifted). It is dropped at the next real one (``glitch``):
+    the same sets as without it."""
     cfg = NavAdapterConfig(wind_source="parameter", wind_speed=6.0)
+    (adapter, made), (_, clean_made) = _ins_50_hz(cfg, odometry_ahead_ms=ahead_ms), _ins_50_hz(cfg)
+    c = adapter.counters
+    assert c["glitch"] == 1 and c["out_of_order"] == 0 and c["restarts"] == 0 and c["no_imu"] == 0
+    assert len(made) == 40
+    for got, want in zip(made, clean_made, strict=True):
+        assert_same_set(got, want, tol=0.0)
+
+
+def test_an_odometry_swapped_with_its_neighbour_is_refused_not_taken_for_a_glitch():
+    """Two odometry messages swapped in transport (no jump ahead): the late one is refused."""
+    cfg = NavAdapterConfig(wind_source="parameter", wind_speed=6.0, rate=0.0)
     adapter = NavigationAdapter(cfg)
     made = []
-    for k in range(200):
-        odometry, imu, _ = ins_view(circle_set(0, stamp=T0_NS + k * 20 * MS), cfg, np.eye(3))
-        if k == 52:  # between two sets (they are 5 solutions apart)
-            glitch = ImuSample(imu.stamp_ns + 1100 * MS, imu.angular_velocity, imu.specific_force, imu.frame_id)
-            made += adapter.add_imu(glitch)
-        made += adapter.add_imu(imu) + adapter.add_odometry(odometry)
-    c = adapter.counters
-    assert c["restarts"] == 1 and adapter.last_restart == "IMU stamps went back 1.1 s"
-    assert min(np.diff([m.stamp_ns for m in made])) == 100 * MS and len(made) >= 38
-    assert c["odometry"] == c["sets"] + sum(c[r] for r in DROP_REASONS) + adapter.pending
+    for t_ms in (0, 100, 200, 400, 300, 500):
+        made += adapter.add_imu(ImuSample(T0_NS + t_ms * MS, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81)))
+    for t_ms in (0, 100, 200, 400, 300, 500):
+        made += adapter.add_odometry(ins_view(circle_set(0, stamp=T0_NS + t_ms * MS), cfg, np.eye(3))[0])
+    assert _stamps_ms(made) == [0, 100, 200, 400, 500]
+    assert adapter.counters["out_of_order"] == 1 and adapter.counters["glitch"] == 0

@@ -61,7 +61,7 @@ __all__ = ["NavAdapterConfig", "ground_rotation", "rotation_from_quaternion", "m
 #: ``min_airspeed`` says: no set
 MIN_AIRSPEED = 1e-3
 #: what :class:`NavigationAdapter` counts when it publishes no set for an odometry message
-DROP_REASONS = ("decimated", "no_imu", "no_wind", "invalid", "out_of_order", "overflow", "restarted")
+DROP_REASONS = ("decimated", "no_imu", "no_wind", "invalid", "out_of_order", "glitch", "overflow", "restarted")
 #: the measured mean wind's direction is computed over the sets of this span of stamps [ns]
 WIND_MEAN_NS = 10_000_000_000
 #: below this mean horizontal wind [m/s] its direction is not reported (a calm has none)
@@ -321,7 +321,10 @@ class NavigationAdapter:
     * **Restarts.** A stamp more than :data:`RESTART_BACK_NS` behind its stream's newest
       forgets everything but the wind (``restarts``, ``last_restart``): a clock step or a
       restarted driver, or a single stamp far ahead that would otherwise stop the stream. A
-      smaller step back is ``out_of_order`` (odometry) or ``imu_out_of_order``.
+      smaller step back is ``out_of_order`` (odometry) or ``imu_out_of_order``, but when up to
+      :attr:`IMU_GLITCH_MAX` IMU samples jumped ahead and the stream goes on from before them,
+      those are dropped instead (``imu_glitches``), and so is the newest odometry, still
+      waiting for its IMU sample, that jumped ahead of the one after it (``glitch``).
 
     ``counters`` counts the sets made and every odometry message that made none, by reason
     (:data:`DROP_REASONS`); ``last_invalid`` is the reason of the last invalid one (or of the
@@ -336,6 +339,9 @@ class NavigationAdapter:
     IMU_SPAN_NS = 2_000_000_000
     #: at most this many IMU samples (2 s at 5 kHz)
     IMU_MAX = 10_000
+    #: at most this many IMU samples stamped ahead of one that comes after them are taken for
+    #: a glitch and dropped (:meth:`_glitch_ahead_of`)
+    IMU_GLITCH_MAX = 3
     #: odometry messages waiting for their IMU sample (or wind) beyond what the pairing needs:
     #: more of them than this, and the oldest is dropped (``overflow``)
     PENDING_MAX = 50
@@ -346,7 +352,7 @@ class NavigationAdapter:
         self.config = config or NavAdapterConfig()
         self._winds: collections.deque[tuple[int, np.ndarray, str]] = collections.deque(maxlen=self.WIND_HISTORY)
         self.counters = {"sets": 0, "odometry": 0, "imu": 0, "wind": 0, **{r: 0 for r in DROP_REASONS},
-                         "imu_out_of_order": 0, "wind_invalid": 0, "wind_upwind": 0, "restarts": 0}
+                         "imu_out_of_order": 0, "imu_glitches": 0, "wind_invalid": 0, "wind_upwind": 0, "restarts": 0}
         self.last_invalid = ""
         self.last_restart = ""
         #: (stamp [ns], ground-frame horizontal wind x, y [m/s]) of the sets made from nav/wind
@@ -403,6 +409,7 @@ class NavigationAdapter:
         self._pending: collections.deque[Odometry] = collections.deque()
         self._last_stamp_ns: int | None = None  # of the last set made
         self._newest_odometry_ns: int | None = None  # of the newest odometry taken or decimated
+        self._previous_odometry_ns: int | None = None  # of the one before it (a glitch ahead?)
 
     def _restart(self, why: str, imu_only: bool = False) -> None:
         """Forget the history of a clock that went away. ``imu_only``: the IMU's stamps went
@@ -436,17 +443,43 @@ class NavigationAdapter:
         self.counters["imu"] += 1
         if self._imu and sample.stamp_ns <= self._imu[-1].stamp_ns:
             if sample.stamp_ns >= self._imu[-1].stamp_ns - RESTART_BACK_NS:
-                self.counters["imu_out_of_order"] += 1
-                return []
-            # the odometry's clock stepped too if its newest stamp is far ahead of this sample
-            newest = self._newest_odometry_ns
-            odometry_stepped = newest is None or newest > sample.stamp_ns + RESTART_BACK_NS
-            self._restart(f"IMU stamps went back {(self._imu[-1].stamp_ns - sample.stamp_ns) * 1e-9:.3g} s",
-                          imu_only=not odometry_stepped)
+                ahead = self._glitch_ahead_of(sample.stamp_ns)
+                if not ahead:
+                    self.counters["imu_out_of_order"] += 1
+                    return []
+                for _ in range(ahead):
+                    self._imu.pop()
+                self.counters["imu_glitches"] += ahead
+            else:
+                # the odometry's clock stepped too if its newest stamp is far ahead of this sample
+                newest = self._newest_odometry_ns
+                odometry_stepped = newest is None or newest > sample.stamp_ns + RESTART_BACK_NS
+                self._restart(f"IMU stamps went back {(self._imu[-1].stamp_ns - sample.stamp_ns) * 1e-9:.3g} s",
+                              imu_only=not odometry_stepped)
         self._imu.append(sample)
         while self._imu[0].stamp_ns < sample.stamp_ns - self.IMU_SPAN_NS:
             self._imu.popleft()
         return self._complete()
+
+    def _glitch_ahead_of(self, stamp_ns: int) -> int:
+        """How many of the newest IMU samples, stamped after ``stamp_ns`` that came after them,
+        were a glitch ahead (0: none, ``stamp_ns`` itself is the one out of order). They are if
+        they are at most :attr:`IMU_GLITCH_MAX` and ``stamp_ns`` continues the stream from the
+        sample before them, the jump to them more than twice the step from it: a driver's
+        stamp glitching less than :data:`RESTART_BACK_NS` ahead would otherwise have every
+        real sample refused as out of order until the stream caught up with it (0.5 s ahead:
+        4 of 40 sets lost in 4 s of a 50-Hz INS; a review). A sample swapped with its
+        neighbour in transport, or one arriving late behind several, is not such a run."""
+        imu = self._imu
+        ahead = 0
+        while ahead < len(imu) and imu[-1 - ahead].stamp_ns > stamp_ns:
+            ahead += 1
+            if ahead > self.IMU_GLITCH_MAX:
+                return 0
+        if ahead == len(imu) or imu[-1 - ahead].stamp_ns == stamp_ns:
+            return 0  # nothing before it to judge the step by, or a repeated stamp
+        step = stamp_ns - imu[-1 - ahead].stamp_ns
+        return ahead if imu[-ahead].stamp_ns - stamp_ns > 2 * step else 0
 
     def add_wind(self, stamp_ns: int, wind, frame_id: str = "") -> list[MeasurementSet]:
         """The wind at the kite [m/s]: in frame ``ground`` or in the odometry's frame (ENU)."""
@@ -468,15 +501,18 @@ class NavigationAdapter:
         cfg = self.config
         newest = self._newest_odometry_ns
         if newest is not None and odometry.stamp_ns <= newest:
-            if odometry.stamp_ns >= newest - RESTART_BACK_NS:
+            if odometry.stamp_ns < newest - RESTART_BACK_NS:
+                self._restart(f"odometry stamps went back {(newest - odometry.stamp_ns) * 1e-9:.3g} s")
+                newest = None
+            elif self._drop_glitch_ahead_of(odometry.stamp_ns):
+                newest = self._newest_odometry_ns
+            else:
                 self.counters["out_of_order"] += 1
                 return []
-            self._restart(f"odometry stamps went back {(newest - odometry.stamp_ns) * 1e-9:.3g} s")
-            newest = None
         if cfg.nav_frame and odometry.frame_id != cfg.nav_frame:
             self._invalid(f"odometry frame {odometry.frame_id!r} is not adapter.nav_frame {cfg.nav_frame!r}")
             return []
-        self._newest_odometry_ns = odometry.stamp_ns
+        self._previous_odometry_ns, self._newest_odometry_ns = newest, odometry.stamp_ns
         if self._decimated(odometry.stamp_ns, newest):
             self.counters["decimated"] += 1
             return []
@@ -487,6 +523,24 @@ class NavigationAdapter:
             self.counters["overflow"] += 1
         self._pending.append(odometry)
         return self._complete()
+
+    def _drop_glitch_ahead_of(self, stamp_ns: int) -> bool:
+        """Whether the newest odometry, stamped after ``stamp_ns`` that came after it, was a stamp
+        glitching ahead (less than :data:`RESTART_BACK_NS`), and is dropped (``glitch``): it
+        still waits for its IMU sample, and ``stamp_ns`` continues the stream from the one before
+        it, the jump to it more than twice the step from there. Kept, it was made into a set of
+        one instant's position stamped with a later instant's IMU sample, and every real
+        odometry until the stream caught up with it was refused as out of order (0.5 s ahead at
+        50 Hz: 4 of 40 sets lost; the sets' phase of the decimation shifted)."""
+        newest, previous = self._newest_odometry_ns, self._previous_odometry_ns
+        if previous is None or not previous < stamp_ns < newest:
+            return False
+        if not self._pending or self._pending[-1].stamp_ns != newest or newest - stamp_ns <= 2 * (stamp_ns - previous):
+            return False
+        self._pending.pop()
+        self.counters["glitch"] += 1
+        self._newest_odometry_ns, self._previous_odometry_ns = previous, None
+        return True
 
     # ------------------------------------------------------------------ pairing
     def _decimated(self, stamp_ns: int, previous_ns: int | None) -> bool:

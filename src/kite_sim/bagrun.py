@@ -268,7 +268,8 @@ START_UP_STALE = frozenset(f"kitetrack/{n}" for n in ("plant", "sensors", "recor
 
 #: the counts of kite-nav-adapter's last status a summary reports (``nav_adapter``)
 NAV_ADAPTER_COUNTS = ("sets", "published", "odometry", "decimated", "no_imu", "no_wind", "invalid", "out_of_order",
-                      "overflow", "restarted", "restarts", "not_finite", "bad_messages", "imu_out_of_order", "wind_invalid",
+                      "glitch", "overflow", "restarted", "restarts", "not_finite", "bad_messages", "imu_out_of_order", "imu_glitches",
+                      "wind_invalid",
                       "wind_upwind")
 
 #: the measured wind's direction in that status [deg]: where the figure eight flew in the wind
