@@ -792,6 +792,11 @@ def test_truncated_part_is_rejected_and_a_restarted_stream_is_followed(harness):
     assert values["sets_completed"] == "10" and values["callback_errors"] == "0"
     assert _reference_stamps(h) == [m.stamp_ns for m in first + [circle_set(35)] + replay]
     assert [u for _, u in h.steering[-4:]] == [o.steering for o in model_outputs("adaptive", params, replay)]
+    assert (values["sync_pending"], values["sync_restart_candidates"]) == ("0", "0")
+    # one part 3 s behind the last set: held as a restart candidate, and the diagnostics say so
+    h.pubs[topics.POSITION].publish(serialize_message(
+        conversions.measurement_to_msgs(circle_set(0, stamp=replay[-1].stamp_ns - 3 * 10**9))[topics.POSITION]))
+    h.wait_diag(lambda s: s["values"]["sync_restart_candidates"] == "1", 5.0, "the restart candidate")
 
 
 def test_backlog_longer_than_the_timeout_is_answered_set_by_set(harness):

@@ -261,7 +261,9 @@ def test_stray_old_parts_do_not_hold_up_a_restart(strays):
     feed(s, [k * DT for k in range(1000)])
     for topic in MEASUREMENT_TOPICS[:strays]:
         assert s.add(topic, 990 * DT, "stray") is None
+    assert (s.restart_candidates, s.pending, s.parts_held) == (1, 0, strays)
     out = feed(s, [k * DT for k in range(100)])
+    assert s.restart_candidates == 0
     assert out[0] == (0, True) and [st for st, _ in out] == [k * DT for k in range(100)]
     assert s.counters.late == 0 and (s.counters.dropped_sets, s.counters.dropped_messages) == (1, strays)
 

@@ -1233,6 +1233,8 @@ class ControllerNode(LifecycleNode):
             "sync_duplicates": s.duplicates,
             "sync_conflicts": s.conflicts,
             "sync_late": s.late,
+            "sync_pending": self._sync.pending,
+            "sync_restart_candidates": self._sync.restart_candidates,
             "last_stamp_ns": self._last_stamp if self._last_stamp is not None else "",
             "time_since_last_set_s": ((now - self._last_used_clock) * 1e-9
                                if self._last_stamp is not None and self._last_used_clock is not None else ""),

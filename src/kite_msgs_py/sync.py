@@ -122,6 +122,12 @@ class StampSynchronizer:
         return len(self._pending)
 
     @property
+    def restart_candidates(self) -> int:
+        """Number of partial sets held far behind the last completed one (a restart under way,
+        or stray old parts)."""
+        return len(self._candidates)
+
+    @property
     def parts_held(self) -> int:
         """Parts held in partial sets, restart candidates included: every part offered is in a
         set returned, dropped, a duplicate, late, or held (``counters`` add up with this)."""
