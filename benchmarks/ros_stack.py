@@ -138,11 +138,11 @@ def probe_controller(run: Path, domain: int, sets: int = 300) -> dict:
     from kite_msgs_py import conversions as cv
     from kite_msgs_py import qos, topics
     from kite_msgs_py.bag import read_messages
-    from kite_sim.nodes import header_stamp_ns
+    from kite_msgs_py.cdr import stamp_from_cdr
 
     by_stamp: dict[int, dict[str, bytes]] = collections.defaultdict(dict)
     for m in read_messages(run / "bag", [topics.absolute(t) for t in topics.MEASUREMENT_TOPICS]):
-        by_stamp[header_stamp_ns(m.data)][topics.relative(m.topic)] = m.data
+        by_stamp[stamp_from_cdr(m.data)][topics.relative(m.topic)] = m.data
     stamps = sorted(by_stamp)[:sets]
     with open(run.parent / "controller-probe.log", "wb") as log:
         ctrl = subprocess.Popen([sys.executable, "-m", "kite_controller.node", "--ros-args", "--params-file",
@@ -157,7 +157,7 @@ def probe_controller(run: Path, domain: int, sets: int = 300) -> dict:
         pubs = {t: node.create_publisher(types[t], t, qos.qos_profile(t)) for t in topics.MEASUREMENT_TOPICS}
         clock = node.create_publisher(Clock, topics.CLOCK, qos.qos_profile(topics.CLOCK))
         got = {"ref": None}
-        node.create_subscription(PointStamped, topics.REFERENCE, lambda d: got.__setitem__("ref", header_stamp_ns(d)),
+        node.create_subscription(PointStamped, topics.REFERENCE, lambda d: got.__setitem__("ref", stamp_from_cdr(d)),
                                  qos.qos_profile(topics.REFERENCE), raw=True)
         node.create_subscription(Float64, topics.STEERING, lambda d: None, qos.qos_profile(topics.STEERING), raw=True)
         ex = SingleThreadedExecutor(context=ctx)

@@ -154,13 +154,17 @@ def test_measurement_set_refuses_what_measurement_from_msgs_refuses():
 def test_restamped_moves_only_the_stamp_and_back_exactly(stamp, delta):
     """kite-clock-bridge's map: the header stamp moves by delta [ns] (seconds carried), every other
     byte stays, and moved back it is the message it was, byte for byte."""
-    from kite_sim.nodes import header_stamp_ns, restamped
+    from kite_msgs_py.cdr import restamped, stamp_from_cdr
 
     data = cv.cdr_vector3_stamped(stamp, np.array([1.5, -2.0, 3.25]))
     moved = restamped(data, delta)
-    assert header_stamp_ns(moved) == stamp + delta and moved[12:] == data[12:] and moved[:4] == data[:4]
+    assert stamp_from_cdr(moved) == stamp + delta and moved[12:] == data[12:] and moved[:4] == data[:4]
     assert restamped(moved, -delta) == data
-    assert header_stamp_ns(restamped(data, -stamp - 1)) == 0  # never below 0
+    assert stamp_from_cdr(restamped(data, -stamp - 1)) == 0  # never below 0
+    # in the message's own byte order (a big-endian driver's part was written little-endian)
+    big = _big_endian_point(stamp, (1.5, -2.0, 3.25))
+    moved = restamped(big, delta)
+    assert cv.vector_from_cdr(moved)[0] == stamp + delta and moved[12:] == big[12:] and restamped(moved, -delta) == big
 
 
 def _joint_states():

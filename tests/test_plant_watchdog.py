@@ -82,7 +82,7 @@ def test_a_late_answer_counts_in_the_command_latency_once(monkeypatch):
     p = bare_plant(1_400, [1_400], watchdog_slot=False, fifo=[])
     p.command_latency_ns, p._early = [], {}
     p._answer_timeout()  # released at wall time 0 (bare_plant), given up on
-    monkeypatch.setattr(plant_node, "header_stamp_ns", lambda data: 1_400 * MS)
+    monkeypatch.setattr(plant_node, "stamp_from_cdr", lambda data: 1_400 * MS)
     monkeypatch.setattr(plant_node, "monotonic_ns", lambda: 2_500 * MS)
     p._on_reference(b"")
     p._on_reference(b"")

@@ -22,7 +22,8 @@ from std_msgs.msg import Float64  # noqa: E402
 
 from kite_msgs_py import qos, topics  # noqa: E402
 from kite_msgs_py.bag import read_messages  # noqa: E402
-from kite_sim.nodes import NODE_OPTIONS, float64_value  # noqa: E402
+from kite_msgs_py.cdr import float64_from_cdr  # noqa: E402
+from kite_sim.nodes import NODE_OPTIONS  # noqa: E402
 from kite_sim.nodes.recorder import NODE_NAME, Recorder  # noqa: E402
 from ros_domains import next_domain  # noqa: E402
 
@@ -61,7 +62,7 @@ def test_a_recorder_that_takes_nothing_for_a_while_records_every_sample_it_was_s
             executor.spin_once(timeout_sec=0.05)
         rec.close()
         executor.shutdown()
-        values = [float64_value(m.data) for m in read_messages(tmp_path / "bag")]
+        values = [float64_from_cdr(m.data) for m in read_messages(tmp_path / "bag")]
         assert len(values) == N and values == [float(i) for i in range(N)], (len(values), values[:1])
     finally:
         rclpy.try_shutdown(context=pub_ctx)

@@ -18,7 +18,7 @@ import pytest
 
 from kite_msgs_py import topics
 from kite_msgs_py.bag import read_messages
-from kite_sim.nodes import float64_value, header_stamp_ns
+from kite_msgs_py.cdr import float64_from_cdr, stamp_from_cdr
 from test_ros_stack import next_domain, ros_env, spawn, stop
 
 pytestmark = pytest.mark.ros
@@ -101,8 +101,8 @@ def _replay_into_a_fresh_controller(tmp_path: Path, replay_opts: list[str], stal
     cfg = load_simulation_config(run / "config.yaml")
     loop = ClosedLoop(cfg)
     params = write_params(tmp_path / "params.yaml", loop.config, loop.plant.config, tmp_path / "unused", False)
-    bag_steering = [float64_value(m.data) for m in read_messages(run / "bag", ["/kite/steering"])]
-    bag_refs = [header_stamp_ns(m.data) for m in read_messages(run / "bag", ["/kite/controller/reference"])]
+    bag_steering = [float64_from_cdr(m.data) for m in read_messages(run / "bag", ["/kite/steering"])]
+    bag_refs = [stamp_from_cdr(m.data) for m in read_messages(run / "bag", ["/kite/controller/reference"])]
     assert len(bag_steering) == len(bag_refs) == 120
 
     domain = next_domain()
@@ -135,8 +135,8 @@ def _replay_into_a_fresh_controller(tmp_path: Path, replay_opts: list[str], stal
             stop(replay)
         stop(controller)
         listener.close()
-    steering = [float64_value(d) for _, d in listener.heard[topics.STEERING]]
-    refs = [header_stamp_ns(d) for _, d in listener.heard[topics.REFERENCE]]
+    steering = [float64_from_cdr(d) for _, d in listener.heard[topics.STEERING]]
+    refs = [stamp_from_cdr(d) for _, d in listener.heard[topics.REFERENCE]]
     return bag_steering, bag_refs, steering, refs, _stale_commands(listener.heard[topics.DIAGNOSTICS])
 
 
@@ -222,7 +222,7 @@ def test_replay_republishes_topics_with_their_timing_and_clock(tmp_path):
     recorded = {t: list(read_messages(run / "bag", [topics.absolute(t)])) for t in (topics.POSITION, topics.WIND)}
     for topic, msgs in recorded.items():
         assert [d for _, d in listener.heard[topic]] == [m.data for m in msgs], topic  # the very bytes
-    clock = [header_stamp_ns(d) for _, d in listener.heard[topics.CLOCK]]
+    clock = [stamp_from_cdr(d) for _, d in listener.heard[topics.CLOCK]]
     log_times = sorted({m.log_time_ns for msgs in recorded.values() for m in msgs})
     assert set(clock) <= set(log_times) and clock[-1] == log_times[-1] and clock == sorted(clock)
     # recorded timing at rate 2: 3.04 s of log time in ~1.5 s of wall time

@@ -29,7 +29,7 @@ from kite_msgs_py import topics
 from kite_msgs_py.bag import BagReader, is_complete, read_messages
 from kite_sim.bagrun import diagnostics_from_bag, read_bag
 from kite_sim import nodes
-from kite_sim.nodes import header_stamp_ns
+from kite_msgs_py.cdr import stamp_from_cdr
 from process_group import stop_group
 
 pytestmark = pytest.mark.ros
@@ -206,7 +206,7 @@ def test_a_controller_on_the_wall_clock_flies_the_realtime_graph_as_the_inproces
     # every stamp in the bag is sim time, the controller's diagnostics' too (they came back through
     # the bridge; the last may be its wall-timer watchdog's, a little after the run's 4 s)
     diagnostics = list(read_messages(bag, [topics.DIAGNOSTICS]))
-    assert diagnostics and max(header_stamp_ns(m.data) for m in diagnostics) < 60_000_000_000
+    assert diagnostics and max(stamp_from_cdr(m.data) for m in diagnostics) < 60_000_000_000
     assert "kitetrack/clock_bridge" in ros["final_diagnostics"] and "kitetrack/controller" in ros["final_diagnostics"]
     assert "origin" in (tmp_path / "ros" / "ros" / "bridge.log").read_text()
 
@@ -251,7 +251,7 @@ def test_latencies_shift_release_and_command_by_exactly_their_values(tmp_path):
     for topic in topics.MEASUREMENT_TOPICS:
         msgs = list(read_messages(bag, [topics.absolute(topic)]))
         assert len(msgs) == 29  # stamps 0.0 .. 2.8 s are released by 3.0 s
-        assert all(m.log_time_ns - header_stamp_ns(m.data) == 130_000_000 for m in msgs), topic
+        assert all(m.log_time_ns - stamp_from_cdr(m.data) == 130_000_000 for m in msgs), topic
     # the same values as in-process: the 50 ms actuation delay is applied at the same instants
     assert_same_values(decoded(tmp_path / "inprocess" / "bag"), decoded(bag))
 
@@ -832,7 +832,7 @@ def test_sigkill_to_the_plant_still_reports_how_far_the_run_got(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "error" and "kite-plant exited with code -9 (killed by SIGKILL)" in summary["status_reason"]
     assert summary["status_reason"].endswith("(see ros/plant.log)") and "[INFO]" not in summary["status_reason"]
-    truth = [header_stamp_ns(m.data) for m in read_messages(out / "bag", [topics.absolute(topics.SIM_TRUTH)])]
+    truth = [stamp_from_cdr(m.data) for m in read_messages(out / "bag", [topics.absolute(topics.SIM_TRUTH)])]
     assert truth and summary["duration_s"] >= max(truth) * 1e-9 > 1.0
 
 
@@ -853,7 +853,7 @@ def test_sigkill_to_the_recorder_leaves_every_message_older_than_a_second(tmp_pa
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
         node = rclpy.create_node("sigkill_watch", context=ctx)
-        node.create_subscription(Clock, topics.CLOCK, lambda d: seen.append((time.monotonic(), header_stamp_ns(d))),
+        node.create_subscription(Clock, topics.CLOCK, lambda d: seen.append((time.monotonic(), stamp_from_cdr(d))),
                                  QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE), raw=True)
         ex = SingleThreadedExecutor(context=ctx)
         ex.add_node(node)
@@ -880,7 +880,7 @@ def test_sigkill_to_the_recorder_leaves_every_message_older_than_a_second(tmp_pa
     # every set released more than 1 s before the kill is on disk, in order, none missing
     old_enough = max(sim for wall, sim in seen if wall <= killed_at - 1.0)
     assert old_enough >= 2_000_000_000
-    stamps = sorted(header_stamp_ns(m.data) for m in read_messages(bag, ["/kite/position"]))
+    stamps = sorted(stamp_from_cdr(m.data) for m in read_messages(bag, ["/kite/position"]))
     expected = list(range(0, old_enough + 1, 100_000_000))
     assert stamps[: len(expected)] == expected
     steering = [m for m in read_messages(bag, ["/kite/steering"]) if m.log_time_ns <= old_enough]

@@ -37,6 +37,7 @@ __all__ = [
     "cdr_tracking",
     "cdr_weights",
     "stamp_from_cdr",
+    "restamped",
     "clock_from_cdr",
     "vector_from_cdr",
     "quaternion_from_cdr",
@@ -307,6 +308,18 @@ def stamp_from_cdr(data) -> int:
     except _struct.error as exc:
         raise ValueError(f"truncated header ({exc})") from None
     return sec * _NS_PER_S + nanosec
+
+
+def restamped(data, delta_ns: int) -> bytes:
+    """The CDR bytes of a stamped message with ``header.stamp`` moved by ``delta_ns`` [ns], not
+    below 0, in the message's own byte order (kite-clock-bridge's map between the sim graph's
+    time and the wall clock). The rest of the message is untouched, so a stamp moved there and
+    back is the one it was."""
+    order = _cdr_order(data)
+    stamp = max(0, stamp_from_cdr(data) + int(delta_ns))
+    out = bytearray(data)
+    _struct.pack_into(order + "iI", out, 4, *divmod(stamp, _NS_PER_S))
+    return bytes(out)
 
 
 def clock_from_cdr(data) -> int:

@@ -229,10 +229,10 @@ class Replayer:
                 PointStamped, topics.REFERENCE, self._on_answer, qos.qos_profile(topics.REFERENCE), raw=True)
 
     def _on_answer(self, data: bytes) -> None:
-        from .nodes import header_stamp_ns
+        from kite_msgs_py.cdr import stamp_from_cdr
 
         try:
-            self._answered.add(header_stamp_ns(data))
+            self._answered.add(stamp_from_cdr(data))
         except Exception:  # noqa: BLE001 - never die on a bad message; its set times out instead
             pass
 
@@ -280,10 +280,10 @@ class Replayer:
     def _part_stamp(self, data: bytes) -> int | None:
         """--lockstep: the header stamp of a measurement part [ns]; None (counted, logged) when
         the bytes cannot be read (a damaged hardware bag): such a part completes no set."""
-        from .nodes import header_stamp_ns
+        from kite_msgs_py.cdr import stamp_from_cdr
 
         try:
-            return header_stamp_ns(data)
+            return stamp_from_cdr(data)
         except Exception:  # noqa: BLE001 - one damaged message must not end the replay
             self.undecodable_parts += 1
             self.node.get_logger().warning(f"a measurement part's header could not be read; it completes no set "

@@ -43,9 +43,6 @@ __all__ = [
     "cdr_joint_state",
     "read_joint_state",
     "names_block",
-    "float64_value",
-    "header_stamp_ns",
-    "restamped",
     "WAITING_FOR_OPERATOR",
 ]
 
@@ -372,7 +369,6 @@ def wait_acknowledged(publisher, chunk_ns: int, max_ns: int, stopped: Callable[[
 # The internal lockstep topics are JointStates of named scalars. rclpy needs ~75 µs to
 # deserialize one with 40 names; these read and write the canonical CDR directly (~5 µs).
 _U32 = __import__("struct").Struct("<I")
-_STAMP = __import__("struct").Struct("<iI")
 
 
 def _align(off: int, n: int) -> int:
@@ -423,27 +419,6 @@ def names_block(names) -> tuple[bytes, tuple[str, ...]]:
     for name in names:
         end = _align(end, 4) + 4 + len(name.encode()) + 1
     return bytes(data[off:end]), tuple(names)
-
-
-def float64_value(data: bytes) -> float:
-    """The value of a std_msgs/Float64's CDR bytes."""
-    return __import__("struct").unpack_from("<d", data, 4)[0]
-
-
-def header_stamp_ns(data: bytes) -> int:
-    """``header.stamp`` [ns] of any stamped message's CDR bytes (the header comes first)."""
-    sec, nsec = _STAMP.unpack_from(data, 4)
-    return sec * 1_000_000_000 + nsec
-
-
-def restamped(data: bytes, delta_ns: int) -> bytes:
-    """A stamped message's CDR bytes with ``header.stamp`` moved by ``delta_ns`` [ns], not
-    below 0 (kite-clock-bridge's map between the sim graph's time and the wall clock). The
-    rest of the message is untouched, so a stamp moved there and back is the one it was."""
-    stamp = max(0, header_stamp_ns(data) + delta_ns)
-    out = bytearray(data)
-    _STAMP.pack_into(out, 4, *divmod(stamp, 1_000_000_000))
-    return bytes(out)
 
 
 def _import_type(msgtype: str):

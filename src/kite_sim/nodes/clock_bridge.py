@@ -38,8 +38,9 @@ import sys
 from kite_msgs_py import conversions as cv
 from kite_msgs_py import diagnostics as dg
 from kite_msgs_py import qos, topics
+from kite_msgs_py.cdr import restamped, stamp_from_cdr
 
-from . import NODE_OPTIONS, Diagnostics, StartupError, _import_type, header_stamp_ns, node_main, restamped, spin
+from . import NODE_OPTIONS, Diagnostics, StartupError, _import_type, node_main, spin
 
 __all__ = ["NODE_NAME", "ClockBridgeNode", "main"]
 
@@ -93,7 +94,7 @@ class ClockBridgeNode:
 
     def _on_clock(self, data: bytes, info) -> None:  # two parameters: rclpy passes the message info
         try:
-            clock_ns = header_stamp_ns(data)  # rosgraph_msgs/Clock is one Time: at the header's place
+            clock_ns = stamp_from_cdr(data)  # rosgraph_msgs/Clock is one Time: at the header's place
         except Exception:  # noqa: BLE001 - never die on a bad message
             self.counters["bad_messages"] += 1
             return
@@ -115,7 +116,7 @@ class ClockBridgeNode:
 
         def forward(data: bytes) -> None:
             try:
-                stamp = header_stamp_ns(data)
+                stamp = stamp_from_cdr(data)
                 now = self._wall_now_ns()
                 if self.origin_ns is None:  # a set before the first /clock: as fresh as it can be
                     self._set_origin(now - stamp, f"{topics.absolute(topic)} before any /clock")
@@ -144,7 +145,7 @@ class ClockBridgeNode:
                 if topic == topics.STEERING:  # unstamped
                     out = data
                 else:  # before the origin is known (the controller's start-up diagnostics): sim time 0
-                    out = restamped(data, -(self.origin_ns if self.origin_ns is not None else header_stamp_ns(data)))
+                    out = restamped(data, -(self.origin_ns if self.origin_ns is not None else stamp_from_cdr(data)))
             except Exception:  # noqa: BLE001
                 self.counters["bad_messages"] += 1
                 return

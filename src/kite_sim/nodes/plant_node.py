@@ -44,6 +44,7 @@ import numpy as np
 from kite_msgs_py import conversions as cv
 from kite_msgs_py import diagnostics as dg
 from kite_msgs_py import qos, topics
+from kite_msgs_py.cdr import float64_from_cdr, stamp_from_cdr
 from kite_msgs_py.config import Config, param
 from kite_msgs_py.measurement import ns_from_seconds
 from kite_msgs_py.watchdog import LockstepWatchdog
@@ -60,8 +61,6 @@ from . import (
     WAITING_FOR_OPERATOR,
     Diagnostics,
     declare_config,
-    float64_value,
-    header_stamp_ns,
     monotonic_ns,
     names_block,
     node_main,
@@ -380,7 +379,7 @@ class PlantNode:
         self._operator_value("reel_speed", data)
 
     def _operator_value(self, name: str, data: bytes) -> None:
-        value = float64_value(data)
+        value = float64_from_cdr(data)
         why = control_error(name, value)
         if why is not None:
             self._reject(f"command ignored: {why}")
@@ -407,7 +406,7 @@ class PlantNode:
 
     @_guard
     def _on_steering(self, data: bytes) -> None:
-        value = float64_value(data)
+        value = float64_from_cdr(data)
         why = control_error("steering", value)
         if why is not None:
             self._reject(f"kite/steering ignored: {why}")
@@ -417,7 +416,7 @@ class PlantNode:
 
     @_guard
     def _on_reference(self, data: bytes) -> None:
-        stamp = header_stamp_ns(data)
+        stamp = stamp_from_cdr(data)
         now = monotonic_ns()
         wall = self._awaiting.pop(stamp, None)
         if wall is None:

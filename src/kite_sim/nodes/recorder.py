@@ -34,9 +34,10 @@ import time
 
 from kite_msgs_py import diagnostics as dg
 from kite_msgs_py import qos, topics
+from kite_msgs_py.cdr import stamp_from_cdr
 from kite_msgs_py.config import Config, param
 
-from . import NODE_OPTIONS, Diagnostics, StartupError, declare_config, header_stamp_ns, node_args, run_node, spin
+from . import NODE_OPTIONS, Diagnostics, StartupError, declare_config, node_args, run_node, spin
 
 __all__ = ["NODE_NAME", "RecorderConfig", "Recorder", "topic_items", "parse_topics", "main"]
 
@@ -178,7 +179,7 @@ class Recorder:
     def _add_clock(self, item) -> None:
         data, info = item
         try:  # parse first: the two histories must stay the same length
-            sim = header_stamp_ns(data)  # Clock = one builtin_interfaces/Time
+            sim = stamp_from_cdr(data)  # Clock = one builtin_interfaces/Time
             src = int(info.get("source_timestamp", 0)) if isinstance(info, dict) else 0
             if sim < 0:  # a bag's log times are unsigned: it could not be written
                 raise ValueError(f"negative time {sim} ns")
