@@ -37,9 +37,19 @@ sys.meta_path.insert(0, NoRos())
 """
 
 
-def _child(code: str, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", NO_ROS + textwrap.dedent(code), *args],
-                          capture_output=True, text=True, timeout=300, check=False)
+def _child(code: str, *args: str, pythonpath=None) -> subprocess.CompletedProcess:
+    """Run ``code`` in a child with every ROS 2 import blocked; with ``pythonpath``, instead
+    with only that on PYTHONPATH (a ROS 2 that is found but broken)."""
+    env = None if pythonpath is None else {**os.environ, "PYTHONPATH": str(pythonpath)}
+    return subprocess.run([sys.executable, "-c", ("" if env else NO_ROS) + textwrap.dedent(code), *args],
+                          capture_output=True, text=True, timeout=300, check=False, env=env)
+
+
+def _program(name: str) -> str:
+    """The code that starts console script ``name`` (its function in kite_msgs_py.entry) as
+    its command does."""
+    return (f"import sys\nfrom kite_msgs_py import entry\nsys.argv = [{name.replace('_', '-')!r}, *sys.argv[1:]]\n"
+            f"sys.exit(entry.{name}())\n")
 
 
 def test_an_in_process_flight_records_the_same_bag_without_ros(tmp_path):
@@ -99,12 +109,7 @@ def test_a_program_that_needs_ros_says_so_in_one_line_and_exits_2(tmp_path):
         "kite_viz": ["--help"],
     }
     for program, argv in cases.items():
-        child = _child(f"""
-            import sys
-            from kite_msgs_py import entry
-            sys.argv = ["{program}", *sys.argv[1:]]
-            sys.exit(entry.{program}())
-        """, *argv)
+        child = _child(_program(program), *argv)
         lines = child.stderr.strip().splitlines()
         assert child.returncode == 2, (program, child.stderr)
         assert len(lines) == 1 and "ROS 2 is not importable (no module named '" in lines[0], lines
@@ -112,12 +117,7 @@ def test_a_program_that_needs_ros_says_so_in_one_line_and_exits_2(tmp_path):
         assert lines[0].startswith(program.replace("_", "-") + ":")
         assert "source /opt/ros/jazzy/setup.bash" in lines[0] and ".[ros]" in lines[0]
     assert not (tmp_path / "ros").exists()  # kite-fly asks for rclpy before it makes a run directory
-    viz = _child("""
-        import sys
-        from kite_msgs_py import entry
-        sys.argv = ["kite-fly", *sys.argv[1:]]
-        sys.exit(entry.kite_fly())
-    """, "--transport", "inprocess", "--viz", "--duration", "1", "--out", str(tmp_path / "viz"))
+    viz = _child(_program("kite_fly"), "--transport", "inprocess", "--viz", "--duration", "1", "--out", str(tmp_path / "viz"))
     assert viz.returncode == 2 and viz.stderr.strip().endswith("--viz needs ROS 2 (fly without it)"), viz.stderr
     assert not (tmp_path / "viz").exists()
 
@@ -128,10 +128,7 @@ def test_a_ros_found_but_not_loading_is_named_with_where_it_is(tmp_path):
     "source /opt/ros/jazzy", which would be the cause."""
     (tmp_path / "rclpy").mkdir()
     (tmp_path / "rclpy" / "__init__.py").write_text("from rclpy._rclpy_pybind11 import rclpy_implementation\n")
-    child = subprocess.run([sys.executable, "-c", "import sys; from kite_msgs_py import entry; "
-                            "sys.argv = ['kite-controller']; sys.exit(entry.kite_controller())"],
-                           capture_output=True, text=True, timeout=60, check=False,
-                           env={**os.environ, "PYTHONPATH": str(tmp_path)})
+    child = _child(_program("kite_controller"), pythonpath=tmp_path)
     lines = child.stderr.strip().splitlines()
     assert child.returncode == 2 and len(lines) == 1, child.stderr
     assert lines[0].startswith("kite-controller: ROS 2's 'rclpy._rclpy_pybind11' does not load for Python 3.")
@@ -154,9 +151,6 @@ def test_an_import_error_that_is_not_a_missing_ros_is_shown_whole(tmp_path):
     (tmp_path / "rclpy").mkdir()
     (tmp_path / "rclpy" / "__init__.py").write_text("from rclpy.qos import Nope\n")
     (tmp_path / "rclpy" / "qos.py").write_text("")
-    child = subprocess.run([sys.executable, "-c", "import sys; from kite_msgs_py import entry; "
-                            "sys.argv = ['kite-controller']; sys.exit(entry.kite_controller())"],
-                           capture_output=True, text=True, timeout=60, check=False,
-                           env={**os.environ, "PYTHONPATH": str(tmp_path)})
+    child = _child(_program("kite_controller"), pythonpath=tmp_path)
     assert child.returncode == 1 and "Traceback" in child.stderr
     assert child.stderr.strip().splitlines()[-1].startswith("ImportError: cannot import name 'Nope' from 'rclpy.qos'")
