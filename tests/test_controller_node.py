@@ -1619,3 +1619,32 @@ def test_the_wall_clock_watchdog_keeps_ticking_through_a_step_of_the_system_cloc
         assert time.monotonic() < deadline
         time.sleep(0.01)
     node.destroy_node()
+
+
+@pytest.mark.parametrize("step_s", [-10.0, 10.0])
+def test_a_step_of_the_system_clock_neither_restarts_the_wait_nor_looks_like_a_gap(node_context, step_s):
+    """On a wall clock the watchdog measured the wait on the node's clock, the system time: a
+    step back while stale restarted it (the ERROR said "for 0.00 s" and the stale commands
+    paused for measurement_timeout), a step forward looked like a gap (a review). It waits on
+    the steady clock: the ticks here read a node clock stepped by ``step_s``, the wait goes on."""
+    from rclpy.parameter import Parameter
+
+    from kite_controller.node import ControllerNode
+
+    timeout = 0.2
+    node = ControllerNode(context=node_context, parameter_overrides=[
+        Parameter("measurement_timeout", Parameter.Type.DOUBLE, timeout)])
+    t0 = node.get_clock().now().nanoseconds
+    node._tick(t0)  # the wait for the first set begins
+    if step_s > 0:
+        node._tick(t0 + int(step_s * 1e9))  # 10 s later by the system clock, at once by the steady one
+        assert not node._stale and node.counters["stale_events"] == 0
+    time.sleep(timeout + 0.05)
+    node._tick(t0 + int(0.25e9))
+    assert node._stale and node.counters["stale_events"] == 1
+    node._tick(t0 + int(0.25e9) + int(step_s * 1e9))  # the clock stepped while stale
+    level, message = node._level_and_message(t0 + int(0.25e9) + int(step_s * 1e9))
+    waited = float(message.split(" for ", 1)[1].split(" s ", 1)[0])
+    assert node._stale and level == diagnostics.ERROR and timeout < waited < timeout + 5.0, message
+    assert node.counters["stale_events"] == 1
+    node.destroy_node()

@@ -393,6 +393,7 @@ class ControllerNode(LifecycleNode):
         self._last_status = "no_data"
         self._last_stamp: int | None = None  # stamp of the last used set [ns]
         self._last_used_clock: int | None = None  # node-clock time it arrived [ns]
+        self._last_used_steady: int | None = None  # steady-clock time it arrived (the wall-clock watchdog's) [ns]
         #: node-clock time of arrival minus stamp of the last 100 used sets [ns]: the part of
         #: the loop's dead time the stamps show (with synchronised clocks), for dead_time
         self._set_ages: collections.deque[int] = collections.deque(maxlen=100)
@@ -525,6 +526,7 @@ class ControllerNode(LifecycleNode):
         self._last_status = "no_data"
         self._last_stamp = None
         self._last_used_clock = None
+        self._last_used_steady = None
         self._level = None
         self._last_diag_clock = None
         self._reject_mark = self.counters["sets_rejected"]
@@ -1014,6 +1016,7 @@ class ControllerNode(LifecycleNode):
         self._last_status = status
         self._last_stamp = stamp
         self._last_used_clock = now  # None: sim time not started, let the watchdog start it
+        self._last_used_steady = time.monotonic_ns()
         if now is not None:
             self._lockstep.used(now)
             self._set_ages.append(age)
@@ -1096,10 +1099,7 @@ class ControllerNode(LifecycleNode):
     def _watchdog(self, now: int, lockstep: LockstepWatchdog | None = None) -> None:
         """No usable set for measurement_timeout: ERROR once, and on_stale's command (on a
         timer: at every tick; in sim time: when ``lockstep`` says it is due)."""
-        if self._last_used_clock is None or now < self._last_used_clock:
-            # first tick (start waiting for data now), or the clock jumped back (sim restart)
-            self._last_used_clock = now
-        age = now - self._last_used_clock
+        age = self._waited_ns(now)
         if age > self._timeout_ns:
             why = self._why_no_set()[0]
             if not self._stale:
@@ -1116,6 +1116,22 @@ class ControllerNode(LifecycleNode):
                 if lockstep is not None:  # the diagnostics first: the command lets the lockstep go on
                     self._maybe_publish_diagnostics(now=now)
                 self._publish_steering(out.steering)
+
+    def _waited_ns(self, now: int) -> int:
+        """How long the node has waited for a usable set [ns], since the last one or since the
+        wait began (its first look): in sim time on /clock (``now``; a step back, a sim
+        restarted, starts the wait over); on a wall clock on the steady clock, so that a step
+        of the system clock (NTP, chrony) neither restarts the wait (back: a stale node had said
+        "no usable measurement set for 0.00 s" and paused its stale commands; a review) nor
+        looks like a gap (forward: one stale event, though sets came all along)."""
+        if self._clock_sub is None:
+            steady = time.monotonic_ns()
+            if self._last_used_steady is None:
+                self._last_used_steady = steady
+            return steady - self._last_used_steady
+        if self._last_used_clock is None or now < self._last_used_clock:
+            self._last_used_clock = now
+        return now - self._last_used_clock
 
     def _part_interval_ns(self) -> float | None:
         """Median interval between the stamps of the last position parts [ns] (None: fewer than 21)."""
@@ -1173,8 +1189,7 @@ class ControllerNode(LifecycleNode):
                 return diagnostics.OK, "finalized: not commanding (lifecycle shut down; restart the node to fly)"
             return diagnostics.OK, f"{self._lifecycle}: not commanding (lifecycle; configure and activate to fly)"
         if self._stale:
-            waited_since = self._last_used_clock if self._last_used_clock is not None else now
-            return diagnostics.ERROR, self._stale_message(now - waited_since)
+            return diagnostics.ERROR, self._stale_message(self._waited_ns(now))
         fresh_rejects = self.counters["sets_rejected"] - self._reject_mark
         fresh_part_rejects = self.counters["parts_rejected_stamp"] - self._part_reject_mark
         if self._last_status not in (OK, "no_data"):
@@ -1236,8 +1251,7 @@ class ControllerNode(LifecycleNode):
             "sync_pending": self._sync.pending,
             "sync_restart_candidates": self._sync.restart_candidates,
             "last_stamp_ns": self._last_stamp if self._last_stamp is not None else "",
-            "time_since_last_set_s": ((now - self._last_used_clock) * 1e-9
-                               if self._last_stamp is not None and self._last_used_clock is not None else ""),
+            "time_since_last_set_s": self._waited_ns(now) * 1e-9 if self._last_stamp is not None else "",
             "steering": self._last_command,
             "stale_events": c["stale_events"],
             "stale_commands": c["stale_commands"],
