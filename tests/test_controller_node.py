@@ -1332,6 +1332,12 @@ def test_a_node_started_without_autostart_answers_only_while_active(harness):
     d = h.wait_diag(lambda s: s["values"].get("sets_ignored_inactive") == "3", 5.0, "3 sets ignored", start=0)[2]
     assert d["level"] == "OK" and d["values"]["lifecycle_state"] == "unconfigured"
     assert d["values"]["sets_used"] == "0" and "not commanding" in d["message"]
+    # validated while not flying, for kite-operator check, and a WARN (a review: a NaN INS passed the check)
+    h.publish(with_nan(circle_set(3)))
+    d = h.wait_diag(lambda s: s["values"].get("sets_rejected_nonfinite") == "1", 5.0, "the NaN set rejected")[2]
+    assert d["level"] == "WARN" and d["values"]["sets_ignored_inactive"] == "4" and d["message"] == (
+        "unconfigured: not commanding (lifecycle; configure and activate to fly); 1 measurement set(s) rejected "
+        "since the last report")
     assert h.steering == [] and h.references == []
     # a transition that is not valid from the state is refused, and the node lives on (rclpy
     # 7.1 raised out of the service and ended the process: ros2/rclpy#1209)
@@ -1352,7 +1358,7 @@ def test_a_node_started_without_autostart_answers_only_while_active(harness):
     answered = len(h.steering)
     for k in range(30, 33):
         h.publish(circle_set(k))
-    d = h.wait_diag(lambda s: s["values"].get("sets_ignored_inactive") == "6", 5.0, "3 more sets ignored")[2]
+    d = h.wait_diag(lambda s: s["values"].get("sets_ignored_inactive") == "7", 5.0, "3 more sets ignored")[2]
     assert d["values"]["lifecycle_state"] == "inactive" and d["values"]["activations"] == "1"
     assert len(h.steering) == answered == 20 and d["values"]["sets_used"] == "20"
 

@@ -106,9 +106,17 @@ def test_the_pre_flight_verdicts_by_hand():
         ("WARN", "sets", "7.0 sets/s complete, the controller's rate 10 Hz"),
         ("FAIL", "stamps", "3 parts dropped for their stamps in 2.0 s (stamp_check: are the drivers on the "
                            "controller's clock?)"),
-        ("WARN", "sets", "2 sets rejected (not finite, or not a unit quaternion)"),
+        ("WARN", "sets", "2 of 14 sets rejected (not finite, not a unit quaternion, or undecodable: the controller's "
+                         "sets_rejected_*); flying, it holds its command for each"),
         ("FAIL", "actuator", "nothing but the recorder subscribes /kite/steering: is the pod's driver running?"),
         ("FAIL", "nav_adapter", "ERROR: no measurement set for 3.0 s")]
+    # an INS publishing NaN before its alignment: every set rejected (the controller validates them
+    # while inactive; a review: it passed, and once flown every set was held)
+    nan = [statuses[0], (12.0, _status("OK", "", sets_completed=60, parts_rejected_stamp=0, sets_rejected=20))]
+    assert preflight("/k", "inactive", all_five, ["x"], nan, 10.0, {})[2:4] == [
+        ("PASS", "sets", "10.0 sets/s complete, the controller's rate 10 Hz"),
+        ("FAIL", "sets", "20 of 20 sets rejected (not finite, not a unit quaternion, or undecodable: the controller's "
+                         "sets_rejected_*); flying, it holds its command for each")]
     silent = [statuses[0], (12.0, _status("ERROR", "no measurement set received yet", sets_completed=40))]
     assert preflight("/k", "finalized", {}, [], silent, None, {})[:3] == [
         ("FAIL", "controller", "finalized: it cannot fly the kite"),

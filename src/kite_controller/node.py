@@ -68,7 +68,7 @@ from std_msgs.msg import Float64
 from kite_msgs_py import conversions, diagnostics, qos, topics
 from kite_msgs_py.config import ConfigError
 from kite_msgs_py.frames import quaternion_is_unit
-from kite_msgs_py.measurement import ns_from_seconds
+from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
 from kite_msgs_py.rosnode import init_rclpy
 from kite_msgs_py.sync import StampSynchronizer
 from kite_msgs_py.watchdog import LockstepWatchdog, watchdog_period_s
@@ -937,6 +937,24 @@ class ControllerNode(LifecycleNode):
             self.counters["callback_errors"] += 1
             self.get_logger().error(f"QoS event error on {topic}: {exc!r}", throttle_duration_sec=1.0)
 
+    def _valid_set(self, stamp: int, parts: dict) -> MeasurementSet | None:
+        """The set decoded, or None when it is rejected (counted in ``sets_rejected`` and its
+        reason's counter, and logged)."""
+        c = self.counters
+        try:
+            m = self._decode(parts)
+        except Exception as exc:  # noqa: BLE001 - e.g. a truncated part that only its stamp survived
+            kind, why = "undecodable", f"undecodable part: {exc!r}"
+        else:
+            if m.is_finite() and quaternion_is_unit(m.attitude):
+                return m
+            kind, why = ("nonfinite", "non-finite value") if not m.is_finite() else \
+                ("quaternion", "non-unit attitude quaternion")
+        c["sets_rejected"] += 1
+        c[f"sets_rejected_{kind}"] += 1
+        self._rejected(stamp, why)
+        return None
+
     def _decode(self, parts: dict):
         try:
             return conversions.measurement_from_cdr(parts)
@@ -949,27 +967,17 @@ class ControllerNode(LifecycleNode):
         c["sets_completed"] += 1
         if not self._active:  # unconfigured or inactive: someone else flies the kite
             c["sets_ignored_inactive"] += 1
+            # validated all the same, so that a pre-flight check (kite-operator check) sees an
+            # INS publishing NaN before it is flown (a review: it passed, and every set was
+            # rejected once active)
+            self._valid_set(stamp, parts)
             return
         if restart:  # stamps jumped back by more than measurement_timeout: a new stream
             c["stream_restarts"] += 1
             self.get_logger().warning(f"measurement stamps restarted at {stamp} ns: controller rebuilt (full reset)")
             self._apply(self._config)
-        try:
-            m = self._decode(parts)
-        except Exception as exc:  # noqa: BLE001 - e.g. a truncated part that only its stamp survived
-            c["sets_rejected"] += 1
-            c["sets_rejected_undecodable"] += 1
-            self._rejected(stamp, f"undecodable part: {exc!r}")
-            return
-        if not m.is_finite():
-            c["sets_rejected"] += 1
-            c["sets_rejected_nonfinite"] += 1
-            self._rejected(stamp, "non-finite value")
-            return
-        if not quaternion_is_unit(m.attitude):
-            c["sets_rejected"] += 1
-            c["sets_rejected_quaternion"] += 1
-            self._rejected(stamp, "non-unit attitude quaternion")
+        m = self._valid_set(stamp, parts)
+        if m is None:
             return
         target = self._schedule.due(stamp)  # reference_moves, over the sets answered, before the answer
         if target is not None:
@@ -1187,7 +1195,11 @@ class ControllerNode(LifecycleNode):
         if not self._active:  # a choice of the operator, not a fault
             if self._lifecycle == "finalized":
                 return diagnostics.OK, "finalized: not commanding (lifecycle shut down; restart the node to fly)"
-            return diagnostics.OK, f"{self._lifecycle}: not commanding (lifecycle; configure and activate to fly)"
+            text = f"{self._lifecycle}: not commanding (lifecycle; configure and activate to fly)"
+            fresh_rejects = self.counters["sets_rejected"] - self._reject_mark
+            if fresh_rejects:  # the drivers' fault, not the operator's choice: before it is flown
+                return diagnostics.WARN, f"{text}; {fresh_rejects} measurement set(s) rejected since the last report"
+            return diagnostics.OK, text
         if self._stale:
             return diagnostics.ERROR, self._stale_message(self._waited_ns(now))
         fresh_rejects = self.counters["sets_rejected"] - self._reject_mark

@@ -423,8 +423,12 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
         if grew("parts_rejected_stamp") > 0:
             out.append(("FAIL", "stamps", f"{grew('parts_rejected_stamp')} parts dropped for their stamps in "
                                           f"{t1 - t0:.1f} s (stamp_check: are the drivers on the controller's clock?)"))
-        if grew("sets_rejected") > 0:
-            out.append(("WARN", "sets", f"{grew('sets_rejected')} sets rejected (not finite, or not a unit quaternion)"))
+        rejected, completed = grew("sets_rejected"), grew("sets_completed")
+        if rejected > 0:  # the controller validates the sets while inactive too: what it would hold for
+            many = rejected >= (1.0 - CHECK_RATE_SHARE) * completed
+            out.append(("FAIL" if many else "WARN", "sets",
+                        f"{rejected} of {completed} sets rejected (not finite, not a unit quaternion, or undecodable: "
+                        "the controller's sets_rejected_*); flying, it holds its command for each"))
     recorders = [n for n in steering_readers if n.startswith(RECORDER_NODES)]
     drivers = [n for n in steering_readers if not n.startswith(RECORDER_NODES + TOOL_NODES)]
     steering = f"{ns}/{topics.STEERING}"
@@ -483,6 +487,9 @@ def _check(s: _Session, namespace: str, gather_s: float) -> int:
     publishers = {t: s.node.count_publishers(f"{prefix}/{t}") for t in topics.MEASUREMENT_TOPICS}
     verdicts = preflight(prefix, state, publishers, readers, controller, rate if isinstance(rate, float) else None,
                          others, parameters)
+    if "rate" not in parameters:  # (the services were found, or not: either way its rate and kite went unjudged)
+        verdicts.insert(1, ("WARN", "parameters", f"the controller did not answer get_parameters within "
+                                                  f"{s.timeout_s:g} s: its rate and kite not checked"))
     for level, item, why in verdicts:
         print(f"{level:<4} {item:<12} {why}")
     return EXIT_REFUSED if any(level == "FAIL" for level, _, _ in verdicts) else 0
