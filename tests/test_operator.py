@@ -63,7 +63,10 @@ def test_a_value_is_converted_to_the_declared_type_or_refused_by_name():
     (["state", "--watch"], "kite-operator: error: --watch and --values go with status"),
     (["status", "--gather", "5"], "kite-operator: error: --gather goes with check"),
     (["check", "--gather", "1"], "kite-operator: error: --gather 1 is out of range: must be >= 1.5 and <= 600 [s]"),
-    (["--timeout", "0", "state"], "kite-operator: error: --timeout 0 is out of range: must be > 0 [s]"),
+    (["--timeout", "0", "state"], "kite-operator: error: --timeout 0 is out of range: must be > 0 and <= 3600 [s]"),
+    (["--timeout", "inf", "state"], "kite-operator: error: --timeout inf is out of range: must be > 0 and <= 3600 [s]"),
+    (["get", "rate", "rate"], "kite-operator: error: rate given more than once"),
+    (["set", "rate=5", "on_stale=hold", "rate=6"], "kite-operator: error: rate given more than once"),
     (["--namespace", "/kite-1", "state"], "kite-operator: error: --namespace '/kite-1' is not a ROS name: namespace "
                                           "must not contain characters other than alphanumerics, '_', or '/'"),
     (["--node", "foo-bar", "state"], "kite-operator: error: --node 'foo-bar' is not a ROS name: node name must not "
@@ -231,6 +234,12 @@ def test_the_operator_reads_and_changes_parameters_as_the_node_validates_them(co
         "reference_azimuth = 0.0", "on_stale = 'hold'"]
     degrees = controller.operator("set", "reference_elevation=28.5")  # radians, as every parameter of the node
     assert degrees.returncode == 1 and "reference_elevation = 28.5 is out of range" in degrees.stderr
+    # all or nothing: with a bad second value the azimuth was moved and the command exited 1 (a review)
+    half = controller.operator("set", "reference_azimuth=0.1", "reference_elevation=9")
+    assert half.returncode == 1 and half.stderr.startswith(
+        "kite-operator: reference_azimuth = 0.1, reference_elevation = 9.0 refused (none of them set): ")
+    assert _ok(controller.operator("get", "reference_azimuth", "reference_elevation")) == [
+        "reference_azimuth = 0.0", "reference_elevation = 0.45"]
     out_of_range = controller.operator("set", "steering_limit=-1")
     assert out_of_range.returncode == 1
     assert out_of_range.stderr.startswith("kite-operator: steering_limit = -1.0 refused: ")

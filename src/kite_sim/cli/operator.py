@@ -289,21 +289,22 @@ def _set(s: _Session, assignments: list[str]) -> int:
         except ValueError as exc:
             print(f"kite-operator: {exc}", file=sys.stderr)
             return EXIT_REFUSED
-    # one request: the node applies the values one by one, each validated on its own
-    result = s.lifecycle.answer(client.set_parameters(params), s.timeout_s)
+    # atomically: all the values are taken or none (one by one, a pair moving the figure eight
+    # with a bad second value moved it half-way and exited 1; a review). The node validates
+    # them together, and a move of the curve's place is one retarget
+    # asked again after 1 s unanswered, as get is (a lost answer was exit 3 "not running", the
+    # values perhaps set): absolute values set twice are the same change, the second none
+    result = s.lifecycle.ask(lambda: client.set_parameters_atomically(params), s.timeout_s)
     if result is None:
-        return _unreachable(s.target, "set_parameters", s.timeout_s)
-    results = list(result.results)
-    code = 0 if len(results) == len(params) else EXIT_REFUSED
-    for i, p in enumerate(params):
-        r = results[i] if i < len(results) else None
-        if r is not None and r.successful:
-            print(f"{p.name} = {p.value!r}")
-        else:
-            why = r.reason if r is not None else "no result in the node's answer"
-            print(f"kite-operator: {p.name} = {p.value!r} refused: {why}", file=sys.stderr)
-            code = EXIT_REFUSED
-    return code
+        return _unreachable(s.target, "set_parameters_atomically", s.timeout_s)
+    if not result.result.successful:
+        what = ", ".join(f"{p.name} = {p.value!r}" for p in params)
+        none = " (none of them set)" if len(params) > 1 else ""
+        print(f"kite-operator: {what} refused{none}: {result.result.reason}", file=sys.stderr)
+        return EXIT_REFUSED
+    for p in params:
+        print(f"{p.name} = {p.value!r}")
+    return 0
 
 
 def _status(s: _Session, namespace: str, watch: bool, values: bool) -> int:
@@ -499,12 +500,18 @@ def main(argv: list[str] | None = None) -> int:
     args = make_parser().parse_args(argv)
     namespace = "/" + args.namespace.strip("/") if args.namespace.strip("/") else "/"
     target = f"{namespace.rstrip('/')}/{args.node}"
-    if not args.timeout > 0:
-        print(f"kite-operator: error: --timeout {args.timeout:g} is out of range: must be > 0 [s]", file=sys.stderr)
+    if not 0 < args.timeout <= 3600:  # (inf: a `state` against an absent node waited for ever; a review)
+        print(f"kite-operator: error: --timeout {args.timeout:g} is out of range: must be > 0 and <= 3600 [s]",
+              file=sys.stderr)
         return EXIT_USAGE
     if args.command in ("get", "set") and not args.args:
         print(f"kite-operator: error: {args.command} needs {'NAME' if args.command == 'get' else 'NAME=VALUE'} ...",
               file=sys.stderr)
+        return EXIT_USAGE
+    names = [a.partition("=")[0] for a in args.args]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if args.command in ("get", "set") and twice:  # (`get rate rate` printed both, then exited 1 saying nothing)
+        print(f"kite-operator: error: {', '.join(twice)} given more than once", file=sys.stderr)
         return EXIT_USAGE
     if args.command not in ("get", "set") and args.args:
         print(f"kite-operator: error: {args.command} takes no arguments (got {' '.join(args.args)})", file=sys.stderr)
@@ -552,8 +559,9 @@ def main(argv: list[str] | None = None) -> int:
             return _check(session, namespace, gather)
         return _transition(session, args.command)
     except KeyboardInterrupt:
-        print("kite-operator: interrupted" + (" (a transition may have been sent: see `state`)"
-                                              if args.command not in ("state", "get", "status", "check") else ""),
+        sent = {"set": " (the values may have been set: see `get`)"}.get(
+            args.command, " (a transition may have been sent: see `state`)")
+        print("kite-operator: interrupted" + (sent if args.command not in ("state", "get", "status", "check") else ""),
               file=sys.stderr)
         return EXIT_INTERRUPTED
     finally:
