@@ -331,3 +331,120 @@ def test_a_damaged_metadata_yaml_does_not_hide_the_data(full_bag, tmp_path, dama
     assert bag.mcap_files(copy) == [copy / p.name for p in bag.mcap_files(path)]
     assert [(m.topic, m.log_time_ns, m.data) for m in bag.read_messages(copy)] == \
         [(m.topic, m.log_time_ns, m.data) for m in bag.read_messages(path)]
+
+
+def _flip_in_chunk(src, dst_dir, chunk: int, cut: int | None = None) -> int:
+    """A copy of ``src`` in ``dst_dir`` with one byte flipped inside chunk ``chunk``'s
+    compressed data (and cut at ``cut``: a writer killed); returns the chunk's message count."""
+    with open(src, "rb") as f:
+        index = make_reader(f).get_summary().chunk_indexes[chunk]
+    data = bytearray(src.read_bytes())
+    # opcode, length, start and end times, uncompressed size and CRC, "zstd", records length
+    data[index.chunk_start_offset + 1 + 8 + 8 + 8 + 8 + 4 + 4 + 4 + 8 + 20] ^= 0x10
+    dst_dir.mkdir()
+    (dst_dir / f"{dst_dir.name}_0.mcap").write_bytes(bytes(data[:cut]))
+    return _chunk_count(src, index)
+
+
+def test_a_damaged_chunk_is_an_error_in_a_closed_bag_and_skipped_in_an_unclosed_one(full_bag, tmp_path):
+    """A flipped bit in a closed bag's chunk: its CRC was not checked, and a third of the
+    positions a review tried gave changed bytes silently; it is a one-line error now. In an
+    unclosed bag the scan stopped at the damaged chunk and lost every one after it; it skips
+    it and says so. recover() keeps everything else of both."""
+    path, written, in_order = full_bag
+    src = path / "full_0.mcap"
+    total = sum(len(v) for v in written.values())
+    closed = tmp_path / "closed"
+    lost = _flip_in_chunk(src, closed, 2)
+    with pytest.raises(ValueError, match=r"is damaged: .*CRC does not match.*recover\(\) keeps the rest") as err:
+        list(bag.read_messages(closed))
+    assert len(str(err.value).splitlines()) == 1
+    assert bag.recover(closed) == total - lost > 0
+    kept = [m.data for m in bag.read_messages(tmp_path / "closed-recovered")]
+    assert sorted(kept) == sorted(in_order[:2 * 37] + in_order[3 * 37:])  # (a chunk every 37 messages)
+    with open(src, "rb") as f:
+        summary_start = make_reader(f).get_summary().chunk_indexes[-1]
+    unclosed = tmp_path / "unclosed"
+    _flip_in_chunk(src, unclosed, 2, cut=summary_start.chunk_start_offset + summary_start.chunk_length)
+    damaged: list[str] = []
+    got = [m.data for m in bag.read_messages(unclosed, damaged=damaged)]
+    assert got == in_order[:2 * 37] + in_order[3 * 37:len(got) + 37]
+    assert len(got) == total - lost and len(damaged) == 1 and damaged[0].startswith("unclosed_0.mcap: the chunk of")
+
+
+def test_recover_keeps_a_type_not_installed_here_and_the_stored_qos(tmp_path):
+    """A driver's own type in an unclosed bag: recover() rebuilt every schema from this
+    installation, raised a traceback for the unknown one, and left an empty bag that looked
+    complete and blocked a retry (a review). It copies the stored schema text and channel
+    metadata, and the recovered bag appears only whole."""
+    from mcap.writer import Writer
+
+    (tmp_path / "drv").mkdir()
+    fh = open(tmp_path / "drv" / "drv_0.mcap", "wb")
+    w = Writer(fh)
+    w.start(profile="ros2")
+    own = w.register_schema("acme_ins/msg/Fix", "ros2msg", b"float64 data\n")
+    float64 = w.register_schema("std_msgs/msg/Float64", "ros2msg", bag.message_definition("std_msgs/msg/Float64").encode())
+    qos = "- history: 1\n  depth: 7\n  reliability: 2\n  durability: 2\n"
+    fix = w.register_channel("/acme/fix", "cdr", own, {"offered_qos_profiles": qos, "topic_type_hash": "RIHS01_ab"})
+    steer = w.register_channel("/kite/steering", "cdr", float64, {})
+    for i in range(10):
+        w.add_message(fix, i, c.cdr_float64(1.0 + i), i)
+        w.add_message(steer, i, c.cdr_float64(2.0 + i), i)
+    w.flush()  # the writer dies here: no summary
+    fh.close()
+    (tmp_path / "drv-recovered").mkdir()
+    (tmp_path / "drv-recovered" / "x").write_text("")  # not empty: refused, nothing written
+    with pytest.raises(FileExistsError):
+        bag.recover(tmp_path / "drv")
+    (tmp_path / "drv-recovered" / "x").unlink()
+    assert bag.recover(tmp_path / "drv") == 20 and bag.is_complete(tmp_path / "drv-recovered")
+    assert sorted(p.name for p in (tmp_path / "drv-recovered").iterdir()) == ["drv-recovered_0.mcap", "metadata.yaml"]
+    assert not any(p.name.startswith(".") for p in tmp_path.iterdir())
+    got = list(bag.read_messages(tmp_path / "drv-recovered"))
+    assert [(m.topic, m.data) for m in got if m.topic == "/acme/fix"] == [("/acme/fix", c.cdr_float64(1.0 + i))
+                                                                         for i in range(10)]
+    fixed = next(m for m in got if m.topic == "/acme/fix")
+    assert fixed.msgtype == "acme_ins/msg/Fix" and fixed.schema_data == b"float64 data\n"
+    assert fixed.channel_metadata == {"offered_qos_profiles": qos, "topic_type_hash": "RIHS01_ab"}
+    import yaml
+
+    info = yaml.safe_load((tmp_path / "drv-recovered" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    topics_ = {t["topic_metadata"]["name"]: t["topic_metadata"] for t in info["topics_with_message_count"]}
+    assert topics_["/acme/fix"]["offered_qos_profiles"][0]["depth"] == 7
+    assert topics_["/kite/steering"]["type_description_hash"] == bag.type_hash("std_msgs/msg/Float64")
+
+
+@pytest.mark.parametrize("bad", [{"flush_interval_s": 0}, {"compression": "gzip"}])
+def test_a_refused_writer_setting_leaves_no_file_behind(tmp_path, bad):
+    """flush_interval_s was checked after the file was made: its header written, the file left
+    open, and the next writer refused the directory as not empty (a review)."""
+    with pytest.raises(ValueError):
+        bag.BagWriter(tmp_path / "b", **bad)
+    assert not (tmp_path / "b").exists()
+    with bag.BagWriter(tmp_path / "b") as w:
+        w.write(topics.STEERING, c.cdr_float64(0.5), 1)
+    assert [m.data for m in bag.read_messages(tmp_path / "b")] == [c.cdr_float64(0.5)]
+
+
+def test_a_replay_and_an_analysis_of_an_unclosed_damaged_bag_say_what_is_missing(full_bag, tmp_path, capsys):
+    """kite-replay replayed an unclosed bag as if it were the whole flight, and a damaged chunk
+    skipped went unsaid (a review): load_messages' notes say both, kite-analyze counts the chunk."""
+    from kite_sim import bagrun
+    from kite_sim.replay import load_messages
+
+    path, written, in_order = full_bag
+    src = path / "full_0.mcap"
+    with open(src, "rb") as f:
+        last = make_reader(f).get_summary().chunk_indexes[-1]
+    unclosed = tmp_path / "unclosed"
+    lost = _flip_in_chunk(src, unclosed, 1, cut=last.chunk_start_offset + last.chunk_length)
+    notes: list[str] = []
+    msgs = load_messages(unclosed, notes=notes)
+    kept = sum(len(v) for v in written.values()) - lost
+    assert len(notes) == 2 and notes[0].startswith(f"{unclosed} was not closed (its writer killed?): replaying the ")
+    assert notes[1].startswith(f"{unclosed}: skipped unclosed_0.mcap: the chunk of log times ")
+    scanned = list(bag.read_messages(unclosed))
+    assert len(scanned) == kept and len(msgs) == sum(m.topic != topics.CLOCK for m in scanned)  # (no /clock replayed)
+    assert bagrun.read_bag(unclosed).counts["damaged_chunks"] == 1
+    assert load_messages(path, notes=(closed := [])) and closed == []

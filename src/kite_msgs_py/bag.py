@@ -35,6 +35,7 @@ import io
 import json
 import os
 import re
+import shutil
 import sys
 import threading
 import time
@@ -237,6 +238,8 @@ class _TopicInfo:
     qos: QosSpec
     type_hash: str
     count: int = 0
+    #: the offered QoS profiles as another bag stored them (recover: kept as they were), else None
+    profiles: list | None = None
 
 
 class BagWriter:
@@ -274,6 +277,13 @@ class BagWriter:
         compression: str = "zstd",
     ) -> None:
         self.path = Path(path)
+        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+        # every check before the file is made (a refused flush_interval_s had left an open file
+        # and a bag of its header only, which refused the next writer; a review)
+        if compression not in comp:
+            raise ValueError(f"compression must be one of {sorted(comp)}, not {compression!r}")
+        if flush_interval_s is not None and not flush_interval_s > 0:
+            raise ValueError("flush_interval_s must be > 0 or None")
         if self.path.exists() and any(self.path.iterdir()):
             raise FileExistsError(f"bag directory {str(self.path)!r} exists and is not empty")
         self.path.mkdir(parents=True, exist_ok=True)
@@ -284,9 +294,6 @@ class BagWriter:
         self.flush_errors = 0
         self.last_flush_error = ""
         self.flush_every = flush_every
-        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
-        if compression not in comp:
-            raise ValueError(f"compression must be one of {sorted(comp)}, not {compression!r}")
         self._file = open(self.mcap_path, "xb")
         self._mcap = McapWriter(self._file, chunk_size=chunk_size, compression=comp[compression])
         self._mcap.start(profile="ros2", library=_LIBRARY)
@@ -304,8 +311,6 @@ class BagWriter:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         if flush_interval_s is not None:
-            if not flush_interval_s > 0:
-                raise ValueError("flush_interval_s must be > 0 or None")
             self._thread = threading.Thread(target=self._flush_loop, name="bag-flush", daemon=True)
             self._thread.start()
 
@@ -313,17 +318,23 @@ class BagWriter:
     def _name(self, topic: str) -> str:
         return _topics.absolute(topic, self.namespace)
 
-    def add_topic(self, topic: str, msgtype: str | None = None, qos: QosSpec | None = None) -> str:
+    def add_topic(self, topic: str, msgtype: str | None = None, qos: QosSpec | None = None, *,
+                  definition: bytes | None = None, channel_metadata: dict[str, str] | None = None) -> str:
         """Register a topic (done implicitly by the first write); returns its bag name.
 
-        ``msgtype`` and ``qos`` default to the contract's for contract topics.
+        ``msgtype`` and ``qos`` default to the contract's for contract topics. ``definition``
+        (the schema's ``ros2msg`` text) and ``channel_metadata`` (``offered_qos_profiles``,
+        ``topic_type_hash``) are another bag's, stored as they are (:func:`recover`: a type
+        not installed here, and the QoS and hash it was recorded with).
         """
         name = self._name(topic)
         with self._lock:
-            self._add_topic_locked(name, topic, msgtype, qos)
+            self._add_topic_locked(name, topic, msgtype, qos, definition, channel_metadata)
         return name
 
-    def _add_topic_locked(self, name: str, topic: str, msgtype: str | None, qos: QosSpec | None) -> _TopicInfo:
+    def _add_topic_locked(self, name: str, topic: str, msgtype: str | None, qos: QosSpec | None,
+                          definition: bytes | None = None, channel_metadata: dict[str, str] | None = None
+                          ) -> _TopicInfo:
         info = self._topics.get(name)
         if info is not None:
             if msgtype is not None and msgtype != info.msgtype:
@@ -338,15 +349,25 @@ class BagWriter:
                 qos = QosSpec()
         schema_id = self._schemas.get(msgtype)
         if schema_id is None:
-            schema_id = self._mcap.register_schema(msgtype, "ros2msg", message_definition(msgtype).encode())
+            text = definition if definition is not None else message_definition(msgtype).encode()
+            schema_id = self._mcap.register_schema(msgtype, "ros2msg", text)
             self._schemas[msgtype] = schema_id
-        digest = type_hash(msgtype)
-        metadata = {
-            "offered_qos_profiles": yaml.safe_dump([qos.to_rosbag2()], sort_keys=False).strip(),
-            "topic_type_hash": digest,
-        }
+        profiles = None
+        if channel_metadata is not None and "offered_qos_profiles" in channel_metadata:
+            metadata = dict(channel_metadata)
+            digest = metadata.get("topic_type_hash", "")
+            try:
+                profiles = yaml.safe_load(metadata["offered_qos_profiles"]) or []
+            except yaml.YAMLError:
+                profiles = []
+        else:
+            digest = type_hash(msgtype)
+            metadata = {
+                "offered_qos_profiles": yaml.safe_dump([qos.to_rosbag2()], sort_keys=False).strip(),
+                "topic_type_hash": digest,
+            }
         channel_id = self._mcap.register_channel(name, "cdr", schema_id, metadata)
-        info = self._topics[name] = _TopicInfo(channel_id, msgtype, qos, digest)
+        info = self._topics[name] = _TopicInfo(channel_id, msgtype, qos, digest, profiles=profiles)
         return info
 
     # ---------------------------------------------------------------- writing
@@ -462,7 +483,8 @@ class BagWriter:
             self.mcap_path.name,
             start,
             duration,
-            [(name, i.msgtype, i.qos, i.type_hash, i.count) for name, i in self._topics.items()],
+            [(name, i.msgtype, i.profiles if i.profiles is not None else [i.qos.to_rosbag2()], i.type_hash, i.count)
+             for name, i in self._topics.items()],
         )
 
     def __enter__(self) -> BagWriter:
@@ -487,12 +509,12 @@ def _metadata_dict(file_name: str, start: int, duration: int, rows: list[tuple])
                     "name": name,
                     "type": msgtype,
                     "serialization_format": "cdr",
-                    "offered_qos_profiles": [qos.to_rosbag2()],
+                    "offered_qos_profiles": profiles,
                     "type_description_hash": digest,
                 },
                 "message_count": n,
             }
-            for name, msgtype, qos, digest, n in rows
+            for name, msgtype, profiles, digest, n in rows
         ],
         "compression_format": "",
         "compression_mode": "",
@@ -524,6 +546,9 @@ class RawMessage:
     sequence: int = 0
     #: the channel's message encoding ("cdr" for ROS 2; "" when not known)
     encoding: str = ""
+    #: the schema's text (``ros2msg``) and the channel's metadata as stored (b"" and None when not known)
+    schema_data: bytes = b""
+    channel_metadata: dict | None = dataclasses.field(default=None, compare=False)
 
 
 def mcap_files(path: str | os.PathLike) -> list[Path]:
@@ -578,9 +603,12 @@ def is_complete(path: str | os.PathLike) -> bool:
     return True
 
 
-def _scan(fh) -> Iterator[tuple[Schema | None, Channel, Message]]:
+def _scan(fh, damaged: list[str] | None = None, name: str = "") -> Iterator[tuple[Schema | None, Channel, Message]]:
     """Linear scan of a possibly truncated MCAP: yields messages of every complete
-    record (in file order) and stops quietly at the first incomplete or corrupt one."""
+    record (in file order) and stops quietly at the first incomplete one. A chunk whose
+    bytes do not match its CRC (or do not decompress) is skipped and the scan goes on, its
+    length being intact (it had stopped there, the chunks after it lost too; a review), and
+    said in ``damaged``."""
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     reader = StreamReader(fh, emit_chunks=True, validate_crcs=False)
@@ -588,11 +616,20 @@ def _scan(fh) -> Iterator[tuple[Schema | None, Channel, Message]]:
     while True:
         try:
             record = next(records)
-            inner = breakup_chunk(record, validate_crc=True) if isinstance(record, Chunk) else [record]
         except StopIteration:
             return
-        except Exception:  # McapError/EndOfFile, bad CRC or garbage: the truncated tail
+        except Exception:  # McapError/EndOfFile or garbage: the truncated tail, or a length destroyed
             return
+        if isinstance(record, Chunk):
+            try:
+                inner = breakup_chunk(record, validate_crc=True)
+            except Exception as exc:  # noqa: BLE001 - a bad CRC, a chunk that does not decompress
+                if damaged is not None:
+                    damaged.append(f"{name}: the chunk of log times {record.message_start_time}-{record.message_end_time} ns "
+                                   f"({type(exc).__name__})")
+                continue
+        else:
+            inner = [record]
         for rec in inner:
             if isinstance(rec, Schema):
                 schemas[rec.id] = rec
@@ -606,8 +643,9 @@ def _scan(fh) -> Iterator[tuple[Schema | None, Channel, Message]]:
 
 def _damaged(f: Path, exc: Exception) -> ValueError:
     """The one-line error for an MCAP file whose records the reader could not decode."""
-    why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-    return ValueError(f"{f} is damaged: a record does not decode ({why})")
+    why = f"{type(exc).__name__}: {str(exc).splitlines()[0]}" if str(exc) else type(exc).__name__
+    return ValueError(f"{f} is damaged: a record does not decode or its CRC does not match ({why}); "
+                      "kite_msgs_py.bag.recover() keeps the rest")
 
 
 def bag_topics(path: str | os.PathLike) -> set[str]:
@@ -618,7 +656,7 @@ def bag_topics(path: str | os.PathLike) -> set[str]:
         if is_complete(f):
             try:
                 with open(f, "rb") as fh:
-                    summary = make_reader(fh).get_summary()
+                    summary = make_reader(fh, validate_crcs=True).get_summary()
             except Exception as exc:  # noqa: BLE001 - as read_messages: one line naming the file
                 raise _damaged(f, exc) from None
             if summary is not None:
@@ -630,24 +668,28 @@ def bag_topics(path: str | os.PathLike) -> set[str]:
 
 
 def read_messages(
-    path: str | os.PathLike, topics: Iterable[str] | None = None
+    path: str | os.PathLike, topics: Iterable[str] | None = None, *, damaged: list[str] | None = None,
+    scan: bool = False,
 ) -> Iterator[RawMessage]:
     """Every message of a bag directory or MCAP file, raw.
 
-    A complete file is read through its index, in log-time order. A truncated one (writer
-    killed) is scanned linearly in file order up to its last complete chunk; sort by
-    ``log_time_ns`` if order matters. ``topics``: absolute names to keep (default all).
-    A complete file with a record that does not decode (damaged bytes) raises ValueError,
-    one line naming the file.
+    A complete file is read through its index, in log-time order, every chunk's CRC checked
+    (it was not: a flipped bit gave changed bytes silently, in a third of the positions
+    tried; a review). A truncated one (writer killed) is scanned linearly in file order up to
+    its last complete chunk; sort by ``log_time_ns`` if order matters. ``topics``: absolute
+    names to keep (default all). A complete file with a record that does not decode or a CRC
+    that does not match raises ValueError, one line naming the file; a scan skips such a
+    chunk and goes on, and says so in ``damaged`` (a list, when given). ``scan``: scan
+    complete files too (what :func:`recover` falls back to).
     """
     wanted = None if topics is None else set(topics)
     for f in mcap_files(path):
-        complete = is_complete(f)
+        complete = is_complete(f) and not scan
         with open(f, "rb") as fh:
             if complete:
-                source = make_reader(fh).iter_messages(topics=wanted, log_time_order=True)
+                source = make_reader(fh, validate_crcs=True).iter_messages(topics=wanted, log_time_order=True)
             else:
-                source = _scan(fh)
+                source = _scan(fh, damaged, f.name)
             source = iter(source)
             while True:
                 try:  # only the reading: what a consumer throws in is its own
@@ -666,6 +708,8 @@ def read_messages(
                     data=message.data,
                     sequence=message.sequence,
                     encoding=channel.message_encoding,
+                    schema_data=schema.data if schema is not None else b"",
+                    channel_metadata=channel.metadata,
                 )
 
 
@@ -720,18 +764,41 @@ class BagReader:
 
 # ====================================================================== repair
 def recover(path: str | os.PathLike, out: str | os.PathLike | None = None) -> int:
-    """Rewrite a bag whose writer died into a complete, indexed bag; returns the number of
-    messages kept.
+    """Rewrite a bag whose writer died, or whose bytes were damaged, into a complete, indexed
+    bag; returns the number of messages kept.
 
-    ``path`` is the damaged bag directory (or an .mcap file). The readable messages are
-    written, unchanged (same bytes and times; contract QoS), to the bag directory ``out``
-    (default: ``<bag or file stem>-recovered`` beside it); the source is left untouched.
+    ``path`` is the bag directory (or an .mcap file). The readable messages are written,
+    unchanged (same bytes and times, each topic's schema text, QoS and type hash as stored,
+    so a driver's own type not installed here is kept), to the bag directory ``out``
+    (default: ``<bag or file stem>-recovered`` beside it); the source is left untouched. A
+    complete file whose index or a chunk's CRC is damaged is scanned instead, its damaged
+    chunks left out. ``out`` appears only when all is written (a failed recovery left an
+    empty, complete-looking bag that blocked the next try; a review).
     """
     src = Path(path)
     stem = src.stem if src.is_file() else src.name
     dst = Path(out) if out is not None else src.with_name(stem + "-recovered")
-    messages = sorted(read_messages(src), key=lambda m: m.log_time_ns)
-    with BagWriter(dst, flush_interval_s=None) as writer:
-        for m in messages:
-            writer.write(m.topic, m.data, m.log_time_ns, m.publish_time_ns, m.msgtype)
+    if dst.exists() and any(dst.iterdir()):
+        raise FileExistsError(f"bag directory {str(dst)!r} exists and is not empty")
+    try:
+        messages = list(read_messages(src))
+    except ValueError:  # a complete file with damaged bytes: what a scan can still read
+        messages = list(read_messages(src, scan=True))
+    messages.sort(key=lambda m: m.log_time_ns)
+    staging = dst.with_name(f".{dst.name}.recovering")  # beside it: the rename stays on one file system
+    if staging.exists():
+        shutil.rmtree(staging)
+    tmp = staging / dst.name  # the MCAP file is named after its directory, as rosbag2 names it
+    try:
+        with BagWriter(tmp, flush_interval_s=None) as writer:
+            for m in messages:
+                if m.schema_data or m.channel_metadata:
+                    writer.add_topic(m.topic, m.msgtype, definition=m.schema_data or None,
+                                     channel_metadata=m.channel_metadata)
+                writer.write(m.topic, m.data, m.log_time_ns, m.publish_time_ns, m.msgtype)
+        if dst.exists():
+            dst.rmdir()
+        tmp.rename(dst)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     return len(messages)

@@ -61,8 +61,9 @@ def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = Fal
     name = {topics.absolute(t, namespace): t for t in (*topics.RECORDED_TOPICS,)}
     out = BagContents()
     out.complete = is_complete(path)
-    messages = sorted(read_messages(path, list(name)), key=lambda m: m.log_time_ns) if not out.complete else \
-        read_messages(path, list(name))
+    damaged: list[str] = []
+    messages = sorted(read_messages(path, list(name), damaged=damaged), key=lambda m: m.log_time_ns) \
+        if not out.complete else read_messages(path, list(name))
     for m in messages:
         topic = name.get(m.topic)
         if topic is None:
@@ -117,6 +118,8 @@ def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = Fal
                         if not d["name"].startswith("kitetrack/") or _in_namespace(d["hardware_id"], namespace)]
             if statuses:
                 out.diagnostics.append((t, statuses))
+    if damaged:  # chunks a scan of the unclosed bag skipped (their CRC): what they held is missing
+        out.counts["damaged_chunks"] = len(damaged)
     return out
 
 

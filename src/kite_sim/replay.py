@@ -79,17 +79,26 @@ def bag_path(path: str | Path) -> Path:
 
 
 def load_messages(path: str | Path, wanted: tuple[str, ...] | None = None, start_s: float | None = None,
-                  end_s: float | None = None, namespace: str | None = None):
+                  end_s: float | None = None, namespace: str | None = None, notes: list[str] | None = None):
     """The bag's messages in log-time order (also for a truncated bag), filtered: one kite's
-    (:func:`one_kite`, chosen from the whole bag), ``wanted`` topics, ``start_s``..``end_s``."""
-    from kite_msgs_py.bag import read_messages
+    (:func:`one_kite`, chosen from the whole bag), ``wanted`` topics, ``start_s``..``end_s``.
+    ``notes`` (a list, when given) gets a line for a bag that was not closed, and for each
+    damaged chunk a scan skipped: the replay is not the whole flight (it had said nothing)."""
+    from kite_msgs_py.bag import is_complete, read_messages
 
     path = bag_path(path)
+    damaged: list[str] = []
     try:
-        msgs = sorted(read_messages(path), key=lambda m: m.log_time_ns)
+        msgs = sorted(read_messages(path, damaged=damaged), key=lambda m: m.log_time_ns)
     except Exception as exc:  # noqa: BLE001 - a damaged file: one line naming it, not a traceback
         raise StartupError(f"{path} is not a readable bag: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
                            ) from None
+    if notes is not None:
+        if not is_complete(path):
+            end = f", up to log time {msgs[-1].log_time_ns} ns" if msgs else ""
+            notes.append(f"{path} was not closed (its writer killed?): replaying the {len(msgs)} messages of its "
+                         f"complete chunks{end}, perhaps not the whole flight")
+        notes += [f"{path}: skipped {what}, damaged" for what in damaged]
     msgs = one_kite(msgs, namespace)
     # --start and --end count from the bag's first message, whatever --topics keeps
     times = [m.log_time_ns for m in msgs if m.topic != topics.CLOCK]
@@ -158,7 +167,8 @@ class Replayer:
         self.stop = stop
         self.args = args
         wanted = parse_topics(args.topics or [])
-        self.messages = load_messages(args.bag, wanted or None, args.start, args.end, args.namespace)
+        notes: list[str] = []
+        self.messages = load_messages(args.bag, wanted or None, args.start, args.end, args.namespace, notes)
         if wanted:  # a name the bag does not have is a typo, not an empty selection
             from kite_msgs_py.bag import bag_topics
 
@@ -189,6 +199,8 @@ class Replayer:
             raise StartupError(f"no messages to replay in {args.bag}: no recorded type is installed here "
                                f"({', '.join(sorted(set(untyped.values())))})")
         self.node = Node("kite_replay")
+        for note in notes:
+            self.node.get_logger().warning(note)
         if untyped:
             self.node.get_logger().warning(
                 f"not replayed, their message types are not installed here: "

@@ -93,6 +93,9 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: st
         print(f"kite-analyze: warning: {contents.counts['undecodable']} messages of {bag} could not be decoded "
               "(cut short, or not the contract's type on their topic) and are left out "
               "(message_counts.undecodable)", file=sys.stderr)
+    if contents.counts["damaged_chunks"]:
+        print(f"kite-analyze: warning: {contents.counts['damaged_chunks']} damaged chunks of {bag} (their CRC does not "
+              "match) were skipped: what they held is missing (message_counts.damaged_chunks)", file=sys.stderr)
     summary, record = bagrun.summary_from_bag(bag, config, namespace, contents)
     if namespace:
         summary["namespace"] = namespace

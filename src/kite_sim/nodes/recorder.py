@@ -29,6 +29,7 @@ import argparse
 import bisect
 import dataclasses
 import functools
+import shutil
 import sys
 import time
 
@@ -131,33 +132,38 @@ class Recorder:
                                  flush_interval_s=cfg.flush_interval)
         except (FileExistsError, OSError) as exc:
             raise StartupError(f"cannot create bag {cfg.output}: {exc}") from None
-        n = self.node
-        self._clock_src: list[int] = []
-        self._clock_sim: list[int] = []
-        self._clock_type = Clock
-        self._clock_trimmed = False
-        self._clock_sub = None
-        if cfg.sim_time:
-            from rclpy.qos import QoSProfile, ReliabilityPolicy
+        try:
+            n = self.node
+            self._clock_src: list[int] = []
+            self._clock_sim: list[int] = []
+            self._clock_type = Clock
+            self._clock_trimmed = False
+            self._clock_sub = None
+            if cfg.sim_time:
+                from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-            # created first: when /clock and data are both waiting, the executor takes /clock first
-            self._clock_sub = n.create_subscription(
-                Clock, topics.CLOCK, self._on_clock, QoSProfile(depth=READER_DEPTH, reliability=ReliabilityPolicy.RELIABLE),
-                raw=True)
-        self.counts = {t: 0 for t in names}
-        self._subs = {}
-        for t in names:
-            self.bag.add_topic(t, types[t], qos.qos_spec(t))
-            self._subs[t] = n.create_subscription(_import_type(types[t]), t, functools.partial(self._on_message, t),
-                                                  self._reader_qos(t), raw=True)
-        self.required = required
-        self.ready = not required
-        self.errors = 0
-        self.bad_clocks = 0  # malformed /clock messages ignored (also in errors)
-        self.diag = Diagnostics(n, "recorder")
-        self.closed = False
-        n.get_logger().info(f"recording {len(names)} topics to {cfg.output} "
-                            f"({'sim time from /clock' if cfg.sim_time else 'wall time'})")
+                # created first: when /clock and data are both waiting, the executor takes /clock first
+                self._clock_sub = n.create_subscription(
+                    Clock, topics.CLOCK, self._on_clock, QoSProfile(depth=READER_DEPTH, reliability=ReliabilityPolicy.RELIABLE),
+                    raw=True)
+            self.counts = {t: 0 for t in names}
+            self._subs = {}
+            for t in names:
+                self.bag.add_topic(t, types[t], qos.qos_spec(t))
+                self._subs[t] = n.create_subscription(_import_type(types[t]), t, functools.partial(self._on_message, t),
+                                                      self._reader_qos(t), raw=True)
+            self.required = required
+            self.ready = not required
+            self.errors = 0
+            self.bad_clocks = 0  # malformed /clock messages ignored (also in errors)
+            self.diag = Diagnostics(n, "recorder")
+            self.closed = False
+            n.get_logger().info(f"recording {len(names)} topics to {cfg.output} "
+                                f"({'sim time from /clock' if cfg.sim_time else 'wall time'})")
+        except BaseException:  # a bag of its header only, left open, would refuse the next --out (a review)
+            self.bag.close()
+            shutil.rmtree(self.bag.path, ignore_errors=True)
+            raise
 
     @staticmethod
     def _reader_qos(topic: str):
