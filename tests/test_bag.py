@@ -448,3 +448,74 @@ def test_a_replay_and_an_analysis_of_an_unclosed_damaged_bag_say_what_is_missing
     assert len(scanned) == kept and len(msgs) == sum(m.topic != topics.CLOCK for m in scanned)  # (no /clock replayed)
     assert bagrun.read_bag(unclosed).counts["damaged_chunks"] == 1
     assert load_messages(path, notes=(closed := [])) and closed == []
+
+
+class _FlakyDisk:
+    """os.write that writes half of what it is given and then says the disk is full, while
+    ``full``; else os.write."""
+
+    def __init__(self, real):
+        self.real, self.full, self.failures = real, 0, 0
+
+    def __call__(self, fd, data):
+        if self.full:
+            self.full -= 1
+            self.failures += 1
+            self.real(fd, bytes(data[: len(data) // 2]))
+            raise OSError(28, "No space left on device")
+        return self.real(fd, data)
+
+
+def test_a_chunk_the_disk_refused_once_is_written_later_and_breaks_nothing(tmp_path, monkeypatch):
+    """A full disk for one flush: the mcap writer had lost that chunk's messages and left half a
+    record in the file, so after a crash a scan read 5 of 1000 messages, and a closed bag had
+    stale index entries (a review). The bytes are held and cut back off the file, and written
+    at the next flush: a crash then leaves all 1000 readable, and the closed bag is whole."""
+    disk = _FlakyDisk(os.write)
+    monkeypatch.setattr(bag.os, "write", disk)
+    w = bag.BagWriter(tmp_path / "b", flush_interval_s=None)
+    values = [c.cdr_float64(float(i)) for i in range(1000)]
+    for i in range(5):
+        w.write(topics.STEERING, values[i], i * DT)
+    w.flush()
+    disk.full = 1
+    for i in range(5, 10):
+        w.write(topics.STEERING, values[i], i * DT)
+    w.flush()  # refused: counted, held, not raised
+    assert disk.failures == 1 and w.flush_errors == 1 and "No space left" in w.last_flush_error and w.held_bytes > 0
+    assert [m.data for m in bag.read_messages(tmp_path / "b")] == values[:5]  # a crash now: the first chunk whole
+    for i in range(10, 1000):
+        w.write(topics.STEERING, values[i], i * DT)
+    w.flush()
+    assert w.held_bytes == 0 and not w.failed
+    assert [m.data for m in bag.read_messages(tmp_path / "b")] == values  # a crash now: every message
+    w.close()
+    assert bag.is_complete(tmp_path / "b")
+    assert [m.data for m in bag.read_messages(tmp_path / "b")] == values  # through the index
+    with AnyReader([tmp_path / "b"], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        assert [bytes(r) for _, _, r in reader.messages()] == values
+
+
+def test_a_disk_that_stays_full_stops_the_writer_with_its_reason(tmp_path, monkeypatch):
+    """Beyond MAX_HELD_BYTES held the writer stops: every later message is refused naming why,
+    close() says so, and the file on disk is what a crash leaves, readable to its last flush."""
+    disk = _FlakyDisk(os.write)
+    monkeypatch.setattr(bag.os, "write", disk)
+    w = bag.BagWriter(tmp_path / "b", flush_interval_s=None, compression="none")
+    w.MAX_HELD_BYTES = 1000
+    for i in range(3):
+        w.write(topics.STEERING, c.cdr_float64(float(i)), i * DT)
+    w.flush()
+    disk.full = 10**6
+    k = 3
+    while not w.failed:
+        w.write(topics.STEERING, c.cdr_float64(float(k)), k * DT)
+        w.flush()
+        k += 1
+    assert w.failed.endswith("(OSError(28, 'No space left on device')); the bag ends at its last flush")
+    with pytest.raises(OSError, match="could not be written"):
+        w.write(topics.STEERING, c.cdr_float64(0.0), k * DT)
+    with pytest.raises(OSError):
+        w.close()
+    assert not bag.is_complete(tmp_path / "b")
+    assert [m.data for m in bag.read_messages(tmp_path / "b")] == [c.cdr_float64(float(i)) for i in range(3)]

@@ -231,6 +231,57 @@ def _bag_paths(path: Path) -> tuple[Path, Path]:
     return path / f"{path.name}_0.mcap", path / "metadata.yaml"
 
 
+class _HeldFile:
+    """The bag's file as the MCAP writer sees it: what it writes is held in memory and put on
+    disk at each ``flush()`` (the writer flushes after every chunk and its index). A flush that
+    fails (a full disk, an I/O error) is cut back off the file, which so always ends at a
+    record boundary, and the bytes are held and written at the next flush. The mcap writer
+    itself had lost the chunk (it empties its buffer before writing it) and left its broken
+    record in the file, which a scan stopped at: every chunk after it unreadable after a
+    crash, and stale index entries in a closed bag (a review). ``held`` is the number of
+    bytes not on disk yet."""
+
+    def __init__(self, path: Path) -> None:
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        self._on_disk = 0  # [bytes]
+        self._held = bytearray()
+
+    @property
+    def held(self) -> int:
+        return len(self._held)
+
+    def write(self, data) -> int:
+        self._held += data
+        return len(data)
+
+    def tell(self) -> int:
+        return self._on_disk + len(self._held)
+
+    def flush(self) -> None:
+        done = 0
+        try:
+            with memoryview(self._held) as view:
+                while done < len(view):
+                    done += os.write(self._fd, view[done:])
+        except OSError:
+            try:  # back to the last record boundary: a part-written record would end every scan there
+                os.ftruncate(self._fd, self._on_disk)
+                os.lseek(self._fd, self._on_disk, os.SEEK_SET)
+            except OSError:
+                pass
+            raise
+        self._on_disk += done
+        del self._held[:]
+
+    def close(self) -> None:
+        """Put what is held on disk (a last try), then close the file, whatever the disk says."""
+        try:
+            if self._held:
+                self.flush()
+        finally:
+            os.close(self._fd)
+
+
 @dataclasses.dataclass
 class _TopicInfo:
     channel_id: int
@@ -266,6 +317,9 @@ class BagWriter:
     that stops receiving still gets its last messages onto disk.
     """
 
+    #: bytes held in memory while the disk refuses them before the writer gives up (``failed``) [bytes]
+    MAX_HELD_BYTES = 256 * 1024 * 1024
+
     def __init__(
         self,
         path: str | os.PathLike,
@@ -290,11 +344,14 @@ class BagWriter:
         self.mcap_path, self.metadata_path = _bag_paths(self.path)
         self.namespace = namespace
         self.flush_interval_s = flush_interval_s
-        #: chunk flushes by the background thread that failed (e.g. disk full), and the last error
+        #: chunk flushes that failed (e.g. disk full; their bytes are held and written at the next
+        #: flush, up to MAX_HELD_BYTES), and the last error
         self.flush_errors = 0
         self.last_flush_error = ""
         self.flush_every = flush_every
-        self._file = open(self.mcap_path, "xb")
+        #: why the writer stopped (more than MAX_HELD_BYTES the disk refused), else ""
+        self.failed = ""
+        self._file = _HeldFile(self.mcap_path)
         self._mcap = McapWriter(self._file, chunk_size=chunk_size, compression=comp[compression])
         self._mcap.start(profile="ros2", library=_LIBRARY)
         # Push the header to the kernel at once: even an instantly killed writer leaves a
@@ -395,6 +452,8 @@ class BagWriter:
         with self._lock:
             if self._closed:
                 raise ValueError("bag is closed")
+            if self.failed:
+                raise OSError(self.failed)
             info = self._topics.get(name) or self._add_topic_locked(name, topic, msgtype, None)
             if msgtype is not None and msgtype != info.msgtype:
                 raise ValueError(f"{name} was registered as {info.msgtype}, not {msgtype}")
@@ -427,9 +486,21 @@ class BagWriter:
                 self._flush_locked()
 
     def _flush_locked(self) -> None:
-        self._mcap.flush()
+        """Close the open chunk and put what is held on disk. A failure is counted, not
+        raised: the bytes are held for the next flush (the chunk's messages are not lost while
+        the disk is full, nor the file broken), unless more than :attr:`MAX_HELD_BYTES` are
+        held; then the writer stops (``failed``), the file on disk readable to its last
+        flush, and every message after it is refused with the reason."""
         self._unflushed = 0
         self._last_flush = time.monotonic()
+        try:
+            self._mcap.flush()
+        except OSError as exc:
+            self.flush_errors += 1
+            self.last_flush_error = repr(exc)
+            if self._file.held > self.MAX_HELD_BYTES:
+                self.failed = (f"{self._file.held} bytes could not be written to {self.mcap_path} "
+                               f"({self.last_flush_error}); the bag ends at its last flush")
 
     def _flush_loop(self) -> None:
         assert self.flush_interval_s is not None
@@ -444,9 +515,14 @@ class BagWriter:
                 ):
                     try:
                         self._flush_locked()
-                    except Exception as exc:  # noqa: BLE001 - e.g. ENOSPC: keep the thread, say so
+                    except Exception as exc:  # noqa: BLE001 - not a disk error (those are held): keep the thread, say so
                         self.flush_errors += 1
                         self.last_flush_error = repr(exc)
+
+    @property
+    def held_bytes(self) -> int:
+        """Bytes written but not on disk yet, held after a failed flush (a full disk) [bytes]."""
+        return self._file.held
 
     # ---------------------------------------------------------------- closing
     @property
@@ -465,6 +541,8 @@ class BagWriter:
             self._closed = True
             info = self._metadata()
             try:
+                if self.failed:  # its summary would index what is not on disk: the file stays as a crash leaves it
+                    raise OSError(self.failed)
                 self._mcap.add_metadata(
                     "rosbag2",
                     {"serialized_metadata": yaml.safe_dump(info, sort_keys=False), "ROS_DISTRO": ROS_DISTRO},

@@ -280,10 +280,17 @@ class Recorder:
         message = "recording" if self.ready else "waiting for publishers of the required topics"
         if self.errors:
             level, message = dg.WARN, f"recording; {self.errors} message(s) could not be written"
-        if self.bag.flush_errors:  # data may sit in memory only: a kill now would lose it
-            level, message = dg.ERROR, f"chunks cannot be written to disk: {self.bag.last_flush_error}"
+        held = self.bag.held_bytes
+        if self.bag.failed:
+            level, message = dg.ERROR, f"recording stopped: {self.bag.failed}"
+        elif held and self.bag.flush_errors:  # in memory only: a kill now would lose it
+            level, message = dg.ERROR, (f"chunks cannot be written to disk ({self.bag.last_flush_error}): {held} bytes "
+                                        "held in memory, written when the disk takes them")
+        elif self.bag.flush_errors:
+            level, message = dg.WARN, (f"recording; {self.bag.flush_errors} chunk flush(es) failed (the last: "
+                                       f"{self.bag.last_flush_error}), all written since")
         values = {"ready": self.ready, "messages": sum(self.counts.values()), "errors": self.errors,
-                  "bad_clocks": self.bad_clocks, "flush_errors": self.bag.flush_errors,
+                  "bad_clocks": self.bad_clocks, "flush_errors": self.bag.flush_errors, "held_bytes": held,
                   "bag": self.config.output}
         if not self.ready:
             values["missing"] = " ".join(t for t in self.required if self._subs[t].get_publisher_count() < 1)
@@ -304,7 +311,13 @@ class Recorder:
     def close(self) -> None:
         if not self.closed:
             self.closed = True
-            self.bag.close()
+            try:
+                self.bag.close()
+            except OSError as exc:  # a disk still full: one line, and what is on disk is still a bag
+                self.node.get_logger().error(
+                    f"bag {self.config.output} not closed: {exc}; its chunks on disk are readable as a killed "
+                    "writer's (kite_msgs_py.bag.recover makes it whole)")
+                return
             self.node.get_logger().info(f"bag closed: {sum(self.counts.values())} messages in {self.config.output}")
 
 
