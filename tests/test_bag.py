@@ -519,3 +519,18 @@ def test_a_disk_that_stays_full_stops_the_writer_with_its_reason(tmp_path, monke
         w.close()
     assert not bag.is_complete(tmp_path / "b")
     assert [m.data for m in bag.read_messages(tmp_path / "b")] == [c.cdr_float64(float(i)) for i in range(3)]
+
+
+def test_chunks_closed_by_size_between_flushes_go_to_disk(tmp_path):
+    """Without a flush the writer's own chunks (closed at chunk_size) reach the disk once
+    SPILL_BYTES are held: a long bag written without flushes (recover) is not held whole."""
+    w = bag.BagWriter(tmp_path / "b", flush_interval_s=None, chunk_size=64 * 1024, compression="none")
+    spill = bag._HeldFile.SPILL_BYTES
+    payload = bytes(1004)
+    k = 0
+    while w._file.tell() < 3 * spill:
+        w.write(topics.STEERING, payload, k)
+        k += 1
+    assert w.held_bytes < spill + 64 * 1024 + 2000 and (tmp_path / "b" / "b_0.mcap").stat().st_size >= 2 * spill
+    w.close()
+    assert sum(1 for _ in bag.read_messages(tmp_path / "b")) == k

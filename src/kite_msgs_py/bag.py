@@ -241,10 +241,16 @@ class _HeldFile:
     crash, and stale index entries in a closed bag (a review). ``held`` is the number of
     bytes not on disk yet."""
 
+    #: held beyond this, a write puts what is held on disk at once (the writer writes whole
+    #: records, so this is a record boundary too): chunks the writer closes by size between
+    #: flushes do not pile up in memory [bytes]
+    SPILL_BYTES = 8 * 1024 * 1024
+
     def __init__(self, path: Path) -> None:
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         self._on_disk = 0  # [bytes]
         self._held = bytearray()
+        self._refused = False  # the last attempt failed: only flush() tries again
 
     @property
     def held(self) -> int:
@@ -252,6 +258,11 @@ class _HeldFile:
 
     def write(self, data) -> int:
         self._held += data
+        if len(self._held) >= self.SPILL_BYTES and not self._refused:
+            try:
+                self.flush()
+            except OSError:  # held, and counted by the next flush(), which tries again
+                pass
         return len(data)
 
     def tell(self) -> int:
@@ -264,12 +275,14 @@ class _HeldFile:
                 while done < len(view):
                     done += os.write(self._fd, view[done:])
         except OSError:
+            self._refused = True
             try:  # back to the last record boundary: a part-written record would end every scan there
                 os.ftruncate(self._fd, self._on_disk)
                 os.lseek(self._fd, self._on_disk, os.SEEK_SET)
             except OSError:
                 pass
             raise
+        self._refused = False
         self._on_disk += done
         del self._held[:]
 
