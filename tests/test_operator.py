@@ -158,6 +158,29 @@ def test_the_pre_flight_verdicts_by_hand():
                                                 "driver running?")
     assert preflight("/k", "inactive", all_five, ["x"], [], 10.0, {})[-1] == (
         "WARN", "recorder", "nothing records this flight (kite-record)")
+    # a driver whose QoS the controller's publisher cannot match receives nothing (it had passed)
+    deaf = {"pod_driver": "Volatile publisher and transient local subscription"}
+    assert preflight("/k", "inactive", all_five, ["pod_driver", "kite_recorder"], [], 10.0, {},
+                     incompatible=deaf)[-1] == (
+        "FAIL", "actuator", "pod_driver subscribes /k/kite/steering with a QoS the controller's publisher cannot "
+                            "match, so it receives nothing: Volatile publisher and transient local subscription")
+    both = preflight("/k", "inactive", all_five, ["pod_driver", "spare_pod"], [], 10.0, {}, incompatible=deaf)
+    assert [v[0] for v in both if v[1] == "actuator"] == ["FAIL", "PASS"]
+
+
+def test_the_actuator_s_qos_is_judged_as_the_middleware_would():
+    from types import SimpleNamespace
+
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from kite_msgs_py import qos
+    from kite_sim.cli.operator import _incompatible_readers
+
+    infos = [SimpleNamespace(node_name="latched", qos_profile=QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)),
+             SimpleNamespace(node_name="plain", qos_profile=QoSProfile(depth=1)),
+             SimpleNamespace(node_name="lossy", qos_profile=QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))]
+    assert _incompatible_readers(infos, qos.qos_profile(topics.STEERING)) == {
+        "latched": "Volatile publisher and transient local subscription"}
 
 
 # ----------------------------------------------------------------------------- against a controller
@@ -293,12 +316,15 @@ def test_check_passes_a_kite_whose_drivers_publish_and_listen(controller):
     """The test as the kite's drivers: the five measurement topics at 10 Hz on the wall clock
     and a pod driver on kite/steering. The check passes (the recorder's WARN aside) with the
     sets counted at about the controller's 10 Hz, and changes nothing: the controller stays
-    unconfigured. (A WARN on the rate is no FAIL: the exit status stays 0.)"""
+    unconfigured. (A WARN on the rate is no FAIL: the exit status stays 0.) The driver's own
+    status, diagnostic_updater's way ("<node>: <task>", its device as hardware_id), is judged
+    too (it had been left out; a review)."""
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64
 
-    from kite_msgs_py import conversions, qos
+    from kite_msgs_py import conversions, diagnostics, qos
     from kite_sim.nodes import _import_type
     from scripted_kite import circle_set
 
@@ -312,6 +338,9 @@ def test_check_passes_a_kite_whose_drivers_publish_and_listen(controller):
         pubs = {t: node.create_publisher(_import_type(topics.message_type(t)), t, qos.qos_profile(t))
                 for t in topics.MEASUREMENT_TOPICS}
         node.create_subscription(Float64, topics.STEERING, lambda m: None, qos.qos_profile(topics.STEERING))
+        diag = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.qos_profile(topics.DIAGNOSTICS))
+        status = DiagnosticStatus(level=DiagnosticStatus.WARN, name="pod_driver: servo", message="servo warm (61 C)",
+                                  hardware_id="/dev/ttyACM0")
         k, deadline = 0, time.monotonic() + 90.0
         while (proc is None or proc.poll() is None) and time.monotonic() < deadline:
             if proc is None and k == 10:  # after a second of data: the controller has matched the drivers
@@ -321,6 +350,7 @@ def test_check_passes_a_kite_whose_drivers_publish_and_listen(controller):
             m = circle_set(k, stamp=time.time_ns())
             for t, msg in conversions.measurement_to_msgs(m).items():
                 pubs[t].publish(msg)
+            diag.publish(diagnostics.array(m.stamp_ns, [status]))
             k += 1
             executor.spin_once(timeout_sec=0.0)
             time.sleep(max(0.0, 0.1 - (time.time_ns() - m.stamp_ns) * 1e-9))
@@ -330,7 +360,7 @@ def test_check_passes_a_kite_whose_drivers_publish_and_listen(controller):
             proc.kill()
             proc.wait()
         rclpy.try_shutdown(context=context)
-    assert proc.returncode == 0, (out, err)
+    assert proc.returncode == 0, out
     lines = out.strip().splitlines()
     assert lines[0] == "PASS controller   unconfigured: not commanding; `kite-operator fly` hands it the kite"
     assert lines[1] == ("WARN kite         kite_mass 20 kg, kite_area 11 m²: kite_mass and kite_area are the library's "
@@ -345,5 +375,30 @@ def test_check_passes_a_kite_whose_drivers_publish_and_listen(controller):
         assert level == ("PASS" if float(rate) > 8.0 else "WARN"), lines[2]
     assert lines[2].endswith("sets/s complete, the controller's rate 10 Hz")
     assert lines[3:] == [f"PASS actuator     pod_driver subscribes {controller.ns}/kite/steering",
-                         "WARN recorder     nothing records this flight (kite-record)"]
+                         "WARN recorder     nothing records this flight (kite-record)",
+                         "WARN pod_driver: servo WARN: servo warm (61 C)"]
     assert _ok(controller.operator("state")) == ["unconfigured"] and k > 20
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(240)
+def test_check_fails_a_pod_driver_whose_qos_the_controller_cannot_match(controller):
+    """A pod driver subscribing kite/steering transient_local gets nothing from the controller's
+    volatile publisher; check had passed it as the actuator (a review)."""
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=controller.domain)
+    try:
+        node = rclpy.create_node("pod_driver", namespace=controller.ns, context=context)
+        node.create_subscription(Float64, topics.STEERING, lambda m: None, QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        proc = controller.operator("check", "--gather", "1.5")
+    finally:
+        rclpy.try_shutdown(context=context)
+    assert proc.returncode == 1
+    assert f"FAIL actuator     pod_driver subscribes {controller.ns}/kite/steering with a QoS the controller's " \
+           "publisher cannot match, so it receives nothing: Volatile publisher and transient local subscription" \
+           in proc.stdout.splitlines(), proc.stdout

@@ -307,6 +307,25 @@ def _set(s: _Session, assignments: list[str]) -> int:
     return 0
 
 
+def _kite_nodes(s: _Session, namespace: str) -> set[str]:
+    """The names of the nodes in ``namespace`` now (a driver's diagnostic_updater names its
+    statuses "<node>: <task>" and sets a hardware_id of its own, a device or a host)."""
+    ns = "/" + namespace.strip("/") if namespace.strip("/") else "/"
+    return {name for name, node_ns in s.node.get_node_names_and_namespaces() if node_ns == ns}
+
+
+def _reports_for(d: dict, prefix: str, nodes: set[str]) -> bool:
+    """Whether status ``d`` is of the kite's namespace: by its hardware_id (kitetrack's nodes
+    give their full name), or by the node its name begins with (diagnostic_updater's
+    "<node>: <task>"; such statuses had been left out, a driver's ERROR unseen; a review)."""
+    return d["hardware_id"].startswith(prefix) or _of_node(d, nodes)
+
+
+def _of_node(d: dict, nodes: set[str]) -> bool:
+    """Whether status ``d``'s name begins with one of ``nodes`` (diagnostic_updater's "<node>: <task>")."""
+    return d["name"].split(":", 1)[0].strip() in nodes
+
+
 def _status(s: _Session, namespace: str, watch: bool, values: bool) -> int:
     from diagnostic_msgs.msg import DiagnosticArray
 
@@ -322,10 +341,17 @@ def _status(s: _Session, namespace: str, watch: bool, values: bool) -> int:
             text += "".join(f"\n      {k} = {v}" for k, v in d["values"].items())
         return text
 
+    nodes: set[str] = set()
+    looked = [0.0]  # when the node names were last looked up [monotonic s]
+
     def on_diag(msg) -> None:
+        if time.monotonic() - looked[0] > 1.0:
+            nodes.clear()
+            nodes.update(_kite_nodes(s, namespace))
+            looked[0] = time.monotonic()
         for st in msg.status:
             d = diagnostics.status_to_dict(st)
-            if not d["hardware_id"].startswith(prefix):
+            if not _reports_for(d, prefix, nodes):
                 continue
             seen[(d["hardware_id"], d["name"])] = d
             if watch:
@@ -354,7 +380,8 @@ def _status(s: _Session, namespace: str, watch: bool, values: bool) -> int:
 
 def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_readers: list[str],
               controller: list[tuple[float, dict]], rate_hz: float | None, others: dict[str, dict],
-              parameters: dict[str, Any] | None = None) -> list[tuple[str, str, str]]:
+              parameters: dict[str, Any] | None = None,
+              incompatible: dict[str, str] | None = None) -> list[tuple[str, str, str]]:
     """The pre-flight check's verdicts, ROS-free: (PASS | WARN | FAIL, item, why) per item.
 
     ``ns`` the kite's namespace ("" at the root); ``state`` the controller's lifecycle state
@@ -363,7 +390,9 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
     the controller's statuses as (their stamp on its clock [s], status dict) in order;
     ``rate_hz`` its ``rate`` parameter; ``others`` the latest status of every other node of
     the kite by status name; ``parameters`` the controller's ``controller``, ``kite_mass`` and
-    ``kite_area`` as it answered them (the adaptive law's kite: the thesis' defaults are a WARN).
+    ``kite_area`` as it answered them (the adaptive law's kite: the thesis' defaults are a WARN);
+    ``incompatible`` {reader of kite/steering: why} whose QoS the controller's publisher cannot
+    match (a FAIL: it receives nothing).
     """
     from kite_msgs_py import topics
 
@@ -433,14 +462,36 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
     recorders = [n for n in steering_readers if n.startswith(RECORDER_NODES)]
     drivers = [n for n in steering_readers if not n.startswith(RECORDER_NODES + TOOL_NODES)]
     steering = f"{ns}/{topics.STEERING}"
-    out.append(("PASS", "actuator", f"{', '.join(sorted(set(drivers)))} subscribes {steering}") if drivers else
-               ("FAIL", "actuator", f"nothing {'but the recorder ' if recorders else ''}subscribes {steering}: is "
-                                    "the pod's driver running?"))
+    deaf = {n: why for n, why in (incompatible or {}).items() if n in drivers}
+    drivers = [n for n in drivers if n not in deaf]
+    for n, why in sorted(deaf.items()):
+        out.append(("FAIL", "actuator", f"{n} subscribes {steering} with a QoS the controller's publisher cannot "
+                                        f"match, so it receives nothing: {why}"))
+    if drivers or not deaf:
+        out.append(("PASS", "actuator", f"{', '.join(sorted(set(drivers)))} subscribes {steering}") if drivers else
+                   ("FAIL", "actuator", f"nothing {'but the recorder ' if recorders else ''}subscribes {steering}: "
+                                        "is the pod's driver running?"))
     if not recorders and "kitetrack/recorder" not in others:
         out.append(("WARN", "recorder", "nothing records this flight (kite-record)"))
     for name, d in sorted(others.items()):
         level = {"OK": "PASS", "WARN": "WARN"}.get(d["level"], "FAIL")
         out.append((level, name.removeprefix("kitetrack/"), f"{d['level']}: {d['message']}"))
+    return out
+
+
+def _incompatible_readers(infos, offered) -> dict[str, str]:
+    """{node name: why} of the subscriptions in ``infos`` that the controller's publisher of
+    ``offered`` QoS cannot match (a pod driver asking transient_local durability gets nothing)."""
+    from rclpy.qos import QoSCompatibility, qos_check_compatible
+
+    out = {}
+    for info in infos:
+        try:
+            compatibility, reason = qos_check_compatible(offered, info.qos_profile)
+        except Exception:  # noqa: BLE001 - a profile rclpy cannot judge: not ours to fail
+            continue
+        if compatibility == QoSCompatibility.ERROR:
+            out[info.node_name] = reason.strip().removeprefix("ERROR: ").rstrip(";") or "incompatible QoS"
     return out
 
 
@@ -454,6 +505,8 @@ def _check(s: _Session, namespace: str, gather_s: float) -> int:
     others: dict[str, dict] = {}
     arrived: dict[str, float] = {}  # when the first status counted came [monotonic s]
 
+    foreign: dict[str, dict] = {}  # the other statuses, judged by their node's name at the end
+
     def on_diag(msg) -> None:
         for st in msg.status:
             d = diagnostics.status_to_dict(st)
@@ -462,6 +515,8 @@ def _check(s: _Session, namespace: str, gather_s: float) -> int:
                 arrived.setdefault("first", time.monotonic())
             elif st.hardware_id.startswith(prefix + "/") and st.hardware_id.count("/") == prefix.count("/") + 1:
                 others[d["name"]] = d
+            else:
+                foreign[d["name"]] = d
 
     s.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.qos_profile(topics.DIAGNOSTICS))
     state = s.state()
@@ -483,11 +538,19 @@ def _check(s: _Session, namespace: str, gather_s: float) -> int:
         s.executor.spin_once(timeout_sec=0.1)
         if "first" in arrived:
             end = arrived["first"] + gather_s
+    nodes = _kite_nodes(s, namespace)
+    others.update({k: d for k, d in foreign.items() if k not in others and _of_node(d, nodes)})
     name = f"{prefix}/{topics.STEERING}"
-    readers = [i.node_name for i in s.node.get_subscriptions_info_by_topic(name)]
+    infos = s.node.get_subscriptions_info_by_topic(name)
+    readers = [i.node_name for i in infos]
+    # the controller's publisher as the graph reports it: the same encoding of "no deadline"
+    # as its readers' (the contract's profile, 0 for infinite, read as a deadline against them)
+    own = [i for i in s.node.get_publishers_info_by_topic(name)
+           if f"{i.node_namespace.rstrip('/')}/{i.node_name}" == s.target]
+    incompatible = _incompatible_readers(infos, own[0].qos_profile) if own else {}
     publishers = {t: s.node.count_publishers(f"{prefix}/{t}") for t in topics.MEASUREMENT_TOPICS}
     verdicts = preflight(prefix, state, publishers, readers, controller, rate if isinstance(rate, float) else None,
-                         others, parameters)
+                         others, parameters, incompatible)
     if "rate" not in parameters:  # (the services were found, or not: either way its rate and kite went unjudged)
         verdicts.insert(1, ("WARN", "parameters", f"the controller did not answer get_parameters within "
                                                   f"{s.timeout_s:g} s: its rate and kite not checked"))
