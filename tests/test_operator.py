@@ -44,13 +44,23 @@ def test_a_value_is_converted_to_the_declared_type_or_refused_by_name():
     assert coerce("seed", "010", T.PARAMETER_INTEGER) == 10
     assert coerce("seed", "0x10", T.PARAMETER_INTEGER) == 16
     assert coerce("weights", "[1e-3, 2]", T.PARAMETER_DOUBLE_ARRAY) == [0.001, 2.0]
+    # list items as a value of their own type would be (a review: YAML made them 'False', '8', 90.0)
+    assert coerce("labels", "[a, off, yes, 010, null, 1.0]", T.PARAMETER_STRING_ARRAY) == \
+        ["a", "off", "yes", "010", "null", "1.0"]
+    assert coerce("weights", "[010, -.5]", T.PARAMETER_DOUBLE_ARRAY) == [10.0, -0.5]
+    assert coerce("flags", "[true, off]", T.PARAMETER_BOOL_ARRAY) == [True, False]
+    assert coerce("seeds", "[]", T.PARAMETER_INTEGER_ARRAY) == []
     for name, text, code, message in (
             ("kite_mass", "heavy", T.PARAMETER_DOUBLE, "kite_mass = heavy has the wrong type: expected a number"),
             ("kite_mass", "true", T.PARAMETER_DOUBLE, "kite_mass = true has the wrong type: expected a number"),
             ("seed", "1.5", T.PARAMETER_INTEGER, "seed = 1.5 has the wrong type: expected an integer"),
             ("stamp_check", "1", T.PARAMETER_BOOL, "stamp_check = 1 has the wrong type: expected true or false"),
             ("weights", "2.0", T.PARAMETER_DOUBLE_ARRAY,
-             "weights = 2.0 has the wrong type: expected a list like [1.0, 2.0]")):
+             "weights = 2.0 has the wrong type: expected a list like [1.0, 2.0]"),
+            ("dead_time", "1:30", T.PARAMETER_DOUBLE, "dead_time = 1:30 has the wrong type: expected a number"),
+            ("weights", "[1, 1:30]", T.PARAMETER_DOUBLE_ARRAY, "weights = 1:30 has the wrong type: expected a number"),
+            ("seed", "99999999999999999999", T.PARAMETER_INTEGER,
+             "seed = 99999999999999999999 is out of range: must be a 64-bit integer")):
         with pytest.raises(ValueError) as info:
             coerce(name, text, code)
         assert str(info.value) == message

@@ -106,6 +106,9 @@ def coerce(name: str, text: str, type_code: int) -> Any:
     except yaml.YAMLError:
         value = text
     if type_code in (T.PARAMETER_INTEGER, T.PARAMETER_DOUBLE):
+        if ":" in text:  # YAML 1.1's base 60 (1:30 is 90): nobody means it for a parameter
+            raise ValueError(f"{name} = {text} has the wrong type: expected "
+                             f"{'an integer' if type_code == T.PARAMETER_INTEGER else 'a number'}")
         parsed = number(text.strip(), int if type_code == T.PARAMETER_INTEGER else float)
         value = value if isinstance(parsed, str) else parsed  # (0x10: YAML's 16)
     kinds = {T.PARAMETER_BOOL: (bool, "true or false"), T.PARAMETER_INTEGER: (int, "an integer"),
@@ -126,11 +129,21 @@ def coerce(name: str, text: str, type_code: int) -> Any:
         raise ValueError(f"{name} = {text} has the wrong type: expected {what}")
 
     if type_code in kinds:
-        return one(value, type_code)
+        out = one(value, type_code)
+        if type_code == T.PARAMETER_INTEGER and not -2**63 <= out < 2**63:
+            raise ValueError(f"{name} = {text} is out of range: must be a 64-bit integer")
+        return out
     if type_code in arrays:
-        if not isinstance(value, list):
+        try:  # the items as typed (BaseLoader: every scalar a string), each read as one value is
+            items = yaml.load(text, Loader=yaml.BaseLoader) if text.strip() else None
+        except yaml.YAMLError:
+            items = None
+        if not isinstance(items, list):
             raise ValueError(f"{name} = {text} has the wrong type: expected a list like [1.0, 2.0]")
-        return [one(v, arrays[type_code]) for v in value]
+        # (read as YAML, a string list's off and 010 became 'False' and '8', a double list's
+        # 010 and 1:30 8.0 and 90.0; a review)
+        return [coerce(name, item, arrays[type_code]) if isinstance(item, str) else one(item, arrays[type_code])
+                for item in items]
     raise ValueError(f"{name} has a type this tool does not set ({type_code})")
 
 
