@@ -891,3 +891,57 @@ def test_a_run_file_reads_numbers_as_yaml_1_2_and_ros_parameter_files_do(tmp_pat
     assert str(info.value) == (f"config file {str(f)!r} is not valid YAML (line 2, column 9): '010' is ambiguous: "
                                "YAML 1.1 and ROS parameter files read it as the octal 8, YAML 1.2 as 10; write it "
                                "without the leading zero")
+
+
+def test_a_failure_in_flight_is_an_error_in_one_line_not_an_interruption(tmp_path, monkeypatch, capsys):
+    """In-process, an exception in the flight (a bug, a floating-point trap) was recorded as
+    "interrupted" and ended in a traceback (a review; the ROS plant says "error"): its summary
+    says error with the exception, kite-fly one line and exit 1, and the flight is kept."""
+    from kite_sim.cli import fly
+
+    def fail():
+        raise FloatingPointError("simulated bug in a step")
+
+    _on_third_chunk(monkeypatch, fail)
+    out = tmp_path / "run"
+    assert fly.main(["--transport", "inprocess", "--no-plots", "--duration", "30", "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("kite-fly: error: the flight failed: FloatingPointError: simulated bug "
+                                               "in a step (at test_runner.py:")
+    assert err[0].endswith(f"; {out} keeps what was flown (summary.json)")
+    summary = json.loads((out / "summary.json").read_text())
+    assert (summary["status"], summary["status_reason"]) == ("error", "FloatingPointError: simulated bug in a step")
+
+
+def test_a_run_directory_that_cannot_take_the_summary_is_one_line_in_process_too(tmp_path, capsys):
+    """In-process an OSError writing the run directory was re-raised as a traceback (a review)."""
+    from kite_sim.cli import fly
+
+    out = tmp_path / "run"
+    (out / "summary.json.tmp").mkdir(parents=True)  # in the way of the summary, as a full disk would be
+    assert fly.main(["--transport", "inprocess", "--no-plots", "--duration", "2", "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"kite-fly: error: cannot write the run directory {str(out)!r}: ")
+
+
+def test_runs_started_in_one_second_get_directories_of_their_own(tmp_path, monkeypatch):
+    """The default run directory was named by the second: two kite-fly started together shared
+    one, the second's config over the first's (a review). A taken name gets -2, -3, ..."""
+    from kite_sim.cli import fly
+
+    monkeypatch.setattr(fly.time, "strftime", lambda fmt: "20261224-120000")
+    runs = tmp_path / "runs"
+    made = [fly._new_run_directory(runs) for _ in range(3)]
+    assert [p.name for p in made] == ["20261224-120000", "20261224-120000-2", "20261224-120000-3"]
+    assert all(p.is_dir() and not any(p.iterdir()) for p in made)
+
+
+def test_an_interrupted_run_prints_its_summary_with_json(tmp_path, monkeypatch, capsys):
+    """--json: an interrupted run printed nothing on stdout, though summary.json held it (a review)."""
+    from kite_sim.cli import fly
+
+    _interrupt_on_third_chunk(monkeypatch)
+    out = tmp_path / "run"
+    assert fly.main(["--transport", "inprocess", "--no-plots", "--json", "--duration", "30", "--out", str(out)]) == 130
+    printed = json.loads(capsys.readouterr().out)
+    assert printed == json.loads((out / "summary.json").read_text()) and printed["status"] == "interrupted"

@@ -104,7 +104,12 @@ def run_to_directory(
                     shutil.rmtree(out / "bag", ignore_errors=True)
             elif stage == "flying":
                 summary = finish()
-                summary["status"], summary["status_reason"] = "interrupted", repr(exc)
+                # a Ctrl-C (or SIGTERM, raised as one) is an interruption; anything else an error,
+                # as the ROS plant says it (it had been "interrupted" too; a review)
+                if isinstance(exc, KeyboardInterrupt):
+                    summary["status"], summary["status_reason"] = "interrupted", repr(exc)
+                else:
+                    summary["status"], summary["status_reason"] = "error", f"{type(exc).__name__}: {exc}"
                 if out is not None:
                     write_summary(out, summary)
         except Exception:  # never hide the original exception

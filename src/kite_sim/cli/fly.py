@@ -17,6 +17,7 @@ import dataclasses
 import math
 import sys
 import time
+import traceback
 from pathlib import Path
 
 from kite_msgs_py import entry, topics
@@ -304,7 +305,8 @@ def _print_summary(summary: dict, out: Path | None, cfg, law_values: str | None 
         print(f"  {k:22s} {v}")
     if out is not None:
         print(f"  {'run directory':22s} {out}")
-        print(f"  {'bag':22s} {out / summary.get('bag', 'bag')}")
+        if summary.get("bag"):  # (an error run that flew nothing has none)
+            print(f"  {'bag':22s} {out / summary['bag']}")
         for name in summary.get("plots", []):
             print(f"  {'plot':22s} {out / name}")
 
@@ -453,6 +455,22 @@ def _discard_unflown(out: Path, created: bool, before: dict[str, int]) -> str:
             f"nothing was flown; what the run added to {out} removed ({', '.join(changed)} rewritten)")
 
 
+def _new_run_directory(runs: Path) -> Path:
+    """A run directory of its own under ``runs``, named by the time (``-2``, ``-3``... after a
+    name taken: two kite-fly started in one second had shared one, the second's config written
+    over the first's; a review). Made here, empty."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    runs.mkdir(parents=True, exist_ok=True)
+    for k in range(1, 1000):
+        out = runs / (stamp if k == 1 else f"{stamp}-{k}")
+        try:
+            out.mkdir()
+            return out
+        except FileExistsError:
+            continue
+    raise OSError(f"no free run directory name under {runs} for {stamp}")
+
+
 def _point_latest(out: Path) -> None:
     """Keep ``runs/latest`` pointing at the newest run directory in ``runs/``."""
     link = out.parent / "latest"
@@ -514,9 +532,11 @@ def _main(argv: list[str] | None) -> int:
         return 2
     for line in option_warnings(args, cfg):
         print(f"kite-fly: warning: {line}", file=sys.stderr)
-    out = args.out or Path("runs") / time.strftime("%Y%m%d-%H%M%S")
-    in_runs = out.resolve().parent == Path("runs").resolve()  # runs/latest follows it
-    if in_runs and out.name == "latest":
+    out = args.out
+    # (the parent resolved, not the name: runs/latest, a link, resolved to the run it points at,
+    # and the guard below let a run overwrite it; a review)
+    in_runs = out is None or out.parent.resolve() == Path("runs").resolve()  # runs/latest follows it
+    if in_runs and out is not None and out.name == "latest":
         print("kite-fly: --out runs/latest is the link to the newest run; choose another --out", file=sys.stderr)
         return 2
     # ROS 2 asked for here, before the run directory: without it none is made
@@ -534,7 +554,15 @@ def _main(argv: list[str] | None) -> int:
         from kite_sim.ros_fly import run_ros  # the ROS stack (issue 5)
     else:
         from kite_sim.rundir import run_to_directory
-    created = not out.exists()
+    if out is None:  # after the checks: a refused run makes no directory
+        try:
+            out = _new_run_directory(Path("runs"))
+        except OSError as exc:
+            print(f"kite-fly: cannot make a run directory in runs/: {exc.strerror or exc}", file=sys.stderr)
+            return 2
+        created = True  # (made already, empty)
+    else:
+        created = not out.exists()
     before = {} if created else _entries(out)
     try:  # from the directory on: an interrupt before anything is flown leaves it as it was
         try:
@@ -553,13 +581,22 @@ def _main(argv: list[str] | None) -> int:
     except KeyboardInterrupt as exc:
         with stopsignals.ignored():  # a second Ctrl-C must not cut the clean-up short
             what = _discard_unflown(out, created, before)
+            if args.json and what.endswith("(summary.json)"):  # what was flown, as a run that ended prints it
+                try:
+                    print((out / "summary.json").read_text().strip(), flush=True)
+                except OSError:
+                    pass
         print(f"\nkite-fly: interrupted; {what}", file=sys.stderr)
         return stopsignals.exit_status(exc)
     except OSError as exc:  # the run directory could not take the summary (a full disk, ...)
-        if args.transport != "ros":
-            raise
         print(f"kite-fly: error: cannot write the run directory {str(out)!r}: {exc.strerror or exc}",
               file=sys.stderr)
+        return 1
+    except Exception as exc:  # noqa: BLE001 - in-process: a failure in the flight, one line (summary.json says it)
+        where = traceback.extract_tb(exc.__traceback__)[-1]
+        kept = _discard_unflown(out, created, before)
+        print(f"kite-fly: error: the flight failed: {type(exc).__name__}: {exc} (at {Path(where.filename).name}:"
+              f"{where.lineno}); {kept}", file=sys.stderr)
         return 1
     try:
         return _report(args, cfg, out, in_runs, summary)
@@ -570,10 +607,14 @@ def _main(argv: list[str] | None) -> int:
 
 def _report(args, cfg, out: Path, in_runs: bool, summary: dict) -> int:
     """Print what a run gave (its summary, notes); the exit status."""
-    if summary.get("status") == "interrupted":  # as the in-process run: 128 + the signal
-        return _exit_status(summary)
     summary.pop("_loop", None)
-    if in_runs:
+    if summary.get("status") == "interrupted":  # as the in-process run: 128 + the signal
+        if args.json:  # (a pipeline into jq had got nothing although summary.json holds the run)
+            from kite_sim.rundir import summary_json
+
+            print(summary_json(summary))
+        return _exit_status(summary)
+    if in_runs and (out / "bag").exists():  # (not to a run that flew nothing: a domain taken, a graph not up)
         _point_latest(out.resolve())
     if args.json:
         from kite_sim.rundir import summary_json
