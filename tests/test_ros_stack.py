@@ -909,6 +909,25 @@ def test_default_placement_pins_the_serial_pairs_only_on_two_cpus(monkeypatch):
     assert ros_fly.placement() == {}
 
 
+@pytest.mark.parametrize("name, value, message", [
+    ("ROS_DOMAIN_ID", "abc", "ROS_DOMAIN_ID = 'abc' is out of range: must be an integer >= 0 and <= 232"),
+    ("ROS_DOMAIN_ID", "300", "ROS_DOMAIN_ID = '300' is out of range: must be an integer >= 0 and <= 232"),
+    ("KITETRACK_ROS_PLACEMENT", "plant=x", "KITETRACK_ROS_PLACEMENT: CPUs 'x' are not numbers joined by + or - "
+                                           "(0+1, 0-3)"),
+    ("KITETRACK_ROS_PLACEMENT", "recorder=1:high", "KITETRACK_ROS_PLACEMENT: 'recorder=1:high': the nice increment "
+                                                   "'high' must be an integer >= -20 and <= 19"),
+])
+def test_a_bad_environment_is_one_line_before_the_run_directory(tmp_path, monkeypatch, capsys, name, value, message):
+    """ROS_DOMAIN_ID or KITETRACK_ROS_PLACEMENT that int() refused had ended the ROS run in a
+    traceback, its run directory half-written (a review)."""
+    from kite_sim.cli import fly
+
+    monkeypatch.setenv(name, value)
+    assert fly.main(["--duration", "1", "--out", str(tmp_path / "run")]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [f"kite-fly: {message}"]
+    assert not (tmp_path / "run").exists()
+
+
 def test_a_node_started_by_hand_takes_kitetracks_fast_dds_profile_unless_one_is_named(monkeypatch, capsys):
     """kite-fly points its graph at kite_sim/fastdds_profile.xml; the sim nodes, the recorder and
     kite-replay started by hand now do so themselves (with Fast DDS's defaults a by-hand graph

@@ -91,6 +91,10 @@ STALL_TIMEOUT_S = 60.0
 STOP_GRACE_S = 10.0
 
 
+#: the domain ids ROS 2 takes (Fast DDS's ports: 232 the highest)
+DOMAIN_ID_MAX = 232
+
+
 def pick_domain_id() -> int:
     """``ROS_DOMAIN_ID`` if set, else one in 1..101 from the process id (a run's own graph)."""
     env = os.environ.get("ROS_DOMAIN_ID")
@@ -99,11 +103,34 @@ def pick_domain_id() -> int:
     return 1 + os.getpid() % 101
 
 
+def environment_error() -> str | None:
+    """Why the environment cannot start a graph, in one line, else None: ``ROS_DOMAIN_ID`` not
+    an integer in 0..232, or ``KITETRACK_ROS_PLACEMENT`` not of its form. Asked before the run
+    directory is made (they had ended a run half-written, in a traceback; a review)."""
+    env = os.environ.get("ROS_DOMAIN_ID")
+    if env:
+        try:
+            domain = int(env)
+        except ValueError:
+            domain = -1
+        if not 0 <= domain <= DOMAIN_ID_MAX:
+            return f"ROS_DOMAIN_ID = {env!r} is out of range: must be an integer >= 0 and <= {DOMAIN_ID_MAX}"
+    try:
+        placement()
+    except ValueError as exc:
+        return f"{PLACEMENT_ENV}: {exc}"
+    return None
+
+
 def _cpus(text: str) -> set[int]:
     out: set[int] = set()
     for part in text.split("+"):
         lo, _, hi = part.partition("-")
-        out.update(range(int(lo), int(hi or lo) + 1))
+        try:
+            first, last = int(lo), int(hi or lo)
+        except ValueError:
+            raise ValueError(f"CPUs {text!r} are not numbers joined by + or - (0+1, 0-3)") from None
+        out.update(range(first, last + 1))
     return out
 
 
@@ -132,13 +159,23 @@ def placement(text: str | None = None) -> dict[str, tuple[set[int] | None, int]]
         available = os.sched_getaffinity(0)
     except (AttributeError, OSError):
         return out
+    known = {n for n, _, _ in (*NODES, VIZ_NODE, BRIDGE_NODE, ADAPTER_NODE)}
     for item in text.split(","):
         name, _, spec = item.strip().partition("=")
+        if name not in known:
+            raise ValueError(f"{item.strip()!r}: {name!r} is not a node ({', '.join(sorted(known))}; "
+                             "the form: name=CPUS:NICE, e.g. recorder=1:-5)")
         cpus_text, _, nice = spec.partition(":")
         cpus = _cpus(cpus_text) if cpus_text else None
+        try:
+            niceness = int(nice or 0)
+        except ValueError:
+            niceness = 99
+        if not -20 <= niceness <= 19:
+            raise ValueError(f"{item.strip()!r}: the nice increment {nice!r} must be an integer >= -20 and <= 19")
         if cpus is not None and not cpus <= available:
             continue
-        out[name] = (cpus, int(nice or 0))
+        out[name] = (cpus, niceness)
     return out
 
 
@@ -271,16 +308,20 @@ class _Graph:
         #: the controller is in /hil: a kite_controller in the root is another stack's)
         self.node_names = frozenset(node_name for name, _, node_name in nodes
                                     if not (wall_clock and name == "controller"))
-        for name, module, _ in nodes:
-            log = out / "ros" / f"{name}.log"
-            self.logs[name] = log
-            with open(log, "wb") as fh:
-                extra = WALL_CLOCK_CONTROLLER_ARGS if wall_clock and name == "controller" else ()
-                self.procs[name] = subprocess.Popen(
-                    [sys.executable, "-m", module, "--ros-args", "--params-file", str(params), *extra],
-                    stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
-                    preexec_fn=functools.partial(_die_with_parent, os.getpid()))
-            _place(name, self.procs[name].pid, where)  # before the node has started its DDS threads
+        try:
+            for name, module, _ in nodes:
+                log = out / "ros" / f"{name}.log"
+                self.logs[name] = log
+                with open(log, "wb") as fh:
+                    extra = WALL_CLOCK_CONTROLLER_ARGS if wall_clock and name == "controller" else ()
+                    self.procs[name] = subprocess.Popen(
+                        [sys.executable, "-m", module, "--ros-args", "--params-file", str(params), *extra],
+                        stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
+                        preexec_fn=functools.partial(_die_with_parent, os.getpid()))
+                _place(name, self.procs[name].pid, where)  # before the node has started its DDS threads
+        except BaseException:  # a start that failed part-way: the nodes started go now, not at kite-fly's exit
+            self.stop(list(self.procs), grace_s=2.0)
+            raise
 
     def exited(self) -> dict[str, int]:
         return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}

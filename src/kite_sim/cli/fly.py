@@ -547,6 +547,11 @@ def _main(argv: list[str] | None) -> int:
         why = entry.ros_unavailable("kite-fly", ("rclpy", "visualization_msgs.msg"), "--viz needs ROS 2 (fly without it)")
     else:
         why = None
+    if why is None and args.transport == "ros":
+        from kite_sim.ros_fly import environment_error
+
+        why = environment_error()
+        why = None if why is None else f"kite-fly: {why}"
     if why is not None:
         print(why, file=sys.stderr)
         return 2
