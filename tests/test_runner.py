@@ -945,3 +945,15 @@ def test_an_interrupted_run_prints_its_summary_with_json(tmp_path, monkeypatch, 
     assert fly.main(["--transport", "inprocess", "--no-plots", "--json", "--duration", "30", "--out", str(out)]) == 130
     printed = json.loads(capsys.readouterr().out)
     assert printed == json.loads((out / "summary.json").read_text()) and printed["status"] == "interrupted"
+
+
+def test_a_bag_left_unclosed_is_said_on_stderr():
+    """A recorder killed (or one whose disk stayed full) left the bag unindexed, and only
+    bag_complete: false in the summary said so (a review)."""
+    from kite_sim.cli.fly import result_notes
+
+    cfg = config(duration=30.0)
+    assert result_notes({"status": "error", "bag": "bag", "bag_complete": False}, cfg) == [
+        "the bag was not closed (its recorder: ros/recorder.log): it reads as a killed writer's, up to its last "
+        "chunk; kite_msgs_py.bag.recover('bag') makes it whole"]
+    assert result_notes({"status": "error", "bag": "bag", "bag_complete": True}, cfg) == []

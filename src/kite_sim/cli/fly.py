@@ -398,6 +398,9 @@ def result_notes(summary: dict, cfg) -> list[str]:
     if completed and cfg.settings.controller != "none" and summary.get("mean_tracking_error") is None:
         notes.append("J is undefined: the run ended before the first full figure eight was completed (settling, "
                      "settle_s) or right at it, so J of (5.2) has no window; fly longer (--duration)")
+    if summary.get("bag_complete") is False:  # (the ROS recorder stopped before it closed it: killed, or a full disk)
+        notes.append(f"the bag was not closed (its recorder: ros/recorder.log): it reads as a killed writer's, up to "
+                     f"its last chunk; kite_msgs_py.bag.recover({summary.get('bag', 'bag')!r}) makes it whole")
     wanted = cfg.settings.cycles
     if completed and wanted and cfg.settings.controller != "none" and (summary.get("cycles") or 0.0) < wanted:
         notes.append(f"--cycles {wanted:g} not reached: --duration ended the run after "

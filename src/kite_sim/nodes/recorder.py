@@ -305,10 +305,10 @@ class Recorder:
         end = time.monotonic() + self.config.drain
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.02)
-        self.close()
-        return 0
+        return self.close()
 
-    def close(self) -> None:
+    def close(self) -> int:
+        """Close the bag; 0, or 1 when it could not be closed (said in the log, and the exit status)."""
         if not self.closed:
             self.closed = True
             try:
@@ -317,8 +317,9 @@ class Recorder:
                 self.node.get_logger().error(
                     f"bag {self.config.output} not closed: {exc}; its chunks on disk are readable as a killed "
                     "writer's (kite_msgs_py.bag.recover makes it whole)")
-                return
+                return 1
             self.node.get_logger().info(f"bag closed: {sum(self.counts.values())} messages in {self.config.output}")
+        return 0
 
 
 def make_parser() -> argparse.ArgumentParser:
