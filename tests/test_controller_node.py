@@ -1654,3 +1654,33 @@ def test_a_step_of_the_system_clock_neither_restarts_the_wait_nor_looks_like_a_g
     assert node._stale and level == diagnostics.ERROR and timeout < waited < timeout + 5.0, message
     assert node.counters["stale_events"] == 1
     node.destroy_node()
+
+
+def test_the_clock_bridge_follows_a_sim_clock_that_starts_over(node_context):
+    """kite-clock-bridge fixed its origin at the first /clock: after the sim restarted, every
+    forwarded set was stamped in the past by the time flown (the controller's stamp_check
+    dropped them all) while its status said OK (a review). A /clock more than 1 s back moves
+    the origin; an origin taken from a set before any /clock gives way to the first /clock's."""
+    from rclpy.node import Node
+
+    from kite_msgs_py import cdr
+    from kite_sim.nodes.clock_bridge import ClockBridgeNode
+
+    node = Node("kite_clock_bridge", context=node_context)
+    bridge = ClockBridgeNode(lambda: False, node=node)
+    try:
+        s = 1_000_000_000
+        bridge._forwarder(topics.POSITION)(cdr.cdr_point_stamped(0, np.array([1.0, 0.0, 0.0])))
+        assert bridge._origin_from_set
+        bridge._on_clock(cdr.cdr_clock(0), {"source_timestamp": 1_000 * s})
+        assert bridge.origin_ns == 1_000 * s and not bridge._origin_from_set
+        bridge._on_clock(cdr.cdr_clock(300 * s), {"source_timestamp": 1_300 * s})
+        assert bridge.origin_ns == 1_000 * s and bridge.sim_now_ns == 300 * s
+        bridge._on_clock(cdr.cdr_clock(int(299.5 * s)), {"source_timestamp": 1_300 * s})  # out of order, not back
+        assert bridge.origin_ns == 1_000 * s and bridge.counters["clock_restarts"] == 0
+        bridge._on_clock(cdr.cdr_clock(0), {"source_timestamp": 1_400 * s})  # a new run
+        assert bridge.origin_ns == 1_400 * s and bridge.sim_now_ns == 0 and bridge.counters["clock_restarts"] == 1
+        out = cdr.restamped(cdr.cdr_point_stamped(2 * s, np.array([1.0, 0.0, 0.0])), bridge.origin_ns)
+        assert cdr.stamp_from_cdr(out) == 1_402 * s  # a set 2 s into the new run: fresh, not 300 s old
+    finally:
+        node.destroy_node()

@@ -42,6 +42,9 @@ from kite_msgs_py.cdr import restamped, stamp_from_cdr
 
 from . import NODE_OPTIONS, Diagnostics, StartupError, _import_type, node_main, spin
 
+#: a /clock this far behind the newest is a sim that started over [ns]
+RESTART_BACK_NS = 1_000_000_000
+
 __all__ = ["NODE_NAME", "ClockBridgeNode", "main"]
 
 NODE_NAME = "kite_clock_bridge"
@@ -61,8 +64,10 @@ class ClockBridgeNode:
         if n.get_parameter("use_sim_time").value:
             raise StartupError("use_sim_time must be false: the bridge maps sim time to this node's wall clock")
         self.origin_ns: int | None = None
+        self._origin_from_set = False  # taken from a set before any /clock: the first /clock's replaces it
         self.sim_now_ns = 0
-        self.counters = {"forwarded": 0, "returned": 0, "bad_messages": 0, "set_age_ms_max": 0.0}
+        self.counters = {"forwarded": 0, "returned": 0, "bad_messages": 0, "set_age_ms_max": 0.0,
+                         "clock_restarts": 0}
         self._types = {t: _import_type(topics.message_type(t)) for t in (*topics.MEASUREMENT_TOPICS, *_STAMPED_ANSWERS,
                                                       topics.STEERING, topics.REFERENCE_PATH, topics.DIAGNOSTICS)}
         hil = topics.HIL_NAMESPACE
@@ -98,16 +103,27 @@ class ClockBridgeNode:
         except Exception:  # noqa: BLE001 - never die on a bad message
             self.counters["bad_messages"] += 1
             return
-        if self.origin_ns is None:
-            # the plant's publish time (its writer's source timestamp, this machine's clock), so
-            # a late callback here does not shift every stamp; the arrival where there is none
-            sent = int(info.get("source_timestamp", 0)) if isinstance(info, dict) else 0
-            self._set_origin((sent or self._wall_now_ns()) - clock_ns,
-                             "the first /clock's publish time" if sent else "the first /clock's arrival")
+        # the plant's publish time (its writer's source timestamp, this machine's clock), so a
+        # late callback here does not shift every stamp; the arrival where there is none
+        sent = int(info.get("source_timestamp", 0)) if isinstance(info, dict) else 0
+        source = "the first /clock's publish time" if sent else "the first /clock's arrival"
+        if self.origin_ns is None or self._origin_from_set:
+            self._set_origin((sent or self._wall_now_ns()) - clock_ns, source)
+        elif clock_ns < self.sim_now_ns - RESTART_BACK_NS:
+            # the sim clock started over (a plant restarted, a second run, a bag looped): the old
+            # origin put every set in the past by the time flown, the controller's stamp_check
+            # dropped them all and this status said OK (a review)
+            self.counters["clock_restarts"] += 1
+            back = (self.sim_now_ns - clock_ns) * 1e-9
+            self.node.get_logger().warning(f"/clock went back {back:.3g} s: the sim restarted; the origin moves")
+            self._set_origin((sent or self._wall_now_ns()) - clock_ns, f"/clock after it went back {back:.3g} s")
+            self.sim_now_ns = clock_ns
+            return
         self.sim_now_ns = max(self.sim_now_ns, clock_ns)
 
-    def _set_origin(self, origin_ns: int, source: str) -> None:
+    def _set_origin(self, origin_ns: int, source: str, from_set: bool = False) -> None:
         self.origin_ns = origin_ns
+        self._origin_from_set = from_set
         self.node.get_logger().info(f"origin {origin_ns} ns (wall time of sim time 0, from {source})")
         self._return_pending_path()
 
@@ -118,8 +134,8 @@ class ClockBridgeNode:
             try:
                 stamp = stamp_from_cdr(data)
                 now = self._wall_now_ns()
-                if self.origin_ns is None:  # a set before the first /clock: as fresh as it can be
-                    self._set_origin(now - stamp, f"{topics.absolute(topic)} before any /clock")
+                if self.origin_ns is None:  # a set before the first /clock: as fresh as it can be, until a /clock
+                    self._set_origin(now - stamp, f"{topics.absolute(topic)} before any /clock", from_set=True)
                 out = restamped(data, self.origin_ns)
             except Exception:  # noqa: BLE001
                 self.counters["bad_messages"] += 1
@@ -191,6 +207,8 @@ class ClockBridgeNode:
         connected = bool(self._from_graph)
         level = dg.OK if connected else dg.STALE
         message = "bridging" if connected else "waiting for the controller's subscriptions"
+        if connected and self.counters["clock_restarts"]:
+            message += f" (the sim clock restarted {self.counters['clock_restarts']} time(s); the origin moved with it)"
         if self.diag.due(self.sim_now_ns, level, message) or (not connected and self.diag.due_wall(level)):
             self.diag.publish(self.sim_now_ns, level, message, {
                 "origin_ns": self.origin_ns if self.origin_ns is not None else "",
