@@ -146,14 +146,15 @@ def test_view_ignores_bad_input_and_counts_it():
     assert view.set_reference_path(2.0 * FigureEight().sample(10)) is None
     assert view.set_reference_path(np.zeros((5, 2))) is None
     assert view.reference_point(4, (0.0, 0.0, 2.0)) == []
-    assert view.ignored == {"non_finite_position": 1, "zero_position": 1, "bad_attitude": 1, "bad_reference_path": 2,
+    assert _parts(view, 5, (2e154, 1e154, 1e154)) is None  # finite, its length not: it scaled the view to NaN
+    assert view.ignored == {"non_finite_position": 2, "zero_position": 1, "bad_attitude": 1, "bad_reference_path": 2,
                             "bad_reference_point": 1, "late_part": 0, "duplicate_part": 0, "unpaired_part": 0,
                             "unpaired_reference_point": 0, "bad_reference_orientation": 0}
     view.add_part(topics.POSITION, 9, (300.0, 0.0, 10.0))
     view.add_part(topics.POSITION, 9, (300.0, 0.0, 11.0))
     assert view.ignored["duplicate_part"] == 1
     assert view.reference_unit is None
-    state = _parts(view, 4, (300.0, 0.0, 10.0))
+    state = _parts(view, 6, (300.0, 0.0, 10.0))
     assert state is not None and view.radius == pytest.approx(math.hypot(300.0, 10.0), rel=1e-15)
 
 

@@ -35,8 +35,10 @@ Usage::
 
 from __future__ import annotations
 
+
 import collections
 import dataclasses
+import math
 import pathlib
 import struct
 import sys
@@ -263,7 +265,11 @@ class FlightView:
         if r.shape != (3,) or not np.all(np.isfinite(r)):
             self.ignored["non_finite_position"] += 1
             return None
-        radius = float(np.linalg.norm(r))
+        with np.errstate(over="ignore"):  # (said below as a count, not as a RuntimeWarning on stderr)
+            radius = float(np.linalg.norm(r))
+        if not math.isfinite(radius):  # finite components whose length overflows (1e154 m): it scaled the view to NaN
+            self.ignored["non_finite_position"] += 1
+            return None
         if radius == 0.0:
             self.ignored["zero_position"] += 1
             return None
