@@ -1684,3 +1684,34 @@ def test_the_clock_bridge_follows_a_sim_clock_that_starts_over(node_context):
         assert cdr.stamp_from_cdr(out) == 1_402 * s  # a set 2 s into the new run: fresh, not 300 s old
     finally:
         node.destroy_node()
+
+
+def test_kite_sensors_publishes_no_set_that_is_not_finite(node_context):
+    """A plant state gone NaN went out on the measurement topics as it was (a review: the
+    plant ends such a run, but nothing non-finite may be published). The set is counted, not
+    published, not announced to the plant as released, and the instant is acknowledged."""
+    from rclpy.node import Node
+
+    from kite_sim.nodes import cdr_joint_state
+    from kite_sim.nodes.sensors_node import SensorsNode
+
+    node = Node("kite_sensors", context=node_context)
+    sensors = SensorsNode(lambda: False, node=node)
+    sent, acks = [], []
+    for topic, pub in sensors._pubs.items():
+        pub.publish = lambda data, t=topic: sent.append(t)
+    sensors._pub_wind.publish = lambda data: sent.append("wind")
+    sensors._pub_ack.publish = acks.append
+    try:
+        names = topics.SIM_STATE_NAMES
+        values = dict.fromkeys(names, 0.0)
+        values.update(sampled=1.0, position_x=math.nan, position_z=100.0, attitude_w=1.0, tether_length=300.0,
+                      node_count=25.0)
+        sensors._handle_state(cdr_joint_state(0, names, [values[n] for n in names]))
+        assert sensors.counters["not_finite"] == 1 and sensors.counters["callback_errors"] == 0
+        assert sent == ["wind"] and len(acks) == 1  # the wind at the kite is finite; the instant is acknowledged
+        values.update(position_x=250.0)
+        sensors._handle_state(cdr_joint_state(100_000_000, names, [values[n] for n in names]))
+        assert sorted(sent[1:]) == sorted([*topics.MEASUREMENT_TOPICS, "wind"]) and len(acks) == 2
+    finally:
+        node.destroy_node()

@@ -117,7 +117,7 @@ class SensorsNode:
         self.finished = False
         self.now_ns = 0
         self._last_hello = 0
-        self.counters = {"instants": 0, "wind_requests": 0, "bad_messages": 0, "callback_errors": 0}
+        self.counters = {"instants": 0, "wind_requests": 0, "bad_messages": 0, "callback_errors": 0, "not_finite": 0}
         self._level, self._message = dg.STALE, "waiting for kite-plant"
         n.get_logger().info(f"kite-sensors ready: {self.suite.config.rate:g} Hz, latency {self.suite.config.latency:g} s "
                             f"+ U[0, {self.suite.config.latency_jitter:g}] s, "
@@ -185,13 +185,18 @@ class SensorsNode:
         wall = monotonic_ns()
         pairs = []
         for m in released:  # the controller's input first: it is the critical path
+            if not m.is_finite():  # a state gone non-finite: nothing with NaN goes out (the plant ends such a run)
+                self.counters["not_finite"] += 1
+                self.node.get_logger().error(f"measurement set {m.stamp_ns} ns not finite: not published",
+                                             throttle_duration_sec=1.0)
+                continue
             if self.ins is None:
                 for topic, payload in cv.cdr_measurement(m).items():
                     self._pubs[topic].publish(payload)
             else:
                 self._publish_ins(m)
             pairs += [float(m.stamp_ns), float(wall)]
-        if sample is not None:  # before the ack: the plant cannot move on (and /clock) before it
+        if sample is not None and np.all(np.isfinite(sample.wind)):  # before the ack: the plant waits for it
             self._pub_wind.publish(cv.cdr_vector3_stamped(stamp, sample.wind))
         self._ack(stamp, released=pairs, gust=self._gust_upto(stamp, self.suite.next_sample_ns))
         if self.diag.due(stamp, self._level):
