@@ -60,6 +60,35 @@ def test_expectations_stop_only_when_a_predicted_watchdog_command_did_not_come(w
     assert p._watchdog.due(1_500 * MS) is expect_more
 
 
+def test_a_predicted_watchdog_command_that_did_not_come_is_no_unanswered_set():
+    """Every set answered, the watchdog command predicted at the instant not sent: it had
+    counted as an unanswered set and said "did not answer 1 set(s)" (a review)."""
+    p = bare_plant(1_400, [], watchdog_slot=True, fifo=[])
+    p._answer_timeout()
+    assert p.stats["unanswered_sets"] == 0 and p.stats["missing_watchdog_commands"] == 1
+    assert p._message.startswith("controller sent no watchdog command where one was due (1: its watchdog not "
+                                 "running?) within 2 s")
+    p = bare_plant(1_400, [1_400], watchdog_slot=True, fifo=[])  # neither the set's answer nor the watchdog's
+    p._answer_timeout()
+    assert p.stats["unanswered_sets"] == 1 and p.stats["missing_watchdog_commands"] == 1
+    assert p._message.startswith("controller did not answer 1 set(s) and sent no watchdog command where one was due")
+
+
+def test_a_refused_operator_command_is_said_while_the_start_waits_for_the_operator():
+    """A refused reel speed left the start "waiting for the operator" until it timed out,
+    naming nothing (a review): the waiting message says the last refusal."""
+    from kite_msgs_py import diagnostics as dg
+    from kite_sim.nodes import WAITING_FOR_OPERATOR
+
+    p = bare_plant(0, [], watchdog_slot=False, fifo=[])
+    p._level, p._finished = dg.STALE, False
+    assert p._refused_while_waiting([WAITING_FOR_OPERATOR]) == ""
+    p._reject("kite/reel_speed ignored: reel_speed = 25.0 is out of range")
+    assert p._refused_while_waiting(["kite-sensors", WAITING_FOR_OPERATOR]) == (
+        "; the last command refused: kite/reel_speed ignored: reel_speed = 25.0 is out of range")
+    assert p._refused_while_waiting(["kite-sensors"]) == ""
+
+
 def test_an_answer_timeout_drops_only_the_unfilled_slots_with_commands_in_flight():
     """With actuation latency the commands of earlier instants are still queued when an answer
     does not come: the missing one's slot is dropped, those in flight stay (this raised
@@ -75,8 +104,8 @@ def test_an_answer_timeout_drops_only_the_unfilled_slots_with_commands_in_flight
 def test_a_late_answer_counts_in_the_command_latency_once(monkeypatch):
     """--realtime: an answer that comes after the plant gave up on it is a late answer, and its
     latency counts in command_latency_ms_* (they were of the answers on time only, so a
-    stalling controller's worst answers were left out of the maximum); a repeat counts as late
-    again but adds no latency."""
+    stalling controller's worst answers were left out of the maximum); a repeat of it is no
+    second late answer (it had counted twice; a review) and adds no latency."""
     import kite_sim.nodes.plant_node as plant_node
 
     p = bare_plant(1_400, [1_400], watchdog_slot=False, fifo=[])
@@ -86,7 +115,7 @@ def test_a_late_answer_counts_in_the_command_latency_once(monkeypatch):
     monkeypatch.setattr(plant_node, "monotonic_ns", lambda: 2_500 * MS)
     p._on_reference(b"")
     p._on_reference(b"")
-    assert p.stats["late_answers"] == 2 and p.command_latency_ns == [2_500 * MS]
+    assert p.stats["late_answers"] == 1 and p.command_latency_ns == [2_500 * MS]
     assert p.stats["answers"] == 0 and not p._early
 
 

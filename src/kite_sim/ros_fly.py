@@ -865,7 +865,8 @@ def _finish(out: Path, seeded, status: str, reason: str, stats_path: Path, opera
             reached.append(float(record.truth_time[-1]))
         summary["duration_s"] = max(reached, default=0.0)
     summary.update(bagrun.config_summary(seeded))
-    for key in ("tether_length_end_m", "plant_steps", "answer_timeouts", "unanswered_sets", "late_answers",
+    for key in ("tether_length_end_m", "plant_steps", "answer_timeouts", "unanswered_sets", "missing_watchdog_commands",
+                "late_answers",
                 "unsolicited_commands", "watchdog_commands", "rejected_commands",
                 "command_latency_ms_median", "command_latency_ms_p99", "command_latency_ms_max", "startup_wall_s",
                 "run_wall_s", *(("realtime_late_instants", "realtime_lag_ms_max") if realtime

@@ -302,6 +302,7 @@ class PlantNode:
         self._wind_need: NeedSegment | None = None
         self._clock_ns: int | None = None  # the last /clock published
         self._truth: bytes | None = None  # this instant's sim/truth, published once the ack is in
+        self._last_refusal = ""  # why the last operator or steering command was refused
         self._finished = False
         self._level = dg.STALE
         self._warn_until_ns = 0  # sim time until which an answer timeout keeps the level at WARN
@@ -310,6 +311,7 @@ class PlantNode:
             "instants": 0, "samples": 0, "sets_released": 0, "answers": 0, "answer_timeouts": 0,
             "unanswered_sets": 0, "late_answers": 0, "unsolicited_commands": 0, "rejected_commands": 0,
             "watchdog_commands": 0,
+            "missing_watchdog_commands": 0,  # watchdog commands predicted (kite_msgs_py.watchdog) that did not come
             "overridden_power_settings": 0,  # operator power settings the pumping cycle did not fly
             "stray_acks": 0, "wind_requests": 0, "bad_messages": 0, "callback_errors": 0,
             # ros.realtime: instants begun more than REALTIME_LATE_NS after their wall time
@@ -399,6 +401,7 @@ class PlantNode:
         sim time (as an unanswered set), unless another status is shown (a timeout's WARN, an
         ERROR, the run's end)."""
         self.stats["rejected_commands"] += 1
+        self._last_refusal = why
         self.node.get_logger().warning(why, throttle_duration_sec=1.0)
         if self._level == dg.OK and not self._finished:  # not over a timeout's WARN, nor the final status
             self._level, self._message = dg.WARN, why
@@ -421,9 +424,9 @@ class PlantNode:
         wall = self._awaiting.pop(stamp, None)
         if wall is None:
             if stamp in self._timed_out:
-                self.stats["late_answers"] += 1
                 released = self._timed_out[stamp]
-                if released is not None:  # its latency counts too (once): the figures are of every answer
+                if released is not None:  # once a set (a repeat is no second late answer); its latency counts too
+                    self.stats["late_answers"] += 1
                     self.command_latency_ns.append(now - released)
                     self._timed_out[stamp] = None
             else:  # the answer overtook the sensors' ack of its release: keep it for the ack
@@ -847,6 +850,15 @@ class PlantNode:
         self._after_step(target)
 
     # ------------------------------------------------------------------ start, end
+    def _refused_while_waiting(self, missing: list[str]) -> str:
+        """"; the last command refused: ..." while the start waits for the operator and one of
+        its commands was refused (the status had said only "waiting for the operator", and a
+        refused reel speed showed as a start that timed out; a review); else ""."""
+        refusal = getattr(self, "_last_refusal", "")  # (a plant built in parts by the tests has none)
+        if WAITING_FOR_OPERATOR in missing and refusal:
+            return f"; the last command refused: {refusal}"
+        return ""
+
     def _start_missing(self) -> list[str]:
         """What the run still waits for before its first instant, in words ([] = ready)."""
         missing = []
@@ -885,6 +897,9 @@ class PlantNode:
         values = np.zeros(len(topics.SIM_STATE_NAMES))
         values[1] = 1.0
         try:
+            # a sample held for the sensors' ack (which an error end never gets) is counted in
+            # the statistics, so recorded too: kite-fly had blamed the recorder for it (a review)
+            self._publish_sample()
             self._pub_state.publish(cv.cdr_scalars(self.now_ns, topics.SIM_STATE_NAMES, values))
             self._pub_clock.publish(cv.cdr_clock(self.now_ns))
         except Exception:  # noqa: BLE001 - shutting down
@@ -945,6 +960,7 @@ class PlantNode:
             "answers": s["answers"],
             "answer_timeouts": s["answer_timeouts"],
             "unanswered_sets": s["unanswered_sets"],
+            "missing_watchdog_commands": s["missing_watchdog_commands"],
             "stale_clock_answers": s["stale_clock_answers"],
             "clock_ack_timeouts": s["clock_ack_timeouts"],
             "truth_ack_timeouts": s["truth_ack_timeouts"],
@@ -988,12 +1004,12 @@ class PlantNode:
             elif now_wall - self._created_ns > ns_from_seconds(self.ros.start_timeout):
                 self.exit_code = 3
                 self._finish_run("error", f"graph not ready after {self.ros.start_timeout:g} s (waiting for "
-                                 f"{', '.join(missing)})")
+                                 f"{', '.join(missing)}){self._refused_while_waiting(missing)}")
             else:
                 # what it waits for, said as soon as that changes (kite-fly --wall-clock activates
                 # the controller once only the operator is missing) and every second of wall time
                 # while it stands (sim time stands at 0 until the run starts)
-                message = "waiting for " + ", ".join(missing)
+                message = "waiting for " + ", ".join(missing) + self._refused_while_waiting(missing)
                 changed = message != self._message
                 self._message = message
                 if self.diag.due_wall(self._level) or changed:
@@ -1038,7 +1054,12 @@ class PlantNode:
         unfilled = sum(1 for c in self._commands if c[1] is None)
         lacking = max(0, unfilled - len(self._steering_fifo))
         self.stats["answer_timeouts"] += 1
-        self.stats["unanswered_sets"] += max(len(missing), lacking)
+        # a command slot lacking beyond the sets unanswered is a predicted watchdog command that
+        # did not come: no set of them (it had counted as one, and said "did not answer 1 set(s)"
+        # with every set answered; a review)
+        watchdog_missing = max(0, lacking - len(missing))
+        self.stats["unanswered_sets"] += len(missing)
+        self.stats["missing_watchdog_commands"] += watchdog_missing
         if self._watchdog is not None and lacking > len(missing):
             # a watchdog command predicted here did not come: the controller's watchdog is not
             # running (inactive, gone), so expect none until it answers again (one that only
@@ -1060,9 +1081,11 @@ class PlantNode:
         self._level = dg.WARN
         self._warn_until_ns = self.now_ns + 1_000_000_000
         if missing or lacking or not no_telemetry:
-            self._message = (f"controller did not answer {max(len(missing), lacking)} set(s) within "
-                             f"{self._answer_wait_ns() * 1e-9:g} s (last at t = {self.now_ns * 1e-9:.3f} s); "
-                             "going on with the held command")
+            what = [f"did not answer {len(missing)} set(s)"] if missing or not watchdog_missing else []
+            if watchdog_missing:
+                what.append(f"sent no watchdog command where one was due ({watchdog_missing}: its watchdog not running?)")
+            self._message = (f"controller {' and '.join(what)} within {self._answer_wait_ns() * 1e-9:g} s (last at "
+                             f"t = {self.now_ns * 1e-9:.3f} s); going on with the held command")
             if no_telemetry:
                 self._message += f"; no tracking telemetry for {len(no_telemetry)} answered set(s)"
         else:
