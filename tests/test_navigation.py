@@ -698,9 +698,9 @@ def test_one_imu_stamp_far_ahead_restarts_the_imu_history_only():
 
 
 @pytest.mark.parametrize("window", [0.0, 0.1])
-@pytest.mark.parametrize("ahead_ms", [100, 500, 900])
+@pytest.mark.parametrize("ahead_ms", [150, 500, 900])
 def test_one_imu_stamp_less_than_a_second_ahead_costs_no_set(ahead_ms, window):
-    """One IMU stamp 0.1-0.9 s ahead, then the real ones: they went back less than a restart,
+    """One IMU stamp 0.15-0.9 s ahead (less than 0.1 s is taken as samples lost before a late one), then the real ones: they went back less than a restart,
     so each was refused as out of order until the stream caught up with the glitch, and the
     odometry found no IMU sample (0.5 s ahead: 21 no_imu, 4 of 40 sets lost; a review). The
     glitch is dropped at the next real sample: the same sets as without it."""
@@ -717,16 +717,23 @@ def test_one_imu_stamp_less_than_a_second_ahead_costs_no_set(ahead_ms, window):
 def test_imu_samples_swapped_or_one_arriving_late_are_not_taken_for_a_glitch():
     """Out of order, but no jump ahead: a sample swapped with its neighbour, or one arriving
     behind three others, is itself refused (the samples after it stay)."""
-    adapter = NavigationAdapter(NavAdapterConfig(wind_source="parameter", wind_speed=6.0))
-    for t_ms in (0, 10, 20, 40, 30, 50, 60, 70, 80, 45):
-        adapter.add_imu(ImuSample(T0_NS + t_ms * MS, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81)))
-    assert adapter.counters["imu_out_of_order"] == 2 and adapter.counters["imu_glitches"] == 0
-    assert [(s.stamp_ns - T0_NS) // MS for s in adapter._imu] == [0, 10, 20, 40, 50, 60, 70, 80]
+    def kept(stamps_ms):
+        adapter = NavigationAdapter(NavAdapterConfig(wind_source="parameter", wind_speed=6.0))
+        for t_ms in stamps_ms:
+            adapter.add_imu(ImuSample(T0_NS + t_ms * MS, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81)))
+        assert adapter.counters["imu_glitches"] == 0
+        return adapter.counters["imu_out_of_order"], [(s.stamp_ns - T0_NS) // MS for s in adapter._imu]
+
+    assert kept((0, 10, 20, 40, 30, 50, 60, 70, 80, 45)) == (2, [0, 10, 20, 40, 50, 60, 70, 80])
+    # two samples lost, then one from before them; jittered stamps bunched, then a late one (a
+    # review: the first rule took 120, and 40 and 41, for glitches)
+    assert kept((0, 20, 40, 120, 60, 140)) == (1, [0, 20, 40, 120, 140])
+    assert kept((0, 20, 40, 41, 22)) == (1, [0, 20, 40, 41])
 
 
-@pytest.mark.parametrize("ahead_ms", [100, 500, 900])
+@pytest.mark.parametrize("ahead_ms", [150, 500, 900])
 def test_one_odometry_stamp_less_than_a_second_ahead_costs_no_set_and_makes_none_wrong(ahead_ms):
-    """One odometry stamp 0.1-0.9 s ahead of its instant: it waited for the IMU sample of its
+    """One odometry stamp 0.15-0.9 s ahead of its instant: it waited for the IMU sample of its
     stamp and was made into a set of the earlier position with the later IMU sample, and the
     real odometry was refused as out of order until the stream caught up (0.5 s: 4 of 40 sets
     lost, the decimation's phase shifted). It is dropped at the next real one (``glitch``):

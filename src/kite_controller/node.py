@@ -1125,19 +1125,26 @@ class ControllerNode(LifecycleNode):
                     self._maybe_publish_diagnostics(now=now)
                 self._publish_steering(out.steering)
 
-    def _waited_ns(self, now: int) -> int:
+    def _waited_ns(self, now: int, begin: bool = True) -> int:
         """How long the node has waited for a usable set [ns], since the last one or since the
         wait began (its first look): in sim time on /clock (``now``; a step back, a sim
         restarted, starts the wait over); on a wall clock on the steady clock, so that a step
         of the system clock (NTP, chrony) neither restarts the wait (back: a stale node had said
         "no usable measurement set for 0.00 s" and paused its stale commands; a review) nor
-        looks like a gap (forward: one stale event, though sets came all along)."""
+        looks like a gap (forward: one stale event, though sets came all along). ``begin``: the
+        watchdog's look, which starts the wait (the first, or after a step back); the reports'
+        looks change nothing (in sim time they read rclpy's clock, which may lag the node's own
+        /clock by an instant, and had moved the watchdog's wait back by it; a review)."""
         if self._clock_sub is None:
             steady = time.monotonic_ns()
             if self._last_used_steady is None:
+                if not begin:
+                    return 0
                 self._last_used_steady = steady
             return steady - self._last_used_steady
         if self._last_used_clock is None or now < self._last_used_clock:
+            if not begin:
+                return 0
             self._last_used_clock = now
         return now - self._last_used_clock
 
@@ -1201,7 +1208,7 @@ class ControllerNode(LifecycleNode):
                 return diagnostics.WARN, f"{text}; {fresh_rejects} measurement set(s) rejected since the last report"
             return diagnostics.OK, text
         if self._stale:
-            return diagnostics.ERROR, self._stale_message(self._waited_ns(now))
+            return diagnostics.ERROR, self._stale_message(self._waited_ns(now, begin=False))
         fresh_rejects = self.counters["sets_rejected"] - self._reject_mark
         fresh_part_rejects = self.counters["parts_rejected_stamp"] - self._part_reject_mark
         if self._last_status not in (OK, "no_data"):
@@ -1263,7 +1270,7 @@ class ControllerNode(LifecycleNode):
             "sync_pending": self._sync.pending,
             "sync_restart_candidates": self._sync.restart_candidates,
             "last_stamp_ns": self._last_stamp if self._last_stamp is not None else "",
-            "time_since_last_set_s": self._waited_ns(now) * 1e-9 if self._last_stamp is not None else "",
+            "time_since_last_set_s": self._waited_ns(now, begin=False) * 1e-9 if self._last_stamp is not None else "",
             "steering": self._last_command,
             "stale_events": c["stale_events"],
             "stale_commands": c["stale_commands"],

@@ -342,6 +342,9 @@ class NavigationAdapter:
     #: at most this many IMU samples stamped ahead of one that comes after them are taken for
     #: a glitch and dropped (:meth:`_glitch_ahead_of`)
     IMU_GLITCH_MAX = 3
+    #: a jump ahead shorter than this is no glitch (samples lost, then a late one, look the same;
+    #: a shorter glitch costs at most this much of the stream) [ns]
+    GLITCH_MIN_NS = 100_000_000
     #: odometry messages waiting for their IMU sample (or wind) beyond what the pairing needs:
     #: more of them than this, and the oldest is dropped (``overflow``)
     PENDING_MAX = 50
@@ -478,8 +481,15 @@ class NavigationAdapter:
                 return 0
         if ahead == len(imu) or imu[-1 - ahead].stamp_ns == stamp_ns:
             return 0  # nothing before it to judge the step by, or a repeated stamp
-        step = stamp_ns - imu[-1 - ahead].stamp_ns
-        return ahead if imu[-ahead].stamp_ns - stamp_ns > 2 * step else 0
+        # the stream's own step (the median of its last intervals before the run), not the step
+        # to this sample alone: jittered stamps bunched together had made a glitch of two good
+        # samples (a review)
+        before = [imu[i].stamp_ns for i in range(max(0, len(imu) - ahead - 9), len(imu) - ahead)]
+        steps = sorted(b - a for a, b in zip(before, before[1:]))
+        step = steps[len(steps) // 2] if steps else stamp_ns - imu[-1 - ahead].stamp_ns
+        continues = stamp_ns - imu[-1 - ahead].stamp_ns <= 2 * step
+        jump = imu[-ahead].stamp_ns - stamp_ns
+        return ahead if continues and jump > max(2 * step, self.GLITCH_MIN_NS) else 0
 
     def add_wind(self, stamp_ns: int, wind, frame_id: str = "") -> list[MeasurementSet]:
         """The wind at the kite [m/s]: in frame ``ground`` or in the odometry's frame (ENU)."""
@@ -535,7 +545,9 @@ class NavigationAdapter:
         newest, previous = self._newest_odometry_ns, self._previous_odometry_ns
         if previous is None or not previous < stamp_ns < newest:
             return False
-        if not self._pending or self._pending[-1].stamp_ns != newest or newest - stamp_ns <= 2 * (stamp_ns - previous):
+        jump = newest - stamp_ns
+        if not self._pending or self._pending[-1].stamp_ns != newest or jump <= max(2 * (stamp_ns - previous),
+                                                                                   self.GLITCH_MIN_NS):
             return False
         self._pending.pop()
         self.counters["glitch"] += 1
