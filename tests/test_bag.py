@@ -346,30 +346,36 @@ def _flip_in_chunk(src, dst_dir, chunk: int, cut: int | None = None) -> int:
     return _chunk_count(src, index)
 
 
-def test_a_damaged_chunk_is_an_error_in_a_closed_bag_and_skipped_in_an_unclosed_one(full_bag, tmp_path):
+@pytest.mark.parametrize("chunk", [0, 2])
+def test_a_damaged_chunk_is_an_error_in_a_closed_bag_and_skipped_in_an_unclosed_one(full_bag, tmp_path, chunk):
     """A flipped bit in a closed bag's chunk: its CRC was not checked, and a third of the
     positions a review tried gave changed bytes silently; it is a one-line error now. In an
     unclosed bag the scan stopped at the damaged chunk and lost every one after it; it skips
-    it and says so. recover() keeps everything else of both."""
+    it and says so. recover() keeps everything else of both, also when the damaged chunk is
+    the first, which holds every channel's definition (a review: 0 kept)."""
     path, written, in_order = full_bag
     src = path / "full_0.mcap"
     total = sum(len(v) for v in written.values())
+    rest = in_order[:chunk * 37] + in_order[(chunk + 1) * 37:]  # (a chunk every 37 messages)
     closed = tmp_path / "closed"
-    lost = _flip_in_chunk(src, closed, 2)
+    lost = _flip_in_chunk(src, closed, chunk)
     with pytest.raises(ValueError, match=r"is damaged: .*CRC does not match.*recover\(\) keeps the rest") as err:
         list(bag.read_messages(closed))
     assert len(str(err.value).splitlines()) == 1
     assert bag.recover(closed) == total - lost > 0
     kept = [m.data for m in bag.read_messages(tmp_path / "closed-recovered")]
-    assert sorted(kept) == sorted(in_order[:2 * 37] + in_order[3 * 37:])  # (a chunk every 37 messages)
+    assert sorted(kept) == sorted(rest)
     with open(src, "rb") as f:
         summary_start = make_reader(f).get_summary().chunk_indexes[-1]
     unclosed = tmp_path / "unclosed"
-    _flip_in_chunk(src, unclosed, 2, cut=summary_start.chunk_start_offset + summary_start.chunk_length)
+    _flip_in_chunk(src, unclosed, chunk, cut=summary_start.chunk_start_offset + summary_start.chunk_length)
     damaged: list[str] = []
     got = [m.data for m in bag.read_messages(unclosed, damaged=damaged)]
-    assert got == in_order[:2 * 37] + in_order[3 * 37:len(got) + 37]
-    assert len(got) == total - lost and len(damaged) == 1 and damaged[0].startswith("unclosed_0.mcap: the chunk of")
+    assert len(damaged) == 1 and damaged[0].startswith("unclosed_0.mcap: the chunk of")
+    if chunk == 0:  # an unclosed bag has no summary: its first chunk, not decompressing, took every definition
+        assert got == []  # (the limit docs/interface.md states)
+        return
+    assert got == rest[:len(got)] and len(got) == total - lost
 
 
 def test_recover_keeps_a_type_not_installed_here_and_the_stored_qos(tmp_path):
@@ -451,19 +457,19 @@ def test_a_replay_and_an_analysis_of_an_unclosed_damaged_bag_say_what_is_missing
 
 
 class _FlakyDisk:
-    """os.write that writes half of what it is given and then says the disk is full, while
-    ``full``; else os.write."""
+    """os.pwrite that writes half of what it is given and then says the disk is full, while
+    ``full``; else os.pwrite."""
 
     def __init__(self, real):
         self.real, self.full, self.failures = real, 0, 0
 
-    def __call__(self, fd, data):
+    def __call__(self, fd, data, offset):
         if self.full:
             self.full -= 1
             self.failures += 1
-            self.real(fd, bytes(data[: len(data) // 2]))
+            self.real(fd, bytes(data[: len(data) // 2]), offset)
             raise OSError(28, "No space left on device")
-        return self.real(fd, data)
+        return self.real(fd, data, offset)
 
 
 def test_a_chunk_the_disk_refused_once_is_written_later_and_breaks_nothing(tmp_path, monkeypatch):
@@ -471,8 +477,8 @@ def test_a_chunk_the_disk_refused_once_is_written_later_and_breaks_nothing(tmp_p
     record in the file, so after a crash a scan read 5 of 1000 messages, and a closed bag had
     stale index entries (a review). The bytes are held and cut back off the file, and written
     at the next flush: a crash then leaves all 1000 readable, and the closed bag is whole."""
-    disk = _FlakyDisk(os.write)
-    monkeypatch.setattr(bag.os, "write", disk)
+    disk = _FlakyDisk(os.pwrite)
+    monkeypatch.setattr(bag.os, "pwrite", disk)
     w = bag.BagWriter(tmp_path / "b", flush_interval_s=None)
     values = [c.cdr_float64(float(i)) for i in range(1000)]
     for i in range(5):
@@ -499,8 +505,8 @@ def test_a_chunk_the_disk_refused_once_is_written_later_and_breaks_nothing(tmp_p
 def test_a_disk_that_stays_full_stops_the_writer_with_its_reason(tmp_path, monkeypatch):
     """Beyond MAX_HELD_BYTES held the writer stops: every later message is refused naming why,
     close() says so, and the file on disk is what a crash leaves, readable to its last flush."""
-    disk = _FlakyDisk(os.write)
-    monkeypatch.setattr(bag.os, "write", disk)
+    disk = _FlakyDisk(os.pwrite)
+    monkeypatch.setattr(bag.os, "pwrite", disk)
     w = bag.BagWriter(tmp_path / "b", flush_interval_s=None, compression="none")
     w.MAX_HELD_BYTES = 1000
     for i in range(3):

@@ -272,13 +272,12 @@ class _HeldFile:
         done = 0
         try:
             with memoryview(self._held) as view:
-                while done < len(view):
-                    done += os.write(self._fd, view[done:])
+                while done < len(view):  # at the offsets it reports: a failed cut-back cannot shift them
+                    done += os.pwrite(self._fd, view[done:], self._on_disk + done)
         except OSError:
             self._refused = True
             try:  # back to the last record boundary: a part-written record would end every scan there
                 os.ftruncate(self._fd, self._on_disk)
-                os.lseek(self._fd, self._on_disk, os.SEEK_SET)
             except OSError:
                 pass
             raise
@@ -694,14 +693,17 @@ def is_complete(path: str | os.PathLike) -> bool:
     return True
 
 
-def _scan(fh, damaged: list[str] | None = None, name: str = "") -> Iterator[tuple[Schema | None, Channel, Message]]:
+def _scan(fh, damaged: list[str] | None = None, name: str = "",
+          known: tuple[dict, dict] | None = None) -> Iterator[tuple[Schema | None, Channel, Message]]:
     """Linear scan of a possibly truncated MCAP: yields messages of every complete
     record (in file order) and stops quietly at the first incomplete one. A chunk whose
     bytes do not match its CRC (or do not decompress) is skipped and the scan goes on, its
     length being intact (it had stopped there, the chunks after it lost too; a review), and
-    said in ``damaged``."""
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
+    said in ``damaged``. ``known``: the schemas and channels of the file's summary (a closed
+    file), so that a damaged first chunk, which holds every channel's definition, does not
+    leave every message after it without one (a review: 0 of 100 messages kept)."""
+    schemas: dict[int, Schema] = dict(known[0]) if known else {}
+    channels: dict[int, Channel] = dict(known[1]) if known else {}
     reader = StreamReader(fh, emit_chunks=True, validate_crcs=False)
     records = reader.records
     while True:
@@ -718,6 +720,14 @@ def _scan(fh, damaged: list[str] | None = None, name: str = "") -> Iterator[tupl
                 if damaged is not None:
                     damaged.append(f"{name}: the chunk of log times {record.message_start_time}-{record.message_end_time} ns "
                                    f"({type(exc).__name__})")
+                try:  # its definitions, if it still decompresses: the channels of the chunks after it
+                    for rec in breakup_chunk(record, validate_crc=False):
+                        if isinstance(rec, Schema):
+                            schemas.setdefault(rec.id, rec)
+                        elif isinstance(rec, Channel):
+                            channels.setdefault(rec.id, rec)
+                except Exception:  # noqa: BLE001 - nothing to take from it
+                    pass
                 continue
         else:
             inner = [record]
@@ -730,6 +740,18 @@ def _scan(fh, damaged: list[str] | None = None, name: str = "") -> Iterator[tupl
                 channel = channels.get(rec.channel_id)
                 if channel is not None:
                     yield schemas.get(channel.schema_id), channel, rec
+
+
+def _summary_definitions(fh) -> tuple[dict, dict] | None:
+    """The schemas and channels of a closed file's summary section (None without one), the
+    file's position left at its start."""
+    try:
+        summary = make_reader(fh).get_summary()
+    except Exception:  # noqa: BLE001 - no summary, or a damaged one: the chunks' own definitions
+        summary = None
+    finally:
+        fh.seek(0)
+    return (summary.schemas, summary.channels) if summary is not None else None
 
 
 def _damaged(f: Path, exc: Exception) -> ValueError:
@@ -780,7 +802,7 @@ def read_messages(
             if complete:
                 source = make_reader(fh, validate_crcs=True).iter_messages(topics=wanted, log_time_order=True)
             else:
-                source = _scan(fh, damaged, f.name)
+                source = _scan(fh, damaged, f.name, _summary_definitions(fh) if scan else None)
             source = iter(source)
             while True:
                 try:  # only the reading: what a consumer throws in is its own
