@@ -1678,8 +1678,15 @@ def test_the_clock_bridge_follows_a_sim_clock_that_starts_over(node_context):
         assert bridge.origin_ns == 1_000 * s and bridge.sim_now_ns == 300 * s
         bridge._on_clock(cdr.cdr_clock(int(299.5 * s)), {"source_timestamp": 1_300 * s})  # out of order, not back
         assert bridge.origin_ns == 1_000 * s and bridge.counters["clock_restarts"] == 0
-        bridge._on_clock(cdr.cdr_clock(0), {"source_timestamp": 1_400 * s})  # a new run
-        assert bridge.origin_ns == 1_400 * s and bridge.sim_now_ns == 0 and bridge.counters["clock_restarts"] == 1
+        # another /clock source in the domain, far behind, between the plant's: no restart
+        for k in range(3):
+            bridge._on_clock(cdr.cdr_clock(10 * s), {"source_timestamp": (1_300 + k) * s})
+            bridge._on_clock(cdr.cdr_clock((301 + k) * s), {"source_timestamp": (1_301 + k) * s})
+        assert bridge.origin_ns == 1_000 * s and bridge.counters["clock_restarts"] == 0
+        bridge._on_clock(cdr.cdr_clock(0), {"source_timestamp": 1_400 * s})  # a new run: two /clocks of it
+        assert bridge.origin_ns == 1_000 * s
+        bridge._on_clock(cdr.cdr_clock(s // 10), {"source_timestamp": 1_400 * s + s // 10})
+        assert bridge.origin_ns == 1_400 * s and bridge.sim_now_ns == s // 10 and bridge.counters["clock_restarts"] == 1
         out = cdr.restamped(cdr.cdr_point_stamped(2 * s, np.array([1.0, 0.0, 0.0])), bridge.origin_ns)
         assert cdr.stamp_from_cdr(out) == 1_402 * s  # a set 2 s into the new run: fresh, not 300 s old
     finally:
@@ -1713,5 +1720,23 @@ def test_kite_sensors_publishes_no_set_that_is_not_finite(node_context):
         values.update(position_x=250.0)
         sensors._handle_state(cdr_joint_state(100_000_000, names, [values[n] for n in names]))
         assert sorted(sent[1:]) == sorted([*topics.MEASUREMENT_TOPICS, "wind"]) and len(acks) == 2
+    finally:
+        node.destroy_node()
+
+
+def test_the_reports_read_the_watchdog_s_wait_without_moving_it(node_context):
+    """In sim time the diagnostics read rclpy's clock, which can stand an instant behind the
+    node's own /clock: their look at the wait had restarted it there, moving the watchdog's
+    reference back (a review). Only the watchdog's own look starts the wait."""
+    from rclpy.parameter import Parameter
+
+    from kite_controller.node import ControllerNode
+
+    node = ControllerNode(context=node_context, parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+    try:
+        node._last_used_clock = 5_000_000_000
+        assert node._waited_ns(4_900_000_000, begin=False) == 0 and node._last_used_clock == 5_000_000_000
+        assert node._waited_ns(5_300_000_000, begin=False) == 300_000_000
+        assert node._waited_ns(4_900_000_000) == 0 and node._last_used_clock == 4_900_000_000  # the watchdog's: a step back
     finally:
         node.destroy_node()

@@ -49,6 +49,7 @@ def test_a_value_is_converted_to_the_declared_type_or_refused_by_name():
         ["a", "off", "yes", "010", "null", "1.0"]
     assert coerce("weights", "[010, -.5]", T.PARAMETER_DOUBLE_ARRAY) == [10.0, -0.5]
     assert coerce("flags", "[true, off]", T.PARAMETER_BOOL_ARRAY) == [True, False]
+    assert coerce("labels", "['q', ' pad', \"a #b\"]", T.PARAMETER_STRING_ARRAY) == ["q", " pad", "a #b"]
     assert coerce("seeds", "[]", T.PARAMETER_INTEGER_ARRAY) == []
     for name, text, code, message in (
             ("kite_mass", "heavy", T.PARAMETER_DOUBLE, "kite_mass = heavy has the wrong type: expected a number"),

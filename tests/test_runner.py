@@ -957,3 +957,22 @@ def test_a_bag_left_unclosed_is_said_on_stderr():
         "the bag was not closed (its recorder: ros/recorder.log): it reads as a killed writer's, up to its last "
         "chunk; kite_msgs_py.bag.recover('bag') makes it whole"]
     assert result_notes({"status": "error", "bag": "bag", "bag_complete": True}, cfg) == []
+
+
+def test_a_plot_that_fails_does_not_fail_the_flight(tmp_path, monkeypatch, capsys):
+    """A plotting error after a completed flight had been reported as "the flight failed"
+    (exit 1) while summary.json said completed (a review): the run completes, the summary says
+    what failed, and kite-fly notes it."""
+    from kite_sim import rundir
+    from kite_sim.cli import fly
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("no display")
+
+    monkeypatch.setattr(rundir, "write_plots", broken)
+    out = tmp_path / "run"
+    assert fly.main(["--transport", "inprocess", "--duration", "2", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["plots_error"] == "RuntimeError: no display"
+    assert any(line.startswith("kite-fly: note: the plots could not be drawn (RuntimeError: no display)")
+               for line in capsys.readouterr().err.splitlines())

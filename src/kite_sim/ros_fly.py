@@ -161,6 +161,8 @@ def placement(text: str | None = None) -> dict[str, tuple[set[int] | None, int]]
         return out
     known = {n for n, _, _ in (*NODES, VIZ_NODE, BRIDGE_NODE, ADAPTER_NODE)}
     for item in text.split(","):
+        if not item.strip():  # (a trailing comma)
+            continue
         name, _, spec = item.strip().partition("=")
         if name not in known:
             raise ValueError(f"{item.strip()!r}: {name!r} is not a node ({', '.join(sorted(known))}; "

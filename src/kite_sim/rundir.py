@@ -92,7 +92,10 @@ def run_to_directory(
             # the configured curves: the start's, and those a plan or a move put it at
             curve = [c.sample(1000) for _, c in loop._configured_curves()] if loop.controller is not None else None
             settle = loop.settle_ns * 1e-9 if loop.settle_ns is not None else None
-            summary["plots"] = write_plots(loop.record, curve, settle, out)
+            try:
+                summary["plots"] = write_plots(loop.record, curve, settle, out)
+            except Exception as exc:  # noqa: BLE001 - the flight is flown and kept: a plot is no reason to fail it
+                summary["plots_error"] = f"{type(exc).__name__}: {exc}"
             write_summary(out, summary)
     except BaseException as exc:  # Ctrl-C or a bug: close the bag, say what was flown, re-raise
         try:

@@ -398,6 +398,9 @@ def result_notes(summary: dict, cfg) -> list[str]:
     if completed and cfg.settings.controller != "none" and summary.get("mean_tracking_error") is None:
         notes.append("J is undefined: the run ended before the first full figure eight was completed (settling, "
                      "settle_s) or right at it, so J of (5.2) has no window; fly longer (--duration)")
+    if summary.get("plots_error"):
+        notes.append(f"the plots could not be drawn ({summary['plots_error']}); the flight is in the bag and "
+                     "summary.json (kite-analyze RUN --plots DIR draws them from the bag)")
     if summary.get("bag_complete") is False:  # (the ROS recorder stopped before it closed it: killed, or a full disk)
         notes.append(f"the bag was not closed (its recorder: ros/recorder.log): it reads as a killed writer's, up to "
                      f"its last chunk; kite_msgs_py.bag.recover({summary.get('bag', 'bag')!r}) makes it whole")
@@ -596,9 +599,12 @@ def _main(argv: list[str] | None) -> int:
                     pass
         print(f"\nkite-fly: interrupted; {what}", file=sys.stderr)
         return stopsignals.exit_status(exc)
-    except OSError as exc:  # the run directory could not take the summary (a full disk, ...)
-        print(f"kite-fly: error: cannot write the run directory {str(out)!r}: {exc.strerror or exc}",
-              file=sys.stderr)
+    except OSError as exc:  # the run directory could not take the summary (a full disk, ...), or another file
+        kept = _discard_unflown(out, created, before)
+        inside = exc.filename is not None and Path(str(exc.filename)).resolve().is_relative_to(out.resolve())
+        what = (f"cannot write the run directory {str(out)!r}" if exc.filename is None or inside
+                else f"{exc.filename}")
+        print(f"kite-fly: error: {what}: {exc.strerror or exc}; {kept}", file=sys.stderr)
         return 1
     except Exception as exc:  # noqa: BLE001 - in-process: a failure in the flight, one line (summary.json says it)
         where = traceback.extract_tb(exc.__traceback__)[-1]

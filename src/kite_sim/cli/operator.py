@@ -142,8 +142,10 @@ def coerce(name: str, text: str, type_code: int) -> Any:
             raise ValueError(f"{name} = {text} has the wrong type: expected a list like [1.0, 2.0]")
         # (read as YAML, a string list's off and 010 became 'False' and '8', a double list's
         # 010 and 1:30 8.0 and 90.0; a review)
-        return [coerce(name, item, arrays[type_code]) if isinstance(item, str) else one(item, arrays[type_code])
-                for item in items]
+        element = arrays[type_code]
+        if element == T.PARAMETER_STRING:  # as YAML's flow list gives them (quotes taken off), not read again
+            return [item if isinstance(item, str) else one(item, element) for item in items]
+        return [coerce(name, item, element) if isinstance(item, str) else one(item, element) for item in items]
     raise ValueError(f"{name} has a type this tool does not set ({type_code})")
 
 
@@ -321,10 +323,14 @@ def _set(s: _Session, assignments: list[str]) -> int:
 
 
 def _kite_nodes(s: _Session, namespace: str) -> set[str]:
-    """The names of the nodes in ``namespace`` now (a driver's diagnostic_updater names its
-    statuses "<node>: <task>" and sets a hardware_id of its own, a device or a host)."""
+    """The names of the nodes in ``namespace`` now that no node in another namespace has (a
+    driver's diagnostic_updater names its statuses "<node>: <task>" and sets a hardware_id of
+    its own, a device or a host; /diagnostics is shared, so the bare name of a node every kite
+    runs, pod_driver, would take another kite's status)."""
     ns = "/" + namespace.strip("/") if namespace.strip("/") else "/"
-    return {name for name, node_ns in s.node.get_node_names_and_namespaces() if node_ns == ns}
+    graph = s.node.get_node_names_and_namespaces()
+    elsewhere = {name for name, node_ns in graph if node_ns != ns}
+    return {name for name, node_ns in graph if node_ns == ns and name not in elsewhere}
 
 
 def _reports_for(d: dict, prefix: str, nodes: set[str]) -> bool:

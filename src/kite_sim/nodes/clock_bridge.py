@@ -65,6 +65,7 @@ class ClockBridgeNode:
             raise StartupError("use_sim_time must be false: the bridge maps sim time to this node's wall clock")
         self.origin_ns: int | None = None
         self._origin_from_set = False  # taken from a set before any /clock: the first /clock's replaces it
+        self._back_clocks = 0  # /clocks in a row more than RESTART_BACK_NS behind the newest
         self.sim_now_ns = 0
         self.counters = {"forwarded": 0, "returned": 0, "bad_messages": 0, "set_age_ms_max": 0.0,
                          "clock_restarts": 0}
@@ -112,13 +113,21 @@ class ClockBridgeNode:
         elif clock_ns < self.sim_now_ns - RESTART_BACK_NS:
             # the sim clock started over (a plant restarted, a second run, a bag looped): the old
             # origin put every set in the past by the time flown, the controller's stamp_check
-            # dropped them all and this status said OK (a review)
+            # dropped them all and this status said OK (a review). Two in a row, so that a second
+            # /clock source in the domain (a bag player beside the plant) does not flip it back
+            # and forth at the /clock rate
+            self._back_clocks += 1
+            if self._back_clocks < 2:
+                return
             self.counters["clock_restarts"] += 1
             back = (self.sim_now_ns - clock_ns) * 1e-9
-            self.node.get_logger().warning(f"/clock went back {back:.3g} s: the sim restarted; the origin moves")
+            self.node.get_logger().warning(f"/clock went back {back:.3g} s: the sim restarted; the origin moves",
+                                           throttle_duration_sec=1.0)
             self._set_origin((sent or self._wall_now_ns()) - clock_ns, f"/clock after it went back {back:.3g} s")
             self.sim_now_ns = clock_ns
+            self._back_clocks = 0
             return
+        self._back_clocks = 0
         self.sim_now_ns = max(self.sim_now_ns, clock_ns)
 
     def _set_origin(self, origin_ns: int, source: str, from_set: bool = False) -> None:

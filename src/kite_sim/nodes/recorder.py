@@ -32,6 +32,7 @@ import functools
 import shutil
 import sys
 import time
+from pathlib import Path
 
 from kite_msgs_py import diagnostics as dg
 from kite_msgs_py import qos, topics
@@ -127,6 +128,7 @@ class Recorder:
         if topics.CLOCK in names:
             raise StartupError("/clock is not recorded: the log times are sim time already")
         namespace = self.node.get_namespace()
+        made = not Path(cfg.output).exists()  # (BagWriter takes an empty directory that is there)
         try:
             self.bag = BagWriter(cfg.output, namespace="" if namespace == "/" else namespace,
                                  flush_interval_s=cfg.flush_interval)
@@ -161,8 +163,15 @@ class Recorder:
             n.get_logger().info(f"recording {len(names)} topics to {cfg.output} "
                                 f"({'sim time from /clock' if cfg.sim_time else 'wall time'})")
         except BaseException:  # a bag of its header only, left open, would refuse the next --out (a review)
-            self.bag.close()
-            shutil.rmtree(self.bag.path, ignore_errors=True)
+            try:
+                self.bag.close()
+            except Exception:  # noqa: BLE001 - the start's own error is the one to tell
+                pass
+            if made:
+                shutil.rmtree(self.bag.path, ignore_errors=True)
+            else:  # the directory was the user's, empty: empty again
+                for path in (self.bag.mcap_path, self.bag.metadata_path):
+                    path.unlink(missing_ok=True)
             raise
 
     @staticmethod
