@@ -976,3 +976,63 @@ def test_a_plot_that_fails_does_not_fail_the_flight(tmp_path, monkeypatch, capsy
     assert summary["status"] == "completed" and summary["plots_error"] == "RuntimeError: no display"
     assert any(line.startswith("kite-fly: note: the plots could not be drawn (RuntimeError: no display)")
                for line in capsys.readouterr().err.splitlines())
+
+
+def test_a_run_file_refuses_a_key_given_twice_and_reads_00_as_zero(tmp_path):
+    """YAML's last key had won silently, a whole section too (a review); 00 is 0 in every
+    reading, so it is no ambiguous octal."""
+    f = tmp_path / "run.yaml"
+    f.write_text("simulation: {duration: 5}\nsimulation: {seed: 3}\n")
+    with pytest.raises(ConfigError) as info:
+        load_simulation_config(f)
+    assert str(info.value) == (f"config file {str(f)!r} is not valid YAML (line 2, column 1): 'simulation' is given "
+                               "twice (first at line 1): the second would replace the first")
+    f.write_text("simulation:\n  duration: 5\n  duration: 500\n")
+    with pytest.raises(ConfigError, match=r"\(line 3, column 3\): 'duration' is given twice \(first at line 2\)"):
+        load_simulation_config(f)
+    f.write_text("simulation:\n  seed: 00\n")
+    assert load_simulation_config(f).settings.seed == 0
+
+
+@pytest.mark.parametrize("data, message", [
+    ({"sensors": {"rate": 1.0}}, "controller.measurement_timeout = 0.5 is out of range for sensors.rate = 1.0: must "
+                                 "be > the sensors' period 1 [s] (every set would come stale)"),
+    ({"turbulence": {"sigma_lateral": 2.0}}, "turbulence.sigma_lateral = 2.0 does nothing with turbulence.model = "
+                                             "'none': set turbulence.model (simplified_dryden or dryden), or the sigma "
+                                             "to 0"),
+    ({"plant": {"integrator": {"initial_step": 10.0}}}, "plant.integrator.initial_step = 10.0 is out of range: must "
+                                                        "be <= plant.integrator.max_step = 0.05 [s]"),
+    ({"plant": {"tether": {"model": False}}}, "plant.tether.model = False has the wrong type: expected a string (one "
+                                              "of 'chain', 'spring_damper', 'constraint') (a YAML word such as yes, "
+                                              "no, on or off is read as true or false unless quoted)"),
+])
+def test_settings_that_would_fly_nonsense_are_refused_in_one_line(data, message):
+    """Accepted before (a review): 1-Hz sensors flew a whole run stale and "completed", a
+    sigma under the default model none flew calm, a first integrator step above the largest."""
+    with pytest.raises(ConfigError) as info:
+        SimulationConfig.from_dict(data)
+    assert str(info.value) == message
+
+
+def test_numpy_numbers_are_numbers():
+    import numpy as np
+
+    assert RunSettings(seed=np.int64(3)).seed == 3 and type(RunSettings(seed=np.int64(3)).seed) is int
+    assert RunSettings(duration=np.float32(2.5)).duration == 2.5
+
+
+def test_a_config_that_sets_nothing_or_an_unflown_controller_section_is_warned_of(tmp_path, capsys):
+    """An empty --config flew the defaults, and a controller section under controller: none
+    (a typo in it too) flew without a word (a review)."""
+    from kite_sim.cli import fly
+
+    empty, unflown = tmp_path / "empty.yaml", tmp_path / "none.yaml"
+    empty.write_text("# nothing yet\n")
+    unflown.write_text("simulation: {controller: none}\ncontroller: {stering_limit: 0.01}\n")
+    for f, line in ((empty, f"kite-fly: warning: --config {empty}: the file sets nothing (empty, or comments only): "
+                            "the defaults fly"),
+                    (unflown, "kite-fly: warning: --config's controller section (stering_limit) is not flown with no "
+                              "controller (simulation.controller: none), nor checked")):
+        assert fly.main(["--transport", "inprocess", "--config", str(f), "--duration", "1", "--no-plots",
+                         "--out", str(tmp_path / f.stem)]) == 0
+        assert line in capsys.readouterr().err.splitlines()

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import typing
 from collections.abc import Mapping
 from pathlib import Path
@@ -25,6 +26,12 @@ from typing import Any, TypeVar
 __all__ = ["ConfigError", "param", "Config", "load_yaml", "range_text", "SEED_MAX"]
 
 T = TypeVar("T", bound="Config")
+
+
+def _is_number(value: Any) -> bool:
+    """A real number, NumPy's too (np.int64(3) had been "the wrong type: expected a number";
+    a review), but no bool (NumPy's bool is no numbers.Real)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
 class ConfigError(ValueError):
@@ -124,9 +131,13 @@ class Config:
                     raise ConfigError(f"{name} = {value!r} has the wrong type: expected true or false")
             elif hint is str:  # a frame id or a path given as -p x:=5 arrives as an integer
                 if not isinstance(value, str):
-                    raise ConfigError(f"{name} = {value!r} has the wrong type: expected a string")
-            elif hint in (float, int) or (isinstance(value, (int, float)) and not isinstance(value, bool)):
-                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                    choices = meta.get("choices")
+                    one_of = f" (one of {', '.join(repr(c) for c in choices)})" if choices else ""
+                    word = (" (a YAML word such as yes, no, on or off is read as true or false unless quoted)"
+                            if isinstance(value, bool) and choices else "")
+                    raise ConfigError(f"{name} = {value!r} has the wrong type: expected a string{one_of}{word}")
+            elif hint in (float, int) or _is_number(value):
+                if not _is_number(value):
                     raise ConfigError(f"{name} = {value!r} has the wrong type: expected a number")
                 try:
                     as_float = float(value)
@@ -139,9 +150,7 @@ class Config:
                 elif hint is float:
                     object.__setattr__(self, f.name, as_float)
                 _check_number(name, value, meta)
-            elif isinstance(value, (tuple, list)) and value and all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
-            ):
+            elif isinstance(value, (tuple, list)) and value and all(_is_number(v) for v in value):
                 object.__setattr__(self, f.name, tuple(float(v) for v in value))
                 for i, v in enumerate(value):
                     _check_number(f"{name}[{i}]", v, meta)
@@ -238,7 +247,7 @@ def _run_file_loader():
         if text.startswith("0x"):
             return int(text[2:], 16)
         digits = text.lstrip("+-")
-        if len(digits) > 1 and digits.startswith("0"):
+        if len(digits) > 1 and digits.startswith("0") and int(text, 8) != int(text, 10):  # (00 is 0 to both)
             raise yaml.constructor.ConstructorError(
                 None, None, f"{text!r} is ambiguous: YAML 1.1 and ROS parameter files read it as the octal "
                             f"{int(text, 8)}, YAML 1.2 as {int(text, 10)}; write it without the leading zero",
@@ -252,6 +261,20 @@ def _run_file_loader():
     Loader.add_implicit_resolver("tag:yaml.org,2002:int", re.compile(_YAML12_INT), list("-+0123456789"))
     Loader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(_YAML12_FLOAT), list("-+.0123456789"))
     Loader.add_constructor("tag:yaml.org,2002:int", construct_int)
+
+    def construct_mapping(loader, node, deep=False):
+        # a key given twice: YAML's last one had won silently, a whole section too (a review)
+        seen = {}
+        for key_node, _ in node.value:
+            key = loader.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"{key!r} is given twice (first at line {seen[key] + 1}): the second would replace "
+                                "the first", key_node.start_mark)
+            seen[key] = key_node.start_mark.line
+        return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
+
+    Loader.add_constructor("tag:yaml.org,2002:map", construct_mapping)
     return Loader
 
 

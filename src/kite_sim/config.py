@@ -109,6 +109,11 @@ class IntegratorConfig(Config):
     max_step: float = param(0.05, gt=0.0, le=1.0, unit="s", doc="largest step")
     initial_step: float = param(1e-3, gt=0.0, unit="s", doc="first trial step")
 
+    def check(self) -> None:
+        if self.initial_step > self.max_step:
+            raise ConfigError(f"plant.integrator.initial_step = {self.initial_step!r} is out of range: must be <= "
+                              f"plant.integrator.max_step = {self.max_step!r} [s]")
+
 
 @dataclasses.dataclass(frozen=True)
 class PlantConfig(Config):

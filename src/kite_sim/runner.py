@@ -162,7 +162,8 @@ class SimulationConfig:
 
         * a pumping winch's reel-in power setting below the reel-out one (:func:`check_pumping_power`);
         * the controller section as the law takes it (:meth:`controller_settings`: unknown
-          keys, ranges, the law's own cross-field rules);
+          keys, ranges, the law's own cross-field rules), its ``measurement_timeout`` longer
+          than the sensors' period;
         * its ``steering_limit`` within what the simulated plant accepts (hardware may allow
           more, so the law alone does not refuse it);
         * the supervisor only at constant tether length, and its ``supervisor_model`` file readable.
@@ -178,6 +179,11 @@ class SimulationConfig:
         from kite_controller.supervisor import supervised
 
         law = self.law_config()
+        period = 1.0 / self.sensors.rate
+        if law.measurement_timeout <= period:  # (1-Hz sensors had flown a whole run stale, "completed"; a review)
+            raise ConfigError(f"controller.measurement_timeout = {law.measurement_timeout!r} is out of range for "
+                              f"sensors.rate = {self.sensors.rate!r}: must be > the sensors' period {period:g} [s] "
+                              "(every set would come stale)")
         limit, unit = CONTROL_LIMITS["steering"]
         if law.steering_limit > limit:
             raise ConfigError(f"controller.steering_limit = {law.steering_limit!r} is out of range for "

@@ -113,6 +113,11 @@ class TurbulenceConfig(Config):
     airspeed_min: float = param(1.0, gt=0.0, unit="m/s", doc="full Dryden: airspeed clamp (V/L must stay > 0)")
 
     def check(self) -> None:
+        if self.model == "none":  # (a run file's sigma under the default model had flown calm without a word; a review)
+            for name in ("sigma_longitudinal", "sigma_lateral", "sigma_vertical"):
+                if getattr(self, name) != 0.0:
+                    raise ConfigError(f"turbulence.{name} = {getattr(self, name)!r} does nothing with turbulence.model = "
+                                      "'none': set turbulence.model (simplified_dryden or dryden), or the sigma to 0")
         if self.model == "simplified_dryden" and self.correlation_rate * self.grid_step > MAX_RATE_TIMES_STEP:
             raise ConfigError(
                 f"turbulence.grid_step = {self.grid_step} is too coarse for turbulence.correlation_rate = "

@@ -311,6 +311,17 @@ def _print_summary(summary: dict, out: Path | None, cfg, law_values: str | None 
             print(f"  {'plot':22s} {out / name}")
 
 
+def _config_sections(path) -> dict:
+    """The mapping a --config file holds ({} when it sets nothing)."""
+    from kite_msgs_py.config import ConfigError, load_yaml
+
+    try:
+        data = load_yaml(path)
+    except ConfigError:  # (refused in one line by build_config before this is asked)
+        return {"": None}
+    return {k: (v if isinstance(v, dict) else {}) for k, v in data.items()}
+
+
 def option_warnings(args: argparse.Namespace, cfg) -> list[str]:
     """One line for each option given that will do nothing in this run (it is flown anyway)."""
     st = cfg.settings
@@ -336,6 +347,12 @@ def option_warnings(args: argparse.Namespace, cfg) -> list[str]:
         out.append("--reel-ramp: the reel speed is 0, so the winch stands still")
     if args.reel_start is not None and st.winch == "speed" and st.reel_speed == 0.0:
         out.append("--reel-start: the reel speed is 0, so the winch stands still (--reel-speed)")
+    given = _config_sections(args.config) if args.config else None
+    if st.controller == "none" and given and given.get("controller"):  # (a typo in it had flown without a word; a review)
+        out.append(f"--config's controller section ({', '.join(sorted(given['controller']))}) is not flown with no "
+                   "controller (simulation.controller: none), nor checked")
+    if given is not None and not given:
+        out.append(f"--config {args.config}: the file sets nothing (empty, or comments only): the defaults fly")
     if args.correlation_rate is not None and cfg.turbulence.model == "none":
         out.append("--correlation-rate: no turbulence in this run (--turbulence SIGMA, or a turbulence model "
                    "in --config)")
