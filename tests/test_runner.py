@@ -1036,3 +1036,39 @@ def test_a_config_that_sets_nothing_or_an_unflown_controller_section_is_warned_o
         assert fly.main(["--transport", "inprocess", "--config", str(f), "--duration", "1", "--no-plots",
                          "--out", str(tmp_path / f.stem)]) == 0
         assert line in capsys.readouterr().err.splitlines()
+
+
+def test_the_python_api_refuses_a_section_of_the_wrong_kind_in_one_line():
+    """From Python a nested section of the wrong kind was taken (PlantConfig().replace(kite=5)),
+    or failed later as an AttributeError or TypeError (a review); a mapping is taken as the
+    section it is in a run file."""
+    from kite_sim.config import KiteConfig, PlantConfig, TetherConfig
+
+    assert PlantConfig(kite={"mass": 1.0}).kite.mass == 1.0
+    assert SimulationConfig().replace(settings={"duration": 7.0}).settings.duration == 7.0
+    for make, message in (
+            (lambda: PlantConfig().replace(kite=5), "plant.kite = 5 is not allowed: must be a mapping of plant.kite settings"),
+            (lambda: PlantConfig().replace(kite=TetherConfig()), "plant.kite = TetherConfig("),
+            (lambda: KiteConfig().replace(masss=1), "plant.kite: unknown key 'masss'; allowed keys are mass, "),
+            (lambda: SimulationConfig().replace(settings=5), "simulation = 5 is not allowed: must be a mapping of "
+                                                              "simulation settings"),
+            (lambda: SimulationConfig().replace(controller=None), "controller = None is not allowed: "),
+            (lambda: SimulationConfig.from_dict([1, 2]), "config = [1, 2] is not allowed: must be a mapping of sections")):
+        with pytest.raises(ConfigError) as info:
+            make()
+        assert str(info.value).startswith(message) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--compensate-latency", "--latency", "0.6", "--actuation-latency", "0.6"],
+     "kite-fly: controller.dead_time = 1.2 is out of range: must be >= 0.0 and <= 1.0 [s] (with --compensate-latency "
+     "known: --latency + --actuation-latency)"),
+    (["--turbulence", "-1"], "kite-fly: turbulence.sigma_longitudinal = -1.0 is out of range: must be >= 0.0 and <= "
+                             "30.0 [m/s] (from --turbulence)"),
+])
+def test_an_option_s_refusal_names_the_option_given(tmp_path, capsys, argv, message):
+    """A refusal named the fields the options set, which the user never typed (a review)."""
+    from kite_sim.cli import fly
+
+    assert fly.main(["--transport", "inprocess", *argv, "--duration", "1", "--out", str(tmp_path / "r")]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [message]

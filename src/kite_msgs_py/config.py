@@ -124,6 +124,13 @@ class Config:
             name = f"{prefix}.{f.name}"
             meta = f.metadata
             hint = hints.get(f.name)
+            if isinstance(hint, type) and issubclass(hint, Config):  # a nested section
+                if isinstance(value, Mapping):  # (from Python: taken as its section in a run file is)
+                    value = hint.from_dict(value)
+                    object.__setattr__(self, f.name, value)
+                elif not isinstance(value, hint):  # (5, None or another section had been taken, or failed later)
+                    raise ConfigError(f"{name} = {value!r} is not allowed: must be a mapping of {name} settings")
+                continue
             if isinstance(value, Config):
                 continue
             if hint is bool:  # before the numbers: 0.5 or 2 is not a switch (nor is 1: say true)
@@ -198,7 +205,13 @@ class Config:
         return cls.from_dict(data)
 
     def replace(self: T, **changes: Any) -> T:
-        """A validated copy with some fields changed."""
+        """A validated copy with some fields changed; an unknown field is a ConfigError naming
+        the allowed ones (it was a TypeError)."""
+        known = [f.name for f in dataclasses.fields(self)]  # type: ignore[arg-type]
+        unknown = [k for k in changes if k not in known]
+        if unknown:
+            prefix = self.section or type(self).__name__
+            raise ConfigError(f"{prefix}: unknown key {unknown[0]!r}; allowed keys are {', '.join(known)}")
         return dataclasses.replace(self, **changes)  # type: ignore[type-var]
 
     def to_dict(self) -> dict[str, Any]:

@@ -135,6 +135,9 @@ class SimulationConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None) -> "SimulationConfig":
+        if data is not None and not isinstance(data, Mapping):  # (a list was a TypeError)
+            raise ConfigError(f"config = {data!r} is not allowed: must be a mapping of sections "
+                              f"({', '.join(cls.SECTIONS)})")
         data = dict(data or {})
         unknown = sorted(set(data) - set(cls.SECTIONS))
         if unknown:
@@ -153,6 +156,19 @@ class SimulationConfig:
         return cfg
 
     def __post_init__(self) -> None:
+        # each section of its type (from Python, replace(settings=5) was an AttributeError
+        # further on; a review)
+        for name, kind, section in (("settings", RunSettings, "simulation"), ("plant", PlantConfig, "plant"),
+                                    ("wind", WindConfig, "wind"), ("turbulence", TurbulenceConfig, "turbulence"),
+                                    ("sensors", SensorConfig, "sensors")):
+            value = getattr(self, name)
+            if isinstance(value, Mapping):
+                object.__setattr__(self, name, kind.from_dict(value))
+            elif not isinstance(value, kind):
+                raise ConfigError(f"{section} = {value!r} is not allowed: must be a mapping of {section} settings")
+        if not isinstance(self.controller, Mapping):
+            raise ConfigError(f"controller = {self.controller!r} is not allowed: must be a mapping of controller "
+                              "settings")
         self.check()
 
     def check(self) -> None:
@@ -213,6 +229,10 @@ class SimulationConfig:
         }
 
     def replace(self, **changes: Any) -> "SimulationConfig":
+        unknown = [k for k in changes if k not in {f.name for f in dataclasses.fields(self)}]
+        if unknown:
+            raise ConfigError(f"SimulationConfig: unknown field {unknown[0]!r}; allowed fields are "
+                              f"{', '.join(f.name for f in dataclasses.fields(self))}")
         return dataclasses.replace(self, **changes)
 
     def controller_settings(self) -> dict[str, Any]:

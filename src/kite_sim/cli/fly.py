@@ -196,7 +196,12 @@ def build_config(args: argparse.Namespace):
     if args.correlation_rate is not None:
         turb["correlation_rate"] = args.correlation_rate
     if turb:
-        cfg = cfg.replace(turbulence=cfg.turbulence.replace(**turb))
+        try:
+            cfg = cfg.replace(turbulence=cfg.turbulence.replace(**turb))
+        except ConfigError as exc:  # (it named the three fields --turbulence sets, not the option)
+            given = [o for o, v in (("--turbulence", args.turbulence), ("--correlation-rate", args.correlation_rate))
+                     if v is not None]
+            raise ConfigError(f"{exc} (from {' and '.join(given)})") from None
     if args.latency is not None:
         cfg = cfg.replace(sensors=cfg.sensors.replace(latency=args.latency))
     if args.latency_jitter is not None:
@@ -211,9 +216,14 @@ def build_config(args: argparse.Namespace):
                               f"{cfg.settings.controller!r}")
         if args.compensate_latency == "measured":
             extra = {"dead_time": cfg.settings.actuation_latency, "dead_time_source": "measured"}
+            source = "--actuation-latency"
         else:
             extra = {"dead_time": cfg.sensors.latency + cfg.settings.actuation_latency, "dead_time_source": "fixed"}
-        cfg = _with_controller(cfg, **extra)
+            source = "--latency + --actuation-latency"
+        try:
+            cfg = _with_controller(cfg, **extra)
+        except ConfigError as exc:  # named as the user gave it: they set neither dead_time nor its value
+            raise ConfigError(f"{exc} (with --compensate-latency {args.compensate_latency}: {source})") from None
     if args.reference_elevation is not None:
         lo, hi = _elevation_bounds()
         # compared in the config's radians, said in the option's degrees (nan fails too)
