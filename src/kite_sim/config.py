@@ -76,7 +76,7 @@ class TetherConfig(Config):
         if self.merge_factor >= self.split_factor - 1.0:
             raise ConfigError(
                 f"plant.tether.merge_factor = {self.merge_factor} is out of range: must be < "
-                f"plant.tether.split_factor − 1 = {self.split_factor - 1.0} for hysteresis"
+                f"plant.tether.split_factor − 1 = {self.split_factor - 1.0:.12g} for hysteresis"
             )
         if self.model == "chain" and self.elements > self.max_elements:
             raise ConfigError(
