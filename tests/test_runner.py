@@ -396,6 +396,11 @@ def test_cli_ctrl_c_gives_one_line_and_status_130(tmp_path, capsys, monkeypatch,
         assert capsys.readouterr().err.strip() == f"kite-fly: interrupted; nothing was flown; {out} is as it was"
         assert sorted(p.name for p in out.iterdir()) == ["config.yaml", "summary.json"]
         assert (out / "config.yaml").read_text() == "mine\n" and (out / "summary.json").read_text() == "{}\n"
+        # --out a/b/c with a missing: all of a goes (only c had; a review)
+        deep = tmp_path / "a" / "b" / "c"
+        assert fly.main(["--transport", "inprocess", "--no-plots", "--duration", "30", "--out", str(deep)]) == 130
+        assert capsys.readouterr().err.strip() == f"kite-fly: interrupted; nothing was flown; {tmp_path / 'a'} removed"
+        assert not (tmp_path / "a").exists()
 
 
 @pytest.mark.parametrize("signame", ["SIGTERM", "SIGHUP"])

@@ -465,7 +465,7 @@ def _entries(out: Path) -> dict[str, int]:
         return {}
 
 
-def _discard_unflown(out: Path, created: bool, before: dict[str, int]) -> str:
+def _discard_unflown(out: Path, created: bool, before: dict[str, int], top: Path | None = None) -> str:
     """A run interrupted before it flew leaves nothing: the directory kite-fly created goes, or
     in a directory the user gave, what this run added to it (``before``: its entries then).
     Anything flown (a summary this run wrote, a bag with a message) stays. Returns what to tell
@@ -478,8 +478,8 @@ def _discard_unflown(out: Path, created: bool, before: dict[str, int]) -> str:
     if "bag" not in before and (out / "bag").exists() and _bag_has_messages(out / "bag"):
         return f"{out} keeps what was flown (bag/; no summary)"
     if created:
-        shutil.rmtree(out, ignore_errors=True)
-        return f"nothing was flown; {out} removed"
+        shutil.rmtree(top or out, ignore_errors=True)
+        return f"nothing was flown; {top or out} removed"
     for name in set(now) - set(before):
         path = out / name
         shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)
@@ -601,6 +601,11 @@ def _main(argv: list[str] | None) -> int:
         created = True  # (made already, empty)
     else:
         created = not out.exists()
+    # the topmost directory this run makes (--out a/b/c with a missing: a): all of it goes
+    # with a run that flew nothing (only c went; a review)
+    top = out
+    while created and not top.parent.exists() and top.parent != top:
+        top = top.parent
     before = {} if created else _entries(out)
     try:  # from the directory on: an interrupt before anything is flown leaves it as it was
         try:
@@ -618,7 +623,7 @@ def _main(argv: list[str] | None) -> int:
             summary = run_to_directory(cfg, out, progress=True, plots=not args.no_plots, viz=args.viz)
     except KeyboardInterrupt as exc:
         with stopsignals.ignored():  # a second Ctrl-C must not cut the clean-up short
-            what = _discard_unflown(out, created, before)
+            what = _discard_unflown(out, created, before, top)
             if args.json and what.endswith("(summary.json)"):  # what was flown, as a run that ended prints it
                 try:
                     print((out / "summary.json").read_text().strip(), flush=True)
@@ -627,7 +632,7 @@ def _main(argv: list[str] | None) -> int:
         print(f"\nkite-fly: interrupted; {what}", file=sys.stderr)
         return stopsignals.exit_status(exc)
     except OSError as exc:  # the run directory could not take the summary (a full disk, ...), or another file
-        kept = _discard_unflown(out, created, before)
+        kept = _discard_unflown(out, created, before, top)
         inside = exc.filename is not None and Path(str(exc.filename)).resolve().is_relative_to(out.resolve())
         what = (f"cannot write the run directory {str(out)!r}" if exc.filename is None or inside
                 else f"{exc.filename}")
@@ -635,7 +640,7 @@ def _main(argv: list[str] | None) -> int:
         return 1
     except Exception as exc:  # noqa: BLE001 - in-process: a failure in the flight, one line (summary.json says it)
         where = traceback.extract_tb(exc.__traceback__)[-1]
-        kept = _discard_unflown(out, created, before)
+        kept = _discard_unflown(out, created, before, top)
         print(f"kite-fly: error: the flight failed: {type(exc).__name__}: {exc} (at {Path(where.filename).name}:"
               f"{where.lineno}); {kept}", file=sys.stderr)
         return 1
