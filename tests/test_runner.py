@@ -1077,3 +1077,52 @@ def test_an_option_s_refusal_names_the_option_given(tmp_path, capsys, argv, mess
 
     assert fly.main(["--transport", "inprocess", *argv, "--duration", "1", "--out", str(tmp_path / "r")]) == 2
     assert capsys.readouterr().err.strip().splitlines() == [message]
+
+
+def _without_sets_between(monkeypatch, start_s: float, end_s: float) -> None:
+    """The sensors release no set stamped in [start_s, end_s): a gap in the measurements."""
+    from kite_sim import sensors
+
+    release = sensors.SensorSuite.release
+
+    def gapped(self, now_ns):
+        return [m for m in release(self, now_ns) if not start_s <= m.stamp_ns * 1e-9 < end_s]
+
+    monkeypatch.setattr(sensors.SensorSuite, "release", gapped)
+
+
+def test_a_gap_across_a_lap_s_end_keeps_the_corrected_path_length_cumulative(monkeypatch):
+    """Re-acquiring after a gap took the lap of the old s_c (floor): a gap across a lap's end
+    moved s_c back by almost a lap, so the run settled a lap late (22.1 -> 44.4 s) and counted
+    a lap less (a review). The lap is the one from a quarter behind to three quarters ahead."""
+    plain = ClosedLoop(config(duration=60.0)).run().summary()
+    _without_sets_between(monkeypatch, 21.5, 23.0)
+    loop = ClosedLoop(config(duration=60.0)).run()
+    gapped = loop.summary()
+    s_c = np.array([t["corrected_path_length"] for t in loop.record.tracking])
+    assert np.min(np.diff(s_c)) > -0.05  # no step back by a lap
+    assert gapped["settle_s"] == pytest.approx(23.0) and plain["settle_s"] == pytest.approx(22.1)
+    assert gapped["cycles"] == pytest.approx(plain["cycles"], abs=0.01)
+
+
+def test_the_cross_track_error_after_a_move_at_once_is_the_distance_to_the_moved_curve():
+    """The projection carried the old curve's table index onto the moved one and followed the
+    wrong lobe: 0.0301 against the true 0.0051 (a review). Checked against a brute-force
+    distance to 20 000 points of each configured curve (which near the lobes' crossing may be
+    to the lobe not flown, so a few samples differ by design)."""
+    from kite_sim.analysis import _cross_track_by_segment
+
+    cfg = SimulationConfig.from_dict({"simulation": {"duration": 60.0},
+                                      "controller": {"reference_moves": "10:10:35", "reference_slew_rate": 0.0}})
+    loop = ClosedLoop(cfg).run()
+    t = np.array(loop.record.stamp_ns) * 1e-9
+    gamma = np.array(loop.record.gamma)
+    curves = loop._configured_curves()
+    got = _cross_track_by_segment(t, gamma, curves)
+    bounds = [start for start, _ in curves[1:]] + [np.inf]
+    for (start, curve), end in zip(curves, bounds):
+        points = curve.sample(20000)
+        part = (t >= start) & (t < end)
+        brute = np.array([np.min(np.linalg.norm(points - g, axis=1)) for g in gamma[part]])
+        assert np.mean(np.abs(got[part] - brute) < 1e-3) > 0.98
+        assert abs(np.mean(got[part]) - np.mean(brute)) < 1e-4

@@ -603,8 +603,14 @@ class TrackingController:
             if not self._frozen and self.config.reference_slew_rate > 0.0 and \
                     math.dist(kin.gamma, ref.evaluate(s)[0]) > self.config.acquire_move_distance:
                 ref = self._move_through(kin.gamma, s)
-            if self._s is not None:  # keep s_c cumulative across a re-acquisition
-                s += ref.length * math.floor(self._s / ref.length)
+            if self._s is not None:
+                # keep s_c cumulative across a re-acquisition: the lap that puts it from a quarter
+                # lap behind where it was to three quarters ahead (the kite flew on in the gap).
+                # The lap of the old s_c (floor) had moved it back or on by almost a lap when the
+                # gap spanned a lap's end, and the run's settling and cycles with it (a review:
+                # settle 22.1 s -> 44.4 s for a 1.5-s gap at 21.5 s)
+                length = ref.length
+                s += length * math.ceil((self._s - 0.25 * length - s) / length)
             self._ref = ref.evaluate(s)
             self._theta = None
         else:

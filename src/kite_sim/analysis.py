@@ -27,7 +27,12 @@ def tracking_errors(gamma: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.asarray(gamma) - np.asarray(reference), axis=1)
 
 
-def cross_track_errors(gamma: np.ndarray, curve, state: dict | None = None) -> np.ndarray:
+#: a gap between samples longer than this [s] starts the projection's search over (its window
+#: reaches ~1 s of flight ahead)
+CROSS_TRACK_GAP_S = 1.0
+
+
+def cross_track_errors(gamma: np.ndarray, curve, state: dict | None = None, times=None) -> np.ndarray:
     """Distance ‖γ − γ_t(s*)‖ on the unit sphere from each measured γ to the reference *curve*
     ``curve`` (a :class:`kite_controller.reference.FigureEight`), s* the nearest table point
     in a progress window ahead of the previous sample's (``FigureEight.cross_track``), so the
@@ -35,19 +40,26 @@ def cross_track_errors(gamma: np.ndarray, curve, state: dict | None = None) -> n
     how the controller indexes s_c. The distance is to the chords between table points
     (``FigureEight.segment_distance``), so the table's spacing adds no floor. nan where γ is
     not finite. ``state`` (a dict) carries the projection's table index in and out, so a
-    flight measured in pieces against moved copies of one curve (same s grid) keeps its lobe
-    across the pieces."""
+    flight measured in pieces against one curve keeps its lobe across the pieces. ``times``
+    [s]: a gap longer than :data:`CROSS_TRACK_GAP_S` starts the search over from the nearest
+    table point (a 3-s dropout gap had left it behind the kite: 0.141 against 0.089; a review)."""
     gamma = np.asarray(gamma, dtype=float).reshape(-1, 3)
     out = np.full(len(gamma), np.nan)
     index = None if state is None else state.get("index")
+    last_t = None if state is None else state.get("time")
     for k, g in enumerate(gamma):
         if not np.all(np.isfinite(g)):
             continue
+        if times is not None:
+            t = float(times[k])
+            if last_t is not None and t - last_t > CROSS_TRACK_GAP_S:
+                index = None
+            last_t = t
         index = curve.table_index(g) if index is None else index
         index, _ = curve.cross_track(index, g)
         out[k] = curve.segment_distance(index, g)
     if state is not None:
-        state["index"] = index
+        state["index"], state["time"] = index, last_t
     return out
 
 
@@ -71,14 +83,15 @@ def scheduled_curves(curve, reference_moves: str, stamps_s) -> list[tuple[float,
 
 def _cross_track_by_segment(times: np.ndarray, gamma: np.ndarray, curve) -> np.ndarray:
     if not isinstance(curve, list):
-        return cross_track_errors(gamma, curve)
+        return cross_track_errors(gamma, curve, times=times)
     x = np.full(len(times), np.nan)
     bounds = [t for t, _ in curve[1:]] + [math.inf]
-    state: dict = {}  # the kite's place on the lap carries over: a moved curve keeps its s grid
     for (start, c), end in zip(curve, bounds):
         part = (times >= start) & (times < end)
         if part.any():
-            x[part] = cross_track_errors(np.asarray(gamma)[part], c, state)
+            # each curve searched afresh: the old curve's table index on a moved one had followed
+            # the wrong lobe (0.0301 against the true 0.0051 after a move at once; a review)
+            x[part] = cross_track_errors(np.asarray(gamma)[part], c, times=times[part])
     return x
 
 
@@ -110,10 +123,13 @@ def tracking_summary(
     Returns a dict with ``settle_s`` (time the controller completed its first figure eight,
     i.e. s_c advanced by L; None if it never did), ``mean_tracking_error`` J =
     (1/T) ∫ ‖γ − γ_t‖ dt over [settle_s, end] by the trapezoidal rule on the actual stamps,
-    ``max_tracking_error`` over the same window, ``cycles`` (figure eights completed after
-    settling), and steering statistics over the window. J, the maxima and the steering
-    statistics are None when the window has no length (not settled, or settled at the last
-    sample).
+    ``max_tracking_error`` over the same window, ``cycles`` (figure eights flown after
+    settling, a fraction: the last finite s_c's advance over the first, in L, less the one of
+    settling; s_c's projection feedback, deviation 5, is in it), and steering statistics over
+    the window (per answered sample, not weighted by time, and without the watchdog's commands
+    in gaps). J, the maxima and the steering statistics are None when the window has no length
+    (not settled, or settled at the last sample). A reference move made at once (slew rate 0)
+    moves s_c with the curve and counts as progress: settling can come early after one.
     """
     times = np.asarray(times, dtype=float)
     out: dict[str, Any] = {
