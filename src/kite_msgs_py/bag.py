@@ -720,15 +720,10 @@ def _scan(fh, damaged: list[str] | None = None, name: str = "",
                 if damaged is not None:
                     damaged.append(f"{name}: the chunk of log times {record.message_start_time}-{record.message_end_time} ns "
                                    f"({type(exc).__name__})")
-                try:  # its definitions, if it still decompresses: the channels of the chunks after it
-                    for rec in breakup_chunk(record, validate_crc=False):
-                        if isinstance(rec, Schema):
-                            schemas.setdefault(rec.id, rec)
-                        elif isinstance(rec, Channel):
-                            channels.setdefault(rec.id, rec)
+                try:  # its definitions, if it still decompresses (the channels of the chunks after it); no message
+                    inner = [r for r in breakup_chunk(record, validate_crc=False) if isinstance(r, (Schema, Channel))]
                 except Exception:  # noqa: BLE001 - nothing to take from it
-                    pass
-                continue
+                    continue
         else:
             inner = [record]
         for rec in inner:
@@ -904,10 +899,12 @@ def recover(path: str | os.PathLike, out: str | os.PathLike | None = None) -> in
     tmp = staging / dst.name  # the MCAP file is named after its directory, as rosbag2 names it
     try:
         with BagWriter(tmp, flush_interval_s=None) as writer:
+            registered = set()
             for m in messages:
-                if m.schema_data or m.channel_metadata:
+                if m.topic not in registered and (m.schema_data or m.channel_metadata):
                     writer.add_topic(m.topic, m.msgtype, definition=m.schema_data or None,
                                      channel_metadata=m.channel_metadata)
+                registered.add(m.topic)
                 writer.write(m.topic, m.data, m.log_time_ns, m.publish_time_ns, m.msgtype)
         if dst.exists():
             dst.rmdir()
