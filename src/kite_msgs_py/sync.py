@@ -239,8 +239,7 @@ class StampSynchronizer:
             limit = self._newest - self.horizon_ns
             self._drop(lambda s: s < limit)
         while len(self._pending) > self.max_pending:
-            oldest = min(self._pending)
-            self._drop(lambda s: s == oldest)
+            self._dropped(self._pending.pop(min(self._pending)))
 
     def _drop(self, predicate, held: dict[int, dict[str, Any]] | None = None) -> None:
         """Drop, and count, the partial sets of ``held`` (the pending ones by default, or the
