@@ -1199,17 +1199,16 @@ class ControllerNode(LifecycleNode):
                             f"stamps lie {(max(stamps) - min(stamps)) * 1e-6:.3f} ms apart)")
 
     def _level_and_message(self, now: int) -> tuple[bytes, str]:
+        fresh_rejects = self.counters["sets_rejected"] - self._reject_mark
         if not self._active:  # a choice of the operator, not a fault
             if self._lifecycle == "finalized":
                 return diagnostics.OK, "finalized: not commanding (lifecycle shut down; restart the node to fly)"
             text = f"{self._lifecycle}: not commanding (lifecycle; configure and activate to fly)"
-            fresh_rejects = self.counters["sets_rejected"] - self._reject_mark
             if fresh_rejects:  # the drivers' fault, not the operator's choice: before it is flown
                 return diagnostics.WARN, f"{text}; {fresh_rejects} measurement set(s) rejected since the last report"
             return diagnostics.OK, text
         if self._stale:
             return diagnostics.ERROR, self._stale_message(self._waited_ns(now, begin=False))
-        fresh_rejects = self.counters["sets_rejected"] - self._reject_mark
         fresh_part_rejects = self.counters["parts_rejected_stamp"] - self._part_reject_mark
         if self._last_status not in (OK, "no_data"):
             return diagnostics.WARN, f"holding the command: {self._last_status}"
