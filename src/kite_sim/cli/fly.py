@@ -321,14 +321,15 @@ def _print_summary(summary: dict, out: Path | None, cfg, law_values: str | None 
             print(f"  {'plot':22s} {out / name}")
 
 
-def _config_sections(path) -> dict:
-    """The mapping a --config file holds ({} when it sets nothing)."""
+def _config_sections(path) -> dict | None:
+    """The mapping a --config file holds ({} when it sets nothing; None unreadable, which
+    build_config refused in one line before this is asked)."""
     from kite_msgs_py.config import ConfigError, load_yaml
 
     try:
         data = load_yaml(path)
-    except ConfigError:  # (refused in one line by build_config before this is asked)
-        return {"": None}
+    except ConfigError:
+        return None
     return {k: (v if isinstance(v, dict) else {}) for k, v in data.items()}
 
 
@@ -654,19 +655,16 @@ def _main(argv: list[str] | None) -> int:
 def _report(args, cfg, out: Path, in_runs: bool, summary: dict) -> int:
     """Print what a run gave (its summary, notes); the exit status."""
     summary.pop("_loop", None)
-    if summary.get("status") == "interrupted":  # as the in-process run: 128 + the signal
-        if args.json:  # (a pipeline into jq had got nothing although summary.json holds the run)
-            from kite_sim.rundir import summary_json
-
-            print(summary_json(summary))
-        return _exit_status(summary)
-    if in_runs and (out / "bag").exists():  # (not to a run that flew nothing: a domain taken, a graph not up)
+    interrupted = summary.get("status") == "interrupted"
+    if in_runs and not interrupted and (out / "bag").exists():  # (not to a run that flew nothing: a domain taken)
         _point_latest(out.resolve())
-    if args.json:
+    if args.json:  # (also interrupted: a pipeline into jq had got nothing although summary.json holds the run)
         from kite_sim.rundir import summary_json
 
         print(summary_json(summary))
-    else:
+    if interrupted:  # as the in-process run: 128 + the signal
+        return _exit_status(summary)
+    if not args.json:
         _print_summary(summary, out, cfg, args.law_values)
     for line in result_notes(summary, cfg):
         print(f"kite-fly: note: {line}", file=sys.stderr)

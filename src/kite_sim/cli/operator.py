@@ -326,11 +326,10 @@ def _kite_nodes(s: _Session, namespace: str) -> set[str]:
     """The names of the nodes in ``namespace`` now that no node in another namespace has (a
     driver's diagnostic_updater names its statuses "<node>: <task>" and sets a hardware_id of
     its own, a device or a host; /diagnostics is shared, so the bare name of a node every kite
-    runs, pod_driver, would take another kite's status)."""
-    ns = "/" + namespace.strip("/") if namespace.strip("/") else "/"
+    runs, pod_driver, would take another kite's status). ``namespace`` as main() normalised it."""
     graph = s.node.get_node_names_and_namespaces()
-    elsewhere = {name for name, node_ns in graph if node_ns != ns}
-    return {name for name, node_ns in graph if node_ns == ns and name not in elsewhere}
+    elsewhere = {name for name, node_ns in graph if node_ns != namespace}
+    return {name for name, node_ns in graph if node_ns == namespace and name not in elsewhere}
 
 
 def _reports_for(d: dict, prefix: str, nodes: set[str]) -> bool:
