@@ -96,25 +96,28 @@ DOMAIN_ID_MAX = 232
 
 
 def pick_domain_id() -> int:
-    """``ROS_DOMAIN_ID`` if set, else one in 1..101 from the process id (a run's own graph)."""
+    """``ROS_DOMAIN_ID`` if set, else one in 1..101 from the process id (a run's own graph).
+    ValueError, one line, for one that is not an integer in 0..232."""
     env = os.environ.get("ROS_DOMAIN_ID")
-    if env:
-        return int(env)
-    return 1 + os.getpid() % 101
+    if not env:
+        return 1 + os.getpid() % 101
+    try:
+        domain = int(env)
+    except ValueError:
+        domain = -1
+    if not 0 <= domain <= DOMAIN_ID_MAX:
+        raise ValueError(f"ROS_DOMAIN_ID = {env!r} is out of range: must be an integer >= 0 and <= {DOMAIN_ID_MAX}")
+    return domain
 
 
 def environment_error() -> str | None:
     """Why the environment cannot start a graph, in one line, else None: ``ROS_DOMAIN_ID`` not
     an integer in 0..232, or ``KITETRACK_ROS_PLACEMENT`` not of its form. Asked before the run
     directory is made (they had ended a run half-written, in a traceback; a review)."""
-    env = os.environ.get("ROS_DOMAIN_ID")
-    if env:
-        try:
-            domain = int(env)
-        except ValueError:
-            domain = -1
-        if not 0 <= domain <= DOMAIN_ID_MAX:
-            return f"ROS_DOMAIN_ID = {env!r} is out of range: must be an integer >= 0 and <= {DOMAIN_ID_MAX}"
+    try:
+        pick_domain_id()
+    except ValueError as exc:
+        return str(exc)
     try:
         placement()
     except ValueError as exc:
