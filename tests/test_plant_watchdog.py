@@ -44,6 +44,7 @@ def bare_plant(now_ms: int, released: list[int], watchdog_slot: bool, fifo: list
     p._watchdog = LockstepWatchdog(300 * MS, 50 * MS)
     p._watchdog.used(1_000 * MS)
     p._publish_diagnostics = p._finish_instant = lambda: None
+    p._last_refusal = ""
     return p
 
 

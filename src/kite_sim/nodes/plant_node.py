@@ -854,9 +854,8 @@ class PlantNode:
         """"; the last command refused: ..." while the start waits for the operator and one of
         its commands was refused (the status had said only "waiting for the operator", and a
         refused reel speed showed as a start that timed out; a review); else ""."""
-        refusal = getattr(self, "_last_refusal", "")  # (a plant built in parts by the tests has none)
-        if WAITING_FOR_OPERATOR in missing and refusal:
-            return f"; the last command refused: {refusal}"
+        if WAITING_FOR_OPERATOR in missing and self._last_refusal:
+            return f"; the last command refused: {self._last_refusal}"
         return ""
 
     def _start_missing(self) -> list[str]:
@@ -1060,7 +1059,7 @@ class PlantNode:
         watchdog_missing = max(0, lacking - len(missing))
         self.stats["unanswered_sets"] += len(missing)
         self.stats["missing_watchdog_commands"] += watchdog_missing
-        if self._watchdog is not None and lacking > len(missing):
+        if self._watchdog is not None and watchdog_missing:
             # a watchdog command predicted here did not come: the controller's watchdog is not
             # running (inactive, gone), so expect none until it answers again (one that only
             # rejected a set still counts from its last answer, and its commands still come)

@@ -35,7 +35,6 @@ Usage::
 
 from __future__ import annotations
 
-
 import collections
 import dataclasses
 import math
