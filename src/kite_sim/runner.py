@@ -142,33 +142,30 @@ class SimulationConfig:
         unknown = sorted(set(data) - set(cls.SECTIONS))
         if unknown:
             raise ConfigError(f"config: unknown section {unknown[0]!r}; allowed sections are {', '.join(cls.SECTIONS)}")
-        for name in cls.SECTIONS:  # `simulation: 5` (or 0, or a list) is no section: say so, never fly defaults
-            if name in data and data[name] is not None and not isinstance(data[name], Mapping):
-                raise ConfigError(f"{name} = {data[name]!r} is not allowed: must be a mapping of {name} settings")
-        cfg = cls(
-            settings=RunSettings.from_dict(data.get("simulation")),
-            plant=PlantConfig.from_dict(data.get("plant")),
-            wind=WindConfig.from_dict(data.get("wind")),
-            turbulence=TurbulenceConfig.from_dict(data.get("turbulence")),
-            sensors=SensorConfig.from_dict(data.get("sensors")),
-            controller=dict(data.get("controller") or {}),
-        )
-        return cfg
+        # each section as it is given: __post_init__ builds and checks it (`simulation: 5`, or 0,
+        # or a list, is no section: said, never flown as the defaults); only a missing one is empty
+        return cls(**{field: {} if data.get(section) is None else data[section]
+                      for field, section in zip(cls.FIELDS, cls.SECTIONS)})
+
+    #: the fields of the sections (SECTIONS), in their order
+    FIELDS = ("settings", "plant", "wind", "turbulence", "sensors", "controller")
 
     def __post_init__(self) -> None:
-        # each section of its type (from Python, replace(settings=5) was an AttributeError
-        # further on; a review)
-        for name, kind, section in (("settings", RunSettings, "simulation"), ("plant", PlantConfig, "plant"),
-                                    ("wind", WindConfig, "wind"), ("turbulence", TurbulenceConfig, "turbulence"),
-                                    ("sensors", SensorConfig, "sensors")):
-            value = getattr(self, name)
-            if isinstance(value, Mapping):
-                object.__setattr__(self, name, kind.from_dict(value))
-            elif not isinstance(value, kind):
+        # each section of its type, a mapping built into it (from Python, replace(settings=5)
+        # was an AttributeError further on; a review)
+        # (every section's kind first, then the sections built: the first refusal named is the
+        # same whatever else is wrong)
+        kinds = (RunSettings, PlantConfig, WindConfig, TurbulenceConfig, SensorConfig, dict)
+        for field, section, kind in zip(self.FIELDS, self.SECTIONS, kinds):
+            value = getattr(self, field)
+            if not isinstance(value, (Mapping, kind)):
                 raise ConfigError(f"{section} = {value!r} is not allowed: must be a mapping of {section} settings")
-        if not isinstance(self.controller, Mapping):
-            raise ConfigError(f"controller = {self.controller!r} is not allowed: must be a mapping of controller "
-                              "settings")
+        for field, kind in zip(self.FIELDS, kinds):
+            value = getattr(self, field)
+            if kind is dict:  # the controller section: a copy of its own, as from_dict had made
+                object.__setattr__(self, field, dict(value))
+            elif isinstance(value, Mapping):
+                object.__setattr__(self, field, kind.from_dict(value))
         self.check()
 
     def check(self) -> None:
