@@ -260,3 +260,21 @@ def test_a_bad_setting_ends_the_adapter_with_one_line(tmp_path):
     assert proc.stderr.strip().splitlines() == [
         "kite-nav-adapter: error: adapter.pod_axis = [0.0, 0.0, 0.5] is out of range: must be a unit vector "
         "(its length is 0.5)"]
+
+
+def test_docs_give_every_adapter_parameter_with_its_default_and_range():
+    """docs/controller_node.md holds the adapter's parameter tables as generated from its
+    configs (a review found most defaults stated nowhere: wind_from 270°, wind_timeout 5 s, ...)."""
+    from kite_msgs_py.config import parameters_markdown
+    from kite_msgs_py.navigation import NavAdapterConfig
+    from kite_sim.nodes.nav_adapter import NavAdapterNodeConfig
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "controller_node.md").read_text()
+    table = parameters_markdown(NavAdapterConfig, "adapter.")
+    assert table in text, "docs/controller_node.md's adapter table is stale: regenerate with parameters_markdown()"
+    assert parameters_markdown(NavAdapterNodeConfig, "ros.") in text
+    # an array parameter is given as ROS gives it, its bounds per element
+    assert ("| `adapter.station_position` | float[3] | `[0.0, 0.0, 0.0]` | >= -10000000.0 and <= 10000000.0 | m |"
+            in table)
+    assert "| `adapter.wind_from` | float | `270.0` | >= 0.0 and < 360.0 | deg |" in table
+    assert "| `adapter.nav_frame` | str | `''` | a string |" in table

@@ -66,7 +66,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from kite_msgs_py import conversions, diagnostics, qos, topics
-from kite_msgs_py.config import ConfigError
+from kite_msgs_py.config import ConfigError, constraint_text
+from kite_msgs_py.config import parameters_markdown as config_parameters_markdown
 from kite_msgs_py.frames import quaternion_is_unit
 from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
 from kite_msgs_py.rosnode import init_rclpy
@@ -122,16 +123,6 @@ class StartupError(RuntimeError):
 
 
 # ---------------------------------------------------------------------------- descriptors
-def _constraint_text(row: dict[str, Any]) -> str:
-    if row.get("choices") is not None:
-        return "one of " + ", ".join(str(c) for c in row["choices"])
-    if isinstance(row.get("default"), bool):
-        return "true or false"
-    parts = [f"{op} {row[key]!r}" for key, op in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<="))
-             if row.get(key) is not None]
-    return " and ".join(parts) if parts else "finite"
-
-
 def parameter_descriptors(cls: type[TrackingConfig]) -> list[tuple[str, Any, type, ParameterDescriptor]]:
     """(name, default, Python type, descriptor) of every field of the config class ``cls``,
     from its ``param()`` metadata: the description carries the doc and unit,
@@ -147,7 +138,7 @@ def parameter_descriptors(cls: type[TrackingConfig]) -> list[tuple[str, Any, typ
         d = ParameterDescriptor(
             name=name, type=_ROS_TYPE[kind],
             description=row.get("doc", "") + (f" [{unit}]" if unit and unit != "-" else ""),
-            additional_constraints=_constraint_text(row) + (f" [{unit}]" if unit else ""))
+            additional_constraints=constraint_text(row, row["default"]) + (f" [{unit}]" if unit else ""))
         lo = row["ge"] if row.get("ge") is not None else row.get("gt")
         hi = row["le"] if row.get("le") is not None else row.get("lt")
         if kind is float and (lo is not None or hi is not None):
@@ -167,12 +158,7 @@ def parameter_descriptors(cls: type[TrackingConfig]) -> list[tuple[str, Any, typ
 def parameters_markdown(cls: type[TrackingConfig]) -> str:
     """The parameter table of ``docs/controller_node.md`` for config class ``cls``, from the
     same metadata as the descriptors (the docs test checks that the page holds it)."""
-    rows = ["| parameter | type | default | range | unit | meaning |", "|---|---|---|---|---|---|"]
-    for name, default, kind, d in parameter_descriptors(cls):
-        row = next(r for r in cls.describe() if r["name"] == name)
-        rows.append(f"| `{name}` | {kind.__name__} | `{default!r}` | {_constraint_text(row)} | {row.get('unit') or ''} "
-                    f"| {(row.get('doc') or '').replace('|', chr(92) + '|')} |")
-    return "\n".join(rows)
+    return config_parameters_markdown(cls)
 
 
 def _qos_fix(topic: str, kind: str) -> str:

@@ -23,7 +23,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
-__all__ = ["ConfigError", "param", "Config", "load_yaml", "range_text", "SEED_MAX"]
+__all__ = ["ConfigError", "param", "Config", "constraint_text", "load_yaml", "parameters_markdown", "range_text",
+           "SEED_MAX"]
 
 T = TypeVar("T", bound="Config")
 
@@ -80,6 +81,41 @@ def _range_text(meta: Mapping[str, Any]) -> str:
     if meta.get("unit"):
         text += f" [{meta['unit']}]"
     return text
+
+
+def constraint_text(meta: Mapping[str, Any], default: Any) -> str:
+    """The allowed values of a field with metadata ``meta`` and default ``default``, as the
+    parameter tables and ROS descriptors give them: ``one of a, b``, ``true or false``, ``a
+    string`` (its grammar, if any, in the field's doc), the bounds (``>= 0.0 and < 360.0``), or
+    ``finite``; without the unit."""
+    if meta.get("choices") is not None:
+        return "one of " + ", ".join(str(c) for c in meta["choices"])
+    if isinstance(default, bool):
+        return "true or false"
+    if isinstance(default, str):
+        return "a string"
+    return _range_text({k: meta.get(k) for k in ("gt", "ge", "lt", "le")})
+
+
+def parameters_markdown(config_class: type, prefix: str = "") -> str:
+    """The Markdown table of ``config_class``'s fields (parameter, type, default, range, unit,
+    meaning) as the docs print it, ``prefix`` before each name (``adapter.``): generated from
+    the fields' metadata, so that a docs test can check that a page holds it."""
+    hints = typing.get_type_hints(config_class)
+    rows = ["| parameter | type | default | range | unit | meaning |", "|---|---|---|---|---|---|"]
+    for f in dataclasses.fields(config_class):
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        kind = hints[f.name]
+        args = typing.get_args(kind)
+        if args:  # a fixed-length tuple: a ROS array parameter
+            type_name, default = f"{args[0].__name__}[{len(args)}]", list(default)
+        else:
+            type_name = kind.__name__
+        meta = f.metadata
+        doc = (meta.get("doc") or "").replace("|", "\\|")
+        rows.append(f"| `{prefix}{f.name}` | {type_name} | `{default!r}` | {constraint_text(meta, default)} "
+                    f"| {meta.get('unit') or ''} | {doc} |")
+    return "\n".join(rows)
 
 
 def range_text(config_class: type, name: str) -> str:

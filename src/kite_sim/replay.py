@@ -457,7 +457,7 @@ def make_parser() -> argparse.ArgumentParser:
                         "complete measurement set its answer (controller/reference with its stamp) first")
     p.add_argument("--answer-timeout", type=float, default=None, metavar="S",
                    help="--lockstep: how long to wait for an answer before going on [s] (default 5)")
-    p.add_argument("--topics", nargs="+", help="topics or groups (measurement, commands, telemetry, all; default all)")
+    p.add_argument("--topics", nargs="+", help="topics or groups (measurement, commands, telemetry, all: the recorded contract topics; default: every topic of the bag, the view's too)")
     p.add_argument("--no-clock", action="store_true", help="do not publish /clock")
     p.add_argument("--wait-subscribers", type=int, default=0, metavar="N",
                    help="wait until every replayed topic has N matched subscribers")

@@ -38,8 +38,8 @@ def make_parser() -> argparse.ArgumentParser:
 
     p = argparse.ArgumentParser(prog="kite-fly", description="Fly the kite along the figure eight and record the run.")
     p.add_argument("--transport", choices=("ros", "inprocess"), default="ros",
-                   help="ros: three ROS 2 node processes in sim-time lockstep; inprocess: same objects, no ROS "
-                        "(default ros)")
+                   help="ros: the ROS 2 graph (plant, sensors, controller, recorder node processes; more with "
+                        "--viz, --ins, --wall-clock) in sim-time lockstep; inprocess: same objects, no ROS (default ros)")
     p.add_argument("--config", type=Path, help="YAML run configuration (sections simulation, plant, wind, "
                    "turbulence, sensors, controller); options below override it")
     p.add_argument("--duration", type=float, metavar="S", help=f"simulated time, {run('duration')} (default 60)")
@@ -135,7 +135,7 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="run directory (default runs/<timestamp>); runs/latest points at the "
                    "newest run directory in runs/")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    p.add_argument("--realtime", action="store_true", help="ros transport: run against the wall clock at 10 Hz (HIL rehearsal)")
+    p.add_argument("--realtime", action="store_true", help="ros transport: pace the sim to the wall clock, the sensors' rate in real time (HIL rehearsal)")
     p.add_argument("--wall-clock", action="store_true",
                    help="with --realtime: fly kite-controller on the wall clock as on hardware (use_sim_time false, "
                         "its stamp check on), behind kite-clock-bridge, which maps the graph's sim-time stamps to the "

@@ -970,6 +970,8 @@ class PlantNode:
             "overridden_power_settings": s["overridden_power_settings"],
             "wind_requests": s["wind_requests"],
             "callback_errors": s["callback_errors"],
+            "bad_messages": s["bad_messages"],
+            "stray_acks": s["stray_acks"],
             "steering": self.plant.steering if self.plant is not None else 0.0,
             "plant_status": self.plant.status if self.plant is not None else "not built",
         }
