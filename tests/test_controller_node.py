@@ -1740,3 +1740,21 @@ def test_the_reports_read_the_watchdog_s_wait_without_moving_it(node_context):
         assert node._waited_ns(4_900_000_000) == 0 and node._last_used_clock == 4_900_000_000  # the watchdog's: a step back
     finally:
         node.destroy_node()
+
+
+def test_a_supervisor_whose_choices_fail_warns_and_one_it_cannot_fly_is_refused(harness, tmp_path):
+    """A review: the supervisor's failed and late choices were counted on /diagnostics, the level
+    OK, while the law flew without them; a steering_limit beyond the model's made every choice fail."""
+    model = tmp_path / "model.yaml"
+    # a model of a 200-m line, the kite 300 m out: every start refused (more than 3 % apart)
+    model.write_text("plant: {tether: {length: 200.0}}\nwind: {speed: 6.0}\n")
+    h = harness({"measurement_timeout": 2.0, "supervisor": "model_predictive", "supervisor_model": str(model),
+                 "supervisor_start": 0.0, "supervisor_delay": 0.0})
+    for k in range(8):
+        h.send_and_answer(circle_set(k))
+    d = h.wait_diag(lambda s: s["values"].get("supervisor_failed_plans") not in (None, "0"), 5.0,
+                    "a failed choice counted", start=0)[2]
+    assert d["level"] == "WARN" and "the supervisor missed" in d["message"] and "failed: the prediction model" in d["message"]
+    (result,) = h.set_parameters([Parameter("steering_limit", Parameter.Type.DOUBLE, 0.6)])
+    assert not result.successful
+    assert "steering_limit = 0.6 is out of range for the supervisor: must be <= 0.5 [rad]" in result.reason

@@ -259,8 +259,11 @@ def test_the_lap_position_is_searched_afresh_after_a_gap():
     ref = sup.reference
     far = ref.gamma(ref.closest(m.position / np.linalg.norm(m.position)) + 0.5 * ref.length)
     later = dataclasses.replace(m, stamp_ns=m.stamp_ns + 2_000_000_000, position=far * np.linalg.norm(m.position))
-    sup.update(later)
-    assert sup._index == ref.table_index(far)  # half a lap on: beyond any window
+    out = sup.update(later)
+    # half a lap on, beyond any window: the law's own place on the lap, as it re-acquired
+    # (by its heading too; the nearest table point alone could take the other lobe)
+    assert sup._index == ref.index_of(out.corrected_path_length)
+    assert abs(sup._index - ref.table_index(far)) < 0.01 * len(ref.sample(4096))
 
 
 class _RecordingSupervisor(ModelPredictiveSupervisor):
@@ -415,7 +418,12 @@ def test_a_choice_made_before_a_gap_is_dropped():
     sup.update(later)
     assert sup.plans == 0 and sup.failed_plans == 0  # dropped, not put into effect
     assert sup.dropped_plans == 1  # and counted
-    assert sup._pending is not None and sup._pending[0] == later.stamp_ns + 300_000_000  # a fresh one
+    # the law re-acquires at this set: the next choice a period later, from the law settled
+    # on its curve (a copy of the law before the acquisition planned towards the old curve)
+    assert sup._pending is None and sup._next_plan_ns == later.stamp_ns + 500_000_000
+    for k in range(1, 6):
+        sup.update(dataclasses.replace(m, stamp_ns=later.stamp_ns + k * 100_000_000))
+    assert sup._pending is not None and sup._pending[0] == later.stamp_ns + 800_000_000  # a fresh one
     sup.cancel()  # as a rebuilt node does with the old supervisor
     assert sup.dropped_plans == 2 and sup._pending is None
     sup.cancel()  # nothing pending: nothing dropped
@@ -469,3 +477,103 @@ def test_on_a_wall_clock_a_late_choice_is_dropped_and_the_law_flies_on():
     assert sup.dropped_plans == 0  # late is not dropped
     assert len(hung.futures) == 7 and all(f.cancelled() for f in hung.futures[:6])
     assert cl.record.steering == plain.record.steering
+
+
+class _CountingPredictor:
+    """Counts the choices started (each fails at once: no model)."""
+
+    def __init__(self):
+        self.stamps = []
+
+    def start(self, measurement, steering):
+        self.stamps.append(int(measurement.stamp_ns))
+        raise RuntimeError("no model")
+
+
+def test_the_choices_keep_their_cadence_under_jittered_stamps():
+    """A review: the next choice was scheduled from the jittered stamp itself, so a sample 1 ns
+    early put every later choice a sample later (179 choices in 100 s instead of 200)."""
+    cl = _flown(20.0, seed=2)
+    m = _last_measurement(cl)
+    counting = _CountingPredictor()
+    sup = ModelPredictiveSupervisor(make_controller("adaptive", {"supervisor_start": 0.0, "supervisor_delay": 0.0}),
+                                    counting)
+    rng = np.random.default_rng(0)
+    t0 = m.stamp_ns
+    for k in range(1000):  # 100 s at 10 Hz, each stamp within ±0.5 ms of its instant
+        stamp = t0 + k * 100_000_000 + int(rng.integers(-500_000, 500_001))
+        sup.update(dataclasses.replace(m, stamp_ns=stamp))
+    assert len(counting.stamps) == 200 and sup.failed_plans == 200
+    # a lost sample at the instant due: the choice at the next, the cadence from there
+    sup.reset()
+    counting.stamps.clear()
+    for k in [0, 1, 2, 3, 4, 6, 7, 8, 9, 10, 11, 12]:  # the sample at 0.5 s lost
+        sup.update(dataclasses.replace(m, stamp_ns=t0 + k * 100_000_000))
+    assert counting.stamps == [t0, t0 + 600_000_000, t0 + 1_100_000_000]
+
+
+def test_a_choice_started_from_a_set_the_law_refuses_is_dropped_and_made_at_the_next():
+    """A review: a choice was planned from any finite set, one the law holds for (an implausible
+    path speed: a spiked pitot or INS sample) too, from a wild forecast."""
+    cl = _flown(20.0, seed=2)
+    m = _last_measurement(cl)
+    counting = _CountingPredictor()
+    law = make_controller("adaptive", {"supervisor_start": 0.0, "supervisor_delay": 0.3})
+    sup = ModelPredictiveSupervisor(law, counting)
+    fast = dataclasses.replace(m, velocity=m.velocity * 1e3)  # 20 km/s: path_speed_implausible
+    out = sup.update(fast)
+    assert out.status == "path_speed_implausible"
+    assert counting.stamps == [fast.stamp_ns]  # started (inline: no worker here), then dropped, not failed
+    assert sup._pending is None and sup.dropped_plans == 1 and sup.failed_plans == 0
+    nxt = dataclasses.replace(m, stamp_ns=m.stamp_ns + 100_000_000)
+    assert sup.update(nxt).status == "ok"
+    assert sup._pending is not None and sup._pending[0] == nxt.stamp_ns + 300_000_000
+
+
+def test_a_model_that_fails_before_the_choice_acts_keeps_the_bias_and_is_counted():
+    """A review: a model that crashed or diverged within the delay tied every candidate at the
+    crash cost, so the bias went back to none, counted as a choice made."""
+    from kite_controller.supervisor import choose_bias
+
+    class _Crashing:
+        def start(self, measurement, steering):
+            return self
+
+        def copy(self):
+            return self
+
+        def advance(self, steering, dt):
+            return False
+
+    cl = _flown(20.0, seed=2)
+    m = _last_measurement(cl)
+    law = make_controller("adaptive", {"supervisor_start": 0.0, "supervisor_delay": 0.3})
+    with pytest.raises(RuntimeError, match="crashed or diverged within the 3 sample"):
+        choose_bias(law, _Crashing(), m, 0, [(0.0, 0.0), (0.15, 0.0)], 3, 40, 0.1, 100_000_000)
+    sup = ModelPredictiveSupervisor(make_controller("adaptive", {"supervisor_start": 0.0, "supervisor_delay": 0.3}),
+                                    _Crashing())
+    sup.law.set_bias(0.15, 0.006)
+    for k in range(4):
+        sup.update(dataclasses.replace(m, stamp_ns=m.stamp_ns + k * 100_000_000))
+    assert sup.failed_plans == 1 and sup.plans == 0
+    assert sup.law.bias == (0.15, 0.006)
+
+
+def test_the_model_is_not_started_on_a_kite_at_another_distance_than_its_tether():
+    """A review: a model of 300 m started on a kite 280 m out (a line reeled in) pulled it in by
+    20 m in 4 s, and at 320 m every candidate cost the same: counted as good choices."""
+    cl = _flown(20.0, seed=2)
+    m = _last_measurement(cl)
+    predictor = PlantPredictor(cl.config.plant, cl.config.wind, 1.0)
+    predictor.start(m)  # 300 m: flown
+    for scale in (280.0 / 300.0, 320.0 / 300.0):
+        moved = dataclasses.replace(m, position=m.position * scale)
+        with pytest.raises(ValueError, match=r"model's tether 300.0 m long, more than 3% apart"):
+            predictor.start(moved)
+
+
+def test_the_supervisor_needs_the_sensors_rate_in_process():
+    with pytest.raises(ConfigError, match=r"controller.rate = 5.0 is out of range for the supervisor with "
+                                          r"sensors.rate = 10.0: must equal it"):
+        SimulationConfig.from_dict({"controller": {"supervisor": "model_predictive", "rate": 5.0,
+                                                   "measurement_timeout": 0.5}})

@@ -355,6 +355,7 @@ class TrackingController:
         self._slew_target: tuple[float, float] | None = None
         self._reacquire = False
         self._acquisition_moves = 0
+        self._acquisitions = 0
         self._carried = False  # continue_reference: taking over a flying kite
         self._frozen = False  # freeze_reference: the curve stays where it is
         self._u = 0.0
@@ -444,6 +445,12 @@ class TrackingController:
         ~2 ms a sample)."""
         self._slew_target = None
         self._frozen = True
+
+    @property
+    def acquisitions(self) -> int:
+        """How often the tracker (re-)acquired its reference: the first set, after a gap, after a
+        move at once or a re-acquisition asked for (since the last :meth:`reset`)."""
+        return self._acquisitions
 
     @property
     def acquisition_moves(self) -> int:
@@ -596,6 +603,7 @@ class TrackingController:
         before = None  # the curve before this sample's step of a reference move
         if stale:
             self._reacquire = False
+            self._acquisitions += 1
             if self._last_tracked_ns is not None:
                 self._restart_law()
             heading = (gdx / kin.speed, gdy / kin.speed, gdz / kin.speed)

@@ -230,6 +230,12 @@ def _node_refuses(config: TrackingConfig, models: dict | None = None) -> str | N
             _model(config.supervisor_model, models)
         except ConfigError as exc:
             return str(exc)
+        from kite_sim.plant import CONTROL_LIMITS
+
+        limit, unit = CONTROL_LIMITS["steering"]
+        if config.steering_limit > limit:  # every choice would fail, counted only (a review)
+            return (f"steering_limit = {config.steering_limit!r} is out of range for the supervisor: must be <= {limit} "
+                    f"[{unit}] (its prediction model's steering, kite_sim.plant.CONTROL_LIMITS)")
     return None
 
 
@@ -372,6 +378,8 @@ class ControllerNode(LifecycleNode):
         if service is not None:
             service.callback = self._safe_change_state(service.callback)
         self._reject_mark = 0  # sets_rejected at the last periodic diagnostics
+        #: (the supervisor, its failed_plans, late_plans) at the last periodic diagnostics
+        self._supervisor_mark: tuple = (None, 0, 0)
         self._command_ns_last = 0  # wall time from completing callback to steering published [ns]
         self._command_ns_max = 0
         self._last_command = 0.0  # last steering published (the held fallback)
@@ -736,8 +744,13 @@ class ControllerNode(LifecycleNode):
             # in sim-time lockstep a sample waits for a late choice (the bags stay deterministic),
             # up to a backstop against a hung worker; on a wall clock it never does: the choice
             # is dropped and counted
-            self._controller.wait_limit_s = (SIM_TIME_PLAN_WAIT_S if self.get_parameter("use_sim_time").value
-                                             else 0.0)
+            sim_time = self.get_parameter("use_sim_time").value
+            self._controller.wait_limit_s = SIM_TIME_PLAN_WAIT_S if sim_time else 0.0
+            if not sim_time and config.supervisor_delay == 0.0:  # allowed (a bench test), but said (a review)
+                self.get_logger().warning(
+                    "supervisor_delay = 0 on the wall clock: every choice is computed inside the answer to its set, "
+                    "which waits 0.1-0.3 s for it every supervisor_period (and the watchdog with it); set "
+                    "supervisor_delay >= 0.1 to compute the choices beside the data path")
         self._announcer.new_period()
         self._publish_reference_path()
         self._timeout_ns = ns_from_seconds(config.measurement_timeout)
@@ -1204,11 +1217,27 @@ class ControllerNode(LifecycleNode):
             topic, offset = self._stamp_reject
             return diagnostics.WARN, (f"{fresh_part_rejects} measurement part(s) dropped for their stamps since the "
                                       f"last report ({topic} {offset * 1e-9:+.3f} s from this node's clock)")
+        failed, late = self._supervisor_missed()
+        if failed or late:  # the law flies on, without the choices: said, not silently counted (a review)
+            return diagnostics.WARN, (f"the supervisor missed {failed + late} choice(s) since the last report ({failed} "
+                                      f"failed: the prediction model; {late} late: supervisor_delay); the law flies on "
+                                      "with its last bias")
         if self._qos_incompatible and self._last_stamp is None:
             return diagnostics.WARN, f"waiting for the first measurement set; {self._why_no_set()[1]}"
         if self._last_stamp is None:
             return diagnostics.OK, "waiting for the first measurement set"
         return diagnostics.OK, "tracking"
+
+    def _supervisor_missed(self) -> tuple[int, int]:
+        """The supervisor's choices that failed and that came late since the last periodic report
+        (a rebuilt node's new supervisor counts from 0)."""
+        sup = self._controller
+        if not isinstance(sup, ModelPredictiveSupervisor):
+            return 0, 0
+        mark, failed, late = self._supervisor_mark
+        if mark is not sup:
+            failed = late = 0
+        return sup.failed_plans - failed, sup.late_plans - late
 
     def _maybe_publish_diagnostics(self, force: bool = False, periodic: bool = False, now: int | None = None) -> None:
         """Publish when the level changed, or when ``force``d; ``periodic`` starts a new
@@ -1294,6 +1323,8 @@ class ControllerNode(LifecycleNode):
             self._last_diag_clock = now
             self._reject_mark = c["sets_rejected"]
             self._part_reject_mark = c["parts_rejected_stamp"]
+            if isinstance(sup, ModelPredictiveSupervisor):
+                self._supervisor_mark = (sup, sup.failed_plans, sup.late_plans)
 
 
 def _copy(d: ParameterDescriptor) -> ParameterDescriptor:

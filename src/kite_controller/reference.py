@@ -285,6 +285,10 @@ class FigureEight:
             s += ds
         return s % self.length
 
+    def index_of(self, s: float) -> int:
+        """Index of the table point nearest to the path length ``s`` [-] (any lap)."""
+        return int(round((s % self.length) / self.step)) % len(self._gamma_table)
+
     def table_index(self, gamma) -> int:
         """Index of the table point (spacing :attr:`step` in s) nearest to the unit vector ``gamma``."""
         return int(np.argmin(np.sum((self._gamma_table - np.asarray(gamma, dtype=float)) ** 2, axis=1)))

@@ -209,26 +209,59 @@ class ModelPredictiveSupervisor:
         if self._last_ns is not None and stamp <= self._last_ns:
             return self.law.update(m)  # the law answers a stale stamp with a held command
         if self._last_ns is not None and stamp - self._last_ns > self._timeout_ns:
-            self._index = None  # after a gap the kite may be anywhere on the lap: search it all again
-            self.cancel()  # and a choice made for the flight before it no longer applies
+            self._after_acquisition(stamp)  # the law re-acquires at this set (a gap)
         self._last_ns = stamp
         gamma = _unit(m.position)
-        if gamma is not None:
-            ref = self.law.reference
-            self._index = (ref.table_index(gamma) if self._index is None
-                           else ref.cross_track(self._index, gamma)[0])
+        if gamma is not None and self._index is not None:
+            self._index = self.law.reference.cross_track(self._index, gamma)[0]
+        elif gamma is not None and self._next_plan_ns is None:  # the first set: the whole lap
+            self._index = self.law.reference.table_index(gamma)
         # by the stamp, so a lost sample does not move the instant the rollouts assumed (half a
         # sample's tolerance for jittery stamps)
         if self._pending is not None and stamp >= self._pending[0] - self._dt_ns // 2:
             self._take_effect()
         if self._next_plan_ns is None:
             self._next_plan_ns = stamp + self._start_after_ns
-        if stamp >= self._next_plan_ns and gamma is not None and m.is_finite():
-            self._next_plan_ns = stamp + self._period_ns
+        started = False
+        if (stamp >= self._next_plan_ns - self._dt_ns // 2 and gamma is not None and self._index is not None
+                and m.is_finite()):
+            # the cadence by the schedule, half a sample's tolerance as above (from the jittered
+            # stamp itself, a sample 1 ns early put every choice a sample later: 179 choices in
+            # 100 s instead of 200; a review); a sample lost at the instant due re-anchors it
+            late = stamp - self._next_plan_ns >= self._dt_ns // 2
+            self._next_plan_ns = (stamp if late else self._next_plan_ns) + self._period_ns
             if self._pending is not None:  # not due yet (stamps closer than 1/rate): it was made for an instant now past
                 self.cancel()
             self._start_choice(m)
-        return self.law.update(m)
+            started = True
+        acquisitions = self.law.acquisitions
+        out = self.law.update(m)
+        if self.law.acquisitions != acquisitions and acquisitions > 0:
+            # a re-acquisition the stamps did not show (a move at once, one asked for): the
+            # choice made for the flight before it, or from the copy of the law before it, is void
+            self._after_acquisition(stamp)
+        elif started and not math.isfinite(out.corrected_path_length):
+            # the law refused this set (implausible path speed, bad attitude): a choice started
+            # from it would plan from a wild forecast (a review); again at the next set
+            self.cancel()
+            self._next_plan_ns = stamp + self._dt_ns
+        if self._index is None and math.isfinite(out.corrected_path_length):
+            # after a re-acquisition the lap point is the law's own, chosen by its heading too:
+            # the nearest table point alone took the other lobe near the crossing (a review)
+            self._index = self.law.reference.index_of(out.corrected_path_length)
+        return out
+
+    def _after_acquisition(self, stamp: int) -> None:
+        """The law re-acquires its reference at the set stamped ``stamp`` (after a gap, the kite
+        anywhere on the lap; or a move at once): its place on the lap is searched again (from
+        the law's, once it has answered), the choice being made is dropped, and the next starts
+        a period later, from a law that has settled on the curve (a copy of the law before the
+        acquisition, which moves the curve through a kite far from it, planned towards the old
+        curve; a review)."""
+        self._index = None
+        self.cancel()
+        if self._next_plan_ns is not None:
+            self._next_plan_ns = max(self._next_plan_ns, stamp + self._period_ns)
 
     # ------------------------------------------------------------------ planning
     def _start_choice(self, m: MeasurementSet) -> None:
@@ -325,8 +358,11 @@ def choose_bias(law: AdaptiveController, predictor: Predictor, m: MeasurementSet
     sample = m
     for i in range(delay_samples):  # common to every candidate: flown once
         reached = _next_sample(flight, stamp, law.update(sample).steering, dt, dt_ns)
-        if reached is None:
-            return [CRASH_COST] * len(candidates), time.perf_counter() - t0
+        if reached is None:  # before any candidate acts: nothing to choose between, the model failed
+            # (it had tied every candidate at the crash cost, so the bias went back to none,
+            # counted as a choice; a review)
+            raise RuntimeError(f"the prediction model crashed or diverged within the {delay_samples} sample(s) "
+                               "before the choice takes effect")
         stamp += dt_ns
         sample, gamma = reached
         index = ref.cross_track(index, gamma)[0]

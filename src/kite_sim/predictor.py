@@ -43,6 +43,11 @@ BETA_RANGE = 0.6
 STRETCH_STEP = 1e-3
 STRETCH_START = 1e-3
 STRETCH_MAX = 0.02
+#: the largest relative difference between the kite's measured distance from the anchor and the
+#: model's tether length at which the model is started (at σ = 1.2 the simulated kite flies at
+#: 0.998-1.010 of its 300 m; a line reeled on the drum, or a model file of another length,
+#: had been flown as a strain of kilonewtons, or slack, and counted as a good choice; a review)
+LENGTH_TOLERANCE = 0.03
 
 
 class PlantModel:
@@ -112,6 +117,11 @@ class PlantPredictor:
         rr = float(np.dot(r, r))
         if not rr > 0.0:
             raise ValueError("kite at the anchor: no model")
+        line = float(np.sum(self._rest))
+        if abs(math.sqrt(rr) / line - 1.0) > LENGTH_TOLERANCE:
+            raise ValueError(f"the kite is {math.sqrt(rr):.1f} m from the anchor and the model's tether {line:.1f} m "
+                             f"long, more than {LENGTH_TOLERANCE:.0%} apart: no model (a line reeled, or "
+                             "supervisor_model's tether length)")
         n = self._template.node_count
         mean = self._mean.segment(t, t + 1e-3).at(r, t)
         gust = np.asarray(m.apparent_wind, dtype=float) + v - mean

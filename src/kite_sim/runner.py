@@ -202,6 +202,10 @@ class SimulationConfig:
             raise ConfigError(f"controller.steering_limit = {law.steering_limit!r} is out of range for "
                               f"the simulated plant: must be <= {limit} [{unit}] (kite_sim.plant.CONTROL_LIMITS)")
         if supervised(law):
+            if law.rate != self.sensors.rate:  # its rollouts fly the loop at controller.rate (a review)
+                raise ConfigError(f"controller.rate = {law.rate!r} is out of range for the supervisor with "
+                                  f"sensors.rate = {self.sensors.rate!r}: must equal it [Hz] (its model flies the "
+                                  "loop at controller.rate)")
             if self.settings.reel_speed != 0.0:
                 raise ConfigError(f"controller.supervisor = 'model_predictive' needs a constant tether length: "
                                   f"simulation.reel_speed = {self.settings.reel_speed!r} is out of range: must be 0 "
