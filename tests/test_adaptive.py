@@ -684,3 +684,22 @@ def test_a_rebuilt_law_takes_over_the_commands_in_flight():
     plain.continue_from(0.01)
     plain.continue_flight(0.0, [(stamp, 0.005)])
     assert plain.commands_in_flight(stamp) == (0.01, [])
+
+
+def test_the_neutral_ramp_starts_when_the_data_go_stale():
+    """on_stale = neutral ramps at the rate limit from the instant the data went stale: counted
+    from the last command, the first stale command made up the whole timeout at once
+    (0.05 rad/s × 0.5 s = 0.025 rad, more than the ±0.015 range: a step to neutral; a review)."""
+    c = controller(on_stale="neutral")
+    fly_toy(c, duration=3.0)
+    u = c.steering
+    assert abs(u) > 0.004
+    last = 29 * 10**8
+    timeout = c.config.measurement_timeout
+    rate = c.config.steering_rate_limit
+    first = last + int(timeout * 1e9) + 50_000_000  # one watchdog period after it went stale
+    out = c.stale(first)
+    assert out.status == "stale"
+    assert abs(u - out.steering) == pytest.approx(rate * 0.05, abs=1e-12)
+    out2 = c.stale(first + 50_000_000)
+    assert abs(out.steering - out2.steering) == pytest.approx(rate * 0.05, abs=1e-12)

@@ -1758,3 +1758,44 @@ def test_a_supervisor_whose_choices_fail_warns_and_one_it_cannot_fly_is_refused(
     (result,) = h.set_parameters([Parameter("steering_limit", Parameter.Type.DOUBLE, 0.6)])
     assert not result.successful
     assert "steering_limit = 0.6 is out of range for the supervisor: must be <= 0.5 [rad]" in result.reason
+
+
+def test_on_a_wall_clock_stamps_stepped_back_with_the_clock_keep_the_command_in_effect(node_context):
+    """Parts that pass stamp_check are stamped near this node's clock, so stamps more than
+    measurement_timeout back are that clock stepped back (chrony, PTP), not a new flight: the
+    law is rebuilt on the new stamps and continues from the command in effect (a review: a full
+    reset stepped it to neutral at once). Without stamp_check (a bag replayed in a loop) it is
+    a full reset, as before."""
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import serialize_message
+
+    from kite_controller.node import ControllerNode
+
+    def parts(m):
+        msgs = conversions.measurement_to_msgs(m)
+        return {t: serialize_message(msgs[t]) for t in topics.MEASUREMENT_TOPICS}
+
+    params = {"measurement_timeout": 2.0}
+    sets = [circle_set(k) for k in range(30, 60)]
+    ours = model_outputs("adaptive", params, sets)
+    assert abs(ours[-1].steering) > 0.005  # a command far from neutral to keep
+    for stamp_check in (True, False):
+        node = ControllerNode(context=node_context, parameter_overrides=[
+            Parameter("measurement_timeout", Parameter.Type.DOUBLE, 2.0),
+            Parameter("stamp_check", Parameter.Type.BOOL, stamp_check)])
+        try:
+            for m in sets:
+                node._on_set(m.stamp_ns, parts(m), time.perf_counter_ns())
+            assert node._last_command == ours[-1].steering
+            back = [circle_set(k, stamp=sets[-1].stamp_ns - 5 * 10**9 + k * 100_000_000) for k in range(60, 63)]
+            node._on_set(back[0].stamp_ns, parts(back[0]), time.perf_counter_ns(), restart=True)
+            assert node.counters["stream_restarts"] == 1
+            if stamp_check:  # within the rate limit of the command in effect, not a step to neutral
+                assert abs(node._last_command - ours[-1].steering) <= 0.05 * 0.1 + 1e-12
+                fresh = make_controller("adaptive", params)
+                fresh.continue_from(ours[-1].steering)
+                assert node._last_command == fresh.update(back[0]).steering
+            else:  # a fresh law from neutral
+                assert node._last_command == model_outputs("adaptive", params, back[:1])[0].steering
+        finally:
+            node.destroy_node()

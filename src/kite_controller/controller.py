@@ -565,7 +565,13 @@ class TrackingController:
         if fresh:
             return ControllerOutput(now_ns, self._u, self._reference_point(), OK)
         if self.config.on_stale == "neutral":
-            dt = (now_ns - self._last_command_ns) * 1e-9 if self._last_command_ns is not None else 0.0
+            # the ramp starts when the data went stale: counted from the last command, the first
+            # stale command made up the whole timeout at once (0.05 rad/s × 0.5 s = 0.025 rad,
+            # more than the ±0.015 range: a step to neutral in one message; a review)
+            since = self._last_command_ns
+            if since is not None and self._last_stamp is not None:
+                since = max(since, self._last_stamp + self._timeout_ns)
+            dt = (now_ns - since) * 1e-9 if since is not None else 0.0
             step = self._rate_limit * max(0.0, min(dt, self.config.measurement_timeout))
             self._u -= max(-step, min(step, self._u))  # towards 0 by at most one rate-limited step
         # a held command is a command too: the next update's rate limit counts from it

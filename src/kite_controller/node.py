@@ -709,12 +709,14 @@ class ControllerNode(LifecycleNode):
             self._apply(candidate, built, carry=True)
         return result
 
-    def _apply(self, config: TrackingConfig, controller=None, carry: bool = False) -> None:
+    def _apply(self, config: TrackingConfig, controller=None, carry: bool = False, flight: bool = True) -> None:
         """(Re)build the controller from a validated config: a reset of its state. With
         ``carry`` (a parameter change in flight) the new law continues from the last published
         command, within the rate limit, and from the stream's set ages (measured dead time),
         and the watchdog keeps acting on it. A new start (not ``carry``) starts the
-        ``reference_moves`` schedule afresh; a change of it starts the new one."""
+        ``reference_moves`` schedule afresh; a change of it starts the new one. ``flight``
+        False: the commands in flight are not handed over (stamps that stepped back: the old
+        law's are stamped on the old clock)."""
         if not carry or config.reference_moves != self._config.reference_moves:
             self._schedule = ReferenceSchedule(config.reference_moves)
         self._config = config
@@ -730,10 +732,10 @@ class ControllerNode(LifecycleNode):
             self._controller.restore_set_ages(self._set_ages)
             # under a dead time the old law's latest commands have not acted yet: the new one
             # predicts from them (the PI law has no dead time, hence no such methods)
-            flight = getattr(old, "commands_in_flight", None)
+            in_flight = getattr(old, "commands_in_flight", None) if flight else None
             take = getattr(self._controller, "continue_flight", None)
-            if flight is not None and take is not None and self._last_stamp is not None:
-                take(*flight(self._last_stamp))
+            if in_flight is not None and take is not None and self._last_stamp is not None:
+                take(*in_flight(self._last_stamp))
             # a curve part-way through a move (or moved through the kite) moves on, not jumps
             if old is not None and self._last_stamp is not None:
                 self._controller.continue_reference(old.reference)
@@ -973,8 +975,18 @@ class ControllerNode(LifecycleNode):
             return
         if restart:  # stamps jumped back by more than measurement_timeout: a new stream
             c["stream_restarts"] += 1
-            self.get_logger().warning(f"measurement stamps restarted at {stamp} ns: controller rebuilt (full reset)")
-            self._apply(self._config)
+            if self._stamp_check and self._answered:
+                # parts that pass the stamp check are stamped near this node's clock: stamps that
+                # jumped back are that clock stepped back (chrony, PTP), not a new flight. The kite
+                # flies on: the law is rebuilt for the new stamps but continues from the command
+                # in effect (a full reset had stepped it to neutral; a review)
+                self.get_logger().warning(f"measurement stamps stepped back to {stamp} ns with this node's clock: "
+                                          "controller rebuilt on the new stamps, the command in effect kept")
+                self._schedule = ReferenceSchedule(self._config.reference_moves)
+                self._apply(self._config, carry=True, flight=False)
+            else:
+                self.get_logger().warning(f"measurement stamps restarted at {stamp} ns: controller rebuilt (full reset)")
+                self._apply(self._config)
         m = self._valid_set(stamp, parts)
         if m is None:
             return
