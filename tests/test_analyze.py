@@ -537,3 +537,45 @@ def test_a_bag_short_of_answered_sets_is_told_as_one_short_of_truth_samples():
     assert {k: v[0] for k, v in bag_shortfall(stats, both).items()} == {"bag_missing_samples": 1001,
                                                                       "bag_missing_answers": 1011}
     assert bag_shortfall({}, short) == {}  # a plant that wrote no statistics: nothing to compare with
+
+
+def _lap_record(segments, rate=10.0, lap_s=20.0, length=4.0 / 3.0):
+    """(times, gamma, reference, s_c, steering) of answers in ``segments`` = [(t0, t1, s_start,
+    error)]: s_c advancing a lap per ``lap_s`` from ``s_start``, γ at ``error`` from γ_t."""
+    import numpy as np
+
+    t, s, e = [], [], []
+    for t0, t1, s0, err in segments:
+        ts = np.arange(round((t1 - t0) * rate) + 1) / rate + t0
+        t.append(ts)
+        s.append(s0 + (ts - t0) * length / lap_s)
+        e.append(np.full(ts.size, err))
+    t, s, e = (np.concatenate(x) for x in (t, s, e))
+    ref = np.tile([1.0, 0.0, 0.0], (t.size, 1))
+    gamma = np.stack([np.sqrt(1.0 - e * e), e, np.zeros_like(e)], axis=1)
+    return t, gamma, ref, s, np.zeros_like(t)
+
+
+def test_j_leaves_out_the_gaps_and_cycles_the_restarts_of_s_c():
+    """A review of hardware-like bags: a 20-s hand-over to the pilot was averaged into J as a
+    straight line between the answers on either side, and a controller activated again (its s_c
+    starting again in [0, L)) took the figure eights flown before from ``cycles``."""
+    from kite_sim.analysis import tracking_summary
+
+    L = 4.0 / 3.0
+    # the controller flies 0-40 s (2 laps) at error 0.001, the pilot 40-60 s, the controller
+    # again 60-100 s (s_c from 0.1, 2 laps) at error 0.003
+    t, g, r, s, u = _lap_record([(0.0, 40.0, 0.0, 0.001), (60.0, 100.0, 0.1, 0.003)])
+    out = tracking_summary(t, g, r, s, u, L, gap_s=0.5)
+    assert out["settle_s"] == pytest.approx(20.0)
+    assert out["cycles"] == pytest.approx(3.0)  # 4 laps flown under control, less the first
+    assert out["tracking_gaps_s"] == pytest.approx(20.0)
+    assert out["mean_tracking_error"] == pytest.approx((20.0 * 0.001 + 40.0 * 0.003) / 60.0, rel=1e-5)  # (chord ≈ e)
+    # one stretch: J and cycles exactly as the plain time average and s_c's advance
+    t, g, r, s, u = _lap_record([(0.0, 60.0, 0.2, 0.002)])
+    out = tracking_summary(t, g, r, s, u, L, gap_s=0.5)
+    assert out["tracking_gaps_s"] == 0.0 and out["cycles"] == pytest.approx(2.0)
+    assert out["mean_tracking_error"] == pytest.approx(0.002, rel=1e-5)
+    # a gap shorter than 3 sampling intervals is no gap (1-Hz sensors: 1 s apart, none left out)
+    t, g, r, s, u = _lap_record([(0.0, 60.0, 0.0, 0.002)], rate=1.0)
+    assert tracking_summary(t, g, r, s, u, L, gap_s=0.5)["tracking_gaps_s"] == 0.0

@@ -95,6 +95,48 @@ def _cross_track_by_segment(times: np.ndarray, gamma: np.ndarray, curve) -> np.n
     return x
 
 
+#: a stretch between answered samples longer than this [s] (or 3 sampling intervals, the
+#: median's, if longer) is a gap: left out of J and of the progress of s_c (the default
+#: measurement_timeout: beyond it the controller is stale, and no answer is there to score)
+GAP_S = 0.5
+
+
+def _time_mean(y: np.ndarray, t: np.ndarray, gap: float) -> tuple[float | None, float]:
+    """(1/T) ∫ y dt by the trapezoidal rule over the intervals no longer than ``gap`` [s], T
+    their total length (None if it is 0), and the time left out [s]. Without a gap exactly
+    :func:`_trapezoid` over the whole span, as before."""
+    dt = np.diff(t)
+    keep = dt <= gap
+    if keep.all():
+        return (float(_trapezoid(y, t) / (t[-1] - t[0])) if t[-1] > t[0] else None), 0.0
+    span = float(np.add.reduce(dt[keep]))
+    left_out = float(np.add.reduce(dt[~keep]))
+    if not span > 0.0:
+        return None, left_out
+    return float(np.add.reduce((dt * (y[1:] + y[:-1]) / 2.0)[keep]) / span), left_out
+
+
+def _progress(s_c: np.ndarray, reference_length: float) -> np.ndarray:
+    """s_c's advance since the first finite value, at each finite sample, over the stretches in
+    which it is one law's: a step outside the window in which a law keeps s_c across a
+    re-acquisition (a quarter lap back to three quarters on; the kite flew on in a gap, and
+    that counts) is a law started afresh — rebuilt, deactivated and activated again,
+    restarted: its s_c starts again in [0, L) — and adds nothing. One stretch: exactly
+    s_c − s_c[0]."""
+    ds = np.diff(s_c)
+    broken = (ds < -0.25 * reference_length) | (ds > 0.75 * reference_length)
+    if not broken.any():
+        return s_c - s_c[0]
+    starts = np.concatenate(([0], np.flatnonzero(broken) + 1))
+    ends = np.concatenate((starts[1:], [s_c.size]))
+    out = np.empty_like(s_c)
+    offset = 0.0
+    for a, b in zip(starts, ends):
+        out[a:b] = offset + (s_c[a:b] - s_c[a])
+        offset = out[b - 1]
+    return out
+
+
 def tracking_summary(
     times: np.ndarray,
     gamma: np.ndarray,
@@ -103,6 +145,7 @@ def tracking_summary(
     steering: np.ndarray,
     reference_length: float,
     curve=None,
+    gap_s: float = GAP_S,
 ) -> dict[str, Any]:
     """J of (5.2) after the first full figure eight, and companions.
 
@@ -119,6 +162,14 @@ def tracking_summary(
         ``max_cross_track_error`` (:func:`cross_track_errors`) over the same window as J. A
         list (:func:`scheduled_curves`) measures each sample against the curve configured at
         its time.
+    gap_s : a stretch without answers longer than this [s] (or than 3 median sampling
+        intervals) is a gap: the controller's ``measurement_timeout``. Gaps are left out of J
+        (and of the cross-track J), whose T is then the time answered; ``tracking_gaps_s`` is
+        the time left out of J. s_c's progress (settling, ``cycles``) skips a step no law
+        makes (:func:`_progress`: a controller rebuilt, deactivated and activated again,
+        restarted; its s_c starts again). Before, a 20-s hand-over to the pilot was averaged into J as
+        a straight line between the answers on either side, and a restarted s_c took the
+        figure eights flown before it away from ``cycles`` (a review of hardware-like bags).
 
     Returns a dict with ``settle_s`` (time the controller completed its first figure eight,
     i.e. s_c advanced by L; None if it never did), ``mean_tracking_error`` J =
@@ -137,6 +188,7 @@ def tracking_summary(
         "mean_tracking_error": None,
         "max_tracking_error": None,
         "cycles": 0.0,
+        "tracking_gaps_s": None,
         "steering_rms": None,
         "steering_max_abs": None,
         "steering_rate_max_abs": None,
@@ -147,30 +199,30 @@ def tracking_summary(
         return out
     err = tracking_errors(gamma, reference)
     s_c = np.asarray(corrected_path_length, dtype=float)
-    finite = np.isfinite(s_c)
-    if not finite.any():
+    finite = np.flatnonzero(np.isfinite(s_c))
+    if not finite.size:
         return out
-    s0 = s_c[finite][0]
-    done = np.nonzero(finite & (s_c - s0 >= reference_length))[0]
+    gap = max(float(gap_s), 3.0 * float(np.median(np.diff(times)))) if times.size >= 2 else float(gap_s)
+    progress = _progress(s_c[finite], reference_length)
+    done = np.flatnonzero(progress >= reference_length)
     if done.size == 0:
         return out
-    i0 = int(done[0])
+    i0 = int(finite[done[0]])
     window = slice(i0, None)
     t = times[window]
     e = err[window]
     u = np.asarray(steering, dtype=float)[window]
     out["settle_s"] = float(times[i0])
-    s_end = s_c[finite][-1]
-    out["cycles"] = float(max(0.0, (s_end - s0) / reference_length - 1.0))
+    out["cycles"] = float(max(0.0, progress[-1] / reference_length - 1.0))
     if not (t.size >= 2 and t[-1] > t[0]):  # settled at the last sample: no window, no J (nor max, steering)
         return out
-    out["mean_tracking_error"] = float(_trapezoid(e, t) / (t[-1] - t[0]))
+    out["mean_tracking_error"], out["tracking_gaps_s"] = _time_mean(e, t, gap)
     out["max_tracking_error"] = float(e.max())
     if curve is not None:
         x = _cross_track_by_segment(times, gamma, curve)[window]
         ok = np.isfinite(x)
         if ok.sum() >= 2 and t[ok][-1] > t[ok][0]:
-            out["mean_cross_track_error"] = float(_trapezoid(x[ok], t[ok]) / (t[ok][-1] - t[ok][0]))
+            out["mean_cross_track_error"] = _time_mean(x[ok], t[ok], gap)[0]
             out["max_cross_track_error"] = float(x[ok].max())
     # over the finite commands only: a bag may hold a foreign publisher's NaN or inf on kite/steering
     # (the plant refuses those), and a statistic must not become NaN for it

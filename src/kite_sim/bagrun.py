@@ -389,6 +389,7 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "",
                 controller.reference.length,
                 curve=scheduled_curves(controller.reference, controller.config.reference_moves,
                                        np.array(rec.stamp_ns, dtype=np.int64) * 1e-9),
+                gap_s=controller.config.measurement_timeout,
             ))
     return out, rec
 

@@ -998,6 +998,7 @@ class ClosedLoop:
                     np.array(self.record.steering),
                     self.controller.reference.length,
                     curve=self._configured_curves(),
+                    gap_s=self.controller.config.measurement_timeout,
                 )
             )
         else:  # open loop: nothing to track, but the summary keeps its keys
