@@ -323,13 +323,13 @@ def test_a_complete_bag_without_a_flight_says_so_and_names_its_topics(tmp_path, 
     from rclpy.serialization import serialize_message
 
     from kite_msgs_py import bag, topics
-    from kite_msgs_py.bag import _message_class
+    from kite_msgs_py.bag import message_class
 
     view = tmp_path / "view"
     topic = topics.absolute(topics.VIZ_REFERENCE_PATH)
     msgtype = topics.VIZ_TYPES[topics.VIZ_REFERENCE_PATH]
     with bag.BagWriter(view, flush_interval_s=None) as w:
-        w.write(topic, serialize_message(_message_class(msgtype)()), 1, 1, msgtype=msgtype)
+        w.write(topic, serialize_message(message_class(msgtype)()), 1, 1, msgtype=msgtype)
     assert main([str(view)]) == 2
     assert capsys.readouterr().err.strip() == (f"kite-analyze: {view} holds no message on the topics a flight is "
                                                f"analysed from (kite/position, kite/steering, ...): it has {topic}")

@@ -174,7 +174,7 @@ def test_mcap_ros2_decodes_every_message(full_bag):
             i = counts.get(channel.topic, 0)
             data = written[channel.topic][i]
             assert message.data == data
-            ros = deserialize_message(data, bag._message_class(schema.name))
+            ros = deserialize_message(data, bag.message_class(schema.name))
             assert _same(ros, decoded), channel.topic
             counts[channel.topic] = i + 1
     assert counts == {t: N for t in written}
@@ -268,7 +268,7 @@ def test_sigkill_leaves_messages_older_than_1s_readable(tmp_path, active_s):
     for m in got:
         by_topic.setdefault(m.topic, []).append(m)
     pos = by_topic["/kite/position"]
-    ks = [c.vector_from_msg(deserialize_message(m.data, bag._message_class(m.msgtype)))[0] for m in pos]
+    ks = [c.vector_from_msg(deserialize_message(m.data, bag.message_class(m.msgtype)))[0] for m in pos]
     assert ks == list(range(len(ks)))  # a gap-free prefix
     assert len(by_topic["/kite/steering"]) == len(pos)
     newest_lost_allowed = kill_ns - 1_000_000_000
@@ -540,3 +540,61 @@ def test_chunks_closed_by_size_between_flushes_go_to_disk(tmp_path):
     assert w.held_bytes < spill + 64 * 1024 + 2000 and (tmp_path / "b" / "b_0.mcap").stat().st_size >= 2 * spill
     w.close()
     assert sum(1 for _ in bag.read_messages(tmp_path / "b")) == k
+
+
+def test_bag_reader_reads_pkg_type_schemas_and_names_a_type_not_installed(tmp_path):
+    """A review: BagReader (and kite-replay) refused CDR under a schema named ``pkg/Type`` (some
+    tools' spelling; kite-analyze read it), and a driver's own type raised ModuleNotFoundError
+    part-way through the bag."""
+    from mcap.writer import Writer
+
+    (tmp_path / "two").mkdir()
+    with open(tmp_path / "two" / "two_0.mcap", "wb") as fh:
+        w = Writer(fh)
+        w.start(profile="ros2")
+        float64 = w.register_schema("std_msgs/Float64", "ros2msg", b"float64 data\n")
+        own = w.register_schema("acme_ins/msg/Fix", "ros2msg", b"float64 data\n")
+        steer = w.register_channel("/kite/steering", "cdr", float64, {})
+        fix = w.register_channel("/acme/fix", "cdr", own, {})
+        for i in range(3):
+            w.add_message(steer, i, c.cdr_float64(0.01 * i), i)
+        w.add_message(fix, 5, c.cdr_float64(1.0), 5)
+        w.finish()
+    got = list(bag.BagReader(tmp_path / "two", topics=["kite/steering"], decode="dict"))
+    assert [(t, s, v["data"]) for t, s, v in got] == [("/kite/steering", i, 0.01 * i) for i in range(3)]
+    assert bag.message_class("std_msgs/Float64") is bag.message_class("std_msgs/msg/Float64")
+    with pytest.raises(ValueError, match=r"^/acme/fix holds acme_ins/msg/Fix, a type not installed here"):
+        list(bag.BagReader(tmp_path / "two"))
+    with pytest.raises(ValueError, match="is not a ROS 2 message type name"):
+        bag.message_class("std_msgs/msg/Float64/x")
+
+
+def test_a_bag_of_another_storage_is_named_and_a_split_the_metadata_misses_is_read(full_bag, tmp_path):
+    """A review: a sqlite3 bag was "not an MCAP file" (kite-replay: "no messages to replay"), a
+    split file that metadata.yaml does not list was silently left unread (534 of 801 sets, J
+    off), and an empty newest split (a recorder killed just after a split) refused the bag."""
+    from kite_sim.replay import load_messages
+    from kite_sim.nodes import StartupError
+
+    sq = tmp_path / "sq"
+    sq.mkdir()
+    (sq / "sq_0.db3").write_bytes(b"SQLite format 3\x00")
+    (sq / "metadata.yaml").write_text("rosbag2_bagfile_information:\n  storage_identifier: sqlite3\n"
+                                      "  relative_file_paths: [sq_0.db3]\n")
+    with pytest.raises(ValueError, match=r"is a rosbag2 bag in sqlite3 storage: kitetrack reads MCAP bags; convert"):
+        bag.check_bag(sq)
+    with pytest.raises(StartupError, match="sqlite3 storage"):
+        load_messages(sq)
+    (sq / "metadata.yaml").unlink()  # no metadata: the .db3 file tells
+    with pytest.raises(ValueError, match="sqlite3 storage"):
+        bag.check_bag(sq)
+    # a split the metadata does not list, and an empty newest split: read, left out
+    split = tmp_path / "split"
+    shutil.copytree(full_bag[0], split)
+    (first,) = bag.mcap_files(split)
+    everything = [(m.topic, m.log_time_ns, m.data) for m in bag.read_messages(split)]
+    shutil.copy(first, split / "split_1.mcap")
+    (split / "split_2.mcap").write_bytes(b"")
+    assert bag.mcap_files(split) == [first, split / "split_1.mcap"]
+    assert len(list(bag.read_messages(split))) == 2 * len(everything)
+    assert bag.check_bag(split) == [first, split / "split_1.mcap"]

@@ -121,6 +121,9 @@ def test_split_namespace_finds_the_contract_name_under_any_namespace():
     assert topics.split_namespace("/a/b/kite/controller/reference") == ("/a/b", "kite/controller/reference")
     assert topics.split_namespace("/kite/apparent_wind") == ("", "kite/apparent_wind")  # not ".../wind"
     assert topics.split_namespace("/kite1/wind") == ("/kite1", "wind")
+    # the adapter's INS inputs too: nav/wind is not another kite's wind under /kite1/nav (a review)
+    assert topics.split_namespace("/kite1/nav/wind") == ("/kite1", "nav/wind")
+    assert topics.split_namespace("/nav/odometry") == ("", "nav/odometry")
     assert topics.split_namespace("/diagnostics") == ("", "/diagnostics")
     assert topics.split_namespace("/foo/bar") == ("", "foo/bar")
 

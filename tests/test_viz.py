@@ -240,7 +240,7 @@ def test_kite_fly_viz_records_a_view_of_every_set(tmp_path):
     from test_ros_stack import assert_same_values, decoded, inprocess, run_kite_fly
     from rclpy.serialization import deserialize_message
 
-    from kite_msgs_py.bag import _message_class, read_messages
+    from kite_msgs_py.bag import message_class, read_messages
 
     opts = ("--duration", "5", "--reel-speed", "2", "--turbulence", "1.2", "--seed", "2", "--viz")
     ref = inprocess(tmp_path / "inprocess", *opts)
@@ -249,7 +249,7 @@ def test_kite_fly_viz_records_a_view_of_every_set(tmp_path):
     assert_same_values(decoded(tmp_path / "inprocess" / "bag"), decoded(tmp_path / "ros" / "bag"))
     msgs: dict[str, list] = {}
     for m in read_messages(tmp_path / "ros" / "bag"):
-        msgs.setdefault(topics.relative(m.topic), []).append(deserialize_message(m.data, _message_class(m.msgtype)))
+        msgs.setdefault(topics.relative(m.topic), []).append(deserialize_message(m.data, message_class(m.msgtype)))
     positions = {cv.stamp_ns(m): cv.vector_from_msg(m) for m in msgs[topics.POSITION]}
     attitudes = {cv.stamp_ns(m): cv.quaternion_from_msg(m) for m in msgs[topics.ATTITUDE]}
     stamps = sorted(positions)

@@ -62,7 +62,9 @@ __all__ = [
     "is_complete",
     "recover",
     "mcap_files",
+    "message_class",
     "message_definition",
+    "ros2_type_name",
     "type_hash",
     "serialize",
     "cdr_length",
@@ -643,11 +645,15 @@ class RawMessage:
 
 def mcap_files(path: str | os.PathLike) -> list[Path]:
     """The MCAP file(s) of a bag directory (or ``[path]`` for a file), in split order: as
-    ``metadata.yaml`` lists them, or, without one that can be read, the directory's
-    ``*.mcap`` files by name."""
+    ``metadata.yaml`` lists them, then any other ``*.mcap`` file of the directory (a split the
+    metadata does not list: its half was silently left unread, a review), by name; without a
+    readable ``metadata.yaml``, the directory's ``*.mcap`` files by name. A file too short to
+    hold even the MCAP magic holds no record and is left out (a recorder killed just after
+    a split leaves an empty newest file, which had refused the whole bag)."""
     p = Path(path)
     if p.is_file():
         return [p]
+    files: list[Path] = []
     meta = p / "metadata.yaml"
     if meta.is_file():
         try:
@@ -655,14 +661,37 @@ def mcap_files(path: str | os.PathLike) -> list[Path]:
             files = [p / Path(f).name for f in info["relative_file_paths"]]
         except (OSError, UnicodeDecodeError, yaml.YAMLError, TypeError, KeyError):
             files = []  # a damaged metadata.yaml (empty, cut off, edited): the data is in the .mcap files
-        if files:
-            return files
-    return sorted(p.glob("*.mcap"), key=lambda f: (len(f.name), f.name))
+    files += [f for f in sorted(p.glob("*.mcap"), key=lambda f: (len(f.name), f.name)) if f not in files]
+    return [f for f in files if not (f.is_file() and f.stat().st_size < len(_MAGIC))]
+
+
+def _storage_problem(p: Path) -> str:
+    """Why a rosbag2 bag at ``p`` is not one kitetrack reads (its storage or compression), in
+    one line; "" when none is known (a review: a sqlite3 bag was "not an MCAP file")."""
+    if p.is_file():
+        return (f"{p} is a rosbag2 sqlite3 file: kitetrack reads MCAP bags; convert it with `ros2 bag convert` "
+                "(storage_id: mcap)") if p.suffix == ".db3" else ""
+    info = {}
+    try:
+        info = yaml.safe_load((p / "metadata.yaml").read_text())["rosbag2_bagfile_information"] or {}
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, TypeError, KeyError):
+        pass
+    storage = info.get("storage_identifier") if isinstance(info, dict) else None
+    if (storage not in (None, "mcap")) or (storage is None and not any(p.glob("*.mcap")) and any(p.glob("*.db3"))):
+        return (f"{p} is a rosbag2 bag in {storage or 'sqlite3'} storage: kitetrack reads MCAP bags; convert it "
+                "with `ros2 bag convert` (storage_id: mcap)")
+    if isinstance(info, dict) and str(info.get("compression_mode", "") or "").lower() == "file":
+        return (f"{p} is compressed by file ({info.get('compression_format') or 'zstd'}): decompress it first "
+                "(`ros2 bag decompress`, or the format's own tool on each file)")
+    return ""
 
 
 def check_bag(path: str | os.PathLike) -> list[Path]:
     """The bag's MCAP files; ValueError (one line) when ``path`` holds none or a file does
     not start with the MCAP magic (a text file named ``.mcap``, an empty directory)."""
+    problem = _storage_problem(Path(path))
+    if problem:
+        raise ValueError(problem)
     files = mcap_files(path)
     if not files:
         raise ValueError(f"{path} holds no .mcap file: not a bag")
@@ -821,15 +850,30 @@ def read_messages(
                 )
 
 
-def _message_class(msgtype: str):
-    pkg, ns, name = msgtype.split("/")
+def ros2_type_name(msgtype: str) -> str:
+    """``pkg/msg/Type`` for a ROS 2 message type, also when a bag's schema names it ``pkg/Type``
+    (as some tools do); any other name as it is."""
+    if msgtype.count("/") == 1:
+        package, name = msgtype.split("/")
+        return f"{package}/msg/{name}"
+    return msgtype
+
+
+def message_class(msgtype: str):
+    """The rclpy message class of ``msgtype`` (``pkg/msg/Type`` or ``pkg/Type``); ImportError
+    or AttributeError when it is not installed, ValueError for a name that is no ROS 2 type's."""
+    parts = ros2_type_name(msgtype).split("/")
+    if len(parts) != 3 or not all(parts):
+        raise ValueError(f"{msgtype!r} is not a ROS 2 message type name (pkg/msg/Type)")
+    pkg, ns, name = parts
     return getattr(importlib.import_module(f"{pkg}.{ns}"), name)
 
 
 class BagReader:
     """Iterate a bag as ``(topic, stamp_ns, value)``.
 
-    ``stamp_ns`` is the log time [ns] (the sample time for contract topics). ``decode``:
+    ``stamp_ns`` is the log time [ns]: the recorder's receive time (in a kite-fly sim bag the
+    sample time of contract topics; in a hardware bag not the header stamp). ``decode``:
     ``"message"`` (rclpy message objects; no rclpy.init needed), ``"dict"`` (plain dicts
     via :func:`kite_msgs_py.conversions.msg_to_dict`, stamps as int ns) or ``"raw"``
     (CDR bytes). ``topics`` may be relative contract names (``namespace`` is pushed) or
@@ -865,7 +909,13 @@ class BagReader:
             from .conversions import msg_to_dict as to_dict
         classes: dict[str, Any] = {}
         for m in read_messages(self.path, self.topics):
-            cls = classes.get(m.msgtype) or classes.setdefault(m.msgtype, _message_class(m.msgtype))
+            cls = classes.get(m.msgtype)
+            if cls is None:
+                try:
+                    cls = classes[m.msgtype] = message_class(m.msgtype)
+                except (ImportError, AttributeError, ValueError):  # (a ModuleNotFoundError part-way through; a review)
+                    raise ValueError(f"{m.topic} holds {m.msgtype}, a type not installed here (a driver's own?): "
+                                     "read it with decode='raw', or leave the topic out (topics=...)") from None
             msg = deserialize_message(m.data, cls)
             yield m.topic, m.log_time_ns, (to_dict(msg) if to_dict else msg)
 

@@ -318,7 +318,9 @@ def split_namespace(topic: str) -> tuple[str, str]:
     if topic in (DIAGNOSTICS, CLOCK):
         return "", topic
     body = topic.lstrip("/")
-    for name in sorted((*TYPES, *SIM_TYPES, *VIZ_TYPES), key=len, reverse=True):  # longest first
+    # longest first: nav/wind before wind (it had split as another kite's wind under /kite1/nav, and
+    # kite-replay dropped the adapter's input; a review)
+    for name in sorted((*TYPES, *SIM_TYPES, *VIZ_TYPES, *NAV_TYPES), key=len, reverse=True):
         if body == name:
             return "", name
         if body.endswith("/" + name):

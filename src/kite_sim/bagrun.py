@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from kite_msgs_py import cdr, topics
-from kite_msgs_py.bag import is_complete, read_messages
+from kite_msgs_py.bag import is_complete, read_messages, ros2_type_name
 from kite_msgs_py.measurement import ns_from_seconds
 from kite_sim.plant import control_error
 from kite_sim.runner import RunRecord, reeling_summary
@@ -135,10 +135,7 @@ def _contract_type(m) -> str:
     """The message's type as the contract spells it: ``pkg/msg/Type``, also for CDR written
     under a schema named ``pkg/Type`` (as some tools name ROS 2 types); a type of another
     encoding (a ROS 1 bag's) is left as it is, so it never matches."""
-    if m.encoding == "cdr" and m.msgtype.count("/") == 1:
-        package, name = m.msgtype.split("/")
-        return f"{package}/msg/{name}"
-    return m.msgtype
+    return ros2_type_name(m.msgtype) if m.encoding == "cdr" else m.msgtype
 
 
 #: the recorded topics' contract types, and their decoders (the topics read_bag keeps nothing

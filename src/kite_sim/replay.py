@@ -84,9 +84,13 @@ def load_messages(path: str | Path, wanted: tuple[str, ...] | None = None, start
     (:func:`one_kite`, chosen from the whole bag), ``wanted`` topics, ``start_s``..``end_s``.
     ``notes`` (a list, when given) gets a line for a bag that was not closed, and for each
     damaged chunk a scan skipped: the replay is not the whole flight (it had said nothing)."""
-    from kite_msgs_py.bag import is_complete, read_messages
+    from kite_msgs_py.bag import check_bag, is_complete, read_messages
 
     path = bag_path(path)
+    try:  # a sqlite3 or file-compressed bag, an empty directory: one line saying so (it had said
+        check_bag(path)  # "no messages to replay"; a review)
+    except ValueError as exc:
+        raise StartupError(str(exc)) from None
     damaged: list[str] = []
     try:
         msgs = sorted(read_messages(path, damaged=damaged), key=lambda m: m.log_time_ns)

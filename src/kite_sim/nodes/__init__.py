@@ -422,8 +422,7 @@ def names_block(names) -> tuple[bytes, tuple[str, ...]]:
 
 
 def _import_type(msgtype: str):
-    """The rclpy message class of "pkg/msg/Type"."""
-    import importlib
+    """The rclpy message class of "pkg/msg/Type" (or a bag's "pkg/Type")."""
+    from kite_msgs_py.bag import message_class
 
-    pkg, ns, name = msgtype.split("/")
-    return getattr(importlib.import_module(f"{pkg}.{ns}"), name)
+    return message_class(msgtype)
