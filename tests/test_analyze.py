@@ -579,3 +579,25 @@ def test_j_leaves_out_the_gaps_and_cycles_the_restarts_of_s_c():
     # a gap shorter than 3 sampling intervals is no gap (1-Hz sensors: 1 s apart, none left out)
     t, g, r, s, u = _lap_record([(0.0, 60.0, 0.0, 0.002)], rate=1.0)
     assert tracking_summary(t, g, r, s, u, L, gap_s=0.5)["tracking_gaps_s"] == 0.0
+
+
+def test_a_config_beside_a_bag_is_not_the_bag_s_unless_asked(run, tmp_path, capsys):
+    """A review: a config.yaml in a bag's parent directory (a hardware team's parameters file,
+    another run's config) was always taken for the bag's: it refused the bag, or analysed a
+    hardware bag as simulated. A run directory's own config only; --config and --no-config
+    choose."""
+    out, summary = run
+    flights = tmp_path / "flights"
+    shutil.copytree(out / "bag", flights / "kite1-0101")
+    (flights / "config.yaml").write_text("kite_controller:\n  ros__parameters: {rate: 10.0}\n")
+    assert analyze(flights / "kite1-0101")["config"] is None
+    assert main([str(flights / "kite1-0101"), "--json"]) == 0
+    used = analyze(flights / "kite1-0101", config_path=out / "config.yaml")
+    assert used["config"] == str(out / "config.yaml")
+    assert used["mean_cross_track_error"] == summary["mean_cross_track_error"]
+    assert analyze(out / "bag")["config"] == str(out / "config.yaml")  # RUN/bag: the run's own
+    assert analyze(out, config_path=False)["config"] is None
+    capsys.readouterr()
+    assert main([str(out), "--config", str(tmp_path / "none.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert "--config" in err and "no such file" in err

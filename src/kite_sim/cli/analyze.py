@@ -31,16 +31,24 @@ import numpy as np
 __all__ = ["analyze", "main"]
 
 
+def _run_config(run: Path) -> Path | None:
+    """``run``'s config.yaml if ``run`` is a kite-fly run directory (its bag in ``bag/``)."""
+    cfg = run / "config.yaml"
+    return cfg if cfg.is_file() and (run / "bag").exists() else None
+
+
 def _locate(path: Path) -> tuple[Path, Path | None]:
-    """(bag path, config.yaml or None) for a run directory, bag directory or .mcap file."""
+    """(bag path, the run's config.yaml or None) for a run directory, bag directory or .mcap
+    file: a run directory's config only (RUN, RUN/bag, RUN/bag/bag_0.mcap); a config.yaml
+    that merely lies beside a bag (a hardware team's parameters file, another run's) is not
+    taken for the bag's (it had been, and refused the bag or flew it as simulated; a review)."""
     if (path / "bag").exists():
-        cfg = path / "config.yaml"
-        return path / "bag", cfg if cfg.exists() else None
+        return path / "bag", _run_config(path)
     if path.exists():
-        cfg = path.parent / "config.yaml"
-        if path.is_file() and not cfg.exists() and path.parent.name == "bag":  # RUN/bag/bag_0.mcap: the run's
-            cfg = path.parent.parent / "config.yaml"
-        return path, cfg if cfg.exists() else None
+        bag_dir = path.parent if path.is_file() else path
+        if bag_dir.name == "bag":
+            return path, _run_config(bag_dir.parent)
+        return path, None
     raise FileNotFoundError(f"{path} is neither a run directory, a bag directory nor an .mcap file")
 
 
@@ -59,14 +67,22 @@ def _latencies(contents) -> dict[str, Any]:
     return out
 
 
-def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: str | None = None) -> dict[str, Any]:
+def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: str | None = None,
+            config_path: str | Path | None | bool = None) -> dict[str, Any]:
     """The summary of a run or bag (see the module docstring); ``namespace``: the kite's, when
-    the bag holds several (None: the root's, or the only kite's)."""
+    the bag holds several (None: the root's, or the only kite's); ``config_path``: the run
+    configuration to analyse it with (None: a run directory's own; False: none)."""
     from kite_sim import bagrun
     from kite_sim.analysis import tracking_summary
     from kite_sim.runner import RunRecord, load_simulation_config
 
     bag, cfg_path = _locate(Path(path))
+    if config_path is False:
+        cfg_path = None
+    elif config_path is not None:
+        cfg_path = Path(config_path)
+        if not cfg_path.is_file():
+            raise FileNotFoundError(f"--config {cfg_path}: no such file")
     from kite_msgs_py.bag import bag_topics, check_bag
 
     check_bag(bag)  # one clear line for an empty directory or a file that is no MCAP
@@ -224,6 +240,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--plots", type=Path, metavar="DIR", help="also write the plots into DIR")
     p.add_argument("--namespace", metavar="NS", help="the kite to analyse when the bag holds several (e.g. /kite1; "
                                                      "default: the only one)")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--config", type=Path, metavar="FILE", help="the run configuration (a kite-fly config.yaml) "
+                       "to analyse the bag with (default: a run directory's own)")
+    which.add_argument("--no-config", action="store_true", help="analyse without a configuration, as a hardware bag")
     args = p.parse_args(argv)
     made = [] if args.plots is None else [d for d in (args.plots, *args.plots.parents) if not d.exists()]
     if args.plots is not None:
@@ -241,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
                 break
 
     try:
-        summary = analyze(args.path, args.plots, args.namespace)
+        summary = analyze(args.path, args.plots, args.namespace, False if args.no_config else args.config)
     except (FileNotFoundError, ValueError) as exc:
         unmake()
         print(f"kite-analyze: {exc}", file=sys.stderr)
