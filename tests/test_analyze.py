@@ -248,6 +248,10 @@ def test_types_spelled_without_msg_are_read_and_foreign_types_are_counted_and_sa
     assert analyze.main([str(path), "--json"]) == 0
     said = [line for line in capsys.readouterr().err.splitlines() if "could not be decoded" in line]
     assert len(said) == 1 and said[0].startswith("kite-analyze: warning: 6 messages of") and "left out" in said[0]
+    # which topic and type (a review: the warning named neither)
+    assert ("3 on /kite/position of type geometry_msgs/msg/PoseStamped, the contract's is "
+            "geometry_msgs/msg/PointStamped") in said[0]
+    assert "3 on /kite/position of type geometry_msgs/PointStamped" in said[0]  # the ROS 1 encoding's
 
 
 def test_damaged_empty_and_unwritable_inputs_are_refused_in_one_line(run, tmp_path, capsys):

@@ -454,6 +454,12 @@ def test_a_replay_and_an_analysis_of_an_unclosed_damaged_bag_say_what_is_missing
     assert len(scanned) == kept and len(msgs) == sum(m.topic != topics.CLOCK for m in scanned)  # (no /clock replayed)
     assert bagrun.read_bag(unclosed).counts["damaged_chunks"] == 1
     assert load_messages(path, notes=(closed := [])) and closed == []
+    # kite-analyze says the bag was not closed too (it had said it in a table row only; a review)
+    from kite_sim.cli.analyze import main
+
+    capsys.readouterr()
+    assert main([str(unclosed), "--json"]) == 0
+    assert f"kite-analyze: note: {unclosed} was not closed (its writer killed?)" in capsys.readouterr().err
 
 
 class _FlakyDisk:

@@ -49,6 +49,9 @@ class BagContents:
         #: (log time, the statuses of one DiagnosticArray as diagnostics.status_to_dict renders them)
         self.diagnostics: list[tuple[int, list[dict[str, Any]]]] = []
         self.counts: collections.Counter = collections.Counter()
+        #: (bag topic, why) -> messages skipped as undecodable: another type than the contract's
+        #: on the topic ("geometry_msgs/msg/PoseStamped"), or "cut short"
+        self.undecodable: collections.Counter = collections.Counter()
         self.complete = True
 
 
@@ -70,12 +73,15 @@ def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = Fal
             continue
         out.counts[topic] += 1
         decode = _DECODERS.get(topic)
-        try:  # kitetrack's own CDR decoders: no ROS 2 needed to read a bag
-            if _contract_type(m) != _TYPES[topic]:
-                raise ValueError(f"{m.msgtype} on {m.topic}")
-            value = decode(m.data) if decode is not None else None
-        except ValueError:  # a damaged message, or a foreign type on the topic: skipped, not fatal
+        if _contract_type(m) != _TYPES[topic]:  # a foreign type on the topic: skipped, not fatal
             out.counts["undecodable"] += 1
+            out.undecodable[(m.topic, f"of type {m.msgtype}, the contract's is {_TYPES[topic]}")] += 1
+            continue
+        try:  # kitetrack's own CDR decoders: no ROS 2 needed to read a bag
+            value = decode(m.data) if decode is not None else None
+        except ValueError:  # a damaged message: skipped, not fatal
+            out.counts["undecodable"] += 1
+            out.undecodable[(m.topic, "cut short or damaged")] += 1
             continue
         t = m.log_time_ns
         if topic == topics.POSITION:

@@ -106,9 +106,12 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: st
                              f"kite/steering, ...): it has {', '.join(sorted(names)) or 'no topic'}")
         raise ValueError(f"{bag} holds no message that can be read (cut off before its first complete chunk?)")
     if contents.counts["undecodable"]:  # left out of every figure: say so, not only in the counts
-        print(f"kite-analyze: warning: {contents.counts['undecodable']} messages of {bag} could not be decoded "
-              "(cut short, or not the contract's type on their topic) and are left out "
-              "(message_counts.undecodable)", file=sys.stderr)
+        which = "; ".join(f"{n} on {topic} {why}" for (topic, why), n in contents.undecodable.most_common(3))
+        print(f"kite-analyze: warning: {contents.counts['undecodable']} messages of {bag} could not be decoded and "
+              f"are left out (message_counts.undecodable): {which}", file=sys.stderr)
+    if not contents.complete:  # the figures are the readable part's (kite-replay says so too)
+        print(f"kite-analyze: note: {bag} was not closed (its writer killed?): the figures cover its complete "
+              "chunks only, perhaps not the whole flight (kite_msgs_py.bag.recover() makes it whole)", file=sys.stderr)
     if contents.counts["damaged_chunks"]:
         print(f"kite-analyze: warning: {contents.counts['damaged_chunks']} damaged chunks of {bag} (their CRC does not "
               "match) were skipped: what they held is missing (message_counts.damaged_chunks)", file=sys.stderr)
@@ -204,11 +207,16 @@ def _table(summary: dict[str, Any]) -> str:
                  ("mean cycle power [W]", summary.get("pumping_mean_power_W"))]
     if "pumping_reel_in_recoveries" in summary:  # sim/truth's winch_recovering (a pumping run)
         rows.append(("reel-in airspeed recoveries", summary["pumping_reel_in_recoveries"]))
-    for key, label in (("measurement_latency_ms", "set released after stamp [ms]"),
-                       ("command_latency_ms", "answer sent after stamp [ms]")):
+    # the recorder's log time less the sample stamp: in sim time the release and the answer; on
+    # hardware the arrival at the recorder, which also holds the offset of two clocks
+    for key, label in (("measurement_latency_ms", "position logged after stamp [ms]"),
+                       ("command_latency_ms", "reference logged after stamp [ms]")):
         if key in summary:
             d = summary[key]
-            rows.append((label, f"median {d['median']:.3f}, p99 {d['p99']:.3f}, max {d['max']:.3f}"))
+            text = f"median {d['median']:.3f}, p99 {d['p99']:.3f}, max {d['max']:.3f}"
+            if d["median"] < 0.0:  # logged before it was stamped: the stamps' clock runs ahead of the recorder's
+                text += " (negative: the stamps' clock is ahead of the recorder's)"
+            rows.append((label, text))
     adapter = summary.get("nav_adapter")
     if adapter:  # kite-nav-adapter made the sets (kite-fly --ins, or an INS on hardware)
         from kite_msgs_py.navigation import describe_drops
