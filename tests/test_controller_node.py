@@ -1799,3 +1799,18 @@ def test_on_a_wall_clock_stamps_stepped_back_with_the_clock_keep_the_command_in_
                 assert node._last_command == model_outputs("adaptive", params, back[:1])[0].steering
         finally:
             node.destroy_node()
+
+
+def test_a_stream_of_rejected_sets_is_reported_once_a_period_not_at_every_set(harness):
+    """A review: /diagnostics went out at every rejected set, so an INS publishing NaN while it
+    aligns, at 200 Hz, flooded it at 200 Hz. The first rejection of a reporting period is
+    reported at once, the rest with the periodic report."""
+    h = harness({"measurement_timeout": 2.0})
+    h.send_and_answer(circle_set(0))
+    start = len(h.diags)
+    for k in range(1, 21):
+        h.publish(with_nan(circle_set(k)))
+    h.wait_diag(lambda s: s["values"]["sets_rejected"] != "0", ANSWER_S, "the first rejection reported", start=start)
+    h.wait_diag(lambda s: s["values"]["sets_rejected"] == "20", 5.0, "all 20 counted", start=start)
+    # one at the first rejection, then the periodic reports (at most ~1 a second, plus a level change)
+    assert len(h.diags) - start <= 5

@@ -1072,7 +1072,11 @@ class ControllerNode(LifecycleNode):
     def _rejected(self, stamp: int, why: str) -> None:
         self._rejected_since_used += 1
         self.get_logger().warning(f"measurement set {stamp} ns rejected: {why}", throttle_duration_sec=1.0)
-        self._maybe_publish_diagnostics(force=True)  # every rejection is reported at once
+        # the first of a reporting period at once (the level changes with it), the rest with the
+        # periodic report: an INS publishing NaN while it aligns, at 200 Hz, had flooded
+        # /diagnostics at 200 Hz (a review)
+        if self.counters["sets_rejected"] - self._reject_mark == 1:
+            self._maybe_publish_diagnostics(force=True)
 
     # ------------------------------------------------------------------ watchdog, diagnostics
     def _on_tick(self) -> None:
