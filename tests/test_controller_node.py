@@ -1814,3 +1814,37 @@ def test_a_stream_of_rejected_sets_is_reported_once_a_period_not_at_every_set(ha
     h.wait_diag(lambda s: s["values"]["sets_rejected"] == "20", 5.0, "all 20 counted", start=start)
     # one at the first rejection, then the periodic reports (at most ~1 a second, plus a level change)
     assert len(h.diags) - start <= 5
+
+
+def test_the_wait_loop_takes_the_messages_waiting_before_it_runs_a_ready_timer(node_context):
+    """A review: the loop ran ready timers before taking the messages waiting, so after a stall
+    of the process the watchdog declared the data stale (and sent a stale command) while fresh
+    sets were still queued. Messages first, then the timers."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from std_msgs.msg import Float64 as F64
+
+    from kite_msgs_py.waitloop import WaitLoop
+
+    node = Node("order", context=node_context)
+    executor = SingleThreadedExecutor(context=node_context)
+    executor.add_node(node)
+    order = []
+    node.create_subscription(F64, "order_topic", lambda m: order.append(("msg", m.data)), 10)
+    pub = node.create_publisher(F64, "order_topic", 10)
+    loop = WaitLoop(executor)
+    try:
+        deadline = time.monotonic() + 5.0
+        while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+            loop.spin_once(0.01)
+        node.create_timer(0.05, lambda: order.append(("tick", None)))
+        time.sleep(0.1)  # the process "stalls": the timer is due, and then the messages come
+        for k in range(3):
+            pub.publish(F64(data=float(k)))
+        time.sleep(0.05)
+        while len(order) < 4 and time.monotonic() < deadline:
+            loop.spin_once(0.1)
+        assert order[:4] == [("msg", 0.0), ("msg", 1.0), ("msg", 2.0), ("tick", None)]
+    finally:
+        executor.shutdown()
+        node.destroy_node()

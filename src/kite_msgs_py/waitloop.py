@@ -12,8 +12,9 @@ waits on every subscription, timer, service and client of the executor's nodes, 
 
 * takes every message waiting on each ready subscription (in the node's subscription
   order, as the executor would) and calls the subscription's callback directly;
-* calls each ready timer's callback (sim-time timers included: rcl adds their time-jump
-  guard conditions to the wait set, as for the executor);
+* then calls each ready timer's callback (sim-time timers included: rcl adds their time-jump
+  guard conditions to the wait set, as for the executor): after the messages, so that a
+  watchdog timer sees the data that had arrived when it fired;
 * hands ready services and clients, and — at least every ``fallback_period_s`` — the
   entities it does not wait on (guard conditions, QoS event waitables), to the
   executor's own ``spin_once(timeout_sec=0)``.
@@ -129,8 +130,6 @@ class WaitLoop:
         if not self.context.ok():
             raise self._shutdown_exc()
         done = 0
-        if ready_timers:
-            done += self._run_timers(ready_timers)
         if ready_subs or selected is not None:
             polled = selected is not None
             try:
@@ -158,8 +157,13 @@ class WaitLoop:
                             for f in self.first:
                                 done += self._drain(f)
                 active = still
-            if done and self._timers:  # e.g. a sim-time timer made ready by the /clock just taken
-                done += self._run_timers(None)
+        # the timers after the messages waiting: after a stall of the process, a watchdog timer
+        # run first had declared the data stale while fresh sets were still queued, and sent a
+        # stale command before answering them (a review)
+        if ready_timers:
+            done += self._run_timers(ready_timers)
+        if done and self._timers:  # e.g. a sim-time timer made ready by the /clock just taken
+            done += self._run_timers(None)
         now = time.monotonic_ns()
         if others or now - self._last_fallback >= self._fallback_ns:
             self._last_fallback = now
