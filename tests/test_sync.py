@@ -285,3 +285,27 @@ def test_every_part_offered_is_accounted_for_whatever_the_stream_does():
             s.add(topic, stamp, rng.choice(["x", "y"]))  # a second value: a conflict
         c = s.counters
         assert c.received == c.completed * 5 + c.dropped_messages + c.duplicates + c.late + s.parts_held, seed
+
+
+def test_a_part_published_faster_than_the_others_still_lets_every_set_complete():
+    """A review: an IMU's acceleration, attitude and apparent wind at 200 Hz beside a GNSS
+    position and velocity at 10 Hz, 0.4 s late: every extra IMU stamp is a partial set, and a
+    capacity from the 10-Hz rate (64) evicted the very sets the late GNSS parts would complete
+    (3 of 50). With room for the stamps of a 1-kHz topic within the horizon (kite-controller's
+    max_pending), all 50 complete, and each part costs a heap step, not a scan of the sets."""
+    from kite_msgs_py import topics
+    from kite_msgs_py.sync import pending_capacity
+
+    timeout = 0.5
+    assert pending_capacity(timeout, 10.0) == 758 and pending_capacity(3600.0, 1000.0) == 100_000
+    s = StampSynchronizer(MEASUREMENT_TOPICS, horizon_ns=int(timeout * 1e9), max_pending=pending_capacity(timeout, 10.0))
+    events = []
+    for k in range(1000):  # 5 s
+        stamp = k * 5_000_000
+        events += [(stamp + 5_000_000, stamp, t) for t in (topics.ACCELERATION, topics.APPARENT_WIND, topics.ATTITUDE)]
+        if stamp % 100_000_000 == 0:
+            events += [(stamp + 400_000_000, stamp, t) for t in (topics.POSITION, topics.VELOCITY)]
+    done = [d.stamp_ns for _, stamp, t in sorted(events) if (d := s.add(t, stamp, b"%d" % stamp)) is not None]
+    assert done == [k * 100_000_000 for k in range(50)]
+    # the extra IMU stamps: partial sets dropped as the sets complete, and counted
+    assert s.counters.dropped_sets == 49 * 19 and s.pending == 19  # the 19 after the last GNSS stamp wait

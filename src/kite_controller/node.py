@@ -71,7 +71,7 @@ from kite_msgs_py.config import parameters_markdown as config_parameters_markdow
 from kite_msgs_py.frames import quaternion_is_unit
 from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
 from kite_msgs_py.rosnode import init_rclpy
-from kite_msgs_py.sync import StampSynchronizer
+from kite_msgs_py.sync import StampSynchronizer, pending_capacity
 from kite_msgs_py.watchdog import LockstepWatchdog, watchdog_period_s
 
 from . import CONTROLLERS, OK, TrackingConfig, config_class, make_controller
@@ -761,9 +761,10 @@ class ControllerNode(LifecycleNode):
         if config.rate != getattr(self, "_warned_rate", config.rate):
             self._rate_warned = False  # a new rate: compared afresh
         self._sync.horizon_ns = self._timeout_ns
-        # room for every set within the horizon (and half again, for jitter): a fixed 64 was
-        # 0.32 s at 200 Hz, and a part lagging more than that dropped every set (a review)
-        self._sync.max_pending = max(64, math.ceil(1.5 * config.measurement_timeout * config.rate) + 8)
+        # room for every stamp within the horizon (a fixed 64 was 0.32 s at 200 Hz, and a part
+        # lagging more than that dropped every set; a review), also of a part published faster
+        # than the others (sync.pending_capacity)
+        self._sync.max_pending = pending_capacity(config.measurement_timeout, config.rate)
         period = watchdog_period_s(config.rate, config.measurement_timeout)
         lockstep = LockstepWatchdog(self._timeout_ns, ns_from_seconds(period))
         if carry and self._lockstep is not None:  # the same flight: its gap and last command go on

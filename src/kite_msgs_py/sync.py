@@ -37,12 +37,29 @@ that completes it, so this is exact matching (not message_filters' approximate p
 from __future__ import annotations
 
 import dataclasses
+import heapq
+import math
 from collections.abc import Iterable
 from typing import Any
 
 from .topics import MEASUREMENT_TOPICS
 
-__all__ = ["CompleteSet", "SyncCounters", "StampSynchronizer"]
+__all__ = ["CompleteSet", "SyncCounters", "StampSynchronizer", "pending_capacity"]
+
+#: room for the partial sets of parts stamped at up to this rate [Hz], whatever the set rate
+PART_RATE_ROOM_HZ = 1000.0
+#: and never more than this many (garbage stamps, one part each, must not fill the memory)
+MAX_PENDING_SETS = 100_000
+
+
+def pending_capacity(horizon_s: float, rate_hz: float) -> int:
+    """``max_pending`` for sets at ``rate_hz`` [Hz] kept for ``horizon_s`` [s]: every stamp within
+    the horizon and half again (jitter), at least for a part stamped at 1 kHz — a driver that
+    publishes one part faster than the others (an IMU's acceleration at 200 Hz beside a 10-Hz
+    GNSS position) makes a partial set of each extra stamp, and a capacity from the set rate
+    had evicted the very sets the lagging GNSS parts would complete (3 of 50; a review) — and at
+    most :data:`MAX_PENDING_SETS`. The horizon bounds them as well."""
+    return min(MAX_PENDING_SETS, max(64, math.ceil(1.5 * horizon_s * max(rate_hz, PART_RATE_ROOM_HZ)) + 8))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,9 +118,12 @@ class StampSynchronizer:
         self.max_pending = max_pending
         self.counters = SyncCounters()
         self._topic_set = frozenset(self.topics)
-        # stamp -> {topic: value}; dicts keep insertion order, but stamps may arrive out
-        # of order, so the oldest is found with min() (max_pending is small).
+        # stamp -> {topic: value}; stamps may arrive out of order, so the oldest is found from a
+        # heap of the pending stamps (entries of stamps no longer pending are skipped as they
+        # come up): a part costs O(log n), not a scan of every pending set (a topic published
+        # at 1 kHz beside 10-Hz ones holds hundreds; a review measured 111 µs a part at 4000)
         self._pending: dict[int, dict[str, Any]] = {}
+        self._heap: list[int] = []
         self._last_completed: int | None = None
         # newest stamp the stream has reached (a completed set, or two parts of one set)
         self._newest: int | None = None
@@ -157,6 +177,7 @@ class StampSynchronizer:
         parts = self._pending.get(stamp_ns)
         if parts is None:
             parts = self._pending[stamp_ns] = {}
+            heapq.heappush(self._heap, stamp_ns)
         if topic in parts:
             if parts[topic] == value:  # the same message again (a redelivery, a bag replayed twice)
                 c.duplicates += 1
@@ -191,7 +212,7 @@ class StampSynchronizer:
         self._last_completed = stamp_ns
         if self._newest is None or stamp_ns > self._newest:
             self._newest = stamp_ns
-        self._drop(lambda s: s < stamp_ns)
+        self._drop_before(stamp_ns + 1)  # every older partial set (and this stamp's heap entry)
         if self.horizon_ns is not None:  # stray parts far ahead of the stream
             ahead = stamp_ns + self.horizon_ns
             self._drop(lambda s: s > ahead)
@@ -223,6 +244,7 @@ class StampSynchronizer:
         for s in newer:
             del cands[s]
         self._drop(lambda s: True)  # everything pending belongs to the old stream
+        self._heap.clear()
         self._newest = None
         c.restarts += 1
         self._complete(stamp_ns)  # the candidates older than it are overtaken, and counted
@@ -232,14 +254,25 @@ class StampSynchronizer:
                 self._dropped(p)
             else:
                 self._pending[s] = p
+                heapq.heappush(self._heap, s)
         return CompleteSet(stamp_ns, {t: parts[t] for t in self.topics}, restart=True)
 
     def _expire(self) -> None:
         if self.horizon_ns is not None and self._newest is not None:
-            limit = self._newest - self.horizon_ns
-            self._drop(lambda s: s < limit)
-        while len(self._pending) > self.max_pending:
-            self._dropped(self._pending.pop(min(self._pending)))
+            self._drop_before(self._newest - self.horizon_ns)
+        heap, pending = self._heap, self._pending
+        while len(pending) > self.max_pending:
+            s = heapq.heappop(heap)
+            if s in pending:
+                self._dropped(pending.pop(s))
+
+    def _drop_before(self, limit: int) -> None:
+        """Drop, and count, the pending partial sets stamped before ``limit``, the oldest first."""
+        heap, pending = self._heap, self._pending
+        while heap and heap[0] < limit:
+            s = heapq.heappop(heap)
+            if s in pending:
+                self._dropped(pending.pop(s))
 
     def _drop(self, predicate, held: dict[int, dict[str, Any]] | None = None) -> None:
         """Drop, and count, the partial sets of ``held`` (the pending ones by default, or the
@@ -256,6 +289,7 @@ class StampSynchronizer:
         """Forget all pending parts and the last completed stamp (e.g. after the sim
         clock jumps back on a replay restart); counters are kept."""
         self._pending.clear()
+        self._heap.clear()
         self._last_completed = None
         self._newest = None
         self._candidates.clear()
