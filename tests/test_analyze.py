@@ -605,3 +605,42 @@ def test_a_config_beside_a_bag_is_not_the_bag_s_unless_asked(run, tmp_path, caps
     assert main([str(out), "--config", str(tmp_path / "none.yaml")]) == 2
     err = capsys.readouterr().err
     assert "--config" in err and "no such file" in err
+
+
+def test_a_bag_without_kite_steering_still_gets_j(run, tmp_path):
+    """A review: J of (5.2) needs γ and γ_t only, but a bag without kite/steering (not recorded,
+    or under another namespace) had "no controller answers" and no figure at all."""
+    from kite_msgs_py import topics
+    from kite_msgs_py.bag import BagWriter, read_messages
+
+    out, summary = run
+    with BagWriter(tmp_path / "nosteer", flush_interval_s=None) as w:
+        for m in read_messages(out / "bag"):
+            if m.topic != topics.absolute(topics.STEERING):
+                w.write(m.topic, m.data, m.log_time_ns, msgtype=m.msgtype)
+    again = analyze(tmp_path / "nosteer")
+    assert again["mean_tracking_error"] == summary["mean_tracking_error"]
+    assert again["settle_s"] == summary["settle_s"] and again["steering_rms"] is None
+    assert "note" not in again
+
+
+def test_positions_that_repeat_an_earlier_stamp_are_said(run, tmp_path, capsys):
+    """A review: a sensor clock stepped back repeats stamps, and every answer with a repeated
+    stamp was paired with the first set of it, the figures silently wrong. Counted and said."""
+    from kite_msgs_py import cdr, topics
+    from kite_msgs_py.bag import BagWriter, read_messages
+
+    out, _ = run
+    with BagWriter(tmp_path / "again", flush_interval_s=None) as w:
+        positions = []
+        for m in read_messages(out / "bag"):
+            w.write(m.topic, m.data, m.log_time_ns, msgtype=m.msgtype)
+            if m.topic == topics.absolute(topics.POSITION):
+                positions.append(m)
+        last = positions[-1].log_time_ns
+        for k, m in enumerate(positions[:5]):  # 5 sets again under stamps already seen, elsewhere
+            data = cdr.cdr_point_stamped(cdr.stamp_from_cdr(m.data), (100.0, 50.0 + k, 200.0))
+            w.write(m.topic, data, last + (k + 1) * 100_000_000, msgtype=m.msgtype)
+    assert main([str(tmp_path / "again"), "--json"]) == 0
+    err = capsys.readouterr().err
+    assert "kite-analyze: warning: 5 positions of" in err and "repeat the stamp of an earlier, different one" in err

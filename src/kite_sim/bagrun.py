@@ -96,7 +96,11 @@ def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = Fal
             if not math.isfinite(length):  # finite components whose length overflows (1e200 m)
                 out.counts["positions_nonfinite"] += 1
                 continue
-            out.positions.setdefault(stamp, (t, r))
+            first = out.positions.setdefault(stamp, (t, r))
+            if first[0] != t and not np.array_equal(first[1], r):
+                # another set under a stamp seen before: a sensor clock stepped back. Every
+                # answer with that stamp is paired with the first (said, not silently wrong; a review)
+                out.counts["positions_repeated_stamp"] += 1
         elif topic == topics.REFERENCE:
             s, g = value
             out.references.append((t, s, g))
@@ -245,19 +249,22 @@ def _stale_events(contents: BagContents, timeout_ns: int, end_ns: int | None) ->
 
 
 def record_from_bag(path_or_contents, namespace: str = "") -> RunRecord:
-    """The :class:`RunRecord` of the answered measurement sets in a bag, in stamp order."""
+    """The :class:`RunRecord` of the answered measurement sets in a bag, in stamp order: each
+    reference with the recorded set of its stamp, and its command (NaN when none was recorded:
+    J of (5.2) needs γ and γ_t only; a bag without kite/steering had had no figure at all, a
+    review)."""
     c = path_or_contents if isinstance(path_or_contents, BagContents) else read_bag(path_or_contents, namespace)
     steering = _pair_steering(c)
     rec = RunRecord()
     for _, s, ref in sorted(c.references, key=lambda x: x[1]):
-        if s not in c.positions or s not in steering:
+        if s not in c.positions:
             continue
         log, r = c.positions[s]
         rec.stamp_ns.append(s)
         rec.release_ns.append(log)
         rec.gamma.append(r / np.linalg.norm(r))
         rec.reference.append(ref)
-        rec.steering.append(steering[s])
+        rec.steering.append(steering.get(s, math.nan))
         rec.status.append("")
         rec.tracking.append(c.tracking.get(s, {}))
         if s in c.weights:

@@ -86,6 +86,7 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: st
     from kite_msgs_py.bag import bag_topics, check_bag
 
     check_bag(bag)  # one clear line for an empty directory or a file that is no MCAP
+    from kite_msgs_py.topics import REFERENCE as REFERENCE_TOPIC
     from kite_msgs_py.topics import kite_namespace
 
     names = bag_topics(bag)
@@ -109,6 +110,11 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: st
         which = "; ".join(f"{n} on {topic} {why}" for (topic, why), n in contents.undecodable.most_common(3))
         print(f"kite-analyze: warning: {contents.counts['undecodable']} messages of {bag} could not be decoded and "
               f"are left out (message_counts.undecodable): {which}", file=sys.stderr)
+    if contents.counts["positions_repeated_stamp"]:
+        print(f"kite-analyze: warning: {contents.counts['positions_repeated_stamp']} positions of {bag} repeat the stamp "
+              "of an earlier, different one (the sensors' clock stepped back?): each stamp is paired with its first "
+              "set, so the figures after the step may be wrong (message_counts.positions_repeated_stamp)",
+              file=sys.stderr)
     if not contents.complete:  # the figures are the readable part's (kite-replay says so too)
         print(f"kite-analyze: note: {bag} was not closed (its writer killed?): the figures cover its complete "
               "chunks only, perhaps not the whole flight (kite_msgs_py.bag.recover() makes it whole)", file=sys.stderr)
@@ -148,8 +154,9 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: st
     if not record.stamp_ns and contents.positions:
         # a bag of measurements only (e.g. from hardware, before a controller flew): the path
         # is there, the tracking figures need the controller's answers
-        summary["note"] = ("no controller answers (kite/controller/reference with kite/steering) in the bag: "
-                           "tracking figures not computed; trajectory only")
+        why = (f"{len(contents.references)} references, none stamped as a recorded set" if contents.references
+               else f"no {REFERENCE_TOPIC} under {namespace or '/'}")
+        summary["note"] = (f"no controller answers ({why}): tracking figures not computed; trajectory only")
         stamps = sorted(contents.positions)
         t = np.array(stamps) * 1e-9
         summary["duration_s"] = float(t[-1] - t[0])
