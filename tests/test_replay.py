@@ -461,3 +461,16 @@ def test_a_hung_up_recorder_drains_and_closes_its_bag(tmp_path):
     assert code == 0, (tmp_path / "recorder.log").read_text()
     sent = [m.data for m in read_messages(run / "bag", [topics.absolute(topics.POSITION)])]
     assert is_complete(rec) and [m.data for m in read_messages(rec)] == sent
+
+
+def test_a_kite_s_own_topics_are_replayed_relative_to_its_namespace():
+    """A review: under `-r __ns:=/kite1`, a /kite1 bag's contract topics came out under /kite1
+    but its driver's /kite1/ins/temperature under /kite1/kite1/ins/temperature."""
+    from kite_sim.replay import replay_name
+
+    assert replay_name("/kite1/kite/position", "/kite1") == "kite/position"
+    assert replay_name("/kite1/nav/wind", "/kite1") == "nav/wind"
+    assert replay_name("/kite1/ins/temperature", "/kite1") == "ins/temperature"
+    assert replay_name("/station/wind_speed", "/kite1") == "station/wind_speed"
+    assert replay_name("/ins/temperature", "") == "ins/temperature"
+    assert replay_name("/diagnostics", "/kite1") == "/diagnostics"

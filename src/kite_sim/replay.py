@@ -8,7 +8,8 @@ messages of each log time ``/clock`` is set to that log time, so nodes with
 sample stamp, as they drove the controller in the run.
 
 Names are published relative to the replay node's namespace (``--ros-args -r __ns:=/kite2``
-moves them); the bag's own names are taken to be under the root namespace.
+moves them): the contract topics by their contract names, the kite's other topics relative to
+the kite's namespace in the bag, any other topic relative to the root (:func:`replay_name`).
 
 A replay on the recorded timing gives a fresh controller the run's commands only while it
 keeps up: one preempted for longer than ``measurement_timeout`` / R of wall time takes a
@@ -130,6 +131,21 @@ def load_messages(path: str | Path, wanted: tuple[str, ...] | None = None, start
     return msgs
 
 
+def replay_name(topic: str, kite: str) -> str:
+    """The name ``topic`` (a bag's, absolute) is replayed on, relative to the replay node's
+    namespace: a contract topic's contract name; any other topic under the kite's namespace
+    ``kite`` ("" for the root) relative to it; any other, relative to the root (``/clock`` and
+    ``/diagnostics`` stay absolute)."""
+    if topic in (topics.CLOCK, topics.DIAGNOSTICS):
+        return topic
+    ns, rel = topics.split_namespace(topic)
+    if rel in topics.TYPES or rel in topics.SIM_TYPES or rel in topics.VIZ_TYPES or rel in topics.NAV_TYPES:
+        return rel
+    if kite and topic.startswith(kite + "/"):
+        return topic[len(kite) + 1:]
+    return topic.lstrip("/")
+
+
 def one_kite(messages, namespace: str | None):
     """The messages of one kite: a bag of several (recorded under /kite1, /kite2, ...) would
     put both on the same topics, so one is chosen (``--namespace``, else the only one);
@@ -210,9 +226,16 @@ class Replayer:
                 f"not replayed, their message types are not installed here: "
                 f"{', '.join(f'{t} ({untyped[t]})' for t in sorted(untyped))}")
         self._pubs = {}
+        from kite_msgs_py.bag import bag_topics
+
+        try:  # the kite's namespace in the whole bag (what --topics kept may hold no position)
+            kite = topics.kite_namespace(bag_topics(bag_path(args.bag)), args.namespace) or ""
+        except ValueError:  # several kites: load_messages has refused that already
+            kite = ""
         for topic, msg_class in types.items():
-            # relative again: `-r __ns:=/kite1` republishes a /kite1 bag under /kite1
-            name = topics.split_namespace(topic)[1]
+            # relative again: `-r __ns:=/kite1` republishes a /kite1 bag under /kite1, the kite's
+            # other topics too (a driver's /kite1/ins/temperature had become /kite1/kite1/...; a review)
+            name = replay_name(topic, kite)
             try:
                 profile = qos.qos_profile(name)
             except KeyError:
