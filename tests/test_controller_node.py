@@ -1848,3 +1848,22 @@ def test_the_wait_loop_takes_the_messages_waiting_before_it_runs_a_ready_timer(n
     finally:
         executor.shutdown()
         node.destroy_node()
+
+
+def test_a_driver_restarted_in_another_frame_is_seen(node_context):
+    """A review: the frame id was checked at the first part of each topic per process, so a
+    driver restarted publishing in map/ENU was flown silently as the ground frame and the
+    diagnostics kept the first frame. Each part's frame id bytes are compared with the last."""
+    from rclpy.parameter import Parameter
+
+    from kite_controller.node import ControllerNode
+    from kite_msgs_py import cdr
+
+    node = ControllerNode(context=node_context, parameter_overrides=[
+        Parameter("measurement_timeout", Parameter.Type.DOUBLE, 2.0)])
+    try:
+        for k, frame in enumerate(["ground", "ground", "map", "map", "ground"]):
+            node._on_part(topics.POSITION, cdr.cdr_point_stamped(10**9 + k * 10**8, (300.0, 0.0, 100.0), frame))
+            assert node._frames[topics.POSITION] == frame
+    finally:
+        node.destroy_node()

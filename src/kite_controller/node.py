@@ -436,6 +436,8 @@ class ControllerNode(LifecycleNode):
         #: for /diagnostics; foreign frames are said once)
         self._newest_part_stamp: dict[str, int] = {}
         self._frames: dict[str, str] = {}
+        #: each topic's frame id as its CDR bytes (length and characters) when last checked
+        self._frame_raw: dict[str, bytes] = {}
         self._stamp_check = bool(stamp_check) and not self.get_parameter("use_sim_time").value
         self._stamp_reject: tuple[str, int] | None = None  # (topic, stamp - clock) of the last part dropped
         self._new_set_window()
@@ -852,7 +854,8 @@ class ControllerNode(LifecycleNode):
                 stamp = conversions.stamp_from_cdr(data)
             except ValueError:  # not plain CDR: let rclpy decode it
                 stamp = conversions.stamp_ns(deserialize_message(data, self._types[topic]))
-            if topic not in self._frames:
+            raw = self._frame_raw.get(topic)
+            if raw is None or data[12:12 + len(raw)] != raw:  # the frame id's bytes as last checked: a compare a part
                 self._check_frame(topic, data)
             if self._stamp_check and not self._stamp_plausible(topic, stamp):
                 return
@@ -906,19 +909,24 @@ class ControllerNode(LifecycleNode):
         return False
 
     def _check_frame(self, topic: str, data: bytes) -> None:
-        """The first part of each topic: a frame id other than the contract's is said once
-        (the values are flown as ground-frame values; there is no transform to apply)."""
+        """A part whose frame id is not the one last seen on its topic (the first part; a driver
+        restarted in another frame: it had been checked once per process, a review): a frame id
+        other than the contract's is said once per change (the values are flown as ground-frame
+        values; there is no transform to apply)."""
         try:
             try:
                 frame = conversions.frame_from_cdr(data)
+                size = int.from_bytes(data[12:16], "little" if data[1] == 1 else "big")
+                self._frame_raw[topic] = bytes(data[12:16 + size])
             except ValueError:  # not plain CDR: let rclpy decode it
                 frame = deserialize_message(data, self._types[topic]).header.frame_id
         except Exception:  # noqa: BLE001 - a truncated part: the set it completes is rejected as undecodable
             return
         if len(frame) > 64:  # a driver's garbage must not fill every log line and diagnostics message
             frame = frame[:61] + "..."
+        before = self._frames.get(topic)
         self._frames[topic] = frame
-        if frame != topics.FRAME_GROUND:
+        if frame != before and frame != topics.FRAME_GROUND:
             self.get_logger().warning(
                 f"{topic} is in frame {frame!r}, not {topics.FRAME_GROUND!r}: flown as ground-frame values "
                 "(x downwind, z up, origin at the tether's ground attachment; docs/interface.md)")
