@@ -644,3 +644,20 @@ def test_positions_that_repeat_an_earlier_stamp_are_said(run, tmp_path, capsys):
     assert main([str(tmp_path / "again"), "--json"]) == 0
     err = capsys.readouterr().err
     assert "kite-analyze: warning: 5 positions of" in err and "repeat the stamp of an earlier, different one" in err
+
+
+def test_counters_of_a_restarted_controller_are_summed_over_its_processes():
+    """A review: after a controller process restarted mid-flight, the summary's counts were the
+    last process's only (stale_events 0 where the first had reported 3)."""
+    from kite_sim.bagrun import BagContents, diagnostics_from_bag
+
+    c = BagContents()
+    reports = [{"sets_rejected": "2", "stale_events": "1"}, {"sets_rejected": "7", "stale_events": "3"},
+               {"sets_rejected": "0", "stale_events": "0"},  # the new process
+               {"sets_rejected": "1", "stale_events": "0"}, {"sets_rejected": "2", "stale_events": "1"}]
+    for k, values in enumerate(reports):
+        c.diagnostics.append((k * 10**9, [{"name": "kitetrack/controller", "level": "OK", "message": "tracking",
+                                           "hardware_id": "/kite_controller", "values": values}]))
+    d = diagnostics_from_bag(c)["kitetrack/controller"]
+    assert d["totals"] == {"sets_rejected": 9, "stale_events": 4} and d["restarts"] == 1
+    assert d["values"] == reports[-1]  # the last status as it was

@@ -289,6 +289,11 @@ NAV_ADAPTER_COUNTS = ("sets", "published", "odometry", "decimated", "no_imu", "n
 NAV_ADAPTER_DIRECTIONS = ("wind_from_measured_deg", "wind_azimuth_deg")
 
 
+#: counters of kite-controller's /diagnostics that only grow within one process
+COUNTERS = frozenset({"sets_completed", "sets_used", "sets_held", "sets_rejected", "stale_events", "stale_commands",
+                      "activations", "callback_errors"})
+
+
 def diagnostics_from_bag(contents: BagContents) -> dict[str, dict[str, Any]]:
     """The last status of every node in the bag: {name: {level, message, values}}, plus
     ``worst`` per node (the worst level seen; for this stack's own nodes, :data:`START_UP_STALE`,
@@ -298,10 +303,22 @@ def diagnostics_from_bag(contents: BagContents) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
     started: set[str] = set()  # names that have reported something other than STALE
     order = {"OK": 0, "WARN": 1, "STALE": 2, "ERROR": 3}
+    # a node's whole-number values summed over its restarts: a counter that goes down is a new
+    # process counting from 0 (the summary had kept the last process's counts only; a review)
+    offsets: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
+    restarts: collections.Counter = collections.Counter()
     for _, statuses in contents.diagnostics:
         for d in statuses:
             name, level = d["name"], d["level"]
             prev = out.get(name)
+            if prev is not None:
+                went_down = False
+                for key, value in d["values"].items():
+                    old = prev["values"].get(key)
+                    if str(value).isdigit() and str(old).isdigit() and int(value) < int(old):
+                        offsets[name][key] += int(old)
+                        went_down = went_down or key in COUNTERS
+                restarts[name] += went_down
             # the worst so far, unless it is only this node's start-up STALE
             before = prev["worst"] if prev is not None and (name in started or name not in START_UP_STALE) else None
             worst = level if before is None or order.get(level, 0) > order.get(before, 0) else before
@@ -309,7 +326,9 @@ def diagnostics_from_bag(contents: BagContents) -> dict[str, dict[str, Any]]:
             err = (prev["error_reports"] if prev else 0) + (level == "ERROR")
             if level != "STALE":
                 started.add(name)
-            out[name] = {**d, "worst": worst, "warn_reports": warn, "error_reports": err}
+            totals = {k: int(v) + offsets[name][k] for k, v in d["values"].items() if str(v).isdigit()}
+            out[name] = {**d, "worst": worst, "warn_reports": warn, "error_reports": err, "totals": totals,
+                         "restarts": restarts[name]}
     return out
 
 
@@ -353,13 +372,13 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "",
     ctrl_diag = diagnostics_from_bag(c)
     ctrl = ctrl_diag.get("kitetrack/controller")
     if ctrl is not None:
-        vals = ctrl["values"]
+        vals = ctrl["totals"]  # over every process the bag heard (a restarted controller counts from 0)
         for key, name in (("held_commands", "sets_held"), ("stale_events", "stale_events"),
                           ("stale_commands", "stale_commands"), ("sets_rejected", "sets_rejected")):
-            try:
-                out[key] = int(vals[name])
-            except (KeyError, ValueError):
-                pass
+            if name in vals:
+                out[key] = vals[name]
+        if ctrl["restarts"]:
+            out["controller_restarts"] = ctrl["restarts"]
     adapter = ctrl_diag.get("kitetrack/nav_adapter")
     if adapter is not None:  # kite-fly --ins, or a hardware bag: what the INS's messages made
         out["nav_adapter"] = {k: int(adapter["values"][k]) for k in NAV_ADAPTER_COUNTS
