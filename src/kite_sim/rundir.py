@@ -167,7 +167,8 @@ def write_plots(record: RunRecord, reference_curve: np.ndarray | None, settle: f
 
     ``record`` needs ``stamp_ns``, ``gamma``, ``reference``, ``steering`` and optionally
     ``weights``; ``reference_curve`` is (N, 3) points of γ_t over one lap, or a list of them
-    (the configured curve and the ones a plan of moves put it at, in order); ``settle`` [s].
+    (the configured curve and the ones a plan of moves put it at, in order), or None (a bag
+    without its config: the answers' own γ_t are drawn as points); ``settle`` [s].
     Used for in-process runs and for runs rebuilt from a bag alike. A record without
     controller answers (``reference`` empty: a bag of measurements only) gets the
     trajectory plot alone.
@@ -198,6 +199,9 @@ def write_plots(record: RunRecord, reference_curve: np.ndarray | None, settle: f
                 ax.plot(a, e, "k--", lw=1, label="reference γ_t")
             else:
                 ax.plot(a, e, ls="--", color="0.55", lw=1, label="reference, moved" if k == 1 else None)
+    elif ref is not None and len(ref):  # no configured curve (a bag alone): the γ_t the answers were given
+        a, e = azel(ref)
+        ax.plot(a, e, "k.", ms=1.5, label="reference γ_t (answered)")
     a, e = azel(gamma)
     ax.plot(a, e, lw=1, label="kite γ")
     ax.set_xlabel("azimuth [deg]")

@@ -169,16 +169,11 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: st
 
         out = Path(plots_dir)
         out.mkdir(parents=True, exist_ok=True)
+        # without the run's config the curve flown is not known: the answers' own γ_t are drawn
+        # (the thesis' default curve had been, labelled as the reference, wherever the kite flew; a review)
         summary["plots"] = write_plots(record, bagrun.reference_curve(config, record=record) if config is not None
-                                       else _default_curve(),
-                                       summary.get("settle_s"), out)
+                                       else None, summary.get("settle_s"), out)
     return summary
-
-
-def _default_curve():
-    from kite_controller.reference import FigureEight
-
-    return FigureEight().sample(1000)
 
 
 def _settled(summary: dict[str, Any]):
