@@ -542,3 +542,33 @@ def test_plant_node_takes_operator_inputs_at_the_next_instant(monkeypatch):
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
+
+
+@pytest.mark.parametrize("elements, speed", [(200, -10.0), (100, -20.0)])
+def test_fast_reel_in_on_a_fine_chain_shortens_the_line_by_what_was_reeled(elements, speed):
+    """A review: with one split or merge per 0.1-s check, a fast reel-in on a finely divided
+    chain took the ground element to the floor of its rest length part-way through a check,
+    and the line stopped shortening while the winch counted on (37 of 50 m at 200 elements,
+    10 m/s). The check is cut short before that."""
+    plant = KitePlant(PlantConfig(tether=TetherConfig(elements=elements), initial=InitialStateConfig(speed=20.0)))
+    plant.set_controls(reel_speed=speed)
+    start, t0 = plant.tether_length, plant.time
+    for _ in range(20):
+        plant.step(0.1)
+    assert plant.status == "running"
+    assert plant.tether_length == pytest.approx(start + speed * (plant.time - t0), abs=1e-4)  # (merges: µm)
+
+
+def test_a_spring_damper_tether_reeled_out_stays_one_element_with_the_pod_on_the_kite():
+    """A review: past 1.5 × its length the spring-damper tether was split like a chain, and the
+    pod's 7 kg moved from the kite to the new node near the ground."""
+    cfg = PlantConfig(tether=TetherConfig(model="spring_damper", length=100.0), initial=InitialStateConfig(speed=20.0))
+    plant = KitePlant(cfg)
+    kite_mass = plant.masses[-1]
+    plant.set_controls(reel_speed=10.0)
+    for _ in range(60):
+        plant.step(0.1)
+    assert plant.status == "running" and plant.node_count == 1
+    assert plant.tether_length == pytest.approx(160.0, rel=1e-9)
+    # the tether's own mass grows with its length; the kite and the pod stay where they were
+    assert plant.masses[-1] == pytest.approx(kite_mass + 0.5 * cfg.tether.mass_per_length * 60.0, rel=1e-9)

@@ -258,3 +258,15 @@ def test_the_airspeed_recovery_is_off_by_default_and_a_run_counts_its_recoveries
     s = cl.summary()
     assert s["status"] == "completed" and s["pumping_reel_in_recoveries"] == cl.winch.reel_ins >= 1
     assert set(powers) == {0.01} and min(cl.record.truth_reel_speed) < -1.5  # reeling in, towards 2 m/s
+
+
+def test_a_first_stroke_from_below_the_band_is_no_cycle():
+    """A review: a tether started below pumping_length_low had its longer first stroke (250 ->
+    400 -> 300 m) counted as a whole cycle (794 W against 641 W from 300 m)."""
+    from kite_sim.analysis import pumping_cycle_starts
+
+    v = [1.0, 1.0, -1.0, -1.0, 1.0, 1.0, -1.0, 1.0]
+    at_low = [300.0, 350.0, 400.0, 350.0, 300.0, 350.0, 400.0, 300.0]
+    below = [250.0] + at_low[1:]
+    assert pumping_cycle_starts(v, at_low, 300.0) == [0, 4, 7]
+    assert pumping_cycle_starts(v, below, 300.0) == [4, 7]

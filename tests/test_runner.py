@@ -707,8 +707,17 @@ def test_cli_warns_once_in_one_line_for_each_option_that_does_nothing():
         "--winch tension with --reel-speed 0 never reels: --reel-speed is its largest reel-out speed"]
     assert warned("--reel-speed", "1", "--reel-start", "60") == [
         "--reel-start 60: the winch would start after the run ends (--duration 60)"]
-    assert warned("--winch", "pumping", "--reel-speed", "3", "--pumping-lengths", "10:20") == [
-        "the pumping band 10:20 m lies below the tether's start length 300 m: the first stroke reels in to 10 m"]
+    assert warned("--winch", "pumping", "--reel-speed", "3", "--pumping-lengths", "10:50") == [
+        "the pumping band 10:50 m lies below the tether's start length 300 m: the first stroke reels in to 10 m"]
+    # a review: a drum braking beyond a narrow band, a tether starting below it, --cycles
+    assert warned("--winch", "pumping", "--reel-speed", "3", "--pumping-lengths", "300:310") == [
+        "the winch's braking distance v²/(2a) = 2.25 m at 3 m/s and 2 m/s² is more than a tenth of the pumping "
+        "band (10 m): the tether overshoots the band's ends by about that, and the cycle power suffers"]
+    assert warned("--winch", "pumping", "--reel-speed", "3", "--pumping-lengths", "350:450", "--cycles", "2") == [
+        "the tether's start length 300 m lies below the pumping band 350:450 m: the first stroke, from below the "
+        "band, is no pumping cycle (it is not counted as one)",
+        "--cycles 2 counts figure eights past settling, not pumping cycles: the run may end before a pumping cycle "
+        "completes"]
     assert warned("--duration", "60", "--move-reference", "40:0:25", "--move-reference", "60:8:30,90:0:30") == [
         "reference move 90:0:30: due after the last set the run answers (t = 60 s: --duration 60 − latency 0), "
         "not flown"]

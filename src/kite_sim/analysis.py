@@ -241,14 +241,15 @@ def tracking_summary(
 def pumping_cycle_starts(reel_speed, tether_length=None, cycle_start_length: float | None = None) -> list[int]:
     """Indices of the samples that start pumping cycles: the first reel-out sample (speed
     > 0) after each reel-in (speed < 0), and the run's first reel-out sample if the tether is
-    then no longer than ``cycle_start_length`` [m] (+1 mm; both given), i.e. a stroke from
-    the band's low end (see :func:`winch_summary`)."""
+    then at ``cycle_start_length`` [m] (within 1 mm; both given), i.e. a stroke from the band's
+    low end (see :func:`winch_summary`; a tether started below the band had its longer first
+    stroke counted as a cycle, 794 W against 641 W; a review)."""
     v = np.asarray(reel_speed, dtype=float)
     reeled_in = False
     if cycle_start_length is not None and tether_length is not None:
         out = np.flatnonzero(v > 0.0)
         length = np.asarray(tether_length, dtype=float)
-        reeled_in = bool(out.size) and length[out[0]] <= cycle_start_length + 1e-3
+        reeled_in = bool(out.size) and abs(length[out[0]] - cycle_start_length) <= 1e-3
     starts = []
     for k, speed in enumerate(v):
         if speed > 0.0 and reeled_in:

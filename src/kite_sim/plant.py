@@ -281,8 +281,18 @@ class KitePlant:
         self._last_segment = seg
         while self.time < t_end - 1e-12 and self.status == "running":
             t_stop = t_end
-            if self._p[dyn.P_REEL] != 0.0 and self._model == dyn.MODEL_CHAIN:
+            reel = self._p[dyn.P_REEL]
+            if reel != 0.0 and self._model == dyn.MODEL_CHAIN:
                 t_stop = min(t_end, self.time + REEL_CHECK_INTERVAL)
+                if reel < 0.0 and self._n > 2:
+                    # reeling in fast past a fine element: stop where the ground element is half
+                    # its merge length, so it is merged before it reaches the floor of its rest
+                    # length (it had, and the line stopped shortening while the winch counted on:
+                    # 37 of 50 m reeled in at 200 elements, 10 m/s; a review). Never at the
+                    # default elements and speeds (0.2 m a check against a 3-m merge length).
+                    half = 0.5 * self.config.tether.merge_factor * self._element_length
+                    if self._rest[0] > half:
+                        t_stop = min(t_stop, max(self.time + 1e-6, self.time + (self._rest[0] - half) / -reel))
             self._advance(t_stop, seg)
             if self._p[dyn.P_REEL] != 0.0 and self.status == "running":
                 self._reel_bookkeeping()
@@ -325,15 +335,20 @@ class KitePlant:
 
     # ------------------------------------------------------------------ reel-out / reel-in
     def _reel_bookkeeping(self) -> None:
-        """Split or merge the ground element when its rest length crosses a threshold."""
+        """Split or merge the ground element when its rest length crosses a threshold (as often
+        as it takes: a fast reel-out had split once a check, the ground element growing on). A
+        lumped tether (``spring_damper``, or a chain of one element) stays one element: a split
+        had moved the pod's mass from the kite to the new node near the ground (a review)."""
         tether = self.config.tether
         if self._model != dyn.MODEL_CHAIN:
             return
         self._update_masses()
+        if tether.model != "chain" or tether.elements < 2:
+            return
         nominal = self._element_length
-        if self._rest[0] > tether.split_factor * nominal and self._n < tether.max_elements:
+        while self._rest[0] > tether.split_factor * nominal and self._n < tether.max_elements:
             self.split_ground_element()
-        elif self._rest[0] < tether.merge_factor * nominal and self._n > 2:
+        if self._rest[0] < tether.merge_factor * nominal and self._n > 2:
             self.merge_ground_element()
 
     def split_ground_element(self) -> None:

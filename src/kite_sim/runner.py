@@ -66,8 +66,9 @@ class RunSettings(Config):
     reel_speed: float = param(0.0, ge=-20.0, le=20.0, unit="m/s", doc="winch reel speed, reel-out positive")
     reel_start: float = param(0.0, ge=0.0, le=1e6, unit="s", doc="time at which the winch starts reeling")
     reel_ramp: float = param(0.0, ge=0.0, le=1e4, unit="s",
-                             doc="the winch reaches reel_speed this long after reel_start, in equal steps at the "
-                                 "sample instants (0: a step, as an ideal winch)")
+                             doc="the winch reaches reel_speed in reel_ramp × rate equal steps at the sample "
+                                 "instants, the first at reel_start (full speed one sample before reel_start + "
+                                 "reel_ramp; 0: a step, as an ideal winch)")
     winch: str = param("speed", choices=("speed", "tension", "pumping"),
                        doc="speed: the winch runs at reel_speed (from reel_start, over reel_ramp); tension: from "
                            "reel_start it pays out at reel_speed × clip((F − winch_force_low)/(winch_force_high − "

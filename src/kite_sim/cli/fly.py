@@ -125,8 +125,9 @@ def make_parser() -> argparse.ArgumentParser:
                         "simulation.pumping_airspeed_margin (2 m/s) above (simulation.pumping_min_airspeed; "
                         "default 0: never)")
     p.add_argument("--reel-ramp", type=float, metavar="S",
-                   help="speed winch: it reaches --reel-speed this long after --reel-start, in equal steps at the "
-                        f"samples, {run('reel_ramp')} (default 0: a step)")
+                   help="speed winch: it reaches --reel-speed in equal steps at the samples over this long, the "
+                        "first at --reel-start (full speed one sample before its end), "
+                        f"{run('reel_ramp')} (default 0: a step)")
     p.add_argument("--tether", choices=("chain", "spring_damper", "constraint"), help="tether model (default chain)")
     p.add_argument("--seed", type=int, help=f"seed of turbulence and sensor noise, {run('seed')} (default 0)")
     p.add_argument("--cycles", type=float,
@@ -381,6 +382,24 @@ def option_warnings(args: argparse.Namespace, cfg) -> list[str]:
         if st.reel_start >= st.duration:
             out.append(f"--reel-start {st.reel_start:g}: the winch would start after the run ends "
                        f"(--duration {st.duration:g})")
+    if st.winch == "pumping":
+        # the drum turns round at the band's ends at winch_max_acceleration: beyond them by its
+        # braking distance, reeling in powered up meanwhile (at 0.2 m/s² and 3 m/s a 30-m band was
+        # overshot by 22 m and the cycle lost energy; a review)
+        speed = max(st.reel_speed, st.pumping_reel_in_speed)
+        braking = speed * speed / (2.0 * st.winch_max_acceleration)
+        band = st.pumping_length_high - st.pumping_length_low
+        if braking > 0.1 * band:
+            out.append(f"the winch's braking distance v²/(2a) = {braking:.3g} m at {speed:g} m/s and "
+                       f"{st.winch_max_acceleration:g} m/s² is more than a tenth of the pumping band ({band:g} m): "
+                       "the tether overshoots the band's ends by about that, and the cycle power suffers")
+        if cfg.plant.tether.length < st.pumping_length_low:
+            out.append(f"the tether's start length {cfg.plant.tether.length:g} m lies below the pumping band "
+                       f"{st.pumping_length_low:g}:{st.pumping_length_high:g} m: the first stroke, from below the "
+                       "band, is no pumping cycle (it is not counted as one)")
+        if st.cycles:
+            out.append(f"--cycles {st.cycles:g} counts figure eights past settling, not pumping cycles: the run "
+                       "may end before a pumping cycle completes")
     if st.winch == "pumping" and st.pumping_length_high <= cfg.plant.tether.length:
         out.append(f"the pumping band {st.pumping_length_low:g}:{st.pumping_length_high:g} m lies below the tether's "
                    f"start length {cfg.plant.tether.length:g} m: the first stroke reels in to "
