@@ -392,6 +392,12 @@ class PlantNode:
             self.node.get_logger().warning(
                 f"kite/power_setting {value!r} ignored: the pumping winch sets the power setting from "
                 f"simulation.reel_start on (its reel-out value is {self.winch.power_out!r})", throttle_duration_sec=1.0)
+        if name == "reel_speed" and self.settings.winch == "pumping" and not value > 0.0:
+            # the pumping winch's largest reel-out speed: 0 or less and it never reels out again, no
+            # cycle and no word (in-process such a run is refused; a review)
+            self.node.get_logger().warning(
+                f"winch/reel_speed {value!r}: the pumping winch takes it as its largest reel-out speed, so it "
+                "stops reeling out (no more cycles); send a speed > 0 to pump again", throttle_duration_sec=1.0)
         # taken at the next instant (_begin_instant), as every input of the lockstep: applied
         # mid-instant it would change what is flown after this instant's truth was recorded
         self._operator[name] = value
