@@ -36,7 +36,11 @@ def main() -> None:
             walls[workers] = time.perf_counter() - t0
             print(f"{workers} worker(s): {args.runs} runs in {walls[workers]:.1f} s "
                   f"({args.runs / walls[workers]:.2f} runs/s)", flush=True)
-        identical = sweep.read_table(Path(tmp) / "w1", timing=False) == sweep.read_table(Path(tmp) / "w2", timing=False)
+        tables = [sweep.read_table(Path(tmp) / f"w{w}", timing=False) for w in (1, 2)]
+        identical = tables[0] == tables[1]
+        # every run must have flown (a run lost, e.g. to a code change between the two sweeps, had
+        # given a speedup of 8.3; a review)
+        completed = all(r["status"] in ("completed", "crashed", "diverged") for t in tables for r in t)
     result = {
         "benchmark": "sweep_scaling",
         "runs": args.runs,
@@ -46,10 +50,12 @@ def main() -> None:
         "throughput_2": args.runs / walls[2],
         "speedup": walls[1] / walls[2],
         "identical_rows": identical,
+        "all_runs_flown": completed,
         "machine": f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}",
     }
     print(json.dumps(result))
+    return 0 if identical and completed else 1
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

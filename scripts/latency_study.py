@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -30,16 +31,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sigma", type=float, default=1.2)
     p.add_argument("--delta", type=float, default=1.0)
     p.add_argument("--reduced", action="store_true")
-    p.add_argument("--sweep-dir", type=Path, default=ROOT / "runs" / "sweep-latency")
-    p.add_argument("--figures-dir", type=Path, default=ROOT / "docs" / "figures")
-    p.add_argument("--results-dir", type=Path, default=ROOT / "docs" / "results")
+    p.add_argument("--sweep-dir", type=Path)
+    p.add_argument("--figures-dir", type=Path)
+    p.add_argument("--results-dir", type=Path)
     p.add_argument("--workers", type=int)
     args = p.parse_args(argv)
+    scratch = ROOT / "runs" / "latency_study_reduced"  # --reduced: not over the documented figures
+    args.sweep_dir = args.sweep_dir or (scratch / "sweep" if args.reduced else ROOT / "runs" / "sweep-latency")
+    args.figures_dir = args.figures_dir or (scratch / "figures" if args.reduced else ROOT / "docs" / "figures")
+    args.results_dir = args.results_dir or (scratch / "results" if args.reduced else ROOT / "docs" / "results")
     latencies = [0.0, 0.1, 0.2] if args.reduced else [round(0.02 * k, 2) for k in range(16)]
     runs = 1 if args.reduced else args.runs
     laws = ["adaptive", "pi", "adaptive_compensated"]
     plan = sweep.plan([args.sigma], [args.delta], runs, laws, latencies)
     result = sweep.run_sweep(plan, args.sweep_dir, workers=args.workers)
+    failed = [r for r in result["rows"] if r["status"] == "error"]
+    if failed:  # no figure from a grid with holes
+        print(f"latency_study: {len(failed)} of {len(result['rows'])} runs failed ({failed[0].get('error')}); no "
+              "figure written: the same command runs them again", file=sys.stderr)
+        return 3
     agg = sweep.aggregate(result["rows"])
     import matplotlib
 

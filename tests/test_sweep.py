@@ -350,3 +350,23 @@ def test_a_worker_with_other_code_than_the_sweep_s_makes_an_error_row_not_a_resu
     assert out["status"] == "error" and "mean_tracking_error" not in out
     assert out["error"] == (f"RuntimeError: this worker's kitetrack (code_version {sweep.code_version()}) is not the "
                             "sweep's (0123456789ab): install the same code on every worker")
+
+
+def test_failed_runs_make_the_sweep_fail_and_bad_worker_counts_are_refused(tmp_path, monkeypatch, capsys):
+    """A review: runs that failed (a worker lost, an exception) left kite-sweep exiting 0 with
+    plots from the rest; workers=0 had run on every core and -1 waited for ever."""
+    from kite_sim.cli import sweep as cli
+
+    grid = ["--sigma", "0", "--delta", "1", "--runs", "1", "--controller", "pi", "--workers", "1",
+            "--max-duration", "25", "--cycles", "0", "--no-plots"]
+    monkeypatch.setattr(sweep, "run_row", lambda row: {**{k: row[k] for k in ("run_id", "controller", "sigma",
+                        "delta", "latency", "seed")}, "status": "error", "error": "RuntimeError: lost"})
+    assert cli.main([*grid, "--out", str(tmp_path / "a")]) == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == ("kite-sweep: error: 1 of 1 runs failed (RuntimeError: lost); the plots and figures leave them "
+                       "out; the same command runs them again")
+    agg = sweep.aggregate(sweep.read_table(tmp_path / "a"))
+    assert [(v["runs"], v["completed"], v["errors"], v["incomplete"]) for v in agg.values()] == [(1, 0, 1, 0)]
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="workers = .* is out of range: must be an integer >= 1"):
+            sweep.run_sweep(sweep.plan(**TINY), tmp_path / "b", workers=bad, progress=False)

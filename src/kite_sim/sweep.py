@@ -326,7 +326,13 @@ def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None,
                 client = Client(scheduler)
             except OSError as exc:  # no scheduler there (timed out), refused, ...
                 raise OSError(f"cannot reach the Dask scheduler {scheduler}: {str(exc).splitlines()[0]}") from None
+            except (ValueError, TypeError) as exc:  # a malformed address (it had been a traceback; a review)
+                raise OSError(f"cannot reach the Dask scheduler {scheduler!r}: {str(exc).splitlines()[0]} (an address "
+                              "is tcp://HOST:PORT)") from None
         else:
+            if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+                # (0 had run on every core, -1 started no worker and waited for ever; a review)
+                raise ValueError(f"workers = {workers!r} is out of range: must be an integer >= 1 (None: one per core)")
             n = workers or default_workers()
             # a Ctrl-C while the workers start would leave them running: it acts once they are up
             with stopsignals.deferred():
@@ -351,7 +357,10 @@ def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None,
             except Exception as exc:  # noqa: BLE001 - a worker died (KilledWorker) or the task was lost
                 r = by_key[future.key]
                 row = {k: r[k] for k in ("run_id", "controller", "sigma", "delta", "latency", "seed")}
-                row.update(status="error", error=f"worker lost: {type(exc).__name__}: {exc}"[:500])
+                # one line: a message with a newline in it (FutureCancelledError's) had torn the row
+                # across two lines of results.csv, and every later row was lost inside its field (a review)
+                why = " ".join(f"worker lost: {type(exc).__name__}: {exc}".split())
+                row.update(status="error", error=why[:500])
             appender.add(row)
             written.add(future.key)
             if bar is not None:
@@ -432,6 +441,10 @@ def aggregate(table: Iterable[dict[str, Any]]) -> dict[tuple, dict[str, float]]:
             "runs": len(st),
             "completed": int(sum(s == "completed" for s in st)),
             "crashed": int(sum(s in ("crashed", "diverged") for s in st)),
+            # runs the machinery lost (a worker, an exception: run again by the same command), and
+            # runs that flew but did not finish their cycle (or whose integrator gave up)
+            "errors": int(sum(s == "error" for s in st)),
+            "incomplete": int(sum(s not in ("completed", "crashed", "diverged", "error") for s in st)),
             "J_mean": float(j.mean()) if j.size else float("nan"),
             "J_std": float(j.std()) if j.size else float("nan"),
             "J_q25": float(np.percentile(j, 25)) if j.size else float("nan"),
