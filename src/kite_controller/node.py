@@ -1219,8 +1219,12 @@ class ControllerNode(LifecycleNode):
         if missing:
             return "missing", f"{taken} parts taken since, none on {', '.join(missing)}"
         stamps = self._newest_part_stamp.values()
+        spread = max(stamps) - min(stamps)
+        # in ns below a microsecond: stamps made from float seconds differ by a few ns, which
+        # "0.000 ms apart" did not show (a review)
+        apart = f"{spread} ns" if spread < 1000 else f"{spread * 1e-6:.3f} ms"
         return "mismatch", (f"{taken} parts taken on every topic, but no five share a stamp (exact match; the newest "
-                            f"stamps lie {(max(stamps) - min(stamps)) * 1e-6:.3f} ms apart)")
+                            f"stamps lie {apart} apart)")
 
     def _level_and_message(self, now: int) -> tuple[bytes, str]:
         fresh_rejects = self.counters["sets_rejected"] - self._reject_mark
