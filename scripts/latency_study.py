@@ -36,6 +36,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--results-dir", type=Path)
     p.add_argument("--workers", type=int)
     args = p.parse_args(argv)
+    if args.workers is not None and args.workers < 1:
+        p.error(f"--workers {args.workers} is out of range: must be >= 1")
     scratch = ROOT / "runs" / "latency_study_reduced"  # --reduced: not over the documented figures
     args.sweep_dir = args.sweep_dir or (scratch / "sweep" if args.reduced else ROOT / "runs" / "sweep-latency")
     args.figures_dir = args.figures_dir or (scratch / "figures" if args.reduced else ROOT / "docs" / "figures")

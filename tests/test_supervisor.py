@@ -512,22 +512,32 @@ def test_the_choices_keep_their_cadence_under_jittered_stamps():
     assert counting.stamps == [t0, t0 + 600_000_000, t0 + 1_100_000_000]
 
 
-def test_a_choice_started_from_a_set_the_law_refuses_is_dropped_and_made_at_the_next():
+def test_no_choice_is_planned_from_a_set_the_law_refuses_and_it_is_made_at_the_next():
     """A review: a choice was planned from any finite set, one the law holds for (an implausible
-    path speed: a spiked pitot or INS sample) too, from a wild forecast."""
+    path speed: a spiked pitot or INS sample) too, from a wild forecast; and with the choice
+    acting at once it was put into effect. The supervisor asks the law first, and neither plans
+    from such a set nor moves its lap point by it."""
     cl = _flown(20.0, seed=2)
     m = _last_measurement(cl)
+    for delay in (0.3, 0.0):
+        counting = _CountingPredictor()
+        sup = ModelPredictiveSupervisor(
+            make_controller("adaptive", {"supervisor_start": 0.0, "supervisor_delay": delay}), counting)
+        first = sup.update(m)  # the first set: the lap point, and a choice (it fails: no model)
+        index = sup._index
+        fast = dataclasses.replace(m, stamp_ns=m.stamp_ns + 100_000_000, velocity=m.velocity * 1e3,
+                                   position=m.position * 0.5)
+        assert first.status == "ok" and sup.update(fast).status == "path_speed_implausible"
+        assert counting.stamps == [m.stamp_ns] and sup._index == index and sup.dropped_plans == 0
+    # due at a refused set: made at the next accepted one
     counting = _CountingPredictor()
-    law = make_controller("adaptive", {"supervisor_start": 0.0, "supervisor_delay": 0.3})
-    sup = ModelPredictiveSupervisor(law, counting)
-    fast = dataclasses.replace(m, velocity=m.velocity * 1e3)  # 20 km/s: path_speed_implausible
-    out = sup.update(fast)
-    assert out.status == "path_speed_implausible"
-    assert counting.stamps == [fast.stamp_ns]  # started (inline: no worker here), then dropped, not failed
-    assert sup._pending is None and sup.dropped_plans == 1 and sup.failed_plans == 0
+    sup = ModelPredictiveSupervisor(make_controller("adaptive", {"supervisor_start": 0.0, "supervisor_delay": 0.3}),
+                                    counting)
+    sup.update(dataclasses.replace(m, velocity=m.velocity * 1e3))
+    assert counting.stamps == [] and sup._pending is None
     nxt = dataclasses.replace(m, stamp_ns=m.stamp_ns + 100_000_000)
     assert sup.update(nxt).status == "ok"
-    assert sup._pending is not None and sup._pending[0] == nxt.stamp_ns + 300_000_000
+    assert counting.stamps == [nxt.stamp_ns] and sup._pending[0] == nxt.stamp_ns + 300_000_000
 
 
 def test_a_model_that_fails_before_the_choice_acts_keeps_the_bias_and_is_counted():
@@ -577,3 +587,32 @@ def test_the_supervisor_needs_the_sensors_rate_in_process():
                                           r"sensors.rate = 10.0: must equal it"):
         SimulationConfig.from_dict({"controller": {"supervisor": "model_predictive", "rate": 5.0,
                                                    "measurement_timeout": 0.5}})
+
+
+def test_a_model_that_crashes_at_the_first_step_of_every_candidate_is_a_failed_choice():
+    """A review: the tie of every candidate at the crash cost went to the law, the bias reset
+    and counted as a choice made."""
+    from kite_controller.supervisor import choose_bias
+
+    class _CrashesAfterPrefix:
+        def __init__(self):
+            self.steps = 0
+
+        def start(self, measurement, steering):
+            return self
+
+        def copy(self):
+            return self
+
+        def advance(self, steering, dt):
+            self.steps += 1
+            return self.steps <= 3  # the 3 samples before the choice acts, then nothing
+
+        def measurement(self, stamp_ns):
+            return dataclasses.replace(m, stamp_ns=stamp_ns)
+
+    cl = _flown(20.0, seed=2)
+    m = _last_measurement(cl)
+    law = make_controller("adaptive", {"supervisor_start": 0.0, "supervisor_delay": 0.3})
+    with pytest.raises(RuntimeError, match="at the first step of every candidate"):
+        choose_bias(law, _CrashesAfterPrefix(), m, 0, [(0.0, 0.0), (0.15, 0.0)], 3, 40, 0.1, 100_000_000)

@@ -309,3 +309,15 @@ def test_a_part_published_faster_than_the_others_still_lets_every_set_complete()
     assert done == [k * 100_000_000 for k in range(50)]
     # the extra IMU stamps: partial sets dropped as the sets complete, and counted
     assert s.counters.dropped_sets == 49 * 19 and s.pending == 19  # the 19 after the last GNSS stamp wait
+
+
+def test_stray_parts_far_ahead_leave_no_memory_behind():
+    """A review of the heap: a partial set dropped far ahead of a completing one left its heap
+    entry for ever (200 000 sets with a stray part each: 8.8 MB held, nothing pending)."""
+    s = StampSynchronizer(MEASUREMENT_TOPICS, horizon_ns=5 * DT, max_pending=64)
+    for k in range(5000):
+        s.add(MEASUREMENT_TOPICS[0], 10**18 + k, b"stray")  # a garbage stamp far ahead
+        for t in MEASUREMENT_TOPICS:
+            s.add(t, k * DT, b"%d" % k)
+    assert s.counters.completed == 5000 and s.pending == 0
+    assert len(s._heap) <= 2 * s.pending + 64 + 1

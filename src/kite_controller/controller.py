@@ -260,6 +260,12 @@ class ReferenceSchedule:
         self._first_ns: int | None = None
         self._next = 0
 
+    def shift(self, delta_ns: int) -> None:
+        """The stamps stepped by ``delta_ns`` [ns] (a clock stepped, the flight going on): T
+        counts on from where it was."""
+        if self._first_ns is not None:
+            self._first_ns += int(delta_ns)
+
     @property
     def pending(self) -> bool:
         """An entry has yet to fall due (:meth:`due` can still give a target)."""
@@ -504,14 +510,17 @@ class TrackingController:
         """Start from these set ages [ns], oldest first (a rebuilt controller taking over the
         stream); the default ignores them."""
 
-    def update(self, m: MeasurementSet) -> ControllerOutput:
-        """Answer one measurement set: the new steering command u [rad] (u* + ũ of the law, within
-        the magnitude and rate limits) and telemetry (θ, θ_t, μ, e of (4.9), s_c, ...)."""
-        stamp = int(m.stamp_ns)
-        if self._last_stamp is not None and stamp <= self._last_stamp:
-            return self._held_output(stamp, "non_monotonic_stamp", None)
-        dt_cmd = (stamp - self._last_command_ns) * 1e-9 if self._last_command_ns is not None else 1.0 / self.config.rate
-        self._last_stamp = stamp
+    def refusal(self, m: MeasurementSet) -> str | None:
+        """Why :meth:`update` would hold its command for ``m`` before tracking it (a stamp not
+        after the last, non-finite values, a bad attitude, a path speed out of range), else
+        None; changes nothing (a supervisor asks before it plans from a set)."""
+        if self._last_stamp is not None and int(m.stamp_ns) <= self._last_stamp:
+            return "non_monotonic_stamp"
+        checked = self._checked(m)
+        return checked if isinstance(checked, str) else None
+
+    def _checked(self, m: MeasurementSet):
+        """(r, v, a, aw, q, |q|, kinematics) of ``m``, or the reason it cannot be tracked."""
         try:
             r = m.position.tolist()
             v = m.velocity.tolist()
@@ -524,20 +533,34 @@ class TrackingController:
         except (AttributeError, TypeError, ValueError, OverflowError):
             finite = False
         if not finite:
-            return self._hold(stamp, dt_cmd, "non_finite_input", None)
+            return "non_finite_input"
         qn = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
         if abs(qn - 1.0) > 1e-3:
-            return self._hold(stamp, dt_cmd, "bad_attitude", None)
+            return "bad_attitude"
         kin = sample_kinematics(r, v, a)
         if isinstance(kin, str):
-            return self._hold(stamp, dt_cmd, kin, None)
+            return kin
         if not math.isfinite(kin.speed + kin.x_dot + kin.y_dot + kin.x_ddot + kin.y_ddot):
             # finite inputs whose products overflow (|v| ~ 1e154 m/s): held before the state is touched
-            return self._hold(stamp, dt_cmd, "non_finite_input", None)
+            return "non_finite_input"
         if kin.speed < self.config.min_path_speed:
-            return self._hold(stamp, dt_cmd, "path_speed_zero", None)
+            return "path_speed_zero"
         if kin.speed > self.config.max_path_speed:
-            return self._hold(stamp, dt_cmd, "path_speed_implausible", None)
+            return "path_speed_implausible"
+        return r, v, a, aw, q, qn, kin
+
+    def update(self, m: MeasurementSet) -> ControllerOutput:
+        """Answer one measurement set: the new steering command u [rad] (u* + ũ of the law, within
+        the magnitude and rate limits) and telemetry (θ, θ_t, μ, e of (4.9), s_c, ...)."""
+        stamp = int(m.stamp_ns)
+        if self._last_stamp is not None and stamp <= self._last_stamp:
+            return self._held_output(stamp, "non_monotonic_stamp", None)
+        dt_cmd = (stamp - self._last_command_ns) * 1e-9 if self._last_command_ns is not None else 1.0 / self.config.rate
+        self._last_stamp = stamp
+        checked = self._checked(m)
+        if isinstance(checked, str):
+            return self._hold(stamp, dt_cmd, checked, None)
+        r, v, a, aw, q, qn, kin = checked
         sample = Sample(stamp, kin, (q[0] / qn, q[1] / qn, q[2] / qn, q[3] / qn),
                         math.sqrt(aw[0] * aw[0] + aw[1] * aw[1] + aw[2] * aw[2]))
         self._track(sample)

@@ -918,8 +918,9 @@ class ControllerNode(LifecycleNode):
                 frame = conversions.frame_from_cdr(data)
                 size = int.from_bytes(data[12:16], "little" if data[1] == 1 else "big")
                 self._frame_raw[topic] = bytes(data[12:16 + size])
-            except ValueError:  # not plain CDR: let rclpy decode it
+            except ValueError:  # not plain CDR: let rclpy decode it, once (a decode a part costs 20-40 µs)
                 frame = deserialize_message(data, self._types[topic]).header.frame_id
+                self._frame_raw[topic] = b""
         except Exception:  # noqa: BLE001 - a truncated part: the set it completes is rejected as undecodable
             return
         if len(frame) > 64:  # a driver's garbage must not fill every log line and diagnostics message
@@ -929,7 +930,8 @@ class ControllerNode(LifecycleNode):
         if frame != before and frame != topics.FRAME_GROUND:
             self.get_logger().warning(
                 f"{topic} is in frame {frame!r}, not {topics.FRAME_GROUND!r}: flown as ground-frame values "
-                "(x downwind, z up, origin at the tether's ground attachment; docs/interface.md)")
+                "(x downwind, z up, origin at the tether's ground attachment; docs/interface.md)",
+                throttle_duration_sec=1.0)  # (two publishers in two frames would alternate at the part rate)
 
     def _on_incompatible_qos(self, topic: str, info) -> None:
         """A publisher on ``topic`` offers a QoS this subscription cannot match: counted (each
@@ -991,7 +993,9 @@ class ControllerNode(LifecycleNode):
                 # in effect (a full reset had stepped it to neutral; a review)
                 self.get_logger().warning(f"measurement stamps stepped back to {stamp} ns with this node's clock: "
                                           "controller rebuilt on the new stamps, the command in effect kept")
-                self._schedule = ReferenceSchedule(self._config.reference_moves)
+                if self._last_stamp is not None:  # the plan of moves goes on from where it was (not again
+                    # from its first entry: a review), this set one period after the last
+                    self._schedule.shift(stamp - self._last_stamp - ns_from_seconds(1.0 / self._config.rate))
                 self._apply(self._config, carry=True, flight=False)
             else:
                 self.get_logger().warning(f"measurement stamps restarted at {stamp} ns: controller rebuilt (full reset)")

@@ -211,10 +211,15 @@ class ModelPredictiveSupervisor:
         if self._last_ns is not None and stamp - self._last_ns > self._timeout_ns:
             self._after_acquisition(stamp)  # the law re-acquires at this set (a gap)
         self._last_ns = stamp
-        gamma = _unit(m.position)
+        # a set the law will refuse (implausible path speed, bad attitude, ...) moves nothing here:
+        # no lap point from it (a spiked position had carried the index 200 points on), no choice
+        # planned from it (asked first: a choice acting at once had been put into effect; a review)
+        refused = self.law.refusal(m) is not None
+        gamma = None if refused else _unit(m.position)
         if gamma is not None and self._index is not None:
             self._index = self.law.reference.cross_track(self._index, gamma)[0]
-        elif gamma is not None and self._next_plan_ns is None:  # the first set: the whole lap
+        elif gamma is not None and self._index is None and self.law.acquisitions == 0:
+            # the first set the law takes: the whole lap (after a re-acquisition, the law's own point)
             self._index = self.law.reference.table_index(gamma)
         # by the stamp, so a lost sample does not move the instant the rollouts assumed (half a
         # sample's tolerance for jittery stamps)
@@ -222,9 +227,8 @@ class ModelPredictiveSupervisor:
             self._take_effect()
         if self._next_plan_ns is None:
             self._next_plan_ns = stamp + self._start_after_ns
-        started = False
         if (stamp >= self._next_plan_ns - self._dt_ns // 2 and gamma is not None and self._index is not None
-                and m.is_finite()):
+                and m.is_finite() and not refused):
             # the cadence by the schedule, half a sample's tolerance as above (from the jittered
             # stamp itself, a sample 1 ns early put every choice a sample later: 179 choices in
             # 100 s instead of 200; a review); a sample lost at the instant due re-anchors it
@@ -233,18 +237,12 @@ class ModelPredictiveSupervisor:
             if self._pending is not None:  # not due yet (stamps closer than 1/rate): it was made for an instant now past
                 self.cancel()
             self._start_choice(m)
-            started = True
         acquisitions = self.law.acquisitions
         out = self.law.update(m)
         if self.law.acquisitions != acquisitions and acquisitions > 0:
             # a re-acquisition the stamps did not show (a move at once, one asked for): the
             # choice made for the flight before it, or from the copy of the law before it, is void
             self._after_acquisition(stamp)
-        elif started and not math.isfinite(out.corrected_path_length):
-            # the law refused this set (implausible path speed, bad attitude): a choice started
-            # from it would plan from a wild forecast (a review); again at the next set
-            self.cancel()
-            self._next_plan_ns = stamp + self._dt_ns
         if self._index is None and math.isfinite(out.corrected_path_length):
             # after a re-acquisition the lap point is the law's own, chosen by its heading too:
             # the nearest table point alone took the other lobe near the crossing (a review)
@@ -367,6 +365,9 @@ def choose_bias(law: AdaptiveController, predictor: Predictor, m: MeasurementSet
         sample, gamma = reached
         index = ref.cross_track(index, gamma)[0]
     costs = [_rollout(law, flight, sample, index, bias, steps, dt, dt_ns) for bias in candidates]
+    if all(c >= CRASH_COST * steps for c in costs):  # every candidate lost at its first step: the model failed
+        # (the tie had gone to the law, the bias reset and counted as a choice; a review)
+        raise RuntimeError("the prediction model crashed or diverged at the first step of every candidate")
     return costs, time.perf_counter() - t0
 
 

@@ -909,6 +909,9 @@ class BagReader:
             from .conversions import msg_to_dict as to_dict
         classes: dict[str, Any] = {}
         for m in read_messages(self.path, self.topics):
+            if m.encoding != "cdr":  # a ROS 1 channel's bytes are no ROS 2 message (a review)
+                raise ValueError(f"{m.topic} holds {m.msgtype} in {m.encoding or 'an unknown'} encoding, not ROS 2's "
+                                 "CDR: read it with decode='raw', or leave the topic out (topics=...)")
             cls = classes.get(m.msgtype)
             if cls is None:
                 try:

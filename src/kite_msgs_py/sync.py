@@ -216,6 +216,9 @@ class StampSynchronizer:
         if self.horizon_ns is not None:  # stray parts far ahead of the stream
             ahead = stamp_ns + self.horizon_ns
             self._drop(lambda s: s > ahead)
+            if len(self._heap) > 2 * len(self._pending) + 64:  # their entries would stay for ever (a review)
+                self._heap = list(self._pending)
+                heapq.heapify(self._heap)
         if self._candidates:  # the stream goes on: no restart
             self._drop(lambda s: True, self._candidates)
         self.counters.completed += 1

@@ -312,13 +312,14 @@ def diagnostics_from_bag(contents: BagContents) -> dict[str, dict[str, Any]]:
             name, level = d["name"], d["level"]
             prev = out.get(name)
             if prev is not None:
-                went_down = False
-                for key, value in d["values"].items():
-                    old = prev["values"].get(key)
-                    if str(value).isdigit() and str(old).isdigit() and int(value) < int(old):
-                        offsets[name][key] += int(old)
-                        went_down = went_down or key in COUNTERS
-                restarts[name] += went_down
+                old = {k: int(v) for k, v in prev["values"].items() if str(v).isdigit()}
+                new = {k: int(v) for k, v in d["values"].items() if str(v).isdigit()}
+                if any(new[k] < old[k] for k in COUNTERS & new.keys() & old.keys()):
+                    # a new process: every count of the old one goes to the totals (one that did not
+                    # go down had counted again from 0 as well)
+                    for k, v in old.items():
+                        offsets[name][k] += v
+                    restarts[name] += 1
             # the worst so far, unless it is only this node's start-up STALE
             before = prev["worst"] if prev is not None and (name in started or name not in START_UP_STALE) else None
             worst = level if before is None or order.get(level, 0) > order.get(before, 0) else before

@@ -80,7 +80,8 @@ def bag_path(path: str | Path) -> Path:
 
 
 def load_messages(path: str | Path, wanted: tuple[str, ...] | None = None, start_s: float | None = None,
-                  end_s: float | None = None, namespace: str | None = None, notes: list[str] | None = None):
+                  end_s: float | None = None, namespace: str | None = None, notes: list[str] | None = None,
+                  kite: list[str] | None = None):
     """The bag's messages in log-time order (also for a truncated bag), filtered: one kite's
     (:func:`one_kite`, chosen from the whole bag), ``wanted`` topics, ``start_s``..``end_s``.
     ``notes`` (a list, when given) gets a line for a bag that was not closed, and for each
@@ -104,7 +105,9 @@ def load_messages(path: str | Path, wanted: tuple[str, ...] | None = None, start
             notes.append(f"{path} was not closed (its writer killed?): replaying the {len(msgs)} messages of its "
                          f"complete chunks{end}, perhaps not the whole flight")
         notes += [f"{path}: skipped {what}, damaged" for what in damaged]
-    msgs = one_kite(msgs, namespace)
+    msgs, chosen = one_kite(msgs, namespace)
+    if kite is not None:  # the kite's namespace in the bag ("" for the root), for the replayed names
+        kite.append(chosen or "")
     # --start and --end count from the bag's first message, whatever --topics keeps
     times = [m.log_time_ns for m in msgs if m.topic != topics.CLOCK]
     bag_start, bag_end = (times[0], times[-1]) if times else (None, None)
@@ -147,15 +150,15 @@ def replay_name(topic: str, kite: str) -> str:
 
 
 def one_kite(messages, namespace: str | None):
-    """The messages of one kite: a bag of several (recorded under /kite1, /kite2, ...) would
-    put both on the same topics, so one is chosen (``--namespace``, else the only one);
-    the other kites' contract topics are left out, everything else is kept."""
+    """(The messages of one kite, its namespace or None): a bag of several (recorded under
+    /kite1, /kite2, ...) would put both on the same topics, so one is chosen (``--namespace``,
+    else the only one); the other kites' contract topics are left out, everything else is kept."""
     try:
         kite = topics.kite_namespace({m.topic for m in messages}, namespace)
     except ValueError as exc:  # several kites and none chosen, or not the one chosen
         raise StartupError(str(exc)) from None
     if kite is None:  # no positions at all: nothing to choose between
-        return messages
+        return messages, None
 
     contract = {*topics.TYPES, *topics.SIM_TYPES, *topics.VIZ_TYPES}
 
@@ -163,7 +166,7 @@ def one_kite(messages, namespace: str | None):
         ns, rel = topics.split_namespace(topic)
         return ns != kite and rel in contract and topic not in (topics.DIAGNOSTICS, topics.CLOCK)  # shared
 
-    return [m for m in messages if not other_kite(m.topic)]
+    return [m for m in messages if not other_kite(m.topic)], kite
 
 
 def _latched(topic: str) -> bool:
@@ -188,7 +191,8 @@ class Replayer:
         self.args = args
         wanted = parse_topics(args.topics or [])
         notes: list[str] = []
-        self.messages = load_messages(args.bag, wanted or None, args.start, args.end, args.namespace, notes)
+        chosen: list[str] = []
+        self.messages = load_messages(args.bag, wanted or None, args.start, args.end, args.namespace, notes, chosen)
         if wanted:  # a name the bag does not have is a typo, not an empty selection
             from kite_msgs_py.bag import bag_topics
 
@@ -207,9 +211,11 @@ class Replayer:
         for m in self.messages:
             if m.topic not in types and m.topic not in untyped:
                 try:
+                    if m.encoding != "cdr":  # a ROS 1 channel: its bytes are no ROS 2 message (a review)
+                        raise ValueError(f"{m.encoding} encoding")
                     types[m.topic] = _import_type(m.msgtype)
                 except (ImportError, AttributeError, ValueError):  # a driver's own type, not installed here
-                    untyped[m.topic] = m.msgtype
+                    untyped[m.topic] = m.msgtype if m.encoding == "cdr" else f"{m.msgtype}, {m.encoding}"
         asked = [t for t in untyped if t in (wanted or ()) or topics.split_namespace(t)[1] in (wanted or ())]
         if asked:
             raise StartupError(f"--topics: cannot replay {', '.join(f'{t} ({untyped[t]})' for t in asked)}: the "
@@ -226,12 +232,7 @@ class Replayer:
                 f"not replayed, their message types are not installed here: "
                 f"{', '.join(f'{t} ({untyped[t]})' for t in sorted(untyped))}")
         self._pubs = {}
-        from kite_msgs_py.bag import bag_topics
-
-        try:  # the kite's namespace in the whole bag (what --topics kept may hold no position)
-            kite = topics.kite_namespace(bag_topics(bag_path(args.bag)), args.namespace) or ""
-        except ValueError:  # several kites: load_messages has refused that already
-            kite = ""
+        kite = chosen[0] if chosen else ""  # as load_messages chose it over the whole bag
         for topic, msg_class in types.items():
             # relative again: `-r __ns:=/kite1` republishes a /kite1 bag under /kite1, the kite's
             # other topics too (a driver's /kite1/ins/temperature had become /kite1/kite1/...; a review)
