@@ -43,9 +43,11 @@ def test_workers_inherit_the_parents_objects_frozen_and_the_parent_is_thawed_aft
     assert gc.get_freeze_count() == 0
 
 
-def test_a_worker_that_dies_ends_map_with_an_error_not_a_hang():
+@pytest.mark.parametrize("maxtasksperchild", [None, 1])
+def test_a_worker_that_dies_ends_map_with_an_error_not_a_hang(maxtasksperchild):
+    """With maxtasksperchild too (a review: that multiprocessing.Pool waited for ever)."""
     t0 = time.monotonic()
     with pytest.raises(BrokenProcessPool):
-        with process_pool(2) as pool:
+        with process_pool(2, maxtasksperchild=maxtasksperchild) as pool:
             pool.map(_square_or_crash, range(6))
     assert time.monotonic() - t0 < 30.0 and gc.get_freeze_count() == 0

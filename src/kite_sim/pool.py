@@ -18,7 +18,10 @@ then waits for the lost task for ever.
 * runs the tasks on a :class:`concurrent.futures.ProcessPoolExecutor` over ``fork``, whose
   ``map`` raises :class:`~concurrent.futures.process.BrokenProcessPool` when a worker dies,
   so a crash ends the script with an error instead of a hang. With ``maxtasksperchild``
-  (which that executor cannot combine with ``fork``) it is a ``multiprocessing.Pool``.
+  (which that executor cannot combine with ``fork``) the tasks go in batches of ``processes ×
+  maxtasksperchild``, each on a fresh executor, so every worker is re-forked after about that
+  many tasks and a dead worker still ends ``map`` with the error (a ``multiprocessing.Pool``
+  here had waited for ever for a killed worker's task; a review).
 """
 
 from __future__ import annotations
@@ -33,17 +36,27 @@ from typing import Any
 __all__ = ["process_pool"]
 
 
-class _ChunkedPool:
-    """``multiprocessing.Pool`` whose ``map`` sends one task at a time by default: with
-    ``maxtasksperchild`` its workers come and go, and ``Pool.map`` without a chunksize divides
-    by the number of live workers, which can be 0 for a moment (ZeroDivisionError; seen once in a
-    fresh-clone test run)."""
+class _RecyclingPool:
+    """``Pool.map`` over batches of ``processes × maxtasksperchild`` tasks, each batch on a
+    fresh fork ProcessPoolExecutor: workers live for about ``maxtasksperchild`` tasks, and a
+    worker that dies raises BrokenProcessPool, as without the option."""
 
-    def __init__(self, pool) -> None:
-        self.pool = pool
+    def __init__(self, processes: int | None, maxtasksperchild: int) -> None:
+        import os
+
+        self.processes = processes or os.cpu_count() or 1
+        self.batch = self.processes * maxtasksperchild
 
     def map(self, fn: Callable[[Any], Any], iterable: Iterable[Any], chunksize: int = 1) -> list:
-        return self.pool.map(fn, iterable, chunksize=chunksize)
+        items = list(iterable)
+        out: list = []
+        for start in range(0, len(items), self.batch):
+            executor = ProcessPoolExecutor(self.processes, mp_context=multiprocessing.get_context("fork"))
+            try:
+                out += list(executor.map(fn, items[start:start + self.batch], chunksize=chunksize))
+            finally:
+                executor.shutdown(wait=True, cancel_futures=True)
+        return out
 
 
 class _ExecutorPool:
@@ -65,8 +78,9 @@ def process_pool(processes: int | None = None, maxtasksperchild: int | None = No
     gc.freeze()
     try:
         if maxtasksperchild is not None:
-            with multiprocessing.get_context("fork").Pool(processes, maxtasksperchild=maxtasksperchild) as pool:
-                yield _ChunkedPool(pool)
+            if not (isinstance(maxtasksperchild, int) and maxtasksperchild >= 1):
+                raise ValueError(f"maxtasksperchild = {maxtasksperchild!r} is out of range: must be an integer >= 1")
+            yield _RecyclingPool(processes, maxtasksperchild)
         else:
             executor = ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("fork"))
             try:
