@@ -1867,3 +1867,32 @@ def test_a_driver_restarted_in_another_frame_is_seen(node_context):
             assert node._frames[topics.POSITION] == frame
     finally:
         node.destroy_node()
+
+
+def test_the_stale_reason_names_parts_that_repeat_a_stamp_with_other_bytes(node_context):
+    """A review: two publishers on the measurement topics (or a driver stamping several samples
+    alike) complete no set, and the stale reason said the newest stamps lay "0.000 ms apart"."""
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import serialize_message
+
+    from kite_controller.node import ControllerNode
+
+    def parts(m):
+        msgs = conversions.measurement_to_msgs(m)
+        return {t: serialize_message(msgs[t]) for t in topics.MEASUREMENT_TOPICS}
+
+    node = ControllerNode(context=node_context, parameter_overrides=[
+        Parameter("measurement_timeout", Parameter.Type.DOUBLE, 2.0),
+        Parameter("stamp_check", Parameter.Type.BOOL, False)])  # (the scripted stamps are not the wall clock's)
+    try:
+        for k in range(3):
+            stamp = circle_set(k).stamp_ns
+            a, b = parts(circle_set(k)), parts(circle_set(k + 40, stamp=stamp))  # two kites, one stamp
+            for t in topics.MEASUREMENT_TOPICS:
+                node._on_part(t, a[t])
+                node._on_part(t, b[t])
+        assert node.counters["sets_completed"] == 0
+        kind, text = node._why_no_set()
+        assert kind == "conflicts" and "repeated a stamp with other bytes (two publishers on one topic" in text
+    finally:
+        node.destroy_node()

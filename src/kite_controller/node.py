@@ -440,11 +440,11 @@ class ControllerNode(LifecycleNode):
         self._frame_raw: dict[str, bytes] = {}
         self._stamp_check = bool(stamp_check) and not self.get_parameter("use_sim_time").value
         self._stamp_reject: tuple[str, int] | None = None  # (topic, stamp - clock) of the last part dropped
+        self._sync = StampSynchronizer(topics.MEASUREMENT_TOPICS)
         self._new_set_window()
         self._rejected_since_used = 0  # complete sets rejected since the last one used
         self._part_reject_mark = 0  # parts_rejected_stamp at the last periodic diagnostics
         self._qos_incompatible: dict[str, str] = {}  # topic -> the policy of its last mismatch
-        self._sync = StampSynchronizer(topics.MEASUREMENT_TOPICS)
         self._wake_last = (self._subs[-1],)
         self._last_part_ns = 0  # wall time of the last measurement part taken [ns]
         self._timer = None
@@ -886,6 +886,7 @@ class ControllerNode(LifecycleNode):
         self._parts_since_set = dict.fromkeys(topics.MEASUREMENT_TOPICS, 0)  # parts taken, per topic
         self._stamp_rejects_since_set = 0  # parts dropped by stamp_check
         self._ignored_since_set = 0  # late or repeated parts
+        self._conflict_mark = self._sync.counters.conflicts  # parts repeating a stamp with other bytes
 
     def _stamp_plausible(self, topic: str, stamp: int) -> bool:
         """On a wall clock (``stamp_check``): whether a part's stamp lies at most
@@ -1222,6 +1223,11 @@ class ControllerNode(LifecycleNode):
             return "", ""
         if missing:
             return "missing", f"{taken} parts taken since, none on {', '.join(missing)}"
+        conflicts = self._sync.counters.conflicts - self._conflict_mark
+        if conflicts:  # (it had said the stamps lay 0.000 ms apart; a review)
+            return "conflicts", (f"{conflicts} parts since the last set repeated a stamp with other bytes (two "
+                                 "publishers on one topic, or a driver stamping several samples alike): each starts "
+                                 "the set at that stamp over")
         stamps = self._newest_part_stamp.values()
         spread = max(stamps) - min(stamps)
         # in ns below a microsecond: stamps made from float seconds differ by a few ns, which
