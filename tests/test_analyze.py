@@ -661,3 +661,30 @@ def test_counters_of_a_restarted_controller_are_summed_over_its_processes():
     d = diagnostics_from_bag(c)["kitetrack/controller"]
     assert d["totals"] == {"sets_rejected": 9, "stale_events": 4} and d["restarts"] == 1
     assert d["values"] == reports[-1]  # the last status as it was
+
+
+def test_a_curve_moved_in_flight_but_not_in_the_config_is_said(run, tmp_path, capsys):
+    """A review: a reference moved by an operator's set (not in the run's config) made the
+    cross-track J measure against the configured curve, ~10× too large, unsaid. The bag's last
+    kite/controller/reference_path is compared with the configured curve."""
+    from kite_controller.reference import FigureEight
+    from kite_msgs_py import cdr, topics
+    from kite_msgs_py.bag import BagWriter, read_messages
+
+    out, _ = run
+    assert main([str(out), "--json"]) == 0
+    assert "reference_path" not in capsys.readouterr().err  # the run's own: on its curve
+    (tmp_path / "moved").mkdir()
+    shutil.copy(out / "config.yaml", tmp_path / "moved" / "config.yaml")
+    with BagWriter(tmp_path / "moved" / "bag", flush_interval_s=None) as w:
+        last = 0
+        for m in read_messages(out / "bag"):
+            w.write(m.topic, m.data, m.log_time_ns, msgtype=m.msgtype)
+            last = max(last, m.log_time_ns)
+        points, tangents = FigureEight(elevation=0.45).sample_with_tangents(topics.REFERENCE_PATH_POINTS)
+        w.write(topics.REFERENCE_PATH, cdr.cdr_reference_path(last, points, tangents), last)
+    assert main([str(tmp_path / "moved"), "--json"]) == 0
+    captured = capsys.readouterr()
+    assert "kite/controller/reference_path lies up to" in captured.err and "moved in flight" in captured.err
+    summary = json.loads(captured.out.strip().splitlines()[-1])
+    assert summary["reference_path_offset"] > 0.02

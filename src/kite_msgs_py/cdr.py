@@ -381,6 +381,29 @@ def _cdr_text(data, order: str, off: int, what: str) -> tuple[str, int]:
 _FLOAT64 = {"<": np.dtype("<f8"), ">": np.dtype(">f8")}
 
 
+def path_points_from_cdr(data) -> tuple[int, np.ndarray]:
+    """(stamp [ns], (n, 3) positions) of a nav_msgs/Path's CDR bytes (the poses' orientations
+    and frames are not kept); ValueError when the bytes are no such message."""
+    order = _cdr_order(data)
+    try:
+        sec, nanosec = _struct.unpack_from(order + "iI", data, 4)
+    except _struct.error as exc:
+        raise ValueError(f"truncated Path ({exc})") from None
+    _, off = _cdr_text(data, order, 12, "frame_id")
+    n, off = _cdr_count(data, order, off, "poses")
+    points = np.empty((n, 3))
+    for i in range(n):
+        off += -(off - 4) % 4 + 8  # the pose's stamp
+        _, off = _cdr_text(data, order, off, "pose frame_id")
+        off += -(off - 4) % 8
+        try:
+            points[i] = _struct.unpack_from(order + "3d", data, off)
+        except _struct.error as exc:
+            raise ValueError(f"truncated Path ({exc})") from None
+        off += 56  # position and orientation
+    return sec * _NS_PER_S + nanosec, points
+
+
 def joint_state_from_cdr(data, known_names: tuple[bytes, tuple[str, ...]] | None = None):
     """(stamp [ns], names, position, velocity, effort) of a sensor_msgs/JointState's CDR bytes,
     the three sequences as float64 arrays (views of ``data``).

@@ -42,6 +42,8 @@ class BagContents:
     def __init__(self) -> None:
         self.positions: dict[int, tuple[int, np.ndarray]] = {}  # stamp -> (log time, r)
         self.references: list[tuple[int, int, np.ndarray]] = []  # (log time, stamp, γ_t), bag order
+        #: (log time, stamp, (n, 3) points) of kite/controller/reference_path: the curve flown, as sent
+        self.reference_paths: list[tuple[int, int, np.ndarray]] = []
         self.steering: list[tuple[int, float]] = []  # (log time, u), bag order
         self.tracking: dict[int, dict[str, float]] = {}
         self.weights: dict[int, np.ndarray] = {}
@@ -104,6 +106,9 @@ def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = Fal
         elif topic == topics.REFERENCE:
             s, g = value
             out.references.append((t, s, g))
+        elif topic == topics.REFERENCE_PATH:
+            s, points = value
+            out.reference_paths.append((t, s, points))
         elif topic == topics.STEERING:
             if not math.isfinite(value) or (simulated and control_error("steering", value) is not None):
                 # not flown (the plant refuses it: a foreign publisher's NaN, inf or 1e308), so
@@ -149,7 +154,7 @@ def _contract_type(m) -> str:
 
 
 #: the recorded topics' contract types, and their decoders (the topics read_bag keeps nothing
-#: of are decoded only to count a damaged message; kite/controller/reference_path not at all)
+#: of are decoded only to count a damaged message)
 _TYPES = {**topics.TYPES, **topics.SIM_TYPES}
 _DECODERS = {
     topics.POSITION: cdr.vector_from_cdr,
@@ -166,6 +171,7 @@ _DECODERS = {
     topics.WEIGHTS: cdr.weights_from_cdr,
     topics.SIM_TRUTH: cdr.scalars_from_cdr,
     topics.DIAGNOSTICS: cdr.diagnostics_from_cdr,
+    topics.REFERENCE_PATH: cdr.path_points_from_cdr,
 }
 
 

@@ -31,6 +31,27 @@ import numpy as np
 __all__ = ["analyze", "main"]
 
 
+#: a last reference path farther than this [unit sphere] from the configured curve is said
+PATH_OFFSET_NOTE = 1e-3
+
+
+def _path_offset(contents, config, record) -> float | None:
+    """How far the last reference path the bag holds lies from the curve the config says was
+    flown at its time (the largest distance of its points to that curve), or None."""
+    if config is None or not contents.reference_paths:
+        return None
+    from kite_sim import bagrun
+
+    curves = bagrun.reference_curve(config, points=4000, record=record)
+    if curves is None:
+        return None
+    curve = curves[-1] if isinstance(curves, list) else curves
+    points = contents.reference_paths[-1][2]
+    if not len(points):
+        return None
+    return float(max(np.sqrt(np.einsum("ij,ij->i", curve - q, curve - q).min()) for q in points))
+
+
 def _run_config(run: Path) -> Path | None:
     """``run``'s config.yaml if ``run`` is a kite-fly run directory (its bag in ``bag/``)."""
     cfg = run / "config.yaml"
@@ -122,6 +143,14 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: st
         print(f"kite-analyze: warning: {contents.counts['damaged_chunks']} damaged chunks of {bag} (their CRC does not "
               "match) were skipped: what they held is missing (message_counts.damaged_chunks)", file=sys.stderr)
     summary, record = bagrun.summary_from_bag(bag, config, namespace, contents)
+    offset = _path_offset(contents, config, record)
+    if offset is not None and offset > PATH_OFFSET_NOTE:
+        # the curve flown at the end is not the configured one (an operator's set in flight, or a
+        # move still under way): the cross-track J measures against the configured curve (a review)
+        summary["reference_path_offset"] = offset
+        print(f"kite-analyze: note: the controller's last kite/controller/reference_path lies up to {offset:.3g} "
+              "(unit sphere) off the configured curve: it was moved in flight (an operator's set?) or was still "
+              "moving, and mean_cross_track_error measures against the configured curve", file=sys.stderr)
     if namespace:
         summary["namespace"] = namespace
     if config is None or config.settings.controller == "none":
