@@ -55,7 +55,7 @@ from kite_msgs_py import qos, topics
 
 from .nodes import StartupError, _import_type, node_args, run_node
 
-__all__ = ["bag_path", "load_messages", "one_kite", "effective_rate", "Replayer", "main"]
+__all__ = ["bag_path", "load_messages", "kite_filter", "replay_name", "effective_rate", "Replayer", "main"]
 
 #: --lockstep: one wait for /clock's reliable readers to acknowledge an instant [ns]
 _CLOCK_ACK_WAIT_NS = 250_000_000
@@ -83,7 +83,8 @@ def load_messages(path: str | Path, wanted: tuple[str, ...] | None = None, start
                   end_s: float | None = None, namespace: str | None = None, notes: list[str] | None = None,
                   kite: list[str] | None = None):
     """The bag's messages in log-time order (also for a truncated bag), filtered: one kite's
-    (:func:`one_kite`, chosen from the whole bag), ``wanted`` topics, ``start_s``..``end_s``.
+    (:func:`kite_filter`, chosen from the whole bag), ``wanted`` topics, ``start_s``..``end_s``;
+    only those are held in memory.
     ``notes`` (a list, when given) gets a line for a bag that was not closed, and for each
     damaged chunk a scan skipped: the replay is not the whole flight (it had said nothing)."""
     from kite_msgs_py.bag import check_bag, is_complete, read_messages
@@ -93,28 +94,40 @@ def load_messages(path: str | Path, wanted: tuple[str, ...] | None = None, start
         check_bag(path)  # "no messages to replay"; a review)
     except ValueError as exc:
         raise StartupError(str(exc)) from None
+    from kite_msgs_py.bag import bag_topics
+
     damaged: list[str] = []
+    exact = {t for t in wanted or () if t.startswith("/")}
+    rel = {t for t in wanted or () if not t.startswith("/")}
     try:
-        msgs = sorted(read_messages(path, damaged=damaged), key=lambda m: m.log_time_ns)
+        chosen, other_kite = kite_filter(bag_topics(path), namespace)
+        # one pass, keeping only what is replayed: a bag with a camera topic had been held whole
+        # (195 MB for a 155-MB bag; a review). --start and --end count from the bag's first
+        # message of the kite's, whatever --topics keeps
+        keep: dict[str, tuple[bool, bool]] = {}  # topic -> (counts for the bag's span, replayed)
+        msgs, bag_start, bag_end = [], None, None
+        for m in read_messages(path, damaged=damaged):
+            counted, kept = keep.get(m.topic) or keep.setdefault(m.topic, _kept(m.topic, other_kite, exact, rel, wanted))
+            if counted:
+                t = m.log_time_ns
+                bag_start = t if bag_start is None or t < bag_start else bag_start
+                bag_end = t if bag_end is None or t > bag_end else bag_end
+            if kept:
+                msgs.append(m)
+    except StartupError:
+        raise
     except Exception as exc:  # noqa: BLE001 - a damaged file: one line naming it, not a traceback
         raise StartupError(f"{path} is not a readable bag: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
                            ) from None
+    msgs.sort(key=lambda m: m.log_time_ns)
     if notes is not None:
         if not is_complete(path):
             end = f", up to log time {msgs[-1].log_time_ns} ns" if msgs else ""
             notes.append(f"{path} was not closed (its writer killed?): replaying the {len(msgs)} messages of its "
                          f"complete chunks{end}, perhaps not the whole flight")
         notes += [f"{path}: skipped {what}, damaged" for what in damaged]
-    msgs, chosen = one_kite(msgs, namespace)
     if kite is not None:  # the kite's namespace in the bag ("" for the root), for the replayed names
         kite.append(chosen or "")
-    # --start and --end count from the bag's first message, whatever --topics keeps
-    times = [m.log_time_ns for m in msgs if m.topic != topics.CLOCK]
-    bag_start, bag_end = (times[0], times[-1]) if times else (None, None)
-    if wanted:  # contract names match under whatever namespace the bag was recorded in
-        exact = {t for t in wanted if t.startswith("/")}
-        rel = {t for t in wanted if not t.startswith("/")}
-        msgs = [m for m in msgs if m.topic in exact or topics.split_namespace(m.topic)[1] in rel]
     msgs = [m for m in msgs if m.topic != topics.CLOCK]
     if msgs and (start_s is not None or end_s is not None):
         t0 = bag_start
@@ -149,24 +162,30 @@ def replay_name(topic: str, kite: str) -> str:
     return topic.lstrip("/")
 
 
-def one_kite(messages, namespace: str | None):
-    """(The messages of one kite, its namespace or None): a bag of several (recorded under
-    /kite1, /kite2, ...) would put both on the same topics, so one is chosen (``--namespace``,
-    else the only one); the other kites' contract topics are left out, everything else is kept."""
+def kite_filter(bag_topics, namespace: str | None):
+    """(the kite's namespace or None, a predicate for another kite's topic): a bag of several
+    kites (recorded under /kite1, /kite2, ...) would put both on the same topics, so one is
+    chosen (``--namespace``, else the only one); the other kites' contract topics are left out,
+    everything else is kept."""
     try:
-        kite = topics.kite_namespace({m.topic for m in messages}, namespace)
+        kite = topics.kite_namespace(set(bag_topics), namespace)
     except ValueError as exc:  # several kites and none chosen, or not the one chosen
         raise StartupError(str(exc)) from None
-    if kite is None:  # no positions at all: nothing to choose between
-        return messages, None
-
-    contract = {*topics.TYPES, *topics.SIM_TYPES, *topics.VIZ_TYPES}
+    contract = {*topics.TYPES, *topics.SIM_TYPES, *topics.VIZ_TYPES, *topics.NAV_TYPES}
 
     def other_kite(topic: str) -> bool:
+        if kite is None:  # no positions at all: nothing to choose between
+            return False
         ns, rel = topics.split_namespace(topic)
         return ns != kite and rel in contract and topic not in (topics.DIAGNOSTICS, topics.CLOCK)  # shared
 
-    return [m for m in messages if not other_kite(m.topic)], kite
+    return kite, other_kite
+
+
+def _kept(topic: str, other_kite, exact: set, rel: set, wanted) -> tuple[bool, bool]:
+    """(whether ``topic``'s messages count for the bag's span, whether they are replayed)."""
+    counted = topic != topics.CLOCK and not other_kite(topic)
+    return counted, counted and (not wanted or topic in exact or topics.split_namespace(topic)[1] in rel)
 
 
 def _latched(topic: str) -> bool:
