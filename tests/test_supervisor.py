@@ -616,3 +616,31 @@ def test_a_model_that_crashes_at_the_first_step_of_every_candidate_is_a_failed_c
     law = make_controller("adaptive", {"supervisor_start": 0.0, "supervisor_delay": 0.3})
     with pytest.raises(RuntimeError, match="at the first step of every candidate"):
         choose_bias(law, _CrashesAfterPrefix(), m, 0, [(0.0, 0.0), (0.15, 0.0)], 3, 40, 0.1, 100_000_000)
+
+
+def test_the_mean_wind_measured_in_flight_replaces_a_model_file_s_wrong_one():
+    """A review: the model's mean wind was the model file's, fixed for the flight, and a mean
+    wind that drifts on hardware was forecast as a gust decaying at δ. With
+    supervisor_mean_wind: measured the sets' wind along ground x is averaged and the model's
+    mean scaled to it: a model file saying 5 m/s then flies as one saying the true 6 m/s."""
+    from kite_sim.wind import WindConfig
+
+    cl = _flown(20.0, seed=2)
+    m = _last_measurement(cl)
+    true = PlantPredictor(cl.config.plant, cl.config.wind, 1.0).start(m)
+    wrong = PlantPredictor(cl.config.plant, WindConfig(speed=5.0), 1.0)
+    told = wrong.start(m, mean_wind_speed=float(m.velocity[0] + m.apparent_wind[0]))
+    untold = wrong.start(m)
+    for model in (true, told, untold):
+        for _ in range(10):
+            assert model.advance(0.0, 0.1)
+    truth = true.measurement(0).position
+    assert np.allclose(told.measurement(0).position, truth, atol=1e-6)
+    assert np.linalg.norm(untold.measurement(0).position - truth) > 0.01
+    # the supervisor's average of the sets' wind: calm air, ideal sensors, exactly the 6 m/s
+    law = make_controller("adaptive", {"supervisor_mean_wind": "measured", "supervisor_start": 1e6})
+    sup = ModelPredictiveSupervisor(law, wrong)
+    for k in range(50):
+        sup.update(dataclasses.replace(m, stamp_ns=m.stamp_ns + k * 100_000_000))
+    assert sup.mean_wind_speed == pytest.approx(6.0, abs=1e-9)
+    assert ModelPredictiveSupervisor(make_controller("adaptive", {}), wrong).mean_wind_speed is None

@@ -159,6 +159,13 @@ class AdaptiveControllerConfig(TrackingConfig):
     supervisor_gust_rate: float = param(1.0, ge=0.0, le=100.0, unit="1/s",
                                         doc="the prediction's gust forecast: the gust measured now decays as e^(−rate·τ) "
                                             "(the simplified Dryden correlation rate δ; 0 holds it)")
+    supervisor_mean_wind: str = param("model", choices=("model", "measured"),
+                                      doc="the prediction's mean wind: model, the supervisor_model's (the run's "
+                                          "in-process), fixed; measured, its speed along ground x taken from the sets "
+                                          "(ṙ + apparent wind, averaged over supervisor_mean_wind_time), for a kite "
+                                          "whose mean wind drifts from the model file's")
+    supervisor_mean_wind_time: float = param(60.0, gt=0.0, le=3600.0, unit="s",
+                                             doc="supervisor_mean_wind measured: the time constant of its average")
     supervisor_model: str = param("", doc="the supervisor's prediction model: a YAML file whose plant and wind sections "
                                          "(kite_sim's) describe the kite and the mean wind; '' = in-process, the run's "
                                          "own plant and wind (kite-controller needs the file)")

@@ -80,7 +80,9 @@ class Predictor(Protocol):
 
     def start(self, measurement: MeasurementSet, steering: float) -> PredictionModel:
         """A model at the state the measurement set shows, flying the command ``steering`` [rad]
-        in effect, with the wind forecast the set implies."""
+        in effect, with the wind forecast the set implies (a predictor that takes a keyword
+        ``mean_wind_speed`` [m/s, along ground x at the kite] is given the measured mean wind with
+        ``supervisor_mean_wind: measured``)."""
 
 
 class ModelPredictiveSupervisor:
@@ -140,6 +142,8 @@ class ModelPredictiveSupervisor:
         self.delay_samples = math.ceil(cfg.supervisor_delay * cfg.rate - 1e-9)
         self._start_after_ns = ns_from_seconds(cfg.supervisor_start)
         self._timeout_ns = ns_from_seconds(cfg.measurement_timeout)
+        self._measure_mean_wind = cfg.supervisor_mean_wind == "measured"
+        self._mean_wind_time = cfg.supervisor_mean_wind_time
         self.reset()
 
     # ------------------------------------------------------------------ the law's face
@@ -168,6 +172,10 @@ class ModelPredictiveSupervisor:
         self._next_plan_ns: int | None = None  # None until the first sample
         self._index: int | None = None  # the reference table point the kite is nearest to
         self._last_ns: int | None = None
+        #: supervisor_mean_wind measured: the wind along ground x [m/s], averaged over the sets
+        #: (None before the first); its stamp [ns]
+        self.mean_wind_speed: float | None = None
+        self._mean_wind_ns: int | None = None
         #: the choice being made: (the stamp it takes effect at [ns], its Future, result or exception)
         self._pending: tuple | None = None
         #: choices made, and how many of them were a bias other than (0, 0)
@@ -216,6 +224,8 @@ class ModelPredictiveSupervisor:
         # planned from it (asked first: a choice acting at once had been put into effect; a review)
         refused = self.law.refusal(m) is not None
         gamma = None if refused else _unit(m.position)
+        if self._measure_mean_wind and not refused:
+            self._average_wind(m, stamp)
         if gamma is not None and self._index is not None:
             self._index = self.law.reference.cross_track(self._index, gamma)[0]
         elif gamma is not None and self._index is None and self.law.acquisitions == 0:
@@ -261,13 +271,25 @@ class ModelPredictiveSupervisor:
         if self._next_plan_ns is not None:
             self._next_plan_ns = max(self._next_plan_ns, stamp + self._period_ns)
 
+    def _average_wind(self, m: MeasurementSet, stamp: int) -> None:
+        """The measured wind along ground x (ṙ + v_a: the air's velocity at the kite), into an
+        exponential average over ``supervisor_mean_wind_time`` of set stamps."""
+        wind = float(m.velocity[0]) + float(m.apparent_wind[0])
+        if self.mean_wind_speed is None or self._mean_wind_ns is None:
+            self.mean_wind_speed = wind
+        else:
+            dt = (stamp - self._mean_wind_ns) * 1e-9
+            share = -math.expm1(-dt / self._mean_wind_time)
+            self.mean_wind_speed += share * (wind - self.mean_wind_speed)
+        self._mean_wind_ns = stamp
+
     # ------------------------------------------------------------------ planning
     def _start_choice(self, m: MeasurementSet) -> None:
         law = self.law
         due_ns = int(m.stamp_ns) + self.delay_samples * self._dt_ns
         try:
             args = (_copy_law(law), self.predictor, m, self._index, self.candidates, self.delay_samples, self._steps,
-                    self._dt, self._dt_ns)
+                    self._dt, self._dt_ns, self.mean_wind_speed if self._measure_mean_wind else None)
             if self.delay_samples > 0 and self.executor is not None:
                 outcome = self.executor.submit(choose_bias, *args)
             else:
@@ -341,18 +363,21 @@ class _Flight:
 
 def choose_bias(law: AdaptiveController, predictor: Predictor, m: MeasurementSet, index: int | None,
                 candidates: list[tuple[float, float]], delay_samples: int, steps: int, dt: float,
-                dt_ns: int) -> tuple[list[float], float]:
+                dt_ns: int, mean_wind_speed: float | None = None) -> tuple[list[float], float]:
     """The cost of each candidate bias: Σ cross-track distance of the ``steps`` predicted
     samples after it takes effect, ``delay_samples`` after ``m``, with the law flying its
     present bias until then (a crash costs :data:`CRASH_COST` per sample lost). The model's
     commands act the law's ``dead_time`` after the stamp they answer, those already sent
-    included. ``law`` is a copy the caller no longer uses; it is flown. Returns (costs, wall
-    time [s])."""
+    included. ``law`` is a copy the caller no longer uses; it is flown. ``mean_wind_speed``: the
+    measured mean wind for the model [m/s, along ground x at the kite] (None: the model's own).
+    Returns (costs, wall time [s])."""
     t0 = time.perf_counter()
     ref = law.reference
     stamp = int(m.stamp_ns)
     u, queue = law.commands_in_flight(stamp)
-    flight = _Flight(predictor.start(m, u), u, queue, law.dead_time_ns)
+    model = (predictor.start(m, u) if mean_wind_speed is None
+             else predictor.start(m, u, mean_wind_speed=mean_wind_speed))
+    flight = _Flight(model, u, queue, law.dead_time_ns)
     sample = m
     for i in range(delay_samples):  # common to every candidate: flown once
         reached = _next_sample(flight, stamp, law.update(sample).steering, dt, dt_ns)

@@ -90,9 +90,13 @@ class PlantPredictor:
         self._chain = plant.tether.model == "chain"
         self._rest = self._template.rest_lengths
 
-    def start(self, measurement: MeasurementSet, steering: float = 0.0) -> PlantModel:
+    def start(self, measurement: MeasurementSet, steering: float = 0.0,
+              mean_wind_speed: float | None = None) -> PlantModel:
         """The model at the measured kite state, flying ``steering`` [rad] (the command in
-        effect); raises ValueError if that state is not finite.
+        effect); raises ValueError if that state is not finite. ``mean_wind_speed`` [m/s]: the
+        mean wind along ground x at the kite as measured (``supervisor_mean_wind: measured``):
+        the model's mean wind is scaled to it, its profile kept, and the gust measured against
+        it (None: the model's own mean wind).
 
         Chain tether: the pod hangs one element below the kite, in the plane of the measured
         body x and z axes, at the angle β to −z and the stretch that make the model's kite
@@ -123,11 +127,14 @@ class PlantPredictor:
                              f"long, more than {LENGTH_TOLERANCE:.0%} apart: no model (a line reeled, or "
                              "supervisor_model's tether length)")
         n = self._template.node_count
-        mean = self._mean.segment(t, t + 1e-3).at(r, t)
+        config, mean_wind = self.wind_config, self._mean
+        if mean_wind_speed is not None:
+            config, mean_wind = self._mean_wind_at(r, float(mean_wind_speed))
+        mean = mean_wind.segment(t, t + 1e-3).at(r, t)
         gust = np.asarray(m.apparent_wind, dtype=float) + v - mean
         plant = copy.deepcopy(self._template)
         plant.set_controls(steering=steering)
-        wind = DecayingGust(self.wind_config, gust, t, self.gust_rate)
+        wind = DecayingGust(config, gust, t, self.gust_rate)
         if not (self._chain and n >= 2):  # the kite is the only node: its state is the measurement
             plant.restart(t, r[None, :], v[None, :], self._rest, wind=wind)
             return PlantModel(plant)
@@ -186,6 +193,14 @@ class PlantPredictor:
                 fb = place(b)
         place(0.5 * (lo + hi))
         return PlantModel(plant)
+
+    def _mean_wind_at(self, r: np.ndarray, speed: float) -> tuple[WindConfig, MeanWind]:
+        """The model's wind config and mean wind with its speed scaled so that the mean wind at
+        ``r`` along x is ``speed`` [m/s] (within the config's range; the profile's shape kept)."""
+        unit = MeanWind(self.wind_config.replace(speed=1.0)).segment(0.0, 1e-3).at(r, 0.0)[0]
+        ref = min(max(speed / unit, 0.0), 60.0) if unit > 0.0 else self.wind_config.speed
+        config = self.wind_config.replace(speed=ref)
+        return config, MeanWind(config)
 
 
 def load_model(path: str) -> tuple[PlantConfig, WindConfig]:
