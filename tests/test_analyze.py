@@ -688,3 +688,19 @@ def test_a_curve_moved_in_flight_but_not_in_the_config_is_said(run, tmp_path, ca
     assert "kite/controller/reference_path lies up to" in captured.err and "moved in flight" in captured.err
     summary = json.loads(captured.out.strip().splitlines()[-1])
     assert summary["reference_path_offset"] > 0.02
+
+
+def test_totals_over_restarts_for_other_nodes_and_no_sum_of_gauges():
+    """The read-through: a node without the controller's counters (the nav adapter) had lost its
+    restart sums, and a controller's non-counter number (a stamp) was summed at its restart."""
+    from kite_sim.bagrun import BagContents, diagnostics_from_bag
+
+    c = BagContents()
+    for k, (sets, stamp, rejected) in enumerate([(100, 9000, 3), (5, 12000, 1)]):
+        c.diagnostics.append((k, [{"name": "kitetrack/nav_adapter", "level": "OK", "message": "", "hardware_id": "",
+                                   "values": {"sets": str(sets)}},
+                                  {"name": "kitetrack/controller", "level": "OK", "message": "", "hardware_id": "",
+                                   "values": {"sets_rejected": str(rejected), "last_stamp_ns": str(stamp)}}]))
+    d = diagnostics_from_bag(c)
+    assert d["kitetrack/nav_adapter"]["totals"] == {"sets": 105} and d["kitetrack/nav_adapter"]["restarts"] == 1
+    assert d["kitetrack/controller"]["totals"] == {"sets_rejected": 4, "last_stamp_ns": 12000}

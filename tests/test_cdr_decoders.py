@@ -263,3 +263,16 @@ def test_strings_are_read_as_rclpy_reads_them_to_the_first_nul_and_not_utf8_repl
     raw = serialize(arr).replace("\u00b0C".encode(), b"\xb0C ")  # a driver writing Latin-1: same length
     want = [dg.status_to_dict(st) for st in deserialize_message(raw, DiagnosticArray).status]
     assert cv.diagnostics_from_cdr(raw)[1] == want and "\ufffd" in want[0]["message"]
+
+
+def test_a_path_cut_short_anywhere_is_refused():
+    """The read-through: a Path cut inside its last pose's orientation decoded without error."""
+    import numpy as np
+
+    from kite_msgs_py import cdr
+
+    data = cdr.cdr_path(7, np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]))
+    assert cdr.path_points_from_cdr(data)[0] == 7
+    for cut in range(4, len(data)):
+        with pytest.raises(ValueError):
+            cdr.path_points_from_cdr(data[:cut])

@@ -436,8 +436,10 @@ class ControllerNode(LifecycleNode):
         #: for /diagnostics; foreign frames are said once)
         self._newest_part_stamp: dict[str, int] = {}
         self._frames: dict[str, str] = {}
-        #: each topic's frame id as its CDR bytes (length and characters) when last checked
-        self._frame_raw: dict[str, bytes] = {}
+        #: each topic's (offset, bytes) that changes with its frame id: the id's CDR bytes (length
+        #: and characters) at 12, or for a part that is not plain CDR its encapsulation at 0
+        self._frame_raw: dict[str, tuple[int, bytes]] = {}
+        self._frame_warned: dict[str, float] = {}  # topic -> when its frame was last warned of [s, monotonic]
         self._stamp_check = bool(stamp_check) and not self.get_parameter("use_sim_time").value
         self._stamp_reject: tuple[str, int] | None = None  # (topic, stamp - clock) of the last part dropped
         self._sync = StampSynchronizer(topics.MEASUREMENT_TOPICS)
@@ -854,8 +856,8 @@ class ControllerNode(LifecycleNode):
                 stamp = conversions.stamp_from_cdr(data)
             except ValueError:  # not plain CDR: let rclpy decode it
                 stamp = conversions.stamp_ns(deserialize_message(data, self._types[topic]))
-            raw = self._frame_raw.get(topic)
-            if raw is None or data[12:12 + len(raw)] != raw:  # the frame id's bytes as last checked: a compare a part
+            mark = self._frame_raw.get(topic)  # (offset, bytes) as last checked: a compare a part
+            if mark is None or data[mark[0]:mark[0] + len(mark[1])] != mark[1]:
                 self._check_frame(topic, data)
             if self._stamp_check and not self._stamp_plausible(topic, stamp):
                 return
@@ -918,21 +920,24 @@ class ControllerNode(LifecycleNode):
             try:
                 frame = conversions.frame_from_cdr(data)
                 size = int.from_bytes(data[12:16], "little" if data[1] == 1 else "big")
-                self._frame_raw[topic] = bytes(data[12:16 + size])
-            except ValueError:  # not plain CDR: let rclpy decode it, once (a decode a part costs 20-40 µs)
+                self._frame_raw[topic] = (12, bytes(data[12:16 + size]))
+            except ValueError:  # not plain CDR: let rclpy decode it, again only when the encoding changes
                 frame = deserialize_message(data, self._types[topic]).header.frame_id
-                self._frame_raw[topic] = b""
+                self._frame_raw[topic] = (0, bytes(data[:4]))
         except Exception:  # noqa: BLE001 - a truncated part: the set it completes is rejected as undecodable
             return
         if len(frame) > 64:  # a driver's garbage must not fill every log line and diagnostics message
             frame = frame[:61] + "..."
         before = self._frames.get(topic)
         self._frames[topic] = frame
-        if frame != before and frame != topics.FRAME_GROUND:
+        now = time.monotonic()
+        if frame != before and frame != topics.FRAME_GROUND and now - self._frame_warned.get(topic, -2.0) >= 1.0:
+            # at most once a second per topic (two publishers in two frames alternate at the part
+            # rate; rclpy's throttle is per line, and had dropped the other topics' warnings)
+            self._frame_warned[topic] = now
             self.get_logger().warning(
                 f"{topic} is in frame {frame!r}, not {topics.FRAME_GROUND!r}: flown as ground-frame values "
-                "(x downwind, z up, origin at the tether's ground attachment; docs/interface.md)",
-                throttle_duration_sec=1.0)  # (two publishers in two frames would alternate at the part rate)
+                "(x downwind, z up, origin at the tether's ground attachment; docs/interface.md)")
 
     def _on_incompatible_qos(self, topic: str, info) -> None:
         """A publisher on ``topic`` offers a QoS this subscription cannot match: counted (each
@@ -1224,7 +1229,7 @@ class ControllerNode(LifecycleNode):
         if missing:
             return "missing", f"{taken} parts taken since, none on {', '.join(missing)}"
         conflicts = self._sync.counters.conflicts - self._conflict_mark
-        if conflicts:  # (it had said the stamps lay 0.000 ms apart; a review)
+        if 4 * conflicts > taken:  # a share of the parts, not one stray re-publish (it had said 0.000 ms apart)
             return "conflicts", (f"{conflicts} parts since the last set repeated a stamp with other bytes (two "
                                  "publishers on one topic, or a driver stamping several samples alike): each starts "
                                  "the set at that stamp over")

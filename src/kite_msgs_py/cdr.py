@@ -401,6 +401,8 @@ def path_points_from_cdr(data) -> tuple[int, np.ndarray]:
         except _struct.error as exc:
             raise ValueError(f"truncated Path ({exc})") from None
         off += 56  # position and orientation
+    if off > len(data):  # cut off inside the last pose's orientation
+        raise ValueError(f"truncated Path ({len(data)} bytes, {off} needed)")
     return sec * _NS_PER_S + nanosec, points
 
 

@@ -320,12 +320,18 @@ def diagnostics_from_bag(contents: BagContents) -> dict[str, dict[str, Any]]:
             if prev is not None:
                 old = {k: int(v) for k, v in prev["values"].items() if str(v).isdigit()}
                 new = {k: int(v) for k, v in d["values"].items() if str(v).isdigit()}
-                if any(new[k] < old[k] for k in COUNTERS & new.keys() & old.keys()):
-                    # a new process: every count of the old one goes to the totals (one that did not
+                counters = COUNTERS & new.keys() & old.keys()
+                if any(new[k] < old[k] for k in counters):
+                    # the controller restarted: each of its counts goes to the totals (one that did not
                     # go down had counted again from 0 as well)
-                    for k, v in old.items():
-                        offsets[name][k] += v
+                    for k in counters:
+                        offsets[name][k] += old[k]
                     restarts[name] += 1
+                elif not counters:  # another node: a number that went down was counted from 0 again
+                    went_down = [k for k in new.keys() & old.keys() if new[k] < old[k]]
+                    for k in went_down:
+                        offsets[name][k] += old[k]
+                    restarts[name] += bool(went_down)
             # the worst so far, unless it is only this node's start-up STALE
             before = prev["worst"] if prev is not None and (name in started or name not in START_UP_STALE) else None
             worst = level if before is None or order.get(level, 0) > order.get(before, 0) else before

@@ -38,12 +38,15 @@ __all__ = ["process_pool"]
 
 class _RecyclingPool:
     """``Pool.map`` over batches of ``processes × maxtasksperchild`` tasks, each batch on a
-    fresh fork ProcessPoolExecutor: workers live for about ``maxtasksperchild`` tasks, and a
-    worker that dies raises BrokenProcessPool, as without the option."""
+    fresh fork ProcessPoolExecutor: a worker lives for at most one batch (``maxtasksperchild``
+    tasks on average, up to the batch), each batch waits for its slowest task, and a worker that
+    dies raises BrokenProcessPool, as without the option."""
 
     def __init__(self, processes: int | None, maxtasksperchild: int) -> None:
         import os
 
+        if processes is not None and processes < 1:  # (as Pool(0) and ProcessPoolExecutor(0) refuse it)
+            raise ValueError(f"processes = {processes!r} is out of range: must be >= 1")
         self.processes = processes or os.cpu_count() or 1
         self.batch = self.processes * maxtasksperchild
 
