@@ -72,6 +72,7 @@ __all__ = [
     "NAV_WIND",
     "NAV_TYPES",
     "NAV_TOPICS",
+    "CONTRACT_NAMES",
 ]
 
 #: The ground frame: origin at the tether's ground attachment, x downwind, z up.
@@ -199,6 +200,11 @@ NAV_TYPES: dict[str, str] = {
 }
 NAV_TOPICS: tuple[str, ...] = tuple(NAV_TYPES)
 
+#: Every relative name this stack publishes or reads (contract, simulation, view, navigation)
+CONTRACT_NAMES: frozenset[str] = frozenset((*TYPES, *SIM_TYPES, *VIZ_TYPES, *NAV_TYPES))
+#: the same, longest first: a name under a namespace is matched whole (nav/wind before wind)
+_NAMES_LONGEST_FIRST: tuple[str, ...] = tuple(sorted(CONTRACT_NAMES, key=len, reverse=True))
+
 #: Names of SIM_STATE's ``JointState.position`` (header.stamp = the event instant [ns]).
 SIM_STATE_NAMES: tuple[str, ...] = (
     "sampled",  # 1: a sample instant, the readout below is valid; 0: release/command instant only
@@ -320,7 +326,7 @@ def split_namespace(topic: str) -> tuple[str, str]:
     body = topic.lstrip("/")
     # longest first: nav/wind before wind (it had split as another kite's wind under /kite1/nav, and
     # kite-replay dropped the adapter's input; a review)
-    for name in sorted((*TYPES, *SIM_TYPES, *VIZ_TYPES, *NAV_TYPES), key=len, reverse=True):
+    for name in _NAMES_LONGEST_FIRST:
         if body == name:
             return "", name
         if body.endswith("/" + name):

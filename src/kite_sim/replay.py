@@ -81,12 +81,14 @@ def bag_path(path: str | Path) -> Path:
 
 def load_messages(path: str | Path, wanted: tuple[str, ...] | None = None, start_s: float | None = None,
                   end_s: float | None = None, namespace: str | None = None, notes: list[str] | None = None,
-                  kite: list[str] | None = None):
+                  seen: dict | None = None):
     """The bag's messages in log-time order (also for a truncated bag), filtered: one kite's
     (:func:`kite_filter`, chosen from the whole bag), ``wanted`` topics, ``start_s``..``end_s``;
     only those are held in memory.
     ``notes`` (a list, when given) gets a line for a bag that was not closed, and for each
-    damaged chunk a scan skipped: the replay is not the whole flight (it had said nothing)."""
+    damaged chunk a scan skipped: the replay is not the whole flight (it had said nothing).
+    ``seen`` (a dict, when given) gets the bag's topics (``"topics"``, absolute) and the kite's
+    namespace in it (``"kite"``, "" for the root), read once here."""
     from kite_msgs_py.bag import check_bag, is_complete, read_messages
 
     path = bag_path(path)
@@ -100,7 +102,8 @@ def load_messages(path: str | Path, wanted: tuple[str, ...] | None = None, start
     exact = {t for t in wanted or () if t.startswith("/")}
     rel = {t for t in wanted or () if not t.startswith("/")}
     try:
-        chosen, other_kite = kite_filter(bag_topics(path), namespace)
+        names = bag_topics(path)
+        chosen, other_kite = kite_filter(names, namespace)
         # one pass, keeping only what is replayed: a bag with a camera topic had been held whole
         # (195 MB for a 155-MB bag; a review). --start and --end count from the bag's first
         # message of the kite's, whatever --topics keeps
@@ -126,8 +129,8 @@ def load_messages(path: str | Path, wanted: tuple[str, ...] | None = None, start
             notes.append(f"{path} was not closed (its writer killed?): replaying the {len(msgs)} messages of its "
                          f"complete chunks{end}, perhaps not the whole flight")
         notes += [f"{path}: skipped {what}, damaged" for what in damaged]
-    if kite is not None:  # the kite's namespace in the bag ("" for the root), for the replayed names
-        kite.append(chosen or "")
+    if seen is not None:  # for the replayed names, and --topics' check (not read a second time)
+        seen.update(topics=names, kite=chosen or "")
     msgs = [m for m in msgs if m.topic != topics.CLOCK]
     if msgs and (start_s is not None or end_s is not None):
         t0 = bag_start
@@ -155,7 +158,7 @@ def replay_name(topic: str, kite: str) -> str:
     if topic in (topics.CLOCK, topics.DIAGNOSTICS):
         return topic
     ns, rel = topics.split_namespace(topic)
-    if rel in topics.TYPES or rel in topics.SIM_TYPES or rel in topics.VIZ_TYPES or rel in topics.NAV_TYPES:
+    if rel in topics.CONTRACT_NAMES:
         return rel
     if kite and topic.startswith(kite + "/"):
         return topic[len(kite) + 1:]
@@ -171,13 +174,11 @@ def kite_filter(bag_topics, namespace: str | None):
         kite = topics.kite_namespace(set(bag_topics), namespace)
     except ValueError as exc:  # several kites and none chosen, or not the one chosen
         raise StartupError(str(exc)) from None
-    contract = {*topics.TYPES, *topics.SIM_TYPES, *topics.VIZ_TYPES, *topics.NAV_TYPES}
-
     def other_kite(topic: str) -> bool:
         if kite is None:  # no positions at all: nothing to choose between
             return False
         ns, rel = topics.split_namespace(topic)
-        return ns != kite and rel in contract and topic not in (topics.DIAGNOSTICS, topics.CLOCK)  # shared
+        return ns != kite and rel in topics.CONTRACT_NAMES and topic not in (topics.DIAGNOSTICS, topics.CLOCK)  # shared
 
     return kite, other_kite
 
@@ -210,15 +211,10 @@ class Replayer:
         self.args = args
         wanted = parse_topics(args.topics or [])
         notes: list[str] = []
-        chosen: list[str] = []
-        self.messages = load_messages(args.bag, wanted or None, args.start, args.end, args.namespace, notes, chosen)
+        seen: dict = {}
+        self.messages = load_messages(args.bag, wanted or None, args.start, args.end, args.namespace, notes, seen)
         if wanted:  # a name the bag does not have is a typo, not an empty selection
-            from kite_msgs_py.bag import bag_topics
-
-            try:
-                recorded = bag_topics(bag_path(args.bag)) - {topics.CLOCK}  # as load_messages, from the summary
-            except ValueError as exc:  # a damaged summary
-                raise StartupError(str(exc)) from None
+            recorded = seen["topics"] - {topics.CLOCK}
             names = recorded | {topics.split_namespace(t)[1] for t in recorded}
             unknown = [t for t in topic_items(args.topics) if t not in TOPIC_GROUPS and t not in names]
             if unknown:
@@ -251,7 +247,7 @@ class Replayer:
                 f"not replayed, their message types are not installed here: "
                 f"{', '.join(f'{t} ({untyped[t]})' for t in sorted(untyped))}")
         self._pubs = {}
-        kite = chosen[0] if chosen else ""  # as load_messages chose it over the whole bag
+        kite = seen["kite"]  # as load_messages chose it over the whole bag
         for topic, msg_class in types.items():
             # relative again: `-r __ns:=/kite1` republishes a /kite1 bag under /kite1, the kite's
             # other topics too (a driver's /kite1/ins/temperature had become /kite1/kite1/...; a review)
