@@ -173,7 +173,7 @@ class ModelPredictiveSupervisor:
         self._index: int | None = None  # the reference table point the kite is nearest to
         self._last_ns: int | None = None
         #: supervisor_mean_wind measured: the wind along ground x [m/s], averaged over the sets
-        #: (None before the first); its stamp [ns]
+        #: (None before the first, and without the option); its stamp [ns]
         self.mean_wind_speed: float | None = None
         self._mean_wind_ns: int | None = None
         #: the choice being made: (the stamp it takes effect at [ns], its Future, result or exception)
@@ -228,7 +228,7 @@ class ModelPredictiveSupervisor:
             self._average_wind(m, stamp)
         if gamma is not None and self._index is not None:
             self._index = self.law.reference.cross_track(self._index, gamma)[0]
-        elif gamma is not None and self._index is None and self.law.acquisitions == 0:
+        elif gamma is not None and self.law.acquisitions == 0:
             # the first set the law takes: the whole lap (after a re-acquisition, the law's own point)
             self._index = self.law.reference.table_index(gamma)
         # by the stamp, so a lost sample does not move the instant the rollouts assumed (half a
@@ -237,8 +237,8 @@ class ModelPredictiveSupervisor:
             self._take_effect()
         if self._next_plan_ns is None:
             self._next_plan_ns = stamp + self._start_after_ns
-        if (stamp >= self._next_plan_ns - self._dt_ns // 2 and gamma is not None and self._index is not None
-                and m.is_finite() and not refused):
+        # (gamma is None for a set the law refuses: non-finite values among them)
+        if stamp >= self._next_plan_ns - self._dt_ns // 2 and gamma is not None and self._index is not None:
             # the cadence by the schedule, half a sample's tolerance as above (from the jittered
             # stamp itself, a sample 1 ns early put every choice a sample later: 179 choices in
             # 100 s instead of 200; a review); a sample lost at the instant due re-anchors it
@@ -275,7 +275,7 @@ class ModelPredictiveSupervisor:
         """The measured wind along ground x (ṙ + v_a: the air's velocity at the kite), into an
         exponential average over ``supervisor_mean_wind_time`` of set stamps."""
         wind = float(m.velocity[0]) + float(m.apparent_wind[0])
-        if self.mean_wind_speed is None or self._mean_wind_ns is None:
+        if self._mean_wind_ns is None:
             self.mean_wind_speed = wind
         else:
             dt = (stamp - self._mean_wind_ns) * 1e-9
@@ -289,7 +289,7 @@ class ModelPredictiveSupervisor:
         due_ns = int(m.stamp_ns) + self.delay_samples * self._dt_ns
         try:
             args = (_copy_law(law), self.predictor, m, self._index, self.candidates, self.delay_samples, self._steps,
-                    self._dt, self._dt_ns, self.mean_wind_speed if self._measure_mean_wind else None)
+                    self._dt, self._dt_ns, self.mean_wind_speed)
             if self.delay_samples > 0 and self.executor is not None:
                 outcome = self.executor.submit(choose_bias, *args)
             else:
