@@ -42,8 +42,9 @@ class BagContents:
     def __init__(self) -> None:
         self.positions: dict[int, tuple[int, np.ndarray]] = {}  # stamp -> (log time, r)
         self.references: list[tuple[int, int, np.ndarray]] = []  # (log time, stamp, γ_t), bag order
-        #: (log time, stamp, (n, 3) points) of kite/controller/reference_path: the curve flown, as sent
-        self.reference_paths: list[tuple[int, int, np.ndarray]] = []
+        #: (log time, stamp, (n, 3) points) of the last kite/controller/reference_path: the curve
+        #: flown at the end, as sent (a moving curve is re-sent every second: only the last is kept)
+        self.last_reference_path: tuple[int, int, np.ndarray] | None = None
         self.steering: list[tuple[int, float]] = []  # (log time, u), bag order
         self.tracking: dict[int, dict[str, float]] = {}
         self.weights: dict[int, np.ndarray] = {}
@@ -108,7 +109,7 @@ def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = Fal
             out.references.append((t, s, g))
         elif topic == topics.REFERENCE_PATH:
             s, points = value
-            out.reference_paths.append((t, s, points))
+            out.last_reference_path = (t, s, points)
         elif topic == topics.STEERING:
             if not math.isfinite(value) or (simulated and control_error("steering", value) is not None):
                 # not flown (the plant refuses it: a foreign publisher's NaN, inf or 1e308), so
@@ -313,13 +314,15 @@ def diagnostics_from_bag(contents: BagContents) -> dict[str, dict[str, Any]]:
     # process counting from 0 (the summary had kept the last process's counts only; a review)
     offsets: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
     restarts: collections.Counter = collections.Counter()
+    numbers: dict[str, dict[str, int]] = {}  # name -> the whole-number values of its last status
     for _, statuses in contents.diagnostics:
         for d in statuses:
             name, level = d["name"], d["level"]
             prev = out.get(name)
-            if prev is not None:
-                old = {k: int(v) for k, v in prev["values"].items() if str(v).isdigit()}
-                new = {k: int(v) for k, v in d["values"].items() if str(v).isdigit()}
+            new = {k: int(v) for k, v in d["values"].items() if str(v).isdigit()}
+            old = numbers.get(name)
+            numbers[name] = new
+            if old is not None:
                 counters = COUNTERS & new.keys() & old.keys()
                 if any(new[k] < old[k] for k in counters):
                     # the controller restarted: each of its counts goes to the totals (one that did not
@@ -339,7 +342,7 @@ def diagnostics_from_bag(contents: BagContents) -> dict[str, dict[str, Any]]:
             err = (prev["error_reports"] if prev else 0) + (level == "ERROR")
             if level != "STALE":
                 started.add(name)
-            totals = {k: int(v) + offsets[name][k] for k, v in d["values"].items() if str(v).isdigit()}
+            totals = {k: v + offsets[name][k] for k, v in new.items()}
             out[name] = {**d, "worst": worst, "warn_reports": warn, "error_reports": err, "totals": totals,
                          "restarts": restarts[name]}
     return out

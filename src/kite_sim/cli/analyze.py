@@ -38,7 +38,7 @@ PATH_OFFSET_NOTE = 1e-3
 def _path_offset(contents, config, record) -> float | None:
     """How far the last reference path the bag holds lies from the curve the config says was
     flown at its time (the largest distance of its points to that curve), or None."""
-    if config is None or not contents.reference_paths:
+    if config is None or contents.last_reference_path is None:
         return None
     from kite_sim import bagrun
 
@@ -46,7 +46,7 @@ def _path_offset(contents, config, record) -> float | None:
     if curves is None:
         return None
     curve = curves[-1] if isinstance(curves, list) else curves
-    points = contents.reference_paths[-1][2]
+    points = contents.last_reference_path[2]
     if not len(points):
         return None
     return float(max(np.sqrt(np.einsum("ij,ij->i", curve - q, curve - q).min()) for q in points))
