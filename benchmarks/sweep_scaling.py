@@ -40,7 +40,7 @@ def main() -> None:
         identical = tables[0] == tables[1]
         # every run must have flown (a run lost, e.g. to a code change between the two sweeps, had
         # given a speedup of 8.3; a review)
-        completed = all(r["status"] in ("completed", "crashed", "diverged") for t in tables for r in t)
+        completed = all(r["status"] in sweep.FLOWN for t in tables for r in t)
     result = {
         "benchmark": "sweep_scaling",
         "runs": args.runs,

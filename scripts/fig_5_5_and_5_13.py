@@ -47,10 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     result = sweep.run_sweep(plan, args.sweep_dir, workers=args.workers)
     table = result.pop("rows")
-    failed = [r for r in table if r["status"] == "error"]
+    failed = sweep.failed_runs(table)
     if failed:  # no figure from a grid with holes (it had written them from the runs that completed; a review)
-        print(f"fig_5_5_and_5_13: {len(failed)} of {len(table)} runs failed ({failed[0].get('error')}); no figure "
-              "written: the same command runs them again", file=sys.stderr)
+        print(f"fig_5_5_and_5_13: {failed}; no figure written: the same command runs them again", file=sys.stderr)
         return 3
     numbers = {
         "adaptive": sweep.grid_figure(table, "adaptive", args.figures_dir / "fig_5_5.png",

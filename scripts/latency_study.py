@@ -47,10 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     laws = ["adaptive", "pi", "adaptive_compensated"]
     plan = sweep.plan([args.sigma], [args.delta], runs, laws, latencies)
     result = sweep.run_sweep(plan, args.sweep_dir, workers=args.workers)
-    failed = [r for r in result["rows"] if r["status"] == "error"]
+    failed = sweep.failed_runs(result["rows"])
     if failed:  # no figure from a grid with holes
-        print(f"latency_study: {len(failed)} of {len(result['rows'])} runs failed ({failed[0].get('error')}); no "
-              "figure written: the same command runs them again", file=sys.stderr)
+        print(f"latency_study: {failed}; no figure written: the same command runs them again", file=sys.stderr)
         return 3
     agg = sweep.aggregate(result["rows"])
     import matplotlib

@@ -36,6 +36,10 @@ from typing import Any
 __all__ = ["process_pool"]
 
 
+def _fork_executor(processes: int | None) -> ProcessPoolExecutor:
+    return ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("fork"))
+
+
 class _RecyclingPool:
     """``Pool.map`` over batches of ``processes × maxtasksperchild`` tasks, each batch on a
     fresh fork ProcessPoolExecutor: a worker lives for at most one batch (``maxtasksperchild``
@@ -54,9 +58,9 @@ class _RecyclingPool:
         items = list(iterable)
         out: list = []
         for start in range(0, len(items), self.batch):
-            executor = ProcessPoolExecutor(self.processes, mp_context=multiprocessing.get_context("fork"))
+            executor = _fork_executor(self.processes)
             try:
-                out += list(executor.map(fn, items[start:start + self.batch], chunksize=chunksize))
+                out += _ExecutorPool(executor).map(fn, items[start:start + self.batch], chunksize=chunksize)
             finally:
                 executor.shutdown(wait=True, cancel_futures=True)
         return out
@@ -85,7 +89,7 @@ def process_pool(processes: int | None = None, maxtasksperchild: int | None = No
                 raise ValueError(f"maxtasksperchild = {maxtasksperchild!r} is out of range: must be an integer >= 1")
             yield _RecyclingPool(processes, maxtasksperchild)
         else:
-            executor = ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("fork"))
+            executor = _fork_executor(processes)
             try:
                 yield _ExecutorPool(executor)
             finally:

@@ -36,7 +36,8 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["SweepPlan", "plan", "run_row", "load_rows", "rows_to_run", "read_table", "run_sweep", "COLUMNS", "write_plots", "aggregate"]
+__all__ = ["SweepPlan", "plan", "run_row", "load_rows", "rows_to_run", "read_table", "run_sweep", "COLUMNS", "write_plots", "aggregate", "FLOWN",
+           "failed_runs"]
 
 #: columns of the table, in order
 COLUMNS = (
@@ -423,6 +424,20 @@ def read_table(out: Path, timing: bool = True) -> list[dict[str, str]]:
     return rows
 
 
+#: the statuses of a run that flew, whatever the law made of it (the others: ``error``, a run the
+#: machinery lost, run again by the same command; ``incomplete``, flown but its cycle unfinished)
+FLOWN = ("completed", "crashed", "diverged")
+
+
+def failed_runs(table: list[dict[str, Any]]) -> str:
+    """"" when no run of ``table`` failed (status ``error``); else "N of M runs failed (the first
+    one's reason)", for the one line a program that will not draw a grid with holes prints."""
+    failed = [r for r in table if r["status"] == "error"]
+    if not failed:
+        return ""
+    return f"{len(failed)} of {len(table)} runs failed ({failed[0].get('error') or 'no reason recorded'})"
+
+
 def aggregate(table: Iterable[dict[str, Any]]) -> dict[tuple, dict[str, float]]:
     """Per (controller, latency, σ, δ): mean, std, quartiles of J over completed runs, counts."""
     import numpy as np
@@ -441,10 +456,8 @@ def aggregate(table: Iterable[dict[str, Any]]) -> dict[tuple, dict[str, float]]:
             "runs": len(st),
             "completed": int(sum(s == "completed" for s in st)),
             "crashed": int(sum(s in ("crashed", "diverged") for s in st)),
-            # runs the machinery lost (a worker, an exception: run again by the same command), and
-            # runs that flew but did not finish their cycle (or whose integrator gave up)
             "errors": int(sum(s == "error" for s in st)),
-            "incomplete": int(sum(s not in ("completed", "crashed", "diverged", "error") for s in st)),
+            "incomplete": int(sum(s not in FLOWN and s != "error" for s in st)),
             "J_mean": float(j.mean()) if j.size else float("nan"),
             "J_std": float(j.std()) if j.size else float("nan"),
             "J_q25": float(np.percentile(j, 25)) if j.size else float("nan"),

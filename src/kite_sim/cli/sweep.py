@@ -106,11 +106,10 @@ def _main(argv: list[str] | None) -> int:
         print(f"kite-sweep: {result['runs']} rows in {result['table']} ({result['ran']} run now, "
               f"{result['reused']} reused) in {result['wall_s']:.1f} s; statuses {counts}")
         print(json.dumps(result))
-        failed = [r for r in table if r["status"] == "error"]
+        failed = sweep.failed_runs(table)
         if failed:  # (it had exited 0, the plots drawn from the rest; a review)
-            why = failed[0].get("error") or "no reason recorded"
-            print(f"kite-sweep: error: {len(failed)} of {len(table)} runs failed ({why}); the plots and figures leave "
-                  "them out; the same command runs them again", file=sys.stderr)
+            print(f"kite-sweep: error: {failed}; the plots and figures leave them out; the same command runs them "
+                  "again", file=sys.stderr)
             return 3
     except KeyboardInterrupt as exc:  # after the runs (the plots, the report): the table is complete
         print(f"\nkite-sweep: interrupted; {result['table']} holds all {len(table)} rows", file=sys.stderr)
