@@ -26,7 +26,7 @@ test: lint
 
 # pyflakes' checks and syntax errors ([tool.ruff] in pyproject.toml), in well under a second
 lint: $(STAMP)
-	$(BIN)/ruff check src tests scripts benchmarks
+	$(BIN)/ruff check src tests scripts benchmarks ros
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/plant.py

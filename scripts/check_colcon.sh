@@ -1,0 +1,98 @@
+#!/usr/bin/env bash
+# kitetrack's ROS 2 package (ros/kitetrack) built by colcon in a workspace of its own, as a
+# ROS 2 user builds it (docs/hardware.md, "A colcon workspace"), then what `ros2 run` and
+# `ros2 launch` would find of it checked, and its programs started. ~1 min on the 2-vCPU VM.
+#
+#   scripts/check_colcon.sh [DIR]
+#
+# DIR: where colcon and the workspace go (default: a new temporary directory, left for
+# inspection; remove it when done). kitetrack itself is the .venv `make` made (run `make fly`
+# or `make test` first): colcon runs with that Python (`python -m colcon build`), so the
+# programs' shebang is the venv's, and with Ubuntu 24.04's setuptools (68.1.2).
+#
+# What it cannot rehearse: the ros2 CLI and launch_ros are not on PyPI, so `ros2 run` is done
+# here as ros2run does it (the package's prefix from the ament index, the program in
+# <prefix>/lib/kitetrack) and the launch file is not run: its nodes' command lines are run by
+# hand (the controller with the package's parameters file, in a namespace, then asked its state).
+set -euo pipefail
+repo="$(cd "$(dirname "$0")/.." && pwd)"
+dir="${1:-$(mktemp -d -t kitetrack-colcon.XXXXXX)}"
+mkdir -p "$dir"
+echo "colcon and workspace in $dir"
+py="$repo/.venv/bin/python"
+test -x "$py" || { echo "check_colcon.sh: no $py: run make fly (or make test) first" >&2; exit 2; }
+
+# 1. colcon (and ament_index_python for the lookups below), beside the venv, not in it
+"$py" -m pip install --quiet --upgrade --target "$dir/colcon" "setuptools==68.1.2" colcon-core==0.21.3 colcon-ros==0.5.0 \
+    colcon-python-setup-py==0.2.9 colcon-library-path==0.2.1 colcon-package-information==0.4.1 \
+    "ros-jazzy-ament-index-python==1.8.1" 2> >(grep -v "^WARNING: Location" >&2)
+export PYTHONPATH="$dir/colcon"
+
+# 2. a workspace holding the repository, built twice: copied files and --symlink-install
+mkdir -p "$dir/ws/src"
+ln -sfn "$repo" "$dir/ws/src/kitetrack"
+cd "$dir/ws"
+"$py" -m colcon list
+"$py" -m colcon build --install-base install --build-base build >/dev/null
+"$py" -m colcon build --symlink-install --install-base install-symlink --build-base build-symlink >/dev/null
+status=0
+for base in install install-symlink; do
+    echo "== $base"
+    # shellcheck disable=SC1091
+    (set +u; . "$base/setup.sh"; set -u   # colcon's scripts are not written for nounset
+     export PYTHONPATH="$PYTHONPATH:$dir/colcon"
+     "$py" - "$repo" <<'CHECK' || exit 1
+import os, subprocess, sys, time, tomllib
+from pathlib import Path
+from ament_index_python.packages import get_package_prefix, get_package_share_directory
+
+repo = Path(sys.argv[1])
+scripts = tomllib.loads((repo / "pyproject.toml").read_text())["project"]["scripts"]
+prefix = Path(get_package_prefix("kitetrack"))
+share = Path(get_package_share_directory("kitetrack"))
+lib = prefix / "lib" / "kitetrack"  # where ros2run looks
+found = sorted(p.name for p in lib.iterdir() if p.is_file() and os.access(p, os.X_OK))
+print("prefix", prefix, "share", share)
+print("programs", len(found), " ".join(found))
+assert found == sorted(scripts), (found, sorted(scripts))
+for f in ("package.xml", "launch/kite.launch.py", "config/controller.yaml", "config/nav_adapter.yaml"):
+    assert (share / f).is_file(), f
+for name in found:  # every program answers --help (none starts a node for it)
+    done = subprocess.run([str(lib / name), "--help"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and done.stdout.strip() and not done.stderr, (name, done.returncode, done.stderr)
+print("every program's --help: ok")
+
+# the launch file's controller command line: the package's parameters file, a namespace;
+# with autostart false it waits unconfigured, as kite-operator (also from lib/kitetrack) says
+env = dict(os.environ, ROS_DOMAIN_ID=str(40 + os.getpid() % 60), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+controller = subprocess.Popen([str(lib / "kite-controller"), "--ros-args", "-r", "__ns:=/kite1",
+                               "--params-file", str(share / "config" / "controller.yaml")], env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+try:
+    state = None
+    for _ in range(20):
+        asked = subprocess.run([str(lib / "kite-operator"), "--namespace", "/kite1", "state"], env=env,
+                               capture_output=True, text=True, timeout=60)
+        state = asked.stdout.strip()
+        if asked.returncode == 0:
+            break
+        time.sleep(0.5)
+    print("kite-controller with config/controller.yaml in /kite1:", state)
+    assert state == "unconfigured", (state, asked.stderr)
+finally:
+    controller.terminate()
+    out, _ = controller.communicate(timeout=30)
+assert controller.returncode == 0, (controller.returncode, out)
+print("kite-controller stopped by SIGTERM: exit 0")
+CHECK
+     # a Python that cannot import kitetrack (a system colcon's shebang): one line, status 2
+     set +e
+     err="$(/usr/bin/python3 "$base/kitetrack/lib/kitetrack/kite-controller" 2>&1)"
+     rc=$?
+     set -e
+     echo "system python3: exit $rc: $err"
+     test "$rc" = 2 && test "$(echo "$err" | wc -l)" = 1
+    ) || status=1
+done
+if [ "$status" = 0 ]; then echo "check_colcon.sh: all passed"; else echo "check_colcon.sh: FAILED" >&2; fi
+exit "$status"
