@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # kitetrack's ROS 2 package (ros/kitetrack) built by colcon in a workspace of its own, as a
 # ROS 2 user builds it (docs/hardware.md, "A colcon workspace"), then what `ros2 run` and
-# `ros2 launch` would find of it checked, and its programs started. ~1 min on the 2-vCPU VM.
+# `ros2 launch` would find of it checked, and its programs started. ~35 s on the 2-vCPU VM.
 #
 #   scripts/check_colcon.sh [DIR]
 #
@@ -12,8 +12,9 @@
 #
 # What it cannot rehearse: the ros2 CLI and launch_ros are not on PyPI, so `ros2 run` is done
 # here as ros2run does it (the package's prefix from the ament index, the program in
-# <prefix>/lib/kitetrack) and the launch file is not run: its nodes' command lines are run by
-# hand (the controller with the package's parameters file, in a namespace, then asked its state).
+# <prefix>/lib/kitetrack) and the launch file is not run: the command line launch_ros makes of
+# its controller is run by hand (the package's parameters file, a namespace; then asked its
+# state); tests/test_ros_package.py checks the launch file gives that command line.
 set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
 dir="${1:-$(mktemp -d -t kitetrack-colcon.XXXXXX)}"
@@ -28,15 +29,22 @@ test -x "$py" || { echo "check_colcon.sh: no $py: run make fly (or make test) fi
     "ros-jazzy-ament-index-python==1.8.1" 2> >(grep -v "^WARNING: Location" >&2)
 export PYTHONPATH="$dir/colcon"
 
-# 2. a workspace holding the repository, built twice: copied files and --symlink-install
+# 2. a workspace holding the repository, built three ways: copied files; --symlink-install;
+#    and a copied build over that symlinked one, its build directory then removed (colcon
+#    undoes the develop install by the package's egg-info: the install must hold real files)
 mkdir -p "$dir/ws/src"
 ln -sfn "$repo" "$dir/ws/src/kitetrack"
 cd "$dir/ws"
+rm -rf build* install* log
 "$py" -m colcon list
-"$py" -m colcon build --install-base install --build-base build >/dev/null
+"$py" -m colcon build --install-base install-copy --build-base build-copy >/dev/null
 "$py" -m colcon build --symlink-install --install-base install-symlink --build-base build-symlink >/dev/null
+# (an install cannot be moved: its setup.sh holds its own path)
+"$py" -m colcon build --symlink-install --install-base install-switched --build-base build-switched >/dev/null
+"$py" -m colcon build --install-base install-switched --build-base build-switched >/dev/null
+rm -rf build-switched
 status=0
-for base in install install-symlink; do
+for base in install-copy install-symlink install-switched; do
     echo "== $base"
     # shellcheck disable=SC1091
     (set +u; . "$base/setup.sh"; set -u   # colcon's scripts are not written for nounset
@@ -62,11 +70,13 @@ for name in found:  # every program answers --help (none starts a node for it)
     assert done.returncode == 0 and done.stdout.strip() and not done.stderr, (name, done.returncode, done.stderr)
 print("every program's --help: ok")
 
-# the launch file's controller command line: the package's parameters file, a namespace;
-# with autostart false it waits unconfigured, as kite-operator (also from lib/kitetrack) says
+# the command line launch_ros makes of the launch file's controller at its defaults (written out
+# here; tests/test_ros_package.py builds it from the launch file and checks it is this one):
+# with the package's parameters file (autostart false) it waits unconfigured, as kite-operator
+# (also from lib/kitetrack) says
 env = dict(os.environ, ROS_DOMAIN_ID=str(40 + os.getpid() % 60), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-controller = subprocess.Popen([str(lib / "kite-controller"), "--ros-args", "-r", "__ns:=/kite1",
-                               "--params-file", str(share / "config" / "controller.yaml")], env=env,
+controller = subprocess.Popen([str(lib / "kite-controller"), "--ros-args", "--params-file",
+                               str(share / "config" / "controller.yaml"), "--ros-args", "-r", "__ns:=/kite1"], env=env,
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 try:
     state = None

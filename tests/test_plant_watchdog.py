@@ -116,7 +116,7 @@ def test_a_late_answer_counts_in_the_command_latency_once(monkeypatch):
     monkeypatch.setattr(plant_node, "monotonic_ns", lambda: 2_500 * MS)
     p._on_reference(b"")
     p._on_reference(b"")
-    assert p.stats["late_answers"] == 1 and p.command_latency_ns == [2_500 * MS]
+    assert p.stats["late_answers"] == 1 and list(p.command_latency_ns) == [2_500 * MS]
     assert p.stats["answers"] == 0 and not p._early
 
 

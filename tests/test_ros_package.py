@@ -11,6 +11,7 @@ parameter files, which the real nodes read.
 from __future__ import annotations
 
 import ast
+import os
 import runpy
 import sys
 import tomllib
@@ -84,7 +85,7 @@ def test_package_xml_names_the_package_its_version_and_every_ros_package_the_cod
 def test_setup_installs_every_pip_program_into_lib_kitetrack_and_the_share_files(monkeypatch):
     kwargs = _setup_kwargs(monkeypatch)
     assert kwargs["version"] == PROJECT["version"]
-    assert kwargs["name"] != PROJECT["name"]  # two distributions of one name on sys.path: either is found
+    assert kwargs["name"] == "kitetrack"  # the ROS package's: colcon undoes a --symlink-install build by it
     scripts = dict(line.split(" = ") for line in kwargs["entry_points"]["console_scripts"])
     assert scripts == {name: "kitetrack_ros.programs:" + target.split(":")[1]
                        for name, target in PROJECT["scripts"].items()}
@@ -143,28 +144,155 @@ def test_a_program_the_installed_kitetrack_does_not_have_gets_one_line_and_statu
         programs._private  # noqa: B018 (not a program)
 
 
-def _launch_calls(name: str) -> list[ast.Call]:
-    tree = ast.parse((PACKAGE_DIR / "launch" / "kite.launch.py").read_text())
-    return [n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "id", None) == name]
+class _Substitution:
+    """The stub launch's substitutions: ``perform(values)`` with the launch arguments' values."""
+
+    made: list = []
+
+    def __init__(self, *args) -> None:
+        self.args = args
+        _Substitution.made.append(self)
 
 
-def _keywords(call: ast.Call) -> dict[str, ast.AST]:
-    return {k.arg: k.value for k in call.keywords}
+class _LaunchConfiguration(_Substitution):
+    def perform(self, values: dict) -> str:
+        return values[self.args[0]]
 
 
-def test_the_launch_file_starts_installed_programs_with_its_declared_arguments():
-    nodes = [_keywords(c) for c in _launch_calls("Node")]
-    assert [ast.literal_eval(n["executable"]) for n in nodes] == ["kite-controller", "kite-nav-adapter", "kite-record"]
-    assert all(ast.unparse(n["package"]) == "PACKAGE" for n in nodes)
-    assert {ast.literal_eval(n["executable"]) for n in nodes} <= set(PROJECT["scripts"])
-    declared = {ast.literal_eval(c.args[0]) for c in _launch_calls("DeclareLaunchArgument")}
-    used = {ast.literal_eval(c.args[0]) for c in _launch_calls("LaunchConfiguration")}
-    assert used == declared == {"namespace", "controller_params", "adapter", "adapter_params", "record",
-                                "record_out"}
-    # the default parameter files are the package's config files
-    defaults = {ast.literal_eval(c.args[0]): _keywords(c)["default_value"] for c in _launch_calls("DeclareLaunchArgument")}
-    for arg, file in (("controller_params", "controller.yaml"), ("adapter_params", "nav_adapter.yaml")):
-        assert f"'{file}'" in ast.unparse(defaults[arg]) and (PACKAGE_DIR / "config" / file).is_file()
+class _PathJoinSubstitution(_Substitution):
+    def perform(self, values: dict) -> str:
+        return os.path.join(*(_perform(p, values) for p in self.args[0]))
+
+
+class _FindPackageShare(_Substitution):
+    def perform(self, values: dict) -> str:
+        assert self.args[0] == "kitetrack"
+        return values["<share>"]
+
+
+def _perform(x, values: dict) -> str:
+    """A launch argument value: text, a substitution, or a list of them joined (as launch does)."""
+    if isinstance(x, str):
+        return x
+    if isinstance(x, _Substitution):
+        return x.perform(values)
+    return "".join(_perform(p, values) for p in x)
+
+
+class _Action:
+    def __init__(self, *args, **kwargs) -> None:
+        self.args, self.kwargs = args, kwargs
+
+
+class _IfCondition(_Action):
+    def evaluate(self, values: dict) -> bool:
+        text = _perform(self.args[0], values).strip().lower()
+        assert text in ("true", "false", "1", "0"), text  # launch refuses anything else
+        return text in ("true", "1")
+
+
+class _Context:
+    def __init__(self, values: dict) -> None:
+        self.launch_configurations = values
+
+
+def _launch_description(monkeypatch):
+    """ros/kitetrack/launch/kite.launch.py's description, built on a stub of the launch and
+    launch_ros APIs it uses (neither is on PyPI): the actions with their arguments."""
+    import types
+
+    stubs = {
+        "launch": {"LaunchDescription": lambda entities: list(entities)},
+        "launch.actions": {"DeclareLaunchArgument": type("DeclareLaunchArgument", (_Action,), {}),
+                           "OpaqueFunction": type("OpaqueFunction", (_Action,), {}),
+                           "Shutdown": type("Shutdown", (_Action,), {})},
+        "launch.conditions": {"IfCondition": _IfCondition},
+        "launch.substitutions": {"LaunchConfiguration": _LaunchConfiguration,
+                                 "PathJoinSubstitution": _PathJoinSubstitution},
+        "launch_ros": {}, "launch_ros.actions": {"Node": type("Node", (_Action,), {})},
+        "launch_ros.substitutions": {"FindPackageShare": _FindPackageShare},
+    }
+    for name, attrs in stubs.items():
+        monkeypatch.setitem(sys.modules, name, types.SimpleNamespace(**attrs))
+    _Substitution.made = []
+    module = runpy.run_path(str(PACKAGE_DIR / "launch" / "kite.launch.py"))
+    return module, module["generate_launch_description"]()
+
+
+def _values(actions, **given) -> dict:
+    values = {"<share>": str(PACKAGE_DIR)}
+    for a in actions:
+        if type(a).__name__ == "DeclareLaunchArgument":
+            values[a.args[0]] = _perform(a.kwargs["default_value"], values)
+    unknown = set(given) - set(values)
+    assert not unknown, f"not launch arguments: {unknown}"
+    return {**values, **given}
+
+
+def _command(node: _Action, values: dict) -> list[str] | None:
+    """The command line launch_ros (Jazzy) makes of a Node action: the program, its
+    ``arguments``, ``--ros-args`` and its ``ros_arguments``, then ``--ros-args`` with the
+    namespace, the ``parameters`` files and the remappings; None when its condition is false."""
+    kw = node.kwargs
+    if "condition" in kw and not kw["condition"].evaluate(values):
+        return None
+    cmd = [_perform(kw["executable"], values), *(_perform(a, values) for a in kw.get("arguments", []))]
+    if "ros_arguments" in kw:
+        cmd += ["--ros-args", *(_perform(a, values) for a in kw["ros_arguments"])]
+    cmd += ["--ros-args"]
+    if "namespace" in kw:
+        cmd += ["-r", "__ns:=" + _perform(kw["namespace"], values)]
+    for file in kw.get("parameters", []):
+        cmd += ["--params-file", _perform(file, values)]
+    for source, target in kw.get("remappings", []):
+        cmd += ["-r", f"{_perform(source, values)}:={_perform(target, values)}"]
+    return cmd
+
+
+def test_the_launch_file_starts_the_controller_with_its_parameters_file_and_the_others_on_request(monkeypatch):
+    module, actions = _launch_description(monkeypatch)
+    declared = [a.args[0] for a in actions if type(a).__name__ == "DeclareLaunchArgument"]
+    used = {s.args[0] for s in _Substitution.made if isinstance(s, _LaunchConfiguration)}
+    assert used == set(declared) == {"namespace", "controller_params", "adapter", "adapter_params", "odometry_topic",
+                                     "imu_topic", "wind_topic", "record", "record_out"}
+    nodes = [a for a in actions if type(a).__name__ == "Node"]
+    assert all(n.kwargs["package"] == "kitetrack" for n in nodes)
+    assert {_perform(n.kwargs["executable"], {}) for n in nodes} <= set(PROJECT["scripts"])
+
+    defaults = _values(actions)
+    config = PACKAGE_DIR / "config"
+    assert [_command(n, defaults) for n in nodes] == [
+        ["kite-controller", "--ros-args", "--params-file", str(config / "controller.yaml"), "--ros-args", "-r",
+         "__ns:=/kite1"], None, None]
+    flight = _values(actions, namespace="/kite2", controller_params="/site/kite2.yaml", adapter="true",
+                     adapter_params="/site/ins.yaml", odometry_topic="/ins/odometry", imu_topic="/ins/imu",
+                     wind_topic="/station/wind", record="True", record_out="flights/kite2")
+    assert [_command(n, flight) for n in nodes] == [
+        ["kite-controller", "--ros-args", "--params-file", "/site/kite2.yaml", "--ros-args", "-r", "__ns:=/kite2"],
+        ["kite-nav-adapter", "--ros-args", "--params-file", "/site/ins.yaml", "--ros-args", "-r", "__ns:=/kite2",
+         "-r", "nav/odometry:=/ins/odometry", "-r", "nav/imu:=/ins/imu", "-r", "nav/wind:=/station/wind"],
+        ["kite-record", "--out", "flights/kite2", "--topics", "all", "--ros-args", "-r", "__ns:=/kite2"]]
+    # not launch_ros' `parameters`: a missing file there is a warning and a node on its defaults
+    assert not any("parameters" in n.kwargs for n in nodes)
+    # the controller's end ends the launch (the recorder closes its bag); the recorder's does not
+    assert [type(n.kwargs.get("on_exit")).__name__ for n in nodes] == ["Shutdown", "NoneType", "NoneType"]
+    # what each program takes before --ros-args
+    from kite_sim.nodes import node_args
+    from kite_sim.nodes.recorder import make_parser
+
+    own = make_parser().parse_args(node_args(_command(nodes[2], flight)[1:])[0])
+    assert (own.out, own.topics) == ("flights/kite2", ["all"])
+    assert all(node_args(_command(n, flight)[1:])[0] == [] for n in nodes[:2])
+
+
+def test_the_launch_file_refuses_a_recorder_without_a_bag_directory(monkeypatch):
+    module, actions = _launch_description(monkeypatch)
+    check, = [a.kwargs["function"] for a in actions if type(a).__name__ == "OpaqueFunction"]
+    assert check(_Context(_values(actions))) == []
+    assert check(_Context(_values(actions, record="true", record_out="flights/x"))) == []
+    with pytest.raises(RuntimeError, match=r"^record:=true needs record_out:=DIR, the bag directory kite-record "
+                                           r"writes$"):
+        check(_Context(_values(actions, record="true")))
 
 
 def _flat(params: dict, prefix: str = "") -> dict:
@@ -178,18 +306,21 @@ def _flat(params: dict, prefix: str = "") -> dict:
 
 
 @pytest.fixture
-def params_context(monkeypatch):
-    """An rclpy context of its own initialised with ``--params-file FILE`` (as launch_ros and
-    ``--ros-args`` start a node), shut down afterwards."""
+def launched_context(monkeypatch):
+    """An rclpy context of its own initialised with the ROS arguments the launch file gives
+    the node of ``executable`` (its default arguments), shut down afterwards."""
     rclpy = pytest.importorskip("rclpy")
     from ros_domains import next_domain
 
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     made = []
 
-    def init(path: Path):
+    def init(executable: str, **launch_arguments):
+        _, actions = _launch_description(monkeypatch)
+        node, = [a for a in actions if type(a).__name__ == "Node" and a.kwargs["executable"] == executable]
+        cmd = _command(node, _values(actions, **launch_arguments))
         context = rclpy.Context()
-        rclpy.init(args=["--ros-args", "--params-file", str(path)], context=context, domain_id=next_domain())
+        rclpy.init(args=cmd, context=context, domain_id=next_domain())
         made.append(context)
         return context
 
@@ -199,15 +330,16 @@ def params_context(monkeypatch):
 
 
 @pytest.mark.ros
-def test_the_example_controller_parameters_are_what_the_controller_node_reads(params_context):
+def test_the_launched_controller_reads_the_example_parameters_in_its_namespace(launched_context):
     from kite_controller.node import NODE_NAME, ControllerNode
 
     path = PACKAGE_DIR / "config" / "controller.yaml"
     (key, body), = yaml.safe_load(path.read_text()).items()
     assert key == f"/**/{NODE_NAME}"
     values = body["ros__parameters"]
-    node = ControllerNode(context=params_context(path))
+    node = ControllerNode(context=launched_context("kite-controller"))
     try:
+        assert node.get_fully_qualified_name() == "/kite1/kite_controller"
         for name, value in values.items():
             assert node.get_parameter(name).value == value, name
         config = node.config
@@ -220,7 +352,7 @@ def test_the_example_controller_parameters_are_what_the_controller_node_reads(pa
 
 
 @pytest.mark.ros
-def test_the_example_adapter_parameters_are_what_the_adapter_node_reads(params_context):
+def test_the_launched_adapter_reads_the_example_parameters_and_the_drivers_topics(launched_context):
     from rclpy.node import Node
 
     from kite_sim.nodes import NODE_OPTIONS
@@ -230,9 +362,13 @@ def test_the_example_adapter_parameters_are_what_the_adapter_node_reads(params_c
     (key, body), = yaml.safe_load(path.read_text()).items()
     assert key == f"/**/{NODE_NAME}"
     values = _flat(body["ros__parameters"])
-    node = Node(NODE_NAME, context=params_context(path), **NODE_OPTIONS)
+    node = Node(NODE_NAME, context=launched_context("kite-nav-adapter", adapter="true", odometry_topic="/ins/odom"),
+                **NODE_OPTIONS)
     try:
         adapter = NavAdapterNode(stop=None, node=node)
+        assert node.get_fully_qualified_name() == "/kite1/kite_nav_adapter"
+        assert node.resolve_topic_name("nav/odometry") == "/ins/odom"
+        assert node.resolve_topic_name("nav/imu") == "/kite1/nav/imu"
         assert values["adapter.nav_frame"] == "map"  # not the default: the file was read
         for name, value in values.items():
             section, field = name.split(".")

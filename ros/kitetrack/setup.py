@@ -8,6 +8,12 @@ read from it here, so the two lists cannot drift apart; each starts the same ent
 the pip-installed program of that name (``kitetrack_ros.programs``), or says in one line that
 the Python running it cannot import kitetrack.
 
+The distribution has the ROS package's name, as colcon expects: a build after a
+``--symlink-install`` one undoes the develop install only by ``build/kitetrack/kitetrack.egg-info``
+(under another name it left links into build/, and the package vanished with it). The pip
+distribution is called kitetrack too; the programs find this one, the first on sys.path
+(``install/setup.sh`` puts the workspace on PYTHONPATH, ahead of the venv's site-packages).
+
 Kept apart from pyproject.toml on purpose: colcon's ament_python build runs ``setup.py`` with
 the system's setuptools (68 on Ubuntu 24.04) and parses its metadata, which the root
 pyproject's PEP 639 licence and ``requires-python`` break (docs/hardware.md).
@@ -22,10 +28,7 @@ from setuptools import setup
 
 HERE = Path(__file__).resolve().parent
 PYPROJECT = HERE.parent.parent / "pyproject.toml"
-PACKAGE = "kitetrack"  # the ROS package (package.xml)
-# The Python distribution is named apart from the ROS package: "kitetrack" is the pip-installed
-# code, and two distributions of one name on sys.path would be found in either order.
-DISTRIBUTION = "kitetrack_ros"
+PACKAGE = "kitetrack"  # the ROS package (package.xml), and this distribution's name
 
 
 def pyproject() -> dict:
@@ -47,7 +50,7 @@ def console_scripts(project: dict) -> list[str]:
 
 project = pyproject()
 setup(
-    name=DISTRIBUTION,
+    name=PACKAGE,
     version=project["version"],
     description=project["description"],
     license="Apache-2.0",

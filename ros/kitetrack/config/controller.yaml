@@ -14,7 +14,7 @@
     rate: 10.0                # Hz, the measurement sets' nominal rate
     measurement_timeout: 0.5  # s: a longer gap is stale
     on_stale: neutral         # while stale: ramp the command to 0 at the rate limit (or hold)
-    reference_azimuth: 0.0    # rad, from the mean wind (ground x)
+    reference_azimuth: 0.0    # rad, from ground +x (downwind)
     reference_elevation: 0.5235987755982988  # rad (30°)
     dead_time: 0.0            # s, measurement stamp to actuation
-    dead_time_source: measured  # dead_time plus the sets' measured age (set_age_ms_median)
+    dead_time_source: measured  # dead_time plus the median age of the last 50 sets

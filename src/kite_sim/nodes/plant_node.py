@@ -31,6 +31,7 @@ of :class:`kite_sim.runner.SimulationConfig` as ``section.field`` (e.g.
 
 from __future__ import annotations
 
+import array
 import collections
 import dataclasses
 import json
@@ -327,7 +328,8 @@ class PlantNode:
             # longest [ms], and waits given up after _TRUTH_ACK_MAX_NS
             "truth_ack_waits": 0, "truth_ack_ms_max": 0.0, "truth_ack_timeouts": 0,
         }
-        self.command_latency_ns: list[int] = []
+        # 8 bytes an answer (a list of ints held 36: 4 MB over a 3-h run; docs/performance.md, "Soak")
+        self.command_latency_ns = array.array("q")
         # where the run's wall time goes
         self.wall_ns = {"ack": 0, "answers": 0, "wind": 0, "step": 0, "publish": 0, "clock_ack": 0, "truth_ack": 0}
         self._phase_since = 0
