@@ -41,3 +41,16 @@ def test_a_failed_or_diverging_repeat_is_not_hidden():
     assert out["realtime_factor_runs"] == [60.0]
     out = combine([run(60.0, 2.0, j=0.009), run(61.0, 2.0, j=0.0091)])
     assert not out["same_result_every_run"]
+
+
+def test_the_soak_growth_is_the_slope_after_the_warm_up_per_hour_of_flight(monkeypatch):
+    """benchmarks/soak.py: a resident set that jumps during the first fifth of the run (start-up,
+    first allocations) and then grows 0.01 MB per second of wall time, over a run of 100 s of
+    wall time that flew 3600 s: 1 MB per hour of flight, the jump left out."""
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    growth = load("soak").growth
+    samples = [(float(t), int(1024 * (50.0 if t < 20 else 80.0 + 0.01 * t))) for t in range(0, 101, 2)]
+    out = growth(samples, wall_s=100.0, duration_s=3600.0)
+    assert abs(out["growth_mb_per_hour"] - 1.0) < 2e-3
+    assert out["rss_after_warm_up_mb"] == round(samples[10][1] / 1024, 2) and out["samples"] == 51
+    assert out["rss_end_mb"] == out["rss_max_mb"] == round(samples[-1][1] / 1024, 2)
