@@ -50,6 +50,8 @@ TARGET_CONTROLLER_GROWTH_MB_PER_HOUR = 1.0
 NODES = {"kite_controller.node": "controller", "kite_sim.nodes.plant_node": "plant",
          "kite_sim.nodes.sensors_node": "sensors", "kite_sim.nodes.recorder": "recorder"}
 WARM_UP_SHARE = 0.2
+#: fewer samples in the fit give no growth figure (a run too short for the interval)
+MIN_FIT_SAMPLES = 10
 
 
 def _descendants(root: int) -> list[int]:
@@ -91,28 +93,36 @@ def _node_rss_kb(root: int) -> dict[str, int]:
 
 def growth(samples: list[tuple[float, int]], wall_s: float, duration_s: float) -> dict:
     """A node's resident set after the warm-up and at the end [MB] and its growth per hour
-    of flight [MB/h]: the least-squares slope through the samples after the first
-    ``WARM_UP_SHARE`` of the wall time ``wall_s`` of a flight of ``duration_s``."""
+    of flight [MB/h]: the least-squares slope through the samples of the run's last
+    ``1 − WARM_UP_SHARE`` (the run of ``duration_s`` of flight took ``wall_s`` of wall time and
+    ends about at the node's last sample; start-up before it is no part of the fit). Growth
+    None with fewer than ``MIN_FIT_SAMPLES`` samples in the fit."""
     t = np.array([s[0] for s in samples])
     rss_mb = np.array([s[1] for s in samples]) / 1024.0
-    late = t >= t[0] + WARM_UP_SHARE * wall_s
-    slope_mb_per_wall_s = float(np.polyfit(t[late], rss_mb[late], 1)[0]) if late.sum() >= 3 else float("nan")
-    return {"rss_after_warm_up_mb": round(float(rss_mb[late][0]), 2), "rss_end_mb": round(float(rss_mb[-1]), 2),
-            "rss_max_mb": round(float(rss_mb.max()), 2), "samples": int(len(t)),
-            "growth_mb_per_hour": round(slope_mb_per_wall_s * wall_s / (duration_s / 3600.0), 3)}
+    late = t >= t[-1] - (1.0 - WARM_UP_SHARE) * wall_s
+    out = {"rss_end_mb": round(float(rss_mb[-1]), 2), "rss_max_mb": round(float(rss_mb.max()), 2),
+           "samples": int(len(t)), "fit_samples": int(late.sum()), "rss_after_warm_up_mb": None,
+           "growth_mb_per_hour": None}
+    if late.sum() >= MIN_FIT_SAMPLES:
+        slope_mb_per_wall_s = float(np.polyfit(t[late], rss_mb[late], 1)[0])
+        out["rss_after_warm_up_mb"] = round(float(rss_mb[late][0]), 2)
+        out["growth_mb_per_hour"] = round(slope_mb_per_wall_s * wall_s / (duration_s / 3600.0), 3)
+    return out
 
 
 def bag_index_bytes_per_chunk(chunks: int = 2000) -> float:
     """Memory a BagWriter keeps per closed chunk until the bag is closed [bytes] (the MCAP
     writer's chunk index), by ``tracemalloc`` over ``chunks`` chunks of 0.5 s of a 10-Hz
-    recording of the measurement topics, the steering and the reference."""
+    recording of every topic of ``kite-record --topics all`` (what the launch file records)
+    in every set: an upper bound, since on hardware sim/truth, the winch's topics and the
+    reference path are not in every chunk (the index holds an offset per channel present)."""
     import gc
     import tracemalloc
 
     from kite_msgs_py import topics
     from kite_msgs_py.bag import BagWriter
 
-    names = [*topics.MEASUREMENT_TOPICS, topics.STEERING, topics.REFERENCE]
+    names = list(topics.RECORDED_TOPICS)
     payload = bytes(64)
     with tempfile.TemporaryDirectory(prefix="kite-soak-bag-") as tmp:
         writer = BagWriter(Path(tmp) / "bag", flush_interval_s=None)
@@ -124,7 +134,7 @@ def bag_index_bytes_per_chunk(chunks: int = 2000) -> float:
                 for _ in range(5):
                     t += 100_000_000
                     for name in names:
-                        writer.write(name, payload, t)
+                        writer.write(name, payload, t, msgtype="std_msgs/msg/Float64")
                 writer.flush()
 
         write(200)  # the writer's first allocations
@@ -145,8 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--interval", type=float, default=2.0, help="wall time between samples [s] (default 2)")
     p.add_argument("--turbulence", type=float, default=1.2, help="turbulence intensity [m/s] (default 1.2)")
     args = p.parse_args(argv)
-    if args.duration < 600:
-        p.error(f"--duration = {args.duration:g} is out of range: must be >= 600 (s of flight)")
+    if args.duration < 3600:  # shorter runs at ~70x real time leave too few samples after the warm-up
+        p.error(f"--duration = {args.duration:g} is out of range: must be >= 3600 (s of flight)")
     if not 0.1 <= args.interval <= 60:
         p.error(f"--interval = {args.interval:g} is out of range: must be >= 0.1 and <= 60 (s)")
     domain = 1 + (os.getpid() * 11) % 101
@@ -167,6 +177,7 @@ def main(argv: list[str] | None = None) -> int:
                         samples[name].append((now, kb))
 
             sampler = threading.Thread(target=sample, daemon=True)
+            started = time.monotonic()
             sampler.start()
             try:
                 proc.wait(timeout=120.0 + 2.0 * args.duration)
@@ -174,13 +185,18 @@ def main(argv: list[str] | None = None) -> int:
                 done.set()
                 sampler.join()
                 _stop(proc)
-        summary = json.loads((out / "summary.json").read_text())
-    wall_s = summary["duration_s"] / summary["realtime_factor"]
-    # the samples of the flight itself: the controller is up from before the first set to the end
-    nodes = {name: growth(s, wall_s, summary["duration_s"]) for name, s in samples.items() if len(s) >= 5}
+        total_wall_s = time.monotonic() - started
+        path = out / "summary.json"
+        summary = json.loads(path.read_text()) if path.is_file() else {
+            "status": f"no summary (kite-fly exited {proc.returncode})", "duration_s": 0.0}
+    rtf = summary.get("realtime_factor")
+    wall_s = summary["duration_s"] / rtf if rtf else None  # the run phase: start-up excluded
+    nodes = {name: growth(s, wall_s, summary["duration_s"]) for name, s in samples.items()
+             if s and wall_s is not None}
     result = {
         "status": summary["status"], "duration_s": summary["duration_s"],
-        "realtime_factor": summary["realtime_factor"], "mean_tracking_error": summary["mean_tracking_error"],
+        "realtime_factor": rtf, "mean_tracking_error": summary.get("mean_tracking_error"),
+        "run_wall_s": round(wall_s, 1) if wall_s else None, "total_wall_s": round(total_wall_s, 1),
         "nodes": nodes,
         "controller_rss_growth_mb_per_hour": nodes.get("controller", {}).get("growth_mb_per_hour"),
         "target_controller_growth_mb_per_hour": TARGET_CONTROLLER_GROWTH_MB_PER_HOUR,

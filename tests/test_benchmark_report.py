@@ -44,13 +44,17 @@ def test_a_failed_or_diverging_repeat_is_not_hidden():
 
 
 def test_the_soak_growth_is_the_slope_after_the_warm_up_per_hour_of_flight(monkeypatch):
-    """benchmarks/soak.py: a resident set that jumps during the first fifth of the run (start-up,
-    first allocations) and then grows 0.01 MB per second of wall time, over a run of 100 s of
-    wall time that flew 3600 s: 1 MB per hour of flight, the jump left out."""
+    """benchmarks/soak.py: a node sampled from 10 s before a run of 100 s of wall time (which
+    flew 3600 s) to its end, its resident set jumping during start-up and the run's first
+    fifth, then growing 0.01 MB per second of wall time: 1 MB per hour of flight, the jump and
+    the start-up left out of the fit; too few samples after the warm-up give no figure."""
     monkeypatch.syspath_prepend(str(BENCHMARKS))
     growth = load("soak").growth
-    samples = [(float(t), int(1024 * (50.0 if t < 20 else 80.0 + 0.01 * t))) for t in range(0, 101, 2)]
+    samples = [(float(t), int(1024 * (50.0 if t < 20 else 80.0 + 0.01 * t))) for t in range(-10, 101, 2)]
     out = growth(samples, wall_s=100.0, duration_s=3600.0)
     assert abs(out["growth_mb_per_hour"] - 1.0) < 2e-3
-    assert out["rss_after_warm_up_mb"] == round(samples[10][1] / 1024, 2) and out["samples"] == 51
-    assert out["rss_end_mb"] == out["rss_max_mb"] == round(samples[-1][1] / 1024, 2)
+    first_fitted = next(rss for t, rss in samples if t >= 20.0)
+    assert out["rss_after_warm_up_mb"] == round(first_fitted / 1024, 2) and out["fit_samples"] == 41
+    assert out["rss_end_mb"] == out["rss_max_mb"] == round(samples[-1][1] / 1024, 2) and out["samples"] == 56
+    short = growth(samples[-9:], wall_s=100.0, duration_s=3600.0)
+    assert short["growth_mb_per_hour"] is None and short["rss_after_warm_up_mb"] is None and short["fit_samples"] == 9

@@ -4,6 +4,8 @@ it stops expecting the controller's watchdog commands only when one it predicted
 
 from __future__ import annotations
 
+import array
+
 import collections
 import types
 
@@ -110,7 +112,7 @@ def test_a_late_answer_counts_in_the_command_latency_once(monkeypatch):
     import kite_sim.nodes.plant_node as plant_node
 
     p = bare_plant(1_400, [1_400], watchdog_slot=False, fifo=[])
-    p.command_latency_ns, p._early = [], {}
+    p.command_latency_ns, p._early = array.array("q"), {}  # as PlantNode makes it
     p._answer_timeout()  # released at wall time 0 (bare_plant), given up on
     monkeypatch.setattr(plant_node, "stamp_from_cdr", lambda data: 1_400 * MS)
     monkeypatch.setattr(plant_node, "monotonic_ns", lambda: 2_500 * MS)

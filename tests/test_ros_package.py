@@ -229,10 +229,22 @@ def _values(actions, **given) -> dict:
     return {**values, **given}
 
 
+def _namespace(pushed: str | None, namespace: str) -> str:
+    """launch_ros' namespace of a Node: a relative one under the namespace an including launch
+    file pushed (``ros_namespace``, PushROSNamespace), made absolute, no trailing slash; an
+    absolute one as it is (launch_ros.utilities.namespace_utils)."""
+    if pushed and not namespace.startswith("/"):
+        namespace = pushed.rstrip("/") + "/" + namespace if namespace else pushed
+    namespace = "/" + namespace.lstrip("/")
+    return namespace.rstrip("/") or "/"
+
+
 def _command(node: _Action, values: dict) -> list[str] | None:
     """The command line launch_ros (Jazzy) makes of a Node action: the program, its
     ``arguments``, ``--ros-args`` and its ``ros_arguments``, then ``--ros-args`` with the
-    namespace, the ``parameters`` files and the remappings; None when its condition is false."""
+    namespace, the ``parameters`` files and the remappings; None when its condition is false.
+    Not emulated: global parameters and remappings of an including launch file (SetParameter,
+    SetRemap), which launch_ros puts after the namespace."""
     kw = node.kwargs
     if "condition" in kw and not kw["condition"].evaluate(values):
         return None
@@ -241,7 +253,7 @@ def _command(node: _Action, values: dict) -> list[str] | None:
         cmd += ["--ros-args", *(_perform(a, values) for a in kw["ros_arguments"])]
     cmd += ["--ros-args"]
     if "namespace" in kw:
-        cmd += ["-r", "__ns:=" + _perform(kw["namespace"], values)]
+        cmd += ["-r", "__ns:=" + _namespace(values.get("ros_namespace"), _perform(kw["namespace"], values))]
     for file in kw.get("parameters", []):
         cmd += ["--params-file", _perform(file, values)]
     for source, target in kw.get("remappings", []):
@@ -264,9 +276,14 @@ def test_the_launch_file_starts_the_controller_with_its_parameters_file_and_the_
     assert [_command(n, defaults) for n in nodes] == [
         ["kite-controller", "--ros-args", "--params-file", str(config / "controller.yaml"), "--ros-args", "-r",
          "__ns:=/kite1"], None, None]
-    flight = _values(actions, namespace="/kite2", controller_params="/site/kite2.yaml", adapter="true",
+    flight = _values(actions, namespace="kite2", controller_params="/site/kite2.yaml", adapter="true",
                      adapter_params="/site/ins.yaml", odometry_topic="/ins/odometry", imu_topic="/ins/imu",
                      wind_topic="/station/wind", record="True", record_out="flights/kite2")
+    # a relative namespace goes under the one an including launch file pushed, an absolute one does not
+    controller = nodes[0]
+    assert _command(controller, {**defaults, "ros_namespace": "/site"})[-1] == "__ns:=/site/kite1"
+    assert _command(controller, {**defaults, "namespace": "/kite1", "ros_namespace": "/site"})[-1] == "__ns:=/kite1"
+    assert _command(controller, {**defaults, "namespace": "kite1/"})[-1] == "__ns:=/kite1"
     assert [_command(n, flight) for n in nodes] == [
         ["kite-controller", "--ros-args", "--params-file", "/site/kite2.yaml", "--ros-args", "-r", "__ns:=/kite2"],
         ["kite-nav-adapter", "--ros-args", "--params-file", "/site/ins.yaml", "--ros-args", "-r", "__ns:=/kite2",

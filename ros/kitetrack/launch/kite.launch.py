@@ -1,14 +1,14 @@
 """One kite's ground-station side (docs/hardware.md, sections 1-5): the controller, and on
 request the navigation adapter and the recorder, in the kite's namespace.
 
-    ros2 launch kitetrack kite.launch.py namespace:=/kite1 controller_params:=$PWD/kite1.yaml \
+    ros2 launch kitetrack kite.launch.py namespace:=kite1 controller_params:=$PWD/kite1.yaml \
         adapter:=true adapter_params:=$PWD/ins.yaml odometry_topic:=/ins/odometry imu_topic:=/ins/imu \
         wind_topic:=/station/wind record:=true record_out:=flights/kite1-$(date +%Y%m%d-%H%M)
 
 With the example parameters' ``autostart: false`` the controller starts unconfigured and
 steers nothing until ``kite-operator --namespace /kite1 fly``. Ctrl-C (SIGINT to every node)
-stops the nodes and closes the bag; a controller that ends (a bad parameter: one line, exit
-2) ends the launch, so the recorder closes its bag too, while a recorder that ends leaves the
+stops the nodes and closes the bag; a controller that ends (a bad parameter: exit
+2, naming the file or the value) ends the launch, so the recorder closes its bag too, while a recorder that ends leaves the
 controller flying. The INS driver and the steering actuator's driver are the kite's own and
 are not started here. The simulated graph has no launch file:
 ``ros2 run kitetrack kite-fly --transport ros`` starts it, its sim clock in lockstep.
@@ -16,7 +16,7 @@ are not started here. The simulated graph has no launch file:
 The parameter files go to the nodes as ROS arguments (``--params-file FILE``), not as launch_ros'
 ``parameters``: for a path that is not a file launch_ros only warns and starts the node without
 it (ros2/launch_ros#401), and the controller's built-in defaults include ``autostart: true``. As
-a ROS argument a missing file ends the node at start-up, in one line.
+a ROS argument a missing file ends the node at start-up (exit 2, the file named).
 """
 
 from launch import LaunchDescription
@@ -41,8 +41,9 @@ def generate_launch_description() -> LaunchDescription:
     namespace = LaunchConfiguration("namespace")
     config = PathJoinSubstitution([FindPackageShare(PACKAGE), "config"])
     return LaunchDescription([
-        DeclareLaunchArgument("namespace", default_value="/kite1",
-                              description="the kite's namespace: every contract topic is relative to it"),
+        DeclareLaunchArgument("namespace", default_value="kite1",
+                              description="the kite's namespace: every contract topic is relative to it "
+                                          "(relative: under a PushROSNamespace of an including launch file)"),
         DeclareLaunchArgument("controller_params", default_value=PathJoinSubstitution([config, "controller.yaml"]),
                               description="kite-controller's parameters file (/**/kite_controller: ros__parameters)"),
         DeclareLaunchArgument("adapter", default_value="false",
