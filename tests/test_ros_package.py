@@ -266,7 +266,7 @@ def test_the_launch_file_starts_the_controller_with_its_parameters_file_and_the_
     declared = [a.args[0] for a in actions if type(a).__name__ == "DeclareLaunchArgument"]
     used = {s.args[0] for s in _Substitution.made if isinstance(s, _LaunchConfiguration)}
     assert used == set(declared) == {"namespace", "controller_params", "adapter", "adapter_params", "odometry_topic",
-                                     "imu_topic", "wind_topic", "record", "record_out"}
+                                     "imu_topic", "wind_topic", "viz", "record", "record_out"}
     nodes = [a for a in actions if type(a).__name__ == "Node"]
     assert all(n.kwargs["package"] == "kitetrack" for n in nodes)
     assert {_perform(n.kwargs["executable"], {}) for n in nodes} <= set(PROJECT["scripts"])
@@ -275,31 +275,34 @@ def test_the_launch_file_starts_the_controller_with_its_parameters_file_and_the_
     config = PACKAGE_DIR / "config"
     assert [_command(n, defaults) for n in nodes] == [
         ["kite-controller", "--ros-args", "--params-file", str(config / "controller.yaml"), "--ros-args", "-r",
-         "__ns:=/kite1"], None, None]
+         "__ns:=/kite1"], None, None, None]
     flight = _values(actions, namespace="kite2", controller_params="/site/kite2.yaml", adapter="true",
                      adapter_params="/site/ins.yaml", odometry_topic="/ins/odometry", imu_topic="/ins/imu",
-                     wind_topic="/station/wind", record="True", record_out="flights/kite2")
+                     wind_topic="/station/wind", viz="1", record="True", record_out="flights/kite2")
     # a relative namespace goes under the one an including launch file pushed, an absolute one does not
     controller = nodes[0]
     assert _command(controller, {**defaults, "ros_namespace": "/site"})[-1] == "__ns:=/site/kite1"
     assert _command(controller, {**defaults, "namespace": "/kite1", "ros_namespace": "/site"})[-1] == "__ns:=/kite1"
     assert _command(controller, {**defaults, "namespace": "kite1/"})[-1] == "__ns:=/kite1"
+    assert [_perform(n.kwargs["executable"], {}) for n in nodes] == ["kite-controller", "kite-nav-adapter", "kite-viz",
+                                                                      "kite-record"]
     assert [_command(n, flight) for n in nodes] == [
         ["kite-controller", "--ros-args", "--params-file", "/site/kite2.yaml", "--ros-args", "-r", "__ns:=/kite2"],
         ["kite-nav-adapter", "--ros-args", "--params-file", "/site/ins.yaml", "--ros-args", "-r", "__ns:=/kite2",
          "-r", "nav/odometry:=/ins/odometry", "-r", "nav/imu:=/ins/imu", "-r", "nav/wind:=/station/wind"],
+        ["kite-viz", "--ros-args", "-r", "__ns:=/kite2"],
         ["kite-record", "--out", "flights/kite2", "--topics", "all", "--ros-args", "-r", "__ns:=/kite2"]]
     # not launch_ros' `parameters`: a missing file there is a warning and a node on its defaults
     assert not any("parameters" in n.kwargs for n in nodes)
     # the controller's end ends the launch (the recorder closes its bag); the recorder's does not
-    assert [type(n.kwargs.get("on_exit")).__name__ for n in nodes] == ["Shutdown", "NoneType", "NoneType"]
+    assert [type(n.kwargs.get("on_exit")).__name__ for n in nodes] == ["Shutdown", "NoneType", "NoneType", "NoneType"]
     # what each program takes before --ros-args
     from kite_sim.nodes import node_args
     from kite_sim.nodes.recorder import make_parser
 
-    own = make_parser().parse_args(node_args(_command(nodes[2], flight)[1:])[0])
+    own = make_parser().parse_args(node_args(_command(nodes[3], flight)[1:])[0])
     assert (own.out, own.topics) == ("flights/kite2", ["all"])
-    assert all(node_args(_command(n, flight)[1:])[0] == [] for n in nodes[:2])
+    assert all(node_args(_command(n, flight)[1:])[0] == [] for n in nodes[:3])
 
 
 def test_the_launch_file_refuses_a_recorder_without_a_bag_directory(monkeypatch):

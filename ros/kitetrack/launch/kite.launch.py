@@ -1,9 +1,9 @@
 """One kite's ground-station side (docs/hardware.md, sections 1-5): the controller, and on
-request the navigation adapter and the recorder, in the kite's namespace.
+request the navigation adapter, the view and the recorder, in the kite's namespace.
 
     ros2 launch kitetrack kite.launch.py namespace:=kite1 controller_params:=$PWD/kite1.yaml \
         adapter:=true adapter_params:=$PWD/ins.yaml odometry_topic:=/ins/odometry imu_topic:=/ins/imu \
-        wind_topic:=/station/wind record:=true record_out:=flights/kite1-$(date +%Y%m%d-%H%M)
+        wind_topic:=/station/wind viz:=true record:=true record_out:=flights/kite1-$(date +%Y%m%d-%H%M)
 
 With the example parameters' ``autostart: false`` the controller starts unconfigured and
 steers nothing until ``kite-operator --namespace /kite1 fly``. Ctrl-C (SIGINT to every node)
@@ -61,6 +61,9 @@ def generate_launch_description() -> LaunchDescription:
                               description="start kite-record (--topics all) into record_out"),
         DeclareLaunchArgument("record_out", default_value="",
                               description="the bag directory kite-record writes (docs/ros.md, \"Recording\")"),
+        DeclareLaunchArgument("viz", default_value="false",
+                              description="start kite-viz: the flight for RViz 2 / Foxglove, viz/* in the namespace, "
+                                          "frame ground (docs/ros.md, \"Viewing a flight\")"),
         OpaqueFunction(function=_check_record_out),
         Node(package=PACKAGE, executable="kite-controller", namespace=namespace,
              ros_arguments=["--params-file", LaunchConfiguration("controller_params")], output="screen",
@@ -71,6 +74,8 @@ def generate_launch_description() -> LaunchDescription:
                          ("nav/imu", LaunchConfiguration("imu_topic")),
                          ("nav/wind", LaunchConfiguration("wind_topic"))],
              output="screen", condition=IfCondition(LaunchConfiguration("adapter"))),
+        Node(package=PACKAGE, executable="kite-viz", namespace=namespace, output="screen",
+             condition=IfCondition(LaunchConfiguration("viz"))),
         Node(package=PACKAGE, executable="kite-record", namespace=namespace,
              arguments=["--out", LaunchConfiguration("record_out"), "--topics", "all"], output="screen",
              condition=IfCondition(LaunchConfiguration("record"))),
