@@ -352,7 +352,8 @@ def test_a_damaged_chunk_is_an_error_in_a_closed_bag_and_skipped_in_an_unclosed_
     positions a review tried gave changed bytes silently; it is a one-line error now. In an
     unclosed bag the scan stopped at the damaged chunk and lost every one after it; it skips
     it and says so. recover() keeps everything else of both, also when the damaged chunk is
-    the first, which holds every channel's definition (a review: 0 kept)."""
+    the first, which holds every channel's definition (a review: 0 kept), and so does a scan
+    of the unclosed bag (it kept none: the definitions are now also outside the chunks)."""
     path, written, in_order = full_bag
     src = path / "full_0.mcap"
     total = sum(len(v) for v in written.values())
@@ -372,9 +373,9 @@ def test_a_damaged_chunk_is_an_error_in_a_closed_bag_and_skipped_in_an_unclosed_
     damaged: list[str] = []
     got = [m.data for m in bag.read_messages(unclosed, damaged=damaged)]
     assert len(damaged) == 1 and damaged[0].startswith("unclosed_0.mcap: the chunk of")
-    if chunk == 0:  # an unclosed bag has no summary: its first chunk, not decompressing, took every definition
-        assert got == []  # (the limit docs/interface.md states)
-        return
+    # also for the first chunk: an unclosed bag has no summary, and the first chunk, not
+    # decompressing, had taken every channel's definition (0 kept); the writer now puts a copy
+    # of each definition outside the chunks
     assert got == rest[:len(got)] and len(got) == total - lost
 
 

@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from mcap.data_stream import RecordBuilder
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
@@ -423,6 +424,7 @@ class BagWriter:
             text = definition if definition is not None else message_definition(msgtype).encode()
             schema_id = self._mcap.register_schema(msgtype, "ros2msg", text)
             self._schemas[msgtype] = schema_id
+            self._write_definition(Schema(id=schema_id, name=msgtype, encoding="ros2msg", data=text))
         profiles = None
         if channel_metadata is not None and "offered_qos_profiles" in channel_metadata:
             metadata = dict(channel_metadata)
@@ -438,8 +440,21 @@ class BagWriter:
                 "topic_type_hash": digest,
             }
         channel_id = self._mcap.register_channel(name, "cdr", schema_id, metadata)
+        self._write_definition(Channel(id=channel_id, topic=name, message_encoding="cdr", schema_id=schema_id,
+                                       metadata=metadata))
         info = self._topics[name] = _TopicInfo(channel_id, msgtype, qos, digest, profiles=profiles)
         return info
+
+    def _write_definition(self, record: Schema | Channel) -> None:
+        """A copy of a schema or channel definition in the data section, outside the chunks.
+        The MCAP writer puts definitions only into the chunk a channel is first used in (and
+        into the summary when the bag is closed), so in a bag left unclosed a first chunk that
+        no longer decompresses took every channel with it, and every message after it was
+        lost (a review: 0 of 100 kept). Between the writer's calls its stream is at a record
+        boundary, and MCAP allows identical definitions more than once."""
+        builder = RecordBuilder()
+        record.write(builder)
+        self._file.write(builder.end())
 
     # ---------------------------------------------------------------- writing
     def write(
