@@ -481,11 +481,27 @@ def exp_reel(pool) -> dict:
     runs = pool.map(fly, [_config(duration=REEL_START + 60.0, reel=v, reel_start=REEL_START) for v in REEL_SPEEDS])
     out = {f"adaptive_reel_{v:g}mps": _reel_window(run) for v, run in zip(REEL_SPEEDS, runs)}
     out["winch_ramp_and_authority_at_2mps"] = _reel_feasibility(pool)
+    out["tether_models"] = _reel_tether_models(pool)
     _plot_trajectory(runs[0], FIG / "fig5_3_reel_out.png",
                      f"Reel-out at {REEL_SPEEDS[0]:g} m/s from t = {REEL_START:g} s, adaptive law")
     _plot_trajectory(runs[-1], FIG / "fig5_3_reel_out_2mps.png",
                      f"Reel-out at {REEL_SPEEDS[-1]:g} m/s from t = {REEL_START:g} s, adaptive law")
     _save("reel", out)
+    return out
+
+
+def _reel_tether_models(pool) -> dict:
+    """Is the sagging chain tether why 2 m/s is lost? The same runs (calm, reel from
+    REEL_START for 60 s, and the same window without reeling) with the thesis' two simpler
+    tethers (§3.2): the constraint and the spring-damper (the pod on the kite)."""
+    cases = [(model, v) for model in ("chain", "spring_damper", "constraint") for v in (0.0, 2.0)]
+    runs = pool.map(fly, [_config(duration=REEL_START + 60.0, reel=v, reel_start=REEL_START,
+                                  plant={"tether": {"model": model}}) for model, v in cases])
+    out = {}
+    for (model, v), run in zip(cases, runs):
+        w = _reel_window(run)
+        out[f"{model}_{v:g}mps"] = {k: w[k] for k in ("status", "duration_s", "reel_window_mean_tracking_error",
+                                                      "reel_window_max_tracking_error")}
     return out
 
 
