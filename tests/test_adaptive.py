@@ -703,3 +703,18 @@ def test_the_neutral_ramp_starts_when_the_data_go_stale():
     assert abs(u - out.steering) == pytest.approx(rate * 0.05, abs=1e-12)
     out2 = c.stale(first + 50_000_000)
     assert abs(out.steering - out2.steering) == pytest.approx(rate * 0.05, abs=1e-12)
+
+
+@pytest.mark.parametrize("remedy, leakage", [("sigma_modification", {"sigma_leakage": 1e-6}),
+                                             ("e_modification", {"e_leakage": 1e-4})])
+def test_no_leakage_while_adaptation_is_off(remedy, leakage):
+    """The σ- and e-modification's leakage is part of the update law: while adaptation is off
+    (the hold-off, a preview's or a supervisor's correction) the weights stay, as the thesis'
+    "adaptivity is switched off" says (it had leaked them on: C_y 6.30 → 5.70 over a 10-s
+    hold-off at the default σ leakage; a review). With adaptation on they leak as before."""
+    est = estimator(remedy, **leakage)
+    j, c = est.spline.active(0.0)
+    for _ in range(100):  # 10 s at |e_m| = 0.01 with no excitation, adaptation off
+        est.integrate(0.1, 0.01, 0.01, (0, 10, 0), (0, 10, 0), 0.0, 0.0, j, c, adapt=False)
+    assert np.all(est.weights[1] == 6.3)
+    assert np.allclose(drive(estimator(remedy, **leakage), 0.01, 0.0, n=100), 6.3 * math.exp(-1.0), rtol=1e-3)

@@ -286,14 +286,19 @@ class WeightEstimator:
 
         e0, e1: tracking error at the start and end; lam0, lam1: (λ_x, λ_y, λ_z) at the start
         and end (both linearly interpolated); du = ũ, du0 = ũ0 decided at the start and held;
-        (j, c) the active basis at that u*. ``adapt`` False (hold-off) integrates ζ only.
+        (j, c) the active basis at that u*. ``adapt`` False (the hold-off, a preview's or a
+        supervisor's correction) integrates ζ only: no gradient term and no leakage of the σ-
+        or e-modification either (the leakage had gone on shrinking every weight while
+        adaptation was off: C_y 6.30 → 5.70 over a 10-s hold-off, and with the preview, which
+        holds adaptation while it corrects, the e-modification's weights down to the sign
+        projection's floor at σ = 1.2; a review).
         """
         if not dt > 0.0:
             return
         kappa = self.Gamma * self.P * du if adapt else 0.0
         n = self.substeps
         while True:
-            result = self._trapezoid(dt, n, e0, e1, lam0, lam1, du, du0, j, c, kappa)
+            result = self._trapezoid(dt, n, e0, e1, lam0, lam1, du, du0, j, c, kappa, adapt)
             if result is not None or n >= 4096:
                 break
             n *= 2
@@ -326,7 +331,7 @@ class WeightEstimator:
             w[...] = saved
             self.rejected_intervals += 1
 
-    def _trapezoid(self, dt, n, e0, e1, lam0, lam1, du, du0, j, c, kappa):
+    def _trapezoid(self, dt, n, e0, e1, lam0, lam1, du, du0, j, c, kappa, adapt=True):
         """n implicit trapezoidal substeps in the reduced variables (φ, G, ζ); None if unsafe."""
         h = dt / n
         half = 0.5 * h
@@ -338,8 +343,8 @@ class WeightEstimator:
         remedy = self.remedy
         D = self.dead_zone_width
         fast = abs(du) / dt > self.dead_zone_rate_threshold
-        sigma_fixed = self.Gamma * self.sigma_leakage if remedy == "sigma_modification" else 0.0
-        e_leak = self.Gamma * self.e_leakage if remedy == "e_modification" else 0.0
+        sigma_fixed = self.Gamma * self.sigma_leakage if adapt and remedy == "sigma_modification" else 0.0
+        e_leak = self.Gamma * self.e_leakage if adapt and remedy == "e_modification" else 0.0
         l0x, l0y, l0z = lam0
         dlx, dly, dlz = lam1[0] - l0x, lam1[1] - l0y, lam1[2] - l0z
         de = e1 - e0
