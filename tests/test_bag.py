@@ -605,3 +605,53 @@ def test_a_bag_of_another_storage_is_named_and_a_split_the_metadata_misses_is_re
     assert bag.mcap_files(split) == [first, split / "split_1.mcap"]
     assert len(list(bag.read_messages(split))) == 2 * len(everything)
     assert bag.check_bag(split) == [first, split / "split_1.mcap"]
+
+
+def test_recover_leaves_out_a_channel_whose_schema_went_with_a_damaged_chunk(tmp_path):
+    """A bag written before BagWriter copied the definitions outside the chunks: a schema in
+    the first chunk, a channel on it registered in the second. With the first chunk damaged
+    and the bag unclosed, that channel's messages have no type; recover() had raised a
+    traceback (message_definition('')), it leaves them out and keeps the rest."""
+    from mcap.writer import Writer
+
+    src = tmp_path / "src.mcap"
+    with open(src, "wb") as fh:  # written by the mcap library alone, as BagWriter did before
+        w = Writer(fh)  # zstd chunks
+        w.start(profile="ros2")
+        float64 = w.register_schema("std_msgs/msg/Float64", "ros2msg",
+                                    bag.message_definition("std_msgs/msg/Float64").encode())
+        first = w.register_channel("/kite/steering", "cdr", float64, {})
+        for i in range(5):
+            w.add_message(first, i, c.cdr_float64(float(i)), i)
+        w.flush()  # chunk 0: the schema, the first channel and its five messages
+        later = w.register_channel("/kite/power_setting", "cdr", float64, {})
+        other = w.register_schema("std_msgs/msg/String", "ros2msg", b"string data\n")
+        text = w.register_channel("/note", "cdr", other, {})
+        for i in range(5, 10):
+            w.add_message(later, i, c.cdr_float64(float(i)), i)
+            w.add_message(text, i, bytes([0, 1, 0, 0, 2, 0, 0, 0, 104, 0]), i)
+        w.flush()  # chunk 1: the second channel (its schema only in chunk 0) and a third with its own
+        w.finish()
+    with open(src, "rb") as f:
+        last = make_reader(f).get_summary().chunk_indexes[-1]
+    _flip_in_chunk(src, tmp_path / "unclosed", 0, cut=last.chunk_start_offset + last.chunk_length)
+    scanned = list(bag.read_messages(tmp_path / "unclosed"))
+    assert sorted((m.topic, m.msgtype) for m in scanned) == [("/kite/power_setting", "")] * 5 + \
+        [("/note", "std_msgs/msg/String")] * 5
+    assert bag.recover(tmp_path / "unclosed", tmp_path / "out") == 5
+    assert [(m.topic, m.log_time_ns) for m in bag.read_messages(tmp_path / "out")] == [("/note", i) for i in range(5, 10)]
+
+
+def test_a_closed_or_failed_writer_refuses_a_new_topic(tmp_path):
+    """add_topic() after close() had registered the topic and held its definitions for a file
+    already closed; like write(), it refuses, and a writer that gave up says why."""
+    w = bag.BagWriter(tmp_path / "a", flush_interval_s=None)
+    w.close()
+    with pytest.raises(ValueError, match=r"^bag is closed$"):
+        w.add_topic("kite/steering")
+    failed = bag.BagWriter(tmp_path / "b", flush_interval_s=None)
+    failed.failed = "the disk refused 256 MiB held"
+    with pytest.raises(OSError, match=r"^the disk refused 256 MiB held$"):
+        failed.add_topic("kite/steering")
+    failed.failed = ""
+    failed.close()

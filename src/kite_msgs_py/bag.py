@@ -367,7 +367,11 @@ class BagWriter:
         #: why the writer stopped (more than MAX_HELD_BYTES the disk refused), else ""
         self.failed = ""
         self._file = _HeldFile(self.mcap_path)
-        self._mcap = McapWriter(self._file, chunk_size=chunk_size, compression=comp[compression])
+        # chunked, no data-section CRC: _write_definition writes records of its own beside the
+        # writer's, which is right only while the writer's record builder is empty between its
+        # calls (chunked mode) and no CRC runs over the data section (enable_data_crcs False)
+        self._mcap = McapWriter(self._file, chunk_size=chunk_size, compression=comp[compression],
+                                use_chunking=True, enable_data_crcs=False)
         self._mcap.start(profile="ros2", library=_LIBRARY)
         # Push the header to the kernel at once: even an instantly killed writer leaves a
         # file that is recognisably MCAP.
@@ -401,6 +405,10 @@ class BagWriter:
         """
         name = self._name(topic)
         with self._lock:
+            if self._closed:  # as write(): its definitions would be held for a file already closed
+                raise ValueError("bag is closed")
+            if self.failed:
+                raise OSError(self.failed)
             self._add_topic_locked(name, topic, msgtype, qos, definition, channel_metadata)
         return name
 
@@ -447,10 +455,10 @@ class BagWriter:
 
     def _write_definition(self, record: Schema | Channel) -> None:
         """A copy of a schema or channel definition in the data section, outside the chunks.
-        The MCAP writer puts definitions only into the chunk a channel is first used in (and
-        into the summary when the bag is closed), so in a bag left unclosed a first chunk that
-        no longer decompresses took every channel with it, and every message after it was
-        lost (a review: 0 of 100 kept). Between the writer's calls its stream is at a record
+        The MCAP writer puts a definition only into the chunk open when the topic is registered
+        (and into the summary when the bag is closed), so in a bag left unclosed a first chunk
+        that no longer decompresses took every channel registered with it, and every message
+        on them after it was lost (a review: 0 of 100 kept). Between the writer's calls its stream is at a record
         boundary, and MCAP allows identical definitions more than once."""
         builder = RecordBuilder()
         record.write(builder)
@@ -948,7 +956,9 @@ def recover(path: str | os.PathLike, out: str | os.PathLike | None = None) -> in
     so a driver's own type not installed here is kept), to the bag directory ``out``
     (default: ``<bag or file stem>-recovered`` beside it); the source is left untouched. A
     complete file whose index or a chunk's CRC is damaged is scanned instead, its damaged
-    chunks left out. ``out`` appears only when all is written (a failed recovery left an
+    chunks left out, and so are the messages of a channel whose schema was only in a damaged
+    chunk (bags written before BagWriter copied definitions outside the chunks). ``out``
+    appears only when all is written (a failed recovery left an
     empty, complete-looking bag that blocked the next try; a review).
     """
     src = Path(path)
@@ -960,6 +970,10 @@ def recover(path: str | os.PathLike, out: str | os.PathLike | None = None) -> in
         messages = list(read_messages(src))
     except ValueError:  # a complete file with damaged bytes: what a scan can still read
         messages = list(read_messages(src, scan=True))
+    # a channel whose schema went with a damaged chunk (a bag written before the definitions
+    # were copied outside the chunks) has no type to write its messages under: left out (it
+    # had raised a traceback; a review)
+    messages = [m for m in messages if m.msgtype or m.schema_data]
     messages.sort(key=lambda m: m.log_time_ns)
     staging = dst.with_name(f".{dst.name}.recovering")  # beside it: the rename stays on one file system
     if staging.exists():
