@@ -1,5 +1,5 @@
 # kite-controller's parameters for one kite: a starting point to copy and edit, not a tuned
-# kite. The values are the thesis' (its simulated 20-kg, 11-m² kite); `kite-operator check`
+# kite. The kite is the thesis' (its simulated 20-kg, 11-m² kite); `kite-operator check`
 # warns while kite_mass and kite_area are still these. Every parameter with its range and
 # unit: docs/controller_node.md, "Parameters". A value out of range ends the node at start-up
 # with one line naming it.
@@ -18,3 +18,10 @@
     reference_elevation: 0.5235987755982988  # rad (30°)
     dead_time: 0.0            # s, measurement stamp to actuation
     dead_time_source: measured  # dead_time plus the median age of the last 50 sets
+    # kitetrack's tuned profile (docs/controller.md, deviations 10-12 and 15; the node's own
+    # defaults are the thesis' values). In simulation, with kite_mass the 13 kg its side force
+    # moves, it tracks to J 0.0055 at σ = 1.2 m/s against 0.0139 with the thesis' values
+    # (docs/results.md). Delete these three lines to fly the thesis' law.
+    I: 2.0
+    estimator_error: end
+    preview_horizon: 2.0
