@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # kitetrack's ROS 2 package (ros/kitetrack) built by colcon in a workspace of its own, as a
 # ROS 2 user builds it (docs/hardware.md, "A colcon workspace"), then what `ros2 run` and
-# `ros2 launch` would find of it checked, and its programs started. ~35 s on the 2-vCPU VM.
+# `ros2 launch` would find of it checked, its programs started and `colcon test` run. ~35 s on
+# the 2-vCPU VM.
 #
 #   scripts/check_colcon.sh [DIR]
 #
@@ -102,6 +103,14 @@ CHECK
      set -e
      echo "system python3: exit $rc: $err"
      test "$rc" = 2 && test "$(echo "$err" | wc -l)" = 1
+     # colcon test: the package's own tests (ros/kitetrack/test) in the workspace's environment
+     if [ "$base" != install-switched ]; then   # (its build directory is gone)
+         build="build-${base#install-}"
+         "$py" -m colcon test --install-base "$base" --build-base "$build" >/dev/null
+         result="$("$py" -m colcon test-result --test-result-base "$build")"
+         echo "colcon test: $result"
+         test "$result" = "Summary: 2 tests, 0 errors, 0 failures, 0 skipped"
+     fi
     ) || status=1
 done
 if [ "$status" = 0 ]; then echo "check_colcon.sh: all passed"; else echo "check_colcon.sh: FAILED" >&2; fi

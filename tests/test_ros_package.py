@@ -90,7 +90,10 @@ def test_setup_installs_every_pip_program_into_lib_kitetrack_and_the_share_files
     assert scripts == {name: "kitetrack_ros.programs:" + target.split(":")[1]
                        for name, target in PROJECT["scripts"].items()}
     assert len(scripts) == 12
+    assert kwargs["extras_require"] == {"test": ["pytest"]}  # colcon test runs test/ with pytest
+    assert kwargs["packages"] == ["kitetrack_ros"]  # test/ is not installed
     cfg = (PACKAGE_DIR / "setup.cfg").read_text()
+    assert "[tool:pytest]\ntestpaths = test" in cfg  # not the root pyproject's testpaths: the whole suite
     assert "install_scripts=$base/lib/kitetrack" in cfg and "script_dir=$base/lib/kitetrack" in cfg
     files = {dest: sorted(srcs) for dest, srcs in kwargs["data_files"]}
     assert files == {
