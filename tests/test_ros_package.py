@@ -39,16 +39,16 @@ def programs(monkeypatch):
     return programs
 
 
-def _setup_kwargs(monkeypatch) -> dict:
-    """The keyword arguments ros/kitetrack/setup.py gives setuptools.setup (run in its directory,
-    as colcon runs it)."""
+def _run_setup(monkeypatch) -> tuple[dict, dict]:
+    """ros/kitetrack/setup.py run in its directory, as colcon runs it: the keyword arguments it
+    gives setuptools.setup, and its module namespace."""
     import setuptools
 
     got = {}
     monkeypatch.setattr(setuptools, "setup", lambda **kwargs: got.update(kwargs))
     monkeypatch.chdir(PACKAGE_DIR)
-    runpy.run_path(str(PACKAGE_DIR / "setup.py"), run_name="__main__")
-    return got
+    namespace = runpy.run_path(str(PACKAGE_DIR / "setup.py"), run_name="__main__")
+    return got, namespace
 
 
 def _imported_top_modules(root: Path) -> set[str]:
@@ -83,7 +83,7 @@ def test_package_xml_names_the_package_its_version_and_every_ros_package_the_cod
 
 
 def test_setup_installs_every_pip_program_into_lib_kitetrack_and_the_share_files(monkeypatch):
-    kwargs = _setup_kwargs(monkeypatch)
+    kwargs, _ = _run_setup(monkeypatch)
     assert kwargs["version"] == PROJECT["version"]
     assert kwargs["name"] == "kitetrack"  # the ROS package's: colcon undoes a --symlink-install build by it
     scripts = dict(line.split(" = ") for line in kwargs["entry_points"]["console_scripts"])
@@ -108,11 +108,7 @@ def test_setup_installs_every_pip_program_into_lib_kitetrack_and_the_share_files
 
 def test_setup_refuses_a_program_that_is_not_a_kite_msgs_py_entry_function(monkeypatch):
     bad = dict(PROJECT, scripts={"kite-x": "kite_sim.cli.fly:main"})
-    import setuptools
-
-    monkeypatch.setattr(setuptools, "setup", lambda **kwargs: None)
-    monkeypatch.chdir(PACKAGE_DIR)
-    module = runpy.run_path(str(PACKAGE_DIR / "setup.py"))
+    _, module = _run_setup(monkeypatch)
     with pytest.raises(SystemExit) as exc:
         module["console_scripts"](bad)
     assert str(exc.value) == (f"setup.py: kite-x = 'kite_sim.cli.fly:main' in {REPO / 'pyproject.toml'}: "
@@ -318,16 +314,6 @@ def test_the_launch_file_refuses_a_recorder_without_a_bag_directory(monkeypatch)
         check(_Context(_values(actions, record="true")))
 
 
-def _flat(params: dict, prefix: str = "") -> dict:
-    out = {}
-    for key, value in params.items():
-        if isinstance(value, dict):
-            out.update(_flat(value, f"{prefix}{key}."))
-        else:
-            out[prefix + key] = value
-    return out
-
-
 @pytest.fixture
 def launched_context(monkeypatch):
     """An rclpy context of its own initialised with the ROS arguments the launch file gives
@@ -378,13 +364,13 @@ def test_the_launched_controller_reads_the_example_parameters_in_its_namespace(l
 def test_the_launched_adapter_reads_the_example_parameters_and_the_drivers_topics(launched_context):
     from rclpy.node import Node
 
-    from kite_sim.nodes import NODE_OPTIONS
+    from kite_sim.nodes import NODE_OPTIONS, flatten
     from kite_sim.nodes.nav_adapter import NODE_NAME, NavAdapterNode
 
     path = PACKAGE_DIR / "config" / "nav_adapter.yaml"
     (key, body), = yaml.safe_load(path.read_text()).items()
     assert key == f"/**/{NODE_NAME}"
-    values = _flat(body["ros__parameters"])
+    values = flatten(body["ros__parameters"])
     node = Node(NODE_NAME, context=launched_context("kite-nav-adapter", adapter="true", odometry_topic="/ins/odom"),
                 **NODE_OPTIONS)
     try:
