@@ -458,8 +458,8 @@ class BagWriter:
         The MCAP writer puts a definition only into the chunk open when the topic is registered
         (and into the summary when the bag is closed), so in a bag left unclosed a first chunk
         that no longer decompresses took every channel registered with it, and every message
-        on them after it was lost (a review: 0 of 100 kept). Between the writer's calls its stream is at a record
-        boundary, and MCAP allows identical definitions more than once."""
+        on them after it was lost (a review: 0 of 100 kept). Between the writer's calls its
+        stream is at a record boundary, and MCAP allows identical definitions more than once."""
         builder = RecordBuilder()
         record.write(builder)
         self._file.write(builder.end())
