@@ -15,6 +15,7 @@
     .venv/bin/python scripts/acceptance.py supervised_noise   # with noisy, lossy sensors (~4 min; not in all)
     .venv/bin/python scripts/acceptance.py convergence_search # Fig 5.11 over Γ, D, threshold (~1 min; not in all)
     .venv/bin/python scripts/acceptance.py tether_drag    # J against the cable drag's reading (~5 min; not in all)
+    .venv/bin/python scripts/acceptance.py identification # kite-identify on PI flights, the law flown with its C_y
 
 Figures go to docs/figures/, numbers to docs/results/<experiment>.json (docs/results.md
 quotes them). Every run is deterministic (seeded); ``--jobs`` sets the worker processes.
@@ -793,12 +794,73 @@ def exp_reference_move(pool) -> dict:
     return out
 
 
+def identify_run(job: tuple[dict, tuple[float, ...]]) -> list[dict]:
+    """One flight written to a scratch run directory, and kite-identify's fit of its bag for each
+    ``kite_mass`` of job[1] (the run directory then deleted)."""
+    import shutil
+    import tempfile
+
+    from kite_controller.identification import IdentificationConfig, identify_side_force
+    from kite_sim.bagrun import flight_data_from_bag
+    from kite_sim.rundir import run_to_directory
+    from kite_sim.runner import SimulationConfig
+
+    d, masses = job
+    tmp = Path(tempfile.mkdtemp(prefix="kitetrack-identify-"))
+    try:
+        summary = run_to_directory(SimulationConfig.from_dict(d), tmp / "run", plots=False)
+        data, _ = flight_data_from_bag(tmp / "run" / summary["bag"], simulated=True)
+        fits = [identify_side_force(data, IdentificationConfig(kite_mass=m)) for m in masses]
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return [{"cy": f.cy, "cy_standard_error": f.cy_standard_error, "cy0": f.cy0, "delay_range_s": list(f.delay_range_s),
+             "r_squared": f.r_squared, "samples": f.samples, "status": summary["status"]} for f in fits]
+
+
+def exp_identification(pool) -> dict:
+    """The hardware bring-up rehearsed (docs/hardware.md, "Identify the kite"): flights under the
+    PI law, which needs no model, with pod-grade noisy sensors at σ = 1.2, each fitted by
+    kite-identify for the thesis' m = 20 kg a hardware user starts from (the library's default),
+    and for the simulated kite node's own mass (against the plant's lift slope, the truth); then
+    the adaptive law at σ = 1.2 on the acceptance seeds told of 20 kg with the model's C_y (what
+    that user flies without identifying) and with the identified one, beside the runner's
+    defaults (13 kg, the model's C_y)."""
+    from kite_controller.adaptive import DEFAULT_CY
+    from kite_sim.aero import lift_curve
+    from kite_sim.plant import KitePlant
+    from kite_sim.runner import SimulationConfig
+
+    node_mass = float(KitePlant(SimulationConfig().plant).masses[-1])
+    sensors = {**NOISY_SENSORS, "latency": 0.13}
+    flights = [(_config(controller="pi", seed=s, turbulence=True, sensors={**sensors, "seed": s}), (20.0, node_mass))
+               for s in SEEDS]
+    hw, truth = zip(*pool.map(identify_run, flights))
+    cy = float(np.mean([f["cy"] for f in hw]))
+    slope = lift_curve().slope(0.0)
+    out: dict = {"sigma": 1.2, "duration_s": DURATION, "seeds": SEEDS, "sensors": sensors,
+                 "identification_flights": "PI law (5.3)", "lift_slope_per_rad": slope, "kite_node_mass_kg": node_mass,
+                 "fit_for_20kg": {"cy": [f["cy"] for f in hw], "cy_mean": cy,
+                                  "cy_standard_error": [f["cy_standard_error"] for f in hw],
+                                  "delay_range_s": [f["delay_range_s"] for f in hw],
+                                  "r_squared": [f["r_squared"] for f in hw]},
+                 "fit_for_the_kite_node": {"cy": [f["cy"] for f in truth],
+                                           "cy_over_lift_slope": [f["cy"] / slope for f in truth],
+                                           "cy_standard_error": [f["cy_standard_error"] for f in truth]}}
+    variants = {"runner_defaults": {}, "kite_mass_20_model_cy": {"kite_mass": 20.0, "initial_cy": DEFAULT_CY},
+                "kite_mass_20_identified_cy": {"kite_mass": 20.0, "initial_cy": cy}}
+    for name, ctrl in variants.items():
+        res = pool.map(fly_summary, [_config(seed=s, turbulence=True, ctrl=ctrl) for s in SEEDS])
+        out[name] = {"controller": ctrl, **_j_stats(res)}
+    _save("identification", out)
+    return out
+
+
 EXPERIMENTS = {"calm": exp_calm, "turbulence": exp_turbulence, "turbulence_holdout": exp_turbulence_holdout,
                "reel": exp_reel, "pi": exp_pi,
                "adaptivity": exp_adaptivity, "supervised": exp_supervised, "supervised_timing": exp_supervised_timing,
                "supervised_noise": exp_supervised_noise, "reference_design": exp_reference_design,
                "reference_move": exp_reference_move, "convergence_search": exp_convergence_search,
-               "tether_drag": exp_tether_drag}
+               "tether_drag": exp_tether_drag, "identification": exp_identification}
 #: what ``all`` runs: everything but the slow supervised experiments, the reference moves, the
 #: convergence search and the tether-drag study
 ALL = [name for name in EXPERIMENTS if not name.startswith("supervised") and name not in ("reference_move",

@@ -57,6 +57,13 @@ def test_acceptance_script_runs_reduced(tmp_path):
     assert calm["reversed"]["mean_tracking_error"] < 0.3 * calm["thesis"]["mean_tracking_error"]
     assert calm["reversed"]["steering_at_limit_fraction"] == 0.0 < calm["thesis"]["steering_at_limit_fraction"]
     assert (tmp_path / "fig" / "direction_reversed_calm.png").stat().st_size > 2000
+    # kite-identify on the PI flights: the plant's lift slope for the kite node's own mass, to 1 %,
+    # and 20/13.07 of it for the thesis' 20 kg (C/m is what the data fix)
+    ident = json.loads((tmp_path / "res" / "identification.json").read_text())
+    assert ident["seeds"] == [1, 2] and all(abs(r - 1.0) < 0.01 for r in ident["fit_for_the_kite_node"]["cy_over_lift_slope"])
+    for cy20, cy in zip(ident["fit_for_20kg"]["cy"], ident["fit_for_the_kite_node"]["cy"]):
+        assert cy20 == pytest.approx(cy * 20.0 / ident["kite_node_mass_kg"], rel=1e-12)
+    assert ident["kite_mass_20_identified_cy"]["completed"] == 2
 
 
 def test_tether_drag_study_runs_reduced(tmp_path):

@@ -89,7 +89,7 @@ def test_setup_installs_every_pip_program_into_lib_kitetrack_and_the_share_files
     scripts = dict(line.split(" = ") for line in kwargs["entry_points"]["console_scripts"])
     assert scripts == {name: "kitetrack_ros.programs:" + target.split(":")[1]
                        for name, target in PROJECT["scripts"].items()}
-    assert len(scripts) == 12
+    assert len(scripts) == 13
     assert kwargs["extras_require"] == {"test": ["pytest"]}  # colcon test runs test/ with pytest
     assert kwargs["packages"] == ["kitetrack_ros"]  # test/ is not installed
     cfg = (PACKAGE_DIR / "setup.cfg").read_text()

@@ -100,6 +100,24 @@ def test_kite_analyze_reads_a_bag_without_ros_as_it_does_with(tmp_path):
     assert analysed["mean_tracking_error"] == run["mean_tracking_error"]
 
 
+def test_kite_identify_fits_a_bag_without_ros_as_it_does_with(tmp_path):
+    assert fly.main(["--transport", "inprocess", "--duration", "20", "--no-plots", "--out", str(tmp_path / "run")]) == 0
+    without = _child("""
+        import sys
+        from kite_msgs_py import entry
+        sys.argv = ["kite-identify", *sys.argv[1:]]
+        code = entry.kite_identify()
+        ros = sorted(m for m in sys.modules if m.split(".")[0] in ROS_MODULES)
+        print("ROS modules imported:", ros, file=sys.stderr)
+        sys.exit(code)
+    """, str(tmp_path / "run"), "--json")
+    assert without.returncode == 0, without.stderr
+    assert "ROS modules imported: []" in without.stderr
+    with_ros = subprocess.run([sys.executable, "-c", _program("kite_identify"), str(tmp_path / "run"), "--json"],
+                              capture_output=True, text=True, timeout=300, check=True)
+    assert json.loads(without.stdout) == json.loads(with_ros.stdout)
+
+
 def test_a_program_that_needs_ros_says_so_in_one_line_and_exits_2(tmp_path):
     cases = {  # what each is asked to do needs rclpy (the help of most does not)
         "kite_controller": ["--help"],  # the node module imports rclpy

@@ -3,7 +3,7 @@ traceback when ROS 2 is not there to import.
 
 kitetrack installs without ROS 2 (the ``ros`` extra brings the PyPI wheels; an installed ROS 2
 Jazzy is found by ``source /opt/ros/jazzy/setup.bash``). The physics, the law, the in-process
-runner and its bags, kite-sweep and kite-analyze need neither; the nodes, kite-fly's ROS
+runner and its bags, kite-sweep, kite-analyze and kite-identify need neither; the nodes, kite-fly's ROS
 transport, kite-replay and kite-operator do. Without them a program says so in one line,
 naming the module it could not import and the two ways to provide it, and exits with status 2.
 """
@@ -107,6 +107,7 @@ def _entry(program: str, target: str) -> Callable[[], int]:
 kite_fly = _entry("kite-fly", "kite_sim.cli.fly:main")
 kite_sweep = _entry("kite-sweep", "kite_sim.cli.sweep:main")
 kite_analyze = _entry("kite-analyze", "kite_sim.cli.analyze:main")
+kite_identify = _entry("kite-identify", "kite_sim.cli.identify:main")
 kite_controller = _entry("kite-controller", "kite_controller.node:main")
 kite_plant = _entry("kite-plant", "kite_sim.nodes.plant_node:main")
 kite_sensors = _entry("kite-sensors", "kite_sim.nodes.sensors_node:main")

@@ -33,7 +33,8 @@ from kite_sim.plant import control_error
 from kite_sim.runner import RunRecord, reeling_summary
 from kite_sim.turbulence import reported_intensity
 
-__all__ = ["BagContents", "read_bag", "record_from_bag", "summary_from_bag", "config_summary", "diagnostics_from_bag"]
+__all__ = ["BagContents", "read_bag", "record_from_bag", "summary_from_bag", "config_summary", "diagnostics_from_bag",
+           "flight_data_from_bag"]
 
 
 class BagContents:
@@ -137,6 +138,65 @@ def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = Fal
     if damaged:  # chunks a scan of the unclosed bag skipped (their CRC): what they held is missing
         out.counts["damaged_chunks"] = len(damaged)
     return out
+
+
+def flight_data_from_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = False):
+    """(:class:`~kite_controller.identification.FlightData`, counts) of a bag: every complete
+    measurement set (the five measurement topics of one stamp), on the stamps' time axis, and
+    every steering command with its log time, the time it was sent (both in seconds since the
+    first set's stamp). Counted and left out: sets missing a part (``incomplete_sets``), a stamp seen
+    twice (``repeated_stamps``: a sensor clock stepped back, its sets ambiguous), damaged
+    messages (``undecodable``), commands that were never flown (``steering_refused``: as
+    :func:`read_bag` leaves them out, ``simulated`` likewise)."""
+    from kite_controller.identification import FlightData
+
+    wanted = (*topics.MEASUREMENT_TOPICS, topics.STEERING)
+    name = {topics.absolute(t, namespace): t for t in wanted}
+    counts: collections.Counter = collections.Counter()
+    parts: dict[int, dict[str, bytes]] = collections.defaultdict(dict)
+    repeated: set[int] = set()
+    commands: list[tuple[int, float]] = []
+    damaged: list[str] = []
+    for m in read_messages(path, list(name), damaged=damaged):
+        topic = name.get(m.topic)
+        if topic is None:
+            continue
+        if _contract_type(m) != _TYPES[topic]:
+            counts["undecodable"] += 1
+            continue
+        try:
+            if topic == topics.STEERING:
+                u = cdr.float64_from_cdr(m.data)
+            else:
+                stamp = cdr.stamp_from_cdr(m.data)
+        except ValueError:
+            counts["undecodable"] += 1
+            continue
+        if topic == topics.STEERING:
+            if not math.isfinite(u) or (simulated and control_error("steering", u) is not None):
+                counts["steering_refused"] += 1
+            else:
+                commands.append((m.log_time_ns, u))
+            continue
+        if topic in parts[stamp]:
+            repeated.add(stamp)
+        parts[stamp][topic] = m.data
+    sets = []
+    for stamp, p in parts.items():
+        if stamp in repeated:
+            counts["repeated_stamps"] += 1
+        elif len(p) < len(topics.MEASUREMENT_TOPICS):
+            counts["incomplete_sets"] += 1
+        else:
+            try:
+                sets.append(cdr.measurement_from_cdr(p))
+            except ValueError:
+                counts["undecodable"] += 1
+    if damaged:
+        counts["damaged_chunks"] = len(damaged)
+    counts["sets"] = len(sets)
+    counts["commands"] = len(commands)
+    return FlightData.from_sets(sets, commands), counts
 
 
 def _in_namespace(hardware_id: str, namespace: str) -> bool:

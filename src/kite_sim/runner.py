@@ -250,10 +250,14 @@ class SimulationConfig:
             return dict(self.controller)
         from kite_controller.adaptive import TUNED_VALUES
 
+        return {**TUNED_VALUES, "kite_mass": self.side_force_mass(), **dict(self.controller)}
+
+    def side_force_mass(self) -> float:
+        """The mass the plant's side force moves [kg]: the kite alone on the chain tether (the
+        pod is the next node, 12 m below), kite plus pod where the pod is lumped."""
         plant = self.plant
         lumped = plant.tether.model != "chain" or plant.tether.elements < 2
-        mass = plant.kite.mass + (plant.tether.pod_mass if lumped else 0.0)
-        return {**TUNED_VALUES, "kite_mass": mass, **dict(self.controller)}
+        return plant.kite.mass + (plant.tether.pod_mass if lumped else 0.0)
 
     def law_config(self):
         """The typed config of the law the run flies (``controller_settings`` read by its

@@ -1,0 +1,182 @@
+"""``kite-identify RUN_OR_BAG``: the side-force control derivative C_y and the actuation delay
+of a kite, from a bag of its flight (thesis §5.4; :mod:`kite_controller.identification`).
+
+The adaptive law starts from estimates of the kite's control derivatives (``initial_cy``, for
+the ``kite_mass``, ``kite_area`` and ``air_density`` it is told of). On hardware nobody knows
+them: fly the kite under a pilot (or the PI law) with ``kite-record`` on, then
+
+    kite-identify flights/kite1-20270101-1200 --kite-mass 35 --kite-area 25
+    kite-identify flights/kite1-20270101-1200 --kite-mass 35 --kite-area 25 --params-out kite1_cy.yaml
+
+prints C_y with its standard error, the side-force coefficient at zero steering (the trim), the
+interval of actuation delays that explain the side force best (the commands' log times to their
+effect: the actuator's latency and lag, with any offset between the recorder's and the sensor's
+clocks) and the fit's quality, and writes the parameters for ``kite-controller --params-file``.
+The bag needs the five measurement topics and ``kite/steering``, and steering that varied.
+
+A kite-fly run directory is read with its own configuration: the mass, area and density of the
+law it flew (for a PI run, the mass the simulated side force moves), steering beyond the plant's
+limit left out as the plant refused it. ``--start`` / ``--end`` (seconds after the first set's
+stamp) cut the flight, ``--delay S`` fixes the delay instead of scanning
+``--min-delay`` … ``--max-delay``. Exit status 0 after a fit, 2 (one line) when the input or a
+value is refused or the data cannot fix C_y.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["identify", "main"]
+
+
+def _run_defaults(cfg_path: Path | None) -> tuple[dict[str, float], bool]:
+    """(the law's kite_mass / kite_area / air_density from a run's config.yaml, simulated?)."""
+    if cfg_path is None:
+        return {}, False
+    from kite_sim.runner import load_simulation_config
+
+    try:
+        config = load_simulation_config(cfg_path)
+    except ValueError as exc:
+        raise ValueError(f"{cfg_path}: {str(exc).splitlines()[0]}") from None
+    law = config.law_config()
+    out = {"kite_mass": config.side_force_mass()}
+    for name in ("kite_mass", "kite_area", "air_density"):
+        if law is not None and hasattr(law, name):
+            out[name] = getattr(law, name)
+    return out, True
+
+
+def _window(data, start: float | None, end: float | None):
+    """``data`` with only the samples stamped within [start, end] [s after the first set]."""
+    keep = np.ones(len(data.stamp_s), dtype=bool)
+    if start is not None:
+        keep &= data.stamp_s >= start
+    if end is not None:
+        keep &= data.stamp_s <= end
+    return dataclasses.replace(data, stamp_s=data.stamp_s[keep], acceleration=data.acceleration[keep],
+                               apparent_wind=data.apparent_wind[keep], attitude=data.attitude[keep])
+
+
+def identify(path: str | Path, namespace: str | None = None, overrides: dict[str, Any] | None = None,
+             delay: float | None = None, start: float | None = None, end: float | None = None,
+             use_config: bool = True) -> dict[str, Any]:
+    """The fit's figures for a run or bag, as ``--json`` prints them."""
+    from kite_controller.identification import IdentificationConfig, identify_side_force
+    from kite_msgs_py.bag import bag_topics, check_bag
+    from kite_msgs_py.topics import kite_namespace
+    from kite_sim import bagrun
+    from kite_sim.cli.analyze import _locate
+
+    bag, cfg_path = _locate(Path(path))
+    check_bag(bag)
+    try:
+        namespace = kite_namespace(bag_topics(bag), namespace) or ""
+    except ValueError as exc:
+        raise ValueError(f"{bag}: {exc}") from None
+    defaults, simulated = _run_defaults(cfg_path if use_config else None)
+    config = IdentificationConfig.from_dict({**defaults, **(overrides or {})})
+    data, counts = bagrun.flight_data_from_bag(bag, namespace, simulated=simulated)
+    if not counts["sets"]:
+        raise ValueError(f"{bag} holds no complete measurement set under {namespace or '/'} (the five topics "
+                         "kite/position, kite/velocity, kite/acceleration, kite/apparent_wind, kite/attitude of one stamp)")
+    if not counts["commands"]:
+        raise ValueError(f"{bag} holds no kite/steering command under {namespace or '/'}: nothing to fit the side "
+                         "force against")
+    if start is not None and end is not None and end < start:
+        raise ValueError(f"--end {end:g} is out of range: must be >= --start {start:g} [s]")
+    fit = identify_side_force(_window(data, start, end), config, delay=delay)
+    out = {"bag": str(bag), "namespace": namespace, "config": str(cfg_path) if cfg_path and use_config else None,
+           **fit.as_dict(), "message_counts": dict(counts), "parameters": fit.parameters()}
+    out["delay_range_s"] = [round(d, 9) for d in fit.delay_range_s]
+    return out
+
+
+def params_yaml(parameters: dict[str, float]) -> str:
+    """The kite-controller parameter file (rcl's format) of ``parameters``."""
+    lines = ["/**/kite_controller:", "  ros__parameters:"]
+    lines += [f"    {name}: {value!r}" for name, value in parameters.items()]
+    return "\n".join(lines) + "\n"
+
+
+def _table(s: dict[str, Any]) -> str:
+    lo, hi = s["delay_range_s"]
+    left = ", ".join(f"{n} {why.replace('_', ' ')}" for why, n in s["left_out"].items() if n)
+    rows = [
+        ("samples", f"{s['samples']}" + (f" (left out: {left})" if left else "")),
+        ("actuation delay", f"{lo:.3f} to {hi:.3f} s after the command's log time" if hi > lo
+         else f"{lo:.3f} s (given)"),
+        ("C_y", f"{s['cy']:.4g} 1/rad ± {s['cy_standard_error']:.2g} (for kite_mass {s['kite_mass']:g} kg, "
+                f"kite_area {s['kite_area']:g} m², air_density {s['air_density']:g} kg/m³)"),
+        ("C_y0", f"{s['cy0']:.3g} (side force at zero steering; trim steering {s['trim_steering'] * 1e3:.3g} mrad)"),
+        ("fit", f"R² {s['r_squared']:.4f}, residual {s['residual_rms_n']:.3g} N rms, steering std "
+                f"{s['steering_std']:.3g} rad"),
+    ]
+    if s["config"]:
+        rows.insert(0, ("configuration", f"{s['config']} (the law's kite_mass, kite_area, air_density)"))
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"  {k.ljust(width)}  {v}" for k, v in rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="kite-identify", description="Identify the side-force control derivative C_y "
+                                "(initial_cy) and the actuation delay from a flight's bag (thesis §5.4).")
+    p.add_argument("path", type=Path, help="run directory, bag directory or .mcap file")
+    p.add_argument("--namespace", metavar="NS", help="the kite, when the bag holds several (e.g. /kite1)")
+    p.add_argument("--kite-mass", type=float, metavar="KG", help="m the law is told of (its kite_mass; default: a "
+                   "run's own, else 20)")
+    p.add_argument("--kite-area", type=float, metavar="M2", help="S (kite_area; default: a run's own, else 11)")
+    p.add_argument("--air-density", type=float, metavar="RHO", help="ρ (air_density; default: a run's own, else 1.225)")
+    p.add_argument("--min-airspeed", type=float, metavar="M_S", help="leave out slower samples (default 5)")
+    p.add_argument("--delay", type=float, metavar="S", help="the actuation delay, fixed (default: scanned)")
+    p.add_argument("--min-delay", type=float, metavar="S", help="the scan's shortest delay (default 0)")
+    p.add_argument("--max-delay", type=float, metavar="S", help="the scan's longest delay (default 0.5)")
+    p.add_argument("--start", type=float, metavar="S", help="fit the samples from S seconds after the first set")
+    p.add_argument("--end", type=float, metavar="S", help="fit the samples up to S seconds after the first set")
+    p.add_argument("--no-config", action="store_true", help="ignore a run directory's config.yaml, as for a "
+                   "hardware bag")
+    p.add_argument("--params-out", type=Path, metavar="FILE", help="also write the kite-controller parameters to FILE")
+    p.add_argument("--json", action="store_true", help="one JSON object for machines")
+    args = p.parse_args(argv)
+    overrides = {k: v for k, v in (("kite_mass", args.kite_mass), ("kite_area", args.kite_area),
+                                   ("air_density", args.air_density), ("min_airspeed", args.min_airspeed),
+                                   ("min_delay", args.min_delay), ("max_delay", args.max_delay)) if v is not None}
+    try:
+        summary = identify(args.path, args.namespace, overrides, args.delay, args.start, args.end,
+                           use_config=not args.no_config)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"kite-identify: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
+    text = params_yaml(summary["parameters"])
+    if args.params_out is not None:
+        try:
+            args.params_out.write_text(text)
+        except OSError as exc:
+            print(f"kite-identify: --params-out {args.params_out}: cannot write ({exc.strerror or exc})",
+                  file=sys.stderr)
+            return 2
+    try:
+        if args.json:
+            from kite_sim.rundir import summary_json
+
+            print(summary_json(summary))
+        else:
+            print(f"kite-identify {summary['bag']}")
+            print(_table(summary))
+            print("kite-controller parameters" + (f" (written to {args.params_out}):" if args.params_out else ":"))
+            print(text, end="")
+        sys.stdout.flush()
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

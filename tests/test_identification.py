@@ -1,0 +1,177 @@
+"""kite-identify: the side-force control derivative and the actuation delay from flight data (thesis §5.4)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from kite_controller.adaptive import AdaptiveControllerConfig
+from kite_controller.identification import FlightData, IdentificationConfig, identify_side_force
+from kite_msgs_py.config import ConfigError
+from kite_msgs_py.frames import quaternion_from_matrix
+from kite_sim.aero import lift_curve
+from kite_sim.cli.identify import main
+from kite_sim.plant import KitePlant
+from kite_sim.rundir import run_to_directory
+from kite_sim.runner import RunSettings, SimulationConfig
+from kite_sim.sensors import SensorConfig
+from kite_sim.turbulence import TurbulenceConfig
+
+
+def _random_rotation(rng) -> np.ndarray:
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+def _synthetic(delay: float, cy: float, cy0: float, mass: float, n: int = 2000, seed: int = 4) -> FlightData:
+    """Samples at 10 Hz whose side force is exactly (1) with the command in effect ``delay`` after
+    it was sent, and kilonewtons along body x and z (a tether's pull) that must not leak in."""
+    rng = np.random.default_rng(seed)
+    stamps = 0.1 * np.arange(n)
+    sent = stamps + 0.0  # answered at once, as in the lockstep simulation
+    u = np.clip(np.cumsum(rng.normal(0.0, 0.004, n)), -0.015, 0.015)
+    air = rng.normal(size=(n, 3))
+    air *= (rng.uniform(10.0, 30.0, n) / np.linalg.norm(air, axis=1))[:, None]
+    acc, att = np.empty((n, 3)), np.empty((n, 4))
+    for k in range(n):
+        R = _random_rotation(rng)
+        att[k] = quaternion_from_matrix(R)
+        j = np.searchsorted(sent + delay, stamps[k], side="left") - 1
+        applied = u[j] if j >= 0 else 0.0
+        qs = 0.5 * 1.225 * float(air[k] @ air[k]) * 11.0
+        body = np.array([rng.uniform(-3e3, 3e3), qs * (cy0 + cy * applied), rng.uniform(-3e3, 3e3)]) / mass
+        acc[k] = R @ body + np.array([0.0, 0.0, -9.81])
+    return FlightData(stamps, acc, air, att, sent, u)
+
+
+def test_an_exact_side_force_is_recovered_with_its_delay_and_the_tether_s_pull_does_not_leak_in():
+    data = _synthetic(delay=0.23, cy=7.5, cy0=0.004, mass=20.0)
+    fit = identify_side_force(data, IdentificationConfig(kite_mass=20.0))
+    assert fit.cy == pytest.approx(7.5, rel=1e-9)
+    assert fit.cy0 == pytest.approx(0.004, rel=1e-9)
+    assert fit.trim_steering == pytest.approx(-0.004 / 7.5, rel=1e-9)
+    assert fit.r_squared == pytest.approx(1.0, abs=1e-12)
+    # 0.23 s after being sent a command acts: samples 0.3 s and more after it see it, so every
+    # delay in [0.2, 0.3) explains the data alike (to the scan's 1-ms step and the stamps' rounding)
+    lo, hi = fit.delay_range_s
+    assert lo == pytest.approx(0.2, abs=1.1e-3) and hi == pytest.approx(0.3, abs=1.1e-3) and lo <= 0.23 < hi
+    assert fit.samples == 2000 - 3 and fit.left_out["before_first_command"] == 3
+    # C and m enter (4.5) only as C/m: the same data told of twice the mass give twice the C_y
+    double = identify_side_force(data, IdentificationConfig(kite_mass=40.0))
+    assert double.cy == pytest.approx(15.0, rel=1e-9)
+
+
+def test_a_fixed_delay_and_a_window_are_respected_and_bad_data_are_refused_in_one_line():
+    data = _synthetic(delay=0.0, cy=6.0, cy0=0.0, mass=13.0, n=300)
+    fit = identify_side_force(data, IdentificationConfig(kite_mass=13.0), delay=0.05)
+    assert fit.delay_range_s == (0.05, 0.05) and fit.cy == pytest.approx(6.0, rel=1e-9)
+    wrong = identify_side_force(data, IdentificationConfig(kite_mass=13.0), delay=0.25)
+    assert wrong.r_squared < fit.r_squared
+    still = FlightData(data.stamp_s, data.acceleration, data.apparent_wind, data.attitude, data.command_time_s,
+                       np.full_like(data.command, 0.01))
+    with pytest.raises(ValueError, match=r"^the steering varied by less than 0.0001 rad"):
+        identify_side_force(still)
+    with pytest.raises(ValueError, match=r"^49 usable samples .* at least 100 are needed"):
+        identify_side_force(FlightData(data.stamp_s[:50], data.acceleration[:50], data.apparent_wind[:50],
+                                       data.attitude[:50], data.command_time_s, data.command))
+    with pytest.raises(ValueError, match=r"^acceleration has shape \(299, 3\): must be \(300, 3\)"):
+        identify_side_force(FlightData(data.stamp_s, data.acceleration[:-1], data.apparent_wind, data.attitude,
+                                       data.command_time_s, data.command))
+    with pytest.raises(ConfigError, match=r"^identify.max_delay = -1.0 is out of range: must be >= min_delay = 0.0"):
+        IdentificationConfig(max_delay=-1.0)
+    # a sample with a NaN, one that is no rotation and one too slow are left out, by reason
+    acc = data.acceleration.copy()
+    acc[10] = np.nan
+    att = data.attitude.copy()
+    att[11] *= 2.0
+    air = data.apparent_wind.copy()
+    air[12] = [1.0, 0.0, 0.0]
+    fit = identify_side_force(FlightData(data.stamp_s, acc, air, att, data.command_time_s, data.command),
+                              IdentificationConfig(kite_mass=13.0))
+    assert fit.left_out == {"not_finite": 2, "slow": 1, "before_first_command": 1}
+    assert fit.cy == pytest.approx(6.0, rel=1e-9)
+
+
+@pytest.fixture(scope="module")
+def calm_run(tmp_path_factory):
+    """40 s of the thesis' kite in calm air, the actuator 0.12 s behind the commands."""
+    out = tmp_path_factory.mktemp("identify") / "run"
+    cfg = SimulationConfig(settings=RunSettings(duration=40.0, actuation_latency=0.12))
+    run_to_directory(cfg, out, plots=False)
+    return out, cfg
+
+
+def _run_main(capsys, *args) -> dict:
+    assert main([*map(str, args), "--json"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_the_plant_s_side_force_slope_is_its_lift_slope_for_the_kite_node_s_mass(calm_run, capsys):
+    out, cfg = calm_run
+    node_mass = float(KitePlant(cfg.plant).masses[-1])  # the kite and half its tether element, 13.07 kg
+    fit = _run_main(capsys, out, "--kite-mass", repr(node_mass))
+    # the side force along body y is ½ρv²S C_S(u), C_S = C_L of the symmetric NACA 0018; only the
+    # kite–pod element's drag leaks into body y
+    assert fit["cy"] == pytest.approx(lift_curve().slope(0.0), rel=2e-3)
+    assert abs(fit["cy0"]) < 1e-4
+    # commands act 0.12 s after they are sent (the lockstep answers at the stamp): one sample
+    # period of delays explains the side force alike, and it holds the true one
+    lo, hi = fit["delay_range_s"]
+    assert lo <= 0.12 < hi and hi - lo == pytest.approx(0.1, abs=1.1e-3)
+    assert fit["r_squared"] > 0.9999 and fit["samples"] >= 395
+
+
+def test_a_run_directory_is_fitted_for_the_law_it_flew_and_its_parameters_fly(calm_run, capsys, tmp_path):
+    out, cfg = calm_run
+    own = _run_main(capsys, out, "--params-out", tmp_path / "cy.yaml")
+    assert own["kite_mass"] == cfg.side_force_mass() == 13.0 and own["config"] is not None
+    bare = _run_main(capsys, out, "--no-config")
+    # the thesis' 20 kg, the library's default a hardware user starts from: C/m is what the data
+    # fix, so C_y comes out 20/13 as large (docs/controller.md, deviation 11, from the data)
+    assert bare["kite_mass"] == 20.0 and bare["config"] is None
+    assert bare["cy"] == pytest.approx(own["cy"] * 20.0 / 13.0, rel=1e-12)
+    params = yaml.safe_load((tmp_path / "cy.yaml").read_text())["/**/kite_controller"]["ros__parameters"]
+    assert params == {"kite_mass": 13.0, "kite_area": 11.0, "air_density": 1.225, "initial_cy": own["cy"]}
+    law = AdaptiveControllerConfig.from_dict(params)
+    assert law.initial_cy == own["cy"] and law.kite_mass == 13.0
+
+
+def test_refusals_are_one_line_with_exit_status_2(calm_run, tmp_path, capsys):
+    out, _ = calm_run
+    assert main([str(out), "--kite-mass", "-1"]) == 2
+    assert capsys.readouterr().err == ("kite-identify: identify.kite_mass = -1.0 is out of range: must be >= 0.01 "
+                                       "and <= 10000.0 [kg]\n")
+    assert main([str(out), "--end", "5"]) == 2
+    assert "usable samples" in capsys.readouterr().err
+    assert main([str(out), "--start", "9", "--end", "5"]) == 2
+    assert capsys.readouterr().err == "kite-identify: --end 5 is out of range: must be >= --start 9 [s]\n"
+    assert main([str(tmp_path / "nothing")]) == 2
+    assert capsys.readouterr().err.startswith("kite-identify: ")
+    # an open-loop flight sends no steering: nothing to fit against
+    still = tmp_path / "open_loop"
+    run_to_directory(SimulationConfig(settings=RunSettings(duration=5.0, controller="none")), still, plots=False)
+    assert main([str(still)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "kite/steering" in err
+
+
+def test_noisy_late_sensors_in_turbulence_still_give_the_slope_within_its_error(tmp_path, capsys):
+    """The setting of `acceptance.py supervised_noise` (pod-grade noise on every channel) at σ = 1.2,
+    with 0.13 s of measurement and 0.07 s of actuation latency: what a hardware flight gives."""
+    sensors = SensorConfig(latency=0.13, noise_position=0.05, noise_velocity=0.05, noise_acceleration=0.5,
+                           noise_apparent_wind=0.3, noise_attitude=0.01)
+    gusts = TurbulenceConfig(model="simplified_dryden", sigma_longitudinal=1.2, sigma_lateral=1.2, sigma_vertical=1.2)
+    cfg = SimulationConfig(settings=RunSettings(duration=120.0, actuation_latency=0.07, seed=1), sensors=sensors,
+                           turbulence=gusts)
+    run_to_directory(cfg, tmp_path / "run", plots=False)
+    node_mass = float(KitePlant(cfg.plant).masses[-1])
+    fit = _run_main(capsys, tmp_path / "run", "--kite-mass", repr(node_mass))
+    slope = lift_curve().slope(0.0)
+    assert abs(fit["cy"] - slope) < 3.0 * fit["cy_standard_error"] and fit["cy"] == pytest.approx(slope, rel=0.01)
+    # sent at the release (0.13 s after the stamp), acting 0.07 s later
+    lo, hi = fit["delay_range_s"]
+    assert lo <= 0.071 and 0.07 < hi <= 0.171
