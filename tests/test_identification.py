@@ -175,3 +175,31 @@ def test_noisy_late_sensors_in_turbulence_still_give_the_slope_within_its_error(
     # sent at the release (0.13 s after the stamp), acting 0.07 s later
     lo, hi = fit["delay_range_s"]
     assert lo <= 0.071 and 0.07 < hi <= 0.171
+
+
+def test_an_actuator_that_steers_the_wrong_way_round_is_told_and_gets_no_parameters(calm_run, tmp_path, capsys):
+    """The same flight with every command's sign flipped in the bag: what a pod wired the
+    other way round records (the kite turning right on a positive u)."""
+    from kite_msgs_py import bag, cdr, topics
+
+    out, _ = calm_run
+    flipped = tmp_path / "flipped"
+    with bag.BagWriter(flipped) as w:
+        for m in bag.read_messages(out / "bag"):
+            data = m.data
+            if m.topic == topics.absolute(topics.STEERING):
+                data = cdr.cdr_float64(-cdr.float64_from_cdr(m.data))
+            w.write(topics.relative(m.topic), bytes(data), m.log_time_ns, msgtype=m.msgtype)
+    assert main([str(flipped), "--params-out", str(tmp_path / "cy.yaml")]) == 1
+    captured = capsys.readouterr()
+    assert captured.err.count("\n") == 1 and "C_y = -9.6" in captured.err and "1/rad is negative" in captured.err
+    assert "reverse the actuator's sign" in captured.err and "cy.yaml not written" in captured.err
+    assert not (tmp_path / "cy.yaml").exists() and "kite-controller parameters" not in captured.out
+    assert identify_side_force(_synthetic(0.0, 6.0, 0.0, 13.0, n=300)).problem() is None
+    # a steering that shows no side force: a command that never reached the actuator
+    data = _synthetic(0.0, 6.0, 0.0, 13.0, n=300)
+    deaf = FlightData(data.stamp_s, data.acceleration, data.apparent_wind, data.attitude, data.command_time_s,
+                      np.random.default_rng(9).permutation(data.command))
+    fit = identify_side_force(deaf)
+    assert fit.r_squared < 0.05
+    assert fit.problem().startswith(f"the steering explains {fit.r_squared:.0%} of the side force (C_y = ")

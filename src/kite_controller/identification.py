@@ -178,6 +178,26 @@ class SideForceFit:
         out["delay_range_s"] = list(self.delay_range_s)
         return out
 
+    def problem(self) -> str | None:
+        """Why these figures must not fly the law (one line), or None. A fit in which the
+        steering explains less than half of the side force (R² < 0.5; a flight measures 0.998
+        on the simulator, a steering unrelated to the side force ~0.01–0.05), or a C_y within
+        three standard errors of 0, shows no side force from the steering (a command that never
+        reached the actuator, a slack steering line); a negative C_y, an actuator that steers the
+        wrong way round: the contract's positive u turns the kite counter-clockwise about r/|r|
+        (docs/interface.md), its side force along body +y, and the PI law and the preview count
+        on that sign."""
+        error = self.cy_standard_error if math.isfinite(self.cy_standard_error) else 0.0
+        if not self.r_squared >= 0.5 or abs(self.cy) <= 3.0 * error:
+            return (f"the steering explains {max(self.r_squared, 0.0):.0%} of the side force (C_y = {self.cy:.3g} "
+                    f"± {error:.2g} 1/rad): the flight shows no clear side force from the steering (does the "
+                    "command reach the actuator? did the flight steer?)")
+        if self.cy < 0.0:
+            return (f"C_y = {self.cy:.3g} 1/rad is negative: positive steering pushes this kite to its right "
+                    "(body -y), against the contract's sign (docs/interface.md: a positive u turns the kite "
+                    "counter-clockwise about r/|r|); reverse the actuator's sign and identify again")
+        return None
+
     def parameters(self) -> dict[str, float]:
         """The kite-controller parameters the fit gives (with the mass, area and density it is for)."""
         return {"kite_mass": self.kite_mass, "kite_area": self.kite_area, "air_density": self.air_density,

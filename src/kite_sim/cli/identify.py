@@ -94,7 +94,7 @@ def identify(path: str | Path, namespace: str | None = None, overrides: dict[str
         raise ValueError(f"--end {end:g} is out of range: must be >= --start {start:g} [s]")
     fit = identify_side_force(_window(data, start, end), config, delay=delay)
     out = {"bag": str(bag), "namespace": namespace, "config": str(cfg_path) if cfg_path and use_config else None,
-           **fit.as_dict(), "message_counts": dict(counts), "parameters": fit.parameters()}
+           **fit.as_dict(), "message_counts": dict(counts), "parameters": fit.parameters(), "problem": fit.problem()}
     out["delay_range_s"] = [round(d, 9) for d in fit.delay_range_s]
     return out
 
@@ -155,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"kite-identify: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
     text = params_yaml(summary["parameters"])
-    if args.params_out is not None:
+    problem = summary["problem"]
+    if args.params_out is not None and problem is None:
         try:
             args.params_out.write_text(text)
         except OSError as exc:
@@ -170,11 +171,16 @@ def main(argv: list[str] | None = None) -> int:
         else:
             print(f"kite-identify {summary['bag']}")
             print(_table(summary))
-            print("kite-controller parameters" + (f" (written to {args.params_out}):" if args.params_out else ":"))
-            print(text, end="")
+            if problem is None:
+                print("kite-controller parameters" + (f" (written to {args.params_out}):" if args.params_out else ":"))
+                print(text, end="")
         sys.stdout.flush()
     except BrokenPipeError:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    if problem is not None:
+        print(f"kite-identify: {problem}" + (f"; {args.params_out} not written" if args.params_out else ""),
+              file=sys.stderr)
+        return 1
     return 0
 
 
