@@ -813,8 +813,10 @@ def identify_run(job: tuple[dict, tuple[float, ...]]) -> list[dict]:
         fits = [identify_side_force(data, IdentificationConfig(kite_mass=m)) for m in masses]
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    return [{"cy": f.cy, "cy_standard_error": f.cy_standard_error, "cy0": f.cy0, "delay_range_s": list(f.delay_range_s),
-             "r_squared": f.r_squared, "samples": f.samples, "status": summary["status"]} for f in fits]
+    return [{"cy": f.cy, "cy_standard_error": f.cy_standard_error, "cy0": f.cy0,
+             "delay_range_s": [round(v, 9) for v in f.delay_range_s],
+             "delay_consistent_s": [round(v, 9) for v in f.delay_consistent_s], "r_squared": f.r_squared, "samples": f.samples,
+             "problem": f.problem(), "status": summary["status"]} for f in fits]
 
 
 def exp_identification(pool) -> dict:
@@ -842,6 +844,8 @@ def exp_identification(pool) -> dict:
                  "fit_for_20kg": {"cy": [f["cy"] for f in hw], "cy_mean": cy,
                                   "cy_standard_error": [f["cy_standard_error"] for f in hw],
                                   "delay_range_s": [f["delay_range_s"] for f in hw],
+                                  "delay_consistent_s": [f["delay_consistent_s"] for f in hw],
+                                  "problems": [f["problem"] for f in hw],
                                   "r_squared": [f["r_squared"] for f in hw]},
                  "fit_for_the_kite_node": {"cy": [f["cy"] for f in truth],
                                            "cy_over_lift_slope": [f["cy"] / slope for f in truth],

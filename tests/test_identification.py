@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 
 import numpy as np
 import pytest
@@ -27,25 +29,36 @@ def _random_rotation(rng) -> np.ndarray:
     return q if np.linalg.det(q) > 0 else -q
 
 
-def _synthetic(delay: float, cy: float, cy0: float, mass: float, n: int = 2000, seed: int = 4) -> FlightData:
+def _synthetic(delay: float, cy: float, cy0: float, mass: float, n: int = 2000, seed: int = 4,
+               commands: int | None = None, hold_from: int | None = None) -> FlightData:
     """Samples at 10 Hz whose side force is exactly (1) with the command in effect ``delay`` after
-    it was sent, and kilonewtons along body x and z (a tether's pull) that must not leak in."""
+    it was sent (integer nanoseconds, as the plant's instants), and kilonewtons along body x and z
+    (a tether's pull) that must not leak in; ``commands``: only the first ones are sent (the
+    controller handed the kite back), the kite steered on; ``hold_from``: the steering at the
+    limit from that sample on."""
     rng = np.random.default_rng(seed)
-    stamps = 0.1 * np.arange(n)
-    sent = stamps + 0.0  # answered at once, as in the lockstep simulation
+    stamps = 100_000_000 * np.arange(n, dtype=np.int64)
+    sent = stamps.copy()  # answered at once, as in the lockstep simulation
     u = np.clip(np.cumsum(rng.normal(0.0, 0.004, n)), -0.015, 0.015)
+    if hold_from is not None:
+        u[hold_from:] = 0.015
     air = rng.normal(size=(n, 3))
     air *= (rng.uniform(10.0, 30.0, n) / np.linalg.norm(air, axis=1))[:, None]
     acc, att = np.empty((n, 3)), np.empty((n, 4))
     for k in range(n):
         R = _random_rotation(rng)
         att[k] = quaternion_from_matrix(R)
-        j = np.searchsorted(sent + delay, stamps[k], side="left") - 1
+        j = np.searchsorted(sent + round(delay * 1e9), stamps[k], side="left") - 1
         applied = u[j] if j >= 0 else 0.0
         qs = 0.5 * 1.225 * float(air[k] @ air[k]) * 11.0
         body = np.array([rng.uniform(-3e3, 3e3), qs * (cy0 + cy * applied), rng.uniform(-3e3, 3e3)]) / mass
         acc[k] = R @ body + np.array([0.0, 0.0, -9.81])
-    return FlightData(stamps, acc, air, att, sent, u)
+    m = n if commands is None else commands
+    return FlightData(stamps, acc, air, att, sent[:m], u[:m])
+
+
+def _with(data: FlightData, **changes) -> FlightData:
+    return dataclasses.replace(data, **changes)
 
 
 def test_an_exact_side_force_is_recovered_with_its_delay_and_the_tether_s_pull_does_not_leak_in():
@@ -56,44 +69,76 @@ def test_an_exact_side_force_is_recovered_with_its_delay_and_the_tether_s_pull_d
     assert fit.trim_steering == pytest.approx(-0.004 / 7.5, rel=1e-9)
     assert fit.r_squared == pytest.approx(1.0, abs=1e-12)
     # 0.23 s after being sent a command acts: samples 0.3 s and more after it see it, so every
-    # delay in [0.2, 0.3) explains the data alike (to the scan's 1-ms step and the stamps' rounding)
-    lo, hi = fit.delay_range_s
-    assert lo == pytest.approx(0.2, abs=1.1e-3) and hi == pytest.approx(0.3, abs=1.1e-3) and lo <= 0.23 < hi
-    assert fit.samples == 2000 - 3 and fit.left_out["before_first_command"] == 3
+    # delay in [0.2, 0.3) explains the data alike, and no other (no noise)
+    assert fit.delay_range_s == pytest.approx((0.2, 0.3), abs=1e-12)
+    assert fit.delay_consistent_s == pytest.approx((0.2, 0.3), abs=1e-12)
+    assert fit.delay_scan_s == pytest.approx((-0.5, 1.0), abs=1e-12) and fit.problem() is None
+    # every delay is judged on the same samples: those with a command in effect at all of them
+    # (the first 1.1 s have none 1 s after it was sent)
+    assert fit.samples == 2000 - 11 and fit.left_out["no_recent_command"] == 11
     # C and m enter (4.5) only as C/m: the same data told of twice the mass give twice the C_y
     double = identify_side_force(data, IdentificationConfig(kite_mass=40.0))
     assert double.cy == pytest.approx(15.0, rel=1e-9)
 
 
+def test_samples_after_the_commands_stop_are_left_out_not_flown_on_the_last_command():
+    """A controller deactivated mid-flight (the pilot's again) sends nothing: the last command
+    is not in effect for the rest of the bag (it had been, and C_y came out 19 % low)."""
+    data = _synthetic(delay=0.0, cy=6.3, cy0=0.0, mass=13.0, commands=1700)
+    fit = identify_side_force(data, IdentificationConfig(kite_mass=13.0))
+    assert fit.cy == pytest.approx(6.3, rel=1e-9) and fit.problem() is None
+    # a sample must have a command at most 0.5 s old (max_command_age) at every delay scanned:
+    # at −0.5 s the last one, sent at 169.9 s, acts at 169.4 s, so from 170.0 s on none is left
+    assert fit.left_out["no_recent_command"] == 11 + (2000 - 1700)
+
+
+def test_a_recorder_clock_ahead_of_the_sensor_s_gives_a_negative_delay_or_says_the_scan_is_too_short():
+    data = _synthetic(delay=0.0, cy=6.3, cy0=0.0, mass=13.0)
+    ahead = _with(data, command_ns=data.command_ns + 300_000_000)  # log times 0.3 s late
+    fit = identify_side_force(ahead, IdentificationConfig(kite_mass=13.0))
+    assert fit.cy == pytest.approx(6.3, rel=1e-9) and fit.delay_range_s == pytest.approx((-0.3, -0.2), abs=1e-12)
+    # 0.7 s ahead lies beyond the scan's −0.5 s: the best delay in it fits worse, and touches its end
+    far = identify_side_force(_with(data, command_ns=data.command_ns + 700_000_000),
+                              IdentificationConfig(kite_mass=13.0))
+    assert far.problem().startswith("the delays that fit best reach the end of the scan [-0.5, 1] s")
+    assert identify_side_force(_with(data, command_ns=data.command_ns + 700_000_000),
+                               IdentificationConfig(kite_mass=13.0, min_delay=-1.0)).cy == pytest.approx(6.3, rel=1e-9)
+
+
 def test_a_fixed_delay_and_a_window_are_respected_and_bad_data_are_refused_in_one_line():
     data = _synthetic(delay=0.0, cy=6.0, cy0=0.0, mass=13.0, n=300)
     fit = identify_side_force(data, IdentificationConfig(kite_mass=13.0), delay=0.05)
-    assert fit.delay_range_s == (0.05, 0.05) and fit.cy == pytest.approx(6.0, rel=1e-9)
+    assert fit.delay_range_s == pytest.approx((0.05, 0.05)) and fit.cy == pytest.approx(6.0, rel=1e-9)
     wrong = identify_side_force(data, IdentificationConfig(kite_mass=13.0), delay=0.25)
     assert wrong.r_squared < fit.r_squared
-    still = FlightData(data.stamp_s, data.acceleration, data.apparent_wind, data.attitude, data.command_time_s,
-                       np.full_like(data.command, 0.01))
+    assert data.window(10.0, 19.95).stamp_ns.tolist() == (100_000_000 * np.arange(100, 200)).tolist()
     with pytest.raises(ValueError, match=r"^the steering varied by less than 0.0001 rad"):
-        identify_side_force(still)
-    with pytest.raises(ValueError, match=r"^49 usable samples .* at least 100 are needed"):
-        identify_side_force(FlightData(data.stamp_s[:50], data.acceleration[:50], data.apparent_wind[:50],
-                                       data.attitude[:50], data.command_time_s, data.command))
+        identify_side_force(_with(data, command=np.full_like(data.command, 0.01)))
+    with pytest.raises(ValueError, match=r"^39 usable samples .* at least 100 are needed"):
+        identify_side_force(data.window(0.0, 4.95))
     with pytest.raises(ValueError, match=r"^acceleration has shape \(299, 3\): must be \(300, 3\)"):
-        identify_side_force(FlightData(data.stamp_s, data.acceleration[:-1], data.apparent_wind, data.attitude,
-                                       data.command_time_s, data.command))
-    with pytest.raises(ConfigError, match=r"^identify.max_delay = -1.0 is out of range: must be >= min_delay = 0.0"):
+        identify_side_force(_with(data, acceleration=data.acceleration[:-1]))
+    with pytest.raises(ConfigError, match=r"^identify.max_delay = -1.0 is out of range: must be >= min_delay = -0.5"):
         IdentificationConfig(max_delay=-1.0)
     # a sample with a NaN, one that is no rotation and one too slow are left out, by reason
     acc = data.acceleration.copy()
-    acc[10] = np.nan
+    acc[20] = np.nan
     att = data.attitude.copy()
-    att[11] *= 2.0
+    att[21] *= 2.0
     air = data.apparent_wind.copy()
-    air[12] = [1.0, 0.0, 0.0]
-    fit = identify_side_force(FlightData(data.stamp_s, acc, air, att, data.command_time_s, data.command),
+    air[22] = [1.0, 0.0, 0.0]
+    fit = identify_side_force(_with(data, acceleration=acc, attitude=att, apparent_wind=air),
                               IdentificationConfig(kite_mass=13.0))
-    assert fit.left_out == {"not_finite": 2, "slow": 1, "before_first_command": 1}
+    assert fit.left_out == {"not_finite": 2, "slow": 1, "no_recent_command": 11}
     assert fit.cy == pytest.approx(6.0, rel=1e-9)
+
+
+def test_steering_that_varied_in_too_few_stretches_gives_no_standard_error_to_fly_on():
+    data = _synthetic(delay=0.0, cy=6.0, cy0=0.0, mass=13.0, n=1000, hold_from=80)  # one stretch of ten steered
+    fit = identify_side_force(data, IdentificationConfig(kite_mass=13.0))
+    assert fit.cy == pytest.approx(6.0, rel=1e-9)
+    assert fit.batches_used == 1 and math.isnan(fit.cy_standard_error)
+    assert fit.problem().startswith("the steering varied in only 1 of 10 stretches of the flight")
 
 
 @pytest.fixture(scope="module")
@@ -120,9 +165,10 @@ def test_the_plant_s_side_force_slope_is_its_lift_slope_for_the_kite_node_s_mass
     assert abs(fit["cy0"]) < 1e-4
     # commands act 0.12 s after they are sent (the lockstep answers at the stamp): one sample
     # period of delays explains the side force alike, and it holds the true one
-    lo, hi = fit["delay_range_s"]
-    assert lo <= 0.12 < hi and hi - lo == pytest.approx(0.1, abs=1.1e-3)
-    assert fit["r_squared"] > 0.9999 and fit["samples"] >= 395
+    assert fit["delay_range_s"] == fit["delay_consistent_s"] == [0.1, 0.2]
+    # the first 1.1 s have no command sent a second (the scan's longest delay) before them
+    assert fit["r_squared"] > 0.9999 and fit["samples"] == fit["message_counts"]["sets"] - 11 == 390
+    assert fit["problem"] is None
 
 
 def test_a_run_directory_is_fitted_for_the_law_it_flew_and_its_parameters_fly(calm_run, capsys, tmp_path):
@@ -172,34 +218,85 @@ def test_noisy_late_sensors_in_turbulence_still_give_the_slope_within_its_error(
     fit = _run_main(capsys, tmp_path / "run", "--kite-mass", repr(node_mass))
     slope = lift_curve().slope(0.0)
     assert abs(fit["cy"] - slope) < 3.0 * fit["cy_standard_error"] and fit["cy"] == pytest.approx(slope, rel=0.01)
-    # sent at the release (0.13 s after the stamp), acting 0.07 s later
-    lo, hi = fit["delay_range_s"]
-    assert lo <= 0.071 and 0.07 < hi <= 0.171
+    # sent at the release (0.13 s after the stamp), acting 0.07 s later, i.e. at the stamp two
+    # samples on, where that sample was taken before it: [0.07, 0.17) fits best, and holds it
+    assert fit["delay_range_s"] == [0.07, 0.17]
+    lo, hi = fit["delay_consistent_s"]
+    assert lo <= 0.07 < 0.17 <= hi and fit["problem"] is None
+
+
+def _rewrite(src, dst, *, flip: bool = False, steering_topic: str | None = None, log_shift_ns: int = 0):
+    """A copy of bag ``src`` with the steering's sign flipped, moved to another topic, or every
+    log time shifted (a recorder's clock ahead of the sensor's)."""
+    from kite_msgs_py import bag, cdr, topics
+
+    with bag.BagWriter(dst) as w:
+        for m in bag.read_messages(src):
+            data, topic = bytes(m.data), topics.relative(m.topic)
+            if topic == topics.STEERING:
+                if flip:
+                    data = cdr.cdr_float64(-cdr.float64_from_cdr(m.data))
+                topic = steering_topic or topic
+            w.write(topic, data, m.log_time_ns + log_shift_ns, msgtype=m.msgtype)
+    return dst
 
 
 def test_an_actuator_that_steers_the_wrong_way_round_is_told_and_gets_no_parameters(calm_run, tmp_path, capsys):
     """The same flight with every command's sign flipped in the bag: what a pod wired the
     other way round records (the kite turning right on a positive u)."""
-    from kite_msgs_py import bag, cdr, topics
-
     out, _ = calm_run
-    flipped = tmp_path / "flipped"
-    with bag.BagWriter(flipped) as w:
-        for m in bag.read_messages(out / "bag"):
-            data = m.data
-            if m.topic == topics.absolute(topics.STEERING):
-                data = cdr.cdr_float64(-cdr.float64_from_cdr(m.data))
-            w.write(topics.relative(m.topic), bytes(data), m.log_time_ns, msgtype=m.msgtype)
+    flipped = _rewrite(out / "bag", tmp_path / "flipped", flip=True)
     assert main([str(flipped), "--params-out", str(tmp_path / "cy.yaml")]) == 1
     captured = capsys.readouterr()
     assert captured.err.count("\n") == 1 and "C_y = -9.6" in captured.err and "1/rad is negative" in captured.err
     assert "reverse the actuator's sign" in captured.err and "cy.yaml not written" in captured.err
     assert not (tmp_path / "cy.yaml").exists() and "kite-controller parameters" not in captured.out
-    assert identify_side_force(_synthetic(0.0, 6.0, 0.0, 13.0, n=300)).problem() is None
+    assert identify_side_force(_synthetic(0.0, 6.0, 0.0, 13.0)).problem() is None
     # a steering that shows no side force: a command that never reached the actuator
     data = _synthetic(0.0, 6.0, 0.0, 13.0, n=300)
-    deaf = FlightData(data.stamp_s, data.acceleration, data.apparent_wind, data.attitude, data.command_time_s,
+    deaf = FlightData(data.stamp_ns, data.acceleration, data.apparent_wind, data.attitude, data.command_ns,
                       np.random.default_rng(9).permutation(data.command))
     fit = identify_side_force(deaf)
     assert fit.r_squared < 0.05
     assert fit.problem().startswith(f"the steering explains {fit.r_squared:.0%} of the side force (C_y = ")
+
+
+def test_a_pod_s_own_steering_topic_and_a_recorder_clock_ahead_are_fitted_and_far_clocks_refused(calm_run, tmp_path,
+                                                                                                   capsys):
+    out, cfg = calm_run
+    own = _run_main(capsys, out, "--no-config")
+    moved = _rewrite(out / "bag", tmp_path / "pod", steering_topic="pod/steering_applied")
+    assert main([str(moved)]) == 2
+    assert "has no /kite/steering (the steering to fit the side force against" in capsys.readouterr().err
+    fit = _run_main(capsys, moved, "--steering-topic", "pod/steering_applied")
+    assert fit["cy"] == own["cy"] and fit["steering_topic"] == "/pod/steering_applied"
+    # every log time 0.7 s late (the recorder's clock ahead): the sets' own log lag extends the
+    # scan below −0.5 s, and the commands acting 0.12 s after they were sent give [−0.6, −0.5)
+    ahead = _rewrite(out / "bag", tmp_path / "ahead", log_shift_ns=700_000_000)
+    fit = _run_main(capsys, ahead)
+    # (7 samples fewer: with log times 0.7 s late the scan's longest delay, 1 s, leaves no command
+    # in effect before 1.8 s)
+    assert fit["cy"] == pytest.approx(own["cy"], rel=1e-4) and fit["samples"] == own["samples"] - 7
+    assert fit["delay_range_s"] == [-0.6, -0.5] and fit["problem"] is None
+    assert fit["delay_scan_s"] == [-0.8, 1.0]
+    # given a scan that stops short, the best delay in it is said to reach its end (exit 1)
+    assert main([str(ahead), "--min-delay", "-0.5"]) == 1
+    assert "reach the end of the scan [-0.5, 1] s" in capsys.readouterr().err
+    far = _rewrite(out / "bag", tmp_path / "far", log_shift_ns=100_000_000_000)
+    assert main([str(far)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("kite-identify: the measurement sets were logged 100 s after their stamps") and err.count("\n") == 1
+
+
+def test_the_options_are_checked_before_the_bag_is_read(calm_run, tmp_path, capsys):
+    out, _ = calm_run
+    assert main([str(tmp_path / "nothing"), "--start", "9", "--end", "5"]) == 2
+    assert capsys.readouterr().err == "kite-identify: --end 5 is out of range: must be >= --start 9 [s]\n"
+    assert main([str(out), "--delay", "0.1", "--max-delay", "0.5"]) == 2
+    assert "--delay fixes the delay: it cannot be given with --min-delay / --max-delay" in capsys.readouterr().err
+    assert main([str(out), "--start", "100"]) == 2
+    assert "no measurement set is stamped within --start 100 / --end 40 s of the first" in capsys.readouterr().err
+    assert main([str(out), "--node", "ns/ctl"]) == 2
+    assert "--node 'ns/ctl' is not allowed" in capsys.readouterr().err
+    assert main([str(out), "--node", "pod_law", "--params-out", str(tmp_path / "p.yaml")]) == 0
+    assert list(yaml.safe_load((tmp_path / "p.yaml").read_text())) == ["/**/pod_law"]

@@ -14,15 +14,20 @@ a pilot, the PI law or the adaptive law, or a simulated run):
   thesis' −e_y, the direction a positive side-force coefficient pushes);
 * the dynamic pressure times the area, q S = ½ ρ |v_a|² S, from the apparent wind;
 * the steering in effect at each sample: the last command sent more than a delay d before
-  the sample's stamp (a zero-order hold, the actuator's).
+  the sample's stamp (a zero-order hold, the actuator's), if it is at most
+  ``max_command_age`` old there (a controller sends one per set, so an older one means it
+  stopped sending: deactivated, handed back to a pilot, a gap; such samples are left out).
 
 and the least-squares fit, over the samples, of
 
     m f·y_b = q S (C_y0 + C_y u(t − d)),                                                 (1)
 
-for each delay d of a scan, keeping the d of the smallest residual. Fitting forces (both
-sides times q S) rather than coefficients keeps slow samples, whose coefficient is mostly
-noise, from dominating.
+for each delay d of a scan, on the samples that have a command in effect at every scanned
+delay (so that each delay is judged on the same samples), keeping the d of the smallest
+residual. Fitting forces (both sides times q S) rather than coefficients keeps slow samples,
+whose coefficient is mostly noise, from dominating. Times are compared in integer nanoseconds:
+in a lockstep simulation a command often acts exactly at a sample's stamp, and a sample taken
+at that instant was taken before it (float seconds had rounded such ties either way).
 
 Why body y only. Along body y the tether pulls nothing: the pod under the kite keeps the line
 perpendicular to the sideways steering direction, the argument of the thesis for Assumption
@@ -41,16 +46,22 @@ deviation 11, found by hand, comes out of the data.)
 
 The delay. A residual over d is constant between the instants at which a command's switching
 time, sent + d, crosses a sample stamp, so the data fix a delay only to an interval: the best
-one is reported whole, ``delay_range_s`` = [lo, hi). On a 10-Hz lockstep simulation it is one
-sample period wide; commands logged on a wall clock, with jitter, narrow it. It is the time
-from a command's log time to its effect on the side force: the actuation latency plus the
-actuator's own lag, with the clock offset between the recorder (log times) and the sensor
-(stamps) if they differ.
+one is reported whole, ``delay_range_s`` = [lo, hi) (on a 10-Hz lockstep simulation up to one
+sample period wide). Noise can make a neighbouring interval fit nearly as well, so
+``delay_consistent_s`` is the span of the delays the data cannot tell from the best: those
+whose residual exceeds the best one's by less than ``delay_significance`` standard errors
+(batch means over the ``segments`` below). The delay is the time from a command's log time to
+its effect on the side force: the actuation latency plus the actuator's own lag, less the
+recorder's clock's lead on the sensor's if they differ (so a recorder ahead gives negative
+delays: the scan starts at −0.5 s). A best delay at an end of the scan is no fit: the true one
+may lie beyond it (:meth:`SideForceFit.problem`).
 
 The figures' uncertainty: the samples are split into ``segments`` consecutive batches, each
 fitted at the chosen delay; ``cy_standard_error`` is the batches' standard deviation over
-√segments (batch means: the samples' errors are correlated from one to the next, so the
-textbook least-squares error would be too small).
+√(batches used) (batch means: the samples' errors are correlated from one to the next, so the
+textbook least-squares error would be too small). A batch whose steering hardly varied shows
+no derivative and is not used; fewer than half the batches used is too little steering to
+tell the error (:meth:`SideForceFit.problem`).
 
 Plain NumPy; no rclpy. ``kite-identify RUN_OR_BAG`` (kite_sim.cli.identify) reads a bag.
 """
@@ -83,11 +94,18 @@ class IdentificationConfig(Config):
     gravity: float = param(9.81, ge=0.0, le=30.0, unit="m/s^2", doc="gravity taken out of the measured acceleration")
     min_airspeed: float = param(5.0, ge=0.0, le=100.0, unit="m/s",
                                 doc="samples slower than this are left out (their side force is mostly noise)")
-    min_delay: float = param(0.0, ge=-10.0, le=10.0, unit="s",
-                             doc="the shortest actuation delay scanned (negative: the recorder's clock behind the sensor's)")
-    max_delay: float = param(0.5, ge=-10.0, le=10.0, unit="s", doc="the longest actuation delay scanned")
-    delay_step: float = param(0.001, gt=0.0, le=1.0, unit="s", doc="the scan's step")
-    segments: int = param(10, ge=2, le=1000, unit="-", doc="consecutive batches for the standard error")
+    min_delay: float = param(-0.5, ge=-10.0, le=10.0, unit="s",
+                             doc="the shortest actuation delay scanned (negative: the recorder's clock ahead of the "
+                                 "sensor's, or a steering logged after it acted)")
+    max_delay: float = param(1.0, ge=-10.0, le=10.0, unit="s", doc="the longest actuation delay scanned")
+    delay_step: float = param(0.001, ge=1e-6, le=1.0, unit="s", doc="the scan's step")
+    max_command_age: float = param(0.5, gt=0.0, le=60.0, unit="s",
+                                   doc="a command older than this at a sample (from its effect) is no longer in "
+                                       "effect: the sender stopped; the sample is left out")
+    segments: int = param(10, ge=2, le=1000, unit="-", doc="consecutive batches for the standard errors")
+    delay_significance: float = param(2.0, gt=0.0, le=100.0, unit="-",
+                                      doc="standard errors by which a delay's residual must exceed the best one's "
+                                          "to be told from it")
     min_samples: int = param(100, ge=10, le=10**9, unit="-", doc="fewer usable samples are refused")
     min_steering_std: float = param(1e-4, gt=0.0, le=1.0, unit="rad",
                                     doc="steering that varied less is refused: it cannot show a derivative")
@@ -96,43 +114,67 @@ class IdentificationConfig(Config):
         if self.max_delay < self.min_delay:
             raise ConfigError(f"{self.section}.max_delay = {self.max_delay!r} is out of range: must be >= "
                               f"min_delay = {self.min_delay!r} [s]")
-        if (self.max_delay - self.min_delay) / self.delay_step > 100_000:
+        if (self.max_delay - self.min_delay) / self.delay_step > 20_000:
             raise ConfigError(f"{self.section}.delay_step = {self.delay_step!r} is out of range: must be >= "
-                              f"(max_delay - min_delay) / 100000 = {(self.max_delay - self.min_delay) / 1e5:g} [s]")
+                              f"(max_delay - min_delay) / 20000 = {(self.max_delay - self.min_delay) / 2e4:g} [s]")
 
 
 @dataclasses.dataclass(frozen=True)
 class FlightData:
-    """Measured samples and the commands sent, on one time axis [s].
+    """Measured samples and the commands sent, on one clock [ns].
 
-    ``stamp_s`` (n,) sample times; ``acceleration`` (n, 3) kinematic r̈ [m/s²] and
+    ``stamp_ns`` (n,) sample times (int64); ``acceleration`` (n, 3) kinematic r̈ [m/s²] and
     ``apparent_wind`` (n, 3) v_w − ṙ [m/s] in the ground frame; ``attitude`` (n, 4) body → ground
-    quaternions (x, y, z, w); ``command_time_s`` (k,) when each steering command was sent (a bag's
-    log time), ``command`` (k,) its value [rad]."""
+    quaternions (x, y, z, w); ``command_ns`` (k,) when each steering command was sent (a bag's
+    log time, int64), ``command`` (k,) its value [rad]; ``release_ns`` (n,) or None: when each
+    set was complete on the commands' clock (the log time of its last part), which bounds the
+    delay from below (a command answers a set only after it is complete)."""
 
-    stamp_s: np.ndarray
+    stamp_ns: np.ndarray
     acceleration: np.ndarray
     apparent_wind: np.ndarray
     attitude: np.ndarray
-    command_time_s: np.ndarray
+    command_ns: np.ndarray
     command: np.ndarray
+    release_ns: np.ndarray | None = None
 
     @classmethod
-    def from_sets(cls, sets: Sequence[MeasurementSet], commands_ns: Sequence[tuple[int, float]]) -> "FlightData":
-        """From measurement sets and (time sent [ns], steering [rad]) pairs, on one clock; times
-        become seconds since the first set's stamp (in integer nanoseconds first: epoch stamps,
-        ~1.8e18 ns, would lose their microseconds as float seconds)."""
-        sets = sorted(sets, key=lambda m: m.stamp_ns)
+    def from_sets(cls, sets: Sequence[MeasurementSet], commands_ns: Sequence[tuple[int, float]],
+                  release_ns: Sequence[int] | None = None) -> "FlightData":
+        """From measurement sets, (time sent [ns], steering [rad]) pairs and optionally each
+        set's release time [ns] (in the sets' order); sorted by time here."""
+        order = sorted(range(len(sets)), key=lambda i: sets[i].stamp_ns)
         commands_ns = sorted(commands_ns, key=lambda c: c[0])
-        origin = sets[0].stamp_ns if sets else 0
         return cls(
-            stamp_s=np.array([(m.stamp_ns - origin) * 1e-9 for m in sets], dtype=float),
-            acceleration=np.array([m.acceleration for m in sets], dtype=float).reshape(-1, 3),
-            apparent_wind=np.array([m.apparent_wind for m in sets], dtype=float).reshape(-1, 3),
-            attitude=np.array([m.attitude for m in sets], dtype=float).reshape(-1, 4),
-            command_time_s=np.array([(t - origin) * 1e-9 for t, _ in commands_ns], dtype=float),
+            stamp_ns=np.array([sets[i].stamp_ns for i in order], dtype=np.int64),
+            acceleration=np.array([sets[i].acceleration for i in order], dtype=float).reshape(-1, 3),
+            apparent_wind=np.array([sets[i].apparent_wind for i in order], dtype=float).reshape(-1, 3),
+            attitude=np.array([sets[i].attitude for i in order], dtype=float).reshape(-1, 4),
+            command_ns=np.array([t for t, _ in commands_ns], dtype=np.int64),
             command=np.array([u for _, u in commands_ns], dtype=float),
+            release_ns=None if release_ns is None else np.array([release_ns[i] for i in order], dtype=np.int64),
         )
+
+    def release_lag_s(self) -> float | None:
+        """The largest release − stamp [s]: the measurement latency plus the commands' clock's
+        lead on the sensor's (None without release times)."""
+        if self.release_ns is None or not len(self.stamp_ns):
+            return None
+        return float((self.release_ns - self.stamp_ns).max()) * 1e-9
+
+    def window(self, start_s: float | None = None, end_s: float | None = None) -> "FlightData":
+        """Only the samples stamped within [start_s, end_s] seconds after the first one."""
+        if not len(self.stamp_ns):
+            return self
+        rel = (self.stamp_ns - self.stamp_ns[0]) * 1e-9
+        keep = np.ones(len(rel), dtype=bool)
+        if start_s is not None:
+            keep &= rel >= start_s
+        if end_s is not None:
+            keep &= rel <= end_s
+        return dataclasses.replace(self, stamp_ns=self.stamp_ns[keep], acceleration=self.acceleration[keep],
+                                   apparent_wind=self.apparent_wind[keep], attitude=self.attitude[keep],
+                                   release_ns=None if self.release_ns is None else self.release_ns[keep])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -144,15 +186,17 @@ class SideForceFit:
     cy : C_y [1/rad], the law's ``initial_cy`` for ``kite_mass``.
     cy0 : the side-force coefficient at u = 0 [-] (a real kite's asymmetry; 0 on the plant).
     trim_steering : −cy0/cy [rad], the steering at which the side force vanishes.
-    cy_standard_error : batch-means standard error of ``cy`` [1/rad].
+    cy_standard_error : batch-means standard error of ``cy`` [1/rad] (NaN with under 2 batches).
+    batches_used, segments : batches whose steering varied enough to be fitted, of how many.
     delay_range_s : (lo, hi) [s], the delays that fit best (the residual is the same over it).
-    samples : samples in the fit; ``left_out``: samples with no command before them yet,
-        slower than ``min_airspeed`` or not finite, by reason.
+    delay_consistent_s : (lo, hi) [s], the span of the delays not told from the best.
+    delay_scan_s : (first, last) [s], the delays scanned.
+    samples : samples in the fit; ``left_out``: samples not finite, slower than
+        ``min_airspeed``, or without a command in effect at some scanned delay, by reason.
     r_squared : 1 − residual / variance of m f·y_b [-].
     residual_rms_n : rms of the fit's residual [N] (of the side force per the configured mass).
     steering_std : standard deviation of the steering in the fit [rad] (its excitation).
-    delays_s, mean_square : the scan: each delay [s] and the fit's mean square residual there [N²]
-        (inf where the delay leaves too few samples).
+    delays_s, mean_square : the scan: each delay [s] and the fit's mean square residual there [N²].
     kite_mass, kite_area, air_density : what it was identified for.
     """
 
@@ -160,7 +204,11 @@ class SideForceFit:
     cy0: float
     trim_steering: float
     cy_standard_error: float
+    batches_used: int
+    segments: int
     delay_range_s: tuple[float, float]
+    delay_consistent_s: tuple[float, float]
+    delay_scan_s: tuple[float, float]
     samples: int
     left_out: dict[str, int]
     r_squared: float
@@ -175,23 +223,37 @@ class SideForceFit:
     def as_dict(self) -> dict:
         """JSON-ready figures (the scan left out)."""
         out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in ("delays_s", "mean_square")}
-        out["delay_range_s"] = list(self.delay_range_s)
+        for name in ("delay_range_s", "delay_consistent_s", "delay_scan_s"):
+            out[name] = [round(v, 9) for v in out[name]]
         return out
 
     def problem(self) -> str | None:
-        """Why these figures must not fly the law (one line), or None. A fit in which the
-        steering explains less than half of the side force (R² < 0.5; a flight measures 0.998
-        on the simulator, a steering unrelated to the side force ~0.01–0.05), or a C_y within
-        three standard errors of 0, shows no side force from the steering (a command that never
-        reached the actuator, a slack steering line); a negative C_y, an actuator that steers the
-        wrong way round: the contract's positive u turns the kite counter-clockwise about r/|r|
-        (docs/interface.md), its side force along body +y, and the PI law and the preview count
-        on that sign."""
-        error = self.cy_standard_error if math.isfinite(self.cy_standard_error) else 0.0
+        """Why these figures must not fly the law (one line), or None.
+
+        * Fewer than half the batches with steering that varied: too little to tell the error.
+        * A steering that explains less than half of the side force (R² < 0.5; a flight
+          measures 0.998 on the simulator, a steering unrelated to the side force 0.01–0.05), or a
+          C_y within three standard errors of 0: no side force from the steering (a command that
+          never reached the actuator, a slack steering line).
+        * The delays not told from the best reaching an end of the scan: the true one may lie
+          beyond it.
+        * A negative C_y: an actuator that steers the wrong way round. The contract's positive u
+          turns the kite counter-clockwise about r/|r| (docs/interface.md), its side force along
+          body +y, and the PI law and the preview count on that sign."""
+        error = self.cy_standard_error
+        if 2 * self.batches_used < self.segments or not math.isfinite(error):
+            return (f"the steering varied in only {self.batches_used} of {self.segments} stretches of the flight: too "
+                    "little steering to tell C_y's error (steer through the whole range, and often)")
         if not self.r_squared >= 0.5 or abs(self.cy) <= 3.0 * error:
             return (f"the steering explains {max(self.r_squared, 0.0):.0%} of the side force (C_y = {self.cy:.3g} "
                     f"± {error:.2g} 1/rad): the flight shows no clear side force from the steering (does the "
                     "command reach the actuator? did the flight steer?)")
+        first, last = self.delay_scan_s
+        lo, hi = self.delay_consistent_s
+        if first < last and (lo <= first or hi >= last):
+            return (f"the delays that fit best reach the end of the scan [{first:g}, {last:g}] s: the true one may lie "
+                    "beyond it (widen --min-delay / --max-delay; a recorder clock ahead of the sensor's gives "
+                    "negative delays)")
         if self.cy < 0.0:
             return (f"C_y = {self.cy:.3g} 1/rad is negative: positive steering pushes this kite to its right "
                     "(body -y), against the contract's sign (docs/interface.md: a positive u turns the kite "
@@ -205,17 +267,17 @@ class SideForceFit:
 
 
 def _prepared(data: FlightData, config: IdentificationConfig) -> tuple[np.ndarray, ...]:
-    """(stamps, m f·y_b [N], q S [N], left-out counts) of the usable samples."""
-    n = len(data.stamp_s)
+    """(stamps [ns], m f·y_b [N], q S [N], left-out counts) of the usable samples."""
+    n = len(data.stamp_ns)
     for name, arr, width in (("acceleration", data.acceleration, 3), ("apparent_wind", data.apparent_wind, 3),
                              ("attitude", data.attitude, 4)):
         if np.shape(arr) != (n, width):
             raise ValueError(f"{name} has shape {np.shape(arr)}: must be ({n}, {width}), one row per stamp")
-    if np.shape(data.command) != np.shape(data.command_time_s) or np.ndim(data.command) != 1:
-        raise ValueError(f"command has shape {np.shape(data.command)} and command_time_s "
-                         f"{np.shape(data.command_time_s)}: must be one equal length")
-    finite = (np.isfinite(data.stamp_s) & np.all(np.isfinite(data.acceleration), axis=1)
-              & np.all(np.isfinite(data.apparent_wind), axis=1) & np.all(np.isfinite(data.attitude), axis=1))
+    if np.shape(data.command) != np.shape(data.command_ns) or np.ndim(data.command) != 1:
+        raise ValueError(f"command has shape {np.shape(data.command)} and command_ns "
+                         f"{np.shape(data.command_ns)}: must be one equal length")
+    finite = (np.all(np.isfinite(data.acceleration), axis=1) & np.all(np.isfinite(data.apparent_wind), axis=1)
+              & np.all(np.isfinite(data.attitude), axis=1))
     norms = np.linalg.norm(np.where(finite[:, None], data.attitude, 1.0), axis=1)
     finite &= np.abs(norms - 1.0) < 1e-3  # not a rotation: no body axis to project on
     airspeed = np.linalg.norm(np.where(finite[:, None], data.apparent_wind, 0.0), axis=1)
@@ -226,21 +288,23 @@ def _prepared(data: FlightData, config: IdentificationConfig) -> tuple[np.ndarra
     specific = data.acceleration[idx] - np.array([0.0, 0.0, -config.gravity])
     side = config.kite_mass * np.einsum("ij,ij->i", specific, y_body)
     qs = 0.5 * config.air_density * airspeed[idx] ** 2 * config.kite_area
-    return data.stamp_s[idx], side, qs, left_out
+    return np.asarray(data.stamp_ns, dtype=np.int64)[idx], side, qs, left_out
 
 
-def _in_effect(command_time_s: np.ndarray, stamps: np.ndarray, delay: float) -> np.ndarray:
-    """Index of the command in effect at each stamp under ``delay`` (the last one with
-    time + delay < stamp: a sample taken at the instant a command acts was taken before it); −1: none."""
-    return np.searchsorted(command_time_s + delay, stamps, side="left") - 1
+def _in_effect(command_ns: np.ndarray, stamps_ns: np.ndarray, delay_ns: int, max_age_ns: int) -> np.ndarray:
+    """Index of the command in effect at each stamp under ``delay_ns``: the last one with
+    sent + delay < stamp (a sample taken at the instant a command acts was taken before it),
+    if it acted at most ``max_age_ns`` before the stamp; −1: none."""
+    j = np.searchsorted(command_ns + delay_ns, stamps_ns, side="left") - 1
+    stale = (j >= 0) & (stamps_ns - (command_ns[np.maximum(j, 0)] + delay_ns) > max_age_ns)
+    j[stale] = -1
+    return j
 
 
-def _fit(side: np.ndarray, qs: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, float]:
-    """((C_y0, C_y), residual sum of squares [N²]) of (1) by least squares."""
-    X = np.column_stack((qs, qs * u))
-    coef, *_ = np.linalg.lstsq(X, side, rcond=None)
-    r = X @ coef - side
-    return coef, float(r @ r)
+def _fit(side: np.ndarray, qs: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(C_y0, C_y) of (1) by least squares."""
+    coef, *_ = np.linalg.lstsq(np.column_stack((qs, qs * u)), side, rcond=None)
+    return coef
 
 
 def identify_side_force(data: FlightData, config: IdentificationConfig | None = None,
@@ -252,64 +316,85 @@ def identify_side_force(data: FlightData, config: IdentificationConfig | None = 
     ``config.min_samples`` usable samples, or steering that varied by less than
     ``config.min_steering_std`` over them."""
     config = config or IdentificationConfig()
-    if delay is not None and not math.isfinite(delay):
-        raise ValueError(f"delay = {delay!r} is out of range: must be finite [s]")
-    order = np.argsort(data.command_time_s, kind="stable")
-    ct, cu = np.asarray(data.command_time_s, dtype=float)[order], np.asarray(data.command, dtype=float)[order]
-    keep = np.isfinite(ct) & np.isfinite(cu)
-    ct, cu = ct[keep], cu[keep]
+    if delay is not None and not (math.isfinite(delay) and abs(delay) <= 10.0):
+        raise ValueError(f"delay = {delay!r} is out of range: must be >= -10 and <= 10 [s]")
+    cmd_ns = np.asarray(data.command_ns, dtype=np.int64)
+    cu = np.asarray(data.command, dtype=float)
     stamps, side, qs, left_out = _prepared(data, config)
-    left_out["before_first_command"] = 0
+    keep = np.isfinite(cu)
+    order = np.argsort(cmd_ns[keep], kind="stable")
+    cmd_ns, cu = cmd_ns[keep][order], cu[keep][order]
     if delay is not None:
-        delays = np.array([float(delay)])
+        delays_ns = np.array([round(delay * 1e9)], dtype=np.int64)
     else:
         count = int(math.floor((config.max_delay - config.min_delay) / config.delay_step + 1e-9)) + 1
-        delays = config.min_delay + config.delay_step * np.arange(count)
-    rss = np.full(len(delays), np.inf)
-    usable = np.zeros(len(delays), dtype=int)
-    for i, d in enumerate(delays):
-        j = _in_effect(ct, stamps, d)
-        ok = j >= 0
-        usable[i] = int(ok.sum())
-        if usable[i] >= config.min_samples and np.std(cu[j[ok]]) >= config.min_steering_std:
-            # a delay that leaves out more samples is compared per sample: the longest scanned
-            # would otherwise win by fitting fewer
-            rss[i] = _fit(side[ok], qs[ok], cu[j[ok]])[1] / usable[i]
-    if not np.any(np.isfinite(rss)):
-        n = int(usable.max()) if len(usable) else 0
-        if n < config.min_samples:
-            raise ValueError(f"{n} usable samples (with a steering command before them, at least "
-                             f"{config.min_airspeed:g} m/s of airspeed, finite): at least {config.min_samples} are needed")
+        delays_ns = np.round((config.min_delay + config.delay_step * np.arange(count)) * 1e9).astype(np.int64)
+    max_age = round(config.max_command_age * 1e9)
+    # the samples with a command in effect at every delay: each delay judged on the same ones
+    common = np.ones(len(stamps), dtype=bool)
+    for d in delays_ns:
+        common &= _in_effect(cmd_ns, stamps, int(d), max_age) >= 0
+    left_out["no_recent_command"] = int((~common).sum())
+    stamps, side, qs = stamps[common], side[common], qs[common]
+    n = len(stamps)
+    if n < config.min_samples:
+        raise ValueError(f"{n} usable samples (finite, at least {config.min_airspeed:g} m/s of airspeed, a steering "
+                         f"command in effect at most {config.max_command_age:g} s old at every delay scanned): at "
+                         f"least {config.min_samples} are needed")
+    bounds = np.linspace(0, n, config.segments + 1).astype(int)
+    q2, qy = qs * qs, qs * side
+    s_q2, s_qy = q2.sum(), qy.sum()
+    mean_square = np.full(len(delays_ns), np.inf)
+    batch_rss = np.full((len(delays_ns), config.segments), np.nan)
+    steering_ok = False
+    for i, d in enumerate(delays_ns):
+        u = cu[_in_effect(cmd_ns, stamps, int(d), max_age)]
+        if np.std(u) < config.min_steering_std:
+            continue
+        steering_ok = True
+        a = np.array([[s_q2, (q2 * u).sum()], [(q2 * u).sum(), (q2 * u * u).sum()]])
+        coef = np.linalg.solve(a, np.array([s_qy, (qy * u).sum()]))
+        r = side - qs * (coef[0] + coef[1] * u)
+        r2 = r * r
+        mean_square[i] = float(r2.sum()) / n
+        batch_rss[i] = np.add.reduceat(r2, bounds[:-1])
+    if not steering_ok:
         raise ValueError(f"the steering varied by less than {config.min_steering_std:g} rad (standard deviation) over "
                          "the samples: a flight that does not steer cannot show the side force's derivative")
-    best = int(np.argmin(rss))
-    # the plateau of equal residual around the best delay: the data fix the delay to that interval
-    tie = np.isclose(rss, rss[best], rtol=1e-12, atol=0.0)
+    best = int(np.argmin(mean_square))
+    # the plateau of the same residual around the best delay: the data fix the delay only to it
+    tie = mean_square == mean_square[best]
     lo = best
     while lo > 0 and tie[lo - 1]:
         lo -= 1
     hi = best
-    while hi + 1 < len(delays) and tie[hi + 1]:
+    while hi + 1 < len(delays_ns) and tie[hi + 1]:
         hi += 1
-    d_best = float(delays[lo])
-    upper = float(delays[hi] + config.delay_step) if delay is None else d_best
-    j = _in_effect(ct, stamps, d_best)
-    ok = j >= 0
-    left_out["before_first_command"] = int((~ok).sum())
-    u = cu[j[ok]]
-    (cy0, cy), residual = _fit(side[ok], qs[ok], u)
-    y = side[ok]
-    variance = float(((y - y.mean()) ** 2).sum())
-    batches = np.array_split(np.arange(int(ok.sum())), config.segments)
-    slopes = []
-    for b in batches:
-        if len(b) >= 3 and np.std(u[b]) >= config.min_steering_std:
-            slopes.append(_fit(y[b], qs[ok][b], u[b])[0][1])
+    step = round(config.delay_step * 1e9) if delay is None else 0
+    # the delays not told from the best: their batches' excess residual under delay_significance
+    # standard errors (batch means, robust to the residuals' correlation from sample to sample)
+    excess = batch_rss - batch_rss[best]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = excess.mean(axis=1) / (excess.std(axis=1, ddof=1) / math.sqrt(config.segments))
+    same = np.isfinite(mean_square) & ~(t > config.delay_significance)
+    same[lo:hi + 1] = True
+    consistent = np.flatnonzero(same)
+    d_best = int(delays_ns[lo])
+    u = cu[_in_effect(cmd_ns, stamps, d_best, max_age)]
+    cy0, cy = _fit(side, qs, u)
+    residual = side - qs * (cy0 + cy * u)
+    variance = float(((side - side.mean()) ** 2).sum())
+    slopes = [_fit(side[a:b], qs[a:b], u[a:b])[1] for a, b in zip(bounds[:-1], bounds[1:])
+              if b - a >= 3 and np.std(u[a:b]) >= config.min_steering_std]
     error = float(np.std(slopes, ddof=1) / math.sqrt(len(slopes))) if len(slopes) >= 2 else math.nan
     return SideForceFit(
         cy=float(cy), cy0=float(cy0), trim_steering=float(-cy0 / cy) if cy != 0.0 else math.nan,
-        cy_standard_error=error, delay_range_s=(d_best, upper), samples=int(ok.sum()), left_out=left_out,
-        r_squared=1.0 - residual / variance if variance > 0.0 else math.nan,
-        residual_rms_n=math.sqrt(residual / ok.sum()), steering_std=float(np.std(u)),
-        delays_s=delays, mean_square=rss, kite_mass=config.kite_mass, kite_area=config.kite_area,
+        cy_standard_error=error, batches_used=len(slopes), segments=config.segments,
+        delay_range_s=(d_best * 1e-9, (int(delays_ns[hi]) + step) * 1e-9),
+        delay_consistent_s=(int(delays_ns[consistent[0]]) * 1e-9, (int(delays_ns[consistent[-1]]) + step) * 1e-9),
+        delay_scan_s=(int(delays_ns[0]) * 1e-9, int(delays_ns[-1]) * 1e-9),
+        samples=n, left_out=left_out,
+        r_squared=1.0 - float(residual @ residual) / variance if variance > 0.0 else math.nan,
+        residual_rms_n=math.sqrt(float(residual @ residual) / n), steering_std=float(np.std(u)),
+        delays_s=delays_ns * 1e-9, mean_square=mean_square, kite_mass=config.kite_mass, kite_area=config.kite_area,
         air_density=config.air_density)

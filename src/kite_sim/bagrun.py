@@ -140,20 +140,26 @@ def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = Fal
     return out
 
 
-def flight_data_from_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = False):
+def flight_data_from_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = False,
+                         steering_topic: str = topics.STEERING):
     """(:class:`~kite_controller.identification.FlightData`, counts) of a bag: every complete
-    measurement set (the five measurement topics of one stamp), on the stamps' time axis, and
-    every steering command with its log time, the time it was sent (both in seconds since the
-    first set's stamp). Counted and left out: sets missing a part (``incomplete_sets``), a stamp seen
-    twice (``repeated_stamps``: a sensor clock stepped back, its sets ambiguous), damaged
-    messages (``undecodable``), commands that were never flown (``steering_refused``: as
-    :func:`read_bag` leaves them out, ``simulated`` likewise)."""
+    measurement set (the five measurement topics of one stamp) by its stamp, and every steering
+    command with its log time, the time it was sent [ns]. ``steering_topic``: where the steering
+    is (std_msgs/Float64, rad, the contract's sign; relative to ``namespace`` unless absolute),
+    ``kite/steering`` (the controller's commands) by default, or e.g. a pod driver's record of
+    the steering it applied under a pilot. Counted and left out: sets missing a part
+    (``incomplete_sets``), a stamp seen twice (``repeated_stamps``: a sensor clock stepped back,
+    its sets ambiguous), damaged messages or another type on a topic (``undecodable``), commands
+    that were never flown (``steering_refused``: as :func:`read_bag` leaves them out, and with
+    ``simulated`` likewise beyond the plant's limit)."""
     from kite_controller.identification import FlightData
 
-    wanted = (*topics.MEASUREMENT_TOPICS, topics.STEERING)
-    name = {topics.absolute(t, namespace): t for t in wanted}
+    steering = topics.absolute(steering_topic, namespace)
+    name = {topics.absolute(t, namespace): t for t in topics.MEASUREMENT_TOPICS}
+    name[steering] = topics.STEERING
     counts: collections.Counter = collections.Counter()
     parts: dict[int, dict[str, bytes]] = collections.defaultdict(dict)
+    released: dict[int, int] = {}  # stamp -> the log time of its last part
     repeated: set[int] = set()
     commands: list[tuple[int, float]] = []
     damaged: list[str] = []
@@ -181,7 +187,8 @@ def flight_data_from_bag(path: str | os.PathLike, namespace: str = "", simulated
         if topic in parts[stamp]:
             repeated.add(stamp)
         parts[stamp][topic] = m.data
-    sets = []
+        released[stamp] = max(released.get(stamp, m.log_time_ns), m.log_time_ns)
+    sets, release = [], []
     for stamp, p in parts.items():
         if stamp in repeated:
             counts["repeated_stamps"] += 1
@@ -192,11 +199,13 @@ def flight_data_from_bag(path: str | os.PathLike, namespace: str = "", simulated
                 sets.append(cdr.measurement_from_cdr(p))
             except ValueError:
                 counts["undecodable"] += 1
+                continue
+            release.append(released[stamp])
     if damaged:
         counts["damaged_chunks"] = len(damaged)
     counts["sets"] = len(sets)
     counts["commands"] = len(commands)
-    return FlightData.from_sets(sets, commands), counts
+    return FlightData.from_sets(sets, commands, release), counts
 
 
 def _in_namespace(hardware_id: str, namespace: str) -> bool:

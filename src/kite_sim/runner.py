@@ -253,8 +253,11 @@ class SimulationConfig:
         return {**TUNED_VALUES, "kite_mass": self.side_force_mass(), **dict(self.controller)}
 
     def side_force_mass(self) -> float:
-        """The mass the plant's side force moves [kg]: the kite alone on the chain tether (the
-        pod is the next node, 12 m below), kite plus pod where the pod is lumped."""
+        """The mass the runner tells the law the side force moves [kg]: the kite alone on the
+        chain tether (the pod is the next node, 12 m below), kite plus pod where the pod is
+        lumped. The tether's mass lumped at the kite's node is left out (0.07 kg on the chain,
+        1.8 kg on the spring-damper tether, whose node carries half the line: the law flies
+        C/m 9 % high there; not changed, every published figure flies it)."""
         plant = self.plant
         lumped = plant.tether.model != "chain" or plant.tether.elements < 2
         return plant.kite.mass + (plant.tether.pod_mass if lumped else 0.0)

@@ -16,9 +16,12 @@ The bag needs the five measurement topics and ``kite/steering``, and steering th
 
 A kite-fly run directory is read with its own configuration: the mass, area and density of the
 law it flew (for a PI run, the mass the simulated side force moves), steering beyond the plant's
-limit left out as the plant refused it. ``--start`` / ``--end`` (seconds after the first set's
-stamp) cut the flight, ``--delay S`` fixes the delay instead of scanning
-``--min-delay`` … ``--max-delay``. Exit status 0 after a fit, 2 (one line) when the input or a
+limit left out as the plant refused it. ``--steering-topic`` fits against another record of the
+steering (std_msgs/Float64, rad, the contract's sign: a pod driver's of what it applied under a
+pilot, whose commands do not pass through kite/steering). ``--start`` / ``--end`` (seconds after
+the first set's stamp) cut the flight, ``--delay S`` fixes the delay instead of scanning
+``--min-delay`` … ``--max-delay`` (−0.5 … 1 s), ``--node`` names the controller in the
+parameter file. Exit status 0 after a fit, 2 (one line) when the input or a
 value is refused or the data cannot fix C_y.
 """
 
@@ -26,12 +29,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
 __all__ = ["identify", "main"]
 
@@ -54,80 +57,99 @@ def _run_defaults(cfg_path: Path | None) -> tuple[dict[str, float], bool]:
     return out, True
 
 
-def _window(data, start: float | None, end: float | None):
-    """``data`` with only the samples stamped within [start, end] [s after the first set]."""
-    keep = np.ones(len(data.stamp_s), dtype=bool)
-    if start is not None:
-        keep &= data.stamp_s >= start
-    if end is not None:
-        keep &= data.stamp_s <= end
-    return dataclasses.replace(data, stamp_s=data.stamp_s[keep], acceleration=data.acceleration[keep],
-                               apparent_wind=data.apparent_wind[keep], attitude=data.attitude[keep])
-
-
 def identify(path: str | Path, namespace: str | None = None, overrides: dict[str, Any] | None = None,
              delay: float | None = None, start: float | None = None, end: float | None = None,
-             use_config: bool = True) -> dict[str, Any]:
+             use_config: bool = True, steering_topic: str | None = None) -> dict[str, Any]:
     """The fit's figures for a run or bag, as ``--json`` prints them."""
     from kite_controller.identification import IdentificationConfig, identify_side_force
+    from kite_msgs_py import topics
     from kite_msgs_py.bag import bag_topics, check_bag
-    from kite_msgs_py.topics import kite_namespace
     from kite_sim import bagrun
     from kite_sim.cli.analyze import _locate
 
+    if start is not None and end is not None and end < start:
+        raise ValueError(f"--end {end:g} is out of range: must be >= --start {start:g} [s]")
     bag, cfg_path = _locate(Path(path))
     check_bag(bag)
+    names = bag_topics(bag)
     try:
-        namespace = kite_namespace(bag_topics(bag), namespace) or ""
+        namespace = topics.kite_namespace(names, namespace) or ""
     except ValueError as exc:
         raise ValueError(f"{bag}: {exc}") from None
     defaults, simulated = _run_defaults(cfg_path if use_config else None)
     config = IdentificationConfig.from_dict({**defaults, **(overrides or {})})
-    data, counts = bagrun.flight_data_from_bag(bag, namespace, simulated=simulated)
+    steering_topic = steering_topic or topics.STEERING
+    steering = topics.absolute(steering_topic, namespace)
+    if steering not in names:
+        raise ValueError(f"{bag} has no {steering} (the steering to fit the side force against; the bag has "
+                         f"{', '.join(sorted(names)) or 'no topic'})")
+    data, counts = bagrun.flight_data_from_bag(bag, namespace, simulated=simulated, steering_topic=steering_topic)
     if not counts["sets"]:
         raise ValueError(f"{bag} holds no complete measurement set under {namespace or '/'} (the five topics "
                          "kite/position, kite/velocity, kite/acceleration, kite/apparent_wind, kite/attitude of one stamp)")
     if not counts["commands"]:
-        raise ValueError(f"{bag} holds no kite/steering command under {namespace or '/'}: nothing to fit the side "
-                         "force against")
-    if start is not None and end is not None and end < start:
-        raise ValueError(f"--end {end:g} is out of range: must be >= --start {start:g} [s]")
-    fit = identify_side_force(_window(data, start, end), config, delay=delay)
-    out = {"bag": str(bag), "namespace": namespace, "config": str(cfg_path) if cfg_path and use_config else None,
-           **fit.as_dict(), "message_counts": dict(counts), "parameters": fit.parameters(), "problem": fit.problem()}
-    out["delay_range_s"] = [round(d, 9) for d in fit.delay_range_s]
-    return out
+        raise ValueError(f"{bag} holds no steering on {steering} that was flown: nothing to fit the side force against")
+    windowed = data.window(start, end)
+    if (start is not None or end is not None) and not len(windowed.stamp_ns):
+        span = (data.stamp_ns[-1] - data.stamp_ns[0]) * 1e-9
+        raise ValueError(f"no measurement set is stamped within --start {start if start is not None else 0:g} / --end "
+                         f"{end if end is not None else span:g} s of the first (the sets span {span:g} s)")
+    lag = windowed.release_lag_s()
+    if lag is not None and "min_delay" not in (overrides or {}) and delay is None:
+        # a command acts at the earliest when the set it answers is complete: on the sensor's
+        # clock its log time lies up to this lag late, so the scan reaches down to −lag
+        if lag > 9.9 or lag < -10.0:
+            raise ValueError(f"the measurement sets were logged {lag:.6g} s after their stamps: the recorder's clock "
+                             "and the sensor's differ by more than the 10 s a delay scan can cover (a bag of sim "
+                             "time against a sensor's wall clock?); give --min-delay / --max-delay or --delay")
+        if -lag - 0.1 < config.min_delay:
+            config = dataclasses.replace(config, min_delay=round(-lag - 0.1, 3))
+    fit = identify_side_force(windowed, config, delay=delay)
+    return {"bag": str(bag), "namespace": namespace, "config": str(cfg_path) if cfg_path and use_config else None,
+            "steering_topic": steering, **fit.as_dict(), "message_counts": dict(counts),
+            "parameters": fit.parameters(), "problem": fit.problem()}
 
 
-def params_yaml(parameters: dict[str, float]) -> str:
-    """The kite-controller parameter file (rcl's format) of ``parameters``."""
-    lines = ["/**/kite_controller:", "  ros__parameters:"]
-    lines += [f"    {name}: {value!r}" for name, value in parameters.items()]
+def params_yaml(parameters: dict[str, float], node: str = "kite_controller") -> str:
+    """The kite-controller parameter file (rcl's format) of ``parameters``, for the node named
+    ``node`` in any namespace."""
+    lines = [f"/**/{node}:", "  ros__parameters:"]
+    lines += [f"    {name}: {float(value)!r}" for name, value in parameters.items()]
     return "\n".join(lines) + "\n"
 
 
 def _table(s: dict[str, Any]) -> str:
     lo, hi = s["delay_range_s"]
+    c_lo, c_hi = s["delay_consistent_s"]
     left = ", ".join(f"{n} {why.replace('_', ' ')}" for why, n in s["left_out"].items() if n)
+    error = s["cy_standard_error"]
     rows = [
         ("samples", f"{s['samples']}" + (f" (left out: {left})" if left else "")),
-        ("actuation delay", f"{lo:.3f} to {hi:.3f} s after the command's log time" if hi > lo
-         else f"{lo:.3f} s (given)"),
-        ("C_y", f"{s['cy']:.4g} 1/rad ± {s['cy_standard_error']:.2g} (for kite_mass {s['kite_mass']:g} kg, "
-                f"kite_area {s['kite_area']:g} m², air_density {s['air_density']:g} kg/m³)"),
+        ("actuation delay", f"{lo:.3f} s (given)" if hi <= lo else
+         f"{lo:.3f} to {hi:.3f} s after the command's log time (no other delay fits as well)" if (c_lo, c_hi) == (lo, hi)
+         else f"{lo:.3f} to {hi:.3f} s after the command's log time fit best; {c_lo:.3f} to {c_hi:.3f} s fit as well "
+              "within the noise"),
+        ("C_y", f"{s['cy']:.4g} 1/rad ± {error:.2g} (for kite_mass {s['kite_mass']:g} kg, "
+                f"kite_area {s['kite_area']:g} m², air_density {s['air_density']:g} kg/m³)"
+         if math.isfinite(error) else f"{s['cy']:.4g} 1/rad, error unknown (for kite_mass {s['kite_mass']:g} kg)"),
         ("C_y0", f"{s['cy0']:.3g} (side force at zero steering; trim steering {s['trim_steering'] * 1e3:.3g} mrad)"),
         ("fit", f"R² {s['r_squared']:.4f}, residual {s['residual_rms_n']:.3g} N rms, steering std "
-                f"{s['steering_std']:.3g} rad"),
+                f"{s['steering_std']:.3g} rad, {s['batches_used']} of {s['segments']} stretches steered"),
     ]
     if s["config"]:
         rows.insert(0, ("configuration", f"{s['config']} (the law's kite_mass, kite_area, air_density)"))
+    if s["steering_topic"] != "/kite/steering":
+        rows.insert(0, ("steering", s["steering_topic"]))
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"  {k.ljust(width)}  {v}" for k, v in rows)
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="kite-identify", description="Identify the side-force control derivative C_y "
-                                "(initial_cy) and the actuation delay from a flight's bag (thesis §5.4).")
+                                "(initial_cy) and the actuation delay from a flight's bag (thesis §5.4). Exit status "
+                                "0 after a fit; 1 when it must not fly the law (a negative C_y: the actuator steers "
+                                "the wrong way round; no clear side force from the steering; a delay at the scan's "
+                                "end), no parameter file written; 2 when the input or a value is refused.")
     p.add_argument("path", type=Path, help="run directory, bag directory or .mcap file")
     p.add_argument("--namespace", metavar="NS", help="the kite, when the bag holds several (e.g. /kite1)")
     p.add_argument("--kite-mass", type=float, metavar="KG", help="m the law is told of (its kite_mass; default: a "
@@ -135,26 +157,38 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--kite-area", type=float, metavar="M2", help="S (kite_area; default: a run's own, else 11)")
     p.add_argument("--air-density", type=float, metavar="RHO", help="ρ (air_density; default: a run's own, else 1.225)")
     p.add_argument("--min-airspeed", type=float, metavar="M_S", help="leave out slower samples (default 5)")
+    p.add_argument("--steering-topic", metavar="TOPIC", help="the steering (std_msgs/Float64, rad) to fit against "
+                   "(default kite/steering, the controller's commands; e.g. a pod driver's record of a pilot's steering)")
     p.add_argument("--delay", type=float, metavar="S", help="the actuation delay, fixed (default: scanned)")
-    p.add_argument("--min-delay", type=float, metavar="S", help="the scan's shortest delay (default 0)")
-    p.add_argument("--max-delay", type=float, metavar="S", help="the scan's longest delay (default 0.5)")
+    p.add_argument("--min-delay", type=float, metavar="S", help="the scan's shortest delay (default -0.5)")
+    p.add_argument("--max-delay", type=float, metavar="S", help="the scan's longest delay (default 1.0)")
     p.add_argument("--start", type=float, metavar="S", help="fit the samples from S seconds after the first set")
     p.add_argument("--end", type=float, metavar="S", help="fit the samples up to S seconds after the first set")
     p.add_argument("--no-config", action="store_true", help="ignore a run directory's config.yaml, as for a "
                    "hardware bag")
     p.add_argument("--params-out", type=Path, metavar="FILE", help="also write the kite-controller parameters to FILE")
+    p.add_argument("--node", default="kite_controller", metavar="NAME", help="the controller's node name in FILE "
+                   "(default kite_controller)")
     p.add_argument("--json", action="store_true", help="one JSON object for machines")
     args = p.parse_args(argv)
+    if args.delay is not None and (args.min_delay is not None or args.max_delay is not None):
+        print("kite-identify: --delay fixes the delay: it cannot be given with --min-delay / --max-delay",
+              file=sys.stderr)
+        return 2
+    if not args.node or "/" in args.node:
+        print(f"kite-identify: --node {args.node!r} is not allowed: must be a node name without a namespace",
+              file=sys.stderr)
+        return 2
     overrides = {k: v for k, v in (("kite_mass", args.kite_mass), ("kite_area", args.kite_area),
                                    ("air_density", args.air_density), ("min_airspeed", args.min_airspeed),
                                    ("min_delay", args.min_delay), ("max_delay", args.max_delay)) if v is not None}
     try:
         summary = identify(args.path, args.namespace, overrides, args.delay, args.start, args.end,
-                           use_config=not args.no_config)
+                           use_config=not args.no_config, steering_topic=args.steering_topic)
     except (FileNotFoundError, ValueError) as exc:
         print(f"kite-identify: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
-    text = params_yaml(summary["parameters"])
+    text = params_yaml(summary["parameters"], args.node)
     problem = summary["problem"]
     if args.params_out is not None and problem is None:
         try:
@@ -178,7 +212,9 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     if problem is not None:
-        print(f"kite-identify: {problem}" + (f"; {args.params_out} not written" if args.params_out else ""),
+        kept = " (a file already there is left as it was)" if args.params_out is not None and args.params_out.exists() \
+            else ""
+        print(f"kite-identify: {problem}" + (f"; {args.params_out} not written{kept}" if args.params_out else ""),
               file=sys.stderr)
         return 1
     return 0
