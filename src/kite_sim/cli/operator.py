@@ -407,8 +407,9 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
     name); ``steering_readers`` the node names subscribed to kite/steering; ``controller``
     the controller's statuses as (their stamp on its clock [s], status dict) in order;
     ``rate_hz`` its ``rate`` parameter; ``others`` the latest status of every other node of
-    the kite by status name; ``parameters`` the controller's ``controller``, ``kite_mass`` and
-    ``kite_area`` as it answered them (the adaptive law's kite: the thesis' defaults are a WARN);
+    the kite by status name; ``parameters`` the controller's ``controller``, ``kite_mass``,
+    ``kite_area`` and ``initial_cy`` as it answered them (the adaptive law's kite: the thesis'
+    defaults are a WARN);
     ``incompatible`` {reader of kite/steering: why} whose QoS the controller's publisher cannot
     match (a FAIL: it receives nothing).
     """
@@ -425,17 +426,20 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
     if p.get("controller") == "adaptive":
         from kite_controller.adaptive import AdaptiveControllerConfig
 
-        mass, area = p.get("kite_mass"), p.get("kite_area")
+        mass, area, cy = p.get("kite_mass"), p.get("kite_area"), p.get("initial_cy")
         if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (mass, area)):
             out.append(("WARN", "kite", "kite_mass and kite_area not answered"))
         else:
             default = AdaptiveControllerConfig()
-            kite = f"kite_mass {mass:g} kg, kite_area {area:g} m²"
-            left = [n for n, v, d in (("kite_mass", mass, default.kite_mass), ("kite_area", area, default.kite_area))
-                    if v == d]
-            what = "kite_mass and kite_area are the library's defaults" if len(left) == 2 else \
-                f"{left[0]} is the library's default" if left else ""
-            out.append(("WARN", "kite", f"{kite}: {what}, the thesis' kite's (is it yours? the parameters file)")
+            known = isinstance(cy, (int, float)) and not isinstance(cy, bool)
+            kite = f"kite_mass {mass:g} kg, kite_area {area:g} m²" + (f", initial_cy {cy:.3g} /rad" if known else "")
+            left = [n for n, v, d in (("kite_mass", mass, default.kite_mass), ("kite_area", area, default.kite_area),
+                                      ("initial_cy", cy if known else None, default.initial_cy)) if v == d]
+            what = (f"{', '.join(left[:-1])} and {left[-1]} are the library's defaults" if len(left) > 1 else
+                    f"{left[0]} is the library's default" if left else "")
+            # a C_y left at the thesis' kite's lift slope: kite-identify fits the kite's own from a flight
+            hint = "; kite-identify fits initial_cy from a flight" if "initial_cy" in left else ""
+            out.append(("WARN", "kite", f"{kite}: {what}, the thesis' kite's (is it yours? the parameters file{hint})")
                        if left else ("PASS", "kite", kite))
     missing = [f"{ns}/{t}" for t in topics.MEASUREMENT_TOPICS if not publishers.get(t)]
     out.append(("FAIL", "measurements", f"no publisher on {', '.join(missing)}") if missing else
@@ -545,7 +549,7 @@ def _check(s: _Session, namespace: str, gather_s: float) -> int:
     if client is not None:
         parameters = _values(s, client, ["rate", "controller"]) or {}
         if parameters.get("controller") == "adaptive":  # (the PI law has no kite)
-            parameters.update(_values(s, client, ["kite_mass", "kite_area"]) or {})
+            parameters.update(_values(s, client, ["kite_mass", "kite_area", "initial_cy"]) or {})
     rate = parameters.get("rate")
     # count from here: the statuses that queued while the services were asked for came in a
     # bunch, and the drivers may have matched the controller only meanwhile
