@@ -9,11 +9,12 @@ first fifth of the run (the first allocations of the bag's buffers, the first la
 warm-up, not growth), wall time converted to flight time with the run's own real-time factor.
 A hardware flight at 10 Hz takes the same sets in real time, so for a node whose memory
 follows its messages the growth per hour is what an hour on a kite adds. Not for what follows
-wall time: the recorder closes a bag chunk every 0.5 s of wall time and the MCAP writer keeps
-each chunk's index until the bag is closed (it is the bag's summary), far fewer chunks here,
-where an hour of flight takes about a minute. ``bag_index_bytes_per_chunk`` measures that
-(``tracemalloc`` over 2000 chunks of a 10-Hz recording) and
-``recorder_wall_clock_growth_mb_per_hour`` is what it makes at two chunks a second
+wall time: the recorder closes a bag chunk every 0.25 s of wall time (half its 0.5-s flush
+interval, ``recorder_chunks_per_hour`` as counted in a bag written for 3 s) and the MCAP
+writer keeps each chunk's index until the bag is closed (it is the bag's summary), far fewer
+chunks here, where an hour of flight takes about a minute. ``bag_index_bytes_per_chunk``
+measures that (``tracemalloc`` over 2000 chunks of a 10-Hz recording) and
+``recorder_wall_clock_growth_mb_per_hour`` is what it makes at the counted rate
 (docs/performance.md, "Soak").
 
 ``controller_rss_growth_mb_per_hour`` is the figure for the node that flies hardware; target
@@ -110,6 +111,30 @@ def growth(samples: list[tuple[float, int]], wall_s: float, duration_s: float) -
     return out
 
 
+def chunks_per_second(seconds: float = 3.0, rate_hz: float = 100.0) -> float:
+    """Chunks a BagWriter with the recorder's flush thread (``DEFAULT_FLUSH_INTERVAL_S``) closes
+    per second of wall time while messages keep coming, counted in the bag it wrote. Its flush
+    thread wakes every half interval and flushes whatever waited that long (so that nothing is
+    older than the interval on disk): about 1 / (interval / 2), 4 a second, not 2 (a review)."""
+    from mcap.reader import make_reader
+
+    from kite_msgs_py.bag import BagWriter, mcap_files
+
+    with tempfile.TemporaryDirectory(prefix="kite-soak-chunks-") as tmp:
+        writer = BagWriter(Path(tmp) / "bag", flush_interval_s=DEFAULT_FLUSH_INTERVAL_S)
+        start = time.monotonic()
+        k = 0
+        while time.monotonic() - start < seconds:
+            k += 1
+            writer.write("kite/steering", bytes(12), k * 10_000_000, msgtype="std_msgs/msg/Float64")
+            time.sleep(1.0 / rate_hz)
+        elapsed = time.monotonic() - start
+        writer.close()
+        with open(mcap_files(Path(tmp) / "bag")[0], "rb") as fh:
+            chunks = len(make_reader(fh).get_summary().chunk_indexes)
+    return max(chunks - 1, 0) / elapsed  # (the last is closed by close())
+
+
 def bag_index_bytes_per_chunk(chunks: int = 2000) -> float:
     """Memory a BagWriter keeps per closed chunk until the bag is closed [bytes] (the MCAP
     writer's chunk index), by ``tracemalloc`` over ``chunks`` chunks of 0.5 s of a 10-Hz
@@ -203,8 +228,9 @@ def main(argv: list[str] | None = None) -> int:
         **machine(),
     }
     per_chunk = bag_index_bytes_per_chunk()
-    chunks_per_hour = 3600.0 / DEFAULT_FLUSH_INTERVAL_S
+    chunks_per_hour = 3600.0 * chunks_per_second()
     result["bag_index_bytes_per_chunk"] = round(per_chunk, 1)
+    result["recorder_chunks_per_hour"] = round(chunks_per_hour)
     result["recorder_wall_clock_growth_mb_per_hour"] = round(per_chunk * chunks_per_hour / 1e6, 2)
     for name, g in nodes.items():
         print(f"{name:10s} {g}")

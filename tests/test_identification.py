@@ -74,8 +74,9 @@ def test_an_exact_side_force_is_recovered_with_its_delay_and_the_tether_s_pull_d
     assert fit.delay_consistent_s == pytest.approx((0.2, 0.3), abs=1e-12)
     assert fit.delay_scan_s == pytest.approx((-0.5, 1.0), abs=1e-12) and fit.problem() is None
     # every delay is judged on the same samples: those with a command in effect at all of them
-    # (the first 1.1 s have none 1 s after it was sent)
-    assert fit.samples == 2000 - 11 and fit.left_out["no_recent_command"] == 11
+    # (the first 1.1 s have none 1 s after it was sent); at the best delay the first 0.3 s have none
+    assert fit.samples == 2000 - 11
+    assert fit.left_out == {"not_finite": 0, "slow": 0, "no_recent_command": 3, "scan_overlap": 8}
     # C and m enter (4.5) only as C/m: the same data told of twice the mass give twice the C_y
     double = identify_side_force(data, IdentificationConfig(kite_mass=40.0))
     assert double.cy == pytest.approx(15.0, rel=1e-9)
@@ -87,9 +88,12 @@ def test_samples_after_the_commands_stop_are_left_out_not_flown_on_the_last_comm
     data = _synthetic(delay=0.0, cy=6.3, cy0=0.0, mass=13.0, commands=1700)
     fit = identify_side_force(data, IdentificationConfig(kite_mass=13.0))
     assert fit.cy == pytest.approx(6.3, rel=1e-9) and fit.problem() is None
-    # a sample must have a command at most 0.5 s old (max_command_age) at every delay scanned:
-    # at −0.5 s the last one, sent at 169.9 s, acts at 169.4 s, so from 170.0 s on none is left
-    assert fit.left_out["no_recent_command"] == 11 + (2000 - 1700)
+    # at the best delay, 0, the last command, sent at 169.9 s, is in effect until 170.4 s
+    # (max_command_age 0.5 s): the 295 samples after it (and the first) have none; every delay
+    # is judged on the same samples, so those the scan's ends leave without one go too (at
+    # −0.5 s the last command acts at 169.4 s: none from 170.0 s on)
+    assert fit.left_out["no_recent_command"] == 1 + 295 and fit.left_out["scan_overlap"] == 10 + 5
+    assert fit.samples == 2000 - 311
 
 
 def test_a_recorder_clock_ahead_of_the_sensor_s_gives_a_negative_delay_or_says_the_scan_is_too_short():
@@ -118,7 +122,8 @@ def test_a_fixed_delay_and_a_window_are_respected_and_bad_data_are_refused_in_on
         identify_side_force(data.window(0.0, 4.95))
     with pytest.raises(ValueError, match=r"^acceleration has shape \(299, 3\): must be \(300, 3\)"):
         identify_side_force(_with(data, acceleration=data.acceleration[:-1]))
-    with pytest.raises(ConfigError, match=r"^identify.max_delay = -1.0 is out of range: must be >= min_delay = -0.5"):
+    with pytest.raises(ConfigError, match=r"^identify.min_delay = -0.5 and max_delay = -1.0 are out of range: "
+                                          r"min_delay must be <= max_delay \[s\]$"):
         IdentificationConfig(max_delay=-1.0)
     # a sample with a NaN, one that is no rotation and one too slow are left out, by reason
     acc = data.acceleration.copy()
@@ -129,7 +134,7 @@ def test_a_fixed_delay_and_a_window_are_respected_and_bad_data_are_refused_in_on
     air[22] = [1.0, 0.0, 0.0]
     fit = identify_side_force(_with(data, acceleration=acc, attitude=att, apparent_wind=air),
                               IdentificationConfig(kite_mass=13.0))
-    assert fit.left_out == {"not_finite": 2, "slow": 1, "no_recent_command": 11}
+    assert fit.left_out == {"not_finite": 2, "slow": 1, "no_recent_command": 1, "scan_overlap": 10}
     assert fit.cy == pytest.approx(6.0, rel=1e-9)
 
 
@@ -225,19 +230,23 @@ def test_noisy_late_sensors_in_turbulence_still_give_the_slope_within_its_error(
     assert lo <= 0.07 < 0.17 <= hi and fit["problem"] is None
 
 
-def _rewrite(src, dst, *, flip: bool = False, steering_topic: str | None = None, log_shift_ns: int = 0):
-    """A copy of bag ``src`` with the steering's sign flipped, moved to another topic, or every
-    log time shifted (a recorder's clock ahead of the sensor's)."""
+def _rewrite(src, dst, *, flip: bool = False, steering_topic: str | None = None, log_shift_ns=0,
+             steering_type: str | None = None):
+    """A copy of bag ``src`` with the steering's sign flipped, moved to another topic (under
+    another type), or the log times shifted (a recorder's clock ahead of the sensor's; a
+    function of the message: its own shift)."""
     from kite_msgs_py import bag, cdr, topics
 
+    shift = log_shift_ns if callable(log_shift_ns) else (lambda m: log_shift_ns)
     with bag.BagWriter(dst) as w:
         for m in bag.read_messages(src):
-            data, topic = bytes(m.data), topics.relative(m.topic)
+            data, topic, msgtype = bytes(m.data), topics.relative(m.topic), m.msgtype
             if topic == topics.STEERING:
                 if flip:
                     data = cdr.cdr_float64(-cdr.float64_from_cdr(m.data))
                 topic = steering_topic or topic
-            w.write(topic, data, m.log_time_ns + log_shift_ns, msgtype=m.msgtype)
+                msgtype = steering_type or msgtype
+            w.write(topic, data, m.log_time_ns + shift(m), msgtype=msgtype)
     return dst
 
 
@@ -258,7 +267,7 @@ def test_an_actuator_that_steers_the_wrong_way_round_is_told_and_gets_no_paramet
                       np.random.default_rng(9).permutation(data.command))
     fit = identify_side_force(deaf)
     assert fit.r_squared < 0.05
-    assert fit.problem().startswith(f"the steering explains {fit.r_squared:.0%} of the side force (C_y = ")
+    assert fit.problem().startswith("the steering explains only ") and "no clear side force" in fit.problem()
 
 
 def test_a_pod_s_own_steering_topic_and_a_recorder_clock_ahead_are_fitted_and_far_clocks_refused(calm_run, tmp_path,
@@ -285,7 +294,12 @@ def test_a_pod_s_own_steering_topic_and_a_recorder_clock_ahead_are_fitted_and_fa
     far = _rewrite(out / "bag", tmp_path / "far", log_shift_ns=100_000_000_000)
     assert main([str(far)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("kite-identify: the measurement sets were logged 100 s after their stamps") and err.count("\n") == 1
+    assert err.startswith("kite-identify: the measurement sets' log times lie 100 to 100 s (median 100 s) after their "
+                          "stamps: the recorder's clock runs so far ahead") and err.count("\n") == 1
+    # sim time against an epoch clock: two clocks, no scan bridges them
+    epoch = _rewrite(out / "bag", tmp_path / "epoch", log_shift_ns=1_800_000_000 * 10**9)
+    assert main([str(epoch)]) == 2
+    assert "are on two different clocks (a bag of sim time against a sensor's wall clock?)" in capsys.readouterr().err
 
 
 def test_the_options_are_checked_before_the_bag_is_read(calm_run, tmp_path, capsys):
@@ -300,3 +314,80 @@ def test_the_options_are_checked_before_the_bag_is_read(calm_run, tmp_path, caps
     assert "--node 'ns/ctl' is not allowed" in capsys.readouterr().err
     assert main([str(out), "--node", "pod_law", "--params-out", str(tmp_path / "p.yaml")]) == 0
     assert list(yaml.safe_load((tmp_path / "p.yaml").read_text())) == ["/**/pod_law"]
+
+
+def test_a_straggler_does_not_stretch_the_scan_and_a_clock_step_is_no_fit(calm_run, tmp_path, capsys):
+    from kite_msgs_py import topics
+
+    out, _ = calm_run
+    own = _run_main(capsys, out, "--no-config")
+    # one attitude logged 6 s late (a link that queued it): the scan is bounded by the smallest
+    # log lag, not the largest, so it neither stretches nor costs samples
+    late = _rewrite(out / "bag", tmp_path / "late", log_shift_ns=lambda m: 6 * 10**9 if (
+        m.topic == topics.absolute(topics.ATTITUDE) and m.log_time_ns == 20 * 10**9) else 0)
+    fit = _run_main(capsys, late)
+    assert fit["delay_scan_s"] == [-0.5, 1.0] and fit["samples"] == own["samples"] and fit["cy"] == own["cy"]
+    # the recorder's clock stepped 3 s ahead at 20 s: no one delay explains the flight (exit 1,
+    # also with a scan wide enough for both halves); each half alone fits
+    step = _rewrite(out / "bag", tmp_path / "step", log_shift_ns=lambda m: 3 * 10**9 if m.log_time_ns >= 20 * 10**9
+                    else 0)
+    assert main([str(step), "--min-delay", "-5"]) == 1
+    assert "an error over 10 %: the flight's stretches disagree" in capsys.readouterr().err
+    assert _run_main(capsys, step, "--end", "19")["problem"] is None
+
+
+def test_a_steering_topic_of_another_type_or_a_measurement_is_named(calm_run, tmp_path, capsys):
+    out, _ = calm_run
+    other = _rewrite(out / "bag", tmp_path / "other", steering_topic="pod/steering_applied",
+                     steering_type="std_msgs/msg/Float32")
+    assert main([str(other), "--steering-topic", "pod/steering_applied"]) == 2
+    assert ("holds no steering on /pod/steering_applied that was flown (its messages are std_msgs/msg/Float32, not "
+            "std_msgs/msg/Float64)") in capsys.readouterr().err
+    assert main([str(out), "--steering-topic", "kite/position"]) == 2
+    assert "--steering-topic kite/position is a measurement topic, not the steering" in capsys.readouterr().err
+    assert main([str(out), "--steering-topic", ""]) == 2
+    assert "--steering-topic '' is not allowed: must be a topic name" in capsys.readouterr().err
+    assert main([str(out), "--node", "1x"]) == 2
+    assert "--node '1x' is not allowed: must be a ROS node name" in capsys.readouterr().err
+
+
+def test_sparse_but_exact_steering_times_the_delay_and_noise_does_not_refuse_a_clear_slope():
+    """Two big turns and a 0.2-mrad dither, no noise: every other delay fits far worse, though
+    its excess sits in two stretches of ten (a paired batch t alone cannot reject it). And a
+    side force buried in noise (R² 0.3) with a clear slope is a fit, not 'no side force'."""
+    data = _synthetic(delay=0.0, cy=6.0, cy0=0.0, mass=13.0)
+    u = np.full(len(data.command), 0.0)
+    u[300:330] = 0.015
+    u[1400:1430] = -0.015
+    u += 0.0002 * np.sin(np.arange(len(u)))
+    side_u = u.copy()
+    # the synthetic side force for this steering: rebuild the acceleration along body y
+    R = np.array([__import__("kite_msgs_py.frames", fromlist=["x"]).matrix_from_quaternion(q) for q in data.attitude])
+    y = R[:, :, 1]
+    qs = 0.5 * 1.225 * np.einsum("ij,ij->i", data.apparent_wind, data.apparent_wind) * 11.0
+    applied = np.concatenate(([0.0], side_u[:-1]))  # the command sent at the last stamp
+    spec = data.acceleration - np.array([0.0, 0.0, -9.81])
+    spec += y * ((qs * 6.0 * applied) / 13.0 - np.einsum("ij,ij->i", spec, y))[:, None]
+    exact = _with(data, command=u, acceleration=spec + np.array([0.0, 0.0, -9.81]))
+    fit = identify_side_force(exact, IdentificationConfig(kite_mass=13.0))
+    assert fit.cy == pytest.approx(6.0, rel=1e-9) and fit.delay_consistent_s == pytest.approx((0.0, 0.1), abs=1e-12)
+    assert fit.problem() is None
+    rng = np.random.default_rng(3)
+    noisy = _with(data, acceleration=data.acceleration + y * rng.normal(0.0, 30.0, len(y))[:, None])
+    fit = identify_side_force(noisy, IdentificationConfig(kite_mass=13.0))
+    assert fit.r_squared < 0.5 and fit.cy == pytest.approx(6.0, rel=0.1) and fit.problem() is None
+    # so noisy a side force does not time the delay: said, not refused
+    assert fit.notes() == [f"the delay is not well timed: delays from {fit.delay_consistent_s[0]:g} to "
+                           f"{fit.delay_consistent_s[1]:g} s fit about as well as the best, 0 to 0.1 s (a noisy side "
+                           "force, or a delay that changed during the flight)"]
+
+
+def test_a_delay_that_changed_during_the_flight_is_no_fit():
+    """The commands' clock stepped 3 s ahead half-way (a recorder's clock set by chrony in
+    flight): neither delay explains the whole flight."""
+    data = _synthetic(delay=0.0, cy=6.0, cy0=0.0, mass=13.0)
+    sent = data.command_ns.copy()
+    sent[1000:] += 3 * 10**9
+    fit = identify_side_force(_with(data, command_ns=sent), IdentificationConfig(kite_mass=13.0, min_delay=-5.0))
+    assert fit.problem().startswith(f"C_y = {fit.cy:.3g} ± ") and "a recorder clock that stepped?" in fit.problem()
+    assert identify_side_force(data.window(None, 99.0), IdentificationConfig(kite_mass=13.0)).problem() is None

@@ -148,12 +148,20 @@ def test_the_pre_flight_verdicts_by_hand():
     # a C_y left at the thesis' kite's lift slope (6.30 /rad) warns, with the tool that fits one
     slope = preflight("/k", "inactive", all_five, ["x"], statuses, 10.0, {},
                       {"controller": "adaptive", "kite_mass": 35.0, "kite_area": 25.0, "initial_cy": 6.302535746439056})
-    assert slope[1] == ("WARN", "kite", "kite_mass 35 kg, kite_area 25 m², initial_cy 6.3 /rad: initial_cy is the "
+    assert slope[1] == ("WARN", "kite", "kite_mass 35 kg, kite_area 25 m², initial_cy 6.303 /rad: initial_cy is the "
                                         "library's default, the thesis' kite's (is it yours? the parameters file; "
                                         "kite-identify fits initial_cy from a flight)")
+    typed = preflight("/k", "inactive", all_five, ["x"], statuses, 10.0, {},
+                      {"controller": "adaptive", "kite_mass": 35.0, "kite_area": 25.0, "initial_cy": 6.3})
+    assert typed[1][0] == "WARN" and "initial_cy is the library's default" in typed[1][2]  # (6.3 by hand: the same)
+    wrong = preflight("/k", "inactive", all_five, ["x"], statuses, 10.0, {},
+                      {"controller": "adaptive", "kite_mass": 35.0, "kite_area": 25.0, "initial_cy": -8.1})
+    assert wrong[1] == ("WARN", "kite", "kite_mass 35 kg, kite_area 25 m², initial_cy -8.1 /rad: a C_y that is not "
+                                        "positive steers against the contract's sign (positive u turns the kite "
+                                        "counter-clockwise; kite-identify checks it)")
     every = preflight("/k", "inactive", all_five, ["x"], statuses, 10.0, {},
                       {"controller": "adaptive", "kite_mass": 20.0, "kite_area": 11.0, "initial_cy": 6.302535746439056})
-    assert every[1][1:] == ("kite", "kite_mass 20 kg, kite_area 11 m², initial_cy 6.3 /rad: kite_mass, kite_area and "
+    assert every[1][1:] == ("kite", "kite_mass 20 kg, kite_area 11 m², initial_cy 6.303 /rad: kite_mass, kite_area and "
                                     "initial_cy are the library's defaults, the thesis' kite's (is it yours? the "
                                     "parameters file; kite-identify fits initial_cy from a flight)")
     thesis = preflight("/k", "inactive", all_five, ["x"], statuses, 10.0, {},
@@ -325,7 +333,7 @@ def test_check_fails_a_controller_with_no_data_and_no_actuator(controller):
     lines = proc.stdout.strip().splitlines()
     ns = controller.ns
     assert lines[0] == "PASS controller   unconfigured: not commanding; `kite-operator fly` hands it the kite"
-    assert lines[1] == ("WARN kite         kite_mass 20 kg, kite_area 11 m², initial_cy 6.3 /rad: kite_mass, kite_area and "
+    assert lines[1] == ("WARN kite         kite_mass 20 kg, kite_area 11 m², initial_cy 6.303 /rad: kite_mass, kite_area and "
                         "initial_cy are the library's defaults, the thesis' kite's (is it yours? the parameters file; "
                         "kite-identify fits initial_cy from a flight)")
     lines = lines[1:]
@@ -389,7 +397,7 @@ def test_check_passes_a_kite_whose_drivers_publish_and_listen(controller):
     assert proc.returncode == 0, out
     lines = out.strip().splitlines()
     assert lines[0] == "PASS controller   unconfigured: not commanding; `kite-operator fly` hands it the kite"
-    assert lines[1] == ("WARN kite         kite_mass 20 kg, kite_area 11 m², initial_cy 6.3 /rad: kite_mass, kite_area and "
+    assert lines[1] == ("WARN kite         kite_mass 20 kg, kite_area 11 m², initial_cy 6.303 /rad: kite_mass, kite_area and "
                         "initial_cy are the library's defaults, the thesis' kite's (is it yours? the parameters file; "
                         "kite-identify fits initial_cy from a flight)")  # (the WARN is no FAIL)
     lines = lines[1:]

@@ -78,7 +78,11 @@ from kite_msgs_py.config import Config, ConfigError, param
 from kite_msgs_py.frames import matrix_from_quaternion
 from kite_msgs_py.measurement import MeasurementSet
 
-__all__ = ["IdentificationConfig", "FlightData", "SideForceFit", "identify_side_force"]
+__all__ = ["IdentificationConfig", "FlightData", "SideForceFit", "identify_side_force", "MAX_DELAY_SPREAD_S"]
+
+#: delays not told from the best spanning more than this beyond the best interval [s] (three
+#: sample periods at 10 Hz) are said (:meth:`SideForceFit.notes`)
+MAX_DELAY_SPREAD_S = 0.3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,8 +116,8 @@ class IdentificationConfig(Config):
 
     def check(self) -> None:
         if self.max_delay < self.min_delay:
-            raise ConfigError(f"{self.section}.max_delay = {self.max_delay!r} is out of range: must be >= "
-                              f"min_delay = {self.min_delay!r} [s]")
+            raise ConfigError(f"{self.section}.min_delay = {self.min_delay!r} and max_delay = {self.max_delay!r} are "
+                              "out of range: min_delay must be <= max_delay [s]")
         if (self.max_delay - self.min_delay) / self.delay_step > 20_000:
             raise ConfigError(f"{self.section}.delay_step = {self.delay_step!r} is out of range: must be >= "
                               f"(max_delay - min_delay) / 20000 = {(self.max_delay - self.min_delay) / 2e4:g} [s]")
@@ -155,12 +159,15 @@ class FlightData:
             release_ns=None if release_ns is None else np.array([release_ns[i] for i in order], dtype=np.int64),
         )
 
-    def release_lag_s(self) -> float | None:
-        """The largest release − stamp [s]: the measurement latency plus the commands' clock's
-        lead on the sensor's (None without release times)."""
+    def release_lags_s(self) -> tuple[float, float, float] | None:
+        """(smallest, median, largest) release − stamp [s] (None without release times). Each is
+        the measurement latency plus the commands' clock's lead on the sensor's, so that lead is at
+        most the smallest, and the delay from a command's log time to its effect at least its
+        negative (a late straggler or the sets queued over a link outage only raise the largest)."""
         if self.release_ns is None or not len(self.stamp_ns):
             return None
-        return float((self.release_ns - self.stamp_ns).max()) * 1e-9
+        lag = (self.release_ns - self.stamp_ns) * 1e-9
+        return float(lag.min()), float(np.median(lag)), float(lag.max())
 
     def window(self, start_s: float | None = None, end_s: float | None = None) -> "FlightData":
         """Only the samples stamped within [start_s, end_s] seconds after the first one."""
@@ -191,8 +198,12 @@ class SideForceFit:
     delay_range_s : (lo, hi) [s], the delays that fit best (the residual is the same over it).
     delay_consistent_s : (lo, hi) [s], the span of the delays not told from the best.
     delay_scan_s : (first, last) [s], the delays scanned.
+    delay_at_scan_end : whether the delays not told from the best include the scan's first or
+        last (the true one may lie beyond it).
     samples : samples in the fit; ``left_out``: samples not finite, slower than
-        ``min_airspeed``, or without a command in effect at some scanned delay, by reason.
+        ``min_airspeed``, without a command in effect at the best delay (``no_recent_command``),
+        or only at some other scanned delay (``scan_overlap``: each delay is judged on the same
+        samples), by reason.
     r_squared : 1 − residual / variance of m f·y_b [-].
     residual_rms_n : rms of the fit's residual [N] (of the side force per the configured mass).
     steering_std : standard deviation of the steering in the fit [rad] (its excitation).
@@ -209,6 +220,7 @@ class SideForceFit:
     delay_range_s: tuple[float, float]
     delay_consistent_s: tuple[float, float]
     delay_scan_s: tuple[float, float]
+    delay_at_scan_end: bool
     samples: int
     left_out: dict[str, int]
     r_squared: float
@@ -231,10 +243,12 @@ class SideForceFit:
         """Why these figures must not fly the law (one line), or None.
 
         * Fewer than half the batches with steering that varied: too little to tell the error.
-        * A steering that explains less than half of the side force (R² < 0.5; a flight
-          measures 0.998 on the simulator, a steering unrelated to the side force 0.01–0.05), or a
-          C_y within three standard errors of 0: no side force from the steering (a command that
-          never reached the actuator, a slack steering line).
+        * A steering that explains less than a tenth of the side force (R² < 0.1; a flight
+          measures 0.998 on the simulator, a steering unrelated to the side force 0.01–0.05): no
+          clear side force from the steering (a command that never reached the actuator, a slack
+          steering line).
+        * A C_y less than ten standard errors from 0 (an error over 10 %): the flight's stretches
+          disagree (too little or too noisy, or a delay that changed: a clock step).
         * The delays not told from the best reaching an end of the scan: the true one may lie
           beyond it.
         * A negative C_y: an actuator that steers the wrong way round. The contract's positive u
@@ -244,13 +258,17 @@ class SideForceFit:
         if 2 * self.batches_used < self.segments or not math.isfinite(error):
             return (f"the steering varied in only {self.batches_used} of {self.segments} stretches of the flight: too "
                     "little steering to tell C_y's error (steer through the whole range, and often)")
-        if not self.r_squared >= 0.5 or abs(self.cy) <= 3.0 * error:
-            return (f"the steering explains {max(self.r_squared, 0.0):.0%} of the side force (C_y = {self.cy:.3g} "
-                    f"± {error:.2g} 1/rad): the flight shows no clear side force from the steering (does the "
-                    "command reach the actuator? did the flight steer?)")
+        if not self.r_squared >= 0.1:
+            share = math.floor(max(self.r_squared, 0.0) * 100.0)
+            return (f"the steering explains only {share} % of the side force (C_y = {self.cy:.3g} ± {error:.2g} 1/rad): "
+                    "the flight shows no clear side force from the steering (does the command reach the actuator? did "
+                    "the flight steer?)")
+        if abs(self.cy) < 10.0 * error:
+            return (f"C_y = {self.cy:.3g} ± {error:.2g} 1/rad, an error over 10 %: the flight's stretches disagree (the "
+                    "steering too sparse or the side force too noisy, or a delay that changed during the flight: a "
+                    "recorder clock that stepped? cut the flight with --start / --end)")
         first, last = self.delay_scan_s
-        lo, hi = self.delay_consistent_s
-        if first < last and (lo <= first or hi >= last):
+        if self.delay_at_scan_end:
             return (f"the delays that fit best reach the end of the scan [{first:g}, {last:g}] s: the true one may lie "
                     "beyond it (widen --min-delay / --max-delay; a recorder clock ahead of the sensor's gives "
                     "negative delays)")
@@ -259,6 +277,18 @@ class SideForceFit:
                     "(body -y), against the contract's sign (docs/interface.md: a positive u turns the kite "
                     "counter-clockwise about r/|r|); reverse the actuator's sign and identify again")
         return None
+
+    def notes(self) -> list[str]:
+        """What a user should know of a fit that may fly (one line each): delays not told from
+        the best spanning more than ``MAX_DELAY_SPREAD_S`` beyond the best interval, a delay the
+        flight does not time (noise, or a delay that changed during it; C_y's own error says
+        whether that matters, :meth:`problem`)."""
+        (lo, hi), (c_lo, c_hi) = self.delay_range_s, self.delay_consistent_s
+        if (lo - c_lo) + (c_hi - hi) > MAX_DELAY_SPREAD_S + 1e-9:
+            return [f"the delay is not well timed: delays from {round(c_lo, 3):g} to {round(c_hi, 3):g} s fit about as "
+                    f"well as the best, {round(lo, 3):g} to {round(hi, 3):g} s (a noisy side force, or a delay that "
+                    "changed during the flight)"]
+        return []
 
     def parameters(self) -> dict[str, float]:
         """The kite-controller parameters the fit gives (with the mass, area and density it is for)."""
@@ -334,7 +364,7 @@ def identify_side_force(data: FlightData, config: IdentificationConfig | None = 
     common = np.ones(len(stamps), dtype=bool)
     for d in delays_ns:
         common &= _in_effect(cmd_ns, stamps, int(d), max_age) >= 0
-    left_out["no_recent_command"] = int((~common).sum())
+    all_stamps = stamps
     stamps, side, qs = stamps[common], side[common], qs[common]
     n = len(stamps)
     if n < config.min_samples:
@@ -371,15 +401,23 @@ def identify_side_force(data: FlightData, config: IdentificationConfig | None = 
     while hi + 1 < len(delays_ns) and tie[hi + 1]:
         hi += 1
     step = round(config.delay_step * 1e9) if delay is None else 0
-    # the delays not told from the best: their batches' excess residual under delay_significance
-    # standard errors (batch means, robust to the residuals' correlation from sample to sample)
+    # the delays not told from the best: their excess residual is under delay_significance
+    # standard errors both as a paired batch-means t (robust to the residuals' correlation from
+    # sample to sample) and against the spread of the best delay's own batches (the paired t
+    # alone cannot reject an excess that sits in few batches: with it in 3 of 10, t <= 1.96)
     excess = batch_rss - batch_rss[best]
+    k = config.segments
+    spread = float(np.std(batch_rss[best], ddof=1) / math.sqrt(k))
     with np.errstate(invalid="ignore", divide="ignore"):
-        t = excess.mean(axis=1) / (excess.std(axis=1, ddof=1) / math.sqrt(config.segments))
-    same = np.isfinite(mean_square) & ~(t > config.delay_significance)
+        t = excess.mean(axis=1) / (excess.std(axis=1, ddof=1) / math.sqrt(k))
+        scaled = excess.mean(axis=1) / spread if spread > 0.0 else np.where(excess.mean(axis=1) > 0.0, np.inf, 0.0)
+    same = np.isfinite(mean_square) & ~(t > config.delay_significance) & ~(scaled > config.delay_significance)
     same[lo:hi + 1] = True
     consistent = np.flatnonzero(same)
     d_best = int(delays_ns[lo])
+    at_best = _in_effect(cmd_ns, all_stamps, d_best, max_age) >= 0
+    left_out["no_recent_command"] = int((~at_best).sum())
+    left_out["scan_overlap"] = int((at_best & ~common).sum())
     u = cu[_in_effect(cmd_ns, stamps, d_best, max_age)]
     cy0, cy = _fit(side, qs, u)
     residual = side - qs * (cy0 + cy * u)
@@ -390,9 +428,14 @@ def identify_side_force(data: FlightData, config: IdentificationConfig | None = 
     return SideForceFit(
         cy=float(cy), cy0=float(cy0), trim_steering=float(-cy0 / cy) if cy != 0.0 else math.nan,
         cy_standard_error=error, batches_used=len(slopes), segments=config.segments,
-        delay_range_s=(d_best * 1e-9, (int(delays_ns[hi]) + step) * 1e-9),
-        delay_consistent_s=(int(delays_ns[consistent[0]]) * 1e-9, (int(delays_ns[consistent[-1]]) + step) * 1e-9),
+        delay_range_s=(d_best * 1e-9, min(int(delays_ns[hi]) + step, int(delays_ns[-1])) * 1e-9 if delay is None
+                       else d_best * 1e-9),
+        delay_consistent_s=(int(delays_ns[consistent[0]]) * 1e-9,
+                            min(int(delays_ns[consistent[-1]]) + step, int(delays_ns[-1])) * 1e-9 if delay is None
+                            else d_best * 1e-9),
         delay_scan_s=(int(delays_ns[0]) * 1e-9, int(delays_ns[-1]) * 1e-9),
+        delay_at_scan_end=delay is None and len(delays_ns) > 1 and (consistent[0] == 0
+                                                                    or consistent[-1] == len(delays_ns) - 1),
         samples=n, left_out=left_out,
         r_squared=1.0 - float(residual @ residual) / variance if variance > 0.0 else math.nan,
         residual_rms_n=math.sqrt(float(residual @ residual) / n), steering_std=float(np.std(u)),

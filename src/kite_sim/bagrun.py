@@ -151,7 +151,8 @@ def flight_data_from_bag(path: str | os.PathLike, namespace: str = "", simulated
     (``incomplete_sets``), a stamp seen twice (``repeated_stamps``: a sensor clock stepped back,
     its sets ambiguous), damaged messages or another type on a topic (``undecodable``), commands
     that were never flown (``steering_refused``: as :func:`read_bag` leaves them out, and with
-    ``simulated`` likewise beyond the plant's limit)."""
+    ``simulated`` likewise beyond the plant's limit); ``steering_types`` names the other types
+    found on the steering topic."""
     from kite_controller.identification import FlightData
 
     steering = topics.absolute(steering_topic, namespace)
@@ -160,6 +161,7 @@ def flight_data_from_bag(path: str | os.PathLike, namespace: str = "", simulated
     counts: collections.Counter = collections.Counter()
     parts: dict[int, dict[str, bytes]] = collections.defaultdict(dict)
     released: dict[int, int] = {}  # stamp -> the log time of its last part
+    foreign: set[str] = set()  # the types of the steering topic's messages that are not Float64
     repeated: set[int] = set()
     commands: list[tuple[int, float]] = []
     damaged: list[str] = []
@@ -169,6 +171,8 @@ def flight_data_from_bag(path: str | os.PathLike, namespace: str = "", simulated
             continue
         if _contract_type(m) != _TYPES[topic]:
             counts["undecodable"] += 1
+            if topic == topics.STEERING:  # said by the caller: a pod's own type on the steering topic
+                foreign.add(_contract_type(m))
             continue
         try:
             if topic == topics.STEERING:
@@ -205,6 +209,8 @@ def flight_data_from_bag(path: str | os.PathLike, namespace: str = "", simulated
         counts["damaged_chunks"] = len(damaged)
     counts["sets"] = len(sets)
     counts["commands"] = len(commands)
+    if foreign:
+        counts["steering_types"] = ", ".join(sorted(foreign))
     return FlightData.from_sets(sets, commands, release), counts
 
 

@@ -20,9 +20,14 @@ limit left out as the plant refused it. ``--steering-topic`` fits against anothe
 steering (std_msgs/Float64, rad, the contract's sign: a pod driver's of what it applied under a
 pilot, whose commands do not pass through kite/steering). ``--start`` / ``--end`` (seconds after
 the first set's stamp) cut the flight, ``--delay S`` fixes the delay instead of scanning
-``--min-delay`` … ``--max-delay`` (−0.5 … 1 s), ``--node`` names the controller in the
-parameter file. Exit status 0 after a fit, 2 (one line) when the input or a
-value is refused or the data cannot fix C_y.
+``--min-delay`` … ``--max-delay`` (−0.5 … 1 s, reaching lower by itself when the sets were
+logged later after their stamps), ``--max-command-age`` (0.5 s) is how long a command stays in
+effect (a steering topic published only on change needs more), ``--node`` names the controller
+in the parameter file. Exit status 0 after a fit; 1 when the fit must not fly the law
+(:meth:`kite_controller.identification.SideForceFit.problem`: steering in too few stretches,
+no clear side force from it, delays at the scan's end or spread wide, a negative C_y: an
+actuator that steers the wrong way round), said in one line and no ``--params-out`` written;
+2 (one line) when the input or a value is refused or the data cannot fix C_y.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ import argparse
 import dataclasses
 import math
 import os
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -78,8 +84,12 @@ def identify(path: str | Path, namespace: str | None = None, overrides: dict[str
         raise ValueError(f"{bag}: {exc}") from None
     defaults, simulated = _run_defaults(cfg_path if use_config else None)
     config = IdentificationConfig.from_dict({**defaults, **(overrides or {})})
-    steering_topic = steering_topic or topics.STEERING
+    steering_topic = topics.STEERING if steering_topic is None else steering_topic
+    if not steering_topic.strip("/"):
+        raise ValueError(f"--steering-topic {steering_topic!r} is not allowed: must be a topic name")
     steering = topics.absolute(steering_topic, namespace)
+    if steering in {topics.absolute(t, namespace) for t in topics.MEASUREMENT_TOPICS}:
+        raise ValueError(f"--steering-topic {steering_topic} is a measurement topic, not the steering")
     if steering not in names:
         raise ValueError(f"{bag} has no {steering} (the steering to fit the side force against; the bag has "
                          f"{', '.join(sorted(names)) or 'no topic'})")
@@ -88,26 +98,34 @@ def identify(path: str | Path, namespace: str | None = None, overrides: dict[str
         raise ValueError(f"{bag} holds no complete measurement set under {namespace or '/'} (the five topics "
                          "kite/position, kite/velocity, kite/acceleration, kite/apparent_wind, kite/attitude of one stamp)")
     if not counts["commands"]:
-        raise ValueError(f"{bag} holds no steering on {steering} that was flown: nothing to fit the side force against")
+        why = counts.get("steering_types")
+        raise ValueError(f"{bag} holds no steering on {steering} that was flown"
+                         + (f" (its messages are {why}, not std_msgs/msg/Float64)" if why else "")
+                         + ": nothing to fit the side force against")
     windowed = data.window(start, end)
     if (start is not None or end is not None) and not len(windowed.stamp_ns):
         span = (data.stamp_ns[-1] - data.stamp_ns[0]) * 1e-9
         raise ValueError(f"no measurement set is stamped within --start {start if start is not None else 0:g} / --end "
                          f"{end if end is not None else span:g} s of the first (the sets span {span:g} s)")
-    lag = windowed.release_lag_s()
-    if lag is not None and "min_delay" not in (overrides or {}) and delay is None:
-        # a command acts at the earliest when the set it answers is complete: on the sensor's
-        # clock its log time lies up to this lag late, so the scan reaches down to −lag
-        if lag > 9.9 or lag < -10.0:
-            raise ValueError(f"the measurement sets were logged {lag:.6g} s after their stamps: the recorder's clock "
-                             "and the sensor's differ by more than the 10 s a delay scan can cover (a bag of sim "
-                             "time against a sensor's wall clock?); give --min-delay / --max-delay or --delay")
-        if -lag - 0.1 < config.min_delay:
-            config = dataclasses.replace(config, min_delay=round(-lag - 0.1, 3))
+    lags = windowed.release_lags_s()
+    if lags is not None and "min_delay" not in (overrides or {}) and delay is None:
+        # a command acts at the earliest when the set it answers is complete: the log times run
+        # ahead of the stamps by at most the smallest lag, so the scan reaches down to its negative
+        low, median, high = lags
+        said = (f"the measurement sets' log times lie {low:.6g} to {high:.6g} s (median {median:.6g} s) after their "
+                "stamps")
+        if low > 1000.0 or high < -1000.0:
+            raise ValueError(f"{said}: the bag's log times and the sensor's stamps are on two different clocks (a bag "
+                             "of sim time against a sensor's wall clock?), which no delay scan can bridge")
+        if -low - 0.1 < -10.0:
+            raise ValueError(f"{said}: the recorder's clock runs so far ahead of the sensor's that the delay scan would "
+                             "have to start below -10 s; synchronise the clocks (chrony, PTP)")
+        if -low - 0.1 < config.min_delay:
+            config = dataclasses.replace(config, min_delay=round(-low - 0.1, 3))
     fit = identify_side_force(windowed, config, delay=delay)
     return {"bag": str(bag), "namespace": namespace, "config": str(cfg_path) if cfg_path and use_config else None,
             "steering_topic": steering, **fit.as_dict(), "message_counts": dict(counts),
-            "parameters": fit.parameters(), "problem": fit.problem()}
+            "parameters": fit.parameters(), "problem": fit.problem(), "notes": fit.notes()}
 
 
 def params_yaml(parameters: dict[str, float], node: str = "kite_controller") -> str:
@@ -147,9 +165,10 @@ def _table(s: dict[str, Any]) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="kite-identify", description="Identify the side-force control derivative C_y "
                                 "(initial_cy) and the actuation delay from a flight's bag (thesis §5.4). Exit status "
-                                "0 after a fit; 1 when it must not fly the law (a negative C_y: the actuator steers "
-                                "the wrong way round; no clear side force from the steering; a delay at the scan's "
-                                "end), no parameter file written; 2 when the input or a value is refused.")
+                                "0 after a fit; 1 when it must not fly the law (steering in too few stretches of the "
+                                "flight; no clear side force from the steering; delays at the scan's end or spread "
+                                "wide; a negative C_y: the actuator steers the wrong way round), no parameter file "
+                                "written; 2 when the input or a value is refused.")
     p.add_argument("path", type=Path, help="run directory, bag directory or .mcap file")
     p.add_argument("--namespace", metavar="NS", help="the kite, when the bag holds several (e.g. /kite1)")
     p.add_argument("--kite-mass", type=float, metavar="KG", help="m the law is told of (its kite_mass; default: a "
@@ -159,6 +178,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--min-airspeed", type=float, metavar="M_S", help="leave out slower samples (default 5)")
     p.add_argument("--steering-topic", metavar="TOPIC", help="the steering (std_msgs/Float64, rad) to fit against "
                    "(default kite/steering, the controller's commands; e.g. a pod driver's record of a pilot's steering)")
+    p.add_argument("--max-command-age", type=float, metavar="S", help="a command older than this at a sample is no "
+                   "longer in effect (default 0.5; a steering topic published only on change needs more)")
     p.add_argument("--delay", type=float, metavar="S", help="the actuation delay, fixed (default: scanned)")
     p.add_argument("--min-delay", type=float, metavar="S", help="the scan's shortest delay (default -0.5)")
     p.add_argument("--max-delay", type=float, metavar="S", help="the scan's longest delay (default 1.0)")
@@ -175,13 +196,14 @@ def main(argv: list[str] | None = None) -> int:
         print("kite-identify: --delay fixes the delay: it cannot be given with --min-delay / --max-delay",
               file=sys.stderr)
         return 2
-    if not args.node or "/" in args.node:
-        print(f"kite-identify: --node {args.node!r} is not allowed: must be a node name without a namespace",
-              file=sys.stderr)
+    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", args.node):
+        print(f"kite-identify: --node {args.node!r} is not allowed: must be a ROS node name (letters, digits and "
+              "underscores, not starting with a digit), without a namespace", file=sys.stderr)
         return 2
     overrides = {k: v for k, v in (("kite_mass", args.kite_mass), ("kite_area", args.kite_area),
                                    ("air_density", args.air_density), ("min_airspeed", args.min_airspeed),
-                                   ("min_delay", args.min_delay), ("max_delay", args.max_delay)) if v is not None}
+                                   ("min_delay", args.min_delay), ("max_delay", args.max_delay),
+                                   ("max_command_age", args.max_command_age)) if v is not None}
     try:
         summary = identify(args.path, args.namespace, overrides, args.delay, args.start, args.end,
                            use_config=not args.no_config, steering_topic=args.steering_topic)
@@ -211,6 +233,8 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.flush()
     except BrokenPipeError:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    for note in summary["notes"]:
+        print(f"kite-identify: note: {note}", file=sys.stderr)
     if problem is not None:
         kept = " (a file already there is left as it was)" if args.params_out is not None and args.params_out.exists() \
             else ""

@@ -26,6 +26,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import array
 import bisect
 import dataclasses
 import functools
@@ -136,8 +137,10 @@ class Recorder:
             raise StartupError(f"cannot create bag {cfg.output}: {exc}") from None
         try:
             n = self.node
-            self._clock_src: list[int] = []
-            self._clock_sim: list[int] = []
+            # int64 arrays, 8 bytes an entry: lists held a Python int each (~96 bytes a pair, 1.9 MB
+            # when full, which the 10-Hz /clock fills in 2000 s of flight: the soak's "growth")
+            self._clock_src = array.array("q")
+            self._clock_sim = array.array("q")
             self._clock_type = Clock
             self._clock_trimmed = False
             self._clock_sub = None
