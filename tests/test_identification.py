@@ -120,6 +120,8 @@ def test_a_fixed_delay_and_a_window_are_respected_and_bad_data_are_refused_in_on
         identify_side_force(_with(data, command=np.full_like(data.command, 0.01)))
     with pytest.raises(ValueError, match=r"^39 usable samples .* at least 100 are needed"):
         identify_side_force(data.window(0.0, 4.95))
+    with pytest.raises(ValueError, match=r"^289 usable samples .* at least 600 are needed"):  # 3 a stretch
+        identify_side_force(data, IdentificationConfig(segments=200))
     with pytest.raises(ValueError, match=r"^acceleration has shape \(299, 3\): must be \(300, 3\)"):
         identify_side_force(_with(data, acceleration=data.acceleration[:-1]))
     with pytest.raises(ConfigError, match=r"^identify.min_delay = -0.5 and max_delay = -1.0 are out of range: "

@@ -53,8 +53,8 @@ whose residual exceeds the best one's by less than ``delay_significance`` standa
 (batch means over the ``segments`` below). The delay is the time from a command's log time to
 its effect on the side force: the actuation latency plus the actuator's own lag, less the
 recorder's clock's lead on the sensor's if they differ (so a recorder ahead gives negative
-delays: the scan starts at −0.5 s). A best delay at an end of the scan is no fit: the true one
-may lie beyond it (:meth:`SideForceFit.problem`).
+delays: the scan starts at −0.5 s). Delays not told from the best that reach an end of the
+scan are no fit: the true one may lie beyond it (:meth:`SideForceFit.problem`).
 
 The figures' uncertainty: the samples are split into ``segments`` consecutive batches, each
 fitted at the chosen delay; ``cy_standard_error`` is the batches' standard deviation over
@@ -367,10 +367,11 @@ def identify_side_force(data: FlightData, config: IdentificationConfig | None = 
     all_stamps = stamps
     stamps, side, qs = stamps[common], side[common], qs[common]
     n = len(stamps)
-    if n < config.min_samples:
+    needed = max(config.min_samples, 3 * config.segments)  # (a stretch of fewer than 3 fits nothing)
+    if n < needed:
         raise ValueError(f"{n} usable samples (finite, at least {config.min_airspeed:g} m/s of airspeed, a steering "
                          f"command in effect at most {config.max_command_age:g} s old at every delay scanned): at "
-                         f"least {config.min_samples} are needed")
+                         f"least {needed} are needed")
     bounds = np.linspace(0, n, config.segments + 1).astype(int)
     q2, qy = qs * qs, qs * side
     s_q2, s_qy = q2.sum(), qy.sum()
