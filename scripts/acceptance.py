@@ -13,6 +13,7 @@
     .venv/bin/python scripts/acceptance.py supervised     # σ = 1.2 with the model-predictive supervisor (~12 min; not in all)
     .venv/bin/python scripts/acceptance.py supervised_timing  # its supervisor_delay and latency (~15 min; not in all)
     .venv/bin/python scripts/acceptance.py supervised_noise   # with noisy, lossy sensors (~4 min; not in all)
+    .venv/bin/python scripts/acceptance.py supervised_mean_wind  # its mean wind measured from the sets (~5 min; not in all)
     .venv/bin/python scripts/acceptance.py convergence_search # Fig 5.11 over Γ, D, threshold (~1 min; not in all)
     .venv/bin/python scripts/acceptance.py tether_drag    # J against the cable drag's reading (~5 min; not in all)
     .venv/bin/python scripts/acceptance.py identification # kite-identify on PI flights, the law flown with its C_y
@@ -463,6 +464,21 @@ def exp_supervised_noise(pool) -> dict:
     return out
 
 
+def exp_supervised_mean_wind(pool) -> dict:
+    """The supervisor with ``supervisor_mean_wind: measured`` (the model's mean wind from the
+    sets' average over 60 s) beside the default (the model file's, here the true 6 m/s), σ = 1.2
+    on the acceptance seeds. Not in ``all``: ~3-5 min on 2 cores."""
+    out: dict = {"sigma": 1.2, "correlation_rate": 1.0, "duration_s": DURATION, "seeds": SEEDS}
+    t0 = time.perf_counter()
+    for label, ctrl in (("supervised", SUPERVISED), ("supervised_measured_mean_wind",
+                                                      {**SUPERVISED, "supervisor_mean_wind": "measured"})):
+        res = pool.map(fly_summary, [_config(seed=s, turbulence=True, ctrl=ctrl) for s in SEEDS])
+        out[label] = {**_supervised_stats(res), "failed_plans": [r.get("supervisor_failed_plans") for r in res]}
+    out["wall_s"] = time.perf_counter() - t0
+    _save("supervised_mean_wind", out)
+    return out
+
+
 REEL_START = 30.0  # s: after the first full figure eight, as in the thesis' "part of a trajectory"
 REEL_SPEEDS = (0.5, 1.0, 2.0)
 
@@ -862,7 +878,8 @@ def exp_identification(pool) -> dict:
 EXPERIMENTS = {"calm": exp_calm, "turbulence": exp_turbulence, "turbulence_holdout": exp_turbulence_holdout,
                "reel": exp_reel, "pi": exp_pi,
                "adaptivity": exp_adaptivity, "supervised": exp_supervised, "supervised_timing": exp_supervised_timing,
-               "supervised_noise": exp_supervised_noise, "reference_design": exp_reference_design,
+               "supervised_noise": exp_supervised_noise, "supervised_mean_wind": exp_supervised_mean_wind,
+               "reference_design": exp_reference_design,
                "reference_move": exp_reference_move, "convergence_search": exp_convergence_search,
                "tether_drag": exp_tether_drag, "identification": exp_identification}
 #: what ``all`` runs: everything but the slow supervised experiments, the reference moves, the
