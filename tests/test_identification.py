@@ -393,3 +393,39 @@ def test_a_delay_that_changed_during_the_flight_is_no_fit():
     fit = identify_side_force(_with(data, command_ns=sent), IdentificationConfig(kite_mass=13.0, min_delay=-5.0))
     assert fit.problem().startswith(f"C_y = {fit.cy:.3g} ± ") and "a recorder clock that stepped?" in fit.problem()
     assert identify_side_force(data.window(None, 99.0), IdentificationConfig(kite_mass=13.0)).problem() is None
+
+
+def test_the_hardware_guide_s_transcript_is_what_the_command_it_names_prints(tmp_path, capsys, monkeypatch):
+    """docs/hardware.md, section 4: its kite-fly command (with the noise of acceptance.py's
+    NOISY_SENSORS as the run file) and kite-identify's output, line for line."""
+    import importlib.util
+    import re
+    from pathlib import Path
+
+    from kite_sim.cli import fly
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("acceptance_for_doc", root / "scripts" / "acceptance.py")
+    acceptance = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(acceptance)
+    (tmp_path / "noisy.yaml").write_text(yaml.safe_dump({"sensors": acceptance.NOISY_SENSORS}))
+    guide = (root / "docs" / "hardware.md").read_text()
+    section = guide[guide.index("## 4. Identify the kite"):guide.index("## 5. The controller")]
+    command = re.search(r"\(`(kite-fly [^`]*)`", section.replace("\n", " ")).group(1)
+    args = command.split()[1:]
+    assert args[args.index("--out") + 1] == "runs/pilot"
+    args[args.index("--config") + 1] = "noisy.yaml"
+    monkeypatch.chdir(tmp_path)  # the transcript's paths are relative
+    assert fly.main([*args, "--no-plots"]) == 0
+    capsys.readouterr()
+    block = section[section.index("$ kite-identify runs/pilot"):]
+    block = block[:block.index("```")].splitlines()
+    assert block[0] == "$ kite-identify runs/pilot --no-config --params-out kite1_cy.yaml"
+    assert main(block[0].split()[2:]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    # (the parameter's every digit aside: another CPU's libm may round its last ones otherwise)
+    value = [i for i, line in enumerate(block[1:]) if line.startswith("    initial_cy: ")]
+    assert len(value) == 1 and len(printed) == len(block) - 1
+    assert float(printed[value[0]].split(": ")[1]) == pytest.approx(float(block[1 + value[0]].split(": ")[1]), rel=1e-9)
+    assert [line for i, line in enumerate(printed) if i != value[0]] == [
+        line for i, line in enumerate(block[1:]) if i != value[0]]
