@@ -13,10 +13,10 @@
     .venv/bin/python scripts/acceptance.py supervised     # σ = 1.2 with the model-predictive supervisor (~12 min; not in all)
     .venv/bin/python scripts/acceptance.py supervised_timing  # its supervisor_delay and latency (~15 min; not in all)
     .venv/bin/python scripts/acceptance.py supervised_noise   # with noisy, lossy sensors (~4 min; not in all)
-    .venv/bin/python scripts/acceptance.py supervised_mean_wind  # its mean wind measured from the sets (~5 min; not in all)
+    .venv/bin/python scripts/acceptance.py supervised_mean_wind  # its mean wind measured from the sets (~3 min; not in all)
     .venv/bin/python scripts/acceptance.py convergence_search # Fig 5.11 over Γ, D, threshold (~1 min; not in all)
     .venv/bin/python scripts/acceptance.py tether_drag    # J against the cable drag's reading (~5 min; not in all)
-    .venv/bin/python scripts/acceptance.py identification # kite-identify on PI flights, the law flown with its C_y
+    .venv/bin/python scripts/acceptance.py identification # kite-identify on PI flights, the law flown with its C_y (~20 s)
 
 Figures go to docs/figures/, numbers to docs/results/<experiment>.json (docs/results.md
 quotes them). Every run is deterministic (seeded); ``--jobs`` sets the worker processes.
@@ -467,7 +467,7 @@ def exp_supervised_noise(pool) -> dict:
 def exp_supervised_mean_wind(pool) -> dict:
     """The supervisor with ``supervisor_mean_wind: measured`` (the model's mean wind from the
     sets' average over 60 s) beside the default (the model file's, here the true 6 m/s), σ = 1.2
-    on the acceptance seeds. Not in ``all``: ~3-5 min on 2 cores."""
+    on the acceptance seeds. Not in ``all``: ~3 min on 2 idle cores."""
     out: dict = {"sigma": 1.2, "correlation_rate": 1.0, "duration_s": DURATION, "seeds": SEEDS}
     t0 = time.perf_counter()
     for label, ctrl in (("supervised", SUPERVISED), ("supervised_measured_mean_wind",
@@ -811,13 +811,14 @@ def exp_reference_move(pool) -> dict:
 
 
 def identify_run(job: tuple[dict, tuple[float, ...]]) -> list[dict]:
-    """One flight written to a scratch run directory, and kite-identify's fit of its bag for each
-    ``kite_mass`` of job[1] (the run directory then deleted)."""
+    """One flight written to a scratch run directory, and kite-identify's fit of it
+    (``kite_sim.cli.identify.identify``, as the command reads a run directory) for each
+    ``kite_mass`` of job[1] (the run directory then deleted). A flight that did not complete is
+    refused: its fit would say nothing of the kite."""
     import shutil
     import tempfile
 
-    from kite_controller.identification import IdentificationConfig, identify_side_force
-    from kite_sim.bagrun import flight_data_from_bag
+    from kite_sim.cli.identify import identify
     from kite_sim.rundir import run_to_directory
     from kite_sim.runner import SimulationConfig
 
@@ -825,14 +826,13 @@ def identify_run(job: tuple[dict, tuple[float, ...]]) -> list[dict]:
     tmp = Path(tempfile.mkdtemp(prefix="kitetrack-identify-"))
     try:
         summary = run_to_directory(SimulationConfig.from_dict(d), tmp / "run", plots=False)
-        data, _ = flight_data_from_bag(tmp / "run" / summary["bag"], simulated=True)
-        fits = [identify_side_force(data, IdentificationConfig(kite_mass=m)) for m in masses]
+        if summary["status"] != "completed":
+            raise RuntimeError(f"identification flight {d['simulation']} ended {summary['status']}")
+        fits = [identify(tmp / "run", overrides={"kite_mass": m}) for m in masses]
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    return [{"cy": f.cy, "cy_standard_error": f.cy_standard_error, "cy0": f.cy0,
-             "delay_range_s": [round(v, 9) for v in f.delay_range_s],
-             "delay_consistent_s": [round(v, 9) for v in f.delay_consistent_s], "r_squared": f.r_squared, "samples": f.samples,
-             "problem": f.problem(), "status": summary["status"]} for f in fits]
+    keep = ("cy", "cy_standard_error", "cy0", "delay_range_s", "delay_consistent_s", "r_squared", "samples", "problem")
+    return [{k: f[k] for k in keep} for f in fits]
 
 
 def exp_identification(pool) -> dict:

@@ -159,6 +159,15 @@ def test_the_pre_flight_verdicts_by_hand():
     assert wrong[1] == ("WARN", "kite", "kite_mass 35 kg, kite_area 25 m², initial_cy -8.1 /rad: a C_y that is not "
                                         "positive steers against the contract's sign (positive u turns the kite "
                                         "counter-clockwise; kite-identify checks it)")
+    both = preflight("/k", "inactive", all_five, ["x"], statuses, 10.0, {},
+                     {"controller": "adaptive", "kite_mass": 20.0, "kite_area": 25.0, "initial_cy": -6.3})
+    assert both[1][2] == ("kite_mass 20 kg, kite_area 25 m², initial_cy -6.3 /rad: kite_mass is the library's default, "
+                          "the thesis' kite's (is it yours? the parameters file); a C_y that is not positive steers "
+                          "against the contract's sign (positive u turns the kite counter-clockwise; kite-identify "
+                          "checks it)")
+    fitted = preflight("/k", "inactive", all_five, ["x"], statuses, 10.0, {},  # the simulated kite's own, identified
+                       {"controller": "adaptive", "kite_mass": 13.0, "kite_area": 25.0, "initial_cy": 6.268})
+    assert fitted[1] == ("PASS", "kite", "kite_mass 13 kg, kite_area 25 m², initial_cy 6.268 /rad")
     every = preflight("/k", "inactive", all_five, ["x"], statuses, 10.0, {},
                       {"controller": "adaptive", "kite_mass": 20.0, "kite_area": 11.0, "initial_cy": 6.302535746439056})
     assert every[1][1:] == ("kite", "kite_mass 20 kg, kite_area 11 m², initial_cy 6.303 /rad: kite_mass, kite_area and "

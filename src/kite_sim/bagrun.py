@@ -188,8 +188,8 @@ def flight_data_from_bag(path: str | os.PathLike, namespace: str = "", simulated
             else:
                 commands.append((m.log_time_ns, u))
             continue
-        if topic in parts[stamp]:
-            repeated.add(stamp)
+        if topic in parts[stamp] and bytes(parts[stamp][topic]) != bytes(m.data):
+            repeated.add(stamp)  # (a byte-identical copy, a part recorded twice, is the same part)
         parts[stamp][topic] = m.data
         released[stamp] = max(released.get(stamp, m.log_time_ns), m.log_time_ns)
     sets, release = [], []

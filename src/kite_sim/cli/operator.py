@@ -435,18 +435,19 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
             kite = f"kite_mass {mass:g} kg, kite_area {area:g} m²" + (f", initial_cy {cy:.4g} /rad" if known else "")
             left = [n for n, v, d in (("kite_mass", mass, default.kite_mass), ("kite_area", area, default.kite_area))
                     if v == d]
-            if known and abs(cy - default.initial_cy) <= 0.01 * default.initial_cy:  # 6.3 typed by hand too
+            # within 0.1 %: the default, also typed by hand as 6.3 (0.04 % off); a fitted C_y of the
+            # simulated kite itself, 6.27–6.30 for its 13.07 kg, is the user's own
+            if known and abs(cy - default.initial_cy) <= 1e-3 * default.initial_cy:
                 left.append("initial_cy")
             what = (f"{', '.join(left[:-1])} and {left[-1]} are the library's defaults" if len(left) > 1 else
                     f"{left[0]} is the library's default" if left else "")
             # a C_y left at the thesis' kite's lift slope: kite-identify fits the kite's own from a flight
             hint = "; kite-identify fits initial_cy from a flight" if "initial_cy" in left else ""
+            said = [f"{what}, the thesis' kite's (is it yours? the parameters file{hint})"] if left else []
             if known and cy <= 0.0:
-                out.append(("WARN", "kite", f"{kite}: a C_y that is not positive steers against the contract's sign "
-                                            "(positive u turns the kite counter-clockwise; kite-identify checks it)"))
-            else:
-                out.append(("WARN", "kite", f"{kite}: {what}, the thesis' kite's (is it yours? the parameters "
-                                            f"file{hint})") if left else ("PASS", "kite", kite))
+                said.append("a C_y that is not positive steers against the contract's sign (positive u turns the "
+                            "kite counter-clockwise; kite-identify checks it)")
+            out.append(("WARN", "kite", f"{kite}: {'; '.join(said)}") if said else ("PASS", "kite", kite))
     missing = [f"{ns}/{t}" for t in topics.MEASUREMENT_TOPICS if not publishers.get(t)]
     out.append(("FAIL", "measurements", f"no publisher on {', '.join(missing)}") if missing else
                ("PASS", "measurements", "a publisher on each of the five measurement topics"))

@@ -201,6 +201,8 @@ class Recorder:
             src = int(info.get("source_timestamp", 0)) if isinstance(info, dict) else 0
             if sim < 0:  # a bag's log times are unsigned: it could not be written
                 raise ValueError(f"negative time {sim} ns")
+            if not -2**63 <= src < 2**63:  # the histories are int64 arrays
+                raise ValueError(f"source timestamp {src} ns beyond int64")
         except Exception as exc:  # noqa: BLE001 - a malformed /clock is counted, never fatal
             self.errors += 1
             self.bad_clocks += 1
