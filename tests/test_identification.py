@@ -329,6 +329,17 @@ def test_a_straggler_does_not_stretch_the_scan_and_a_clock_step_is_no_fit(calm_r
         m.topic == topics.absolute(topics.ATTITUDE) and m.log_time_ns == 20 * 10**9) else 0)
     fit = _run_main(capsys, late)
     assert fit["delay_scan_s"] == [-0.5, 1.0] and fit["samples"] == own["samples"] and fit["cy"] == own["cy"]
+    # every attitude recorded twice, byte for byte (two recorders' bags merged): the same parts
+    from kite_msgs_py import bag
+
+    twice = tmp_path / "twice"
+    with bag.BagWriter(twice) as w:
+        for m in bag.read_messages(out / "bag"):
+            for _ in range(2 if m.topic == topics.absolute(topics.ATTITUDE) else 1):
+                w.write(topics.relative(m.topic), bytes(m.data), m.log_time_ns, msgtype=m.msgtype)
+    fit = _run_main(capsys, twice)
+    assert fit["samples"] == own["samples"] and fit["cy"] == own["cy"]
+    assert "repeated_stamps" not in fit["message_counts"]
     # the recorder's clock stepped 3 s ahead at 20 s: no one delay explains the flight (exit 1,
     # also with a scan wide enough for both halves); each half alone fits
     step = _rewrite(out / "bag", tmp_path / "step", log_shift_ns=lambda m: 3 * 10**9 if m.log_time_ns >= 20 * 10**9
