@@ -112,7 +112,7 @@ def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = Fal
             s, points = value
             out.last_reference_path = (t, s, points)
         elif topic == topics.STEERING:
-            if not math.isfinite(value) or (simulated and control_error("steering", value) is not None):
+            if not _flown(value, simulated):
                 # not flown (the plant refuses it: a foreign publisher's NaN, inf or 1e308), so
                 # neither an answer nor a statistic of the steering
                 out.counts["steering_refused"] += 1
@@ -138,6 +138,13 @@ def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = Fal
     if damaged:  # chunks a scan of the unclosed bag skipped (their CRC): what they held is missing
         out.counts["damaged_chunks"] = len(damaged)
     return out
+
+
+def _flown(steering: float, simulated: bool) -> bool:
+    """Whether a recorded kite/steering value was flown: not a non-finite one (a foreign
+    publisher's NaN or inf) ever, nor in a simulated run's bag one beyond the plant's limit,
+    which it refuses (a hardware kite may take more)."""
+    return math.isfinite(steering) and not (simulated and control_error("steering", steering) is not None)
 
 
 def flight_data_from_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = False,
@@ -183,7 +190,7 @@ def flight_data_from_bag(path: str | os.PathLike, namespace: str = "", simulated
             counts["undecodable"] += 1
             continue
         if topic == topics.STEERING:
-            if not math.isfinite(u) or (simulated and control_error("steering", u) is not None):
+            if not _flown(u, simulated):
                 counts["steering_refused"] += 1
             else:
                 commands.append((m.log_time_ns, u))
