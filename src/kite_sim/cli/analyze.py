@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["analyze", "main"]
+__all__ = ["analyze", "open_bag", "main"]
 
 
 #: a last reference path farther than this [unit sphere] from the configured curve is said
@@ -88,14 +88,15 @@ def _latencies(contents) -> dict[str, Any]:
     return out
 
 
-def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: str | None = None,
-            config_path: str | Path | None | bool = None) -> dict[str, Any]:
-    """The summary of a run or bag (see the module docstring); ``namespace``: the kite's, when
-    the bag holds several (None: the root's, or the only kite's); ``config_path``: the run
-    configuration to analyse it with (None: a run directory's own; False: none)."""
-    from kite_sim import bagrun
-    from kite_sim.analysis import tracking_summary
-    from kite_sim.runner import RunRecord, load_simulation_config
+def open_bag(path: str | Path, namespace: str | None = None, config_path: str | Path | None | bool = None):
+    """(bag path, config.yaml path or None, the bag's topics, the kite's namespace, the run's
+    SimulationConfig or None) of a run directory, bag directory or .mcap file, each refusal one
+    line: ``namespace`` as :func:`kite_msgs_py.topics.kite_namespace` takes it; ``config_path``
+    the run configuration (None: a run directory's own; False: none). kite-analyze and
+    kite-identify read their input with it."""
+    from kite_msgs_py.bag import bag_topics, check_bag
+    from kite_msgs_py.topics import kite_namespace
+    from kite_sim.runner import load_simulation_config
 
     bag, cfg_path = _locate(Path(path))
     if config_path is False:
@@ -104,12 +105,7 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: st
         cfg_path = Path(config_path)
         if not cfg_path.is_file():
             raise FileNotFoundError(f"--config {cfg_path}: no such file")
-    from kite_msgs_py.bag import bag_topics, check_bag
-
     check_bag(bag)  # one clear line for an empty directory or a file that is no MCAP
-    from kite_msgs_py.topics import REFERENCE as REFERENCE_TOPIC
-    from kite_msgs_py.topics import kite_namespace
-
     names = bag_topics(bag)
     try:
         namespace = kite_namespace(names, namespace) or ""
@@ -119,6 +115,20 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: st
         config = load_simulation_config(cfg_path) if cfg_path is not None else None
     except ValueError as exc:  # ConfigError too: say which file
         raise ValueError(f"{cfg_path}: {str(exc).splitlines()[0]}") from None
+    return bag, cfg_path, names, namespace, config
+
+
+def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: str | None = None,
+            config_path: str | Path | None | bool = None) -> dict[str, Any]:
+    """The summary of a run or bag (see the module docstring); ``namespace``: the kite's, when
+    the bag holds several (None: the root's, or the only kite's); ``config_path``: the run
+    configuration to analyse it with (None: a run directory's own; False: none)."""
+    from kite_msgs_py.topics import REFERENCE as REFERENCE_TOPIC
+    from kite_sim import bagrun
+    from kite_sim.analysis import tracking_summary
+    from kite_sim.runner import RunRecord
+
+    bag, cfg_path, names, namespace, config = open_bag(path, namespace, config_path)
     contents = bagrun.read_bag(bag, namespace, simulated=config is not None)
     if not sum(contents.counts.values()):
         from kite_msgs_py.bag import is_complete

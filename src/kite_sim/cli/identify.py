@@ -45,22 +45,16 @@ from typing import Any
 __all__ = ["identify", "main"]
 
 
-def _run_defaults(cfg_path: Path | None) -> tuple[dict[str, float], bool]:
-    """(the law's kite_mass / kite_area / air_density from a run's config.yaml, simulated?)."""
-    if cfg_path is None:
-        return {}, False
-    from kite_sim.runner import load_simulation_config
-
-    try:
-        config = load_simulation_config(cfg_path)
-    except ValueError as exc:
-        raise ValueError(f"{cfg_path}: {str(exc).splitlines()[0]}") from None
+def _run_defaults(config) -> dict[str, float]:
+    """The law's kite_mass / kite_area / air_density of a run's SimulationConfig (None: none)."""
+    if config is None:
+        return {}
     law = config.law_config()
     out = {"kite_mass": config.side_force_mass()}
     for name in ("kite_mass", "kite_area", "air_density"):
         if law is not None and hasattr(law, name):
             out[name] = getattr(law, name)
-    return out, True
+    return out
 
 
 def identify(path: str | Path, namespace: str | None = None, overrides: dict[str, Any] | None = None,
@@ -69,21 +63,14 @@ def identify(path: str | Path, namespace: str | None = None, overrides: dict[str
     """The fit's figures for a run or bag, as ``--json`` prints them."""
     from kite_controller.identification import IdentificationConfig, identify_side_force
     from kite_msgs_py import topics
-    from kite_msgs_py.bag import bag_topics, check_bag
     from kite_sim import bagrun
-    from kite_sim.cli.analyze import _locate
+    from kite_sim.cli.analyze import open_bag
 
     if start is not None and end is not None and end < start:
         raise ValueError(f"--end {end:g} is out of range: must be >= --start {start:g} [s]")
-    bag, cfg_path = _locate(Path(path))
-    check_bag(bag)
-    names = bag_topics(bag)
-    try:
-        namespace = topics.kite_namespace(names, namespace) or ""
-    except ValueError as exc:
-        raise ValueError(f"{bag}: {exc}") from None
-    defaults, simulated = _run_defaults(cfg_path if use_config else None)
-    config = IdentificationConfig.from_dict({**defaults, **(overrides or {})})
+    bag, cfg_path, names, namespace, run = open_bag(path, namespace, None if use_config else False)
+    simulated = run is not None
+    config = IdentificationConfig.from_dict({**_run_defaults(run), **(overrides or {})})
     steering_topic = topics.STEERING if steering_topic is None else steering_topic
     if not steering_topic.strip("/"):
         raise ValueError(f"--steering-topic {steering_topic!r} is not allowed: must be a topic name")
@@ -123,7 +110,7 @@ def identify(path: str | Path, namespace: str | None = None, overrides: dict[str
         if -low - 0.1 < config.min_delay:
             config = dataclasses.replace(config, min_delay=round(-low - 0.1, 3))
     fit = identify_side_force(windowed, config, delay=delay)
-    return {"bag": str(bag), "namespace": namespace, "config": str(cfg_path) if cfg_path and use_config else None,
+    return {"bag": str(bag), "namespace": namespace, "config": str(cfg_path) if cfg_path else None,
             "steering_topic": steering, **fit.as_dict(), "message_counts": dict(counts),
             "parameters": fit.parameters(), "problem": fit.problem(), "notes": fit.notes()}
 
