@@ -448,6 +448,14 @@ NOISY_SENSORS = {"noise_position": 0.05, "noise_velocity": 0.05, "noise_accelera
                  "noise_apparent_wind": 0.3, "noise_attitude": 0.01, "dropout_probability": 0.02}
 
 
+def _supervised_row(pool, ctrl: dict, sensors: dict | None = None) -> dict:
+    """σ = 1.2 on the acceptance seeds with the controller section ``ctrl`` (and ``sensors``,
+    their noise seeded per seed): :func:`_supervised_stats` and the failed choices per run."""
+    res = pool.map(fly_summary, [_config(seed=s, turbulence=True, ctrl=ctrl,
+                                         sensors={**sensors, "seed": s} if sensors else None) for s in SEEDS])
+    return {**_supervised_stats(res), "failed_plans": [r.get("supervisor_failed_plans") for r in res]}
+
+
 def exp_supervised_noise(pool) -> dict:
     """The supervisor with noisy, lossy sensors (NOISY_SENSORS, the noise seeded per seed):
     its model starts from the raw measurement set, unfiltered. σ = 1.2 on the acceptance
@@ -456,9 +464,7 @@ def exp_supervised_noise(pool) -> dict:
                  "sensors": NOISY_SENSORS}
     t0 = time.perf_counter()
     for label, ctrl in (("adaptive", {}), ("supervised", SUPERVISED)):
-        res = pool.map(fly_summary, [_config(seed=s, turbulence=True, ctrl=ctrl, sensors={**NOISY_SENSORS, "seed": s})
-                                     for s in SEEDS])
-        out[label] = {**_supervised_stats(res), "failed_plans": [r.get("supervisor_failed_plans") for r in res]}
+        out[label] = _supervised_row(pool, ctrl, NOISY_SENSORS)
     out["wall_s"] = time.perf_counter() - t0
     _save("supervised_noise", out)
     return out
@@ -472,8 +478,7 @@ def exp_supervised_mean_wind(pool) -> dict:
     t0 = time.perf_counter()
     for label, ctrl in (("supervised", SUPERVISED), ("supervised_measured_mean_wind",
                                                       {**SUPERVISED, "supervisor_mean_wind": "measured"})):
-        res = pool.map(fly_summary, [_config(seed=s, turbulence=True, ctrl=ctrl) for s in SEEDS])
-        out[label] = {**_supervised_stats(res), "failed_plans": [r.get("supervisor_failed_plans") for r in res]}
+        out[label] = _supervised_row(pool, ctrl)
     out["wall_s"] = time.perf_counter() - t0
     _save("supervised_mean_wind", out)
     return out
