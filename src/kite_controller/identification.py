@@ -383,7 +383,9 @@ def identify_side_force(data: FlightData, config: IdentificationConfig | None = 
         if np.std(u) < config.min_steering_std:
             continue
         steering_ok = True
-        a = np.array([[s_q2, (q2 * u).sum()], [(q2 * u).sum(), (q2 * u * u).sum()]])
+        q2u = q2 * u
+        s_q2u = q2u.sum()
+        a = np.array([[s_q2, s_q2u], [s_q2u, (q2u * u).sum()]])
         coef = np.linalg.solve(a, np.array([s_qy, (qy * u).sum()]))
         r = side - qs * (coef[0] + coef[1] * u)
         r2 = r * r
