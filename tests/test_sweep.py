@@ -370,3 +370,72 @@ def test_failed_runs_make_the_sweep_fail_and_bad_worker_counts_are_refused(tmp_p
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ValueError, match="workers = .* is out of range: must be an integer >= 1"):
             sweep.run_sweep(sweep.plan(**TINY), tmp_path / "b", workers=bad, progress=False)
+
+
+def test_rows_of_the_same_runs_from_other_code_are_counted_and_said_not_reused(tmp_path, monkeypatch, capsys):
+    """A results.csv of the same runs flown by other code (another digest at the end of run_id)
+    is run anew, and the dry run and the sweep say how many rows were passed over; rows of
+    other runs (another seed) are not counted."""
+    from kite_sim.cli import sweep as cli
+
+    p = sweep.plan([0.0], [1.0], 2, ["pi"])
+    rows = p.rows()
+    fake = {k: "" for k in sweep.COLUMNS}
+    with (tmp_path / sweep.RESULTS).open("w") as fh:
+        fh.write(",".join(sweep.COLUMNS) + "\n")
+        for run_id in (rows[0]["run_id"].rsplit("_", 1)[0] + "_0123456789",   # run 0, other code
+                       rows[1]["run_id"].rsplit("_", 1)[0] + "_abcdefabcd",   # run 1, other code
+                       "pi_l0_s0_d1_r7_0123456789"):                          # a seed not in the plan
+            fh.write(",".join({**fake, "run_id": run_id, "status": "completed"}[c] for c in sweep.COLUMNS) + "\n")
+    assert sweep.superseded(rows, sweep.load_rows(tmp_path / sweep.RESULTS)) == 2
+    args = ["--sigma", "0", "--delta", "1", "--runs", "2", "--controller", "pi", "--out", str(tmp_path), "--no-plots"]
+    assert cli.main([*args, "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert f"already in {tmp_path}: 0; to run: 2" in out
+    assert (f"2 row(s) of the same runs in {tmp_path / sweep.RESULTS} are of other code (kite_sim, kite_controller, "
+            "kite_msgs_py or the lift data) or another --max-duration/--cycles, not reused (code_version "
+            f"{sweep.code_version()})") in out
+    monkeypatch.setattr(sweep, "run_row", lambda row: {**{k: row[k] for k in ("run_id", "controller", "sigma",
+                        "delta", "latency", "seed")}, "status": "completed", "error": ""})
+    assert cli.main(args) == 0
+    out = capsys.readouterr().out
+    assert "(2 run now, 0 reused)" in out and "kite-sweep: 2 row(s) of the same runs" in out
+    assert json.loads(out.strip().splitlines()[-1])["superseded"] == 2
+    # the second time the plan's own rows are reused; the other code's stay in the file, said again
+    assert cli.main(args) == 0
+    out = capsys.readouterr().out
+    assert "(0 run now, 2 reused)" in out and "kite-sweep: 2 row(s) of the same runs" in out
+    assert json.loads(out.strip().splitlines()[-1])["superseded"] == 2
+
+
+def test_ctrl_c_at_the_terminal_is_one_line_not_the_workers_tracebacks(tmp_path):
+    """A terminal's Ctrl-C reaches the whole foreground process group, the Dask workers too:
+    they ignore it (dask_setup, Dask's preload hook) and the sweep's process alone stops the
+    sweep, so stderr is its one line (each worker had printed two KeyboardInterrupt
+    tracebacks before it), exit status 130, the rows done kept."""
+    semaphores_before = set(_semaphores())
+    out = tmp_path / "sweep"
+    args = [sys.executable, "-m", "kite_sim.cli.sweep", "--sigma", "0", "1.2", "--delta", "1", "--runs", "50",
+            "--controller", "adaptive", "--workers", "2", "--no-plots", "--out", str(out)]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    results = out / "results.csv"
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if results.exists() and len(results.read_text().splitlines()) >= 1 + 2:
+                break
+            time.sleep(0.05)
+        running = proc.poll() is None
+        os.killpg(proc.pid, signal.SIGINT)  # as the terminal sends it
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=30)
+        time.sleep(0.5)
+        remove_unused(set(_semaphores()) - semaphores_before)
+    kept = len(sweep.load_rows(results))
+    assert running and proc.returncode == 130
+    assert err.strip() == (f"kite-sweep: interrupted; {results} keeps {kept} of 100 rows (the same command runs only "
+                           "the missing ones)"), err[-2000:]
+    assert 2 <= kept < 100

@@ -36,8 +36,8 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["SweepPlan", "plan", "run_row", "load_rows", "rows_to_run", "read_table", "run_sweep", "COLUMNS", "write_plots", "aggregate", "FLOWN",
-           "failed_runs"]
+__all__ = ["SweepPlan", "plan", "run_row", "load_rows", "rows_to_run", "superseded", "read_table", "run_sweep", "COLUMNS",
+           "write_plots", "aggregate", "FLOWN", "failed_runs"]
 
 #: columns of the table, in order
 COLUMNS = (
@@ -295,20 +295,35 @@ def rows_to_run(rows: list[dict[str, Any]], done: dict[str, dict[str, Any]]) -> 
     return [r for r in rows if r["run_id"] not in done or done[r["run_id"]]["status"] == "error"]
 
 
+def superseded(rows: list[dict[str, Any]], done: dict[str, dict[str, Any]]) -> int:
+    """How many rows of ``done`` (:func:`load_rows`) are runs of the plan ``rows`` (the same
+    controller, latency, σ, δ and seed: the readable part of ``run_id``) flown by other source
+    code or with another ``max_duration`` or ``cycles``: not reused, and so flown again (a
+    sweep resumed after an edit to kite_sim had run everything anew without a word)."""
+    planned = {r["run_id"] for r in rows}
+    prefixes = {r["run_id"].rsplit("_", 1)[0] for r in rows}
+    return sum(run_id not in planned and run_id.rsplit("_", 1)[0] in prefixes for run_id in done)
+
+
 def run_sweep(sweep: SweepPlan, out: Path, workers: int | None = None, scheduler: str | None = None,
               progress: bool = True) -> dict[str, Any]:
-    """Run the missing rows of ``sweep`` into ``out/results.csv``; write the tidy table and plots."""
+    """Run the missing rows of ``sweep`` into ``out/results.csv``; write the tidy table and plots.
+
+    The answer's ``superseded``: the rows of the same runs from other code or another
+    ``max_duration``/``cycles`` that results.csv holds and that were not reused
+    (:func:`superseded`)."""
     out.mkdir(parents=True, exist_ok=True)
     results = out / RESULTS
     rows = sweep.rows()
-    todo = rows_to_run(rows, load_rows(results))
+    done = load_rows(results)
+    todo = rows_to_run(rows, done)
     t0 = time.perf_counter()
     if todo:
         _run_on_dask(todo, results, workers, scheduler, progress)
     wall = time.perf_counter() - t0
     table = finalize(sweep, out)
-    return {"runs": len(rows), "ran": len(todo), "reused": len(rows) - len(todo), "wall_s": wall,
-            "table": str(out / "sweep.csv"), "rows": table}
+    return {"runs": len(rows), "ran": len(todo), "reused": len(rows) - len(todo), "superseded": superseded(rows, done),
+            "wall_s": wall, "table": str(out / "sweep.csv"), "rows": table}
 
 
 def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None, scheduler: str | None,
@@ -341,7 +356,7 @@ def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None,
                 # scheduler and log a traceback (the full chapter-5 grid printed four); a failed
                 # run is reported by run_row's `error` column and future.result(), not by its log
                 cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                                       silence_logs=logging.CRITICAL)
+                                       silence_logs=logging.CRITICAL, preload=[__name__])  # dask_setup below
                 client = Client(cluster)
         appender = _Appender(results)
         if progress:
@@ -400,6 +415,19 @@ def _run_on_dask(todo: list[dict[str, Any]], results: Path, workers: int | None,
             for done_with in (appender, bar):
                 if done_with is not None:
                     clean_up.callback(done_with.close)
+
+
+def dask_setup(worker) -> None:
+    """Dask's preload hook, run in each worker process of a local sweep once it has started
+    (``LocalCluster(preload=["kite_sim.sweep"])``): the worker ignores SIGINT. A Ctrl-C at the
+    terminal goes to the whole foreground process group, and the sweep's own process stops the
+    sweep and closes the workers; each worker had also taken it, as a KeyboardInterrupt in its
+    event loop, and printed two tracebacks before the sweep's one line."""
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():  # (signal.signal's rule)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def finalize(sweep: SweepPlan, out: Path) -> list[dict[str, Any]]:

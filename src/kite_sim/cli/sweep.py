@@ -40,6 +40,14 @@ def make_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _superseded_line(count: int, out) -> str:
+    from kite_sim import sweep
+
+    return (f"{count} row(s) of the same runs in {out / sweep.RESULTS} are of other code (kite_sim, kite_controller, "
+            f"kite_msgs_py or the lift data) or another --max-duration/--cycles, not reused (code_version "
+            f"{sweep.code_version()})")
+
+
 def main(argv: list[str] | None = None) -> int:
     from kite_sim import stopsignals
 
@@ -63,7 +71,8 @@ def _main(argv: list[str] | None) -> int:
         return 2
     rows = plan.rows()
     try:
-        missing = len(sweep.rows_to_run(rows, sweep.load_rows(args.out / sweep.RESULTS)))
+        done = sweep.load_rows(args.out / sweep.RESULTS)
+        missing = len(sweep.rows_to_run(rows, done))
     except ValueError as exc:  # a results file of another version
         print(f"kite-sweep: {exc}", file=sys.stderr)
         return 2
@@ -75,6 +84,8 @@ def _main(argv: list[str] | None) -> int:
               f"{len(plan.latencies)} latency × {len(plan.sigmas)} σ {list(plan.sigmas)} × "
               f"{len(plan.deltas)} δ {list(plan.deltas)} × {plan.runs} seeds = {len(rows)} runs")
         print(f"already in {args.out}: {len(rows) - missing}; to run: {missing}")
+        if sweep.superseded(rows, done):
+            print(_superseded_line(sweep.superseded(rows, done), args.out))
         print(f"workers: {args.scheduler or (args.workers or sweep.default_workers())}")
         print(json.dumps({"runs": len(rows), "to_run": missing}))
         return 0
@@ -105,6 +116,8 @@ def _main(argv: list[str] | None) -> int:
         result["status_counts"] = counts
         print(f"kite-sweep: {result['runs']} rows in {result['table']} ({result['ran']} run now, "
               f"{result['reused']} reused) in {result['wall_s']:.1f} s; statuses {counts}")
+        if result["superseded"]:
+            print(f"kite-sweep: {_superseded_line(result['superseded'], args.out)}")
         print(json.dumps(result))
         failed = sweep.failed_runs(table)
         if failed:  # (it had exited 0, the plots drawn from the rest; a review)
