@@ -704,3 +704,91 @@ def test_totals_over_restarts_for_other_nodes_and_no_sum_of_gauges():
     d = diagnostics_from_bag(c)
     assert d["kitetrack/nav_adapter"]["totals"] == {"sets": 105} and d["kitetrack/nav_adapter"]["restarts"] == 1
     assert d["kitetrack/controller"]["totals"] == {"sets_rejected": 4, "last_stamp_ns": 12000}
+
+
+def test_a_non_finite_reference_is_left_out_of_j_and_said_not_made_j_nan(run, tmp_path, capsys):
+    """A review: one NaN on kite/controller/reference (another controller's) made J and the
+    maximum NaN, unsaid. It is an answer without a γ_t: left out of J (which stays within the
+    one sample's share of the run's), counted and said, and still an answer (no stale command)."""
+    from kite_msgs_py import cdr, topics
+    from kite_msgs_py.bag import BagWriter, read_messages
+
+    out, summary = run
+    flight = tmp_path / "nanref"
+    flight.mkdir()
+    shutil.copy(out / "config.yaml", flight / "config.yaml")
+    k = 0
+    with BagWriter(flight / "bag", flush_interval_s=None) as w:
+        for m in read_messages(out / "bag"):
+            data = m.data
+            if m.topic == topics.absolute(topics.REFERENCE):
+                k += 1
+                if k == 300:  # after settling
+                    data = cdr.cdr_point_stamped(cdr.stamp_from_cdr(data), (math.nan, math.nan, math.nan))
+            w.write(m.topic, data, m.log_time_ns, msgtype=m.msgtype)
+    assert main([str(flight), "--json"]) == 0
+    captured = capsys.readouterr()
+    again = json.loads(captured.out)
+    assert ("kite-analyze: warning: 1 references of " in captured.err
+            and "are not finite (another controller's NaN?): their answers have no γ_t and are left out of J" in captured.err)
+    assert again["message_counts"]["references_nonfinite"] == 1
+    assert again["measurements"] == summary["measurements"] - 1
+    assert math.isclose(again["mean_tracking_error"], summary["mean_tracking_error"], rel_tol=0.01)
+    assert again["max_tracking_error"] <= summary["max_tracking_error"]
+    assert again["stale_commands"] == summary["stale_commands"] == 0
+
+
+def test_a_bag_without_tracking_telemetry_gets_j_with_the_run_s_config_too(run, tmp_path):
+    """A review: without kite/controller/tracking (not recorded) the settling point comes from
+    the answers' own γ_t arc length, but only without a config: with the run's config J was
+    None and the note said the bag ended before settling. Now the same figures both ways, and
+    the run's own (the arc length of γ_t advances as s_c does)."""
+    from kite_msgs_py import topics
+    from kite_msgs_py.bag import BagWriter, read_messages
+
+    out, summary = run
+    flight = tmp_path / "untracked"
+    flight.mkdir()
+    keep = {topics.absolute(t) for t in (topics.POSITION, topics.REFERENCE, topics.STEERING, topics.SIM_TRUTH)}
+    with BagWriter(flight / "bag", flush_interval_s=None) as w:
+        for m in read_messages(out / "bag"):
+            if m.topic in keep:
+                w.write(m.topic, m.data, m.log_time_ns, msgtype=m.msgtype)
+    with_config = analyze(flight, config_path=out / "config.yaml")
+    without = analyze(flight, config_path=False)
+    for key in ("settle_s", "mean_tracking_error", "max_tracking_error", "cycles"):
+        assert with_config[key] == without[key], key
+    assert abs(with_config["settle_s"] - summary["settle_s"]) <= 0.1 + 1e-9
+    assert math.isclose(with_config["mean_tracking_error"], summary["mean_tracking_error"], rel_tol=0.02)
+    assert with_config["mean_cross_track_error"] is not None  # the config's curve is known
+
+
+def test_the_cut_of_an_unclosed_bag_between_a_command_and_its_reference_is_no_stale_command():
+    """A review: a killed writer's last chunk can end between an answer's command and its
+    reference; that command had counted as the watchdog's (a stale command and a stale event
+    that never were). In an unclosed bag the last instant of commands and answers is not
+    counted; a closed bag's is."""
+    import numpy as np
+
+    from kite_sim.bagrun import BagContents, _stale_commands, _stale_events
+
+    ms = 1_000_000
+    c = BagContents()
+    c.positions = {t * 100 * ms: (t * 100 * ms + 50 * ms, np.ones(3)) for t in range(5)}
+    answered = [50, 150, 550]  # the sets of 0, 100 and 500 ms answered at their release
+    c.references = [(t * ms, (t - 50) * ms, np.array([1.0, 0.0, 0.0])) for t in answered]
+    c.steering = [(t * ms, 0.0) for t in (50, 150, 400, 550, 650)]  # 400: the watchdog's; 650: cut off
+    c.complete = False
+    assert _stale_commands(c) == 1 and _stale_events(c, 200 * ms, None) == 1
+    c.complete = True  # closed: the command at 650 ms answers nothing, so it is the watchdog's
+    assert _stale_commands(c) == 2 and _stale_events(c, 200 * ms, None) == 2
+
+
+def test_a_run_without_a_controller_keeps_its_sim_time_as_its_duration(tmp_path):
+    """A review: with no answer in the bag (--controller none) the duration was re-taken from
+    the sets recorded (60.00000000000001 s of stamps) over the sim time of sim/truth (60.0)."""
+    run_to_directory(SimulationConfig(settings=RunSettings(duration=5.0, controller="none")), tmp_path / "none",
+                     plots=False)
+    again = analyze(tmp_path / "none")
+    assert again["duration_s"] == 5.0 and again["duration_source"] == "sim/truth"
+    assert again["note"].startswith("no controller answers")

@@ -107,6 +107,11 @@ def read_bag(path: str | os.PathLike, namespace: str = "", simulated: bool = Fal
                 out.counts["positions_repeated_stamp"] += 1
         elif topic == topics.REFERENCE:
             s, g = value
+            if not np.all(np.isfinite(g)):
+                # a foreign controller's NaN (kite-controller never publishes one): still an
+                # answer (its command pairs with it, it is no stale command), but no γ_t to
+                # measure J against (record_from_bag leaves it out; it had made J NaN; a review)
+                out.counts["references_nonfinite"] += 1
             out.references.append((t, s, g))
         elif topic == topics.REFERENCE_PATH:
             s, points = value
@@ -316,15 +321,36 @@ def _pair_steering(contents: BagContents) -> dict[int, float]:
     return out
 
 
+def _answered_before(contents: BagContents) -> int | None:
+    """The log time [ns] before which a bag's commands and answers are whole: None for a
+    closed bag; for an unclosed one (its writer killed) the last log time of either, whose
+    instant the cut may have split, between an answer's command and its reference (that
+    command had been counted as the watchdog's, a stale command and event that never were;
+    a review)."""
+    if contents.complete:
+        return None
+    return max([*(t for t, _ in contents.steering), *(t for t, _, _ in contents.references)], default=None)
+
+
+def _stale_commands(contents: BagContents) -> int:
+    """The watchdog's commands of a kite-fly run's bag: the commands that answer no set
+    (before :func:`_answered_before`)."""
+    before = _answered_before(contents)
+    if before is None:
+        return max(0, len(contents.steering) - len(contents.references))
+    return max(0, sum(t < before for t, _ in contents.steering) - sum(t < before for t, _, _ in contents.references))
+
+
 def _stale_events(contents: BagContents, timeout_ns: int, end_ns: int | None) -> int:
     """Transitions into stale of a kite-fly run (the runner's and kite-controller's
     ``stale_events``), from its bag: the watchdog's first command after each answer (the
     commands beyond the answers at a log time; they go out before that time's answers, so an
     answer at the same time ends the gap after them), plus one for a first set released more
     than ``timeout_ns`` after t = 0 (or none by ``end_ns``), which has no command to show it:
-    there was nothing to hold yet."""
-    commands = collections.Counter(t for t, _ in contents.steering)
-    answers = collections.Counter(t for t, _, _ in contents.references)
+    there was nothing to hold yet. Before :func:`_answered_before` only."""
+    before = _answered_before(contents)
+    commands = collections.Counter(t for t, _ in contents.steering if before is None or t < before)
+    answers = collections.Counter(t for t, _, _ in contents.references if before is None or t < before)
     first = min((log for log, _ in contents.positions.values()), default=None)
     events = int(first > timeout_ns if first is not None else end_ns is not None and end_ns > timeout_ns)
     stale = False
@@ -337,6 +363,18 @@ def _stale_events(contents: BagContents, timeout_ns: int, end_ns: int | None) ->
     return events
 
 
+def corrected_path_lengths(record: RunRecord) -> np.ndarray:
+    """s_c of each answer of ``record``: the controller's telemetry's, or, when the bag holds
+    none (kite/controller/tracking not recorded, or another controller's bag), the arc length
+    of the answers' own γ_t on the unit sphere from the first, which advances as s_c does (a
+    reference move made at once aside)."""
+    s_c = np.array([t.get("corrected_path_length", np.nan) for t in record.tracking], dtype=float)
+    if record.reference and not np.isfinite(s_c).any():
+        ref = np.array(record.reference)
+        s_c = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(ref, axis=0), axis=1))))
+    return s_c
+
+
 def record_from_bag(path_or_contents, namespace: str = "") -> RunRecord:
     """The :class:`RunRecord` of the answered measurement sets in a bag, in stamp order: each
     reference with the recorded set of its stamp, and its command (NaN when none was recorded:
@@ -346,7 +384,7 @@ def record_from_bag(path_or_contents, namespace: str = "") -> RunRecord:
     steering = _pair_steering(c)
     rec = RunRecord()
     for _, s, ref in sorted(c.references, key=lambda x: x[1]):
-        if s not in c.positions:
+        if s not in c.positions or not np.all(np.isfinite(ref)):  # (no γ_t: read_bag counts it)
             continue
         log, r = c.positions[s]
         rec.stamp_ns.append(s)
@@ -492,7 +530,7 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "",
         # are the watchdog's, counted exactly from the bag instead of from the controller's last
         # diagnostics (up to a second old). Not for other bags: a hand-over to a pilot, a
         # recording started in flight or a lost message would count too.
-        out["stale_commands"] = max(0, len(c.steering) - len(c.references))
+        out["stale_commands"] = _stale_commands(c)
         if c.tracking and all("command_held" in v for v in c.tracking.values()):
             # likewise the held answers, from the controller's telemetry of each answer
             # (kite-controller publishes it for an answer whose controller raised too)
@@ -511,7 +549,7 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "",
                 np.array(rec.stamp_ns, dtype=np.int64) * 1e-9,
                 np.array(rec.gamma).reshape(-1, 3),
                 np.array(rec.reference).reshape(-1, 3),
-                np.array([t.get("corrected_path_length", np.nan) for t in rec.tracking]),
+                corrected_path_lengths(rec),  # (without the telemetry, from the γ_t: as without a config)
                 np.array(rec.steering),
                 controller.reference.length,
                 curve=scheduled_curves(controller.reference, controller.config.reference_moves,

@@ -30,6 +30,10 @@ its exit status 1::
     kite-controller --ros-args --params-file RUN/ros/params.yaml &        # a fresh controller
     kite-replay RUN --topics measurement --lockstep                       # the run's commands again
 
+(``RUN/ros/params.yaml`` is written by a ``--transport ros`` run; for an in-process run,
+``kite-fly --config RUN/config.yaml --duration 0.1 --out /tmp/p`` writes the same file in
+``/tmp/p/ros/``, or give the controller its parameters one by one.)
+
 Options: ``--rate R`` (speed-up; 0 = as fast as possible; default 1, with ``--lockstep`` 0),
 ``--lockstep``, ``--answer-timeout S``, ``--topics`` (names or the
 groups measurement, commands, telemetry, all; default every recorded topic), ``--no-clock``,

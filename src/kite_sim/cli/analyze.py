@@ -141,6 +141,10 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: st
         which = "; ".join(f"{n} on {topic} {why}" for (topic, why), n in contents.undecodable.most_common(3))
         print(f"kite-analyze: warning: {contents.counts['undecodable']} messages of {bag} could not be decoded and "
               f"are left out (message_counts.undecodable): {which}", file=sys.stderr)
+    if contents.counts["references_nonfinite"]:
+        print(f"kite-analyze: warning: {contents.counts['references_nonfinite']} references of {bag} are not finite "
+              "(another controller's NaN?): their answers have no γ_t and are left out of J "
+              "(message_counts.references_nonfinite)", file=sys.stderr)
     if contents.counts["positions_repeated_stamp"]:
         print(f"kite-analyze: warning: {contents.counts['positions_repeated_stamp']} positions of {bag} repeat the stamp "
               "of an earlier, different one (the sensors' clock stepped back?): each stamp is paired with its first "
@@ -166,14 +170,10 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: st
     if config is None or config.settings.controller == "none":
         from kite_controller.reference import REFERENCE_LENGTH
 
-        s_c = np.array([t.get("corrected_path_length", np.nan) for t in record.tracking], dtype=float)
-        if record.reference and not np.isfinite(s_c).any():
-            ref = np.array(record.reference)
-            s_c = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(ref, axis=0), axis=1))))
         if record.stamp_ns:
             summary.update(tracking_summary(np.array(record.stamp_ns) * 1e-9, np.array(record.gamma),
-                                            np.array(record.reference), s_c, np.array(record.steering),
-                                            REFERENCE_LENGTH))
+                                            np.array(record.reference), bagrun.corrected_path_lengths(record),
+                                            np.array(record.steering), REFERENCE_LENGTH))
     summary["bag"] = str(bag)
     summary["config"] = str(cfg_path) if cfg_path else None
     summary["message_counts"] = {k: int(v) for k, v in sorted(contents.counts.items())}
@@ -197,9 +197,10 @@ def analyze(path: str | Path, plots_dir: str | Path | None = None, namespace: st
                else f"no {REFERENCE_TOPIC} under {namespace or '/'}")
         summary["note"] = (f"no controller answers ({why}): tracking figures not computed; trajectory only")
         stamps = sorted(contents.positions)
-        t = np.array(stamps) * 1e-9
-        summary["duration_s"] = float(t[-1] - t[0])
-        summary["duration_source"] = "sets recorded"
+        if not record.truth_time:  # (a simulated run's sim time, from sim/truth, stays)
+            t = np.array(stamps) * 1e-9
+            summary["duration_s"] = float(t[-1] - t[0])
+            summary["duration_source"] = "sets recorded"
         record = RunRecord()
         record.stamp_ns = stamps
         record.gamma = [contents.positions[s][1] / np.linalg.norm(contents.positions[s][1]) for s in stamps]
