@@ -950,3 +950,19 @@ def test_a_node_started_by_hand_takes_kitetracks_fast_dds_profile_unless_one_is_
     assert nodes.run_node("kite-probe", ["kite-probe"], lambda stop: None) == 2
     assert seen == [str(FASTDDS_PROFILE)] and FASTDDS_PROFILE.is_file()
     capsys.readouterr()
+
+
+@pytest.mark.parametrize("program", ["kite-plant", "kite-sensors", "kite-record", "kite-viz", "kite-nav-adapter"])
+def test_rclpy_s_own_parameters_of_the_wrong_type_end_every_node_with_one_line(program):
+    """A review: `-p use_sim_time:=maybe` ended kite-controller (and kite-clock-bridge) with one
+    line, but the nodes made with automatically_declare_parameters_from_overrides declared it
+    as the string it is, rclpy's time source only logged an error, and they ran on the wall
+    clock. Now they end with status 2 and kitetrack's line last (after rclpy's log line)."""
+    exe = shutil.which(program, path=str(Path(sys.executable).parent))
+    proc = subprocess.run([exe, "--ros-args", "-p", "use_sim_time:=maybe"], env=ros_env(next_domain()),
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert lines[-1] == (f"{program}: error: parameter use_sim_time = 'maybe' has the wrong type: expected a boolean "
+                         "(true or false)")
+    assert "Traceback" not in proc.stderr

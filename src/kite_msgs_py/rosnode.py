@@ -6,7 +6,7 @@ Importing this module does not import rclpy; :func:`init_rclpy` does.
 
 from __future__ import annotations
 
-__all__ = ["RCLPY_PARAMETERS", "is_rclpy_parameter", "init_rclpy"]
+__all__ = ["RCLPY_PARAMETERS", "is_rclpy_parameter", "rclpy_parameter_problem", "init_rclpy"]
 
 #: Parameters rclpy declares on every node; no kitetrack configuration has them.
 RCLPY_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
@@ -18,6 +18,21 @@ def is_rclpy_parameter(name: str) -> bool:
     not theirs to refuse (kite-controller asks rclpy, ``has_parameter``, which also covers the
     QoS overrides it declares)."""
     return name in RCLPY_PARAMETERS
+
+
+def rclpy_parameter_problem(node) -> str | None:
+    """One line on the first of rclpy's own parameters (:data:`RCLPY_PARAMETERS`, booleans
+    both) that ``node`` holds with another type, else None. A node made with
+    ``automatically_declare_parameters_from_overrides`` declares ``-p use_sim_time:=maybe`` as
+    the string it is, and rclpy's time source only logs an error and runs on the wall clock
+    (kite-controller, which declares its own, refused it; the sim nodes, the recorder, the
+    view and the adapter ran on; a review)."""
+    for name in sorted(RCLPY_PARAMETERS):
+        if node.has_parameter(name):
+            value = node.get_parameter(name).value
+            if not isinstance(value, bool):
+                return f"parameter {name} = {value!r} has the wrong type: expected a boolean (true or false)"
+    return None
 
 
 def init_rclpy(args: list[str], **kwargs) -> str | None:

@@ -122,6 +122,10 @@ def declare_config(node, sections: Mapping[str, type[Config]]) -> dict[str, Conf
     """
     from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 
+    from kite_msgs_py.rosnode import rclpy_parameter_problem
+
+    if (problem := rclpy_parameter_problem(node)) is not None:
+        raise StartupError(problem)
     declared = set(node.list_parameters([], 0).names)
     for section, cls in sections.items():
         for name, (default, doc) in _describe(cls, section).items():
