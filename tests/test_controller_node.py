@@ -52,6 +52,10 @@ from kite_msgs_py.measurement import MeasurementSet  # noqa: E402
 from process_group import stop_group  # noqa: E402
 from scripted_kite import T0_NS, circle_set  # noqa: E402,F401
 
+#: the in-process nodes of these tests fly at once, as kite-fly's sim-time graph starts them
+#: (the node's default is to come up unconfigured)
+AUTOSTART = Parameter("autostart", Parameter.Type.BOOL, True)
+
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
 
 EXE = shutil.which("kite-controller", path=str(Path(sys.executable).parent)) or "kite-controller"
@@ -101,8 +105,9 @@ class Harness:
             params = params(self.ns)
         # the scripted sets are stamped from T0 = 1000 s and sent faster than real time: on the
         # wall clock the node's stamp check would drop them all (its own tests switch it on)
-        for k, v in {"stamp_check": "false", **(params or {})}.items():
-            cmd += ["-p", f"{k}:={v}"]
+        for k, v in {"stamp_check": "false", "autostart": "true", **(params or {})}.items():
+            if v is not None:  # None: the node's default
+                cmd += ["-p", f"{k}:={v}"]
         cmd += extra or []
         self.log_out = open(tmp_path / f"node{n}.out", "w+")
         self.log_err = open(tmp_path / f"node{n}.err", "w+")
@@ -1320,12 +1325,14 @@ def _lifecycle_state(h) -> str:
 
 
 def test_a_node_started_without_autostart_answers_only_while_active(harness):
-    """autostart:=false: unconfigured, every set received and counted, none answered; after
-    configure + activate the answers are a fresh controller's, exactly; deactivate stops
-    them at once (lifecycle_msgs/srv/ChangeState, the ROS 2 managed-node contract)."""
+    """On its default autostart (false, as ROS 2 lifecycle nodes come up; it had been true, so
+    a node started on its defaults, or by a launch file whose parameters file was missing,
+    steered at once; a review): unconfigured, every set received and counted, none answered;
+    after configure + activate the answers are a fresh controller's, exactly; deactivate
+    stops them at once (lifecycle_msgs/srv/ChangeState, the ROS 2 managed-node contract)."""
     from lifecycle_msgs.msg import Transition
 
-    h = harness({"measurement_timeout": 2.0, "autostart": "false"})
+    h = harness({"measurement_timeout": 2.0, "autostart": None})
     assert _lifecycle_state(h) == "unconfigured"
     for k in range(3):
         h.publish(circle_set(k))
@@ -1383,6 +1390,7 @@ def test_a_rebuilt_node_keeps_the_measured_dead_time_and_a_new_stream_measures_a
     from kite_controller.node import ControllerNode
 
     node = ControllerNode(context=node_context, parameter_overrides=[
+        AUTOSTART,
         Parameter("dead_time", Parameter.Type.DOUBLE, 0.05),
         Parameter("dead_time_source", Parameter.Type.STRING, "measured")])
     assert node.controller.dead_time_ns == 50_000_000
@@ -1412,7 +1420,7 @@ def test_the_supervisor_worker_lives_with_the_node_and_the_switch_interval_is_re
     before = sys.getswitchinterval()
     overrides = [Parameter("supervisor", Parameter.Type.STRING, "model_predictive"),
                  Parameter("supervisor_model", Parameter.Type.STRING, str(model))]
-    node = ControllerNode(context=node_context, parameter_overrides=overrides)
+    node = ControllerNode(context=node_context, parameter_overrides=[AUTOSTART, *overrides])
     worker = node._planner
     assert worker is not None and node.controller.executor is worker
     assert sys.getswitchinterval() == PLANNER_SWITCH_INTERVAL_S
@@ -1425,6 +1433,7 @@ def test_the_supervisor_worker_lives_with_the_node_and_the_switch_interval_is_re
     assert node._planner is None and worker._shutdown
     assert sys.getswitchinterval() == before
     inline = ControllerNode(context=node_context, parameter_overrides=[
+        AUTOSTART,
         *overrides, Parameter("supervisor_delay", Parameter.Type.DOUBLE, 0.0),
         Parameter("use_sim_time", Parameter.Type.BOOL, True)])
     assert inline._planner is None and inline.controller.executor is None
@@ -1444,7 +1453,7 @@ def test_on_stale_changes_in_flight_without_a_rebuild(node_context):
     and the rest of the law's state are kept; anything else with it still rebuilds."""
     from kite_controller.node import ControllerNode
 
-    node = ControllerNode(context=node_context)
+    node = ControllerNode(context=node_context, parameter_overrides=[AUTOSTART])
     law = node.controller
     (result,) = node.set_parameters([Parameter("on_stale", Parameter.Type.STRING, "neutral")])
     assert result.successful, result.reason
@@ -1461,12 +1470,13 @@ def test_a_parameter_the_node_has_not_is_refused_with_its_name(node_context):
     undeclared name names nothing, so the node says which, and whether another law has it."""
     from kite_controller.node import ControllerNode
 
-    node = ControllerNode(context=node_context)
+    node = ControllerNode(context=node_context, parameter_overrides=[AUTOSTART])
     (result,) = node.set_parameters([Parameter("bogus", Parameter.Type.DOUBLE, 1.0)])
     assert not result.successful
     assert result.reason == "undeclared parameter bogus (kite-controller's parameters: docs/controller_node.md)"
     node.destroy_node()
-    pi = ControllerNode(context=node_context, parameter_overrides=[Parameter("controller", Parameter.Type.STRING, "pi")])
+    pi = ControllerNode(context=node_context,
+                        parameter_overrides=[AUTOSTART, Parameter("controller", Parameter.Type.STRING, "pi")])
     (result,) = pi.set_parameters([Parameter("Gamma", Parameter.Type.DOUBLE, 1e4)])
     assert not result.successful
     assert result.reason == "Gamma: not a parameter of the pi law (the law is chosen at start-up: controller)"
@@ -1485,7 +1495,7 @@ def test_a_supervisor_model_set_ahead_is_read_beside_the_loop_and_switching_on_r
 
     model = tmp_path / "model.yaml"
     model.write_text("plant: {kite: {mass: 13.0}}\nwind: {speed: 6.0}\n")
-    node = ControllerNode(context=node_context)
+    node = ControllerNode(context=node_context, parameter_overrides=[AUTOSTART])
     reads = []
     real = node_module._model
 
@@ -1527,7 +1537,7 @@ def test_an_answer_whose_controller_raised_is_held_and_its_telemetry_says_so(mon
 
     from kite_controller.node import ControllerNode
 
-    node = ControllerNode(context=node_context)
+    node = ControllerNode(context=node_context, parameter_overrides=[AUTOSTART])
     steering, tracking = [], []
     monkeypatch.setattr(node._pub_steering, "publish", lambda data: steering.append(data))
     monkeypatch.setattr(node._pub_tracking, "publish", lambda data: tracking.append(data))
@@ -1564,7 +1574,7 @@ def test_the_held_command_of_a_raising_controller_keeps_a_steering_limit_lowered
 
     from kite_controller.node import ControllerNode
 
-    node = ControllerNode(context=node_context)
+    node = ControllerNode(context=node_context, parameter_overrides=[AUTOSTART])
     steering = []
     monkeypatch.setattr(node._pub_steering, "publish", lambda data: steering.append(data))
     k = 0
@@ -1597,7 +1607,8 @@ def test_a_part_lagging_almost_the_timeout_at_200_hz_still_completes_every_set(n
 
     from kite_controller.node import ControllerNode
 
-    node = ControllerNode(context=node_context, parameter_overrides=[Parameter("rate", Parameter.Type.DOUBLE, 200.0)])
+    node = ControllerNode(context=node_context,
+                          parameter_overrides=[AUTOSTART, Parameter("rate", Parameter.Type.DOUBLE, 200.0)])
     period, lag = 5_000_000, 450_000_000
     arrivals = []
     for k in range(1000):
@@ -1617,7 +1628,7 @@ def test_the_wall_clock_watchdog_keeps_ticking_through_a_step_of_the_system_cloc
 
     from kite_controller.node import ControllerNode
 
-    node = ControllerNode(context=node_context)
+    node = ControllerNode(context=node_context, parameter_overrides=[AUTOSTART])
     assert node._timer.clock.clock_type == ClockType.STEADY_TIME
     assert node.get_clock().clock_type == ClockType.ROS_TIME
     deadline = time.monotonic() + 5.0
@@ -1639,6 +1650,7 @@ def test_a_step_of_the_system_clock_neither_restarts_the_wait_nor_looks_like_a_g
 
     timeout = 0.2
     node = ControllerNode(context=node_context, parameter_overrides=[
+        AUTOSTART,
         Parameter("measurement_timeout", Parameter.Type.DOUBLE, timeout)])
     t0 = node.get_clock().now().nanoseconds
     node._tick(t0)  # the wait for the first set begins
@@ -1732,7 +1744,8 @@ def test_the_reports_read_the_watchdog_s_wait_without_moving_it(node_context):
 
     from kite_controller.node import ControllerNode
 
-    node = ControllerNode(context=node_context, parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+    node = ControllerNode(context=node_context,
+                          parameter_overrides=[AUTOSTART, Parameter("use_sim_time", Parameter.Type.BOOL, True)])
     try:
         node._last_used_clock = 5_000_000_000
         assert node._waited_ns(4_900_000_000, begin=False) == 0 and node._last_used_clock == 5_000_000_000
@@ -1781,6 +1794,7 @@ def test_on_a_wall_clock_stamps_stepped_back_with_the_clock_keep_the_command_in_
     assert abs(ours[-1].steering) > 0.005  # a command far from neutral to keep
     for stamp_check in (True, False):
         node = ControllerNode(context=node_context, parameter_overrides=[
+            AUTOSTART,
             Parameter("measurement_timeout", Parameter.Type.DOUBLE, 2.0),
             Parameter("stamp_check", Parameter.Type.BOOL, stamp_check)])
         try:
@@ -1860,6 +1874,7 @@ def test_a_driver_restarted_in_another_frame_is_seen(node_context):
     from kite_msgs_py import cdr
 
     node = ControllerNode(context=node_context, parameter_overrides=[
+        AUTOSTART,
         Parameter("measurement_timeout", Parameter.Type.DOUBLE, 2.0)])
     try:
         for k, frame in enumerate(["ground", "ground", "map", "map", "ground"]):
@@ -1882,6 +1897,7 @@ def test_the_stale_reason_names_parts_that_repeat_a_stamp_with_other_bytes(node_
         return {t: serialize_message(msgs[t]) for t in topics.MEASUREMENT_TOPICS}
 
     node = ControllerNode(context=node_context, parameter_overrides=[
+        AUTOSTART,
         Parameter("measurement_timeout", Parameter.Type.DOUBLE, 2.0),
         Parameter("stamp_check", Parameter.Type.BOOL, False)])  # (the scripted stamps are not the wall clock's)
     try:

@@ -83,7 +83,8 @@ class Pair:
         for exe, extra in ((shutil.which("kite-nav-adapter", path=str(BIN)), _params(CFG)),
                            # the wall clock, stamp check on: as on hardware; no watchdog command meanwhile
                            (shutil.which("kite-controller", path=str(BIN)),
-                            ["-p", f"measurement_timeout:={CONTROLLER_PARAMS['measurement_timeout']}"])):
+                            ["-p", f"measurement_timeout:={CONTROLLER_PARAMS['measurement_timeout']}",
+                             "-p", "autostart:=true"])):
             err = open(tmp_path / f"{Path(exe).name}{n}.err", "w+")
             self.logs.append(err)
             self.procs.append(subprocess.Popen([exe, *common, *extra], env=env, stdout=subprocess.DEVNULL,

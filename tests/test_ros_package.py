@@ -355,7 +355,9 @@ def test_the_launched_controller_reads_the_example_parameters_in_its_namespace(l
         for name in ("kite_mass", "kite_area", "steering_limit", "on_stale", "reference_elevation",
                      "dead_time_source"):
             assert getattr(config, name) == values[name]
-        assert values["autostart"] is False and values["on_stale"] == "neutral"  # not the defaults
+        # on_stale not the default; autostart false, the default too, written out in the file
+        assert values["autostart"] is False and node.get_parameter("autostart").value is False
+        assert values["on_stale"] == "neutral"
     finally:
         node.destroy_node()
 

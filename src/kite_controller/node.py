@@ -17,10 +17,13 @@ in-process runner flies); this node only
   ``controller.stale(now)``'s steering (``on_stale``: hold or ramp to neutral); it resumes
   by itself when data return;
 * is a managed (lifecycle) node: it answers only while **active**. By default
-  (``autostart`` true) it configures and activates itself at start-up; with
-  ``-p autostart:=false`` it comes up unconfigured, receives but does not answer (counted
-  as ``sets_ignored_inactive``), and flies once a ground station or operator sends
-  ``configure`` and ``activate`` on ``~/change_state`` (lifecycle_msgs/srv/ChangeState).
+  (``autostart`` false, as ROS 2 lifecycle nodes come up) it starts unconfigured, receives
+  but does not answer (counted as ``sets_ignored_inactive``), and flies once a ground
+  station or operator sends ``configure`` and ``activate`` on ``~/change_state``
+  (lifecycle_msgs/srv/ChangeState; ``kite-operator fly``); with ``-p autostart:=true`` it
+  configures and activates itself at start-up (kite-fly's sim-time graph). A node started on
+  its defaults, or by a launch file whose parameters file is missing (launch_ros only warns,
+  ros2/launch_ros#401), does not steer a kite by itself.
   Each activation starts a fresh controller (the reference is acquired where the kite is:
   farther than ``acquire_move_distance`` from it, the curve is moved through the kite and
   carried home at ``reference_slew_rate``); ``deactivate`` stops the commands at once and
@@ -288,7 +291,7 @@ class ControllerNode(LifecycleNode):
             raise StartupError(f"controller = {name!r} is not allowed: must be one of "
                                + ", ".join(repr(c) for c in CONTROLLERS)) from None
         self._law = name
-        autostart = self._declare("autostart", True, bool, ParameterDescriptor(
+        autostart = self._declare("autostart", False, bool, ParameterDescriptor(
             name="autostart", type=ParameterType.PARAMETER_BOOL, read_only=True,
             description="configure and activate at start-up (false: wait for the lifecycle transitions on "
                         "~/change_state before answering any set)"), None)
@@ -1421,8 +1424,9 @@ def _keep_flying_on_hangup(node) -> None:
 USAGE = """usage: kite-controller [-h] [--ros-args -p NAME:=VALUE ... --params-file FILE ...]
 
 The kitetrack controller node (docs/controller_node.md lists every parameter with its range).
-With the default autostart:=true it configures and activates itself and answers measurement
-sets at once; -p autostart:=false waits for a lifecycle configure/activate."""
+With the default autostart:=false it comes up unconfigured and flies once activated
+(kite-operator fly, or configure and activate on ~/change_state); -p autostart:=true
+configures and activates it at start-up, so that it answers measurement sets at once."""
 
 
 def main(args: list[str] | None = None) -> int:

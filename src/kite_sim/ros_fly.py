@@ -277,7 +277,7 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
             # active while the graph comes up, its watchdog would report that wait as stale data
             # (in sim time its /clock reader is reliable: the plant waits for it to acknowledge
             # each release instant's /clock, docs/ros.md "An answer on an older clock")
-            **({"autostart": False} if wall_clock else {"reliable_clock": True})}}
+            **({"autostart": False} if wall_clock else {"autostart": True, "reliable_clock": True})}}
         if wall_clock:
             params["/**/kite_clock_bridge"] = {"ros__parameters": {"use_sim_time": False}}
         # the plant waits for the controller's watchdog commands where they are due in sim time;

@@ -15,8 +15,9 @@ are not started here. The simulated graph has no launch file:
 
 The parameter files go to the nodes as ROS arguments (``--params-file FILE``), not as launch_ros'
 ``parameters``: for a path that is not a file launch_ros only warns and starts the node without
-it (ros2/launch_ros#401), and the controller's built-in defaults include ``autostart: true``. As
-a ROS argument a missing file ends the node at start-up (exit 2, the file named).
+it (ros2/launch_ros#401): the controller then flies on its built-in defaults (the thesis' kite,
+not yours; they included ``autostart: true`` until the thirtieth session). As a ROS argument a
+missing file ends the node at start-up (exit 2, the file named).
 """
 
 from launch import LaunchDescription
