@@ -407,10 +407,10 @@ def test_a_delay_that_changed_during_the_flight_is_no_fit():
 
 
 def test_the_hardware_guide_s_transcript_is_what_the_command_it_names_prints(tmp_path, capsys, monkeypatch):
-    """docs/hardware.md, section 4: its kite-fly command (with the noise of acceptance.py's
-    NOISY_SENSORS as the run file) and kite-identify's output, line for line."""
+    """docs/hardware.md, section 4: its run file (the noise of acceptance.py's NOISY_SENSORS),
+    its kite-fly command and kite-identify's output, line for line (the run file had been
+    named only, not given; a review)."""
     import importlib.util
-    import re
     from pathlib import Path
 
     from kite_sim.cli import fly
@@ -419,13 +419,18 @@ def test_the_hardware_guide_s_transcript_is_what_the_command_it_names_prints(tmp
     spec = importlib.util.spec_from_file_location("acceptance_for_doc", root / "scripts" / "acceptance.py")
     acceptance = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(acceptance)
-    (tmp_path / "noisy.yaml").write_text(yaml.safe_dump({"sensors": acceptance.NOISY_SENSORS}))
     guide = (root / "docs" / "hardware.md").read_text()
     section = guide[guide.index("## 4. Identify the kite"):guide.index("## 5. The controller")]
-    command = re.search(r"\(`(kite-fly [^`]*)`", section.replace("\n", " ")).group(1)
+    script = section[section.index("cat > noisy.yaml <<'EOF'\n"):]
+    script = script[:script.index("```")].splitlines()
+    end = script.index("EOF")
+    run_file = "\n".join(script[1:end]) + "\n"
+    assert yaml.safe_load(run_file) == {"sensors": acceptance.NOISY_SENSORS}
+    (tmp_path / "noisy.yaml").write_text(run_file)
+    (command,) = [line for line in script[end + 1:] if line.strip()]
     args = command.split()[1:]
-    assert args[args.index("--out") + 1] == "runs/pilot"
-    args[args.index("--config") + 1] = "noisy.yaml"
+    assert command.startswith("kite-fly ") and args[args.index("--out") + 1] == "runs/pilot"
+    assert args[args.index("--config") + 1] == "noisy.yaml"
     monkeypatch.chdir(tmp_path)  # the transcript's paths are relative
     assert fly.main([*args, "--no-plots"]) == 0
     capsys.readouterr()

@@ -9,6 +9,12 @@
     controller: adaptive      # adaptive (thesis §4.2) or pi (5.3); fixed at start-up
     kite_mass: 20.0           # kg, kite plus pod
     kite_area: 11.0           # m², projected area
+    # the side-force control derivative for kite_mass above: the law flies on C_y/m ((4.5)).
+    # 6.3 is the thesis kite's lift slope, right for the 13 kg its simulated side force moves,
+    # not for 20 kg (there 9.64). Replace it by kite-identify's C_y from a piloted flight of
+    # your kite, for the kite_mass above (docs/hardware.md, section 4; `kite-operator check`
+    # warns while it is 6.3).
+    initial_cy: 6.3
     steering_limit: 0.015     # rad
     steering_rate_limit: 0.05 # rad/s
     rate: 10.0                # Hz, the measurement sets' nominal rate
