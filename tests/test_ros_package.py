@@ -388,3 +388,21 @@ def test_the_launched_adapter_reads_the_example_parameters_and_the_drivers_topic
             assert (list(got) if isinstance(got, tuple) else got) == value, name
     finally:
         node.destroy_node()
+
+
+def test_every_program_s_help_into_a_closed_pipe_is_no_traceback():
+    """A review: `kite-viz --help | head` ended in a BrokenPipeError traceback. Every program's
+    --help written to a pipe whose reader is gone (as `| head` leaves it) exits 0, silently."""
+    import subprocess
+
+    scripts = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["scripts"]
+    bin_dir = Path(sys.executable).parent
+    for name in sorted(scripts):
+        read, write = os.pipe()
+        os.close(read)  # the reader is gone before the first write
+        try:
+            done = subprocess.run([str(bin_dir / name), "--help"], stdout=write, stderr=subprocess.PIPE, text=True,
+                                  timeout=120)
+        finally:
+            os.close(write)
+        assert done.returncode == 0 and "Traceback" not in done.stderr, (name, done.returncode, done.stderr[-800:])

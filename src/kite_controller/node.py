@@ -1434,12 +1434,12 @@ def main(args: list[str] | None = None) -> int:
     start-up parameter prints one line on stderr and exits 2. ``-h``/``--help`` prints the
     usage and starts nothing; any other argument before ``--ros-args`` is refused (a node
     started by a stray word would take the kite)."""
-    from kite_sim.nodes import node_args
+    from kite_sim.nodes import node_args, print_help
 
     argv = list(args if args is not None else sys.argv)
     own, _ = node_args(argv[1:])
     if own and own[0] in ("-h", "--help"):
-        print(USAGE)
+        print_help(USAGE)  # (`| head` had ended in a BrokenPipeError traceback; a review)
         return 0
     if own:
         print(f"kite-controller: error: unrecognized arguments: {' '.join(own)} (ROS arguments follow --ros-args; "

@@ -273,16 +273,25 @@ def run_node(prog: str, argv: list[str] | None, build: Callable[[ShutdownFlag], 
     return code
 
 
+def print_help(*parts: str | Callable[[], Any]) -> None:
+    """A program's ``--help``: each text printed, each callable called (an argparse parser's
+    ``print_help``), into a reader that may have gone (`kite-plant --help | head`: it has what
+    it wanted), without a BrokenPipeError traceback, at once or at exit."""
+    try:
+        for part in parts:
+            part() if callable(part) else print(part)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+
+
 def node_main(prog: str, doc: str, argv: list[str] | None, build: Callable[[ShutdownFlag], Any]) -> int:
     """``main`` of a node whose only own option is ``--help`` (prints ``doc``)."""
     own, _ = node_args(argv)
     if own and own[0] in ("-h", "--help"):
-        try:
-            print(doc, flush=True)
-        except BrokenPipeError:  # `kite-plant --help | head`: the reader has what it wanted
-            import os
-
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+        print_help(doc)
         return 0
     return run_node(prog, sys.argv if argv is None else [prog, *argv], build)
 

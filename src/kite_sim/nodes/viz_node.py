@@ -51,7 +51,7 @@ from kite_msgs_py import qos, topics
 from kite_msgs_py.config import Config, param
 from kite_msgs_py.frames import quaternion_is_unit
 
-from . import NODE_OPTIONS, Diagnostics, declare_config, node_main, spin
+from . import NODE_OPTIONS, Diagnostics, declare_config, node_main, print_help, spin
 
 __all__ = ["NODE_NAME", "RVIZ_CONFIG", "VizConfig", "KiteTrail", "KiteState", "FlightView", "Markers", "ViewEncoder",
            "VizNode", "view_bag", "main"]
@@ -666,7 +666,8 @@ def _offline(argv: list[str]) -> int:
 
     from kite_msgs_py.bag import check_bag
 
-    p = argparse.ArgumentParser(prog="kite-viz", description="With --bag: write the view of a recorded flight to a "
+    p = argparse.ArgumentParser(prog="kite-viz", usage="kite-viz [-h] [--bag BAG [--out OUT] [--namespace NAMESPACE] | "
+                                "--ros-args ...]", description="With --bag: write the view of a recorded flight to a "
                                 "new bag, no ROS graph needed, with the view's default settings (docs/ros.md, "
                                 "'Viewing a flight'). Without --bag: the kite-viz node, configured with ROS "
                                 "arguments after --ros-args.")
@@ -724,8 +725,8 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     if own and own[0] in ("-h", "--help"):  # the node's text, then the options of --bag
-        print(__doc__)
-        return _offline(["--help"])
+        print_help(__doc__, lambda: _offline(["--help"]))  # (`| head` had been a traceback; a review)
+        return 0
     return node_main("kite-viz", __doc__, argv, lambda stop: VizNode(stop))
 
 
