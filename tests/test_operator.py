@@ -136,7 +136,8 @@ def test_the_pre_flight_verdicts_by_hand():
         ("FAIL", "controller", "finalized: it cannot fly the kite"),
         ("FAIL", "measurements", "no publisher on /k/kite/position, /k/kite/velocity, /k/kite/acceleration, "
                                  "/k/kite/apparent_wind, /k/kite/attitude"),
-        ("FAIL", "sets", "none completed in 2.0 s: no measurement set received yet")]
+        ("FAIL", "sets", "none completed in the 2.0 s between the controller's first and last report: no "
+                         "measurement set received yet")]
     assert preflight("/k", "inactive", all_five, ["x"], statuses[:1], 10.0, {})[2][0] == "WARN"
     # the kite the adaptive law is told of: the library's defaults (the thesis' kite) warn
     mine = preflight("/k", "inactive", all_five, ["x"], statuses, 10.0, {},
@@ -348,7 +349,7 @@ def test_check_fails_a_controller_with_no_data_and_no_actuator(controller):
     lines = lines[1:]
     assert lines[1] == (f"FAIL measurements no publisher on {ns}/kite/position, {ns}/kite/velocity, "
                         f"{ns}/kite/acceleration, {ns}/kite/apparent_wind, {ns}/kite/attitude")
-    assert lines[2].startswith("FAIL sets         none completed in ")
+    assert lines[2].startswith("FAIL sets         none completed in the ")
     assert lines[3:] == [f"FAIL actuator     nothing subscribes {ns}/kite/steering: is the pod's driver running?",
                          "WARN recorder     nothing records this flight (kite-record)"]
 

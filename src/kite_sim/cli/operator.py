@@ -474,7 +474,9 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
             out.append(("WARN" if grew("sets_completed") else "FAIL", "sets",
                         f"the controller's clock stood still over its reports; {grew('sets_completed')} sets completed"))
         elif seen == 0.0:
-            out.append(("FAIL", "sets", f"none completed in {t1 - t0:.1f} s: {last['message']}"))
+            # (the span of its reports, once a second: a --gather of 1.5 s sees two, 1 s apart; a review)
+            out.append(("FAIL", "sets", f"none completed in the {t1 - t0:.1f} s between the controller's first and "
+                                        f"last report: {last['message']}"))
         elif rate_hz and seen < CHECK_RATE_SHARE * rate_hz:
             out.append(("WARN", "sets", f"{seen:.1f} sets/s complete, {want}"))
         else:
