@@ -1135,3 +1135,41 @@ def test_the_cross_track_error_after_a_move_at_once_is_the_distance_to_the_moved
         brute = np.array([np.min(np.linalg.norm(points - g, axis=1)) for g in gamma[part]])
         assert np.mean(np.abs(got[part] - brute) < 1e-3) > 0.98
         assert abs(np.mean(got[part]) - np.mean(brute)) < 1e-4
+
+
+def test_a_run_directory_says_how_it_was_flown_and_a_run_file_from_it_says_what_it_does_not_bring(tmp_path, capsys):
+    """A review: summary.json and config.yaml held neither the command line nor kitetrack's
+    version, and re-flying a --realtime --wall-clock --ins run from its config.yaml flew an
+    ordinary lockstep run, unsaid. provenance.json holds the command (re-runnable as it
+    stands), the options config.yaml does not, and the code (the digest of its source, as the
+    sweeps key rows by it); a --config from such a run directory flown otherwise says so."""
+    import json
+    import shlex
+
+    from kite_sim.cli.fly import FLOWN_WITH, main
+    from kite_sim.sweep import code_version
+
+    first = tmp_path / "first"
+    argv = ["--transport", "inprocess", "--no-plots", "--duration", "2", "--seed", "4", "--out", str(first)]
+    assert main(argv) == 0
+    record = json.loads((first / "provenance.json").read_text())
+    assert record["argv"] == ["kite-fly", *argv] and shlex.split(record["command"]) == record["argv"]
+    assert record["flown_with"] == {"transport": "inprocess", "realtime": False, "wall_clock": False, "ins": False,
+                                    "viz": False}
+    assert tuple(record["flown_with"]) == FLOWN_WITH
+    assert record["code_version"] == code_version()
+    assert set(record) >= {"kitetrack_version", "git_commit", "git_tracked_changes", "python", "started_utc"}
+    capsys.readouterr()
+    # the same options: nothing to say
+    assert main(["--transport", "inprocess", "--no-plots", "--config", str(first / "config.yaml"), "--out",
+                 str(tmp_path / "again")]) == 0
+    assert "a run file holds the configuration" not in capsys.readouterr().err
+    # a run flown with --viz (the provenance rewritten so, to keep the test free of ROS)
+    record["flown_with"]["viz"] = True
+    (first / "provenance.json").write_text(json.dumps(record))
+    assert main(["--transport", "inprocess", "--no-plots", "--config", str(first / "config.yaml"), "--out",
+                 str(tmp_path / "other")]) == 0
+    err = capsys.readouterr().err
+    assert (f"kite-fly: note: {first / 'config.yaml'} is the config of a run flown with viz True (its provenance.json: "
+            f"{record['command']}); this run is flown with viz False: a run file holds the configuration, not how it "
+            "was flown") in err

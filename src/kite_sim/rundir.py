@@ -5,6 +5,8 @@ Layout (the same for ``--transport inprocess`` and ``--transport ros``)::
     RUN/
       summary.json        figures of the run (status, J, cycles, ...) and its settings
       config.yaml         the full configuration the run used
+      provenance.json     how kite-fly flew it: the command line, the options config.yaml does
+                          not hold (transport, --realtime, ...), kitetrack's version and code
       bag/                rosbag2-compatible MCAP bag (bag_0.mcap + metadata.yaml)
       trajectory.png      azimuth–elevation of the kite over the reference
       steering.png        steering input u(t)
@@ -25,7 +27,7 @@ import numpy as np
 
 from kite_sim.runner import ClosedLoop, RunRecord, SimulationConfig
 
-__all__ = ["run_to_directory", "write_plots", "INPROCESS_CHUNK_MESSAGES"]
+__all__ = ["run_to_directory", "write_plots", "provenance", "write_provenance", "INPROCESS_CHUNK_MESSAGES"]
 
 #: messages per MCAP chunk of an in-process run's bag (~10 s of flight at 10 Hz)
 INPROCESS_CHUNK_MESSAGES = 1500
@@ -145,6 +147,62 @@ def write_summary(out: Path, summary: dict[str, Any]) -> None:
     tmp = out / "summary.json.tmp"
     tmp.write_text(summary_json(summary, indent=2) + "\n")
     tmp.replace(out / "summary.json")
+
+
+def _git_state(root: Path) -> tuple[str | None, bool | None]:
+    """(commit, whether tracked files differ from it) of the git checkout at ``root``, or
+    (None, None) where there is none (a wheel install) or git cannot say."""
+    import subprocess
+
+    if not (root / ".git").exists():
+        return None, None
+    try:
+        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
+                                timeout=10, check=True).stdout.strip()
+        changed = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                                 capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None, None
+    return commit or None, bool(changed)
+
+
+def provenance(command: list[str], flown_with: dict[str, Any]) -> dict[str, Any]:
+    """How a run was flown, for ``provenance.json``: ``command`` (the program and its
+    arguments as given), ``flown_with`` (the options that choose how, not what, config.yaml
+    holds: transport, realtime, wall_clock, ins, viz), kitetrack's version, the digest of its
+    source (:func:`kite_sim.sweep.code_version`, which names the code even outside git), the
+    git commit of a checkout and whether its tracked files differ from it, Python's version
+    and the time it started (UTC)."""
+    import datetime
+    import importlib.metadata
+    import platform
+    import shlex
+
+    from kite_sim.sweep import code_version
+
+    try:
+        version = importlib.metadata.version("kitetrack")
+    except importlib.metadata.PackageNotFoundError:  # run from a source tree that pip never saw
+        version = None
+    commit, changed = _git_state(Path(__file__).resolve().parents[2])
+    return {
+        "command": shlex.join(command),
+        "argv": list(command),
+        "flown_with": dict(flown_with),
+        "kitetrack_version": version,
+        "code_version": code_version(),
+        "git_commit": commit,
+        "git_tracked_changes": changed,
+        "python": platform.python_version(),
+        "started_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    }
+
+
+def write_provenance(out: Path, record: dict[str, Any]) -> None:
+    """``out/provenance.json`` (:func:`provenance`), whole or not at all."""
+    tmp = out / "provenance.json.tmp"
+    tmp.write_text(json.dumps(record, indent=2) + "\n")
+    tmp.replace(out / "provenance.json")
 
 
 def _write_yaml(path: Path, data: dict) -> None:

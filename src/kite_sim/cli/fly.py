@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import math
 import sys
 import time
@@ -541,6 +542,34 @@ def main(argv: list[str] | None = None) -> int:
     return stopsignals.stop_on_signals(_main, argv, "kite-fly: interrupted before the run started")
 
 
+#: kite-fly's options that choose how a run is flown, not what: not in config.yaml, so a run
+#: file does not bring them back (provenance.json keeps them, and a --config from a run
+#: directory flown with others than these says so)
+FLOWN_WITH = ("transport", "realtime", "wall_clock", "ins", "viz")
+
+
+def _flown_otherwise(args) -> str:
+    """A note when ``--config`` is a run directory's config.yaml whose run was flown with other
+    :data:`FLOWN_WITH` options than this one ("" if not, or unknown): re-flying a --realtime
+    --wall-clock --ins run from its config.yaml alone flew an ordinary lockstep run, unsaid (a
+    review)."""
+    if args.config is None:
+        return ""
+    try:
+        record = json.loads((Path(args.config).parent / "provenance.json").read_text())
+        then = record["flown_with"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return ""
+    # (not the transport: both fly the same numbers)
+    differ = [name for name in FLOWN_WITH[1:] if name in then and then[name] != getattr(args, name)]
+    if not differ:
+        return ""
+    was = ", ".join(f"{name} {then[name]!r}" for name in differ)
+    return (f"{args.config} is the config of a run flown with {was} (its provenance.json: {record.get('command')}); "
+            f"this run is flown with {', '.join(f'{n} {getattr(args, n)!r}' for n in differ)}: a run file holds the "
+            "configuration, not how it was flown")
+
+
 #: --wall-clock: what a set's transport through kite-clock-bridge may add to its age [s]
 WALL_CLOCK_TRANSPORT_MARGIN_S = 0.02
 
@@ -585,6 +614,8 @@ def _main(argv: list[str] | None) -> int:
         return 2
     for line in option_warnings(args, cfg):
         print(f"kite-fly: warning: {line}", file=sys.stderr)
+    if note := _flown_otherwise(args):
+        print(f"kite-fly: note: {note}", file=sys.stderr)
     out = args.out
     # (the parent resolved, not the name: runs/latest, a link, resolved to the run it points at,
     # and the guard below let a run overwrite it; a review)
@@ -636,6 +667,10 @@ def _main(argv: list[str] | None) -> int:
         if (out / "bag").exists():
             print(f"kite-fly: run directory {out} already holds a bag; choose another --out", file=sys.stderr)
             return 2
+        from kite_sim.rundir import provenance, write_provenance
+
+        write_provenance(out, provenance(["kite-fly", *(sys.argv[1:] if argv is None else argv)],
+                                         {name: getattr(args, name) for name in FLOWN_WITH}))
         if args.transport == "ros":  # it installs its own handlers while the graph runs
             summary = run_ros(cfg, out, realtime=args.realtime, plots=not args.no_plots, viz=args.viz,
                               wall_clock=args.wall_clock, ins=args.ins)
