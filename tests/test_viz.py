@@ -402,3 +402,29 @@ def test_the_view_of_a_recorded_flight_equals_the_view_recorded_with_it(tmp_path
     capsys.readouterr()
     assert viz(["--bag", str(tmp_path / "fake.mcap")]) == 2
     assert capsys.readouterr().err.strip().endswith("is not an MCAP file (no MCAP magic at its start)")
+
+
+def test_the_rviz_config_for_a_namespaced_kite_shows_its_topics(capsys):
+    """A review: the RViz configuration's topics are absolute, so the view of a kite under
+    /kite1 (the launch file's default namespace) showed nothing unless edited. `kite-viz
+    --rviz-config --namespace /kite1` prints it with every topic under the namespace, the rest
+    unchanged; without a namespace it is the file; a name ROS would refuse is one line."""
+    import yaml
+
+    from kite_sim.nodes.viz_node import RVIZ_CONFIG, main
+
+    assert main(["--rviz-config"]) == 0
+    assert capsys.readouterr().out == RVIZ_CONFIG.read_text()
+    assert main(["--rviz-config", "--namespace", "/kite1"]) == 0
+    text = capsys.readouterr().out
+    config, plain = yaml.safe_load(text), yaml.safe_load(RVIZ_CONFIG.read_text())
+    shown = [d["Topic"]["Value"] for d in config["Visualization Manager"]["Displays"] if "Topic" in d]
+    assert sorted(shown) == sorted(topics.absolute(t, "/kite1") for t in (*topics.VIZ_TOPICS, topics.SIM_TETHER))
+    for display in plain["Visualization Manager"]["Displays"]:  # nothing else changed
+        if "Topic" in display:
+            display["Topic"]["Value"] = topics.absolute(topics.relative(display["Topic"]["Value"]), "/kite1")
+    assert config == plain
+    assert "# The topics of the kite under /kite1 (kite-viz --rviz-config --namespace /kite1)." in text
+    assert main(["--rviz-config", "--namespace", "kite 1"]) == 2
+    assert capsys.readouterr().err.strip() == ("kite-viz: --namespace: 'kite 1' is not a ROS 2 namespace (names of "
+                                               "letters, digits and _ joined by /, none starting with a digit)")

@@ -30,7 +30,9 @@ Usage::
     kite-fly --viz ...                         # kite-fly starts it in its graph
     kite-viz --bag runs/latest                 # no ROS graph (the message packages all the same): the view of a recorded flight, in runs/latest/view
                                                # (a flight flown with --viz has its view in its bag already)
-    rviz2 -d <RVIZ_CONFIG>                     # the view, set up (src/kite_sim/kitetrack.rviz)
+    kite-viz --rviz-config > kite.rviz         # RViz 2's setup of the view (src/kite_sim/kitetrack.rviz) ...
+    kite-viz --rviz-config --namespace /kite1 > kite1.rviz   # ... for the kite under /kite1
+    rviz2 -d kite.rviz
 """
 
 from __future__ import annotations
@@ -59,6 +61,29 @@ __all__ = ["NODE_NAME", "RVIZ_CONFIG", "VizConfig", "KiteTrail", "KiteState", "F
 NODE_NAME = "kite_viz"
 #: an RViz 2 configuration showing every viz/* topic (``rviz2 -d RVIZ_CONFIG``)
 RVIZ_CONFIG = pathlib.Path(__file__).resolve().parent.parent / "kitetrack.rviz"
+
+
+def rviz_config(namespace: str = "") -> str:
+    """:data:`RVIZ_CONFIG`'s text with its topics under ``namespace`` (``/kite1``: the view of
+    the kite-viz started with ``-r __ns:=/kite1``, the sim's tether too); "" or "/": as it is.
+    A namespace that is no ROS 2 name raises ValueError (one line)."""
+    import re
+
+    from kite_msgs_py import topics
+
+    text = RVIZ_CONFIG.read_text()
+    ns = namespace.strip("/")
+    if not ns:
+        return text
+    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*", ns):
+        raise ValueError(f"{namespace!r} is not a ROS 2 namespace (names of letters, digits and _ joined by /, none "
+                         "starting with a digit)")
+    ns = "/" + ns
+    for topic in (*topics.VIZ_TOPICS, topics.SIM_TETHER):
+        text = text.replace(f"Value: {topics.absolute(topic)}\n", f"Value: {topics.absolute(topic, ns)}\n")
+    header = ("# Topic names are absolute (/viz/...); for a namespaced kite (kite-viz under /kite1):\n"
+              "#   kite-viz --rviz-config --namespace /kite1 > kite1.rviz\n")
+    return text.replace(header, f"# The topics of the kite under {ns} (kite-viz --rviz-config --namespace {ns}).\n", 1)
 #: how far the stamps of a position and an attitude may lie behind the newest before the
 #: half set is dropped [ns] (also: a stream restart, e.g. a replay looping)
 _SYNC_HORIZON_NS = 1_000_000_000
@@ -661,6 +686,29 @@ def _default_out(given: pathlib.Path, source: pathlib.Path) -> pathlib.Path:
     return bag_dir.with_name(bag_dir.name + "_view")
 
 
+def _print_rviz_config(own: list[str], ros: list[str]) -> int:
+    """``kite-viz --rviz-config [--namespace NS]``: :func:`rviz_config` on stdout."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="kite-viz --rviz-config", description="print RViz 2's configuration of the view")
+    p.add_argument("--rviz-config", action="store_true", required=True)
+    p.add_argument("--namespace", default="", help="the kite's namespace (e.g. /kite1)")
+    if ros:
+        print("kite-viz: --rviz-config takes no ROS arguments (--namespace names the kite)", file=sys.stderr)
+        return 2
+    try:
+        args = p.parse_args(own)
+    except SystemExit as exc:  # --help, or a usage error (argparse printed it)
+        return int(exc.code or 0)
+    try:
+        text = rviz_config(args.namespace)
+    except ValueError as exc:
+        print(f"kite-viz: --namespace: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
+    print_help(text.rstrip("\n"))  # (into `| head` too, without a traceback)
+    return 0
+
+
 def _offline(argv: list[str]) -> int:
     import argparse
 
@@ -712,8 +760,10 @@ def main(argv: list[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     ros_at = args.index("--ros-args") if "--ros-args" in args else len(args)
     own, ros = args[:ros_at], args[ros_at:]
-    offline = {"--bag", "--out", "--namespace"}
+    offline = {"--bag", "--out", "--namespace", "--rviz-config"}
     named = [a.split("=")[0] for a in args if a.split("=")[0] in offline]
+    if "--rviz-config" in named:
+        return _print_rviz_config(own, ros)
     if "--bag" in named:
         if ros or any(a.split("=")[0] in offline for a in ros):
             print("kite-viz: --bag takes no ROS arguments (--namespace chooses the kite; the view's settings are "
