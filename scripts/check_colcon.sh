@@ -64,7 +64,8 @@ found = sorted(p.name for p in lib.iterdir() if p.is_file() and os.access(p, os.
 print("prefix", prefix, "share", share)
 print("programs", len(found), " ".join(found))
 assert found == sorted(scripts), (found, sorted(scripts))
-for f in ("package.xml", "launch/kite.launch.py", "config/controller.yaml", "config/nav_adapter.yaml"):
+for f in ("package.xml", "launch/kite.launch.py", "config/controller.yaml", "config/nav_adapter.yaml",
+          "config/actuator_bridge.yaml"):
     assert (share / f).is_file(), f
 for name in found:  # every program answers --help (none starts a node for it)
     done = subprocess.run([str(lib / name), "--help"], capture_output=True, text=True, timeout=120)

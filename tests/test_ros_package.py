@@ -89,7 +89,7 @@ def test_setup_installs_every_pip_program_into_lib_kitetrack_and_the_share_files
     scripts = dict(line.split(" = ") for line in kwargs["entry_points"]["console_scripts"])
     assert scripts == {name: "kitetrack_ros.programs:" + target.split(":")[1]
                        for name, target in PROJECT["scripts"].items()}
-    assert len(scripts) == 13
+    assert len(scripts) == 14
     assert kwargs["extras_require"] == {"test": ["pytest"]}  # colcon test runs test/ with pytest
     assert kwargs["packages"] == ["kitetrack_ros"]  # test/ is not installed
     cfg = (PACKAGE_DIR / "setup.cfg").read_text()
@@ -100,7 +100,7 @@ def test_setup_installs_every_pip_program_into_lib_kitetrack_and_the_share_files
         "share/ament_index/resource_index/packages": ["resource/kitetrack"],
         "share/kitetrack": ["package.xml"],
         "share/kitetrack/launch": ["launch/kite.launch.py"],
-        "share/kitetrack/config": ["config/controller.yaml", "config/nav_adapter.yaml"],
+        "share/kitetrack/config": ["config/actuator_bridge.yaml", "config/controller.yaml", "config/nav_adapter.yaml"],
     }
     for srcs in files.values():
         assert all((PACKAGE_DIR / s).is_file() for s in srcs)
@@ -388,6 +388,42 @@ def test_the_launched_adapter_reads_the_example_parameters_and_the_drivers_topic
             assert (list(got) if isinstance(got, tuple) else got) == value, name
     finally:
         node.destroy_node()
+
+
+@pytest.mark.ros
+def test_the_example_bridge_parameters_are_what_the_bridge_reads_and_its_defaults_written_out(monkeypatch):
+    """config/actuator_bridge.yaml, given to kite-actuator-bridge as its --params-file in a
+    namespace: every value read as written; they are the library's defaults, written out to
+    edit (scale and offset are the actuator's)."""
+    rclpy = pytest.importorskip("rclpy")
+    from rclpy.node import Node
+
+    from kite_msgs_py.actuator import ActuatorBridgeConfig
+    from kite_sim.nodes import NODE_OPTIONS, flatten
+    from kite_sim.nodes.actuator_bridge import NODE_NAME, ActuatorBridgeNode
+    from ros_domains import next_domain
+
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    path = PACKAGE_DIR / "config" / "actuator_bridge.yaml"
+    (key, body), = yaml.safe_load(path.read_text()).items()
+    assert key == f"/**/{NODE_NAME}"
+    values = flatten(body["ros__parameters"])
+    context = rclpy.Context()
+    rclpy.init(args=["kite-actuator-bridge", "--ros-args", "--params-file", str(path), "-r", "__ns:=/kite1"],
+               context=context, domain_id=next_domain())
+    try:
+        node = Node(NODE_NAME, context=context, **NODE_OPTIONS)
+        try:
+            bridge = ActuatorBridgeNode(stop=None, node=node)
+            assert node.get_fully_qualified_name() == "/kite1/kite_actuator_bridge"
+            assert {f"bridge.{k}" for k in ActuatorBridgeConfig().to_dict()} == set(values)
+            for name, value in values.items():
+                assert getattr(bridge.config, name.split(".")[1]) == value, name
+            assert bridge.config == ActuatorBridgeConfig()
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
 
 
 def test_every_program_s_help_into_a_closed_pipe_is_no_traceback():

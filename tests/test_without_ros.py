@@ -125,6 +125,7 @@ def test_a_program_that_needs_ros_says_so_in_one_line_and_exits_2(tmp_path):
         "kite_operator": ["status"],
         "kite_record": ["--help"],
         "kite_viz": ["--help"],
+        "kite_actuator_bridge": ["--ros-args", "-p", "bridge.scale:=2.0"],  # the node itself
     }
     for program, argv in cases.items():
         child = _child(_program(program), *argv)

@@ -91,6 +91,10 @@ QOS: dict[str, QosSpec] = {
     # kite-nav-adapter's inputs: best effort, which matches a driver's reliable publisher and
     # its best-effort one (rclcpp's SensorDataQoS) alike; deep enough for a 200-Hz IMU's burst
     **{t: SENSOR_INPUT for t in topics.NAV_TOPICS},
+    # kite-actuator-bridge's output: reliable, keep-last 10, volatile, as rclcpp's
+    # SystemDefaultsQoS that ros2_control's forward_command_controller reads with (a reliable
+    # writer matches a best-effort reader too)
+    **{t: RELIABLE_10 for t in topics.ACTUATOR_TOPICS},
 }
 
 

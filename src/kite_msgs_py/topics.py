@@ -72,6 +72,9 @@ __all__ = [
     "NAV_WIND",
     "NAV_TYPES",
     "NAV_TOPICS",
+    "ACTUATOR_COMMAND",
+    "ACTUATOR_TYPES",
+    "ACTUATOR_TOPICS",
     "CONTRACT_NAMES",
 ]
 
@@ -200,8 +203,22 @@ NAV_TYPES: dict[str, str] = {
 }
 NAV_TOPICS: tuple[str, ...] = tuple(NAV_TYPES)
 
-#: Every relative name this stack publishes or reads (contract, simulation, view, navigation)
-CONTRACT_NAMES: frozenset[str] = frozenset((*TYPES, *SIM_TYPES, *VIZ_TYPES, *NAV_TYPES))
+# --- what kite-actuator-bridge sends the steering actuator's driver: kite/steering in the
+# actuator's units, with a fail-safe of its own when the commands stop; remap it onto the
+# driver's (``-r actuator/command:=/steering_controller/commands``, the input of ros2_control's
+# forward_command_controller). Not part of the contract a controller sees; not recorded.
+ACTUATOR_COMMAND = "actuator/command"  #: offset + scale·u [actuator unit], Float64MultiArray (or Float64)
+
+#: Types of the actuator's side (kept apart from TYPES, the contract's table); the bridge
+#: sends std_msgs/msg/Float64 instead with ``bridge.message: float64``.
+ACTUATOR_TYPES: dict[str, str] = {
+    ACTUATOR_COMMAND: "std_msgs/msg/Float64MultiArray",
+}
+ACTUATOR_TOPICS: tuple[str, ...] = tuple(ACTUATOR_TYPES)
+
+#: Every relative name this stack publishes or reads (contract, simulation, view, navigation,
+#: actuator)
+CONTRACT_NAMES: frozenset[str] = frozenset((*TYPES, *SIM_TYPES, *VIZ_TYPES, *NAV_TYPES, *ACTUATOR_TYPES))
 #: the same, longest first: a name under a namespace is matched whole (nav/wind before wind)
 _NAMES_LONGEST_FIRST: tuple[str, ...] = tuple(sorted(CONTRACT_NAMES, key=len, reverse=True))
 
@@ -288,7 +305,7 @@ def message_type(topic: str) -> str:
 
     Raises KeyError naming the topic if it is not part of the contract.
     """
-    tables = (TYPES, SIM_TYPES, VIZ_TYPES, NAV_TYPES)
+    tables = (TYPES, SIM_TYPES, VIZ_TYPES, NAV_TYPES, ACTUATOR_TYPES)
     key = topic if any(topic in t for t in tables) else relative(topic)
     try:
         return next(t[key] for t in tables if key in t)

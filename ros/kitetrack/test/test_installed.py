@@ -33,6 +33,7 @@ def test_every_program_in_lib_has_its_entry_point_in_the_installed_kitetrack():
 def test_the_share_files_are_installed():
     share = Path(get_package_share_directory(PACKAGE))
     assert (share / "package.xml").is_file() and (share / "launch" / "kite.launch.py").is_file()
-    for name, node in (("controller.yaml", "kite_controller"), ("nav_adapter.yaml", "kite_nav_adapter")):
+    for name, node in (("controller.yaml", "kite_controller"), ("nav_adapter.yaml", "kite_nav_adapter"),
+                       ("actuator_bridge.yaml", "kite_actuator_bridge")):
         params = yaml.safe_load((share / "config" / name).read_text())
         assert list(params) == [f"/**/{node}"] and "ros__parameters" in params[f"/**/{node}"]

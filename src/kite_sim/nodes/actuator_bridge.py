@@ -1,0 +1,156 @@
+"""``kite-actuator-bridge``: ``kite/steering`` → the steering actuator's command, with a
+fail-safe of its own when the commands stop (a controller, its machine or the link gone).
+
+Run it on the kite's computer beside the actuator's driver, in the kite's namespace. It reads
+``kite/steering`` (std_msgs/Float64 [rad], the contract's QoS) and publishes each command on
+``actuator/command`` in the actuator's units, ``bridge.offset + bridge.scale·u`` after u is
+clipped to ±``bridge.steering_limit``: std_msgs/Float64MultiArray of one value, the input of
+ros2_control's ``forward_command_controller`` (remap it: ``-r
+actuator/command:=/steering_controller/commands``), or std_msgs/Float64 (``bridge.message:
+float64``). Reliable, keep-last 10, volatile: a reliable or best-effort reader matches.
+
+With no command for ``bridge.command_timeout`` (the steady clock: the wall's, whatever the
+node's clock) it takes the actuator to neutral itself, ramped at ``bridge.neutral_rate`` to
+``offset`` (``bridge.on_timeout: hold`` keeps the last command), sent ``bridge.output_rate``
+times a second until commands come again; before the first command it sends nothing (the
+actuator's own default applies). A non-finite command is refused and counted, never sent. The
+map and the fail-safe are :class:`kite_msgs_py.actuator.SteeringBridge`'s, tested without ROS;
+this node is glue.
+
+Its status goes to ``/diagnostics`` as ``kitetrack/actuator_bridge`` once a second and at
+once on a change of state: OK waiting for the first command (before a flight) and while
+forwarding; WARN for refused or clipped commands since the last report; ERROR while the
+fail-safe acts, and while nothing subscribes ``actuator/command`` (no actuator listens:
+``kite-operator check`` fails on it); with the counts (received, forwarded, clipped,
+refused_nonfinite, timeouts, failsafe_commands), the state, the output's subscribers, the last
+command's age and the last value sent.
+Parameters: ``bridge.<field>`` of :class:`~kite_msgs_py.actuator.ActuatorBridgeConfig`, read at
+start-up (a bad value ends the node with one line, exit status 2); docs/hardware.md, section 3.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from kite_msgs_py import diagnostics as dg
+from kite_msgs_py import qos, topics
+from kite_msgs_py.actuator import ActuatorBridgeConfig, SteeringBridge
+
+from . import NODE_OPTIONS, Diagnostics, _import_type, declare_config, monotonic_ns, node_main, spin
+
+__all__ = ["NODE_NAME", "ActuatorBridgeNode", "main"]
+
+NODE_NAME = "kite_actuator_bridge"
+REPORT_PERIOD_NS = 1_000_000_000  #: /diagnostics once a second
+
+
+class ActuatorBridgeNode:
+    """The ``kite-actuator-bridge`` node (see the module docstring)."""
+
+    def __init__(self, stop, node=None) -> None:
+        from rclpy.node import Node
+
+        self.stop = stop
+        self.node = n = node or Node(NODE_NAME, **NODE_OPTIONS)
+        self.config: ActuatorBridgeConfig = declare_config(n, {"bridge": ActuatorBridgeConfig})["bridge"]
+        self.bridge = SteeringBridge(self.config)
+        self.bad_messages = 0  # messages that raised while read (never fatal)
+        multi = self.config.message == "multi_array"
+        self._type = _import_type("std_msgs/msg/Float64MultiArray" if multi else "std_msgs/msg/Float64")
+        self._multi = multi
+        self._pub = n.create_publisher(self._type, topics.ACTUATOR_COMMAND, qos.qos_profile(topics.ACTUATOR_COMMAND))
+        self._sub = n.create_subscription(_import_type(topics.message_type(topics.STEERING)), topics.STEERING,
+                                          self._on_steering, qos.qos_profile(topics.STEERING))
+        self.diag = Diagnostics(n, "actuator_bridge")
+        self._reported = dict(self.bridge.counters)
+        self._last_report_ns: int | None = None
+        self._state_reported: str | None = None  # the bridge's state at the last report
+        c = self.config
+        n.get_logger().info(
+            f"kite-actuator-bridge: {n.resolve_topic_name(topics.STEERING)} -> "
+            f"{n.resolve_topic_name(topics.ACTUATOR_COMMAND)} ({'Float64MultiArray' if multi else 'Float64'}) as "
+            f"{c.offset:g} + {c.scale:g}·u, |u| <= {c.steering_limit:g} rad; no command for {c.command_timeout:g} s: "
+            + (f"to neutral at {c.neutral_rate:g} rad/s" if c.on_timeout == "neutral" else "hold"))
+
+    def _send(self, value: float) -> None:
+        msg = self._type()
+        if self._multi:
+            msg.data = [float(value)]
+        else:
+            msg.data = float(value)
+        self._pub.publish(msg)
+
+    def _on_steering(self, msg) -> None:
+        try:
+            value = self.bridge.command(monotonic_ns(), float(msg.data))
+        except Exception:  # noqa: BLE001 - never die on a bad message
+            self.bad_messages += 1
+            return
+        if value is not None:
+            self._send(value)
+
+    # ------------------------------------------------------------------ status
+    def _publish_diagnostics(self, now: int, final: bool = False) -> None:
+        b, counters = self.bridge, self.bridge.counters
+        since = {k: counters[k] - self._reported[k] for k in counters}
+        listeners = self._pub.get_subscription_count()
+        output = self.node.resolve_topic_name(topics.ACTUATOR_COMMAND)
+        deaf = (f"nothing subscribes {output}: is the actuator's driver running, and the topic remapped onto "
+                "its?") if not listeners and not final else ""
+        if b.state == "timed_out":
+            age = b.age_ns(now) * 1e-9
+            level = dg.ERROR
+            message = (f"no kite/steering for {age:.1f} s: " + ("ramping to neutral" if self.config.on_timeout ==
+                       "neutral" else "holding the last command") + f" (sent {b.last_output:.6g})")
+        elif deaf:  # before a flight too: the kite could not be steered (kite-operator check: a FAIL)
+            level, message, deaf = dg.ERROR, deaf, ""
+        elif b.state == "waiting":  # before a flight (the controller not active): as it should be
+            level, message = dg.OK, "waiting for the first kite/steering command (nothing sent yet)"
+        else:
+            level, message = dg.OK, "forwarding"
+        notes = [deaf] if deaf else []
+        if since["refused_nonfinite"]:
+            notes.append(f"{since['refused_nonfinite']} non-finite command(s) refused")
+        if since["clipped"]:
+            notes.append(f"{since['clipped']} command(s) clipped to ±{self.config.steering_limit:g} rad")
+        if notes:
+            if level == dg.OK:
+                level = dg.WARN
+            message = "; ".join([message, *notes])
+        if final:
+            level, message = dg.OK, f"stopped after {counters['forwarded']} commands forwarded"
+        age = b.age_ns(now)
+        self.diag.publish(self.node.get_clock().now().nanoseconds, level, message, {
+            **counters, "state": b.state, "bad_messages": self.bad_messages, "subscribers": listeners,
+            "last_command_age_ms": "" if age is None else round(age * 1e-6, 1),
+            "last_output": "" if b.last_output is None else b.last_output})
+        self._reported = dict(counters)
+        self._last_report_ns, self._state_reported = now, b.state
+
+    def poll(self) -> float | None:
+        now = monotonic_ns()
+        value = self.bridge.tick(now)
+        if value is not None:
+            self._send(value)
+        if (self.bridge.state != self._state_reported or self._last_report_ns is None
+                or now - self._last_report_ns >= REPORT_PERIOD_NS):  # (at once on a change of state)
+            self._publish_diagnostics(now)
+        return min(0.05, self.config.output_period_ns * 1e-9)
+
+    def run(self, executor) -> int:
+        spin(executor, lambda: bool(self.stop), self.poll)
+        self._publish_diagnostics(monotonic_ns(), final=True)
+        self.diag.flush(1.0)
+        c = self.bridge.counters
+        self.node.get_logger().info(f"stopped: {c['forwarded']} commands forwarded, {c['timeouts']} timeouts, "
+                                    f"{c['refused_nonfinite']} refused, {c['clipped']} clipped")
+        return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script ``kite-actuator-bridge`` (``--ros-args -p bridge.scale:=0.5 ...``)."""
+    return node_main("kite-actuator-bridge", __doc__, argv, ActuatorBridgeNode)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

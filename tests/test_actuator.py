@@ -1,0 +1,87 @@
+"""The steering actuator's bridge without ROS: the map of kite/steering to the actuator's
+command, its clipping and refusals, and the fail-safe when the commands stop
+(kite_msgs_py.actuator)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from kite_msgs_py.actuator import ActuatorBridgeConfig, SteeringBridge
+from kite_msgs_py.config import ConfigError
+
+MS = 1_000_000
+
+
+def test_commands_are_mapped_clipped_and_refused_exactly():
+    b = SteeringBridge(ActuatorBridgeConfig(scale=-2.0, offset=0.25, steering_limit=0.015))
+    assert b.state == "waiting" and b.tick(10_000 * MS) is None  # nothing before the first command
+    assert b.command(0, 0.01) == 0.25 - 2.0 * 0.01
+    assert b.command(100 * MS, 0.02) == 0.25 - 2.0 * 0.015  # clipped to the limit
+    assert b.command(200 * MS, -1.0) == 0.25 + 2.0 * 0.015
+    assert b.command(300 * MS, math.nan) is None and b.command(310 * MS, math.inf) is None
+    assert b.state == "forwarding" and b.last_steering == -0.015 and b.last_ns == 200 * MS
+    assert b.counters == {"received": 5, "forwarded": 3, "clipped": 2, "refused_nonfinite": 2, "timeouts": 0,
+                          "failsafe_commands": 0}
+
+
+def test_the_fail_safe_ramps_to_neutral_at_its_rate_from_the_timeout_whenever_the_ticks_come():
+    """No command for command_timeout: the steering ramps from the last command to 0 at
+    neutral_rate, timed from the instant the timeout ran out (not from the first tick), one
+    command per output period at most; a refused (NaN) command does not restart the wait; a new
+    command ends it, and the next gap is a second timeout."""
+    cfg = ActuatorBridgeConfig(scale=2.0, offset=0.1, command_timeout=0.5, neutral_rate=0.05, output_rate=10.0)
+    b = SteeringBridge(cfg)
+    b.command(1000 * MS, 0.012)
+    b.command(1200 * MS, math.nan)  # refused: the wait goes on from 1.0 s
+    assert b.tick(1500 * MS) is None and b.state == "forwarding"  # exactly the timeout: not yet
+    # first tick 0.13 s after the timeout ran out (at 1.5 s): the ramp has run 0.13 s already
+    assert b.tick(1630 * MS) == pytest.approx(0.1 + 2.0 * (0.012 - 0.05 * 0.13), abs=1e-15)
+    assert b.state == "timed_out" and b.counters["timeouts"] == 1
+    assert b.tick(1680 * MS) is None  # within the output period
+    assert b.tick(1730 * MS) == pytest.approx(0.1 + 2.0 * (0.012 - 0.05 * 0.23), abs=1e-15)
+    assert b.tick(1830 * MS) == 0.1  # 0.012 / 0.05 = 0.24 s after 1.5 s: neutral, exactly the offset
+    assert b.tick(5000 * MS) == 0.1 and b.counters["failsafe_commands"] == 4
+    assert b.command(5050 * MS, -0.004) == 0.1 - 0.008 and b.state == "forwarding"
+    assert b.tick(5500 * MS) is None
+    assert b.tick(5600 * MS) == pytest.approx(0.1 + 2.0 * (-0.004 + 0.05 * 0.05), abs=1e-15)
+    assert b.counters["timeouts"] == 2
+
+
+@pytest.mark.parametrize("on_timeout, rate, expected", [("hold", 0.05, 0.1 + 2.0 * 0.012), ("neutral", 0.0, 0.1)])
+def test_the_fail_safe_holds_or_goes_to_neutral_at_once(on_timeout, rate, expected):
+    b = SteeringBridge(ActuatorBridgeConfig(scale=2.0, offset=0.1, on_timeout=on_timeout, neutral_rate=rate))
+    b.command(0, 0.012)
+    assert b.tick(1000 * MS) is None  # the default command_timeout, 1 s: not yet
+    assert b.tick(1001 * MS) == expected and b.tick(10_000 * MS) == expected
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("scale", 0.0, "bridge.scale = 0.0 is out of range: must not be 0"),
+    ("steering_limit", 0.0, "bridge.steering_limit = 0.0 is out of range: must be > 0.0"),
+    ("command_timeout", 0.0, "bridge.command_timeout = 0.0 is out of range: must be > 0.0"),
+    ("on_timeout", "drop", "bridge.on_timeout = 'drop' is not allowed: must be one of 'neutral', 'hold'"),
+    ("message", "Float64", "bridge.message = 'Float64' is not allowed: must be one of 'multi_array', 'float64'"),
+])
+def test_bad_settings_are_refused_in_one_line_naming_the_field(field, value, message):
+    with pytest.raises(ConfigError) as info:
+        ActuatorBridgeConfig.from_dict({field: value})
+    assert str(info.value).splitlines()[0].startswith(message)
+
+
+def test_the_hardware_guide_gives_every_bridge_parameter_with_its_default_and_range():
+    """docs/hardware.md, section 3, holds the bridge's parameter table as generated from its
+    config, and the example parameters file holds every field."""
+    from pathlib import Path
+
+    import yaml
+
+    from kite_msgs_py.config import parameters_markdown
+
+    root = Path(__file__).resolve().parents[1]
+    guide = (root / "docs" / "hardware.md").read_text()
+    section = guide[guide.index("## 3. The steering actuator"):guide.index("## 4. Identify the kite")]
+    assert parameters_markdown(ActuatorBridgeConfig, "bridge.") in section, "regenerate with parameters_markdown()"
+    example = yaml.safe_load((root / "ros" / "kitetrack" / "config" / "actuator_bridge.yaml").read_text())
+    assert example["/**/kite_actuator_bridge"]["ros__parameters"]["bridge"] == ActuatorBridgeConfig().to_dict()
