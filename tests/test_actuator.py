@@ -42,11 +42,26 @@ def test_the_fail_safe_ramps_to_neutral_at_its_rate_from_the_timeout_whenever_th
     assert b.tick(1680 * MS) is None  # within the output period
     assert b.tick(1730 * MS) == pytest.approx(0.1 + 2.0 * (0.012 - 0.05 * 0.23), abs=1e-15)
     assert b.tick(1830 * MS) == 0.1  # 0.012 / 0.05 = 0.24 s after 1.5 s: neutral, exactly the offset
-    assert b.tick(5000 * MS) == 0.1 and b.counters["failsafe_commands"] == 4
-    assert b.command(5050 * MS, -0.004) == 0.1 - 0.008 and b.state == "forwarding"
-    assert b.tick(5500 * MS) is None
-    assert b.tick(5600 * MS) == pytest.approx(0.1 + 2.0 * (-0.004 + 0.05 * 0.05), abs=1e-15)
-    assert b.counters["timeouts"] == 2
+    assert b.tick(5000 * MS) == 0.1 and b.counters["failsafe_commands"] == 4 and b.settled(5000 * MS)
+    # commands again: back to them at neutral_rate from where the fail-safe left the actuator
+    assert b.command(5050 * MS, -0.004) == pytest.approx(0.1 + 2.0 * -0.0025, abs=1e-15)
+    assert b.state == "resuming" and b.sent_steering == pytest.approx(-0.0025, abs=1e-15)
+    assert b.command(5150 * MS, -0.004) == 0.1 - 0.008 and b.state == "forwarding"
+    assert b.tick(5650 * MS) is None
+    # the next gap ramps from the steering sent last
+    assert b.tick(5700 * MS) == pytest.approx(0.1 + 2.0 * (-0.004 + 0.05 * 0.05), abs=1e-15)
+    assert b.counters["timeouts"] == 2 and not b.settled(5700 * MS)
+
+
+def test_a_gap_while_resuming_ramps_from_what_was_sent_not_from_the_command():
+    """Commands resume after a fail-safe, then stop again before the actuator is back on
+    them: the fail-safe ramps from the steering sent, not from the last command."""
+    b = SteeringBridge(ActuatorBridgeConfig(command_timeout=0.5, neutral_rate=0.05))
+    b.command(0, 0.0)
+    assert b.tick(600 * MS) == 0.0 and b.settled(600 * MS)
+    assert b.command(700 * MS, 0.015) == pytest.approx(0.05 * 0.1, abs=1e-15)  # 0.1 s since the last sent
+    assert b.state == "resuming"
+    assert b.tick(1201 * MS) == pytest.approx(0.005 - 0.05 * 0.001, abs=1e-15)  # from 0.005, not 0.015
 
 
 @pytest.mark.parametrize("on_timeout, rate, expected", [("hold", 0.05, 0.1 + 2.0 * 0.012), ("neutral", 0.0, 0.1)])
@@ -60,7 +75,7 @@ def test_the_fail_safe_holds_or_goes_to_neutral_at_once(on_timeout, rate, expect
 @pytest.mark.parametrize("field, value, message", [
     ("scale", 0.0, "bridge.scale = 0.0 is out of range: must not be 0"),
     ("steering_limit", 0.0, "bridge.steering_limit = 0.0 is out of range: must be > 0.0"),
-    ("command_timeout", 0.0, "bridge.command_timeout = 0.0 is out of range: must be > 0.0"),
+    ("command_timeout", 0.1, "bridge.command_timeout = 0.1 is out of range: must be >= 0.2"),
     ("on_timeout", "drop", "bridge.on_timeout = 'drop' is not allowed: must be one of 'neutral', 'hold'"),
     ("message", "Float64", "bridge.message = 'Float64' is not allowed: must be one of 'multi_array', 'float64'"),
 ])

@@ -154,13 +154,28 @@ def test_each_command_is_mapped_and_when_they_stop_the_bridge_takes_the_actuator
     error = next(s for s in b.status if s["level"] == "ERROR")
     assert error["message"].startswith("no kite/steering for ") and "ramping to neutral" in error["message"]
     assert error["values"]["state"] == "timed_out" and error["values"]["timeouts"] == "1"
+    # at neutral: a WARN (a deactivated controller leaves the same silence: no failed pre-flight check)
+    b.spin_until(lambda: "at neutral" in b.status[-1]["message"], 5.0, "the WARN at neutral")
+    assert b.status[-1]["level"] == "WARN" and b.status[-1]["message"].endswith(": at neutral (sent 0.1)")
+    # SIGHUP (the SSH session closed): logged, the bridge runs on
+    b.proc.send_signal(signal.SIGHUP)
+    # commands again: the actuator goes back to them at 0.05 rad/s, not in one step
     n = len(b.commands)
-    b.send(-0.005)
-    b.spin_until(lambda: len(b.commands) > n and b.commands[-1][1] == 0.1 - 0.01, 5.0, "the command forwarded")
+    while not (len(b.commands) > n and b.commands[-1][1] == 0.1 - 0.01):
+        b.send(-0.005)
+        end = time.monotonic() + 0.02
+        while time.monotonic() < end:
+            b.executor.spin_once(timeout_sec=0.002)
+        assert time.monotonic_ns() - stopped < 30e9, "never back on the command"
+    back = [v for _, v in b.commands[n:]]
+    assert all(a >= c for a, c in zip(back, back[1:])) and back[0] > 0.1 - 0.01  # ramped down to it
     b.spin_until(lambda: b.status[-1]["level"] == "OK", 5.0, "OK again")
     assert (b.status[-1]["values"]["refused_nonfinite"], b.status[-1]["values"]["clipped"]) == ("1", "3")
     assert (model.counters["refused_nonfinite"], model.counters["clipped"]) == (1, 3)
+    assert b.proc.poll() is None  # the SIGHUP did not stop it
+    n = len(b.commands)
     b.proc.send_signal(signal.SIGTERM)
+    b.spin_until(lambda: len(b.commands) > n and b.commands[-1][1] == 0.1, 10.0, "neutral on the way out")
     assert b.proc.wait(30) == 0
 
 

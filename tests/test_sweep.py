@@ -385,6 +385,7 @@ def test_rows_of_the_same_runs_from_other_code_are_counted_and_said_not_reused(t
         fh.write(",".join(sweep.COLUMNS) + "\n")
         for run_id in (rows[0]["run_id"].rsplit("_", 1)[0] + "_0123456789",   # run 0, other code
                        rows[1]["run_id"].rsplit("_", 1)[0] + "_abcdefabcd",   # run 1, other code
+                       rows[1]["run_id"].rsplit("_", 1)[0] + "_fedcbafedc",   # run 1, a third version
                        "pi_l0_s0_d1_r7_0123456789"):                          # a seed not in the plan
             fh.write(",".join({**fake, "run_id": run_id, "status": "completed"}[c] for c in sweep.COLUMNS) + "\n")
     assert sweep.superseded(rows, sweep.load_rows(tmp_path / sweep.RESULTS)) == 2
@@ -392,19 +393,19 @@ def test_rows_of_the_same_runs_from_other_code_are_counted_and_said_not_reused(t
     assert cli.main([*args, "--dry-run"]) == 0
     out = capsys.readouterr().out
     assert f"already in {tmp_path}: 0; to run: 2" in out
-    assert (f"2 row(s) of the same runs in {tmp_path / sweep.RESULTS} are of other code (kite_sim, kite_controller, "
+    assert (f"2 run(s) of the plan have rows in {tmp_path / sweep.RESULTS} of other code (kite_sim, kite_controller, "
             "kite_msgs_py or the lift data) or another --max-duration/--cycles, not reused (code_version "
-            f"{sweep.code_version()})") in out
+            f"{sweep.code_version()}; they stay in the file)") in out
     monkeypatch.setattr(sweep, "run_row", lambda row: {**{k: row[k] for k in ("run_id", "controller", "sigma",
                         "delta", "latency", "seed")}, "status": "completed", "error": ""})
     assert cli.main(args) == 0
     out = capsys.readouterr().out
-    assert "(2 run now, 0 reused)" in out and "kite-sweep: 2 row(s) of the same runs" in out
+    assert "(2 run now, 0 reused)" in out and "kite-sweep: 2 run(s) of the plan have rows" in out
     assert json.loads(out.strip().splitlines()[-1])["superseded"] == 2
     # the second time the plan's own rows are reused; the other code's stay in the file, said again
     assert cli.main(args) == 0
     out = capsys.readouterr().out
-    assert "(0 run now, 2 reused)" in out and "kite-sweep: 2 row(s) of the same runs" in out
+    assert "(0 run now, 2 reused)" in out and "kite-sweep: 2 run(s) of the plan have rows" in out
     assert json.loads(out.strip().splitlines()[-1])["superseded"] == 2
 
 

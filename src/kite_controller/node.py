@@ -1401,26 +1401,6 @@ def spin(executor, wait_s: float = 0.1) -> None:
         loop.spin_once(wait_s)  # raises ExternalShutdownException once the context is shut down
 
 
-def _keep_flying_on_hangup(node) -> None:
-    """SIGHUP (the terminal or SSH session the node was started from closed) would kill the
-    node, and the kite would lose its controller: it is logged and the node flies on (stop it
-    with SIGINT / SIGTERM, or a lifecycle ``deactivate``). The hung-up terminal's standard
-    streams go to /dev/null first: every write to them fails from then on. A SIGHUP already
-    ignored (``nohup``) stays ignored."""
-    import signal
-
-    from kite_sim import stopsignals
-
-    if not stopsignals.wanted(signal.SIGHUP):
-        return
-
-    def hung_up(_signum, _frame):
-        stopsignals.detach_from_terminal()
-        node.get_logger().warning("SIGHUP (the terminal closed): flying on; SIGINT or SIGTERM stops the node")
-
-    signal.signal(signal.SIGHUP, hung_up)
-
-
 USAGE = """usage: kite-controller [-h] [--ros-args -p NAME:=VALUE ... --params-file FILE ...]
 
 The kitetrack controller node (docs/controller_node.md lists every parameter with its range).
@@ -1434,7 +1414,7 @@ def main(args: list[str] | None = None) -> int:
     start-up parameter prints one line on stderr and exits 2. ``-h``/``--help`` prints the
     usage and starts nothing; any other argument before ``--ros-args`` is refused (a node
     started by a stray word would take the kite)."""
-    from kite_sim.nodes import node_args, print_help
+    from kite_sim.nodes import keep_running_on_hangup, node_args, print_help
 
     argv = list(args if args is not None else sys.argv)
     own, _ = node_args(argv[1:])
@@ -1453,7 +1433,7 @@ def main(args: list[str] | None = None) -> int:
     code = 0
     try:
         node = ControllerNode()
-        _keep_flying_on_hangup(node)
+        keep_running_on_hangup(node, "flying on")  # the kite would lose its controller
         gc.freeze()  # start-up objects out of the collector's way: shorter pauses per set
         executor = SingleThreadedExecutor()
         executor.add_node(node)

@@ -30,8 +30,9 @@ __all__ = ["ActuatorBridgeConfig", "SteeringBridge", "BRIDGE_STATES"]
 
 #: what :attr:`SteeringBridge.state` can be: no command yet (nothing sent: the actuator's own
 #: default applies, as before the controller's first answer); forwarding; commands stopped
-#: longer than command_timeout (the fail-safe acts)
-BRIDGE_STATES = ("waiting", "forwarding", "timed_out")
+#: longer than command_timeout (the fail-safe acts); commands again, the actuator ramped back
+#: to them
+BRIDGE_STATES = ("waiting", "forwarding", "timed_out", "resuming")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,7 +49,7 @@ class ActuatorBridgeConfig(Config):
     steering_limit: float = param(0.015, gt=0.0, le=1.0, unit="rad",
                                   doc="commands are clipped to ±this before the map (the actuator's travel); a "
                                       "clipped one is counted")
-    command_timeout: float = param(1.0, gt=0.0, le=60.0, unit="s",
+    command_timeout: float = param(1.0, ge=0.2, le=60.0, unit="s",
                                    doc="no kite/steering for this long and the fail-safe acts; longer than the "
                                        "controller's measurement_timeout plus its watchdog's period (0.5 + 0.05 s "
                                        "by default), so that a gap in the data, which the controller's own watchdog "
@@ -57,7 +58,8 @@ class ActuatorBridgeConfig(Config):
                             doc="the fail-safe: neutral ramps the steering to 0 (the command to offset) at "
                                 "neutral_rate; hold keeps the last command")
     neutral_rate: float = param(0.05, ge=0.0, le=100.0, unit="rad/s",
-                                doc="the fail-safe's ramp to neutral (the thesis' steering rate limit); 0: at once")
+                                doc="the fail-safe's ramps, to neutral and, when commands come again, back to them "
+                                    "(the thesis' steering rate limit); 0: at once")
     output_rate: float = param(10.0, gt=0.0, le=1000.0, unit="Hz",
                                doc="while the fail-safe acts, its command is sent this often")
     message: str = param("multi_array", choices=("multi_array", "float64"),
@@ -81,14 +83,24 @@ class ActuatorBridgeConfig(Config):
 class SteeringBridge:
     """The bridge's state and rules (the module docstring); :meth:`command` for each
     ``kite/steering`` message, :meth:`tick` every output period. Both return the actuator
-    command to send, or None."""
+    command to send, or None.
+
+    States (:data:`BRIDGE_STATES`): ``waiting`` before the first command (nothing sent);
+    ``forwarding``; ``timed_out`` once no command came for command_timeout (the fail-safe: the
+    steering sent ramps from where it was to 0 at neutral_rate, or is held); ``resuming`` when
+    commands come again after it, the steering sent then moving to the commanded one at
+    neutral_rate (no step of up to the whole travel: the controller's own rate limit counts
+    from its last command, not from where the fail-safe took the actuator), then forwarding."""
 
     def __init__(self, config: ActuatorBridgeConfig) -> None:
         self.config = config
         self.state = "waiting"
         self.last_steering: float | None = None  #: the last command taken, clipped [rad]
         self.last_ns: int | None = None  #: when it came
-        self.last_output: float | None = None  #: the last actuator command sent
+        self.sent_steering: float | None = None  #: the steering of the last actuator command sent [rad]
+        self.sent_ns: int | None = None  #: when it was sent
+        self.last_output: float | None = None  #: the last actuator command sent [actuator unit]
+        self._failsafe_from = 0.0  #: the steering sent when the fail-safe began [rad]
         self._next_ns: int | None = None  #: no fail-safe command before this
         self.counters = {"received": 0, "forwarded": 0, "clipped": 0, "refused_nonfinite": 0, "timeouts": 0,
                          "failsafe_commands": 0}
@@ -96,6 +108,11 @@ class SteeringBridge:
     def actuator_command(self, steering: float) -> float:
         """``offset + scale·steering`` [actuator unit]."""
         return self.config.offset + self.config.scale * steering
+
+    def _send(self, now_ns: int, steering: float) -> float:
+        self.sent_steering, self.sent_ns = steering, now_ns
+        self.last_output = self.actuator_command(steering)
+        return self.last_output
 
     def command(self, now_ns: int, steering: float) -> float | None:
         """A ``kite/steering`` value [rad] at ``now_ns``: the actuator command for it, or None
@@ -108,23 +125,35 @@ class SteeringBridge:
         if abs(steering) > limit:
             self.counters["clipped"] += 1
             steering = math.copysign(limit, steering)
-        self.last_steering, self.last_ns, self.state = steering, now_ns, "forwarding"
+        if self.state == "timed_out":
+            self.state = "resuming"
+        self.last_steering, self.last_ns = steering, now_ns
         self._next_ns = None
         self.counters["forwarded"] += 1
-        self.last_output = self.actuator_command(steering)
-        return self.last_output
+        if self.state == "resuming" and self.config.neutral_rate > 0.0:
+            step = self.config.neutral_rate * max(0, now_ns - self.sent_ns) * 1e-9
+            sent = self.sent_steering
+            if abs(steering - sent) > step:
+                return self._send(now_ns, sent + math.copysign(step, steering - sent))
+        self.state = "forwarding"
+        return self._send(now_ns, steering)
 
     def failsafe_steering(self, now_ns: int) -> float:
-        """The fail-safe's steering at ``now_ns`` [rad]: the last command held, or ramped to 0
-        at neutral_rate from the instant the timeout ran out (so the ramp does not depend on
+        """The fail-safe's steering at ``now_ns`` [rad]: held where it was sent, or ramped to
+        0 at neutral_rate from the instant the timeout ran out (so the ramp does not depend on
         when the ticks come)."""
-        u = self.last_steering or 0.0
+        u = self._failsafe_from
         if self.config.on_timeout == "hold":
             return u
         if self.config.neutral_rate == 0.0:
             return 0.0
         since = max(0, now_ns - (self.last_ns + self.config.timeout_ns)) * 1e-9
         return math.copysign(max(0.0, abs(u) - self.config.neutral_rate * since), u)
+
+    def settled(self, now_ns: int) -> bool:
+        """Whether the fail-safe has done what it does: the actuator at neutral, or held (an
+        ERROR while it ramps, then a WARN: a deactivated controller sends nothing either)."""
+        return self.state == "timed_out" and (self.config.on_timeout == "hold" or self.failsafe_steering(now_ns) == 0.0)
 
     def tick(self, now_ns: int) -> float | None:
         """At ``now_ns``: the fail-safe's actuator command when the commands have stopped for
@@ -134,12 +163,12 @@ class SteeringBridge:
         if self.state != "timed_out":
             self.state = "timed_out"
             self.counters["timeouts"] += 1
+            self._failsafe_from = self.sent_steering
         elif self._next_ns is not None and now_ns < self._next_ns:
             return None
         self._next_ns = now_ns + self.config.output_period_ns
         self.counters["failsafe_commands"] += 1
-        self.last_output = self.actuator_command(self.failsafe_steering(now_ns))
-        return self.last_output
+        return self._send(now_ns, self.failsafe_steering(now_ns))
 
     def age_ns(self, now_ns: int) -> int | None:
         """How long ago the last command came [ns] (None before the first)."""

@@ -27,10 +27,11 @@ not answered by then (one the controller rejected) is counted, logged and passed
 row end the replay (exit 1: the controller answers nothing, inactive?), and any at all make
 its exit status 1::
 
-    kite-controller --ros-args --params-file RUN/ros/params.yaml &        # a fresh controller
+    kite-controller --ros-args --params-file RUN/ros/params.yaml -p autostart:=true &   # a fresh controller, flying
     kite-replay RUN --topics measurement --lockstep                       # the run's commands again
 
-(``RUN/ros/params.yaml`` is written by a ``--transport ros`` run; for an in-process run,
+(``autostart``: the controller's default is to wait unconfigured, and a run directory from
+before that default holds none. ``RUN/ros/params.yaml`` is written by a ``--transport ros`` run; for an in-process run,
 ``kite-fly --config RUN/config.yaml --duration 0.1 --out /tmp/p`` writes the same file in
 ``/tmp/p/ros/``, or give the controller its parameters one by one.)
 

@@ -296,13 +296,15 @@ def rows_to_run(rows: list[dict[str, Any]], done: dict[str, dict[str, Any]]) -> 
 
 
 def superseded(rows: list[dict[str, Any]], done: dict[str, dict[str, Any]]) -> int:
-    """How many rows of ``done`` (:func:`load_rows`) are runs of the plan ``rows`` (the same
+    """How many runs of the plan ``rows`` ``done`` (:func:`load_rows`) holds rows of (the same
     controller, latency, σ, δ and seed: the readable part of ``run_id``) flown by other source
     code or with another ``max_duration`` or ``cycles``: not reused, and so flown again (a
     sweep resumed after an edit to kite_sim had run everything anew without a word)."""
     planned = {r["run_id"] for r in rows}
     prefixes = {r["run_id"].rsplit("_", 1)[0] for r in rows}
-    return sum(run_id not in planned and run_id.rsplit("_", 1)[0] in prefixes for run_id in done)
+    # the runs, not the rows: a run flown by several versions before is one run passed over
+    return len({run_id.rsplit("_", 1)[0] for run_id in done
+                if run_id not in planned and run_id.rsplit("_", 1)[0] in prefixes})
 
 
 def run_sweep(sweep: SweepPlan, out: Path, workers: int | None = None, scheduler: str | None = None,

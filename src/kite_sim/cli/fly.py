@@ -558,6 +558,8 @@ def _flown_otherwise(args) -> str:
     try:
         record = json.loads((Path(args.config).parent / "provenance.json").read_text())
         then = record["flown_with"]
+        if not isinstance(then, dict):  # (a file edited by hand: no note rather than a traceback)
+            return ""
     except (OSError, ValueError, KeyError, TypeError):
         return ""
     # (not the transport: both fly the same numbers)

@@ -43,9 +43,9 @@ def make_parser() -> argparse.ArgumentParser:
 def _superseded_line(count: int, out) -> str:
     from kite_sim import sweep
 
-    return (f"{count} row(s) of the same runs in {out / sweep.RESULTS} are of other code (kite_sim, kite_controller, "
+    return (f"{count} run(s) of the plan have rows in {out / sweep.RESULTS} of other code (kite_sim, kite_controller, "
             f"kite_msgs_py or the lift data) or another --max-duration/--cycles, not reused (code_version "
-            f"{sweep.code_version()})")
+            f"{sweep.code_version()}; they stay in the file)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -184,6 +184,25 @@ class ShutdownFlag:
         return self
 
 
+def keep_running_on_hangup(node, doing: str) -> None:
+    """SIGHUP (the terminal or SSH session the node was started from closed) would stop the
+    node; for kite-controller and kite-actuator-bridge that takes the kite's steering with it,
+    so it is logged ("SIGHUP (the terminal closed): <doing>; ...") and the node runs on (stop it
+    with SIGINT / SIGTERM). The hung-up terminal's standard streams go to /dev/null first:
+    every write to them fails from then on. A SIGHUP already ignored (``nohup``) stays
+    ignored. Call it after :meth:`ShutdownFlag.install` (it replaces that SIGHUP handler)."""
+    from kite_sim import stopsignals
+
+    if not stopsignals.wanted(signal.SIGHUP):
+        return
+
+    def hung_up(_signum, _frame):
+        stopsignals.detach_from_terminal()
+        node.get_logger().warning(f"SIGHUP (the terminal closed): {doing}; SIGINT or SIGTERM stops the node")
+
+    signal.signal(signal.SIGHUP, hung_up)
+
+
 def spin(executor, stop: Callable[[], bool], poll: Callable[[], float | None] | None = None,
          wait_s: float = 0.05, batch_s: float = 0.0, wake: Callable[[], Any] | None = None) -> None:
     """Spin the nodes of ``executor`` until ``stop()``, with a :class:`~kite_msgs_py.waitloop.WaitLoop`

@@ -2,7 +2,9 @@
 fail-safe of its own when the commands stop (a controller, its machine or the link gone).
 
 Run it on the kite's computer beside the actuator's driver, in the kite's namespace. It reads
-``kite/steering`` (std_msgs/Float64 [rad], the contract's QoS) and publishes each command on
+``kite/steering`` (std_msgs/Float64 [rad]; best effort, keep-last 1, which the controller's
+reliable publisher matches: only the newest command counts, and no backlog of old ones is
+delivered after a link outage) and publishes each command on
 ``actuator/command`` in the actuator's units, ``bridge.offset + bridge.scale·u`` after u is
 clipped to ±``bridge.steering_limit``: std_msgs/Float64MultiArray of one value, the input of
 ros2_control's ``forward_command_controller`` (remap it: ``-r
@@ -12,16 +14,21 @@ float64``). Reliable, keep-last 10, volatile: a reliable or best-effort reader m
 With no command for ``bridge.command_timeout`` (the steady clock: the wall's, whatever the
 node's clock) it takes the actuator to neutral itself, ramped at ``bridge.neutral_rate`` to
 ``offset`` (``bridge.on_timeout: hold`` keeps the last command), sent ``bridge.output_rate``
-times a second until commands come again; before the first command it sends nothing (the
-actuator's own default applies). A non-finite command is refused and counted, never sent. The
-map and the fail-safe are :class:`kite_msgs_py.actuator.SteeringBridge`'s, tested without ROS;
-this node is glue.
+times a second until commands come again, and then moves the actuator back to them at the
+same rate; before the first command it sends nothing (the actuator's own default applies). A
+non-finite command is refused and counted, never sent. A SIGHUP (the terminal or SSH session
+it was started from closed) is logged and the bridge runs on; stopped by SIGINT or SIGTERM
+with the actuator off neutral, it sends one neutral command on its way out. The map and the
+fail-safe are :class:`kite_msgs_py.actuator.SteeringBridge`'s, tested without ROS; this node
+is glue.
 
 Its status goes to ``/diagnostics`` as ``kitetrack/actuator_bridge`` once a second and at
 once on a change of state: OK waiting for the first command (before a flight) and while
-forwarding; WARN for refused or clipped commands since the last report; ERROR while the
-fail-safe acts, and while nothing subscribes ``actuator/command`` (no actuator listens:
-``kite-operator check`` fails on it); with the counts (received, forwarded, clipped,
+forwarding; WARN for refused or clipped commands since the last report, while resuming, and
+once the fail-safe has the actuator at neutral (or held: what a deactivated controller leaves
+too, so that a pre-flight check after a hand-back does not fail on it); ERROR while the
+fail-safe ramps, and while nothing subscribes ``actuator/command`` (no actuator listens:
+``kite-operator check`` fails on it); WARN as it stops; with the counts (received, forwarded, clipped,
 refused_nonfinite, timeouts, failsafe_commands), the state, the output's subscribers, the last
 command's age and the last value sent.
 Parameters: ``bridge.<field>`` of :class:`~kite_msgs_py.actuator.ActuatorBridgeConfig`, read at
@@ -36,7 +43,8 @@ from kite_msgs_py import diagnostics as dg
 from kite_msgs_py import qos, topics
 from kite_msgs_py.actuator import ActuatorBridgeConfig, SteeringBridge
 
-from . import NODE_OPTIONS, Diagnostics, _import_type, declare_config, monotonic_ns, node_main, spin
+from . import (NODE_OPTIONS, Diagnostics, _import_type, declare_config, keep_running_on_hangup, monotonic_ns, node_main,
+               spin, wait_acknowledged)
 
 __all__ = ["NODE_NAME", "ActuatorBridgeNode", "main"]
 
@@ -59,8 +67,17 @@ class ActuatorBridgeNode:
         self._type = _import_type("std_msgs/msg/Float64MultiArray" if multi else "std_msgs/msg/Float64")
         self._multi = multi
         self._pub = n.create_publisher(self._type, topics.ACTUATOR_COMMAND, qos.qos_profile(topics.ACTUATOR_COMMAND))
+        # best effort, keep-last 1 (matches the controller's reliable publisher): only the newest
+        # command counts, and after a link outage a reliable reader had been handed the
+        # controller's backlog of old commands, each forwarded as if new (a review)
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        newest = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+                            durability=DurabilityPolicy.VOLATILE)
         self._sub = n.create_subscription(_import_type(topics.message_type(topics.STEERING)), topics.STEERING,
-                                          self._on_steering, qos.qos_profile(topics.STEERING))
+                                          self._on_steering, newest)
+        # the terminal (an SSH session to the kite) closing must not take the fail-safe away
+        keep_running_on_hangup(n, "bridging on")
         self.diag = Diagnostics(n, "actuator_bridge")
         self._reported = dict(self.bridge.counters)
         self._last_report_ns: int | None = None
@@ -90,7 +107,7 @@ class ActuatorBridgeNode:
             self._send(value)
 
     # ------------------------------------------------------------------ status
-    def _publish_diagnostics(self, now: int, final: bool = False) -> None:
+    def _publish_diagnostics(self, now: int, final: bool | str = False) -> None:
         b, counters = self.bridge, self.bridge.counters
         since = {k: counters[k] - self._reported[k] for k in counters}
         listeners = self._pub.get_subscription_count()
@@ -99,13 +116,19 @@ class ActuatorBridgeNode:
                 "its?") if not listeners and not final else ""
         if b.state == "timed_out":
             age = b.age_ns(now) * 1e-9
-            level = dg.ERROR
-            message = (f"no kite/steering for {age:.1f} s: " + ("ramping to neutral" if self.config.on_timeout ==
-                       "neutral" else "holding the last command") + f" (sent {b.last_output:.6g})")
+            if not b.settled(now):  # the fail-safe is taking the kite's steering over
+                level, doing = dg.ERROR, "ramping to neutral"
+            else:  # at neutral (or held): also what a deactivated controller leaves, so no ERROR
+                level, doing = dg.WARN, ("at neutral" if self.config.on_timeout == "neutral" else
+                                         "holding the last command sent")
+            message = f"no kite/steering for {age:.1f} s: {doing} (sent {b.last_output:.6g})"
         elif deaf:  # before a flight too: the kite could not be steered (kite-operator check: a FAIL)
             level, message, deaf = dg.ERROR, deaf, ""
         elif b.state == "waiting":  # before a flight (the controller not active): as it should be
             level, message = dg.OK, "waiting for the first kite/steering command (nothing sent yet)"
+        elif b.state == "resuming":
+            level, message = dg.WARN, (f"commands again: back to them at {self.config.neutral_rate:g} rad/s from "
+                                       "where the fail-safe left the actuator")
         else:
             level, message = dg.OK, "forwarding"
         notes = [deaf] if deaf else []
@@ -117,8 +140,9 @@ class ActuatorBridgeNode:
             if level == dg.OK:
                 level = dg.WARN
             message = "; ".join([message, *notes])
-        if final:
-            level, message = dg.OK, f"stopped after {counters['forwarded']} commands forwarded"
+        if final:  # (a WARN: nothing bridges the kite's steering any more)
+            level, message = dg.WARN, (f"stopped after {counters['forwarded']} commands forwarded" +
+                                       ("; the actuator sent to neutral" if final == "neutral" else ""))
         age = b.age_ns(now)
         self.diag.publish(self.node.get_clock().now().nanoseconds, level, message, {
             **counters, "state": b.state, "bad_messages": self.bad_messages, "subscribers": listeners,
@@ -139,7 +163,14 @@ class ActuatorBridgeNode:
 
     def run(self, executor) -> int:
         spin(executor, lambda: bool(self.stop), self.poll)
-        self._publish_diagnostics(monotonic_ns(), final=True)
+        final: bool | str = True
+        if self.bridge.state != "waiting" and self.bridge.sent_steering != 0.0:
+            # stopped (SIGINT, SIGTERM) with the actuator off neutral: left so, the pod would
+            # hold it; one neutral command on the way out, a step at the end of the bridge's life
+            self._send(self.bridge.actuator_command(0.0))
+            wait_acknowledged(self._pub, 50_000_000, 500_000_000, lambda: False)
+            final = "neutral"
+        self._publish_diagnostics(monotonic_ns(), final=final)
         self.diag.flush(1.0)
         c = self.bridge.counters
         self.node.get_logger().info(f"stopped: {c['forwarded']} commands forwarded, {c['timeouts']} timeouts, "
