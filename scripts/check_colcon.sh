@@ -98,12 +98,16 @@ assert controller.returncode == 0, (controller.returncode, out)
 print("kite-controller stopped by SIGTERM: exit 0")
 CHECK
      # a Python that cannot import kitetrack (a system colcon's shebang): one line, status 2
-     set +e
-     err="$(/usr/bin/python3 "$base/kitetrack/lib/kitetrack/kite-controller" 2>&1)"
-     rc=$?
-     set -e
-     echo "system python3: exit $rc: $err"
-     test "$rc" = 2 && test "$(echo "$err" | wc -l)" = 1
+     if [ -x /usr/bin/python3 ]; then
+         set +e
+         err="$(/usr/bin/python3 "$base/kitetrack/lib/kitetrack/kite-controller" 2>&1)"
+         rc=$?
+         set -e
+         echo "system python3: exit $rc: $err"
+         test "$rc" = 2 && test "$(echo "$err" | wc -l)" = 1
+     else
+         echo "system python3: none at /usr/bin/python3 (that check not made)"
+     fi
      # colcon test: the package's own tests (ros/kitetrack/test) in the workspace's environment
      if [ "$base" != install-switched ]; then   # (its build directory is gone)
          build="build-${base#install-}"
