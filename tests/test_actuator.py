@@ -15,7 +15,8 @@ MS = 1_000_000
 
 
 def test_commands_are_mapped_clipped_and_refused_exactly():
-    b = SteeringBridge(ActuatorBridgeConfig(scale=-2.0, offset=0.25, steering_limit=0.015))
+    # (neutral_rate 0: no ramp from neutral at the start, the map alone)
+    b = SteeringBridge(ActuatorBridgeConfig(scale=-2.0, offset=0.25, steering_limit=0.015, neutral_rate=0.0))
     assert b.state == "waiting" and b.tick(10_000 * MS) is None  # nothing before the first command
     assert b.command(0, 0.01) == 0.25 - 2.0 * 0.01
     assert b.command(100 * MS, 0.02) == 0.25 - 2.0 * 0.015  # clipped to the limit
@@ -33,7 +34,9 @@ def test_the_fail_safe_ramps_to_neutral_at_its_rate_from_the_timeout_whenever_th
     command ends it, and the next gap is a second timeout."""
     cfg = ActuatorBridgeConfig(scale=2.0, offset=0.1, command_timeout=0.5, neutral_rate=0.05, output_rate=10.0)
     b = SteeringBridge(cfg)
-    b.command(1000 * MS, 0.012)
+    b.command(760 * MS, 0.012)  # from neutral at the start: 0.012 / 0.05 = 0.24 s to it
+    assert b.state == "resuming" and b.sent_steering == 0.0
+    assert b.command(1000 * MS, 0.012) == pytest.approx(0.1 + 2.0 * 0.012, abs=1e-15) and b.state == "forwarding"
     b.command(1200 * MS, math.nan)  # refused: the wait goes on from 1.0 s
     assert b.tick(1500 * MS) is None and b.state == "forwarding"  # exactly the timeout: not yet
     # first tick 0.13 s after the timeout ran out (at 1.5 s): the ramp has run 0.13 s already
@@ -53,6 +56,18 @@ def test_the_fail_safe_ramps_to_neutral_at_its_rate_from_the_timeout_whenever_th
     assert b.counters["timeouts"] == 2 and not b.settled(5700 * MS)
 
 
+def test_a_bridge_started_in_flight_ramps_to_the_commands_from_neutral():
+    """A walkthrough: a bridge restarted mid-flight jumped to the controller's command at once
+    (up to the whole travel). It takes the actuator to be at neutral (where the bridge before
+    it left it) and ramps to the commands at neutral_rate."""
+    b = SteeringBridge(ActuatorBridgeConfig(scale=1.0, offset=0.0, neutral_rate=0.05))
+    assert b.command(0, -0.015) == 0.0 and b.state == "resuming"
+    assert b.command(100 * MS, -0.015) == pytest.approx(-0.005, abs=1e-15)
+    assert b.command(200 * MS, -0.015) == pytest.approx(-0.010, abs=1e-15)
+    assert b.command(300 * MS, -0.015) == pytest.approx(-0.015, abs=1e-15) and b.state == "forwarding"
+    assert b.neutral(400 * MS) == 0.0 and b.sent_steering == 0.0 and b.last_output == 0.0
+
+
 def test_a_gap_while_resuming_ramps_from_what_was_sent_not_from_the_command():
     """Commands resume after a fail-safe, then stop again before the actuator is back on
     them: the fail-safe ramps from the steering sent, not from the last command."""
@@ -67,7 +82,8 @@ def test_a_gap_while_resuming_ramps_from_what_was_sent_not_from_the_command():
 @pytest.mark.parametrize("on_timeout, rate, expected", [("hold", 0.05, 0.1 + 2.0 * 0.012), ("neutral", 0.0, 0.1)])
 def test_the_fail_safe_holds_or_goes_to_neutral_at_once(on_timeout, rate, expected):
     b = SteeringBridge(ActuatorBridgeConfig(scale=2.0, offset=0.1, on_timeout=on_timeout, neutral_rate=rate))
-    b.command(0, 0.012)
+    b.command(-1000 * MS, 0.012)
+    b.command(0, 0.012)  # (on it: 0.012 / 0.05 s after the first)
     assert b.tick(1000 * MS) is None  # the default command_timeout, 1 s: not yet
     assert b.tick(1001 * MS) == expected and b.tick(10_000 * MS) == expected
 

@@ -129,6 +129,7 @@ def test_each_command_is_mapped_and_when_they_stop_the_bridge_takes_the_actuator
     b = bridge()
     _first_command(b)
     model = SteeringBridge(ActuatorBridgeConfig(**PARAMS))
+    model.command(0, 0.0)  # as _first_command's: the bridge forwarding from neutral
     sent = [0.001 * k for k in range(18)] + [0.02, math.nan]  # 0.016, 0.017, 0.02: clipped to 0.015
     expected = [v for v in (model.command(0, u) for u in sent) if v is not None]
     for u in sent:  # (spinning meanwhile: the reader keeps the last 10, as the QoS offers)
@@ -198,9 +199,22 @@ def test_an_actuator_command_nobody_subscribes_is_an_error(bridge):
     is an ERROR naming the topic (kite-operator check fails on it), before a flight too."""
     b = bridge(listen=False)
     b.spin_until(lambda: len(b.status) >= 2, 30.0, "two statuses")
-    assert all((s["level"], s["message"], s["values"]["subscribers"]) == (
-        "ERROR", f"nothing subscribes {b.ns}/actuator/command: is the actuator's driver running, and the topic "
-        "remapped onto its?", "0") for s in b.status)
+    deaf = (f"nothing subscribes {b.ns}/actuator/command: is the actuator's driver running, and the topic remapped "
+            "onto its?")
+    assert all((s["level"], s["message"], s["values"]["subscribers"]) == ("ERROR", deaf, "0") for s in b.status)
+    # and after commands stopped, at neutral (a WARN alone: a hand-back), still an ERROR (a walkthrough:
+    # a check after a hand-back had passed with no actuator listening)
+    b.spin_until(lambda: b.steering.get_subscription_count(), 30.0, "the bridge's subscription")
+    deadline = time.monotonic() + 30.0
+    while not any(s["values"]["forwarded"] != "0" for s in b.status):
+        assert time.monotonic() < deadline, "no command reached the bridge"
+        b.send(0.0)
+        end = time.monotonic() + 0.05
+        while time.monotonic() < end:
+            b.executor.spin_once(timeout_sec=0.005)
+    b.spin_until(lambda: "at neutral" in b.status[-1]["message"], 10.0, "at neutral")
+    assert b.status[-1]["level"] == "ERROR" and b.status[-1]["message"].startswith(deaf + "; no kite/steering for ")
+    assert b.status[-1]["values"]["scale"] == "2.0" and b.status[-1]["values"]["offset"] == "0.1"
 
 
 def test_a_bad_setting_ends_the_bridge_with_one_line():

@@ -85,7 +85,8 @@ class SteeringBridge:
     ``kite/steering`` message, :meth:`tick` every output period. Both return the actuator
     command to send, or None.
 
-    States (:data:`BRIDGE_STATES`): ``waiting`` before the first command (nothing sent);
+    States (:data:`BRIDGE_STATES`): ``waiting`` before the first command (nothing sent; the
+    actuator taken to be at neutral, so the first commands are ramped to from there);
     ``forwarding``; ``timed_out`` once no command came for command_timeout (the fail-safe: the
     steering sent ramps from where it was to 0 at neutral_rate, or is held); ``resuming`` when
     commands come again after it, the steering sent then moving to the commanded one at
@@ -125,7 +126,12 @@ class SteeringBridge:
         if abs(steering) > limit:
             self.counters["clipped"] += 1
             steering = math.copysign(limit, steering)
-        if self.state == "timed_out":
+        if self.state == "waiting":
+            # a bridge (re)started mid-flight does not know where the actuator is; the one before
+            # it left it at neutral (its last command, on the way out), so it goes from there
+            # at neutral_rate, not in one step to the controller's command (a walkthrough)
+            self.state, self.sent_steering, self.sent_ns = "resuming", 0.0, now_ns
+        elif self.state == "timed_out":
             self.state = "resuming"
         self.last_steering, self.last_ns = steering, now_ns
         self._next_ns = None
@@ -137,6 +143,11 @@ class SteeringBridge:
                 return self._send(now_ns, sent + math.copysign(step, steering - sent))
         self.state = "forwarding"
         return self._send(now_ns, steering)
+
+    def neutral(self, now_ns: int) -> float:
+        """The actuator command for neutral (u = 0), taken as sent at ``now_ns``: the bridge's
+        last, when it stops."""
+        return self._send(now_ns, 0.0)
 
     def failsafe_steering(self, now_ns: int) -> float:
         """The fail-safe's steering at ``now_ns`` [rad]: held where it was sent, or ramped to

@@ -116,12 +116,15 @@ class ActuatorBridgeNode:
                 "its?") if not listeners and not final else ""
         if b.state == "timed_out":
             age = b.age_ns(now) * 1e-9
-            if not b.settled(now):  # the fail-safe is taking the kite's steering over
+            if self.config.on_timeout == "hold":  # a turn held for ever: what the bridge is there to prevent
+                level, doing = dg.ERROR, "holding the last command sent (on_timeout hold)"
+            elif not b.settled(now):  # the fail-safe is taking the kite's steering over
                 level, doing = dg.ERROR, "ramping to neutral"
-            else:  # at neutral (or held): also what a deactivated controller leaves, so no ERROR
-                level, doing = dg.WARN, ("at neutral" if self.config.on_timeout == "neutral" else
-                                         "holding the last command sent")
+            else:  # at neutral: also what a deactivated controller leaves, so no ERROR
+                level, doing = dg.WARN, "at neutral"
             message = f"no kite/steering for {age:.1f} s: {doing} (sent {b.last_output:.6g})"
+            if deaf:  # an ERROR whatever else: the kite could not be steered (a check after a hand-back too)
+                level, message, deaf = dg.ERROR, f"{deaf}; {message}", ""
         elif deaf:  # before a flight too: the kite could not be steered (kite-operator check: a FAIL)
             level, message, deaf = dg.ERROR, deaf, ""
         elif b.state == "waiting":  # before a flight (the controller not active): as it should be
@@ -147,7 +150,11 @@ class ActuatorBridgeNode:
         self.diag.publish(self.node.get_clock().now().nanoseconds, level, message, {
             **counters, "state": b.state, "bad_messages": self.bad_messages, "subscribers": listeners,
             "last_command_age_ms": "" if age is None else round(age * 1e-6, 1),
-            "last_output": "" if b.last_output is None else b.last_output})
+            "last_output": "" if b.last_output is None else b.last_output,
+            # its settings, for kite-operator check (the example's scale and offset; its limit and
+            # timeout against the controller's)
+            "scale": self.config.scale, "offset": self.config.offset, "steering_limit": self.config.steering_limit,
+            "command_timeout": self.config.command_timeout, "on_timeout": self.config.on_timeout})
         self._reported = dict(counters)
         self._last_report_ns, self._state_reported = now, b.state
 
@@ -167,7 +174,7 @@ class ActuatorBridgeNode:
         if self.bridge.state != "waiting" and self.bridge.sent_steering != 0.0:
             # stopped (SIGINT, SIGTERM) with the actuator off neutral: left so, the pod would
             # hold it; one neutral command on the way out, a step at the end of the bridge's life
-            self._send(self.bridge.actuator_command(0.0))
+            self._send(self.bridge.neutral(monotonic_ns()))
             wait_acknowledged(self._pub, 50_000_000, 500_000_000, lambda: False)
             final = "neutral"
         self._publish_diagnostics(monotonic_ns(), final=final)
