@@ -447,3 +447,43 @@ def test_check_fails_a_pod_driver_whose_qos_the_controller_cannot_match(controll
     assert f"FAIL actuator     pod_driver subscribes {controller.ns}/kite/steering with a QoS the controller's " \
            "publisher cannot match, so it receives nothing: Volatile publisher and transient local subscription" \
            in proc.stdout.splitlines(), proc.stdout
+
+
+def test_the_pre_flight_check_judges_the_actuator_bridge_and_the_sets_age():
+    """A hardware walkthrough: the bridge's example scale and offset (1, 0) passed unnoticed,
+    as did a bridge limit under the controller's, a command_timeout the controller's own
+    watchdog cannot beat, and drivers 0.4 s off the controller's clock (taken by the law for
+    dead time). Each is a WARN naming it; a bridge set up for its actuator passes."""
+    from kite_sim.cli.operator import preflight
+
+    all_five = dict.fromkeys(topics.MEASUREMENT_TOPICS, 1)
+    statuses = [(10.0, _status("OK", "unconfigured", sets_completed=40, parts_rejected_stamp=0, sets_rejected=0,
+                               set_age_ms_median=12.5)),
+                (12.0, _status("OK", "unconfigured", sets_completed=60, parts_rejected_stamp=0, sets_rejected=0,
+                               set_age_ms_median=403.2))]
+    params = {"controller": "pi", "rate": 10.0, "steering_limit": 0.015, "measurement_timeout": 0.5}
+
+    def bridge(**values):
+        settings = {"scale": 120.0, "offset": 2.5, "steering_limit": 0.015, "command_timeout": 1.0, **values}
+        return {"kitetrack/actuator_bridge": {"level": "OK", "name": "kitetrack/actuator_bridge", "message": "waiting",
+                                              "values": {k: str(v) for k, v in settings.items()}}}
+
+    def item(verdicts, name):
+        return [v for v in verdicts if v[1] == name]
+
+    out = preflight("/k", "inactive", all_five, ["kite_actuator_bridge", "kite_recorder"], statuses, 10.0, bridge(),
+                    params)
+    assert item(out, "stamps") == [("WARN", "stamps", "the sets reach the controller 403 ms after their stamps "
+                                    "(median): latency, or the drivers' clock off the controller's? With "
+                                    "dead_time_source measured the law compensates it as dead time")]
+    assert item(out, "bridge") == [("PASS", "bridge", "scale 120, offset 2.5, steering_limit 0.015 rad, "
+                                    "command_timeout 1 s")]
+    out = preflight("/k", "inactive", all_five, ["kite_actuator_bridge"], statuses[:1] + statuses[:1], 10.0,
+                    bridge(scale=1.0, offset=0.0, steering_limit=0.01, command_timeout=0.5), params)
+    assert not item(out, "stamps")  # 12.5 ms: no word
+    assert item(out, "bridge") == [("WARN", "bridge", "scale 1, offset 0, steering_limit 0.01 rad, command_timeout "
+                                    "0.5 s; scale 1 and offset 0 are the example's: are they your actuator's?; its "
+                                    "steering_limit 0.01 rad is below the controller's 0.015: it clips the "
+                                    "controller's commands; its command_timeout 0.5 s is not above the controller's "
+                                    "measurement_timeout plus its watchdog's period (0.55 s): a gap in the data trips "
+                                    "its fail-safe first")]

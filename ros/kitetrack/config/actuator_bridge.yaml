@@ -1,7 +1,7 @@
 # kite-actuator-bridge's parameters: kite/steering [rad] into the steering actuator's command,
 # with a fail-safe of its own when the commands stop. Run it on the kite's computer beside the
 # actuator's driver, with actuator/command remapped onto the driver's input (ros2_control's
-# forward_command_controller: -r actuator/command:=/steering_controller/commands). A starting
+# forward_command_controller: -r actuator/command:=steering_controller/commands). A starting
 # point to edit: scale and offset are your actuator's (docs/hardware.md, section 3).
 /**/kite_actuator_bridge:
   ros__parameters:

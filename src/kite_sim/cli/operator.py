@@ -53,6 +53,9 @@ _COMMANDS = ("state", "fly", "configure", "activate", "deactivate", "cleanup", "
              "check")
 #: check: sets complete at least this share of the controller's rate to PASS (else WARN)
 CHECK_RATE_SHARE = 0.8
+#: check: a median age of the sets on arrival above this is worth a WARN [ms] (the thesis:
+#: above 100 ms of loop latency the tracking degrades; 130 ms is the pod-grade rehearsal's)
+CHECK_SET_AGE_MS = 150.0
 #: check: how long to watch the diagnostics after the controller's first status [s]
 CHECK_GATHER_S = 3.0
 #: check: readers of kite/steering that record it (kite-record, ros2 bag)
@@ -407,9 +410,11 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
     name); ``steering_readers`` the node names subscribed to kite/steering; ``controller``
     the controller's statuses as (their stamp on its clock [s], status dict) in order;
     ``rate_hz`` its ``rate`` parameter; ``others`` the latest status of every other node of
-    the kite by status name; ``parameters`` the controller's ``controller``, ``kite_mass``,
+    the kite by status name (kite-actuator-bridge's settings judged from its status,
+    :func:`_bridge_verdict`); ``parameters`` the controller's ``controller``, ``kite_mass``,
     ``kite_area`` and ``initial_cy`` as it answered them (the adaptive law's kite: the thesis'
-    defaults are a WARN);
+    defaults are a WARN), and its ``rate``, ``steering_limit`` and ``measurement_timeout`` (the
+    bridge's against them);
     ``incompatible`` {reader of kite/steering: why} whose QoS the controller's publisher cannot
     match (a FAIL: it receives nothing).
     """
@@ -484,6 +489,16 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
         if grew("parts_rejected_stamp") > 0:
             out.append(("FAIL", "stamps", f"{grew('parts_rejected_stamp')} parts dropped for their stamps in "
                                           f"{t1 - t0:.1f} s (stamp_check: are the drivers on the controller's clock?)"))
+        try:
+            age_ms = float(last["values"].get("set_age_ms_median", ""))
+        except ValueError:  # (none yet)
+            age_ms = None
+        if age_ms is not None and age_ms > CHECK_SET_AGE_MS:
+            # a walkthrough: drivers 0.4 s off the controller's clock passed every item, and with
+            # dead_time_source measured the law took the offset for dead time (J +15 % in the sim)
+            out.append(("WARN", "stamps", f"the sets reach the controller {age_ms:.0f} ms after their stamps (median): "
+                                          "latency, or the drivers' clock off the controller's? With dead_time_source "
+                                          "measured the law compensates it as dead time"))
         rejected, completed = grew("sets_rejected"), grew("sets_completed")
         if rejected > 0:  # the controller validates the sets while inactive too: what it would hold for
             many = rejected >= (1.0 - CHECK_RATE_SHARE) * completed
@@ -502,12 +517,45 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
         out.append(("PASS", "actuator", f"{', '.join(sorted(set(drivers)))} subscribes {steering}") if drivers else
                    ("FAIL", "actuator", f"nothing {'but the recorder ' if recorders else ''}subscribes {steering}: "
                                         "is the pod's driver running?"))
+    bridge = others.get("kitetrack/actuator_bridge")
+    if bridge is not None:
+        out.append(_bridge_verdict(bridge["values"], parameters or {}))
     if not recorders and "kitetrack/recorder" not in others:
         out.append(("WARN", "recorder", "nothing records this flight (kite-record)"))
     for name, d in sorted(others.items()):
         level = {"OK": "PASS", "WARN": "WARN"}.get(d["level"], "FAIL")
         out.append((level, name.removeprefix("kitetrack/"), f"{d['level']}: {d['message']}"))
     return out
+
+
+def _bridge_verdict(values: dict[str, str], parameters: dict[str, Any]) -> tuple[str, str, str]:
+    """kite-actuator-bridge's settings (from its status) against the example's and the
+    controller's: a scale and offset still the example's (1, 0), a steering limit under the
+    controller's (the bridge would clip its commands), a command_timeout the controller's own
+    watchdog could not beat (a gap in the data would trip the fail-safe first)."""
+    from kite_msgs_py.actuator import ActuatorBridgeConfig
+    from kite_msgs_py.watchdog import watchdog_period_s
+
+    try:
+        scale, offset = float(values["scale"]), float(values["offset"])
+        limit, timeout = float(values["steering_limit"]), float(values["command_timeout"])
+    except (KeyError, ValueError):
+        return ("WARN", "bridge", "kite-actuator-bridge's status has no settings (an older version?): not checked")
+    example = ActuatorBridgeConfig()
+    said = []
+    if (scale, offset) == (example.scale, example.offset):
+        said.append(f"scale {scale:g} and offset {offset:g} are the example's: are they your actuator's?")
+    own_limit, own_timeout, rate = (parameters.get(k) for k in ("steering_limit", "measurement_timeout", "rate"))
+    if isinstance(own_limit, float) and limit < own_limit:
+        said.append(f"its steering_limit {limit:g} rad is below the controller's {own_limit:g}: it clips the "
+                    "controller's commands")
+    if isinstance(own_timeout, float) and isinstance(rate, float) and rate > 0:
+        slowest = own_timeout + watchdog_period_s(rate, own_timeout)
+        if timeout <= slowest:
+            said.append(f"its command_timeout {timeout:g} s is not above the controller's measurement_timeout plus "
+                        f"its watchdog's period ({slowest:g} s): a gap in the data trips its fail-safe first")
+    text = f"scale {scale:g}, offset {offset:g}, steering_limit {limit:g} rad, command_timeout {timeout:g} s"
+    return ("WARN", "bridge", f"{text}; " + "; ".join(said)) if said else ("PASS", "bridge", text)
 
 
 def _incompatible_readers(infos, offered) -> dict[str, str]:
@@ -556,7 +604,7 @@ def _check(s: _Session, namespace: str, gather_s: float) -> int:
     parameters: dict[str, Any] = {}
     client = s.parameters()
     if client is not None:
-        parameters = _values(s, client, ["rate", "controller"]) or {}
+        parameters = _values(s, client, ["rate", "controller", "steering_limit", "measurement_timeout"]) or {}
         if parameters.get("controller") == "adaptive":  # (the PI law has no kite)
             parameters.update(_values(s, client, ["kite_mass", "kite_area", "initial_cy"]) or {})
     rate = parameters.get("rate")

@@ -8,7 +8,7 @@ delivered after a link outage) and publishes each command on
 ``actuator/command`` in the actuator's units, ``bridge.offset + bridge.scale·u`` after u is
 clipped to ±``bridge.steering_limit``: std_msgs/Float64MultiArray of one value, the input of
 ros2_control's ``forward_command_controller`` (remap it: ``-r
-actuator/command:=/steering_controller/commands``), or std_msgs/Float64 (``bridge.message:
+actuator/command:=steering_controller/commands``, relative: the kite's namespace), or std_msgs/Float64 (``bridge.message:
 float64``). Reliable, keep-last 10, volatile: a reliable or best-effort reader matches.
 
 With no command for ``bridge.command_timeout`` (the steady clock: the wall's, whatever the
