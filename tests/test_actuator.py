@@ -116,3 +116,14 @@ def test_the_hardware_guide_gives_every_bridge_parameter_with_its_default_and_ra
     assert parameters_markdown(ActuatorBridgeConfig, "bridge.") in section, "regenerate with parameters_markdown()"
     example = yaml.safe_load((root / "ros" / "kitetrack" / "config" / "actuator_bridge.yaml").read_text())
     assert example["/**/kite_actuator_bridge"]["ros__parameters"]["bridge"] == ActuatorBridgeConfig().to_dict()
+
+
+def test_the_recorder_takes_what_the_bridge_sent_as_a_group_of_its_own():
+    """A walkthrough: `--topics all` leaves the actuator's side out (the bag held what the
+    controller asked for, not what reached the actuator); the group `actuator` records it."""
+    from kite_msgs_py import topics
+    from kite_sim.nodes.recorder import parse_topics
+
+    assert topics.ACTUATOR_COMMAND not in parse_topics("all")
+    assert parse_topics("all actuator") == (*topics.RECORDED_TOPICS, topics.ACTUATOR_COMMAND)
+    assert topics.message_type("/actuator/command") == "std_msgs/msg/Float64MultiArray"

@@ -52,6 +52,8 @@ TOPIC_GROUPS = {
     "telemetry": topics.TELEMETRY_TOPICS,
     "all": topics.RECORDED_TOPICS,
     "viz": topics.VIZ_TOPICS,
+    # what kite-actuator-bridge sent the actuator (the commands as clipped, and its fail-safe's)
+    "actuator": topics.ACTUATOR_TOPICS,
 }
 _CLOCK_HISTORY = 20000
 #: reader history depth of /clock [messages] (the recorded topics keep all: ``_reader_qos``)
@@ -340,7 +342,8 @@ def make_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="kite-record", description="Record kitetrack topics to an MCAP bag "
                                 "(rosbag2 layout). ROS arguments follow --ros-args.")
     p.add_argument("--out", help="bag directory to create (parameter ros.output)")
-    p.add_argument("--topics", nargs="+", help="topics or groups (measurement, commands, telemetry, all, viz)")
+    p.add_argument("--topics", nargs="+", help="topics or groups (measurement, commands, telemetry, all, viz, "
+                                               "actuator)")
     p.add_argument("--require", nargs="+", help="topics that need a publisher before the recorder reports ready")
     p.add_argument("--sim-time", action="store_true", help="log times from /clock (sim time)")
     p.add_argument("--drain", type=float, help="seconds to keep receiving after SIGINT/SIGTERM")
