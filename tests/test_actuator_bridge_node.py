@@ -225,3 +225,19 @@ def test_a_bad_setting_ends_the_bridge_with_one_line():
     assert done.stderr.strip().splitlines() == [
         "kite-actuator-bridge: error: bridge.scale = 0.0 is out of range: must not be 0 (every command would be the "
         "offset) [actuator unit/rad]"]
+
+
+def test_a_parameters_file_for_another_node_name_ends_the_bridge(tmp_path):
+    """A walkthrough: the example file with its node key mistyped (kite_actuator_brigde) was
+    ignored whole, silently, and the bridge ran on the defaults (scale 1, offset 0)."""
+    example = (Path(__file__).resolve().parents[1] / "ros" / "kitetrack" / "config" / "actuator_bridge.yaml").read_text()
+    typo = tmp_path / "typo.yaml"
+    typo.write_text(example.replace("/**/kite_actuator_bridge:", "/**/kite_actuator_brigde:"))
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain()), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    done = subprocess.run([EXE, "--ros-args", "-r", "__ns:=/kite1", "--params-file", str(typo)], env=env,
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines()[-1] == (
+        f"kite-actuator-bridge: error: --params-file {typo} has no entry for this node (/kite1/kite_actuator_bridge): "
+        "its keys are '/**/kite_actuator_brigde', so none of it would be read (a typo in the node's name? "
+        "/**/kite_actuator_bridge matches it in any namespace)")

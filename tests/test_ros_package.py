@@ -442,3 +442,31 @@ def test_every_program_s_help_into_a_closed_pipe_is_no_traceback():
         finally:
             os.close(write)
         assert done.returncode == 0 and "Traceback" not in done.stderr, (name, done.returncode, done.stderr[-800:])
+
+
+def test_a_parameters_file_with_no_entry_for_the_node_is_found_by_rcl_s_matching_rule(tmp_path):
+    """A walkthrough: a mistyped node name in a parameters file (/**/kite_actuator_brigde)
+    made the node ignore the whole file without a word. params_file_problem applies rcl's
+    rule (/** any namespaces or none, * one name) and names the file, its keys and the fix;
+    each example file has its node's entry."""
+    from kite_msgs_py.rosnode import _key_matches, params_file_problem
+
+    node = "/site/kite1/kite_controller"
+    for key in ("/**", "/**/kite_controller", "/site/kite1/kite_controller", "/site/*/kite_controller", "/**/kite_*",
+                "/site/**"):
+        assert _key_matches(key, node), key
+    for key in ("/kite1/kite_controller", "/**/kite_controler", "kite_controller", "/site/*", "/*/kite_controller"):
+        assert not _key_matches(key, node), key
+    assert _key_matches("kite_controller", "/kite_controller")  # (no leading slash: from the root)
+    typo = tmp_path / "typo.yaml"
+    typo.write_text("/**/kite_controler:\n  ros__parameters: {kite_mass: 30.0}\n")
+    argv = ["kite-controller", "--ros-args", "-r", "__ns:=/kite1", "--params-file", str(typo)]
+    assert params_file_problem(argv, "/kite1/kite_controller") == (
+        f"--params-file {typo} has no entry for this node (/kite1/kite_controller): its keys are '/**/kite_controler', "
+        "so none of it would be read (a typo in the node's name? /**/kite_controller matches it in any namespace)")
+    assert params_file_problem(argv[:-2], "/kite1/kite_controller") is None  # no file
+    for name, node_name in (("controller.yaml", "kite_controller"), ("nav_adapter.yaml", "kite_nav_adapter"),
+                            ("actuator_bridge.yaml", "kite_actuator_bridge")):
+        example = ["x", "--ros-args", "--params-file", str(PACKAGE_DIR / "config" / name)]
+        assert params_file_problem(example, f"/kite1/{node_name}") is None, name
+        assert params_file_problem(example, "/kite1/another_node") is not None, name

@@ -1433,6 +1433,10 @@ def main(args: list[str] | None = None) -> int:
     code = 0
     try:
         node = ControllerNode()
+        from kite_msgs_py.rosnode import params_file_problem
+
+        if (problem := params_file_problem(argv, node.get_fully_qualified_name())) is not None:
+            raise StartupError(problem)  # (before it could be activated: autostart, or an operator)
         keep_running_on_hangup(node, "flying on")  # the kite would lose its controller
         gc.freeze()  # start-up objects out of the collector's way: shorter pauses per set
         executor = SingleThreadedExecutor()

@@ -6,7 +6,7 @@ Importing this module does not import rclpy; :func:`init_rclpy` does.
 
 from __future__ import annotations
 
-__all__ = ["RCLPY_PARAMETERS", "is_rclpy_parameter", "rclpy_parameter_problem", "init_rclpy"]
+__all__ = ["RCLPY_PARAMETERS", "is_rclpy_parameter", "rclpy_parameter_problem", "params_file_problem", "init_rclpy"]
 
 #: Parameters rclpy declares on every node; no kitetrack configuration has them.
 RCLPY_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
@@ -32,6 +32,55 @@ def rclpy_parameter_problem(node) -> str | None:
             value = node.get_parameter(name).value
             if not isinstance(value, bool):
                 return f"parameter {name} = {value!r} has the wrong type: expected a boolean (true or false)"
+    return None
+
+
+def _params_files(argv: list[str]) -> list[str]:
+    """The ``--params-file FILE`` arguments of a command line's ROS arguments, in order."""
+    files, ros = [], False
+    for k, arg in enumerate(argv):
+        if arg == "--ros-args":
+            ros = True
+        elif arg == "--":
+            ros = False
+        elif ros and arg == "--params-file" and k + 1 < len(argv):
+            files.append(argv[k + 1])
+    return files
+
+
+def _key_matches(key: str, node: str) -> bool:
+    """Whether a parameters file's top-level ``key`` applies to the node ``node`` (its fully
+    qualified name): rcl's rule, ``/**`` any namespaces (or none), ``*`` one name or part of
+    one; a key without a leading slash is taken from the root."""
+    import re
+
+    parts = ("/" + key.lstrip("/")).split("/")[1:]
+    pattern = "".join("(/[^/]+)*" if part == "**" else "/" + re.escape(part).replace(r"\*", "[^/]*")
+                      for part in parts)
+    return re.fullmatch(pattern, node) is not None
+
+
+def params_file_problem(argv: list[str], node: str) -> str | None:
+    """One line when a ``--params-file`` of ``argv`` holds no entry for the node ``node`` (its
+    fully qualified name, ``/kite1/kite_actuator_bridge``), else None: rcl then reads none of
+    the file, silently, and the node runs on its defaults (a mistyped node name,
+    ``/**/kite_actuator_brigde``, had been said nowhere; a walkthrough). A file that is not a
+    mapping is not judged here (rcl refuses it first)."""
+    import yaml
+
+    for path in _params_files(argv):
+        try:
+            with open(path, encoding="utf-8") as fh:
+                data = yaml.safe_load(fh)
+        except (OSError, yaml.YAMLError):
+            continue
+        if not isinstance(data, dict) or not data:
+            continue
+        if not any(isinstance(key, str) and _key_matches(key, node) for key in data):
+            keys = ", ".join(repr(k) for k in list(data)[:4])
+            return (f"--params-file {path} has no entry for this node ({node}): its keys are {keys}, so none of it "
+                    f"would be read (a typo in the node's name? /**/{node.rsplit('/', 1)[-1]} matches it in any "
+                    "namespace)")
     return None
 
 

@@ -271,6 +271,10 @@ def run_node(prog: str, argv: list[str] | None, build: Callable[[ShutdownFlag], 
     code = 0
     try:
         app = build(flag)
+        from kite_msgs_py.rosnode import params_file_problem
+
+        if (problem := params_file_problem(argv, app.node.get_fully_qualified_name())) is not None:
+            raise StartupError(problem)
         gc.freeze()  # start-up objects (imports, configs, the node) out of the collector's way
         executor = SingleThreadedExecutor()
         executor.add_node(app.node)
