@@ -94,6 +94,7 @@ class NavAdapterNode:
         self.published = 0
         self._last_set_wall_ns: int | None = None
         self._last_set_stamp_ns: int | None = None
+        self._last_set_offset_ns: int | None = None  # this node's clock less the last set's stamp, as it went out
         self._pubs = {t: n.create_publisher(_import_type(topics.message_type(t)), t, qos.qos_profile(t))
                       for t in topics.MEASUREMENT_TOPICS}
         a = self.adapter
@@ -137,6 +138,9 @@ class NavAdapterNode:
             self.published += 1
             self._last_set_wall_ns = monotonic_ns()
             self._last_set_stamp_ns = m.stamp_ns
+            # how far the set's stamp lay from this node's clock as it went out: the drivers'
+            # clock offset (and their latency), which a silence after it does not change
+            self._last_set_offset_ns = self.node.get_clock().now().nanoseconds - m.stamp_ns
 
     def _reader(self, add):
         """A subscription callback: ``add(msg)`` feeds the adapter; its sets are published. A
@@ -173,9 +177,12 @@ class NavAdapterNode:
         # one set's wind against ground x is a deep lull in gusts (a --ins run at σ = 1.2 met one
         # 4 s in); a wind_from the wrong way round turns the mean, which wind_misalignment judges
         lag_ns = None if self._last_set_stamp_ns is None else now - self._last_set_stamp_ns
-        if lag_ns is not None and abs(lag_ns) > STAMP_OFFSET_WARN_NS and not final:
-            notes.append(f"the last set's stamp is {lag_ns * 1e-9:+.3g} s from this node's clock (the controller's "
-                         f"stamp_check drops parts older than its measurement_timeout: is the INS on this clock?)")
+        # judged as the set went out: the INS merely stopping had been blamed on its clock (a walkthrough)
+        offset_ns = self._last_set_offset_ns
+        if offset_ns is not None and abs(offset_ns) > STAMP_OFFSET_WARN_NS and not final:
+            notes.append(f"the last set's stamp was {offset_ns * 1e-9:+.3g} s from this node's clock as it went out "
+                         f"(the controller's stamp_check drops parts older than its measurement_timeout: is the INS on "
+                         f"this clock?)")
         if misaligned := self.adapter.wind_misalignment():
             notes.append(misaligned)
         waiting = self.adapter.waiting_long  # (not those a window makes wait for the rates after them)
