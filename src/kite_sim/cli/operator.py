@@ -49,6 +49,9 @@ VALID_TRANSITIONS = {state: tuple(t for t in TRANSITIONS if state in SOURCES[t])
                      for state in ("unconfigured", "inactive", "active", "finalized")}
 #: status: how long to gather the other nodes' reports after the first one [s]
 STATUS_GATHER_S = 1.5
+#: status: how long to wait after the last /diagnostics publisher was matched [s] (a report's
+#: period and a little)
+STATUS_AFTER_MATCH_S = 1.2
 _COMMANDS = ("state", "fly", "configure", "activate", "deactivate", "cleanup", "shutdown", "get", "set", "status",
              "check")
 #: check: sets complete at least this share of the controller's rate to PASS (else WARN)
@@ -378,15 +381,24 @@ def _status(s: _Session, namespace: str, watch: bool, values: bool) -> int:
             if watch:
                 print(line(d), flush=True)
 
-    s.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.qos_profile(topics.DIAGNOSTICS))
+    sub = s.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag,
+                                     qos.qos_profile(topics.DIAGNOSTICS))
     # up to --timeout for discovery and a first status; then STATUS_GATHER_S for the others
-    # (every node reports at least once a second)
-    end = time.monotonic() + (float("inf") if watch else s.timeout_s)
+    # (every node reports at least once a second), and at least a report's period after the
+    # last /diagnostics publisher was matched: a node on the middleware's discovery defaults
+    # (a controller started by hand) can be matched seconds after the first, and had been left
+    # out of 2 in 10 answers (a walkthrough)
+    timeout_end = time.monotonic() + (float("inf") if watch else s.timeout_s)
+    end = timeout_end
+    writers, matched_at = sub.get_publisher_count(), time.monotonic()
     try:
         while time.monotonic() < end:
             s.executor.spin_once(timeout_sec=0.1)
+            if sub.get_publisher_count() != writers:
+                writers, matched_at = sub.get_publisher_count(), time.monotonic()
             if seen and not watch:
-                end = min(end, first_seen.setdefault("t", time.monotonic()) + STATUS_GATHER_S)
+                first = first_seen.setdefault("t", time.monotonic())
+                end = min(timeout_end, max(first + STATUS_GATHER_S, matched_at + STATUS_AFTER_MATCH_S))
     except KeyboardInterrupt:
         if not watch:
             raise
