@@ -323,13 +323,18 @@ def test_the_operator_reads_and_changes_parameters_as_the_node_validates_them(co
 @pytest.mark.ros
 @pytest.mark.timeout(120)
 def test_a_controller_that_is_not_there_is_exit_3_in_one_line(controller):
+    """One line, exit 3; and the controllers the graph holds under other namespaces named, once
+    discovered (a walkthrough: a wrong --namespace had said nothing of the one that was there)."""
+    assert _ok(controller.operator("state")) == ["unconfigured"]  # it is up
     start = time.monotonic()
     missing = subprocess.run([shutil.which("kite-operator", path=str(BIN)), "--namespace", "/nobody", "--timeout",
                               "2", "state"], env=controller.env, capture_output=True, text=True, timeout=60)
     assert missing.returncode == 3
-    assert missing.stderr.strip().splitlines() == [
-        "kite-operator: /nobody/kite_controller did not answer on ~/get_state within 2 s (not running, not a "
-        "managed node, another ROS_DOMAIN_ID or namespace?)"]
+    base = ("kite-operator: /nobody/kite_controller did not answer on ~/get_state within 2 s (not running, not a "
+            "managed node, another ROS_DOMAIN_ID or namespace?)")
+    # (named once this operator has discovered it, within its 2 s: as a rule, not by contract)
+    assert missing.stderr.strip().splitlines() in (
+        [base], [f"{base}; the graph has {controller.ns}/kite_controller (--namespace {controller.ns}?)"])
     assert time.monotonic() - start < 30
 
 

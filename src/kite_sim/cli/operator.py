@@ -197,16 +197,28 @@ class _Session:
         return client
 
 
-def _unreachable(target: str, what: str, timeout_s: float) -> int:
+def _unreachable(target: str, what: str, timeout_s: float, session: "_Session | None" = None) -> int:
+    """One line, exit 3; with ``session``, the nodes of the target's name the graph holds
+    elsewhere (a wrong --namespace had said nothing of the controller that was there)."""
+    seen = ""
+    if session is not None:
+        name = target.rsplit("/", 1)[-1]
+        try:
+            found = sorted(f"{ns.rstrip('/')}/{n}" for n, ns in session.node.get_node_names_and_namespaces()
+                           if n == name and f"{ns.rstrip('/')}/{n}" != target)
+        except Exception:  # noqa: BLE001 - the graph could not be read: the line without it
+            found = []
+        if found:
+            seen = f"; the graph has {', '.join(found[:5])} (--namespace {found[0].rsplit('/', 1)[0] or '/'}?)"
     print(f"kite-operator: {target} did not answer {what} within {timeout_s:g} s (not running, not a managed "
-          f"node, another ROS_DOMAIN_ID or namespace?)", file=sys.stderr)
+          f"node, another ROS_DOMAIN_ID or namespace?){seen}", file=sys.stderr)
     return EXIT_UNREACHABLE
 
 
 def _transition(s: _Session, command: str) -> int:
     state = s.state()
     if state is None:
-        return _unreachable(s.target, "on ~/get_state", s.timeout_s)
+        return _unreachable(s.target, "on ~/get_state", s.timeout_s, s)
     if command == "fly":
         steps = {"unconfigured": ("configure", "activate"), "inactive": ("activate",), "active": ()}.get(state)
         if steps is None:
@@ -612,7 +624,7 @@ def _check(s: _Session, namespace: str, gather_s: float) -> int:
     s.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.qos_profile(topics.DIAGNOSTICS))
     state = s.state()
     if state is None:
-        return _unreachable(s.target, "on ~/get_state", s.timeout_s)
+        return _unreachable(s.target, "on ~/get_state", s.timeout_s, s)
     parameters: dict[str, Any] = {}
     client = s.parameters()
     if client is not None:
@@ -700,7 +712,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "state":
             state = session.state()
             if state is None:
-                return _unreachable(target, "on ~/get_state", args.timeout)
+                return _unreachable(target, "on ~/get_state", args.timeout, session)
             print(state)
             return 0
         if args.command == "get":
