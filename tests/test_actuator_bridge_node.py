@@ -239,5 +239,5 @@ def test_a_parameters_file_for_another_node_name_ends_the_bridge(tmp_path):
     assert done.returncode == 2
     assert done.stderr.strip().splitlines()[-1] == (
         f"kite-actuator-bridge: error: --params-file {typo} has no entry for this node (/kite1/kite_actuator_bridge): "
-        "its keys are '/**/kite_actuator_brigde', so none of it would be read (a typo in the node's name? "
+        "its entries are for '/**/kite_actuator_brigde', so none of it would be read (a typo in the node's name? "
         "/**/kite_actuator_bridge matches it in any namespace)")

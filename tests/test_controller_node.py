@@ -1339,6 +1339,8 @@ def test_a_node_started_without_autostart_answers_only_while_active(harness):
     d = h.wait_diag(lambda s: s["values"].get("sets_ignored_inactive") == "3", 5.0, "3 sets ignored", start=0)[2]
     assert d["level"] == "OK" and d["values"]["lifecycle_state"] == "unconfigured"
     assert d["values"]["sets_used"] == "0" and "not commanding" in d["message"]
+    # their age on arrival all the same, for kite-operator check's clock-offset WARN (a review: "" before a flight)
+    assert float(d["values"]["set_age_ms_median"]) > 0.0
     # validated while not flying, for kite-operator check, and a WARN (a review: a NaN INS passed the check)
     h.publish(with_nan(circle_set(3)))
     d = h.wait_diag(lambda s: s["values"].get("sets_rejected_nonfinite") == "1", 5.0, "the NaN set rejected")[2]

@@ -462,9 +462,23 @@ def test_a_parameters_file_with_no_entry_for_the_node_is_found_by_rcl_s_matching
     typo.write_text("/**/kite_controler:\n  ros__parameters: {kite_mass: 30.0}\n")
     argv = ["kite-controller", "--ros-args", "-r", "__ns:=/kite1", "--params-file", str(typo)]
     assert params_file_problem(argv, "/kite1/kite_controller") == (
-        f"--params-file {typo} has no entry for this node (/kite1/kite_controller): its keys are '/**/kite_controler', "
+        f"--params-file {typo} has no entry for this node (/kite1/kite_controller): its entries are for '/**/kite_controler', "
         "so none of it would be read (a typo in the node's name? /**/kite_controller matches it in any namespace)")
     assert params_file_problem(argv[:-2], "/kite1/kite_controller") is None  # no file
+    # rcl's nested form: namespaces as keys down to ros__parameters (a review: refused, and a
+    # typo inside /**: passed)
+    nested = tmp_path / "nested.yaml"
+    nested.write_text("/kite1:\n  kite_controller:\n    ros__parameters: {kite_mass: 30.0}\n"
+                      "fleet:\n  kite2:\n    kite_controller:\n      ros__parameters: {kite_mass: 31.0}\n")
+    for fqn in ("/kite1/kite_controller", "/fleet/kite2/kite_controller"):
+        assert params_file_problem(["x", "--ros-args", "--params-file", str(nested)], fqn) is None, fqn
+    assert params_file_problem(["x", "--ros-args", "--params-file", str(nested)], "/kite3/kite_controller")
+    inner_typo = tmp_path / "inner.yaml"
+    inner_typo.write_text("/**:\n  kite_controler:\n    ros__parameters: {kite_mass: 30.0}\n")
+    assert params_file_problem(["x", "--ros-args", "--params-file", str(inner_typo)], "/kite1/kite_controller")
+    # judged together: a shared file of other nodes' entries beside this node's own is fine
+    two = ["x", "--ros-args", "--params-file", str(inner_typo), "--ros-args", "--params-file", str(nested)]
+    assert params_file_problem(two, "/kite1/kite_controller") is None
     for name, node_name in (("controller.yaml", "kite_controller"), ("nav_adapter.yaml", "kite_nav_adapter"),
                             ("actuator_bridge.yaml", "kite_actuator_bridge")):
         example = ["x", "--ros-args", "--params-file", str(PACKAGE_DIR / "config" / name)]

@@ -991,7 +991,14 @@ class ControllerNode(LifecycleNode):
             # validated all the same, so that a pre-flight check (kite-operator check) sees an
             # INS publishing NaN before it is flown (a review: it passed, and every set was
             # rejected once active)
-            self._valid_set(stamp, parts)
+            if self._valid_set(stamp, parts) is not None:
+                # their age on arrival too, for the check's clock-offset WARN (set_age_ms_*): an
+                # activation starts the law's from none (a review: it had been "" before any flight)
+                now = self._sim_clock_ns if self._clock_sub is not None else None
+                if now is None:
+                    now = self.get_clock().now().nanoseconds or None
+                if now is not None:
+                    self._set_ages.append(now - stamp)
             return
         if restart:  # stamps jumped back by more than measurement_timeout: a new stream
             c["stream_restarts"] += 1
@@ -1432,11 +1439,11 @@ def main(args: list[str] | None = None) -> int:
     node = None
     code = 0
     try:
-        node = ControllerNode()
-        from kite_msgs_py.rosnode import params_file_problem
+        from kite_msgs_py.rosnode import node_name_for, params_file_problem
 
-        if (problem := params_file_problem(argv, node.get_fully_qualified_name())) is not None:
-            raise StartupError(problem)  # (before it could be activated: autostart, or an operator)
+        if "--params-file" in argv and (problem := params_file_problem(argv, node_name_for(NODE_NAME))) is not None:
+            raise StartupError(problem)  # (before the node is built: it may activate itself, autostart)
+        node = ControllerNode()
         keep_running_on_hangup(node, "flying on")  # the kite would lose its controller
         gc.freeze()  # start-up objects out of the collector's way: shorter pauses per set
         executor = SingleThreadedExecutor()

@@ -162,8 +162,9 @@ class SteeringBridge:
         return math.copysign(max(0.0, abs(u) - self.config.neutral_rate * since), u)
 
     def settled(self, now_ns: int) -> bool:
-        """Whether the fail-safe has done what it does: the actuator at neutral, or held (an
-        ERROR while it ramps, then a WARN: a deactivated controller sends nothing either)."""
+        """Whether the fail-safe has done what it does: the actuator at neutral, or held (the
+        node: an ERROR while it ramps and while it holds, a WARN at neutral, which a deactivated
+        controller's silence also leads to)."""
         return self.state == "timed_out" and (self.config.on_timeout == "hold" or self.failsafe_steering(now_ns) == 0.0)
 
     def tick(self, now_ns: int) -> float | None:

@@ -6,7 +6,8 @@ Importing this module does not import rclpy; :func:`init_rclpy` does.
 
 from __future__ import annotations
 
-__all__ = ["RCLPY_PARAMETERS", "is_rclpy_parameter", "rclpy_parameter_problem", "params_file_problem", "init_rclpy"]
+__all__ = ["RCLPY_PARAMETERS", "is_rclpy_parameter", "rclpy_parameter_problem", "params_file_problem", "node_name_for",
+           "init_rclpy"]
 
 #: Parameters rclpy declares on every node; no kitetrack configuration has them.
 RCLPY_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
@@ -60,28 +61,62 @@ def _key_matches(key: str, node: str) -> bool:
     return re.fullmatch(pattern, node) is not None
 
 
+def _node_paths(data: dict, prefix: str = "") -> list[str]:
+    """The node names a parameters file's mapping has entries for: rcl joins nested keys with
+    "/" as namespaces down to a ``ros__parameters`` (``/kite1: {kite_controller:
+    {ros__parameters: ...}}`` is ``/kite1/kite_controller``; ``/**: {kite_controller: ...}``
+    is ``/**/kite_controller``)."""
+    out = []
+    for key, value in data.items():
+        if not isinstance(key, str) or not isinstance(value, dict):
+            continue
+        path = f"{prefix.rstrip('/')}/{key.strip('/')}" if prefix else key
+        if "ros__parameters" in value:
+            out.append(path)
+        out += _node_paths({k: v for k, v in value.items() if k != "ros__parameters"}, path)
+    return out
+
+
 def params_file_problem(argv: list[str], node: str) -> str | None:
-    """One line when a ``--params-file`` of ``argv`` holds no entry for the node ``node`` (its
-    fully qualified name, ``/kite1/kite_actuator_bridge``), else None: rcl then reads none of
-    the file, silently, and the node runs on its defaults (a mistyped node name,
-    ``/**/kite_actuator_brigde``, had been said nowhere; a walkthrough). A file that is not a
-    mapping is not judged here (rcl refuses it first)."""
+    """One line when the ``--params-file`` arguments of ``argv`` hold entries for nodes but none
+    for the node ``node`` (its fully qualified name, ``/kite1/kite_actuator_bridge``), else
+    None: rcl then reads none of them, silently, and the node runs on its defaults (a mistyped
+    node name, ``/**/kite_actuator_brigde``, had been said nowhere; a walkthrough). The files
+    are judged together (a shared file with other nodes' entries beside one with this node's
+    is fine); one that is not a mapping of nodes is not judged here (rcl refuses it first)."""
     import yaml
 
+    files, paths = [], []
     for path in _params_files(argv):
         try:
             with open(path, encoding="utf-8") as fh:
                 data = yaml.safe_load(fh)
         except (OSError, yaml.YAMLError):
             continue
-        if not isinstance(data, dict) or not data:
-            continue
-        if not any(isinstance(key, str) and _key_matches(key, node) for key in data):
-            keys = ", ".join(repr(k) for k in list(data)[:4])
-            return (f"--params-file {path} has no entry for this node ({node}): its keys are {keys}, so none of it "
-                    f"would be read (a typo in the node's name? /**/{node.rsplit('/', 1)[-1]} matches it in any "
-                    "namespace)")
-    return None
+        found = _node_paths(data) if isinstance(data, dict) else []
+        if found:
+            files.append(path)
+            paths += found
+    if not paths or any(_key_matches(key, node) for key in paths):
+        return None
+    keys = ", ".join(repr(k) for k in paths[:4])
+    return (f"--params-file {', '.join(files)} has no entry for this node ({node}): its entries are for {keys}, so "
+            f"none of it would be read (a typo in the node's name? /**/{node.rsplit('/', 1)[-1]} matches it in any "
+            "namespace)")
+
+
+def node_name_for(node_name: str) -> str:
+    """The fully qualified name a node called ``node_name`` gets in rclpy's default context
+    (initialised: its ``-r __ns:=`` / ``__node:=`` remaps applied), from a node made and
+    destroyed for it: for :func:`params_file_problem` before the real node is built (it may
+    make files, a bag, or activate itself)."""
+    import rclpy
+
+    probe = rclpy.create_node(node_name)
+    try:
+        return probe.get_fully_qualified_name()
+    finally:
+        probe.destroy_node()
 
 
 def init_rclpy(args: list[str], **kwargs) -> str | None:

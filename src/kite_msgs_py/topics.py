@@ -206,7 +206,8 @@ NAV_TOPICS: tuple[str, ...] = tuple(NAV_TYPES)
 # --- what kite-actuator-bridge sends the steering actuator's driver: kite/steering in the
 # actuator's units, with a fail-safe of its own when the commands stop; remap it onto the
 # driver's (``-r actuator/command:=steering_controller/commands``, the input of ros2_control's
-# forward_command_controller). Not part of the contract a controller sees; not recorded.
+# forward_command_controller). Not part of the contract a controller sees; kite-record's group
+# ``actuator`` records it.
 ACTUATOR_COMMAND = "actuator/command"  #: offset + scale·u [actuator unit], Float64MultiArray (or Float64)
 
 #: Types of the actuator's side (kept apart from TYPES, the contract's table); the bridge

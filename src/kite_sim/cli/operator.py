@@ -52,6 +52,8 @@ STATUS_GATHER_S = 1.5
 #: status: how long to wait after the last /diagnostics publisher was matched [s] (a report's
 #: period and a little)
 STATUS_AFTER_MATCH_S = 1.2
+#: status: the longest it gathers after the first status [s]
+STATUS_GATHER_MAX_S = 5.0
 _COMMANDS = ("state", "fly", "configure", "activate", "deactivate", "cleanup", "shutdown", "get", "set", "status",
              "check")
 #: check: sets complete at least this share of the controller's rate to PASS (else WARN)
@@ -410,7 +412,10 @@ def _status(s: _Session, namespace: str, watch: bool, values: bool) -> int:
                 writers, matched_at = sub.get_publisher_count(), time.monotonic()
             if seen and not watch:
                 first = first_seen.setdefault("t", time.monotonic())
-                end = min(timeout_end, max(first + STATUS_GATHER_S, matched_at + STATUS_AFTER_MATCH_S))
+                # (at most STATUS_GATHER_MAX_S after the first: other kites' nodes coming and going
+                # in the domain change the count too; a review)
+                end = min(timeout_end, first + STATUS_GATHER_MAX_S,
+                          max(first + STATUS_GATHER_S, matched_at + STATUS_AFTER_MATCH_S))
     except KeyboardInterrupt:
         if not watch:
             raise

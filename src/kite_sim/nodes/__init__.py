@@ -251,7 +251,8 @@ def use_kitetrack_profile(environ=None) -> bool:
     return True
 
 
-def run_node(prog: str, argv: list[str] | None, build: Callable[[ShutdownFlag], Any]) -> int:
+def run_node(prog: str, argv: list[str] | None, build: Callable[[ShutdownFlag], Any],
+             node_name: str | None = None) -> int:
     """Common ``main`` of the nodes: init rclpy without its signal handlers, install ours,
     build the node (``build(flag)`` returns an object with ``node``, ``run(executor)`` and
     optional ``close()``), run it; a :class:`StartupError` / ``ConfigError`` prints one
@@ -270,10 +271,15 @@ def run_node(prog: str, argv: list[str] | None, build: Callable[[ShutdownFlag], 
     app = None
     code = 0
     try:
-        app = build(flag)
-        from kite_msgs_py.rosnode import params_file_problem
+        from kite_msgs_py.rosnode import node_name_for, params_file_problem
 
-        if (problem := params_file_problem(argv, app.node.get_fully_qualified_name())) is not None:
+        # ``node_name``: the parameters files judged before the node is built (the recorder makes
+        # its bag then: a refused start had left an empty one in the way; a review)
+        if node_name is not None and "--params-file" in argv:
+            if (problem := params_file_problem(argv, node_name_for(node_name))) is not None:
+                raise StartupError(problem)
+        app = build(flag)
+        if node_name is None and (problem := params_file_problem(argv, app.node.get_fully_qualified_name())):
             raise StartupError(problem)
         gc.freeze()  # start-up objects (imports, configs, the node) out of the collector's way
         executor = SingleThreadedExecutor()
@@ -310,13 +316,15 @@ def print_help(*parts: str | Callable[[], Any]) -> None:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
 
 
-def node_main(prog: str, doc: str, argv: list[str] | None, build: Callable[[ShutdownFlag], Any]) -> int:
-    """``main`` of a node whose only own option is ``--help`` (prints ``doc``)."""
+def node_main(prog: str, doc: str, argv: list[str] | None, build: Callable[[ShutdownFlag], Any],
+              node_name: str | None = None) -> int:
+    """``main`` of a node whose only own option is ``--help`` (prints ``doc``); ``node_name``
+    as :func:`run_node` takes it."""
     own, _ = node_args(argv)
     if own and own[0] in ("-h", "--help"):
         print_help(doc)
         return 0
-    return run_node(prog, sys.argv if argv is None else [prog, *argv], build)
+    return run_node(prog, sys.argv if argv is None else [prog, *argv], build, node_name)
 
 
 def node_args(argv: list[str] | None) -> tuple[list[str], list[str]]:

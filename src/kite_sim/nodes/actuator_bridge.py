@@ -24,11 +24,12 @@ is glue.
 
 Its status goes to ``/diagnostics`` as ``kitetrack/actuator_bridge`` once a second and at
 once on a change of state: OK waiting for the first command (before a flight) and while
-forwarding; WARN for refused or clipped commands since the last report, while resuming, and
-once the fail-safe has the actuator at neutral (or held: what a deactivated controller leaves
-too, so that a pre-flight check after a hand-back does not fail on it); ERROR while the
-fail-safe ramps, and while nothing subscribes ``actuator/command`` (no actuator listens:
-``kite-operator check`` fails on it); WARN as it stops; with the counts (received, forwarded, clipped,
+forwarding; WARN for refused or clipped commands since the last report, while ramping to the
+commands (at the start, or after the fail-safe), and once the fail-safe has the actuator at
+neutral (what a deactivated controller leaves too, so that a pre-flight check after a
+hand-back does not fail on it); ERROR while the fail-safe ramps, while it holds (``on_timeout:
+hold``: a check after a hand-back fails then), and while nothing subscribes ``actuator/command``
+(no actuator listens: ``kite-operator check`` fails on it); WARN as it stops; with the counts (received, forwarded, clipped,
 refused_nonfinite, timeouts, failsafe_commands), the state, the output's subscribers, the last
 command's age and the last value sent.
 Parameters: ``bridge.<field>`` of :class:`~kite_msgs_py.actuator.ActuatorBridgeConfig`, read at
@@ -130,8 +131,9 @@ class ActuatorBridgeNode:
         elif b.state == "waiting":  # before a flight (the controller not active): as it should be
             level, message = dg.OK, "waiting for the first kite/steering command (nothing sent yet)"
         elif b.state == "resuming":
-            level, message = dg.WARN, (f"commands again: back to them at {self.config.neutral_rate:g} rad/s from "
-                                       "where the fail-safe left the actuator")
+            level, message = dg.WARN, (f"ramping to the commands at {self.config.neutral_rate:g} rad/s from where "
+                                       + ("the fail-safe left the actuator" if b.counters["timeouts"] else
+                                          "it is taken to be at the start, neutral"))
         else:
             level, message = dg.OK, "forwarding"
         notes = [deaf] if deaf else []
@@ -187,7 +189,7 @@ class ActuatorBridgeNode:
 
 def main(argv: list[str] | None = None) -> int:
     """Console script ``kite-actuator-bridge`` (``--ros-args -p bridge.scale:=0.5 ...``)."""
-    return node_main("kite-actuator-bridge", __doc__, argv, ActuatorBridgeNode)
+    return node_main("kite-actuator-bridge", __doc__, argv, ActuatorBridgeNode, NODE_NAME)
 
 
 if __name__ == "__main__":

@@ -239,7 +239,7 @@ class ClockBridgeNode:
 
 def main(argv: list[str] | None = None) -> int:
     """Console script ``kite-clock-bridge`` (``--ros-args --params-file run.yaml``)."""
-    return node_main("kite-clock-bridge", __doc__, argv, ClockBridgeNode)
+    return node_main("kite-clock-bridge", __doc__, argv, ClockBridgeNode, NODE_NAME)
 
 
 if __name__ == "__main__":

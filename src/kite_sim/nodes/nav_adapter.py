@@ -235,7 +235,7 @@ class NavAdapterNode:
 
 def main(argv: list[str] | None = None) -> int:
     """Console script ``kite-nav-adapter`` (``--ros-args -p adapter.wind_from:=250.0 ...``)."""
-    return node_main("kite-nav-adapter", __doc__, argv, NavAdapterNode)
+    return node_main("kite-nav-adapter", __doc__, argv, NavAdapterNode, NODE_NAME)
 
 
 if __name__ == "__main__":

@@ -1167,7 +1167,7 @@ class PlantNode:
 
 def main(argv: list[str] | None = None) -> int:
     """Console script ``kite-plant`` (``--ros-args --params-file run.yaml -p plant.kite.mass:=14``)."""
-    return node_main("kite-plant", __doc__, argv, PlantNode)
+    return node_main("kite-plant", __doc__, argv, PlantNode, NODE_NAME)
 
 
 if __name__ == "__main__":

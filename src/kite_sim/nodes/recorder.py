@@ -354,7 +354,7 @@ def main(argv: list[str] | None = None) -> int:
     """Console script ``kite-record``."""
     own, ros = node_args(argv)
     cli = make_parser().parse_args(own)
-    return run_node("kite-record", ["kite-record", *ros], lambda stop: Recorder(stop, cli))
+    return run_node("kite-record", ["kite-record", *ros], lambda stop: Recorder(stop, cli), NODE_NAME)
 
 
 if __name__ == "__main__":

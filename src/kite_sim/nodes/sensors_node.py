@@ -278,7 +278,7 @@ class SensorsNode:
 
 def main(argv: list[str] | None = None) -> int:
     """Console script ``kite-sensors`` (``--ros-args --params-file run.yaml``)."""
-    return node_main("kite-sensors", __doc__, argv, SensorsNode)
+    return node_main("kite-sensors", __doc__, argv, SensorsNode, NODE_NAME)
 
 
 if __name__ == "__main__":

@@ -777,7 +777,7 @@ def main(argv: list[str] | None = None) -> int:
     if own and own[0] in ("-h", "--help"):  # the node's text, then the options of --bag
         print_help(__doc__, lambda: _offline(["--help"]))  # (`| head` had been a traceback; a review)
         return 0
-    return node_main("kite-viz", __doc__, argv, lambda stop: VizNode(stop))
+    return node_main("kite-viz", __doc__, argv, lambda stop: VizNode(stop), NODE_NAME)
 
 
 if __name__ == "__main__":
