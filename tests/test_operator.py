@@ -73,6 +73,7 @@ def test_a_value_is_converted_to_the_declared_type_or_refused_by_name():
     (["fly", "now"], "kite-operator: error: fly takes no arguments (got now)"),
     (["state", "--watch"], "kite-operator: error: --watch and --values go with status"),
     (["status", "--gather", "5"], "kite-operator: error: --gather goes with check"),
+    (["deactivate", "--force"], "kite-operator: error: --force goes with fly"),
     (["check", "--gather", "1"], "kite-operator: error: --gather 1 is out of range: must be >= 1.5 and <= 600 [s]"),
     (["--timeout", "0", "state"], "kite-operator: error: --timeout 0 is out of range: must be > 0 and <= 3600 [s]"),
     (["--timeout", "inf", "state"], "kite-operator: error: --timeout inf is out of range: must be > 0 and <= 3600 [s]"),
@@ -270,20 +271,29 @@ def _ok(proc: subprocess.CompletedProcess) -> list[str]:
 @pytest.mark.timeout(240)
 def test_the_operator_hands_the_kite_to_the_controller_and_takes_it_back(controller):
     """unconfigured → fly (configure + activate) → active; fly again changes nothing;
-    deactivate → inactive; fly → active; a refused transition says so (exit 1)."""
+    deactivate → inactive; fly → active; a refused transition says so (exit 1). No data flow
+    here: fly refuses (exit 1, the state unchanged: activated, the controller would take the
+    kite the moment data appear; a walkthrough), fly --force activates."""
     assert _ok(controller.operator("state")) == ["unconfigured"]
     status = _ok(controller.operator("status"))
     assert len(status) == 1 and status[0].startswith(f"OK    kitetrack/controller ({controller.ns}/kite_controller): ")
     assert "not commanding" in status[0]
-    assert _ok(controller.operator("fly")) == ["active"]
-    assert _ok(controller.operator("fly")) == ["active"]
+    refused = controller.operator("fly")
+    assert refused.returncode == 1 and refused.stderr.strip().splitlines() == [
+        f"kite-operator: not flying {controller.ns}/kite_controller: it completes no measurement set (0 over its last "
+        f"{refused.stderr.split('over its last ')[1].split(' ')[0]} reports; OK: unconfigured: not commanding "
+        "(lifecycle; configure and activate to fly)); activated, it would take the kite the moment data appear "
+        "(kite-operator check says what is missing; fly --force activates it all the same)"]
+    assert _ok(controller.operator("state")) == ["unconfigured"]
+    assert _ok(controller.operator("fly", "--force")) == ["active"]
+    assert _ok(controller.operator("fly")) == ["active"]  # (active already: nothing to judge)
     assert _ok(controller.operator("deactivate")) == ["inactive"]
     refused = controller.operator("deactivate")  # not a transition from inactive
     assert refused.returncode == 1
     assert refused.stderr.strip().splitlines() == [
         f"kite-operator: {controller.ns}/kite_controller refused deactivate (see its log) (it was inactive, it is "
         "inactive; from there: activate, cleanup, shutdown)"]
-    assert _ok(controller.operator("fly")) == ["active"]
+    assert _ok(controller.operator("fly", "--force")) == ["active"]
     assert _ok(controller.operator("shutdown")) == ["finalized"]
     again = controller.operator("fly")
     assert again.returncode == 1 and "is finalized: fly works from unconfigured, inactive or active (a finalized " \
@@ -391,11 +401,18 @@ def test_check_passes_a_kite_whose_drivers_publish_and_listen(controller):
         status = DiagnosticStatus(level=DiagnosticStatus.WARN, name="pod_driver: servo", message="servo warm (61 C)",
                                   hardware_id="/dev/ttyACM0")
         k, deadline = 0, time.monotonic() + 90.0
-        while (proc is None or proc.poll() is None) and time.monotonic() < deadline:
+        flown = None  # then `fly` with the data flowing: no --force needed
+        while (flown is None or flown.poll() is None) and time.monotonic() < deadline:
             if proc is None and k == 10:  # after a second of data: the controller has matched the drivers
                 proc = subprocess.Popen([shutil.which("kite-operator", path=str(BIN)), "--namespace", controller.ns,
                                          "check", "--gather", "3"], env=controller.env, stdout=subprocess.PIPE,
                                         stderr=subprocess.PIPE, text=True)
+            if proc is not None and flown is None and proc.poll() is not None:
+                out, err = proc.communicate(timeout=10)
+                assert _ok(controller.operator("state")) == ["unconfigured"]  # the check changed nothing
+                flown = subprocess.Popen([shutil.which("kite-operator", path=str(BIN)), "--namespace", controller.ns,
+                                          "fly"], env=controller.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                         text=True)
             m = circle_set(k, stamp=time.time_ns())
             for t, msg in conversions.measurement_to_msgs(m).items():
                 pubs[t].publish(msg)
@@ -403,12 +420,14 @@ def test_check_passes_a_kite_whose_drivers_publish_and_listen(controller):
             k += 1
             executor.spin_once(timeout_sec=0.0)
             time.sleep(max(0.0, 0.1 - (time.time_ns() - m.stamp_ns) * 1e-9))
-        out, err = proc.communicate(timeout=10)
+        fly_out, fly_err = flown.communicate(timeout=10)
     finally:
-        if proc is not None and proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        for p in (proc, flown if "flown" in locals() else None):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
         rclpy.try_shutdown(context=context)
+    assert flown.returncode == 0 and fly_out.strip() == "active", fly_err
     assert proc.returncode == 0, out
     lines = out.strip().splitlines()
     assert lines[0] == "PASS controller   unconfigured: not commanding; `kite-operator fly` hands it the kite"
@@ -427,7 +446,7 @@ def test_check_passes_a_kite_whose_drivers_publish_and_listen(controller):
     assert lines[3:] == [f"PASS actuator     pod_driver subscribes {controller.ns}/kite/steering",
                          "WARN recorder     nothing records this flight (kite-record)",
                          "WARN pod_driver: servo WARN: servo warm (61 C)"]
-    assert _ok(controller.operator("state")) == ["unconfigured"] and k > 20
+    assert k > 20
 
 
 @pytest.mark.ros

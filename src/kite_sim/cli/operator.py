@@ -47,6 +47,9 @@ EXIT_INTERRUPTED = 130
 #: the transitions this tool can send from each primary state (kite_sim.lifecycle.SOURCES turned round)
 VALID_TRANSITIONS = {state: tuple(t for t in TRANSITIONS if state in SOURCES[t])
                      for state in ("unconfigured", "inactive", "active", "finalized")}
+#: fly: how long to watch the controller's reports for measurement sets completing [s] (it
+#: reports once a second)
+FLY_DATA_S = 3.0
 #: status: how long to gather the other nodes' reports after the first one [s]
 STATUS_GATHER_S = 1.5
 #: status: how long to wait after the last /diagnostics publisher was matched [s] (a report's
@@ -85,6 +88,9 @@ def make_parser() -> argparse.ArgumentParser:
                    help="how long to wait for the node's services [s] (default 10; discovery takes 1-5 s)")
     p.add_argument("command", choices=_COMMANDS, metavar="COMMAND", help=", ".join(_COMMANDS))
     p.add_argument("args", nargs="*", metavar="ARG", help="get: NAME ...; set: NAME=VALUE ...")
+    p.add_argument("--force", action="store_true", help="fly: activate even when the controller completes no "
+                                                         "measurement set (fly waits up to 3 s for two of its "
+                                                         "reports to show sets completing)")
     p.add_argument("--watch", action="store_true", help="status: print every status as it comes, until Ctrl-C")
     p.add_argument("--values", action="store_true", help="status: the statuses' values too")
     p.add_argument("--gather", type=float, metavar="S",
@@ -217,7 +223,43 @@ def _unreachable(target: str, what: str, timeout_s: float, session: "_Session | 
     return EXIT_UNREACHABLE
 
 
-def _transition(s: _Session, command: str) -> int:
+def _sets_flowing(s: _Session) -> str:
+    """"" when the controller's /diagnostics show measurement sets completing (its
+    ``sets_completed`` grew between two of its reports, one a second), else why not: for
+    ``fly``, which had activated a controller with no data (it then takes the kite the moment
+    data appear; a walkthrough)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from kite_msgs_py import diagnostics, qos, topics
+
+    reports: list[dict] = []
+
+    def on_diag(msg) -> None:
+        reports.extend(diagnostics.status_to_dict(st) for st in msg.status if st.hardware_id == s.target)
+
+    def completed(d: dict) -> int:
+        try:
+            return int(d["values"]["sets_completed"])
+        except (KeyError, ValueError):
+            return 0
+
+    sub = s.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.qos_profile(topics.DIAGNOSTICS))
+    try:
+        end = time.monotonic() + FLY_DATA_S
+        while time.monotonic() < end:
+            s.executor.spin_once(timeout_sec=0.05)
+            if len(reports) >= 2 and completed(reports[-1]) > completed(reports[0]):
+                return ""
+    finally:
+        s.node.destroy_subscription(sub)
+    if not reports:
+        return f"no status from it on /diagnostics in {FLY_DATA_S:g} s, so no sign that measurement sets complete"
+    last = reports[-1]
+    return (f"it completes no measurement set ({completed(last) - completed(reports[0])} over its last "
+            f"{len(reports)} reports; {last['level']}: {last['message']})")
+
+
+def _transition(s: _Session, command: str, force: bool = False) -> int:
     state = s.state()
     if state is None:
         return _unreachable(s.target, "on ~/get_state", s.timeout_s, s)
@@ -226,6 +268,11 @@ def _transition(s: _Session, command: str) -> int:
         if steps is None:
             print(f"kite-operator: {s.target} is {state}: fly works from unconfigured, inactive or active"
                   + (" (a finalized node flies again only after a restart)" if state == "finalized" else ""),
+                  file=sys.stderr)
+            return EXIT_REFUSED
+        if steps and not force and (why := _sets_flowing(s)):
+            print(f"kite-operator: not flying {s.target}: {why}; activated, it would take the kite the moment data "
+                  "appear (kite-operator check says what is missing; fly --force activates it all the same)",
                   file=sys.stderr)
             return EXIT_REFUSED
     else:
@@ -690,6 +737,9 @@ def main(argv: list[str] | None = None) -> int:
     if (args.watch or args.values) and args.command != "status":
         print("kite-operator: error: --watch and --values go with status", file=sys.stderr)
         return EXIT_USAGE
+    if args.force and args.command != "fly":
+        print("kite-operator: error: --force goes with fly", file=sys.stderr)
+        return EXIT_USAGE
     if args.gather is not None and args.command != "check":
         print("kite-operator: error: --gather goes with check", file=sys.stderr)
         return EXIT_USAGE
@@ -728,7 +778,7 @@ def main(argv: list[str] | None = None) -> int:
             return _status(session, namespace, args.watch, args.values)
         if args.command == "check":
             return _check(session, namespace, gather)
-        return _transition(session, args.command)
+        return _transition(session, args.command, force=args.force)
     except KeyboardInterrupt:
         sent = {"set": " (the values may have been set: see `get`)"}.get(
             args.command, " (a transition may have been sent: see `state`)")
