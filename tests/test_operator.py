@@ -280,10 +280,10 @@ def test_the_operator_hands_the_kite_to_the_controller_and_takes_it_back(control
     assert "not commanding" in status[0]
     refused = controller.operator("fly")
     assert refused.returncode == 1 and refused.stderr.strip().splitlines() == [
-        f"kite-operator: not flying {controller.ns}/kite_controller: it completes no measurement set (0 over its last "
-        f"{refused.stderr.split('over its last ')[1].split(' ')[0]} reports; OK: unconfigured: not commanding "
-        "(lifecycle; configure and activate to fly)); activated, it would take the kite the moment data appear "
-        "(kite-operator check says what is missing; fly --force activates it all the same)"]
+        f"kite-operator: not flying {controller.ns}/kite_controller: it completes no usable measurement set (0 "
+        f"completed, 0 of them rejected, over its last {refused.stderr.split('over its last ')[1].split(' ')[0]} "
+        "reports); activated, it would take the kite the moment data appear (kite-operator check says what is "
+        "missing; fly --force activates it all the same)"]
     assert _ok(controller.operator("state")) == ["unconfigured"]
     assert _ok(controller.operator("fly", "--force")) == ["active"]
     assert _ok(controller.operator("fly")) == ["active"]  # (active already: nothing to judge)

@@ -224,39 +224,55 @@ def _unreachable(target: str, what: str, timeout_s: float, session: "_Session | 
 
 
 def _sets_flowing(s: _Session) -> str:
-    """"" when the controller's /diagnostics show measurement sets completing (its
-    ``sets_completed`` grew between two of its reports, one a second), else why not: for
-    ``fly``, which had activated a controller with no data (it then takes the kite the moment
-    data appear; a walkthrough)."""
+    """"" when the controller's /diagnostics show usable measurement sets completing (its
+    ``sets_completed`` less ``sets_rejected`` grew between two of its reports, one a second),
+    else why not: for ``fly``, which had activated a controller with no data (it then takes
+    the kite the moment data appear; a walkthrough). The watch starts once the subscription has
+    matched a publisher of /diagnostics and lasts FLY_DATA_S, within ``--timeout`` (if longer).
+    A controller on sim time is not judged: its reports come once a second of the sim's clock,
+    which an inactive controller may hold up (a lockstep graph waits for its answers)."""
     from diagnostic_msgs.msg import DiagnosticArray
 
     from kite_msgs_py import diagnostics, qos, topics
 
+    client = s.parameters()
+    sim_time = (_values(s, client, ["use_sim_time"]) or {}).get("use_sim_time") if client is not None else None
+    if sim_time is True:
+        return ""
     reports: list[dict] = []
 
     def on_diag(msg) -> None:
         reports.extend(diagnostics.status_to_dict(st) for st in msg.status if st.hardware_id == s.target)
 
-    def completed(d: dict) -> int:
+    def count(d: dict, key: str) -> int:
         try:
-            return int(d["values"]["sets_completed"])
+            return int(d["values"][key])
         except (KeyError, ValueError):
             return 0
 
+    def usable(d: dict) -> int:  # (a rejected set is completed too: NaN from an INS counts there)
+        return count(d, "sets_completed") - count(d, "sets_rejected")
+
     sub = s.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.qos_profile(topics.DIAGNOSTICS))
     try:
-        end = time.monotonic() + FLY_DATA_S
-        while time.monotonic() < end:
+        start = time.monotonic()
+        bound = start + max(FLY_DATA_S, s.timeout_s)
+        end = bound
+        while time.monotonic() < min(end, bound):
             s.executor.spin_once(timeout_sec=0.05)
-            if len(reports) >= 2 and completed(reports[-1]) > completed(reports[0]):
+            if end == bound and sub.get_publisher_count():  # matched: two of its reports from here
+                end = time.monotonic() + FLY_DATA_S
+            if len(reports) >= 2 and usable(reports[-1]) > usable(reports[0]):
                 return ""
     finally:
         s.node.destroy_subscription(sub)
     if not reports:
-        return f"no status from it on /diagnostics in {FLY_DATA_S:g} s, so no sign that measurement sets complete"
-    last = reports[-1]
-    return (f"it completes no measurement set ({completed(last) - completed(reports[0])} over its last "
-            f"{len(reports)} reports; {last['level']}: {last['message']})")
+        return "no status from it on /diagnostics, so no sign that measurement sets complete"
+    first, last = reports[0], reports[-1]
+    completed = max(0, count(last, "sets_completed") - count(first, "sets_completed"))
+    rejected = max(0, count(last, "sets_rejected") - count(first, "sets_rejected"))
+    return (f"it completes no usable measurement set ({completed} completed, {rejected} of them rejected, over its last "
+            f"{len(reports)} reports)")
 
 
 def _transition(s: _Session, command: str, force: bool = False) -> int:

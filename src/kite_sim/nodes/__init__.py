@@ -275,11 +275,18 @@ def run_node(prog: str, argv: list[str] | None, build: Callable[[ShutdownFlag], 
 
         # ``node_name``: the parameters files judged before the node is built (the recorder makes
         # its bag then: a refused start had left an empty one in the way; a review)
+        judged = False
         if node_name is not None and "--params-file" in argv:
-            if (problem := params_file_problem(argv, node_name_for(node_name))) is not None:
-                raise StartupError(problem)
+            try:
+                fqn = node_name_for(node_name)
+            except Exception:  # noqa: BLE001 - e.g. use_sim_time:=maybe: the build says it, in one line
+                fqn = None
+            if fqn is not None:
+                judged = True
+                if (problem := params_file_problem(argv, fqn)) is not None:
+                    raise StartupError(problem)
         app = build(flag)
-        if node_name is None and (problem := params_file_problem(argv, app.node.get_fully_qualified_name())):
+        if not judged and (problem := params_file_problem(argv, app.node.get_fully_qualified_name())):
             raise StartupError(problem)
         gc.freeze()  # start-up objects (imports, configs, the node) out of the collector's way
         executor = SingleThreadedExecutor()
