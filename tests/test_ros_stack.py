@@ -952,14 +952,20 @@ def test_a_node_started_by_hand_takes_kitetracks_fast_dds_profile_unless_one_is_
     capsys.readouterr()
 
 
-@pytest.mark.parametrize("program", ["kite-plant", "kite-sensors", "kite-record", "kite-viz", "kite-nav-adapter"])
-def test_rclpy_s_own_parameters_of_the_wrong_type_end_every_node_with_one_line(program):
+@pytest.mark.parametrize("program, with_file", [(p, False) for p in ("kite-plant", "kite-sensors", "kite-record",
+                                                                     "kite-viz", "kite-nav-adapter")]
+                         + [("kite-sensors", True), ("kite-actuator-bridge", True)])
+def test_rclpy_s_own_parameters_of_the_wrong_type_end_every_node_with_one_line(program, with_file, tmp_path):
     """A review: `-p use_sim_time:=maybe` ended kite-controller (and kite-clock-bridge) with one
     line, but the nodes made with automatically_declare_parameters_from_overrides declared it
     as the string it is, rclpy's time source only logged an error, and they ran on the wall
     clock. Now they end with status 2 and kitetrack's line last (after rclpy's log line)."""
     exe = shutil.which(program, path=str(Path(sys.executable).parent))
-    proc = subprocess.run([exe, "--ros-args", "-p", "use_sim_time:=maybe"], env=ros_env(next_domain()),
+    files = []
+    if with_file:  # (a review: then the parameters file's check had turned it into a traceback)
+        (tmp_path / "p.yaml").write_text("/**:\n  ros__parameters: {}\n")
+        files = ["--params-file", str(tmp_path / "p.yaml")]
+    proc = subprocess.run([exe, "--ros-args", *files, "-p", "use_sim_time:=maybe"], env=ros_env(next_domain()),
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
