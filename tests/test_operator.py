@@ -511,3 +511,21 @@ def test_the_pre_flight_check_judges_the_actuator_bridge_and_the_sets_age():
                                     "controller's commands; its command_timeout 0.5 s is not above the controller's "
                                     "measurement_timeout plus its watchdog's period (0.55 s): a gap in the data trips "
                                     "its fail-safe first")]
+
+
+def test_fly_refuses_a_kite_whose_commands_reach_no_actuator():
+    """A walkthrough: fly activated a controller whose commands nothing but the recorder read,
+    or whose bridge had no actuator behind it. steering_refusal (fly's rule, beside usable
+    sets) says why; a driver, or a bridge that is heard, lets it fly."""
+    from kite_sim.cli.operator import steering_refusal
+
+    assert steering_refusal([], None) == ("nothing but a recorder or a tool subscribes kite/steering (is the pod's "
+                                          "driver running?)")
+    assert steering_refusal(["kite_recorder", "kite_viz", "_ros2cli_123"], None).startswith("nothing but a recorder")
+    assert steering_refusal(["pod_driver", "kite_recorder"], None) == ""
+    deaf = {"level": "ERROR", "message": "nothing subscribes /kite1/steering_controller/commands: is the actuator's "
+                                         "driver running, and the topic remapped onto its?; no kite/steering for 6 s"}
+    assert steering_refusal(["kite_actuator_bridge"], deaf) == (
+        "kite-actuator-bridge says nothing subscribes /kite1/steering_controller/commands: is the actuator's driver "
+        "running, and the topic remapped onto its?")
+    assert steering_refusal(["kite_actuator_bridge"], {"level": "OK", "message": "forwarding"}) == ""

@@ -275,6 +275,48 @@ def _sets_flowing(s: _Session) -> str:
             f"{len(reports)} reports)")
 
 
+def steering_refusal(readers: list[str], bridge: dict | None) -> str:
+    """Why ``fly`` must not hand the controller the kite for want of an actuator ("" if it
+    may): ``readers``, the node names subscribed to kite/steering; ``bridge``, the latest
+    status of kite-actuator-bridge in the kite's namespace (None: none). Nothing but a recorder
+    or a tool reads the commands, or the bridge says nothing reads its output (a walkthrough:
+    fly had activated a controller whose commands reached no actuator)."""
+    drivers = [n for n in readers if not n.startswith(RECORDER_NODES + TOOL_NODES)]
+    if not drivers:
+        return "nothing but a recorder or a tool subscribes kite/steering (is the pod's driver running?)"
+    if bridge is not None and bridge.get("message", "").startswith("nothing subscribes "):
+        return f"kite-actuator-bridge says {bridge['message'].split(';')[0]}"
+    return ""
+
+
+def _unsteerable(s: _Session) -> str:
+    """:func:`steering_refusal` for the session's controller, from the graph and the bridge's
+    status (gathered for a report's period)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from kite_msgs_py import diagnostics, qos, topics
+
+    ns = s.target.rsplit("/", 1)[0]
+    readers = [i.node_name for i in s.node.get_subscriptions_info_by_topic(f"{ns}/{topics.STEERING}")]
+    bridge: dict = {}
+
+    def on_diag(msg) -> None:
+        for st in msg.status:
+            if st.name == "kitetrack/actuator_bridge" and st.hardware_id.rsplit("/", 1)[0] == ns:
+                bridge["status"] = diagnostics.status_to_dict(st)
+
+    if any(n.startswith("kite_actuator_bridge") for n in readers):  # its status says whether it is heard
+        sub = s.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag,
+                                         qos.qos_profile(topics.DIAGNOSTICS))
+        try:
+            end = time.monotonic() + STATUS_AFTER_MATCH_S
+            while time.monotonic() < end and "status" not in bridge:
+                s.executor.spin_once(timeout_sec=0.05)
+        finally:
+            s.node.destroy_subscription(sub)
+    return steering_refusal(readers, bridge.get("status"))
+
+
 def _transition(s: _Session, command: str, force: bool = False) -> int:
     state = s.state()
     if state is None:
@@ -286,9 +328,11 @@ def _transition(s: _Session, command: str, force: bool = False) -> int:
                   + (" (a finalized node flies again only after a restart)" if state == "finalized" else ""),
                   file=sys.stderr)
             return EXIT_REFUSED
-        if steps and not force and (why := _sets_flowing(s)):
-            print(f"kite-operator: not flying {s.target}: {why}; activated, it would take the kite the moment data "
-                  "appear (kite-operator check says what is missing; fly --force activates it all the same)",
+        if steps and not force and (why := _sets_flowing(s) or _unsteerable(s)):
+            print(f"kite-operator: not flying {s.target}: {why}; activated, it would take the kite "
+                  + ("the moment data appear" if why.startswith(("it completes", "no status")) else
+                     "with no actuator to steer it") +
+                  " (kite-operator check says what is missing; fly --force activates it all the same)",
                   file=sys.stderr)
             return EXIT_REFUSED
     else:
