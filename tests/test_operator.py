@@ -529,3 +529,61 @@ def test_fly_refuses_a_kite_whose_commands_reach_no_actuator():
         "kite-actuator-bridge says nothing subscribes /kite1/steering_controller/commands: is the actuator's driver "
         "running, and the topic remapped onto its?")
     assert steering_refusal(["kite_actuator_bridge"], {"level": "OK", "message": "forwarding"}) == ""
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(240)
+def test_fly_refuses_while_every_set_is_rejected(controller):
+    """A review: fly's data gate had counted sets completed, and an INS publishing NaN (every
+    set rejected) passed it; the controller then took the kite at the first good set. The test
+    plays that INS (and a pod driver on kite/steering): fly refuses, naming the rejected sets,
+    and the controller stays unconfigured."""
+    import math
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import Float64
+
+    from kite_msgs_py import conversions, qos
+    from kite_msgs_py.measurement import MeasurementSet
+    from kite_sim.nodes import _import_type
+    from scripted_kite import circle_set
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=controller.domain)
+    flown = None
+    try:
+        node = rclpy.create_node("pod_driver", namespace=controller.ns, context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        pubs = {t: node.create_publisher(_import_type(topics.message_type(t)), t, qos.qos_profile(t))
+                for t in topics.MEASUREMENT_TOPICS}
+        node.create_subscription(Float64, topics.STEERING, lambda m: None, qos.qos_profile(topics.STEERING))
+        k, deadline = 0, time.monotonic() + 90.0
+        while (flown is None or flown.poll() is None) and time.monotonic() < deadline:
+            if flown is None and k == 10:
+                flown = subprocess.Popen([shutil.which("kite-operator", path=str(BIN)), "--namespace", controller.ns,
+                                          "fly"], env=controller.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                         text=True)
+            good = circle_set(k, stamp=time.time_ns())
+            m = MeasurementSet(good.stamp_ns, good.position * math.nan, good.velocity, good.acceleration,
+                               good.apparent_wind, good.attitude)
+            for t, msg in conversions.measurement_to_msgs(m).items():
+                pubs[t].publish(msg)
+            k += 1
+            executor.spin_once(timeout_sec=0.0)
+            time.sleep(max(0.0, 0.1 - (time.time_ns() - m.stamp_ns) * 1e-9))
+        out, err = flown.communicate(timeout=10)
+    finally:
+        if flown is not None and flown.poll() is None:
+            flown.kill()
+            flown.wait()
+        rclpy.try_shutdown(context=context)
+    assert flown.returncode == 1, (out, err)
+    line, = err.strip().splitlines()
+    assert line.startswith(f"kite-operator: not flying {controller.ns}/kite_controller: it completes no usable "
+                           "measurement set (")
+    completed, rejected = (int(x) for x in (line.split("(")[1].split(" completed, ")[0],
+                                            line.split(" completed, ")[1].split(" of them")[0]))
+    assert completed == rejected > 0
+    assert _ok(controller.operator("state")) == ["unconfigured"]
