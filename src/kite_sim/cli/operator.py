@@ -223,26 +223,52 @@ def _unreachable(target: str, what: str, timeout_s: float, session: "_Session | 
     return EXIT_UNREACHABLE
 
 
-def _sets_flowing(s: _Session) -> str:
-    """"" when the controller's /diagnostics show usable measurement sets completing (its
-    ``sets_completed`` less ``sets_rejected`` grew between two of its reports, one a second),
-    else why not: for ``fly``, which had activated a controller with no data (it then takes
-    the kite the moment data appear; a walkthrough). The watch starts once the subscription has
-    matched a publisher of /diagnostics and lasts FLY_DATA_S, within ``--timeout`` (if longer).
-    A controller on sim time is not judged: its reports come once a second of the sim's clock,
-    which an inactive controller may hold up (a lockstep graph waits for its answers)."""
+def _drivers(readers: list[str]) -> list[str]:
+    """The readers of kite/steering that are no recorder and no tool: the pod's driver, or
+    kite-actuator-bridge (``check``'s actuator item and ``fly``'s judge them alike)."""
+    return [n for n in readers if not n.startswith(RECORDER_NODES + TOOL_NODES)]
+
+
+def steering_refusal(readers: list[str], bridge: dict | None) -> str:
+    """Why ``fly`` must not hand the controller the kite for want of an actuator ("" if it
+    may): ``readers``, the node names subscribed to kite/steering; ``bridge``, the latest
+    status of kite-actuator-bridge in the kite's namespace (None: none). Nothing but a recorder
+    or a tool reads the commands, or the bridge says nothing reads its output (a walkthrough:
+    fly had activated a controller whose commands reached no actuator)."""
+    if not _drivers(readers):
+        return "nothing but a recorder or a tool subscribes kite/steering (is the pod's driver running?)"
+    if bridge is not None and bridge.get("message", "").startswith("nothing subscribes "):
+        return f"kite-actuator-bridge says {bridge['message'].split(';')[0]}"
+    return ""
+
+
+def _fly_refusal(s: _Session) -> str:
+    """Why ``fly`` must not activate the controller ("" if it may), from one watch of
+    /diagnostics: its reports must show usable measurement sets completing (its
+    ``sets_completed`` less ``sets_rejected`` grew between two of its reports, one a second:
+    it had activated a controller with no data, which then takes the kite the moment data
+    appear; a walkthrough), and an actuator must hear the commands (:func:`steering_refusal`,
+    with kite-actuator-bridge's status if it is among the readers). The watch starts once the
+    subscription has matched a publisher of /diagnostics and lasts FLY_DATA_S, within
+    ``--timeout`` (if longer). A controller on sim time is not judged for its sets: its reports
+    come once a second of the sim's clock, which an inactive controller may hold up (a
+    lockstep graph waits for its answers)."""
     from diagnostic_msgs.msg import DiagnosticArray
 
     from kite_msgs_py import diagnostics, qos, topics
 
     client = s.parameters()
     sim_time = (_values(s, client, ["use_sim_time"]) or {}).get("use_sim_time") if client is not None else None
-    if sim_time is True:
-        return ""
+    ns = s.target.rsplit("/", 1)[0]
     reports: list[dict] = []
+    bridge: dict = {}
 
     def on_diag(msg) -> None:
-        reports.extend(diagnostics.status_to_dict(st) for st in msg.status if st.hardware_id == s.target)
+        for st in msg.status:
+            if st.hardware_id == s.target:
+                reports.append(diagnostics.status_to_dict(st))
+            elif st.name == "kitetrack/actuator_bridge" and st.hardware_id.rsplit("/", 1)[0] == ns:
+                bridge["status"] = diagnostics.status_to_dict(st)
 
     def count(d: dict, key: str) -> int:
         try:
@@ -253,68 +279,33 @@ def _sets_flowing(s: _Session) -> str:
     def usable(d: dict) -> int:  # (a rejected set is completed too: NaN from an INS counts there)
         return count(d, "sets_completed") - count(d, "sets_rejected")
 
+    def readers() -> list[str]:
+        return [i.node_name for i in s.node.get_subscriptions_info_by_topic(f"{ns}/{topics.STEERING}")]
+
+    sets_ok = sim_time is True
     sub = s.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.qos_profile(topics.DIAGNOSTICS))
     try:
-        start = time.monotonic()
-        bound = start + max(FLY_DATA_S, s.timeout_s)
+        bound = time.monotonic() + max(FLY_DATA_S, s.timeout_s)
         end = bound
         while time.monotonic() < min(end, bound):
             s.executor.spin_once(timeout_sec=0.05)
             if end == bound and sub.get_publisher_count():  # matched: two of its reports from here
                 end = time.monotonic() + FLY_DATA_S
-            if len(reports) >= 2 and usable(reports[-1]) > usable(reports[0]):
-                return ""
+            sets_ok = sets_ok or (len(reports) >= 2 and usable(reports[-1]) > usable(reports[0]))
+            # done once the sets flow and the bridge, if it reads the commands, has reported
+            if sets_ok and ("status" in bridge or not any(n.startswith("kite_actuator_bridge") for n in readers())):
+                break
     finally:
         s.node.destroy_subscription(sub)
-    if not reports:
-        return "no status from it on /diagnostics, so no sign that measurement sets complete"
-    first, last = reports[0], reports[-1]
-    completed = max(0, count(last, "sets_completed") - count(first, "sets_completed"))
-    rejected = max(0, count(last, "sets_rejected") - count(first, "sets_rejected"))
-    return (f"it completes no usable measurement set ({completed} completed, {rejected} of them rejected, over its last "
-            f"{len(reports)} reports)")
-
-
-def steering_refusal(readers: list[str], bridge: dict | None) -> str:
-    """Why ``fly`` must not hand the controller the kite for want of an actuator ("" if it
-    may): ``readers``, the node names subscribed to kite/steering; ``bridge``, the latest
-    status of kite-actuator-bridge in the kite's namespace (None: none). Nothing but a recorder
-    or a tool reads the commands, or the bridge says nothing reads its output (a walkthrough:
-    fly had activated a controller whose commands reached no actuator)."""
-    drivers = [n for n in readers if not n.startswith(RECORDER_NODES + TOOL_NODES)]
-    if not drivers:
-        return "nothing but a recorder or a tool subscribes kite/steering (is the pod's driver running?)"
-    if bridge is not None and bridge.get("message", "").startswith("nothing subscribes "):
-        return f"kite-actuator-bridge says {bridge['message'].split(';')[0]}"
-    return ""
-
-
-def _unsteerable(s: _Session) -> str:
-    """:func:`steering_refusal` for the session's controller, from the graph and the bridge's
-    status (gathered for a report's period)."""
-    from diagnostic_msgs.msg import DiagnosticArray
-
-    from kite_msgs_py import diagnostics, qos, topics
-
-    ns = s.target.rsplit("/", 1)[0]
-    readers = [i.node_name for i in s.node.get_subscriptions_info_by_topic(f"{ns}/{topics.STEERING}")]
-    bridge: dict = {}
-
-    def on_diag(msg) -> None:
-        for st in msg.status:
-            if st.name == "kitetrack/actuator_bridge" and st.hardware_id.rsplit("/", 1)[0] == ns:
-                bridge["status"] = diagnostics.status_to_dict(st)
-
-    if any(n.startswith("kite_actuator_bridge") for n in readers):  # its status says whether it is heard
-        sub = s.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag,
-                                         qos.qos_profile(topics.DIAGNOSTICS))
-        try:
-            end = time.monotonic() + STATUS_AFTER_MATCH_S
-            while time.monotonic() < end and "status" not in bridge:
-                s.executor.spin_once(timeout_sec=0.05)
-        finally:
-            s.node.destroy_subscription(sub)
-    return steering_refusal(readers, bridge.get("status"))
+    if not sets_ok:
+        if not reports:
+            return "no status from it on /diagnostics, so no sign that measurement sets complete"
+        first, last = reports[0], reports[-1]
+        completed = max(0, count(last, "sets_completed") - count(first, "sets_completed"))
+        rejected = max(0, count(last, "sets_rejected") - count(first, "sets_rejected"))
+        return (f"it completes no usable measurement set ({completed} completed, {rejected} of them rejected, over its "
+                f"last {len(reports)} reports)")
+    return steering_refusal(readers(), bridge.get("status"))
 
 
 def _transition(s: _Session, command: str, force: bool = False) -> int:
@@ -328,7 +319,7 @@ def _transition(s: _Session, command: str, force: bool = False) -> int:
                   + (" (a finalized node flies again only after a restart)" if state == "finalized" else ""),
                   file=sys.stderr)
             return EXIT_REFUSED
-        if steps and not force and (why := _sets_flowing(s) or _unsteerable(s)):
+        if steps and not force and (why := _fly_refusal(s)):
             print(f"kite-operator: not flying {s.target}: {why}; activated, it would take the kite "
                   + ("the moment data appear" if why.startswith(("it completes", "no status")) else
                      "with no actuator to steer it") +
@@ -642,7 +633,7 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
                         f"{rejected} of {completed} sets rejected (not finite, not a unit quaternion, or undecodable: "
                         "the controller's sets_rejected_*); flying, it holds its command for each"))
     recorders = [n for n in steering_readers if n.startswith(RECORDER_NODES)]
-    drivers = [n for n in steering_readers if not n.startswith(RECORDER_NODES + TOOL_NODES)]
+    drivers = _drivers(steering_readers)
     steering = f"{ns}/{topics.STEERING}"
     deaf = {n: why for n, why in (incompatible or {}).items() if n in drivers}
     drivers = [n for n in drivers if n not in deaf]
