@@ -947,7 +947,7 @@ def test_a_node_started_by_hand_takes_kitetracks_fast_dds_profile_unless_one_is_
         monkeypatch.setenv(name, "")  # unset for the node; undone afterwards
     seen = []
     monkeypatch.setattr(nodes, "init_rclpy", lambda argv, **kw: seen.append(os.environ[FASTDDS_PROFILE_ENV]) or "x")
-    assert nodes.run_node("kite-probe", ["kite-probe"], lambda stop: None) == 2
+    assert nodes.run_node("kite-probe", ["kite-probe"], lambda stop: None, "kite_probe") == 2
     assert seen == [str(FASTDDS_PROFILE)] and FASTDDS_PROFILE.is_file()
     capsys.readouterr()
 

@@ -1439,9 +1439,9 @@ def main(args: list[str] | None = None) -> int:
     node = None
     code = 0
     try:
-        from kite_msgs_py.rosnode import node_name_for, params_file_problem
+        from kite_msgs_py.rosnode import params_file_refusal
 
-        if "--params-file" in argv and (problem := params_file_problem(argv, node_name_for(NODE_NAME))) is not None:
+        if (problem := params_file_refusal(argv, NODE_NAME)) is not None:
             raise StartupError(problem)  # (before the node is built: it may activate itself, autostart)
         node = ControllerNode()
         keep_running_on_hangup(node, "flying on")  # the kite would lose its controller

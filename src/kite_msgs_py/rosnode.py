@@ -7,7 +7,7 @@ Importing this module does not import rclpy; :func:`init_rclpy` does.
 from __future__ import annotations
 
 __all__ = ["RCLPY_PARAMETERS", "is_rclpy_parameter", "rclpy_parameter_problem", "params_file_problem", "node_name_for",
-           "init_rclpy"]
+           "params_file_refusal", "init_rclpy"]
 
 #: Parameters rclpy declares on every node; no kitetrack configuration has them.
 RCLPY_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
@@ -117,6 +117,20 @@ def node_name_for(node_name: str) -> str:
         return probe.get_fully_qualified_name()
     finally:
         probe.destroy_node()
+
+
+def params_file_refusal(argv: list[str], node_name: str) -> str | None:
+    """:func:`params_file_problem` for the node called ``node_name``, judged before it is built
+    (every kitetrack node's start-up): None without a ``--params-file``, and when the probe
+    node cannot be made (``-p use_sim_time:=maybe``: the node's own build then says why, in
+    one line)."""
+    if "--params-file" not in argv:
+        return None
+    try:
+        node = node_name_for(node_name)
+    except Exception:  # noqa: BLE001 - rclpy's own refusal, which the real node gives again
+        return None
+    return params_file_problem(argv, node)
 
 
 def init_rclpy(args: list[str], **kwargs) -> str | None:

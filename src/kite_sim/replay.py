@@ -62,6 +62,9 @@ from .nodes import StartupError, _import_type, node_args, run_node
 
 __all__ = ["bag_path", "load_messages", "kite_filter", "replay_name", "effective_rate", "Replayer", "main"]
 
+#: the replaying node's name
+NODE_NAME = "kite_replay"
+
 #: --lockstep: one wait for /clock's reliable readers to acknowledge an instant [ns]
 _CLOCK_ACK_WAIT_NS = 250_000_000
 #: --lockstep: sets with parts missing kept in mind, at most (the oldest is forgotten first)
@@ -244,7 +247,7 @@ class Replayer:
         if not self.messages:
             raise StartupError(f"no messages to replay in {args.bag}: no recorded type is installed here "
                                f"({', '.join(sorted(set(untyped.values())))})")
-        self.node = Node("kite_replay")
+        self.node = Node(NODE_NAME)
         for note in notes:
             self.node.get_logger().warning(note)
         if untyped:
@@ -560,7 +563,7 @@ def main(argv: list[str] | None = None) -> int:
     if why is not None:
         print(f"kite-replay: error: {why}", file=sys.stderr, flush=True)
         return 2
-    return run_node("kite-replay", ["kite-replay", *ros], lambda stop: Replayer(stop, args))
+    return run_node("kite-replay", ["kite-replay", *ros], lambda stop: Replayer(stop, args), NODE_NAME)
 
 
 if __name__ == "__main__":

@@ -251,12 +251,13 @@ def use_kitetrack_profile(environ=None) -> bool:
     return True
 
 
-def run_node(prog: str, argv: list[str] | None, build: Callable[[ShutdownFlag], Any],
-             node_name: str | None = None) -> int:
+def run_node(prog: str, argv: list[str] | None, build: Callable[[ShutdownFlag], Any], node_name: str) -> int:
     """Common ``main`` of the nodes: init rclpy without its signal handlers, install ours,
-    build the node (``build(flag)`` returns an object with ``node``, ``run(executor)`` and
-    optional ``close()``), run it; a :class:`StartupError` / ``ConfigError`` prints one
-    line on stderr and exits 2."""
+    judge the parameters files for the node called ``node_name`` before it is built
+    (:func:`kite_msgs_py.rosnode.params_file_refusal`: the recorder makes its bag then, and a
+    refused start had left an empty one in the way; a review), build the node (``build(flag)``
+    returns an object with ``node``, ``run(executor)`` and optional ``close()``), run it; a
+    :class:`StartupError` / ``ConfigError`` prints one line on stderr and exits 2."""
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
@@ -271,23 +272,11 @@ def run_node(prog: str, argv: list[str] | None, build: Callable[[ShutdownFlag], 
     app = None
     code = 0
     try:
-        from kite_msgs_py.rosnode import node_name_for, params_file_problem
+        from kite_msgs_py.rosnode import params_file_refusal
 
-        # ``node_name``: the parameters files judged before the node is built (the recorder makes
-        # its bag then: a refused start had left an empty one in the way; a review)
-        judged = False
-        if node_name is not None and "--params-file" in argv:
-            try:
-                fqn = node_name_for(node_name)
-            except Exception:  # noqa: BLE001 - e.g. use_sim_time:=maybe: the build says it, in one line
-                fqn = None
-            if fqn is not None:
-                judged = True
-                if (problem := params_file_problem(argv, fqn)) is not None:
-                    raise StartupError(problem)
-        app = build(flag)
-        if not judged and (problem := params_file_problem(argv, app.node.get_fully_qualified_name())):
+        if (problem := params_file_refusal(argv, node_name)) is not None:
             raise StartupError(problem)
+        app = build(flag)
         gc.freeze()  # start-up objects (imports, configs, the node) out of the collector's way
         executor = SingleThreadedExecutor()
         executor.add_node(app.node)
@@ -324,7 +313,7 @@ def print_help(*parts: str | Callable[[], Any]) -> None:
 
 
 def node_main(prog: str, doc: str, argv: list[str] | None, build: Callable[[ShutdownFlag], Any],
-              node_name: str | None = None) -> int:
+              node_name: str) -> int:
     """``main`` of a node whose only own option is ``--help`` (prints ``doc``); ``node_name``
     as :func:`run_node` takes it."""
     own, _ = node_args(argv)
