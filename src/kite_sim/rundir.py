@@ -142,11 +142,16 @@ def summary_json(summary: dict[str, Any], **dumps) -> str:
     return json.dumps(json_safe(summary), sort_keys=True, default=str, allow_nan=False, **dumps)
 
 
+def _write_whole(path: Path, text: str) -> None:
+    """``text`` to ``path``, written to a temporary file beside it and renamed: never half a file."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
 def write_summary(out: Path, summary: dict[str, Any]) -> None:
-    """``summary.json``, written to a temporary file and renamed: never half a file."""
-    tmp = out / "summary.json.tmp"
-    tmp.write_text(summary_json(summary, indent=2) + "\n")
-    tmp.replace(out / "summary.json")
+    """``summary.json``, whole or not at all."""
+    _write_whole(out / "summary.json", summary_json(summary, indent=2) + "\n")
 
 
 def _git_state(root: Path) -> tuple[str | None, bool | None]:
@@ -200,9 +205,7 @@ def provenance(command: list[str], flown_with: dict[str, Any]) -> dict[str, Any]
 
 def write_provenance(out: Path, record: dict[str, Any]) -> None:
     """``out/provenance.json`` (:func:`provenance`), whole or not at all."""
-    tmp = out / "provenance.json.tmp"
-    tmp.write_text(json.dumps(record, indent=2) + "\n")
-    tmp.replace(out / "provenance.json")
+    _write_whole(out / "provenance.json", json.dumps(record, indent=2) + "\n")
 
 
 def _write_yaml(path: Path, data: dict) -> None:
