@@ -321,24 +321,25 @@ def _pair_steering(contents: BagContents) -> dict[int, float]:
     return out
 
 
-def _answered_before(contents: BagContents) -> int | None:
-    """The log time [ns] before which a bag's commands and answers are whole: None for a
-    closed bag; for an unclosed one (its writer killed) the last log time of either, whose
-    instant the cut may have split, between an answer's command and its reference (that
-    command had been counted as the watchdog's, a stale command and event that never were;
-    a review)."""
-    if contents.complete:
-        return None
-    return max([*(t for t, _ in contents.steering), *(t for t, _, _ in contents.references)], default=None)
+def _whole_log_times(contents: BagContents) -> tuple[list[int], list[int]]:
+    """The log times of a bag's commands and of its answers (references) that are whole: all
+    of a closed bag's; of an unclosed one (its writer killed) those before the last log time of
+    either, whose instant the cut may have split between an answer's command and its reference
+    (that command had been counted as the watchdog's, a stale command and event that never
+    were; a review)."""
+    commands = [t for t, _ in contents.steering]
+    answers = [t for t, _, _ in contents.references]
+    if not contents.complete and (commands or answers):
+        cut = max([*commands, *answers])
+        commands, answers = [t for t in commands if t < cut], [t for t in answers if t < cut]
+    return commands, answers
 
 
 def _stale_commands(contents: BagContents) -> int:
     """The watchdog's commands of a kite-fly run's bag: the commands that answer no set
-    (before :func:`_answered_before`)."""
-    before = _answered_before(contents)
-    if before is None:
-        return max(0, len(contents.steering) - len(contents.references))
-    return max(0, sum(t < before for t, _ in contents.steering) - sum(t < before for t, _, _ in contents.references))
+    (:func:`_whole_log_times`)."""
+    commands, answers = _whole_log_times(contents)
+    return max(0, len(commands) - len(answers))
 
 
 def _stale_events(contents: BagContents, timeout_ns: int, end_ns: int | None) -> int:
@@ -347,10 +348,8 @@ def _stale_events(contents: BagContents, timeout_ns: int, end_ns: int | None) ->
     commands beyond the answers at a log time; they go out before that time's answers, so an
     answer at the same time ends the gap after them), plus one for a first set released more
     than ``timeout_ns`` after t = 0 (or none by ``end_ns``), which has no command to show it:
-    there was nothing to hold yet. Before :func:`_answered_before` only."""
-    before = _answered_before(contents)
-    commands = collections.Counter(t for t, _ in contents.steering if before is None or t < before)
-    answers = collections.Counter(t for t, _, _ in contents.references if before is None or t < before)
+    there was nothing to hold yet. Of the :func:`_whole_log_times` only."""
+    commands, answers = (collections.Counter(times) for times in _whole_log_times(contents))
     first = min((log for log, _ in contents.positions.values()), default=None)
     events = int(first > timeout_ns if first is not None else end_ns is not None and end_ns > timeout_ns)
     stale = False
