@@ -100,7 +100,6 @@ class SteeringBridge:
         self.last_ns: int | None = None  #: when it came
         self.sent_steering: float | None = None  #: the steering of the last actuator command sent [rad]
         self.sent_ns: int | None = None  #: when it was sent
-        self.last_output: float | None = None  #: the last actuator command sent [actuator unit]
         self._failsafe_from = 0.0  #: the steering sent when the fail-safe began [rad]
         self._next_ns: int | None = None  #: no fail-safe command before this
         self.counters = {"received": 0, "forwarded": 0, "clipped": 0, "refused_nonfinite": 0, "timeouts": 0,
@@ -110,10 +109,14 @@ class SteeringBridge:
         """``offset + scale·steering`` [actuator unit]."""
         return self.config.offset + self.config.scale * steering
 
+    @property
+    def last_output(self) -> float | None:
+        """The last actuator command sent [actuator unit] (None before the first)."""
+        return None if self.sent_steering is None else self.actuator_command(self.sent_steering)
+
     def _send(self, now_ns: int, steering: float) -> float:
         self.sent_steering, self.sent_ns = steering, now_ns
-        self.last_output = self.actuator_command(steering)
-        return self.last_output
+        return self.actuator_command(steering)
 
     def command(self, now_ns: int, steering: float) -> float | None:
         """A ``kite/steering`` value [rad] at ``now_ns``: the actuator command for it, or None
@@ -137,10 +140,12 @@ class SteeringBridge:
         self._next_ns = None
         self.counters["forwarded"] += 1
         if self.state == "resuming" and self.config.neutral_rate > 0.0:
+            # towards the command by at most neutral_rate since the last sent (the controller's
+            # own rate limit, kite_controller.controller._apply_limits, is the same clamp)
             step = self.config.neutral_rate * max(0, now_ns - self.sent_ns) * 1e-9
-            sent = self.sent_steering
-            if abs(steering - sent) > step:
-                return self._send(now_ns, sent + math.copysign(step, steering - sent))
+            ramped = min(max(steering, self.sent_steering - step), self.sent_steering + step)
+            if ramped != steering:
+                return self._send(now_ns, ramped)
         self.state = "forwarding"
         return self._send(now_ns, steering)
 
