@@ -301,10 +301,9 @@ def superseded(rows: list[dict[str, Any]], done: dict[str, dict[str, Any]]) -> i
     code or with another ``max_duration`` or ``cycles``: not reused, and so flown again (a
     sweep resumed after an edit to kite_sim had run everything anew without a word)."""
     planned = {r["run_id"] for r in rows}
-    prefixes = {r["run_id"].rsplit("_", 1)[0] for r in rows}
+    prefixes = {run_id.rsplit("_", 1)[0] for run_id in planned}
     # the runs, not the rows: a run flown by several versions before is one run passed over
-    return len({run_id.rsplit("_", 1)[0] for run_id in done
-                if run_id not in planned and run_id.rsplit("_", 1)[0] in prefixes})
+    return len({run_id.rsplit("_", 1)[0] for run_id in done.keys() - planned} & prefixes)
 
 
 def run_sweep(sweep: SweepPlan, out: Path, workers: int | None = None, scheduler: str | None = None,

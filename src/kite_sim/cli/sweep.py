@@ -84,8 +84,8 @@ def _main(argv: list[str] | None) -> int:
               f"{len(plan.latencies)} latency × {len(plan.sigmas)} σ {list(plan.sigmas)} × "
               f"{len(plan.deltas)} δ {list(plan.deltas)} × {plan.runs} seeds = {len(rows)} runs")
         print(f"already in {args.out}: {len(rows) - missing}; to run: {missing}")
-        if sweep.superseded(rows, done):
-            print(_superseded_line(sweep.superseded(rows, done), args.out))
+        if passed_over := sweep.superseded(rows, done):
+            print(_superseded_line(passed_over, args.out))
         print(f"workers: {args.scheduler or (args.workers or sweep.default_workers())}")
         print(json.dumps({"runs": len(rows), "to_run": missing}))
         return 0
