@@ -67,18 +67,19 @@ def rviz_config(namespace: str = "") -> str:
     """:data:`RVIZ_CONFIG`'s text with its topics under ``namespace`` (``/kite1``: the view of
     the kite-viz started with ``-r __ns:=/kite1``, the sim's tether too); "" or "/": as it is.
     A namespace that is no ROS 2 name raises ValueError (one line)."""
-    import re
+    from rclpy.validate_namespace import validate_namespace
 
     from kite_msgs_py import topics
 
     text = RVIZ_CONFIG.read_text()
-    ns = namespace.strip("/")
-    if not ns:
+    if not namespace.strip("/"):
         return text
-    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*", ns):
+    ns = "/" + namespace.strip("/")
+    try:  # rclpy's rule, as kite-operator judges its --namespace
+        validate_namespace(ns)
+    except Exception:  # noqa: BLE001 - rclpy's InvalidNamespaceException
         raise ValueError(f"{namespace!r} is not a ROS 2 namespace (names of letters, digits and _ joined by /, none "
-                         "starting with a digit)")
-    ns = "/" + ns
+                         "starting with a digit)") from None
     for topic in (*topics.VIZ_TOPICS, topics.SIM_TETHER):
         text = text.replace(f"Value: {topics.absolute(topic)}\n", f"Value: {topics.absolute(topic, ns)}\n")
     header = ("# Topic names are absolute (/viz/...); for a namespaced kite (kite-viz under /kite1):\n"
