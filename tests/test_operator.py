@@ -7,6 +7,7 @@ each ``kite-operator`` call a process of its own, as a ground station's would be
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
 import shutil
@@ -369,6 +370,40 @@ def test_check_fails_a_controller_with_no_data_and_no_actuator(controller):
                          "WARN recorder     nothing records this flight (kite-record)"]
 
 
+@contextlib.contextmanager
+def _pod_driver(controller):
+    """The test as the kite's drivers in the controller's namespace and domain: a node
+    publishing the five measurement topics and subscribed to kite/steering (a pod driver).
+    Yields (the node, ``send(m)``): set ``m``'s five messages published, the node spun once and
+    the loop paced to 10 Hz of ``m``'s wall-clock stamp."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import Float64
+
+    from kite_msgs_py import conversions, qos
+    from kite_sim.nodes import _import_type
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=controller.domain)
+    try:
+        node = rclpy.create_node("pod_driver", namespace=controller.ns, context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        pubs = {t: node.create_publisher(_import_type(topics.message_type(t)), t, qos.qos_profile(t))
+                for t in topics.MEASUREMENT_TOPICS}
+        node.create_subscription(Float64, topics.STEERING, lambda m: None, qos.qos_profile(topics.STEERING))
+
+        def send(m) -> None:
+            for topic, msg in conversions.measurement_to_msgs(m).items():
+                pubs[topic].publish(msg)
+            executor.spin_once(timeout_sec=0.0)
+            time.sleep(max(0.0, 0.1 - (time.time_ns() - m.stamp_ns) * 1e-9))
+
+        yield node, send
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
 @pytest.mark.ros
 @pytest.mark.timeout(240)
 def test_check_passes_a_kite_whose_drivers_publish_and_listen(controller):
@@ -378,55 +413,39 @@ def test_check_passes_a_kite_whose_drivers_publish_and_listen(controller):
     unconfigured. (A WARN on the rate is no FAIL: the exit status stays 0.) The driver's own
     status, diagnostic_updater's way ("<node>: <task>", its device as hardware_id), is judged
     too (it had been left out; a review)."""
-    import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-    from rclpy.executors import SingleThreadedExecutor
-    from std_msgs.msg import Float64
 
-    from kite_msgs_py import conversions, diagnostics, qos
-    from kite_sim.nodes import _import_type
+    from kite_msgs_py import diagnostics, qos
     from scripted_kite import circle_set
 
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=controller.domain)
-    proc = None
-    try:
-        node = rclpy.create_node("pod_driver", namespace=controller.ns, context=context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        pubs = {t: node.create_publisher(_import_type(topics.message_type(t)), t, qos.qos_profile(t))
-                for t in topics.MEASUREMENT_TOPICS}
-        node.create_subscription(Float64, topics.STEERING, lambda m: None, qos.qos_profile(topics.STEERING))
-        diag = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.qos_profile(topics.DIAGNOSTICS))
-        status = DiagnosticStatus(level=DiagnosticStatus.WARN, name="pod_driver: servo", message="servo warm (61 C)",
-                                  hardware_id="/dev/ttyACM0")
-        k, deadline = 0, time.monotonic() + 90.0
-        flown = None  # then `fly` with the data flowing: no --force needed
-        while (flown is None or flown.poll() is None) and time.monotonic() < deadline:
-            if proc is None and k == 10:  # after a second of data: the controller has matched the drivers
-                proc = subprocess.Popen([shutil.which("kite-operator", path=str(BIN)), "--namespace", controller.ns,
-                                         "check", "--gather", "3"], env=controller.env, stdout=subprocess.PIPE,
-                                        stderr=subprocess.PIPE, text=True)
-            if proc is not None and flown is None and proc.poll() is not None:
-                out, err = proc.communicate(timeout=10)
-                assert _ok(controller.operator("state")) == ["unconfigured"]  # the check changed nothing
-                flown = subprocess.Popen([shutil.which("kite-operator", path=str(BIN)), "--namespace", controller.ns,
-                                          "fly"], env=controller.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                         text=True)
-            m = circle_set(k, stamp=time.time_ns())
-            for t, msg in conversions.measurement_to_msgs(m).items():
-                pubs[t].publish(msg)
-            diag.publish(diagnostics.array(m.stamp_ns, [status]))
-            k += 1
-            executor.spin_once(timeout_sec=0.0)
-            time.sleep(max(0.0, 0.1 - (time.time_ns() - m.stamp_ns) * 1e-9))
-        fly_out, fly_err = flown.communicate(timeout=10)
-    finally:
-        for p in (proc, flown if "flown" in locals() else None):
-            if p is not None and p.poll() is None:
-                p.kill()
-                p.wait()
-        rclpy.try_shutdown(context=context)
+    proc = flown = None
+    with _pod_driver(controller) as (node, send):
+        try:
+            diag = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.qos_profile(topics.DIAGNOSTICS))
+            status = DiagnosticStatus(level=DiagnosticStatus.WARN, name="pod_driver: servo",
+                                      message="servo warm (61 C)", hardware_id="/dev/ttyACM0")
+            k, deadline = 0, time.monotonic() + 90.0  # then `fly` with the data flowing: no --force needed
+            while (flown is None or flown.poll() is None) and time.monotonic() < deadline:
+                if proc is None and k == 10:  # after a second of data: the controller has matched the drivers
+                    proc = subprocess.Popen([shutil.which("kite-operator", path=str(BIN)), "--namespace", controller.ns,
+                                             "check", "--gather", "3"], env=controller.env, stdout=subprocess.PIPE,
+                                            stderr=subprocess.PIPE, text=True)
+                if proc is not None and flown is None and proc.poll() is not None:
+                    out, err = proc.communicate(timeout=10)
+                    assert _ok(controller.operator("state")) == ["unconfigured"]  # the check changed nothing
+                    flown = subprocess.Popen([shutil.which("kite-operator", path=str(BIN)), "--namespace",
+                                              controller.ns, "fly"], env=controller.env, stdout=subprocess.PIPE,
+                                             stderr=subprocess.PIPE, text=True)
+                m = circle_set(k, stamp=time.time_ns())
+                diag.publish(diagnostics.array(m.stamp_ns, [status]))
+                send(m)
+                k += 1
+            fly_out, fly_err = flown.communicate(timeout=10)
+        finally:
+            for p in (proc, flown):
+                if p is not None and p.poll() is None:
+                    p.kill()
+                    p.wait()
     assert flown.returncode == 0 and fly_out.strip() == "active", fly_err
     assert proc.returncode == 0, out
     lines = out.strip().splitlines()
@@ -540,45 +559,27 @@ def test_fly_refuses_while_every_set_is_rejected(controller):
     and the controller stays unconfigured."""
     import math
 
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from std_msgs.msg import Float64
-
-    from kite_msgs_py import conversions, qos
     from kite_msgs_py.measurement import MeasurementSet
-    from kite_sim.nodes import _import_type
     from scripted_kite import circle_set
 
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=controller.domain)
     flown = None
-    try:
-        node = rclpy.create_node("pod_driver", namespace=controller.ns, context=context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        pubs = {t: node.create_publisher(_import_type(topics.message_type(t)), t, qos.qos_profile(t))
-                for t in topics.MEASUREMENT_TOPICS}
-        node.create_subscription(Float64, topics.STEERING, lambda m: None, qos.qos_profile(topics.STEERING))
-        k, deadline = 0, time.monotonic() + 90.0
-        while (flown is None or flown.poll() is None) and time.monotonic() < deadline:
-            if flown is None and k == 10:
-                flown = subprocess.Popen([shutil.which("kite-operator", path=str(BIN)), "--namespace", controller.ns,
-                                          "fly"], env=controller.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                         text=True)
-            good = circle_set(k, stamp=time.time_ns())
-            m = MeasurementSet(good.stamp_ns, good.position * math.nan, good.velocity, good.acceleration,
-                               good.apparent_wind, good.attitude)
-            for t, msg in conversions.measurement_to_msgs(m).items():
-                pubs[t].publish(msg)
-            k += 1
-            executor.spin_once(timeout_sec=0.0)
-            time.sleep(max(0.0, 0.1 - (time.time_ns() - m.stamp_ns) * 1e-9))
-        out, err = flown.communicate(timeout=10)
-    finally:
-        if flown is not None and flown.poll() is None:
-            flown.kill()
-            flown.wait()
-        rclpy.try_shutdown(context=context)
+    with _pod_driver(controller) as (_, send):
+        try:
+            k, deadline = 0, time.monotonic() + 90.0
+            while (flown is None or flown.poll() is None) and time.monotonic() < deadline:
+                if flown is None and k == 10:
+                    flown = subprocess.Popen([shutil.which("kite-operator", path=str(BIN)), "--namespace",
+                                              controller.ns, "fly"], env=controller.env, stdout=subprocess.PIPE,
+                                             stderr=subprocess.PIPE, text=True)
+                good = circle_set(k, stamp=time.time_ns())
+                send(MeasurementSet(good.stamp_ns, good.position * math.nan, good.velocity, good.acceleration,
+                                    good.apparent_wind, good.attitude))
+                k += 1
+            out, err = flown.communicate(timeout=10)
+        finally:
+            if flown is not None and flown.poll() is None:
+                flown.kill()
+                flown.wait()
     assert flown.returncode == 1, (out, err)
     line, = err.strip().splitlines()
     assert line.startswith(f"kite-operator: not flying {controller.ns}/kite_controller: it completes no usable "
