@@ -958,6 +958,15 @@ class ControllerNode(LifecycleNode):
             self.counters["callback_errors"] += 1
             self.get_logger().error(f"QoS event error on {topic}: {exc!r}", throttle_duration_sec=1.0)
 
+    def _arrival_ns(self) -> int | None:
+        """When a set arrived, now [ns] (None: sim time not started): in sim time the /clock
+        this node took last, which the lockstep makes the set's release instant (0 included);
+        on a wall clock, or in sim time before this node's reader took a /clock, its clock."""
+        now = self._sim_clock_ns if self._clock_sub is not None else None
+        if now is None:
+            now = self.get_clock().now().nanoseconds or None
+        return now
+
     def _valid_set(self, stamp: int, parts: dict) -> MeasurementSet | None:
         """The set decoded, or None when it is rejected (counted in ``sets_rejected`` and its
         reason's counter, and logged)."""
@@ -994,10 +1003,7 @@ class ControllerNode(LifecycleNode):
             if self._valid_set(stamp, parts) is not None:
                 # their age on arrival too, for the check's clock-offset WARN (set_age_ms_*): an
                 # activation starts the law's from none (a review: it had been "" before any flight)
-                now = self._sim_clock_ns if self._clock_sub is not None else None
-                if now is None:
-                    now = self.get_clock().now().nanoseconds or None
-                if now is not None:
+                if (now := self._arrival_ns()) is not None:
                     self._set_ages.append(now - stamp)
             return
         if restart:  # stamps jumped back by more than measurement_timeout: a new stream
@@ -1022,11 +1028,7 @@ class ControllerNode(LifecycleNode):
         target = self._schedule.due(stamp)  # reference_moves, over the sets answered, before the answer
         if target is not None:
             self._scheduled_move(stamp, *target)
-        # the set arrived now (None: sim time not started); in sim time the /clock this node
-        # took last, which the lockstep makes the set's release instant (0 included)
-        now = self._sim_clock_ns if self._clock_sub is not None else None
-        if now is None:  # a wall clock; or sim time before this node's reader took a /clock
-            now = self.get_clock().now().nanoseconds or None
+        now = self._arrival_ns()
         age = now - stamp if now is not None else None
         try:
             if age is not None:
