@@ -24,7 +24,8 @@ def test_commands_are_mapped_clipped_and_refused_exactly():
     assert b.command(300 * MS, math.nan) is None and b.command(310 * MS, math.inf) is None
     assert b.state == "forwarding" and b.last_steering == -0.015 and b.last_ns == 200 * MS
     assert b.counters == {"received": 5, "forwarded": 3, "clipped": 2, "refused_nonfinite": 2, "timeouts": 0,
-                          "failsafe_commands": 0}
+                          "failsafe_commands": 0, "fallback_received": 0, "fallback_forwarded": 0,
+                          "fallback_takeovers": 0}
 
 
 def test_the_fail_safe_ramps_to_neutral_at_its_rate_from_the_timeout_whenever_the_ticks_come():
@@ -88,6 +89,65 @@ def test_the_fail_safe_holds_or_goes_to_neutral_at_once(on_timeout, rate, expect
     assert b.tick(1001 * MS) == expected and b.tick(10_000 * MS) == expected
 
 
+def test_the_fallback_stands_by_takes_over_after_the_timeout_and_hands_back_each_ramped():
+    """kite/steering_fallback while kite/steering is live: taken, not sent. kite/steering silent
+    for command_timeout: the fallback takes over at the first tick after, its ramp beginning
+    there from the command held (no step), by neutral_rate until it is on the fallback's
+    commands, then exactly; kite/steering again: back to it at the same rate, the fallback in
+    standby again."""
+    b = SteeringBridge(ActuatorBridgeConfig(command_timeout=0.5, neutral_rate=0.05))
+    b.command(-1000 * MS, 0.01)
+    assert b.command(0, 0.01) == 0.01 and b.state == "forwarding"
+    assert b.fallback_command(100 * MS, -0.01) is None  # standby: kite/steering is live
+    assert b.tick(500 * MS) is None and b.fallback_command(500 * MS, -0.01) is None  # exactly the timeout
+    assert b.tick(600 * MS) == 0.01  # the takeover: held, the ramp begins now
+    assert b.state == "fallback" and b.counters["fallback_takeovers"] == 1 and b.counters["timeouts"] == 0
+    assert b.fallback_command(700 * MS, -0.01) == pytest.approx(0.005, abs=1e-15)
+    assert b.fallback_command(800 * MS, -0.01) == pytest.approx(0.0, abs=1e-15)
+    assert b.fallback_command(900 * MS, -0.01) == pytest.approx(-0.005, abs=1e-15)
+    assert b.fallback_command(1000 * MS, -0.01) == -0.01  # on it
+    assert b.fallback_command(1100 * MS, 0.0) == 0.0  # then exactly (its own rate limit is the controller's)
+    assert b.tick(1150 * MS) is None and b.state == "fallback"
+    # kite/steering again: ramped back to it from the fallback's last, the fallback in standby
+    assert b.command(1200 * MS, -0.01) == pytest.approx(-0.005, abs=1e-15) and b.state == "resuming"
+    assert b.fallback_command(1250 * MS, 0.01) is None
+    assert b.command(1300 * MS, -0.01) == -0.01 and b.state == "forwarding"
+    assert (b.counters["fallback_received"], b.counters["fallback_forwarded"], b.counters["forwarded"]) == (8, 6, 4)
+
+
+def test_with_both_silent_the_fail_safe_ramps_from_the_later_timeout():
+    """The fallback stops too: the fail-safe begins when its fallback_timeout runs out (the
+    later of the two), and ramps from what the fallback had the actuator at; the fallback back:
+    it takes over again from there."""
+    b = SteeringBridge(ActuatorBridgeConfig(command_timeout=0.5, fallback_timeout=0.3, neutral_rate=0.05))
+    b.command(-1000 * MS, 0.0)
+    b.command(0, 0.0)
+    b.fallback_command(400 * MS, 0.0)
+    assert b.tick(600 * MS) == 0.0 and b.state == "fallback"  # the takeover at 0.6 s
+    assert b.fallback_command(700 * MS, 0.005) == pytest.approx(0.005, abs=1e-15)
+    assert b.fallback_command(800 * MS, 0.01) == 0.01
+    assert b.tick(1100 * MS) is None and b.state == "fallback"  # 0.3 s after its last: still live
+    # first tick 0.04 s after 1.1 s, where the fallback's timeout ran out
+    assert b.tick(1140 * MS) == pytest.approx(0.01 - 0.05 * 0.04, abs=1e-15)
+    assert b.state == "timed_out" and b.counters["timeouts"] == 1
+    assert b.tick(1340 * MS) == 0.0 and b.settled(1340 * MS)  # 0.01 / 0.05 = 0.2 s after 1.1 s
+    assert b.fallback_command(1400 * MS, -0.01) == 0.0  # the fallback again: from neutral, held first
+    assert b.state == "fallback" and b.counters["fallback_takeovers"] == 2
+    assert b.fallback_command(1500 * MS, -0.01) == pytest.approx(-0.005, abs=1e-15)
+
+
+def test_the_fallback_flies_from_neutral_before_any_kite_steering_clipped_and_nan_refused():
+    b = SteeringBridge(ActuatorBridgeConfig(scale=2.0, offset=0.1, neutral_rate=0.05))
+    assert b.fallback_command(0, math.nan) is None and b.state == "waiting" and b.tick(5000 * MS) is None
+    assert b.fallback_command(0, 0.02) == 0.1 and b.state == "fallback"  # from neutral, as a bridge started
+    assert b.fallback_steering == 0.015 and b.counters["clipped"] == 1
+    assert b.fallback_command(100 * MS, 0.01) == pytest.approx(0.1 + 2.0 * 0.005, abs=1e-15)
+    assert b.fallback_command(200 * MS, 0.01) == pytest.approx(0.1 + 2.0 * 0.01, abs=1e-15)
+    assert b.fallback_command(300 * MS, math.inf) is None and b.counters["refused_nonfinite"] == 2
+    # kite/steering's first command: back to it from the fallback's, 0.2 s of ramp since 0.2 s
+    assert b.command(400 * MS, -0.01) == pytest.approx(0.1, abs=1e-15) and b.state == "resuming"
+
+
 @pytest.mark.parametrize("field, value, message", [
     ("scale", 0.0, "bridge.scale = 0.0 is out of range: must not be 0"),
     ("steering_limit", 0.0, "bridge.steering_limit = 0.0 is out of range: must be > 0.0"),
@@ -127,3 +187,12 @@ def test_the_recorder_takes_what_the_bridge_sent_as_a_group_of_its_own():
     assert topics.ACTUATOR_COMMAND not in parse_topics("all")
     assert parse_topics("all actuator") == (*topics.RECORDED_TOPICS, topics.ACTUATOR_COMMAND)
     assert topics.message_type("/actuator/command") == "std_msgs/msg/Float64MultiArray"
+    # the fallback controller's outputs: a group of their own, each with its primary's type and QoS
+    from kite_msgs_py import qos
+
+    assert parse_topics("fallback") == topics.FALLBACK_TOPICS and topics.STEERING_FALLBACK in topics.FALLBACK_TOPICS
+    for primary, fallback in topics.FALLBACK_REMAPS.items():
+        assert topics.message_type(fallback) == topics.message_type(primary)
+        assert qos.qos_spec(fallback) == qos.qos_spec(primary)
+    # (a bag of a kite in a namespace: the longest contract name ends it, not kite/steering)
+    assert topics.split_namespace("/kite1/kite/steering_fallback") == ("/kite1", "kite/steering_fallback")

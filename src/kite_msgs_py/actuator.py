@@ -10,6 +10,17 @@ until it hits the ground. :class:`SteeringBridge`, run beside the driver on the 
 ``command_timeout``, ramps the actuator to neutral at ``neutral_rate`` (or holds, as configured)
 on its own clock, whatever became of the ground station.
 
+Neutral does not save a kite flying crosswind figure eights in light wind: it flies straight on
+along its path, down into the ground when the commands stopped on a downstroke (in the
+simulation, 6 m/s wind, 20 kg: it crashed 6–11 s after every loss measured; holding the last
+command crashed it too, later; ``scripts/acceptance.py outage``). A kite that must survive a
+lost ground station needs a controller on the kite's computer: a second ``kite-controller``
+there, in hot standby on the kite's own sensor data (``kite-controller --role fallback``), whose
+commands on ``kite/steering_fallback`` the bridge flies whenever ``kite/steering`` has been
+silent for ``command_timeout`` (the ``fallback`` state), ramped from where the actuator was at
+``neutral_rate``, and back to ``kite/steering`` the same way when it returns. The fail-safe
+acts only when both are silent (the fallback's commands older than ``fallback_timeout``).
+
 The map is affine, ``offset + scale·u`` (``scale``: the actuator's units per radian of
 steering, negative for an actuator wound the other way round; ``offset``: its command at u = 0,
 the kite's trim), after u is clipped to ±``steering_limit`` (the actuator's travel; a command
@@ -29,10 +40,10 @@ from .config import Config, ConfigError, param
 __all__ = ["ActuatorBridgeConfig", "SteeringBridge", "BRIDGE_STATES"]
 
 #: what :attr:`SteeringBridge.state` can be: no command yet (nothing sent: the actuator's own
-#: default applies, as before the controller's first answer); forwarding; commands stopped
-#: longer than command_timeout (the fail-safe acts); commands again, the actuator ramped back
-#: to them
-BRIDGE_STATES = ("waiting", "forwarding", "timed_out", "resuming")
+#: default applies, as before the controller's first answer); forwarding; kite/steering silent
+#: and the fallback controller's commands flown instead; both silent longer than their timeouts
+#: (the fail-safe acts); kite/steering again, the actuator ramped back to it
+BRIDGE_STATES = ("waiting", "forwarding", "fallback", "timed_out", "resuming")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,16 +61,22 @@ class ActuatorBridgeConfig(Config):
                                   doc="commands are clipped to ±this before the map (the actuator's travel); a "
                                       "clipped one is counted")
     command_timeout: float = param(1.0, ge=0.2, le=60.0, unit="s",
-                                   doc="no kite/steering for this long and the fail-safe acts; longer than the "
-                                       "controller's measurement_timeout plus its watchdog's period (0.5 + 0.05 s "
-                                       "by default), so that a gap in the data, which the controller's own watchdog "
-                                       "answers, does not trip it")
+                                   doc="no kite/steering for this long and the fallback controller's commands are "
+                                       "flown, with none the fail-safe acts; longer than the controller's "
+                                       "measurement_timeout plus its watchdog's period (0.5 + 0.05 s by default), so "
+                                       "that a gap in the data, which the controller's own watchdog answers, does "
+                                       "not trip it")
+    fallback_timeout: float = param(1.0, ge=0.2, le=60.0, unit="s",
+                                    doc="the fallback controller's commands (kite/steering_fallback) are flown while "
+                                        "kite/steering is silent and they are no older than this; with neither, the "
+                                        "fail-safe acts")
     on_timeout: str = param("neutral", choices=("neutral", "hold"),
                             doc="the fail-safe: neutral ramps the steering to 0 (the command to offset) at "
                                 "neutral_rate; hold keeps the last command")
     neutral_rate: float = param(0.05, ge=0.0, le=100.0, unit="rad/s",
-                                doc="the fail-safe's ramps, to neutral and, when commands come again, back to them "
-                                    "(the thesis' steering rate limit); 0: at once")
+                                doc="the ramps of the fail-safe, to neutral, and from one controller's commands to "
+                                    "the other's (to the fallback's, back to kite/steering's; the thesis' steering "
+                                    "rate limit); 0: at once")
     output_rate: float = param(10.0, gt=0.0, le=1000.0, unit="Hz",
                                doc="while the fail-safe acts, its command is sent this often")
     message: str = param("multi_array", choices=("multi_array", "float64"),
@@ -76,34 +93,49 @@ class ActuatorBridgeConfig(Config):
         return round(self.command_timeout * 1e9)
 
     @property
+    def fallback_timeout_ns(self) -> int:
+        return round(self.fallback_timeout * 1e9)
+
+    @property
     def output_period_ns(self) -> int:
         return max(1, round(1e9 / self.output_rate))
 
 
 class SteeringBridge:
     """The bridge's state and rules (the module docstring); :meth:`command` for each
-    ``kite/steering`` message, :meth:`tick` every output period. Both return the actuator
-    command to send, or None.
+    ``kite/steering`` message, :meth:`fallback_command` for each ``kite/steering_fallback``
+    message, :meth:`tick` every output period. Each returns the actuator command to send, or
+    None.
 
     States (:data:`BRIDGE_STATES`): ``waiting`` before the first command (nothing sent; the
     actuator taken to be at neutral, so the first commands are ramped to from there);
-    ``forwarding``; ``timed_out`` once no command came for command_timeout (the fail-safe: the
-    steering sent ramps from where it was to 0 at neutral_rate, or is held); ``resuming`` when
-    commands come again after it, the steering sent then moving to the commanded one at
+    ``forwarding`` kite/steering; ``fallback`` once kite/steering has been silent for
+    command_timeout (or before its first command) while the fallback controller's commands are
+    live, which are then sent, ramped to from where the actuator was at neutral_rate;
+    ``timed_out`` once neither is live (the fail-safe: the steering sent ramps from where it was
+    to 0 at neutral_rate, or is held); ``resuming`` when kite/steering comes again after the
+    fail-safe or the fallback, the steering sent then moving to the commanded one at
     neutral_rate (no step of up to the whole travel: the controller's own rate limit counts
-    from its last command, not from where the fail-safe took the actuator), then forwarding."""
+    from its last command, not from where the fail-safe or the other controller took the
+    actuator), then forwarding. While kite/steering is live the fallback's commands are taken
+    and not sent (its hot standby)."""
 
     def __init__(self, config: ActuatorBridgeConfig) -> None:
         self.config = config
         self.state = "waiting"
-        self.last_steering: float | None = None  #: the last command taken, clipped [rad]
+        self.last_steering: float | None = None  #: the last kite/steering command taken, clipped [rad]
         self.last_ns: int | None = None  #: when it came
+        self.fallback_steering: float | None = None  #: the last kite/steering_fallback command taken, clipped [rad]
+        self.fallback_ns: int | None = None  #: when it came
         self.sent_steering: float | None = None  #: the steering of the last actuator command sent [rad]
         self.sent_ns: int | None = None  #: when it was sent
         self._failsafe_from = 0.0  #: the steering sent when the fail-safe began [rad]
+        self._failsafe_ns = 0  #: when it began: the later of the two timeouts' ends [ns]
+        self._catching_up = False  #: the fallback's commands not reached yet since it took over
         self._next_ns: int | None = None  #: no fail-safe command before this
         self.counters = {"received": 0, "forwarded": 0, "clipped": 0, "refused_nonfinite": 0, "timeouts": 0,
-                         "failsafe_commands": 0}
+                         "failsafe_commands": 0, "fallback_received": 0, "fallback_forwarded": 0,
+                         "fallback_takeovers": 0}
 
     def actuator_command(self, steering: float) -> float:
         """``offset + scale·steering`` [actuator unit]."""
@@ -118,10 +150,8 @@ class SteeringBridge:
         self.sent_steering, self.sent_ns = steering, now_ns
         return self.actuator_command(steering)
 
-    def command(self, now_ns: int, steering: float) -> float | None:
-        """A ``kite/steering`` value [rad] at ``now_ns``: the actuator command for it, or None
-        when it is refused (not finite: the fail-safe's wait goes on from the last good one)."""
-        self.counters["received"] += 1
+    def _taken(self, steering: float) -> float | None:
+        """A command clipped to ±steering_limit (counted), or None when it is not finite."""
         if not math.isfinite(steering):
             self.counters["refused_nonfinite"] += 1
             return None
@@ -129,25 +159,81 @@ class SteeringBridge:
         if abs(steering) > limit:
             self.counters["clipped"] += 1
             steering = math.copysign(limit, steering)
+        return steering
+
+    def _toward(self, now_ns: int, steering: float) -> float:
+        """From the steering sent towards ``steering`` by at most neutral_rate since it was sent
+        (the controller's own rate limit, kite_controller.controller._apply_limits, is the same
+        clamp); ``steering`` itself with neutral_rate 0."""
+        if self.config.neutral_rate == 0.0:
+            return steering
+        step = self.config.neutral_rate * max(0, now_ns - self.sent_ns) * 1e-9
+        return min(max(steering, self.sent_steering - step), self.sent_steering + step)
+
+    def _from_neutral(self, now_ns: int) -> None:
+        # a bridge (re)started mid-flight does not know where the actuator is; the one before it
+        # left it at neutral (its last command, on the way out), so it goes from there at
+        # neutral_rate, not in one step to the controller's command (a walkthrough)
+        self.sent_steering, self.sent_ns = 0.0, now_ns
+
+    def primary_live(self, now_ns: int) -> bool:
+        """Whether kite/steering's last command is no older than command_timeout."""
+        return self.last_ns is not None and now_ns - self.last_ns <= self.config.timeout_ns
+
+    def fallback_live(self, now_ns: int) -> bool:
+        """Whether kite/steering_fallback's last command is no older than fallback_timeout."""
+        return self.fallback_ns is not None and now_ns - self.fallback_ns <= self.config.fallback_timeout_ns
+
+    def command(self, now_ns: int, steering: float) -> float | None:
+        """A ``kite/steering`` value [rad] at ``now_ns``: the actuator command for it, or None
+        when it is refused (not finite: the fail-safe's wait goes on from the last good one)."""
+        self.counters["received"] += 1
+        steering = self._taken(steering)
+        if steering is None:
+            return None
         if self.state == "waiting":
-            # a bridge (re)started mid-flight does not know where the actuator is; the one before
-            # it left it at neutral (its last command, on the way out), so it goes from there
-            # at neutral_rate, not in one step to the controller's command (a walkthrough)
-            self.state, self.sent_steering, self.sent_ns = "resuming", 0.0, now_ns
-        elif self.state == "timed_out":
+            self.state = "resuming"
+            self._from_neutral(now_ns)
+        elif self.state in ("timed_out", "fallback"):
             self.state = "resuming"
         self.last_steering, self.last_ns = steering, now_ns
         self._next_ns = None
         self.counters["forwarded"] += 1
-        if self.state == "resuming" and self.config.neutral_rate > 0.0:
-            # towards the command by at most neutral_rate since the last sent (the controller's
-            # own rate limit, kite_controller.controller._apply_limits, is the same clamp)
-            step = self.config.neutral_rate * max(0, now_ns - self.sent_ns) * 1e-9
-            ramped = min(max(steering, self.sent_steering - step), self.sent_steering + step)
+        if self.state == "resuming":
+            ramped = self._toward(now_ns, steering)
             if ramped != steering:
                 return self._send(now_ns, ramped)
         self.state = "forwarding"
         return self._send(now_ns, steering)
+
+    def fallback_command(self, now_ns: int, steering: float) -> float | None:
+        """A ``kite/steering_fallback`` value [rad] at ``now_ns``: the actuator command for it
+        when kite/steering is silent (the fallback flies), else None (taken, in standby; also
+        when it is refused, not finite)."""
+        self.counters["fallback_received"] += 1
+        steering = self._taken(steering)
+        if steering is None:
+            return None
+        self.fallback_steering, self.fallback_ns = steering, now_ns
+        if self.primary_live(now_ns):
+            return None
+        return self._fly_fallback(now_ns)
+
+    def _fly_fallback(self, now_ns: int) -> float:
+        if self.state != "fallback":
+            if self.state == "waiting":
+                self._from_neutral(now_ns)
+            else:  # the actuator stood where it was sent until now: the ramp begins here
+                self.sent_ns = now_ns
+            self.state, self._catching_up = "fallback", True
+            self.counters["fallback_takeovers"] += 1
+        self._next_ns = None
+        target = self.fallback_steering
+        if self._catching_up:
+            target = self._toward(now_ns, target)
+            self._catching_up = target != self.fallback_steering
+        self.counters["fallback_forwarded"] += 1
+        return self._send(now_ns, target)
 
     def neutral(self, now_ns: int) -> float:
         """The actuator command for neutral (u = 0), taken as sent at ``now_ns``: the bridge's
@@ -156,14 +242,14 @@ class SteeringBridge:
 
     def failsafe_steering(self, now_ns: int) -> float:
         """The fail-safe's steering at ``now_ns`` [rad]: held where it was sent, or ramped to
-        0 at neutral_rate from the instant the timeout ran out (so the ramp does not depend on
+        0 at neutral_rate from the instant the timeouts ran out (so the ramp does not depend on
         when the ticks come)."""
         u = self._failsafe_from
         if self.config.on_timeout == "hold":
             return u
         if self.config.neutral_rate == 0.0:
             return 0.0
-        since = max(0, now_ns - (self.last_ns + self.config.timeout_ns)) * 1e-9
+        since = max(0, now_ns - self._failsafe_ns) * 1e-9
         return math.copysign(max(0.0, abs(u) - self.config.neutral_rate * since), u)
 
     def settled(self, now_ns: int) -> bool:
@@ -173,14 +259,25 @@ class SteeringBridge:
         return self.state == "timed_out" and (self.config.on_timeout == "hold" or self.failsafe_steering(now_ns) == 0.0)
 
     def tick(self, now_ns: int) -> float | None:
-        """At ``now_ns``: the fail-safe's actuator command when the commands have stopped for
-        longer than command_timeout (at most one per output period), else None."""
-        if self.last_ns is None or now_ns - self.last_ns <= self.config.timeout_ns:
+        """At ``now_ns``: the fallback's first command (the one held: its ramp begins) when
+        kite/steering has just gone silent for longer than command_timeout while the fallback's
+        commands are live; the
+        fail-safe's actuator command when neither is live (at most one per output period);
+        else None."""
+        if self.sent_steering is None or self.primary_live(now_ns):
             return None
+        if self.fallback_live(now_ns):
+            # kite/steering gone while the fallback stood by: it takes over now (its own
+            # commands carry it on from here)
+            return None if self.state == "fallback" else self._fly_fallback(now_ns)
         if self.state != "timed_out":
             self.state = "timed_out"
             self.counters["timeouts"] += 1
             self._failsafe_from = self.sent_steering
+            ends = [t + timeout for t, timeout in ((self.last_ns, self.config.timeout_ns),
+                                                   (self.fallback_ns, self.config.fallback_timeout_ns))
+                    if t is not None]
+            self._failsafe_ns = max(ends)
         elif self._next_ns is not None and now_ns < self._next_ns:
             return None
         self._next_ns = now_ns + self.config.output_period_ns
@@ -188,5 +285,9 @@ class SteeringBridge:
         return self._send(now_ns, self.failsafe_steering(now_ns))
 
     def age_ns(self, now_ns: int) -> int | None:
-        """How long ago the last command came [ns] (None before the first)."""
+        """How long ago the last kite/steering command came [ns] (None before the first)."""
         return None if self.last_ns is None else now_ns - self.last_ns
+
+    def fallback_age_ns(self, now_ns: int) -> int | None:
+        """How long ago the last kite/steering_fallback command came [ns] (None before the first)."""
+        return None if self.fallback_ns is None else now_ns - self.fallback_ns

@@ -96,6 +96,8 @@ QOS: dict[str, QosSpec] = {
     # writer matches a best-effort reader too)
     **{t: RELIABLE_10 for t in topics.ACTUATOR_TOPICS},
 }
+# the fallback controller's outputs: the QoS of the primary's names they are remapped from
+QOS.update({fallback: QOS[primary] for primary, fallback in topics.FALLBACK_REMAPS.items()})
 
 
 def qos_spec(topic: str) -> QosSpec:

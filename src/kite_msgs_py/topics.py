@@ -75,6 +75,10 @@ __all__ = [
     "ACTUATOR_COMMAND",
     "ACTUATOR_TYPES",
     "ACTUATOR_TOPICS",
+    "STEERING_FALLBACK",
+    "FALLBACK_REMAPS",
+    "FALLBACK_TYPES",
+    "FALLBACK_TOPICS",
     "CONTRACT_NAMES",
 ]
 
@@ -217,9 +221,28 @@ ACTUATOR_TYPES: dict[str, str] = {
 }
 ACTUATOR_TOPICS: tuple[str, ...] = tuple(ACTUATOR_TYPES)
 
+# --- the fallback controller: a second kite-controller on the kite's computer, in hot standby
+# on the kite's own data (``kite-controller --role fallback``: these remaps, and the node name
+# kite_controller_fallback), whose commands kite-actuator-bridge flies while kite/steering is
+# silent. Its outputs keep apart from the primary's so that no reader mixes the two; kite-record's
+# group ``fallback`` records them.
+STEERING_FALLBACK = "kite/steering_fallback"  #: the fallback controller's u [rad], std_msgs/Float64
+#: the primary controller's output names → the fallback controller's
+FALLBACK_REMAPS: dict[str, str] = {
+    STEERING: STEERING_FALLBACK,
+    REFERENCE: "kite/controller_fallback/reference",
+    TRACKING: "kite/controller_fallback/tracking",
+    WEIGHTS: "kite/controller_fallback/weights",
+    REFERENCE_PATH: "kite/controller_fallback/reference_path",
+}
+#: Types of the fallback controller's outputs (its primary's, kept apart from TYPES)
+FALLBACK_TYPES: dict[str, str] = {FALLBACK_REMAPS[t]: TYPES[t] for t in FALLBACK_REMAPS}
+FALLBACK_TOPICS: tuple[str, ...] = tuple(FALLBACK_TYPES)
+
 #: Every relative name this stack publishes or reads (contract, simulation, view, navigation,
-#: actuator)
-CONTRACT_NAMES: frozenset[str] = frozenset((*TYPES, *SIM_TYPES, *VIZ_TYPES, *NAV_TYPES, *ACTUATOR_TYPES))
+#: actuator, fallback controller)
+CONTRACT_NAMES: frozenset[str] = frozenset((*TYPES, *SIM_TYPES, *VIZ_TYPES, *NAV_TYPES, *ACTUATOR_TYPES,
+                                            *FALLBACK_TYPES))
 #: the same, longest first: a name under a namespace is matched whole (nav/wind before wind)
 _NAMES_LONGEST_FIRST: tuple[str, ...] = tuple(sorted(CONTRACT_NAMES, key=len, reverse=True))
 
@@ -306,7 +329,7 @@ def message_type(topic: str) -> str:
 
     Raises KeyError naming the topic if it is not part of the contract.
     """
-    tables = (TYPES, SIM_TYPES, VIZ_TYPES, NAV_TYPES, ACTUATOR_TYPES)
+    tables = (TYPES, SIM_TYPES, VIZ_TYPES, NAV_TYPES, ACTUATOR_TYPES, FALLBACK_TYPES)
     key = topic if any(topic in t for t in tables) else relative(topic)
     try:
         return next(t[key] for t in tables if key in t)

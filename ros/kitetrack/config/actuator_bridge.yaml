@@ -9,9 +9,12 @@
       scale: 1.0              # actuator units per rad of steering; its sign: which way the actuator turns
       offset: 0.0             # actuator command at u = 0, the kite's trim (where the fail-safe takes it)
       steering_limit: 0.015   # rad: commands beyond are clipped (the actuator's travel)
-      command_timeout: 1.0    # s without kite/steering: the fail-safe acts (more than the controller's
-                              # measurement_timeout plus its watchdog's period)
-      on_timeout: neutral     # ramp to the offset at neutral_rate (or hold)
+      command_timeout: 1.0    # s without kite/steering: the fallback controller's commands, else the
+                              # fail-safe (more than the controller's measurement_timeout plus its
+                              # watchdog's period)
+      fallback_timeout: 1.0   # s: the fallback's commands (kite/steering_fallback) count while this fresh
+      on_timeout: neutral     # ramp to the offset at neutral_rate (or hold); neither saves a kite in
+                              # crosswind flight: run a fallback controller (docs/hardware.md, section 3)
       neutral_rate: 0.05      # rad/s
       output_rate: 10.0       # Hz, the fail-safe's commands
       message: multi_array    # std_msgs/Float64MultiArray (forward_command_controller) or float64

@@ -54,6 +54,8 @@ TOPIC_GROUPS = {
     "viz": topics.VIZ_TOPICS,
     # what kite-actuator-bridge sent the actuator (the commands as clipped, and its fail-safe's)
     "actuator": topics.ACTUATOR_TOPICS,
+    # the fallback controller's commands and telemetry (kite-controller --role fallback)
+    "fallback": topics.FALLBACK_TOPICS,
 }
 _CLOCK_HISTORY = 20000
 #: reader history depth of /clock [messages] (the recorded topics keep all: ``_reader_qos``)
