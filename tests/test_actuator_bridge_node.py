@@ -180,6 +180,56 @@ def test_each_command_is_mapped_and_when_they_stop_the_bridge_takes_the_actuator
     assert b.proc.wait(30) == 0
 
 
+def _send_for(b: Bridge, seconds: float, primary: float | None, fallback: float | None) -> None:
+    """kite/steering and kite/steering_fallback (None: not sent) every 20 ms for ``seconds``."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        if primary is not None:
+            b.send(primary)
+        if fallback is not None:
+            b.fallback.publish(Float64(data=fallback))
+        stop = time.monotonic() + 0.02
+        while time.monotonic() < stop:
+            b.executor.spin_once(timeout_sec=0.002)
+
+
+def test_the_fallback_controller_stands_by_then_flies_when_kite_steering_stops(bridge):
+    """kite/steering_fallback while kite/steering comes: not one of its commands reaches the
+    actuator (OK, "standing by"); kite/steering silent for command_timeout (0.3 s): the
+    fallback's commands, ramped to at 0.05 rad/s from the one held, then exactly (ERROR,
+    state fallback); the fallback silent too: the fail-safe takes the actuator to neutral."""
+    b = bridge({**PARAMS, "fallback_timeout": 0.3})
+    b.fallback = b.node.create_publisher(Float64, topics.STEERING_FALLBACK, qos.qos_profile(topics.STEERING_FALLBACK))
+    _first_command(b)
+    b.spin_until(lambda: b.fallback.get_subscription_count(), 30.0, "the bridge's fallback subscription")
+    _send_for(b, 1.0, 0.01, -0.01)
+    b.spin_until(lambda: b.commands and b.commands[-1][1] == 0.1 + 2.0 * 0.01, 10.0, "the primary's command")
+    standby = [v for _, v in b.commands]
+    assert all(v == 0.1 + 2.0 * 0.01 or 0.1 <= v < 0.12 for v in standby)  # (the ramp from neutral first)
+    assert 0.1 + 2.0 * -0.01 not in standby
+    b.spin_until(lambda: "standing by" in b.status[-1]["message"], 5.0, "the status with the fallback")
+    assert b.status[-1]["level"] == "OK" and b.status[-1]["message"] == "forwarding; the fallback controller standing by"
+    n = len(b.commands)
+    stopped = time.monotonic_ns()
+    _send_for(b, 1.5, None, -0.01)  # kite/steering gone: 0.3 s, then 0.02 rad at 0.05 rad/s = 0.4 s
+    flown = b.commands[n:]
+    values = [v for _, v in flown]
+    assert values and values[-1] == pytest.approx(0.1 + 2.0 * -0.01, abs=1e-12)
+    assert all(a >= c for a, c in zip(values, values[1:])), "the takeover ramps down, never back"
+    assert all(t - stopped >= 0.3e9 - 0.15e9 for t, _ in flown)  # not before the timeout (a loaded machine's margin)
+    ramp = [(t, v) for t, v in flown if v > values[-1] + 1e-12]
+    assert ramp and (ramp[-1][0] - ramp[0][0]) * 1e-9 < 0.4 + 0.3  # 0.4 s of ramp, with a loaded machine's margin
+    b.spin_until(lambda: b.status[-1]["values"]["state"] == "fallback", 5.0, "the fallback's status")
+    st = b.status[-1]
+    assert st["level"] == "ERROR" and "flying the fallback controller's commands" in st["message"]
+    assert st["values"]["fallback_takeovers"] == "1" and st["values"]["timeouts"] == "0"
+    n = len(b.commands)
+    b.spin_until(lambda: b.commands[-1][1] == 0.1 and len(b.commands) > n, 10.0, "the fail-safe at neutral")
+    assert all(a <= c for a, c in zip([v for _, v in b.commands[n:]], [v for _, v in b.commands[n + 1:]]))
+    b.spin_until(lambda: "at neutral" in b.status[-1]["message"], 5.0, "the WARN at neutral")
+    assert "nor kite/steering_fallback for " in b.status[-1]["message"]
+
+
 def test_a_float64_actuator_and_no_listener_said(bridge):
     """bridge.message float64: the command as std_msgs/Float64. Waiting for the first command
     is OK (a controller not yet active); an output nobody subscribes is an ERROR naming it."""

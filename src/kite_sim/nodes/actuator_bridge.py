@@ -11,8 +11,13 @@ ros2_control's ``forward_command_controller`` (remap it: ``-r
 actuator/command:=steering_controller/commands``, relative: the kite's namespace), or std_msgs/Float64 (``bridge.message:
 float64``). Reliable, keep-last 10, volatile: a reliable or best-effort reader matches.
 
-With no command for ``bridge.command_timeout`` (the steady clock: the wall's, whatever the
-node's clock) it takes the actuator to neutral itself, ramped at ``bridge.neutral_rate`` to
+It also reads ``kite/steering_fallback`` (the same QoS), the commands of a fallback controller
+on the kite's computer (``kite-controller --role fallback``, in hot standby on the kite's own
+data): with no ``kite/steering`` for ``bridge.command_timeout`` (the steady clock: the wall's,
+whatever the node's clock) it flies those instead, ramped to from where the actuator was at
+``bridge.neutral_rate``, and back to ``kite/steering`` the same way when it returns; neutral
+does not save a kite flying crosswind (``kite_msgs_py.actuator``). With neither (the fallback's
+commands older than ``bridge.fallback_timeout``, or none) it takes the actuator to neutral itself, ramped at ``bridge.neutral_rate`` to
 ``offset`` (``bridge.on_timeout: hold`` keeps the last command), sent ``bridge.output_rate``
 times a second until commands come again, and then moves the actuator back to them at the
 same rate; before the first command it sends nothing (the actuator's own default applies). A
@@ -24,14 +29,16 @@ is glue.
 
 Its status goes to ``/diagnostics`` as ``kitetrack/actuator_bridge`` once a second and at
 once on a change of state: OK waiting for the first command (before a flight) and while
-forwarding; WARN for refused or clipped commands since the last report, while ramping to the
+forwarding (saying so when a fallback stands by); ERROR while it flies the fallback's commands;
+WARN when a fallback heard before has gone silent while it forwards; WARN for refused or clipped commands since the last report, while ramping to the
 commands (at the start, or after the fail-safe), and once the fail-safe has the actuator at
 neutral (what a deactivated controller leaves too, so that a pre-flight check after a
 hand-back does not fail on it); ERROR while the fail-safe ramps, while it holds (``on_timeout:
 hold``: a check after a hand-back fails then), and while nothing subscribes ``actuator/command``
 (no actuator listens: ``kite-operator check`` fails on it); WARN as it stops; with the counts (received, forwarded, clipped,
-refused_nonfinite, timeouts, failsafe_commands), the state, the output's subscribers, the last
-command's age and the last value sent.
+refused_nonfinite, timeouts, failsafe_commands, fallback_received, fallback_forwarded,
+fallback_takeovers), the state, the output's subscribers, the last commands' ages and the last
+value sent.
 Parameters: ``bridge.<field>`` of :class:`~kite_msgs_py.actuator.ActuatorBridgeConfig`, read at
 start-up (a bad value ends the node with one line, exit status 2); docs/hardware.md, section 3.
 """
@@ -77,6 +84,8 @@ class ActuatorBridgeNode:
                             durability=DurabilityPolicy.VOLATILE)
         self._sub = n.create_subscription(_import_type(topics.message_type(topics.STEERING)), topics.STEERING,
                                           self._on_steering, newest)
+        self._sub_fallback = n.create_subscription(_import_type(topics.message_type(topics.STEERING_FALLBACK)),
+                                                   topics.STEERING_FALLBACK, self._on_fallback, newest)
         # the terminal (an SSH session to the kite) closing must not take the fail-safe away
         keep_running_on_hangup(n, "bridging on")
         self.diag = Diagnostics(n, "actuator_bridge")
@@ -88,6 +97,7 @@ class ActuatorBridgeNode:
             f"kite-actuator-bridge: {n.resolve_topic_name(topics.STEERING)} -> "
             f"{n.resolve_topic_name(topics.ACTUATOR_COMMAND)} ({'Float64MultiArray' if multi else 'Float64'}) as "
             f"{c.offset:g} + {c.scale:g}·u, |u| <= {c.steering_limit:g} rad; no command for {c.command_timeout:g} s: "
+            f"{n.resolve_topic_name(topics.STEERING_FALLBACK)}'s, else "
             + (f"to neutral at {c.neutral_rate:g} rad/s" if c.on_timeout == "neutral" else "hold"))
 
     def _send(self, value: float) -> None:
@@ -99,8 +109,14 @@ class ActuatorBridgeNode:
         self._pub.publish(msg)
 
     def _on_steering(self, msg) -> None:
+        self._take(self.bridge.command, msg)
+
+    def _on_fallback(self, msg) -> None:
+        self._take(self.bridge.fallback_command, msg)
+
+    def _take(self, command, msg) -> None:
         try:
-            value = self.bridge.command(monotonic_ns(), float(msg.data))
+            value = command(monotonic_ns(), float(msg.data))
         except Exception:  # noqa: BLE001 - never die on a bad message
             self.bad_messages += 1
             return
@@ -115,15 +131,24 @@ class ActuatorBridgeNode:
         output = self.node.resolve_topic_name(topics.ACTUATOR_COMMAND)
         deaf = (f"nothing subscribes {output}: is the actuator's driver running, and the topic remapped onto "
                 "its?") if not listeners and not final else ""
-        if b.state == "timed_out":
-            age = b.age_ns(now) * 1e-9
+        silent = ("no kite/steering yet" if b.last_ns is None else
+                  f"no kite/steering for {b.age_ns(now) * 1e-9:.1f} s")
+        fallback_age = b.fallback_age_ns(now)
+        if b.state == "fallback":  # the kite's own controller flies it: the ground's is lost
+            level, message = dg.ERROR, (f"{silent}: flying the fallback controller's commands "
+                                        f"(kite/steering_fallback; sent {b.last_output:.6g})")
+            if deaf:
+                level, message, deaf = dg.ERROR, f"{deaf}; {message}", ""
+        elif b.state == "timed_out":
             if self.config.on_timeout == "hold":  # a turn held for ever: what the bridge is there to prevent
                 level, doing = dg.ERROR, "holding the last command sent (on_timeout hold)"
             elif not b.settled(now):  # the fail-safe is taking the kite's steering over
                 level, doing = dg.ERROR, "ramping to neutral"
             else:  # at neutral: also what a deactivated controller leaves, so no ERROR
                 level, doing = dg.WARN, "at neutral"
-            message = f"no kite/steering for {age:.1f} s: {doing} (sent {b.last_output:.6g})"
+            if fallback_age is not None:
+                silent += f" nor kite/steering_fallback for {fallback_age * 1e-9:.1f} s"
+            message = f"{silent}: {doing} (sent {b.last_output:.6g})"
             if deaf:  # an ERROR whatever else: the kite could not be steered (a check after a hand-back too)
                 level, message, deaf = dg.ERROR, f"{deaf}; {message}", ""
         elif deaf:  # before a flight too: the kite could not be steered (kite-operator check: a FAIL)
@@ -137,6 +162,11 @@ class ActuatorBridgeNode:
         else:
             level, message = dg.OK, "forwarding"
         notes = [deaf] if deaf else []
+        if b.state in ("forwarding", "resuming") and fallback_age is not None:
+            if b.fallback_live(now):
+                message += "; the fallback controller standing by"
+            else:  # heard once, now silent: a lost kite/steering would go to the fail-safe, not to it
+                notes.append(f"the fallback controller silent for {fallback_age * 1e-9:.1f} s (kite/steering_fallback)")
         if since["refused_nonfinite"]:
             notes.append(f"{since['refused_nonfinite']} non-finite command(s) refused")
         if since["clipped"]:
@@ -152,11 +182,13 @@ class ActuatorBridgeNode:
         self.diag.publish(self.node.get_clock().now().nanoseconds, level, message, {
             **counters, "state": b.state, "bad_messages": self.bad_messages, "subscribers": listeners,
             "last_command_age_ms": "" if age is None else round(age * 1e-6, 1),
+            "fallback_command_age_ms": "" if fallback_age is None else round(fallback_age * 1e-6, 1),
             "last_output": "" if b.last_output is None else b.last_output,
             # its settings, for kite-operator check (the example's scale and offset; its limit and
             # timeout against the controller's)
             "scale": self.config.scale, "offset": self.config.offset, "steering_limit": self.config.steering_limit,
-            "command_timeout": self.config.command_timeout, "on_timeout": self.config.on_timeout})
+            "command_timeout": self.config.command_timeout, "fallback_timeout": self.config.fallback_timeout,
+            "on_timeout": self.config.on_timeout})
         self._reported = dict(counters)
         self._last_report_ns, self._state_reported = now, b.state
 
