@@ -45,7 +45,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
 from kite_controller import AdaptiveControllerConfig, PIControllerConfig, make_controller  # noqa: E402
-from kite_controller.node import NODE_NAME, _node_refuses  # noqa: E402
+from kite_controller.node import FALLBACK_NODE_NAME, NODE_NAME, _node_refuses  # noqa: E402
 from kite_msgs_py import conversions, diagnostics, qos, topics  # noqa: E402
 from kite_msgs_py.config import ConfigError  # noqa: E402
 from kite_msgs_py.measurement import MeasurementSet  # noqa: E402
@@ -94,13 +94,16 @@ class Harness:
     """The node process plus the test-side node (publisher of the sets, recorder of the answers)."""
 
     def __init__(self, tmp_path: Path, params: dict | None = None, extra: list[str] | None = None,
-                 wait: bool = True, pub_qos=None):
+                 wait: bool = True, pub_qos=None, role: str = "primary"):
         n = next(_COUNTER)
         self.domain = next_domain()
         self.ns = f"/t{os.getpid()}_{n}"
-        self.fqn = f"{self.ns}/{NODE_NAME}"
+        # --role fallback: its own name, its outputs on the fallback's topics (read here there)
+        self.fqn = f"{self.ns}/{NODE_NAME if role == 'primary' else FALLBACK_NODE_NAME}"
+        self.outputs = {} if role == "primary" else dict(topics.FALLBACK_REMAPS)
         env = dict(os.environ, ROS_DOMAIN_ID=str(self.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-        cmd = [EXE, "--ros-args", "-r", f"__ns:={self.ns}", "--log-level", "warn"]
+        cmd = [EXE, *(["--role", role] if role != "primary" else []), "--ros-args", "-r", f"__ns:={self.ns}",
+               "--log-level", "warn"]
         if callable(params):  # parameters that name the node's namespace (QoS overrides)
             params = params(self.ns)
         # the scripted sets are stamped from T0 = 1000 s and sent faster than real time: on the
@@ -133,12 +136,16 @@ class Harness:
         self.pubs = {t: node.create_publisher(_MSG_TYPES[t], t, self.pub_qos or qos.qos_profile(t))
                      for t in topics.MEASUREMENT_TOPICS}
         self.clock_pub = node.create_publisher(Clock, topics.CLOCK, qos.qos_profile(topics.CLOCK))
+        out = lambda t: self.outputs.get(t, t)  # noqa: E731 - the node's name for its output t
         self.subs = [
-            node.create_subscription(Float64, topics.STEERING, self._on_steering, qos.qos_profile(topics.STEERING)),
-            node.create_subscription(PointStamped, topics.REFERENCE, self._on_reference,
+            node.create_subscription(Float64, out(topics.STEERING), self._on_steering,
+                                     qos.qos_profile(topics.STEERING)),
+            node.create_subscription(PointStamped, out(topics.REFERENCE), self._on_reference,
                                      qos.qos_profile(topics.REFERENCE)),
-            node.create_subscription(JointState, topics.TRACKING, self._on_tracking, qos.qos_profile(topics.TRACKING)),
-            node.create_subscription(JointState, topics.WEIGHTS, lambda m: self.weights.append(conversions.stamp_ns(m)),
+            node.create_subscription(JointState, out(topics.TRACKING), self._on_tracking,
+                                     qos.qos_profile(topics.TRACKING)),
+            node.create_subscription(JointState, out(topics.WEIGHTS),
+                                     lambda m: self.weights.append(conversions.stamp_ns(m)),
                                      qos.qos_profile(topics.WEIGHTS)),
             node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag,
                                      qos.qos_profile(topics.DIAGNOSTICS)),
@@ -267,8 +274,8 @@ def harness(tmp_path, monkeypatch):
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # the test-side context too
     made = []
 
-    def start(params=None, extra=None, wait=True, with_clock=False, pub_qos=None):
-        h = Harness(tmp_path, params, extra, wait, pub_qos)
+    def start(params=None, extra=None, wait=True, with_clock=False, pub_qos=None, role="primary"):
+        h = Harness(tmp_path, params, extra, wait, pub_qos, role)
         made.append(h)
         if wait:
             h.wait_for_graph(with_clock)
@@ -1263,6 +1270,34 @@ def test_help_prints_the_usage_and_a_stray_argument_is_refused_before_any_node_s
     assert stray.returncode == 2 and stray.stdout == ""
     assert stray.stderr.strip() == ("kite-controller: error: unrecognized arguments: bogus (ROS arguments follow "
                                     "--ros-args; --help for the usage)")
+
+
+def test_the_fallback_role_answers_on_the_fallbacks_topics_only(harness):
+    """`kite-controller --role fallback` (the kite's own controller, docs/hardware.md, section
+    3): named kite_controller_fallback, it answers every set exactly as the ROS-free law does,
+    on kite/steering_fallback and under kite/controller_fallback/, and sends nothing on
+    kite/steering, where the primary's commands go."""
+    h = harness(role="fallback")
+    primary = []
+    h.node.create_subscription(Float64, topics.STEERING, lambda m: primary.append(m.data),
+                               qos.qos_profile(topics.STEERING))
+    sets = [circle_set(k) for k in range(6)]
+    for m in sets:
+        h.send_and_answer(m)
+    assert [u for _, u in h.steering] == [o.steering for o in model_outputs("adaptive", {}, sets)]
+    h.spin_until(lambda: len(h.weights) == len(sets), ANSWER_S, "the weights of every set")
+    assert len(h.tracking) == len(sets)
+    names = dict(h.node.get_publisher_names_and_types_by_node(FALLBACK_NODE_NAME, h.ns))
+    assert f"{h.ns}/kite/steering_fallback" in names and f"{h.ns}/kite/steering" not in names
+    assert {f"{h.ns}/{t}" for t in topics.FALLBACK_TOPICS} <= set(names)
+    assert primary == []
+
+
+def test_an_unknown_role_is_refused_in_one_line():
+    done = subprocess.run([sys.executable, "-m", "kite_controller.node", "--role", "pilot"], capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 2 and done.stderr.strip() == (
+        "kite-controller: error: argument --role: invalid choice: 'pilot' (choose from primary, fallback)")
 
 
 # ----------------------------------------------------------------------------- 5. the PI law

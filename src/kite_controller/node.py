@@ -1410,19 +1410,58 @@ def spin(executor, wait_s: float = 0.1) -> None:
         loop.spin_once(wait_s)  # raises ExternalShutdownException once the context is shut down
 
 
-USAGE = """usage: kite-controller [-h] [--ros-args -p NAME:=VALUE ... --params-file FILE ...]
+USAGE = """usage: kite-controller [-h] [--role {primary,fallback}] [--ros-args -p NAME:=VALUE ... --params-file FILE ...]
 
 The kitetrack controller node (docs/controller_node.md lists every parameter with its range).
 With the default autostart:=false it comes up unconfigured and flies once activated
 (kite-operator fly, or configure and activate on ~/change_state); -p autostart:=true
-configures and activates it at start-up, so that it answers measurement sets at once."""
+configures and activates it at start-up, so that it answers measurement sets at once.
+
+--role fallback: the kite's own controller, on its computer beside kite-actuator-bridge, in hot
+standby on the kite's data: named kite_controller_fallback, it sends kite/steering_fallback
+(which the bridge flies while kite/steering is silent) and its telemetry under
+kite/controller_fallback/ (docs/hardware.md, section 3). Your own -r rules come first."""
+
+#: Node name of ``kite-controller --role fallback``.
+FALLBACK_NODE_NAME = "kite_controller_fallback"
+#: what ``--role`` takes
+ROLES = ("primary", "fallback")
+
+
+def role_arguments(role: str) -> list[str]:
+    """ROS arguments a role adds after the command line's: none for the primary; for the
+    fallback its node name and its outputs remapped to
+    :data:`kite_msgs_py.topics.FALLBACK_REMAPS`'s names (rcl takes the first rule that matches,
+    so a user's own ``-r`` comes first)."""
+    if role == "primary":
+        return []
+    rules = [f"__node:={FALLBACK_NODE_NAME}", *(f"{a}:={b}" for a, b in topics.FALLBACK_REMAPS.items())]
+    return ["--ros-args", *(arg for rule in rules for arg in ("-r", rule))]
+
+
+def _role(own: list[str]) -> tuple[str | None, str]:
+    """(role, "") from the arguments before ``--ros-args``, or (None, why not)."""
+    role, rest = "primary", list(own)
+    if rest and rest[0].startswith("--role="):
+        role, rest = rest[0].split("=", 1)[1], rest[1:]
+    elif rest and rest[0] == "--role":
+        if len(rest) < 2:
+            return None, "argument --role: expected one of primary, fallback"
+        role, rest = rest[1], rest[2:]
+    if role not in ROLES:
+        return None, f"argument --role: invalid choice: {role!r} (choose from primary, fallback)"
+    if rest:
+        return None, (f"unrecognized arguments: {' '.join(rest)} (ROS arguments follow --ros-args; --help for the "
+                      "usage)")
+    return role, ""
 
 
 def main(args: list[str] | None = None) -> int:
     """Console script ``kite-controller``: spin until SIGINT/SIGTERM (exit 0); an invalid
     start-up parameter prints one line on stderr and exits 2. ``-h``/``--help`` prints the
-    usage and starts nothing; any other argument before ``--ros-args`` is refused (a node
-    started by a stray word would take the kite)."""
+    usage and starts nothing; ``--role fallback`` adds :func:`role_arguments`; any other
+    argument before ``--ros-args`` is refused (a node started by a stray word would take the
+    kite)."""
     from kite_sim.nodes import keep_running_on_hangup, node_args, print_help
 
     argv = list(args if args is not None else sys.argv)
@@ -1430,10 +1469,11 @@ def main(args: list[str] | None = None) -> int:
     if own and own[0] in ("-h", "--help"):
         print_help(USAGE)  # (`| head` had ended in a BrokenPipeError traceback; a review)
         return 0
-    if own:
-        print(f"kite-controller: error: unrecognized arguments: {' '.join(own)} (ROS arguments follow --ros-args; "
-              "--help for the usage)", file=sys.stderr, flush=True)
+    role, why = _role(own)
+    if role is None:
+        print(f"kite-controller: error: {why}", file=sys.stderr, flush=True)
         return 2
+    argv = [argv[0], *argv[1 + len(own):], *role_arguments(role)]
     why = init_rclpy(argv)
     if why is not None:
         print(f"kite-controller: error: {why}", file=sys.stderr, flush=True)
