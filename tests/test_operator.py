@@ -21,7 +21,7 @@ import pytest
 from ros_domains import next_domain
 
 from kite_msgs_py import topics
-from kite_sim.cli.operator import coerce, main, preflight
+from kite_sim.cli.operator import coerce, main, preflight, steering_refusal
 from process_group import stop_group
 
 BIN = Path(sys.executable).parent
@@ -196,6 +196,13 @@ def test_the_pre_flight_verdicts_by_hand():
     restarted = [statuses[1], (13.0, _status("OK", "", sets_completed=5, parts_rejected_stamp=0, sets_rejected=0))]
     assert preflight("/k", "inactive", all_five, ["x"], restarted, 10.0, {})[2] == (
         "WARN", "sets", "the controller's counters or clock went back during the check (a restart?): check again")
+    # a fallback controller (--role fallback) is judged by the readers of kite/steering_fallback:
+    # the bridge on the kite's computer, its only driver
+    fallback = preflight("/kite1", "inactive", all_five, ["kite_actuator_bridge"], statuses, 10.0, {},
+                         steering_topic=topics.STEERING_FALLBACK)
+    assert fallback[3] == ("PASS", "actuator", "kite_actuator_bridge subscribes /kite1/kite/steering_fallback")
+    assert steering_refusal(["kite_recorder"], None, topics.STEERING_FALLBACK) == (
+        "nothing but a recorder or a tool subscribes kite/steering_fallback (is kite-actuator-bridge running?)")
     # tools and hidden nodes are no pod driver; ros2 bag records as kite-record does
     tools = ["_ros2cli_12345", "foxglove_bridge", "rqt_gui_py_node_1", "kite_viz", "rosbag2_recorder"]
     verdicts = preflight("/k", "inactive", all_five, tools, statuses, 10.0, {})

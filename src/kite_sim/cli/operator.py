@@ -66,6 +66,9 @@ CHECK_RATE_SHARE = 0.8
 CHECK_SET_AGE_MS = 150.0
 #: check: how long to watch the diagnostics after the controller's first status [s]
 CHECK_GATHER_S = 3.0
+#: check: the status name every kite-controller reports under (a second one in the kite's
+#: namespace, a fallback beside the primary, is told apart by its node name)
+STATUS_CONTROLLER = "kitetrack/controller"
 #: check: readers of kite/steering that record it (kite-record, ros2 bag)
 RECORDER_NODES = ("kite_recorder", "rosbag2_recorder")
 #: check: readers of kite/steering that are tools, not the pod's driver (and every hidden node, "_...")
@@ -229,17 +232,34 @@ def _drivers(readers: list[str]) -> list[str]:
     return [n for n in readers if not n.startswith(RECORDER_NODES + TOOL_NODES)]
 
 
-def steering_refusal(readers: list[str], bridge: dict | None) -> str:
+def steering_refusal(readers: list[str], bridge: dict | None, steering: str = "kite/steering") -> str:
     """Why ``fly`` must not hand the controller the kite for want of an actuator ("" if it
-    may): ``readers``, the node names subscribed to kite/steering; ``bridge``, the latest
+    may): ``readers``, the node names subscribed to ``steering`` (kite/steering, or a fallback
+    controller's kite/steering_fallback); ``bridge``, the latest
     status of kite-actuator-bridge in the kite's namespace (None: none). Nothing but a recorder
     or a tool reads the commands, or the bridge says nothing reads its output (a walkthrough:
     fly had activated a controller whose commands reached no actuator)."""
     if not _drivers(readers):
-        return "nothing but a recorder or a tool subscribes kite/steering (is the pod's driver running?)"
+        return (f"nothing but a recorder or a tool subscribes {steering} ("
+                + ("is kite-actuator-bridge running?)" if steering != "kite/steering" else
+                   "is the pod's driver running?)"))
     if bridge is not None and bridge.get("message", "").startswith("nothing subscribes "):
         return f"kite-actuator-bridge says {bridge['message'].split(';')[0]}"
     return ""
+
+
+def _steering_topic(s: _Session) -> str:
+    """The relative name the target controller sends its commands on: kite/steering, or
+    kite/steering_fallback for a controller started with ``--role fallback`` (from its
+    publishers as the graph has them; kite/steering when the graph has none yet)."""
+    from kite_msgs_py import topics
+
+    ns, name = s.target.rsplit("/", 1)
+    try:
+        published = {t for t, _ in s.node.get_publisher_names_and_types_by_node(name, ns or "/")}
+    except Exception:  # noqa: BLE001 - not in the graph (yet): the primary's name
+        return topics.STEERING
+    return topics.STEERING_FALLBACK if f"{ns}/{topics.STEERING_FALLBACK}" in published else topics.STEERING
 
 
 def _fly_refusal(s: _Session) -> str:
@@ -279,8 +299,10 @@ def _fly_refusal(s: _Session) -> str:
     def usable(d: dict) -> int:  # (a rejected set is completed too: NaN from an INS counts there)
         return count(d, "sets_completed") - count(d, "sets_rejected")
 
+    steering = _steering_topic(s)
+
     def readers() -> list[str]:
-        return [i.node_name for i in s.node.get_subscriptions_info_by_topic(f"{ns}/{topics.STEERING}")]
+        return [i.node_name for i in s.node.get_subscriptions_info_by_topic(f"{ns}/{steering}")]
 
     sets_ok = sim_time is True
     sub = s.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.qos_profile(topics.DIAGNOSTICS))
@@ -305,7 +327,7 @@ def _fly_refusal(s: _Session) -> str:
         rejected = max(0, count(last, "sets_rejected") - count(first, "sets_rejected"))
         return (f"it completes no usable measurement set ({completed} completed, {rejected} of them rejected, over its "
                 f"last {len(reports)} reports)")
-    return steering_refusal(readers(), bridge.get("status"))
+    return steering_refusal(readers(), bridge.get("status"), steering)
 
 
 def _transition(s: _Session, command: str, force: bool = False) -> int:
@@ -529,7 +551,8 @@ def _status(s: _Session, namespace: str, watch: bool, values: bool) -> int:
 def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_readers: list[str],
               controller: list[tuple[float, dict]], rate_hz: float | None, others: dict[str, dict],
               parameters: dict[str, Any] | None = None,
-              incompatible: dict[str, str] | None = None) -> list[tuple[str, str, str]]:
+              incompatible: dict[str, str] | None = None,
+              steering_topic: str = "kite/steering") -> list[tuple[str, str, str]]:
     """The pre-flight check's verdicts, ROS-free: (PASS | WARN | FAIL, item, why) per item.
 
     ``ns`` the kite's namespace ("" at the root); ``state`` the controller's lifecycle state
@@ -543,7 +566,8 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
     defaults are a WARN), and its ``rate``, ``steering_limit`` and ``measurement_timeout`` (the
     bridge's against them);
     ``incompatible`` {reader of kite/steering: why} whose QoS the controller's publisher cannot
-    match (a FAIL: it receives nothing).
+    match (a FAIL: it receives nothing); ``steering_topic`` the relative name the controller
+    sends on (a fallback controller's kite/steering_fallback: the readers are of it).
     """
     from kite_msgs_py import topics
 
@@ -634,7 +658,7 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
                         "the controller's sets_rejected_*); flying, it holds its command for each"))
     recorders = [n for n in steering_readers if n.startswith(RECORDER_NODES)]
     drivers = _drivers(steering_readers)
-    steering = f"{ns}/{topics.STEERING}"
+    steering = f"{ns}/{steering_topic}"
     deaf = {n: why for n, why in (incompatible or {}).items() if n in drivers}
     drivers = [n for n in drivers if n not in deaf]
     for n, why in sorted(deaf.items()):
@@ -720,7 +744,9 @@ def _check(s: _Session, namespace: str, gather_s: float) -> int:
                 controller.append((diagnostics.array_stamp_ns(msg) * 1e-9, d))
                 arrived.setdefault("first", time.monotonic())
             elif st.hardware_id.startswith(prefix + "/") and st.hardware_id.count("/") == prefix.count("/") + 1:
-                others[d["name"]] = d
+                # another controller of the kite (a fallback beside the primary) by its node name
+                others[d["name"] if d["name"] != STATUS_CONTROLLER else
+                       f"{d['name']} ({st.hardware_id.rsplit('/', 1)[1]})"] = d
             else:
                 foreign[d["name"]] = d
 
@@ -746,7 +772,8 @@ def _check(s: _Session, namespace: str, gather_s: float) -> int:
             end = arrived["first"] + gather_s
     nodes = _kite_nodes(s, namespace)
     others.update({k: d for k, d in foreign.items() if k not in others and _of_node(d, nodes)})
-    name = f"{prefix}/{topics.STEERING}"
+    steering = _steering_topic(s)
+    name = f"{prefix}/{steering}"
     infos = s.node.get_subscriptions_info_by_topic(name)
     readers = [i.node_name for i in infos]
     # the controller's publisher as the graph reports it: the same encoding of "no deadline"
@@ -756,7 +783,7 @@ def _check(s: _Session, namespace: str, gather_s: float) -> int:
     incompatible = _incompatible_readers(infos, own[0].qos_profile) if own else {}
     publishers = {t: s.node.count_publishers(f"{prefix}/{t}") for t in topics.MEASUREMENT_TOPICS}
     verdicts = preflight(prefix, state, publishers, readers, controller, rate if isinstance(rate, float) else None,
-                         others, parameters, incompatible)
+                         others, parameters, incompatible, steering)
     if "rate" not in parameters:  # (the services were found, or not: either way its rate and kite went unjudged)
         verdicts.insert(1, ("WARN", "parameters", f"the controller did not answer get_parameters within "
                                                   f"{s.timeout_s:g} s: its rate and kite not checked"))
