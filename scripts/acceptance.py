@@ -17,6 +17,7 @@
     .venv/bin/python scripts/acceptance.py convergence_search # Fig 5.11 over Γ, D, threshold (~1 min; not in all)
     .venv/bin/python scripts/acceptance.py tether_drag    # J against the cable drag's reading (~5 min; not in all)
     .venv/bin/python scripts/acceptance.py identification # kite-identify on PI flights, the law flown with its C_y (~20 s)
+    .venv/bin/python scripts/acceptance.py outage         # the link to the ground controller lost 30 s: neutral, hold, a fallback (~10 s)
 
 Figures go to docs/figures/, numbers to docs/results/<experiment>.json (docs/results.md
 quotes them). Every run is deterministic (seeded); ``--jobs`` sets the worker processes.
@@ -880,13 +881,69 @@ def exp_identification(pool) -> dict:
     return out
 
 
+#: the link outage of ``outage``: (start, end, run duration) [s]; --reduced: shorter
+OUTAGE = (40.0, 70.0, 100.0)
+#: what the kite's side does while the ground controller's commands are lost: (name, bridge
+#: section, simulation.fallback)
+OUTAGE_CASES = (("neutral", {}, "none"), ("hold", {"on_timeout": "hold"}, "none"),
+                ("fallback_pi", {}, "pi"), ("fallback_adaptive", {}, "adaptive"))
+
+
+def exp_outage(pool) -> dict:
+    """A lost link to the ground controller (docs/hardware.md, section 3): from OUTAGE's start
+    to its end its sets and commands are lost, and kite-actuator-bridge, in the loop, either
+    takes the actuator to neutral (its default fail-safe), holds the last command (a pod driver
+    without the bridge), or flies a fallback controller's commands (PI law or adaptive law, in
+    hot standby on the kite). Calm air and σ = 1.2 on the acceptance seeds; a crash is the
+    plant's (the kite on the ground)."""
+    start, end, duration = OUTAGE
+    out: dict = {"outage_s": [start, end], "duration_s": duration, "seeds": SEEDS, "sigma": 1.2}
+    for name, bridge, fallback in OUTAGE_CASES:
+        runs = []
+        for seed, turbulence in [(0, False), *((s, True) for s in SEEDS)]:
+            d = _config(duration=duration, seed=seed, turbulence=turbulence)
+            d["simulation"].update(fallback=fallback, link_outage=f"{start:g}:{end:g}")
+            d["bridge"] = dict(bridge)
+            runs.append(d)
+        res = pool.map(fly_outage, runs)
+        crashed = [r for r in res if r["status"] == "crashed"]
+        out[name] = {
+            "runs": res,
+            "crashed": len(crashed),
+            "crashed_after_loss_s": [round(r["duration_s"] - start, 3) for r in crashed],
+            "min_elevation_deg": min(r["min_elevation_after_outage_deg"] for r in res),
+            "cross_track_outage_mean": _mean_of([r["mean_cross_track_error_outage"] for r in res
+                                                 if r["status"] == "completed"]),
+            "cross_track_after_mean": _mean_of([r["mean_cross_track_error_after_outage"] for r in res
+                                                if r["status"] == "completed"]),
+        }
+    _save("outage", out)
+    return out
+
+
+def _mean_of(values: list) -> float | None:
+    values = [v for v in values if v is not None]
+    return float(np.mean(values)) if values else None
+
+
+def fly_outage(d: dict) -> dict:
+    """One outage run's figures (its summary's bridge and outage keys)."""
+    from kite_sim.runner import ClosedLoop, SimulationConfig
+
+    s = ClosedLoop(SimulationConfig.from_dict(d)).run().summary()
+    keep = ("status", "duration_s", "seed", "turbulence", "fallback", "link_lost_sets", "link_lost_commands",
+            "bridge_state_s", "min_elevation_after_outage_deg", "mean_cross_track_error_outage",
+            "mean_cross_track_error_after_outage", "mean_tracking_error", "mean_cross_track_error")
+    return {k: s.get(k) for k in keep} | {"bridge_counters": s["bridge_counters"]}
+
+
 EXPERIMENTS = {"calm": exp_calm, "turbulence": exp_turbulence, "turbulence_holdout": exp_turbulence_holdout,
                "reel": exp_reel, "pi": exp_pi,
                "adaptivity": exp_adaptivity, "supervised": exp_supervised, "supervised_timing": exp_supervised_timing,
                "supervised_noise": exp_supervised_noise, "supervised_mean_wind": exp_supervised_mean_wind,
                "reference_design": exp_reference_design,
                "reference_move": exp_reference_move, "convergence_search": exp_convergence_search,
-               "tether_drag": exp_tether_drag, "identification": exp_identification}
+               "tether_drag": exp_tether_drag, "identification": exp_identification, "outage": exp_outage}
 #: what ``all`` runs: everything but the slow supervised experiments, the reference moves, the
 #: convergence search and the tether-drag study
 ALL = [name for name in EXPERIMENTS if not name.startswith("supervised") and name not in ("reference_move",
@@ -895,7 +952,7 @@ ALL = [name for name in EXPERIMENTS if not name.startswith("supervised") and nam
 
 
 def main(argv=None) -> int:
-    global FIG, RES, DURATION, SEEDS, HOLDOUT_SEEDS, ONE_CYCLE_SEEDS
+    global FIG, RES, DURATION, SEEDS, HOLDOUT_SEEDS, ONE_CYCLE_SEEDS, OUTAGE
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("experiment", choices=[*EXPERIMENTS, "all"])
     ap.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1))
@@ -906,6 +963,7 @@ def main(argv=None) -> int:
     FIG, RES = args.figures_dir, args.results_dir
     if args.reduced:
         DURATION, SEEDS, HOLDOUT_SEEDS, ONE_CYCLE_SEEDS = 40.0, [1, 2], [11, 12], 2
+        OUTAGE = (25.0, 35.0, 45.0)
     FIG.mkdir(parents=True, exist_ok=True)
     names = ALL if args.experiment == "all" else [args.experiment]
     with process_pool(args.jobs) as pool:

@@ -31,6 +31,7 @@ __all__ = [
     "cdr_pose_stamped",
     "cdr_path",
     "cdr_float64",
+    "cdr_float64_multi_array",
     "cdr_clock",
     "cdr_scalars",
     "cdr_measurement",
@@ -229,6 +230,15 @@ def cdr_path(stamp: int, points, orientations=None, frame_id: str = topics.FRAME
 def cdr_float64(value: float) -> bytes:
     """CDR of ``float64_msg(value)``."""
     return _ENCAPSULATION + _struct.pack("<d", float(value))
+
+
+def cdr_float64_multi_array(values) -> bytes:
+    """CDR of std_msgs/Float64MultiArray with an empty layout and ``values`` (what
+    kite-actuator-bridge sends; the alignment padding before the doubles zero, where rclpy's
+    serializer leaves whatever the buffer held, so compare decoded, not bytes)."""
+    values = [float(v) for v in values]
+    head = _ENCAPSULATION + _struct.pack("<III", 0, 0, len(values))  # dim[], data_offset, data[] count
+    return head + (b"\0\0\0\0" + _struct.pack(f"<{len(values)}d", *values) if values else b"")
 
 
 def cdr_clock(ns: int) -> bytes:

@@ -1,8 +1,17 @@
 """The in-process closed loop: plant + wind + sensors + controller in sim-time lockstep, no ROS.
 
 One run is fully described by a :class:`SimulationConfig` (YAML sections ``simulation``,
-``plant``, ``wind``, ``turbulence``, ``sensors``, ``controller``) and is deterministic: the
-same config and seed give the same numbers and the same bag.
+``plant``, ``wind``, ``turbulence``, ``sensors``, ``controller``, and ``bridge`` when
+kite-actuator-bridge is in the loop) and is deterministic: the same config and seed give the
+same numbers and the same bag.
+
+With ``simulation.fallback`` or ``simulation.link_outage`` the commands reach the plant through
+kite-actuator-bridge's :class:`~kite_msgs_py.actuator.SteeringBridge` (on sim time, ticked at
+every instant), as on a kite whose computer runs the bridge: the ground controller's commands
+after their ``actuation_latency``, a fallback controller's (in hot standby on every set, on the
+kite: no link, no latency) at once, and with neither live its fail-safe. A link outage keeps
+the sets released within it from the ground controller and its commands sent within it from
+the kite.
 
 Event order
 -----------
@@ -30,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from kite_msgs_py import cdr, topics  # (cdr: the bags' encoders, no ROS needed)
+from kite_msgs_py.actuator import ActuatorBridgeConfig, SteeringBridge
 from kite_msgs_py.config import SEED_MAX, Config, ConfigError, load_yaml, param
 from kite_msgs_py.frames import quaternion_is_unit
 from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
@@ -105,8 +115,23 @@ class RunSettings(Config):
     cycles: float = param(0.0, ge=0.0, doc="stop after this many figure eights past settling (0: run `duration`)")
     initial_speed: float = param(20.0, ge=0.0, le=100.0, unit="m/s",
                                  doc="closed loop: the kite starts on the reference at this speed and heading")
+    fallback: str = param("none", choices=("none", "adaptive", "pi"),
+                          doc="a fallback controller on the kite's computer (kite-controller --role fallback) in "
+                              "hot standby on every set, whose commands kite-actuator-bridge flies while the "
+                              "ground controller's are silent; it puts the bridge in the loop (section bridge); "
+                              "none: no fallback")
+    link_outage: str = param("", doc="'START:END' [s of sim time]: the link between the ground controller and the "
+                                     "kite is lost from START to END (the sets released then do not reach the "
+                                     "controller, its commands sent then do not reach the kite); it puts "
+                                     "kite-actuator-bridge in the loop (its fallback, or its fail-safe); '': none")
+
+    @property
+    def link_outage_ns(self) -> tuple[int, int] | None:
+        """(start, end) of ``link_outage`` [ns of sim time], None for none."""
+        return parse_link_outage(self.link_outage)
 
     def check(self) -> None:
+        self.link_outage_ns  # (one line when malformed)
         if self.winch != "speed" and self.reel_ramp > 0.0:
             raise ConfigError(f"simulation.reel_ramp = {self.reel_ramp!r} is out of range for simulation.winch = "
                               f"{self.winch!r}: must be 0 (this winch ramps at winch_max_acceleration) [s]")
@@ -121,6 +146,21 @@ class RunSettings(Config):
                               "'pumping': must be > 0 (the largest reel-out speed) [m/s]")
 
 
+def parse_link_outage(text: str, name: str = "simulation.link_outage") -> tuple[int, int] | None:
+    """``'START:END'`` [s] as (start, end) [ns], START >= 0 and END > START; None for ''.
+    ConfigError (one line) otherwise."""
+    if not text.strip():
+        return None
+    try:
+        start, end = (float(part) for part in text.split(":"))
+    except ValueError:
+        raise ConfigError(f"{name} = {text!r} is not allowed: must be 'START:END' in s of sim time (e.g. '40:70')") \
+            from None
+    if not (math.isfinite(start) and math.isfinite(end) and 0.0 <= start < end <= 1e6):
+        raise ConfigError(f"{name} = {text!r} is out of range: must be 0 <= START < END <= 1e6 [s]")
+    return ns_from_seconds(start), ns_from_seconds(end)
+
+
 @dataclasses.dataclass(frozen=True)
 class SimulationConfig:
     """Everything one run needs; each part validated by its own typed config."""
@@ -131,8 +171,9 @@ class SimulationConfig:
     turbulence: TurbulenceConfig = dataclasses.field(default_factory=TurbulenceConfig)
     sensors: SensorConfig = dataclasses.field(default_factory=SensorConfig)
     controller: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    bridge: ActuatorBridgeConfig = dataclasses.field(default_factory=ActuatorBridgeConfig)
 
-    SECTIONS = ("simulation", "plant", "wind", "turbulence", "sensors", "controller")
+    SECTIONS = ("simulation", "plant", "wind", "turbulence", "sensors", "controller", "bridge")
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None) -> "SimulationConfig":
@@ -149,14 +190,14 @@ class SimulationConfig:
                       for field, section in zip(cls.FIELDS, cls.SECTIONS)})
 
     #: the fields of the sections (SECTIONS), in their order
-    FIELDS = ("settings", "plant", "wind", "turbulence", "sensors", "controller")
+    FIELDS = ("settings", "plant", "wind", "turbulence", "sensors", "controller", "bridge")
 
     def __post_init__(self) -> None:
         # each section of its type, a mapping built into it (from Python, replace(settings=5)
         # was an AttributeError further on; a review)
         # (every section's kind first, then the sections built: the first refusal named is the
         # same whatever else is wrong)
-        kinds = (RunSettings, PlantConfig, WindConfig, TurbulenceConfig, SensorConfig, dict)
+        kinds = (RunSettings, PlantConfig, WindConfig, TurbulenceConfig, SensorConfig, dict, ActuatorBridgeConfig)
         for field, section, kind in zip(self.FIELDS, self.SECTIONS, kinds):
             value = getattr(self, field)
             if not isinstance(value, (Mapping, kind)):
@@ -180,7 +221,8 @@ class SimulationConfig:
           than the sensors' period;
         * its ``steering_limit`` within what the simulated plant accepts (hardware may allow
           more, so the law alone does not refuse it);
-        * the supervisor only at constant tether length, and its ``supervisor_model`` file readable.
+        * the supervisor only at constant tether length, and its ``supervisor_model`` file readable;
+        * a fallback or a link outage only with a controller.
 
         Run by every construction (:meth:`from_dict`, :meth:`replace`, the constructor; not by
         unpickling), so a configuration that exists is one a run can be built from (with
@@ -189,6 +231,10 @@ class SimulationConfig:
         """
         check_pumping_power(self.settings, self.plant.kite.power_setting)
         if self.settings.controller == "none":
+            for field, value in (("fallback", self.settings.fallback), ("link_outage", self.settings.link_outage)):
+                if value not in ("none", ""):  # (nothing to fall back from, no link to lose)
+                    raise ConfigError(f"simulation.{field} = {value!r} needs a controller: simulation.controller "
+                                      "is 'none' (open loop)")
             return
         from kite_controller.supervisor import supervised
 
@@ -221,7 +267,7 @@ class SimulationConfig:
         (the tuned profile and the plant's kite mass written out), so a run directory's
         ``config.yaml`` flies the same law again even under a changed plant; it is not the
         section the user gave (``from_dict(to_dict(c))`` flies as ``c``, but is not equal to it)."""
-        return {
+        out = {
             "simulation": self.settings.to_dict(),
             "plant": self.plant.to_dict(),
             "wind": self.wind.to_dict(),
@@ -229,6 +275,41 @@ class SimulationConfig:
             "sensors": self.sensors.to_dict(),
             "controller": self.controller_settings(),
         }
+        if self.bridge_in_loop or self.bridge != ActuatorBridgeConfig():  # (every other run's file as before)
+            out["bridge"] = self.bridge.to_dict()
+        return out
+
+    @property
+    def bridge_in_loop(self) -> bool:
+        """Whether the commands reach the plant through kite-actuator-bridge (a closed loop with
+        a fallback or a link outage)."""
+        s = self.settings
+        return s.controller != "none" and (s.fallback != "none" or bool(s.link_outage.strip()))
+
+    def fallback_settings(self) -> dict[str, Any]:
+        """The controller section of ``simulation.fallback``'s law: the ground controller's own
+        (unsupervised) when it is the same law, else that law's run defaults
+        (:meth:`controller_settings`' for it) with the curve, limits, rate and timeouts of the
+        ground controller's section (the fields every tracking law shares): both fly one figure
+        eight."""
+        from kite_controller.controller import TrackingConfig
+
+        law = self.settings.fallback
+        if law == self.settings.controller:
+            own = self.controller_settings()
+            return {**own, "supervisor": "none"} if "supervisor" in own or law == "adaptive" else own
+        shared = {f.name for f in dataclasses.fields(TrackingConfig)} - {"section"}
+        given = {k: v for k, v in self.controller.items() if k in shared}
+        return self.replace(settings=self.settings.replace(controller=law, fallback="none"),
+                            controller=given).controller_settings()
+
+    def make_fallback(self):
+        """The fallback controller (None without one, or in an open loop)."""
+        if self.settings.fallback == "none" or self.settings.controller == "none":
+            return None
+        from kite_controller import make_controller
+
+        return make_controller(self.settings.fallback, self.fallback_settings())
 
     def replace(self, **changes: Any) -> "SimulationConfig":
         unknown = [k for k in changes if k not in {f.name for f in dataclasses.fields(self)}]
@@ -759,6 +840,16 @@ class ClosedLoop:
         self._configured = [(-math.inf, (self._start_curve.azimuth, self._start_curve.elevation))] \
             if self.controller is not None else []
         self._announcer = CurveAnnouncer()
+        #: kite-actuator-bridge between the commands and the plant (a fallback, a link outage),
+        #: the fallback controller beside it, and the link's outage
+        self.bridge = SteeringBridge(cfg.bridge) if cfg.bridge_in_loop else None
+        self.fallback = cfg.make_fallback() if self.bridge is not None else None
+        self._fallback_schedule = ReferenceSchedule(self.fallback.config.reference_moves
+                                                    if self.fallback is not None else "")
+        self.outage_ns = cfg.settings.link_outage_ns if self.bridge is not None else None
+        self.link_lost = {"sets": 0, "commands": 0}
+        #: (instant [ns], the bridge's state from then on), at each change
+        self.bridge_states: list[tuple[int, str]] = []
         self.cycle_counter = CycleCounter(cfg.settings.cycles,
                                           self.controller.reference.length if self.controller is not None else math.nan)
         self._emit_static()
@@ -839,7 +930,56 @@ class ClosedLoop:
         return self.plant.status == "running" and self.now_ns < self.end_ns
 
     def _apply(self, steering: float) -> None:
-        self.plant.set_controls(steering=steering)
+        """A command of the controller reaching the kite: to the plant, or through the bridge."""
+        if self.bridge is None:
+            self.plant.set_controls(steering=steering)
+        else:
+            self._actuate(self.bridge.command(self.now_ns, steering))
+
+    def _actuate(self, value: float | None) -> None:
+        """The bridge's actuator command (None: nothing sent) to the plant, as the steering it
+        stands for, and to the bag as kite-actuator-bridge sends it."""
+        bridge = self.bridge
+        if not self.bridge_states or self.bridge_states[-1][1] != bridge.state:
+            self.bridge_states.append((self.now_ns, bridge.state))
+        if value is None:
+            return
+        self.plant.set_controls(steering=bridge.sent_steering)
+        self._emit(topics.ACTUATOR_COMMAND, cdr.cdr_float64_multi_array([value]), self.now_ns)
+
+    def _link_down(self, now: int) -> bool:
+        return self.outage_ns is not None and self.outage_ns[0] <= now < self.outage_ns[1]
+
+    def _send(self, now: int, steering: float) -> None:
+        """A command of the ground controller sent at ``now``: on its way to the kite (its
+        actuation latency), or lost with the link."""
+        if self._link_down(now):
+            self.link_lost["commands"] += 1
+        else:
+            self.schedule.schedule_command(now, steering)
+
+    def _move_reference(self, controller, schedule, m: MeasurementSet) -> bool:
+        """``reference_moves``, as kite-controller applies them: over the sets it would answer
+        (it rejects non-finite sets and non-unit attitudes before the law sees them), and only a
+        target that changes the config (the node's parameters then do not change either).
+        Whether ``controller`` was moved."""
+        target = (schedule.due(m.stamp_ns)
+                  if schedule.pending and m.is_finite() and quaternion_is_unit(m.attitude) else None)
+        law = controller.config
+        if target is None or target == (law.reference_azimuth, law.reference_elevation):
+            return False
+        controller.retarget(law.replace(reference_azimuth=target[0], reference_elevation=target[1]))
+        return True
+
+    def _fly_fallback(self, m: MeasurementSet, now: int) -> None:
+        """The fallback controller on the kite's computer: every set at once (no link), its
+        command to the bridge (flown while the ground controller's are silent)."""
+        fallback = self.fallback
+        self._move_reference(fallback, self._fallback_schedule, m)
+        fallback.observe_set_age(now - m.stamp_ns)
+        steering = fallback.update(m).steering
+        self._emit(topics.STEERING_FALLBACK, cdr.cdr_float64(steering), now)
+        self._actuate(self.bridge.fallback_command(now, steering))
 
     def _handle_instant(self) -> None:
         now = self.now_ns
@@ -857,22 +997,19 @@ class ClosedLoop:
             self._emit_truth(now, sample, truth)
         if self._watchdog is not None:
             self._watch(now)
-        for m in self.sensors.release(now):
+        released = self.sensors.release(now)
+        for m in released:
             self._emit_measurement(m, now)
+            if self._link_down(now):  # the kite's data do not reach the ground controller
+                self.link_lost["sets"] += 1
+                continue
             self.last_release_ns = now
             if self.controller is None:
                 continue
             self._last_release_stamp_ns = m.stamp_ns
             self._watchdog.used(now)
             self._stale = False
-            # reference_moves, as kite-controller applies them: over the sets it would answer (it
-            # rejects non-finite sets and non-unit attitudes before the law sees them), and only
-            # a target that changes the config (the node's parameters then do not change either)
-            target = (self._schedule.due(m.stamp_ns)
-                      if self._schedule.pending and m.is_finite() and quaternion_is_unit(m.attitude) else None)
-            law = self.controller.config
-            if target is not None and target != (law.reference_azimuth, law.reference_elevation):
-                self.controller.retarget(law.replace(reference_azimuth=target[0], reference_elevation=target[1]))
+            if self._move_reference(self.controller, self._schedule, m):
                 self._announcer.new_period()
                 if not self.controller.reference_moving:  # moved at once: sent now, as the node does
                     self._emit_reference_path(None, now)
@@ -882,10 +1019,16 @@ class ClosedLoop:
             out = self.controller.update(m)
             self.controller_wall_s.append(time.perf_counter() - t0)
             self._record_output(m, out, now)
-            self.schedule.schedule_command(now, out.steering)
+            self._send(now, out.steering)
             self._emit_reference_path(m.stamp_ns, now)  # the curve moved (a move, an acquisition far from it)
         for u in self.schedule.due_commands(now):
             self._apply(u)
+        if self.bridge is not None:
+            # the fallback after the ground controller's commands due now (at the start, or with
+            # no actuation latency, the ground's first command comes first: no takeover then)
+            for m in (released if self.fallback is not None else ()):
+                self._fly_fallback(m, now)
+            self._actuate(self.bridge.tick(now))  # its fallback's takeover, or its fail-safe
 
     def _watch(self, now: int) -> None:
         """The watchdog at this instant, before its sets (kite_msgs_py.watchdog): no set for
@@ -903,7 +1046,7 @@ class ClosedLoop:
             out = self.controller.stale(self._last_release_stamp_ns + (now - wd.last_used_ns))
             self.stale_commands += 1
             self._emit_steering(out.steering, now)
-            self.schedule.schedule_command(now, out.steering)
+            self._send(now, out.steering)
 
     def _record_output(self, m: MeasurementSet, out, release_ns: int) -> None:
         rec = self.record
@@ -949,6 +1092,40 @@ class ClosedLoop:
         return self
 
     # ---------------------------------------------------------------- results
+    def _bridge_summary(self) -> dict[str, Any]:
+        """What the bridge did (its counters, how long in each state) and, with a link outage,
+        what became of the kite from the outage on: its lowest elevation, and the cross-track
+        error (the distance to the configured figure eight, measured from the plant's positions
+        at the samples, whoever steered) during the outage and after it."""
+        from kite_sim.analysis import cross_track_errors
+
+        settings = self.config.settings
+        spans: dict[str, float] = collections.defaultdict(float)
+        ends = [t for t, _ in self.bridge_states[1:]] + [self.now_ns]
+        for (start, state), end in zip(self.bridge_states, ends):
+            spans[state] += (end - start) * 1e-9
+        out: dict[str, Any] = {
+            "fallback": settings.fallback, "link_outage": settings.link_outage,
+            "link_lost_sets": self.link_lost["sets"], "link_lost_commands": self.link_lost["commands"],
+            "bridge_counters": dict(self.bridge.counters),
+            "bridge_state_s": {state: round(spans[state], 9) for state in spans},
+        }
+        if self.outage_ns is not None and self.record.truth_time:
+            start, end = (t * 1e-9 for t in self.outage_ns)
+            times = np.asarray(self.record.truth_time)
+            positions = np.asarray(self.record.truth_position)
+            gamma = positions / np.linalg.norm(positions, axis=1)[:, None]
+            after = times >= start
+            x = cross_track_errors(gamma[after], self._start_curve, times=times[after])
+            during, later = times[after] < end, times[after] >= end
+            out.update(
+                min_elevation_after_outage_deg=(float(np.degrees(np.arcsin(gamma[after, 2].min())))
+                                                if after.any() else None),
+                mean_cross_track_error_outage=float(np.nanmean(x[during])) if during.any() else None,
+                mean_cross_track_error_after_outage=float(np.nanmean(x[later])) if later.any() else None,
+            )
+        return out
+
     def _note_configured_curve(self, stamp_ns: int) -> None:
         """Before each answer: if the controller's configured start has changed (its
         ``reference_moves``, or a ``move_reference``/``retarget`` on the running loop), the
@@ -1017,6 +1194,8 @@ class ClosedLoop:
             result["turbulence_coarse_segments"] = self.wind.coarse_segments
         if self.controller_wall_s:
             result["controller_step_us_median"] = float(np.median(self.controller_wall_s) * 1e6)
+        if self.bridge is not None:
+            result.update(self._bridge_summary())
         if hasattr(self.controller, "biased_plans"):  # the model-predictive supervisor's choices
             sup = self.controller
             result.update(supervisor_plans=sup.plans, supervisor_biased_plans=sup.biased_plans,

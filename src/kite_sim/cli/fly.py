@@ -129,6 +129,14 @@ def make_parser() -> argparse.ArgumentParser:
                    help="speed winch: it reaches --reel-speed in equal steps at the samples over this long, the "
                         "first at --reel-start (full speed one sample before its end), "
                         f"{run('reel_ramp')} (default 0: a step)")
+    p.add_argument("--fallback", choices=("none", "adaptive", "pi"),
+                   help="inprocess: a fallback controller on the kite's computer (kite-controller --role fallback), "
+                        "in hot standby on every set; kite-actuator-bridge (in the loop then, section bridge) flies "
+                        "its commands while the ground controller's are silent (simulation.fallback; default none)")
+    p.add_argument("--link-outage", metavar="START:END",
+                   help="inprocess: the link between the ground controller and the kite is lost from START to END "
+                        "[s of sim time] (its sets and commands lost then); kite-actuator-bridge in the loop flies "
+                        "the fallback's commands, or its fail-safe (simulation.link_outage; default none)")
     p.add_argument("--tether", choices=("chain", "spring_damper", "constraint"), help="tether model (default chain)")
     p.add_argument("--seed", type=int, help=f"seed of turbulence and sensor noise, {run('seed')} (default 0)")
     p.add_argument("--cycles", type=float,
@@ -176,7 +184,8 @@ def build_config(args: argparse.Namespace):
                        ("reel_speed", "reel_speed"), ("reel_start", "reel_start"), ("reel_ramp", "reel_ramp"),
                        ("winch", "winch"), ("reel_in_speed", "pumping_reel_in_speed"),
                        ("power_in", "pumping_power_in"), ("reel_in_min_airspeed", "pumping_min_airspeed"),
-                       ("seed", "seed"), ("cycles", "cycles")):
+                       ("seed", "seed"), ("cycles", "cycles"), ("fallback", "fallback"),
+                       ("link_outage", "link_outage")):
         value = getattr(args, opt)
         if value is not None:
             settings[field] = value
@@ -310,6 +319,15 @@ def _print_summary(summary: dict, out: Path | None, cfg, law_values: str | None 
         shown["dropout_probability"] = cfg.sensors.dropout_probability
     if cfg.settings.winch != "speed":
         shown["winch"] = cfg.settings.winch
+    if cfg.bridge_in_loop:  # who steered, and what became of the kite after the link was lost
+        shown["fallback"] = cfg.settings.fallback
+        for key in ("link_outage", "min_elevation_after_outage_deg", "mean_cross_track_error_outage",
+                    "mean_cross_track_error_after_outage"):
+            if summary.get(key) not in (None, ""):
+                shown[key] = summary[key]
+        for state, seconds in summary.get("bridge_state_s", {}).items():
+            if state in ("fallback", "timed_out"):
+                shown[f"bridge_{state}_s"] = seconds
     print("kite-fly summary")
     for k, v in shown.items():
         if isinstance(v, float):
@@ -607,6 +625,10 @@ def _main(argv: list[str] | None) -> int:
         cfg = build_config(args)
     except (ConfigError, ValueError) as exc:
         print(f"kite-fly: {exc}", file=sys.stderr)
+        return 2
+    if cfg.bridge_in_loop and args.transport != "inprocess":
+        print("kite-fly: --fallback and --link-outage (simulation.fallback, link_outage) need --transport inprocess "
+              "(the ROS graph's plant reads kite/steering, not kite-actuator-bridge's output)", file=sys.stderr)
         return 2
     if args.wall_clock and cfg.settings.controller == "none":
         print("kite-fly: --wall-clock needs a controller (it is none)", file=sys.stderr)
