@@ -35,8 +35,9 @@ def test_the_fail_safe_ramps_to_neutral_at_its_rate_from_the_timeout_whenever_th
     command ends it, and the next gap is a second timeout."""
     cfg = ActuatorBridgeConfig(scale=2.0, offset=0.1, command_timeout=0.5, neutral_rate=0.05, output_rate=10.0)
     b = SteeringBridge(cfg)
-    b.command(760 * MS, 0.012)  # from neutral at the start: 0.012 / 0.05 = 0.24 s to it
-    assert b.state == "resuming" and b.sent_steering == 0.0
+    # from neutral at the start, taken to be there one output period (0.1 s): 0.005 now, on it 0.14 s later
+    b.command(760 * MS, 0.012)
+    assert b.state == "resuming" and b.sent_steering == pytest.approx(0.005, abs=1e-15)
     assert b.command(1000 * MS, 0.012) == pytest.approx(0.1 + 2.0 * 0.012, abs=1e-15) and b.state == "forwarding"
     b.command(1200 * MS, math.nan)  # refused: the wait goes on from 1.0 s
     assert b.tick(1500 * MS) is None and b.state == "forwarding"  # exactly the timeout: not yet
@@ -60,12 +61,15 @@ def test_the_fail_safe_ramps_to_neutral_at_its_rate_from_the_timeout_whenever_th
 def test_a_bridge_started_in_flight_ramps_to_the_commands_from_neutral():
     """A walkthrough: a bridge restarted mid-flight jumped to the controller's command at once
     (up to the whole travel). It takes the actuator to be at neutral (where the bridge before
-    it left it) and ramps to the commands at neutral_rate."""
+    it left it), there for one output period (0.1 s), and ramps to the commands at
+    neutral_rate: a flight's first command, within the controller's own rate limit of
+    neutral, passes as it is."""
     b = SteeringBridge(ActuatorBridgeConfig(scale=1.0, offset=0.0, neutral_rate=0.05))
-    assert b.command(0, -0.015) == 0.0 and b.state == "resuming"
-    assert b.command(100 * MS, -0.015) == pytest.approx(-0.005, abs=1e-15)
-    assert b.command(200 * MS, -0.015) == pytest.approx(-0.010, abs=1e-15)
-    assert b.command(300 * MS, -0.015) == pytest.approx(-0.015, abs=1e-15) and b.state == "forwarding"
+    assert b.command(0, -0.015) == pytest.approx(-0.005, abs=1e-15) and b.state == "resuming"
+    assert b.command(100 * MS, -0.015) == pytest.approx(-0.010, abs=1e-15)
+    assert b.command(200 * MS, -0.015) == pytest.approx(-0.015, abs=1e-15) and b.state == "forwarding"
+    start = SteeringBridge(ActuatorBridgeConfig(neutral_rate=0.05))
+    assert start.command(0, 0.005) == 0.005 and start.state == "forwarding"
     assert b.neutral(400 * MS) == 0.0 and b.sent_steering == 0.0 and b.last_output == 0.0
 
 
@@ -95,7 +99,7 @@ def test_the_fallback_stands_by_takes_over_after_the_timeout_and_hands_back_each
     there from the command held (no step), by neutral_rate until it is on the fallback's
     commands, then exactly; kite/steering again: back to it at the same rate, the fallback in
     standby again."""
-    b = SteeringBridge(ActuatorBridgeConfig(command_timeout=0.5, neutral_rate=0.05))
+    b = SteeringBridge(ActuatorBridgeConfig(command_timeout=0.5, neutral_rate=0.05, handback_delay=0.0))
     b.command(-1000 * MS, 0.01)
     assert b.command(0, 0.01) == 0.01 and b.state == "forwarding"
     assert b.fallback_command(100 * MS, -0.01) is None  # standby: kite/steering is live
@@ -110,7 +114,7 @@ def test_the_fallback_stands_by_takes_over_after_the_timeout_and_hands_back_each
     assert b.tick(1150 * MS) is None and b.state == "fallback"
     # kite/steering again: ramped back to it from the fallback's last, the fallback in standby
     assert b.command(1200 * MS, -0.01) == pytest.approx(-0.005, abs=1e-15) and b.state == "resuming"
-    assert b.fallback_command(1250 * MS, 0.01) is None
+    assert b.resumed_from == "fallback" and b.fallback_command(1250 * MS, 0.01) is None
     assert b.command(1300 * MS, -0.01) == -0.01 and b.state == "forwarding"
     assert (b.counters["fallback_received"], b.counters["fallback_forwarded"], b.counters["forwarded"]) == (8, 6, 4)
 
@@ -136,16 +140,58 @@ def test_with_both_silent_the_fail_safe_ramps_from_the_later_timeout():
     assert b.fallback_command(1500 * MS, -0.01) == pytest.approx(-0.005, abs=1e-15)
 
 
-def test_the_fallback_flies_from_neutral_before_any_kite_steering_clipped_and_nan_refused():
+def test_the_fallback_never_takes_the_kite_before_kite_steerings_first_command():
+    """A fallback activated before the flight, while the pilot has the kite, sends commands the
+    bridge takes and does not send (a review: it had flown them from neutral); after
+    kite/steering's first command and its silence it takes over, clipped, NaN refused."""
     b = SteeringBridge(ActuatorBridgeConfig(scale=2.0, offset=0.1, neutral_rate=0.05))
-    assert b.fallback_command(0, math.nan) is None and b.state == "waiting" and b.tick(5000 * MS) is None
-    assert b.fallback_command(0, 0.02) == 0.1 and b.state == "fallback"  # from neutral, as a bridge started
-    assert b.fallback_steering == 0.015 and b.counters["clipped"] == 1
-    assert b.fallback_command(100 * MS, 0.01) == pytest.approx(0.1 + 2.0 * 0.005, abs=1e-15)
-    assert b.fallback_command(200 * MS, 0.01) == pytest.approx(0.1 + 2.0 * 0.01, abs=1e-15)
-    assert b.fallback_command(300 * MS, math.inf) is None and b.counters["refused_nonfinite"] == 2
-    # kite/steering's first command: back to it from the fallback's, 0.2 s of ramp since 0.2 s
-    assert b.command(400 * MS, -0.01) == pytest.approx(0.1, abs=1e-15) and b.state == "resuming"
+    assert b.fallback_command(0, math.nan) is None and b.counters["refused_nonfinite"] == 1
+    assert b.fallback_command(0, 0.02) is None and b.fallback_command(5000 * MS, 0.01) is None
+    assert b.state == "waiting" and b.tick(5050 * MS) is None and b.sent_steering is None
+    assert b.fallback_steering == 0.01 and b.counters["clipped"] == 1
+    assert b.command(5100 * MS, 0.0) == 0.1 and b.state == "forwarding"  # from neutral: on it
+    assert b.fallback_command(6100 * MS, 0.02) is None  # exactly the timeout: still kite/steering's
+    assert b.fallback_command(6200 * MS, 0.02) == 0.1 and b.state == "fallback"  # held, then the ramp
+    assert b.fallback_steering == 0.015 and b.counters["clipped"] == 3
+    assert b.fallback_command(6300 * MS, 0.02) == pytest.approx(0.1 + 2.0 * 0.005, abs=1e-15)
+    assert b.fallback_command(6400 * MS, math.inf) is None and b.counters["refused_nonfinite"] == 2
+
+
+def test_kite_steering_back_is_handed_the_kite_only_after_handback_delay_without_gaps():
+    """While the fallback flies, kite/steering that comes and goes (gaps over half
+    command_timeout) never takes the kite back; once it has come for handback_delay without
+    such a gap it does, ramped from the fallback's command. A fallback that falls silent
+    meanwhile hands kite/steering the kite at once."""
+    cfg = ActuatorBridgeConfig(command_timeout=0.5, neutral_rate=0.05, handback_delay=1.0)
+    b = SteeringBridge(cfg)
+    b.command(-1000 * MS, 0.0)
+    b.command(0, 0.0)
+    b.fallback_command(500 * MS, 0.01)
+    assert b.tick(600 * MS) == 0.0 and b.state == "fallback"
+    t = 600
+    for _ in range(8):  # the link comes and goes: one command every 0.3 s, each a new stretch
+        t += 300
+        assert b.command(t * MS, -0.01) is None and b.state == "fallback"
+        assert b.fallback_command(t * MS, 0.01) is not None
+    assert b.counters["forwarded"] == 2 and b.last_steering == -0.01  # taken, not sent
+    for k in range(9):  # back at 10 Hz: its stretch from the last of those (3.0 s), handed back 1.0 s on
+        t += 100
+        assert b.command(t * MS, -0.01) is None
+        assert b.fallback_command(t * MS, 0.01) == 0.01
+    t += 100
+    assert t == 4000 and b.command(t * MS, -0.01) == pytest.approx(0.01 - 0.05 * 0.1, abs=1e-15)  # ramped
+    assert (b.state, b.resumed_from) == ("resuming", "fallback") and b.fallback_command(t * MS, 0.01) is None
+    # the fallback silent while kite/steering has come back: kite/steering's at once, ramped
+    b = SteeringBridge(cfg)
+    b.command(-1000 * MS, 0.0)
+    b.command(0, 0.0)
+    b.fallback_command(500 * MS, 0.01)
+    b.tick(600 * MS)
+    assert b.fallback_command(700 * MS, 0.01) == pytest.approx(0.005, abs=1e-15)
+    assert b.command(1000 * MS, -0.01) is None and b.command(1600 * MS, -0.01) is None  # stretches of it
+    assert b.tick(1701 * MS) == pytest.approx(0.005, abs=1e-15)  # the fallback 1.001 s silent: held, ramp from here
+    assert b.state == "resuming" and b.resumed_from == "fallback"
+    assert b.command(1801 * MS, -0.01) == pytest.approx(0.0, abs=1e-15)
 
 
 @pytest.mark.parametrize("field, value, message", [

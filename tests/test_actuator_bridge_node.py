@@ -198,7 +198,7 @@ def test_the_fallback_controller_stands_by_then_flies_when_kite_steering_stops(b
     actuator (OK, "standing by"); kite/steering silent for command_timeout (0.3 s): the
     fallback's commands, ramped to at 0.05 rad/s from the one held, then exactly (ERROR,
     state fallback); the fallback silent too: the fail-safe takes the actuator to neutral."""
-    b = bridge({**PARAMS, "fallback_timeout": 0.3})
+    b = bridge({**PARAMS, "fallback_timeout": 0.3, "handback_delay": 0.0})
     b.fallback = b.node.create_publisher(Float64, topics.STEERING_FALLBACK, qos.qos_profile(topics.STEERING_FALLBACK))
     _first_command(b)
     b.spin_until(lambda: b.fallback.get_subscription_count(), 30.0, "the bridge's fallback subscription")
@@ -217,8 +217,12 @@ def test_the_fallback_controller_stands_by_then_flies_when_kite_steering_stops(b
     assert values and values[-1] == pytest.approx(0.1 + 2.0 * -0.01, abs=1e-12)
     assert all(a >= c for a, c in zip(values, values[1:])), "the takeover ramps down, never back"
     assert all(t - stopped >= 0.3e9 - 0.15e9 for t, _ in flown)  # not before the timeout (a loaded machine's margin)
+    # the takeover holds first (its ramp begins there), then 0.04 actuator units at 0.1 /s: 0.4 s,
+    # many steps (the fallback's commands every 20 ms), none a jump to the fallback's command
+    assert values[0] == pytest.approx(0.1 + 2.0 * 0.01, abs=1e-12)
     ramp = [(t, v) for t, v in flown if v > values[-1] + 1e-12]
-    assert ramp and (ramp[-1][0] - ramp[0][0]) * 1e-9 < 0.4 + 0.3  # 0.4 s of ramp, with a loaded machine's margin
+    on = next(t for t, v in flown if v <= values[-1] + 1e-12)
+    assert len(ramp) >= 5 and 0.4 - 0.1 <= (on - flown[0][0]) * 1e-9 < 0.4 + 0.3  # (a loaded machine's margins)
     b.spin_until(lambda: b.status[-1]["values"]["state"] == "fallback", 5.0, "the fallback's status")
     st = b.status[-1]
     assert st["level"] == "ERROR" and "flying the fallback controller's commands" in st["message"]

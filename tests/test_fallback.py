@@ -5,7 +5,8 @@ the kite's computer (kite_sim.runner; the bridge's rules are tests/test_actuator
 Calm air, the figure eight of the defaults, the link lost from 40 s to 70 s: the sets released
 then (10 Hz, 40.0 … 69.9 s) are exactly 300, the ground controller's last command before it
 came at 39.9 s, so the bridge's 1-s timeout runs out after 40.9 s and the fallback takes over
-at the 41.0-s instant, until the ground's first command after it, at 70.0 s."""
+at the 41.0-s instant, until the ground's commands, back from 70.0 s, have come for the
+bridge's 2-s handback_delay: 72.0 s."""
 
 from __future__ import annotations
 
@@ -34,29 +35,33 @@ def test_neutral_does_not_save_a_kite_that_loses_its_controller_in_crosswind_fli
 def test_a_fallback_controller_flies_the_kite_through_the_outage_and_hands_it_back():
     loop, s = _fly(link_outage=OUTAGE, fallback="adaptive")
     assert s["status"] == "completed" and s["link_lost_sets"] == 300
-    assert s["bridge_state_s"]["fallback"] == pytest.approx(29.0, abs=1e-9)  # 41.0 s to 70.0 s
+    assert s["bridge_state_s"]["fallback"] == pytest.approx(31.0, abs=1e-9)  # 41.0 s to 72.0 s
     assert s["bridge_counters"]["fallback_takeovers"] == 1 and s["bridge_counters"]["timeouts"] == 0
-    assert [state for _, state in loop.bridge_states] == ["resuming", "forwarding", "fallback", "resuming",
-                                                          "forwarding"]
+    assert [state for _, state in loop.bridge_states] == ["forwarding", "fallback", "resuming", "forwarding"]
     assert s["min_elevation_after_outage_deg"] > 20.0
     # on the figure eight throughout: the calm law's own cross-track J is ~0.002
     assert s["mean_cross_track_error_outage"] < 0.005 and s["mean_cross_track_error_after_outage"] < 0.005
     # the ground controller answered every set it got, the 701 outside the outage; one of its
     # watchdog's commands got through too, at 70.0 s (the watchdog acts before that instant's set)
     assert s["measurements"] == 1001 - 300 and s["bridge_counters"]["received"] == 1001 - 300 + 1
+    # of them the 21 from 70.0 s (its watchdog's and the set's) to 71.9 s taken while the
+    # fallback flew on, not forwarded
+    assert s["bridge_counters"]["forwarded"] == 1001 - 300 + 1 - 21
     assert s["bridge_counters"]["fallback_received"] == 1001
 
 
-def test_a_fallback_in_standby_never_flies_while_the_ground_controller_answers():
+@pytest.mark.parametrize("latency", [0.0, 0.1])
+def test_a_fallback_in_standby_never_flies_while_the_ground_controller_answers(latency):
     """No outage: every set's command reaches the kite through the bridge, none of the
-    fallback's; the ground controller flies the figure eight as it does without the bridge
-    (the bridge only ramps its very first command from neutral)."""
-    _, with_bridge = _fly(duration=60.0, fallback="pi")
-    _, alone = _fly(duration=60.0)
+    fallback's, also before the ground's first command arrives (0.1 s of actuation latency: a
+    review found the fallback flown from t = 0 then); the run is the one without the bridge,
+    bit for bit (its first command, within the law's rate limit of neutral, passes as it is)."""
+    _, with_bridge = _fly(duration=60.0, fallback="pi", actuation_latency=latency)
+    _, alone = _fly(duration=60.0, actuation_latency=latency)
     c = with_bridge["bridge_counters"]
     assert c["fallback_takeovers"] == 0 and c["fallback_forwarded"] == 0 and c["fallback_received"] == 601
-    assert c["forwarded"] == 601 and with_bridge["bridge_state_s"].get("fallback") is None
-    assert with_bridge["mean_tracking_error"] == pytest.approx(alone["mean_tracking_error"], rel=0.05)
+    assert c["forwarded"] == 601 - round(latency * 10) and with_bridge["bridge_state_s"].get("fallback") is None
+    assert with_bridge["mean_tracking_error"] == alone["mean_tracking_error"]
     assert "bridge_counters" not in alone
 
 
@@ -88,9 +93,75 @@ def test_bad_fallback_settings_are_refused_in_one_line(simulation, message):
     assert str(info.value).splitlines()[0].startswith(message)
 
 
+@pytest.mark.parametrize("sections, message", [
+    ({"simulation": {"fallback": "pi"}, "controller": {"steering_limit": 0.03}},
+     "bridge.steering_limit = 0.015 is out of range for controller steering_limit = 0.03: must be >= it (the bridge "
+     "would clip its commands) [rad]"),
+    ({"simulation": {"link_outage": "10:20"}, "bridge": {"command_timeout": 0.5}},
+     "bridge.command_timeout = 0.5 is out of range for controller measurement_timeout = 0.5: must be > it plus its "
+     "watchdog's period (0.55 s; a gap in the data, its watchdog's to answer, would trip the bridge) [s]"),
+    ({"simulation": {"fallback": "pi", "controller": "adaptive"}, "controller": {"measurement_timeout": 2.0},
+      "bridge": {"command_timeout": 3.0}},
+     "bridge.fallback_timeout = 1.0 is out of range for the fallback's (pi) measurement_timeout = 2.0: must be > it"),
+])
+def test_a_bridge_that_would_clip_or_trip_on_a_data_gap_is_refused(sections, message):
+    """A review: a bridge in the loop that clips the law's commands, or whose timeout a
+    controller's watchdog cannot beat, had flown silently (kite-operator check's rules on
+    hardware)."""
+    with pytest.raises(ConfigError) as info:
+        SimulationConfig.from_dict(sections)
+    assert str(info.value).splitlines()[0].startswith(message)
+    without = {k: v for k, v in sections.items() if k != "bridge"}
+    without["simulation"] = {k: v for k, v in without["simulation"].items() if k not in ("fallback", "link_outage")}
+    SimulationConfig.from_dict(without)  # (without the bridge in the loop: flown as before)
+
+
 def test_kite_fly_refuses_a_fallback_on_the_ros_transport(capsys):
     from kite_sim.cli.fly import main
 
     assert main(["--fallback", "pi", "--duration", "1"]) == 2
     assert capsys.readouterr().err.strip().startswith(
         "kite-fly: --fallback and --link-outage (simulation.fallback, link_outage) need --transport inprocess")
+
+
+def test_kite_fly_warns_of_a_bridge_section_not_flown_and_an_outage_after_the_end(tmp_path):
+    from kite_sim.cli.fly import build_config, make_parser, option_warnings
+
+    run_file = tmp_path / "run.yaml"
+    run_file.write_text("bridge: {on_timeout: hold}\n")
+    args = make_parser().parse_args(["--transport", "inprocess", "--config", str(run_file)])
+    cfg = build_config(args)
+    assert not cfg.bridge_in_loop and "bridge" not in cfg.to_dict()
+    assert ("--config's bridge section (on_timeout) is not flown: no bridge is in the loop without a fallback or a "
+            "link outage (--fallback, --link-outage)") in option_warnings(args, cfg)
+    args = make_parser().parse_args(["--transport", "inprocess", "--link-outage", "70:80", "--duration", "60"])
+    assert ("--link-outage 70:80: it would begin after the run ends (--duration 60); the bridge is in the loop all "
+            "the same") in option_warnings(args, build_config(args))
+
+
+def test_the_fallbacks_watchdog_keeps_it_flying_through_gaps_in_the_kites_data():
+    """A review: the in-process fallback had no watchdog, so a gap in the data longer than the
+    bridge's fallback_timeout dropped the kite to the fail-safe, where kite-controller's own
+    watchdog keeps kite/steering_fallback coming (its stale commands from measurement_timeout
+    on). 60 % of the samples lost, fallback_timeout 0.6 s: no timeout; without the watchdog's
+    commands there is one."""
+    sections = {"simulation": {"duration": 80.0, "fallback": "adaptive", "link_outage": OUTAGE},
+                "sensors": {"dropout_probability": 0.6}, "bridge": {"fallback_timeout": 0.6}}
+    loop = ClosedLoop(SimulationConfig.from_dict(sections)).run()
+    s = loop.summary()
+    assert s["status"] == "completed" and s["fallback_stale_commands"] > 0
+    assert s["bridge_counters"]["timeouts"] == 0 and s["bridge_counters"]["fallback_takeovers"] >= 1
+    deaf = ClosedLoop(SimulationConfig.from_dict(sections))
+
+    class Silent:  # the fallback's watchdog, never due
+        def __init__(self, wd):
+            self.wd = wd
+
+        def due(self, now):
+            return False
+
+        def __getattr__(self, name):
+            return getattr(self.wd, name)
+
+    deaf._fallback_watchdog = Silent(deaf._fallback_watchdog)
+    assert deaf.run().summary()["bridge_counters"]["timeouts"] > 0

@@ -537,6 +537,18 @@ def test_the_pre_flight_check_judges_the_actuator_bridge_and_the_sets_age():
                                     "controller's commands; its command_timeout 0.5 s is not above the controller's "
                                     "measurement_timeout plus its watchdog's period (0.55 s): a gap in the data trips "
                                     "its fail-safe first")]
+    # a fallback controller is judged against the bridge's fallback_timeout (a review: its
+    # command_timeout had been), and a missing bridge named as what should read it
+    fallback = preflight("/k", "inactive", all_five, ["kite_actuator_bridge"], statuses, 10.0,
+                         bridge(fallback_timeout=0.5), params, steering_topic=topics.STEERING_FALLBACK)
+    assert item(fallback, "bridge") == [("WARN", "bridge", "scale 120, offset 2.5, steering_limit 0.015 rad, "
+                                         "fallback_timeout 0.5 s; its fallback_timeout 0.5 s is not above the "
+                                         "controller's measurement_timeout plus its watchdog's period (0.55 s): a gap "
+                                         "in the data trips it past the fallback first")]
+    deaf = preflight("/k", "inactive", all_five, ["kite_recorder"], statuses, 10.0, {}, params,
+                     steering_topic=topics.STEERING_FALLBACK)
+    assert item(deaf, "actuator") == [("FAIL", "actuator", "nothing but the recorder subscribes "
+                                       "/k/kite/steering_fallback: is kite-actuator-bridge running?")]
 
 
 def test_fly_refuses_a_kite_whose_commands_reach_no_actuator():

@@ -1119,7 +1119,7 @@ def test_the_cross_track_error_after_a_move_at_once_is_the_distance_to_the_moved
     wrong lobe: 0.0301 against the true 0.0051 (a review). Checked against a brute-force
     distance to 20 000 points of each configured curve (which near the lobes' crossing may be
     to the lobe not flown, so a few samples differ by design)."""
-    from kite_sim.analysis import _cross_track_by_segment
+    from kite_sim.analysis import cross_track_by_segment
 
     cfg = SimulationConfig.from_dict({"simulation": {"duration": 60.0},
                                       "controller": {"reference_moves": "10:10:35", "reference_slew_rate": 0.0}})
@@ -1127,7 +1127,7 @@ def test_the_cross_track_error_after_a_move_at_once_is_the_distance_to_the_moved
     t = np.array(loop.record.stamp_ns) * 1e-9
     gamma = np.array(loop.record.gamma)
     curves = loop._configured_curves()
-    got = _cross_track_by_segment(t, gamma, curves)
+    got = cross_track_by_segment(t, gamma, curves)
     bounds = [start for start, _ in curves[1:]] + [np.inf]
     for (start, curve), end in zip(curves, bounds):
         points = curve.sample(20000)

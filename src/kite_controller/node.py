@@ -1466,7 +1466,7 @@ def main(args: list[str] | None = None) -> int:
 
     argv = list(args if args is not None else sys.argv)
     own, _ = node_args(argv[1:])
-    if own and own[0] in ("-h", "--help"):
+    if any(arg in ("-h", "--help") for arg in own):  # (after --role too)
         print_help(USAGE)  # (`| head` had ended in a BrokenPipeError traceback; a review)
         return 0
     role, why = _role(own)

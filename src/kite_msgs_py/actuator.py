@@ -12,7 +12,7 @@ on its own clock, whatever became of the ground station.
 
 Neutral does not save a kite flying crosswind figure eights in light wind: it flies straight on
 along its path, down into the ground when the commands stopped on a downstroke (in the
-simulation, 6 m/s wind, 20 kg: it crashed 6–11 s after every loss measured; holding the last
+simulation, 6 m/s wind, 20 kg: it crashed 6–15 s after every loss measured; holding the last
 command crashed it too, later; ``scripts/acceptance.py outage``). A kite that must survive a
 lost ground station needs a controller on the kite's computer: a second ``kite-controller``
 there, in hot standby on the kite's own sensor data (``kite-controller --role fallback``), whose
@@ -70,6 +70,10 @@ class ActuatorBridgeConfig(Config):
                                     doc="the fallback controller's commands (kite/steering_fallback) are flown while "
                                         "kite/steering is silent and they are no older than this; with neither, the "
                                         "fail-safe acts")
+    handback_delay: float = param(2.0, ge=0.0, le=60.0, unit="s",
+                                  doc="kite/steering back while the fallback flies: handed back to it once it has "
+                                      "come this long with no gap over half command_timeout (a link that comes and "
+                                      "goes keeps the fallback flying); 0: at its first command")
     on_timeout: str = param("neutral", choices=("neutral", "hold"),
                             doc="the fail-safe: neutral ramps the steering to 0 (the command to offset) at "
                                 "neutral_rate; hold keeps the last command")
@@ -97,6 +101,10 @@ class ActuatorBridgeConfig(Config):
         return round(self.fallback_timeout * 1e9)
 
     @property
+    def handback_delay_ns(self) -> int:
+        return round(self.handback_delay * 1e9)
+
+    @property
     def output_period_ns(self) -> int:
         return max(1, round(1e9 / self.output_rate))
 
@@ -109,16 +117,18 @@ class SteeringBridge:
 
     States (:data:`BRIDGE_STATES`): ``waiting`` before the first command (nothing sent; the
     actuator taken to be at neutral, so the first commands are ramped to from there);
-    ``forwarding`` kite/steering; ``fallback`` once kite/steering has been silent for
-    command_timeout (or before its first command) while the fallback controller's commands are
-    live, which are then sent, ramped to from where the actuator was at neutral_rate;
-    ``timed_out`` once neither is live (the fail-safe: the steering sent ramps from where it was
-    to 0 at neutral_rate, or is held); ``resuming`` when kite/steering comes again after the
-    fail-safe or the fallback, the steering sent then moving to the commanded one at
-    neutral_rate (no step of up to the whole travel: the controller's own rate limit counts
-    from its last command, not from where the fail-safe or the other controller took the
-    actuator), then forwarding. While kite/steering is live the fallback's commands are taken
-    and not sent (its hot standby)."""
+    ``forwarding`` kite/steering; ``fallback`` once kite/steering, heard before, has been
+    silent for command_timeout while the fallback controller's commands are live, which are then
+    sent, ramped to from where the actuator was at neutral_rate (never before kite/steering's
+    first command: a fallback activated before the flight does not take the kite from the
+    pilot); ``timed_out`` once neither is live (the fail-safe: the steering sent ramps from
+    where it was to 0 at neutral_rate, or is held); ``resuming`` when kite/steering comes again
+    after the fail-safe, or after the fallback once it has come for handback_delay without a
+    gap over half command_timeout (until then the fallback flies on), the steering sent then
+    moving to the commanded one at neutral_rate (no step of up to the whole travel: the
+    controller's own rate limit counts from its last command, not from where the fail-safe or
+    the other controller took the actuator), then forwarding. While kite/steering flies the
+    fallback's commands are taken and not sent (its hot standby)."""
 
     def __init__(self, config: ActuatorBridgeConfig) -> None:
         self.config = config
@@ -132,6 +142,9 @@ class SteeringBridge:
         self._failsafe_from = 0.0  #: the steering sent when the fail-safe began [rad]
         self._failsafe_ns = 0  #: when it began: the later of the two timeouts' ends [ns]
         self._catching_up = False  #: the fallback's commands not reached yet since it took over
+        self._back_since: int | None = None  #: kite/steering's stretch while the fallback flies began [ns]
+        #: the state ``resuming`` was entered from (waiting, timed_out or fallback)
+        self.resumed_from: str | None = None
         self._next_ns: int | None = None  #: no fail-safe command before this
         self.counters = {"received": 0, "forwarded": 0, "clipped": 0, "refused_nonfinite": 0, "timeouts": 0,
                          "failsafe_commands": 0, "fallback_received": 0, "fallback_forwarded": 0,
@@ -173,8 +186,10 @@ class SteeringBridge:
     def _from_neutral(self, now_ns: int) -> None:
         # a bridge (re)started mid-flight does not know where the actuator is; the one before it
         # left it at neutral (its last command, on the way out), so it goes from there at
-        # neutral_rate, not in one step to the controller's command (a walkthrough)
-        self.sent_steering, self.sent_ns = 0.0, now_ns
+        # neutral_rate, not in one step to the controller's command (a walkthrough); taken to
+        # have been there one output period, so that a first command within the controller's
+        # own rate limit of neutral (a flight's start) passes as it is, not one period late
+        self.sent_steering, self.sent_ns = 0.0, now_ns - self.config.output_period_ns
 
     def primary_live(self, now_ns: int) -> bool:
         """Whether kite/steering's last command is no older than command_timeout."""
@@ -186,17 +201,25 @@ class SteeringBridge:
 
     def command(self, now_ns: int, steering: float) -> float | None:
         """A ``kite/steering`` value [rad] at ``now_ns``: the actuator command for it, or None
-        when it is refused (not finite: the fail-safe's wait goes on from the last good one)."""
+        when it is refused (not finite: the fail-safe's wait goes on from the last good one), or
+        taken while the fallback flies until handback_delay is done."""
         self.counters["received"] += 1
         steering = self._taken(steering)
         if steering is None:
             return None
-        if self.state == "waiting":
-            self.state = "resuming"
-            self._from_neutral(now_ns)
-        elif self.state in ("timed_out", "fallback"):
-            self.state = "resuming"
-        self.last_steering, self.last_ns = steering, now_ns
+        if self.state == "fallback":
+            gap = 0 if self.last_ns is None else now_ns - self.last_ns
+            if self._back_since is None or 2 * gap > self.config.timeout_ns:  # a new stretch of it
+                self._back_since = now_ns
+            self.last_steering, self.last_ns = steering, now_ns
+            if now_ns - self._back_since < self.config.handback_delay_ns:
+                return None
+        else:
+            self.last_steering, self.last_ns = steering, now_ns
+        if self.state in ("waiting", "timed_out", "fallback"):
+            self.resumed_from, self.state = self.state, "resuming"
+            if self.resumed_from == "waiting":
+                self._from_neutral(now_ns)
         self._next_ns = None
         self.counters["forwarded"] += 1
         if self.state == "resuming":
@@ -208,24 +231,22 @@ class SteeringBridge:
 
     def fallback_command(self, now_ns: int, steering: float) -> float | None:
         """A ``kite/steering_fallback`` value [rad] at ``now_ns``: the actuator command for it
-        when kite/steering is silent (the fallback flies), else None (taken, in standby; also
-        when it is refused, not finite)."""
+        while the fallback flies, or takes over (kite/steering heard before and silent now);
+        else None (taken, in standby; also when it is refused, not finite)."""
         self.counters["fallback_received"] += 1
         steering = self._taken(steering)
         if steering is None:
             return None
         self.fallback_steering, self.fallback_ns = steering, now_ns
-        if self.primary_live(now_ns):
+        if self.state != "fallback" and (self.last_ns is None or self.primary_live(now_ns)):
             return None
         return self._fly_fallback(now_ns)
 
     def _fly_fallback(self, now_ns: int) -> float:
         if self.state != "fallback":
-            if self.state == "waiting":
-                self._from_neutral(now_ns)
-            else:  # the actuator stood where it was sent until now: the ramp begins here
-                self.sent_ns = now_ns
-            self.state, self._catching_up = "fallback", True
+            # the actuator stood where it was sent until now: the ramp begins here
+            self.sent_ns = now_ns
+            self.state, self._catching_up, self._back_since = "fallback", True, None
             self.counters["fallback_takeovers"] += 1
         self._next_ns = None
         target = self.fallback_steering
@@ -259,17 +280,24 @@ class SteeringBridge:
         return self.state == "timed_out" and (self.config.on_timeout == "hold" or self.failsafe_steering(now_ns) == 0.0)
 
     def tick(self, now_ns: int) -> float | None:
-        """At ``now_ns``: the fallback's first command (the one held: its ramp begins) when
-        kite/steering has just gone silent for longer than command_timeout while the fallback's
-        commands are live; the
-        fail-safe's actuator command when neither is live (at most one per output period);
-        else None."""
-        if self.sent_steering is None or self.primary_live(now_ns):
+        """At ``now_ns``: the held command when the fallback takes over (kite/steering, heard
+        before, silent for longer than command_timeout while the fallback's commands are live;
+        its ramp begins there); the first ramp step back to kite/steering when the fallback falls
+        silent while kite/steering has come back; the fail-safe's actuator command when neither
+        is live (at most one per output period); else None."""
+        if self.sent_steering is None:
             return None
-        if self.fallback_live(now_ns):
-            # kite/steering gone while the fallback stood by: it takes over now (its own
-            # commands carry it on from here)
-            return None if self.state == "fallback" else self._fly_fallback(now_ns)
+        if self.state == "fallback":
+            if self.fallback_live(now_ns):
+                return None  # its own commands carry it on
+            if self.primary_live(now_ns):  # the fallback gone, kite/steering back: to it, at once
+                self.resumed_from, self.state = "fallback", "resuming"
+                self.sent_ns = now_ns  # (held since the fallback's last: the ramp begins here)
+                return self._send(now_ns, self.sent_steering)
+        elif self.primary_live(now_ns):
+            return None
+        elif self.fallback_live(now_ns) and self.last_ns is not None:
+            return self._fly_fallback(now_ns)  # kite/steering gone while the fallback stood by
         if self.state != "timed_out":
             self.state = "timed_out"
             self.counters["timeouts"] += 1

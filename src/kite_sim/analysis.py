@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["cross_track_errors", "tracking_summary", "tracking_errors"]
+__all__ = ["cross_track_errors", "cross_track_by_segment", "tracking_summary", "tracking_errors"]
 
 
 
@@ -81,7 +81,9 @@ def scheduled_curves(curve, reference_moves: str, stamps_s) -> list[tuple[float,
     return out
 
 
-def _cross_track_by_segment(times: np.ndarray, gamma: np.ndarray, curve) -> np.ndarray:
+def cross_track_by_segment(times: np.ndarray, gamma: np.ndarray, curve) -> np.ndarray:
+    """:func:`cross_track_errors` against ``curve``, or, for a list of (from [s], curve) as
+    :func:`scheduled_curves` makes it, each sample against the curve of its time [s]."""
     if not isinstance(curve, list):
         return cross_track_errors(gamma, curve, times=times)
     x = np.full(len(times), np.nan)
@@ -219,7 +221,7 @@ def tracking_summary(
     out["mean_tracking_error"], out["tracking_gaps_s"] = _time_mean(e, t, gap)
     out["max_tracking_error"] = float(e.max())
     if curve is not None:
-        x = _cross_track_by_segment(times, gamma, curve)[window]
+        x = cross_track_by_segment(times, gamma, curve)[window]
         ok = np.isfinite(x)
         if ok.sum() >= 2 and t[ok][-1] > t[ok][0]:
             out["mean_cross_track_error"] = _time_mean(x[ok], t[ok], gap)[0]

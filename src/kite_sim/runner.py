@@ -222,7 +222,8 @@ class SimulationConfig:
         * its ``steering_limit`` within what the simulated plant accepts (hardware may allow
           more, so the law alone does not refuse it);
         * the supervisor only at constant tether length, and its ``supervisor_model`` file readable;
-        * a fallback or a link outage only with a controller.
+        * a fallback or a link outage only with a controller; with either, the bridge's steering
+          limit at least the controllers' and its timeouts above their watchdogs' (:meth:`_check_bridge`).
 
         Run by every construction (:meth:`from_dict`, :meth:`replace`, the constructor; not by
         unpickling), so a configuration that exists is one a run can be built from (with
@@ -239,6 +240,8 @@ class SimulationConfig:
         from kite_controller.supervisor import supervised
 
         law = self.law_config()
+        if self.bridge_in_loop:
+            self._check_bridge(law)
         period = 1.0 / self.sensors.rate
         if law.measurement_timeout <= period:  # (1-Hz sensors had flown a whole run stale, "completed"; a review)
             raise ConfigError(f"controller.measurement_timeout = {law.measurement_timeout!r} is out of range for "
@@ -262,6 +265,31 @@ class SimulationConfig:
 
                 load_model(law.supervisor_model)
 
+    def _check_bridge(self, law) -> None:
+        """With the bridge in the loop, its settings against the controllers' (kite-operator
+        check's rules on hardware, refusals here): a limit under a controller's (it would clip
+        its commands), a timeout a controller's watchdog cannot beat (a gap in the data would
+        hand the kite over)."""
+        bridge = self.bridge
+        laws = [("controller", law, "command_timeout", bridge.command_timeout)]
+        if self.settings.fallback != "none":
+            from kite_controller import config_class
+
+            fallback = config_class(self.settings.fallback).from_dict(self.fallback_settings())
+            laws.append((f"the fallback's ({self.settings.fallback})", fallback, "fallback_timeout",
+                         bridge.fallback_timeout))
+        for who, config, field, timeout in laws:
+            if bridge.steering_limit < config.steering_limit:
+                raise ConfigError(f"bridge.steering_limit = {bridge.steering_limit!r} is out of range for {who} "
+                                  f"steering_limit = {config.steering_limit!r}: must be >= it (the bridge would clip "
+                                  "its commands) [rad]")
+            beaten = config.measurement_timeout + watchdog_period_s(config.rate, config.measurement_timeout)
+            if timeout <= beaten:
+                raise ConfigError(f"bridge.{field} = {timeout!r} is out of range for {who} measurement_timeout = "
+                                  f"{config.measurement_timeout!r}: must be > it plus its watchdog's period "
+                                  f"({beaten:g} s; a gap in the data, its watchdog's to answer, would trip the "
+                                  "bridge) [s]")
+
     def to_dict(self) -> dict[str, Any]:
         """The run as it flies: the ``controller`` section is :meth:`controller_settings`
         (the tuned profile and the plant's kite mass written out), so a run directory's
@@ -275,7 +303,7 @@ class SimulationConfig:
             "sensors": self.sensors.to_dict(),
             "controller": self.controller_settings(),
         }
-        if self.bridge_in_loop or self.bridge != ActuatorBridgeConfig():  # (every other run's file as before)
+        if self.bridge_in_loop:  # (no bridge flew otherwise: no section of it; kite-fly warns of one given)
             out["bridge"] = self.bridge.to_dict()
         return out
 
@@ -846,8 +874,17 @@ class ClosedLoop:
         self.fallback = cfg.make_fallback() if self.bridge is not None else None
         self._fallback_schedule = ReferenceSchedule(self.fallback.config.reference_moves
                                                     if self.fallback is not None else "")
+        #: the fallback's own watchdog (its stale commands keep kite/steering_fallback live
+        #: through a gap in the data, as the node's do), and the last set it answered
+        self._fallback_watchdog = None
+        self._fallback_stamp_ns: int | None = None
+        if self.fallback is not None:
+            law = self.fallback.config
+            self._fallback_watchdog = LockstepWatchdog(ns_from_seconds(law.measurement_timeout),
+                                                       ns_from_seconds(watchdog_period_s(law.rate,
+                                                                                         law.measurement_timeout)))
         self.outage_ns = cfg.settings.link_outage_ns if self.bridge is not None else None
-        self.link_lost = {"sets": 0, "commands": 0}
+        self.link_lost = {"sets": 0, "commands": 0, "fallback_stale_commands": 0}
         #: (instant [ns], the bridge's state from then on), at each change
         self.bridge_states: list[tuple[int, str]] = []
         self.cycle_counter = CycleCounter(cfg.settings.cycles,
@@ -971,15 +1008,24 @@ class ClosedLoop:
         controller.retarget(law.replace(reference_azimuth=target[0], reference_elevation=target[1]))
         return True
 
-    def _fly_fallback(self, m: MeasurementSet, now: int) -> None:
-        """The fallback controller on the kite's computer: every set at once (no link), its
-        command to the bridge (flown while the ground controller's are silent)."""
-        fallback = self.fallback
-        self._move_reference(fallback, self._fallback_schedule, m)
-        fallback.observe_set_age(now - m.stamp_ns)
-        steering = fallback.update(m).steering
-        self._emit(topics.STEERING_FALLBACK, cdr.cdr_float64(steering), now)
-        self._actuate(self.bridge.fallback_command(now, steering))
+    def _fly_fallback(self, released: list[MeasurementSet], now: int) -> None:
+        """The fallback controller on the kite's computer at this instant: its watchdog's stale
+        command when no set came for its measurement_timeout, then every set released now (no
+        link); each command to the bridge (flown while the ground controller's are silent)."""
+        fallback, wd = self.fallback, self._fallback_watchdog
+        commands = []
+        if self._fallback_stamp_ns is not None and wd.due(now):
+            commands.append(fallback.stale(self._fallback_stamp_ns + (now - wd.last_used_ns)).steering)
+            self.link_lost["fallback_stale_commands"] += 1
+        for m in released:
+            self._move_reference(fallback, self._fallback_schedule, m)
+            fallback.observe_set_age(now - m.stamp_ns)
+            commands.append(fallback.update(m).steering)
+            wd.used(now)
+            self._fallback_stamp_ns = m.stamp_ns
+        for steering in commands:
+            self._emit(topics.STEERING_FALLBACK, cdr.cdr_float64(steering), now)
+            self._actuate(self.bridge.fallback_command(now, steering))
 
     def _handle_instant(self) -> None:
         now = self.now_ns
@@ -1024,10 +1070,10 @@ class ClosedLoop:
         for u in self.schedule.due_commands(now):
             self._apply(u)
         if self.bridge is not None:
-            # the fallback after the ground controller's commands due now (at the start, or with
-            # no actuation latency, the ground's first command comes first: no takeover then)
-            for m in (released if self.fallback is not None else ()):
-                self._fly_fallback(m, now)
+            # the fallback after the ground controller's commands due now (the bridge flies it
+            # only once the ground's have stopped; never before their first)
+            if self.fallback is not None:
+                self._fly_fallback(released, now)
             self._actuate(self.bridge.tick(now))  # its fallback's takeover, or its fail-safe
 
     def _watch(self, now: int) -> None:
@@ -1094,10 +1140,11 @@ class ClosedLoop:
     # ---------------------------------------------------------------- results
     def _bridge_summary(self) -> dict[str, Any]:
         """What the bridge did (its counters, how long in each state) and, with a link outage,
-        what became of the kite from the outage on: its lowest elevation, and the cross-track
-        error (the distance to the configured figure eight, measured from the plant's positions
-        at the samples, whoever steered) during the outage and after it."""
-        from kite_sim.analysis import cross_track_errors
+        what became of the kite from the outage on: its lowest elevation, and the mean
+        cross-track error (the distance to the figure eight the ground controller was configured
+        to fly, from the plant's positions at the samples, whoever steered; a plain mean over the
+        samples) during the outage and after it."""
+        from kite_sim.analysis import cross_track_by_segment
 
         settings = self.config.settings
         spans: dict[str, float] = collections.defaultdict(float)
@@ -1107,6 +1154,7 @@ class ClosedLoop:
         out: dict[str, Any] = {
             "fallback": settings.fallback, "link_outage": settings.link_outage,
             "link_lost_sets": self.link_lost["sets"], "link_lost_commands": self.link_lost["commands"],
+            "fallback_stale_commands": self.link_lost["fallback_stale_commands"],
             "bridge_counters": dict(self.bridge.counters),
             "bridge_state_s": {state: round(spans[state], 9) for state in spans},
         }
@@ -1116,7 +1164,7 @@ class ClosedLoop:
             positions = np.asarray(self.record.truth_position)
             gamma = positions / np.linalg.norm(positions, axis=1)[:, None]
             after = times >= start
-            x = cross_track_errors(gamma[after], self._start_curve, times=times[after])
+            x = cross_track_by_segment(times[after], gamma[after], self._configured_curves())
             during, later = times[after] < end, times[after] >= end
             out.update(
                 min_elevation_after_outage_deg=(float(np.degrees(np.arcsin(gamma[after, 2].min())))

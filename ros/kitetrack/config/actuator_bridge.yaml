@@ -13,6 +13,7 @@
                               # fail-safe (more than the controller's measurement_timeout plus its
                               # watchdog's period)
       fallback_timeout: 1.0   # s: the fallback's commands (kite/steering_fallback) count while this fresh
+      handback_delay: 2.0     # s of kite/steering back, without gaps, before the fallback hands it the kite
       on_timeout: neutral     # ramp to the offset at neutral_rate (or hold); neither saves a kite in
                               # crosswind flight: run a fallback controller (docs/hardware.md, section 3)
       neutral_rate: 0.05      # rad/s

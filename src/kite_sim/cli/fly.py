@@ -42,7 +42,7 @@ def make_parser() -> argparse.ArgumentParser:
                    help="ros: the ROS 2 graph (plant, sensors, controller, recorder node processes; more with "
                         "--viz, --ins, --wall-clock) in sim-time lockstep; inprocess: same objects, no ROS (default ros)")
     p.add_argument("--config", type=Path, help="YAML run configuration (sections simulation, plant, wind, "
-                   "turbulence, sensors, controller); options below override it")
+                   "turbulence, sensors, controller, bridge); options below override it")
     p.add_argument("--duration", type=float, metavar="S", help=f"simulated time, {run('duration')} (default 60)")
     p.add_argument("--controller", choices=("adaptive", "pi", "none"),
                    help="steering law (default adaptive; none: open loop, the steering held at 0)")
@@ -395,6 +395,13 @@ def option_warnings(args: argparse.Namespace, cfg) -> list[str]:
     if pumping_options and st.winch != "pumping":
         out.append(f"{', '.join(pumping_options)}: only the pumping winch uses "
                    f"{'it' if len(pumping_options) == 1 else 'them'} (--winch pumping; this run: {st.winch})")
+    if given and given.get("bridge") and not cfg.bridge_in_loop:  # (a review: it had gone into config.yaml, unflown)
+        out.append(f"--config's bridge section ({', '.join(sorted(given['bridge']))}) is not flown: no bridge is in "
+                   "the loop without a fallback or a link outage (--fallback, --link-outage)")
+    outage = st.link_outage_ns if cfg.bridge_in_loop else None
+    if outage is not None and outage[0] >= round(st.duration * 1e9):
+        out.append(f"--link-outage {st.link_outage}: it would begin after the run ends (--duration {st.duration:g}); "
+                   "the bridge is in the loop all the same")
     if st.winch == "tension" and st.reel_speed == 0.0:
         out.append("--winch tension with --reel-speed 0 never reels: --reel-speed is its largest reel-out speed")
     if st.winch != "speed" or st.reel_speed != 0.0:

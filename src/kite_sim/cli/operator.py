@@ -667,10 +667,11 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
     if drivers or not deaf:
         out.append(("PASS", "actuator", f"{', '.join(sorted(set(drivers)))} subscribes {steering}") if drivers else
                    ("FAIL", "actuator", f"nothing {'but the recorder ' if recorders else ''}subscribes {steering}: "
-                                        "is the pod's driver running?"))
+                                        + ("is kite-actuator-bridge running?" if steering_topic == topics.STEERING_FALLBACK
+                                           else "is the pod's driver running?")))
     bridge = others.get("kitetrack/actuator_bridge")
     if bridge is not None:
-        out.append(_bridge_verdict(bridge["values"], parameters or {}))
+        out.append(_bridge_verdict(bridge["values"], parameters or {}, fallback=steering_topic == topics.STEERING_FALLBACK))
     if not recorders and "kitetrack/recorder" not in others:
         out.append(("WARN", "recorder", "nothing records this flight (kite-record)"))
     for name, d in sorted(others.items()):
@@ -679,17 +680,21 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
     return out
 
 
-def _bridge_verdict(values: dict[str, str], parameters: dict[str, Any]) -> tuple[str, str, str]:
+def _bridge_verdict(values: dict[str, str], parameters: dict[str, Any], fallback: bool = False) -> tuple[str, str, str]:
     """kite-actuator-bridge's settings (from its status) against the example's and the
     controller's: a scale and offset still the example's (1, 0), a steering limit under the
     controller's (the bridge would clip its commands), a command_timeout the controller's own
-    watchdog could not beat (a gap in the data would trip the fail-safe first)."""
+    watchdog could not beat (a gap in the data would trip the fail-safe first); for a
+    ``fallback`` controller its fallback_timeout instead (a gap would end the fallback's
+    flight)."""
     from kite_msgs_py.actuator import ActuatorBridgeConfig
     from kite_msgs_py.watchdog import watchdog_period_s
 
     try:
         scale, offset = float(values["scale"]), float(values["offset"])
-        limit, timeout = float(values["steering_limit"]), float(values["command_timeout"])
+        limit = float(values["steering_limit"])
+        timeout_name = "fallback_timeout" if fallback else "command_timeout"
+        timeout = float(values[timeout_name])
     except (KeyError, ValueError):
         return ("WARN", "bridge", "kite-actuator-bridge's status has no settings (an older version?): not checked")
     example = ActuatorBridgeConfig()
@@ -703,9 +708,10 @@ def _bridge_verdict(values: dict[str, str], parameters: dict[str, Any]) -> tuple
     if isinstance(own_timeout, float) and isinstance(rate, float) and rate > 0:
         slowest = own_timeout + watchdog_period_s(rate, own_timeout)
         if timeout <= slowest:
-            said.append(f"its command_timeout {timeout:g} s is not above the controller's measurement_timeout plus "
-                        f"its watchdog's period ({slowest:g} s): a gap in the data trips its fail-safe first")
-    text = f"scale {scale:g}, offset {offset:g}, steering_limit {limit:g} rad, command_timeout {timeout:g} s"
+            said.append(f"its {timeout_name} {timeout:g} s is not above the controller's measurement_timeout plus "
+                        f"its watchdog's period ({slowest:g} s): a gap in the data trips "
+                        + ("it past the fallback first" if fallback else "its fail-safe first"))
+    text = f"scale {scale:g}, offset {offset:g}, steering_limit {limit:g} rad, {timeout_name} {timeout:g} s"
     return ("WARN", "bridge", f"{text}; " + "; ".join(said)) if said else ("PASS", "bridge", text)
 
 

@@ -14,8 +14,9 @@ float64``). Reliable, keep-last 10, volatile: a reliable or best-effort reader m
 It also reads ``kite/steering_fallback`` (the same QoS), the commands of a fallback controller
 on the kite's computer (``kite-controller --role fallback``, in hot standby on the kite's own
 data): with no ``kite/steering`` for ``bridge.command_timeout`` (the steady clock: the wall's,
-whatever the node's clock) it flies those instead, ramped to from where the actuator was at
-``bridge.neutral_rate``, and back to ``kite/steering`` the same way when it returns; neutral
+whatever the node's clock), once ``kite/steering`` has been heard, it flies those instead,
+ramped to from where the actuator was at ``bridge.neutral_rate``, and back to
+``kite/steering`` the same way once it has come again for ``bridge.handback_delay``; neutral
 does not save a kite flying crosswind (``kite_msgs_py.actuator``). With neither (the fallback's
 commands older than ``bridge.fallback_timeout``, or none) it takes the actuator to neutral itself, ramped at ``bridge.neutral_rate`` to
 ``offset`` (``bridge.on_timeout: hold`` keeps the last command), sent ``bridge.output_rate``
@@ -135,6 +136,8 @@ class ActuatorBridgeNode:
                   f"no kite/steering for {b.age_ns(now) * 1e-9:.1f} s")
         fallback_age = b.fallback_age_ns(now)
         if b.state == "fallback":  # the kite's own controller flies it: the ground's is lost
+            if b.primary_live(now):  # back, not handed the kite yet
+                silent = f"kite/steering back, handed back once it has come for {self.config.handback_delay:g} s"
             level, message = dg.ERROR, (f"{silent}: flying the fallback controller's commands "
                                         f"(kite/steering_fallback; sent {b.last_output:.6g})")
             if deaf:
@@ -157,8 +160,9 @@ class ActuatorBridgeNode:
             level, message = dg.OK, "waiting for the first kite/steering command (nothing sent yet)"
         elif b.state == "resuming":
             level, message = dg.WARN, (f"ramping to the commands at {self.config.neutral_rate:g} rad/s from where "
-                                       + ("the fail-safe left the actuator" if b.counters["timeouts"] else
-                                          "it is taken to be at the start, neutral"))
+                                       + {"timed_out": "the fail-safe left the actuator",
+                                          "fallback": "the fallback controller left the actuator"}.get(
+                                              b.resumed_from, "it is taken to be at the start, neutral"))
         else:
             level, message = dg.OK, "forwarding"
         notes = [deaf] if deaf else []
@@ -177,6 +181,8 @@ class ActuatorBridgeNode:
             message = "; ".join([message, *notes])
         if final:  # (a WARN: nothing bridges the kite's steering any more)
             level, message = dg.WARN, (f"stopped after {counters['forwarded']} commands forwarded" +
+                                       (f" and {counters['fallback_forwarded']} of the fallback's"
+                                        if counters["fallback_forwarded"] else "") +
                                        ("; the actuator sent to neutral" if final == "neutral" else ""))
         age = b.age_ns(now)
         self.diag.publish(self.node.get_clock().now().nanoseconds, level, message, {
@@ -214,7 +220,8 @@ class ActuatorBridgeNode:
         self._publish_diagnostics(monotonic_ns(), final=final)
         self.diag.flush(1.0)
         c = self.bridge.counters
-        self.node.get_logger().info(f"stopped: {c['forwarded']} commands forwarded, {c['timeouts']} timeouts, "
+        self.node.get_logger().info(f"stopped: {c['forwarded']} commands forwarded, {c['fallback_forwarded']} of the "
+                                    f"fallback's ({c['fallback_takeovers']} takeovers), {c['timeouts']} timeouts, "
                                     f"{c['refused_nonfinite']} refused, {c['clipped']} clipped")
         return 0
 
