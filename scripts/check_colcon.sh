@@ -64,8 +64,8 @@ found = sorted(p.name for p in lib.iterdir() if p.is_file() and os.access(p, os.
 print("prefix", prefix, "share", share)
 print("programs", len(found), " ".join(found))
 assert found == sorted(scripts), (found, sorted(scripts))
-for f in ("package.xml", "launch/kite.launch.py", "config/controller.yaml", "config/nav_adapter.yaml",
-          "config/actuator_bridge.yaml"):
+for f in ("package.xml", "launch/kite.launch.py", "launch/onboard.launch.py", "config/controller.yaml",
+          "config/controller_fallback.yaml", "config/nav_adapter.yaml", "config/actuator_bridge.yaml"):
     assert (share / f).is_file(), f
 for name in found:  # every program answers --help (none starts a node for it)
     done = subprocess.run([str(lib / name), "--help"], capture_output=True, text=True, timeout=120)
@@ -80,22 +80,29 @@ env = dict(os.environ, ROS_DOMAIN_ID=str(40 + os.getpid() % 60), ROS_AUTOMATIC_D
 controller = subprocess.Popen([str(lib / "kite-controller"), "--ros-args", "--params-file",
                                str(share / "config" / "controller.yaml"), "--ros-args", "-r", "__ns:=/kite1"], env=env,
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+# and onboard.launch.py's fallback beside it, with its own example file
+fallback = subprocess.Popen([str(lib / "kite-controller"), "--role", "fallback", "--ros-args", "--params-file",
+                             str(share / "config" / "controller_fallback.yaml"), "--ros-args", "-r", "__ns:=/kite1"],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 try:
-    state = None
-    for _ in range(20):
-        asked = subprocess.run([str(lib / "kite-operator"), "--namespace", "/kite1", "state"], env=env,
-                               capture_output=True, text=True, timeout=60)
-        state = asked.stdout.strip()
-        if asked.returncode == 0:
-            break
-        time.sleep(0.5)
-    print("kite-controller with config/controller.yaml in /kite1:", state)
-    assert state == "unconfigured", (state, asked.stderr)
+    for node, name in (("kite_controller", "config/controller.yaml"),
+                       ("kite_controller_fallback", "config/controller_fallback.yaml, --role fallback")):
+        state = None
+        for _ in range(20):
+            asked = subprocess.run([str(lib / "kite-operator"), "--namespace", "/kite1", "--node", node, "state"],
+                                   env=env, capture_output=True, text=True, timeout=60)
+            state = asked.stdout.strip()
+            if asked.returncode == 0:
+                break
+            time.sleep(0.5)
+        print(f"kite-controller with {name} in /kite1 ({node}):", state)
+        assert state == "unconfigured", (state, asked.stderr)
 finally:
-    controller.terminate()
-    out, _ = controller.communicate(timeout=30)
-assert controller.returncode == 0, (controller.returncode, out)
-print("kite-controller stopped by SIGTERM: exit 0")
+    for proc in (controller, fallback):
+        proc.terminate()
+    outs = [proc.communicate(timeout=30)[0] for proc in (controller, fallback)]
+assert controller.returncode == 0 and fallback.returncode == 0, (controller.returncode, fallback.returncode, outs)
+print("kite-controller and its fallback stopped by SIGTERM: exit 0")
 CHECK
      # a Python that cannot import kitetrack (a system colcon's shebang): one line, status 2
      if [ -x /usr/bin/python3 ]; then

@@ -99,8 +99,9 @@ def test_setup_installs_every_pip_program_into_lib_kitetrack_and_the_share_files
     assert files == {
         "share/ament_index/resource_index/packages": ["resource/kitetrack"],
         "share/kitetrack": ["package.xml"],
-        "share/kitetrack/launch": ["launch/kite.launch.py"],
-        "share/kitetrack/config": ["config/actuator_bridge.yaml", "config/controller.yaml", "config/nav_adapter.yaml"],
+        "share/kitetrack/launch": ["launch/kite.launch.py", "launch/onboard.launch.py"],
+        "share/kitetrack/config": ["config/actuator_bridge.yaml", "config/controller.yaml",
+                                   "config/controller_fallback.yaml", "config/nav_adapter.yaml"],
     }
     for srcs in files.values():
         assert all((PACKAGE_DIR / s).is_file() for s in srcs)
@@ -195,9 +196,10 @@ class _Context:
         self.launch_configurations = values
 
 
-def _launch_description(monkeypatch):
-    """ros/kitetrack/launch/kite.launch.py's description, built on a stub of the launch and
-    launch_ros APIs it uses (neither is on PyPI): the actions with their arguments."""
+def _launch_description(monkeypatch, file: str = "kite.launch.py"):
+    """ros/kitetrack/launch/<file>'s description (kite.launch.py: the ground station's), built
+    on a stub of the launch and launch_ros APIs it uses (neither is on PyPI): the actions with
+    their arguments."""
     import types
 
     stubs = {
@@ -214,7 +216,7 @@ def _launch_description(monkeypatch):
     for name, attrs in stubs.items():
         monkeypatch.setitem(sys.modules, name, types.SimpleNamespace(**attrs))
     _Substitution.made = []
-    module = runpy.run_path(str(PACKAGE_DIR / "launch" / "kite.launch.py"))
+    module = runpy.run_path(str(PACKAGE_DIR / "launch" / file))
     return module, module["generate_launch_description"]()
 
 
@@ -302,6 +304,50 @@ def test_the_launch_file_starts_the_controller_with_its_parameters_file_and_the_
     own = make_parser().parse_args(node_args(_command(nodes[3], flight)[1:])[0])
     assert (own.out, own.topics) == ("flights/kite2", ["all"])
     assert all(node_args(_command(n, flight)[1:])[0] == [] for n in nodes[:3])
+
+
+def test_the_onboard_launch_file_starts_the_bridge_the_fallback_and_on_request_the_adapter(monkeypatch):
+    """onboard.launch.py, the kite's own computer: kite-actuator-bridge (its output remapped
+    onto the actuator's topic, its end the launch's), the fallback controller
+    (kite-controller --role fallback, before --ros-args, as its main reads it) and, with
+    adapter:=true, kite-nav-adapter, each with its parameters file as a ROS argument."""
+    _, actions = _launch_description(monkeypatch, "onboard.launch.py")
+    declared = [a.args[0] for a in actions if type(a).__name__ == "DeclareLaunchArgument"]
+    used = {s.args[0] for s in _Substitution.made if isinstance(s, _LaunchConfiguration)}
+    assert used == set(declared) == {"namespace", "bridge_params", "actuator_topic", "fallback", "fallback_params",
+                                     "adapter", "adapter_params", "odometry_topic", "imu_topic", "wind_topic"}
+    nodes = [a for a in actions if type(a).__name__ == "Node"]
+    config = PACKAGE_DIR / "config"
+    defaults = _values(actions)
+    assert [_command(n, defaults) for n in nodes] == [
+        ["kite-actuator-bridge", "--ros-args", "--params-file", str(config / "actuator_bridge.yaml"), "--ros-args",
+         "-r", "__ns:=/kite1", "-r", "actuator/command:=steering_controller/commands"],
+        ["kite-controller", "--role", "fallback", "--ros-args", "--params-file", str(config / "controller_fallback.yaml"),
+         "--ros-args", "-r", "__ns:=/kite1"],
+        None]
+    site = _values(actions, namespace="kite2", fallback="false", adapter="true", adapter_params="/site/ins.yaml",
+                   odometry_topic="/ins/odometry")
+    assert [_command(n, site) for n in nodes][1:] == [None, [
+        "kite-nav-adapter", "--ros-args", "--params-file", "/site/ins.yaml", "--ros-args", "-r", "__ns:=/kite2",
+        "-r", "nav/odometry:=/ins/odometry", "-r", "nav/imu:=nav/imu", "-r", "nav/wind:=nav/wind"]]
+    assert [type(n.kwargs.get("on_exit")).__name__ for n in nodes] == ["Shutdown", "NoneType", "NoneType"]
+    assert not any("parameters" in n.kwargs for n in nodes)
+    # the fallback's main takes the role from before --ros-args
+    from kite_controller.node import _role
+    from kite_sim.nodes import node_args
+
+    assert _role(node_args(_command(nodes[1], defaults)[1:])[0]) == ("fallback", "")
+
+
+def test_the_fallback_example_flies_the_controller_example_under_its_own_node_name():
+    """config/controller_fallback.yaml is controller.yaml's entry under the fallback's node name
+    (rcl's parameter files have no YAML aliases to share one), every value the same."""
+    import yaml
+
+    primary = yaml.safe_load((PACKAGE_DIR / "config" / "controller.yaml").read_text())
+    fallback = yaml.safe_load((PACKAGE_DIR / "config" / "controller_fallback.yaml").read_text())
+    assert list(primary) == ["/**/kite_controller"] and list(fallback) == ["/**/kite_controller_fallback"]
+    assert fallback["/**/kite_controller_fallback"] == primary["/**/kite_controller"]
 
 
 def test_the_launch_file_refuses_a_recorder_without_a_bag_directory(monkeypatch):
