@@ -244,7 +244,9 @@ def test_the_controller_flies_an_ins_through_the_adapter_as_it_flies_the_contrac
     assert pair.steering[-len(expected):] == expected and len(pair.steering) - len(expected) in (0, used - len(answered))
     assert pair.spin_until(lambda: any(s["values"].get("last_invalid") == "position is not finite"
                                        for s in pair.adapter_status), 5.0, "the adapter's status")
-    status = next(s for s in pair.adapter_status if s["values"].get("last_invalid"))
+    # (the status that says it: an earlier one may name another drop, e.g. odometry before the
+    # first wind on a loaded machine, counted under its own reason, with invalid still 0)
+    status = next(s for s in pair.adapter_status if s["values"].get("last_invalid") == "position is not finite")
     assert status["values"]["invalid"] == "1"
     # the scripted wind blows along ground x: from where adapter.wind_from says, no warning
     assert (status["values"]["wind_from_measured_deg"], status["values"]["wind_azimuth_deg"]) == ("225.0", "0.0")
