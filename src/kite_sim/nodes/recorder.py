@@ -345,7 +345,7 @@ def make_parser() -> argparse.ArgumentParser:
                                 "(rosbag2 layout). ROS arguments follow --ros-args.")
     p.add_argument("--out", help="bag directory to create (parameter ros.output)")
     p.add_argument("--topics", nargs="+", help="topics or groups (measurement, commands, telemetry, all, viz, "
-                                               "actuator)")
+                                               "actuator, fallback)")
     p.add_argument("--require", nargs="+", help="topics that need a publisher before the recorder reports ready")
     p.add_argument("--sim-time", action="store_true", help="log times from /clock (sim time)")
     p.add_argument("--drain", type=float, help="seconds to keep receiving after SIGINT/SIGTERM")
