@@ -84,6 +84,28 @@ def test_a_gap_while_resuming_ramps_from_what_was_sent_not_from_the_command():
     assert b.tick(1201 * MS) == pytest.approx(0.005 - 0.05 * 0.001, abs=1e-15)  # from 0.005, not 0.015
 
 
+def test_no_change_of_source_steps_the_actuator_more_than_a_command_periods_ramp():
+    """A review: a hand-back long after the fallback's last command, a return after the
+    fail-safe at a 1-Hz output rate and a start at 1 Hz had each allowed a step of up to twice
+    the travel (the ramp counted from the last send). Each change of who steers allows
+    neutral_rate × command_period (0.005 rad) at once."""
+    b = SteeringBridge(ActuatorBridgeConfig(command_timeout=0.5, fallback_timeout=5.0, handback_delay=0.0))
+    b.command(-1000 * MS, 0.0)
+    b.command(0, 0.0)
+    b.fallback_command(500 * MS, -0.015)
+    b.tick(600 * MS)
+    for t in range(700, 4100, 100):
+        b.fallback_command(t * MS, -0.015)
+    assert b.sent_steering == -0.015  # silent from 4.0 s, still live at 8.0 s
+    assert b.command(8000 * MS, 0.015) == pytest.approx(-0.010, abs=1e-15) and b.resumed_from == "fallback"
+    slow = SteeringBridge(ActuatorBridgeConfig(command_timeout=0.5, on_timeout="hold", output_rate=1.0))
+    slow.command(-1000 * MS, -0.005)
+    slow.command(0, -0.005)
+    assert slow.tick(600 * MS) == -0.005 and slow.tick(1000 * MS) is None  # held, once a second
+    assert slow.command(1550 * MS, 0.015) == pytest.approx(0.0, abs=1e-15)  # 0.95 s after the send: one step
+    assert SteeringBridge(ActuatorBridgeConfig(output_rate=1.0)).command(5000 * MS, 0.015) == pytest.approx(0.005)
+
+
 @pytest.mark.parametrize("on_timeout, rate, expected", [("hold", 0.05, 0.1 + 2.0 * 0.012), ("neutral", 0.0, 0.1)])
 def test_the_fail_safe_holds_or_goes_to_neutral_at_once(on_timeout, rate, expected):
     b = SteeringBridge(ActuatorBridgeConfig(scale=2.0, offset=0.1, on_timeout=on_timeout, neutral_rate=rate))
@@ -96,27 +118,27 @@ def test_the_fail_safe_holds_or_goes_to_neutral_at_once(on_timeout, rate, expect
 def test_the_fallback_stands_by_takes_over_after_the_timeout_and_hands_back_each_ramped():
     """kite/steering_fallback while kite/steering is live: taken, not sent. kite/steering silent
     for command_timeout: the fallback takes over at the first tick after, its ramp beginning
-    there from the command held (no step), by neutral_rate until it is on the fallback's
-    commands, then exactly; kite/steering again: back to it at the same rate, the fallback in
-    standby again."""
+    there from the command held (one command_period's step, 0.005, at once), by neutral_rate
+    until it is on the fallback's commands, then exactly; kite/steering again: back to it at the
+    same rate, the fallback in standby again."""
     b = SteeringBridge(ActuatorBridgeConfig(command_timeout=0.5, neutral_rate=0.05, handback_delay=0.0))
     b.command(-1000 * MS, 0.01)
     assert b.command(0, 0.01) == 0.01 and b.state == "forwarding"
     assert b.fallback_command(100 * MS, -0.01) is None  # standby: kite/steering is live
     assert b.tick(500 * MS) is None and b.fallback_command(500 * MS, -0.01) is None  # exactly the timeout
-    assert b.tick(600 * MS) == 0.01  # the takeover: held, the ramp begins now
+    assert b.tick(600 * MS) == pytest.approx(0.005, abs=1e-15)  # the takeover: the ramp begins now
     assert b.state == "fallback" and b.counters["fallback_takeovers"] == 1 and b.counters["timeouts"] == 0
-    assert b.fallback_command(700 * MS, -0.01) == pytest.approx(0.005, abs=1e-15)
-    assert b.fallback_command(800 * MS, -0.01) == pytest.approx(0.0, abs=1e-15)
-    assert b.fallback_command(900 * MS, -0.01) == pytest.approx(-0.005, abs=1e-15)
-    assert b.fallback_command(1000 * MS, -0.01) == -0.01  # on it
+    assert b.fallback_command(700 * MS, -0.01) == pytest.approx(0.0, abs=1e-15)
+    assert b.fallback_command(800 * MS, -0.01) == pytest.approx(-0.005, abs=1e-15)
+    assert b.fallback_command(900 * MS, -0.01) == -0.01  # on it
+    assert b.fallback_command(1000 * MS, -0.01) == -0.01
     assert b.fallback_command(1100 * MS, 0.0) == 0.0  # then exactly (its own rate limit is the controller's)
     assert b.tick(1150 * MS) is None and b.state == "fallback"
     # kite/steering again: ramped back to it from the fallback's last, the fallback in standby
     assert b.command(1200 * MS, -0.01) == pytest.approx(-0.005, abs=1e-15) and b.state == "resuming"
     assert b.resumed_from == "fallback" and b.fallback_command(1250 * MS, 0.01) is None
     assert b.command(1300 * MS, -0.01) == -0.01 and b.state == "forwarding"
-    assert (b.counters["fallback_received"], b.counters["fallback_forwarded"], b.counters["forwarded"]) == (8, 6, 4)
+    assert (b.counters["fallback_received"], b.counters["fallback_forwarded"], b.counters["forwarded"]) == (8, 5, 4)
 
 
 def test_with_both_silent_the_fail_safe_ramps_from_the_later_timeout():
@@ -135,9 +157,10 @@ def test_with_both_silent_the_fail_safe_ramps_from_the_later_timeout():
     assert b.tick(1140 * MS) == pytest.approx(0.01 - 0.05 * 0.04, abs=1e-15)
     assert b.state == "timed_out" and b.counters["timeouts"] == 1
     assert b.tick(1340 * MS) == 0.0 and b.settled(1340 * MS)  # 0.01 / 0.05 = 0.2 s after 1.1 s
-    assert b.fallback_command(1400 * MS, -0.01) == 0.0  # the fallback again: from neutral, held first
+    # the fallback again: from neutral, sent last at 1.34 s (0.06 s of ramp, less than a command_period)
+    assert b.fallback_command(1400 * MS, -0.01) == pytest.approx(-0.003, abs=1e-15)
     assert b.state == "fallback" and b.counters["fallback_takeovers"] == 2
-    assert b.fallback_command(1500 * MS, -0.01) == pytest.approx(-0.005, abs=1e-15)
+    assert b.fallback_command(1500 * MS, -0.01) == pytest.approx(-0.008, abs=1e-15)
 
 
 def test_the_fallback_never_takes_the_kite_before_kite_steerings_first_command():
@@ -151,10 +174,13 @@ def test_the_fallback_never_takes_the_kite_before_kite_steerings_first_command()
     assert b.fallback_steering == 0.01 and b.counters["clipped"] == 1
     assert b.command(5100 * MS, 0.0) == 0.1 and b.state == "forwarding"  # from neutral: on it
     assert b.fallback_command(6100 * MS, 0.02) is None  # exactly the timeout: still kite/steering's
-    assert b.fallback_command(6200 * MS, 0.02) == 0.1 and b.state == "fallback"  # held, then the ramp
-    assert b.fallback_steering == 0.015 and b.counters["clipped"] == 3
-    assert b.fallback_command(6300 * MS, 0.02) == pytest.approx(0.1 + 2.0 * 0.005, abs=1e-15)
+    assert b.fallback_command(6200 * MS, 0.02) == pytest.approx(0.1 + 2.0 * 0.005, abs=1e-15)  # one step
+    assert b.state == "fallback" and b.fallback_steering == 0.015 and b.counters["clipped"] == 3
+    assert b.fallback_command(6300 * MS, 0.02) == pytest.approx(0.1 + 2.0 * 0.01, abs=1e-15)
     assert b.fallback_command(6400 * MS, math.inf) is None and b.counters["refused_nonfinite"] == 2
+    # fallback_at_start (a bridge restarted in flight with the link down): flown from neutral
+    restarted = SteeringBridge(ActuatorBridgeConfig(neutral_rate=0.05, fallback_at_start=True))
+    assert restarted.fallback_command(0, 0.01) == pytest.approx(0.005, abs=1e-15) and restarted.state == "fallback"
 
 
 def test_kite_steering_back_is_handed_the_kite_only_after_handback_delay_without_gaps():
@@ -167,19 +193,19 @@ def test_kite_steering_back_is_handed_the_kite_only_after_handback_delay_without
     b.command(-1000 * MS, 0.0)
     b.command(0, 0.0)
     b.fallback_command(500 * MS, 0.01)
-    assert b.tick(600 * MS) == 0.0 and b.state == "fallback"
+    assert b.tick(600 * MS) == pytest.approx(0.005, abs=1e-15) and b.state == "fallback"
     t = 600
-    for _ in range(8):  # the link comes and goes: one command every 0.3 s, each a new stretch
-        t += 300
+    for _ in range(8):  # the link comes and goes: one command every 0.4 s (> handback_max_gap), each a new stretch
+        t += 400
         assert b.command(t * MS, -0.01) is None and b.state == "fallback"
         assert b.fallback_command(t * MS, 0.01) is not None
     assert b.counters["forwarded"] == 2 and b.last_steering == -0.01  # taken, not sent
-    for k in range(9):  # back at 10 Hz: its stretch from the last of those (3.0 s), handed back 1.0 s on
+    for k in range(9):  # back at 10 Hz: its stretch from the last of those (3.8 s), handed back 1.0 s on
         t += 100
         assert b.command(t * MS, -0.01) is None
         assert b.fallback_command(t * MS, 0.01) == 0.01
     t += 100
-    assert t == 4000 and b.command(t * MS, -0.01) == pytest.approx(0.01 - 0.05 * 0.1, abs=1e-15)  # ramped
+    assert t == 4800 and b.command(t * MS, -0.01) == pytest.approx(0.01 - 0.05 * 0.1, abs=1e-15)  # ramped
     assert (b.state, b.resumed_from) == ("resuming", "fallback") and b.fallback_command(t * MS, 0.01) is None
     # the fallback silent while kite/steering has come back: kite/steering's at once, ramped
     b = SteeringBridge(cfg)
@@ -187,9 +213,9 @@ def test_kite_steering_back_is_handed_the_kite_only_after_handback_delay_without
     b.command(0, 0.0)
     b.fallback_command(500 * MS, 0.01)
     b.tick(600 * MS)
-    assert b.fallback_command(700 * MS, 0.01) == pytest.approx(0.005, abs=1e-15)
+    assert b.fallback_command(700 * MS, 0.01) == pytest.approx(0.01, abs=1e-15)
     assert b.command(1000 * MS, -0.01) is None and b.command(1600 * MS, -0.01) is None  # stretches of it
-    assert b.tick(1701 * MS) == pytest.approx(0.005, abs=1e-15)  # the fallback 1.001 s silent: held, ramp from here
+    assert b.tick(1701 * MS) == pytest.approx(0.005, abs=1e-15)  # the fallback 1.001 s silent: one step back
     assert b.state == "resuming" and b.resumed_from == "fallback"
     assert b.command(1801 * MS, -0.01) == pytest.approx(0.0, abs=1e-15)
 
@@ -200,6 +226,7 @@ def test_kite_steering_back_is_handed_the_kite_only_after_handback_delay_without
     ("command_timeout", 0.1, "bridge.command_timeout = 0.1 is out of range: must be >= 0.2"),
     ("on_timeout", "drop", "bridge.on_timeout = 'drop' is not allowed: must be one of 'neutral', 'hold'"),
     ("message", "Float64", "bridge.message = 'Float64' is not allowed: must be one of 'multi_array', 'float64'"),
+    ("handback_max_gap", 1.5, "bridge.handback_max_gap = 1.5 is out of range: must be <= command_timeout = 1.0"),
 ])
 def test_bad_settings_are_refused_in_one_line_naming_the_field(field, value, message):
     with pytest.raises(ConfigError) as info:

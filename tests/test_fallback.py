@@ -96,7 +96,10 @@ def test_bad_fallback_settings_are_refused_in_one_line(simulation, message):
 @pytest.mark.parametrize("sections, message", [
     ({"simulation": {"fallback": "pi"}, "controller": {"steering_limit": 0.03}},
      "bridge.steering_limit = 0.015 is out of range for controller steering_limit = 0.03: must be >= it (the bridge "
-     "would clip its commands) [rad]"),
+     "would clip its commands; the run file's bridge section sets it) [rad]"),
+    ({"simulation": {"fallback": "pi"}, "controller": {"rate": 2.0, "measurement_timeout": 1.0},
+      "sensors": {"rate": 2.0}, "bridge": {"command_timeout": 2.0, "fallback_timeout": 2.0, "handback_max_gap": 0.5}},
+     "bridge.handback_max_gap = 0.5 is out of range for controller rate = 2.0: must be > its command period 0.5 s"),
     ({"simulation": {"link_outage": "10:20"}, "bridge": {"command_timeout": 0.5}},
      "bridge.command_timeout = 0.5 is out of range for controller measurement_timeout = 0.5: must be > it plus its "
      "watchdog's period (0.55 s; a gap in the data, its watchdog's to answer, would trip the bridge) [s]"),

@@ -545,6 +545,11 @@ def test_the_pre_flight_check_judges_the_actuator_bridge_and_the_sets_age():
                                          "fallback_timeout 0.5 s; its fallback_timeout 0.5 s is not above the "
                                          "controller's measurement_timeout plus its watchdog's period (0.55 s): a gap "
                                          "in the data trips it past the fallback first")]
+    slow = preflight("/k", "inactive", all_five, ["kite_actuator_bridge"], statuses, 10.0,
+                     bridge(handback_max_gap=0.3, command_timeout=3.0), {**params, "rate": 2.0})
+    assert item(slow, "bridge")[0][2].endswith("its handback_max_gap 0.3 s is not above the controller's command "
+                                               "period 0.5 s: a fallback that took over would never hand the kite "
+                                               "back")
     deaf = preflight("/k", "inactive", all_five, ["kite_recorder"], statuses, 10.0, {}, params,
                      steering_topic=topics.STEERING_FALLBACK)
     assert item(deaf, "actuator") == [("FAIL", "actuator", "nothing but the recorder subscribes "

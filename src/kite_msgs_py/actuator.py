@@ -72,8 +72,20 @@ class ActuatorBridgeConfig(Config):
                                         "fail-safe acts")
     handback_delay: float = param(2.0, ge=0.0, le=60.0, unit="s",
                                   doc="kite/steering back while the fallback flies: handed back to it once it has "
-                                      "come this long with no gap over half command_timeout (a link that comes and "
-                                      "goes keeps the fallback flying); 0: at its first command")
+                                      "come this long with no gap over handback_max_gap (a link that comes and goes "
+                                      "keeps the fallback flying; a silent fallback hands it back at once); 0: at its "
+                                      "first command")
+    handback_max_gap: float = param(0.3, gt=0.0, le=60.0, unit="s",
+                                    doc="the longest gap between kite/steering's commands that still counts as its "
+                                        "return going on; above the controller's command period (1/rate), at most "
+                                        "command_timeout")
+    command_period: float = param(0.1, gt=0.0, le=10.0, unit="s",
+                                  doc="the controllers' command period: at a change of who steers (the start, a "
+                                      "takeover, a hand-back, commands after the fail-safe) the actuator moves at "
+                                      "most neutral_rate × this at once, then at neutral_rate")
+    fallback_at_start: bool = param(False, doc="fly the fallback's commands before kite/steering's first (a bridge "
+                                               "restarted in flight with the link down); false: a fallback activated "
+                                               "before the flight does not take the kite from the pilot")
     on_timeout: str = param("neutral", choices=("neutral", "hold"),
                             doc="the fail-safe: neutral ramps the steering to 0 (the command to offset) at "
                                 "neutral_rate; hold keeps the last command")
@@ -91,6 +103,9 @@ class ActuatorBridgeConfig(Config):
         if self.scale == 0.0:
             raise ConfigError("bridge.scale = 0.0 is out of range: must not be 0 (every command would be the "
                               "offset) [actuator unit/rad]")
+        if self.handback_max_gap > self.command_timeout:
+            raise ConfigError(f"bridge.handback_max_gap = {self.handback_max_gap!r} is out of range: must be <= "
+                              f"command_timeout = {self.command_timeout!r} (a longer gap is kite/steering lost) [s]")
 
     @property
     def timeout_ns(self) -> int:
@@ -103,6 +118,14 @@ class ActuatorBridgeConfig(Config):
     @property
     def handback_delay_ns(self) -> int:
         return round(self.handback_delay * 1e9)
+
+    @property
+    def handback_max_gap_ns(self) -> int:
+        return round(self.handback_max_gap * 1e9)
+
+    @property
+    def command_period_ns(self) -> int:
+        return round(self.command_period * 1e9)
 
     @property
     def output_period_ns(self) -> int:
@@ -119,15 +142,16 @@ class SteeringBridge:
     actuator taken to be at neutral, so the first commands are ramped to from there);
     ``forwarding`` kite/steering; ``fallback`` once kite/steering, heard before, has been
     silent for command_timeout while the fallback controller's commands are live, which are then
-    sent, ramped to from where the actuator was at neutral_rate (never before kite/steering's
-    first command: a fallback activated before the flight does not take the kite from the
-    pilot); ``timed_out`` once neither is live (the fail-safe: the steering sent ramps from
-    where it was to 0 at neutral_rate, or is held); ``resuming`` when kite/steering comes again
-    after the fail-safe, or after the fallback once it has come for handback_delay without a
-    gap over half command_timeout (until then the fallback flies on), the steering sent then
-    moving to the commanded one at neutral_rate (no step of up to the whole travel: the
-    controller's own rate limit counts from its last command, not from where the fail-safe or
-    the other controller took the actuator), then forwarding. While kite/steering flies the
+    sent (never before kite/steering's first command unless fallback_at_start: a fallback
+    activated before the flight does not take the kite from the pilot); ``timed_out`` once
+    neither is live (the fail-safe: the steering sent ramps from where it was to 0 at
+    neutral_rate, or is held); ``resuming`` when kite/steering comes again after the
+    fail-safe, or after the fallback once it has come for handback_delay with no gap over
+    handback_max_gap (until then the fallback flies on; at once if the fallback is silent
+    too), then forwarding. At every change of who steers (the start, a takeover, a hand-back,
+    commands after the fail-safe) the steering sent moves to the new source's at neutral_rate,
+    at most neutral_rate × command_period at once (the controller's own rate limit per
+    command), so no change of source steps the actuator further. While kite/steering flies the
     fallback's commands are taken and not sent (its hot standby)."""
 
     def __init__(self, config: ActuatorBridgeConfig) -> None:
@@ -183,13 +207,18 @@ class SteeringBridge:
         step = self.config.neutral_rate * max(0, now_ns - self.sent_ns) * 1e-9
         return min(max(steering, self.sent_steering - step), self.sent_steering + step)
 
-    def _from_neutral(self, now_ns: int) -> None:
-        # a bridge (re)started mid-flight does not know where the actuator is; the one before it
-        # left it at neutral (its last command, on the way out), so it goes from there at
-        # neutral_rate, not in one step to the controller's command (a walkthrough); taken to
-        # have been there one output period, so that a first command within the controller's
-        # own rate limit of neutral (a flight's start) passes as it is, not one period late
-        self.sent_steering, self.sent_ns = 0.0, now_ns - self.config.output_period_ns
+    def _change_of_source(self, now_ns: int) -> None:
+        """Who steers changes at ``now_ns``: the ramp to the new source is timed from here, with
+        one command_period's step at most at once (the actuator stood where it was sent; a
+        send long ago allows no jump). Before anything was sent the actuator is taken to be at
+        neutral: a bridge (re)started mid-flight does not know where it is, the one before left
+        it there (its last command, on the way out), so it goes from there, not in one step
+        to the controller's command (a walkthrough); a flight's first command, within the
+        controller's rate limit of neutral, passes as it is."""
+        if self.sent_steering is None:
+            self.sent_steering, self.sent_ns = 0.0, now_ns - self.config.command_period_ns
+        else:
+            self.sent_ns = max(self.sent_ns, now_ns - self.config.command_period_ns)
 
     def primary_live(self, now_ns: int) -> bool:
         """Whether kite/steering's last command is no older than command_timeout."""
@@ -199,6 +228,10 @@ class SteeringBridge:
         """Whether kite/steering_fallback's last command is no older than fallback_timeout."""
         return self.fallback_ns is not None and now_ns - self.fallback_ns <= self.config.fallback_timeout_ns
 
+    def _resume(self, now_ns: int) -> None:
+        self.resumed_from, self.state = self.state, "resuming"
+        self._change_of_source(now_ns)
+
     def command(self, now_ns: int, steering: float) -> float | None:
         """A ``kite/steering`` value [rad] at ``now_ns``: the actuator command for it, or None
         when it is refused (not finite: the fail-safe's wait goes on from the last good one), or
@@ -207,19 +240,16 @@ class SteeringBridge:
         steering = self._taken(steering)
         if steering is None:
             return None
-        if self.state == "fallback":
-            gap = 0 if self.last_ns is None else now_ns - self.last_ns
-            if self._back_since is None or 2 * gap > self.config.timeout_ns:  # a new stretch of it
+        if self.state == "fallback" and self.fallback_live(now_ns):
+            gap = now_ns - self.last_ns
+            if self._back_since is None or gap > self.config.handback_max_gap_ns:  # a new stretch of it
                 self._back_since = now_ns
             self.last_steering, self.last_ns = steering, now_ns
             if now_ns - self._back_since < self.config.handback_delay_ns:
                 return None
-        else:
-            self.last_steering, self.last_ns = steering, now_ns
+        self.last_steering, self.last_ns = steering, now_ns
         if self.state in ("waiting", "timed_out", "fallback"):
-            self.resumed_from, self.state = self.state, "resuming"
-            if self.resumed_from == "waiting":
-                self._from_neutral(now_ns)
+            self._resume(now_ns)
         self._next_ns = None
         self.counters["forwarded"] += 1
         if self.state == "resuming":
@@ -231,29 +261,38 @@ class SteeringBridge:
 
     def fallback_command(self, now_ns: int, steering: float) -> float | None:
         """A ``kite/steering_fallback`` value [rad] at ``now_ns``: the actuator command for it
-        while the fallback flies, or takes over (kite/steering heard before and silent now);
-        else None (taken, in standby; also when it is refused, not finite)."""
+        while the fallback flies, or takes over (kite/steering heard before, or
+        fallback_at_start, and silent now); else None (taken, in standby; also when it is
+        refused, not finite)."""
         self.counters["fallback_received"] += 1
         steering = self._taken(steering)
         if steering is None:
             return None
         self.fallback_steering, self.fallback_ns = steering, now_ns
-        if self.state != "fallback" and (self.last_ns is None or self.primary_live(now_ns)):
+        if self.state != "fallback" and not self._may_take_over(now_ns):
             return None
-        return self._fly_fallback(now_ns)
+        self.counters["fallback_forwarded"] += 1
+        return self._fly_fallback(now_ns, command=True)
 
-    def _fly_fallback(self, now_ns: int) -> float:
+    def _may_take_over(self, now_ns: int) -> bool:
+        if self.last_ns is None:
+            return self.config.fallback_at_start
+        return not self.primary_live(now_ns)
+
+    def _fly_fallback(self, now_ns: int, command: bool) -> float:
+        """The steering towards the fallback's last command (``command``: at one of its
+        commands, else at a tick), its ramp begun at the takeover."""
         if self.state != "fallback":
-            # the actuator stood where it was sent until now: the ramp begins here
-            self.sent_ns = now_ns
+            self._change_of_source(now_ns)
             self.state, self._catching_up, self._back_since = "fallback", True, None
             self.counters["fallback_takeovers"] += 1
         self._next_ns = None
         target = self.fallback_steering
         if self._catching_up:
             target = self._toward(now_ns, target)
-            self._catching_up = target != self.fallback_steering
-        self.counters["fallback_forwarded"] += 1
+            # on the fallback's commands from here (their own rate limit): decided at one of
+            # them, not at the takeover's tick, which may find the held command equal to the last
+            self._catching_up = not command or target != self.fallback_steering
         return self._send(now_ns, target)
 
     def neutral(self, now_ns: int) -> float:
@@ -264,7 +303,7 @@ class SteeringBridge:
     def failsafe_steering(self, now_ns: int) -> float:
         """The fail-safe's steering at ``now_ns`` [rad]: held where it was sent, or ramped to
         0 at neutral_rate from the instant the timeouts ran out (so the ramp does not depend on
-        when the ticks come)."""
+        when the ticks come; each command's step neutral_rate / output_rate)."""
         u = self._failsafe_from
         if self.config.on_timeout == "hold":
             return u
@@ -280,24 +319,23 @@ class SteeringBridge:
         return self.state == "timed_out" and (self.config.on_timeout == "hold" or self.failsafe_steering(now_ns) == 0.0)
 
     def tick(self, now_ns: int) -> float | None:
-        """At ``now_ns``: the held command when the fallback takes over (kite/steering, heard
-        before, silent for longer than command_timeout while the fallback's commands are live;
-        its ramp begins there); the first ramp step back to kite/steering when the fallback falls
-        silent while kite/steering has come back; the fail-safe's actuator command when neither
-        is live (at most one per output period); else None."""
-        if self.sent_steering is None:
-            return None
+        """At ``now_ns``: the fallback's takeover (kite/steering, heard before, silent for
+        longer than command_timeout while the fallback's commands are live: its first ramp
+        step); the first ramp step back to kite/steering when the fallback falls silent while
+        kite/steering has come back; the fail-safe's actuator command when neither is live (at
+        most one per output period); else None."""
         if self.state == "fallback":
             if self.fallback_live(now_ns):
                 return None  # its own commands carry it on
             if self.primary_live(now_ns):  # the fallback gone, kite/steering back: to it, at once
-                self.resumed_from, self.state = "fallback", "resuming"
-                self.sent_ns = now_ns  # (held since the fallback's last: the ramp begins here)
-                return self._send(now_ns, self.sent_steering)
+                self._resume(now_ns)
+                return self._send(now_ns, self._toward(now_ns, self.last_steering))
         elif self.primary_live(now_ns):
             return None
-        elif self.fallback_live(now_ns) and self.last_ns is not None:
-            return self._fly_fallback(now_ns)  # kite/steering gone while the fallback stood by
+        elif self.fallback_live(now_ns) and self._may_take_over(now_ns):
+            return self._fly_fallback(now_ns, command=False)  # kite/steering gone while the fallback stood by
+        if self.sent_steering is None:
+            return None  # nothing ever sent: the actuator's own default holds
         if self.state != "timed_out":
             self.state = "timed_out"
             self.counters["timeouts"] += 1

@@ -278,11 +278,16 @@ class SimulationConfig:
             fallback = config_class(self.settings.fallback).from_dict(self.fallback_settings())
             laws.append((f"the fallback's ({self.settings.fallback})", fallback, "fallback_timeout",
                          bridge.fallback_timeout))
+        period = 1.0 / law.rate
+        if period >= bridge.handback_max_gap:
+            raise ConfigError(f"bridge.handback_max_gap = {bridge.handback_max_gap!r} is out of range for controller "
+                              f"rate = {law.rate!r}: must be > its command period {period:g} s (it would never be "
+                              "handed the kite back from the fallback) [s]")
         for who, config, field, timeout in laws:
             if bridge.steering_limit < config.steering_limit:
                 raise ConfigError(f"bridge.steering_limit = {bridge.steering_limit!r} is out of range for {who} "
                                   f"steering_limit = {config.steering_limit!r}: must be >= it (the bridge would clip "
-                                  "its commands) [rad]")
+                                  "its commands; the run file's bridge section sets it) [rad]")
             beaten = config.measurement_timeout + watchdog_period_s(config.rate, config.measurement_timeout)
             if timeout <= beaten:
                 raise ConfigError(f"bridge.{field} = {timeout!r} is out of range for {who} measurement_timeout = "
@@ -982,7 +987,8 @@ class ClosedLoop:
         if value is None:
             return
         self.plant.set_controls(steering=bridge.sent_steering)
-        self._emit(topics.ACTUATOR_COMMAND, cdr.cdr_float64_multi_array([value]), self.now_ns)
+        self._emit(topics.ACTUATOR_COMMAND, cdr.cdr_float64(value) if bridge.config.message == "float64" else
+                   cdr.cdr_float64_multi_array([value]), self.now_ns)
 
     def _link_down(self, now: int) -> bool:
         return self.outage_ns is not None and self.outage_ns[0] <= now < self.outage_ns[1]

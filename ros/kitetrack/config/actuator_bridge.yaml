@@ -14,6 +14,9 @@
                               # watchdog's period)
       fallback_timeout: 1.0   # s: the fallback's commands (kite/steering_fallback) count while this fresh
       handback_delay: 2.0     # s of kite/steering back, without gaps, before the fallback hands it the kite
+      handback_max_gap: 0.3   # s: a longer gap between its commands starts that wait again (> 1/rate)
+      command_period: 0.1     # s: at a change of who steers, at most neutral_rate × this at once
+      fallback_at_start: false  # true: fly the fallback before kite/steering's first command (a restart in flight)
       on_timeout: neutral     # ramp to the offset at neutral_rate (or hold); neither saves a kite in
                               # crosswind flight: run a fallback controller (docs/hardware.md, section 3)
       neutral_rate: 0.05      # rad/s

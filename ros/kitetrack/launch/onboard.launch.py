@@ -12,7 +12,10 @@ bridge's command_timeout (a lost link, a controller gone), flies the fallback's
 kite/steering_fallback; with neither, its fail-safe (neutral, which does not save a kite in
 crosswind flight: docs/results.md, "A lost link"). The fallback controller comes up
 unconfigured (``autostart: false``): ``kite-operator --namespace /kite1 --node
-kite_controller_fallback fly`` before the flight, as for the ground controller. The bridge's
+kite_controller_fallback fly`` before the flight, as for the ground controller. The fallback
+needs the kite's data on the kite: with ``adapter:=true`` kite-nav-adapter runs here on the INS
+(with the adapter on the ground, kite.launch.py's, the sets cross the link, and the fallback is
+lost with it). The bridge's
 end ends the launch (nothing would stand between the controllers and the actuator); a
 fallback that ends leaves the bridge forwarding (the status says the fallback is silent). The
 actuator's and the INS's drivers are the kite's own and are not started here.

@@ -711,6 +711,13 @@ def _bridge_verdict(values: dict[str, str], parameters: dict[str, Any], fallback
             said.append(f"its {timeout_name} {timeout:g} s is not above the controller's measurement_timeout plus "
                         f"its watchdog's period ({slowest:g} s): a gap in the data trips "
                         + ("it past the fallback first" if fallback else "its fail-safe first"))
+    try:
+        max_gap = float(values["handback_max_gap"])
+    except (KeyError, ValueError):  # (a bridge without a fallback input)
+        max_gap = None
+    if not fallback and max_gap is not None and isinstance(rate, float) and rate > 0 and 1.0 / rate >= max_gap:
+        said.append(f"its handback_max_gap {max_gap:g} s is not above the controller's command period "
+                    f"{1.0 / rate:g} s: a fallback that took over would never hand the kite back")
     text = f"scale {scale:g}, offset {offset:g}, steering_limit {limit:g} rad, {timeout_name} {timeout:g} s"
     return ("WARN", "bridge", f"{text}; " + "; ".join(said)) if said else ("PASS", "bridge", text)
 

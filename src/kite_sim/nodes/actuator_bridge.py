@@ -14,9 +14,11 @@ float64``). Reliable, keep-last 10, volatile: a reliable or best-effort reader m
 It also reads ``kite/steering_fallback`` (the same QoS), the commands of a fallback controller
 on the kite's computer (``kite-controller --role fallback``, in hot standby on the kite's own
 data): with no ``kite/steering`` for ``bridge.command_timeout`` (the steady clock: the wall's,
-whatever the node's clock), once ``kite/steering`` has been heard, it flies those instead,
-ramped to from where the actuator was at ``bridge.neutral_rate``, and back to
-``kite/steering`` the same way once it has come again for ``bridge.handback_delay``; neutral
+whatever the node's clock), once ``kite/steering`` has been heard (or with
+``bridge.fallback_at_start``), it flies those instead, ramped to from where the actuator was at
+``bridge.neutral_rate``, and back to ``kite/steering`` the same way once it has come again for
+``bridge.handback_delay`` with no gap over ``bridge.handback_max_gap`` (at once if the fallback
+falls silent); at each such change at most ``neutral_rate × command_period`` at once; neutral
 does not save a kite flying crosswind (``kite_msgs_py.actuator``). With neither (the fallback's
 commands older than ``bridge.fallback_timeout``, or none) it takes the actuator to neutral itself, ramped at ``bridge.neutral_rate`` to
 ``offset`` (``bridge.on_timeout: hold`` keeps the last command), sent ``bridge.output_rate``
@@ -194,7 +196,7 @@ class ActuatorBridgeNode:
             # timeout against the controller's)
             "scale": self.config.scale, "offset": self.config.offset, "steering_limit": self.config.steering_limit,
             "command_timeout": self.config.command_timeout, "fallback_timeout": self.config.fallback_timeout,
-            "on_timeout": self.config.on_timeout})
+            "handback_max_gap": self.config.handback_max_gap, "on_timeout": self.config.on_timeout})
         self._reported = dict(counters)
         self._last_report_ns, self._state_reported = now, b.state
 
