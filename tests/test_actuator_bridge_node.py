@@ -196,7 +196,8 @@ def _send_for(b: Bridge, seconds: float, primary: float | None, fallback: float 
 def test_the_fallback_controller_stands_by_then_flies_when_kite_steering_stops(bridge):
     """kite/steering_fallback while kite/steering comes: not one of its commands reaches the
     actuator (OK, "standing by"); kite/steering silent for command_timeout (0.3 s): the
-    fallback's commands, ramped to at 0.05 rad/s from the one held, then exactly (ERROR,
+    fallback's commands, ramped to at 0.05 rad/s from the one held (one command_period's step
+    at once), then exactly (ERROR,
     state fallback); the fallback silent too: the fail-safe takes the actuator to neutral."""
     b = bridge({**PARAMS, "fallback_timeout": 0.3, "handback_delay": 0.0})
     b.fallback = b.node.create_publisher(Float64, topics.STEERING_FALLBACK, qos.qos_profile(topics.STEERING_FALLBACK))
@@ -217,12 +218,13 @@ def test_the_fallback_controller_stands_by_then_flies_when_kite_steering_stops(b
     assert values and values[-1] == pytest.approx(0.1 + 2.0 * -0.01, abs=1e-12)
     assert all(a >= c for a, c in zip(values, values[1:])), "the takeover ramps down, never back"
     assert all(t - stopped >= 0.3e9 - 0.15e9 for t, _ in flown)  # not before the timeout (a loaded machine's margin)
-    # the takeover holds first (its ramp begins there), then 0.04 actuator units at 0.1 /s: 0.4 s,
-    # many steps (the fallback's commands every 20 ms), none a jump to the fallback's command
-    assert values[0] == pytest.approx(0.1 + 2.0 * 0.01, abs=1e-12)
+    # the takeover's ramp begins there: one command_period's step (0.1 s at 0.05 rad/s: 0.01 actuator
+    # units) at once, the other 0.03 units at 0.1 /s, 0.3 s, in many steps (the fallback's
+    # commands every 20 ms), none a jump to the fallback's command
+    assert 0.1 + 2.0 * 0.01 - 0.01 - 1e-12 <= values[0] < 0.1 + 2.0 * 0.01
     ramp = [(t, v) for t, v in flown if v > values[-1] + 1e-12]
     on = next(t for t, v in flown if v <= values[-1] + 1e-12)
-    assert len(ramp) >= 5 and 0.4 - 0.1 <= (on - flown[0][0]) * 1e-9 < 0.4 + 0.3  # (a loaded machine's margins)
+    assert len(ramp) >= 5 and 0.3 - 0.1 <= (on - flown[0][0]) * 1e-9 < 0.3 + 0.3  # (a loaded machine's margins)
     b.spin_until(lambda: b.status[-1]["values"]["state"] == "fallback", 5.0, "the fallback's status")
     st = b.status[-1]
     assert st["level"] == "ERROR" and "flying the fallback controller's commands" in st["message"]
