@@ -330,7 +330,7 @@ class SimulationConfig:
         law = self.settings.fallback
         if law == self.settings.controller:
             own = self.controller_settings()
-            return {**own, "supervisor": "none"} if "supervisor" in own or law == "adaptive" else own
+            return {**own, "supervisor": "none"} if law == "adaptive" else own
         shared = {f.name for f in dataclasses.fields(TrackingConfig)} - {"section"}
         given = {k: v for k, v in self.controller.items() if k in shared}
         return self.replace(settings=self.settings.replace(controller=law, fallback="none"),
@@ -889,7 +889,8 @@ class ClosedLoop:
                                                        ns_from_seconds(watchdog_period_s(law.rate,
                                                                                          law.measurement_timeout)))
         self.outage_ns = cfg.settings.link_outage_ns if self.bridge is not None else None
-        self.link_lost = {"sets": 0, "commands": 0, "fallback_stale_commands": 0}
+        self.link_lost = {"sets": 0, "commands": 0}  #: the ground controller's, lost with the link
+        self.fallback_stale_commands = 0  #: its watchdog's commands
         #: (instant [ns], the bridge's state from then on), at each change
         self.bridge_states: list[tuple[int, str]] = []
         self.cycle_counter = CycleCounter(cfg.settings.cycles,
@@ -1022,7 +1023,7 @@ class ClosedLoop:
         commands = []
         if self._fallback_stamp_ns is not None and wd.due(now):
             commands.append(fallback.stale(self._fallback_stamp_ns + (now - wd.last_used_ns)).steering)
-            self.link_lost["fallback_stale_commands"] += 1
+            self.fallback_stale_commands += 1
         for m in released:
             self._move_reference(fallback, self._fallback_schedule, m)
             fallback.observe_set_age(now - m.stamp_ns)
@@ -1160,7 +1161,7 @@ class ClosedLoop:
         out: dict[str, Any] = {
             "fallback": settings.fallback, "link_outage": settings.link_outage,
             "link_lost_sets": self.link_lost["sets"], "link_lost_commands": self.link_lost["commands"],
-            "fallback_stale_commands": self.link_lost["fallback_stale_commands"],
+            "fallback_stale_commands": self.fallback_stale_commands,
             "bridge_counters": dict(self.bridge.counters),
             "bridge_state_s": {state: round(spans[state], 9) for state in spans},
         }
