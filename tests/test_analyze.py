@@ -792,3 +792,34 @@ def test_a_run_without_a_controller_keeps_its_sim_time_as_its_duration(tmp_path)
     again = analyze(tmp_path / "none")
     assert again["duration_s"] == 5.0 and again["duration_source"] == "sim/truth"
     assert again["note"].startswith("no controller answers")
+
+
+def test_the_actuator_bridges_reports_say_who_steered_and_for_how_long():
+    """kite-analyze on a hardware bag: kite-actuator-bridge reports at once on a change of
+    state, so its reports' log times give how long each state lasted (the fallback's flight
+    among them), and its counts add up over a restart (a count that went down)."""
+    from kite_sim.bagrun import BagContents, bridge_from_bag, diagnostics_from_bag
+    from kite_sim.cli.analyze import _table
+
+    def report(state, **counts):
+        values = {"state": state, "forwarded": 0, "fallback_forwarded": 0, "fallback_takeovers": 0, "timeouts": 0,
+                  **counts}
+        return [{"name": "kitetrack/actuator_bridge", "level": "OK", "message": "", "hardware_id": "/kite1/b",
+                 "values": {k: str(v) for k, v in values.items()}}]
+
+    c = BagContents()
+    s = 1_000_000_000
+    c.diagnostics = [(0, report("forwarding", forwarded=1)), (1 * s, report("forwarding", forwarded=11)),
+                     (2 * s, report("fallback", forwarded=21, fallback_takeovers=1)),
+                     (5 * s, report("resuming", forwarded=22, fallback_forwarded=30, fallback_takeovers=1)),
+                     (5 * s + s // 10, report("forwarding", forwarded=23, fallback_forwarded=30, fallback_takeovers=1)),
+                     # the bridge restarted: its counts from 0 again
+                     (6 * s, report("forwarding", forwarded=5))]
+    got = bridge_from_bag(c)
+    assert got["state_s"] == {"forwarding": 2.9, "fallback": 3.0, "resuming": 0.1} and got["last_state"] == "forwarding"
+    assert (got["forwarded"], got["fallback_forwarded"], got["fallback_takeovers"]) == (23 + 5, 30, 1)
+    assert bridge_from_bag(BagContents()) is None
+    assert got == bridge_from_bag(c, diagnostics_from_bag(c))
+    line = next(x for x in _table({"actuator_bridge": got}).splitlines() if "actuator bridge" in x)
+    assert line.endswith("forwarding 2.9 s, fallback 3 s, resuming 0.1 s; 28 forwarded, 30 of the fallback's "
+                         "(1 takeover), 0 timeouts")

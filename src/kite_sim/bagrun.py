@@ -34,7 +34,7 @@ from kite_sim.runner import RunRecord, reeling_summary
 from kite_sim.turbulence import reported_intensity
 
 __all__ = ["BagContents", "read_bag", "record_from_bag", "summary_from_bag", "config_summary", "diagnostics_from_bag",
-           "flight_data_from_bag"]
+           "bridge_from_bag", "flight_data_from_bag"]
 
 
 class BagContents:
@@ -467,6 +467,30 @@ def diagnostics_from_bag(contents: BagContents) -> dict[str, dict[str, Any]]:
     return out
 
 
+#: kite-actuator-bridge's status name, and the counts of it a summary gives
+BRIDGE_STATUS = "kitetrack/actuator_bridge"
+BRIDGE_COUNTS = ("forwarded", "fallback_forwarded", "fallback_takeovers", "timeouts", "failsafe_commands", "clipped",
+                 "refused_nonfinite")
+
+
+def bridge_from_bag(contents: BagContents, diagnostics: dict[str, dict[str, Any]] | None = None) -> dict | None:
+    """What kite-actuator-bridge did, from its /diagnostics in the bag (None without it): how
+    long it was in each state (``state_s``: from each report to the next, by their log times;
+    it reports at once on a change of state, so the spans are its own to within the report's
+    delivery), and its counts over the bag (``diagnostics``: :func:`diagnostics_from_bag`'s,
+    so a restarted bridge's counts add up)."""
+    reports = [(t, d["values"].get("state", "")) for t, statuses in contents.diagnostics for d in statuses
+               if d["name"] == BRIDGE_STATUS]
+    if not reports:
+        return None
+    spans: dict[str, float] = collections.defaultdict(float)
+    for (t, state), (later, _) in zip(reports, reports[1:]):
+        spans[state or "?"] += (later - t) * 1e-9
+    totals = (diagnostics if diagnostics is not None else diagnostics_from_bag(contents))[BRIDGE_STATUS]["totals"]
+    return {"state_s": {k: round(v, 3) for k, v in spans.items()}, "last_state": reports[-1][1],
+            **{k: totals[k] for k in BRIDGE_COUNTS if k in totals}}
+
+
 def config_summary(config) -> dict[str, Any]:
     """The configuration part of a run summary (as ``ClosedLoop.summary`` reports it)."""
     cfg = config
@@ -514,6 +538,9 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "",
                 out[key] = vals[name]
         if ctrl["restarts"]:
             out["controller_restarts"] = ctrl["restarts"]
+    bridge = bridge_from_bag(c, ctrl_diag)
+    if bridge is not None:  # a hardware bag: who steered (the fallback's spans, its takeovers)
+        out["actuator_bridge"] = bridge
     adapter = ctrl_diag.get("kitetrack/nav_adapter")
     if adapter is not None:  # kite-fly --ins, or a hardware bag: what the INS's messages made
         out["nav_adapter"] = {k: int(adapter["values"][k]) for k in NAV_ADAPTER_COUNTS

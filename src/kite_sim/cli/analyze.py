@@ -271,6 +271,14 @@ def _table(summary: dict[str, Any]) -> str:
             text += (f"; mean wind from {adapter['wind_from_measured_deg']:g} deg "
                      f"(azimuth {adapter.get('wind_azimuth_deg', 0.0):+g} deg)")
         rows.append(("INS adapter (last status)", text))
+    bridge = summary.get("actuator_bridge")
+    if bridge:  # kite-actuator-bridge's reports: who steered, and its fail-safe
+        spans = ", ".join(f"{state} {seconds:g} s" for state, seconds in bridge["state_s"].items()) or "one report"
+        takeovers, timeouts = bridge.get("fallback_takeovers", 0), bridge.get("timeouts", 0)
+        text = (f"{spans}; {bridge.get('forwarded', '?')} forwarded, {bridge.get('fallback_forwarded', 0)} of the "
+                f"fallback's ({takeovers} takeover{'' if takeovers == 1 else 's'}), {timeouts} "
+                f"timeout{'' if timeouts == 1 else 's'}")
+        rows.append(("actuator bridge (its reports)", text))
     lines = []
     for k, v in rows:
         if isinstance(v, float):
