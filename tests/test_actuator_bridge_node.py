@@ -236,6 +236,70 @@ def test_the_fallback_controller_stands_by_then_flies_when_kite_steering_stops(b
     assert "nor kite/steering_fallback for " in b.status[-1]["message"]
 
 
+CONTROLLER = shutil.which("kite-controller", path=str(Path(sys.executable).parent))
+
+
+def test_a_fallback_kite_controller_steers_through_the_bridge_once_kite_steering_stops(bridge, tmp_path):
+    """The fallback path with the real nodes: `kite-controller --role fallback` (wall clock, its
+    sets from this test at 10 Hz) answers on kite/steering_fallback, which the bridge's
+    best-effort reader takes from the controller's reliable writer; while this test sends
+    kite/steering none of it reaches the actuator; with kite/steering stopped the bridge takes
+    over (ERROR, state fallback) and, after its ramp, each actuator command is offset + scale·u
+    of one of the fallback's commands."""
+    from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped
+
+    from kite_msgs_py import conversions
+    from scripted_kite import circle_set
+
+    b = bridge({**PARAMS, "fallback_timeout": 0.5, "handback_delay": 0.0})
+    env = dict(os.environ, ROS_DOMAIN_ID=str(b.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    log = open(tmp_path / "fallback.err", "w+")
+    ctrl = subprocess.Popen([CONTROLLER, "--role", "fallback", "--ros-args", "-r", f"__ns:={b.ns}", "-p",
+                             "autostart:=true", "-p", "stamp_check:=false", "--log-level", "warn"],
+                            env=env, stdout=subprocess.DEVNULL, stderr=log, start_new_session=True)
+    try:
+        kinds = {topics.POSITION: PointStamped, topics.VELOCITY: Vector3Stamped, topics.ACCELERATION: Vector3Stamped,
+                 topics.APPARENT_WIND: Vector3Stamped, topics.ATTITUDE: QuaternionStamped}
+        pubs = {t: b.node.create_publisher(kinds[t], t, qos.qos_profile(t)) for t in topics.MEASUREMENT_TOPICS}
+        fallback: list[float] = []
+        b.node.create_subscription(Float64, topics.STEERING_FALLBACK, lambda m: fallback.append(m.data),
+                                   qos.qos_profile(topics.STEERING_FALLBACK))
+        _first_command(b)  # kite/steering heard: the bridge forwards it
+        k = 0
+
+        def feed(seconds: float, primary: float | None) -> None:
+            nonlocal k
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                assert ctrl.poll() is None, f"kite-controller exited: {log.seek(0) or log.read()[-2000:]}"
+                for t, msg in conversions.measurement_to_msgs(circle_set(k)).items():
+                    pubs[t].publish(msg)
+                k += 1
+                if primary is not None:
+                    b.send(primary)
+                stop = time.monotonic() + 0.1
+                while time.monotonic() < stop:
+                    b.executor.spin_once(timeout_sec=0.005)
+
+        deadline = time.monotonic() + 60.0
+        while len(fallback) < 10:  # discovery, then the fallback's answers (the standby)
+            assert time.monotonic() < deadline, "no answers on kite/steering_fallback"
+            feed(0.5, 0.0)
+        feed(0.5, 0.0)
+        assert fallback and all(v == 0.1 for _, v in b.commands)  # none of the fallback's reached the actuator
+        n, m = len(b.commands), len(fallback)
+        feed(2.5, None)  # kite/steering gone: after 0.3 s the fallback's commands, ramped to, then exactly
+        flown = [v for _, v in b.commands[n:]]
+        expected = {0.1 + 2.0 * u for u in fallback[m:]}
+        assert flown and flown[-1] in expected
+        assert sum(v in expected for v in flown) >= 5, (flown, sorted(expected))
+        b.spin_until(lambda: b.status[-1]["values"]["state"] == "fallback", 5.0, "the fallback's status")
+        assert b.status[-1]["level"] == "ERROR" and b.status[-1]["values"]["fallback_takeovers"] == "1"
+    finally:
+        stop_group(ctrl)
+        log.close()
+
+
 def test_a_float64_actuator_and_no_listener_said(bridge):
     """bridge.message float64: the command as std_msgs/Float64. Waiting for the first command
     is OK (a controller not yet active); an output nobody subscribes is an ERROR naming it."""
