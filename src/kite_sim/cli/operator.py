@@ -66,6 +66,8 @@ CHECK_RATE_SHARE = 0.8
 CHECK_SET_AGE_MS = 150.0
 #: check: how long to watch the diagnostics after the controller's first status [s]
 CHECK_GATHER_S = 3.0
+#: check: how long to look again for a driver of the steering topic when none was found [s]
+CHECK_READER_GRACE_S = 2.0
 #: check: the status name every kite-controller reports under (a second one in the kite's
 #: namespace, a fallback beside the primary, is told apart by its node name)
 STATUS_CONTROLLER = "kitetrack/controller"
@@ -788,6 +790,12 @@ def _check(s: _Session, namespace: str, gather_s: float) -> int:
     steering = _steering_topic(s)
     name = f"{prefix}/{steering}"
     infos = s.node.get_subscriptions_info_by_topic(name)
+    # no driver yet: this process may not have discovered it (a loaded machine; seen in the
+    # suite), so the graph is asked again for at most CHECK_READER_GRACE_S before a FAIL
+    grace = time.monotonic() + CHECK_READER_GRACE_S
+    while not _drivers([i.node_name for i in infos]) and time.monotonic() < grace:
+        s.executor.spin_once(timeout_sec=0.1)
+        infos = s.node.get_subscriptions_info_by_topic(name)
     readers = [i.node_name for i in infos]
     # the controller's publisher as the graph reports it: the same encoding of "no deadline"
     # as its readers' (the contract's profile, 0 for infinite, read as a deadline against them)
