@@ -66,7 +66,7 @@ CHECK_RATE_SHARE = 0.8
 CHECK_SET_AGE_MS = 150.0
 #: check: how long to watch the diagnostics after the controller's first status [s]
 CHECK_GATHER_S = 3.0
-#: check: how long to look again for a driver of the steering topic when none was found [s]
+#: check and fly: how long to look again for a driver of the steering topic when none was found [s]
 CHECK_READER_GRACE_S = 2.0
 #: check: the status name every kite-controller reports under (a second one in the kite's
 #: namespace, a fallback beside the primary, is told apart by its node name)
@@ -329,6 +329,9 @@ def _fly_refusal(s: _Session) -> str:
         rejected = max(0, count(last, "sets_rejected") - count(first, "sets_rejected"))
         return (f"it completes no usable measurement set ({completed} completed, {rejected} of them rejected, over its "
                 f"last {len(reports)} reports)")
+    grace = time.monotonic() + CHECK_READER_GRACE_S  # (a driver not yet discovered: as check, look again)
+    while not _drivers(readers()) and time.monotonic() < grace:
+        s.executor.spin_once(timeout_sec=0.1)
     return steering_refusal(readers(), bridge.get("status"), steering)
 
 
