@@ -773,7 +773,7 @@ class ControllerNode(LifecycleNode):
         # than the others (sync.pending_capacity)
         self._sync.max_pending = pending_capacity(config.measurement_timeout, config.rate)
         period = watchdog_period_s(config.rate, config.measurement_timeout)
-        lockstep = LockstepWatchdog(self._timeout_ns, ns_from_seconds(period))
+        lockstep = LockstepWatchdog.for_controller(config)
         if carry and self._lockstep is not None:  # the same flight: its gap and last command go on
             lockstep.last_used_ns, lockstep.next_ns = self._lockstep.last_used_ns, self._lockstep.next_ns
         self._lockstep = lockstep

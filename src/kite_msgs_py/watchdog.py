@@ -26,7 +26,9 @@ Plain Python, no rclpy.
 
 from __future__ import annotations
 
-__all__ = ["LockstepWatchdog", "watchdog_period_s"]
+from .measurement import ns_from_seconds
+
+__all__ = ["LockstepWatchdog", "watchdog_period_s", "watchdog_reach_s"]
 
 
 def watchdog_period_s(rate: float, measurement_timeout: float) -> float:
@@ -36,6 +38,13 @@ def watchdog_period_s(rate: float, measurement_timeout: float) -> float:
     ``rate`` [Hz] and ``measurement_timeout`` [s] are the controller config's fields.
     """
     return min(0.5 / rate, measurement_timeout / 4.0)
+
+
+def watchdog_reach_s(rate: float, measurement_timeout: float) -> float:
+    """How long a controller whose data stopped can leave its commands silent [s]: its
+    ``measurement_timeout`` plus the watchdog's period, by when its first stale command is due.
+    A steering actuator's timeout at or below it trips on a gap the watchdog answers."""
+    return measurement_timeout + watchdog_period_s(rate, measurement_timeout)
 
 
 class LockstepWatchdog:
@@ -55,6 +64,18 @@ class LockstepWatchdog:
         self.period_ns = int(period_ns)
         self.last_used_ns: int | None = None  # instant of the last set answered
         self.next_ns: int | None = None  # no stale command before this instant
+
+    @classmethod
+    def for_controller(cls, config) -> "LockstepWatchdog":
+        """The watchdog of a controller whose config (a ``TrackingConfig``) has ``rate`` [Hz]
+        and ``measurement_timeout`` [s]."""
+        return cls(ns_from_seconds(config.measurement_timeout),
+                   ns_from_seconds(watchdog_period_s(config.rate, config.measurement_timeout)))
+
+    def stamp_at(self, clock_ns: int, last_stamp_ns: int) -> int:
+        """The controller's stamp time at instant ``clock_ns``, for its stale command: the last
+        set's stamp plus the time since it was answered."""
+        return last_stamp_ns + (clock_ns - self.last_used_ns)
 
     def restart(self) -> None:
         """A fresh controller: nothing answered, no command sent."""

@@ -43,7 +43,7 @@ from kite_msgs_py.actuator import ActuatorBridgeConfig, SteeringBridge
 from kite_msgs_py.config import SEED_MAX, Config, ConfigError, load_yaml, param
 from kite_msgs_py.frames import quaternion_is_unit
 from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
-from kite_msgs_py.watchdog import LockstepWatchdog, watchdog_period_s
+from kite_msgs_py.watchdog import LockstepWatchdog, watchdog_reach_s
 from kite_sim.config import InitialStateConfig, PlantConfig
 from kite_sim.plant import CONTROL_LIMITS, KitePlant
 from kite_sim.sensors import SensorConfig, SensorSuite
@@ -288,7 +288,7 @@ class SimulationConfig:
                 raise ConfigError(f"bridge.steering_limit = {bridge.steering_limit!r} is out of range for {who} "
                                   f"steering_limit = {config.steering_limit!r}: must be >= it (the bridge would clip "
                                   "its commands; the run file's bridge section sets it) [rad]")
-            beaten = config.measurement_timeout + watchdog_period_s(config.rate, config.measurement_timeout)
+            beaten = watchdog_reach_s(config.rate, config.measurement_timeout)
             if timeout <= beaten:
                 raise ConfigError(f"bridge.{field} = {timeout!r} is out of range for {who} measurement_timeout = "
                                   f"{config.measurement_timeout!r}: must be > it plus its watchdog's period "
@@ -861,9 +861,7 @@ class ClosedLoop:
         #: the watchdog's commands at the instants kite-controller sends them in sim time
         self._watchdog = None
         if self.controller is not None:
-            law = self.controller.config
-            self._watchdog = LockstepWatchdog(ns_from_seconds(law.measurement_timeout),
-                                              ns_from_seconds(watchdog_period_s(law.rate, law.measurement_timeout)))
+            self._watchdog = LockstepWatchdog.for_controller(self.controller.config)
         # reference_moves: the schedule kite-controller keeps, and its cadence for the moving curve
         from kite_controller.controller import CurveAnnouncer, ReferenceSchedule
 
@@ -884,10 +882,7 @@ class ClosedLoop:
         self._fallback_watchdog = None
         self._fallback_stamp_ns: int | None = None
         if self.fallback is not None:
-            law = self.fallback.config
-            self._fallback_watchdog = LockstepWatchdog(ns_from_seconds(law.measurement_timeout),
-                                                       ns_from_seconds(watchdog_period_s(law.rate,
-                                                                                         law.measurement_timeout)))
+            self._fallback_watchdog = LockstepWatchdog.for_controller(self.fallback.config)
         self.outage_ns = cfg.settings.link_outage_ns if self.bridge is not None else None
         self.link_lost = {"sets": 0, "commands": 0}  #: the ground controller's, lost with the link
         self.fallback_stale_commands = 0  #: its watchdog's commands
@@ -1022,7 +1017,7 @@ class ClosedLoop:
         fallback, wd = self.fallback, self._fallback_watchdog
         commands = []
         if self._fallback_stamp_ns is not None and wd.due(now):
-            commands.append(fallback.stale(self._fallback_stamp_ns + (now - wd.last_used_ns)).steering)
+            commands.append(fallback.stale(wd.stamp_at(now, self._fallback_stamp_ns)).steering)
             self.fallback_stale_commands += 1
         for m in released:
             self._move_reference(fallback, self._fallback_schedule, m)
@@ -1096,7 +1091,7 @@ class ClosedLoop:
         if wd.due(now):
             # in the controller's stamp time, as kite-controller converts its clock: the last
             # set's stamp plus the time since it was answered
-            out = self.controller.stale(self._last_release_stamp_ns + (now - wd.last_used_ns))
+            out = self.controller.stale(wd.stamp_at(now, self._last_release_stamp_ns))
             self.stale_commands += 1
             self._emit_steering(out.steering, now)
             self._send(now, out.steering)

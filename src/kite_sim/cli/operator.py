@@ -693,7 +693,7 @@ def _bridge_verdict(values: dict[str, str], parameters: dict[str, Any], fallback
     ``fallback`` controller its fallback_timeout instead (a gap would end the fallback's
     flight)."""
     from kite_msgs_py.actuator import ActuatorBridgeConfig
-    from kite_msgs_py.watchdog import watchdog_period_s
+    from kite_msgs_py.watchdog import watchdog_reach_s
 
     try:
         scale, offset = float(values["scale"]), float(values["offset"])
@@ -711,7 +711,7 @@ def _bridge_verdict(values: dict[str, str], parameters: dict[str, Any], fallback
         said.append(f"its steering_limit {limit:g} rad is below the controller's {own_limit:g}: it clips the "
                     "controller's commands")
     if isinstance(own_timeout, float) and isinstance(rate, float) and rate > 0:
-        slowest = own_timeout + watchdog_period_s(rate, own_timeout)
+        slowest = watchdog_reach_s(rate, own_timeout)
         if timeout <= slowest:
             said.append(f"its {timeout_name} {timeout:g} s is not above the controller's measurement_timeout plus "
                         f"its watchdog's period ({slowest:g} s): a gap in the data trips "
