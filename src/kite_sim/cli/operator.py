@@ -264,6 +264,19 @@ def _steering_topic(s: _Session) -> str:
     return topics.STEERING_FALLBACK if f"{ns}/{topics.STEERING_FALLBACK}" in published else topics.STEERING
 
 
+def _steering_readers(s: _Session, topic: str) -> list:
+    """The subscriptions of the steering ``topic`` as the graph has them; with no driver among
+    them (:func:`_drivers`) this process may not have discovered it yet (a loaded machine; seen
+    in the suite), so the graph is asked again for at most CHECK_READER_GRACE_S: what ``check``
+    and ``fly`` judge the actuator by."""
+    infos = s.node.get_subscriptions_info_by_topic(topic)
+    grace = time.monotonic() + CHECK_READER_GRACE_S
+    while not _drivers([i.node_name for i in infos]) and time.monotonic() < grace:
+        s.executor.spin_once(timeout_sec=0.1)
+        infos = s.node.get_subscriptions_info_by_topic(topic)
+    return infos
+
+
 def _fly_refusal(s: _Session) -> str:
     """Why ``fly`` must not activate the controller ("" if it may), from one watch of
     /diagnostics: its reports must show usable measurement sets completing (its
@@ -329,10 +342,8 @@ def _fly_refusal(s: _Session) -> str:
         rejected = max(0, count(last, "sets_rejected") - count(first, "sets_rejected"))
         return (f"it completes no usable measurement set ({completed} completed, {rejected} of them rejected, over its "
                 f"last {len(reports)} reports)")
-    grace = time.monotonic() + CHECK_READER_GRACE_S  # (a driver not yet discovered: as check, look again)
-    while not _drivers(readers()) and time.monotonic() < grace:
-        s.executor.spin_once(timeout_sec=0.1)
-    return steering_refusal(readers(), bridge.get("status"), steering)
+    found = [i.node_name for i in _steering_readers(s, f"{ns}/{steering}")]
+    return steering_refusal(found, bridge.get("status"), steering)
 
 
 def _transition(s: _Session, command: str, force: bool = False) -> int:
@@ -792,13 +803,7 @@ def _check(s: _Session, namespace: str, gather_s: float) -> int:
     others.update({k: d for k, d in foreign.items() if k not in others and _of_node(d, nodes)})
     steering = _steering_topic(s)
     name = f"{prefix}/{steering}"
-    infos = s.node.get_subscriptions_info_by_topic(name)
-    # no driver yet: this process may not have discovered it (a loaded machine; seen in the
-    # suite), so the graph is asked again for at most CHECK_READER_GRACE_S before a FAIL
-    grace = time.monotonic() + CHECK_READER_GRACE_S
-    while not _drivers([i.node_name for i in infos]) and time.monotonic() < grace:
-        s.executor.spin_once(timeout_sec=0.1)
-        infos = s.node.get_subscriptions_info_by_topic(name)
+    infos = _steering_readers(s, name)
     readers = [i.node_name for i in infos]
     # the controller's publisher as the graph reports it: the same encoding of "no deadline"
     # as its readers' (the contract's profile, 0 for infinite, read as a deadline against them)
