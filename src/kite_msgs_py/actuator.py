@@ -18,8 +18,9 @@ lost ground station needs a controller on the kite's computer: a second ``kite-c
 there, in hot standby on the kite's own sensor data (``kite-controller --role fallback``), whose
 commands on ``kite/steering_fallback`` the bridge flies whenever ``kite/steering`` has been
 silent for ``command_timeout`` (the ``fallback`` state), ramped from where the actuator was at
-``neutral_rate``, and back to ``kite/steering`` the same way when it returns. The fail-safe
-acts only when both are silent (the fallback's commands older than ``fallback_timeout``).
+``neutral_rate``, and back to ``kite/steering`` the same way once it has come again for
+``handback_delay``. The fail-safe acts only when both are silent (the fallback's commands older
+than ``fallback_timeout``).
 
 The map is affine, ``offset + scale·u`` (``scale``: the actuator's units per radian of
 steering, negative for an actuator wound the other way round; ``offset``: its command at u = 0,
@@ -36,6 +37,7 @@ import math
 import typing
 
 from .config import Config, ConfigError, param
+from .measurement import ns_from_seconds
 
 __all__ = ["ActuatorBridgeConfig", "SteeringBridge", "BRIDGE_STATES"]
 
@@ -109,23 +111,23 @@ class ActuatorBridgeConfig(Config):
 
     @property
     def timeout_ns(self) -> int:
-        return round(self.command_timeout * 1e9)
+        return ns_from_seconds(self.command_timeout)
 
     @property
     def fallback_timeout_ns(self) -> int:
-        return round(self.fallback_timeout * 1e9)
+        return ns_from_seconds(self.fallback_timeout)
 
     @property
     def handback_delay_ns(self) -> int:
-        return round(self.handback_delay * 1e9)
+        return ns_from_seconds(self.handback_delay)
 
     @property
     def handback_max_gap_ns(self) -> int:
-        return round(self.handback_max_gap * 1e9)
+        return ns_from_seconds(self.handback_max_gap)
 
     @property
     def command_period_ns(self) -> int:
-        return round(self.command_period * 1e9)
+        return ns_from_seconds(self.command_period)
 
     @property
     def output_period_ns(self) -> int:
