@@ -142,8 +142,6 @@ class ActuatorBridgeNode:
                 silent = f"kite/steering back, handed back once it has come for {self.config.handback_delay:g} s"
             level, message = dg.ERROR, (f"{silent}: flying the fallback controller's commands "
                                         f"(kite/steering_fallback; sent {b.last_output:.6g})")
-            if deaf:
-                level, message, deaf = dg.ERROR, f"{deaf}; {message}", ""
         elif b.state == "timed_out":
             if self.config.on_timeout == "hold":  # a turn held for ever: what the bridge is there to prevent
                 level, doing = dg.ERROR, "holding the last command sent (on_timeout hold)"
@@ -154,8 +152,6 @@ class ActuatorBridgeNode:
             if fallback_age is not None:
                 silent += f" nor kite/steering_fallback for {fallback_age * 1e-9:.1f} s"
             message = f"{silent}: {doing} (sent {b.last_output:.6g})"
-            if deaf:  # an ERROR whatever else: the kite could not be steered (a check after a hand-back too)
-                level, message, deaf = dg.ERROR, f"{deaf}; {message}", ""
         elif deaf:  # before a flight too: the kite could not be steered (kite-operator check: a FAIL)
             level, message, deaf = dg.ERROR, deaf, ""
         elif b.state == "waiting":  # before a flight (the controller not active): as it should be
@@ -167,6 +163,9 @@ class ActuatorBridgeNode:
                                               b.resumed_from, "it is taken to be at the start, neutral"))
         else:
             level, message = dg.OK, "forwarding"
+        if deaf and b.state in ("fallback", "timed_out"):
+            # an ERROR whatever else: the kite could not be steered (a check after a hand-back too)
+            level, message, deaf = dg.ERROR, f"{deaf}; {message}", ""
         notes = [deaf] if deaf else []
         if b.state in ("forwarding", "resuming") and fallback_age is not None:
             if b.fallback_live(now):
