@@ -168,3 +168,28 @@ def test_the_fallbacks_watchdog_keeps_it_flying_through_gaps_in_the_kites_data()
 
     deaf._fallback_watchdog = Silent(deaf._fallback_watchdog)
     assert deaf.run().summary()["bridge_counters"]["timeouts"] > 0
+
+
+def test_an_inprocess_bag_holds_the_bridges_commands_in_the_type_it_sends(tmp_path):
+    """bridge.message float64: the bag's actuator/command is std_msgs/Float64 (its commands had
+    been written under the contract table's Float64MultiArray schema, which no reader could
+    decode), each the map of the steering the bridge sent."""
+    from rosbags.highlevel import AnyReader
+
+    from kite_sim.rundir import run_to_directory
+
+    cfg = SimulationConfig.from_dict({"simulation": {"duration": 2.0, "fallback": "pi"},
+                                      "bridge": {"message": "float64", "scale": -2.0, "offset": 0.1}})
+    run_to_directory(cfg, tmp_path / "run", plots=False)
+    with AnyReader([tmp_path / "run" / "bag"]) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        assert types["/actuator/command"] == "std_msgs/msg/Float64"
+        sent = [reader.deserialize(raw, c.msgtype).data
+                for c, _, raw in reader.messages([c for c in reader.connections if c.topic == "/actuator/command"])]
+        steering = [reader.deserialize(raw, c.msgtype).data
+                    for c, _, raw in reader.messages([c for c in reader.connections if c.topic == "/kite/steering"])]
+    # standby: every command forwarded, ramped from neutral at the start (the first ones)
+    assert len(sent) == len(steering) == 21
+    mapped = [x == 0.1 - 2.0 * u for x, u in zip(sent, steering)]
+    assert sum(mapped) >= 15 and all(mapped[mapped.index(True):]), mapped
+

@@ -75,6 +75,7 @@ __all__ = [
     "ACTUATOR_COMMAND",
     "ACTUATOR_TYPES",
     "ACTUATOR_TOPICS",
+    "ACTUATOR_MESSAGE_TYPES",
     "STEERING_FALLBACK",
     "FALLBACK_REMAPS",
     "FALLBACK_TYPES",
@@ -220,6 +221,12 @@ ACTUATOR_TYPES: dict[str, str] = {
     ACTUATOR_COMMAND: "std_msgs/msg/Float64MultiArray",
 }
 ACTUATOR_TOPICS: tuple[str, ...] = tuple(ACTUATOR_TYPES)
+#: the type of ACTUATOR_COMMAND for each ``bridge.message`` (what a recorder or the actuator's
+#: driver must subscribe it with: a reader of the other type does not match)
+ACTUATOR_MESSAGE_TYPES: dict[str, str] = {
+    "multi_array": "std_msgs/msg/Float64MultiArray",
+    "float64": "std_msgs/msg/Float64",
+}
 
 # --- the fallback controller: a second kite-controller on the kite's computer, in hot standby
 # on the kite's own data (``kite-controller --role fallback``: these remaps, and the node name

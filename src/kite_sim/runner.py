@@ -893,9 +893,14 @@ class ClosedLoop:
         self._emit_static()
 
     # ---------------------------------------------------------------- recording
-    def _emit(self, topic: str, data: bytes, log_ns: int) -> None:
+    def _emit(self, topic: str, data: bytes, log_ns: int, msgtype: str | None = None) -> None:
+        """To the bag; ``msgtype`` for a topic whose type is not the contract table's (the bridge's
+        Float64 actuator/command: written under the table's Float64MultiArray it was unreadable)."""
         if self.recorder is not None:
-            self.recorder(topic, data, log_ns)
+            if msgtype is None:
+                self.recorder(topic, data, log_ns)
+            else:
+                self.recorder(topic, data, log_ns, msgtype=msgtype)
 
     def _emit_static(self) -> None:
         if self.recorder is None:
@@ -983,8 +988,9 @@ class ClosedLoop:
         if value is None:
             return
         self.plant.set_controls(steering=bridge.sent_steering)
-        self._emit(topics.ACTUATOR_COMMAND, cdr.cdr_float64(value) if bridge.config.message == "float64" else
-                   cdr.cdr_float64_multi_array([value]), self.now_ns)
+        message = bridge.config.message
+        self._emit(topics.ACTUATOR_COMMAND, cdr.cdr_float64(value) if message == "float64" else
+                   cdr.cdr_float64_multi_array([value]), self.now_ns, topics.ACTUATOR_MESSAGE_TYPES[message])
 
     def _link_down(self, now: int) -> bool:
         return self.outage_ns is not None and self.outage_ns[0] <= now < self.outage_ns[1]
