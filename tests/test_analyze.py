@@ -823,3 +823,26 @@ def test_the_actuator_bridges_reports_say_who_steered_and_for_how_long():
     line = next(x for x in _table({"actuator_bridge": got}).splitlines() if "actuator bridge" in x)
     assert line.endswith("forwarding 2.9 s, fallback 3 s, resuming 0.1 s; 28 forwarded, 30 of the fallback's "
                          "(1 takeover), 0 timeouts")
+
+
+def test_a_fallback_controllers_reports_are_kept_apart_from_the_ground_controllers():
+    """Both controllers report as kitetrack/controller; the fallback's say it sends on
+    kite/steering_fallback (steering_topic). Taken as one controller, their interleaved counts
+    had looked like a restart at every report (39 in a 32-s flight) and been summed."""
+    from kite_sim.bagrun import FALLBACK_STATUS, BagContents, diagnostics_from_bag
+
+    def report(node, topic, sets):
+        return {"name": "kitetrack/controller", "level": "OK", "message": "tracking", "hardware_id": node,
+                "values": {"steering_topic": topic, "sets_completed": str(sets)}}
+
+    c = BagContents()
+    s = 1_000_000_000
+    c.diagnostics = [(k * s, [report("/hil/kite_controller", "/hil/kite/steering", 10 * k + 10),
+                              report("/kite_controller_fallback", "/kite/steering_fallback", 10 * k + 12)])
+                     for k in range(5)]
+    got = diagnostics_from_bag(c)
+    ground, fallback = got["kitetrack/controller"], got[FALLBACK_STATUS]
+    assert (ground["restarts"], ground["totals"]["sets_completed"]) == (0, 50)
+    assert (fallback["restarts"], fallback["totals"]["sets_completed"]) == (0, 52)
+    assert fallback["hardware_id"] == "/kite_controller_fallback"
+

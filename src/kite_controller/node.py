@@ -1351,6 +1351,9 @@ class ControllerNode(LifecycleNode):
             "reference_moving": self._controller.reference_moving,
             "acquisition_moves": self._controller.acquisition_moves,
             "lifecycle_state": self._lifecycle,
+            # where its commands go, remapped: kite/steering, or a fallback's kite/steering_fallback
+            # (what tells the two controllers' reports apart in a bag, and kite-operator which one it asks)
+            "steering_topic": self.resolve_topic_name(topics.STEERING),
             "sets_ignored_inactive": c["sets_ignored_inactive"],
             "activations": c["activations"],
             "command_us_last": self._command_ns_last / 1000.0,

@@ -34,7 +34,7 @@ from kite_sim.runner import RunRecord, reeling_summary
 from kite_sim.turbulence import reported_intensity
 
 __all__ = ["BagContents", "read_bag", "record_from_bag", "summary_from_bag", "config_summary", "diagnostics_from_bag",
-           "bridge_from_bag", "flight_data_from_bag"]
+           "bridge_from_bag", "flight_data_from_bag", "status_key", "FALLBACK_STATUS"]
 
 
 class BagContents:
@@ -402,7 +402,7 @@ def record_from_bag(path_or_contents, namespace: str = "") -> RunRecord:
 
 #: the nodes of this stack whose STALE before their first other report is their start-up
 START_UP_STALE = frozenset(f"kitetrack/{n}" for n in ("plant", "sensors", "recorder", "viz", "controller",
-                                                       "clock_bridge", "nav_adapter"))
+                                                       "controller_fallback", "clock_bridge", "nav_adapter"))
 
 
 #: the counts of kite-nav-adapter's last status a summary reports (``nav_adapter``)
@@ -418,6 +418,21 @@ NAV_ADAPTER_DIRECTIONS = ("wind_from_measured_deg", "wind_azimuth_deg")
 #: counters of kite-controller's /diagnostics that only grow within one process
 COUNTERS = frozenset({"sets_completed", "sets_used", "sets_held", "sets_rejected", "stale_events", "stale_commands",
                       "activations", "callback_errors"})
+
+
+#: the key a fallback controller's reports (kite-controller --role fallback, also named
+#: kitetrack/controller) are kept under, apart from the ground controller's
+FALLBACK_STATUS = "kitetrack/controller_fallback"
+
+
+def status_key(d: dict[str, Any]) -> str:
+    """A status's name, or :data:`FALLBACK_STATUS` for a controller whose commands go to
+    kite/steering_fallback (its ``steering_topic``): two controllers' reports under one name had
+    been taken for one controller restarted at every report, their counts summed."""
+    if d["name"] == "kitetrack/controller" and str(d["values"].get("steering_topic", "")).endswith(
+            "/" + topics.STEERING_FALLBACK):
+        return FALLBACK_STATUS
+    return d["name"]
 
 
 def diagnostics_from_bag(contents: BagContents) -> dict[str, dict[str, Any]]:
@@ -436,7 +451,7 @@ def diagnostics_from_bag(contents: BagContents) -> dict[str, dict[str, Any]]:
     numbers: dict[str, dict[str, int]] = {}  # name -> the whole-number values of its last status
     for _, statuses in contents.diagnostics:
         for d in statuses:
-            name, level = d["name"], d["level"]
+            name, level = status_key(d), d["level"]
             prev = out.get(name)
             new = {k: int(v) for k, v in d["values"].items() if str(v).isdigit()}
             old = numbers.get(name)
