@@ -276,3 +276,28 @@ def test_a_path_cut_short_anywhere_is_refused():
     for cut in range(4, len(data)):
         with pytest.raises(ValueError):
             cdr.path_points_from_cdr(data[:cut])
+
+
+def test_a_float64_multi_array_is_read_as_rclpy_wrote_it_with_or_without_a_layout():
+    """kite-plant reads kite-actuator-bridge's Float64MultiArray (the ros2_control input) when the
+    kite's computer is in the loop: its values exactly, past any layout's dimensions."""
+    pytest.importorskip("rclpy")
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+    from kite_msgs_py.cdr import cdr_float64_multi_array, float64_multi_array_from_cdr
+
+    m = Float64MultiArray()
+    m.data = [0.1 - 2.0 * 0.0123, 7.0]
+    m.layout.dim = [MultiArrayDimension(label="steering", size=2, stride=2),
+                    MultiArrayDimension(label="x", size=1, stride=1)]
+    m.layout.data_offset = 3
+    assert float64_multi_array_from_cdr(serialize_message(m)) == (0.1 - 2.0 * 0.0123, 7.0)
+    m = Float64MultiArray()
+    m.data = [-0.015]
+    assert float64_multi_array_from_cdr(serialize_message(m)) == (-0.015,)
+    assert float64_multi_array_from_cdr(cdr_float64_multi_array([0.25, -1.0])) == (0.25, -1.0)
+    assert float64_multi_array_from_cdr(cdr_float64_multi_array([])) == ()
+    with pytest.raises(ValueError, match="ends before its values"):
+        float64_multi_array_from_cdr(cdr_float64_multi_array([1.0])[:-3])
+

@@ -119,12 +119,60 @@ def test_a_bridge_that_would_clip_or_trip_on_a_data_gap_is_refused(sections, mes
     SimulationConfig.from_dict(without)  # (without the bridge in the loop: flown as before)
 
 
-def test_kite_fly_refuses_a_fallback_on_the_ros_transport(capsys):
+@pytest.mark.parametrize("options, message", [
+    (["--fallback", "pi"], "--fallback and --link-outage (simulation.fallback, link_outage) on --transport ros need "
+                           "--realtime: kite-actuator-bridge keeps its timeouts on its steady clock"),
+    (["--realtime", "--link-outage", "1:2"], "--link-outage on --transport ros needs --wall-clock: the link it cuts "
+                                             "is kite-clock-bridge's"),
+    (["--realtime", "--wall-clock", "--fallback", "pi", "--actuation-latency", "0.1"],
+     "simulation.actuation_latency = 0.1 with kite-actuator-bridge in the ROS graph: the plant would delay"),
+])
+def test_kite_fly_refuses_a_kite_computer_the_ros_graph_cannot_fly_in_one_line(options, message, capsys, tmp_path):
+    """The ROS graph flies the nodes themselves (tests/test_kite_computer_ros.py), with what they
+    need: a sim paced to the bridge's steady clock, the clock bridge as the link, no delay on
+    the fallback's commands. Refused before anything is made."""
     from kite_sim.cli.fly import main
 
-    assert main(["--fallback", "pi", "--duration", "1"]) == 2
-    assert capsys.readouterr().err.strip().startswith(
-        "kite-fly: --fallback and --link-outage (simulation.fallback, link_outage) need --transport inprocess")
+    assert main([*options, "--duration", "5", "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"kite-fly: {message}") and "\n" not in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_the_ros_graphs_parameters_put_the_kites_computer_in_the_loop(tmp_path):
+    """kite-fly --realtime --wall-clock --fallback --link-outage: the plant flies the bridge's
+    output with its map; the bridge and the fallback get the run's sections; the recorder takes
+    the actuator's type; the clock bridge, the link, the outage; /clock's readers counted with
+    the fallback's two and the bridge's one."""
+    import yaml
+
+    from kite_sim.ros_fly import write_params
+
+    cfg = SimulationConfig.from_dict({
+        "simulation": {"duration": 30.0, "fallback": "pi", "link_outage": "10:20"},
+        "bridge": {"message": "float64", "scale": -2.0, "offset": 0.1}})
+    params = yaml.safe_load(write_params(tmp_path / "params.yaml", cfg, cfg.plant, tmp_path, realtime=True,
+                                         wall_clock=True).read_text())
+    plant = params["/**/kite_plant"]["ros__parameters"]
+    assert plant["ros"]["actuator"] is True and plant["bridge"] == cfg.bridge.to_dict()
+    # the recorder's, the clock bridge's, the fallback's two, the bridge's one
+    assert plant["ros"]["clock_subscribers"] == 5
+    bridge = params["/**/kite_actuator_bridge"]["ros__parameters"]
+    assert bridge == {"use_sim_time": True, "bridge": cfg.bridge.to_dict()}
+    fallback = params["/**/kite_controller_fallback"]["ros__parameters"]
+    assert fallback["controller"] == "pi" and fallback["autostart"] is True and fallback["use_sim_time"] is True
+    assert {k: fallback[k] for k in cfg.fallback_settings()} == cfg.fallback_settings()
+    assert params["/**/kite_clock_bridge"]["ros__parameters"]["link"] == {"outage": "10:20"}
+    recorder = params["/**/kite_recorder"]["ros__parameters"]["ros"]
+    assert recorder["actuator_message"] == "float64"
+    assert recorder["topics"].split()[-2:] == ["actuator/command", "kite/steering_fallback"]
+    assert params["/**/kite_sensors"]["ros__parameters"]["ros"]["min_subscribers"] == 3
+    # without the bridge in the loop none of it
+    plain = yaml.safe_load(write_params(tmp_path / "plain.yaml", SimulationConfig(), cfg.plant, tmp_path,
+                                        realtime=True, wall_clock=True).read_text())
+    assert plain["/**/kite_plant"]["ros__parameters"]["ros"]["actuator"] is False
+    assert not {"/**/kite_actuator_bridge", "/**/kite_controller_fallback"} & plain.keys()
+    assert "link" not in plain["/**/kite_clock_bridge"]["ros__parameters"]
 
 
 def test_kite_fly_warns_of_a_bridge_section_not_flown_and_an_outage_after_the_end(tmp_path):

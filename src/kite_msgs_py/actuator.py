@@ -39,13 +39,16 @@ import typing
 from .config import Config, ConfigError, param
 from .measurement import ns_from_seconds
 
-__all__ = ["ActuatorBridgeConfig", "SteeringBridge", "BRIDGE_STATES"]
+__all__ = ["ActuatorBridgeConfig", "SteeringBridge", "BRIDGE_STATES", "BRIDGE_COUNTERS"]
 
 #: what :attr:`SteeringBridge.state` can be: no command yet (nothing sent: the actuator's own
 #: default applies, as before the controller's first answer); forwarding; kite/steering silent
 #: and the fallback controller's commands flown instead; both silent longer than their timeouts
 #: (the fail-safe acts); kite/steering again, the actuator ramped back to it
 BRIDGE_STATES = ("waiting", "forwarding", "fallback", "timed_out", "resuming")
+#: what :attr:`SteeringBridge.counters` counts (its status values carry each)
+BRIDGE_COUNTERS = ("received", "forwarded", "clipped", "refused_nonfinite", "timeouts", "failsafe_commands",
+                   "fallback_received", "fallback_forwarded", "fallback_takeovers")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -172,9 +175,7 @@ class SteeringBridge:
         #: the state ``resuming`` was entered from (waiting, timed_out or fallback)
         self.resumed_from: str | None = None
         self._next_ns: int | None = None  #: no fail-safe command before this
-        self.counters = {"received": 0, "forwarded": 0, "clipped": 0, "refused_nonfinite": 0, "timeouts": 0,
-                         "failsafe_commands": 0, "fallback_received": 0, "fallback_forwarded": 0,
-                         "fallback_takeovers": 0}
+        self.counters = dict.fromkeys(BRIDGE_COUNTERS, 0)
 
     def actuator_command(self, steering: float) -> float:
         """``offset + scale·steering`` [actuator unit]."""

@@ -44,6 +44,7 @@ __all__ = [
     "quaternion_from_cdr",
     "frame_from_cdr",
     "float64_from_cdr",
+    "float64_multi_array_from_cdr",
     "measurement_from_cdr",
     "curve_frames",
     "cdr_reference_path",
@@ -363,6 +364,19 @@ def float64_from_cdr(data) -> float:
         return _struct.unpack_from(order + "d", data, 4)[0]
     except _struct.error as exc:
         raise ValueError(f"truncated Float64 ({exc})") from None
+
+
+def float64_multi_array_from_cdr(data) -> tuple[float, ...]:
+    """The values of a std_msgs/Float64MultiArray's CDR bytes (the inverse of
+    :func:`cdr_float64_multi_array`; a layout's dimensions are read past, not used)."""
+    order = _cdr_order(data)
+    dims, off = _cdr_count(data, order, 4, "layout's dimensions")
+    for _ in range(dims):  # MultiArrayDimension: label, size, stride
+        _, off = _cdr_text(data, order, off, "dimension's label")
+        off += -(off - 4) % 4 + 8
+    off += -(off - 4) % 4 + 4  # data_offset
+    count, off = _cdr_count(data, order, off, "values")
+    return _cdr_doubles(data, order, off, count) if count else ()
 
 
 def _cdr_count(data, order: str, off: int, what: str) -> tuple[int, int]:

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["cross_track_errors", "cross_track_by_segment", "tracking_summary", "tracking_errors"]
+__all__ = ["cross_track_errors", "cross_track_by_segment", "tracking_summary", "tracking_errors", "outage_figures"]
 
 
 
@@ -137,6 +137,30 @@ def _progress(s_c: np.ndarray, reference_length: float) -> np.ndarray:
         out[a:b] = offset + (s_c[a:b] - s_c[a])
         offset = out[b - 1]
     return out
+
+
+def outage_figures(times: np.ndarray, positions: np.ndarray, curve, outage_ns: tuple[int, int]) -> dict[str, Any]:
+    """What became of the kite from a link outage on (the in-process loop's summary from its
+    truth samples, kite-fly's ROS summary from the bag's measurement sets): its lowest
+    elevation [deg] from the outage's start, and the mean cross-track error (the distance to
+    ``curve``, the figure eight the ground controller was configured to fly, whoever steered; a
+    plain mean over the samples) during the outage and after it; None where no sample falls.
+    ``times`` [s], ``positions`` (n, 3) [m], ``outage_ns`` (start, end) [ns]."""
+    start, end = (t * 1e-9 for t in outage_ns)
+    times = np.asarray(times, dtype=float)
+    positions = np.asarray(positions, dtype=float).reshape(-1, 3)
+    after = times >= start
+    if not after.any():
+        return {"min_elevation_after_outage_deg": None, "mean_cross_track_error_outage": None,
+                "mean_cross_track_error_after_outage": None}
+    gamma = positions[after] / np.linalg.norm(positions[after], axis=1)[:, None]
+    x = cross_track_by_segment(times[after], gamma, curve)
+    during, later = times[after] < end, times[after] >= end
+    return {
+        "min_elevation_after_outage_deg": float(np.degrees(np.arcsin(gamma[:, 2].min()))),
+        "mean_cross_track_error_outage": float(np.nanmean(x[during])) if during.any() else None,
+        "mean_cross_track_error_after_outage": float(np.nanmean(x[later])) if later.any() else None,
+    }
 
 
 def tracking_summary(

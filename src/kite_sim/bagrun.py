@@ -506,6 +506,37 @@ def bridge_from_bag(contents: BagContents, diagnostics: dict[str, dict[str, Any]
             **{k: totals[k] for k in BRIDGE_COUNTS if k in totals}}
 
 
+def _kite_computer_summary(c: BagContents, config, diagnostics: dict[str, dict[str, Any]],
+                           bridge: dict | None) -> dict[str, Any]:
+    """A kite-fly ROS run with kite-actuator-bridge in the loop: what the in-process loop's
+    summary says of it (``ClosedLoop``'s bridge figures), from the bag: the bridge's counters
+    and seconds in each state (its reports), the ground controller's commands lost to the link
+    (kite-clock-bridge's report), and with a link outage what became of the kite from then on
+    (:func:`kite_sim.analysis.outage_figures` over the recorded measurement sets' positions: the
+    truth at the samples with ideal sensors)."""
+    from kite_msgs_py.actuator import BRIDGE_COUNTERS
+    from kite_sim.analysis import outage_figures, scheduled_curves
+
+    settings = config.settings
+    out: dict[str, Any] = {"fallback": settings.fallback, "link_outage": settings.link_outage}
+    if bridge is not None:
+        totals = diagnostics[BRIDGE_STATUS]["totals"]
+        out["bridge_counters"] = {k: totals[k] for k in BRIDGE_COUNTERS if k in totals}
+        out["bridge_state_s"] = dict(bridge["state_s"])
+    link = diagnostics.get("kitetrack/clock_bridge")
+    if link is not None and "lost_commands" in link["totals"]:
+        out["link_lost_commands"] = link["totals"]["lost_commands"]
+    outage = settings.link_outage_ns
+    controller = config.make_controller()
+    if outage is not None and c.positions and controller is not None:
+        stamps = sorted(c.positions)
+        curve = scheduled_curves(controller.reference, controller.config.reference_moves,
+                                 np.array(stamps, dtype=np.int64) * 1e-9)
+        out.update(outage_figures(np.array(stamps, dtype=np.int64) * 1e-9,
+                                  np.array([c.positions[s][1] for s in stamps]), curve, outage))
+    return out
+
+
 def config_summary(config) -> dict[str, Any]:
     """The configuration part of a run summary (as ``ClosedLoop.summary`` reports it)."""
     cfg = config
@@ -565,6 +596,8 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "",
                 out["nav_adapter"][k] = float(adapter["values"][k])
             except (KeyError, ValueError):
                 pass
+    if config is not None and config.bridge_in_loop:
+        out.update(_kite_computer_summary(c, config, ctrl_diag, bridge))
     if config is not None and c.references and c.steering:
         # a kite-fly run (its config given): kite-controller is the only source of kite/steering
         # and the recorder ran from before the first instant, so the commands that answer no set

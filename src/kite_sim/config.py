@@ -10,8 +10,9 @@ import dataclasses
 import math
 
 from kite_msgs_py.config import Config, ConfigError, param
+from kite_msgs_py.measurement import ns_from_seconds
 
-__all__ = ["KiteConfig", "TetherConfig", "InitialStateConfig", "IntegratorConfig", "PlantConfig"]
+__all__ = ["KiteConfig", "TetherConfig", "InitialStateConfig", "IntegratorConfig", "PlantConfig", "parse_link_outage"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,3 +128,19 @@ class PlantConfig(Config):
     gravity: float = param(9.81, ge=0.0, le=30.0, unit="m/s^2", doc="gravitational acceleration")
     air_density: float = param(1.225, gt=0.0, le=2.0, unit="kg/m^3", doc="ρ")
     ground_contact: bool = param(True, doc="end the run when the kite touches z = 0 (off only for hanging tests)")
+
+
+def parse_link_outage(text: str, name: str = "simulation.link_outage") -> tuple[int, int] | None:
+    """``'START:END'`` [s] as (start, end) [ns], START >= 0 and END > START; None for ''.
+    ConfigError (one line) otherwise. (The in-process loop's ``simulation.link_outage`` and
+    kite-clock-bridge's ``link.outage``: here, where both import it without the runner.)"""
+    if not text.strip():
+        return None
+    try:
+        start, end = (float(part) for part in text.split(":"))
+    except ValueError:
+        raise ConfigError(f"{name} = {text!r} is not allowed: must be 'START:END' in s of sim time (e.g. '40:70')") \
+            from None
+    if not (math.isfinite(start) and math.isfinite(end) and 0.0 <= start < end <= 1e6):
+        raise ConfigError(f"{name} = {text!r} is out of range: must be 0 <= START < END <= 1e6 [s]")
+    return ns_from_seconds(start), ns_from_seconds(end)

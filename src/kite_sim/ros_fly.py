@@ -1,7 +1,10 @@
 """``kite-fly --transport ros``: the ROS 2 graph of a run, started, watched and stopped.
 
 :func:`run_ros` starts four processes — ``kite-record``, ``kite-controller``,
-``kite-sensors`` and ``kite-plant`` (and ``kite-viz`` with ``viz``) — in their own ROS domain (``ROS_DOMAIN_ID`` from the
+``kite-sensors`` and ``kite-plant`` (and ``kite-viz`` with ``viz``; kite-clock-bridge with
+``wall_clock``; kite-nav-adapter with ``ins``; kite-actuator-bridge and a fallback
+``kite-controller --role fallback`` with the kite's computer in the loop, a realtime run's
+``simulation.fallback`` or ``link_outage``) — in their own ROS domain (``ROS_DOMAIN_ID`` from the
 environment, else one picked from the process id; discovery limited to localhost), gives
 them one parameters file written from the :class:`~kite_sim.runner.SimulationConfig`
 (``RUN/ros/params.yaml``), and acts as the operator: once the recorder reports that every
@@ -58,6 +61,13 @@ BRIDGE_NODE = ("bridge", "kite_sim.nodes.clock_bridge", "kite_clock_bridge")
 #: ``ins``: kite-sensors reports what an INS in the kite would (nav/odometry, nav/imu, nav/wind)
 #: and this node turns it back into the measurement topics, as on hardware; started before the sensors
 ADAPTER_NODE = ("adapter", "kite_sim.nodes.nav_adapter", "kite_nav_adapter")
+#: the kite's computer (``simulation.fallback``, ``link_outage``; with ``realtime``): the
+#: plant flies kite-actuator-bridge's output, and a fallback controller stands by beside it, as
+#: ``onboard.launch.py`` starts them on a kite; started before the sensors
+ACTUATOR_NODE = ("actuator", "kite_sim.nodes.actuator_bridge", "kite_actuator_bridge")
+FALLBACK_NODE = ("fallback", "kite_controller.node", "kite_controller_fallback")
+#: the arguments before ``--ros-args`` of a node that takes some
+NODE_ARGS = {FALLBACK_NODE[0]: ("--role", "fallback")}
 #: ``wall_clock``: kite-controller's arguments beyond the parameters file: its namespace behind
 #: the bridge, its /diagnostics there too (the bridge returns them restamped)
 WALL_CLOCK_CONTROLLER_ARGS = ("-r", f"__ns:={topics.HIL_NAMESPACE}",
@@ -223,10 +233,14 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
 
     ros_dir = out / "ros"
     open_loop = cfg.settings.controller == "none"
+    bridged = cfg.bridge_in_loop  # (only with a controller)
+    fallback = bridged and cfg.settings.fallback != "none"
     sim = {"simulation": cfg.settings.to_dict(), "wind": cfg.wind.to_dict(), "turbulence": cfg.turbulence.to_dict(),
            "sensors": cfg.sensors.to_dict()}
     recorded = [t for t in topics.RECORDED_TOPICS
                 if not (open_loop and t in (*topics.TELEMETRY_TOPICS, topics.STEERING, topics.REFERENCE_PATH))]
+    if bridged:  # what the kite's computer did, as in the in-process loop's bag
+        recorded += [topics.ACTUATOR_COMMAND, *((topics.STEERING_FALLBACK,) if fallback else ())]
     if viz:  # the view and the tether's shape; open loop there is no reference to view
         recorded += [topics.SIM_TETHER, *(t for t in topics.VIZ_TOPICS
                                           if not (open_loop and t in (topics.VIZ_REFERENCE_PATH,
@@ -239,17 +253,22 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
                     # /clock's readers: the recorder's, the controller's two (rclpy's and its
                     # watchdog's) or, on the wall clock, the bridge's, the view's; all matched
                     # before the first instant, so none misses t = 0
-                    # (kite-nav-adapter's rclpy one too, with --ins)
-                    "clock_subscribers": 1 + (0 if open_loop else 1 if wall_clock else 2) + int(viz) + int(ins),
-                    "publish_tether": bool(viz)},
+                    # (kite-nav-adapter's rclpy one too, with --ins; the fallback's two and
+                    # kite-actuator-bridge's rclpy one with the kite's computer in the loop)
+                    "clock_subscribers": (1 + (0 if open_loop else 1 if wall_clock else 2) + int(viz) + int(ins)
+                                          + int(bridged) + 2 * int(fallback)),
+                    "publish_tether": bool(viz), "actuator": bridged},
+            **({"bridge": cfg.bridge.to_dict()} if bridged else {}),
         }},
         "/**/kite_sensors": {"ros__parameters": {
             "sensors": sim["sensors"], "wind": sim["wind"], "turbulence": sim["turbulence"],
-            "ros": {"min_subscribers": 1 if open_loop or ins else 2, **({"output": "ins"} if ins else {})},
+            "ros": {"min_subscribers": (1 if open_loop or ins else 2) + int(fallback and not ins),
+                    **({"output": "ins"} if ins else {})},
         }},
         "/**/kite_recorder": {"ros__parameters": {
             "ros": {"output": str((out / "bag").resolve()), "topics": " ".join(recorded),
-                    "require": " ".join(recorded), "sim_time": True},
+                    "require": " ".join(recorded), "sim_time": True,
+                    **({"actuator_message": cfg.bridge.message} if bridged else {})},
         }},
     }
     if ins:
@@ -261,7 +280,7 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
         params["/**/kite_sensors"]["ros__parameters"]["adapter"] = adapter
         params["/**/kite_nav_adapter"] = {"ros__parameters": {
             "use_sim_time": True, "adapter": adapter,
-            "ros": {"min_subscribers": 1 if open_loop else 2, "reliable_inputs": True}}}
+            "ros": {"min_subscribers": (1 if open_loop else 2) + int(fallback), "reliable_inputs": True}}}
     if viz:  # its /diagnostics in the bag's time, like every other node's
         params["/**/kite_viz"] = {"ros__parameters": {"use_sim_time": True, "viz": {"drain": 5.0}}}
     if not open_loop:
@@ -278,8 +297,18 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
             # (in sim time its /clock reader is reliable: the plant waits for it to acknowledge
             # each release instant's /clock, docs/ros.md "An answer on an older clock")
             **({"autostart": False} if wall_clock else {"autostart": True, "reliable_clock": True})}}
-        if wall_clock:
-            params["/**/kite_clock_bridge"] = {"ros__parameters": {"use_sim_time": False}}
+        if wall_clock:  # (the link: with link_outage it loses the sets and answers in it)
+            params["/**/kite_clock_bridge"] = {"ros__parameters": {
+                "use_sim_time": False, **({"link": {"outage": cfg.settings.link_outage}} if bridged else {})}}
+        if bridged:
+            # the kite's computer: the bridge on its steady clock (its reports in sim time, as
+            # every node's), the fallback on the sets in the graph (no link), autostarted
+            params["/**/kite_actuator_bridge"] = {"ros__parameters": {"use_sim_time": True,
+                                                                      "bridge": cfg.bridge.to_dict()}}
+        if fallback:
+            params["/**/kite_controller_fallback"] = {"ros__parameters": {
+                "controller": cfg.settings.fallback, **_section(cfg.fallback_settings()), "use_sim_time": True,
+                "autostart": True, "reliable_clock": True}}
         # the plant waits for the controller's watchdog commands where they are due in sim time;
         # on the wall clock they come from a wall timer, not at those instants: the plant takes
         # them as they come, at its next instant, as a kite would
@@ -300,7 +329,8 @@ class _Graph:
     """The node processes of one run."""
 
     def __init__(self, out: Path, params: Path, env: dict[str, str], open_loop: bool, viz: bool = False,
-                 wall_clock: bool = False, ins: bool = False) -> None:
+                 wall_clock: bool = False, ins: bool = False, kite_computer: tuple = ()) -> None:
+        """``kite_computer``: :data:`ACTUATOR_NODE` and :data:`FALLBACK_NODE`, those flown."""
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
         where = placement()
@@ -309,6 +339,8 @@ class _Graph:
             nodes.insert(1, BRIDGE_NODE)
         if ins:
             nodes.insert(nodes.index(NODES[2]), ADAPTER_NODE)
+        for extra in kite_computer:
+            nodes.insert(nodes.index(ADAPTER_NODE if ins else NODES[2]), extra)
         #: the ROS node names of this graph's processes in the root namespace (on the wall clock
         #: the controller is in /hil: a kite_controller in the root is another stack's)
         self.node_names = frozenset(node_name for name, _, node_name in nodes
@@ -320,7 +352,8 @@ class _Graph:
                 with open(log, "wb") as fh:
                     extra = WALL_CLOCK_CONTROLLER_ARGS if wall_clock and name == "controller" else ()
                     self.procs[name] = subprocess.Popen(
-                        [sys.executable, "-m", module, "--ros-args", "--params-file", str(params), *extra],
+                        [sys.executable, "-m", module, *NODE_ARGS.get(name, ()), "--ros-args", "--params-file",
+                         str(params), *extra],
                         stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
                         preexec_fn=functools.partial(_die_with_parent, os.getpid()))
                 _place(name, self.procs[name].pid, where)  # before the node has started its DDS threads
@@ -535,10 +568,11 @@ class _Operator:
 
     def _on_diag(self, msg) -> None:
         from kite_msgs_py.diagnostics import status_to_dict
+        from kite_sim.bagrun import status_key
 
         for st in msg.status:
             d = status_to_dict(st)
-            self.status[d["name"]] = d
+            self.status[status_key(d)] = d  # (a fallback controller's apart from the ground's)
             if d["name"] == "kitetrack/recorder" and d["values"].get("ready") == "true" and not self.recorder_ready:
                 self.recorder_ready = True
                 self.recorder_ready_since = time.monotonic()
@@ -741,7 +775,9 @@ def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, st
                                f"graph started): {_OWN_DOMAIN}")
         if stop["signal"] is not None:  # during the check: nothing flown, no node started, no summary
             raise stopsignals.Stopped(stop["signal"])
-        graph = _Graph(out, params, env, open_loop, viz, wall_clock, ins)
+        kite_computer = (() if not seeded.bridge_in_loop else
+                         (ACTUATOR_NODE, FALLBACK_NODE) if seeded.settings.fallback != "none" else (ACTUATOR_NODE,))
+        graph = _Graph(out, params, env, open_loop, viz, wall_clock, ins, kite_computer)
         if wall_clock and not open_loop:
             operator.activate_first = WALL_CLOCK_CONTROLLER
         operator.stopping = lambda: stop["signal"] is not None
@@ -805,7 +841,7 @@ def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, st
             bar.close()
         if graph is not None:
             graph.stop(["plant"])
-            graph.stop(["sensors", ADAPTER_NODE[0], "controller", BRIDGE_NODE[0]])
+            graph.stop(["sensors", ADAPTER_NODE[0], "controller", BRIDGE_NODE[0], FALLBACK_NODE[0], ACTUATOR_NODE[0]])
             graph.stop([VIZ_NODE[0]])  # it shows what has arrived before it exits, then the recorder drains
             graph.stop(["recorder"])
         operator.close()
@@ -870,6 +906,8 @@ def _finish(out: Path, seeded, status: str, reason: str, stats_path: Path, opera
             reached.append(float(record.truth_time[-1]))
         summary["duration_s"] = max(reached, default=0.0)
     summary.update(bagrun.config_summary(seeded))
+    if seeded.bridge_in_loop and "link_lost_sets" in stats:  # (the sets the plant released in the outage)
+        summary["link_lost_sets"] = stats["link_lost_sets"]
     for key in ("tether_length_end_m", "plant_steps", "answer_timeouts", "unanswered_sets", "missing_watchdog_commands",
                 "late_answers",
                 "unsolicited_commands", "watchdog_commands", "rejected_commands",

@@ -44,7 +44,7 @@ from kite_msgs_py.config import SEED_MAX, Config, ConfigError, load_yaml, param
 from kite_msgs_py.frames import quaternion_is_unit
 from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
 from kite_msgs_py.watchdog import LockstepWatchdog, watchdog_reach_s
-from kite_sim.config import InitialStateConfig, PlantConfig
+from kite_sim.config import InitialStateConfig, PlantConfig, parse_link_outage
 from kite_sim.plant import CONTROL_LIMITS, KitePlant
 from kite_sim.sensors import SensorConfig, SensorSuite
 from kite_sim.turbulence import TurbulenceConfig, make_wind, reported_intensity
@@ -144,21 +144,6 @@ class RunSettings(Config):
         if self.winch == "pumping" and not self.reel_speed > 0.0:
             raise ConfigError(f"simulation.reel_speed = {self.reel_speed!r} is out of range for simulation.winch = "
                               "'pumping': must be > 0 (the largest reel-out speed) [m/s]")
-
-
-def parse_link_outage(text: str, name: str = "simulation.link_outage") -> tuple[int, int] | None:
-    """``'START:END'`` [s] as (start, end) [ns], START >= 0 and END > START; None for ''.
-    ConfigError (one line) otherwise."""
-    if not text.strip():
-        return None
-    try:
-        start, end = (float(part) for part in text.split(":"))
-    except ValueError:
-        raise ConfigError(f"{name} = {text!r} is not allowed: must be 'START:END' in s of sim time (e.g. '40:70')") \
-            from None
-    if not (math.isfinite(start) and math.isfinite(end) and 0.0 <= start < end <= 1e6):
-        raise ConfigError(f"{name} = {text!r} is out of range: must be 0 <= START < END <= 1e6 [s]")
-    return ns_from_seconds(start), ns_from_seconds(end)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -1152,7 +1137,7 @@ class ClosedLoop:
         cross-track error (the distance to the figure eight the ground controller was configured
         to fly, from the plant's positions at the samples, whoever steered; a plain mean over the
         samples) during the outage and after it."""
-        from kite_sim.analysis import cross_track_by_segment
+        from kite_sim.analysis import outage_figures
 
         settings = self.config.settings
         spans: dict[str, float] = collections.defaultdict(float)
@@ -1167,19 +1152,8 @@ class ClosedLoop:
             "bridge_state_s": {state: round(spans[state], 9) for state in spans},
         }
         if self.outage_ns is not None and self.record.truth_time:
-            start, end = (t * 1e-9 for t in self.outage_ns)
-            times = np.asarray(self.record.truth_time)
-            positions = np.asarray(self.record.truth_position)
-            gamma = positions / np.linalg.norm(positions, axis=1)[:, None]
-            after = times >= start
-            x = cross_track_by_segment(times[after], gamma[after], self._configured_curves())
-            during, later = times[after] < end, times[after] >= end
-            out.update(
-                min_elevation_after_outage_deg=(float(np.degrees(np.arcsin(gamma[after, 2].min())))
-                                                if after.any() else None),
-                mean_cross_track_error_outage=float(np.nanmean(x[during])) if during.any() else None,
-                mean_cross_track_error_after_outage=float(np.nanmean(x[later])) if later.any() else None,
-            )
+            out.update(outage_figures(np.asarray(self.record.truth_time), np.asarray(self.record.truth_position),
+                                      self._configured_curves(), self.outage_ns))
         return out
 
     def _note_configured_curve(self, stamp_ns: int) -> None:

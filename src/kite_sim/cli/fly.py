@@ -130,13 +130,15 @@ def make_parser() -> argparse.ArgumentParser:
                         "first at --reel-start (full speed one sample before its end), "
                         f"{run('reel_ramp')} (default 0: a step)")
     p.add_argument("--fallback", choices=("none", "adaptive", "pi"),
-                   help="inprocess: a fallback controller on the kite's computer (kite-controller --role fallback), "
+                   help="a fallback controller on the kite's computer (kite-controller --role fallback), "
                         "in hot standby on every set; kite-actuator-bridge (in the loop then, section bridge) flies "
-                        "its commands while the ground controller's are silent (simulation.fallback; default none)")
+                        "its commands while the ground controller's are silent (simulation.fallback; default none; "
+                        "ros: with --realtime, the nodes themselves)")
     p.add_argument("--link-outage", metavar="START:END",
-                   help="inprocess: the link between the ground controller and the kite is lost from START to END "
+                   help="the link between the ground controller and the kite is lost from START to END "
                         "[s of sim time] (its sets and commands lost then); kite-actuator-bridge in the loop flies "
-                        "the fallback's commands, or its fail-safe (simulation.link_outage; default none)")
+                        "the fallback's commands, or its fail-safe (simulation.link_outage; default none; ros: with "
+                        "--realtime --wall-clock, kite-clock-bridge is the link)")
     p.add_argument("--tether", choices=("chain", "spring_damper", "constraint"), help="tether model (default chain)")
     p.add_argument("--seed", type=int, help=f"seed of turbulence and sensor noise, {run('seed')} (default 0)")
     p.add_argument("--cycles", type=float,
@@ -616,6 +618,26 @@ def _wall_clock_latency_error(cfg) -> str:
             "controller.measurement_timeout more than that, or fly without --wall-clock")
 
 
+def _kite_computer_error(args, cfg) -> str:
+    """Why the ROS graph cannot fly ``cfg``'s kite-actuator-bridge and fallback ("" if it can):
+    the bridge keeps its timeouts on its steady clock, as on a kite, so the sim must be paced to
+    it; the link an outage cuts is kite-clock-bridge's, to the controller on the wall clock; and
+    the plant delays what reaches it, the bridge's output, which would delay the fallback's
+    commands (on the kite, no link) as the ground's."""
+    if not args.realtime:
+        return ("--fallback and --link-outage (simulation.fallback, link_outage) on --transport ros need --realtime: "
+                "kite-actuator-bridge keeps its timeouts on its steady clock, as on a kite, and the lockstep "
+                "runs faster than it (or fly --transport inprocess)")
+    if cfg.settings.link_outage.strip() and not args.wall_clock:
+        return ("--link-outage on --transport ros needs --wall-clock: the link it cuts is kite-clock-bridge's, "
+                "between the graph and the ground controller on the wall clock")
+    if cfg.settings.actuation_latency > 0.0:
+        return (f"simulation.actuation_latency = {cfg.settings.actuation_latency!r} with kite-actuator-bridge in the "
+                "ROS graph: the plant would delay the bridge's output, the fallback's commands (on the kite, no "
+                "link) as the ground's; fly it with --transport inprocess")
+    return ""
+
+
 def _main(argv: list[str] | None) -> int:
     args = make_parser().parse_args(argv)
     if args.realtime and args.transport != "ros":  # the in-process loop has no wall clock to keep
@@ -633,9 +655,8 @@ def _main(argv: list[str] | None) -> int:
     except (ConfigError, ValueError) as exc:
         print(f"kite-fly: {exc}", file=sys.stderr)
         return 2
-    if cfg.bridge_in_loop and args.transport != "inprocess":
-        print("kite-fly: --fallback and --link-outage (simulation.fallback, link_outage) need --transport inprocess "
-              "(the ROS graph's plant reads kite/steering, not kite-actuator-bridge's output)", file=sys.stderr)
+    if cfg.bridge_in_loop and args.transport == "ros" and (why := _kite_computer_error(args, cfg)):
+        print(f"kite-fly: {why}", file=sys.stderr)
         return 2
     if args.wall_clock and cfg.settings.controller == "none":
         print("kite-fly: --wall-clock needs a controller (it is none)", file=sys.stderr)

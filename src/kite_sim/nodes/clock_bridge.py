@@ -26,30 +26,59 @@ controller's writer of it has matched the bridge's reader): the graph's readines
 sensors' subscribers, the plant's "controller matched") then wait for the controller itself,
 not for this node.
 
-It adds two hops to each round trip (~1 ms each on one machine). Its own status goes to
-``/diagnostics`` as ``kitetrack/clock_bridge`` (origin, messages each way, the largest age a
-forwarded set had on arrival). Parameters: none of its own; ``use_sim_time`` must stay false.
+It adds two hops to each round trip (~1 ms each on one machine). It is also the link between
+the kite and its ground controller: with ``link.outage`` (``'START:END'`` [s of sim time],
+``kite-fly --link-outage``) it forwards no measurement part and returns no steering command or
+stamped telemetry while the graph's sim time (its newest ``/clock``) is in that span, as a
+radio link lost would (the controller's diagnostics and latched reference path still pass: the
+operator's view, not the loop); the kite's computer, kite-actuator-bridge and a fallback
+controller in the graph, flies on. Its own status goes to
+``/diagnostics`` as ``kitetrack/clock_bridge`` (origin, messages each way and lost to the
+outage, the largest age a forwarded set had on arrival; WARN while the link is down).
+Parameters: ``link.outage`` (default '': none); ``use_sim_time`` must stay false.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 
 from kite_msgs_py import conversions as cv
 from kite_msgs_py import diagnostics as dg
 from kite_msgs_py import qos, topics
 from kite_msgs_py.cdr import restamped, stamp_from_cdr
+from kite_msgs_py.config import Config, param
+from kite_sim.config import parse_link_outage
 
-from . import NODE_OPTIONS, Diagnostics, StartupError, _import_type, node_main, spin
+from . import NODE_OPTIONS, Diagnostics, StartupError, _import_type, declare_config, node_main, spin
 
 #: a /clock this far behind the newest is a sim that started over [ns]
 RESTART_BACK_NS = 1_000_000_000
 
-__all__ = ["NODE_NAME", "ClockBridgeNode", "main"]
+__all__ = ["NODE_NAME", "LinkConfig", "ClockBridgeNode", "main"]
 
 NODE_NAME = "kite_clock_bridge"
 #: the controller's answers that carry a header stamp, returned with the origin taken off
 _STAMPED_ANSWERS = (topics.REFERENCE, topics.TRACKING, topics.WEIGHTS)
+#: what a link outage loses of the controller's answers (its status and latched path still pass)
+_LOST_ANSWERS = (*_STAMPED_ANSWERS, topics.STEERING)
+
+
+@dataclasses.dataclass(frozen=True)
+class LinkConfig(Config):
+    """The link between the kite (the graph) and the ground controller (parameters ``link.*``)."""
+
+    section = "link"
+    outage: str = param("", doc="'START:END' [s of sim time]: no set forwarded, no answer returned while the graph's "
+                                "sim time is in it (a lost radio link; kite-fly --link-outage); '': none")
+
+    def check(self) -> None:
+        self.outage_ns  # (one line when malformed)
+
+    @property
+    def outage_ns(self) -> tuple[int, int] | None:
+        """(start, end) of ``outage`` [ns of sim time], None for none."""
+        return parse_link_outage(self.outage, "link.outage")
 
 
 class ClockBridgeNode:
@@ -63,12 +92,15 @@ class ClockBridgeNode:
         n = self.node
         if n.get_parameter("use_sim_time").value:
             raise StartupError("use_sim_time must be false: the bridge maps sim time to this node's wall clock")
+        self.link: LinkConfig = declare_config(n, {"link": LinkConfig})["link"]
+        self._outage_ns = self.link.outage_ns
         self.origin_ns: int | None = None
         self._origin_from_set = False  # taken from a set before any /clock: the first /clock's replaces it
         self._back_clocks = 0  # /clocks in a row more than RESTART_BACK_NS behind the newest
         self.sim_now_ns = 0
         self.counters = {"forwarded": 0, "returned": 0, "bad_messages": 0, "set_age_ms_max": 0.0,
-                         "clock_restarts": 0}
+                         "clock_restarts": 0, "lost_parts": 0, "lost_answers": 0,
+                         "lost_commands": 0}
         self._types = {t: _import_type(topics.message_type(t)) for t in (*topics.MEASUREMENT_TOPICS, *_STAMPED_ANSWERS,
                                                       topics.STEERING, topics.REFERENCE_PATH, topics.DIAGNOSTICS)}
         hil = topics.HIL_NAMESPACE
@@ -95,6 +127,12 @@ class ClockBridgeNode:
         n.get_logger().info(f"kite-clock-bridge: the graph's sim time <-> the wall clock of {hil}/kite_controller")
 
     # ------------------------------------------------------------------ the map
+    @property
+    def link_down(self) -> bool:
+        """Whether the graph's sim time (the newest /clock) is in ``link.outage``."""
+        o = self._outage_ns
+        return o is not None and o[0] <= self.sim_now_ns < o[1]
+
     def _wall_now_ns(self) -> int:
         return self.node.get_clock().now().nanoseconds
 
@@ -140,6 +178,9 @@ class ClockBridgeNode:
         pub = self._to_controller[topic]
 
         def forward(data: bytes) -> None:
+            if self.link_down:
+                self.counters["lost_parts"] += 1
+                return
             try:
                 stamp = stamp_from_cdr(data)
                 now = self._wall_now_ns()
@@ -165,6 +206,10 @@ class ClockBridgeNode:
                 self._return_pending_path()
                 return
             if pub is None:
+                return
+            if topic in _LOST_ANSWERS and self.link_down:
+                self.counters["lost_answers"] += 1  # (its commands among them, counted apart too)
+                self.counters["lost_commands"] += topic == topics.STEERING
                 return
             try:
                 if topic == topics.STEERING:  # unstamped
@@ -218,6 +263,10 @@ class ClockBridgeNode:
         message = "bridging" if connected else "waiting for the controller's subscriptions"
         if connected and self.counters["clock_restarts"]:
             message += f" (the sim clock restarted {self.counters['clock_restarts']} time(s); the origin moved with it)"
+        if connected and self.link_down:  # (simulated: what the operator would see of a lost link)
+            # (the counts in the values: a message that changed with them would go out every poll)
+            level, message = dg.WARN, (f"link down (link.outage {self.link.outage} s of sim time): no set forwarded, "
+                                       "no answer returned")
         if self.diag.due(self.sim_now_ns, level, message) or (not connected and self.diag.due_wall(level)):
             self.diag.publish(self.sim_now_ns, level, message, {
                 "origin_ns": self.origin_ns if self.origin_ns is not None else "",
@@ -231,9 +280,11 @@ class ClockBridgeNode:
 
     def run(self, executor) -> int:
         spin(executor, lambda: bool(self.stop), self.poll)
-        self.node.get_logger().info(f"stopped: {self.counters['forwarded']} measurement messages forwarded, "
-                                    f"{self.counters['returned']} answers returned, largest set age on arrival "
-                                    f"{self.counters['set_age_ms_max']:.1f} ms")
+        c = self.counters
+        lost = f", {c['lost_parts']} parts and {c['lost_answers']} answers lost to the link's outage" \
+            if self._outage_ns is not None else ""
+        self.node.get_logger().info(f"stopped: {c['forwarded']} measurement messages forwarded, {c['returned']} "
+                                    f"answers returned{lost}, largest set age on arrival {c['set_age_ms_max']:.1f} ms")
         return 0
 
 

@@ -45,7 +45,8 @@ import numpy as np
 from kite_msgs_py import conversions as cv
 from kite_msgs_py import diagnostics as dg
 from kite_msgs_py import qos, topics
-from kite_msgs_py.cdr import float64_from_cdr, stamp_from_cdr
+from kite_msgs_py.actuator import ActuatorBridgeConfig
+from kite_msgs_py.cdr import float64_from_cdr, float64_multi_array_from_cdr, stamp_from_cdr
 from kite_msgs_py.config import Config, param
 from kite_msgs_py.measurement import ns_from_seconds
 from kite_msgs_py.watchdog import LockstepWatchdog
@@ -136,6 +137,9 @@ class PlantNodeConfig(Config):
     truth_subscribers: int = param(0, ge=0, le=100,
                                    doc="start only once sim/truth has this many matched subscribers (kite-fly: 1, "
                                        "the recorder), so no truth sample goes out before the recorder can take it")
+    actuator: bool = param(False, doc="fly kite-actuator-bridge's output (actuator/command, of the message and map of "
+                                      "the section bridge) instead of kite/steering: the kite's computer in the "
+                                      "loop (kite-fly --fallback, --link-outage with --realtime)")
 
 
 class NeedSegment(Exception):
@@ -227,12 +231,18 @@ class PlantNode:
         cfgs = declare_config(self.node, {
             "simulation": RunSettings, "plant": PlantConfig, "wind": WindConfig,
             "turbulence": TurbulenceConfig, "sensors": SensorConfig, "ros": PlantNodeConfig,
+            "bridge": ActuatorBridgeConfig,  # (read with ros.actuator only)
         })
         self.settings: RunSettings = cfgs["simulation"]
         self.plant_config: PlantConfig = cfgs["plant"]
         self.wind_config: WindConfig = cfgs["wind"]
         self.turbulence: TurbulenceConfig = cfgs["turbulence"]
         self.ros: PlantNodeConfig = cfgs["ros"]
+        #: with ros.actuator, the bridge's map, inverted for the steering its commands stand for
+        self.actuator_map: ActuatorBridgeConfig | None = cfgs["bridge"] if self.ros.actuator else None
+        #: simulation.link_outage: the sets released in it reach no ground controller, so none is
+        #: answered (kite-clock-bridge, the link, drops them and the answers)
+        self.outage_ns = self.settings.link_outage_ns
         self.grid = SensorSuite(cfgs["sensors"])  # only its sample grid is used
         self.winch = Winch(self.settings, self.grid, self.plant_config.kite.power_setting)
         self._depower_warned = False
@@ -258,8 +268,16 @@ class PlantNode:
         self._tether: bytes | None = None  # the shape at this instant's sample, sent with sim/truth
         self._sub_ack = n.create_subscription(JointState, topics.SIM_ACK, self._on_ack,
                                               qos.qos_profile(topics.SIM_ACK), raw=True)
-        self._sub_steering = n.create_subscription(Float64, topics.STEERING, self._on_steering,
-                                                   qos.qos_profile(topics.STEERING), raw=True)
+        if self.actuator_map is None:
+            self._sub_steering = n.create_subscription(Float64, topics.STEERING, self._on_steering,
+                                                       qos.qos_profile(topics.STEERING), raw=True)
+        else:  # the actuator's driver: what kite-actuator-bridge sends, as the pod's driver reads it
+            from std_msgs.msg import Float64MultiArray
+
+            multi = self.actuator_map.message == "multi_array"
+            self._sub_steering = n.create_subscription(Float64MultiArray if multi else Float64,
+                                                       topics.ACTUATOR_COMMAND, self._on_steering,
+                                                       qos.qos_profile(topics.ACTUATOR_COMMAND), raw=True)
         self._sub_reference = n.create_subscription(PointStamped, topics.REFERENCE, self._on_reference,
                                                     qos.qos_profile(topics.REFERENCE), raw=True)
         self._sub_power = n.create_subscription(Float64, topics.POWER_SETTING, self._on_power,
@@ -297,6 +315,9 @@ class PlantNode:
         # (insertion-ordered, the newest 10000)
         self._timed_out: dict[int, int | None] = {}
         self._released_now: list[int] = []
+        #: actuator outputs waited for at this instant for the sets released in a link outage
+        #: (the fallback's commands through the bridge; none come before its takeover)
+        self._outage_outputs = 0
         self._steering_fifo: collections.deque[float] = collections.deque()
         self._next_release_ns: int | None = None
         self._pending_step: tuple[int, str] | None = None  # (target_ns, "step" | "construct")
@@ -315,6 +336,10 @@ class PlantNode:
             "missing_watchdog_commands": 0,  # watchdog commands predicted (kite_msgs_py.watchdog) that did not come
             "overridden_power_settings": 0,  # operator power settings the pumping cycle did not fly
             "stray_acks": 0, "wind_requests": 0, "bad_messages": 0, "callback_errors": 0,
+            "link_lost_sets": 0,  # released in simulation.link_outage: no answer from the ground waited for
+            # with ros.actuator: the bridge's outputs taken for them (the fallback's), and the
+            # sets of the outage for which none came within the wait (before its takeover)
+            "link_outage_commands": 0, "link_outage_silent": 0,
             # ros.realtime: instants begun more than REALTIME_LATE_NS after their wall time
             # (the sim fell behind: a stall, a starved CPU) and the largest lag [ms]
             "realtime_late_instants": 0, "realtime_lag_ms_max": 0.0,
@@ -415,12 +440,30 @@ class PlantNode:
             self._level, self._message = dg.WARN, why
             self._warn_until_ns = self.now_ns + 1_000_000_000
 
+    def _steering_of(self, data: bytes) -> float:
+        """The steering [rad] a message on the steering input stands for: kite/steering's value,
+        or with ``ros.actuator`` (u = (command − offset)/scale of the bridge's map) its
+        actuator command's."""
+        m = self.actuator_map
+        if m is None:
+            return float64_from_cdr(data)
+        values = float64_multi_array_from_cdr(data) if m.message == "multi_array" else (float64_from_cdr(data),)
+        if len(values) != 1:
+            raise ValueError(f"{len(values)} values in an actuator command (one expected)")
+        return (values[0] - m.offset) / m.scale
+
     @_guard
     def _on_steering(self, data: bytes) -> None:
-        value = float64_from_cdr(data)
+        topic = "actuator/command" if self.actuator_map is not None else "kite/steering"
+        try:
+            value = self._steering_of(data)
+        except ValueError as exc:  # malformed: not flown, never fatal
+            self.stats["bad_messages"] += 1
+            self.node.get_logger().warning(f"bad {topic}: {exc}", throttle_duration_sec=1.0)
+            return
         why = control_error("steering", value)
         if why is not None:
-            self._reject(f"kite/steering ignored: {why}")
+            self._reject(f"{topic} ignored: {why}")
             return
         self._steering_fifo.append(value)
         self._check_answers()
@@ -536,11 +579,20 @@ class PlantNode:
         self._next_release_ns = nr if nr >= 0 else None
         pairs = vel.reshape(-1, 2) if vel.size else np.empty((0, 2))
         self._released_now = []
+        self._outage_outputs = 0
         for s, wall in pairs:
             s = int(s)
             self._released_now.append(s)
             self.stats["sets_released"] += 1
             _remember(self._release_ns, s, self.now_ns, 1000)
+            if self.outage_ns is not None and self.outage_ns[0] <= self.now_ns < self.outage_ns[1]:
+                self._released_now.pop()  # lost with the link: nobody answers it (nor counts its s_c)
+                self.stats["link_lost_sets"] += 1
+                # the kite's computer answers it, once its bridge flies the fallback: waited for
+                # as long as an answer (ros.realtime: half a sample period), so that its command
+                # acts at the set's instant as the in-process loop's does, not at the next one
+                self._outage_outputs += self.actuator_map is not None
+                continue
             if self.ros.expect_answers:
                 self._commands.append([self.now_ns + self.actuation_ns, None])
                 early = self._early.pop(s, None)
@@ -771,7 +823,7 @@ class PlantNode:
         if any(s in self._awaiting for s in self._released_now):
             return
         unfilled = sum(1 for c in self._commands if c[1] is None)
-        if len(self._steering_fifo) < unfilled:
+        if len(self._steering_fifo) < unfilled + self._outage_outputs:
             return
         if self._tracking_missing():
             return
@@ -785,7 +837,11 @@ class PlantNode:
             if c[1] is None:
                 c[1] = self._steering_fifo.popleft()
         while self._steering_fifo:  # commands nobody waited for (watchdog, late answers)
-            self.stats["unsolicited_commands"] += 1
+            if self._outage_outputs:  # (waited for: the kite's computer's, in a link outage)
+                self._outage_outputs -= 1
+                self.stats["link_outage_commands"] += 1
+            else:
+                self.stats["unsolicited_commands"] += 1
             self._commands.append([self.now_ns + self.actuation_ns, self._steering_fifo.popleft()])
         self._apply_due()
         if self._cycles > 0 and self._cycles_done():
@@ -1032,7 +1088,13 @@ class PlantNode:
                 return None
             return (due - now_wall) * 1e-9
         if self.phase in ("ack", "answers", "wind") and self._deadline_ns is not None and now_wall > self._deadline_ns:
-            if self.phase == "answers":
+            if self.phase == "answers" and self._only_outage_outputs_lacking():
+                # the bridge has not taken over yet (or its fail-safe is silent between its
+                # commands): no answer was due from the ground, so no timeout
+                self.stats["link_outage_silent"] += self._outage_outputs - len(self._steering_fifo)
+                self._outage_outputs = 0
+                self._finish_instant()
+            elif self.phase == "answers":
                 try:
                     self._answer_timeout()
                 except Exception as exc:  # noqa: BLE001 - end the run, do not die
@@ -1053,6 +1115,13 @@ class PlantNode:
                 f"--realtime: t = {self.now_ns * 1e-9:.3f} s began {lag_ns * 1e-9:.3f} s behind the wall clock "
                 "(the sim could not keep up; it catches up at once)", throttle_duration_sec=1.0)
         self.stats["realtime_lag_ms_max"] = max(self.stats["realtime_lag_ms_max"], lag_ns * 1e-6)
+
+    def _only_outage_outputs_lacking(self) -> bool:
+        """Whether this instant waits for nothing but the kite's computer's outputs in a link
+        outage (:attr:`_outage_outputs`)."""
+        if not self._outage_outputs or any(s in self._awaiting for s in self._released_now) or self._tracking_missing():
+            return False
+        return len(self._steering_fifo) >= sum(1 for c in self._commands if c[1] is None)
 
     def _answer_timeout(self) -> None:
         no_telemetry = [s for s in self._released_now

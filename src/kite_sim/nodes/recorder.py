@@ -64,6 +64,9 @@ READER_DEPTH = 1000
 BATCH_S = 0.01
 
 
+_ACTUATOR_MESSAGES = tuple(topics.ACTUATOR_MESSAGE_TYPES)  # (the config's field ``topics`` shadows the module)
+
+
 @dataclasses.dataclass(frozen=True)
 class RecorderConfig(Config):
     """Settings of ``kite-record`` (parameters ``ros.*``; the command line sets them too)."""
@@ -76,6 +79,9 @@ class RecorderConfig(Config):
     sim_time: bool = param(False, doc="log times from /clock at publication (exact in the lockstep graph)")
     drain: float = param(0.3, ge=0.0, le=60.0, unit="s", doc="on SIGINT/SIGTERM keep receiving this long")
     flush_interval: float = param(0.5, gt=0.0, le=10.0, unit="s", doc="close a bag chunk at least this often")
+    actuator_message: str = param("multi_array", choices=_ACTUATOR_MESSAGES,
+                                  doc="the type actuator/command is recorded as: kite-actuator-bridge's bridge.message "
+                                      "(a reader of the other type does not match its writer)")
 
 
 def topic_items(text: str | list[str] | tuple[str, ...]) -> list[str]:
@@ -112,7 +118,8 @@ class Recorder:
         if cli is not None:
             changes = {k: v for k, v in (("output", cli.out), ("topics", " ".join(cli.topics or []) or None),
                                          ("require", " ".join(cli.require or []) or None),
-                                         ("drain", cli.drain)) if v is not None}
+                                         ("drain", cli.drain), ("actuator_message", cli.actuator_message))
+                       if v is not None}
             if cli.sim_time:
                 changes["sim_time"] = True
             cfg = cfg.replace(**changes)
@@ -127,7 +134,8 @@ class Recorder:
         types = {}
         for t in names:
             try:
-                types[t] = topics.message_type(t)
+                types[t] = (topics.ACTUATOR_MESSAGE_TYPES[cfg.actuator_message] if t == topics.ACTUATOR_COMMAND
+                            else topics.message_type(t))
             except KeyError:
                 raise StartupError(f"topic {t} is not a kitetrack topic; its type is unknown") from None
         if topics.CLOCK in names:
@@ -349,6 +357,8 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--require", nargs="+", help="topics that need a publisher before the recorder reports ready")
     p.add_argument("--sim-time", action="store_true", help="log times from /clock (sim time)")
     p.add_argument("--drain", type=float, help="seconds to keep receiving after SIGINT/SIGTERM")
+    p.add_argument("--actuator-message", choices=tuple(topics.ACTUATOR_MESSAGE_TYPES),
+                   help="the type of actuator/command: the bridge's bridge.message (default multi_array)")
     return p
 
 

@@ -1,0 +1,124 @@
+"""The kite's computer in the ROS graph (kite-fly --transport ros --realtime [--wall-clock]
+--fallback ... --link-outage ...): kite-plant flies kite-actuator-bridge's output, and
+``kite-controller --role fallback`` stands by beside it, the nodes ``onboard.launch.py``
+starts on a kite; kite-clock-bridge, between the graph and the ground controller on the wall
+clock, is the link an outage cuts. The in-process loop (tests/test_fallback.py) is the
+reference: the same figures to within what the wall clock moves (the bridge's takeover comes
+on its steady clock, to within its 50-ms poll, not at a sim-time instant).
+
+Calm air, the link lost from 12 s to 22 s of sim time: the sets released then (10 Hz) are
+exactly 100; the bridge takes over ~1 s after the ground's last command and hands the kite
+back 2 s after the ground's commands are back; with no fallback the fail-safe's neutral
+crashes the kite at 23.2 s, in-process and on ROS."""
+
+from __future__ import annotations
+
+import collections
+import json
+
+import numpy as np
+import pytest
+
+from kite_msgs_py import topics
+from kite_msgs_py.bag import read_messages
+from kite_msgs_py.cdr import float64_from_cdr
+
+from test_ros_stack import assert_same_values, decoded, inprocess, run_kite_fly
+
+pytestmark = pytest.mark.ros
+
+OUTAGE = ("--link-outage", "12:22")
+
+
+def _messages(bag, topic: str):
+    return list(read_messages(bag, [topics.absolute(topic)]))
+
+
+def _realtime(out, *opts: str) -> dict:
+    """A --realtime flight, flown again (at most twice) when the machine did not keep the wall
+    clock (an instant begun late: the other test worker's numpy, CI), as the wall-clock test
+    of tests/test_ros_stack.py does; a graph that is slow every time still fails."""
+    import shutil
+
+    for attempt in range(3):
+        if attempt:
+            shutil.rmtree(out)
+        ros = run_kite_fly(out, *opts, "--realtime")
+        if not ros.get("realtime_late_instants"):
+            break
+    return ros
+
+
+def test_a_fallback_in_standby_on_the_ros_graph_flies_the_inprocess_numbers(tmp_path):
+    """--realtime --fallback pi, no outage: the ground controller flies, every command passes
+    kite-actuator-bridge (here std_msgs/Float64 at 0.1 − 2u, which the plant inverts) and the
+    fallback's are taken, not sent; the run is the in-process one in value, its actuator
+    commands the map of its commands, exactly."""
+    run_file = tmp_path / "run.yaml"
+    run_file.write_text("bridge: {message: float64, scale: -2.0, offset: 0.1}\n")
+    opts = ("--duration", "4", "--fallback", "pi", "--config", str(run_file))
+    ref = inprocess(tmp_path / "inprocess", *opts)
+    ros = _realtime(tmp_path / "ros", *opts)
+    assert ros["status"] == "completed", ros.get("status_reason")
+    assert ros["answer_timeouts"] == 0 and ros["unsolicited_commands"] == 0
+    # (the plant's (0.1 − 2u − 0.1)/−2 is u to within an ulp, ~1e-18 rad, which 4 s of flight
+    # grow to ~1e-9 relative: equal to 1e-7, not bit for bit; the identity map flies bit for bit)
+    assert_same_values(decoded(tmp_path / "inprocess" / "bag"), decoded(tmp_path / "ros" / "bag"), rtol=1e-7)
+    counters = ros["bridge_counters"]
+    # a set at each 0.1 s from 0 to 4 s inclusive
+    assert counters["forwarded"] == counters["received"] == ref["bridge_counters"]["forwarded"] == 41
+    assert counters["fallback_received"] == 41 and counters["fallback_forwarded"] == counters["timeouts"] == 0
+    bag = tmp_path / "ros" / "bag"
+    steering = [float64_from_cdr(m.data) for m in _messages(bag, topics.STEERING)]
+    actuator = [float64_from_cdr(m.data) for m in _messages(bag, topics.ACTUATOR_COMMAND)]
+    # each command mapped, exactly; then, as the graph stops, the bridge's one neutral command
+    assert len(actuator) == len(steering) + 1 == 42 and actuator[-1] == 0.1
+    assert np.array_equal(actuator[:-1], [0.1 + -2.0 * u for u in steering])
+    assert len(_messages(bag, topics.STEERING_FALLBACK)) == 41
+    # the two controllers' reports apart: no restart taken from their interleaving
+    assert "controller_restarts" not in ros and ros["diagnostics"]["kitetrack/controller_fallback"]["level"] == "OK"
+
+
+def test_on_the_ros_graph_a_lost_link_crashes_the_kite_at_neutral_and_the_fallback_flies_it_through(tmp_path):
+    """--realtime --wall-clock --link-outage 12:22: kite-clock-bridge loses the sets and the
+    answers in it; without a fallback the bridge's fail-safe takes the actuator to neutral and
+    the kite crashes when the in-process loop's does; with the adaptive fallback it flies the
+    figure eight through, and the ground controller is handed the kite back."""
+    base = ("--duration", "26", *OUTAGE)
+    from kite_sim.cli.fly import main
+
+    ref = {}
+    for name, extra, code in (("neutral", (), 1), ("fallback", ("--fallback", "adaptive"), 0)):  # (1: crashed)
+        out = tmp_path / f"inprocess_{name}"
+        assert main(["--transport", "inprocess", "--out", str(out), "--no-plots", *base, *extra]) == code
+        ref[name] = json.loads((out / "summary.json").read_text())
+    neutral = _realtime(tmp_path / "neutral", *base, "--wall-clock")
+    assert ref["neutral"]["status"] == neutral["status"] == "crashed", neutral.get("status_reason")
+    assert abs(neutral["duration_s"] - ref["neutral"]["duration_s"]) <= 0.5, (neutral["duration_s"],
+                                                                               ref["neutral"]["duration_s"])
+    assert neutral["bridge_counters"]["timeouts"] == 1 and neutral["bridge_counters"]["failsafe_commands"] > 10
+    assert neutral["link_lost_sets"] == ref["neutral"]["link_lost_sets"] == 100
+
+    ros = _realtime(tmp_path / "fallback", *base, "--wall-clock", "--fallback", "adaptive")
+    assert ros["status"] == "completed", ros.get("status_reason")
+    assert ros["link_lost_sets"] == ref["fallback"]["link_lost_sets"] == 100
+    assert ros["link_lost_commands"] > 0  # the ground's watchdog commands, lost at the clock bridge
+    counters = ros["bridge_counters"]
+    assert counters["fallback_takeovers"] == 1 and counters["timeouts"] == counters["failsafe_commands"] == 0
+    # the fallback flies from ~1 s into the outage until 2 s after it (in-process: 11.0 s)
+    assert abs(ros["bridge_state_s"]["fallback"] - ref["fallback"]["bridge_state_s"]["fallback"]) <= 0.6
+    assert ros["min_elevation_after_outage_deg"] > 20.0
+    # on the figure eight throughout (in-process 0.0018 during the outage, 0.0020 after)
+    assert ros["mean_cross_track_error_outage"] < 0.005 and ros["mean_cross_track_error_after_outage"] < 0.005
+    stats = json.loads((tmp_path / "fallback" / "ros" / "plant_stats.json").read_text())
+    # each set of the outage answered by the kite's computer at its instant, but those before
+    # the takeover (about a second's)
+    assert stats["link_outage_commands"] + stats["link_outage_silent"] == 100 and stats["link_outage_silent"] <= 15
+    # what the bridge sent while the fallback flew is the fallback's commands, bar the ramp to them
+    bag = tmp_path / "fallback" / "bag"
+    fallback = {float64_from_cdr(m.data) for m in _messages(bag, topics.STEERING_FALLBACK)}
+    sent = collections.Counter()
+    for m in _messages(bag, topics.ACTUATOR_COMMAND):
+        if 14e9 <= m.log_time_ns < 22e9:
+            sent[float(np.frombuffer(m.data[-8:], "<f8")[0]) in fallback] += 1
+    assert sent[True] >= 75 and sent[False] <= 5, sent
