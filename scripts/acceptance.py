@@ -18,6 +18,7 @@
     .venv/bin/python scripts/acceptance.py tether_drag    # J against the cable drag's reading (~5 min; not in all)
     .venv/bin/python scripts/acceptance.py identification # kite-identify on PI flights, the law flown with its C_y (~20 s)
     .venv/bin/python scripts/acceptance.py outage         # the link to the ground controller lost 30 s: neutral, hold, a fallback (~10 s)
+    .venv/bin/python scripts/acceptance.py outage_ros     # the same on the ROS graph, the nodes themselves (~17 min, wall clock; not in all)
 
 Figures go to docs/figures/, numbers to docs/results/<experiment>.json (docs/results.md
 quotes them). Every run is deterministic (seeded); ``--jobs`` sets the worker processes.
@@ -937,18 +938,79 @@ def fly_outage(d: dict) -> dict:
     return {k: s.get(k) for k in keep} | {"bridge_counters": s["bridge_counters"]}
 
 
+#: outage_ros: the acceptance outage's cases flown on the ROS graph too, and on which seeds (the
+#: calm run, seed 0, first); each run takes its duration in wall time
+OUTAGE_ROS_CASES = ("neutral", "fallback_adaptive")
+OUTAGE_ROS_SEEDS = [1, 2, 3]
+
+
+def exp_outage_ros(pool) -> dict:
+    """The lost link of ``outage`` with the nodes themselves (docs/ros.md, "The kite's computer
+    in the loop"): kite-fly --transport ros --realtime --wall-clock, kite-actuator-bridge and
+    (with a fallback) kite-controller --role fallback as processes, the ground controller on
+    the wall clock behind kite-clock-bridge, which loses the sets and answers of the outage;
+    beside the in-process loop's figures for the same runs. One graph at a time (each flies
+    its duration in wall time: ~2 min a run), in a ROS domain of its own."""
+    import subprocess
+    import tempfile
+
+    import yaml
+
+    start, end, duration = OUTAGE
+    keep = ("status", "duration_s", "link_lost_sets", "link_lost_commands", "bridge_state_s", "bridge_counters",
+            "min_elevation_after_outage_deg", "mean_cross_track_error_outage", "mean_cross_track_error_after_outage",
+            "mean_tracking_error", "realtime_late_instants", "answer_timeouts")
+    out: dict = {"outage_s": [start, end], "duration_s": duration, "sigma": 1.2, "seeds": [0, *OUTAGE_ROS_SEEDS],
+                 "command": "kite-fly --transport ros --realtime --wall-clock --config RUN.yaml"}
+    env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    with tempfile.TemporaryDirectory(prefix="outage_ros_") as tmp:
+        for name in OUTAGE_ROS_CASES:
+            _, bridge, fallback = next(c for c in OUTAGE_CASES if c[0] == name)
+            configs = []
+            for seed in [0, *OUTAGE_ROS_SEEDS]:
+                d = _config(duration=duration, seed=seed, turbulence=seed != 0)
+                d["simulation"].update(fallback=fallback, link_outage=f"{start:g}:{end:g}")
+                d["bridge"] = dict(bridge)
+                configs.append(d)
+            inprocess = pool.map(fly_outage, configs)
+            ros = []
+            for k, d in enumerate(configs):
+                run_file, run_dir = Path(tmp) / f"{name}_{k}.yaml", Path(tmp) / f"{name}_{k}"
+                run_file.write_text(yaml.safe_dump(d))
+                env["ROS_DOMAIN_ID"] = str(150 + k)
+                log = RES / f"outage_ros_{name}_{k}.log"  # kite-fly's own words, kept when a run fails
+                try:
+                    with open(log, "wb") as fh:
+                        subprocess.run([sys.executable, "-m", "kite_sim.cli.fly", "--transport", "ros", "--realtime",
+                                        "--wall-clock", "--config", str(run_file), "--out", str(run_dir),
+                                        "--no-plots", "--json"], env=env, stdout=subprocess.DEVNULL, stderr=fh,
+                                       timeout=duration + 120.0)
+                    summary = json.loads((run_dir / "summary.json").read_text())
+                except (subprocess.TimeoutExpired, OSError, ValueError) as exc:  # one failed run, not the experiment
+                    summary = {"status": "error", "status_reason": f"{type(exc).__name__}: {exc} (see {log.name})"}
+                else:
+                    log.unlink()
+                ros.append({k2: summary.get(k2) for k2 in (*keep, "status_reason")} | {"seed": d["simulation"]["seed"]})
+            out[name] = {"ros": ros, "inprocess": inprocess,
+                         "crashed": {"ros": sum(r["status"] == "crashed" for r in ros),
+                                     "inprocess": sum(r["status"] == "crashed" for r in inprocess)}}
+    _save("outage_ros", out)
+    return out
+
+
 EXPERIMENTS = {"calm": exp_calm, "turbulence": exp_turbulence, "turbulence_holdout": exp_turbulence_holdout,
                "reel": exp_reel, "pi": exp_pi,
                "adaptivity": exp_adaptivity, "supervised": exp_supervised, "supervised_timing": exp_supervised_timing,
                "supervised_noise": exp_supervised_noise, "supervised_mean_wind": exp_supervised_mean_wind,
                "reference_design": exp_reference_design,
                "reference_move": exp_reference_move, "convergence_search": exp_convergence_search,
-               "tether_drag": exp_tether_drag, "identification": exp_identification, "outage": exp_outage}
+               "tether_drag": exp_tether_drag, "identification": exp_identification, "outage": exp_outage,
+               "outage_ros": exp_outage_ros}
 #: what ``all`` runs: everything but the slow supervised experiments, the reference moves, the
 #: convergence search and the tether-drag study
 ALL = [name for name in EXPERIMENTS if not name.startswith("supervised") and name not in ("reference_move",
                                                                                          "convergence_search",
-                                                                                         "tether_drag")]
+                                                                                         "tether_drag", "outage_ros")]
 
 
 def main(argv=None) -> int:

@@ -44,9 +44,14 @@ def _realtime(out, *opts: str) -> dict:
         if attempt:
             shutil.rmtree(out)
         ros = run_kite_fly(out, *opts, "--realtime")
-        if not ros.get("realtime_late_instants"):
+        if not (ros.get("realtime_late_instants") or ros.get("answer_timeouts") or ros.get("late_answers")):
             break
     return ros
+
+
+def _by_log_time(bag, topic: str) -> dict[int, float]:
+    """{log time [ns]: value} of a topic of one double (Float64, or Float64MultiArray of one)."""
+    return {m.log_time_ns: float(np.frombuffer(m.data[-8:], "<f8")[0]) for m in _messages(bag, topic)}
 
 
 def test_a_fallback_in_standby_on_the_ros_graph_flies_the_inprocess_numbers(tmp_path):
@@ -84,7 +89,7 @@ def test_on_the_ros_graph_a_lost_link_crashes_the_kite_at_neutral_and_the_fallba
     answers in it; without a fallback the bridge's fail-safe takes the actuator to neutral and
     the kite crashes when the in-process loop's does; with the adaptive fallback it flies the
     figure eight through, and the ground controller is handed the kite back."""
-    base = ("--duration", "26", *OUTAGE)
+    base = ("--duration", "30", *OUTAGE)
     from kite_sim.cli.fly import main
 
     ref = {}
@@ -101,6 +106,7 @@ def test_on_the_ros_graph_a_lost_link_crashes_the_kite_at_neutral_and_the_fallba
 
     ros = _realtime(tmp_path / "fallback", *base, "--wall-clock", "--fallback", "adaptive")
     assert ros["status"] == "completed", ros.get("status_reason")
+    assert ros["answer_timeouts"] == 0 and ros["late_answers"] == 0
     assert ros["link_lost_sets"] == ref["fallback"]["link_lost_sets"] == 100
     assert ros["link_lost_commands"] > 0  # the ground's watchdog commands, lost at the clock bridge
     counters = ros["bridge_counters"]
@@ -114,11 +120,15 @@ def test_on_the_ros_graph_a_lost_link_crashes_the_kite_at_neutral_and_the_fallba
     # each set of the outage answered by the kite's computer at its instant, but those before
     # the takeover (about a second's)
     assert stats["link_outage_commands"] + stats["link_outage_silent"] == 100 and stats["link_outage_silent"] <= 15
-    # what the bridge sent while the fallback flew is the fallback's commands, bar the ramp to them
+    # what reached the actuator at each instant is that instant's command: the fallback's while it
+    # flew (bar the ramp to them), the ground's once handed back (2 s after the link returned),
+    # each at the instant of its set, none an instant late (as a leftover second output at the
+    # hand-back had made every later one: a review)
     bag = tmp_path / "fallback" / "bag"
-    fallback = {float64_from_cdr(m.data) for m in _messages(bag, topics.STEERING_FALLBACK)}
-    sent = collections.Counter()
-    for m in _messages(bag, topics.ACTUATOR_COMMAND):
-        if 14e9 <= m.log_time_ns < 22e9:
-            sent[float(np.frombuffer(m.data[-8:], "<f8")[0]) in fallback] += 1
-    assert sent[True] >= 75 and sent[False] <= 5, sent
+    sent = _by_log_time(bag, topics.ACTUATOR_COMMAND)
+    sent.pop(max(sent))  # (the bridge's neutral command as the graph stops)
+    fallback, ground = _by_log_time(bag, topics.STEERING_FALLBACK), _by_log_time(bag, topics.STEERING)
+    during = collections.Counter(sent[t] == fallback.get(t) for t in sent if 14e9 <= t < 22e9)
+    assert during[True] >= 75 and during[False] <= 5, during
+    after = [(t, sent[t], ground.get(t)) for t in sent if t >= 24.5e9]
+    assert len(after) >= 50 and all(x == u for _, x, u in after), [a for a in after if a[1] != a[2]][:3]

@@ -526,6 +526,9 @@ def _kite_computer_summary(c: BagContents, config, diagnostics: dict[str, dict[s
     link = diagnostics.get("kitetrack/clock_bridge")
     if link is not None and "lost_commands" in link["totals"]:
         out["link_lost_commands"] = link["totals"]["lost_commands"]
+    fallback = diagnostics.get(FALLBACK_STATUS)
+    if fallback is not None and "stale_commands" in fallback["totals"]:  # its watchdog's, as in-process
+        out["fallback_stale_commands"] = fallback["totals"]["stale_commands"]
     outage = settings.link_outage_ns
     controller = config.make_controller()
     if outage is not None and c.positions and controller is not None:

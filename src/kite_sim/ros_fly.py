@@ -44,7 +44,7 @@ from kite_sim import stopsignals
 from kite_sim.lifecycle import LifecycleClient
 from kite_sim.nodes import WAITING_FOR_OPERATOR, use_kitetrack_profile
 
-__all__ = ["run_ros", "write_params", "pick_domain_id", "NODES"]
+__all__ = ["run_ros", "write_params", "pick_domain_id", "kite_computer_error", "NODES"]
 
 #: (name, module, node name) of the processes of the graph, in start order
 NODES = (
@@ -64,8 +64,8 @@ ADAPTER_NODE = ("adapter", "kite_sim.nodes.nav_adapter", "kite_nav_adapter")
 #: the kite's computer (``simulation.fallback``, ``link_outage``; with ``realtime``): the
 #: plant flies kite-actuator-bridge's output, and a fallback controller stands by beside it, as
 #: ``onboard.launch.py`` starts them on a kite; started before the sensors
-ACTUATOR_NODE = ("actuator", "kite_sim.nodes.actuator_bridge", "kite_actuator_bridge")
-FALLBACK_NODE = ("fallback", "kite_controller.node", "kite_controller_fallback")
+ACTUATOR_NODE = ("actuator-bridge", "kite_sim.nodes.actuator_bridge", "kite_actuator_bridge")
+FALLBACK_NODE = ("controller-fallback", "kite_controller.node", "kite_controller_fallback")
 #: the arguments before ``--ros-args`` of a node that takes some
 NODE_ARGS = {FALLBACK_NODE[0]: ("--role", "fallback")}
 #: ``wall_clock``: kite-controller's arguments beyond the parameters file: its namespace behind
@@ -95,7 +95,8 @@ PLACEMENT_ENV = "KITETRACK_ROS_PLACEMENT"
 DEFAULT_PLACEMENT = "recorder=:-5,viz=:5"
 #: the two-CPU default, measured against the scheduler's placement on the 2-vCPU VM in
 #: interleaved pairs (docs/ros.md, "Performance (measured)")
-TWO_CPU_PLACEMENT = "plant={a},sensors={a},adapter={a},controller={b},recorder={b}:-5,viz={b}:5"
+TWO_CPU_PLACEMENT = ("plant={a},sensors={a},adapter={a},controller={b},controller-fallback={b},actuator-bridge={b},"
+                     "recorder={b}:-5,viz={b}:5")
 START_TIMEOUT_S = 90.0
 STALL_TIMEOUT_S = 60.0
 STOP_GRACE_S = 10.0
@@ -172,7 +173,7 @@ def placement(text: str | None = None) -> dict[str, tuple[set[int] | None, int]]
         available = os.sched_getaffinity(0)
     except (AttributeError, OSError):
         return out
-    known = {n for n, _, _ in (*NODES, VIZ_NODE, BRIDGE_NODE, ADAPTER_NODE)}
+    known = {n for n, _, _ in (*NODES, VIZ_NODE, BRIDGE_NODE, ADAPTER_NODE, ACTUATOR_NODE, FALLBACK_NODE)}
     for item in text.split(","):
         if not item.strip():  # (a trailing comma)
             continue
@@ -463,7 +464,7 @@ DOMAIN_TRIES = 5
 #: node names that belong to one run's graph: a second of any of them in the domain is another run
 #: (or a hardware stack) whose topics would mix with this one's. kite_viz counts only for a run
 #: that records the view's topics (--viz).
-GRAPH_NODE_NAMES = ("kite_fly", *(name for _, _, name in NODES), ADAPTER_NODE[2])
+GRAPH_NODE_NAMES = ("kite_fly", *(name for _, _, name in NODES), ADAPTER_NODE[2], ACTUATOR_NODE[2], FALLBACK_NODE[2])
 
 
 def _exit_text(code: int) -> str:
@@ -657,6 +658,28 @@ class _Operator:
             rclpy.try_shutdown(context=self.context)
 
 
+def kite_computer_error(cfg, realtime: bool, wall_clock: bool) -> str:
+    """Why the ROS graph cannot fly ``cfg``'s kite-actuator-bridge and fallback ("" if it can,
+    or if ``cfg`` has no bridge in the loop): the bridge keeps its timeouts on its steady clock,
+    as on a kite, so the sim must be paced to it; the link an outage cuts is kite-clock-bridge's,
+    to the controller on the wall clock; and the plant delays what reaches it, the bridge's
+    output, which would delay the fallback's commands (on the kite, no link) as the ground's."""
+    if not cfg.bridge_in_loop:
+        return ""
+    if not realtime:
+        return ("--fallback and --link-outage (simulation.fallback, link_outage) on --transport ros need --realtime: "
+                "kite-actuator-bridge keeps its timeouts on its steady clock, as on a kite, and the lockstep "
+                "runs faster than it (or fly --transport inprocess)")
+    if cfg.settings.link_outage.strip() and not wall_clock:
+        return ("--link-outage on --transport ros needs --wall-clock: the link it cuts is kite-clock-bridge's, "
+                "between the graph and the ground controller on the wall clock")
+    if cfg.settings.actuation_latency > 0.0:
+        return (f"simulation.actuation_latency = {cfg.settings.actuation_latency!r} with kite-actuator-bridge in the "
+                "ROS graph: the plant would delay the bridge's output, the fallback's commands (on the kite, no "
+                "link) as the ground's; fly it with --transport inprocess")
+    return ""
+
+
 def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = True,
             progress: bool = True, viz: bool = False, wall_clock: bool = False, ins: bool = False) -> dict[str, Any]:
     """Fly ``cfg`` on the ROS graph and write the run directory ``out``; returns the summary.
@@ -666,6 +689,8 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
     as on a kite with an INS, through kite-nav-adapter (:mod:`kite_sim.nodes.nav_adapter`)."""
     if wall_clock and not realtime:
         raise ValueError("wall_clock needs realtime: a controller on the wall clock flies only a sim paced to it")
+    if why := kite_computer_error(cfg, realtime, wall_clock):
+        raise ValueError(why)
     from kite_sim.rundir import _write_yaml
     from kite_sim.runner import ClosedLoop
 

@@ -618,26 +618,6 @@ def _wall_clock_latency_error(cfg) -> str:
             "controller.measurement_timeout more than that, or fly without --wall-clock")
 
 
-def _kite_computer_error(args, cfg) -> str:
-    """Why the ROS graph cannot fly ``cfg``'s kite-actuator-bridge and fallback ("" if it can):
-    the bridge keeps its timeouts on its steady clock, as on a kite, so the sim must be paced to
-    it; the link an outage cuts is kite-clock-bridge's, to the controller on the wall clock; and
-    the plant delays what reaches it, the bridge's output, which would delay the fallback's
-    commands (on the kite, no link) as the ground's."""
-    if not args.realtime:
-        return ("--fallback and --link-outage (simulation.fallback, link_outage) on --transport ros need --realtime: "
-                "kite-actuator-bridge keeps its timeouts on its steady clock, as on a kite, and the lockstep "
-                "runs faster than it (or fly --transport inprocess)")
-    if cfg.settings.link_outage.strip() and not args.wall_clock:
-        return ("--link-outage on --transport ros needs --wall-clock: the link it cuts is kite-clock-bridge's, "
-                "between the graph and the ground controller on the wall clock")
-    if cfg.settings.actuation_latency > 0.0:
-        return (f"simulation.actuation_latency = {cfg.settings.actuation_latency!r} with kite-actuator-bridge in the "
-                "ROS graph: the plant would delay the bridge's output, the fallback's commands (on the kite, no "
-                "link) as the ground's; fly it with --transport inprocess")
-    return ""
-
-
 def _main(argv: list[str] | None) -> int:
     args = make_parser().parse_args(argv)
     if args.realtime and args.transport != "ros":  # the in-process loop has no wall clock to keep
@@ -655,9 +635,12 @@ def _main(argv: list[str] | None) -> int:
     except (ConfigError, ValueError) as exc:
         print(f"kite-fly: {exc}", file=sys.stderr)
         return 2
-    if cfg.bridge_in_loop and args.transport == "ros" and (why := _kite_computer_error(args, cfg)):
-        print(f"kite-fly: {why}", file=sys.stderr)
-        return 2
+    if args.transport == "ros":
+        from kite_sim.ros_fly import kite_computer_error  # (no ROS imported)
+
+        if why := kite_computer_error(cfg, args.realtime, args.wall_clock):
+            print(f"kite-fly: {why}", file=sys.stderr)
+            return 2
     if args.wall_clock and cfg.settings.controller == "none":
         print("kite-fly: --wall-clock needs a controller (it is none)", file=sys.stderr)
         return 2

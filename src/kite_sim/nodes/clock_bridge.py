@@ -98,6 +98,7 @@ class ClockBridgeNode:
         self._origin_from_set = False  # taken from a set before any /clock: the first /clock's replaces it
         self._back_clocks = 0  # /clocks in a row more than RESTART_BACK_NS behind the newest
         self.sim_now_ns = 0
+        self._newest_part_ns = 0  # the newest measurement part's stamp [ns of sim time]
         self.counters = {"forwarded": 0, "returned": 0, "bad_messages": 0, "set_age_ms_max": 0.0,
                          "clock_restarts": 0, "lost_parts": 0, "lost_answers": 0,
                          "lost_commands": 0}
@@ -129,9 +130,13 @@ class ClockBridgeNode:
     # ------------------------------------------------------------------ the map
     @property
     def link_down(self) -> bool:
-        """Whether the graph's sim time (the newest /clock) is in ``link.outage``."""
+        """Whether the graph's sim time is in ``link.outage``: the newest /clock, or the newest
+        part's stamp if later. This reader of /clock is best effort and the plant waits for no
+        acknowledgement of it, so a set's parts can overtake their instant's /clock: by /clock
+        alone the first set after the outage had been lost (the plant then waits for its
+        answer in vain) and, on a late /clock, the last set before it forwarded (a review)."""
         o = self._outage_ns
-        return o is not None and o[0] <= self.sim_now_ns < o[1]
+        return o is not None and o[0] <= max(self.sim_now_ns, self._newest_part_ns) < o[1]
 
     def _wall_now_ns(self) -> int:
         return self.node.get_clock().now().nanoseconds
@@ -163,6 +168,7 @@ class ClockBridgeNode:
                                            throttle_duration_sec=1.0)
             self._set_origin((sent or self._wall_now_ns()) - clock_ns, f"/clock after it went back {back:.3g} s")
             self.sim_now_ns = clock_ns
+            self._newest_part_ns = 0
             self._back_clocks = 0
             return
         self._back_clocks = 0
@@ -178,11 +184,16 @@ class ClockBridgeNode:
         pub = self._to_controller[topic]
 
         def forward(data: bytes) -> None:
+            try:
+                stamp = stamp_from_cdr(data)
+            except Exception:  # noqa: BLE001
+                self.counters["bad_messages"] += 1
+                return
+            self._newest_part_ns = max(self._newest_part_ns, stamp)
             if self.link_down:
                 self.counters["lost_parts"] += 1
                 return
             try:
-                stamp = stamp_from_cdr(data)
                 now = self._wall_now_ns()
                 if self.origin_ns is None:  # a set before the first /clock: as fresh as it can be, until a /clock
                     self._set_origin(now - stamp, f"{topics.absolute(topic)} before any /clock", from_set=True)
@@ -280,6 +291,12 @@ class ClockBridgeNode:
 
     def run(self, executor) -> int:
         spin(executor, lambda: bool(self.stop), self.poll)
+        # its counts as they end (the lost ones of an outage that ran to the run's end among
+        # them), for the bag and kite-fly's summary: the periodic reports are up to 1 s old
+        self.diag.publish(self.sim_now_ns, dg.OK, "stopped", {
+            "origin_ns": self.origin_ns if self.origin_ns is not None else "",
+            "connected_topics": len(self._to_graph), **self.counters})
+        self.diag.flush(1.0)
         c = self.counters
         lost = f", {c['lost_parts']} parts and {c['lost_answers']} answers lost to the link's outage" \
             if self._outage_ns is not None else ""

@@ -240,9 +240,10 @@ class PlantNode:
         self.ros: PlantNodeConfig = cfgs["ros"]
         #: with ros.actuator, the bridge's map, inverted for the steering its commands stand for
         self.actuator_map: ActuatorBridgeConfig | None = cfgs["bridge"] if self.ros.actuator else None
-        #: simulation.link_outage: the sets released in it reach no ground controller, so none is
-        #: answered (kite-clock-bridge, the link, drops them and the answers)
-        self.outage_ns = self.settings.link_outage_ns
+        #: with ros.actuator, simulation.link_outage: the sets released in it reach no ground
+        #: controller, so none is answered (kite-clock-bridge, the link, drops them and the
+        #: answers); without the kite's computer in the loop nothing cuts a link: none
+        self.outage_ns = self.settings.link_outage_ns if self.actuator_map is not None else None
         self.grid = SensorSuite(cfgs["sensors"])  # only its sample grid is used
         self.winch = Winch(self.settings, self.grid, self.plant_config.kite.power_setting)
         self._depower_warned = False
@@ -683,6 +684,15 @@ class PlantNode:
         if power is not None and power != self.plant.power_setting:
             self.plant.set_controls(power_setting=power)
         self.winch.set_for_instant(self.plant, now, self._reel_target())  # as ClosedLoop
+        if self.ros.realtime and self._steering_fifo:
+            # commands that came after the instant they answer had finished (a late answer, a
+            # second output of kite-actuator-bridge for one set at a hand-back, its fail-safe's
+            # own): flown now, as a kite would. Left queued, each would fill the next answer's
+            # slot, and every command after it would fly an instant late (a review). Nothing that
+            # answers this instant can have come yet: its /clock goes out below
+            while self._steering_fifo:
+                self.stats["unsolicited_commands"] += 1
+                self._commands.append([now + self.actuation_ns, self._steering_fifo.popleft()])
         self._apply_due()
         if self._watchdog is not None and self._watchdog.due(now):
             # the controller's watchdog sends a command at this instant, before this instant's
@@ -927,6 +937,10 @@ class PlantNode:
         missing = []
         if not self._sensors_ready or self._pub_state.get_subscription_count() < 1:
             missing.append("kite-sensors")
+        if self.ros.expect_answers and self.actuator_map is not None and self.node.count_publishers(topics.STEERING) < 1:
+            # the bridge's output is there; the ground controller's commands, its input, too
+            # (on the wall clock the clock bridge's end of them comes once the controller's has)
+            missing.append("the controller's kite/steering (kite-actuator-bridge's input)")
         if self.ros.expect_answers and (self._sub_steering.get_publisher_count() < 1
                                         or self._sub_reference.get_publisher_count() < 1
                                         or self._cycles > 0
@@ -1091,8 +1105,9 @@ class PlantNode:
             if self.phase == "answers" and self._only_outage_outputs_lacking():
                 # the bridge has not taken over yet (or its fail-safe is silent between its
                 # commands): no answer was due from the ground, so no timeout
-                self.stats["link_outage_silent"] += self._outage_outputs - len(self._steering_fifo)
-                self._outage_outputs = 0
+                got = len(self._steering_fifo) - sum(1 for c in self._commands if c[1] is None)
+                self.stats["link_outage_silent"] += self._outage_outputs - got
+                self._outage_outputs = got  # (those that came: the kite's computer's, counted so)
                 self._finish_instant()
             elif self.phase == "answers":
                 try:

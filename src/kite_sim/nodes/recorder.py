@@ -134,8 +134,8 @@ class Recorder:
         types = {}
         for t in names:
             try:
-                types[t] = (topics.ACTUATOR_MESSAGE_TYPES[cfg.actuator_message] if t == topics.ACTUATOR_COMMAND
-                            else topics.message_type(t))
+                types[t] = (topics.ACTUATOR_MESSAGE_TYPES[cfg.actuator_message]
+                            if topics.relative(t) == topics.ACTUATOR_COMMAND else topics.message_type(t))
             except KeyError:
                 raise StartupError(f"topic {t} is not a kitetrack topic; its type is unknown") from None
         if topics.CLOCK in names:
