@@ -244,6 +244,10 @@ class PlantNode:
         #: controller, so none is answered (kite-clock-bridge, the link, drops them and the
         #: answers); without the kite's computer in the loop nothing cuts a link: none
         self.outage_ns = self.settings.link_outage_ns if self.actuator_map is not None else None
+        #: a fallback controller answers the sets on the kite (simulation.fallback): in an outage
+        #: its commands through the bridge are waited for; the fail-safe alone sends on its own
+        #: clock, not per set (waiting for it would cost every instant of the outage its wait)
+        self._fallback_on_board = self.actuator_map is not None and self.settings.fallback != "none"
         self.grid = SensorSuite(cfgs["sensors"])  # only its sample grid is used
         self.winch = Winch(self.settings, self.grid, self.plant_config.kite.power_setting)
         self._depower_warned = False
@@ -592,7 +596,7 @@ class PlantNode:
                 # the kite's computer answers it, once its bridge flies the fallback: waited for
                 # as long as an answer (ros.realtime: half a sample period), so that its command
                 # acts at the set's instant as the in-process loop's does, not at the next one
-                self._outage_outputs += self.actuator_map is not None
+                self._outage_outputs += self._fallback_on_board
                 continue
             if self.ros.expect_answers:
                 self._commands.append([self.now_ns + self.actuation_ns, None])
@@ -1118,6 +1122,12 @@ class PlantNode:
                 self.exit_code = 3
                 self._finish_run("error", f"kite-sensors did not answer instant t = {self.now_ns * 1e-9:.3f} s "
                                  f"within {self.ros.sensors_timeout:g} s")
+            return None
+        if self.phase in ("ack", "answers", "wind") and self._deadline_ns is not None:
+            # woken at the deadline, not up to a wait period (50 ms) after it: on the wall clock
+            # a wait of half a sample period had then taken the whole period, and the sim fell
+            # behind by ~5 ms an instant while the bridge's fail-safe sent nothing per set
+            return (self._deadline_ns - now_wall) * 1e-9
         return None
 
     def _note_realtime_lag(self, lag_ns: int) -> None:
