@@ -962,7 +962,8 @@ def exp_outage_ros(pool) -> dict:
             "mean_tracking_error", "realtime_late_instants", "answer_timeouts")
     out: dict = {"outage_s": [start, end], "duration_s": duration, "sigma": 1.2, "seeds": [0, *OUTAGE_ROS_SEEDS],
                  "command": "kite-fly --transport ros --realtime --wall-clock --config RUN.yaml"}
-    env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    # (no ROS_DOMAIN_ID: kite-fly picks one of 1..101 for its graph, whose ports are no ephemeral ones)
+    env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"} | {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     with tempfile.TemporaryDirectory(prefix="outage_ros_") as tmp:
         for name in OUTAGE_ROS_CASES:
             _, bridge, fallback = next(c for c in OUTAGE_CASES if c[0] == name)
@@ -977,7 +978,6 @@ def exp_outage_ros(pool) -> dict:
             for k, d in enumerate(configs):
                 run_file, run_dir = Path(tmp) / f"{name}_{k}.yaml", Path(tmp) / f"{name}_{k}"
                 run_file.write_text(yaml.safe_dump(d))
-                env["ROS_DOMAIN_ID"] = str(150 + k)
                 log = RES / f"outage_ros_{name}_{k}.log"  # kite-fly's own words, kept when a run fails
                 try:
                     with open(log, "wb") as fh:
@@ -988,7 +988,7 @@ def exp_outage_ros(pool) -> dict:
                     summary = json.loads((run_dir / "summary.json").read_text())
                 except (subprocess.TimeoutExpired, OSError, ValueError) as exc:  # one failed run, not the experiment
                     summary = {"status": "error", "status_reason": f"{type(exc).__name__}: {exc} (see {log.name})"}
-                else:
+                if summary.get("status") in ("completed", "crashed"):  # (flown: the log says nothing the summary does not)
                     log.unlink()
                 ros.append({k2: summary.get(k2) for k2 in (*keep, "status_reason")} | {"seed": d["simulation"]["seed"]})
             out[name] = {"ros": ros, "inprocess": inprocess,
@@ -1026,6 +1026,7 @@ def main(argv=None) -> int:
     if args.reduced:
         DURATION, SEEDS, HOLDOUT_SEEDS, ONE_CYCLE_SEEDS = 40.0, [1, 2], [11, 12], 2
         OUTAGE = (25.0, 35.0, 45.0)
+        OUTAGE_ROS_SEEDS[:] = [1]
     FIG.mkdir(parents=True, exist_ok=True)
     names = ALL if args.experiment == "all" else [args.experiment]
     with process_pool(args.jobs) as pool:

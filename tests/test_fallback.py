@@ -162,7 +162,7 @@ def test_the_ros_graphs_parameters_put_the_kites_computer_in_the_loop(tmp_path):
     fallback = params["/**/kite_controller_fallback"]["ros__parameters"]
     assert fallback["controller"] == "pi" and fallback["autostart"] is True and fallback["use_sim_time"] is True
     assert {k: fallback[k] for k in cfg.fallback_settings()} == cfg.fallback_settings()
-    assert params["/**/kite_clock_bridge"]["ros__parameters"]["link"] == {"outage": "10:20"}
+    assert params["/**/kite_clock_bridge"]["ros__parameters"]["link"] == {"outage": "10:20", "reliable_clock": True}
     recorder = params["/**/kite_recorder"]["ros__parameters"]["ros"]
     assert recorder["actuator_message"] == "float64"
     assert recorder["topics"].split()[-2:] == ["actuator/command", "kite/steering_fallback"]

@@ -93,7 +93,10 @@ def test_on_the_ros_graph_a_lost_link_crashes_the_kite_at_neutral_and_the_fallba
     from kite_sim.cli.fly import main
 
     ref = {}
-    for name, extra, code in (("neutral", (), 1), ("fallback", ("--fallback", "adaptive"), 0)):  # (1: crashed)
+    # the fallback's run with a sensor latency too: a set's stamp is then no release instant,
+    # and the link must be cut by the release (as the plant and the in-process loop count them)
+    fallback_opts = ("--fallback", "adaptive", "--latency", "0.1")
+    for name, extra, code in (("neutral", (), 1), ("fallback", fallback_opts, 0)):  # (1: crashed)
         out = tmp_path / f"inprocess_{name}"
         assert main(["--transport", "inprocess", "--out", str(out), "--no-plots", *base, *extra]) == code
         ref[name] = json.loads((out / "summary.json").read_text())
@@ -104,7 +107,7 @@ def test_on_the_ros_graph_a_lost_link_crashes_the_kite_at_neutral_and_the_fallba
     assert neutral["bridge_counters"]["timeouts"] == 1 and neutral["bridge_counters"]["failsafe_commands"] > 10
     assert neutral["link_lost_sets"] == ref["neutral"]["link_lost_sets"] == 100
 
-    ros = _realtime(tmp_path / "fallback", *base, "--wall-clock", "--fallback", "adaptive")
+    ros = _realtime(tmp_path / "fallback", *base, "--wall-clock", *fallback_opts)
     assert ros["status"] == "completed", ros.get("status_reason")
     assert ros["answer_timeouts"] == 0 and ros["late_answers"] == 0
     assert ros["link_lost_sets"] == ref["fallback"]["link_lost_sets"] == 100

@@ -901,6 +901,7 @@ def test_default_placement_pins_the_serial_pairs_only_on_two_cpus(monkeypatch):
     monkeypatch.delenv(ros_fly.PLACEMENT_ENV, raising=False)
     monkeypatch.setattr(ros_fly.os, "sched_getaffinity", lambda pid: {3, 5})
     assert ros_fly.placement() == {"plant": ({3}, 0), "sensors": ({3}, 0), "adapter": ({3}, 0), "controller": ({5}, 0),
+                                   "controller-fallback": ({5}, 0), "actuator-bridge": ({5}, 0),
                                    "recorder": ({5}, -5), "viz": ({5}, 5)}
     for cpus in ({0}, {0, 1, 2, 3}):
         monkeypatch.setattr(ros_fly.os, "sched_getaffinity", lambda pid, c=cpus: c)

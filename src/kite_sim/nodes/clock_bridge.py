@@ -35,7 +35,9 @@ operator's view, not the loop); the kite's computer, kite-actuator-bridge and a 
 controller in the graph, flies on. Its own status goes to
 ``/diagnostics`` as ``kitetrack/clock_bridge`` (origin, messages each way and lost to the
 outage, the largest age a forwarded set had on arrival; WARN while the link is down).
-Parameters: ``link.outage`` (default '': none); ``use_sim_time`` must stay false.
+Parameters: ``link.outage`` (default '': none), ``link.reliable_clock`` (default false: its
+``/clock`` reader best effort; kite-fly sets it true with an outage, so that the plant waits
+for it at the release instants); ``use_sim_time`` must stay false.
 """
 
 from __future__ import annotations
@@ -71,6 +73,10 @@ class LinkConfig(Config):
     section = "link"
     outage: str = param("", doc="'START:END' [s of sim time]: no set forwarded, no answer returned while the graph's "
                                 "sim time is in it (a lost radio link; kite-fly --link-outage); '': none")
+    reliable_clock: bool = param(False, doc="read /clock reliable (not best effort): kite-plant then waits for this reader "
+                                            "to have each release instant's /clock before the sets go out, so the "
+                                            "link's time is the release's (kite-fly sets it with an outage); false "
+                                            "matches a best-effort /clock too (a bag player's)")
 
     def check(self) -> None:
         self.outage_ns  # (one line when malformed)
@@ -120,9 +126,13 @@ class ClockBridgeNode:
         from rosgraph_msgs.msg import Clock
 
         # best effort, as kite-controller's own /clock reader: it matches a reliable /clock (the
-        # plant's) and a best-effort one (a bag player's) alike; any /clock gives the origin
+        # plant's) and a best-effort one (a bag player's) alike; any /clock gives the origin. With
+        # link.reliable_clock the plant waits for it at the release instants (a set's parts had
+        # overtaken their instant's /clock here, and with a sensor latency a part's stamp is no
+        # release instant: the link was cut by the wrong time; a review)
         n.create_subscription(Clock, topics.CLOCK, self._on_clock,
-                              QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT), raw=True)
+                              QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE if self.link.reliable_clock
+                                         else ReliabilityPolicy.BEST_EFFORT), raw=True)
         self.diag = Diagnostics(n, "clock_bridge")
         self._pending_path: bytes | None = None
         n.get_logger().info(f"kite-clock-bridge: the graph's sim time <-> the wall clock of {hil}/kite_controller")
@@ -189,7 +199,9 @@ class ClockBridgeNode:
             except Exception:  # noqa: BLE001
                 self.counters["bad_messages"] += 1
                 return
-            self._newest_part_ns = max(self._newest_part_ns, stamp)
+            if self.sim_now_ns < stamp <= self.sim_now_ns + RESTART_BACK_NS:
+                # (ahead of a late /clock; not an old run's part nor a foreign stamp far ahead)
+                self._newest_part_ns = max(self._newest_part_ns, stamp)
             if self.link_down:
                 self.counters["lost_parts"] += 1
                 return

@@ -1107,12 +1107,17 @@ class PlantNode:
             return (due - now_wall) * 1e-9
         if self.phase in ("ack", "answers", "wind") and self._deadline_ns is not None and now_wall > self._deadline_ns:
             if self.phase == "answers" and self._only_outage_outputs_lacking():
-                # the bridge has not taken over yet (or its fail-safe is silent between its
-                # commands): no answer was due from the ground, so no timeout
+                # the bridge has not taken over yet: no answer was due from the ground, so no
+                # timeout (and a timeout's WARN of before lifts as in _check_answers)
                 got = len(self._steering_fifo) - sum(1 for c in self._commands if c[1] is None)
-                self.stats["link_outage_silent"] += self._outage_outputs - got
+                self.stats["link_outage_silent"] += max(0, self._outage_outputs - got)
                 self._outage_outputs = got  # (those that came: the kite's computer's, counted so)
-                self._finish_instant()
+                if self._level == dg.WARN and self.now_ns >= self._warn_until_ns:
+                    self._level, self._message = dg.OK, "stepping"
+                try:
+                    self._finish_instant()
+                except Exception as exc:  # noqa: BLE001 - end the run, do not die
+                    self._end_on_error("instant", exc)
             elif self.phase == "answers":
                 try:
                     self._answer_timeout()

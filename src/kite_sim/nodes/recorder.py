@@ -118,7 +118,7 @@ class Recorder:
         if cli is not None:
             changes = {k: v for k, v in (("output", cli.out), ("topics", " ".join(cli.topics or []) or None),
                                          ("require", " ".join(cli.require or []) or None),
-                                         ("drain", cli.drain), ("actuator_message", cli.actuator_message))
+                                         ("drain", cli.drain), ("actuator_message", getattr(cli, "actuator_message", None)))
                        if v is not None}
             if cli.sim_time:
                 changes["sim_time"] = True
