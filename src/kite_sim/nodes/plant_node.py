@@ -13,7 +13,9 @@ instant t (integer ns; the event rule of :class:`kite_sim.runner.LockstepSchedul
 3. wait for ``kite-sensors``' ``sim/ack`` of t: which measurement sets it released at t
    (and the gust grid the plant flies in); at a sample time then publish ``sim/truth``;
 4. wait for the controller's answer to each released set: one ``kite/controller/reference``
-   stamped with the set's stamp and one ``kite/steering``; the command is applied
+   stamped with the set's stamp and one ``kite/steering`` (with ``ros.actuator`` one
+   ``actuator/command`` of kite-actuator-bridge, the kite's computer in the loop; in
+   ``simulation.link_outage`` only that, with a fallback on board); the command is applied
    ``simulation.actuation_latency`` after t. After ``ros.answer_timeout`` (wall) without
    an answer it reports WARN on ``/diagnostics`` and goes on with the held command;
 5. apply the commands due at t, publish ``/clock`` = the next instant (the earliest of:
