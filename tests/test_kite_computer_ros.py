@@ -133,5 +133,7 @@ def test_on_the_ros_graph_a_lost_link_crashes_the_kite_at_neutral_and_the_fallba
     fallback, ground = _by_log_time(bag, topics.STEERING_FALLBACK), _by_log_time(bag, topics.STEERING)
     during = collections.Counter(sent[t] == fallback.get(t) for t in sent if 14e9 <= t < 22e9)
     assert during[True] >= 75 and during[False] <= 5, during
-    after = [(t, sent[t], ground.get(t)) for t in sent if t >= 24.5e9]
-    assert len(after) >= 50 and all(x == u for _, x, u in after), [a for a in after if a[1] != a[2]][:3]
+    # (handed back ~24 s, 2 s after the link returned, by the bridge's steady clock; its ramp to
+    # the ground's command at 0.05 rad/s takes up to 0.6 s for the ±0.015 travel)
+    after = [(t, sent[t], ground.get(t)) for t in sent if t >= 25e9]
+    assert len(after) >= 45 and all(x == u for _, x, u in after), [a for a in after if a[1] != a[2]][:3]
