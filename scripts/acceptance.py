@@ -885,9 +885,11 @@ def exp_identification(pool) -> dict:
 #: the link outage of ``outage``: (start, end, run duration) [s]; --reduced: shorter
 OUTAGE = (40.0, 70.0, 100.0)
 #: what the kite's side does while the ground controller's commands are lost: (name, bridge
-#: section, simulation.fallback)
-OUTAGE_CASES = (("neutral", {}, "none"), ("hold", {"on_timeout": "hold"}, "none"),
-                ("fallback_pi", {}, "pi"), ("fallback_adaptive", {}, "adaptive"))
+#: section, simulation.fallback, simulation.link_lost); the last two lose the link one way only
+OUTAGE_CASES = (("neutral", {}, "none", "both"), ("hold", {"on_timeout": "hold"}, "none", "both"),
+                ("fallback_pi", {}, "pi", "both"), ("fallback_adaptive", {}, "adaptive", "both"),
+                ("fallback_adaptive_data_lost", {}, "adaptive", "data"),
+                ("fallback_adaptive_commands_lost", {}, "adaptive", "commands"))
 
 
 def exp_outage(pool) -> dict:
@@ -899,11 +901,13 @@ def exp_outage(pool) -> dict:
     plant's (the kite on the ground)."""
     start, end, duration = OUTAGE
     out: dict = {"outage_s": [start, end], "duration_s": duration, "seeds": SEEDS, "sigma": 1.2}
-    for name, bridge, fallback in OUTAGE_CASES:
+    for name, bridge, fallback, lost in OUTAGE_CASES:
         runs = []
         for seed, turbulence in [(0, False), *((s, True) for s in SEEDS)]:
             d = _config(duration=duration, seed=seed, turbulence=turbulence)
             d["simulation"].update(fallback=fallback, link_outage=f"{start:g}:{end:g}")
+            if lost != "both":  # (the four both-ways cases' runs as they were)
+                d["simulation"]["link_lost"] = lost
             d["bridge"] = dict(bridge)
             runs.append(d)
         res = pool.map(fly_outage, runs)
@@ -966,7 +970,7 @@ def exp_outage_ros(pool) -> dict:
     env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"} | {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     with tempfile.TemporaryDirectory(prefix="outage_ros_") as tmp:
         for name in OUTAGE_ROS_CASES:
-            _, bridge, fallback = next(c for c in OUTAGE_CASES if c[0] == name)
+            _, bridge, fallback, _ = next(c for c in OUTAGE_CASES if c[0] == name)
             configs = []
             for seed in [0, *OUTAGE_ROS_SEEDS]:
                 d = _config(duration=duration, seed=seed, turbulence=seed != 0)

@@ -50,6 +50,29 @@ def test_a_fallback_controller_flies_the_kite_through_the_outage_and_hands_it_ba
     assert s["bridge_counters"]["fallback_received"] == 1001
 
 
+def test_a_link_lost_one_way_only_the_kites_data_keeps_the_fallback_from_the_kite():
+    """simulation.link_lost data: the kite's sets do not reach the ground controller but its
+    commands still reach the kite, its watchdog's held command among them (at its 20-Hz
+    period); the bridge hears kite/steering all along, so it never flies the fallback, and the
+    kite flies the held command as a driver without the bridge would (calm air: down to ~5°)."""
+    loop, s = _fly(link_outage=OUTAGE, fallback="adaptive", link_lost="data")
+    assert s["link_lost_sets"] == 300 and s["link_lost_commands"] == 0
+    assert [state for _, state in loop.bridge_states] == ["forwarding"]
+    assert s["bridge_counters"]["fallback_takeovers"] == 0 and s["bridge_counters"]["fallback_forwarded"] == 0
+    assert s["stale_commands"] > 250  # the watchdog's, every one of them flown
+    assert s["min_elevation_after_outage_deg"] < 10.0  # (completed here; 5 of 11 runs crash: results.md)
+
+
+def test_a_link_lost_one_way_only_the_commands_is_flown_by_the_fallback_as_both_ways():
+    """simulation.link_lost commands: the ground controller gets every set and answers it, but
+    nothing of it reaches the kite: the bridge flies the fallback as for a link lost both ways,
+    from 41.0 s to 72.0 s."""
+    loop, s = _fly(link_outage=OUTAGE, fallback="adaptive", link_lost="commands")
+    assert s["link_lost_sets"] == 0 and s["link_lost_commands"] == 300 and s["measurements"] == 1001
+    assert s["bridge_state_s"]["fallback"] == pytest.approx(31.0, abs=1e-9)
+    assert s["status"] == "completed" and s["mean_cross_track_error_outage"] < 0.005
+
+
 @pytest.mark.parametrize("latency", [0.0, 0.1])
 def test_a_fallback_in_standby_never_flies_while_the_ground_controller_answers(latency):
     """No outage: every set's command reaches the kite through the bridge, none of the
@@ -162,7 +185,8 @@ def test_the_ros_graphs_parameters_put_the_kites_computer_in_the_loop(tmp_path):
     fallback = params["/**/kite_controller_fallback"]["ros__parameters"]
     assert fallback["controller"] == "pi" and fallback["autostart"] is True and fallback["use_sim_time"] is True
     assert {k: fallback[k] for k in cfg.fallback_settings()} == cfg.fallback_settings()
-    assert params["/**/kite_clock_bridge"]["ros__parameters"]["link"] == {"outage": "10:20", "reliable_clock": True}
+    assert params["/**/kite_clock_bridge"]["ros__parameters"]["link"] == {"outage": "10:20", "lost": "both",
+                                                                         "reliable_clock": True}
     recorder = params["/**/kite_recorder"]["ros__parameters"]["ros"]
     assert recorder["actuator_message"] == "float64"
     assert recorder["topics"].split()[-2:] == ["actuator/command", "kite/steering_fallback"]

@@ -301,7 +301,8 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
         if wall_clock:  # (the link: with link_outage it loses the sets and answers in it)
             params["/**/kite_clock_bridge"] = {"ros__parameters": {
                 "use_sim_time": False,
-                **({"link": {"outage": cfg.settings.link_outage, "reliable_clock": True}} if bridged else {})}}
+                **({"link": {"outage": cfg.settings.link_outage, "lost": cfg.settings.link_lost,
+                             "reliable_clock": True}} if bridged else {})}}
         if bridged:
             # the kite's computer: the bridge on its steady clock (its reports in sim time, as
             # every node's), the fallback on the sets in the graph (no link), autostarted

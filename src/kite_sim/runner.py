@@ -65,6 +65,10 @@ __all__ = [
 ]
 
 
+#: what ``simulation.link_lost`` takes: which way a link outage loses
+LINK_LOST = ("both", "data", "commands")
+
+
 @dataclasses.dataclass(frozen=True)
 class RunSettings(Config):
     """Run-level settings (YAML section ``simulation``)."""
@@ -124,6 +128,10 @@ class RunSettings(Config):
                                      "kite is lost from START to END (the sets released then do not reach the "
                                      "controller, its commands sent then do not reach the kite); it puts "
                                      "kite-actuator-bridge in the loop (its fallback, or its fail-safe); '': none")
+    link_lost: str = param("both", choices=LINK_LOST,
+                           doc="what link_outage loses: both ways; data, the kite's sets to the ground controller "
+                               "only (its commands, its watchdog's among them, still reach the kite); commands, its "
+                               "commands to the kite only")
 
     @property
     def link_outage_ns(self) -> tuple[int, int] | None:
@@ -977,13 +985,16 @@ class ClosedLoop:
         self._emit(topics.ACTUATOR_COMMAND, cdr.cdr_float64(value) if message == "float64" else
                    cdr.cdr_float64_multi_array([value]), self.now_ns, topics.ACTUATOR_MESSAGE_TYPES[message])
 
-    def _link_down(self, now: int) -> bool:
-        return self.outage_ns is not None and self.outage_ns[0] <= now < self.outage_ns[1]
+    def _link_down(self, now: int, way: str) -> bool:
+        """Whether the link's ``way`` ("data": the kite's sets to the ground; "commands": the
+        ground's commands to the kite) is lost at ``now`` (simulation.link_outage, link_lost)."""
+        return (self.outage_ns is not None and self.outage_ns[0] <= now < self.outage_ns[1]
+                and self.config.settings.link_lost in ("both", way))
 
     def _send(self, now: int, steering: float) -> None:
         """A command of the ground controller sent at ``now``: on its way to the kite (its
         actuation latency), or lost with the link."""
-        if self._link_down(now):
+        if self._link_down(now, "commands"):
             self.link_lost["commands"] += 1
         else:
             self.schedule.schedule_command(now, steering)
@@ -1039,7 +1050,7 @@ class ClosedLoop:
         released = self.sensors.release(now)
         for m in released:
             self._emit_measurement(m, now)
-            if self._link_down(now):  # the kite's data do not reach the ground controller
+            if self._link_down(now, "data"):  # the kite's data do not reach the ground controller
                 self.link_lost["sets"] += 1
                 continue
             self.last_release_ns = now

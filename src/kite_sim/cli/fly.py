@@ -139,6 +139,10 @@ def make_parser() -> argparse.ArgumentParser:
                         "[s of sim time] (its sets and commands lost then); kite-actuator-bridge in the loop flies "
                         "the fallback's commands, or its fail-safe (simulation.link_outage; default none; ros: with "
                         "--realtime --wall-clock, kite-clock-bridge is the link)")
+    p.add_argument("--link-lost", choices=("both", "data", "commands"),
+                   help="what --link-outage loses: both ways (default); data, the kite's sets to the ground "
+                        "controller only (its commands, its watchdog's held ones among them, still reach the kite); "
+                        "commands, its commands to the kite only (simulation.link_lost)")
     p.add_argument("--tether", choices=("chain", "spring_damper", "constraint"), help="tether model (default chain)")
     p.add_argument("--seed", type=int, help=f"seed of turbulence and sensor noise, {run('seed')} (default 0)")
     p.add_argument("--cycles", type=float,
@@ -187,7 +191,7 @@ def build_config(args: argparse.Namespace):
                        ("winch", "winch"), ("reel_in_speed", "pumping_reel_in_speed"),
                        ("power_in", "pumping_power_in"), ("reel_in_min_airspeed", "pumping_min_airspeed"),
                        ("seed", "seed"), ("cycles", "cycles"), ("fallback", "fallback"),
-                       ("link_outage", "link_outage")):
+                       ("link_outage", "link_outage"), ("link_lost", "link_lost")):
         value = getattr(args, opt)
         if value is not None:
             settings[field] = value

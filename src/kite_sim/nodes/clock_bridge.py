@@ -73,6 +73,9 @@ class LinkConfig(Config):
     section = "link"
     outage: str = param("", doc="'START:END' [s of sim time]: no set forwarded, no answer returned while the graph's "
                                 "sim time is in it (a lost radio link; kite-fly --link-outage); '': none")
+    lost: str = param("both", choices=("both", "data", "commands"),
+                      doc="what the outage loses: both ways; data, the measurement parts to the controller only; "
+                          "commands, its answers to the graph only (its steering and stamped telemetry)")
     reliable_clock: bool = param(False, doc="read /clock reliable (not best effort): kite-plant then waits for this reader "
                                             "to have each release instant's /clock before the sets go out, so the "
                                             "link's time is the release's (kite-fly sets it with an outage); false "
@@ -202,7 +205,7 @@ class ClockBridgeNode:
             if self.sim_now_ns < stamp <= self.sim_now_ns + RESTART_BACK_NS:
                 # (ahead of a late /clock; not an old run's part nor a foreign stamp far ahead)
                 self._newest_part_ns = max(self._newest_part_ns, stamp)
-            if self.link_down:
+            if self.link_down and self.link.lost in ("both", "data"):
                 self.counters["lost_parts"] += 1
                 return
             try:
@@ -230,7 +233,7 @@ class ClockBridgeNode:
                 return
             if pub is None:
                 return
-            if topic in _LOST_ANSWERS and self.link_down:
+            if topic in _LOST_ANSWERS and self.link_down and self.link.lost in ("both", "commands"):
                 self.counters["lost_answers"] += 1  # (its commands among them, counted apart too)
                 self.counters["lost_commands"] += topic == topics.STEERING
                 return
@@ -288,8 +291,11 @@ class ClockBridgeNode:
             message += f" (the sim clock restarted {self.counters['clock_restarts']} time(s); the origin moved with it)"
         if connected and self.link_down:  # (simulated: what the operator would see of a lost link)
             # (the counts in the values: a message that changed with them would go out every poll)
-            level, message = dg.WARN, (f"link down (link.outage {self.link.outage} s of sim time): no set forwarded, "
-                                       "no answer returned")
+            level, message = dg.WARN, {
+                "both": f"link down (link.outage {self.link.outage} s of sim time): no set forwarded, no answer returned",
+                "data": f"link down one way (link.outage {self.link.outage} s of sim time): no set forwarded",
+                "commands": f"link down one way (link.outage {self.link.outage} s of sim time): no answer returned",
+            }[self.link.lost]
         if self.diag.due(self.sim_now_ns, level, message) or (not connected and self.diag.due_wall(level)):
             self.diag.publish(self.sim_now_ns, level, message, {
                 "origin_ns": self.origin_ns if self.origin_ns is not None else "",
