@@ -212,6 +212,9 @@ def test_kite_fly_warns_of_a_bridge_section_not_flown_and_an_outage_after_the_en
     args = make_parser().parse_args(["--transport", "inprocess", "--link-outage", "70:80", "--duration", "60"])
     assert ("--link-outage 70:80: it would begin after the run ends (--duration 60); the bridge is in the loop all "
             "the same") in option_warnings(args, build_config(args))
+    args = make_parser().parse_args(["--transport", "inprocess", "--link-lost", "data", "--fallback", "pi"])
+    assert ("--link-lost data without --link-outage: nothing is lost (it says which way an outage loses the link)"
+            in option_warnings(args, build_config(args)))
 
 
 def test_the_fallbacks_watchdog_keeps_it_flying_through_gaps_in_the_kites_data():

@@ -408,6 +408,9 @@ def option_warnings(args: argparse.Namespace, cfg) -> list[str]:
     if outage is not None and outage[0] >= round(st.duration * 1e9):
         out.append(f"--link-outage {st.link_outage}: it would begin after the run ends (--duration {st.duration:g}); "
                    "the bridge is in the loop all the same")
+    if st.link_lost != "both" and not st.link_outage.strip():
+        out.append(f"--link-lost {st.link_lost} without --link-outage: nothing is lost (it says which way an outage "
+                   "loses the link)")
     if st.winch == "tension" and st.reel_speed == 0.0:
         out.append("--winch tension with --reel-speed 0 never reels: --reel-speed is its largest reel-out speed")
     if st.winch != "speed" or st.reel_speed != 0.0:
