@@ -506,14 +506,15 @@ def bridge_from_bag(contents: BagContents, diagnostics: dict[str, dict[str, Any]
             **{k: totals[k] for k in BRIDGE_COUNTS if k in totals}}
 
 
-def _kite_computer_summary(c: BagContents, config, diagnostics: dict[str, dict[str, Any]],
+def _kite_computer_summary(c: BagContents, config, controller, diagnostics: dict[str, dict[str, Any]],
                            bridge: dict | None) -> dict[str, Any]:
     """A kite-fly ROS run with kite-actuator-bridge in the loop: what the in-process loop's
     summary says of it (``ClosedLoop``'s bridge figures), from the bag: the bridge's counters
     and seconds in each state (its reports), the ground controller's commands lost to the link
     (kite-clock-bridge's report), and with a link outage what became of the kite from then on
     (:func:`kite_sim.analysis.outage_figures` over the recorded measurement sets' positions: the
-    truth at the samples with ideal sensors)."""
+    truth at the samples with ideal sensors); ``controller`` the configured one
+    (``config.make_controller()``, made once by the caller), for its curve."""
     from kite_msgs_py.actuator import BRIDGE_COUNTERS
     from kite_sim.analysis import outage_figures, scheduled_curves
 
@@ -530,7 +531,6 @@ def _kite_computer_summary(c: BagContents, config, diagnostics: dict[str, dict[s
     if fallback is not None and "stale_commands" in fallback["totals"]:  # its watchdog's, as in-process
         out["fallback_stale_commands"] = fallback["totals"]["stale_commands"]
     outage = settings.link_outage_ns
-    controller = config.make_controller()
     if outage is not None and c.positions and controller is not None:
         stamps = sorted(c.positions)
         curve = scheduled_curves(controller.reference, controller.config.reference_moves,
@@ -600,7 +600,7 @@ def summary_from_bag(path: str | os.PathLike, config=None, namespace: str = "",
             except (KeyError, ValueError):
                 pass
     if config is not None and config.bridge_in_loop:
-        out.update(_kite_computer_summary(c, config, ctrl_diag, bridge))
+        out.update(_kite_computer_summary(c, config, controller, ctrl_diag, bridge))
     if config is not None and c.references and c.steering:
         # a kite-fly run (its config given): kite-controller is the only source of kite/steering
         # and the recorder ran from before the first instant, so the commands that answer no set
