@@ -690,15 +690,13 @@ class PlantNode:
         if power is not None and power != self.plant.power_setting:
             self.plant.set_controls(power_setting=power)
         self.winch.set_for_instant(self.plant, now, self._reel_target())  # as ClosedLoop
-        if self.ros.realtime and self._steering_fifo:
+        if self.ros.realtime:
             # commands that came after the instant they answer had finished (a late answer, a
             # second output of kite-actuator-bridge for one set at a hand-back, its fail-safe's
             # own): flown now, as a kite would. Left queued, each would fill the next answer's
             # slot, and every command after it would fly an instant late (a review). Nothing that
             # answers this instant can have come yet: its /clock goes out below
-            while self._steering_fifo:
-                self.stats["unsolicited_commands"] += 1
-                self._commands.append([now + self.actuation_ns, self._steering_fifo.popleft()])
+            self._queue_unasked()
         self._apply_due()
         if self._watchdog is not None and self._watchdog.due(now):
             # the controller's watchdog sends a command at this instant, before this instant's
@@ -838,7 +836,7 @@ class PlantNode:
             return
         if any(s in self._awaiting for s in self._released_now):
             return
-        unfilled = sum(1 for c in self._commands if c[1] is None)
+        unfilled = self._unfilled()
         if len(self._steering_fifo) < unfilled + self._outage_outputs:
             return
         if self._tracking_missing():
@@ -848,17 +846,28 @@ class PlantNode:
             self._level, self._message = dg.OK, "stepping"
         self._finish_instant()
 
-    def _finish_instant(self) -> None:
-        for c in self._commands:  # answers fill the command slots in release order
-            if c[1] is None:
-                c[1] = self._steering_fifo.popleft()
-        while self._steering_fifo:  # commands nobody waited for (watchdog, late answers)
-            if self._outage_outputs:  # (waited for: the kite's computer's, in a link outage)
+    def _unfilled(self) -> int:
+        """The command slots of this instant no answer has filled yet."""
+        return sum(1 for c in self._commands if c[1] is None)
+
+    def _queue_unasked(self) -> None:
+        """The steering messages that fill no slot, to fly ``actuation_latency`` from now:
+        first the kite's computer's waited for in a link outage, the rest counted as unsolicited
+        (watchdog commands, late answers, extra outputs of the bridge)."""
+        while self._steering_fifo:
+            if self._outage_outputs:
                 self._outage_outputs -= 1
                 self.stats["link_outage_commands"] += 1
             else:
                 self.stats["unsolicited_commands"] += 1
             self._commands.append([self.now_ns + self.actuation_ns, self._steering_fifo.popleft()])
+
+    def _finish_instant(self) -> None:
+        for c in self._commands:  # answers fill the command slots in release order
+            if c[1] is None:
+                c[1] = self._steering_fifo.popleft()
+        self._queue_unasked()
+        self._outage_outputs = 0  # (none waited for any more: one that comes later is unsolicited)
         self._apply_due()
         if self._cycles > 0 and self._cycles_done():
             self._finish_run("completed", "")
@@ -1111,7 +1120,7 @@ class PlantNode:
             if self.phase == "answers" and self._only_outage_outputs_lacking():
                 # the bridge has not taken over yet: no answer was due from the ground, so no
                 # timeout (and a timeout's WARN of before lifts as in _check_answers)
-                got = len(self._steering_fifo) - sum(1 for c in self._commands if c[1] is None)
+                got = len(self._steering_fifo) - self._unfilled()
                 self.stats["link_outage_silent"] += max(0, self._outage_outputs - got)
                 self._outage_outputs = got  # (those that came: the kite's computer's, counted so)
                 if self._level == dg.WARN and self.now_ns >= self._warn_until_ns:
@@ -1153,7 +1162,7 @@ class PlantNode:
         outage (:attr:`_outage_outputs`)."""
         if not self._outage_outputs or any(s in self._awaiting for s in self._released_now) or self._tracking_missing():
             return False
-        return len(self._steering_fifo) >= sum(1 for c in self._commands if c[1] is None)
+        return len(self._steering_fifo) >= self._unfilled()
 
     def _answer_timeout(self) -> None:
         no_telemetry = [s for s in self._released_now
@@ -1161,7 +1170,7 @@ class PlantNode:
         for s in no_telemetry:  # answered but without telemetry: no s_c for the cycle count
             self._s_c[s] = math.nan
         missing = [s for s in self._released_now if s in self._awaiting]
-        unfilled = sum(1 for c in self._commands if c[1] is None)
+        unfilled = self._unfilled()
         lacking = max(0, unfilled - len(self._steering_fifo))
         self.stats["answer_timeouts"] += 1
         # a command slot lacking beyond the sets unanswered is a predicted watchdog command that
@@ -1219,7 +1228,7 @@ class PlantNode:
             if any(s in self._awaiting for s in self._released_now):
                 return self._wake_reference
             if self._cycles > 0 and self._tracking_missing():
-                unfilled = sum(1 for c in self._commands if c[1] is None)
+                unfilled = self._unfilled()
                 if len(self._steering_fifo) < unfilled:
                     return None  # steering and telemetry both missing: wake for either
                 return self._wake_tracking
