@@ -12,7 +12,8 @@ import math
 from kite_msgs_py.config import Config, ConfigError, param
 from kite_msgs_py.measurement import ns_from_seconds
 
-__all__ = ["KiteConfig", "TetherConfig", "InitialStateConfig", "IntegratorConfig", "PlantConfig", "parse_link_outage"]
+__all__ = ["KiteConfig", "TetherConfig", "InitialStateConfig", "IntegratorConfig", "PlantConfig", "parse_link_outage",
+           "LINK_LOST", "link_loses"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,6 +129,18 @@ class PlantConfig(Config):
     gravity: float = param(9.81, ge=0.0, le=30.0, unit="m/s^2", doc="gravitational acceleration")
     air_density: float = param(1.225, gt=0.0, le=2.0, unit="kg/m^3", doc="ρ")
     ground_contact: bool = param(True, doc="end the run when the kite touches z = 0 (off only for hanging tests)")
+
+
+#: which way a link outage loses (``simulation.link_lost``, kite-clock-bridge's ``link.lost``):
+#: both ways; ``data``, the kite's sets to the ground controller only; ``commands``, its
+#: commands (and telemetry) to the kite only
+LINK_LOST = ("both", "data", "commands")
+
+
+def link_loses(lost: str, way: str) -> bool:
+    """Whether an outage that loses ``lost`` (one of :data:`LINK_LOST`) loses ``way`` ("data"
+    or "commands")."""
+    return lost in ("both", way)
 
 
 def parse_link_outage(text: str, name: str = "simulation.link_outage") -> tuple[int, int] | None:

@@ -44,7 +44,7 @@ from kite_msgs_py.config import SEED_MAX, Config, ConfigError, load_yaml, param
 from kite_msgs_py.frames import quaternion_is_unit
 from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
 from kite_msgs_py.watchdog import LockstepWatchdog, watchdog_reach_s
-from kite_sim.config import InitialStateConfig, PlantConfig, parse_link_outage
+from kite_sim.config import LINK_LOST, InitialStateConfig, PlantConfig, link_loses, parse_link_outage
 from kite_sim.plant import CONTROL_LIMITS, KitePlant
 from kite_sim.sensors import SensorConfig, SensorSuite
 from kite_sim.turbulence import TurbulenceConfig, make_wind, reported_intensity
@@ -63,10 +63,6 @@ __all__ = [
     "run_simulation",
     "load_simulation_config",
 ]
-
-
-#: what ``simulation.link_lost`` takes: which way a link outage loses
-LINK_LOST = ("both", "data", "commands")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -989,7 +985,7 @@ class ClosedLoop:
         """Whether the link's ``way`` ("data": the kite's sets to the ground; "commands": the
         ground's commands to the kite) is lost at ``now`` (simulation.link_outage, link_lost)."""
         return (self.outage_ns is not None and self.outage_ns[0] <= now < self.outage_ns[1]
-                and self.config.settings.link_lost in ("both", way))
+                and link_loses(self.config.settings.link_lost, way))
 
     def _send(self, now: int, steering: float) -> None:
         """A command of the ground controller sent at ``now``: on its way to the kite (its

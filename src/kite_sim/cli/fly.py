@@ -24,6 +24,7 @@ from pathlib import Path
 from kite_msgs_py import entry, topics
 from kite_msgs_py.config import ConfigError
 from kite_sim import stopsignals
+from kite_sim.config import LINK_LOST
 
 __all__ = ["main", "build_config", "make_parser", "option_warnings", "result_notes"]
 
@@ -139,7 +140,7 @@ def make_parser() -> argparse.ArgumentParser:
                         "[s of sim time] (its sets and commands lost then); kite-actuator-bridge in the loop flies "
                         "the fallback's commands, or its fail-safe (simulation.link_outage; default none; ros: with "
                         "--realtime --wall-clock, kite-clock-bridge is the link)")
-    p.add_argument("--link-lost", choices=("both", "data", "commands"),
+    p.add_argument("--link-lost", choices=LINK_LOST,
                    help="what --link-outage loses: both ways (default); data, the kite's sets to the ground "
                         "controller only (its commands, its watchdog's held ones among them, still reach the kite); "
                         "commands, its commands to the kite only (simulation.link_lost)")

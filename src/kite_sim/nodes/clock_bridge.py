@@ -50,7 +50,7 @@ from kite_msgs_py import diagnostics as dg
 from kite_msgs_py import qos, topics
 from kite_msgs_py.cdr import restamped, stamp_from_cdr
 from kite_msgs_py.config import Config, param
-from kite_sim.config import parse_link_outage
+from kite_sim.config import LINK_LOST, link_loses, parse_link_outage
 
 from . import NODE_OPTIONS, Diagnostics, StartupError, _import_type, declare_config, node_main, spin
 
@@ -73,7 +73,7 @@ class LinkConfig(Config):
     section = "link"
     outage: str = param("", doc="'START:END' [s of sim time]: no set forwarded, no answer returned while the graph's "
                                 "sim time is in it (a lost radio link; kite-fly --link-outage); '': none")
-    lost: str = param("both", choices=("both", "data", "commands"),
+    lost: str = param("both", choices=LINK_LOST,
                       doc="what the outage loses: both ways; data, the measurement parts to the controller only; "
                           "commands, its answers to the graph only (its steering and stamped telemetry)")
     reliable_clock: bool = param(False, doc="read /clock reliable (not best effort): kite-plant then waits for this reader "
@@ -205,7 +205,7 @@ class ClockBridgeNode:
             if self.sim_now_ns < stamp <= self.sim_now_ns + RESTART_BACK_NS:
                 # (ahead of a late /clock; not an old run's part nor a foreign stamp far ahead)
                 self._newest_part_ns = max(self._newest_part_ns, stamp)
-            if self.link_down and self.link.lost in ("both", "data"):
+            if self.link_down and link_loses(self.link.lost, "data"):
                 self.counters["lost_parts"] += 1
                 return
             try:
@@ -233,7 +233,7 @@ class ClockBridgeNode:
                 return
             if pub is None:
                 return
-            if topic in _LOST_ANSWERS and self.link_down and self.link.lost in ("both", "commands"):
+            if topic in _LOST_ANSWERS and self.link_down and link_loses(self.link.lost, "commands"):
                 self.counters["lost_answers"] += 1  # (its commands among them, counted apart too)
                 self.counters["lost_commands"] += topic == topics.STEERING
                 return
