@@ -234,8 +234,8 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
 
     ros_dir = out / "ros"
     open_loop = cfg.settings.controller == "none"
-    bridged = cfg.bridge_in_loop  # (only with a controller)
-    fallback = bridged and cfg.settings.fallback != "none"
+    computer = kite_computer_nodes(cfg)
+    bridged, fallback = ACTUATOR_NODE in computer, FALLBACK_NODE in computer
     sim = {"simulation": cfg.settings.to_dict(), "wind": cfg.wind.to_dict(), "turbulence": cfg.turbulence.to_dict(),
            "sensors": cfg.sensors.to_dict()}
     recorded = [t for t in topics.RECORDED_TOPICS
@@ -660,6 +660,14 @@ class _Operator:
             rclpy.try_shutdown(context=self.context)
 
 
+def kite_computer_nodes(cfg) -> tuple:
+    """The kite's computer of ``cfg``'s graph: :data:`ACTUATOR_NODE` with the bridge in the loop
+    (only with a controller), and :data:`FALLBACK_NODE` with a fallback; () otherwise."""
+    if not cfg.bridge_in_loop:
+        return ()
+    return (ACTUATOR_NODE, FALLBACK_NODE) if cfg.settings.fallback != "none" else (ACTUATOR_NODE,)
+
+
 def kite_computer_error(cfg, realtime: bool, wall_clock: bool) -> str:
     """Why the ROS graph cannot fly ``cfg``'s kite-actuator-bridge and fallback ("" if it can,
     or if ``cfg`` has no bridge in the loop): the bridge keeps its timeouts on its steady clock,
@@ -802,9 +810,7 @@ def _fly(operator: _Operator, out: Path, seeded, params: Path, env: dict[str, st
                                f"graph started): {_OWN_DOMAIN}")
         if stop["signal"] is not None:  # during the check: nothing flown, no node started, no summary
             raise stopsignals.Stopped(stop["signal"])
-        kite_computer = (() if not seeded.bridge_in_loop else
-                         (ACTUATOR_NODE, FALLBACK_NODE) if seeded.settings.fallback != "none" else (ACTUATOR_NODE,))
-        graph = _Graph(out, params, env, open_loop, viz, wall_clock, ins, kite_computer)
+        graph = _Graph(out, params, env, open_loop, viz, wall_clock, ins, kite_computer_nodes(seeded))
         if wall_clock and not open_loop:
             operator.activate_first = WALL_CLOCK_CONTROLLER
         operator.stopping = lambda: stop["signal"] is not None
