@@ -5,20 +5,30 @@ fixed domain per process), and since they all run in the same pytest-xdist worke
 "ros" group, tests/conftest.py) two of them could hand out one domain within seconds: a
 kite-fly run then found another test's kite_controller nodes still being discovered there
 and refused to start ("another graph flies in ROS_DOMAIN_ID 31", a fresh clone's suite in
-the twenty-second session). Here every call takes the next of the 101 domains 1..101, from
-an offset of this process's pid, so a domain comes round again only after 100 other graphs.
+the twenty-second session). Here every call takes the next of the 101 domains 1..101, so a
+domain comes round again only after 100 other graphs.
+
+The offset the sequence starts from is drawn at random, not taken from the process id: in
+containers that share the host's network (CI runners, ``docker --network host``) the test
+processes of two runs of the suite have the same process ids, so a pid-based offset gave
+both the same sequence of domains at nearly the same moments, and each run's graphs saw the
+other's (CI of the thirty-second session: "another graph shares ROS_DOMAIN_ID 48 (2 node(s)
+kite_sensors)", and next a plant whose sensors never answered). With a random offset two
+such runs meet only if their offsets fall within a few domains of each other.
 """
 
 from __future__ import annotations
 
 import itertools
 import os
+import random
 
 __all__ = ["next_domain"]
 
 _COUNTER = itertools.count()
+_OFFSET = random.Random(int.from_bytes(os.urandom(8), "little") ^ os.getpid()).randrange(101)
 
 
 def next_domain() -> int:
     """A ROS domain no other graph of this test process has had in its last 100 calls."""
-    return 1 + (os.getpid() * 13 + next(_COUNTER)) % 101
+    return 1 + (_OFFSET + next(_COUNTER)) % 101

@@ -5,7 +5,7 @@
 ``wall_clock``; kite-nav-adapter with ``ins``; kite-actuator-bridge and a fallback
 ``kite-controller --role fallback`` with the kite's computer in the loop, a realtime run's
 ``simulation.fallback`` or ``link_outage``) — in their own ROS domain (``ROS_DOMAIN_ID`` from the
-environment, else one picked from the process id; discovery limited to localhost), gives
+environment, else one picked at random; discovery limited to localhost), gives
 them one parameters file written from the :class:`~kite_sim.runner.SimulationConfig`
 (``RUN/ros/params.yaml``), and acts as the operator: once the recorder reports that every
 topic it records has a publisher, it publishes ``kite/power_setting`` and
@@ -107,11 +107,15 @@ DOMAIN_ID_MAX = 232
 
 
 def pick_domain_id() -> int:
-    """``ROS_DOMAIN_ID`` if set, else one in 1..101 from the process id (a run's own graph).
-    ValueError, one line, for one that is not an integer in 0..232."""
+    """``ROS_DOMAIN_ID`` if set, else one in 1..101 at random (a run's own graph; from the
+    process id it had been, and in containers that share the host's network, whose first
+    processes have the same ids, two runs started at once met in one domain). ValueError,
+    one line, for one that is not an integer in 0..232."""
     env = os.environ.get("ROS_DOMAIN_ID")
     if not env:
-        return 1 + os.getpid() % 101
+        import random
+
+        return 1 + random.Random(int.from_bytes(os.urandom(8), "little") ^ os.getpid()).randrange(101)
     try:
         domain = int(env)
     except ValueError:
@@ -766,7 +770,7 @@ def run_ros(cfg, out: str | os.PathLike, realtime: bool = False, plots: bool = T
 def _free_domain(operator: _Operator, domain: int, env: dict[str, str], viz: bool,
                  stop: dict) -> tuple[_Operator, int]:
     """A domain kite-fly picked itself (``ROS_DOMAIN_ID`` unset) in which another graph flies
-    (another run whose process id fell on the same domain): another one, picked at random
+    (another run that picked the same domain): another one, picked at random
     among those not tried, up to :data:`DOMAIN_TRIES` in all, each checked as the first
     (:data:`DOMAIN_CHECK_S`), with a new node of kite-fly's own there. Returns that node and
     its domain; ``env`` (the nodes' environment) and ``os.environ`` name it. The last one
