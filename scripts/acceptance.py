@@ -885,11 +885,16 @@ def exp_identification(pool) -> dict:
 #: the link outage of ``outage``: (start, end, run duration) [s]; --reduced: shorter
 OUTAGE = (40.0, 70.0, 100.0)
 #: what the kite's side does while the ground controller's commands are lost: (name, bridge
-#: section, simulation.fallback, simulation.link_lost); the last two lose the link one way only
-OUTAGE_CASES = (("neutral", {}, "none", "both"), ("hold", {"on_timeout": "hold"}, "none", "both"),
-                ("fallback_pi", {}, "pi", "both"), ("fallback_adaptive", {}, "adaptive", "both"),
-                ("fallback_adaptive_data_lost", {}, "adaptive", "data"),
-                ("fallback_adaptive_commands_lost", {}, "adaptive", "commands"))
+#: section, simulation.fallback, simulation.link_lost, controller section); the last three lose
+#: the link one way only. With a fallback the ground controller's stale commands stop 0.5 s past
+#: its timeout (the run's stale_command_limit, kite_sim.runner.FALLBACK_STALE_COMMAND_LIMIT); the
+#: last row holds them for as long as the data stay away (0: the library's default), which kept
+#: the bridge from ever flying the fallback through a link that lost the kite's data only
+OUTAGE_CASES = (("neutral", {}, "none", "both", {}), ("hold", {"on_timeout": "hold"}, "none", "both", {}),
+                ("fallback_pi", {}, "pi", "both", {}), ("fallback_adaptive", {}, "adaptive", "both", {}),
+                ("fallback_adaptive_data_lost", {}, "adaptive", "data", {}),
+                ("fallback_adaptive_commands_lost", {}, "adaptive", "commands", {}),
+                ("fallback_adaptive_data_lost_unbounded_hold", {}, "adaptive", "data", {"stale_command_limit": 0.0}))
 
 
 def exp_outage(pool) -> dict:
@@ -901,10 +906,10 @@ def exp_outage(pool) -> dict:
     plant's (the kite on the ground)."""
     start, end, duration = OUTAGE
     out: dict = {"outage_s": [start, end], "duration_s": duration, "seeds": SEEDS, "sigma": 1.2}
-    for name, bridge, fallback, lost in OUTAGE_CASES:
+    for name, bridge, fallback, lost, ctrl in OUTAGE_CASES:
         runs = []
         for seed, turbulence in [(0, False), *((s, True) for s in SEEDS)]:
-            d = _config(duration=duration, seed=seed, turbulence=turbulence)
+            d = _config(duration=duration, seed=seed, turbulence=turbulence, ctrl=ctrl)
             d["simulation"].update(fallback=fallback, link_outage=f"{start:g}:{end:g}")
             if lost != "both":  # (the four both-ways cases' runs as they were)
                 d["simulation"]["link_lost"] = lost
@@ -922,8 +927,30 @@ def exp_outage(pool) -> dict:
             "cross_track_after_mean": _mean_of([r["mean_cross_track_error_after_outage"] for r in res
                                                 if r["status"] == "completed"]),
         }
+    # the ground controller's stale_command_limit, through the link lost one way (the kite's
+    # data only, a fallback on board): how long it may hold before the fallback's turn
+    out["data_lost_by_stale_command_limit"] = {}
+    for limit in OUTAGE_STALE_COMMAND_LIMITS:
+        runs = []
+        for seed, turbulence in [(0, False), *((s, True) for s in SEEDS)]:
+            d = _config(duration=duration, seed=seed, turbulence=turbulence, ctrl={"stale_command_limit": limit})
+            d["simulation"].update(fallback="adaptive", link_outage=f"{start:g}:{end:g}", link_lost="data")
+            runs.append(d)
+        res = pool.map(fly_outage, runs)
+        completed = [r for r in res if r["status"] == "completed"]
+        out["data_lost_by_stale_command_limit"][f"{limit:g}"] = {
+            "crashed": len(res) - len(completed),
+            "min_elevation_deg": min(r["min_elevation_after_outage_deg"] for r in res),
+            "cross_track_outage_mean": _mean_of([r["mean_cross_track_error_outage"] for r in completed]),
+            "cross_track_after_mean": _mean_of([r["mean_cross_track_error_after_outage"] for r in completed]),
+            "fallback_s_mean": float(np.mean([r["bridge_state_s"].get("fallback", 0.0) for r in res])),
+        }
     _save("outage", out)
     return out
+
+
+#: the ground controller's stale_command_limit values flown through the link lost one way [s]
+OUTAGE_STALE_COMMAND_LIMITS = (0.1, 0.5, 1.0, 2.0, 5.0, 10.0)
 
 
 def _mean_of(values: list) -> float | None:
@@ -937,7 +964,7 @@ def fly_outage(d: dict) -> dict:
 
     s = ClosedLoop(SimulationConfig.from_dict(d)).run().summary()
     keep = ("status", "duration_s", "seed", "turbulence", "fallback", "link_lost_sets", "link_lost_commands",
-            "bridge_state_s", "min_elevation_after_outage_deg", "mean_cross_track_error_outage",
+            "stale_commands", "bridge_state_s", "min_elevation_after_outage_deg", "mean_cross_track_error_outage",
             "mean_cross_track_error_after_outage", "mean_tracking_error", "mean_cross_track_error")
     return {k: s.get(k) for k in keep} | {"bridge_counters": s["bridge_counters"]}
 
@@ -970,7 +997,7 @@ def exp_outage_ros(pool) -> dict:
     env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"} | {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     with tempfile.TemporaryDirectory(prefix="outage_ros_") as tmp:
         for name in OUTAGE_ROS_CASES:
-            _, bridge, fallback, _ = next(c for c in OUTAGE_CASES if c[0] == name)
+            _, bridge, fallback, _, _ = next(c for c in OUTAGE_CASES if c[0] == name)
             configs = []
             for seed in [0, *OUTAGE_ROS_SEEDS]:
                 d = _config(duration=duration, seed=seed, turbulence=seed != 0)

@@ -895,6 +895,35 @@ def test_stale_input_hold(harness):
     _resume(h, sets)
 
 
+def test_stale_commands_stop_at_the_limit_and_come_again_with_the_next_gap(harness):
+    """stale_command_limit 0.4 s on the wall clock: the watchdog holds the command from the
+    0.3-s timeout on and stops 0.4 s later, says so (ERROR, stale_commands_stopped), and sends
+    nothing more however long the gap lasts; the data back, it tracks again, and its next gap
+    is held again (so that a kite's actuator bridge hands the kite to its fallback only
+    through a long one)."""
+    limit = 0.4
+    params = {"measurement_timeout": TIMEOUT, "on_stale": "hold", "steering_rate_limit": 0.01,
+              "stale_command_limit": limit}
+    h = harness(params)
+    sets, u0, n_before, t_last = _go_stale(h, params)
+    stopped = h.wait_diag(lambda s: s["values"]["stale_commands_stopped"] == "1", TIMEOUT + limit + MARGIN + 2.0,
+                          "the stale commands stopped")
+    assert f"on_stale=hold, stale_command_limit={limit:g} s ran out: commanding nothing" in stopped[2]["message"]
+    h.spin_until(lambda: time.perf_counter() >= stopped[0] + 1.0, 5.0, "a second more of the gap")
+    held = h.steering[n_before:]
+    # the node's own clock decides; this process's receive times carry its scheduling (MARGIN)
+    assert len(held) >= 2 and [u for _, u in held] == [u0] * len(held)
+    assert all(t_last + TIMEOUT < t <= t_last + TIMEOUT + limit + MARGIN for t, _ in held), [t - t_last for t, _ in held]
+    assert not [t for t, _ in held if t > stopped[0] + MARGIN]  # none after the stop, in a gap of 1.7 s and more
+    values = stopped[2]["values"]
+    assert int(values["stale_commands"]) <= round(limit / 0.05) + 1 and values["stale_events"] == str(h.stale_events)
+    _resume(h, sets)
+    n_again = len(h.steering)
+    t_again = h.sent_at[-1]
+    h.spin_until(lambda: len(h.steering) > n_again, TIMEOUT + MARGIN + 2.0, "a stale command in the next gap")
+    assert h.steering[n_again][0] > t_again + TIMEOUT
+
+
 def test_stale_input_neutral_ramps_at_the_rate_limit(harness):
     rate = 0.01
     params = {"measurement_timeout": TIMEOUT, "on_stale": "neutral", "steering_rate_limit": rate}

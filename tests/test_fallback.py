@@ -41,26 +41,66 @@ def test_a_fallback_controller_flies_the_kite_through_the_outage_and_hands_it_ba
     assert s["min_elevation_after_outage_deg"] > 20.0
     # on the figure eight throughout: the calm law's own cross-track J is ~0.002
     assert s["mean_cross_track_error_outage"] < 0.005 and s["mean_cross_track_error_after_outage"] < 0.005
-    # the ground controller answered every set it got, the 701 outside the outage; one of its
-    # watchdog's commands got through too, at 70.0 s (the watchdog acts before that instant's set)
-    assert s["measurements"] == 1001 - 300 and s["bridge_counters"]["received"] == 1001 - 300 + 1
-    # of them the 21 from 70.0 s (its watchdog's and the set's) to 71.9 s taken while the
-    # fallback flew on, not forwarded
-    assert s["bridge_counters"]["forwarded"] == 1001 - 300 + 1 - 21
+    # the ground controller answered every set it got, the 701 outside the outage, and none of
+    # its watchdog's commands got through: with a fallback on board they stop 0.5 s after its
+    # timeout (FALLBACK_STALE_COMMAND_LIMIT), by 40.9 s, inside the outage
+    assert s["measurements"] == 1001 - 300 and s["bridge_counters"]["received"] == 1001 - 300
+    # (at the instants, the samples every 0.1 s, 40.5 … 40.9 s)
+    assert loop.controller.config.stale_command_limit == 0.5 and s["stale_commands"] == 5
+    # of them the 20 from 70.0 s to 71.9 s taken while the fallback flew on, not forwarded
+    assert s["bridge_counters"]["forwarded"] == 1001 - 300 - 20
     assert s["bridge_counters"]["fallback_received"] == 1001
 
 
-def test_a_link_lost_one_way_only_the_kites_data_keeps_the_fallback_from_the_kite():
+def test_a_link_lost_one_way_only_the_kites_data_is_flown_by_the_fallback_once_the_ground_falls_silent():
     """simulation.link_lost data: the kite's sets do not reach the ground controller but its
-    commands still reach the kite, its watchdog's held command among them (at its 20-Hz
-    period); the bridge hears kite/steering all along, so it never flies the fallback, and the
-    kite flies the held command as a driver without the bridge would (calm air: down to ~5°)."""
+    commands still reach the kite. Its watchdog holds the last command for 0.5 s past its
+    0.5-s timeout (the run's stale_command_limit with a fallback on board), at the instants
+    40.5 … 40.9 s, then sends nothing; the bridge times out 1 s after that last one and flies
+    the fallback from 42.0 s until the ground's commands, back with the data at 70.0 s, have
+    come for 2 s: 72.0 s."""
     loop, s = _fly(link_outage=OUTAGE, fallback="adaptive", link_lost="data")
+    assert s["status"] == "completed" and s["link_lost_sets"] == 300 and s["link_lost_commands"] == 0
+    assert s["stale_commands"] == 5
+    assert [state for _, state in loop.bridge_states] == ["forwarding", "fallback", "resuming", "forwarding"]
+    assert loop.bridge_states[1][0] == 42_000_000_000
+    assert s["bridge_state_s"]["fallback"] == pytest.approx(30.0, abs=1e-9)
+    assert s["bridge_counters"]["fallback_takeovers"] == 1 and s["bridge_counters"]["timeouts"] == 0
+    assert s["min_elevation_after_outage_deg"] > 20.0 and s["mean_cross_track_error_outage"] < 0.01
+
+
+def test_a_ground_controller_that_holds_without_limit_keeps_the_fallback_from_the_kite():
+    """The same with controller.stale_command_limit 0 (the library's default: hold for as long
+    as the data stay away): the bridge hears kite/steering all along, so it never flies the
+    fallback, and the kite flies the held command as a driver without the bridge would (calm
+    air: down to ~5°; 5 of 11 such runs crash, docs/results.md)."""
+    cfg = SimulationConfig.from_dict({"simulation": {"duration": 100.0, "link_outage": OUTAGE, "fallback": "adaptive",
+                                                     "link_lost": "data"},
+                                      "controller": {"stale_command_limit": 0.0}})
+    loop = ClosedLoop(cfg).run()
+    s = loop.summary()
     assert s["link_lost_sets"] == 300 and s["link_lost_commands"] == 0
     assert [state for _, state in loop.bridge_states] == ["forwarding"]
     assert s["bridge_counters"]["fallback_takeovers"] == 0 and s["bridge_counters"]["fallback_forwarded"] == 0
     assert s["stale_commands"] > 250  # the watchdog's, every one of them flown
     assert s["min_elevation_after_outage_deg"] < 10.0  # (completed here; 5 of 11 runs crash: results.md)
+
+
+def test_only_the_ground_controller_of_a_kite_with_a_fallback_falls_silent():
+    """FALLBACK_STALE_COMMAND_LIMIT is the run's default for the ground controller with a
+    fallback on board only; a controller section's own value wins; the fallback itself, the
+    kite's last controller, holds without limit."""
+    from kite_sim.runner import FALLBACK_STALE_COMMAND_LIMIT
+
+    assert SimulationConfig().law_config().stale_command_limit == 0.0
+    assert SimulationConfig.from_dict({"simulation": {"link_outage": OUTAGE}}).law_config().stale_command_limit == 0.0
+    for law in ("adaptive", "pi"):
+        cfg = SimulationConfig.from_dict({"simulation": {"fallback": law}})
+        assert cfg.law_config().stale_command_limit == FALLBACK_STALE_COMMAND_LIMIT == 0.5
+        assert cfg.make_fallback().config.stale_command_limit == 0.0
+        assert SimulationConfig.from_dict(cfg.to_dict()).law_config().stale_command_limit == 0.5  # config.yaml
+    own = SimulationConfig.from_dict({"simulation": {"fallback": "pi"}, "controller": {"stale_command_limit": 2.5}})
+    assert own.law_config().stale_command_limit == 2.5 and own.make_fallback().config.stale_command_limit == 0.0
 
 
 def test_a_link_lost_one_way_only_the_commands_is_flown_by_the_fallback_as_both_ways():

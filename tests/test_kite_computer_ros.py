@@ -137,3 +137,33 @@ def test_on_the_ros_graph_a_lost_link_crashes_the_kite_at_neutral_and_the_fallba
     # the ground's command at 0.05 rad/s takes up to 0.6 s for the ±0.015 travel)
     after = [(t, sent[t], ground.get(t)) for t in sent if t >= 25e9]
     assert len(after) >= 45 and all(x == u for _, x, u in after), [a for a in after if a[1] != a[2]][:3]
+
+
+def test_on_the_ros_graph_a_link_that_loses_only_the_kites_data_hands_the_kite_to_the_fallback(tmp_path):
+    """--link-lost data: kite-clock-bridge loses the sets of 12–22 s but passes the ground's
+    commands. The ground controller, on the wall clock, holds its command for its
+    stale_command_limit (0.5 s, the run's with a fallback on board) past its 0.5-s timeout,
+    then sends nothing; the bridge's 1-s timeout hands the kite to the fallback ~2 s after the
+    data stopped (in-process: at 14.0 s, until 24.0 s), which flies it through. Before the
+    limit the held commands had kept the fallback from ever flying (docs/results.md)."""
+    from kite_sim.cli.fly import main
+
+    opts = ("--duration", "30", *OUTAGE, "--link-lost", "data", "--fallback", "adaptive")
+    out = tmp_path / "inprocess"
+    assert main(["--transport", "inprocess", "--out", str(out), "--no-plots", *opts]) == 0
+    ref = json.loads((out / "summary.json").read_text())
+    assert ref["bridge_state_s"]["fallback"] == pytest.approx(10.0, abs=1e-9) and ref["stale_commands"] == 5
+    ros = _realtime(tmp_path / "ros", *opts, "--wall-clock")
+    assert ros["status"] == "completed", ros.get("status_reason")
+    assert ros["link_lost_sets"] == 100 and ros["link_lost_commands"] == 0  # (commands pass: nothing to lose)
+    counters = ros["bridge_counters"]
+    assert counters["fallback_takeovers"] == 1 and counters["timeouts"] == counters["failsafe_commands"] == 0
+    # the hold ends by the ground's steady clock and the takeover by the bridge's, each to within
+    # a watchdog tick or a 50-ms poll
+    assert abs(ros["bridge_state_s"]["fallback"] - ref["bridge_state_s"]["fallback"]) <= 0.6
+    ground = ros["diagnostics"]["kitetrack/controller"]
+    assert ground["error_reports"] > 0  # stale through the outage, and it said so
+    # its watchdog's commands: within 0.5 s past the timeout at its 20-Hz period, then none
+    assert 5 <= ros["stale_commands"] <= 12, ros["stale_commands"]
+    assert ros["min_elevation_after_outage_deg"] > 20.0
+    assert ros["mean_cross_track_error_outage"] < 0.01 and ros["mean_cross_track_error_after_outage"] < 0.005

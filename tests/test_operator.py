@@ -550,6 +550,22 @@ def test_the_pre_flight_check_judges_the_actuator_bridge_and_the_sets_age():
     assert item(slow, "bridge")[0][2].endswith("its handback_max_gap 0.3 s is not above the controller's command "
                                                "period 0.5 s: a fallback that took over would never hand the kite "
                                                "back")
+    # a fallback standing by (its commands reach the bridge) behind a ground controller that
+    # holds through any gap: through a link lost one way, the kite's data only, it never flies
+    standby = bridge(fallback_received=40)
+    holding = preflight("/k", "inactive", all_five, ["kite_actuator_bridge"], statuses, 10.0, standby,
+                        {**params, "stale_command_limit": 0.0})
+    assert item(holding, "bridge") == [("WARN", "bridge", "scale 120, offset 2.5, steering_limit 0.015 rad, "
+                                        "command_timeout 1 s; a fallback controller stands by (its commands reach "
+                                        "the bridge) but the controller's stale_command_limit is 0: through a link "
+                                        "that loses the kite's data only, its held commands keep the bridge "
+                                        "forwarding and the fallback never flies (set it > 0, e.g. 1.0 s; "
+                                        "docs/hardware.md, section 3)")]
+    for fine in ({**params, "stale_command_limit": 1.0}, params):  # bounded, or a controller that does not say
+        assert item(preflight("/k", "inactive", all_five, ["kite_actuator_bridge"], statuses, 10.0, standby, fine),
+                    "bridge")[0][0] == "PASS"
+    assert item(preflight("/k", "inactive", all_five, ["kite_actuator_bridge"], statuses, 10.0, bridge(),
+                          {**params, "stale_command_limit": 0.0}), "bridge")[0][0] == "PASS"  # no fallback
     deaf = preflight("/k", "inactive", all_five, ["kite_recorder"], statuses, 10.0, {}, params,
                      steering_topic=topics.STEERING_FALLBACK)
     assert item(deaf, "actuator") == [("FAIL", "actuator", "nothing but the recorder subscribes "

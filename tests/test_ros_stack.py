@@ -420,16 +420,19 @@ def _reference_paths(bag: Path) -> list:
             BagReader(bag, topics=[topics.absolute(topics.REFERENCE_PATH)], decode="message")]
 
 
-def test_gaps_in_the_data_fly_on_the_ros_graph_as_in_process(tmp_path):
+@pytest.mark.parametrize("limit", [0.0, 0.3])
+def test_gaps_in_the_data_fly_on_the_ros_graph_as_in_process(tmp_path, limit):
     """70 % of the samples lost, with measurement and actuation latency: the controller goes
-    stale again and again, its watchdog ramps the command to neutral, and after each gap it
-    re-acquires the reference, moving the curve through the kite where it is farther than
+    stale again and again, its watchdog ramps the command to neutral (for at most 0.3 s past
+    its timeout with that stale_command_limit), and after each gap it re-acquires the
+    reference, moving the curve through the kite where it is farther than
     acquire_move_distance (lowered to 1 mm so that it happens here). In sim time the watchdog
     acts at the instants kite_msgs_py.watchdog fixes, which kite-plant waits for, so every
     command goes out and acts at the same instant as in-process, and the bags agree value for
     value, the moving curve's paths included."""
     config = tmp_path / "stale.yaml"
-    config.write_text("controller:\n  on_stale: neutral\n  acquire_move_distance: 0.001\n")
+    config.write_text(f"controller:\n  on_stale: neutral\n  acquire_move_distance: 0.001\n"
+                      f"  stale_command_limit: {limit}\n")
     opts = ("--config", str(config), "--dropout", "0.7", "--duration", "10", "--turbulence", "1.2", "--seed", "3",
             "--latency", "0.05", "--actuation-latency", "0.03")
     ref = inprocess(tmp_path / "inprocess", *opts)

@@ -8,7 +8,7 @@ import pytest
 
 from kite_msgs_py.bag import read_messages
 from kite_msgs_py.cdr import float64_from_cdr
-from kite_msgs_py.watchdog import LockstepWatchdog, watchdog_period_s
+from kite_msgs_py.watchdog import LockstepWatchdog, stale_commands_over, watchdog_period_s
 from kite_sim.cli.analyze import analyze
 from kite_sim.rundir import run_to_directory
 from kite_sim.runner import ClosedLoop, RunSettings, SimulationConfig
@@ -40,13 +40,35 @@ def test_rule_before_a_set_past_the_timeout_and_at_most_once_per_period():
         LockstepWatchdog(300 * MS, 0)
 
 
-@pytest.mark.parametrize("latency", [0.0, 0.05])
-def test_inprocess_watchdog_commands_fall_where_the_rule_puts_them(tmp_path, latency):
+def test_a_limit_ends_the_stale_commands_until_a_set_comes():
+    """stale_command_limit: a command at most while the wait is within the timeout plus the
+    limit (300 + 200 ms here); past it none, however long the gap, until a set is answered."""
+    wd = LockstepWatchdog(300 * MS, 50 * MS, 200 * MS)
+    wd.used(1_000 * MS)
+    # (instant [ms], due): 1500 is within the limit but inside the period; 1501 is past it
+    for t, due in ((1_301, True), (1_351, True), (1_401, True), (1_451, True), (1_500, False), (1_501, False),
+                   (1_560, False), (9_000, False)):
+        assert wd.due(t * MS) is due, t
+    assert wd.stale(1_501 * MS) and not wd.over(1_500 * MS) and wd.over(1_501 * MS)
+    wd.used(9_000 * MS)  # the data are back: the next gap is held again
+    assert not wd.over(9_000 * MS) and wd.due(9_301 * MS)
+    unlimited = LockstepWatchdog(300 * MS, 50 * MS)
+    unlimited.used(0)
+    assert unlimited.due(3_600_000 * MS) and not unlimited.over(3_600_000 * MS)
+    assert not stale_commands_over(10**15, 300 * MS, 0) and stale_commands_over(501 * MS, 300 * MS, 200 * MS)
+    with pytest.raises(ValueError, match="limit_ns = -1 must be >= 0"):
+        LockstepWatchdog(300 * MS, 50 * MS, -1)
+
+
+@pytest.mark.parametrize("latency, limit", [(0.0, 0.0), (0.05, 0.0), (0.0, 0.3)])
+def test_inprocess_watchdog_commands_fall_where_the_rule_puts_them(tmp_path, latency, limit):
     """70 % of the samples lost: each gap longer than measurement_timeout (0.5 s) gives one
     command at every instant more than 0.5 s after the last release, at most one per 50 ms,
-    before that instant's set; each logged on /kite/steering at its instant. The instants are
-    the samples (every 0.1 s) and, with latency, the releases (0.05 s after the samples kept)."""
-    cfg = SimulationConfig(settings=RunSettings(duration=12.0, seed=2), controller={"on_stale": "neutral"}).replace(
+    before that instant's set, and with a stale_command_limit none more than 0.5 s + the limit
+    after it; each logged on /kite/steering at its instant. The instants are the samples
+    (every 0.1 s) and, with latency, the releases (0.05 s after the samples kept)."""
+    cfg = SimulationConfig(settings=RunSettings(duration=12.0, seed=2),
+                           controller={"on_stale": "neutral", "stale_command_limit": limit}).replace(
         sensors=SensorConfig(dropout_probability=0.7, latency=latency, seed=2))
     summary = run_to_directory(cfg, tmp_path / "run", plots=False)
     loop: ClosedLoop = summary.pop("_loop")
@@ -56,13 +78,16 @@ def test_inprocess_watchdog_commands_fall_where_the_rule_puts_them(tmp_path, lat
     expected = []
     last, sent = None, None
     for t in instants:
-        if last is not None and t - last > 500 * MS and (sent is None or t >= sent + 50 * MS):
+        within = limit == 0.0 or t - last <= (500 + round(limit * 1e3)) * MS if last is not None else False
+        if last is not None and t - last > 500 * MS and within and (sent is None or t >= sent + 50 * MS):
             expected.append(t)
             sent = t
         if t in released:
             last = t
     assert len(expected) >= 10
     assert summary["stale_commands"] == len(expected)
+    if limit:  # (the gaps past the limit are there, and kept their commands short)
+        assert any(b - a > 800 * MS for a, b in zip(releases, releases[1:]))
     gaps = sum(1 for a, b in zip(releases, releases[1:] + [12_000 * MS]) if b - a > 500 * MS
                and any(a < t <= b for t in expected))
     assert summary["stale_events"] == gaps

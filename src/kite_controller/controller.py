@@ -40,10 +40,11 @@ OK = "ok"
 #: Config fields a flying law takes without a rebuild (:meth:`TrackingController.retarget`).
 MOVE_FIELDS = frozenset({"reference_azimuth", "reference_elevation", "reference_slew_rate", "acquire_move_distance",
                          "reference_moves"})
-#: All the fields :meth:`TrackingController.retarget` takes: the moves, and ``on_stale``, the
-#: watchdog's policy, which only :meth:`TrackingController.stale` reads (changing what the
-#: kite does in a data gap is no reason to forget what the law has learnt).
-RETARGET_FIELDS = MOVE_FIELDS | {"on_stale"}
+#: All the fields :meth:`TrackingController.retarget` takes: the moves, and the watchdog's
+#: policy, ``on_stale`` (which only :meth:`TrackingController.stale` reads) and
+#: ``stale_command_limit`` (which only the watchdog reads): changing what the kite does in a
+#: data gap is no reason to forget what the law has learnt.
+RETARGET_FIELDS = MOVE_FIELDS | {"on_stale", "stale_command_limit"}
 _TWO_PI = 2.0 * math.pi
 _NAN = math.nan
 
@@ -134,6 +135,11 @@ class TrackingConfig(Config):
                                        doc="a longer gap between measurements is stale: re-acquire the reference")
     on_stale: str = param("hold", choices=("hold", "neutral"),
                           doc="command while measurements are stale: keep u, or ramp it to 0 at the rate limit")
+    stale_command_limit: float = param(0.0, ge=0.0, le=3600.0, unit="s",
+                                       doc="send on_stale's commands for at most this long once the measurements "
+                                           "are stale, then nothing until a set comes, so that a kite's "
+                                           "actuator bridge times out and flies its fallback controller through a "
+                                           "link that lost the kite's data only (0: for as long as they are stale)")
     mu_definition: str = param("thesis", choices=("thesis", "lateral"),
                                doc="μ as |γ − γ_t| with the side's sign (thesis), or the lateral offset (J T_t)·(γ − γ_t)")
     sphere_term: str = param("exact", choices=("exact", "thesis"),
@@ -165,6 +171,11 @@ class TrackingConfig(Config):
         if not self.max_path_speed > self.min_path_speed:
             raise ConfigError(f"{self.section}.max_path_speed = {self.max_path_speed} is out of range: must be > "
                               f"{self.section}.min_path_speed ({self.min_path_speed}) [rad/s]")
+        if 0.0 < self.stale_command_limit < 1.0 / self.rate:
+            raise ConfigError(
+                f"{self.section}.stale_command_limit = {self.stale_command_limit!r} is out of range: must be 0 (no "
+                f"limit) or >= 1/rate = {1.0 / self.rate:g} [s] (a shorter one could end the stale commands "
+                "before the first went out)")
         if not self.measurement_timeout > 1.0 / self.rate:
             raise ConfigError(
                 f"{self.section}.measurement_timeout = {self.measurement_timeout!r} is out of range: "
@@ -406,7 +417,7 @@ class TrackingController:
     def retarget(self, config: TrackingConfig) -> None:
         """Take ``config``'s :data:`RETARGET_FIELDS` in flight: the :data:`MOVE_FIELDS` (where
         the curve goes, how fast, when an acquisition moves it), as :meth:`move_reference`
-        does, and ``on_stale``; every other field must be the current config's (``ValueError``
+        does, and ``on_stale``, ``stale_command_limit``; every other field must be the current config's (``ValueError``
         otherwise: those need a new law)."""
         if not isinstance(config, type(self.config)):
             raise TypeError(f"retarget needs a {type(self.config).__name__}, not {type(config).__name__}")

@@ -14,8 +14,9 @@ in-process runner flies); this node only
   overrides (a best-effort driver); ``/diagnostics`` says why no set completes;
 * runs a watchdog on the node clock (wall or sim time): with no usable set for
   ``measurement_timeout`` it reports ERROR on ``/diagnostics`` and publishes
-  ``controller.stale(now)``'s steering (``on_stale``: hold or ramp to neutral); it resumes
-  by itself when data return;
+  ``controller.stale(now)``'s steering (``on_stale``: hold or ramp to neutral), for at most
+  ``stale_command_limit`` when that is > 0 (then nothing, so that a kite's actuator bridge
+  hands the kite to its fallback controller); it resumes by itself when data return;
 * is a managed (lifecycle) node: it answers only while **active**. By default
   (``autostart`` false, as ROS 2 lifecycle nodes come up) it starts unconfigured, receives
   but does not answer (counted as ``sets_ignored_inactive``), and flies once a ground
@@ -75,7 +76,7 @@ from kite_msgs_py.frames import quaternion_is_unit
 from kite_msgs_py.measurement import MeasurementSet, ns_from_seconds
 from kite_msgs_py.rosnode import init_rclpy
 from kite_msgs_py.sync import StampSynchronizer, pending_capacity
-from kite_msgs_py.watchdog import LockstepWatchdog, watchdog_period_s
+from kite_msgs_py.watchdog import LockstepWatchdog, stale_commands_over, watchdog_period_s
 
 from . import CONTROLLERS, OK, TrackingConfig, config_class, make_controller
 from .controller import MOVE_FIELDS, RETARGET_FIELDS, CurveAnnouncer, ReferenceSchedule, set_age_value
@@ -363,6 +364,7 @@ class ControllerNode(LifecycleNode):
             "stream_restarts": 0,  # stamps jumped back by more than measurement_timeout
             "stale_events": 0,  # transitions into ERROR (no usable set for measurement_timeout)
             "stale_commands": 0,  # steering messages published by the watchdog
+            "stale_commands_stopped": 0,  # stale events whose commands stopped at stale_command_limit
             "output_guard": 0,  # non-finite / out-of-limit outputs replaced by the held command
             "callback_errors": 0,  # exceptions caught in callbacks (never fatal)
             "parameter_changes": 0,  # accepted runtime changes (each rebuilds the controller or moves the curve)
@@ -399,6 +401,7 @@ class ControllerNode(LifecycleNode):
         self._part_stamps: collections.deque[int] = collections.deque(maxlen=101)
         self._rate_warned = False
         self._stale = False
+        self._stale_over = False  # its stale commands have stopped at stale_command_limit
         self._stale_why = ""  # the kind of reason the last stale log line gave (_why_no_set)
         self._answered = False  # the current controller has answered at least one set
         self._level = None  # level of the last diagnostics published
@@ -505,7 +508,7 @@ class ControllerNode(LifecycleNode):
             if active:
                 self._fresh_start()
             self._active = active
-            self._stale = False
+            self._stale = self._stale_over = False
             self._lifecycle = target
             if active:
                 self.counters["activations"] += 1
@@ -689,6 +692,7 @@ class ControllerNode(LifecycleNode):
             if "reference_moves" in move:  # a new plan: its T counts from the next set
                 self._schedule = ReferenceSchedule(candidate.reference_moves)
             self._config = candidate
+            self._lockstep.limit_ns = ns_from_seconds(candidate.stale_command_limit)  # (the wall clock reads _config)
             if move & {"reference_azimuth", "reference_elevation"}:
                 self.counters["reference_moves"] += 1
                 how = (f"at {candidate.reference_slew_rate:g} rad/s" if candidate.reference_slew_rate > 0.0
@@ -1072,6 +1076,7 @@ class ControllerNode(LifecycleNode):
             self._set_ages.append(age)
         self._answered = True
         self._rejected_since_used = 0
+        self._stale_over = False
         if self._stale:
             self._stale = False
             self.get_logger().info(f"measurement sets are back (stamp {stamp} ns): tracking resumed")
@@ -1163,7 +1168,12 @@ class ControllerNode(LifecycleNode):
             elif why != self._stale_why:  # the log says it again when the reason changes
                 self.get_logger().error(self._stale_message(age), throttle_duration_sec=1.0)
             self._stale_why = why
-            if self._answered and (lockstep is None or lockstep.due(now)):
+            over = stale_commands_over(age, self._timeout_ns, ns_from_seconds(self._config.stale_command_limit))
+            if over and not self._stale_over:
+                self._stale_over = True
+                self.counters["stale_commands_stopped"] += 1
+                self.get_logger().error(self._stale_message(age), throttle_duration_sec=1.0)
+            if self._answered and not over and (lockstep is None or lockstep.due(now)):
                 out = self._controller.stale(self._last_stamp + age)
                 self._last_status = out.status
                 self.counters["stale_commands"] += 1
@@ -1205,8 +1215,12 @@ class ControllerNode(LifecycleNode):
         what = ("no usable measurement set" if self._answered or self._last_stamp is not None
                 else "no measurement set received yet")
         why = self._why_no_set()[1]
+        limit = self._config.stale_command_limit
+        policy = f"on_stale={self._config.on_stale}" + (f", stale_command_limit={limit:g} s" if limit > 0.0 else "")
+        if stale_commands_over(age_ns, self._timeout_ns, ns_from_seconds(limit)):
+            policy += " ran out: commanding nothing until a set comes (a kite's actuator bridge flies its fallback)"
         return (f"{what} for {age_ns * 1e-9:.2f} s (measurement_timeout {self._config.measurement_timeout:g} s); "
-                f"on_stale={self._config.on_stale}" + (f"; {why}" if why else ""))
+                + policy + (f"; {why}" if why else ""))
 
     def _why_no_set(self) -> tuple[str, str]:
         """What the parts taken since the last complete set say about why none completes: a
@@ -1344,6 +1358,7 @@ class ControllerNode(LifecycleNode):
             "steering": self._last_command,
             "stale_events": c["stale_events"],
             "stale_commands": c["stale_commands"],
+            "stale_commands_stopped": c["stale_commands_stopped"],
             "output_guard": c["output_guard"],
             "callback_errors": c["callback_errors"],
             "parameter_changes": c["parameter_changes"],

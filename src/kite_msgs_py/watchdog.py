@@ -12,14 +12,24 @@ instead, in all three places:
 
     At every instant t of the sim clock, **before** the sets released at t are answered, the
     watchdog sends a stale command iff a set has been answered since the controller started,
-    t − (the instant that set was answered at) > ``measurement_timeout``, and no stale
-    command went out in the last :func:`watchdog_period_s` (t ≥ last one + period).
+    t − (the instant that set was answered at) > ``measurement_timeout``, no stale command
+    went out in the last :func:`watchdog_period_s` (t ≥ last one + period), and, with a
+    ``stale_command_limit`` > 0, t − (that instant) ≤ ``measurement_timeout`` +
+    ``stale_command_limit``.
 
 ``kite-controller`` evaluates it at each ``/clock`` it takes, ``kite-plant`` at each instant
 to know that it must wait for that command (``ros.watchdog_timeout``, ``ros.watchdog_period``;
 ``kite-fly`` sets them from the controller's config), and ``kite_sim.runner.ClosedLoop`` at
 each instant. Instants are the same in both transports (samples, releases, commands, winch
 events), so the commands are too.
+
+``stale_command_limit`` bounds the stale commands: past it the controller sends nothing until
+a set comes again (:func:`stale_commands_over`, the same test for the wall-clock timer). A
+ground controller that held its command for as long as the kite's data stayed away kept
+kite-actuator-bridge's input live through a link lost one way (the data lost, the commands
+still arriving), and the bridge never handed the kite to its fallback controller: 5 of 11
+such outages crashed (docs/results.md, "A lost link"). Silent, the bridge's
+``command_timeout`` hands the kite over.
 
 Plain Python, no rclpy.
 """
@@ -28,7 +38,7 @@ from __future__ import annotations
 
 from .measurement import ns_from_seconds
 
-__all__ = ["LockstepWatchdog", "watchdog_period_s", "watchdog_reach_s"]
+__all__ = ["LockstepWatchdog", "stale_commands_over", "watchdog_period_s", "watchdog_reach_s"]
 
 
 def watchdog_period_s(rate: float, measurement_timeout: float) -> float:
@@ -47,30 +57,41 @@ def watchdog_reach_s(rate: float, measurement_timeout: float) -> float:
     return measurement_timeout + watchdog_period_s(rate, measurement_timeout)
 
 
+def stale_commands_over(waited_ns: int, timeout_ns: int, limit_ns: int) -> bool:
+    """Whether a controller that has waited ``waited_ns`` for a usable set is past its stale
+    commands: ``limit_ns`` (its ``stale_command_limit``, 0 for none) > 0 and the wait longer
+    than ``timeout_ns`` (its ``measurement_timeout``) plus the limit. All in ns."""
+    return limit_ns > 0 and waited_ns > timeout_ns + limit_ns
+
+
 class LockstepWatchdog:
     """The sim-time watchdog rule of this module (times in integer nanoseconds of sim time).
 
     Call :meth:`due` once at each instant, before that instant's sets, and :meth:`used` for
     each set answered at it; :meth:`restart` when the controller starts afresh (nothing
-    answered yet).
+    answered yet). ``limit_ns``: the controller's ``stale_command_limit`` (0: no limit).
     """
 
-    __slots__ = ("timeout_ns", "period_ns", "last_used_ns", "next_ns")
+    __slots__ = ("timeout_ns", "period_ns", "limit_ns", "last_used_ns", "next_ns")
 
-    def __init__(self, timeout_ns: int, period_ns: int) -> None:
+    def __init__(self, timeout_ns: int, period_ns: int, limit_ns: int = 0) -> None:
         if timeout_ns <= 0 or period_ns <= 0:
             raise ValueError(f"watchdog timeout_ns = {timeout_ns} and period_ns = {period_ns} must both be > 0")
+        if limit_ns < 0:
+            raise ValueError(f"watchdog limit_ns = {limit_ns} must be >= 0 (0: no limit)")
         self.timeout_ns = int(timeout_ns)
         self.period_ns = int(period_ns)
+        self.limit_ns = int(limit_ns)
         self.last_used_ns: int | None = None  # instant of the last set answered
         self.next_ns: int | None = None  # no stale command before this instant
 
     @classmethod
     def for_controller(cls, config) -> "LockstepWatchdog":
-        """The watchdog of a controller whose config (a ``TrackingConfig``) has ``rate`` [Hz]
-        and ``measurement_timeout`` [s]."""
+        """The watchdog of a controller whose config (a ``TrackingConfig``) has ``rate`` [Hz],
+        ``measurement_timeout`` and ``stale_command_limit`` [s]."""
         return cls(ns_from_seconds(config.measurement_timeout),
-                   ns_from_seconds(watchdog_period_s(config.rate, config.measurement_timeout)))
+                   ns_from_seconds(watchdog_period_s(config.rate, config.measurement_timeout)),
+                   ns_from_seconds(config.stale_command_limit))
 
     def stamp_at(self, clock_ns: int, last_stamp_ns: int) -> int:
         """The controller's stamp time at instant ``clock_ns``, for its stale command: the last
@@ -97,9 +118,15 @@ class LockstepWatchdog:
         """No set answered for longer than the timeout at ``clock_ns`` (False before the first)."""
         return self.last_used_ns is not None and clock_ns - self.last_used_ns > self.timeout_ns
 
+    def over(self, clock_ns: int) -> bool:
+        """Stale for longer than the timeout plus the limit at ``clock_ns``: no stale command
+        any more (False without a limit, and before the first set)."""
+        return self.last_used_ns is not None and stale_commands_over(clock_ns - self.last_used_ns, self.timeout_ns,
+                                                                    self.limit_ns)
+
     def due(self, clock_ns: int) -> bool:
         """Whether a stale command goes out at instant ``clock_ns`` (then it counts as sent)."""
-        if not self.stale(clock_ns) or (self.next_ns is not None and clock_ns < self.next_ns):
+        if not self.stale(clock_ns) or self.over(clock_ns) or (self.next_ns is not None and clock_ns < self.next_ns):
             return False
         self.next_ns = int(clock_ns) + self.period_ns
         return True

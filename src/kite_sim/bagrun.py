@@ -417,7 +417,7 @@ NAV_ADAPTER_DIRECTIONS = ("wind_from_measured_deg", "wind_azimuth_deg")
 
 #: counters of kite-controller's /diagnostics that only grow within one process
 COUNTERS = frozenset({"sets_completed", "sets_used", "sets_held", "sets_rejected", "stale_events", "stale_commands",
-                      "activations", "callback_errors"})
+                      "stale_commands_stopped", "activations", "callback_errors"})
 
 
 #: the key a fallback controller's reports (kite-controller --role fallback, also named

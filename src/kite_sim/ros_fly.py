@@ -322,7 +322,8 @@ def write_params(path: Path, cfg, plant_config, out: Path, realtime: bool, viz: 
         law = cfg.law_config()
         params["/**/kite_plant"]["ros__parameters"]["ros"].update(
             watchdog_timeout=0.0 if wall_clock else law.measurement_timeout,
-            watchdog_period=watchdog_period_s(law.rate, law.measurement_timeout))
+            watchdog_period=watchdog_period_s(law.rate, law.measurement_timeout),
+            watchdog_limit=law.stale_command_limit)
 
     class NoAliases(yaml.SafeDumper):  # rcl's parameter parser refuses YAML anchors
         def ignore_aliases(self, data):

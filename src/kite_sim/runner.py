@@ -150,6 +150,18 @@ class RunSettings(Config):
                               "'pumping': must be > 0 (the largest reel-out speed) [m/s]")
 
 
+#: The ground controller's ``stale_command_limit`` in a run with a fallback controller on board,
+#: unless its ``controller`` section sets one [s]. Past it the ground controller stops
+#: commanding through a gap in its data, and kite-actuator-bridge hands the kite to the
+#: fallback ``bridge.command_timeout`` later: through a link that lost the kite's data only,
+#: held commands had kept the bridge from ever doing so (docs/results.md, "A lost link").
+#: 0.5 s: a gap up to measurement_timeout + 0.5 s (1 s by default) is still the ground's to ride
+#: out, and the fallback flies 2 s after the data stopped. Through the link lost one way the
+#: lowest elevation falls with a longer limit (``acceptance.py outage``, 11 runs each: 21.4° at
+#: 0.5 s, 15.0° at 1 s, 3.4° at 5 s, a crash at 10 s).
+FALLBACK_STALE_COMMAND_LIMIT = 0.5
+
+
 @dataclasses.dataclass(frozen=True)
 class SimulationConfig:
     """Everything one run needs; each part validated by its own typed config."""
@@ -317,13 +329,15 @@ class SimulationConfig:
         from kite_controller.controller import TrackingConfig
 
         law = self.settings.fallback
+        # the kite's last controller holds through a gap in its own data (stale_command_limit 0):
+        # it has nobody to hand the kite to, and the bridge's fail-safe, neutral, is worse
         if law == self.settings.controller:
-            own = self.controller_settings()
+            own = {**self.controller_settings(), "stale_command_limit": 0.0}
             return {**own, "supervisor": "none"} if law == "adaptive" else own
         shared = {f.name for f in dataclasses.fields(TrackingConfig)} - {"section"}
         given = {k: v for k, v in self.controller.items() if k in shared}
-        return self.replace(settings=self.settings.replace(controller=law, fallback="none"),
-                            controller=given).controller_settings()
+        return {**self.replace(settings=self.settings.replace(controller=law, fallback="none"),
+                               controller=given).controller_settings(), "stale_command_limit": 0.0}
 
     def make_fallback(self):
         """The fallback controller (None without one, or in an open loop)."""
@@ -348,12 +362,16 @@ class SimulationConfig:
         The library's own defaults stay the thesis' values (a hardware user gets those); the
         simulation knows its plant, so it fills in the mass: the kite alone on the chain
         tether (the pod is the next node, 12 m below), kite plus pod where the pod is lumped.
+        With a fallback controller on board (``simulation.fallback``) it knows that too, and
+        bounds the ground controller's stale commands (:data:`FALLBACK_STALE_COMMAND_LIMIT`).
         """
+        fallback = self.settings.fallback != "none" and self.settings.controller != "none"
+        run = {"stale_command_limit": FALLBACK_STALE_COMMAND_LIMIT} if fallback else {}
         if self.settings.controller != "adaptive":
-            return dict(self.controller)
+            return {**run, **dict(self.controller)}
         from kite_controller.adaptive import TUNED_VALUES
 
-        return {**TUNED_VALUES, "kite_mass": self.side_force_mass(), **dict(self.controller)}
+        return {**TUNED_VALUES, "kite_mass": self.side_force_mass(), **run, **dict(self.controller)}
 
     def side_force_mass(self) -> float:
         """The mass the runner tells the law the side force moves [kg]: the kite alone on the

@@ -10,7 +10,10 @@ The bridge forwards the ground controller's kite/steering to the actuator (``act
 remapped to ``actuator_topic``, relative: the kite's namespace) and, when it is silent for the
 bridge's command_timeout (a lost link, a controller gone), flies the fallback's
 kite/steering_fallback; with neither, its fail-safe (neutral, which does not save a kite in
-crosswind flight: docs/results.md, "A lost link"). The fallback controller comes up
+crosswind flight: docs/results.md, "A lost link"). The ground controller must then stop
+commanding through a long gap in its data (``stale_command_limit`` > 0 in its parameters,
+e.g. 1.0 s): through a link that loses only the kite's data its held commands would keep the
+bridge forwarding, and the fallback would never fly. The fallback controller comes up
 unconfigured (``autostart: false``): ``kite-operator --namespace /kite1 --node
 kite_controller_fallback fly`` before the flight, as for the ground controller. The fallback
 needs the kite's data on the kite: with ``adapter:=true`` kite-nav-adapter runs here on the INS

@@ -579,8 +579,8 @@ def preflight(ns: str, state: str | None, publishers: dict[str, int], steering_r
     the kite by status name (kite-actuator-bridge's settings judged from its status,
     :func:`_bridge_verdict`); ``parameters`` the controller's ``controller``, ``kite_mass``,
     ``kite_area`` and ``initial_cy`` as it answered them (the adaptive law's kite: the thesis'
-    defaults are a WARN), and its ``rate``, ``steering_limit`` and ``measurement_timeout`` (the
-    bridge's against them);
+    defaults are a WARN), and its ``rate``, ``steering_limit``, ``measurement_timeout`` and
+    ``stale_command_limit`` (the bridge's against them);
     ``incompatible`` {reader of kite/steering: why} whose QoS the controller's publisher cannot
     match (a FAIL: it receives nothing); ``steering_topic`` the relative name the controller
     sends on (a fallback controller's kite/steering_fallback: the readers are of it).
@@ -700,7 +700,9 @@ def _bridge_verdict(values: dict[str, str], parameters: dict[str, Any], fallback
     """kite-actuator-bridge's settings (from its status) against the example's and the
     controller's: a scale and offset still the example's (1, 0), a steering limit under the
     controller's (the bridge would clip its commands), a command_timeout the controller's own
-    watchdog could not beat (a gap in the data would trip the fail-safe first); for a
+    watchdog could not beat (a gap in the data would trip the fail-safe first), a fallback
+    standing by while the controller holds through any gap (``stale_command_limit`` 0: the
+    fallback would never fly through a link that lost the kite's data only); for a
     ``fallback`` controller its fallback_timeout instead (a gap would end the fallback's
     flight)."""
     from kite_msgs_py.actuator import ActuatorBridgeConfig
@@ -734,6 +736,16 @@ def _bridge_verdict(values: dict[str, str], parameters: dict[str, Any], fallback
     if not fallback and max_gap is not None and isinstance(rate, float) and rate > 0 and 1.0 / rate >= max_gap:
         said.append(f"its handback_max_gap {max_gap:g} s is not above the controller's command period "
                     f"{1.0 / rate:g} s: a fallback that took over would never hand the kite back")
+    try:
+        standing_by = int(values.get("fallback_received", "0")) > 0
+    except ValueError:
+        standing_by = False
+    hold = parameters.get("stale_command_limit")
+    if not fallback and standing_by and isinstance(hold, float) and hold == 0.0:
+        said.append("a fallback controller stands by (its commands reach the bridge) but the controller's "
+                    "stale_command_limit is 0: through a link that loses the kite's data only, its held commands "
+                    "keep the bridge forwarding and the fallback never flies (set it > 0, e.g. 1.0 s; "
+                    "docs/hardware.md, section 3)")
     text = f"scale {scale:g}, offset {offset:g}, steering_limit {limit:g} rad, {timeout_name} {timeout:g} s"
     return ("WARN", "bridge", f"{text}; " + "; ".join(said)) if said else ("PASS", "bridge", text)
 
@@ -787,6 +799,8 @@ def _check(s: _Session, namespace: str, gather_s: float) -> int:
     client = s.parameters()
     if client is not None:
         parameters = _values(s, client, ["rate", "controller", "steering_limit", "measurement_timeout"]) or {}
+        # apart: a controller older than the parameter answers nothing for a list that names it
+        parameters.update(_values(s, client, ["stale_command_limit"]) or {})
         if parameters.get("controller") == "adaptive":  # (the PI law has no kite)
             parameters.update(_values(s, client, ["kite_mass", "kite_area", "initial_cy"]) or {})
     rate = parameters.get("rate")

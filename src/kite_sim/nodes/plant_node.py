@@ -132,6 +132,10 @@ class PlantNodeConfig(Config):
     watchdog_period: float = param(0.05, gt=0.0, le=3600.0, unit="s",
                                    doc="the controller's watchdog period, min(0.5/rate, measurement_timeout/4) "
                                        "(kite-fly sets it)")
+    watchdog_limit: float = param(0.0, ge=0.0, le=3600.0, unit="s",
+                                  doc="the controller's stale_command_limit: no watchdog command once the data have "
+                                      "been stale for longer than watchdog_timeout plus it (0: no limit; kite-fly "
+                                      "sets it)")
     clock_subscribers: int = param(0, ge=0, le=100,
                                    doc="start only once /clock has this many matched subscribers (kite-fly: the "
                                        "recorder's, and the controller's two: rclpy's and the watchdog's), so none "
@@ -258,7 +262,8 @@ class PlantNode:
         self.actuation_ns = ns_from_seconds(self.settings.actuation_latency)
         # the controller's watchdog commands in sim time come at instants this predicts
         self._watchdog = (LockstepWatchdog(ns_from_seconds(self.ros.watchdog_timeout),
-                                           ns_from_seconds(self.ros.watchdog_period))
+                                           ns_from_seconds(self.ros.watchdog_period),
+                                           ns_from_seconds(self.ros.watchdog_limit))
                           if self.ros.watchdog_timeout > 0.0 and self.ros.expect_answers else None)
         self.remote = None if self.turbulence.is_calm else RemoteWind(self.wind_config, self.turbulence)
         self.plant = None
