@@ -20,13 +20,12 @@ such runs meet only if their offsets fall within a few domains of each other.
 from __future__ import annotations
 
 import itertools
-import os
 import random
 
 __all__ = ["next_domain"]
 
 _COUNTER = itertools.count()
-_OFFSET = random.Random(int.from_bytes(os.urandom(8), "little") ^ os.getpid()).randrange(101)
+_OFFSET = random.SystemRandom().randrange(101)
 
 
 def next_domain() -> int:

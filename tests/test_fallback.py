@@ -101,6 +101,12 @@ def test_only_the_ground_controller_of_a_kite_with_a_fallback_falls_silent():
         assert SimulationConfig.from_dict(cfg.to_dict()).law_config().stale_command_limit == 0.5  # config.yaml
     own = SimulationConfig.from_dict({"simulation": {"fallback": "pi"}, "controller": {"stale_command_limit": 2.5}})
     assert own.law_config().stale_command_limit == 2.5 and own.make_fallback().config.stale_command_limit == 0.0
+    # a law slower than 2 Hz: one sample interval, the shortest limit it takes (it had refused the run)
+    slow = SimulationConfig.from_dict({"simulation": {"fallback": "pi", "controller": "pi"},
+                                       "controller": {"rate": 1.5, "measurement_timeout": 1.0},
+                                       "bridge": {"handback_max_gap": 0.9, "command_timeout": 2.0,
+                                                  "fallback_timeout": 2.0}})
+    assert slow.law_config().stale_command_limit == 1.0 / 1.5
 
 
 def test_a_link_lost_one_way_only_the_commands_is_flown_by_the_fallback_as_both_ways():

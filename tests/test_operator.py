@@ -559,13 +559,27 @@ def test_the_pre_flight_check_judges_the_actuator_bridge_and_the_sets_age():
                                         "command_timeout 1 s; a fallback controller stands by (its commands reach "
                                         "the bridge) but the controller's stale_command_limit is 0: through a link "
                                         "that loses the kite's data only, its held commands keep the bridge "
-                                        "forwarding and the fallback never flies (set it > 0, e.g. 1.0 s; "
+                                        "forwarding and the fallback never flies (set it > 0, e.g. 0.5 s; "
                                         "docs/hardware.md, section 3)")]
-    for fine in ({**params, "stale_command_limit": 1.0}, params):  # bounded, or a controller that does not say
+    # an older kite-controller (the parameter not there, its others answered) holds without limit
+    older = preflight("/k", "inactive", all_five, ["kite_actuator_bridge"], statuses, 10.0, standby, params)
+    assert item(older, "bridge")[0][2].endswith("but the controller has no stale_command_limit (an older "
+                                                "kite-controller: it holds without limit): through a link that "
+                                                "loses the kite's data only, its held commands keep the bridge "
+                                                "forwarding and the fallback never flies (set it > 0, e.g. 0.5 s; "
+                                                "docs/hardware.md, section 3)")
+    for fine in ({**params, "stale_command_limit": 0.5}, {}):  # bounded, or no parameters answered at all
         assert item(preflight("/k", "inactive", all_five, ["kite_actuator_bridge"], statuses, 10.0, standby, fine),
                     "bridge")[0][0] == "PASS"
     assert item(preflight("/k", "inactive", all_five, ["kite_actuator_bridge"], statuses, 10.0, bridge(),
                           {**params, "stale_command_limit": 0.0}), "bridge")[0][0] == "PASS"  # no fallback
+    # the fallback itself with a limit: silent through a gap in the kite's own data, it leaves the kite to neutral
+    silent = preflight("/k", "inactive", all_five, ["kite_actuator_bridge"], statuses, 10.0, bridge(fallback_timeout=2.0),
+                       {**params, "stale_command_limit": 0.5}, steering_topic=topics.STEERING_FALLBACK)
+    assert item(silent, "bridge")[0][2].endswith("its stale_command_limit is 0.5 s: through a gap in the kite's "
+                                                 "own data the fallback falls silent and the bridge's fail-safe "
+                                                 "takes over (neutral, which does not save a kite in crosswind "
+                                                 "flight); the kite's last controller should hold (0)")
     deaf = preflight("/k", "inactive", all_five, ["kite_recorder"], statuses, 10.0, {}, params,
                      steering_topic=topics.STEERING_FALLBACK)
     assert item(deaf, "actuator") == [("FAIL", "actuator", "nothing but the recorder subscribes "

@@ -341,13 +341,19 @@ def test_the_onboard_launch_file_starts_the_bridge_the_fallback_and_on_request_t
 
 def test_the_fallback_example_flies_the_controller_example_under_its_own_node_name():
     """config/controller_fallback.yaml is controller.yaml's entry under the fallback's node name
-    (rcl's parameter files have no YAML aliases to share one), every value the same."""
+    (rcl's parameter files have no YAML aliases to share one), every value the same but
+    stale_command_limit: the ground controller's stops its held commands so that the bridge
+    flies the fallback through a link that lost the kite's data; the fallback, the kite's last
+    controller, holds through any gap."""
     import yaml
 
     primary = yaml.safe_load((PACKAGE_DIR / "config" / "controller.yaml").read_text())
     fallback = yaml.safe_load((PACKAGE_DIR / "config" / "controller_fallback.yaml").read_text())
     assert list(primary) == ["/**/kite_controller"] and list(fallback) == ["/**/kite_controller_fallback"]
-    assert fallback["/**/kite_controller_fallback"] == primary["/**/kite_controller"]
+    own = fallback["/**/kite_controller_fallback"]["ros__parameters"]
+    ground = primary["/**/kite_controller"]["ros__parameters"]
+    assert own.pop("stale_command_limit") == 0.0 and ground.pop("stale_command_limit") == 0.5
+    assert own == ground
 
 
 def test_the_launch_file_refuses_a_recorder_without_a_bag_directory(monkeypatch):

@@ -96,6 +96,8 @@ def run_kite_fly(out: Path, *opts: str) -> dict:
         if attempt:
             print(f"run_kite_fly: {summary['status_reason']}; flown again in another domain", file=sys.stderr)
             shutil.rmtree(out)
+            log = out.parent / f"{out.name}.log"  # (kept: what the collision looked like)
+            log.rename(log.with_suffix(".first.log"))
         proc = kite_fly(out, *opts)
         try:
             proc.wait(timeout=RUN_TIMEOUT_S)

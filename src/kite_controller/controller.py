@@ -139,7 +139,8 @@ class TrackingConfig(Config):
                                        doc="send on_stale's commands for at most this long once the measurements "
                                            "are stale, then nothing until a set comes, so that a kite's "
                                            "actuator bridge times out and flies its fallback controller through a "
-                                           "link that lost the kite's data only (0: for as long as they are stale)")
+                                           "link that lost the kite's data only (0: for as long as they are stale; "
+                                           "else at least 1/rate)")
     mu_definition: str = param("thesis", choices=("thesis", "lateral"),
                                doc="μ as |γ − γ_t| with the side's sign (thesis), or the lateral offset (J T_t)·(γ − γ_t)")
     sphere_term: str = param("exact", choices=("exact", "thesis"),

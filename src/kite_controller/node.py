@@ -624,7 +624,8 @@ class ControllerNode(LifecycleNode):
     def set_parameters_atomically(self, parameter_list: Sequence[Parameter]) -> SetParametersResult:
         """Validate with the config machinery first (refusal reason = the ConfigError's
         one line), then let rclpy check types/descriptors and store. An accepted change of
-        the reference's place or slew (``MOVE_FIELDS``) or of ``on_stale``, alone
+        the reference's place or slew (``MOVE_FIELDS``) or of ``on_stale`` or
+        ``stale_command_limit``, alone
         (``RETARGET_FIELDS``), is handed to the flying law (``retarget``: a move of the curve,
         or the watchdog's policy); any other change of a config field rebuilds the
         controller (a reset that keeps the command in effect, the measured set ages and the
@@ -751,7 +752,7 @@ class ControllerNode(LifecycleNode):
             if old is not None and self._last_stamp is not None:
                 self._controller.continue_reference(old.reference)
         else:  # a new start (activation, a new stream): its latency is measured afresh
-            self._answered = False
+            self._answered = self._stale_over = False
             self._set_ages.clear()
         if isinstance(self._controller, ModelPredictiveSupervisor):
             # in sim-time lockstep a sample waits for a late choice (the bags stay deterministic),
@@ -1147,6 +1148,7 @@ class ControllerNode(LifecycleNode):
                 return
             if self._sim_clock_ns is not None and now < self._sim_clock_ns:  # the sim restarted
                 self._lockstep.rewind(now)
+                self._stale_over = False  # (the wait starts again at the new time)
             self._sim_clock_ns = now
             self._tick(now, self._lockstep)  # a /clock of 0 is a time too: the sim's start, the wait starts there
         except Exception as exc:  # never die on a bad message
@@ -1168,7 +1170,10 @@ class ControllerNode(LifecycleNode):
             elif why != self._stale_why:  # the log says it again when the reason changes
                 self.get_logger().error(self._stale_message(age), throttle_duration_sec=1.0)
             self._stale_why = why
-            over = stale_commands_over(age, self._timeout_ns, ns_from_seconds(self._config.stale_command_limit))
+            # (once stopped, stopped until a set comes: a limit raised meanwhile does not start
+            # the held commands again, which would take the kite back from a fallback flying it)
+            over = self._stale_over or (self._answered and stale_commands_over(
+                age, self._timeout_ns, ns_from_seconds(self._config.stale_command_limit)))
             if over and not self._stale_over:
                 self._stale_over = True
                 self.counters["stale_commands_stopped"] += 1

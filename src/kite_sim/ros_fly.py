@@ -115,7 +115,7 @@ def pick_domain_id() -> int:
     if not env:
         import random
 
-        return 1 + random.Random(int.from_bytes(os.urandom(8), "little") ^ os.getpid()).randrange(101)
+        return 1 + random.SystemRandom().randrange(101)
     try:
         domain = int(env)
     except ValueError:

@@ -156,9 +156,10 @@ class RunSettings(Config):
 #: fallback ``bridge.command_timeout`` later: through a link that lost the kite's data only,
 #: held commands had kept the bridge from ever doing so (docs/results.md, "A lost link").
 #: 0.5 s: a gap up to measurement_timeout + 0.5 s (1 s by default) is still the ground's to ride
-#: out, and the fallback flies 2 s after the data stopped. Through the link lost one way the
-#: lowest elevation falls with a longer limit (``acceptance.py outage``, 11 runs each: 21.4° at
-#: 0.5 s, 15.0° at 1 s, 3.4° at 5 s, a crash at 10 s).
+#: out, and the fallback flies 2 s after the data stopped. Through the link lost one way a
+#: longer limit lets the kite sink further on the held command (``acceptance.py outage``, 11
+#: runs each, the lowest elevation: 22.1° at 0.1 s, 21.4° at 0.5 s, 15.0° at 1 s, 17.5° at
+#: 2 s, 3.3° at 5 s, a crash at 10 s).
 FALLBACK_STALE_COMMAND_LIMIT = 0.5
 
 
@@ -363,15 +364,26 @@ class SimulationConfig:
         simulation knows its plant, so it fills in the mass: the kite alone on the chain
         tether (the pod is the next node, 12 m below), kite plus pod where the pod is lumped.
         With a fallback controller on board (``simulation.fallback``) it knows that too, and
-        bounds the ground controller's stale commands (:data:`FALLBACK_STALE_COMMAND_LIMIT`).
+        bounds the ground controller's stale commands (:data:`FALLBACK_STALE_COMMAND_LIMIT`, or
+        one sample interval of a law slower than 2 Hz) unless the section sets a bound.
         """
-        fallback = self.settings.fallback != "none" and self.settings.controller != "none"
-        run = {"stale_command_limit": FALLBACK_STALE_COMMAND_LIMIT} if fallback else {}
         if self.settings.controller != "adaptive":
-            return {**run, **dict(self.controller)}
-        from kite_controller.adaptive import TUNED_VALUES
+            out = dict(self.controller)
+        else:
+            from kite_controller.adaptive import TUNED_VALUES
 
-        return {**TUNED_VALUES, "kite_mass": self.side_force_mass(), **run, **dict(self.controller)}
+            out = {**TUNED_VALUES, "kite_mass": self.side_force_mass(), **dict(self.controller)}
+        if self.settings.fallback != "none" and self.settings.controller != "none" \
+                and "stale_command_limit" not in out:
+            from kite_controller.controller import TrackingConfig
+
+            # (at least a sample interval, the shortest limit a law takes: a 1-Hz law's is 1 s)
+            try:
+                interval = 1.0 / float(out.get("rate", TrackingConfig.rate))
+            except (TypeError, ValueError, ZeroDivisionError):  # refused by the law's own config, by name
+                interval = 0.0
+            out["stale_command_limit"] = max(FALLBACK_STALE_COMMAND_LIMIT, interval)
+        return out
 
     def side_force_mass(self) -> float:
         """The mass the runner tells the law the side force moves [kg]: the kite alone on the

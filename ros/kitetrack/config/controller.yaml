@@ -20,12 +20,13 @@
     rate: 10.0                # Hz, the measurement sets' nominal rate
     measurement_timeout: 0.5  # s: a longer gap is stale
     on_stale: neutral         # while stale: ramp the command to 0 at the rate limit (or hold)
-    # s: stop commanding this long after the data went stale. 0 (this file, the node's default):
-    # command for as long as they are stale. A kite with a fallback controller on board
-    # (onboard.launch.py fallback:=adaptive|pi) needs it > 0, e.g. 1.0: a link that loses only
-    # the kite's data would otherwise keep the bridge hearing these commands, and it would never
-    # fly the fallback (docs/hardware.md, section 3)
-    stale_command_limit: 0.0
+    # s: stop the stale commands this long past measurement_timeout, then send nothing until a
+    # set comes, so that kite-actuator-bridge hands the kite to the fallback controller on board
+    # (onboard.launch.py, fallback:=true by default) also through a link that loses only the
+    # kite's data: held commands would keep the bridge forwarding (docs/hardware.md, section 3).
+    # 0 (the node's default) commands for as long as the data are stale: for a kite without a
+    # fallback, where silence would hand the kite to the bridge's neutral
+    stale_command_limit: 0.5
     reference_azimuth: 0.0    # rad, from ground +x (downwind)
     reference_elevation: 0.5235987755982988  # rad (30°)
     dead_time: 0.0            # s, measurement stamp to actuation

@@ -2,7 +2,7 @@
 # kite_controller_fallback): the kite's own controller, on its computer beside
 # kite-actuator-bridge, in hot standby on the kite's data; the bridge flies its commands while
 # the ground controller's are silent (docs/hardware.md, section 3). The same kite and law as
-# controller.yaml (tests/test_ros_package.py checks the two agree): edit both, or give the
+# controller.yaml, but for stale_command_limit (tests/test_ros_package.py checks the two agree): edit both, or give the
 # fallback another law here (controller: pi). rcl's parameter files have no YAML aliases, so
 # the entry is written out again under the fallback's node name.
 /**/kite_controller_fallback:
@@ -22,6 +22,7 @@
     rate: 10.0                # Hz, the measurement sets' nominal rate
     measurement_timeout: 0.5  # s: a longer gap is stale
     on_stale: neutral         # while stale: ramp the command to 0 at the rate limit (or hold)
+    stale_command_limit: 0.0  # s: the kite's last controller commands through any gap (not controller.yaml's)
     reference_azimuth: 0.0    # rad, from ground +x (downwind)
     reference_elevation: 0.5235987755982988  # rad (30°)
     dead_time: 0.0            # s, measurement stamp to actuation

@@ -741,11 +741,17 @@ def _bridge_verdict(values: dict[str, str], parameters: dict[str, Any], fallback
     except ValueError:
         standing_by = False
     hold = parameters.get("stale_command_limit")
-    if not fallback and standing_by and isinstance(hold, float) and hold == 0.0:
-        said.append("a fallback controller stands by (its commands reach the bridge) but the controller's "
-                    "stale_command_limit is 0: through a link that loses the kite's data only, its held commands "
-                    "keep the bridge forwarding and the fallback never flies (set it > 0, e.g. 1.0 s; "
-                    "docs/hardware.md, section 3)")
+    older = hold is None and "measurement_timeout" in parameters  # a kite-controller before the parameter
+    if not fallback and standing_by and (older or isinstance(hold, float) and hold == 0.0):
+        why = ("the controller has no stale_command_limit (an older kite-controller: it holds without limit)"
+               if older else "the controller's stale_command_limit is 0")
+        said.append(f"a fallback controller stands by (its commands reach the bridge) but {why}: through a link "
+                    "that loses the kite's data only, its held commands keep the bridge forwarding and the "
+                    "fallback never flies (set it > 0, e.g. 0.5 s; docs/hardware.md, section 3)")
+    if fallback and isinstance(hold, float) and hold > 0.0:
+        said.append(f"its stale_command_limit is {hold:g} s: through a gap in the kite's own data the fallback falls "
+                    "silent and the bridge's fail-safe takes over (neutral, which does not save a kite in crosswind "
+                    "flight); the kite's last controller should hold (0)")
     text = f"scale {scale:g}, offset {offset:g}, steering_limit {limit:g} rad, {timeout_name} {timeout:g} s"
     return ("WARN", "bridge", f"{text}; " + "; ".join(said)) if said else ("PASS", "bridge", text)
 
