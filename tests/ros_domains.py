@@ -10,11 +10,11 @@ domain comes round again only after 100 other graphs.
 
 The offset the sequence starts from is drawn at random, not taken from the process id: in
 containers that share the host's network (CI runners, ``docker --network host``) the test
-processes of two runs of the suite have the same process ids, so a pid-based offset gave
-both the same sequence of domains at nearly the same moments, and each run's graphs saw the
-other's (CI of the thirty-second session: "another graph shares ROS_DOMAIN_ID 48 (2 node(s)
-kite_sensors)", and next a plant whose sensors never answered). With a random offset two
-such runs meet only if their offsets fall within a few domains of each other.
+processes of two runs of the suite can have the same process ids, and a pid-based offset would
+give both the same domains at the same moments. (CI of the thirty-second session stopped on
+"another graph shares ROS_DOMAIN_ID 48 (2 node(s) kite_sensors)"; that was no other run but
+the graph's own node seen twice, a probe node's participant outliving it:
+``kite_msgs_py.rosnode.participant_kept``. The random offset stays, for the containers.)
 """
 
 from __future__ import annotations

@@ -536,3 +536,54 @@ def test_a_parameters_file_with_no_entry_for_the_node_is_found_by_rcl_s_matching
         example = ["x", "--ros-args", "--params-file", str(PACKAGE_DIR / "config" / name)]
         assert params_file_problem(example, f"/kite1/{node_name}") is None, name
         assert params_file_problem(example, "/kite1/another_node") is not None, name
+
+
+_PARTICIPANTS = r"""
+import json, sys
+import rclpy
+from rclpy.node import Node
+from kite_msgs_py.rosnode import node_name_for, participant_kept
+
+rclpy.init(args=["kite-controller", "--ros-args", "-r", "__node:=kite_controller_fallback", "-r", "__ns:=/kite1"])
+
+
+def participant(node):  # the GUID prefix of its /parameter_events writer: its participant's
+    return next(bytes(i.endpoint_gid[:12]).hex() for i in node.get_publishers_info_by_topic("/parameter_events")
+                if i.node_name == node.get_name() and i.node_namespace == node.get_namespace())
+
+
+out = {}
+for kept in (False, True):
+    with participant_kept() if kept else __import__("contextlib").nullcontext():
+        probe = Node("kite_controller")
+        first = participant(probe)
+        name = probe.get_fully_qualified_name()
+        probe.destroy_node()  # (node_name_for's probe, made and destroyed as it does)
+        real = Node("kite_controller")
+        names = sorted(real.get_node_names_and_namespaces())
+    out[str(kept)] = {"same": participant(real) == first, "name": name, "names": names}
+    real.destroy_node()
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.ros
+def test_a_node_s_probe_and_the_node_are_one_participant_so_its_name_is_never_twice_in_the_graph(tmp_path):
+    """rmw_fastrtps ends a context's participant with its last node: params_file_refusal's
+    probe node, destroyed before the real node was built, had left the real node in a second
+    participant, and until the first one's end reached the others the graph held the node's
+    name twice; kite-fly took its own graph for another and stopped the run ("2 node(s)
+    kite_sensors", CI). participant_kept holds the participant across (a hidden root node that
+    takes none of the process's remaps, so --role fallback's __node:= does not name it)."""
+    import json
+    import subprocess
+
+    from ros_domains import next_domain
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain()), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    done = subprocess.run([sys.executable, "-c", _PARTICIPANTS], env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    assert out["False"]["same"] is False  # the premise: without the holder, a second participant
+    assert out["True"]["same"] is True and out["True"]["name"] == "/kite1/kite_controller_fallback"
+    assert out["True"]["names"] == [["_kitetrack_start_up", "/"], ["kite_controller_fallback", "/kite1"]]

@@ -80,34 +80,14 @@ def kite_fly(out: Path, *opts: str, domain: int | None = None) -> subprocess.Pop
     return spawn(cmd, ros_env(domain if domain is not None else next_domain()), out.parent / f"{out.name}.log")
 
 
-#: how kite-fly's summary says that another graph flew in its domain (ros_fly._fly)
-ANOTHER_GRAPH = ("another graph flies in ROS_DOMAIN_ID", "another graph shares ROS_DOMAIN_ID")
-
-
 def run_kite_fly(out: Path, *opts: str) -> dict:
-    """kite-fly ``opts`` on the ROS graph in a domain of its own; its summary. A run that
-    stopped because another graph flew in its domain is flown once more, in the next domain:
-    kite-fly did what it must (it would have recorded the other's kite), but the premise of
-    the test, a domain of its own, was not kept by the machine (CI of the thirty-second
-    session: a graph from outside this test process appeared in the middle of a run;
-    tests/ros_domains.py). The second run's summary is returned whatever it says."""
-    summary: dict = {}
-    for attempt in range(2):
-        if attempt:
-            print(f"run_kite_fly: {summary['status_reason']}; flown again in another domain", file=sys.stderr)
-            shutil.rmtree(out)
-            log = out.parent / f"{out.name}.log"  # (kept: what the collision looked like)
-            log.rename(log.with_suffix(".first.log"))
-        proc = kite_fly(out, *opts)
-        try:
-            proc.wait(timeout=RUN_TIMEOUT_S)
-        finally:
-            stop(proc)
-        assert not graph_processes(str(out)), "a node outlived kite-fly"
-        summary = json.loads((out / "summary.json").read_text())
-        if not (summary["status"] == "error" and summary.get("status_reason", "").startswith(ANOTHER_GRAPH)):
-            break
-    return summary
+    proc = kite_fly(out, *opts)
+    try:
+        proc.wait(timeout=RUN_TIMEOUT_S)
+    finally:
+        stop(proc)
+    assert not graph_processes(str(out)), "a node outlived kite-fly"
+    return json.loads((out / "summary.json").read_text())
 
 
 def inprocess(out: Path, *opts: str) -> dict:

@@ -1504,11 +1504,12 @@ def main(args: list[str] | None = None) -> int:
     node = None
     code = 0
     try:
-        from kite_msgs_py.rosnode import params_file_refusal
+        from kite_msgs_py.rosnode import params_file_refusal, participant_kept
 
-        if (problem := params_file_refusal(argv, NODE_NAME)) is not None:
-            raise StartupError(problem)  # (before the node is built: it may activate itself, autostart)
-        node = ControllerNode()
+        with participant_kept():  # (the probe's participant is the node's: its name never twice in the graph)
+            if (problem := params_file_refusal(argv, NODE_NAME)) is not None:
+                raise StartupError(problem)  # (before the node is built: it may activate itself, autostart)
+            node = ControllerNode()
         keep_running_on_hangup(node, "flying on")  # the kite would lose its controller
         gc.freeze()  # start-up objects out of the collector's way: shorter pauses per set
         executor = SingleThreadedExecutor()

@@ -6,8 +6,13 @@ Importing this module does not import rclpy; :func:`init_rclpy` does.
 
 from __future__ import annotations
 
+import contextlib
+
 __all__ = ["RCLPY_PARAMETERS", "is_rclpy_parameter", "rclpy_parameter_problem", "params_file_problem", "node_name_for",
-           "params_file_refusal", "init_rclpy"]
+           "params_file_refusal", "participant_kept", "PARTICIPANT_HOLDER", "init_rclpy"]
+
+#: The hidden node (a leading underscore) that :func:`participant_kept` holds.
+PARTICIPANT_HOLDER = "_kitetrack_start_up"
 
 #: Parameters rclpy declares on every node; no kitetrack configuration has them.
 RCLPY_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
@@ -119,11 +124,43 @@ def node_name_for(node_name: str) -> str:
         probe.destroy_node()
 
 
+@contextlib.contextmanager
+def participant_kept():
+    """Hold this process's DDS participant, in rclpy's default context, from before the probe
+    node of :func:`params_file_refusal` until the real node is built in the ``with`` block: a
+    hidden node (:data:`PARTICIPANT_HOLDER`, no parameter services, no rosout) lives as long.
+
+    rmw_fastrtps makes a context's participant with its first node and destroys it with its
+    last, so the probe's destruction had ended the participant and the real node started a
+    second one, under the same node name. The holder takes none of the process's arguments
+    (a ``__node:=`` remap would give it the node's name). Until the first one's end reached the other
+    processes (best effort; at worst its 20-s lease) the graph held the node twice: kite-fly
+    saw "2 node(s) kite_sensors" of its own graph, took it for another graph and stopped the
+    run (CI of the thirty-second session; ``acceptance.py outage_ros`` with
+    kite_controller_fallback). With the holder the probe and the real node are one
+    participant's, one after the other. A holder that cannot be made (rclpy refuses the
+    arguments: the real node's build says why) holds nothing."""
+    import rclpy
+
+    try:
+        # (use_global_arguments False: no -r __node:= / __ns:= of the process renames or moves it,
+        # --role fallback's among them; it stays the hidden root node it is)
+        holder = rclpy.create_node(PARTICIPANT_HOLDER, start_parameter_services=False, enable_rosout=False,
+                                   use_global_arguments=False)
+    except Exception:  # noqa: BLE001 - rclpy's own refusal, which the real node gives again
+        holder = None
+    try:
+        yield
+    finally:
+        if holder is not None:
+            holder.destroy_node()
+
+
 def params_file_refusal(argv: list[str], node_name: str) -> str | None:
     """:func:`params_file_problem` for the node called ``node_name``, judged before it is built
-    (every kitetrack node's start-up): None without a ``--params-file``, and when the probe
-    node cannot be made (``-p use_sim_time:=maybe``: the node's own build then says why, in
-    one line)."""
+    (every kitetrack node's start-up, inside :func:`participant_kept` with the build): None
+    without a ``--params-file``, and when the probe node cannot be made (``-p
+    use_sim_time:=maybe``: the node's own build then says why, in one line)."""
     if "--params-file" not in argv:
         return None
     try:

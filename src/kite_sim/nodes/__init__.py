@@ -272,11 +272,12 @@ def run_node(prog: str, argv: list[str] | None, build: Callable[[ShutdownFlag], 
     app = None
     code = 0
     try:
-        from kite_msgs_py.rosnode import params_file_refusal
+        from kite_msgs_py.rosnode import params_file_refusal, participant_kept
 
-        if (problem := params_file_refusal(argv, node_name)) is not None:
-            raise StartupError(problem)
-        app = build(flag)
+        with participant_kept():  # (the probe's participant is the node's: its name never twice in the graph)
+            if (problem := params_file_refusal(argv, node_name)) is not None:
+                raise StartupError(problem)
+            app = build(flag)
         gc.freeze()  # start-up objects (imports, configs, the node) out of the collector's way
         executor = SingleThreadedExecutor()
         executor.add_node(app.node)
