@@ -971,7 +971,7 @@ def fly_outage(d: dict) -> dict:
 
 #: outage_ros: the acceptance outage's cases flown on the ROS graph too, and on which seeds (the
 #: calm run, seed 0, first); each run takes its duration in wall time
-OUTAGE_ROS_CASES = ("neutral", "fallback_adaptive")
+OUTAGE_ROS_CASES = ("neutral", "fallback_adaptive", "fallback_adaptive_data_lost")
 OUTAGE_ROS_SEEDS = [1, 2, 3]
 
 
@@ -988,8 +988,8 @@ def exp_outage_ros(pool) -> dict:
     import yaml
 
     start, end, duration = OUTAGE
-    keep = ("status", "duration_s", "link_lost_sets", "link_lost_commands", "bridge_state_s", "bridge_counters",
-            "min_elevation_after_outage_deg", "mean_cross_track_error_outage", "mean_cross_track_error_after_outage",
+    keep = ("status", "duration_s", "link_lost_sets", "link_lost_commands", "stale_commands", "bridge_state_s",
+            "bridge_counters", "min_elevation_after_outage_deg", "mean_cross_track_error_outage", "mean_cross_track_error_after_outage",
             "mean_tracking_error", "realtime_late_instants", "answer_timeouts")
     out: dict = {"outage_s": [start, end], "duration_s": duration, "sigma": 1.2, "seeds": [0, *OUTAGE_ROS_SEEDS],
                  "command": "kite-fly --transport ros --realtime --wall-clock --config RUN.yaml"}
@@ -997,11 +997,13 @@ def exp_outage_ros(pool) -> dict:
     env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"} | {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     with tempfile.TemporaryDirectory(prefix="outage_ros_") as tmp:
         for name in OUTAGE_ROS_CASES:
-            _, bridge, fallback, _, _ = next(c for c in OUTAGE_CASES if c[0] == name)
+            _, bridge, fallback, lost, ctrl = next(c for c in OUTAGE_CASES if c[0] == name)
             configs = []
             for seed in [0, *OUTAGE_ROS_SEEDS]:
-                d = _config(duration=duration, seed=seed, turbulence=seed != 0)
+                d = _config(duration=duration, seed=seed, turbulence=seed != 0, ctrl=ctrl)
                 d["simulation"].update(fallback=fallback, link_outage=f"{start:g}:{end:g}")
+                if lost != "both":  # (the link bridge's link.lost: kite-fly passes it)
+                    d["simulation"]["link_lost"] = lost
                 d["bridge"] = dict(bridge)
                 configs.append(d)
             inprocess = pool.map(fly_outage, configs)
