@@ -1222,7 +1222,7 @@ class ControllerNode(LifecycleNode):
         why = self._why_no_set()[1]
         limit = self._config.stale_command_limit
         policy = f"on_stale={self._config.on_stale}" + (f", stale_command_limit={limit:g} s" if limit > 0.0 else "")
-        if stale_commands_over(age_ns, self._timeout_ns, ns_from_seconds(limit)):
+        if self._stale_over:  # (stopped: set only after a set answered, until the next)
             policy += " ran out: commanding nothing until a set comes (a kite's actuator bridge flies its fallback)"
         return (f"{what} for {age_ns * 1e-9:.2f} s (measurement_timeout {self._config.measurement_timeout:g} s); "
                 + policy + (f"; {why}" if why else ""))
