@@ -906,47 +906,50 @@ def exp_outage(pool) -> dict:
     plant's (the kite on the ground)."""
     start, end, duration = OUTAGE
     out: dict = {"outage_s": [start, end], "duration_s": duration, "seeds": SEEDS, "sigma": 1.2}
+    seeds = [(0, False), *((s, True) for s in SEEDS)]
     for name, bridge, fallback, lost, ctrl in OUTAGE_CASES:
-        runs = []
-        for seed, turbulence in [(0, False), *((s, True) for s in SEEDS)]:
-            d = _config(duration=duration, seed=seed, turbulence=turbulence, ctrl=ctrl)
-            d["simulation"].update(fallback=fallback, link_outage=f"{start:g}:{end:g}")
-            if lost != "both":  # (the four both-ways cases' runs as they were)
-                d["simulation"]["link_lost"] = lost
-            d["bridge"] = dict(bridge)
-            runs.append(d)
-        res = pool.map(fly_outage, runs)
-        crashed = [r for r in res if r["status"] == "crashed"]
-        out[name] = {
-            "runs": res,
-            "crashed": len(crashed),
-            "crashed_after_loss_s": [round(r["duration_s"] - start, 3) for r in crashed],
-            "min_elevation_deg": min(r["min_elevation_after_outage_deg"] for r in res),
-            "cross_track_outage_mean": _mean_of([r["mean_cross_track_error_outage"] for r in res
-                                                 if r["status"] == "completed"]),
-            "cross_track_after_mean": _mean_of([r["mean_cross_track_error_after_outage"] for r in res
-                                                if r["status"] == "completed"]),
-        }
+        res = pool.map(fly_outage, [_outage_config(seed, turbulence, fallback, lost, ctrl, bridge)
+                                    for seed, turbulence in seeds])
+        out[name] = {"runs": res, **_outage_row(res)}
     # the ground controller's stale_command_limit, through the link lost one way (the kite's
     # data only, a fallback on board): how long it may hold before the fallback's turn
     out["data_lost_by_stale_command_limit"] = {}
     for limit in OUTAGE_STALE_COMMAND_LIMITS:
-        runs = []
-        for seed, turbulence in [(0, False), *((s, True) for s in SEEDS)]:
-            d = _config(duration=duration, seed=seed, turbulence=turbulence, ctrl={"stale_command_limit": limit})
-            d["simulation"].update(fallback="adaptive", link_outage=f"{start:g}:{end:g}", link_lost="data")
-            runs.append(d)
-        res = pool.map(fly_outage, runs)
-        completed = [r for r in res if r["status"] == "completed"]
+        res = pool.map(fly_outage, [_outage_config(seed, turbulence, "adaptive", "data",
+                                                   {"stale_command_limit": limit}) for seed, turbulence in seeds])
+        row = _outage_row(res)
+        del row["crashed_after_loss_s"]
         out["data_lost_by_stale_command_limit"][f"{limit:g}"] = {
-            "crashed": len(res) - len(completed),
-            "min_elevation_deg": min(r["min_elevation_after_outage_deg"] for r in res),
-            "cross_track_outage_mean": _mean_of([r["mean_cross_track_error_outage"] for r in completed]),
-            "cross_track_after_mean": _mean_of([r["mean_cross_track_error_after_outage"] for r in completed]),
-            "fallback_s_mean": float(np.mean([r["bridge_state_s"].get("fallback", 0.0) for r in res])),
-        }
+            **row, "fallback_s_mean": float(np.mean([r["bridge_state_s"].get("fallback", 0.0) for r in res]))}
     _save("outage", out)
     return out
+
+
+def _outage_config(seed: int, turbulence: bool, fallback: str, lost: str = "both", ctrl: dict | None = None,
+                   bridge: dict | None = None) -> dict:
+    """One run of OUTAGE's lost link: ``fallback`` on board, the link lost ``lost`` way(s), the
+    run's controller section ``ctrl`` and bridge section ``bridge`` (None: none given)."""
+    start, end, duration = OUTAGE
+    d = _config(duration=duration, seed=seed, turbulence=turbulence, ctrl=ctrl)
+    d["simulation"].update(fallback=fallback, link_outage=f"{start:g}:{end:g}")
+    if lost != "both":  # (the both-ways cases' runs as they were)
+        d["simulation"]["link_lost"] = lost
+    if bridge is not None:
+        d["bridge"] = dict(bridge)
+    return d
+
+
+def _outage_row(res: list[dict]) -> dict:
+    """What OUTAGE's runs ``res`` (fly_outage's) came to: how many crashed and when after the
+    loss, the lowest elevation, and the mean cross-track errors during and after the outage of
+    those that completed."""
+    crashed = [r for r in res if r["status"] == "crashed"]
+    completed = [r for r in res if r["status"] == "completed"]
+    return {"crashed": len(crashed),
+            "crashed_after_loss_s": [round(r["duration_s"] - OUTAGE[0], 3) for r in crashed],
+            "min_elevation_deg": min(r["min_elevation_after_outage_deg"] for r in res),
+            "cross_track_outage_mean": _mean_of([r["mean_cross_track_error_outage"] for r in completed]),
+            "cross_track_after_mean": _mean_of([r["mean_cross_track_error_after_outage"] for r in completed])}
 
 
 #: the ground controller's stale_command_limit values flown through the link lost one way [s]
@@ -998,14 +1001,8 @@ def exp_outage_ros(pool) -> dict:
     with tempfile.TemporaryDirectory(prefix="outage_ros_") as tmp:
         for name in OUTAGE_ROS_CASES:
             _, bridge, fallback, lost, ctrl = next(c for c in OUTAGE_CASES if c[0] == name)
-            configs = []
-            for seed in [0, *OUTAGE_ROS_SEEDS]:
-                d = _config(duration=duration, seed=seed, turbulence=seed != 0, ctrl=ctrl)
-                d["simulation"].update(fallback=fallback, link_outage=f"{start:g}:{end:g}")
-                if lost != "both":  # (the link bridge's link.lost: kite-fly passes it)
-                    d["simulation"]["link_lost"] = lost
-                d["bridge"] = dict(bridge)
-                configs.append(d)
+            # (kite-fly passes link_lost to the clock bridge's link.lost)
+            configs = [_outage_config(seed, seed != 0, fallback, lost, ctrl, bridge) for seed in [0, *OUTAGE_ROS_SEEDS]]
             inprocess = pool.map(fly_outage, configs)
             ros = []
             for k, d in enumerate(configs):

@@ -693,7 +693,7 @@ class ControllerNode(LifecycleNode):
             if "reference_moves" in move:  # a new plan: its T counts from the next set
                 self._schedule = ReferenceSchedule(candidate.reference_moves)
             self._config = candidate
-            self._lockstep.limit_ns = ns_from_seconds(candidate.stale_command_limit)  # (the wall clock reads _config)
+            self._lockstep.limit_ns = ns_from_seconds(candidate.stale_command_limit)  # (the wall clock's too)
             if move & {"reference_azimuth", "reference_elevation"}:
                 self.counters["reference_moves"] += 1
                 how = (f"at {candidate.reference_slew_rate:g} rad/s" if candidate.reference_slew_rate > 0.0
@@ -1172,8 +1172,8 @@ class ControllerNode(LifecycleNode):
             self._stale_why = why
             # (once stopped, stopped until a set comes: a limit raised meanwhile does not start
             # the held commands again, which would take the kite back from a fallback flying it)
-            over = self._stale_over or (self._answered and stale_commands_over(
-                age, self._timeout_ns, ns_from_seconds(self._config.stale_command_limit)))
+            over = self._stale_over or (self._answered and stale_commands_over(age, self._timeout_ns,
+                                                                               self._lockstep.limit_ns))
             if over and not self._stale_over:
                 self._stale_over = True
                 self.counters["stale_commands_stopped"] += 1

@@ -333,12 +333,15 @@ class SimulationConfig:
         # the kite's last controller holds through a gap in its own data (stale_command_limit 0):
         # it has nobody to hand the kite to, and the bridge's fail-safe, neutral, is worse
         if law == self.settings.controller:
-            own = {**self.controller_settings(), "stale_command_limit": 0.0}
-            return {**own, "supervisor": "none"} if law == "adaptive" else own
-        shared = {f.name for f in dataclasses.fields(TrackingConfig)} - {"section"}
-        given = {k: v for k, v in self.controller.items() if k in shared}
-        return {**self.replace(settings=self.settings.replace(controller=law, fallback="none"),
-                               controller=given).controller_settings(), "stale_command_limit": 0.0}
+            own = self.controller_settings()
+            if law == "adaptive":
+                own["supervisor"] = "none"
+        else:
+            shared = {f.name for f in dataclasses.fields(TrackingConfig)} - {"section"}
+            given = {k: v for k, v in self.controller.items() if k in shared}
+            own = self.replace(settings=self.settings.replace(controller=law, fallback="none"),
+                               controller=given).controller_settings()
+        return {**own, "stale_command_limit": 0.0}
 
     def make_fallback(self):
         """The fallback controller (None without one, or in an open loop)."""

@@ -846,10 +846,14 @@ class PlantNode:
             return
         if self._tracking_missing():
             return
-        if self._level == dg.WARN and self.now_ns >= self._warn_until_ns:
-            # answered in time again for a whole second of sim time since the last timeout
-            self._level, self._message = dg.OK, "stepping"
+        self._lift_answer_warning()
         self._finish_instant()
+
+    def _lift_answer_warning(self) -> None:
+        """An instant answered in time: an answer timeout's WARN lifts once a whole second of sim
+        time has passed since it."""
+        if self._level == dg.WARN and self.now_ns >= self._warn_until_ns:
+            self._level, self._message = dg.OK, "stepping"
 
     def _unfilled(self) -> int:
         """The command slots of this instant no answer has filled yet."""
@@ -1128,8 +1132,7 @@ class PlantNode:
                 got = len(self._steering_fifo) - self._unfilled()
                 self.stats["link_outage_silent"] += max(0, self._outage_outputs - got)
                 self._outage_outputs = got  # (those that came: the kite's computer's, counted so)
-                if self._level == dg.WARN and self.now_ns >= self._warn_until_ns:
-                    self._level, self._message = dg.OK, "stepping"
+                self._lift_answer_warning()
                 try:
                     self._finish_instant()
                 except Exception as exc:  # noqa: BLE001 - end the run, do not die
